@@ -1,0 +1,171 @@
+"""A formation problem: geometry, graph, gains, initial state and horizon.
+
+:class:`Problem` is what :func:`mobius_formation.simulate` consumes.  Build one in Python
+directly, or from a scenario file with :func:`mobius_formation.scenario.load_scenario`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from .control import ControlLaw, Gains
+from .geometry import Geometry
+from .graphs import Graph
+from .planes import normalised_to_physical_state, physical_to_normalised_state, to_original
+
+__all__ = ["InitialState", "Problem", "ProblemError", "random_feasible_state"]
+
+Pattern = Literal["balancing", "synchronization"]
+
+
+class ProblemError(ValueError):
+    """Invalid problem data; ``field`` names the offending scenario field."""
+
+    def __init__(self, message: str, field: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Initial state in the physical frame: ``x, y`` [m], ``v`` [m/s], ``theta`` [rad],
+    each shape ``(N,)``."""
+
+    x: np.ndarray
+    y: np.ndarray
+    v: np.ndarray
+    theta: np.ndarray
+
+    def __post_init__(self) -> None:
+        arrs = {}
+        for name in ("x", "y", "v", "theta"):
+            try:
+                a = np.asarray(getattr(self, name), dtype=float).ravel()
+            except (TypeError, ValueError) as exc:
+                raise ProblemError(f"must be a list of numbers ({exc})", f"agents.{name}") from exc
+            if not np.all(np.isfinite(a)):
+                bad = int(np.flatnonzero(~np.isfinite(a))[0])
+                raise ProblemError(f"entry {bad} is not finite ({a[bad]!r})", f"agents.{name}")
+            arrs[name] = a
+        n = {k: v.size for k, v in arrs.items()}
+        if len(set(n.values())) != 1:
+            raise ProblemError(f"x, y, v, theta must have the same length, got {n}", "agents")
+        if arrs["x"].size == 0:
+            raise ProblemError("at least one agent is needed", "agents")
+        for k, v in arrs.items():
+            object.__setattr__(self, k, v)
+
+    @property
+    def n(self) -> int:
+        return int(self.x.size)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Everything a simulation needs.
+
+    Attributes
+    ----------
+    geometry, graph, gains : Geometry, Graph, Gains
+    initial : InitialState
+        Physical frame.
+    pattern : {"balancing", "synchronization"}
+        Requested phase pattern; must match the sign of ``gains.K``.
+    t_final : float
+        Horizon [s].
+    samples : int
+        Number of evenly spaced output times (both ends included).
+    plane : {"original", "transformed"}
+        Which model is integrated: the original plane under ``u, omega`` (the paper's way) or
+        the transformed plane under ``nu, Omega``.
+    allow_noncirculant_balancing : bool
+        Balancing on a non-circulant graph is not covered by Theorem 1(b); it is refused
+        unless this is ``True``.
+    name : str
+    source : dict or None
+        The scenario as the user gave it (kept for provenance in results).
+    """
+
+    geometry: Geometry
+    graph: Graph
+    gains: Gains
+    initial: InitialState
+    pattern: Pattern = "synchronization"
+    t_final: float = 300.0
+    samples: int = 3001
+    plane: Literal["original", "transformed"] = "original"
+    allow_noncirculant_balancing: bool = False
+    name: str = "unnamed"
+    source: dict | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.t_final, int | float) and math.isfinite(self.t_final)
+                and self.t_final > 0):
+            raise ProblemError(f"must be a finite number of seconds > 0, got {self.t_final!r}",
+                               "simulation.t_final")
+        if isinstance(self.samples, bool) or int(self.samples) != self.samples or self.samples < 2:
+            raise ProblemError(f"must be an integer >= 2, got {self.samples!r}",
+                               "simulation.samples")
+        if self.plane not in ("original", "transformed"):
+            raise ProblemError(f"must be 'original' or 'transformed', got {self.plane!r}",
+                               "simulation.plane")
+        if self.pattern not in ("balancing", "synchronization"):
+            raise ProblemError(f"must be 'balancing' or 'synchronization', got {self.pattern!r}",
+                               "control.pattern")
+        if self.initial.n != self.graph.n:
+            raise ProblemError(
+                f"the graph has {self.graph.n} agents but {self.initial.n} initial states were "
+                "given", "agents")
+
+    @property
+    def n(self) -> int:
+        return self.graph.n
+
+    @property
+    def law(self) -> ControlLaw:
+        return ControlLaw(self.geometry, self.gains, self.graph)
+
+    def initial_normalised(self):
+        """Initial ``(r, v, theta)`` in the normalised frame (``r`` complex)."""
+        s = self.initial
+        return physical_to_normalised_state(self.geometry, s.x, s.y, s.v, s.theta)
+
+    def replace(self, **changes) -> Problem:
+        """A copy with some fields changed (``dataclasses.replace``)."""
+        import dataclasses
+
+        return dataclasses.replace(self, **changes)
+
+
+def random_feasible_state(geometry: Geometry, gains: Gains, count: int, seed: int | None = None,
+                          error_fraction: float = 0.6,
+                          speed_fraction: float = 0.6) -> InitialState:
+    """Draw ``count`` initial states inside the feasible set ``W_delta`` of Theorem 1.
+
+    Sampled in the transformed plane, where the set is explicit: ``E_k`` uniform in the disc
+    ``|E| <= error_fraction * delta_T``, ``s~_k`` uniform in
+    ``[-speed_fraction, speed_fraction] * min(delta_S, s_d)`` (so ``s_k > 0``) and ``gamma_k``
+    uniform; then ``rho_k = E_k - i sigma e^{i gamma_k}`` and the state is mapped back with
+    ``inverse_mobius_transformation`` and ``r_k_theta_k``.  Every draw is feasible; none is
+    rejected.  Returns physical-frame states.
+    """
+    if not (0.0 < error_fraction < 1.0):
+        raise ProblemError(f"must be in (0, 1), got {error_fraction!r}",
+                           "agents.random.error_fraction")
+    if not (0.0 < speed_fraction < 1.0):
+        raise ProblemError(f"must be in (0, 1), got {speed_fraction!r}",
+                           "agents.random.speed_fraction")
+    rng = np.random.default_rng(seed)
+    rad = error_fraction * geometry.delta_T * np.sqrt(rng.uniform(size=count))
+    E = rad * np.exp(1j * rng.uniform(0, 2 * np.pi, size=count))
+    gamma = rng.uniform(-np.pi, np.pi, size=count)
+    s = gains.s_d + speed_fraction * min(gains.delta_S, gains.s_d) * rng.uniform(-1, 1, size=count)
+    rho = E - 1j * geometry.sigma * np.exp(1j * gamma)
+    r, v, theta = to_original(geometry, rho, s, gamma)
+    x, y, vp, thp = normalised_to_physical_state(geometry, r, v, theta)
+    thp = np.angle(np.exp(1j * thp))
+    return InitialState(x, y, vp, thp)

@@ -1,0 +1,285 @@
+"""Scenario files (TOML), validated with pydantic; unknown keys are errors.
+
+Schema (physical frame, SI units; see README "Scenario files")::
+
+    name = "paper-balancing"
+    description = "..."            # optional
+    [geometry]   orbit_center, orbit_radius, fence_center, fence_radius, root, direction
+    [graph]      kind = ring|complete|path|star|circulant|edges; offsets (circulant); edges
+    [control]    pattern, s_d, delta_S, kappa1, kappa2, K; allow_noncirculant_balancing
+    [agents]     x, y, v, theta_deg  (lists)  -- or --  random = {count, seed, ...}
+    [simulation] t_final, samples, plane; optional rtol, atol, resolution_floor
+
+A built-in name (``mobius-formation scenarios``) or a path is accepted wherever a scenario is.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from . import graphs
+from .control import Gains, GainsError
+from .geometry import Geometry, GeometryError
+from .graphs import GraphError
+from .problem import InitialState, Problem, ProblemError, random_feasible_state
+
+__all__ = ["ScenarioError", "Scenario", "load_scenario", "scenario_from_dict",
+           "builtin_scenarios", "builtin_path", "to_problem", "SimulationSettings"]
+
+
+class ScenarioError(ValueError):
+    """A scenario is invalid.  ``errors`` lists ``(field, message)`` pairs, every one found."""
+
+    def __init__(self, errors: list[tuple[str, str]], source: str = "scenario"):
+        self.errors = errors
+        self.source = source
+        lines = "\n".join(f"  {f}: {m}" for f, m in errors)
+        super().__init__(f"invalid scenario {source}:\n{lines}")
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Point = tuple[Finite, Finite]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class GeometrySpec(_Strict):
+    orbit_center: Point = (0.0, 0.0)
+    orbit_radius: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    fence_center: Point
+    fence_radius: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    root: Literal["small", "large"] = "small"
+    direction: Literal["ccw", "cw"] = "ccw"
+
+
+class GraphSpec(_Strict):
+    kind: Literal["ring", "complete", "path", "star", "circulant", "edges"]
+    offsets: list[int] | None = None
+    edges: list[tuple[int, int]] | None = None
+
+    @model_validator(mode="after")
+    def _fields_for_kind(self):
+        if self.kind == "circulant" and not self.offsets:
+            raise ValueError("kind 'circulant' needs 'offsets', e.g. offsets = [1, 2]")
+        if self.kind == "edges" and not self.edges:
+            raise ValueError("kind 'edges' needs 'edges', e.g. edges = [[0, 1], [1, 2]]")
+        if self.offsets is not None and self.kind != "circulant":
+            raise ValueError(f"'offsets' is only for kind 'circulant', not {self.kind!r}")
+        if self.edges is not None and self.kind != "edges":
+            raise ValueError(f"'edges' is only for kind 'edges', not {self.kind!r}")
+        return self
+
+
+class ControlSpec(_Strict):
+    pattern: Literal["balancing", "synchronization"]
+    s_d: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    delta_S: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    kappa1: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    kappa2: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    K: Finite
+    allow_noncirculant_balancing: bool = False
+
+    @model_validator(mode="after")
+    def _sign_of_K(self):
+        if self.pattern == "balancing" and not self.K > 0:
+            raise ValueError(f"K = {self.K}: pattern 'balancing' needs K > 0 (Theorem 1(b))")
+        if self.pattern == "synchronization" and not self.K < 0:
+            raise ValueError(f"K = {self.K}: pattern 'synchronization' needs K < 0 "
+                             "(Theorem 1(a))")
+        return self
+
+
+class RandomAgents(_Strict):
+    count: Annotated[int, Field(ge=1, le=1_000_000)]
+    seed: int | None = None
+    error_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.6
+    speed_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.6
+
+
+class AgentsSpec(_Strict):
+    x: list[Finite] | None = None
+    y: list[Finite] | None = None
+    v: list[Finite] | None = None
+    theta_deg: list[Finite] | None = None
+    random: RandomAgents | None = None
+
+    @model_validator(mode="after")
+    def _one_form(self):
+        lists = {k: getattr(self, k) for k in ("x", "y", "v", "theta_deg")}
+        given = [k for k, v in lists.items() if v is not None]
+        if self.random is not None:
+            if given:
+                raise ValueError(f"give either 'random' or the lists x, y, v, theta_deg, not "
+                                 f"both (found {given})")
+            return self
+        missing = [k for k, v in lists.items() if v is None]
+        if missing:
+            raise ValueError(f"missing {missing}: give x, y, v, theta_deg (lists of equal "
+                             "length) or random = {{ count = N, seed = S }}")
+        lens = {k: len(v) for k, v in lists.items()}
+        if len(set(lens.values())) != 1:
+            raise ValueError(f"x, y, v, theta_deg must have equal lengths, got {lens}")
+        if lens["x"] == 0:
+            raise ValueError("at least one agent is needed")
+        return self
+
+    @property
+    def count(self) -> int:
+        return self.random.count if self.random is not None else len(self.x)
+
+
+class SimulationSettings(_Strict):
+    t_final: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 300.0
+    samples: Annotated[int, Field(ge=2, le=10_000_000)] = 3001
+    plane: Literal["original", "transformed"] = "original"
+    rtol: Annotated[float, Field(gt=0, lt=1e-2)] = 1e-9
+    atol: Annotated[float, Field(gt=0, lt=1e-2)] = 1e-12
+    resolution_floor: Annotated[float, Field(gt=0, lt=1)] = 1e-12
+
+
+class Scenario(_Strict):
+    name: str = "unnamed"
+    description: str = ""
+    geometry: GeometrySpec
+    graph: GraphSpec
+    control: ControlSpec
+    agents: AgentsSpec
+    simulation: SimulationSettings = SimulationSettings()
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError("must not be empty")
+        return v
+
+
+def builtin_scenarios() -> dict[str, str]:
+    """Built-in scenario names and their one-line descriptions."""
+    out = {}
+    for p in sorted(resources.files("mobius_formation").joinpath("scenarios").iterdir(),
+                    key=lambda p: p.name):
+        if p.name.endswith(".toml"):
+            data = tomllib.loads(p.read_text())
+            out[p.name[:-5]] = data.get("description", "")
+    return out
+
+
+def builtin_path(name: str) -> Path | None:
+    """Path of a built-in scenario, or ``None``."""
+    p = resources.files("mobius_formation").joinpath("scenarios", f"{name}.toml")
+    return Path(str(p)) if p.is_file() else None
+
+
+def _loc(loc: tuple) -> str:
+    parts = []
+    for x in loc:
+        if isinstance(x, int):
+            parts[-1] = f"{parts[-1]}[{x}]" if parts else f"[{x}]"
+        else:
+            parts.append(str(x))
+    return ".".join(parts) or "scenario"
+
+
+def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenario:
+    """Validate a scenario mapping; raises :class:`ScenarioError` listing every problem."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        errs = []
+        for e in exc.errors():
+            loc = _loc(tuple(x for x in e["loc"] if x not in ("function-after",)))
+            msg = e["msg"]
+            if e["type"] == "extra_forbidden":
+                msg = "unknown key (check the spelling; see README 'Scenario files')"
+            elif msg.startswith("Value error, "):
+                msg = msg[len("Value error, "):]
+            errs.append((loc, msg))
+        raise ScenarioError(errs, source) from None
+
+
+def to_problem(sc: Scenario, source: dict | None = None) -> Problem:
+    """Build a :class:`Problem` from a validated scenario (raises :class:`ScenarioError`)."""
+    try:
+        g = sc.geometry
+        geom = Geometry.from_circles(g.orbit_center, g.orbit_radius, g.fence_center,
+                                     g.fence_radius, g.root, g.direction)
+        c = sc.control
+        gains = Gains(c.s_d, c.delta_S, c.kappa1, c.kappa2, c.K)
+        n = sc.agents.count
+        kind = sc.graph.kind
+        if kind == "ring":
+            graph = graphs.ring(n)
+        elif kind == "complete":
+            graph = graphs.complete(n)
+        elif kind == "path":
+            graph = graphs.path(n)
+        elif kind == "star":
+            graph = graphs.star(n)
+        elif kind == "circulant":
+            graph = graphs.circulant(n, sc.graph.offsets)
+        else:
+            graph = graphs.from_edges(n, sc.graph.edges)
+        a = sc.agents
+        if a.random is not None:
+            init = random_feasible_state(geom, gains, a.random.count, a.random.seed,
+                                         a.random.error_fraction, a.random.speed_fraction)
+        else:
+            init = InitialState(np.array(a.x), np.array(a.y), np.array(a.v),
+                                np.radians(np.array(a.theta_deg)))
+        s = sc.simulation
+        return Problem(geom, graph, gains, init, pattern=c.pattern, t_final=s.t_final,
+                       samples=s.samples, plane=s.plane,
+                       allow_noncirculant_balancing=c.allow_noncirculant_balancing,
+                       name=sc.name, source=source if source is not None else sc.model_dump())
+    except (GeometryError, GainsError, GraphError, ProblemError) as exc:
+        raise ScenarioError([(exc.field, str(exc).split(": ", 1)[-1])], sc.name) from None
+
+
+def load_scenario(name_or_path: str | Path) -> Problem:
+    """Load a built-in scenario by name, or a TOML file by path, into a :class:`Problem`.
+
+    Raises
+    ------
+    ScenarioError
+        Unknown name / missing file, TOML syntax errors, schema violations (every one, each
+        naming its field) and invalid geometry, gains or graph.
+    """
+    text, source = _read(name_or_path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([("toml", str(exc))], source) from None
+    sc = scenario_from_dict(data, source)
+    return to_problem(sc, source=data)
+
+
+def simulation_settings(name_or_path: str | Path) -> SimulationSettings:
+    """The ``[simulation]`` table (tolerances included) of a scenario."""
+    text, source = _read(name_or_path)
+    return scenario_from_dict(tomllib.loads(text), source).simulation
+
+
+def _read(name_or_path: str | Path) -> tuple[str, str]:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ScenarioError([("path", f"no such file: {p}")], str(p))
+        return p.read_text(), str(p)
+    bp = builtin_path(str(name_or_path))
+    if bp is None:
+        names = ", ".join(builtin_scenarios())
+        raise ScenarioError(
+            [("name", f"{name_or_path!r} is neither a file nor a built-in scenario "
+              f"(built-ins: {names})")], str(name_or_path))
+    return bp.read_text(), str(name_or_path)
+
+

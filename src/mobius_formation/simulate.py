@@ -1,0 +1,477 @@
+"""Barrier-safe simulation: one entry point, :func:`simulate`, and its :class:`SimulationResult`.
+
+The closed loop is stiff near the barrier (the largest Jacobian eigenvalue is about
+``-1/D_k``), so it is integrated with an implicit, L-stable method and the analytic Jacobian
+(:mod:`mobius_formation.dynamics`).  Every trial state with ``D_k <= 0`` or
+``|s~_k| >= delta_S`` is rejected (:class:`~mobius_formation.engines.radau.BarrierRadau`).
+When ``D_k / delta_T^2`` falls below what double precision resolves in these coordinates
+(``resolution_floor``, default ``1e-12``: ``kappa1 m_k / D_k`` has lost its digits) the run
+stops with status ``barrier_resolution_lost``, naming the time and the agent.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time as _time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from .control import (
+    controls_original_plane,
+    controls_original_plane_theorem3,
+    error_transformed_plane,
+    transformed_terms,
+)
+from .dynamics import (
+    jac_original,
+    jac_transformed,
+    margins_original,
+    margins_transformed,
+    rhs_original,
+    rhs_transformed,
+)
+from .engines.radau import BarrierRadau
+from .feasibility import FeasibilityReport, check_feasibility
+from .lyapunov import lyapunov_V, shifted_order_parameter
+from .planes import normalised_to_physical_state, to_original, to_transformed
+from .problem import Problem
+
+__all__ = ["simulate", "SimulationResult", "Diagnostics", "InfeasibleProblemError"]
+
+Status = Literal["success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded"]
+
+
+class InfeasibleProblemError(ValueError):
+    """The problem breaks a hypothesis of the theorems; ``report`` lists every violation."""
+
+    def __init__(self, report: FeasibilityReport):
+        self.report = report
+        lines = "\n  ".join(report.violations)
+        super().__init__(f"the scenario breaks a hypothesis of the theorems:\n  {lines}")
+
+
+@dataclass
+class Diagnostics:
+    """What a run shows about its own trustworthiness (all over *every accepted step*).
+
+    Attributes
+    ----------
+    max_E_ratio : float
+        ``max_k |E_k| / delta_T``: closest approach to the barrier (``< 1`` always).
+    min_D_ratio : float
+        ``min_k D_k / delta_T^2 = 1 - |E_k|^2/delta_T^2`` (more resolution than the above).
+    min_D_time, min_D_agent : float, int
+        When and for which agent (0-based) ``min_D_ratio`` occurred.
+    min_fence_clearance_m : float
+        Smallest distance to ``C'`` [m] (positive: inside the permitted region).
+    min_fence_clearance_time, min_fence_clearance_agent : float, int
+    max_speed_error_ratio : float
+        ``max_k |s~_k| / delta_S`` (``< 1`` always).
+    lyapunov_nonincreasing : bool
+        ``V`` never increased between accepted steps by more than ``lyapunov_tolerance``.
+    max_lyapunov_increase : float
+        Largest increase of ``V`` between consecutive accepted steps (0 if none).
+    lyapunov_tolerance : float
+    V_initial, V_final : float
+    final_order_parameter : float
+        ``|q|`` at the last sample.
+    final_max_orbit_error_m : float
+        ``max_k | |p_k - c_d| - r_d |`` at the last sample [m].
+    final_max_error_e_m : float
+        ``max_k |e_k|`` (``error_primary``, physical) at the last sample [m].
+    time_to_converge : float or None
+        First sample time after which the orbit error stays below ``orbit_tol_m`` and ``|q|``
+        stays within ``q_tol`` of its target (1 or 0); ``None`` if not converged.
+    n_steps, n_rejected_barrier : int
+        Accepted steps; trial steps rejected because they left the barrier's domain.
+    rhs_evaluations, jacobian_evaluations, lu_decompositions : int
+    wall_time_s : float
+    """
+
+    max_E_ratio: float = 0.0
+    min_D_ratio: float = 1.0
+    min_D_time: float = 0.0
+    min_D_agent: int = 0
+    min_fence_clearance_m: float = math.inf
+    min_fence_clearance_time: float = 0.0
+    min_fence_clearance_agent: int = 0
+    max_speed_error_ratio: float = 0.0
+    lyapunov_nonincreasing: bool = True
+    max_lyapunov_increase: float = 0.0
+    lyapunov_tolerance: float = 0.0
+    V_initial: float = math.nan
+    V_final: float = math.nan
+    final_order_parameter: float = math.nan
+    final_max_orbit_error_m: float = math.nan
+    final_max_error_e_m: float = math.nan
+    time_to_converge: float | None = None
+    orbit_tol_m: float = 0.0
+    q_tol: float = 0.0
+    n_steps: int = 0
+    n_rejected_barrier: int = 0
+    rhs_evaluations: int = 0
+    jacobian_evaluations: int = 0
+    lu_decompositions: int = 0
+    wall_time_s: float = 0.0
+
+
+@dataclass
+class SimulationResult:
+    """Outcome of :func:`simulate` (modelled on ``scipy.integrate.solve_ivp``'s result).
+
+    Sample arrays are time-major, shape ``(T,)`` or ``(T, N)``; ``T`` is the number of
+    samples reached (fewer than requested if the run stopped early).
+
+    Attributes
+    ----------
+    status : {"success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded"}
+    success : bool
+        ``status == "success"``: ``t_final`` reached.
+    message : str
+        Human-readable account, including the closest approach to the barrier.
+    problem : Problem
+    t : ndarray (T,)
+        Sample times [s].
+    x, y, v, theta, u, omega : ndarray (T, N)
+        Physical frame: metres, m/s, rad, m/s^2, rad/s.
+    rho, s, gamma, nu, Omega : ndarray (T, N)
+        Transformed plane of the normalised frame (``rho`` complex).
+    E_abs : ndarray (T, N)
+        ``|E_k|`` (``error_transformed_plane``).
+    V : ndarray (T,)
+        Lyapunov function (``V_s`` or ``V_b``).
+    q : ndarray (T,)
+        Phase-shifted order parameter (complex).
+    diagnostics : Diagnostics
+    stop_time, stop_agent : float or None, int or None
+        Where a ``barrier_resolution_lost`` stop happened.
+    engine : dict
+        Method and tolerances used.
+    """
+
+    status: Status
+    message: str
+    problem: Problem
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    v: np.ndarray
+    theta: np.ndarray
+    u: np.ndarray
+    omega: np.ndarray
+    rho: np.ndarray
+    s: np.ndarray
+    gamma: np.ndarray
+    nu: np.ndarray
+    Omega: np.ndarray
+    E_abs: np.ndarray
+    V: np.ndarray
+    q: np.ndarray
+    diagnostics: Diagnostics
+    engine: dict = field(default_factory=dict)
+    stop_time: float | None = None
+    stop_agent: int | None = None
+    step_t: np.ndarray | None = None
+    step_min_D_ratio: np.ndarray | None = None
+
+    @property
+    def success(self) -> bool:
+        return self.status == "success"
+
+    def summary(self) -> dict[str, Any]:
+        """Plain-data summary (the content of ``summary.json``)."""
+        d = self.diagnostics
+        geom = self.problem.geometry
+        return {
+            "status": self.status,
+            "success": self.success,
+            "message": self.message,
+            "scenario": self.problem.name,
+            "n_agents": self.problem.n,
+            "pattern": self.problem.pattern,
+            "plane": self.problem.plane,
+            "alpha": geom.alpha,
+            "sigma": geom.sigma,
+            "lambda": geom.lam,
+            "mu": geom.mu,
+            "delta_T": geom.delta_T,
+            "t_final": self.problem.t_final,
+            "t_reached": float(self.t[-1]) if self.t.size else 0.0,
+            "stop_time": self.stop_time,
+            "stop_agent": self.stop_agent,
+            "max_E_ratio": d.max_E_ratio,
+            "min_D_ratio": d.min_D_ratio,
+            "min_D_time": d.min_D_time,
+            "min_D_agent": d.min_D_agent,
+            "max_speed_error_ratio": d.max_speed_error_ratio,
+            "min_fence_clearance_m": d.min_fence_clearance_m,
+            "min_fence_clearance_time": d.min_fence_clearance_time,
+            "min_fence_clearance_agent": d.min_fence_clearance_agent,
+            "lyapunov_nonincreasing": d.lyapunov_nonincreasing,
+            "max_lyapunov_increase": d.max_lyapunov_increase,
+            "lyapunov_tolerance": d.lyapunov_tolerance,
+            "V_initial": d.V_initial,
+            "V_final": d.V_final,
+            "final_order_parameter": d.final_order_parameter,
+            "final_max_orbit_error_m": d.final_max_orbit_error_m,
+            "final_max_error_e_m": d.final_max_error_e_m,
+            "time_to_converge": d.time_to_converge,
+            "convergence_criteria": {"orbit_tol_m": d.orbit_tol_m, "q_tol": d.q_tol},
+            "n_steps": d.n_steps,
+            "n_rejected_barrier": d.n_rejected_barrier,
+            "rhs_evaluations": d.rhs_evaluations,
+            "jacobian_evaluations": d.jacobian_evaluations,
+            "lu_decompositions": d.lu_decompositions,
+            "wall_time_s": d.wall_time_s,
+            "engine": self.engine,
+        }
+
+
+def _progress_bar(enabled: bool | None, total: float):
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="s(sim)", desc="simulating", leave=False,
+                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s [{elapsed}<{remaining}]")
+
+
+def simulate(
+    problem: Problem,
+    *,
+    method: str = "radau",
+    rtol: float = 1e-9,
+    atol: float = 1e-12,
+    resolution_floor: float = 1e-12,
+    check: bool = True,
+    progress: bool | None = None,
+    max_wall_time: float | None = None,
+    orbit_tol: float = 1e-3,
+    q_tol: float = 1e-3,
+) -> SimulationResult:
+    """Simulate the closed loop of the paper, barrier-safely.
+
+    Parameters
+    ----------
+    problem : Problem
+        ``problem.plane`` selects the model integrated: ``"original"`` (``model_actual_plane``
+        under ``u_k_original_plane``, ``omega_k_original_plane``; the paper's way) or
+        ``"transformed"`` (``model_transformed_plane`` under Theorem 1's laws).
+    method : {"radau"}
+        Integrator: barrier-safe Radau IIA (order 5) with the analytic Jacobian.
+    rtol, atol : float
+        Local error tolerances (normalised units).  The defaults make the samples a true
+        solution to about 1e-7 on the paper's scenarios.
+    resolution_floor : float
+        Stop with ``barrier_resolution_lost`` when some ``D_k/delta_T^2`` falls below this.
+    check : bool
+        Refuse (``InfeasibleProblemError``) problems that break a hypothesis of the theorems.
+    progress : bool or None
+        Show a progress bar (``None``: when stderr is a terminal).
+    max_wall_time : float or None
+        Stop with ``wall_time_exceeded`` after this many seconds.
+    orbit_tol : float
+        Convergence tolerance on the orbit error, as a fraction of ``r_d``.
+    q_tol : float
+        Convergence tolerance on ``|q|`` (target 1 for synchronisation, 0 for balancing).
+
+    Returns
+    -------
+    SimulationResult
+    """
+    if method.lower() != "radau":
+        raise ValueError(f"method: unknown integrator {method!r}; available: 'radau'")
+    if check:
+        report = check_feasibility(problem)
+        if not report.ok:
+            raise InfeasibleProblemError(report)
+    wall0 = _time.perf_counter()
+    law = problem.law
+    geom = problem.geometry
+    n = problem.n
+    r0, v0, th0 = problem.initial_normalised()
+    transformed = problem.plane == "transformed"
+    if transformed:
+        rho0, s0, g0 = to_transformed(geom, r0, v0, th0)
+        y0 = np.column_stack([rho0.real, rho0.imag, s0, g0]).ravel()
+        fun, jacf, margins = rhs_transformed, jac_transformed, margins_transformed
+    else:
+        y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
+        fun, jacf, margins = rhs_original, jac_original, margins_original
+
+    def domain(yy: np.ndarray) -> bool:
+        d, sp_ = margins(law, yy)
+        return bool(np.all(d > 0.0) and np.all(sp_ < 1.0))
+
+    def state_to_transformed(yy: np.ndarray):
+        Y = yy.reshape(-1, 4)
+        if transformed:
+            return Y[:, 0] + 1j * Y[:, 1], Y[:, 2], Y[:, 3]
+        return to_transformed(geom, Y[:, 0] + 1j * Y[:, 1], Y[:, 2], Y[:, 3])
+
+    def physical_positions(yy: np.ndarray) -> np.ndarray:
+        Y = yy.reshape(-1, 4)
+        z = Y[:, 0] + 1j * Y[:, 1]
+        if transformed:
+            z = geom.f_inv(z)
+        return geom.to_physical(z)
+
+    solver = BarrierRadau(
+        lambda t, yy: fun(law, yy), 0.0, y0, problem.t_final, domain=domain, rtol=rtol,
+        atol=atol, jac=lambda t, yy: jacf(law, yy))
+
+    t_samples = np.linspace(0.0, problem.t_final, problem.samples)
+    ys = np.empty((problem.samples, 4 * n))
+    ys[0] = y0
+    n_out = 1
+    diag = Diagnostics(orbit_tol_m=orbit_tol * geom.orbit_radius, q_tol=q_tol)
+
+    def observe(t: float, yy: np.ndarray):
+        d, spr = margins(law, yy)
+        k = int(np.argmin(d))
+        if d[k] < diag.min_D_ratio:
+            diag.min_D_ratio, diag.min_D_time, diag.min_D_agent = float(d[k]), t, k
+        diag.max_speed_error_ratio = max(diag.max_speed_error_ratio, float(spr.max()))
+        clr = geom.fence_clearance(physical_positions(yy))
+        j = int(np.argmin(clr))
+        if clr[j] < diag.min_fence_clearance_m:
+            diag.min_fence_clearance_m = float(clr[j])
+            diag.min_fence_clearance_time, diag.min_fence_clearance_agent = t, j
+        rho, s, gam = state_to_transformed(yy)
+        return d, float(lyapunov_V(law, rho, s, gam))
+
+    _, V_prev = observe(0.0, y0)
+    diag.V_initial = V_prev
+    V_tol = 10.0 * rtol * max(1.0, abs(V_prev))
+    diag.lyapunov_tolerance = V_tol
+    step_t = [0.0]
+    step_D = [float(margins(law, y0)[0].min())]
+    status: Status = "success"
+    stop_time = stop_agent = None
+    fail_message = ""
+    bar = _progress_bar(progress, problem.t_final)
+    try:
+        while solver.status == "running":
+            msg = solver.step()
+            if solver.status == "failed":
+                status = "step_failed"
+                fail_message = str(msg)
+                break
+            t_new = float(solver.t)
+            diag.n_steps += 1
+            d, V_new = observe(t_new, solver.y)
+            step_t.append(t_new)
+            step_D.append(float(d.min()))
+            if V_new > V_prev + V_tol:
+                diag.lyapunov_nonincreasing = False
+            diag.max_lyapunov_increase = max(diag.max_lyapunov_increase, V_new - V_prev)
+            V_prev = V_new
+            # samples inside (t_old, t_new]
+            hi = np.searchsorted(t_samples, t_new, side="right")
+            if hi > n_out:
+                sol = solver.dense_output()
+                ts = t_samples[n_out:hi]
+                ys[n_out:hi] = sol(ts).T
+                if ts[-1] == t_new:
+                    ys[hi - 1] = solver.y
+                n_out = hi
+            if bar is not None:
+                bar.update(t_new - bar.n)
+            if d.min() < resolution_floor:
+                status = "barrier_resolution_lost"
+                stop_time, stop_agent = t_new, int(np.argmin(d))
+                break
+            if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
+                status = "wall_time_exceeded"
+                stop_time = t_new
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+    diag.n_rejected_barrier = solver.barrier_rejections
+    diag.rhs_evaluations = int(solver.nfev)
+    diag.jacobian_evaluations = int(solver.njev)
+    diag.lu_decompositions = int(solver.nlu)
+    diag.V_final = V_prev
+    diag.max_E_ratio = math.sqrt(max(0.0, 1.0 - diag.min_D_ratio))
+
+    res = _assemble_result(problem, law, t_samples[:n_out], ys[:n_out], transformed, diag)
+    res.engine = {"method": "radau", "rtol": rtol, "atol": atol,
+                  "resolution_floor": resolution_floor, "jacobian": "analytic",
+                  "plane": problem.plane}
+    res.status = status
+    res.stop_time, res.stop_agent = stop_time, stop_agent
+    res.step_t = np.asarray(step_t)
+    res.step_min_D_ratio = np.asarray(step_D)
+    diag.wall_time_s = _time.perf_counter() - wall0
+    res.message = _message(res, fail_message)
+    return res
+
+
+def _assemble_result(problem, law, t, ys, transformed, diag) -> SimulationResult:
+    geom = problem.geometry
+    T, n = t.size, problem.n
+    Y = ys.reshape(T, n, 4)
+    if transformed:
+        rho = Y[..., 0] + 1j * Y[..., 1]
+        s, gamma = Y[..., 2], Y[..., 3]
+        r, v, th = to_original(geom, rho, s, gamma)
+    else:
+        r = Y[..., 0] + 1j * Y[..., 1]
+        v, th = Y[..., 2], Y[..., 3]
+        rho, s, gamma = to_transformed(geom, r, v, th)
+    terms = transformed_terms(law, rho, s, gamma)
+    ctrl = controls_original_plane_theorem3 if transformed else controls_original_plane
+    u, om = ctrl(law, r, v, th)
+    x, yy, vp, thp = normalised_to_physical_state(geom, r, v, th)
+    E = error_transformed_plane(rho, gamma, geom.sigma)
+    V = lyapunov_V(law, rho, s, gamma)
+    q = shifted_order_parameter(gamma)
+    p = x + 1j * yy
+    dirs = 1.0 if geom.direction == "ccw" else -1.0
+    e_phys = (p - geom.orbit_center) + dirs * 1j * geom.orbit_radius * np.exp(1j * thp)
+    orbit_err = np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius)
+    diag.final_order_parameter = float(np.abs(q[-1]))
+    diag.final_max_orbit_error_m = float(orbit_err[-1].max())
+    diag.final_max_error_e_m = float(np.abs(e_phys[-1]).max())
+    target = 1.0 if problem.gains.K < 0 else 0.0
+    good = (orbit_err.max(axis=1) <= diag.orbit_tol_m) & (np.abs(np.abs(q) - target) <= diag.q_tol)
+    bad = np.flatnonzero(~good)
+    if good[-1] and T > 1 and t[-1] >= problem.t_final:
+        diag.time_to_converge = float(t[bad[-1] + 1]) if bad.size else 0.0
+    return SimulationResult(
+        status="success", message="", problem=problem, t=t, x=x, y=yy, v=vp, theta=thp,
+        u=u * geom.orbit_radius, omega=om, rho=rho, s=s, gamma=gamma, nu=terms.nu,
+        Omega=terms.Omega, E_abs=np.abs(E), V=V, q=q, diagnostics=diag)
+
+
+def _message(res: SimulationResult, fail: str) -> str:
+    d = res.diagnostics
+    p = res.problem
+    closest = (f"closest approach to the barrier: |E|/delta_T = {d.max_E_ratio:.10g} "
+               f"(D/delta_T^2 = {d.min_D_ratio:.3g}) for agent {d.min_D_agent} at "
+               f"t = {d.min_D_time:.4g} s; smallest geofence clearance "
+               f"{d.min_fence_clearance_m:.4g} m (agent {d.min_fence_clearance_agent}, "
+               f"t = {d.min_fence_clearance_time:.4g} s)")
+    if res.status == "success":
+        conv = (f"converged by t = {d.time_to_converge:.4g} s" if d.time_to_converge is not None
+                else "not converged within the horizon (criteria: orbit error <= "
+                f"{d.orbit_tol_m:g} m, ||q| - target| <= {d.q_tol:g})")
+        return (f"reached t_final = {p.t_final:g} s; {conv}; final |q| = "
+                f"{d.final_order_parameter:.6f}; final orbit error "
+                f"{d.final_max_orbit_error_m:.3g} m; {closest}.")
+    if res.status == "barrier_resolution_lost":
+        return (f"stopped at t = {res.stop_time:.6g} s: agent {res.stop_agent}'s barrier margin "
+                f"D/delta_T^2 = {d.min_D_ratio:.3g} fell below the resolution floor "
+                f"{res.engine['resolution_floor']:g}; in these coordinates double precision no "
+                "longer resolves kappa1 m_k / D_k, so continuing would produce garbage. The "
+                "trajectory up to this time is a true solution; the barrier was never crossed. "
+                f"{closest}.")
+    if res.status == "wall_time_exceeded":
+        return f"stopped at t = {res.stop_time:.6g} s: wall-time limit reached; {closest}."
+    return f"integration failed at t = {res.t[-1]:.6g} s: {fail}; {closest}."
