@@ -117,9 +117,12 @@ def run(
     t_final: Annotated[float | None, typer.Option(help="Override the horizon [s].")] = None,
     samples: Annotated[int | None, typer.Option(help="Override the number of samples.")] = None,
     plane: Annotated[str | None, typer.Option(help="original | transformed")] = None,
+    method: Annotated[str | None, typer.Option(help="Integration engine (default: the "
+                                              "library default).")] = None,
     rtol: Annotated[float | None, typer.Option(help="Relative tolerance.")] = None,
     atol: Annotated[float | None, typer.Option(help="Absolute tolerance.")] = None,
     progress: Annotated[bool | None, typer.Option("--progress/--no-progress")] = None,
+    plots: Annotated[bool, typer.Option("--plots", help="Also write the figure set.")] = False,
 ) -> None:
     """Simulate a scenario; write summary.json, trajectory.csv and steps.csv to --out."""
     problem = _load(scenario)
@@ -138,8 +141,13 @@ def run(
         for v in report.violations:
             typer.echo(f"  - {v}", err=True)
         raise typer.Exit(1)
-    res = simulate(problem, rtol=rtol or settings.rtol, atol=atol or settings.atol,
-                   resolution_floor=settings.resolution_floor, check=False, progress=progress)
+    kw = {"method": method} if method else {}
+    try:
+        res = simulate(problem, rtol=rtol or settings.rtol, atol=atol or settings.atol,
+                       resolution_floor=settings.resolution_floor, check=False,
+                       progress=progress, **kw)
+    except ValueError as exc:
+        _err(f"error: {exc}")
     paths = write_results(res, out)
     d = res.diagnostics
     typer.echo(f"{problem.name}: {res.status} (t = {res.t[-1]:.6g} s of {problem.t_final:g} s, "
@@ -154,8 +162,24 @@ def run(
     typer.echo(f"  final |q|              {d.final_order_parameter:.6f}")
     typer.echo(f"  final orbit error      {d.final_max_orbit_error_m:.4g} m")
     typer.echo(f"wrote {', '.join(str(p) for p in paths.values())}")
+    if plots:
+        from . import cli_plots
+
+        cli_plots.after_run(res, out)
     code = {"success": 0, "barrier_resolution_lost": 3}.get(res.status, 4)
     raise typer.Exit(code)
+
+
+def _register_subcommands() -> None:
+    """Commands living in their own modules (figures; robots)."""
+    from . import cli_plots
+    from .robot import cli as robot_cli
+
+    cli_plots.register(app)
+    robot_cli.register(app)
+
+
+_register_subcommands()
 
 
 def main() -> None:  # pragma: no cover

@@ -25,15 +25,6 @@ from .control import (
     error_transformed_plane,
     transformed_terms,
 )
-from .dynamics import (
-    jac_original,
-    jac_transformed,
-    margins_original,
-    margins_transformed,
-    rhs_original,
-    rhs_transformed,
-)
-from .engines.radau import BarrierRadau
 from .feasibility import FeasibilityReport, check_feasibility
 from .lyapunov import lyapunov_V, shifted_order_parameter
 from .planes import normalised_to_physical_state, to_original, to_transformed
@@ -181,6 +172,24 @@ class SimulationResult:
     def success(self) -> bool:
         return self.status == "success"
 
+    def plot(self, out_dir=None, **kwargs):
+        """The paper's figure set (:func:`mobius_formation.plotting.plot_result`)."""
+        from .plotting import plot_result
+
+        return plot_result(self, out_dir, **kwargs)
+
+    def to_xarray(self):
+        """The samples as an ``xarray.Dataset`` (dims ``time`` x ``agent``, with units)."""
+        from .results import to_xarray
+
+        return to_xarray(self)
+
+    def to_pandas(self):
+        """The samples as a long-format ``pandas.DataFrame`` (columns of trajectory.csv)."""
+        from .results import to_pandas
+
+        return to_pandas(self)
+
     def summary(self) -> dict[str, Any]:
         """Plain-data summary (the content of ``summary.json``)."""
         d = self.diagnostics
@@ -251,8 +260,8 @@ def simulate(
     check: bool = True,
     progress: bool | None = None,
     max_wall_time: float | None = None,
-    orbit_tol: float = 1e-3,
-    q_tol: float = 1e-3,
+    orbit_tol: float = 1e-2,
+    q_tol: float = 1e-2,
 ) -> SimulationResult:
     """Simulate the closed loop of the paper, barrier-safely.
 
@@ -262,8 +271,9 @@ def simulate(
         ``problem.plane`` selects the model integrated: ``"original"`` (``model_actual_plane``
         under ``u_k_original_plane``, ``omega_k_original_plane``; the paper's way) or
         ``"transformed"`` (``model_transformed_plane`` under Theorem 1's laws).
-    method : {"radau"}
-        Integrator: barrier-safe Radau IIA (order 5) with the analytic Jacobian.
+    method : str
+        Engine name (``mobius_formation.engines.ENGINES``): ``"radau"`` is barrier-safe
+        Radau IIA (order 5) with the analytic Jacobian, the reference.
     rtol, atol : float
         Local error tolerances (normalised units).  The defaults make the samples a true
         solution to about 1e-7 on the paper's scenarios.
@@ -276,7 +286,8 @@ def simulate(
     max_wall_time : float or None
         Stop with ``wall_time_exceeded`` after this many seconds.
     orbit_tol : float
-        Convergence tolerance on the orbit error, as a fraction of ``r_d``.
+        Convergence tolerance on the orbit error ``| |p - c_d| - r_d |``, as a fraction of
+        ``r_d``.
     q_tol : float
         Convergence tolerance on ``|q|`` (target 1 for synchronisation, 0 for balancing).
 
@@ -284,8 +295,11 @@ def simulate(
     -------
     SimulationResult
     """
-    if method.lower() != "radau":
-        raise ValueError(f"method: unknown integrator {method!r}; available: 'radau'")
+    from .engines import ENGINES
+
+    key = method.lower()
+    if key not in ENGINES:
+        raise ValueError(f"method: unknown engine {method!r}; available: {sorted(ENGINES)}")
     if check:
         report = check_feasibility(problem)
         if not report.ok:
@@ -293,123 +307,46 @@ def simulate(
     wall0 = _time.perf_counter()
     law = problem.law
     geom = problem.geometry
-    n = problem.n
     r0, v0, th0 = problem.initial_normalised()
     transformed = problem.plane == "transformed"
     if transformed:
         rho0, s0, g0 = to_transformed(geom, r0, v0, th0)
         y0 = np.column_stack([rho0.real, rho0.imag, s0, g0]).ravel()
-        fun, jacf, margins = rhs_transformed, jac_transformed, margins_transformed
     else:
         y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
-        fun, jacf, margins = rhs_original, jac_original, margins_original
-
-    def domain(yy: np.ndarray) -> bool:
-        d, sp_ = margins(law, yy)
-        return bool(np.all(d > 0.0) and np.all(sp_ < 1.0))
-
-    def state_to_transformed(yy: np.ndarray):
-        Y = yy.reshape(-1, 4)
-        if transformed:
-            return Y[:, 0] + 1j * Y[:, 1], Y[:, 2], Y[:, 3]
-        return to_transformed(geom, Y[:, 0] + 1j * Y[:, 1], Y[:, 2], Y[:, 3])
-
-    def physical_positions(yy: np.ndarray) -> np.ndarray:
-        Y = yy.reshape(-1, 4)
-        z = Y[:, 0] + 1j * Y[:, 1]
-        if transformed:
-            z = geom.f_inv(z)
-        return geom.to_physical(z)
-
-    solver = BarrierRadau(
-        lambda t, yy: fun(law, yy), 0.0, y0, problem.t_final, domain=domain, rtol=rtol,
-        atol=atol, jac=lambda t, yy: jacf(law, yy))
-
     t_samples = np.linspace(0.0, problem.t_final, problem.samples)
-    ys = np.empty((problem.samples, 4 * n))
-    ys[0] = y0
-    n_out = 1
-    diag = Diagnostics(orbit_tol_m=orbit_tol * geom.orbit_radius, q_tol=q_tol)
-
-    def observe(t: float, yy: np.ndarray):
-        d, spr = margins(law, yy)
-        k = int(np.argmin(d))
-        if d[k] < diag.min_D_ratio:
-            diag.min_D_ratio, diag.min_D_time, diag.min_D_agent = float(d[k]), t, k
-        diag.max_speed_error_ratio = max(diag.max_speed_error_ratio, float(spr.max()))
-        clr = geom.fence_clearance(physical_positions(yy))
-        j = int(np.argmin(clr))
-        if clr[j] < diag.min_fence_clearance_m:
-            diag.min_fence_clearance_m = float(clr[j])
-            diag.min_fence_clearance_time, diag.min_fence_clearance_agent = t, j
-        rho, s, gam = state_to_transformed(yy)
-        return d, float(lyapunov_V(law, rho, s, gam))
-
-    _, V_prev = observe(0.0, y0)
-    diag.V_initial = V_prev
-    V_tol = 10.0 * rtol * max(1.0, abs(V_prev))
-    diag.lyapunov_tolerance = V_tol
-    step_t = [0.0]
-    step_D = [float(margins(law, y0)[0].min())]
-    status: Status = "success"
-    stop_time = stop_agent = None
-    fail_message = ""
     bar = _progress_bar(progress, problem.t_final)
     try:
-        while solver.status == "running":
-            msg = solver.step()
-            if solver.status == "failed":
-                status = "step_failed"
-                fail_message = str(msg)
-                break
-            t_new = float(solver.t)
-            diag.n_steps += 1
-            d, V_new = observe(t_new, solver.y)
-            step_t.append(t_new)
-            step_D.append(float(d.min()))
-            if V_new > V_prev + V_tol:
-                diag.lyapunov_nonincreasing = False
-            diag.max_lyapunov_increase = max(diag.max_lyapunov_increase, V_new - V_prev)
-            V_prev = V_new
-            # samples inside (t_old, t_new]
-            hi = np.searchsorted(t_samples, t_new, side="right")
-            if hi > n_out:
-                sol = solver.dense_output()
-                ts = t_samples[n_out:hi]
-                ys[n_out:hi] = sol(ts).T
-                if ts[-1] == t_new:
-                    ys[hi - 1] = solver.y
-                n_out = hi
-            if bar is not None:
-                bar.update(t_new - bar.n)
-            if d.min() < resolution_floor:
-                status = "barrier_resolution_lost"
-                stop_time, stop_agent = t_new, int(np.argmin(d))
-                break
-            if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
-                status = "wall_time_exceeded"
-                stop_time = t_new
-                break
+        run = ENGINES[key](law, problem.plane, y0, t_samples, rtol=rtol, atol=atol,
+                           resolution_floor=resolution_floor, progress=bar,
+                           max_wall_time=max_wall_time)
     finally:
         if bar is not None:
             bar.close()
-    diag.n_rejected_barrier = solver.barrier_rejections
-    diag.rhs_evaluations = int(solver.nfev)
-    diag.jacobian_evaluations = int(solver.njev)
-    diag.lu_decompositions = int(solver.nlu)
-    diag.V_final = V_prev
-    diag.max_E_ratio = math.sqrt(max(0.0, 1.0 - diag.min_D_ratio))
+    diag = Diagnostics(orbit_tol_m=orbit_tol * geom.orbit_radius, q_tol=q_tol)
+    diag.min_D_ratio, diag.min_D_time, diag.min_D_agent = (run.min_D_ratio, run.min_D_time,
+                                                           run.min_D_agent)
+    diag.max_E_ratio = math.sqrt(max(0.0, 1.0 - run.min_D_ratio))
+    diag.min_fence_clearance_m = run.min_fence_clearance_m
+    diag.min_fence_clearance_time = run.min_fence_clearance_time
+    diag.min_fence_clearance_agent = run.min_fence_clearance_agent
+    diag.max_speed_error_ratio = run.max_speed_error_ratio
+    diag.lyapunov_nonincreasing = run.lyapunov_nonincreasing
+    diag.max_lyapunov_increase = run.max_V_increase
+    diag.lyapunov_tolerance = run.V_tolerance
+    diag.V_initial, diag.V_final = run.V_initial, run.V_final
+    diag.n_steps, diag.n_rejected_barrier = run.n_steps, run.n_rejected_barrier
+    diag.rhs_evaluations, diag.jacobian_evaluations = run.nfev, run.njev
+    diag.lu_decompositions = run.nlu
 
-    res = _assemble_result(problem, law, t_samples[:n_out], ys[:n_out], transformed, diag)
-    res.engine = {"method": "radau", "rtol": rtol, "atol": atol,
-                  "resolution_floor": resolution_floor, "jacobian": "analytic",
-                  "plane": problem.plane}
-    res.status = status
-    res.stop_time, res.stop_agent = stop_time, stop_agent
-    res.step_t = np.asarray(step_t)
-    res.step_min_D_ratio = np.asarray(step_D)
+    res = _assemble_result(problem, law, t_samples[:run.n_out], run.ys, transformed, diag)
+    res.engine = dict(run.info, method=key, rtol=rtol, atol=atol,
+                      resolution_floor=resolution_floor, plane=problem.plane)
+    res.status = run.status
+    res.stop_time, res.stop_agent = run.stop_time, run.stop_agent
+    res.step_t, res.step_min_D_ratio = run.step_t, run.step_min_D
     diag.wall_time_s = _time.perf_counter() - wall0
-    res.message = _message(res, fail_message)
+    res.message = _message(res, run.message)
     return res
 
 

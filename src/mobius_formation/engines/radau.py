@@ -15,10 +15,22 @@ marked ``# barrier``.
 
 from __future__ import annotations
 
+import time as _time
 from collections.abc import Callable
 
 import numpy as np
 from scipy.integrate import Radau
+
+from ..control import ControlLaw
+from ..dynamics import (
+    jac_original,
+    jac_transformed,
+    margins_original,
+    margins_transformed,
+    rhs_original,
+    rhs_transformed,
+)
+from .base import EngineRun, StepObserver
 
 try:  # private helpers of scipy's Radau; present since scipy 1.0
     from scipy.integrate._ivp.radau import (
@@ -38,7 +50,7 @@ except ImportError as exc:  # pragma: no cover - depends on scipy internals
         "mobius_formation's reference engine needs scipy's Radau internals "
         "(scipy.integrate._ivp.radau); install scipy >= 1.11") from exc
 
-__all__ = ["BarrierRadau"]
+__all__ = ["BarrierRadau", "integrate_radau"]
 
 
 class BarrierRadau(Radau):
@@ -219,3 +231,68 @@ class BarrierRadau(Radau):
         self.sol = self._compute_dense_output()
 
         return step_accepted, message
+
+
+def integrate_radau(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray, *,
+                    rtol: float = 1e-9, atol: float = 1e-12, resolution_floor: float = 1e-12,
+                    progress=None, max_wall_time: float | None = None) -> EngineRun:
+    """Reference engine: :class:`BarrierRadau` with the analytic Jacobian and numpy RHS.
+
+    See :mod:`mobius_formation.engines.base` for the contract.  ``progress`` is an object
+    with ``update(dt)`` (e.g. a tqdm bar) or ``None``.
+    """
+    wall0 = _time.perf_counter()
+    if plane == "transformed":
+        fun, jacf, margins = rhs_transformed, jac_transformed, margins_transformed
+    else:
+        fun, jacf, margins = rhs_original, jac_original, margins_original
+
+    def domain(yy: np.ndarray) -> bool:
+        d, spr = margins(law, yy)
+        return bool(np.all(d > 0.0) and np.all(spr < 1.0))
+
+    t_final = float(t_samples[-1])
+    solver = BarrierRadau(lambda t, yy: fun(law, yy), 0.0, y0, t_final, domain=domain,
+                          rtol=rtol, atol=atol, jac=lambda t, yy: jacf(law, yy))
+    obs = StepObserver(law, plane, y0, rtol)
+    ns = t_samples.size
+    ys = np.empty((ns, y0.size))
+    ys[0] = y0
+    n_out = 1
+    status, message = "success", ""
+    stop_time = stop_agent = None
+    t_prev = 0.0
+    while solver.status == "running":
+        msg = solver.step()
+        if solver.status == "failed":
+            status, message = "step_failed", str(msg)
+            break
+        t_new = float(solver.t)
+        dmin = obs.observe(t_new, solver.y)
+        hi = int(np.searchsorted(t_samples, t_new, side="right"))
+        if hi > n_out:
+            ts = t_samples[n_out:hi]
+            ys[n_out:hi] = solver.dense_output()(ts).T
+            if ts[-1] == t_new:
+                ys[hi - 1] = solver.y
+            n_out = hi
+        if progress is not None:
+            progress.update(t_new - t_prev)
+        t_prev = t_new
+        if dmin < resolution_floor:
+            status = "barrier_resolution_lost"
+            stop_time = t_new
+            stop_agent = int(np.argmin(margins(law, solver.y)[0]))
+            break
+        if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
+            status, stop_time = "wall_time_exceeded", t_new
+            break
+    run = obs.finish()
+    run.status, run.message = status, message
+    run.ys, run.n_out = ys[:n_out], n_out
+    run.stop_time, run.stop_agent = stop_time, stop_agent
+    run.n_rejected_barrier = solver.barrier_rejections
+    run.nfev, run.njev, run.nlu = int(solver.nfev), int(solver.njev), int(solver.nlu)
+    run.info = {"method": "radau", "rtol": rtol, "atol": atol, "jacobian": "analytic",
+                "rhs": "numpy"}
+    return run

@@ -1,0 +1,131 @@
+"""The contract between :func:`mobius_formation.simulate` and an integration engine.
+
+An engine is a function::
+
+    integrate(law, plane, y0, t_samples, *, rtol, atol, resolution_floor,
+              progress=None, max_wall_time=None) -> EngineRun
+
+``plane`` is ``"original"`` (state ``[x, y, v, theta]`` per agent, normalised frame) or
+``"transformed"`` (``[Re rho, Im rho, s, gamma]``).  ``y0`` has shape ``(4N,)``;
+``t_samples`` are the requested output times (``t_samples[0] == 0``).  The engine must
+
+* reject every trial stage/step whose state has some ``D_k <= 0`` or ``|s~_k| >= delta_S``;
+* observe *every accepted step* (diagnostics below), not only the samples;
+* stop with status ``barrier_resolution_lost`` as soon as an accepted step has
+  ``min_k D_k/delta_T^2 < resolution_floor``;
+* fill ``ys[:n_out]`` with the states at ``t_samples[:n_out]`` (dense output), up to the
+  last time reached.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..control import ControlLaw
+from ..dynamics import margins_original, margins_transformed
+from ..lyapunov import lyapunov_V
+from ..planes import to_transformed
+
+__all__ = ["EngineRun", "StepObserver"]
+
+
+@dataclass
+class EngineRun:
+    """What an engine returns (see the module docstring)."""
+
+    status: str
+    ys: np.ndarray                    #: (n_out, 4N) states at t_samples[:n_out]
+    n_out: int
+    step_t: np.ndarray                #: accepted step times (may be decimated for long runs)
+    step_min_D: np.ndarray            #: min_k D_k/delta_T^2 at those times
+    min_D_ratio: float = 1.0
+    min_D_time: float = 0.0
+    min_D_agent: int = 0
+    max_speed_error_ratio: float = 0.0
+    min_fence_clearance_m: float = math.inf
+    min_fence_clearance_time: float = 0.0
+    min_fence_clearance_agent: int = 0
+    V_initial: float = math.nan
+    V_final: float = math.nan
+    max_V_increase: float = 0.0
+    V_tolerance: float = 0.0
+    lyapunov_nonincreasing: bool = True
+    n_steps: int = 0
+    n_rejected_barrier: int = 0
+    nfev: int = 0
+    njev: int = 0
+    nlu: int = 0
+    stop_time: float | None = None
+    stop_agent: int | None = None
+    message: str = ""
+    info: dict = field(default_factory=dict)
+
+
+class StepObserver:
+    """Per-accepted-step diagnostics in Python (for engines that step from Python).
+
+    Call :meth:`observe` with every accepted ``(t, y)``; it updates the barrier margin, speed
+    ratio, geofence clearance and Lyapunov monotonicity, and returns ``min_k D_k/delta_T^2``.
+    """
+
+    def __init__(self, law: ControlLaw, plane: str, y0: np.ndarray, rtol: float):
+        self.law = law
+        self.transformed = plane == "transformed"
+        self.margins = margins_transformed if self.transformed else margins_original
+        self.run = EngineRun(status="success", ys=np.empty((0, y0.size)), n_out=0,
+                             step_t=np.empty(0), step_min_D=np.empty(0))
+        self._t: list[float] = []
+        self._d: list[float] = []
+        self._V_prev = math.nan
+        self.rtol = rtol
+        self.observe(0.0, y0)
+        self.run.V_initial = self._V_prev
+        self.run.V_tolerance = 10.0 * rtol * max(1.0, abs(self._V_prev))
+
+    def _transformed_state(self, y: np.ndarray):
+        Y = y.reshape(-1, 4)
+        if self.transformed:
+            return Y[:, 0] + 1j * Y[:, 1], Y[:, 2], Y[:, 3]
+        return to_transformed(self.law.geometry, Y[:, 0] + 1j * Y[:, 1], Y[:, 2], Y[:, 3])
+
+    def _physical_positions(self, y: np.ndarray) -> np.ndarray:
+        geom = self.law.geometry
+        Y = y.reshape(-1, 4)
+        z = Y[:, 0] + 1j * Y[:, 1]
+        if self.transformed:
+            z = geom.f_inv(z)
+        return geom.to_physical(z)
+
+    def observe(self, t: float, y: np.ndarray) -> float:
+        run = self.run
+        d, spr = self.margins(self.law, y)
+        k = int(np.argmin(d))
+        if d[k] < run.min_D_ratio:
+            run.min_D_ratio, run.min_D_time, run.min_D_agent = float(d[k]), float(t), k
+        run.max_speed_error_ratio = max(run.max_speed_error_ratio, float(spr.max()))
+        clr = self.law.geometry.fence_clearance(self._physical_positions(y))
+        j = int(np.argmin(clr))
+        if clr[j] < run.min_fence_clearance_m:
+            run.min_fence_clearance_m = float(clr[j])
+            run.min_fence_clearance_time, run.min_fence_clearance_agent = float(t), j
+        rho, s, gam = self._transformed_state(y)
+        V = float(lyapunov_V(self.law, rho, s, gam))
+        if not math.isnan(self._V_prev):
+            inc = V - self._V_prev
+            run.max_V_increase = max(run.max_V_increase, inc)
+            if inc > run.V_tolerance:
+                run.lyapunov_nonincreasing = False
+            run.n_steps += 1
+        self._V_prev = V
+        run.V_final = V
+        self._t.append(float(t))
+        self._d.append(float(d[k]))
+        return float(d[k])
+
+    def finish(self) -> EngineRun:
+        self.run.step_t = np.asarray(self._t)
+        self.run.step_min_D = np.asarray(self._d)
+        return self.run

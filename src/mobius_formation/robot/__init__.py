@@ -1,0 +1,1 @@
+"""Running the controller on robots (sampled-data loop, transports, simulated fleet)."""
