@@ -145,7 +145,8 @@ def run(
     try:
         res = simulate(problem, rtol=rtol or settings.rtol, atol=atol or settings.atol,
                        resolution_floor=settings.resolution_floor, check=False,
-                       progress=progress, **kw)
+                       progress=progress, orbit_tol=settings.converge_orbit_tol,
+                       q_tol=settings.converge_q_tol, **kw)
     except ValueError as exc:
         _err(f"error: {exc}")
     paths = write_results(res, out)

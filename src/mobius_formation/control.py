@@ -217,6 +217,11 @@ def controls_original_plane_theorem3(law: ControlLaw, r, v, theta):
 
     For concentric circles (identity map) ``u = nu`` and ``omega = Omega``.  Must agree with
     :func:`controls_original_plane` to rounding at every state.
+
+    Erratum: ``omega_k_transformed_plane`` is printed with the factor ``alpha/(1-alpha^2)``;
+    differentiating ``zeta_argument_form`` gives ``|alpha/(1-alpha^2)|``.  They coincide for
+    ``0 < alpha < 1`` (Example 1's small root) and differ in sign otherwise (the large root
+    ``alpha = 2`` of Example 1, negative roots); the absolute value is used here.
     """
     geom = law.geometry
     r = np.asarray(r, dtype=complex)
@@ -235,7 +240,12 @@ def controls_original_plane_theorem3(law: ControlLaw, r, v, theta):
     u = abs((1.0 - a * a) / a) * (aw2 * t.nu - 2.0 * s * inner) / aw2 ** 2
     v_from_rho = abs((1.0 - a * a) / a) * s / aw2          # eq. v_k
     psi = np.angle(rho)
-    omega = t.Omega - (2.0 * a * v_from_rho / (1.0 - a * a)) * (
+    # zeta_dot = -2 s Im(e^{i gamma} conj(rho - 1)) / |rho - 1|^2
+    #          = -2 v |alpha / (1 - alpha^2)| (|rho| sin(gamma - psi) - sin gamma).
+    # As printed (eq. omega_k_transformed_plane) the factor is alpha/(1 - alpha^2) without the
+    # absolute value: right for 0 < alpha < 1 (the paper's example), sign-flipped when
+    # alpha/(1 - alpha^2) < 0 (e.g. the large root 2, or a negative small root).
+    omega = t.Omega - (2.0 * abs(a / (1.0 - a * a)) * v_from_rho) * (
         np.abs(rho) * np.sin(gamma - psi) - np.sin(gamma))
     return u, omega
 

@@ -5,6 +5,21 @@
 (m, m/s, rad, m/s^2, rad/s), transformed plane of the normalised frame for ``rho..gamma``;
 ``agent`` is 0-based.  ``steps.csv`` has one row per accepted integrator step:
 ``t,min_D_ratio`` (the barrier margin ``min_k D_k/delta_T^2`` over every accepted step).
+
+Besides those, :func:`write_results` writes every sample in two self-describing formats:
+
+``results.nc``
+    NetCDF-3 (xarray's ``scipy`` engine, no extra dependency): an ``xarray.Dataset`` with
+    dims ``time`` x ``agent`` (and ``step`` for the per-step barrier margin); each variable
+    carries ``units``, ``long_name`` and the paper's equation label; complex quantities are
+    stored as two real variables (``rho_x``/``rho_y``, ``q_re``/``q_im``); the scenario and the
+    summary are JSON strings in the global attributes ``scenario_json`` and ``summary_json``.
+``results.mat``
+    MATLAB v5 (``scipy.io.savemat``): the same variables as ``(T, N)`` / ``(T, 1)`` matrices,
+    complex ``rho`` and ``q`` kept complex, plus ``units``, ``scenario_json``, ``summary_json``.
+
+:func:`load_results` rebuilds the same :class:`~mobius_formation.simulate.SimulationResult`
+from a results folder, from any of the formats.
 """
 
 from __future__ import annotations
@@ -12,13 +27,32 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from .simulate import SimulationResult
+from .simulate import Diagnostics, SimulationResult
 
-__all__ = ["TRAJECTORY_COLUMNS", "write_results", "trajectory_table", "json_safe"]
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
+    import xarray as xr
+
+    from .problem import Problem
+
+__all__ = [
+    "TRAJECTORY_COLUMNS",
+    "VARIABLES",
+    "write_results",
+    "write_netcdf",
+    "write_mat",
+    "load_results",
+    "to_xarray",
+    "to_pandas",
+    "from_xarray",
+    "trajectory_table",
+    "json_safe",
+    "error_actual_plane",
+]
 
 TRAJECTORY_COLUMNS = ("t", "agent", "x", "y", "v", "theta", "u", "omega", "rho_x", "rho_y",
                       "s", "gamma")
@@ -52,22 +86,69 @@ def trajectory_table(res: SimulationResult) -> np.ndarray:
     return np.column_stack(cols)
 
 
-def write_results(res: SimulationResult, out_dir: str | Path) -> dict[str, Path]:
-    """Write ``summary.json``, ``trajectory.csv``, ``steps.csv`` and ``scenario.json``.
 
-    Returns the paths written, by name.
+#: Per-variable metadata: ``name -> (dims, units, long_name, paper equation label)``.
+#: Physical-frame quantities are in SI units; transformed-plane quantities live in the
+#: normalised frame (orbit radius 1), where lengths are dimensionless and speeds are 1/s.
+VARIABLES: dict[str, tuple[tuple[str, ...], str, str, str]] = {
+    "x": (("time", "agent"), "m", "position x (physical frame)", "position_actual_plane"),
+    "y": (("time", "agent"), "m", "position y (physical frame)", "position_actual_plane"),
+    "v": (("time", "agent"), "m s-1", "speed v_k (physical frame)", "model_actual_plane"),
+    "theta": (("time", "agent"), "rad", "heading theta_k (physical frame, unwrapped)",
+              "model_actual_plane"),
+    "u": (("time", "agent"), "m s-2", "acceleration control u_k (physical frame)",
+          "u_k_original_plane"),
+    "omega": (("time", "agent"), "rad s-1", "turn-rate control omega_k",
+              "omega_k_original_plane"),
+    "rho_x": (("time", "agent"), "1", "Re rho_k, transformed plane (normalised frame)",
+              "position_transformed_plane"),
+    "rho_y": (("time", "agent"), "1", "Im rho_k, transformed plane (normalised frame)",
+              "position_transformed_plane"),
+    "s": (("time", "agent"), "s-1", "speed s_k, transformed plane (normalised frame)", "s_k"),
+    "gamma": (("time", "agent"), "rad", "heading gamma_k, transformed plane (unwrapped)",
+              "gamma_k"),
+    "nu": (("time", "agent"), "s-2", "speed control nu_k, transformed plane",
+           "velocity_control_transformed_plane"),
+    "Omega": (("time", "agent"), "rad s-1", "turn-rate control Omega_k, transformed plane",
+              "curvature_control_transformed_plane"),
+    "E_abs": (("time", "agent"), "1", "|E_k|, position error in the transformed plane",
+              "error_transformed_plane"),
+    "V": (("time",), "1", "Lyapunov function V_s or V_b", "V_s / V_b"),
+    "q_re": (("time",), "1", "Re q, phase-shifted order parameter", "shifted_order_parameter"),
+    "q_im": (("time",), "1", "Im q, phase-shifted order parameter", "shifted_order_parameter"),
+}
+_STEP_UNITS = {"step_t": "s", "step_min_D_ratio": "1"}
+
+
+def _full_summary(res: SimulationResult) -> dict[str, Any]:
+    """``res.summary()`` plus what is needed to rebuild the problem without scenario.json."""
+    pr = res.problem
+    summary = res.summary()
+    summary["samples"] = pr.samples
+    summary["allow_noncirculant_balancing"] = pr.allow_noncirculant_balancing
+    summary["geometry"] = pr.geometry.summary()
+    summary["graph"] = pr.graph.summary()
+    summary["gains"] = {k: getattr(pr.gains, k)
+                        for k in ("s_d", "delta_S", "kappa1", "kappa2", "K")}
+    summary["initial_state"] = {k: getattr(pr.initial, k).tolist()
+                                for k in ("x", "y", "v", "theta")}
+    summary["units"] = {"x": "m", "y": "m", "v": "m/s", "theta": "rad", "u": "m/s^2",
+                        "omega": "rad/s", "rho": "normalised", "s": "normalised 1/s",
+                        "gamma": "rad", "t": "s"}
+    return summary
+
+
+def write_results(res: SimulationResult, out_dir: str | Path) -> dict[str, Path]:
+    """Write the result files of one run into ``out_dir`` (created if needed).
+
+    Files: ``summary.json``, ``scenario.json``, ``trajectory.csv``, ``steps.csv`` (when the
+    engine recorded steps), ``results.nc`` (NetCDF-3) and ``results.mat`` (MATLAB v5); see the
+    module docstring for their content.  Returns the paths written, by name.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
-    summary = res.summary()
-    summary["geometry"] = res.problem.geometry.summary()
-    summary["graph"] = res.problem.graph.summary()
-    summary["gains"] = {k: getattr(res.problem.gains, k)
-                        for k in ("s_d", "delta_S", "kappa1", "kappa2", "K")}
-    summary["units"] = {"x": "m", "y": "m", "v": "m/s", "theta": "rad", "u": "m/s^2",
-                        "omega": "rad/s", "rho": "normalised", "s": "normalised 1/s",
-                        "gamma": "rad", "t": "s"}
+    summary = _full_summary(res)
     p = out / "summary.json"
     p.write_text(json.dumps(json_safe(summary), indent=2) + "\n")
     paths["summary"] = p
@@ -85,4 +166,380 @@ def write_results(res: SimulationResult, out_dir: str | Path) -> dict[str, Path]
         np.savetxt(p, np.column_stack([res.step_t, res.step_min_D_ratio]), delimiter=",",
                    header="t,min_D_ratio", comments="", fmt="%.17g")
         paths["steps"] = p
+    paths["netcdf"] = write_netcdf(res, out / "results.nc")
+    paths["mat"] = write_mat(res, out / "results.mat")
     return paths
+
+
+# ---------------------------------------------------------------------------- derived data
+def error_actual_plane(res: SimulationResult) -> np.ndarray:
+    """Position error ``e_k`` of ``error_primary`` in the physical frame [m], complex (T, N).
+
+    ``e_k = (p_k - c_d) + i r_d e^{i theta_k}`` for anticlockwise motion (``-`` for clockwise);
+    in the normalised frame this is ``error_actual_plane`` (``e_k = r_k +- i e^{i theta_k}``)
+    scaled by ``r_d``.  ``e_k -> 0`` means agent ``k`` is on the orbit ``C`` moving the right way.
+    """
+    geom = res.problem.geometry
+    sign = 1.0 if geom.direction == "ccw" else -1.0
+    p = res.x + 1j * res.y
+    return (p - geom.orbit_center) + sign * 1j * geom.orbit_radius * np.exp(1j * res.theta)
+
+
+# ---------------------------------------------------------------------------- xarray / pandas
+def _attr_safe(v: Any) -> Any:
+    """NetCDF-3 attributes take strings and numbers only."""
+    if isinstance(v, bool):
+        return int(v)
+    if v is None:
+        return "none"
+    if isinstance(v, int | float | str):
+        return v
+    return json.dumps(json_safe(v))
+
+
+def to_xarray(res: SimulationResult) -> xr.Dataset:
+    """The samples as an :class:`xarray.Dataset`.
+
+    Dims ``time`` (T) and ``agent`` (N, 0-based), plus ``step`` for the barrier margin at
+    every accepted integrator step (``step_t`` [s], ``step_min_D_ratio`` =
+    ``min_k D_k / delta_T^2``).  Variables and their units are listed in :data:`VARIABLES`
+    (complex ``rho`` and ``q`` as two real variables each).  Global attributes: scenario
+    name, status, message, stop time/agent, ``scenario_json`` (the scenario as given) and
+    ``summary_json`` (the content of ``summary.json``), and the main geometry numbers.
+    """
+    import xarray as xr
+
+    T, n = res.x.shape
+    data = {
+        "x": res.x, "y": res.y, "v": res.v, "theta": res.theta, "u": res.u,
+        "omega": res.omega, "rho_x": res.rho.real, "rho_y": res.rho.imag, "s": res.s,
+        "gamma": res.gamma, "nu": res.nu, "Omega": res.Omega, "E_abs": res.E_abs,
+        "V": res.V, "q_re": res.q.real, "q_im": res.q.imag,
+    }
+    dvars = {}
+    for name, arr in data.items():
+        dims, units, long_name, label = VARIABLES[name]
+        dvars[name] = xr.Variable(dims, np.asarray(arr, dtype=float),
+                                  attrs={"units": units, "long_name": long_name,
+                                         "paper_equation": label})
+    if res.step_t is not None:
+        dvars["step_t"] = xr.Variable(("step",), np.asarray(res.step_t, dtype=float),
+                                      attrs={"units": "s", "long_name": "time of each "
+                                             "accepted integrator step"})
+        dvars["step_min_D_ratio"] = xr.Variable(
+            ("step",), np.asarray(res.step_min_D_ratio, dtype=float),
+            attrs={"units": "1", "long_name": "barrier margin min_k D_k / delta_T^2 at each "
+                   "accepted step (D_k = delta_T^2 - |E_k|^2)", "paper_equation": "blf"})
+    coords = {
+        "time": ("time", np.asarray(res.t, dtype=float), {"units": "s", "long_name": "time"}),
+        "agent": ("agent", np.arange(n, dtype=np.int32),
+                  {"long_name": "agent index (0-based; the paper's k = agent + 1)"}),
+    }
+    geom = res.problem.geometry
+    attrs = {
+        "title": f"mobius-formation result: {res.problem.name}",
+        "scenario": res.problem.name,
+        "status": res.status,
+        "message": res.message,
+        "pattern": res.problem.pattern,
+        "plane": res.problem.plane,
+        "stop_time": res.stop_time,
+        "stop_agent": res.stop_agent,
+        "delta_T": geom.delta_T,
+        "sigma": geom.sigma,
+        "alpha": geom.alpha,
+        "orbit_radius_m": geom.orbit_radius,
+        "fence_radius_m": geom.fence_radius,
+        "scenario_json": res.problem.source or {},
+        "summary_json": _full_summary(res),
+        "Conventions": "CF-1.8 (units strings per UDUNITS)",
+    }
+    return xr.Dataset(dvars, coords=coords, attrs={k: _attr_safe(v) for k, v in attrs.items()})
+
+
+def to_pandas(res: SimulationResult) -> pd.DataFrame:
+    """The samples as a long-format :class:`pandas.DataFrame`, one row per time and agent.
+
+    Columns: exactly those of ``trajectory.csv`` (:data:`TRAJECTORY_COLUMNS`) first, then the
+    transformed-plane controls and error ``nu``, ``Omega``, ``E_abs``.  Units as in
+    :data:`VARIABLES`; ``agent`` is 0-based.
+    """
+    import pandas as pd
+
+    df = pd.DataFrame(trajectory_table(res), columns=list(TRAJECTORY_COLUMNS))
+    df["agent"] = df["agent"].astype(int)
+    df["nu"] = res.nu.ravel()
+    df["Omega"] = res.Omega.ravel()
+    df["E_abs"] = res.E_abs.ravel()
+    return df
+
+
+def write_netcdf(res: SimulationResult, path: str | Path) -> Path:
+    """Write :func:`to_xarray` as NetCDF-3 (64-bit offset) with the ``scipy`` engine."""
+    path = Path(path)
+    to_xarray(res).to_netcdf(path, engine="scipy", format="NETCDF3_64BIT")
+    return path
+
+
+def write_mat(res: SimulationResult, path: str | Path) -> Path:
+    """Write the samples as a MATLAB v5 ``.mat`` file (``scipy.io.savemat``).
+
+    Matrices ``t`` (T x 1) [s]; ``x, y, v, theta, u, omega, s, gamma, nu, Omega, E_abs``
+    (T x N); ``rho`` (T x N, complex); ``V`` (T x 1); ``q`` (T x 1, complex); ``step_t``,
+    ``step_min_D_ratio`` (S x 1); strings ``units`` (JSON), ``scenario_json``,
+    ``summary_json``, ``status``, ``message``.
+    """
+    from scipy.io import savemat
+
+    path = Path(path)
+    d: dict[str, Any] = {"t": np.asarray(res.t, dtype=float)}
+    for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs"):
+        d[name] = np.asarray(getattr(res, name), dtype=float)
+    d["rho"] = np.asarray(res.rho, dtype=complex)
+    d["V"] = np.asarray(res.V, dtype=float)
+    d["q"] = np.asarray(res.q, dtype=complex)
+    if res.step_t is not None:
+        d["step_t"] = np.asarray(res.step_t, dtype=float)
+        d["step_min_D_ratio"] = np.asarray(res.step_min_D_ratio, dtype=float)
+    units = {k: v[1] for k, v in VARIABLES.items()}
+    units.update(t="s", rho="1 (complex)", q="1 (complex)", **_STEP_UNITS)
+    d["units"] = json.dumps(units)
+    d["scenario_json"] = json.dumps(json_safe(res.problem.source or {}))
+    d["summary_json"] = json.dumps(json_safe(_full_summary(res)))
+    d["status"] = res.status
+    d["message"] = res.message
+    savemat(path, d, oned_as="column", do_compression=True)
+    return path
+
+
+# ---------------------------------------------------------------------------- loading
+Source = Literal["auto", "netcdf", "mat", "csv"]
+
+
+def _num(v: Any, default: float = math.nan) -> float:
+    return default if v is None else float(v)
+
+
+def _diagnostics_from_summary(sm: dict[str, Any]) -> Diagnostics:
+    crit = sm.get("convergence_criteria") or {}
+    d = Diagnostics(
+        max_E_ratio=_num(sm.get("max_E_ratio")),
+        min_D_ratio=_num(sm.get("min_D_ratio")),
+        min_D_time=_num(sm.get("min_D_time")),
+        min_D_agent=int(sm.get("min_D_agent") or 0),
+        min_fence_clearance_m=_num(sm.get("min_fence_clearance_m"), math.inf),
+        min_fence_clearance_time=_num(sm.get("min_fence_clearance_time")),
+        min_fence_clearance_agent=int(sm.get("min_fence_clearance_agent") or 0),
+        max_speed_error_ratio=_num(sm.get("max_speed_error_ratio")),
+        lyapunov_nonincreasing=bool(sm.get("lyapunov_nonincreasing", True)),
+        max_lyapunov_increase=_num(sm.get("max_lyapunov_increase"), 0.0),
+        lyapunov_tolerance=_num(sm.get("lyapunov_tolerance"), 0.0),
+        V_initial=_num(sm.get("V_initial")),
+        V_final=_num(sm.get("V_final")),
+        final_order_parameter=_num(sm.get("final_order_parameter")),
+        final_max_orbit_error_m=_num(sm.get("final_max_orbit_error_m")),
+        final_max_error_e_m=_num(sm.get("final_max_error_e_m")),
+        time_to_converge=(None if sm.get("time_to_converge") is None
+                          else float(sm["time_to_converge"])),
+        orbit_tol_m=_num(crit.get("orbit_tol_m"), 0.0),
+        q_tol=_num(crit.get("q_tol"), 0.0),
+        n_steps=int(sm.get("n_steps") or 0),
+        n_rejected_barrier=int(sm.get("n_rejected_barrier") or 0),
+        rhs_evaluations=int(sm.get("rhs_evaluations") or 0),
+        jacobian_evaluations=int(sm.get("jacobian_evaluations") or 0),
+        lu_decompositions=int(sm.get("lu_decompositions") or 0),
+        wall_time_s=_num(sm.get("wall_time_s"), 0.0),
+    )
+    return d
+
+
+def _problem_from_files(scenario: dict[str, Any], sm: dict[str, Any]) -> Problem:
+    """Rebuild the :class:`Problem`: from the scenario as given when there is one, else from
+    the geometry, graph, gains and initial state recorded in the summary; then apply the
+    horizon, sample count and plane actually used (``run`` may override them)."""
+    from .control import Gains
+    from .geometry import Geometry
+    from .graphs import from_edges
+    from .problem import InitialState, Problem
+    from .scenario import scenario_from_dict, to_problem
+
+    if scenario:
+        problem = to_problem(scenario_from_dict(scenario, "scenario.json"), source=scenario)
+    else:
+        g = sm["geometry"]
+        geom = Geometry.from_circles(g["orbit_center"], g["orbit_radius"], g["fence_center"],
+                                     g["fence_radius"], g["root"], g["direction"])
+        gr = sm["graph"]
+        graph = from_edges(int(gr["n"]), [tuple(e) for e in gr["edges"]],
+                           kind=gr.get("kind", "edges"))
+        gains = Gains(**sm["gains"])
+        ini = sm["initial_state"]
+        init = InitialState(*(np.asarray(ini[k], dtype=float)
+                              for k in ("x", "y", "v", "theta")))
+        problem = Problem(geom, graph, gains, init, pattern=sm["pattern"],
+                          allow_noncirculant_balancing=bool(
+                              sm.get("allow_noncirculant_balancing", False)),
+                          name=sm.get("scenario", "unnamed"), source=None)
+    changes: dict[str, Any] = {}
+    if sm.get("t_final") is not None:
+        changes["t_final"] = float(sm["t_final"])
+    if sm.get("samples") is not None:
+        changes["samples"] = int(sm["samples"])
+    if sm.get("plane") is not None:
+        changes["plane"] = sm["plane"]
+    return problem.replace(**changes) if changes else problem
+
+
+def _recompute_derived(problem: Problem, rho: np.ndarray, s: np.ndarray,
+                       gamma: np.ndarray) -> dict[str, np.ndarray]:
+    """``nu, Omega, E_abs, V, q`` from the transformed state (for ``trajectory.csv``)."""
+    from .control import transformed_terms
+    from .lyapunov import lyapunov_V, shifted_order_parameter
+
+    law = problem.law
+    terms = transformed_terms(law, rho, s, gamma)
+    return {"nu": terms.nu, "Omega": terms.Omega, "E_abs": np.abs(terms.E),
+            "V": lyapunov_V(law, rho, s, gamma), "q": shifted_order_parameter(gamma)}
+
+
+def _arrays_from_netcdf(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    import xarray as xr
+
+    with xr.open_dataset(path, engine="scipy") as ds:
+        ds = ds.load()
+    return _arrays_from_dataset(ds), dict(ds.attrs)
+
+
+def _arrays_from_dataset(ds: xr.Dataset) -> dict[str, np.ndarray]:
+    a: dict[str, np.ndarray] = {"t": ds["time"].values.astype(float)}
+    for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs",
+                 "V"):
+        a[name] = ds[name].values.astype(float)
+    a["rho"] = ds["rho_x"].values + 1j * ds["rho_y"].values
+    a["q"] = ds["q_re"].values + 1j * ds["q_im"].values
+    if "step_t" in ds:
+        a["step_t"] = ds["step_t"].values.astype(float)
+        a["step_min_D_ratio"] = ds["step_min_D_ratio"].values.astype(float)
+    return a
+
+
+def _arrays_from_mat(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    from scipy.io import loadmat
+
+    m = loadmat(path, squeeze_me=False)
+    t = np.asarray(m["t"], dtype=float).ravel()
+    a: dict[str, np.ndarray] = {"t": t}
+    T = t.size
+    for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs"):
+        a[name] = np.asarray(m[name], dtype=float).reshape(T, -1)
+    a["rho"] = np.asarray(m["rho"], dtype=complex).reshape(T, -1)
+    a["V"] = np.asarray(m["V"], dtype=float).ravel()
+    a["q"] = np.asarray(m["q"], dtype=complex).ravel()
+    if "step_t" in m:
+        a["step_t"] = np.asarray(m["step_t"], dtype=float).ravel()
+        a["step_min_D_ratio"] = np.asarray(m["step_min_D_ratio"], dtype=float).ravel()
+
+    def _str(key: str) -> str:
+        v = m.get(key)
+        return "" if v is None or np.size(v) == 0 else str(np.asarray(v).ravel()[0])
+
+    attrs = {"scenario_json": _str("scenario_json"), "summary_json": _str("summary_json")}
+    return a, attrs
+
+
+def _arrays_from_csv(folder: Path) -> dict[str, np.ndarray]:
+    tab = np.loadtxt(folder / "trajectory.csv", delimiter=",", skiprows=1, ndmin=2)
+    n = int(tab[:, 1].max()) + 1
+    T = tab.shape[0] // n
+    cols = {c: tab[:, i].reshape(T, n) for i, c in enumerate(TRAJECTORY_COLUMNS)}
+    a: dict[str, np.ndarray] = {"t": cols["t"][:, 0].copy()}
+    for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma"):
+        a[name] = cols[name]
+    a["rho"] = cols["rho_x"] + 1j * cols["rho_y"]
+    steps = folder / "steps.csv"
+    if steps.is_file():
+        st = np.loadtxt(steps, delimiter=",", skiprows=1, ndmin=2)
+        a["step_t"], a["step_min_D_ratio"] = st[:, 0].copy(), st[:, 1].copy()
+    return a
+
+
+def load_results(folder: str | Path, source: Source = "auto") -> SimulationResult:
+    """Rebuild the :class:`~mobius_formation.simulate.SimulationResult` of a results folder.
+
+    Parameters
+    ----------
+    folder : str or Path
+        A folder written by :func:`write_results` (``mobius-formation run --out``).
+    source : {"auto", "netcdf", "mat", "csv"}
+        Which sample file to read.  ``"auto"``: ``results.nc`` if present, else
+        ``results.mat``, else ``trajectory.csv`` (+ ``steps.csv``).  From the CSV, which holds
+        only the state, ``nu``, ``Omega``, ``E_abs``, ``V`` and ``q`` are recomputed with the
+        controller of Theorem 1 (equal to the stored values to rounding).
+
+    Returns
+    -------
+    SimulationResult
+        Samples, problem (rebuilt from ``scenario.json``, or from ``summary.json`` when the
+        problem was built in Python), diagnostics, status, message, engine, stop time/agent.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"no results folder {folder}")
+    if source == "auto":
+        if (folder / "results.nc").is_file():
+            source = "netcdf"
+        elif (folder / "results.mat").is_file():
+            source = "mat"
+        else:
+            source = "csv"
+    summary_path = folder / "summary.json"
+    sm: dict[str, Any] = (json.loads(summary_path.read_text()) if summary_path.is_file()
+                          else {})
+    scen_path = folder / "scenario.json"
+    scenario: dict[str, Any] = json.loads(scen_path.read_text()) if scen_path.is_file() else {}
+    if source == "netcdf":
+        arrays, attrs = _arrays_from_netcdf(folder / "results.nc")
+    elif source == "mat":
+        arrays, attrs = _arrays_from_mat(folder / "results.mat")
+    elif source == "csv":
+        arrays, attrs = _arrays_from_csv(folder), {}
+    else:
+        raise ValueError(f"source: unknown {source!r}; use auto, netcdf, mat or csv")
+    # The self-describing files carry the summary and scenario themselves.
+    if not sm and attrs.get("summary_json"):
+        sm = json.loads(attrs["summary_json"])
+    if not scenario and attrs.get("scenario_json"):
+        scenario = json.loads(attrs["scenario_json"])
+    if not sm:
+        raise FileNotFoundError(f"{folder}: summary.json is missing and {source} holds no "
+                                "summary")
+    return _assemble(sm, scenario, arrays)
+
+
+def _assemble(sm: dict[str, Any], scenario: dict[str, Any],
+              arrays: dict[str, np.ndarray]) -> SimulationResult:
+    problem = _problem_from_files(scenario, sm)
+    if "nu" not in arrays:
+        arrays.update(_recompute_derived(problem, arrays["rho"], arrays["s"], arrays["gamma"]))
+    return SimulationResult(
+        status=sm.get("status", "success"),
+        message=sm.get("message", ""),
+        problem=problem,
+        t=arrays["t"], x=arrays["x"], y=arrays["y"], v=arrays["v"], theta=arrays["theta"],
+        u=arrays["u"], omega=arrays["omega"], rho=arrays["rho"], s=arrays["s"],
+        gamma=arrays["gamma"], nu=arrays["nu"], Omega=arrays["Omega"],
+        E_abs=arrays["E_abs"], V=arrays["V"], q=arrays["q"],
+        diagnostics=_diagnostics_from_summary(sm),
+        engine=dict(sm.get("engine") or {}),
+        stop_time=None if sm.get("stop_time") is None else float(sm["stop_time"]),
+        stop_agent=None if sm.get("stop_agent") is None else int(sm["stop_agent"]),
+        step_t=arrays.get("step_t"),
+        step_min_D_ratio=arrays.get("step_min_D_ratio"),
+    )
+
+
+def from_xarray(ds: xr.Dataset) -> SimulationResult:
+    """Inverse of :func:`to_xarray` (the problem is rebuilt from the dataset's attributes)."""
+    sm = json.loads(ds.attrs["summary_json"])
+    scen = json.loads(ds.attrs.get("scenario_json", "{}"))
+    return _assemble(sm, scen, _arrays_from_dataset(ds))

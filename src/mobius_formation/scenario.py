@@ -8,7 +8,8 @@ Schema (physical frame, SI units; see README "Scenario files")::
     [graph]      kind = ring|complete|path|star|circulant|edges; offsets (circulant); edges
     [control]    pattern, s_d, delta_S, kappa1, kappa2, K; allow_noncirculant_balancing
     [agents]     x, y, v, theta_deg  (lists)  -- or --  random = {count, seed, ...}
-    [simulation] t_final, samples, plane; optional rtol, atol, resolution_floor
+    [simulation] t_final, samples, plane; optional rtol, atol, resolution_floor,
+                 converge_orbit_tol (fraction of r_d), converge_q_tol
 
 A built-in name (``mobius-formation scenarios``) or a path is accepted wherever a scenario is.
 """
@@ -143,6 +144,8 @@ class SimulationSettings(_Strict):
     rtol: Annotated[float, Field(gt=0, lt=1e-2)] = 1e-9
     atol: Annotated[float, Field(gt=0, lt=1e-2)] = 1e-12
     resolution_floor: Annotated[float, Field(gt=0, lt=1)] = 1e-12
+    converge_orbit_tol: Annotated[float, Field(gt=0, lt=1)] = 0.05
+    converge_q_tol: Annotated[float, Field(gt=0, lt=1)] = 0.01
 
 
 class Scenario(_Strict):

@@ -260,8 +260,8 @@ def simulate(
     check: bool = True,
     progress: bool | None = None,
     max_wall_time: float | None = None,
-    orbit_tol: float = 1e-2,
-    q_tol: float = 1e-2,
+    orbit_tol: float = 0.05,
+    q_tol: float = 0.01,
 ) -> SimulationResult:
     """Simulate the closed loop of the paper, barrier-safely.
 
