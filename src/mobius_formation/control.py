@@ -132,14 +132,22 @@ def error_transformed_plane(rho: np.ndarray, gamma: np.ndarray, sigma: float) ->
     return np.asarray(rho) + 1j * sigma * np.exp(1j * np.asarray(gamma))
 
 
-def transformed_terms(law: ControlLaw, rho, s, gamma) -> TransformedTerms:
-    """All terms of Theorem 1: at one instant (shapes ``(N,)``) or over time (``(T, N)``)."""
+def transformed_terms(law: ControlLaw, rho, s, gamma, B=None) -> TransformedTerms:
+    """All terms of Theorem 1: at one instant (shapes ``(N,)``) or over time (``(T, N)``).
+
+    ``B``, if given, overrides the barrier term ``m/D`` where it is finite (the barrier-chart
+    engine supplies it for agents whose margin the usual coordinates cannot resolve).
+    """
     g, geom = law.gains, law.geometry
     c = np.exp(1j * np.asarray(gamma, dtype=float))
     E = rho + 1j * geom.sigma * c
     D = geom.delta_T ** 2 - (E.real ** 2 + E.imag ** 2)
     m = rho.real * c.real + rho.imag * c.imag
-    B = m / D
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Bq = m / D
+    if B is not None:
+        Bq = np.where(np.isfinite(B), B, Bq)
+    B = Bq
     s_err = np.asarray(s) - g.s_d
     P = g.delta_S ** 2 - s_err ** 2
     Lc = law.graph.laplacian @ c if c.ndim == 1 else (law.graph.laplacian @ c.T).T
@@ -165,7 +173,8 @@ def controls_transformed_plane(law: ControlLaw, rho, s, gamma) -> tuple[np.ndarr
     return t.nu, t.Omega
 
 
-def controls_original_plane(law: ControlLaw, r, v, theta) -> tuple[np.ndarray, np.ndarray]:
+def controls_original_plane(law: ControlLaw, r, v, theta, B=None
+                            ) -> tuple[np.ndarray, np.ndarray]:
     """``(u, omega)`` by Theorem 4 (``u_k_original_plane``, ``omega_k_original_plane``).
 
     Parameters
@@ -190,6 +199,7 @@ def controls_original_plane(law: ControlLaw, r, v, theta) -> tuple[np.ndarray, n
     ``|(1+alpha r)^2 / (alpha (1-alpha^2))| nu + 2 alpha v <1 + alpha r, r'> / |1 + alpha r|^2``,
     and ``omega_k_original_plane``).  ``nu`` and ``Omega`` are ``nu_original_plane`` and
     ``Omega_original_plane``: Theorem 1's laws with ``h_k``, ``m_k``, ``n_k``, ``tau_k``.
+    ``B`` optionally overrides the barrier term ``m_k/D_k`` (see :func:`transformed_terms`).
     """
     geom = law.geometry
     r = np.asarray(r, dtype=complex)
@@ -200,14 +210,14 @@ def controls_original_plane(law: ControlLaw, r, v, theta) -> tuple[np.ndarray, n
     rho = geom.f(r)
     s = afp * v
     gamma = theta + np.angle(fp)
-    t = transformed_terms(law, rho, s, gamma)
+    t = transformed_terms(law, rho, s, gamma, B)
     gc = geom.g(r) * np.exp(1j * theta)
     u = t.nu / afp + v * v * gc.real
     omega = t.Omega + v * gc.imag
     return u, omega
 
 
-def controls_original_plane_theorem3(law: ControlLaw, r, v, theta):
+def controls_original_plane_theorem3(law: ControlLaw, r, v, theta, B=None):
     """``(u, omega)`` by Theorem 3 (``u_k_transformed_plane``, ``omega_k_transformed_plane``).
 
     Evaluated from the transformed state ``(rho, s, gamma)`` obtained from ``(r, v, theta)``:
@@ -229,7 +239,7 @@ def controls_original_plane_theorem3(law: ControlLaw, r, v, theta):
     rho = geom.f(r)
     s = np.abs(fp) * np.asarray(v, dtype=float)
     gamma = np.asarray(theta, dtype=float) + np.angle(fp)
-    t = transformed_terms(law, rho, s, gamma)
+    t = transformed_terms(law, rho, s, gamma, B)
     if geom.concentric:
         return t.nu.copy(), t.Omega.copy()
     a = geom.alpha

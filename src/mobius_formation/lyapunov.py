@@ -68,15 +68,26 @@ def blf_H(law: ControlLaw, s: np.ndarray) -> np.ndarray:
     return terms.sum(axis=-1)
 
 
-def lyapunov_V(law: ControlLaw, rho, s, gamma) -> np.ndarray:
+def lyapunov_V(law: ControlLaw, rho, s, gamma, log_D_ratio=None) -> np.ndarray:
     """Composite Lyapunov function: ``V_s`` for ``K <= 0``, ``V_b`` for ``K > 0``.
 
     Eqs. ``V_s`` and ``V_b``.
 
     ``V_s = kappa1 S - K U + H`` and ``V_b = kappa1 S + K (N lambda_max / 2 - U) + H``.
+    ``log_D_ratio`` (``ln(D_k/delta_T^2)``, same shape as ``rho``), where finite, replaces the
+    margin computed from ``rho, gamma`` (the barrier chart supplies it with full precision).
     """
     g = law.gains
-    S = blf_S(law, rho, gamma)
+    if log_D_ratio is None:
+        S = blf_S(law, rho, gamma)
+    else:
+        geom = law.geometry
+        E = np.asarray(rho) + 1j * geom.sigma * np.exp(1j * np.asarray(gamma))
+        ratio = 1.0 - (E.real ** 2 + E.imag ** 2) / geom.delta_T ** 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lr = np.where(ratio > 0, np.log(np.where(ratio > 0, ratio, 1.0)), -np.inf)
+        lr = np.where(np.isfinite(log_D_ratio), log_D_ratio, lr)
+        S = (-0.5 * lr).sum(axis=-1)
     H = blf_H(law, s)
     U = potential_U(law, gamma)
     if g.K > 0:

@@ -30,7 +30,11 @@ from .lyapunov import lyapunov_V, shifted_order_parameter
 from .planes import normalised_to_physical_state, to_original, to_transformed
 from .problem import Problem
 
-__all__ = ["simulate", "SimulationResult", "Diagnostics", "InfeasibleProblemError"]
+__all__ = ["simulate", "SimulationResult", "Diagnostics", "InfeasibleProblemError",
+           "CHART_HANDOFF"]
+
+#: Margin D/delta_T^2 at which a run is handed over to the barrier-chart engine.
+CHART_HANDOFF = 1e-8
 
 Status = Literal["success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded"]
 
@@ -56,6 +60,14 @@ class Diagnostics:
         ``min_k D_k / delta_T^2 = 1 - |E_k|^2/delta_T^2`` (more resolution than the above).
     min_D_time, min_D_agent : float, int
         When and for which agent (0-based) ``min_D_ratio`` occurred.
+    min_log10_D_ratio : float
+        ``log10(min_D_ratio)``, exact even where ``min_D_ratio`` is below 1e-300.
+    min_barrier_gap : float
+        ``1 - max |E_k|/delta_T`` (closest approach as a relative gap, without cancellation).
+    chart_switches : list of dict
+        Barrier-chart entries and exits (time, agent, margin), if the chart engine ran.
+    handoff : dict or None
+        Where a run was handed over to the barrier-chart engine.
     min_fence_clearance_m : float
         Smallest distance to ``C'`` [m] (positive: inside the permitted region).
     min_fence_clearance_time, min_fence_clearance_agent : float, int
@@ -101,6 +113,10 @@ class Diagnostics:
     time_to_converge: float | None = None
     orbit_tol_m: float = 0.0
     q_tol: float = 0.0
+    min_log10_D_ratio: float = 0.0
+    min_barrier_gap: float = 1.0
+    chart_switches: list = field(default_factory=list)
+    handoff: dict | None = None
     n_steps: int = 0
     n_rejected_barrier: int = 0
     rhs_evaluations: int = 0
@@ -132,6 +148,11 @@ class SimulationResult:
         Transformed plane of the normalised frame (``rho`` complex).
     E_abs : ndarray (T, N)
         ``|E_k|`` (``error_transformed_plane``).
+    barrier_gap : ndarray (T, N)
+        ``1 - |E_k|/delta_T``, from the barrier chart where an agent was in it (so it keeps
+        its relative precision far below 1e-16), else from ``E_abs``.
+    step_t, step_min_D_ratio, step_log_D_ratio : ndarray
+        Every accepted step: time, ``min_k D_k/delta_T^2`` and its natural log.
     V : ndarray (T,)
         Lyapunov function (``V_s`` or ``V_b``).
     q : ndarray (T,)
@@ -167,6 +188,8 @@ class SimulationResult:
     stop_agent: int | None = None
     step_t: np.ndarray | None = None
     step_min_D_ratio: np.ndarray | None = None
+    step_log_D_ratio: np.ndarray | None = None
+    barrier_gap: np.ndarray | None = None
 
     @property
     def success(self) -> bool:
@@ -215,6 +238,10 @@ class SimulationResult:
             "min_D_ratio": d.min_D_ratio,
             "min_D_time": d.min_D_time,
             "min_D_agent": d.min_D_agent,
+            "min_log10_D_ratio": d.min_log10_D_ratio,
+            "min_barrier_gap": d.min_barrier_gap,
+            "chart_switches": d.chart_switches,
+            "handoff": d.handoff,
             "max_speed_error_ratio": d.max_speed_error_ratio,
             "min_fence_clearance_m": d.min_fence_clearance_m,
             "min_fence_clearance_time": d.min_fence_clearance_time,
@@ -262,6 +289,7 @@ def simulate(
     max_wall_time: float | None = None,
     orbit_tol: float = 0.05,
     q_tol: float = 0.01,
+    barrier_chart: bool = True,
 ) -> SimulationResult:
     """Simulate the closed loop of the paper, barrier-safely.
 
@@ -290,6 +318,12 @@ def simulate(
         ``r_d``.
     q_tol : float
         Convergence tolerance on ``|q|`` (target 1 for synchronisation, 0 for balancing).
+    barrier_chart : bool
+        When some margin ``D_k/delta_T^2`` falls below ``CHART_HANDOFF`` (1e-8, where the
+        usual coordinates still carry ~8 digits of it), continue the run with the ``chart``
+        engine (:mod:`mobius_formation.engines.chart_radau`), whose per-agent barrier charts
+        resolve margins far below 1e-16.  With ``False`` such a run stops with
+        ``barrier_resolution_lost`` at ``resolution_floor``.
 
     Returns
     -------
@@ -316,10 +350,14 @@ def simulate(
         y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
     t_samples = np.linspace(0.0, problem.t_final, problem.samples)
     bar = _progress_bar(progress, problem.t_final)
+    use_chart = barrier_chart and key != "chart"
     try:
         run = ENGINES[key](law, problem.plane, y0, t_samples, rtol=rtol, atol=atol,
-                           resolution_floor=resolution_floor, progress=bar,
-                           max_wall_time=max_wall_time)
+                           resolution_floor=max(resolution_floor, CHART_HANDOFF) if use_chart
+                           else resolution_floor, progress=bar, max_wall_time=max_wall_time)
+        if use_chart and run.status == "barrier_resolution_lost":
+            run = _continue_in_chart(law, problem.plane, y0, t_samples, run, rtol, atol,
+                                     resolution_floor, bar, max_wall_time)
     finally:
         if bar is not None:
             bar.close()
@@ -339,9 +377,29 @@ def simulate(
     diag.rhs_evaluations, diag.jacobian_evaluations = run.nfev, run.njev
     diag.lu_decompositions = run.nlu
 
-    res = _assemble_result(problem, law, t_samples[:run.n_out], run.ys, transformed, diag)
-    res.engine = dict(run.info, method=key, rtol=rtol, atol=atol,
-                      resolution_floor=resolution_floor, plane=problem.plane)
+    res = _assemble_result(problem, law, t_samples[:run.n_out], run.ys, transformed, diag,
+                           run.info.get("sample_B"), run.info.get("sample_log_D_ratio"))
+    info = dict(run.info)
+    sample_gap = info.pop("sample_gap", None)
+    info.pop("sample_B", None)
+    info.pop("sample_log_D_ratio", None)
+    step_logD = info.pop("step_log_D_ratio", None)
+    if sample_gap is not None:
+        ok = np.isfinite(sample_gap)
+        res.barrier_gap = np.where(ok, sample_gap, res.barrier_gap)
+    res.step_log_D_ratio = (np.asarray(step_logD) if step_logD is not None
+                            else np.log(np.maximum(run.step_min_D, 1e-320)))
+    if len(res.step_log_D_ratio) != len(run.step_t):      # merged runs: recompute
+        res.step_log_D_ratio = np.log(np.maximum(run.step_min_D, 1e-320))
+    diag.min_log10_D_ratio = float(info.get("min_log10_D_ratio",
+                                            math.log10(max(run.min_D_ratio, 1e-320))))
+    # 1 - |E|/delta_T = 1 - sqrt(1 - D/delta_T^2), without cancellation
+    dmin = 10.0 ** diag.min_log10_D_ratio
+    diag.min_barrier_gap = dmin / (1.0 + math.sqrt(max(0.0, 1.0 - dmin)))
+    diag.chart_switches = info.pop("chart_switches", [])
+    diag.handoff = info.pop("handoff", None)
+    res.engine = dict(info, method=key if diag.handoff is None else f"{key}+chart", rtol=rtol,
+                      atol=atol, resolution_floor=resolution_floor, plane=problem.plane)
     res.status = run.status
     res.stop_time, res.stop_agent = run.stop_time, run.stop_agent
     res.step_t, res.step_min_D_ratio = run.step_t, run.step_min_D
@@ -350,7 +408,57 @@ def simulate(
     return res
 
 
-def _assemble_result(problem, law, t, ys, transformed, diag) -> SimulationResult:
+def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, max_wall_time):
+    """Continue ``run`` (stopped at a small margin) with the barrier-chart engine and merge."""
+    from .engines.chart_radau import integrate_chart
+
+    if run.y_last is None or run.t_last is None:       # engine cannot hand over: start over
+        return integrate_chart(law, plane, y0, t_samples, rtol=rtol, atol=atol,
+                               resolution_floor=floor, progress=None,
+                               max_wall_time=max_wall_time)
+    t0 = run.t_last
+    rest = t_samples[t_samples > t0]
+    ts = np.concatenate([[t0], rest])
+    run2 = integrate_chart(law, plane, run.y_last, ts, rtol=rtol, atol=atol,
+                           resolution_floor=floor, progress=bar, max_wall_time=max_wall_time)
+    merged = run2
+    merged.ys = np.concatenate([run.ys, run2.ys[1:]]) if run2.n_out > 1 else run.ys
+    merged.n_out = merged.ys.shape[0]
+    if run.min_D_ratio < run2.min_D_ratio:
+        merged.min_D_ratio, merged.min_D_time, merged.min_D_agent = (
+            run.min_D_ratio, run.min_D_time, run.min_D_agent)
+        merged.info["min_log_D_ratio"] = math.log(run.min_D_ratio)
+        merged.info["min_log10_D_ratio"] = math.log10(run.min_D_ratio)
+    if run.min_fence_clearance_m < run2.min_fence_clearance_m:
+        merged.min_fence_clearance_m = run.min_fence_clearance_m
+        merged.min_fence_clearance_time = run.min_fence_clearance_time
+        merged.min_fence_clearance_agent = run.min_fence_clearance_agent
+    merged.max_speed_error_ratio = max(run.max_speed_error_ratio, run2.max_speed_error_ratio)
+    jump = run2.V_initial - run.V_final                 # the two V evaluations at the hand-over
+    merged.max_V_increase = max(run.max_V_increase, run2.max_V_increase, jump)
+    merged.V_tolerance = run.V_tolerance
+    merged.lyapunov_nonincreasing = (run.lyapunov_nonincreasing and run2.lyapunov_nonincreasing
+                                     and jump <= run.V_tolerance)
+    merged.V_initial = run.V_initial
+    merged.n_steps = run.n_steps + run2.n_steps
+    merged.n_rejected_barrier = run.n_rejected_barrier + run2.n_rejected_barrier
+    merged.nfev, merged.njev, merged.nlu = (run.nfev + run2.nfev, run.njev + run2.njev,
+                                            run.nlu + run2.nlu)
+    merged.step_t = np.concatenate([run.step_t, run2.step_t[1:]])
+    merged.step_min_D = np.concatenate([run.step_min_D, run2.step_min_D[1:]])
+    gap0 = np.full((run.n_out, y0.size // 4), np.nan)
+    merged.info["sample_gap"] = np.concatenate([gap0, run2.info["sample_gap"][1:]])
+    for key in ("sample_B", "sample_log_D_ratio"):
+        merged.info[key] = np.concatenate([gap0, run2.info[key][1:]])
+    merged.info["handoff"] = {"engine": run.info.get("method"), "t": t0,
+                              "min_D_ratio_at_handoff": float(run.step_min_D[-1])}
+    merged.info["first_engine"] = {k: v for k, v in run.info.items()
+                                   if not isinstance(v, np.ndarray)}
+    return merged
+
+
+def _assemble_result(problem, law, t, ys, transformed, diag, B=None, log_D=None
+                     ) -> SimulationResult:
     geom = problem.geometry
     T, n = t.size, problem.n
     Y = ys.reshape(T, n, 4)
@@ -362,12 +470,12 @@ def _assemble_result(problem, law, t, ys, transformed, diag) -> SimulationResult
         r = Y[..., 0] + 1j * Y[..., 1]
         v, th = Y[..., 2], Y[..., 3]
         rho, s, gamma = to_transformed(geom, r, v, th)
-    terms = transformed_terms(law, rho, s, gamma)
+    terms = transformed_terms(law, rho, s, gamma, B)
     ctrl = controls_original_plane_theorem3 if transformed else controls_original_plane
-    u, om = ctrl(law, r, v, th)
+    u, om = ctrl(law, r, v, th, B)
     x, yy, vp, thp = normalised_to_physical_state(geom, r, v, th)
     E = error_transformed_plane(rho, gamma, geom.sigma)
-    V = lyapunov_V(law, rho, s, gamma)
+    V = lyapunov_V(law, rho, s, gamma, log_D)
     q = shifted_order_parameter(gamma)
     p = x + 1j * yy
     dirs = 1.0 if geom.direction == "ccw" else -1.0
@@ -384,24 +492,33 @@ def _assemble_result(problem, law, t, ys, transformed, diag) -> SimulationResult
     return SimulationResult(
         status="success", message="", problem=problem, t=t, x=x, y=yy, v=vp, theta=thp,
         u=u * geom.orbit_radius, omega=om, rho=rho, s=s, gamma=gamma, nu=terms.nu,
-        Omega=terms.Omega, E_abs=np.abs(E), V=V, q=q, diagnostics=diag)
+        Omega=terms.Omega, E_abs=np.abs(E), V=V, q=q, diagnostics=diag,
+        barrier_gap=1.0 - np.abs(E) / geom.delta_T)
 
 
 def _message(res: SimulationResult, fail: str) -> str:
     d = res.diagnostics
     p = res.problem
-    closest = (f"closest approach to the barrier: |E|/delta_T = {d.max_E_ratio:.10g} "
-               f"(D/delta_T^2 = {d.min_D_ratio:.3g}) for agent {d.min_D_agent} at "
+    closest = (f"closest approach to the barrier: 1 - |E|/delta_T = {d.min_barrier_gap:.3g} "
+               f"(D/delta_T^2 = 10^{d.min_log10_D_ratio:.2f}) for agent {d.min_D_agent} at "
                f"t = {d.min_D_time:.4g} s; smallest geofence clearance "
                f"{d.min_fence_clearance_m:.4g} m (agent {d.min_fence_clearance_agent}, "
                f"t = {d.min_fence_clearance_time:.4g} s)")
+    chart = ""
+    if d.handoff is not None:
+        chart = (f" The run continued in barrier charts from t = {d.handoff['t']:.4g} s "
+                 f"(margin {d.handoff['min_D_ratio_at_handoff']:.2g}), where the usual "
+                 "coordinates run out of digits.")
     if res.status == "success":
         conv = (f"converged by t = {d.time_to_converge:.4g} s" if d.time_to_converge is not None
                 else "not converged within the horizon (criteria: orbit error <= "
                 f"{d.orbit_tol_m:g} m, ||q| - target| <= {d.q_tol:g})")
         return (f"reached t_final = {p.t_final:g} s; {conv}; final |q| = "
                 f"{d.final_order_parameter:.6f}; final orbit error "
-                f"{d.final_max_orbit_error_m:.3g} m; {closest}.")
+                f"{d.final_max_orbit_error_m:.3g} m; {closest}.{chart}")
+    if res.status == "barrier_resolution_lost" and "chart" in res.engine.get("method", ""):
+        return (f"stopped at t = {res.stop_time:.6g} s (agent {res.stop_agent}): "
+                f"{fail}. {closest}.{chart}")
     if res.status == "barrier_resolution_lost":
         return (f"stopped at t = {res.stop_time:.6g} s: agent {res.stop_agent}'s barrier margin "
                 f"D/delta_T^2 = {d.min_D_ratio:.3g} fell below the resolution floor "

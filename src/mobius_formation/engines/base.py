@@ -14,7 +14,9 @@ An engine is a function::
 * stop with status ``barrier_resolution_lost`` as soon as an accepted step has
   ``min_k D_k/delta_T^2 < resolution_floor``;
 * fill ``ys[:n_out]`` with the states at ``t_samples[:n_out]`` (dense output), up to the
-  last time reached.
+  last time reached;
+* set ``t_last``/``y_last`` to the last accepted step (used to continue a run in the barrier
+  chart after a ``barrier_resolution_lost`` stop).
 """
 
 from __future__ import annotations
@@ -62,6 +64,10 @@ class EngineRun:
     stop_agent: int | None = None
     message: str = ""
     info: dict = field(default_factory=dict)
+    #: time and state (the engine's plane) of the last accepted step, for hand-over to the
+    #: barrier-chart engine; ``None`` if the engine does not provide them
+    t_last: float | None = None
+    y_last: np.ndarray | None = None
 
 
 class StepObserver:

@@ -291,6 +291,7 @@ def integrate_radau(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
     run.status, run.message = status, message
     run.ys, run.n_out = ys[:n_out], n_out
     run.stop_time, run.stop_agent = stop_time, stop_agent
+    run.t_last, run.y_last = float(solver.t), np.array(solver.y)
     run.n_rejected_barrier = solver.barrier_rejections
     run.nfev, run.njev, run.nlu = int(solver.nfev), int(solver.njev), int(solver.nlu)
     run.info = {"method": "radau", "rtol": rtol, "atol": atol, "jacobian": "analytic",

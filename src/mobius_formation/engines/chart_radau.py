@@ -1,0 +1,270 @@
+"""Barrier-chart engine: barrier-safe Radau IIA on the mixed ordinary/chart system.
+
+Agents far from the barrier are integrated in the transformed plane ``(rho, s, gamma)``;
+an agent whose margin ``D_k/delta_T^2`` falls below ``enter`` switches to the barrier chart of
+:mod:`mobius_formation.chart` (``ln eps, beta, P, s``) and back when it rises above ``leave``
+(hysteresis), the integrator restarting at each switch.  Margins, the Lyapunov function and
+the geofence clearance are evaluated from the chart variables, so they keep their relative
+precision at any margin (down to ``eps ~ 1e-300``; below that ``barrier_resolution_lost``).
+
+Same contract as the other engines (:mod:`mobius_formation.engines.base`); additionally
+``EngineRun.info`` carries ``min_log_D_ratio`` (natural log), per-sample accurate gaps
+``sample_gap`` (``1 - |E_k|/delta_T``, shape (n_out, N)) and the chart switch log.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+
+import numpy as np
+
+from ..chart import (
+    ChartModes,
+    MixedTerms,
+    chart_fence_gap,
+    chart_gamma,
+    from_chart,
+    jac_mixed,
+    margins_mixed,
+    rhs_mixed,
+    to_chart,
+)
+from ..control import ControlLaw
+from ..lyapunov import blf_H, potential_U
+from ..planes import to_original, to_transformed
+from .base import EngineRun
+from .radau import BarrierRadau
+
+__all__ = ["integrate_chart", "ENTER", "LEAVE", "LOG_FLOOR"]
+
+#: Enter the chart below this margin D/delta_T^2 (ordinary coordinates still have ~12 digits).
+ENTER = 1e-4
+#: Leave it above this margin.
+LEAVE = 1e-2
+#: ln(D/delta_T^2) below which even the chart cannot represent eps (exp underflow).
+LOG_FLOOR = -700.0
+
+
+def _to_mixed(law: ControlLaw, Yt: np.ndarray, modes: ChartModes) -> np.ndarray:
+    """Ordinary transformed states (N, 4) -> mixed state for ``modes``."""
+    geom = law.geometry
+    Y = Yt.copy()
+    for k in np.flatnonzero(modes.mode):
+        ell, beta, P, s, c = to_chart(geom.delta_T, geom.sigma, complex(Yt[k, 0], Yt[k, 1]),
+                                      Yt[k, 2], Yt[k, 3])
+        Y[k] = (ell, beta, P, s)
+        modes.branch[k] = c
+    return Y
+
+
+def _to_ordinary(law: ControlLaw, Y: np.ndarray, modes: ChartModes) -> np.ndarray:
+    geom = law.geometry
+    Yt = Y.copy()
+    for k in np.flatnonzero(modes.mode):
+        rho, s, gam = from_chart(geom.delta_T, geom.sigma, *Y[k], modes.branch[k])
+        Yt[k] = (rho.real, rho.imag, s, gam)
+    return Yt
+
+
+def _gap(law: ControlLaw, Y: np.ndarray, modes: ChartModes) -> np.ndarray:
+    """``1 - |E_k|/delta_T`` per agent, accurate in the chart."""
+    geom = law.geometry
+    gap = np.empty(Y.shape[0])
+    ch = modes.mode
+    gap[ch] = np.exp(Y[ch, 0]) / geom.delta_T
+    od = ~ch
+    rho = Y[od, 0] + 1j * Y[od, 1]
+    E = rho + 1j * geom.sigma * np.exp(1j * Y[od, 3])
+    gap[od] = 1.0 - np.abs(E) / geom.delta_T
+    return gap
+
+
+def _lyapunov(law: ControlLaw, y: np.ndarray, modes: ChartModes, log_D: np.ndarray) -> float:
+    g = law.gains
+    Y = y.reshape(-1, 4)
+    gam = chart_gamma(Y, modes)
+    s = np.where(modes.mode, Y[:, 3], Y[:, 2])
+    S = float(np.sum(-0.5 * log_D))
+    U = float(potential_U(law, gam))
+    H = float(blf_H(law, s))
+    if g.K > 0:
+        return g.kappa1 * S + g.K * (0.5 * law.n * law.graph.lambda_max - U) + H
+    return g.kappa1 * S - g.K * U + H
+
+
+def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray, *,
+                    rtol: float = 1e-9, atol: float = 1e-12, resolution_floor: float = 1e-12,
+                    progress=None, max_wall_time: float | None = None,
+                    enter: float = ENTER, leave: float = LEAVE) -> EngineRun:
+    """Integrate with per-agent barrier charts (see the module docstring).
+
+    ``resolution_floor`` is not used for chart agents (they resolve any representable
+    margin); ordinary agents switch to the chart long before it (``enter``).
+    """
+    wall0 = _time.perf_counter()
+    geom = law.geometry
+    n = y0.size // 4
+    Y0 = y0.reshape(n, 4)
+    if plane == "original":
+        rho, s, gam = to_transformed(geom, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
+        Yt = np.column_stack([rho.real, rho.imag, s, gam])
+    else:
+        Yt = Y0.copy()
+    modes = ChartModes(np.zeros(n, bool), np.ones(n))
+    t_final = float(t_samples[-1])
+    ns = t_samples.size
+    ys = np.empty((ns, 4 * n))
+    gaps = np.empty((ns, n))
+    sB = np.full((ns, n), np.nan)
+    slogD = np.full((ns, n), np.nan)
+    run = EngineRun(status="success", ys=ys, n_out=0, step_t=np.empty(0),
+                    step_min_D=np.empty(0))
+    step_t, step_logD = [], []
+    switches: list[dict] = []
+    min_log = math.inf
+    V_prev = math.nan
+    stop = None
+
+    def record_sample(i: int, Ym: np.ndarray, md: ChartModes):
+        Yo = _to_ordinary(law, Ym, md)
+        if plane == "original":
+            r, v, th = to_original(geom, Yo[:, 0] + 1j * Yo[:, 1], Yo[:, 2], Yo[:, 3])
+            ys[i] = np.column_stack([r.real, r.imag, v, th]).ravel()
+        else:
+            ys[i] = Yo.ravel()
+        gaps[i] = _gap(law, Ym, md)
+        if np.any(md.mode):
+            tm = MixedTerms(law, Ym.ravel(), md)
+            sB[i, md.mode] = tm.B[md.mode]
+            slogD[i, md.mode] = tm.log_D_ratio[md.mode]
+
+    def observe(t: float, y: np.ndarray, md: ChartModes):
+        nonlocal min_log, V_prev
+        D, logD, spr, _ = margins_mixed(law, y, md)
+        k = int(np.argmin(logD))
+        if logD[k] < min_log:
+            min_log = float(logD[k])
+            run.min_D_time, run.min_D_agent = t, k
+        run.max_speed_error_ratio = max(run.max_speed_error_ratio, float(spr.max()))
+        Yo = _to_ordinary(law, y.reshape(n, 4), md)
+        z = geom.f_inv(Yo[:, 0] + 1j * Yo[:, 1])
+        clr = geom.fence_clearance(geom.to_physical(z))
+        acc = chart_fence_gap(law, y, md)
+        clr = np.where(np.isfinite(acc), acc, clr)
+        j = int(np.argmin(clr))
+        if clr[j] < run.min_fence_clearance_m:
+            run.min_fence_clearance_m = float(clr[j])
+            run.min_fence_clearance_time, run.min_fence_clearance_agent = t, j
+        V = _lyapunov(law, y, md, logD)
+        if math.isnan(V_prev):
+            run.V_initial = V
+            run.V_tolerance = 10.0 * rtol * max(1.0, abs(V))
+        else:
+            inc = V - V_prev
+            run.max_V_increase = max(run.max_V_increase, inc)
+            if inc > run.V_tolerance:
+                run.lyapunov_nonincreasing = False
+            run.n_steps += 1
+        V_prev = V
+        run.V_final = V
+        step_t.append(t)
+        step_logD.append(float(logD[k]))
+        return D, logD
+
+    y = Yt.ravel().copy()
+    record_sample(0, Yt, modes)
+    n_out = 1
+    t = float(t_samples[0])
+    D, logD = observe(t, y, modes)
+    first = True
+    nfev = njev = nlu = nrej = 0
+    status, message = "success", ""
+    while t < t_final and status == "success":
+        # mode switches (hysteresis), then a fresh solver for the segment
+        Ym = y.reshape(n, 4)
+        Yo = _to_ordinary(law, Ym, modes)
+        new_mode = modes.mode.copy()
+        new_mode[~modes.mode & (D < enter)] = True
+        xch = np.zeros(n)
+        xch[modes.mode] = np.exp(Ym[modes.mode, 0]) * Ym[modes.mode, 2]
+        new_mode[modes.mode & ((D > leave) | (np.abs(xch) > 0.5))] = False
+        if not np.array_equal(new_mode, modes.mode) or first:
+            first = False
+            for k in np.flatnonzero(new_mode != modes.mode):
+                switches.append({"t": t, "agent": int(k),
+                                 "to": "chart" if new_mode[k] else "ordinary",
+                                 "D_ratio": float(D[k])})
+            modes = ChartModes(new_mode, modes.branch.copy())
+            y = _to_mixed(law, Yo, modes).ravel()
+        md = modes
+
+        def domain(yy, md=md):
+            Dm, _, spr, ok = margins_mixed(law, yy, md)
+            return bool(ok and np.all(Dm > 0.0) and np.all(spr < 1.0))
+
+        solver = BarrierRadau(lambda tt, yy, md=md: rhs_mixed(law, yy, md), t, y, t_final,
+                              domain=domain, rtol=rtol, atol=atol,
+                              jac=lambda tt, yy, md=md: jac_mixed(law, yy, md))
+        switched = False
+        while solver.status == "running":
+            msg = solver.step()
+            if solver.status == "failed":
+                status, message = "step_failed", str(msg)
+                break
+            t_new = float(solver.t)
+            D, logD = observe(t_new, solver.y, md)
+            hi = int(np.searchsorted(t_samples, t_new, side="right"))
+            if hi > n_out:
+                sol = solver.dense_output()
+                for i in range(n_out, hi):
+                    yi = solver.y if t_samples[i] == t_new else sol(t_samples[i])
+                    record_sample(i, yi.reshape(n, 4), md)
+                n_out = hi
+            if progress is not None:
+                progress.update(t_new - t)
+            t = t_new
+            y = solver.y.copy()
+            if np.any(logD < LOG_FLOOR):
+                status = "barrier_resolution_lost"
+                stop = (t, int(np.argmin(logD)))
+                message = "even the barrier chart cannot represent the margin (exp underflow)"
+                break
+            od_low = ~md.mode & (D < resolution_floor)
+            if np.any(od_low):
+                status = "barrier_resolution_lost"
+                stop = (t, int(np.flatnonzero(od_low)[0]))
+                message = "an agent fell below the resolution floor before entering the chart"
+                break
+            if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
+                status, stop = "wall_time_exceeded", (t, None)
+                break
+            xch = np.exp(solver.y.reshape(n, 4)[md.mode, 0]) * solver.y.reshape(n, 4)[md.mode, 2]
+            if (np.any(~md.mode & (D < enter)) or np.any(md.mode & (D > leave))
+                    or np.any(np.abs(xch) > 0.5)):
+                switched = True
+                break
+        nfev += int(solver.nfev)
+        njev += int(solver.njev)
+        nlu += int(solver.nlu)
+        nrej += solver.barrier_rejections
+        if not switched and status == "success" and solver.status != "finished":
+            break
+    run.status, run.message = status, message
+    run.ys, run.n_out = ys[:n_out], n_out
+    run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
+    run.step_t = np.asarray(step_t)
+    run.step_min_D = np.exp(np.asarray(step_logD))
+    if stop is not None:
+        run.stop_time, run.stop_agent = stop
+    run.n_rejected_barrier = nrej
+    run.nfev, run.njev, run.nlu = nfev, njev, nlu
+    run.t_last = t
+    run.info = {"method": "chart", "rtol": rtol, "atol": atol, "jacobian": "analytic",
+                "rhs": "numpy", "integrated_plane": "transformed+chart", "enter": enter,
+                "leave": leave, "min_log_D_ratio": min_log,
+                "min_log10_D_ratio": min_log / math.log(10.0),
+                "step_log_D_ratio": np.asarray(step_logD), "sample_gap": gaps[:n_out],
+                "sample_B": sB[:n_out], "sample_log_D_ratio": slogD[:n_out],
+                "chart_switches": switches}
+    return run
