@@ -68,9 +68,10 @@ def test_similarity_of_the_plane_gives_the_transformed_trajectory():
 
 def test_barrier_resolution_lost_is_reported_honestly():
     """Paper balancing: one agent's margin shrinks like e^{-0.6 t} after ~60 s (NOTES.md:
-    1.8e-5 at 60 s, 7.4e-8 at 70 s).  With a floor of 1e-6 the run must stop between."""
+    1.8e-5 at 60 s, 7.4e-8 at 70 s).  Without the barrier chart and with a floor of 1e-6 the
+    run must stop between."""
     p = load_scenario("paper-balancing").replace(t_final=100.0, samples=101)
-    r = simulate(p, progress=False, resolution_floor=1e-6)
+    r = simulate(p, progress=False, resolution_floor=1e-6, barrier_chart=False)
     assert r.status == "barrier_resolution_lost" and not r.success
     assert 60 < r.stop_time < 70
     assert r.stop_agent == r.diagnostics.min_D_agent

@@ -24,6 +24,7 @@ from a results folder, from any of the formats.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -113,6 +114,8 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str, str]] = {
               "curvature_control_transformed_plane"),
     "E_abs": (("time", "agent"), "1", "|E_k|, position error in the transformed plane",
               "error_transformed_plane"),
+    "barrier_gap": (("time", "agent"), "1", "barrier margin 1 - |E_k|/delta_T (full relative "
+                    "precision, also far below 1e-16)", "error_transformed_plane"),
     "V": (("time",), "1", "Lyapunov function V_s or V_b", "V_s / V_b"),
     "q_re": (("time",), "1", "Re q, phase-shifted order parameter", "shifted_order_parameter"),
     "q_im": (("time",), "1", "Im q, phase-shifted order parameter", "shifted_order_parameter"),
@@ -124,6 +127,7 @@ def _full_summary(res: SimulationResult) -> dict[str, Any]:
     """``res.summary()`` plus what is needed to rebuild the problem without scenario.json."""
     pr = res.problem
     summary = res.summary()
+    summary["diagnostics"] = dataclasses.asdict(res.diagnostics)
     summary["samples"] = pr.samples
     summary["allow_noncirculant_balancing"] = pr.allow_noncirculant_balancing
     summary["geometry"] = pr.geometry.summary()
@@ -185,6 +189,25 @@ def error_actual_plane(res: SimulationResult) -> np.ndarray:
     return (p - geom.orbit_center) + sign * 1j * geom.orbit_radius * np.exp(1j * res.theta)
 
 
+_RESULT_FIELDS = {f.name for f in dataclasses.fields(SimulationResult)}
+
+
+def _barrier_gap(res: SimulationResult) -> np.ndarray:
+    """``1 - |E_k|/delta_T`` (T, N): the engine's precise value when it has one."""
+    gap = getattr(res, "barrier_gap", None)
+    if gap is None:
+        gap = 1.0 - np.asarray(res.E_abs) / res.problem.geometry.delta_T
+    return np.asarray(gap, dtype=float)
+
+
+def _step_log_D(res: SimulationResult) -> np.ndarray:
+    """``ln(min_k D_k/delta_T^2)`` at every accepted step."""
+    v = getattr(res, "step_log_D_ratio", None)
+    if v is None:
+        v = np.log(np.maximum(np.asarray(res.step_min_D_ratio, dtype=float), 1e-320))
+    return np.asarray(v, dtype=float)
+
+
 # ---------------------------------------------------------------------------- xarray / pandas
 def _attr_safe(v: Any) -> Any:
     """NetCDF-3 attributes take strings and numbers only."""
@@ -214,7 +237,7 @@ def to_xarray(res: SimulationResult) -> xr.Dataset:
         "x": res.x, "y": res.y, "v": res.v, "theta": res.theta, "u": res.u,
         "omega": res.omega, "rho_x": res.rho.real, "rho_y": res.rho.imag, "s": res.s,
         "gamma": res.gamma, "nu": res.nu, "Omega": res.Omega, "E_abs": res.E_abs,
-        "V": res.V, "q_re": res.q.real, "q_im": res.q.imag,
+        "barrier_gap": _barrier_gap(res), "V": res.V, "q_re": res.q.real, "q_im": res.q.imag,
     }
     dvars = {}
     for name, arr in data.items():
@@ -230,6 +253,10 @@ def to_xarray(res: SimulationResult) -> xr.Dataset:
             ("step",), np.asarray(res.step_min_D_ratio, dtype=float),
             attrs={"units": "1", "long_name": "barrier margin min_k D_k / delta_T^2 at each "
                    "accepted step (D_k = delta_T^2 - |E_k|^2)", "paper_equation": "blf"})
+        dvars["step_log_D_ratio"] = xr.Variable(
+            ("step",), np.asarray(_step_log_D(res), dtype=float),
+            attrs={"units": "1", "long_name": "natural log of step_min_D_ratio (exact also "
+                   "below 1e-308)", "paper_equation": "blf"})
     coords = {
         "time": ("time", np.asarray(res.t, dtype=float), {"units": "s", "long_name": "time"}),
         "agent": ("agent", np.arange(n, dtype=np.int32),
@@ -261,7 +288,8 @@ def to_pandas(res: SimulationResult) -> pd.DataFrame:
     """The samples as a long-format :class:`pandas.DataFrame`, one row per time and agent.
 
     Columns: exactly those of ``trajectory.csv`` (:data:`TRAJECTORY_COLUMNS`) first, then the
-    transformed-plane controls and error ``nu``, ``Omega``, ``E_abs``.  Units as in
+    transformed-plane controls and error ``nu``, ``Omega``, ``E_abs`` and the barrier margin
+    ``barrier_gap`` = ``1 - |E_k|/delta_T``.  Units as in
     :data:`VARIABLES`; ``agent`` is 0-based.
     """
     import pandas as pd
@@ -271,6 +299,7 @@ def to_pandas(res: SimulationResult) -> pd.DataFrame:
     df["nu"] = res.nu.ravel()
     df["Omega"] = res.Omega.ravel()
     df["E_abs"] = res.E_abs.ravel()
+    df["barrier_gap"] = _barrier_gap(res).ravel()
     return df
 
 
@@ -296,13 +325,16 @@ def write_mat(res: SimulationResult, path: str | Path) -> Path:
     for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs"):
         d[name] = np.asarray(getattr(res, name), dtype=float)
     d["rho"] = np.asarray(res.rho, dtype=complex)
+    d["barrier_gap"] = np.asarray(_barrier_gap(res), dtype=float)
     d["V"] = np.asarray(res.V, dtype=float)
     d["q"] = np.asarray(res.q, dtype=complex)
     if res.step_t is not None:
         d["step_t"] = np.asarray(res.step_t, dtype=float)
         d["step_min_D_ratio"] = np.asarray(res.step_min_D_ratio, dtype=float)
+        d["step_log_D_ratio"] = np.asarray(_step_log_D(res), dtype=float)
     units = {k: v[1] for k, v in VARIABLES.items()}
-    units.update(t="s", rho="1 (complex)", q="1 (complex)", **_STEP_UNITS)
+    units.update(t="s", rho="1 (complex)", q="1 (complex)", step_log_D_ratio="1",
+                 **_STEP_UNITS)
     d["units"] = json.dumps(units)
     d["scenario_json"] = json.dumps(json_safe(res.problem.source or {}))
     d["summary_json"] = json.dumps(json_safe(_full_summary(res)))
@@ -321,36 +353,29 @@ def _num(v: Any, default: float = math.nan) -> float:
 
 
 def _diagnostics_from_summary(sm: dict[str, Any]) -> Diagnostics:
-    crit = sm.get("convergence_criteria") or {}
-    d = Diagnostics(
-        max_E_ratio=_num(sm.get("max_E_ratio")),
-        min_D_ratio=_num(sm.get("min_D_ratio")),
-        min_D_time=_num(sm.get("min_D_time")),
-        min_D_agent=int(sm.get("min_D_agent") or 0),
-        min_fence_clearance_m=_num(sm.get("min_fence_clearance_m"), math.inf),
-        min_fence_clearance_time=_num(sm.get("min_fence_clearance_time")),
-        min_fence_clearance_agent=int(sm.get("min_fence_clearance_agent") or 0),
-        max_speed_error_ratio=_num(sm.get("max_speed_error_ratio")),
-        lyapunov_nonincreasing=bool(sm.get("lyapunov_nonincreasing", True)),
-        max_lyapunov_increase=_num(sm.get("max_lyapunov_increase"), 0.0),
-        lyapunov_tolerance=_num(sm.get("lyapunov_tolerance"), 0.0),
-        V_initial=_num(sm.get("V_initial")),
-        V_final=_num(sm.get("V_final")),
-        final_order_parameter=_num(sm.get("final_order_parameter")),
-        final_max_orbit_error_m=_num(sm.get("final_max_orbit_error_m")),
-        final_max_error_e_m=_num(sm.get("final_max_error_e_m")),
-        time_to_converge=(None if sm.get("time_to_converge") is None
-                          else float(sm["time_to_converge"])),
-        orbit_tol_m=_num(crit.get("orbit_tol_m"), 0.0),
-        q_tol=_num(crit.get("q_tol"), 0.0),
-        n_steps=int(sm.get("n_steps") or 0),
-        n_rejected_barrier=int(sm.get("n_rejected_barrier") or 0),
-        rhs_evaluations=int(sm.get("rhs_evaluations") or 0),
-        jacobian_evaluations=int(sm.get("jacobian_evaluations") or 0),
-        lu_decompositions=int(sm.get("lu_decompositions") or 0),
-        wall_time_s=_num(sm.get("wall_time_s"), 0.0),
-    )
-    return d
+    """Rebuild :class:`Diagnostics` field by field (``summary["diagnostics"]`` when present,
+    else the flat summary keys); JSON ``null`` becomes ``nan`` (``inf`` for the clearance)."""
+    src = dict(sm)
+    src.update(sm.get("convergence_criteria") or {})
+    src.update(sm.get("diagnostics") or {})
+    kw: dict[str, Any] = {}
+    for f in dataclasses.fields(Diagnostics):
+        if f.name not in src:
+            continue
+        v = src[f.name]
+        default = (f.default if f.default is not dataclasses.MISSING
+                   else f.default_factory())  # type: ignore[misc]
+        if isinstance(default, bool):
+            v = bool(v)
+        elif isinstance(default, int) and not isinstance(default, bool):
+            v = int(v) if v is not None else default
+        elif isinstance(default, float) and f.name != "time_to_converge":
+            v = (math.inf if f.name == "min_fence_clearance_m" else math.nan) if v is None \
+                else float(v)
+        elif f.name == "time_to_converge":
+            v = None if v is None else float(v)
+        kw[f.name] = v
+    return Diagnostics(**kw)
 
 
 def _problem_from_files(scenario: dict[str, Any], sm: dict[str, Any]) -> Problem:
@@ -417,9 +442,9 @@ def _arrays_from_dataset(ds: xr.Dataset) -> dict[str, np.ndarray]:
         a[name] = ds[name].values.astype(float)
     a["rho"] = ds["rho_x"].values + 1j * ds["rho_y"].values
     a["q"] = ds["q_re"].values + 1j * ds["q_im"].values
-    if "step_t" in ds:
-        a["step_t"] = ds["step_t"].values.astype(float)
-        a["step_min_D_ratio"] = ds["step_min_D_ratio"].values.astype(float)
+    for name in ("barrier_gap", "step_t", "step_min_D_ratio", "step_log_D_ratio"):
+        if name in ds:
+            a[name] = ds[name].values.astype(float)
     return a
 
 
@@ -435,9 +460,11 @@ def _arrays_from_mat(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]
     a["rho"] = np.asarray(m["rho"], dtype=complex).reshape(T, -1)
     a["V"] = np.asarray(m["V"], dtype=float).ravel()
     a["q"] = np.asarray(m["q"], dtype=complex).ravel()
-    if "step_t" in m:
-        a["step_t"] = np.asarray(m["step_t"], dtype=float).ravel()
-        a["step_min_D_ratio"] = np.asarray(m["step_min_D_ratio"], dtype=float).ravel()
+    if "barrier_gap" in m:
+        a["barrier_gap"] = np.asarray(m["barrier_gap"], dtype=float).reshape(T, -1)
+    for name in ("step_t", "step_min_D_ratio", "step_log_D_ratio"):
+        if name in m:
+            a[name] = np.asarray(m[name], dtype=float).ravel()
 
     def _str(key: str) -> str:
         v = m.get(key)
@@ -521,7 +548,14 @@ def _assemble(sm: dict[str, Any], scenario: dict[str, Any],
     problem = _problem_from_files(scenario, sm)
     if "nu" not in arrays:
         arrays.update(_recompute_derived(problem, arrays["rho"], arrays["s"], arrays["gamma"]))
-    return SimulationResult(
+    extra: dict[str, Any] = {}
+    if "barrier_gap" in _RESULT_FIELDS:
+        extra["barrier_gap"] = arrays.get(
+            "barrier_gap", 1.0 - arrays["E_abs"] / problem.geometry.delta_T)
+    if "step_log_D_ratio" in _RESULT_FIELDS and arrays.get("step_min_D_ratio") is not None:
+        extra["step_log_D_ratio"] = arrays.get(
+            "step_log_D_ratio", np.log(np.maximum(arrays["step_min_D_ratio"], 1e-320)))
+    return SimulationResult(**extra,
         status=sm.get("status", "success"),
         message=sm.get("message", ""),
         problem=problem,

@@ -382,6 +382,10 @@ def simulate(
     info = dict(run.info)
     sample_gap = info.pop("sample_gap", None)
     info.pop("sample_B", None)
+    info.pop("final_modes", None)
+    for key_ in ("sample_mixed", "sample_mode", "sample_branch"):
+        info.pop(key_, None)
+    info.pop("final_mixed_state", None)
     info.pop("sample_log_D_ratio", None)
     step_logD = info.pop("step_log_D_ratio", None)
     if sample_gap is not None:
@@ -450,6 +454,8 @@ def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, m
     merged.info["sample_gap"] = np.concatenate([gap0, run2.info["sample_gap"][1:]])
     for key in ("sample_B", "sample_log_D_ratio"):
         merged.info[key] = np.concatenate([gap0, run2.info[key][1:]])
+    for key in ("sample_mixed", "sample_mode", "sample_branch"):
+        merged.info.pop(key, None)
     merged.info["handoff"] = {"engine": run.info.get("method"), "t": t0,
                               "min_D_ratio_at_handoff": float(run.step_min_D[-1])}
     merged.info["first_engine"] = {k: v for k, v in run.info.items()

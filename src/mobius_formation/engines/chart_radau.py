@@ -96,27 +96,37 @@ def _lyapunov(law: ControlLaw, y: np.ndarray, modes: ChartModes, log_D: np.ndarr
 def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray, *,
                     rtol: float = 1e-9, atol: float = 1e-12, resolution_floor: float = 1e-12,
                     progress=None, max_wall_time: float | None = None,
-                    enter: float = ENTER, leave: float = LEAVE) -> EngineRun:
+                    enter: float = ENTER, leave: float = LEAVE,
+                    initial_modes: ChartModes | None = None) -> EngineRun:
     """Integrate with per-agent barrier charts (see the module docstring).
 
     ``resolution_floor`` is not used for chart agents (they resolve any representable
     margin); ordinary agents switch to the chart long before it (``enter``).
+    ``initial_modes``: start from a *mixed* state ``y0`` (transformed plane, chart layout for
+    the agents with ``initial_modes.mode``), e.g. to resume exactly from a chart state.
     """
     wall0 = _time.perf_counter()
     geom = law.geometry
     n = y0.size // 4
     Y0 = y0.reshape(n, 4)
-    if plane == "original":
+    if initial_modes is not None:
+        modes = ChartModes(initial_modes.mode.copy(), initial_modes.branch.copy())
+        Yt = Y0.copy()                          # mixed layout, kept as given
+    elif plane == "original":
         rho, s, gam = to_transformed(geom, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
         Yt = np.column_stack([rho.real, rho.imag, s, gam])
+        modes = ChartModes(np.zeros(n, bool), np.ones(n))
     else:
         Yt = Y0.copy()
-    modes = ChartModes(np.zeros(n, bool), np.ones(n))
+        modes = ChartModes(np.zeros(n, bool), np.ones(n))
     t_final = float(t_samples[-1])
     ns = t_samples.size
     ys = np.empty((ns, 4 * n))
     gaps = np.empty((ns, n))
     sB = np.full((ns, n), np.nan)
+    smixed = np.empty((ns, 4 * n))
+    smode = np.zeros((ns, n), bool)
+    sbranch = np.ones((ns, n))
     slogD = np.full((ns, n), np.nan)
     run = EngineRun(status="success", ys=ys, n_out=0, step_t=np.empty(0),
                     step_min_D=np.empty(0))
@@ -134,6 +144,7 @@ def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
         else:
             ys[i] = Yo.ravel()
         gaps[i] = _gap(law, Ym, md)
+        smixed[i], smode[i], sbranch[i] = Ym.ravel(), md.mode, md.branch
         if np.any(md.mode):
             tm = MixedTerms(law, Ym.ravel(), md)
             sB[i, md.mode] = tm.B[md.mode]
@@ -177,13 +188,12 @@ def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
     n_out = 1
     t = float(t_samples[0])
     D, logD = observe(t, y, modes)
-    first = True
+    first = initial_modes is None
     nfev = njev = nlu = nrej = 0
     status, message = "success", ""
     while t < t_final and status == "success":
         # mode switches (hysteresis), then a fresh solver for the segment
         Ym = y.reshape(n, 4)
-        Yo = _to_ordinary(law, Ym, modes)
         new_mode = modes.mode.copy()
         new_mode[~modes.mode & (D < enter)] = True
         xch = np.zeros(n)
@@ -191,12 +201,21 @@ def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
         new_mode[modes.mode & ((D > leave) | (np.abs(xch) > 0.5))] = False
         if not np.array_equal(new_mode, modes.mode) or first:
             first = False
+            Yo = _to_ordinary(law, Ym, modes)
             for k in np.flatnonzero(new_mode != modes.mode):
                 switches.append({"t": t, "agent": int(k),
                                  "to": "chart" if new_mode[k] else "ordinary",
                                  "D_ratio": float(D[k])})
-            modes = ChartModes(new_mode, modes.branch.copy())
-            y = _to_mixed(law, Yo, modes).ravel()
+            newm = ChartModes(new_mode, modes.branch.copy())
+            Ynew = Ym.copy()
+            enter_k = new_mode & ~modes.mode
+            leave_k = modes.mode & ~new_mode
+            Ynew[leave_k] = Yo[leave_k]
+            if np.any(enter_k):
+                only = ChartModes(enter_k, newm.branch)
+                Ynew[enter_k] = _to_mixed(law, Yo, only)[enter_k]
+            modes = newm
+            y = Ynew.ravel()
         md = modes
 
         def domain(yy, md=md):
@@ -260,11 +279,13 @@ def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
     run.n_rejected_barrier = nrej
     run.nfev, run.njev, run.nlu = nfev, njev, nlu
     run.t_last = t
-    run.info = {"method": "chart", "rtol": rtol, "atol": atol, "jacobian": "analytic",
+    run.info = {"final_modes": modes, "final_mixed_state": y.copy(), "method": "chart", "rtol": rtol, "atol": atol, "jacobian": "analytic",
                 "rhs": "numpy", "integrated_plane": "transformed+chart", "enter": enter,
                 "leave": leave, "min_log_D_ratio": min_log,
                 "min_log10_D_ratio": min_log / math.log(10.0),
                 "step_log_D_ratio": np.asarray(step_logD), "sample_gap": gaps[:n_out],
                 "sample_B": sB[:n_out], "sample_log_D_ratio": slogD[:n_out],
+                "sample_mixed": smixed[:n_out], "sample_mode": smode[:n_out],
+                "sample_branch": sbranch[:n_out],
                 "chart_switches": switches}
     return run

@@ -1,0 +1,178 @@
+"""Result files: every format round-trips through the loader; xarray / pandas views."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from mobius_formation.results import (
+    TRAJECTORY_COLUMNS,
+    VARIABLES,
+    error_actual_plane,
+    from_xarray,
+    load_results,
+    to_pandas,
+    to_xarray,
+    write_results,
+)
+from mobius_formation.scenario import load_scenario
+from mobius_formation.simulate import simulate
+
+ARRAYS = ("t", "x", "y", "v", "theta", "u", "omega", "rho", "s", "gamma", "nu", "Omega",
+          "E_abs", "V", "q", "step_t", "step_min_D_ratio", "barrier_gap", "step_log_D_ratio")
+
+
+@pytest.fixture(scope="module")
+def res():
+    return simulate(load_scenario("paper-sync").replace(t_final=20.0, samples=201),
+                    progress=False)
+
+
+@pytest.fixture(scope="module")
+def folder(res, tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    write_results(res, d)
+    return d
+
+
+def _same_problem(p1, p2):
+    assert p1.name == p2.name
+    assert p1.geometry == p2.geometry
+    assert p1.gains == p2.gains
+    assert p1.pattern == p2.pattern
+    assert p1.plane == p2.plane
+    assert p1.t_final == p2.t_final
+    assert p1.samples == p2.samples
+    assert np.array_equal(p1.graph.edges, p2.graph.edges)
+    for k in ("x", "y", "v", "theta"):
+        np.testing.assert_array_equal(getattr(p1.initial, k), getattr(p2.initial, k))
+
+
+def _same_result(r1, r2, rtol=0.0, atol=0.0):
+    assert r2.status == r1.status
+    assert r2.message == r1.message
+    assert r2.stop_time == r1.stop_time and r2.stop_agent == r1.stop_agent
+    assert r2.engine == r1.engine
+    assert r2.diagnostics == r1.diagnostics
+    _same_problem(r1.problem, r2.problem)
+    for name in ARRAYS:
+        a, b = getattr(r1, name, None), getattr(r2, name, None)
+        if a is None and name in ("barrier_gap", "step_log_D_ratio"):
+            continue  # older SimulationResult without these fields
+        assert b.shape == a.shape, name
+        assert b.dtype.kind == a.dtype.kind, name
+        np.testing.assert_allclose(b, a, rtol=rtol, atol=atol, err_msg=name)
+
+
+def test_write_results_writes_every_format(folder):
+    for f in ("summary.json", "scenario.json", "trajectory.csv", "steps.csv", "results.nc",
+              "results.mat"):
+        assert (folder / f).is_file(), f
+    header = (folder / "trajectory.csv").read_text().splitlines()[0]
+    assert header == ",".join(TRAJECTORY_COLUMNS)
+
+
+@pytest.mark.parametrize("source", ["netcdf", "mat"])
+def test_binary_formats_round_trip_exactly(res, folder, source):
+    _same_result(res, load_results(folder, source))
+
+
+def test_csv_round_trip(res, folder):
+    # CSV holds the state at 17 digits (t at 10); nu, Omega, E_abs, V and q are recomputed.
+    _same_result(res, load_results(folder, "csv"), rtol=1e-12, atol=1e-12)
+
+
+def test_auto_prefers_netcdf_and_falls_back(res, folder, tmp_path):
+    _same_result(res, load_results(folder))
+    # Without the binary files the loader falls back to the CSV.
+    for f in ("summary.json", "scenario.json", "trajectory.csv", "steps.csv"):
+        (tmp_path / f).write_bytes((folder / f).read_bytes())
+    _same_result(res, load_results(tmp_path), rtol=1e-12, atol=1e-12)
+
+
+def test_self_describing_files_need_no_json(res, folder, tmp_path):
+    for f in ("results.nc", "results.mat"):
+        d = tmp_path / f.split(".")[1]
+        d.mkdir()
+        (d / f).write_bytes((folder / f).read_bytes())
+        _same_result(res, load_results(d))
+
+
+def test_problem_without_scenario_source_round_trips(res, tmp_path):
+    import dataclasses
+
+    bare = dataclasses.replace(res, problem=res.problem.replace(source=None))
+    write_results(bare, tmp_path)
+    assert json.loads((tmp_path / "scenario.json").read_text()) == {}
+    _same_result(bare, load_results(tmp_path, "netcdf"))
+
+
+def test_cli_overrides_are_kept(folder):
+    # `run --t-final 20 --samples 201` is not in scenario.json; the summary carries it.
+    assert json.loads((folder / "scenario.json").read_text())["simulation"]["t_final"] == 300
+    loaded = load_results(folder)
+    assert loaded.problem.t_final == 20.0 and loaded.problem.samples == 201
+
+
+def test_to_xarray_dims_units_attrs(res):
+    ds = to_xarray(res)
+    assert dict(ds.sizes) == {"time": res.t.size, "agent": res.problem.n,
+                              "step": res.step_t.size}
+    for name, (dims, units, _, label) in VARIABLES.items():
+        assert ds[name].dims == dims
+        assert ds[name].attrs["units"] == units
+        assert ds[name].attrs["paper_equation"] == label
+    assert ds["time"].attrs["units"] == "s"
+    np.testing.assert_array_equal(ds["x"].values, res.x)
+    np.testing.assert_array_equal(ds["rho_x"].values + 1j * ds["rho_y"].values, res.rho)
+    np.testing.assert_array_equal(ds["q_re"].values + 1j * ds["q_im"].values, res.q)
+    assert json.loads(ds.attrs["scenario_json"])["name"] == "paper-sync"
+    assert json.loads(ds.attrs["summary_json"])["status"] == res.status
+    assert ds.attrs["delta_T"] == pytest.approx(res.problem.geometry.delta_T)
+    _same_result(res, from_xarray(ds))
+    # the method on the result is the same function
+    assert res.to_xarray().identical(ds)
+
+
+def test_to_pandas_long_format(res):
+    df = to_pandas(res)
+    T, n = res.x.shape
+    assert list(df.columns)[: len(TRAJECTORY_COLUMNS)] == list(TRAJECTORY_COLUMNS)
+    assert len(df) == T * n
+    row = df.iloc[3 * n + 2]
+    assert row["agent"] == 2 and row["t"] == res.t[3]
+    assert row["x"] == res.x[3, 2] and row["gamma"] == res.gamma[3, 2]
+    assert row["rho_y"] == res.rho[3, 2].imag and row["E_abs"] == res.E_abs[3, 2]
+    np.testing.assert_array_equal(df.pivot(index="t", columns="agent", values="omega").values,
+                                  res.omega)
+    assert res.to_pandas().equals(df)
+
+
+def test_csv_matches_pandas(res, folder):
+    import pandas as pd
+
+    csv = pd.read_csv(folder / "trajectory.csv")
+    df = to_pandas(res)
+    for c in TRAJECTORY_COLUMNS[1:]:
+        np.testing.assert_array_equal(csv[c].values, df[c].values, err_msg=c)
+
+
+def test_error_actual_plane_is_error_primary(res):
+    """``e_k = (p_k - c_d) + i r_d e^{i theta_k}``: checked at one sample by hand."""
+    g = res.problem.geometry
+    e = error_actual_plane(res)
+    k, i = 1, 7
+    p = complex(res.x[i, k], res.y[i, k])
+    expect = (p - g.orbit_center) + 1j * g.orbit_radius * complex(math.cos(res.theta[i, k]),
+                                                                  math.sin(res.theta[i, k]))
+    assert e[i, k] == pytest.approx(expect, abs=1e-15)
+
+
+def test_missing_folder_is_an_error(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        load_results(tmp_path / "nope")
+    with pytest.raises(ValueError):
+        load_results(tmp_path, "hdf5")  # type: ignore[arg-type]
