@@ -43,7 +43,7 @@ def _ax(fig: Figure, gid: str):
 
 
 def _agent_line(ax, k: int):
-    lines = [ln for ln in ax.get_lines() if ln.get_label() == f"agent {k + 1}"]
+    lines = [ln for ln in ax.get_lines() if ln.get_label() == f"agent {k}"]
     assert len(lines) == 1, [ln.get_label() for ln in ax.get_lines()]
     return lines[0]
 
@@ -166,7 +166,7 @@ def test_one_legend_entry_per_agent(res, figs):
                  "fig_overview"):
         texts = [t.get_text() for leg in figs[name].legends for t in leg.get_texts()]
         for k in range(res.problem.n):
-            assert texts.count(f"agent {k + 1}") == 1, (name, texts)
+            assert texts.count(f"agent {k}") == 1, (name, texts)
 
 
 def test_mobius_mapping_regions_and_circles(res):
@@ -222,7 +222,7 @@ def test_stopped_run_is_said(res):
                                   stop_agent=1)
     fig = plot_result(stopped, figures=["fig_safety"])["fig_safety"]
     assert "stopped at t = 20" in fig.get_suptitle()
-    assert "agent 2" in fig.get_suptitle()
+    assert "agent 1" in fig.get_suptitle()        # 0-based, as everywhere
 
 
 def test_balancing_target_and_many_agents():

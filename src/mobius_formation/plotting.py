@@ -131,8 +131,8 @@ def _agent_ls(k: int) -> str:
 
 
 def agent_label(k: int) -> str:
-    """Legend label of agent ``k`` (0-based index): ``"agent k+1"`` as in the paper."""
-    return f"agent {k + 1}"
+    """Legend label of agent ``k``: 0-based, as in trajectory.csv, summary.json and messages."""
+    return f"agent {k}"
 
 
 # ---------------------------------------------------------------------------- derived data
@@ -205,7 +205,7 @@ def _status_note(res: SimulationResult) -> str:
     t_end = float(res.t[-1]) if np.size(res.t) else 0.0
     if res.status == "barrier_resolution_lost":
         return (f"run stopped at t = {t_end:.4g} s of {res.problem.t_final:g} s: barrier margin "
-                f"below the resolution floor (agent {(res.stop_agent or 0) + 1}); the barrier "
+                f"below the resolution floor (agent {res.stop_agent or 0}); the barrier "
                 "was never crossed")
     return f"run stopped at t = {t_end:.4g} s of {res.problem.t_final:g} s: {res.status}"
 
@@ -558,7 +558,7 @@ def fig_safety(res: SimulationResult) -> Figure:
         _time_axis(a, res, "margin", r"$1 - |\mathcal{E}_k|/\delta_T$",
                    r"(a) barrier margin $1 - |\mathcal{E}_k|/\delta_T$ (> 0: barrier holds)"
                    f"\nclosest over every step: {_sci(closest)} "
-                   f"(agent {d.min_D_agent + 1}, t = {d.min_D_time:.4g} s)")
+                   f"(agent {d.min_D_agent}, t = {d.min_D_time:.4g} s)")
         # (b) geofence clearance
         cl = fence_clearance(res)
         _agent_lines(b, res.t, np.where(cl > 0, cl, np.nan), lw=1.1)
@@ -569,7 +569,7 @@ def fig_safety(res: SimulationResult) -> Figure:
                    marker="v", color="black", ms=7, zorder=6, gid="min_clearance",
                    clip_on=False)
             sub = (f"\nsmallest over every step (▼): {_sci(d.min_fence_clearance_m)} m "
-                   f"(agent {d.min_fence_clearance_agent + 1}, "
+                   f"(agent {d.min_fence_clearance_agent}, "
                    f"t = {d.min_fence_clearance_time:.4g} s)")
         _time_axis(b, res, "clearance", r"distance to $\mathcal{C}'$ [m]",
                    r"(b) geofence clearance (> 0: inside $\mathcal{C}'$)" + sub)
