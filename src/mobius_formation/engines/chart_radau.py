@@ -279,7 +279,8 @@ def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
     run.n_rejected_barrier = nrej
     run.nfev, run.njev, run.nlu = nfev, njev, nlu
     run.t_last = t
-    run.info = {"final_modes": modes, "final_mixed_state": y.copy(), "method": "chart", "rtol": rtol, "atol": atol, "jacobian": "analytic",
+    run.info = {"final_modes": modes, "final_mixed_state": y.copy(),
+                "method": "chart", "rtol": rtol, "atol": atol, "jacobian": "analytic",
                 "rhs": "numpy", "integrated_plane": "transformed+chart", "enter": enter,
                 "leave": leave, "min_log_D_ratio": min_log,
                 "min_log10_D_ratio": min_log / math.log(10.0),

@@ -1,0 +1,145 @@
+"""A simulated fleet: unicycle kinematics under a robot profile, standing in for robots + MoCap.
+
+:class:`FleetModel` is pure (no middleware, virtual time): the pre-flight check drives it,
+and :mod:`mobius_formation.robot.nodes` wraps it as a node that subscribes to each robot's
+``cmd_vel`` and publishes ``PoseStamped`` at the MoCap rate.
+
+Each robot integrates ``x' = v cos(yaw)``, ``y' = v sin(yaw)``, ``yaw' = omega`` exactly
+(circular arcs) under the last command, saturated by the profile (the robot's own firmware
+limits).  Like a real robot driver it stops when no command has arrived for
+``cmd_timeout_s``.  Options: Gaussian pose noise, a latency on commands, dropped pose messages.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from .profiles import RobotProfile, saturate
+
+__all__ = ["FleetModel", "FleetOptions", "arc_step"]
+
+
+@dataclass(frozen=True)
+class FleetOptions:
+    """Imperfections of the simulated fleet.
+
+    Attributes
+    ----------
+    pose_noise_m : float
+        Standard deviation of position noise on published poses [m].
+    yaw_noise_rad : float
+        Standard deviation of yaw noise [rad].
+    cmd_latency_s : float
+        Commands take effect this long after they are received [s].
+    drop_probability : float
+        Each published pose is dropped with this probability.
+    cmd_timeout_s : float
+        A robot with no command for this long stops [s] (like a robot driver's watchdog).
+    seed : int or None
+    """
+
+    pose_noise_m: float = 0.0
+    yaw_noise_rad: float = 0.0
+    cmd_latency_s: float = 0.0
+    drop_probability: float = 0.0
+    cmd_timeout_s: float = 0.5
+    seed: int | None = None
+
+
+def arc_step(x, y, yaw, v, w, h):
+    """Exact unicycle motion over ``h`` [s] at constant ``v`` [m/s], ``w`` [rad/s]."""
+    x, y, yaw, v, w = (np.asarray(a, dtype=float) for a in (x, y, yaw, v, w))
+    dth = w * h
+    small = np.abs(dth) < 1e-9
+    # sinc-like factors, stable for w -> 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = np.where(small, h * (1 - dth ** 2 / 6), np.sin(dth) / np.where(small, 1.0, w))
+        b = np.where(small, h * dth / 2, (1 - np.cos(dth)) / np.where(small, 1.0, w))
+    c, s = np.cos(yaw), np.sin(yaw)
+    return x + v * (a * c - b * s), y + v * (a * s + b * c), yaw + dth
+
+
+class FleetModel:
+    """``N`` simulated velocity-controlled robots.
+
+    Parameters
+    ----------
+    x, y, yaw : array_like, shape (N,)
+        Initial poses [m], [m], [rad].
+    profile : RobotProfile
+    options : FleetOptions
+    """
+
+    def __init__(self, x, y, yaw, profile: RobotProfile, options: FleetOptions | None = None):
+        self.x = np.array(x, dtype=float)
+        self.y = np.array(y, dtype=float)
+        self.yaw = np.array(yaw, dtype=float)
+        self.profile = profile
+        self.opt = options or FleetOptions()
+        self.rng = np.random.default_rng(self.opt.seed)
+        n = self.x.size
+        self.v = np.zeros(n)
+        self.w = np.zeros(n)
+        self.t = 0.0
+        self.t_cmd = np.full(n, -np.inf)
+        self._pending: deque[tuple[float, int, float, float]] = deque()
+        self.n_cmd = np.zeros(n, dtype=int)
+        self.last_cmd = np.zeros((n, 2))
+
+    @property
+    def n(self) -> int:
+        return int(self.x.size)
+
+    def command(self, k: int, v: float, w: float, t: float | None = None) -> None:
+        """Receive a command for robot ``k`` (``linear.x`` [m/s], ``angular.z`` [rad/s])."""
+        t = self.t if t is None else t
+        self.n_cmd[k] += 1
+        self.last_cmd[k] = (v, w)
+        self._pending.append((t + self.opt.cmd_latency_s, k, float(v), float(w)))
+
+    def _apply_due(self) -> None:
+        while self._pending and self._pending[0][0] <= self.t + 1e-12:
+            _, k, v, w = self._pending.popleft()
+            sat = saturate(self.profile, [v], [w])
+            self.v[k] = 0.0 if v == 0.0 else sat.v[0]   # a zero twist is a stop, not v_min
+            self.w[k] = sat.omega[0] if v != 0.0 or w != 0.0 else 0.0
+            self.t_cmd[k] = self.t
+
+    def advance(self, h: float) -> None:
+        """Move every robot for ``h`` [s] (commands applied when due)."""
+        self._apply_due()
+        timed_out = (self.t - self.t_cmd) > self.opt.cmd_timeout_s
+        v = np.where(timed_out, 0.0, self.v)
+        w = np.where(timed_out, 0.0, self.w)
+        self.x, self.y, self.yaw = arc_step(self.x, self.y, self.yaw, v, w, h)
+        self.t += h
+
+    def measured(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Poses as a MoCap system would report them: ``x, y, yaw`` (noisy, yaw wrapped) and a
+        boolean mask of messages that get through (not dropped)."""
+        o = self.opt
+        n = self.n
+        x = self.x + (self.rng.normal(0, o.pose_noise_m, n) if o.pose_noise_m > 0 else 0.0)
+        y = self.y + (self.rng.normal(0, o.pose_noise_m, n) if o.pose_noise_m > 0 else 0.0)
+        yaw = self.yaw + (self.rng.normal(0, o.yaw_noise_rad, n) if o.yaw_noise_rad > 0 else 0.0)
+        yaw = np.angle(np.exp(1j * yaw))
+        ok = (self.rng.random(n) >= o.drop_probability) if o.drop_probability > 0 else \
+            np.ones(n, dtype=bool)
+        return x, y, yaw, ok
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """Planar yaw [rad] to a quaternion ``(x, y, z, w)`` (rotation about +z)."""
+    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+def quaternion_to_yaw(qx: float, qy: float, qz: float, qw: float) -> float:
+    """Yaw [rad] (rotation about +z) of a quaternion; NaN if it is not finite or zero."""
+    vals = (qx, qy, qz, qw)
+    if not all(math.isfinite(v) for v in vals) or sum(v * v for v in vals) == 0:
+        return math.nan
+    return math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))

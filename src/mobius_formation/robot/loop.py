@@ -1,0 +1,347 @@
+"""The sampled-data control loop, identical in simulation and on robots.
+
+Every tick (default 50 Hz) :meth:`ControlLoop.step` takes the latest pose ``(x, y, yaw)`` of
+each robot and its receive time, runs the paper's controller (``u_k_original_plane``,
+``omega_k_original_plane`` via :class:`mobius_formation.control.Controller`), integrates the
+commanded acceleration into the model's speed state ``v_k <- v_k + u_k dt`` and returns the
+saturated ``(v_k, omega_k)`` to publish as ``geometry_msgs/Twist`` (``linear.x``,
+``angular.z``).  Only the transport differs between simulation and robots.
+
+Safety (every rule logs an event naming the robot and the rule):
+
+* a robot whose latest pose is older than ``pose_timeout_s`` (default 0.2 s) is commanded to
+  stop; its speed state is frozen and it resumes when fresh poses return;
+* a barrier margin ``D_k / delta_T^2`` below ``min_barrier_margin``, a speed-barrier ratio
+  ``|s~_k| / delta_S`` at or above ``max_speed_error_ratio``, or a geofence clearance below
+  ``min_fence_clearance_m`` stops *all* robots, latched until the loop is restarted (the
+  continuous-time guarantee is gone: sampling and saturation can cross the barrier);
+* a non-finite pose or control stops all robots; no NaN or inf is ever returned;
+* :meth:`ControlLoop.check_start` refuses infeasible initial states (outside ``W_delta``,
+  Remark after Theorem 4), naming the robot and the rule;
+* :meth:`ControlLoop.zero_commands` is what a transport sends on SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..control import Controller
+from ..feasibility import check_feasibility
+from ..problem import InitialState, Problem
+from .profiles import RobotProfile, saturate
+
+__all__ = ["SafetyConfig", "ControlLoop", "TickOutput", "InfeasibleStartError", "LoopEvent",
+           "wrap_angle"]
+
+log = logging.getLogger("mobius_formation.robot")
+
+
+class InfeasibleStartError(RuntimeError):
+    """The measured initial state is outside the controller's feasible set.
+
+    ``reasons`` lists ``(robot, rule)`` pairs, every one found.
+    """
+
+    def __init__(self, reasons: list[tuple[str, str]]):
+        self.reasons = reasons
+        lines = "\n  ".join(f"robot {r}: {m}" for r, m in reasons)
+        super().__init__(f"refusing to start: infeasible initial state\n  {lines}")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Thresholds of the safety layer.
+
+    Attributes
+    ----------
+    pose_timeout_s : float
+        A pose older than this [s] stops that robot (default 0.2 s).
+    min_barrier_margin : float
+        Stop all when some ``D_k / delta_T^2`` falls below this (default ``1e-3``).  The
+        continuous-time controller keeps it positive but may bring it to ``1e-7`` and less;
+        a sampled loop cannot follow it there (see ``mobius-formation preflight``).
+    max_speed_error_ratio : float
+        Stop all when some ``|s~_k| / delta_S`` reaches this (default 1: the speed barrier).
+    min_fence_clearance_m : float
+        Stop all when some robot *centre* is closer than this [m] to the geofence (default
+        0.0: on or beyond it).  Add the robot's radius for its body.
+    """
+
+    pose_timeout_s: float = 0.2
+    min_barrier_margin: float = 1e-3
+    max_speed_error_ratio: float = 1.0
+    min_fence_clearance_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            val = getattr(self, f.name)
+            if not (isinstance(val, int | float) and math.isfinite(val)):
+                raise ValueError(f"safety.{f.name}: must be a finite number, got {val!r}")
+        if self.pose_timeout_s <= 0:
+            raise ValueError(f"safety.pose_timeout_s: must be > 0 s, got {self.pose_timeout_s}")
+
+
+@dataclass
+class LoopEvent:
+    """A safety event: time [s, loop clock], kind, robot (or ``None`` for all) and message."""
+
+    t: float
+    kind: str
+    robot: str | None
+    message: str
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class TickOutput:
+    """What one tick computed, each array shape ``(N,)``.
+
+    Attributes
+    ----------
+    t : float
+        Loop time [s].
+    v, omega : ndarray
+        Commands to publish [m/s], [rad/s]; always finite.
+    u, omega_raw : ndarray
+        Controller output before integration / saturation [m/s^2], [rad/s] (NaN for robots
+        without a pose).
+    v_state : ndarray
+        Model speed state after the tick [m/s].
+    stopped : ndarray of bool
+        Robot commanded to stop this tick.
+    fresh : ndarray of bool
+        Pose younger than the timeout.
+    margins : dict of ndarray
+        :meth:`Controller.margins` at the poses used.
+    saturated : ndarray of bool
+        Some limit was active.
+    events : list of LoopEvent
+        Raised during this tick.
+    """
+
+    t: float
+    v: np.ndarray
+    omega: np.ndarray
+    u: np.ndarray
+    omega_raw: np.ndarray
+    v_state: np.ndarray
+    stopped: np.ndarray
+    fresh: np.ndarray
+    margins: dict
+    saturated: np.ndarray
+    events: list[LoopEvent] = field(default_factory=list)
+
+
+def wrap_angle(a):
+    """Wrap to ``(-pi, pi]`` [rad]."""
+    return np.angle(np.exp(1j * np.asarray(a, dtype=float)))
+
+
+class ControlLoop:
+    """Sampled-data implementation of the paper's controller for ``N`` velocity-controlled robots.
+
+    Parameters
+    ----------
+    problem : Problem
+        Geometry, graph and gains; ``problem.initial.v`` is the default initial speed state.
+    names : list of str
+        Robot names, in agent order (agent ``k`` of the scenario is ``names[k]``).
+    profile : RobotProfile
+    rate_hz : float
+        Nominal loop rate [Hz]; ``dt`` of the speed integration is the measured time between
+        ticks, clipped to ``[0, 2 / rate_hz]``.
+    safety : SafetyConfig
+    v0 : array_like or None
+        Initial speed state [m/s] per robot (default: the scenario's ``v``).  Velocity-
+        controlled robots jump to it at the first command.
+    """
+
+    def __init__(self, problem: Problem, names: list[str], profile: RobotProfile,
+                 rate_hz: float = 50.0, safety: SafetyConfig | None = None, v0=None):
+        if len(names) != problem.n:
+            raise ValueError(f"robots: {len(names)} names given ({', '.join(names)}) but the "
+                             f"scenario {problem.name!r} has {problem.n} agents")
+        if len(set(names)) != len(names):
+            raise ValueError(f"robots: names must be distinct, got {names}")
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate: must be > 0 Hz, got {rate_hz}")
+        self.problem = problem
+        self.names = list(names)
+        self.profile = profile
+        self.rate_hz = float(rate_hz)
+        self.dt = 1.0 / self.rate_hz
+        self.safety = safety or SafetyConfig()
+        self.ctrl = Controller(problem.geometry, problem.gains, problem.graph)
+        n = problem.n
+        v0 = problem.initial.v if v0 is None else np.broadcast_to(np.asarray(v0, float), (n,))
+        self.v_state = np.array(v0, dtype=float)
+        self.stale = np.zeros(n, dtype=bool)
+        self.ever_seen = np.zeros(n, dtype=bool)
+        self.stop_all: LoopEvent | None = None
+        self.events: list[LoopEvent] = []
+        self._t_last: float | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    # ------------------------------------------------------------------ start
+    def check_start(self, x, y, yaw) -> None:
+        """Refuse to start on an infeasible measured initial state.
+
+        Runs :func:`mobius_formation.feasibility.check_feasibility` on the scenario with the
+        measured poses and the initial speed state, and checks the loop's own thresholds.
+
+        Raises
+        ------
+        InfeasibleStartError
+            Naming every robot outside ``W_delta`` (Remark after Theorem 4), outside the
+            geofence or below a safety threshold, and the rule.
+        """
+        x, y, yaw = (np.asarray(a, dtype=float) for a in (x, y, yaw))
+        reasons: list[tuple[str, str]] = []
+        for k in range(self.n):
+            if not (np.isfinite(x[k]) and np.isfinite(y[k]) and np.isfinite(yaw[k])):
+                reasons.append((self.names[k], "no valid pose received"))
+        if reasons:
+            raise InfeasibleStartError(reasons)
+        try:
+            init = InitialState(x, y, self.v_state.copy(), yaw)
+            prob = dataclasses.replace(self.problem, initial=init)
+        except ValueError as exc:
+            raise InfeasibleStartError([("all", str(exc))]) from None
+        report = check_feasibility(prob)
+        for msg in report.violations:
+            if msg.startswith("agents["):
+                k = int(msg[len("agents["):msg.index("]")])
+                reasons.append((self.names[k], msg.split(": ", 1)[1]))
+            else:
+                reasons.append(("all", msg))
+        m = self.ctrl.margins(x, y, self.v_state, yaw)
+        s = self.safety
+        for k in range(self.n):
+            if m["D_ratio"][k] < s.min_barrier_margin and m["D_ratio"][k] > 0:
+                reasons.append((self.names[k], f"barrier margin D/delta_T^2 = "
+                                f"{m['D_ratio'][k]:.3g} is already below the safety threshold "
+                                f"{s.min_barrier_margin:g}"))
+            if m["fence_clearance_m"][k] < s.min_fence_clearance_m and \
+                    m["fence_clearance_m"][k] > 0:
+                reasons.append((self.names[k], f"geofence clearance "
+                                f"{m['fence_clearance_m'][k]:.3g} m is below the safety "
+                                f"threshold {s.min_fence_clearance_m:g} m"))
+        if reasons:
+            raise InfeasibleStartError(reasons)
+
+    # ------------------------------------------------------------------ tick
+    def _event(self, t: float, kind: str, robot: str | None, message: str,
+               out: list[LoopEvent]) -> LoopEvent:
+        ev = LoopEvent(float(t), kind, robot, message)
+        self.events.append(ev)
+        out.append(ev)
+        (log.error if kind.startswith("stop_all") else log.warning)(
+            "t=%.3f s %s %s: %s", t, kind, robot or "all", message)
+        return ev
+
+    def zero_commands(self) -> tuple[np.ndarray, np.ndarray]:
+        """Zero twists for every robot (what is sent on shutdown and after a stop-all)."""
+        return np.zeros(self.n), np.zeros(self.n)
+
+    def step(self, t: float, x, y, yaw, t_rx) -> TickOutput:
+        """One tick of the loop.
+
+        Parameters
+        ----------
+        t : float
+            Loop time now [s] (the clock ``t_rx`` is measured on).
+        x, y, yaw : array_like, shape (N,)
+            Latest pose of each robot [m], [m], [rad] (NaN if none yet).
+        t_rx : array_like, shape (N,)
+            When each pose was received [s], NaN if never.
+
+        Returns
+        -------
+        TickOutput
+        """
+        n = self.n
+        x, y, yaw, t_rx = (np.asarray(a, dtype=float).copy() for a in (x, y, yaw, t_rx))
+        events: list[LoopEvent] = []
+        s = self.safety
+        dt = self.dt if self._t_last is None else min(max(t - self._t_last, 0.0), 2 * self.dt)
+        self._t_last = t
+        valid = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw) & np.isfinite(t_rx)
+        self.ever_seen |= valid
+        age = np.where(valid, t - t_rx, np.inf)
+        fresh = valid & (age <= s.pose_timeout_s)
+        for k in range(n):
+            if not fresh[k] and not self.stale[k]:
+                why = (f"no pose for {age[k]:.3f} s > {s.pose_timeout_s:g} s" if valid[k]
+                       else "no valid pose")
+                self._event(t, "pose_stale", self.names[k],
+                            f"{why}: robot stopped, speed state held at "
+                            f"{self.v_state[k]:.4g} m/s", events)
+                self.stale[k] = True
+            elif fresh[k] and self.stale[k]:
+                self._event(t, "pose_resumed", self.names[k],
+                            f"pose age {age[k]:.3f} s: robot resumed", events)
+                self.stale[k] = False
+        nan = np.full(n, np.nan)
+        u, w_raw = nan.copy(), nan.copy()
+        margins = {k: nan.copy() for k in ("D_ratio", "E_ratio", "speed_error_ratio",
+                                           "fence_clearance_m")}
+        if bool(valid.all()):
+            with np.errstate(all="ignore"):
+                u, w_raw = self.ctrl(x, y, self.v_state, yaw)
+                margins = self.ctrl.margins(x, y, self.v_state, yaw)
+        if self.stop_all is None and bool(valid.all()):
+            self._check_stop_all(t, fresh, u, w_raw, margins, events)
+        if self.stop_all is not None or not bool(valid.all()):
+            v_cmd, w_cmd = self.zero_commands()
+            stopped = np.ones(n, dtype=bool)
+            sat = np.zeros(n, dtype=bool)
+        else:
+            sat_ = saturate(self.profile, self.v_state + u * dt, w_raw)
+            run = fresh
+            v_cmd = np.where(run, sat_.v, 0.0)
+            w_cmd = np.where(run, sat_.omega, 0.0)
+            self.v_state = np.where(run, sat_.v, self.v_state)
+            stopped = ~run
+            sat = run & (sat_.speed | sat_.turn | sat_.wheel)
+        # belt and braces: never return NaN or inf
+        bad = ~(np.isfinite(v_cmd) & np.isfinite(w_cmd))
+        if bad.any():  # pragma: no cover - unreachable by construction
+            v_cmd[bad] = 0.0
+            w_cmd[bad] = 0.0
+        return TickOutput(float(t), v_cmd, w_cmd, u, w_raw, self.v_state.copy(), stopped,
+                          fresh, margins, sat, events)
+
+    def _check_stop_all(self, t, fresh, u, w_raw, m, events) -> None:
+        s = self.safety
+        reasons = []
+        for k in range(self.n):
+            name = self.names[k]
+            if not (np.isfinite(u[k]) and np.isfinite(w_raw[k])):
+                reasons.append((name, f"non-finite control (u = {u[k]}, omega = {w_raw[k]})"))
+            D = m["D_ratio"][k]
+            if not D >= s.min_barrier_margin:
+                reasons.append((name, f"barrier margin D/delta_T^2 = {D:.3g} below "
+                                f"{s.min_barrier_margin:g}" + (" (barrier crossed)"
+                                                               if not D > 0 else "")))
+            se = m["speed_error_ratio"][k]
+            if not se < s.max_speed_error_ratio:
+                reasons.append((name, f"speed barrier |s~|/delta_S = {se:.4g} >= "
+                                f"{s.max_speed_error_ratio:g}"))
+            c = m["fence_clearance_m"][k]
+            if not c >= s.min_fence_clearance_m:
+                reasons.append((name, f"geofence clearance {c:.4g} m below "
+                                f"{s.min_fence_clearance_m:g} m"))
+        if reasons:
+            msg = "; ".join(f"robot {r}: {why}" for r, why in reasons)
+            self.stop_all = self._event(t, "stop_all", reasons[0][0],
+                                        f"{msg}. All robots stopped (latched).", events)

@@ -1,0 +1,277 @@
+"""Pre-flight check: simulate the *sampled-data* loop under the robot's limits, before a run.
+
+The barrier guarantee of the paper (``|E_k| < delta_T``, hence inside the geofence) holds for
+the continuous-time closed loop.  On robots the controller runs at a fixed rate with
+zero-order-hold commands, integrated speed and saturated speed / turn rate / wheel speeds, so
+the guarantee can break; this module finds out.  :func:`preflight` runs exactly the
+:class:`~mobius_formation.robot.loop.ControlLoop` of a real run against
+:class:`~mobius_formation.robot.fleet.FleetModel` in virtual time, with the safety stops
+disabled (so it can see what would happen without them), and measures, between samples too
+(``substeps`` per tick), every quantity of the checklist.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..feasibility import check_feasibility
+from ..problem import Problem
+from .fleet import FleetModel, FleetOptions
+from .loop import ControlLoop, SafetyConfig
+from .profiles import RobotProfile, saturate
+from .record import RunRecorder
+
+__all__ = ["CheckItem", "PreflightReport", "preflight", "format_report"]
+
+
+@dataclass
+class CheckItem:
+    """One line of the checklist: ``ok``, what was checked and by what margin."""
+
+    name: str
+    ok: bool
+    detail: str
+    margin: float = math.nan
+
+    def line(self) -> str:
+        return f"[{'PASS' if self.ok else 'FAIL'}] {self.name}: {self.detail}"
+
+
+@dataclass
+class PreflightReport:
+    """Outcome of :func:`preflight`.
+
+    Attributes
+    ----------
+    ok : bool
+        Every item passed.
+    items : list of CheckItem
+    t_end : float
+        Simulated time reached [s] (earlier than the horizon if the barrier was crossed).
+    crossed_at : float or None
+        When the sampled loop first left the barrier's domain (``D_k <= 0``) [s].
+    safety_stop_at : float or None
+        When the loop's safety layer (thresholds of ``safety``) would first stop all robots.
+    safety_stop_reason : str
+    recorder : RunRecorder
+        The simulated run (ticks, commands), e.g. for :func:`~.record.run_to_result`.
+    summary : dict
+        The numbers behind the items (plain data).
+    """
+
+    ok: bool
+    items: list[CheckItem]
+    t_end: float
+    crossed_at: float | None
+    safety_stop_at: float | None
+    safety_stop_reason: str
+    recorder: RunRecorder
+    summary: dict = field(default_factory=dict)
+
+
+def preflight(problem: Problem, profile: RobotProfile, rate_hz: float = 50.0,
+              duration: float | None = None, safety: SafetyConfig | None = None,
+              names: list[str] | None = None, substeps: int = 10,
+              fleet_options: FleetOptions | None = None, v0=None) -> PreflightReport:
+    """Simulate the sampled-data loop and check limits, barrier and geofence.
+
+    Parameters
+    ----------
+    problem : Problem
+    profile : RobotProfile
+    rate_hz : float
+        Loop rate [Hz].
+    duration : float or None
+        Horizon [s] (default ``problem.t_final``).
+    safety : SafetyConfig or None
+        The thresholds the real run will use (reported: when they would trigger).
+    names : list of str or None
+        Robot names (default ``r0, r1, ...``).
+    substeps : int
+        Plant substeps per tick at which margins are also measured (the robot moves between
+        samples).
+    fleet_options : FleetOptions or None
+        Latency / noise / drops of the simulated plant (default: ideal).
+    v0 : array_like or None
+        Initial speed state [m/s] (default: the scenario's ``v``).
+
+    Returns
+    -------
+    PreflightReport
+    """
+    n = problem.n
+    names = names or [f"r{k}" for k in range(n)]
+    safety = safety or SafetyConfig()
+    duration = problem.t_final if duration is None else float(duration)
+    # measure-only safety: stop only when the controller is undefined (barrier crossed)
+    measure = SafetyConfig(pose_timeout_s=1e9, min_barrier_margin=0.0,
+                           max_speed_error_ratio=1.0, min_fence_clearance_m=-1e9)
+    loop = ControlLoop(problem, names, profile, rate_hz, measure, v0=v0)
+    init = problem.initial
+    opts = fleet_options or FleetOptions(cmd_timeout_s=1e9)
+    fleet = FleetModel(init.x, init.y, init.theta, profile, opts)
+    rec = RunRecorder(names, {k: f"/vrpn_client_node/{k}/pose" for k in names},
+                      {k: f"/{k}/cmd_vel" for k in names})
+    items: list[CheckItem] = []
+
+    report = check_feasibility(problem.replace(initial=init) if v0 is None else problem.replace(
+        initial=type(init)(init.x, init.y, np.broadcast_to(np.asarray(v0, float), (n,)),
+                           init.theta)))
+    bad = [v.replace(f"agents[{k}]", f"robot {names[k]}") for k in range(n)
+           for v in report.violations if v.startswith(f"agents[{k}]")]
+    other = [v for v in report.violations if not v.startswith("agents[")]
+    items.append(CheckItem("initial states in W_delta (Remark after Theorem 4)", report.ok,
+                           "all robots feasible" if report.ok else "; ".join(bad + other)))
+    if not report.ok:
+        return PreflightReport(False, items, 0.0, None, None, "", rec,
+                               {"violations": report.violations, "rate_hz": rate_hz,
+                                "duration_s": duration, "profile": profile.summary()})
+
+    dt = 1.0 / rate_hz
+    h = dt / substeps
+    n_ticks = int(math.floor(duration * rate_hz + 1e-9))
+    max_req = {"v": 0.0, "omega": 0.0, "wheel": 0.0}
+    sat_ticks = {"speed": 0, "turn": 0, "wheel": 0}
+    minD, minD_t, minD_k = np.inf, 0.0, 0
+    minC, minC_t, minC_k = np.inf, 0.0, 0
+    maxS = 0.0
+    crossed_at = None
+    stop_at, stop_reason = None, ""
+    t = 0.0
+    ctrl = loop.ctrl
+    for i in range(n_ticks):
+        t = i * dt
+        x, y, yaw, _ = fleet.measured()
+        v_prev = loop.v_state.copy()
+        out = loop.step(t, x, y, yaw, np.full(n, t))
+        rec.tick(out, x, y, yaw)
+        if loop.stop_all is not None:
+            crossed_at = t
+            break
+        # what the controller asked for, before the limits
+        vreq = v_prev + np.where(np.isfinite(out.u), out.u, 0.0) * dt
+        sat = saturate(profile, vreq, out.omega_raw)
+        max_req["v"] = max(max_req["v"], float(np.max(np.abs(vreq))))
+        max_req["omega"] = max(max_req["omega"], float(np.max(np.abs(out.omega_raw))))
+        max_req["wheel"] = max(max_req["wheel"], float(np.max(sat.wheel_speed)))
+        sat_ticks["speed"] += int(sat.speed.any())
+        sat_ticks["turn"] += int(sat.turn.any())
+        sat_ticks["wheel"] += int(sat.wheel.any())
+        m = out.margins
+        if stop_at is None:
+            why = _safety_reason(m, safety, names)
+            if why:
+                stop_at, stop_reason = t, why
+        for k in range(n):
+            rec.command(t, k, float(out.v[k]), float(out.omega[k]))
+            fleet.command(k, float(out.v[k]), float(out.omega[k]), t)
+        for j in range(substeps):
+            fleet.advance(h)
+            mm = ctrl.margins(fleet.x, fleet.y, fleet.v, fleet.yaw) if j < substeps - 1 else m
+            tj = t + (j + 1) * h if j < substeps - 1 else t
+            k = int(np.argmin(mm["D_ratio"]))
+            if mm["D_ratio"][k] < minD:
+                minD, minD_t, minD_k = float(mm["D_ratio"][k]), tj, k
+            k = int(np.argmin(mm["fence_clearance_m"]))
+            if mm["fence_clearance_m"][k] < minC:
+                minC, minC_t, minC_k = float(mm["fence_clearance_m"][k]), tj, k
+            maxS = max(maxS, float(np.max(mm["speed_error_ratio"])))
+            if crossed_at is None and (mm["D_ratio"].min() <= 0):
+                crossed_at = tj
+        if crossed_at is not None:
+            break
+    t_end = t
+    # a final measurement at the last tick (if the loop stopped it holds the crossing)
+    last = rec.ticks[-1]
+    Dl, Cl = last[10], last[11]
+    if np.isfinite(Dl).all() and Dl.min() < minD:
+        minD, minD_t, minD_k = float(Dl.min()), float(last[0]), int(np.argmin(Dl))
+    if np.isfinite(Cl).all() and Cl.min() < minC:
+        minC, minC_t, minC_k = float(Cl.min()), float(last[0]), int(np.argmin(Cl))
+    if crossed_at is not None and minD > 0:
+        minD = min(minD, 0.0)
+
+    P = profile
+    items.append(CheckItem(
+        "forward speed within the limit", max_req["v"] <= P.v_max,
+        f"largest requested |v| = {max_req['v']:.4g} m/s vs limit {P.v_max:g} m/s "
+        f"(margin {P.v_max - max_req['v']:+.4g} m/s; saturated at {sat_ticks['speed']} of "
+        f"{len(rec.ticks)} ticks)", P.v_max - max_req["v"]))
+    items.append(CheckItem(
+        "turn rate within the limit", max_req["omega"] <= P.omega_max,
+        f"largest requested |omega| = {max_req['omega']:.4g} rad/s vs limit {P.omega_max:.4g} "
+        f"rad/s (margin {P.omega_max - max_req['omega']:+.4g}; saturated at "
+        f"{sat_ticks['turn']} ticks)", P.omega_max - max_req["omega"]))
+    items.append(CheckItem(
+        "wheel speeds within the limit", max_req["wheel"] <= P.wheel_speed_max,
+        f"largest requested wheel speed = {max_req['wheel']:.4g} m/s vs limit "
+        f"{P.wheel_speed_max:g} m/s (margin {P.wheel_speed_max - max_req['wheel']:+.4g}; "
+        f"saturated at {sat_ticks['wheel']} ticks)", P.wheel_speed_max - max_req["wheel"]))
+    if crossed_at is None:
+        bdet = (f"min D/delta_T^2 = {minD:.3g} (robot {names[minD_k]}, t = {minD_t:.2f} s); "
+                f"never crossed in {t_end + dt:.4g} s at {rate_hz:g} Hz")
+    else:
+        bdet = (f"CROSSED by the sampled loop at t = {crossed_at:.3f} s (robot "
+                f"{names[minD_k]}): the continuous-time guarantee does not hold at "
+                f"{rate_hz:g} Hz with these gains and limits")
+    items.append(CheckItem("barrier |E_k| < delta_T kept (sampled loop)", crossed_at is None,
+                           bdet, minD))
+    items.append(CheckItem(
+        "speed barrier |s~_k| < delta_S kept", maxS < 1.0,
+        f"max |s~|/delta_S = {maxS:.4g} (margin {1 - maxS:+.4g})", 1 - maxS))
+    items.append(CheckItem(
+        "inside the geofence (robot centre)", minC > 0,
+        f"min clearance {minC:.4g} m (robot {names[minC_k]}, t = {minC_t:.2f} s)", minC))
+    items.append(CheckItem(
+        f"inside the geofence (robot body, radius {P.radius_m:g} m; matters if C' is a wall)",
+        minC - P.radius_m > 0,
+        f"min body clearance {minC - P.radius_m:.4g} m", minC - P.radius_m))
+    if stop_at is None:
+        sdet = (f"safety thresholds (barrier margin >= {safety.min_barrier_margin:g}, geofence "
+                f"clearance >= {safety.min_fence_clearance_m:g} m) never reached")
+    else:
+        sdet = f"the run's safety layer would stop all robots at t = {stop_at:.2f} s: {stop_reason}"
+    items.append(CheckItem("no safety stop expected", stop_at is None, sdet))
+    a = rec.tick_arrays()
+    geom = problem.geometry
+    p = a["x"][-1] + 1j * a["y"][-1]
+    orbit_err = np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius)
+    summary = {
+        "rate_hz": rate_hz, "duration_s": duration, "t_end_s": t_end, "profile": P.summary(),
+        "max_requested_v": max_req["v"], "max_requested_omega": max_req["omega"],
+        "max_requested_wheel_speed": max_req["wheel"], "saturated_ticks": sat_ticks,
+        "min_D_ratio": minD, "min_D_time": minD_t, "min_D_robot": names[minD_k],
+        "max_speed_error_ratio": maxS, "min_fence_clearance_m": minC,
+        "min_fence_clearance_time": minC_t, "min_fence_clearance_robot": names[minC_k],
+        "crossed_at": crossed_at, "safety_stop_at": stop_at, "safety_stop_reason": stop_reason,
+        "final_orbit_error_m": orbit_err.tolist(),
+    }
+    ok = all(it.ok for it in items)
+    return PreflightReport(ok, items, t_end, crossed_at, stop_at, stop_reason, rec, summary)
+
+
+def _safety_reason(m: dict, s: SafetyConfig, names: list[str]) -> str:
+    for k, name in enumerate(names):
+        if not m["D_ratio"][k] >= s.min_barrier_margin:
+            return (f"robot {name}: barrier margin D/delta_T^2 = {m['D_ratio'][k]:.3g} < "
+                    f"{s.min_barrier_margin:g}")
+        if not m["fence_clearance_m"][k] >= s.min_fence_clearance_m:
+            return (f"robot {name}: geofence clearance {m['fence_clearance_m'][k]:.4g} m < "
+                    f"{s.min_fence_clearance_m:g} m")
+        if not m["speed_error_ratio"][k] < s.max_speed_error_ratio:
+            return f"robot {name}: speed barrier ratio {m['speed_error_ratio'][k]:.4g}"
+    return ""
+
+
+def format_report(problem: Problem, rep: PreflightReport) -> str:
+    """The checklist as text."""
+    s = rep.summary
+    head = (f"pre-flight: scenario {problem.name}, {problem.n} robots, profile "
+            f"{s.get('profile', {}).get('name', '?')}, {s.get('rate_hz', '?')} Hz sampled-data "
+            f"loop, horizon {s.get('duration_s', '?')} s")
+    lines = [head] + [it.line() for it in rep.items]
+    lines.append("verdict: " + ("GO" if rep.ok else "NO-GO (see FAIL lines)"))
+    return "\n".join(lines)

@@ -1,0 +1,87 @@
+"""Middleware transports: ROS 2 over Cyclone DDS (:mod:`.dds`) and ROS 1 over rospy (:mod:`.ros1`).
+
+Both offer the same two endpoints, imported lazily so that the middleware is needed only when
+used:
+
+* ``ControllerIO(names, pose_topics, cmd_topics)``: latest pose of each robot (with its local
+  receive time), ``publish(k, v, omega)``, ``matched()`` counts;
+* ``FleetIO(names, pose_topics, cmd_topics, on_cmd)``: ``publish_pose(k, x, y, yaw, stamp)``
+  and commands delivered to ``on_cmd(k, v, omega)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["Topics", "default_topics", "POSE_TOPIC_STYLES", "open_controller_io", "open_fleet_io"]
+
+#: Default pose topics of the common MoCap bridges (both publish ``geometry_msgs/PoseStamped``).
+POSE_TOPIC_STYLES = {
+    "vrpn_client_ros": "/vrpn_client_node/{name}/pose",
+    "vrpn_mocap": "/vrpn_mocap/{name}/pose",
+}
+
+
+@dataclass(frozen=True)
+class Topics:
+    """Topic names per robot: ``pose[name]`` (``PoseStamped`` in) and ``cmd[name]``
+    (``Twist`` out)."""
+
+    pose: dict[str, str]
+    cmd: dict[str, str]
+
+
+def default_topics(names: list[str], pose_style: str = "vrpn_client_ros",
+                   pose_pattern: str | None = None, cmd_pattern: str = "/{name}/cmd_vel",
+                   overrides: dict[str, str] | None = None) -> Topics:
+    """Topic names for ``names``.
+
+    Parameters
+    ----------
+    pose_style : {"vrpn_client_ros", "vrpn_mocap"}
+        ``/vrpn_client_node/<name>/pose`` or ``/vrpn_mocap/<name>/pose``.
+    pose_pattern, cmd_pattern : str
+        Patterns with ``{name}``; ``pose_pattern`` overrides ``pose_style``.
+    overrides : dict
+        ``{"<name>.pose": topic, "<name>.cmd": topic}`` for single robots.
+    """
+    if pose_pattern is None:
+        if pose_style not in POSE_TOPIC_STYLES:
+            raise ValueError(f"pose style: unknown {pose_style!r}; known: "
+                             f"{sorted(POSE_TOPIC_STYLES)}")
+        pose_pattern = POSE_TOPIC_STYLES[pose_style]
+    pose = {n: pose_pattern.format(name=n) for n in names}
+    cmd = {n: cmd_pattern.format(name=n) for n in names}
+    for key, topic in (overrides or {}).items():
+        name, _, which = key.rpartition(".")
+        if name not in pose or which not in ("pose", "cmd"):
+            raise ValueError(f"topic override {key!r}: expected '<robot>.pose' or '<robot>.cmd' "
+                             f"with robot one of {names}")
+        (pose if which == "pose" else cmd)[name] = topic
+    return Topics(pose, cmd)
+
+
+def open_controller_io(transport: str, names: list[str], topics: Topics, **kw):
+    """The controller's endpoint for ``transport`` (``"ros2"`` or ``"ros1"``)."""
+    if transport == "ros2":
+        from .dds import DdsControllerIO
+
+        return DdsControllerIO(names, topics, **kw)
+    if transport == "ros1":
+        from .ros1 import Ros1ControllerIO
+
+        return Ros1ControllerIO(names, topics, **kw)
+    raise ValueError(f"transport: unknown {transport!r}; use 'ros2' or 'ros1'")
+
+
+def open_fleet_io(transport: str, names: list[str], topics: Topics, on_cmd, **kw):
+    """The simulated fleet's endpoint for ``transport``."""
+    if transport == "ros2":
+        from .dds import DdsFleetIO
+
+        return DdsFleetIO(names, topics, on_cmd, **kw)
+    if transport == "ros1":
+        from .ros1 import Ros1FleetIO
+
+        return Ros1FleetIO(names, topics, on_cmd, **kw)
+    raise ValueError(f"transport: unknown {transport!r}; use 'ros2' or 'ros1'")

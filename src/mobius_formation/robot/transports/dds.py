@@ -1,0 +1,168 @@
+"""ROS 2 transport over Eclipse Cyclone DDS (the ``cyclonedds`` Python binding; no ROS needed).
+
+Topics are ROS 2 names mapped as ``rmw_cyclonedds_cpp`` does (``/k1/cmd_vel`` ->
+``rt/k1/cmd_vel``), types are ``geometry_msgs::msg::dds_::{PoseStamped_, Twist_}`` in plain
+(XCDR1) CDR.  QoS: the pose readers are best-effort (they match both best-effort MoCap bridges
+and reliable ones), keep-last 64 (every pose is taken and recorded); the command writers are
+reliable, keep-last 10 (ROS 2's default).  The domain is ``ROS_DOMAIN_ID`` (default 0).
+Network interfaces and discovery come from ``CYCLONEDDS_URI``;
+``config/cyclonedds-loopback.xml`` keeps everything on loopback.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+from cyclonedds.core import Policy, Qos
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+from cyclonedds.util import duration
+
+from ..fleet import quaternion_to_yaw, yaw_to_quaternion
+from . import Topics
+from .ros2_types import (
+    Header_,
+    Point_,
+    Pose_,
+    PoseStamped_,
+    Quaternion_,
+    Time_,
+    Twist_,
+    Vector3_,
+    ros2_topic,
+)
+
+__all__ = ["DdsControllerIO", "DdsFleetIO", "domain_id"]
+
+_XCDR1 = Policy.DataRepresentation(use_cdrv0_representation=True)
+
+
+def domain_id(domain: int | None = None) -> int:
+    """The DDS domain: ``domain`` or ``ROS_DOMAIN_ID`` or 0."""
+    return int(domain if domain is not None else os.environ.get("ROS_DOMAIN_ID", "0"))
+
+
+def _reliable_writer_qos() -> Qos:
+    return Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
+               Policy.History.KeepLast(10), Policy.Durability.Volatile, _XCDR1)
+
+
+class _Base:
+    def __init__(self, domain: int | None):
+        self.dp = DomainParticipant(domain_id(domain))
+
+    def close(self) -> None:
+        """Delete the participant (and everything in it)."""
+        dp, self.dp = self.dp, None
+        if dp is not None:
+            del dp
+
+
+class DdsControllerIO(_Base):
+    """Controller side: pose readers and command writers, one each per robot."""
+
+    def __init__(self, names: list[str], topics: Topics, domain: int | None = None):
+        super().__init__(domain)
+        self.names = list(names)
+        n = len(names)
+        rq = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(64),
+                 Policy.Durability.Volatile)
+        self.readers = [DataReader(self.dp, Topic(self.dp, ros2_topic(topics.pose[nm]),
+                                                  PoseStamped_), qos=rq) for nm in names]
+        self.writers = [DataWriter(self.dp, Topic(self.dp, ros2_topic(topics.cmd[nm]), Twist_),
+                                   qos=_reliable_writer_qos()) for nm in names]
+        self.x = np.full(n, np.nan)
+        self.y = np.full(n, np.nan)
+        self.yaw = np.full(n, np.nan)
+        self.t_rx = np.full(n, np.nan)
+        self.stamp = np.full(n, np.nan)
+        self.n_rx = np.zeros(n, dtype=int)
+
+    def matched(self) -> tuple[list[int], list[int]]:
+        """Matched pose publishers and command subscribers per robot."""
+        return ([len(r.get_matched_publications()) for r in self.readers],
+                [len(w.get_matched_subscriptions()) for w in self.writers])
+
+    def poll(self, clock, on_pose=None) -> None:
+        """Take every pose that arrived; keep the latest per robot, timestamped by ``clock()``.
+
+        ``on_pose(k, t_rx, stamp, x, y, yaw)`` is called for each sample (for recording).
+        Samples with a non-finite pose are counted but not used.
+        """
+        for k, r in enumerate(self.readers):
+            for s in r.take(N=64):
+                if not isinstance(s, PoseStamped_):
+                    continue
+                t = clock()
+                p, q = s.pose.position, s.pose.orientation
+                yaw = quaternion_to_yaw(q.x, q.y, q.z, q.w)
+                stamp = s.header.stamp.sec + 1e-9 * s.header.stamp.nanosec
+                self.n_rx[k] += 1
+                if on_pose is not None:
+                    on_pose(k, t, stamp, p.x, p.y, yaw)
+                if math.isfinite(p.x) and math.isfinite(p.y) and math.isfinite(yaw):
+                    self.x[k], self.y[k], self.yaw[k], self.t_rx[k] = p.x, p.y, yaw, t
+                    self.stamp[k] = stamp
+
+    def publish(self, k: int, v: float, omega: float) -> None:
+        """Send ``Twist(linear.x = v, angular.z = omega)`` to robot ``k`` (finite only)."""
+        if not (math.isfinite(v) and math.isfinite(omega)):
+            raise ValueError(f"robot {self.names[k]}: refusing to publish a non-finite twist "
+                             f"({v}, {omega})")
+        self.writers[k].write(Twist_(linear=Vector3_(float(v), 0.0, 0.0),
+                                     angular=Vector3_(0.0, 0.0, float(omega))))
+
+    def flush(self, timeout_s: float = 0.5) -> None:
+        """Wait until reliable commands are acknowledged (or ``timeout_s``)."""
+        for w in self.writers:
+            try:
+                w.wait_for_acks(duration(seconds=timeout_s))
+            except Exception:  # noqa: BLE001 - best effort on shutdown
+                pass
+
+
+class DdsFleetIO(_Base):
+    """Fleet side: command readers and pose writers, one each per robot."""
+
+    def __init__(self, names: list[str], topics: Topics, on_cmd, domain: int | None = None,
+                 frame_id: str = "world"):
+        super().__init__(domain)
+        self.names = list(names)
+        self.on_cmd = on_cmd
+        self.frame_id = frame_id
+        rq = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
+                 Policy.History.KeepLast(10), Policy.Durability.Volatile)
+        self.readers = [DataReader(self.dp, Topic(self.dp, ros2_topic(topics.cmd[nm]), Twist_),
+                                   qos=rq) for nm in names]
+        self.writers = [DataWriter(self.dp, Topic(self.dp, ros2_topic(topics.pose[nm]),
+                                                  PoseStamped_), qos=_reliable_writer_qos())
+                        for nm in names]
+
+    def matched(self) -> tuple[list[int], list[int]]:
+        """Matched command publishers and pose subscribers per robot."""
+        return ([len(r.get_matched_publications()) for r in self.readers],
+                [len(w.get_matched_subscriptions()) for w in self.writers])
+
+    def poll(self) -> None:
+        """Deliver every command that arrived, in order, to ``on_cmd``."""
+        for k, r in enumerate(self.readers):
+            for s in r.take(N=64):
+                if isinstance(s, Twist_):
+                    self.on_cmd(k, s.linear.x, s.angular.z)
+
+    def publish_pose(self, k: int, x: float, y: float, yaw: float,
+                     stamp: float | None = None) -> None:
+        """Publish robot ``k``'s pose (``PoseStamped``, frame ``frame_id``)."""
+        stamp = time.time() if stamp is None else stamp
+        sec = math.floor(stamp)
+        qx, qy, qz, qw = yaw_to_quaternion(yaw)
+        self.writers[k].write(PoseStamped_(
+            header=Header_(stamp=Time_(int(sec), int((stamp - sec) * 1e9)),
+                           frame_id=self.frame_id),
+            pose=Pose_(position=Point_(float(x), float(y), 0.0),
+                       orientation=Quaternion_(qx, qy, qz, qw))))
