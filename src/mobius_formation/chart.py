@@ -40,6 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .control import ControlLaw
+from .dynamics import barrier_term_gradient
 
 __all__ = ["ChartModes", "to_chart", "from_chart", "chart_gamma", "rhs_mixed", "jac_mixed",
            "margins_mixed"]
@@ -190,16 +191,7 @@ def jac_mixed(law: ControlLaw, y: np.ndarray, modes: ChartModes, sparse: bool | 
     dgam[od, 3] = 1.0
     ds[od, 2] = 1.0
     cr, ci = t.cg.real, t.cg.imag
-    dD = np.zeros((n, 4))
-    dD[:, 0] = -2.0 * t.E.real
-    dD[:, 1] = -2.0 * t.E.imag
-    dD[:, 3] = 2.0 * sig * t.m
-    dm = np.zeros((n, 4))
-    dm[:, 0] = cr
-    dm[:, 1] = ci
-    dm[:, 3] = -t.rho.real * ci + t.rho.imag * cr
-    with np.errstate(divide="ignore", invalid="ignore"):
-        dB_od = dm / t.D[:, None] - (t.m / t.D ** 2)[:, None] * dD
+    dB_od = barrier_term_gradient(t.rho, t.cg, t.E, t.m, t.D, sig)
     dB[od] = dB_od[od]
     # chart: [ell, beta, P, s]
     eps, P, x, C, a, b, c = t.eps, t.P, t.x, t.C, t.a, t.b, t.c

@@ -108,6 +108,24 @@ def rhs_original(law: ControlLaw, y: np.ndarray) -> np.ndarray:
     return out.ravel()
 
 
+def barrier_term_gradient(rho, c, E, m, D, sigma) -> np.ndarray:
+    """Gradient of the barrier term ``B = m/D`` w.r.t. ``(Re rho, Im rho, s, gamma)``, (N, 4).
+
+    ``dD = (-2 Re E, -2 Im E, 0, 2 sigma m)``, ``dm = (cos gamma, sin gamma, 0, <rho, i c>)``.
+    """
+    n = rho.shape[0]
+    dD = np.zeros((n, 4))
+    dD[:, 0] = -2.0 * E.real
+    dD[:, 1] = -2.0 * E.imag
+    dD[:, 3] = 2.0 * sigma * m
+    dm = np.zeros((n, 4))
+    dm[:, 0] = c.real
+    dm[:, 1] = c.imag
+    dm[:, 3] = -rho.real * c.imag + rho.imag * c.real
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return dm / D[:, None] - (m / D ** 2)[:, None] * dD
+
+
 def _dtransformed(law: ControlLaw, rho, s, gamma, t):
     """Partial derivatives of ``nu`` and ``Omega`` w.r.t. the own transformed state
     ``(Re rho, Im rho, s, gamma)`` (arrays of shape (N, 4)) and the coupling weights
@@ -115,16 +133,7 @@ def _dtransformed(law: ControlLaw, rho, s, gamma, t):
     g, geom = law.gains, law.geometry
     sig = geom.sigma
     cr, ci = t.c.real, t.c.imag
-    n = rho.shape[0]
-    dD = np.zeros((n, 4))
-    dD[:, 0] = -2.0 * t.E.real
-    dD[:, 1] = -2.0 * t.E.imag
-    dD[:, 3] = 2.0 * sig * t.m
-    dm = np.zeros((n, 4))
-    dm[:, 0] = cr
-    dm[:, 1] = ci
-    dm[:, 3] = -rho.real * ci + rho.imag * cr
-    dB = dm / t.D[:, None] - (t.m / t.D ** 2)[:, None] * dD
+    dB = barrier_term_gradient(rho, t.c, t.E, t.m, t.D, sig)
     # tau_k = Im(conj(c_k) (L c)_k); dtau_k/dgamma_k = L_kk - Re(conj(c_k) (L c)_k).
     lap = law.graph.laplacian
     diag = lap.diagonal()
