@@ -148,3 +148,30 @@ def test_agrees_with_independent_implementation(name):
     assert np.allclose(res.x, p_ref.real, atol=tol) and np.allclose(res.y, p_ref.imag, atol=tol)
     assert np.allclose(res.v, Y[..., 2] * geom.orbit_radius, atol=tol)
     assert np.allclose(np.exp(1j * res.theta), np.exp(1j * (Y[..., 3] + geom.phi0)), atol=1e-6)
+
+
+def test_simulation_respects_the_post_design_bounds():
+    """Theorems 5 and 6: with gains for which the bounds are not vacuous (c < 1), the
+    simulated |E_k|, |rho_k|, s_k and the phasor sum stay inside them."""
+    from mobius_formation import check_feasibility
+
+    for name in ("gentle-balancing", "paper-sync"):
+        p = load_scenario(name).replace(t_final=150.0, samples=301, plane="transformed")
+        if name == "paper-sync":
+            p = p.replace(gains=Gains(0.06, 0.06, 0.05, 10.0, -0.04))
+        b = check_feasibility(p).bounds
+        r = simulate(p, progress=False)
+        assert b["c"] < 1
+        assert r.E_abs.max() <= b["E_max"] * (1 + 1e-9)
+        lo, hi = b["rho_abs_range"]
+        assert np.all(np.abs(r.rho) >= lo - 1e-9) and np.all(np.abs(r.rho) <= hi + 1e-9)
+        assert np.all(r.s >= b["s_range"][0] - 1e-9) and np.all(r.s <= b["s_range"][1] + 1e-9)
+        c = np.exp(1j * r.gamma)
+        edges = p.graph.edges
+        phasor = (np.abs(c[:, edges[:, 0]] - c[:, edges[:, 1]]) ** 2).sum(axis=1)
+        assert np.all(phasor >= b["phasor_sum_range"][0] - 1e-9)
+        assert np.all(phasor <= b["phasor_sum_range"][1] + 1e-9)
+        # original-plane disc (position_bound_original_plane_*)
+        z = p.geometry.to_normalised(r.x + 1j * r.y)
+        disc = b["orbit_disc"]
+        assert np.all(np.abs(z - complex(*disc["center"])) <= disc["radius"] * (1 + 1e-9))
