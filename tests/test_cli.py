@@ -61,7 +61,7 @@ def test_run_writes_results(tmp_path):
     r = runner.invoke(app, ["run", "paper-sync", "--out", str(out), "--t-final", "20",
                             "--samples", "21", "--no-progress"])
     assert r.exit_code == 0, r.output
-    assert "max |E|/delta_T" in r.output
+    assert "closest to the barrier" in r.output
     s = json.loads((out / "summary.json").read_text())
     for k in ("status", "message", "scenario", "alpha", "delta_T", "t_final", "max_E_ratio",
               "max_speed_error_ratio", "min_fence_clearance_m", "lyapunov_nonincreasing",

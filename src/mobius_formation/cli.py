@@ -154,9 +154,14 @@ def run(
     typer.echo(f"{problem.name}: {res.status} (t = {res.t[-1]:.6g} s of {problem.t_final:g} s, "
                f"{d.wall_time_s:.2f} s wall, {d.rhs_evaluations} RHS evaluations)")
     typer.echo(res.message)
-    typer.echo(f"  max |E|/delta_T        {d.max_E_ratio:.12f}  (min D/delta_T^2 "
-               f"{d.min_D_ratio:.3g}, agent {d.min_D_agent}, t = {d.min_D_time:.4g} s)")
-    typer.echo(f"  min geofence clearance {d.min_fence_clearance_m:.4g} m")
+    typer.echo(f"  closest to the barrier 1 - |E|/delta_T = {d.min_barrier_gap:.3g}  "
+               f"(D/delta_T^2 = 10^{d.min_log10_D_ratio:.2f}, agent {d.min_D_agent}, "
+               f"t = {d.min_D_time:.4g} s)")
+    typer.echo(f"  min geofence clearance {d.min_fence_clearance_m:.4g} m (agent "
+               f"{d.min_fence_clearance_agent}, t = {d.min_fence_clearance_time:.4g} s)")
+    if d.handoff is not None:
+        typer.echo(f"  barrier chart          from t = {d.handoff['t']:.4g} s "
+                   f"({len(d.chart_switches)} chart switches)")
     typer.echo(f"  max |s~|/delta_S       {d.max_speed_error_ratio:.6f}")
     typer.echo(f"  V non-increasing       {d.lyapunov_nonincreasing} "
                f"(V: {d.V_initial:.6g} -> {d.V_final:.6g})")
