@@ -2,6 +2,11 @@
 
 ``radau``: barrier-safe scipy Radau IIA with the analytic Jacobian and a numpy right-hand
 side (the reference every other engine is checked against).
+``rosenbrock`` (default): compiled (numba) barrier-safe Rosenbrock-W method ROS34PW2 with the
+block-diagonal analytic Jacobian, ``O(N + |E|)`` per step (:mod:`.rosenbrock`).
+``chart``: barrier-safe Radau IIA on per-agent barrier charts (:mod:`.chart_radau`), which
+resolve margins far below 1e-16; :func:`mobius_formation.simulate` hands a run over to it when
+another engine's margin approaches double precision's limit.
 """
 
 from __future__ import annotations
@@ -9,9 +14,16 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from .base import EngineRun, StepObserver
+from .chart_radau import integrate_chart
 from .radau import BarrierRadau, integrate_radau
+from .rosenbrock import integrate_rosenbrock
 
 #: Registered engines: name -> integrate function (the contract of ``engines.base``).
-ENGINES: dict[str, Callable[..., EngineRun]] = {"radau": integrate_radau}
+ENGINES: dict[str, Callable[..., EngineRun]] = {
+    "radau": integrate_radau,
+    "rosenbrock": integrate_rosenbrock,
+    "chart": integrate_chart,
+}
 
-__all__ = ["ENGINES", "EngineRun", "StepObserver", "BarrierRadau", "integrate_radau"]
+__all__ = ["ENGINES", "EngineRun", "StepObserver", "BarrierRadau", "integrate_radau",
+           "integrate_rosenbrock", "integrate_chart"]
