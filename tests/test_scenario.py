@@ -89,3 +89,14 @@ def test_unknown_name_and_bad_toml(tmp_path):
     f.write_text("name = \n")
     with pytest.raises(ScenarioError, match="toml"):
         load_scenario(f)
+
+
+def test_example_files_are_valid_and_feasible():
+    from pathlib import Path
+
+    files = sorted((Path(__file__).parent.parent / "examples").glob("*.toml"))
+    assert len(files) >= 3
+    for f in files:
+        p = load_scenario(f)
+        rep = check_feasibility(p)
+        assert rep.ok, (f.name, rep.violations)
