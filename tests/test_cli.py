@@ -75,3 +75,13 @@ def test_run_writes_results(tmp_path):
                        "s", "gamma"]
     assert len(rows) == 1 + 21 * 5
     assert rows[1][:2] == ["0", "0"] and float(rows[1][2]) == 1.25
+
+
+def test_bad_options_are_clear_errors(tmp_path):
+    for args, words in ((["--rtol", "-1"], "rtol: must be"),
+                        (["--plane", "up"], "simulation.plane"),
+                        (["--t-final", "-3"], "simulation.t_final"),
+                        (["--samples", "1"], "simulation.samples")):
+        r = runner.invoke(app, ["run", "paper-sync", "--out", str(tmp_path / "o"), *args])
+        assert r.exit_code == 2 and words in r.output, (args, r.output)
+        assert "Traceback" not in r.output

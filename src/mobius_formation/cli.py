@@ -143,7 +143,8 @@ def run(
         raise typer.Exit(1)
     kw = {"method": method} if method else {}
     try:
-        res = simulate(problem, rtol=rtol or settings.rtol, atol=atol or settings.atol,
+        res = simulate(problem, rtol=settings.rtol if rtol is None else rtol,
+                       atol=settings.atol if atol is None else atol,
                        resolution_floor=settings.resolution_floor, check=False,
                        progress=progress, orbit_tol=settings.converge_orbit_tol,
                        q_tol=settings.converge_q_tol, **kw)

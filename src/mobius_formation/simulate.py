@@ -331,6 +331,10 @@ def simulate(
     """
     from .engines import ENGINES
 
+    for name, val, hi in (("rtol", rtol, 0.1), ("atol", atol, 0.1),
+                          ("resolution_floor", resolution_floor, 1.0)):
+        if not (isinstance(val, int | float) and math.isfinite(val) and 0 < val < hi):
+            raise ValueError(f"{name}: must be a number in (0, {hi}), got {val!r}")
     key = method.lower()
     if key not in ENGINES:
         raise ValueError(f"method: unknown engine {method!r}; available: {sorted(ENGINES)}")
