@@ -1,8 +1,10 @@
 """Benchmark: ``python -m bench [--quick]`` prints each figure and writes bench/RESULTS.md.
 
-Figures (baseline = scipy Radau + analytic Jacobian + numpy RHS, measured in the same run):
+Figures (baseline = scipy Radau + analytic Jacobian + numpy RHS, ``method="radau"``, measured
+in the same run), each for the compiled engines ``radau-numba`` (default) and ``rosenbrock``:
 paper sync T=300 at equal final-state error vs a tight Radau reference; ring scaling (time per
-simulated second per agent); batch throughput; controller latency (N=100); CLI wall time.
+simulated second per agent, wall time capped per size); batch throughput; controller latency
+(N=100); CLI wall time.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ def main(quick: bool = False) -> None:
     from mobius_formation.realtime import RealtimeController
 
     lines: list[str] = []
+    bench0 = time.perf_counter()
 
     def out(s: str) -> None:
         print(s, flush=True)
@@ -43,7 +46,11 @@ def main(quick: bool = False) -> None:
     R = _final(ref)
     out("\n## paper sync, T = 300 (final-state error vs Radau rtol 1e-12)")
     rows = {}
+    engines = ("radau", "radau-numba", "rosenbrock")
+    for meth in ("radau-numba", "rosenbrock"):      # compile / load the cache outside timing
+        simulate(p.replace(t_final=1.0, samples=2), method=meth, progress=False)
     for meth, rtols in (("radau", [1e-8, 1e-9, 1e-10]),
+                        ("radau-numba", [1e-8, 1e-9, 1e-10, 1e-11]),
                         ("rosenbrock", [1e-10, 1e-11, 1e-12, 1e-13])):
         for rt in rtols:
             t0 = time.perf_counter()
@@ -53,45 +60,80 @@ def main(quick: bool = False) -> None:
             rows[(meth, rt)] = (w, e)
             out(f"  {meth:10s} rtol {rt:.0e}: {w:7.3f} s, final error {e:.2e}, "
                 f"{r.diagnostics.n_steps} steps, status {r.status}")
-    for target in (1e-6, 1e-7):
+    for target in (1e-6, 1e-7, 1e-8):
         best = {m: min((w for (mm, _), (w, e) in rows.items() if mm == m and e <= target),
-                       default=None) for m in ("radau", "rosenbrock")}
-        if best["radau"] and best["rosenbrock"]:
-            out(f"  error <= {target:.0e}: radau {best['radau']:.3f} s, rosenbrock "
-                f"{best['rosenbrock']:.3f} s -> speed-up {best['radau'] / best['rosenbrock']:.1f}x"
-                " (target 20x)")
-        else:
-            out(f"  error <= {target:.0e}: not reached by {[k for k, v in best.items() if not v]}")
+                       default=None) for m in engines}
+        base = best["radau"]
+        parts = []
+        for m in engines[1:]:
+            if best[m] is None:
+                parts.append(f"{m} not reached")
+            elif base is None:
+                parts.append(f"{m} {best[m]:.3f} s (baseline did not reach it)")
+            else:
+                parts.append(f"{m} {best[m]:.3f} s -> {base / best[m]:.1f}x")
+        bs = f"{base:.3f} s" if base else "not reached"
+        out(f"  error <= {target:.0e}: radau {bs}; " + "; ".join(parts) + " (target 20x)")
+    w1 = rows[("radau", 1e-9)][0]
+    w2 = rows[("radau-numba", 1e-9)][0]
+    out(f"  same rtol 1e-9 (same algorithm): radau {w1:.3f} s, radau-numba {w2:.3f} s -> "
+        f"{w1 / w2:.1f}x (target 20x)")
     # 2. scaling
     out("\n## ring scaling, T = 100 (rtol 1e-8), wall time per simulated second per agent")
     geom, gains = p.geometry, p.gains
     sizes = [5, 50, 500] if quick else [5, 50, 500, 5000, 10000]
+    cap = 15.0 if quick else 25.0
+    out(f"  (each run capped at {cap:.0f} s of wall time; baseline only up to N = 500)")
     for n in sizes:
-        pr = Problem(geom, ring(n), gains, random_feasible_state(geom, gains, n, seed=n),
-                     t_final=100.0, samples=11)
-        t0 = time.perf_counter()
-        r = simulate(pr, method="rosenbrock", rtol=1e-8, atol=1e-11, progress=False,
-                     max_wall_time=120.0)
-        w = time.perf_counter() - t0
-        tr = float(r.t[-1])
-        per = w / max(tr, 1e-9) / n
-        out(f"  N = {n:6d}: {w:8.2f} s for t = {tr:.1f} s ({r.status}), {r.diagnostics.n_steps}"
-            f" steps, {per * 1e6:.2f} us per sim-second per agent, "
-            f"{w / max(r.diagnostics.n_steps, 1) / n * 1e9:.0f} ns per step per agent")
+        # small initial errors (5 % of the feasible set), so that the run measures the
+        # engines; without the chart hand-over (barrier_chart=False), runs whose margin falls
+        # below the resolution floor stop there (reported).
+        init = random_feasible_state(geom, gains, n, seed=n, error_fraction=0.05,
+                                     speed_fraction=0.05)
+        pr = Problem(geom, ring(n), gains, init, t_final=100.0, samples=11)
+        per_m = {}
+        for meth in engines:
+            if meth == "radau" and n > 500:
+                continue
+            t0 = time.perf_counter()
+            r = simulate(pr, method=meth, rtol=1e-8, atol=1e-11, progress=False,
+                         max_wall_time=cap, barrier_chart=False)
+            w = time.perf_counter() - t0
+            tr = float(r.t[-1]) if r.t.size else 0.0
+            if r.stop_time is not None:
+                tr = float(r.stop_time)
+            per = w / max(tr, 1e-9) / n
+            per_m[meth] = per
+            out(f"  N = {n:6d} {meth:11s}: {w:7.2f} s for t = {tr:6.1f} s ({r.status}), "
+                f"{r.diagnostics.n_steps} steps, {per * 1e6:.2f} us per sim-second per agent, "
+                f"min D ratio {r.diagnostics.min_D_ratio:.1e}, "
+                f"{w / max(r.diagnostics.n_steps, 1) / n * 1e9:.0f} ns per step per agent")
+        if "radau" in per_m:
+            out("             ratio vs baseline: " + ", ".join(
+                f"{m} {per_m['radau'] / per_m[m]:.1f}x" for m in engines[1:]))
     # 3. batch
     out("\n## batch throughput, N = 5, T = 300, rtol 1e-8")
-    B = 40 if quick else 200
+    B = 40 if quick else 100
     probs = [p.replace(initial=random_feasible_state(geom, gains, 5, seed=i), samples=31)
              for i in range(B)]
-    simulate_batch(probs[:2], rtol=1e-8)
+    nb0 = 4 if quick else 8
     t0 = time.perf_counter()
-    res = simulate_batch(probs, rtol=1e-8)
-    w = time.perf_counter() - t0
-    st = res.status
-    out(f"  {B} scenarios in {w:.2f} s -> {B / w * 60:.0f} per minute (target 1000); "
-        f"success {st.count('success')}, barrier_resolution_lost "
-        f"{st.count('barrier_resolution_lost')}, V non-increasing in "
-        f"{int(res.column('lyapunov_nonincreasing').sum())}")
+    for q in probs[:nb0]:
+        simulate(q, method="radau", rtol=1e-8, atol=1e-11, progress=False, barrier_chart=False)
+    wb = time.perf_counter() - t0
+    base_rate = nb0 / wb * 60
+    out(f"  baseline (scipy radau, serial, first {nb0} scenarios): {base_rate:.0f} per minute")
+    for meth in ("radau-numba", "rosenbrock"):
+        simulate_batch(probs[:2], rtol=1e-8, method=meth)
+        t0 = time.perf_counter()
+        res = simulate_batch(probs, rtol=1e-8, method=meth)
+        w = time.perf_counter() - t0
+        st = res.status
+        out(f"  {meth:11s}: {B} scenarios in {w:.2f} s -> {B / w * 60:.0f} per minute "
+            f"({B / w * 60 / base_rate:.1f}x baseline; target 1000/min); success "
+            f"{st.count('success')}, barrier_resolution_lost "
+            f"{st.count('barrier_resolution_lost')}, V non-increasing in "
+            f"{int(res.column('lyapunov_nonincreasing').sum())}")
     # 4. controller latency
     out("\n## controller call, N = 100")
     g = ring(100)
@@ -113,13 +155,19 @@ def main(quick: bool = False) -> None:
     # 5. CLI
     out("\n## `mobius-formation run paper-sync` from a cold shell (cache warm)")
     exe = Path(sys.executable).with_name("mobius-formation")
-    for label in ("default engine", "rosenbrock"):
+    cli = {}
+    for label in ("radau", "default engine (radau-numba)", "rosenbrock"):
         cmd = [str(exe), "run", "paper-sync", "--out", "/tmp/_bench_cli", "--no-progress"]
         if label == "rosenbrock":
             cmd += ["--method", "rosenbrock", "--rtol", "1e-11", "--atol", "1e-14"]
+        elif label == "radau":
+            cmd += ["--method", "radau"]
         t0 = time.perf_counter()
-        subprocess.run(cmd, capture_output=True, check=False)
-        out(f"  {label}: {time.perf_counter() - t0:.2f} s wall (target 3 s)")
+        cp = subprocess.run(cmd, capture_output=True, check=False)
+        cli[label] = time.perf_counter() - t0
+        ratio = f" ({cli['radau'] / cli[label]:.1f}x baseline)" if label != "radau" else ""
+        out(f"  {label}: {cli[label]:.2f} s wall{ratio}, exit {cp.returncode} (target 3 s)")
+    out(f"\ntotal benchmark wall time: {time.perf_counter() - bench0:.0f} s")
     Path(__file__).with_name("RESULTS.md").write_text(
         "# Benchmark results (`python -m bench`)\n\n```\n" + "\n".join(lines) + "\n```\n")
 

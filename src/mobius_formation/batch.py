@@ -4,11 +4,13 @@
 >>> res = simulate_batch(problems, rtol=1e-8)                  # doctest: +SKIP
 >>> res.summaries[0]["min_D_ratio"], res.status                 # doctest: +SKIP
 
-Each scenario runs the default compiled engine (RODAS4 with the analytic Jacobian, barrier
-rejection, in-engine diagnostics; :mod:`mobius_formation.engines.rosenbrock`) to completion;
-the scenarios are distributed over threads with numba's ``prange``.  Problems may differ in
-initial state, gains, geometry, graph, size and horizon: they are grouped by (graph, horizon,
-samples, plane) and each group is one parallel call.
+Each scenario runs a compiled engine to completion -- by default the barrier-safe Radau IIA
+(``method="radau-numba"``, :mod:`mobius_formation.engines.radau_numba`, the algorithm of the
+reference engine), or the Rosenbrock engine (``method="rosenbrock"``,
+:mod:`mobius_formation.engines.rosenbrock`) -- with barrier rejection and in-engine
+diagnostics; the scenarios are distributed over threads with numba's ``prange``.  Problems
+may differ in initial state, gains, geometry, graph, size and horizon: they are grouped by
+(graph, horizon, samples, plane) and each group is one parallel call.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .engines import _kernels as kn
+from .engines import _radau_kernels as rk
+from .engines.radau_numba import DENSE_MAX
 from .planes import normalised_to_physical_state, to_original, to_transformed
 from .problem import Problem
 
@@ -92,7 +96,7 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
                    resolution_floor: float = 1e-12, trajectories: bool = False,
                    h_max: float = math.inf, threads: int | None = None,
                    margin_control: bool = False,
-                   scheme: str = "rodas5p") -> BatchResult:
+                   scheme: str = "rodas5p", method: str = "radau-numba") -> BatchResult:
     """Simulate independent problems in parallel with the compiled engine.
 
     Parameters
@@ -113,6 +117,11 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
         Largest step [s].
     threads : int or None
         Number of threads (default: numba's, i.e. all cores).
+    margin_control, scheme
+        Options of the Rosenbrock engine (``method="rosenbrock"`` only).
+    method : {"radau-numba", "rosenbrock"}
+        Compiled engine.  ``"radau-numba"`` (full-Jacobian LU for ``4N <= DENSE_MAX``,
+        block-diagonal Newton matrices above) ignores ``h_max``.
 
     Returns
     -------
@@ -121,6 +130,8 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
     import numba
 
     wall0 = _time.perf_counter()
+    if method not in ("radau-numba", "rosenbrock"):
+        raise ValueError(f"method: expected 'radau-numba' or 'rosenbrock', got {method!r}")
     tg, ta, tc, tp = kn.scheme_arrays(scheme)
     if atol is None:
         atol = 1e-3 * rtol
@@ -149,8 +160,14 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
             summ = np.zeros((B, len(kn.BATCH_COLS)))
             yf = np.zeros((B, 4 * n))
             traj = np.zeros((B, samples if trajectories else 1, 4 * n))
-            kn.batch_run(pars, y0s, indptr, indices, ts, rtol, atol, resolution_floor, h_max,
-                         trajectories, summ, yf, traj, margin_control, tg, ta, tc, tp)
+            if method == "radau-numba":
+                rk.batch_run_radau(pars, y0s, indptr, indices, ts, rtol, atol,
+                                   resolution_floor, 4 * n <= DENSE_MAX, trajectories, summ,
+                                   yf, traj)
+            else:
+                kn.batch_run(pars, y0s, indptr, indices, ts, rtol, atol, resolution_floor,
+                             h_max, trajectories, summ, yf, traj, margin_control, tg, ta, tc,
+                             tp)
             for b, i in enumerate(idx):
                 summaries[i] = _summary(problems[i], summ[b], yf[b])
                 finals[i] = _physical(problems[i], yf[b].reshape(n, 4))
@@ -161,7 +178,7 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
         if threads is not None:
             numba.set_num_threads(old_threads)
     return BatchResult(summaries, finals, trajs, times, _time.perf_counter() - wall0,
-                       {"method": "rosenbrock", "rtol": rtol, "atol": atol,
+                       {"method": method, "rtol": rtol, "atol": atol,
                         "resolution_floor": resolution_floor,
                         "threads": threads or old_threads})
 

@@ -280,7 +280,7 @@ def _progress_bar(enabled: bool | None, total: float):
 def simulate(
     problem: Problem,
     *,
-    method: str = "radau",
+    method: str = "radau-numba",
     rtol: float = 1e-9,
     atol: float = 1e-12,
     resolution_floor: float = 1e-12,

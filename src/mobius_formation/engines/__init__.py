@@ -2,7 +2,9 @@
 
 ``radau``: barrier-safe scipy Radau IIA with the analytic Jacobian and a numpy right-hand
 side (the reference every other engine is checked against).
-``rosenbrock`` (default): compiled (numba) barrier-safe Rosenbrock-W method ROS34PW2 with the
+``radau-numba``: the same barrier-safe Radau IIA compiled with numba
+(:mod:`.radau_numba`).
+``rosenbrock``: compiled (numba) barrier-safe Rosenbrock-W method ROS34PW2 with the
 block-diagonal analytic Jacobian, ``O(N + |E|)`` per step (:mod:`.rosenbrock`).
 ``chart``: barrier-safe Radau IIA on per-agent barrier charts (:mod:`.chart_radau`), which
 resolve margins far below 1e-16; :func:`mobius_formation.simulate` hands a run over to it when
@@ -16,14 +18,16 @@ from collections.abc import Callable
 from .base import EngineRun, StepObserver
 from .chart_radau import integrate_chart
 from .radau import BarrierRadau, integrate_radau
+from .radau_numba import integrate_radau_numba
 from .rosenbrock import integrate_rosenbrock
 
 #: Registered engines: name -> integrate function (the contract of ``engines.base``).
 ENGINES: dict[str, Callable[..., EngineRun]] = {
     "radau": integrate_radau,
+    "radau-numba": integrate_radau_numba,
     "rosenbrock": integrate_rosenbrock,
     "chart": integrate_chart,
 }
 
 __all__ = ["ENGINES", "EngineRun", "StepObserver", "BarrierRadau", "integrate_radau",
-           "integrate_rosenbrock", "integrate_chart"]
+           "integrate_rosenbrock", "integrate_chart", "integrate_radau_numba"]

@@ -1,0 +1,739 @@
+"""Compiled (numba, cached on disk) barrier-safe Radau IIA step loop.
+
+This is scipy's ``Radau`` (3-stage Radau IIA, order 5; ``scipy.integrate._ivp.radau``,
+BSD-3-Clause, Copyright (c) 2001-2002 Enthought, Inc. 2003-2024, SciPy Developers) with the
+barrier rules of :class:`mobius_formation.engines.radau.BarrierRadau`, transcribed to numba:
+
+* simplified Newton iterations on the collocation system, in the eigenbasis of the Radau
+  matrix (one real and one complex linear system per iteration), scipy's convergence-rate
+  test and iteration limit (``NEWTON_MAXITER = 6``);
+* the Jacobian is re-evaluated only when Newton converged slowly (``n_iter > 2`` and
+  ``rate > 1e-3``) or failed with a stale Jacobian; LU factors are reused while the step
+  size is unchanged;
+* error estimate ``(MU_REAL/h I - J)^{-1} (f + Z^T E / h)`` (refined once after a rejection),
+  RMS norm, scipy's ``predict_factor`` step-size controller;
+* collocation-polynomial dense output (``Q = Z^T P``), also used to predict Newton's
+  starting point;
+* barrier: a non-finite stage (some stage outside the domain) fails Newton (step halved); a
+  trial end state outside the domain (some ``D_k <= 0`` or ``|s~_k| >= delta_S``) or with a
+  non-finite error estimate is rejected (step halved, counted).
+
+Linear algebra.  ``dense = True``: the full Jacobian (``4N x 4N``, assembled from the
+per-agent 4x4 blocks of :func:`._kernels.eval_rhs` and the neighbour coupling) is factorised
+by LU with partial pivoting, real and complex -- exactly scipy's algorithm, ``O(N^3)`` per
+factorisation.  ``dense = False``: only the block-diagonal part of the Jacobian enters the
+Newton matrices (``N`` real and ``N`` complex 4x4 LUs); the coupling is then seen only by the
+residual (inexact simplified Newton) and a step costs ``O(N + |E|)``.
+
+Diagnostics (min margin, speed ratio, geofence clearance, Lyapunov monotonicity, step record)
+reuse :func:`._kernels._observe` and :func:`._kernels._record`, with the integer/float state
+slots of :mod:`._kernels` (``ST``, ``IST``).  The Radau state that persists between calls
+lives in ``rs`` (floats, :data:`RS`) and ``ris`` (ints, :data:`RIS`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from . import _kernels as kn
+
+__all__ = ["RS", "RIS", "advance_radau", "assemble_dense_jacobian", "batch_run_radau"]
+
+_S6 = 6.0 ** 0.5
+_C = np.array([(4.0 - _S6) / 10.0, (4.0 + _S6) / 10.0, 1.0])
+_E = np.array([-13.0 - 7.0 * _S6, -13.0 + 7.0 * _S6, -1.0]) / 3.0
+_MU_REAL = 3.0 + 3.0 ** (2.0 / 3.0) - 3.0 ** (1.0 / 3.0)
+_MU_COMPLEX = (3.0 + 0.5 * (3.0 ** (1.0 / 3.0) - 3.0 ** (2.0 / 3.0))
+               - 0.5j * (3.0 ** (5.0 / 6.0) + 3.0 ** (7.0 / 6.0)))
+_T = np.array([
+    [0.09443876248897524, -0.14125529502095421, 0.03002919410514742],
+    [0.25021312296533332, 0.20412935229379994, -0.38294211275726192],
+    [1.0, 1.0, 0.0]])
+_TI = np.array([
+    [4.17871859155190428, 0.32768282076106237, 0.52337644549944951],
+    [-4.17871859155190428, -0.32768282076106237, 0.47662355450055044],
+    [0.50287263494578682, -2.57192694985560522, 0.59603920482822492]])
+_P = np.array([
+    [13.0 / 3.0 + 7.0 * _S6 / 3.0, -23.0 / 3.0 - 22.0 * _S6 / 3.0, 10.0 / 3.0 + 5.0 * _S6],
+    [13.0 / 3.0 - 7.0 * _S6 / 3.0, -23.0 / 3.0 + 22.0 * _S6 / 3.0, 10.0 / 3.0 - 5.0 * _S6],
+    [1.0 / 3.0, -8.0 / 3.0, 10.0 / 3.0]])
+_NEWTON_MAXITER = 6
+_MIN_FACTOR = 0.2
+_MAX_FACTOR = 10.0
+_EPS = float(np.finfo(float).eps)
+
+#: Float Radau-state slots ``rs`` (NaN in ``h_abs_old``/``err_old`` means "none").
+RS = ("h_abs", "h_abs_old", "err_old", "t_old", "newton_tol")
+#: Integer Radau-state slots ``ris``.
+RIS = ("current_jac", "lu_valid", "sol_valid", "n_rejected_error", "n_newton_fail")
+_HABS, _HOLD, _EOLD, _TOLD, _NTOL = range(5)
+_CURJAC, _LUOK, _SOLOK, _NREJE, _NNF = range(5)
+
+_KST = 16   # length of kn's st/ist
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def assemble_dense_jacobian(jac, indptr, indices, par, J):
+    """Full Jacobian ``J`` (4N, 4N) from the per-agent data ``jac`` (N, 25) of
+    :func:`._kernels.eval_rhs`: diagonal 4x4 blocks plus the neighbour coupling
+    ``d omega_k / d X_j = -(K/sigma^2) cos(gamma_j - gamma_k) d gamma_j / d X_j``."""
+    n = indptr.shape[0] - 1
+    m = 4 * n
+    orig = par[0] == 0.0
+    kcoup = -par[9] / (par[3] * par[3])
+    for i in range(m):
+        for j in range(m):
+            J[i, j] = 0.0
+    for k in range(n):
+        o = 4 * k
+        for r in range(4):
+            for c in range(4):
+                J[o + r, o + c] = jac[k, 4 * r + c]
+    for k in range(n):
+        row = 4 * k + 3
+        for p in range(indptr[k], indptr[k + 1]):
+            j = indices[p]
+            w = kcoup * (jac[k, 16] * jac[j, 16] + jac[k, 17] * jac[j, 17])
+            o = 4 * j
+            if orig:
+                J[row, o] += -w * jac[j, 19]
+                J[row, o + 1] += -w * jac[j, 18]
+            J[row, o + 3] += w
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _lu_dense(a, piv):
+    """In-place LU with partial pivoting (``a`` (m, m), real or complex)."""
+    m = a.shape[0]
+    for c in range(m):
+        p = c
+        big = abs(a[c, c])
+        for r in range(c + 1, m):
+            val = abs(a[r, c])
+            if val > big:
+                big = val
+                p = r
+        piv[c] = p
+        if p != c:
+            for j in range(m):
+                tmp = a[c, j]
+                a[c, j] = a[p, j]
+                a[p, j] = tmp
+        d = a[c, c]
+        if d == 0.0:
+            continue
+        for r in range(c + 1, m):
+            lf = a[r, c] / d
+            a[r, c] = lf
+            if lf != 0.0:
+                for j in range(c + 1, m):
+                    a[r, j] -= lf * a[c, j]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _solve_dense(a, piv, b):
+    """Solve in place ``b`` with the LU of :func:`_lu_dense`."""
+    m = a.shape[0]
+    for c in range(m):
+        p = piv[c]
+        if p != c:
+            tmp = b[c]
+            b[c] = b[p]
+            b[p] = tmp
+    for r in range(1, m):
+        acc = b[r]
+        for j in range(r):
+            acc -= a[r, j] * b[j]
+        b[r] = acc
+    for r in range(m - 1, -1, -1):
+        acc = b[r]
+        for j in range(r + 1, m):
+            acc -= a[r, j] * b[j]
+        b[r] = acc / a[r, r]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _factor(h, dense, J, jac, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb):
+    """LU factors of ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J`` (dense or per block)."""
+    mr = _MU_REAL / h
+    mc = _MU_COMPLEX / h
+    if dense:
+        m = J.shape[0]
+        for i in range(m):
+            for j in range(m):
+                LUr[i, j] = -J[i, j]
+                LUc[i, j] = -J[i, j]
+            LUr[i, i] += mr
+            LUc[i, i] += mc
+        _lu_dense(LUr, pivr)
+        _lu_dense(LUc, pivc)
+    else:
+        n = jac.shape[0]
+        for k in range(n):
+            for i in range(16):
+                lub[k, i] = -jac[k, i]
+                luc[k, i] = -jac[k, i]
+            for i in (0, 5, 10, 15):
+                lub[k, i] += mr
+                luc[k, i] += mc
+            kn._lu4(lub[k], pivb[k])
+            kn._lu4(luc[k], pivcb[k])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _solve_r(dense, LUr, pivr, lub, pivb, b):
+    if dense:
+        _solve_dense(LUr, pivr, b)
+    else:
+        for k in range(lub.shape[0]):
+            kn._solve4(lub[k], pivb[k], b, 4 * k)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _solve_c(dense, LUc, pivc, luc, pivcb, b):
+    if dense:
+        _solve_dense(LUc, pivc, b)
+    else:
+        for k in range(luc.shape[0]):
+            kn._solve4(luc[k], pivcb[k], b, 4 * k)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _predict_factor(h_abs, h_abs_old, err, err_old):
+    """scipy's ``predict_factor`` (NaN ``h_abs_old``/``err_old`` mean ``None``)."""
+    if math.isnan(err_old) or math.isnan(h_abs_old) or err == 0.0:
+        mult = 1.0
+    else:
+        mult = h_abs / h_abs_old * (err_old / err) ** 0.25
+    if err == 0.0:
+        return math.inf
+    return min(1.0, mult) * err ** -0.25
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _collocation(y, h, Z0, scale, tol, par, indptr, indices, dense, LUr, pivr, LUc, pivc,
+                 lub, pivb, luc, pivcb, Z, W, F, dW, fr, fc, yt, jn, auxt, ist):
+    """scipy's ``solve_collocation_system``.  ``Z`` receives the solution.
+    Returns ``(converged, n_iter, rate)`` (``rate`` NaN when undefined)."""
+    m = y.shape[0]
+    mr = _MU_REAL / h
+    mc = _MU_COMPLEX / h
+    for i in range(3):
+        for q in range(m):
+            W[i, q] = _TI[i, 0] * Z0[0, q] + _TI[i, 1] * Z0[1, q] + _TI[i, 2] * Z0[2, q]
+            Z[i, q] = Z0[i, q]
+    dW_norm_old = math.nan
+    rate = math.nan
+    converged = False
+    k = 0
+    for k in range(_NEWTON_MAXITER):
+        finite = True
+        for i in range(3):
+            for q in range(m):
+                yt[q] = y[q] + Z[i, q]
+            ok = kn.eval_rhs(yt, par, indptr, indices, F[i], jn, False, auxt)
+            ist[kn._NFEV] += 1
+            if not ok:
+                finite = False
+                break
+        if not finite:
+            break
+        for q in range(m):
+            fr[q] = (_TI[0, 0] * F[0, q] + _TI[0, 1] * F[1, q] + _TI[0, 2] * F[2, q]
+                     - mr * W[0, q])
+            fre = _TI[1, 0] * F[0, q] + _TI[1, 1] * F[1, q] + _TI[1, 2] * F[2, q]
+            fim = _TI[2, 0] * F[0, q] + _TI[2, 1] * F[1, q] + _TI[2, 2] * F[2, q]
+            fc[q] = complex(fre, fim) - mc * complex(W[1, q], W[2, q])
+        _solve_r(dense, LUr, pivr, lub, pivb, fr)
+        _solve_c(dense, LUc, pivc, luc, pivcb, fc)
+        acc = 0.0
+        for q in range(m):
+            dW[0, q] = fr[q]
+            dW[1, q] = fc[q].real
+            dW[2, q] = fc[q].imag
+            s = scale[q]
+            acc += (fr[q] / s) ** 2 + (fc[q].real / s) ** 2 + (fc[q].imag / s) ** 2
+        dW_norm = math.sqrt(acc / (3 * m))
+        if not math.isnan(dW_norm_old):
+            rate = dW_norm / dW_norm_old
+        if not math.isnan(rate) and (
+                rate >= 1.0 or rate ** (_NEWTON_MAXITER - k) / (1.0 - rate) * dW_norm > tol):
+            break
+        if not math.isfinite(dW_norm):
+            break
+        for i in range(3):
+            for q in range(m):
+                W[i, q] += dW[i, q]
+        for i in range(3):
+            for q in range(m):
+                Z[i, q] = _T[i, 0] * W[0, q] + _T[i, 1] * W[1, q] + _T[i, 2] * W[2, q]
+        if dW_norm == 0.0 or (not math.isnan(rate) and rate / (1.0 - rate) * dW_norm < tol):
+            converged = True
+            break
+        dW_norm_old = dW_norm
+    return converged, k + 1, rate
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _start(y, f, jac, jn, aux, auxt, par, indptr, indices, t_end, rtol, atol, st, ist, ys,
+           buf_t, buf_d, rs, ris, yt, ft, J, dense):
+    """Initial ``f``, ``J``, first observation and scipy's ``select_initial_step`` (order 3).
+    Returns ``False`` if ``y`` is outside the domain."""
+    ok = kn.eval_rhs(y, par, indptr, indices, f, jac, True, aux)
+    ist[kn._NFEV] += 1
+    ist[kn._NJEV] += 1
+    st[kn._T] = 0.0
+    st[kn._MIND] = 1e300
+    st[kn._MAXSPR] = 0.0
+    st[kn._MINCLR] = 1e300
+    st[kn._VPREV] = math.nan
+    st[kn._MAXVINC] = 0.0
+    ist[kn._LYAPOK] = 1
+    ist[kn._STRIDE] = 1
+    ist[kn._STOPA] = -1
+    st[kn._STOPT] = math.nan
+    if not ok:
+        ist[kn._STATUS] = 4
+        return False
+    if dense:
+        assemble_dense_jacobian(jac, indptr, indices, par, J)
+    kn._observe(y, par, indptr, aux, st, ist)
+    st[kn._V0] = st[kn._VPREV]
+    st[kn._VTOL] = 10.0 * rtol * max(1.0, abs(st[kn._V0]))
+    kn._record(0.0, st[kn._MIND], st, ist, buf_t, buf_d)
+    m = y.shape[0]
+    for i in range(m):
+        ys[0, i] = y[i]
+    ist[kn._NOUT] = 1
+    d0 = 0.0
+    d1 = 0.0
+    for i in range(m):
+        sc = atol + rtol * abs(y[i])
+        d0 += (y[i] / sc) ** 2
+        d1 += (f[i] / sc) ** 2
+    d0 = math.sqrt(d0 / m)
+    d1 = math.sqrt(d1 / m)
+    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    h0 = min(h0, t_end)
+    for i in range(m):
+        yt[i] = y[i] + h0 * f[i]
+    ok1 = kn.eval_rhs(yt, par, indptr, indices, ft, jn, False, auxt)
+    ist[kn._NFEV] += 1
+    d2 = 0.0
+    for i in range(m):
+        sc = atol + rtol * abs(y[i])
+        d2 += ((ft[i] - f[i]) / sc) ** 2
+    d2 = math.sqrt(d2 / m) / h0
+    if not ok1:
+        d2 = math.nan
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        mx = d2 if d2 > d1 else d1
+        h1 = (0.01 / mx) ** 0.25
+    rs[_HABS] = min(100.0 * h0, h1, t_end)
+    rs[_HOLD] = math.nan
+    rs[_EOLD] = math.nan
+    rs[_NTOL] = max(10.0 * _EPS / rtol, min(0.03, rtol ** 0.5))
+    ris[_CURJAC] = 1
+    ris[_LUOK] = 0
+    ris[_SOLOK] = 0
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def advance_radau(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, floor, st, ist,
+                  buf_t, buf_d, max_steps, rs, ris, Z, y_old, J, LUr, pivr, LUc, pivc,
+                  lub, pivb, luc, pivcb, dense):  # noqa: C901
+    """Integrate from ``st[t]`` towards ``t_samples[-1]`` with barrier-safe Radau IIA, for
+    at most ``max_steps`` accepted steps (``<= 0``: unlimited).
+
+    Parameters
+    ----------
+    y, f : ndarray (4N,)
+        State at ``st[t]`` and its derivative (updated in place).
+    jac : ndarray (N, 25)
+        Per-agent Jacobian data (:func:`._kernels.eval_rhs`) of the current Jacobian.
+    par, indptr, indices
+        Scenario (:func:`._kernels.pack_params`, CSR neighbour lists).
+    t_samples : ndarray (S,)
+        Output times [s], increasing, ``t_samples[0] == 0``.
+    ys : ndarray (S, 4N)
+        Output: dense-output states at the sample times reached (``ist[n_out]`` rows).
+    rtol, atol : float
+        Tolerances (scipy's RMS norm, scale ``atol + rtol max(|y|, |y_new|)``).
+    floor : float
+        Stop with ``barrier_resolution_lost`` when an accepted step has
+        ``min_k D_k/delta_T^2 < floor``.
+    st, ist : ndarray (16,)
+        Diagnostics state (slots of :data:`._kernels.ST`, :data:`._kernels.IST`);
+        ``ist[n_out] == 0`` starts a run.
+    buf_t, buf_d : ndarray (cap,)
+        Step record (decimated by pairs when full).
+    max_steps : int
+    rs, ris : ndarray
+        Radau state (:data:`RS`, :data:`RIS`).
+    Z : ndarray (3, 4N)
+        Stage increments of the last accepted step (dense output).
+    y_old : ndarray (4N,)
+        State at the start of the last accepted step.
+    J : ndarray (4N, 4N) or (1, 1)
+        Full Jacobian (dense path only).
+    LUr, pivr, LUc, pivc
+        Dense LU storage (real, complex), shape (4N, 4N)/(4N,) or (1, 1)/(1,).
+    lub, pivb, luc, pivcb
+        Block LU storage (real, complex), shape (N, 16)/(N, 4) or dummies.
+    dense : bool
+        Full-Jacobian (``True``) or block-diagonal (``False``) Newton matrices.
+
+    Returns
+    -------
+    int
+        Status code (:data:`._kernels.STATUS_NAMES`); 0 means "budget exhausted, call again".
+    """
+    n = indptr.shape[0] - 1
+    m = 4 * n
+    t_end = t_samples[-1]
+    ns = t_samples.shape[0]
+    aux = np.empty((8, n))
+    auxt = np.empty((8, n))
+    jn = np.empty((n, 25))
+    yt = np.empty(m)
+    ft = np.empty(m)
+    fn = np.empty(m)
+    yn = np.empty(m)
+    err = np.empty(m)
+    scale = np.empty(m)
+    fr = np.empty(m)
+    fc = np.empty(m, dtype=np.complex128)
+    Z0 = np.empty((3, m))
+    Zt = np.empty((3, m))
+    W = np.empty((3, m))
+    F = np.empty((3, m))
+    dW = np.empty((3, m))
+    ZE = np.empty(m)
+    if ist[kn._NOUT] == 0:
+        if not _start(y, f, jac, jn, aux, auxt, par, indptr, indices, t_end, rtol, atol, st,
+                      ist, ys, buf_t, buf_d, rs, ris, yt, ft, J, dense):
+            return ist[kn._STATUS]
+        while ist[kn._NOUT] < ns and t_samples[ist[kn._NOUT]] <= 0.0:
+            ist[kn._NOUT] += 1
+        ist[kn._STATUS] = 0
+    if ist[kn._STATUS] != 0:
+        return ist[kn._STATUS]
+    newton_tol = rs[_NTOL]
+    t = st[kn._T]
+    steps = 0
+    while True:
+        if t >= t_end:
+            ist[kn._STATUS] = 1
+            break
+        if max_steps > 0 and steps >= max_steps:
+            break
+        steps += 1
+        # ------------------------------------------------ scipy Radau._step_impl
+        min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
+        h_abs = rs[_HABS]
+        h_abs_old = rs[_HOLD]
+        err_old = rs[_EOLD]
+        if h_abs < min_step:
+            h_abs = min_step
+            h_abs_old = math.nan
+            err_old = math.nan
+        current_jac = ris[_CURJAC] != 0
+        lu_ok = ris[_LUOK] != 0
+        rejected = False
+        accepted = False
+        failed = False
+        n_iter = 0
+        rate = math.nan
+        error_norm = 0.0
+        safety = 0.0
+        t_new = t
+        h = h_abs
+        while not accepted:
+            if h_abs < min_step:
+                failed = True
+                break
+            h = h_abs
+            t_new = t + h
+            if t_new > t_end:
+                t_new = t_end
+            h = t_new - t
+            h_abs = abs(h)
+            # starting guess: the previous step's collocation polynomial
+            if ris[_SOLOK] == 0:
+                for i in range(3):
+                    for q in range(m):
+                        Z0[i, q] = 0.0
+            else:
+                t_old = rs[_TOLD]
+                hp = t - t_old
+                fin = True
+                for i in range(3):
+                    x = (t + h * _C[i] - t_old) / hp
+                    x2 = x * x
+                    x3 = x2 * x
+                    for q in range(m):
+                        qv = 0.0
+                        for r in range(3):
+                            zr = Z[r, q]
+                            qv += zr * (_P[r, 0] * x + _P[r, 1] * x2 + _P[r, 2] * x3)
+                        val = y_old[q] + qv - y[q]
+                        Z0[i, q] = val
+                        if not math.isfinite(val):
+                            fin = False
+                if not fin:   # barrier: extrapolation left the domain
+                    for i in range(3):
+                        for q in range(m):
+                            Z0[i, q] = 0.0
+            for q in range(m):
+                scale[q] = atol + abs(y[q]) * rtol
+            converged = False
+            while not converged:
+                if not lu_ok:
+                    _factor(h, dense, J, jac, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb)
+                    ist[kn._NLU] += 2
+                    lu_ok = True
+                converged, n_iter, rate = _collocation(
+                    y, h, Z0, scale, newton_tol, par, indptr, indices, dense, LUr, pivr, LUc,
+                    pivc, lub, pivb, luc, pivcb, Zt, W, F, dW, fr, fc, yt, jn, auxt, ist)
+                if not converged:
+                    if current_jac:
+                        break
+                    kn.eval_rhs(y, par, indptr, indices, ft, jac, True, auxt)
+                    ist[kn._NJEV] += 1
+                    if dense:
+                        assemble_dense_jacobian(jac, indptr, indices, par, J)
+                    current_jac = True
+                    lu_ok = False
+            if not converged:
+                ris[_NNF] += 1
+                h_abs *= 0.5
+                lu_ok = False
+                continue
+            fin = True
+            for q in range(m):
+                yn[q] = y[q] + Zt[2, q]
+                if not math.isfinite(yn[q]):
+                    fin = False
+            okn = False
+            if fin:
+                okn = kn.eval_rhs(yn, par, indptr, indices, fn, jn, False, aux)
+            if not (fin and okn):   # barrier: trial end state outside the domain
+                ist[kn._NREJB] += 1
+                h_abs *= 0.5
+                lu_ok = False
+                rejected = True
+                continue
+            for q in range(m):
+                ZE[q] = (Zt[0, q] * _E[0] + Zt[1, q] * _E[1] + Zt[2, q] * _E[2]) / h
+                err[q] = f[q] + ZE[q]
+            _solve_r(dense, LUr, pivr, lub, pivb, err)
+            acc = 0.0
+            for q in range(m):
+                scale[q] = atol + max(abs(y[q]), abs(yn[q])) * rtol
+                acc += (err[q] / scale[q]) ** 2
+            error_norm = math.sqrt(acc / m)
+            safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
+            if rejected and error_norm > 1.0:
+                for q in range(m):
+                    yt[q] = y[q] + err[q]
+                ok2 = kn.eval_rhs(yt, par, indptr, indices, ft, jn, False, auxt)
+                ist[kn._NFEV] += 1
+                if ok2:
+                    for q in range(m):
+                        err[q] = ft[q] + ZE[q]
+                    _solve_r(dense, LUr, pivr, lub, pivb, err)
+                    acc = 0.0
+                    for q in range(m):
+                        acc += (err[q] / scale[q]) ** 2
+                    error_norm = math.sqrt(acc / m)
+                else:
+                    error_norm = math.nan
+            if not math.isfinite(error_norm):   # barrier: never accept on a NaN estimate
+                h_abs *= 0.5
+                lu_ok = False
+                rejected = True
+                continue
+            if error_norm > 1.0:
+                ris[_NREJE] += 1
+                factor = _predict_factor(h_abs, h_abs_old, error_norm, err_old)
+                h_abs *= max(_MIN_FACTOR, safety * factor)
+                lu_ok = False
+                rejected = True
+            else:
+                accepted = True
+        if failed:
+            ris[_CURJAC] = 1 if current_jac else 0
+            ris[_LUOK] = 0
+            ist[kn._STATUS] = 3
+            break
+        recompute_jac = n_iter > 2 and rate > 1e-3
+        factor = _predict_factor(h_abs, h_abs_old, error_norm, err_old)
+        factor = min(_MAX_FACTOR, safety * factor)
+        if not recompute_jac and factor < 1.2:
+            factor = 1.0
+        else:
+            lu_ok = False
+        ist[kn._NFEV] += 1            # f_new (evaluated above, with the domain check)
+        if recompute_jac:
+            kn.eval_rhs(yn, par, indptr, indices, fn, jac, True, aux)
+            ist[kn._NJEV] += 1
+            if dense:
+                assemble_dense_jacobian(jac, indptr, indices, par, J)
+            current_jac = True
+        else:
+            current_jac = False
+        rs[_HOLD] = rs[_HABS]
+        rs[_EOLD] = error_norm
+        rs[_HABS] = h_abs * factor
+        ris[_CURJAC] = 1 if current_jac else 0
+        ris[_LUOK] = 1 if lu_ok else 0
+        for q in range(m):
+            y_old[q] = y[q]
+            y[q] = yn[q]
+            f[q] = fn[q]
+        for i in range(3):
+            for q in range(m):
+                Z[i, q] = Zt[i, q]
+        rs[_TOLD] = t
+        ris[_SOLOK] = 1
+        t_old = t
+        t = t_new
+        st[kn._T] = t
+        # ------------------------------------------------ dense output at the samples
+        hp = t - t_old
+        j = ist[kn._NOUT]
+        while j < ns and t_samples[j] <= t:
+            ts = t_samples[j]
+            if ts == t:
+                for q in range(m):
+                    ys[j, q] = y[q]
+            else:
+                x = (ts - t_old) / hp
+                x2 = x * x
+                x3 = x2 * x
+                for q in range(m):
+                    qv = 0.0
+                    for r in range(3):
+                        qv += Z[r, q] * (_P[r, 0] * x + _P[r, 1] * x2 + _P[r, 2] * x3)
+                    ys[j, q] = y_old[q] + qv
+            j += 1
+        ist[kn._NOUT] = j
+        # ------------------------------------------------ diagnostics, resolution floor
+        dmin = kn._observe(y, par, indptr, aux, st, ist)
+        kn._record(t, dmin, st, ist, buf_t, buf_d)
+        if dmin < floor:
+            ist[kn._STATUS] = 2
+            st[kn._STOPT] = t
+            kk = 0
+            best = 1e300
+            for k in range(n):
+                if aux[2, k] < best:
+                    best = aux[2, k]
+                    kk = k
+            ist[kn._STOPA] = kk
+            break
+    st[kn._T] = t
+    if ist[kn._STATUS] != 0:
+        kn._flush_record(st, ist, buf_t, buf_d)
+    return ist[kn._STATUS]
+
+
+#: Columns of the summary matrix of :func:`batch_run_radau` (those of
+#: :data:`._kernels.BATCH_COLS`).
+BATCH_COLS = kn.BATCH_COLS
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def batch_run_radau(pars, y0s, indptr, indices, t_samples, rtol, atol, floor, dense,
+                    keep_traj, summary, y_final, traj):
+    """Run independent scenarios with :func:`advance_radau`, in parallel over scenarios.
+
+    Parameters
+    ----------
+    pars : ndarray (B, NPAR)
+    y0s : ndarray (B, 4N)
+        Initial states (normalised frame, plane ``pars[:, 0]``).
+    indptr, indices : int64 ndarrays
+        The graph, shared by the batch.
+    t_samples : ndarray (S,)
+        Output times [s].
+    rtol, atol, floor : float
+    dense : bool
+        Full-Jacobian LU (small ``N``) or block-diagonal Newton matrices.
+    keep_traj : bool
+        Write the dense output into ``traj`` (B, S, 4N); otherwise ``traj`` may be
+        (B, 1, 4N).
+    summary : ndarray (B, len(BATCH_COLS))
+        Output (see :data:`._kernels.BATCH_COLS`).
+    y_final : ndarray (B, 4N)
+        Output: state at the last time reached.
+    traj : ndarray
+        Output, see ``keep_traj``.
+    """
+    nb = pars.shape[0]
+    m = y0s.shape[1]
+    n = m // 4
+    ns = t_samples.shape[0]
+    md = m if dense else 1
+    nbk = 1 if dense else n
+    for b in prange(nb):
+        y = y0s[b].copy()
+        f = np.empty(m)
+        jac = np.empty((n, 25))
+        st = np.zeros(_KST)
+        ist = np.zeros(_KST, dtype=np.int64)
+        rs = np.zeros(8)
+        ris = np.zeros(8, dtype=np.int64)
+        if keep_traj:
+            ys = traj[b]
+        else:
+            ys = np.empty((ns, m))
+        bt = np.empty(0)
+        bd = np.empty(0)
+        Z = np.zeros((3, m))
+        y_old = np.zeros(m)
+        J = np.zeros((md, md))
+        LUr = np.zeros((md, md))
+        pivr = np.zeros(md, dtype=np.int64)
+        LUc = np.zeros((md, md), dtype=np.complex128)
+        pivc = np.zeros(md, dtype=np.int64)
+        lub = np.zeros((nbk, 16))
+        pivb = np.zeros((nbk, 4), dtype=np.int64)
+        luc = np.zeros((nbk, 16), dtype=np.complex128)
+        pivcb = np.zeros((nbk, 4), dtype=np.int64)
+        code = advance_radau(y, f, jac, pars[b], indptr, indices, t_samples, ys, rtol, atol,
+                             floor, st, ist, bt, bd, 0, rs, ris, Z, y_old, J, LUr, pivr, LUc,
+                             pivc, lub, pivb, luc, pivcb, dense)
+        row = summary[b]
+        row[0] = code
+        row[1] = st[kn._T]
+        row[2] = st[kn._MIND]
+        row[3] = st[kn._MINDT]
+        row[4] = ist[kn._MINDA]
+        row[5] = st[kn._MAXSPR]
+        row[6] = st[kn._MINCLR]
+        row[7] = st[kn._MINCLRT]
+        row[8] = ist[kn._MINCLRA]
+        row[9] = st[kn._V0]
+        row[10] = st[kn._VFIN]
+        row[11] = st[kn._MAXVINC]
+        row[12] = ist[kn._LYAPOK]
+        row[13] = ist[kn._NSTEPS]
+        row[14] = ist[kn._NREJB]
+        row[15] = ris[_NREJE]
+        row[16] = ist[kn._NFEV]
+        row[17] = st[kn._STOPT]
+        row[18] = ist[kn._STOPA]
+        if not keep_traj:
+            last = ist[kn._NOUT] - 1
+            if last >= 0:
+                for i in range(m):
+                    traj[b, 0, i] = ys[last, i]
+        for i in range(m):
+            y_final[b, i] = y[i]

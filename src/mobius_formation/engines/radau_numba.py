@@ -1,0 +1,192 @@
+"""Compiled barrier-safe Radau IIA engine, ``method="radau-numba"``.
+
+The same algorithm as the reference :func:`mobius_formation.engines.radau.integrate_radau`
+(scipy's Radau IIA of order 5 with the barrier rules of
+:class:`~mobius_formation.engines.radau.BarrierRadau`), with the whole step loop compiled
+(:mod:`._radau_kernels`): right-hand side and analytic Jacobian from :mod:`._kernels`,
+simplified Newton iterations with one real and one complex LU, scipy's Jacobian-reuse logic,
+error estimate, step-size controller and collocation dense output, and the per-step
+diagnostics of the engine contract (:mod:`mobius_formation.engines.base`).
+
+For ``4N <= DENSE_MAX`` (``N <= 10``) the Newton matrices use the full Jacobian (dense LU, exactly
+scipy's method; results agree with the reference to rounding-level differences amplified by
+the flow).  For larger systems they use its block-diagonal part (per-agent 4x4 LUs, the graph
+coupling entering through the residual only: an inexact simplified Newton method), so a step
+costs ``O(N + |E|)``.  The converged collocation solution is the same either way; only the
+Newton iteration counts (hence step-size decisions) may differ.
+
+Python regains control every ``chunk`` accepted steps (progress bar, ``max_wall_time``).
+Compiled code is cached on disk (numba ``cache=True``); see :func:`warm_up`.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+
+import numpy as np
+
+from ..control import ControlLaw
+from . import _kernels as kn
+from . import _radau_kernels as rk
+from .base import EngineRun
+
+__all__ = ["integrate_radau_numba", "warm_up", "DENSE_MAX"]
+
+#: Largest system size ``4N`` for which the full Jacobian is LU-factorised (N <= 10).  Above
+#: it the block-diagonal Newton matrices are faster (measured on rings at rtol 1e-8: N = 10
+#: 105 vs 41 us per step, N = 20 298 vs 69, N = 50 769 vs 88) with the same step counts.
+DENSE_MAX = 40
+#: Step-record capacity (``EngineRun.step_t``); longer runs are decimated by pairs, keeping
+#: the closest approach of each pair.
+RECORD_CAPACITY = 1 << 16
+
+
+def integrate_radau_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray,
+                          *, rtol: float = 1e-9, atol: float = 1e-12,
+                          resolution_floor: float = 1e-12, progress=None,
+                          max_wall_time: float | None = None, linear: str = "auto",
+                          chunk: int | None = None,
+                          record_capacity: int = RECORD_CAPACITY) -> EngineRun:
+    """Barrier-safe Radau IIA (order 5), compiled.
+
+    Parameters
+    ----------
+    law : ControlLaw
+    plane : {"original", "transformed"}
+    y0 : ndarray, shape (4N,)
+        Initial state, normalised frame, agent-major.
+    t_samples : ndarray, shape (S,)
+        Output times [s], increasing, starting at 0.
+    rtol, atol : float
+        Local error tolerances (scipy's RMS norm; ``atol`` in normalised units).
+    resolution_floor : float
+        Stop with ``barrier_resolution_lost`` when ``min_k D_k/delta_T^2`` < this at an
+        accepted step.
+    progress : object with ``update(dt)`` or None
+    max_wall_time : float or None
+        [s] of wall time, checked every ``chunk`` accepted steps.
+    linear : {"auto", "dense", "block"}
+        Newton matrices from the full Jacobian (dense LU, ``O(N^3)``) or its block-diagonal
+        part (``O(N)``); ``"auto"``: dense when ``4N <= DENSE_MAX``.
+    chunk : int or None
+        Accepted steps between returns to Python (default about ``2e5 / (N + |E|)``; only
+        used with ``progress`` or ``max_wall_time``).
+    record_capacity : int
+        Capacity of the step record.
+
+    Returns
+    -------
+    EngineRun
+    """
+    wall0 = _time.perf_counter()
+    y = np.array(y0, dtype=float)
+    m = y.size
+    n = m // 4
+    if linear == "auto":
+        dense = m <= DENSE_MAX
+    elif linear in ("dense", "block"):
+        dense = linear == "dense"
+    else:
+        raise ValueError(f"linear: expected 'auto', 'dense' or 'block', got {linear!r}")
+    par = kn.pack_params(law, plane)
+    indptr = np.ascontiguousarray(law.graph.indptr, dtype=np.int64)
+    indices = np.ascontiguousarray(law.graph.indices, dtype=np.int64)
+    ts = np.ascontiguousarray(t_samples, dtype=float)
+    ys = np.empty((ts.size, m))
+    f = np.empty(m)
+    jac = np.empty((n, 25))
+    st = np.zeros(16)
+    ist = np.zeros(16, dtype=np.int64)
+    rs = np.zeros(8)
+    ris = np.zeros(8, dtype=np.int64)
+    buf_t = np.empty(record_capacity)
+    buf_d = np.empty(record_capacity)
+    Z = np.zeros((3, m))
+    y_old = np.zeros(m)
+    md = m if dense else 1
+    nbk = 1 if dense else n
+    J = np.zeros((md, md))
+    LUr = np.zeros((md, md))
+    pivr = np.zeros(md, dtype=np.int64)
+    LUc = np.zeros((md, md), dtype=np.complex128)
+    pivc = np.zeros(md, dtype=np.int64)
+    lub = np.zeros((nbk, 16))
+    pivb = np.zeros((nbk, 4), dtype=np.int64)
+    luc = np.zeros((nbk, 16), dtype=np.complex128)
+    pivcb = np.zeros((nbk, 4), dtype=np.int64)
+    if chunk is None:
+        chunk = max(100, int(2e5 / (n + indices.size)))
+    if progress is None and max_wall_time is None:
+        chunk = 0
+    t_prev = 0.0
+    status = None
+    while True:
+        code = rk.advance_radau(y, f, jac, par, indptr, indices, ts, ys, rtol, atol,
+                                resolution_floor, st, ist, buf_t, buf_d, chunk, rs, ris, Z,
+                                y_old, J, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb, dense)
+        if progress is not None:
+            progress.update(st[kn._T] - t_prev)
+            t_prev = st[kn._T]
+        if code != 0:
+            break
+        if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
+            status = "wall_time_exceeded"
+            break
+    if code == 4:
+        raise ValueError("initial state is outside the barrier's domain (some D_k <= 0 or "
+                         "|s~_k| >= delta_S)")
+    if status is None:
+        status = kn.STATUS_NAMES[int(code)]
+    n_out = int(ist[kn._NOUT])
+    nb = int(ist[kn._NBUF])
+    run = EngineRun(status=status, ys=ys[:n_out], n_out=n_out, step_t=buf_t[:nb].copy(),
+                    step_min_D=buf_d[:nb].copy())
+    run.min_D_ratio = float(st[kn._MIND])
+    run.min_D_time = float(st[kn._MINDT])
+    run.min_D_agent = int(ist[kn._MINDA])
+    run.max_speed_error_ratio = float(st[kn._MAXSPR])
+    run.min_fence_clearance_m = float(st[kn._MINCLR])
+    run.min_fence_clearance_time = float(st[kn._MINCLRT])
+    run.min_fence_clearance_agent = int(ist[kn._MINCLRA])
+    run.V_initial, run.V_final = float(st[kn._V0]), float(st[kn._VFIN])
+    run.max_V_increase, run.V_tolerance = float(st[kn._MAXVINC]), float(st[kn._VTOL])
+    run.lyapunov_nonincreasing = bool(ist[kn._LYAPOK])
+    run.n_steps = int(ist[kn._NSTEPS])
+    run.n_rejected_barrier = int(ist[kn._NREJB])
+    run.nfev, run.njev, run.nlu = int(ist[kn._NFEV]), int(ist[kn._NJEV]), int(ist[kn._NLU])
+    if status == "barrier_resolution_lost":
+        run.stop_time, run.stop_agent = float(st[kn._STOPT]), int(ist[kn._STOPA])
+    elif status == "wall_time_exceeded":
+        run.stop_time = float(st[kn._T])
+    if status == "step_failed":
+        run.message = f"step size underflow at t = {st[kn._T]:.6g} s"
+    run.t_last, run.y_last = float(st[kn._T]), y.copy()
+    run.info = {"method": "radau-numba", "rtol": rtol, "atol": atol,
+                "scheme": "Radau IIA (3 stages, order 5), scipy's step control",
+                "jacobian": "analytic, full (dense LU)" if dense else
+                "analytic, block-diagonal 4x4 per agent (inexact Newton)",
+                "rhs": "numba", "linear": "dense" if dense else "block",
+                "n_rejected_error": int(ris[3]), "n_newton_failures": int(ris[4]),
+                "record_stride": int(ist[kn._STRIDE])}
+    return run
+
+
+def warm_up() -> float:
+    """Compile (or load from the on-disk cache) the kernels; returns the seconds taken."""
+    t0 = _time.perf_counter()
+    from ..control import Gains
+    from ..geometry import Geometry
+    from ..graphs import ring
+
+    geom = Geometry.from_circles(0j, 1.0, 0.5 + 0j, math.sqrt(2.5))
+    law = ControlLaw(geom, Gains(0.06, 0.06, 0.004, 10.0, -0.04), ring(3))
+    gam = np.array([0.0, 2.0, 4.0])
+    rho = -1j * geom.sigma * np.exp(1j * gam)
+    z = geom.f_inv(rho)
+    th = gam - np.angle(geom.f_prime(z))
+    v = 0.06 / np.abs(geom.f_prime(z))
+    y0 = np.column_stack([z.real, z.imag, v, th]).ravel()
+    for lin in ("dense", "block"):
+        integrate_radau_numba(law, "original", y0, np.array([0.0, 0.1]), linear=lin)
+    return _time.perf_counter() - t0
