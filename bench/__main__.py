@@ -86,8 +86,8 @@ def main(quick: bool = False) -> None:
     out(f"  (each run capped at {cap:.0f} s of wall time; baseline only up to N = 500)")
     for n in sizes:
         # small initial errors (5 % of the feasible set), so that the run measures the
-        # engines; without the chart hand-over (barrier_chart=False), runs whose margin falls
-        # below the resolution floor stop there (reported).
+        # engines; with the barrier-chart hand-over (as simulate() does by default): the
+        # compiled engines hand over to the compiled chart, the baseline to the Python chart.
         init = random_feasible_state(geom, gains, n, seed=n, error_fraction=0.05,
                                      speed_fraction=0.05)
         pr = Problem(geom, ring(n), gains, init, t_final=100.0, samples=11)
@@ -97,7 +97,7 @@ def main(quick: bool = False) -> None:
                 continue
             t0 = time.perf_counter()
             r = simulate(pr, method=meth, rtol=1e-8, atol=1e-11, progress=False,
-                         max_wall_time=cap, barrier_chart=False)
+                         max_wall_time=cap, barrier_chart=True)
             w = time.perf_counter() - t0
             tr = float(r.t[-1]) if r.t.size else 0.0
             if r.stop_time is not None:

@@ -26,6 +26,7 @@ from .engines import _radau_kernels as rk
 from .engines.radau_numba import DENSE_MAX
 from .planes import normalised_to_physical_state, to_original, to_transformed
 from .problem import Problem
+from .simulate import CHART_HANDOFF
 
 __all__ = ["BatchResult", "simulate_batch"]
 
@@ -96,7 +97,8 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
                    resolution_floor: float = 1e-12, trajectories: bool = False,
                    h_max: float = math.inf, threads: int | None = None,
                    margin_control: bool = False,
-                   scheme: str = "rodas5p", method: str = "radau-numba") -> BatchResult:
+                   scheme: str = "rodas5p", method: str = "radau-numba",
+                   barrier_chart: bool = True) -> BatchResult:
     """Simulate independent problems in parallel with the compiled engine.
 
     Parameters
@@ -122,6 +124,13 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
     method : {"radau-numba", "rosenbrock"}
         Compiled engine.  ``"radau-numba"`` (full-Jacobian LU for ``4N <= DENSE_MAX``,
         block-diagonal Newton matrices above) ignores ``h_max``.
+    barrier_chart : bool
+        Continue every scenario whose margin falls below ``CHART_HANDOFF`` (1e-8) in the
+        compiled barrier-chart engine (``chart-numba``, :mod:`.engines.chart_numba`), as
+        :func:`mobius_formation.simulate` does, instead of stopping it at
+        ``resolution_floor``; these continuations run on ``threads`` Python threads (the
+        compiled loop releases the GIL).  Their summaries gain ``handoff_time`` and
+        ``min_log10_D_ratio``.
 
     Returns
     -------
@@ -157,19 +166,25 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
             indptr = np.ascontiguousarray(p0.graph.indptr, dtype=np.int64)
             indices = np.ascontiguousarray(p0.graph.indices, dtype=np.int64)
             B = len(idx)
+            floor = max(resolution_floor, CHART_HANDOFF) if barrier_chart else resolution_floor
             summ = np.zeros((B, len(kn.BATCH_COLS)))
             yf = np.zeros((B, 4 * n))
             traj = np.zeros((B, samples if trajectories else 1, 4 * n))
             if method == "radau-numba":
-                rk.batch_run_radau(pars, y0s, indptr, indices, ts, rtol, atol,
-                                   resolution_floor, 4 * n <= DENSE_MAX, trajectories, summ,
-                                   yf, traj)
+                rk.batch_run_radau(pars, y0s, indptr, indices, ts, rtol, atol, floor,
+                                   4 * n <= DENSE_MAX, trajectories, summ, yf, traj)
             else:
-                kn.batch_run(pars, y0s, indptr, indices, ts, rtol, atol, resolution_floor,
+                kn.batch_run(pars, y0s, indptr, indices, ts, rtol, atol, floor,
                              h_max, trajectories, summ, yf, traj, margin_control, tg, ta, tc,
                              tp)
+            lost = [b for b in range(B) if int(summ[b, 0]) == 2] if barrier_chart else []
+            charts = _chart_continuations(problems, idx, lost, summ, yf, ts, rtol, atol,
+                                          resolution_floor, plane, threads or old_threads)
             for b, i in enumerate(idx):
                 summaries[i] = _summary(problems[i], summ[b], yf[b])
+                if b in charts:
+                    _merge_chart(summaries[i], charts[b], problems[i], yf[b], traj[b], ts,
+                                 trajectories)
                 finals[i] = _physical(problems[i], yf[b].reshape(n, 4))
                 times[i] = ts
                 if trajectories:
@@ -180,7 +195,90 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
     return BatchResult(summaries, finals, trajs, times, _time.perf_counter() - wall0,
                        {"method": method, "rtol": rtol, "atol": atol,
                         "resolution_floor": resolution_floor,
-                        "threads": threads or old_threads})
+                        "threads": threads or old_threads, "barrier_chart": barrier_chart})
+
+
+def _chart_continuations(problems, idx, lost, summ, yf, ts, rtol, atol, floor, plane,
+                         threads) -> dict:
+    """Continue the scenarios ``lost`` (indices into ``idx``) with ``chart-numba`` from
+    their last accepted state; returns ``{b: EngineRun}``."""
+    if not lost:
+        return {}
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .engines.chart_numba import integrate_chart_numba
+
+    def one(b):
+        t0 = float(summ[b, 1])
+        t2 = np.concatenate([[t0], ts[ts > t0]])
+        return b, integrate_chart_numba(problems[idx[b]].law, plane, yf[b].copy(), t2,
+                                        rtol=rtol, atol=atol, resolution_floor=floor)
+
+    with ThreadPoolExecutor(max_workers=max(1, min(int(threads), len(lost)))) as ex:
+        return dict(ex.map(one, lost))
+
+
+def _merge_chart(out: dict, run, problem: Problem, yf: np.ndarray, traj: np.ndarray,
+                 ts: np.ndarray, trajectories: bool) -> None:
+    """Merge a chart continuation ``run`` into the summary ``out``, the final state ``yf``
+    and (``trajectories``) the samples ``traj`` of the scenario, in place."""
+    from .engines import _chart_kernels as ck
+    from .engines.chart_numba import pack_chart_params
+
+    law, geom, n = problem.law, problem.geometry, problem.n
+    t0 = out["t_reached"]
+    out["handoff_time"] = t0
+    min_log = float(run.info["min_log_D_ratio"])
+    if out["min_D_ratio"] > 0 and math.log(out["min_D_ratio"]) < min_log:
+        min_log = math.log(out["min_D_ratio"])
+    else:
+        out["min_D_ratio"], out["min_D_time"] = run.min_D_ratio, run.min_D_time
+        out["min_D_agent"] = run.min_D_agent
+    out["min_log10_D_ratio"] = min_log / math.log(10.0)
+    out["max_E_ratio"] = math.sqrt(max(0.0, 1.0 - out["min_D_ratio"]))
+    out["max_speed_error_ratio"] = max(out["max_speed_error_ratio"], run.max_speed_error_ratio)
+    if run.min_fence_clearance_m < out["min_fence_clearance_m"]:
+        out["min_fence_clearance_m"] = run.min_fence_clearance_m
+        out["min_fence_clearance_time"] = run.min_fence_clearance_time
+        out["min_fence_clearance_agent"] = run.min_fence_clearance_agent
+    jump = run.V_initial - out["V_final"]
+    tol = 10.0 * run.info["rtol"] * max(1.0, abs(out["V_initial"]))
+    out["max_V_increase"] = max(out["max_V_increase"], run.max_V_increase, jump)
+    out["lyapunov_nonincreasing"] = (out["lyapunov_nonincreasing"]
+                                     and run.lyapunov_nonincreasing and jump <= tol)
+    out["V_final"] = run.V_final
+    out["n_steps"] += run.n_steps
+    out["n_rejected_barrier"] += run.n_rejected_barrier
+    out["n_rejected_error"] += int(run.info.get("n_rejected_error", 0))
+    out["rhs_evaluations"] += run.nfev
+    out["status"] = run.status
+    out["success"] = run.status == "success"
+    out["t_reached"] = run.t_last
+    out["stop_time"] = run.stop_time if run.status == "barrier_resolution_lost" else None
+    out["stop_agent"] = run.stop_agent if run.status == "barrier_resolution_lost" else None
+    # final state: the last mixed state, in the scenario's plane
+    md = run.info["final_modes"]
+    par = pack_chart_params(law)
+    yo = np.empty((1, 4 * n))
+    dummy = np.empty((1, n))
+    ck.sample_terms(run.info["final_mixed_state"][None, :], md.mode[None, :],
+                    md.branch[None, :], par, np.ascontiguousarray(law.graph.indptr, np.int64),
+                    np.ascontiguousarray(law.graph.indices, np.int64), yo, dummy,
+                    dummy.copy(), dummy.copy())
+    Yo = yo.reshape(n, 4)
+    if problem.plane == "original":
+        r, v, th = to_original(geom, Yo[:, 0] + 1j * Yo[:, 1], Yo[:, 2], Yo[:, 3])
+        Yo = np.column_stack([r.real, r.imag, v, th])
+    yf[:] = Yo.ravel()
+    gamma = np.angle(np.exp(1j * yo.reshape(n, 4)[:, 3]))
+    phys = _physical(problem, Yo)
+    p = phys[:, 0] + 1j * phys[:, 1]
+    out["final_order_parameter"] = float(abs(np.exp(1j * gamma).mean()))
+    out["final_max_orbit_error_m"] = float(
+        np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius).max())
+    if trajectories and run.n_out > 1:
+        first = int(np.searchsorted(ts, t0, side="right"))
+        traj[first:first + run.n_out - 1] = run.ys[1:]
 
 
 def _summary(problem: Problem, row: np.ndarray, yf: np.ndarray) -> dict:

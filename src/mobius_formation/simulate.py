@@ -417,18 +417,28 @@ def simulate(
 
 
 def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, max_wall_time):
-    """Continue ``run`` (stopped at a small margin) with the barrier-chart engine and merge."""
+    """Continue ``run`` (stopped at a small margin) with the barrier-chart engine and merge.
+
+    A compiled first engine (``rhs == "numba"``) hands over to the compiled chart engine
+    ``chart-numba`` when it is registered; otherwise to the reference ``chart``.  A run that
+    already is a chart engine's is returned as it is.
+    """
+    from .engines import ENGINES
     from .engines.chart_radau import integrate_chart
 
+    if str(run.info.get("method", "")).startswith("chart"):
+        return run
+    engine = integrate_chart
+    if run.info.get("rhs") == "numba" and "chart-numba" in ENGINES:
+        engine = ENGINES["chart-numba"]
     if run.y_last is None or run.t_last is None:       # engine cannot hand over: start over
-        return integrate_chart(law, plane, y0, t_samples, rtol=rtol, atol=atol,
-                               resolution_floor=floor, progress=None,
-                               max_wall_time=max_wall_time)
+        return engine(law, plane, y0, t_samples, rtol=rtol, atol=atol, resolution_floor=floor,
+                      progress=None, max_wall_time=max_wall_time)
     t0 = run.t_last
     rest = t_samples[t_samples > t0]
     ts = np.concatenate([[t0], rest])
-    run2 = integrate_chart(law, plane, run.y_last, ts, rtol=rtol, atol=atol,
-                           resolution_floor=floor, progress=bar, max_wall_time=max_wall_time)
+    run2 = engine(law, plane, run.y_last, ts, rtol=rtol, atol=atol, resolution_floor=floor,
+                  progress=bar, max_wall_time=max_wall_time)
     merged = run2
     merged.ys = np.concatenate([run.ys, run2.ys[1:]]) if run2.n_out > 1 else run.ys
     merged.n_out = merged.ys.shape[0]

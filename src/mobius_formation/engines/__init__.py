@@ -9,6 +9,7 @@ block-diagonal analytic Jacobian, ``O(N + |E|)`` per step (:mod:`.rosenbrock`).
 ``chart``: barrier-safe Radau IIA on per-agent barrier charts (:mod:`.chart_radau`), which
 resolve margins far below 1e-16; :func:`mobius_formation.simulate` hands a run over to it when
 another engine's margin approaches double precision's limit.
+``chart-numba``: the same barrier-chart engine compiled with numba (:mod:`.chart_numba`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from .base import EngineRun, StepObserver
+from .chart_numba import integrate_chart_numba
 from .chart_radau import integrate_chart
 from .radau import BarrierRadau, integrate_radau
 from .radau_numba import integrate_radau_numba
@@ -27,7 +29,9 @@ ENGINES: dict[str, Callable[..., EngineRun]] = {
     "radau-numba": integrate_radau_numba,
     "rosenbrock": integrate_rosenbrock,
     "chart": integrate_chart,
+    "chart-numba": integrate_chart_numba,
 }
 
 __all__ = ["ENGINES", "EngineRun", "StepObserver", "BarrierRadau", "integrate_radau",
-           "integrate_rosenbrock", "integrate_chart", "integrate_radau_numba"]
+           "integrate_rosenbrock", "integrate_chart", "integrate_radau_numba",
+           "integrate_chart_numba"]

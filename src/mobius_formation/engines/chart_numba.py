@@ -1,0 +1,228 @@
+"""Compiled barrier-chart engine, ``method="chart-numba"``.
+
+The algorithm of :func:`mobius_formation.engines.chart_radau.integrate_chart` (barrier-safe
+Radau IIA on the mixed ordinary/chart system of :mod:`mobius_formation.chart`, per-agent
+switching with hysteresis ``ENTER``/``LEAVE``, a fresh integrator at each switch) with the
+whole loop compiled (:mod:`._chart_kernels`): right-hand side and analytic Jacobian of the
+mixed system, scipy's Radau IIA step (as :mod:`._radau_kernels`), the mode switches and the
+per-step diagnostics (log margins, speed ratio, geofence clearance accurate for chart agents,
+``V`` with ``S`` from the log margins).
+
+Same contract as the reference (:mod:`mobius_formation.engines.base`; ``info`` carries
+``min_log_D_ratio``, ``step_log_D_ratio``, ``sample_gap``, ``sample_B``,
+``sample_log_D_ratio``, ``sample_mixed``/``sample_mode``/``sample_branch``, ``final_modes``,
+``final_mixed_state`` and the switch log ``chart_switches``).  For ``4N <= DENSE_MAX`` the
+Newton matrices use the full Jacobian (dense LU, scipy's method); above, the block-diagonal
+part (inexact simplified Newton, ``O(N + |E|)`` per step), as ``radau-numba``.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+
+import numpy as np
+
+from ..chart import ChartModes
+from ..control import ControlLaw
+from ..planes import to_original, to_transformed
+from . import _chart_kernels as ck
+from . import _kernels as kn
+from .base import EngineRun
+from .chart_radau import ENTER, LEAVE, LOG_FLOOR
+from .radau_numba import DENSE_MAX
+
+__all__ = ["integrate_chart_numba", "pack_chart_params", "warm_up"]
+
+
+def pack_chart_params(law: ControlLaw) -> np.ndarray:
+    """Parameter vector of :mod:`._chart_kernels`: :func:`._kernels.pack_params`
+    (transformed plane) plus the image fence radius and whether it exceeds ``|sigma|``."""
+    geom = law.geometry
+    Rf = float(geom.image_fence_radius)
+    return np.concatenate([kn.pack_params(law, "transformed"),
+                           [Rf, 1.0 if Rf > abs(geom.sigma) else 0.0]])
+
+
+def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray,
+                          *, rtol: float = 1e-9, atol: float = 1e-12,
+                          resolution_floor: float = 1e-12, progress=None,
+                          max_wall_time: float | None = None, enter: float = ENTER,
+                          leave: float = LEAVE, initial_modes: ChartModes | None = None,
+                          linear: str = "auto", chunk: int | None = None) -> EngineRun:
+    """Integrate with per-agent barrier charts, compiled (see the module docstring).
+
+    Parameters are those of :func:`~mobius_formation.engines.chart_radau.integrate_chart`
+    plus ``linear`` (``"auto"``, ``"dense"``, ``"block"``, as ``radau-numba``) and ``chunk``
+    (accepted steps between returns to Python when ``progress``/``max_wall_time`` is given).
+    """
+    wall0 = _time.perf_counter()
+    geom = law.geometry
+    n = y0.size // 4
+    m = 4 * n
+    Y0 = np.asarray(y0, dtype=float).reshape(n, 4)
+    if initial_modes is not None:
+        mode = np.array(initial_modes.mode, dtype=bool)
+        branch = np.array(initial_modes.branch, dtype=float)
+        Yt = Y0.copy()
+    elif plane == "original":
+        rho, s, gam = to_transformed(geom, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
+        Yt = np.column_stack([rho.real, rho.imag, s, gam])
+        mode, branch = np.zeros(n, bool), np.ones(n)
+    else:
+        Yt = Y0.copy()
+        mode, branch = np.zeros(n, bool), np.ones(n)
+    if linear == "auto":
+        dense = m <= DENSE_MAX
+    elif linear in ("dense", "block"):
+        dense = linear == "dense"
+    else:
+        raise ValueError(f"linear: expected 'auto', 'dense' or 'block', got {linear!r}")
+    par = pack_chart_params(law)
+    indptr = np.ascontiguousarray(law.graph.indptr, dtype=np.int64)
+    indices = np.ascontiguousarray(law.graph.indices, dtype=np.int64)
+    ts = np.ascontiguousarray(t_samples, dtype=float)
+    ns = ts.size
+    y = np.ascontiguousarray(Yt.ravel())
+    f = np.empty(m)
+    ys = np.empty((ns, m))
+    smode = np.zeros((ns, n), bool)
+    sbranch = np.ones((ns, n))
+    st = np.zeros(16)
+    ist = np.zeros(20, dtype=np.int64)
+    cap = 1 << 14
+    buf_t, buf_l = np.empty(cap), np.empty(cap)
+    scap = 1024
+    sw_t, sw_a = np.empty(scap), np.zeros(scap, dtype=np.int64)
+    sw_to, sw_d = np.zeros(scap, dtype=np.int64), np.empty(scap)
+    rs = np.zeros(8)
+    ris = np.zeros(8, dtype=np.int64)
+    Z = np.zeros((3, m))
+    y_old = np.zeros(m)
+    tm = np.empty((ck.NT, n))
+    md = m if dense else 1
+    nbk = 1 if dense else n
+    J = np.zeros((md, md))
+    jb = np.zeros((n, 16))
+    LUr = np.zeros((md, md))
+    pivr = np.zeros(md, dtype=np.int64)
+    LUc = np.zeros((md, md), dtype=np.complex128)
+    pivc = np.zeros(md, dtype=np.int64)
+    lub = np.zeros((nbk, 16))
+    pivb = np.zeros((nbk, 4), dtype=np.int64)
+    luc = np.zeros((nbk, 16), dtype=np.complex128)
+    pivcb = np.zeros((nbk, 4), dtype=np.int64)
+    if chunk is None:
+        chunk = max(100, int(2e5 / (n + indices.size)))
+    if progress is None and max_wall_time is None:
+        chunk = 0
+    first = initial_modes is None
+    t_prev = float(ts[0])
+    status = None
+    while True:
+        code = ck.advance_chart(y, f, mode, branch, par, indptr, indices, ts, ys, smode,
+                                sbranch, rtol, atol, resolution_floor, enter, leave, LOG_FLOOR,
+                                st, ist, buf_t, buf_l, sw_t, sw_a, sw_to, sw_d, chunk, rs, ris,
+                                Z, y_old, tm, dense, J, jb, LUr, pivr, LUc, pivc, lub, pivb,
+                                luc, pivcb, first)
+        if code == 5:                       # step record full: grow it and go on
+            cap *= 2
+            buf_t = np.concatenate([buf_t, np.empty(cap - buf_t.size)])
+            buf_l = np.concatenate([buf_l, np.empty(cap - buf_l.size)])
+            continue
+        if progress is not None:
+            progress.update(st[ck._T] - t_prev)
+            t_prev = st[ck._T]
+        if code != 0:
+            break
+        if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
+            status = "wall_time_exceeded"
+            break
+    if code == 4:
+        raise ValueError("initial state is outside the barrier's domain (some D_k <= 0, "
+                         "|s~_k| >= delta_S or |eps P| >= 1)")
+    if status is None:
+        status = ck.CSTATUS_NAMES[int(code)]
+    n_out = int(ist[ck._NOUT])
+    nb = int(ist[ck._NBUF])
+    # ------------------------------------------------------------------ samples
+    ysm, smd, sbr = ys[:n_out], smode[:n_out], sbranch[:n_out]
+    yo = np.empty((n_out, m))
+    gaps = np.empty((n_out, n))
+    sB = np.empty((n_out, n))
+    slogD = np.empty((n_out, n))
+    if n_out:
+        ck.sample_terms(ysm, smd, sbr, par, indptr, indices, yo, gaps, sB, slogD)
+    if plane == "original" and n_out:
+        Yo = yo.reshape(n_out, n, 4)
+        r, v, th = to_original(geom, Yo[..., 0] + 1j * Yo[..., 1], Yo[..., 2], Yo[..., 3])
+        out = np.stack([r.real, r.imag, v, th], axis=-1).reshape(n_out, m)
+    else:
+        out = yo
+    step_t = buf_t[:nb].copy()
+    step_logD = buf_l[:nb].copy()
+    run = EngineRun(status=status, ys=out, n_out=n_out, step_t=step_t,
+                    step_min_D=np.exp(step_logD))
+    min_log = float(st[ck._MINLOG])
+    run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
+    run.min_D_time, run.min_D_agent = float(st[ck._MINLOGT]), int(ist[ck._MINA])
+    run.max_speed_error_ratio = float(st[ck._MAXSPR])
+    run.min_fence_clearance_m = float(st[ck._MINCLR])
+    run.min_fence_clearance_time = float(st[ck._MINCLRT])
+    run.min_fence_clearance_agent = int(ist[ck._MINCLRA])
+    run.V_initial, run.V_final = float(st[ck._V0]), float(st[ck._VFIN])
+    run.max_V_increase, run.V_tolerance = float(st[ck._MAXVINC]), float(st[ck._VTOL])
+    run.lyapunov_nonincreasing = bool(ist[ck._LYAPOK])
+    run.n_steps = int(ist[ck._NSTEPS])
+    run.n_rejected_barrier = int(ist[ck._NREJB])
+    run.nfev, run.njev, run.nlu = int(ist[ck._NFEV]), int(ist[ck._NJEV]), int(ist[ck._NLU])
+    t_last = float(st[ck._T])
+    message = ""
+    if status == "barrier_resolution_lost":
+        run.stop_time, run.stop_agent = float(st[ck._STOPT]), int(ist[ck._STOPA])
+        message = ("even the barrier chart cannot represent the margin (exp underflow)"
+                   if ist[ck._STOPK] == 1 else
+                   "an agent fell below the resolution floor before entering the chart")
+    elif status == "wall_time_exceeded":
+        run.stop_time, run.stop_agent = t_last, None
+    elif status == "step_failed":
+        message = f"step size underflow at t = {t_last:.6g} s"
+    run.message = message
+    run.t_last = t_last
+    nsw = int(ist[ck._NSW])
+    switches = [{"t": float(sw_t[i]), "agent": int(sw_a[i]),
+                 "to": "chart" if sw_to[i] else "ordinary", "D_ratio": float(sw_d[i])}
+                for i in range(min(nsw, scap))]
+    run.info = {"final_modes": ChartModes(mode.copy(), branch.copy()),
+                "final_mixed_state": y.copy(),
+                "method": "chart-numba", "rtol": rtol, "atol": atol,
+                "jacobian": "analytic, full (dense LU)" if dense else
+                "analytic, block-diagonal 4x4 per agent (inexact Newton)",
+                "rhs": "numba", "integrated_plane": "transformed+chart", "enter": enter,
+                "leave": leave, "min_log_D_ratio": min_log,
+                "min_log10_D_ratio": min_log / math.log(10.0),
+                "step_log_D_ratio": step_logD, "sample_gap": gaps,
+                "sample_B": sB, "sample_log_D_ratio": slogD,
+                "sample_mixed": ysm.copy(), "sample_mode": smd.copy(),
+                "sample_branch": sbr.copy(), "chart_switches": switches,
+                "n_rejected_error": int(ist[ck._NREJE]), "n_newton_failures": int(ris[4])}
+    return run
+
+
+def warm_up() -> float:
+    """Compile (or load from the on-disk cache) the kernels; returns the seconds taken."""
+    t0 = _time.perf_counter()
+    from ..control import Gains
+    from ..geometry import Geometry
+    from ..graphs import ring
+
+    geom = Geometry.from_circles(0j, 1.0, 0.5 + 0j, math.sqrt(2.5))
+    law = ControlLaw(geom, Gains(0.06, 0.06, 0.004, 10.0, -0.04), ring(3))
+    gam = np.array([0.0, 2.0, 4.0])
+    # |E_k| = delta_T / 2, E_k perpendicular to the heading: inside the chart's domain
+    rho = 1j * (0.5 * geom.delta_T - geom.sigma) * np.exp(1j * gam)
+    y0 = np.column_stack([rho.real, rho.imag, np.full(3, 0.06), gam]).ravel()
+    for lin in ("dense", "block"):
+        integrate_chart_numba(law, "transformed", y0, np.array([0.0, 0.1]), linear=lin,
+                              enter=2.0)
+    return _time.perf_counter() - t0

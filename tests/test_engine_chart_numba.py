@@ -1,0 +1,186 @@
+"""The compiled barrier-chart engine ``chart-numba`` against the numpy/scipy reference."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from mobius_formation import simulate
+from mobius_formation.chart import ChartModes, MixedTerms, jac_mixed, rhs_mixed, to_chart
+from mobius_formation.engines import ENGINES
+from mobius_formation.engines import _chart_kernels as ck
+from mobius_formation.engines.chart_numba import pack_chart_params, warm_up
+from mobius_formation.planes import to_transformed
+from mobius_formation.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def balancing():
+    return load_scenario("paper-balancing")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compiled():
+    warm_up()
+
+
+def _random_mixed(problem, rng, push=30.0):
+    law, geom = problem.law, problem.geometry
+    r0, v0, th0 = problem.initial_normalised()
+    rho, s, g = to_transformed(geom, r0, v0, th0)
+    n = problem.n
+    mode = rng.random(n) < 0.5
+    mode[rng.integers(n)] = True
+    Y = np.column_stack([rho.real, rho.imag, s, g]) + 0.01 * rng.standard_normal((n, 4))
+    br = np.ones(n)
+    for k in np.flatnonzero(mode):
+        ell, beta, P, sk, c = to_chart(geom.delta_T, geom.sigma, complex(Y[k, 0], Y[k, 1]),
+                                       Y[k, 2], Y[k, 3])
+        Y[k] = (ell - push * rng.random(), beta, 0.3 * P, sk)
+        br[k] = c
+    return law, Y.ravel(), ChartModes(mode, br)
+
+
+@pytest.mark.parametrize("name", ["paper-balancing", "paper-sync", "paper-experiment",
+                                  "gentle-balancing"])
+def test_compiled_mixed_rhs_and_jacobian_equal_chart_py(name):
+    problem = load_scenario(name)
+    rng = np.random.default_rng(7)
+    n = problem.n
+    par = pack_chart_params(problem.law)
+    ip = np.ascontiguousarray(problem.law.graph.indptr, dtype=np.int64)
+    ix = np.ascontiguousarray(problem.law.graph.indices, dtype=np.int64)
+    for _ in range(10):
+        law, y, md = _random_mixed(problem, rng)
+        f_ref = rhs_mixed(law, y, md)
+        J_ref = jac_mixed(law, y, md, sparse=False)
+        t = MixedTerms(law, y, md)
+        f = np.empty(4 * n)
+        tm = np.empty((ck.NT, n))
+        J = np.empty((4 * n, 4 * n))
+        jb = np.empty((n, 16))
+        assert ck.mixed_eval(y, md.mode, md.branch, par, ip, ix, f, tm, True, True, J, jb)
+        np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-14 * np.abs(f_ref).max())
+        np.testing.assert_allclose(J, J_ref, rtol=1e-12, atol=1e-14 * np.abs(J_ref).max())
+        assert np.array_equal(J != 0, J_ref != 0) or np.all(np.abs(J[J_ref == 0]) < 1e-300)
+        np.testing.assert_allclose(tm[ck._B], t.B, rtol=1e-12)
+        np.testing.assert_allclose(tm[ck._LOGD], t.log_D_ratio, rtol=1e-13)
+        ck.mixed_eval(y, md.mode, md.branch, par, ip, ix, f, tm, True, False, J, jb)
+        for k in range(n):
+            np.testing.assert_allclose(jb[k].reshape(4, 4), J_ref[4 * k:4 * k + 4, 4 * k:4 * k + 4],
+                                       rtol=1e-12, atol=1e-14 * np.abs(J_ref).max())
+
+
+def test_chart_conversions_match_chart_py(balancing):
+    geom = balancing.geometry
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        gam, beta = rng.uniform(-np.pi, np.pi, 2)
+        E = geom.delta_T * (1.0 - 10.0 ** rng.uniform(-14, -1)) * np.exp(1j * beta)
+        rho = complex(E - 1j * geom.sigma * np.exp(1j * gam))
+        s = 0.06
+        ref = to_chart(geom.delta_T, geom.sigma, rho, s, gam)
+        got = ck.to_chart1(geom.delta_T, geom.sigma, rho.real, rho.imag, s, gam)
+        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
+        back = ck.from_chart1(geom.delta_T, geom.sigma, *got)
+        np.testing.assert_allclose(back[:2], [rho.real, rho.imag], atol=1e-12)
+
+
+def _wrap(a):
+    return np.angle(np.exp(1j * a))
+
+
+def test_handover_to_compiled_chart_agrees_with_reference(balancing):
+    p = balancing.replace(t_final=150.0, samples=151)
+    res = simulate(p)                               # radau-numba, hand-over to chart-numba
+    ref = simulate(p, method="chart")               # Python reference, chart throughout
+    assert res.success and ref.success
+    assert res.diagnostics.handoff is not None
+    assert res.engine["method"] == "radau-numba+chart"
+    for a in ("x", "y", "v", "s"):
+        np.testing.assert_allclose(getattr(res, a), getattr(ref, a), atol=1e-6, rtol=0)
+    for a in ("theta", "gamma"):
+        assert np.max(np.abs(_wrap(getattr(res, a) - getattr(ref, a)))) < 1e-6
+    assert np.max(np.abs(res.rho - ref.rho)) < 1e-6
+    assert abs(res.diagnostics.min_log10_D_ratio - ref.diagnostics.min_log10_D_ratio) < 0.01
+    assert res.diagnostics.lyapunov_nonincreasing
+    assert np.all(np.diff(res.V) <= res.diagnostics.lyapunov_tolerance)
+    np.testing.assert_allclose(res.barrier_gap, ref.barrier_gap, rtol=1e-3)
+    np.testing.assert_allclose(res.diagnostics.min_fence_clearance_m,
+                               ref.diagnostics.min_fence_clearance_m, rtol=1e-3)
+    assert len(res.step_log_D_ratio) == len(res.step_t)
+
+
+def test_compiled_chart_engine_equals_reference_engine(balancing):
+    """Same algorithm from t = 0 (``method="chart-numba"`` vs ``"chart"``): same steps."""
+    p = balancing.replace(t_final=100.0, samples=101)
+    res = simulate(p, method="chart-numba")
+    ref = simulate(p, method="chart")
+    assert res.diagnostics.n_steps == ref.diagnostics.n_steps
+    assert [(s["agent"], s["to"]) for s in res.diagnostics.chart_switches] == \
+        [(s["agent"], s["to"]) for s in ref.diagnostics.chart_switches]
+    np.testing.assert_allclose(res.x, ref.x, atol=1e-8, rtol=0)
+    np.testing.assert_allclose(res.V, ref.V, atol=1e-8, rtol=0)
+    assert abs(res.diagnostics.min_log10_D_ratio - ref.diagnostics.min_log10_D_ratio) < 1e-4
+
+
+def test_handover_uses_reference_when_compiled_chart_is_not_registered(balancing,
+                                                                      monkeypatch):
+    p = balancing.replace(t_final=95.0, samples=96)
+    fast = simulate(p)
+    monkeypatch.delitem(ENGINES, "chart-numba")
+    slow = simulate(p)
+    assert slow.engine["rhs"] == "numpy" and fast.engine["rhs"] == "numba"
+    np.testing.assert_allclose(fast.x, slow.x, atol=1e-10, rtol=0)
+
+
+def test_full_paper_balancing_fast_and_converged(balancing):
+    simulate(balancing.replace(t_final=100.0, samples=11))          # warm-up
+    t0 = time.perf_counter()
+    res = simulate(balancing)
+    wall = time.perf_counter() - t0
+    assert res.success, res.message
+    assert abs(res.diagnostics.final_order_parameter) < 2e-3
+    assert res.diagnostics.lyapunov_nonincreasing
+    assert res.diagnostics.time_to_converge is not None
+    assert wall < 3.0, wall
+
+
+def test_block_newton_matrices_give_the_same_solution(balancing):
+    from mobius_formation.engines.chart_numba import integrate_chart_numba
+
+    p = balancing.replace(t_final=100.0, samples=11)
+    r0, v0, th0 = p.initial_normalised()
+    y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
+    ts = np.linspace(0.0, p.t_final, p.samples)
+    a = integrate_chart_numba(p.law, "original", y0, ts, linear="dense")
+    b = integrate_chart_numba(p.law, "original", y0, ts, linear="block")
+    assert a.status == b.status == "success"
+    np.testing.assert_allclose(a.ys, b.ys, atol=1e-6, rtol=0)
+    assert abs(a.info["min_log10_D_ratio"] - b.info["min_log10_D_ratio"]) < 0.01
+
+
+def test_batch_barrier_chart_matches_simulate(balancing):
+    from mobius_formation.batch import simulate_batch
+    from mobius_formation.problem import random_feasible_state
+
+    p = balancing.replace(t_final=150.0, samples=16)
+    probs = [p] + [p.replace(initial=random_feasible_state(p.geometry, p.gains, 5, seed=i))
+                   for i in (0, 3)]
+    res = simulate_batch(probs, rtol=1e-9, atol=1e-12, trajectories=True, barrier_chart=True)
+    assert "handoff_time" in res.summaries[0]
+    for pr, s, tr in zip(probs, res.summaries, res.trajectories, strict=True):
+        single = simulate(pr, progress=False)
+        assert s["status"] == single.status == "success"
+        ys = np.stack([single.x, single.y, single.v, single.theta], -1)
+        d = tr - ys
+        d[..., 3] = _wrap(d[..., 3])
+        assert np.max(np.abs(d)) < 1e-8
+        assert s["lyapunov_nonincreasing"] == single.diagnostics.lyapunov_nonincreasing
+        assert abs(s["final_order_parameter"] - single.diagnostics.final_order_parameter) < 1e-8
+        if "handoff_time" in s:
+            assert abs(s["min_log10_D_ratio"] - single.diagnostics.min_log10_D_ratio) < 1e-6
+            np.testing.assert_allclose(s["min_fence_clearance_m"],
+                                       single.diagnostics.min_fence_clearance_m, rtol=1e-6)
