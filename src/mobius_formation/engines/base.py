@@ -31,7 +31,32 @@ from ..dynamics import margins_original, margins_transformed
 from ..lyapunov import lyapunov_V
 from ..planes import to_transformed
 
-__all__ = ["EngineRun", "StepObserver"]
+__all__ = ["EngineRun", "StepObserver", "warm_up_case"]
+
+
+def warm_up_case():
+    """A tiny problem (paper geometry, ring of 3 agents on the orbit) for compiling engines.
+
+    Returns ``(law, y0_original, y0_transformed)``: the normalised original-plane state
+    ``[x, y, v, theta]`` and the transformed-plane state ``[Re rho, Im rho, s, gamma]``.
+    """
+    import math
+
+    from ..control import ControlLaw as _Law
+    from ..control import Gains
+    from ..geometry import Geometry
+    from ..graphs import ring
+
+    geom = Geometry.from_circles(0j, 1.0, 0.5 + 0j, math.sqrt(2.5))
+    law = _Law(geom, Gains(0.06, 0.06, 0.004, 10.0, -0.04), ring(3))
+    gam = np.array([0.0, 2.0, 4.0])
+    rho = -1j * geom.sigma * np.exp(1j * gam)
+    z = geom.f_inv(rho)
+    th = gam - np.angle(geom.f_prime(z))
+    v = 0.06 / np.abs(geom.f_prime(z))
+    y_orig = np.column_stack([z.real, z.imag, v, th]).ravel()
+    y_tr = np.column_stack([rho.real, rho.imag, np.full(3, 0.06), gam]).ravel()
+    return law, y_orig, y_tr
 
 
 @dataclass

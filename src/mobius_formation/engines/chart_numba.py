@@ -212,12 +212,10 @@ def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
 def warm_up() -> float:
     """Compile (or load from the on-disk cache) the kernels; returns the seconds taken."""
     t0 = _time.perf_counter()
-    from ..control import Gains
-    from ..geometry import Geometry
-    from ..graphs import ring
+    from .base import warm_up_case
 
-    geom = Geometry.from_circles(0j, 1.0, 0.5 + 0j, math.sqrt(2.5))
-    law = ControlLaw(geom, Gains(0.06, 0.06, 0.004, 10.0, -0.04), ring(3))
+    law = warm_up_case()[0]
+    geom = law.geometry
     gam = np.array([0.0, 2.0, 4.0])
     # |E_k| = delta_T / 2, E_k perpendicular to the heading: inside the chart's domain
     rho = 1j * (0.5 * geom.delta_T - geom.sigma) * np.exp(1j * gam)

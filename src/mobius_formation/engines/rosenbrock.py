@@ -144,17 +144,8 @@ def integrate_rosenbrock(law: ControlLaw, plane: str, y0: np.ndarray, t_samples:
 def warm_up() -> float:
     """Compile (or load from the on-disk cache) every kernel; returns the seconds taken."""
     t0 = _time.perf_counter()
-    from ..control import ControlLaw, Gains
-    from ..geometry import Geometry
-    from ..graphs import ring
+    from .base import warm_up_case
 
-    geom = Geometry.from_circles(0j, 1.0, 0.5 + 0j, math.sqrt(2.5))
-    law = ControlLaw(geom, Gains(0.06, 0.06, 0.004, 10.0, -0.04), ring(3))
-    gam = np.array([0.0, 2.0, 4.0])
-    rho = -1j * geom.sigma * np.exp(1j * gam)
-    z = geom.f_inv(rho)
-    th = gam - np.angle(geom.f_prime(z))
-    v = 0.06 / np.abs(geom.f_prime(z))
-    y0 = np.column_stack([z.real, z.imag, v, th]).ravel()
+    law, y0, _ = warm_up_case()
     integrate_rosenbrock(law, "original", y0, np.array([0.0, 0.1]))
     return _time.perf_counter() - t0
