@@ -28,7 +28,7 @@ from ..control import ControlLaw
 from ..planes import to_original, to_transformed
 from . import _chart_kernels as ck
 from . import _kernels as kn
-from .base import EngineRun
+from .base import EngineRun, read_kernel_stats
 from .chart_radau import ENTER, LEAVE, LOG_FLOOR
 from .radau_numba import DENSE_MAX
 
@@ -166,16 +166,7 @@ def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
     min_log = float(st[ck._MINLOG])
     run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
     run.min_D_time, run.min_D_agent = float(st[ck._MINLOGT]), int(ist[ck._MINA])
-    run.max_speed_error_ratio = float(st[ck._MAXSPR])
-    run.min_fence_clearance_m = float(st[ck._MINCLR])
-    run.min_fence_clearance_time = float(st[ck._MINCLRT])
-    run.min_fence_clearance_agent = int(ist[ck._MINCLRA])
-    run.V_initial, run.V_final = float(st[ck._V0]), float(st[ck._VFIN])
-    run.max_V_increase, run.V_tolerance = float(st[ck._MAXVINC]), float(st[ck._VTOL])
-    run.lyapunov_nonincreasing = bool(ist[ck._LYAPOK])
-    run.n_steps = int(ist[ck._NSTEPS])
-    run.n_rejected_barrier = int(ist[ck._NREJB])
-    run.nfev, run.njev, run.nlu = int(ist[ck._NFEV]), int(ist[ck._NJEV]), int(ist[ck._NLU])
+    read_kernel_stats(run, st, ist, ck)
     t_last = float(st[ck._T])
     message = ""
     if status == "barrier_resolution_lost":

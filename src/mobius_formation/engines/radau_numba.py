@@ -28,7 +28,7 @@ import numpy as np
 from ..control import ControlLaw
 from . import _kernels as kn
 from . import _radau_kernels as rk
-from .base import EngineRun
+from .base import EngineRun, read_kernel_stats
 
 __all__ = ["integrate_radau_numba", "warm_up", "DENSE_MAX"]
 
@@ -144,16 +144,7 @@ def integrate_radau_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
     run.min_D_ratio = float(st[kn._MIND])
     run.min_D_time = float(st[kn._MINDT])
     run.min_D_agent = int(ist[kn._MINDA])
-    run.max_speed_error_ratio = float(st[kn._MAXSPR])
-    run.min_fence_clearance_m = float(st[kn._MINCLR])
-    run.min_fence_clearance_time = float(st[kn._MINCLRT])
-    run.min_fence_clearance_agent = int(ist[kn._MINCLRA])
-    run.V_initial, run.V_final = float(st[kn._V0]), float(st[kn._VFIN])
-    run.max_V_increase, run.V_tolerance = float(st[kn._MAXVINC]), float(st[kn._VTOL])
-    run.lyapunov_nonincreasing = bool(ist[kn._LYAPOK])
-    run.n_steps = int(ist[kn._NSTEPS])
-    run.n_rejected_barrier = int(ist[kn._NREJB])
-    run.nfev, run.njev, run.nlu = int(ist[kn._NFEV]), int(ist[kn._NJEV]), int(ist[kn._NLU])
+    read_kernel_stats(run, st, ist, kn)
     if status == "barrier_resolution_lost":
         run.stop_time, run.stop_agent = float(st[kn._STOPT]), int(ist[kn._STOPA])
     elif status == "wall_time_exceeded":

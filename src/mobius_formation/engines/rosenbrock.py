@@ -20,7 +20,7 @@ import numpy as np
 
 from ..control import ControlLaw
 from . import _kernels as kn
-from .base import EngineRun
+from .base import EngineRun, read_kernel_stats
 
 __all__ = ["integrate_rosenbrock", "warm_up"]
 
@@ -118,16 +118,7 @@ def integrate_rosenbrock(law: ControlLaw, plane: str, y0: np.ndarray, t_samples:
     run = EngineRun(status=status, ys=ys[:n_out], n_out=n_out, step_t=buf_t[:nb].copy(),
                     step_min_D=buf_d[:nb].copy())
     run.min_D_ratio, run.min_D_time, run.min_D_agent = float(st[3]), float(st[4]), int(ist[7])
-    run.max_speed_error_ratio = float(st[5])
-    run.min_fence_clearance_m = float(st[6])
-    run.min_fence_clearance_time = float(st[7])
-    run.min_fence_clearance_agent = int(ist[8])
-    run.V_initial, run.V_final = float(st[9]), float(st[15])
-    run.max_V_increase, run.V_tolerance = float(st[10]), float(st[11])
-    run.lyapunov_nonincreasing = bool(ist[9])
-    run.n_steps = int(ist[2])
-    run.n_rejected_barrier = int(ist[3])
-    run.nfev, run.njev, run.nlu = int(ist[4]), int(ist[5]), int(ist[6])
+    read_kernel_stats(run, st, ist, kn)     # same slot layout as _kernels
     if status == "barrier_resolution_lost":
         run.stop_time, run.stop_agent = float(st[12]), int(ist[10])
     elif status == "wall_time_exceeded":
