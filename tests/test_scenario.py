@@ -100,3 +100,20 @@ def test_example_files_are_valid_and_feasible():
         p = load_scenario(f)
         rep = check_feasibility(p)
         assert rep.ok, (f.name, rep.violations)
+
+
+def test_optional_keys_reject_wrong_values():
+    for section, key, value, field in (
+        ("control", "allow_noncirculant_balancing", "yes", "control.allow_noncirculant_balancing"),
+        ("simulation", "rtol", -1.0, "simulation.rtol"),
+        ("simulation", "resolution_floor", 2.0, "simulation.resolution_floor"),
+        ("simulation", "converge_orbit_tol", 0.0, "simulation.converge_orbit_tol"),
+        ("simulation", "converge_q_tol", "x", "simulation.converge_q_tol"),
+    ):
+        d = copy.deepcopy(BASE)
+        d[section][key] = value
+        errs, _ = errors_of(d)
+        assert field in errs, (field, errs)
+    d = copy.deepcopy(BASE)
+    d["agents"] = {"random": {"count": 3, "error_fraction": 1.5}}
+    assert "agents.random.error_fraction" in errors_of(d)[0]

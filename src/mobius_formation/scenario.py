@@ -22,7 +22,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from . import graphs
 from .control import Gains, GainsError
@@ -86,7 +94,7 @@ class ControlSpec(_Strict):
     kappa1: Annotated[float, Field(gt=0, allow_inf_nan=False)]
     kappa2: Annotated[float, Field(gt=0, allow_inf_nan=False)]
     K: Finite
-    allow_noncirculant_balancing: bool = False
+    allow_noncirculant_balancing: StrictBool = False
 
     @model_validator(mode="after")
     def _sign_of_K(self):

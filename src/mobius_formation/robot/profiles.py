@@ -62,6 +62,9 @@ class RobotProfile:
     v_min: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.name, str) and self.name.strip()):
+            raise ProfileError(f"robot profile: name must be a non-empty string, got "
+                               f"{self.name!r}")
         for f in ("wheel_base_m", "v_max", "omega_max", "wheel_speed_max"):
             val = getattr(self, f)
             if not (isinstance(val, int | float) and math.isfinite(val) and val > 0):
