@@ -144,13 +144,11 @@ def transformed_terms(law: ControlLaw, rho, s, gamma, B=None) -> TransformedTerm
     D = geom.delta_T ** 2 - (E.real ** 2 + E.imag ** 2)
     m = rho.real * c.real + rho.imag * c.imag
     with np.errstate(divide="ignore", invalid="ignore"):
-        Bq = m / D
-    if B is not None:
-        Bq = np.where(np.isfinite(B), B, Bq)
-    B = Bq
+        B_usual = m / D
+    B = B_usual if B is None else np.where(np.isfinite(B), B, B_usual)
     s_err = np.asarray(s) - g.s_d
     P = g.delta_S ** 2 - s_err ** 2
-    Lc = law.graph.laplacian @ c if c.ndim == 1 else (law.graph.laplacian @ c.T).T
+    Lc = law.graph.laplacian_times(c)
     tau = c.real * Lc.imag - c.imag * Lc.real          # Im(conj(c) L c)
     nu = -P * (g.kappa1 * B + g.kappa2 * s_err)
     Omega = (g.s_d + g.kappa1 * B + (g.K / geom.sigma) * tau) / geom.sigma

@@ -75,6 +75,10 @@ class Graph:
         """Vertex degrees, shape (n,)."""
         return np.diff(self.indptr)
 
+    def laplacian_times(self, c: np.ndarray) -> np.ndarray:
+        """``L c`` for one instant (shape ``(n,)``) or time-major samples (``(T, n)``)."""
+        return self.laplacian @ c if c.ndim == 1 else (self.laplacian @ c.T).T
+
     def is_connected(self) -> bool:
         """Whether the graph is connected (contains a spanning tree)."""
         if self.n == 1:

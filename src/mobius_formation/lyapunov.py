@@ -35,15 +35,10 @@ def shifted_order_parameter(gamma: np.ndarray) -> np.ndarray:
     return np.exp(1j * np.asarray(gamma)).mean(axis=-1)
 
 
-def _lap_apply(law: ControlLaw, c: np.ndarray) -> np.ndarray:
-    lap = law.graph.laplacian
-    return lap @ c if c.ndim == 1 else (lap @ c.T).T
-
-
 def potential_U(law: ControlLaw, gamma: np.ndarray) -> np.ndarray:
     """``U(gamma) = (1/2) <e^{i gamma}, L e^{i gamma}>`` (``potential_synchro_balanc``)."""
     c = np.exp(1j * np.asarray(gamma))
-    return 0.5 * np.real(np.conj(c) * _lap_apply(law, c)).sum(axis=-1)
+    return 0.5 * np.real(np.conj(c) * law.graph.laplacian_times(c)).sum(axis=-1)
 
 
 def blf_S(law: ControlLaw, rho: np.ndarray, gamma: np.ndarray) -> np.ndarray:

@@ -397,8 +397,6 @@ def simulate(
         res.barrier_gap = np.where(ok, sample_gap, res.barrier_gap)
     res.step_log_D_ratio = (np.asarray(step_logD) if step_logD is not None
                             else np.log(np.maximum(run.step_min_D, 1e-320)))
-    if len(res.step_log_D_ratio) != len(run.step_t):      # merged runs: recompute
-        res.step_log_D_ratio = np.log(np.maximum(run.step_min_D, 1e-320))
     diag.min_log10_D_ratio = float(info.get("min_log10_D_ratio",
                                             math.log10(max(run.min_D_ratio, 1e-320))))
     # 1 - |E|/delta_T = 1 - sqrt(1 - D/delta_T^2), without cancellation
@@ -464,6 +462,8 @@ def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, m
                                             run.nlu + run2.nlu)
     merged.step_t = np.concatenate([run.step_t, run2.step_t[1:]])
     merged.step_min_D = np.concatenate([run.step_min_D, run2.step_min_D[1:]])
+    merged.info["step_log_D_ratio"] = np.concatenate(
+        [np.log(np.maximum(run.step_min_D, 1e-320)), run2.info["step_log_D_ratio"][1:]])
     gap0 = np.full((run.n_out, y0.size // 4), np.nan)
     merged.info["sample_gap"] = np.concatenate([gap0, run2.info["sample_gap"][1:]])
     for key in ("sample_B", "sample_log_D_ratio"):
