@@ -93,14 +93,39 @@ def from_chart1(dT, sig, ell, beta, P, s, c):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, dense, J, jb):  # noqa: C901
-    """Right-hand side ``f`` of the mixed system at ``y`` (and, with ``want_jac``, its
-    analytic Jacobian: full ``J`` (4N, 4N) when ``dense``, else the 4x4 diagonal blocks
-    ``jb`` (N, 16), row-major).  ``tm`` (NT, N) receives the per-agent terms.
+def agent_heading(y, o, k, mk, c, tm):
+    """Heading ``gamma`` of agent ``k`` (mixed state ``y[o:o+4]``, chart mode ``mk``, branch
+    ``c``) into ``tm[:, k]`` (``_GAM``, ``_CR``, ``_CI``, ``_S`` and the chart rows).
+    Returns ``False`` if a chart agent has ``|eps P| >= 1`` (outside the chart's domain)."""
+    ok = True
+    if mk:
+        eps = math.exp(y[o])
+        P = y[o + 2]
+        x = eps * P
+        if not (abs(x) < 1.0):
+            ok = False
+        xc = min(1.0, max(-1.0, x))
+        gam = y[o + 1] + c * _HALF_PI + math.asin(xc)
+        tm[_S, k] = y[o + 3]
+        tm[_EPSR, k] = eps
+        tm[_PR, k] = P
+        tm[_XR, k] = x
+        tm[_CC, k] = math.sqrt(max(1.0 - x * x, 0.0))
+    else:
+        gam = y[o + 3]
+        tm[_S, k] = y[o + 2]
+    tm[_GAM, k] = gam
+    tm[_CR, k] = math.cos(gam)
+    tm[_CI, k] = math.sin(gam)
+    return ok
 
-    Returns ``True`` when every agent is strictly inside the domain (ordinary ``D > 0``,
-    ``|s~| < delta_S``, chart ``|eps P| < 1``, all finite).  ``f`` is computed regardless."""
-    n = indptr.shape[0] - 1
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def agent_terms(y, o, k, mk, c, par, deg, sr, si, f, tm):  # noqa: C901
+    """Right-hand side ``f[o:o+4]`` of agent ``k`` (after :func:`agent_heading`) given its
+    degree ``deg`` and the sum ``sr + i si`` of its neighbours' ``e^{i gamma_j}``, which is
+    all the graph coupling ``tau_k = Im(conj(c_k) (L c)_k)`` needs.  Fills ``tm[:, k]``.
+    Returns ``True`` when the agent is strictly inside the domain and ``f`` is finite."""
     sig = par[3]
     dT = par[4]
     dT2 = dT * dT
@@ -108,31 +133,94 @@ def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, dense, J,
     dS = par[6]
     k1 = par[7]
     k2 = par[8]
-    K = par[9]
-    kk = K / sig
-    ldT2 = 2.0 * math.log(dT)
+    kk = par[9] / sig
+    ok = True
+    cr = tm[_CR, k]
+    ci = tm[_CI, k]
+    lcr = deg * cr - sr
+    lci = deg * ci - si
+    tm[_LCR, k] = lcr
+    tm[_LCI, k] = lci
+    tm[_TAU, k] = cr * lci - ci * lcr
+    tm[_DTS, k] = deg - (cr * lcr + ci * lci)
+    if mk:
+        eps = tm[_EPSR, k]
+        P = tm[_PR, k]
+        a = dT - eps
+        b = 2.0 * dT - eps
+        tm[_AR, k] = a
+        tm[_BR, k] = b
+        B = -c * a * P / b
+        tm[_DRAT, k] = eps * b / dT2
+        tm[_LOGD, k] = y[o] + math.log(b) - 2.0 * math.log(dT)
+    else:
+        rr = y[o]
+        ri = y[o + 1]
+        Er = rr - sig * ci
+        Ei = ri + sig * cr
+        D = dT2 - (Er * Er + Ei * Ei)
+        m = rr * cr + ri * ci
+        B = m / D
+        tm[_RR, k] = rr
+        tm[_RI, k] = ri
+        tm[_ER, k] = Er
+        tm[_EI, k] = Ei
+        tm[_DR, k] = D
+        tm[_MR, k] = m
+        tm[_DRAT, k] = D / dT2
+        tm[_LOGD, k] = math.log(max(D, 1e-300) / dT2)
+        if not (D > 0.0):
+            ok = False
+    tm[_B, k] = B
+    s = tm[_S, k]
+    se = s - s_d
+    Q = dS * dS - se * se
+    if not (Q > 0.0):
+        ok = False
+    tau = tm[_TAU, k]
+    nu = -Q * (k1 * B + k2 * se)
+    Om = (s_d + k1 * B + kk * tau) / sig
+    w = se - k1 * B - kk * tau
+    tm[_SE, k] = se
+    tm[_Q, k] = Q
+    tm[_NU, k] = nu
+    tm[_OM, k] = Om
+    tm[_W, k] = w
+    if mk:
+        C = tm[_CC, k]
+        a = tm[_AR, k]
+        eps = tm[_EPSR, k]
+        P = tm[_PR, k]
+        G = Om - c * w * C / a
+        tm[_GR, k] = G
+        f[o] = c * w * P
+        f[o + 1] = c * w * C / a
+        f[o + 2] = C * G / eps - c * w * P * P
+        f[o + 3] = nu
+    else:
+        f[o] = s * cr
+        f[o + 1] = s * ci
+        f[o + 2] = nu
+        f[o + 3] = Om
+    for i in range(4):
+        if not math.isfinite(f[o + i]):
+            ok = False
+    return ok
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, dense, J, jb):
+    """Right-hand side ``f`` of the mixed system at ``y`` (and, with ``want_jac``, its
+    analytic Jacobian: full ``J`` (4N, 4N) when ``dense``, else the 4x4 diagonal blocks
+    ``jb`` (N, 16), row-major).  ``tm`` (NT, N) receives the per-agent terms.
+
+    Returns ``True`` when every agent is strictly inside the domain (ordinary ``D > 0``,
+    ``|s~| < delta_S``, chart ``|eps P| < 1``, all finite).  ``f`` is computed regardless."""
+    n = indptr.shape[0] - 1
     ok = True
     for k in range(n):
-        o = 4 * k
-        if mode[k]:
-            eps = math.exp(y[o])
-            P = y[o + 2]
-            x = eps * P
-            if not (abs(x) < 1.0):
-                ok = False
-            xc = min(1.0, max(-1.0, x))
-            gam = y[o + 1] + branch[k] * _HALF_PI + math.asin(xc)
-            tm[_S, k] = y[o + 3]
-            tm[_EPSR, k] = eps
-            tm[_PR, k] = P
-            tm[_XR, k] = x
-            tm[_CC, k] = math.sqrt(max(1.0 - x * x, 0.0))
-        else:
-            gam = y[o + 3]
-            tm[_S, k] = y[o + 2]
-        tm[_GAM, k] = gam
-        tm[_CR, k] = math.cos(gam)
-        tm[_CI, k] = math.sin(gam)
+        if not agent_heading(y, 4 * k, k, mode[k], branch[k], tm):
+            ok = False
     for k in range(n):
         sr = 0.0
         si = 0.0
@@ -141,80 +229,7 @@ def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, dense, J,
             sr += tm[_CR, j]
             si += tm[_CI, j]
         deg = indptr[k + 1] - indptr[k]
-        cr = tm[_CR, k]
-        ci = tm[_CI, k]
-        lcr = deg * cr - sr
-        lci = deg * ci - si
-        tm[_LCR, k] = lcr
-        tm[_LCI, k] = lci
-        tm[_TAU, k] = cr * lci - ci * lcr
-        tm[_DTS, k] = deg - (cr * lcr + ci * lci)
-    for k in range(n):
-        o = 4 * k
-        cr = tm[_CR, k]
-        ci = tm[_CI, k]
-        c = branch[k]
-        if mode[k]:
-            eps = tm[_EPSR, k]
-            P = tm[_PR, k]
-            a = dT - eps
-            b = 2.0 * dT - eps
-            tm[_AR, k] = a
-            tm[_BR, k] = b
-            B = -c * a * P / b
-            tm[_DRAT, k] = eps * b / dT2
-            tm[_LOGD, k] = y[o] + math.log(b) - ldT2
-        else:
-            rr = y[o]
-            ri = y[o + 1]
-            Er = rr - sig * ci
-            Ei = ri + sig * cr
-            D = dT2 - (Er * Er + Ei * Ei)
-            m = rr * cr + ri * ci
-            B = m / D
-            tm[_RR, k] = rr
-            tm[_RI, k] = ri
-            tm[_ER, k] = Er
-            tm[_EI, k] = Ei
-            tm[_DR, k] = D
-            tm[_MR, k] = m
-            tm[_DRAT, k] = D / dT2
-            tm[_LOGD, k] = math.log(max(D, 1e-300) / dT2)
-            if not (D > 0.0):
-                ok = False
-        tm[_B, k] = B
-        s = tm[_S, k]
-        se = s - s_d
-        Q = dS * dS - se * se
-        if not (Q > 0.0):
-            ok = False
-        tau = tm[_TAU, k]
-        nu = -Q * (k1 * B + k2 * se)
-        Om = (s_d + k1 * B + kk * tau) / sig
-        w = se - k1 * B - kk * tau
-        tm[_SE, k] = se
-        tm[_Q, k] = Q
-        tm[_NU, k] = nu
-        tm[_OM, k] = Om
-        tm[_W, k] = w
-        if mode[k]:
-            C = tm[_CC, k]
-            a = tm[_AR, k]
-            eps = tm[_EPSR, k]
-            P = tm[_PR, k]
-            G = Om - c * w * C / a
-            tm[_GR, k] = G
-            f[o] = c * w * P
-            f[o + 1] = c * w * C / a
-            f[o + 2] = C * G / eps - c * w * P * P
-            f[o + 3] = nu
-        else:
-            f[o] = s * cr
-            f[o + 1] = s * ci
-            f[o + 2] = nu
-            f[o + 3] = Om
-    for i in range(4 * n):
-        if not math.isfinite(f[i]):
+        if not agent_terms(y, 4 * k, k, mode[k], branch[k], par, deg, sr, si, f, tm):
             ok = False
     if want_jac:
         _mixed_jac(mode, branch, par, indptr, indices, tm, dense, J, jb)
@@ -222,116 +237,121 @@ def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, dense, J,
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _mixed_jac(mode, branch, par, indptr, indices, tm, dense, J, jb):  # noqa: C901
-    n = indptr.shape[0] - 1
+def agent_block(k, mk, c, par, tm, blk, dgk, cfk, wk):  # noqa: C901
+    """Own 4x4 Jacobian block ``blk`` (16, row-major) of agent ``k`` (``tm`` evaluated by
+    :func:`agent_terms`), the derivatives ``dgk`` (4) of its ``gamma`` w.r.t. its state and
+    the coefficients ``cfk`` (4) of ``d f_k / d gamma_j`` per unit ``d tau_k / d gamma_j``
+    (the neighbour coupling).  ``wk`` (20) is scratch."""
     sig = par[3]
     dT = par[4]
     k1 = par[7]
     k2 = par[8]
     kk = par[9] / sig
+    cr = tm[_CR, k]
+    ci = tm[_CI, k]
+    s = tm[_S, k]
+    eps = 1.0
+    P = 0.0
+    x = 0.0
+    C = 1.0
+    a = 1.0
+    for i in range(20):
+        wk[i] = 0.0
+    # wk: dB 0..3, ds 4..7, dnu 8..11, dOm 12..15, dw 16..19
+    if mk:
+        eps = tm[_EPSR, k]
+        P = tm[_PR, k]
+        x = tm[_XR, k]
+        C = tm[_CC, k]
+        a = tm[_AR, k]
+        b = tm[_BR, k]
+        dgk[0] = x / C
+        dgk[1] = 1.0
+        dgk[2] = eps / C
+        dgk[3] = 0.0
+        wk[0] = c * P * eps * dT / (b * b)
+        wk[2] = -c * a / b
+        wk[7] = 1.0
+    else:
+        rr = tm[_RR, k]
+        ri = tm[_RI, k]
+        D = tm[_DR, k]
+        m = tm[_MR, k]
+        dgk[0] = 0.0
+        dgk[1] = 0.0
+        dgk[2] = 0.0
+        dgk[3] = 1.0
+        mD2 = m / (D * D)
+        wk[0] = cr / D - mD2 * (-2.0 * tm[_ER, k])
+        wk[1] = ci / D - mD2 * (-2.0 * tm[_EI, k])
+        wk[3] = (-rr * ci + ri * cr) / D - mD2 * (2.0 * sig * m)
+        wk[6] = 1.0
+    se = tm[_SE, k]
+    Q = tm[_Q, k]
+    Bk = tm[_B, k]
+    dts = tm[_DTS, k]
+    g1 = 2.0 * se * (k1 * Bk + k2 * se)
+    for i in range(4):
+        dto = dts * dgk[i]
+        wk[8 + i] = g1 * wk[4 + i] - Q * (k1 * wk[i] + k2 * wk[4 + i])
+        wk[12 + i] = (k1 * wk[i] + kk * dto) / sig
+        wk[16 + i] = wk[4 + i] - k1 * wk[i] - kk * dto
+    if mk:
+        w = tm[_W, k]
+        G = tm[_GR, k]
+        for i in range(4):
+            dx = x if i == 0 else (eps if i == 2 else 0.0)
+            dC = -x / C * dx
+            da = -eps if i == 0 else 0.0
+            dP = 1.0 if i == 2 else 0.0
+            dwi = wk[16 + i]
+            d_ell = c * (dwi * P + w * dP)
+            d_beta = c * (dwi * C / a + w / a * dC - w * C / (a * a) * da)
+            dG = wk[12 + i] - d_beta
+            de = 1.0 if i == 0 else 0.0
+            d_P = (G / eps * dC + C / eps * dG - C * G / eps * de
+                   - c * (dwi * P * P + 2.0 * w * P * dP))
+            blk[i] = d_ell
+            blk[4 + i] = d_beta
+            blk[8 + i] = d_P
+            blk[12 + i] = wk[8 + i]
+        dwg = -kk
+        dOg = kk / sig
+        db = c * C / a * dwg
+        cfk[0] = c * P * dwg
+        cfk[1] = db
+        cfk[2] = C * (dOg - db) / eps - c * P * P * dwg
+        cfk[3] = 0.0
+    else:
+        for i in range(16):
+            blk[i] = 0.0
+        blk[2] = cr
+        blk[3] = -s * ci
+        blk[6] = ci
+        blk[7] = s * cr
+        for i in range(4):
+            blk[8 + i] = wk[8 + i]
+            blk[12 + i] = wk[12 + i]
+        cfk[0] = 0.0
+        cfk[1] = 0.0
+        cfk[2] = 0.0
+        cfk[3] = kk / sig
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _mixed_jac(mode, branch, par, indptr, indices, tm, dense, J, jb):
+    n = indptr.shape[0] - 1
     dgam = np.zeros((n, 4))
     coef = np.zeros((n, 4))
-    dB = np.zeros(4)
-    ds = np.zeros(4)
-    dnu = np.zeros(4)
-    dOm = np.zeros(4)
-    dw = np.zeros(4)
     blk = np.zeros(16)
+    wk = np.zeros(20)
     if dense:
         m4 = 4 * n
         for i in range(m4):
             for j in range(m4):
                 J[i, j] = 0.0
     for k in range(n):
-        c = branch[k]
-        cr = tm[_CR, k]
-        ci = tm[_CI, k]
-        s = tm[_S, k]
-        eps = 1.0
-        P = 0.0
-        x = 0.0
-        C = 1.0
-        a = 1.0
-        for i in range(4):
-            dB[i] = 0.0
-            ds[i] = 0.0
-        if mode[k]:
-            eps = tm[_EPSR, k]
-            P = tm[_PR, k]
-            x = tm[_XR, k]
-            C = tm[_CC, k]
-            a = tm[_AR, k]
-            b = tm[_BR, k]
-            dgam[k, 0] = x / C
-            dgam[k, 1] = 1.0
-            dgam[k, 2] = eps / C
-            dgam[k, 3] = 0.0
-            dB[0] = c * P * eps * dT / (b * b)
-            dB[2] = -c * a / b
-            ds[3] = 1.0
-        else:
-            rr = tm[_RR, k]
-            ri = tm[_RI, k]
-            D = tm[_DR, k]
-            m = tm[_MR, k]
-            dgam[k, 0] = 0.0
-            dgam[k, 1] = 0.0
-            dgam[k, 2] = 0.0
-            dgam[k, 3] = 1.0
-            mD2 = m / (D * D)
-            dB[0] = cr / D - mD2 * (-2.0 * tm[_ER, k])
-            dB[1] = ci / D - mD2 * (-2.0 * tm[_EI, k])
-            dB[3] = (-rr * ci + ri * cr) / D - mD2 * (2.0 * sig * m)
-            ds[2] = 1.0
-        se = tm[_SE, k]
-        Q = tm[_Q, k]
-        Bk = tm[_B, k]
-        dts = tm[_DTS, k]
-        g1 = 2.0 * se * (k1 * Bk + k2 * se)
-        for i in range(4):
-            dto = dts * dgam[k, i]
-            dnu[i] = g1 * ds[i] - Q * (k1 * dB[i] + k2 * ds[i])
-            dOm[i] = (k1 * dB[i] + kk * dto) / sig
-            dw[i] = ds[i] - k1 * dB[i] - kk * dto
-        if mode[k]:
-            w = tm[_W, k]
-            G = tm[_GR, k]
-            for i in range(4):
-                dx = x if i == 0 else (eps if i == 2 else 0.0)
-                dC = -x / C * dx
-                da = -eps if i == 0 else 0.0
-                dP = 1.0 if i == 2 else 0.0
-                d_ell = c * (dw[i] * P + w * dP)
-                d_beta = c * (dw[i] * C / a + w / a * dC - w * C / (a * a) * da)
-                dG = dOm[i] - d_beta
-                de = 1.0 if i == 0 else 0.0
-                d_P = (G / eps * dC + C / eps * dG - C * G / eps * de
-                       - c * (dw[i] * P * P + 2.0 * w * P * dP))
-                blk[i] = d_ell
-                blk[4 + i] = d_beta
-                blk[8 + i] = d_P
-                blk[12 + i] = dnu[i]
-            dwg = -kk
-            dOg = kk / sig
-            db = c * C / a * dwg
-            coef[k, 0] = c * P * dwg
-            coef[k, 1] = db
-            coef[k, 2] = C * (dOg - db) / eps - c * P * P * dwg
-            coef[k, 3] = 0.0
-        else:
-            for i in range(16):
-                blk[i] = 0.0
-            blk[2] = cr
-            blk[3] = -s * ci
-            blk[6] = ci
-            blk[7] = s * cr
-            for i in range(4):
-                blk[8 + i] = dnu[i]
-                blk[12 + i] = dOm[i]
-            coef[k, 0] = 0.0
-            coef[k, 1] = 0.0
-            coef[k, 2] = 0.0
-            coef[k, 3] = kk / sig
+        agent_block(k, mode[k], branch[k], par, tm, blk, dgam[k], coef[k], wk)
         o = 4 * k
         if dense:
             for r in range(4):
