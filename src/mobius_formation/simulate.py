@@ -424,7 +424,7 @@ def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, m
     from .engines import ENGINES
     from .engines.chart_radau import integrate_chart
 
-    if str(run.info.get("method", "")).startswith("chart"):
+    if run.info.get("integrated_plane") == "transformed+chart":   # already in charts
         return run
     engine = integrate_chart
     if run.info.get("rhs") == "numba" and "chart-numba" in ENGINES:

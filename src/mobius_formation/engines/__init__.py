@@ -10,6 +10,9 @@ block-diagonal analytic Jacobian, ``O(N + |E|)`` per step (:mod:`.rosenbrock`).
 resolve margins far below 1e-16; :func:`mobius_formation.simulate` hands a run over to it when
 another engine's margin approaches double precision's limit.
 ``chart-numba``: the same barrier-chart engine compiled with numba (:mod:`.chart_numba`).
+``multirate``: per-agent step sizes by waveform relaxation over windows, each agent in its
+own barrier chart when near its barrier (:mod:`.multirate`); for large swarms, where one
+agent near its barrier would otherwise set every agent's step.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from collections.abc import Callable
 from .base import EngineRun, StepObserver
 from .chart_numba import integrate_chart_numba
 from .chart_radau import integrate_chart
+from .multirate import integrate_multirate
 from .radau import BarrierRadau, integrate_radau
 from .radau_numba import integrate_radau_numba
 from .rosenbrock import integrate_rosenbrock
@@ -30,8 +34,9 @@ ENGINES: dict[str, Callable[..., EngineRun]] = {
     "rosenbrock": integrate_rosenbrock,
     "chart": integrate_chart,
     "chart-numba": integrate_chart_numba,
+    "multirate": integrate_multirate,
 }
 
 __all__ = ["ENGINES", "EngineRun", "StepObserver", "BarrierRadau", "integrate_radau",
            "integrate_rosenbrock", "integrate_chart", "integrate_radau_numba",
-           "integrate_chart_numba"]
+           "integrate_chart_numba", "integrate_multirate"]

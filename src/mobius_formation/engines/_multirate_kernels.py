@@ -1,0 +1,580 @@
+"""Compiled (numba, cached on disk) per-agent kernels of the multirate engine.
+
+One *window sweep* (:func:`window_sweep`) integrates every agent that needs it over one
+window ``[t0, t1]`` of the waveform-relaxation scheme of :mod:`.multirate`, each agent on its
+own: its mixed ordinary/chart state (:mod:`._chart_kernels`), its own barrier-safe Radau IIA
+(scipy's step, as :mod:`._radau_kernels`, on a 4-dimensional system: one real and one complex
+4x4 LU), its own step size and its own chart switches.  The only thing an agent needs from
+the rest of the swarm is the sum ``S_k(t) = sum_{j in N(k)} e^{i gamma_j(t)}`` of its
+neighbours' transformed headings, given as values at the window's Chebyshev nodes and
+evaluated at any stage time by barycentric interpolation.
+
+Each agent returns its own ``e^{i gamma_k}`` at the nodes (collocation dense output), its end
+state, its step-size history and its diagnostics over every accepted step (smallest log
+margin, speed ratio, geofence clearance, chart switches), and writes the output samples that
+fall in the window.  Agents are spread over the cores in blocks (``prange``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from . import _chart_kernels as ck
+from . import _kernels as kn
+from . import _radau_kernels as rk
+
+__all__ = ["window_sweep", "barycentric", "cheb_nodes", "DST", "IST", "SWM"]
+
+#: per-agent float diagnostics ``dst`` (N, 6)
+DST = ("min_log", "min_log_t", "max_spr", "min_clr", "min_clr_t", "stop_t")
+#: per-agent integer diagnostics ``ist`` (N, 10)
+IST = ("status", "n_steps", "n_rej_barrier", "n_rej_error", "nfev", "njev", "nlu",
+       "n_newton_fail", "n_switch", "stop_kind")
+(_MINLOG, _MINLOGT, _MAXSPR, _MINCLR, _MINCLRT, _STOPT) = range(6)
+(_STATUS, _NSTEPS, _NREJB, _NREJE, _NFEV, _NJEV, _NLU, _NNF, _NSW, _STOPK) = range(10)
+#: switches kept per agent and window (more are counted, not logged)
+SWM = 8
+
+
+def cheb_nodes(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Chebyshev points of the second kind on [0, 1] (``m + 1`` of them, ends included) and
+    their barycentric weights."""
+    i = np.arange(m + 1)
+    x = 0.5 * (1.0 - np.cos(np.pi * i / m))
+    w = (-1.0) ** i
+    w[0] *= 0.5
+    w[-1] *= 0.5
+    return x, w
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def barycentric(x, xn, bw, vr, vi):
+    """Value at ``x`` of the polynomial interpolating ``vr + i vi`` at the nodes ``xn``
+    (barycentric formula of the second kind, weights ``bw``)."""
+    num_r = 0.0
+    num_i = 0.0
+    den = 0.0
+    for i in range(xn.shape[0]):
+        d = x - xn[i]
+        if d == 0.0:
+            return vr[i], vi[i]
+        q = bw[i] / d
+        num_r += q * vr[i]
+        num_i += q * vi[i]
+        den += q
+    return num_r / den, num_i / den
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ev(t, y, mk, c, par, deg, t0, H, xn, bw, snr, sni, f, tm, want_jac, blk, dg, cf, wk):
+    """Right-hand side of one agent at time ``t`` (neighbour input interpolated)."""
+    sr, si = barycentric((t - t0) / H, xn, bw, snr, sni)
+    ok = ck.agent_heading(y, 0, 0, mk, c, tm)
+    ok2 = ck.agent_terms(y, 0, 0, mk, c, par, deg, sr, si, f, tm)
+    if want_jac:
+        ck.agent_block(0, mk, c, par, tm, blk, dg, cf, wk)
+    return ok and ok2
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _gamma_rate(f, mk, tm):
+    """``d gamma / dt`` of one agent from its right-hand side ``f`` (``tm`` evaluated)."""
+    if not mk:
+        return f[3]
+    eps = tm[ck._EPSR, 0]
+    P = tm[ck._PR, 0]
+    C = tm[ck._CC, 0]
+    return f[1] + eps * (P * f[0] + f[2]) / C
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _initial_step(t, t_end, y, f, mk, c, par, deg, t0, H, xn, bw, snr, sni, rtol, atol,
+                  yt, ft, tmt, blk, dg, cf, wk):
+    """scipy's ``select_initial_step`` (order 3) for one agent."""
+    d0 = 0.0
+    d1 = 0.0
+    for i in range(4):
+        sc = atol + rtol * abs(y[i])
+        d0 += (y[i] / sc) ** 2
+        d1 += (f[i] / sc) ** 2
+    d0 = math.sqrt(d0 / 4)
+    d1 = math.sqrt(d1 / 4)
+    interval = t_end - t
+    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    h0 = min(h0, interval)
+    for i in range(4):
+        yt[i] = y[i] + h0 * f[i]
+    ok1 = _ev(t + h0, yt, mk, c, par, deg, t0, H, xn, bw, snr, sni, ft, tmt, False, blk, dg,
+              cf, wk)
+    d2 = 0.0
+    for i in range(4):
+        sc = atol + rtol * abs(y[i])
+        d2 += ((ft[i] - f[i]) / sc) ** 2
+    d2 = math.sqrt(d2 / 4) / h0
+    if not ok1:
+        d2 = math.nan
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        mx = d2 if d2 > d1 else d1
+        h1 = (0.01 / mx) ** 0.25
+    return min(100.0 * h0, h1, interval)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _factor4(h, jb, lur, pivr, luc, pivc):
+    mr = rk._MU_REAL / h
+    mc = rk._MU_COMPLEX / h
+    for i in range(16):
+        lur[i] = -jb[i]
+        luc[i] = -jb[i]
+    for i in (0, 5, 10, 15):
+        lur[i] += mr
+        luc[i] += mc
+    kn._lu4(lur, pivr)
+    kn._lu4(luc, pivc)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _collocation4(t, y, h, Z0, scale, tol, mk, c, par, deg, t0, H, xn, bw, snr, sni,
+                  lur, pivr, luc, pivc, Z, W, F, dW, fr, fc, yt, tmt, blk, dg, cf, wk, ist, k):
+    """scipy's ``solve_collocation_system`` for one agent (stage times ``t + c_i h``)."""
+    mr = rk._MU_REAL / h
+    mc = rk._MU_COMPLEX / h
+    TI = rk._TI
+    T = rk._T
+    for i in range(3):
+        for q in range(4):
+            W[i, q] = TI[i, 0] * Z0[0, q] + TI[i, 1] * Z0[1, q] + TI[i, 2] * Z0[2, q]
+            Z[i, q] = Z0[i, q]
+    dW_norm_old = math.nan
+    rate = math.nan
+    converged = False
+    it = 0
+    for it in range(rk._NEWTON_MAXITER):
+        finite = True
+        for i in range(3):
+            for q in range(4):
+                yt[q] = y[q] + Z[i, q]
+            ok = _ev(t + rk._C[i] * h, yt, mk, c, par, deg, t0, H, xn, bw, snr, sni, F[i],
+                     tmt, False, blk, dg, cf, wk)
+            ist[k, _NFEV] += 1
+            if not ok:
+                finite = False
+                break
+        if not finite:
+            break
+        for q in range(4):
+            fr[q] = (TI[0, 0] * F[0, q] + TI[0, 1] * F[1, q] + TI[0, 2] * F[2, q]
+                     - mr * W[0, q])
+            fre = TI[1, 0] * F[0, q] + TI[1, 1] * F[1, q] + TI[1, 2] * F[2, q]
+            fim = TI[2, 0] * F[0, q] + TI[2, 1] * F[1, q] + TI[2, 2] * F[2, q]
+            fc[q] = complex(fre, fim) - mc * complex(W[1, q], W[2, q])
+        kn._solve4(lur, pivr, fr, 0)
+        kn._solve4(luc, pivc, fc, 0)
+        acc = 0.0
+        for q in range(4):
+            dW[0, q] = fr[q]
+            dW[1, q] = fc[q].real
+            dW[2, q] = fc[q].imag
+            s = scale[q]
+            acc += (fr[q] / s) ** 2 + (fc[q].real / s) ** 2 + (fc[q].imag / s) ** 2
+        dW_norm = math.sqrt(acc / 12.0)
+        if not math.isnan(dW_norm_old):
+            rate = dW_norm / dW_norm_old
+        if not math.isnan(rate) and (
+                rate >= 1.0 or rate ** (rk._NEWTON_MAXITER - it) / (1.0 - rate) * dW_norm > tol):
+            break
+        if not math.isfinite(dW_norm):
+            break
+        for i in range(3):
+            for q in range(4):
+                W[i, q] += dW[i, q]
+        for i in range(3):
+            for q in range(4):
+                Z[i, q] = T[i, 0] * W[0, q] + T[i, 1] * W[1, q] + T[i, 2] * W[2, q]
+        if dW_norm == 0.0 or (not math.isnan(rate) and rate / (1.0 - rate) * dW_norm < tol):
+            converged = True
+            break
+        dW_norm_old = dW_norm
+    return converged, it + 1, rate
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _dense(x, y_old, Z, out):
+    """Collocation dense output at ``x = (t - t_old)/h`` (scipy's ``Q = Z^T P``)."""
+    P = rk._P
+    x2 = x * x
+    x3 = x2 * x
+    for q in range(4):
+        qv = 0.0
+        for r in range(3):
+            qv += Z[r, q] * (P[r, 0] * x + P[r, 1] * x2 + P[r, 2] * x3)
+        out[q] = y_old[q] + qv
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol, atol,  # noqa: C901
+                  floor, enter, leave, log_floor, t_samples, j0, Yn, MODEn, BRn, HISTn, GD,
+                  CR, CI, ys, smode, sbranch, dst, ist, SW, s4):
+    """Integrate agent ``k`` over ``[t0, t1]`` (see the module docstring).  ``s4`` is the
+    block's scratch (a tuple of arrays)."""
+    (y, f, yn, fn, yt, ft, err, scale, fr, fc, Z0, Z, Zt, W, F, dW, ZE, y_old, yd, tm, tmn,
+     tmt, tmd, jb, blk, dg, cf, wk, lur, pivr, luc, pivc, m1, b1) = s4
+    H = t1 - t0
+    snr = SNR[k]
+    sni = SNI[k]
+    dk = deg[k]
+    mk = MODE[k]
+    c = BR[k]
+    for q in range(4):
+        y[q] = Y[k, q]
+    h_abs = HIST[k, 0]
+    h_abs_old = HIST[k, 1]
+    err_old = HIST[k, 2]
+    dst[k, _MINLOG] = math.inf
+    dst[k, _MINLOGT] = t0
+    dst[k, _MAXSPR] = 0.0
+    dst[k, _MINCLR] = math.inf
+    dst[k, _MINCLRT] = t0
+    dst[k, _STOPT] = math.nan
+    for i in range(10):
+        ist[k, i] = 0
+    ns = t_samples.shape[0]
+    m_nodes = xn.shape[0]
+    ok = _ev(t0, y, mk, c, par, dk, t0, H, xn, bw, snr, sni, f, tm, True, blk, dg, cf, wk)
+    ist[k, _NFEV] += 1
+    ist[k, _NJEV] += 1
+    if not ok:
+        ist[k, _STATUS] = 4
+        return
+    for i in range(16):
+        jb[i] = blk[i]
+    CR[k, 0] = tm[ck._CR, 0]
+    CI[k, 0] = tm[ck._CI, 0]
+    inode = 1
+    js = j0
+    t = t0
+    if math.isnan(h_abs):
+        h_abs = _initial_step(t, t1, y, f, mk, c, par, dk, t0, H, xn, bw, snr, sni, rtol,
+                              atol, yt, ft, tmt, blk, dg, cf, wk)
+        ist[k, _NFEV] += 1
+        h_abs_old = math.nan
+        err_old = math.nan
+    newton_tol = max(10.0 * rk._EPS / rtol, min(0.03, rtol ** 0.5))
+    current_jac = True
+    lu_ok = False
+    sol_valid = False
+    t_old = t
+    Ec = rk._E
+    while t < t1:
+        min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
+        if h_abs < min_step:
+            h_abs = min_step
+            h_abs_old = math.nan
+            err_old = math.nan
+        rejected = False
+        accepted = False
+        failed = False
+        n_iter = 0
+        rate = math.nan
+        error_norm = 0.0
+        safety = 0.0
+        t_new = t
+        h = h_abs
+        h_prop = h_abs
+        while not accepted:
+            if h_abs < min_step:
+                failed = True
+                break
+            h = h_abs
+            t_new = t + h
+            if t_new > t1:
+                t_new = t1
+            h = t_new - t
+            h_abs = abs(h)
+            if not sol_valid:
+                for i in range(3):
+                    for q in range(4):
+                        Z0[i, q] = 0.0
+            else:
+                hp = t - t_old
+                fin = True
+                for i in range(3):
+                    _dense((t + h * rk._C[i] - t_old) / hp, y_old, Z, yd)
+                    for q in range(4):
+                        Z0[i, q] = yd[q] - y[q]
+                        if not math.isfinite(Z0[i, q]):
+                            fin = False
+                if not fin:
+                    for i in range(3):
+                        for q in range(4):
+                            Z0[i, q] = 0.0
+            for q in range(4):
+                scale[q] = atol + abs(y[q]) * rtol
+            converged = False
+            while not converged:
+                if not lu_ok:
+                    _factor4(h, jb, lur, pivr, luc, pivc)
+                    ist[k, _NLU] += 2
+                    lu_ok = True
+                converged, n_iter, rate = _collocation4(
+                    t, y, h, Z0, scale, newton_tol, mk, c, par, dk, t0, H, xn, bw, snr, sni,
+                    lur, pivr, luc, pivc, Zt, W, F, dW, fr, fc, yt, tmt, blk, dg, cf, wk, ist,
+                    k)
+                if not converged:
+                    if current_jac:
+                        break
+                    _ev(t, y, mk, c, par, dk, t0, H, xn, bw, snr, sni, ft, tmt, True, blk, dg,
+                        cf, wk)
+                    for i in range(16):
+                        jb[i] = blk[i]
+                    ist[k, _NJEV] += 1
+                    current_jac = True
+                    lu_ok = False
+            if not converged:
+                ist[k, _NNF] += 1
+                h_abs *= 0.5
+                lu_ok = False
+                continue
+            fin = True
+            for q in range(4):
+                yn[q] = y[q] + Zt[2, q]
+                if not math.isfinite(yn[q]):
+                    fin = False
+            okn = False
+            if fin:
+                okn = _ev(t_new, yn, mk, c, par, dk, t0, H, xn, bw, snr, sni, fn, tmn, False,
+                          blk, dg, cf, wk)
+                ist[k, _NFEV] += 1
+            if not (fin and okn):
+                ist[k, _NREJB] += 1
+                h_abs *= 0.5
+                lu_ok = False
+                rejected = True
+                continue
+            for q in range(4):
+                ZE[q] = (Zt[0, q] * Ec[0] + Zt[1, q] * Ec[1] + Zt[2, q] * Ec[2]) / h
+                err[q] = f[q] + ZE[q]
+            kn._solve4(lur, pivr, err, 0)
+            acc = 0.0
+            for q in range(4):
+                scale[q] = atol + max(abs(y[q]), abs(yn[q])) * rtol
+                acc += (err[q] / scale[q]) ** 2
+            error_norm = math.sqrt(acc / 4.0)
+            safety = 0.9 * (2 * rk._NEWTON_MAXITER + 1) / (2 * rk._NEWTON_MAXITER + n_iter)
+            if rejected and error_norm > 1.0:
+                for q in range(4):
+                    yt[q] = y[q] + err[q]
+                ok2 = _ev(t, yt, mk, c, par, dk, t0, H, xn, bw, snr, sni, ft, tmt, False, blk,
+                          dg, cf, wk)
+                ist[k, _NFEV] += 1
+                if ok2:
+                    for q in range(4):
+                        err[q] = ft[q] + ZE[q]
+                    kn._solve4(lur, pivr, err, 0)
+                    acc = 0.0
+                    for q in range(4):
+                        acc += (err[q] / scale[q]) ** 2
+                    error_norm = math.sqrt(acc / 4.0)
+                else:
+                    error_norm = math.nan
+            if not math.isfinite(error_norm):
+                h_abs *= 0.5
+                lu_ok = False
+                rejected = True
+                continue
+            if error_norm > 1.0:
+                ist[k, _NREJE] += 1
+                factor = rk._predict_factor(h_abs, h_abs_old, error_norm, err_old)
+                h_abs *= max(rk._MIN_FACTOR, safety * factor)
+                lu_ok = False
+                rejected = True
+            else:
+                accepted = True
+        if failed:
+            ist[k, _STATUS] = 3
+            dst[k, _STOPT] = t
+            break
+        recompute_jac = n_iter > 2 and rate > 1e-3
+        factor = rk._predict_factor(h_abs, h_abs_old, error_norm, err_old)
+        factor = min(rk._MAX_FACTOR, safety * factor)
+        if not recompute_jac and factor < 1.2:
+            factor = 1.0
+        else:
+            lu_ok = False
+        if recompute_jac:
+            _ev(t_new, yn, mk, c, par, dk, t0, H, xn, bw, snr, sni, fn, tmn, True, blk, dg,
+                cf, wk)
+            for i in range(16):
+                jb[i] = blk[i]
+            ist[k, _NJEV] += 1
+            current_jac = True
+        else:
+            current_jac = False
+        h_abs_old = h_abs
+        err_old = error_norm
+        clipped = t_new == t1 and h_abs < h_prop and not rejected
+        h_abs = h_abs * factor
+        if clipped and h_abs < h_prop:
+            # cut short only to land on the window's end: keep the proposal it had
+            h_abs = h_prop
+            h_abs_old = math.nan
+            err_old = math.nan
+        for q in range(4):
+            y_old[q] = y[q]
+            y[q] = yn[q]
+            f[q] = fn[q]
+        for i in range(3):
+            for q in range(4):
+                Z[i, q] = Zt[i, q]
+        for i in range(ck.NT):
+            tm[i, 0] = tmn[i, 0]
+        sol_valid = True
+        t_old = t
+        t = t_new
+        ist[k, _NSTEPS] += 1
+        # ------------------------------------------------------------ diagnostics
+        ld = tm[ck._LOGD, 0]
+        if ld < dst[k, _MINLOG]:
+            dst[k, _MINLOG] = ld
+            dst[k, _MINLOGT] = t
+        spr = abs(tm[ck._SE, 0]) / par[6]
+        if spr > dst[k, _MAXSPR]:
+            dst[k, _MAXSPR] = spr
+        m1[0] = mk
+        b1[0] = c
+        if mk:
+            rr, ri, _s, _g = ck.from_chart1(par[4], par[3], y[0], y[1], y[2], y[3], c)
+        else:
+            rr = y[0]
+            ri = y[1]
+        clr = ck._fence_clearance(par, tm, m1, b1, 0, rr, ri)
+        if clr < dst[k, _MINCLR]:
+            dst[k, _MINCLR] = clr
+            dst[k, _MINCLRT] = t
+        # ------------------------------------------------------------ nodes, samples
+        hp = t - t_old
+        while inode < m_nodes and t0 + xn[inode] * H <= t * (1.0 + 1e-15):
+            if inode == m_nodes - 1 or t0 + xn[inode] * H >= t:
+                CR[k, inode] = tm[ck._CR, 0]
+                CI[k, inode] = tm[ck._CI, 0]
+            else:
+                _dense((t0 + xn[inode] * H - t_old) / hp, y_old, Z, yd)
+                ck.agent_heading(yd, 0, 0, mk, c, tmd)
+                CR[k, inode] = tmd[ck._CR, 0]
+                CI[k, inode] = tmd[ck._CI, 0]
+            inode += 1
+        o = 4 * k
+        while js < ns and t_samples[js] <= t:
+            if t_samples[js] == t:
+                for q in range(4):
+                    ys[js, o + q] = y[q]
+            else:
+                _dense((t_samples[js] - t_old) / hp, y_old, Z, yd)
+                for q in range(4):
+                    ys[js, o + q] = yd[q]
+            smode[js, k] = mk
+            sbranch[js, k] = c
+            js += 1
+        if ld < log_floor:
+            ist[k, _STATUS] = 2
+            ist[k, _STOPK] = 1
+            dst[k, _STOPT] = t
+            break
+        if not mk and tm[ck._DRAT, 0] < floor:
+            ist[k, _STATUS] = 2
+            ist[k, _STOPK] = 2
+            dst[k, _STOPT] = t
+            break
+        # ------------------------------------------------------------ chart switch
+        D = tm[ck._DRAT, 0]
+        to = -1
+        if mk:
+            x = math.exp(y[0]) * y[2]
+            if D > leave or abs(x) > 0.5:
+                rr, ri, s, gam = ck.from_chart1(par[4], par[3], y[0], y[1], y[2], y[3], c)
+                y[0] = rr
+                y[1] = ri
+                y[2] = s
+                y[3] = gam
+                mk = False
+                to = 0
+        elif D < enter:
+            ell, beta, P, s, cn = ck.to_chart1(par[4], par[3], y[0], y[1], y[2], y[3])
+            y[0] = ell
+            y[1] = beta
+            y[2] = P
+            y[3] = s
+            c = cn
+            mk = True
+            to = 1
+        if to >= 0:
+            i = ist[k, _NSW]
+            if i < SWM:
+                SW[k, i, 0] = t
+                SW[k, i, 1] = to
+                SW[k, i, 2] = D
+            ist[k, _NSW] = i + 1
+            # a fresh integrator in the new coordinates (as the reference restarts)
+            ok = _ev(t, y, mk, c, par, dk, t0, H, xn, bw, snr, sni, f, tm, True, blk, dg, cf,
+                     wk)
+            ist[k, _NFEV] += 1
+            ist[k, _NJEV] += 1
+            if not ok:
+                ist[k, _STATUS] = 3
+                dst[k, _STOPT] = t
+                break
+            for i in range(16):
+                jb[i] = blk[i]
+            current_jac = True
+            lu_ok = False
+            sol_valid = False
+            h_abs_old = math.nan
+            err_old = math.nan
+            if t < t1:
+                h_abs = _initial_step(t, t1, y, f, mk, c, par, dk, t0, H, xn, bw, snr, sni,
+                                      rtol, atol, yt, ft, tmt, blk, dg, cf, wk)
+                ist[k, _NFEV] += 1
+            else:
+                h_abs = math.nan
+    for q in range(4):
+        Yn[k, q] = y[q]
+    MODEn[k] = mk
+    BRn[k] = c
+    HISTn[k, 0] = h_abs
+    HISTn[k, 1] = h_abs_old
+    HISTn[k, 2] = err_old
+    GD[k] = _gamma_rate(f, mk, tm)
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def window_sweep(t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, redo, par, deg, rtol, atol,
+                 floor, enter, leave, log_floor, t_samples, j0, Yn, MODEn, BRn, HISTn, GD,
+                 CR, CI, ys, smode, sbranch, dst, ist, SW, nblk):
+    """Integrate every agent ``k`` with ``redo[k]`` over ``[t0, t1]`` given its neighbour
+    input at the nodes (``SNR + i SNI``, (N, M)); results into the ``...n`` arrays, ``GD``
+    (end ``d gamma/dt``), ``CR + i CI`` (own ``e^{i gamma}`` at the nodes), the samples
+    ``t_samples[j0:]`` inside the window, ``dst``/``ist``/``SW`` (diagnostics).  Agents
+    without ``redo`` keep their previous results."""
+    n = Y.shape[0]
+    for b in prange(nblk):
+        lo = (b * n) // nblk
+        hi = ((b + 1) * n) // nblk
+        s4 = (np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4),
+              np.empty(4), np.empty(4), np.empty(4), np.empty(4, dtype=np.complex128),
+              np.empty((3, 4)), np.zeros((3, 4)), np.empty((3, 4)), np.empty((3, 4)),
+              np.empty((3, 4)), np.empty((3, 4)), np.empty(4), np.empty(4), np.empty(4),
+              np.empty((ck.NT, 1)), np.empty((ck.NT, 1)), np.empty((ck.NT, 1)),
+              np.empty((ck.NT, 1)), np.empty(16), np.empty(16), np.empty(4), np.empty(4),
+              np.empty(20), np.empty(16), np.empty(4, dtype=np.int64),
+              np.empty(16, dtype=np.complex128), np.empty(4, dtype=np.int64),
+              np.zeros(1, dtype=np.bool_), np.ones(1))
+        for k in range(lo, hi):
+            if redo[k]:
+                _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol,
+                              atol, floor, enter, leave, log_floor, t_samples, j0, Yn, MODEn,
+                              BRn, HISTn, GD, CR, CI, ys, smode, sbranch, dst, ist, SW, s4)

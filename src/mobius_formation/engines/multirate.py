@@ -1,0 +1,438 @@
+"""Multirate engine for large swarms, ``method="multirate"``: waveform relaxation over windows.
+
+Why.  In one shared-step integrator (``radau-numba``, ``chart-numba``) the agent nearest its
+barrier -- whose Jacobian eigenvalue is about ``-1/D_k`` -- sets the step size of the whole
+swarm, so a step costs ``O(N)`` and a large swarm needs as many steps as its worst agent.
+Here each agent gets its own step size.
+
+How.  The closed loop couples agent ``k`` to the others only through
+``S_k(t) = sum_{j in N(k)} e^{i gamma_j(t)}`` (the graph term
+``tau_k = Im(conj(c_k)(L c)_k)`` of ``omega_k_transformed_plane``, which is smooth and bounded,
+``|S_k| <= deg k``); the stiff barrier term is the agent's own.  Time is cut into windows
+``[t0, t0 + H]``.  In a window:
+
+1. predict every agent's ``e^{i gamma_j(t)}`` at ``M + 1`` Chebyshev nodes (rotation at its
+   current turn rate);
+2. *sweep*: integrate every agent on its own over the window (:mod:`._multirate_kernels`:
+   the mixed ordinary/chart state of :mod:`.chart_numba`, scipy's barrier-safe Radau IIA step
+   on 4 unknowns, its own step size and chart switches), with ``S_k(t)`` interpolated from
+   its neighbours' node values; each agent returns its own node values;
+3. repeat the sweep with the new node values (Jacobi waveform relaxation) until no node value
+   changes by more than ``wr_tol``; agents none of whose neighbours changed by more than
+   ``wr_tol`` are not integrated again;
+4. if ``max_iter`` sweeps do not converge, halve ``H`` and redo the window; otherwise accept
+   it and grow or shrink ``H`` by the number of sweeps it took.
+
+Cost: a sweep is ``O(sum_k steps_k + N M)`` (plus ``O(|E| M)`` for the neighbour sums), so an
+agent near its barrier takes its many small steps alone.  Agents are spread over the cores
+(numba ``prange``).
+
+Safety is unaffected by the relaxation: every agent's barrier depends on its own state only,
+and every trial stage and step of every agent is domain-checked as in every other engine
+(stage outside: Newton fails, step halved; end state outside: step rejected).  What the
+relaxation approximates is the coupling, to ``wr_tol`` on ``e^{i gamma}`` at the nodes.
+
+Diagnostics: the closest approach, speed ratio and geofence clearance are over every accepted
+step of every agent; ``V`` (which needs the whole swarm) is checked at every window end, so
+``lyapunov_nonincreasing`` here means "non-increasing from window to window".  ``n_steps``
+is the total number of accepted agent steps (of the accepted sweeps) and ``nfev``/``njev``/
+``nlu`` count the work of every sweep; ``info`` adds ``n_windows``, ``n_sweeps``,
+``agent_steps_all_sweeps``, ``agent_steps_max``/``agent_steps_median`` and the window
+sizes.  Same contract and ``info`` keys as ``chart-numba`` otherwise
+(:mod:`mobius_formation.engines.base`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time as _time
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+from ..chart import ChartModes
+from ..control import ControlLaw
+from ..planes import to_original, to_transformed
+from . import _chart_kernels as ck
+from . import _multirate_kernels as mk
+from .base import EngineRun
+from .chart_numba import pack_chart_params
+from .chart_radau import ENTER, LEAVE, LOG_FLOOR
+
+__all__ = ["integrate_multirate", "warm_up"]
+
+_STATUS_NAMES = {3: "step_failed", 4: "initial_state_outside_domain"}
+
+
+def _check_option(name: str, value, lo: float, hi: float, integer: bool = False):
+    ok = isinstance(value, int if integer else (int, float)) and not isinstance(value, bool)
+    if not ok or not (math.isfinite(value) and lo <= value <= hi):
+        kind = "an integer" if integer else "a number"
+        raise ValueError(f"{name}: must be {kind} in [{lo}, {hi}], got {value!r}")
+
+
+def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray,
+                        *, rtol: float = 1e-9, atol: float = 1e-12,
+                        resolution_floor: float = 1e-12, progress=None,
+                        max_wall_time: float | None = None, enter: float = ENTER,
+                        leave: float = LEAVE, initial_modes: ChartModes | None = None,
+                        nodes: int = 6, wr_tol: float | None = None, window: float = 1.0,
+                        window_max: float = 10.0, max_iter: int = 8,
+                        predictor_order: int = 3, blocks: int | None = None) -> EngineRun:
+    """Integrate with per-agent step sizes by waveform relaxation (see the module docstring).
+
+    Parameters
+    ----------
+    law, plane, y0, t_samples, rtol, atol, resolution_floor, progress, max_wall_time
+        The engine contract (:mod:`mobius_formation.engines.base`); ``rtol``/``atol`` are each
+        agent's local error tolerances.
+    enter, leave, initial_modes
+        Per-agent barrier-chart switching, as :func:`.chart_numba.integrate_chart_numba`.
+    nodes : int
+        Polynomial degree ``M`` of the neighbour input over a window (``M + 1`` Chebyshev
+        nodes), 2..16.
+    wr_tol : float or None
+        Waveform-relaxation tolerance on ``e^{i gamma_j}`` at the nodes (``None``:
+        ``rtol``).
+    window, window_max : float
+        Initial and largest window length [s].
+    max_iter : int
+        Sweeps per window before the window is halved.
+    predictor_order : int
+        Degree of the Taylor extrapolation (from the previous window's interpolant) that
+        predicts a window's node values before its first sweep (0..6).
+    blocks : int or None
+        Agents are integrated in this many blocks spread over the cores (``None``: up to
+        ``16 x`` the numba thread count).
+
+    Returns
+    -------
+    EngineRun
+    """
+    wall0 = _time.perf_counter()
+    _check_option("nodes", nodes, 2, 16, integer=True)
+    _check_option("max_iter", max_iter, 2, 100, integer=True)
+    _check_option("predictor_order", predictor_order, 0, 6, integer=True)
+    _check_option("window", window, 1e-9, 1e9)
+    _check_option("window_max", window_max, 1e-9, 1e9)
+    if wr_tol is None:
+        wr_tol = rtol
+    _check_option("wr_tol", wr_tol, 1e-15, 0.1)
+    geom = law.geometry
+    n = y0.size // 4
+    m = 4 * n
+    Y0 = np.asarray(y0, dtype=float).reshape(n, 4)
+    if initial_modes is not None:
+        mode = np.array(initial_modes.mode, dtype=bool)
+        branch = np.array(initial_modes.branch, dtype=float)
+        Yt = Y0.copy()
+    elif plane == "original":
+        rho, s, gam = to_transformed(geom, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
+        Yt = np.column_stack([rho.real, rho.imag, s, gam])
+        mode, branch = np.zeros(n, bool), np.ones(n)
+    else:
+        Yt = Y0.copy()
+        mode, branch = np.zeros(n, bool), np.ones(n)
+    par = pack_chart_params(law)
+    indptr = np.ascontiguousarray(law.graph.indptr, dtype=np.int64)
+    indices = np.ascontiguousarray(law.graph.indices, dtype=np.int64)
+    deg = np.diff(indptr).astype(np.int64)
+    adj = sp.csr_matrix((np.ones(indices.size), indices, indptr), shape=(n, n))
+    ts = np.ascontiguousarray(t_samples, dtype=float)
+    ns = ts.size
+    t_end = float(ts[-1])
+    xn, bw = mk.cheb_nodes(nodes)
+    M = xn.size
+    if blocks is None:
+        blocks = min(n, 16 * numba.get_num_threads())
+    blocks = max(1, min(int(blocks), n))
+
+    # ------------------------------------------------------------------ start (t0 = ts[0])
+    y = np.ascontiguousarray(Yt.ravel())
+    f = np.empty(m)
+    tm = np.empty((ck.NT, n))
+    J = np.zeros((1, 1))
+    jb = np.zeros((n, 16))
+    st = np.zeros(16)
+    ist = np.zeros(20, dtype=np.int64)
+    st[ck._MINLOG] = math.inf
+    st[ck._MINCLR] = math.inf
+    st[ck._VPREV] = math.nan
+    st[ck._STOPT] = math.nan
+    ist[ck._LYAPOK] = 1
+    ist[ck._STOPA] = -1
+    cap = 1024
+    buf_t, buf_l = np.empty(cap), np.empty(cap)
+    scap = 1024
+    sw_t, sw_a = np.empty(scap), np.zeros(scap, dtype=np.int64)
+    sw_to, sw_d = np.zeros(scap, dtype=np.int64), np.empty(scap)
+    t0 = float(ts[0])
+    ok = ck.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, False, J, jb)
+    if not ok:
+        raise ValueError("initial state is outside the barrier's domain (some D_k <= 0, "
+                         "|s~_k| >= delta_S or |eps P| >= 1)")
+    ck._observe(t0, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf_l)
+    ist[ck._NSTEPS] = 0
+    ys = np.empty((ns, m))
+    smode = np.zeros((ns, n), bool)
+    sbranch = np.ones((ns, n))
+    ys[0] = y
+    smode[0], sbranch[0] = mode, branch
+    n0 = int(np.searchsorted(ts, t0, side="right"))
+    ys[:n0], smode[:n0], sbranch[:n0] = y, mode, branch
+    if initial_modes is None:
+        ck._switch(t0, y, mode, branch, par, tm, enter, leave, True, sw_t, sw_a, sw_to, sw_d,
+                   ist)
+        ck.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, False, J, jb)
+    Y = y.reshape(n, 4).copy()
+    MODE, BR = mode.copy(), branch.copy()
+    HIST = np.full((n, 3), np.nan)
+    c_end = tm[ck._CR] + 1j * tm[ck._CI]
+    gd = _gamma_rates(f.reshape(n, 4), MODE, tm)
+    # work arrays of a sweep
+    Yn, MODEn, BRn, HISTn = np.empty((n, 4)), np.empty(n, bool), np.empty(n), np.empty((n, 3))
+    GD = np.empty(n)
+    CR, CI = np.empty((n, M)), np.empty((n, M))
+    dst = np.empty((n, len(mk.DST)))
+    ist_a = np.zeros((n, len(mk.IST)), dtype=np.int64)
+    SW = np.empty((n, mk.SWM, 3))
+
+    taylor = _end_derivative_rows(xn, bw, predictor_order)
+    C_prev = None
+    H_prev = math.nan
+    H = min(float(window), float(window_max), max(t_end - t0, 1e-300))
+    H_min = 1e-9 * max(1.0, t_end)
+    totals = np.zeros(len(mk.IST), dtype=np.int64)     # over the accepted sweeps
+    work = np.zeros(len(mk.IST), dtype=np.int64)       # over every sweep
+    steps_per_agent = np.zeros(n, dtype=np.int64)
+    n_windows = n_sweeps = n_retries = 0
+    windows: list[float] = []
+    status = "success"
+    message = ""
+    stop_time = stop_agent = None
+    t_prev = t0
+    while t0 < t_end:
+        if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
+            status = "wall_time_exceeded"
+            stop_time = t0
+            break
+        t1 = t0 + H
+        if t1 > t_end or t_end - t1 < 1e-9 * H:
+            t1 = t_end
+        Hw = t1 - t0
+        if C_prev is None:      # first window: rotation at the current turn rates
+            C = c_end[:, None] * np.exp(1j * gd[:, None] * (xn[None, :] * Hw))
+        else:                   # Taylor extrapolation of the last window's interpolant
+            C = _extrapolate(C_prev, taylor, xn * (Hw / H_prev))
+        redo = np.ones(n, bool)
+        j0 = int(np.searchsorted(ts, t0, side="right"))
+        converged = False
+        halt = None
+        for _sweep in range(max_iter):
+            S = adj @ C
+            mk.window_sweep(t0, t1, xn, bw, Y, MODE, BR, HIST,
+                            np.ascontiguousarray(S.real), np.ascontiguousarray(S.imag), redo,
+                            par, deg, rtol, atol, resolution_floor, enter, leave, LOG_FLOOR,
+                            ts, j0, Yn, MODEn, BRn, HISTn, GD, CR, CI, ys, smode, sbranch,
+                            dst, ist_a, SW, blocks)
+            n_sweeps += 1
+            work += ist_a[redo].sum(axis=0)
+            codes = ist_a[:, 0]
+            if np.any((codes != 0) & redo):
+                halt = codes
+                break
+            Cn = CR + 1j * CI
+            change = np.abs(Cn - C).max(axis=1)
+            C = Cn
+            if change.max() <= wr_tol:
+                converged = True
+                break
+            redo = (adj @ (change > wr_tol).astype(float)) > 0
+        if halt is not None:
+            bad = np.flatnonzero(halt != 0)
+            worst = int(bad[np.argmax(halt[bad] == 2)]) if np.any(halt[bad] == 2) else int(bad[0])
+            code = int(halt[worst])
+            if code == 2:
+                status = "barrier_resolution_lost"
+                stop_time, stop_agent = float(dst[worst, mk._STOPT]), worst
+                st[ck._STOPT], ist[ck._STOPA] = stop_time, worst
+                message = ("even the barrier chart cannot represent the margin (exp underflow)"
+                           if ist_a[worst, mk._STOPK] == 1 else
+                           "an agent fell below the resolution floor before entering the chart")
+                ist[ck._STOPK] = ist_a[worst, mk._STOPK]
+            else:
+                status = _STATUS_NAMES.get(code, "step_failed")
+                stop_time, stop_agent = float(dst[worst, mk._STOPT]), worst
+                message = (f"agent {worst}: step size underflow at t = {stop_time:.6g} s"
+                           if code == 3 else f"agent {worst}: state outside the domain")
+            break
+        if not converged:
+            n_retries += 1
+            H = 0.5 * Hw
+            if H < H_min:
+                status = "step_failed"
+                stop_time = t0
+                message = (f"waveform relaxation did not converge in {max_iter} sweeps even "
+                           f"for windows of {Hw:.3g} s at t = {t0:.6g} s")
+                break
+            continue
+        # ------------------------------------------------------------ accept the window
+        Y, Yn = Yn, Y
+        MODE, MODEn = MODEn, MODE
+        BR, BRn = BRn, BR
+        HIST, HISTn = HISTn, HIST
+        gd = GD.copy()
+        c_end = C[:, -1].copy()
+        C_prev, H_prev = C, Hw
+        totals += ist_a.sum(axis=0)
+        steps_per_agent += ist_a[:, mk._NSTEPS]
+        _fold_agent_diagnostics(st, ist, dst)
+        nsw = ist_a[:, mk._NSW]
+        for k in np.flatnonzero(nsw):
+            for i in range(min(int(nsw[k]), mk.SWM)):
+                ck._log_switch(SW[k, i, 0], int(k), int(SW[k, i, 1]), SW[k, i, 2], sw_t, sw_a,
+                               sw_to, sw_d, ist)
+        if ist[ck._NBUF] >= buf_t.size:
+            buf_t = np.concatenate([buf_t, np.empty(buf_t.size)])
+            buf_l = np.concatenate([buf_l, np.empty(buf_l.size)])
+        yv = np.ascontiguousarray(Y.ravel())
+        ck.mixed_eval(yv, MODE, BR, par, indptr, indices, f, tm, False, False, J, jb)
+        ck._observe(t1, yv, MODE, BR, par, indptr, tm, rtol, st, ist, buf_t, buf_l)
+        kw = int(np.argmin(dst[:, mk._MINLOG]))
+        nb = ist[ck._NBUF] - 1
+        if dst[kw, mk._MINLOG] < buf_l[nb]:       # the window's closest approach
+            buf_t[nb], buf_l[nb] = dst[kw, mk._MINLOGT], dst[kw, mk._MINLOG]
+        n_windows += 1
+        windows.append(Hw)
+        sweeps = _sweep + 1
+        H = Hw * (1.5 if sweeps <= 2 else 1.15 if sweeps == 3 else 0.9 if sweeps == 4 else 0.7)
+        H = min(H, float(window_max))
+        t0 = t1
+        if progress is not None:
+            progress.update(t0 - t_prev)
+            t_prev = t0
+    n_out = int(np.searchsorted(ts, t0, side="right")) if status != "success" else ns
+    # ------------------------------------------------------------------ samples
+    ysm, smd, sbr = ys[:n_out], smode[:n_out], sbranch[:n_out]
+    yo = np.empty((n_out, m))
+    gaps = np.empty((n_out, n))
+    sB = np.empty((n_out, n))
+    slogD = np.empty((n_out, n))
+    if n_out:
+        ck.sample_terms(ysm, smd, sbr, par, indptr, indices, yo, gaps, sB, slogD)
+    if plane == "original" and n_out:
+        Yo = yo.reshape(n_out, n, 4)
+        r, v, th = to_original(geom, Yo[..., 0] + 1j * Yo[..., 1], Yo[..., 2], Yo[..., 3])
+        out = np.stack([r.real, r.imag, v, th], axis=-1).reshape(n_out, m)
+    else:
+        out = yo
+    nb = int(ist[ck._NBUF])
+    step_logD = buf_l[:nb].copy()
+    run = EngineRun(status=status, ys=out, n_out=n_out, step_t=buf_t[:nb].copy(),
+                    step_min_D=np.exp(step_logD))
+    min_log = float(st[ck._MINLOG])
+    run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
+    run.min_D_time, run.min_D_agent = float(st[ck._MINLOGT]), int(ist[ck._MINA])
+    run.max_speed_error_ratio = float(st[ck._MAXSPR])
+    run.min_fence_clearance_m = float(st[ck._MINCLR])
+    run.min_fence_clearance_time = float(st[ck._MINCLRT])
+    run.min_fence_clearance_agent = int(ist[ck._MINCLRA])
+    run.V_initial, run.V_final = float(st[ck._V0]), float(st[ck._VFIN])
+    run.max_V_increase, run.V_tolerance = float(st[ck._MAXVINC]), float(st[ck._VTOL])
+    run.lyapunov_nonincreasing = bool(ist[ck._LYAPOK])
+    run.n_steps = int(totals[mk._NSTEPS])
+    run.n_rejected_barrier = int(totals[mk._NREJB])
+    run.nfev, run.njev, run.nlu = (int(work[mk._NFEV]), int(work[mk._NJEV]),
+                                   int(work[mk._NLU]))
+    run.stop_time, run.stop_agent = stop_time, stop_agent
+    run.message = message
+    run.t_last = t0
+    nsw = int(ist[ck._NSW])
+    switches = [{"t": float(sw_t[i]), "agent": int(sw_a[i]),
+                 "to": "chart" if sw_to[i] else "ordinary", "D_ratio": float(sw_d[i])}
+                for i in range(min(nsw, scap))]
+    final = Y.ravel().copy()
+    run.y_last = None
+    run.info = {"final_modes": ChartModes(MODE.copy(), BR.copy()),
+                "final_mixed_state": final, "method": "multirate", "rtol": rtol,
+                "atol": atol, "jacobian": "analytic, own 4x4 block per agent",
+                "rhs": "numba", "integrated_plane": "transformed+chart", "enter": enter,
+                "leave": leave, "min_log_D_ratio": min_log,
+                "min_log10_D_ratio": min_log / math.log(10.0),
+                "step_log_D_ratio": step_logD, "sample_gap": gaps,
+                "sample_B": sB, "sample_log_D_ratio": slogD,
+                "sample_mixed": ysm.copy(), "sample_mode": smd.copy(),
+                "sample_branch": sbr.copy(), "chart_switches": switches,
+                "n_rejected_error": int(totals[mk._NREJE]),
+                "n_newton_failures": int(totals[mk._NNF]),
+                "n_windows": n_windows, "n_sweeps": n_sweeps, "n_window_retries": n_retries,
+                "window_min": min(windows) if windows else math.nan,
+                "window_max": max(windows) if windows else math.nan,
+                "agent_steps_all_sweeps": int(work[mk._NSTEPS]),
+                "agent_steps_max": int(steps_per_agent.max()) if n else 0,
+                "agent_steps_median": float(np.median(steps_per_agent)) if n else 0.0,
+                "wr_tol": wr_tol, "nodes": nodes, "blocks": blocks,
+                "threads": numba.get_num_threads(), "cpus": os.cpu_count()}
+    return run
+
+
+def _end_derivative_rows(xn: np.ndarray, bw: np.ndarray, order: int) -> np.ndarray:
+    """Rows ``R[r]`` (r = 0..order) with ``R[r] @ v`` the r-th derivative at ``x = 1`` of
+    the polynomial interpolating ``v`` at the nodes ``xn`` (barycentric weights ``bw``),
+    divided by ``r!`` (Taylor coefficients)."""
+    M = xn.size
+    dx = xn[:, None] - xn[None, :]
+    np.fill_diagonal(dx, 1.0)
+    D = (bw[None, :] / bw[:, None]) / dx
+    np.fill_diagonal(D, 0.0)
+    np.fill_diagonal(D, -D.sum(axis=1))
+    rows = [np.eye(M)[-1]]
+    Dr = np.eye(M)
+    for r in range(1, order + 1):
+        Dr = Dr @ D
+        rows.append(Dr[-1] / math.factorial(r))
+    return np.array(rows)
+
+
+def _extrapolate(C_prev: np.ndarray, taylor: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """Taylor extrapolation from the end of the previous window: ``C_prev`` (N, M) node
+    values there, ``dx`` (M,) the new nodes' distances from its end in its length units."""
+    coef = C_prev @ taylor.T                              # (N, order + 1)
+    powers = dx[None, :] ** np.arange(taylor.shape[0])[:, None]   # (order + 1, M)
+    return coef @ powers
+
+
+def _gamma_rates(F: np.ndarray, mode: np.ndarray, tm: np.ndarray) -> np.ndarray:
+    """``d gamma_k/dt`` of every agent from the mixed right-hand side ``F`` (N, 4)."""
+    gd = F[:, 3].copy()
+    if np.any(mode):
+        eps, P, C = tm[ck._EPSR], tm[ck._PR], tm[ck._CC]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            chart = F[:, 1] + eps * (P * F[:, 0] + F[:, 2]) / C
+        gd = np.where(mode, chart, gd)
+    return gd
+
+
+def _fold_agent_diagnostics(st: np.ndarray, ist: np.ndarray, dst: np.ndarray) -> None:
+    """Fold the per-agent diagnostics of an accepted window into the run's (``ck`` slots)."""
+    k = int(np.argmin(dst[:, mk._MINLOG]))
+    if dst[k, mk._MINLOG] < st[ck._MINLOG]:
+        st[ck._MINLOG], st[ck._MINLOGT], ist[ck._MINA] = (dst[k, mk._MINLOG],
+                                                          dst[k, mk._MINLOGT], k)
+    st[ck._MAXSPR] = max(st[ck._MAXSPR], float(dst[:, mk._MAXSPR].max()))
+    k = int(np.argmin(dst[:, mk._MINCLR]))
+    if dst[k, mk._MINCLR] < st[ck._MINCLR]:
+        st[ck._MINCLR], st[ck._MINCLRT], ist[ck._MINCLRA] = (dst[k, mk._MINCLR],
+                                                             dst[k, mk._MINCLRT], k)
+
+
+def warm_up() -> float:
+    """Compile (or load from the on-disk cache) the kernels; returns the seconds taken."""
+    t0 = _time.perf_counter()
+    from .base import warm_up_case
+
+    law, _yo, y_tr = warm_up_case()
+    integrate_multirate(law, "transformed", y_tr, np.array([0.0, 0.05, 0.1]))
+    return _time.perf_counter() - t0
