@@ -117,8 +117,10 @@ def run(
     t_final: Annotated[float | None, typer.Option(help="Override the horizon [s].")] = None,
     samples: Annotated[int | None, typer.Option(help="Override the number of samples.")] = None,
     plane: Annotated[str | None, typer.Option(help="original | transformed")] = None,
-    method: Annotated[str | None, typer.Option(help="Integration engine (default: the "
-                                              "library default).")] = None,
+    method: Annotated[str | None, typer.Option(
+        help="Integration engine: auto (default: multirate for large swarms, else "
+             "radau-numba), radau-numba, multirate, chart-numba, radau (scipy reference), "
+             "chart, rosenbrock.")] = None,
     rtol: Annotated[float | None, typer.Option(help="Relative tolerance.")] = None,
     atol: Annotated[float | None, typer.Option(help="Absolute tolerance.")] = None,
     progress: Annotated[bool | None, typer.Option("--progress/--no-progress")] = None,

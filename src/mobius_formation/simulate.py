@@ -31,10 +31,13 @@ from .planes import normalised_to_physical_state, to_original, to_transformed
 from .problem import Problem
 
 __all__ = ["simulate", "SimulationResult", "Diagnostics", "InfeasibleProblemError",
-           "CHART_HANDOFF"]
+           "CHART_HANDOFF", "AUTO_MULTIRATE_MIN_AGENTS"]
 
 #: Margin D/delta_T^2 at which a run is handed over to the barrier-chart engine.
 CHART_HANDOFF = 1e-8
+
+#: ``method="auto"`` uses ``multirate`` from this many agents on, ``radau-numba`` below.
+AUTO_MULTIRATE_MIN_AGENTS = 64
 
 Status = Literal["success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded"]
 
@@ -280,7 +283,7 @@ def _progress_bar(enabled: bool | None, total: float):
 def simulate(
     problem: Problem,
     *,
-    method: str = "radau-numba",
+    method: str = "auto",
     rtol: float = 1e-9,
     atol: float = 1e-12,
     resolution_floor: float = 1e-12,
@@ -301,7 +304,11 @@ def simulate(
         ``"transformed"`` (``model_transformed_plane`` under Theorem 1's laws).
     method : str
         Engine name (``mobius_formation.engines.ENGINES``): ``"radau"`` is barrier-safe
-        Radau IIA (order 5) with the analytic Jacobian, the reference.
+        Radau IIA (order 5) with the analytic Jacobian, the reference; ``"radau-numba"`` the
+        same compiled; ``"multirate"`` gives every agent its own step size (for swarms, where
+        one agent near its barrier would otherwise set everyone's step).  ``"auto"``
+        (default): ``"multirate"`` from ``AUTO_MULTIRATE_MIN_AGENTS`` agents on, else
+        ``"radau-numba"``; ``result.engine["method"]`` records the choice.
     rtol, atol : float
         Local error tolerances (normalised units).  The defaults make the samples a true
         solution to about 1e-7 on the paper's scenarios.
@@ -335,9 +342,13 @@ def simulate(
                           ("resolution_floor", resolution_floor, 1.0)):
         if not (isinstance(val, int | float) and math.isfinite(val) and 0 < val < hi):
             raise ValueError(f"{name}: must be a number in (0, {hi}), got {val!r}")
-    key = method.lower()
-    if key not in ENGINES:
-        raise ValueError(f"method: unknown engine {method!r}; available: {sorted(ENGINES)}")
+    key = method.lower() if isinstance(method, str) else method
+    if key == "auto":
+        key = ("multirate" if problem.graph.n >= AUTO_MULTIRATE_MIN_AGENTS
+               else "radau-numba")
+    elif key not in ENGINES:
+        raise ValueError(f"method: unknown engine {method!r}; available: "
+                         f"{sorted(ENGINES) + ['auto']}")
     if check:
         report = check_feasibility(problem)
         if not report.ok:
