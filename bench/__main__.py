@@ -1,10 +1,11 @@
 """Benchmark: ``python -m bench [--quick]`` prints each figure and writes bench/RESULTS.md.
 
 Figures (baseline = scipy Radau + analytic Jacobian + numpy RHS, ``method="radau"``, measured
-in the same run), each for the compiled engines ``radau-numba`` (default) and ``rosenbrock``:
-paper sync T=300 at equal final-state error vs a tight Radau reference; ring scaling (time per
-simulated second per agent, wall time capped per size); batch throughput; controller latency
-(N=100); CLI wall time.
+in the same run), each for the compiled engines ``radau-numba`` and ``rosenbrock``: paper sync
+T=300 at equal final-state error vs a tight Radau reference; ring scaling (time per simulated
+second per agent, wall time capped per size; also the per-agent-step ``multirate`` engine,
+which ``method="auto"`` picks for large swarms); batch throughput; controller latency (N=100);
+CLI wall time.
 """
 
 from __future__ import annotations
@@ -83,7 +84,12 @@ def main(quick: bool = False) -> None:
     geom, gains = p.geometry, p.gains
     sizes = [5, 50, 500] if quick else [5, 50, 500, 5000, 10000]
     cap = 15.0 if quick else 25.0
-    out(f"  (each run capped at {cap:.0f} s of wall time; baseline only up to N = 500)")
+    cap_mr = 15.0 if quick else 240.0
+    scale_engines = ("radau", "radau-numba", "multirate")
+    simulate(p.replace(t_final=1.0, samples=2), method="multirate", progress=False)
+    out(f"  (each run capped at {cap:.0f} s of wall time, multirate at {cap_mr:.0f} s; "
+        "baseline only up to N = 500)")
+    big = None
     for n in sizes:
         # small initial errors (5 % of the feasible set), so that the run measures the
         # engines; with the barrier-chart hand-over (as simulate() does by default): the
@@ -92,12 +98,13 @@ def main(quick: bool = False) -> None:
                                      speed_fraction=0.05)
         pr = Problem(geom, ring(n), gains, init, t_final=100.0, samples=11)
         per_m = {}
-        for meth in engines:
+        for meth in scale_engines:
             if meth == "radau" and n > 500:
                 continue
             t0 = time.perf_counter()
             r = simulate(pr, method=meth, rtol=1e-8, atol=1e-11, progress=False,
-                         max_wall_time=cap, barrier_chart=True)
+                         max_wall_time=cap_mr if meth == "multirate" else cap,
+                         barrier_chart=True)
             w = time.perf_counter() - t0
             tr = float(r.t[-1]) if r.t.size else 0.0
             if r.stop_time is not None:
@@ -108,9 +115,23 @@ def main(quick: bool = False) -> None:
                 f"{r.diagnostics.n_steps} steps, {per * 1e6:.2f} us per sim-second per agent, "
                 f"min D ratio {r.diagnostics.min_D_ratio:.1e}, "
                 f"{w / max(r.diagnostics.n_steps, 1) / n * 1e9:.0f} ns per step per agent")
+            if meth == "multirate":
+                e = r.engine
+                out(f"             multirate: {e['n_windows']} windows, {e['n_sweeps']} sweeps,"
+                    f" agent steps median {e['agent_steps_median']:.0f}, max "
+                    f"{e['agent_steps_max']}, {w / max(e['agent_steps_all_sweeps'], 1) * 1e9:.0f}"
+                    f" ns per agent step (all sweeps)")
+                if n == sizes[-1]:
+                    big = (n, w, tr, r.status)
         if "radau" in per_m:
             out("             ratio vs baseline: " + ", ".join(
-                f"{m} {per_m['radau'] / per_m[m]:.1f}x" for m in engines[1:]))
+                f"{m} {per_m['radau'] / per_m[m]:.1f}x" for m in scale_engines[1:]))
+    if big is not None:
+        n, w, tr, stt = big
+        done = stt == "success" and tr >= 100.0
+        verdict = (f"met ({120.0 / w:.1f}x under)" if done and w < 120.0 else
+                   f"MISSED (reached t = {tr:.1f} s, {stt}, in {w:.0f} s)")
+        out(f"  N = {n}, T = 100 with multirate: {w:.1f} s (target 120 s): {verdict}")
     # 3. batch
     out("\n## batch throughput, N = 5, T = 300, rtol 1e-8")
     B = 40 if quick else 100
@@ -156,7 +177,7 @@ def main(quick: bool = False) -> None:
     out("\n## `mobius-formation run paper-sync` from a cold shell (cache warm)")
     exe = Path(sys.executable).with_name("mobius-formation")
     cli = {}
-    for label in ("radau", "default engine (radau-numba)", "rosenbrock"):
+    for label in ("radau", "default engine (auto: radau-numba at N = 5)", "rosenbrock"):
         cmd = [str(exe), "run", "paper-sync", "--out", "/tmp/_bench_cli", "--no-progress"]
         if label == "rosenbrock":
             cmd += ["--method", "rosenbrock", "--rtol", "1e-11", "--atol", "1e-14"]

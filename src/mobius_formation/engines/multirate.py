@@ -365,6 +365,7 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
                 "sample_B": sB, "sample_log_D_ratio": slogD,
                 "sample_mixed": ysm.copy(), "sample_mode": smd.copy(),
                 "sample_branch": sbr.copy(), "chart_switches": switches,
+                "n_chart_switches": nsw,
                 "n_rejected_error": int(totals[mk._NREJE]),
                 "n_newton_failures": int(totals[mk._NNF]),
                 "n_windows": n_windows, "n_sweeps": n_sweeps, "n_window_retries": n_retries,
