@@ -11,6 +11,7 @@ stops with status ``barrier_resolution_lost``, naming the time and the agent.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time as _time
@@ -330,7 +331,8 @@ def simulate(
         usual coordinates still carry ~8 digits of it), continue the run with the ``chart``
         engine (:mod:`mobius_formation.engines.chart_radau`), whose per-agent barrier charts
         resolve margins far below 1e-16.  With ``False`` such a run stops with
-        ``barrier_resolution_lost`` at ``resolution_floor``.
+        ``barrier_resolution_lost`` at ``resolution_floor``.  (``multirate`` switches each
+        agent into its chart itself; ``False`` turns that off.)
 
     Returns
     -------
@@ -366,8 +368,11 @@ def simulate(
     t_samples = np.linspace(0.0, problem.t_final, problem.samples)
     bar = _progress_bar(progress, problem.t_final)
     use_chart = barrier_chart and key != "chart"
+    engine = ENGINES[key]
+    if key == "multirate" and not barrier_chart:     # per-agent charts off: never enter
+        engine = functools.partial(engine, enter=-1.0)
     try:
-        run = ENGINES[key](law, problem.plane, y0, t_samples, rtol=rtol, atol=atol,
+        run = engine(law, problem.plane, y0, t_samples, rtol=rtol, atol=atol,
                            resolution_floor=max(resolution_floor, CHART_HANDOFF) if use_chart
                            else resolution_floor, progress=bar, max_wall_time=max_wall_time)
         if use_chart and run.status == "barrier_resolution_lost":
