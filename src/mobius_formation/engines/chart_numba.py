@@ -32,7 +32,8 @@ from .base import EngineRun, read_kernel_stats
 from .chart_radau import ENTER, LEAVE, LOG_FLOOR
 from .radau_numba import DENSE_MAX
 
-__all__ = ["integrate_chart_numba", "pack_chart_params", "warm_up"]
+__all__ = ["integrate_chart_numba", "pack_chart_params", "mixed_initial_state",
+           "mixed_samples", "warm_up"]
 
 
 def pack_chart_params(law: ControlLaw) -> np.ndarray:
@@ -42,6 +43,43 @@ def pack_chart_params(law: ControlLaw) -> np.ndarray:
     Rf = float(geom.image_fence_radius)
     return np.concatenate([kn.pack_params(law, "transformed"),
                            [Rf, 1.0 if Rf > abs(geom.sigma) else 0.0]])
+
+
+def mixed_initial_state(law: ControlLaw, plane: str, y0: np.ndarray,
+                        initial_modes: ChartModes | None):
+    """Start of a mixed ordinary/chart run: ``(Y (N, 4), mode, branch)``.  ``y0`` is in
+    ``plane``, or already mixed with the modes ``initial_modes``."""
+    n = y0.size // 4
+    Y0 = np.asarray(y0, dtype=float).reshape(n, 4)
+    if initial_modes is not None:
+        return (Y0.copy(), np.array(initial_modes.mode, dtype=bool),
+                np.array(initial_modes.branch, dtype=float))
+    if plane == "original":
+        rho, s, gam = to_transformed(law.geometry, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2],
+                                     Y0[:, 3])
+        Yt = np.column_stack([rho.real, rho.imag, s, gam])
+    else:
+        Yt = Y0.copy()
+    return Yt, np.zeros(n, bool), np.ones(n)
+
+
+def mixed_samples(law: ControlLaw, plane: str, par, indptr, indices, ysm, smd, sbr):
+    """Mixed samples ``ysm`` (modes ``smd``, branches ``sbr``) -> ``(states in plane, gap,
+    B, ln D/delta_T^2)`` (:func:`._chart_kernels.sample_terms`)."""
+    n_out, m = ysm.shape
+    n = m // 4
+    yo = np.empty((n_out, m))
+    gaps = np.empty((n_out, n))
+    sB = np.empty((n_out, n))
+    slogD = np.empty((n_out, n))
+    if n_out:
+        ck.sample_terms(ysm, smd, sbr, par, indptr, indices, yo, gaps, sB, slogD)
+    if plane == "original" and n_out:
+        Yo = yo.reshape(n_out, n, 4)
+        r, v, th = to_original(law.geometry, Yo[..., 0] + 1j * Yo[..., 1], Yo[..., 2],
+                               Yo[..., 3])
+        return np.stack([r.real, r.imag, v, th], axis=-1).reshape(n_out, m), gaps, sB, slogD
+    return yo, gaps, sB, slogD
 
 
 def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray,
@@ -57,21 +95,9 @@ def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
     (accepted steps between returns to Python when ``progress``/``max_wall_time`` is given).
     """
     wall0 = _time.perf_counter()
-    geom = law.geometry
     n = y0.size // 4
     m = 4 * n
-    Y0 = np.asarray(y0, dtype=float).reshape(n, 4)
-    if initial_modes is not None:
-        mode = np.array(initial_modes.mode, dtype=bool)
-        branch = np.array(initial_modes.branch, dtype=float)
-        Yt = Y0.copy()
-    elif plane == "original":
-        rho, s, gam = to_transformed(geom, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
-        Yt = np.column_stack([rho.real, rho.imag, s, gam])
-        mode, branch = np.zeros(n, bool), np.ones(n)
-    else:
-        Yt = Y0.copy()
-        mode, branch = np.zeros(n, bool), np.ones(n)
+    Yt, mode, branch = mixed_initial_state(law, plane, y0, initial_modes)
     if linear == "auto":
         dense = m <= DENSE_MAX
     elif linear in ("dense", "block"):
@@ -147,18 +173,7 @@ def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
     nb = int(ist[ck._NBUF])
     # ------------------------------------------------------------------ samples
     ysm, smd, sbr = ys[:n_out], smode[:n_out], sbranch[:n_out]
-    yo = np.empty((n_out, m))
-    gaps = np.empty((n_out, n))
-    sB = np.empty((n_out, n))
-    slogD = np.empty((n_out, n))
-    if n_out:
-        ck.sample_terms(ysm, smd, sbr, par, indptr, indices, yo, gaps, sB, slogD)
-    if plane == "original" and n_out:
-        Yo = yo.reshape(n_out, n, 4)
-        r, v, th = to_original(geom, Yo[..., 0] + 1j * Yo[..., 1], Yo[..., 2], Yo[..., 3])
-        out = np.stack([r.real, r.imag, v, th], axis=-1).reshape(n_out, m)
-    else:
-        out = yo
+    out, gaps, sB, slogD = mixed_samples(law, plane, par, indptr, indices, ysm, smd, sbr)
     step_t = buf_t[:nb].copy()
     step_logD = buf_l[:nb].copy()
     run = EngineRun(status=status, ys=out, n_out=n_out, step_t=step_t,

@@ -54,11 +54,10 @@ import scipy.sparse as sp
 
 from ..chart import ChartModes
 from ..control import ControlLaw
-from ..planes import to_original, to_transformed
 from . import _chart_kernels as ck
 from . import _multirate_kernels as mk
-from .base import EngineRun
-from .chart_numba import pack_chart_params
+from .base import EngineRun, read_kernel_stats
+from .chart_numba import mixed_initial_state, mixed_samples, pack_chart_params
 from .chart_radau import ENTER, LEAVE, LOG_FLOOR
 
 __all__ = ["integrate_multirate", "warm_up"]
@@ -120,21 +119,9 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
     if wr_tol is None:
         wr_tol = rtol
     _check_option("wr_tol", wr_tol, 1e-15, 0.1)
-    geom = law.geometry
     n = y0.size // 4
     m = 4 * n
-    Y0 = np.asarray(y0, dtype=float).reshape(n, 4)
-    if initial_modes is not None:
-        mode = np.array(initial_modes.mode, dtype=bool)
-        branch = np.array(initial_modes.branch, dtype=float)
-        Yt = Y0.copy()
-    elif plane == "original":
-        rho, s, gam = to_transformed(geom, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
-        Yt = np.column_stack([rho.real, rho.imag, s, gam])
-        mode, branch = np.zeros(n, bool), np.ones(n)
-    else:
-        Yt = Y0.copy()
-        mode, branch = np.zeros(n, bool), np.ones(n)
+    Yt, mode, branch = mixed_initial_state(law, plane, y0, initial_modes)
     par = pack_chart_params(law)
     indptr = np.ascontiguousarray(law.graph.indptr, dtype=np.int64)
     indices = np.ascontiguousarray(law.graph.indices, dtype=np.int64)
@@ -316,18 +303,7 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
     n_out = int(np.searchsorted(ts, t0, side="right")) if status != "success" else ns
     # ------------------------------------------------------------------ samples
     ysm, smd, sbr = ys[:n_out], smode[:n_out], sbranch[:n_out]
-    yo = np.empty((n_out, m))
-    gaps = np.empty((n_out, n))
-    sB = np.empty((n_out, n))
-    slogD = np.empty((n_out, n))
-    if n_out:
-        ck.sample_terms(ysm, smd, sbr, par, indptr, indices, yo, gaps, sB, slogD)
-    if plane == "original" and n_out:
-        Yo = yo.reshape(n_out, n, 4)
-        r, v, th = to_original(geom, Yo[..., 0] + 1j * Yo[..., 1], Yo[..., 2], Yo[..., 3])
-        out = np.stack([r.real, r.imag, v, th], axis=-1).reshape(n_out, m)
-    else:
-        out = yo
+    out, gaps, sB, slogD = mixed_samples(law, plane, par, indptr, indices, ysm, smd, sbr)
     nb = int(ist[ck._NBUF])
     step_logD = buf_l[:nb].copy()
     run = EngineRun(status=status, ys=out, n_out=n_out, step_t=buf_t[:nb].copy(),
@@ -335,13 +311,7 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
     min_log = float(st[ck._MINLOG])
     run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
     run.min_D_time, run.min_D_agent = float(st[ck._MINLOGT]), int(ist[ck._MINA])
-    run.max_speed_error_ratio = float(st[ck._MAXSPR])
-    run.min_fence_clearance_m = float(st[ck._MINCLR])
-    run.min_fence_clearance_time = float(st[ck._MINCLRT])
-    run.min_fence_clearance_agent = int(ist[ck._MINCLRA])
-    run.V_initial, run.V_final = float(st[ck._V0]), float(st[ck._VFIN])
-    run.max_V_increase, run.V_tolerance = float(st[ck._MAXVINC]), float(st[ck._VTOL])
-    run.lyapunov_nonincreasing = bool(ist[ck._LYAPOK])
+    read_kernel_stats(run, st, ist, ck)     # then the per-agent counts replace the window's
     run.n_steps = int(totals[mk._NSTEPS])
     run.n_rejected_barrier = int(totals[mk._NREJB])
     run.nfev, run.njev, run.nlu = (int(work[mk._NFEV]), int(work[mk._NJEV]),
