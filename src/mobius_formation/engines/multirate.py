@@ -79,7 +79,7 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
                         leave: float = LEAVE, initial_modes: ChartModes | None = None,
                         nodes: int = 6, wr_tol: float | None = None, window: float = 1.0,
                         window_max: float = 10.0, max_iter: int = 8,
-                        predictor_order: int = 3, blocks: int | None = None) -> EngineRun:
+                        predictor_order: int = 4, blocks: int | None = None) -> EngineRun:
     """Integrate with per-agent step sizes by waveform relaxation (see the module docstring).
 
     Parameters
