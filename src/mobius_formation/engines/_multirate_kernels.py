@@ -59,7 +59,7 @@ def barycentric(x, xn, bw, vr, vi):
     den = 0.0
     for i in range(xn.shape[0]):
         d = x - xn[i]
-        if d == 0.0:
+        if abs(d) < 1e-14:      # at a node (to rounding): its value; bw/d would overflow
             return vr[i], vi[i]
         q = bw[i] / d
         num_r += q * vr[i]

@@ -18,8 +18,12 @@ How.  The closed loop couples agent ``k`` to the others only through
    on 4 unknowns, its own step size and chart switches), with ``S_k(t)`` interpolated from
    its neighbours' node values; each agent returns its own node values;
 3. repeat the sweep with the new node values (Jacobi waveform relaxation) until no node value
-   changes by more than ``wr_tol``; agents none of whose neighbours changed by more than
-   ``wr_tol`` are not integrated again;
+   changes by more than ``tol_c``; agents none of whose neighbours changed by more than
+   ``tol_c`` are not integrated again.  ``tol_c = wr_tol / min(1, max(g H, 0.01))`` with
+   ``g = |K|/sigma^2 max_k deg k`` (an input error ``d`` moves an agent's state by about
+   ``g H d`` over the window), so ``wr_tol`` is a state-level tolerance; then check that
+   the input is resolved *between* the nodes too: the last two Chebyshev coefficients of
+   every ``e^{i gamma_j}`` must be below ``tol_c``, else the window is shortened and redone;
 4. if ``max_iter`` sweeps do not converge, halve ``H`` and redo the window; otherwise accept
    it and grow or shrink ``H`` by the number of sweeps it took.
 
@@ -45,6 +49,7 @@ sizes.  Same contract and ``info`` keys as ``chart-numba`` otherwise
 from __future__ import annotations
 
 import math
+import numbers
 import os
 import time as _time
 
@@ -66,7 +71,8 @@ _STATUS_NAMES = {3: "step_failed", 4: "initial_state_outside_domain"}
 
 
 def _check_option(name: str, value, lo: float, hi: float, integer: bool = False):
-    ok = isinstance(value, int if integer else (int, float)) and not isinstance(value, bool)
+    kinds = numbers.Integral if integer else numbers.Real
+    ok = isinstance(value, kinds) and not isinstance(value, bool | np.bool_)
     if not ok or not (math.isfinite(value) and lo <= value <= hi):
         kind = "an integer" if integer else "a number"
         raise ValueError(f"{name}: must be {kind} in [{lo}, {hi}], got {value!r}")
@@ -117,8 +123,10 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
     _check_option("window", window, 1e-9, 1e9)
     _check_option("window_max", window_max, 1e-9, 1e9)
     if wr_tol is None:
-        wr_tol = rtol
+        wr_tol = min(max(rtol, 1e-14), 0.1)
     _check_option("wr_tol", wr_tol, 1e-15, 0.1)
+    if blocks is not None:
+        _check_option("blocks", blocks, 1, 1 << 30, integer=True)
     n = y0.size // 4
     m = 4 * n
     Yt, mode, branch = mixed_initial_state(law, plane, y0, initial_modes)
@@ -187,6 +195,8 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
     SW = np.empty((n, mk.SWM, 3))
 
     taylor = _end_derivative_rows(xn, bw, predictor_order)
+    tail = _chebyshev_tail_rows(xn)
+    gain = abs(law.gains.K) / law.geometry.sigma ** 2 * max(int(deg.max()) if n else 1, 1)
     C_prev = None
     H_prev = math.nan
     H = min(float(window), float(window_max), max(t_end - t0, 1e-300))
@@ -194,7 +204,7 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
     totals = np.zeros(len(mk.IST), dtype=np.int64)     # over the accepted sweeps
     work = np.zeros(len(mk.IST), dtype=np.int64)       # over every sweep
     steps_per_agent = np.zeros(n, dtype=np.int64)
-    n_windows = n_sweeps = n_retries = 0
+    n_windows = n_sweeps = n_retries = n_interp_rejects = 0
     windows: list[float] = []
     status = "success"
     message = ""
@@ -209,6 +219,9 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
         if t1 > t_end or t_end - t1 < 1e-9 * H:
             t1 = t_end
         Hw = t1 - t0
+        # tolerance on e^{i gamma_j}: an input error d moves an agent's state by about
+        # |K|/sigma^2 * deg * H * d over the window, so wr_tol is the state-level target
+        tol_c = wr_tol / min(1.0, max(gain * Hw, 0.01))
         if C_prev is None:      # first window: rotation at the current turn rates
             C = c_end[:, None] * np.exp(1j * gd[:, None] * (xn[None, :] * Hw))
         else:                   # Taylor extrapolation of the last window's interpolant
@@ -233,10 +246,19 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
             Cn = CR + 1j * CI
             change = np.abs(Cn - C).max(axis=1)
             C = Cn
-            if change.max() <= wr_tol:
+            if change.max() <= tol_c:
                 converged = True
                 break
-            redo = (adj @ (change > wr_tol).astype(float)) > 0
+            redo = (adj @ (change > tol_c).astype(float)) > 0
+        interp_err = math.nan
+        if converged:
+            # the relaxation is consistent at the nodes; is the input between them resolved?
+            # (the last two Chebyshev coefficients of every agent's e^{i gamma} estimate the
+            # interpolation error of the neighbour sums it feeds)
+            interp_err = float(np.abs(C @ tail.T).sum(axis=1).max())
+            if interp_err > tol_c:
+                converged = False
+                n_interp_rejects += 1
         if halt is not None:
             bad = np.flatnonzero(halt != 0)
             worst = int(bad[np.argmax(halt[bad] == 2)]) if np.any(halt[bad] == 2) else int(bad[0])
@@ -258,6 +280,8 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
         if not converged:
             n_retries += 1
             H = 0.5 * Hw
+            if interp_err > tol_c:
+                H = Hw * max(0.1, min(0.7, 0.8 * (tol_c / interp_err) ** (1.0 / nodes)))
             if H < H_min:
                 status = "step_failed"
                 stop_time = t0
@@ -295,6 +319,8 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
         windows.append(Hw)
         sweeps = _sweep + 1
         H = Hw * (1.5 if sweeps <= 2 else 1.15 if sweeps == 3 else 0.9 if sweeps == 4 else 0.7)
+        if interp_err > 0.0:
+            H = min(H, Hw * max(0.7, 0.9 * (tol_c / interp_err) ** (1.0 / nodes)))
         H = min(H, float(window_max))
         t0 = t1
         if progress is not None:
@@ -339,6 +365,7 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
                 "n_rejected_error": int(totals[mk._NREJE]),
                 "n_newton_failures": int(totals[mk._NNF]),
                 "n_windows": n_windows, "n_sweeps": n_sweeps, "n_window_retries": n_retries,
+                "n_interpolation_rejects": n_interp_rejects,
                 "window_min": min(windows) if windows else math.nan,
                 "window_max": max(windows) if windows else math.nan,
                 "agent_steps_all_sweeps": int(work[mk._NSTEPS]),
@@ -365,6 +392,14 @@ def _end_derivative_rows(xn: np.ndarray, bw: np.ndarray, order: int) -> np.ndarr
         Dr = Dr @ D
         rows.append(Dr[-1] / math.factorial(r))
     return np.array(rows)
+
+
+def _chebyshev_tail_rows(xn: np.ndarray) -> np.ndarray:
+    """Rows ``R`` (2, M+1) with ``R @ v`` the last two Chebyshev coefficients of the
+    polynomial interpolating ``v`` at the nodes ``xn`` (on [0, 1])."""
+    u = 2.0 * xn - 1.0
+    V = np.polynomial.chebyshev.chebvander(u, xn.size - 1)
+    return np.linalg.inv(V)[-2:]
 
 
 def _extrapolate(C_prev: np.ndarray, taylor: np.ndarray, dx: np.ndarray) -> np.ndarray:
