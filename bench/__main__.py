@@ -111,10 +111,12 @@ def main(quick: bool = False) -> None:
                 tr = float(r.stop_time)
             per = w / max(tr, 1e-9) / n
             per_m[meth] = per
+            # multirate's n_steps counts agent steps (each agent steps alone)
+            per_step = (f"{w / max(r.diagnostics.n_steps, 1) / n * 1e9:.0f} ns per step per "
+                        "agent" if meth != "multirate" else "steps are per agent")
             out(f"  N = {n:6d} {meth:11s}: {w:7.2f} s for t = {tr:6.1f} s ({r.status}), "
                 f"{r.diagnostics.n_steps} steps, {per * 1e6:.2f} us per sim-second per agent, "
-                f"min D ratio {r.diagnostics.min_D_ratio:.1e}, "
-                f"{w / max(r.diagnostics.n_steps, 1) / n * 1e9:.0f} ns per step per agent")
+                f"min D ratio {r.diagnostics.min_D_ratio:.1e}, {per_step}")
             if meth == "multirate":
                 e = r.engine
                 out(f"             multirate: {e['n_windows']} windows, {e['n_sweeps']} sweeps,"
