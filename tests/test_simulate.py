@@ -175,3 +175,19 @@ def test_simulation_respects_the_post_design_bounds():
         z = p.geometry.to_normalised(r.x + 1j * r.y)
         disc = b["orbit_disc"]
         assert np.all(np.abs(z - complex(*disc["center"])) <= disc["radius"] * (1 + 1e-9))
+
+
+def test_handover_seam_allows_only_the_rounding_of_the_first_engines_V():
+    """At the hand-over to the chart (paper-balancing, t ~ 73 s, D/delta_T^2 ~ 1e-8) the two
+    V evaluations of the same state differ by the rounding of D_k in the usual coordinates:
+    about 2 eps kappa1 delta_T^2/D_k (measured jump 1.2e-10 at rtol 1e-11, above that rtol's
+    10 rtol |V| = 1e-10, so the seam once made the check fail)."""
+    p = load_scenario("paper-balancing").replace(t_final=76.0, samples=77)
+    r = simulate(p, method="radau-numba", rtol=1e-11, atol=1e-14)
+    h = r.diagnostics.handoff
+    assert h is not None and 72.0 < h["t"] < 74.0
+    # the allowance is the derived bound at the hand-over state: kappa1 = 0.004, one agent
+    # at D/delta_T^2 ~ 1e-8 -> 2 * 2.2e-16 * 0.004 / 1e-8 ~ 1.8e-10; the others add ~nothing
+    assert 1e-10 < h["V_seam_rounding"] < 5e-10
+    assert abs(h["V_jump"]) <= r.diagnostics.lyapunov_tolerance + h["V_seam_rounding"]
+    assert r.diagnostics.lyapunov_nonincreasing

@@ -26,6 +26,7 @@ from .control import (
     error_transformed_plane,
     transformed_terms,
 )
+from .dynamics import margins_original, margins_transformed
 from .feasibility import FeasibilityReport, check_feasibility
 from .lyapunov import lyapunov_V, shifted_order_parameter
 from .planes import normalised_to_physical_state, to_original, to_transformed
@@ -78,7 +79,9 @@ class Diagnostics:
     max_speed_error_ratio : float
         ``max_k |s~_k| / delta_S`` (``< 1`` always).
     lyapunov_nonincreasing : bool
-        ``V`` never increased between accepted steps by more than ``lyapunov_tolerance``.
+        ``V`` never increased between accepted steps by more than ``lyapunov_tolerance``
+        (at a hand-over to the barrier chart, plus the rounding of the first engine's ``V``
+        there, ``2 eps kappa1 sum_k delta_T^2/D_k``; both are in ``handoff``).
     max_lyapunov_increase : float
         Largest increase of ``V`` between consecutive accepted steps (0 if none).
     lyapunov_tolerance : float
@@ -466,11 +469,18 @@ def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, m
         merged.min_fence_clearance_time = run.min_fence_clearance_time
         merged.min_fence_clearance_agent = run.min_fence_clearance_agent
     merged.max_speed_error_ratio = max(run.max_speed_error_ratio, run2.max_speed_error_ratio)
-    jump = run2.V_initial - run.V_final                 # the two V evaluations at the hand-over
+    # The two V evaluations at the hand-over state: the chart's is accurate, the first
+    # engine's carries the rounding of D_k = delta_T^2 - |E_k|^2 (about 4 eps delta_T^2, so
+    # kappa1/2 * 4 eps / (D_k/delta_T^2) in V per agent), which the seam is allowed.
+    jump = run2.V_initial - run.V_final
+    margins = margins_transformed if plane == "transformed" else margins_original
+    d_last = margins(law, run.y_last)[0]
+    seam_rounding = float(2.0 * np.finfo(float).eps * law.gains.kappa1
+                          * np.sum(1.0 / np.maximum(d_last, 1e-300)))
     merged.max_V_increase = max(run.max_V_increase, run2.max_V_increase, jump)
     merged.V_tolerance = run.V_tolerance
     merged.lyapunov_nonincreasing = (run.lyapunov_nonincreasing and run2.lyapunov_nonincreasing
-                                     and jump <= run.V_tolerance)
+                                     and jump <= run.V_tolerance + seam_rounding)
     merged.V_initial = run.V_initial
     merged.n_steps = run.n_steps + run2.n_steps
     merged.n_rejected_barrier = run.n_rejected_barrier + run2.n_rejected_barrier
@@ -487,7 +497,8 @@ def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, m
     for key in ("sample_mixed", "sample_mode", "sample_branch"):
         merged.info.pop(key, None)
     merged.info["handoff"] = {"engine": run.info.get("method"), "t": t0,
-                              "min_D_ratio_at_handoff": float(run.step_min_D[-1])}
+                              "min_D_ratio_at_handoff": float(run.step_min_D[-1]),
+                              "V_jump": float(jump), "V_seam_rounding": seam_rounding}
     merged.info["first_engine"] = {k: v for k, v in run.info.items()
                                    if not isinstance(v, np.ndarray)}
     return merged
