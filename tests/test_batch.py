@@ -20,3 +20,19 @@ def test_batch_matches_single_runs():
         np.testing.assert_allclose(tr, ys, rtol=0, atol=1e-8)
         assert abs(s["min_D_ratio"] - single.diagnostics.min_D_ratio) < 1e-6
         assert s["min_D_ratio"] > 0
+
+
+def test_large_swarm_chart_continuation_uses_multirate():
+    """Batch scenarios with 4N > DENSE_MAX continue in multirate, not in chart-numba, whose
+    block-diagonal Newton fails on this 40-agent swarm at rtol 1e-11 (see test_simulate)."""
+    from conftest import near_barrier_problem
+
+    p = near_barrier_problem()
+    out = simulate_batch([p, p], rtol=1e-11, atol=1e-14)
+    ref = simulate(p, method="radau-numba", rtol=1e-11, atol=1e-14, progress=False)
+    assert out.status == ["success", "success"]
+    # same hand-over (the same compiled Radau first) and the same continuation engine as
+    # simulate: closest approach equal to 1e-6 in log10
+    assert np.allclose(out.column("min_log10_D_ratio"), ref.diagnostics.min_log10_D_ratio,
+                       rtol=0, atol=1e-6)
+    assert all(out.column("lyapunov_nonincreasing"))

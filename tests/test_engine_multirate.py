@@ -11,12 +11,12 @@ import math
 
 import numpy as np
 import pytest
+from conftest import near_barrier_swarm as _near_barrier_swarm
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.polynomial import polynomial as npoly
 
 from mobius_formation import load_scenario, simulate
-from mobius_formation.control import ControlLaw
 from mobius_formation.engines import ENGINES
 from mobius_formation.engines import _multirate_kernels as mk
 from mobius_formation.engines.chart_numba import integrate_chart_numba
@@ -79,22 +79,6 @@ def balancing_runs():
     p = load_scenario("paper-balancing").replace(t_final=100.0, samples=101)
     return (p, simulate(p, method="multirate", progress=False),
             simulate(p, method="chart-numba", progress=False, **TIGHT))
-
-
-def _near_barrier_swarm(n=40, ef=0.99):
-    """Ring of ``n`` agents (paper-sync gains and geometry) near the synchronised formation,
-    except the last one, which starts at ``|E| = ef delta_T`` and later closes in on its
-    barrier (to 10^-12.7 by t = 40 s).  Transformed-plane state."""
-    base = load_scenario("paper-sync")
-    geom, gains = base.geometry, base.gains
-    rng = np.random.default_rng(0)
-    gam = 0.01 * rng.standard_normal(n)
-    E = 1e-3 * geom.delta_T * np.exp(1j * rng.uniform(0, 2 * np.pi, n))
-    gam[-1] = 3.0
-    E[-1] = ef * geom.delta_T * np.exp(3.5j)
-    rho = E - 1j * geom.sigma * np.exp(1j * gam)
-    y0 = np.column_stack([rho.real, rho.imag, np.full(n, gains.s_d), gam]).ravel()
-    return ControlLaw(geom, gains, ring(n)), y0
 
 
 # --------------------------------------------------------------------- scenarios

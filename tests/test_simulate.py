@@ -191,3 +191,27 @@ def test_handover_seam_allows_only_the_rounding_of_the_first_engines_V():
     assert 1e-10 < h["V_seam_rounding"] < 5e-10
     assert abs(h["V_jump"]) <= r.diagnostics.lyapunov_tolerance + h["V_seam_rounding"]
     assert r.diagnostics.lyapunov_nonincreasing
+
+
+def test_large_swarm_handover_goes_to_multirate_where_chart_numbas_block_newton_fails():
+    """A 40-agent ring whose last agent closes in on its barrier (10^-14.67 by 60 s).
+    chart-numba above 4N = 40 uses a block-diagonal Newton that ignores the neighbour
+    coupling, which is O(1/eps) for an agent in its chart: at rtol 1e-11 Newton keeps failing
+    and the step underflows (t ~ 47.6 s; the dense Newton, linear="dense", succeeds).  The
+    hand-over of radau-numba therefore goes to multirate, and method="auto" is multirate."""
+    from conftest import near_barrier_problem
+
+    p = near_barrier_problem()
+    shared = simulate(p, method="chart-numba", rtol=1e-11, atol=1e-14, progress=False)
+    assert shared.status == "step_failed"            # the documented failure, still there
+    a = simulate(p, method="radau-numba", rtol=1e-11, atol=1e-14, progress=False)
+    b = simulate(p, rtol=1e-11, atol=1e-14, progress=False)
+    assert a.status == b.status == "success"
+    assert a.engine["method"] == "radau-numba+chart" and b.engine["method"] == "multirate"
+    assert a.engine["first_engine"]["method"] == "radau-numba"
+    # the two routes agree: closest approach (agent 39) to 1e-5 in log10 (measured 1e-6)
+    # and positions to 1e-7 m (different integrators before 32 s, both at rtol 1e-11)
+    assert a.diagnostics.min_D_agent == b.diagnostics.min_D_agent == 39
+    assert abs(a.diagnostics.min_log10_D_ratio - b.diagnostics.min_log10_D_ratio) < 1e-5
+    assert np.abs(a.x - b.x).max() < 1e-7 and np.abs(a.y - b.y).max() < 1e-7
+    assert a.diagnostics.lyapunov_nonincreasing and b.diagnostics.lyapunov_nonincreasing

@@ -21,9 +21,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .dynamics import margins_original, margins_transformed
 from .engines import _kernels as kn
 from .engines import _radau_kernels as rk
 from .engines.radau_numba import DENSE_MAX
+from .lyapunov import V_rounding_usual_coordinates
 from .planes import normalised_to_physical_state, to_original, to_transformed
 from .problem import Problem
 from .simulate import CHART_HANDOFF
@@ -201,21 +203,29 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
 def _chart_continuations(problems, idx, lost, summ, yf, ts, rtol, atol, floor, plane,
                          threads) -> dict:
     """Continue the scenarios ``lost`` (indices into ``idx``) with ``chart-numba`` from
-    their last accepted state; returns ``{b: EngineRun}``."""
+    their last accepted state, in threads; scenarios with ``4N > DENSE_MAX`` (where
+    chart-numba's block-diagonal Newton ignores the O(1/eps) coupling of chart agents and can
+    fail) with ``multirate``, one after the other (it is parallel inside).  Returns
+    ``{b: EngineRun}``."""
     if not lost:
         return {}
     from concurrent.futures import ThreadPoolExecutor
 
     from .engines.chart_numba import integrate_chart_numba
+    from .engines.multirate import integrate_multirate
 
-    def one(b):
+    def one(b, engine=integrate_chart_numba):
         t0 = float(summ[b, 1])
         t2 = np.concatenate([[t0], ts[ts > t0]])
-        return b, integrate_chart_numba(problems[idx[b]].law, plane, yf[b].copy(), t2,
-                                        rtol=rtol, atol=atol, resolution_floor=floor)
+        return b, engine(problems[idx[b]].law, plane, yf[b].copy(), t2, rtol=rtol,
+                         atol=atol, resolution_floor=floor)
 
-    with ThreadPoolExecutor(max_workers=max(1, min(int(threads), len(lost)))) as ex:
-        return dict(ex.map(one, lost))
+    small = [b for b in lost if 4 * problems[idx[b]].n <= DENSE_MAX]
+    out = dict(one(b, integrate_multirate) for b in lost if b not in small)
+    if small:
+        with ThreadPoolExecutor(max_workers=max(1, min(int(threads), len(small)))) as ex:
+            out.update(ex.map(one, small))
+    return out
 
 
 def _merge_chart(out: dict, run, problem: Problem, yf: np.ndarray, traj: np.ndarray,
@@ -242,7 +252,11 @@ def _merge_chart(out: dict, run, problem: Problem, yf: np.ndarray, traj: np.ndar
         out["min_fence_clearance_time"] = run.min_fence_clearance_time
         out["min_fence_clearance_agent"] = run.min_fence_clearance_agent
     jump = run.V_initial - out["V_final"]
-    tol = 10.0 * run.info["rtol"] * max(1.0, abs(out["V_initial"]))
+    # plus the rounding of the first engine's V at the hand-over state (simulate's seam rule)
+    Yh = yf.reshape(n, 4)
+    margins = margins_original if problem.plane == "original" else margins_transformed
+    tol = (10.0 * run.info["rtol"] * max(1.0, abs(out["V_initial"]))
+           + V_rounding_usual_coordinates(law, margins(law, Yh.ravel())[0]))
     out["max_V_increase"] = max(out["max_V_increase"], run.max_V_increase, jump)
     out["lyapunov_nonincreasing"] = (out["lyapunov_nonincreasing"]
                                      and run.lyapunov_nonincreasing and jump <= tol)

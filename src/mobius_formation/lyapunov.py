@@ -13,6 +13,7 @@ import numpy as np
 from .control import ControlLaw, transformed_terms
 
 __all__ = [
+    "V_rounding_usual_coordinates",
     "shifted_order_parameter",
     "potential_U",
     "blf_S",
@@ -88,6 +89,20 @@ def lyapunov_V(law: ControlLaw, rho, s, gamma, log_D_ratio=None) -> np.ndarray:
     if g.K > 0:
         return g.kappa1 * S + g.K * (0.5 * law.n * law.graph.lambda_max - U) + H
     return g.kappa1 * S - g.K * U + H
+
+
+def V_rounding_usual_coordinates(law: ControlLaw, D_ratio: np.ndarray) -> float:
+    """Rounding error of ``lyapunov_V`` evaluated in the usual coordinates at margins
+    ``D_ratio = D_k/delta_T^2`` (shape (N,)).
+
+    ``D_k = delta_T^2 - |E_k|^2`` is computed by cancellation, with an error of about
+    ``4 eps delta_T^2``, so the barrier part ``kappa1/2 sum_k ln(delta_T^2/D_k)`` of
+    ``lyapunov_V_final`` is off by up to ``2 eps kappa1 sum_k delta_T^2/D_k``.  Two
+    evaluations of ``V`` at one state (usual coordinates and barrier chart, at a hand-over)
+    may differ by this much.
+    """
+    d = np.maximum(np.asarray(D_ratio, dtype=float), 1e-300)
+    return float(2.0 * np.finfo(float).eps * law.gains.kappa1 * np.sum(1.0 / d))
 
 
 def Vs_derivative_final(law: ControlLaw, rho, s, gamma) -> np.ndarray:

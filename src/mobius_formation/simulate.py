@@ -28,7 +28,7 @@ from .control import (
 )
 from .dynamics import margins_original, margins_transformed
 from .feasibility import FeasibilityReport, check_feasibility
-from .lyapunov import lyapunov_V, shifted_order_parameter
+from .lyapunov import V_rounding_usual_coordinates, lyapunov_V, shifted_order_parameter
 from .planes import normalised_to_physical_state, to_original, to_transformed
 from .problem import Problem
 
@@ -38,8 +38,12 @@ __all__ = ["simulate", "SimulationResult", "Diagnostics", "InfeasibleProblemErro
 #: Margin D/delta_T^2 at which a run is handed over to the barrier-chart engine.
 CHART_HANDOFF = 1e-8
 
-#: ``method="auto"`` uses ``multirate`` from this many agents on, ``radau-numba`` below.
-AUTO_MULTIRATE_MIN_AGENTS = 64
+#: ``method="auto"`` uses ``multirate`` from this many agents on, ``radau-numba`` below: where
+#: ``radau-numba``/``chart-numba`` would leave the full-Jacobian LU (``4N > DENSE_MAX``) for
+#: the block-diagonal Newton, which ignores the neighbour coupling, and that coupling is
+#: ``O(1/eps)`` for an agent in its barrier chart (Newton then fails; see
+#: ``docs/performance.md``).
+AUTO_MULTIRATE_MIN_AGENTS = 11
 
 Status = Literal["success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded"]
 
@@ -437,17 +441,23 @@ def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, m
     """Continue ``run`` (stopped at a small margin) with the barrier-chart engine and merge.
 
     A compiled first engine (``rhs == "numba"``) hands over to the compiled chart engine
-    ``chart-numba`` when it is registered; otherwise to the reference ``chart``.  A run that
-    already is a chart engine's is returned as it is.
+    ``chart-numba`` when it is registered (to ``multirate`` when ``4N > DENSE_MAX``, where
+    chart-numba would use its block-diagonal Newton); otherwise to the reference ``chart``.
+    A run that already is a chart engine's is returned as it is.
     """
     from .engines import ENGINES
     from .engines.chart_radau import integrate_chart
+    from .engines.radau_numba import DENSE_MAX
 
     if run.info.get("integrated_plane") == "transformed+chart":   # already in charts
         return run
     engine = integrate_chart
     if run.info.get("rhs") == "numba" and "chart-numba" in ENGINES:
         engine = ENGINES["chart-numba"]
+        if y0.size > DENSE_MAX and "multirate" in ENGINES:
+            # chart-numba's block-diagonal Newton ignores the O(1/eps) coupling of chart
+            # agents and can fail (step-size underflow); multirate treats it exactly
+            engine = ENGINES["multirate"]
     if run.y_last is None or run.t_last is None:       # engine cannot hand over: start over
         return engine(law, plane, y0, t_samples, rtol=rtol, atol=atol, resolution_floor=floor,
                       progress=None, max_wall_time=max_wall_time)
@@ -474,9 +484,7 @@ def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, m
     # kappa1/2 * 4 eps / (D_k/delta_T^2) in V per agent), which the seam is allowed.
     jump = run2.V_initial - run.V_final
     margins = margins_transformed if plane == "transformed" else margins_original
-    d_last = margins(law, run.y_last)[0]
-    seam_rounding = float(2.0 * np.finfo(float).eps * law.gains.kappa1
-                          * np.sum(1.0 / np.maximum(d_last, 1e-300)))
+    seam_rounding = V_rounding_usual_coordinates(law, margins(law, run.y_last)[0])
     merged.max_V_increase = max(run.max_V_increase, run2.max_V_increase, jump)
     merged.V_tolerance = run.V_tolerance
     merged.lyapunov_nonincreasing = (run.lyapunov_nonincreasing and run2.lyapunov_nonincreasing

@@ -413,11 +413,10 @@ def _extrapolate(C_prev: np.ndarray, taylor: np.ndarray, dx: np.ndarray) -> np.n
 def _gamma_rates(F: np.ndarray, mode: np.ndarray, tm: np.ndarray) -> np.ndarray:
     """``d gamma_k/dt`` of every agent from the mixed right-hand side ``F`` (N, 4)."""
     gd = F[:, 3].copy()
-    if np.any(mode):
-        eps, P, C = tm[ck._EPSR], tm[ck._PR], tm[ck._CC]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            chart = F[:, 1] + eps * (P * F[:, 0] + F[:, 2]) / C
-        gd = np.where(mode, chart, gd)
+    k = np.flatnonzero(mode)        # the chart rows of tm are set for chart agents only
+    if k.size:
+        eps, P, C = tm[ck._EPSR, k], tm[ck._PR, k], tm[ck._CC, k]
+        gd[k] = F[k, 1] + eps * (P * F[k, 0] + F[k, 2]) / C
     return gd
 
 
