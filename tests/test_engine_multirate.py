@@ -29,7 +29,7 @@ from mobius_formation.engines.multirate import (
 )
 from mobius_formation.engines.radau_numba import integrate_radau_numba
 from mobius_formation.engines.radau_numba import warm_up as warm_up_radau
-from mobius_formation.graphs import ring
+from mobius_formation.graphs import complete, ring
 from mobius_formation.planes import to_transformed
 from mobius_formation.problem import Problem, random_feasible_state
 
@@ -378,3 +378,35 @@ def test_extrapolate_cubic_is_exact(m, cr, ci, ratio):
     if abs(c[3]) > 0.1:
         low = _extrapolate(prev, _end_derivative_rows(xn, bw, 2), xn * ratio)
         assert np.abs(low - want).max() > 1e-5
+
+
+# ------------------------------------------------------------- every supported geometry
+
+
+@pytest.mark.parametrize("K", [-0.04, 0.04])
+def test_every_geometry_matches_dense_radau(geometry, K):
+    """Shifted/rotated frames, lambda < 0, keep-out discs, the large root, clockwise motion
+    and the concentric identity map: multirate (rtol 1e-9) against radau-numba with the full
+    Jacobian (exact Newton, 4N = 48; rtol 1e-11), 12 agents on a complete graph (K > 0
+    balances, needs a circulant graph: complete is), original plane, T = 20 s."""
+    from conftest import make_law
+
+    n = 12
+    law = make_law(geometry, K=K, n=n, graph=complete(n), kappa1=0.05, kappa2=2.0)
+    init = random_feasible_state(geometry, law.gains, n, seed=3, error_fraction=0.5,
+                                 speed_fraction=0.5)
+    p = Problem(geometry, law.graph, law.gains, init, t_final=20.0, samples=21)
+    r0, v0, th0 = p.initial_normalised()
+    y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
+    ts = np.linspace(0.0, 20.0, 21)
+    ref = integrate_radau_numba(law, "original", y0, ts, linear="dense", **TIGHT)
+    a = integrate_multirate(law, "original", y0, ts, rtol=1e-9, atol=1e-12)
+    assert ref.status == a.status == "success"
+    # normalised units, headings modulo 2 pi (multirate integrates gamma in the transformed
+    # plane and maps back): measured 2.6e-10 .. 5.2e-9 over the 16 cases
+    d = (a.ys - ref.ys).reshape(21, n, 4)
+    d[..., 3] = _wrap(d[..., 3])
+    assert np.abs(d).max() < 5e-8
+    # closest approach over accepted steps (each engine's own steps): measured up to 2.8e-4
+    # in ln D (lambda-negative, K < 0, margin 6e-7), else <= 1.4e-5
+    assert abs(math.log(a.min_D_ratio) - math.log(ref.min_D_ratio)) < 1e-3
