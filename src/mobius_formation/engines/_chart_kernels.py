@@ -695,8 +695,6 @@ def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode
     F = np.empty((3, m))
     dW = np.empty((3, m))
     ZE = np.empty(m)
-    P = rk._P
-    Ec = rk._E
     if ist[_STARTED] == 0:
         t = t_samples[0]
         st[_T] = t
@@ -775,30 +773,7 @@ def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode
                 t_new = t_end
             h = t_new - t
             h_abs = abs(h)
-            if ris[rk._SOLOK] == 0:
-                for i in range(3):
-                    for q in range(m):
-                        Z0[i, q] = 0.0
-            else:
-                t_old = rs[rk._TOLD]
-                hp = t - t_old
-                fin = True
-                for i in range(3):
-                    x = (t + h * rk._C[i] - t_old) / hp
-                    x2 = x * x
-                    x3 = x2 * x
-                    for q in range(m):
-                        qv = 0.0
-                        for r in range(3):
-                            qv += Z[r, q] * (P[r, 0] * x + P[r, 1] * x2 + P[r, 2] * x3)
-                        val = y_old[q] + qv - y[q]
-                        Z0[i, q] = val
-                        if not math.isfinite(val):
-                            fin = False
-                if not fin:
-                    for i in range(3):
-                        for q in range(m):
-                            Z0[i, q] = 0.0
+            rk.newton_start(t, h, rs[rk._TOLD], y_old, y, Z, ris[rk._SOLOK] != 0, Z0, yt)
             for q in range(m):
                 scale[q] = atol + abs(y[q]) * rtol
             converged = False
@@ -839,15 +814,9 @@ def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode
                 lu_ok = False
                 rejected = True
                 continue
-            for q in range(m):
-                ZE[q] = (Zt[0, q] * Ec[0] + Zt[1, q] * Ec[1] + Zt[2, q] * Ec[2]) / h
-                err[q] = f[q] + ZE[q]
+            rk.error_rhs(Zt, h, f, ZE, err)
             rk._solve_r(dense, LUr, pivr, lub, pivb, err)
-            acc = 0.0
-            for q in range(m):
-                scale[q] = atol + max(abs(y[q]), abs(yn[q])) * rtol
-                acc += (err[q] / scale[q]) ** 2
-            error_norm = math.sqrt(acc / m)
+            error_norm = rk.scaled_rms(err, y, yn, rtol, atol, scale)
             safety = 0.9 * (2 * rk._NEWTON_MAXITER + 1) / (2 * rk._NEWTON_MAXITER + n_iter)
             if rejected and error_norm > 1.0:
                 for q in range(m):
@@ -883,13 +852,9 @@ def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode
             ris[rk._LUOK] = 0
             ist[_STATUS] = 3
             break
-        recompute_jac = n_iter > 2 and rate > 1e-3
-        factor = rk._predict_factor(h_abs, h_abs_old, error_norm, err_old)
-        factor = min(rk._MAX_FACTOR, safety * factor)
-        if not recompute_jac and factor < 1.2:
-            factor = 1.0
-        else:
-            lu_ok = False
+        recompute_jac, factor, keep_lu = rk.accepted_factor(n_iter, rate, h_abs, h_abs_old,
+                                                            error_norm, err_old, safety)
+        lu_ok = lu_ok and keep_lu
         ist[_NFEV] += 1
         if recompute_jac:
             mixed_eval(yn, mode, branch, par, indptr, indices, fn, tmn, True, dense, J, jb)
@@ -927,14 +892,7 @@ def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode
                 for q in range(m):
                     ys[j, q] = y[q]
             else:
-                x = (tsj - t_old) / hp
-                x2 = x * x
-                x3 = x2 * x
-                for q in range(m):
-                    qv = 0.0
-                    for r in range(3):
-                        qv += Z[r, q] * (P[r, 0] * x + P[r, 1] * x2 + P[r, 2] * x3)
-                    ys[j, q] = y_old[q] + qv
+                rk.dense_output((tsj - t_old) / hp, y_old, Z, ys[j], 0)
             for k in range(n):
                 smode[j, k] = mode[k]
                 sbranch[j, k] = branch[k]

@@ -204,19 +204,6 @@ def _collocation4(t, y, h, Z0, scale, tol, mk, c, par, deg, t0, H, xn, bw, snr, 
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _dense(x, y_old, Z, out):
-    """Collocation dense output at ``x = (t - t_old)/h`` (scipy's ``Q = Z^T P``)."""
-    P = rk._P
-    x2 = x * x
-    x3 = x2 * x
-    for q in range(4):
-        qv = 0.0
-        for r in range(3):
-            qv += Z[r, q] * (P[r, 0] * x + P[r, 1] * x2 + P[r, 2] * x3)
-        out[q] = y_old[q] + qv
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
 def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol, atol,  # noqa: C901
                   floor, enter, leave, log_floor, t_samples, j0, Yn, MODEn, BRn, HISTn, GD,
                   CR, CI, ys, smode, sbranch, dst, ist, SW, s4):
@@ -269,7 +256,6 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
     lu_ok = False
     sol_valid = False
     t_old = t
-    Ec = rk._E
     while t < t1:
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
         if h_abs < min_step:
@@ -296,23 +282,7 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
                 t_new = t1
             h = t_new - t
             h_abs = abs(h)
-            if not sol_valid:
-                for i in range(3):
-                    for q in range(4):
-                        Z0[i, q] = 0.0
-            else:
-                hp = t - t_old
-                fin = True
-                for i in range(3):
-                    _dense((t + h * rk._C[i] - t_old) / hp, y_old, Z, yd)
-                    for q in range(4):
-                        Z0[i, q] = yd[q] - y[q]
-                        if not math.isfinite(Z0[i, q]):
-                            fin = False
-                if not fin:
-                    for i in range(3):
-                        for q in range(4):
-                            Z0[i, q] = 0.0
+            rk.newton_start(t, h, t_old, y_old, y, Z, sol_valid, Z0, yd)
             for q in range(4):
                 scale[q] = atol + abs(y[q]) * rtol
             converged = False
@@ -356,15 +326,9 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
                 lu_ok = False
                 rejected = True
                 continue
-            for q in range(4):
-                ZE[q] = (Zt[0, q] * Ec[0] + Zt[1, q] * Ec[1] + Zt[2, q] * Ec[2]) / h
-                err[q] = f[q] + ZE[q]
+            rk.error_rhs(Zt, h, f, ZE, err)
             kn._solve4(lur, pivr, err, 0)
-            acc = 0.0
-            for q in range(4):
-                scale[q] = atol + max(abs(y[q]), abs(yn[q])) * rtol
-                acc += (err[q] / scale[q]) ** 2
-            error_norm = math.sqrt(acc / 4.0)
+            error_norm = rk.scaled_rms(err, y, yn, rtol, atol, scale)
             safety = 0.9 * (2 * rk._NEWTON_MAXITER + 1) / (2 * rk._NEWTON_MAXITER + n_iter)
             if rejected and error_norm > 1.0:
                 for q in range(4):
@@ -399,13 +363,9 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
             ist[k, _STATUS] = 3
             dst[k, _STOPT] = t
             break
-        recompute_jac = n_iter > 2 and rate > 1e-3
-        factor = rk._predict_factor(h_abs, h_abs_old, error_norm, err_old)
-        factor = min(rk._MAX_FACTOR, safety * factor)
-        if not recompute_jac and factor < 1.2:
-            factor = 1.0
-        else:
-            lu_ok = False
+        recompute_jac, factor, keep_lu = rk.accepted_factor(n_iter, rate, h_abs, h_abs_old,
+                                                            error_norm, err_old, safety)
+        lu_ok = lu_ok and keep_lu
         if recompute_jac:
             _ev(t_new, yn, mk, c, par, dk, t0, H, xn, bw, snr, sni, fn, tmn, True, blk, dg,
                 cf, wk)
@@ -463,7 +423,7 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
                 CR[k, inode] = tm[ck._CR, 0]
                 CI[k, inode] = tm[ck._CI, 0]
             else:
-                _dense((t0 + xn[inode] * H - t_old) / hp, y_old, Z, yd)
+                rk.dense_output((t0 + xn[inode] * H - t_old) / hp, y_old, Z, yd, 0)
                 ck.agent_heading(yd, 0, 0, mk, c, tmd)
                 CR[k, inode] = tmd[ck._CR, 0]
                 CI[k, inode] = tmd[ck._CI, 0]
@@ -474,9 +434,7 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
                 for q in range(4):
                     ys[js, o + q] = y[q]
             else:
-                _dense((t_samples[js] - t_old) / hp, y_old, Z, yd)
-                for q in range(4):
-                    ys[js, o + q] = yd[q]
+                rk.dense_output((t_samples[js] - t_old) / hp, y_old, Z, ys[js], o)
             smode[js, k] = mk
             sbranch[js, k] = c
             js += 1

@@ -213,6 +213,79 @@ def _predict_factor(h_abs, h_abs_old, err, err_old):
     return min(1.0, mult) * err ** -0.25
 
 
+# ----------------------------------------------------------- pieces of scipy's Radau step
+# shared by this loop, the barrier-chart loop (``_chart_kernels``) and the per-agent loop
+# (``_multirate_kernels``); ``m = y.shape[0]`` unknowns.
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def dense_output(x, y_old, Z, out, o):
+    """Collocation dense output ``y_old + Q p(x)`` (scipy's ``RadauDenseOutput``, ``Q = Z^T
+    P``) at ``x = (t - t_old)/h`` into ``out[o:o + m]``."""
+    x2 = x * x
+    x3 = x2 * x
+    for q in range(y_old.shape[0]):
+        qv = 0.0
+        for r in range(3):
+            qv += Z[r, q] * (_P[r, 0] * x + _P[r, 1] * x2 + _P[r, 2] * x3)
+        out[o + q] = y_old[q] + qv
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def newton_start(t, h, t_old, y_old, y, Z, sol_valid, Z0, tmp):
+    """Newton's starting stages ``Z0`` (3, m): the previous step's collocation polynomial
+    extrapolated to ``t + c_i h`` (zeros without one, or if it is not finite: the barrier
+    can make the extrapolation leave the domain).  ``tmp`` (m,) is scratch."""
+    m = y.shape[0]
+    fin = sol_valid
+    if sol_valid:
+        hp = t - t_old
+        for i in range(3):
+            dense_output((t + h * _C[i] - t_old) / hp, y_old, Z, tmp, 0)
+            for q in range(m):
+                Z0[i, q] = tmp[q] - y[q]
+                if not math.isfinite(Z0[i, q]):
+                    fin = False
+    if not fin:
+        for i in range(3):
+            for q in range(m):
+                Z0[i, q] = 0.0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def error_rhs(Zt, h, f, ZE, err):
+    """``ZE = Z^T E / h`` and the error estimate's right-hand side ``err = f + ZE`` (before
+    the solve with ``MU_REAL/h I - J``)."""
+    for q in range(f.shape[0]):
+        ZE[q] = (Zt[0, q] * _E[0] + Zt[1, q] * _E[1] + Zt[2, q] * _E[2]) / h
+        err[q] = f[q] + ZE[q]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def scaled_rms(err, y, yn, rtol, atol, scale):
+    """RMS norm of ``err`` with ``scale = atol + max(|y|, |yn|) rtol`` (filled)."""
+    m = y.shape[0]
+    acc = 0.0
+    for q in range(m):
+        scale[q] = atol + max(abs(y[q]), abs(yn[q])) * rtol
+        acc += (err[q] / scale[q]) ** 2
+    return math.sqrt(acc / m)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def accepted_factor(n_iter, rate, h_abs, h_abs_old, error_norm, err_old, safety):
+    """After an accepted step: ``(recompute_jac, factor, keep_lu)`` by scipy's rules."""
+    recompute_jac = n_iter > 2 and rate > 1e-3
+    factor = _predict_factor(h_abs, h_abs_old, error_norm, err_old)
+    factor = min(_MAX_FACTOR, safety * factor)
+    keep_lu = True
+    if not recompute_jac and factor < 1.2:
+        factor = 1.0
+    else:
+        keep_lu = False
+    return recompute_jac, factor, keep_lu
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _collocation(y, h, Z0, scale, tol, par, indptr, indices, dense, LUr, pivr, LUc, pivc,
                  lub, pivb, luc, pivcb, Z, W, F, dW, fr, fc, yt, jn, auxt, ist):
@@ -465,31 +538,7 @@ def advance_radau(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, fl
             h = t_new - t
             h_abs = abs(h)
             # starting guess: the previous step's collocation polynomial
-            if ris[_SOLOK] == 0:
-                for i in range(3):
-                    for q in range(m):
-                        Z0[i, q] = 0.0
-            else:
-                t_old = rs[_TOLD]
-                hp = t - t_old
-                fin = True
-                for i in range(3):
-                    x = (t + h * _C[i] - t_old) / hp
-                    x2 = x * x
-                    x3 = x2 * x
-                    for q in range(m):
-                        qv = 0.0
-                        for r in range(3):
-                            zr = Z[r, q]
-                            qv += zr * (_P[r, 0] * x + _P[r, 1] * x2 + _P[r, 2] * x3)
-                        val = y_old[q] + qv - y[q]
-                        Z0[i, q] = val
-                        if not math.isfinite(val):
-                            fin = False
-                if not fin:   # barrier: extrapolation left the domain
-                    for i in range(3):
-                        for q in range(m):
-                            Z0[i, q] = 0.0
+            newton_start(t, h, rs[_TOLD], y_old, y, Z, ris[_SOLOK] != 0, Z0, yt)
             for q in range(m):
                 scale[q] = atol + abs(y[q]) * rtol
             converged = False
@@ -529,15 +578,9 @@ def advance_radau(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, fl
                 lu_ok = False
                 rejected = True
                 continue
-            for q in range(m):
-                ZE[q] = (Zt[0, q] * _E[0] + Zt[1, q] * _E[1] + Zt[2, q] * _E[2]) / h
-                err[q] = f[q] + ZE[q]
+            error_rhs(Zt, h, f, ZE, err)
             _solve_r(dense, LUr, pivr, lub, pivb, err)
-            acc = 0.0
-            for q in range(m):
-                scale[q] = atol + max(abs(y[q]), abs(yn[q])) * rtol
-                acc += (err[q] / scale[q]) ** 2
-            error_norm = math.sqrt(acc / m)
+            error_norm = scaled_rms(err, y, yn, rtol, atol, scale)
             safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
             if rejected and error_norm > 1.0:
                 for q in range(m):
@@ -572,13 +615,9 @@ def advance_radau(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, fl
             ris[_LUOK] = 0
             ist[kn._STATUS] = 3
             break
-        recompute_jac = n_iter > 2 and rate > 1e-3
-        factor = _predict_factor(h_abs, h_abs_old, error_norm, err_old)
-        factor = min(_MAX_FACTOR, safety * factor)
-        if not recompute_jac and factor < 1.2:
-            factor = 1.0
-        else:
-            lu_ok = False
+        recompute_jac, factor, keep_lu = accepted_factor(n_iter, rate, h_abs, h_abs_old,
+                                                         error_norm, err_old, safety)
+        lu_ok = lu_ok and keep_lu
         ist[kn._NFEV] += 1            # f_new (evaluated above, with the domain check)
         if recompute_jac:
             kn.eval_rhs(yn, par, indptr, indices, fn, jac, True, aux)
@@ -614,14 +653,7 @@ def advance_radau(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, fl
                 for q in range(m):
                     ys[j, q] = y[q]
             else:
-                x = (ts - t_old) / hp
-                x2 = x * x
-                x3 = x2 * x
-                for q in range(m):
-                    qv = 0.0
-                    for r in range(3):
-                        qv += Z[r, q] * (_P[r, 0] * x + _P[r, 1] * x2 + _P[r, 2] * x3)
-                    ys[j, q] = y_old[q] + qv
+                dense_output((ts - t_old) / hp, y_old, Z, ys[j], 0)
             j += 1
         ist[kn._NOUT] = j
         # ------------------------------------------------ diagnostics, resolution floor
