@@ -410,3 +410,34 @@ def test_every_geometry_matches_dense_radau(geometry, K):
     # closest approach over accepted steps (each engine's own steps): measured up to 2.8e-4
     # in ln D (lambda-negative, K < 0, margin 6e-7), else <= 1.4e-5
     assert abs(math.log(a.min_D_ratio) - math.log(ref.min_D_ratio)) < 1e-3
+
+
+@pytest.mark.parametrize("kind", ["star-sync", "circulant-balancing", "complete-balancing"])
+def test_other_graphs_match_dense_chart_numba(kind):
+    """High-degree and non-ring graphs (a hub of degree 59; circulant offsets {1, 7}; the
+    complete graph): multirate (rtol 1e-9) against chart-numba with the full Jacobian (exact
+    Newton, rtol 1e-11), 60 agents, T = 30 s, 30 % initial errors."""
+    from mobius_formation.control import Gains
+    from mobius_formation.graphs import circulant, star
+
+    n = 60
+    graph, K = {"star-sync": (star(n), -0.04),
+                "circulant-balancing": (circulant(n, [1, 7]), 0.04),
+                "complete-balancing": (complete(n), 0.04)}[kind]
+    base = load_scenario("paper-sync")
+    g0 = base.gains
+    gains = Gains(g0.s_d, g0.delta_S, g0.kappa1, g0.kappa2, K)
+    init = random_feasible_state(base.geometry, gains, n, seed=5, error_fraction=0.3,
+                                 speed_fraction=0.3)
+    p = Problem(base.geometry, graph, gains, init, t_final=30.0, samples=31)
+    r0, v0, th0 = p.initial_normalised()
+    y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
+    ts = np.linspace(0.0, 30.0, 31)
+    ref = integrate_chart_numba(p.law, "original", y0, ts, linear="dense", **TIGHT)
+    a = integrate_multirate(p.law, "original", y0, ts, rtol=1e-9, atol=1e-12)
+    assert ref.status == a.status == "success"
+    d = (a.ys - ref.ys).reshape(31, n, 4)
+    d[..., 3] = _wrap(d[..., 3])
+    assert np.abs(d).max() < 2e-8            # measured 9.9e-10, 1.7e-9, 9.5e-10
+    # closest approach (10^-4.75, 10^-26.9, 10^-0.82): same to 3 significant digits measured
+    assert abs(a.info["min_log10_D_ratio"] - ref.info["min_log10_D_ratio"]) < 1e-2
