@@ -247,3 +247,31 @@ def test_cli_plot_replots_saved_result(res, tmp_path):
     assert r.exit_code == 2
     r = CliRunner().invoke(app, ["plot", str(tmp_path / "run"), "--figure", "bogus"])
     assert r.exit_code == 2
+
+
+def test_swarm_figures_draw_collections_and_one_legend_entry():
+    """Above MANY_AGENTS agents every per-agent panel is one collection (not N lines) and the
+    legend has a single swarm entry (1,000 entries collapsed the layout and took minutes)."""
+    from matplotlib.collections import LineCollection
+
+    from mobius_formation.graphs import ring
+    from mobius_formation.plotting import MANY_AGENTS, fig_original_plane, fig_safety
+    from mobius_formation.problem import Problem, random_feasible_state
+
+    base = load_scenario("paper-sync")
+    n = 3 * MANY_AGENTS
+    init = random_feasible_state(base.geometry, base.gains, n, seed=1, error_fraction=0.05,
+                                 speed_fraction=0.05)
+    res = simulate(Problem(base.geometry, ring(n), base.gains, init, t_final=5.0, samples=11),
+                   progress=False)
+    assert res.engine["method"] == "multirate"
+    fig = fig_original_plane(res)
+    ax = _ax(fig, "trajectory")
+    paths = _by_gid(ax, "paths")
+    assert isinstance(paths, LineCollection) and len(paths.get_segments()) == n
+    np.testing.assert_allclose(paths.get_segments()[7][:, 0], res.x[:, 7])   # agent 7's path
+    assert len(ax.get_lines()) < 5                      # no per-agent Line2D
+    labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert f"{n} agents (colours cycle)" in labels and "agent 0" not in labels
+    saf = fig_safety(res)
+    assert "window end" in _ax(saf, "V").get_title(loc="left")

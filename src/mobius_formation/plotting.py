@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Any
 import matplotlib as mpl
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch
@@ -216,7 +217,24 @@ def _circle(ax: Axes, center: complex, radius: float, **kw) -> Circle:
     return c
 
 
-def _agent_lines(ax: Axes, t: np.ndarray, Y: np.ndarray, **kw) -> list[Line2D]:
+#: Above this many agents the figures draw all agents as one collection per panel (colours
+#: cycle) and the legend names no agents: a swarm's 1,000 legend entries and 4,000 artists
+#: per panel took minutes and collapsed the layout.
+MANY_AGENTS = 20
+
+
+def _agent_colors(n: int) -> list[str]:
+    return [agent_color(k) for k in range(n)]
+
+
+def _agent_lines(ax: Axes, t: np.ndarray, Y: np.ndarray, **kw) -> list[Any]:
+    if Y.shape[1] > MANY_AGENTS:
+        segs = np.stack([np.broadcast_to(t, Y.T.shape), Y.T], axis=-1)
+        lc = LineCollection(list(segs), colors=_agent_colors(Y.shape[1]),
+                            linewidths=kw.get("lw", 0.8), alpha=0.6, gid="agents")
+        ax.add_collection(lc)
+        ax.autoscale_view()
+        return [lc]
     lines = []
     for k in range(Y.shape[1]):
         (ln,) = ax.plot(t, Y[:, k], color=agent_color(k), ls=_agent_ls(k),
@@ -246,10 +264,16 @@ def _scaled_axis(ax: Axes, data: np.ndarray, label: str, unit: str) -> None:
 
 
 def _agent_legend(fig: Figure, n: int, extra: Sequence[Any] = ()) -> None:
-    """Figure legend below the panels: one entry per agent, then the other artists."""
+    """Figure legend below the panels: one entry per agent, then the other artists (for more
+    than ``MANY_AGENTS`` agents one entry for all of them)."""
+    extra = list(extra)
+    if n > MANY_AGENTS:
+        swarm = Line2D([], [], color="0.4", lw=2, label=f"{n} agents (colours cycle)")
+        fig.legend(handles=[swarm] + extra, loc="outside lower center",
+                   ncol=min(1 + len(extra), 10), frameon=False)
+        return
     agents: list[Any] = [Line2D([], [], color=agent_color(k), ls=_agent_ls(k), lw=2,
                                 label=agent_label(k)) for k in range(n)]
-    extra = list(extra)
     if n + len(extra) <= 8 or not extra:
         fig.legend(handles=agents + extra, loc="outside lower center",
                    ncol=min(n + len(extra), 10), frameon=False)
@@ -287,7 +311,21 @@ def _trajectories(ax: Axes, X: np.ndarray, Y: np.ndarray, gid: str, i_final: int
     ax.set_gid(gid)
     T = X.shape[0]
     faded = i_final < T
-    for k in range(X.shape[1]):
+    n = X.shape[1]
+    if n > MANY_AGENTS:      # a swarm: paths as one collection, start/end as two scatters
+        cols = _agent_colors(n)
+        ax.add_collection(LineCollection(list(np.stack([X.T, Y.T], axis=-1)), colors=cols,
+                                         linewidths=0.6, alpha=0.35, gid="paths"))
+        if faded:
+            ax.add_collection(LineCollection(
+                list(np.stack([X[i_final:].T, Y[i_final:].T], axis=-1)), colors=cols,
+                linewidths=1.2, alpha=0.9, zorder=4, gid="final"))
+        ax.scatter(X[0], Y[0], s=14, facecolors="white", edgecolors=cols, zorder=5,
+                   gid="start")
+        ax.scatter(X[-1], Y[-1], s=12, marker="s", c=cols, zorder=6, gid="end")
+        ax.autoscale_view()
+        return
+    for k in range(n):
         col = agent_color(k)
         ax.plot(X[:, k], Y[:, k], color=col, ls=_agent_ls(k), lw=0.8 if faded else 1.1,
                 alpha=0.45 if faded else 0.9, label=agent_label(k))
@@ -578,10 +616,13 @@ def fig_safety(res: SimulationResult) -> Figure:
         c.plot(res.t, np.where(V > 0, V, np.nan), color="black", lw=1.5, label="V")
         c.set_yscale("log")
         name = "V_s" if res.problem.gains.K < 0 else "V_b"
+        # multirate checks V (a whole-swarm quantity) at its window ends, not at agent steps
+        where = ("window end" if str((res.engine or {}).get("method", "")).startswith("multirate")
+                 else "step")
         if d.lyapunov_nonincreasing:
-            mono = "non-increasing at every step"
+            mono = f"non-increasing at every {where}"
         else:
-            mono = (f"largest increase between steps {_sci(d.max_lyapunov_increase)} "
+            mono = (f"largest increase between {where}s {_sci(d.max_lyapunov_increase)} "
                     f"(tolerance {_sci(d.lyapunov_tolerance)})")
         _time_axis(c, res, "V", rf"${name}$",
                    rf"(c) Lyapunov function ${name}(t)$" + f"\n{mono}")
