@@ -70,3 +70,28 @@ def test_mp4_when_ffmpeg(res, tmp_path):  # pragma: no cover - depends on the sy
 def test_mp4_required_without_ffmpeg(res, tmp_path):
     with pytest.raises(RuntimeError, match="ffmpeg"):
         animate_result(res, tmp_path / "a.gif", frames=2, mp4=True)
+
+
+def test_swarm_animation_draws_trails_as_collections(tmp_path):
+    """Above MANY_AGENTS agents the trails are one collection per panel whose segments follow
+    the agents (frame by frame), and the GIF is written."""
+    from matplotlib.collections import LineCollection
+
+    from mobius_formation.animation import _Scene
+    from mobius_formation.graphs import ring
+    from mobius_formation.plotting import MANY_AGENTS
+    from mobius_formation.problem import Problem, random_feasible_state
+
+    base = load_scenario("paper-sync")
+    n = 2 * MANY_AGENTS
+    init = random_feasible_state(base.geometry, base.gains, n, seed=2, error_fraction=0.05,
+                                 speed_fraction=0.05)
+    res = simulate(Problem(base.geometry, ring(n), base.gains, init, t_final=4.0, samples=9),
+                   progress=False)
+    an = _Scene(res, trail=0.0, width_px=360, dpi=100)
+    an.update(8)
+    lc = an.trails[0][0]
+    assert isinstance(lc, LineCollection) and len(lc.get_segments()) == n
+    np.testing.assert_allclose(lc.get_segments()[5][:, 1], res.y[:, 5])   # agent 5's trail
+    paths = animate_result(res, tmp_path / "s.gif", frames=3, width_px=360, mp4=False)
+    assert paths[0].stat().st_size > 0

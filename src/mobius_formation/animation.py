@@ -20,9 +20,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from matplotlib import colors as mpl_colors
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from .plotting import (
+    MANY_AGENTS,
     _circle_handles,
     _physical_circles,
     _physical_view,
@@ -93,26 +96,37 @@ class _Scene:
             (axt, res.rho.real, res.rho.imag, np.asarray(res.gamma)),
         ]
         # Arrow length: a fraction of each panel's span.
-        self.arrow_len = [0.07 * (view[1] - view[0]), 0.07 * 2 * R]
+        self.swarm = n > MANY_AGENTS      # trails as one collection, one legend entry
+        f = 0.3 if self.swarm else 1.0    # and smaller markers
+        self.arrow_len = [0.07 * f * (view[1] - view[0]), 0.07 * f * 2 * R]
         self.trails, self.heads, self.arrows = [], [], []
         for ax, _, _, _ in self.data:
-            tr = [ax.plot([], [], color=agent_color(k), lw=1.6, alpha=0.8,
-                          solid_capstyle="round")[0] for k in range(n)]
-            hd = ax.scatter(np.zeros(n), np.zeros(n), s=36, c=[agent_color(k) for k in range(n)],
-                            edgecolors="white", linewidths=0.8, zorder=6)
+            if self.swarm:
+                tr = [ax.add_collection(LineCollection(
+                    [np.zeros((1, 2))] * n, colors=[agent_color(k) for k in range(n)],
+                    linewidths=0.8, alpha=0.6))]
+            else:
+                tr = [ax.plot([], [], color=agent_color(k), lw=1.6, alpha=0.8,
+                              solid_capstyle="round")[0] for k in range(n)]
+            hd = ax.scatter(np.zeros(n), np.zeros(n), s=36 * f,
+                            c=[agent_color(k) for k in range(n)],
+                            edgecolors="white", linewidths=0.8 * f, zorder=6)
             ar = ax.quiver(np.zeros(n), np.zeros(n), np.ones(n), np.zeros(n),
                            color=[agent_color(k) for k in range(n)], angles="xy",
-                           scale_units="xy", scale=1.0, width=0.012, headwidth=3.2,
+                           scale_units="xy", scale=1.0, width=0.012 * f, headwidth=3.2,
                            headlength=3.5, headaxislength=3.2, zorder=7)
             self.trails.append(tr)
             self.heads.append(hd)
             self.arrows.append(ar)
         self.stamp = self.fig.suptitle(self._stamp(0), fontsize=9.5, family="monospace")
-        handles = [self.trails[0][k] for k in range(n)]
-        for k, h in enumerate(handles):
-            h.set_label(agent_label(k))
+        if self.swarm:
+            handles = [Line2D([], [], color="0.4", lw=2, label=f"{n} agents (colours cycle)")]
+        else:
+            handles = [self.trails[0][k] for k in range(n)]
+            for k, h in enumerate(handles):
+                h.set_label(agent_label(k))
         extra = _circle_handles(None)[:2]
-        items = n + len(extra)
+        items = len(handles) + len(extra)
         self.fig.legend(handles=handles + extra, loc="outside lower center",
                         ncol=min(items, max(3, width_px // 130)), frameon=False,
                         fontsize=8)
@@ -130,8 +144,12 @@ class _Scene:
         t = np.asarray(self.res.t)
         j0 = int(np.searchsorted(t, t[i] - self.trail)) if self.trail > 0 else 0
         for p, (_, X, Y, H) in enumerate(self.data):
-            for k, ln in enumerate(self.trails[p]):
-                ln.set_data(X[j0:i + 1, k], Y[j0:i + 1, k])
+            if self.swarm:
+                self.trails[p][0].set_segments(
+                    list(np.stack([X[j0:i + 1].T, Y[j0:i + 1].T], axis=-1)))
+            else:
+                for k, ln in enumerate(self.trails[p]):
+                    ln.set_data(X[j0:i + 1, k], Y[j0:i + 1, k])
             self.heads[p].set_offsets(np.column_stack([X[i], Y[i]]))
             L = self.arrow_len[p]
             self.arrows[p].set_offsets(np.column_stack([X[i], Y[i]]))
