@@ -85,15 +85,21 @@ def main(quick: bool = False) -> None:
     sizes = [5, 50, 500] if quick else [5, 50, 500, 5000, 10000]
     cap = 15.0 if quick else 25.0
     cap_mr = 15.0 if quick else 240.0
-    scale_engines = ("radau", "radau-numba", "multirate")
+    # radau-numba hands over to multirate (above 10 agents) once a margin falls below 1e-8;
+    # chart-numba is the shared-step engine throughout (one step size for all agents)
+    scale_engines = ("radau", "radau-numba", "chart-numba", "multirate")
+    labels = {"radau-numba": "radau-numba (then multirate)",
+              "chart-numba": "chart-numba (shared step)"}
     simulate(p.replace(t_final=1.0, samples=2), method="multirate", progress=False)
     out(f"  (each run capped at {cap:.0f} s of wall time, multirate at {cap_mr:.0f} s; "
-        "baseline only up to N = 500)")
+        "baseline only up to N = 500; 'radau-numba (then multirate)' hands over to multirate "
+        "when a margin falls below 1e-8, 'chart-numba (shared step)' keeps one step size for "
+        "all agents throughout)")
     big = None
     for n in sizes:
         # small initial errors (5 % of the feasible set), so that the run measures the
         # engines; with the barrier-chart hand-over (as simulate() does by default): the
-        # compiled engines hand over to the compiled chart, the baseline to the Python chart.
+        # baseline hands over to the Python chart, radau-numba above 10 agents to multirate.
         init = random_feasible_state(geom, gains, n, seed=n, error_fraction=0.05,
                                      speed_fraction=0.05)
         pr = Problem(geom, ring(n), gains, init, t_final=100.0, samples=11)
@@ -112,9 +118,13 @@ def main(quick: bool = False) -> None:
             per = w / max(tr, 1e-9) / n
             per_m[meth] = per
             # multirate's n_steps counts agent steps (each agent steps alone)
-            per_step = (f"{w / max(r.diagnostics.n_steps, 1) / n * 1e9:.0f} ns per step per "
-                        "agent" if meth != "multirate" else "steps are per agent")
-            out(f"  N = {n:6d} {meth:11s}: {w:7.2f} s for t = {tr:6.1f} s ({r.status}), "
+            mr = r.engine.get("n_windows") is not None
+            per_step = ("steps are per agent" if mr and meth == "multirate" else
+                        "shared steps, then per-agent steps" if mr else
+                        f"{w / max(r.diagnostics.n_steps, 1) / n * 1e9:.0f} ns per step per "
+                        "agent")
+            out(f"  N = {n:6d} {labels.get(meth, meth):28s}: {w:7.2f} s for t = {tr:6.1f} s "
+                f"({r.status}), "
                 f"{r.diagnostics.n_steps} steps, {per * 1e6:.2f} us per sim-second per agent, "
                 f"min D ratio {r.diagnostics.min_D_ratio:.1e}, {per_step}")
             if meth == "multirate":
