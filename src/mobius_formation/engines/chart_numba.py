@@ -33,7 +33,7 @@ from .chart_radau import ENTER, LEAVE, LOG_FLOOR
 from .radau_numba import DENSE_MAX
 
 __all__ = ["integrate_chart_numba", "pack_chart_params", "mixed_initial_state",
-           "mixed_samples", "warm_up"]
+           "mixed_samples", "mixed_run_info", "warm_up"]
 
 
 def pack_chart_params(law: ControlLaw) -> np.ndarray:
@@ -195,24 +195,37 @@ def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
         message = f"step size underflow at t = {t_last:.6g} s"
     run.message = message
     run.t_last = t_last
-    nsw = int(ist[ck._NSW])
+    run.info = mixed_run_info(
+        "chart-numba", mode, branch, y, rtol, atol, enter, leave, min_log, step_logD,
+        (gaps, sB, slogD), (ysm, smd, sbr), (sw_t, sw_a, sw_to, sw_d, int(ist[ck._NSW])))
+    run.info.update({"jacobian": "analytic, full (dense LU)" if dense else
+                     "analytic, block-diagonal 4x4 per agent (inexact Newton)",
+                     "n_rejected_error": int(ist[ck._NREJE]),
+                     "n_newton_failures": int(ris[4])})
+    return run
+
+
+def mixed_run_info(method: str, mode, branch, y, rtol, atol, enter, leave, min_log,
+                   step_logD, sample_terms, samples, switch_log) -> dict:
+    """The ``info`` of a run in mixed ordinary/chart coordinates (chart-numba, multirate):
+    final modes and state, tolerances, closest approach, step and sample records
+    (``sample_terms = (gap, B, ln D)``, ``samples = (mixed states, modes, branches)``) and
+    the switch log ``(t, agent, to, D_ratio, count)`` (its first ``len(t)`` entries)."""
+    gaps, sB, slogD = sample_terms
+    ysm, smd, sbr = samples
+    sw_t, sw_a, sw_to, sw_d, nsw = switch_log
     switches = [{"t": float(sw_t[i]), "agent": int(sw_a[i]),
                  "to": "chart" if sw_to[i] else "ordinary", "D_ratio": float(sw_d[i])}
-                for i in range(min(nsw, scap))]
-    run.info = {"final_modes": ChartModes(mode.copy(), branch.copy()),
-                "final_mixed_state": y.copy(),
-                "method": "chart-numba", "rtol": rtol, "atol": atol,
-                "jacobian": "analytic, full (dense LU)" if dense else
-                "analytic, block-diagonal 4x4 per agent (inexact Newton)",
-                "rhs": "numba", "integrated_plane": "transformed+chart", "enter": enter,
-                "leave": leave, "min_log_D_ratio": min_log,
-                "min_log10_D_ratio": min_log / math.log(10.0),
-                "step_log_D_ratio": step_logD, "sample_gap": gaps,
-                "sample_B": sB, "sample_log_D_ratio": slogD,
-                "sample_mixed": ysm.copy(), "sample_mode": smd.copy(),
-                "sample_branch": sbr.copy(), "chart_switches": switches,
-                "n_rejected_error": int(ist[ck._NREJE]), "n_newton_failures": int(ris[4])}
-    return run
+                for i in range(min(nsw, sw_t.size))]
+    return {"final_modes": ChartModes(np.array(mode, bool), np.array(branch, float)),
+            "final_mixed_state": np.array(y, float).ravel(), "method": method,
+            "rtol": rtol, "atol": atol, "rhs": "numba",
+            "integrated_plane": "transformed+chart", "enter": enter, "leave": leave,
+            "min_log_D_ratio": min_log, "min_log10_D_ratio": min_log / math.log(10.0),
+            "step_log_D_ratio": step_logD, "sample_gap": gaps, "sample_B": sB,
+            "sample_log_D_ratio": slogD, "sample_mixed": ysm.copy(),
+            "sample_mode": smd.copy(), "sample_branch": sbr.copy(),
+            "chart_switches": switches, "n_chart_switches": nsw}
 
 
 def warm_up() -> float:

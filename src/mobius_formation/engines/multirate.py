@@ -62,7 +62,12 @@ from ..control import ControlLaw
 from . import _chart_kernels as ck
 from . import _multirate_kernels as mk
 from .base import EngineRun, read_kernel_stats
-from .chart_numba import mixed_initial_state, mixed_samples, pack_chart_params
+from .chart_numba import (
+    mixed_initial_state,
+    mixed_run_info,
+    mixed_samples,
+    pack_chart_params,
+)
 from .chart_radau import ENTER, LEAVE, LOG_FLOOR
 
 __all__ = ["integrate_multirate", "warm_up"]
@@ -345,23 +350,11 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
     run.stop_time, run.stop_agent = stop_time, stop_agent
     run.message = message
     run.t_last = t0
-    nsw = int(ist[ck._NSW])
-    switches = [{"t": float(sw_t[i]), "agent": int(sw_a[i]),
-                 "to": "chart" if sw_to[i] else "ordinary", "D_ratio": float(sw_d[i])}
-                for i in range(min(nsw, scap))]
-    final = Y.ravel().copy()
     run.y_last = None
-    run.info = {"final_modes": ChartModes(MODE.copy(), BR.copy()),
-                "final_mixed_state": final, "method": "multirate", "rtol": rtol,
-                "atol": atol, "jacobian": "analytic, own 4x4 block per agent",
-                "rhs": "numba", "integrated_plane": "transformed+chart", "enter": enter,
-                "leave": leave, "min_log_D_ratio": min_log,
-                "min_log10_D_ratio": min_log / math.log(10.0),
-                "step_log_D_ratio": step_logD, "sample_gap": gaps,
-                "sample_B": sB, "sample_log_D_ratio": slogD,
-                "sample_mixed": ysm.copy(), "sample_mode": smd.copy(),
-                "sample_branch": sbr.copy(), "chart_switches": switches,
-                "n_chart_switches": nsw,
+    run.info = mixed_run_info(
+        "multirate", MODE, BR, Y, rtol, atol, enter, leave, min_log, step_logD,
+        (gaps, sB, slogD), (ysm, smd, sbr), (sw_t, sw_a, sw_to, sw_d, int(ist[ck._NSW])))
+    run.info.update({"jacobian": "analytic, own 4x4 block per agent",
                 "n_rejected_error": int(totals[mk._NREJE]),
                 "n_newton_failures": int(totals[mk._NNF]),
                 "n_windows": n_windows, "n_sweeps": n_sweeps, "n_window_retries": n_retries,
@@ -372,7 +365,7 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
                 "agent_steps_max": int(steps_per_agent.max()) if n else 0,
                 "agent_steps_median": float(np.median(steps_per_agent)) if n else 0.0,
                 "wr_tol": wr_tol, "nodes": nodes, "blocks": blocks,
-                "threads": numba.get_num_threads(), "cpus": os.cpu_count()}
+                "threads": numba.get_num_threads(), "cpus": os.cpu_count()})
     return run
 
 
