@@ -24,7 +24,7 @@ import numpy as np
 from .dynamics import margins_original, margins_transformed
 from .engines import _kernels as kn
 from .engines import _radau_kernels as rk
-from .engines.radau_numba import DENSE_MAX
+from .engines.radau_numba import uses_full_jacobian
 from .lyapunov import V_rounding_usual_coordinates
 from .planes import normalised_to_physical_state, to_original, to_transformed
 from .problem import Problem
@@ -174,7 +174,7 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
             traj = np.zeros((B, samples if trajectories else 1, 4 * n))
             if method == "radau-numba":
                 rk.batch_run_radau(pars, y0s, indptr, indices, ts, rtol, atol, floor,
-                                   4 * n <= DENSE_MAX, trajectories, summ, yf, traj)
+                                   uses_full_jacobian(n), trajectories, summ, yf, traj)
             else:
                 kn.batch_run(pars, y0s, indptr, indices, ts, rtol, atol, floor,
                              h_max, trajectories, summ, yf, traj, margin_control, tg, ta, tc,
@@ -220,7 +220,7 @@ def _chart_continuations(problems, idx, lost, summ, yf, ts, rtol, atol, floor, p
         return b, engine(problems[idx[b]].law, plane, yf[b].copy(), t2, rtol=rtol,
                          atol=atol, resolution_floor=floor)
 
-    small = [b for b in lost if 4 * problems[idx[b]].n <= DENSE_MAX]
+    small = [b for b in lost if uses_full_jacobian(problems[idx[b]].n)]
     out = dict(one(b, integrate_multirate) for b in lost if b not in small)
     if small:
         with ThreadPoolExecutor(max_workers=max(1, min(int(threads), len(small)))) as ex:

@@ -27,6 +27,7 @@ from .control import (
     transformed_terms,
 )
 from .dynamics import margins_original, margins_transformed
+from .engines.radau_numba import DENSE_MAX, uses_full_jacobian
 from .feasibility import FeasibilityReport, check_feasibility
 from .lyapunov import V_rounding_usual_coordinates, lyapunov_V, shifted_order_parameter
 from .planes import normalised_to_physical_state, to_original, to_transformed
@@ -43,7 +44,7 @@ CHART_HANDOFF = 1e-8
 #: the block-diagonal Newton, which ignores the neighbour coupling, and that coupling is
 #: ``O(1/eps)`` for an agent in its barrier chart (Newton then fails; see
 #: ``docs/performance.md``).
-AUTO_MULTIRATE_MIN_AGENTS = 11
+AUTO_MULTIRATE_MIN_AGENTS = DENSE_MAX // 4 + 1
 
 Status = Literal["success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded"]
 
@@ -353,8 +354,7 @@ def simulate(
             raise ValueError(f"{name}: must be a number in (0, {hi}), got {val!r}")
     key = method.lower() if isinstance(method, str) else method
     if key == "auto":
-        key = ("multirate" if problem.graph.n >= AUTO_MULTIRATE_MIN_AGENTS
-               else "radau-numba")
+        key = "radau-numba" if uses_full_jacobian(problem.graph.n) else "multirate"
     elif key not in ENGINES:
         raise ValueError(f"method: unknown engine {method!r}; available: "
                          f"{sorted(ENGINES) + ['auto']}")
@@ -447,14 +447,13 @@ def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, m
     """
     from .engines import ENGINES
     from .engines.chart_radau import integrate_chart
-    from .engines.radau_numba import DENSE_MAX
 
     if run.info.get("integrated_plane") == "transformed+chart":   # already in charts
         return run
     engine = integrate_chart
     if run.info.get("rhs") == "numba" and "chart-numba" in ENGINES:
         engine = ENGINES["chart-numba"]
-        if y0.size > DENSE_MAX and "multirate" in ENGINES:
+        if not uses_full_jacobian(y0.size // 4) and "multirate" in ENGINES:
             # chart-numba's block-diagonal Newton ignores the O(1/eps) coupling of chart
             # agents and can fail (step-size underflow); multirate treats it exactly
             engine = ENGINES["multirate"]

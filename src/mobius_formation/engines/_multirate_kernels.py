@@ -26,7 +26,7 @@ from . import _chart_kernels as ck
 from . import _kernels as kn
 from . import _radau_kernels as rk
 
-__all__ = ["window_sweep", "barycentric", "cheb_nodes", "DST", "IST", "SWM"]
+__all__ = ["window_sweep", "gamma_rates", "barycentric", "cheb_nodes", "DST", "IST", "SWM"]
 
 #: per-agent float diagnostics ``dst`` (N, 6)
 DST = ("min_log", "min_log_t", "max_spr", "min_clr", "min_clr_t", "stop_t")
@@ -80,14 +80,19 @@ def _ev(t, y, mk, c, par, deg, t0, H, xn, bw, snr, sni, f, tm, want_jac, blk, dg
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _gamma_rate(f, mk, tm):
-    """``d gamma / dt`` of one agent from its right-hand side ``f`` (``tm`` evaluated)."""
+def _gamma_rate(f, o, mk, tm, k):
+    """``d gamma / dt`` of agent ``k`` from its right-hand side ``f[o:o+4]`` (``tm[:, k]``
+    evaluated)."""
     if not mk:
-        return f[3]
-    eps = tm[ck._EPSR, 0]
-    P = tm[ck._PR, 0]
-    C = tm[ck._CC, 0]
-    return f[1] + eps * (P * f[0] + f[2]) / C
+        return f[o + 3]
+    return f[o + 1] + tm[ck._EPSR, k] * (tm[ck._PR, k] * f[o] + f[o + 2]) / tm[ck._CC, k]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def gamma_rates(f, mode, tm, out):
+    """``d gamma_k / dt`` of every agent from the mixed right-hand side ``f`` (4N,)."""
+    for k in range(mode.shape[0]):
+        out[k] = _gamma_rate(f, 4 * k, mode[k], tm, k)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -506,7 +511,7 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
     HISTn[k, 0] = h_abs
     HISTn[k, 1] = h_abs_old
     HISTn[k, 2] = err_old
-    GD[k] = _gamma_rate(f, mk, tm)
+    GD[k] = _gamma_rate(f, 0, mk, tm, 0)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")

@@ -190,7 +190,8 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
     MODE, BR = mode.copy(), branch.copy()
     HIST = np.full((n, 3), np.nan)
     c_end = tm[ck._CR] + 1j * tm[ck._CI]
-    gd = _gamma_rates(f.reshape(n, 4), MODE, tm)
+    gd = np.empty(n)
+    mk.gamma_rates(f, MODE, tm, gd)
     # work arrays of a sweep
     Yn, MODEn, BRn, HISTn = np.empty((n, 4)), np.empty(n, bool), np.empty(n), np.empty((n, 3))
     GD = np.empty(n)
@@ -401,16 +402,6 @@ def _extrapolate(C_prev: np.ndarray, taylor: np.ndarray, dx: np.ndarray) -> np.n
     coef = C_prev @ taylor.T                              # (N, order + 1)
     powers = dx[None, :] ** np.arange(taylor.shape[0])[:, None]   # (order + 1, M)
     return coef @ powers
-
-
-def _gamma_rates(F: np.ndarray, mode: np.ndarray, tm: np.ndarray) -> np.ndarray:
-    """``d gamma_k/dt`` of every agent from the mixed right-hand side ``F`` (N, 4)."""
-    gd = F[:, 3].copy()
-    k = np.flatnonzero(mode)        # the chart rows of tm are set for chart agents only
-    if k.size:
-        eps, P, C = tm[ck._EPSR, k], tm[ck._PR, k], tm[ck._CC, k]
-        gd[k] = F[k, 1] + eps * (P * F[k, 0] + F[k, 2]) / C
-    return gd
 
 
 def _fold_agent_diagnostics(st: np.ndarray, ist: np.ndarray, dst: np.ndarray) -> None:

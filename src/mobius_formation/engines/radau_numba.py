@@ -36,6 +36,13 @@ __all__ = ["integrate_radau_numba", "warm_up", "DENSE_MAX"]
 #: it the block-diagonal Newton matrices are faster (measured on rings at rtol 1e-8: N = 10
 #: 105 vs 41 us per step, N = 20 298 vs 69, N = 50 769 vs 88) with the same step counts.
 DENSE_MAX = 40
+
+
+def uses_full_jacobian(n_agents: int) -> bool:
+    """Whether the shared-step engines (``radau-numba``, ``chart-numba``, batches) factorise
+    the full Jacobian for ``n_agents`` (exact Newton, ``4N <= DENSE_MAX``) rather than its
+    4x4 diagonal blocks."""
+    return 4 * n_agents <= DENSE_MAX
 #: Step-record capacity (``EngineRun.step_t``); longer runs are decimated by pairs, keeping
 #: the closest approach of each pair.
 RECORD_CAPACITY = 1 << 16
