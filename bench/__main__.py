@@ -39,8 +39,10 @@ def main(quick: bool = False) -> None:
         print(s, flush=True)
         lines.append(s)
 
-    out(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"python {platform.python_version()}, {platform.platform()}")
+    out(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"python {platform.python_version()}, {platform.platform()}"
+    )
     p = load_scenario("paper-sync").replace(samples=301)
     # 1. paper sync at equal error
     ref = simulate(p, method="radau", rtol=1e-12, atol=1e-15, progress=False)
@@ -48,22 +50,28 @@ def main(quick: bool = False) -> None:
     out("\n## paper sync, T = 300 (final-state error vs Radau rtol 1e-12)")
     rows = {}
     engines = ("radau", "radau-numba", "rosenbrock")
-    for meth in ("radau-numba", "rosenbrock"):      # compile / load the cache outside timing
+    for meth in ("radau-numba", "rosenbrock"):  # compile / load the cache outside timing
         simulate(p.replace(t_final=1.0, samples=2), method=meth, progress=False)
-    for meth, rtols in (("radau", [1e-8, 1e-9, 1e-10]),
-                        ("radau-numba", [1e-8, 1e-9, 1e-10, 1e-11]),
-                        ("rosenbrock", [1e-10, 1e-11, 1e-12, 1e-13])):
+    for meth, rtols in (
+        ("radau", [1e-8, 1e-9, 1e-10]),
+        ("radau-numba", [1e-8, 1e-9, 1e-10, 1e-11]),
+        ("rosenbrock", [1e-10, 1e-11, 1e-12, 1e-13]),
+    ):
         for rt in rtols:
             t0 = time.perf_counter()
             r = simulate(p, method=meth, rtol=rt, atol=rt * 1e-3, progress=False)
             w = time.perf_counter() - t0
             e = float(np.abs(_final(r) - R).max())
             rows[(meth, rt)] = (w, e)
-            out(f"  {meth:10s} rtol {rt:.0e}: {w:7.3f} s, final error {e:.2e}, "
-                f"{r.diagnostics.n_steps} steps, status {r.status}")
+            out(
+                f"  {meth:10s} rtol {rt:.0e}: {w:7.3f} s, final error {e:.2e}, "
+                f"{r.diagnostics.n_steps} steps, status {r.status}"
+            )
     for target in (1e-6, 1e-7, 1e-8):
-        best = {m: min((w for (mm, _), (w, e) in rows.items() if mm == m and e <= target),
-                       default=None) for m in engines}
+        best = {
+            m: min((w for (mm, _), (w, e) in rows.items() if mm == m and e <= target), default=None)
+            for m in engines
+        }
         base = best["radau"]
         parts = []
         for m in engines[1:]:
@@ -77,8 +85,10 @@ def main(quick: bool = False) -> None:
         out(f"  error <= {target:.0e}: radau {bs}; " + "; ".join(parts) + " (target 20x)")
     w1 = rows[("radau", 1e-9)][0]
     w2 = rows[("radau-numba", 1e-9)][0]
-    out(f"  same rtol 1e-9 (same algorithm): radau {w1:.3f} s, radau-numba {w2:.3f} s -> "
-        f"{w1 / w2:.1f}x (target 20x)")
+    out(
+        f"  same rtol 1e-9 (same algorithm): radau {w1:.3f} s, radau-numba {w2:.3f} s -> "
+        f"{w1 / w2:.1f}x (target 20x)"
+    )
     # 2. scaling
     out("\n## ring scaling, T = 100 (rtol 1e-8), wall time per simulated second per agent")
     geom, gains = p.geometry, p.gains
@@ -88,29 +98,40 @@ def main(quick: bool = False) -> None:
     # radau-numba hands over to multirate (above 10 agents) once a margin falls below 1e-8;
     # chart-numba is the shared-step engine throughout (one step size for all agents)
     scale_engines = ("radau", "radau-numba", "chart-numba", "multirate")
-    labels = {"radau-numba": "radau-numba (then multirate)",
-              "chart-numba": "chart-numba (shared step)"}
+    labels = {
+        "radau-numba": "radau-numba (then multirate)",
+        "chart-numba": "chart-numba (shared step)",
+    }
     simulate(p.replace(t_final=1.0, samples=2), method="multirate", progress=False)
-    out(f"  (each run capped at {cap:.0f} s of wall time, multirate at {cap_mr:.0f} s; "
+    out(
+        f"  (each run capped at {cap:.0f} s of wall time, multirate at {cap_mr:.0f} s; "
         "baseline only up to N = 500; 'radau-numba (then multirate)' hands over to multirate "
         "when a margin falls below 1e-8, 'chart-numba (shared step)' keeps one step size for "
-        "all agents throughout)")
+        "all agents throughout)"
+    )
     big = None
     for n in sizes:
         # small initial errors (5 % of the feasible set), so that the run measures the
         # engines; with the barrier-chart hand-over (as simulate() does by default): the
         # baseline hands over to the Python chart, radau-numba above 10 agents to multirate.
-        init = random_feasible_state(geom, gains, n, seed=n, error_fraction=0.05,
-                                     speed_fraction=0.05)
+        init = random_feasible_state(
+            geom, gains, n, seed=n, error_fraction=0.05, speed_fraction=0.05
+        )
         pr = Problem(geom, ring(n), gains, init, t_final=100.0, samples=11)
         per_m = {}
         for meth in scale_engines:
             if meth == "radau" and n > 500:
                 continue
             t0 = time.perf_counter()
-            r = simulate(pr, method=meth, rtol=1e-8, atol=1e-11, progress=False,
-                         max_wall_time=cap_mr if meth == "multirate" else cap,
-                         barrier_chart=True)
+            r = simulate(
+                pr,
+                method=meth,
+                rtol=1e-8,
+                atol=1e-11,
+                progress=False,
+                max_wall_time=cap_mr if meth == "multirate" else cap,
+                barrier_chart=True,
+            )
             w = time.perf_counter() - t0
             tr = float(r.t[-1]) if r.t.size else 0.0
             if r.stop_time is not None:
@@ -119,36 +140,50 @@ def main(quick: bool = False) -> None:
             per_m[meth] = per
             # multirate's n_steps counts agent steps (each agent steps alone)
             mr = r.engine.get("n_windows") is not None
-            per_step = ("steps are per agent" if mr and meth == "multirate" else
-                        "shared steps, then per-agent steps" if mr else
-                        f"{w / max(r.diagnostics.n_steps, 1) / n * 1e9:.0f} ns per step per "
-                        "agent")
-            out(f"  N = {n:6d} {labels.get(meth, meth):28s}: {w:7.2f} s for t = {tr:6.1f} s "
+            per_step = (
+                "steps are per agent"
+                if mr and meth == "multirate"
+                else "shared steps, then per-agent steps"
+                if mr
+                else f"{w / max(r.diagnostics.n_steps, 1) / n * 1e9:.0f} ns per step per agent"
+            )
+            out(
+                f"  N = {n:6d} {labels.get(meth, meth):28s}: {w:7.2f} s for t = {tr:6.1f} s "
                 f"({r.status}), "
                 f"{r.diagnostics.n_steps} steps, {per * 1e6:.2f} us per sim-second per agent, "
-                f"min D ratio {r.diagnostics.min_D_ratio:.1e}, {per_step}")
+                f"min D ratio {r.diagnostics.min_D_ratio:.1e}, {per_step}"
+            )
             if meth == "multirate":
                 e = r.engine
-                out(f"             multirate: {e['n_windows']} windows, {e['n_sweeps']} sweeps,"
+                out(
+                    f"             multirate: {e['n_windows']} windows, {e['n_sweeps']} sweeps,"
                     f" agent steps median {e['agent_steps_median']:.0f}, max "
                     f"{e['agent_steps_max']}, {w / max(e['agent_steps_all_sweeps'], 1) * 1e9:.0f}"
-                    f" ns per agent step (all sweeps)")
+                    f" ns per agent step (all sweeps)"
+                )
                 if n == sizes[-1]:
                     big = (n, w, tr, r.status)
         if "radau" in per_m:
-            out("             ratio vs baseline: " + ", ".join(
-                f"{m} {per_m['radau'] / per_m[m]:.1f}x" for m in scale_engines[1:]))
+            out(
+                "             ratio vs baseline: "
+                + ", ".join(f"{m} {per_m['radau'] / per_m[m]:.1f}x" for m in scale_engines[1:])
+            )
     if big is not None:
         n, w, tr, stt = big
         done = stt == "success" and tr >= 100.0
-        verdict = (f"met ({120.0 / w:.1f}x under)" if done and w < 120.0 else
-                   f"MISSED (reached t = {tr:.1f} s, {stt}, in {w:.0f} s)")
+        verdict = (
+            f"met ({120.0 / w:.1f}x under)"
+            if done and w < 120.0
+            else f"MISSED (reached t = {tr:.1f} s, {stt}, in {w:.0f} s)"
+        )
         out(f"  N = {n}, T = 100 with multirate: {w:.1f} s (target 120 s): {verdict}")
     # 3. batch
     out("\n## batch throughput, N = 5, T = 300, rtol 1e-8")
     B = 40 if quick else 100
-    probs = [p.replace(initial=random_feasible_state(geom, gains, 5, seed=i), samples=31)
-             for i in range(B)]
+    probs = [
+        p.replace(initial=random_feasible_state(geom, gains, 5, seed=i), samples=31)
+        for i in range(B)
+    ]
     nb0 = 4 if quick else 8
     t0 = time.perf_counter()
     for q in probs[:nb0]:
@@ -162,11 +197,13 @@ def main(quick: bool = False) -> None:
         res = simulate_batch(probs, rtol=1e-8, method=meth)
         w = time.perf_counter() - t0
         st = res.status
-        out(f"  {meth:11s}: {B} scenarios in {w:.2f} s -> {B / w * 60:.0f} per minute "
+        out(
+            f"  {meth:11s}: {B} scenarios in {w:.2f} s -> {B / w * 60:.0f} per minute "
             f"({B / w * 60 / base_rate:.1f}x baseline; target 1000/min); success "
             f"{st.count('success')}, barrier_resolution_lost "
             f"{st.count('barrier_resolution_lost')}, V non-increasing in "
-            f"{int(res.column('lyapunov_nonincreasing').sum())}")
+            f"{int(res.column('lyapunov_nonincreasing').sum())}"
+        )
     # 4. controller latency
     out("\n## controller call, N = 100")
     g = ring(100)
@@ -183,8 +220,10 @@ def main(quick: bool = False) -> None:
     for _ in range(2000):
         ctrl(s0.x, s0.y, s0.v, s0.theta)
     lat0 = (time.perf_counter() - t0) / 2000
-    out(f"  compiled {lat * 1e6:.2f} us (target 20 us); numpy Controller {lat0 * 1e6:.1f} us "
-        f"-> {lat0 / lat:.1f}x")
+    out(
+        f"  compiled {lat * 1e6:.2f} us (target 20 us); numpy Controller {lat0 * 1e6:.1f} us "
+        f"-> {lat0 / lat:.1f}x"
+    )
     # 5. CLI
     out("\n## `mobius-formation run paper-sync` from a cold shell (cache warm)")
     exe = Path(sys.executable).with_name("mobius-formation")
@@ -202,7 +241,8 @@ def main(quick: bool = False) -> None:
         out(f"  {label}: {cli[label]:.2f} s wall{ratio}, exit {cp.returncode} (target 3 s)")
     out(f"\ntotal benchmark wall time: {time.perf_counter() - bench0:.0f} s")
     Path(__file__).with_name("RESULTS.md").write_text(
-        "# Benchmark results (`python -m bench`)\n\n```\n" + "\n".join(lines) + "\n```\n")
+        "# Benchmark results (`python -m bench`)\n\n```\n" + "\n".join(lines) + "\n```\n"
+    )
 
 
 if __name__ == "__main__":

@@ -25,23 +25,27 @@ def main() -> None:
         clr = p.geometry.fence_clearance(r.x + 1j * r.y)
         dt = r.t[1] - r.t[0]
         within = {thr: float((clr < thr).any(axis=1).sum() * dt) for thr in (1e-3, 1e-2)}
-        print(f"{name:17s} gap {d.min_barrier_gap:.2g} (agent {d.min_D_agent}, "
-              f"t = {d.min_D_time:.1f} s); fence {d.min_fence_clearance_m:.2g} m (agent "
-              f"{d.min_fence_clearance_agent}, t = {d.min_fence_clearance_time:.1f} s); within "
-              f"1 mm {within[1e-3]:.0f} s, within 1 cm {within[1e-2]:.0f} s; |q| "
-              f"{d.final_order_parameter:.2g}, orbit error {d.final_max_orbit_error_m:.2g} m, "
-              f"converged by {d.time_to_converge} s")
+        print(
+            f"{name:17s} gap {d.min_barrier_gap:.2g} (agent {d.min_D_agent}, "
+            f"t = {d.min_D_time:.1f} s); fence {d.min_fence_clearance_m:.2g} m (agent "
+            f"{d.min_fence_clearance_agent}, t = {d.min_fence_clearance_time:.1f} s); within "
+            f"1 mm {within[1e-3]:.0f} s, within 1 cm {within[1e-2]:.0f} s; |q| "
+            f"{d.final_order_parameter:.2g}, orbit error {d.final_max_orbit_error_m:.2g} m, "
+            f"converged by {d.time_to_converge} s"
+        )
     p = load_scenario("paper-balancing")
-    simulate(p.replace(t_final=10.0, samples=11), progress=False)        # warm-up (JIT cache)
+    simulate(p.replace(t_final=10.0, samples=11), progress=False)  # warm-up (JIT cache)
     t0 = time.perf_counter()
     a = simulate(p, progress=False)
     wa = time.perf_counter() - t0
     t0 = time.perf_counter()
     b = simulate(p, method="radau", progress=False)
     wb = time.perf_counter() - t0
-    print(f"paper-balancing wall time: default ({a.engine['method']}) {wa:.2f} s; reference "
-          f"({b.engine['method']}) {wb:.2f} s -> {wb / wa:.0f}x; final states agree to "
-          f"{np.max(np.abs(a.x[-1] - b.x[-1])):.1e} m")
+    print(
+        f"paper-balancing wall time: default ({a.engine['method']}) {wa:.2f} s; reference "
+        f"({b.engine['method']}) {wb:.2f} s -> {wb / wa:.0f}x; final states agree to "
+        f"{np.max(np.abs(a.x[-1] - b.x[-1])):.1e} m"
+    )
 
 
 if __name__ == "__main__":

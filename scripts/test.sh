@@ -15,5 +15,6 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e ".[test]"
-.venv/bin/ruff check $(ls -d src tests bench 2>/dev/null)
+.venv/bin/ruff check $(ls -d src tests bench scripts 2>/dev/null)
+.venv/bin/ruff format --check $(ls -d src tests bench scripts 2>/dev/null)
 .venv/bin/python -m pytest "$@"

@@ -8,8 +8,9 @@ from hypothesis import HealthCheck, settings
 
 matplotlib.use("Agg")
 # The `geometry` fixture is an immutable value, safe to share across generated inputs.
-settings.register_profile("project", suppress_health_check=[HealthCheck.function_scoped_fixture],
-                          deadline=None)
+settings.register_profile(
+    "project", suppress_health_check=[HealthCheck.function_scoped_fixture], deadline=None
+)
 settings.load_profile("project")
 sys.path.insert(0, os.path.dirname(__file__))
 
@@ -36,14 +37,28 @@ def geometry(request) -> Geometry:
     return Geometry.from_circles(*GEOMETRIES[request.param])
 
 
-def make_law(geom: Geometry, K: float = -0.04, n: int = 5, graph=None, kappa1=0.004,
-             kappa2=10.0, s_d=0.06, delta_S=0.06) -> ControlLaw:
+def make_law(
+    geom: Geometry,
+    K: float = -0.04,
+    n: int = 5,
+    graph=None,
+    kappa1=0.004,
+    kappa2=10.0,
+    s_d=0.06,
+    delta_S=0.06,
+) -> ControlLaw:
     g = graph if graph is not None else ring(n)
     return ControlLaw(geom, Gains(s_d, delta_S, kappa1, kappa2, K), g)
 
 
-__all__ = ["GEOMETRIES", "make_law", "complete", "ring", "near_barrier_swarm",
-           "near_barrier_problem"]
+__all__ = [
+    "GEOMETRIES",
+    "make_law",
+    "complete",
+    "ring",
+    "near_barrier_swarm",
+    "near_barrier_problem",
+]
 
 
 def near_barrier_swarm(n=40, ef=0.99):
@@ -74,5 +89,6 @@ def near_barrier_problem(t_final=60.0, samples=61):
     Y = y0.reshape(-1, 4)
     r, v, th = to_original(law.geometry, Y[:, 0] + 1j * Y[:, 1], Y[:, 2], Y[:, 3])
     x, y, v, th = normalised_to_physical_state(law.geometry, r, v, th)
-    return load_scenario("paper-sync").replace(graph=law.graph, initial=InitialState(x, y, v, th),
-                                              t_final=t_final, samples=samples)
+    return load_scenario("paper-sync").replace(
+        graph=law.graph, initial=InitialState(x, y, v, th), t_final=t_final, samples=samples
+    )

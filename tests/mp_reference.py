@@ -21,11 +21,11 @@ def rhs(par, y):
         rho = mp.mpc(y[4 * k], y[4 * k + 1])
         s, gam = y[4 * k + 2], y[4 * k + 3]
         E = rho + 1j * sig * c[k]
-        D = dT ** 2 - abs(E) ** 2
+        D = dT**2 - abs(E) ** 2
         m = mp.re(mp.conj(rho) * c[k])
         tau = -mp.fsum(mp.sin(y[4 * j + 3] - gam) for j in nbrs[k])
         se = s - s_d
-        nu = -(dS ** 2 - se ** 2) * (k1 * m / D + k2 * se)
+        nu = -(dS**2 - se**2) * (k1 * m / D + k2 * se)
         Om = (s_d + k1 * m / D + (K / sig) * tau) / sig
         out += [s * mp.cos(gam), s * mp.sin(gam), nu, Om]
     return out
@@ -46,7 +46,7 @@ def _jac(par, y, h):
     return J, f0
 
 
-C_NODES = (0.4 - 0.1 * 6 ** 0.5, 0.4 + 0.1 * 6 ** 0.5, 1.0)
+C_NODES = (0.4 - 0.1 * 6**0.5, 0.4 + 0.1 * 6**0.5, 1.0)
 
 
 def radau5(par, y0, t0, t1, steps, dps=50, guess=None):
@@ -58,9 +58,11 @@ def radau5(par, y0, t0, t1, steps, dps=50, guess=None):
     from close enough (the barrier term varies on the scale of the margin)."""
     with mp.workdps(dps):
         s6 = mp.sqrt(6)
-        A = [[(88 - 7 * s6) / 360, (296 - 169 * s6) / 1800, (-2 + 3 * s6) / 225],
-             [(296 + 169 * s6) / 1800, (88 + 7 * s6) / 360, (-2 - 3 * s6) / 225],
-             [(16 - s6) / 36, (16 + s6) / 36, mp.mpf(1) / 9]]
+        A = [
+            [(88 - 7 * s6) / 360, (296 - 169 * s6) / 1800, (-2 + 3 * s6) / 225],
+            [(296 + 169 * s6) / 1800, (88 + 7 * s6) / 360, (-2 - 3 * s6) / 225],
+            [(16 - s6) / 36, (16 + s6) / 36, mp.mpf(1) / 9],
+        ]
         y = [mp.mpf(v) for v in y0]
         n = len(y)
         h = (mp.mpf(t1) - t0) / steps
@@ -70,8 +72,10 @@ def radau5(par, y0, t0, t1, steps, dps=50, guess=None):
             if guess is None:
                 Z = [[mp.mpf(0)] * n for _ in range(3)]
             else:
-                Z = [[gv - yv for gv, yv in zip(guess(tc + C_NODES[a] * h), y, strict=True)]
-                     for a in range(3)]
+                Z = [
+                    [gv - yv for gv, yv in zip(guess(tc + C_NODES[a] * h), y, strict=True)]
+                    for a in range(3)
+                ]
             for _it in range(MAXIT):
                 Ys = [[y[i] + Z[a][i] for i in range(n)] for a in range(3)]
                 F = [rhs(par, Ys[a]) for a in range(3)]
@@ -87,8 +91,9 @@ def radau5(par, y0, t0, t1, steps, dps=50, guess=None):
                 res = mp.matrix(3 * n, 1)
                 for a in range(3):
                     for i in range(n):
-                        res[a * n + i] = -(Z[a][i] - h * mp.fsum(A[a][b] * F[b][i]
-                                                                 for b in range(3)))
+                        res[a * n + i] = -(
+                            Z[a][i] - h * mp.fsum(A[a][b] * F[b][i] for b in range(3))
+                        )
                 dz = mp.lu_solve(M, res)
                 for a in range(3):
                     for i in range(n):

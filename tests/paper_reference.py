@@ -16,9 +16,9 @@ import math
 
 def chi_closed_form(alpha, r):
     m, ph = abs(r), cmath.phase(r)
-    num = 2 * alpha * m * math.sin(ph) + alpha ** 2 * m ** 2 * math.sin(2 * ph)
-    den = 1 + 2 * alpha * m * math.cos(ph) + alpha ** 2 * m ** 2 * math.cos(2 * ph)
-    const = 0.0 if alpha * (1 - alpha ** 2) > 0 else math.pi
+    num = 2 * alpha * m * math.sin(ph) + alpha**2 * m**2 * math.sin(2 * ph)
+    den = 1 + 2 * alpha * m * math.cos(ph) + alpha**2 * m**2 * math.cos(2 * ph)
+    const = 0.0 if alpha * (1 - alpha**2) > 0 else math.pi
     return const - math.atan2(num, den)
 
 
@@ -34,22 +34,25 @@ def paper_controls(alpha, sigma, delta_T, s_d, delta_S, kappa1, kappa2, K, edges
     out_u, out_w, out_nu, out_Om = [], [], [], []
     for k in range(n):
         rk, vk, thk = r[k], v[k], theta[k]
-        h = abs(alpha * (1 - alpha ** 2) / (1 + alpha * rk) ** 2) * vk - s_d
+        h = abs(alpha * (1 - alpha**2) / (1 + alpha * rk) ** 2) * vk - s_d
         rho = alpha * (rk + alpha) / (1 + alpha * rk)
         ph = cmath.exp(1j * (thk + chi[k]))
         m = (rho.conjugate() * ph).real
         nk = rho + 1j * sigma * ph
         tau = -sum(math.sin((theta[j] - thk) + (chi[j] - chi[k])) for j in nbrs[k])
-        D = delta_T ** 2 - abs(nk) ** 2
-        nu = -(delta_S ** 2 - h ** 2) * (kappa1 * m / D + kappa2 * h)
+        D = delta_T**2 - abs(nk) ** 2
+        nu = -(delta_S**2 - h**2) * (kappa1 * m / D + kappa2 * h)
         Om = (1 / sigma) * (s_d + kappa1 * m / D + (K / sigma) * tau)
         rdot = vk * cmath.exp(1j * thk)
         w1 = 1 + alpha * rk
-        u = (abs(w1 ** 2 / (alpha * (1 - alpha ** 2))) * nu
-             + 2 * alpha * vk * (w1.conjugate() * rdot).real / abs(w1) ** 2)
+        u = (
+            abs(w1**2 / (alpha * (1 - alpha**2))) * nu
+            + 2 * alpha * vk * (w1.conjugate() * rdot).real / abs(w1) ** 2
+        )
         phik = cmath.phase(rk)
-        om = Om + 2 * alpha * vk * ((math.sin(thk) + alpha * abs(rk) * math.sin(thk - phik))
-                                    / abs(w1) ** 2)
+        om = Om + 2 * alpha * vk * (
+            (math.sin(thk) + alpha * abs(rk) * math.sin(thk - phik)) / abs(w1) ** 2
+        )
         out_u.append(u)
         out_w.append(om)
         out_nu.append(nu)

@@ -49,8 +49,20 @@ def test_folder_target_and_cli(res, tmp_path):
     from mobius_formation.cli import app
 
     write_results(res, tmp_path / "run")
-    r = CliRunner().invoke(app, ["animate", str(tmp_path / "run"), "--frames", "4",
-                                 "--width", "300", "--no-mp4", "--source", "netcdf"])
+    r = CliRunner().invoke(
+        app,
+        [
+            "animate",
+            str(tmp_path / "run"),
+            "--frames",
+            "4",
+            "--width",
+            "300",
+            "--no-mp4",
+            "--source",
+            "netcdf",
+        ],
+    )
     assert r.exit_code == 0, r.output
     with Image.open(tmp_path / "run" / "animation.gif") as im:
         assert im.n_frames == 4
@@ -84,14 +96,16 @@ def test_swarm_animation_draws_trails_as_collections(tmp_path):
 
     base = load_scenario("paper-sync")
     n = 2 * MANY_AGENTS
-    init = random_feasible_state(base.geometry, base.gains, n, seed=2, error_fraction=0.05,
-                                 speed_fraction=0.05)
-    res = simulate(Problem(base.geometry, ring(n), base.gains, init, t_final=4.0, samples=9),
-                   progress=False)
+    init = random_feasible_state(
+        base.geometry, base.gains, n, seed=2, error_fraction=0.05, speed_fraction=0.05
+    )
+    res = simulate(
+        Problem(base.geometry, ring(n), base.gains, init, t_final=4.0, samples=9), progress=False
+    )
     an = _Scene(res, trail=0.0, width_px=360, dpi=100)
     an.update(8)
     lc = an.trails[0][0]
     assert isinstance(lc, LineCollection) and len(lc.get_segments()) == n
-    np.testing.assert_allclose(lc.get_segments()[5][:, 1], res.y[:, 5])   # agent 5's trail
+    np.testing.assert_allclose(lc.get_segments()[5][:, 1], res.y[:, 5])  # agent 5's trail
     paths = animate_result(res, tmp_path / "s.gif", frames=3, width_px=360, mp4=False)
     assert paths[0].stat().st_size > 0

@@ -7,8 +7,9 @@ from mobius_formation.problem import random_feasible_state
 
 def test_batch_matches_single_runs():
     p = load_scenario("paper-sync").replace(t_final=20.0, samples=5)
-    probs = [p] + [p.replace(initial=random_feasible_state(p.geometry, p.gains, 5, seed=i))
-                   for i in range(3)]
+    probs = [p] + [
+        p.replace(initial=random_feasible_state(p.geometry, p.gains, 5, seed=i)) for i in range(3)
+    ]
     probs.append(load_scenario("paper-balancing").replace(t_final=20.0, samples=5))
     res = simulate_batch(probs, rtol=1e-9, trajectories=True)
     assert len(res.summaries) == len(probs)
@@ -33,6 +34,7 @@ def test_large_swarm_chart_continuation_uses_multirate():
     assert out.status == ["success", "success"]
     # same hand-over (the same compiled Radau first) and the same continuation engine as
     # simulate: closest approach equal to 1e-6 in log10
-    assert np.allclose(out.column("min_log10_D_ratio"), ref.diagnostics.min_log10_D_ratio,
-                       rtol=0, atol=1e-6)
+    assert np.allclose(
+        out.column("min_log10_D_ratio"), ref.diagnostics.min_log10_D_ratio, rtol=0, atol=1e-6
+    )
     assert all(out.column("lyapunov_nonincreasing"))

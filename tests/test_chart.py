@@ -36,23 +36,25 @@ def mixed(geom, rho, s, gam, mode):
 
 
 @settings(max_examples=30)
-@given(st.sampled_from(sorted(set(GEOMETRIES) - {"concentric"})), st.integers(0, 10**6),
-       st.floats(-14, -1))
+@given(
+    st.sampled_from(sorted(set(GEOMETRIES) - {"concentric"})),
+    st.integers(0, 10**6),
+    st.floats(-14, -1),
+)
 def test_chart_round_trip(gname, seed, log_gap):
     geom = Geometry.from_circles(*GEOMETRIES[gname])
     rng = np.random.default_rng(seed)
-    eps = 10 ** log_gap * geom.delta_T
+    eps = 10**log_gap * geom.delta_T
     E = (geom.delta_T - eps) * np.exp(1j * rng.uniform(-3, 3))
     gam = np.angle(E) + rng.choice([-1, 1]) * np.pi / 2 + rng.uniform(-0.5, 0.5) * 1e-2
     rho = E - 1j * geom.sigma * np.exp(1j * gam)
     ell, beta, P, s, c = to_chart(geom.delta_T, geom.sigma, rho, 0.05, gam)
-    assert math.exp(ell) == pytest.approx(eps, rel=1e-15 / 10 ** log_gap + 1e-9)
+    assert math.exp(ell) == pytest.approx(eps, rel=1e-15 / 10**log_gap + 1e-9)
     rho2, s2, g2 = from_chart(geom.delta_T, geom.sigma, ell, beta, P, s, c)
     assert abs(rho2 - rho) < 1e-13 and abs(np.exp(1j * g2) - np.exp(1j * gam)) < 1e-13
 
 
-@pytest.mark.parametrize("gname", ["paper", "paper-large", "keep-out", "paper-cw",
-                                   "concentric"])
+@pytest.mark.parametrize("gname", ["paper", "paper-large", "keep-out", "paper-cw", "concentric"])
 def test_chart_equations_equal_the_ordinary_flow(gname):
     """Where both charts are valid: the chart right-hand side equals the derivative of the
     chart coordinates along the ordinary flow (central differences), and the analytic
@@ -71,8 +73,12 @@ def test_chart_equations_equal_the_ordinary_flow(gname):
 
     def chart_of(yy):
         Z = yy.reshape(-1, 4)
-        return np.array([to_chart(geom.delta_T, geom.sigma, Z[k, 0] + 1j * Z[k, 1], Z[k, 2],
-                                  Z[k, 3])[:4] for k in np.flatnonzero(mode)])
+        return np.array(
+            [
+                to_chart(geom.delta_T, geom.sigma, Z[k, 0] + 1j * Z[k, 1], Z[k, 2], Z[k, 3])[:4]
+                for k in np.flatnonzero(mode)
+            ]
+        )
 
     fd = (chart_of(yo + h * fo) - chart_of(yo - h * fo)) / (2 * h)
     assert np.allclose(fm[mode], fd, rtol=1e-5)
@@ -91,7 +97,7 @@ def test_chart_engine_agrees_with_ordinary_engine_where_both_are_valid():
     a = simulate(p, method="radau", progress=False, barrier_chart=False)
     b = simulate(p, method="chart", progress=False)
     assert a.status == b.status == "success"
-    assert len(b.diagnostics.chart_switches) >= 2          # the chart was really used
+    assert len(b.diagnostics.chart_switches) >= 2  # the chart was really used
     assert np.allclose(a.x, b.x, atol=1e-7) and np.allclose(a.y, b.y, atol=1e-7)
     assert np.allclose(a.s, b.s, atol=1e-9)
     assert b.diagnostics.min_D_ratio == pytest.approx(a.diagnostics.min_D_ratio, rel=1e-3)
@@ -107,7 +113,7 @@ def test_paper_balancing_converges_and_reports_its_closest_approach(balancing_ru
     r = balancing_run
     d = r.diagnostics
     assert r.status == "success" and r.t[-1] == r.problem.t_final
-    assert abs(r.q[-1]) < 2e-3                                       # |q| -> 0
+    assert abs(r.q[-1]) < 2e-3  # |q| -> 0
     assert np.all(np.abs(np.abs(r.x[-1] + 1j * r.y[-1]) - 1) < 5e-3)  # |r_k| -> 1
     assert d.handoff is not None and "chart" in r.engine["method"]
     # closest approach: far below what the usual coordinates can resolve, never crossed
@@ -138,20 +144,21 @@ def test_extended_precision_window():
 
     rho0, s0, g0 = to_transformed(geom, r0, v0, th0)
     y0 = np.column_stack([rho0.real, rho0.imag, s0, g0]).ravel()
-    a = integrate_chart(law, "transformed", y0, np.array([0.0, 95.0]), rtol=1e-10,
-                        atol=1e-13)
+    a = integrate_chart(law, "transformed", y0, np.array([0.0, 95.0]), rtol=1e-10, atol=1e-13)
     modes, ym = a.info["final_modes"], a.info["final_mixed_state"]
     Ym = ym.reshape(-1, 4)
     assert modes.mode.any()
     k_min = int(np.flatnonzero(modes.mode)[np.argmin(Ym[modes.mode, 0])])
-    assert Ym[k_min, 0] < math.log(1e-14 * geom.delta_T)      # beyond ordinary coordinates
+    assert Ym[k_min, 0] < math.log(1e-14 * geom.delta_T)  # beyond ordinary coordinates
     steps, T = 8, 0.2
     from mp_reference import C_NODES
 
-    stage_t = sorted({round(95.0 + (i + c) * T / steps, 12) for i in range(steps)
-                      for c in C_NODES} | {95.0})
-    b = integrate_chart(law, "transformed", ym, np.array(stage_t), rtol=1e-12,
-                        atol=1e-15, initial_modes=modes)
+    stage_t = sorted(
+        {round(95.0 + (i + c) * T / steps, 12) for i in range(steps) for c in C_NODES} | {95.0}
+    )
+    b = integrate_chart(
+        law, "transformed", ym, np.array(stage_t), rtol=1e-12, atol=1e-15, initial_modes=modes
+    )
     Yb = b.info["final_mixed_state"].reshape(-1, 4)
     assert np.array_equal(b.info["final_modes"].mode, modes.mode)
     with mp.workdps(50):
@@ -174,14 +181,28 @@ def test_extended_precision_window():
         yy = to_mp(Ym, modes.mode, modes.branch)
         st_arr = np.array(stage_t)
 
-        def guess(t):   # Newton's start only: the double-precision chart solution
+        def guess(t):  # Newton's start only: the double-precision chart solution
             i = int(np.argmin(np.abs(st_arr - float(t))))
-            return to_mp(b.info["sample_mixed"][i].reshape(-1, 4), b.info["sample_mode"][i],
-                         b.info["sample_branch"][i])
-        nbrs = [list(law.graph.indices[law.graph.indptr[k]:law.graph.indptr[k + 1]])
-                for k in range(p.n)]
-        par = (sig, dT, mp.mpf(g.s_d), mp.mpf(g.delta_S), mp.mpf(g.kappa1),
-               mp.mpf(g.kappa2), mp.mpf(g.K), nbrs)
+            return to_mp(
+                b.info["sample_mixed"][i].reshape(-1, 4),
+                b.info["sample_mode"][i],
+                b.info["sample_branch"][i],
+            )
+
+        nbrs = [
+            list(law.graph.indices[law.graph.indptr[k] : law.graph.indptr[k + 1]])
+            for k in range(p.n)
+        ]
+        par = (
+            sig,
+            dT,
+            mp.mpf(g.s_d),
+            mp.mpf(g.delta_S),
+            mp.mpf(g.kappa1),
+            mp.mpf(g.kappa2),
+            mp.mpf(g.K),
+            nbrs,
+        )
         ye = radau5(par, yy, 95.0, 95.0 + T, steps=steps, guess=guess)
         for k in range(p.n):
             rho = mp.mpc(ye[4 * k], ye[4 * k + 1])

@@ -21,8 +21,7 @@ def test_check_json_gives_tables_I_and_II():
     assert round(d["geometry"]["delta_T"], 4) == 0.1325
     a = d["agents"]
     assert len(a) == 5
-    keys = {"rho0", "abs_rho0", "s0", "gamma0_deg", "psi0_deg", "abs_E0", "abs_s_err0",
-            "feasible"}
+    keys = {"rho0", "abs_rho0", "s0", "gamma0_deg", "psi0_deg", "abs_E0", "abs_s_err0", "feasible"}
     assert keys <= set(a[0])
     assert [round(x["abs_rho0"], 2) for x in a] == [0.54, 0.56, 0.56, 0.56, 0.54]
     assert [round(x["abs_E0"], 4) for x in a][2:] == [0.0688, 0.0645, 0.0427]
@@ -48,8 +47,9 @@ def test_invalid_scenario_exits_2_naming_the_field(tmp_path):
     f = tmp_path / "bad.toml"
     from mobius_formation.scenario import builtin_path
 
-    f.write_text(builtin_path("paper-sync").read_text().replace("kappa2 = 10.0",
-                                                                "kappa2 = 10.0\nkapa3 = 1"))
+    f.write_text(
+        builtin_path("paper-sync").read_text().replace("kappa2 = 10.0", "kappa2 = 10.0\nkapa3 = 1")
+    )
     r = runner.invoke(app, ["check", str(f)])
     assert r.exit_code == 2 and "control.kapa3" in r.output and "unknown key" in r.output
     r = runner.invoke(app, ["run", "nonexistent-scenario"])
@@ -58,30 +58,68 @@ def test_invalid_scenario_exits_2_naming_the_field(tmp_path):
 
 def test_run_writes_results(tmp_path):
     out = tmp_path / "o"
-    r = runner.invoke(app, ["run", "paper-sync", "--out", str(out), "--t-final", "20",
-                            "--samples", "21", "--no-progress"])
+    r = runner.invoke(
+        app,
+        [
+            "run",
+            "paper-sync",
+            "--out",
+            str(out),
+            "--t-final",
+            "20",
+            "--samples",
+            "21",
+            "--no-progress",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert "closest to the barrier" in r.output
     s = json.loads((out / "summary.json").read_text())
-    for k in ("status", "message", "scenario", "alpha", "delta_T", "t_final", "max_E_ratio",
-              "max_speed_error_ratio", "min_fence_clearance_m", "lyapunov_nonincreasing",
-              "final_order_parameter", "final_max_orbit_error_m", "rhs_evaluations",
-              "wall_time_s"):
+    for k in (
+        "status",
+        "message",
+        "scenario",
+        "alpha",
+        "delta_T",
+        "t_final",
+        "max_E_ratio",
+        "max_speed_error_ratio",
+        "min_fence_clearance_m",
+        "lyapunov_nonincreasing",
+        "final_order_parameter",
+        "final_max_orbit_error_m",
+        "rhs_evaluations",
+        "wall_time_s",
+    ):
         assert k in s, k
     assert s["status"] == "success" and s["t_final"] == 20.0 and s["max_E_ratio"] < 1
     with open(out / "trajectory.csv") as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ["t", "agent", "x", "y", "v", "theta", "u", "omega", "rho_x", "rho_y",
-                       "s", "gamma"]
+    assert rows[0] == [
+        "t",
+        "agent",
+        "x",
+        "y",
+        "v",
+        "theta",
+        "u",
+        "omega",
+        "rho_x",
+        "rho_y",
+        "s",
+        "gamma",
+    ]
     assert len(rows) == 1 + 21 * 5
     assert rows[1][:2] == ["0", "0"] and float(rows[1][2]) == 1.25
 
 
 def test_bad_options_are_clear_errors(tmp_path):
-    for args, words in ((["--rtol", "-1"], "rtol: must be"),
-                        (["--plane", "up"], "simulation.plane"),
-                        (["--t-final", "-3"], "simulation.t_final"),
-                        (["--samples", "1"], "simulation.samples")):
+    for args, words in (
+        (["--rtol", "-1"], "rtol: must be"),
+        (["--plane", "up"], "simulation.plane"),
+        (["--t-final", "-3"], "simulation.t_final"),
+        (["--samples", "1"], "simulation.samples"),
+    ):
         r = runner.invoke(app, ["run", "paper-sync", "--out", str(tmp_path / "o"), *args])
         assert r.exit_code == 2 and words in r.output, (args, r.output)
         assert "Traceback" not in r.output

@@ -86,8 +86,20 @@ def test_against_literal_paper_equations(seed, K):
         r, v, th = to_original(geom, rho, s, gam)
         u, w = controls_original_plane(law, r, v, th)
         g = law.gains
-        ref = paper_controls(geom.alpha, geom.sigma, geom.delta_T, g.s_d, g.delta_S, g.kappa1,
-                             g.kappa2, g.K, law.graph.edges.tolist(), list(r), list(v), list(th))
+        ref = paper_controls(
+            geom.alpha,
+            geom.sigma,
+            geom.delta_T,
+            g.s_d,
+            g.delta_S,
+            g.kappa1,
+            g.kappa2,
+            g.K,
+            law.graph.edges.tolist(),
+            list(r),
+            list(v),
+            list(th),
+        )
         assert np.allclose(u, ref[0], rtol=1e-9, atol=1e-12), name
         assert np.allclose(w, ref[1], rtol=1e-9, atol=1e-12), name
 
@@ -158,17 +170,25 @@ def test_rhs_matches_literal_reference():
     r, v, th = to_original(geom, rho, s, gam)
     X = np.column_stack([r.real, r.imag, v, th]).ravel()
     g = law.gains
-    params = (geom.alpha, geom.sigma, geom.delta_T, g.s_d, g.delta_S, g.kappa1, g.kappa2, g.K,
-              law.graph.edges.tolist())
-    assert np.allclose(rhs_original(law, X), paper_rhs(params, list(X)), rtol=1e-10,
-                       atol=1e-14)
+    params = (
+        geom.alpha,
+        geom.sigma,
+        geom.delta_T,
+        g.s_d,
+        g.delta_S,
+        g.kappa1,
+        g.kappa2,
+        g.K,
+        law.graph.edges.tolist(),
+    )
+    assert np.allclose(rhs_original(law, X), paper_rhs(params, list(X)), rtol=1e-10, atol=1e-14)
 
 
 def test_rhs_is_nan_outside_the_barrier():
     geom = paper_geometry()
     law = make_law(geom)
     rho, s, gam = random_feasible(geom, 5, 3)
-    rho[2] += 2 * geom.delta_T            # |E_2| > delta_T
+    rho[2] += 2 * geom.delta_T  # |E_2| > delta_T
     Y = np.column_stack([rho.real, rho.imag, s, gam]).ravel()
     assert np.all(np.isnan(rhs_transformed(law, Y)))
 
@@ -182,8 +202,7 @@ def test_controller_physical_units_equal_normalised():
     r, v, th = to_original(base, rho, s, gam)
     u, w = controls_original_plane(law, r, v, th)
     c, scale, rot = 3.0 - 2.0j, 2.5, 0.7
-    geom = Geometry.from_circles(c, scale, c + scale * 0.5 * np.exp(1j * rot),
-                                 scale * np.sqrt(2.5))
+    geom = Geometry.from_circles(c, scale, c + scale * 0.5 * np.exp(1j * rot), scale * np.sqrt(2.5))
     ctrl = Controller(geom, law.gains, law.graph)
     p = c + scale * np.exp(1j * rot) * r
     u2, w2 = ctrl(p.real, p.imag, scale * v, th + rot)
@@ -193,8 +212,10 @@ def test_controller_physical_units_equal_normalised():
     assert np.all(m["D_ratio"] > 0) and np.all(m["fence_clearance_m"] > 0)
 
 
-@pytest.mark.parametrize("field,val", [("s_d", 0.0), ("delta_S", -1.0), ("kappa1", float("nan")),
-                                       ("kappa2", float("inf"))])
+@pytest.mark.parametrize(
+    "field,val",
+    [("s_d", 0.0), ("delta_S", -1.0), ("kappa1", float("nan")), ("kappa2", float("inf"))],
+)
 def test_gains_errors_name_the_field(field, val):
     kw = dict(s_d=0.06, delta_S=0.06, kappa1=0.004, kappa2=10.0, K=0.04)
     kw[field] = val

@@ -36,15 +36,17 @@ def _random_mixed(problem, rng, push=30.0):
     Y = np.column_stack([rho.real, rho.imag, s, g]) + 0.01 * rng.standard_normal((n, 4))
     br = np.ones(n)
     for k in np.flatnonzero(mode):
-        ell, beta, P, sk, c = to_chart(geom.delta_T, geom.sigma, complex(Y[k, 0], Y[k, 1]),
-                                       Y[k, 2], Y[k, 3])
+        ell, beta, P, sk, c = to_chart(
+            geom.delta_T, geom.sigma, complex(Y[k, 0], Y[k, 1]), Y[k, 2], Y[k, 3]
+        )
         Y[k] = (ell - push * rng.random(), beta, 0.3 * P, sk)
         br[k] = c
     return law, Y.ravel(), ChartModes(mode, br)
 
 
-@pytest.mark.parametrize("name", ["paper-balancing", "paper-sync", "paper-experiment",
-                                  "gentle-balancing"])
+@pytest.mark.parametrize(
+    "name", ["paper-balancing", "paper-sync", "paper-experiment", "gentle-balancing"]
+)
 def test_compiled_mixed_rhs_and_jacobian_equal_chart_py(name):
     problem = load_scenario(name)
     rng = np.random.default_rng(7)
@@ -69,8 +71,12 @@ def test_compiled_mixed_rhs_and_jacobian_equal_chart_py(name):
         np.testing.assert_allclose(tm[ck._LOGD], t.log_D_ratio, rtol=1e-13)
         ck.mixed_eval(y, md.mode, md.branch, par, ip, ix, f, tm, True, False, J, jb)
         for k in range(n):
-            np.testing.assert_allclose(jb[k].reshape(4, 4), J_ref[4 * k:4 * k + 4, 4 * k:4 * k + 4],
-                                       rtol=1e-12, atol=1e-14 * np.abs(J_ref).max())
+            np.testing.assert_allclose(
+                jb[k].reshape(4, 4),
+                J_ref[4 * k : 4 * k + 4, 4 * k : 4 * k + 4],
+                rtol=1e-12,
+                atol=1e-14 * np.abs(J_ref).max(),
+            )
 
 
 def test_chart_conversions_match_chart_py(balancing):
@@ -94,8 +100,8 @@ def _wrap(a):
 
 def test_handover_to_compiled_chart_agrees_with_reference(balancing):
     p = balancing.replace(t_final=150.0, samples=151)
-    res = simulate(p)                               # radau-numba, hand-over to chart-numba
-    ref = simulate(p, method="chart")               # Python reference, chart throughout
+    res = simulate(p)  # radau-numba, hand-over to chart-numba
+    ref = simulate(p, method="chart")  # Python reference, chart throughout
     assert res.success and ref.success
     assert res.diagnostics.handoff is not None
     assert res.engine["method"] == "radau-numba+chart"
@@ -108,8 +114,9 @@ def test_handover_to_compiled_chart_agrees_with_reference(balancing):
     assert res.diagnostics.lyapunov_nonincreasing
     assert np.all(np.diff(res.V) <= res.diagnostics.lyapunov_tolerance)
     np.testing.assert_allclose(res.barrier_gap, ref.barrier_gap, rtol=1e-3)
-    np.testing.assert_allclose(res.diagnostics.min_fence_clearance_m,
-                               ref.diagnostics.min_fence_clearance_m, rtol=1e-3)
+    np.testing.assert_allclose(
+        res.diagnostics.min_fence_clearance_m, ref.diagnostics.min_fence_clearance_m, rtol=1e-3
+    )
     assert len(res.step_log_D_ratio) == len(res.step_t)
 
 
@@ -119,15 +126,15 @@ def test_compiled_chart_engine_equals_reference_engine(balancing):
     res = simulate(p, method="chart-numba")
     ref = simulate(p, method="chart")
     assert res.diagnostics.n_steps == ref.diagnostics.n_steps
-    assert [(s["agent"], s["to"]) for s in res.diagnostics.chart_switches] == \
-        [(s["agent"], s["to"]) for s in ref.diagnostics.chart_switches]
+    assert [(s["agent"], s["to"]) for s in res.diagnostics.chart_switches] == [
+        (s["agent"], s["to"]) for s in ref.diagnostics.chart_switches
+    ]
     np.testing.assert_allclose(res.x, ref.x, atol=1e-8, rtol=0)
     np.testing.assert_allclose(res.V, ref.V, atol=1e-8, rtol=0)
     assert abs(res.diagnostics.min_log10_D_ratio - ref.diagnostics.min_log10_D_ratio) < 1e-4
 
 
-def test_handover_uses_reference_when_compiled_chart_is_not_registered(balancing,
-                                                                      monkeypatch):
+def test_handover_uses_reference_when_compiled_chart_is_not_registered(balancing, monkeypatch):
     p = balancing.replace(t_final=95.0, samples=96)
     fast = simulate(p)
     monkeypatch.delitem(ENGINES, "chart-numba")
@@ -137,7 +144,7 @@ def test_handover_uses_reference_when_compiled_chart_is_not_registered(balancing
 
 
 def test_full_paper_balancing_fast_and_converged(balancing):
-    simulate(balancing.replace(t_final=100.0, samples=11))          # warm-up
+    simulate(balancing.replace(t_final=100.0, samples=11))  # warm-up
     t0 = time.perf_counter()
     res = simulate(balancing)
     wall = time.perf_counter() - t0
@@ -167,8 +174,9 @@ def test_batch_barrier_chart_matches_simulate(balancing):
     from mobius_formation.problem import random_feasible_state
 
     p = balancing.replace(t_final=150.0, samples=16)
-    probs = [p] + [p.replace(initial=random_feasible_state(p.geometry, p.gains, 5, seed=i))
-                   for i in (0, 3)]
+    probs = [p] + [
+        p.replace(initial=random_feasible_state(p.geometry, p.gains, 5, seed=i)) for i in (0, 3)
+    ]
     res = simulate_batch(probs, rtol=1e-9, atol=1e-12, trajectories=True, barrier_chart=True)
     assert "handoff_time" in res.summaries[0]
     for pr, s, tr in zip(probs, res.summaries, res.trajectories, strict=True):
@@ -182,5 +190,6 @@ def test_batch_barrier_chart_matches_simulate(balancing):
         assert abs(s["final_order_parameter"] - single.diagnostics.final_order_parameter) < 1e-8
         if "handoff_time" in s:
             assert abs(s["min_log10_D_ratio"] - single.diagnostics.min_log10_D_ratio) < 1e-6
-            np.testing.assert_allclose(s["min_fence_clearance_m"],
-                                       single.diagnostics.min_fence_clearance_m, rtol=1e-6)
+            np.testing.assert_allclose(
+                s["min_fence_clearance_m"], single.diagnostics.min_fence_clearance_m, rtol=1e-6
+            )

@@ -33,7 +33,7 @@ from mobius_formation.graphs import complete, ring
 from mobius_formation.planes import to_transformed
 from mobius_formation.problem import Problem, random_feasible_state
 
-TIGHT = {"rtol": 1e-11, "atol": 1e-14}      # the references' tolerances
+TIGHT = {"rtol": 1e-11, "atol": 1e-14}  # the references' tolerances
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -68,8 +68,11 @@ def sync_runs():
     out = {}
     for plane in ("original", "transformed"):
         p = load_scenario("paper-sync").replace(t_final=60.0, samples=61, plane=plane)
-        out[plane] = (p, simulate(p, method="multirate", rtol=1e-9, progress=False),
-                      simulate(p, method="radau-numba", progress=False, **TIGHT))
+        out[plane] = (
+            p,
+            simulate(p, method="multirate", rtol=1e-9, progress=False),
+            simulate(p, method="radau-numba", progress=False, **TIGHT),
+        )
     return out
 
 
@@ -77,8 +80,11 @@ def sync_runs():
 def balancing_runs():
     """paper-balancing to 100 s: agents 0, 2, 1 enter the barrier chart, margin 10^-16.1."""
     p = load_scenario("paper-balancing").replace(t_final=100.0, samples=101)
-    return (p, simulate(p, method="multirate", progress=False),
-            simulate(p, method="chart-numba", progress=False, **TIGHT))
+    return (
+        p,
+        simulate(p, method="multirate", progress=False),
+        simulate(p, method="chart-numba", progress=False, **TIGHT),
+    )
 
 
 # --------------------------------------------------------------------- scenarios
@@ -98,8 +104,8 @@ def test_paper_sync_matches_radau_numba(sync_runs, plane):
     for attr in ("x", "y"):
         assert np.abs(getattr(a, attr)[-1] - getattr(b, attr)[-1]).max() < 1e-8
         assert np.abs(getattr(a, attr) - getattr(b, attr)).max() < 1e-8
-    assert np.abs(_wrap(a.theta - b.theta)).max() < 2e-8          # measured 8.0e-10
-    assert np.abs(a.v - b.v).max() < 2e-9                          # measured 7.6e-11
+    assert np.abs(_wrap(a.theta - b.theta)).max() < 2e-8  # measured 8.0e-10
+    assert np.abs(a.v - b.v).max() < 2e-9  # measured 7.6e-11
     da, db = a.diagnostics, b.diagnostics
     # closest approach 10^-6.396 at t ~ 47 s, agent 4: measured |d log10| 1.3e-6 to 1.3e-5
     # as the window control changed; the minimum is taken over accepted steps, which fall
@@ -108,23 +114,25 @@ def test_paper_sync_matches_radau_numba(sync_runs, plane):
     assert da.min_log10_D_ratio == pytest.approx(-6.3958, abs=1e-3)
     assert abs(da.min_log10_D_ratio - db.min_log10_D_ratio) < 5e-5
     assert da.min_D_agent == db.min_D_agent == 4
-    assert abs(da.min_D_time - db.min_D_time) < 0.2                # measured 0.03 s
+    assert abs(da.min_D_time - db.min_D_time) < 0.2  # measured 0.03 s
     # fence clearance 2.9e-8 m: measured relative difference 9e-7
     assert da.min_fence_clearance_m == pytest.approx(db.min_fence_clearance_m, rel=1e-5)
     assert da.max_speed_error_ratio == pytest.approx(db.max_speed_error_ratio, rel=1e-9)
     assert da.lyapunov_nonincreasing and db.lyapunov_nonincreasing
-    assert abs(da.V_final - db.V_final) < 1e-8                      # measured 1.4e-9
-    np.testing.assert_allclose(a.barrier_gap, b.barrier_gap, rtol=1e-4)   # measured 8.5e-6
+    assert abs(da.V_final - db.V_final) < 1e-8  # measured 1.4e-9
+    np.testing.assert_allclose(a.barrier_gap, b.barrier_gap, rtol=1e-4)  # measured 8.5e-6
 
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_ring_40_matches_chart_numba(seed):
     base = load_scenario("paper-sync")
     geom, gains = base.geometry, base.gains
-    init = random_feasible_state(geom, gains, 40, seed=seed, error_fraction=0.05,
-                                 speed_fraction=0.05)
-    p = Problem(geom, ring(40), gains, init, pattern=base.pattern, t_final=30.0, samples=16,
-                name="ring-40")
+    init = random_feasible_state(
+        geom, gains, 40, seed=seed, error_fraction=0.05, speed_fraction=0.05
+    )
+    p = Problem(
+        geom, ring(40), gains, init, pattern=base.pattern, t_final=30.0, samples=16, name="ring-40"
+    )
     a = simulate(p, method="multirate", rtol=1e-8, progress=False)
     b = simulate(p, method="chart-numba", progress=False, **TIGHT)
     assert a.status == b.status == "success"
@@ -170,7 +178,7 @@ def test_paper_balancing_chart_switches_match_chart_numba(balancing_runs):
     assert da.min_D_agent == db.min_D_agent == 1
     # the barrier is never crossed
     assert 0 < da.min_barrier_gap < 1e-16
-    assert da.min_barrier_gap == pytest.approx(db.min_barrier_gap, rel=3e-3)   # meas. 1.3e-4
+    assert da.min_barrier_gap == pytest.approx(db.min_barrier_gap, rel=3e-3)  # meas. 1.3e-4
     assert 0 < da.max_speed_error_ratio < 1
     assert da.min_fence_clearance_m > 0
     assert da.min_fence_clearance_m == pytest.approx(db.min_fence_clearance_m, rel=1e-4)
@@ -181,7 +189,7 @@ def test_paper_balancing_chart_switches_match_chart_numba(balancing_runs):
         assert np.abs(getattr(a, attr) - getattr(b, attr)).max() < 1e-7
     assert np.abs(_wrap(a.theta - b.theta)).max() < 1e-7
     np.testing.assert_allclose(a.barrier_gap, b.barrier_gap, rtol=1e-4)
-    assert np.abs(a.V - b.V).max() < 1e-7                          # measured 6.4e-9
+    assert np.abs(a.V - b.V).max() < 1e-7  # measured 6.4e-9
 
 
 def test_agent_near_its_barrier_takes_its_own_steps():
@@ -225,8 +233,9 @@ def test_small_first_window_converges_with_rtol():
     ref = integrate_chart_numba(law, "transformed", y0, ts, rtol=1e-12, atol=1e-15)
     errs = []
     for rtol in (1e-8, 1e-10):
-        a = integrate_multirate(law, "transformed", y0, ts, rtol=rtol, atol=rtol * 1e-3,
-                                window=0.01)
+        a = integrate_multirate(
+            law, "transformed", y0, ts, rtol=rtol, atol=rtol * 1e-3, window=0.01
+        )
         assert a.status == "success"
         errs.append(_state_diff(a.ys, ref.ys, 40))
     # measured 3.8e-9 and 3.4e-10
@@ -261,8 +270,8 @@ def test_irregular_sample_times_match_radau_numba():
     b = integrate_radau_numba(p.law, "original", _y0(p), ts, **TIGHT)
     assert a.status == b.status == "success"
     assert a.n_out == ts.size
-    np.testing.assert_allclose(a.ys[0], _y0(p), rtol=0, atol=1e-14)   # via the plane map
-    assert _state_diff(a.ys, b.ys, p.n) < 1e-8                      # measured 1.6e-9
+    np.testing.assert_allclose(a.ys[0], _y0(p), rtol=0, atol=1e-14)  # via the plane map
+    assert _state_diff(a.ys, b.ys, p.n) < 1e-8  # measured 1.6e-9
 
 
 def test_progress_and_wall_time():
@@ -294,14 +303,26 @@ def test_initial_state_outside_domain_raises():
 # --------------------------------------------------------------------- options
 
 
-@pytest.mark.parametrize("option, value", [
-    ("nodes", 1), ("nodes", 17), ("nodes", 6.0), ("nodes", True),
-    ("wr_tol", 0), ("wr_tol", 0.5), ("wr_tol", math.nan),
-    ("max_iter", 1), ("max_iter", 2.5),
-    ("predictor_order", 9), ("predictor_order", -1),
-    ("window", -1), ("window", 0.0), ("window", math.inf),
-    ("window_max", -1.0),
-])
+@pytest.mark.parametrize(
+    "option, value",
+    [
+        ("nodes", 1),
+        ("nodes", 17),
+        ("nodes", 6.0),
+        ("nodes", True),
+        ("wr_tol", 0),
+        ("wr_tol", 0.5),
+        ("wr_tol", math.nan),
+        ("max_iter", 1),
+        ("max_iter", 2.5),
+        ("predictor_order", 9),
+        ("predictor_order", -1),
+        ("window", -1),
+        ("window", 0.0),
+        ("window", math.inf),
+        ("window_max", -1.0),
+    ],
+)
 def test_invalid_options_raise_naming_the_option(option, value):
     from mobius_formation.engines.base import warm_up_case
 
@@ -316,8 +337,11 @@ _coef = st.floats(-1.0, 1.0, allow_nan=False)
 
 
 @settings(max_examples=60)
-@given(st.integers(2, 16), st.data(),
-       st.lists(st.floats(0.0, 1.0, allow_subnormal=False), min_size=1, max_size=8))
+@given(
+    st.integers(2, 16),
+    st.data(),
+    st.lists(st.floats(0.0, 1.0, allow_subnormal=False), min_size=1, max_size=8),
+)
 def test_barycentric_reproduces_polynomials(m, data, xs):
     xn, bw = mk.cheb_nodes(m)
     assert xn.size == m + 1 and xn[0] == 0.0 and xn[-1] == 1.0
@@ -359,17 +383,22 @@ def test_end_derivative_rows_known_polynomial():
     xn, bw = mk.cheb_nodes(6)
     # p(x) = (x - 1)^3 + 2 (x - 1) + 5: Taylor coefficients at 1 are 5, 2, 0, 1, 0, 0, 0
     v = (xn - 1) ** 3 + 2 * (xn - 1) + 5
-    np.testing.assert_allclose(_end_derivative_rows(xn, bw, 6) @ v, [5, 2, 0, 1, 0, 0, 0],
-                               atol=1e-10)
+    np.testing.assert_allclose(
+        _end_derivative_rows(xn, bw, 6) @ v, [5, 2, 0, 1, 0, 0, 0], atol=1e-10
+    )
 
 
 @settings(max_examples=40)
-@given(st.integers(3, 16), st.lists(_coef, min_size=4, max_size=4),
-       st.lists(_coef, min_size=4, max_size=4), st.floats(0.1, 2.0))
+@given(
+    st.integers(3, 16),
+    st.lists(_coef, min_size=4, max_size=4),
+    st.lists(_coef, min_size=4, max_size=4),
+    st.floats(0.1, 2.0),
+)
 def test_extrapolate_cubic_is_exact(m, cr, ci, ratio):
     xn, bw = mk.cheb_nodes(m)
     c = np.array(cr) + 1j * np.array(ci)
-    prev = np.stack([npoly.polyval(xn, c), npoly.polyval(xn, 2 * c)])      # (N=2, M)
+    prev = np.stack([npoly.polyval(xn, c), npoly.polyval(xn, 2 * c)])  # (N=2, M)
     got = _extrapolate(prev, _end_derivative_rows(xn, bw, 3), xn * ratio)
     want = np.stack([npoly.polyval(1 + xn * ratio, c), npoly.polyval(1 + xn * ratio, 2 * c)])
     # measured <= 2.2e-9 (m = 16), 1e-11 at the default m = 6
@@ -393,8 +422,9 @@ def test_every_geometry_matches_dense_radau(geometry, K):
 
     n = 12
     law = make_law(geometry, K=K, n=n, graph=complete(n), kappa1=0.05, kappa2=2.0)
-    init = random_feasible_state(geometry, law.gains, n, seed=3, error_fraction=0.5,
-                                 speed_fraction=0.5)
+    init = random_feasible_state(
+        geometry, law.gains, n, seed=3, error_fraction=0.5, speed_fraction=0.5
+    )
     p = Problem(geometry, law.graph, law.gains, init, t_final=20.0, samples=21)
     r0, v0, th0 = p.initial_normalised()
     y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
@@ -421,14 +451,17 @@ def test_other_graphs_match_dense_chart_numba(kind):
     from mobius_formation.graphs import circulant, star
 
     n = 60
-    graph, K = {"star-sync": (star(n), -0.04),
-                "circulant-balancing": (circulant(n, [1, 7]), 0.04),
-                "complete-balancing": (complete(n), 0.04)}[kind]
+    graph, K = {
+        "star-sync": (star(n), -0.04),
+        "circulant-balancing": (circulant(n, [1, 7]), 0.04),
+        "complete-balancing": (complete(n), 0.04),
+    }[kind]
     base = load_scenario("paper-sync")
     g0 = base.gains
     gains = Gains(g0.s_d, g0.delta_S, g0.kappa1, g0.kappa2, K)
-    init = random_feasible_state(base.geometry, gains, n, seed=5, error_fraction=0.3,
-                                 speed_fraction=0.3)
+    init = random_feasible_state(
+        base.geometry, gains, n, seed=5, error_fraction=0.3, speed_fraction=0.3
+    )
     p = Problem(base.geometry, graph, gains, init, t_final=30.0, samples=31)
     r0, v0, th0 = p.initial_normalised()
     y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
@@ -438,6 +471,6 @@ def test_other_graphs_match_dense_chart_numba(kind):
     assert ref.status == a.status == "success"
     d = (a.ys - ref.ys).reshape(31, n, 4)
     d[..., 3] = _wrap(d[..., 3])
-    assert np.abs(d).max() < 2e-8            # measured 9.9e-10, 1.7e-9, 9.5e-10
+    assert np.abs(d).max() < 2e-8  # measured 9.9e-10, 1.7e-9, 9.5e-10
     # closest approach (10^-4.75, 10^-26.9, 10^-0.82): same to 3 significant digits measured
     assert abs(a.info["min_log10_D_ratio"] - ref.info["min_log10_D_ratio"]) < 1e-2

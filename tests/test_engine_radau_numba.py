@@ -49,7 +49,8 @@ def test_paper_sync_matches_reference(plane):
     assert np.abs(a.ys - b.ys).max() < 1e-7
     assert abs(b.min_D_ratio - a.min_D_ratio) < 1e-3 * a.min_D_ratio
     assert abs(b.min_fence_clearance_m - a.min_fence_clearance_m) < 1e-3 * abs(
-        a.min_fence_clearance_m)
+        a.min_fence_clearance_m
+    )
     assert b.lyapunov_nonincreasing and a.lyapunov_nonincreasing
     assert abs(b.V_final - a.V_final) < 1e-8
     assert b.max_speed_error_ratio == pytest.approx(a.max_speed_error_ratio, rel=1e-6)
@@ -74,8 +75,7 @@ def test_random_scenarios_other_geometries(name):
     gains = Gains(0.06, 0.06, 0.004, 10.0, -0.04 if len(name) % 2 else 0.04)
     g = complete(5) if "keep" in name else circulant(6, [1, 2])
     init = random_feasible_state(geom, gains, g.n, seed=len(name))
-    p = Problem(geom, g, gains, init, pattern=gains.pattern, t_final=6.0, samples=4,
-                name="random")
+    p = Problem(geom, g, gains, init, pattern=gains.pattern, t_final=6.0, samples=4, name="random")
     for plane in ("original", "transformed"):
         a, b = _pair(p, plane)
         assert a.status == b.status
@@ -84,16 +84,20 @@ def test_random_scenarios_other_geometries(name):
 
 
 def test_block_path_matches_dense_path_ring_200():
-    geom = Geometry.from_circles(0j, 1.0, 0.5, 2.5 ** 0.5)
+    geom = Geometry.from_circles(0j, 1.0, 0.5, 2.5**0.5)
     gains = Gains(0.06, 0.06, 0.004, 10.0, -0.04)
-    p = Problem(geom, ring(200), gains, random_feasible_state(geom, gains, 200, seed=3),
-                t_final=3.0, samples=4)
+    p = Problem(
+        geom,
+        ring(200),
+        gains,
+        random_feasible_state(geom, gains, 200, seed=3),
+        t_final=3.0,
+        samples=4,
+    )
     ts = np.linspace(0.0, p.t_final, p.samples)
     y0 = _y0(p, "original")
-    d = integrate_radau_numba(p.law, "original", y0, ts, rtol=1e-9, atol=1e-12,
-                              linear="dense")
-    b = integrate_radau_numba(p.law, "original", y0, ts, rtol=1e-9, atol=1e-12,
-                              linear="block")
+    d = integrate_radau_numba(p.law, "original", y0, ts, rtol=1e-9, atol=1e-12, linear="dense")
+    b = integrate_radau_numba(p.law, "original", y0, ts, rtol=1e-9, atol=1e-12, linear="block")
     assert d.status == b.status == "success"
     assert d.info["linear"] == "dense" and b.info["linear"] == "block"
     assert np.abs(d.ys - b.ys).max() < 1e-7
@@ -105,8 +109,9 @@ def test_never_accepts_outside_domain():
     p = load_scenario("paper-sync").replace(t_final=80.0, samples=9)
     for linear in ("dense", "block"):
         ts = np.linspace(0.0, p.t_final, p.samples)
-        r = integrate_radau_numba(p.law, "original", _y0(p, "original"), ts, rtol=1e-4,
-                                  atol=1e-7, linear=linear)
+        r = integrate_radau_numba(
+            p.law, "original", _y0(p, "original"), ts, rtol=1e-4, atol=1e-7, linear=linear
+        )
         assert r.status == "success"
         assert np.all(r.step_min_D > 0)
         assert 0 < r.min_D_ratio < 1
@@ -130,11 +135,13 @@ def test_progress_and_wall_time():
 
     p = load_scenario("paper-sync").replace(t_final=20.0, samples=3)
     bar = Bar()
-    r = integrate_radau_numba(p.law, "original", _y0(p, "original"),
-                              np.linspace(0, 20.0, 3), progress=bar, chunk=50)
+    r = integrate_radau_numba(
+        p.law, "original", _y0(p, "original"), np.linspace(0, 20.0, 3), progress=bar, chunk=50
+    )
     assert r.status == "success" and bar.total == pytest.approx(20.0)
-    r = integrate_radau_numba(p.law, "original", _y0(p, "original"),
-                              np.linspace(0, 20.0, 3), max_wall_time=0.0, chunk=5)
+    r = integrate_radau_numba(
+        p.law, "original", _y0(p, "original"), np.linspace(0, 20.0, 3), max_wall_time=0.0, chunk=5
+    )
     assert r.status == "wall_time_exceeded" and 0 < r.stop_time < 20.0
 
 

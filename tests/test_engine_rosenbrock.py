@@ -52,13 +52,18 @@ def test_rhs_and_block_jacobian_match_numpy(plane):
     f = np.empty(20)
     jac = np.empty((5, 25))
     aux = np.empty((8, 5))
-    ok = kn.eval_rhs(y, kn.pack_params(law, plane), law.graph.indptr, law.graph.indices, f,
-                     jac, True, aux)
+    ok = kn.eval_rhs(
+        y, kn.pack_params(law, plane), law.graph.indptr, law.graph.indices, f, jac, True, aux
+    )
     assert ok
     np.testing.assert_allclose(f, fr, rtol=1e-13, atol=1e-15)
     for k in range(5):
-        np.testing.assert_allclose(jac[k, :16].reshape(4, 4), Jr[4 * k:4 * k + 4, 4 * k:4 * k + 4],
-                                   rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(
+            jac[k, :16].reshape(4, 4),
+            Jr[4 * k : 4 * k + 4, 4 * k : 4 * k + 4],
+            rtol=1e-12,
+            atol=1e-14,
+        )
 
 
 @pytest.mark.parametrize("plane", ["original", "transformed"])
@@ -80,9 +85,9 @@ def test_paper_balancing_short():
 
 def _geometries():
     return [
-        Geometry.from_circles((2.0, -1.0), 2.0, (2.5, -0.2), 3.5),                 # shifted/rotated
-        Geometry.from_circles((0.0, 0.0), 1.0, (0.2, 0.1), 0.4),                   # keep-out inside
-        Geometry.from_circles((0.0, 0.0), 1.0, (0.5, 0.0), 2.5 ** 0.5, root="large"),
+        Geometry.from_circles((2.0, -1.0), 2.0, (2.5, -0.2), 3.5),  # shifted/rotated
+        Geometry.from_circles((0.0, 0.0), 1.0, (0.2, 0.1), 0.4),  # keep-out inside
+        Geometry.from_circles((0.0, 0.0), 1.0, (0.5, 0.0), 2.5**0.5, root="large"),
         Geometry.from_circles((0.0, 0.0), 1.0, (-0.3, 0.4), 1.8, direction="cw"),
     ]
 
@@ -94,8 +99,7 @@ def test_random_scenarios(gi, graph):
     gains = Gains(0.06, 0.06, 0.004, 10.0, -0.04)
     g = complete(5) if graph == "complete" else circulant(6, [1, 2])
     init = random_feasible_state(geom, gains, g.n, seed=gi)
-    p = Problem(geom, g, gains, init, pattern=gains.pattern, t_final=5.0, samples=6,
-                name="random")
+    p = Problem(geom, g, gains, init, pattern=gains.pattern, t_final=5.0, samples=6, name="random")
     a, b = _both(p)
     assert a.status == b.status
     assert np.abs(_states(a) - _states(b)).max() < TOL * geom.orbit_radius * 10
@@ -116,10 +120,11 @@ def test_never_accepts_outside_domain():
 def test_ring_large_n_runs():
     from mobius_formation import simulate
 
-    geom = Geometry.from_circles(0j, 1.0, 0.5, 2.5 ** 0.5)
+    geom = Geometry.from_circles(0j, 1.0, 0.5, 2.5**0.5)
     gains = Gains(0.06, 0.06, 0.004, 10.0, -0.04)
     g = ring(200)
-    p = Problem(geom, g, gains, random_feasible_state(geom, gains, 200, seed=3), t_final=2.0,
-                samples=3)
+    p = Problem(
+        geom, g, gains, random_feasible_state(geom, gains, 200, seed=3), t_final=2.0, samples=3
+    )
     r = simulate(p, method="rosenbrock", rtol=1e-8, atol=1e-11, progress=False)
     assert r.status == "success"

@@ -9,9 +9,13 @@ from mobius_formation.problem import InitialState
 
 # Table II (table_parameter_comparision): |E_k(0)|, |s~_k(0)| (transformed plane) and
 # |n_k|, |h_k| (the same quantities by the original-plane formulas), as printed.
-TABLE_II = [(0.0385, 0.004, 0.0383, 0.0032), (0.0639, 0.028, 0.0641, 0.0272),
-            (0.0688, 0.003, 0.0686, 0.0030), (0.0645, 0.026, 0.0643, 0.0258),
-            (0.0426, 0.018, 0.0428, 0.0184)]
+TABLE_II = [
+    (0.0385, 0.004, 0.0383, 0.0032),
+    (0.0639, 0.028, 0.0641, 0.0272),
+    (0.0688, 0.003, 0.0686, 0.0030),
+    (0.0645, 0.026, 0.0643, 0.0258),
+    (0.0426, 0.018, 0.0428, 0.0184),
+]
 
 
 def test_table_II_to_printed_precision():
@@ -22,7 +26,7 @@ def test_table_II_to_printed_precision():
     rep = check_feasibility(load_scenario("paper-balancing"))
     assert rep.ok
     for a, (E_t, s_t, n_o, h_o) in zip(rep.agents, TABLE_II, strict=True):
-        assert a["abs_E0"] == pytest.approx(a["abs_n0"], abs=1e-12)      # same quantity
+        assert a["abs_E0"] == pytest.approx(a["abs_n0"], abs=1e-12)  # same quantity
         assert a["abs_s_err0"] == pytest.approx(a["abs_h0"], abs=1e-12)
         spread_E = abs(E_t - n_o) + 5e-5 + (1.5e-3 if a["agent"] == 1 else 0)
         spread_s = abs(s_t - h_o) + 5e-4
@@ -42,7 +46,7 @@ def test_post_design_bounds_are_consistent():
     assert rep.V0 == pytest.approx(float(lyapunov_V(p.law, rho, s, g)))
     # margin bound in log form: ln(D/delta_T^2) >= -2 V0 / kappa1
     assert b["log_min_D_ratio"] == pytest.approx(-2 * rep.V0 / 0.004)
-    assert b["s_range"][0] > 0                       # Corollary 1: positive speeds
+    assert b["s_range"][0] > 0  # Corollary 1: positive speeds
     # the original-plane disc of eq. position_bound_original_plane_sync is f^-1(|w| <= eta+):
     # check by mapping points of |w| = eta+ back
     geom = p.geometry
@@ -67,29 +71,31 @@ def test_bounds_with_gentle_gains():
 
 def test_every_violation_is_listed():
     p = load_scenario("paper-balancing")
-    bad = InitialState(np.array([1.25, 3.0, -0.65, 0.75, 1.0]),
-                       np.array([0.0, 0.0, -0.9, -1.1, -0.75]),
-                       np.array([0.4, 0.1, 0.1, 0.2, -0.5]),
-                       np.radians([90.0, -15.0, 140.0, 25.0, 50.0]))
+    bad = InitialState(
+        np.array([1.25, 3.0, -0.65, 0.75, 1.0]),
+        np.array([0.0, 0.0, -0.9, -1.1, -0.75]),
+        np.array([0.4, 0.1, 0.1, 0.2, -0.5]),
+        np.radians([90.0, -15.0, 140.0, 25.0, 50.0]),
+    )
     rep = check_feasibility(p.replace(initial=bad, graph=path(5)))
     assert not rep.ok
     text = "\n".join(rep.violations)
     assert "agents[1]: starts outside the permitted region" in text
     assert "agents[4]: v0 = -0.5" in text
-    assert "agents[2]: |E_k(0)|" in text                     # heading reversed: outside W_delta
+    assert "agents[2]: |E_k(0)|" in text  # heading reversed: outside W_delta
     assert "graph: balancing is guaranteed only on circulant graphs" in text
     assert rep.V0 is None
 
 
 def test_noncirculant_balancing_opt_in_and_sync_sign():
-    p = load_scenario("paper-balancing").replace(graph=path(5),
-                                                 allow_noncirculant_balancing=True)
+    p = load_scenario("paper-balancing").replace(graph=path(5), allow_noncirculant_balancing=True)
     rep = check_feasibility(p)
     assert rep.ok and any("circulant" in w for w in rep.warnings)
     from mobius_formation.control import Gains
 
-    q = load_scenario("paper-sync").replace(gains=Gains(0.06, 0.07, 0.004, 10.0, 0.04),
-                                            graph=ring(5))
+    q = load_scenario("paper-sync").replace(
+        gains=Gains(0.06, 0.07, 0.004, 10.0, 0.04), graph=ring(5)
+    )
     rep = check_feasibility(q)
     text = "\n".join(rep.violations)
     assert "control.K: synchronization needs K < 0" in text

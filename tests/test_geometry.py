@@ -21,7 +21,7 @@ def test_example_1_closed_form():
     assert g.image_orbit_radius == pytest.approx(0.5, abs=1e-14)
     assert g.image_fence_radius == pytest.approx(math.sqrt(2 / 5), abs=1e-14)
     assert g.delta_T == pytest.approx(math.sqrt(2 / 5) - 0.5, abs=1e-14)
-    assert round(g.delta_T, 4) == 0.1325          # printed in Section VII
+    assert round(g.delta_T, 4) == 0.1325  # printed in Section VII
     assert g.sigma == pytest.approx(0.5)
     # f_s(z) = (2z + 1)/(2z + 4) (Example 1)
     z = np.array([0.3 + 0.2j, -0.7j, 1.1])
@@ -30,7 +30,7 @@ def test_example_1_closed_form():
     assert np.allclose(gl.f(z), (2 * z + 4) / (2 * z + 1), rtol=1e-14)
     assert gl.image_orbit_radius == pytest.approx(2.0)
     assert gl.image_fence_radius == pytest.approx(math.sqrt(5 / 2))
-    assert gl.sigma == pytest.approx(-2.0)          # large root reverses the sense
+    assert gl.sigma == pytest.approx(-2.0)  # large root reverses the sense
 
 
 def disjoint_circles():
@@ -39,9 +39,11 @@ def disjoint_circles():
     return st.one_of(
         st.tuples(lam, st.floats(0.02, 3.0)).map(lambda t: (t[0], 1 + t[0] + t[1])),
         st.tuples(st.floats(0.01, 0.9), st.floats(0.05, 0.95)).map(
-            lambda t: (t[0], (1 - t[0]) * t[1])),
+            lambda t: (t[0], (1 - t[0]) * t[1])
+        ),
         st.tuples(st.floats(1.2, 4.0), st.floats(0.05, 0.95)).map(
-            lambda t: (t[0], (t[0] - 1) * t[1])),
+            lambda t: (t[0], (t[0] - 1) * t[1])
+        ),
     )
 
 
@@ -50,15 +52,21 @@ def test_roots_product_is_one_and_both_solve(lm):
     lam, mu = lm
     a_s, a_l = mobius_roots(lam, mu)
     assume(abs(abs(a_s) - 1) > 1e-6)
-    assert a_s * a_l == pytest.approx(1.0, rel=1e-10)        # Corollary 1(a)
+    assert a_s * a_l == pytest.approx(1.0, rel=1e-10)  # Corollary 1(a)
     assert abs(a_s) < 1 < abs(a_l)
     for a in (a_s, a_l):
         assert abs(lam * a * a + (lam * lam - mu * mu + 1) * a + lam) <= 1e-9 * max(1, a * a)
 
 
 @settings(max_examples=60)
-@given(disjoint_circles(), st.sampled_from(["small", "large"]),
-       st.floats(-math.pi, math.pi), st.floats(0.2, 5.0), st.floats(-5, 5), st.floats(-5, 5))
+@given(
+    disjoint_circles(),
+    st.sampled_from(["small", "large"]),
+    st.floats(-math.pi, math.pi),
+    st.floats(0.2, 5.0),
+    st.floats(-5, 5),
+    st.floats(-5, 5),
+)
 def test_circles_map_to_concentric_circles(lm, root, phi, rd, cx, cy):
     lam, mu = lm
     a_s, _ = mobius_roots(lam, mu)
@@ -106,13 +114,14 @@ def test_permitted_region_maps_to_permitted_side(lm, root):
         assert np.all(w > g.image_fence_radius)
 
 
-@pytest.mark.parametrize("root,direction,expected", [("small", "ccw", 1), ("small", "cw", -1),
-                                                     ("large", "ccw", -1), ("large", "cw", 1)])
+@pytest.mark.parametrize(
+    "root,direction,expected",
+    [("small", "ccw", 1), ("small", "cw", -1), ("large", "ccw", -1), ("large", "cw", 1)],
+)
 def test_sense_of_rotation(root, direction, expected):
     """Lemma thm_velcoty_direction_transformed_plane: the small root keeps the sense of
     rotation, the large root reverses it; sign(sigma) is the sense in the transformed plane."""
-    g = Geometry.from_circles((0, 0), 1.0, (0.5, 0), math.sqrt(2.5), root=root,
-                              direction=direction)
+    g = Geometry.from_circles((0, 0), 1.0, (0.5, 0), math.sqrt(2.5), root=root, direction=direction)
     assert np.sign(g.sigma) == expected
     # ccw motion on C: angle of f(r) advances with sign = sense kept (+1) / reversed (-1)
     t = np.linspace(0, 2 * np.pi, 400)
@@ -127,7 +136,7 @@ def test_concentric_is_identity():
     assert g.concentric and g.alpha is None
     z = np.array([0.1 + 0.2j, -0.5])
     assert np.array_equal(g.f(z), z) and np.all(g.f_prime(z) == 1) and np.all(g.g(z) == 0)
-    assert g.delta_T == pytest.approx(0.5)        # |mu - 1|
+    assert g.delta_T == pytest.approx(0.5)  # |mu - 1|
     assert g.sigma == 1.0
 
 
@@ -140,16 +149,19 @@ def test_normalised_frame_round_trip():
     assert g.lam > 0
 
 
-@pytest.mark.parametrize("kw,field", [
-    (dict(fence_center=(0.5, 0), fence_radius=1.2), "geometry.fence_radius"),   # intersect
-    (dict(fence_center=(0.5, 0), fence_radius=1.5), "geometry.fence_radius"),   # touch
-    (dict(fence_center=(0.5, 0), fence_radius=0.5), "geometry.fence_radius"),   # touch inside
-    (dict(fence_center=(0.5, 0), fence_radius=-1.0), "geometry.fence_radius"),
-    (dict(fence_center=(0.5, 0), fence_radius=float("nan")), "geometry.fence_radius"),
-    (dict(fence_center=(0.5,), fence_radius=2.0), "geometry.fence_center"),
-    (dict(fence_center=(0.5, 0), fence_radius=2.0, root="middle"), "geometry.root"),
-    (dict(fence_center=(0.5, 0), fence_radius=2.0, direction="up"), "geometry.direction"),
-])
+@pytest.mark.parametrize(
+    "kw,field",
+    [
+        (dict(fence_center=(0.5, 0), fence_radius=1.2), "geometry.fence_radius"),  # intersect
+        (dict(fence_center=(0.5, 0), fence_radius=1.5), "geometry.fence_radius"),  # touch
+        (dict(fence_center=(0.5, 0), fence_radius=0.5), "geometry.fence_radius"),  # touch inside
+        (dict(fence_center=(0.5, 0), fence_radius=-1.0), "geometry.fence_radius"),
+        (dict(fence_center=(0.5, 0), fence_radius=float("nan")), "geometry.fence_radius"),
+        (dict(fence_center=(0.5,), fence_radius=2.0), "geometry.fence_center"),
+        (dict(fence_center=(0.5, 0), fence_radius=2.0, root="middle"), "geometry.root"),
+        (dict(fence_center=(0.5, 0), fence_radius=2.0, direction="up"), "geometry.direction"),
+    ],
+)
 def test_invalid_geometry_names_the_field(kw, field):
     args = dict(orbit_center=(0, 0), orbit_radius=1.0)
     args.update(kw)

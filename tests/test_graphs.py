@@ -13,12 +13,17 @@ def test_ring_laplacian_by_hand():
     assert np.array_equal(L, expected)
 
 
-@pytest.mark.parametrize("make,n,connected,circulant", [
-    (graphs.ring, 5, True, True), (graphs.complete, 6, True, True),
-    (graphs.path, 5, True, False), (graphs.star, 5, True, False),
-    (lambda n: graphs.circulant(n, [1, 3]), 8, True, True),
-    (lambda n: graphs.circulant(n, [2]), 6, False, True),
-])
+@pytest.mark.parametrize(
+    "make,n,connected,circulant",
+    [
+        (graphs.ring, 5, True, True),
+        (graphs.complete, 6, True, True),
+        (graphs.path, 5, True, False),
+        (graphs.star, 5, True, False),
+        (lambda n: graphs.circulant(n, [1, 3]), 8, True, True),
+        (lambda n: graphs.circulant(n, [2]), 6, False, True),
+    ],
+)
 def test_kinds(make, n, connected, circulant):
     g = make(n)
     assert g.n == n
@@ -40,14 +45,13 @@ def test_circulant_lambda_max_closed_form(n, offs):
         return
     g = graphs.circulant(n, offs)
     assert g.is_circulant()
-    assert g.lambda_max == pytest.approx(np.linalg.eigvalsh(g.laplacian.toarray())[-1],
-                                         abs=1e-9)
+    assert g.lambda_max == pytest.approx(np.linalg.eigvalsh(g.laplacian.toarray())[-1], abs=1e-9)
 
 
 def test_neighbour_csr():
     g = graphs.star(4)
-    assert list(g.indices[g.indptr[0]:g.indptr[1]]) == [1, 2, 3]
-    assert list(g.indices[g.indptr[2]:g.indptr[3]]) == [0]
+    assert list(g.indices[g.indptr[0] : g.indptr[1]]) == [1, 2, 3]
+    assert list(g.indices[g.indptr[2] : g.indptr[3]]) == [0]
 
 
 def test_edges_and_errors():

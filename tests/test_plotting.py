@@ -27,8 +27,7 @@ from mobius_formation.simulate import simulate
 
 @pytest.fixture(scope="module")
 def res():
-    return simulate(load_scenario("paper-sync").replace(t_final=20.0, samples=201),
-                    progress=False)
+    return simulate(load_scenario("paper-sync").replace(t_final=20.0, samples=201), progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -84,10 +83,10 @@ def test_original_plane_data(res, figs):
     assert orbit.center == (g.orbit_center.real, g.orbit_center.imag)
     assert orbit.radius == g.orbit_radius
     assert fence.center == pytest.approx((0.5, 0.0)) and fence.radius == pytest.approx(
-        math.sqrt(2.5))
+        math.sqrt(2.5)
+    )
     # |e_k| computed here independently from error_primary (ccw: "+")
-    e = np.abs((res.x + 1j * res.y - g.orbit_center)
-               + 1j * g.orbit_radius * np.exp(1j * res.theta))
+    e = np.abs((res.x + 1j * res.y - g.orbit_center) + 1j * g.orbit_radius * np.exp(1j * res.theta))
     _check_agent_series(_ax(fig, "e_abs"), res.t, e, rtol=1e-14, atol=1e-15)
     _check_agent_series(_ax(fig, "u"), res.t, res.u)
     _check_agent_series(_ax(fig, "omega"), res.t, res.omega)
@@ -162,8 +161,13 @@ def test_margin_from_D_ratio_has_no_cancellation():
 
 
 def test_one_legend_entry_per_agent(res, figs):
-    for name in ("fig_original_plane", "fig_transformed_plane", "fig_speeds", "fig_safety",
-                 "fig_overview"):
+    for name in (
+        "fig_original_plane",
+        "fig_transformed_plane",
+        "fig_speeds",
+        "fig_safety",
+        "fig_overview",
+    ):
         texts = [t.get_text() for leg in figs[name].legends for t in leg.get_texts()]
         for k in range(res.problem.n):
             assert texts.count(f"agent {k}") == 1, (name, texts)
@@ -185,8 +189,8 @@ def test_mobius_mapping_regions_and_circles(res):
         i = int(round((w.imag - y0) / (y1 - y0) * (arr.shape[0] - 1)))
         return tuple(np.round(arr[i, j], 6))
 
-    inside_C = colour_at(_ax(fig, "z_plane"), 0j)          # centre of C: inside C
-    between = colour_at(_ax(fig, "z_plane"), 1.8 + 0j)     # between C and C'
+    inside_C = colour_at(_ax(fig, "z_plane"), 0j)  # centre of C: inside C
+    between = colour_at(_ax(fig, "z_plane"), 1.8 + 0j)  # between C and C'
     outside = colour_at(_ax(fig, "z_plane"), -1.9 + 1.2j)  # outside C'
     assert len({inside_C, between, outside}) == 3
     # alpha_s keeps inside inside: w = 0 (image of z = -alpha_s) is inside f(C)
@@ -218,11 +222,12 @@ def test_result_plot_method(res, tmp_path):
 
 
 def test_stopped_run_is_said(res):
-    stopped = dataclasses.replace(res, status="barrier_resolution_lost", stop_time=20.0,
-                                  stop_agent=1)
+    stopped = dataclasses.replace(
+        res, status="barrier_resolution_lost", stop_time=20.0, stop_agent=1
+    )
     fig = plot_result(stopped, figures=["fig_safety"])["fig_safety"]
     assert "stopped at t = 20" in fig.get_suptitle()
-    assert "agent 1" in fig.get_suptitle()        # 0-based, as everywhere
+    assert "agent 1" in fig.get_suptitle()  # 0-based, as everywhere
 
 
 def test_balancing_target_and_many_agents():
@@ -239,8 +244,19 @@ def test_cli_plot_replots_saved_result(res, tmp_path):
     from mobius_formation.cli import app
 
     write_results(res, tmp_path / "run")
-    r = CliRunner().invoke(app, ["plot", str(tmp_path / "run"), "--figure", "fig_safety",
-                                 "--format", "png", "--source", "mat"])
+    r = CliRunner().invoke(
+        app,
+        [
+            "plot",
+            str(tmp_path / "run"),
+            "--figure",
+            "fig_safety",
+            "--format",
+            "png",
+            "--source",
+            "mat",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert (tmp_path / "run" / "figures" / "fig_safety.png").is_file()
     r = CliRunner().invoke(app, ["plot", str(tmp_path / "missing")])
@@ -260,17 +276,19 @@ def test_swarm_figures_draw_collections_and_one_legend_entry():
 
     base = load_scenario("paper-sync")
     n = 3 * MANY_AGENTS
-    init = random_feasible_state(base.geometry, base.gains, n, seed=1, error_fraction=0.05,
-                                 speed_fraction=0.05)
-    res = simulate(Problem(base.geometry, ring(n), base.gains, init, t_final=5.0, samples=11),
-                   progress=False)
+    init = random_feasible_state(
+        base.geometry, base.gains, n, seed=1, error_fraction=0.05, speed_fraction=0.05
+    )
+    res = simulate(
+        Problem(base.geometry, ring(n), base.gains, init, t_final=5.0, samples=11), progress=False
+    )
     assert res.engine["method"] == "multirate"
     fig = fig_original_plane(res)
     ax = _ax(fig, "trajectory")
     paths = _by_gid(ax, "paths")
     assert isinstance(paths, LineCollection) and len(paths.get_segments()) == n
-    np.testing.assert_allclose(paths.get_segments()[7][:, 0], res.x[:, 7])   # agent 7's path
-    assert len(ax.get_lines()) < 5                      # no per-agent Line2D
+    np.testing.assert_allclose(paths.get_segments()[7][:, 0], res.x[:, 7])  # agent 7's path
+    assert len(ax.get_lines()) < 5  # no per-agent Line2D
     labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
     assert f"{n} agents (colours cycle)" in labels and "agent 0" not in labels
     saf = fig_safety(res)

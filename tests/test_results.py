@@ -21,14 +21,32 @@ from mobius_formation.results import (
 from mobius_formation.scenario import load_scenario
 from mobius_formation.simulate import simulate
 
-ARRAYS = ("t", "x", "y", "v", "theta", "u", "omega", "rho", "s", "gamma", "nu", "Omega",
-          "E_abs", "V", "q", "step_t", "step_min_D_ratio", "barrier_gap", "step_log_D_ratio")
+ARRAYS = (
+    "t",
+    "x",
+    "y",
+    "v",
+    "theta",
+    "u",
+    "omega",
+    "rho",
+    "s",
+    "gamma",
+    "nu",
+    "Omega",
+    "E_abs",
+    "V",
+    "q",
+    "step_t",
+    "step_min_D_ratio",
+    "barrier_gap",
+    "step_log_D_ratio",
+)
 
 
 @pytest.fixture(scope="module")
 def res():
-    return simulate(load_scenario("paper-sync").replace(t_final=20.0, samples=201),
-                    progress=False)
+    return simulate(load_scenario("paper-sync").replace(t_final=20.0, samples=201), progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -68,8 +86,14 @@ def _same_result(r1, r2, rtol=0.0, atol=0.0):
 
 
 def test_write_results_writes_every_format(folder):
-    for f in ("summary.json", "scenario.json", "trajectory.csv", "steps.csv", "results.nc",
-              "results.mat"):
+    for f in (
+        "summary.json",
+        "scenario.json",
+        "trajectory.csv",
+        "steps.csv",
+        "results.nc",
+        "results.mat",
+    ):
         assert (folder / f).is_file(), f
     header = (folder / "trajectory.csv").read_text().splitlines()[0]
     assert header == ",".join(TRAJECTORY_COLUMNS)
@@ -119,8 +143,7 @@ def test_cli_overrides_are_kept(folder):
 
 def test_to_xarray_dims_units_attrs(res):
     ds = to_xarray(res)
-    assert dict(ds.sizes) == {"time": res.t.size, "agent": res.problem.n,
-                              "step": res.step_t.size}
+    assert dict(ds.sizes) == {"time": res.t.size, "agent": res.problem.n, "step": res.step_t.size}
     for name, (dims, units, _, label) in VARIABLES.items():
         assert ds[name].dims == dims
         assert ds[name].attrs["units"] == units
@@ -146,8 +169,9 @@ def test_to_pandas_long_format(res):
     assert row["agent"] == 2 and row["t"] == res.t[3]
     assert row["x"] == res.x[3, 2] and row["gamma"] == res.gamma[3, 2]
     assert row["rho_y"] == res.rho[3, 2].imag and row["E_abs"] == res.E_abs[3, 2]
-    np.testing.assert_array_equal(df.pivot(index="t", columns="agent", values="omega").values,
-                                  res.omega)
+    np.testing.assert_array_equal(
+        df.pivot(index="t", columns="agent", values="omega").values, res.omega
+    )
     assert res.to_pandas().equals(df)
 
 
@@ -166,8 +190,9 @@ def test_error_actual_plane_is_error_primary(res):
     e = error_actual_plane(res)
     k, i = 1, 7
     p = complex(res.x[i, k], res.y[i, k])
-    expect = (p - g.orbit_center) + 1j * g.orbit_radius * complex(math.cos(res.theta[i, k]),
-                                                                  math.sin(res.theta[i, k]))
+    expect = (p - g.orbit_center) + 1j * g.orbit_radius * complex(
+        math.cos(res.theta[i, k]), math.sin(res.theta[i, k])
+    )
     assert e[i, k] == pytest.approx(expect, abs=1e-15)
 
 

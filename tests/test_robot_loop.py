@@ -30,10 +30,10 @@ def test_khepera_profile_and_user_profile(tmp_path):
     assert p.wheel_base_m == 0.1054 and p.v_max == 0.814
     assert p.omega_max == pytest.approx(2 * 0.814 / 0.1054)
     f = tmp_path / "bot.toml"
-    f.write_text('wheel_base_m = 0.2\nv_max = 0.5\nomega_max = 3.0\nwheel_speed_max = 0.6\n')
+    f.write_text("wheel_base_m = 0.2\nv_max = 0.5\nomega_max = 3.0\nwheel_speed_max = 0.6\n")
     u = get_profile(str(f))
     assert u.name == "bot" and u.v_max == 0.5
-    f.write_text('wheel_base_m = 0.2\nv_max = -1\nomega_max = 3.0\nwheel_speed_max = 0.6\n')
+    f.write_text("wheel_base_m = 0.2\nv_max = -1\nomega_max = 3.0\nwheel_speed_max = 0.6\n")
     with pytest.raises(ProfileError, match="v_max"):
         get_profile(str(f))
     with pytest.raises(ProfileError, match="unknown robot profile"):
@@ -46,14 +46,14 @@ def test_saturate_limits_and_keeps_curvature():
     assert abs(s.omega[1]) <= KHEPERA4.omega_max
     wheel = np.abs(s.v) + np.abs(s.omega) * KHEPERA4.wheel_base_m / 2
     assert np.all(wheel <= KHEPERA4.wheel_speed_max + 1e-12)
-    assert s.wheel[2] and s.omega[2] / s.v[2] == pytest.approx(3.0 / 0.7)   # curvature kept
-    assert s.v[3] == 0.0 and s.omega[3] == 0.0                              # NaN -> 0
-    assert s.v[4] == 0.0                                                    # no reversing
+    assert s.wheel[2] and s.omega[2] / s.v[2] == pytest.approx(3.0 / 0.7)  # curvature kept
+    assert s.v[3] == 0.0 and s.omega[3] == 0.0  # NaN -> 0
+    assert s.v[4] == 0.0  # no reversing
     assert np.all(np.isfinite(s.v)) and np.all(np.isfinite(s.omega))
 
 
 def test_arc_step_exact_circle_and_quaternions():
-    x, y, th = arc_step(1.0, 0.0, math.pi / 2, 1.0, 1.0, math.pi)   # half a unit circle
+    x, y, th = arc_step(1.0, 0.0, math.pi / 2, 1.0, 1.0, math.pi)  # half a unit circle
     assert (float(x), float(y)) == pytest.approx((-1.0, 0.0), abs=1e-12)
     x, y, th = arc_step(0.0, 0.0, 0.0, 2.0, 0.0, 1.5)
     assert (float(x), float(y), float(th)) == pytest.approx((3.0, 0.0, 0.0))
@@ -83,7 +83,7 @@ def test_watchdog_stops_stale_robot_and_resumes(problem):
     x, y, th = _state(problem)
     t_rx = np.zeros(4)
     loop.step(0.0, x, y, th, t_rx)
-    t_rx = np.array([0.25, 0.0, 0.25, 0.25])                  # k2's pose is 0.25 s old
+    t_rx = np.array([0.25, 0.0, 0.25, 0.25])  # k2's pose is 0.25 s old
     out = loop.step(0.25, x, y, th, t_rx)
     assert out.stopped.tolist() == [False, True, False, False]
     assert out.v[1] == 0.0 and out.omega[1] == 0.0 and out.v[0] > 0
@@ -93,24 +93,26 @@ def test_watchdog_stops_stale_robot_and_resumes(problem):
     out = loop.step(0.3, x, y, th, np.full(4, 0.3))
     assert not out.stopped.any() and out.v[1] > 0
     assert [e.robot for e in out.events if e.kind == "pose_resumed"] == ["k2"]
-    assert v_held == pytest.approx(problem.initial.v[1] + 0.02 * loop.ctrl(
-        *_state(problem)[:2], problem.initial.v, _state(problem)[2])[0][1])
+    assert v_held == pytest.approx(
+        problem.initial.v[1]
+        + 0.02 * loop.ctrl(*_state(problem)[:2], problem.initial.v, _state(problem)[2])[0][1]
+    )
 
 
 def test_stop_all_on_barrier_margin_is_latched(problem):
     loop = ControlLoop(problem, NAMES, KHEPERA4, 50.0, SafetyConfig(min_barrier_margin=0.8))
-    x, y, th = _state(problem)   # D ratios 0.92, 0.78, 0.73, 0.76
+    x, y, th = _state(problem)  # D ratios 0.92, 0.78, 0.73, 0.76
     out = loop.step(0.0, x, y, th, np.zeros(4))
     assert out.stopped.all() and np.all(out.v == 0) and np.all(out.omega == 0)
     assert loop.stop_all is not None and loop.stop_all.robot == "k2"
     assert "barrier margin" in loop.stop_all.message
-    out = loop.step(0.02, x, y, th, np.full(4, 0.02))   # latched
+    out = loop.step(0.02, x, y, th, np.full(4, 0.02))  # latched
     assert out.stopped.all()
 
 
 def test_stop_all_on_geofence_clearance(problem):
     loop = ControlLoop(problem, NAMES, KHEPERA4, 50.0, SafetyConfig(min_fence_clearance_m=0.2))
-    x, y, th = _state(problem)   # k3 has 0.12 m clearance
+    x, y, th = _state(problem)  # k3 has 0.12 m clearance
     loop.step(0.0, x, y, th, np.zeros(4))
     assert loop.stop_all is not None and loop.stop_all.robot == "k3"
     assert "geofence clearance" in loop.stop_all.message
@@ -119,13 +121,13 @@ def test_stop_all_on_geofence_clearance(problem):
 def test_never_publishes_nan(problem):
     loop = ControlLoop(problem, NAMES, KHEPERA4, 50.0)
     x, y, th = _state(problem)
-    x[2] = np.inf            # a garbage pose
+    x[2] = np.inf  # a garbage pose
     out = loop.step(0.0, x, y, th, np.zeros(4))
     assert np.all(np.isfinite(out.v)) and np.all(np.isfinite(out.omega))
     assert np.all(out.v == 0)
     loop = ControlLoop(problem, NAMES, KHEPERA4, 50.0)
     x, y, th = _state(problem)
-    x[0] = 0.5 + 1.6        # outside the geofence: barrier term crossed
+    x[0] = 0.5 + 1.6  # outside the geofence: barrier term crossed
     out = loop.step(0.0, x, y, th, np.zeros(4))
     assert np.all(np.isfinite(out.v)) and loop.stop_all is not None
 
@@ -133,8 +135,8 @@ def test_never_publishes_nan(problem):
 def test_refuses_infeasible_start_naming_robot(problem):
     loop = ControlLoop(problem, NAMES, KHEPERA4, 50.0)
     x, y, th = _state(problem)
-    loop.check_start(x, y, th)                        # the paper's states are feasible
-    th[2] += math.pi                                  # k3 facing the wrong way
+    loop.check_start(x, y, th)  # the paper's states are feasible
+    th[2] += math.pi  # k3 facing the wrong way
     with pytest.raises(InfeasibleStartError) as ei:
         loop.check_start(x, y, th)
     assert [r for r, _ in ei.value.reasons] == ["k3"]
@@ -157,7 +159,7 @@ def test_preflight_paper_experiment_finds_the_barrier_crossing(problem):
     assert not rep.ok and "NO-GO" in text
     assert rep.crossed_at is not None and 10 < rep.crossed_at < 30
     assert rep.safety_stop_at is not None and rep.safety_stop_at < rep.crossed_at
-    assert rep.summary["max_requested_v"] < KHEPERA4.v_max        # limits are not the cause
+    assert rep.summary["max_requested_v"] < KHEPERA4.v_max  # limits are not the cause
     items = {it.name: it for it in rep.items}
     assert items["forward speed within the limit"].ok
     assert not items["barrier |E_k| < delta_T kept (sampled loop)"].ok
@@ -172,8 +174,9 @@ def _gentle(problem):
     r = 1 - 0.15 * np.array([1, 0.5, 0.3, 1])
     z = g.to_normalised(r * np.exp(1j * ang))
     v = 0.06 / np.abs(g.f_prime(z)) * g.orbit_radius
-    init = dataclasses.replace(problem.initial, x=r * np.cos(ang), y=r * np.sin(ang), v=v,
-                               theta=ang + np.pi / 2)
+    init = dataclasses.replace(
+        problem.initial, x=r * np.cos(ang), y=r * np.sin(ang), v=v, theta=ang + np.pi / 2
+    )
     gains = dataclasses.replace(problem.gains, kappa1=0.2)
     return problem.replace(initial=init, gains=gains)
 
@@ -255,18 +258,25 @@ def test_ros2_wire_format_matches_rosbags_cdr():
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     T = ts.types
-    tw = T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0.3, y=0.0, z=0.0),
-                                      angular=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=-1.5))
+    tw = T["geometry_msgs/msg/Twist"](
+        linear=T["geometry_msgs/msg/Vector3"](x=0.3, y=0.0, z=0.0),
+        angular=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=-1.5),
+    )
     ours = Twist_(linear=Vector3_(0.3, 0.0, 0.0), angular=Vector3_(0.0, 0.0, -1.5))
     assert bytes(ours.serialize()) == bytes(ts.serialize_cdr(tw, tw.__msgtype__))
     ps = T["geometry_msgs/msg/PoseStamped"](
-        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=12, nanosec=34),
-                                        frame_id="world"),
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=12, nanosec=34), frame_id="world"
+        ),
         pose=T["geometry_msgs/msg/Pose"](
             position=T["geometry_msgs/msg/Point"](x=1.0, y=-2.0, z=0.0),
-            orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.5, w=0.75)))
-    ours = PoseStamped_(header=Header_(Time_(12, 34), "world"),
-                        pose=Pose_(Point_(1.0, -2.0, 0.0), Quaternion_(0.0, 0.0, 0.5, 0.75)))
+            orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.5, w=0.75),
+        ),
+    )
+    ours = PoseStamped_(
+        header=Header_(Time_(12, 34), "world"),
+        pose=Pose_(Point_(1.0, -2.0, 0.0), Quaternion_(0.0, 0.0, 0.5, 0.75)),
+    )
     assert bytes(ours.serialize()) == bytes(ts.serialize_cdr(ps, ps.__msgtype__))
     assert Twist_.__idl_typename__ == "geometry_msgs::msg::dds_::Twist_"
 
@@ -274,17 +284,18 @@ def test_ros2_wire_format_matches_rosbags_cdr():
 def test_fleet_model_limits_latency_timeout():
     from mobius_formation.robot.fleet import FleetOptions
 
-    f = FleetModel([0.0], [0.0], [0.0], KHEPERA4, FleetOptions(cmd_latency_s=0.1,
-                                                                cmd_timeout_s=0.5))
+    f = FleetModel(
+        [0.0], [0.0], [0.0], KHEPERA4, FleetOptions(cmd_latency_s=0.1, cmd_timeout_s=0.5)
+    )
     f.command(0, 5.0, 0.0, 0.0)
     f.advance(0.05)
-    assert f.x[0] == 0.0                       # latency: not yet applied
+    assert f.x[0] == 0.0  # latency: not yet applied
     for _ in range(5):
         f.advance(0.05)
-    assert f.v[0] == KHEPERA4.v_max            # robot's own limit
+    assert f.v[0] == KHEPERA4.v_max  # robot's own limit
     x1 = f.x[0]
     for _ in range(20):
-        f.advance(0.05)                        # no new command for > 0.5 s: stopped
+        f.advance(0.05)  # no new command for > 0.5 s: stopped
     x2 = f.x[0]
     f.advance(0.05)
     assert f.x[0] == x2 and x2 > x1

@@ -47,7 +47,7 @@ def ros2_env():
         _require(False, "cyclonedds is not installed (pip install -e '.[test]')")
     env = dict(os.environ)
     env["CYCLONEDDS_URI"] = CYCLONE_XML.as_uri()
-    env["ROS_DOMAIN_ID"] = str(100 + os.getpid() % 100)     # private domain per test run
+    env["ROS_DOMAIN_ID"] = str(100 + os.getpid() % 100)  # private domain per test run
     return {"env": env, "python": sys.executable, "transport": "ros2"}
 
 
@@ -55,17 +55,27 @@ def ros2_env():
 def ros1_env(tmp_path_factory):
     _require(ROS1_PY.exists(), f"{ROS1_PY} missing (run scripts/setup-ros.sh)")
     _require(shutil.which("rosmaster") is not None, "rosmaster missing (python3-rosmaster)")
-    r = subprocess.run([str(ROS1_PY), "-c", "import rospy, geometry_msgs.msg"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [str(ROS1_PY), "-c", "import rospy, geometry_msgs.msg"], capture_output=True, text=True
+    )
     _require(r.returncode == 0, f"rospy does not import in .venv-ros1: {r.stderr[-300:]}")
     port = _free_port()
     home = tmp_path_factory.mktemp("roshome")
-    env = dict(os.environ, ROS_MASTER_URI=f"http://127.0.0.1:{port}", ROS_IP="127.0.0.1",
-               ROS_HOME=str(home), ROS_LOG_DIR=str(home / "log"))
+    env = dict(
+        os.environ,
+        ROS_MASTER_URI=f"http://127.0.0.1:{port}",
+        ROS_IP="127.0.0.1",
+        ROS_HOME=str(home),
+        ROS_LOG_DIR=str(home / "log"),
+    )
     env.pop("ROS_HOSTNAME", None)
-    master = subprocess.Popen(["rosmaster", "--core", "-p", str(port)], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              stdin=subprocess.DEVNULL)
+    master = subprocess.Popen(
+        ["rosmaster", "--core", "-p", str(port)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        stdin=subprocess.DEVNULL,
+    )
     t_end = time.monotonic() + 20
     while time.monotonic() < t_end:
         with socket.socket() as s:
@@ -76,7 +86,7 @@ def ros1_env(tmp_path_factory):
         master.terminate()
         pytest.fail("rosmaster did not start")
     yield {"env": env, "python": str(ROS1_PY), "transport": "ros1"}
-    master.send_signal(signal.SIGTERM)        # SIGINT is ignored when it runs in background
+    master.send_signal(signal.SIGTERM)  # SIGINT is ignored when it runs in background
     try:
         master.wait(10)
     except subprocess.TimeoutExpired:
@@ -84,10 +94,24 @@ def ros1_env(tmp_path_factory):
 
 
 def _cli(mw, *args, log: Path) -> subprocess.Popen:
-    cmd = [mw["python"], "-m", "mobius_formation.cli", *args, "--transport", mw["transport"],
-           "--robots", ",".join(NAMES)]
-    return subprocess.Popen(cmd, env=mw["env"], cwd=ROOT, stdout=log.open("w"),
-                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    cmd = [
+        mw["python"],
+        "-m",
+        "mobius_formation.cli",
+        *args,
+        "--transport",
+        mw["transport"],
+        "--robots",
+        ",".join(NAMES),
+    ]
+    return subprocess.Popen(
+        cmd,
+        env=mw["env"],
+        cwd=ROOT,
+        stdout=log.open("w"),
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def _stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout=20) -> int:
@@ -123,23 +147,40 @@ def test_paper_experiment_over_middleware(mw, tmp_path):
     pre = preflight(problem, KHEPERA4, 50.0, duration=25, names=NAMES)
     assert pre.safety_stop_at is not None
     rec = tmp_path / "rec"
-    fleet = _cli(mw, "fleet-sim", "paper-experiment", "--log", str(tmp_path / "fleet.json"),
-                 log=tmp_path / "fleet.out")
+    fleet = _cli(
+        mw,
+        "fleet-sim",
+        "paper-experiment",
+        "--log",
+        str(tmp_path / "fleet.json"),
+        log=tmp_path / "fleet.out",
+    )
     try:
-        ctl = _cli(mw, "robots", "paper-experiment", "--duration", "25", "--record", str(rec),
-                   "--wait", "60", "-v", log=tmp_path / "ctl.out")
+        ctl = _cli(
+            mw,
+            "robots",
+            "paper-experiment",
+            "--duration",
+            "25",
+            "--record",
+            str(rec),
+            "--wait",
+            "60",
+            "-v",
+            log=tmp_path / "ctl.out",
+        )
         rc = ctl.wait(120)
     finally:
         _stop(fleet)
     out = (tmp_path / "ctl.out").read_text()
-    assert rc == 3, out[-3000:]                                       # safety stop
+    assert rc == 3, out[-3000:]  # safety stop
     run = json.loads((rec / "run.json").read_text())
     assert run["status"] == "safety_stop" and "barrier margin" in run["message"]
     stop = [e for e in _events(rec) if e["kind"] == "stop_all"]
     assert len(stop) == 1
     assert abs(stop[0]["t"] - pre.safety_stop_at) < 1.5, (stop[0], pre.safety_stop_at)
     log = json.loads((tmp_path / "fleet.json").read_text())
-    assert log["min_fence_clearance_m"] > 0                           # inside C' throughout
+    assert log["min_fence_clearance_m"] > 0  # inside C' throughout
     # trajectory matches the virtual-time run of the same loop over the first seconds (later,
     # real-time jitter and pose age, amplified near the barrier, separate them by centimetres)
     a = pre.recorder.tick_arrays()
@@ -165,7 +206,7 @@ def test_paper_experiment_over_middleware(mw, tmp_path):
     from mobius_formation.results import load_results
 
     res = load_results(rec / "results")
-    assert res.V[np.isfinite(res.V)][-1] < res.V[0]                  # V decreased
+    assert res.V[np.isfinite(res.V)][-1] < res.V[0]  # V decreased
     assert np.all(np.isfinite(res.x))
     try:
         import matplotlib
@@ -182,11 +223,28 @@ def test_watchdog_and_shutdown_over_middleware(mw, tmp_path):
     """Poses of k2 stop for 2 s: k2 alone is stopped, then resumes; on SIGINT (ROS 2) or
     SIGTERM (ROS 1) every robot's last command is a zero twist."""
     rec = tmp_path / "rec"
-    fleet = _cli(mw, "fleet-sim", "paper-experiment", "--blackout", "k2:3:5",
-                 "--log", str(tmp_path / "fleet.json"), log=tmp_path / "fleet.out")
+    fleet = _cli(
+        mw,
+        "fleet-sim",
+        "paper-experiment",
+        "--blackout",
+        "k2:3:5",
+        "--log",
+        str(tmp_path / "fleet.json"),
+        log=tmp_path / "fleet.out",
+    )
     try:
-        ctl = _cli(mw, "robots", "paper-experiment", "--record", str(rec), "--wait", "60", "-v",
-                   log=tmp_path / "ctl.out")
+        ctl = _cli(
+            mw,
+            "robots",
+            "paper-experiment",
+            "--record",
+            str(rec),
+            "--wait",
+            "60",
+            "-v",
+            log=tmp_path / "ctl.out",
+        )
         # wait for the loop to run ~8 s (the fleet log only appears at exit: poll the output)
         t_end = time.monotonic() + 90
         started = None
@@ -215,14 +273,14 @@ def test_watchdog_and_shutdown_over_middleware(mw, tmp_path):
     log = json.loads((tmp_path / "fleet.json").read_text())
     cmds = [np.array(c) for c in log["commands"]]
     dark = (cmds[1][:, 0] > 3.5) & (cmds[1][:, 0] < 4.9)
-    assert dark.sum() > 40 and np.all(cmds[1][dark, 1:] == 0.0)       # k2 stopped
+    assert dark.sum() > 40 and np.all(cmds[1][dark, 1:] == 0.0)  # k2 stopped
     later = (cmds[1][:, 0] > 5.8) & (cmds[1][:, 0] < 8.0)
-    assert later.sum() > 40 and np.all(cmds[1][later, 1] > 0)          # k2 resumed
+    assert later.sum() > 40 and np.all(cmds[1][later, 1] > 0)  # k2 resumed
     for k in (0, 2, 3):
         mid = (cmds[k][:, 0] > 3.5) & (cmds[k][:, 0] < 4.9)
-        assert np.all(cmds[k][mid, 1] > 0)                             # the others ran on
+        assert np.all(cmds[k][mid, 1] > 0)  # the others ran on
     for k in range(4):
-        assert cmds[k][-1, 1] == 0.0 and cmds[k][-1, 2] == 0.0         # shutdown: zeros
+        assert cmds[k][-1, 1] == 0.0 and cmds[k][-1, 2] == 0.0  # shutdown: zeros
         assert np.all(cmds[k][-5:, 1:] == 0.0)
     for c in cmds:
         assert np.all(np.isfinite(c))

@@ -22,15 +22,16 @@ def errors_of(data):
 
 
 def test_builtins_load_by_name_and_by_path(tmp_path):
-    assert {"paper-sync", "paper-balancing", "paper-experiment",
-            "gentle-balancing"} <= set(builtin_scenarios())
+    assert {"paper-sync", "paper-balancing", "paper-experiment", "gentle-balancing"} <= set(
+        builtin_scenarios()
+    )
     a = load_scenario("paper-sync")
     f = tmp_path / "mine.toml"
     f.write_text(builtin_path("paper-sync").read_text())
     b = load_scenario(f)
     assert np.array_equal(a.initial.x, b.initial.x) and a.gains == b.gains
     assert a.n == 5 and a.graph.kind == "ring" and a.t_final == 300.0
-    assert a.source["control"]["K"] == -0.04          # the user's data is kept
+    assert a.source["control"]["K"] == -0.04  # the user's data is kept
 
 
 def test_unknown_key_is_an_error():
@@ -42,16 +43,19 @@ def test_unknown_key_is_an_error():
     assert "unknown key" in errs["control.kappa_1"]
 
 
-@pytest.mark.parametrize("section,key,value,field,words", [
-    ("control", "K", 0.04, "control", "needs K < 0"),
-    ("control", "kappa1", -1.0, "control.kappa1", "greater than 0"),
-    ("geometry", "fence_radius", 1.2, "geometry.fence_radius", "intersect"),
-    ("geometry", "root", "medium", "geometry.root", "small"),
-    ("graph", "kind", "tree", "graph.kind", "ring"),
-    ("simulation", "samples", 1, "simulation.samples", "greater than or equal to 2"),
-    ("simulation", "t_final", float("inf"), "simulation.t_final", "finite"),
-    ("agents", "v", [0.4, 0.1], "agents", "equal lengths"),
-])
+@pytest.mark.parametrize(
+    "section,key,value,field,words",
+    [
+        ("control", "K", 0.04, "control", "needs K < 0"),
+        ("control", "kappa1", -1.0, "control.kappa1", "greater than 0"),
+        ("geometry", "fence_radius", 1.2, "geometry.fence_radius", "intersect"),
+        ("geometry", "root", "medium", "geometry.root", "small"),
+        ("graph", "kind", "tree", "graph.kind", "ring"),
+        ("simulation", "samples", 1, "simulation.samples", "greater than or equal to 2"),
+        ("simulation", "t_final", float("inf"), "simulation.t_final", "finite"),
+        ("agents", "v", [0.4, 0.1], "agents", "equal lengths"),
+    ],
+)
 def test_bad_values_name_field_and_rule(section, key, value, field, words):
     d = copy.deepcopy(BASE)
     d[section][key] = value

@@ -29,8 +29,8 @@ def test_paper_sync_converges_without_touching_the_barrier(sync_run):
     # t = 40-60 s; |q| = 0.9996 at t = 300 s.
     assert 2e-7 < d.min_D_ratio < 8e-7 and 40 < d.min_D_time < 60
     assert abs(np.abs(r.q[-1]) - 0.9996) < 5e-4
-    assert np.all(np.abs(np.abs(r.x[-1] + 1j * r.y[-1]) - 1) < 0.05)        # |r_k| -> 1
-    assert r.step_min_D_ratio.min() > 0                  # every accepted step
+    assert np.all(np.abs(np.abs(r.x[-1] + 1j * r.y[-1]) - 1) < 0.05)  # |r_k| -> 1
+    assert r.step_min_D_ratio.min() > 0  # every accepted step
     # positive speeds in both planes (Corollary 1) and Omega -> s_d / sigma = 0.12
     assert np.all(r.v > 0) and np.all(r.s > 0)
     assert np.allclose(r.Omega[-1], 0.12, atol=5e-3)
@@ -42,8 +42,7 @@ def test_original_and_transformed_planes_agree(sync_run):
     assert rt.status == "success"
     assert np.allclose(rt.x, sync_run.x, atol=1e-5) and np.allclose(rt.y, sync_run.y, atol=1e-5)
     assert np.allclose(rt.u, sync_run.u, atol=1e-5)
-    assert rt.diagnostics.min_D_ratio == pytest.approx(sync_run.diagnostics.min_D_ratio,
-                                                       rel=1e-2)
+    assert rt.diagnostics.min_D_ratio == pytest.approx(sync_run.diagnostics.min_D_ratio, rel=1e-2)
 
 
 def test_similarity_of_the_plane_gives_the_transformed_trajectory():
@@ -52,8 +51,12 @@ def test_similarity_of_the_plane_gives_the_transformed_trajectory():
     c, k, rot = complex(-3.0, 7.5), 2.5, 2.2
     e = np.exp(1j * rot)
     g = base.geometry
-    geom = Geometry.from_circles(c + k * e * g.orbit_center, k * g.orbit_radius,
-                                 c + k * e * g.fence_center, k * g.fence_radius)
+    geom = Geometry.from_circles(
+        c + k * e * g.orbit_center,
+        k * g.orbit_radius,
+        c + k * e * g.fence_center,
+        k * g.fence_radius,
+    )
     p0 = base.initial.x + 1j * base.initial.y
     p1 = c + k * e * p0
     init = InitialState(p1.real, p1.imag, k * base.initial.v, base.initial.theta + rot)
@@ -63,7 +66,8 @@ def test_similarity_of_the_plane_gives_the_transformed_trajectory():
     assert np.allclose(r1.omega, r0.omega, atol=1e-6)
     assert np.allclose(r1.u, k * r0.u, atol=1e-6 * k)
     assert r1.diagnostics.min_fence_clearance_m == pytest.approx(
-        k * r0.diagnostics.min_fence_clearance_m, rel=1e-3)
+        k * r0.diagnostics.min_fence_clearance_m, rel=1e-3
+    )
 
 
 def test_barrier_resolution_lost_is_reported_honestly():
@@ -82,12 +86,13 @@ def test_barrier_resolution_lost_is_reported_honestly():
 
 @pytest.mark.parametrize("graph", [ring(5), circulant(5, [1, 2])], ids=["ring", "complete5"])
 def test_gentle_balancing_converges_to_balance(graph):
-    p = load_scenario("gentle-balancing").replace(graph=graph, plane="transformed",
-                                                  t_final=800.0, samples=161)
+    p = load_scenario("gentle-balancing").replace(
+        graph=graph, plane="transformed", t_final=800.0, samples=161
+    )
     r = simulate(p, progress=False)
     assert r.status == "success"
-    assert abs(r.q[-1]) < 5e-3                                  # |q| -> 0
-    assert r.diagnostics.final_max_orbit_error_m < 1e-2        # |r_k| -> 1
+    assert abs(r.q[-1]) < 5e-3  # |q| -> 0
+    assert r.diagnostics.final_max_orbit_error_m < 1e-2  # |r_k| -> 1
     assert r.diagnostics.lyapunov_nonincreasing and r.diagnostics.min_D_ratio > 0.1
 
 
@@ -101,9 +106,16 @@ def test_refuses_infeasible_problems():
 
 def test_barrier_radau_never_accepts_a_state_outside_the_domain():
     """y' = -1 leaves the domain y > 0.5 at t = 0.5: the solver must refuse to step there."""
-    s = BarrierRadau(lambda t, y: -np.ones(1), 0.0, np.array([1.0]), 2.0,
-                     domain=lambda y: bool(y[0] > 0.5), rtol=1e-8, atol=1e-10,
-                     jac=lambda t, y: np.zeros((1, 1)))
+    s = BarrierRadau(
+        lambda t, y: -np.ones(1),
+        0.0,
+        np.array([1.0]),
+        2.0,
+        domain=lambda y: bool(y[0] > 0.5),
+        rtol=1e-8,
+        atol=1e-10,
+        jac=lambda t, y: np.zeros((1, 1)),
+    )
     ys = []
     while s.status == "running":
         s.step()
@@ -131,16 +143,29 @@ def test_agrees_with_independent_implementation(name):
     init = random_feasible_state(geom, gains, graph.n, seed=5, error_fraction=0.5)
     pattern = "balancing" if K > 0 else "synchronization"
     base = load_scenario("paper-sync")
-    p = base.replace(geometry=geom, graph=graph, gains=gains, initial=init, pattern=pattern,
-                     t_final=20.0, samples=21)
+    p = base.replace(
+        geometry=geom,
+        graph=graph,
+        gains=gains,
+        initial=init,
+        pattern=pattern,
+        t_final=20.0,
+        samples=21,
+    )
     res = simulate(p, progress=False, rtol=1e-10, atol=1e-12)
     assert res.status == "success"
     r, v, th = p.initial_normalised()
     y0 = np.column_stack([r.real, r.imag, v, th]).ravel()
-    params = (geom.alpha, geom.sigma, geom.delta_T, 0.06, 0.06, 0.05, 2.0, K,
-              graph.edges.tolist())
-    ref = solve_ivp(lambda t, y: paper_rhs(params, y), (0, 20.0), y0, method="Radau",
-                    rtol=1e-10, atol=1e-12, t_eval=res.t)
+    params = (geom.alpha, geom.sigma, geom.delta_T, 0.06, 0.06, 0.05, 2.0, K, graph.edges.tolist())
+    ref = solve_ivp(
+        lambda t, y: paper_rhs(params, y),
+        (0, 20.0),
+        y0,
+        method="Radau",
+        rtol=1e-10,
+        atol=1e-12,
+        t_eval=res.t,
+    )
     Y = ref.y.T.reshape(len(res.t), graph.n, 4)
     z = Y[..., 0] + 1j * Y[..., 1]
     p_ref = geom.to_physical(z)
@@ -203,7 +228,7 @@ def test_large_swarm_handover_goes_to_multirate_where_chart_numbas_block_newton_
 
     p = near_barrier_problem()
     shared = simulate(p, method="chart-numba", rtol=1e-11, atol=1e-14, progress=False)
-    assert shared.status == "step_failed"            # the documented failure, still there
+    assert shared.status == "step_failed"  # the documented failure, still there
     a = simulate(p, method="radau-numba", rtol=1e-11, atol=1e-14, progress=False)
     b = simulate(p, rtol=1e-11, atol=1e-14, progress=False)
     assert a.status == b.status == "success"

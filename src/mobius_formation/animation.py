@@ -96,25 +96,53 @@ class _Scene:
             (axt, res.rho.real, res.rho.imag, np.asarray(res.gamma)),
         ]
         # Arrow length: a fraction of each panel's span.
-        self.swarm = n > MANY_AGENTS      # trails as one collection, one legend entry
-        f = 0.3 if self.swarm else 1.0    # and smaller markers
+        self.swarm = n > MANY_AGENTS  # trails as one collection, one legend entry
+        f = 0.3 if self.swarm else 1.0  # and smaller markers
         self.arrow_len = [0.07 * f * (view[1] - view[0]), 0.07 * f * 2 * R]
         self.trails, self.heads, self.arrows = [], [], []
         for ax, _, _, _ in self.data:
             if self.swarm:
-                tr = [ax.add_collection(LineCollection(
-                    [np.zeros((1, 2))] * n, colors=[agent_color(k) for k in range(n)],
-                    linewidths=0.8, alpha=0.6))]
+                tr = [
+                    ax.add_collection(
+                        LineCollection(
+                            [np.zeros((1, 2))] * n,
+                            colors=[agent_color(k) for k in range(n)],
+                            linewidths=0.8,
+                            alpha=0.6,
+                        )
+                    )
+                ]
             else:
-                tr = [ax.plot([], [], color=agent_color(k), lw=1.6, alpha=0.8,
-                              solid_capstyle="round")[0] for k in range(n)]
-            hd = ax.scatter(np.zeros(n), np.zeros(n), s=36 * f,
-                            c=[agent_color(k) for k in range(n)],
-                            edgecolors="white", linewidths=0.8 * f, zorder=6)
-            ar = ax.quiver(np.zeros(n), np.zeros(n), np.ones(n), np.zeros(n),
-                           color=[agent_color(k) for k in range(n)], angles="xy",
-                           scale_units="xy", scale=1.0, width=0.012 * f, headwidth=3.2,
-                           headlength=3.5, headaxislength=3.2, zorder=7)
+                tr = [
+                    ax.plot(
+                        [], [], color=agent_color(k), lw=1.6, alpha=0.8, solid_capstyle="round"
+                    )[0]
+                    for k in range(n)
+                ]
+            hd = ax.scatter(
+                np.zeros(n),
+                np.zeros(n),
+                s=36 * f,
+                c=[agent_color(k) for k in range(n)],
+                edgecolors="white",
+                linewidths=0.8 * f,
+                zorder=6,
+            )
+            ar = ax.quiver(
+                np.zeros(n),
+                np.zeros(n),
+                np.ones(n),
+                np.zeros(n),
+                color=[agent_color(k) for k in range(n)],
+                angles="xy",
+                scale_units="xy",
+                scale=1.0,
+                width=0.012 * f,
+                headwidth=3.2,
+                headlength=3.5,
+                headaxislength=3.2,
+                zorder=7,
+            )
             self.trails.append(tr)
             self.heads.append(hd)
             self.arrows.append(ar)
@@ -127,9 +155,13 @@ class _Scene:
                 h.set_label(agent_label(k))
         extra = _circle_handles(None)[:2]
         items = len(handles) + len(extra)
-        self.fig.legend(handles=handles + extra, loc="outside lower center",
-                        ncol=min(items, max(3, width_px // 130)), frameon=False,
-                        fontsize=8)
+        self.fig.legend(
+            handles=handles + extra,
+            loc="outside lower center",
+            ncol=min(items, max(3, width_px // 130)),
+            frameon=False,
+            fontsize=8,
+        )
         self.fig.get_layout_engine().set(h_pad=0.02, w_pad=0.02)
         # Lay out once, then freeze: the frames must not jitter.
         self.fig.canvas.draw()
@@ -146,10 +178,11 @@ class _Scene:
         for p, (_, X, Y, H) in enumerate(self.data):
             if self.swarm:
                 self.trails[p][0].set_segments(
-                    list(np.stack([X[j0:i + 1].T, Y[j0:i + 1].T], axis=-1)))
+                    list(np.stack([X[j0 : i + 1].T, Y[j0 : i + 1].T], axis=-1))
+                )
             else:
                 for k, ln in enumerate(self.trails[p]):
-                    ln.set_data(X[j0:i + 1, k], Y[j0:i + 1, k])
+                    ln.set_data(X[j0 : i + 1, k], Y[j0 : i + 1, k])
             self.heads[p].set_offsets(np.column_stack([X[i], Y[i]]))
             L = self.arrow_len[p]
             self.arrows[p].set_offsets(np.column_stack([X[i], Y[i]]))
@@ -161,10 +194,19 @@ class _Scene:
         return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
 
 
-def animate_result(res: SimulationResult, out: str | Path, *, frames: int = 120,
-                   fps: int = 15, trail: float | None = None, width_px: int = 900,
-                   dpi: int = 100, colors: int = 64, mp4: bool | None = None,
-                   hold_last: float = 1.5) -> list[Path]:
+def animate_result(
+    res: SimulationResult,
+    out: str | Path,
+    *,
+    frames: int = 120,
+    fps: int = 15,
+    trail: float | None = None,
+    width_px: int = 900,
+    dpi: int = 100,
+    colors: int = 64,
+    mp4: bool | None = None,
+    hold_last: float = 1.5,
+) -> list[Path]:
     """Animate a result; write a GIF (always) and an MP4 (when ffmpeg is present).
 
     Parameters
@@ -218,8 +260,7 @@ def animate_result(res: SimulationResult, out: str | Path, *, frames: int = 120,
         if want_mp4:
             from matplotlib.animation import FFMpegWriter
 
-            writer = FFMpegWriter(fps=fps, codec="libx264",
-                                  extra_args=["-pix_fmt", "yuv420p"])
+            writer = FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
             ctx = writer.saving(scene.fig, str(mp4_path), dpi)
             ctx.__enter__()
         try:
@@ -232,16 +273,23 @@ def animate_result(res: SimulationResult, out: str | Path, *, frames: int = 120,
         finally:
             if writer is not None:
                 ctx.__exit__(None, None, None)
-    _write_gif(images, out, fps, colors, hold_last,
-               [agent_color(k) for k in range(min(res.problem.n, 7))])
+    _write_gif(
+        images, out, fps, colors, hold_last, [agent_color(k) for k in range(min(res.problem.n, 7))]
+    )
     paths = [out]
     if want_mp4:
         paths.append(mp4_path)
     return paths
 
 
-def _write_gif(images: Sequence, path: Path, fps: int, colors: int, hold_last: float,
-               agent_colors: Sequence[str] = ()) -> None:
+def _write_gif(
+    images: Sequence,
+    path: Path,
+    fps: int,
+    colors: int,
+    hold_last: float,
+    agent_colors: Sequence[str] = (),
+) -> None:
     """Assemble the frames into a small GIF.
 
     One adaptive palette shared by all frames (from a mosaic of sample frames, no
@@ -266,8 +314,9 @@ def _write_gif(images: Sequence, path: Path, fps: int, colors: int, hold_last: f
     mosaic = Image.new("RGB", (w, h * len(picks)))
     for j, im in enumerate(picks):
         mosaic.paste(im, (0, j * h))
-    adaptive = mosaic.quantize(colors=colors - len(fixed), method=Image.Quantize.MEDIANCUT,
-                               dither=Image.Dither.NONE)
+    adaptive = mosaic.quantize(
+        colors=colors - len(fixed), method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE
+    )
     palette = [c for rgb in fixed for c in rgb]
     palette += adaptive.getpalette()[: 3 * (colors - len(fixed))]
     transparent = colors  # one extra palette entry, never produced by quantisation
@@ -290,5 +339,13 @@ def _write_gif(images: Sequence, path: Path, fps: int, colors: int, hold_last: f
     dur = int(round(1000 / max(fps, 1)))
     durations = [dur] * len(frames)
     durations[-1] = max(dur, int(round(1000 * hold_last)))
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=durations,
-                   loop=0, optimize=False, disposal=1, transparency=transparent)
+    frames[0].save(
+        path,
+        save_all=True,
+        append_images=frames[1:],
+        duration=durations,
+        loop=0,
+        optimize=False,
+        disposal=1,
+        transparency=transparent,
+    )

@@ -95,12 +95,20 @@ def _physical(problem: Problem, Y: np.ndarray) -> np.ndarray:
     return np.stack([x, y, vp, thp], axis=-1)
 
 
-def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float | None = None,
-                   resolution_floor: float = 1e-12, trajectories: bool = False,
-                   h_max: float = math.inf, threads: int | None = None,
-                   margin_control: bool = False,
-                   scheme: str = "rodas5p", method: str = "radau-numba",
-                   barrier_chart: bool = True) -> BatchResult:
+def simulate_batch(
+    problems: list[Problem],
+    *,
+    rtol: float = 1e-8,
+    atol: float | None = None,
+    resolution_floor: float = 1e-12,
+    trajectories: bool = False,
+    h_max: float = math.inf,
+    threads: int | None = None,
+    margin_control: bool = False,
+    scheme: str = "rodas5p",
+    method: str = "radau-numba",
+    barrier_chart: bool = True,
+) -> BatchResult:
     """Simulate independent problems in parallel with the compiled engine.
 
     Parameters
@@ -173,20 +181,62 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
             yf = np.zeros((B, 4 * n))
             traj = np.zeros((B, samples if trajectories else 1, 4 * n))
             if method == "radau-numba":
-                rk.batch_run_radau(pars, y0s, indptr, indices, ts, rtol, atol, floor,
-                                   uses_full_jacobian(n), trajectories, summ, yf, traj)
+                rk.batch_run_radau(
+                    pars,
+                    y0s,
+                    indptr,
+                    indices,
+                    ts,
+                    rtol,
+                    atol,
+                    floor,
+                    uses_full_jacobian(n),
+                    trajectories,
+                    summ,
+                    yf,
+                    traj,
+                )
             else:
-                kn.batch_run(pars, y0s, indptr, indices, ts, rtol, atol, floor,
-                             h_max, trajectories, summ, yf, traj, margin_control, tg, ta, tc,
-                             tp)
+                kn.batch_run(
+                    pars,
+                    y0s,
+                    indptr,
+                    indices,
+                    ts,
+                    rtol,
+                    atol,
+                    floor,
+                    h_max,
+                    trajectories,
+                    summ,
+                    yf,
+                    traj,
+                    margin_control,
+                    tg,
+                    ta,
+                    tc,
+                    tp,
+                )
             lost = [b for b in range(B) if int(summ[b, 0]) == 2] if barrier_chart else []
-            charts = _chart_continuations(problems, idx, lost, summ, yf, ts, rtol, atol,
-                                          resolution_floor, plane, threads or old_threads)
+            charts = _chart_continuations(
+                problems,
+                idx,
+                lost,
+                summ,
+                yf,
+                ts,
+                rtol,
+                atol,
+                resolution_floor,
+                plane,
+                threads or old_threads,
+            )
             for b, i in enumerate(idx):
                 summaries[i] = _summary(problems[i], summ[b], yf[b])
                 if b in charts:
-                    _merge_chart(summaries[i], charts[b], problems[i], yf[b], traj[b], ts,
-                                 trajectories)
+                    _merge_chart(
+                        summaries[i], charts[b], problems[i], yf[b], traj[b], ts, trajectories
+                    )
                 finals[i] = _physical(problems[i], yf[b].reshape(n, 4))
                 times[i] = ts
                 if trajectories:
@@ -194,14 +244,26 @@ def simulate_batch(problems: list[Problem], *, rtol: float = 1e-8, atol: float |
     finally:
         if threads is not None:
             numba.set_num_threads(old_threads)
-    return BatchResult(summaries, finals, trajs, times, _time.perf_counter() - wall0,
-                       {"method": method, "rtol": rtol, "atol": atol,
-                        "resolution_floor": resolution_floor,
-                        "threads": threads or old_threads, "barrier_chart": barrier_chart})
+    return BatchResult(
+        summaries,
+        finals,
+        trajs,
+        times,
+        _time.perf_counter() - wall0,
+        {
+            "method": method,
+            "rtol": rtol,
+            "atol": atol,
+            "resolution_floor": resolution_floor,
+            "threads": threads or old_threads,
+            "barrier_chart": barrier_chart,
+        },
+    )
 
 
-def _chart_continuations(problems, idx, lost, summ, yf, ts, rtol, atol, floor, plane,
-                         threads) -> dict:
+def _chart_continuations(
+    problems, idx, lost, summ, yf, ts, rtol, atol, floor, plane, threads
+) -> dict:
     """Continue the scenarios ``lost`` (indices into ``idx``) with ``chart-numba`` from
     their last accepted state, in threads; scenarios with ``4N > DENSE_MAX`` (where
     chart-numba's block-diagonal Newton ignores the O(1/eps) coupling of chart agents and can
@@ -217,8 +279,15 @@ def _chart_continuations(problems, idx, lost, summ, yf, ts, rtol, atol, floor, p
     def one(b, engine=integrate_chart_numba):
         t0 = float(summ[b, 1])
         t2 = np.concatenate([[t0], ts[ts > t0]])
-        return b, engine(problems[idx[b]].law, plane, yf[b].copy(), t2, rtol=rtol,
-                         atol=atol, resolution_floor=floor)
+        return b, engine(
+            problems[idx[b]].law,
+            plane,
+            yf[b].copy(),
+            t2,
+            rtol=rtol,
+            atol=atol,
+            resolution_floor=floor,
+        )
 
     small = [b for b in lost if uses_full_jacobian(problems[idx[b]].n)]
     out = dict(one(b, integrate_multirate) for b in lost if b not in small)
@@ -228,8 +297,15 @@ def _chart_continuations(problems, idx, lost, summ, yf, ts, rtol, atol, floor, p
     return out
 
 
-def _merge_chart(out: dict, run, problem: Problem, yf: np.ndarray, traj: np.ndarray,
-                 ts: np.ndarray, trajectories: bool) -> None:
+def _merge_chart(
+    out: dict,
+    run,
+    problem: Problem,
+    yf: np.ndarray,
+    traj: np.ndarray,
+    ts: np.ndarray,
+    trajectories: bool,
+) -> None:
     """Merge a chart continuation ``run`` into the summary ``out``, the final state ``yf``
     and (``trajectories``) the samples ``traj`` of the scenario, in place."""
     from .engines import _chart_kernels as ck
@@ -255,11 +331,13 @@ def _merge_chart(out: dict, run, problem: Problem, yf: np.ndarray, traj: np.ndar
     # plus the rounding of the first engine's V at the hand-over state (simulate's seam rule)
     Yh = yf.reshape(n, 4)
     margins = margins_original if problem.plane == "original" else margins_transformed
-    tol = (10.0 * run.info["rtol"] * max(1.0, abs(out["V_initial"]))
-           + V_rounding_usual_coordinates(law, margins(law, Yh.ravel())[0]))
+    tol = 10.0 * run.info["rtol"] * max(1.0, abs(out["V_initial"])) + V_rounding_usual_coordinates(
+        law, margins(law, Yh.ravel())[0]
+    )
     out["max_V_increase"] = max(out["max_V_increase"], run.max_V_increase, jump)
-    out["lyapunov_nonincreasing"] = (out["lyapunov_nonincreasing"]
-                                     and run.lyapunov_nonincreasing and jump <= tol)
+    out["lyapunov_nonincreasing"] = (
+        out["lyapunov_nonincreasing"] and run.lyapunov_nonincreasing and jump <= tol
+    )
     out["V_final"] = run.V_final
     out["n_steps"] += run.n_steps
     out["n_rejected_barrier"] += run.n_rejected_barrier
@@ -275,10 +353,18 @@ def _merge_chart(out: dict, run, problem: Problem, yf: np.ndarray, traj: np.ndar
     par = pack_chart_params(law)
     yo = np.empty((1, 4 * n))
     dummy = np.empty((1, n))
-    ck.sample_terms(run.info["final_mixed_state"][None, :], md.mode[None, :],
-                    md.branch[None, :], par, np.ascontiguousarray(law.graph.indptr, np.int64),
-                    np.ascontiguousarray(law.graph.indices, np.int64), yo, dummy,
-                    dummy.copy(), dummy.copy())
+    ck.sample_terms(
+        run.info["final_mixed_state"][None, :],
+        md.mode[None, :],
+        md.branch[None, :],
+        par,
+        np.ascontiguousarray(law.graph.indptr, np.int64),
+        np.ascontiguousarray(law.graph.indices, np.int64),
+        yo,
+        dummy,
+        dummy.copy(),
+        dummy.copy(),
+    )
     Yo = yo.reshape(n, 4)
     if problem.plane == "original":
         r, v, th = to_original(geom, Yo[:, 0] + 1j * Yo[:, 1], Yo[:, 2], Yo[:, 3])
@@ -289,10 +375,11 @@ def _merge_chart(out: dict, run, problem: Problem, yf: np.ndarray, traj: np.ndar
     p = phys[:, 0] + 1j * phys[:, 1]
     out["final_order_parameter"] = float(abs(np.exp(1j * gamma).mean()))
     out["final_max_orbit_error_m"] = float(
-        np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius).max())
+        np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius).max()
+    )
     if trajectories and run.n_out > 1:
         first = int(np.searchsorted(ts, t0, side="right"))
-        traj[first:first + run.n_out - 1] = run.ys[1:]
+        traj[first : first + run.n_out - 1] = run.ys[1:]
 
 
 def _summary(problem: Problem, row: np.ndarray, yf: np.ndarray) -> dict:

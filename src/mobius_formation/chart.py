@@ -42,16 +42,23 @@ import scipy.sparse as sp
 from .control import ControlLaw
 from .dynamics import barrier_term_gradient
 
-__all__ = ["ChartModes", "to_chart", "from_chart", "chart_gamma", "rhs_mixed", "jac_mixed",
-           "margins_mixed"]
+__all__ = [
+    "ChartModes",
+    "to_chart",
+    "from_chart",
+    "chart_gamma",
+    "rhs_mixed",
+    "jac_mixed",
+    "margins_mixed",
+]
 
 
 @dataclass
 class ChartModes:
     """Which agents are in the chart (``mode``) and their branch ``c`` (``branch``)."""
 
-    mode: np.ndarray      # bool (N,)
-    branch: np.ndarray    # float (N,), +-1 (only meaningful where mode)
+    mode: np.ndarray  # bool (N,)
+    branch: np.ndarray  # float (N,), +-1 (only meaningful where mode)
 
 
 def to_chart(delta_T: float, sigma: float, rho: complex, s: float, gamma: float):
@@ -68,8 +75,7 @@ def to_chart(delta_T: float, sigma: float, rho: complex, s: float, gamma: float)
     return math.log(eps), beta, float(P), float(s), c
 
 
-def from_chart(delta_T: float, sigma: float, ell: float, beta: float, P: float, s: float,
-               c: float):
+def from_chart(delta_T: float, sigma: float, ell: float, beta: float, P: float, s: float, c: float):
     """Chart state of one agent -> ordinary ``(rho, s, gamma)`` (loses the margin's digits)."""
     eps = math.exp(ell)
     x = eps * P
@@ -113,7 +119,7 @@ class MixedTerms:
         # ordinary agents
         rho = Y[:, 0] + 1j * Y[:, 1]
         E = rho + 1j * sig * cg
-        D = dT ** 2 - (E.real ** 2 + E.imag ** 2)
+        D = dT**2 - (E.real**2 + E.imag**2)
         m = rho.real * cg.real + rho.imag * cg.imag
         # chart agents
         ell = np.where(ch, Y[:, 0], 0.0)
@@ -127,20 +133,49 @@ class MixedTerms:
         with np.errstate(divide="ignore", invalid="ignore"):
             Bo = m / D
         self.B = np.where(ch, Bc, Bo)
-        self.D_ratio = np.where(ch, eps * b / dT ** 2, D / dT ** 2)
-        self.log_D_ratio = np.where(ch, ell + np.log(np.where(ch, b, 1.0)) - 2 * math.log(dT),
-                                    np.log(np.maximum(D, 1e-300) / dT ** 2))
+        self.D_ratio = np.where(ch, eps * b / dT**2, D / dT**2)
+        self.log_D_ratio = np.where(
+            ch,
+            ell + np.log(np.where(ch, b, 1.0)) - 2 * math.log(dT),
+            np.log(np.maximum(D, 1e-300) / dT**2),
+        )
         s_err = s - g.s_d
-        Q = g.delta_S ** 2 - s_err ** 2
+        Q = g.delta_S**2 - s_err**2
         k_ = g.K / sig
         self.nu = -Q * (g.kappa1 * self.B + g.kappa2 * s_err)
         self.Omega = (g.s_d + g.kappa1 * self.B + k_ * tau) / sig
         w = s_err - g.kappa1 * self.B - k_ * tau
-        self.__dict__.update(dict(Y=Y, gam=gam, s=s, cg=cg, Lc=Lc, tau=tau, dtau_self=dtau_self,
-                                  rho=rho, E=E, D=D, m=m, ell=ell, eps=eps, P=P, x=x, C=C, a=a,
-                                  b=b, s_err=s_err, Q=Q, k=k_, w=w, c=c, sig=sig, dT=dT))
+        self.__dict__.update(
+            dict(
+                Y=Y,
+                gam=gam,
+                s=s,
+                cg=cg,
+                Lc=Lc,
+                tau=tau,
+                dtau_self=dtau_self,
+                rho=rho,
+                E=E,
+                D=D,
+                m=m,
+                ell=ell,
+                eps=eps,
+                P=P,
+                x=x,
+                C=C,
+                a=a,
+                b=b,
+                s_err=s_err,
+                Q=Q,
+                k=k_,
+                w=w,
+                c=c,
+                sig=sig,
+                dT=dT,
+            )
+        )
         with np.errstate(divide="ignore", invalid="ignore"):
-            self.G = self.Omega - c * w * C / a           # dpsi/dt (chart agents)
+            self.G = self.Omega - c * w * C / a  # dpsi/dt (chart agents)
 
 
 def margins_mixed(law: ControlLaw, y: np.ndarray, modes: ChartModes):
@@ -158,8 +193,11 @@ def rhs_mixed(law: ControlLaw, y: np.ndarray, modes: ChartModes) -> np.ndarray:
     chart agents: the chart equations of the module docstring).  NaN outside the domain."""
     t = MixedTerms(law, y, modes)
     out = np.empty((t.n, 4))
-    bad = (np.any(t.od & ~(t.D > 0)) or np.any(t.Q <= 0)
-           or (np.any(t.ch) and np.any(np.abs(t.x[t.ch]) >= 1.0)))
+    bad = (
+        np.any(t.od & ~(t.D > 0))
+        or np.any(t.Q <= 0)
+        or (np.any(t.ch) and np.any(np.abs(t.x[t.ch]) >= 1.0))
+    )
     if bad:
         out[:] = np.nan
         return out.ravel()
@@ -201,7 +239,7 @@ def jac_mixed(law: ControlLaw, y: np.ndarray, modes: ChartModes, sparse: bool | 
         dgam_ch[:, 1] = 1.0
         dgam_ch[:, 2] = eps / C
         dB_ch = np.zeros((n, 4))
-        dB_ch[:, 0] = c * P * eps * t.dT / b ** 2
+        dB_ch[:, 0] = c * P * eps * t.dT / b**2
         dB_ch[:, 2] = -c * a / b
     dgam[ch] = dgam_ch[ch]
     dB[ch] = dB_ch[ch]
@@ -211,11 +249,12 @@ def jac_mixed(law: ControlLaw, y: np.ndarray, modes: ChartModes, sparse: bool | 
     lap = law.graph.laplacian.tocoo()
     off = lap.row != lap.col
     rows, cols, lv = lap.row[off], lap.col[off], lap.data[off]
-    dtau_dgj = lv * np.cos(t.gam[cols] - t.gam[rows])         # d tau_row / d gamma_col
+    dtau_dgj = lv * np.cos(t.gam[cols] - t.gam[rows])  # d tau_row / d gamma_col
     # --- nu, Omega, w w.r.t. own state
-    dsr = ds                                                   # d s~ = d s
-    dnu = (2.0 * t.s_err * (k1 * t.B + k2 * t.s_err))[:, None] * dsr \
-        - t.Q[:, None] * (k1 * dB + k2 * dsr)
+    dsr = ds  # d s~ = d s
+    dnu = (2.0 * t.s_err * (k1 * t.B + k2 * t.s_err))[:, None] * dsr - t.Q[:, None] * (
+        k1 * dB + k2 * dsr
+    )
     dOm = (k1 * dB + kk * dtau_own) / sig
     dw = dsr - k1 * dB - kk * dtau_own
     blocks = np.zeros((n, 4, 4))
@@ -240,14 +279,18 @@ def jac_mixed(law: ControlLaw, y: np.ndarray, modes: ChartModes, sparse: bool | 
         dP[:, 2] = 1.0
         with np.errstate(divide="ignore", invalid="ignore"):
             d_ell = c[:, None] * (dw * P[:, None] + w[:, None] * dP)
-            d_beta = c[:, None] * (dw * (C / a)[:, None] + (w / a)[:, None] * dC
-                                   - (w * C / a ** 2)[:, None] * da)
+            d_beta = c[:, None] * (
+                dw * (C / a)[:, None] + (w / a)[:, None] * dC - (w * C / a**2)[:, None] * da
+            )
             dG = dOm - d_beta
             deps_over = np.zeros((n, 4))
-            deps_over[:, 0] = 1.0                               # (d eps/d ell)/eps
-            d_P = ((G / eps)[:, None] * dC + (C / eps)[:, None] * dG
-                   - (C * G / eps)[:, None] * deps_over
-                   - c[:, None] * (dw * (P * P)[:, None] + (2.0 * w * P)[:, None] * dP))
+            deps_over[:, 0] = 1.0  # (d eps/d ell)/eps
+            d_P = (
+                (G / eps)[:, None] * dC
+                + (C / eps)[:, None] * dG
+                - (C * G / eps)[:, None] * deps_over
+                - c[:, None] * (dw * (P * P)[:, None] + (2.0 * w * P)[:, None] * dP)
+            )
         blocks[ch, 0, :] = d_ell[ch]
         blocks[ch, 1, :] = d_beta[ch]
         blocks[ch, 2, :] = d_P[ch]
@@ -260,8 +303,8 @@ def jac_mixed(law: ControlLaw, y: np.ndarray, modes: ChartModes, sparse: bool | 
     Cc.append(np.broadcast_to(bj, blocks.shape).ravel())
     V.append(blocks.ravel())
     if rows.size:
-        dOm_g = kk * dtau_dgj / sig          # d Omega_r / d gamma_q
-        dw_g = -kk * dtau_dgj                # d w_r / d gamma_q
+        dOm_g = kk * dtau_dgj / sig  # d Omega_r / d gamma_q
+        dw_g = -kk * dtau_dgj  # d w_r / d gamma_q
         rch = ch[rows]
         # per-row-agent derivative (w.r.t. gamma_q) of its 4 state equations
         coef = np.zeros((rows.size, 4))
@@ -316,11 +359,11 @@ def chart_fence_gap(law: ControlLaw, y: np.ndarray, modes: ChartModes) -> np.nda
         eps, C, x = t.eps[k], t.C[k], t.x[k]
         one_m_cos = x * x / (1.0 + C)
         aE = t.dT - eps
-        if cs > 0 and fence_outer:          # near |rho| = |sigma| + delta_T = R'
+        if cs > 0 and fence_outer:  # near |rho| = |sigma| + delta_T = R'
             r2 = aE * aE + asig * asig + 2 * asig * aE * C
             num = 2 * asig * t.dT * one_m_cos + 2 * asig * eps * C + eps * t.b[k]
             gap = num / (Rf + math.sqrt(r2))
-        elif cs < 0 and not fence_outer:    # near |rho| = |sigma| - delta_T = R'
+        elif cs < 0 and not fence_outer:  # near |rho| = |sigma| - delta_T = R'
             r2 = aE * aE + asig * asig - 2 * asig * aE * C
             num = 2 * asig * t.dT * one_m_cos + eps * (2 * asig * C - t.b[k])
             gap = num / (Rf + math.sqrt(r2))

@@ -20,9 +20,12 @@ from .results import json_safe, write_results
 from .scenario import ScenarioError, builtin_scenarios, load_scenario, simulation_settings
 from .simulate import simulate
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="Phase-coordinated circular formations inside a non-concentric geofence "
-                       "(Singh & Jain), simulated barrier-safely.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Phase-coordinated circular formations inside a non-concentric geofence "
+    "(Singh & Jain), simulated barrier-safely.",
+)
 
 ScenarioArg = Annotated[str, typer.Argument(help="Built-in scenario name or path to a TOML file.")]
 
@@ -48,39 +51,53 @@ def scenarios() -> None:
 
 def _fmt_check(problem, report) -> str:
     g = problem.geometry
-    lines = [f"scenario {problem.name}: {problem.n} agents, {problem.graph.kind} graph, "
-             f"pattern {problem.pattern}"]
-    lines.append(f"geometry: {g.nesting}; lambda = {g.lam:.6g}, mu = {g.mu:.6g}, "
-                 f"phi0 = {math.degrees(g.phi0):.4g} deg")
+    lines = [
+        f"scenario {problem.name}: {problem.n} agents, {problem.graph.kind} graph, "
+        f"pattern {problem.pattern}"
+    ]
+    lines.append(
+        f"geometry: {g.nesting}; lambda = {g.lam:.6g}, mu = {g.mu:.6g}, "
+        f"phi0 = {math.degrees(g.phi0):.4g} deg"
+    )
     if g.concentric:
         lines.append("  concentric circles: identity map")
     else:
-        lines.append(f"  roots alpha_small = {g.alpha_small:.6g}, alpha_large = "
-                     f"{g.alpha_large:.6g} (product {g.alpha_small * g.alpha_large:.6g}); "
-                     f"using alpha = {g.alpha:.6g} ({g.root})")
-    lines.append(f"  f(C): |w| = {g.image_orbit_radius:.6g}; f(C'): |w| = "
-                 f"{g.image_fence_radius:.6g}; delta_T = {g.delta_T:.6g}; sigma = {g.sigma:.6g}")
+        lines.append(
+            f"  roots alpha_small = {g.alpha_small:.6g}, alpha_large = "
+            f"{g.alpha_large:.6g} (product {g.alpha_small * g.alpha_large:.6g}); "
+            f"using alpha = {g.alpha:.6g} ({g.root})"
+        )
+    lines.append(
+        f"  f(C): |w| = {g.image_orbit_radius:.6g}; f(C'): |w| = "
+        f"{g.image_fence_radius:.6g}; delta_T = {g.delta_T:.6g}; sigma = {g.sigma:.6g}"
+    )
     gn = problem.gains
     if not g.concentric:
         a = abs(g.alpha)
         vmin = g.orbit_radius * gn.s_d * (1 - a) ** 2 / abs(g.alpha * (1 - a * a))
         vmax = g.orbit_radius * gn.s_d * (1 + a) ** 2 / abs(g.alpha * (1 - a * a))
-        lines.append(f"  on the orbit, s_d = {gn.s_d:g} means physical speeds "
-                     f"{vmin:.4g} .. {vmax:.4g} m/s")
+        lines.append(
+            f"  on the orbit, s_d = {gn.s_d:g} means physical speeds {vmin:.4g} .. {vmax:.4g} m/s"
+        )
     lines.append("")
-    lines.append(" k |  r0 (m)            |r0|   v0     theta0  |  rho0              |rho0|  "
-                 "s0      gamma0   psi0    | |E0|    |s~0|   | feasible")
+    lines.append(
+        " k |  r0 (m)            |r0|   v0     theta0  |  rho0              |rho0|  "
+        "s0      gamma0   psi0    | |E0|    |s~0|   | feasible"
+    )
     for a in report.agents:
         lines.append(
             f"{a['agent']:2d} | {a['r0'][0]:+6.2f}{a['r0'][1]:+6.2f}i  {a['abs_r0']:6.3f} "
             f"{a['v0']:6.3f} {a['theta0_deg']:7.2f}  | {a['rho0'][0]:+6.3f}{a['rho0'][1]:+6.3f}i"
             f"  {a['abs_rho0']:6.3f} {a['s0']:6.4f} {a['gamma0_deg']:7.2f} {a['psi0_deg']:7.2f}"
-            f" | {a['abs_E0']:.4f}  {a['abs_s_err0']:.4f}  | {'yes' if a['feasible'] else 'NO'}")
+            f" | {a['abs_E0']:.4f}  {a['abs_s_err0']:.4f}  | {'yes' if a['feasible'] else 'NO'}"
+        )
     if report.V0 is not None:
         b = report.bounds
         lines.append("")
-        lines.append(f"V(0) = {report.V0:.6g}; Theorems 5/6 bound the barrier margin by "
-                     f"D/delta_T^2 >= exp({b['log_min_D_ratio']:.4g})")
+        lines.append(
+            f"V(0) = {report.V0:.6g}; Theorems 5/6 bound the barrier margin by "
+            f"D/delta_T^2 >= exp({b['log_min_D_ratio']:.4g})"
+        )
     for w in report.warnings:
         lines.append(f"warning: {w}")
     lines.append("")
@@ -93,16 +110,25 @@ def _fmt_check(problem, report) -> str:
 
 
 @app.command()
-def check(scenario: ScenarioArg,
-          as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False) -> None:
+def check(
+    scenario: ScenarioArg,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
     """Geometry summary and the per-agent feasibility table (Tables I and II)."""
     problem = _load(scenario)
     report = check_feasibility(problem)
     if as_json:
-        out = {"scenario": problem.name, "ok": report.ok, "violations": report.violations,
-               "warnings": report.warnings, "geometry": problem.geometry.summary(),
-               "graph": problem.graph.summary(), "agents": report.agents, "V0": report.V0,
-               "bounds": report.bounds}
+        out = {
+            "scenario": problem.name,
+            "ok": report.ok,
+            "violations": report.violations,
+            "warnings": report.warnings,
+            "geometry": problem.geometry.summary(),
+            "graph": problem.graph.summary(),
+            "agents": report.agents,
+            "V0": report.V0,
+            "bounds": report.bounds,
+        }
         typer.echo(json.dumps(json_safe(out), indent=2))
     else:
         typer.echo(_fmt_check(problem, report))
@@ -117,10 +143,14 @@ def run(
     t_final: Annotated[float | None, typer.Option(help="Override the horizon [s].")] = None,
     samples: Annotated[int | None, typer.Option(help="Override the number of samples.")] = None,
     plane: Annotated[str | None, typer.Option(help="original | transformed")] = None,
-    method: Annotated[str | None, typer.Option(
-        help="Integration engine: auto (default: multirate for large swarms, else "
-             "radau-numba), radau-numba, multirate, chart-numba, radau (scipy reference), "
-             "chart, rosenbrock.")] = None,
+    method: Annotated[
+        str | None,
+        typer.Option(
+            help="Integration engine: auto (default: multirate for large swarms, else "
+            "radau-numba), radau-numba, multirate, chart-numba, radau (scipy reference), "
+            "chart, rosenbrock."
+        ),
+    ] = None,
     rtol: Annotated[float | None, typer.Option(help="Relative tolerance.")] = None,
     atol: Annotated[float | None, typer.Option(help="Absolute tolerance.")] = None,
     progress: Annotated[bool | None, typer.Option("--progress/--no-progress")] = None,
@@ -129,8 +159,11 @@ def run(
     """Simulate a scenario; write summary.json, trajectory.csv and steps.csv to --out."""
     problem = _load(scenario)
     settings = simulation_settings(scenario)
-    changes = {k: v for k, v in (("t_final", t_final), ("samples", samples), ("plane", plane))
-               if v is not None}
+    changes = {
+        k: v
+        for k, v in (("t_final", t_final), ("samples", samples), ("plane", plane))
+        if v is not None
+    }
     try:
         if changes:
             problem = problem.replace(**changes)
@@ -138,36 +171,53 @@ def run(
         _err(f"error: {exc}")
     report = check_feasibility(problem)
     if not report.ok:
-        typer.echo(f"refusing to run {problem.name}: it breaks a hypothesis of the theorems:",
-                   err=True)
+        typer.echo(
+            f"refusing to run {problem.name}: it breaks a hypothesis of the theorems:", err=True
+        )
         for v in report.violations:
             typer.echo(f"  - {v}", err=True)
         raise typer.Exit(1)
     kw = {"method": method} if method else {}
     try:
-        res = simulate(problem, rtol=settings.rtol if rtol is None else rtol,
-                       atol=settings.atol if atol is None else atol,
-                       resolution_floor=settings.resolution_floor, check=False,
-                       progress=progress, orbit_tol=settings.converge_orbit_tol,
-                       q_tol=settings.converge_q_tol, **kw)
+        res = simulate(
+            problem,
+            rtol=settings.rtol if rtol is None else rtol,
+            atol=settings.atol if atol is None else atol,
+            resolution_floor=settings.resolution_floor,
+            check=False,
+            progress=progress,
+            orbit_tol=settings.converge_orbit_tol,
+            q_tol=settings.converge_q_tol,
+            **kw,
+        )
     except ValueError as exc:
         _err(f"error: {exc}")
     paths = write_results(res, out)
     d = res.diagnostics
-    typer.echo(f"{problem.name}: {res.status} (t = {res.t[-1]:.6g} s of {problem.t_final:g} s, "
-               f"{d.wall_time_s:.2f} s wall, {d.rhs_evaluations} RHS evaluations)")
+    typer.echo(
+        f"{problem.name}: {res.status} (t = {res.t[-1]:.6g} s of {problem.t_final:g} s, "
+        f"{d.wall_time_s:.2f} s wall, {d.rhs_evaluations} RHS evaluations)"
+    )
     typer.echo(res.message)
-    typer.echo(f"  closest to the barrier 1 - |E|/delta_T = {d.min_barrier_gap:.3g}  "
-               f"(D/delta_T^2 = 10^{d.min_log10_D_ratio:.2f}, agent {d.min_D_agent}, "
-               f"t = {d.min_D_time:.4g} s)")
-    typer.echo(f"  min geofence clearance {d.min_fence_clearance_m:.4g} m (agent "
-               f"{d.min_fence_clearance_agent}, t = {d.min_fence_clearance_time:.4g} s)")
+    typer.echo(
+        f"  closest to the barrier 1 - |E|/delta_T = {d.min_barrier_gap:.3g}  "
+        f"(D/delta_T^2 = 10^{d.min_log10_D_ratio:.2f}, agent {d.min_D_agent}, "
+        f"t = {d.min_D_time:.4g} s)"
+    )
+    typer.echo(
+        f"  min geofence clearance {d.min_fence_clearance_m:.4g} m (agent "
+        f"{d.min_fence_clearance_agent}, t = {d.min_fence_clearance_time:.4g} s)"
+    )
     if d.handoff is not None:
-        typer.echo(f"  barrier chart          from t = {d.handoff['t']:.4g} s "
-                   f"({len(d.chart_switches)} chart switches)")
+        typer.echo(
+            f"  barrier chart          from t = {d.handoff['t']:.4g} s "
+            f"({len(d.chart_switches)} chart switches)"
+        )
     typer.echo(f"  max |s~|/delta_S       {d.max_speed_error_ratio:.6f}")
-    typer.echo(f"  V non-increasing       {d.lyapunov_nonincreasing} "
-               f"(V: {d.V_initial:.6g} -> {d.V_final:.6g})")
+    typer.echo(
+        f"  V non-increasing       {d.lyapunov_nonincreasing} "
+        f"(V: {d.V_initial:.6g} -> {d.V_final:.6g})"
+    )
     typer.echo(f"  final |q|              {d.final_order_parameter:.6f}")
     typer.echo(f"  final orbit error      {d.final_max_orbit_error_m:.4g} m")
     typer.echo(f"wrote {', '.join(str(p) for p in paths.values())}")

@@ -12,8 +12,10 @@ from typing import Annotated
 
 import typer
 
-_FIG_HELP = ("Figure to make (repeatable; default: all): fig_original_plane, "
-             "fig_transformed_plane, fig_speeds, fig_safety, fig_mobius_mapping, fig_overview.")
+_FIG_HELP = (
+    "Figure to make (repeatable; default: all): fig_original_plane, "
+    "fig_transformed_plane, fig_speeds, fig_safety, fig_mobius_mapping, fig_overview."
+)
 
 
 def _load(results_dir: Path, source: str):
@@ -27,9 +29,13 @@ def _load(results_dir: Path, source: str):
         raise typer.Exit(2) from None
 
 
-def write_figures(res, out_dir: Path, figures: list[str] | None = None,
-                  formats: tuple[str, ...] = ("png", "pdf"), dpi: float | None = None
-                  ) -> list[Path]:
+def write_figures(
+    res,
+    out_dir: Path,
+    figures: list[str] | None = None,
+    formats: tuple[str, ...] = ("png", "pdf"),
+    dpi: float | None = None,
+) -> list[Path]:
     """Write the figure set of ``res`` to ``out_dir``; returns the files written."""
     from .plotting import FIGURES, plot_result
 
@@ -44,13 +50,15 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def plot(
         results_dir: Annotated[Path, typer.Argument(help="Results folder written by `run`.")],
-        out: Annotated[Path | None, typer.Option("--out", "-o",
-                                                 help="Figure folder (default: "
-                                                      "RESULTS_DIR/figures).")] = None,
-        figure: Annotated[list[str] | None, typer.Option("--figure", "-f",
-                                                         help=_FIG_HELP)] = None,
-        fmt: Annotated[list[str] | None, typer.Option(
-            "--format", help="File format (repeatable; default: png and pdf).")] = None,
+        out: Annotated[
+            Path | None,
+            typer.Option("--out", "-o", help="Figure folder (default: RESULTS_DIR/figures)."),
+        ] = None,
+        figure: Annotated[list[str] | None, typer.Option("--figure", "-f", help=_FIG_HELP)] = None,
+        fmt: Annotated[
+            list[str] | None,
+            typer.Option("--format", help="File format (repeatable; default: png and pdf)."),
+        ] = None,
         dpi: Annotated[float | None, typer.Option(help="PNG resolution (default 150).")] = None,
         source: Annotated[str, typer.Option(help="auto | netcdf | mat | csv")] = "auto",
     ) -> None:
@@ -59,29 +67,41 @@ def register(app: typer.Typer) -> None:
 
         unknown = [f for f in (figure or []) if f not in FIGURES]
         if unknown:
-            typer.echo(f"error: unknown figure(s) {unknown}; available: {', '.join(FIGURES)}",
-                       err=True)
+            typer.echo(
+                f"error: unknown figure(s) {unknown}; available: {', '.join(FIGURES)}", err=True
+            )
             raise typer.Exit(2)
         res = _load(results_dir, source)
-        paths = write_figures(res, out or results_dir / "figures", figure,
-                              tuple(fmt or ("png", "pdf")), dpi)
+        paths = write_figures(
+            res, out or results_dir / "figures", figure, tuple(fmt or ("png", "pdf")), dpi
+        )
         typer.echo(f"wrote {len(paths)} files to {paths[0].parent}")
 
     @app.command()
     def animate(
         results_dir: Annotated[Path, typer.Argument(help="Results folder written by `run`.")],
-        out: Annotated[Path | None, typer.Option(
-            "--out", "-o", help="GIF path (default: RESULTS_DIR/animation.gif); the MP4 "
-                                "goes next to it.")] = None,
+        out: Annotated[
+            Path | None,
+            typer.Option(
+                "--out",
+                "-o",
+                help="GIF path (default: RESULTS_DIR/animation.gif); the MP4 goes next to it.",
+            ),
+        ] = None,
         frames: Annotated[int, typer.Option(min=1, help="Number of frames.")] = 120,
         fps: Annotated[int, typer.Option(min=1, help="Frames per second.")] = 15,
         width: Annotated[int, typer.Option(min=200, help="Frame width [px].")] = 900,
-        colors: Annotated[int, typer.Option(min=8, max=255,
-                                            help="GIF palette size.")] = 64,
-        trail: Annotated[float | None, typer.Option(
-            help="Trail length [s] (default: one orbit period; 0: whole history).")] = None,
-        mp4: Annotated[bool | None, typer.Option(
-            "--mp4/--no-mp4", help="Also write an MP4 (default: when ffmpeg is found).")] = None,
+        colors: Annotated[int, typer.Option(min=8, max=255, help="GIF palette size.")] = 64,
+        trail: Annotated[
+            float | None,
+            typer.Option(help="Trail length [s] (default: one orbit period; 0: whole history)."),
+        ] = None,
+        mp4: Annotated[
+            bool | None,
+            typer.Option(
+                "--mp4/--no-mp4", help="Also write an MP4 (default: when ffmpeg is found)."
+            ),
+        ] = None,
         source: Annotated[str, typer.Option(help="auto | netcdf | mat | csv")] = "auto",
     ) -> None:
         """Animate a saved result: both planes side by side (GIF; MP4 with ffmpeg)."""
@@ -89,9 +109,16 @@ def register(app: typer.Typer) -> None:
 
         res = _load(results_dir, source)
         try:
-            paths = animate_result(res, out or results_dir / "animation.gif", frames=frames,
-                                   fps=fps, width_px=width, colors=colors, trail=trail,
-                                   mp4=mp4)
+            paths = animate_result(
+                res,
+                out or results_dir / "animation.gif",
+                frames=frames,
+                fps=fps,
+                width_px=width,
+                colors=colors,
+                trail=trail,
+                mp4=mp4,
+            )
         except RuntimeError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None

@@ -114,17 +114,17 @@ class ControlLaw:
 class TransformedTerms(NamedTuple):
     """Intermediate quantities of the transformed-plane controller, each shape ``(N,)``."""
 
-    E: np.ndarray        #: error_transformed_plane (complex)
-    D: np.ndarray        #: delta_T^2 - |E|^2
-    m: np.ndarray        #: <rho, e^{i gamma}>
-    B: np.ndarray        #: m / D (barrier term)
-    s_err: np.ndarray    #: s~ = s - s_d
-    P: np.ndarray        #: delta_S^2 - s~^2
-    tau: np.ndarray      #: <i e^{i gamma_k}, L_k e^{i gamma}>
-    c: np.ndarray        #: e^{i gamma} (complex)
-    Lc: np.ndarray       #: L e^{i gamma} (complex)
-    nu: np.ndarray       #: velocity_control_transformed_plane
-    Omega: np.ndarray    #: curvature_control_transformed_plane
+    E: np.ndarray  #: error_transformed_plane (complex)
+    D: np.ndarray  #: delta_T^2 - |E|^2
+    m: np.ndarray  #: <rho, e^{i gamma}>
+    B: np.ndarray  #: m / D (barrier term)
+    s_err: np.ndarray  #: s~ = s - s_d
+    P: np.ndarray  #: delta_S^2 - s~^2
+    tau: np.ndarray  #: <i e^{i gamma_k}, L_k e^{i gamma}>
+    c: np.ndarray  #: e^{i gamma} (complex)
+    Lc: np.ndarray  #: L e^{i gamma} (complex)
+    nu: np.ndarray  #: velocity_control_transformed_plane
+    Omega: np.ndarray  #: curvature_control_transformed_plane
 
 
 def error_transformed_plane(rho: np.ndarray, gamma: np.ndarray, sigma: float) -> np.ndarray:
@@ -141,15 +141,15 @@ def transformed_terms(law: ControlLaw, rho, s, gamma, B=None) -> TransformedTerm
     g, geom = law.gains, law.geometry
     c = np.exp(1j * np.asarray(gamma, dtype=float))
     E = rho + 1j * geom.sigma * c
-    D = geom.delta_T ** 2 - (E.real ** 2 + E.imag ** 2)
+    D = geom.delta_T**2 - (E.real**2 + E.imag**2)
     m = rho.real * c.real + rho.imag * c.imag
     with np.errstate(divide="ignore", invalid="ignore"):
         B_usual = m / D
     B = B_usual if B is None else np.where(np.isfinite(B), B, B_usual)
     s_err = np.asarray(s) - g.s_d
-    P = g.delta_S ** 2 - s_err ** 2
+    P = g.delta_S**2 - s_err**2
     Lc = law.graph.laplacian_times(c)
-    tau = c.real * Lc.imag - c.imag * Lc.real          # Im(conj(c) L c)
+    tau = c.real * Lc.imag - c.imag * Lc.real  # Im(conj(c) L c)
     nu = -P * (g.kappa1 * B + g.kappa2 * s_err)
     Omega = (g.s_d + g.kappa1 * B + (g.K / geom.sigma) * tau) / geom.sigma
     return TransformedTerms(E, D, m, B, s_err, P, tau, c, Lc, nu, Omega)
@@ -171,8 +171,7 @@ def controls_transformed_plane(law: ControlLaw, rho, s, gamma) -> tuple[np.ndarr
     return t.nu, t.Omega
 
 
-def controls_original_plane(law: ControlLaw, r, v, theta, B=None
-                            ) -> tuple[np.ndarray, np.ndarray]:
+def controls_original_plane(law: ControlLaw, r, v, theta, B=None) -> tuple[np.ndarray, np.ndarray]:
     """``(u, omega)`` by Theorem 4 (``u_k_original_plane``, ``omega_k_original_plane``).
 
     Parameters
@@ -242,11 +241,11 @@ def controls_original_plane_theorem3(law: ControlLaw, r, v, theta, B=None):
         return t.nu.copy(), t.Omega.copy()
     a = geom.alpha
     w = rho - 1.0
-    aw2 = w.real ** 2 + w.imag ** 2
+    aw2 = w.real**2 + w.imag**2
     rho_dot = s * t.c
     inner = w.real * rho_dot.real + w.imag * rho_dot.imag
-    u = abs((1.0 - a * a) / a) * (aw2 * t.nu - 2.0 * s * inner) / aw2 ** 2
-    v_from_rho = abs((1.0 - a * a) / a) * s / aw2          # eq. v_k
+    u = abs((1.0 - a * a) / a) * (aw2 * t.nu - 2.0 * s * inner) / aw2**2
+    v_from_rho = abs((1.0 - a * a) / a) * s / aw2  # eq. v_k
     psi = np.angle(rho)
     # zeta_dot = -2 s Im(e^{i gamma} conj(rho - 1)) / |rho - 1|^2
     #          = -2 v |alpha / (1 - alpha^2)| (|rho| sin(gamma - psi) - sin gamma).
@@ -254,7 +253,8 @@ def controls_original_plane_theorem3(law: ControlLaw, r, v, theta, B=None):
     # absolute value: right for 0 < alpha < 1 (the paper's example), sign-flipped when
     # alpha/(1 - alpha^2) < 0 (e.g. the large root 2, or a negative small root).
     omega = t.Omega - (2.0 * abs(a / (1.0 - a * a)) * v_from_rho) * (
-        np.abs(rho) * np.sin(gamma - psi) - np.sin(gamma))
+        np.abs(rho) * np.sin(gamma - psi) - np.sin(gamma)
+    )
     return u, omega
 
 
@@ -284,8 +284,12 @@ class Controller:
     def __call__(self, x, y, v, theta) -> tuple[np.ndarray, np.ndarray]:
         geom = self.law.geometry
         r = geom.to_normalised(np.asarray(x, float) + 1j * np.asarray(y, float))
-        u, omega = controls_original_plane(self.law, r, np.asarray(v, float) / geom.orbit_radius,
-                                           geom.heading_to_normalised(np.asarray(theta, float)))
+        u, omega = controls_original_plane(
+            self.law,
+            r,
+            np.asarray(v, float) / geom.orbit_radius,
+            geom.heading_to_normalised(np.asarray(theta, float)),
+        )
         return u * geom.orbit_radius, omega
 
     def margins(self, x, y, v, theta) -> dict[str, np.ndarray]:

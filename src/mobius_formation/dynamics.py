@@ -65,8 +65,8 @@ def margins_original(law: ControlLaw, y: np.ndarray) -> tuple[np.ndarray, np.nda
     fp = geom.f_prime(r)
     rho = geom.f(r)
     E = rho + 1j * geom.sigma * np.exp(1j * (th + np.angle(fp)))
-    D = geom.delta_T ** 2 - (E.real ** 2 + E.imag ** 2)
-    return D / geom.delta_T ** 2, np.abs(np.abs(fp) * v - g.s_d) / g.delta_S
+    D = geom.delta_T**2 - (E.real**2 + E.imag**2)
+    return D / geom.delta_T**2, np.abs(np.abs(fp) * v - g.s_d) / g.delta_S
 
 
 def margins_transformed(law: ControlLaw, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -74,8 +74,8 @@ def margins_transformed(law: ControlLaw, y: np.ndarray) -> tuple[np.ndarray, np.
     geom, g = law.geometry, law.gains
     a, b, s, gam = _unpack(y)
     E = a + 1j * b + 1j * geom.sigma * np.exp(1j * gam)
-    D = geom.delta_T ** 2 - (E.real ** 2 + E.imag ** 2)
-    return D / geom.delta_T ** 2, np.abs(s - g.s_d) / g.delta_S
+    D = geom.delta_T**2 - (E.real**2 + E.imag**2)
+    return D / geom.delta_T**2, np.abs(s - g.s_d) / g.delta_S
 
 
 def _outside(t) -> bool:
@@ -123,7 +123,7 @@ def barrier_term_gradient(rho, c, E, m, D, sigma) -> np.ndarray:
     dm[:, 1] = c.imag
     dm[:, 3] = -rho.real * c.imag + rho.imag * c.real
     with np.errstate(divide="ignore", invalid="ignore"):
-        return dm / D[:, None] - (m / D ** 2)[:, None] * dD
+        return dm / D[:, None] - (m / D**2)[:, None] * dD
 
 
 def _dtransformed(law: ControlLaw, rho, s, gamma, t):
@@ -141,7 +141,7 @@ def _dtransformed(law: ControlLaw, rho, s, gamma, t):
     dnu = -(t.P * g.kappa1)[:, None] * dB
     dnu[:, 2] = 2.0 * t.s_err * (g.kappa1 * t.B + g.kappa2 * t.s_err) - t.P * g.kappa2
     dOm = (g.kappa1 / sig) * dB
-    dOm[:, 3] += (g.K / sig ** 2) * dtau_self
+    dOm[:, 3] += (g.K / sig**2) * dtau_self
     return dnu, dOm
 
 
@@ -152,12 +152,13 @@ def _coupling(law: ControlLaw, gamma: np.ndarray):
     off = coo.row != coo.col
     rows, cols, lv = coo.row[off], coo.col[off], coo.data[off]
     sig = law.geometry.sigma
-    vals = (law.gains.K / sig ** 2) * lv * np.cos(gamma[cols] - gamma[rows])
+    vals = (law.gains.K / sig**2) * lv * np.cos(gamma[cols] - gamma[rows])
     return rows, cols, vals
 
 
-def _assemble(n: int, blocks: np.ndarray, rows, cols, vals_by_col: dict[int, np.ndarray],
-              sparse: bool):
+def _assemble(
+    n: int, blocks: np.ndarray, rows, cols, vals_by_col: dict[int, np.ndarray], sparse: bool
+):
     """Assemble a (4N, 4N) Jacobian from per-agent 4x4 blocks plus coupling into row 3 of
     agent ``k`` from columns ``c`` of agent ``j``."""
     bi = (4 * np.arange(n))[:, None, None] + np.arange(4)[None, :, None]

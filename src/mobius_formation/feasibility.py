@@ -35,9 +35,9 @@ def chi_appendix_form(alpha: float, r: np.ndarray) -> np.ndarray:
     """
     r = np.asarray(r, dtype=complex)
     m, ph = np.abs(r), np.angle(r)
-    num = 2 * alpha * m * np.sin(ph) + alpha ** 2 * m ** 2 * np.sin(2 * ph)
-    den = 1 + 2 * alpha * m * np.cos(ph) + alpha ** 2 * m ** 2 * np.cos(2 * ph)
-    const = 0.0 if alpha * (1 - alpha ** 2) > 0 else math.pi
+    num = 2 * alpha * m * np.sin(ph) + alpha**2 * m**2 * np.sin(2 * ph)
+    den = 1 + 2 * alpha * m * np.cos(ph) + alpha**2 * m**2 * np.cos(2 * ph)
+    const = 0.0 if alpha * (1 - alpha**2) > 0 else math.pi
     return const - np.arctan2(num, den)
 
 
@@ -87,26 +87,33 @@ def check_feasibility(problem: Problem) -> FeasibilityReport:
     if g.s_d < g.delta_S:
         violations.append(
             f"control.delta_S: Corollary 1 needs s_d >= delta_S for positive speeds, got "
-            f"s_d = {g.s_d}, delta_S = {g.delta_S}")
+            f"s_d = {g.s_d}, delta_S = {g.delta_S}"
+        )
     # Graph
     if not graph.is_connected():
         comps = graph.components()
-        violations.append(f"graph: not connected (components {comps}); Theorem 1 needs a "
-                          "connected undirected graph")
+        violations.append(
+            f"graph: not connected (components {comps}); Theorem 1 needs a "
+            "connected undirected graph"
+        )
     if problem.pattern == "balancing" and not graph.is_circulant():
-        msg = ("graph: balancing is guaranteed only on circulant graphs (Theorem 1(b)); on "
-               f"this {graph.kind} graph the agents reach the orbit but q = 0 is not ensured "
-               "(Remark after the simulations)")
+        msg = (
+            "graph: balancing is guaranteed only on circulant graphs (Theorem 1(b)); on "
+            f"this {graph.kind} graph the agents reach the orbit but q = 0 is not ensured "
+            "(Remark after the simulations)"
+        )
         if problem.allow_noncirculant_balancing:
             warnings.append(msg + "; allowed by control.allow_noncirculant_balancing")
         else:
-            violations.append(msg + "; set control.allow_noncirculant_balancing = true to run "
-                              "anyway")
+            violations.append(
+                msg + "; set control.allow_noncirculant_balancing = true to run anyway"
+            )
     if geom.band_contains_infinity_image:
         warnings.append(
             "geometry: the barrier band |rho| in "
             f"({geom.rho_bounds()[0]:.4g}, {geom.rho_bounds()[1]:.4g}) contains f(infinity) = 1, "
-            "so |E| < delta_T does not keep the physical trajectory bounded; use the other root")
+            "so |E| < delta_T does not keep the physical trajectory bounded; use the other root"
+        )
     # Agents
     r, v, th = problem.initial_normalised()
     rho, s, gamma = to_transformed(geom, r, v, th)
@@ -128,38 +135,45 @@ def check_feasibility(problem: Problem) -> FeasibilityReport:
     for k in range(problem.n):
         reasons = []
         if not clearance[k] > 0:
-            reasons.append(f"starts outside the permitted region (clearance {clearance[k]:.4g} m "
-                           f"to the boundary; must be {geom.permitted_side_physical} C')")
+            reasons.append(
+                f"starts outside the permitted region (clearance {clearance[k]:.4g} m "
+                f"to the boundary; must be {geom.permitted_side_physical} C')"
+            )
         if not problem.initial.v[k] > 0:
             reasons.append(f"v0 = {problem.initial.v[k]:g} m/s: the model needs v_k(0) > 0")
         if not abs(E[k]) < geom.delta_T:
-            reasons.append(f"|E_k(0)| = {abs(E[k]):.6g} >= delta_T = {geom.delta_T:.6g} "
-                           "(outside W_delta)")
+            reasons.append(
+                f"|E_k(0)| = {abs(E[k]):.6g} >= delta_T = {geom.delta_T:.6g} (outside W_delta)"
+            )
         if not abs(s_err[k]) < g.delta_S:
-            reasons.append(f"|s_k(0) - s_d| = {abs(s_err[k]):.6g} >= delta_S = {g.delta_S:.6g} "
-                           "(outside W_delta)")
+            reasons.append(
+                f"|s_k(0) - s_d| = {abs(s_err[k]):.6g} >= delta_S = {g.delta_S:.6g} "
+                "(outside W_delta)"
+            )
         for msg in reasons:
             violations.append(f"agents[{k}]: {msg}")
-        agents.append({
-            "agent": k,
-            "r0": [float(problem.initial.x[k]), float(problem.initial.y[k])],
-            "abs_r0": float(abs(r[k])),
-            "v0": float(problem.initial.v[k]),
-            "theta0_deg": float(math.degrees(problem.initial.theta[k])),
-            "phi0_deg": float(math.degrees(np.angle(r[k]))),
-            "rho0": [float(rho[k].real), float(rho[k].imag)],
-            "abs_rho0": float(abs(rho[k])),
-            "s0": float(s[k]),
-            "gamma0_deg": float(math.degrees(gamma[k])),
-            "psi0_deg": float(math.degrees(np.angle(rho[k]))),
-            "abs_E0": float(abs(E[k])),
-            "abs_s_err0": float(abs(s_err[k])),
-            "abs_n0": float(abs(n_k[k])),
-            "abs_h0": float(abs(h_k[k])),
-            "fence_clearance_m": float(clearance[k]),
-            "feasible": not reasons,
-            "reasons": reasons,
-        })
+        agents.append(
+            {
+                "agent": k,
+                "r0": [float(problem.initial.x[k]), float(problem.initial.y[k])],
+                "abs_r0": float(abs(r[k])),
+                "v0": float(problem.initial.v[k]),
+                "theta0_deg": float(math.degrees(problem.initial.theta[k])),
+                "phi0_deg": float(math.degrees(np.angle(r[k]))),
+                "rho0": [float(rho[k].real), float(rho[k].imag)],
+                "abs_rho0": float(abs(rho[k])),
+                "s0": float(s[k]),
+                "gamma0_deg": float(math.degrees(gamma[k])),
+                "psi0_deg": float(math.degrees(np.angle(rho[k]))),
+                "abs_E0": float(abs(E[k])),
+                "abs_s_err0": float(abs(s_err[k])),
+                "abs_n0": float(abs(n_k[k])),
+                "abs_h0": float(abs(h_k[k])),
+                "fence_clearance_m": float(clearance[k]),
+                "feasible": not reasons,
+                "reasons": reasons,
+            }
+        )
     V0 = None
     bounds = None
     if all(a["feasible"] for a in agents):

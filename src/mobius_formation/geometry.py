@@ -81,8 +81,9 @@ def mobius_roots(lam: float, mu: float) -> tuple[float, float]:
         If the discriminant is not positive (the circles intersect or touch), or ``lam == 0``.
     """
     if lam == 0.0:
-        raise GeometryError("lambda = 0: concentric circles have no Möbius roots "
-                            "(use the identity)")
+        raise GeometryError(
+            "lambda = 0: concentric circles have no Möbius roots (use the identity)"
+        )
     b = lam * lam - mu * mu + 1.0
     # Factored discriminant, free of cancellation: ((1-lam)^2 - mu^2)((1+lam)^2 - mu^2).
     disc = ((1.0 - lam) ** 2 - mu * mu) * ((1.0 + lam) ** 2 - mu * mu)
@@ -205,13 +206,15 @@ class Geometry:
         for name in ("orbit_radius", "fence_radius"):
             val = getattr(self, name)
             if not math.isfinite(val) or val <= 0.0:
-                raise GeometryError(f"must be a finite positive number of metres, got {val!r}",
-                                    f"geometry.{name}")
+                raise GeometryError(
+                    f"must be a finite positive number of metres, got {val!r}", f"geometry.{name}"
+                )
         if self.root not in ("small", "large"):
             raise GeometryError(f"must be 'small' or 'large', got {self.root!r}", "geometry.root")
         if self.direction not in ("ccw", "cw"):
-            raise GeometryError(f"must be 'ccw' or 'cw', got {self.direction!r}",
-                                "geometry.direction")
+            raise GeometryError(
+                f"must be 'ccw' or 'cw', got {self.direction!r}", "geometry.direction"
+            )
         offset = self.fence_center - self.orbit_center
         r_d = self.orbit_radius
         lam = abs(offset) / r_d
@@ -221,9 +224,9 @@ class Geometry:
         if concentric:
             lam = 0.0
         # Assumption 1: no common point.
-        gap_geofence = mu - (1.0 + lam)        # > 0: C' encloses C
-        gap_inside = (1.0 - lam) - mu          # > 0: C' inside C
-        gap_beside = (lam - 1.0) - mu          # > 0: C' outside C, beside it
+        gap_geofence = mu - (1.0 + lam)  # > 0: C' encloses C
+        gap_inside = (1.0 - lam) - mu  # > 0: C' inside C
+        gap_beside = (lam - 1.0) - mu  # > 0: C' outside C, beside it
         if gap_geofence > TOUCH_TOL:
             nesting, permitted = "geofence", "inside"
         elif gap_inside > TOUCH_TOL:
@@ -253,7 +256,9 @@ class Geometry:
                 if abs(abs(a) - 1.0) <= TOUCH_TOL:
                     raise GeometryError(
                         f"a root alpha = {a:.12g} is +-1, so the pole -1/alpha lies on a circle "
-                        "(Corollary 1)", "geometry.fence_radius")
+                        "(Corollary 1)",
+                        "geometry.fence_radius",
+                    )
             alpha = a_s if self.root == "small" else a_l
             image_orbit = abs(alpha)
             image_fence = abs((lam + alpha) / mu)
@@ -285,8 +290,9 @@ class Geometry:
 
     def to_normalised(self, p: np.ndarray) -> np.ndarray:
         """Physical positions ``p`` (complex, metres) to normalised ``z`` (dimensionless)."""
-        return (np.asarray(p) - self.orbit_center) * (np.conj(self.frame_rotation)
-                                                      / self.orbit_radius)
+        return (np.asarray(p) - self.orbit_center) * (
+            np.conj(self.frame_rotation) / self.orbit_radius
+        )
 
     def to_physical(self, z: np.ndarray) -> np.ndarray:
         """Normalised positions ``z`` to physical positions (complex, metres)."""
@@ -428,8 +434,7 @@ def _as_complex(p, field_name: str) -> complex:
         except TypeError as exc:
             raise GeometryError(f"must be [x, y] in metres, got {p!r}", field_name) from exc
         if len(seq) != 2:
-            raise GeometryError(f"must be [x, y] (two numbers), got {len(seq)} values",
-                                field_name)
+            raise GeometryError(f"must be [x, y] (two numbers), got {len(seq)} values", field_name)
         c = complex(float(seq[0]), float(seq[1]))
     if not (math.isfinite(c.real) and math.isfinite(c.imag)):
         raise GeometryError(f"must be finite, got {p!r}", field_name)

@@ -137,8 +137,7 @@ class Graph:
 # ---------------------------------------------------------------------- constructors
 def _check_n(n: int, minimum: int = 1) -> int:
     if isinstance(n, bool) or int(n) != n or n < minimum:
-        raise GraphError(f"number of agents must be an integer >= {minimum}, got {n!r}",
-                         "agents")
+        raise GraphError(f"number of agents must be an integer >= {minimum}, got {n!r}", "agents")
     return int(n)
 
 
@@ -157,8 +156,9 @@ def from_edges(n: int, edges: Iterable[Sequence[int]], kind: str = "edges") -> G
         try:
             j, k = (int(x) for x in e)
         except (TypeError, ValueError) as exc:
-            raise GraphError(f"must be a pair of agent indices, got {e!r}",
-                             f"graph.edges[{i}]") from exc
+            raise GraphError(
+                f"must be a pair of agent indices, got {e!r}", f"graph.edges[{i}]"
+            ) from exc
         if any(x != int(x) for x in e):
             raise GraphError(f"agent indices must be integers, got {e!r}", f"graph.edges[{i}]")
         if not (0 <= j < n and 0 <= k < n):
@@ -210,7 +210,8 @@ def circulant(n: int, offsets: Sequence[int], kind: str = "circulant") -> Graph:
     edges = []
     for i, o in enumerate(offs):
         if isinstance(o, bool) or int(o) != o or not (1 <= int(o) <= n - 1):
-            raise GraphError(f"offset must be an integer in 1..{n - 1}, got {o!r}",
-                             f"graph.offsets[{i}]")
+            raise GraphError(
+                f"offset must be an integer in 1..{n - 1}, got {o!r}", f"graph.offsets[{i}]"
+            )
         edges += [(k, (k + int(o)) % n) for k in range(n)]
     return from_edges(n, edges, kind=kind)

@@ -49,7 +49,7 @@ def blf_S(law: ControlLaw, rho: np.ndarray, gamma: np.ndarray) -> np.ndarray:
     """
     geom = law.geometry
     E = np.asarray(rho) + 1j * geom.sigma * np.exp(1j * np.asarray(gamma))
-    ratio = 1.0 - (E.real ** 2 + E.imag ** 2) / geom.delta_T ** 2
+    ratio = 1.0 - (E.real**2 + E.imag**2) / geom.delta_T**2
     with np.errstate(divide="ignore", invalid="ignore"):
         terms = np.where(ratio > 0, -0.5 * np.log(np.where(ratio > 0, ratio, 1.0)), np.inf)
     return terms.sum(axis=-1)
@@ -79,7 +79,7 @@ def lyapunov_V(law: ControlLaw, rho, s, gamma, log_D_ratio=None) -> np.ndarray:
     else:
         geom = law.geometry
         E = np.asarray(rho) + 1j * geom.sigma * np.exp(1j * np.asarray(gamma))
-        ratio = 1.0 - (E.real ** 2 + E.imag ** 2) / geom.delta_T ** 2
+        ratio = 1.0 - (E.real**2 + E.imag**2) / geom.delta_T**2
         with np.errstate(divide="ignore", invalid="ignore"):
             lr = np.where(ratio > 0, np.log(np.where(ratio > 0, ratio, 1.0)), -np.inf)
         lr = np.where(np.isfinite(log_D_ratio), log_D_ratio, lr)
@@ -112,7 +112,7 @@ def Vs_derivative_final(law: ControlLaw, rho, s, gamma) -> np.ndarray:
     """
     g, sig = law.gains, law.geometry.sigma
     t = transformed_terms(law, np.asarray(rho), np.asarray(s), np.asarray(gamma))
-    return -((g.kappa1 * t.B + (g.K / sig) * t.tau) ** 2 + g.kappa2 * t.s_err ** 2).sum(axis=-1)
+    return -((g.kappa1 * t.B + (g.K / sig) * t.tau) ** 2 + g.kappa2 * t.s_err**2).sum(axis=-1)
 
 
 def post_design_bounds(law: ControlLaw, V0: float) -> dict:
@@ -158,7 +158,7 @@ def post_design_bounds(law: ControlLaw, V0: float) -> dict:
     disc = None
     if not geom.concentric:
         al = geom.alpha
-        e2 = eta_plus ** 2
+        e2 = eta_plus**2
         centre = -(al * al - e2) / (al * (1.0 - e2))
         radius = abs(eta_plus * (1.0 - al * al) / (al * (1.0 - e2)))
         disc = {"center": [centre, 0.0], "radius": radius}

@@ -79,8 +79,15 @@ __all__ = [
 
 #: Okabe & Ito's colour-blind-safe palette for the agents (yellow last: weak on white;
 #: black is kept for the geofence and the barriers).  Beyond 7 agents the line style changes.
-PALETTE: tuple[str, ...] = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9",
-                            "#D55E00", "#F0E442")
+PALETTE: tuple[str, ...] = (
+    "#0072B2",
+    "#E69F00",
+    "#009E73",
+    "#CC79A7",
+    "#56B4E9",
+    "#D55E00",
+    "#F0E442",
+)
 _LINESTYLES = ("-", "--", "-.", ":")
 
 #: One consistent look for every figure (applied with :func:`style`).
@@ -107,11 +114,17 @@ STYLE: dict[str, Any] = {
 }
 
 #: Names of the figures :func:`plot_result` makes by default, in order.
-FIGURES: tuple[str, ...] = ("fig_original_plane", "fig_transformed_plane", "fig_speeds",
-                            "fig_safety", "fig_mobius_mapping", "fig_overview")
+FIGURES: tuple[str, ...] = (
+    "fig_original_plane",
+    "fig_transformed_plane",
+    "fig_speeds",
+    "fig_safety",
+    "fig_mobius_mapping",
+    "fig_overview",
+)
 
-_C_COLOR = "0.35"        # the orbit C and f(C): grey, dashed
-_CP_COLOR = "black"      # the geofence C', f(C') and the barriers: black
+_C_COLOR = "0.35"  # the orbit C and f(C): grey, dashed
+_CP_COLOR = "black"  # the geofence C', f(C') and the barriers: black
 _C_LS = (0, (5, 3))
 
 
@@ -193,10 +206,15 @@ def _new_figure(w: float, h: float) -> Figure:
 def _title(res: SimulationResult, what: str) -> str:
     pr = res.problem
     g = pr.geometry
-    alpha = "identity map" if g.concentric else (
-        rf"$\alpha_{{{'s' if g.root == 'small' else chr(0x2113)}}} = {g.alpha:.4g}$")
-    head = (f"{pr.name}: {what} — {pr.pattern}, N = {pr.n}, {alpha}, "
-            rf"$\delta_T = {g.delta_T:.4g}$")
+    alpha = (
+        "identity map"
+        if g.concentric
+        else (rf"$\alpha_{{{'s' if g.root == 'small' else chr(0x2113)}}} = {g.alpha:.4g}$")
+    )
+    head = (
+        f"{pr.name}: {what} — {pr.pattern}, N = {pr.n}, {alpha}, "
+        rf"$\delta_T = {g.delta_T:.4g}$"
+    )
     if res.status != "success":
         head += f"\n{_status_note(res)}"
     return head
@@ -205,9 +223,11 @@ def _title(res: SimulationResult, what: str) -> str:
 def _status_note(res: SimulationResult) -> str:
     t_end = float(res.t[-1]) if np.size(res.t) else 0.0
     if res.status == "barrier_resolution_lost":
-        return (f"run stopped at t = {t_end:.4g} s of {res.problem.t_final:g} s: barrier margin "
-                f"below the resolution floor (agent {res.stop_agent or 0}); the barrier "
-                "was never crossed")
+        return (
+            f"run stopped at t = {t_end:.4g} s of {res.problem.t_final:g} s: barrier margin "
+            f"below the resolution floor (agent {res.stop_agent or 0}); the barrier "
+            "was never crossed"
+        )
     return f"run stopped at t = {t_end:.4g} s of {res.problem.t_final:g} s: {res.status}"
 
 
@@ -230,15 +250,21 @@ def _agent_colors(n: int) -> list[str]:
 def _agent_lines(ax: Axes, t: np.ndarray, Y: np.ndarray, **kw) -> list[Any]:
     if Y.shape[1] > MANY_AGENTS:
         segs = np.stack([np.broadcast_to(t, Y.T.shape), Y.T], axis=-1)
-        lc = LineCollection(list(segs), colors=_agent_colors(Y.shape[1]),
-                            linewidths=kw.get("lw", 0.8), alpha=0.6, gid="agents")
+        lc = LineCollection(
+            list(segs),
+            colors=_agent_colors(Y.shape[1]),
+            linewidths=kw.get("lw", 0.8),
+            alpha=0.6,
+            gid="agents",
+        )
         ax.add_collection(lc)
         ax.autoscale_view()
         return [lc]
     lines = []
     for k in range(Y.shape[1]):
-        (ln,) = ax.plot(t, Y[:, k], color=agent_color(k), ls=_agent_ls(k),
-                        label=agent_label(k), **kw)
+        (ln,) = ax.plot(
+            t, Y[:, k], color=agent_color(k), ls=_agent_ls(k), label=agent_label(k), **kw
+        )
         lines.append(ln)
     return lines
 
@@ -258,7 +284,7 @@ def _scaled_axis(ax: Axes, data: np.ndarray, label: str, unit: str) -> None:
     if -2 <= e <= 3:
         ax.set_ylabel(rf"{label} [{unit}]")
         return
-    scale = 10.0 ** e
+    scale = 10.0**e
     ax.yaxis.set_major_formatter(mpl.ticker.FuncFormatter(lambda v, _: f"{v / scale:g}"))
     ax.set_ylabel(rf"{label} [$10^{{{e}}}$ {unit}]")
 
@@ -269,30 +295,40 @@ def _agent_legend(fig: Figure, n: int, extra: Sequence[Any] = ()) -> None:
     extra = list(extra)
     if n > MANY_AGENTS:
         swarm = Line2D([], [], color="0.4", lw=2, label=f"{n} agents (colours cycle)")
-        fig.legend(handles=[swarm] + extra, loc="outside lower center",
-                   ncol=min(1 + len(extra), 10), frameon=False)
+        fig.legend(
+            handles=[swarm] + extra,
+            loc="outside lower center",
+            ncol=min(1 + len(extra), 10),
+            frameon=False,
+        )
         return
-    agents: list[Any] = [Line2D([], [], color=agent_color(k), ls=_agent_ls(k), lw=2,
-                                label=agent_label(k)) for k in range(n)]
+    agents: list[Any] = [
+        Line2D([], [], color=agent_color(k), ls=_agent_ls(k), lw=2, label=agent_label(k))
+        for k in range(n)
+    ]
     if n + len(extra) <= 8 or not extra:
-        fig.legend(handles=agents + extra, loc="outside lower center",
-                   ncol=min(n + len(extra), 10), frameon=False)
+        fig.legend(
+            handles=agents + extra,
+            loc="outside lower center",
+            ncol=min(n + len(extra), 10),
+            frameon=False,
+        )
         return
     # Two rows (agents; the rest), filled column-major with invisible padding.
     ncol = max(min(n, 10), len(extra))
     blank = Line2D([], [], ls="none", label=" ")
-    rows = [agents[:ncol] + [blank] * (ncol - min(n, ncol)),
-            extra + [blank] * (ncol - len(extra))]
+    rows = [agents[:ncol] + [blank] * (ncol - min(n, ncol)), extra + [blank] * (ncol - len(extra))]
     for i in range(ncol, n, ncol):
-        rows.insert(-1, agents[i:i + ncol] + [blank] * (ncol - len(agents[i:i + ncol])))
+        rows.insert(-1, agents[i : i + ncol] + [blank] * (ncol - len(agents[i : i + ncol])))
     handles = [rows[r][c] for c in range(ncol) for r in range(len(rows))]
     fig.legend(handles=handles, loc="outside lower center", ncol=ncol, frameon=False)
 
 
 def _marker_handles() -> list[Line2D]:
-    return [Line2D([], [], ls="none", marker="o", mfc="white", mec="0.3", ms=7,
-                   label="start"),
-            Line2D([], [], ls="none", marker="s", color="0.3", ms=6, label="end")]
+    return [
+        Line2D([], [], ls="none", marker="o", mfc="white", mec="0.3", ms=7, label="start"),
+        Line2D([], [], ls="none", marker="s", color="0.3", ms=6, label="end"),
+    ]
 
 
 def _final_window(res: SimulationResult) -> int:
@@ -312,30 +348,77 @@ def _trajectories(ax: Axes, X: np.ndarray, Y: np.ndarray, gid: str, i_final: int
     T = X.shape[0]
     faded = i_final < T
     n = X.shape[1]
-    if n > MANY_AGENTS:      # a swarm: paths as one collection, start/end as two scatters
+    if n > MANY_AGENTS:  # a swarm: paths as one collection, start/end as two scatters
         cols = _agent_colors(n)
-        ax.add_collection(LineCollection(list(np.stack([X.T, Y.T], axis=-1)), colors=cols,
-                                         linewidths=0.6, alpha=0.35, gid="paths"))
+        ax.add_collection(
+            LineCollection(
+                list(np.stack([X.T, Y.T], axis=-1)),
+                colors=cols,
+                linewidths=0.6,
+                alpha=0.35,
+                gid="paths",
+            )
+        )
         if faded:
-            ax.add_collection(LineCollection(
-                list(np.stack([X[i_final:].T, Y[i_final:].T], axis=-1)), colors=cols,
-                linewidths=1.2, alpha=0.9, zorder=4, gid="final"))
-        ax.scatter(X[0], Y[0], s=14, facecolors="white", edgecolors=cols, zorder=5,
-                   gid="start")
+            ax.add_collection(
+                LineCollection(
+                    list(np.stack([X[i_final:].T, Y[i_final:].T], axis=-1)),
+                    colors=cols,
+                    linewidths=1.2,
+                    alpha=0.9,
+                    zorder=4,
+                    gid="final",
+                )
+            )
+        ax.scatter(X[0], Y[0], s=14, facecolors="white", edgecolors=cols, zorder=5, gid="start")
         ax.scatter(X[-1], Y[-1], s=12, marker="s", c=cols, zorder=6, gid="end")
         ax.autoscale_view()
         return
     for k in range(n):
         col = agent_color(k)
-        ax.plot(X[:, k], Y[:, k], color=col, ls=_agent_ls(k), lw=0.8 if faded else 1.1,
-                alpha=0.45 if faded else 0.9, label=agent_label(k))
+        ax.plot(
+            X[:, k],
+            Y[:, k],
+            color=col,
+            ls=_agent_ls(k),
+            lw=0.8 if faded else 1.1,
+            alpha=0.45 if faded else 0.9,
+            label=agent_label(k),
+        )
         if faded:
-            ax.plot(X[i_final:, k], Y[i_final:, k], color=col, ls=_agent_ls(k), lw=2.0,
-                    zorder=4, gid=f"final {k}")
-        ax.plot(X[0, k], Y[0, k], ls="none", marker="o", mfc="white", mec=col, mew=1.8, ms=7,
-                zorder=5, gid=f"start {k}")
-        ax.plot(X[-1, k], Y[-1, k], ls="none", marker="s", color=col, ms=6, mec="white",
-                mew=0.6, zorder=6, gid=f"end {k}")
+            ax.plot(
+                X[i_final:, k],
+                Y[i_final:, k],
+                color=col,
+                ls=_agent_ls(k),
+                lw=2.0,
+                zorder=4,
+                gid=f"final {k}",
+            )
+        ax.plot(
+            X[0, k],
+            Y[0, k],
+            ls="none",
+            marker="o",
+            mfc="white",
+            mec=col,
+            mew=1.8,
+            ms=7,
+            zorder=5,
+            gid=f"start {k}",
+        )
+        ax.plot(
+            X[-1, k],
+            Y[-1, k],
+            ls="none",
+            marker="s",
+            color=col,
+            ms=6,
+            mec="white",
+            mew=0.6,
+            zorder=6,
+            gid=f"end {k}",
+        )
     ax.set_aspect("equal", adjustable="box")
 
 
@@ -344,8 +427,12 @@ _BAND_ALPHA = 0.13
 
 
 def _band_handle() -> Patch:
-    return Patch(color=_BAND_COLOR, alpha=2 * _BAND_ALPHA, lw=0,
-                 label=r"band allowed by $|\mathcal{E}_k| < \delta_T$")
+    return Patch(
+        color=_BAND_COLOR,
+        alpha=2 * _BAND_ALPHA,
+        lw=0,
+        label=r"band allowed by $|\mathcal{E}_k| < \delta_T$",
+    )
 
 
 def _circle_handles(transformed: bool | None) -> list[Any]:
@@ -355,18 +442,31 @@ def _circle_handles(transformed: bool | None) -> list[Any]:
         c, cp = r"$f(\mathcal{C})$", r"$f(\mathcal{C}')$"
     else:
         c, cp = r"orbit $\mathcal{C}$", r"geofence $\mathcal{C}'$"
-    return [Line2D([], [], color=_C_COLOR, ls=_C_LS, label=c),
-            Line2D([], [], color=_CP_COLOR, lw=2, label=cp), _band_handle()]
+    return [
+        Line2D([], [], color=_C_COLOR, ls=_C_LS, label=c),
+        Line2D([], [], color=_CP_COLOR, lw=2, label=cp),
+        _band_handle(),
+    ]
 
 
-def _physical_circles(ax: Axes, geom: Geometry, view: tuple[float, float, float, float],
-                      npix: int = 400) -> list[Any]:
+def _physical_circles(
+    ax: Axes, geom: Geometry, view: tuple[float, float, float, float], npix: int = 400
+) -> list[Any]:
     """``C``, ``C'`` and the band ``rho_bounds`` pulled back to the physical plane
     (shaded by pixel: ``lo < |f(z(p))| < hi``)."""
-    _circle(ax, geom.fence_center, geom.fence_radius, color=_CP_COLOR, lw=2.0, zorder=3,
-            gid="fence")
-    _circle(ax, geom.orbit_center, geom.orbit_radius, color=_C_COLOR, lw=1.3, ls=_C_LS,
-            zorder=3, gid="orbit")
+    _circle(
+        ax, geom.fence_center, geom.fence_radius, color=_CP_COLOR, lw=2.0, zorder=3, gid="fence"
+    )
+    _circle(
+        ax,
+        geom.orbit_center,
+        geom.orbit_radius,
+        color=_C_COLOR,
+        lw=1.3,
+        ls=_C_LS,
+        zorder=3,
+        gid="orbit",
+    )
     lo, hi = geom.rho_bounds()
     gx = np.linspace(view[0], view[1], npix)
     gy = np.linspace(view[2], view[3], npix)
@@ -376,23 +476,21 @@ def _physical_circles(ax: Axes, geom: Geometry, view: tuple[float, float, float,
     band = (w > lo) & (w < hi) & (geom.fence_clearance(P) > 0)
     rgba = np.zeros(band.shape + (4,))
     rgba[band] = mpl.colors.to_rgba(_BAND_COLOR, _BAND_ALPHA)
-    ax.imshow(rgba, extent=view, origin="lower", interpolation="bilinear", zorder=0,
-              aspect="auto")
+    ax.imshow(rgba, extent=view, origin="lower", interpolation="bilinear", zorder=0, aspect="auto")
     return _circle_handles(False)
 
 
 def _transformed_circles(ax: Axes, geom: Geometry) -> list[Any]:
-    _circle(ax, 0j, geom.image_fence_radius, color=_CP_COLOR, lw=2.0, zorder=3,
-            gid="f(fence)")
-    _circle(ax, 0j, geom.image_orbit_radius, color=_C_COLOR, lw=1.3, ls=_C_LS,
-            zorder=3, gid="f(orbit)")
+    _circle(ax, 0j, geom.image_fence_radius, color=_CP_COLOR, lw=2.0, zorder=3, gid="f(fence)")
+    _circle(
+        ax, 0j, geom.image_orbit_radius, color=_C_COLOR, lw=1.3, ls=_C_LS, zorder=3, gid="f(orbit)"
+    )
     lo, hi = geom.rho_bounds()
     _annulus(ax, 0j, lo, hi, color=_BAND_COLOR, alpha=_BAND_ALPHA)
     return _circle_handles(True)
 
 
-def _physical_view(res: SimulationResult, pad: float = 0.06) -> tuple[float, float, float,
-                                                                      float]:
+def _physical_view(res: SimulationResult, pad: float = 0.06) -> tuple[float, float, float, float]:
     geom = res.problem.geometry
     if geom.permitted_side_physical == "inside":
         c, r = geom.fence_center, geom.fence_radius
@@ -407,8 +505,9 @@ def _physical_view(res: SimulationResult, pad: float = 0.06) -> tuple[float, flo
     return lo_x - px, hi_x + px, lo_y - py, hi_y + py
 
 
-def _fit_view(ax: Axes, center: complex, radius: float, X: np.ndarray, Y: np.ndarray,
-              pad: float = 0.06) -> None:
+def _fit_view(
+    ax: Axes, center: complex, radius: float, X: np.ndarray, Y: np.ndarray, pad: float = 0.06
+) -> None:
     lo_x = min(center.real - radius, float(np.nanmin(X)))
     hi_x = max(center.real + radius, float(np.nanmax(X)))
     lo_y = min(center.imag - radius, float(np.nanmin(Y)))
@@ -444,14 +543,20 @@ def fig_original_plane(res: SimulationResult) -> Figure:
         for a in axes[1:]:
             a.sharex(axes[0])
         _agent_lines(axes[0], res.t, error_actual_plane_abs(res))
-        _time_axis(axes[0], res, "e_abs", r"$|e_k|$ [m]",
-                   r"(b) position error $|e_k| = |r_k - c_d \pm i r_d e^{i\theta_k}|$")
+        _time_axis(
+            axes[0],
+            res,
+            "e_abs",
+            r"$|e_k|$ [m]",
+            r"(b) position error $|e_k| = |r_k - c_d \pm i r_d e^{i\theta_k}|$",
+        )
         axes[0].set_ylim(bottom=0)
         _agent_lines(axes[1], res.t, res.u)
         _time_axis(axes[1], res, "u", r"$u_k$ [m/s$^2$]", r"(c) acceleration control $u_k$")
         _agent_lines(axes[2], res.t, res.omega)
-        _time_axis(axes[2], res, "omega", r"$\omega_k$ [rad/s]",
-                   r"(d) turn-rate control $\omega_k$")
+        _time_axis(
+            axes[2], res, "omega", r"$\omega_k$ [rad/s]", r"(d) turn-rate control $\omega_k$"
+        )
         axes[2].set_xlabel(r"time $t$ [s]")
         for a in axes[:2]:
             a.tick_params(labelbottom=False)
@@ -487,18 +592,28 @@ def fig_transformed_plane(res: SimulationResult) -> Figure:
         _agent_lines(axes[0], res.t, res.E_abs)
         axes[0].axhline(geom.delta_T, color=_CP_COLOR, lw=1.2, ls="--", gid="delta_T")
         axes[0].set_ylim(0, 1.12 * geom.delta_T)
-        _time_axis(axes[0], res, "E_abs", r"$|\mathcal{E}_k|$",
-                   r"(b) position error $|\mathcal{E}_k| = |\rho_k + i\sigma e^{i\gamma_k}|$"
-                   rf"; dashed: barrier $\delta_T = {geom.delta_T:.4g}$")
+        _time_axis(
+            axes[0],
+            res,
+            "E_abs",
+            r"$|\mathcal{E}_k|$",
+            r"(b) position error $|\mathcal{E}_k| = |\rho_k + i\sigma e^{i\gamma_k}|$"
+            rf"; dashed: barrier $\delta_T = {geom.delta_T:.4g}$",
+        )
         _agent_lines(axes[1], res.t, res.nu)
         _time_axis(axes[1], res, "nu", "", r"(c) speed control $\nu_k$")
         _scaled_axis(axes[1], res.nu, r"$\nu_k$", r"s$^{-2}$")
         _agent_lines(axes[2], res.t, res.Omega)
         steady = gains.s_d / geom.sigma
         axes[2].axhline(steady, color=_CP_COLOR, lw=1.2, ls="--", gid="Omega_steady")
-        _time_axis(axes[2], res, "Omega", r"$\Omega_k$ [rad/s]",
-                   r"(d) turn-rate control $\Omega_k$; dashed: steady value "
-                   rf"$s_d/\sigma = {steady:.4g}$ rad/s")
+        _time_axis(
+            axes[2],
+            res,
+            "Omega",
+            r"$\Omega_k$ [rad/s]",
+            r"(d) turn-rate control $\Omega_k$; dashed: steady value "
+            rf"$s_d/\sigma = {steady:.4g}$ rad/s",
+        )
         axes[2].set_xlabel(r"time $t$ [s]")
         for a in axes[:2]:
             a.tick_params(labelbottom=False)
@@ -527,24 +642,34 @@ def fig_speeds(res: SimulationResult) -> Figure:
         fig = _new_figure(10.5, 5.4)
         ax1, ax2 = fig.subplots(2, 1, sharex=True)
         _agent_lines(ax1, res.t, res.v)
-        _time_axis(ax1, res, "v", r"$v_k$ [m/s]",
-                   r"(a) speed $v_k$ in the original plane (stays > 0, Cor. 2)")
+        _time_axis(
+            ax1,
+            res,
+            "v",
+            r"$v_k$ [m/s]",
+            r"(a) speed $v_k$ in the original plane (stays > 0, Cor. 2)",
+        )
         ax1.axhline(0.0, color="0.2", lw=0.8)
         ax1.set_ylim(bottom=min(0.0, float(np.nanmin(res.v))) - 0.02 * float(np.nanmax(res.v)))
         ax1.tick_params(labelbottom=False)
         _agent_lines(ax2, res.t, res.s)
         ax2.axhline(g.s_d, color=_C_COLOR, lw=1.2, ls=_C_LS, gid="s_d")
-        ax2.axhspan(g.s_d - g.delta_S, g.s_d + g.delta_S, color=_BAND_COLOR,
-                    alpha=_BAND_ALPHA, lw=0)
+        ax2.axhspan(
+            g.s_d - g.delta_S, g.s_d + g.delta_S, color=_BAND_COLOR, alpha=_BAND_ALPHA, lw=0
+        )
         for yb in (g.s_d - g.delta_S, g.s_d + g.delta_S):
             ax2.axhline(yb, color=_CP_COLOR, lw=1.0, ls="--")
         smax = float(np.nanmax(res.s))
-        ax2.set_ylim(min(0.0, g.s_d - g.delta_S) - 0.03 * smax,
-                     max(g.s_d + g.delta_S, smax) * 1.05)
-        _time_axis(ax2, res, "s", r"$s_k$ [s$^{-1}$] (normalised)",
-                   r"(b) speed $s_k = |f'(r_k)|\,v_k$ in the transformed plane; "
-                   rf"grey dashed: $s_d = {g.s_d:g}$; black dashed: speed barrier "
-                   rf"$s_d \pm \delta_S$ ($\delta_S = {g.delta_S:g}$)")
+        ax2.set_ylim(min(0.0, g.s_d - g.delta_S) - 0.03 * smax, max(g.s_d + g.delta_S, smax) * 1.05)
+        _time_axis(
+            ax2,
+            res,
+            "s",
+            r"$s_k$ [s$^{-1}$] (normalised)",
+            r"(b) speed $s_k = |f'(r_k)|\,v_k$ in the transformed plane; "
+            rf"grey dashed: $s_d = {g.s_d:g}$; black dashed: speed barrier "
+            rf"$s_d \pm \delta_S$ ($\delta_S = {g.delta_S:g}$)",
+        )
         ax2.set_xlabel(r"time $t$ [s]")
         _agent_legend(fig, res.problem.n)
         fig.suptitle(_title(res, "speeds"))
@@ -574,58 +699,110 @@ def fig_safety(res: SimulationResult) -> Figure:
         extra: list[Any] = []
         env = step_margin(res)
         if env is not None and np.size(env):
-            a.plot(res.step_t, np.where(env > 0, env, tiny), color="0.35", lw=3.5,
-                   alpha=0.35, label="min over agents, every step", zorder=1,
-                   solid_capstyle="butt")
-            extra.append(Line2D([], [], color="0.35", lw=3.5, alpha=0.35,
-                                label="min over agents, every integrator step"))
+            a.plot(
+                res.step_t,
+                np.where(env > 0, env, tiny),
+                color="0.35",
+                lw=3.5,
+                alpha=0.35,
+                label="min over agents, every step",
+                zorder=1,
+                solid_capstyle="butt",
+            )
+            extra.append(
+                Line2D(
+                    [],
+                    [],
+                    color="0.35",
+                    lw=3.5,
+                    alpha=0.35,
+                    label="min over agents, every integrator step",
+                )
+            )
         handoff = getattr(d, "handoff", None)
         if handoff and handoff.get("t") is not None:
             a.axvline(float(handoff["t"]), color="0.3", ls=":", lw=1.2, gid="chart_handoff")
-            a.annotate(" barrier charts →", (float(handoff["t"]), 0.97),
-                       xycoords=("data", "axes fraction"), ha="left", va="top", fontsize=8.5,
-                       color="0.3")
+            a.annotate(
+                " barrier charts →",
+                (float(handoff["t"]), 0.97),
+                xycoords=("data", "axes fraction"),
+                ha="left",
+                va="top",
+                fontsize=8.5,
+                color="0.3",
+            )
         floor = res.engine.get("resolution_floor") if res.engine else None
         if floor and res.status == "barrier_resolution_lost":
             fl = float(margin_from_D_ratio(floor))
             a.axhline(fl, color=_CP_COLOR, ls="--", lw=1.0, gid="resolution_floor")
-            a.annotate("resolution floor", (0.01, fl), xycoords=("axes fraction", "data"),
-                       ha="left", va="bottom", fontsize=8.5, color=_CP_COLOR)
+            a.annotate(
+                "resolution floor",
+                (0.01, fl),
+                xycoords=("axes fraction", "data"),
+                ha="left",
+                va="bottom",
+                fontsize=8.5,
+                color=_CP_COLOR,
+            )
         a.set_yscale("log")
         closest = float(margin_from_D_ratio(d.min_D_ratio))
-        _time_axis(a, res, "margin", r"$1 - |\mathcal{E}_k|/\delta_T$",
-                   r"(a) barrier margin $1 - |\mathcal{E}_k|/\delta_T$ (> 0: barrier holds)"
-                   f"\nclosest over every step: {_sci(closest)} "
-                   f"(agent {d.min_D_agent}, t = {d.min_D_time:.4g} s)")
+        _time_axis(
+            a,
+            res,
+            "margin",
+            r"$1 - |\mathcal{E}_k|/\delta_T$",
+            r"(a) barrier margin $1 - |\mathcal{E}_k|/\delta_T$ (> 0: barrier holds)"
+            f"\nclosest over every step: {_sci(closest)} "
+            f"(agent {d.min_D_agent}, t = {d.min_D_time:.4g} s)",
+        )
         # (b) geofence clearance
         cl = fence_clearance(res)
         _agent_lines(b, res.t, np.where(cl > 0, cl, np.nan), lw=1.1)
         b.set_yscale("log")
         sub = ""
         if math.isfinite(d.min_fence_clearance_m) and d.min_fence_clearance_m > 0:
-            b.plot([d.min_fence_clearance_time], [d.min_fence_clearance_m], ls="none",
-                   marker="v", color="black", ms=7, zorder=6, gid="min_clearance",
-                   clip_on=False)
-            sub = (f"\nsmallest over every step (▼): {_sci(d.min_fence_clearance_m)} m "
-                   f"(agent {d.min_fence_clearance_agent}, "
-                   f"t = {d.min_fence_clearance_time:.4g} s)")
-        _time_axis(b, res, "clearance", r"distance to $\mathcal{C}'$ [m]",
-                   r"(b) geofence clearance (> 0: inside $\mathcal{C}'$)" + sub)
+            b.plot(
+                [d.min_fence_clearance_time],
+                [d.min_fence_clearance_m],
+                ls="none",
+                marker="v",
+                color="black",
+                ms=7,
+                zorder=6,
+                gid="min_clearance",
+                clip_on=False,
+            )
+            sub = (
+                f"\nsmallest over every step (▼): {_sci(d.min_fence_clearance_m)} m "
+                f"(agent {d.min_fence_clearance_agent}, "
+                f"t = {d.min_fence_clearance_time:.4g} s)"
+            )
+        _time_axis(
+            b,
+            res,
+            "clearance",
+            r"distance to $\mathcal{C}'$ [m]",
+            r"(b) geofence clearance (> 0: inside $\mathcal{C}'$)" + sub,
+        )
         # (c) Lyapunov function
         V = np.asarray(res.V, dtype=float)
         c.plot(res.t, np.where(V > 0, V, np.nan), color="black", lw=1.5, label="V")
         c.set_yscale("log")
         name = "V_s" if res.problem.gains.K < 0 else "V_b"
         # multirate checks V (a whole-swarm quantity) at its window ends, not at agent steps
-        where = ("window end" if str((res.engine or {}).get("method", "")).startswith("multirate")
-                 else "step")
+        where = (
+            "window end"
+            if str((res.engine or {}).get("method", "")).startswith("multirate")
+            else "step"
+        )
         if d.lyapunov_nonincreasing:
             mono = f"non-increasing at every {where}"
         else:
-            mono = (f"largest increase between {where}s {_sci(d.max_lyapunov_increase)} "
-                    f"(tolerance {_sci(d.lyapunov_tolerance)})")
-        _time_axis(c, res, "V", rf"${name}$",
-                   rf"(c) Lyapunov function ${name}(t)$" + f"\n{mono}")
+            mono = (
+                f"largest increase between {where}s {_sci(d.max_lyapunov_increase)} "
+                f"(tolerance {_sci(d.lyapunov_tolerance)})"
+            )
+        _time_axis(c, res, "V", rf"${name}$", rf"(c) Lyapunov function ${name}(t)$" + f"\n{mono}")
         c.set_xlabel(r"time $t$ [s]")
         # (d) order parameter
         q = np.abs(res.q)
@@ -633,9 +810,14 @@ def fig_safety(res: SimulationResult) -> Figure:
         target = 1.0 if res.problem.gains.K < 0 else 0.0
         e.axhline(target, color="#009E73", ls="--", lw=1.2, gid="q_target")
         e.set_ylim(-0.03, 1.05)
-        _time_axis(e, res, "q_abs", r"$|q|$",
-                   rf"(d) order parameter $|q|$; dashed: target {target:g} "
-                   f"({res.problem.pattern})\nfinal |q| = {abs(res.q[-1]):.4f}")
+        _time_axis(
+            e,
+            res,
+            "q_abs",
+            r"$|q|$",
+            rf"(d) order parameter $|q|$; dashed: target {target:g} "
+            f"({res.problem.pattern})\nfinal |q| = {abs(res.q[-1]):.4f}",
+        )
         e.set_xlabel(r"time $t$ [s]")
         a.tick_params(labelbottom=False)
         b.tick_params(labelbottom=False)
@@ -650,16 +832,16 @@ def _sci(x: float) -> str:
     e = math.floor(math.log10(abs(x)))
     if -3 <= e <= 3:
         return f"{x:.3g}"
-    return rf"${x / 10 ** e:.2f}\times 10^{{{e}}}$"
+    return rf"${x / 10**e:.2f}\times 10^{{{e}}}$"
 
 
 # ---------------------------------------------------------------------------- Möbius map
 _GRID_COLOR = "0.25"
 _REGION_STYLE = {
-    "inner": "#56B4E9",      # disc enclosed by the inner circle
-    "band": "#009E73",       # between the circles
-    "outer": "#BBBBBB",      # outside the outer circle
-    "cprime": "#E69F00",     # inside C' when C' is beside C
+    "inner": "#56B4E9",  # disc enclosed by the inner circle
+    "band": "#009E73",  # between the circles
+    "outer": "#BBBBBB",  # outside the outer circle
+    "cprime": "#E69F00",  # inside C' when C' is beside C
 }
 
 
@@ -667,16 +849,22 @@ def _regions(geom: Geometry) -> list[tuple[int, str, str]]:
     """``(code, label, colour)``, code = 1*[inside C] + 2*[inside C']."""
     C, Cp = r"$\mathcal{C}$", r"$\mathcal{C}'$"
     if geom.nesting == "geofence":
-        return [(3, f"inside {C}", _REGION_STYLE["inner"]),
-                (2, f"between {C} and {Cp} (permitted)", _REGION_STYLE["band"]),
-                (0, f"outside {Cp} (forbidden)", _REGION_STYLE["outer"])]
+        return [
+            (3, f"inside {C}", _REGION_STYLE["inner"]),
+            (2, f"between {C} and {Cp} (permitted)", _REGION_STYLE["band"]),
+            (0, f"outside {Cp} (forbidden)", _REGION_STYLE["outer"]),
+        ]
     if geom.nesting == "keep_out_inside":
-        return [(3, f"inside {Cp} (forbidden)", _REGION_STYLE["inner"]),
-                (1, f"between {Cp} and {C} (permitted)", _REGION_STYLE["band"]),
-                (0, f"outside {C}", _REGION_STYLE["outer"])]
-    return [(1, f"inside {C}", _REGION_STYLE["inner"]),
-            (2, f"inside {Cp} (forbidden)", _REGION_STYLE["cprime"]),
-            (0, "outside both", _REGION_STYLE["outer"])]
+        return [
+            (3, f"inside {Cp} (forbidden)", _REGION_STYLE["inner"]),
+            (1, f"between {Cp} and {C} (permitted)", _REGION_STYLE["band"]),
+            (0, f"outside {C}", _REGION_STYLE["outer"]),
+        ]
+    return [
+        (1, f"inside {C}", _REGION_STYLE["inner"]),
+        (2, f"inside {Cp} (forbidden)", _REGION_STYLE["cprime"]),
+        (0, "outside both", _REGION_STYLE["outer"]),
+    ]
 
 
 def _classify(geom: Geometry, p: np.ndarray) -> np.ndarray:
@@ -685,8 +873,12 @@ def _classify(geom: Geometry, p: np.ndarray) -> np.ndarray:
     return in_c.astype(int) + 2 * in_cp.astype(int)
 
 
-def _region_image(ax: Axes, codes: np.ndarray, extent: tuple[float, float, float, float],
-                  regions: list[tuple[int, str, str]]) -> None:
+def _region_image(
+    ax: Axes,
+    codes: np.ndarray,
+    extent: tuple[float, float, float, float],
+    regions: list[tuple[int, str, str]],
+) -> None:
     rgba = np.ones(codes.shape + (4,))
     for code, _, col in regions:
         rgba[codes == code] = mpl.colors.to_rgba(col, 0.55)
@@ -733,21 +925,35 @@ def fig_mobius_mapping(geometry: Geometry | SimulationResult, npix: int = 500) -
     if geom.concentric:
         maps = [("identity", geom)]
     else:
-        maps = [(r, _G.from_circles(geom.orbit_center, geom.orbit_radius, geom.fence_center,
-                                    geom.fence_radius, r, geom.direction))
-                for r in ("small", "large")]
+        maps = [
+            (
+                r,
+                _G.from_circles(
+                    geom.orbit_center,
+                    geom.orbit_radius,
+                    geom.fence_center,
+                    geom.fence_radius,
+                    r,
+                    geom.direction,
+                ),
+            )
+            for r in ("small", "large")
+        ]
     with style():
         fig = _new_figure(4.4 * (1 + len(maps)), 5.6)
         axs = fig.subplots(1, 1 + len(maps))
         ax = axs[0]
         ax.set_gid("z_plane")
         # physical plane
-        pts = [geom.orbit_center + geom.orbit_radius * np.exp(1j * np.linspace(0, 6.3, 64)),
-               geom.fence_center + geom.fence_radius * np.exp(1j * np.linspace(0, 6.3, 64))]
+        pts = [
+            geom.orbit_center + geom.orbit_radius * np.exp(1j * np.linspace(0, 6.3, 64)),
+            geom.fence_center + geom.fence_radius * np.exp(1j * np.linspace(0, 6.3, 64)),
+        ]
         pts += [np.atleast_1d(g.to_physical(g.pole)) for _, g in maps if g.pole is not None]
         allp = np.concatenate(pts)
-        cen = 0.5 * (complex(allp.real.min(), allp.imag.min())
-                     + complex(allp.real.max(), allp.imag.max()))
+        cen = 0.5 * (
+            complex(allp.real.min(), allp.imag.min()) + complex(allp.real.max(), allp.imag.max())
+        )
         R = 1.12 * max(allp.real.max() - allp.real.min(), allp.imag.max() - allp.imag.min()) / 2
         ext = (cen.real - R, cen.real + R, cen.imag - R, cen.imag + R)
         gx = np.linspace(ext[0], ext[1], npix)
@@ -757,16 +963,25 @@ def fig_mobius_mapping(geometry: Geometry | SimulationResult, npix: int = 500) -
         curves = _grid_curves(geom, R)
         for cv in curves:
             ax.plot(cv.real, cv.imag, color=_GRID_COLOR, lw=0.5, alpha=0.6, zorder=1)
-        _circle(ax, geom.orbit_center, geom.orbit_radius, color=_C_COLOR, lw=1.8, ls=_C_LS,
-                zorder=3)
+        _circle(
+            ax, geom.orbit_center, geom.orbit_radius, color=_C_COLOR, lw=1.8, ls=_C_LS, zorder=3
+        )
         _circle(ax, geom.fence_center, geom.fence_radius, color=_CP_COLOR, lw=2.0, zorder=3)
         for (root, g), mk in zip(maps, ("X", "P"), strict=False):
             if g.pole is None:
                 continue
             pp = g.to_physical(g.pole)
             sub = "s" if root == "small" else "\u2113"
-            ax.plot(pp.real, pp.imag, ls="none", marker=mk, color="black", ms=8, zorder=5,
-                    label=rf"pole $-1/\alpha_{sub}$ ↦ ∞")
+            ax.plot(
+                pp.real,
+                pp.imag,
+                ls="none",
+                marker=mk,
+                color="black",
+                ms=8,
+                zorder=5,
+                label=rf"pole $-1/\alpha_{sub}$ ↦ ∞",
+            )
         ax.set_xlim(ext[0], ext[1])
         ax.set_ylim(ext[2], ext[3])
         ax.set_aspect("equal")
@@ -791,8 +1006,16 @@ def fig_mobius_mapping(geometry: Geometry | SimulationResult, npix: int = 500) -
             _circle(ax, 0j, g.image_orbit_radius, color=_C_COLOR, lw=1.8, ls=_C_LS, zorder=3)
             _circle(ax, 0j, g.image_fence_radius, color=_CP_COLOR, lw=2.0, zorder=3)
             if not g.concentric:
-                ax.plot(1.0, 0.0, ls="none", marker="*", color="black", ms=10, zorder=5,
-                        label=r"$f(\infty) = 1$")
+                ax.plot(
+                    1.0,
+                    0.0,
+                    ls="none",
+                    marker="*",
+                    color="black",
+                    ms=10,
+                    zorder=5,
+                    label=r"$f(\infty) = 1$",
+                )
                 ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
             ax.set_xlim(-W, W)
             ax.set_ylim(-W, W)
@@ -804,22 +1027,50 @@ def fig_mobius_mapping(geometry: Geometry | SimulationResult, npix: int = 500) -
             else:
                 sub = "s" if root == "small" else "\u2113"
                 kind = "preserved" if root == "small" else "reversed"
-                ax.set_title(rf"$w = f(z)$, $\alpha_{sub} = {g.alpha:.4g}$: "
-                             f"inside/outside {kind}", loc="left")
-                ax.text(0.98, 0.02, rf"$|f(\mathcal{{C}})| = {g.image_orbit_radius:.4g}$"
-                        "\n" rf"$|f(\mathcal{{C}}')| = {g.image_fence_radius:.4g}$",
-                        transform=ax.transAxes, ha="right", va="bottom", fontsize=8.5,
-                        bbox={"boxstyle": "round", "fc": "white", "ec": "0.8", "alpha": 0.9})
+                ax.set_title(
+                    rf"$w = f(z)$, $\alpha_{sub} = {g.alpha:.4g}$: "
+                    f"inside/outside {kind}",
+                    loc="left",
+                )
+                ax.text(
+                    0.98,
+                    0.02,
+                    rf"$|f(\mathcal{{C}})| = {g.image_orbit_radius:.4g}$"
+                    "\n"
+                    rf"$|f(\mathcal{{C}}')| = {g.image_fence_radius:.4g}$",
+                    transform=ax.transAxes,
+                    ha="right",
+                    va="bottom",
+                    fontsize=8.5,
+                    bbox={"boxstyle": "round", "fc": "white", "ec": "0.8", "alpha": 0.9},
+                )
         handles = [Patch(color=col, alpha=0.55, label=lab) for _, lab, col in regions]
-        handles += [Line2D([], [], color=_C_COLOR, lw=1.8, ls=_C_LS,
-                           label=r"$\mathcal{C}$, $f(\mathcal{C})$"),
-                    Line2D([], [], color=_CP_COLOR, lw=2, label=r"$\mathcal{C}'$, "
-                           r"$f(\mathcal{C}')$"),
-                    Line2D([], [], color=_GRID_COLOR, lw=0.8, alpha=0.6,
-                           label=r"polar grid about the centre of $\mathcal{C}$, and its images")]
+        handles += [
+            Line2D(
+                [], [], color=_C_COLOR, lw=1.8, ls=_C_LS, label=r"$\mathcal{C}$, $f(\mathcal{C})$"
+            ),
+            Line2D(
+                [],
+                [],
+                color=_CP_COLOR,
+                lw=2,
+                label=r"$\mathcal{C}'$, "
+                r"$f(\mathcal{C}')$",
+            ),
+            Line2D(
+                [],
+                [],
+                color=_GRID_COLOR,
+                lw=0.8,
+                alpha=0.6,
+                label=r"polar grid about the centre of $\mathcal{C}$, and its images",
+            ),
+        ]
         fig.legend(handles=handles, loc="outside lower center", ncol=3, frameon=False)
-        fig.suptitle(rf"Möbius map of the circles: $\lambda = {geom.lam:.4g}$, "
-                     rf"$\mu = {geom.mu:.4g}$ ({geom.nesting.replace('_', ' ')})")
+        fig.suptitle(
+            rf"Möbius map of the circles: $\lambda = {geom.lam:.4g}$, "
+            rf"$\mu = {geom.mu:.4g}$ ({geom.nesting.replace('_', ' ')})"
+        )
     return fig
 
 
@@ -845,8 +1096,7 @@ def fig_overview(res: SimulationResult) -> Figure:
         a.set_title("original plane", loc="left")
         b = axs[1]
         _transformed_circles(b, geom)
-        _trajectories(b, res.rho.real, res.rho.imag, "trajectory_transformed",
-                      _final_window(res))
+        _trajectories(b, res.rho.real, res.rho.imag, "trajectory_transformed", _final_window(res))
         Rw = max(geom.image_fence_radius, geom.image_orbit_radius)
         _fit_view(b, 0j, Rw, res.rho.real, res.rho.imag)
         b.set_xlabel(r"$\mathrm{Re}\,\rho$")
@@ -856,8 +1106,7 @@ def fig_overview(res: SimulationResult) -> Figure:
         m = barrier_margin(res)
         _agent_lines(c, res.t, np.where(m > 0, m, np.nan), lw=1.1)
         c.set_yscale("log")
-        _time_axis(c, res, "margin", r"$1 - |\mathcal{E}_k|/\delta_T$",
-                   "barrier margin (log)")
+        _time_axis(c, res, "margin", r"$1 - |\mathcal{E}_k|/\delta_T$", "barrier margin (log)")
         c.set_xlabel(r"time $t$ [s]")
         e = axs[3]
         e.plot(res.t, np.abs(res.q), color="black", lw=1.5)
@@ -882,8 +1131,13 @@ _MAKERS = {
 }
 
 
-def save_figure(fig: Figure, out_dir: str | Path, name: str,
-                formats: Iterable[str] = ("png", "pdf"), dpi: float | None = None) -> list[Path]:
+def save_figure(
+    fig: Figure,
+    out_dir: str | Path,
+    name: str,
+    formats: Iterable[str] = ("png", "pdf"),
+    dpi: float | None = None,
+) -> list[Path]:
     """Save ``fig`` as ``out_dir/name.<fmt>`` for each format (PNG raster, PDF vector)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -901,10 +1155,14 @@ def save_figure(fig: Figure, out_dir: str | Path, name: str,
     return paths
 
 
-def plot_result(res: SimulationResult, out_dir: str | Path | None = None, *,
-                figures: Iterable[str] | None = None,
-                formats: Iterable[str] = ("png", "pdf"),
-                dpi: float | None = None) -> dict[str, Figure]:
+def plot_result(
+    res: SimulationResult,
+    out_dir: str | Path | None = None,
+    *,
+    figures: Iterable[str] | None = None,
+    formats: Iterable[str] = ("png", "pdf"),
+    dpi: float | None = None,
+) -> dict[str, Figure]:
     """Make the figure set of a result and optionally save it.
 
     Parameters

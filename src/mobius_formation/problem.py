@@ -103,23 +103,33 @@ class Problem:
     source: dict | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.t_final, int | float) and math.isfinite(self.t_final)
-                and self.t_final > 0):
-            raise ProblemError(f"must be a finite number of seconds > 0, got {self.t_final!r}",
-                               "simulation.t_final")
+        if not (
+            isinstance(self.t_final, int | float)
+            and math.isfinite(self.t_final)
+            and self.t_final > 0
+        ):
+            raise ProblemError(
+                f"must be a finite number of seconds > 0, got {self.t_final!r}",
+                "simulation.t_final",
+            )
         if isinstance(self.samples, bool) or int(self.samples) != self.samples or self.samples < 2:
-            raise ProblemError(f"must be an integer >= 2, got {self.samples!r}",
-                               "simulation.samples")
+            raise ProblemError(
+                f"must be an integer >= 2, got {self.samples!r}", "simulation.samples"
+            )
         if self.plane not in ("original", "transformed"):
-            raise ProblemError(f"must be 'original' or 'transformed', got {self.plane!r}",
-                               "simulation.plane")
+            raise ProblemError(
+                f"must be 'original' or 'transformed', got {self.plane!r}", "simulation.plane"
+            )
         if self.pattern not in ("balancing", "synchronization"):
-            raise ProblemError(f"must be 'balancing' or 'synchronization', got {self.pattern!r}",
-                               "control.pattern")
+            raise ProblemError(
+                f"must be 'balancing' or 'synchronization', got {self.pattern!r}", "control.pattern"
+            )
         if self.initial.n != self.graph.n:
             raise ProblemError(
                 f"the graph has {self.graph.n} agents but {self.initial.n} initial states were "
-                "given", "agents")
+                "given",
+                "agents",
+            )
 
     @property
     def n(self) -> int:
@@ -141,9 +151,14 @@ class Problem:
         return dataclasses.replace(self, **changes)
 
 
-def random_feasible_state(geometry: Geometry, gains: Gains, count: int, seed: int | None = None,
-                          error_fraction: float = 0.6,
-                          speed_fraction: float = 0.6) -> InitialState:
+def random_feasible_state(
+    geometry: Geometry,
+    gains: Gains,
+    count: int,
+    seed: int | None = None,
+    error_fraction: float = 0.6,
+    speed_fraction: float = 0.6,
+) -> InitialState:
     """Draw ``count`` initial states inside the feasible set ``W_delta`` of Theorem 1.
 
     Sampled in the transformed plane, where the set is explicit: ``E_k`` uniform in the disc
@@ -154,11 +169,13 @@ def random_feasible_state(geometry: Geometry, gains: Gains, count: int, seed: in
     rejected.  Returns physical-frame states.
     """
     if not (0.0 < error_fraction < 1.0):
-        raise ProblemError(f"must be in (0, 1), got {error_fraction!r}",
-                           "agents.random.error_fraction")
+        raise ProblemError(
+            f"must be in (0, 1), got {error_fraction!r}", "agents.random.error_fraction"
+        )
     if not (0.0 < speed_fraction < 1.0):
-        raise ProblemError(f"must be in (0, 1), got {speed_fraction!r}",
-                           "agents.random.speed_fraction")
+        raise ProblemError(
+            f"must be in (0, 1), got {speed_fraction!r}", "agents.random.speed_fraction"
+        )
     rng = np.random.default_rng(seed)
     rad = error_fraction * geometry.delta_T * np.sqrt(rng.uniform(size=count))
     E = rad * np.exp(1j * rng.uniform(0, 2 * np.pi, size=count))

@@ -68,28 +68,53 @@ class RealtimeController:
         self.inside = True
         # compile / load from cache now, not in the loop
         z = np.zeros(n)
-        self.compute(z + geometry.orbit_center.real + geometry.orbit_radius, z, z + 1.0, z,
-                     self._u, self._w)
+        self.compute(
+            z + geometry.orbit_center.real + geometry.orbit_radius, z, z + 1.0, z, self._u, self._w
+        )
 
-    def compute(self, x: np.ndarray, y: np.ndarray, v: np.ndarray, theta: np.ndarray,
-                out_u: np.ndarray, out_omega: np.ndarray) -> bool:
+    def compute(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        v: np.ndarray,
+        theta: np.ndarray,
+        out_u: np.ndarray,
+        out_omega: np.ndarray,
+    ) -> bool:
         """Write ``u`` [m/s^2] and ``omega`` [rad/s] into ``out_u``, ``out_omega``.
 
         All arrays float64, contiguous, shape ``(N,)``.  Allocation-free.  Returns
         :attr:`inside`.
         """
-        ok = kn.controls_physical(x, y, v, theta, self._par, self._indptr, self._indices,
-                                  out_u, out_omega, self._ybuf, self._fbuf, self._jbuf,
-                                  self._aux)
+        ok = kn.controls_physical(
+            x,
+            y,
+            v,
+            theta,
+            self._par,
+            self._indptr,
+            self._indices,
+            out_u,
+            out_omega,
+            self._ybuf,
+            self._fbuf,
+            self._jbuf,
+            self._aux,
+        )
         self.inside = ok
         return ok
 
     def __call__(self, x, y, v, theta) -> tuple[np.ndarray, np.ndarray]:
         """Convenience form: returns ``(u, omega)`` as *internal* buffers (overwritten by the
         next call; copy them to keep them)."""
-        self.compute(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(y, dtype=float),
-                     np.ascontiguousarray(v, dtype=float),
-                     np.ascontiguousarray(theta, dtype=float), self._u, self._w)
+        self.compute(
+            np.ascontiguousarray(x, dtype=float),
+            np.ascontiguousarray(y, dtype=float),
+            np.ascontiguousarray(v, dtype=float),
+            np.ascontiguousarray(theta, dtype=float),
+            self._u,
+            self._w,
+        )
         return self._u, self._w
 
     def margins(self) -> dict[str, np.ndarray]:

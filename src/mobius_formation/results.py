@@ -55,8 +55,20 @@ __all__ = [
     "error_actual_plane",
 ]
 
-TRAJECTORY_COLUMNS = ("t", "agent", "x", "y", "v", "theta", "u", "omega", "rho_x", "rho_y",
-                      "s", "gamma")
+TRAJECTORY_COLUMNS = (
+    "t",
+    "agent",
+    "x",
+    "y",
+    "v",
+    "theta",
+    "u",
+    "omega",
+    "rho_x",
+    "rho_y",
+    "s",
+    "gamma",
+)
 
 
 def json_safe(obj: Any) -> Any:
@@ -80,12 +92,20 @@ def trajectory_table(res: SimulationResult) -> np.ndarray:
     """The long-format table of ``trajectory.csv`` as an array, shape ``(T*N, 12)``."""
     T, n = res.x.shape
     cols = [
-        np.repeat(res.t, n), np.tile(np.arange(n), T), res.x.ravel(), res.y.ravel(),
-        res.v.ravel(), res.theta.ravel(), res.u.ravel(), res.omega.ravel(),
-        res.rho.real.ravel(), res.rho.imag.ravel(), res.s.ravel(), res.gamma.ravel(),
+        np.repeat(res.t, n),
+        np.tile(np.arange(n), T),
+        res.x.ravel(),
+        res.y.ravel(),
+        res.v.ravel(),
+        res.theta.ravel(),
+        res.u.ravel(),
+        res.omega.ravel(),
+        res.rho.real.ravel(),
+        res.rho.imag.ravel(),
+        res.s.ravel(),
+        res.gamma.ravel(),
     ]
     return np.column_stack(cols)
-
 
 
 #: Per-variable metadata: ``name -> (dims, units, long_name, paper equation label)``.
@@ -95,27 +115,62 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str, str]] = {
     "x": (("time", "agent"), "m", "position x (physical frame)", "position_actual_plane"),
     "y": (("time", "agent"), "m", "position y (physical frame)", "position_actual_plane"),
     "v": (("time", "agent"), "m s-1", "speed v_k (physical frame)", "model_actual_plane"),
-    "theta": (("time", "agent"), "rad", "heading theta_k (physical frame, unwrapped)",
-              "model_actual_plane"),
-    "u": (("time", "agent"), "m s-2", "acceleration control u_k (physical frame)",
-          "u_k_original_plane"),
-    "omega": (("time", "agent"), "rad s-1", "turn-rate control omega_k",
-              "omega_k_original_plane"),
-    "rho_x": (("time", "agent"), "1", "Re rho_k, transformed plane (normalised frame)",
-              "position_transformed_plane"),
-    "rho_y": (("time", "agent"), "1", "Im rho_k, transformed plane (normalised frame)",
-              "position_transformed_plane"),
+    "theta": (
+        ("time", "agent"),
+        "rad",
+        "heading theta_k (physical frame, unwrapped)",
+        "model_actual_plane",
+    ),
+    "u": (
+        ("time", "agent"),
+        "m s-2",
+        "acceleration control u_k (physical frame)",
+        "u_k_original_plane",
+    ),
+    "omega": (("time", "agent"), "rad s-1", "turn-rate control omega_k", "omega_k_original_plane"),
+    "rho_x": (
+        ("time", "agent"),
+        "1",
+        "Re rho_k, transformed plane (normalised frame)",
+        "position_transformed_plane",
+    ),
+    "rho_y": (
+        ("time", "agent"),
+        "1",
+        "Im rho_k, transformed plane (normalised frame)",
+        "position_transformed_plane",
+    ),
     "s": (("time", "agent"), "s-1", "speed s_k, transformed plane (normalised frame)", "s_k"),
-    "gamma": (("time", "agent"), "rad", "heading gamma_k, transformed plane (unwrapped)",
-              "gamma_k"),
-    "nu": (("time", "agent"), "s-2", "speed control nu_k, transformed plane",
-           "velocity_control_transformed_plane"),
-    "Omega": (("time", "agent"), "rad s-1", "turn-rate control Omega_k, transformed plane",
-              "curvature_control_transformed_plane"),
-    "E_abs": (("time", "agent"), "1", "|E_k|, position error in the transformed plane",
-              "error_transformed_plane"),
-    "barrier_gap": (("time", "agent"), "1", "barrier margin 1 - |E_k|/delta_T (full relative "
-                    "precision, also far below 1e-16)", "error_transformed_plane"),
+    "gamma": (
+        ("time", "agent"),
+        "rad",
+        "heading gamma_k, transformed plane (unwrapped)",
+        "gamma_k",
+    ),
+    "nu": (
+        ("time", "agent"),
+        "s-2",
+        "speed control nu_k, transformed plane",
+        "velocity_control_transformed_plane",
+    ),
+    "Omega": (
+        ("time", "agent"),
+        "rad s-1",
+        "turn-rate control Omega_k, transformed plane",
+        "curvature_control_transformed_plane",
+    ),
+    "E_abs": (
+        ("time", "agent"),
+        "1",
+        "|E_k|, position error in the transformed plane",
+        "error_transformed_plane",
+    ),
+    "barrier_gap": (
+        ("time", "agent"),
+        "1",
+        "barrier margin 1 - |E_k|/delta_T (full relative precision, also far below 1e-16)",
+        "error_transformed_plane",
+    ),
     "V": (("time",), "1", "Lyapunov function V_s or V_b", "V_s / V_b"),
     "q_re": (("time",), "1", "Re q, phase-shifted order parameter", "shifted_order_parameter"),
     "q_im": (("time",), "1", "Im q, phase-shifted order parameter", "shifted_order_parameter"),
@@ -132,13 +187,24 @@ def _full_summary(res: SimulationResult) -> dict[str, Any]:
     summary["allow_noncirculant_balancing"] = pr.allow_noncirculant_balancing
     summary["geometry"] = pr.geometry.summary()
     summary["graph"] = pr.graph.summary()
-    summary["gains"] = {k: getattr(pr.gains, k)
-                        for k in ("s_d", "delta_S", "kappa1", "kappa2", "K")}
-    summary["initial_state"] = {k: getattr(pr.initial, k).tolist()
-                                for k in ("x", "y", "v", "theta")}
-    summary["units"] = {"x": "m", "y": "m", "v": "m/s", "theta": "rad", "u": "m/s^2",
-                        "omega": "rad/s", "rho": "normalised", "s": "normalised 1/s",
-                        "gamma": "rad", "t": "s"}
+    summary["gains"] = {
+        k: getattr(pr.gains, k) for k in ("s_d", "delta_S", "kappa1", "kappa2", "K")
+    }
+    summary["initial_state"] = {
+        k: getattr(pr.initial, k).tolist() for k in ("x", "y", "v", "theta")
+    }
+    summary["units"] = {
+        "x": "m",
+        "y": "m",
+        "v": "m/s",
+        "theta": "rad",
+        "u": "m/s^2",
+        "omega": "rad/s",
+        "rho": "normalised",
+        "s": "normalised 1/s",
+        "gamma": "rad",
+        "t": "s",
+    }
     return summary
 
 
@@ -162,13 +228,18 @@ def write_results(res: SimulationResult, out_dir: str | Path) -> dict[str, Path]
     table = trajectory_table(res)
     fmt = ["%.10g", "%d"] + ["%.17g"] * 10
     p = out / "trajectory.csv"
-    np.savetxt(p, table, delimiter=",", header=",".join(TRAJECTORY_COLUMNS), comments="",
-               fmt=fmt)
+    np.savetxt(p, table, delimiter=",", header=",".join(TRAJECTORY_COLUMNS), comments="", fmt=fmt)
     paths["trajectory"] = p
     if res.step_t is not None:
         p = out / "steps.csv"
-        np.savetxt(p, np.column_stack([res.step_t, res.step_min_D_ratio]), delimiter=",",
-                   header="t,min_D_ratio", comments="", fmt="%.17g")
+        np.savetxt(
+            p,
+            np.column_stack([res.step_t, res.step_min_D_ratio]),
+            delimiter=",",
+            header="t,min_D_ratio",
+            comments="",
+            fmt="%.17g",
+        )
         paths["steps"] = p
     paths["netcdf"] = write_netcdf(res, out / "results.nc")
     paths["mat"] = write_mat(res, out / "results.mat")
@@ -234,33 +305,64 @@ def to_xarray(res: SimulationResult) -> xr.Dataset:
 
     T, n = res.x.shape
     data = {
-        "x": res.x, "y": res.y, "v": res.v, "theta": res.theta, "u": res.u,
-        "omega": res.omega, "rho_x": res.rho.real, "rho_y": res.rho.imag, "s": res.s,
-        "gamma": res.gamma, "nu": res.nu, "Omega": res.Omega, "E_abs": res.E_abs,
-        "barrier_gap": _barrier_gap(res), "V": res.V, "q_re": res.q.real, "q_im": res.q.imag,
+        "x": res.x,
+        "y": res.y,
+        "v": res.v,
+        "theta": res.theta,
+        "u": res.u,
+        "omega": res.omega,
+        "rho_x": res.rho.real,
+        "rho_y": res.rho.imag,
+        "s": res.s,
+        "gamma": res.gamma,
+        "nu": res.nu,
+        "Omega": res.Omega,
+        "E_abs": res.E_abs,
+        "barrier_gap": _barrier_gap(res),
+        "V": res.V,
+        "q_re": res.q.real,
+        "q_im": res.q.imag,
     }
     dvars = {}
     for name, arr in data.items():
         dims, units, long_name, label = VARIABLES[name]
-        dvars[name] = xr.Variable(dims, np.asarray(arr, dtype=float),
-                                  attrs={"units": units, "long_name": long_name,
-                                         "paper_equation": label})
+        dvars[name] = xr.Variable(
+            dims,
+            np.asarray(arr, dtype=float),
+            attrs={"units": units, "long_name": long_name, "paper_equation": label},
+        )
     if res.step_t is not None:
-        dvars["step_t"] = xr.Variable(("step",), np.asarray(res.step_t, dtype=float),
-                                      attrs={"units": "s", "long_name": "time of each "
-                                             "accepted integrator step"})
+        dvars["step_t"] = xr.Variable(
+            ("step",),
+            np.asarray(res.step_t, dtype=float),
+            attrs={"units": "s", "long_name": "time of each accepted integrator step"},
+        )
         dvars["step_min_D_ratio"] = xr.Variable(
-            ("step",), np.asarray(res.step_min_D_ratio, dtype=float),
-            attrs={"units": "1", "long_name": "barrier margin min_k D_k / delta_T^2 at each "
-                   "accepted step (D_k = delta_T^2 - |E_k|^2)", "paper_equation": "blf"})
+            ("step",),
+            np.asarray(res.step_min_D_ratio, dtype=float),
+            attrs={
+                "units": "1",
+                "long_name": "barrier margin min_k D_k / delta_T^2 at each "
+                "accepted step (D_k = delta_T^2 - |E_k|^2)",
+                "paper_equation": "blf",
+            },
+        )
         dvars["step_log_D_ratio"] = xr.Variable(
-            ("step",), np.asarray(_step_log_D(res), dtype=float),
-            attrs={"units": "1", "long_name": "natural log of step_min_D_ratio (exact also "
-                   "below 1e-308)", "paper_equation": "blf"})
+            ("step",),
+            np.asarray(_step_log_D(res), dtype=float),
+            attrs={
+                "units": "1",
+                "long_name": "natural log of step_min_D_ratio (exact also below 1e-308)",
+                "paper_equation": "blf",
+            },
+        )
     coords = {
         "time": ("time", np.asarray(res.t, dtype=float), {"units": "s", "long_name": "time"}),
-        "agent": ("agent", np.arange(n, dtype=np.int32),
-                  {"long_name": "agent index (0-based; the paper's k = agent + 1)"}),
+        "agent": (
+            "agent",
+            np.arange(n, dtype=np.int32),
+            {"long_name": "agent index (0-based; the paper's k = agent + 1)"},
+        ),
     }
     geom = res.problem.geometry
     attrs = {
@@ -333,8 +435,7 @@ def write_mat(res: SimulationResult, path: str | Path) -> Path:
         d["step_min_D_ratio"] = np.asarray(res.step_min_D_ratio, dtype=float)
         d["step_log_D_ratio"] = np.asarray(_step_log_D(res), dtype=float)
     units = {k: v[1] for k, v in VARIABLES.items()}
-    units.update(t="s", rho="1 (complex)", q="1 (complex)", step_log_D_ratio="1",
-                 **_STEP_UNITS)
+    units.update(t="s", rho="1 (complex)", q="1 (complex)", step_log_D_ratio="1", **_STEP_UNITS)
     d["units"] = json.dumps(units)
     d["scenario_json"] = json.dumps(json_safe(res.problem.source or {}))
     d["summary_json"] = json.dumps(json_safe(_full_summary(res)))
@@ -363,15 +464,17 @@ def _diagnostics_from_summary(sm: dict[str, Any]) -> Diagnostics:
         if f.name not in src:
             continue
         v = src[f.name]
-        default = (f.default if f.default is not dataclasses.MISSING
-                   else f.default_factory())  # type: ignore[misc]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
         if isinstance(default, bool):
             v = bool(v)
         elif isinstance(default, int) and not isinstance(default, bool):
             v = int(v) if v is not None else default
         elif isinstance(default, float) and f.name != "time_to_converge":
-            v = (math.inf if f.name == "min_fence_clearance_m" else math.nan) if v is None \
+            v = (
+                (math.inf if f.name == "min_fence_clearance_m" else math.nan)
+                if v is None
                 else float(v)
+            )
         elif f.name == "time_to_converge":
             v = None if v is None else float(v)
         kw[f.name] = v
@@ -392,19 +495,31 @@ def _problem_from_files(scenario: dict[str, Any], sm: dict[str, Any]) -> Problem
         problem = to_problem(scenario_from_dict(scenario, "scenario.json"), source=scenario)
     else:
         g = sm["geometry"]
-        geom = Geometry.from_circles(g["orbit_center"], g["orbit_radius"], g["fence_center"],
-                                     g["fence_radius"], g["root"], g["direction"])
+        geom = Geometry.from_circles(
+            g["orbit_center"],
+            g["orbit_radius"],
+            g["fence_center"],
+            g["fence_radius"],
+            g["root"],
+            g["direction"],
+        )
         gr = sm["graph"]
-        graph = from_edges(int(gr["n"]), [tuple(e) for e in gr["edges"]],
-                           kind=gr.get("kind", "edges"))
+        graph = from_edges(
+            int(gr["n"]), [tuple(e) for e in gr["edges"]], kind=gr.get("kind", "edges")
+        )
         gains = Gains(**sm["gains"])
         ini = sm["initial_state"]
-        init = InitialState(*(np.asarray(ini[k], dtype=float)
-                              for k in ("x", "y", "v", "theta")))
-        problem = Problem(geom, graph, gains, init, pattern=sm["pattern"],
-                          allow_noncirculant_balancing=bool(
-                              sm.get("allow_noncirculant_balancing", False)),
-                          name=sm.get("scenario", "unnamed"), source=None)
+        init = InitialState(*(np.asarray(ini[k], dtype=float) for k in ("x", "y", "v", "theta")))
+        problem = Problem(
+            geom,
+            graph,
+            gains,
+            init,
+            pattern=sm["pattern"],
+            allow_noncirculant_balancing=bool(sm.get("allow_noncirculant_balancing", False)),
+            name=sm.get("scenario", "unnamed"),
+            source=None,
+        )
     changes: dict[str, Any] = {}
     if sm.get("t_final") is not None:
         changes["t_final"] = float(sm["t_final"])
@@ -415,16 +530,22 @@ def _problem_from_files(scenario: dict[str, Any], sm: dict[str, Any]) -> Problem
     return problem.replace(**changes) if changes else problem
 
 
-def _recompute_derived(problem: Problem, rho: np.ndarray, s: np.ndarray,
-                       gamma: np.ndarray) -> dict[str, np.ndarray]:
+def _recompute_derived(
+    problem: Problem, rho: np.ndarray, s: np.ndarray, gamma: np.ndarray
+) -> dict[str, np.ndarray]:
     """``nu, Omega, E_abs, V, q`` from the transformed state (for ``trajectory.csv``)."""
     from .control import transformed_terms
     from .lyapunov import lyapunov_V, shifted_order_parameter
 
     law = problem.law
     terms = transformed_terms(law, rho, s, gamma)
-    return {"nu": terms.nu, "Omega": terms.Omega, "E_abs": np.abs(terms.E),
-            "V": lyapunov_V(law, rho, s, gamma), "q": shifted_order_parameter(gamma)}
+    return {
+        "nu": terms.nu,
+        "Omega": terms.Omega,
+        "E_abs": np.abs(terms.E),
+        "V": lyapunov_V(law, rho, s, gamma),
+        "q": shifted_order_parameter(gamma),
+    }
 
 
 def _arrays_from_netcdf(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -437,8 +558,7 @@ def _arrays_from_netcdf(path: Path) -> tuple[dict[str, np.ndarray], dict[str, An
 
 def _arrays_from_dataset(ds: xr.Dataset) -> dict[str, np.ndarray]:
     a: dict[str, np.ndarray] = {"t": ds["time"].values.astype(float)}
-    for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs",
-                 "V"):
+    for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs", "V"):
         a[name] = ds[name].values.astype(float)
     a["rho"] = ds["rho_x"].values + 1j * ds["rho_y"].values
     a["q"] = ds["q_re"].values + 1j * ds["q_im"].values
@@ -520,8 +640,7 @@ def load_results(folder: str | Path, source: Source = "auto") -> SimulationResul
         else:
             source = "csv"
     summary_path = folder / "summary.json"
-    sm: dict[str, Any] = (json.loads(summary_path.read_text()) if summary_path.is_file()
-                          else {})
+    sm: dict[str, Any] = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     scen_path = folder / "scenario.json"
     scenario: dict[str, Any] = json.loads(scen_path.read_text()) if scen_path.is_file() else {}
     if source == "netcdf":
@@ -538,31 +657,45 @@ def load_results(folder: str | Path, source: Source = "auto") -> SimulationResul
     if not scenario and attrs.get("scenario_json"):
         scenario = json.loads(attrs["scenario_json"])
     if not sm:
-        raise FileNotFoundError(f"{folder}: summary.json is missing and {source} holds no "
-                                "summary")
+        raise FileNotFoundError(f"{folder}: summary.json is missing and {source} holds no summary")
     return _assemble(sm, scenario, arrays)
 
 
-def _assemble(sm: dict[str, Any], scenario: dict[str, Any],
-              arrays: dict[str, np.ndarray]) -> SimulationResult:
+def _assemble(
+    sm: dict[str, Any], scenario: dict[str, Any], arrays: dict[str, np.ndarray]
+) -> SimulationResult:
     problem = _problem_from_files(scenario, sm)
     if "nu" not in arrays:
         arrays.update(_recompute_derived(problem, arrays["rho"], arrays["s"], arrays["gamma"]))
     extra: dict[str, Any] = {}
     if "barrier_gap" in _RESULT_FIELDS:
         extra["barrier_gap"] = arrays.get(
-            "barrier_gap", 1.0 - arrays["E_abs"] / problem.geometry.delta_T)
+            "barrier_gap", 1.0 - arrays["E_abs"] / problem.geometry.delta_T
+        )
     if "step_log_D_ratio" in _RESULT_FIELDS and arrays.get("step_min_D_ratio") is not None:
         extra["step_log_D_ratio"] = arrays.get(
-            "step_log_D_ratio", np.log(np.maximum(arrays["step_min_D_ratio"], 1e-320)))
-    return SimulationResult(**extra,
+            "step_log_D_ratio", np.log(np.maximum(arrays["step_min_D_ratio"], 1e-320))
+        )
+    return SimulationResult(
+        **extra,
         status=sm.get("status", "success"),
         message=sm.get("message", ""),
         problem=problem,
-        t=arrays["t"], x=arrays["x"], y=arrays["y"], v=arrays["v"], theta=arrays["theta"],
-        u=arrays["u"], omega=arrays["omega"], rho=arrays["rho"], s=arrays["s"],
-        gamma=arrays["gamma"], nu=arrays["nu"], Omega=arrays["Omega"],
-        E_abs=arrays["E_abs"], V=arrays["V"], q=arrays["q"],
+        t=arrays["t"],
+        x=arrays["x"],
+        y=arrays["y"],
+        v=arrays["v"],
+        theta=arrays["theta"],
+        u=arrays["u"],
+        omega=arrays["omega"],
+        rho=arrays["rho"],
+        s=arrays["s"],
+        gamma=arrays["gamma"],
+        nu=arrays["nu"],
+        Omega=arrays["Omega"],
+        E_abs=arrays["E_abs"],
+        V=arrays["V"],
+        q=arrays["q"],
         diagnostics=_diagnostics_from_summary(sm),
         engine=dict(sm.get("engine") or {}),
         stop_time=None if sm.get("stop_time") is None else float(sm["stop_time"]),

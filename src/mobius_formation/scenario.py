@@ -38,8 +38,16 @@ from .geometry import Geometry, GeometryError
 from .graphs import GraphError
 from .problem import InitialState, Problem, ProblemError, random_feasible_state
 
-__all__ = ["ScenarioError", "Scenario", "load_scenario", "scenario_from_dict",
-           "builtin_scenarios", "builtin_path", "to_problem", "SimulationSettings"]
+__all__ = [
+    "ScenarioError",
+    "Scenario",
+    "load_scenario",
+    "scenario_from_dict",
+    "builtin_scenarios",
+    "builtin_path",
+    "to_problem",
+    "SimulationSettings",
+]
 
 
 class ScenarioError(ValueError):
@@ -101,8 +109,7 @@ class ControlSpec(_Strict):
         if self.pattern == "balancing" and not self.K > 0:
             raise ValueError(f"K = {self.K}: pattern 'balancing' needs K > 0 (Theorem 1(b))")
         if self.pattern == "synchronization" and not self.K < 0:
-            raise ValueError(f"K = {self.K}: pattern 'synchronization' needs K < 0 "
-                             "(Theorem 1(a))")
+            raise ValueError(f"K = {self.K}: pattern 'synchronization' needs K < 0 (Theorem 1(a))")
         return self
 
 
@@ -126,13 +133,17 @@ class AgentsSpec(_Strict):
         given = [k for k, v in lists.items() if v is not None]
         if self.random is not None:
             if given:
-                raise ValueError(f"give either 'random' or the lists x, y, v, theta_deg, not "
-                                 f"both (found {given})")
+                raise ValueError(
+                    f"give either 'random' or the lists x, y, v, theta_deg, not "
+                    f"both (found {given})"
+                )
             return self
         missing = [k for k, v in lists.items() if v is None]
         if missing:
-            raise ValueError(f"missing {missing}: give x, y, v, theta_deg (lists of equal "
-                             "length) or random = {{ count = N, seed = S }}")
+            raise ValueError(
+                f"missing {missing}: give x, y, v, theta_deg (lists of equal "
+                "length) or random = {{ count = N, seed = S }}"
+            )
         lens = {k: len(v) for k, v in lists.items()}
         if len(set(lens.values())) != 1:
             raise ValueError(f"x, y, v, theta_deg must have equal lengths, got {lens}")
@@ -176,8 +187,9 @@ class Scenario(_Strict):
 def builtin_scenarios() -> dict[str, str]:
     """Built-in scenario names and their one-line descriptions."""
     out = {}
-    for p in sorted(resources.files("mobius_formation").joinpath("scenarios").iterdir(),
-                    key=lambda p: p.name):
+    for p in sorted(
+        resources.files("mobius_formation").joinpath("scenarios").iterdir(), key=lambda p: p.name
+    ):
         if p.name.endswith(".toml"):
             data = tomllib.loads(p.read_text())
             out[p.name[:-5]] = data.get("description", "")
@@ -212,7 +224,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
             if e["type"] == "extra_forbidden":
                 msg = "unknown key (check the spelling; see README 'Scenario files')"
             elif msg.startswith("Value error, "):
-                msg = msg[len("Value error, "):]
+                msg = msg[len("Value error, ") :]
             errs.append((loc, msg))
         raise ScenarioError(errs, source) from None
 
@@ -221,8 +233,9 @@ def to_problem(sc: Scenario, source: dict | None = None) -> Problem:
     """Build a :class:`Problem` from a validated scenario (raises :class:`ScenarioError`)."""
     try:
         g = sc.geometry
-        geom = Geometry.from_circles(g.orbit_center, g.orbit_radius, g.fence_center,
-                                     g.fence_radius, g.root, g.direction)
+        geom = Geometry.from_circles(
+            g.orbit_center, g.orbit_radius, g.fence_center, g.fence_radius, g.root, g.direction
+        )
         c = sc.control
         gains = Gains(c.s_d, c.delta_S, c.kappa1, c.kappa2, c.K)
         n = sc.agents.count
@@ -241,16 +254,32 @@ def to_problem(sc: Scenario, source: dict | None = None) -> Problem:
             graph = graphs.from_edges(n, sc.graph.edges)
         a = sc.agents
         if a.random is not None:
-            init = random_feasible_state(geom, gains, a.random.count, a.random.seed,
-                                         a.random.error_fraction, a.random.speed_fraction)
+            init = random_feasible_state(
+                geom,
+                gains,
+                a.random.count,
+                a.random.seed,
+                a.random.error_fraction,
+                a.random.speed_fraction,
+            )
         else:
-            init = InitialState(np.array(a.x), np.array(a.y), np.array(a.v),
-                                np.radians(np.array(a.theta_deg)))
+            init = InitialState(
+                np.array(a.x), np.array(a.y), np.array(a.v), np.radians(np.array(a.theta_deg))
+            )
         s = sc.simulation
-        return Problem(geom, graph, gains, init, pattern=c.pattern, t_final=s.t_final,
-                       samples=s.samples, plane=s.plane,
-                       allow_noncirculant_balancing=c.allow_noncirculant_balancing,
-                       name=sc.name, source=source if source is not None else sc.model_dump())
+        return Problem(
+            geom,
+            graph,
+            gains,
+            init,
+            pattern=c.pattern,
+            t_final=s.t_final,
+            samples=s.samples,
+            plane=s.plane,
+            allow_noncirculant_balancing=c.allow_noncirculant_balancing,
+            name=sc.name,
+            source=source if source is not None else sc.model_dump(),
+        )
     except (GeometryError, GainsError, GraphError, ProblemError) as exc:
         raise ScenarioError([(exc.field, str(exc).split(": ", 1)[-1])], sc.name) from None
 
@@ -289,8 +318,13 @@ def _read(name_or_path: str | Path) -> tuple[str, str]:
     if bp is None:
         names = ", ".join(builtin_scenarios())
         raise ScenarioError(
-            [("name", f"{name_or_path!r} is neither a file nor a built-in scenario "
-              f"(built-ins: {names})")], str(name_or_path))
+            [
+                (
+                    "name",
+                    f"{name_or_path!r} is neither a file nor a built-in scenario "
+                    f"(built-ins: {names})",
+                )
+            ],
+            str(name_or_path),
+        )
     return bp.read_text(), str(name_or_path)
-
-

@@ -33,8 +33,14 @@ from .lyapunov import V_rounding_usual_coordinates, lyapunov_V, shifted_order_pa
 from .planes import normalised_to_physical_state, to_original, to_transformed
 from .problem import Problem
 
-__all__ = ["simulate", "SimulationResult", "Diagnostics", "InfeasibleProblemError",
-           "CHART_HANDOFF", "AUTO_MULTIRATE_MIN_AGENTS"]
+__all__ = [
+    "simulate",
+    "SimulationResult",
+    "Diagnostics",
+    "InfeasibleProblemError",
+    "CHART_HANDOFF",
+    "AUTO_MULTIRATE_MIN_AGENTS",
+]
 
 #: Margin D/delta_T^2 at which a run is handed over to the barrier-chart engine.
 CHART_HANDOFF = 1e-8
@@ -285,8 +291,13 @@ def _progress_bar(enabled: bool | None, total: float):
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="s(sim)", desc="simulating", leave=False,
-                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s [{elapsed}<{remaining}]")
+    return tqdm(
+        total=total,
+        unit="s(sim)",
+        desc="simulating",
+        leave=False,
+        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s [{elapsed}<{remaining}]",
+    )
 
 
 def simulate(
@@ -348,16 +359,20 @@ def simulate(
     """
     from .engines import ENGINES
 
-    for name, val, hi in (("rtol", rtol, 0.1), ("atol", atol, 0.1),
-                          ("resolution_floor", resolution_floor, 1.0)):
+    for name, val, hi in (
+        ("rtol", rtol, 0.1),
+        ("atol", atol, 0.1),
+        ("resolution_floor", resolution_floor, 1.0),
+    ):
         if not (isinstance(val, int | float) and math.isfinite(val) and 0 < val < hi):
             raise ValueError(f"{name}: must be a number in (0, {hi}), got {val!r}")
     key = method.lower() if isinstance(method, str) else method
     if key == "auto":
         key = "radau-numba" if uses_full_jacobian(problem.graph.n) else "multirate"
     elif key not in ENGINES:
-        raise ValueError(f"method: unknown engine {method!r}; available: "
-                         f"{sorted(ENGINES) + ['auto']}")
+        raise ValueError(
+            f"method: unknown engine {method!r}; available: {sorted(ENGINES) + ['auto']}"
+        )
     if check:
         report = check_feasibility(problem)
         if not report.ok:
@@ -376,21 +391,44 @@ def simulate(
     bar = _progress_bar(progress, problem.t_final)
     use_chart = barrier_chart and key != "chart"
     engine = ENGINES[key]
-    if key == "multirate" and not barrier_chart:     # per-agent charts off: never enter
+    if key == "multirate" and not barrier_chart:  # per-agent charts off: never enter
         engine = functools.partial(engine, enter=-1.0)
     try:
-        run = engine(law, problem.plane, y0, t_samples, rtol=rtol, atol=atol,
-                           resolution_floor=max(resolution_floor, CHART_HANDOFF) if use_chart
-                           else resolution_floor, progress=bar, max_wall_time=max_wall_time)
+        run = engine(
+            law,
+            problem.plane,
+            y0,
+            t_samples,
+            rtol=rtol,
+            atol=atol,
+            resolution_floor=max(resolution_floor, CHART_HANDOFF)
+            if use_chart
+            else resolution_floor,
+            progress=bar,
+            max_wall_time=max_wall_time,
+        )
         if use_chart and run.status == "barrier_resolution_lost":
-            run = _continue_in_chart(law, problem.plane, y0, t_samples, run, rtol, atol,
-                                     resolution_floor, bar, max_wall_time)
+            run = _continue_in_chart(
+                law,
+                problem.plane,
+                y0,
+                t_samples,
+                run,
+                rtol,
+                atol,
+                resolution_floor,
+                bar,
+                max_wall_time,
+            )
     finally:
         if bar is not None:
             bar.close()
     diag = Diagnostics(orbit_tol_m=orbit_tol * geom.orbit_radius, q_tol=q_tol)
-    diag.min_D_ratio, diag.min_D_time, diag.min_D_agent = (run.min_D_ratio, run.min_D_time,
-                                                           run.min_D_agent)
+    diag.min_D_ratio, diag.min_D_time, diag.min_D_agent = (
+        run.min_D_ratio,
+        run.min_D_time,
+        run.min_D_agent,
+    )
     diag.max_E_ratio = math.sqrt(max(0.0, 1.0 - run.min_D_ratio))
     diag.min_fence_clearance_m = run.min_fence_clearance_m
     diag.min_fence_clearance_time = run.min_fence_clearance_time
@@ -404,8 +442,16 @@ def simulate(
     diag.rhs_evaluations, diag.jacobian_evaluations = run.nfev, run.njev
     diag.lu_decompositions = run.nlu
 
-    res = _assemble_result(problem, law, t_samples[:run.n_out], run.ys, transformed, diag,
-                           run.info.get("sample_B"), run.info.get("sample_log_D_ratio"))
+    res = _assemble_result(
+        problem,
+        law,
+        t_samples[: run.n_out],
+        run.ys,
+        transformed,
+        diag,
+        run.info.get("sample_B"),
+        run.info.get("sample_log_D_ratio"),
+    )
     info = dict(run.info)
     sample_gap = info.pop("sample_gap", None)
     info.pop("sample_B", None)
@@ -418,17 +464,27 @@ def simulate(
     if sample_gap is not None:
         ok = np.isfinite(sample_gap)
         res.barrier_gap = np.where(ok, sample_gap, res.barrier_gap)
-    res.step_log_D_ratio = (np.asarray(step_logD) if step_logD is not None
-                            else np.log(np.maximum(run.step_min_D, 1e-320)))
-    diag.min_log10_D_ratio = float(info.get("min_log10_D_ratio",
-                                            math.log10(max(run.min_D_ratio, 1e-320))))
+    res.step_log_D_ratio = (
+        np.asarray(step_logD)
+        if step_logD is not None
+        else np.log(np.maximum(run.step_min_D, 1e-320))
+    )
+    diag.min_log10_D_ratio = float(
+        info.get("min_log10_D_ratio", math.log10(max(run.min_D_ratio, 1e-320)))
+    )
     # 1 - |E|/delta_T = 1 - sqrt(1 - D/delta_T^2), without cancellation
-    dmin = 10.0 ** diag.min_log10_D_ratio
+    dmin = 10.0**diag.min_log10_D_ratio
     diag.min_barrier_gap = dmin / (1.0 + math.sqrt(max(0.0, 1.0 - dmin)))
     diag.chart_switches = info.pop("chart_switches", [])
     diag.handoff = info.pop("handoff", None)
-    res.engine = dict(info, method=key if diag.handoff is None else f"{key}+chart", rtol=rtol,
-                      atol=atol, resolution_floor=resolution_floor, plane=problem.plane)
+    res.engine = dict(
+        info,
+        method=key if diag.handoff is None else f"{key}+chart",
+        rtol=rtol,
+        atol=atol,
+        resolution_floor=resolution_floor,
+        plane=problem.plane,
+    )
     res.status = run.status
     res.stop_time, res.stop_agent = run.stop_time, run.stop_agent
     res.step_t, res.step_min_D_ratio = run.step_t, run.step_min_D
@@ -448,7 +504,7 @@ def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, m
     from .engines import ENGINES
     from .engines.chart_radau import integrate_chart
 
-    if run.info.get("integrated_plane") == "transformed+chart":   # already in charts
+    if run.info.get("integrated_plane") == "transformed+chart":  # already in charts
         return run
     engine = integrate_chart
     if run.info.get("rhs") == "numba" and "chart-numba" in ENGINES:
@@ -457,20 +513,41 @@ def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, m
             # chart-numba's block-diagonal Newton ignores the O(1/eps) coupling of chart
             # agents and can fail (step-size underflow); multirate treats it exactly
             engine = ENGINES["multirate"]
-    if run.y_last is None or run.t_last is None:       # engine cannot hand over: start over
-        return engine(law, plane, y0, t_samples, rtol=rtol, atol=atol, resolution_floor=floor,
-                      progress=None, max_wall_time=max_wall_time)
+    if run.y_last is None or run.t_last is None:  # engine cannot hand over: start over
+        return engine(
+            law,
+            plane,
+            y0,
+            t_samples,
+            rtol=rtol,
+            atol=atol,
+            resolution_floor=floor,
+            progress=None,
+            max_wall_time=max_wall_time,
+        )
     t0 = run.t_last
     rest = t_samples[t_samples > t0]
     ts = np.concatenate([[t0], rest])
-    run2 = engine(law, plane, run.y_last, ts, rtol=rtol, atol=atol, resolution_floor=floor,
-                  progress=bar, max_wall_time=max_wall_time)
+    run2 = engine(
+        law,
+        plane,
+        run.y_last,
+        ts,
+        rtol=rtol,
+        atol=atol,
+        resolution_floor=floor,
+        progress=bar,
+        max_wall_time=max_wall_time,
+    )
     merged = run2
     merged.ys = np.concatenate([run.ys, run2.ys[1:]]) if run2.n_out > 1 else run.ys
     merged.n_out = merged.ys.shape[0]
     if run.min_D_ratio < run2.min_D_ratio:
         merged.min_D_ratio, merged.min_D_time, merged.min_D_agent = (
-            run.min_D_ratio, run.min_D_time, run.min_D_agent)
+            run.min_D_ratio,
+            run.min_D_time,
+            run.min_D_agent,
+        )
         merged.info["min_log_D_ratio"] = math.log(run.min_D_ratio)
         merged.info["min_log10_D_ratio"] = math.log10(run.min_D_ratio)
     if run.min_fence_clearance_m < run2.min_fence_clearance_m:
@@ -486,33 +563,46 @@ def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, m
     seam_rounding = V_rounding_usual_coordinates(law, margins(law, run.y_last)[0])
     merged.max_V_increase = max(run.max_V_increase, run2.max_V_increase, jump)
     merged.V_tolerance = run.V_tolerance
-    merged.lyapunov_nonincreasing = (run.lyapunov_nonincreasing and run2.lyapunov_nonincreasing
-                                     and jump <= run.V_tolerance + seam_rounding)
+    merged.lyapunov_nonincreasing = (
+        run.lyapunov_nonincreasing
+        and run2.lyapunov_nonincreasing
+        and jump <= run.V_tolerance + seam_rounding
+    )
     merged.V_initial = run.V_initial
     merged.n_steps = run.n_steps + run2.n_steps
     merged.n_rejected_barrier = run.n_rejected_barrier + run2.n_rejected_barrier
-    merged.nfev, merged.njev, merged.nlu = (run.nfev + run2.nfev, run.njev + run2.njev,
-                                            run.nlu + run2.nlu)
+    merged.nfev, merged.njev, merged.nlu = (
+        run.nfev + run2.nfev,
+        run.njev + run2.njev,
+        run.nlu + run2.nlu,
+    )
     merged.step_t = np.concatenate([run.step_t, run2.step_t[1:]])
     merged.step_min_D = np.concatenate([run.step_min_D, run2.step_min_D[1:]])
     merged.info["step_log_D_ratio"] = np.concatenate(
-        [np.log(np.maximum(run.step_min_D, 1e-320)), run2.info["step_log_D_ratio"][1:]])
+        [np.log(np.maximum(run.step_min_D, 1e-320)), run2.info["step_log_D_ratio"][1:]]
+    )
     gap0 = np.full((run.n_out, y0.size // 4), np.nan)
     merged.info["sample_gap"] = np.concatenate([gap0, run2.info["sample_gap"][1:]])
     for key in ("sample_B", "sample_log_D_ratio"):
         merged.info[key] = np.concatenate([gap0, run2.info[key][1:]])
     for key in ("sample_mixed", "sample_mode", "sample_branch"):
         merged.info.pop(key, None)
-    merged.info["handoff"] = {"engine": run.info.get("method"), "t": t0,
-                              "min_D_ratio_at_handoff": float(run.step_min_D[-1]),
-                              "V_jump": float(jump), "V_seam_rounding": seam_rounding}
-    merged.info["first_engine"] = {k: v for k, v in run.info.items()
-                                   if not isinstance(v, np.ndarray)}
+    merged.info["handoff"] = {
+        "engine": run.info.get("method"),
+        "t": t0,
+        "min_D_ratio_at_handoff": float(run.step_min_D[-1]),
+        "V_jump": float(jump),
+        "V_seam_rounding": seam_rounding,
+    }
+    merged.info["first_engine"] = {
+        k: v for k, v in run.info.items() if not isinstance(v, np.ndarray)
+    }
     return merged
 
 
-def _assemble_result(problem, law, t, ys, transformed, diag, B=None, log_D=None
-                     ) -> SimulationResult:
+def _assemble_result(
+    problem, law, t, ys, transformed, diag, B=None, log_D=None
+) -> SimulationResult:
     geom = problem.geometry
     T, n = t.size, problem.n
     Y = ys.reshape(T, n, 4)
@@ -544,42 +634,72 @@ def _assemble_result(problem, law, t, ys, transformed, diag, B=None, log_D=None
     if good[-1] and T > 1 and t[-1] >= problem.t_final:
         diag.time_to_converge = float(t[bad[-1] + 1]) if bad.size else 0.0
     return SimulationResult(
-        status="success", message="", problem=problem, t=t, x=x, y=yy, v=vp, theta=thp,
-        u=u * geom.orbit_radius, omega=om, rho=rho, s=s, gamma=gamma, nu=terms.nu,
-        Omega=terms.Omega, E_abs=np.abs(E), V=V, q=q, diagnostics=diag,
-        barrier_gap=1.0 - np.abs(E) / geom.delta_T)
+        status="success",
+        message="",
+        problem=problem,
+        t=t,
+        x=x,
+        y=yy,
+        v=vp,
+        theta=thp,
+        u=u * geom.orbit_radius,
+        omega=om,
+        rho=rho,
+        s=s,
+        gamma=gamma,
+        nu=terms.nu,
+        Omega=terms.Omega,
+        E_abs=np.abs(E),
+        V=V,
+        q=q,
+        diagnostics=diag,
+        barrier_gap=1.0 - np.abs(E) / geom.delta_T,
+    )
 
 
 def _message(res: SimulationResult, fail: str) -> str:
     d = res.diagnostics
     p = res.problem
-    closest = (f"closest approach to the barrier: 1 - |E|/delta_T = {d.min_barrier_gap:.3g} "
-               f"(D/delta_T^2 = 10^{d.min_log10_D_ratio:.2f}) for agent {d.min_D_agent} at "
-               f"t = {d.min_D_time:.4g} s; smallest geofence clearance "
-               f"{d.min_fence_clearance_m:.4g} m (agent {d.min_fence_clearance_agent}, "
-               f"t = {d.min_fence_clearance_time:.4g} s)")
+    closest = (
+        f"closest approach to the barrier: 1 - |E|/delta_T = {d.min_barrier_gap:.3g} "
+        f"(D/delta_T^2 = 10^{d.min_log10_D_ratio:.2f}) for agent {d.min_D_agent} at "
+        f"t = {d.min_D_time:.4g} s; smallest geofence clearance "
+        f"{d.min_fence_clearance_m:.4g} m (agent {d.min_fence_clearance_agent}, "
+        f"t = {d.min_fence_clearance_time:.4g} s)"
+    )
     chart = ""
     if d.handoff is not None:
-        chart = (f" The run continued in barrier charts from t = {d.handoff['t']:.4g} s "
-                 f"(margin {d.handoff['min_D_ratio_at_handoff']:.2g}), where the usual "
-                 "coordinates run out of digits.")
+        chart = (
+            f" The run continued in barrier charts from t = {d.handoff['t']:.4g} s "
+            f"(margin {d.handoff['min_D_ratio_at_handoff']:.2g}), where the usual "
+            "coordinates run out of digits."
+        )
     if res.status == "success":
-        conv = (f"converged by t = {d.time_to_converge:.4g} s" if d.time_to_converge is not None
-                else "not converged within the horizon (criteria: orbit error <= "
-                f"{d.orbit_tol_m:g} m, ||q| - target| <= {d.q_tol:g})")
-        return (f"reached t_final = {p.t_final:g} s; {conv}; final |q| = "
-                f"{d.final_order_parameter:.6f}; final orbit error "
-                f"{d.final_max_orbit_error_m:.3g} m; {closest}.{chart}")
+        conv = (
+            f"converged by t = {d.time_to_converge:.4g} s"
+            if d.time_to_converge is not None
+            else "not converged within the horizon (criteria: orbit error <= "
+            f"{d.orbit_tol_m:g} m, ||q| - target| <= {d.q_tol:g})"
+        )
+        return (
+            f"reached t_final = {p.t_final:g} s; {conv}; final |q| = "
+            f"{d.final_order_parameter:.6f}; final orbit error "
+            f"{d.final_max_orbit_error_m:.3g} m; {closest}.{chart}"
+        )
     if res.status == "barrier_resolution_lost" and "chart" in res.engine.get("method", ""):
-        return (f"stopped at t = {res.stop_time:.6g} s (agent {res.stop_agent}): "
-                f"{fail}. {closest}.{chart}")
+        return (
+            f"stopped at t = {res.stop_time:.6g} s (agent {res.stop_agent}): "
+            f"{fail}. {closest}.{chart}"
+        )
     if res.status == "barrier_resolution_lost":
-        return (f"stopped at t = {res.stop_time:.6g} s: agent {res.stop_agent}'s barrier margin "
-                f"D/delta_T^2 = {d.min_D_ratio:.3g} fell below the resolution floor "
-                f"{res.engine['resolution_floor']:g}; in these coordinates double precision no "
-                "longer resolves kappa1 m_k / D_k, so continuing would produce garbage. The "
-                "trajectory up to this time is a true solution; the barrier was never crossed. "
-                f"{closest}.")
+        return (
+            f"stopped at t = {res.stop_time:.6g} s: agent {res.stop_agent}'s barrier margin "
+            f"D/delta_T^2 = {d.min_D_ratio:.3g} fell below the resolution floor "
+            f"{res.engine['resolution_floor']:g}; in these coordinates double precision no "
+            "longer resolves kappa1 m_k / D_k, so continuing would produce garbage. The "
+            "trajectory up to this time is a true solution; the barrier was never crossed. "
+            f"{closest}."
+        )
     if res.status == "wall_time_exceeded":
         return f"stopped at t = {res.stop_time:.6g} s: wall-time limit reached; {closest}."
     return f"integration failed at t = {res.t[-1]:.6g} s: {fail}; {closest}."

@@ -37,6 +37,15 @@ ENGINES: dict[str, Callable[..., EngineRun]] = {
     "multirate": integrate_multirate,
 }
 
-__all__ = ["ENGINES", "EngineRun", "StepObserver", "BarrierRadau", "integrate_radau",
-           "integrate_rosenbrock", "integrate_chart", "integrate_radau_numba",
-           "integrate_chart_numba", "integrate_multirate"]
+__all__ = [
+    "ENGINES",
+    "EngineRun",
+    "StepObserver",
+    "BarrierRadau",
+    "integrate_radau",
+    "integrate_rosenbrock",
+    "integrate_chart",
+    "integrate_radau_numba",
+    "integrate_chart_numba",
+    "integrate_multirate",
+]

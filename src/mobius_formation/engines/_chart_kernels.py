@@ -29,28 +29,130 @@ from numba import njit
 from . import _kernels as kn
 from . import _radau_kernels as rk
 
-__all__ = ["NT", "mixed_eval", "to_chart1", "from_chart1", "advance_chart", "sample_terms",
-           "CST", "CIST"]
+__all__ = [
+    "NT",
+    "mixed_eval",
+    "to_chart1",
+    "from_chart1",
+    "advance_chart",
+    "sample_terms",
+    "CST",
+    "CIST",
+]
 
 # rows of the per-agent term array ``tm`` (NT, N)
-(_GAM, _CR, _CI, _LCR, _LCI, _TAU, _DTS, _B, _LOGD, _DRAT, _S, _SE, _Q, _NU, _OM, _W, _EPSR,
- _PR, _XR, _CC, _AR, _BR, _GR, _DR, _MR, _ER, _EI, _RR, _RI) = range(29)
+(
+    _GAM,
+    _CR,
+    _CI,
+    _LCR,
+    _LCI,
+    _TAU,
+    _DTS,
+    _B,
+    _LOGD,
+    _DRAT,
+    _S,
+    _SE,
+    _Q,
+    _NU,
+    _OM,
+    _W,
+    _EPSR,
+    _PR,
+    _XR,
+    _CC,
+    _AR,
+    _BR,
+    _GR,
+    _DR,
+    _MR,
+    _ER,
+    _EI,
+    _RR,
+    _RI,
+) = range(29)
 NT = 29
 
 #: Float state slots of :func:`advance_chart`.
-CST = ("t", "min_log", "min_log_t", "max_spr", "min_clr", "min_clr_t", "V_prev", "V0",
-       "max_V_inc", "V_tol", "stop_t", "V_final", "t_end_chunk")
+CST = (
+    "t",
+    "min_log",
+    "min_log_t",
+    "max_spr",
+    "min_clr",
+    "min_clr_t",
+    "V_prev",
+    "V0",
+    "max_V_inc",
+    "V_tol",
+    "stop_t",
+    "V_final",
+    "t_end_chunk",
+)
 #: Integer state slots.
-CIST = ("status", "n_out", "n_steps", "n_rej_barrier", "nfev", "njev", "nlu", "min_agent",
-        "min_clr_agent", "lyap_ok", "stop_agent", "nbuf", "nsw", "started", "n_rej_error",
-        "n_newton_fail", "stop_kind")
-(_T, _MINLOG, _MINLOGT, _MAXSPR, _MINCLR, _MINCLRT, _VPREV, _V0, _MAXVINC, _VTOL, _STOPT,
- _VFIN, _TCH) = range(13)
-(_STATUS, _NOUT, _NSTEPS, _NREJB, _NFEV, _NJEV, _NLU, _MINA, _MINCLRA, _LYAPOK, _STOPA,
- _NBUF, _NSW, _STARTED, _NREJE, _NNF, _STOPK) = range(17)
+CIST = (
+    "status",
+    "n_out",
+    "n_steps",
+    "n_rej_barrier",
+    "nfev",
+    "njev",
+    "nlu",
+    "min_agent",
+    "min_clr_agent",
+    "lyap_ok",
+    "stop_agent",
+    "nbuf",
+    "nsw",
+    "started",
+    "n_rej_error",
+    "n_newton_fail",
+    "stop_kind",
+)
+(
+    _T,
+    _MINLOG,
+    _MINLOGT,
+    _MAXSPR,
+    _MINCLR,
+    _MINCLRT,
+    _VPREV,
+    _V0,
+    _MAXVINC,
+    _VTOL,
+    _STOPT,
+    _VFIN,
+    _TCH,
+) = range(13)
+(
+    _STATUS,
+    _NOUT,
+    _NSTEPS,
+    _NREJB,
+    _NFEV,
+    _NJEV,
+    _NLU,
+    _MINA,
+    _MINCLRA,
+    _LYAPOK,
+    _STOPA,
+    _NBUF,
+    _NSW,
+    _STARTED,
+    _NREJE,
+    _NNF,
+    _STOPK,
+) = range(17)
 #: Status codes (0: budget exhausted, call again; 5: a record buffer is full, grow it).
-CSTATUS_NAMES = {0: "running", 1: "success", 2: "barrier_resolution_lost", 3: "step_failed",
-                 4: "initial_state_outside_domain", 5: "buffer_full"}
+CSTATUS_NAMES = {
+    0: "running",
+    1: "success",
+    2: "barrier_resolution_lost",
+    3: "step_failed",
+    4: "initial_state_outside_domain",
+    5: "buffer_full",
+}
 
 # extra parameters appended to ``kn.pack_params``: image fence radius, fence outside f(C)?
 _PRF = kn.NPAR
@@ -309,8 +411,12 @@ def agent_block(k, mk, c, par, tm, blk, dgk, cfk, wk):  # noqa: C901
             d_beta = c * (dwi * C / a + w / a * dC - w * C / (a * a) * da)
             dG = wk[12 + i] - d_beta
             de = 1.0 if i == 0 else 0.0
-            d_P = (G / eps * dC + C / eps * dG - C * G / eps * de
-                   - c * (dwi * P * P + 2.0 * w * P * dP))
+            d_P = (
+                G / eps * dC
+                + C / eps * dG
+                - C * G / eps * de
+                - c * (dwi * P * P + 2.0 * w * P * dP)
+            )
             blk[i] = d_ell
             blk[4 + i] = d_beta
             blk[8 + i] = d_P
@@ -452,8 +558,7 @@ def _observe(t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf_l):
             spr = q
         o = 4 * k
         if mode[k]:
-            rr, ri, _s, _g = from_chart1(dT, sig, y[o], y[o + 1], y[o + 2], y[o + 3],
-                                         branch[k])
+            rr, ri, _s, _g = from_chart1(dT, sig, y[o], y[o + 1], y[o + 2], y[o + 3], branch[k])
         else:
             rr = y[o]
             ri = y[o + 1]
@@ -499,8 +604,29 @@ def _observe(t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf_l):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _restart(t, t_end, y, f, mode, branch, par, indptr, indices, tm, rtol, atol, dense, J,
-             jb, rs, ris, ist, yt, ft, tmt):
+def _restart(
+    t,
+    t_end,
+    y,
+    f,
+    mode,
+    branch,
+    par,
+    indptr,
+    indices,
+    tm,
+    rtol,
+    atol,
+    dense,
+    J,
+    jb,
+    rs,
+    ris,
+    ist,
+    yt,
+    ft,
+    tmt,
+):
     """A fresh solver at ``(t, y)``: ``f``, Jacobian, scipy's initial step (order 3), no
     step history, no LU.  Returns ``False`` if ``y`` is outside the domain."""
     ok = mixed_eval(y, mode, branch, par, indptr, indices, f, tm, True, dense, J, jb)
@@ -539,7 +665,7 @@ def _restart(t, t_end, y, f, mode, branch, par, indptr, indices, tm, rtol, atol,
     rs[rk._HABS] = min(100.0 * h0, h1, interval)
     rs[rk._HOLD] = math.nan
     rs[rk._EOLD] = math.nan
-    rs[rk._NTOL] = max(10.0 * rk._EPS / rtol, min(0.03, rtol ** 0.5))
+    rs[rk._NTOL] = max(10.0 * rk._EPS / rtol, min(0.03, rtol**0.5))
     ris[rk._CURJAC] = 1
     ris[rk._LUOK] = 0
     ris[rk._SOLOK] = 0
@@ -560,8 +686,7 @@ def _switch(t, y, mode, branch, par, tm, enter, leave, first, sw_t, sw_a, sw_to,
         if mode[k]:
             x = math.exp(y[o]) * y[o + 2]
             if D > leave or abs(x) > 0.5:
-                rr, ri, s, gam = from_chart1(dT, sig, y[o], y[o + 1], y[o + 2], y[o + 3],
-                                             branch[k])
+                rr, ri, s, gam = from_chart1(dT, sig, y[o], y[o + 1], y[o + 2], y[o + 3], branch[k])
                 y[o] = rr
                 y[o + 1] = ri
                 y[o + 2] = s
@@ -594,8 +719,38 @@ def _log_switch(t, k, to, D, sw_t, sw_a, sw_to, sw_d, ist):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _collocation(y, h, Z0, scale, tol, mode, branch, par, indptr, indices, dense, LUr, pivr,
-                 LUc, pivc, lub, pivb, luc, pivcb, Z, W, F, dW, fr, fc, yt, tmt, J, jb, ist):
+def _collocation(
+    y,
+    h,
+    Z0,
+    scale,
+    tol,
+    mode,
+    branch,
+    par,
+    indptr,
+    indices,
+    dense,
+    LUr,
+    pivr,
+    LUc,
+    pivc,
+    lub,
+    pivb,
+    luc,
+    pivcb,
+    Z,
+    W,
+    F,
+    dW,
+    fr,
+    fc,
+    yt,
+    tmt,
+    J,
+    jb,
+    ist,
+):
     """scipy's ``solve_collocation_system`` on the mixed system (cf. ``_radau_kernels``)."""
     m = y.shape[0]
     mr = rk._MU_REAL / h
@@ -615,8 +770,7 @@ def _collocation(y, h, Z0, scale, tol, mode, branch, par, indptr, indices, dense
         for i in range(3):
             for q in range(m):
                 yt[q] = y[q] + Z[i, q]
-            ok = mixed_eval(yt, mode, branch, par, indptr, indices, F[i], tmt, False, dense,
-                            J, jb)
+            ok = mixed_eval(yt, mode, branch, par, indptr, indices, F[i], tmt, False, dense, J, jb)
             ist[_NFEV] += 1
             if not ok:
                 finite = False
@@ -624,8 +778,7 @@ def _collocation(y, h, Z0, scale, tol, mode, branch, par, indptr, indices, dense
         if not finite:
             break
         for q in range(m):
-            fr[q] = (TI[0, 0] * F[0, q] + TI[0, 1] * F[1, q] + TI[0, 2] * F[2, q]
-                     - mr * W[0, q])
+            fr[q] = TI[0, 0] * F[0, q] + TI[0, 1] * F[1, q] + TI[0, 2] * F[2, q] - mr * W[0, q]
             fre = TI[1, 0] * F[0, q] + TI[1, 1] * F[1, q] + TI[1, 2] * F[2, q]
             fim = TI[2, 0] * F[0, q] + TI[2, 1] * F[1, q] + TI[2, 2] * F[2, q]
             fc[q] = complex(fre, fim) - mc * complex(W[1, q], W[2, q])
@@ -642,7 +795,8 @@ def _collocation(y, h, Z0, scale, tol, mode, branch, par, indptr, indices, dense
         if not math.isnan(dW_norm_old):
             rate = dW_norm / dW_norm_old
         if not math.isnan(rate) and (
-                rate >= 1.0 or rate ** (rk._NEWTON_MAXITER - k) / (1.0 - rate) * dW_norm > tol):
+            rate >= 1.0 or rate ** (rk._NEWTON_MAXITER - k) / (1.0 - rate) * dW_norm > tol
+        ):
             break
         if not math.isfinite(dW_norm):
             break
@@ -660,10 +814,51 @@ def _collocation(y, h, Z0, scale, tol, mode, branch, par, indptr, indices, dense
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode, sbranch,  # noqa: C901
-                  rtol, atol, floor, enter, leave, log_floor, st, ist, buf_t, buf_l,
-                  sw_t, sw_a, sw_to, sw_d, max_steps, rs, ris, Z, y_old, tm, dense, J, jb,
-                  LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb, first):
+def advance_chart(
+    y,
+    f,
+    mode,
+    branch,
+    par,
+    indptr,
+    indices,
+    t_samples,
+    ys,
+    smode,
+    sbranch,  # noqa: C901
+    rtol,
+    atol,
+    floor,
+    enter,
+    leave,
+    log_floor,
+    st,
+    ist,
+    buf_t,
+    buf_l,
+    sw_t,
+    sw_a,
+    sw_to,
+    sw_d,
+    max_steps,
+    rs,
+    ris,
+    Z,
+    y_old,
+    tm,
+    dense,
+    J,
+    jb,
+    LUr,
+    pivr,
+    LUc,
+    pivc,
+    lub,
+    pivb,
+    luc,
+    pivcb,
+    first,
+):
     """Integrate the mixed system from ``st[t]`` to ``t_samples[-1]`` with barrier-safe
     Radau IIA and per-agent chart switching, for at most ``max_steps`` accepted steps
     (``<= 0``: unlimited).  ``ist[started] == 0`` starts a run at ``t_samples[0]`` with the
@@ -720,10 +915,30 @@ def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode
         ist[_NOUT] = 1
         while ist[_NOUT] < ns and t_samples[ist[_NOUT]] <= t:
             ist[_NOUT] += 1
-        _switch(t, y, mode, branch, par, tm, enter, leave, first, sw_t, sw_a, sw_to, sw_d,
-                ist)
-        if not _restart(t, t_end, y, f, mode, branch, par, indptr, indices, tm, rtol, atol,
-                        dense, J, jb, rs, ris, ist, yt, ft, tmt):
+        _switch(t, y, mode, branch, par, tm, enter, leave, first, sw_t, sw_a, sw_to, sw_d, ist)
+        if not _restart(
+            t,
+            t_end,
+            y,
+            f,
+            mode,
+            branch,
+            par,
+            indptr,
+            indices,
+            tm,
+            rtol,
+            atol,
+            dense,
+            J,
+            jb,
+            rs,
+            ris,
+            ist,
+            yt,
+            ft,
+            tmt,
+        ):
             ist[_STATUS] = 4
             return 4
         ist[_STATUS] = 0
@@ -783,14 +998,41 @@ def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode
                     ist[_NLU] += 2
                     lu_ok = True
                 converged, n_iter, rate = _collocation(
-                    y, h, Z0, scale, newton_tol, mode, branch, par, indptr, indices, dense,
-                    LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb, Zt, W, F, dW, fr, fc, yt, tmt,
-                    J, jb, ist)
+                    y,
+                    h,
+                    Z0,
+                    scale,
+                    newton_tol,
+                    mode,
+                    branch,
+                    par,
+                    indptr,
+                    indices,
+                    dense,
+                    LUr,
+                    pivr,
+                    LUc,
+                    pivc,
+                    lub,
+                    pivb,
+                    luc,
+                    pivcb,
+                    Zt,
+                    W,
+                    F,
+                    dW,
+                    fr,
+                    fc,
+                    yt,
+                    tmt,
+                    J,
+                    jb,
+                    ist,
+                )
                 if not converged:
                     if current_jac:
                         break
-                    mixed_eval(y, mode, branch, par, indptr, indices, ft, tmt, True, dense, J,
-                               jb)
+                    mixed_eval(y, mode, branch, par, indptr, indices, ft, tmt, True, dense, J, jb)
                     ist[_NJEV] += 1
                     current_jac = True
                     lu_ok = False
@@ -806,8 +1048,9 @@ def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode
                     fin = False
             okn = False
             if fin:
-                okn = mixed_eval(yn, mode, branch, par, indptr, indices, fn, tmn, False, dense,
-                                 J, jb)
+                okn = mixed_eval(
+                    yn, mode, branch, par, indptr, indices, fn, tmn, False, dense, J, jb
+                )
             if not (fin and okn):
                 ist[_NREJB] += 1
                 h_abs *= 0.5
@@ -821,8 +1064,9 @@ def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode
             if rejected and error_norm > 1.0:
                 for q in range(m):
                     yt[q] = y[q] + err[q]
-                ok2 = mixed_eval(yt, mode, branch, par, indptr, indices, ft, tmt, False,
-                                 dense, J, jb)
+                ok2 = mixed_eval(
+                    yt, mode, branch, par, indptr, indices, ft, tmt, False, dense, J, jb
+                )
                 ist[_NFEV] += 1
                 if ok2:
                     for q in range(m):
@@ -852,8 +1096,9 @@ def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode
             ris[rk._LUOK] = 0
             ist[_STATUS] = 3
             break
-        recompute_jac, factor, keep_lu = rk.accepted_factor(n_iter, rate, h_abs, h_abs_old,
-                                                            error_norm, err_old, safety)
+        recompute_jac, factor, keep_lu = rk.accepted_factor(
+            n_iter, rate, h_abs, h_abs_old, error_norm, err_old, safety
+        )
         lu_ok = lu_ok and keep_lu
         ist[_NFEV] += 1
         if recompute_jac:
@@ -917,10 +1162,32 @@ def advance_chart(y, f, mode, branch, par, indptr, indices, t_samples, ys, smode
             break
         # ------------------------------------------------ mode switches: restart
         if t < t_end:
-            if _switch(t, y, mode, branch, par, tm, enter, leave, False, sw_t, sw_a, sw_to,
-                       sw_d, ist):
-                if not _restart(t, t_end, y, f, mode, branch, par, indptr, indices, tm, rtol,
-                                atol, dense, J, jb, rs, ris, ist, yt, ft, tmt):
+            if _switch(
+                t, y, mode, branch, par, tm, enter, leave, False, sw_t, sw_a, sw_to, sw_d, ist
+            ):
+                if not _restart(
+                    t,
+                    t_end,
+                    y,
+                    f,
+                    mode,
+                    branch,
+                    par,
+                    indptr,
+                    indices,
+                    tm,
+                    rtol,
+                    atol,
+                    dense,
+                    J,
+                    jb,
+                    rs,
+                    ris,
+                    ist,
+                    yt,
+                    ft,
+                    tmt,
+                ):
                     ist[_STATUS] = 3
                     break
     st[_T] = t
@@ -941,13 +1208,13 @@ def sample_terms(ys, smode, sbranch, par, indptr, indices, yo, gap, sB, slogD):
     J = np.empty((1, 1))
     jb = np.empty((1, 16))
     for i in range(ns):
-        mixed_eval(ys[i], smode[i], sbranch[i], par, indptr, indices, f, tm, False, False, J,
-                   jb)
+        mixed_eval(ys[i], smode[i], sbranch[i], par, indptr, indices, f, tm, False, False, J, jb)
         for k in range(n):
             o = 4 * k
             if smode[i, k]:
-                rr, ri, s, gam = from_chart1(dT, sig, ys[i, o], ys[i, o + 1], ys[i, o + 2],
-                                             ys[i, o + 3], sbranch[i, k])
+                rr, ri, s, gam = from_chart1(
+                    dT, sig, ys[i, o], ys[i, o + 1], ys[i, o + 2], ys[i, o + 3], sbranch[i, k]
+                )
                 yo[i, o] = rr
                 yo[i, o + 1] = ri
                 yo[i, o + 2] = s

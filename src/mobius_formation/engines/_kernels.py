@@ -50,74 +50,142 @@ __all__ = [
 
 #: Layout of the parameter vector ``par``.
 PAR_FIELDS = (
-    "plane",          # 0: 0 original, 1 transformed
-    "concentric",     # 1: 1.0 when the map is the identity
-    "alpha",          # 2
-    "sigma",          # 3
-    "delta_T",        # 4
-    "s_d",            # 5
-    "delta_S",        # 6
-    "kappa1",         # 7
-    "kappa2",         # 8
-    "K",              # 9
-    "r_d",            # 10 orbit radius [m]
-    "lam",            # 11
-    "mu",             # 12
-    "geofence",       # 13: 1.0 when C' encloses C (clearance sign)
-    "lambda_max",     # 14: largest Laplacian eigenvalue (for V_b)
-    "phi0",           # 15: frame rotation [rad]
-    "cdx",            # 16: orbit centre [m]
-    "cdy",            # 17
+    "plane",  # 0: 0 original, 1 transformed
+    "concentric",  # 1: 1.0 when the map is the identity
+    "alpha",  # 2
+    "sigma",  # 3
+    "delta_T",  # 4
+    "s_d",  # 5
+    "delta_S",  # 6
+    "kappa1",  # 7
+    "kappa2",  # 8
+    "K",  # 9
+    "r_d",  # 10 orbit radius [m]
+    "lam",  # 11
+    "mu",  # 12
+    "geofence",  # 13: 1.0 when C' encloses C (clearance sign)
+    "lambda_max",  # 14: largest Laplacian eigenvalue (for V_b)
+    "phi0",  # 15: frame rotation [rad]
+    "cdx",  # 16: orbit centre [m]
+    "cdy",  # 17
 )
 NPAR = len(PAR_FIELDS)
 
 #: Names of the float state slots ``st``.
-ST = ("t", "h", "err_old", "min_D", "min_D_t", "max_spr", "min_clr", "min_clr_t", "V_prev",
-      "V0", "max_V_inc", "V_tol", "stop_t", "pend_t", "pend_d", "V_final")
+ST = (
+    "t",
+    "h",
+    "err_old",
+    "min_D",
+    "min_D_t",
+    "max_spr",
+    "min_clr",
+    "min_clr_t",
+    "V_prev",
+    "V0",
+    "max_V_inc",
+    "V_tol",
+    "stop_t",
+    "pend_t",
+    "pend_d",
+    "V_final",
+)
 #: Names of the integer state slots ``ist``.
-IST = ("status", "n_out", "n_steps", "n_rej_barrier", "nfev", "njev", "nlu", "min_D_agent",
-       "min_clr_agent", "lyap_ok", "stop_agent", "nbuf", "stride", "pend_n", "n_rej_error",
-       "pend_valid")
+IST = (
+    "status",
+    "n_out",
+    "n_steps",
+    "n_rej_barrier",
+    "nfev",
+    "njev",
+    "nlu",
+    "min_D_agent",
+    "min_clr_agent",
+    "lyap_ok",
+    "stop_agent",
+    "nbuf",
+    "stride",
+    "pend_n",
+    "n_rej_error",
+    "pend_valid",
+)
 #: Integer status codes of ``ist[0]``.
-STATUS_NAMES = {0: "running", 1: "success", 2: "barrier_resolution_lost", 3: "step_failed",
-                4: "initial_state_outside_domain"}
+STATUS_NAMES = {
+    0: "running",
+    1: "success",
+    2: "barrier_resolution_lost",
+    3: "step_failed",
+    4: "initial_state_outside_domain",
+}
 
 # float state slots
-_T, _H, _EOLD, _MIND, _MINDT, _MAXSPR, _MINCLR, _MINCLRT, _VPREV, _V0, _MAXVINC, _VTOL, \
-    _STOPT, _PENDT, _PENDD, _VFIN = range(16)
+(
+    _T,
+    _H,
+    _EOLD,
+    _MIND,
+    _MINDT,
+    _MAXSPR,
+    _MINCLR,
+    _MINCLRT,
+    _VPREV,
+    _V0,
+    _MAXVINC,
+    _VTOL,
+    _STOPT,
+    _PENDT,
+    _PENDD,
+    _VFIN,
+) = range(16)
 # int state slots
-_STATUS, _NOUT, _NSTEPS, _NREJB, _NFEV, _NJEV, _NLU, _MINDA, _MINCLRA, _LYAPOK, _STOPA, \
-    _NBUF, _STRIDE, _PENDN, _NREJE, _PENDV = range(16)
+(
+    _STATUS,
+    _NOUT,
+    _NSTEPS,
+    _NREJB,
+    _NFEV,
+    _NJEV,
+    _NLU,
+    _MINDA,
+    _MINCLRA,
+    _LYAPOK,
+    _STOPA,
+    _NBUF,
+    _STRIDE,
+    _PENDN,
+    _NREJE,
+    _PENDV,
+) = range(16)
 
 # RODAS4 (Hairer & Wanner, Solving ODEs II, Sec. VI.4; coefficients of ``rodas.f``, METH=1)
 # in the transformed form  (I/(gamma h) - J) u_i = f(y + sum_j a_ij u_j) + sum_j (c_ij/h) u_j,
 # y1 = y + sum_j a_5j u_j + u_5 + u_6 (stiffly accurate), error estimate u_6.
 _GAMMA = 0.25
-_A21 = 0.1544000000000000e+01
-_A31 = 0.9466785280815826e+00
-_A32 = 0.2557011698983284e+00
-_A41 = 0.3314825187068521e+01
-_A42 = 0.2896124015972201e+01
-_A43 = 0.9986419139977817e+00
-_A51 = 0.1221224509226641e+01
-_A52 = 0.6019134481288629e+01
-_A53 = 0.1253708332932087e+02
-_A54 = -0.6878860361058950e+00
-_C21 = -0.5668800000000000e+01
-_C31 = -0.2430093356833875e+01
-_C32 = -0.2063599157091915e+00
-_C41 = -0.1073529058151375e+00
-_C42 = -0.9594562251023355e+01
-_C43 = -0.2047028614809616e+02
-_C51 = 0.7496443313967647e+01
-_C52 = -0.1024680431464352e+02
-_C53 = -0.3399990352819905e+02
-_C54 = 0.1170890893206160e+02
-_C61 = 0.8083246795921522e+01
-_C62 = -0.7981132988064893e+01
-_C63 = -0.3152159432874371e+02
-_C64 = 0.1631930543123136e+02
-_C65 = -0.6058818238834054e+01
+_A21 = 0.1544000000000000e01
+_A31 = 0.9466785280815826e00
+_A32 = 0.2557011698983284e00
+_A41 = 0.3314825187068521e01
+_A42 = 0.2896124015972201e01
+_A43 = 0.9986419139977817e00
+_A51 = 0.1221224509226641e01
+_A52 = 0.6019134481288629e01
+_A53 = 0.1253708332932087e02
+_A54 = -0.6878860361058950e00
+_C21 = -0.5668800000000000e01
+_C31 = -0.2430093356833875e01
+_C32 = -0.2063599157091915e00
+_C41 = -0.1073529058151375e00
+_C42 = -0.9594562251023355e01
+_C43 = -0.2047028614809616e02
+_C51 = 0.7496443313967647e01
+_C52 = -0.1024680431464352e02
+_C53 = -0.3399990352819905e02
+_C54 = 0.1170890893206160e02
+_C61 = 0.8083246795921522e01
+_C62 = -0.7981132988064893e01
+_C63 = -0.3152159432874371e02
+_C64 = 0.1631930543123136e02
+_C65 = -0.6058818238834054e01
 
 
 # RODAS5P (Steinebach, BIT 63:27, 2023), same transformed form; 8 stages, order 5(4),
@@ -197,7 +265,8 @@ def scheme_arrays(name: str):
     g, A, C, p = SCHEMES[name]
     return g, np.ascontiguousarray(A), np.ascontiguousarray(C), p
 
-_NAUX = 8     # rows of the per-agent scratch array ``aux``
+
+_NAUX = 8  # rows of the per-agent scratch array ``aux``
 
 
 def pack_params(law, plane: str) -> np.ndarray:
@@ -457,8 +526,9 @@ def eval_rhs(y, par, indptr, indices, f, jac, want_jac, aux):  # noqa: C901
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def controls_physical(x, y, v, theta, par, indptr, indices, out_u, out_omega, ybuf, fbuf,
-                      jbuf, aux):
+def controls_physical(
+    x, y, v, theta, par, indptr, indices, out_u, out_omega, ybuf, fbuf, jbuf, aux
+):
     """Theorem 4 controls in physical units, allocation-free.
 
     Parameters
@@ -770,9 +840,30 @@ def _wsolve(lu, piv, jac, indptr, indices, b, u, y, rtol, atol, kcoup, orig, tol
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def advance(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, floor, st, ist,
-            buf_t, buf_d, max_steps, h_max, margin_control, tab_g, tab_a, tab_c,
-            tab_p):  # noqa: C901
+def advance(
+    y,
+    f,
+    jac,
+    par,
+    indptr,
+    indices,
+    t_samples,
+    ys,
+    rtol,
+    atol,
+    floor,
+    st,
+    ist,
+    buf_t,
+    buf_d,
+    max_steps,
+    h_max,
+    margin_control,
+    tab_g,
+    tab_a,
+    tab_c,
+    tab_p,
+):  # noqa: C901
     """Integrate from ``st[t]`` towards ``t_samples[-1]``, for at most ``max_steps`` step
     attempts (``<= 0``: unlimited), filling dense output into ``ys``.
 
@@ -819,8 +910,9 @@ def advance(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, floor, s
     ns = t_samples.shape[0]
     aux = np.empty((_NAUX, n))
     if ist[_NOUT] == 0:
-        if not _start(y, f, jac, aux, par, indptr, indices, t_end, rtol, atol, st, ist, ys,
-                      buf_t, buf_d):
+        if not _start(
+            y, f, jac, aux, par, indptr, indices, t_end, rtol, atol, st, ist, ys, buf_t, buf_d
+        ):
             return ist[_STATUS]
         while ist[_NOUT] < ns and t_samples[ist[_NOUT]] <= 0.0:
             ist[_NOUT] += 1
@@ -889,8 +981,25 @@ def advance(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, floor, s
                     for j in range(i):
                         acc += tab_c[i, j] * kst[j, q]
                     rhs[q] += ih * acc
-            if _wsolve(lu, piv, jac, indptr, indices, rhs, kst[i], y, rtol, atol, kcoup, orig,
-                       lin_tol, 50) < 0:
+            if (
+                _wsolve(
+                    lu,
+                    piv,
+                    jac,
+                    indptr,
+                    indices,
+                    rhs,
+                    kst[i],
+                    y,
+                    rtol,
+                    atol,
+                    kcoup,
+                    orig,
+                    lin_tol,
+                    50,
+                )
+                < 0
+            ):
                 okst = False
                 break
         if not okst:
@@ -913,8 +1022,12 @@ def advance(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, floor, s
             # near the barrier this is the quantity whose error the dynamics amplifies.
             for k in range(n):
                 o = 4 * k
-                eD = (jac[k, 20] * u6[o] + jac[k, 21] * u6[o + 1] + jac[k, 22] * u6[o + 2]
-                      + jac[k, 23] * u6[o + 3])
+                eD = (
+                    jac[k, 20] * u6[o]
+                    + jac[k, 21] * u6[o + 1]
+                    + jac[k, 22] * u6[o + 2]
+                    + jac[k, 23] * u6[o + 3]
+                )
                 err += (eD / (rtol * jac[k, 24] + atol * dT2)) ** 2
             err = math.sqrt(err / (m + n))
         else:
@@ -990,16 +1103,50 @@ def advance(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, floor, s
 
 # ---------------------------------------------------------------------------- batches
 #: Columns of the per-scenario summary matrix returned by :func:`batch_run`.
-BATCH_COLS = ("status", "t_reached", "min_D_ratio", "min_D_time", "min_D_agent",
-              "max_speed_error_ratio", "min_fence_clearance_m", "min_fence_clearance_time",
-              "min_fence_clearance_agent", "V_initial", "V_final", "max_V_increase",
-              "lyapunov_nonincreasing", "n_steps", "n_rejected_barrier", "n_rejected_error",
-              "nfev", "stop_time", "stop_agent")
+BATCH_COLS = (
+    "status",
+    "t_reached",
+    "min_D_ratio",
+    "min_D_time",
+    "min_D_agent",
+    "max_speed_error_ratio",
+    "min_fence_clearance_m",
+    "min_fence_clearance_time",
+    "min_fence_clearance_agent",
+    "V_initial",
+    "V_final",
+    "max_V_increase",
+    "lyapunov_nonincreasing",
+    "n_steps",
+    "n_rejected_barrier",
+    "n_rejected_error",
+    "nfev",
+    "stop_time",
+    "stop_agent",
+)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def batch_run(pars, y0s, indptr, indices, t_samples, rtol, atol, floor, h_max, keep_traj,
-              summary, y_final, traj, margin_control, tab_g, tab_a, tab_c, tab_p):
+def batch_run(
+    pars,
+    y0s,
+    indptr,
+    indices,
+    t_samples,
+    rtol,
+    atol,
+    floor,
+    h_max,
+    keep_traj,
+    summary,
+    y_final,
+    traj,
+    margin_control,
+    tab_g,
+    tab_a,
+    tab_c,
+    tab_p,
+):
     """Run independent scenarios in parallel (``prange`` over scenarios).
 
     Parameters
@@ -1037,9 +1184,30 @@ def batch_run(pars, y0s, indptr, indices, t_samples, rtol, atol, floor, h_max, k
             ys = np.empty((ns, m))
         bt = np.empty(0)
         bd = np.empty(0)
-        code = advance(y, f, jac, pars[b], indptr, indices, t_samples, ys, rtol, atol, floor,
-                       st, ist, bt, bd, 0, h_max, margin_control, tab_g, tab_a,
-                       tab_c, tab_p)
+        code = advance(
+            y,
+            f,
+            jac,
+            pars[b],
+            indptr,
+            indices,
+            t_samples,
+            ys,
+            rtol,
+            atol,
+            floor,
+            st,
+            ist,
+            bt,
+            bd,
+            0,
+            h_max,
+            margin_control,
+            tab_g,
+            tab_a,
+            tab_c,
+            tab_p,
+        )
         row = summary[b]
         row[0] = code
         row[1] = st[_T]

@@ -31,8 +31,18 @@ __all__ = ["window_sweep", "gamma_rates", "barycentric", "cheb_nodes", "DST", "I
 #: per-agent float diagnostics ``dst`` (N, 6)
 DST = ("min_log", "min_log_t", "max_spr", "min_clr", "min_clr_t", "stop_t")
 #: per-agent integer diagnostics ``ist`` (N, 10)
-IST = ("status", "n_steps", "n_rej_barrier", "n_rej_error", "nfev", "njev", "nlu",
-       "n_newton_fail", "n_switch", "stop_kind")
+IST = (
+    "status",
+    "n_steps",
+    "n_rej_barrier",
+    "n_rej_error",
+    "nfev",
+    "njev",
+    "nlu",
+    "n_newton_fail",
+    "n_switch",
+    "stop_kind",
+)
 (_MINLOG, _MINLOGT, _MAXSPR, _MINCLR, _MINCLRT, _STOPT) = range(6)
 (_STATUS, _NSTEPS, _NREJB, _NREJE, _NFEV, _NJEV, _NLU, _NNF, _NSW, _STOPK) = range(10)
 #: switches kept per agent and window (more are counted, not logged)
@@ -59,7 +69,7 @@ def barycentric(x, xn, bw, vr, vi):
     den = 0.0
     for i in range(xn.shape[0]):
         d = x - xn[i]
-        if abs(d) < 1e-14:      # at a node (to rounding): its value; bw/d would overflow
+        if abs(d) < 1e-14:  # at a node (to rounding): its value; bw/d would overflow
             return vr[i], vi[i]
         q = bw[i] / d
         num_r += q * vr[i]
@@ -96,8 +106,31 @@ def gamma_rates(f, mode, tm, out):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _initial_step(t, t_end, y, f, mk, c, par, deg, t0, H, xn, bw, snr, sni, rtol, atol,
-                  yt, ft, tmt, blk, dg, cf, wk):
+def _initial_step(
+    t,
+    t_end,
+    y,
+    f,
+    mk,
+    c,
+    par,
+    deg,
+    t0,
+    H,
+    xn,
+    bw,
+    snr,
+    sni,
+    rtol,
+    atol,
+    yt,
+    ft,
+    tmt,
+    blk,
+    dg,
+    cf,
+    wk,
+):
     """scipy's ``select_initial_step`` (order 3) for one agent."""
     d0 = 0.0
     d1 = 0.0
@@ -112,8 +145,7 @@ def _initial_step(t, t_end, y, f, mk, c, par, deg, t0, H, xn, bw, snr, sni, rtol
     h0 = min(h0, interval)
     for i in range(4):
         yt[i] = y[i] + h0 * f[i]
-    ok1 = _ev(t + h0, yt, mk, c, par, deg, t0, H, xn, bw, snr, sni, ft, tmt, False, blk, dg,
-              cf, wk)
+    ok1 = _ev(t + h0, yt, mk, c, par, deg, t0, H, xn, bw, snr, sni, ft, tmt, False, blk, dg, cf, wk)
     d2 = 0.0
     for i in range(4):
         sc = atol + rtol * abs(y[i])
@@ -144,8 +176,42 @@ def _factor4(h, jb, lur, pivr, luc, pivc):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _collocation4(t, y, h, Z0, scale, tol, mk, c, par, deg, t0, H, xn, bw, snr, sni,
-                  lur, pivr, luc, pivc, Z, W, F, dW, fr, fc, yt, tmt, blk, dg, cf, wk, ist, k):
+def _collocation4(
+    t,
+    y,
+    h,
+    Z0,
+    scale,
+    tol,
+    mk,
+    c,
+    par,
+    deg,
+    t0,
+    H,
+    xn,
+    bw,
+    snr,
+    sni,
+    lur,
+    pivr,
+    luc,
+    pivc,
+    Z,
+    W,
+    F,
+    dW,
+    fr,
+    fc,
+    yt,
+    tmt,
+    blk,
+    dg,
+    cf,
+    wk,
+    ist,
+    k,
+):
     """scipy's ``solve_collocation_system`` for one agent (stage times ``t + c_i h``)."""
     mr = rk._MU_REAL / h
     mc = rk._MU_COMPLEX / h
@@ -164,8 +230,27 @@ def _collocation4(t, y, h, Z0, scale, tol, mk, c, par, deg, t0, H, xn, bw, snr, 
         for i in range(3):
             for q in range(4):
                 yt[q] = y[q] + Z[i, q]
-            ok = _ev(t + rk._C[i] * h, yt, mk, c, par, deg, t0, H, xn, bw, snr, sni, F[i],
-                     tmt, False, blk, dg, cf, wk)
+            ok = _ev(
+                t + rk._C[i] * h,
+                yt,
+                mk,
+                c,
+                par,
+                deg,
+                t0,
+                H,
+                xn,
+                bw,
+                snr,
+                sni,
+                F[i],
+                tmt,
+                False,
+                blk,
+                dg,
+                cf,
+                wk,
+            )
             ist[k, _NFEV] += 1
             if not ok:
                 finite = False
@@ -173,8 +258,7 @@ def _collocation4(t, y, h, Z0, scale, tol, mk, c, par, deg, t0, H, xn, bw, snr, 
         if not finite:
             break
         for q in range(4):
-            fr[q] = (TI[0, 0] * F[0, q] + TI[0, 1] * F[1, q] + TI[0, 2] * F[2, q]
-                     - mr * W[0, q])
+            fr[q] = TI[0, 0] * F[0, q] + TI[0, 1] * F[1, q] + TI[0, 2] * F[2, q] - mr * W[0, q]
             fre = TI[1, 0] * F[0, q] + TI[1, 1] * F[1, q] + TI[1, 2] * F[2, q]
             fim = TI[2, 0] * F[0, q] + TI[2, 1] * F[1, q] + TI[2, 2] * F[2, q]
             fc[q] = complex(fre, fim) - mc * complex(W[1, q], W[2, q])
@@ -191,7 +275,8 @@ def _collocation4(t, y, h, Z0, scale, tol, mk, c, par, deg, t0, H, xn, bw, snr, 
         if not math.isnan(dW_norm_old):
             rate = dW_norm / dW_norm_old
         if not math.isnan(rate) and (
-                rate >= 1.0 or rate ** (rk._NEWTON_MAXITER - it) / (1.0 - rate) * dW_norm > tol):
+            rate >= 1.0 or rate ** (rk._NEWTON_MAXITER - it) / (1.0 - rate) * dW_norm > tol
+        ):
             break
         if not math.isfinite(dW_norm):
             break
@@ -209,13 +294,81 @@ def _collocation4(t, y, h, Z0, scale, tol, mk, c, par, deg, t0, H, xn, bw, snr, 
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol, atol,  # noqa: C901
-                  floor, enter, leave, log_floor, t_samples, j0, Yn, MODEn, BRn, HISTn, GD,
-                  CR, CI, ys, smode, sbranch, dst, ist, SW, s4):
+def _agent_window(
+    k,
+    t0,
+    t1,
+    xn,
+    bw,
+    Y,
+    MODE,
+    BR,
+    HIST,
+    SNR,
+    SNI,
+    par,
+    deg,
+    rtol,
+    atol,  # noqa: C901
+    floor,
+    enter,
+    leave,
+    log_floor,
+    t_samples,
+    j0,
+    Yn,
+    MODEn,
+    BRn,
+    HISTn,
+    GD,
+    CR,
+    CI,
+    ys,
+    smode,
+    sbranch,
+    dst,
+    ist,
+    SW,
+    s4,
+):
     """Integrate agent ``k`` over ``[t0, t1]`` (see the module docstring).  ``s4`` is the
     block's scratch (a tuple of arrays)."""
-    (y, f, yn, fn, yt, ft, err, scale, fr, fc, Z0, Z, Zt, W, F, dW, ZE, y_old, yd, tm, tmn,
-     tmt, tmd, jb, blk, dg, cf, wk, lur, pivr, luc, pivc, m1, b1) = s4
+    (
+        y,
+        f,
+        yn,
+        fn,
+        yt,
+        ft,
+        err,
+        scale,
+        fr,
+        fc,
+        Z0,
+        Z,
+        Zt,
+        W,
+        F,
+        dW,
+        ZE,
+        y_old,
+        yd,
+        tm,
+        tmn,
+        tmt,
+        tmd,
+        jb,
+        blk,
+        dg,
+        cf,
+        wk,
+        lur,
+        pivr,
+        luc,
+        pivc,
+        m1,
+        b1,
+    ) = s4
     H = t1 - t0
     snr = SNR[k]
     sni = SNI[k]
@@ -251,12 +404,35 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
     js = j0
     t = t0
     if math.isnan(h_abs):
-        h_abs = _initial_step(t, t1, y, f, mk, c, par, dk, t0, H, xn, bw, snr, sni, rtol,
-                              atol, yt, ft, tmt, blk, dg, cf, wk)
+        h_abs = _initial_step(
+            t,
+            t1,
+            y,
+            f,
+            mk,
+            c,
+            par,
+            dk,
+            t0,
+            H,
+            xn,
+            bw,
+            snr,
+            sni,
+            rtol,
+            atol,
+            yt,
+            ft,
+            tmt,
+            blk,
+            dg,
+            cf,
+            wk,
+        )
         ist[k, _NFEV] += 1
         h_abs_old = math.nan
         err_old = math.nan
-    newton_tol = max(10.0 * rk._EPS / rtol, min(0.03, rtol ** 0.5))
+    newton_tol = max(10.0 * rk._EPS / rtol, min(0.03, rtol**0.5))
     current_jac = True
     lu_ok = False
     sol_valid = False
@@ -297,14 +473,65 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
                     ist[k, _NLU] += 2
                     lu_ok = True
                 converged, n_iter, rate = _collocation4(
-                    t, y, h, Z0, scale, newton_tol, mk, c, par, dk, t0, H, xn, bw, snr, sni,
-                    lur, pivr, luc, pivc, Zt, W, F, dW, fr, fc, yt, tmt, blk, dg, cf, wk, ist,
-                    k)
+                    t,
+                    y,
+                    h,
+                    Z0,
+                    scale,
+                    newton_tol,
+                    mk,
+                    c,
+                    par,
+                    dk,
+                    t0,
+                    H,
+                    xn,
+                    bw,
+                    snr,
+                    sni,
+                    lur,
+                    pivr,
+                    luc,
+                    pivc,
+                    Zt,
+                    W,
+                    F,
+                    dW,
+                    fr,
+                    fc,
+                    yt,
+                    tmt,
+                    blk,
+                    dg,
+                    cf,
+                    wk,
+                    ist,
+                    k,
+                )
                 if not converged:
                     if current_jac:
                         break
-                    _ev(t, y, mk, c, par, dk, t0, H, xn, bw, snr, sni, ft, tmt, True, blk, dg,
-                        cf, wk)
+                    _ev(
+                        t,
+                        y,
+                        mk,
+                        c,
+                        par,
+                        dk,
+                        t0,
+                        H,
+                        xn,
+                        bw,
+                        snr,
+                        sni,
+                        ft,
+                        tmt,
+                        True,
+                        blk,
+                        dg,
+                        cf,
+                        wk,
+                    )
                     for i in range(16):
                         jb[i] = blk[i]
                     ist[k, _NJEV] += 1
@@ -322,8 +549,27 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
                     fin = False
             okn = False
             if fin:
-                okn = _ev(t_new, yn, mk, c, par, dk, t0, H, xn, bw, snr, sni, fn, tmn, False,
-                          blk, dg, cf, wk)
+                okn = _ev(
+                    t_new,
+                    yn,
+                    mk,
+                    c,
+                    par,
+                    dk,
+                    t0,
+                    H,
+                    xn,
+                    bw,
+                    snr,
+                    sni,
+                    fn,
+                    tmn,
+                    False,
+                    blk,
+                    dg,
+                    cf,
+                    wk,
+                )
                 ist[k, _NFEV] += 1
             if not (fin and okn):
                 ist[k, _NREJB] += 1
@@ -338,8 +584,9 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
             if rejected and error_norm > 1.0:
                 for q in range(4):
                     yt[q] = y[q] + err[q]
-                ok2 = _ev(t, yt, mk, c, par, dk, t0, H, xn, bw, snr, sni, ft, tmt, False, blk,
-                          dg, cf, wk)
+                ok2 = _ev(
+                    t, yt, mk, c, par, dk, t0, H, xn, bw, snr, sni, ft, tmt, False, blk, dg, cf, wk
+                )
                 ist[k, _NFEV] += 1
                 if ok2:
                     for q in range(4):
@@ -368,12 +615,12 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
             ist[k, _STATUS] = 3
             dst[k, _STOPT] = t
             break
-        recompute_jac, factor, keep_lu = rk.accepted_factor(n_iter, rate, h_abs, h_abs_old,
-                                                            error_norm, err_old, safety)
+        recompute_jac, factor, keep_lu = rk.accepted_factor(
+            n_iter, rate, h_abs, h_abs_old, error_norm, err_old, safety
+        )
         lu_ok = lu_ok and keep_lu
         if recompute_jac:
-            _ev(t_new, yn, mk, c, par, dk, t0, H, xn, bw, snr, sni, fn, tmn, True, blk, dg,
-                cf, wk)
+            _ev(t_new, yn, mk, c, par, dk, t0, H, xn, bw, snr, sni, fn, tmn, True, blk, dg, cf, wk)
             for i in range(16):
                 jb[i] = blk[i]
             ist[k, _NJEV] += 1
@@ -483,8 +730,7 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
                 SW[k, i, 2] = D
             ist[k, _NSW] = i + 1
             # a fresh integrator in the new coordinates (as the reference restarts)
-            ok = _ev(t, y, mk, c, par, dk, t0, H, xn, bw, snr, sni, f, tm, True, blk, dg, cf,
-                     wk)
+            ok = _ev(t, y, mk, c, par, dk, t0, H, xn, bw, snr, sni, f, tm, True, blk, dg, cf, wk)
             ist[k, _NFEV] += 1
             ist[k, _NJEV] += 1
             if not ok:
@@ -499,8 +745,31 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
             h_abs_old = math.nan
             err_old = math.nan
             if t < t1:
-                h_abs = _initial_step(t, t1, y, f, mk, c, par, dk, t0, H, xn, bw, snr, sni,
-                                      rtol, atol, yt, ft, tmt, blk, dg, cf, wk)
+                h_abs = _initial_step(
+                    t,
+                    t1,
+                    y,
+                    f,
+                    mk,
+                    c,
+                    par,
+                    dk,
+                    t0,
+                    H,
+                    xn,
+                    bw,
+                    snr,
+                    sni,
+                    rtol,
+                    atol,
+                    yt,
+                    ft,
+                    tmt,
+                    blk,
+                    dg,
+                    cf,
+                    wk,
+                )
                 ist[k, _NFEV] += 1
             else:
                 h_abs = math.nan
@@ -515,9 +784,43 @@ def _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def window_sweep(t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, redo, par, deg, rtol, atol,
-                 floor, enter, leave, log_floor, t_samples, j0, Yn, MODEn, BRn, HISTn, GD,
-                 CR, CI, ys, smode, sbranch, dst, ist, SW, nblk):
+def window_sweep(
+    t0,
+    t1,
+    xn,
+    bw,
+    Y,
+    MODE,
+    BR,
+    HIST,
+    SNR,
+    SNI,
+    redo,
+    par,
+    deg,
+    rtol,
+    atol,
+    floor,
+    enter,
+    leave,
+    log_floor,
+    t_samples,
+    j0,
+    Yn,
+    MODEn,
+    BRn,
+    HISTn,
+    GD,
+    CR,
+    CI,
+    ys,
+    smode,
+    sbranch,
+    dst,
+    ist,
+    SW,
+    nblk,
+):
     """Integrate every agent ``k`` with ``redo[k]`` over ``[t0, t1]`` given its neighbour
     input at the nodes (``SNR + i SNI``, (N, M)); results into the ``...n`` arrays, ``GD``
     (end ``d gamma/dt``), ``CR + i CI`` (own ``e^{i gamma}`` at the nodes), the samples
@@ -527,17 +830,78 @@ def window_sweep(t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, redo, par, deg, rt
     for b in prange(nblk):
         lo = (b * n) // nblk
         hi = ((b + 1) * n) // nblk
-        s4 = (np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4),
-              np.empty(4), np.empty(4), np.empty(4), np.empty(4, dtype=np.complex128),
-              np.empty((3, 4)), np.zeros((3, 4)), np.empty((3, 4)), np.empty((3, 4)),
-              np.empty((3, 4)), np.empty((3, 4)), np.empty(4), np.empty(4), np.empty(4),
-              np.empty((ck.NT, 1)), np.empty((ck.NT, 1)), np.empty((ck.NT, 1)),
-              np.empty((ck.NT, 1)), np.empty(16), np.empty(16), np.empty(4), np.empty(4),
-              np.empty(20), np.empty(16), np.empty(4, dtype=np.int64),
-              np.empty(16, dtype=np.complex128), np.empty(4, dtype=np.int64),
-              np.zeros(1, dtype=np.bool_), np.ones(1))
+        s4 = (
+            np.empty(4),
+            np.empty(4),
+            np.empty(4),
+            np.empty(4),
+            np.empty(4),
+            np.empty(4),
+            np.empty(4),
+            np.empty(4),
+            np.empty(4),
+            np.empty(4, dtype=np.complex128),
+            np.empty((3, 4)),
+            np.zeros((3, 4)),
+            np.empty((3, 4)),
+            np.empty((3, 4)),
+            np.empty((3, 4)),
+            np.empty((3, 4)),
+            np.empty(4),
+            np.empty(4),
+            np.empty(4),
+            np.empty((ck.NT, 1)),
+            np.empty((ck.NT, 1)),
+            np.empty((ck.NT, 1)),
+            np.empty((ck.NT, 1)),
+            np.empty(16),
+            np.empty(16),
+            np.empty(4),
+            np.empty(4),
+            np.empty(20),
+            np.empty(16),
+            np.empty(4, dtype=np.int64),
+            np.empty(16, dtype=np.complex128),
+            np.empty(4, dtype=np.int64),
+            np.zeros(1, dtype=np.bool_),
+            np.ones(1),
+        )
         for k in range(lo, hi):
             if redo[k]:
-                _agent_window(k, t0, t1, xn, bw, Y, MODE, BR, HIST, SNR, SNI, par, deg, rtol,
-                              atol, floor, enter, leave, log_floor, t_samples, j0, Yn, MODEn,
-                              BRn, HISTn, GD, CR, CI, ys, smode, sbranch, dst, ist, SW, s4)
+                _agent_window(
+                    k,
+                    t0,
+                    t1,
+                    xn,
+                    bw,
+                    Y,
+                    MODE,
+                    BR,
+                    HIST,
+                    SNR,
+                    SNI,
+                    par,
+                    deg,
+                    rtol,
+                    atol,
+                    floor,
+                    enter,
+                    leave,
+                    log_floor,
+                    t_samples,
+                    j0,
+                    Yn,
+                    MODEn,
+                    BRn,
+                    HISTn,
+                    GD,
+                    CR,
+                    CI,
+                    ys,
+                    smode,
+                    sbranch,
+                    dst,
+                    ist,
+                    SW,
+                    s4,
+                )

@@ -42,24 +42,36 @@ from . import _kernels as kn
 
 __all__ = ["RS", "RIS", "advance_radau", "assemble_dense_jacobian", "batch_run_radau"]
 
-_S6 = 6.0 ** 0.5
+_S6 = 6.0**0.5
 _C = np.array([(4.0 - _S6) / 10.0, (4.0 + _S6) / 10.0, 1.0])
 _E = np.array([-13.0 - 7.0 * _S6, -13.0 + 7.0 * _S6, -1.0]) / 3.0
 _MU_REAL = 3.0 + 3.0 ** (2.0 / 3.0) - 3.0 ** (1.0 / 3.0)
-_MU_COMPLEX = (3.0 + 0.5 * (3.0 ** (1.0 / 3.0) - 3.0 ** (2.0 / 3.0))
-               - 0.5j * (3.0 ** (5.0 / 6.0) + 3.0 ** (7.0 / 6.0)))
-_T = np.array([
-    [0.09443876248897524, -0.14125529502095421, 0.03002919410514742],
-    [0.25021312296533332, 0.20412935229379994, -0.38294211275726192],
-    [1.0, 1.0, 0.0]])
-_TI = np.array([
-    [4.17871859155190428, 0.32768282076106237, 0.52337644549944951],
-    [-4.17871859155190428, -0.32768282076106237, 0.47662355450055044],
-    [0.50287263494578682, -2.57192694985560522, 0.59603920482822492]])
-_P = np.array([
-    [13.0 / 3.0 + 7.0 * _S6 / 3.0, -23.0 / 3.0 - 22.0 * _S6 / 3.0, 10.0 / 3.0 + 5.0 * _S6],
-    [13.0 / 3.0 - 7.0 * _S6 / 3.0, -23.0 / 3.0 + 22.0 * _S6 / 3.0, 10.0 / 3.0 - 5.0 * _S6],
-    [1.0 / 3.0, -8.0 / 3.0, 10.0 / 3.0]])
+_MU_COMPLEX = (
+    3.0
+    + 0.5 * (3.0 ** (1.0 / 3.0) - 3.0 ** (2.0 / 3.0))
+    - 0.5j * (3.0 ** (5.0 / 6.0) + 3.0 ** (7.0 / 6.0))
+)
+_T = np.array(
+    [
+        [0.09443876248897524, -0.14125529502095421, 0.03002919410514742],
+        [0.25021312296533332, 0.20412935229379994, -0.38294211275726192],
+        [1.0, 1.0, 0.0],
+    ]
+)
+_TI = np.array(
+    [
+        [4.17871859155190428, 0.32768282076106237, 0.52337644549944951],
+        [-4.17871859155190428, -0.32768282076106237, 0.47662355450055044],
+        [0.50287263494578682, -2.57192694985560522, 0.59603920482822492],
+    ]
+)
+_P = np.array(
+    [
+        [13.0 / 3.0 + 7.0 * _S6 / 3.0, -23.0 / 3.0 - 22.0 * _S6 / 3.0, 10.0 / 3.0 + 5.0 * _S6],
+        [13.0 / 3.0 - 7.0 * _S6 / 3.0, -23.0 / 3.0 + 22.0 * _S6 / 3.0, 10.0 / 3.0 - 5.0 * _S6],
+        [1.0 / 3.0, -8.0 / 3.0, 10.0 / 3.0],
+    ]
+)
 _NEWTON_MAXITER = 6
 _MIN_FACTOR = 0.2
 _MAX_FACTOR = 10.0
@@ -72,7 +84,7 @@ RIS = ("current_jac", "lu_valid", "sol_valid", "n_rejected_error", "n_newton_fai
 _HABS, _HOLD, _EOLD, _TOLD, _NTOL = range(5)
 _CURJAC, _LUOK, _SOLOK, _NREJE, _NNF = range(5)
 
-_KST = 16   # length of kn's st/ist
+_KST = 16  # length of kn's st/ist
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -210,7 +222,7 @@ def _predict_factor(h_abs, h_abs_old, err, err_old):
         mult = h_abs / h_abs_old * (err_old / err) ** 0.25
     if err == 0.0:
         return math.inf
-    return min(1.0, mult) * err ** -0.25
+    return min(1.0, mult) * err**-0.25
 
 
 # ----------------------------------------------------------- pieces of scipy's Radau step
@@ -287,8 +299,35 @@ def accepted_factor(n_iter, rate, h_abs, h_abs_old, error_norm, err_old, safety)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _collocation(y, h, Z0, scale, tol, par, indptr, indices, dense, LUr, pivr, LUc, pivc,
-                 lub, pivb, luc, pivcb, Z, W, F, dW, fr, fc, yt, jn, auxt, ist):
+def _collocation(
+    y,
+    h,
+    Z0,
+    scale,
+    tol,
+    par,
+    indptr,
+    indices,
+    dense,
+    LUr,
+    pivr,
+    LUc,
+    pivc,
+    lub,
+    pivb,
+    luc,
+    pivcb,
+    Z,
+    W,
+    F,
+    dW,
+    fr,
+    fc,
+    yt,
+    jn,
+    auxt,
+    ist,
+):
     """scipy's ``solve_collocation_system``.  ``Z`` receives the solution.
     Returns ``(converged, n_iter, rate)`` (``rate`` NaN when undefined)."""
     m = y.shape[0]
@@ -315,8 +354,7 @@ def _collocation(y, h, Z0, scale, tol, par, indptr, indices, dense, LUr, pivr, L
         if not finite:
             break
         for q in range(m):
-            fr[q] = (_TI[0, 0] * F[0, q] + _TI[0, 1] * F[1, q] + _TI[0, 2] * F[2, q]
-                     - mr * W[0, q])
+            fr[q] = _TI[0, 0] * F[0, q] + _TI[0, 1] * F[1, q] + _TI[0, 2] * F[2, q] - mr * W[0, q]
             fre = _TI[1, 0] * F[0, q] + _TI[1, 1] * F[1, q] + _TI[1, 2] * F[2, q]
             fim = _TI[2, 0] * F[0, q] + _TI[2, 1] * F[1, q] + _TI[2, 2] * F[2, q]
             fc[q] = complex(fre, fim) - mc * complex(W[1, q], W[2, q])
@@ -333,7 +371,8 @@ def _collocation(y, h, Z0, scale, tol, par, indptr, indices, dense, LUr, pivr, L
         if not math.isnan(dW_norm_old):
             rate = dW_norm / dW_norm_old
         if not math.isnan(rate) and (
-                rate >= 1.0 or rate ** (_NEWTON_MAXITER - k) / (1.0 - rate) * dW_norm > tol):
+            rate >= 1.0 or rate ** (_NEWTON_MAXITER - k) / (1.0 - rate) * dW_norm > tol
+        ):
             break
         if not math.isfinite(dW_norm):
             break
@@ -351,8 +390,31 @@ def _collocation(y, h, Z0, scale, tol, par, indptr, indices, dense, LUr, pivr, L
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _start(y, f, jac, jn, aux, auxt, par, indptr, indices, t_end, rtol, atol, st, ist, ys,
-           buf_t, buf_d, rs, ris, yt, ft, J, dense):
+def _start(
+    y,
+    f,
+    jac,
+    jn,
+    aux,
+    auxt,
+    par,
+    indptr,
+    indices,
+    t_end,
+    rtol,
+    atol,
+    st,
+    ist,
+    ys,
+    buf_t,
+    buf_d,
+    rs,
+    ris,
+    yt,
+    ft,
+    J,
+    dense,
+):
     """Initial ``f``, ``J``, first observation and scipy's ``select_initial_step`` (order 3).
     Returns ``False`` if ``y`` is outside the domain."""
     ok = kn.eval_rhs(y, par, indptr, indices, f, jac, True, aux)
@@ -410,7 +472,7 @@ def _start(y, f, jac, jn, aux, auxt, par, indptr, indices, t_end, rtol, atol, st
     rs[_HABS] = min(100.0 * h0, h1, t_end)
     rs[_HOLD] = math.nan
     rs[_EOLD] = math.nan
-    rs[_NTOL] = max(10.0 * _EPS / rtol, min(0.03, rtol ** 0.5))
+    rs[_NTOL] = max(10.0 * _EPS / rtol, min(0.03, rtol**0.5))
     ris[_CURJAC] = 1
     ris[_LUOK] = 0
     ris[_SOLOK] = 0
@@ -418,9 +480,38 @@ def _start(y, f, jac, jn, aux, auxt, par, indptr, indices, t_end, rtol, atol, st
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def advance_radau(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, floor, st, ist,
-                  buf_t, buf_d, max_steps, rs, ris, Z, y_old, J, LUr, pivr, LUc, pivc,
-                  lub, pivb, luc, pivcb, dense):  # noqa: C901
+def advance_radau(
+    y,
+    f,
+    jac,
+    par,
+    indptr,
+    indices,
+    t_samples,
+    ys,
+    rtol,
+    atol,
+    floor,
+    st,
+    ist,
+    buf_t,
+    buf_d,
+    max_steps,
+    rs,
+    ris,
+    Z,
+    y_old,
+    J,
+    LUr,
+    pivr,
+    LUc,
+    pivc,
+    lub,
+    pivb,
+    luc,
+    pivcb,
+    dense,
+):  # noqa: C901
     """Integrate from ``st[t]`` towards ``t_samples[-1]`` with barrier-safe Radau IIA, for
     at most ``max_steps`` accepted steps (``<= 0``: unlimited).
 
@@ -489,8 +580,31 @@ def advance_radau(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, fl
     dW = np.empty((3, m))
     ZE = np.empty(m)
     if ist[kn._NOUT] == 0:
-        if not _start(y, f, jac, jn, aux, auxt, par, indptr, indices, t_end, rtol, atol, st,
-                      ist, ys, buf_t, buf_d, rs, ris, yt, ft, J, dense):
+        if not _start(
+            y,
+            f,
+            jac,
+            jn,
+            aux,
+            auxt,
+            par,
+            indptr,
+            indices,
+            t_end,
+            rtol,
+            atol,
+            st,
+            ist,
+            ys,
+            buf_t,
+            buf_d,
+            rs,
+            ris,
+            yt,
+            ft,
+            J,
+            dense,
+        ):
             return ist[kn._STATUS]
         while ist[kn._NOUT] < ns and t_samples[ist[kn._NOUT]] <= 0.0:
             ist[kn._NOUT] += 1
@@ -548,8 +662,34 @@ def advance_radau(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, fl
                     ist[kn._NLU] += 2
                     lu_ok = True
                 converged, n_iter, rate = _collocation(
-                    y, h, Z0, scale, newton_tol, par, indptr, indices, dense, LUr, pivr, LUc,
-                    pivc, lub, pivb, luc, pivcb, Zt, W, F, dW, fr, fc, yt, jn, auxt, ist)
+                    y,
+                    h,
+                    Z0,
+                    scale,
+                    newton_tol,
+                    par,
+                    indptr,
+                    indices,
+                    dense,
+                    LUr,
+                    pivr,
+                    LUc,
+                    pivc,
+                    lub,
+                    pivb,
+                    luc,
+                    pivcb,
+                    Zt,
+                    W,
+                    F,
+                    dW,
+                    fr,
+                    fc,
+                    yt,
+                    jn,
+                    auxt,
+                    ist,
+                )
                 if not converged:
                     if current_jac:
                         break
@@ -572,7 +712,7 @@ def advance_radau(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, fl
             okn = False
             if fin:
                 okn = kn.eval_rhs(yn, par, indptr, indices, fn, jn, False, aux)
-            if not (fin and okn):   # barrier: trial end state outside the domain
+            if not (fin and okn):  # barrier: trial end state outside the domain
                 ist[kn._NREJB] += 1
                 h_abs *= 0.5
                 lu_ok = False
@@ -597,7 +737,7 @@ def advance_radau(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, fl
                     error_norm = math.sqrt(acc / m)
                 else:
                     error_norm = math.nan
-            if not math.isfinite(error_norm):   # barrier: never accept on a NaN estimate
+            if not math.isfinite(error_norm):  # barrier: never accept on a NaN estimate
                 h_abs *= 0.5
                 lu_ok = False
                 rejected = True
@@ -615,10 +755,11 @@ def advance_radau(y, f, jac, par, indptr, indices, t_samples, ys, rtol, atol, fl
             ris[_LUOK] = 0
             ist[kn._STATUS] = 3
             break
-        recompute_jac, factor, keep_lu = accepted_factor(n_iter, rate, h_abs, h_abs_old,
-                                                         error_norm, err_old, safety)
+        recompute_jac, factor, keep_lu = accepted_factor(
+            n_iter, rate, h_abs, h_abs_old, error_norm, err_old, safety
+        )
         lu_ok = lu_ok and keep_lu
-        ist[kn._NFEV] += 1            # f_new (evaluated above, with the domain check)
+        ist[kn._NFEV] += 1  # f_new (evaluated above, with the domain check)
         if recompute_jac:
             kn.eval_rhs(yn, par, indptr, indices, fn, jac, True, aux)
             ist[kn._NJEV] += 1
@@ -682,8 +823,21 @@ BATCH_COLS = kn.BATCH_COLS
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def batch_run_radau(pars, y0s, indptr, indices, t_samples, rtol, atol, floor, dense,
-                    keep_traj, summary, y_final, traj):
+def batch_run_radau(
+    pars,
+    y0s,
+    indptr,
+    indices,
+    t_samples,
+    rtol,
+    atol,
+    floor,
+    dense,
+    keep_traj,
+    summary,
+    y_final,
+    traj,
+):
     """Run independent scenarios with :func:`advance_radau`, in parallel over scenarios.
 
     Parameters
@@ -739,9 +893,38 @@ def batch_run_radau(pars, y0s, indptr, indices, t_samples, rtol, atol, floor, de
         pivb = np.zeros((nbk, 4), dtype=np.int64)
         luc = np.zeros((nbk, 16), dtype=np.complex128)
         pivcb = np.zeros((nbk, 4), dtype=np.int64)
-        code = advance_radau(y, f, jac, pars[b], indptr, indices, t_samples, ys, rtol, atol,
-                             floor, st, ist, bt, bd, 0, rs, ris, Z, y_old, J, LUr, pivr, LUc,
-                             pivc, lub, pivb, luc, pivcb, dense)
+        code = advance_radau(
+            y,
+            f,
+            jac,
+            pars[b],
+            indptr,
+            indices,
+            t_samples,
+            ys,
+            rtol,
+            atol,
+            floor,
+            st,
+            ist,
+            bt,
+            bd,
+            0,
+            rs,
+            ris,
+            Z,
+            y_old,
+            J,
+            LUr,
+            pivr,
+            LUc,
+            pivc,
+            lub,
+            pivb,
+            luc,
+            pivcb,
+            dense,
+        )
         row = summary[b]
         row[0] = code
         row[1] = st[kn._T]

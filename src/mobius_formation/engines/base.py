@@ -82,10 +82,10 @@ class EngineRun:
     """What an engine returns (see the module docstring)."""
 
     status: str
-    ys: np.ndarray                    #: (n_out, 4N) states at t_samples[:n_out]
+    ys: np.ndarray  #: (n_out, 4N) states at t_samples[:n_out]
     n_out: int
-    step_t: np.ndarray                #: accepted step times (may be decimated for long runs)
-    step_min_D: np.ndarray            #: min_k D_k/delta_T^2 at those times
+    step_t: np.ndarray  #: accepted step times (may be decimated for long runs)
+    step_min_D: np.ndarray  #: min_k D_k/delta_T^2 at those times
     min_D_ratio: float = 1.0
     min_D_time: float = 0.0
     min_D_agent: int = 0
@@ -124,8 +124,13 @@ class StepObserver:
         self.law = law
         self.transformed = plane == "transformed"
         self.margins = margins_transformed if self.transformed else margins_original
-        self.run = EngineRun(status="success", ys=np.empty((0, y0.size)), n_out=0,
-                             step_t=np.empty(0), step_min_D=np.empty(0))
+        self.run = EngineRun(
+            status="success",
+            ys=np.empty((0, y0.size)),
+            n_out=0,
+            step_t=np.empty(0),
+            step_min_D=np.empty(0),
+        )
         self._t: list[float] = []
         self._d: list[float] = []
         self._V_prev = math.nan

@@ -32,8 +32,14 @@ from .base import EngineRun, read_kernel_stats
 from .chart_radau import ENTER, LEAVE, LOG_FLOOR
 from .radau_numba import DENSE_MAX
 
-__all__ = ["integrate_chart_numba", "pack_chart_params", "mixed_initial_state",
-           "mixed_samples", "mixed_run_info", "warm_up"]
+__all__ = [
+    "integrate_chart_numba",
+    "pack_chart_params",
+    "mixed_initial_state",
+    "mixed_samples",
+    "mixed_run_info",
+    "warm_up",
+]
 
 
 def pack_chart_params(law: ControlLaw) -> np.ndarray:
@@ -41,22 +47,26 @@ def pack_chart_params(law: ControlLaw) -> np.ndarray:
     (transformed plane) plus the image fence radius and whether it exceeds ``|sigma|``."""
     geom = law.geometry
     Rf = float(geom.image_fence_radius)
-    return np.concatenate([kn.pack_params(law, "transformed"),
-                           [Rf, 1.0 if Rf > abs(geom.sigma) else 0.0]])
+    return np.concatenate(
+        [kn.pack_params(law, "transformed"), [Rf, 1.0 if Rf > abs(geom.sigma) else 0.0]]
+    )
 
 
-def mixed_initial_state(law: ControlLaw, plane: str, y0: np.ndarray,
-                        initial_modes: ChartModes | None):
+def mixed_initial_state(
+    law: ControlLaw, plane: str, y0: np.ndarray, initial_modes: ChartModes | None
+):
     """Start of a mixed ordinary/chart run: ``(Y (N, 4), mode, branch)``.  ``y0`` is in
     ``plane``, or already mixed with the modes ``initial_modes``."""
     n = y0.size // 4
     Y0 = np.asarray(y0, dtype=float).reshape(n, 4)
     if initial_modes is not None:
-        return (Y0.copy(), np.array(initial_modes.mode, dtype=bool),
-                np.array(initial_modes.branch, dtype=float))
+        return (
+            Y0.copy(),
+            np.array(initial_modes.mode, dtype=bool),
+            np.array(initial_modes.branch, dtype=float),
+        )
     if plane == "original":
-        rho, s, gam = to_transformed(law.geometry, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2],
-                                     Y0[:, 3])
+        rho, s, gam = to_transformed(law.geometry, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
         Yt = np.column_stack([rho.real, rho.imag, s, gam])
     else:
         Yt = Y0.copy()
@@ -76,18 +86,28 @@ def mixed_samples(law: ControlLaw, plane: str, par, indptr, indices, ysm, smd, s
         ck.sample_terms(ysm, smd, sbr, par, indptr, indices, yo, gaps, sB, slogD)
     if plane == "original" and n_out:
         Yo = yo.reshape(n_out, n, 4)
-        r, v, th = to_original(law.geometry, Yo[..., 0] + 1j * Yo[..., 1], Yo[..., 2],
-                               Yo[..., 3])
+        r, v, th = to_original(law.geometry, Yo[..., 0] + 1j * Yo[..., 1], Yo[..., 2], Yo[..., 3])
         return np.stack([r.real, r.imag, v, th], axis=-1).reshape(n_out, m), gaps, sB, slogD
     return yo, gaps, sB, slogD
 
 
-def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray,
-                          *, rtol: float = 1e-9, atol: float = 1e-12,
-                          resolution_floor: float = 1e-12, progress=None,
-                          max_wall_time: float | None = None, enter: float = ENTER,
-                          leave: float = LEAVE, initial_modes: ChartModes | None = None,
-                          linear: str = "auto", chunk: int | None = None) -> EngineRun:
+def integrate_chart_numba(
+    law: ControlLaw,
+    plane: str,
+    y0: np.ndarray,
+    t_samples: np.ndarray,
+    *,
+    rtol: float = 1e-9,
+    atol: float = 1e-12,
+    resolution_floor: float = 1e-12,
+    progress=None,
+    max_wall_time: float | None = None,
+    enter: float = ENTER,
+    leave: float = LEAVE,
+    initial_modes: ChartModes | None = None,
+    linear: str = "auto",
+    chunk: int | None = None,
+) -> EngineRun:
     """Integrate with per-agent barrier charts, compiled (see the module docstring).
 
     Parameters are those of :func:`~mobius_formation.engines.chart_radau.integrate_chart`
@@ -146,12 +166,52 @@ def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
     t_prev = float(ts[0])
     status = None
     while True:
-        code = ck.advance_chart(y, f, mode, branch, par, indptr, indices, ts, ys, smode,
-                                sbranch, rtol, atol, resolution_floor, enter, leave, LOG_FLOOR,
-                                st, ist, buf_t, buf_l, sw_t, sw_a, sw_to, sw_d, chunk, rs, ris,
-                                Z, y_old, tm, dense, J, jb, LUr, pivr, LUc, pivc, lub, pivb,
-                                luc, pivcb, first)
-        if code == 5:                       # step record full: grow it and go on
+        code = ck.advance_chart(
+            y,
+            f,
+            mode,
+            branch,
+            par,
+            indptr,
+            indices,
+            ts,
+            ys,
+            smode,
+            sbranch,
+            rtol,
+            atol,
+            resolution_floor,
+            enter,
+            leave,
+            LOG_FLOOR,
+            st,
+            ist,
+            buf_t,
+            buf_l,
+            sw_t,
+            sw_a,
+            sw_to,
+            sw_d,
+            chunk,
+            rs,
+            ris,
+            Z,
+            y_old,
+            tm,
+            dense,
+            J,
+            jb,
+            LUr,
+            pivr,
+            LUc,
+            pivc,
+            lub,
+            pivb,
+            luc,
+            pivcb,
+            first,
+        )
+        if code == 5:  # step record full: grow it and go on
             cap *= 2
             buf_t = np.concatenate([buf_t, np.empty(cap - buf_t.size)])
             buf_l = np.concatenate([buf_l, np.empty(cap - buf_l.size)])
@@ -165,8 +225,10 @@ def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
             status = "wall_time_exceeded"
             break
     if code == 4:
-        raise ValueError("initial state is outside the barrier's domain (some D_k <= 0, "
-                         "|s~_k| >= delta_S or |eps P| >= 1)")
+        raise ValueError(
+            "initial state is outside the barrier's domain (some D_k <= 0, "
+            "|s~_k| >= delta_S or |eps P| >= 1)"
+        )
     if status is None:
         status = ck.CSTATUS_NAMES[int(code)]
     n_out = int(ist[ck._NOUT])
@@ -176,8 +238,7 @@ def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
     out, gaps, sB, slogD = mixed_samples(law, plane, par, indptr, indices, ysm, smd, sbr)
     step_t = buf_t[:nb].copy()
     step_logD = buf_l[:nb].copy()
-    run = EngineRun(status=status, ys=out, n_out=n_out, step_t=step_t,
-                    step_min_D=np.exp(step_logD))
+    run = EngineRun(status=status, ys=out, n_out=n_out, step_t=step_t, step_min_D=np.exp(step_logD))
     min_log = float(st[ck._MINLOG])
     run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
     run.min_D_time, run.min_D_agent = float(st[ck._MINLOGT]), int(ist[ck._MINA])
@@ -186,9 +247,11 @@ def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
     message = ""
     if status == "barrier_resolution_lost":
         run.stop_time, run.stop_agent = float(st[ck._STOPT]), int(ist[ck._STOPA])
-        message = ("even the barrier chart cannot represent the margin (exp underflow)"
-                   if ist[ck._STOPK] == 1 else
-                   "an agent fell below the resolution floor before entering the chart")
+        message = (
+            "even the barrier chart cannot represent the margin (exp underflow)"
+            if ist[ck._STOPK] == 1
+            else "an agent fell below the resolution floor before entering the chart"
+        )
     elif status == "wall_time_exceeded":
         run.stop_time, run.stop_agent = t_last, None
     elif status == "step_failed":
@@ -196,17 +259,47 @@ def integrate_chart_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
     run.message = message
     run.t_last = t_last
     run.info = mixed_run_info(
-        "chart-numba", mode, branch, y, rtol, atol, enter, leave, min_log, step_logD,
-        (gaps, sB, slogD), (ysm, smd, sbr), (sw_t, sw_a, sw_to, sw_d, int(ist[ck._NSW])))
-    run.info.update({"jacobian": "analytic, full (dense LU)" if dense else
-                     "analytic, block-diagonal 4x4 per agent (inexact Newton)",
-                     "n_rejected_error": int(ist[ck._NREJE]),
-                     "n_newton_failures": int(ris[4])})
+        "chart-numba",
+        mode,
+        branch,
+        y,
+        rtol,
+        atol,
+        enter,
+        leave,
+        min_log,
+        step_logD,
+        (gaps, sB, slogD),
+        (ysm, smd, sbr),
+        (sw_t, sw_a, sw_to, sw_d, int(ist[ck._NSW])),
+    )
+    run.info.update(
+        {
+            "jacobian": "analytic, full (dense LU)"
+            if dense
+            else "analytic, block-diagonal 4x4 per agent (inexact Newton)",
+            "n_rejected_error": int(ist[ck._NREJE]),
+            "n_newton_failures": int(ris[4]),
+        }
+    )
     return run
 
 
-def mixed_run_info(method: str, mode, branch, y, rtol, atol, enter, leave, min_log,
-                   step_logD, sample_terms, samples, switch_log) -> dict:
+def mixed_run_info(
+    method: str,
+    mode,
+    branch,
+    y,
+    rtol,
+    atol,
+    enter,
+    leave,
+    min_log,
+    step_logD,
+    sample_terms,
+    samples,
+    switch_log,
+) -> dict:
     """The ``info`` of a run in mixed ordinary/chart coordinates (chart-numba, multirate):
     final modes and state, tolerances, closest approach, step and sample records
     (``sample_terms = (gap, B, ln D)``, ``samples = (mixed states, modes, branches)``) and
@@ -214,18 +307,37 @@ def mixed_run_info(method: str, mode, branch, y, rtol, atol, enter, leave, min_l
     gaps, sB, slogD = sample_terms
     ysm, smd, sbr = samples
     sw_t, sw_a, sw_to, sw_d, nsw = switch_log
-    switches = [{"t": float(sw_t[i]), "agent": int(sw_a[i]),
-                 "to": "chart" if sw_to[i] else "ordinary", "D_ratio": float(sw_d[i])}
-                for i in range(min(nsw, sw_t.size))]
-    return {"final_modes": ChartModes(np.array(mode, bool), np.array(branch, float)),
-            "final_mixed_state": np.array(y, float).ravel(), "method": method,
-            "rtol": rtol, "atol": atol, "rhs": "numba",
-            "integrated_plane": "transformed+chart", "enter": enter, "leave": leave,
-            "min_log_D_ratio": min_log, "min_log10_D_ratio": min_log / math.log(10.0),
-            "step_log_D_ratio": step_logD, "sample_gap": gaps, "sample_B": sB,
-            "sample_log_D_ratio": slogD, "sample_mixed": ysm.copy(),
-            "sample_mode": smd.copy(), "sample_branch": sbr.copy(),
-            "chart_switches": switches, "n_chart_switches": nsw}
+    switches = [
+        {
+            "t": float(sw_t[i]),
+            "agent": int(sw_a[i]),
+            "to": "chart" if sw_to[i] else "ordinary",
+            "D_ratio": float(sw_d[i]),
+        }
+        for i in range(min(nsw, sw_t.size))
+    ]
+    return {
+        "final_modes": ChartModes(np.array(mode, bool), np.array(branch, float)),
+        "final_mixed_state": np.array(y, float).ravel(),
+        "method": method,
+        "rtol": rtol,
+        "atol": atol,
+        "rhs": "numba",
+        "integrated_plane": "transformed+chart",
+        "enter": enter,
+        "leave": leave,
+        "min_log_D_ratio": min_log,
+        "min_log10_D_ratio": min_log / math.log(10.0),
+        "step_log_D_ratio": step_logD,
+        "sample_gap": gaps,
+        "sample_B": sB,
+        "sample_log_D_ratio": slogD,
+        "sample_mixed": ysm.copy(),
+        "sample_mode": smd.copy(),
+        "sample_branch": sbr.copy(),
+        "chart_switches": switches,
+        "n_chart_switches": nsw,
+    }
 
 
 def warm_up() -> float:
@@ -240,6 +352,5 @@ def warm_up() -> float:
     rho = 1j * (0.5 * geom.delta_T - geom.sigma) * np.exp(1j * gam)
     y0 = np.column_stack([rho.real, rho.imag, np.full(3, 0.06), gam]).ravel()
     for lin in ("dense", "block"):
-        integrate_chart_numba(law, "transformed", y0, np.array([0.0, 0.1]), linear=lin,
-                              enter=2.0)
+        integrate_chart_numba(law, "transformed", y0, np.array([0.0, 0.1]), linear=lin, enter=2.0)
     return _time.perf_counter() - t0

@@ -51,8 +51,9 @@ def _to_mixed(law: ControlLaw, Yt: np.ndarray, modes: ChartModes) -> np.ndarray:
     geom = law.geometry
     Y = Yt.copy()
     for k in np.flatnonzero(modes.mode):
-        ell, beta, P, s, c = to_chart(geom.delta_T, geom.sigma, complex(Yt[k, 0], Yt[k, 1]),
-                                      Yt[k, 2], Yt[k, 3])
+        ell, beta, P, s, c = to_chart(
+            geom.delta_T, geom.sigma, complex(Yt[k, 0], Yt[k, 1]), Yt[k, 2], Yt[k, 3]
+        )
         Y[k] = (ell, beta, P, s)
         modes.branch[k] = c
     return Y
@@ -93,11 +94,21 @@ def _lyapunov(law: ControlLaw, y: np.ndarray, modes: ChartModes, log_D: np.ndarr
     return g.kappa1 * S - g.K * U + H
 
 
-def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray, *,
-                    rtol: float = 1e-9, atol: float = 1e-12, resolution_floor: float = 1e-12,
-                    progress=None, max_wall_time: float | None = None,
-                    enter: float = ENTER, leave: float = LEAVE,
-                    initial_modes: ChartModes | None = None) -> EngineRun:
+def integrate_chart(
+    law: ControlLaw,
+    plane: str,
+    y0: np.ndarray,
+    t_samples: np.ndarray,
+    *,
+    rtol: float = 1e-9,
+    atol: float = 1e-12,
+    resolution_floor: float = 1e-12,
+    progress=None,
+    max_wall_time: float | None = None,
+    enter: float = ENTER,
+    leave: float = LEAVE,
+    initial_modes: ChartModes | None = None,
+) -> EngineRun:
     """Integrate with per-agent barrier charts (see the module docstring).
 
     ``resolution_floor`` is not used for chart agents (they resolve any representable
@@ -111,7 +122,7 @@ def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
     Y0 = y0.reshape(n, 4)
     if initial_modes is not None:
         modes = ChartModes(initial_modes.mode.copy(), initial_modes.branch.copy())
-        Yt = Y0.copy()                          # mixed layout, kept as given
+        Yt = Y0.copy()  # mixed layout, kept as given
     elif plane == "original":
         rho, s, gam = to_transformed(geom, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
         Yt = np.column_stack([rho.real, rho.imag, s, gam])
@@ -128,8 +139,7 @@ def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
     smode = np.zeros((ns, n), bool)
     sbranch = np.ones((ns, n))
     slogD = np.full((ns, n), np.nan)
-    run = EngineRun(status="success", ys=ys, n_out=0, step_t=np.empty(0),
-                    step_min_D=np.empty(0))
+    run = EngineRun(status="success", ys=ys, n_out=0, step_t=np.empty(0), step_min_D=np.empty(0))
     step_t, step_logD = [], []
     switches: list[dict] = []
     min_log = math.inf
@@ -203,9 +213,14 @@ def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
             first = False
             Yo = _to_ordinary(law, Ym, modes)
             for k in np.flatnonzero(new_mode != modes.mode):
-                switches.append({"t": t, "agent": int(k),
-                                 "to": "chart" if new_mode[k] else "ordinary",
-                                 "D_ratio": float(D[k])})
+                switches.append(
+                    {
+                        "t": t,
+                        "agent": int(k),
+                        "to": "chart" if new_mode[k] else "ordinary",
+                        "D_ratio": float(D[k]),
+                    }
+                )
             newm = ChartModes(new_mode, modes.branch.copy())
             Ynew = Ym.copy()
             enter_k = new_mode & ~modes.mode
@@ -222,9 +237,16 @@ def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
             Dm, _, spr, ok = margins_mixed(law, yy, md)
             return bool(ok and np.all(Dm > 0.0) and np.all(spr < 1.0))
 
-        solver = BarrierRadau(lambda tt, yy, md=md: rhs_mixed(law, yy, md), t, y, t_final,
-                              domain=domain, rtol=rtol, atol=atol,
-                              jac=lambda tt, yy, md=md: jac_mixed(law, yy, md))
+        solver = BarrierRadau(
+            lambda tt, yy, md=md: rhs_mixed(law, yy, md),
+            t,
+            y,
+            t_final,
+            domain=domain,
+            rtol=rtol,
+            atol=atol,
+            jac=lambda tt, yy, md=md: jac_mixed(law, yy, md),
+        )
         switched = False
         while solver.status == "running":
             msg = solver.step()
@@ -259,8 +281,11 @@ def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
                 status, stop = "wall_time_exceeded", (t, None)
                 break
             xch = np.exp(solver.y.reshape(n, 4)[md.mode, 0]) * solver.y.reshape(n, 4)[md.mode, 2]
-            if (np.any(~md.mode & (D < enter)) or np.any(md.mode & (D > leave))
-                    or np.any(np.abs(xch) > 0.5)):
+            if (
+                np.any(~md.mode & (D < enter))
+                or np.any(md.mode & (D > leave))
+                or np.any(np.abs(xch) > 0.5)
+            ):
                 switched = True
                 break
         nfev += int(solver.nfev)
@@ -279,14 +304,26 @@ def integrate_chart(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
     run.n_rejected_barrier = nrej
     run.nfev, run.njev, run.nlu = nfev, njev, nlu
     run.t_last = t
-    run.info = {"final_modes": modes, "final_mixed_state": y.copy(),
-                "method": "chart", "rtol": rtol, "atol": atol, "jacobian": "analytic",
-                "rhs": "numpy", "integrated_plane": "transformed+chart", "enter": enter,
-                "leave": leave, "min_log_D_ratio": min_log,
-                "min_log10_D_ratio": min_log / math.log(10.0),
-                "step_log_D_ratio": np.asarray(step_logD), "sample_gap": gaps[:n_out],
-                "sample_B": sB[:n_out], "sample_log_D_ratio": slogD[:n_out],
-                "sample_mixed": smixed[:n_out], "sample_mode": smode[:n_out],
-                "sample_branch": sbranch[:n_out],
-                "chart_switches": switches}
+    run.info = {
+        "final_modes": modes,
+        "final_mixed_state": y.copy(),
+        "method": "chart",
+        "rtol": rtol,
+        "atol": atol,
+        "jacobian": "analytic",
+        "rhs": "numpy",
+        "integrated_plane": "transformed+chart",
+        "enter": enter,
+        "leave": leave,
+        "min_log_D_ratio": min_log,
+        "min_log10_D_ratio": min_log / math.log(10.0),
+        "step_log_D_ratio": np.asarray(step_logD),
+        "sample_gap": gaps[:n_out],
+        "sample_B": sB[:n_out],
+        "sample_log_D_ratio": slogD[:n_out],
+        "sample_mixed": smixed[:n_out],
+        "sample_mode": smode[:n_out],
+        "sample_branch": sbranch[:n_out],
+        "chart_switches": switches,
+    }
     return run

@@ -83,14 +83,28 @@ def _check_option(name: str, value, lo: float, hi: float, integer: bool = False)
         raise ValueError(f"{name}: must be {kind} in [{lo}, {hi}], got {value!r}")
 
 
-def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray,
-                        *, rtol: float = 1e-9, atol: float = 1e-12,
-                        resolution_floor: float = 1e-12, progress=None,
-                        max_wall_time: float | None = None, enter: float = ENTER,
-                        leave: float = LEAVE, initial_modes: ChartModes | None = None,
-                        nodes: int = 6, wr_tol: float | None = None, window: float = 1.0,
-                        window_max: float = 10.0, max_iter: int = 8,
-                        predictor_order: int = 4, blocks: int | None = None) -> EngineRun:
+def integrate_multirate(
+    law: ControlLaw,
+    plane: str,
+    y0: np.ndarray,
+    t_samples: np.ndarray,
+    *,
+    rtol: float = 1e-9,
+    atol: float = 1e-12,
+    resolution_floor: float = 1e-12,
+    progress=None,
+    max_wall_time: float | None = None,
+    enter: float = ENTER,
+    leave: float = LEAVE,
+    initial_modes: ChartModes | None = None,
+    nodes: int = 6,
+    wr_tol: float | None = None,
+    window: float = 1.0,
+    window_max: float = 10.0,
+    max_iter: int = 8,
+    predictor_order: int = 4,
+    blocks: int | None = None,
+) -> EngineRun:
     """Integrate with per-agent step sizes by waveform relaxation (see the module docstring).
 
     Parameters
@@ -171,8 +185,10 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
     t0 = float(ts[0])
     ok = ck.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, False, J, jb)
     if not ok:
-        raise ValueError("initial state is outside the barrier's domain (some D_k <= 0, "
-                         "|s~_k| >= delta_S or |eps P| >= 1)")
+        raise ValueError(
+            "initial state is outside the barrier's domain (some D_k <= 0, "
+            "|s~_k| >= delta_S or |eps P| >= 1)"
+        )
     ck._observe(t0, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf_l)
     ist[ck._NSTEPS] = 0
     ys = np.empty((ns, m))
@@ -183,8 +199,7 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
     n0 = int(np.searchsorted(ts, t0, side="right"))
     ys[:n0], smode[:n0], sbranch[:n0] = y, mode, branch
     if initial_modes is None:
-        ck._switch(t0, y, mode, branch, par, tm, enter, leave, True, sw_t, sw_a, sw_to, sw_d,
-                   ist)
+        ck._switch(t0, y, mode, branch, par, tm, enter, leave, True, sw_t, sw_a, sw_to, sw_d, ist)
         ck.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, False, J, jb)
     Y = y.reshape(n, 4).copy()
     MODE, BR = mode.copy(), branch.copy()
@@ -202,13 +217,13 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
 
     taylor = _end_derivative_rows(xn, bw, predictor_order)
     tail = _chebyshev_tail_rows(xn)
-    gain = abs(law.gains.K) / law.geometry.sigma ** 2 * max(int(deg.max()) if n else 1, 1)
+    gain = abs(law.gains.K) / law.geometry.sigma**2 * max(int(deg.max()) if n else 1, 1)
     C_prev = None
     H_prev = math.nan
     H = min(float(window), float(window_max), max(t_end - t0, 1e-300))
     H_min = 1e-9 * max(1.0, t_end)
-    totals = np.zeros(len(mk.IST), dtype=np.int64)     # over the accepted sweeps
-    work = np.zeros(len(mk.IST), dtype=np.int64)       # over every sweep
+    totals = np.zeros(len(mk.IST), dtype=np.int64)  # over the accepted sweeps
+    work = np.zeros(len(mk.IST), dtype=np.int64)  # over every sweep
     steps_per_agent = np.zeros(n, dtype=np.int64)
     n_windows = n_sweeps = n_retries = n_interp_rejects = 0
     windows: list[float] = []
@@ -228,9 +243,9 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
         # tolerance on e^{i gamma_j}: an input error d moves an agent's state by about
         # |K|/sigma^2 * deg * H * d over the window, so wr_tol is the state-level target
         tol_c = wr_tol / min(1.0, max(gain * Hw, 0.01))
-        if C_prev is None:      # first window: rotation at the current turn rates
+        if C_prev is None:  # first window: rotation at the current turn rates
             C = c_end[:, None] * np.exp(1j * gd[:, None] * (xn[None, :] * Hw))
-        else:                   # Taylor extrapolation of the last window's interpolant
+        else:  # Taylor extrapolation of the last window's interpolant
             C = _extrapolate(C_prev, taylor, xn * (Hw / H_prev))
         redo = np.ones(n, bool)
         j0 = int(np.searchsorted(ts, t0, side="right"))
@@ -238,11 +253,43 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
         halt = None
         for _sweep in range(max_iter):
             S = adj @ C
-            mk.window_sweep(t0, t1, xn, bw, Y, MODE, BR, HIST,
-                            np.ascontiguousarray(S.real), np.ascontiguousarray(S.imag), redo,
-                            par, deg, rtol, atol, resolution_floor, enter, leave, LOG_FLOOR,
-                            ts, j0, Yn, MODEn, BRn, HISTn, GD, CR, CI, ys, smode, sbranch,
-                            dst, ist_a, SW, blocks)
+            mk.window_sweep(
+                t0,
+                t1,
+                xn,
+                bw,
+                Y,
+                MODE,
+                BR,
+                HIST,
+                np.ascontiguousarray(S.real),
+                np.ascontiguousarray(S.imag),
+                redo,
+                par,
+                deg,
+                rtol,
+                atol,
+                resolution_floor,
+                enter,
+                leave,
+                LOG_FLOOR,
+                ts,
+                j0,
+                Yn,
+                MODEn,
+                BRn,
+                HISTn,
+                GD,
+                CR,
+                CI,
+                ys,
+                smode,
+                sbranch,
+                dst,
+                ist_a,
+                SW,
+                blocks,
+            )
             n_sweeps += 1
             work += ist_a[redo].sum(axis=0)
             codes = ist_a[:, 0]
@@ -273,15 +320,20 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
                 status = "barrier_resolution_lost"
                 stop_time, stop_agent = float(dst[worst, mk._STOPT]), worst
                 st[ck._STOPT], ist[ck._STOPA] = stop_time, worst
-                message = ("even the barrier chart cannot represent the margin (exp underflow)"
-                           if ist_a[worst, mk._STOPK] == 1 else
-                           "an agent fell below the resolution floor before entering the chart")
+                message = (
+                    "even the barrier chart cannot represent the margin (exp underflow)"
+                    if ist_a[worst, mk._STOPK] == 1
+                    else "an agent fell below the resolution floor before entering the chart"
+                )
                 ist[ck._STOPK] = ist_a[worst, mk._STOPK]
             else:
                 status = _STATUS_NAMES.get(code, "step_failed")
                 stop_time, stop_agent = float(dst[worst, mk._STOPT]), worst
-                message = (f"agent {worst}: step size underflow at t = {stop_time:.6g} s"
-                           if code == 3 else f"agent {worst}: state outside the domain")
+                message = (
+                    f"agent {worst}: step size underflow at t = {stop_time:.6g} s"
+                    if code == 3
+                    else f"agent {worst}: state outside the domain"
+                )
             break
         if not converged:
             n_retries += 1
@@ -291,8 +343,10 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
             if H < H_min:
                 status = "step_failed"
                 stop_time = t0
-                message = (f"waveform relaxation did not converge in {max_iter} sweeps even "
-                           f"for windows of {Hw:.3g} s at t = {t0:.6g} s")
+                message = (
+                    f"waveform relaxation did not converge in {max_iter} sweeps even "
+                    f"for windows of {Hw:.3g} s at t = {t0:.6g} s"
+                )
                 break
             continue
         # ------------------------------------------------------------ accept the window
@@ -309,8 +363,9 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
         nsw = ist_a[:, mk._NSW]
         for k in np.flatnonzero(nsw):
             for i in range(min(int(nsw[k]), mk.SWM)):
-                ck._log_switch(SW[k, i, 0], int(k), int(SW[k, i, 1]), SW[k, i, 2], sw_t, sw_a,
-                               sw_to, sw_d, ist)
+                ck._log_switch(
+                    SW[k, i, 0], int(k), int(SW[k, i, 1]), SW[k, i, 2], sw_t, sw_a, sw_to, sw_d, ist
+                )
         if ist[ck._NBUF] >= buf_t.size:
             buf_t = np.concatenate([buf_t, np.empty(buf_t.size)])
             buf_l = np.concatenate([buf_l, np.empty(buf_l.size)])
@@ -319,7 +374,7 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
         ck._observe(t1, yv, MODE, BR, par, indptr, tm, rtol, st, ist, buf_t, buf_l)
         kw = int(np.argmin(dst[:, mk._MINLOG]))
         nb = ist[ck._NBUF] - 1
-        if dst[kw, mk._MINLOG] < buf_l[nb]:       # the window's closest approach
+        if dst[kw, mk._MINLOG] < buf_l[nb]:  # the window's closest approach
             buf_t[nb], buf_l[nb] = dst[kw, mk._MINLOGT], dst[kw, mk._MINLOG]
         n_windows += 1
         windows.append(Hw)
@@ -338,35 +393,56 @@ def integrate_multirate(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: 
     out, gaps, sB, slogD = mixed_samples(law, plane, par, indptr, indices, ysm, smd, sbr)
     nb = int(ist[ck._NBUF])
     step_logD = buf_l[:nb].copy()
-    run = EngineRun(status=status, ys=out, n_out=n_out, step_t=buf_t[:nb].copy(),
-                    step_min_D=np.exp(step_logD))
+    run = EngineRun(
+        status=status, ys=out, n_out=n_out, step_t=buf_t[:nb].copy(), step_min_D=np.exp(step_logD)
+    )
     min_log = float(st[ck._MINLOG])
     run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
     run.min_D_time, run.min_D_agent = float(st[ck._MINLOGT]), int(ist[ck._MINA])
-    read_kernel_stats(run, st, ist, ck)     # then the per-agent counts replace the window's
+    read_kernel_stats(run, st, ist, ck)  # then the per-agent counts replace the window's
     run.n_steps = int(totals[mk._NSTEPS])
     run.n_rejected_barrier = int(totals[mk._NREJB])
-    run.nfev, run.njev, run.nlu = (int(work[mk._NFEV]), int(work[mk._NJEV]),
-                                   int(work[mk._NLU]))
+    run.nfev, run.njev, run.nlu = (int(work[mk._NFEV]), int(work[mk._NJEV]), int(work[mk._NLU]))
     run.stop_time, run.stop_agent = stop_time, stop_agent
     run.message = message
     run.t_last = t0
     run.y_last = None
     run.info = mixed_run_info(
-        "multirate", MODE, BR, Y, rtol, atol, enter, leave, min_log, step_logD,
-        (gaps, sB, slogD), (ysm, smd, sbr), (sw_t, sw_a, sw_to, sw_d, int(ist[ck._NSW])))
-    run.info.update({"jacobian": "analytic, own 4x4 block per agent",
-                "n_rejected_error": int(totals[mk._NREJE]),
-                "n_newton_failures": int(totals[mk._NNF]),
-                "n_windows": n_windows, "n_sweeps": n_sweeps, "n_window_retries": n_retries,
-                "n_interpolation_rejects": n_interp_rejects,
-                "window_min": min(windows) if windows else math.nan,
-                "window_max": max(windows) if windows else math.nan,
-                "agent_steps_all_sweeps": int(work[mk._NSTEPS]),
-                "agent_steps_max": int(steps_per_agent.max()) if n else 0,
-                "agent_steps_median": float(np.median(steps_per_agent)) if n else 0.0,
-                "wr_tol": wr_tol, "nodes": nodes, "blocks": blocks,
-                "threads": numba.get_num_threads(), "cpus": os.cpu_count()})
+        "multirate",
+        MODE,
+        BR,
+        Y,
+        rtol,
+        atol,
+        enter,
+        leave,
+        min_log,
+        step_logD,
+        (gaps, sB, slogD),
+        (ysm, smd, sbr),
+        (sw_t, sw_a, sw_to, sw_d, int(ist[ck._NSW])),
+    )
+    run.info.update(
+        {
+            "jacobian": "analytic, own 4x4 block per agent",
+            "n_rejected_error": int(totals[mk._NREJE]),
+            "n_newton_failures": int(totals[mk._NNF]),
+            "n_windows": n_windows,
+            "n_sweeps": n_sweeps,
+            "n_window_retries": n_retries,
+            "n_interpolation_rejects": n_interp_rejects,
+            "window_min": min(windows) if windows else math.nan,
+            "window_max": max(windows) if windows else math.nan,
+            "agent_steps_all_sweeps": int(work[mk._NSTEPS]),
+            "agent_steps_max": int(steps_per_agent.max()) if n else 0,
+            "agent_steps_median": float(np.median(steps_per_agent)) if n else 0.0,
+            "wr_tol": wr_tol,
+            "nodes": nodes,
+            "blocks": blocks,
+            "threads": numba.get_num_threads(),
+            "cpus": os.cpu_count(),
+        }
+    )
     return run
 
 
@@ -399,8 +475,8 @@ def _chebyshev_tail_rows(xn: np.ndarray) -> np.ndarray:
 def _extrapolate(C_prev: np.ndarray, taylor: np.ndarray, dx: np.ndarray) -> np.ndarray:
     """Taylor extrapolation from the end of the previous window: ``C_prev`` (N, M) node
     values there, ``dx`` (M,) the new nodes' distances from its end in its length units."""
-    coef = C_prev @ taylor.T                              # (N, order + 1)
-    powers = dx[None, :] ** np.arange(taylor.shape[0])[:, None]   # (order + 1, M)
+    coef = C_prev @ taylor.T  # (N, order + 1)
+    powers = dx[None, :] ** np.arange(taylor.shape[0])[:, None]  # (order + 1, M)
     return coef @ powers
 
 
@@ -408,13 +484,19 @@ def _fold_agent_diagnostics(st: np.ndarray, ist: np.ndarray, dst: np.ndarray) ->
     """Fold the per-agent diagnostics of an accepted window into the run's (``ck`` slots)."""
     k = int(np.argmin(dst[:, mk._MINLOG]))
     if dst[k, mk._MINLOG] < st[ck._MINLOG]:
-        st[ck._MINLOG], st[ck._MINLOGT], ist[ck._MINA] = (dst[k, mk._MINLOG],
-                                                          dst[k, mk._MINLOGT], k)
+        st[ck._MINLOG], st[ck._MINLOGT], ist[ck._MINA] = (
+            dst[k, mk._MINLOG],
+            dst[k, mk._MINLOGT],
+            k,
+        )
     st[ck._MAXSPR] = max(st[ck._MAXSPR], float(dst[:, mk._MAXSPR].max()))
     k = int(np.argmin(dst[:, mk._MINCLR]))
     if dst[k, mk._MINCLR] < st[ck._MINCLR]:
-        st[ck._MINCLR], st[ck._MINCLRT], ist[ck._MINCLRA] = (dst[k, mk._MINCLR],
-                                                             dst[k, mk._MINCLRT], k)
+        st[ck._MINCLR], st[ck._MINCLRT], ist[ck._MINCLRA] = (
+            dst[k, mk._MINCLR],
+            dst[k, mk._MINCLRT],
+            k,
+        )
 
 
 def warm_up() -> float:

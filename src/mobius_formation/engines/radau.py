@@ -48,7 +48,8 @@ try:  # private helpers of scipy's Radau; present since scipy 1.0
 except ImportError as exc:  # pragma: no cover - depends on scipy internals
     raise ImportError(
         "mobius_formation's reference engine needs scipy's Radau internals "
-        "(scipy.integrate._ivp.radau); install scipy >= 1.11") from exc
+        "(scipy.integrate._ivp.radau); install scipy >= 1.11"
+    ) from exc
 
 __all__ = ["BarrierRadau", "integrate_radau"]
 
@@ -135,8 +136,17 @@ class BarrierRadau(Radau):
                     LU_complex = self.lu(MU_COMPLEX / h * self.I - J)
 
                 converged, n_iter, Z, rate = solve_collocation_system(
-                    self.fun, t, y, h, Z0, scale, self.newton_tol,
-                    LU_real, LU_complex, self.solve_lu)
+                    self.fun,
+                    t,
+                    y,
+                    h,
+                    Z0,
+                    scale,
+                    self.newton_tol,
+                    LU_real,
+                    LU_complex,
+                    self.solve_lu,
+                )
 
                 if not converged:
                     if current_jac:
@@ -166,8 +176,7 @@ class BarrierRadau(Radau):
             error = self.solve_lu(LU_real, f + ZE)
             scale = atol + np.maximum(np.abs(y), np.abs(y_new)) * rtol
             error_norm = norm(error / scale)
-            safety = 0.9 * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER
-                                                       + n_iter)
+            safety = 0.9 * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + n_iter)
 
             if rejected and error_norm > 1:
                 error = self.solve_lu(LU_real, self.fun(t, y + error) + ZE)
@@ -181,8 +190,7 @@ class BarrierRadau(Radau):
                 continue
 
             if error_norm > 1:
-                factor = predict_factor(h_abs, h_abs_old,
-                                        error_norm, error_norm_old)
+                factor = predict_factor(h_abs, h_abs_old, error_norm, error_norm_old)
                 h_abs *= max(MIN_FACTOR, safety * factor)
 
                 LU_real = None
@@ -233,9 +241,18 @@ class BarrierRadau(Radau):
         return step_accepted, message
 
 
-def integrate_radau(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray, *,
-                    rtol: float = 1e-9, atol: float = 1e-12, resolution_floor: float = 1e-12,
-                    progress=None, max_wall_time: float | None = None) -> EngineRun:
+def integrate_radau(
+    law: ControlLaw,
+    plane: str,
+    y0: np.ndarray,
+    t_samples: np.ndarray,
+    *,
+    rtol: float = 1e-9,
+    atol: float = 1e-12,
+    resolution_floor: float = 1e-12,
+    progress=None,
+    max_wall_time: float | None = None,
+) -> EngineRun:
     """Reference engine: :class:`BarrierRadau` with the analytic Jacobian and numpy RHS.
 
     See :mod:`mobius_formation.engines.base` for the contract.  ``progress`` is an object
@@ -252,8 +269,16 @@ def integrate_radau(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
         return bool(np.all(d > 0.0) and np.all(spr < 1.0))
 
     t_final = float(t_samples[-1])
-    solver = BarrierRadau(lambda t, yy: fun(law, yy), 0.0, y0, t_final, domain=domain,
-                          rtol=rtol, atol=atol, jac=lambda t, yy: jacf(law, yy))
+    solver = BarrierRadau(
+        lambda t, yy: fun(law, yy),
+        0.0,
+        y0,
+        t_final,
+        domain=domain,
+        rtol=rtol,
+        atol=atol,
+        jac=lambda t, yy: jacf(law, yy),
+    )
     obs = StepObserver(law, plane, y0, rtol)
     ns = t_samples.size
     ys = np.empty((ns, y0.size))
@@ -294,6 +319,11 @@ def integrate_radau(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.n
     run.t_last, run.y_last = float(solver.t), np.array(solver.y)
     run.n_rejected_barrier = solver.barrier_rejections
     run.nfev, run.njev, run.nlu = int(solver.nfev), int(solver.njev), int(solver.nlu)
-    run.info = {"method": "radau", "rtol": rtol, "atol": atol, "jacobian": "analytic",
-                "rhs": "numpy"}
+    run.info = {
+        "method": "radau",
+        "rtol": rtol,
+        "atol": atol,
+        "jacobian": "analytic",
+        "rhs": "numpy",
+    }
     return run

@@ -43,17 +43,28 @@ def uses_full_jacobian(n_agents: int) -> bool:
     the full Jacobian for ``n_agents`` (exact Newton, ``4N <= DENSE_MAX``) rather than its
     4x4 diagonal blocks."""
     return 4 * n_agents <= DENSE_MAX
+
+
 #: Step-record capacity (``EngineRun.step_t``); longer runs are decimated by pairs, keeping
 #: the closest approach of each pair.
 RECORD_CAPACITY = 1 << 16
 
 
-def integrate_radau_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray,
-                          *, rtol: float = 1e-9, atol: float = 1e-12,
-                          resolution_floor: float = 1e-12, progress=None,
-                          max_wall_time: float | None = None, linear: str = "auto",
-                          chunk: int | None = None,
-                          record_capacity: int = RECORD_CAPACITY) -> EngineRun:
+def integrate_radau_numba(
+    law: ControlLaw,
+    plane: str,
+    y0: np.ndarray,
+    t_samples: np.ndarray,
+    *,
+    rtol: float = 1e-9,
+    atol: float = 1e-12,
+    resolution_floor: float = 1e-12,
+    progress=None,
+    max_wall_time: float | None = None,
+    linear: str = "auto",
+    chunk: int | None = None,
+    record_capacity: int = RECORD_CAPACITY,
+) -> EngineRun:
     """Barrier-safe Radau IIA (order 5), compiled.
 
     Parameters
@@ -128,9 +139,38 @@ def integrate_radau_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
     t_prev = 0.0
     status = None
     while True:
-        code = rk.advance_radau(y, f, jac, par, indptr, indices, ts, ys, rtol, atol,
-                                resolution_floor, st, ist, buf_t, buf_d, chunk, rs, ris, Z,
-                                y_old, J, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb, dense)
+        code = rk.advance_radau(
+            y,
+            f,
+            jac,
+            par,
+            indptr,
+            indices,
+            ts,
+            ys,
+            rtol,
+            atol,
+            resolution_floor,
+            st,
+            ist,
+            buf_t,
+            buf_d,
+            chunk,
+            rs,
+            ris,
+            Z,
+            y_old,
+            J,
+            LUr,
+            pivr,
+            LUc,
+            pivc,
+            lub,
+            pivb,
+            luc,
+            pivcb,
+            dense,
+        )
         if progress is not None:
             progress.update(st[kn._T] - t_prev)
             t_prev = st[kn._T]
@@ -140,14 +180,20 @@ def integrate_radau_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
             status = "wall_time_exceeded"
             break
     if code == 4:
-        raise ValueError("initial state is outside the barrier's domain (some D_k <= 0 or "
-                         "|s~_k| >= delta_S)")
+        raise ValueError(
+            "initial state is outside the barrier's domain (some D_k <= 0 or |s~_k| >= delta_S)"
+        )
     if status is None:
         status = kn.STATUS_NAMES[int(code)]
     n_out = int(ist[kn._NOUT])
     nb = int(ist[kn._NBUF])
-    run = EngineRun(status=status, ys=ys[:n_out], n_out=n_out, step_t=buf_t[:nb].copy(),
-                    step_min_D=buf_d[:nb].copy())
+    run = EngineRun(
+        status=status,
+        ys=ys[:n_out],
+        n_out=n_out,
+        step_t=buf_t[:nb].copy(),
+        step_min_D=buf_d[:nb].copy(),
+    )
     run.min_D_ratio = float(st[kn._MIND])
     run.min_D_time = float(st[kn._MINDT])
     run.min_D_agent = int(ist[kn._MINDA])
@@ -159,13 +205,20 @@ def integrate_radau_numba(law: ControlLaw, plane: str, y0: np.ndarray, t_samples
     if status == "step_failed":
         run.message = f"step size underflow at t = {st[kn._T]:.6g} s"
     run.t_last, run.y_last = float(st[kn._T]), y.copy()
-    run.info = {"method": "radau-numba", "rtol": rtol, "atol": atol,
-                "scheme": "Radau IIA (3 stages, order 5), scipy's step control",
-                "jacobian": "analytic, full (dense LU)" if dense else
-                "analytic, block-diagonal 4x4 per agent (inexact Newton)",
-                "rhs": "numba", "linear": "dense" if dense else "block",
-                "n_rejected_error": int(ris[3]), "n_newton_failures": int(ris[4]),
-                "record_stride": int(ist[kn._STRIDE])}
+    run.info = {
+        "method": "radau-numba",
+        "rtol": rtol,
+        "atol": atol,
+        "scheme": "Radau IIA (3 stages, order 5), scipy's step control",
+        "jacobian": "analytic, full (dense LU)"
+        if dense
+        else "analytic, block-diagonal 4x4 per agent (inexact Newton)",
+        "rhs": "numba",
+        "linear": "dense" if dense else "block",
+        "n_rejected_error": int(ris[3]),
+        "n_newton_failures": int(ris[4]),
+        "record_stride": int(ist[kn._STRIDE]),
+    }
     return run
 
 

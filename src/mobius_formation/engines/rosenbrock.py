@@ -33,18 +33,29 @@ DEFAULT_SCHEME = "rodas5p"
 
 def _csr(law: ControlLaw) -> tuple[np.ndarray, np.ndarray]:
     g = law.graph
-    return (np.ascontiguousarray(g.indptr, dtype=np.int64),
-            np.ascontiguousarray(g.indices, dtype=np.int64))
+    return (
+        np.ascontiguousarray(g.indptr, dtype=np.int64),
+        np.ascontiguousarray(g.indices, dtype=np.int64),
+    )
 
 
-def integrate_rosenbrock(law: ControlLaw, plane: str, y0: np.ndarray, t_samples: np.ndarray, *,
-                         rtol: float = 1e-9, atol: float = 1e-12,
-                         resolution_floor: float = 1e-12, progress=None,
-                         max_wall_time: float | None = None, h_max: float = math.inf,
-                         chunk: int | None = None,
-                         record_capacity: int = RECORD_CAPACITY,
-                         margin_control: bool = False,
-                         scheme: str = DEFAULT_SCHEME) -> EngineRun:
+def integrate_rosenbrock(
+    law: ControlLaw,
+    plane: str,
+    y0: np.ndarray,
+    t_samples: np.ndarray,
+    *,
+    rtol: float = 1e-9,
+    atol: float = 1e-12,
+    resolution_floor: float = 1e-12,
+    progress=None,
+    max_wall_time: float | None = None,
+    h_max: float = math.inf,
+    chunk: int | None = None,
+    record_capacity: int = RECORD_CAPACITY,
+    margin_control: bool = False,
+    scheme: str = DEFAULT_SCHEME,
+) -> EngineRun:
     """Compiled engine: ROS34PW2 with the block-diagonal analytic Jacobian.
 
     Parameters
@@ -97,9 +108,30 @@ def integrate_rosenbrock(law: ControlLaw, plane: str, y0: np.ndarray, t_samples:
     t_prev = 0.0
     status = None
     while True:
-        status_code = kn.advance(y, f, jac, par, indptr, indices, ts, ys, rtol, atol,
-                                 resolution_floor, st, ist, buf_t, buf_d, chunk, h_max,
-                                 margin_control, tg, ta, tc, tp)
+        status_code = kn.advance(
+            y,
+            f,
+            jac,
+            par,
+            indptr,
+            indices,
+            ts,
+            ys,
+            rtol,
+            atol,
+            resolution_floor,
+            st,
+            ist,
+            buf_t,
+            buf_d,
+            chunk,
+            h_max,
+            margin_control,
+            tg,
+            ta,
+            tc,
+            tp,
+        )
         if progress is not None:
             progress.update(st[0] - t_prev)
             t_prev = st[0]
@@ -109,26 +141,38 @@ def integrate_rosenbrock(law: ControlLaw, plane: str, y0: np.ndarray, t_samples:
             status = "wall_time_exceeded"
             break
     if status_code == 4:
-        raise ValueError("initial state is outside the barrier's domain (some D_k <= 0 or "
-                         "|s~_k| >= delta_S)")
+        raise ValueError(
+            "initial state is outside the barrier's domain (some D_k <= 0 or |s~_k| >= delta_S)"
+        )
     if status is None:
         status = kn.STATUS_NAMES[int(status_code)]
     n_out = int(ist[1])
     nb = int(ist[11])
-    run = EngineRun(status=status, ys=ys[:n_out], n_out=n_out, step_t=buf_t[:nb].copy(),
-                    step_min_D=buf_d[:nb].copy())
+    run = EngineRun(
+        status=status,
+        ys=ys[:n_out],
+        n_out=n_out,
+        step_t=buf_t[:nb].copy(),
+        step_min_D=buf_d[:nb].copy(),
+    )
     run.min_D_ratio, run.min_D_time, run.min_D_agent = float(st[3]), float(st[4]), int(ist[7])
-    read_kernel_stats(run, st, ist, kn)     # same slot layout as _kernels
+    read_kernel_stats(run, st, ist, kn)  # same slot layout as _kernels
     if status == "barrier_resolution_lost":
         run.stop_time, run.stop_agent = float(st[12]), int(ist[10])
     elif status == "wall_time_exceeded":
         run.stop_time = float(st[0])
     if status == "step_failed":
         run.message = f"step size underflow at t = {st[0]:.6g} s"
-    run.info = {"method": "rosenbrock", "scheme": "ROS34PW2 (Rosenbrock-W, order 3(2), "
-                "L-stable)", "jacobian": "analytic, block-diagonal 4x4 per agent",
-                "rhs": "numba", "rtol": rtol, "atol": atol,
-                "n_rejected_error": int(ist[14]), "record_stride": int(ist[12])}
+    run.info = {
+        "method": "rosenbrock",
+        "scheme": "ROS34PW2 (Rosenbrock-W, order 3(2), L-stable)",
+        "jacobian": "analytic, block-diagonal 4x4 per agent",
+        "rhs": "numba",
+        "rtol": rtol,
+        "atol": atol,
+        "n_rejected_error": int(ist[14]),
+        "record_stride": int(ist[12]),
+    }
     return run
 
 

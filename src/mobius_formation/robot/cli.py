@@ -17,17 +17,33 @@ ScenarioArg = Annotated[str, typer.Argument(help="Built-in scenario name or path
 RobotOpt = Annotated[str, typer.Option("--robot", help="Robot profile: 'khepera4' or a .toml.")]
 RateOpt = Annotated[float, typer.Option("--rate", help="Control loop rate [Hz].")]
 TransportOpt = Annotated[str, typer.Option("--transport", help="ros2 (Cyclone DDS) or ros1.")]
-RobotsOpt = Annotated[str | None, typer.Option(
-    "--robots", help="Comma-separated robot names in agent order (default k1,k2,...).")]
-PoseStyleOpt = Annotated[str, typer.Option(
-    "--pose-style", help="vrpn_client_ros (/vrpn_client_node/<name>/pose) or vrpn_mocap "
-    "(/vrpn_mocap/<name>/pose).")]
-PosePatternOpt = Annotated[str | None, typer.Option(
-    "--pose-topic", help="Pose topic pattern with {name}; overrides --pose-style.")]
-CmdPatternOpt = Annotated[str, typer.Option("--cmd-topic",
-                                            help="Command topic pattern with {name}.")]
-TopicOpt = Annotated[list[str] | None, typer.Option(
-    "--topic", help="Per-robot override ROBOT.pose=TOPIC or ROBOT.cmd=TOPIC (repeatable).")]
+RobotsOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--robots", help="Comma-separated robot names in agent order (default k1,k2,...)."
+    ),
+]
+PoseStyleOpt = Annotated[
+    str,
+    typer.Option(
+        "--pose-style",
+        help="vrpn_client_ros (/vrpn_client_node/<name>/pose) or vrpn_mocap "
+        "(/vrpn_mocap/<name>/pose).",
+    ),
+]
+PosePatternOpt = Annotated[
+    str | None,
+    typer.Option("--pose-topic", help="Pose topic pattern with {name}; overrides --pose-style."),
+]
+CmdPatternOpt = Annotated[
+    str, typer.Option("--cmd-topic", help="Command topic pattern with {name}.")
+]
+TopicOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--topic", help="Per-robot override ROBOT.pose=TOPIC or ROBOT.cmd=TOPIC (repeatable)."
+    ),
+]
 
 
 def _err(msg: str, code: int = 2):
@@ -47,11 +63,16 @@ def _setup(scenario: str, robot: str, robots: str | None):
         profile = get_profile(robot)
     except ProfileError as exc:
         _err(f"error: {exc}")
-    names = ([n.strip() for n in robots.split(",") if n.strip()] if robots
-             else [f"k{k + 1}" for k in range(problem.n)])
+    names = (
+        [n.strip() for n in robots.split(",") if n.strip()]
+        if robots
+        else [f"k{k + 1}" for k in range(problem.n)]
+    )
     if len(names) != problem.n:
-        _err(f"error: --robots gives {len(names)} names ({', '.join(names)}) but scenario "
-             f"{problem.name!r} has {problem.n} agents")
+        _err(
+            f"error: --robots gives {len(names)} names ({', '.join(names)}) but scenario "
+            f"{problem.name!r} has {problem.n} agents"
+        )
     return problem, profile, names
 
 
@@ -74,15 +95,20 @@ def _safety(pose_timeout, min_margin, min_clearance):
     from .loop import SafetyConfig
 
     try:
-        return SafetyConfig(pose_timeout_s=pose_timeout, min_barrier_margin=min_margin,
-                            min_fence_clearance_m=min_clearance)
+        return SafetyConfig(
+            pose_timeout_s=pose_timeout,
+            min_barrier_margin=min_margin,
+            min_fence_clearance_m=min_clearance,
+        )
     except ValueError as exc:
         _err(f"error: {exc}")
 
 
 def _logging(verbose: bool) -> None:
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
-                        format="%(asctime)s %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(message)s",
+    )
 
 
 def register(app: typer.Typer) -> None:
@@ -93,18 +119,23 @@ def register(app: typer.Typer) -> None:
         scenario: ScenarioArg,
         robot: RobotOpt = "khepera4",
         rate: RateOpt = 50.0,
-        duration: Annotated[float | None, typer.Option(
-            help="Horizon [s] (default: the scenario's t_final).")] = None,
+        duration: Annotated[
+            float | None, typer.Option(help="Horizon [s] (default: the scenario's t_final).")
+        ] = None,
         robots: RobotsOpt = None,
         pose_timeout: Annotated[float, typer.Option(help="Pose watchdog [s].")] = 0.2,
-        min_margin: Annotated[float, typer.Option(
-            help="Stop-all barrier margin D/delta_T^2.")] = 1e-3,
-        min_clearance: Annotated[float, typer.Option(
-            help="Stop-all geofence clearance [m].")] = 0.0,
+        min_margin: Annotated[
+            float, typer.Option(help="Stop-all barrier margin D/delta_T^2.")
+        ] = 1e-3,
+        min_clearance: Annotated[
+            float, typer.Option(help="Stop-all geofence clearance [m].")
+        ] = 0.0,
         latency: Annotated[float, typer.Option(help="Command latency [s].")] = 0.0,
         json_out: Annotated[Path | None, typer.Option("--json", help="Write the numbers.")] = None,
-        out: Annotated[Path | None, typer.Option(
-            help="Write the simulated sampled-data run in the results format here.")] = None,
+        out: Annotated[
+            Path | None,
+            typer.Option(help="Write the simulated sampled-data run in the results format here."),
+        ] = None,
     ) -> None:
         """Simulate the sampled-data loop under the robot's limits; a GO / NO-GO checklist."""
         from .fleet import FleetOptions
@@ -113,15 +144,28 @@ def register(app: typer.Typer) -> None:
 
         problem, profile, names = _setup(scenario, robot, robots)
         safety = _safety(pose_timeout, min_margin, min_clearance)
-        rep = run_preflight(problem, profile, rate, duration, safety, names,
-                            fleet_options=FleetOptions(cmd_latency_s=latency, cmd_timeout_s=1e9))
+        rep = run_preflight(
+            problem,
+            profile,
+            rate,
+            duration,
+            safety,
+            names,
+            fleet_options=FleetOptions(cmd_latency_s=latency, cmd_timeout_s=1e9),
+        )
         typer.echo(format_report(problem, rep))
         if json_out is not None:
             from ..results import json_safe
 
-            json_out.write_text(json.dumps(json_safe(
-                {"ok": rep.ok, "items": [it.__dict__ for it in rep.items], **rep.summary}),
-                indent=2) + "\n")
+            json_out.write_text(
+                json.dumps(
+                    json_safe(
+                        {"ok": rep.ok, "items": [it.__dict__ for it in rep.items], **rep.summary}
+                    ),
+                    indent=2,
+                )
+                + "\n"
+            )
         if out is not None and len(rep.recorder.ticks) > 1:
             from ..results import write_results
             from .record import run_to_result
@@ -137,23 +181,30 @@ def register(app: typer.Typer) -> None:
         robots: RobotsOpt = None,
         robot: RobotOpt = "khepera4",
         rate: RateOpt = 50.0,
-        duration: Annotated[float | None, typer.Option(
-            help="Stop after this long [s] (default: run until Ctrl-C).")] = None,
-        record: Annotated[Path | None, typer.Option(
-            help="Record to this directory: bag/ (MCAP), results/, events.jsonl.")] = None,
+        duration: Annotated[
+            float | None, typer.Option(help="Stop after this long [s] (default: run until Ctrl-C).")
+        ] = None,
+        record: Annotated[
+            Path | None,
+            typer.Option(help="Record to this directory: bag/ (MCAP), results/, events.jsonl."),
+        ] = None,
         pose_style: PoseStyleOpt = "vrpn_client_ros",
         pose_topic: PosePatternOpt = None,
         cmd_topic: CmdPatternOpt = "/{name}/cmd_vel",
         topic: TopicOpt = None,
         pose_timeout: Annotated[float, typer.Option(help="Pose watchdog [s].")] = 0.2,
-        min_margin: Annotated[float, typer.Option(
-            help="Stop-all barrier margin D/delta_T^2.")] = 1e-3,
-        min_clearance: Annotated[float, typer.Option(
-            help="Stop-all geofence clearance [m].")] = 0.0,
-        wait: Annotated[float, typer.Option(
-            help="Wait this long for endpoints and first poses [s].")] = 30.0,
-        domain: Annotated[int | None, typer.Option(
-            help="ROS 2 domain (default ROS_DOMAIN_ID or 0).")] = None,
+        min_margin: Annotated[
+            float, typer.Option(help="Stop-all barrier margin D/delta_T^2.")
+        ] = 1e-3,
+        min_clearance: Annotated[
+            float, typer.Option(help="Stop-all geofence clearance [m].")
+        ] = 0.0,
+        wait: Annotated[
+            float, typer.Option(help="Wait this long for endpoints and first poses [s].")
+        ] = 30.0,
+        domain: Annotated[
+            int | None, typer.Option(help="ROS 2 domain (default ROS_DOMAIN_ID or 0).")
+        ] = None,
         frame_id: Annotated[str, typer.Option(help="Frame of the poses.")] = "world",
         verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
     ) -> None:
@@ -167,9 +218,21 @@ def register(app: typer.Typer) -> None:
         kw = {"domain": domain} if transport == "ros2" else {}
         if transport not in ("ros2", "ros1"):
             _err(f"error: --transport {transport!r}: use ros2 or ros1")
-        outcome = run_controller(problem, transport, names, topics, profile, rate, safety,
-                                 duration, record, wait, frame_id=frame_id, io_kwargs=kw,
-                                 on_start=lambda m: typer.echo(m, err=True))
+        outcome = run_controller(
+            problem,
+            transport,
+            names,
+            topics,
+            profile,
+            rate,
+            safety,
+            duration,
+            record,
+            wait,
+            frame_id=frame_id,
+            io_kwargs=kw,
+            on_start=lambda m: typer.echo(m, err=True),
+        )
         typer.echo(f"{outcome.status}: {outcome.message}")
         for name, p in outcome.files.items():
             typer.echo(f"  {name}: {p}")
@@ -190,9 +253,13 @@ def register(app: typer.Typer) -> None:
         yaw_noise: Annotated[float, typer.Option(help="Yaw noise std [rad].")] = 0.0,
         latency: Annotated[float, typer.Option(help="Command latency [s].")] = 0.0,
         drop: Annotated[float, typer.Option(help="Pose drop probability.")] = 0.0,
-        blackout: Annotated[list[str] | None, typer.Option(
-            help="ROBOT:T0:T1 - no poses for ROBOT from T0 to T1 s after the first command "
-                 "(repeatable).")] = None,
+        blackout: Annotated[
+            list[str] | None,
+            typer.Option(
+                help="ROBOT:T0:T1 - no poses for ROBOT from T0 to T1 s after the first command "
+                "(repeatable)."
+            ),
+        ] = None,
         duration: Annotated[float | None, typer.Option(help="Stop after [s].")] = None,
         log: Annotated[Path | None, typer.Option(help="Write a JSON log here on exit.")] = None,
         seed: Annotated[int | None, typer.Option(help="Noise seed.")] = None,
@@ -216,11 +283,29 @@ def register(app: typer.Typer) -> None:
                 _err(f"error: blackout robot {b.robot!r} is not one of {names}")
         if transport not in ("ros2", "ros1"):
             _err(f"error: --transport {transport!r}: use ros2 or ros1")
-        opts = FleetOptions(pose_noise_m=noise, yaw_noise_rad=yaw_noise, cmd_latency_s=latency,
-                            drop_probability=drop, seed=seed)
+        opts = FleetOptions(
+            pose_noise_m=noise,
+            yaw_noise_rad=yaw_noise,
+            cmd_latency_s=latency,
+            drop_probability=drop,
+            seed=seed,
+        )
         kw = {"domain": domain} if transport == "ros2" else {}
-        out = run_fleet(problem, transport, names, topics, profile, mocap_rate, options=opts,
-                        blackouts=bl, duration=duration, log_path=log, frame_id=frame_id,
-                        io_kwargs=kw)
-        typer.echo(f"fleet-sim stopped; commands received per robot: "
-                   f"{dict(zip(names, out['n_commands'], strict=True))}")
+        out = run_fleet(
+            problem,
+            transport,
+            names,
+            topics,
+            profile,
+            mocap_rate,
+            options=opts,
+            blackouts=bl,
+            duration=duration,
+            log_path=log,
+            frame_id=frame_id,
+            io_kwargs=kw,
+        )
+        typer.echo(
+            f"fleet-sim stopped; commands received per robot: "
+            f"{dict(zip(names, out['n_commands'], strict=True))}"
+        )

@@ -57,7 +57,7 @@ def arc_step(x, y, yaw, v, w, h):
     small = np.abs(dth) < 1e-9
     # sinc-like factors, stable for w -> 0
     with np.errstate(divide="ignore", invalid="ignore"):
-        a = np.where(small, h * (1 - dth ** 2 / 6), np.sin(dth) / np.where(small, 1.0, w))
+        a = np.where(small, h * (1 - dth**2 / 6), np.sin(dth) / np.where(small, 1.0, w))
         b = np.where(small, h * dth / 2, (1 - np.cos(dth)) / np.where(small, 1.0, w))
     c, s = np.cos(yaw), np.sin(yaw)
     return x + v * (a * c - b * s), y + v * (a * s + b * c), yaw + dth
@@ -105,7 +105,7 @@ class FleetModel:
         while self._pending and self._pending[0][0] <= self.t + 1e-12:
             _, k, v, w = self._pending.popleft()
             sat = saturate(self.profile, [v], [w])
-            self.v[k] = 0.0 if v == 0.0 else sat.v[0]   # a zero twist is a stop, not v_min
+            self.v[k] = 0.0 if v == 0.0 else sat.v[0]  # a zero twist is a stop, not v_min
             self.w[k] = sat.omega[0] if v != 0.0 or w != 0.0 else 0.0
             self.t_cmd[k] = self.t
 
@@ -127,8 +127,11 @@ class FleetModel:
         y = self.y + (self.rng.normal(0, o.pose_noise_m, n) if o.pose_noise_m > 0 else 0.0)
         yaw = self.yaw + (self.rng.normal(0, o.yaw_noise_rad, n) if o.yaw_noise_rad > 0 else 0.0)
         yaw = np.angle(np.exp(1j * yaw))
-        ok = (self.rng.random(n) >= o.drop_probability) if o.drop_probability > 0 else \
-            np.ones(n, dtype=bool)
+        ok = (
+            (self.rng.random(n) >= o.drop_probability)
+            if o.drop_probability > 0
+            else np.ones(n, dtype=bool)
+        )
         return x, y, yaw, ok
 
 

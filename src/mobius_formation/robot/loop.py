@@ -35,8 +35,14 @@ from ..feasibility import check_feasibility
 from ..problem import InitialState, Problem
 from .profiles import RobotProfile, saturate
 
-__all__ = ["SafetyConfig", "ControlLoop", "TickOutput", "InfeasibleStartError", "LoopEvent",
-           "wrap_angle"]
+__all__ = [
+    "SafetyConfig",
+    "ControlLoop",
+    "TickOutput",
+    "InfeasibleStartError",
+    "LoopEvent",
+    "wrap_angle",
+]
 
 log = logging.getLogger("mobius_formation.robot")
 
@@ -163,11 +169,20 @@ class ControlLoop:
         controlled robots jump to it at the first command.
     """
 
-    def __init__(self, problem: Problem, names: list[str], profile: RobotProfile,
-                 rate_hz: float = 50.0, safety: SafetyConfig | None = None, v0=None):
+    def __init__(
+        self,
+        problem: Problem,
+        names: list[str],
+        profile: RobotProfile,
+        rate_hz: float = 50.0,
+        safety: SafetyConfig | None = None,
+        v0=None,
+    ):
         if len(names) != problem.n:
-            raise ValueError(f"robots: {len(names)} names given ({', '.join(names)}) but the "
-                             f"scenario {problem.name!r} has {problem.n} agents")
+            raise ValueError(
+                f"robots: {len(names)} names given ({', '.join(names)}) but the "
+                f"scenario {problem.name!r} has {problem.n} agents"
+            )
         if len(set(names)) != len(names):
             raise ValueError(f"robots: names must be distinct, got {names}")
         if not (math.isfinite(rate_hz) and rate_hz > 0):
@@ -220,7 +235,7 @@ class ControlLoop:
         report = check_feasibility(prob)
         for msg in report.violations:
             if msg.startswith("agents["):
-                k = int(msg[len("agents["):msg.index("]")])
+                k = int(msg[len("agents[") : msg.index("]")])
                 reasons.append((self.names[k], msg.split(": ", 1)[1]))
             else:
                 reasons.append(("all", msg))
@@ -228,25 +243,39 @@ class ControlLoop:
         s = self.safety
         for k in range(self.n):
             if m["D_ratio"][k] < s.min_barrier_margin and m["D_ratio"][k] > 0:
-                reasons.append((self.names[k], f"barrier margin D/delta_T^2 = "
-                                f"{m['D_ratio'][k]:.3g} is already below the safety threshold "
-                                f"{s.min_barrier_margin:g}"))
-            if m["fence_clearance_m"][k] < s.min_fence_clearance_m and \
-                    m["fence_clearance_m"][k] > 0:
-                reasons.append((self.names[k], f"geofence clearance "
-                                f"{m['fence_clearance_m'][k]:.3g} m is below the safety "
-                                f"threshold {s.min_fence_clearance_m:g} m"))
+                reasons.append(
+                    (
+                        self.names[k],
+                        f"barrier margin D/delta_T^2 = "
+                        f"{m['D_ratio'][k]:.3g} is already below the safety threshold "
+                        f"{s.min_barrier_margin:g}",
+                    )
+                )
+            if (
+                m["fence_clearance_m"][k] < s.min_fence_clearance_m
+                and m["fence_clearance_m"][k] > 0
+            ):
+                reasons.append(
+                    (
+                        self.names[k],
+                        f"geofence clearance "
+                        f"{m['fence_clearance_m'][k]:.3g} m is below the safety "
+                        f"threshold {s.min_fence_clearance_m:g} m",
+                    )
+                )
         if reasons:
             raise InfeasibleStartError(reasons)
 
     # ------------------------------------------------------------------ tick
-    def _event(self, t: float, kind: str, robot: str | None, message: str,
-               out: list[LoopEvent]) -> LoopEvent:
+    def _event(
+        self, t: float, kind: str, robot: str | None, message: str, out: list[LoopEvent]
+    ) -> LoopEvent:
         ev = LoopEvent(float(t), kind, robot, message)
         self.events.append(ev)
         out.append(ev)
         (log.error if kind.startswith("stop_all") else log.warning)(
-            "t=%.3f s %s %s: %s", t, kind, robot or "all", message)
+            "t=%.3f s %s %s: %s", t, kind, robot or "all", message
+        )
         return ev
 
     def zero_commands(self) -> tuple[np.ndarray, np.ndarray]:
@@ -281,20 +310,33 @@ class ControlLoop:
         fresh = valid & (age <= s.pose_timeout_s)
         for k in range(n):
             if not fresh[k] and not self.stale[k]:
-                why = (f"no pose for {age[k]:.3f} s > {s.pose_timeout_s:g} s" if valid[k]
-                       else "no valid pose")
-                self._event(t, "pose_stale", self.names[k],
-                            f"{why}: robot stopped, speed state held at "
-                            f"{self.v_state[k]:.4g} m/s", events)
+                why = (
+                    f"no pose for {age[k]:.3f} s > {s.pose_timeout_s:g} s"
+                    if valid[k]
+                    else "no valid pose"
+                )
+                self._event(
+                    t,
+                    "pose_stale",
+                    self.names[k],
+                    f"{why}: robot stopped, speed state held at {self.v_state[k]:.4g} m/s",
+                    events,
+                )
                 self.stale[k] = True
             elif fresh[k] and self.stale[k]:
-                self._event(t, "pose_resumed", self.names[k],
-                            f"pose age {age[k]:.3f} s: robot resumed", events)
+                self._event(
+                    t,
+                    "pose_resumed",
+                    self.names[k],
+                    f"pose age {age[k]:.3f} s: robot resumed",
+                    events,
+                )
                 self.stale[k] = False
         nan = np.full(n, np.nan)
         u, w_raw = nan.copy(), nan.copy()
-        margins = {k: nan.copy() for k in ("D_ratio", "E_ratio", "speed_error_ratio",
-                                           "fence_clearance_m")}
+        margins = {
+            k: nan.copy() for k in ("D_ratio", "E_ratio", "speed_error_ratio", "fence_clearance_m")
+        }
         if bool(valid.all()):
             with np.errstate(all="ignore"):
                 u, w_raw = self.ctrl(x, y, self.v_state, yaw)
@@ -318,8 +360,19 @@ class ControlLoop:
         if bad.any():  # pragma: no cover - unreachable by construction
             v_cmd[bad] = 0.0
             w_cmd[bad] = 0.0
-        return TickOutput(float(t), v_cmd, w_cmd, u, w_raw, self.v_state.copy(), stopped,
-                          fresh, margins, sat, events)
+        return TickOutput(
+            float(t),
+            v_cmd,
+            w_cmd,
+            u,
+            w_raw,
+            self.v_state.copy(),
+            stopped,
+            fresh,
+            margins,
+            sat,
+            events,
+        )
 
     def _check_stop_all(self, t, fresh, u, w_raw, m, events) -> None:
         s = self.safety
@@ -330,18 +383,25 @@ class ControlLoop:
                 reasons.append((name, f"non-finite control (u = {u[k]}, omega = {w_raw[k]})"))
             D = m["D_ratio"][k]
             if not D >= s.min_barrier_margin:
-                reasons.append((name, f"barrier margin D/delta_T^2 = {D:.3g} below "
-                                f"{s.min_barrier_margin:g}" + (" (barrier crossed)"
-                                                               if not D > 0 else "")))
+                reasons.append(
+                    (
+                        name,
+                        f"barrier margin D/delta_T^2 = {D:.3g} below "
+                        f"{s.min_barrier_margin:g}" + (" (barrier crossed)" if not D > 0 else ""),
+                    )
+                )
             se = m["speed_error_ratio"][k]
             if not se < s.max_speed_error_ratio:
-                reasons.append((name, f"speed barrier |s~|/delta_S = {se:.4g} >= "
-                                f"{s.max_speed_error_ratio:g}"))
+                reasons.append(
+                    (name, f"speed barrier |s~|/delta_S = {se:.4g} >= {s.max_speed_error_ratio:g}")
+                )
             c = m["fence_clearance_m"][k]
             if not c >= s.min_fence_clearance_m:
-                reasons.append((name, f"geofence clearance {c:.4g} m below "
-                                f"{s.min_fence_clearance_m:g} m"))
+                reasons.append(
+                    (name, f"geofence clearance {c:.4g} m below {s.min_fence_clearance_m:g} m")
+                )
         if reasons:
             msg = "; ".join(f"robot {r}: {why}" for r, why in reasons)
-            self.stop_all = self._event(t, "stop_all", reasons[0][0],
-                                        f"{msg}. All robots stopped (latched).", events)
+            self.stop_all = self._event(
+                t, "stop_all", reasons[0][0], f"{msg}. All robots stopped (latched).", events
+            )

@@ -72,10 +72,17 @@ class PreflightReport:
     summary: dict = field(default_factory=dict)
 
 
-def preflight(problem: Problem, profile: RobotProfile, rate_hz: float = 50.0,
-              duration: float | None = None, safety: SafetyConfig | None = None,
-              names: list[str] | None = None, substeps: int = 10,
-              fleet_options: FleetOptions | None = None, v0=None) -> PreflightReport:
+def preflight(
+    problem: Problem,
+    profile: RobotProfile,
+    rate_hz: float = 50.0,
+    duration: float | None = None,
+    safety: SafetyConfig | None = None,
+    names: list[str] | None = None,
+    substeps: int = 10,
+    fleet_options: FleetOptions | None = None,
+    v0=None,
+) -> PreflightReport:
     """Simulate the sampled-data loop and check limits, barrier and geofence.
 
     Parameters
@@ -107,28 +114,62 @@ def preflight(problem: Problem, profile: RobotProfile, rate_hz: float = 50.0,
     safety = safety or SafetyConfig()
     duration = problem.t_final if duration is None else float(duration)
     # measure-only safety: stop only when the controller is undefined (barrier crossed)
-    measure = SafetyConfig(pose_timeout_s=1e9, min_barrier_margin=0.0,
-                           max_speed_error_ratio=1.0, min_fence_clearance_m=-1e9)
+    measure = SafetyConfig(
+        pose_timeout_s=1e9,
+        min_barrier_margin=0.0,
+        max_speed_error_ratio=1.0,
+        min_fence_clearance_m=-1e9,
+    )
     loop = ControlLoop(problem, names, profile, rate_hz, measure, v0=v0)
     init = problem.initial
     opts = fleet_options or FleetOptions(cmd_timeout_s=1e9)
     fleet = FleetModel(init.x, init.y, init.theta, profile, opts)
-    rec = RunRecorder(names, {k: f"/vrpn_client_node/{k}/pose" for k in names},
-                      {k: f"/{k}/cmd_vel" for k in names})
+    rec = RunRecorder(
+        names,
+        {k: f"/vrpn_client_node/{k}/pose" for k in names},
+        {k: f"/{k}/cmd_vel" for k in names},
+    )
     items: list[CheckItem] = []
 
-    report = check_feasibility(problem.replace(initial=init) if v0 is None else problem.replace(
-        initial=type(init)(init.x, init.y, np.broadcast_to(np.asarray(v0, float), (n,)),
-                           init.theta)))
-    bad = [v.replace(f"agents[{k}]", f"robot {names[k]}") for k in range(n)
-           for v in report.violations if v.startswith(f"agents[{k}]")]
+    report = check_feasibility(
+        problem.replace(initial=init)
+        if v0 is None
+        else problem.replace(
+            initial=type(init)(
+                init.x, init.y, np.broadcast_to(np.asarray(v0, float), (n,)), init.theta
+            )
+        )
+    )
+    bad = [
+        v.replace(f"agents[{k}]", f"robot {names[k]}")
+        for k in range(n)
+        for v in report.violations
+        if v.startswith(f"agents[{k}]")
+    ]
     other = [v for v in report.violations if not v.startswith("agents[")]
-    items.append(CheckItem("initial states in W_delta (Remark after Theorem 4)", report.ok,
-                           "all robots feasible" if report.ok else "; ".join(bad + other)))
+    items.append(
+        CheckItem(
+            "initial states in W_delta (Remark after Theorem 4)",
+            report.ok,
+            "all robots feasible" if report.ok else "; ".join(bad + other),
+        )
+    )
     if not report.ok:
-        return PreflightReport(False, items, 0.0, None, None, "", rec,
-                               {"violations": report.violations, "rate_hz": rate_hz,
-                                "duration_s": duration, "profile": profile.summary()})
+        return PreflightReport(
+            False,
+            items,
+            0.0,
+            None,
+            None,
+            "",
+            rec,
+            {
+                "violations": report.violations,
+                "rate_hz": rate_hz,
+                "duration_s": duration,
+                "profile": profile.summary(),
+            },
+        )
 
     dt = 1.0 / rate_hz
     h = dt / substeps
@@ -195,43 +236,79 @@ def preflight(problem: Problem, profile: RobotProfile, rate_hz: float = 50.0,
         minD = min(minD, 0.0)
 
     P = profile
-    items.append(CheckItem(
-        "forward speed within the limit", max_req["v"] <= P.v_max,
-        f"largest requested |v| = {max_req['v']:.4g} m/s vs limit {P.v_max:g} m/s "
-        f"(margin {P.v_max - max_req['v']:+.4g} m/s; saturated at {sat_ticks['speed']} of "
-        f"{len(rec.ticks)} ticks)", P.v_max - max_req["v"]))
-    items.append(CheckItem(
-        "turn rate within the limit", max_req["omega"] <= P.omega_max,
-        f"largest requested |omega| = {max_req['omega']:.4g} rad/s vs limit {P.omega_max:.4g} "
-        f"rad/s (margin {P.omega_max - max_req['omega']:+.4g}; saturated at "
-        f"{sat_ticks['turn']} ticks)", P.omega_max - max_req["omega"]))
-    items.append(CheckItem(
-        "wheel speeds within the limit", max_req["wheel"] <= P.wheel_speed_max,
-        f"largest requested wheel speed = {max_req['wheel']:.4g} m/s vs limit "
-        f"{P.wheel_speed_max:g} m/s (margin {P.wheel_speed_max - max_req['wheel']:+.4g}; "
-        f"saturated at {sat_ticks['wheel']} ticks)", P.wheel_speed_max - max_req["wheel"]))
+    items.append(
+        CheckItem(
+            "forward speed within the limit",
+            max_req["v"] <= P.v_max,
+            f"largest requested |v| = {max_req['v']:.4g} m/s vs limit {P.v_max:g} m/s "
+            f"(margin {P.v_max - max_req['v']:+.4g} m/s; saturated at {sat_ticks['speed']} of "
+            f"{len(rec.ticks)} ticks)",
+            P.v_max - max_req["v"],
+        )
+    )
+    items.append(
+        CheckItem(
+            "turn rate within the limit",
+            max_req["omega"] <= P.omega_max,
+            f"largest requested |omega| = {max_req['omega']:.4g} rad/s vs limit {P.omega_max:.4g} "
+            f"rad/s (margin {P.omega_max - max_req['omega']:+.4g}; saturated at "
+            f"{sat_ticks['turn']} ticks)",
+            P.omega_max - max_req["omega"],
+        )
+    )
+    items.append(
+        CheckItem(
+            "wheel speeds within the limit",
+            max_req["wheel"] <= P.wheel_speed_max,
+            f"largest requested wheel speed = {max_req['wheel']:.4g} m/s vs limit "
+            f"{P.wheel_speed_max:g} m/s (margin {P.wheel_speed_max - max_req['wheel']:+.4g}; "
+            f"saturated at {sat_ticks['wheel']} ticks)",
+            P.wheel_speed_max - max_req["wheel"],
+        )
+    )
     if crossed_at is None:
-        bdet = (f"min D/delta_T^2 = {minD:.3g} (robot {names[minD_k]}, t = {minD_t:.2f} s); "
-                f"never crossed in {t_end + dt:.4g} s at {rate_hz:g} Hz")
+        bdet = (
+            f"min D/delta_T^2 = {minD:.3g} (robot {names[minD_k]}, t = {minD_t:.2f} s); "
+            f"never crossed in {t_end + dt:.4g} s at {rate_hz:g} Hz"
+        )
     else:
-        bdet = (f"CROSSED by the sampled loop at t = {crossed_at:.3f} s (robot "
-                f"{names[minD_k]}): the continuous-time guarantee does not hold at "
-                f"{rate_hz:g} Hz with these gains and limits")
-    items.append(CheckItem("barrier |E_k| < delta_T kept (sampled loop)", crossed_at is None,
-                           bdet, minD))
-    items.append(CheckItem(
-        "speed barrier |s~_k| < delta_S kept", maxS < 1.0,
-        f"max |s~|/delta_S = {maxS:.4g} (margin {1 - maxS:+.4g})", 1 - maxS))
-    items.append(CheckItem(
-        "inside the geofence (robot centre)", minC > 0,
-        f"min clearance {minC:.4g} m (robot {names[minC_k]}, t = {minC_t:.2f} s)", minC))
-    items.append(CheckItem(
-        f"inside the geofence (robot body, radius {P.radius_m:g} m; matters if C' is a wall)",
-        minC - P.radius_m > 0,
-        f"min body clearance {minC - P.radius_m:.4g} m", minC - P.radius_m))
+        bdet = (
+            f"CROSSED by the sampled loop at t = {crossed_at:.3f} s (robot "
+            f"{names[minD_k]}): the continuous-time guarantee does not hold at "
+            f"{rate_hz:g} Hz with these gains and limits"
+        )
+    items.append(
+        CheckItem("barrier |E_k| < delta_T kept (sampled loop)", crossed_at is None, bdet, minD)
+    )
+    items.append(
+        CheckItem(
+            "speed barrier |s~_k| < delta_S kept",
+            maxS < 1.0,
+            f"max |s~|/delta_S = {maxS:.4g} (margin {1 - maxS:+.4g})",
+            1 - maxS,
+        )
+    )
+    items.append(
+        CheckItem(
+            "inside the geofence (robot centre)",
+            minC > 0,
+            f"min clearance {minC:.4g} m (robot {names[minC_k]}, t = {minC_t:.2f} s)",
+            minC,
+        )
+    )
+    items.append(
+        CheckItem(
+            f"inside the geofence (robot body, radius {P.radius_m:g} m; matters if C' is a wall)",
+            minC - P.radius_m > 0,
+            f"min body clearance {minC - P.radius_m:.4g} m",
+            minC - P.radius_m,
+        )
+    )
     if stop_at is None:
-        sdet = (f"safety thresholds (barrier margin >= {safety.min_barrier_margin:g}, geofence "
-                f"clearance >= {safety.min_fence_clearance_m:g} m) never reached")
+        sdet = (
+            f"safety thresholds (barrier margin >= {safety.min_barrier_margin:g}, geofence "
+            f"clearance >= {safety.min_fence_clearance_m:g} m) never reached"
+        )
     else:
         sdet = f"the run's safety layer would stop all robots at t = {stop_at:.2f} s: {stop_reason}"
     items.append(CheckItem("no safety stop expected", stop_at is None, sdet))
@@ -240,13 +317,24 @@ def preflight(problem: Problem, profile: RobotProfile, rate_hz: float = 50.0,
     p = a["x"][-1] + 1j * a["y"][-1]
     orbit_err = np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius)
     summary = {
-        "rate_hz": rate_hz, "duration_s": duration, "t_end_s": t_end, "profile": P.summary(),
-        "max_requested_v": max_req["v"], "max_requested_omega": max_req["omega"],
-        "max_requested_wheel_speed": max_req["wheel"], "saturated_ticks": sat_ticks,
-        "min_D_ratio": minD, "min_D_time": minD_t, "min_D_robot": names[minD_k],
-        "max_speed_error_ratio": maxS, "min_fence_clearance_m": minC,
-        "min_fence_clearance_time": minC_t, "min_fence_clearance_robot": names[minC_k],
-        "crossed_at": crossed_at, "safety_stop_at": stop_at, "safety_stop_reason": stop_reason,
+        "rate_hz": rate_hz,
+        "duration_s": duration,
+        "t_end_s": t_end,
+        "profile": P.summary(),
+        "max_requested_v": max_req["v"],
+        "max_requested_omega": max_req["omega"],
+        "max_requested_wheel_speed": max_req["wheel"],
+        "saturated_ticks": sat_ticks,
+        "min_D_ratio": minD,
+        "min_D_time": minD_t,
+        "min_D_robot": names[minD_k],
+        "max_speed_error_ratio": maxS,
+        "min_fence_clearance_m": minC,
+        "min_fence_clearance_time": minC_t,
+        "min_fence_clearance_robot": names[minC_k],
+        "crossed_at": crossed_at,
+        "safety_stop_at": stop_at,
+        "safety_stop_reason": stop_reason,
         "final_orbit_error_m": orbit_err.tolist(),
     }
     ok = all(it.ok for it in items)
@@ -256,11 +344,15 @@ def preflight(problem: Problem, profile: RobotProfile, rate_hz: float = 50.0,
 def _safety_reason(m: dict, s: SafetyConfig, names: list[str]) -> str:
     for k, name in enumerate(names):
         if not m["D_ratio"][k] >= s.min_barrier_margin:
-            return (f"robot {name}: barrier margin D/delta_T^2 = {m['D_ratio'][k]:.3g} < "
-                    f"{s.min_barrier_margin:g}")
+            return (
+                f"robot {name}: barrier margin D/delta_T^2 = {m['D_ratio'][k]:.3g} < "
+                f"{s.min_barrier_margin:g}"
+            )
         if not m["fence_clearance_m"][k] >= s.min_fence_clearance_m:
-            return (f"robot {name}: geofence clearance {m['fence_clearance_m'][k]:.4g} m < "
-                    f"{s.min_fence_clearance_m:g} m")
+            return (
+                f"robot {name}: geofence clearance {m['fence_clearance_m'][k]:.4g} m < "
+                f"{s.min_fence_clearance_m:g} m"
+            )
         if not m["speed_error_ratio"][k] < s.max_speed_error_ratio:
             return f"robot {name}: speed barrier ratio {m['speed_error_ratio'][k]:.4g}"
     return ""
@@ -269,9 +361,11 @@ def _safety_reason(m: dict, s: SafetyConfig, names: list[str]) -> str:
 def format_report(problem: Problem, rep: PreflightReport) -> str:
     """The checklist as text."""
     s = rep.summary
-    head = (f"pre-flight: scenario {problem.name}, {problem.n} robots, profile "
-            f"{s.get('profile', {}).get('name', '?')}, {s.get('rate_hz', '?')} Hz sampled-data "
-            f"loop, horizon {s.get('duration_s', '?')} s")
+    head = (
+        f"pre-flight: scenario {problem.name}, {problem.n} robots, profile "
+        f"{s.get('profile', {}).get('name', '?')}, {s.get('rate_hz', '?')} Hz sampled-data "
+        f"loop, horizon {s.get('duration_s', '?')} s"
+    )
     lines = [head] + [it.line() for it in rep.items]
     lines.append("verdict: " + ("GO" if rep.ok else "NO-GO (see FAIL lines)"))
     return "\n".join(lines)

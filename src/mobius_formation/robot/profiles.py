@@ -63,21 +63,24 @@ class RobotProfile:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.name, str) and self.name.strip()):
-            raise ProfileError(f"robot profile: name must be a non-empty string, got "
-                               f"{self.name!r}")
+            raise ProfileError(f"robot profile: name must be a non-empty string, got {self.name!r}")
         for f in ("wheel_base_m", "v_max", "omega_max", "wheel_speed_max"):
             val = getattr(self, f)
             if not (isinstance(val, int | float) and math.isfinite(val) and val > 0):
-                raise ProfileError(f"robot profile {self.name!r}: {f} must be a finite number "
-                                   f"> 0, got {val!r}")
+                raise ProfileError(
+                    f"robot profile {self.name!r}: {f} must be a finite number > 0, got {val!r}"
+                )
         for f in ("radius_m", "v_min"):
             val = getattr(self, f)
             if not (isinstance(val, int | float) and math.isfinite(val) and val >= 0):
-                raise ProfileError(f"robot profile {self.name!r}: {f} must be a finite number "
-                                   f">= 0, got {val!r}")
+                raise ProfileError(
+                    f"robot profile {self.name!r}: {f} must be a finite number >= 0, got {val!r}"
+                )
         if self.v_min >= self.v_max:
-            raise ProfileError(f"robot profile {self.name!r}: v_min = {self.v_min} must be below "
-                               f"v_max = {self.v_max}")
+            raise ProfileError(
+                f"robot profile {self.name!r}: v_min = {self.v_min} must be below "
+                f"v_max = {self.v_max}"
+            )
 
     def summary(self) -> dict:
         """The profile as plain data."""
@@ -94,8 +97,9 @@ class RobotProfile:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ProfileError(f"robot profile {p}: unknown keys {unknown} (known: "
-                               f"{sorted(known)})")
+            raise ProfileError(
+                f"robot profile {p}: unknown keys {unknown} (known: {sorted(known)})"
+            )
         missing = sorted({"wheel_base_m", "v_max", "omega_max", "wheel_speed_max"} - set(data))
         if missing:
             raise ProfileError(f"robot profile {p}: missing keys {missing}")
@@ -106,8 +110,14 @@ class RobotProfile:
 #: Khepera IV (K-Team): wheel base 105.4 mm, top speed 0.814 m/s (the paper's limit), which is
 #: also the per-wheel limit; spinning in place at full wheel speed gives 2 * 0.814 / 0.1054
 #: = 15.4 rad/s.  Body diameter 140 mm.
-KHEPERA4 = RobotProfile(name="khepera4", wheel_base_m=0.1054, v_max=0.814,
-                        omega_max=2 * 0.814 / 0.1054, wheel_speed_max=0.814, radius_m=0.070)
+KHEPERA4 = RobotProfile(
+    name="khepera4",
+    wheel_base_m=0.1054,
+    v_max=0.814,
+    omega_max=2 * 0.814 / 0.1054,
+    wheel_speed_max=0.814,
+    radius_m=0.070,
+)
 
 PROFILES: dict[str, RobotProfile] = {"khepera4": KHEPERA4}
 
@@ -119,8 +129,10 @@ def get_profile(name_or_path: str) -> RobotProfile:
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
         return RobotProfile.from_toml(p)
-    raise ProfileError(f"unknown robot profile {name_or_path!r}: built-ins are "
-                       f"{sorted(PROFILES)}, or give a .toml file")
+    raise ProfileError(
+        f"unknown robot profile {name_or_path!r}: built-ins are "
+        f"{sorted(PROFILES)}, or give a .toml file"
+    )
 
 
 @dataclass
@@ -129,9 +141,9 @@ class Saturation:
 
     v: np.ndarray
     omega: np.ndarray
-    speed: np.ndarray      #: forward-speed limit active (bool)
-    turn: np.ndarray       #: turn-rate limit active (bool)
-    wheel: np.ndarray      #: wheel-speed limit active (bool)
+    speed: np.ndarray  #: forward-speed limit active (bool)
+    turn: np.ndarray  #: turn-rate limit active (bool)
+    wheel: np.ndarray  #: wheel-speed limit active (bool)
     wheel_speed: np.ndarray  #: requested max(|v_l|, |v_r|) before the wheel limit [m/s]
 
 

@@ -72,18 +72,42 @@ class RunRecorder:
     def tick(self, out: TickOutput, x, y, yaw) -> None:
         """One loop tick with the poses it used."""
         m = out.margins
-        self.ticks.append((out.t, np.array(x, float), np.array(y, float), np.array(yaw, float),
-                           out.v_state.copy(), out.u.copy(), out.omega_raw.copy(),
-                           out.v.copy(), out.omega.copy(), out.stopped.copy(),
-                           np.array(m["D_ratio"], float), np.array(m["fence_clearance_m"], float)))
+        self.ticks.append(
+            (
+                out.t,
+                np.array(x, float),
+                np.array(y, float),
+                np.array(yaw, float),
+                out.v_state.copy(),
+                out.u.copy(),
+                out.omega_raw.copy(),
+                out.v.copy(),
+                out.omega.copy(),
+                out.stopped.copy(),
+                np.array(m["D_ratio"], float),
+                np.array(m["fence_clearance_m"], float),
+            )
+        )
         self.events.extend(out.events)
 
     # ---------------------------------------------------------------- arrays
     def tick_arrays(self) -> dict[str, np.ndarray]:
         """Ticks as arrays: ``t (T,)``; ``x, y, yaw, v_state, u, omega_raw, v_cmd, omega_cmd,
         stopped, D_ratio, fence_clearance_m (T, N)``."""
-        keys = ("t", "x", "y", "yaw", "v_state", "u", "omega_raw", "v_cmd", "omega_cmd",
-                "stopped", "D_ratio", "fence_clearance_m")
+        keys = (
+            "t",
+            "x",
+            "y",
+            "yaw",
+            "v_state",
+            "u",
+            "omega_raw",
+            "v_cmd",
+            "omega_cmd",
+            "stopped",
+            "D_ratio",
+            "fence_clearance_m",
+        )
         if not self.ticks:
             n = len(self.names)
             return {k: np.zeros((0,) if k == "t" else (0, n)) for k in keys}
@@ -103,12 +127,21 @@ class RunRecorder:
 
         ts = get_typestore(Stores.ROS2_HUMBLE)
         T = ts.types
-        PoseStamped, Header, Time = (T["geometry_msgs/msg/PoseStamped"],
-                                     T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"])
-        Pose, Point, Quat = (T["geometry_msgs/msg/Pose"], T["geometry_msgs/msg/Point"],
-                             T["geometry_msgs/msg/Quaternion"])
-        Twist, Vector3, String = (T["geometry_msgs/msg/Twist"], T["geometry_msgs/msg/Vector3"],
-                                  T["std_msgs/msg/String"])
+        PoseStamped, Header, Time = (
+            T["geometry_msgs/msg/PoseStamped"],
+            T["std_msgs/msg/Header"],
+            T["builtin_interfaces/msg/Time"],
+        )
+        Pose, Point, Quat = (
+            T["geometry_msgs/msg/Pose"],
+            T["geometry_msgs/msg/Point"],
+            T["geometry_msgs/msg/Quaternion"],
+        )
+        Twist, Vector3, String = (
+            T["geometry_msgs/msg/Twist"],
+            T["geometry_msgs/msg/Vector3"],
+            T["std_msgs/msg/String"],
+        )
 
         def ns(t: float) -> int:
             return int(round((self.wall0 + t) * 1e9))
@@ -116,23 +149,33 @@ class RunRecorder:
         p = Path(path)
         msgs = []
         with Writer(p, version=8, storage_plugin=StoragePlugin.MCAP) as w:
-            pc = {k: w.add_connection(self.pose_topics[n], PoseStamped.__msgtype__, typestore=ts)
-                  for k, n in enumerate(self.names)}
-            cc = {k: w.add_connection(self.cmd_topics[n], Twist.__msgtype__, typestore=ts)
-                  for k, n in enumerate(self.names)}
+            pc = {
+                k: w.add_connection(self.pose_topics[n], PoseStamped.__msgtype__, typestore=ts)
+                for k, n in enumerate(self.names)
+            }
+            cc = {
+                k: w.add_connection(self.cmd_topics[n], Twist.__msgtype__, typestore=ts)
+                for k, n in enumerate(self.names)
+            }
             ec = w.add_connection(EVENTS_TOPIC, String.__msgtype__, typestore=ts)
             for t_rx, k, stamp, x, y, yaw in self.poses:
                 sec = math.floor(stamp)
                 msg = PoseStamped(
-                    header=Header(stamp=Time(sec=int(sec), nanosec=int((stamp - sec) * 1e9)),
-                                  frame_id=self.frame_id),
-                    pose=Pose(position=Point(x=float(x), y=float(y), z=0.0),
-                              orientation=Quat(x=0.0, y=0.0, z=math.sin(yaw / 2),
-                                               w=math.cos(yaw / 2))))
+                    header=Header(
+                        stamp=Time(sec=int(sec), nanosec=int((stamp - sec) * 1e9)),
+                        frame_id=self.frame_id,
+                    ),
+                    pose=Pose(
+                        position=Point(x=float(x), y=float(y), z=0.0),
+                        orientation=Quat(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)),
+                    ),
+                )
                 msgs.append((ns(t_rx), pc[k], ts.serialize_cdr(msg, msg.__msgtype__)))
             for t, k, v, om in self.commands:
-                msg = Twist(linear=Vector3(x=float(v), y=0.0, z=0.0),
-                            angular=Vector3(x=0.0, y=0.0, z=float(om)))
+                msg = Twist(
+                    linear=Vector3(x=float(v), y=0.0, z=0.0),
+                    angular=Vector3(x=0.0, y=0.0, z=float(om)),
+                )
                 msgs.append((ns(t), cc[k], ts.serialize_cdr(msg, msg.__msgtype__)))
             for e in self.events:
                 msg = String(data=json.dumps(e.as_dict()))
@@ -155,8 +198,7 @@ def read_bag(path: str | Path) -> dict[str, list[tuple[int, object]]]:
     return out
 
 
-def run_to_result(problem: Problem, rec: RunRecorder, dt: float | None = None,
-                  message: str = ""):
+def run_to_result(problem: Problem, rec: RunRecorder, dt: float | None = None, message: str = ""):
     """A :class:`~mobius_formation.simulate.SimulationResult` from a recorded run.
 
     Poses and the model's speed state are sampled at the loop's ticks (the state the controller
@@ -219,8 +261,9 @@ def run_to_result(problem: Problem, rec: RunRecorder, dt: float | None = None,
         i, k = np.unravel_index(np.nanargmin(clr), clr.shape)
         diag.min_fence_clearance_m = float(clr[i, k])
         diag.min_fence_clearance_time, diag.min_fence_clearance_agent = float(tt[i] - t0), int(k)
-    diag.max_speed_error_ratio = float(np.nanmax(np.abs(s - problem.gains.s_d))
-                                       / problem.gains.delta_S)
+    diag.max_speed_error_ratio = float(
+        np.nanmax(np.abs(s - problem.gains.s_d)) / problem.gains.delta_S
+    )
     Vf = V[np.isfinite(V)]
     if Vf.size:
         diag.V_initial, diag.V_final = float(Vf[0]), float(Vf[-1])
@@ -236,17 +279,35 @@ def run_to_result(problem: Problem, rec: RunRecorder, dt: float | None = None,
     diag.n_steps = int(tt.size)
     stop = [e for e in rec.events if e.kind == "stop_all"]
     status = "step_failed" if stop else "success"
-    msg = message or (f"robot run of {tt[-1] - t0:.3g} s recorded at {n} robots"
-                      + (f"; safety stop at t = {stop[0].t:.3f} s: {stop[0].message}"
-                         if stop else ""))
+    msg = message or (
+        f"robot run of {tt[-1] - t0:.3g} s recorded at {n} robots"
+        + (f"; safety stop at t = {stop[0].t:.3f} s: {stop[0].message}" if stop else "")
+    )
     prob = problem.replace(t_final=float(max(grid[-1], dt)), samples=int(max(grid.size, 2)))
     res = SimulationResult(
-        status=status, message=msg, problem=prob, t=grid, x=x, y=y, v=v, theta=yaw,
-        u=u, omega=om, rho=rho, s=s, gamma=gamma, nu=terms.nu, Omega=terms.Omega,
-        E_abs=np.abs(E), V=V, q=q, diagnostics=diag,
+        status=status,
+        message=msg,
+        problem=prob,
+        t=grid,
+        x=x,
+        y=y,
+        v=v,
+        theta=yaw,
+        u=u,
+        omega=om,
+        rho=rho,
+        s=s,
+        gamma=gamma,
+        nu=terms.nu,
+        Omega=terms.Omega,
+        E_abs=np.abs(E),
+        V=V,
+        q=q,
+        diagnostics=diag,
         engine={"method": "robot-loop", "rate_hz": 1.0 / float(np.median(np.diff(tt)))},
         stop_time=stop[0].t if stop else None,
-        stop_agent=rec.names.index(stop[0].robot) if stop and stop[0].robot in rec.names
-        else None,
-        step_t=tt - t0, step_min_D_ratio=np.nanmin(Dt, axis=1) if Dt.size else None)
+        stop_agent=rec.names.index(stop[0].robot) if stop and stop[0].robot in rec.names else None,
+        step_t=tt - t0,
+        step_min_D_ratio=np.nanmin(Dt, axis=1) if Dt.size else None,
+    )
     return res

@@ -68,8 +68,9 @@ class RunOutcome:
 
     @property
     def exit_code(self) -> int:
-        return {"completed": 0, "interrupted": 0, "safety_stop": 3, "refused": 1,
-                "no_poses": 4}[self.status]
+        return {"completed": 0, "interrupted": 0, "safety_stop": 3, "refused": 1, "no_poses": 4}[
+            self.status
+        ]
 
 
 def _wait(pred, timeout: float, stop: StopFlag, period: float = 0.05) -> bool:
@@ -83,13 +84,24 @@ def _wait(pred, timeout: float, stop: StopFlag, period: float = 0.05) -> bool:
     return pred()
 
 
-def run_controller(problem: Problem, transport: str, names: list[str], topics: Topics,
-                   profile: RobotProfile, rate_hz: float = 50.0,
-                   safety: SafetyConfig | None = None, duration: float | None = None,
-                   record_dir: str | Path | None = None, wait_timeout_s: float = 30.0,
-                   stop: StopFlag | None = None, stop_hold_s: float = 1.0,
-                   frame_id: str = "world", v0=None, io_kwargs: dict | None = None,
-                   on_start=None) -> RunOutcome:
+def run_controller(
+    problem: Problem,
+    transport: str,
+    names: list[str],
+    topics: Topics,
+    profile: RobotProfile,
+    rate_hz: float = 50.0,
+    safety: SafetyConfig | None = None,
+    duration: float | None = None,
+    record_dir: str | Path | None = None,
+    wait_timeout_s: float = 30.0,
+    stop: StopFlag | None = None,
+    stop_hold_s: float = 1.0,
+    frame_id: str = "world",
+    v0=None,
+    io_kwargs: dict | None = None,
+    on_start=None,
+) -> RunOutcome:
     """Run the sampled-data controller in real time over ``transport``.
 
     Parameters
@@ -137,15 +149,25 @@ def run_controller(problem: Problem, transport: str, names: list[str], topics: T
         io.clock = clock
     outcome: RunOutcome
     try:
-        ok = _wait(lambda: all(a > 0 for a in io.matched()[0]) and
-                   all(b > 0 for b in io.matched()[1]), wait_timeout_s, stop)
+        ok = _wait(
+            lambda: all(a > 0 for a in io.matched()[0]) and all(b > 0 for b in io.matched()[1]),
+            wait_timeout_s,
+            stop,
+        )
         pubs, subs = io.matched()
         log.info("matched pose publishers %s, command subscribers %s", pubs, subs)
         if not ok:
-            missing = [f"{n} (pose publishers {p}, cmd subscribers {s})"
-                       for n, p, s in zip(names, pubs, subs, strict=True) if p == 0 or s == 0]
-            return RunOutcome("no_poses", "no matched endpoints within "
-                              f"{wait_timeout_s:g} s for robots: {', '.join(missing)}", rec)
+            missing = [
+                f"{n} (pose publishers {p}, cmd subscribers {s})"
+                for n, p, s in zip(names, pubs, subs, strict=True)
+                if p == 0 or s == 0
+            ]
+            return RunOutcome(
+                "no_poses",
+                "no matched endpoints within "
+                f"{wait_timeout_s:g} s for robots: {', '.join(missing)}",
+                rec,
+            )
 
         def on_pose(k, t, stamp, x, y, yaw):
             rec.pose(t, k, stamp, x, y, yaw)
@@ -156,8 +178,11 @@ def run_controller(problem: Problem, transport: str, names: list[str], topics: T
 
         if not _wait(have_all, wait_timeout_s, stop, 0.01):
             missing = [n for n, t in zip(names, io.t_rx, strict=True) if not np.isfinite(t)]
-            return RunOutcome("no_poses", f"no pose within {wait_timeout_s:g} s from robots: "
-                              f"{', '.join(missing)}", rec)
+            return RunOutcome(
+                "no_poses",
+                f"no pose within {wait_timeout_s:g} s from robots: {', '.join(missing)}",
+                rec,
+            )
         try:
             loop.check_start(io.x, io.y, io.yaw)
         except InfeasibleStartError as exc:
@@ -173,8 +198,7 @@ def run_controller(problem: Problem, transport: str, names: list[str], topics: T
         rec.poses = [(t - shift, *rest) for t, *rest in rec.poses]
         t_start = 0.0
         if on_start is not None:
-            on_start(f"controller running: {len(names)} robots at {rate_hz:g} Hz over "
-                     f"{transport}")
+            on_start(f"controller running: {len(names)} robots at {rate_hz:g} Hz over {transport}")
         dt = 1.0 / rate_hz
         i = 0
         status, msg = "completed", ""
@@ -192,7 +216,7 @@ def run_controller(problem: Problem, transport: str, names: list[str], topics: T
                 io.publish(k, float(out.v[k]), float(out.omega[k]))
                 rec.command(now, k, float(out.v[k]), float(out.omega[k]))
             i += 1
-            if clock() - target > dt:   # fell behind: skip missed ticks, keep the grid
+            if clock() - target > dt:  # fell behind: skip missed ticks, keep the grid
                 i = int(math.floor((clock() - t_start) / dt)) + 1
             if loop.stop_all is not None:
                 stop_since = now if stop_since is None else stop_since
@@ -219,12 +243,22 @@ def run_controller(problem: Problem, transport: str, names: list[str], topics: T
             files = write_run(problem, rec, record_dir, loop, profile)
             if "outcome" in locals():
                 outcome.files = files
-                (Path(record_dir) / "run.json").write_text(json.dumps(
-                    {"status": outcome.status, "message": outcome.message,
-                     "robots": names, "transport": transport, "rate_hz": rate_hz,
-                     "profile": profile.summary(), "topics": {"pose": topics.pose,
-                                                              "cmd": topics.cmd},
-                     "files": files}, indent=2) + "\n")
+                (Path(record_dir) / "run.json").write_text(
+                    json.dumps(
+                        {
+                            "status": outcome.status,
+                            "message": outcome.message,
+                            "robots": names,
+                            "transport": transport,
+                            "rate_hz": rate_hz,
+                            "profile": profile.summary(),
+                            "topics": {"pose": topics.pose, "cmd": topics.cmd},
+                            "files": files,
+                        },
+                        indent=2,
+                    )
+                    + "\n"
+                )
 
 
 def _send_zeros(io, loop: ControlLoop, rec: RunRecorder, clock, repeats: int = 5) -> None:
@@ -242,8 +276,13 @@ def _send_zeros(io, loop: ControlLoop, rec: RunRecorder, clock, repeats: int = 5
     io.flush()
 
 
-def write_run(problem: Problem, rec: RunRecorder, out_dir: str | Path, loop: ControlLoop,
-              profile: RobotProfile) -> dict[str, str]:
+def write_run(
+    problem: Problem,
+    rec: RunRecorder,
+    out_dir: str | Path,
+    loop: ControlLoop,
+    profile: RobotProfile,
+) -> dict[str, str]:
     """Write the recording: ``bag/`` (MCAP), ``results/``, ``events.jsonl``."""
     from ..results import write_results
 
@@ -287,12 +326,22 @@ class Blackout:
             raise ValueError(f"blackout {text!r}: expected ROBOT:T0:T1, e.g. k2:5:8") from None
 
 
-def run_fleet(problem: Problem, transport: str, names: list[str], topics: Topics,
-              profile: RobotProfile, mocap_rate_hz: float = 100.0, physics_rate_hz: float = 400.0,
-              options: FleetOptions | None = None, blackouts: list[Blackout] | None = None,
-              duration: float | None = None, log_path: str | Path | None = None,
-              stop: StopFlag | None = None, frame_id: str = "world",
-              io_kwargs: dict | None = None) -> dict:
+def run_fleet(
+    problem: Problem,
+    transport: str,
+    names: list[str],
+    topics: Topics,
+    profile: RobotProfile,
+    mocap_rate_hz: float = 100.0,
+    physics_rate_hz: float = 400.0,
+    options: FleetOptions | None = None,
+    blackouts: list[Blackout] | None = None,
+    duration: float | None = None,
+    log_path: str | Path | None = None,
+    stop: StopFlag | None = None,
+    frame_id: str = "world",
+    io_kwargs: dict | None = None,
+) -> dict:
     """Run the simulated fleet in real time: robots start at the scenario's initial poses, at
     rest, and follow the ``cmd_vel`` they receive; poses go out at ``mocap_rate_hz``.
 
@@ -315,14 +364,12 @@ def run_fleet(problem: Problem, transport: str, names: list[str], topics: Topics
         if first_cmd[0] is None:
             first_cmd[0] = t
         if not (math.isfinite(v) and math.isfinite(w)):
-            log.error("robot %s: received a non-finite twist (%s, %s); stopping it",
-                      names[k], v, w)
+            log.error("robot %s: received a non-finite twist (%s, %s); stopping it", names[k], v, w)
             v, w = 0.0, 0.0
         cmds[k].append([t - first_cmd[0], float(v), float(w)])
         fleet.command(k, v, w, fleet.t)
 
-    io = open_fleet_io(transport, names, topics, on_cmd, frame_id=frame_id,
-                       **(io_kwargs or {}))
+    io = open_fleet_io(transport, names, topics, on_cmd, frame_id=frame_id, **(io_kwargs or {}))
     geom = problem.geometry
     traj = []
     min_clear = math.inf
@@ -344,13 +391,22 @@ def run_fleet(problem: Problem, transport: str, names: list[str], topics: Topics
             if i % mocap_every == 0:
                 x, y, yaw, ok = fleet.measured()
                 for k, name in enumerate(names):
-                    dark = tc is not None and any(b.robot == name and b.t0 <= tc < b.t1
-                                                  for b in blackouts or [])
+                    dark = tc is not None and any(
+                        b.robot == name and b.t0 <= tc < b.t1 for b in blackouts or []
+                    )
                     if ok[k] and not dark:
                         io.publish_pose(k, x[k], y[k], yaw[k])
             if i % int(physics_rate_hz / 10) == 0:
-                traj.append([fleet.t, tc, fleet.x.tolist(), fleet.y.tolist(),
-                             fleet.yaw.tolist(), fleet.v.tolist()])
+                traj.append(
+                    [
+                        fleet.t,
+                        tc,
+                        fleet.x.tolist(),
+                        fleet.y.tolist(),
+                        fleet.yaw.tolist(),
+                        fleet.v.tolist(),
+                    ]
+                )
             if duration is not None and fleet.t >= duration:
                 break
     finally:
@@ -359,9 +415,14 @@ def run_fleet(problem: Problem, transport: str, names: list[str], topics: Topics
             io.close()
         except Exception:  # noqa: BLE001
             pass
-        out = {"robots": names, "commands": cmds, "trajectory": traj,
-               "min_fence_clearance_m": min_clear, "first_command_t": first_cmd[0],
-               "n_commands": [len(c) for c in cmds]}
+        out = {
+            "robots": names,
+            "commands": cmds,
+            "trajectory": traj,
+            "min_fence_clearance_m": min_clear,
+            "first_command_t": first_cmd[0],
+            "n_commands": [len(c) for c in cmds],
+        }
         if log_path is not None:
             Path(log_path).write_text(json.dumps(out))
     return out

@@ -31,9 +31,13 @@ class Topics:
     cmd: dict[str, str]
 
 
-def default_topics(names: list[str], pose_style: str = "vrpn_client_ros",
-                   pose_pattern: str | None = None, cmd_pattern: str = "/{name}/cmd_vel",
-                   overrides: dict[str, str] | None = None) -> Topics:
+def default_topics(
+    names: list[str],
+    pose_style: str = "vrpn_client_ros",
+    pose_pattern: str | None = None,
+    cmd_pattern: str = "/{name}/cmd_vel",
+    overrides: dict[str, str] | None = None,
+) -> Topics:
     """Topic names for ``names``.
 
     Parameters
@@ -47,16 +51,19 @@ def default_topics(names: list[str], pose_style: str = "vrpn_client_ros",
     """
     if pose_pattern is None:
         if pose_style not in POSE_TOPIC_STYLES:
-            raise ValueError(f"pose style: unknown {pose_style!r}; known: "
-                             f"{sorted(POSE_TOPIC_STYLES)}")
+            raise ValueError(
+                f"pose style: unknown {pose_style!r}; known: {sorted(POSE_TOPIC_STYLES)}"
+            )
         pose_pattern = POSE_TOPIC_STYLES[pose_style]
     pose = {n: pose_pattern.format(name=n) for n in names}
     cmd = {n: cmd_pattern.format(name=n) for n in names}
     for key, topic in (overrides or {}).items():
         name, _, which = key.rpartition(".")
         if name not in pose or which not in ("pose", "cmd"):
-            raise ValueError(f"topic override {key!r}: expected '<robot>.pose' or '<robot>.cmd' "
-                             f"with robot one of {names}")
+            raise ValueError(
+                f"topic override {key!r}: expected '<robot>.pose' or '<robot>.cmd' "
+                f"with robot one of {names}"
+            )
         (pose if which == "pose" else cmd)[name] = topic
     return Topics(pose, cmd)
 

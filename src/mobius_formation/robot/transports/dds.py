@@ -48,8 +48,12 @@ def domain_id(domain: int | None = None) -> int:
 
 
 def _reliable_writer_qos() -> Qos:
-    return Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
-               Policy.History.KeepLast(10), Policy.Durability.Volatile, _XCDR1)
+    return Qos(
+        Policy.Reliability.Reliable(duration(milliseconds=100)),
+        Policy.History.KeepLast(10),
+        Policy.Durability.Volatile,
+        _XCDR1,
+    )
 
 
 class _Base:
@@ -70,12 +74,21 @@ class DdsControllerIO(_Base):
         super().__init__(domain)
         self.names = list(names)
         n = len(names)
-        rq = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(64),
-                 Policy.Durability.Volatile)
-        self.readers = [DataReader(self.dp, Topic(self.dp, ros2_topic(topics.pose[nm]),
-                                                  PoseStamped_), qos=rq) for nm in names]
-        self.writers = [DataWriter(self.dp, Topic(self.dp, ros2_topic(topics.cmd[nm]), Twist_),
-                                   qos=_reliable_writer_qos()) for nm in names]
+        rq = Qos(
+            Policy.Reliability.BestEffort, Policy.History.KeepLast(64), Policy.Durability.Volatile
+        )
+        self.readers = [
+            DataReader(self.dp, Topic(self.dp, ros2_topic(topics.pose[nm]), PoseStamped_), qos=rq)
+            for nm in names
+        ]
+        self.writers = [
+            DataWriter(
+                self.dp,
+                Topic(self.dp, ros2_topic(topics.cmd[nm]), Twist_),
+                qos=_reliable_writer_qos(),
+            )
+            for nm in names
+        ]
         self.x = np.full(n, np.nan)
         self.y = np.full(n, np.nan)
         self.yaw = np.full(n, np.nan)
@@ -85,8 +98,10 @@ class DdsControllerIO(_Base):
 
     def matched(self) -> tuple[list[int], list[int]]:
         """Matched pose publishers and command subscribers per robot."""
-        return ([len(r.get_matched_publications()) for r in self.readers],
-                [len(w.get_matched_subscriptions()) for w in self.writers])
+        return (
+            [len(r.get_matched_publications()) for r in self.readers],
+            [len(w.get_matched_subscriptions()) for w in self.writers],
+        )
 
     def poll(self, clock, on_pose=None) -> None:
         """Take every pose that arrived; keep the latest per robot, timestamped by ``clock()``.
@@ -112,10 +127,12 @@ class DdsControllerIO(_Base):
     def publish(self, k: int, v: float, omega: float) -> None:
         """Send ``Twist(linear.x = v, angular.z = omega)`` to robot ``k`` (finite only)."""
         if not (math.isfinite(v) and math.isfinite(omega)):
-            raise ValueError(f"robot {self.names[k]}: refusing to publish a non-finite twist "
-                             f"({v}, {omega})")
-        self.writers[k].write(Twist_(linear=Vector3_(float(v), 0.0, 0.0),
-                                     angular=Vector3_(0.0, 0.0, float(omega))))
+            raise ValueError(
+                f"robot {self.names[k]}: refusing to publish a non-finite twist ({v}, {omega})"
+            )
+        self.writers[k].write(
+            Twist_(linear=Vector3_(float(v), 0.0, 0.0), angular=Vector3_(0.0, 0.0, float(omega)))
+        )
 
     def flush(self, timeout_s: float = 0.5) -> None:
         """Wait until reliable commands are acknowledged (or ``timeout_s``)."""
@@ -129,24 +146,42 @@ class DdsControllerIO(_Base):
 class DdsFleetIO(_Base):
     """Fleet side: command readers and pose writers, one each per robot."""
 
-    def __init__(self, names: list[str], topics: Topics, on_cmd, domain: int | None = None,
-                 frame_id: str = "world"):
+    def __init__(
+        self,
+        names: list[str],
+        topics: Topics,
+        on_cmd,
+        domain: int | None = None,
+        frame_id: str = "world",
+    ):
         super().__init__(domain)
         self.names = list(names)
         self.on_cmd = on_cmd
         self.frame_id = frame_id
-        rq = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
-                 Policy.History.KeepLast(10), Policy.Durability.Volatile)
-        self.readers = [DataReader(self.dp, Topic(self.dp, ros2_topic(topics.cmd[nm]), Twist_),
-                                   qos=rq) for nm in names]
-        self.writers = [DataWriter(self.dp, Topic(self.dp, ros2_topic(topics.pose[nm]),
-                                                  PoseStamped_), qos=_reliable_writer_qos())
-                        for nm in names]
+        rq = Qos(
+            Policy.Reliability.Reliable(duration(milliseconds=100)),
+            Policy.History.KeepLast(10),
+            Policy.Durability.Volatile,
+        )
+        self.readers = [
+            DataReader(self.dp, Topic(self.dp, ros2_topic(topics.cmd[nm]), Twist_), qos=rq)
+            for nm in names
+        ]
+        self.writers = [
+            DataWriter(
+                self.dp,
+                Topic(self.dp, ros2_topic(topics.pose[nm]), PoseStamped_),
+                qos=_reliable_writer_qos(),
+            )
+            for nm in names
+        ]
 
     def matched(self) -> tuple[list[int], list[int]]:
         """Matched command publishers and pose subscribers per robot."""
-        return ([len(r.get_matched_publications()) for r in self.readers],
-                [len(w.get_matched_subscriptions()) for w in self.writers])
+        return (
+            [len(r.get_matched_publications()) for r in self.readers],
+            [len(w.get_matched_subscriptions()) for w in self.writers],
+        )
 
     def poll(self) -> None:
         """Deliver every command that arrived, in order, to ``on_cmd``."""
@@ -155,14 +190,21 @@ class DdsFleetIO(_Base):
                 if isinstance(s, Twist_):
                     self.on_cmd(k, s.linear.x, s.angular.z)
 
-    def publish_pose(self, k: int, x: float, y: float, yaw: float,
-                     stamp: float | None = None) -> None:
+    def publish_pose(
+        self, k: int, x: float, y: float, yaw: float, stamp: float | None = None
+    ) -> None:
         """Publish robot ``k``'s pose (``PoseStamped``, frame ``frame_id``)."""
         stamp = time.time() if stamp is None else stamp
         sec = math.floor(stamp)
         qx, qy, qz, qw = yaw_to_quaternion(yaw)
-        self.writers[k].write(PoseStamped_(
-            header=Header_(stamp=Time_(int(sec), int((stamp - sec) * 1e9)),
-                           frame_id=self.frame_id),
-            pose=Pose_(position=Point_(float(x), float(y), 0.0),
-                       orientation=Quaternion_(qx, qy, qz, qw))))
+        self.writers[k].write(
+            PoseStamped_(
+                header=Header_(
+                    stamp=Time_(int(sec), int((stamp - sec) * 1e9)), frame_id=self.frame_id
+                ),
+                pose=Pose_(
+                    position=Point_(float(x), float(y), 0.0),
+                    orientation=Quaternion_(qx, qy, qz, qw),
+                ),
+            )
+        )

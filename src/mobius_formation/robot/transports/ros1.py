@@ -37,18 +37,32 @@ def init_node(name: str) -> None:
 class Ros1ControllerIO:
     """Controller side: ``PoseStamped`` subscribers and ``Twist`` publishers per robot."""
 
-    def __init__(self, names: list[str], topics: Topics, node_name: str = "mobius_formation",
-                 clock=time.monotonic):
+    def __init__(
+        self,
+        names: list[str],
+        topics: Topics,
+        node_name: str = "mobius_formation",
+        clock=time.monotonic,
+    ):
         init_node(node_name)
         self.names = list(names)
         n = len(names)
         self.clock = clock
         self._q: deque = deque()
-        self.subs = [rospy.Subscriber(topics.pose[nm], PoseStamped, self._cb, callback_args=k,
-                                      queue_size=10, tcp_nodelay=True)
-                     for k, nm in enumerate(names)]
-        self.pubs = [rospy.Publisher(topics.cmd[nm], Twist, queue_size=10, tcp_nodelay=True)
-                     for nm in names]
+        self.subs = [
+            rospy.Subscriber(
+                topics.pose[nm],
+                PoseStamped,
+                self._cb,
+                callback_args=k,
+                queue_size=10,
+                tcp_nodelay=True,
+            )
+            for k, nm in enumerate(names)
+        ]
+        self.pubs = [
+            rospy.Publisher(topics.cmd[nm], Twist, queue_size=10, tcp_nodelay=True) for nm in names
+        ]
         self.x = np.full(n, np.nan)
         self.y = np.full(n, np.nan)
         self.yaw = np.full(n, np.nan)
@@ -61,8 +75,10 @@ class Ros1ControllerIO:
 
     def matched(self) -> tuple[list[int], list[int]]:
         """Connected pose publishers and command subscribers per robot."""
-        return ([s.get_num_connections() for s in self.subs],
-                [p.get_num_connections() for p in self.pubs])
+        return (
+            [s.get_num_connections() for s in self.subs],
+            [p.get_num_connections() for p in self.pubs],
+        )
 
     def poll(self, clock=None, on_pose=None) -> None:
         """Apply every pose received since the last call (receive time taken in the callback)."""
@@ -81,8 +97,9 @@ class Ros1ControllerIO:
     def publish(self, k: int, v: float, omega: float) -> None:
         """Send ``Twist(linear.x = v, angular.z = omega)`` to robot ``k`` (finite only)."""
         if not (math.isfinite(v) and math.isfinite(omega)):
-            raise ValueError(f"robot {self.names[k]}: refusing to publish a non-finite twist "
-                             f"({v}, {omega})")
+            raise ValueError(
+                f"robot {self.names[k]}: refusing to publish a non-finite twist ({v}, {omega})"
+            )
         m = Twist()
         m.linear.x = float(v)
         m.angular.z = float(omega)
@@ -100,18 +117,29 @@ class Ros1ControllerIO:
 class Ros1FleetIO:
     """Fleet side: ``Twist`` subscribers and ``PoseStamped`` publishers per robot."""
 
-    def __init__(self, names: list[str], topics: Topics, on_cmd,
-                 node_name: str = "mobius_fleet_sim", frame_id: str = "world"):
+    def __init__(
+        self,
+        names: list[str],
+        topics: Topics,
+        on_cmd,
+        node_name: str = "mobius_fleet_sim",
+        frame_id: str = "world",
+    ):
         init_node(node_name)
         self.names = list(names)
         self.on_cmd = on_cmd
         self.frame_id = frame_id
         self._q: deque = deque()
-        self.subs = [rospy.Subscriber(topics.cmd[nm], Twist, self._cb, callback_args=k,
-                                      queue_size=50, tcp_nodelay=True)
-                     for k, nm in enumerate(names)]
-        self.pubs = [rospy.Publisher(topics.pose[nm], PoseStamped, queue_size=10,
-                                     tcp_nodelay=True) for nm in names]
+        self.subs = [
+            rospy.Subscriber(
+                topics.cmd[nm], Twist, self._cb, callback_args=k, queue_size=50, tcp_nodelay=True
+            )
+            for k, nm in enumerate(names)
+        ]
+        self.pubs = [
+            rospy.Publisher(topics.pose[nm], PoseStamped, queue_size=10, tcp_nodelay=True)
+            for nm in names
+        ]
         self._seq = 0
 
     def _cb(self, msg, k: int) -> None:
@@ -119,23 +147,27 @@ class Ros1FleetIO:
 
     def matched(self) -> tuple[list[int], list[int]]:
         """Connected command publishers and pose subscribers per robot."""
-        return ([s.get_num_connections() for s in self.subs],
-                [p.get_num_connections() for p in self.pubs])
+        return (
+            [s.get_num_connections() for s in self.subs],
+            [p.get_num_connections() for p in self.pubs],
+        )
 
     def poll(self) -> None:
         """Deliver every command received, in order, to ``on_cmd``."""
         while self._q:
             self.on_cmd(*self._q.popleft())
 
-    def publish_pose(self, k: int, x: float, y: float, yaw: float,
-                     stamp: float | None = None) -> None:
+    def publish_pose(
+        self, k: int, x: float, y: float, yaw: float, stamp: float | None = None
+    ) -> None:
         """Publish robot ``k``'s pose (``PoseStamped``, frame ``frame_id``)."""
         m = PoseStamped()
         m.header.stamp = rospy.Time.from_sec(time.time() if stamp is None else stamp)
         m.header.frame_id = self.frame_id
         m.pose.position.x, m.pose.position.y = float(x), float(y)
-        (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
-         m.pose.orientation.w) = yaw_to_quaternion(yaw)
+        (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w) = (
+            yaw_to_quaternion(yaw)
+        )
         self.pubs[k].publish(m)
 
     def close(self) -> None:

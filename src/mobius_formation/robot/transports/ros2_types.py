@@ -8,14 +8,22 @@ ROS installed here.  Importing this module needs the ``cyclonedds`` package.  (N
 ``from __future__ import annotations``: Cyclone resolves the annotations at run time.)
 """
 
-
 from dataclasses import dataclass, field
 
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.types import float64, int32, uint32
 
-__all__ = ["Time_", "Header_", "Point_", "Quaternion_", "Pose_", "PoseStamped_", "Vector3_",
-           "Twist_", "ros2_topic"]
+__all__ = [
+    "Time_",
+    "Header_",
+    "Point_",
+    "Quaternion_",
+    "Pose_",
+    "PoseStamped_",
+    "Vector3_",
+    "Twist_",
+    "ros2_topic",
+]
 
 
 @dataclass
