@@ -201,3 +201,28 @@ def test_missing_folder_is_an_error(tmp_path):
         load_results(tmp_path / "nope")
     with pytest.raises(ValueError):
         load_results(tmp_path, "hdf5")  # type: ignore[arg-type]
+
+
+def test_result_classes_live_in_results_without_an_import_circle():
+    """``results`` defines the result classes and imports neither ``simulate`` nor
+    ``plotting`` at module level; the old import paths re-export the same objects."""
+    import ast
+    import importlib
+    import inspect
+
+    import mobius_formation
+    import mobius_formation.results as results
+
+    simulate_mod = importlib.import_module("mobius_formation.simulate")  # the module, not the
+    # function ``mobius_formation.simulate`` re-exported by the package
+
+    assert results.SimulationResult.__module__ == "mobius_formation.results"
+    assert results.Diagnostics.__module__ == "mobius_formation.results"
+    assert simulate_mod.SimulationResult is results.SimulationResult
+    assert simulate_mod.Diagnostics is results.Diagnostics
+    assert mobius_formation.SimulationResult is results.SimulationResult
+    tree = ast.parse(inspect.getsource(results))
+    top = [n for n in tree.body if isinstance(n, ast.Import | ast.ImportFrom)]
+    names = {(n.module or "") for n in top if isinstance(n, ast.ImportFrom)}
+    names |= {a.name for n in top if isinstance(n, ast.Import) for a in n.names}
+    assert not {m for m in names if m.endswith(("simulate", "plotting"))}, names

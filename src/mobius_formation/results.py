@@ -1,4 +1,6 @@
-"""Result files: ``summary.json``, ``trajectory.csv``, ``steps.csv`` and the scenario as given.
+"""The result of a run (:class:`SimulationResult`, :class:`Diagnostics`) and its files.
+
+Result files: ``summary.json``, ``trajectory.csv``, ``steps.csv`` and the scenario as given.
 
 ``trajectory.csv`` is long format, one row per output time and agent, columns exactly
 ``t,agent,x,y,v,theta,u,omega,rho_x,rho_y,s,gamma``: physical frame for ``x..omega``
@@ -18,8 +20,8 @@ Besides those, :func:`write_results` writes every sample in two self-describing 
     MATLAB v5 (``scipy.io.savemat``): the same variables as ``(T, N)`` / ``(T, 1)`` matrices,
     complex ``rho`` and ``q`` kept complex, plus ``units``, ``scenario_json``, ``summary_json``.
 
-:func:`load_results` rebuilds the same :class:`~mobius_formation.simulate.SimulationResult`
-from a results folder, from any of the formats.
+:func:`load_results` rebuilds the same :class:`SimulationResult` from a results folder, from
+any of the formats.
 """
 
 from __future__ import annotations
@@ -27,12 +29,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-
-from .simulate import Diagnostics, SimulationResult
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -41,6 +42,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from .problem import Problem
 
 __all__ = [
+    "SimulationResult",
+    "Diagnostics",
     "TRAJECTORY_COLUMNS",
     "VARIABLES",
     "write_results",
@@ -69,6 +72,225 @@ TRAJECTORY_COLUMNS = (
     "s",
     "gamma",
 )
+
+
+Status = Literal["success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded"]
+
+
+@dataclass
+class Diagnostics:
+    """What a run shows about its own trustworthiness (all over *every accepted step*).
+
+    Attributes
+    ----------
+    max_E_ratio : float
+        ``max_k |E_k| / delta_T``: closest approach to the barrier (``< 1`` always).
+    min_D_ratio : float
+        ``min_k D_k / delta_T^2 = 1 - |E_k|^2/delta_T^2`` (more resolution than the above).
+    min_D_time, min_D_agent : float, int
+        When and for which agent (0-based) ``min_D_ratio`` occurred.
+    min_log10_D_ratio : float
+        ``log10(min_D_ratio)``, exact even where ``min_D_ratio`` is below 1e-300.
+    min_barrier_gap : float
+        ``1 - max |E_k|/delta_T`` (closest approach as a relative gap, without cancellation).
+    chart_switches : list of dict
+        Barrier-chart entries and exits (time, agent, margin), if the chart engine ran.
+    handoff : dict or None
+        Where a run was handed over to the barrier-chart engine.
+    min_fence_clearance_m : float
+        Smallest distance to ``C'`` [m] (positive: inside the permitted region).
+    min_fence_clearance_time, min_fence_clearance_agent : float, int
+    max_speed_error_ratio : float
+        ``max_k |s~_k| / delta_S`` (``< 1`` always).
+    lyapunov_nonincreasing : bool
+        ``V`` never increased between accepted steps by more than ``lyapunov_tolerance``
+        (at a hand-over to the barrier chart, plus the rounding of the first engine's ``V``
+        there, ``2 eps kappa1 sum_k delta_T^2/D_k``; both are in ``handoff``).
+    max_lyapunov_increase : float
+        Largest increase of ``V`` between consecutive accepted steps (0 if none).
+    lyapunov_tolerance : float
+    V_initial, V_final : float
+    final_order_parameter : float
+        ``|q|`` at the last sample.
+    final_max_orbit_error_m : float
+        ``max_k | |p_k - c_d| - r_d |`` at the last sample [m].
+    final_max_error_e_m : float
+        ``max_k |e_k|`` (``error_primary``, physical) at the last sample [m].
+    time_to_converge : float or None
+        First sample time after which the orbit error stays below ``orbit_tol_m`` and ``|q|``
+        stays within ``q_tol`` of its target (1 or 0); ``None`` if not converged.
+    n_steps, n_rejected_barrier : int
+        Accepted steps; trial steps rejected because they left the barrier's domain.
+    rhs_evaluations, jacobian_evaluations, lu_decompositions : int
+    wall_time_s : float
+    """
+
+    max_E_ratio: float = 0.0
+    min_D_ratio: float = 1.0
+    min_D_time: float = 0.0
+    min_D_agent: int = 0
+    min_fence_clearance_m: float = math.inf
+    min_fence_clearance_time: float = 0.0
+    min_fence_clearance_agent: int = 0
+    max_speed_error_ratio: float = 0.0
+    lyapunov_nonincreasing: bool = True
+    max_lyapunov_increase: float = 0.0
+    lyapunov_tolerance: float = 0.0
+    V_initial: float = math.nan
+    V_final: float = math.nan
+    final_order_parameter: float = math.nan
+    final_max_orbit_error_m: float = math.nan
+    final_max_error_e_m: float = math.nan
+    time_to_converge: float | None = None
+    orbit_tol_m: float = 0.0
+    q_tol: float = 0.0
+    min_log10_D_ratio: float = 0.0
+    min_barrier_gap: float = 1.0
+    chart_switches: list = field(default_factory=list)
+    handoff: dict | None = None
+    n_steps: int = 0
+    n_rejected_barrier: int = 0
+    rhs_evaluations: int = 0
+    jacobian_evaluations: int = 0
+    lu_decompositions: int = 0
+    wall_time_s: float = 0.0
+
+
+@dataclass
+class SimulationResult:
+    """Outcome of :func:`simulate` (modelled on ``scipy.integrate.solve_ivp``'s result).
+
+    Sample arrays are time-major, shape ``(T,)`` or ``(T, N)``; ``T`` is the number of
+    samples reached (fewer than requested if the run stopped early).
+
+    Attributes
+    ----------
+    status : {"success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded"}
+    success : bool
+        ``status == "success"``: ``t_final`` reached.
+    message : str
+        Human-readable account, including the closest approach to the barrier.
+    problem : Problem
+    t : ndarray (T,)
+        Sample times [s].
+    x, y, v, theta, u, omega : ndarray (T, N)
+        Physical frame: metres, m/s, rad, m/s^2, rad/s.
+    rho, s, gamma, nu, Omega : ndarray (T, N)
+        Transformed plane of the normalised frame (``rho`` complex).
+    E_abs : ndarray (T, N)
+        ``|E_k|`` (``error_transformed_plane``).
+    barrier_gap : ndarray (T, N)
+        ``1 - |E_k|/delta_T``, from the barrier chart where an agent was in it (so it keeps
+        its relative precision far below 1e-16), else from ``E_abs``.
+    step_t, step_min_D_ratio, step_log_D_ratio : ndarray
+        Every accepted step: time, ``min_k D_k/delta_T^2`` and its natural log.
+    V : ndarray (T,)
+        Lyapunov function (``V_s`` or ``V_b``).
+    q : ndarray (T,)
+        Phase-shifted order parameter (complex).
+    diagnostics : Diagnostics
+    stop_time, stop_agent : float or None, int or None
+        Where a ``barrier_resolution_lost`` stop happened.
+    engine : dict
+        Method and tolerances used.
+    """
+
+    status: Status
+    message: str
+    problem: Problem
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    v: np.ndarray
+    theta: np.ndarray
+    u: np.ndarray
+    omega: np.ndarray
+    rho: np.ndarray
+    s: np.ndarray
+    gamma: np.ndarray
+    nu: np.ndarray
+    Omega: np.ndarray
+    E_abs: np.ndarray
+    V: np.ndarray
+    q: np.ndarray
+    diagnostics: Diagnostics
+    engine: dict = field(default_factory=dict)
+    stop_time: float | None = None
+    stop_agent: int | None = None
+    step_t: np.ndarray | None = None
+    step_min_D_ratio: np.ndarray | None = None
+    step_log_D_ratio: np.ndarray | None = None
+    barrier_gap: np.ndarray | None = None
+
+    @property
+    def success(self) -> bool:
+        return self.status == "success"
+
+    def plot(self, out_dir=None, **kwargs):
+        """The paper's figure set (:func:`mobius_formation.plotting.plot_result`)."""
+        from .plotting import plot_result
+
+        return plot_result(self, out_dir, **kwargs)
+
+    def to_xarray(self):
+        """The samples as an ``xarray.Dataset`` (dims ``time`` x ``agent``, with units)."""
+        return to_xarray(self)
+
+    def to_pandas(self):
+        """The samples as a long-format ``pandas.DataFrame`` (columns of trajectory.csv)."""
+        return to_pandas(self)
+
+    def summary(self) -> dict[str, Any]:
+        """Plain-data summary (the content of ``summary.json``)."""
+        d = self.diagnostics
+        geom = self.problem.geometry
+        return {
+            "status": self.status,
+            "success": self.success,
+            "message": self.message,
+            "scenario": self.problem.name,
+            "n_agents": self.problem.n,
+            "pattern": self.problem.pattern,
+            "plane": self.problem.plane,
+            "alpha": geom.alpha,
+            "sigma": geom.sigma,
+            "lambda": geom.lam,
+            "mu": geom.mu,
+            "delta_T": geom.delta_T,
+            "t_final": self.problem.t_final,
+            "t_reached": float(self.t[-1]) if self.t.size else 0.0,
+            "stop_time": self.stop_time,
+            "stop_agent": self.stop_agent,
+            "max_E_ratio": d.max_E_ratio,
+            "min_D_ratio": d.min_D_ratio,
+            "min_D_time": d.min_D_time,
+            "min_D_agent": d.min_D_agent,
+            "min_log10_D_ratio": d.min_log10_D_ratio,
+            "min_barrier_gap": d.min_barrier_gap,
+            "chart_switches": d.chart_switches,
+            "handoff": d.handoff,
+            "max_speed_error_ratio": d.max_speed_error_ratio,
+            "min_fence_clearance_m": d.min_fence_clearance_m,
+            "min_fence_clearance_time": d.min_fence_clearance_time,
+            "min_fence_clearance_agent": d.min_fence_clearance_agent,
+            "lyapunov_nonincreasing": d.lyapunov_nonincreasing,
+            "max_lyapunov_increase": d.max_lyapunov_increase,
+            "lyapunov_tolerance": d.lyapunov_tolerance,
+            "V_initial": d.V_initial,
+            "V_final": d.V_final,
+            "final_order_parameter": d.final_order_parameter,
+            "final_max_orbit_error_m": d.final_max_orbit_error_m,
+            "final_max_error_e_m": d.final_max_error_e_m,
+            "time_to_converge": d.time_to_converge,
+            "convergence_criteria": {"orbit_tol_m": d.orbit_tol_m, "q_tol": d.q_tol},
+            "n_steps": d.n_steps,
+            "n_rejected_barrier": d.n_rejected_barrier,
+            "rhs_evaluations": d.rhs_evaluations,
+            "jacobian_evaluations": d.jacobian_evaluations,
+            "lu_decompositions": d.lu_decompositions,
+            "wall_time_s": d.wall_time_s,
+            "engine": self.engine,
+        }
 
 
 def json_safe(obj: Any) -> Any:
