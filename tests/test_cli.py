@@ -123,3 +123,57 @@ def test_bad_options_are_clear_errors(tmp_path):
         r = runner.invoke(app, ["run", "paper-sync", "--out", str(tmp_path / "o"), *args])
         assert r.exit_code == 2 and words in r.output, (args, r.output)
         assert "Traceback" not in r.output
+
+
+def _no_simulation(monkeypatch):
+    import mobius_formation.cli as cli
+
+    def fail(*a, **k):  # pragma: no cover - reached only if the check comes too late
+        raise AssertionError("the simulation started before --out was checked")
+
+    monkeypatch.setattr(cli, "simulate", fail)
+
+
+def test_bad_out_is_refused_before_the_simulation(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    import mobius_formation.atomic as atomic
+
+    _no_simulation(monkeypatch)
+    (tmp_path / "file").write_text("x")
+    full = tmp_path / "full"
+    full.mkdir()
+    (full / "summary.json").write_text("{}")
+    cases = [
+        (tmp_path / "file" / "out", "is a file, not a folder"),
+        (tmp_path / "file", "exists and is not a folder"),
+        (tmp_path / ("n" * 300), "300 bytes"),
+        (full, "not empty"),
+    ]
+    for out, words in cases:
+        r = runner.invoke(app, ["run", "paper-sync", "--out", str(out), "--no-progress"])
+        assert r.exit_code == 2, (out, r.output)
+        assert words in r.output and str(out)[:40] in r.output, r.output
+        assert "Traceback" not in r.output
+    # a read-only mount (injected: permission bits do not stop root)
+
+    def refuse(*a, **k):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    monkeypatch.setattr(atomic.tempfile, "mkdtemp", refuse)
+    r = runner.invoke(app, ["run", "paper-sync", "--out", str(tmp_path / "ro" / "o")])
+    assert r.exit_code == 2 and "Read-only file system" in r.output, r.output
+
+
+def test_overwrite_replaces_the_folder(tmp_path):
+    out = tmp_path / "o"
+    args = ["run", "paper-sync", "--out", str(out), "--t-final", "2", "--samples", "3"]
+    assert runner.invoke(app, [*args, "--no-progress"]).exit_code == 0
+    (out / "figures").mkdir()
+    r = runner.invoke(app, [*args, "--no-progress"])
+    assert r.exit_code == 2 and "--overwrite" in r.output
+    r = runner.invoke(app, [*args, "--no-progress", "--overwrite", "--t-final", "3"])
+    assert r.exit_code == 0, r.output
+    assert not (out / "figures").exists()
+    assert json.loads((out / "summary.json").read_text())["t_final"] == 3.0

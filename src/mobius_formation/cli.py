@@ -15,6 +15,7 @@ from typing import Annotated
 
 import typer
 
+from .atomic import ResultsFolderError, check_output_folder
 from .feasibility import check_feasibility
 from .results import json_safe, write_results
 from .scenario import ScenarioError, builtin_scenarios, load_scenario, simulation_settings
@@ -155,9 +156,20 @@ def run(
     atol: Annotated[float | None, typer.Option(help="Absolute tolerance.")] = None,
     progress: Annotated[bool | None, typer.Option("--progress/--no-progress")] = None,
     plots: Annotated[bool, typer.Option("--plots", help="Also write the figure set.")] = False,
+    overwrite: Annotated[
+        bool,
+        typer.Option(
+            "--overwrite",
+            help="Replace an existing results folder --out as a whole (figures included).",
+        ),
+    ] = False,
 ) -> None:
     """Simulate a scenario; write summary.json, trajectory.csv and steps.csv to --out."""
     problem = _load(scenario)
+    try:  # before computing anything: a long run must not be lost to a bad path
+        check_output_folder(out, overwrite)
+    except ResultsFolderError as exc:
+        _err(f"error: --out {exc.path}: {exc.reason}")
     settings = simulation_settings(scenario)
     changes = {
         k: v
@@ -192,7 +204,10 @@ def run(
         )
     except ValueError as exc:
         _err(f"error: {exc}")
-    paths = write_results(res, out)
+    try:
+        paths = write_results(res, out, overwrite=overwrite)
+    except OSError as exc:
+        _err(f"error: could not write the results to {out}: {exc}")
     d = res.diagnostics
     typer.echo(
         f"{problem.name}: {res.status} (t = {res.t[-1]:.6g} s of {problem.t_final:g} s, "

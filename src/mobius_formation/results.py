@@ -49,6 +49,7 @@ __all__ = [
     "write_results",
     "write_netcdf",
     "write_mat",
+    "RESULT_FILES",
     "load_results",
     "to_xarray",
     "to_pandas",
@@ -430,42 +431,90 @@ def _full_summary(res: SimulationResult) -> dict[str, Any]:
     return summary
 
 
-def write_results(res: SimulationResult, out_dir: str | Path) -> dict[str, Path]:
-    """Write the result files of one run into ``out_dir`` (created if needed).
+#: Files a results folder may hold (``manifest.json`` lists those written).
+RESULT_FILES = (
+    "summary.json",
+    "scenario.json",
+    "trajectory.csv",
+    "steps.csv",
+    "results.nc",
+    "results.mat",
+)
+
+
+def write_results(
+    res: SimulationResult, out_dir: str | Path, *, overwrite: bool = False
+) -> dict[str, Path]:
+    """Write the result files of one run into ``out_dir``, atomically.
 
     Files: ``summary.json``, ``scenario.json``, ``trajectory.csv``, ``steps.csv`` (when the
-    engine recorded steps), ``results.nc`` (NetCDF-3) and ``results.mat`` (MATLAB v5); see the
-    module docstring for their content.  Returns the paths written, by name.
+    engine recorded steps), ``results.nc`` (NetCDF-3), ``results.mat`` (MATLAB v5) and
+    ``manifest.json`` (every file's size and SHA-256, the package and folder format versions);
+    see the module docstring for their content.  They are written into a temporary folder
+    beside ``out_dir`` and put in place by one rename only when complete
+    (:func:`mobius_formation.atomic.atomic_folder`): an error or a kill while writing leaves
+    ``out_dir`` as it was.
+
+    Parameters
+    ----------
+    res : SimulationResult
+    out_dir : str or Path
+        Target folder; created (with its parents) if missing.  Must be missing or empty
+        unless ``overwrite``.
+    overwrite : bool
+        Replace an existing results folder as a whole (figures and any other files in it
+        included).
+
+    Returns
+    -------
+    dict of str to Path
+        The paths written (in ``out_dir``), by name.
+
+    Raises
+    ------
+    mobius_formation.atomic.ResultsFolderError
+        ``out_dir`` cannot be written (checked before anything is written; see
+        :func:`mobius_formation.atomic.check_output_folder`).
     """
+    from .atomic import atomic_folder
+
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {}
-    summary = _full_summary(res)
-    p = out / "summary.json"
-    p.write_text(json.dumps(json_safe(summary), indent=2) + "\n")
-    paths["summary"] = p
-    p = out / "scenario.json"
-    p.write_text(json.dumps(json_safe(res.problem.source or {}), indent=2) + "\n")
-    paths["scenario"] = p
-    table = trajectory_table(res)
-    fmt = ["%.10g", "%d"] + ["%.17g"] * 10
-    p = out / "trajectory.csv"
-    np.savetxt(p, table, delimiter=",", header=",".join(TRAJECTORY_COLUMNS), comments="", fmt=fmt)
-    paths["trajectory"] = p
-    if res.step_t is not None:
-        p = out / "steps.csv"
+    names = {}
+    extra = {"status": res.status, "scenario": res.problem.name}
+    with atomic_folder(out, overwrite, extra) as tmp:
+        summary = _full_summary(res)
+        (tmp / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
+        names["summary"] = "summary.json"
+        scen = json.dumps(json_safe(res.problem.source or {}), indent=2) + "\n"
+        (tmp / "scenario.json").write_text(scen)
+        names["scenario"] = "scenario.json"
+        table = trajectory_table(res)
+        fmt = ["%.10g", "%d"] + ["%.17g"] * 10
         np.savetxt(
-            p,
-            np.column_stack([res.step_t, res.step_min_D_ratio]),
+            tmp / "trajectory.csv",
+            table,
             delimiter=",",
-            header="t,min_D_ratio",
+            header=",".join(TRAJECTORY_COLUMNS),
             comments="",
-            fmt="%.17g",
+            fmt=fmt,
         )
-        paths["steps"] = p
-    paths["netcdf"] = write_netcdf(res, out / "results.nc")
-    paths["mat"] = write_mat(res, out / "results.mat")
-    return paths
+        names["trajectory"] = "trajectory.csv"
+        if res.step_t is not None:
+            np.savetxt(
+                tmp / "steps.csv",
+                np.column_stack([res.step_t, res.step_min_D_ratio]),
+                delimiter=",",
+                header="t,min_D_ratio",
+                comments="",
+                fmt="%.17g",
+            )
+            names["steps"] = "steps.csv"
+        write_netcdf(res, tmp / "results.nc")
+        names["netcdf"] = "results.nc"
+        write_mat(res, tmp / "results.mat")
+        names["mat"] = "results.mat"
+    names["manifest"] = "manifest.json"
+    return {k: out / v for k, v in names.items()}
 
 
 # ---------------------------------------------------------------------------- derived data
@@ -816,24 +865,52 @@ def _arrays_from_mat(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]
     return a, attrs
 
 
-def _arrays_from_csv(folder: Path) -> dict[str, np.ndarray]:
-    tab = np.loadtxt(folder / "trajectory.csv", delimiter=",", skiprows=1, ndmin=2)
-    n = int(tab[:, 1].max()) + 1
+def _arrays_from_csv(folder: Path, sm: dict[str, Any] | None = None) -> dict[str, np.ndarray]:
+    from .atomic import ResultsMismatchError
+
+    path = folder / "trajectory.csv"
+    try:
+        tab = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except ValueError as exc:
+        raise ResultsMismatchError(path, f"unreadable ({exc}); truncated?") from None
+    if tab.shape[1] != len(TRAJECTORY_COLUMNS):
+        raise ResultsMismatchError(
+            path, f"{tab.shape[1]} columns, expected {len(TRAJECTORY_COLUMNS)}"
+        )
+    n = int((sm or {}).get("n_agents") or (int(tab[:, 1].max()) + 1 if tab.size else 1))
+    if tab.shape[0] == 0 or tab.shape[0] % n:
+        raise ResultsMismatchError(
+            path, f"{tab.shape[0]} rows is not a whole number of samples of {n} agents; truncated?"
+        )
     T = tab.shape[0] // n
     cols = {c: tab[:, i].reshape(T, n) for i, c in enumerate(TRAJECTORY_COLUMNS)}
+    t_reached = (sm or {}).get("t_reached")
+    if t_reached is not None and not math.isclose(
+        cols["t"][-1, 0], float(t_reached), rel_tol=1e-9, abs_tol=1e-9
+    ):
+        raise ResultsMismatchError(
+            path,
+            f"ends at t = {cols['t'][-1, 0]:.10g} s but summary.json says t_reached = "
+            f"{float(t_reached):.10g} s: the files do not belong together (or it is truncated)",
+        )
     a: dict[str, np.ndarray] = {"t": cols["t"][:, 0].copy()}
     for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma"):
         a[name] = cols[name]
     a["rho"] = cols["rho_x"] + 1j * cols["rho_y"]
     steps = folder / "steps.csv"
     if steps.is_file():
-        st = np.loadtxt(steps, delimiter=",", skiprows=1, ndmin=2)
+        try:
+            st = np.loadtxt(steps, delimiter=",", skiprows=1, ndmin=2)
+        except ValueError as exc:
+            raise ResultsMismatchError(steps, f"unreadable ({exc}); truncated?") from None
         a["step_t"], a["step_min_D_ratio"] = st[:, 0].copy(), st[:, 1].copy()
     return a
 
 
-def load_results(folder: str | Path, source: Source = "auto") -> SimulationResult:
-    """Rebuild the :class:`~mobius_formation.simulate.SimulationResult` of a results folder.
+def load_results(
+    folder: str | Path, source: Source = "auto", *, verify: bool = True
+) -> SimulationResult:
+    """Rebuild the :class:`SimulationResult` of a results folder.
 
     Parameters
     ----------
@@ -844,16 +921,33 @@ def load_results(folder: str | Path, source: Source = "auto") -> SimulationResul
         ``results.mat``, else ``trajectory.csv`` (+ ``steps.csv``).  From the CSV, which holds
         only the state, ``nu``, ``Omega``, ``E_abs``, ``V`` and ``q`` are recomputed with the
         controller of Theorem 1 (equal to the stored values to rounding).
+    verify : bool
+        Check that the files belong together before reading them: against ``manifest.json``
+        (every listed file present with its size and SHA-256, no result file left over from
+        another run); for a folder without a manifest (format 1), ``summary.json`` and
+        ``scenario.json`` against the copies inside ``results.nc``/``results.mat`` and the
+        CSV's length against the summary.
 
     Returns
     -------
     SimulationResult
         Samples, problem (rebuilt from ``scenario.json``, or from ``summary.json`` when the
         problem was built in Python), diagnostics, status, message, engine, stop time/agent.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such folder, or nothing to read in it.
+    mobius_formation.atomic.ResultsMismatchError
+        (a ``ValueError``) naming the file that does not belong with the others.
     """
+    from .atomic import ResultsMismatchError, verify_manifest
+
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"no results folder {folder}")
+    if verify:
+        verify_manifest(folder, RESULT_FILES)
     if source == "auto":
         if (folder / "results.nc").is_file():
             source = "netcdf"
@@ -862,18 +956,36 @@ def load_results(folder: str | Path, source: Source = "auto") -> SimulationResul
         else:
             source = "csv"
     summary_path = folder / "summary.json"
-    sm: dict[str, Any] = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     scen_path = folder / "scenario.json"
-    scenario: dict[str, Any] = json.loads(scen_path.read_text()) if scen_path.is_file() else {}
+    try:
+        sm: dict[str, Any] = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    except ValueError as exc:
+        raise ResultsMismatchError(summary_path, f"unreadable JSON ({exc})") from None
+    try:
+        scenario: dict[str, Any] = json.loads(scen_path.read_text()) if scen_path.is_file() else {}
+    except ValueError as exc:
+        raise ResultsMismatchError(scen_path, f"unreadable JSON ({exc})") from None
     if source == "netcdf":
         arrays, attrs = _arrays_from_netcdf(folder / "results.nc")
     elif source == "mat":
         arrays, attrs = _arrays_from_mat(folder / "results.mat")
     elif source == "csv":
-        arrays, attrs = _arrays_from_csv(folder), {}
+        arrays, attrs = _arrays_from_csv(folder, sm if verify else None), {}
     else:
         raise ValueError(f"source: unknown {source!r}; use auto, netcdf, mat or csv")
+    binary = folder / ("results.nc" if source == "netcdf" else "results.mat")
     # The self-describing files carry the summary and scenario themselves.
+    for key, given, path in (
+        ("summary_json", sm, summary_path),
+        ("scenario_json", scenario, scen_path),
+    ):
+        inner = json.loads(attrs[key]) if attrs.get(key) else None
+        if verify and given and inner is not None and inner != given:
+            raise ResultsMismatchError(
+                path,
+                f"differs from the copy inside {binary.name}: the folder's files come from "
+                "different runs",
+            )
     if not sm and attrs.get("summary_json"):
         sm = json.loads(attrs["summary_json"])
     if not scenario and attrs.get("scenario_json"):

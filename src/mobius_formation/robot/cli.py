@@ -170,7 +170,7 @@ def register(app: typer.Typer) -> None:
             from ..results import write_results
             from .record import run_to_result
 
-            write_results(run_to_result(problem, rep.recorder), out)
+            write_results(run_to_result(problem, rep.recorder), out, overwrite=True)
             typer.echo(f"sampled-data run written to {out}")
         raise typer.Exit(0 if rep.ok else 1)
 

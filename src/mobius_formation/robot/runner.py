@@ -300,7 +300,7 @@ def write_run(
         log.error("could not write the bag: %s", exc)
     try:
         res = run_to_result(problem, rec)
-        write_results(res, out / "results")
+        write_results(res, out / "results", overwrite=True)
         files["results"] = str(out / "results")
     except ValueError as exc:
         log.error("could not convert the run to results: %s", exc)
