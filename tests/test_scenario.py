@@ -68,7 +68,7 @@ def test_graph_kind_fields():
     d = copy.deepcopy(BASE)
     d["graph"] = {"kind": "circulant"}
     errs, _ = errors_of(d)
-    assert "offsets" in errs["graph"]
+    assert "offsets" in errs["graph.offsets"]
     d["graph"] = {"kind": "edges", "edges": [[0, 1], [1, 7]]}
     errs, _ = errors_of(d)
     assert "graph.edges[1]" in errs
@@ -121,3 +121,106 @@ def test_optional_keys_reject_wrong_values():
     d = copy.deepcopy(BASE)
     d["agents"] = {"random": {"count": 3, "error_fraction": 1.5}}
     assert "agents.random.error_fraction" in errors_of(d)[0]
+
+
+# ---------------------------------------------------------------------------- strict types
+@pytest.mark.parametrize(
+    "section, key, value, field, words",
+    [
+        ("control", "kappa1", True, "control.kappa1", "valid number"),
+        ("simulation", "t_final", True, "simulation.t_final", "valid number"),
+        ("simulation", "samples", "11", "simulation.samples", "valid integer"),
+        ("simulation", "samples", 11.0, "simulation.samples", "valid integer"),
+        ("control", "s_d", "6e-2", "control.s_d", "valid number"),
+        ("control", "allow_noncirculant_balancing", 1, "control.allow_noncirculant_balancing", ""),
+        ("geometry", "orbit_radius", "1", "geometry.orbit_radius", "valid number"),
+        ("geometry", "root", True, "geometry.root", ""),
+        ("agents", "x", [1.25, -0.2, -0.65, 0.75, "1"], "agents.x[4]", "valid number"),
+        ("geometry", "fence_center", [0.5, False], "geometry.fence_center[1]", "valid number"),
+        ("simulation", "rtol", 1e400, "simulation.rtol", "finite"),
+    ],
+)
+def test_values_are_never_coerced(section, key, value, field, words):
+    d = copy.deepcopy(BASE)
+    d[section][key] = value
+    errs, text = errors_of(d)
+    assert field in errs, errs
+    assert words in errs[field], errs[field]
+
+
+def test_name_must_be_text():
+    d = copy.deepcopy(BASE)
+    d["name"] = 5
+    assert "name" in errors_of(d)[0]
+
+
+def test_seed_and_edges_are_never_coerced():
+    d = copy.deepcopy(BASE)
+    d["agents"] = {"random": {"count": 5, "seed": True}}
+    assert "valid integer" in errors_of(d)[0]["agents.random.seed"]
+    d["agents"] = {"random": {"count": 5, "seed": 3.0}}
+    assert "agents.random.seed" in errors_of(d)[0]
+    d = copy.deepcopy(BASE)
+    d["graph"] = {"kind": "edges", "edges": [["0", "1"], [2, True]]}
+    errs, _ = errors_of(d)
+    assert {"graph.edges[0][0]", "graph.edges[0][1]", "graph.edges[1][1]"} <= set(errs), errs
+    assert "graph.edges[1][0]" not in errs  # 2 is an integer
+
+
+def test_integers_are_accepted_where_numbers_are_expected():
+    d = copy.deepcopy(BASE)
+    d["geometry"]["orbit_radius"] = 1
+    d["geometry"]["orbit_center"] = [0, 0]
+    d["control"]["kappa2"] = 10
+    d["simulation"]["t_final"] = 300
+    d["agents"]["v"] = [1, 0.1, 0.1, 0.2, 0.5]
+    p = to_problem(scenario_from_dict(d))
+    assert p.geometry.orbit_radius == 1.0 and p.gains.kappa2 == 10.0 and p.t_final == 300.0
+
+
+def test_model_rules_name_the_field():
+    d = copy.deepcopy(BASE)
+    d["graph"] = {"kind": "ring", "offsets": [1]}
+    assert "only for kind 'circulant'" in errors_of(d)[0]["graph.offsets"]
+    d["graph"] = {"kind": "edges"}
+    assert "needs 'edges'" in errors_of(d)[0]["graph.edges"]
+
+
+@pytest.mark.parametrize(
+    "key, value", [("K", -1e308), ("kappa1", 1e308), ("kappa1", 5e-324), ("kappa2", 1e300)]
+)
+def test_gains_beyond_double_precision_fail_check_and_run_alike(key, value, tmp_path):
+    """K = 1e308 or kappa1 = 1e308: `check` fails naming the field, and `run` refuses the
+    same way (before: check exit 0, then run exit 2 naming nothing)."""
+    from typer.testing import CliRunner
+
+    from mobius_formation.cli import app
+
+    text = builtin_path("paper-sync").read_text()
+    old = {"K": "K = -0.04", "kappa1": "kappa1 = 0.004", "kappa2": "kappa2 = 10.0"}[key]
+    f = tmp_path / "big.toml"
+    f.write_text(text.replace(old, f"{key} = {value!r}"))
+    rep = check_feasibility(load_scenario(f))
+    assert not rep.ok and any(v.startswith(f"control.{key}:") for v in rep.violations)
+    assert rep.V0 is None and rep.bounds is None  # no inf/NaN in the report
+    r = CliRunner().invoke(app, ["check", str(f)])
+    assert r.exit_code == 1 and f"control.{key}" in r.output, r.output
+    r = CliRunner().invoke(app, ["run", str(f), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 1 and f"control.{key}" in r.output, r.output
+
+
+def test_start_outside_the_domain_in_floating_point_names_the_gain():
+    """The engines refuse a start whose right-hand side overflows; the check names the gain
+    (an independent oracle: the engine's own refusal)."""
+    import dataclasses
+
+    from mobius_formation.feasibility import start_domain_violations
+    from mobius_formation.simulate import simulate
+
+    p = load_scenario("paper-sync")
+    big = p.replace(gains=dataclasses.replace(p.gains, K=-1e308), t_final=1.0, samples=2)
+    v = start_domain_violations(big)
+    assert len(v) == 1 and v[0].startswith("control.K:"), v
+    with pytest.raises(ValueError, match="outside the barrier's domain"):
+        simulate(big, check=False, progress=False)
+    assert start_domain_violations(p) == []

@@ -22,7 +22,13 @@ from .lyapunov import lyapunov_V, post_design_bounds
 from .planes import to_transformed
 from .problem import Problem
 
-__all__ = ["FeasibilityReport", "check_feasibility", "chi_appendix_form"]
+__all__ = ["FeasibilityReport", "check_feasibility", "chi_appendix_form", "GAIN_RANGE"]
+
+#: Documented range of every gain (``s_d``, ``delta_S``, ``kappa1``, ``kappa2`` and ``|K|``,
+#: transformed plane of the normalised frame).  Outside it the terms of the law under- or
+#: overflow in double precision (``K = 1e308`` overflows ``V``; ``kappa1 = 5e-324`` makes the
+#: bound ``-2 V0/kappa1`` infinite) long before a run could mean anything.
+GAIN_RANGE = (1e-9, 1e9)
 
 
 def chi_appendix_form(alpha: float, r: np.ndarray) -> np.ndarray:
@@ -73,10 +79,72 @@ class FeasibilityReport:
     bounds: dict | None = None
 
 
+def gain_range_violations(problem: Problem) -> list[str]:
+    """Gains outside :data:`GAIN_RANGE`, each naming its field ``control.<name>``."""
+    lo, hi = GAIN_RANGE
+    out = []
+    for name in ("s_d", "delta_S", "kappa1", "kappa2", "K"):
+        val = getattr(problem.gains, name)
+        mag = abs(val)
+        if name == "K" and mag == 0.0:
+            continue  # the sign rule of Theorem 1 reports K = 0
+        if not (lo <= mag <= hi):
+            what = "|K|" if name == "K" else name
+            out.append(
+                f"control.{name}: {what} = {mag:.6g} is outside the supported range "
+                f"[{lo:g}, {hi:g}] (double precision cannot carry the law's terms there)"
+            )
+    return out
+
+
+def start_domain_violations(problem: Problem) -> list[str]:
+    """Whether the closed loop can start: its right-hand side at the initial state is finite.
+
+    ``simulate``'s engines refuse a start where it is not ("initial state is outside the
+    barrier's domain"); this names the gain(s) responsible, found by replacing one gain at
+    a time by 1 and seeing the right-hand side become finite.  Call only when every agent is
+    inside ``W_delta``.
+    """
+    import dataclasses
+
+    from .control import ControlLaw
+    from .dynamics import rhs_original, rhs_transformed
+
+    r0, v0, th0 = problem.initial_normalised()
+    if problem.plane == "transformed":
+        rho0, s0, g0 = to_transformed(problem.geometry, r0, v0, th0)
+        y0 = np.column_stack([rho0.real, rho0.imag, s0, g0]).ravel()
+        rhs = rhs_transformed
+    else:
+        y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
+        rhs = rhs_original
+
+    def finite(gains) -> bool:
+        law = ControlLaw(problem.geometry, gains, problem.graph)
+        with np.errstate(all="ignore"):
+            return bool(np.all(np.isfinite(rhs(law, y0))))
+
+    if finite(problem.gains):
+        return []
+    g = problem.gains
+    culprits = [
+        name
+        for name in ("kappa1", "kappa2", "K", "s_d")
+        if finite(dataclasses.replace(g, **{name: math.copysign(1.0, getattr(g, name))}))
+    ]
+    fields = ", ".join(f"control.{c} = {getattr(g, c):g}" for c in culprits) or "the gains"
+    head = f"control.{culprits[0]}" if culprits else "control"
+    return [
+        f"{head}: the closed loop's right-hand side at the initial state is not finite with "
+        f"{fields} (the start leaves the barrier's domain in double precision); reduce it"
+    ]
+
+
 def check_feasibility(problem: Problem) -> FeasibilityReport:
     """Check every hypothesis of Theorems 1-6 on ``problem``; see the module docstring."""
     geom, g, graph = problem.geometry, problem.gains, problem.graph
-    violations: list[str] = []
+    violations: list[str] = gain_range_violations(problem)
+    gains_ok = not violations
     warnings: list[str] = []
     # Theorem 1 sign conditions
     if problem.pattern == "synchronization" and not g.K < 0:
@@ -176,8 +244,16 @@ def check_feasibility(problem: Problem) -> FeasibilityReport:
         )
     V0 = None
     bounds = None
-    if all(a["feasible"] for a in agents):
-        V0 = float(lyapunov_V(problem.law, rho, s, gamma))
+    if gains_ok and all(a["feasible"] for a in agents):
+        violations += start_domain_violations(problem)
+        with np.errstate(all="ignore"):
+            V0 = float(lyapunov_V(problem.law, rho, s, gamma))
         if math.isfinite(V0):
             bounds = post_design_bounds(problem.law, V0)
+        else:
+            violations.append(
+                f"control: V(0) = {V0} is not finite at the initial state (gains or state at the "
+                "limit of double precision)"
+            )
+            V0 = None
     return FeasibilityReport(not violations, violations, warnings, agents, V0, bounds)

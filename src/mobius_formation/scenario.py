@@ -24,6 +24,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     StrictBool,
@@ -60,12 +61,28 @@ class ScenarioError(ValueError):
         super().__init__(f"invalid scenario {source}:\n{lines}")
 
 
+def _array_as_tuple(v: Any) -> Any:
+    """TOML arrays arrive as lists; strict mode takes only tuples for fixed-length pairs."""
+    return tuple(v) if isinstance(v, list) else v
+
+
 Finite = Annotated[float, Field(allow_inf_nan=False)]
-Point = tuple[Finite, Finite]
+Point = Annotated[tuple[Finite, Finite], BeforeValidator(_array_as_tuple)]
+IndexPair = Annotated[tuple[int, int], BeforeValidator(_array_as_tuple)]
+
+
+class _FieldValueError(ValueError):
+    """A model-level rule broken by one field: the error is reported at ``<model>.<field>``."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: no coercion of booleans, strings or numbers (``true`` is not 1.0, ``"11"`` is
+    # not 11, ``1.0`` is not an integer); an integer is still accepted where a number is.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class GeometrySpec(_Strict):
@@ -80,18 +97,24 @@ class GeometrySpec(_Strict):
 class GraphSpec(_Strict):
     kind: Literal["ring", "complete", "path", "star", "circulant", "edges"]
     offsets: list[int] | None = None
-    edges: list[tuple[int, int]] | None = None
+    edges: list[IndexPair] | None = None
 
     @model_validator(mode="after")
     def _fields_for_kind(self):
         if self.kind == "circulant" and not self.offsets:
-            raise ValueError("kind 'circulant' needs 'offsets', e.g. offsets = [1, 2]")
+            raise _FieldValueError(
+                "offsets", "kind 'circulant' needs 'offsets', e.g. offsets = [1, 2]"
+            )
         if self.kind == "edges" and not self.edges:
-            raise ValueError("kind 'edges' needs 'edges', e.g. edges = [[0, 1], [1, 2]]")
+            raise _FieldValueError(
+                "edges", "kind 'edges' needs 'edges', e.g. edges = [[0, 1], [1, 2]]"
+            )
         if self.offsets is not None and self.kind != "circulant":
-            raise ValueError(f"'offsets' is only for kind 'circulant', not {self.kind!r}")
+            raise _FieldValueError(
+                "offsets", f"'offsets' is only for kind 'circulant', not {self.kind!r}"
+            )
         if self.edges is not None and self.kind != "edges":
-            raise ValueError(f"'edges' is only for kind 'edges', not {self.kind!r}")
+            raise _FieldValueError("edges", f"'edges' is only for kind 'edges', not {self.kind!r}")
         return self
 
 
@@ -115,7 +138,7 @@ class ControlSpec(_Strict):
 
 class RandomAgents(_Strict):
     count: Annotated[int, Field(ge=1, le=1_000_000)]
-    seed: int | None = None
+    seed: Annotated[int, Field(ge=0)] | None = None
     error_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.6
     speed_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.6
 
@@ -212,6 +235,22 @@ def _loc(loc: tuple) -> str:
     return ".".join(parts) or "scenario"
 
 
+#: Why a value of the wrong type is refused rather than converted (strict validation).
+_TYPE_WORDS = {
+    "float_type": "numbers are written without quotes; true and false are not numbers",
+    "int_type": "whole numbers are written without quotes or a decimal point",
+    "bool_type": "write true or false, without quotes",
+    "string_type": "text is written in quotes",
+    "tuple_type": "write a list of two numbers, e.g. [0.0, 0.0]",
+    "list_type": "write a list, e.g. [1, 2]",
+}
+
+
+def _shown(v: Any) -> str:
+    text = f"{v!r}" if not isinstance(v, bool) else ("true" if v else "false")
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenario:
     """Validate a scenario mapping; raises :class:`ScenarioError` listing every problem."""
     try:
@@ -221,6 +260,11 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         for e in exc.errors():
             loc = _loc(tuple(x for x in e["loc"] if x not in ("function-after",)))
             msg = e["msg"]
+            cause = (e.get("ctx") or {}).get("error")
+            if isinstance(cause, _FieldValueError):
+                loc = f"{loc}.{cause.field}" if loc != "scenario" else cause.field
+            if e["type"] in _TYPE_WORDS:
+                msg = f"{msg} (got {_shown(e.get('input'))}; {_TYPE_WORDS[e['type']]})"
             if e["type"] == "extra_forbidden":
                 msg = "unknown key (check the spelling; see README 'Scenario files')"
             elif msg.startswith("Value error, "):
