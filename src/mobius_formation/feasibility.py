@@ -22,13 +22,28 @@ from .lyapunov import lyapunov_V, post_design_bounds
 from .planes import to_transformed
 from .problem import Problem
 
-__all__ = ["FeasibilityReport", "check_feasibility", "chi_appendix_form", "GAIN_RANGE"]
+__all__ = [
+    "FeasibilityReport",
+    "check_feasibility",
+    "chi_appendix_form",
+    "orbit_speed_range",
+    "GAIN_RANGE",
+    "ORBIT_RATE_MAX",
+]
 
 #: Documented range of every gain (``s_d``, ``delta_S``, ``kappa1``, ``kappa2`` and ``|K|``,
 #: transformed plane of the normalised frame).  Outside it the terms of the law under- or
 #: overflow in double precision (``K = 1e308`` overflows ``V``; ``kappa1 = 5e-324`` makes the
 #: bound ``-2 V0/kappa1`` infinite) long before a run could mean anything.
 GAIN_RANGE = (1e-9, 1e9)
+
+#: Largest angular rate on the orbit [rad/s] that the gains may imply: ``v / r_d`` at the
+#: desired transformed speed ``s_d`` and the point of the orbit where ``|f'|`` is smallest.
+#: 100 rad/s is an orbit in 63 ms -- beyond any vehicle (Example 1's gains: 0.36 rad/s) --
+#: and a run would need millions of steps.  Near-concentric circles (centre offsets just
+#: above ``geometry.CONCENTRIC_TOL``) reach it: there the small root is
+#: ``alpha ~ lambda / (mu^2 - 1)`` and the transformed-plane gains scale by ``1/|alpha|``.
+ORBIT_RATE_MAX = 100.0
 
 
 def chi_appendix_form(alpha: float, r: np.ndarray) -> np.ndarray:
@@ -97,6 +112,51 @@ def gain_range_violations(problem: Problem) -> list[str]:
     return out
 
 
+def orbit_speed_range(problem: Problem, s: float | None = None) -> tuple[float, float]:
+    """Physical speeds [m/s] on the orbit ``C`` for transformed speed ``s`` (default ``s_d``).
+
+    ``v = r_d s / |f'(z)|`` with ``|f'(z)| = |alpha (1 - alpha^2)| / |1 + alpha z|^2``
+    (``position_derivative_mobius_mapping``) and ``|1 + alpha z|`` in ``[1 - |alpha|,
+    1 + |alpha|]`` for ``|z| = 1``; ``r_d s`` for the identity map.
+    """
+    geom = problem.geometry
+    s = problem.gains.s_d if s is None else s
+    if geom.concentric:
+        v = geom.orbit_radius * s
+        return v, v
+    a = abs(geom.alpha)
+    den = abs(geom.alpha * (1.0 - geom.alpha * geom.alpha))
+    return (
+        geom.orbit_radius * s * (1.0 - a) * (1.0 - a) / den,
+        geom.orbit_radius * s * (1.0 + a) * (1.0 + a) / den,
+    )
+
+
+def implied_speed_violations(problem: Problem) -> list[str]:
+    """Gains that imply an orbit angular rate above :data:`ORBIT_RATE_MAX` (``control.s_d``)."""
+    geom = problem.geometry
+    vmin, vmax = orbit_speed_range(problem)
+    rate = vmax / geom.orbit_radius
+    if rate <= ORBIT_RATE_MAX:
+        return []
+    why = ""
+    if not geom.concentric and abs(geom.alpha) < 1e-2:
+        offset = geom.lam * geom.orbit_radius
+        why = (
+            f"; the centres are only {offset:.3g} m apart (geometry.fence_center), so the "
+            f"small root alpha = {geom.alpha:.3g} shrinks f(C) to |w| = {abs(geom.alpha):.3g} "
+            f"and the transformed-plane gains mean 1/|alpha| = {1 / abs(geom.alpha):.3g} times "
+            "faster motion than for concentric circles (the identity map, used for offsets up "
+            "to geometry.CONCENTRIC_TOL r_d); put the centres together or scale s_d and "
+            "delta_S by |alpha|"
+        )
+    return [
+        f"control.s_d: s_d = {problem.gains.s_d:g} means physical speeds {vmin:.3g} .. "
+        f"{vmax:.3g} m/s on the orbit, an angular rate of up to {rate:.3g} rad/s (orbit period "
+        f"{2 * math.pi / rate:.3g} s), above the sane bound {ORBIT_RATE_MAX:g} rad/s{why}"
+    ]
+
+
 def start_domain_violations(problem: Problem) -> list[str]:
     """Whether the closed loop can start: its right-hand side at the initial state is finite.
 
@@ -145,6 +205,8 @@ def check_feasibility(problem: Problem) -> FeasibilityReport:
     geom, g, graph = problem.geometry, problem.gains, problem.graph
     violations: list[str] = gain_range_violations(problem)
     gains_ok = not violations
+    if gains_ok:
+        violations += implied_speed_violations(problem)
     warnings: list[str] = []
     # Theorem 1 sign conditions
     if problem.pattern == "synchronization" and not g.K < 0:
