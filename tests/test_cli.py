@@ -177,3 +177,19 @@ def test_overwrite_replaces_the_folder(tmp_path):
     assert r.exit_code == 0, r.output
     assert not (out / "figures").exists()
     assert json.loads((out / "summary.json").read_text())["t_final"] == 3.0
+
+
+def test_tolerance_check_reruns_at_tighter_rtol(tmp_path):
+    out = tmp_path / "o"
+    r = runner.invoke(
+        app,
+        ["run", "paper-sync", "--out", str(out), "--t-final", "20", "--samples", "21"]
+        + ["--no-progress", "--tolerance-check"],
+    )
+    assert r.exit_code == 0, r.output
+    assert "tolerance check" in r.output and "verdicts agree" in r.output
+    tc = json.loads((out / "summary.json").read_text())["tolerance_check"]
+    assert tc["rtol"] == [1e-9, 1e-10] and tc["atol"] == [1e-12, 1e-13]
+    assert tc["t_compared"] == 20.0 and tc["verdicts_agree"]
+    # both runs solve the same ODE to ~1e-9: their positions agree far below a millimetre
+    assert 0.0 < tc["final_position_difference_m"] < 1e-6

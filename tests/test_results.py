@@ -13,6 +13,7 @@ from mobius_formation.results import (
     VARIABLES,
     error_actual_plane,
     from_xarray,
+    json_safe,
     load_results,
     to_pandas,
     to_xarray,
@@ -226,3 +227,69 @@ def test_result_classes_live_in_results_without_an_import_circle():
     names = {(n.module or "") for n in top if isinstance(n, ast.ImportFrom)}
     names |= {a.name for n in top if isinstance(n, ast.Import) for a in n.names}
     assert not {m for m in names if m.endswith(("simulate", "plotting"))}, names
+
+
+# ---------------------------------------------------------------------------- safety figures
+@pytest.mark.parametrize(
+    "log10_d, expect",
+    [
+        # closed forms of 1 - sqrt(1 - d): d = 3/4 -> 1/2; d -> 0: d/2 (to O(d^2))
+        (math.log10(0.75), math.log10(0.5)),
+        (-20.0, -20.0 - math.log10(2.0)),
+        (-400.0, -400.0 - math.log10(2.0)),  # far below what a double holds
+    ],
+)
+def test_log10_barrier_gap_is_exact(log10_d, expect):
+    from mobius_formation.results import log10_barrier_gap
+
+    assert log10_barrier_gap(log10_d) == pytest.approx(expect, abs=1e-13)
+
+
+def test_summary_headline_keeps_the_margin_where_max_E_ratio_rounds_to_one(res):
+    import dataclasses
+
+    d = dataclasses.replace(
+        res.diagnostics, min_log10_D_ratio=-17.0, min_barrier_gap=0.5e-17, max_E_ratio=1.0
+    )
+    s = dataclasses.replace(res, diagnostics=d).summary()
+    assert list(s)[:4] == ["status", "success", "message", "safety"]
+    h = s["safety"]
+    assert s["max_E_ratio"] == 1.0  # the rounded figure ...
+    assert h["barrier_gap"] == 0.5e-17  # ... and the headline that is not
+    assert h["log10_D_ratio"] == -17.0
+    assert h["log10_barrier_gap"] == pytest.approx(-17.0 - math.log10(2.0), abs=1e-13)
+
+
+def test_compare_runs_reports_differences_and_verdicts(res):
+    import dataclasses
+
+    from mobius_formation.results import compare_runs
+
+    same = compare_runs(res, res)
+    assert same["final_position_difference_m"] == 0.0 and same["verdicts_agree"]
+    x = res.x.copy()
+    x[-1, 2] += 3.0
+    x[5, 1] += 4.0
+    other = dataclasses.replace(
+        res,
+        x=x,
+        diagnostics=dataclasses.replace(res.diagnostics, lyapunov_nonincreasing=False),
+    )
+    c = compare_runs(res, other)
+    assert c["final_position_difference_m"] == pytest.approx(3.0, abs=1e-12)
+    assert c["max_position_difference_m"] == pytest.approx(4.0, abs=1e-12)
+    assert not c["verdicts_agree"]
+    assert c["verdicts"]["lyapunov_nonincreasing"] == {"a": True, "b": False, "agree": False}
+    assert c["verdicts"]["status"]["agree"]
+    with pytest.raises(ValueError, match="same sample grid"):
+        compare_runs(res, dataclasses.replace(res, t=res.t + 1.0))
+
+
+def test_tolerance_check_round_trips(res, tmp_path):
+    import dataclasses
+
+    from mobius_formation.results import compare_runs
+
+    r = dataclasses.replace(res, tolerance_check=json_safe(compare_runs(res, res)))
+    write_results(r, tmp_path)
+    assert load_results(tmp_path).tolerance_check == r.tolerance_check

@@ -17,7 +17,7 @@ import typer
 
 from .atomic import ResultsFolderError, check_output_folder
 from .feasibility import check_feasibility
-from .results import json_safe, write_results
+from .results import compare_runs, json_safe, write_results
 from .scenario import ScenarioError, builtin_scenarios, load_scenario, simulation_settings
 from .simulate import simulate
 
@@ -156,6 +156,14 @@ def run(
     atol: Annotated[float | None, typer.Option(help="Absolute tolerance.")] = None,
     progress: Annotated[bool | None, typer.Option("--progress/--no-progress")] = None,
     plots: Annotated[bool, typer.Option("--plots", help="Also write the figure set.")] = False,
+    tolerance_check: Annotated[
+        bool,
+        typer.Option(
+            "--tolerance-check",
+            help="Run again at 10x tighter rtol and atol; report the final-state difference "
+            "and whether the verdicts agree (also in summary.json).",
+        ),
+    ] = False,
     overwrite: Annotated[
         bool,
         typer.Option(
@@ -190,18 +198,21 @@ def run(
             typer.echo(f"  - {v}", err=True)
         raise typer.Exit(1)
     kw = {"method": method} if method else {}
+    sim_kw = dict(
+        rtol=settings.rtol if rtol is None else rtol,
+        atol=settings.atol if atol is None else atol,
+        resolution_floor=settings.resolution_floor,
+        check=False,
+        progress=progress,
+        orbit_tol=settings.converge_orbit_tol,
+        q_tol=settings.converge_q_tol,
+        **kw,
+    )
     try:
-        res = simulate(
-            problem,
-            rtol=settings.rtol if rtol is None else rtol,
-            atol=settings.atol if atol is None else atol,
-            resolution_floor=settings.resolution_floor,
-            check=False,
-            progress=progress,
-            orbit_tol=settings.converge_orbit_tol,
-            q_tol=settings.converge_q_tol,
-            **kw,
-        )
+        res = simulate(problem, **sim_kw)
+        if tolerance_check:
+            tight = dict(sim_kw, rtol=sim_kw["rtol"] / 10, atol=sim_kw["atol"] / 10)
+            res.tolerance_check = compare_runs(res, simulate(problem, **tight))
     except ValueError as exc:
         _err(f"error: {exc}")
     try:
@@ -235,6 +246,21 @@ def run(
     )
     typer.echo(f"  final |q|              {d.final_order_parameter:.6f}")
     typer.echo(f"  final orbit error      {d.final_max_orbit_error_m:.4g} m")
+    if res.tolerance_check is not None:
+        tc = res.tolerance_check
+        typer.echo(
+            f"  tolerance check        rtol {tc['rtol'][0]:g} vs {tc['rtol'][1]:g}: final "
+            f"positions differ by {tc['final_position_difference_m']:.3g} m (max over the run "
+            f"{tc['max_position_difference_m']:.3g} m); verdicts "
+            + (
+                "agree"
+                if tc["verdicts_agree"]
+                else "DIFFER: "
+                + ", ".join(
+                    f"{k} {v['a']} vs {v['b']}" for k, v in tc["verdicts"].items() if not v["agree"]
+                )
+            )
+        )
     typer.echo(f"wrote {', '.join(str(p) for p in paths.values())}")
     if plots:
         from . import cli_plots

@@ -57,6 +57,9 @@ __all__ = [
     "trajectory_table",
     "json_safe",
     "error_actual_plane",
+    "safety_headline",
+    "log10_barrier_gap",
+    "compare_runs",
 ]
 
 TRAJECTORY_COLUMNS = (
@@ -222,6 +225,7 @@ class SimulationResult:
     step_min_D_ratio: np.ndarray | None = None
     step_log_D_ratio: np.ndarray | None = None
     barrier_gap: np.ndarray | None = None
+    tolerance_check: dict | None = None
 
     @property
     def success(self) -> bool:
@@ -245,10 +249,11 @@ class SimulationResult:
         """Plain-data summary (the content of ``summary.json``)."""
         d = self.diagnostics
         geom = self.problem.geometry
-        return {
+        out = {
             "status": self.status,
             "success": self.success,
             "message": self.message,
+            "safety": safety_headline(d),
             "scenario": self.problem.name,
             "n_agents": self.problem.n,
             "pattern": self.problem.pattern,
@@ -292,6 +297,38 @@ class SimulationResult:
             "wall_time_s": d.wall_time_s,
             "engine": self.engine,
         }
+        if self.tolerance_check is not None:
+            out["tolerance_check"] = self.tolerance_check
+        return out
+
+
+def log10_barrier_gap(log10_D_ratio: float) -> float:
+    """``log10(1 - |E|/delta_T)`` from ``log10(D/delta_T^2)``, exact at any depth.
+
+    ``1 - |E|/delta_T = d / (1 + sqrt(1 - d))`` with ``d = D/delta_T^2`` (no cancellation);
+    in logs ``log10 d - log10(1 + sqrt(1 - d))``, finite also where ``d`` underflows.
+    """
+    d = 10.0**log10_D_ratio
+    return log10_D_ratio - math.log10(1.0 + math.sqrt(max(0.0, 1.0 - d)))
+
+
+def safety_headline(d: Diagnostics) -> dict[str, Any]:
+    """The closest approach to the barrier, as the figures that keep their precision.
+
+    ``barrier_gap`` = ``min_k 1 - |E_k|/delta_T`` and ``log10_D_ratio`` =
+    ``log10 min_k D_k/delta_T^2`` over every accepted step, with ``log10_barrier_gap`` exact
+    where the gap underflows.  (``max_E_ratio`` = ``1 - barrier_gap`` rounds to exactly 1.0
+    once the gap is below 1.1e-16, so it cannot serve as the safety figure.)
+    """
+    return {
+        "barrier_gap": d.min_barrier_gap,
+        "log10_barrier_gap": log10_barrier_gap(d.min_log10_D_ratio),
+        "log10_D_ratio": d.min_log10_D_ratio,
+        "agent": d.min_D_agent,
+        "time": d.min_D_time,
+        "max_speed_error_ratio": d.max_speed_error_ratio,
+        "min_fence_clearance_m": d.min_fence_clearance_m,
+    }
 
 
 def json_safe(obj: Any) -> Any:
@@ -1012,6 +1049,7 @@ def _assemble(
         )
     return SimulationResult(
         **extra,
+        tolerance_check=sm.get("tolerance_check"),
         status=sm.get("status", "success"),
         message=sm.get("message", ""),
         problem=problem,
@@ -1044,3 +1082,53 @@ def from_xarray(ds: xr.Dataset) -> SimulationResult:
     sm = json.loads(ds.attrs["summary_json"])
     scen = json.loads(ds.attrs.get("scenario_json", "{}"))
     return _assemble(sm, scen, _arrays_from_dataset(ds))
+
+
+# ---------------------------------------------------------------------------- tolerance check
+def compare_runs(a: SimulationResult, b: SimulationResult) -> dict[str, Any]:
+    """How far two runs of one problem (e.g. at two tolerances) differ, and whether their
+    verdicts agree.
+
+    Parameters
+    ----------
+    a, b : SimulationResult
+        Runs of the same problem on the same sample grid (``b`` usually at a tighter rtol).
+
+    Returns
+    -------
+    dict
+        ``rtol`` (both), ``t_compared`` [s] (the last sample both reached),
+        ``final_position_difference_m`` (``max_k |p_k^a - p_k^b|`` there),
+        ``final_speed_difference_m_s``, ``final_heading_difference_rad`` (wrapped to
+        ``(-pi, pi]``), ``max_position_difference_m`` (over every common sample),
+        ``verdicts`` (``status``, ``lyapunov_nonincreasing``, ``converged``: the pair and
+        whether they agree), ``verdicts_agree`` and the closest approach of each
+        (``log10_D_ratio``).
+    """
+    m = min(a.t.size, b.t.size)
+    if m == 0 or a.x.shape[1] != b.x.shape[1] or not np.array_equal(a.t[:m], b.t[:m]):
+        raise ValueError("compare_runs: the runs are not on the same sample grid and agents")
+    i = m - 1
+    pa, pb = a.x[:m] + 1j * a.y[:m], b.x[:m] + 1j * b.y[:m]
+    dpos = np.abs(pa - pb)
+    dth = np.angle(np.exp(1j * (a.theta[i] - b.theta[i])))
+    da, db = a.diagnostics, b.diagnostics
+    verdicts = {}
+    for name, va, vb in (
+        ("status", a.status, b.status),
+        ("lyapunov_nonincreasing", da.lyapunov_nonincreasing, db.lyapunov_nonincreasing),
+        ("converged", da.time_to_converge is not None, db.time_to_converge is not None),
+    ):
+        verdicts[name] = {"a": va, "b": vb, "agree": va == vb}
+    return {
+        "rtol": [a.engine.get("rtol"), b.engine.get("rtol")],
+        "atol": [a.engine.get("atol"), b.engine.get("atol")],
+        "t_compared": float(a.t[i]),
+        "final_position_difference_m": float(dpos[i].max()),
+        "final_speed_difference_m_s": float(np.abs(a.v[i] - b.v[i]).max()),
+        "final_heading_difference_rad": float(np.abs(dth).max()),
+        "max_position_difference_m": float(dpos.max()),
+        "verdicts": verdicts,
+        "verdicts_agree": all(v["agree"] for v in verdicts.values()),
+        "log10_D_ratio": [da.min_log10_D_ratio, db.min_log10_D_ratio],
+    }
