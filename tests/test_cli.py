@@ -1,6 +1,7 @@
 import csv
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from mobius_formation.cli import app
@@ -193,3 +194,88 @@ def test_tolerance_check_reruns_at_tighter_rtol(tmp_path):
     assert tc["t_compared"] == 20.0 and tc["verdicts_agree"]
     # both runs solve the same ODE to ~1e-9: their positions agree far below a millimetre
     assert 0.0 < tc["final_position_difference_m"] < 1e-6
+
+
+# ---------------------------------------------------------------------------- exit codes
+def _variant(tmp_path, name, old, new, base="paper-sync"):
+    from mobius_formation.scenario import builtin_path
+
+    text = builtin_path(base).read_text()
+    assert old in text
+    f = tmp_path / f"{name}.toml"
+    f.write_text(text.replace(old, new))
+    return f
+
+
+@pytest.mark.parametrize(
+    "name, old, new, field",
+    [
+        ("assumption1", "fence_radius = 1.5811388300841898", "fence_radius = 1.2", "geometry"),
+        ("sign-of-K", "K = -0.04", "K = 0.04", "control.K"),
+        ("w-delta", "v = [0.4,", "v = [-0.4,", "agents[0]"),
+        ("gain-range", "kappa2 = 10.0", "kappa2 = 1e12", "control.kappa2"),
+        ("speed", "s_d = 0.06", "s_d = 500.0", "control.s_d"),
+    ],
+)
+def test_exit_1_for_each_broken_hypothesis_in_check_and_run(tmp_path, name, old, new, field):
+    f = _variant(tmp_path, name, old, new)
+    r = runner.invoke(app, ["check", str(f)])
+    assert r.exit_code == 1, r.output
+    assert field in r.output and "broken condition" in r.output
+    assert "Traceback" not in r.output
+    r = runner.invoke(app, ["run", str(f), "--out", str(tmp_path / "o"), "--no-progress"])
+    assert r.exit_code == 1 and "refusing to run" in r.output and field in r.output
+    assert str(f) in r.output  # the header names the file, not the TOML's `name`
+    assert not (tmp_path / "o").exists()
+
+
+def test_sign_of_K_gets_the_feasibility_table(tmp_path):
+    f = _variant(tmp_path, "k", "K = -0.04", "K = 0.04")
+    r = runner.invoke(app, ["check", str(f)])
+    assert r.exit_code == 1
+    assert "feasible" in r.output and "control.K: synchronization needs K < 0" in r.output
+
+
+def test_exit_2_for_invalid_input_naming_file_and_field(tmp_path):
+    f = _variant(tmp_path, "typo", "kappa2 = 10.0", 'kappa2 = "10"')
+    r = runner.invoke(app, ["check", str(f)])
+    assert r.exit_code == 2 and f"invalid scenario {f}" in r.output
+    assert "control.kappa2" in r.output
+    g = _variant(tmp_path, "neg", "orbit_radius = 1.0", "orbit_radius = -1.0")
+    r = runner.invoke(app, ["run", str(g), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and str(g) in r.output and "geometry.orbit_radius" in r.output
+    h = tmp_path / "latin1.toml"
+    h.write_bytes('name = "caf\xe9"\n'.encode("latin-1"))
+    r = runner.invoke(app, ["check", str(h)])
+    assert r.exit_code == 2 and "UTF-8" in r.output and "Traceback" not in r.output
+    r = runner.invoke(app, ["plot", str(tmp_path / "no-such-results")])
+    assert r.exit_code == 2
+
+
+def test_exit_3_when_the_barrier_resolution_is_lost(tmp_path):
+    # a resolution floor of 0.5 stops the run as soon as some D_k/delta_T^2 < 0.5
+    f = _variant(
+        tmp_path, "floor", 'plane = "original"', 'plane = "original"\nresolution_floor = 0.5'
+    )
+    r = runner.invoke(
+        app, ["run", str(f), "--out", str(tmp_path / "o"), "--t-final", "30", "--no-progress"]
+    )
+    assert r.exit_code == 3, r.output
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["status"] == "barrier_resolution_lost" and s["t_reached"] < 30
+
+
+@pytest.mark.parametrize("status", ["step_failed", "wall_time_exceeded"])
+def test_exit_4_when_the_integrator_stops(tmp_path, monkeypatch, status):
+    import dataclasses
+
+    import mobius_formation.cli as cli
+    from mobius_formation.simulate import simulate as real
+
+    def stopped(problem, **kw):
+        return dataclasses.replace(real(problem, **kw), status=status, stop_time=1.0)
+
+    monkeypatch.setattr(cli, "simulate", stopped)
+    args = ["run", "paper-sync", "--out", str(tmp_path / "o"), "--t-final", "2", "--samples", "3"]
+    r = runner.invoke(app, [*args, "--no-progress"])
+    assert r.exit_code == 4, r.output

@@ -46,7 +46,6 @@ def test_unknown_key_is_an_error():
 @pytest.mark.parametrize(
     "section,key,value,field,words",
     [
-        ("control", "K", 0.04, "control", "needs K < 0"),
         ("control", "kappa1", -1.0, "control.kappa1", "greater than 0"),
         ("geometry", "fence_radius", 1.2, "geometry.fence_radius", "intersect"),
         ("geometry", "root", "medium", "geometry.root", "small"),
@@ -62,6 +61,26 @@ def test_bad_values_name_field_and_rule(section, key, value, field, words):
     errs, text = errors_of(d)
     assert field in errs, errs
     assert words in errs[field], errs[field]
+
+
+def test_sign_of_K_is_a_hypothesis_named_control_K():
+    """The sign of K against the pattern is Theorem 1's hypothesis: reported by
+    check_feasibility (with the table), not as invalid input."""
+    d = copy.deepcopy(BASE)
+    d["control"]["K"] = 0.04
+    rep = check_feasibility(to_problem(scenario_from_dict(d)))
+    assert [v for v in rep.violations if v.startswith("control.K: synchronization needs K < 0")]
+    assert rep.agents  # the per-agent table is there
+
+
+def test_assumption_1_is_a_hypothesis_and_errors_name_the_file(tmp_path):
+    f = tmp_path / "crossing.toml"
+    f.write_text(builtin_path("paper-sync").read_text().replace("1.5811388300841898", "1.2"))
+    with pytest.raises(ScenarioError) as ei:
+        load_scenario(f)
+    assert ei.value.hypothesis == "Assumption 1"
+    assert ei.value.source == str(f) and str(f) in str(ei.value)
+    assert "geometry.fence_radius" in dict(ei.value.errors)
 
 
 def test_graph_kind_fields():

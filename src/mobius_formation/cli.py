@@ -1,7 +1,8 @@
 """Command-line interface: a thin shell over the public Python API.
 
-Exit codes: 0 success; 1 the scenario breaks a hypothesis of the theorems (``check``,
-``run``); 2 invalid input (scenario file, options); 3 the run stopped with
+Exit codes (README "Quickstart: command line"): 0 success; 1 the scenario breaks a hypothesis
+of the theorems (``check`` lists every one, ``run`` refuses), Assumption 1 included; 2 invalid
+input (scenario file, options, an unusable ``--out``); 3 the run stopped with
 ``barrier_resolution_lost``; 4 the integrator failed or hit the wall-time limit.
 """
 
@@ -36,11 +37,23 @@ def _err(msg: str, code: int = 2):
     raise typer.Exit(code)
 
 
-def _load(scenario: str):
+def _load(scenario: str, refusing: bool = False):
+    """Load a scenario; invalid input exits 2, a broken hypothesis that prevents building the
+    problem at all (Assumption 1: the circles intersect) exits 1, as the other hypotheses do."""
     try:
         return load_scenario(scenario)
     except ScenarioError as exc:
-        _err(f"error: {exc}")
+        if exc.hypothesis is None:
+            _err(f"error: {exc}")
+        if refusing:
+            typer.echo(
+                f"refusing to run {exc.source}: it breaks a hypothesis of the theorems:", err=True
+            )
+        else:
+            typer.echo(f"scenario {exc.source}: {len(exc.errors)} broken condition(s):", err=True)
+        for field, msg in exc.errors:
+            typer.echo(f"  - {field}: {msg}", err=True)
+        raise typer.Exit(1) from None
 
 
 @app.command()
@@ -173,7 +186,7 @@ def run(
     ] = False,
 ) -> None:
     """Simulate a scenario; write summary.json, trajectory.csv and steps.csv to --out."""
-    problem = _load(scenario)
+    problem = _load(scenario, refusing=True)
     try:  # before computing anything: a long run must not be lost to a bad path
         check_output_folder(out, overwrite)
     except ResultsFolderError as exc:
@@ -191,9 +204,7 @@ def run(
         _err(f"error: {exc}")
     report = check_feasibility(problem)
     if not report.ok:
-        typer.echo(
-            f"refusing to run {problem.name}: it breaks a hypothesis of the theorems:", err=True
-        )
+        typer.echo(f"refusing to run {scenario}: it breaks a hypothesis of the theorems:", err=True)
         for v in report.violations:
             typer.echo(f"  - {v}", err=True)
         raise typer.Exit(1)

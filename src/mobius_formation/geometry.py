@@ -46,17 +46,24 @@ Direction = Literal["ccw", "cw"]
 CONCENTRIC_TOL = 1e-12
 #: Relative tolerance on the gap between the circles below which they are said to touch.
 TOUCH_TOL = 1e-9
+#: Supported range of the normalised fence radius ``mu = R/r_d`` and centre offset
+#: ``lambda = |c_b - c_d|/r_d`` (at most ``RATIO_MAX``; ``mu`` at least ``1/RATIO_MAX``).
+#: Beyond it the roots, ``delta_T`` and the map lose all their digits (or overflow).
+RATIO_MAX = 1e6
 
 
 class GeometryError(ValueError):
     """Invalid circles: they intersect, touch, or a parameter is out of range.
 
-    ``field`` names the offending scenario field (e.g. ``"geometry.fence_radius"``).
+    ``field`` names the offending scenario field (e.g. ``"geometry.fence_radius"``);
+    ``hypothesis`` names the hypothesis of the theorems that is broken (``"Assumption 1"``,
+    ``"Corollary 1"``), ``None`` for plain invalid input.
     """
 
-    def __init__(self, message: str, field: str = "geometry"):
+    def __init__(self, message: str, field: str = "geometry", hypothesis: str | None = None):
         super().__init__(f"{field}: {message}")
         self.field = field
+        self.hypothesis = hypothesis
 
 
 def mobius_roots(lam: float, mu: float) -> tuple[float, float]:
@@ -84,9 +91,17 @@ def mobius_roots(lam: float, mu: float) -> tuple[float, float]:
         raise GeometryError(
             "lambda = 0: concentric circles have no Möbius roots (use the identity)"
         )
+    if not (math.isfinite(lam) and math.isfinite(mu) and 0.0 < mu <= 1e150 and abs(lam) <= 1e150):
+        raise GeometryError(
+            f"lambda = {lam!r}, mu = {mu!r}: out of the range the roots can be computed in"
+        )
     b = lam * lam - mu * mu + 1.0
     # Factored discriminant, free of cancellation: ((1-lam)^2 - mu^2)((1+lam)^2 - mu^2).
-    disc = ((1.0 - lam) ** 2 - mu * mu) * ((1.0 + lam) ** 2 - mu * mu)
+    disc = ((1.0 - lam) * (1.0 - lam) - mu * mu) * ((1.0 + lam) * (1.0 + lam) - mu * mu)
+    if not math.isfinite(disc):
+        raise GeometryError(
+            f"lambda = {lam:.6g}, mu = {mu:.6g}: the discriminant overflows double precision"
+        )
     if disc <= 0.0:
         raise GeometryError(
             f"discriminant {disc:.3g} <= 0 (lambda={lam:.6g}, mu={mu:.6g}): the circles intersect "
@@ -219,6 +234,18 @@ class Geometry:
         r_d = self.orbit_radius
         lam = abs(offset) / r_d
         mu = self.fence_radius / r_d
+        if not (1.0 / RATIO_MAX <= mu <= RATIO_MAX):
+            raise GeometryError(
+                f"fence radius / orbit radius = {mu:.6g} is outside the supported range "
+                f"[{1 / RATIO_MAX:g}, {RATIO_MAX:g}] (geometry.RATIO_MAX)",
+                "geometry.fence_radius",
+            )
+        if not (math.isfinite(lam) and lam <= RATIO_MAX):
+            raise GeometryError(
+                f"centre distance / orbit radius = {lam:.6g} is above the supported "
+                f"{RATIO_MAX:g} (geometry.RATIO_MAX)",
+                "geometry.fence_center",
+            )
         concentric = lam <= CONCENTRIC_TOL
         phi0 = cmath.phase(offset) if not concentric else 0.0
         if concentric:
@@ -241,6 +268,7 @@ class Geometry:
                 f"distance {d:g} m) intersect or touch; Assumption 1 needs |R - r_d| > distance "
                 "or distance > R + r_d",
                 "geometry.fence_radius",
+                hypothesis="Assumption 1",
             )
         dir_sign = 1.0 if self.direction == "ccw" else -1.0
         if concentric:
@@ -258,6 +286,7 @@ class Geometry:
                         f"a root alpha = {a:.12g} is +-1, so the pole -1/alpha lies on a circle "
                         "(Corollary 1)",
                         "geometry.fence_radius",
+                        hypothesis="Corollary 1",
                     )
             alpha = a_s if self.root == "small" else a_l
             image_orbit = abs(alpha)

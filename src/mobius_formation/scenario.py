@@ -16,6 +16,7 @@ A built-in name (``mobius-formation scenarios``) or a path is accepted wherever 
 
 from __future__ import annotations
 
+import os
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -52,13 +53,26 @@ __all__ = [
 
 
 class ScenarioError(ValueError):
-    """A scenario is invalid.  ``errors`` lists ``(field, message)`` pairs, every one found."""
+    """A scenario is invalid.  ``errors`` lists ``(field, message)`` pairs, every one found;
+    ``source`` is the file (or built-in name) it came from.
 
-    def __init__(self, errors: list[tuple[str, str]], source: str = "scenario"):
+    ``hypothesis`` is set (e.g. ``"Assumption 1"``) when the only error is a broken hypothesis
+    of the theorems rather than invalid input (the circles intersect): ``check`` reports it
+    with exit code 1, like the hypotheses :func:`~mobius_formation.check_feasibility` checks.
+    """
+
+    def __init__(
+        self,
+        errors: list[tuple[str, str]],
+        source: str = "scenario",
+        hypothesis: str | None = None,
+    ):
         self.errors = errors
         self.source = source
+        self.hypothesis = hypothesis
         lines = "\n".join(f"  {f}: {m}" for f, m in errors)
-        super().__init__(f"invalid scenario {source}:\n{lines}")
+        head = "scenario breaks a hypothesis" if hypothesis else "invalid scenario"
+        super().__init__(f"{head} {source}:\n{lines}")
 
 
 def _array_as_tuple(v: Any) -> Any:
@@ -127,13 +141,8 @@ class ControlSpec(_Strict):
     K: Finite
     allow_noncirculant_balancing: StrictBool = False
 
-    @model_validator(mode="after")
-    def _sign_of_K(self):
-        if self.pattern == "balancing" and not self.K > 0:
-            raise ValueError(f"K = {self.K}: pattern 'balancing' needs K > 0 (Theorem 1(b))")
-        if self.pattern == "synchronization" and not self.K < 0:
-            raise ValueError(f"K = {self.K}: pattern 'synchronization' needs K < 0 (Theorem 1(a))")
-        return self
+    # The sign of K against the pattern (Theorem 1) is a hypothesis, checked with the others
+    # by check_feasibility (control.K), not a schema rule.
 
 
 class RandomAgents(_Strict):
@@ -273,8 +282,11 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         raise ScenarioError(errs, source) from None
 
 
-def to_problem(sc: Scenario, source: dict | None = None) -> Problem:
-    """Build a :class:`Problem` from a validated scenario (raises :class:`ScenarioError`)."""
+def to_problem(sc: Scenario, source: dict | None = None, origin: str | None = None) -> Problem:
+    """Build a :class:`Problem` from a validated scenario (raises :class:`ScenarioError`).
+
+    ``origin`` (the file, or built-in name) is what errors name; default the scenario name.
+    """
     try:
         g = sc.geometry
         geom = Geometry.from_circles(
@@ -325,7 +337,11 @@ def to_problem(sc: Scenario, source: dict | None = None) -> Problem:
             source=source if source is not None else sc.model_dump(),
         )
     except (GeometryError, GainsError, GraphError, ProblemError) as exc:
-        raise ScenarioError([(exc.field, str(exc).split(": ", 1)[-1])], sc.name) from None
+        raise ScenarioError(
+            [(exc.field, str(exc).split(": ", 1)[-1])],
+            origin or sc.name,
+            getattr(exc, "hypothesis", None),
+        ) from None
 
 
 def load_scenario(name_or_path: str | Path) -> Problem:
@@ -343,7 +359,7 @@ def load_scenario(name_or_path: str | Path) -> Problem:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError([("toml", str(exc))], source) from None
     sc = scenario_from_dict(data, source)
-    return to_problem(sc, source=data)
+    return to_problem(sc, source=data, origin=source)
 
 
 def simulation_settings(name_or_path: str | Path) -> SimulationSettings:
@@ -354,10 +370,27 @@ def simulation_settings(name_or_path: str | Path) -> SimulationSettings:
 
 def _read(name_or_path: str | Path) -> tuple[str, str]:
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
+    if p.suffix == ".toml" or os.path.exists(p):
         if not p.is_file():
             raise ScenarioError([("path", f"no such file: {p}")], str(p))
-        return p.read_text(), str(p)
+        try:
+            data = p.read_bytes()
+        except OSError as exc:
+            raise ScenarioError([("path", f"cannot read: {exc.strerror or exc}")], str(p)) from None
+        try:
+            return data.decode("utf-8"), str(p)
+        except UnicodeDecodeError as exc:
+            line = data[: exc.start].count(b"\n") + 1
+            raise ScenarioError(
+                [
+                    (
+                        "file",
+                        f"not UTF-8 text (byte {data[exc.start]:#04x} at offset {exc.start}, "
+                        f"line {line}); TOML files must be UTF-8",
+                    )
+                ],
+                str(p),
+            ) from None
     bp = builtin_path(str(name_or_path))
     if bp is None:
         names = ", ".join(builtin_scenarios())
