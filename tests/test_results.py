@@ -293,3 +293,28 @@ def test_tolerance_check_round_trips(res, tmp_path):
     r = dataclasses.replace(res, tolerance_check=json_safe(compare_runs(res, res)))
     write_results(r, tmp_path)
     assert load_results(tmp_path).tolerance_check == r.tolerance_check
+
+
+def test_mat_names_time_and_units_as_a_struct(res, folder):
+    """README: the time vector is ``time`` and ``units`` a struct (``units.x`` is 'm')."""
+    from scipy.io import loadmat
+
+    m = loadmat(folder / "results.mat", squeeze_me=True)
+    assert "time" in m and "t" not in m
+    np.testing.assert_array_equal(m["time"], res.t)
+    u = m["units"]
+    assert u.dtype.names is not None  # a struct, not a string
+    assert str(u["x"].item()) == "m" and str(u["time"].item()) == "s"
+    assert str(u["omega"].item()) == VARIABLES["omega"][1]
+
+
+def test_old_mat_files_with_t_still_load(res, folder, tmp_path):
+    """Format 1 wrote ``t`` and ``units`` as JSON; such a file still loads."""
+    from scipy.io import loadmat, savemat
+
+    m = loadmat(folder / "results.mat", squeeze_me=False)
+    old = {k: v for k, v in m.items() if not k.startswith("__") and k not in ("time", "units")}
+    old["t"] = m["time"]
+    old["units"] = json.dumps({"x": "m"})
+    savemat(tmp_path / "results.mat", old, oned_as="column")
+    _same_result(res, load_results(tmp_path, "mat"))

@@ -723,15 +723,17 @@ def write_netcdf(res: SimulationResult, path: str | Path) -> Path:
 def write_mat(res: SimulationResult, path: str | Path) -> Path:
     """Write the samples as a MATLAB v5 ``.mat`` file (``scipy.io.savemat``).
 
-    Matrices ``t`` (T x 1) [s]; ``x, y, v, theta, u, omega, s, gamma, nu, Omega, E_abs``
-    (T x N); ``rho`` (T x N, complex); ``V`` (T x 1); ``q`` (T x 1, complex); ``step_t``,
-    ``step_min_D_ratio`` (S x 1); strings ``units`` (JSON), ``scenario_json``,
-    ``summary_json``, ``status``, ``message``.
+    Matrices ``time`` (T x 1) [s]; ``x, y, v, theta, u, omega, s, gamma, nu, Omega, E_abs,
+    barrier_gap`` (T x N); ``rho`` (T x N, complex); ``V`` (T x 1); ``q`` (T x 1, complex);
+    ``step_t``, ``step_min_D_ratio``, ``step_log_D_ratio`` (S x 1); the struct ``units``
+    (``units.x`` is ``'m'``, one field per variable); strings ``scenario_json``,
+    ``summary_json``, ``status``, ``message``.  (Files before format 2 named the time ``t``
+    and stored ``units`` as a JSON string; :func:`load_results` reads both.)
     """
     from scipy.io import savemat
 
     path = Path(path)
-    d: dict[str, Any] = {"t": np.asarray(res.t, dtype=float)}
+    d: dict[str, Any] = {"time": np.asarray(res.t, dtype=float)}
     for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs"):
         d[name] = np.asarray(getattr(res, name), dtype=float)
     d["rho"] = np.asarray(res.rho, dtype=complex)
@@ -743,8 +745,8 @@ def write_mat(res: SimulationResult, path: str | Path) -> Path:
         d["step_min_D_ratio"] = np.asarray(res.step_min_D_ratio, dtype=float)
         d["step_log_D_ratio"] = np.asarray(_step_log_D(res), dtype=float)
     units = {k: v[1] for k, v in VARIABLES.items()}
-    units.update(t="s", rho="1 (complex)", q="1 (complex)", step_log_D_ratio="1", **_STEP_UNITS)
-    d["units"] = json.dumps(units)
+    units.update(time="s", rho="1 (complex)", q="1 (complex)", step_log_D_ratio="1", **_STEP_UNITS)
+    d["units"] = units  # a dict is saved as a MATLAB struct
     d["scenario_json"] = json.dumps(json_safe(res.problem.source or {}))
     d["summary_json"] = json.dumps(json_safe(_full_summary(res)))
     d["status"] = res.status
@@ -880,7 +882,7 @@ def _arrays_from_mat(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]
     from scipy.io import loadmat
 
     m = loadmat(path, squeeze_me=False)
-    t = np.asarray(m["t"], dtype=float).ravel()
+    t = np.asarray(m["time"] if "time" in m else m["t"], dtype=float).ravel()  # "t": format 1
     a: dict[str, np.ndarray] = {"t": t}
     T = t.size
     for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs"):
