@@ -1,11 +1,12 @@
-"""Benchmark: ``python -m bench [--quick]`` prints each figure and writes bench/RESULTS.md.
+"""Benchmark: ``python -m bench [--quick]`` prints each figure and writes bench/RESULTS.md;
+``python -m bench panel [--quick]`` runs the engine panel (:mod:`bench.panel`: every engine and
+``auto`` on seven cases, idle and with a busy neighbour process) and writes its section.
 
 Figures (baseline = scipy Radau + analytic Jacobian + numpy RHS, ``method="radau"``, measured
-in the same run), each for the compiled engines ``radau-numba`` and ``rosenbrock``: paper sync
+in the same run), for the compiled engines ``radau-numba`` and ``chart-numba``: paper sync
 T=300 at equal final-state error vs a tight Radau reference; ring scaling (time per simulated
-second per agent, wall time capped per size; also the per-agent-step ``multirate`` engine,
-which ``method="auto"`` picks for large swarms); batch throughput; controller latency (N=100);
-CLI wall time.
+second per agent, wall time capped per size; also the per-agent-step ``multirate`` engine);
+batch throughput; controller latency (N=100); CLI wall time.
 """
 
 from __future__ import annotations
@@ -49,13 +50,13 @@ def main(quick: bool = False) -> None:
     R = _final(ref)
     out("\n## paper sync, T = 300 (final-state error vs Radau rtol 1e-12)")
     rows = {}
-    engines = ("radau", "radau-numba", "rosenbrock")
-    for meth in ("radau-numba", "rosenbrock"):  # compile / load the cache outside timing
+    engines = ("radau", "radau-numba", "chart-numba")
+    for meth in ("radau-numba", "chart-numba"):  # compile / load the cache outside timing
         simulate(p.replace(t_final=1.0, samples=2), method=meth, progress=False)
     for meth, rtols in (
         ("radau", [1e-8, 1e-9, 1e-10]),
         ("radau-numba", [1e-8, 1e-9, 1e-10, 1e-11]),
-        ("rosenbrock", [1e-10, 1e-11, 1e-12, 1e-13]),
+        ("chart-numba", [1e-8, 1e-9, 1e-10, 1e-11]),
     ):
         for rt in rtols:
             t0 = time.perf_counter()
@@ -178,7 +179,7 @@ def main(quick: bool = False) -> None:
         )
         out(f"  N = {n}, T = 100 with multirate: {w:.1f} s (target 120 s): {verdict}")
     # 3. batch
-    out("\n## batch throughput, N = 5, T = 300, rtol 1e-8")
+    out("\n## batch throughput, N = 5, T = 300, rtol 1e-8 (engine: auto)")
     B = 40 if quick else 100
     probs = [
         p.replace(initial=random_feasible_state(geom, gains, 5, seed=i), samples=31)
@@ -191,7 +192,7 @@ def main(quick: bool = False) -> None:
     wb = time.perf_counter() - t0
     base_rate = nb0 / wb * 60
     out(f"  baseline (scipy radau, serial, first {nb0} scenarios): {base_rate:.0f} per minute")
-    for meth in ("radau-numba", "rosenbrock"):
+    for meth in ("auto",):
         simulate_batch(probs[:2], rtol=1e-8, method=meth)
         t0 = time.perf_counter()
         res = simulate_batch(probs, rtol=1e-8, method=meth)
@@ -228,11 +229,9 @@ def main(quick: bool = False) -> None:
     out("\n## `mobius-formation run paper-sync` from a cold shell (cache warm)")
     exe = Path(sys.executable).with_name("mobius-formation")
     cli = {}
-    for label in ("radau", "default engine (auto: radau-numba at N = 5)", "rosenbrock"):
+    for label in ("radau", "default engine (auto: chart-numba at N = 5)"):
         cmd = [str(exe), "run", "paper-sync", "--out", "/tmp/_bench_cli", "--no-progress"]
-        if label == "rosenbrock":
-            cmd += ["--method", "rosenbrock", "--rtol", "1e-11", "--atol", "1e-14"]
-        elif label == "radau":
+        if label == "radau":
             cmd += ["--method", "radau"]
         t0 = time.perf_counter()
         cp = subprocess.run(cmd, capture_output=True, check=False)
@@ -240,10 +239,20 @@ def main(quick: bool = False) -> None:
         ratio = f" ({cli['radau'] / cli[label]:.1f}x baseline)" if label != "radau" else ""
         out(f"  {label}: {cli[label]:.2f} s wall{ratio}, exit {cp.returncode} (target 3 s)")
     out(f"\ntotal benchmark wall time: {time.perf_counter() - bench0:.0f} s")
-    Path(__file__).with_name("RESULTS.md").write_text(
-        "# Benchmark results (`python -m bench`)\n\n```\n" + "\n".join(lines) + "\n```\n"
-    )
+    path = Path(__file__).with_name("RESULTS.md")
+    text = "# Benchmark results (`python -m bench`)\n\n```\n" + "\n".join(lines) + "\n```\n"
+    old = path.read_text() if path.exists() else ""
+    from bench.panel import SECTION
+
+    if SECTION in old:  # keep the panel's section (python -m bench panel)
+        text += "\n" + SECTION + old.split(SECTION, 1)[1]
+    path.write_text(text)
 
 
 if __name__ == "__main__":
-    main(quick="--quick" in sys.argv)
+    if sys.argv[1:2] == ["panel"]:
+        from bench.panel import main as panel_main
+
+        panel_main(sys.argv[2:])
+    else:
+        main(quick="--quick" in sys.argv)

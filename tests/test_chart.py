@@ -115,7 +115,8 @@ def test_paper_balancing_converges_and_reports_its_closest_approach(balancing_ru
     assert r.status == "success" and r.t[-1] == r.problem.t_final
     assert abs(r.q[-1]) < 2e-3  # |q| -> 0
     assert np.all(np.abs(np.abs(r.x[-1] + 1j * r.y[-1]) - 1) < 5e-3)  # |r_k| -> 1
-    assert d.handoff is not None and "chart" in r.engine["method"]
+    # in barrier charts (auto: chart-numba throughout; explicit engines hand over to one)
+    assert r.engine["barrier_charts"] and any(s["to"] == "chart" for s in d.chart_switches)
     # closest approach: far below what the usual coordinates can resolve, never crossed
     assert -17.5 < d.min_log10_D_ratio < -15 and 85 < d.min_D_time < 110
     assert 0 < d.min_barrier_gap < 1e-15

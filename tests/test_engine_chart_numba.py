@@ -136,9 +136,9 @@ def test_compiled_chart_engine_equals_reference_engine(balancing):
 
 def test_handover_uses_reference_when_compiled_chart_is_not_registered(balancing, monkeypatch):
     p = balancing.replace(t_final=95.0, samples=96)
-    fast = simulate(p)
+    fast = simulate(p, method="radau-numba")
     monkeypatch.delitem(ENGINES, "chart-numba")
-    slow = simulate(p)
+    slow = simulate(p, method="radau-numba")
     assert slow.engine["rhs"] == "numpy" and fast.engine["rhs"] == "numba"
     np.testing.assert_allclose(fast.x, slow.x, atol=1e-10, rtol=0)
 

@@ -280,7 +280,9 @@ def test_swarm_figures_draw_collections_and_one_legend_entry():
         base.geometry, base.gains, n, seed=1, error_fraction=0.05, speed_fraction=0.05
     )
     res = simulate(
-        Problem(base.geometry, ring(n), base.gains, init, t_final=5.0, samples=11), progress=False
+        Problem(base.geometry, ring(n), base.gains, init, t_final=5.0, samples=11),
+        method="multirate",
+        progress=False,
     )
     assert res.engine["method"] == "multirate"
     fig = fig_original_plane(res)

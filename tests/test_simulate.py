@@ -223,7 +223,8 @@ def test_large_swarm_handover_goes_to_multirate_where_chart_numbas_block_newton_
     chart-numba above 4N = 40 uses a block-diagonal Newton that ignores the neighbour
     coupling, which is O(1/eps) for an agent in its chart: at rtol 1e-11 Newton keeps failing
     and the step underflows (t ~ 47.6 s; the dense Newton, linear="dense", succeeds).  The
-    hand-over of radau-numba therefore goes to multirate, and method="auto" is multirate."""
+    hand-over of radau-numba therefore goes to multirate, and method="auto" runs chart-numba
+    with its charts closed until the margin reaches CHART_HANDOFF, then multirate."""
     from conftest import near_barrier_problem
 
     p = near_barrier_problem()
@@ -232,8 +233,14 @@ def test_large_swarm_handover_goes_to_multirate_where_chart_numbas_block_newton_
     a = simulate(p, method="radau-numba", rtol=1e-11, atol=1e-14, progress=False)
     b = simulate(p, rtol=1e-11, atol=1e-14, progress=False)
     assert a.status == b.status == "success"
-    assert a.engine["method"] == "radau-numba+chart" and b.engine["method"] == "multirate"
+    assert a.engine["method"] == "radau-numba+chart" and b.engine["method"] == "chart-numba+chart"
     assert a.engine["first_engine"]["method"] == "radau-numba"
+    assert b.engine["first_engine"]["method"] == "chart-numba"
+    assert a.diagnostics.handoff["continued_with"] == "multirate"
+    assert b.diagnostics.handoff["continued_with"] == "multirate"
+    # both hand over where the margin first falls below CHART_HANDOFF = 1e-8
+    assert 1e-9 < b.diagnostics.handoff["min_D_ratio_at_handoff"] < 1e-8
+    assert abs(a.diagnostics.handoff["t"] - b.diagnostics.handoff["t"]) < 0.5
     # the two routes agree: closest approach (agent 39) to 1e-5 in log10 (measured 1e-6)
     # and positions to 1e-7 m (different integrators before 32 s, both at rtol 1e-11)
     assert a.diagnostics.min_D_agent == b.diagnostics.min_D_agent == 39

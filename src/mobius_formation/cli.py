@@ -2,14 +2,19 @@
 
 Exit codes: 0 success; 1 the scenario breaks a hypothesis of the theorems (``check``,
 ``run``); 2 invalid input (scenario file, options); 3 the run stopped with
-``barrier_resolution_lost``; 4 the integrator failed or hit the wall-time limit.
+``barrier_resolution_lost``; 4 the integrator failed or hit the wall-time limit
+(``--max-wall``); 130 ``run`` was interrupted (SIGINT/SIGTERM) -- the partial result up to the
+time reached is written first.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Annotated
 
@@ -18,6 +23,7 @@ import typer
 from .feasibility import check_feasibility
 from .results import json_safe, write_results
 from .scenario import ScenarioError, builtin_scenarios, load_scenario, simulation_settings
+from .settings import SolverSettings
 from .simulate import simulate
 
 app = typer.Typer(
@@ -146,17 +152,28 @@ def run(
     method: Annotated[
         str | None,
         typer.Option(
-            help="Integration engine: auto (default: multirate for large swarms, else "
-            "radau-numba), radau-numba, multirate, chart-numba, radau (scipy reference), "
-            "chart, rosenbrock."
+            help="Integration engine: auto (default: chosen by cost, see docs/performance.md), "
+            "chart-numba, radau-numba, multirate, radau (scipy reference), chart."
         ),
     ] = None,
     rtol: Annotated[float | None, typer.Option(help="Relative tolerance.")] = None,
     atol: Annotated[float | None, typer.Option(help="Absolute tolerance.")] = None,
     progress: Annotated[bool | None, typer.Option("--progress/--no-progress")] = None,
     plots: Annotated[bool, typer.Option("--plots", help="Also write the figure set.")] = False,
+    max_wall: Annotated[
+        float | None,
+        typer.Option(
+            "--max-wall",
+            help="Stop after this many seconds of wall time and write the partial result "
+            "(status wall_time_exceeded).",
+        ),
+    ] = None,
 ) -> None:
-    """Simulate a scenario; write summary.json, trajectory.csv and steps.csv to --out."""
+    """Simulate a scenario; write summary.json, trajectory.csv and steps.csv to --out.
+
+    Ctrl-C (SIGINT) or SIGTERM finishes the current step and writes the partial result
+    (status interrupted, the time reached) before exiting with code 130.
+    """
     problem = _load(scenario)
     settings = simulation_settings(scenario)
     changes = {
@@ -177,21 +194,43 @@ def run(
         for v in report.violations:
             typer.echo(f"  - {v}", err=True)
         raise typer.Exit(1)
-    kw = {"method": method} if method else {}
+    if max_wall is not None and not (math.isfinite(max_wall) and max_wall > 0):
+        _err(f"error: --max-wall: must be a positive number of seconds, got {max_wall!r}")
     try:
-        res = simulate(
-            problem,
-            rtol=settings.rtol if rtol is None else rtol,
-            atol=settings.atol if atol is None else atol,
-            resolution_floor=settings.resolution_floor,
-            check=False,
-            progress=progress,
-            orbit_tol=settings.converge_orbit_tol,
-            q_tol=settings.converge_q_tol,
-            **kw,
-        )
+        solver = SolverSettings(
+            rtol=settings.rtol, atol=settings.atol, resolution_floor=settings.resolution_floor
+        ).replace(method=method, rtol=rtol, atol=atol)
     except ValueError as exc:
         _err(f"error: {exc}")
+    from .engines.cache import compile_notice
+    from .engines.handover import plan_run
+
+    try:
+        plan = plan_run(solver, problem.n)
+    except ValueError as exc:
+        _err(f"error: {exc}")
+    notice = compile_notice([plan.first] + ([plan.then] if plan.then else []))
+    if notice:
+        typer.echo(notice, err=True)
+    with _stop_on_signals() as stop:
+        typer.echo(
+            f"simulating {problem.name} ({problem.n} agents, t_final = "
+            f"{problem.t_final:g} s); Ctrl-C stops and keeps the result so far",
+            err=True,
+        )
+        try:
+            res = simulate(
+                problem,
+                settings=solver,
+                check=False,
+                progress=progress,
+                max_wall_time=max_wall,
+                stop=stop,
+                orbit_tol=settings.converge_orbit_tol,
+                q_tol=settings.converge_q_tol,
+            )
+        except ValueError as exc:
+            _err(f"error: {exc}")
     paths = write_results(res, out)
     d = res.diagnostics
     typer.echo(
@@ -225,8 +264,31 @@ def run(
         from . import cli_plots
 
         cli_plots.after_run(res, out)
-    code = {"success": 0, "barrier_resolution_lost": 3}.get(res.status, 4)
+    code = {"success": 0, "barrier_resolution_lost": 3, "interrupted": 130}.get(res.status, 4)
     raise typer.Exit(code)
+
+
+@contextlib.contextmanager
+def _stop_on_signals():
+    """Within the block, SIGINT and SIGTERM set a flag (a second SIGINT raises
+    KeyboardInterrupt); yields the ``stop`` callable that reads it."""
+    flag = threading.Event()
+
+    def handler(signum, frame):
+        if flag.is_set() and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        flag.set()
+
+    sigs = [signal.SIGINT, signal.SIGTERM]
+    if threading.current_thread() is not threading.main_thread():
+        yield flag.is_set
+        return
+    old = {s: signal.signal(s, handler) for s in sigs}
+    try:
+        yield flag.is_set
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def _register_subcommands() -> None:

@@ -37,6 +37,7 @@ from .control import Gains, GainsError
 from .geometry import Geometry, GeometryError
 from .graphs import GraphError
 from .problem import InitialState, Problem, ProblemError, random_feasible_state
+from .settings import DEFAULT_SOLVER
 
 __all__ = [
     "ScenarioError",
@@ -160,9 +161,9 @@ class SimulationSettings(_Strict):
     t_final: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 300.0
     samples: Annotated[int, Field(ge=2, le=10_000_000)] = 3001
     plane: Literal["original", "transformed"] = "original"
-    rtol: Annotated[float, Field(gt=0, lt=1e-2)] = 1e-9
-    atol: Annotated[float, Field(gt=0, lt=1e-2)] = 1e-12
-    resolution_floor: Annotated[float, Field(gt=0, lt=1)] = 1e-12
+    rtol: Annotated[float, Field(gt=0, lt=1e-2)] = DEFAULT_SOLVER.rtol
+    atol: Annotated[float, Field(gt=0, lt=1e-2)] = DEFAULT_SOLVER.atol
+    resolution_floor: Annotated[float, Field(gt=0, lt=1)] = DEFAULT_SOLVER.resolution_floor
     converge_orbit_tol: Annotated[float, Field(gt=0, lt=1)] = 0.05
     converge_q_tol: Annotated[float, Field(gt=0, lt=1)] = 0.01
 

@@ -11,10 +11,10 @@ stops with status ``barrier_resolution_lost``, naming the time and the agent.
 
 from __future__ import annotations
 
-import functools
 import math
 import sys
 import time as _time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -26,12 +26,12 @@ from .control import (
     error_transformed_plane,
     transformed_terms,
 )
-from .dynamics import margins_original, margins_transformed
-from .engines.radau_numba import DENSE_MAX, uses_full_jacobian
+from .engines.handover import AUTO_MULTIRATE_MIN_AGENTS, continue_in_chart, plan_run
 from .feasibility import FeasibilityReport, check_feasibility
-from .lyapunov import V_rounding_usual_coordinates, lyapunov_V, shifted_order_parameter
+from .lyapunov import lyapunov_V, shifted_order_parameter
 from .planes import normalised_to_physical_state, to_original, to_transformed
 from .problem import Problem
+from .settings import CHART_HANDOFF, DEFAULT_SOLVER, SolverSettings
 
 __all__ = [
     "simulate",
@@ -40,19 +40,14 @@ __all__ = [
     "InfeasibleProblemError",
     "CHART_HANDOFF",
     "AUTO_MULTIRATE_MIN_AGENTS",
+    "SolverSettings",
+    "initial_state_vector",
 ]
 
-#: Margin D/delta_T^2 at which a run is handed over to the barrier-chart engine.
-CHART_HANDOFF = 1e-8
 
-#: ``method="auto"`` uses ``multirate`` from this many agents on, ``radau-numba`` below: where
-#: ``radau-numba``/``chart-numba`` would leave the full-Jacobian LU (``4N > DENSE_MAX``) for
-#: the block-diagonal Newton, which ignores the neighbour coupling, and that coupling is
-#: ``O(1/eps)`` for an agent in its barrier chart (Newton then fails; see
-#: ``docs/performance.md``).
-AUTO_MULTIRATE_MIN_AGENTS = DENSE_MAX // 4 + 1
-
-Status = Literal["success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded"]
+Status = Literal[
+    "success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded", "interrupted"
+]
 
 
 class InfeasibleProblemError(ValueError):
@@ -303,16 +298,18 @@ def _progress_bar(enabled: bool | None, total: float):
 def simulate(
     problem: Problem,
     *,
-    method: str = "auto",
-    rtol: float = 1e-9,
-    atol: float = 1e-12,
-    resolution_floor: float = 1e-12,
+    settings: SolverSettings | None = None,
+    method: str | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+    resolution_floor: float | None = None,
+    barrier_chart: bool | None = None,
     check: bool = True,
     progress: bool | None = None,
     max_wall_time: float | None = None,
+    stop: Callable[[], bool] | None = None,
     orbit_tol: float = 0.05,
     q_tol: float = 0.01,
-    barrier_chart: bool = True,
 ) -> SimulationResult:
     """Simulate the closed loop of the paper, barrier-safely.
 
@@ -321,37 +318,48 @@ def simulate(
     problem : Problem
         ``problem.plane`` selects the model integrated: ``"original"`` (``model_actual_plane``
         under ``u_k_original_plane``, ``omega_k_original_plane``; the paper's way) or
-        ``"transformed"`` (``model_transformed_plane`` under Theorem 1's laws).
-    method : str
+        ``"transformed"`` (``model_transformed_plane`` under Theorem 1's laws).  (Engines with
+        barrier charts -- ``chart``, ``chart-numba``, ``multirate`` -- integrate the transformed
+        plane and report samples in ``problem.plane``; ``result.engine["integrated_plane"]``.)
+    settings : SolverSettings or None
+        Engine and tolerances (default :data:`mobius_formation.settings.DEFAULT_SOLVER`:
+        ``method="auto"``, ``rtol=1e-9``, ``atol=1e-12``, ``resolution_floor=1e-12``,
+        ``barrier_chart=True``); the keyword arguments below override single fields.
+    method : str or None
         Engine name (``mobius_formation.engines.ENGINES``): ``"radau"`` is barrier-safe
         Radau IIA (order 5) with the analytic Jacobian, the reference; ``"radau-numba"`` the
-        same compiled; ``"multirate"`` gives every agent its own step size (for swarms, where
-        one agent near its barrier would otherwise set everyone's step).  ``"auto"``
-        (default): ``"multirate"`` from ``AUTO_MULTIRATE_MIN_AGENTS`` agents on, else
-        ``"radau-numba"``; ``result.engine["method"]`` records the choice.
-    rtol, atol : float
+        same compiled; ``"chart-numba"`` the compiled barrier-chart engine; ``"multirate"``
+        gives every agent its own step size.  ``"auto"`` chooses by cost
+        (:func:`mobius_formation.engines.handover.plan_run`); ``result.engine["method"]``
+        records the choice.
+    rtol, atol : float or None
         Local error tolerances (normalised units).  The defaults make the samples a true
         solution to about 1e-7 on the paper's scenarios.
-    resolution_floor : float
-        Stop with ``barrier_resolution_lost`` when some ``D_k/delta_T^2`` falls below this.
+    resolution_floor : float or None
+        Stop with ``barrier_resolution_lost`` when some ``D_k/delta_T^2`` falls below this
+        (without barrier charts).
+    barrier_chart : bool or None
+        When some margin ``D_k/delta_T^2`` falls below ``CHART_HANDOFF`` (1e-8, where the
+        usual coordinates still carry ~8 digits of it), continue the run in an engine with
+        per-agent barrier charts (:mod:`mobius_formation.engines.handover`), which resolve
+        margins far below 1e-16.  With ``False`` such a run stops with
+        ``barrier_resolution_lost`` at ``resolution_floor``.
     check : bool
         Refuse (``InfeasibleProblemError``) problems that break a hypothesis of the theorems.
     progress : bool or None
         Show a progress bar (``None``: when stderr is a terminal).
     max_wall_time : float or None
-        Stop with ``wall_time_exceeded`` after this many seconds.
+        Stop with ``wall_time_exceeded`` after this many seconds; the result holds every
+        sample up to the time reached.
+    stop : callable or None
+        Checked where ``max_wall_time`` is (every accepted step or chunk of compiled steps);
+        when it returns true the run stops with status ``interrupted``, keeping every sample
+        up to the time reached (e.g. a signal handler sets a flag it reads).
     orbit_tol : float
         Convergence tolerance on the orbit error ``| |p - c_d| - r_d |``, as a fraction of
         ``r_d``.
     q_tol : float
         Convergence tolerance on ``|q|`` (target 1 for synchronisation, 0 for balancing).
-    barrier_chart : bool
-        When some margin ``D_k/delta_T^2`` falls below ``CHART_HANDOFF`` (1e-8, where the
-        usual coordinates still carry ~8 digits of it), continue the run with the ``chart``
-        engine (:mod:`mobius_formation.engines.chart_radau`), whose per-agent barrier charts
-        resolve margins far below 1e-16.  With ``False`` such a run stops with
-        ``barrier_resolution_lost`` at ``resolution_floor``.  (``multirate`` switches each
-        agent into its chart itself; ``False`` turns that off.)
 
     Returns
     -------
@@ -359,70 +367,74 @@ def simulate(
     """
     from .engines import ENGINES
 
-    for name, val, hi in (
-        ("rtol", rtol, 0.1),
-        ("atol", atol, 0.1),
-        ("resolution_floor", resolution_floor, 1.0),
-    ):
-        if not (isinstance(val, int | float) and math.isfinite(val) and 0 < val < hi):
-            raise ValueError(f"{name}: must be a number in (0, {hi}), got {val!r}")
-    key = method.lower() if isinstance(method, str) else method
-    if key == "auto":
-        key = "radau-numba" if uses_full_jacobian(problem.graph.n) else "multirate"
-    elif key not in ENGINES:
-        raise ValueError(
-            f"method: unknown engine {method!r}; available: {sorted(ENGINES) + ['auto']}"
-        )
+    cfg = (settings or DEFAULT_SOLVER).replace(
+        method=method,
+        rtol=rtol,
+        atol=atol,
+        resolution_floor=resolution_floor,
+        barrier_chart=barrier_chart,
+    )
+    plan = plan_run(cfg, problem.graph.n, int(problem.graph.indices.size // 2))
     if check:
         report = check_feasibility(problem)
         if not report.ok:
             raise InfeasibleProblemError(report)
     wall0 = _time.perf_counter()
     law = problem.law
-    geom = problem.geometry
-    r0, v0, th0 = problem.initial_normalised()
-    transformed = problem.plane == "transformed"
-    if transformed:
-        rho0, s0, g0 = to_transformed(geom, r0, v0, th0)
-        y0 = np.column_stack([rho0.real, rho0.imag, s0, g0]).ravel()
-    else:
-        y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
+    y0 = initial_state_vector(problem)
     t_samples = np.linspace(0.0, problem.t_final, problem.samples)
     bar = _progress_bar(progress, problem.t_final)
-    use_chart = barrier_chart and key != "chart"
-    engine = ENGINES[key]
-    if key == "multirate" and not barrier_chart:  # per-agent charts off: never enter
-        engine = functools.partial(engine, enter=-1.0)
     try:
-        run = engine(
+        run = ENGINES[plan.first](
             law,
             problem.plane,
             y0,
             t_samples,
-            rtol=rtol,
-            atol=atol,
-            resolution_floor=max(resolution_floor, CHART_HANDOFF)
-            if use_chart
-            else resolution_floor,
+            rtol=cfg.rtol,
+            atol=cfg.atol,
+            resolution_floor=plan.first_floor,
             progress=bar,
             max_wall_time=max_wall_time,
+            stop=stop,
+            **plan.first_options,
         )
-        if use_chart and run.status == "barrier_resolution_lost":
-            run = _continue_in_chart(
+        if plan.then is not None and run.status == "barrier_resolution_lost":
+            left = None if max_wall_time is None else max_wall_time - (_time.perf_counter() - wall0)
+            run = continue_in_chart(
+                ENGINES[plan.then],
                 law,
                 problem.plane,
                 y0,
                 t_samples,
                 run,
-                rtol,
-                atol,
-                resolution_floor,
-                bar,
-                max_wall_time,
+                cfg,
+                progress=bar,
+                max_wall_time=left,
+                stop=stop,
             )
     finally:
         if bar is not None:
             bar.close()
+    if run.n_out:  # the t = 0 sample is the initial state itself (a chart engine's sample
+        run.ys[0] = y0  # went through the transformed plane and back: rounding)
+    return _finish(problem, t_samples, run, cfg, plan, orbit_tol, q_tol, wall0)
+
+
+def initial_state_vector(problem: Problem) -> np.ndarray:
+    """The initial state of ``problem`` in its plane, normalised frame, shape ``(4N,)``:
+    ``[x, y, v, theta]`` (original) or ``[Re rho, Im rho, s, gamma]`` (transformed) per agent."""
+    geom = problem.geometry
+    r0, v0, th0 = problem.initial_normalised()
+    if problem.plane == "transformed":
+        rho0, s0, g0 = to_transformed(geom, r0, v0, th0)
+        return np.column_stack([rho0.real, rho0.imag, s0, g0]).ravel()
+    return np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
+
+
+def _finish(problem, t_samples, run, cfg, plan, orbit_tol, q_tol, wall0) -> SimulationResult:
+    """The :class:`SimulationResult` of an engine run (diagnostics, samples, message)."""
+    law, geom = problem.law, problem.geometry
+    transformed = problem.plane == "transformed"
     diag = Diagnostics(orbit_tol_m=orbit_tol * geom.orbit_radius, q_tol=q_tol)
     diag.min_D_ratio, diag.min_D_time, diag.min_D_agent = (
         run.min_D_ratio,
@@ -454,12 +466,16 @@ def simulate(
     )
     info = dict(run.info)
     sample_gap = info.pop("sample_gap", None)
-    info.pop("sample_B", None)
-    info.pop("final_modes", None)
-    for key_ in ("sample_mixed", "sample_mode", "sample_branch"):
+    for key_ in (
+        "sample_B",
+        "final_modes",
+        "sample_mixed",
+        "sample_mode",
+        "sample_branch",
+        "final_mixed_state",
+        "sample_log_D_ratio",
+    ):
         info.pop(key_, None)
-    info.pop("final_mixed_state", None)
-    info.pop("sample_log_D_ratio", None)
     step_logD = info.pop("step_log_D_ratio", None)
     if sample_gap is not None:
         ok = np.isfinite(sample_gap)
@@ -477,12 +493,20 @@ def simulate(
     diag.min_barrier_gap = dmin / (1.0 + math.sqrt(max(0.0, 1.0 - dmin)))
     diag.chart_switches = info.pop("chart_switches", [])
     diag.handoff = info.pop("handoff", None)
+    method = plan.first if diag.handoff is None else f"{plan.first}+chart"
+    if diag.handoff is not None:
+        diag.handoff["continued_with"] = plan.then
     res.engine = dict(
         info,
-        method=key if diag.handoff is None else f"{key}+chart",
-        rtol=rtol,
-        atol=atol,
-        resolution_floor=resolution_floor,
+        method=method,
+        choice=plan.label,
+        barrier_charts=diag.handoff is not None
+        or (plan.first in ("chart", "chart-numba", "multirate") and not plan.first_options),
+        rtol=cfg.rtol,
+        atol=cfg.atol,
+        resolution_floor=cfg.resolution_floor,
+        barrier_chart=cfg.barrier_chart,
+        requested_method=cfg.method,
         plane=problem.plane,
     )
     res.status = run.status
@@ -491,113 +515,6 @@ def simulate(
     diag.wall_time_s = _time.perf_counter() - wall0
     res.message = _message(res, run.message)
     return res
-
-
-def _continue_in_chart(law, plane, y0, t_samples, run, rtol, atol, floor, bar, max_wall_time):
-    """Continue ``run`` (stopped at a small margin) with the barrier-chart engine and merge.
-
-    A compiled first engine (``rhs == "numba"``) hands over to the compiled chart engine
-    ``chart-numba`` when it is registered (to ``multirate`` when ``4N > DENSE_MAX``, where
-    chart-numba would use its block-diagonal Newton); otherwise to the reference ``chart``.
-    A run that already is a chart engine's is returned as it is.
-    """
-    from .engines import ENGINES
-    from .engines.chart_radau import integrate_chart
-
-    if run.info.get("integrated_plane") == "transformed+chart":  # already in charts
-        return run
-    engine = integrate_chart
-    if run.info.get("rhs") == "numba" and "chart-numba" in ENGINES:
-        engine = ENGINES["chart-numba"]
-        if not uses_full_jacobian(y0.size // 4) and "multirate" in ENGINES:
-            # chart-numba's block-diagonal Newton ignores the O(1/eps) coupling of chart
-            # agents and can fail (step-size underflow); multirate treats it exactly
-            engine = ENGINES["multirate"]
-    if run.y_last is None or run.t_last is None:  # engine cannot hand over: start over
-        return engine(
-            law,
-            plane,
-            y0,
-            t_samples,
-            rtol=rtol,
-            atol=atol,
-            resolution_floor=floor,
-            progress=None,
-            max_wall_time=max_wall_time,
-        )
-    t0 = run.t_last
-    rest = t_samples[t_samples > t0]
-    ts = np.concatenate([[t0], rest])
-    run2 = engine(
-        law,
-        plane,
-        run.y_last,
-        ts,
-        rtol=rtol,
-        atol=atol,
-        resolution_floor=floor,
-        progress=bar,
-        max_wall_time=max_wall_time,
-    )
-    merged = run2
-    merged.ys = np.concatenate([run.ys, run2.ys[1:]]) if run2.n_out > 1 else run.ys
-    merged.n_out = merged.ys.shape[0]
-    if run.min_D_ratio < run2.min_D_ratio:
-        merged.min_D_ratio, merged.min_D_time, merged.min_D_agent = (
-            run.min_D_ratio,
-            run.min_D_time,
-            run.min_D_agent,
-        )
-        merged.info["min_log_D_ratio"] = math.log(run.min_D_ratio)
-        merged.info["min_log10_D_ratio"] = math.log10(run.min_D_ratio)
-    if run.min_fence_clearance_m < run2.min_fence_clearance_m:
-        merged.min_fence_clearance_m = run.min_fence_clearance_m
-        merged.min_fence_clearance_time = run.min_fence_clearance_time
-        merged.min_fence_clearance_agent = run.min_fence_clearance_agent
-    merged.max_speed_error_ratio = max(run.max_speed_error_ratio, run2.max_speed_error_ratio)
-    # The two V evaluations at the hand-over state: the chart's is accurate, the first
-    # engine's carries the rounding of D_k = delta_T^2 - |E_k|^2 (about 4 eps delta_T^2, so
-    # kappa1/2 * 4 eps / (D_k/delta_T^2) in V per agent), which the seam is allowed.
-    jump = run2.V_initial - run.V_final
-    margins = margins_transformed if plane == "transformed" else margins_original
-    seam_rounding = V_rounding_usual_coordinates(law, margins(law, run.y_last)[0])
-    merged.max_V_increase = max(run.max_V_increase, run2.max_V_increase, jump)
-    merged.V_tolerance = run.V_tolerance
-    merged.lyapunov_nonincreasing = (
-        run.lyapunov_nonincreasing
-        and run2.lyapunov_nonincreasing
-        and jump <= run.V_tolerance + seam_rounding
-    )
-    merged.V_initial = run.V_initial
-    merged.n_steps = run.n_steps + run2.n_steps
-    merged.n_rejected_barrier = run.n_rejected_barrier + run2.n_rejected_barrier
-    merged.nfev, merged.njev, merged.nlu = (
-        run.nfev + run2.nfev,
-        run.njev + run2.njev,
-        run.nlu + run2.nlu,
-    )
-    merged.step_t = np.concatenate([run.step_t, run2.step_t[1:]])
-    merged.step_min_D = np.concatenate([run.step_min_D, run2.step_min_D[1:]])
-    merged.info["step_log_D_ratio"] = np.concatenate(
-        [np.log(np.maximum(run.step_min_D, 1e-320)), run2.info["step_log_D_ratio"][1:]]
-    )
-    gap0 = np.full((run.n_out, y0.size // 4), np.nan)
-    merged.info["sample_gap"] = np.concatenate([gap0, run2.info["sample_gap"][1:]])
-    for key in ("sample_B", "sample_log_D_ratio"):
-        merged.info[key] = np.concatenate([gap0, run2.info[key][1:]])
-    for key in ("sample_mixed", "sample_mode", "sample_branch"):
-        merged.info.pop(key, None)
-    merged.info["handoff"] = {
-        "engine": run.info.get("method"),
-        "t": t0,
-        "min_D_ratio_at_handoff": float(run.step_min_D[-1]),
-        "V_jump": float(jump),
-        "V_seam_rounding": seam_rounding,
-    }
-    merged.info["first_engine"] = {
-        k: v for k, v in run.info.items() if not isinstance(v, np.ndarray)
-    }
-    return merged
 
 
 def _assemble_result(
@@ -686,7 +603,7 @@ def _message(res: SimulationResult, fail: str) -> str:
             f"{d.final_order_parameter:.6f}; final orbit error "
             f"{d.final_max_orbit_error_m:.3g} m; {closest}.{chart}"
         )
-    if res.status == "barrier_resolution_lost" and "chart" in res.engine.get("method", ""):
+    if res.status == "barrier_resolution_lost" and res.engine.get("barrier_charts"):
         return (
             f"stopped at t = {res.stop_time:.6g} s (agent {res.stop_agent}): "
             f"{fail}. {closest}.{chart}"
@@ -701,5 +618,13 @@ def _message(res: SimulationResult, fail: str) -> str:
             f"{closest}."
         )
     if res.status == "wall_time_exceeded":
-        return f"stopped at t = {res.stop_time:.6g} s: wall-time limit reached; {closest}."
+        return (
+            f"stopped at t = {res.stop_time:.6g} s: wall-time limit reached; the samples up to "
+            f"this time are kept. {closest}."
+        )
+    if res.status == "interrupted":
+        return (
+            f"interrupted at t = {res.stop_time:.6g} s; the samples up to this time are kept. "
+            f"{closest}."
+        )
     return f"integration failed at t = {res.t[-1]:.6g} s: {fail}; {closest}."

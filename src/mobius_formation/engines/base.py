@@ -3,7 +3,7 @@
 An engine is a function::
 
     integrate(law, plane, y0, t_samples, *, rtol, atol, resolution_floor,
-              progress=None, max_wall_time=None) -> EngineRun
+              progress=None, max_wall_time=None, stop=None) -> EngineRun
 
 ``plane`` is ``"original"`` (state ``[x, y, v, theta]`` per agent, normalised frame) or
 ``"transformed"`` (``[Re rho, Im rho, s, gamma]``).  ``y0`` has shape ``(4N,)``;
@@ -16,12 +16,17 @@ An engine is a function::
 * fill ``ys[:n_out]`` with the states at ``t_samples[:n_out]`` (dense output), up to the
   last time reached;
 * set ``t_last``/``y_last`` to the last accepted step (used to continue a run in the barrier
-  chart after a ``barrier_resolution_lost`` stop).
+  chart after a ``barrier_resolution_lost`` stop);
+* where it regains control in Python (every accepted step, every ``chunk`` of compiled steps,
+  every window), ask :func:`limit_reached`: stop with status ``wall_time_exceeded`` after
+  ``max_wall_time`` seconds, or ``interrupted`` as soon as the callable ``stop()`` returns
+  true (e.g. a signal handler set a flag), keeping everything computed up to that step.
 """
 
 from __future__ import annotations
 
 import math
+import time as _time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,8 +35,30 @@ from ..control import ControlLaw
 from ..dynamics import margins_original, margins_transformed
 from ..lyapunov import lyapunov_V
 from ..planes import to_transformed
+from ..settings import lyapunov_tolerance
 
-__all__ = ["EngineRun", "StepObserver", "warm_up_case", "read_kernel_stats"]
+__all__ = [
+    "EngineRun",
+    "StepObserver",
+    "warm_up_case",
+    "read_kernel_stats",
+    "limit_reached",
+    "LIMIT_STATUSES",
+]
+
+#: Statuses of a run stopped from outside (limits), with everything computed kept.
+LIMIT_STATUSES = ("wall_time_exceeded", "interrupted")
+
+
+def limit_reached(wall0: float, max_wall_time: float | None, stop) -> str | None:
+    """``"interrupted"`` if ``stop`` (a callable or ``None``) returns true, else
+    ``"wall_time_exceeded"`` if more than ``max_wall_time`` seconds passed since ``wall0``
+    (``time.perf_counter()``), else ``None``."""
+    if stop is not None and stop():
+        return "interrupted"
+    if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
+        return "wall_time_exceeded"
+    return None
 
 
 def read_kernel_stats(run: EngineRun, st: np.ndarray, ist: np.ndarray, slots) -> None:
@@ -137,7 +164,7 @@ class StepObserver:
         self.rtol = rtol
         self.observe(0.0, y0)
         self.run.V_initial = self._V_prev
-        self.run.V_tolerance = 10.0 * rtol * max(1.0, abs(self._V_prev))
+        self.run.V_tolerance = lyapunov_tolerance(rtol, self._V_prev)
 
     def _transformed_state(self, y: np.ndarray):
         Y = y.reshape(-1, 4)

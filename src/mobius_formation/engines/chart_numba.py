@@ -26,9 +26,10 @@ import numpy as np
 from ..chart import ChartModes
 from ..control import ControlLaw
 from ..planes import to_original, to_transformed
+from ..settings import DEFAULT_SOLVER
 from . import _chart_kernels as ck
 from . import _kernels as kn
-from .base import EngineRun, read_kernel_stats
+from .base import LIMIT_STATUSES, EngineRun, limit_reached, read_kernel_stats
 from .chart_radau import ENTER, LEAVE, LOG_FLOOR
 from .radau_numba import DENSE_MAX
 
@@ -97,11 +98,12 @@ def integrate_chart_numba(
     y0: np.ndarray,
     t_samples: np.ndarray,
     *,
-    rtol: float = 1e-9,
-    atol: float = 1e-12,
-    resolution_floor: float = 1e-12,
+    rtol: float = DEFAULT_SOLVER.rtol,
+    atol: float = DEFAULT_SOLVER.atol,
+    resolution_floor: float = DEFAULT_SOLVER.resolution_floor,
     progress=None,
     max_wall_time: float | None = None,
+    stop=None,
     enter: float = ENTER,
     leave: float = LEAVE,
     initial_modes: ChartModes | None = None,
@@ -160,7 +162,7 @@ def integrate_chart_numba(
     pivcb = np.zeros((nbk, 4), dtype=np.int64)
     if chunk is None:
         chunk = max(100, int(2e5 / (n + indices.size)))
-    if progress is None and max_wall_time is None:
+    if progress is None and max_wall_time is None and stop is None:
         chunk = 0
     first = initial_modes is None
     t_prev = float(ts[0])
@@ -221,8 +223,8 @@ def integrate_chart_numba(
             t_prev = st[ck._T]
         if code != 0:
             break
-        if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
-            status = "wall_time_exceeded"
+        status = limit_reached(wall0, max_wall_time, stop)
+        if status is not None:
             break
     if code == 4:
         raise ValueError(
@@ -252,7 +254,7 @@ def integrate_chart_numba(
             if ist[ck._STOPK] == 1
             else "an agent fell below the resolution floor before entering the chart"
         )
-    elif status == "wall_time_exceeded":
+    elif status in LIMIT_STATUSES:
         run.stop_time, run.stop_agent = t_last, None
     elif status == "step_failed":
         message = f"step size underflow at t = {t_last:.6g} s"

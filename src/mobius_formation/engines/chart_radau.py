@@ -33,7 +33,8 @@ from ..chart import (
 from ..control import ControlLaw
 from ..lyapunov import blf_H, potential_U
 from ..planes import to_original, to_transformed
-from .base import EngineRun
+from ..settings import DEFAULT_SOLVER
+from .base import EngineRun, limit_reached
 from .radau import BarrierRadau
 
 __all__ = ["integrate_chart", "ENTER", "LEAVE", "LOG_FLOOR"]
@@ -100,11 +101,12 @@ def integrate_chart(
     y0: np.ndarray,
     t_samples: np.ndarray,
     *,
-    rtol: float = 1e-9,
-    atol: float = 1e-12,
-    resolution_floor: float = 1e-12,
+    rtol: float = DEFAULT_SOLVER.rtol,
+    atol: float = DEFAULT_SOLVER.atol,
+    resolution_floor: float = DEFAULT_SOLVER.resolution_floor,
     progress=None,
     max_wall_time: float | None = None,
+    stop=None,
     enter: float = ENTER,
     leave: float = LEAVE,
     initial_modes: ChartModes | None = None,
@@ -144,7 +146,7 @@ def integrate_chart(
     switches: list[dict] = []
     min_log = math.inf
     V_prev = math.nan
-    stop = None
+    halt_at = None
 
     def record_sample(i: int, Ym: np.ndarray, md: ChartModes):
         Yo = _to_ordinary(law, Ym, md)
@@ -268,17 +270,18 @@ def integrate_chart(
             y = solver.y.copy()
             if np.any(logD < LOG_FLOOR):
                 status = "barrier_resolution_lost"
-                stop = (t, int(np.argmin(logD)))
+                halt_at = (t, int(np.argmin(logD)))
                 message = "even the barrier chart cannot represent the margin (exp underflow)"
                 break
             od_low = ~md.mode & (D < resolution_floor)
             if np.any(od_low):
                 status = "barrier_resolution_lost"
-                stop = (t, int(np.flatnonzero(od_low)[0]))
+                halt_at = (t, int(np.flatnonzero(od_low)[0]))
                 message = "an agent fell below the resolution floor before entering the chart"
                 break
-            if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
-                status, stop = "wall_time_exceeded", (t, None)
+            limit = limit_reached(wall0, max_wall_time, stop)
+            if limit is not None:
+                status, halt_at = limit, (t, None)
                 break
             xch = np.exp(solver.y.reshape(n, 4)[md.mode, 0]) * solver.y.reshape(n, 4)[md.mode, 2]
             if (
@@ -299,8 +302,8 @@ def integrate_chart(
     run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
     run.step_t = np.asarray(step_t)
     run.step_min_D = np.exp(np.asarray(step_logD))
-    if stop is not None:
-        run.stop_time, run.stop_agent = stop
+    if halt_at is not None:
+        run.stop_time, run.stop_agent = halt_at
     run.n_rejected_barrier = nrej
     run.nfev, run.njev, run.nlu = nfev, njev, nlu
     run.t_last = t

@@ -59,9 +59,10 @@ import scipy.sparse as sp
 
 from ..chart import ChartModes
 from ..control import ControlLaw
+from ..settings import DEFAULT_SOLVER
 from . import _chart_kernels as ck
 from . import _multirate_kernels as mk
-from .base import EngineRun, read_kernel_stats
+from .base import EngineRun, limit_reached, read_kernel_stats
 from .chart_numba import (
     mixed_initial_state,
     mixed_run_info,
@@ -89,11 +90,12 @@ def integrate_multirate(
     y0: np.ndarray,
     t_samples: np.ndarray,
     *,
-    rtol: float = 1e-9,
-    atol: float = 1e-12,
-    resolution_floor: float = 1e-12,
+    rtol: float = DEFAULT_SOLVER.rtol,
+    atol: float = DEFAULT_SOLVER.atol,
+    resolution_floor: float = DEFAULT_SOLVER.resolution_floor,
     progress=None,
     max_wall_time: float | None = None,
+    stop=None,
     enter: float = ENTER,
     leave: float = LEAVE,
     initial_modes: ChartModes | None = None,
@@ -109,7 +111,7 @@ def integrate_multirate(
 
     Parameters
     ----------
-    law, plane, y0, t_samples, rtol, atol, resolution_floor, progress, max_wall_time
+    law, plane, y0, t_samples, rtol, atol, resolution_floor, progress, max_wall_time, stop
         The engine contract (:mod:`mobius_formation.engines.base`); ``rtol``/``atol`` are each
         agent's local error tolerances.
     enter, leave, initial_modes
@@ -232,8 +234,9 @@ def integrate_multirate(
     stop_time = stop_agent = None
     t_prev = t0
     while t0 < t_end:
-        if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
-            status = "wall_time_exceeded"
+        limit = limit_reached(wall0, max_wall_time, stop)
+        if limit is not None:
+            status = limit
             stop_time = t0
             break
         t1 = t0 + H

@@ -30,7 +30,8 @@ from ..dynamics import (
     rhs_original,
     rhs_transformed,
 )
-from .base import EngineRun, StepObserver
+from ..settings import DEFAULT_SOLVER
+from .base import EngineRun, StepObserver, limit_reached
 
 try:  # private helpers of scipy's Radau; present since scipy 1.0
     from scipy.integrate._ivp.radau import (
@@ -247,11 +248,12 @@ def integrate_radau(
     y0: np.ndarray,
     t_samples: np.ndarray,
     *,
-    rtol: float = 1e-9,
-    atol: float = 1e-12,
-    resolution_floor: float = 1e-12,
+    rtol: float = DEFAULT_SOLVER.rtol,
+    atol: float = DEFAULT_SOLVER.atol,
+    resolution_floor: float = DEFAULT_SOLVER.resolution_floor,
     progress=None,
     max_wall_time: float | None = None,
+    stop=None,
 ) -> EngineRun:
     """Reference engine: :class:`BarrierRadau` with the analytic Jacobian and numpy RHS.
 
@@ -309,8 +311,9 @@ def integrate_radau(
             stop_time = t_new
             stop_agent = int(np.argmin(margins(law, solver.y)[0]))
             break
-        if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
-            status, stop_time = "wall_time_exceeded", t_new
+        limit = limit_reached(wall0, max_wall_time, stop)
+        if limit is not None:
+            status, stop_time = limit, t_new
             break
     run = obs.finish()
     run.status, run.message = status, message

@@ -26,9 +26,10 @@ import time as _time
 import numpy as np
 
 from ..control import ControlLaw
+from ..settings import DEFAULT_SOLVER
 from . import _kernels as kn
 from . import _radau_kernels as rk
-from .base import EngineRun, read_kernel_stats
+from .base import LIMIT_STATUSES, EngineRun, limit_reached, read_kernel_stats
 
 __all__ = ["integrate_radau_numba", "warm_up", "DENSE_MAX"]
 
@@ -56,11 +57,12 @@ def integrate_radau_numba(
     y0: np.ndarray,
     t_samples: np.ndarray,
     *,
-    rtol: float = 1e-9,
-    atol: float = 1e-12,
-    resolution_floor: float = 1e-12,
+    rtol: float = DEFAULT_SOLVER.rtol,
+    atol: float = DEFAULT_SOLVER.atol,
+    resolution_floor: float = DEFAULT_SOLVER.resolution_floor,
     progress=None,
     max_wall_time: float | None = None,
+    stop=None,
     linear: str = "auto",
     chunk: int | None = None,
     record_capacity: int = RECORD_CAPACITY,
@@ -83,6 +85,9 @@ def integrate_radau_numba(
     progress : object with ``update(dt)`` or None
     max_wall_time : float or None
         [s] of wall time, checked every ``chunk`` accepted steps.
+    stop : callable or None
+        Stop with status ``interrupted`` when ``stop()`` is true (checked as
+        ``max_wall_time``).
     linear : {"auto", "dense", "block"}
         Newton matrices from the full Jacobian (dense LU, ``O(N^3)``) or its block-diagonal
         part (``O(N)``); ``"auto"``: dense when ``4N <= DENSE_MAX``.
@@ -134,7 +139,7 @@ def integrate_radau_numba(
     pivcb = np.zeros((nbk, 4), dtype=np.int64)
     if chunk is None:
         chunk = max(100, int(2e5 / (n + indices.size)))
-    if progress is None and max_wall_time is None:
+    if progress is None and max_wall_time is None and stop is None:
         chunk = 0
     t_prev = 0.0
     status = None
@@ -176,8 +181,8 @@ def integrate_radau_numba(
             t_prev = st[kn._T]
         if code != 0:
             break
-        if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
-            status = "wall_time_exceeded"
+        status = limit_reached(wall0, max_wall_time, stop)
+        if status is not None:
             break
     if code == 4:
         raise ValueError(
@@ -200,7 +205,7 @@ def integrate_radau_numba(
     read_kernel_stats(run, st, ist, kn)
     if status == "barrier_resolution_lost":
         run.stop_time, run.stop_agent = float(st[kn._STOPT]), int(ist[kn._STOPA])
-    elif status == "wall_time_exceeded":
+    elif status in LIMIT_STATUSES:
         run.stop_time = float(st[kn._T])
     if status == "step_failed":
         run.message = f"step size underflow at t = {st[kn._T]:.6g} s"

@@ -1,0 +1,80 @@
+"""The engine panel's cases (issue 10 item 5): built once here, used by ``python -m bench
+panel`` and by the tests of ``auto``'s rule (which engine for which case)."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+from mobius_formation import load_scenario
+from mobius_formation.graphs import circulant, complete, ring
+from mobius_formation.problem import Problem, random_feasible_state
+
+
+def _paper_sync() -> Problem:
+    return load_scenario("paper-sync")
+
+
+def _paper_balancing() -> Problem:
+    return load_scenario("paper-balancing")
+
+
+def _complete_12() -> Problem:
+    """12 agents, complete graph, balancing, random feasible start, T = 800 s."""
+    base = load_scenario("paper-balancing")
+    init = random_feasible_state(base.geometry, base.gains, 12, seed=12)
+    return Problem(
+        base.geometry, complete(12), base.gains, init, "balancing", 800.0, 161, name="complete-12"
+    )
+
+
+def _circulant_40() -> Problem:
+    """40 agents, circulant {1, 3}, balancing, kappa1 = 0.05, T = 400 s."""
+    base = load_scenario("paper-balancing")
+    gains = dataclasses.replace(base.gains, kappa1=0.05)
+    init = random_feasible_state(base.geometry, gains, 40, seed=40)
+    return Problem(
+        base.geometry,
+        circulant(40, [1, 3]),
+        gains,
+        init,
+        "balancing",
+        400.0,
+        81,
+        name="circulant-40",
+    )
+
+
+def _ring_24() -> Problem:
+    """24 agents, ring, the paper's (synchronisation) gains, random feasible start, T = 120 s."""
+    base = load_scenario("paper-sync")
+    init = random_feasible_state(base.geometry, base.gains, 24, seed=24)
+    return Problem(
+        base.geometry, ring(24), base.gains, init, "synchronization", 120.0, 121, name="ring-24"
+    )
+
+
+def _ring(n: int) -> Callable[[], Problem]:
+    def make() -> Problem:
+        """Ring of ``n`` (swarm-ring-1000's recipe: paper-sync, 5 % errors), T = 100 s."""
+        base = load_scenario("paper-sync")
+        init = random_feasible_state(
+            base.geometry, base.gains, n, seed=n, error_fraction=0.05, speed_fraction=0.05
+        )
+        return Problem(
+            base.geometry, ring(n), base.gains, init, "synchronization", 100.0, 11, name=f"ring-{n}"
+        )
+
+    return make
+
+
+#: name -> builder of the panel's problems, in the order of the panel.
+CASES: dict[str, Callable[[], Problem]] = {
+    "paper-sync": _paper_sync,
+    "paper-balancing": _paper_balancing,
+    "complete-12": _complete_12,
+    "circulant-40": _circulant_40,
+    "ring-24": _ring_24,
+    "ring-1000": _ring(1000),
+    "ring-10000": _ring(10000),
+}

@@ -1,0 +1,253 @@
+"""Which engine runs, and which one continues near the barrier: written once, used by
+:func:`mobius_formation.simulate` and :func:`mobius_formation.batch.simulate_batch`.
+
+A run has at most two legs.  The *first* engine integrates while every margin
+``D_k/delta_T^2`` stays above :data:`~mobius_formation.settings.CHART_HANDOFF`; engines
+without barrier charts (``radau``, ``radau-numba``, and ``chart-numba`` with its charts
+closed) then stop with ``barrier_resolution_lost`` at that margin, and the *second* engine,
+one with per-agent barrier charts, continues from the last accepted state
+(:func:`continue_in_chart`).
+
+``method="auto"`` (:func:`plan_run`, thresholds named below, retune them from
+``python -m bench panel``):
+
+* ``N <= AUTO_EXACT_NEWTON_MAX_AGENTS``: ``chart-numba`` throughout -- one shared step with the
+  exact (full-Jacobian) Newton, barrier charts open; the fastest engine on the paper's
+  scenarios (no hand-over needed).
+* larger ``N``: ``chart-numba`` with its charts *closed* (shared step, block-diagonal Newton,
+  transformed plane) while the swarm stays away from its barrier -- the fastest engine on the
+  12-agent complete graph and the 40-agent circulant, which never come close -- and, the
+  moment an agent's margin falls below ``CHART_HANDOFF``, ``multirate`` (per-agent steps and
+  charts): deep in its chart an agent's coupling is ``O(1/gap)``, which the block-diagonal
+  Newton drops (it then fails with a step-size underflow), and the shared step would make
+  every agent take the near-barrier agent's steps.
+* ``N >= AUTO_MULTIRATE_MIN_AGENTS``: ``multirate`` from the start (large swarms, where some
+  agent is almost always near its barrier).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..dynamics import margins_original, margins_transformed
+from ..lyapunov import V_rounding_usual_coordinates
+from ..planes import to_original
+from ..settings import CHART_HANDOFF, SolverSettings
+from .base import EngineRun
+from .radau_numba import DENSE_MAX, uses_full_jacobian
+
+__all__ = [
+    "Plan",
+    "plan_run",
+    "chart_engine_after",
+    "continue_in_chart",
+    "AUTO_EXACT_NEWTON_MAX_AGENTS",
+    "AUTO_MULTIRATE_MIN_AGENTS",
+]
+
+#: ``auto``: up to this many agents one shared step with the exact Newton (``chart-numba``,
+#: charts open) throughout; ``uses_full_jacobian`` holds exactly up to here.
+AUTO_EXACT_NEWTON_MAX_AGENTS = DENSE_MAX // 4
+
+#: ``auto``: from this many agents ``multirate`` from the start.
+AUTO_MULTIRATE_MIN_AGENTS = 2000
+
+#: ``chart-numba``'s ``enter`` margin that keeps its charts closed (no margin is below it).
+CHARTS_CLOSED = -1.0
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The legs of a run.
+
+    Attributes
+    ----------
+    first : str
+        Engine that starts the run (a key of ``ENGINES``).
+    first_options : dict
+        Extra keyword arguments of the first engine (e.g. ``enter=-1`` closes charts).
+    then : str or None
+        Engine with barrier charts that continues from the first's last accepted state when
+        it stops with ``barrier_resolution_lost`` at ``CHART_HANDOFF``; ``None``: no hand-over
+        (the first engine has charts, or ``barrier_chart=False``).
+    first_floor : float
+        ``resolution_floor`` of the first engine.
+    label : str
+        What ``result.engine["method"]`` will say.
+    """
+
+    first: str
+    first_options: dict = field(default_factory=dict)
+    then: str | None = None
+    first_floor: float = CHART_HANDOFF
+    label: str = ""
+
+
+def chart_engine_after(first: str, n_agents: int) -> str:
+    """The engine with barrier charts that continues a run of ``first`` at ``CHART_HANDOFF``.
+
+    The reference ``radau`` hands over to the reference ``chart``; a compiled engine to
+    ``chart-numba`` when it uses the exact Newton (``uses_full_jacobian``), else to
+    ``multirate`` (whose per-agent Newton is exact; chart-numba's block-diagonal one ignores
+    the ``O(1/gap)`` coupling of chart agents and can fail).
+    """
+    from . import ENGINES
+
+    if first == "radau":
+        return "chart"
+    name = "chart-numba" if uses_full_jacobian(n_agents) else "multirate"
+    return name if name in ENGINES else "chart"
+
+
+def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
+    """The legs of a run of ``n_agents`` agents (``n_edges`` undirected edges) under
+    ``settings`` (``settings.method`` may be ``"auto"``; see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        ``method`` names no engine.
+    """
+    from . import ENGINES
+
+    key = settings.method.lower()
+    charts = settings.barrier_chart
+    floor = settings.resolution_floor
+    handoff_floor = max(floor, CHART_HANDOFF)
+    if key == "auto" and not {"chart-numba", "multirate"} <= ENGINES.keys():
+        key = "radau-numba"  # a registry without the compiled chart engines
+    if key == "auto":
+        if n_agents <= AUTO_EXACT_NEWTON_MAX_AGENTS:
+            if charts:
+                return Plan("chart-numba", {}, None, floor, "auto: chart-numba")
+            return Plan("chart-numba", {"enter": CHARTS_CLOSED}, None, floor, "auto: chart-numba")
+        if n_agents >= AUTO_MULTIRATE_MIN_AGENTS:
+            opts = {} if charts else {"enter": CHARTS_CLOSED}
+            return Plan("multirate", opts, None, floor, "auto: multirate")
+        if not charts:
+            return Plan("chart-numba", {"enter": CHARTS_CLOSED}, None, floor, "auto: chart-numba")
+        return Plan(
+            "chart-numba",
+            {"enter": CHARTS_CLOSED},
+            "multirate",
+            handoff_floor,
+            "auto: chart-numba, then multirate",
+        )
+    if key not in ENGINES:
+        raise ValueError(
+            f"method: unknown engine {settings.method!r}; available: {sorted(ENGINES) + ['auto']}"
+        )
+    if key in ("chart", "chart-numba"):
+        opts = {} if charts else {"enter": CHARTS_CLOSED}
+        return Plan(key, opts, None, floor, key)
+    if key == "multirate":
+        opts = {} if charts else {"enter": CHARTS_CLOSED}
+        return Plan(key, opts, None, floor, key)
+    if not charts:
+        return Plan(key, {}, None, floor, key)
+    return Plan(key, {}, chart_engine_after(key, n_agents), handoff_floor, key)
+
+
+def _y_last_in_plane(run: EngineRun, law, plane: str) -> np.ndarray | None:
+    """The first leg's last accepted state in ``plane`` (``y_last``, or for a mixed-state
+    engine with every chart closed its ``final_mixed_state``, which is transformed)."""
+    if run.y_last is not None:
+        return run.y_last
+    ym = run.info.get("final_mixed_state")
+    modes = run.info.get("final_modes")
+    if ym is None or modes is None or np.any(modes.mode):
+        return None
+    Y = np.asarray(ym, float).reshape(-1, 4)
+    if plane == "transformed":
+        return Y.ravel().copy()
+    r, v, th = to_original(law.geometry, Y[:, 0] + 1j * Y[:, 1], Y[:, 2], Y[:, 3])
+    return np.column_stack([r.real, r.imag, v, th]).ravel()
+
+
+def continue_in_chart(
+    engine, law, plane, y0, t_samples, run: EngineRun, settings: SolverSettings, **limits
+) -> EngineRun:
+    """Continue ``run`` (stopped at a small margin) with ``engine`` (one with barrier charts)
+    from its last accepted state, and merge the two legs into one :class:`EngineRun`.
+
+    ``limits`` (``progress``, ``max_wall_time``, ``stop``) go to the second leg.  The merged
+    run's ``V`` check allows the seam the rounding of the first engine's ``V`` there
+    (``V_rounding_usual_coordinates``), recorded in ``info["handoff"]``.
+    """
+    y_last = _y_last_in_plane(run, law, plane)
+    common = dict(
+        rtol=settings.rtol, atol=settings.atol, resolution_floor=settings.resolution_floor
+    )
+    if y_last is None or run.t_last is None:  # engine cannot hand over: start over
+        return engine(law, plane, y0, t_samples, **common, **limits)
+    t0 = run.t_last
+    rest = t_samples[t_samples > t0]
+    ts = np.concatenate([[t0], rest])
+    run2 = engine(law, plane, y_last, ts, **common, **limits)
+    merged = run2
+    merged.ys = np.concatenate([run.ys, run2.ys[1:]]) if run2.n_out > 1 else run.ys
+    merged.n_out = merged.ys.shape[0]
+    first_log = run.info.get("min_log_D_ratio", math.log(max(run.min_D_ratio, 1e-320)))
+    if run.min_D_ratio < run2.min_D_ratio:
+        merged.min_D_ratio, merged.min_D_time, merged.min_D_agent = (
+            run.min_D_ratio,
+            run.min_D_time,
+            run.min_D_agent,
+        )
+        merged.info["min_log_D_ratio"] = first_log
+        merged.info["min_log10_D_ratio"] = first_log / math.log(10.0)
+    if run.min_fence_clearance_m < run2.min_fence_clearance_m:
+        merged.min_fence_clearance_m = run.min_fence_clearance_m
+        merged.min_fence_clearance_time = run.min_fence_clearance_time
+        merged.min_fence_clearance_agent = run.min_fence_clearance_agent
+    merged.max_speed_error_ratio = max(run.max_speed_error_ratio, run2.max_speed_error_ratio)
+    # The two V evaluations at the hand-over state: the chart's is accurate, the first
+    # engine's carries the rounding of D_k = delta_T^2 - |E_k|^2 (about 4 eps delta_T^2, so
+    # kappa1/2 * 4 eps / (D_k/delta_T^2) in V per agent), which the seam is allowed.
+    jump = run2.V_initial - run.V_final
+    margins = margins_transformed if plane == "transformed" else margins_original
+    seam_rounding = V_rounding_usual_coordinates(law, margins(law, y_last)[0])
+    merged.max_V_increase = max(run.max_V_increase, run2.max_V_increase, jump)
+    merged.V_tolerance = run.V_tolerance
+    merged.lyapunov_nonincreasing = (
+        run.lyapunov_nonincreasing
+        and run2.lyapunov_nonincreasing
+        and jump <= run.V_tolerance + seam_rounding
+    )
+    merged.V_initial = run.V_initial
+    merged.n_steps = run.n_steps + run2.n_steps
+    merged.n_rejected_barrier = run.n_rejected_barrier + run2.n_rejected_barrier
+    merged.nfev, merged.njev, merged.nlu = (
+        run.nfev + run2.nfev,
+        run.njev + run2.njev,
+        run.nlu + run2.nlu,
+    )
+    merged.step_t = np.concatenate([run.step_t, run2.step_t[1:]])
+    merged.step_min_D = np.concatenate([run.step_min_D, run2.step_min_D[1:]])
+    first_steps = run.info.get("step_log_D_ratio")
+    if first_steps is None:
+        first_steps = np.log(np.maximum(run.step_min_D, 1e-320))
+    merged.info["step_log_D_ratio"] = np.concatenate(
+        [np.asarray(first_steps), run2.info["step_log_D_ratio"][1:]]
+    )
+    gap0 = np.full((run.n_out, y0.size // 4), np.nan)
+    for key in ("sample_gap", "sample_B", "sample_log_D_ratio"):
+        first = run.info.get(key)
+        first = gap0 if first is None else first[: run.n_out]
+        merged.info[key] = np.concatenate([first, run2.info[key][1:]])
+    for key in ("sample_mixed", "sample_mode", "sample_branch"):
+        merged.info.pop(key, None)
+    merged.info["handoff"] = {
+        "engine": run.info.get("method"),
+        "t": t0,
+        "min_D_ratio_at_handoff": float(run.step_min_D[-1]),
+        "V_jump": float(jump),
+        "V_seam_rounding": seam_rounding,
+    }
+    merged.info["first_engine"] = {
+        k: v for k, v in run.info.items() if not isinstance(v, np.ndarray | dict)
+    }
+    return merged
