@@ -78,7 +78,9 @@ TRAJECTORY_COLUMNS = (
 )
 
 
-Status = Literal["success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded"]
+Status = Literal[
+    "success", "barrier_resolution_lost", "step_failed", "wall_time_exceeded", "interrupted"
+]
 
 
 @dataclass
