@@ -26,6 +26,7 @@ from .control import (
     error_transformed_plane,
     transformed_terms,
 )
+from .convergence import orbit_period, time_to_converge
 from .dynamics import margins_original, margins_transformed
 from .engines.radau_numba import DENSE_MAX, uses_full_jacobian
 from .feasibility import FeasibilityReport, check_feasibility
@@ -104,8 +105,12 @@ class Diagnostics:
     final_max_error_e_m : float
         ``max_k |e_k|`` (``error_primary``, physical) at the last sample [m].
     time_to_converge : float or None
-        First sample time after which the orbit error stays below ``orbit_tol_m`` and ``|q|``
-        stays within ``q_tol`` of its target (1 or 0); ``None`` if not converged.
+        First sample time from which, at every later sample to the end of the run, the orbit
+        error is at most ``orbit_tol_m`` and ``|q|`` within ``q_tol`` of its target (1 or 0),
+        reported only when that has held for at least one orbit period ``2 pi |sigma| / s_d``
+        (:func:`mobius_formation.convergence.time_to_converge`); ``None`` otherwise.
+    convergence_note : str
+        Why ``time_to_converge`` is ``None`` (not converged, or not yet known); empty if known.
     n_steps, n_rejected_barrier : int
         Accepted steps; trial steps rejected because they left the barrier's domain.
     rhs_evaluations, jacobian_evaluations, lu_decompositions : int
@@ -129,6 +134,7 @@ class Diagnostics:
     final_max_orbit_error_m: float = math.nan
     final_max_error_e_m: float = math.nan
     time_to_converge: float | None = None
+    convergence_note: str = ""
     orbit_tol_m: float = 0.0
     q_tol: float = 0.0
     min_log10_D_ratio: float = 0.0
@@ -273,6 +279,7 @@ class SimulationResult:
             "final_max_orbit_error_m": d.final_max_orbit_error_m,
             "final_max_error_e_m": d.final_max_error_e_m,
             "time_to_converge": d.time_to_converge,
+            "convergence_note": d.convergence_note,
             "convergence_criteria": {"orbit_tol_m": d.orbit_tol_m, "q_tol": d.q_tol},
             "n_steps": d.n_steps,
             "n_rejected_barrier": d.n_rejected_barrier,
@@ -629,10 +636,17 @@ def _assemble_result(
     diag.final_max_orbit_error_m = float(orbit_err[-1].max())
     diag.final_max_error_e_m = float(np.abs(e_phys[-1]).max())
     target = 1.0 if problem.gains.K < 0 else 0.0
-    good = (orbit_err.max(axis=1) <= diag.orbit_tol_m) & (np.abs(np.abs(q) - target) <= diag.q_tol)
-    bad = np.flatnonzero(~good)
-    if good[-1] and T > 1 and t[-1] >= problem.t_final:
-        diag.time_to_converge = float(t[bad[-1] + 1]) if bad.size else 0.0
+    verdict = time_to_converge(
+        t,
+        orbit_err,
+        q,
+        orbit_tol=diag.orbit_tol_m,
+        q_tol=diag.q_tol,
+        q_target=target,
+        period=orbit_period(geom.sigma, problem.gains.s_d),
+        t_final=problem.t_final,
+    )
+    diag.time_to_converge, diag.convergence_note = verdict.time, verdict.reason
     return SimulationResult(
         status="success",
         message="",
@@ -678,8 +692,8 @@ def _message(res: SimulationResult, fail: str) -> str:
         conv = (
             f"converged by t = {d.time_to_converge:.4g} s"
             if d.time_to_converge is not None
-            else "not converged within the horizon (criteria: orbit error <= "
-            f"{d.orbit_tol_m:g} m, ||q| - target| <= {d.q_tol:g})"
+            else f"{d.convergence_note or 'not converged within the horizon'} (criteria: orbit "
+            f"error <= {d.orbit_tol_m:g} m, ||q| - target| <= {d.q_tol:g})"
         )
         return (
             f"reached t_final = {p.t_final:g} s; {conv}; final |q| = "
