@@ -23,11 +23,17 @@ from .simulate import simulate
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
+    # plain click help: rich markup would eat the units in brackets ("[s]", "[m]", "[px]")
+    # and print a "<bool>" type on every flag
+    rich_markup_mode=None,
     help="Phase-coordinated circular formations inside a non-concentric geofence "
     "(Singh & Jain), simulated barrier-safely.",
 )
 
-ScenarioArg = Annotated[str, typer.Argument(help="Built-in scenario name or path to a TOML file.")]
+ScenarioArg = Annotated[
+    str,
+    typer.Argument(metavar="SCENARIO", help="Built-in scenario name or path to a TOML file."),
+]
 
 
 def _err(msg: str, code: int = 2):
@@ -141,8 +147,13 @@ def run(
     scenario: ScenarioArg,
     out: Annotated[Path, typer.Option("--out", "-o", help="Results folder.")] = Path("out"),
     t_final: Annotated[float | None, typer.Option(help="Override the horizon [s].")] = None,
-    samples: Annotated[int | None, typer.Option(help="Override the number of samples.")] = None,
-    plane: Annotated[str | None, typer.Option(help="original | transformed")] = None,
+    samples: Annotated[
+        int | None,
+        typer.Option(help="Override the number of output samples (evenly spaced, both ends)."),
+    ] = None,
+    plane: Annotated[
+        str | None, typer.Option(help="Plane integrated: original | transformed.")
+    ] = None,
     method: Annotated[
         str | None,
         typer.Option(
@@ -151,9 +162,19 @@ def run(
             "chart, rosenbrock."
         ),
     ] = None,
-    rtol: Annotated[float | None, typer.Option(help="Relative tolerance.")] = None,
-    atol: Annotated[float | None, typer.Option(help="Absolute tolerance.")] = None,
-    progress: Annotated[bool | None, typer.Option("--progress/--no-progress")] = None,
+    rtol: Annotated[
+        float | None, typer.Option(help="Relative local error tolerance (dimensionless).")
+    ] = None,
+    atol: Annotated[
+        float | None, typer.Option(help="Absolute local error tolerance (normalised units).")
+    ] = None,
+    progress: Annotated[
+        bool | None,
+        typer.Option(
+            "--progress/--no-progress",
+            help="Show a progress bar in simulated seconds (default: when stderr is a terminal).",
+        ),
+    ] = None,
     plots: Annotated[bool, typer.Option("--plots", help="Also write the figure set.")] = False,
 ) -> None:
     """Simulate a scenario; write summary.json, trajectory.csv and steps.csv to --out."""

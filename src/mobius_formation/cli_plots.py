@@ -49,7 +49,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def plot(
-        results_dir: Annotated[Path, typer.Argument(help="Results folder written by `run`.")],
+        results_dir: Annotated[
+            Path, typer.Argument(metavar="RESULTS_DIR", help="Results folder written by `run`.")
+        ],
         out: Annotated[
             Path | None,
             typer.Option("--out", "-o", help="Figure folder (default: RESULTS_DIR/figures)."),
@@ -79,7 +81,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def animate(
-        results_dir: Annotated[Path, typer.Argument(help="Results folder written by `run`.")],
+        results_dir: Annotated[
+            Path, typer.Argument(metavar="RESULTS_DIR", help="Results folder written by `run`.")
+        ],
         out: Annotated[
             Path | None,
             typer.Option(

@@ -13,7 +13,10 @@ from typing import Annotated
 
 import typer
 
-ScenarioArg = Annotated[str, typer.Argument(help="Built-in scenario name or path to a TOML file.")]
+ScenarioArg = Annotated[
+    str,
+    typer.Argument(metavar="SCENARIO", help="Built-in scenario name or path to a TOML file."),
+]
 RobotOpt = Annotated[str, typer.Option("--robot", help="Robot profile: 'khepera4' or a .toml.")]
 RateOpt = Annotated[float, typer.Option("--rate", help="Control loop rate [Hz].")]
 TransportOpt = Annotated[str, typer.Option("--transport", help="ros2 (Cyclone DDS) or ros1.")]
@@ -206,7 +209,9 @@ def register(app: typer.Typer) -> None:
             int | None, typer.Option(help="ROS 2 domain (default ROS_DOMAIN_ID or 0).")
         ] = None,
         frame_id: Annotated[str, typer.Option(help="Frame of the poses.")] = "world",
-        verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+        verbose: Annotated[
+            bool, typer.Option("--verbose", "-v", help="More log output (INFO level) on stderr.")
+        ] = False,
     ) -> None:
         """Run the controller on robots (or on `fleet-sim`) over ROS 2 or ROS 1."""
         from .runner import run_controller
@@ -252,7 +257,7 @@ def register(app: typer.Typer) -> None:
         noise: Annotated[float, typer.Option(help="Pose noise std [m].")] = 0.0,
         yaw_noise: Annotated[float, typer.Option(help="Yaw noise std [rad].")] = 0.0,
         latency: Annotated[float, typer.Option(help="Command latency [s].")] = 0.0,
-        drop: Annotated[float, typer.Option(help="Pose drop probability.")] = 0.0,
+        drop: Annotated[float, typer.Option(help="Pose drop probability (0 to 1).")] = 0.0,
         blackout: Annotated[
             list[str] | None,
             typer.Option(
@@ -265,7 +270,9 @@ def register(app: typer.Typer) -> None:
         seed: Annotated[int | None, typer.Option(help="Noise seed.")] = None,
         domain: Annotated[int | None, typer.Option(help="ROS 2 domain.")] = None,
         frame_id: Annotated[str, typer.Option(help="Frame of the poses.")] = "world",
-        verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+        verbose: Annotated[
+            bool, typer.Option("--verbose", "-v", help="More log output (INFO level) on stderr.")
+        ] = False,
     ) -> None:
         """Simulated robots + MoCap: follow cmd_vel, publish PoseStamped (stand-in for a lab)."""
         from .fleet import FleetOptions
