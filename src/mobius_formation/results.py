@@ -123,8 +123,12 @@ class Diagnostics:
     final_max_error_e_m : float
         ``max_k |e_k|`` (``error_primary``, physical) at the last sample [m].
     time_to_converge : float or None
-        First sample time after which the orbit error stays below ``orbit_tol_m`` and ``|q|``
-        stays within ``q_tol`` of its target (1 or 0); ``None`` if not converged.
+        First sample time from which, at every later sample to the end of the run, the orbit
+        error is at most ``orbit_tol_m`` and ``|q|`` within ``q_tol`` of its target (1 or 0),
+        reported only when that has held for at least one orbit period ``2 pi |sigma| / s_d``
+        (:func:`mobius_formation.convergence.time_to_converge`); ``None`` otherwise.
+    convergence_note : str
+        Why ``time_to_converge`` is ``None`` (not converged, or not yet known); empty if known.
     n_steps, n_rejected_barrier : int
         Accepted steps; trial steps rejected because they left the barrier's domain.
     rhs_evaluations, jacobian_evaluations, lu_decompositions : int
@@ -148,6 +152,7 @@ class Diagnostics:
     final_max_orbit_error_m: float = math.nan
     final_max_error_e_m: float = math.nan
     time_to_converge: float | None = None
+    convergence_note: str = ""
     orbit_tol_m: float = 0.0
     q_tol: float = 0.0
     min_log10_D_ratio: float = 0.0
@@ -290,6 +295,7 @@ class SimulationResult:
             "final_max_orbit_error_m": d.final_max_orbit_error_m,
             "final_max_error_e_m": d.final_max_error_e_m,
             "time_to_converge": d.time_to_converge,
+            "convergence_note": d.convergence_note,
             "convergence_criteria": {"orbit_tol_m": d.orbit_tol_m, "q_tol": d.q_tol},
             "n_steps": d.n_steps,
             "n_rejected_barrier": d.n_rejected_barrier,

@@ -24,6 +24,7 @@ from .control import (
     error_transformed_plane,
     transformed_terms,
 )
+from .convergence import orbit_period, time_to_converge
 from .engines.handover import AUTO_MULTIRATE_MIN_AGENTS, continue_in_chart, plan_run
 from .feasibility import FeasibilityReport, check_feasibility
 from .lyapunov import lyapunov_V, shifted_order_parameter
@@ -320,10 +321,17 @@ def _assemble_result(
     diag.final_max_orbit_error_m = float(orbit_err[-1].max())
     diag.final_max_error_e_m = float(np.abs(e_phys[-1]).max())
     target = 1.0 if problem.gains.K < 0 else 0.0
-    good = (orbit_err.max(axis=1) <= diag.orbit_tol_m) & (np.abs(np.abs(q) - target) <= diag.q_tol)
-    bad = np.flatnonzero(~good)
-    if good[-1] and T > 1 and t[-1] >= problem.t_final:
-        diag.time_to_converge = float(t[bad[-1] + 1]) if bad.size else 0.0
+    verdict = time_to_converge(
+        t,
+        orbit_err,
+        q,
+        orbit_tol=diag.orbit_tol_m,
+        q_tol=diag.q_tol,
+        q_target=target,
+        period=orbit_period(geom.sigma, problem.gains.s_d),
+        t_final=problem.t_final,
+    )
+    diag.time_to_converge, diag.convergence_note = verdict.time, verdict.reason
     return SimulationResult(
         status="success",
         message="",
@@ -369,8 +377,8 @@ def _message(res: SimulationResult, fail: str) -> str:
         conv = (
             f"converged by t = {d.time_to_converge:.4g} s"
             if d.time_to_converge is not None
-            else "not converged within the horizon (criteria: orbit error <= "
-            f"{d.orbit_tol_m:g} m, ||q| - target| <= {d.q_tol:g})"
+            else f"{d.convergence_note or 'not converged within the horizon'} (criteria: orbit "
+            f"error <= {d.orbit_tol_m:g} m, ||q| - target| <= {d.q_tol:g})"
         )
         return (
             f"reached t_final = {p.t_final:g} s; {conv}; final |q| = "
