@@ -15,6 +15,7 @@ from typing import Annotated
 
 import typer
 
+from .arena import arena_of, describe_arena
 from .feasibility import check_feasibility
 from .results import json_safe, write_results
 from .scenario import ScenarioError, builtin_scenarios, load_scenario, simulation_settings
@@ -79,6 +80,7 @@ def _fmt_check(problem, report) -> str:
         lines.append(
             f"  on the orbit, s_d = {gn.s_d:g} means physical speeds {vmin:.4g} .. {vmax:.4g} m/s"
         )
+    lines += describe_arena(problem)
     lines.append("")
     lines.append(
         " k |  r0 (m)            |r0|   v0     theta0  |  rho0              |rho0|  "
@@ -124,6 +126,7 @@ def check(
             "violations": report.violations,
             "warnings": report.warnings,
             "geometry": problem.geometry.summary(),
+            "arena": (a.summary() if (a := arena_of(problem)) is not None else None),
             "graph": problem.graph.summary(),
             "agents": report.agents,
             "V0": report.V0,

@@ -5,6 +5,8 @@ Schema (physical frame, SI units; see README "Scenario files")::
     name = "paper-balancing"
     description = "..."            # optional
     [geometry]   orbit_center, orbit_radius, fence_center, fence_radius, root, direction
+                 -- or, for a polygonal arena (C' derived, see mobius_formation.arena) --
+                 fence_polygon, keepout_polygons, robot_radius, safety_distance
     [graph]      kind = ring|complete|path|star|circulant|edges; offsets (circulant); edges
     [control]    pattern, s_d, delta_S, kappa1, kappa2, K; allow_noncirculant_balancing
     [agents]     x, y, v, theta_deg  (lists)  -- or --  random = {count, seed, ...}
@@ -33,6 +35,7 @@ from pydantic import (
 )
 
 from . import graphs
+from .arena import ArenaError
 from .control import Gains, GainsError
 from .geometry import Geometry, GeometryError
 from .graphs import GraphError
@@ -69,12 +72,33 @@ class _Strict(BaseModel):
 
 
 class GeometrySpec(_Strict):
-    orbit_center: Point = (0.0, 0.0)
+    orbit_center: Point | None = None  # default (0, 0); with fence_polygon: the arena's centre
     orbit_radius: Annotated[float, Field(gt=0, allow_inf_nan=False)]
-    fence_center: Point
-    fence_radius: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    fence_center: Point | None = None
+    fence_radius: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
     root: Literal["small", "large"] = "small"
     direction: Literal["ccw", "cw"] = "ccw"
+    # polygonal arena (metres; see mobius_formation.arena): C' is derived from these
+    fence_polygon: list[Point] | None = None
+    keepout_polygons: list[list[Point]] | None = None
+    robot_radius: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
+    safety_distance: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
+
+    @model_validator(mode="after")
+    def _circle_or_polygon(self):
+        circle = [k for k in ("fence_center", "fence_radius") if getattr(self, k) is not None]
+        arena = ("keepout_polygons", "robot_radius", "safety_distance")
+        if self.fence_polygon is None:
+            if len(circle) < 2:
+                raise ValueError("give fence_center and fence_radius, or fence_polygon")
+            extra = [k for k in arena if getattr(self, k) is not None]
+            if extra:
+                raise ValueError(f"{extra} only apply with fence_polygon")
+        elif circle:
+            raise ValueError(
+                f"give either fence_polygon or {circle}, not both (C' is derived from the polygon)"
+            )
+        return self
 
 
 class GraphSpec(_Strict):
@@ -233,8 +257,18 @@ def to_problem(sc: Scenario, source: dict | None = None) -> Problem:
     """Build a :class:`Problem` from a validated scenario (raises :class:`ScenarioError`)."""
     try:
         g = sc.geometry
+        fence_center, fence_radius, orbit_center = g.fence_center, g.fence_radius, g.orbit_center
+        if g.fence_polygon is not None:
+            from .arena import arena_fence_circle
+
+            orbit_center, fence_center, fence_radius = arena_fence_circle(g)
         geom = Geometry.from_circles(
-            g.orbit_center, g.orbit_radius, g.fence_center, g.fence_radius, g.root, g.direction
+            orbit_center or (0.0, 0.0),
+            g.orbit_radius,
+            fence_center,
+            fence_radius,
+            g.root,
+            g.direction,
         )
         c = sc.control
         gains = Gains(c.s_d, c.delta_S, c.kappa1, c.kappa2, c.K)
@@ -280,7 +314,7 @@ def to_problem(sc: Scenario, source: dict | None = None) -> Problem:
             name=sc.name,
             source=source if source is not None else sc.model_dump(),
         )
-    except (GeometryError, GainsError, GraphError, ProblemError) as exc:
+    except (GeometryError, GainsError, GraphError, ProblemError, ArenaError) as exc:
         raise ScenarioError([(exc.field, str(exc).split(": ", 1)[-1])], sc.name) from None
 
 
