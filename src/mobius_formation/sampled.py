@@ -1,0 +1,283 @@
+"""The pre-flight's sampled-data loop, vectorised over many start sets at once.
+
+:func:`mobius_formation.robot.preflight.preflight` runs one start set through the real
+:class:`~mobius_formation.robot.loop.ControlLoop` and :class:`~mobius_formation.robot.fleet.
+FleetModel`, one Python call per robot per tick.  The tuner and sweeps need the same model for
+hundreds of start sets: :func:`sampled_batch` runs ``B`` independent fleets of ``N`` robots
+as arrays of shape ``(B, N)`` with the same building blocks -- the paper's controller
+(:class:`~mobius_formation.control.Controller`, ``u_k_original_plane`` and
+``omega_k_original_plane``), the speed state ``v <- v + u dt``, the robot's limits
+(:func:`~mobius_formation.robot.profiles.saturate`), zero-order hold with a command latency,
+exact unicycle arcs (:func:`~mobius_formation.robot.fleet.arc_step`) and margins measured at
+``substeps`` points per tick -- and the same stop rule (a fleet stops when it leaves the
+barrier's domain, ``D_k <= 0``, or the controller is not finite).  ``tests/test_sampled.py``
+ties it to :func:`preflight` number for number.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .control import Controller
+from .planes import to_transformed
+from .problem import Problem
+from .robot.fleet import arc_step
+from .robot.profiles import RobotProfile, saturate
+
+__all__ = ["SampledOutcome", "sampled_batch", "convergence_time"]
+
+
+@dataclass
+class SampledOutcome:
+    """Per-start-set outcomes of :func:`sampled_batch`, each an array of shape ``(B,)``.
+
+    Attributes
+    ----------
+    crossed_at : ndarray
+        First time [s] the fleet left the barrier's domain (``D_k <= 0``) or the control was
+        not finite; NaN if never.
+    min_D_ratio : ndarray
+        ``min D_k / delta_T^2`` over ticks and substeps (``<= 0`` once crossed).
+    max_speed_error_ratio : ndarray
+        ``max |s~_k| / delta_S``.
+    min_fence_clearance_m : ndarray
+        Closest approach of a robot *centre* to ``C'`` [m].
+    min_body_clearance_m : ndarray
+        Closest approach of a robot *body* to the walls [m]: to the arena polygon's edges if
+        an ``arena`` is given, else the centre clearance to ``C'`` minus the robot radius.
+    max_v, max_omega, max_wheel : ndarray
+        Largest requested ``|v|`` [m/s], ``|omega|`` [rad/s] and wheel speed [m/s] (before
+        the limits, as the pre-flight reports them).
+    saturated_ticks : ndarray of int
+        Ticks at which some limit was active.
+    time_to_converge : ndarray
+        First tick time [s] after which every tick has orbit error ``<= orbit_tol * r_d`` and
+        ``||q| - target| <= q_tol``; NaN if not converged at the end.
+    final_q, final_orbit_error_m : ndarray
+        ``|q|`` and the largest ``||p_k - c_d| - r_d|`` [m] at the last tick.
+    t_end : float
+        Horizon reached [s].
+    """
+
+    crossed_at: np.ndarray
+    min_D_ratio: np.ndarray
+    max_speed_error_ratio: np.ndarray
+    min_fence_clearance_m: np.ndarray
+    min_body_clearance_m: np.ndarray
+    max_v: np.ndarray
+    max_omega: np.ndarray
+    max_wheel: np.ndarray
+    saturated_ticks: np.ndarray
+    time_to_converge: np.ndarray
+    final_q: np.ndarray
+    final_orbit_error_m: np.ndarray
+    t_end: float
+
+    def as_columns(self) -> dict[str, np.ndarray]:
+        """The arrays as a mapping (table columns)."""
+        return {k: v for k, v in self.__dict__.items() if k != "t_end"}
+
+
+def convergence_time(t: np.ndarray, good: np.ndarray) -> np.ndarray:
+    """First time after which ``good`` holds to the end, per run.
+
+    Parameters
+    ----------
+    t : ndarray (T,)
+        Sample times [s].
+    good : ndarray of bool (T, B)
+        Convergence criteria met at each sample.
+
+    Returns
+    -------
+    ndarray (B,)
+        ``t[j]`` with ``j`` the first index after the last ``False``; NaN if the last sample
+        is not good.
+    """
+    good = np.asarray(good, dtype=bool)
+    T = good.shape[0]
+    bad_any = ~good
+    # index of the last bad sample (-1 if none)
+    last_bad = np.where(bad_any.any(axis=0), T - 1 - np.argmax(bad_any[::-1], axis=0), -1)
+    out = np.where(good[-1], t[np.minimum(last_bad + 1, T - 1)], np.nan)
+    return out
+
+
+def sampled_batch(
+    problem: Problem,
+    x0: np.ndarray,
+    y0: np.ndarray,
+    theta0: np.ndarray,
+    profile: RobotProfile,
+    rate_hz: float = 50.0,
+    duration: float | None = None,
+    *,
+    v0: np.ndarray | None = None,
+    latency_s: float = 0.0,
+    substeps: int = 10,
+    arena=None,
+    orbit_tol: float = 0.05,
+    q_tol: float = 0.01,
+) -> SampledOutcome:
+    """Run ``B`` start sets through the pre-flight's sampled-data loop at once.
+
+    Parameters
+    ----------
+    problem : Problem
+        Geometry, graph, gains (its initial state is not used).
+    x0, y0, theta0 : ndarray (B, N)
+        Start poses [m], [m], [rad].
+    profile : RobotProfile
+    rate_hz : float
+        Loop rate [Hz].
+    duration : float or None
+        Horizon [s] (default ``problem.t_final``).
+    v0 : ndarray (B, N) or None
+        Initial speed state of the loop [m/s] (default: ``s_d`` mapped to physical speed on
+        the spot, i.e. ``s_d r_d / |f'(r)|``).
+    latency_s : float
+        Commands take effect this long after the tick [s] (ZOH until then; robots stand
+        still before the first command arrives).
+    substeps : int
+        Plant substeps per tick at which margins are also measured.
+    arena : Arena or None
+        For the body clearance to polygon walls.
+    orbit_tol, q_tol : float
+        Convergence criteria (fraction of ``r_d``; on ``|q|``), as ``simulate``'s.
+
+    Returns
+    -------
+    SampledOutcome
+    """
+    geom = problem.geometry
+    ctrl = Controller(geom, problem.gains, problem.graph)
+    x = np.array(x0, dtype=float, ndmin=2)
+    y = np.array(y0, dtype=float, ndmin=2)
+    yaw = np.array(theta0, dtype=float, ndmin=2)
+    B, n = x.shape
+    if n != problem.n:
+        raise ValueError(f"starts: {n} robots per start set, the scenario has {problem.n}")
+    if v0 is None:
+        r = geom.to_normalised(x + 1j * y)
+        v0 = problem.gains.s_d * geom.orbit_radius / np.abs(geom.f_prime(r))
+    v_state = np.array(np.broadcast_to(v0, (B, n)), dtype=float)
+    duration = problem.t_final if duration is None else float(duration)
+    dt = 1.0 / rate_hz
+    h = dt / substeps
+    n_ticks = int(math.floor(duration * rate_hz + 1e-9))
+    target = 1.0 if problem.gains.K < 0 else 0.0
+    radius = profile.radius_m
+
+    fv = np.zeros((B, n))  # the fleet's applied command
+    fw = np.zeros((B, n))
+    pending: list[tuple[float, np.ndarray, np.ndarray]] = []
+    fleet_t = 0.0
+    alive = np.ones(B, dtype=bool)
+    nan = np.full(B, np.nan)
+    crossed = nan.copy()
+    minD = np.full(B, np.inf)
+    maxS = np.zeros(B)
+    minC = np.full(B, np.inf)
+    minBody = np.full(B, np.inf)
+    mx_v, mx_w, mx_wh = np.zeros(B), np.zeros(B), np.zeros(B)
+    sat_ticks = np.zeros(B, dtype=np.int64)
+    good = np.zeros((max(n_ticks, 1), B), dtype=bool)
+    t_ticks = np.arange(max(n_ticks, 1)) * dt
+    final_q, final_err = nan.copy(), nan.copy()
+
+    def body(xx, yy, clearance):
+        if arena is None:
+            return (clearance - radius).min(axis=1)
+        return arena.body_clearance(xx, yy).min(axis=1)
+
+    def measure(xx, yy, vv, th, live):
+        m = ctrl.margins(xx, yy, vv, th)
+        D = m["D_ratio"].min(axis=1)
+        S = m["speed_error_ratio"].max(axis=1)
+        np.minimum(minD, np.where(live, D, np.inf), out=minD)
+        np.maximum(maxS, np.where(live, S, 0.0), out=maxS)
+        C = m["fence_clearance_m"]
+        np.minimum(minC, np.where(live, C.min(axis=1), np.inf), out=minC)
+        np.minimum(minBody, np.where(live, body(xx, yy, C), np.inf), out=minBody)
+        return D, S
+
+    t = 0.0
+    for i in range(n_ticks):
+        # the loop integrates over the measured tick interval, as ControlLoop.step does
+        dt_i = dt if i == 0 else min(max(i * dt - t, 0.0), 2 * dt)
+        t = i * dt
+        with np.errstate(all="ignore"):
+            u, w_raw = ctrl(x, y, v_state, yaw)
+            D_tick, S_tick = measure(x, y, v_state, yaw, alive)
+        # the pre-flight's stop rule (ControlLoop with measure-only thresholds)
+        bad = (
+            ~(np.isfinite(u).all(axis=1) & np.isfinite(w_raw).all(axis=1))
+            | ~(D_tick >= 0.0)
+            | ~(S_tick < 1.0)
+        )
+        newly = alive & bad
+        crossed[newly] = t
+        alive &= ~bad
+        # convergence criteria at this tick
+        _, _, gamma = to_transformed(
+            geom,
+            geom.to_normalised(x + 1j * y),
+            v_state / geom.orbit_radius,
+            geom.heading_to_normalised(yaw),
+        )
+        q = np.abs(np.exp(1j * gamma).mean(axis=1))
+        orbit_err = np.abs(np.abs(x + 1j * y - geom.orbit_center) - geom.orbit_radius).max(axis=1)
+        good[i] = (orbit_err <= orbit_tol * geom.orbit_radius) & (np.abs(q - target) <= q_tol)
+        final_q, final_err = q, orbit_err
+        if not alive.any():
+            break
+        u = np.where(alive[:, None], u, 0.0)
+        w_raw = np.where(alive[:, None], w_raw, 0.0)
+        vreq = v_state + u * dt_i
+        sat = saturate(profile, vreq, w_raw)
+        live = alive[:, None]
+        mx_v = np.maximum(mx_v, np.where(alive, np.abs(vreq).max(axis=1), 0.0))
+        mx_w = np.maximum(mx_w, np.where(alive, np.abs(w_raw).max(axis=1), 0.0))
+        mx_wh = np.maximum(mx_wh, np.where(alive, sat.wheel_speed.max(axis=1), 0.0))
+        sat_ticks += (alive & (sat.speed | sat.turn | sat.wheel).any(axis=1)).astype(np.int64)
+        v_cmd = np.where(live, sat.v, 0.0)
+        w_cmd = np.where(live, sat.omega, 0.0)
+        v_state = np.where(live, sat.v, v_state)
+        pending.append((t + latency_s, v_cmd, w_cmd))
+        for j in range(substeps):
+            while pending and pending[0][0] <= fleet_t + 1e-12:
+                _, vc, wc = pending.pop(0)
+                s2 = saturate(profile, vc, wc)
+                fv = np.where(vc == 0.0, 0.0, s2.v)
+                fw = np.where((vc != 0.0) | (wc != 0.0), s2.omega, 0.0)
+            x, y, yaw = arc_step(x, y, yaw, fv, fw, h)
+            fleet_t += h
+            if j < substeps - 1:
+                with np.errstate(all="ignore"):
+                    D, _ = measure(x, y, fv, yaw, alive)
+                hit = alive & ~(D > 0.0)
+                crossed[hit] = t + (j + 1) * h
+                alive &= ~hit
+        if not alive.any():
+            break
+    ttc = convergence_time(t_ticks[: i + 1], good[: i + 1]) if n_ticks else nan.copy()
+    ttc = np.where(np.isnan(crossed), ttc, np.nan)
+    minD = np.where(np.isnan(crossed), minD, np.minimum(minD, 0.0))
+    return SampledOutcome(
+        crossed,
+        minD,
+        maxS,
+        minC,
+        minBody,
+        mx_v,
+        mx_w,
+        mx_wh,
+        sat_ticks,
+        ttc,
+        final_q,
+        final_err,
+        t,
+    )

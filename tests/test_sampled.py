@@ -1,0 +1,72 @@
+"""The vectorised sampled-data loop against the pre-flight (one start set at a time)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mobius_formation.problem import random_feasible_state
+from mobius_formation.robot.fleet import FleetOptions
+from mobius_formation.robot.preflight import preflight
+from mobius_formation.robot.profiles import KHEPERA4
+from mobius_formation.sampled import convergence_time, sampled_batch
+from mobius_formation.scenario import load_scenario
+
+
+def _pf(problem, **kw):
+    rep = preflight(problem, KHEPERA4, 50.0, **kw)
+    return rep.summary
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.03])
+def test_matches_preflight_number_for_number(latency):
+    base = load_scenario("paper-experiment").replace(t_final=6.0)
+    starts = [random_feasible_state(base.geometry, base.gains, 4, seed) for seed in (1, 2)]
+    starts.append(base.initial)
+    x = np.stack([s.x for s in starts])
+    y = np.stack([s.y for s in starts])
+    th = np.stack([s.theta for s in starts])
+    v = np.stack([s.v for s in starts])
+    out = sampled_batch(base, x, y, th, KHEPERA4, 50.0, v0=v, latency_s=latency)
+    for b, s in enumerate(starts):
+        ref = _pf(
+            base.replace(initial=s),
+            fleet_options=FleetOptions(cmd_timeout_s=1e9, cmd_latency_s=latency),
+        )
+        assert ref["crossed_at"] is None and np.isnan(out.crossed_at[b])
+        for mine, theirs in (
+            (out.min_D_ratio, "min_D_ratio"),
+            (out.min_fence_clearance_m, "min_fence_clearance_m"),
+            (out.max_speed_error_ratio, "max_speed_error_ratio"),
+            (out.max_v, "max_requested_v"),
+            (out.max_omega, "max_requested_omega"),
+            (out.max_wheel, "max_requested_wheel_speed"),
+        ):
+            assert mine[b] == pytest.approx(ref[theirs], rel=1e-9, abs=1e-12), theirs
+        assert out.min_body_clearance_m[b] == pytest.approx(
+            ref["min_fence_clearance_m"] - KHEPERA4.radius_m, abs=1e-12
+        )
+
+
+def test_crossing_of_paper_experiment_found():
+    # the pre-flight finds the 50 Hz loop of the paper's experiment crossing at t ~ 19.2 s;
+    # near the barrier the loop amplifies rounding (1e-17 -> 1e-12 by t = 19 s between the two
+    # array layouts), so the crossing time agrees to a few ticks, not to the bit
+    p = load_scenario("paper-experiment").replace(t_final=22.0)
+    ref = _pf(p)
+    i = p.initial
+    out = sampled_batch(p, i.x[None], i.y[None], i.theta[None], KHEPERA4, 50.0, v0=i.v[None])
+    assert ref["crossed_at"] is not None
+    assert out.crossed_at[0] == pytest.approx(ref["crossed_at"], abs=0.06)
+    assert out.min_D_ratio[0] <= 0
+    assert np.isnan(out.time_to_converge[0])
+
+
+def test_convergence_time_rule():
+    t = np.arange(6.0)
+    good = np.array(
+        [[0, 1, 0, 1], [1, 1, 0, 1], [0, 1, 0, 1], [1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 1, 0]], bool
+    )
+    got = convergence_time(t, good)
+    np.testing.assert_array_equal(got[:3], [3.0, 0.0, 3.0])
+    assert np.isnan(got[3])
