@@ -239,12 +239,40 @@ class Arena:
         from matplotlib.path import Path as _Path
 
         p = np.asarray(x, dtype=float) + 1j * np.asarray(y, dtype=float)
+        if "halfplanes" not in self._cache:
+            self._cache["halfplanes"] = self._halfplanes()
+        hp = self._cache["halfplanes"]
+        if hp is not None:
+            # convex fence, no keep-outs: for a point inside, the distance to the boundary is
+            # the smallest distance to the edges' lines; points outside get the exact
+            # point-to-segment distance below
+            a, nrm = hp
+            d_in = ((p[..., None] - a) * nrm.conj()).real.min(axis=-1)
+            if (d_in > 0).all():
+                return d_in
+            out = d_in <= 0
+            d_in = np.array(d_in)
+            d_in[out] = -segment_distance(p[out], self.rings)
+            return d_in
         d = segment_distance(p, self.rings)
         pts = np.column_stack([p.real.ravel(), p.imag.ravel()])
         inside = _Path(self.fence_polygon).contains_points(pts)
         for k in self.keepout_polygons:
             inside &= ~_Path(k).contains_points(pts)
         return np.where(inside.reshape(p.shape), d, -d)
+
+    def _halfplanes(self):
+        """``(vertices, inward unit normals)`` of a convex fence without keep-outs, else None."""
+        if self.keepout_polygons:
+            return None
+        a = self.fence_polygon[:, 0] + 1j * self.fence_polygon[:, 1]
+        e = np.roll(a, -1) - a
+        cross = (e.conj() * np.roll(e, -1)).imag
+        if not ((cross > 0).all() or (cross < 0).all()):
+            return None
+        sign = 1.0 if cross[0] > 0 else -1.0  # counter-clockwise: inward normal is +i e
+        nrm = sign * 1j * e / np.abs(e)
+        return a, nrm
 
     def body_clearance(self, x, y) -> np.ndarray:
         """Distance [m] from each robot *body* to the nearest wall (negative: touching or

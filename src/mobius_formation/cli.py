@@ -234,11 +234,12 @@ def run(
 
 def _register_subcommands() -> None:
     """Commands living in their own modules (figures; robots)."""
-    from . import cli_plots
+    from . import cli_arena, cli_plots
     from .robot import cli as robot_cli
 
     cli_plots.register(app)
     robot_cli.register(app)
+    cli_arena.register(app)
 
 
 _register_subcommands()

@@ -1,0 +1,209 @@
+"""Sweeps: expansion, seeding independent of chunking, Dask LocalCluster == local, resuming
+after a kill, and clear errors."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+pytest.importorskip("pyarrow")
+
+from mobius_formation.problem import random_feasible_state  # noqa: E402
+from mobius_formation.scenario import load_scenario  # noqa: E402
+from mobius_formation.sweep import (  # noqa: E402
+    OUTCOME_COLUMNS,
+    SweepError,
+    _problem,
+    load_sweep,
+    run_seed,
+    run_sweep,
+    sweep_from_dict,
+)
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def _plan(**over):
+    d = {
+        "name": "t",
+        "scenario": "paper-sync",
+        "replicates": 3,
+        "seed": 7,
+        "chunk_size": 2,
+        "grid": {
+            "control.kappa1": [0.004, 0.02],
+            "simulation.t_final": [8.0],
+            "simulation.samples": [17],
+        },
+    }
+    d.update(over)
+    return sweep_from_dict(d)
+
+
+def test_expansion_and_seeds():
+    plan = _plan()
+    assert plan["n_runs"] == 6
+    assert plan["combos"] == [[0.004, 8.0, 17], [0.02, 8.0, 17]]
+    # run i gets the i-th child of SeedSequence(seed).spawn: independent of chunking
+    kids = np.random.SeedSequence(7).spawn(6)
+    for i in range(6):
+        assert run_seed(7, i) == int(kids[i].generate_state(1, np.uint64)[0])
+        prob, _, _ = _problem(plan, i)
+        base = load_scenario("paper-sync")
+        ref = random_feasible_state(base.geometry, prob.gains, base.n, run_seed(7, i))
+        np.testing.assert_array_equal(prob.initial.x, ref.x)
+        assert prob.gains.kappa1 == [0.004, 0.02][i // 3]
+
+
+def test_range_values():
+    plan = _plan(
+        grid={
+            "control.kappa2": {"start": 1.0, "stop": 100.0, "num": 3, "log": True},
+            "control.K": {"start": -0.1, "stop": -0.02, "num": 2},
+        },
+        replicates=1,
+    )
+    np.testing.assert_allclose([c[0] for c in plan["combos"]], [1, 1, 10, 10, 100, 100])
+    np.testing.assert_allclose([c[1] for c in plan["combos"]], [-0.1, -0.02] * 3)
+
+
+def test_table_independent_of_chunking(tmp_path):
+    a = run_sweep(_plan(chunk_size=2), tmp_path / "a")["table"]
+    b = run_sweep(_plan(chunk_size=5), tmp_path / "b")["table"]
+    pd.testing.assert_frame_equal(a, b)
+    assert list(a.columns) == [
+        "run",
+        "combo",
+        "replicate",
+        "control.kappa1",
+        "simulation.t_final",
+        "simulation.samples",
+        *OUTCOME_COLUMNS,
+    ]
+    assert (a["status"] == "success").all()
+    # body clearance of a circle scenario: engine's centre clearance minus the Khepera radius
+    np.testing.assert_allclose(a["min_body_clearance_m"], a["min_fence_clearance_m"] - 0.07)
+    # CSV holds the same numbers
+    c = pd.read_csv(tmp_path / "a" / "results.csv")
+    np.testing.assert_allclose(c["min_D_ratio"], a["min_D_ratio"], rtol=1e-15)
+
+
+def test_peaks_against_simulate(tmp_path):
+    """Peak |omega|, |u| and the speed from the sweep equal simulate()'s sampled controls."""
+    from mobius_formation import simulate
+
+    plan = _plan(replicates=1, grid={"simulation.t_final": [8.0], "simulation.samples": [17]})
+    tab = run_sweep(plan, tmp_path / "p")["table"]
+    prob, _, _ = _problem(plan, 0)
+    res = simulate(prob, rtol=1e-10, atol=1e-13, progress=False)
+    assert tab["peak_omega"][0] == pytest.approx(np.abs(res.omega).max(), rel=1e-4)
+    assert tab["peak_u"][0] == pytest.approx(np.abs(res.u).max(), rel=1e-3)
+    assert tab["peak_v"][0] == pytest.approx(np.abs(res.v).max(), rel=1e-5)
+
+
+def test_dask_local_cluster_identical(tmp_path):
+    pytest.importorskip("distributed")
+    plan = _plan()
+    local = run_sweep(plan, tmp_path / "local")["table"]
+    dask = run_sweep(plan, tmp_path / "dask", dask="local:2")["table"]
+    pd.testing.assert_frame_equal(local, dask)
+
+
+def test_resume_after_partial_run(tmp_path):
+    plan = _plan()
+    full = run_sweep(plan, tmp_path / "ref")["table"]
+    out = tmp_path / "r"
+    first = run_sweep(plan, out, max_chunks=1)
+    assert first["table"] is None and first["done"] == 1
+    # a stray temporary file of a chunk that was being written when killed is ignored
+    (out / "parts" / ".part-000001.parquet.tmp-999").write_bytes(b"garbage")
+    second = run_sweep(plan, out)
+    assert second["computed"] == 2
+    pd.testing.assert_frame_equal(second["table"], full)
+
+
+def test_killed_sweep_resumes(tmp_path):
+    """SIGKILL the CLI after the first chunk is on disk; the second invocation computes only
+    what is missing and the table equals an uninterrupted run."""
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(
+        'name = "kill"\nscenario = "paper-sync"\nreplicates = 6\nseed = 3\nchunk_size = 1\n'
+        'engine = "sampled"\n[grid]\n"simulation.t_final" = [6.0]\n'
+    )
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mobius_formation.cli", "sweep", str(sweep), "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    parts = out / "parts"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        if parts.exists() and len(list(parts.glob("part-*.parquet"))) >= 1:
+            break
+        if proc.poll() is not None:
+            break
+        time.sleep(0.05)
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    n_before = len(list(parts.glob("part-*.parquet")))
+    assert n_before >= 1
+    before = {p.name: p.read_bytes() for p in parts.glob("part-*.parquet")}
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert f"{6 - n_before} computed now, {n_before} resumed" in r.stdout
+    # nothing computed before the kill was recomputed (same bytes)
+    for name, data in before.items():
+        assert (parts / name).read_bytes() == data
+    tab = pd.read_parquet(out / "results.parquet")
+    ref = run_sweep(load_sweep(sweep), tmp_path / "ref")["table"]
+    pd.testing.assert_frame_equal(tab, ref)
+
+
+@pytest.mark.parametrize(
+    "over, field",
+    [
+        ({"colour": 1}, "colour"),
+        ({"grid": {"control.kappa1": []}}, 'grid."control.kappa1"'),
+        ({"grid": {"control.kapa1": [1.0]}}, 'grid."control.kapa1"'),
+        ({"grid": {"controls.kappa1": [1.0]}}, 'grid."controls.kappa1"'),
+        ({"grid": {"control.kappa2": {"start": 1, "stop": 2, "num": 0}}}, 'grid."control.kappa2"'),
+        ({"grid": {"loop.rate_hz": [50.0]}}, 'grid."loop.rate_hz"'),
+        ({"grid": {"control.kappa1": [-1.0]}}, "control.kappa1"),
+        ({"starts": {"kind": "random", "noise": 1}}, "starts.noise"),
+        ({"scenario": "no-such-scenario"}, "scenario"),
+        ({"robot": "r2d2"}, "robot"),
+        ({"replicates": 0}, "replicates"),
+    ],
+)
+def test_bad_sweep_input_names_field(over, field):
+    with pytest.raises(SweepError) as ei:
+        _plan(**over)
+    assert any(field in f for f, _ in ei.value.errors), ei.value.errors
+
+
+def test_unreachable_scheduler(tmp_path):
+    pytest.importorskip("distributed")
+    with pytest.raises(SweepError, match=r"--dask: cannot reach the Dask scheduler"):
+        run_sweep(_plan(), tmp_path / "x", dask="tcp://127.0.0.1:9")
+    with pytest.raises(SweepError, match=r"--dask: expected local:W"):
+        run_sweep(_plan(), tmp_path / "y", dask="local:zero")
+
+
+def test_other_sweep_in_folder_refused(tmp_path):
+    run_sweep(_plan(), tmp_path / "o", max_chunks=1)
+    with pytest.raises(SweepError, match="--out: .* different sweep"):
+        run_sweep(_plan(seed=8), tmp_path / "o")
+
+
+def test_example_sweep_file_loads():
+    plan = load_sweep(EXAMPLES / "sweep-arena.toml")
+    assert plan["n_runs"] == 36
+    prob, _, _ = _problem(plan, 0)
+    assert prob.geometry.concentric
