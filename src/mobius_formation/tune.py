@@ -208,6 +208,14 @@ def evaluate(
     }
 
 
+CONSTRAINTS = ("margin", "crossed", "speed", "turn_rate", "wheel", "not_converged")
+
+
+def _constrain(trial, values: list[float]) -> None:
+    for name, v in zip(CONSTRAINTS, values, strict=True):
+        trial.set_constraint(name, float(v))
+
+
 def _violations(ev: dict, profile: RobotProfile, margin: float) -> list[float]:
     """Constraint values, feasible when every one is ``<= 0``."""
     return [
@@ -383,7 +391,7 @@ def tune(
         try:
             prob = _with(problem, params, circle).replace(t_final=horizon)
         except ValueError as exc:  # geometry or gains out of range
-            trial.set_user_attr("constraints", [1.0] * 6)
+            _constrain(trial, [1.0] * 6)
             trial.set_user_attr("error", str(exc))
             return math.inf, math.inf
         ev = evaluate(
@@ -397,7 +405,7 @@ def tune(
             arena=arena,
         )
         cons = _violations(ev, profile, margin)
-        trial.set_user_attr("constraints", cons)
+        _constrain(trial, cons)
         row = {"trial": trial.number, **params}
         row.update({k: v for k, v in ev.items() if k != "per_start"})
         row["feasible"] = all(c <= 0 for c in cons)
@@ -407,10 +415,7 @@ def tune(
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sampler = optuna.samplers.TPESampler(
-        seed=seed,
-        multivariate=True,
-        constraints_func=lambda t: t.user_attrs.get("constraints", [1.0] * 6),
-        n_startup_trials=min(10, trials),
+        seed=seed, multivariate=True, n_startup_trials=min(10, trials)
     )
     study = optuna.create_study(directions=["minimize", "minimize"], sampler=sampler)
     # the scenario's own gains first (if inside the search box)
