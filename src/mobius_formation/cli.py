@@ -21,6 +21,7 @@ from typing import Annotated
 
 import typer
 
+from .arena import arena_of, describe_arena
 from .atomic import ResultsFolderError, check_output_folder
 from .feasibility import check_feasibility
 from .results import compare_runs, json_safe, write_results
@@ -105,6 +106,7 @@ def _fmt_check(problem, report) -> str:
         lines.append(
             f"  on the orbit, s_d = {gn.s_d:g} means physical speeds {vmin:.4g} .. {vmax:.4g} m/s"
         )
+    lines += describe_arena(problem)
     lines.append("")
     lines.append(
         " k |  r0 (m)            |r0|   v0     theta0  |  rho0              |rho0|  "
@@ -150,6 +152,7 @@ def check(
             "violations": report.violations,
             "warnings": report.warnings,
             "geometry": problem.geometry.summary(),
+            "arena": (a.summary() if (a := arena_of(problem)) is not None else None),
             "graph": problem.graph.summary(),
             "agents": report.agents,
             "V0": report.V0,
@@ -365,11 +368,12 @@ def _stop_on_signals():
 
 def _register_subcommands() -> None:
     """Commands living in their own modules (figures; robots)."""
-    from . import cli_plots
+    from . import cli_arena, cli_plots
     from .robot import cli as robot_cli
 
     cli_plots.register(app)
     robot_cli.register(app)
+    cli_arena.register(app)
 
 
 _register_subcommands()
