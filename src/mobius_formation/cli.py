@@ -236,6 +236,7 @@ def _register_subcommands() -> None:
 
     cli_plots.register(app)
     robot_cli.register(app)
+    __import__("mobius_formation.cli_compare", fromlist=["register"]).register(app)
 
 
 _register_subcommands()

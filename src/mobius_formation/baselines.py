@@ -1,0 +1,900 @@
+"""Baselines: what the Möbius + barrier-Lyapunov design buys over what one would otherwise use.
+
+On the same scenario (same orbit, fence, graph, phase pattern, initial states and horizon)
+:func:`compare` runs side by side
+
+``paper``
+    The paper's controller (``u_k_original_plane``, ``omega_k_original_plane``) through
+    :func:`mobius_formation.simulate`.
+``spl``
+    The unconstrained phase-coordination law of Sepulchre, Paley & Leonard (circular formation
+    about a fixed beacon with phase coupling, the paper's refs ``sepulchre2007stabilization``
+    and ``sepulchre2008stabilization``), see :func:`spl_controls`.  It knows nothing of the
+    geofence: does it leave it?
+``concentric``
+    A concentric barrier design (the approach of the paper's ref ``jain2019trajectory``, which
+    the paper improves on): the fence is shrunk to the largest circle *concentric with the
+    orbit* that lies in the permitted region (:func:`concentric_fence_radius`), and the
+    barrier-Lyapunov controller is designed for that pair.  Because the package handles
+    concentric circles with the identity map, this design *is* the package controller on the
+    shrunk problem (:func:`concentric_problem`), run with :func:`simulate`.  How much of the
+    permitted region is lost (:func:`concentric_area_lost`), and does the start even fit?
+``cbf``
+    A control-barrier-function safety filter (CBF-QP, as used on the Robotarium) on the
+    ``spl`` law: at every instant each agent solves the two-variable QP
+    ``min (u - u_nom)^2 + w (omega - omega_nom)^2`` subject to a second-order (exponential)
+    CBF for the fence and a first-order CBF keeping the speed above ``v_min``
+    (:func:`cbf_constraints`, solved in closed form by :func:`solve_qp_2d`).
+
+The baselines are integrated with :func:`scipy.integrate.solve_ivp` (they are not
+barrier-stiff); the concentric design, a barrier-Lyapunov design, goes through the package's
+barrier-safe engines.  Each run is summarised by the same metrics (:func:`run_metrics`):
+closest approach to the fence [m] (negative: outside), time to converge (orbit error
+<= ``orbit_tol * r_d`` and ``||q| - target| <= q_tol`` from then on, the criteria of
+:func:`simulate`), peak ``|u|`` [m/s^2] and ``|omega|`` [rad/s], control effort
+``int sum_k (u_k^2 + omega_k^2) dt`` (SI values added as they are), and a status.
+
+Each baseline is measured on *its own* phase pattern: the paper's on ``q`` of ``theta + chi``
+(``shifted_order_parameter``), the baselines on the classical order parameter of ``theta``
+(for the concentric design ``chi = 0``, so both coincide).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .control import Gains
+from .geometry import Geometry
+from .graphs import Graph
+from .problem import Problem
+
+__all__ = [
+    "METHODS",
+    "SPLGains",
+    "CBFParams",
+    "BaselineRun",
+    "Comparison",
+    "spl_controls",
+    "spl_center",
+    "concentric_fence_radius",
+    "concentric_area_lost",
+    "concentric_problem",
+    "cbf_constraints",
+    "solve_qp_2d",
+    "cbf_controls",
+    "run_metrics",
+    "run_paper",
+    "run_spl",
+    "run_concentric",
+    "run_cbf",
+    "compare",
+    "fig_compare",
+]
+
+#: The methods :func:`compare` knows, in table order.
+METHODS: tuple[str, ...] = ("paper", "spl", "concentric", "cbf")
+
+LABELS = {
+    "paper": "paper (Möbius + BLF)",
+    "spl": "SPL, unconstrained",
+    "concentric": "concentric BLF (shrunk fence)",
+    "cbf": "SPL + CBF-QP filter",
+}
+
+
+# ---------------------------------------------------------------------------------- SPL law
+@dataclass(frozen=True)
+class SPLGains:
+    """Gains of the Sepulchre–Paley–Leonard circular-formation law, physical units.
+
+    Attributes
+    ----------
+    omega0 : float
+        Signed turn rate of the circular motion [rad/s] (``> 0`` anticlockwise); the circle
+        radius at speed ``v0`` is ``v0 / |omega0|``.
+    v0 : float
+        Constant speed of the law [m/s].
+    kappa : float
+        Gain on the circle-centre error [1/m] (``> 0``).
+    K : float
+        Phase coupling [rad/s]: ``< 0`` synchronisation, ``> 0`` balancing.
+    k_v : float
+        Rate of the speed loop ``u = -k_v (v - v0)`` [1/s] that brings the scenario's initial
+        speeds to ``v0`` (the original law is constant-speed).
+    """
+
+    omega0: float
+    v0: float
+    kappa: float
+    K: float
+    k_v: float
+
+    @classmethod
+    def from_problem(cls, problem: Problem, kappa: float = 1.0) -> SPLGains:
+        """The SPL law with the paper's orbit, period, phase coupling and speed-loop rate.
+
+        ``omega0 = +-s_d/|sigma|`` (the paper's mean angular rate on ``C``: its turn rate in the
+        transformed plane, ``Omega = s_d/sigma``, is also the rate at which agents go round
+        ``C``), ``v0 = r_d |omega0|`` (so the circle is ``C``), ``kappa = kappa / r_d``,
+        ``K = K_paper / sigma^2`` (the phase term of ``curvature_control_transformed_plane``)
+        and ``k_v = kappa2 delta_S^2`` (the paper's speed loop ``nu`` linearised at
+        ``s~ = 0``).
+        """
+        geom, g = problem.geometry, problem.gains
+        sign = 1.0 if geom.direction == "ccw" else -1.0
+        omega0 = sign * g.s_d / abs(geom.sigma)
+        return cls(
+            omega0=omega0,
+            v0=geom.orbit_radius * abs(omega0),
+            kappa=kappa / geom.orbit_radius,
+            K=g.K / geom.sigma**2,
+            k_v=g.kappa2 * g.delta_S**2,
+        )
+
+
+def _phase_gradient(graph: Graph, theta: np.ndarray) -> np.ndarray:
+    """``tau_k = <i e^{i theta_k}, L_k e^{i theta}>`` (``gradient``), shape ``(N,)``."""
+    e = np.exp(1j * theta)
+    return np.real(np.conj(1j * e) * graph.laplacian_times(e))
+
+
+def spl_center(gains: SPLGains, p: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Centre of the circle each agent would travel at speed ``v0`` and rate ``omega0``:
+    ``c_k = p_k + i (v0/omega0) e^{i theta_k}`` [m] (complex, shape ``(N,)``)."""
+    return np.asarray(p) + 1j * (gains.v0 / gains.omega0) * np.exp(1j * np.asarray(theta))
+
+
+def spl_controls(
+    gains: SPLGains, graph: Graph, center: complex, p: np.ndarray, v: np.ndarray, theta: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """SPL circular formation about a fixed beacon with phase coupling, for unicycles.
+
+    ``omega_k = (v_k/v0) [omega0 (1 + kappa <p_k - c, e^{i theta_k}>) + K tau_k]`` and
+    ``u_k = -k_v (v_k - v0)``.
+
+    At ``v_k = v0`` this is the constant-speed law of Sepulchre, Paley & Leonard; with
+    ``V = S + c U``, ``S = (1/2) sum |c_k - c|^2`` (:func:`spl_center`),
+    ``c = -K v0 / (omega0^2 kappa)``, one finds
+    ``dV/dt = -(omega0^2 kappa / v0) sum_k [ (v0/omega0) <p_k - c, e_k> - c tau_k ]^2``,
+    so the agents settle on the circle of radius ``v0/|omega0|`` about ``c``, synchronised
+    (``K < 0``) or balanced (``K > 0``, circulant graph).  The factor ``v_k/v0`` makes the
+    path at speed ``v_k`` the same curve as at ``v0``.
+
+    Parameters
+    ----------
+    gains : SPLGains
+    graph : Graph
+    center : complex
+        Beacon (orbit centre) [m].
+    p, v, theta : ndarray (N,)
+        Positions (complex) [m], speeds [m/s], headings [rad].
+
+    Returns
+    -------
+    u, omega : ndarray (N,)
+        [m/s^2], [rad/s].
+    """
+    e = np.exp(1j * theta)
+    m = np.real(np.conj(p - center) * e)
+    w_hat = gains.omega0 * (1.0 + gains.kappa * m) + gains.K * _phase_gradient(graph, theta)
+    return -gains.k_v * (v - gains.v0), (v / gains.v0) * w_hat
+
+
+# ---------------------------------------------------------------------------------- CBF-QP
+@dataclass(frozen=True)
+class CBFParams:
+    """Parameters of the CBF-QP safety filter.
+
+    Attributes
+    ----------
+    alpha1, alpha2 : float
+        Rates [1/s] of the exponential (second-order) CBF on the fence,
+        ``h'' + (alpha1 + alpha2) h' + alpha1 alpha2 h >= 0``.
+    alpha_v : float
+        Rate [1/s] of the speed-floor CBF ``u + alpha_v (v - v_min) >= 0``.
+    v_min_fraction : float
+        ``v_min = v_min_fraction * v0``: forward motion, as the paper guarantees.
+    """
+
+    alpha1: float = 0.5
+    alpha2: float = 0.5
+    alpha_v: float = 0.5
+    v_min_fraction: float = 0.2
+
+
+def _fence_sign(geom: Geometry) -> float:
+    return 1.0 if geom.permitted_side_physical == "inside" else -1.0
+
+
+def cbf_constraints(
+    geom: Geometry, params: CBFParams, v_min: float, p: np.ndarray, v: np.ndarray, theta
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two affine constraints ``G_k [u_k, omega_k] <= b_k`` of each agent's CBF-QP.
+
+    Fence: ``h = s (R^2 - |p - c_b|^2)`` with ``s = +1`` for a geofence (permitted inside),
+    ``-1`` for a keep-out disc; ``h' = -2 s v <d, e>``,
+    ``h'' = -2 s (v^2 + <d, e> u + v <d, i e> omega)`` with ``d = p - c_b``,
+    ``e = e^{i theta}``.  Speed floor: ``h_v = v - v_min``, ``h_v' = u``.
+
+    Returns
+    -------
+    G : ndarray (N, 2, 2)
+        Rows: fence, speed floor; columns: ``u``, ``omega``.
+    b : ndarray (N, 2)
+    """
+    s = _fence_sign(geom)
+    d = p - geom.fence_center
+    e = np.exp(1j * theta)
+    de = np.real(np.conj(d) * e)
+    die = np.real(np.conj(d) * 1j * e)
+    h = s * (geom.fence_radius**2 - np.abs(d) ** 2)
+    hd = -2.0 * s * v * de
+    a1, a2 = params.alpha1, params.alpha2
+    n = p.shape[0]
+    G = np.zeros((n, 2, 2))
+    b = np.zeros((n, 2))
+    G[:, 0, 0] = 2.0 * s * de
+    G[:, 0, 1] = 2.0 * s * v * die
+    b[:, 0] = -2.0 * s * v**2 + (a1 + a2) * hd + a1 * a2 * h
+    G[:, 1, 0] = -1.0
+    b[:, 1] = params.alpha_v * (v - v_min)
+    return G, b
+
+
+def solve_qp_2d(
+    x_nom: np.ndarray, weight: np.ndarray, G: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form solution of ``min (x - x_nom)^T W (x - x_nom)`` s.t. ``G x <= b``, batched.
+
+    ``x`` has 2 components, there are 2 constraints and ``W = diag(weight)`` (positive).
+    The KKT conditions of a strictly convex QP hold for exactly one active set; all four
+    (none, {0}, {1}, {0, 1}) are tried in closed form for every problem at once and the
+    cheapest candidate satisfying primal feasibility and ``lambda >= 0`` is kept.
+
+    Parameters
+    ----------
+    x_nom : ndarray (N, 2)
+    weight : ndarray (N, 2) or (2,)
+    G : ndarray (N, 2, 2)
+    b : ndarray (N, 2)
+
+    Returns
+    -------
+    x : ndarray (N, 2)
+        The minimiser; where the QP is infeasible, the minimiser with constraint 0 alone
+        (the fence; safety before the speed floor), or ``x_nom`` if that is undefined too.
+    feasible : ndarray (N,) of bool
+    """
+    x_nom = np.asarray(x_nom, float)
+    n = x_nom.shape[0]
+    w = np.broadcast_to(np.asarray(weight, float), (n, 2))
+    winv = 1.0 / w
+    tol = 1e-9 * (1.0 + np.abs(b))
+    best = np.full(n, np.inf)
+    x_best = x_nom.copy()
+
+    def consider(x, valid):
+        cost = np.sum(w * (x - x_nom) ** 2, axis=1)
+        ok = valid & np.all(np.einsum("nij,nj->ni", G, x) <= b + tol, axis=1) & (cost < best)
+        x_best[ok] = x[ok]
+        best[ok] = cost[ok]
+
+    consider(x_nom, np.ones(n, bool))
+    single = {}
+    for i in (0, 1):
+        a = G[:, i, :]
+        aWa = np.sum(a * winv * a, axis=1)
+        safe = aWa > 0
+        lam = np.where(safe, (np.sum(a * x_nom, axis=1) - b[:, i]) / np.where(safe, aWa, 1), 0)
+        x = x_nom - winv * a * lam[:, None]
+        single[i] = (x, safe)
+        consider(x, safe & (lam >= 0))
+    det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
+    scale = np.linalg.norm(G[:, 0, :], axis=1) * np.linalg.norm(G[:, 1, :], axis=1)
+    reg = np.abs(det) > 1e-12 * np.maximum(scale, 1e-300)
+    dsafe = np.where(reg, det, 1.0)
+    x = np.stack(
+        [
+            (b[:, 0] * G[:, 1, 1] - G[:, 0, 1] * b[:, 1]) / dsafe,
+            (G[:, 0, 0] * b[:, 1] - b[:, 0] * G[:, 1, 0]) / dsafe,
+        ],
+        axis=1,
+    )
+    # lambda from W (x - x_nom) + G^T lambda = 0 (the factor 2 of the gradient cancels)
+    r = -w * (x - x_nom)
+    lam0 = (r[:, 0] * G[:, 1, 1] - G[:, 1, 0] * r[:, 1]) / dsafe
+    lam1 = (G[:, 0, 0] * r[:, 1] - r[:, 0] * G[:, 0, 1]) / dsafe
+    consider(x, reg & (lam0 >= -1e-12) & (lam1 >= -1e-12))
+    feasible = np.isfinite(best)
+    if not feasible.all():
+        x0, safe0 = single[0]
+        fb = ~feasible & safe0
+        x_best[fb] = x0[fb]
+    return x_best, feasible
+
+
+def cbf_controls(
+    spl: SPLGains,
+    params: CBFParams,
+    geom: Geometry,
+    graph: Graph,
+    p: np.ndarray,
+    v: np.ndarray,
+    theta: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The SPL law filtered by the CBF-QP: ``(u, omega, feasible)``, each shape ``(N,)``.
+
+    The cost weights ``omega`` by ``v0^2`` (a turn-rate change ``d omega`` is a lateral
+    acceleration ``v d omega``), so both inputs are compared in m/s^2.
+    """
+    u_n, w_n = spl_controls(spl, graph, geom.orbit_center, p, v, theta)
+    G, b = cbf_constraints(geom, params, params.v_min_fraction * spl.v0, p, v, theta)
+    x, ok = solve_qp_2d(np.stack([u_n, w_n], axis=1), np.array([1.0, spl.v0**2]), G, b)
+    return x[:, 0], x[:, 1], ok
+
+
+# ---------------------------------------------------------------------------------- concentric
+def concentric_fence_radius(geom: Geometry) -> float:
+    """Radius [m] of the largest circle concentric with the orbit inside the permitted region.
+
+    With ``d = |c_b - c_d|``: ``R - d`` for a geofence (``C'`` encloses ``C``), ``R + d`` for
+    a keep-out disc inside the orbit (the concentric keep-out disc must cover ``C'``), and
+    ``d - R`` for a keep-out disc beside the orbit (a concentric geofence that stops short of
+    ``C'``).  Assumption 1 makes each lie strictly between the orbit and ``C'``.
+    """
+    d = abs(geom.fence_center - geom.orbit_center)
+    R = geom.fence_radius
+    if geom.nesting == "geofence":
+        return R - d
+    if geom.nesting == "keep_out_inside":
+        return R + d
+    return d - R
+
+
+def concentric_area_lost(geom: Geometry) -> dict[str, float]:
+    """Area given up by the concentric design.
+
+    Returns
+    -------
+    dict
+        ``radius_m``: :func:`concentric_fence_radius`; ``area_lost_m2``: area of the permitted
+        region outside the shrunk one (infinite for a keep-out disc beside the orbit);
+        ``permitted_fraction_lost``: that area over the permitted region's for a geofence (the
+        disc inside ``C'``); for keep-out discs, whose permitted region is unbounded, the same
+        as ``room_fraction_lost``;
+        ``room_fraction_lost``: fraction of the *room between the orbit and the boundary*
+        (the area between ``C`` and ``C'``, where transients happen) that is lost.
+    """
+    Rc = concentric_fence_radius(geom)
+    R, r = geom.fence_radius, geom.orbit_radius
+    if geom.nesting == "geofence":
+        lost = math.pi * (R**2 - Rc**2)
+        return {
+            "radius_m": Rc,
+            "area_lost_m2": lost,
+            "permitted_fraction_lost": lost / (math.pi * R**2),
+            "room_fraction_lost": (R**2 - Rc**2) / (R**2 - r**2),
+        }
+    if geom.nesting == "keep_out_inside":
+        lost = math.pi * (Rc**2 - R**2)
+        return {
+            "radius_m": Rc,
+            "area_lost_m2": lost,
+            "permitted_fraction_lost": (Rc**2 - R**2) / (r**2 - R**2),
+            "room_fraction_lost": (Rc**2 - R**2) / (r**2 - R**2),
+        }
+    return {
+        "radius_m": Rc,
+        "area_lost_m2": math.inf,
+        "permitted_fraction_lost": 1.0,
+        "room_fraction_lost": 1.0,
+    }
+
+
+def concentric_problem(problem: Problem) -> Problem:
+    """The concentric barrier design as a package :class:`Problem`.
+
+    Same orbit, direction, graph, pattern, initial states and horizon; the fence is
+    :func:`concentric_fence_radius` about the orbit centre (the identity map, ``sigma = +-1``,
+    ``delta_T = |mu' - 1|``).  ``kappa1, kappa2, K`` are the paper's; ``s_d`` and
+    ``delta_S`` are divided by ``|sigma|`` of the original geometry so that the orbital period
+    (``2 pi |sigma| / s_d``) is the paper's.
+    """
+    geom, g = problem.geometry, problem.gains
+    gc = Geometry.from_circles(
+        geom.orbit_center,
+        geom.orbit_radius,
+        geom.orbit_center,
+        concentric_fence_radius(geom),
+        root=geom.root,
+        direction=geom.direction,
+    )
+    sc = abs(geom.sigma)
+    gains = Gains(g.s_d / sc, g.delta_S / sc, g.kappa1, g.kappa2, g.K)
+    return problem.replace(geometry=gc, gains=gains, name=f"{problem.name}-concentric")
+
+
+# ---------------------------------------------------------------------------------- runs
+@dataclass
+class BaselineRun:
+    """One method on one scenario.
+
+    Attributes
+    ----------
+    method : str
+        One of :data:`METHODS`.
+    status : str
+        ``"inside"`` (never left the permitted region), ``"left_geofence"``,
+        ``"start_does_not_fit"`` (concentric design), ``"qp_infeasible"`` (CBF: some QP had
+        no solution), or the :class:`~mobius_formation.simulate.SimulationResult` status
+        of a package run that did not succeed.
+    message : str
+    t : ndarray (T,)
+    x, y, v, theta, u, omega : ndarray (T, N)
+        Physical frame, SI units.  Empty (``T = 0``) when the method did not run.
+    metrics : dict
+        :func:`run_metrics` plus method-specific entries.
+    """
+
+    method: str
+    status: str
+    message: str
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    v: np.ndarray
+    theta: np.ndarray
+    u: np.ndarray
+    omega: np.ndarray
+    metrics: dict = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        return LABELS[self.method]
+
+    @property
+    def ran(self) -> bool:
+        return self.t.size > 0
+
+
+def run_metrics(
+    geom: Geometry,
+    t: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    u: np.ndarray,
+    omega: np.ndarray,
+    phase: np.ndarray,
+    target: float,
+    t_final: float,
+    orbit_tol: float = 0.05,
+    q_tol: float = 0.01,
+) -> dict[str, Any]:
+    """The comparison metrics of one run (samples at times ``t``, shape ``(T,)``).
+
+    Parameters
+    ----------
+    geom : Geometry
+        The *true* orbit and fence.
+    x, y, u, omega : ndarray (T, N)
+        Physical samples [m, m, m/s^2, rad/s].
+    phase : ndarray (T, N)
+        Angles whose order parameter ``|mean e^{i phase}|`` measures the pattern [rad].
+    target : float
+        1 for synchronisation, 0 for balancing.
+
+    Returns
+    -------
+    dict
+        ``min_fence_clearance_m`` (negative: outside), ``min_fence_clearance_time``,
+        ``left_geofence``, ``first_exit_time`` (first sample outside, or ``None``),
+        ``time_to_converge`` (``None`` if not converged by ``t_final``), ``final_q``,
+        ``final_max_orbit_error_m``, ``peak_abs_u``, ``peak_abs_omega``, ``control_effort``
+        (trapezoidal ``int sum_k (u_k^2 + omega_k^2) dt``).
+    """
+    p = x + 1j * y
+    clear = geom.fence_clearance(p)
+    cmin = clear.min(axis=1)
+    i_min = int(np.argmin(cmin))
+    outside = np.flatnonzero(cmin < 0)
+    orbit_err = np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius)
+    qa = np.abs(np.exp(1j * phase).mean(axis=1))
+    good = (orbit_err.max(axis=1) <= orbit_tol * geom.orbit_radius) & (np.abs(qa - target) <= q_tol)
+    bad = np.flatnonzero(~good)
+    ttc = None
+    if good[-1] and t[-1] >= t_final * (1 - 1e-12):
+        ttc = float(t[bad[-1] + 1]) if bad.size else float(t[0])
+    effort = np.sum(u**2 + omega**2, axis=1)
+    return {
+        "min_fence_clearance_m": float(cmin[i_min]),
+        "min_fence_clearance_time": float(t[i_min]),
+        "left_geofence": bool(outside.size),
+        "first_exit_time": float(t[outside[0]]) if outside.size else None,
+        "time_to_converge": ttc,
+        "final_q": float(qa[-1]),
+        "final_max_orbit_error_m": float(orbit_err[-1].max()),
+        "peak_abs_u": float(np.abs(u).max()),
+        "peak_abs_omega": float(np.abs(omega).max()),
+        "control_effort": float(np.sum(0.5 * (effort[1:] + effort[:-1]) * np.diff(t))),
+    }
+
+
+def _target(problem: Problem) -> float:
+    return 1.0 if problem.pattern == "synchronization" else 0.0
+
+
+def _empty_run(method: str, status: str, message: str, metrics: dict) -> BaselineRun:
+    z = np.zeros((0, 0))
+    return BaselineRun(method, status, message, np.zeros(0), z, z, z, z, z, z, metrics)
+
+
+def run_paper(problem: Problem, **simulate_kwargs) -> BaselineRun:
+    """The paper's controller via :func:`mobius_formation.simulate` (barrier-safe engines).
+
+    ``min_fence_clearance_m`` is the smaller of the samples' and the simulator's own (over
+    every accepted step).
+    """
+    from .simulate import InfeasibleProblemError, simulate
+
+    simulate_kwargs.setdefault("progress", False)
+    try:
+        res = simulate(problem, **simulate_kwargs)
+    except InfeasibleProblemError as exc:
+        return _empty_run("paper", "infeasible", str(exc), {})
+    return _from_result("paper", problem, res, np.asarray(res.gamma))
+
+
+def _from_result(method: str, problem: Problem, res, phase: np.ndarray) -> BaselineRun:
+    geom = problem.geometry
+    m = run_metrics(
+        geom, res.t, res.x, res.y, res.u, res.omega, phase, _target(problem), problem.t_final
+    )
+    step_clear = res.diagnostics.min_fence_clearance_m
+    if method == "paper" and step_clear < m["min_fence_clearance_m"]:
+        m["min_fence_clearance_m"] = float(step_clear)
+        m["min_fence_clearance_time"] = float(res.diagnostics.min_fence_clearance_time)
+    m["sim_status"] = res.status
+    if res.status != "success":
+        status = res.status
+    else:
+        status = "left_geofence" if m["left_geofence"] else "inside"
+    return BaselineRun(
+        method,
+        status,
+        res.message,
+        res.t,
+        res.x,
+        res.y,
+        res.v,
+        res.theta,
+        res.u,
+        res.omega,
+        m,
+    )
+
+
+def _integrate(problem: Problem, controls, rtol: float, atol: float):
+    """Integrate the unicycle ``x' = v cos theta, y' = v sin theta, v' = u, theta' = omega``
+    under ``controls(p, v, theta) -> (u, omega, ...)`` with ``solve_ivp`` (RK45)."""
+    n = problem.n
+    s0 = problem.initial
+    y0 = np.concatenate([s0.x, s0.y, s0.v, s0.theta])
+
+    def rhs(_t, yy):
+        x, y, v, th = yy[:n], yy[n : 2 * n], yy[2 * n : 3 * n], yy[3 * n :]
+        out = controls(x + 1j * y, v, th)
+        return np.concatenate([v * np.cos(th), v * np.sin(th), out[0], out[1]])
+
+    t_eval = np.linspace(0.0, problem.t_final, problem.samples)
+    sol = solve_ivp(
+        rhs,
+        (0.0, problem.t_final),
+        y0,
+        method="RK45",
+        t_eval=t_eval,
+        rtol=rtol,
+        atol=atol,
+        max_step=problem.t_final / (problem.samples - 1),
+    )
+    Y = sol.y.T
+    x, y, v, th = Y[:, :n], Y[:, n : 2 * n], Y[:, 2 * n : 3 * n], Y[:, 3 * n :]
+    outs = [controls(x[i] + 1j * y[i], v[i], th[i]) for i in range(sol.t.size)]
+    return sol, x, y, v, th, outs
+
+
+def run_spl(
+    problem: Problem,
+    spl: SPLGains | None = None,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+) -> BaselineRun:
+    """The unconstrained SPL law (:func:`spl_controls`) on ``problem``'s scenario."""
+    spl = spl or SPLGains.from_problem(problem)
+    geom = problem.geometry
+
+    def controls(p, v, th):
+        return spl_controls(spl, problem.graph, geom.orbit_center, p, v, th)
+
+    sol, x, y, v, th, outs = _integrate(problem, controls, rtol, atol)
+    u = np.array([o[0] for o in outs])
+    om = np.array([o[1] for o in outs])
+    m = run_metrics(geom, sol.t, x, y, u, om, th, _target(problem), problem.t_final)
+    m.update(omega0=spl.omega0, v0=spl.v0, kappa=spl.kappa, K=spl.K, k_v=spl.k_v)
+    if not sol.success:
+        return BaselineRun("spl", "step_failed", sol.message, sol.t, x, y, v, th, u, om, m)
+    status = "left_geofence" if m["left_geofence"] else "inside"
+    msg = (
+        f"left the geofence at t = {m['first_exit_time']:.4g} s, up to "
+        f"{-m['min_fence_clearance_m']:.3g} m outside"
+        if m["left_geofence"]
+        else f"stayed inside (closest {m['min_fence_clearance_m']:.3g} m)"
+    )
+    return BaselineRun("spl", status, msg, sol.t, x, y, v, th, u, om, m)
+
+
+def run_cbf(
+    problem: Problem,
+    spl: SPLGains | None = None,
+    params: CBFParams | None = None,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+) -> BaselineRun:
+    """The SPL law through the CBF-QP safety filter (:func:`cbf_controls`).
+
+    Extra metrics: ``qp_infeasible_samples`` (agent-samples whose QP had no solution),
+    ``start_in_cbf_safe_set`` (agents with ``h >= 0`` and ``h' + alpha1 h >= 0`` at t = 0:
+    outside that set the exponential CBF does not guarantee ``h >= 0``), ``filter_active``
+    (fraction of agent-samples where the filter changed the nominal input).
+    """
+    spl = spl or SPLGains.from_problem(problem)
+    params = params or CBFParams()
+    geom = problem.geometry
+
+    def controls(p, v, th):
+        return cbf_controls(spl, params, geom, problem.graph, p, v, th)
+
+    sol, x, y, v, th, outs = _integrate(problem, controls, rtol, atol)
+    u = np.array([o[0] for o in outs])
+    om = np.array([o[1] for o in outs])
+    ok = np.array([o[2] for o in outs])
+    m = run_metrics(geom, sol.t, x, y, u, om, th, _target(problem), problem.t_final)
+    nominal = [
+        spl_controls(spl, problem.graph, geom.orbit_center, x[i] + 1j * y[i], v[i], th[i])
+        for i in range(sol.t.size)
+    ]
+    un = np.array([a[0] for a in nominal])
+    wn = np.array([a[1] for a in nominal])
+    active = (np.abs(u - un) > 1e-12 * (1 + np.abs(un))) | (
+        np.abs(om - wn) > 1e-12 * (1 + np.abs(wn))
+    )
+    s0 = problem.initial
+    p0 = s0.x + 1j * s0.y
+    sgn = _fence_sign(geom)
+    d0 = p0 - geom.fence_center
+    h0 = sgn * (geom.fence_radius**2 - np.abs(d0) ** 2)
+    hd0 = -2 * sgn * s0.v * np.real(np.conj(d0) * np.exp(1j * s0.theta))
+    in_set = (h0 >= 0) & (hd0 + params.alpha1 * h0 >= 0)
+    n_inf = int((~ok).sum())
+    m.update(
+        qp_infeasible_samples=n_inf,
+        start_in_cbf_safe_set=int(in_set.sum()),
+        filter_active=float(active.mean()),
+        alpha1=params.alpha1,
+        alpha2=params.alpha2,
+        alpha_v=params.alpha_v,
+        v_min=params.v_min_fraction * spl.v0,
+    )
+    if not sol.success:
+        return BaselineRun("cbf", "step_failed", sol.message, sol.t, x, y, v, th, u, om, m)
+    if m["left_geofence"]:
+        status = "left_geofence"
+    elif n_inf:
+        status = "qp_infeasible"
+    else:
+        status = "inside"
+    msg = (
+        f"closest {m['min_fence_clearance_m']:.3g} m; filter active at "
+        f"{100 * m['filter_active']:.1f}% of agent-samples; {n_inf} infeasible QPs; "
+        f"{int(in_set.sum())}/{problem.n} agents start in the CBF safe set"
+    )
+    return BaselineRun("cbf", status, msg, sol.t, x, y, v, th, u, om, m)
+
+
+def run_concentric(problem: Problem, **simulate_kwargs) -> BaselineRun:
+    """The concentric barrier design (:func:`concentric_problem`) via :func:`simulate`.
+
+    If the start does not fit (some agent outside the shrunk fence, or outside its feasible
+    set ``W_delta``) nothing is run and the status is ``"start_does_not_fit"``.  Extra
+    metrics: :func:`concentric_area_lost`, ``agents_inside_shrunk_fence``,
+    ``agents_feasible``.
+    """
+    from .feasibility import check_feasibility
+    from .simulate import simulate
+
+    pc = concentric_problem(problem)
+    area = concentric_area_lost(problem.geometry)
+    rep = check_feasibility(pc)
+    inside = sum(a["fence_clearance_m"] > 0 for a in rep.agents)
+    feas = sum(a["feasible"] for a in rep.agents)
+    extra = dict(area, agents_inside_shrunk_fence=int(inside), agents_feasible=int(feas))
+    if not rep.ok:
+        msg = (
+            f"start does not fit: {problem.n - inside}/{problem.n} agents outside the shrunk "
+            f"fence (radius {area['radius_m']:.4g} m), {problem.n - feas}/{problem.n} outside "
+            f"W_delta; {100 * area['permitted_fraction_lost']:.1f}% of the permitted region "
+            "lost"
+        )
+        return _empty_run("concentric", "start_does_not_fit", msg, extra)
+    simulate_kwargs.setdefault("progress", False)
+    res = simulate(pc, **simulate_kwargs)
+    run = _from_result("concentric", problem, res, np.asarray(res.theta))
+    run.metrics.update(extra)
+    return run
+
+
+# ---------------------------------------------------------------------------------- compare
+_COLUMNS = (
+    ("method", "method"),
+    ("status", "status"),
+    ("min_fence_clearance_m", "closest to fence [m]"),
+    ("time_to_converge", "converged at [s]"),
+    ("peak_abs_u", "peak |u| [m/s²]"),
+    ("peak_abs_omega", "peak |ω| [rad/s]"),
+    ("control_effort", "effort ∫u²+ω² dt"),
+)
+
+
+@dataclass
+class Comparison:
+    """The runs of :func:`compare` on one scenario."""
+
+    problem: Problem
+    runs: list[BaselineRun]
+
+    def __getitem__(self, method: str) -> BaselineRun:
+        for r in self.runs:
+            if r.method == method:
+                return r
+        raise KeyError(method)
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One plain-data row per method: scenario, method, status and the metrics."""
+        out = []
+        for r in self.runs:
+            row = {"scenario": self.problem.name, "method": r.method, "status": r.status}
+            for key, _ in _COLUMNS[2:]:
+                row[key] = r.metrics.get(key)
+            row["message"] = r.message
+            for k, val in r.metrics.items():
+                if k not in row and isinstance(val, int | float | bool | str | type(None)):
+                    row[k] = val
+            out.append(row)
+        return out
+
+    def table(self):
+        """The rows as a ``pandas.DataFrame``."""
+        import pandas as pd
+
+        return pd.DataFrame(self.rows())
+
+    def to_markdown(self) -> str:
+        """The comparison table as Markdown (the columns of the issue)."""
+        head = "| " + " | ".join(h for _, h in _COLUMNS) + " |"
+        lines = [head, "|" + "---|" * len(_COLUMNS)]
+        for row in self.rows():
+            cells = []
+            for key, _ in _COLUMNS:
+                val = row.get(key)
+                cells.append(_fmt(val, key))
+            lines.append("| " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+
+    def plot(self):
+        """:func:`fig_compare`."""
+        return fig_compare(self)
+
+
+def _fmt(val, key: str = "") -> str:
+    if val is None:
+        return "—" if key != "time_to_converge" else "not converged"
+    if isinstance(val, float):
+        if not math.isfinite(val):
+            return str(val)
+        return f"{val:.3g}"
+    return str(val)
+
+
+def compare(
+    problem: Problem,
+    methods: tuple[str, ...] = METHODS,
+    *,
+    spl: SPLGains | None = None,
+    cbf: CBFParams | None = None,
+    simulate_kwargs: dict | None = None,
+) -> Comparison:
+    """Run the paper's controller and the baselines on one scenario.
+
+    Parameters
+    ----------
+    problem : Problem
+        Horizon and samples are ``problem.t_final`` and ``problem.samples`` for every method.
+    methods : tuple of str
+        Any of :data:`METHODS`.
+    spl : SPLGains, optional
+        Default :meth:`SPLGains.from_problem`.
+    cbf : CBFParams, optional
+    simulate_kwargs : dict, optional
+        Passed to :func:`simulate` for ``paper`` and ``concentric``.
+
+    Returns
+    -------
+    Comparison
+    """
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"methods: unknown {unknown}; choose from {', '.join(METHODS)}")
+    kw = dict(simulate_kwargs or {})
+    spl = spl or SPLGains.from_problem(problem)
+    runs = []
+    for m in methods:
+        if m == "paper":
+            runs.append(run_paper(problem, **kw))
+        elif m == "spl":
+            runs.append(run_spl(problem, spl))
+        elif m == "concentric":
+            runs.append(run_concentric(problem, **kw))
+        else:
+            runs.append(run_cbf(problem, spl, cbf))
+    return Comparison(problem, runs)
+
+
+def fig_compare(comp: Comparison):
+    """All trajectories side by side: one panel per method, with the orbit ``C``, the true
+    fence ``C'`` and (concentric panel) the shrunk fence; start and end marked."""
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle
+
+    from .plotting import agent_color, style
+
+    geom = comp.problem.geometry
+    n_m = len(comp.runs)
+    with style():
+        fig = Figure(figsize=(3.3 * n_m, 3.6), layout="constrained")
+        axes = fig.subplots(1, n_m, squeeze=False)[0]
+        R = geom.fence_radius
+        c = geom.fence_center
+        for ax, run in zip(axes, comp.runs, strict=True):
+            ax.add_patch(Circle((c.real, c.imag), R, fill=False, color="black", lw=1.2))
+            oc = geom.orbit_center
+            ax.add_patch(
+                Circle((oc.real, oc.imag), geom.orbit_radius, fill=False, color="0.35", ls="--")
+            )
+            if run.method == "concentric":
+                rc = concentric_fence_radius(geom)
+                ax.add_patch(
+                    Circle((oc.real, oc.imag), rc, fill=False, color="#D55E00", lw=1.2, ls="-.")
+                )
+            s0 = comp.problem.initial
+            for k in range(comp.problem.n):
+                col = agent_color(k)
+                if run.ran:
+                    ax.plot(run.x[:, k], run.y[:, k], color=col, lw=0.9)
+                    ax.plot(run.x[-1, k], run.y[-1, k], "o", color=col, ms=4)
+                ax.plot(s0.x[k], s0.y[k], "x", color=col, ms=5)
+            span = max(R, abs(c - oc) + R) * 1.12
+            ax.set_xlim(c.real - span, c.real + span)
+            ax.set_ylim(c.imag - span, c.imag + span)
+            ax.set_aspect("equal")
+            clear = run.metrics.get("min_fence_clearance_m")
+            note = run.status.replace("_", " ")
+            if clear is not None and run.ran:
+                note += f"\nclosest to fence {clear:.2g} m"
+            ax.set_title(f"{run.label}\n{note}", fontsize=9)
+            ax.set_xlabel("x [m]")
+        axes[0].set_ylabel("y [m]")
+    return fig
