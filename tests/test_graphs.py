@@ -1,10 +1,18 @@
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mobius_formation import graphs
-from mobius_formation.graphs import GraphError
+from mobius_formation.graphs import (
+    GraphError,
+    circulant,
+    complete,
+    from_edges,
+    path,
+    ring,
+    star,
+)
 
 
 def test_ring_laplacian_by_hand():
@@ -65,3 +73,60 @@ def test_edges_and_errors():
         graphs.circulant(5, [5])
     assert not graphs.from_edges(4, [[0, 1], [2, 3]]).is_connected()
     assert graphs.from_edges(4, [[0, 1], [2, 3]]).components() == [[0, 1], [2, 3]]
+
+
+# ---------------------------------------------------------------------------- sparsity
+@st.composite
+def _graphs(draw):
+    n = draw(st.integers(2, 12))
+    if draw(st.booleans()):
+        offs = draw(st.lists(st.integers(1, n - 1), min_size=1, max_size=3))
+        g = circulant(n, offs)
+        if draw(st.booleans()):  # relabel: circulant only up to a permutation
+            perm = np.array(draw(st.permutations(range(n))))
+            return from_edges(n, perm[g.edges].tolist())
+        return g
+    pairs = [(j, k) for j in range(n) for k in range(j + 1, n)]
+    chosen = draw(st.lists(st.sampled_from(pairs), max_size=len(pairs), unique=True))
+    return from_edges(n, chosen)
+
+
+@given(_graphs())
+@settings(max_examples=150)
+def test_sparse_circulant_test_and_lambda_max_match_the_dense_definitions(g):
+    lap = g.laplacian.toarray()
+    idx = (np.arange(g.n)[None, :] - np.arange(g.n)[:, None]) % g.n
+    assert g.is_circulant() == bool(np.array_equal(lap, lap[0][idx]))
+    assert g.lambda_max == pytest.approx(np.linalg.eigvalsh(lap)[-1], abs=1e-9)
+
+
+def test_large_graphs_are_never_dense(monkeypatch):
+    import scipy.sparse as sparse
+
+    def dense(*a, **k):  # pragma: no cover - reached only by a dense code path
+        raise AssertionError("an N x N dense array was built")
+
+    monkeypatch.setattr(sparse.csr_array, "toarray", dense)
+    g = ring(200_000)
+    assert g.is_circulant() and g.lambda_max == pytest.approx(4.0)
+    c = circulant(100_000, [1, 3])
+    assert c.is_circulant() and c.num_edges == 200_000
+    # closed form for circulants: lambda_l = sum over offsets +-1, +-3 of 1 - cos(2 pi l o / n)
+    ell = np.arange(100_000)
+    expect = 2 * (1 - np.cos(2 * np.pi * ell / 1e5)) + 2 * (1 - np.cos(6 * np.pi * ell / 1e5))
+    assert c.lambda_max == pytest.approx(expect.max(), rel=1e-12)
+    assert not path(3000).is_circulant()
+
+
+def test_lambda_max_of_a_large_star_by_lanczos():
+    n = 5000  # above the dense limit: sparse eigsh; the star's spectrum is 0, 1 (n-2 times), n
+    assert star(n).lambda_max == pytest.approx(float(n), rel=1e-10)
+
+
+def test_too_many_edges_is_refused_before_building():
+    from mobius_formation.graphs import MAX_EDGES
+
+    with pytest.raises(GraphError, match=r"graph.kind: a complete graph on 1000000 agents"):
+        complete(1_000_000)
+    with pytest.raises(GraphError, match="MAX_EDGES"):
+        circulant(MAX_EDGES, [1, 2])

@@ -14,7 +14,22 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-__all__ = ["GraphError", "Graph", "ring", "complete", "path", "star", "circulant", "from_edges"]
+__all__ = [
+    "GraphError",
+    "Graph",
+    "MAX_EDGES",
+    "ring",
+    "complete",
+    "path",
+    "star",
+    "circulant",
+    "from_edges",
+]
+
+#: Largest number of undirected edges a graph may have (a complete graph on up to 4,472
+#: agents).  Checked before anything is built: a complete graph on a million agents would
+#: need 5e11 edges.
+MAX_EDGES = 10_000_000
 
 
 class GraphError(ValueError):
@@ -94,13 +109,20 @@ class Graph:
     def is_circulant(self) -> bool:
         """Whether the Laplacian is a circulant matrix in this agent labelling.
 
-        ``L[j, k]`` must depend only on ``(k - j) mod n``.  (A graph that is circulant only
-        after relabelling is reported as not circulant: relabel the agents.)
+        ``L[j, k]`` must depend only on ``(k - j) mod n``: with unit weights, every agent has
+        the same degree and the neighbour offsets ``(k - j) mod n`` of every agent ``j`` are
+        those of agent 0.  (A graph that is circulant only after relabelling is reported as
+        not circulant: relabel the agents.)  Sparse: ``O(|E| log deg)``.
         """
-        lap = self.laplacian.toarray()
-        first = lap[0]
-        idx = (np.arange(self.n)[None, :] - np.arange(self.n)[:, None]) % self.n
-        return bool(np.array_equal(lap, first[idx]))
+        deg = self.degrees
+        if deg.size == 0 or not np.all(deg == deg[0]):
+            return False
+        d = int(deg[0])
+        if d == 0:
+            return True
+        rows = np.repeat(np.arange(self.n, dtype=np.int64), d)
+        offs = np.sort(((self.indices - rows) % self.n).reshape(self.n, d), axis=1)
+        return bool(np.array_equal(offs, np.broadcast_to(offs[0], offs.shape)))
 
     def laplacian_eigenvalues(self) -> np.ndarray:
         """Eigenvalues of ``L`` in ascending order (dense; for analysis, not hot paths)."""
@@ -110,16 +132,28 @@ class Graph:
     def lambda_max(self) -> float:
         """Largest Laplacian eigenvalue ``lambda_max`` (Lemma ``lem_critical_points``).
 
-        For circulant graphs this is computed from the closed form
-        ``lambda_l = sum_j c_j (1 - cos(2 pi l j / n))``; otherwise by a dense eigensolver.
+        For circulant graphs from the closed form ``lambda_l = sum_o (1 - cos(2 pi l o / n))``
+        over the neighbour offsets ``o`` of agent 0 (``l = 0..n-1``, in blocks); otherwise
+        by a dense eigensolver up to 2,000 agents and by sparse Lanczos (``eigsh``) above.
         """
+        n = self.n
         if self.is_circulant():
-            c = -self.laplacian.toarray()[0]
-            c[0] = 0.0
-            j = np.arange(self.n)
-            lam = (c[None, :] * (1.0 - np.cos(2.0 * np.pi * np.outer(j, j) / self.n))).sum(1)
-            return float(lam.max())
-        return float(self.laplacian_eigenvalues()[-1])
+            o = ((self.indices[self.indptr[0] : self.indptr[1]]) % n).astype(float)
+            if o.size == 0:
+                return 0.0
+            best = 0.0
+            block = max(1, 1_000_000 // o.size)
+            for l0 in range(0, n, block):
+                ell = np.arange(l0, min(n, l0 + block), dtype=float)
+                lam = (1.0 - np.cos(2.0 * np.pi * np.outer(ell, o) / n)).sum(axis=1)
+                best = max(best, float(lam.max()))
+            return best
+        if n <= 2000:
+            return float(self.laplacian_eigenvalues()[-1])
+        from scipy.sparse.linalg import eigsh
+
+        # memory O(n + |E|) instead of the dense n x n matrix
+        return float(eigsh(self.laplacian.astype(float), k=1, which="LA", tol=1e-12)[0][0])
 
     def summary(self) -> dict:
         """Plain-data description."""
@@ -170,6 +204,23 @@ def from_edges(n: int, edges: Iterable[Sequence[int]], kind: str = "edges") -> G
     return Graph(n, arr, kind)
 
 
+def _from_pairs(n: int, j: np.ndarray, k: np.ndarray, kind: str) -> Graph:
+    """Graph from valid index arrays (built by the constructors below; no self-loops)."""
+    lo, hi = np.minimum(j, k).astype(np.int64), np.maximum(j, k).astype(np.int64)
+    key = np.sort(lo * n + hi)
+    key = key[np.concatenate([[True], key[1:] != key[:-1]])] if key.size else key
+    return Graph(n, np.column_stack([key // n, key % n]).astype(np.int64), kind)
+
+
+def _check_edges(n: int, count: int, kind: str) -> None:
+    if count > MAX_EDGES:
+        raise GraphError(
+            f"a {kind} graph on {n} agents has {count:.3g} edges, above the supported "
+            f"{MAX_EDGES:.3g} (graphs.MAX_EDGES); use a ring or a circulant graph with few offsets",
+            "graph.kind",
+        )
+
+
 def ring(n: int) -> Graph:
     """Ring ``0-1-...-(n-1)-0`` (circulant with offset 1; a path for ``n = 2``)."""
     n = _check_n(n, 2)
@@ -179,20 +230,23 @@ def ring(n: int) -> Graph:
 def complete(n: int) -> Graph:
     """Complete graph (circulant)."""
     n = _check_n(n, 2)
+    _check_edges(n, n * (n - 1) // 2, "complete")
     j, k = np.triu_indices(n, 1)
-    return from_edges(n, zip(j.tolist(), k.tolist(), strict=True), kind="complete")
+    return _from_pairs(n, j, k, "complete")
 
 
 def path(n: int) -> Graph:
     """Path ``0-1-...-(n-1)`` (not circulant for ``n > 2``)."""
     n = _check_n(n, 2)
-    return from_edges(n, [(k, k + 1) for k in range(n - 1)], kind="path")
+    k = np.arange(n - 1)
+    return _from_pairs(n, k, k + 1, "path")
 
 
 def star(n: int) -> Graph:
     """Star with hub 0 (not circulant for ``n > 3``)."""
     n = _check_n(n, 2)
-    return from_edges(n, [(0, k) for k in range(1, n)], kind="star")
+    k = np.arange(1, n)
+    return _from_pairs(n, np.zeros_like(k), k, "star")
 
 
 def circulant(n: int, offsets: Sequence[int], kind: str = "circulant") -> Graph:
@@ -201,17 +255,21 @@ def circulant(n: int, offsets: Sequence[int], kind: str = "circulant") -> Graph:
     Raises
     ------
     GraphError
-        If an offset is not an integer in ``1..n-1`` (field ``graph.offsets``).
+        If an offset is not an integer in ``1..n-1`` (field ``graph.offsets``), or the graph
+        would have more than :data:`MAX_EDGES` edges.
     """
     n = _check_n(n, 2)
     offs = list(offsets)
     if not offs:
         raise GraphError("must list at least one offset", "graph.offsets")
-    edges = []
     for i, o in enumerate(offs):
         if isinstance(o, bool) or int(o) != o or not (1 <= int(o) <= n - 1):
             raise GraphError(
                 f"offset must be an integer in 1..{n - 1}, got {o!r}", f"graph.offsets[{i}]"
             )
-        edges += [(k, (k + int(o)) % n) for k in range(n)]
-    return from_edges(n, edges, kind=kind)
+    uniq = sorted({min(int(o), n - int(o)) for o in offs})
+    _check_edges(n, n * len(uniq), kind)
+    k = np.arange(n, dtype=np.int64)
+    j = np.concatenate([k] * len(uniq))
+    kk = np.concatenate([(k + o) % n for o in uniq])
+    return _from_pairs(n, j, kk, kind)
