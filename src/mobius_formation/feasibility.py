@@ -245,25 +245,43 @@ def check_feasibility(problem: Problem) -> FeasibilityReport:
             "so |E| < delta_T does not keep the physical trajectory bounded; use the other root"
         )
     # Agents
-    r, v, th = problem.initial_normalised()
-    rho, s, gamma = to_transformed(geom, r, v, th)
-    E = error_transformed_plane(rho, gamma, geom.sigma)
-    s_err = s - g.s_d
-    # Original-plane formulas of Table II: n_k (error_original_plane) with chi from the
-    # appendix form, h_k (speed_error_original_plane).
-    if geom.concentric:
-        n_k = r + 1j * geom.sigma * np.exp(1j * th)
-        h_k = v - g.s_d
-    else:
-        a = geom.alpha
-        chi = chi_appendix_form(a, r)
-        n_k = a * (r + a) / (1 + a * r) + 1j * geom.sigma * np.exp(1j * (th + chi))
-        h_k = np.abs(a * (1 - a * a) / (1 + a * r) ** 2) * v - g.s_d
-    p = problem.initial.x + 1j * problem.initial.y
-    clearance = geom.fence_clearance(p)
+    with np.errstate(all="ignore"):  # extreme starts: overflow is reported per agent
+        r, v, th = problem.initial_normalised()
+        rho, s, gamma = to_transformed(geom, r, v, th)
+        E = error_transformed_plane(rho, gamma, geom.sigma)
+        s_err = s - g.s_d
+        # Original-plane formulas of Table II: n_k (error_original_plane) with chi from the
+        # appendix form, h_k (speed_error_original_plane).
+        if geom.concentric:
+            n_k = r + 1j * geom.sigma * np.exp(1j * th)
+            h_k = v - g.s_d
+        else:
+            a = geom.alpha
+            chi = chi_appendix_form(a, r)
+            n_k = a * (r + a) / (1 + a * r) + 1j * geom.sigma * np.exp(1j * (th + chi))
+            h_k = np.abs(a * (1 - a * a) / (1 + a * r) ** 2) * v - g.s_d
+        p = problem.initial.x + 1j * problem.initial.y
+        clearance = geom.fence_clearance(p)
+    table = {
+        "abs_r0": np.abs(r),
+        "abs_rho0": np.abs(rho),
+        "s0": s,
+        "gamma0": gamma,
+        "abs_E0": np.abs(E),
+        "abs_s_err0": np.abs(s_err),
+        "abs_n0": np.abs(n_k),
+        "abs_h0": np.abs(h_k),
+    }
+    finite = np.logical_and.reduce([np.isfinite(col) for col in table.values()])
     agents = []
     for k in range(problem.n):
         reasons = []
+        if not finite[k]:
+            bad = [name for name, col in table.items() if not np.isfinite(col[k])]
+            reasons.append(
+                f"the initial state is beyond double precision in the normalised or "
+                f"transformed frame ({', '.join(bad)} not finite); it is far outside the orbit"
+            )
         if not clearance[k] > 0:
             reasons.append(
                 f"starts outside the permitted region (clearance {clearance[k]:.4g} m "
@@ -285,7 +303,10 @@ def check_feasibility(problem: Problem) -> FeasibilityReport:
         agents.append(
             {
                 "agent": k,
-                "r0": [float(problem.initial.x[k]), float(problem.initial.y[k])],
+                "r0": [
+                    float(problem.initial.x[k]),
+                    float(problem.initial.y[k]),
+                ],
                 "abs_r0": float(abs(r[k])),
                 "v0": float(problem.initial.v[k]),
                 "theta0_deg": float(math.degrees(problem.initial.theta[k])),
