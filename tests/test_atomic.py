@@ -220,6 +220,8 @@ def test_kill_during_write_leaves_one_complete_folder(res, tmp_path, stage, expe
         old = [p for p in tmp_path.iterdir() if p.name.startswith(".run.old-")]
         assert len(new) == 1 and _complete(new[0]) == "run B"
         assert len(old) == 1 and _complete(old[0]) == res.message
+        with pytest.raises(FileNotFoundError, match=r"killed while replacing it.*\.run\."):
+            load_results(out)
 
 
 # ---------------------------------------------------------------------------- mixed folders

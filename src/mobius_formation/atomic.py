@@ -39,6 +39,7 @@ __all__ = [
     "atomic_folder",
     "write_manifest",
     "verify_manifest",
+    "interrupted_copies",
 ]
 
 #: Version of the results-folder layout.  1: no manifest (before 0.2); 2: ``manifest.json``.
@@ -264,6 +265,21 @@ def verify_manifest(folder: str | Path, known: tuple[str, ...] = ()) -> dict[str
                 folder / name, f"not listed in {MANIFEST}: left over from another run"
             )
     return man
+
+
+def interrupted_copies(out_dir: str | Path) -> list[Path]:
+    """Complete folders left beside ``out_dir`` by a writer killed while replacing it (new
+    ``.<name>.tmp-*`` or old ``.<name>.old-*`` holding a manifest), newest first."""
+    out = Path(os.path.abspath(os.fspath(out_dir)))
+    if not out.parent.is_dir():
+        return []
+    prefix = _tmp_prefix(out)
+    found = [
+        p
+        for p in out.parent.iterdir()
+        if p.name.startswith((prefix + _TMP_TAG, prefix + _OLD_TAG)) and (p / MANIFEST).is_file()
+    ]
+    return sorted(found, key=lambda p: (p / MANIFEST).stat().st_mtime, reverse=True)
 
 
 # ---------------------------------------------------------------------------- install

@@ -980,11 +980,17 @@ def load_results(
     mobius_formation.atomic.ResultsMismatchError
         (a ``ValueError``) naming the file that does not belong with the others.
     """
-    from .atomic import ResultsMismatchError, verify_manifest
+    from .atomic import ResultsMismatchError, interrupted_copies, verify_manifest
 
     folder = Path(folder)
     if not folder.is_dir():
-        raise FileNotFoundError(f"no results folder {folder}")
+        left = interrupted_copies(folder)
+        hint = (
+            f"; a writer was killed while replacing it: complete results are in {left[0]}"
+            if left
+            else ""
+        )
+        raise FileNotFoundError(f"no results folder {folder}{hint}")
     if verify:
         verify_manifest(folder, RESULT_FILES)
     if source == "auto":
