@@ -243,3 +243,18 @@ def test_start_outside_the_domain_in_floating_point_names_the_gain():
     with pytest.raises(ValueError, match="outside the barrier's domain"):
         simulate(big, check=False, progress=False)
     assert start_domain_violations(p) == []
+
+
+def test_python_api_refuses_the_same_coercions():
+    from mobius_formation.problem import ProblemError, random_feasible_state
+
+    p = load_scenario("paper-sync")
+    with pytest.raises(ProblemError, match="simulation.t_final"):
+        p.replace(t_final=True)
+    with pytest.raises(ProblemError, match="agents.random.seed"):
+        random_feasible_state(p.geometry, p.gains, 3, seed=-1)
+    with pytest.raises(ProblemError, match="agents.random.seed"):
+        random_feasible_state(p.geometry, p.gains, 3, seed=True)
+    with pytest.raises(ProblemError, match="agents.random.count"):
+        random_feasible_state(p.geometry, p.gains, 2.0)
+    assert random_feasible_state(p.geometry, p.gains, 3, seed=np.int64(4)).n == 3

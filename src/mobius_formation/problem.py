@@ -105,6 +105,7 @@ class Problem:
     def __post_init__(self) -> None:
         if not (
             isinstance(self.t_final, int | float)
+            and not isinstance(self.t_final, bool)
             and math.isfinite(self.t_final)
             and self.t_final > 0
         ):
@@ -175,6 +176,14 @@ def random_feasible_state(
     if not (0.0 < speed_fraction < 1.0):
         raise ProblemError(
             f"must be in (0, 1), got {speed_fraction!r}", "agents.random.speed_fraction"
+        )
+    if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
+        raise ProblemError(f"must be an integer >= 1, got {count!r}", "agents.random.count")
+    if seed is not None and (
+        isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0
+    ):
+        raise ProblemError(
+            f"must be a non-negative integer (or omitted), got {seed!r}", "agents.random.seed"
         )
     rng = np.random.default_rng(seed)
     rad = error_fraction * geometry.delta_T * np.sqrt(rng.uniform(size=count))
