@@ -273,54 +273,80 @@ def check_feasibility(problem: Problem) -> FeasibilityReport:
         "abs_h0": np.abs(h_k),
     }
     finite = np.logical_and.reduce([np.isfinite(col) for col in table.values()])
+    ini = problem.initial
+    absE, abs_serr = np.abs(E), np.abs(s_err)
+    bad_agent = (
+        ~finite | ~(clearance > 0) | ~(ini.v > 0) | ~(absE < geom.delta_T) | ~(abs_serr < g.delta_S)
+    )
+    with np.errstate(all="ignore"):
+        cols = {  # whole columns at once; the loop below only builds the rows
+            "x": ini.x,
+            "y": ini.y,
+            "abs_r0": np.abs(r),
+            "v0": ini.v,
+            "theta0_deg": np.degrees(ini.theta),
+            "phi0_deg": np.degrees(np.angle(r)),
+            "rho_x": rho.real,
+            "rho_y": rho.imag,
+            "abs_rho0": np.abs(rho),
+            "s0": s,
+            "gamma0_deg": np.degrees(gamma),
+            "psi0_deg": np.degrees(np.angle(rho)),
+            "abs_E0": absE,
+            "abs_s_err0": abs_serr,
+            "abs_n0": np.abs(n_k),
+            "abs_h0": np.abs(h_k),
+            "fence_clearance_m": clearance,
+        }
+    rows = zip(*(np.asarray(c, dtype=float).tolist() for c in cols.values()), strict=True)
     agents = []
-    for k in range(problem.n):
+    for k, vals in enumerate(rows):
+        c = dict(zip(cols, vals, strict=True))
         reasons = []
-        if not finite[k]:
-            bad = [name for name, col in table.items() if not np.isfinite(col[k])]
-            reasons.append(
-                f"the initial state is beyond double precision in the normalised or "
-                f"transformed frame ({', '.join(bad)} not finite); it is far outside the orbit"
-            )
-        if not clearance[k] > 0:
-            reasons.append(
-                f"starts outside the permitted region (clearance {clearance[k]:.4g} m "
-                f"to the boundary; must be {geom.permitted_side_physical} C')"
-            )
-        if not problem.initial.v[k] > 0:
-            reasons.append(f"v0 = {problem.initial.v[k]:g} m/s: the model needs v_k(0) > 0")
-        if not abs(E[k]) < geom.delta_T:
-            reasons.append(
-                f"|E_k(0)| = {abs(E[k]):.6g} >= delta_T = {geom.delta_T:.6g} (outside W_delta)"
-            )
-        if not abs(s_err[k]) < g.delta_S:
-            reasons.append(
-                f"|s_k(0) - s_d| = {abs(s_err[k]):.6g} >= delta_S = {g.delta_S:.6g} "
-                "(outside W_delta)"
-            )
-        for msg in reasons:
-            violations.append(f"agents[{k}]: {msg}")
+        if bad_agent[k]:
+            if not finite[k]:
+                bad = [name for name, col in table.items() if not np.isfinite(col[k])]
+                reasons.append(
+                    f"the initial state is beyond double precision in the normalised or "
+                    f"transformed frame ({', '.join(bad)} not finite); it is far outside the orbit"
+                )
+            if not c["fence_clearance_m"] > 0:
+                reasons.append(
+                    f"starts outside the permitted region (clearance "
+                    f"{c['fence_clearance_m']:.4g} m to the boundary; must be "
+                    f"{geom.permitted_side_physical} C')"
+                )
+            if not c["v0"] > 0:
+                reasons.append(f"v0 = {c['v0']:g} m/s: the model needs v_k(0) > 0")
+            if not c["abs_E0"] < geom.delta_T:
+                reasons.append(
+                    f"|E_k(0)| = {c['abs_E0']:.6g} >= delta_T = {geom.delta_T:.6g} "
+                    "(outside W_delta)"
+                )
+            if not c["abs_s_err0"] < g.delta_S:
+                reasons.append(
+                    f"|s_k(0) - s_d| = {c['abs_s_err0']:.6g} >= delta_S = {g.delta_S:.6g} "
+                    "(outside W_delta)"
+                )
+            violations.extend(f"agents[{k}]: {msg}" for msg in reasons)
         agents.append(
             {
                 "agent": k,
-                "r0": [
-                    float(problem.initial.x[k]),
-                    float(problem.initial.y[k]),
-                ],
-                "abs_r0": float(abs(r[k])),
-                "v0": float(problem.initial.v[k]),
-                "theta0_deg": float(math.degrees(problem.initial.theta[k])),
-                "phi0_deg": float(math.degrees(np.angle(r[k]))),
-                "rho0": [float(rho[k].real), float(rho[k].imag)],
-                "abs_rho0": float(abs(rho[k])),
-                "s0": float(s[k]),
-                "gamma0_deg": float(math.degrees(gamma[k])),
-                "psi0_deg": float(math.degrees(np.angle(rho[k]))),
-                "abs_E0": float(abs(E[k])),
-                "abs_s_err0": float(abs(s_err[k])),
-                "abs_n0": float(abs(n_k[k])),
-                "abs_h0": float(abs(h_k[k])),
-                "fence_clearance_m": float(clearance[k]),
+                "r0": [c["x"], c["y"]],
+                "abs_r0": c["abs_r0"],
+                "v0": c["v0"],
+                "theta0_deg": c["theta0_deg"],
+                "phi0_deg": c["phi0_deg"],
+                "rho0": [c["rho_x"], c["rho_y"]],
+                "abs_rho0": c["abs_rho0"],
+                "s0": c["s0"],
+                "gamma0_deg": c["gamma0_deg"],
+                "psi0_deg": c["psi0_deg"],
+                "abs_E0": c["abs_E0"],
+                "abs_s_err0": c["abs_s_err0"],
+                "abs_n0": c["abs_n0"],
+                "abs_h0": c["abs_h0"],
+                "fence_clearance_m": c["fence_clearance_m"],
                 "feasible": not reasons,
                 "reasons": reasons,
             }
