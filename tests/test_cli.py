@@ -279,3 +279,12 @@ def test_exit_4_when_the_integrator_stops(tmp_path, monkeypatch, status):
     args = ["run", "paper-sync", "--out", str(tmp_path / "o"), "--t-final", "2", "--samples", "3"]
     r = runner.invoke(app, [*args, "--no-progress"])
     assert r.exit_code == 4, r.output
+
+
+def test_check_json_for_assumption_1(tmp_path):
+    f = _variant(tmp_path, "a1", "fence_radius = 1.5811388300841898", "fence_radius = 1.2")
+    r = runner.invoke(app, ["check", str(f), "--json"])
+    assert r.exit_code == 1
+    d = json.loads(r.output)
+    assert d["ok"] is False and d["violations"][0].startswith("geometry.fence_radius:")
+    assert "Assumption 1" in d["violations"][0]

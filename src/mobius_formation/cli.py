@@ -37,7 +37,7 @@ def _err(msg: str, code: int = 2):
     raise typer.Exit(code)
 
 
-def _load(scenario: str, refusing: bool = False):
+def _load(scenario: str, refusing: bool = False, as_json: bool = False):
     """Load a scenario; invalid input exits 2, a broken hypothesis that prevents building the
     problem at all (Assumption 1: the circles intersect) exits 1, as the other hypotheses do."""
     try:
@@ -45,6 +45,11 @@ def _load(scenario: str, refusing: bool = False):
     except ScenarioError as exc:
         if exc.hypothesis is None:
             _err(f"error: {exc}")
+        if as_json:
+            violations = [f"{f}: {m}" for f, m in exc.errors]
+            out = {"scenario": exc.source, "ok": False, "violations": violations}
+            typer.echo(json.dumps(out, indent=2))
+            raise typer.Exit(1) from None
         if refusing:
             typer.echo(
                 f"refusing to run {exc.source}: it breaks a hypothesis of the theorems:", err=True
@@ -129,7 +134,7 @@ def check(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Geometry summary and the per-agent feasibility table (Tables I and II)."""
-    problem = _load(scenario)
+    problem = _load(scenario, as_json=as_json)
     report = check_feasibility(problem)
     if as_json:
         out = {
