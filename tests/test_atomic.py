@@ -329,3 +329,12 @@ def test_missing_parents_are_fine_and_not_created_by_the_check(tmp_path):
     out = tmp_path / "a" / "b" / "c"
     assert check_output_folder(out) == out
     assert not (tmp_path / "a").exists()
+
+
+def test_overwrite_refuses_the_current_folder(res, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    write_results(res, out)
+    monkeypatch.chdir(out)
+    with pytest.raises(ResultsFolderError, match="current folder"):
+        write_results(res, ".", overwrite=True)
+    assert _complete(out) == res.message

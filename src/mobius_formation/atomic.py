@@ -141,6 +141,11 @@ def check_output_folder(out_dir: str | Path, overwrite: bool = False) -> Path:
                 f"is not empty ({len(entries)} entries, e.g. {entries[0]!r}); pass --overwrite "
                 "(overwrite=True) to replace the whole folder, or choose another folder",
             )
+        cwd = Path(os.getcwd())
+        if entries and (cwd == out or out in cwd.parents):
+            raise ResultsFolderError(
+                out, "is the current folder (or contains it); refusing to replace it"
+            )
         if entries and not _is_results_folder(out):
             raise ResultsFolderError(
                 out,
