@@ -220,6 +220,8 @@ def test_kill_during_write_leaves_one_complete_folder(res, tmp_path, stage, expe
         old = [p for p in tmp_path.iterdir() if p.name.startswith(".run.old-")]
         assert len(new) == 1 and _complete(new[0]) == "run B"
         assert len(old) == 1 and _complete(old[0]) == res.message
+        with pytest.raises(FileNotFoundError, match=r"killed while replacing it.*\.run\."):
+            load_results(out)
 
 
 # ---------------------------------------------------------------------------- mixed folders
@@ -327,3 +329,12 @@ def test_missing_parents_are_fine_and_not_created_by_the_check(tmp_path):
     out = tmp_path / "a" / "b" / "c"
     assert check_output_folder(out) == out
     assert not (tmp_path / "a").exists()
+
+
+def test_overwrite_refuses_the_current_folder(res, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    write_results(res, out)
+    monkeypatch.chdir(out)
+    with pytest.raises(ResultsFolderError, match="current folder"):
+        write_results(res, ".", overwrite=True)
+    assert _complete(out) == res.message
