@@ -91,22 +91,40 @@ def run_series(names, engines, cap_scale: float = 1.0) -> dict:
 
 
 def _table(series: dict, load: str, lines: list[str]) -> list[str]:
+    """Rows relative to the fastest successful engine; where none succeeded within the cap,
+    relative to the fastest progress (simulated seconds per wall second), marked "(rate)"."""
     verdicts = []
     for name, row in series.items():
         ok = {e: v[0] for e, v in row.items() if v[1] == "success"}
         best = min(ok.values()) if ok else None
+        rates = {
+            e: v[2] / v[0]
+            for e, v in row.items()
+            if v[0] and v[1] in ("success", "wall_time_exceeded")
+        }
+        best_rate = max(rates.values()) if rates else None
         lines.append(f"  {name} ({load}):")
         for e, (w, st, tr, label) in row.items():
             if w is None:
                 lines.append(f"    {e:12s}      -      ({st})")
                 continue
-            rel = f"{w / best:6.2f}x" if best and st == "success" else "   -   "
+            if best and st == "success":
+                rel = f"{w / best:6.2f}x"
+            elif best is None and e in rates and rates[e] > 0:
+                rel = f"{best_rate / rates[e]:6.2f}x (rate)"
+            else:
+                rel = "   -   "
             extra = f" [{label}]" if e == "auto" else ""
             lines.append(f"    {e:12s} {w:8.2f} s {rel}  {st} (t = {tr:.1f} s){extra}")
         a = row.get("auto")
-        if a is not None and best:
+        if a is None or a[0] is None:
+            continue
+        if best:
             good = a[1] == "success" and a[0] <= AUTO_TARGET * best
-            verdicts.append((name, load, good, a[0] / best if a[1] == "success" else None))
+            verdicts.append((name, load, good, a[0] / best if a[1] == "success" else None, ""))
+        elif rates.get("auto"):
+            ratio = best_rate / rates["auto"]
+            verdicts.append((name, load, ratio <= AUTO_TARGET, ratio, " (by rate, all capped)"))
     return verdicts
 
 
@@ -145,10 +163,10 @@ def main(argv: list[str]) -> None:
     for load in loads:
         verdicts += _table(results[load], load, lines)
     lines.append("")
-    for name, load, good, ratio in verdicts:
+    for name, load, good, ratio, how in verdicts:
         r = f"{ratio:.2f}x" if ratio is not None else "did not succeed"
         lines.append(
-            f"  auto on {name} ({load}): {r} of the fastest -> "
+            f"  auto on {name} ({load}): {r} of the fastest{how} -> "
             f"{'met' if good else 'MISSED'} (target {AUTO_TARGET}x)"
         )
     lines.append(f"\npanel wall time: {time.perf_counter() - t_start:.0f} s")

@@ -100,7 +100,7 @@ def _wrap(a):
 
 def test_handover_to_compiled_chart_agrees_with_reference(balancing):
     p = balancing.replace(t_final=150.0, samples=151)
-    res = simulate(p)  # radau-numba, hand-over to chart-numba
+    res = simulate(p, method="radau-numba")  # hand-over to chart-numba
     ref = simulate(p, method="chart")  # Python reference, chart throughout
     assert res.success and ref.success
     assert res.diagnostics.handoff is not None
