@@ -128,6 +128,46 @@ def _table(series: dict, load: str, lines: list[str]) -> list[str]:
     return verdicts
 
 
+_POLICY_RUN = """
+import sys, time
+sys.path.insert(0, {root!r})
+from bench.cases import CASES
+from mobius_formation import simulate
+p = CASES["circulant-40"]()
+simulate(p.replace(t_final=1.0, samples=2), method="multirate", progress=False)
+t0 = time.perf_counter()
+r = simulate(p, method="multirate", progress=False, check=False)
+print(time.perf_counter() - t0, r.status, r.engine["n_sweeps"], r.engine["threads"])
+"""
+
+
+def wait_policy_check(lines: list[str]) -> None:
+    """multirate on circulant-40 with a busy neighbour, in fresh processes: GNU OpenMP's
+    spinning wait policy (the old behaviour) against the passive one the package sets, and
+    one thread (the 'per core obtained' yardstick)."""
+    root = str(Path(__file__).resolve().parent.parent)
+    code = _POLICY_RUN.format(root=root)
+    rows = []
+    with busy_neighbour():
+        for label, env in (
+            ("OMP_WAIT_POLICY=ACTIVE, 2 threads", {"OMP_WAIT_POLICY": "ACTIVE"}),
+            ("OMP_WAIT_POLICY=PASSIVE, 2 threads", {"OMP_WAIT_POLICY": "PASSIVE"}),
+            ("1 thread", {"NUMBA_NUM_THREADS": "1"}),
+        ):
+            e = dict(os.environ, **env)
+            cp = subprocess.run(
+                [sys.executable, "-c", code], env=e, capture_output=True, text=True, timeout=900
+            )
+            w, st, sweeps, thr = cp.stdout.split()[-4:]
+            rows.append((label, float(w), st, sweeps))
+    one = rows[-1][1]
+    lines.append("  multirate, circulant-40, with a busy neighbour (fresh process each):")
+    for label, w, st, sweeps in rows:
+        lines.append(
+            f"    {label:36s} {w:7.2f} s ({st}, {sweeps} sweeps), {w / one:5.2f}x one thread"
+        )
+
+
 def main(argv: list[str]) -> None:
     quick = "--quick" in argv
     from bench.cases import CASES
@@ -169,6 +209,9 @@ def main(argv: list[str]) -> None:
             f"  auto on {name} ({load}): {r} of the fastest{how} -> "
             f"{'met' if good else 'MISSED'} (target {AUTO_TARGET}x)"
         )
+    lines.append("")
+    if "--no-loaded" not in argv:
+        wait_policy_check(lines)
     lines.append(f"\npanel wall time: {time.perf_counter() - t_start:.0f} s")
     lines.append("```")
     text = "\n".join(lines)
