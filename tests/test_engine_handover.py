@@ -20,7 +20,9 @@ AUTO = SolverSettings()
 def test_thresholds_are_consistent():
     assert uses_full_jacobian(AUTO_EXACT_NEWTON_MAX_AGENTS)
     assert not uses_full_jacobian(AUTO_EXACT_NEWTON_MAX_AGENTS + 1)
-    assert AUTO_MULTIRATE_MIN_AGENTS > AUTO_EXACT_NEWTON_MAX_AGENTS
+    assert AUTO_MULTIRATE_MIN_AGENTS is None or (
+        AUTO_MULTIRATE_MIN_AGENTS > AUTO_EXACT_NEWTON_MAX_AGENTS
+    )
 
 
 @pytest.mark.parametrize(
@@ -32,7 +34,7 @@ def test_thresholds_are_consistent():
         ("ring-24", 24, "chart-numba", True, "multirate"),
         ("circulant-40", 40, "chart-numba", True, "multirate"),
         ("ring-1000", 1000, "chart-numba", True, "multirate"),
-        ("ring-10000", 10000, "multirate", False, None),
+        ("ring-10000", 10000, "chart-numba", True, "multirate"),
     ],
 )
 def test_auto_rule(case, n, first, closed, then):
@@ -42,6 +44,15 @@ def test_auto_rule(case, n, first, closed, then):
     # a run that hands over stops its first leg at CHART_HANDOFF, not at the floor
     assert plan.first_floor == (CHART_HANDOFF if then else AUTO.resolution_floor)
     assert plan.label.startswith("auto: ")
+
+
+def test_retuned_threshold_sends_large_swarms_to_multirate(monkeypatch):
+    from mobius_formation.engines import handover
+
+    monkeypatch.setattr(handover, "AUTO_MULTIRATE_MIN_AGENTS", 5000)
+    assert plan_run(AUTO, 4999).first == "chart-numba"
+    plan = plan_run(AUTO, 5000)
+    assert plan.first == "multirate" and plan.then is None and not plan.first_options
 
 
 def test_auto_without_barrier_charts_never_opens_one():

@@ -21,8 +21,10 @@ one with per-agent barrier charts, continues from the last accepted state
   charts): deep in its chart an agent's coupling is ``O(1/gap)``, which the block-diagonal
   Newton drops (it then fails with a step-size underflow), and the shared step would make
   every agent take the near-barrier agent's steps.
-* ``N >= AUTO_MULTIRATE_MIN_AGENTS``: ``multirate`` from the start (large swarms, where some
-  agent is almost always near its barrier).
+* ``N >= AUTO_MULTIRATE_MIN_AGENTS`` (if set): ``multirate`` from the start.  Unset (``None``)
+  since the panel: on rings of 1,000 and 10,000 agents the shared first leg followed by
+  ``multirate`` was as fast or faster than ``multirate`` throughout (the first leg is cheap
+  while no agent is near its barrier yet).
 """
 
 from __future__ import annotations
@@ -52,8 +54,8 @@ __all__ = [
 #: charts open) throughout; ``uses_full_jacobian`` holds exactly up to here.
 AUTO_EXACT_NEWTON_MAX_AGENTS = DENSE_MAX // 4
 
-#: ``auto``: from this many agents ``multirate`` from the start.
-AUTO_MULTIRATE_MIN_AGENTS = 2000
+#: ``auto``: from this many agents ``multirate`` from the start; ``None``: never (see above).
+AUTO_MULTIRATE_MIN_AGENTS: int | None = None
 
 #: ``chart-numba``'s ``enter`` margin that keeps its charts closed (no margin is below it).
 CHARTS_CLOSED = -1.0
@@ -124,7 +126,8 @@ def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
             if charts:
                 return Plan("chart-numba", {}, None, floor, "auto: chart-numba")
             return Plan("chart-numba", {"enter": CHARTS_CLOSED}, None, floor, "auto: chart-numba")
-        if n_agents >= AUTO_MULTIRATE_MIN_AGENTS:
+        big = AUTO_MULTIRATE_MIN_AGENTS
+        if big is not None and n_agents >= big:
             opts = {} if charts else {"enter": CHARTS_CLOSED}
             return Plan("multirate", opts, None, floor, "auto: multirate")
         if not charts:
