@@ -1,5 +1,6 @@
 """The engine panel (issue 10 item 5): ``python -m bench panel [--quick] [--cases a,b]
-[--engines x,y] [--no-loaded] [--cap SECONDS]``.
+[--engines x,y] [--no-loaded] [--cap-scale F]`` (``--quick``: the five small cases; a run with
+``--cases`` writes its own sub-section of bench/RESULTS.md).
 
 Every engine and ``auto`` on every case of :mod:`bench.cases`, first on the machine as it is
 ("idle") and then with a busy neighbour process that this script starts itself (one Python
@@ -189,8 +190,9 @@ def main(argv: list[str]) -> None:
                 results[load] = run_series(names, engines, cap_scale)
         else:
             results[load] = run_series(names, engines, cap_scale)
+    title = SECTION if "--cases" not in argv else f"{SECTION}: {', '.join(names)}"
     lines = [
-        SECTION,
+        title,
         "",
         "```",
         f"machine: {platform.machine()}, {os.cpu_count()} cores, python "
@@ -216,15 +218,15 @@ def main(argv: list[str]) -> None:
     lines.append("```")
     text = "\n".join(lines)
     print(text)
-    _write_section(text)
+    _write_section(text, title)
 
 
-def _write_section(text: str) -> None:
-    """Replace (or append) the panel's section of bench/RESULTS.md."""
+def _write_section(text: str, title: str = SECTION) -> None:
+    """Replace (or append) the section ``title`` of bench/RESULTS.md."""
     path = Path(__file__).with_name("RESULTS.md")
     old = path.read_text() if path.exists() else "# Benchmark results\n"
-    if SECTION in old:
-        head, rest = old.split(SECTION, 1)
+    if title + "\n" in old:
+        head, rest = old.split(title + "\n", 1)
         nxt = rest.find("\n## ")
         tail = rest[nxt:] if nxt >= 0 else ""
         new = head + text + "\n" + tail
