@@ -1,5 +1,6 @@
 """The engine panel (issue 10 item 5): ``python -m bench panel [--quick] [--cases a,b]
-[--engines x,y] [--no-loaded] [--cap SECONDS]``.
+[--engines x,y] [--no-loaded] [--cap-scale F]`` (``--quick``: the five small cases; a run with
+``--cases`` writes its own sub-section of bench/RESULTS.md).
 
 Every engine and ``auto`` on every case of :mod:`bench.cases`, first on the machine as it is
 ("idle") and then with a busy neighbour process that this script starts itself (one Python
@@ -91,23 +92,81 @@ def run_series(names, engines, cap_scale: float = 1.0) -> dict:
 
 
 def _table(series: dict, load: str, lines: list[str]) -> list[str]:
+    """Rows relative to the fastest successful engine; where none succeeded within the cap,
+    relative to the fastest progress (simulated seconds per wall second), marked "(rate)"."""
     verdicts = []
     for name, row in series.items():
         ok = {e: v[0] for e, v in row.items() if v[1] == "success"}
         best = min(ok.values()) if ok else None
+        rates = {
+            e: v[2] / v[0]
+            for e, v in row.items()
+            if v[0] and v[1] in ("success", "wall_time_exceeded")
+        }
+        best_rate = max(rates.values()) if rates else None
         lines.append(f"  {name} ({load}):")
         for e, (w, st, tr, label) in row.items():
             if w is None:
                 lines.append(f"    {e:12s}      -      ({st})")
                 continue
-            rel = f"{w / best:6.2f}x" if best and st == "success" else "   -   "
+            if best and st == "success":
+                rel = f"{w / best:6.2f}x"
+            elif best is None and e in rates and rates[e] > 0:
+                rel = f"{best_rate / rates[e]:6.2f}x (rate)"
+            else:
+                rel = "   -   "
             extra = f" [{label}]" if e == "auto" else ""
             lines.append(f"    {e:12s} {w:8.2f} s {rel}  {st} (t = {tr:.1f} s){extra}")
         a = row.get("auto")
-        if a is not None and best:
+        if a is None or a[0] is None:
+            continue
+        if best:
             good = a[1] == "success" and a[0] <= AUTO_TARGET * best
-            verdicts.append((name, load, good, a[0] / best if a[1] == "success" else None))
+            verdicts.append((name, load, good, a[0] / best if a[1] == "success" else None, ""))
+        elif rates.get("auto"):
+            ratio = best_rate / rates["auto"]
+            verdicts.append((name, load, ratio <= AUTO_TARGET, ratio, " (by rate, all capped)"))
     return verdicts
+
+
+_POLICY_RUN = """
+import sys, time
+sys.path.insert(0, {root!r})
+from bench.cases import CASES
+from mobius_formation import simulate
+p = CASES["circulant-40"]()
+simulate(p.replace(t_final=1.0, samples=2), method="multirate", progress=False)
+t0 = time.perf_counter()
+r = simulate(p, method="multirate", progress=False, check=False)
+print(time.perf_counter() - t0, r.status, r.engine["n_sweeps"], r.engine["threads"])
+"""
+
+
+def wait_policy_check(lines: list[str]) -> None:
+    """multirate on circulant-40 with a busy neighbour, in fresh processes: GNU OpenMP's
+    spinning wait policy (the old behaviour) against the passive one the package sets, and
+    one thread (the 'per core obtained' yardstick)."""
+    root = str(Path(__file__).resolve().parent.parent)
+    code = _POLICY_RUN.format(root=root)
+    rows = []
+    with busy_neighbour():
+        for label, env in (
+            ("OMP_WAIT_POLICY=ACTIVE, 2 threads", {"OMP_WAIT_POLICY": "ACTIVE"}),
+            ("OMP_WAIT_POLICY=PASSIVE, 2 threads", {"OMP_WAIT_POLICY": "PASSIVE"}),
+            ("1 thread", {"NUMBA_NUM_THREADS": "1"}),
+        ):
+            e = dict(os.environ, **env)
+            cp = subprocess.run(
+                [sys.executable, "-c", code], env=e, capture_output=True, text=True, timeout=900
+            )
+            w, st, sweeps, thr = cp.stdout.split()[-4:]
+            rows.append((label, float(w), st, sweeps))
+    one = rows[-1][1]
+    lines.append("  multirate, circulant-40, with a busy neighbour (fresh process each):")
+    for label, w, st, sweeps in rows:
+        lines.append(
+            f"    {label:36s} {w:7.2f} s ({st}, {sweeps} sweeps), {w / one:5.2f}x one thread"
+        )
 
 
 def main(argv: list[str]) -> None:
@@ -131,8 +190,9 @@ def main(argv: list[str]) -> None:
                 results[load] = run_series(names, engines, cap_scale)
         else:
             results[load] = run_series(names, engines, cap_scale)
+    title = SECTION if "--cases" not in argv else f"{SECTION}: {', '.join(names)}"
     lines = [
-        SECTION,
+        title,
         "",
         "```",
         f"machine: {platform.machine()}, {os.cpu_count()} cores, python "
@@ -145,25 +205,28 @@ def main(argv: list[str]) -> None:
     for load in loads:
         verdicts += _table(results[load], load, lines)
     lines.append("")
-    for name, load, good, ratio in verdicts:
+    for name, load, good, ratio, how in verdicts:
         r = f"{ratio:.2f}x" if ratio is not None else "did not succeed"
         lines.append(
-            f"  auto on {name} ({load}): {r} of the fastest -> "
+            f"  auto on {name} ({load}): {r} of the fastest{how} -> "
             f"{'met' if good else 'MISSED'} (target {AUTO_TARGET}x)"
         )
+    lines.append("")
+    if "--no-loaded" not in argv:
+        wait_policy_check(lines)
     lines.append(f"\npanel wall time: {time.perf_counter() - t_start:.0f} s")
     lines.append("```")
     text = "\n".join(lines)
     print(text)
-    _write_section(text)
+    _write_section(text, title)
 
 
-def _write_section(text: str) -> None:
-    """Replace (or append) the panel's section of bench/RESULTS.md."""
+def _write_section(text: str, title: str = SECTION) -> None:
+    """Replace (or append) the section ``title`` of bench/RESULTS.md."""
     path = Path(__file__).with_name("RESULTS.md")
     old = path.read_text() if path.exists() else "# Benchmark results\n"
-    if SECTION in old:
-        head, rest = old.split(SECTION, 1)
+    if title + "\n" in old:
+        head, rest = old.split(title + "\n", 1)
         nxt = rest.find("\n## ")
         tail = rest[nxt:] if nxt >= 0 else ""
         new = head + text + "\n" + tail
