@@ -109,3 +109,23 @@ def test_swarm_animation_draws_trails_as_collections(tmp_path):
     np.testing.assert_allclose(lc.get_segments()[5][:, 1], res.y[:, 5])  # agent 5's trail
     paths = animate_result(res, tmp_path / "s.gif", frames=3, width_px=360, mp4=False)
     assert paths[0].stat().st_size > 0
+
+
+def test_blitted_frames_equal_full_redraws(res):
+    """The fast path (static background drawn once, moving artists over it) gives the same
+    pixels as redrawing the whole figure, frame by frame (the circles stay above the trails)."""
+    from mobius_formation.animation import _Scene
+    from mobius_formation.plotting import style
+
+    with style():
+        fast = _Scene(res, 10.0, 420, 100, blit=True)
+        full = _Scene(res, 10.0, 420, 100, blit=False)
+        for i in frame_indices(res.t, 5):
+            fast.update(int(i))
+            full.update(int(i))
+            np.testing.assert_array_equal(fast.rgba(), full.rgba())
+
+
+def test_progress_bar_counts_frames(res, tmp_path, capsys):
+    animate_result(res, tmp_path / "p.gif", frames=4, width_px=300, mp4=False, progress=True)
+    assert "4/4" in capsys.readouterr().err

@@ -293,3 +293,43 @@ def test_swarm_figures_draw_collections_and_one_legend_entry():
     assert f"{n} agents (colours cycle)" in labels and "agent 0" not in labels
     saf = fig_safety(res)
     assert "window end" in _ax(saf, "V").get_title(loc="left")
+
+
+def test_decimate_keeps_every_pixel_columns_extremes_and_ends():
+    from mobius_formation.plotting import decimate
+
+    rng = np.random.default_rng(3)
+    T, bins = 50_001, 500
+    t = np.linspace(0.0, 1500.0, T)
+    Y = np.cumsum(rng.standard_normal((T, 3)), axis=0)
+    Y[12_345, 1] = 1e4  # a one-sample spike
+    Y[20_000:20_010, 2] = np.nan  # a gap
+    keep = decimate(t, Y, bins)
+    col = np.minimum((t / 1500.0 * bins).astype(int), bins - 1)  # pixel column of each sample
+    for k, i in enumerate(keep):
+        assert i.size <= 4 * bins + 10 and np.all(np.diff(i) > 0)
+        assert i[0] == 0 and i[-1] == T - 1
+        assert 12_345 in keep[1]
+        for c in (0, 7, 123, bins - 1):
+            m = col == c
+            sub = np.isin(np.flatnonzero(m), i)
+            assert np.nanmax(Y[m, k]) == np.nanmax(Y[np.flatnonzero(m)[sub], k])
+            assert np.nanmin(Y[m, k]) == np.nanmin(Y[np.flatnonzero(m)[sub], k])
+    assert np.isnan(Y[keep[2], 2]).sum() == 10
+    short = decimate(t[:1000], Y[:1000], bins)
+    assert all(np.array_equal(i, np.arange(1000)) for i in short)
+
+
+def test_plot_of_one_figure_says_one_file_and_shows_progress(res, tmp_path):
+    from typer.testing import CliRunner
+
+    from mobius_formation.cli import app
+
+    write_results(res, tmp_path / "run")
+    r = CliRunner().invoke(
+        app,
+        ["plot", str(tmp_path / "run"), "-f", "fig_speeds", "--format", "png", "--progress"],
+    )
+    assert r.exit_code == 0, r.output
+    assert "wrote 1 file: " in r.output and "files" not in r.output
+    assert "1/1" in r.output  # the bar (stderr is mixed into the output here)

@@ -32,6 +32,7 @@ from .plotting import (
     _transformed_circles,
     agent_color,
     agent_label,
+    progress_bar,
     style,
 )
 
@@ -62,8 +63,11 @@ def frame_indices(t: np.ndarray, frames: int) -> np.ndarray:
 class _Scene:
     """The figure and the artists updated frame by frame."""
 
-    def __init__(self, res: SimulationResult, trail: float, width_px: int, dpi: int):
+    def __init__(
+        self, res: SimulationResult, trail: float, width_px: int, dpi: int, blit: bool = True
+    ):
         self.res = res
+        self.blit = blit
         geom = res.problem.geometry
         self.trail = trail
         w_in = width_px / dpi
@@ -166,6 +170,25 @@ class _Scene:
         # Lay out once, then freeze: the frames must not jitter.
         self.fig.canvas.draw()
         self.fig.set_layout_engine("none")
+        if self.blit:
+            # Draw the static part once (circles, band, axes, legend) and per frame only the
+            # moving artists over a copy of it: ~10x fewer draw calls per frame.
+            for a in self._frame_artists():
+                a.set_animated(True)
+            self.fig.canvas.draw()
+            self.background = self.fig.canvas.copy_from_bbox(self.fig.bbox)
+
+    def _moving(self) -> list:
+        arts = [a for tr in self.trails for a in tr] + self.heads + self.arrows
+        return arts + [self.stamp]
+
+    def _frame_artists(self) -> list:
+        """The moving artists and the static ones drawn above them (the circles, zorder 3,
+        over the trails), in drawing order, so a blitted frame matches a full redraw."""
+        low = min(a.get_zorder() for a in self._moving())
+        over = [p for ax, *_ in self.data for p in ax.patches if p.get_zorder() > low]
+        # (kept out of the background too, so they are drawn once per frame)
+        return sorted(self._moving() + over, key=lambda a: a.get_zorder())
 
     def _stamp(self, i: int) -> str:
         t = np.asarray(self.res.t)
@@ -190,8 +213,14 @@ class _Scene:
         self.stamp.set_text(self._stamp(i))
 
     def rgba(self) -> np.ndarray:
-        self.fig.canvas.draw()
-        return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+        canvas = self.fig.canvas
+        if self.blit:
+            canvas.restore_region(self.background)
+            for a in self._frame_artists():
+                (a.axes or self.fig).draw_artist(a)
+        else:
+            canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
 def animate_result(
@@ -206,6 +235,7 @@ def animate_result(
     colors: int = 64,
     mp4: bool | None = None,
     hold_last: float = 1.5,
+    progress: bool | None = False,
 ) -> list[Path]:
     """Animate a result; write a GIF (always) and an MP4 (when ffmpeg is present).
 
@@ -231,6 +261,8 @@ def animate_result(
         Write the MP4: ``None`` when ffmpeg is available; ``True`` requires it.
     hold_last : float
         Seconds the last frame stays on screen in the GIF (its display duration).
+    progress : bool or None
+        Show a progress bar, one step per frame (``None``: when stderr is a terminal).
 
     Returns
     -------
@@ -253,7 +285,8 @@ def animate_result(
         trail = 2 * np.pi * abs(pr.geometry.sigma) / pr.gains.s_d
     idx = frame_indices(res.t, frames)
     with style():
-        scene = _Scene(res, float(trail), width_px, dpi)
+        # the MP4 writer grabs frames by redrawing the whole figure: no blitting then
+        scene = _Scene(res, float(trail), width_px, dpi, blit=not want_mp4)
         images = []
         mp4_path = out.with_suffix(".mp4")
         writer = None
@@ -263,6 +296,7 @@ def animate_result(
             writer = FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
             ctx = writer.saving(scene.fig, str(mp4_path), dpi)
             ctx.__enter__()
+        bar = progress_bar(progress, len(idx), "frames", "frame")
         try:
             for i in idx:
                 scene.update(int(i))
@@ -270,7 +304,11 @@ def animate_result(
                 images.append(Image.fromarray(frame))
                 if writer is not None:
                     writer.grab_frame()
+                if bar is not None:
+                    bar.update()
         finally:
+            if bar is not None:
+                bar.close()
             if writer is not None:
                 ctx.__exit__(None, None, None)
     _write_gif(

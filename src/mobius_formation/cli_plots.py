@@ -12,6 +12,22 @@ from typing import Annotated
 
 import typer
 
+ProgressOpt = Annotated[
+    bool | None,
+    typer.Option(
+        "--progress/--no-progress",
+        help="Show a progress bar (default: when stderr is a terminal).",
+    ),
+]
+
+
+def _wrote(paths: list[Path]) -> str:
+    """``wrote 1 file: a.png`` / ``wrote 12 files to DIR``."""
+    if len(paths) == 1:
+        return f"wrote 1 file: {paths[0]}"
+    return f"wrote {len(paths)} files to {paths[0].parent}"
+
+
 _FIG_HELP = (
     "Figure to make (repeatable; default: all): fig_original_plane, "
     "fig_transformed_plane, fig_speeds, fig_safety, fig_mobius_mapping, fig_overview."
@@ -35,12 +51,13 @@ def write_figures(
     figures: list[str] | None = None,
     formats: tuple[str, ...] = ("png", "pdf"),
     dpi: float | None = None,
+    progress: bool | None = None,
 ) -> list[Path]:
     """Write the figure set of ``res`` to ``out_dir``; returns the files written."""
     from .plotting import FIGURES, plot_result
 
     names = list(figures) if figures else list(FIGURES)
-    plot_result(res, out_dir, figures=names, formats=formats, dpi=dpi)
+    plot_result(res, out_dir, figures=names, formats=formats, dpi=dpi, progress=progress)
     return [Path(out_dir) / f"{n}.{f}" for n in names for f in formats]
 
 
@@ -63,6 +80,7 @@ def register(app: typer.Typer) -> None:
         ] = None,
         dpi: Annotated[float | None, typer.Option(help="PNG resolution (default 150).")] = None,
         source: Annotated[str, typer.Option(help="auto | netcdf | mat | csv")] = "auto",
+        progress: ProgressOpt = None,
     ) -> None:
         """Re-plot a saved result (the paper's Figs. 2-6, safety and Möbius-map figures)."""
         from .plotting import FIGURES
@@ -75,9 +93,14 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2)
         res = _load(results_dir, source)
         paths = write_figures(
-            res, out or results_dir / "figures", figure, tuple(fmt or ("png", "pdf")), dpi
+            res,
+            out or results_dir / "figures",
+            figure,
+            tuple(fmt or ("png", "pdf")),
+            dpi,
+            progress,
         )
-        typer.echo(f"wrote {len(paths)} files to {paths[0].parent}")
+        typer.echo(_wrote(paths))
 
     @app.command()
     def animate(
@@ -107,6 +130,7 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
         source: Annotated[str, typer.Option(help="auto | netcdf | mat | csv")] = "auto",
+        progress: ProgressOpt = None,
     ) -> None:
         """Animate a saved result: both planes side by side (GIF; MP4 with ffmpeg)."""
         from .animation import animate_result
@@ -122,6 +146,7 @@ def register(app: typer.Typer) -> None:
                 colors=colors,
                 trail=trail,
                 mp4=mp4,
+                progress=progress,
             )
         except RuntimeError as exc:
             typer.echo(f"error: {exc}", err=True)
@@ -132,4 +157,4 @@ def register(app: typer.Typer) -> None:
 def after_run(result, out: Path) -> None:
     """Called by ``run --plots`` after the results are written: figures to ``out/figures``."""
     paths = write_figures(result, Path(out) / "figures")
-    typer.echo(f"wrote {len(paths)} figure files to {Path(out) / 'figures'}")
+    typer.echo(_wrote(paths))

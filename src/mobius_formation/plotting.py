@@ -75,6 +75,9 @@ __all__ = [
     "fig_overview",
     "plot_result",
     "save_figure",
+    "decimate",
+    "PIXEL_BINS",
+    "progress_bar",
 ]
 
 #: Okabe & Ito's colour-blind-safe palette for the agents (yellow last: weak on white;
@@ -107,10 +110,12 @@ STYLE: dict[str, Any] = {
     "mathtext.fontset": "dejavusans",
     "figure.dpi": 100,
     "savefig.dpi": 150,
-    "savefig.bbox": "tight",
+    # constrained layout already fits the figure; "tight" would draw every figure twice
+    "savefig.bbox": "standard",
     "pdf.fonttype": 3,
     "axes.formatter.limits": (-3, 4),
-    "axes.formatter.use_mathtext": True,
+    # plain tick labels: mathtext ones were parsed one by one (half of the save time)
+    "axes.formatter.use_mathtext": False,
 }
 
 #: Names of the figures :func:`plot_result` makes by default, in order.
@@ -247,26 +252,84 @@ def _agent_colors(n: int) -> list[str]:
     return [agent_color(k) for k in range(n)]
 
 
+#: Time series are decimated to this many bins along the time axis (at least the pixel width
+#: of any time panel at 200 dpi): per bin and agent the first, last, smallest and largest
+#: sample are kept (the M4 rule), so the drawn line is the same at the pixel grid, spikes
+#: included, while 15,000-sample runs draw ~4 points per pixel column instead of ~15.
+PIXEL_BINS = 1500
+
+#: A collection or line with more points than this (after decimation) is rasterised in vector
+#: formats (PDF): the file stays small and fast to open; axes, text and circles stay vector.
+RASTER_POINTS = 50_000
+
+
+def decimate(t: np.ndarray, Y: np.ndarray, bins: int = PIXEL_BINS) -> list[np.ndarray]:
+    """Per-agent sample indices that keep a time series' shape at ``bins`` pixel columns.
+
+    Parameters
+    ----------
+    t : ndarray (T,)
+        Increasing sample times.
+    Y : ndarray (T,) or (T, N)
+    bins : int
+        Number of equal-width time bins.
+
+    Returns
+    -------
+    list of ndarray
+        For each column of ``Y``, increasing indices into ``t``: the first and last sample of
+        every bin, the samples equal to the bin's minimum and maximum (NaN ignored) and every
+        NaN sample (a gap stays a gap).  All indices when ``T <= 4 bins``.
+    """
+    t = np.asarray(t, dtype=float)
+    Y2 = np.asarray(Y, dtype=float).reshape(t.size, -1)
+    T, n = Y2.shape
+    if T <= 4 * bins or not (t[-1] > t[0]):
+        return [np.arange(T)] * n
+    b = np.minimum(((t - t[0]) / (t[-1] - t[0]) * bins).astype(np.int64), bins - 1)
+    starts = np.flatnonzero(np.r_[True, np.diff(b) != 0])
+    ends = np.r_[starts[1:] - 1, T - 1]
+    with np.errstate(invalid="ignore"):
+        lo = np.fmin.reduceat(Y2, starts, axis=0)[b[starts].searchsorted(b)]
+        hi = np.fmax.reduceat(Y2, starts, axis=0)[b[starts].searchsorted(b)]
+        keep = (Y2 == lo) | (Y2 == hi) | np.isnan(Y2)
+    keep[starts] = True
+    keep[ends] = True
+    return [np.flatnonzero(keep[:, k]) for k in range(n)]
+
+
 def _agent_lines(ax: Axes, t: np.ndarray, Y: np.ndarray, **kw) -> list[Any]:
+    t = np.asarray(t)
+    Y = np.asarray(Y)
+    keep = decimate(t, Y)
     if Y.shape[1] > MANY_AGENTS:
-        segs = np.stack([np.broadcast_to(t, Y.T.shape), Y.T], axis=-1)
+        segs = [np.column_stack([t[i], Y[i, k]]) for k, i in enumerate(keep)]
         lc = LineCollection(
-            list(segs),
+            segs,
             colors=_agent_colors(Y.shape[1]),
             linewidths=kw.get("lw", 0.8),
             alpha=0.6,
             gid="agents",
+            rasterized=sum(i.size for i in keep) > RASTER_POINTS,
         )
         ax.add_collection(lc)
         ax.autoscale_view()
         return [lc]
     lines = []
     for k in range(Y.shape[1]):
+        i = keep[k]
         (ln,) = ax.plot(
-            t, Y[:, k], color=agent_color(k), ls=_agent_ls(k), label=agent_label(k), **kw
+            t[i], Y[i, k], color=agent_color(k), ls=_agent_ls(k), label=agent_label(k), **kw
         )
         lines.append(ln)
     return lines
+
+
+def _series(ax: Axes, t: np.ndarray, y: np.ndarray, **kw) -> Any:
+    """One decimated line (:func:`decimate`), e.g. ``V(t)`` or ``|q(t)|``."""
+    t, y = np.asarray(t), np.asarray(y)
+    i = decimate(t, y)[0]
+    return ax.plot(t[i], y[i], **kw)[0]
 
 
 def _time_axis(ax: Axes, res: SimulationResult, gid: str, ylabel: str, title: str) -> None:
@@ -357,6 +420,7 @@ def _trajectories(ax: Axes, X: np.ndarray, Y: np.ndarray, gid: str, i_final: int
                 linewidths=0.6,
                 alpha=0.35,
                 gid="paths",
+                rasterized=X.size > RASTER_POINTS,
             )
         )
         if faded:
@@ -368,6 +432,7 @@ def _trajectories(ax: Axes, X: np.ndarray, Y: np.ndarray, gid: str, i_final: int
                     alpha=0.9,
                     zorder=4,
                     gid="final",
+                    rasterized=X[i_final:].size > RASTER_POINTS,
                 )
             )
         ax.scatter(X[0], Y[0], s=14, facecolors="white", edgecolors=cols, zorder=5, gid="start")
@@ -699,7 +764,8 @@ def fig_safety(res: SimulationResult) -> Figure:
         extra: list[Any] = []
         env = step_margin(res)
         if env is not None and np.size(env):
-            a.plot(
+            _series(
+                a,
                 res.step_t,
                 np.where(env > 0, env, tiny),
                 color="0.35",
@@ -786,7 +852,7 @@ def fig_safety(res: SimulationResult) -> Figure:
         )
         # (c) Lyapunov function
         V = np.asarray(res.V, dtype=float)
-        c.plot(res.t, np.where(V > 0, V, np.nan), color="black", lw=1.5, label="V")
+        _series(c, res.t, np.where(V > 0, V, np.nan), color="black", lw=1.5, label="V")
         c.set_yscale("log")
         name = "V_s" if res.problem.gains.K < 0 else "V_b"
         # multirate checks V (a whole-swarm quantity) at its window ends, not at agent steps
@@ -806,7 +872,7 @@ def fig_safety(res: SimulationResult) -> Figure:
         c.set_xlabel(r"time $t$ [s]")
         # (d) order parameter
         q = np.abs(res.q)
-        e.plot(res.t, q, color="black", lw=1.5, label="|q|")
+        _series(e, res.t, q, color="black", lw=1.5, label="|q|")
         target = 1.0 if res.problem.gains.K < 0 else 0.0
         e.axhline(target, color="#009E73", ls="--", lw=1.2, gid="q_target")
         e.set_ylim(-0.03, 1.05)
@@ -1109,7 +1175,7 @@ def fig_overview(res: SimulationResult) -> Figure:
         _time_axis(c, res, "margin", r"$1 - |\mathcal{E}_k|/\delta_T$", "barrier margin (log)")
         c.set_xlabel(r"time $t$ [s]")
         e = axs[3]
-        e.plot(res.t, np.abs(res.q), color="black", lw=1.5)
+        _series(e, res.t, np.abs(res.q), color="black", lw=1.5)
         target = 1.0 if res.problem.gains.K < 0 else 0.0
         e.axhline(target, color="#009E73", ls="--", lw=1.2)
         e.set_ylim(-0.03, 1.05)
@@ -1142,7 +1208,11 @@ def save_figure(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    for fmt in formats:
+    for i, fmt in enumerate(formats):
+        if i == 1 and fig.get_layout_engine() is not None:
+            # the first save laid the figure out (in figure fractions and points, the same
+            # at every dpi): keep it, do not solve the layout again for each format
+            fig.set_layout_engine(None)
         p = out / f"{name}.{fmt}"
         meta = {"Creator": "mobius-formation"}
         if fmt == "pdf":
@@ -1155,6 +1225,20 @@ def save_figure(
     return paths
 
 
+def progress_bar(enabled: bool | None, total: int, desc: str, unit: str):
+    """A ``tqdm`` bar on stderr (``None`` when off; ``enabled=None``: when stderr is a
+    terminal), for figures and animation frames."""
+    import sys
+
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, leave=False, file=sys.stderr)
+
+
 def plot_result(
     res: SimulationResult,
     out_dir: str | Path | None = None,
@@ -1162,6 +1246,7 @@ def plot_result(
     figures: Iterable[str] | None = None,
     formats: Iterable[str] = ("png", "pdf"),
     dpi: float | None = None,
+    progress: bool | None = False,
 ) -> dict[str, Figure]:
     """Make the figure set of a result and optionally save it.
 
@@ -1176,6 +1261,8 @@ def plot_result(
         File formats (any matplotlib supports; default PNG and PDF).
     dpi : float or None
         Raster resolution (default 150).
+    progress : bool or None
+        Show a progress bar, one step per figure (``None``: when stderr is a terminal).
 
     Returns
     -------
@@ -1188,9 +1275,18 @@ def plot_result(
         raise ValueError(f"figures: unknown {unknown}; available: {list(FIGURES)}")
     formats = tuple(formats)
     out: dict[str, Figure] = {}
-    for name in names:
-        fig = _MAKERS[name](res)
-        if out_dir is not None:
-            save_figure(fig, out_dir, name, formats, dpi)
-        out[name] = fig
+    bar = progress_bar(progress, len(names), "figures", "fig")
+    try:
+        for name in names:
+            if bar is not None:
+                bar.set_postfix_str(name)
+            fig = _MAKERS[name](res)
+            if out_dir is not None:
+                save_figure(fig, out_dir, name, formats, dpi)
+            out[name] = fig
+            if bar is not None:
+                bar.update()
+    finally:
+        if bar is not None:
+            bar.close()
     return out
