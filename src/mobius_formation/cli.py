@@ -15,7 +15,7 @@ from typing import Annotated
 
 import typer
 
-from .feasibility import check_feasibility
+from .feasibility import check_feasibility, gains_scaling
 from .results import json_safe, write_results
 from .scenario import ScenarioError, builtin_scenarios, load_scenario, simulation_settings
 from .simulate import simulate
@@ -78,25 +78,47 @@ def _fmt_check(problem, report) -> str:
         f"{g.image_fence_radius:.6g}; delta_T = {g.delta_T:.6g}; sigma = {g.sigma:.6g}"
     )
     gn = problem.gains
-    if not g.concentric:
-        a = abs(g.alpha)
-        vmin = g.orbit_radius * gn.s_d * (1 - a) ** 2 / abs(g.alpha * (1 - a * a))
-        vmax = g.orbit_radius * gn.s_d * (1 + a) ** 2 / abs(g.alpha * (1 - a * a))
-        lines.append(
-            f"  on the orbit, s_d = {gn.s_d:g} means physical speeds {vmin:.4g} .. {vmax:.4g} m/s"
-        )
+    sc = gains_scaling(problem)
+    v, band, mE = sc["speed_on_orbit_m_s"], sc["speed_band_m_s"], sc["metres_per_unit_E"]
+    lines.append(
+        f"  on the orbit, s_d = {gn.s_d:g} 1/s means physical speeds {v[0]:.4g} .. {v[1]:.4g} m/s"
+        f" (the speed barrier allows {band[0]:.4g} .. {band[1]:.4g} m/s); one orbit takes "
+        f"{sc['orbit_period_s']:.4g} s"
+    )
+    lines.append(
+        f"  kappa2 = {gn.kappa2:g} 1/s: speed errors decay with time constant 1/kappa2 = "
+        f"{sc['tau_speed_s']:.3g} s"
+    )
+    lines.append(
+        f"  kappa1 = {gn.kappa1:g}: near the orbit the barrier pulls |E| back at "
+        f"kappa1/delta_T^2 = {2 / sc['tau_barrier_s']:.3g}/s (|E| decays with time constant "
+        f"{sc['tau_barrier_s']:.3g} s); |E| = 0.01 is {0.01 * mE[0] * 100:.3g} .. "
+        f"{0.01 * mE[1] * 100:.3g} cm here"
+    )
+    lines.append(
+        f"  K = {gn.K:g}: phase coupling |K| lambda_max/sigma^2 = {sc['phase_rate_per_s']:.3g}/s; "
+        f"slowest orbit-error mode ~{sc['tau_orbit_slow_s']:.4g} s (linearised)"
+    )
     lines.append("")
     lines.append(
-        " k |  r0 (m)            |r0|   v0     theta0  |  rho0              |rho0|  "
-        "s0      gamma0   psi0    | |E0|    |s~0|   | feasible"
+        " k |     x0      y0   |z0|     v0  theta0 |  Re rho0 Im rho0  |rho0|      s0  gamma0"
+        "    psi0 |   |E0|   |s~0| | feasible"
+    )
+    lines.append(
+        "   |    (m)     (m)  (nrm)  (m/s)   (deg) |    (nrm)   (nrm)   (nrm)   (1/s)   (deg)"
+        "   (deg) |  (nrm)   (1/s) |"
     )
     for a in report.agents:
         lines.append(
-            f"{a['agent']:2d} | {a['r0'][0]:+6.2f}{a['r0'][1]:+6.2f}i  {a['abs_r0']:6.3f} "
-            f"{a['v0']:6.3f} {a['theta0_deg']:7.2f}  | {a['rho0'][0]:+6.3f}{a['rho0'][1]:+6.3f}i"
-            f"  {a['abs_rho0']:6.3f} {a['s0']:6.4f} {a['gamma0_deg']:7.2f} {a['psi0_deg']:7.2f}"
-            f" | {a['abs_E0']:.4f}  {a['abs_s_err0']:.4f}  | {'yes' if a['feasible'] else 'NO'}"
+            f"{a['agent']:2d} | {a['r0'][0]:+7.3f} {a['r0'][1]:+7.3f} {a['abs_r0']:6.3f} "
+            f"{a['v0']:6.3f} {a['theta0_deg']:7.2f} | {a['rho0'][0]:+8.4f} {a['rho0'][1]:+7.4f}"
+            f" {a['abs_rho0']:7.4f} {a['s0']:7.4f} {a['gamma0_deg']:7.2f} {a['psi0_deg']:7.2f}"
+            f" | {a['abs_E0']:6.4f}  {a['abs_s_err0']:6.4f} | {'yes' if a['feasible'] else 'NO'}"
         )
+    lines.append(
+        "   (nrm: normalised frame, lengths / r_d; |z0| = |p0 - c_d| / r_d; rho, E, s in the "
+        "transformed plane)"
+    )
     if report.V0 is not None:
         b = report.bounds
         lines.append("")
@@ -134,6 +156,7 @@ def check(
             "agents": report.agents,
             "V0": report.V0,
             "bounds": report.bounds,
+            "scaling": {k: v for k, v in gains_scaling(problem).items() if k != "warnings"},
         }
         typer.echo(json.dumps(json_safe(out), indent=2))
     else:

@@ -22,7 +22,7 @@ from .lyapunov import lyapunov_V, post_design_bounds
 from .planes import to_transformed
 from .problem import Problem
 
-__all__ = ["FeasibilityReport", "check_feasibility", "chi_appendix_form"]
+__all__ = ["FeasibilityReport", "check_feasibility", "chi_appendix_form", "gains_scaling"]
 
 
 def chi_appendix_form(alpha: float, r: np.ndarray) -> np.ndarray:
@@ -39,6 +39,95 @@ def chi_appendix_form(alpha: float, r: np.ndarray) -> np.ndarray:
     den = 1 + 2 * alpha * m * np.cos(ph) + alpha**2 * m**2 * np.cos(2 * ph)
     const = 0.0 if alpha * (1 - alpha**2) > 0 else math.pi
     return const - np.arctan2(num, den)
+
+
+def gains_scaling(problem: Problem, v_max: float | None = None) -> dict:
+    """What the transformed-plane gains mean physically in this geometry, and warnings.
+
+    The gains act in the transformed plane of the normalised frame; the Möbius map scales
+    lengths by ``|f'(z)|`` (which varies around the orbit) and the normalisation by ``r_d``,
+    while time is unchanged.  Linearising Theorem 1's closed loop about the circular motion
+    (``s_k = s_d``, ``E_k`` small, so ``D_k ~ delta_T^2``) in the heading frame
+    ``E_k = e^{i gamma_k} (x_k + i y_k)``, with phases ``phi`` about their common value and a
+    Laplacian eigenvalue ``l``::
+
+        x' = -a x + b phi + w0 y,   y' = -w0 x,   sigma phi' = a x - b phi,
+
+    where ``a = kappa1 / delta_T^2`` (barrier rate), ``w0 = s_d / |sigma|`` (turn rate of the
+    orbit) and ``b = |K| l / |sigma|``.  Its characteristic polynomial is
+    ``s^3 + (a + c) s^2 + w0^2 s + w0^2 c`` with ``c = |K| l / sigma^2``; for ``l = 0`` (all
+    ``E_k`` alike) the orbit error decays at rate ``a / 2``, and for ``l > 0`` a slow pair
+    near ``+-i w0`` decays at rate ``a w0^2 / (2 (w0^2 + (a + c)^2))`` (first order in ``a w0``
+    over ``w0^2 + (a + c)^2``), slowest for ``l = lambda_max``; ``tau_orbit_slow_s`` is the
+    inverse of the slowest decay rate of this 3 x 3 system at ``l = lambda_max``.  So a phase
+    coupling ``|K|`` strong against ``sigma^2`` locks the phases and leaves the orbit error to
+    decay slowly.
+    (For balancing the same bound on the curvature of ``U``, ``lambda_max``, is used.)
+
+    Parameters
+    ----------
+    problem : Problem
+    v_max : float or None
+        The robot's forward-speed limit [m/s]; the physical speeds are checked against it.
+
+    Returns
+    -------
+    dict
+        ``orbit_period_s`` (``2 pi |sigma| / s_d``), ``speed_on_orbit_m_s`` (``[min, max]`` of
+        ``r_d s_d / |f'|`` around the orbit), ``speed_band_m_s`` (what the speed barrier
+        ``|s - s_d| < delta_S`` allows on the orbit), ``metres_per_unit_E`` (``r_d / |f'|``
+        range: one unit of ``|E_k|`` in metres), ``tau_speed_s`` (``1 / kappa2``),
+        ``tau_barrier_s`` (``2 delta_T^2 / kappa1``), ``phase_rate_per_s`` (``|K| lambda_max
+        / sigma^2``), ``tau_orbit_slow_s`` (the slow mode above) and ``warnings``.
+    """
+    from .convergence import orbit_period
+
+    geom, g = problem.geometry, problem.gains
+    z = np.exp(1j * np.linspace(0.0, 2 * np.pi, 721))
+    fp = np.abs(geom.f_prime(z))
+    rd = geom.orbit_radius
+    speed = [float(rd * g.s_d / fp.max()), float(rd * g.s_d / fp.min())]
+    band = [float(rd * (g.s_d - g.delta_S) / fp.max()), float(rd * (g.s_d + g.delta_S) / fp.min())]
+    sig = abs(geom.sigma)
+    a = g.kappa1 / geom.delta_T**2
+    w0 = g.s_d / sig
+    c = abs(g.K) * problem.graph.lambda_max / sig**2
+    # slowest decay of the linear system in (x, y, sigma phi) for l = lambda_max (the closed
+    # form above is its first-order value; the eigenvalues also cover weak coupling)
+    M = np.array([[-a, w0, c], [-w0, 0.0, 0.0], [a, 0.0, -c]])
+    rates = -np.linalg.eigvals(M).real
+    rates = rates[rates > 1e-12 * max(a, w0, c)]
+    slow = float(rates.min()) if rates.size else 0.0
+    tau_slow = 1.0 / slow if slow > 0 else math.inf
+    out = {
+        "orbit_period_s": orbit_period(geom.sigma, g.s_d),
+        "speed_on_orbit_m_s": speed,
+        "speed_band_m_s": band,
+        "metres_per_unit_E": [float(rd / fp.max()), float(rd / fp.min())],
+        "tau_speed_s": 1.0 / g.kappa2,
+        "tau_barrier_s": 2.0 / a,
+        "phase_rate_per_s": c,
+        "tau_orbit_slow_s": tau_slow,
+        "warnings": [],
+    }
+    warn = out["warnings"]
+    if tau_slow > problem.t_final:
+        warn.append(
+            f"control: in this geometry (sigma = {geom.sigma:.4g}, delta_T = "
+            f"{geom.delta_T:.4g}) the gains leave a slow orbit-error mode with time constant "
+            f"~{tau_slow:.4g} s (linearised, gains_scaling), longer than the horizon "
+            f"t_final = {problem.t_final:g} s: the orbit error may not converge within the run "
+            f"(phase coupling |K| lambda_max / sigma^2 = {c:.3g}/s against the barrier rate "
+            f"kappa1/delta_T^2 = {a:.3g}/s and the turn rate s_d/sigma = {w0:.3g} rad/s; a "
+            "smaller |K| or a larger kappa1 speeds it up)"
+        )
+    if v_max is not None and band[1] > v_max:
+        warn.append(
+            f"control.s_d: on the orbit the speed barrier allows up to {band[1]:.3g} m/s "
+            f"(steady {speed[0]:.3g} .. {speed[1]:.3g} m/s) but the robot's limit is "
+            f"{v_max:g} m/s"
+        )
+    return out
 
 
 @dataclass
@@ -174,6 +263,7 @@ def check_feasibility(problem: Problem) -> FeasibilityReport:
                 "reasons": reasons,
             }
         )
+    warnings += gains_scaling(problem)["warnings"]
     V0 = None
     bounds = None
     if all(a["feasible"] for a in agents):
