@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Middleware for the robot tests (issue 5), idempotent and quick when already done:
+# Middleware for the ROS 1 robot tests, an explicit system step (root or sudo for apt-get;
+# .ci/run runs it, scripts/test.sh only with SETUP_ROS=1), idempotent and quick when done:
 #  * Debian's ROS 1 packages (rospy, rosmaster, message packages, roslaunch/rostopic tools);
 #  * a second venv, .venv-ros1, on Debian's /usr/bin/python3 with --system-site-packages (rospy
 #    imports only there), with this project installed editable plus its "ros" extra.

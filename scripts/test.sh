@@ -1,13 +1,19 @@
 #!/usr/bin/env bash
-# Install everything the tests need, from scratch, and run them.
-# This is the README's test command; .ci/run calls it.
+# Install the project with its test dependencies (in .venv, no root needed) and run ruff and
+# the tests.  This is the README's test command; .ci/run calls it after scripts/setup-ros.sh.
+#
+# The ROS 1 tests need Debian's rospy, a system install (root or sudo) that this script does
+# not do by itself: run `bash scripts/setup-ros.sh` once, or `SETUP_ROS=1 bash scripts/test.sh`.
+# Without it they are skipped, with the reason (in CI, CI=true, they fail instead).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PY=${PYTHON:-python3}
-# --- optional system setup (middleware for the robot tests); see scripts/setup-ros.sh -------
-if [ -x scripts/setup-ros.sh ]; then
-    scripts/setup-ros.sh
+if [ "${SETUP_ROS:-0}" = "1" ]; then
+    bash scripts/setup-ros.sh
+elif [ ! -x .venv-ros1/bin/python ]; then
+    echo "test.sh: ROS 1 is not set up; its tests will be skipped" \
+        "(bash scripts/setup-ros.sh installs it, as root or with sudo)" >&2
 fi
 # --- the project and its test dependencies ------------------------------------------------
 if [ ! -x .venv/bin/python ]; then

@@ -53,7 +53,11 @@ def ros2_env():
 
 @pytest.fixture(scope="module")
 def ros1_env(tmp_path_factory):
-    _require(ROS1_PY.exists(), f"{ROS1_PY} missing (run scripts/setup-ros.sh)")
+    _require(
+        ROS1_PY.exists(),
+        f"ROS 1 is not set up ({ROS1_PY} missing): rospy comes from Debian's packages, a "
+        "system install; run `bash scripts/setup-ros.sh` once (as root or with sudo)",
+    )
     _require(shutil.which("rosmaster") is not None, "rosmaster missing (python3-rosmaster)")
     r = subprocess.run(
         [str(ROS1_PY), "-c", "import rospy, geometry_msgs.msg"], capture_output=True, text=True
