@@ -265,9 +265,9 @@ def test_cli_plot_replots_saved_result(res, tmp_path):
     assert r.exit_code == 2
 
 
-def test_swarm_figures_draw_collections_and_one_legend_entry():
+def test_swarm_figures_draw_collections_and_a_colour_bar():
     """Above MANY_AGENTS agents every per-agent panel is one collection (not N lines) and the
-    legend has a single swarm entry (1,000 entries collapsed the layout and took minutes)."""
+    agents are on a colour bar (1,000 legend entries collapsed the layout and took minutes)."""
     from matplotlib.collections import LineCollection
 
     from mobius_formation.graphs import ring
@@ -290,7 +290,9 @@ def test_swarm_figures_draw_collections_and_one_legend_entry():
     np.testing.assert_allclose(paths.get_segments()[7][:, 0], res.x[:, 7])  # agent 7's path
     assert len(ax.get_lines()) < 5  # no per-agent Line2D
     labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
-    assert f"{n} agents (colours cycle)" in labels and "agent 0" not in labels
+    assert "agent 0" not in labels  # agents are on a colour bar instead
+    cbar = _ax(fig, "agent_colorbar")
+    assert f"{n} agents" in cbar.get_ylabel()
     saf = fig_safety(res)
     assert "window end" in _ax(saf, "V").get_title(loc="left")
 
@@ -332,4 +334,85 @@ def test_plot_of_one_figure_says_one_file_and_shows_progress(res, tmp_path):
     )
     assert r.exit_code == 0, r.output
     assert "wrote 1 file: " in r.output and "files" not in r.output
-    assert "1/1" in r.output  # the bar (stderr is mixed into the output here)
+    assert "figures:" in r.output and "/1 " in r.output  # the bar (stderr mixed in here)
+
+
+def test_robust_limits_clip_a_spike_and_mark_it():
+    from mobius_formation.plotting import robust_limits
+
+    t = np.linspace(0.0, 100.0, 1001)
+    Y = np.column_stack([0.3 * np.sin(t), 0.2 * np.cos(t)])
+    assert robust_limits(t, Y) is None  # nothing to clip
+    Y[0, 0] = 13.0  # the t = 0 spike
+    lo, hi = robust_limits(t, Y)
+    # 1st-99th percentile after the first 5 % (+-0.3 amplitude), padded by 15 % of the span
+    assert 0.29 < hi < 0.45 and -0.45 < lo < -0.29
+    Y[500, 1] = 0.5  # a later peak within one span: shown, not clipped
+    assert robust_limits(t, Y)[1] >= 0.5
+
+
+def test_omega_panel_is_scaled_by_steady_values_with_spike_marked():
+    from mobius_formation.plotting import fig_original_plane
+
+    pr = load_scenario("paper-sync").replace(t_final=60.0, samples=601)
+    r = simulate(pr, progress=False)
+    om = r.omega.copy()
+    om[0, 2] = 13.0  # a t = 0 spike as large as the issue's
+    fig = fig_original_plane(dataclasses.replace(r, omega=om))
+    ax = _ax(fig, "omega")
+    assert ax.get_ylim()[1] < 2.0
+    mk = _by_gid(ax, "off_scale")
+    assert mk.get_xdata()[0] == 0.0
+    assert "+13 (t = 0 s)" in ax.get_title(loc="left")
+
+
+def test_twelve_agents_get_a_colour_bar_not_a_wrapped_legend():
+    from mobius_formation.graphs import ring
+    from mobius_formation.plotting import COLORBAR_AGENTS, agent_colors
+    from mobius_formation.problem import Problem, random_feasible_state
+
+    base = load_scenario("paper-sync")
+    n = 12
+    assert n > COLORBAR_AGENTS
+    init = random_feasible_state(base.geometry, base.gains, n, seed=2, error_fraction=0.3)
+    r = simulate(
+        Problem(base.geometry, ring(n), base.gains, init, t_final=5.0, samples=51),
+        progress=False,
+    )
+    figs = plot_result(r, figures=["fig_original_plane", "fig_safety"])
+    for fig in figs.values():
+        labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+        assert not any(lb.startswith("agent") for lb in labels)
+        _ax(fig, "agent_colorbar")
+    cols = agent_colors(n)
+    ax = _ax(figs["fig_original_plane"], "u")
+    for k in (0, 11):
+        assert mcolors.same_color(_agent_line(ax, k).get_color(), cols[k])
+    assert len({mcolors.to_hex(c) for c in cols}) == n
+
+
+def test_keep_out_disc_is_called_so_and_its_band_is_in_view():
+    from mobius_formation.plotting import _physical_view, fig_original_plane
+
+    pr = load_scenario("examples/keep-out-disc.toml").replace(t_final=5.0, samples=51)
+    r = simulate(pr, progress=False)
+    fig = fig_original_plane(r)
+    labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert any("keep-out disc" in lb for lb in labels)
+    assert not any("geofence" in lb for lb in labels)
+    # the band's outer edge, pulled back to the physical plane, lies inside the view
+    g = r.problem.geometry
+    w = max(g.rho_bounds()) * np.exp(1j * np.linspace(0, 2 * np.pi, 50))
+    edge = g.to_physical(g.f_inv(w))
+    x0, x1, y0, y1 = _physical_view(r)
+    assert np.all((edge.real > x0) & (edge.real < x1) & (edge.imag > y0) & (edge.imag < y1))
+
+
+def test_chart_handoff_is_a_legend_entry_not_a_label_over_the_curves():
+    bal = load_scenario("paper-balancing").replace(t_final=90.0, samples=91)
+    r = simulate(bal, progress=False)
+    assert r.diagnostics.handoff is not None
+    fig = plot_result(r, figures=["fig_safety"])["fig_safety"]
+    labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert any(lb.startswith("hand-over to barrier charts (t = ") for lb in labels)
+    assert not [t for t in _ax(fig, "margin").texts if "barrier charts" in t.get_text()]

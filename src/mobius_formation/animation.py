@@ -157,7 +157,7 @@ class _Scene:
             handles = [self.trails[0][k] for k in range(n)]
             for k, h in enumerate(handles):
                 h.set_label(agent_label(k))
-        extra = _circle_handles(None)[:2]
+        extra = _circle_handles(None, geom.nesting != "geofence")[:2]
         items = len(handles) + len(extra)
         self.fig.legend(
             handles=handles + extra,

@@ -61,7 +61,10 @@ __all__ = [
     "STYLE",
     "style",
     "agent_color",
+    "agent_colors",
     "agent_label",
+    "robust_limits",
+    "COLORBAR_AGENTS",
     "barrier_margin",
     "step_margin",
     "margin_from_D_ratio",
@@ -141,11 +144,36 @@ def style():
 
 
 def agent_color(k: int) -> str:
-    """Colour of agent ``k`` (0-based); cycles through :data:`PALETTE`."""
+    """Colour of agent ``k`` (0-based) for up to :data:`COLORBAR_AGENTS` agents; cycles
+    through :data:`PALETTE` (then the line style changes)."""
     return PALETTE[k % len(PALETTE)]
 
 
-def _agent_ls(k: int) -> str:
+#: Above this many agents, agents are coloured along a colour map with a colour bar
+#: ("agent" index) instead of one legend entry each (a 12-entry legend wrapped among the
+#: circle entries).
+COLORBAR_AGENTS = 10
+_AGENT_CMAP = "viridis"
+
+
+def _agent_cmap():
+    return mpl.colors.LinearSegmentedColormap.from_list(
+        "agents", mpl.colormaps[_AGENT_CMAP](np.linspace(0.0, 0.88, 256))
+    )
+
+
+def agent_colors(n: int) -> list:
+    """Colours of agents ``0..n-1``: :func:`agent_color` up to :data:`COLORBAR_AGENTS`
+    agents, else evenly along a colour map (shown as a colour bar)."""
+    if n <= COLORBAR_AGENTS:
+        return [agent_color(k) for k in range(n)]
+    cmap = _agent_cmap()
+    return [cmap(x) for x in np.linspace(0.0, 1.0, n)]
+
+
+def _agent_ls(k: int, n: int = 0) -> str:
+    if n > COLORBAR_AGENTS:
+        return "-"
     return _LINESTYLES[(k // len(PALETTE)) % len(_LINESTYLES)]
 
 
@@ -248,8 +276,8 @@ def _circle(ax: Axes, center: complex, radius: float, **kw) -> Circle:
 MANY_AGENTS = 20
 
 
-def _agent_colors(n: int) -> list[str]:
-    return [agent_color(k) for k in range(n)]
+def _agent_colors(n: int) -> list:
+    return agent_colors(n)
 
 
 #: Time series are decimated to this many bins along the time axis (at least the pixel width
@@ -316,13 +344,80 @@ def _agent_lines(ax: Axes, t: np.ndarray, Y: np.ndarray, **kw) -> list[Any]:
         ax.autoscale_view()
         return [lc]
     lines = []
-    for k in range(Y.shape[1]):
+    n = Y.shape[1]
+    cols = agent_colors(n)
+    for k in range(n):
         i = keep[k]
         (ln,) = ax.plot(
-            t[i], Y[i, k], color=agent_color(k), ls=_agent_ls(k), label=agent_label(k), **kw
+            t[i], Y[i, k], color=cols[k], ls=_agent_ls(k, n), label=agent_label(k), **kw
         )
         lines.append(ln)
     return lines
+
+
+def robust_limits(
+    t: np.ndarray, Y: np.ndarray, transient: float = 0.05, pct: tuple = (1.0, 99.0)
+) -> tuple[float, float] | None:
+    """y limits from the ``pct`` percentiles of ``Y`` after the first ``transient`` fraction
+    of the run (padded by 15 % of their span; widened to take in every sample less than one
+    span beyond), or ``None`` when every sample fits anyway.
+
+    The controls ``u``, ``omega`` (and ``nu``, ``Omega``) start with a spike at ``t = 0``
+    (e.g. +-13 rad/s in paper-sync) that would flatten the steady values to a line.
+    """
+    t, Y = np.asarray(t, dtype=float), np.asarray(Y, dtype=float)
+    if t.size < 3:
+        return None
+    after = t >= t[0] + transient * (t[-1] - t[0])
+    vals = Y[after]
+    vals = vals[np.isfinite(vals)]
+    if vals.size < 2:
+        return None
+    lo, hi = np.percentile(vals, pct)
+    span = hi - lo
+    if not span > 0:
+        span = max(abs(hi), 1e-12)
+    lo, hi = lo - 0.15 * span, hi + 0.15 * span
+    # values less than one span beyond the percentiles are shown, not clipped: only spikes
+    # that would more than double the range are
+    allv = Y[np.isfinite(Y)]
+    near = allv[(allv >= lo - span) & (allv <= hi + span)]
+    hi = max(hi, float(near.max()) + 0.05 * span)
+    lo = min(lo, float(near.min()) - 0.05 * span)
+    if allv.min() >= lo and allv.max() <= hi:
+        return None
+    return float(lo), float(hi)
+
+
+def _clip_to_robust(ax: Axes, t: np.ndarray, Y: np.ndarray) -> str:
+    """Apply :func:`robust_limits` to ``ax``; mark each off-scale extreme with a triangle on
+    the axes' edge (gid ``"off_scale"``); return a note for the title ("" if nothing clipped)."""
+    lim = robust_limits(t, Y)
+    if lim is None:
+        return ""
+    lo, hi = lim
+    ax.set_ylim(lo, hi)
+    Y = np.asarray(Y, dtype=float)
+    notes = []
+    for sign, edge, mk in ((1, hi, "^"), (-1, lo, "v")):
+        j = np.nanargmax(sign * Y)
+        i, k = np.unravel_index(j, Y.shape)
+        v = Y[i, k] if Y.ndim == 2 else Y[i]
+        if sign * v <= sign * edge:
+            continue
+        ax.plot(
+            [t[i]],
+            [edge],
+            ls="none",
+            marker=mk,
+            color="black",
+            ms=7,
+            clip_on=False,
+            zorder=7,
+            gid="off_scale",
+        )
+        notes.append(f"{mk.replace('^', '▲').replace('v', '▼')} {v:+.3g} (t = {t[i]:.3g} s)")
+    return "\noff scale: " + ", ".join(notes) if notes else ""
 
 
 def _series(ax: Axes, t: np.ndarray, y: np.ndarray, **kw) -> Any:
@@ -353,20 +448,28 @@ def _scaled_axis(ax: Axes, data: np.ndarray, label: str, unit: str) -> None:
 
 
 def _agent_legend(fig: Figure, n: int, extra: Sequence[Any] = ()) -> None:
-    """Figure legend below the panels: one entry per agent, then the other artists (for more
-    than ``MANY_AGENTS`` agents one entry for all of them)."""
+    """Figure legend below the panels: one entry per agent, then the other artists; for more
+    than :data:`COLORBAR_AGENTS` agents a colour bar of the agents (right) and a legend of the
+    other artists."""
     extra = list(extra)
-    if n > MANY_AGENTS:
-        swarm = Line2D([], [], color="0.4", lw=2, label=f"{n} agents (colours cycle)")
-        fig.legend(
-            handles=[swarm] + extra,
-            loc="outside lower center",
-            ncol=min(1 + len(extra), 10),
-            frameon=False,
-        )
+    if n > COLORBAR_AGENTS:
+        norm = mpl.colors.BoundaryNorm(np.arange(n + 1) - 0.5, 256)
+        sm = mpl.cm.ScalarMappable(norm=norm, cmap=_agent_cmap())
+        cb = fig.colorbar(sm, ax=fig.axes, location="right", shrink=0.85, aspect=30, pad=0.01)
+        cb.set_label(f"agent ({n} agents)")
+        cb.ax.set_gid("agent_colorbar")
+        cb.ax.yaxis.set_major_locator(mpl.ticker.MaxNLocator(integer=True, nbins=8))
+        cb.ax.minorticks_off()
+        if extra:
+            fig.legend(
+                handles=extra,
+                loc="outside lower center",
+                ncol=min(len(extra), 10),
+                frameon=False,
+            )
         return
     agents: list[Any] = [
-        Line2D([], [], color=agent_color(k), ls=_agent_ls(k), lw=2, label=agent_label(k))
+        Line2D([], [], color=agent_color(k), ls=_agent_ls(k, n), lw=2, label=agent_label(k))
         for k in range(n)
     ]
     if n + len(extra) <= 8 or not extra:
@@ -439,13 +542,14 @@ def _trajectories(ax: Axes, X: np.ndarray, Y: np.ndarray, gid: str, i_final: int
         ax.scatter(X[-1], Y[-1], s=12, marker="s", c=cols, zorder=6, gid="end")
         ax.autoscale_view()
         return
+    cols = agent_colors(n)
     for k in range(n):
-        col = agent_color(k)
+        col = cols[k]
         ax.plot(
             X[:, k],
             Y[:, k],
             color=col,
-            ls=_agent_ls(k),
+            ls=_agent_ls(k, n),
             lw=0.8 if faded else 1.1,
             alpha=0.45 if faded else 0.9,
             label=agent_label(k),
@@ -455,7 +559,7 @@ def _trajectories(ax: Axes, X: np.ndarray, Y: np.ndarray, gid: str, i_final: int
                 X[i_final:, k],
                 Y[i_final:, k],
                 color=col,
-                ls=_agent_ls(k),
+                ls=_agent_ls(k, n),
                 lw=2.0,
                 zorder=4,
                 gid=f"final {k}",
@@ -500,13 +604,17 @@ def _band_handle() -> Patch:
     )
 
 
-def _circle_handles(transformed: bool | None) -> list[Any]:
+def _circle_handles(transformed: bool | None, keep_out: bool = False) -> list[Any]:
+    """Legend entries of the two circles and the band; ``keep_out``: ``C'`` is a keep-out
+    disc (the permitted region lies outside it), not a geofence."""
+    what = "keep-out disc" if keep_out else "geofence"
     if transformed is None:
-        c, cp = r"$\mathcal{C}$, $f(\mathcal{C})$", r"$\mathcal{C}'$, $f(\mathcal{C}')$"
+        c = r"$\mathcal{C}$, $f(\mathcal{C})$"
+        cp = what + r" $\mathcal{C}'$, $f(\mathcal{C}')$"
     elif transformed:
         c, cp = r"$f(\mathcal{C})$", r"$f(\mathcal{C}')$"
     else:
-        c, cp = r"orbit $\mathcal{C}$", r"geofence $\mathcal{C}'$"
+        c, cp = r"orbit $\mathcal{C}$", what + r" $\mathcal{C}'$"
     return [
         Line2D([], [], color=_C_COLOR, ls=_C_LS, label=c),
         Line2D([], [], color=_CP_COLOR, lw=2, label=cp),
@@ -542,7 +650,7 @@ def _physical_circles(
     rgba = np.zeros(band.shape + (4,))
     rgba[band] = mpl.colors.to_rgba(_BAND_COLOR, _BAND_ALPHA)
     ax.imshow(rgba, extent=view, origin="lower", interpolation="bilinear", zorder=0, aspect="auto")
-    return _circle_handles(False)
+    return _circle_handles(False, geom.nesting != "geofence")
 
 
 def _transformed_circles(ax: Axes, geom: Geometry) -> list[Any]:
@@ -562,10 +670,20 @@ def _physical_view(res: SimulationResult, pad: float = 0.06) -> tuple[float, flo
     else:
         c, r = geom.orbit_center, 1.2 * geom.orbit_radius
     X, Y = np.asarray(res.x), np.asarray(res.y)
-    lo_x = min(c.real - r, float(np.nanmin(X)))
-    hi_x = max(c.real + r, float(np.nanmax(X)))
-    lo_y = min(c.imag - r, float(np.nanmin(Y)))
-    hi_y = max(c.imag + r, float(np.nanmax(Y)))
+    pts = [X.ravel(), Y.ravel()]
+    if not geom.band_contains_infinity_image:
+        # the band |E| < delta_T pulled back (for a keep-out disc it reaches beyond the orbit)
+        w = np.exp(1j * np.linspace(0.0, 2 * np.pi, 181))
+        with np.errstate(all="ignore"):
+            band = geom.to_physical(
+                geom.f_inv(np.concatenate([r_ * w for r_ in geom.rho_bounds()]))
+            )
+        band = band[np.isfinite(band)]
+        pts = [np.concatenate([pts[0], band.real]), np.concatenate([pts[1], band.imag])]
+    lo_x = min(c.real - r, float(np.nanmin(pts[0])))
+    hi_x = max(c.real + r, float(np.nanmax(pts[0])))
+    lo_y = min(c.imag - r, float(np.nanmin(pts[1])))
+    hi_y = max(c.imag + r, float(np.nanmax(pts[1])))
     px, py = pad * (hi_x - lo_x), pad * (hi_y - lo_y)
     return lo_x - px, hi_x + px, lo_y - py, hi_y + py
 
@@ -617,10 +735,16 @@ def fig_original_plane(res: SimulationResult) -> Figure:
         )
         axes[0].set_ylim(bottom=0)
         _agent_lines(axes[1], res.t, res.u)
-        _time_axis(axes[1], res, "u", r"$u_k$ [m/s$^2$]", r"(c) acceleration control $u_k$")
+        note = _clip_to_robust(axes[1], res.t, res.u)
+        _time_axis(axes[1], res, "u", r"$u_k$ [m/s$^2$]", r"(c) acceleration control $u_k$" + note)
         _agent_lines(axes[2], res.t, res.omega)
+        note = _clip_to_robust(axes[2], res.t, res.omega)
         _time_axis(
-            axes[2], res, "omega", r"$\omega_k$ [rad/s]", r"(d) turn-rate control $\omega_k$"
+            axes[2],
+            res,
+            "omega",
+            r"$\omega_k$ [rad/s]",
+            r"(d) turn-rate control $\omega_k$" + note,
         )
         axes[2].set_xlabel(r"time $t$ [s]")
         for a in axes[:2]:
@@ -666,9 +790,11 @@ def fig_transformed_plane(res: SimulationResult) -> Figure:
             rf"; dashed: barrier $\delta_T = {geom.delta_T:.4g}$",
         )
         _agent_lines(axes[1], res.t, res.nu)
-        _time_axis(axes[1], res, "nu", "", r"(c) speed control $\nu_k$")
+        note = _clip_to_robust(axes[1], res.t, res.nu)
+        _time_axis(axes[1], res, "nu", "", r"(c) speed control $\nu_k$" + note)
         _scaled_axis(axes[1], res.nu, r"$\nu_k$", r"s$^{-2}$")
         _agent_lines(axes[2], res.t, res.Omega)
+        note = _clip_to_robust(axes[2], res.t, res.Omega)
         steady = gains.s_d / geom.sigma
         axes[2].axhline(steady, color=_CP_COLOR, lw=1.2, ls="--", gid="Omega_steady")
         _time_axis(
@@ -676,8 +802,8 @@ def fig_transformed_plane(res: SimulationResult) -> Figure:
             res,
             "Omega",
             r"$\Omega_k$ [rad/s]",
-            r"(d) turn-rate control $\Omega_k$; dashed: steady value "
-            rf"$s_d/\sigma = {steady:.4g}$ rad/s",
+            r"(d) turn-rate control $\Omega_k$; dashed: steady "
+            rf"$s_d/\sigma = {steady:.4g}$ rad/s" + note,
         )
         axes[2].set_xlabel(r"time $t$ [s]")
         for a in axes[:2]:
@@ -788,14 +914,15 @@ def fig_safety(res: SimulationResult) -> Figure:
         handoff = getattr(d, "handoff", None)
         if handoff and handoff.get("t") is not None:
             a.axvline(float(handoff["t"]), color="0.3", ls=":", lw=1.2, gid="chart_handoff")
-            a.annotate(
-                " barrier charts →",
-                (float(handoff["t"]), 0.97),
-                xycoords=("data", "axes fraction"),
-                ha="left",
-                va="top",
-                fontsize=8.5,
-                color="0.3",
+            extra.append(
+                Line2D(
+                    [],
+                    [],
+                    color="0.3",
+                    ls=":",
+                    lw=1.2,
+                    label=f"hand-over to barrier charts (t = {float(handoff['t']):.4g} s)",
+                )
             )
         floor = res.engine.get("resolution_floor") if res.engine else None
         if floor and res.status == "barrier_resolution_lost":
@@ -1181,7 +1308,11 @@ def fig_overview(res: SimulationResult) -> Figure:
         e.set_ylim(-0.03, 1.05)
         _time_axis(e, res, "q_abs", r"$|q|$", rf"order parameter $|q|$ → {target:g}")
         e.set_xlabel(r"time $t$ [s]")
-        _agent_legend(fig, res.problem.n, _circle_handles(None) + _marker_handles())
+        _agent_legend(
+            fig,
+            res.problem.n,
+            _circle_handles(None, geom.nesting != "geofence") + _marker_handles(),
+        )
         fig.suptitle(_title(res, "overview"))
     return fig
 
