@@ -3,7 +3,8 @@ paper-balancing timing: ``.venv/bin/python scripts/paper_margins.py``.
 
 For each built-in scenario: closest approach to the barrier (1 - |E|/delta_T, over every
 accepted step), closest approach to the geofence [m], and how long some robot centre is within
-1 mm / 1 cm of the geofence (at the output samples).  Then paper-balancing's wall time with the
+1 mm / 1 cm of the geofence (at the output samples), final |q| and orbit error and the
+convergence verdict (also for paper-sync run to 1500 s).  Then paper-balancing's wall time with the
 default engine (compiled, compiled barrier chart) against the reference (scipy Radau, Python
 barrier chart), measured in this process.
 """
@@ -15,6 +16,12 @@ import time
 import numpy as np
 
 from mobius_formation import load_scenario, simulate
+
+
+def _verdict(d) -> str:
+    if d.time_to_converge is not None:
+        return f"converged by {d.time_to_converge:.1f} s"
+    return d.convergence_note
 
 
 def main() -> None:
@@ -31,8 +38,14 @@ def main() -> None:
             f"{d.min_fence_clearance_agent}, t = {d.min_fence_clearance_time:.1f} s); within "
             f"1 mm {within[1e-3]:.0f} s, within 1 cm {within[1e-2]:.0f} s; |q| "
             f"{d.final_order_parameter:.2g}, orbit error {d.final_max_orbit_error_m:.2g} m, "
-            f"converged by {d.time_to_converge} s"
+            + _verdict(d)
         )
+    long = simulate(load_scenario("paper-sync").replace(t_final=1500.0, samples=15001))
+    d = long.diagnostics
+    print(
+        f"paper-sync to 1500 s: |q| {d.final_order_parameter:.7f}, orbit error "
+        f"{d.final_max_orbit_error_m:.2g} m, " + _verdict(d)
+    )
     p = load_scenario("paper-balancing")
     simulate(p.replace(t_final=10.0, samples=11), progress=False)  # warm-up (JIT cache)
     t0 = time.perf_counter()

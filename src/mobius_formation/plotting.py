@@ -1339,21 +1339,43 @@ def save_figure(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    for i, fmt in enumerate(formats):
-        if i == 1 and fig.get_layout_engine() is not None:
-            # the first save laid the figure out (in figure fractions and points, the same
-            # at every dpi): keep it, do not solve the layout again for each format
-            fig.set_layout_engine(None)
+    formats = list(formats)
+    # PNG first: one Agg draw lays the figure out and renders it (savefig would add a
+    # layout-only draw first); the layout (figure fractions and points, the same at every
+    # dpi) is then kept for the other formats instead of being solved again for each
+    formats.sort(key=lambda f: f != "png")
+    for fmt in formats:
         p = out / f"{name}.{fmt}"
-        meta = {"Creator": "mobius-formation"}
-        if fmt == "pdf":
-            meta["CreationDate"] = None
-        elif fmt == "png":
-            meta = {"Software": "mobius-formation"}
         with style():
-            fig.savefig(p, format=fmt, dpi=dpi, metadata=meta)
+            if fmt == "png":
+                _save_png(fig, p, dpi)
+            else:
+                meta = {"Creator": "mobius-formation"}
+                if fmt == "pdf":
+                    meta["CreationDate"] = None
+                fig.savefig(p, format=fmt, dpi=dpi, metadata=meta)
+        fig.set_layout_engine(None)
         paths.append(p)
     return paths
+
+
+def _save_png(fig: Figure, path: Path, dpi: float | None) -> None:
+    """Render ``fig`` once with Agg at ``dpi`` (default ``savefig.dpi``) and write the PNG."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image, PngImagePlugin
+
+    d = float(dpi if dpi is not None else mpl.rcParams["savefig.dpi"])
+    old = fig.dpi
+    canvas = FigureCanvasAgg(fig)
+    try:
+        fig.set_dpi(d)
+        canvas.draw()
+        img = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba())
+    finally:
+        fig.set_dpi(old)
+    info = PngImagePlugin.PngInfo()
+    info.add_text("Software", "mobius-formation")
+    img.save(path, format="png", pnginfo=info, dpi=(d, d))
 
 
 def progress_bar(enabled: bool | None, total: int, desc: str, unit: str):
