@@ -61,7 +61,10 @@ __all__ = [
     "STYLE",
     "style",
     "agent_color",
+    "agent_colors",
     "agent_label",
+    "robust_limits",
+    "COLORBAR_AGENTS",
     "barrier_margin",
     "step_margin",
     "margin_from_D_ratio",
@@ -75,6 +78,9 @@ __all__ = [
     "fig_overview",
     "plot_result",
     "save_figure",
+    "decimate",
+    "PIXEL_BINS",
+    "progress_bar",
 ]
 
 #: Okabe & Ito's colour-blind-safe palette for the agents (yellow last: weak on white;
@@ -107,10 +113,12 @@ STYLE: dict[str, Any] = {
     "mathtext.fontset": "dejavusans",
     "figure.dpi": 100,
     "savefig.dpi": 150,
-    "savefig.bbox": "tight",
+    # constrained layout already fits the figure; "tight" would draw every figure twice
+    "savefig.bbox": "standard",
     "pdf.fonttype": 3,
     "axes.formatter.limits": (-3, 4),
-    "axes.formatter.use_mathtext": True,
+    # plain tick labels: mathtext ones were parsed one by one (half of the save time)
+    "axes.formatter.use_mathtext": False,
 }
 
 #: Names of the figures :func:`plot_result` makes by default, in order.
@@ -136,11 +144,36 @@ def style():
 
 
 def agent_color(k: int) -> str:
-    """Colour of agent ``k`` (0-based); cycles through :data:`PALETTE`."""
+    """Colour of agent ``k`` (0-based) for up to :data:`COLORBAR_AGENTS` agents; cycles
+    through :data:`PALETTE` (then the line style changes)."""
     return PALETTE[k % len(PALETTE)]
 
 
-def _agent_ls(k: int) -> str:
+#: Above this many agents, agents are coloured along a colour map with a colour bar
+#: ("agent" index) instead of one legend entry each (a 12-entry legend wrapped among the
+#: circle entries).
+COLORBAR_AGENTS = 10
+_AGENT_CMAP = "viridis"
+
+
+def _agent_cmap():
+    return mpl.colors.LinearSegmentedColormap.from_list(
+        "agents", mpl.colormaps[_AGENT_CMAP](np.linspace(0.0, 0.88, 256))
+    )
+
+
+def agent_colors(n: int) -> list:
+    """Colours of agents ``0..n-1``: :func:`agent_color` up to :data:`COLORBAR_AGENTS`
+    agents, else evenly along a colour map (shown as a colour bar)."""
+    if n <= COLORBAR_AGENTS:
+        return [agent_color(k) for k in range(n)]
+    cmap = _agent_cmap()
+    return [cmap(x) for x in np.linspace(0.0, 1.0, n)]
+
+
+def _agent_ls(k: int, n: int = 0) -> str:
+    if n > COLORBAR_AGENTS:
+        return "-"
     return _LINESTYLES[(k // len(PALETTE)) % len(_LINESTYLES)]
 
 
@@ -243,30 +276,155 @@ def _circle(ax: Axes, center: complex, radius: float, **kw) -> Circle:
 MANY_AGENTS = 20
 
 
-def _agent_colors(n: int) -> list[str]:
-    return [agent_color(k) for k in range(n)]
+def _agent_colors(n: int) -> list:
+    return agent_colors(n)
+
+
+#: Time series are decimated to this many bins along the time axis (at least the pixel width
+#: of any time panel at 200 dpi): per bin and agent the first, last, smallest and largest
+#: sample are kept (the M4 rule), so the drawn line is the same at the pixel grid, spikes
+#: included, while 15,000-sample runs draw ~4 points per pixel column instead of ~15.
+PIXEL_BINS = 1500
+
+#: A collection or line with more points than this (after decimation) is rasterised in vector
+#: formats (PDF): the file stays small and fast to open; axes, text and circles stay vector.
+RASTER_POINTS = 50_000
+
+
+def decimate(t: np.ndarray, Y: np.ndarray, bins: int = PIXEL_BINS) -> list[np.ndarray]:
+    """Per-agent sample indices that keep a time series' shape at ``bins`` pixel columns.
+
+    Parameters
+    ----------
+    t : ndarray (T,)
+        Increasing sample times.
+    Y : ndarray (T,) or (T, N)
+    bins : int
+        Number of equal-width time bins.
+
+    Returns
+    -------
+    list of ndarray
+        For each column of ``Y``, increasing indices into ``t``: the first and last sample of
+        every bin, the samples equal to the bin's minimum and maximum (NaN ignored) and every
+        NaN sample (a gap stays a gap).  All indices when ``T <= 4 bins``.
+    """
+    t = np.asarray(t, dtype=float)
+    Y2 = np.asarray(Y, dtype=float).reshape(t.size, -1)
+    T, n = Y2.shape
+    if T <= 4 * bins or not (t[-1] > t[0]):
+        return [np.arange(T)] * n
+    b = np.minimum(((t - t[0]) / (t[-1] - t[0]) * bins).astype(np.int64), bins - 1)
+    starts = np.flatnonzero(np.r_[True, np.diff(b) != 0])
+    ends = np.r_[starts[1:] - 1, T - 1]
+    with np.errstate(invalid="ignore"):
+        lo = np.fmin.reduceat(Y2, starts, axis=0)[b[starts].searchsorted(b)]
+        hi = np.fmax.reduceat(Y2, starts, axis=0)[b[starts].searchsorted(b)]
+        keep = (Y2 == lo) | (Y2 == hi) | np.isnan(Y2)
+    keep[starts] = True
+    keep[ends] = True
+    return [np.flatnonzero(keep[:, k]) for k in range(n)]
 
 
 def _agent_lines(ax: Axes, t: np.ndarray, Y: np.ndarray, **kw) -> list[Any]:
+    t = np.asarray(t)
+    Y = np.asarray(Y)
+    keep = decimate(t, Y)
     if Y.shape[1] > MANY_AGENTS:
-        segs = np.stack([np.broadcast_to(t, Y.T.shape), Y.T], axis=-1)
+        segs = [np.column_stack([t[i], Y[i, k]]) for k, i in enumerate(keep)]
         lc = LineCollection(
-            list(segs),
+            segs,
             colors=_agent_colors(Y.shape[1]),
             linewidths=kw.get("lw", 0.8),
             alpha=0.6,
             gid="agents",
+            rasterized=sum(i.size for i in keep) > RASTER_POINTS,
         )
         ax.add_collection(lc)
         ax.autoscale_view()
         return [lc]
     lines = []
-    for k in range(Y.shape[1]):
+    n = Y.shape[1]
+    cols = agent_colors(n)
+    for k in range(n):
+        i = keep[k]
         (ln,) = ax.plot(
-            t, Y[:, k], color=agent_color(k), ls=_agent_ls(k), label=agent_label(k), **kw
+            t[i], Y[i, k], color=cols[k], ls=_agent_ls(k, n), label=agent_label(k), **kw
         )
         lines.append(ln)
     return lines
+
+
+def robust_limits(
+    t: np.ndarray, Y: np.ndarray, transient: float = 0.05, pct: tuple = (1.0, 99.0)
+) -> tuple[float, float] | None:
+    """y limits from the ``pct`` percentiles of ``Y`` after the first ``transient`` fraction
+    of the run (padded by 15 % of their span; widened to take in every sample less than one
+    span beyond), or ``None`` when every sample fits anyway.
+
+    The controls ``u``, ``omega`` (and ``nu``, ``Omega``) start with a spike at ``t = 0``
+    (e.g. +-13 rad/s in paper-sync) that would flatten the steady values to a line.
+    """
+    t, Y = np.asarray(t, dtype=float), np.asarray(Y, dtype=float)
+    if t.size < 3:
+        return None
+    after = t >= t[0] + transient * (t[-1] - t[0])
+    vals = Y[after]
+    vals = vals[np.isfinite(vals)]
+    if vals.size < 2:
+        return None
+    lo, hi = np.percentile(vals, pct)
+    span = hi - lo
+    if not span > 0:
+        span = max(abs(hi), 1e-12)
+    lo, hi = lo - 0.15 * span, hi + 0.15 * span
+    # values less than one span beyond the percentiles are shown, not clipped: only spikes
+    # that would more than double the range are
+    allv = Y[np.isfinite(Y)]
+    near = allv[(allv >= lo - span) & (allv <= hi + span)]
+    hi = max(hi, float(near.max()) + 0.05 * span)
+    lo = min(lo, float(near.min()) - 0.05 * span)
+    if allv.min() >= lo and allv.max() <= hi:
+        return None
+    return float(lo), float(hi)
+
+
+def _clip_to_robust(ax: Axes, t: np.ndarray, Y: np.ndarray) -> str:
+    """Apply :func:`robust_limits` to ``ax``; mark each off-scale extreme with a triangle on
+    the axes' edge (gid ``"off_scale"``); return a note for the title ("" if nothing clipped)."""
+    lim = robust_limits(t, Y)
+    if lim is None:
+        return ""
+    lo, hi = lim
+    ax.set_ylim(lo, hi)
+    Y = np.asarray(Y, dtype=float)
+    notes = []
+    for sign, edge, mk in ((1, hi, "^"), (-1, lo, "v")):
+        j = np.nanargmax(sign * Y)
+        i, k = np.unravel_index(j, Y.shape)
+        v = Y[i, k] if Y.ndim == 2 else Y[i]
+        if sign * v <= sign * edge:
+            continue
+        ax.plot(
+            [t[i]],
+            [edge],
+            ls="none",
+            marker=mk,
+            color="black",
+            ms=7,
+            clip_on=False,
+            zorder=7,
+            gid="off_scale",
+        )
+        notes.append(f"{mk.replace('^', '▲').replace('v', '▼')} {v:+.3g} (t = {t[i]:.3g} s)")
+    return "\noff scale: " + ", ".join(notes) if notes else ""
+
+
+def _series(ax: Axes, t: np.ndarray, y: np.ndarray, **kw) -> Any:
+    """One decimated line (:func:`decimate`), e.g. ``V(t)`` or ``|q(t)|``."""
+    t, y = np.asarray(t), np.asarray(y)
+    i = decimate(t, y)[0]
+    return ax.plot(t[i], y[i], **kw)[0]
 
 
 def _time_axis(ax: Axes, res: SimulationResult, gid: str, ylabel: str, title: str) -> None:
@@ -290,20 +448,28 @@ def _scaled_axis(ax: Axes, data: np.ndarray, label: str, unit: str) -> None:
 
 
 def _agent_legend(fig: Figure, n: int, extra: Sequence[Any] = ()) -> None:
-    """Figure legend below the panels: one entry per agent, then the other artists (for more
-    than ``MANY_AGENTS`` agents one entry for all of them)."""
+    """Figure legend below the panels: one entry per agent, then the other artists; for more
+    than :data:`COLORBAR_AGENTS` agents a colour bar of the agents (right) and a legend of the
+    other artists."""
     extra = list(extra)
-    if n > MANY_AGENTS:
-        swarm = Line2D([], [], color="0.4", lw=2, label=f"{n} agents (colours cycle)")
-        fig.legend(
-            handles=[swarm] + extra,
-            loc="outside lower center",
-            ncol=min(1 + len(extra), 10),
-            frameon=False,
-        )
+    if n > COLORBAR_AGENTS:
+        norm = mpl.colors.BoundaryNorm(np.arange(n + 1) - 0.5, 256)
+        sm = mpl.cm.ScalarMappable(norm=norm, cmap=_agent_cmap())
+        cb = fig.colorbar(sm, ax=fig.axes, location="right", shrink=0.85, aspect=30, pad=0.01)
+        cb.set_label(f"agent ({n} agents)")
+        cb.ax.set_gid("agent_colorbar")
+        cb.ax.yaxis.set_major_locator(mpl.ticker.MaxNLocator(integer=True, nbins=8))
+        cb.ax.minorticks_off()
+        if extra:
+            fig.legend(
+                handles=extra,
+                loc="outside lower center",
+                ncol=min(len(extra), 10),
+                frameon=False,
+            )
         return
     agents: list[Any] = [
-        Line2D([], [], color=agent_color(k), ls=_agent_ls(k), lw=2, label=agent_label(k))
+        Line2D([], [], color=agent_color(k), ls=_agent_ls(k, n), lw=2, label=agent_label(k))
         for k in range(n)
     ]
     if n + len(extra) <= 8 or not extra:
@@ -357,6 +523,7 @@ def _trajectories(ax: Axes, X: np.ndarray, Y: np.ndarray, gid: str, i_final: int
                 linewidths=0.6,
                 alpha=0.35,
                 gid="paths",
+                rasterized=X.size > RASTER_POINTS,
             )
         )
         if faded:
@@ -368,19 +535,21 @@ def _trajectories(ax: Axes, X: np.ndarray, Y: np.ndarray, gid: str, i_final: int
                     alpha=0.9,
                     zorder=4,
                     gid="final",
+                    rasterized=X[i_final:].size > RASTER_POINTS,
                 )
             )
         ax.scatter(X[0], Y[0], s=14, facecolors="white", edgecolors=cols, zorder=5, gid="start")
         ax.scatter(X[-1], Y[-1], s=12, marker="s", c=cols, zorder=6, gid="end")
         ax.autoscale_view()
         return
+    cols = agent_colors(n)
     for k in range(n):
-        col = agent_color(k)
+        col = cols[k]
         ax.plot(
             X[:, k],
             Y[:, k],
             color=col,
-            ls=_agent_ls(k),
+            ls=_agent_ls(k, n),
             lw=0.8 if faded else 1.1,
             alpha=0.45 if faded else 0.9,
             label=agent_label(k),
@@ -390,7 +559,7 @@ def _trajectories(ax: Axes, X: np.ndarray, Y: np.ndarray, gid: str, i_final: int
                 X[i_final:, k],
                 Y[i_final:, k],
                 color=col,
-                ls=_agent_ls(k),
+                ls=_agent_ls(k, n),
                 lw=2.0,
                 zorder=4,
                 gid=f"final {k}",
@@ -435,13 +604,17 @@ def _band_handle() -> Patch:
     )
 
 
-def _circle_handles(transformed: bool | None) -> list[Any]:
+def _circle_handles(transformed: bool | None, keep_out: bool = False) -> list[Any]:
+    """Legend entries of the two circles and the band; ``keep_out``: ``C'`` is a keep-out
+    disc (the permitted region lies outside it), not a geofence."""
+    what = "keep-out disc" if keep_out else "geofence"
     if transformed is None:
-        c, cp = r"$\mathcal{C}$, $f(\mathcal{C})$", r"$\mathcal{C}'$, $f(\mathcal{C}')$"
+        c = r"$\mathcal{C}$, $f(\mathcal{C})$"
+        cp = what + r" $\mathcal{C}'$, $f(\mathcal{C}')$"
     elif transformed:
         c, cp = r"$f(\mathcal{C})$", r"$f(\mathcal{C}')$"
     else:
-        c, cp = r"orbit $\mathcal{C}$", r"geofence $\mathcal{C}'$"
+        c, cp = r"orbit $\mathcal{C}$", what + r" $\mathcal{C}'$"
     return [
         Line2D([], [], color=_C_COLOR, ls=_C_LS, label=c),
         Line2D([], [], color=_CP_COLOR, lw=2, label=cp),
@@ -477,7 +650,7 @@ def _physical_circles(
     rgba = np.zeros(band.shape + (4,))
     rgba[band] = mpl.colors.to_rgba(_BAND_COLOR, _BAND_ALPHA)
     ax.imshow(rgba, extent=view, origin="lower", interpolation="bilinear", zorder=0, aspect="auto")
-    return _circle_handles(False)
+    return _circle_handles(False, geom.nesting != "geofence")
 
 
 def _transformed_circles(ax: Axes, geom: Geometry) -> list[Any]:
@@ -497,10 +670,20 @@ def _physical_view(res: SimulationResult, pad: float = 0.06) -> tuple[float, flo
     else:
         c, r = geom.orbit_center, 1.2 * geom.orbit_radius
     X, Y = np.asarray(res.x), np.asarray(res.y)
-    lo_x = min(c.real - r, float(np.nanmin(X)))
-    hi_x = max(c.real + r, float(np.nanmax(X)))
-    lo_y = min(c.imag - r, float(np.nanmin(Y)))
-    hi_y = max(c.imag + r, float(np.nanmax(Y)))
+    pts = [X.ravel(), Y.ravel()]
+    if not geom.band_contains_infinity_image:
+        # the band |E| < delta_T pulled back (for a keep-out disc it reaches beyond the orbit)
+        w = np.exp(1j * np.linspace(0.0, 2 * np.pi, 181))
+        with np.errstate(all="ignore"):
+            band = geom.to_physical(
+                geom.f_inv(np.concatenate([r_ * w for r_ in geom.rho_bounds()]))
+            )
+        band = band[np.isfinite(band)]
+        pts = [np.concatenate([pts[0], band.real]), np.concatenate([pts[1], band.imag])]
+    lo_x = min(c.real - r, float(np.nanmin(pts[0])))
+    hi_x = max(c.real + r, float(np.nanmax(pts[0])))
+    lo_y = min(c.imag - r, float(np.nanmin(pts[1])))
+    hi_y = max(c.imag + r, float(np.nanmax(pts[1])))
     px, py = pad * (hi_x - lo_x), pad * (hi_y - lo_y)
     return lo_x - px, hi_x + px, lo_y - py, hi_y + py
 
@@ -552,10 +735,16 @@ def fig_original_plane(res: SimulationResult) -> Figure:
         )
         axes[0].set_ylim(bottom=0)
         _agent_lines(axes[1], res.t, res.u)
-        _time_axis(axes[1], res, "u", r"$u_k$ [m/s$^2$]", r"(c) acceleration control $u_k$")
+        note = _clip_to_robust(axes[1], res.t, res.u)
+        _time_axis(axes[1], res, "u", r"$u_k$ [m/s$^2$]", r"(c) acceleration control $u_k$" + note)
         _agent_lines(axes[2], res.t, res.omega)
+        note = _clip_to_robust(axes[2], res.t, res.omega)
         _time_axis(
-            axes[2], res, "omega", r"$\omega_k$ [rad/s]", r"(d) turn-rate control $\omega_k$"
+            axes[2],
+            res,
+            "omega",
+            r"$\omega_k$ [rad/s]",
+            r"(d) turn-rate control $\omega_k$" + note,
         )
         axes[2].set_xlabel(r"time $t$ [s]")
         for a in axes[:2]:
@@ -601,9 +790,11 @@ def fig_transformed_plane(res: SimulationResult) -> Figure:
             rf"; dashed: barrier $\delta_T = {geom.delta_T:.4g}$",
         )
         _agent_lines(axes[1], res.t, res.nu)
-        _time_axis(axes[1], res, "nu", "", r"(c) speed control $\nu_k$")
+        note = _clip_to_robust(axes[1], res.t, res.nu)
+        _time_axis(axes[1], res, "nu", "", r"(c) speed control $\nu_k$" + note)
         _scaled_axis(axes[1], res.nu, r"$\nu_k$", r"s$^{-2}$")
         _agent_lines(axes[2], res.t, res.Omega)
+        note = _clip_to_robust(axes[2], res.t, res.Omega)
         steady = gains.s_d / geom.sigma
         axes[2].axhline(steady, color=_CP_COLOR, lw=1.2, ls="--", gid="Omega_steady")
         _time_axis(
@@ -611,8 +802,8 @@ def fig_transformed_plane(res: SimulationResult) -> Figure:
             res,
             "Omega",
             r"$\Omega_k$ [rad/s]",
-            r"(d) turn-rate control $\Omega_k$; dashed: steady value "
-            rf"$s_d/\sigma = {steady:.4g}$ rad/s",
+            r"(d) turn-rate control $\Omega_k$; dashed: steady "
+            rf"$s_d/\sigma = {steady:.4g}$ rad/s" + note,
         )
         axes[2].set_xlabel(r"time $t$ [s]")
         for a in axes[:2]:
@@ -699,7 +890,8 @@ def fig_safety(res: SimulationResult) -> Figure:
         extra: list[Any] = []
         env = step_margin(res)
         if env is not None and np.size(env):
-            a.plot(
+            _series(
+                a,
                 res.step_t,
                 np.where(env > 0, env, tiny),
                 color="0.35",
@@ -722,14 +914,15 @@ def fig_safety(res: SimulationResult) -> Figure:
         handoff = getattr(d, "handoff", None)
         if handoff and handoff.get("t") is not None:
             a.axvline(float(handoff["t"]), color="0.3", ls=":", lw=1.2, gid="chart_handoff")
-            a.annotate(
-                " barrier charts →",
-                (float(handoff["t"]), 0.97),
-                xycoords=("data", "axes fraction"),
-                ha="left",
-                va="top",
-                fontsize=8.5,
-                color="0.3",
+            extra.append(
+                Line2D(
+                    [],
+                    [],
+                    color="0.3",
+                    ls=":",
+                    lw=1.2,
+                    label=f"hand-over to barrier charts (t = {float(handoff['t']):.4g} s)",
+                )
             )
         floor = res.engine.get("resolution_floor") if res.engine else None
         if floor and res.status == "barrier_resolution_lost":
@@ -786,7 +979,7 @@ def fig_safety(res: SimulationResult) -> Figure:
         )
         # (c) Lyapunov function
         V = np.asarray(res.V, dtype=float)
-        c.plot(res.t, np.where(V > 0, V, np.nan), color="black", lw=1.5, label="V")
+        _series(c, res.t, np.where(V > 0, V, np.nan), color="black", lw=1.5, label="V")
         c.set_yscale("log")
         name = "V_s" if res.problem.gains.K < 0 else "V_b"
         # multirate checks V (a whole-swarm quantity) at its window ends, not at agent steps
@@ -806,7 +999,7 @@ def fig_safety(res: SimulationResult) -> Figure:
         c.set_xlabel(r"time $t$ [s]")
         # (d) order parameter
         q = np.abs(res.q)
-        e.plot(res.t, q, color="black", lw=1.5, label="|q|")
+        _series(e, res.t, q, color="black", lw=1.5, label="|q|")
         target = 1.0 if res.problem.gains.K < 0 else 0.0
         e.axhline(target, color="#009E73", ls="--", lw=1.2, gid="q_target")
         e.set_ylim(-0.03, 1.05)
@@ -1109,13 +1302,17 @@ def fig_overview(res: SimulationResult) -> Figure:
         _time_axis(c, res, "margin", r"$1 - |\mathcal{E}_k|/\delta_T$", "barrier margin (log)")
         c.set_xlabel(r"time $t$ [s]")
         e = axs[3]
-        e.plot(res.t, np.abs(res.q), color="black", lw=1.5)
+        _series(e, res.t, np.abs(res.q), color="black", lw=1.5)
         target = 1.0 if res.problem.gains.K < 0 else 0.0
         e.axhline(target, color="#009E73", ls="--", lw=1.2)
         e.set_ylim(-0.03, 1.05)
         _time_axis(e, res, "q_abs", r"$|q|$", rf"order parameter $|q|$ → {target:g}")
         e.set_xlabel(r"time $t$ [s]")
-        _agent_legend(fig, res.problem.n, _circle_handles(None) + _marker_handles())
+        _agent_legend(
+            fig,
+            res.problem.n,
+            _circle_handles(None, geom.nesting != "geofence") + _marker_handles(),
+        )
         fig.suptitle(_title(res, "overview"))
     return fig
 
@@ -1142,17 +1339,57 @@ def save_figure(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
+    formats = list(formats)
+    # PNG first: one Agg draw lays the figure out and renders it (savefig would add a
+    # layout-only draw first); the layout (figure fractions and points, the same at every
+    # dpi) is then kept for the other formats instead of being solved again for each
+    formats.sort(key=lambda f: f != "png")
     for fmt in formats:
         p = out / f"{name}.{fmt}"
-        meta = {"Creator": "mobius-formation"}
-        if fmt == "pdf":
-            meta["CreationDate"] = None
-        elif fmt == "png":
-            meta = {"Software": "mobius-formation"}
         with style():
-            fig.savefig(p, format=fmt, dpi=dpi, metadata=meta)
+            if fmt == "png":
+                _save_png(fig, p, dpi)
+            else:
+                meta = {"Creator": "mobius-formation"}
+                if fmt == "pdf":
+                    meta["CreationDate"] = None
+                fig.savefig(p, format=fmt, dpi=dpi, metadata=meta)
+        fig.set_layout_engine(None)
         paths.append(p)
     return paths
+
+
+def _save_png(fig: Figure, path: Path, dpi: float | None) -> None:
+    """Render ``fig`` once with Agg at ``dpi`` (default ``savefig.dpi``) and write the PNG."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image, PngImagePlugin
+
+    d = float(dpi if dpi is not None else mpl.rcParams["savefig.dpi"])
+    old = fig.dpi
+    canvas = FigureCanvasAgg(fig)
+    try:
+        fig.set_dpi(d)
+        canvas.draw()
+        img = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba())
+    finally:
+        fig.set_dpi(old)
+    info = PngImagePlugin.PngInfo()
+    info.add_text("Software", "mobius-formation")
+    img.save(path, format="png", pnginfo=info, dpi=(d, d))
+
+
+def progress_bar(enabled: bool | None, total: int, desc: str, unit: str):
+    """A ``tqdm`` bar on stderr (``None`` when off; ``enabled=None``: when stderr is a
+    terminal), for figures and animation frames."""
+    import sys
+
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, leave=False, file=sys.stderr)
 
 
 def plot_result(
@@ -1162,6 +1399,7 @@ def plot_result(
     figures: Iterable[str] | None = None,
     formats: Iterable[str] = ("png", "pdf"),
     dpi: float | None = None,
+    progress: bool | None = False,
 ) -> dict[str, Figure]:
     """Make the figure set of a result and optionally save it.
 
@@ -1176,6 +1414,8 @@ def plot_result(
         File formats (any matplotlib supports; default PNG and PDF).
     dpi : float or None
         Raster resolution (default 150).
+    progress : bool or None
+        Show a progress bar, one step per figure (``None``: when stderr is a terminal).
 
     Returns
     -------
@@ -1188,9 +1428,18 @@ def plot_result(
         raise ValueError(f"figures: unknown {unknown}; available: {list(FIGURES)}")
     formats = tuple(formats)
     out: dict[str, Figure] = {}
-    for name in names:
-        fig = _MAKERS[name](res)
-        if out_dir is not None:
-            save_figure(fig, out_dir, name, formats, dpi)
-        out[name] = fig
+    bar = progress_bar(progress, len(names), "figures", "fig")
+    try:
+        for name in names:
+            if bar is not None:
+                bar.set_postfix_str(name)
+            fig = _MAKERS[name](res)
+            if out_dir is not None:
+                save_figure(fig, out_dir, name, formats, dpi)
+            out[name] = fig
+            if bar is not None:
+                bar.update()
+    finally:
+        if bar is not None:
+            bar.close()
     return out
