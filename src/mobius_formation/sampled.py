@@ -60,6 +60,8 @@ class SampledOutcome:
         ``|q|`` and the largest ``||p_k - c_d| - r_d|`` [m] at the last tick.
     t_end : float
         Horizon reached [s].
+    aborted_at : float or None
+        When ``abort_below`` stopped the run [s] (then ``time_to_converge`` is NaN).
     """
 
     crossed_at: np.ndarray
@@ -75,10 +77,11 @@ class SampledOutcome:
     final_q: np.ndarray
     final_orbit_error_m: np.ndarray
     t_end: float
+    aborted_at: float | None = None
 
     def as_columns(self) -> dict[str, np.ndarray]:
         """The arrays as a mapping (table columns)."""
-        return {k: v for k, v in self.__dict__.items() if k != "t_end"}
+        return {k: v for k, v in self.__dict__.items() if k not in ("t_end", "aborted_at")}
 
 
 def convergence_time(t: np.ndarray, good: np.ndarray) -> np.ndarray:
@@ -121,6 +124,7 @@ def sampled_batch(
     arena=None,
     orbit_tol: float = 0.05,
     q_tol: float = 0.01,
+    abort_below: float | None = None,
 ) -> SampledOutcome:
     """Run ``B`` start sets through the pre-flight's sampled-data loop at once.
 
@@ -147,6 +151,10 @@ def sampled_batch(
         For the body clearance to polygon walls.
     orbit_tol, q_tol : float
         Convergence criteria (fraction of ``r_d``; on ``|q|``), as ``simulate``'s.
+    abort_below : float or None
+        Stop everything (``aborted_at`` set) as soon as some start set crosses the barrier or
+        brings a body closer than this [m] to the walls: the worst case is then known to fail
+        (the tuner's early exit).
 
     Returns
     -------
@@ -187,6 +195,7 @@ def sampled_batch(
     good = np.zeros((max(n_ticks, 1), B), dtype=bool)
     t_ticks = np.arange(max(n_ticks, 1)) * dt
     final_q, final_err = nan.copy(), nan.copy()
+    aborted = None
 
     def body(xx, yy, clearance):
         if arena is None:
@@ -263,8 +272,13 @@ def sampled_batch(
                 alive &= ~hit
         if not alive.any():
             break
+        if abort_below is not None and (not np.isnan(crossed).all() or minBody.min() < abort_below):
+            aborted = t
+            break
     ttc = convergence_time(t_ticks[: i + 1], good[: i + 1]) if n_ticks else nan.copy()
     ttc = np.where(np.isnan(crossed), ttc, np.nan)
+    if aborted is not None:
+        ttc = np.full(B, np.nan)
     minD = np.where(np.isnan(crossed), minD, np.minimum(minD, 0.0))
     return SampledOutcome(
         crossed,
@@ -280,4 +294,5 @@ def sampled_batch(
         final_q,
         final_err,
         t,
+        aborted,
     )

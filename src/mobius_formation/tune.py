@@ -166,6 +166,7 @@ def evaluate(
     latency_s: float = 0.0,
     substeps: int = 4,
     arena=None,
+    abort_below: float | None = None,
 ) -> dict:
     """Worst case over the start sets of the sampled loop with ``problem``'s gains.
 
@@ -191,6 +192,7 @@ def evaluate(
         latency_s=latency_s,
         substeps=substeps,
         arena=arena,
+        abort_below=abort_below,
     )
     ttc = o.time_to_converge
     return {
@@ -204,6 +206,7 @@ def evaluate(
         "max_omega": float(o.max_omega.max()),
         "max_wheel": float(o.max_wheel.max()),
         "not_converged": int((~np.isfinite(ttc)).sum()),
+        "aborted_at": o.aborted_at,
         "per_start": o,
     }
 
@@ -311,6 +314,8 @@ def tune(
     timeout_s: float | None = None,
     arena=None,
     progress: bool = False,
+    abort_early: bool = True,
+    log=None,
 ) -> TuneResult:
     """Search gains (and optionally the orbit radius); see the module docstring.
 
@@ -341,6 +346,12 @@ def tune(
     timeout_s : float or None
         Wall-time budget of the search.
     arena : Arena or None
+    progress : bool
+        Optuna's progress bar.
+    abort_early : bool
+        Stop a trial's simulation as soon as one start set crosses the barrier or comes
+        closer than ``margin`` (it cannot be feasible); such trials are reported with their
+        clearance so far and ``aborted_at``.
 
     Returns
     -------
@@ -403,6 +414,7 @@ def tune(
             latency_s=latency_s,
             substeps=substeps,
             arena=arena,
+            abort_below=margin if abort_early else None,
         )
         cons = _violations(ev, profile, margin)
         _constrain(trial, cons)
@@ -410,6 +422,8 @@ def tune(
         row.update({k: v for k, v in ev.items() if k != "per_start"})
         row["feasible"] = all(c <= 0 for c in cons)
         rows.append(row)
+        if log is not None:
+            log(row)
         ttc = ev["worst_time_to_converge"]
         return (ttc if math.isfinite(ttc) else 2 * horizon), -ev["min_body_clearance_m"]
 
@@ -640,6 +654,13 @@ def cli_tune(
             timeout_s=timeout,
             arena=arena,
             progress=False,
+            log=lambda r: typer.echo(
+                f"trial {r['trial']:3d}: worst time to converge "
+                f"{r['worst_time_to_converge']:.4g} s, worst body clearance "
+                f"{r['min_body_clearance_m']:.4g} m, crossed {r['crossed']}, "
+                f"{'feasible' if r['feasible'] else 'infeasible'}",
+                err=True,
+            ),
         )
     except (ScenarioError, ProfileError, TuneError, ArenaError) as exc:
         typer.echo(f"error: {exc}", err=True)
