@@ -43,6 +43,10 @@ def test_orbit_command(tmp_path):
     assert d["geometry"]["orbit_radius"] == pytest.approx(1.11)
     r = runner.invoke(app, ["check", str(out)])
     assert r.exit_code == 0, r.output
+    png = tmp_path / "arena.png"
+    r = runner.invoke(app, ["orbit", str(out), "--plot", str(png)])
+    assert r.exit_code == 0, r.output
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = runner.invoke(app, ["orbit", str(EXAMPLES / "arena-rectangle.toml"), "--radius", "1.5"])
     assert r.exit_code == 2
     assert "geometry.orbit_radius" in r.output and "0.09 m beyond C'" in r.output

@@ -33,6 +33,9 @@ def orbit(
     write: Annotated[
         Path | None, typer.Option(help="Write the scenario with this orbit to a TOML file.")
     ] = None,
+    plot: Annotated[
+        Path | None, typer.Option(help="Draw the polygon, C', its body edge and the orbit (PNG).")
+    ] = None,
 ) -> None:
     """Best orbit for a polygonal arena (largest r_d, or a given r_d placed for most clearance)."""
     import tomllib
@@ -63,6 +66,12 @@ def orbit(
         f"{R - r:.4g} m; body margin to the walls on the orbit "
         f"{arena.orbit_body_clearance(oc, r):.4g} m"
     )
+    if plot is not None:
+        from .geometry import Geometry
+        from .plotting_sweep import arena_figure
+
+        geom = Geometry.from_circles(oc, r, c, R, g.get("root", "small"), g.get("direction", "ccw"))
+        typer.echo(f"wrote {arena_figure(arena, geom, plot)}")
     if write is not None:
         data.setdefault("geometry", {})
         data["geometry"]["orbit_center"] = [oc.real, oc.imag]
