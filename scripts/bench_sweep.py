@@ -27,6 +27,10 @@ def main() -> int:
     ap.add_argument("--chunk", type=int, default=100)
     ap.add_argument("--out", type=Path, default=Path("out/bench-sweep"))
     ap.add_argument("--t-final", type=float, default=300.0)
+    ap.add_argument("--skip-local", action="store_true", help="only the Dask run")
+    ap.add_argument(
+        "--max-chunks", type=int, default=None, help="Dask: stop after this many new chunks"
+    )
     a = ap.parse_args()
     plan = sweep_from_dict(
         {
@@ -45,33 +49,44 @@ def main() -> int:
         sweep_from_dict({**plan["spec"], "replicates": 2, "grid": plan["spec"]["grid"]}),
         a.out / "warm",
     )
-    t0 = time.perf_counter()
-    local = run_sweep(plan, a.out / "local", progress=True)
-    tl = time.perf_counter() - t0
-    print(
-        f"local: {local['computed']} chunks computed in {tl:.1f} s: {a.runs / tl:.2f} runs/s, "
-        f"{a.runs / tl / cores:.2f} runs/s/core",
-        flush=True,
-    )
-    print(local["table"]["status"].value_counts().to_dict())
+    if not a.skip_local:
+        t0 = time.perf_counter()
+        local = run_sweep(plan, a.out / "local", progress=True)
+        tl = time.perf_counter() - t0
+        nl = local["computed"] * a.chunk
+        print(
+            f"local: {local['computed']} chunks computed in {tl:.1f} s: {nl / tl:.2f} runs/s, "
+            f"{nl / tl / cores:.2f} runs/s/core",
+            flush=True,
+        )
+        print(local["table"]["status"].value_counts().to_dict())
     if not a.dask:
         return 0
     t0 = time.perf_counter()
-    dask = run_sweep(plan, a.out / "dask", dask=a.dask, progress=True)
+    dask = run_sweep(plan, a.out / "dask", dask=a.dask, progress=True, max_chunks=a.max_chunks)
     td = time.perf_counter() - t0
+    nd = dask["computed"] * a.chunk
     w = int(a.dask.split(":")[1]) if a.dask.startswith("local:") else cores
     print(
         f"dask {a.dask}: {dask['computed']} chunks in {td:.1f} s (cluster start-up and worker "
-        f"JIT included): {a.runs / td:.2f} runs/s, {a.runs / td / w:.2f} runs/s/worker",
+        f"JIT included): {nd / td:.2f} runs/s, {nd / td / w:.2f} runs/s/worker",
         flush=True,
     )
-    try:
-        pd.testing.assert_frame_equal(local["table"], dask["table"])
-    except AssertionError as exc:
-        print(f"tables DIFFER: {exc}")
-        return 1
-    print("tables identical")
-    return 0
+    # compare every chunk both have finished (all of them unless --max-chunks stopped early)
+    parts = sorted(p.name for p in (a.out / "dask" / "parts").glob("part-*.parquet"))
+    differ = []
+    for name in parts:
+        lp = a.out / "local" / "parts" / name
+        if not lp.exists():
+            continue
+        try:
+            pd.testing.assert_frame_equal(
+                pd.read_parquet(lp), pd.read_parquet(a.out / "dask" / "parts" / name)
+            )
+        except AssertionError:
+            differ.append(name)
+    print(f"compared {len(parts)} chunks: {len(differ)} differ {differ[:5]}")
+    return 1 if differ else 0
 
 
 if __name__ == "__main__":
