@@ -207,3 +207,28 @@ def test_example_sweep_file_loads():
     assert plan["n_runs"] == 36
     prob, _, _ = _problem(plan, 0)
     assert prob.geometry.concentric
+
+
+def test_time_to_converge_matches_simulate(tmp_path):
+    """The table's time to converge (from the batch engine's samples) equals simulate()'s."""
+    from mobius_formation import simulate
+
+    sc = tmp_path / "fast.toml"
+    sc.write_text(
+        'name = "fast"\n[geometry]\norbit_center = [0.0, 0.0]\norbit_radius = 0.5\n'
+        'fence_center = [0.0, 0.0]\nfence_radius = 1.0\n[graph]\nkind = "ring"\n'
+        '[control]\npattern = "synchronization"\ns_d = 0.4\ndelta_S = 0.3\nkappa1 = 1.0\n'
+        "kappa2 = 5.0\nK = -0.3\n[agents]\nrandom = { count = 3, seed = 1 }\n"
+        "[simulation]\nt_final = 60.0\nsamples = 121\n"
+    )
+    plan = sweep_from_dict(
+        {"name": "f", "scenario": str(sc), "replicates": 2, "seed": 5, "rtol": 1e-10}
+    )
+    tab = run_sweep(plan, tmp_path / "o")["table"]
+    for r in range(2):
+        prob, _, _ = _problem(plan, r)
+        res = simulate(prob, rtol=1e-10, atol=1e-13, progress=False)
+        ref = res.diagnostics.time_to_converge
+        assert ref is not None and 0 < ref < 60
+        assert tab["time_to_converge"][r] == pytest.approx(ref, abs=1e-12)
+        assert tab["final_q"][r] == pytest.approx(res.diagnostics.final_order_parameter, abs=1e-6)

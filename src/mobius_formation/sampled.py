@@ -22,12 +22,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .control import Controller
+from .lyapunov import shifted_order_parameter
 from .planes import to_transformed
 from .problem import Problem
 from .robot.fleet import arc_step
 from .robot.profiles import RobotProfile, saturate
 
-__all__ = ["SampledOutcome", "sampled_batch", "convergence_time"]
+__all__ = ["SampledOutcome", "sampled_batch", "convergence_time", "convergence_criteria"]
 
 
 @dataclass
@@ -82,6 +83,30 @@ class SampledOutcome:
     def as_columns(self) -> dict[str, np.ndarray]:
         """The arrays as a mapping (table columns)."""
         return {k: v for k, v in self.__dict__.items() if k not in ("t_end", "aborted_at")}
+
+
+def convergence_criteria(geom, x, y, v, theta, target: float, orbit_tol: float, q_tol: float):
+    """Convergence at physical states ``(..., N)`` (``x, y`` [m], ``v`` [m/s], ``theta``
+    [rad]): every orbit error ``||p_k - c_d| - r_d| <= orbit_tol r_d`` and
+    ``||q| - target| <= q_tol`` with ``q`` the order parameter of the transformed-plane
+    headings (eq. ``shifted_order_parameter``), as ``simulate`` judges it.
+
+    Returns
+    -------
+    good : ndarray of bool, shape ``(...)``
+    abs_q, max_orbit_error_m : ndarray, shape ``(...)``
+    """
+    p = np.asarray(x) + 1j * np.asarray(y)
+    _, _, gamma = to_transformed(
+        geom,
+        geom.to_normalised(p),
+        np.asarray(v) / geom.orbit_radius,
+        geom.heading_to_normalised(np.asarray(theta)),
+    )
+    q = np.abs(shifted_order_parameter(gamma))
+    err = np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius).max(axis=-1)
+    good = (err <= orbit_tol * geom.orbit_radius) & (np.abs(q - target) <= q_tol)
+    return good, q, err
 
 
 def convergence_time(t: np.ndarray, good: np.ndarray) -> np.ndarray:
@@ -231,16 +256,9 @@ def sampled_batch(
         crossed[newly] = t
         alive &= ~bad
         # convergence criteria at this tick
-        _, _, gamma = to_transformed(
-            geom,
-            geom.to_normalised(x + 1j * y),
-            v_state / geom.orbit_radius,
-            geom.heading_to_normalised(yaw),
+        good[i], final_q, final_err = convergence_criteria(
+            geom, x, y, v_state, yaw, target, orbit_tol, q_tol
         )
-        q = np.abs(np.exp(1j * gamma).mean(axis=1))
-        orbit_err = np.abs(np.abs(x + 1j * y - geom.orbit_center) - geom.orbit_radius).max(axis=1)
-        good[i] = (orbit_err <= orbit_tol * geom.orbit_radius) & (np.abs(q - target) <= q_tol)
-        final_q, final_err = q, orbit_err
         if not alive.any():
             break
         u = np.where(alive[:, None], u, 0.0)

@@ -380,7 +380,7 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
     sims = [scenario_from_dict(d).simulation for _, d, _ in built]
     if spec["engine"] == "batch":
         from .batch import simulate_batch
-        from .sampled import convergence_time
+        from .sampled import convergence_criteria, convergence_time
 
         res = simulate_batch(
             [p for p, _, _ in built], rtol=spec["rtol"], trajectories=True, threads=threads
@@ -395,21 +395,13 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
             body = s["min_fence_clearance_m"] - profile.radius_m
             if arena is not None:
                 body = float(arena.body_clearance(traj[..., 0], traj[..., 1]).min())
-            geom = prob.geometry
-            p = traj[..., 0] + 1j * traj[..., 1]
-            err = np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius).max(axis=1)
-            from .planes import to_transformed
-
-            _, _, gamma = to_transformed(
-                geom,
-                geom.to_normalised(p),
-                traj[..., 2] / geom.orbit_radius,
-                geom.heading_to_normalised(traj[..., 3]),
-            )
-            q = np.abs(np.exp(1j * gamma).mean(axis=1))
             target = 1.0 if prob.gains.K < 0 else 0.0
-            good = (err <= sims[j].converge_orbit_tol * geom.orbit_radius) & (
-                np.abs(q - target) <= sims[j].converge_q_tol
+            good, _, _ = convergence_criteria(
+                prob.geometry,
+                *(traj[..., k] for k in range(4)),
+                target,
+                sims[j].converge_orbit_tol,
+                sims[j].converge_q_tol,
             )
             ttc = math.nan
             if s["status"] == "success" and valid.all():
