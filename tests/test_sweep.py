@@ -96,6 +96,14 @@ def test_table_independent_of_chunking(tmp_path):
     np.testing.assert_allclose(c["min_D_ratio"], a["min_D_ratio"], rtol=1e-15)
 
 
+def test_sampled_engine_independent_of_chunking(tmp_path):
+    over = {"engine": "sampled", "grid": {"simulation.t_final": [4.0], "loop.rate_hz": [20, 50]}}
+    a = run_sweep(_plan(chunk_size=1, **over), tmp_path / "a")["table"]
+    b = run_sweep(_plan(chunk_size=6, **over), tmp_path / "b")["table"]
+    pd.testing.assert_frame_equal(a, b)
+    assert (a["peak_u"] > 0).all()
+
+
 def test_peaks_against_simulate(tmp_path):
     """Peak |omega|, |u| and the speed from the sweep equal simulate()'s sampled controls."""
     from mobius_formation import simulate

@@ -52,6 +52,8 @@ class SampledOutcome:
     max_v, max_omega, max_wheel : ndarray
         Largest requested ``|v|`` [m/s], ``|omega|`` [rad/s] and wheel speed [m/s] (before
         the limits, as the pre-flight reports them).
+    max_u : ndarray
+        Largest ``|u|`` [m/s^2] the controller asked for.
     saturated_ticks : ndarray of int
         Ticks at which some limit was active.
     time_to_converge : ndarray
@@ -73,6 +75,7 @@ class SampledOutcome:
     max_v: np.ndarray
     max_omega: np.ndarray
     max_wheel: np.ndarray
+    max_u: np.ndarray
     saturated_ticks: np.ndarray
     time_to_converge: np.ndarray
     final_q: np.ndarray
@@ -215,7 +218,7 @@ def sampled_batch(
     maxS = np.zeros(B)
     minC = np.full(B, np.inf)
     minBody = np.full(B, np.inf)
-    mx_v, mx_w, mx_wh = np.zeros(B), np.zeros(B), np.zeros(B)
+    mx_v, mx_w, mx_wh, mx_u = np.zeros(B), np.zeros(B), np.zeros(B), np.zeros(B)
     sat_ticks = np.zeros(B, dtype=np.int64)
     good = np.zeros((max(n_ticks, 1), B), dtype=bool)
     t_ticks = np.arange(max(n_ticks, 1)) * dt
@@ -254,11 +257,15 @@ def sampled_batch(
         )
         newly = alive & bad
         crossed[newly] = t
+        was_alive = alive.copy()
         alive &= ~bad
-        # convergence criteria at this tick
-        good[i], final_q, final_err = convergence_criteria(
+        # convergence criteria at this tick (final values frozen once a start set stopped, so
+        # that a row does not depend on the other rows of the batch)
+        good[i], q_i, err_i = convergence_criteria(
             geom, x, y, v_state, yaw, target, orbit_tol, q_tol
         )
+        final_q = np.where(was_alive, q_i, final_q)
+        final_err = np.where(was_alive, err_i, final_err)
         if not alive.any():
             break
         u = np.where(alive[:, None], u, 0.0)
@@ -268,6 +275,7 @@ def sampled_batch(
         live = alive[:, None]
         mx_v = np.maximum(mx_v, np.where(alive, np.abs(vreq).max(axis=1), 0.0))
         mx_w = np.maximum(mx_w, np.where(alive, np.abs(w_raw).max(axis=1), 0.0))
+        mx_u = np.maximum(mx_u, np.where(alive, np.abs(u).max(axis=1), 0.0))
         mx_wh = np.maximum(mx_wh, np.where(alive, sat.wheel_speed.max(axis=1), 0.0))
         sat_ticks += (alive & (sat.speed | sat.turn | sat.wheel).any(axis=1)).astype(np.int64)
         v_cmd = np.where(live, sat.v, 0.0)
@@ -307,6 +315,7 @@ def sampled_batch(
         mx_v,
         mx_w,
         mx_wh,
+        mx_u,
         sat_ticks,
         ttc,
         final_q,

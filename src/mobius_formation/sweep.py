@@ -425,38 +425,44 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
     else:
         from .sampled import sampled_batch
 
-        for j, (prob, _, loop) in enumerate(built):
-            i = prob.initial
+        # one vectorised call per parameter combination in the chunk (rows are independent)
+        by_combo: dict[int, list[int]] = {}
+        for j, r in enumerate(runs):
+            by_combo.setdefault(r // reps, []).append(j)
+        for js in by_combo.values():
+            prob, _, loop = built[js[0]]
+            inits = [built[j][0].initial for j in js]
             o = sampled_batch(
                 prob,
-                i.x[None],
-                i.y[None],
-                i.theta[None],
+                np.stack([i.x for i in inits]),
+                np.stack([i.y for i in inits]),
+                np.stack([i.theta for i in inits]),
                 profile,
                 float(loop["rate_hz"]),
-                v0=i.v[None],
+                v0=np.stack([i.v for i in inits]),
                 latency_s=float(loop["latency_s"]),
                 substeps=int(loop["substeps"]),
                 arena=arena_of(prob),
-                orbit_tol=sims[j].converge_orbit_tol,
-                q_tol=sims[j].converge_q_tol,
+                orbit_tol=sims[js[0]].converge_orbit_tol,
+                q_tol=sims[js[0]].converge_q_tol,
             )
-            crossed = not np.isnan(o.crossed_at[0])
-            rows[j].update(
-                status="barrier_crossed" if crossed else "success",
-                t_reached=float(o.crossed_at[0]) if crossed else float(prob.t_final),
-                min_D_ratio=float(o.min_D_ratio[0]),
-                min_fence_clearance_m=float(o.min_fence_clearance_m[0]),
-                min_body_clearance_m=float(o.min_body_clearance_m[0]),
-                max_speed_error_ratio=float(o.max_speed_error_ratio[0]),
-                peak_u=math.nan,
-                peak_omega=float(o.max_omega[0]),
-                peak_v=float(o.max_v[0]),
-                peak_wheel_speed=float(o.max_wheel[0]),
-                time_to_converge=float(o.time_to_converge[0]),
-                final_q=float(o.final_q[0]),
-                final_orbit_error_m=float(o.final_orbit_error_m[0]),
-            )
+            for b, j in enumerate(js):
+                crossed = not np.isnan(o.crossed_at[b])
+                rows[j].update(
+                    status="barrier_crossed" if crossed else "success",
+                    t_reached=float(o.crossed_at[b]) if crossed else float(prob.t_final),
+                    min_D_ratio=float(o.min_D_ratio[b]),
+                    min_fence_clearance_m=float(o.min_fence_clearance_m[b]),
+                    min_body_clearance_m=float(o.min_body_clearance_m[b]),
+                    max_speed_error_ratio=float(o.max_speed_error_ratio[b]),
+                    peak_u=float(o.max_u[b]),
+                    peak_omega=float(o.max_omega[b]),
+                    peak_v=float(o.max_v[b]),
+                    peak_wheel_speed=float(o.max_wheel[b]),
+                    time_to_converge=float(o.time_to_converge[b]),
+                    final_q=float(o.final_q[b]),
+                    final_orbit_error_m=float(o.final_orbit_error_m[b]),
+                )
     return rows
 
 
