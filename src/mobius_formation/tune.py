@@ -620,7 +620,7 @@ def cli_tune(
     ] = 3,
 ) -> None:
     """Tune gains for a body margin in the sampled loop; write tuned.toml, trials.csv,
-    pareto.csv, pareto.png and preflight.txt to --out."""
+    pareto.csv, pareto.png, preflight.txt (and arena.png) to --out."""
     import tomllib
 
     import typer
@@ -680,6 +680,11 @@ def cli_tune(
         raise typer.Exit(1)
     data = tuned_scenario(base, res.best, ss, res.info)
     write_scenario(data, out / "tuned.toml")
+    if arena is not None:
+        from .plotting_sweep import arena_figure
+
+        x, y, _ = ss.poses(res.best)
+        arena_figure(arena, res.best.geometry, out / "arena.png", x.ravel(), y.ravel())
     text = preflight_text(res, ss, profile, verify_preflight, arena)
     (out / "preflight.txt").write_text(text)
     typer.echo(text)
