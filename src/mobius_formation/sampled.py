@@ -22,12 +22,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .control import Controller
+from .lyapunov import shifted_order_parameter
 from .planes import to_transformed
 from .problem import Problem
 from .robot.fleet import arc_step
 from .robot.profiles import RobotProfile, saturate
 
-__all__ = ["SampledOutcome", "sampled_batch", "convergence_time"]
+__all__ = ["SampledOutcome", "sampled_batch", "convergence_time", "convergence_criteria"]
 
 
 @dataclass
@@ -51,6 +52,8 @@ class SampledOutcome:
     max_v, max_omega, max_wheel : ndarray
         Largest requested ``|v|`` [m/s], ``|omega|`` [rad/s] and wheel speed [m/s] (before
         the limits, as the pre-flight reports them).
+    max_u : ndarray
+        Largest ``|u|`` [m/s^2] the controller asked for.
     saturated_ticks : ndarray of int
         Ticks at which some limit was active.
     time_to_converge : ndarray
@@ -60,6 +63,8 @@ class SampledOutcome:
         ``|q|`` and the largest ``||p_k - c_d| - r_d|`` [m] at the last tick.
     t_end : float
         Horizon reached [s].
+    aborted_at : float or None
+        When ``abort_below`` stopped the run [s] (then ``time_to_converge`` is NaN).
     """
 
     crossed_at: np.ndarray
@@ -70,15 +75,41 @@ class SampledOutcome:
     max_v: np.ndarray
     max_omega: np.ndarray
     max_wheel: np.ndarray
+    max_u: np.ndarray
     saturated_ticks: np.ndarray
     time_to_converge: np.ndarray
     final_q: np.ndarray
     final_orbit_error_m: np.ndarray
     t_end: float
+    aborted_at: float | None = None
 
     def as_columns(self) -> dict[str, np.ndarray]:
         """The arrays as a mapping (table columns)."""
-        return {k: v for k, v in self.__dict__.items() if k != "t_end"}
+        return {k: v for k, v in self.__dict__.items() if k not in ("t_end", "aborted_at")}
+
+
+def convergence_criteria(geom, x, y, v, theta, target: float, orbit_tol: float, q_tol: float):
+    """Convergence at physical states ``(..., N)`` (``x, y`` [m], ``v`` [m/s], ``theta``
+    [rad]): every orbit error ``||p_k - c_d| - r_d| <= orbit_tol r_d`` and
+    ``||q| - target| <= q_tol`` with ``q`` the order parameter of the transformed-plane
+    headings (eq. ``shifted_order_parameter``), as ``simulate`` judges it.
+
+    Returns
+    -------
+    good : ndarray of bool, shape ``(...)``
+    abs_q, max_orbit_error_m : ndarray, shape ``(...)``
+    """
+    p = np.asarray(x) + 1j * np.asarray(y)
+    _, _, gamma = to_transformed(
+        geom,
+        geom.to_normalised(p),
+        np.asarray(v) / geom.orbit_radius,
+        geom.heading_to_normalised(np.asarray(theta)),
+    )
+    q = np.abs(shifted_order_parameter(gamma))
+    err = np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius).max(axis=-1)
+    good = (err <= orbit_tol * geom.orbit_radius) & (np.abs(q - target) <= q_tol)
+    return good, q, err
 
 
 def convergence_time(t: np.ndarray, good: np.ndarray) -> np.ndarray:
@@ -121,6 +152,7 @@ def sampled_batch(
     arena=None,
     orbit_tol: float = 0.05,
     q_tol: float = 0.01,
+    abort_below: float | None = None,
 ) -> SampledOutcome:
     """Run ``B`` start sets through the pre-flight's sampled-data loop at once.
 
@@ -147,6 +179,10 @@ def sampled_batch(
         For the body clearance to polygon walls.
     orbit_tol, q_tol : float
         Convergence criteria (fraction of ``r_d``; on ``|q|``), as ``simulate``'s.
+    abort_below : float or None
+        Stop everything (``aborted_at`` set) as soon as some start set crosses the barrier or
+        brings a body closer than this [m] to the walls: the worst case is then known to fail
+        (the tuner's early exit).
 
     Returns
     -------
@@ -182,11 +218,12 @@ def sampled_batch(
     maxS = np.zeros(B)
     minC = np.full(B, np.inf)
     minBody = np.full(B, np.inf)
-    mx_v, mx_w, mx_wh = np.zeros(B), np.zeros(B), np.zeros(B)
+    mx_v, mx_w, mx_wh, mx_u = np.zeros(B), np.zeros(B), np.zeros(B), np.zeros(B)
     sat_ticks = np.zeros(B, dtype=np.int64)
     good = np.zeros((max(n_ticks, 1), B), dtype=bool)
     t_ticks = np.arange(max(n_ticks, 1)) * dt
     final_q, final_err = nan.copy(), nan.copy()
+    aborted = None
 
     def body(xx, yy, clearance):
         if arena is None:
@@ -220,18 +257,15 @@ def sampled_batch(
         )
         newly = alive & bad
         crossed[newly] = t
+        was_alive = alive.copy()
         alive &= ~bad
-        # convergence criteria at this tick
-        _, _, gamma = to_transformed(
-            geom,
-            geom.to_normalised(x + 1j * y),
-            v_state / geom.orbit_radius,
-            geom.heading_to_normalised(yaw),
+        # convergence criteria at this tick (final values frozen once a start set stopped, so
+        # that a row does not depend on the other rows of the batch)
+        good[i], q_i, err_i = convergence_criteria(
+            geom, x, y, v_state, yaw, target, orbit_tol, q_tol
         )
-        q = np.abs(np.exp(1j * gamma).mean(axis=1))
-        orbit_err = np.abs(np.abs(x + 1j * y - geom.orbit_center) - geom.orbit_radius).max(axis=1)
-        good[i] = (orbit_err <= orbit_tol * geom.orbit_radius) & (np.abs(q - target) <= q_tol)
-        final_q, final_err = q, orbit_err
+        final_q = np.where(was_alive, q_i, final_q)
+        final_err = np.where(was_alive, err_i, final_err)
         if not alive.any():
             break
         u = np.where(alive[:, None], u, 0.0)
@@ -241,6 +275,7 @@ def sampled_batch(
         live = alive[:, None]
         mx_v = np.maximum(mx_v, np.where(alive, np.abs(vreq).max(axis=1), 0.0))
         mx_w = np.maximum(mx_w, np.where(alive, np.abs(w_raw).max(axis=1), 0.0))
+        mx_u = np.maximum(mx_u, np.where(alive, np.abs(u).max(axis=1), 0.0))
         mx_wh = np.maximum(mx_wh, np.where(alive, sat.wheel_speed.max(axis=1), 0.0))
         sat_ticks += (alive & (sat.speed | sat.turn | sat.wheel).any(axis=1)).astype(np.int64)
         v_cmd = np.where(live, sat.v, 0.0)
@@ -263,8 +298,13 @@ def sampled_batch(
                 alive &= ~hit
         if not alive.any():
             break
+        if abort_below is not None and (not np.isnan(crossed).all() or minBody.min() < abort_below):
+            aborted = t
+            break
     ttc = convergence_time(t_ticks[: i + 1], good[: i + 1]) if n_ticks else nan.copy()
     ttc = np.where(np.isnan(crossed), ttc, np.nan)
+    if aborted is not None:
+        ttc = np.full(B, np.nan)
     minD = np.where(np.isnan(crossed), minD, np.minimum(minD, 0.0))
     return SampledOutcome(
         crossed,
@@ -275,9 +315,11 @@ def sampled_batch(
         mx_v,
         mx_w,
         mx_wh,
+        mx_u,
         sat_ticks,
         ttc,
         final_q,
         final_err,
         t,
+        aborted,
     )
