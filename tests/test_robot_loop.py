@@ -299,3 +299,82 @@ def test_fleet_model_limits_latency_timeout():
     x2 = f.x[0]
     f.advance(0.05)
     assert f.x[0] == x2 and x2 > x1
+
+
+def test_nan_pose_stops_that_robot_at_once_and_resumes(problem):
+    """A non-finite pose (a lost body) is a lost measurement: zero twist to that robot at the
+    very tick (not after the 0.2 s watchdog), event pose_invalid, the others keep running on
+    its last valid pose, and it resumes at the next valid pose; never a NaN command."""
+    loop = ControlLoop(problem, NAMES, KHEPERA4, 50.0)
+    ref = ControlLoop(problem, NAMES, KHEPERA4, 50.0)
+    x, y, th = _state(problem)
+    loop.step(0.0, x, y, th, np.zeros(4))
+    ref.step(0.0, x, y, th, np.zeros(4))
+    xb, yb, thb = x.copy(), y.copy(), th.copy()
+    xb[1], yb[1], thb[1] = np.nan, np.nan, np.nan  # k2's body lost; its message is fresh
+    out = loop.step(0.02, xb, yb, thb, np.full(4, 0.02))
+    ro = ref.step(0.02, x, y, th, np.full(4, 0.02))  # same poses, k2 valid
+    assert out.stopped.tolist() == [False, True, False, False]
+    assert out.v[1] == 0.0 and out.omega[1] == 0.0
+    assert np.all(np.isfinite(out.v)) and np.all(np.isfinite(out.omega))
+    # the others got exactly the command computed with k2's last valid pose
+    assert np.array_equal(out.v[[0, 2, 3]], ro.v[[0, 2, 3]])
+    assert np.array_equal(out.omega[[0, 2, 3]], ro.omega[[0, 2, 3]])
+    ev = [e for e in out.events if e.kind == "pose_invalid"]
+    assert [e.robot for e in ev] == ["k2"] and "non-finite pose" in ev[0].message
+    assert not [e for e in out.events if e.kind == "pose_stale"]
+    out = loop.step(0.04, xb, yb, thb, np.full(4, 0.04))  # still NaN: no new event
+    assert out.stopped[1] and not out.events
+    out = loop.step(0.06, x, y, th, np.full(4, 0.06))  # valid again
+    assert not out.stopped.any() and out.v[1] > 0
+    res = [e for e in out.events if e.kind == "pose_resumed"]
+    assert [e.robot for e in res] == ["k2"]
+    assert "after 0.040 s stopped" in res[0].message and "-0.000" not in res[0].message
+
+
+def test_resume_message_has_no_negative_age(problem):
+    """A pose received just after the tick's clock reading must not print 'pose age -0.000'."""
+    loop = ControlLoop(problem, NAMES, KHEPERA4, 50.0)
+    x, y, th = _state(problem)
+    loop.step(0.0, x, y, th, np.zeros(4))
+    loop.step(0.3, x, y, th, np.array([0.3, 0.0, 0.3, 0.3]))  # k2 stale
+    out = loop.step(0.32, x, y, th, np.array([0.32, 0.3200001, 0.32, 0.32]))
+    (ev,) = [e for e in out.events if e.kind == "pose_resumed"]
+    assert "-0" not in ev.message and "after 0.020 s stopped" in ev.message
+
+
+def test_recorder_keeps_full_pose_and_integer_stamps_bit_identical(problem, tmp_path):
+    """The bag holds the pose messages as received: z, a non-planar quaternion, integer
+    stamps (nanoseconds beyond float-seconds precision), the frame, and NaN bodies."""
+    from mobius_formation.robot.transports import PoseSample
+
+    rec = RunRecorder(
+        NAMES, {n: f"/mocap/{n}/pose" for n in NAMES}, {n: f"/{n}/cmd" for n in NAMES}
+    )
+    rng = np.random.default_rng(0)
+    sent = []
+    for i in range(30):
+        q = rng.normal(size=4)
+        s = PoseSample(
+            1_765_000_000 + i, int(rng.integers(0, 10**9)), f"frame{i % 3}",
+            *rng.normal(size=3), *q,
+        )  # fmt: skip
+        if i == 7:
+            s = s._replace(px=math.nan, qw=math.inf)
+        sent.append(s)
+        rec.pose_sample(0.01 * i, i % 4, s)
+    msgs = read_bag(rec.write_bag(tmp_path / "bag"))
+    got = [m for k in range(4) for _, m in msgs[f"/mocap/{NAMES[k]}/pose"]]
+    exp = [s for k in range(4) for s in sent[k::4]]
+    assert len(got) == len(exp) == 30
+
+    def bits(v):
+        return np.float64(v).tobytes()
+
+    for m, s in zip(got, exp, strict=True):
+        assert (m.header.stamp.sec, m.header.stamp.nanosec) == (s.sec, s.nanosec)
+        assert m.header.frame_id == s.frame_id
+        p, o = m.pose.position, m.pose.orientation
+        assert [bits(a) for a in (p.x, p.y, p.z, o.x, o.y, o.z, o.w)] == [
+            bits(a) for a in (s.px, s.py, s.pz, s.qx, s.qy, s.qz, s.qw)
+        ]

@@ -166,6 +166,7 @@ def test_paper_experiment_over_middleware(mw, tmp_path):
             str(rec),
             "--wait",
             "60",
+            "--force",  # pre-flight NO-GO at 50 Hz: start anyway, the live safety layer stops
             "-v",
             log=tmp_path / "ctl.out",
         )
@@ -242,6 +243,7 @@ def test_watchdog_and_shutdown_over_middleware(mw, tmp_path):
             str(rec),
             "--wait",
             "60",
+            "--force",
             "-v",
             log=tmp_path / "ctl.out",
         )

@@ -1,7 +1,9 @@
 """CLI commands for robots (``preflight``, ``robots``, ``fleet-sim``).
 
-Exit codes: 0 success / GO; 1 NO-GO pre-flight or refused start (infeasible initial state);
-2 invalid input; 3 safety stop; 4 no poses / no matched endpoints.
+Exit codes: 0 success / GO / interrupted; 1 NO-GO pre-flight or refused start (NO-GO
+pre-flight without ``--force``, infeasible initial state); 2 invalid input; 3 safety stop;
+4 no poses (no pose publisher or no valid pose within ``--wait``); 5 no command subscriber;
+6 another writer on a command topic (one controller per fleet); 7 internal error.
 """
 
 from __future__ import annotations
@@ -44,6 +46,53 @@ TopicOpt = Annotated[
         "--topic", help="Per-robot override ROBOT.pose=TOPIC or ROBOT.cmd=TOPIC (repeatable)."
     ),
 ]
+
+
+FilterOpt = Annotated[
+    bool,
+    typer.Option(
+        "--safety-filter/--no-safety-filter",
+        help="Sampled-data safety filter: predict each robot over the next tick (exact unicycle "
+        "arc, plus --latency) and replace commands that would bring the barrier margin or the "
+        "body clearance below their floors by the nearest admissible one.",
+    ),
+]
+FilterMarginOpt = Annotated[
+    float,
+    typer.Option(
+        "--filter-margin",
+        help=r"Safety filter floor of the predicted barrier margin D/delta_T^2 \[-].",
+    ),
+]
+FilterClearanceOpt = Annotated[
+    float,
+    typer.Option(
+        "--filter-clearance",
+        help=r"Safety filter floor of the predicted body clearance to the geofence \[m] "
+        "(robot centre clearance minus the profile's radius).",
+    ),
+]
+LatencyOpt = Annotated[
+    float,
+    typer.Option(
+        "--latency",
+        help=r"Command latency \[s]: simulated in preflight, and the bound the safety filter "
+        "predicts with.",
+    ),
+]
+
+
+def _filter(on: bool, margin: float, clearance: float, latency: float):
+    if not on:
+        return None
+    from .safety_filter import SafetyFilter
+
+    try:
+        return SafetyFilter(
+            min_barrier_margin=margin, min_body_clearance_m=clearance, latency_s=latency
+        )
+    except ValueError as exc:
+        _err(f"error: {exc}")
 
 
 def _err(msg: str, code: int = 2):
@@ -130,7 +179,10 @@ def register(app: typer.Typer) -> None:
         min_clearance: Annotated[
             float, typer.Option(help="Stop-all geofence clearance [m].")
         ] = 0.0,
-        latency: Annotated[float, typer.Option(help="Command latency [s].")] = 0.0,
+        latency: LatencyOpt = 0.0,
+        safety_filter: FilterOpt = False,
+        filter_margin: FilterMarginOpt = 0.002,
+        filter_clearance: FilterClearanceOpt = 0.002,
         json_out: Annotated[Path | None, typer.Option("--json", help="Write the numbers.")] = None,
         out: Annotated[
             Path | None,
@@ -144,6 +196,9 @@ def register(app: typer.Typer) -> None:
 
         problem, profile, names = _setup(scenario, robot, robots)
         safety = _safety(pose_timeout, min_margin, min_clearance)
+        filt = _filter(safety_filter, filter_margin, filter_clearance, latency)
+        if not latency >= 0:
+            _err(f"error: --latency must be >= 0 s, got {latency}")
         rep = run_preflight(
             problem,
             profile,
@@ -152,6 +207,7 @@ def register(app: typer.Typer) -> None:
             safety,
             names,
             fleet_options=FleetOptions(cmd_latency_s=latency, cmd_timeout_s=1e9),
+            safety_filter=filt,
         )
         typer.echo(format_report(problem, rep))
         if json_out is not None:
@@ -206,6 +262,18 @@ def register(app: typer.Typer) -> None:
             int | None, typer.Option(help="ROS 2 domain (default ROS_DOMAIN_ID or 0).")
         ] = None,
         frame_id: Annotated[str, typer.Option(help="Frame of the poses.")] = "world",
+        safety_filter: FilterOpt = False,
+        filter_margin: FilterMarginOpt = 0.002,
+        filter_clearance: FilterClearanceOpt = 0.002,
+        latency: LatencyOpt = 0.0,
+        force: Annotated[
+            bool,
+            typer.Option(
+                "--force",
+                help="Start even if the pre-flight check (run before every start) says NO-GO; "
+                "warns loudly, the live safety stops stay on.",
+            ),
+        ] = False,
         verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
     ) -> None:
         """Run the controller on robots (or on `fleet-sim`) over ROS 2 or ROS 1."""
@@ -215,6 +283,7 @@ def register(app: typer.Typer) -> None:
         problem, profile, names = _setup(scenario, robot, robots)
         topics = _topics(names, pose_style, pose_topic, cmd_topic, topic)
         safety = _safety(pose_timeout, min_margin, min_clearance)
+        filt = _filter(safety_filter, filter_margin, filter_clearance, latency)
         kw = {"domain": domain} if transport == "ros2" else {}
         if transport not in ("ros2", "ros1"):
             _err(f"error: --transport {transport!r}: use ros2 or ros1")
@@ -232,6 +301,9 @@ def register(app: typer.Typer) -> None:
             frame_id=frame_id,
             io_kwargs=kw,
             on_start=lambda m: typer.echo(m, err=True),
+            safety_filter=filt,
+            force=force,
+            on_progress=lambda m: typer.echo(m, err=True),
         )
         typer.echo(f"{outcome.status}: {outcome.message}")
         for name, p in outcome.files.items():
@@ -260,6 +332,14 @@ def register(app: typer.Typer) -> None:
                 "(repeatable)."
             ),
         ] = None,
+        invalid_pose: Annotated[
+            list[str] | None,
+            typer.Option(
+                "--invalid-pose",
+                help=r"ROBOT:T0:T1 - publish NaN poses for ROBOT from T0 to T1 \[s] after the "
+                "first command, as a motion-capture system does for a lost body (repeatable).",
+            ),
+        ] = None,
         duration: Annotated[float | None, typer.Option(help="Stop after [s].")] = None,
         log: Annotated[Path | None, typer.Option(help="Write a JSON log here on exit.")] = None,
         seed: Annotated[int | None, typer.Option(help="Noise seed.")] = None,
@@ -276,9 +356,10 @@ def register(app: typer.Typer) -> None:
         topics = _topics(names, pose_style, pose_topic, cmd_topic, topic)
         try:
             bl = [Blackout.parse(b) for b in blackout or []]
+            nan_windows = [Blackout.parse(b) for b in invalid_pose or []]
         except ValueError as exc:
             _err(f"error: {exc}")
-        for b in bl:
+        for b in bl + nan_windows:
             if b.robot not in names:
                 _err(f"error: blackout robot {b.robot!r} is not one of {names}")
         if transport not in ("ros2", "ros1"):
@@ -302,6 +383,7 @@ def register(app: typer.Typer) -> None:
             blackouts=bl,
             duration=duration,
             log_path=log,
+            invalid=nan_windows,
             frame_id=frame_id,
             io_kwargs=kw,
         )

@@ -11,11 +11,18 @@ Safety (every rule logs an event naming the robot and the rule):
 
 * a robot whose latest pose is older than ``pose_timeout_s`` (default 0.2 s) is commanded to
   stop; its speed state is frozen and it resumes when fresh poses return;
+* a robot whose latest pose is not finite (NaN or inf: what motion-capture systems send for a
+  lost body) is a lost measurement: it gets a zero twist at that very tick (event
+  ``pose_invalid``), the others keep running on its last valid pose, and it resumes at the
+  first valid pose (event ``pose_resumed``);
+* with a :class:`~.safety_filter.SafetyFilter`, every command is checked against the predicted
+  barrier margin and body clearance over the next tick and replaced, if needed, by the nearest
+  admissible one (event ``safety_filter``);
 * a barrier margin ``D_k / delta_T^2`` below ``min_barrier_margin``, a speed-barrier ratio
   ``|s~_k| / delta_S`` at or above ``max_speed_error_ratio``, or a geofence clearance below
   ``min_fence_clearance_m`` stops *all* robots, latched until the loop is restarted (the
   continuous-time guarantee is gone: sampling and saturation can cross the barrier);
-* a non-finite pose or control stops all robots; no NaN or inf is ever returned;
+* a non-finite control stops all robots; no NaN or inf is ever returned;
 * :meth:`ControlLoop.check_start` refuses infeasible initial states (outside ``W_delta``,
   Remark after Theorem 4), naming the robot and the rule;
 * :meth:`ControlLoop.zero_commands` is what a transport sends on SIGINT/SIGTERM.
@@ -34,6 +41,7 @@ from ..control import Controller
 from ..feasibility import check_feasibility
 from ..problem import InitialState, Problem
 from .profiles import RobotProfile, saturate
+from .safety_filter import SafetyFilter, filter_commands, predict_pose
 
 __all__ = [
     "SafetyConfig",
@@ -130,6 +138,8 @@ class TickOutput:
         Some limit was active.
     events : list of LoopEvent
         Raised during this tick.
+    filtered : ndarray of bool or None
+        The safety filter replaced the command (``None`` without a filter).
     """
 
     t: float
@@ -143,6 +153,7 @@ class TickOutput:
     margins: dict
     saturated: np.ndarray
     events: list[LoopEvent] = field(default_factory=list)
+    filtered: np.ndarray | None = None
 
 
 def wrap_angle(a):
@@ -167,6 +178,8 @@ class ControlLoop:
     v0 : array_like or None
         Initial speed state [m/s] per robot (default: the scenario's ``v``).  Velocity-
         controlled robots jump to it at the first command.
+    safety_filter : SafetyFilter or None
+        Sampled-data safety filter applied to every command before it is returned.
     """
 
     def __init__(
@@ -177,6 +190,7 @@ class ControlLoop:
         rate_hz: float = 50.0,
         safety: SafetyConfig | None = None,
         v0=None,
+        safety_filter: SafetyFilter | None = None,
     ):
         if len(names) != problem.n:
             raise ValueError(
@@ -202,6 +216,17 @@ class ControlLoop:
         self.stop_all: LoopEvent | None = None
         self.events: list[LoopEvent] = []
         self._t_last: float | None = None
+        self.safety_filter = safety_filter
+        self.invalid = np.zeros(n, dtype=bool)
+        self._stale_since = np.full(n, np.nan)
+        self._last_pose = np.full((3, n), np.nan)
+        # commands sent, for the filter's prediction: (t, v (N,), omega (N,)), oldest first
+        self._sent: list[tuple[float, np.ndarray, np.ndarray]] = []
+        lat = safety_filter.latency_s if safety_filter is not None else 0.0
+        horizon = lat + min(self.safety.pose_timeout_s, 1.0)
+        self._n_hist = int(math.ceil(horizon * self.rate_hz)) + 3
+        self.n_filtered = 0
+        self._filtering = np.zeros(n, dtype=bool)
 
     @property
     def n(self) -> int:
@@ -268,13 +293,25 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ tick
     def _event(
-        self, t: float, kind: str, robot: str | None, message: str, out: list[LoopEvent]
+        self,
+        t: float,
+        kind: str,
+        robot: str | None,
+        message: str,
+        out: list[LoopEvent],
+        quiet: bool = False,
     ) -> LoopEvent:
         ev = LoopEvent(float(t), kind, robot, message)
         self.events.append(ev)
         out.append(ev)
-        (log.error if kind.startswith("stop_all") else log.warning)(
-            "t=%.3f s %s %s: %s", t, kind, robot or "all", message
+        level = logging.ERROR if kind.startswith("stop_all") else logging.WARNING
+        log.log(
+            logging.DEBUG if quiet else level,
+            "t=%.3f s %s %s: %s",
+            t,
+            kind,
+            robot or "all",
+            message,
         )
         return ev
 
@@ -304,11 +341,30 @@ class ControlLoop:
         s = self.safety
         dt = self.dt if self._t_last is None else min(max(t - self._t_last, 0.0), 2 * self.dt)
         self._t_last = t
-        valid = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw) & np.isfinite(t_rx)
+        received = np.isfinite(t_rx)
+        valid = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw) & received
         self.ever_seen |= valid
-        age = np.where(valid, t - t_rx, np.inf)
+        age = np.where(received, np.maximum(t - t_rx, 0.0), np.inf)
         fresh = valid & (age <= s.pose_timeout_s)
+        # a non-finite pose is a lost measurement: stop that robot now, hold its last pose
+        for k in np.flatnonzero(received & ~valid & ~self.invalid):
+            self._event(
+                t,
+                "pose_invalid",
+                self.names[k],
+                f"non-finite pose (x = {x[k]}, y = {y[k]}, yaw = {yaw[k]}): lost measurement, "
+                f"robot stopped, speed state held at {self.v_state[k]:.4g} m/s",
+                events,
+            )
+            self.invalid[k] = True
+            self._stale_since[k] = t
         for k in range(n):
+            if self.invalid[k] and not (received[k] and not valid[k]):
+                self.invalid[k] = False
+                if fresh[k] and not self.stale[k]:
+                    self._resume(t, k, events)
+            if self.invalid[k]:
+                continue
             if not fresh[k] and not self.stale[k]:
                 why = (
                     f"no pose for {age[k]:.3f} s > {s.pose_timeout_s:g} s"
@@ -323,27 +379,29 @@ class ControlLoop:
                     events,
                 )
                 self.stale[k] = True
+                if not np.isfinite(self._stale_since[k]):
+                    self._stale_since[k] = t
             elif fresh[k] and self.stale[k]:
-                self._event(
-                    t,
-                    "pose_resumed",
-                    self.names[k],
-                    f"pose age {age[k]:.3f} s: robot resumed",
-                    events,
-                )
                 self.stale[k] = False
+                self._resume(t, k, events)
+        # the controller couples the robots: a robot without a valid pose now enters with its
+        # last valid one (it is stopped, so it has not moved since)
+        self._last_pose = np.where(valid, np.stack([x, y, yaw]), self._last_pose)
+        xu, yu, yawu = self._last_pose
+        known = bool(np.all(np.isfinite(self._last_pose)))
         nan = np.full(n, np.nan)
         u, w_raw = nan.copy(), nan.copy()
         margins = {
             k: nan.copy() for k in ("D_ratio", "E_ratio", "speed_error_ratio", "fence_clearance_m")
         }
-        if bool(valid.all()):
+        if known:
             with np.errstate(all="ignore"):
-                u, w_raw = self.ctrl(x, y, self.v_state, yaw)
-                margins = self.ctrl.margins(x, y, self.v_state, yaw)
-        if self.stop_all is None and bool(valid.all()):
+                u, w_raw = self.ctrl(xu, yu, self.v_state, yawu)
+                margins = self.ctrl.margins(xu, yu, self.v_state, yawu)
+        if self.stop_all is None and known:
             self._check_stop_all(t, fresh, u, w_raw, margins, events)
-        if self.stop_all is not None or not bool(valid.all()):
+        filtered = None if self.safety_filter is None else np.zeros(n, dtype=bool)
+        if self.stop_all is not None or not known:
             v_cmd, w_cmd = self.zero_commands()
             stopped = np.ones(n, dtype=bool)
             sat = np.zeros(n, dtype=bool)
@@ -352,7 +410,13 @@ class ControlLoop:
             run = fresh
             v_cmd = np.where(run, sat_.v, 0.0)
             w_cmd = np.where(run, sat_.omega, 0.0)
-            self.v_state = np.where(run, sat_.v, self.v_state)
+            self.v_state = np.where(run, v_cmd, self.v_state)
+            # the filter changes what is sent, not the controller's speed state (a lowered speed
+            # written back would ratchet down, tick after tick)
+            if self.safety_filter is not None and run.any():
+                v_cmd, w_cmd, filtered = self._filter(
+                    t, xu, yu, yawu, t_rx, v_cmd, w_cmd, run, events
+                )
             stopped = ~run
             sat = run & (sat_.speed | sat_.turn | sat_.wheel)
         # belt and braces: never return NaN or inf
@@ -360,6 +424,8 @@ class ControlLoop:
         if bad.any():  # pragma: no cover - unreachable by construction
             v_cmd[bad] = 0.0
             w_cmd[bad] = 0.0
+        self._sent.append((float(t), v_cmd.copy(), w_cmd.copy()))
+        del self._sent[: -self._n_hist]
         return TickOutput(
             float(t),
             v_cmd,
@@ -372,7 +438,55 @@ class ControlLoop:
             margins,
             sat,
             events,
+            filtered,
         )
+
+    def _resume(self, t: float, k: int, events: list[LoopEvent]) -> None:
+        gap = t - self._stale_since[k]
+        self._stale_since[k] = np.nan
+        self._event(
+            t,
+            "pose_resumed",
+            self.names[k],
+            f"valid fresh pose again: robot resumed after {gap:.3f} s stopped",
+            events,
+        )
+
+    def _filter(self, t, x, y, yaw, t_rx, v_cmd, w_cmd, run, events):
+        """Apply the safety filter to the running robots (see :mod:`.safety_filter`)."""
+        f = self.safety_filter
+        t_pose = np.where(np.isfinite(t_rx), np.minimum(t_rx, t), t)
+        # the commands in force from the oldest pose used on (and the one before)
+        oldest = float(np.min(np.where(run, t_pose, t)))
+        sent = self._sent
+        j0 = max(0, sum(e[0] + f.latency_s <= oldest for e in sent) - 1)
+        sent = sent[j0:]
+        if sent:
+            st = np.array([e[0] for e in sent])
+            sv = np.stack([e[1] for e in sent])
+            sw = np.stack([e[2] for e in sent])
+        else:
+            st, sv, sw = np.zeros(0), np.zeros((0, self.n)), np.zeros((0, self.n))
+        xp, yp, thp = predict_pose(x, y, yaw, t_pose, t + f.latency_s, st, sv, sw, f.latency_s)
+        r = filter_commands(f, self.ctrl, self.profile, xp, yp, thp, v_cmd, w_cmd, self.dt, run)
+        for k in np.flatnonzero(r.changed | r.infeasible):
+            self.n_filtered += 1
+            kind = "safety_filter_infeasible" if r.infeasible[k] else "safety_filter"
+            self._event(
+                t,
+                kind,
+                self.names[k],
+                f"command (v, omega) = ({v_cmd[k]:.4g} m/s, {w_cmd[k]:.4g} rad/s) -> "
+                f"({r.v[k]:.4g} m/s, {r.omega[k]:.4g} rad/s): predicted min D/delta_T^2 "
+                f"{r.D_nominal[k]:.4g} -> {r.D_filtered[k]:.4g} (floor {r.D_floor[k]:.4g}), "
+                f"body clearance {r.C_nominal[k]:.4g} -> {r.C_filtered[k]:.4g} m "
+                f"(floor {r.C_floor[k]:.4g} m)"
+                + ("; no admissible command: best effort" if r.infeasible[k] else ""),
+                events,
+                quiet=bool(self._filtering[k] and not r.infeasible[k]),
+            )
+        self._filtering = r.changed | r.infeasible
+        return r.v, r.omega, r.changed
 
     def _check_stop_all(self, t, fresh, u, w_raw, m, events) -> None:
         s = self.safety

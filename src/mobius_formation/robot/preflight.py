@@ -23,6 +23,7 @@ from .fleet import FleetModel, FleetOptions
 from .loop import ControlLoop, SafetyConfig
 from .profiles import RobotProfile, saturate
 from .record import RunRecorder
+from .safety_filter import SafetyFilter
 
 __all__ = ["CheckItem", "PreflightReport", "preflight", "format_report"]
 
@@ -35,9 +36,11 @@ class CheckItem:
     ok: bool
     detail: str
     margin: float = math.nan
+    advisory: bool = False  #: reported as INFO, not part of the verdict
 
     def line(self) -> str:
-        return f"[{'PASS' if self.ok else 'FAIL'}] {self.name}: {self.detail}"
+        tag = "INFO" if self.advisory else ("PASS" if self.ok else "FAIL")
+        return f"[{tag}] {self.name}: {self.detail}"
 
 
 @dataclass
@@ -82,6 +85,8 @@ def preflight(
     substeps: int = 10,
     fleet_options: FleetOptions | None = None,
     v0=None,
+    safety_filter: SafetyFilter | None = None,
+    cancel=None,
 ) -> PreflightReport:
     """Simulate the sampled-data loop and check limits, barrier and geofence.
 
@@ -104,6 +109,13 @@ def preflight(
         Latency / noise / drops of the simulated plant (default: ideal).
     v0 : array_like or None
         Initial speed state [m/s] (default: the scenario's ``v``).
+    safety_filter : SafetyFilter or None
+        Run the loop with the sampled-data safety filter (:mod:`.safety_filter`), as
+        ``robots --safety-filter`` does; its ``latency_s`` should match the plant's
+        ``fleet_options.cmd_latency_s``.
+    cancel : callable or None
+        Checked every tick; when it returns true the simulation stops early and the report
+        has ``summary["cancelled"] = True`` (and ``ok = False``).
 
     Returns
     -------
@@ -120,7 +132,9 @@ def preflight(
         max_speed_error_ratio=1.0,
         min_fence_clearance_m=-1e9,
     )
-    loop = ControlLoop(problem, names, profile, rate_hz, measure, v0=v0)
+    loop = ControlLoop(
+        problem, names, profile, rate_hz, measure, v0=v0, safety_filter=safety_filter
+    )
     init = problem.initial
     opts = fleet_options or FleetOptions(cmd_timeout_s=1e9)
     fleet = FleetModel(init.x, init.y, init.theta, profile, opts)
@@ -183,7 +197,11 @@ def preflight(
     stop_at, stop_reason = None, ""
     t = 0.0
     ctrl = loop.ctrl
+    cancelled = False
     for i in range(n_ticks):
+        if cancel is not None and i % 50 == 0 and cancel():
+            cancelled = True
+            break
         t = i * dt
         x, y, yaw, _ = fleet.measured()
         v_prev = loop.v_state.copy()
@@ -211,7 +229,9 @@ def preflight(
             fleet.command(k, float(out.v[k]), float(out.omega[k]), t)
         for j in range(substeps):
             fleet.advance(h)
-            mm = ctrl.margins(fleet.x, fleet.y, fleet.v, fleet.yaw) if j < substeps - 1 else m
+            # the speed barrier is on the controller's speed state (what the controller acts on;
+            # a stopped or filtered robot does not change it); D_k and the fence on the pose
+            mm = ctrl.margins(fleet.x, fleet.y, loop.v_state, fleet.yaw) if j < substeps - 1 else m
             tj = t + (j + 1) * h if j < substeps - 1 else t
             k = int(np.argmin(mm["D_ratio"]))
             if mm["D_ratio"][k] < minD:
@@ -225,6 +245,10 @@ def preflight(
         if crossed_at is not None:
             break
     t_end = t
+    if not rec.ticks:  # cancelled before the first tick
+        return PreflightReport(
+            False, items, 0.0, None, None, "", rec, {"cancelled": True, "rate_hz": rate_hz}
+        )
     # a final measurement at the last tick (if the loop stopped it holds the crossing)
     last = rec.ticks[-1]
     Dl, Cl = last[10], last[11]
@@ -236,6 +260,10 @@ def preflight(
         minD = min(minD, 0.0)
 
     P = profile
+    # with the safety filter the commands sent are within the limits and the filter's
+    # prediction (not the continuous-time theory) keeps the margins: a saturated request is
+    # then information, the measured margins below are the verdict
+    filtered = safety_filter is not None
     items.append(
         CheckItem(
             "forward speed within the limit",
@@ -244,6 +272,7 @@ def preflight(
             f"(margin {P.v_max - max_req['v']:+.4g} m/s; saturated at {sat_ticks['speed']} of "
             f"{len(rec.ticks)} ticks)",
             P.v_max - max_req["v"],
+            advisory=filtered and max_req["v"] > P.v_max,
         )
     )
     items.append(
@@ -254,6 +283,7 @@ def preflight(
             f"rad/s (margin {P.omega_max - max_req['omega']:+.4g}; saturated at "
             f"{sat_ticks['turn']} ticks)",
             P.omega_max - max_req["omega"],
+            advisory=filtered and max_req["omega"] > P.omega_max,
         )
     )
     items.append(
@@ -264,6 +294,7 @@ def preflight(
             f"{P.wheel_speed_max:g} m/s (margin {P.wheel_speed_max - max_req['wheel']:+.4g}; "
             f"saturated at {sat_ticks['wheel']} ticks)",
             P.wheel_speed_max - max_req["wheel"],
+            advisory=filtered and max_req["wheel"] > P.wheel_speed_max,
         )
     )
     if crossed_at is None:
@@ -312,6 +343,32 @@ def preflight(
     else:
         sdet = f"the run's safety layer would stop all robots at t = {stop_at:.2f} s: {stop_reason}"
     items.append(CheckItem("no safety stop expected", stop_at is None, sdet))
+    filt_summary = None
+    if safety_filter is not None:
+        ev = [e for e in loop.events if e.kind.startswith("safety_filter")]
+        n_inf = sum(e.kind == "safety_filter_infeasible" for e in ev)
+        f_ticks = sorted({round(e.t / dt) for e in ev})
+        filt_summary = {
+            **safety_filter.summary(),
+            "interventions": len(ev),
+            "infeasible": n_inf,
+            "ticks_with_intervention": len(f_ticks),
+            "first_intervention_t": ev[0].t if ev else None,
+            "last_intervention_t": ev[-1].t if ev else None,
+        }
+        items.append(
+            CheckItem(
+                "safety filter interventions",
+                n_inf == 0,
+                f"{len(ev)} interventions at {len(f_ticks)} of {len(rec.ticks)} ticks"
+                + (f" (t = {ev[0].t:.2f} .. {ev[-1].t:.2f} s)" if ev else "")
+                + f", {n_inf} without an admissible command; predicted floors "
+                f"D/delta_T^2 >= {safety_filter.min_barrier_margin:g}, body clearance >= "
+                f"{safety_filter.min_body_clearance_m:g} m, latency {safety_filter.latency_s:g} s "
+                "(the measured margins above are the verdict)",
+                advisory=True,
+            )
+        )
     a = rec.tick_arrays()
     geom = problem.geometry
     p = a["x"][-1] + 1j * a["y"][-1]
@@ -336,8 +393,13 @@ def preflight(
         "safety_stop_at": stop_at,
         "safety_stop_reason": stop_reason,
         "final_orbit_error_m": orbit_err.tolist(),
+        "final_order_parameter": float(
+            np.abs(np.mean(np.exp(1j * (np.angle(p - geom.orbit_center)))))
+        ),
+        "safety_filter": filt_summary,
+        "cancelled": cancelled,
     }
-    ok = all(it.ok for it in items)
+    ok = all(it.ok for it in items if not it.advisory) and not cancelled
     return PreflightReport(ok, items, t_end, crossed_at, stop_at, stop_reason, rec, summary)
 
 

@@ -1,13 +1,15 @@
 """Recording of robot runs: every pose received and command sent, to a ROS 2 bag (MCAP) and to
 the project's own results format.
 
-* :class:`RunRecorder` keeps, in memory, each pose message (receive time, robot, header stamp,
-  ``x, y, yaw``), each command (send time, robot, ``v, omega``) and each loop tick (the model's
+* :class:`RunRecorder` keeps, in memory, each pose message exactly as received (receive time,
+  robot, and a :class:`~.transports.PoseSample`: integer header stamp, frame, full position
+  and quaternion), each command (send time, robot, ``v, omega``) and each loop tick (the model's
   speed state and raw controls, margins), plus the safety events.
 * :meth:`RunRecorder.write_bag` writes a rosbag2 directory with one MCAP file (via
   ``rosbags``): topics as on the wire (``/vrpn_client_node/<robot>/pose`` ``PoseStamped``,
   ``/<robot>/cmd_vel`` ``Twist``) plus ``/mobius_formation/events`` (``std_msgs/String``, JSON).
-  Bag timestamps are the loop's receive / send times (wall clock, ns).
+  Bag timestamps are the loop's receive / send times (wall clock, ns); the pose messages in it
+  are field for field the ones received (``z``, the quaternion, the integer stamp, the frame).
 * :func:`run_to_result` turns a recording into a
   :class:`~mobius_formation.simulate.SimulationResult` on a uniform time grid, so
   :func:`~mobius_formation.results.write_results` and the figures treat a robot run like a
@@ -28,6 +30,7 @@ from ..lyapunov import lyapunov_V, shifted_order_parameter
 from ..planes import physical_to_normalised_state, to_transformed
 from ..problem import Problem
 from .loop import LoopEvent, TickOutput
+from .transports import PoseSample, split_stamp
 
 __all__ = ["RunRecorder", "run_to_result", "read_bag", "EVENTS_TOPIC"]
 
@@ -55,15 +58,21 @@ class RunRecorder:
     cmd_topics: dict[str, str]
     frame_id: str = "world"
     wall0: float = 0.0
-    poses: list[tuple[float, int, float, float, float, float]] = field(default_factory=list)
+    poses: list[tuple[float, int, PoseSample]] = field(default_factory=list)
     commands: list[tuple[float, int, float, float]] = field(default_factory=list)
     ticks: list[tuple] = field(default_factory=list)
     events: list[LoopEvent] = field(default_factory=list)
 
+    def pose_sample(self, t_rx: float, k: int, sample: PoseSample) -> None:
+        """A pose message of robot ``k`` received at loop time ``t_rx`` [s], as received."""
+        self.poses.append((t_rx, k, sample))
+
     def pose(self, t_rx: float, k: int, stamp: float, x: float, y: float, yaw: float) -> None:
-        """A pose message of robot ``k`` received at loop time ``t_rx`` [s] (header ``stamp``
-        [s since the epoch])."""
-        self.poses.append((t_rx, k, stamp, x, y, yaw))
+        """A planar pose of robot ``k`` at loop time ``t_rx`` [s] (header ``stamp`` [s since the
+        epoch]), for poses this package makes up (z = 0, rotation about +z)."""
+        sec, ns = split_stamp(stamp)
+        q = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+        self.pose_sample(t_rx, k, PoseSample(sec, ns, self.frame_id, x, y, 0.0, *q))
 
     def command(self, t: float, k: int, v: float, w: float) -> None:
         """A command sent to robot ``k`` at loop time ``t`` [s]."""
@@ -158,16 +167,17 @@ class RunRecorder:
                 for k, n in enumerate(self.names)
             }
             ec = w.add_connection(EVENTS_TOPIC, String.__msgtype__, typestore=ts)
-            for t_rx, k, stamp, x, y, yaw in self.poses:
-                sec = math.floor(stamp)
+            for t_rx, k, sm in self.poses:
                 msg = PoseStamped(
                     header=Header(
-                        stamp=Time(sec=int(sec), nanosec=int((stamp - sec) * 1e9)),
-                        frame_id=self.frame_id,
+                        stamp=Time(sec=int(sm.sec), nanosec=int(sm.nanosec)),
+                        frame_id=sm.frame_id,
                     ),
                     pose=Pose(
-                        position=Point(x=float(x), y=float(y), z=0.0),
-                        orientation=Quat(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)),
+                        position=Point(x=float(sm.px), y=float(sm.py), z=float(sm.pz)),
+                        orientation=Quat(
+                            x=float(sm.qx), y=float(sm.qy), z=float(sm.qz), w=float(sm.qw)
+                        ),
                     ),
                 )
                 msgs.append((ns(t_rx), pc[k], ts.serialize_cdr(msg, msg.__msgtype__)))

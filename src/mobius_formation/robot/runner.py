@@ -1,10 +1,14 @@
 """Real-time runs: the controller against robots (or the simulated fleet), and the fleet node.
 
-:func:`run_controller` waits for matched publishers/subscribers and for a first pose of every
-robot, refuses infeasible starts, then ticks :class:`~.loop.ControlLoop` at its rate on the
+:func:`run_controller` first runs the pre-flight check (:func:`~.preflight.preflight`) and
+refuses a NO-GO scenario unless ``force``; then it waits for matched publishers/subscribers and
+for a first pose of every robot (reporting progress), refuses infeasible starts and a second
+controller on the command topics, then ticks :class:`~.loop.ControlLoop` at its rate on the
 monotonic clock, publishing ``Twist`` and recording everything.  On SIGINT/SIGTERM, at the end
-of ``duration`` or after a latched safety stop, it sends zero twists to every robot (several
-times, then waits for delivery) before returning.  :func:`run_fleet` is the simulated fleet.
+of ``duration``, after a latched safety stop or when another writer appears on a command
+topic, it sends zero twists to every robot (several times, then waits for delivery) before
+returning.  With ``record_dir`` the recording and ``run.json`` are written however the run
+ends.  :func:`run_fleet` is the simulated fleet.
 """
 
 from __future__ import annotations
@@ -22,14 +26,27 @@ import numpy as np
 
 from ..problem import Problem
 from .fleet import FleetModel, FleetOptions
-from .loop import ControlLoop, InfeasibleStartError, SafetyConfig
+from .loop import ControlLoop, InfeasibleStartError, LoopEvent, SafetyConfig
 from .profiles import RobotProfile
 from .record import RunRecorder, run_to_result
-from .transports import Topics, open_controller_io, open_fleet_io
+from .safety_filter import SafetyFilter
+from .transports import PoseSample, Topics, open_controller_io, open_fleet_io, split_stamp
 
-__all__ = ["RunOutcome", "run_controller", "run_fleet", "StopFlag", "Blackout"]
+__all__ = ["RunOutcome", "run_controller", "run_fleet", "StopFlag", "Blackout", "EXIT_CODES"]
 
 log = logging.getLogger("mobius_formation.robot")
+
+#: Exit code of each run status (see :class:`RunOutcome`).
+EXIT_CODES = {
+    "completed": 0,
+    "interrupted": 0,
+    "refused": 1,
+    "safety_stop": 3,
+    "no_poses": 4,
+    "no_subscribers": 5,
+    "conflict": 6,
+    "error": 7,
+}
 
 
 class StopFlag:
@@ -52,13 +69,21 @@ class StopFlag:
     def is_set(self) -> bool:
         return self.event.is_set()
 
+    def reason(self) -> str:
+        if self.signal is None:
+            return "stop requested"
+        return f"signal {signal.Signals(self.signal).name}"
+
 
 @dataclass
 class RunOutcome:
     """How a controller run ended.
 
-    ``status``: ``"completed"`` (duration reached), ``"interrupted"`` (signal),
-    ``"safety_stop"``, ``"refused"`` (infeasible start) or ``"no_poses"``.
+    ``status``: ``"completed"`` (duration reached), ``"interrupted"`` (signal, also while
+    waiting), ``"safety_stop"``, ``"refused"`` (pre-flight NO-GO or infeasible start),
+    ``"no_poses"`` (no pose publisher or no pose within the wait), ``"no_subscribers"`` (no
+    command subscriber), ``"conflict"`` (another writer on a command topic) or ``"error"``.
+    Exit codes: :data:`EXIT_CODES`.
     """
 
     status: str
@@ -68,20 +93,33 @@ class RunOutcome:
 
     @property
     def exit_code(self) -> int:
-        return {"completed": 0, "interrupted": 0, "safety_stop": 3, "refused": 1, "no_poses": 4}[
-            self.status
-        ]
+        return EXIT_CODES[self.status]
 
 
-def _wait(pred, timeout: float, stop: StopFlag, period: float = 0.05) -> bool:
-    t_end = time.monotonic() + timeout
+def _wait(pred, timeout: float, stop: StopFlag, period: float = 0.05, progress=None) -> bool:
+    """Wait for ``pred()``; ``progress(elapsed)`` is called about every 2 s."""
+    t0 = time.monotonic()
+    t_end = t0 + timeout
+    next_report = t0 + 2.0
     while time.monotonic() < t_end:
         if pred():
             return True
         if stop.is_set():
             return False
+        now = time.monotonic()
+        if progress is not None and now >= next_report:
+            progress(now - t0)
+            next_report = now + 2.0
         time.sleep(period)
     return pred()
+
+
+def _conflict_message(others: dict[str, int], when: str) -> str:
+    lst = ", ".join(f"{t} ({n} other writer{'s' if n > 1 else ''})" for t, n in others.items())
+    return (
+        f"another controller (or any other publisher) is writing to the command topics {when}: "
+        f"{lst}. One controller per fleet: stop the other one first."
+    )
 
 
 def run_controller(
@@ -101,6 +139,11 @@ def run_controller(
     v0=None,
     io_kwargs: dict | None = None,
     on_start=None,
+    safety_filter: SafetyFilter | None = None,
+    preflight_check: bool = True,
+    force: bool = False,
+    on_progress=None,
+    writer_check_s: float = 1.0,
 ) -> RunOutcome:
     """Run the sampled-data controller in real time over ``transport``.
 
@@ -119,7 +162,7 @@ def run_controller(
         Stop after this long [s] (``None``: until a signal or a safety stop).
     record_dir : path or None
         Write ``bag/`` (rosbag2, MCAP), ``results/`` (the project's results format),
-        ``events.jsonl`` and ``run.json`` there.
+        ``events.jsonl`` and ``run.json`` there (``run.json`` however the run ends).
     wait_timeout_s : float
         How long to wait for matched endpoints and first poses [s].
     stop : StopFlag or None
@@ -130,59 +173,148 @@ def run_controller(
         Initial speed state [m/s] (default: the scenario's ``v``).
     on_start : callable or None
         Called with a message when the loop starts ticking (after the start checks).
+    safety_filter : SafetyFilter or None
+        The sampled-data safety filter (:mod:`.safety_filter`).
+    preflight_check : bool
+        Run :func:`~.preflight.preflight` (with the same rate, limits, safety thresholds,
+        filter and latency) before connecting, over ``duration`` (or the scenario's
+        ``t_final``).
+    force : bool
+        Start even if the pre-flight check says NO-GO (a loud warning and an event
+        ``preflight_forced``; the live safety layer stays on).
+    on_progress : callable or None
+        Called with a message about every 2 s while waiting and for the pre-flight verdict.
+    writer_check_s : float
+        How often [s] to look for another writer on the command topics while running.
 
     Returns
     -------
     RunOutcome
     """
     stop = stop or StopFlag().install()
-    loop = ControlLoop(problem, names, profile, rate_hz, safety, v0=v0)
+    loop = ControlLoop(problem, names, profile, rate_hz, safety, v0=v0, safety_filter=safety_filter)
     origin = [time.monotonic()]
     wall0 = time.time()
+    say = on_progress or (lambda m: log.info("%s", m))
 
     def clock() -> float:
         return time.monotonic() - origin[0]
 
     rec = RunRecorder(names, topics.pose, topics.cmd, frame_id=frame_id, wall0=wall0)
-    io = open_controller_io(transport, names, topics, **(io_kwargs or {}))
-    if transport == "ros1":
-        io.clock = clock
-    outcome: RunOutcome
+
+    def event(kind: str, robot: str | None, message: str) -> None:
+        ev = LoopEvent(max(clock(), 0.0) if loop._t_last is not None else 0.0, kind, robot, message)
+        loop.events.append(ev)
+        rec.events.append(ev)
+        (log.error if kind in ("preflight_forced", "stop_all", "conflict") else log.warning)(
+            "%s: %s", kind, message
+        )
+
+    outcome: RunOutcome | None = None
+    io = None
+    sent_any = [False]
     try:
+        if preflight_check:
+            outcome = _preflight_gate(
+                problem, profile, rate_hz, duration, safety, names, v0, safety_filter, force,
+                stop, say, event, rec,
+            )  # fmt: skip
+            if outcome is not None:
+                return outcome
+        io = open_controller_io(transport, names, topics, **(io_kwargs or {}))
+        if transport == "ros1":
+            io.clock = clock
+        others: dict[str, int] = {}
+
+        def endpoints_ok() -> bool:
+            others.update(io.other_command_writers())
+            if others:
+                return True
+            pubs, subs = io.matched()
+            return all(a > 0 for a in pubs) and all(b > 0 for b in subs)
+
+        def missing_text() -> str:
+            pubs, subs = io.matched()
+            mp = [f"{topics.pose[n]} ({n})" for n, p in zip(names, pubs, strict=True) if p == 0]
+            ms = [f"{topics.cmd[n]} ({n})" for n, c in zip(names, subs, strict=True) if c == 0]
+            parts = []
+            if mp:
+                parts.append("no pose publisher on " + ", ".join(mp))
+            if ms:
+                parts.append("no command subscriber on " + ", ".join(ms))
+            return "; ".join(parts)
+
         ok = _wait(
-            lambda: all(a > 0 for a in io.matched()[0]) and all(b > 0 for b in io.matched()[1]),
+            endpoints_ok,
             wait_timeout_s,
             stop,
+            progress=lambda el: say(
+                f"waiting for endpoints ({el:.0f} of {wait_timeout_s:g} s): {missing_text()}"
+            ),
         )
+        if others:
+            msg = _conflict_message(others, "before the start")
+            event("conflict", None, msg + " Refusing to start.")
+            outcome = RunOutcome("conflict", msg + " Refusing to start.", rec)
+            return outcome
         pubs, subs = io.matched()
         log.info("matched pose publishers %s, command subscribers %s", pubs, subs)
-        if not ok:
-            missing = [
-                f"{n} (pose publishers {p}, cmd subscribers {s})"
-                for n, p, s in zip(names, pubs, subs, strict=True)
-                if p == 0 or s == 0
-            ]
-            return RunOutcome(
-                "no_poses",
-                "no matched endpoints within "
-                f"{wait_timeout_s:g} s for robots: {', '.join(missing)}",
+        if stop.is_set():
+            outcome = RunOutcome(
+                "interrupted",
+                f"interrupted ({stop.reason()}) while waiting for endpoints: {missing_text()}",
                 rec,
             )
+            return outcome
+        if not ok:
+            status = "no_poses" if any(p == 0 for p in pubs) else "no_subscribers"
+            outcome = RunOutcome(
+                status, f"timed out after {wait_timeout_s:g} s: {missing_text()}", rec
+            )
+            return outcome
 
-        def on_pose(k, t, stamp, x, y, yaw):
-            rec.pose(t, k, stamp, x, y, yaw)
+        def on_pose(k, t, sample):
+            rec.pose_sample(t, k, sample)
 
         def have_all() -> bool:
             io.poll(clock, on_pose)
-            return bool(np.all(np.isfinite(io.t_rx)))
+            return bool(np.all(np.isfinite(io.x)))
 
-        if not _wait(have_all, wait_timeout_s, stop, 0.01):
-            missing = [n for n, t in zip(names, io.t_rx, strict=True) if not np.isfinite(t)]
-            return RunOutcome(
-                "no_poses",
-                f"no pose within {wait_timeout_s:g} s from robots: {', '.join(missing)}",
+        def no_pose_text() -> str:
+            miss = [
+                f"{topics.pose[n]} ({n}{', invalid' if np.isfinite(t) else ''})"
+                for n, t, x in zip(names, io.t_rx, io.x, strict=True)
+                if not np.isfinite(x)
+            ]
+            return "no valid pose yet on " + ", ".join(miss)
+
+        got = _wait(
+            have_all,
+            wait_timeout_s,
+            stop,
+            0.01,
+            progress=lambda el: say(
+                f"waiting for first poses ({el:.0f} of {wait_timeout_s:g} s): {no_pose_text()}"
+            ),
+        )
+        if stop.is_set():
+            outcome = RunOutcome(
+                "interrupted",
+                f"interrupted ({stop.reason()}) while waiting for poses: {no_pose_text()}",
                 rec,
             )
+            return outcome
+        if not got:
+            outcome = RunOutcome(
+                "no_poses", f"timed out after {wait_timeout_s:g} s: {no_pose_text()}", rec
+            )
+            return outcome
+        others = io.other_command_writers()
+        if others:
+            msg = _conflict_message(others, "before the start") + " Refusing to start."
+            event("conflict", None, msg)
+            outcome = RunOutcome("conflict", msg, rec)
+            return outcome
         try:
             loop.check_start(io.x, io.y, io.yaw)
         except InfeasibleStartError as exc:
@@ -198,11 +330,15 @@ def run_controller(
         rec.poses = [(t - shift, *rest) for t, *rest in rec.poses]
         t_start = 0.0
         if on_start is not None:
-            on_start(f"controller running: {len(names)} robots at {rate_hz:g} Hz over {transport}")
+            on_start(
+                f"controller running: {len(names)} robots at {rate_hz:g} Hz over {transport}"
+                + (" with the safety filter" if safety_filter is not None else "")
+            )
         dt = 1.0 / rate_hz
         i = 0
         status, msg = "completed", ""
         stop_since = None
+        next_writer_check = writer_check_s
         while True:
             target = t_start + i * dt
             now = clock()
@@ -215,9 +351,20 @@ def run_controller(
             for k in range(len(names)):
                 io.publish(k, float(out.v[k]), float(out.omega[k]))
                 rec.command(now, k, float(out.v[k]), float(out.omega[k]))
+            sent_any[0] = True
             i += 1
             if clock() - target > dt:  # fell behind: skip missed ticks, keep the grid
                 i = int(math.floor((clock() - t_start) / dt)) + 1
+            if now >= next_writer_check:
+                next_writer_check = now + writer_check_s
+                others = io.other_command_writers()
+                if others:
+                    msg = _conflict_message(others, "while running") + " All robots stopped."
+                    event("conflict", None, msg)
+                    if loop.stop_all is None:
+                        loop.stop_all = rec.events[-1]
+                    status = "conflict"
+                    break
             if loop.stop_all is not None:
                 stop_since = now if stop_since is None else stop_since
                 if now - stop_since >= stop_hold_s:
@@ -225,7 +372,7 @@ def run_controller(
                     break
             if stop.is_set():
                 status = "interrupted"
-                msg = f"signal {stop.signal}" if stop.signal else "stop requested"
+                msg = stop.reason()
                 break
             if duration is not None and now - t_start >= duration:
                 msg = f"duration {duration:g} s reached"
@@ -234,31 +381,96 @@ def run_controller(
         log.info("controller stopped: %s %s", status, msg)
         outcome = RunOutcome(status, msg, rec)
         return outcome
+    except BaseException as exc:
+        if outcome is None:
+            outcome = RunOutcome("error", f"{type(exc).__name__}: {exc}", rec)
+        if io is not None and sent_any[0]:
+            try:
+                _send_zeros(io, loop, rec, clock)
+            except Exception as exc2:  # noqa: BLE001
+                log.error("could not send the zero twists: %s", exc2)
+        raise
     finally:
-        try:
-            io.close()
-        except Exception:  # noqa: BLE001
-            pass
-        if record_dir is not None:
-            files = write_run(problem, rec, record_dir, loop, profile)
-            if "outcome" in locals():
-                outcome.files = files
-                (Path(record_dir) / "run.json").write_text(
-                    json.dumps(
-                        {
-                            "status": outcome.status,
-                            "message": outcome.message,
-                            "robots": names,
-                            "transport": transport,
-                            "rate_hz": rate_hz,
-                            "profile": profile.summary(),
-                            "topics": {"pose": topics.pose, "cmd": topics.cmd},
-                            "files": files,
-                        },
-                        indent=2,
-                    )
-                    + "\n"
-                )
+        if io is not None:
+            try:
+                io.close()
+            except Exception:  # noqa: BLE001
+                pass
+        if record_dir is not None and outcome is not None:
+            outcome.files = write_run(problem, rec, record_dir, loop, profile)
+            run = {
+                "status": outcome.status,
+                "message": outcome.message,
+                "exit_code": outcome.exit_code,
+                "robots": names,
+                "transport": transport,
+                "rate_hz": rate_hz,
+                "profile": profile.summary(),
+                "safety_filter": None if safety_filter is None else safety_filter.summary(),
+                "topics": {"pose": topics.pose, "cmd": topics.cmd},
+                "n_ticks": len(rec.ticks),
+                "n_poses": len(rec.poses),
+                "n_commands": len(rec.commands),
+                "files": outcome.files,
+            }
+            _write_atomic(Path(record_dir) / "run.json", json.dumps(run, indent=2) + "\n")
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def _preflight_gate(
+    problem, profile, rate_hz, duration, safety, names, v0, safety_filter, force, stop, say,
+    event, rec,
+) -> RunOutcome | None:  # fmt: skip
+    """Run the pre-flight check; a refusal outcome on NO-GO (unless ``force``), else None."""
+    from .preflight import preflight
+
+    horizon = problem.t_final if duration is None else min(float(duration), problem.t_final)
+    lat = safety_filter.latency_s if safety_filter is not None else 0.0
+    say(
+        f"pre-flight check: simulating {horizon:g} s of the {rate_hz:g} Hz sampled loop"
+        + (" with the safety filter" if safety_filter is not None else "")
+        + " ..."
+    )
+    rep = preflight(
+        problem,
+        profile,
+        rate_hz,
+        horizon,
+        safety,
+        names,
+        fleet_options=FleetOptions(cmd_latency_s=lat, cmd_timeout_s=1e9),
+        v0=v0,
+        safety_filter=safety_filter,
+        cancel=stop.is_set,
+    )
+    if rep.summary.get("cancelled"):
+        return RunOutcome(
+            "interrupted", f"interrupted ({stop.reason()}) during the pre-flight", rec
+        )
+    if rep.ok:
+        say("pre-flight: GO")
+        return None
+    fails = "; ".join(it.line() for it in rep.items if not it.ok)
+    if not force:
+        return RunOutcome(
+            "refused",
+            f"pre-flight NO-GO, refusing to start: {fails}. Fix the scenario, rate or limits, "
+            "try --safety-filter, or --force to start anyway (the live safety layer stays on).",
+            rec,
+        )
+    msg = (
+        f"STARTING DESPITE A NO-GO PRE-FLIGHT (--force): {fails}. The live safety layer "
+        "stays on and will stop all robots on its thresholds."
+    )
+    say("WARNING: " + msg)
+    event("preflight_forced", None, msg)
+    return None
 
 
 def _send_zeros(io, loop: ControlLoop, rec: RunRecorder, clock, repeats: int = 5) -> None:
@@ -338,12 +550,16 @@ def run_fleet(
     blackouts: list[Blackout] | None = None,
     duration: float | None = None,
     log_path: str | Path | None = None,
+    invalid: list[Blackout] | None = None,
     stop: StopFlag | None = None,
     frame_id: str = "world",
     io_kwargs: dict | None = None,
 ) -> dict:
     """Run the simulated fleet in real time: robots start at the scenario's initial poses, at
     rest, and follow the ``cmd_vel`` they receive; poses go out at ``mocap_rate_hz``.
+
+    ``blackouts``: no poses for a robot in a window; ``invalid``: NaN poses (position and
+    quaternion, as a motion-capture system sends for a lost body) in a window.
 
     Returns (and writes to ``log_path`` as JSON) a log: per robot the commands received
     (``[t, v, omega]``, ``t`` from the first command), the true trajectory at 10 Hz and the
@@ -394,7 +610,13 @@ def run_fleet(
                     dark = tc is not None and any(
                         b.robot == name and b.t0 <= tc < b.t1 for b in blackouts or []
                     )
-                    if ok[k] and not dark:
+                    nan = tc is not None and any(
+                        b.robot == name and b.t0 <= tc < b.t1 for b in invalid or []
+                    )
+                    if ok[k] and not dark and nan:
+                        sec, ns = split_stamp(time.time())
+                        io.publish_sample(k, PoseSample(sec, ns, frame_id, *([math.nan] * 7)))
+                    elif ok[k] and not dark:
                         io.publish_pose(k, x[k], y[k], yaw[k])
             if i % int(physics_rate_hz / 10) == 0:
                 traj.append(

@@ -4,16 +4,69 @@ Both offer the same two endpoints, imported lazily so that the middleware is nee
 used:
 
 * ``ControllerIO(names, pose_topics, cmd_topics)``: latest pose of each robot (with its local
-  receive time), ``publish(k, v, omega)``, ``matched()`` counts;
+  receive time; a non-finite pose is kept as NaN, a lost measurement), every message as a
+  :class:`PoseSample` (exactly what was received), ``publish(k, v, omega)``, ``matched()``
+  counts, ``other_command_writers()`` (another controller on a command topic);
 * ``FleetIO(names, pose_topics, cmd_topics, on_cmd)``: ``publish_pose(k, x, y, yaw, stamp)``
   and commands delivered to ``on_cmd(k, v, omega)``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
-__all__ = ["Topics", "default_topics", "POSE_TOPIC_STYLES", "open_controller_io", "open_fleet_io"]
+__all__ = [
+    "Topics",
+    "PoseSample",
+    "split_stamp",
+    "default_topics",
+    "POSE_TOPIC_STYLES",
+    "open_controller_io",
+    "open_fleet_io",
+]
+
+
+class PoseSample(NamedTuple):
+    """One ``geometry_msgs/PoseStamped`` exactly as received: header stamp (integer seconds and
+    nanoseconds), frame, position [m] and orientation quaternion ``(x, y, z, w)``."""
+
+    sec: int
+    nanosec: int
+    frame_id: str
+    px: float
+    py: float
+    pz: float
+    qx: float
+    qy: float
+    qz: float
+    qw: float
+
+    @property
+    def stamp(self) -> float:
+        """Header stamp as float seconds (for display; the integers are the record)."""
+        return self.sec + 1e-9 * self.nanosec
+
+    def planar(self) -> tuple[float, float, float]:
+        """``(x, y, yaw)`` [m, m, rad]; NaN for all three if any field is not finite (a
+        motion-capture system's lost body)."""
+        from ..fleet import quaternion_to_yaw
+
+        yaw = quaternion_to_yaw(self.qx, self.qy, self.qz, self.qw)
+        if not (math.isfinite(self.px) and math.isfinite(self.py) and math.isfinite(yaw)):
+            return math.nan, math.nan, math.nan
+        return self.px, self.py, yaw
+
+
+def split_stamp(stamp: float) -> tuple[int, int]:
+    """Float seconds to ``(sec, nanosec)`` (only for stamps this package makes up)."""
+    sec = math.floor(stamp)
+    ns = int(round((stamp - sec) * 1e9))
+    if ns >= 1_000_000_000:
+        sec, ns = sec + 1, ns - 1_000_000_000
+    return int(sec), ns
+
 
 #: Default pose topics of the common MoCap bridges (both publish ``geometry_msgs/PoseStamped``).
 POSE_TOPIC_STYLES = {

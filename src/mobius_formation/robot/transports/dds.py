@@ -23,8 +23,8 @@ from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
-from ..fleet import quaternion_to_yaw, yaw_to_quaternion
-from . import Topics
+from ..fleet import yaw_to_quaternion
+from . import PoseSample, Topics, split_stamp
 from .ros2_types import (
     Header_,
     Point_,
@@ -89,40 +89,87 @@ class DdsControllerIO(_Base):
             )
             for nm in names
         ]
+        self.cmd_topics = [topics.cmd[nm] for nm in names]
+        mq = Qos(
+            Policy.Reliability.BestEffort, Policy.History.KeepLast(1), Policy.Durability.Volatile
+        )
+        self.monitors = [DataReader(self.dp, w.topic, qos=mq) for w in self.writers]
         self.x = np.full(n, np.nan)
         self.y = np.full(n, np.nan)
         self.yaw = np.full(n, np.nan)
         self.t_rx = np.full(n, np.nan)
         self.stamp = np.full(n, np.nan)
         self.n_rx = np.zeros(n, dtype=int)
+        self.n_invalid = np.zeros(n, dtype=int)
+
+    def _remote(self, ent, handles, data) -> int:
+        """How many of the matched endpoints ``handles`` are outside this participant."""
+        me = self.dp.guid
+        n = 0
+        for h in handles:
+            try:
+                ep = data(h)
+            except Exception:  # noqa: BLE001 - gone meanwhile
+                continue
+            if ep is not None and ep.participant_key != me:
+                n += 1
+        return n
 
     def matched(self) -> tuple[list[int], list[int]]:
-        """Matched pose publishers and command subscribers per robot."""
+        """Matched pose publishers and command subscribers per robot (other participants
+        only: this controller's own command-topic monitor does not count)."""
         return (
             [len(r.get_matched_publications()) for r in self.readers],
-            [len(w.get_matched_subscriptions()) for w in self.writers],
+            [
+                self._remote(w, w.get_matched_subscriptions(), w.get_matched_subscription_data)
+                for w in self.writers
+            ],
         )
+
+    def other_command_writers(self) -> dict[str, int]:
+        """Writers on each robot's command topic other than this controller's (DDS publication
+        matching of a best-effort monitor reader, which matches every writer): ``{topic: n}``
+        for the topics that have any.  Another controller, a teleop node, a forgotten
+        terminal..."""
+        out = {}
+        for k, r in enumerate(self.monitors):
+            mine = self.writers[k].guid
+            n = 0
+            for h in r.get_matched_publications():
+                try:
+                    ep = r.get_matched_publication_data(h)
+                except Exception:  # noqa: BLE001 - gone meanwhile
+                    continue
+                if ep is not None and ep.key != mine:
+                    n += 1
+            if n:
+                out[self.cmd_topics[k]] = n
+        return out
 
     def poll(self, clock, on_pose=None) -> None:
         """Take every pose that arrived; keep the latest per robot, timestamped by ``clock()``.
 
-        ``on_pose(k, t_rx, stamp, x, y, yaw)`` is called for each sample (for recording).
-        Samples with a non-finite pose are counted but not used.
+        ``on_pose(k, t_rx, sample)`` is called with each :class:`PoseSample` (for recording).
+        A non-finite pose is kept as the latest (``x, y, yaw`` NaN, ``t_rx`` set): a lost
+        measurement, which the loop answers by stopping that robot.
         """
         for k, r in enumerate(self.readers):
             for s in r.take(N=64):
                 if not isinstance(s, PoseStamped_):
                     continue
                 t = clock()
-                p, q = s.pose.position, s.pose.orientation
-                yaw = quaternion_to_yaw(q.x, q.y, q.z, q.w)
-                stamp = s.header.stamp.sec + 1e-9 * s.header.stamp.nanosec
+                p, q, st = s.pose.position, s.pose.orientation, s.header.stamp
+                sample = PoseSample(
+                    int(st.sec), int(st.nanosec), s.header.frame_id,
+                    p.x, p.y, p.z, q.x, q.y, q.z, q.w,
+                )  # fmt: skip
                 self.n_rx[k] += 1
                 if on_pose is not None:
-                    on_pose(k, t, stamp, p.x, p.y, yaw)
-                if math.isfinite(p.x) and math.isfinite(p.y) and math.isfinite(yaw):
-                    self.x[k], self.y[k], self.yaw[k], self.t_rx[k] = p.x, p.y, yaw, t
-                    self.stamp[k] = stamp
+                    on_pose(k, t, sample)
+                self.x[k], self.y[k], self.yaw[k] = sample.planar()
+                self.t_rx[k] = t
+                self.stamp[k] = sample.stamp
+                self.n_invalid[k] += not math.isfinite(self.x[k])
 
     def publish(self, k: int, v: float, omega: float) -> None:
         """Send ``Twist(linear.x = v, angular.z = omega)`` to robot ``k`` (finite only)."""
@@ -194,17 +241,18 @@ class DdsFleetIO(_Base):
         self, k: int, x: float, y: float, yaw: float, stamp: float | None = None
     ) -> None:
         """Publish robot ``k``'s pose (``PoseStamped``, frame ``frame_id``)."""
-        stamp = time.time() if stamp is None else stamp
-        sec = math.floor(stamp)
+        sec, ns = split_stamp(time.time() if stamp is None else stamp)
         qx, qy, qz, qw = yaw_to_quaternion(yaw)
+        self.publish_sample(k, PoseSample(sec, ns, self.frame_id, x, y, 0.0, qx, qy, qz, qw))
+
+    def publish_sample(self, k: int, s: PoseSample) -> None:
+        """Publish robot ``k``'s pose exactly as given (any values, NaN included)."""
         self.writers[k].write(
             PoseStamped_(
-                header=Header_(
-                    stamp=Time_(int(sec), int((stamp - sec) * 1e9)), frame_id=self.frame_id
-                ),
+                header=Header_(stamp=Time_(int(s.sec), int(s.nanosec)), frame_id=s.frame_id),
                 pose=Pose_(
-                    position=Point_(float(x), float(y), 0.0),
-                    orientation=Quaternion_(qx, qy, qz, qw),
+                    position=Point_(float(s.px), float(s.py), float(s.pz)),
+                    orientation=Quaternion_(float(s.qx), float(s.qy), float(s.qz), float(s.qw)),
                 ),
             )
         )

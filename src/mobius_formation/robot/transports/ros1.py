@@ -19,19 +19,19 @@ import numpy as np
 import rospy
 from geometry_msgs.msg import PoseStamped, Twist
 
-from ..fleet import quaternion_to_yaw, yaw_to_quaternion
-from . import Topics
+from ..fleet import yaw_to_quaternion
+from . import PoseSample, Topics, split_stamp
 
 __all__ = ["Ros1ControllerIO", "Ros1FleetIO", "init_node"]
 
 _init_lock = threading.Lock()
 
 
-def init_node(name: str) -> None:
+def init_node(name: str, anonymous: bool = False) -> None:
     """``rospy.init_node`` once per process, without rospy's signal handlers."""
     with _init_lock:
         if not rospy.core.is_initialized():
-            rospy.init_node(name, anonymous=False, disable_signals=True)
+            rospy.init_node(name, anonymous=anonymous, disable_signals=True)
 
 
 class Ros1ControllerIO:
@@ -44,10 +44,13 @@ class Ros1ControllerIO:
         node_name: str = "mobius_formation",
         clock=time.monotonic,
     ):
-        init_node(node_name)
+        # anonymous: a second controller must not silently replace (shut down) the first one,
+        # as a node of the same name would; it is detected by other_command_writers instead
+        init_node(node_name, anonymous=True)
         self.names = list(names)
         n = len(names)
         self.clock = clock
+        self.cmd_topics = [topics.cmd[nm] for nm in names]
         self._q: deque = deque()
         self.subs = [
             rospy.Subscriber(
@@ -69,6 +72,7 @@ class Ros1ControllerIO:
         self.t_rx = np.full(n, np.nan)
         self.stamp = np.full(n, np.nan)
         self.n_rx = np.zeros(n, dtype=int)
+        self.n_invalid = np.zeros(n, dtype=int)
 
     def _cb(self, msg, k: int) -> None:
         self._q.append((k, self.clock(), msg))
@@ -80,19 +84,39 @@ class Ros1ControllerIO:
             [p.get_num_connections() for p in self.pubs],
         )
 
+    def other_command_writers(self) -> dict[str, int]:
+        """Publishers on each robot's command topic other than this node (from the master's
+        system state): ``{topic: n}`` for the topics that have any."""
+        _, _, state = rospy.get_master().getSystemState()
+        pubs = {t: nodes for t, nodes in state[0]}
+        me = rospy.get_name()
+        out = {}
+        for topic in self.cmd_topics:
+            others = [nd for nd in pubs.get(rospy.resolve_name(topic), []) if nd != me]
+            if others:
+                out[topic] = len(others)
+        return out
+
     def poll(self, clock=None, on_pose=None) -> None:
-        """Apply every pose received since the last call (receive time taken in the callback)."""
+        """Apply every pose received since the last call (receive time taken in the callback).
+
+        ``on_pose(k, t_rx, sample)`` gets each :class:`PoseSample`; a non-finite pose is kept
+        as the latest (NaN): a lost measurement.
+        """
         while self._q:
             k, t, msg = self._q.popleft()
-            p, q = msg.pose.position, msg.pose.orientation
-            yaw = quaternion_to_yaw(q.x, q.y, q.z, q.w)
-            stamp = msg.header.stamp.to_sec()
+            p, q, h = msg.pose.position, msg.pose.orientation, msg.header
+            sample = PoseSample(
+                int(h.stamp.secs), int(h.stamp.nsecs), h.frame_id,
+                p.x, p.y, p.z, q.x, q.y, q.z, q.w,
+            )  # fmt: skip
             self.n_rx[k] += 1
             if on_pose is not None:
-                on_pose(k, t, stamp, p.x, p.y, yaw)
-            if math.isfinite(p.x) and math.isfinite(p.y) and math.isfinite(yaw):
-                self.x[k], self.y[k], self.yaw[k], self.t_rx[k] = p.x, p.y, yaw, t
-                self.stamp[k] = stamp
+                on_pose(k, t, sample)
+            self.x[k], self.y[k], self.yaw[k] = sample.planar()
+            self.t_rx[k] = t
+            self.stamp[k] = sample.stamp
+            self.n_invalid[k] += not math.isfinite(self.x[k])
 
     def publish(self, k: int, v: float, omega: float) -> None:
         """Send ``Twist(linear.x = v, angular.z = omega)`` to robot ``k`` (finite only)."""
@@ -161,13 +185,22 @@ class Ros1FleetIO:
         self, k: int, x: float, y: float, yaw: float, stamp: float | None = None
     ) -> None:
         """Publish robot ``k``'s pose (``PoseStamped``, frame ``frame_id``)."""
+        sec, ns = split_stamp(time.time() if stamp is None else stamp)
+        qx, qy, qz, qw = yaw_to_quaternion(yaw)
+        self.publish_sample(k, PoseSample(sec, ns, self.frame_id, x, y, 0.0, qx, qy, qz, qw))
+
+    def publish_sample(self, k: int, s: PoseSample) -> None:
+        """Publish robot ``k``'s pose exactly as given (any values, NaN included)."""
         m = PoseStamped()
-        m.header.stamp = rospy.Time.from_sec(time.time() if stamp is None else stamp)
-        m.header.frame_id = self.frame_id
-        m.pose.position.x, m.pose.position.y = float(x), float(y)
-        (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w) = (
-            yaw_to_quaternion(yaw)
+        m.header.stamp = rospy.Time(int(s.sec), int(s.nanosec))
+        m.header.frame_id = s.frame_id
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (
+            float(s.px),
+            float(s.py),
+            float(s.pz),
         )
+        o = m.pose.orientation
+        o.x, o.y, o.z, o.w = float(s.qx), float(s.qy), float(s.qz), float(s.qw)
         self.pubs[k].publish(m)
 
     def close(self) -> None:

@@ -1,0 +1,393 @@
+"""Sampled-data safety filter: keep the *predicted* barrier margin between ticks.
+
+The paper's barrier guarantee (``D_k > 0``, i.e. ``|E_k| < delta_T`` in the transformed plane,
+hence inside the geofence ``C'``) holds for the continuous-time closed loop.  A robot loop
+holds each command for one tick (zero-order hold) and the command reaches the robot after a
+latency, so the controller can carry a robot across the barrier between two samples (the
+paper's experiment does at 50 Hz, t ~ 19 s, with no limit saturated).
+
+Before the commands are published, :func:`filter_commands`
+
+1. predicts each robot's pose at the moment the new command takes effect, ``t + L`` (``L`` the
+   configured latency), from its last measured pose by the exact unicycle arcs
+   (:func:`~mobius_formation.robot.fleet.arc_step`) of the commands already sent and still in
+   force (:func:`predict_pose`);
+2. predicts, under the candidate command held for one tick, the barrier margin
+   ``D_k / delta_T^2`` (:meth:`~mobius_formation.control.Controller.margins`, via the Möbius
+   map) and the body clearance (geofence clearance of the centre minus the profile's radius)
+   at ``checkpoints`` equally spaced times of ``(t + L, t + L + dt]``;
+3. keeps the command when every predicted value stays above its floor
+   (``min_barrier_margin``, ``min_body_clearance_m``; a floor above the value already
+   reached at ``t + L`` is replaced by that value: "do not get worse"); otherwise replaces it
+   by the admissible command nearest to it: a 1-D search over a grid of turn rates at the
+   commanded speed, then (only if none is admissible there) at lower speeds, the highest
+   admissible speed first, refined on finer grids of ``omega`` toward the nominal command.
+   Every candidate is within the profile's limits.  Stopping (``v = omega = 0``) is always a
+   candidate and keeps both margins where they are, so an admissible command always exists
+   when the prediction is exact.  The filter changes what is *sent*, not the controller's
+   speed state ``v_k`` (so the controller's own speed barrier ``|s~_k| < delta_S`` is not
+   affected, and a lowered speed does not ratchet down tick after tick).
+
+All of this is vectorised over robots and candidates.
+
+What it guarantees, and what it assumes
+---------------------------------------
+If (a) the measured pose is the true pose at its receive time, (b) the robot executes each
+command exactly as a unicycle (``x' = v cos yaw, y' = v sin yaw, yaw' = omega``) after a
+latency of at most ``latency_s``, and (c) the next command follows within ``dt = 1 / rate``,
+then the predicted margins are the true margins at the checkpoints, so the barrier margin and
+the body clearance stay above their floors *at the checkpoints* of every tick in which a
+candidate was admissible.  Between checkpoints (``dt / checkpoints`` apart, 5 ms at 50 Hz
+with 4) the margins move by at most their rate times that interval; the floors are set well
+above zero to cover it (the pre-flight check measures the margins at finer substeps).  When
+no candidate is admissible an event ``safety_filter_infeasible`` is logged and the candidate
+with the largest worst-case margin is sent; the live safety layer
+(:class:`~mobius_formation.robot.loop.SafetyConfig`) still stops all robots on its own
+thresholds.  Pose noise, wheel slip, a latency above ``latency_s`` or a late tick are not
+covered: add margin to the floors for them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from ..control import Controller
+from .fleet import arc_step
+from .profiles import RobotProfile
+
+__all__ = [
+    "SafetyFilter",
+    "FilterResult",
+    "predict_pose",
+    "predicted_margins",
+    "filter_commands",
+    "checkpoint_times",
+]
+
+
+@dataclass(frozen=True)
+class SafetyFilter:
+    """Settings of the sampled-data safety filter.
+
+    Attributes
+    ----------
+    min_barrier_margin : float
+        Floor of the predicted ``D_k / delta_T^2`` (default 0.002, twice the live safety
+        stop's default ``SafetyConfig.min_barrier_margin``, so that the filter acts first;
+        0.02 converges much worse on the paper's experiment).
+    min_body_clearance_m : float
+        Floor of the predicted body clearance [m]: geofence clearance of the robot's centre
+        minus the profile's ``radius_m`` (default 0.002 m: the body stays inside ``C'``, with
+        2 mm for the motion between checkpoints).
+    latency_s : float
+        Command latency bound [s]: a command sent at ``t`` acts from ``t + latency_s``.
+    checkpoints : int
+        Prediction times per tick (equally spaced over the tick, the last one at its end).
+    horizon_s : float
+        Look-ahead [s]: the candidate, held, must also keep the floors at ``horizon_points``
+        further times up to this horizon (``<= dt``: one tick only).  One tick is all the
+        guarantee needs; the look-ahead makes the filter act earlier and more gently, and
+        keeps it feasible at the next tick (a one-tick filter leaves a robot grazing the
+        floor, headed outward, with no admissible command a few ticks later).
+    horizon_points : int
+        Checkpoints between the end of the tick and ``horizon_s``.
+    n_omega : int
+        Turn rates on the search grid per candidate speed: the nominal one and offsets from it,
+        log-spaced from ``1e-4`` to twice the turn-rate limit, both ways.
+    speed_fractions : tuple of float
+        Candidate speeds as fractions of the commanded speed, highest first (1.0 included).
+    refine_rounds : int
+        Rounds of refinement of the turn rate between the best grid point and the nominal
+        command (each divides the interval by 16).
+    decay_per_tick : float
+        Discrete-time barrier condition: above its floor, a margin ``h`` (``D_k / delta_T^2``
+        or the body clearance, minus the floor) may shrink by at most this fraction per tick,
+        ``h(t + tau) >= (1 - decay) ** (tau / dt) h(t)``, so robots approach a floor
+        geometrically instead of grazing it (grazing leaves no admissible command later).
+    """
+
+    min_barrier_margin: float = 0.002
+    min_body_clearance_m: float = 0.002
+    latency_s: float = 0.0
+    checkpoints: int = 4
+    horizon_s: float = 0.0
+    horizon_points: int = 8
+    n_omega: int = 41
+    speed_fractions: tuple[float, ...] = (1.0, 0.8, 0.6, 0.4, 0.2, 0.0)
+    refine_rounds: int = 3
+    decay_per_tick: float = 0.2
+
+    def __post_init__(self) -> None:
+        for f in ("min_barrier_margin", "min_body_clearance_m", "latency_s"):
+            val = getattr(self, f)
+            if not (isinstance(val, int | float) and math.isfinite(val)):
+                raise ValueError(f"safety_filter.{f}: must be a finite number, got {val!r}")
+        if not 0 <= self.min_barrier_margin < 1:
+            raise ValueError(
+                "safety_filter.min_barrier_margin: must be in [0, 1), got "
+                f"{self.min_barrier_margin}"
+            )
+        if not 0 < self.decay_per_tick <= 1:
+            raise ValueError(
+                f"safety_filter.decay_per_tick: must be in (0, 1], got {self.decay_per_tick}"
+            )
+        if self.latency_s < 0:
+            raise ValueError(f"safety_filter.latency_s: must be >= 0 s, got {self.latency_s}")
+        if not (math.isfinite(self.horizon_s) and self.horizon_s >= 0):
+            raise ValueError(f"safety_filter.horizon_s: must be >= 0 s, got {self.horizon_s}")
+        for f in ("checkpoints", "n_omega", "horizon_points"):
+            if not (isinstance(getattr(self, f), int) and getattr(self, f) >= 1):
+                raise ValueError(f"safety_filter.{f}: must be an integer >= 1")
+        fr = tuple(float(a) for a in self.speed_fractions)
+        if not fr or fr[0] != 1.0 or any(not 0 <= a <= 1 for a in fr):
+            raise ValueError(
+                "safety_filter.speed_fractions: must start with 1.0 and lie in [0, 1], "
+                f"got {self.speed_fractions}"
+            )
+
+    def summary(self) -> dict:
+        """The settings as plain data."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def predict_pose(x, y, yaw, t_pose, t_end, sent_t, sent_v, sent_w, latency_s: float = 0.0):
+    """Pose at ``t_end`` from the pose measured at ``t_pose`` under the commands in force.
+
+    A command sent at ``sent_t[j]`` acts from ``sent_t[j] + latency_s`` until the next one
+    does; before the first, the robot is at rest.  Each piece is an exact unicycle arc
+    (:func:`~mobius_formation.robot.fleet.arc_step`).
+
+    Parameters
+    ----------
+    x, y, yaw : ndarray, shape (N,)
+        Measured pose [m], [m], [rad].
+    t_pose : ndarray, shape (N,)
+        When it was measured [s].
+    t_end : float
+        Prediction time [s] (``>= t_pose``).
+    sent_t : ndarray, shape (H,)
+        Send times of the last commands, increasing [s].
+    sent_v, sent_w : ndarray, shape (H, N)
+        Those commands [m/s], [rad/s].
+    latency_s : float
+
+    Returns
+    -------
+    x, y, yaw : ndarray, shape (N,)
+    """
+    x, y, yaw = (np.asarray(a, float).copy() for a in (x, y, yaw))
+    t_pose = np.asarray(t_pose, float)
+    act = np.asarray(sent_t, float) + latency_s
+    H = act.size
+    v_now = np.zeros_like(x)
+    w_now = np.zeros_like(x)
+    for j in range(H):  # command in force at t_pose
+        on = act[j] <= t_pose
+        v_now = np.where(on, sent_v[j], v_now)
+        w_now = np.where(on, sent_w[j], w_now)
+    t_cur = t_pose.copy()
+    for j in range(H):  # loop over the (few) commands in flight, vectorised over robots
+        start = np.clip(act[j], t_cur, t_end)
+        h = start - t_cur
+        x, y, yaw = arc_step(x, y, yaw, v_now, w_now, h)
+        t_cur = start
+        later = act[j] > t_pose
+        v_now = np.where(later, sent_v[j], v_now)
+        w_now = np.where(later, sent_w[j], w_now)
+    x, y, yaw = arc_step(x, y, yaw, v_now, w_now, t_end - t_cur)
+    return x, y, yaw
+
+
+def checkpoint_times(filt: SafetyFilter, dt: float) -> np.ndarray:
+    """Times [s after the command takes effect] at which candidates are checked: ``checkpoints``
+    over the tick, then ``horizon_points`` up to ``horizon_s``."""
+    t = dt * np.arange(1, filt.checkpoints + 1) / filt.checkpoints
+    if filt.horizon_s > dt:
+        t = np.concatenate([t, np.linspace(dt, filt.horizon_s, filt.horizon_points + 1)[1:]])
+    return t
+
+
+def predicted_margins(ctrl: Controller, profile: RobotProfile, x, y, yaw, v, w, times):
+    """Worst predicted margins over the checkpoint ``times`` [s] under ``(v, w)`` held.
+
+    Shapes broadcast: ``x, y, yaw`` ``(N, 1, ...)`` with candidates ``v, w``.
+
+    Returns
+    -------
+    D, C, S : ndarray
+        Smallest ``D_k / delta_T^2``, smallest body clearance [m], largest ``|s~_k| /
+        delta_S`` over the checkpoints.
+    """
+    D = C = None
+    S = None
+    for tj in times:
+        xj, yj, thj = arc_step(x, y, yaw, v, w, tj)
+        mm = ctrl.margins(xj, yj, np.broadcast_to(v, xj.shape), thj)
+        d, c, s = mm["D_ratio"], mm["fence_clearance_m"] - profile.radius_m, mm["speed_error_ratio"]
+        d = np.where(np.isfinite(d), d, -np.inf)
+        D = d if D is None else np.minimum(D, d)
+        C = c if C is None else np.minimum(C, c)
+        S = s if S is None else np.maximum(S, s)
+    return D, C, S
+
+
+@dataclass
+class FilterResult:
+    """Outcome of :func:`filter_commands`, arrays of shape ``(N,)``.
+
+    ``v, omega``: commands to publish; ``changed``: the filter replaced the command;
+    ``infeasible``: no admissible candidate (best effort sent); ``D_nominal, D_filtered``,
+    ``C_nominal, C_filtered``: worst predicted margin / body clearance [m] over the tick
+    under the nominal and the sent command; ``D_floor, C_floor``: the floors applied.
+    """
+
+    v: np.ndarray
+    omega: np.ndarray
+    changed: np.ndarray
+    infeasible: np.ndarray
+    D_nominal: np.ndarray
+    D_filtered: np.ndarray
+    C_nominal: np.ndarray
+    C_filtered: np.ndarray
+    D_floor: np.ndarray
+    C_floor: np.ndarray
+
+
+def _omega_limit(profile: RobotProfile, v):
+    """Largest ``|omega|`` admissible at forward speed ``v`` (turn-rate and wheel limits)."""
+    wheel = (profile.wheel_speed_max - np.abs(v)) / (0.5 * profile.wheel_base_m)
+    return np.clip(np.minimum(profile.omega_max, wheel), 0.0, None)
+
+
+def filter_commands(
+    filt: SafetyFilter,
+    ctrl: Controller,
+    profile: RobotProfile,
+    x0,
+    y0,
+    yaw0,
+    v_nom,
+    w_nom,
+    dt: float,
+    active=None,
+) -> FilterResult:
+    """Replace commands whose predicted margins over the next tick fall below the floors.
+
+    Parameters
+    ----------
+    filt : SafetyFilter
+    ctrl : Controller
+    profile : RobotProfile
+    x0, y0, yaw0 : ndarray, shape (N,)
+        Predicted pose when the new command takes effect (see :func:`predict_pose`).
+    v_nom, w_nom : ndarray, shape (N,)
+        Nominal commands (within the profile's limits) [m/s], [rad/s].
+    dt : float
+        Tick [s].
+    active : ndarray of bool or None
+        Robots to filter (others keep their command).
+
+    Returns
+    -------
+    FilterResult
+    """
+    x0, y0, yaw0, v_nom, w_nom = (np.asarray(a, float) for a in (x0, y0, yaw0, v_nom, w_nom))
+    n = x0.size
+    active = np.ones(n, bool) if active is None else np.asarray(active, bool)
+    times = checkpoint_times(filt, dt)
+    decay = (1.0 - filt.decay_per_tick) ** (times / dt)  # (T,)
+    mm0 = ctrl.margins(x0, y0, v_nom, yaw0)
+    D0 = np.where(np.isfinite(mm0["D_ratio"]), mm0["D_ratio"], -np.inf)
+    C0 = mm0["fence_clearance_m"] - profile.radius_m
+    D_floor = np.minimum(filt.min_barrier_margin, D0)
+    C_floor = np.minimum(filt.min_body_clearance_m, C0)
+    # per-checkpoint bounds (T, N): geometric approach to the floor, or "no worse" below it
+    # (below a floor, "no worse" up to a rounding-level tolerance)
+    bD = (
+        D_floor
+        + np.maximum(D0 - D_floor, 0.0) * decay[:, None]
+        - 1e-6 * (D0 < filt.min_barrier_margin)
+    )
+    bC = (
+        C_floor
+        + np.maximum(C0 - C_floor, 0.0) * decay[:, None]
+        - 1e-9 * (C0 < filt.min_body_clearance_m)
+    )
+
+    def evaluate(sel, v, w):
+        """Worst slack over the checkpoints for robots ``sel`` under candidates ``v, w``
+        (shape ``(K, ...)``): ``(D slack, C slack, min D, min C)``; all checkpoints in one
+        vectorised evaluation (last axis)."""
+        extra = (1,) * (np.ndim(v) - 1)
+        x, y, th = (a[sel].reshape((-1, *extra, 1)) for a in (x0, y0, yaw0))
+        v3, w3 = np.asarray(v)[..., None], np.asarray(w)[..., None]
+        xj, yj, thj = arc_step(x, y, th, v3, w3, times)
+        mm = ctrl.margins(xj, yj, np.broadcast_to(v3, xj.shape), thj)
+        d = np.where(np.isfinite(mm["D_ratio"]), mm["D_ratio"], -np.inf)
+        c = mm["fence_clearance_m"] - profile.radius_m
+        sd = (d - bD[:, sel].T.reshape((-1, *extra, times.size))).min(axis=-1)
+        sc = (c - bC[:, sel].T.reshape((-1, *extra, times.size))).min(axis=-1)
+        return sd, sc, d.min(axis=-1), c.min(axis=-1)
+
+    alls = np.arange(n)
+    sDn, sCn, Dn, Cn = evaluate(alls, v_nom, w_nom)
+    ok_nom = (sDn >= 0) & (sCn >= 0)
+    need = active & ~ok_nom
+    v_out, w_out = v_nom.copy(), w_nom.copy()
+    Dout, Cout = Dn.copy(), Cn.copy()
+    infeasible = np.zeros(n, bool)
+    if need.any():
+        idx = np.flatnonzero(need)
+        K = idx.size
+        fr = np.asarray(filt.speed_fractions, float)
+        vc = v_nom[idx, None] * fr[None, :]  # (K, F)
+        vc = np.where(vc > 0, np.maximum(vc, profile.v_min), vc)
+        lim = _omega_limit(profile, vc)[..., None]  # (K, F, 1)
+        # turn rates around the nominal one, log-spaced offsets (fine near it, up to the limits)
+        half = max(filt.n_omega // 2, 1)
+        offs = np.geomspace(1e-4, 2.0, half)
+        offs = np.concatenate([-offs[::-1], [0.0], offs])  # (W,)
+        wn = np.clip(w_nom[idx, None, None], -lim, lim)
+        wc = np.clip(wn + lim * offs, -lim, lim)  # (K, F, W)
+        if fr[-1] == 0.0:
+            wc[:, -1, 0] = 0.0  # the stop (v = omega = 0): keeps both margins where they are
+        vcc = np.broadcast_to(vc[..., None], wc.shape)
+        sD, sC, _, _ = evaluate(idx, vcc, wc)
+        ok = (sD >= 0) & (sC >= 0)
+        # 1-D search on omega at the highest speed that admits one (speeds highest first)
+        any_f = ok.any(axis=2)  # (K, F)
+        f_best = np.argmax(any_f, axis=1)
+        r = np.arange(K)
+        dw = np.abs(wc - w_nom[idx, None, None])[r, f_best]  # (K, W+1)
+        w_best = np.argmin(np.where(ok[r, f_best], dw, np.inf), axis=1)
+        flat = lambda a: a.reshape(K, -1)  # noqa: E731
+        any_ok = any_f.any(axis=1)
+        best = f_best * wc.shape[2] + w_best
+        # no admissible candidate: the one with the largest worst-case slack
+        slack = np.minimum(sD, sC)
+        best = np.where(any_ok, best, np.argmax(flat(slack), axis=1))
+        vb, wb = flat(vcc)[r, best], flat(wc)[r, best]
+        # refine omega between the admissible grid point and the nominal turn rate: rounds of
+        # a fine grid (one vectorised evaluation each), keeping the admissible point nearest
+        # to the nominal
+        lim_b = _omega_limit(profile, vb)
+        lo, hi = wb.copy(), np.clip(w_nom[idx], -lim_b, lim_b)
+        frac = np.linspace(0.0, 1.0, 17)
+        for _ in range(filt.refine_rounds if any_ok.any() else 0):
+            wg = lo[:, None] + (hi - lo)[:, None] * frac  # (K, G)
+            d, c, _, _ = evaluate(idx, np.broadcast_to(vb[:, None], wg.shape), wg)
+            good = (d >= 0) & (c >= 0)
+            good[:, 0] = True  # lo is admissible
+            j = np.where(any_ok, good.shape[1] - 1 - np.argmax(good[:, ::-1], axis=1), 0)
+            lo_new = wg[r, j]
+            hi = np.where(any_ok, wg[r, np.minimum(j + 1, frac.size - 1)], hi)
+            lo = np.where(any_ok, lo_new, lo)
+        _, _, d, c = evaluate(idx, vb, lo)
+        v_out[idx], w_out[idx] = vb, lo
+        Dout[idx], Cout[idx] = d, c
+        infeasible[idx] = ~any_ok
+    changed = (v_out != v_nom) | (w_out != w_nom)
+    return FilterResult(v_out, w_out, changed, infeasible, Dn, Dout, Cn, Cout, D_floor, C_floor)
