@@ -286,3 +286,249 @@ def test_watchdog_and_shutdown_over_middleware(mw, tmp_path):
         assert np.all(cmds[k][-5:, 1:] == 0.0)
     for c in cmds:
         assert np.all(np.isfinite(c))
+
+
+# ---------------------------------------------------------------- faults a lab will hit
+
+
+def _wait_for(path: Path, text: str, proc: subprocess.Popen, timeout: float = 90.0) -> None:
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if path.exists() and text in path.read_text():
+            return
+        if proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    raise AssertionError(f"{text!r} not seen: {path.read_text()[-3000:] if path.exists() else ''}")
+
+
+def _run_json(rec: Path) -> dict:
+    return json.loads((rec / "run.json").read_text())
+
+
+def test_refuses_a_no_go_start(ros2_env, tmp_path):
+    """`robots` runs the pre-flight itself: paper-experiment at 50 Hz without the filter is
+    NO-GO, so it refuses (exit 1) before touching the middleware, naming the failed checks;
+    run.json says so."""
+    rec = tmp_path / "rec"
+    p = _cli(ros2_env, "robots", "paper-experiment", "--record", str(rec), "--wait", "2",
+             log=tmp_path / "out")  # fmt: skip
+    rc = p.wait(120)
+    out = (tmp_path / "out").read_text()
+    assert rc == 1, out[-2000:]
+    assert "NO-GO" in out and "CROSSED" in out and "--force" in out
+    run = _run_json(rec)
+    assert run["status"] == "refused" and run["n_commands"] == 0
+
+
+def test_interrupt_while_waiting_and_timeouts_name_topics(mw, tmp_path):
+    """No robots: the wait reports progress without -v; Ctrl-C during the wait is exit 0
+    'interrupted' (run.json written); a time-out is exit 4 naming the missing topics."""
+    rec = tmp_path / "rec"
+    p = _cli(mw, "robots", "paper-experiment", "--force", "--record", str(rec), "--wait", "60",
+             log=tmp_path / "out")  # fmt: skip
+    _wait_for(tmp_path / "out", "waiting for endpoints", p)
+    rc = _stop(p, signal.SIGINT)
+    out = (tmp_path / "out").read_text()
+    assert rc == 0, out[-2000:]
+    assert "interrupted" in out and "SIGINT" in out
+    assert "no pose publisher on /vrpn_client_node/k1/pose (k1)" in out
+    run = _run_json(rec)
+    assert run["status"] == "interrupted" and run["exit_code"] == 0
+    p = _cli(mw, "robots", "paper-experiment", "--force", "--record", str(rec), "--wait", "2",
+             log=tmp_path / "out2")  # fmt: skip
+    rc = p.wait(120)
+    out = (tmp_path / "out2").read_text()
+    assert rc == 4, out[-2000:]
+    assert "no_poses: timed out after 2 s" in out
+    assert "/vrpn_client_node/k4/pose (k4)" in out and "/k4/cmd_vel (k4)" in out
+    assert _run_json(rec)["status"] == "no_poses"
+
+
+def _dds(ros2_env, monkeypatch):
+    """In-process Cyclone DDS on the test's private domain and loopback."""
+    monkeypatch.setenv("CYCLONEDDS_URI", ros2_env["env"]["CYCLONEDDS_URI"])
+    from cyclonedds.domain import DomainParticipant
+
+    return DomainParticipant(int(ros2_env["env"]["ROS_DOMAIN_ID"]))
+
+
+def test_missing_command_subscribers_is_its_own_status(ros2_env, tmp_path, monkeypatch):
+    """Poses arrive but nobody subscribes to the commands: exit 5 'no_subscribers' naming the
+    command topics (not 'no_poses')."""
+    import threading
+
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.topic import Topic
+
+    from mobius_formation.robot.transports import PoseSample
+    from mobius_formation.robot.transports.dds import DdsFleetIO
+    from mobius_formation.robot.transports.ros2_types import PoseStamped_, ros2_topic
+
+    dp = _dds(ros2_env, monkeypatch)
+    fio = DdsFleetIO.__new__(DdsFleetIO)  # pose writers only, no command readers
+    fio.dp, fio.frame_id = dp, "world"
+    fio.writers = [
+        DataWriter(dp, Topic(dp, ros2_topic(f"/vrpn_client_node/{n}/pose"), PoseStamped_))
+        for n in NAMES
+    ]
+    done = threading.Event()
+
+    def pump():
+        while not done.is_set():
+            for k in range(4):
+                fio.publish_sample(k, PoseSample(1, 2, "world", 0.1 * k, 0, 0, 0, 0, 0, 1))
+            time.sleep(0.05)
+
+    th = threading.Thread(target=pump, daemon=True)
+    th.start()
+    try:
+        p = _cli(ros2_env, "robots", "paper-experiment", "--force", "--wait", "4",
+                 log=tmp_path / "out")  # fmt: skip
+        rc = p.wait(120)
+    finally:
+        done.set()
+        th.join()
+    out = (tmp_path / "out").read_text()
+    assert rc == 5, out[-2000:]
+    assert "no_subscribers" in out and "no command subscriber on /k1/cmd_vel (k1)" in out
+    assert "no pose publisher" not in out.splitlines()[-1]
+
+
+def test_nan_pose_stops_that_robot_over_middleware(mw, tmp_path):
+    """The fleet sends NaN poses (position and quaternion) for k2 from 2 to 3 s: k2 gets zero
+    twists from the next tick (event pose_invalid, not the watchdog's pose_stale), the others
+    run on, k2 resumes after; no NaN ever reaches a robot; the record holds the NaN poses."""
+    from mobius_formation.robot.record import read_bag
+
+    rec = tmp_path / "rec"
+    fleet = _cli(mw, "fleet-sim", "paper-experiment", "--invalid-pose", "k2:2:3", "--log",
+                 str(tmp_path / "fleet.json"), log=tmp_path / "fleet.out")  # fmt: skip
+    try:
+        ctl = _cli(mw, "robots", "paper-experiment", "--force", "--duration", "5", "--record",
+                   str(rec), "--wait", "60", log=tmp_path / "ctl.out")  # fmt: skip
+        rc = ctl.wait(120)
+        time.sleep(0.5)
+    finally:
+        _stop(fleet)
+    out = (tmp_path / "ctl.out").read_text()
+    assert rc == 0, out[-3000:]
+    assert _run_json(rec)["status"] == "completed"
+    ev = _events(rec)
+    inv = [e for e in ev if e["kind"] == "pose_invalid"]
+    res = [e for e in ev if e["kind"] == "pose_resumed"]
+    assert [e["robot"] for e in inv] == ["k2"] and [e["robot"] for e in res] == ["k2"], ev
+    assert not [e for e in ev if e["kind"] in ("pose_stale", "stop_all")], ev
+    # fleet-side clock (from its first command) vs loop clock: a few ticks apart at most
+    assert 1.9 < inv[0]["t"] < 2.3 and 2.9 < res[0]["t"] < 3.3, ev
+    log = json.loads((tmp_path / "fleet.json").read_text())
+    cmds = [np.array(c) for c in log["commands"]]
+    dark = (cmds[1][:, 0] > inv[0]["t"] + 0.1) & (cmds[1][:, 0] < res[0]["t"] - 0.05)
+    assert dark.sum() > 30 and np.all(cmds[1][dark, 1:] == 0.0)
+    later = (cmds[1][:, 0] > res[0]["t"] + 0.2) & (cmds[1][:, 0] < 4.8)
+    assert later.sum() > 30 and np.all(cmds[1][later, 1] > 0)
+    for k in (0, 2, 3):
+        mid = (cmds[k][:, 0] > 2.2) & (cmds[k][:, 0] < 2.8)
+        assert mid.sum() > 20 and np.all(cmds[k][mid, 1] > 0)
+    for c in cmds:
+        assert np.all(np.isfinite(c)) and np.all(c[-5:, 1:] == 0.0)
+    poses = read_bag(rec / "bag")["/vrpn_client_node/k2/pose"]
+    nan = [m for _, m in poses if not np.isfinite(m.pose.position.x)]
+    assert len(nan) > 50 and all(not np.isfinite(m.pose.orientation.w) for m in nan)
+
+
+def test_full_pose_recorded_bit_identical_over_dds(ros2_env, tmp_path, monkeypatch):
+    """Poses with z, a tilted quaternion and integer stamps go over Cyclone DDS into the
+    controller's transport and recorder; the bag holds them bit for bit."""
+    from mobius_formation.robot.record import RunRecorder, read_bag
+    from mobius_formation.robot.transports import PoseSample, default_topics
+    from mobius_formation.robot.transports.dds import DdsControllerIO, DdsFleetIO
+
+    monkeypatch.setenv("CYCLONEDDS_URI", ros2_env["env"]["CYCLONEDDS_URI"])
+    dom = int(ros2_env["env"]["ROS_DOMAIN_ID"]) + 1
+    tp = default_topics(NAMES)
+    ctl = DdsControllerIO(NAMES, tp, domain=dom)
+    fl = DdsFleetIO(NAMES, tp, lambda *a: None, domain=dom)
+    try:
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end and min(ctl.matched()[0]) == 0:
+            time.sleep(0.05)
+        rng = np.random.default_rng(5)
+        sent = []
+        for i in range(40):
+            s = PoseSample(1_765_432_100 + i, int(rng.integers(0, 10**9)), "mocap",
+                           *rng.normal(size=7))  # fmt: skip
+            sent.append((i % 4, s))
+            fl.publish_sample(i % 4, s)
+            time.sleep(0.002)
+        rec = RunRecorder(NAMES, tp.pose, tp.cmd)
+        got = []
+        t_end = time.monotonic() + 10
+        while len(got) < 40 and time.monotonic() < t_end:
+            ctl.poll(time.monotonic, lambda k, t, s: (got.append((k, s)), rec.pose_sample(t, k, s)))
+            time.sleep(0.01)
+    finally:
+        ctl.close()
+        fl.close()
+    assert sorted(got, key=lambda g: g[1].sec) == sent  # exact equality of every field
+    msgs = read_bag(rec.write_bag(tmp_path / "bag"))
+    for k, n in enumerate(NAMES):
+        bag = [m for _, m in msgs[tp.pose[n]]]
+        exp = [s for kk, s in sent if kk == k]
+        assert [(m.header.stamp.sec, m.header.stamp.nanosec) for m in bag] == [
+            (s.sec, s.nanosec) for s in exp
+        ]
+        for m, s in zip(bag, exp, strict=True):
+            vals = (m.pose.position.x, m.pose.position.y, m.pose.position.z,
+                    m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+                    m.pose.orientation.w)  # fmt: skip
+            assert np.array(vals).tobytes() == np.array(s[3:]).tobytes()
+
+
+def test_second_controller_is_refused_and_a_rogue_writer_stops_all(ros2_env, tmp_path, monkeypatch):
+    """Controller A runs; a second controller B refuses to start (exit 6, naming the command
+    topics) and A runs on; then another writer appears on /k3/cmd_vel: A stops all robots with
+    a 'conflict' event naming it (exit 6); the robots' last commands are zeros; A's record is
+    complete."""
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.topic import Topic
+
+    from mobius_formation.robot.transports.ros2_types import Twist_, Vector3_, ros2_topic
+
+    mw = ros2_env
+    ra, rb = tmp_path / "ra", tmp_path / "rb"
+    fleet = _cli(mw, "fleet-sim", "paper-experiment", "--log", str(tmp_path / "fleet.json"),
+                 log=tmp_path / "fleet.out")  # fmt: skip
+    dp = None
+    try:
+        a = _cli(mw, "robots", "paper-experiment", "--force", "--record", str(ra), "--wait", "60",
+                 log=tmp_path / "a.out")  # fmt: skip
+        _wait_for(tmp_path / "a.out", "controller running", a)
+        b = _cli(mw, "robots", "paper-experiment", "--force", "--record", str(rb), "--wait", "60",
+                 log=tmp_path / "b.out")  # fmt: skip
+        rcb = b.wait(120)
+        outb = (tmp_path / "b.out").read_text()
+        assert rcb == 6, outb[-2000:]
+        assert "Refusing to start" in outb and "/k1/cmd_vel" in outb and "/k4/cmd_vel" in outb
+        assert _run_json(rb)["status"] == "conflict" and _run_json(rb)["n_commands"] == 0
+        time.sleep(1.5)
+        assert a.poll() is None, (tmp_path / "a.out").read_text()[-2000:]
+        dp = _dds(mw, monkeypatch)
+        rogue = DataWriter(dp, Topic(dp, ros2_topic("/k3/cmd_vel"), Twist_))
+        rogue.write(Twist_(linear=Vector3_(0.05, 0.0, 0.0), angular=Vector3_(0.0, 0.0, 0.0)))
+        rca = a.wait(60)
+        time.sleep(1.0)
+    finally:
+        if dp is not None:
+            del dp
+        _stop(fleet)
+    outa = (tmp_path / "a.out").read_text()
+    assert rca == 6, outa[-2000:]
+    run = _run_json(ra)
+    assert run["status"] == "conflict" and "/k3/cmd_vel" in run["message"]
+    assert "while running" in run["message"]
+    assert [e for e in _events(ra) if e["kind"] == "conflict"]
+    log = json.loads((tmp_path / "fleet.json").read_text())
+    for c in log["commands"]:
+        assert np.all(np.array(c)[-5:, 1:] == 0.0)
+    assert (ra / "bag").exists() and (ra / "results").exists()

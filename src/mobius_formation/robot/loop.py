@@ -483,7 +483,7 @@ class ControlLoop:
                 f"(floor {r.C_floor[k]:.4g} m)"
                 + ("; no admissible command: best effort" if r.infeasible[k] else ""),
                 events,
-                quiet=bool(self._filtering[k] and not r.infeasible[k]),
+                quiet=not r.infeasible[k],  # every one is an event; the log would flood
             )
         self._filtering = r.changed | r.infeasible
         return r.v, r.omega, r.changed
