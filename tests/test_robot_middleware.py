@@ -133,31 +133,52 @@ def mw(request):
     return request.getfixturevalue(f"{request.param}_env")
 
 
-def test_paper_experiment_over_middleware(mw, tmp_path):
-    """Paper experiment, real time: the loop follows the same sampled-data trajectory as the
-    pre-flight simulation, the Lyapunov function decreases, robots stay inside the geofence,
-    and (as the pre-flight predicts for these gains at 50 Hz) the barrier-margin safety stop
-    fires before the barrier is crossed, after which only zero twists are sent."""
+def _mode(request):
+    name = request.param
+    mw = request.getfixturevalue(f"{name.split('-')[0]}_env")
+    return {**mw, "lockstep": name.endswith("lockstep")}
+
+
+@pytest.fixture(params=["ros2-lockstep", "ros2", "ros1"])
+def mode(request):
+    """Lock-stepped ROS 2 (the fleet's simulated clock: no wall-clock dependence, exact), and
+    real-time smoke runs over ROS 2 and ROS 1."""
+    return _mode(request)
+
+
+@pytest.fixture(params=["ros2-lockstep", "ros1"])
+def mode2(request):
+    """Lock-stepped ROS 2 and real-time ROS 1 (no lock-step there)."""
+    return _mode(request)
+
+
+def test_paper_experiment_over_middleware(mode, tmp_path):
+    """Paper experiment over the middleware: the loop follows the pre-flight's sampled-data
+    trajectory, V decreases, robots stay inside the geofence, and (as the pre-flight predicts
+    for these gains at 50 Hz) the barrier-margin safety stop fires before the barrier is
+    crossed, after which only zero twists are sent.
+
+    Lock-stepped (ROS 2): the same trajectory as the virtual-time pre-flight to 1e-9 m and the
+    same stop tick.  Real time (smoke test): the trajectory within a tolerance set from the
+    jitter measured in this very run (``run.json`` ``tick_lateness_s``, the ticks' lateness
+    against their 20 ms grid): 2 cm (pose age: MoCap at 100 Hz, seen 2 cm on an idle machine)
+    plus the largest speed (0.6 m/s) times the largest lateness; the stop within 1.5 s."""
     from mobius_formation.robot.preflight import preflight
     from mobius_formation.robot.profiles import KHEPERA4
     from mobius_formation.robot.record import read_bag
     from mobius_formation.scenario import load_scenario
 
+    lock = mode["lockstep"]
     problem = load_scenario("paper-experiment")
     pre = preflight(problem, KHEPERA4, 50.0, duration=25, names=NAMES)
     assert pre.safety_stop_at is not None
     rec = tmp_path / "rec"
-    fleet = _cli(
-        mw,
-        "fleet-sim",
-        "paper-experiment",
-        "--log",
-        str(tmp_path / "fleet.json"),
-        log=tmp_path / "fleet.out",
-    )
+    extra = ["--lockstep", "50"] if lock else []
+    fleet = _cli(mode, "fleet-sim", "paper-experiment", *extra, "--log",
+                 str(tmp_path / "fleet.json"), log=tmp_path / "fleet.out")  # fmt: skip
     try:
         ctl = _cli(
-            mw,
+            mode,
             "robots",
             "paper-experiment",
             "--duration",
@@ -167,10 +188,11 @@ def test_paper_experiment_over_middleware(mw, tmp_path):
             "--wait",
             "60",
             "--force",  # pre-flight NO-GO at 50 Hz: start anyway, the live safety layer stops
+            *(["--lockstep"] if lock else []),
             "-v",
             log=tmp_path / "ctl.out",
         )
-        rc = ctl.wait(120)
+        rc = ctl.wait(300)
     finally:
         _stop(fleet)
     out = (tmp_path / "ctl.out").read_text()
@@ -179,20 +201,35 @@ def test_paper_experiment_over_middleware(mw, tmp_path):
     assert run["status"] == "safety_stop" and "barrier margin" in run["message"]
     stop = [e for e in _events(rec) if e["kind"] == "stop_all"]
     assert len(stop) == 1
-    assert abs(stop[0]["t"] - pre.safety_stop_at) < 1.5, (stop[0], pre.safety_stop_at)
     log = json.loads((tmp_path / "fleet.json").read_text())
     assert log["min_fence_clearance_m"] > 0  # inside C' throughout
-    # trajectory matches the virtual-time run of the same loop over the first seconds (later,
-    # real-time jitter and pose age, amplified near the barrier, separate them by centimetres)
     a = pre.recorder.tick_arrays()
     traj = [r for r in log["trajectory"] if r[1] is not None]
-    for T in (2.0, 3.5, 5.0):
-        row = min(traj, key=lambda r: abs(r[1] - T))
-        i = int(round(row[1] * 50))
-        err = np.hypot(np.array(row[2]) - a["x"][i], np.array(row[3]) - a["y"][i]).max()
-        # 2 cm on an idle machine; real-time scheduling under load (2 shared cores) has been
-        # seen to shift the start by ~0.2 s, i.e. ~7 cm at these speeds
-        assert err < 0.1, (T, err)
+    if lock:
+        assert run["lockstep"] and run["tick_lateness_s"]["max"] < 1e-9
+        assert abs(stop[0]["t"] - pre.safety_stop_at) < 1e-9, (stop[0], pre.safety_stop_at)
+        n = 0
+        for row in traj:
+            i = int(round(row[1] * 50))
+            if abs(row[1] - i / 50) < 1e-9 and row[1] <= pre.safety_stop_at:
+                err = np.hypot(np.array(row[2]) - a["x"][i], np.array(row[3]) - a["y"][i]).max()
+                assert err < 1e-9, (row[1], err)
+                n += 1
+        assert n > 150
+        # the commands too, to rounding over the first 15 s (closer to the barrier the
+        # controller's gain amplifies 1e-14 m differences)
+        cmds = np.array(log["commands"][0])
+        assert np.allclose(cmds[:750, 1], a["v_cmd"][:750, 0], rtol=0, atol=1e-10)
+        assert np.allclose(cmds[:750, 2], a["omega_cmd"][:750, 0], rtol=0, atol=1e-10)
+    else:
+        assert abs(stop[0]["t"] - pre.safety_stop_at) < 1.5, (stop[0], pre.safety_stop_at)
+        late = run["tick_lateness_s"]["max"]
+        tol = 0.02 + 0.6 * late
+        for T in (2.0, 3.5, 5.0):
+            row = min(traj, key=lambda r: abs(r[1] - T))
+            i = int(round(row[1] * 50))
+            err = np.hypot(np.array(row[2]) - a["x"][i], np.array(row[3]) - a["y"][i]).max()
+            assert err < tol, (T, err, tol, run["tick_lateness_s"])
     # after the stop only zeros reached the robots
     for k in range(4):
         after = [c for c in log["commands"][k] if c[0] > stop[0]["t"] + 0.2]
@@ -220,9 +257,42 @@ def test_paper_experiment_over_middleware(mw, tmp_path):
     assert any((tmp_path / "fig").iterdir())
 
 
+def test_blackout_lockstepped_exact_timing(ros2_env, tmp_path):
+    """Lock-stepped pose blackout of k2 from 3 to 5 s: the watchdog fires at exactly the tick
+    where its last pose (t = 2.98 s) becomes older than 0.2 s, and k2 resumes at the first
+    tick with a pose again (5.00 s); the others run on; the run ends at its duration."""
+    rec = tmp_path / "rec"
+    fleet = _cli(ros2_env, "fleet-sim", "paper-experiment", "--lockstep", "50", "--blackout",
+                 "k2:3:5", "--log", str(tmp_path / "fleet.json"),
+                 log=tmp_path / "fleet.out")  # fmt: skip
+    try:
+        ctl = _cli(ros2_env, "robots", "paper-experiment", "--lockstep", "--force", "--duration",
+                   "7", "--record", str(rec), "--wait", "60", log=tmp_path / "ctl.out")  # fmt: skip
+        rc = ctl.wait(300)
+    finally:
+        _stop(fleet)
+    assert rc == 0, (tmp_path / "ctl.out").read_text()[-3000:]
+    ev = _events(rec)
+    stale = [e for e in ev if e["kind"] == "pose_stale"]
+    res = [e for e in ev if e["kind"] == "pose_resumed"]
+    assert [e["robot"] for e in stale] == ["k2"] and [e["robot"] for e in res] == ["k2"]
+    # last pose at the 2.98 s frame; stale once older than 0.2 s: the tick at 3.18 s or 3.20 s
+    # (0.2 s exactly, up to the rounding of the simulated clock); poses again from the 5.00 s
+    # frame (or 5.02 s by the same rounding)
+    assert 3.18 - 1e-9 < stale[0]["t"] < 3.20 + 1e-9, stale
+    assert 5.00 - 1e-9 < res[0]["t"] < 5.02 + 1e-9, res
+    log = json.loads((tmp_path / "fleet.json").read_text())
+    c = np.array(log["commands"][1])
+    dark = (c[:, 0] > stale[0]["t"] - 1e-9) & (c[:, 0] < res[0]["t"] - 1e-9)
+    assert 90 <= dark.sum() <= 92 and np.all(c[dark, 1:] == 0.0)
+    assert np.all(c[(c[:, 0] > 3.0) & (c[:, 0] < 3.17), 1] > 0)
+    assert np.all(c[(c[:, 0] > res[0]["t"] + 1e-9) & (c[:, 0] < 6.9), 1] > 0)
+
+
 def test_watchdog_and_shutdown_over_middleware(mw, tmp_path):
-    """Poses of k2 stop for 2 s: k2 alone is stopped, then resumes; on SIGINT (ROS 2) or
-    SIGTERM (ROS 1) every robot's last command is a zero twist."""
+    """Real time (smoke test): poses of k2 stop for 2 s: k2 alone is stopped, then resumes; on
+    SIGINT (ROS 2) or SIGTERM (ROS 1) every robot's last command is a zero twist and the record
+    is complete."""
     rec = tmp_path / "rec"
     fleet = _cli(
         mw,
@@ -270,7 +340,10 @@ def test_watchdog_and_shutdown_over_middleware(mw, tmp_path):
     stale = [e for e in ev if e["kind"] == "pose_stale"]
     resumed = [e for e in ev if e["kind"] == "pose_resumed"]
     assert [e["robot"] for e in stale] == ["k2"] and [e["robot"] for e in resumed] == ["k2"]
-    assert 3.0 < stale[0]["t"] < 3.6 and 5.0 < resumed[0]["t"] < 5.6, ev
+    # real time: the window is set from the jitter measured in this run (tick lateness) plus
+    # 0.1 s for MoCap period and delivery (the exact timing is tested lock-stepped)
+    slack = 0.1 + run["tick_lateness_s"]["max"]
+    assert 3.0 < stale[0]["t"] < 3.2 + slack and 5.0 < resumed[0]["t"] < 5.0 + slack, (ev, slack)
     assert not [e for e in ev if e["kind"] == "stop_all"]
     log = json.loads((tmp_path / "fleet.json").read_text())
     cmds = [np.array(c) for c in log["commands"]]
@@ -395,32 +468,39 @@ def test_missing_command_subscribers_is_its_own_status(ros2_env, tmp_path, monke
     assert "no pose publisher" not in out.splitlines()[-1]
 
 
-def test_nan_pose_stops_that_robot_over_middleware(mw, tmp_path):
+def test_nan_pose_stops_that_robot_over_middleware(mode2, tmp_path):
     """The fleet sends NaN poses (position and quaternion) for k2 from 2 to 3 s: k2 gets zero
     twists from the next tick (event pose_invalid, not the watchdog's pose_stale), the others
-    run on, k2 resumes after; no NaN ever reaches a robot; the record holds the NaN poses."""
+    run on, k2 resumes after; no NaN ever reaches a robot; the record holds the NaN poses.
+    Lock-stepped (ROS 2) to the tick; real time (ROS 1) within the measured jitter."""
     from mobius_formation.robot.record import read_bag
 
+    mw, lock = mode2, mode2["lockstep"]
     rec = tmp_path / "rec"
     fleet = _cli(mw, "fleet-sim", "paper-experiment", "--invalid-pose", "k2:2:3", "--log",
-                 str(tmp_path / "fleet.json"), log=tmp_path / "fleet.out")  # fmt: skip
+                 str(tmp_path / "fleet.json"), *(["--lockstep", "50"] if lock else []),
+                 log=tmp_path / "fleet.out")  # fmt: skip
     try:
         ctl = _cli(mw, "robots", "paper-experiment", "--force", "--duration", "5", "--record",
-                   str(rec), "--wait", "60", log=tmp_path / "ctl.out")  # fmt: skip
-        rc = ctl.wait(120)
+                   str(rec), "--wait", "60", *(["--lockstep"] if lock else []),
+                   log=tmp_path / "ctl.out")  # fmt: skip
+        rc = ctl.wait(300)
         time.sleep(0.5)
     finally:
         _stop(fleet)
     out = (tmp_path / "ctl.out").read_text()
     assert rc == 0, out[-3000:]
-    assert _run_json(rec)["status"] == "completed"
+    run = _run_json(rec)
+    assert run["status"] == "completed"
     ev = _events(rec)
     inv = [e for e in ev if e["kind"] == "pose_invalid"]
     res = [e for e in ev if e["kind"] == "pose_resumed"]
     assert [e["robot"] for e in inv] == ["k2"] and [e["robot"] for e in res] == ["k2"], ev
     assert not [e for e in ev if e["kind"] in ("pose_stale", "stop_all")], ev
-    # fleet-side clock (from its first command) vs loop clock: a few ticks apart at most
-    assert 1.9 < inv[0]["t"] < 2.3 and 2.9 < res[0]["t"] < 3.3, ev
+    # the first NaN frame is 2.00 s (2.02 s by the rounding of the simulated clock); real time:
+    # the fleet's clock starts at its first command, plus the measured jitter
+    slack = 0.02 + 1e-9 if lock else 0.1 + run["tick_lateness_s"]["max"]
+    assert 2.0 - 1e-9 < inv[0]["t"] < 2.0 + slack and 3.0 - 1e-9 < res[0]["t"] < 3.0 + slack, ev
     log = json.loads((tmp_path / "fleet.json").read_text())
     cmds = [np.array(c) for c in log["commands"]]
     dark = (cmds[1][:, 0] > inv[0]["t"] + 0.1) & (cmds[1][:, 0] < res[0]["t"] - 0.05)
@@ -434,7 +514,7 @@ def test_nan_pose_stops_that_robot_over_middleware(mw, tmp_path):
         assert np.all(np.isfinite(c)) and np.all(c[-5:, 1:] == 0.0)
     poses = read_bag(rec / "bag")["/vrpn_client_node/k2/pose"]
     nan = [m for _, m in poses if not np.isfinite(m.pose.position.x)]
-    assert len(nan) > 50 and all(not np.isfinite(m.pose.orientation.w) for m in nan)
+    assert len(nan) >= 45 and all(not np.isfinite(m.pose.orientation.w) for m in nan)
 
 
 def test_full_pose_recorded_bit_identical_over_dds(ros2_env, tmp_path, monkeypatch):

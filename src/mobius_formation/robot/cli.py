@@ -266,6 +266,14 @@ def register(app: typer.Typer) -> None:
         filter_margin: FilterMarginOpt = 0.002,
         filter_clearance: FilterClearanceOpt = 0.002,
         latency: LatencyOpt = 0.0,
+        lockstep: Annotated[
+            bool,
+            typer.Option(
+                "--lockstep",
+                help="ROS 2 only, against `fleet-sim --lockstep`: run on the simulated fleet's "
+                "clock, one tick per frame (no wall-clock timing; for CI).",
+            ),
+        ] = False,
         force: Annotated[
             bool,
             typer.Option(
@@ -287,6 +295,8 @@ def register(app: typer.Typer) -> None:
         kw = {"domain": domain} if transport == "ros2" else {}
         if transport not in ("ros2", "ros1"):
             _err(f"error: --transport {transport!r}: use ros2 or ros1")
+        if lockstep and transport != "ros2":
+            _err("error: --lockstep works over --transport ros2 only")
         outcome = run_controller(
             problem,
             transport,
@@ -304,6 +314,7 @@ def register(app: typer.Typer) -> None:
             safety_filter=filt,
             force=force,
             on_progress=lambda m: typer.echo(m, err=True),
+            lockstep=lockstep,
         )
         typer.echo(f"{outcome.status}: {outcome.message}")
         for name, p in outcome.files.items():
@@ -345,6 +356,14 @@ def register(app: typer.Typer) -> None:
         seed: Annotated[int | None, typer.Option(help="Noise seed.")] = None,
         domain: Annotated[int | None, typer.Option(help="ROS 2 domain.")] = None,
         frame_id: Annotated[str, typer.Option(help="Frame of the poses.")] = "world",
+        lockstep: Annotated[
+            float | None,
+            typer.Option(
+                "--lockstep",
+                help=r"ROS 2 only: lock-step with `robots --lockstep` at this control rate \[Hz] "
+                "instead of real time (one frame per tick; waits for the commands).",
+            ),
+        ] = None,
         verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
     ) -> None:
         """Simulated robots + MoCap: follow cmd_vel, publish PoseStamped (stand-in for a lab)."""
@@ -364,6 +383,8 @@ def register(app: typer.Typer) -> None:
                 _err(f"error: blackout robot {b.robot!r} is not one of {names}")
         if transport not in ("ros2", "ros1"):
             _err(f"error: --transport {transport!r}: use ros2 or ros1")
+        if lockstep is not None and (transport != "ros2" or not lockstep > 0):
+            _err("error: --lockstep needs --transport ros2 and a rate > 0 Hz")
         opts = FleetOptions(
             pose_noise_m=noise,
             yaw_noise_rad=yaw_noise,
@@ -386,6 +407,7 @@ def register(app: typer.Typer) -> None:
             invalid=nan_windows,
             frame_id=frame_id,
             io_kwargs=kw,
+            lockstep_rate_hz=lockstep,
         )
         typer.echo(
             f"fleet-sim stopped; commands received per robot: "

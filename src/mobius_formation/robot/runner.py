@@ -144,6 +144,7 @@ def run_controller(
     force: bool = False,
     on_progress=None,
     writer_check_s: float = 1.0,
+    lockstep: bool = False,
 ) -> RunOutcome:
     """Run the sampled-data controller in real time over ``transport``.
 
@@ -186,6 +187,10 @@ def run_controller(
         Called with a message about every 2 s while waiting and for the pre-flight verdict.
     writer_check_s : float
         How often [s] to look for another writer on the command topics while running.
+    lockstep : bool
+        ROS 2 only, against ``fleet-sim --lockstep``: the loop runs on the simulated fleet's
+        clock, one tick per frame it announces (after its poses are delivered), and the fleet
+        waits for the commands: a run that does not depend on wall-clock timing (CI).
 
     Returns
     -------
@@ -193,12 +198,32 @@ def run_controller(
     """
     stop = stop or StopFlag().install()
     loop = ControlLoop(problem, names, profile, rate_hz, safety, v0=v0, safety_filter=safety_filter)
-    origin = [time.monotonic()]
+    if lockstep and transport != "ros2":
+        raise ValueError(f"lockstep: only over ros2 (Cyclone DDS), not {transport!r}")
+    sim_now: list[float | None] = [None]  # lock-step: simulated time of the newest frame
+    origin = [0.0 if lockstep else time.monotonic()]
     wall0 = time.time()
     say = on_progress or (lambda m: log.info("%s", m))
 
     def clock() -> float:
+        if lockstep:
+            return (sim_now[0] or 0.0) - origin[0]
         return time.monotonic() - origin[0]
+
+    frame_robots: list[list[int]] = [[]]
+
+    def new_frame() -> bool:
+        """Lock-step: take the newest frame; True if it is the first or a later one."""
+        fr = io.next_frame()
+        if fr is not None and (sim_now[0] is None or fr[0] > sim_now[0] + 1e-12):
+            sim_now[0], frame_robots[0] = fr
+            return True
+        return False
+
+    def frame_complete() -> bool:
+        """Lock-step: the poses of the current frame have arrived for the robots it lists."""
+        io.poll(clock, on_pose)
+        return all(io.stamp[k] == sim_now[0] for k in frame_robots[0])
 
     rec = RunRecorder(names, topics.pose, topics.cmd, frame_id=frame_id, wall0=wall0)
 
@@ -221,7 +246,10 @@ def run_controller(
             )  # fmt: skip
             if outcome is not None:
                 return outcome
-        io = open_controller_io(transport, names, topics, **(io_kwargs or {}))
+        kw = dict(io_kwargs or {})
+        if lockstep:
+            kw["lockstep"] = True
+        io = open_controller_io(transport, names, topics, **kw)
         if transport == "ros1":
             io.clock = clock
         others: dict[str, int] = {}
@@ -277,6 +305,8 @@ def run_controller(
             rec.pose_sample(t, k, sample)
 
         def have_all() -> bool:
+            if lockstep:
+                new_frame()
             io.poll(clock, on_pose)
             return bool(np.all(np.isfinite(io.x)))
 
@@ -322,6 +352,14 @@ def run_controller(
             outcome = RunOutcome("refused", str(exc), rec)
             _send_zeros(io, loop, rec, clock)
             return outcome
+        if lockstep:  # the first tick is at the newest frame (the fleet waits for it)
+            if sim_now[0] is None and not _wait(new_frame, wait_timeout_s, stop, 0.001):
+                outcome = RunOutcome(
+                    "interrupted" if stop.is_set() else "no_poses",
+                    f"lock-step: no new frame from the fleet within {wait_timeout_s:g} s",
+                    rec,
+                )
+                return outcome
         # loop time 0 = first tick: shift the clock and what was stamped with it
         shift = clock()
         origin[0] += shift
@@ -341,9 +379,23 @@ def run_controller(
         next_writer_check = writer_check_s
         while True:
             target = t_start + i * dt
-            now = clock()
-            if target > now:
-                time.sleep(target - now)
+            if lockstep:
+                if i > 0 and not _wait(new_frame, wait_timeout_s, stop, 0.0005):
+                    status = "interrupted" if stop.is_set() else "error"
+                    msg = (
+                        stop.reason()
+                        if stop.is_set()
+                        else f"lock-step: no frame from the fleet for {wait_timeout_s:g} s"
+                    )
+                    break
+                if not _wait(frame_complete, wait_timeout_s, stop, 0.0002):
+                    status = "interrupted" if stop.is_set() else "error"
+                    msg = stop.reason() if stop.is_set() else "lock-step: poses of a frame missing"
+                    break
+            else:
+                now = clock()
+                if target > now:
+                    time.sleep(target - now)
             now = clock()
             io.poll(clock, on_pose)
             out = loop.step(now, io.x, io.y, io.yaw, io.t_rx)
@@ -353,11 +405,13 @@ def run_controller(
                 rec.command(now, k, float(out.v[k]), float(out.omega[k]))
             sent_any[0] = True
             i += 1
-            if clock() - target > dt:  # fell behind: skip missed ticks, keep the grid
+            if not lockstep and clock() - target > dt:  # fell behind: skip missed ticks
                 i = int(math.floor((clock() - t_start) / dt)) + 1
             if now >= next_writer_check:
                 next_writer_check = now + writer_check_s
-                others = io.other_command_writers()
+                # DDS: writers that actually publish (a controller that starts, sees this one
+                # and refuses does not stop this one); ROS 1: registered publishers
+                others = getattr(io, "other_command_publishers", io.other_command_writers)()
                 if others:
                     msg = _conflict_message(others, "while running") + " All robots stopped."
                     event("conflict", None, msg)
@@ -408,12 +462,29 @@ def run_controller(
                 "profile": profile.summary(),
                 "safety_filter": None if safety_filter is None else safety_filter.summary(),
                 "topics": {"pose": topics.pose, "cmd": topics.cmd},
+                "lockstep": lockstep,
                 "n_ticks": len(rec.ticks),
+                "tick_lateness_s": _lateness(rec, rate_hz),
                 "n_poses": len(rec.poses),
                 "n_commands": len(rec.commands),
                 "files": outcome.files,
             }
             _write_atomic(Path(record_dir) / "run.json", json.dumps(run, indent=2) + "\n")
+
+
+def _lateness(rec: RunRecorder, rate_hz: float) -> dict | None:
+    """How late the ticks ran against their grid [s] (median, 99th percentile, max): the
+    measured jitter of a real-time run (0 in lock-step)."""
+    if len(rec.ticks) < 2:
+        return None
+    t = np.array([tk[0] for tk in rec.ticks])
+    late = t - np.round(t * rate_hz) / rate_hz
+    late = np.abs(late)
+    return {
+        "median": float(np.median(late)),
+        "p99": float(np.quantile(late, 0.99)),
+        "max": float(late.max()),
+    }
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -554,9 +625,15 @@ def run_fleet(
     stop: StopFlag | None = None,
     frame_id: str = "world",
     io_kwargs: dict | None = None,
+    lockstep_rate_hz: float | None = None,
 ) -> dict:
     """Run the simulated fleet in real time: robots start at the scenario's initial poses, at
     rest, and follow the ``cmd_vel`` they receive; poses go out at ``mocap_rate_hz``.
+
+    ``lockstep_rate_hz``: ROS 2 only, run lock-stepped with ``robots --lockstep`` instead of in
+    real time: each frame (of ``1 / lockstep_rate_hz`` simulated seconds, the controller's
+    rate) publishes the poses stamped with the simulated time, announces the frame once they
+    are delivered, waits for one command per robot, then moves the robots.
 
     ``blackouts``: no poses for a robot in a window; ``invalid``: NaN poses (position and
     quaternion, as a motion-capture system sends for a lost body) in a window.
@@ -571,9 +648,12 @@ def run_fleet(
     t0 = time.monotonic()
     first_cmd: list[float | None] = [None]
     cmds: list[list] = [[] for _ in names]
+    lockstep = lockstep_rate_hz is not None
+    if lockstep and transport != "ros2":
+        raise ValueError(f"lockstep: only over ros2 (Cyclone DDS), not {transport!r}")
 
     def now() -> float:
-        return time.monotonic() - t0
+        return fleet.t if lockstep else time.monotonic() - t0
 
     def on_cmd(k, v, w):
         t = now()
@@ -585,50 +665,85 @@ def run_fleet(
         cmds[k].append([t - first_cmd[0], float(v), float(w)])
         fleet.command(k, v, w, fleet.t)
 
-    io = open_fleet_io(transport, names, topics, on_cmd, frame_id=frame_id, **(io_kwargs or {}))
+    kw = dict(io_kwargs or {})
+    if lockstep:
+        kw["lockstep"] = True
+    io = open_fleet_io(transport, names, topics, on_cmd, frame_id=frame_id, **kw)
     geom = problem.geometry
     traj = []
-    min_clear = math.inf
+    min_clear = [math.inf]
     hp = 1.0 / physics_rate_hz
     mocap_every = max(1, int(round(physics_rate_hz / mocap_rate_hz)))
+
+    def publish_poses(stamp: float | None) -> list[int]:
+        """One MoCap frame: poses of the robots not blacked out (NaN in ``invalid``)."""
+        tc = None if first_cmd[0] is None else fleet.t - first_cmd[0]
+        x, y, yaw, ok = fleet.measured()
+        sent = []
+        for k, name in enumerate(names):
+            dark = tc is not None and any(
+                b.robot == name and b.t0 <= tc < b.t1 for b in blackouts or []
+            )
+            nan = tc is not None and any(
+                b.robot == name and b.t0 <= tc < b.t1 for b in invalid or []
+            )
+            if not ok[k] or dark:
+                continue
+            if nan:
+                sec, ns = split_stamp(time.time() if stamp is None else stamp)
+                io.publish_sample(k, PoseSample(sec, ns, frame_id, *([math.nan] * 7)))
+            else:
+                io.publish_pose(k, x[k], y[k], yaw[k], stamp)
+            sent.append(k)
+        return sent
+
+    def physics(i: int) -> None:
+        fleet.advance(hp)
+        clr = geom.fence_clearance(fleet.x + 1j * fleet.y)
+        min_clear[0] = min(min_clear[0], float(np.min(clr)))
+        if i % max(1, int(physics_rate_hz / 10)) == 0:
+            tc = None if first_cmd[0] is None else fleet.t - first_cmd[0]
+            traj.append(
+                [fleet.t, tc, fleet.x.tolist(), fleet.y.tolist(), fleet.yaw.tolist(),
+                 fleet.v.tolist()]
+            )  # fmt: skip
+
     i = 0
     try:
-        while not stop.is_set():
+        if lockstep:
+            sub = max(1, int(round(physics_rate_hz / lockstep_rate_hz)))
+            hp = 1.0 / (lockstep_rate_hz * sub)
+            while not stop.is_set():
+                T = fleet.t
+                sent = publish_poses(T)
+                io.publish_frame(T, sent)
+                base = [len(c) for c in cmds]
+                t_pub = time.monotonic()
+                while not stop.is_set():
+                    io.poll()
+                    if all(len(c) > b for c, b in zip(cmds, base, strict=True)):
+                        break
+                    if time.monotonic() - t_pub > (0.1 if first_cmd[0] is None else 1.0):
+                        # no controller yet (or it missed the frame): announce it again
+                        publish_poses(T)
+                        io.publish_frame(T, sent)
+                        t_pub = time.monotonic()
+                    time.sleep(0.0002)
+                for _ in range(sub):
+                    i += 1
+                    physics(i)
+                if duration is not None and fleet.t >= duration:
+                    break
+        while not lockstep and not stop.is_set():
             target = i * hp
             lag = target - now()
             if lag > 0:
                 time.sleep(lag)
             io.poll()
-            fleet.advance(hp)
             i += 1
-            clr = geom.fence_clearance(fleet.x + 1j * fleet.y)
-            min_clear = min(min_clear, float(np.min(clr)))
-            tc = None if first_cmd[0] is None else fleet.t - first_cmd[0]
+            physics(i)
             if i % mocap_every == 0:
-                x, y, yaw, ok = fleet.measured()
-                for k, name in enumerate(names):
-                    dark = tc is not None and any(
-                        b.robot == name and b.t0 <= tc < b.t1 for b in blackouts or []
-                    )
-                    nan = tc is not None and any(
-                        b.robot == name and b.t0 <= tc < b.t1 for b in invalid or []
-                    )
-                    if ok[k] and not dark and nan:
-                        sec, ns = split_stamp(time.time())
-                        io.publish_sample(k, PoseSample(sec, ns, frame_id, *([math.nan] * 7)))
-                    elif ok[k] and not dark:
-                        io.publish_pose(k, x[k], y[k], yaw[k])
-            if i % int(physics_rate_hz / 10) == 0:
-                traj.append(
-                    [
-                        fleet.t,
-                        tc,
-                        fleet.x.tolist(),
-                        fleet.y.tolist(),
-                        fleet.yaw.tolist(),
-                        fleet.v.tolist(),
-                    ]
-                )
+                publish_poses(None)
             if duration is not None and fleet.t >= duration:
                 break
     finally:
@@ -641,7 +756,7 @@ def run_fleet(
             "robots": names,
             "commands": cmds,
             "trajectory": traj,
-            "min_fence_clearance_m": min_clear,
+            "min_fence_clearance_m": min_clear[0],
             "first_command_t": first_cmd[0],
             "n_commands": [len(c) for c in cmds],
         }

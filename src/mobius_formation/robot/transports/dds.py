@@ -26,6 +26,8 @@ from cyclonedds.util import duration
 from ..fleet import yaw_to_quaternion
 from . import PoseSample, Topics, split_stamp
 from .ros2_types import (
+    FRAME_TOPIC,
+    Frame_,
     Header_,
     Point_,
     Pose_,
@@ -70,13 +72,26 @@ class _Base:
 class DdsControllerIO(_Base):
     """Controller side: pose readers and command writers, one each per robot."""
 
-    def __init__(self, names: list[str], topics: Topics, domain: int | None = None):
+    def __init__(
+        self, names: list[str], topics: Topics, domain: int | None = None, lockstep: bool = False
+    ):
         super().__init__(domain)
         self.names = list(names)
         n = len(names)
         rq = Qos(
             Policy.Reliability.BestEffort, Policy.History.KeepLast(64), Policy.Durability.Volatile
         )
+        self.lockstep = lockstep
+        self.frames = None
+        if lockstep:  # every pose must arrive: reliable readers, and the fleet's frame topic
+            rq = Qos(
+                Policy.Reliability.Reliable(duration(seconds=1)),
+                Policy.History.KeepLast(64),
+                Policy.Durability.Volatile,
+            )
+            self.frames = DataReader(
+                self.dp, Topic(self.dp, ros2_topic(FRAME_TOPIC), Frame_), qos=rq
+            )
         self.readers = [
             DataReader(self.dp, Topic(self.dp, ros2_topic(topics.pose[nm]), PoseStamped_), qos=rq)
             for nm in names
@@ -91,7 +106,7 @@ class DdsControllerIO(_Base):
         ]
         self.cmd_topics = [topics.cmd[nm] for nm in names]
         mq = Qos(
-            Policy.Reliability.BestEffort, Policy.History.KeepLast(1), Policy.Durability.Volatile
+            Policy.Reliability.BestEffort, Policy.History.KeepLast(512), Policy.Durability.Volatile
         )
         self.monitors = [DataReader(self.dp, w.topic, qos=mq) for w in self.writers]
         self.x = np.full(n, np.nan)
@@ -146,6 +161,20 @@ class DdsControllerIO(_Base):
                 out[self.cmd_topics[k]] = n
         return out
 
+    def other_command_publishers(self) -> dict[str, int]:
+        """Writers other than this controller's that *published* on each robot's command topic
+        since the last call (the samples the monitor reader took): ``{topic: n}``.  Used while
+        running, so that a second controller that only starts, sees this one and refuses,
+        does not stop this one."""
+        out = {}
+        for k, r in enumerate(self.monitors):
+            mine = self.writers[k].instance_handle % 2**64
+            pubs = {s.sample_info.publication_handle % 2**64 for s in r.take(N=512)}
+            pubs.discard(mine)
+            if pubs:
+                out[self.cmd_topics[k]] = len(pubs)
+        return out
+
     def poll(self, clock, on_pose=None) -> None:
         """Take every pose that arrived; keep the latest per robot, timestamped by ``clock()``.
 
@@ -170,6 +199,15 @@ class DdsControllerIO(_Base):
                 self.t_rx[k] = t
                 self.stamp[k] = sample.stamp
                 self.n_invalid[k] += not math.isfinite(self.x[k])
+
+    def next_frame(self) -> tuple[float, list[int]] | None:
+        """Lock-step: the newest frame announced by the simulated fleet, ``(t [s], robots)``,
+        or ``None`` if none arrived since the last call."""
+        last = None
+        for s in self.frames.take(N=64):
+            if isinstance(s, Frame_):
+                last = (s.stamp.sec + 1e-9 * s.stamp.nanosec, list(s.robots))
+        return last
 
     def publish(self, k: int, v: float, omega: float) -> None:
         """Send ``Twist(linear.x = v, angular.z = omega)`` to robot ``k`` (finite only)."""
@@ -200,11 +238,21 @@ class DdsFleetIO(_Base):
         on_cmd,
         domain: int | None = None,
         frame_id: str = "world",
+        lockstep: bool = False,
     ):
         super().__init__(domain)
         self.names = list(names)
         self.on_cmd = on_cmd
         self.frame_id = frame_id
+        self.frame_writer = (
+            DataWriter(
+                self.dp,
+                Topic(self.dp, ros2_topic(FRAME_TOPIC), Frame_),
+                qos=_reliable_writer_qos(),
+            )
+            if lockstep
+            else None
+        )
         rq = Qos(
             Policy.Reliability.Reliable(duration(milliseconds=100)),
             Policy.History.KeepLast(10),
@@ -244,6 +292,12 @@ class DdsFleetIO(_Base):
         sec, ns = split_stamp(time.time() if stamp is None else stamp)
         qx, qy, qz, qw = yaw_to_quaternion(yaw)
         self.publish_sample(k, PoseSample(sec, ns, self.frame_id, x, y, 0.0, qx, qy, qz, qw))
+
+    def publish_frame(self, t: float, robots: list[int]) -> None:
+        """Lock-step: announce frame ``t`` [s, simulated] with the robots whose poses were
+        published for it (stamped ``t``; the controller waits for exactly those)."""
+        sec, ns = split_stamp(t)
+        self.frame_writer.write(Frame_(stamp=Time_(sec, ns), robots=[int(k) for k in robots]))
 
     def publish_sample(self, k: int, s: PoseSample) -> None:
         """Publish robot ``k``'s pose exactly as given (any values, NaN included)."""

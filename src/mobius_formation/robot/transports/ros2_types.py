@@ -11,7 +11,7 @@ ROS installed here.  Importing this module needs the ``cyclonedds`` package.  (N
 from dataclasses import dataclass, field
 
 from cyclonedds.idl import IdlStruct
-from cyclonedds.idl.types import float64, int32, uint32
+from cyclonedds.idl.types import float64, int32, sequence, uint32
 
 __all__ = [
     "Time_",
@@ -22,6 +22,8 @@ __all__ = [
     "PoseStamped_",
     "Vector3_",
     "Twist_",
+    "Frame_",
+    "FRAME_TOPIC",
     "ros2_topic",
 ]
 
@@ -92,6 +94,20 @@ class Twist_(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
 
     linear: Vector3_ = field(default_factory=Vector3_)
     angular: Vector3_ = field(default_factory=Vector3_)
+
+
+@dataclass
+class Frame_(IdlStruct, typename="mobius_formation::msg::dds_::Frame_"):
+    """Lock-stepped simulated fleet (this package's own, not a ROS message): the poses of frame
+    ``stamp`` (simulated time) have been delivered for the robots ``robots`` (agent indices);
+    the fleet waits for one command per robot before the next frame."""
+
+    stamp: Time_ = field(default_factory=Time_)
+    robots: sequence[int32] = field(default_factory=list)
+
+
+#: ROS 2 name of the lock-step frame topic.
+FRAME_TOPIC = "/mobius_formation/fleet_frame"
 
 
 def ros2_topic(name: str) -> str:
