@@ -18,7 +18,8 @@ Before the commands are published, :func:`filter_commands`
    at ``checkpoints`` equally spaced times of ``(t + L, t + L + dt]``;
 3. keeps the command when every predicted value stays above its floor
    (``min_barrier_margin``, ``min_body_clearance_m``; a floor above the value already
-   reached at ``t + L`` is replaced by that value: "do not get worse"); otherwise replaces it
+   reached at ``t + L`` is replaced by that value: "do not get worse"), a margin above its
+   floor shrinking by at most ``decay_per_tick`` per tick; otherwise replaces it
    by the admissible command nearest to it: a 1-D search over a grid of turn rates at the
    commanded speed, then (only if none is admissible there) at lower speeds, the highest
    admissible speed first, refined on finer grids of ``omega`` toward the nominal command.
@@ -62,7 +63,6 @@ __all__ = [
     "SafetyFilter",
     "FilterResult",
     "predict_pose",
-    "predicted_margins",
     "filter_commands",
     "checkpoint_times",
 ]
@@ -88,10 +88,10 @@ class SafetyFilter:
         Prediction times per tick (equally spaced over the tick, the last one at its end).
     horizon_s : float
         Look-ahead [s]: the candidate, held, must also keep the floors at ``horizon_points``
-        further times up to this horizon (``<= dt``: one tick only).  One tick is all the
-        guarantee needs; the look-ahead makes the filter act earlier and more gently, and
-        keeps it feasible at the next tick (a one-tick filter leaves a robot grazing the
-        floor, headed outward, with no admissible command a few ticks later).
+        further times up to this horizon (default 0: one tick only, which is all the
+        guarantee needs; the ``decay_per_tick`` condition already keeps robots from grazing a
+        floor).  A longer look-ahead makes the filter act earlier; on the paper's experiment
+        it converged worse, so it is off by default.
     horizon_points : int
         Checkpoints between the end of the tick and ``horizon_s``.
     n_omega : int
@@ -208,30 +208,6 @@ def checkpoint_times(filt: SafetyFilter, dt: float) -> np.ndarray:
     if filt.horizon_s > dt:
         t = np.concatenate([t, np.linspace(dt, filt.horizon_s, filt.horizon_points + 1)[1:]])
     return t
-
-
-def predicted_margins(ctrl: Controller, profile: RobotProfile, x, y, yaw, v, w, times):
-    """Worst predicted margins over the checkpoint ``times`` [s] under ``(v, w)`` held.
-
-    Shapes broadcast: ``x, y, yaw`` ``(N, 1, ...)`` with candidates ``v, w``.
-
-    Returns
-    -------
-    D, C, S : ndarray
-        Smallest ``D_k / delta_T^2``, smallest body clearance [m], largest ``|s~_k| /
-        delta_S`` over the checkpoints.
-    """
-    D = C = None
-    S = None
-    for tj in times:
-        xj, yj, thj = arc_step(x, y, yaw, v, w, tj)
-        mm = ctrl.margins(xj, yj, np.broadcast_to(v, xj.shape), thj)
-        d, c, s = mm["D_ratio"], mm["fence_clearance_m"] - profile.radius_m, mm["speed_error_ratio"]
-        d = np.where(np.isfinite(d), d, -np.inf)
-        D = d if D is None else np.minimum(D, d)
-        C = c if C is None else np.minimum(C, c)
-        S = s if S is None else np.maximum(S, s)
-    return D, C, S
 
 
 @dataclass
