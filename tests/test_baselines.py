@@ -34,6 +34,7 @@ from mobius_formation.baselines import (
     solve_qp_2d,
     spl_center,
     spl_controls,
+    unicycle_zoh_step,
 )
 
 PAPER = Geometry.from_circles(0.0, 1.0, 0.5, math.sqrt(2.5))
@@ -127,20 +128,21 @@ def test_spl_gains_from_paper_problem():
 
 
 # ------------------------------------------------------------------------------ CBF-QP
-def _random_qp(rng, n):
+def _random_qp(rng, n, m=2):
     x_nom = rng.normal(size=(n, 2))
     w = rng.uniform(0.1, 5.0, size=(n, 2))
-    G = rng.normal(size=(n, 2, 2))
-    b = rng.normal(size=(n, 2))
+    G = rng.normal(size=(n, m, 2))
+    b = rng.normal(size=(n, m))
     return x_nom, w, G, b
 
 
-def test_qp_closed_form_matches_a_qp_solver():
+@pytest.mark.parametrize("m", [1, 2, 5])
+def test_qp_closed_form_matches_a_qp_solver(m):
     qpsolvers = pytest.importorskip("qpsolvers")
     if "daqp" not in qpsolvers.available_solvers:
         pytest.skip("DAQP not installed")
-    rng = np.random.default_rng(7)
-    x_nom, w, G, b = _random_qp(rng, 400)
+    rng = np.random.default_rng(7 + m)
+    x_nom, w, G, b = _random_qp(rng, 400, m)
     x, ok = solve_qp_2d(x_nom, w, G, b)
     n_checked = 0
     for k in range(400):
@@ -153,14 +155,14 @@ def test_qp_closed_form_matches_a_qp_solver():
         assert ok[k]
         np.testing.assert_allclose(x[k], ref, rtol=1e-7, atol=1e-8)
         n_checked += 1
-    assert n_checked > 300
+    assert n_checked > 150
 
 
 @settings(max_examples=200, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_qp_closed_form_satisfies_kkt(seed):
     rng = np.random.default_rng(seed)
-    x_nom, w, G, b = _random_qp(rng, 1)
+    x_nom, w, G, b = _random_qp(rng, 1, 2)
     x, ok = solve_qp_2d(x_nom, w, G, b)
     if not ok[0]:
         # two half-planes in R^2 are disjoint only if their normals are opposite
@@ -227,6 +229,30 @@ def test_cbf_constraint_is_the_exponential_cbf_by_finite_differences(geom):
     lhs = G[:, 0, 0] * u + G[:, 0, 1] * w - b[:, 0]  # <= 0  <=>  psi >= 0
     np.testing.assert_allclose(lhs, -psi, atol=1e-5)
     np.testing.assert_allclose(-G[:, 1, 0] * u + b[:, 1], u + 0.5 * (v - 0.03), atol=1e-15)
+
+
+def test_zoh_step_is_the_exact_unicycle_motion():
+    from scipy.integrate import solve_ivp
+
+    rng = np.random.default_rng(0)
+    n = 8
+    p = rng.normal(size=n) + 1j * rng.normal(size=n)
+    v = rng.uniform(0.1, 1, n)
+    th = rng.uniform(-3, 3, n)
+    u = rng.normal(size=n) * 0.1
+    w = np.r_[rng.normal(size=n - 3), 0.0, 1e-4, 0.1]  # both branches of the closed form
+    h = 0.4
+    pn, vn, tn = unicycle_zoh_step(p, v, th, u, w, h)
+
+    def f(_t, y):
+        return np.r_[y[2 * n : 3 * n] * np.cos(y[3 * n :]), y[2 * n : 3 * n] * np.sin(y[3 * n :]),
+                     u, w]  # fmt: skip
+
+    sol = solve_ivp(f, (0, h), np.r_[p.real, p.imag, v, th], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(pn.real, sol.y[:n, -1], atol=1e-12)
+    np.testing.assert_allclose(pn.imag, sol.y[n : 2 * n, -1], atol=1e-12)
+    np.testing.assert_allclose(vn, v + u * h, rtol=1e-15)
+    np.testing.assert_allclose(tn, th + w * h, rtol=1e-15)
 
 
 # ------------------------------------------------------------------------------ concentric

@@ -23,12 +23,15 @@ On the same scenario (same orbit, fence, graph, phase pattern, initial states an
     A control-barrier-function safety filter (CBF-QP, as used on the Robotarium) on the
     ``spl`` law: at every instant each agent solves the two-variable QP
     ``min (u - u_nom)^2 + w (omega - omega_nom)^2`` subject to a second-order (exponential)
-    CBF for the fence and a first-order CBF keeping the speed above ``v_min``
+    CBF for the fence and first-order CBFs keeping the speed in ``[v_min, v_max]``
     (:func:`cbf_constraints`, solved in closed form by :func:`solve_qp_2d`).
 
-The baselines are integrated with :func:`scipy.integrate.solve_ivp` (they are not
-barrier-stiff); the concentric design, a barrier-Lyapunov design, goes through the package's
-barrier-safe engines.  Each run is summarised by the same metrics (:func:`run_metrics`):
+The SPL law is integrated with :func:`scipy.integrate.solve_ivp` (it is not
+barrier-stiff); the CBF-QP filter runs sampled-data, as deployed (a QP per control instant,
+held over the period, exact motion in between: in continuous time its active-set switching
+chatters and an adaptive integrator's step collapses); the concentric design, a
+barrier-Lyapunov design, goes through the package's barrier-safe engines.  Each run is
+summarised by the same metrics (:func:`run_metrics`):
 closest approach to the fence [m] (negative: outside), time to converge (orbit error
 <= ``orbit_tol * r_d`` and ``||q| - target| <= q_tol`` from then on, the criteria of
 :func:`simulate`), peak ``|u|`` [m/s^2] and ``|omega|`` [rad/s], control effort
@@ -45,6 +48,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 from scipy.integrate import solve_ivp
 
@@ -67,6 +71,7 @@ __all__ = [
     "cbf_constraints",
     "solve_qp_2d",
     "cbf_controls",
+    "unicycle_zoh_step",
     "run_metrics",
     "run_paper",
     "run_spl",
@@ -197,14 +202,32 @@ class CBFParams:
         ``h'' + (alpha1 + alpha2) h' + alpha1 alpha2 h >= 0``.
     alpha_v : float
         Rate [1/s] of the speed-floor CBF ``u + alpha_v (v - v_min) >= 0``.
-    v_min_fraction : float
-        ``v_min = v_min_fraction * v0``: forward motion, as the paper guarantees.
+    v_min_fraction, v_max_fraction : float
+        The speed band ``[v_min, v_max] = [v_min_fraction, v_max_fraction] * v0`` kept by
+        two first-order CBFs: forward motion, as the paper guarantees, and a speed ceiling
+        (without it the filter can satisfy the fence constraint by accelerating ever harder
+        while heading inwards, a run-away seen on random scenarios).
+
+    omega_max_factor : float
+        Turn-rate limit ``|omega| <= omega_max_factor * |omega0|`` (two more constraints):
+        near a heading straight at the fence the fence constraint has almost no ``omega``
+        coefficient and an unbounded QP answers with turn rates of 1e6 rad/s.
+    rate_hz : float
+        Control rate: the QP is solved every ``1/rate_hz`` s and its answer held (zero-order
+        hold), as on a robot (the Robotarium runs at about 30 Hz).
+
+    The speed band and the turn-rate limit are what make the QP *infeasible* at times: the
+    fence constraint cannot always be met within them.  Then the fence-only minimiser,
+    clipped to the limits, is applied and the event is counted.
     """
 
     alpha1: float = 0.5
     alpha2: float = 0.5
     alpha_v: float = 0.5
     v_min_fraction: float = 0.2
+    v_max_fraction: float = 2.0
+    omega_max_factor: float = 8.0
+    rate_hz: float = 30.0
 
 
 def _fence_sign(geom: Geometry) -> float:
@@ -212,20 +235,32 @@ def _fence_sign(geom: Geometry) -> float:
 
 
 def cbf_constraints(
-    geom: Geometry, params: CBFParams, v_min: float, p: np.ndarray, v: np.ndarray, theta
+    geom: Geometry,
+    params: CBFParams,
+    v_min: float,
+    p: np.ndarray,
+    v: np.ndarray,
+    theta: np.ndarray,
+    v_max: float = math.inf,
+    omega_max: float = math.inf,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The two affine constraints ``G_k [u_k, omega_k] <= b_k`` of each agent's CBF-QP.
+    """The affine constraints ``G_k [u_k, omega_k] <= b_k`` of each agent's CBF-QP.
 
     Fence: ``h = s (R^2 - |p - c_b|^2)`` with ``s = +1`` for a geofence (permitted inside),
     ``-1`` for a keep-out disc; ``h' = -2 s v <d, e>``,
     ``h'' = -2 s (v^2 + <d, e> u + v <d, i e> omega)`` with ``d = p - c_b``,
-    ``e = e^{i theta}``.  Speed floor: ``h_v = v - v_min``, ``h_v' = u``.
+    ``e = e^{i theta}``.  Speed floor: ``h_v = v - v_min``, ``h_v' = u``; speed ceiling (only
+    when ``v_max`` is finite): ``v_max - v``; turn-rate limits ``+-omega <= omega_max`` (only
+    when finite).  Each CBF ``h >= 0`` becomes
+    ``h' + alpha h >= 0`` (first order) or ``h'' + (alpha1 + alpha2) h' + alpha1 alpha2 h >= 0``
+    (the fence, relative degree 2).
 
     Returns
     -------
-    G : ndarray (N, 2, 2)
-        Rows: fence, speed floor; columns: ``u``, ``omega``.
-    b : ndarray (N, 2)
+    G : ndarray (N, m, 2)
+        Rows: fence, speed floor[, speed ceiling][, omega <= omega_max, -omega <= omega_max];
+        columns: ``u``, ``omega``.
+    b : ndarray (N, m)
     """
     s = _fence_sign(geom)
     d = p - geom.fence_center
@@ -236,13 +271,23 @@ def cbf_constraints(
     hd = -2.0 * s * v * de
     a1, a2 = params.alpha1, params.alpha2
     n = p.shape[0]
-    G = np.zeros((n, 2, 2))
-    b = np.zeros((n, 2))
+    m = 2 + math.isfinite(v_max) + 2 * math.isfinite(omega_max)
+    G = np.zeros((n, m, 2))
+    b = np.zeros((n, m))
     G[:, 0, 0] = 2.0 * s * de
     G[:, 0, 1] = 2.0 * s * v * die
     b[:, 0] = -2.0 * s * v**2 + (a1 + a2) * hd + a1 * a2 * h
     G[:, 1, 0] = -1.0
     b[:, 1] = params.alpha_v * (v - v_min)
+    row = 2
+    if math.isfinite(v_max):
+        G[:, row, 0] = 1.0
+        b[:, row] = params.alpha_v * (v_max - v)
+        row += 1
+    if math.isfinite(omega_max):
+        G[:, row, 1] = 1.0
+        G[:, row + 1, 1] = -1.0
+        b[:, row : row + 2] = omega_max
     return G, b
 
 
@@ -251,71 +296,103 @@ def solve_qp_2d(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closed-form solution of ``min (x - x_nom)^T W (x - x_nom)`` s.t. ``G x <= b``, batched.
 
-    ``x`` has 2 components, there are 2 constraints and ``W = diag(weight)`` (positive).
-    The KKT conditions of a strictly convex QP hold for exactly one active set; all four
-    (none, {0}, {1}, {0, 1}) are tried in closed form for every problem at once and the
-    cheapest candidate satisfying primal feasibility and ``lambda >= 0`` is kept.
+    ``x`` has 2 components and ``W = diag(weight)`` (positive), with ``m`` constraints.  In
+    two dimensions at most two constraints are active at a (non-degenerate) optimum, and the
+    KKT conditions of a strictly convex QP hold for exactly one active set; every candidate
+    (none, each single constraint, each pair) is computed in closed form and the cheapest
+    one satisfying primal feasibility and ``lambda >= 0`` is kept (compiled with numba: it
+    runs once per agent and control instant).
 
     Parameters
     ----------
     x_nom : ndarray (N, 2)
     weight : ndarray (N, 2) or (2,)
-    G : ndarray (N, 2, 2)
-    b : ndarray (N, 2)
+    G : ndarray (N, m, 2)
+    b : ndarray (N, m)
 
     Returns
     -------
     x : ndarray (N, 2)
         The minimiser; where the QP is infeasible, the minimiser with constraint 0 alone
-        (the fence; safety before the speed floor), or ``x_nom`` if that is undefined too.
+        (the fence; safety first), or ``x_nom`` if that is undefined too.
     feasible : ndarray (N,) of bool
     """
-    x_nom = np.asarray(x_nom, float)
+    x_nom = np.ascontiguousarray(x_nom, dtype=float)
     n = x_nom.shape[0]
-    w = np.broadcast_to(np.asarray(weight, float), (n, 2))
-    winv = 1.0 / w
-    tol = 1e-9 * (1.0 + np.abs(b))
-    best = np.full(n, np.inf)
-    x_best = x_nom.copy()
+    w = np.ascontiguousarray(np.broadcast_to(np.asarray(weight, float), (n, 2)))
+    x = np.empty((n, 2))
+    feasible = np.empty(n, dtype=np.bool_)
+    _qp2_kernel(
+        x_nom, w, np.ascontiguousarray(G, dtype=float), np.ascontiguousarray(b, dtype=float),
+        x, feasible,
+    )  # fmt: skip
+    return x, feasible
 
-    def consider(x, valid):
-        cost = np.sum(w * (x - x_nom) ** 2, axis=1)
-        ok = valid & np.all(np.einsum("nij,nj->ni", G, x) <= b + tol, axis=1) & (cost < best)
-        x_best[ok] = x[ok]
-        best[ok] = cost[ok]
 
-    consider(x_nom, np.ones(n, bool))
-    single = {}
-    for i in (0, 1):
-        a = G[:, i, :]
-        aWa = np.sum(a * winv * a, axis=1)
-        safe = aWa > 0
-        lam = np.where(safe, (np.sum(a * x_nom, axis=1) - b[:, i]) / np.where(safe, aWa, 1), 0)
-        x = x_nom - winv * a * lam[:, None]
-        single[i] = (x, safe)
-        consider(x, safe & (lam >= 0))
-    det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
-    scale = np.linalg.norm(G[:, 0, :], axis=1) * np.linalg.norm(G[:, 1, :], axis=1)
-    reg = np.abs(det) > 1e-12 * np.maximum(scale, 1e-300)
-    dsafe = np.where(reg, det, 1.0)
-    x = np.stack(
-        [
-            (b[:, 0] * G[:, 1, 1] - G[:, 0, 1] * b[:, 1]) / dsafe,
-            (G[:, 0, 0] * b[:, 1] - b[:, 0] * G[:, 1, 0]) / dsafe,
-        ],
-        axis=1,
-    )
-    # lambda from W (x - x_nom) + G^T lambda = 0 (the factor 2 of the gradient cancels)
-    r = -w * (x - x_nom)
-    lam0 = (r[:, 0] * G[:, 1, 1] - G[:, 1, 0] * r[:, 1]) / dsafe
-    lam1 = (G[:, 0, 0] * r[:, 1] - r[:, 0] * G[:, 0, 1]) / dsafe
-    consider(x, reg & (lam0 >= -1e-12) & (lam1 >= -1e-12))
-    feasible = np.isfinite(best)
-    if not feasible.all():
-        x0, safe0 = single[0]
-        fb = ~feasible & safe0
-        x_best[fb] = x0[fb]
-    return x_best, feasible
+@numba.njit(cache=True)
+def _qp2_kernel(x_nom, w, G, b, x_out, feasible):  # pragma: no cover - compiled
+    n, m = b.shape
+    for k in range(n):
+        best = np.inf
+        bx0, bx1 = x_nom[k, 0], x_nom[k, 1]
+        for cand in range(1 + m + m * (m - 1) // 2):
+            valid = True
+            if cand == 0:
+                c0, c1 = x_nom[k, 0], x_nom[k, 1]
+            elif cand <= m:
+                i = cand - 1
+                a0, a1 = G[k, i, 0], G[k, i, 1]
+                aWa = a0 * a0 / w[k, 0] + a1 * a1 / w[k, 1]
+                if aWa <= 0.0:
+                    continue
+                lam = (a0 * x_nom[k, 0] + a1 * x_nom[k, 1] - b[k, i]) / aWa
+                if lam < 0.0:
+                    continue
+                c0 = x_nom[k, 0] - a0 / w[k, 0] * lam
+                c1 = x_nom[k, 1] - a1 / w[k, 1] * lam
+            else:
+                # pair number cand - m - 1 in lexicographic order
+                q = cand - m - 1
+                i = 0
+                while q >= m - 1 - i:
+                    q -= m - 1 - i
+                    i += 1
+                j = i + 1 + q
+                gi0, gi1, gj0, gj1 = G[k, i, 0], G[k, i, 1], G[k, j, 0], G[k, j, 1]
+                det = gi0 * gj1 - gi1 * gj0
+                scale = math.hypot(gi0, gi1) * math.hypot(gj0, gj1)
+                if not abs(det) > 1e-12 * max(scale, 1e-300):
+                    continue
+                c0 = (b[k, i] * gj1 - gi1 * b[k, j]) / det
+                c1 = (gi0 * b[k, j] - b[k, i] * gj0) / det
+                # multipliers from W (x - x_nom) + lam_i g_i + lam_j g_j = 0 (the factor 2 of
+                # the gradient cancels)
+                r0 = -w[k, 0] * (c0 - x_nom[k, 0])
+                r1 = -w[k, 1] * (c1 - x_nom[k, 1])
+                lam_i = (r0 * gj1 - gj0 * r1) / det
+                lam_j = (gi0 * r1 - r0 * gi1) / det
+                if lam_i < -1e-12 or lam_j < -1e-12:
+                    continue
+            for r in range(m):
+                if G[k, r, 0] * c0 + G[k, r, 1] * c1 > b[k, r] + 1e-9 * (1.0 + abs(b[k, r])):
+                    valid = False
+                    break
+            if not valid:
+                continue
+            cost = w[k, 0] * (c0 - x_nom[k, 0]) ** 2 + w[k, 1] * (c1 - x_nom[k, 1]) ** 2
+            if cost < best:
+                best, bx0, bx1 = cost, c0, c1
+        feasible[k] = best < np.inf
+        if not feasible[k]:
+            # the fence constraint (row 0) alone, if it has any authority
+            a0, a1 = G[k, 0, 0], G[k, 0, 1]
+            aWa = a0 * a0 / w[k, 0] + a1 * a1 / w[k, 1]
+            if aWa > 0.0:
+                lam = (a0 * x_nom[k, 0] + a1 * x_nom[k, 1] - b[k, 0]) / aWa
+                bx0 = x_nom[k, 0] - a0 / w[k, 0] * lam
+                bx1 = x_nom[k, 1] - a1 / w[k, 1] * lam
+        x_out[k, 0] = bx0
+        x_out[k, 1] = bx1
 
 
 def cbf_controls(
@@ -332,10 +409,33 @@ def cbf_controls(
     The cost weights ``omega`` by ``v0^2`` (a turn-rate change ``d omega`` is a lateral
     acceleration ``v d omega``), so both inputs are compared in m/s^2.
     """
+    return _cbf_controls(spl, params, geom, graph, p, v, theta)[:3]
+
+
+def _cbf_controls(spl, params, geom, graph, p, v, theta):
     u_n, w_n = spl_controls(spl, graph, geom.orbit_center, p, v, theta)
-    G, b = cbf_constraints(geom, params, params.v_min_fraction * spl.v0, p, v, theta)
+    G, b = cbf_constraints(
+        geom,
+        params,
+        params.v_min_fraction * spl.v0,
+        p,
+        v,
+        theta,
+        params.v_max_fraction * spl.v0,
+        params.omega_max_factor * abs(spl.omega0),
+    )
     x, ok = solve_qp_2d(np.stack([u_n, w_n], axis=1), np.array([1.0, spl.v0**2]), G, b)
-    return x[:, 0], x[:, 1], ok
+    if not ok.all():
+        # fence-only minimiser, clipped to the input limits (u by the speed band's CBFs)
+        v_lo = params.v_min_fraction * spl.v0
+        v_hi = params.v_max_fraction * spl.v0
+        w_max = params.omega_max_factor * abs(spl.omega0)
+        u_lo = -params.alpha_v * (v - v_lo)
+        u_hi = params.alpha_v * (v_hi - v)
+        bad = ~ok
+        x[bad, 0] = np.clip(x[bad, 0], np.minimum(u_lo, u_hi)[bad], u_hi[bad])
+        x[bad, 1] = np.clip(x[bad, 1], -w_max, w_max)
+    return x[:, 0], x[:, 1], ok, u_n, w_n
 
 
 # ---------------------------------------------------------------------------------- concentric
@@ -637,60 +737,100 @@ def run_spl(
     return BaselineRun("spl", status, msg, sol.t, x, y, v, th, u, om, m)
 
 
+_INV_FACT = tuple(1.0 / math.factorial(k) for k in range(12))
+
+
+def unicycle_zoh_step(
+    p: np.ndarray, v: np.ndarray, theta: np.ndarray, u: np.ndarray, omega: np.ndarray, h: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact unicycle motion over ``h`` seconds under constant ``u, omega`` (zero-order hold).
+
+    ``v(t) = v + u t``, ``theta(t) = theta + omega t`` and
+    ``p(h) = p + e^{i theta} [v I0 + u I1]`` with ``I0 = int_0^h e^{i omega t} dt`` and
+    ``I1 = int_0^h t e^{i omega t} dt``: with ``z = i omega h``, ``I0 = h (e^z - 1)/z`` and
+    ``I1 = h^2 (e^z - I0/h)/z``, in closed form (a Taylor series where
+    ``|omega h| < 0.05``, free of cancellation).
+    """
+    z = 1j * np.asarray(omega, float) * h
+    small = np.abs(z) < 0.05
+    zs = np.where(small, z, 0.0)
+    # Horner: I0/h = sum_k z^k/(k+1)!, I1/h^2 = sum_k (k+1) z^k/(k+2)! (8 terms: < 1e-16)
+    s0 = np.full_like(zs, _INV_FACT[8])
+    s1 = np.full_like(zs, 8 * _INV_FACT[9])
+    for k in range(6, -1, -1):
+        s0 = s0 * zs + _INV_FACT[k + 1]
+        s1 = s1 * zs + (k + 1) * _INV_FACT[k + 2]
+    zb = np.where(small, 1.0, z)
+    ez = np.exp(zb)
+    c0 = (ez - 1.0) / zb
+    c1 = (ez - c0) / zb
+    I0 = h * np.where(small, s0, c0)
+    I1 = h * h * np.where(small, s1, c1)
+    p_new = p + np.exp(1j * theta) * (v * I0 + u * I1)
+    return p_new, v + u * h, theta + omega * h
+
+
 def run_cbf(
     problem: Problem,
     spl: SPLGains | None = None,
     params: CBFParams | None = None,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
 ) -> BaselineRun:
-    """The SPL law through the CBF-QP safety filter (:func:`cbf_controls`).
+    """The SPL law through the CBF-QP safety filter (:func:`cbf_controls`), sampled-data.
 
-    Extra metrics: ``qp_infeasible_samples`` (agent-samples whose QP had no solution),
+    The QP is solved at ``params.rate_hz`` and its answer held over the control period; the
+    motion between control instants is exact (:func:`unicycle_zoh_step`).  Every control
+    instant is a sample (so ``T = t_final * rate_hz + 1``).
+
+    Extra metrics: ``qp_infeasible_samples`` (agent-instants whose QP had no solution),
     ``start_in_cbf_safe_set`` (agents with ``h >= 0`` and ``h' + alpha1 h >= 0`` at t = 0:
     outside that set the exponential CBF does not guarantee ``h >= 0``), ``filter_active``
-    (fraction of agent-samples where the filter changed the nominal input).
+    (fraction of agent-instants where the filter changed the nominal input).
     """
     spl = spl or SPLGains.from_problem(problem)
     params = params or CBFParams()
     geom = problem.geometry
-
-    def controls(p, v, th):
-        return cbf_controls(spl, params, geom, problem.graph, p, v, th)
-
-    sol, x, y, v, th, outs = _integrate(problem, controls, rtol, atol)
-    u = np.array([o[0] for o in outs])
-    om = np.array([o[1] for o in outs])
-    ok = np.array([o[2] for o in outs])
-    m = run_metrics(geom, sol.t, x, y, u, om, th, _target(problem), problem.t_final)
-    nominal = [
-        spl_controls(spl, problem.graph, geom.orbit_center, x[i] + 1j * y[i], v[i], th[i])
-        for i in range(sol.t.size)
-    ]
-    un = np.array([a[0] for a in nominal])
-    wn = np.array([a[1] for a in nominal])
-    active = (np.abs(u - un) > 1e-12 * (1 + np.abs(un))) | (
-        np.abs(om - wn) > 1e-12 * (1 + np.abs(wn))
-    )
+    n_steps = max(1, int(math.ceil(problem.t_final * params.rate_hz - 1e-9)))
+    h = problem.t_final / n_steps
     s0 = problem.initial
-    p0 = s0.x + 1j * s0.y
+    n = problem.n
+    T = n_steps + 1
+    P = np.zeros((T, n), complex)
+    V = np.zeros((T, n))
+    TH = np.zeros((T, n))
+    U = np.zeros((T, n))
+    W = np.zeros((T, n))
+    OK = np.ones((T, n), bool)
+    ACT = np.zeros((T, n), bool)
+    p, v, th = s0.x + 1j * s0.y, s0.v.copy(), s0.theta.copy()
+    for i in range(T):
+        u, w, ok, un, wn = _cbf_controls(spl, params, geom, problem.graph, p, v, th)
+        P[i], V[i], TH[i], U[i], W[i], OK[i] = p, v, th, u, w, ok
+        ACT[i] = (np.abs(u - un) > 1e-12 * (1 + np.abs(un))) | (
+            np.abs(w - wn) > 1e-12 * (1 + np.abs(wn))
+        )
+        if i < T - 1:
+            p, v, th = unicycle_zoh_step(p, v, th, u, w, h)
+    t = np.linspace(0.0, problem.t_final, T)
+    x, y = P.real, P.imag
+    m = run_metrics(geom, t, x, y, U, W, TH, _target(problem), problem.t_final)
     sgn = _fence_sign(geom)
-    d0 = p0 - geom.fence_center
+    d0 = s0.x + 1j * s0.y - geom.fence_center
     h0 = sgn * (geom.fence_radius**2 - np.abs(d0) ** 2)
     hd0 = -2 * sgn * s0.v * np.real(np.conj(d0) * np.exp(1j * s0.theta))
     in_set = (h0 >= 0) & (hd0 + params.alpha1 * h0 >= 0)
-    n_inf = int((~ok).sum())
+    n_inf = int((~OK).sum())
     m.update(
         qp_infeasible_samples=n_inf,
         start_in_cbf_safe_set=int(in_set.sum()),
-        filter_active=float(active.mean()),
+        filter_active=float(ACT.mean()),
         alpha1=params.alpha1,
         alpha2=params.alpha2,
         alpha_v=params.alpha_v,
         v_min=params.v_min_fraction * spl.v0,
+        v_max=params.v_max_fraction * spl.v0,
+        omega_max=params.omega_max_factor * abs(spl.omega0),
+        rate_hz=params.rate_hz,
     )
-    if not sol.success:
-        return BaselineRun("cbf", "step_failed", sol.message, sol.t, x, y, v, th, u, om, m)
     if m["left_geofence"]:
         status = "left_geofence"
     elif n_inf:
@@ -699,10 +839,10 @@ def run_cbf(
         status = "inside"
     msg = (
         f"closest {m['min_fence_clearance_m']:.3g} m; filter active at "
-        f"{100 * m['filter_active']:.1f}% of agent-samples; {n_inf} infeasible QPs; "
+        f"{100 * m['filter_active']:.1f}% of agent-instants; {n_inf} infeasible QPs; "
         f"{int(in_set.sum())}/{problem.n} agents start in the CBF safe set"
     )
-    return BaselineRun("cbf", status, msg, sol.t, x, y, v, th, u, om, m)
+    return BaselineRun("cbf", status, msg, t, x, y, V, TH, U, W, m)
 
 
 def run_concentric(problem: Problem, **simulate_kwargs) -> BaselineRun:
