@@ -258,8 +258,8 @@ def cbf_constraints(
     Returns
     -------
     G : ndarray (N, m, 2)
-        Rows: fence, speed floor[, speed ceiling][, omega <= omega_max, -omega <= omega_max];
-        columns: ``u``, ``omega``.
+        Rows: fence, speed floor, then (when given) speed ceiling, ``omega <= omega_max`` and
+        ``-omega <= omega_max``; columns: ``u``, ``omega``.
     b : ndarray (N, m)
     """
     s = _fence_sign(geom)
@@ -592,16 +592,21 @@ def run_metrics(
     -------
     dict
         ``min_fence_clearance_m`` (negative: outside), ``min_fence_clearance_time``,
-        ``left_geofence``, ``first_exit_time`` (first sample outside, or ``None``),
+        ``left_geofence`` (clearance below minus the rounding of the coordinates,
+        ``8 eps (R + |c_b|)``), ``first_exit_time`` (first sample outside, or ``None``),
         ``time_to_converge`` (``None`` if not converged by ``t_final``), ``final_q``,
-        ``final_max_orbit_error_m``, ``peak_abs_u``, ``peak_abs_omega``, ``control_effort``
+        ``final_pattern_error`` (``||q| - target|``), ``final_max_orbit_error_m``,
+        ``peak_abs_u``, ``peak_abs_omega``, ``control_effort``
         (trapezoidal ``int sum_k (u_k^2 + omega_k^2) dt``).
     """
     p = x + 1j * y
     clear = geom.fence_clearance(p)
     cmin = clear.min(axis=1)
     i_min = int(np.argmin(cmin))
-    outside = np.flatnonzero(cmin < 0)
+    # a clearance computed in physical coordinates resolves only to the rounding of
+    # |p - c_b| (about 1e-16 of the coordinates); within that it is "at the fence", not out
+    tol = 8 * np.finfo(float).eps * (geom.fence_radius + abs(geom.fence_center))
+    outside = np.flatnonzero(cmin < -tol)
     orbit_err = np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius)
     qa = np.abs(np.exp(1j * phase).mean(axis=1))
     good = (orbit_err.max(axis=1) <= orbit_tol * geom.orbit_radius) & (np.abs(qa - target) <= q_tol)
@@ -617,6 +622,7 @@ def run_metrics(
         "first_exit_time": float(t[outside[0]]) if outside.size else None,
         "time_to_converge": ttc,
         "final_q": float(qa[-1]),
+        "final_pattern_error": float(abs(qa[-1] - target)),
         "final_max_orbit_error_m": float(orbit_err[-1].max()),
         "peak_abs_u": float(np.abs(u).max()),
         "peak_abs_omega": float(np.abs(omega).max()),
