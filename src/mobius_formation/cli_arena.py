@@ -90,7 +90,13 @@ def sweep(
         typer.Option(help="Run on Dask: local:W (LocalCluster of W processes) or tcp://host:port."),
     ] = None,
     threads: Annotated[int | None, typer.Option(help="Local engine threads (default all).")] = None,
-    progress: Annotated[bool | None, typer.Option("--progress/--no-progress")] = None,
+    progress: Annotated[
+        bool | None,
+        typer.Option(
+            "--progress/--no-progress",
+            help="Show a progress bar (default: when stderr is a terminal).",
+        ),
+    ] = None,
 ) -> None:
     """Run a parameter sweep; writes results.parquet and results.csv (one row per run)."""
     from .sweep import SweepError, load_sweep, run_sweep
