@@ -412,7 +412,8 @@ def test_keep_out_disc_is_called_so_and_its_band_is_in_view():
 
 def test_chart_handoff_is_a_legend_entry_not_a_label_over_the_curves():
     bal = load_scenario("paper-balancing").replace(t_final=90.0, samples=91)
-    r = simulate(bal, progress=False)
+    # radau-numba hands over to the chart engine at CHART_HANDOFF (auto starts in charts)
+    r = simulate(bal, method="radau-numba", progress=False)
     assert r.diagnostics.handoff is not None
     fig = plot_result(r, figures=["fig_safety"])["fig_safety"]
     labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]

@@ -63,10 +63,12 @@ def test_crossing_of_paper_experiment_found():
 
 
 def test_convergence_time_rule():
-    t = np.arange(6.0)
-    good = np.array(
-        [[0, 1, 0, 1], [1, 1, 0, 1], [0, 1, 0, 1], [1, 1, 1, 1], [1, 1, 1, 1], [1, 1, 1, 0]], bool
-    )
-    got = convergence_time(t, good)
-    np.testing.assert_array_equal(got[:3], [3.0, 0.0, 3.0])
-    assert np.isnan(got[3])
+    """The package's one rule: bounds hold to the end, for at least one orbit period."""
+    t = np.arange(51.0)  # 1 s apart: exactly the 20 samples per 20-s period the rule needs
+    good = np.ones((51, 4), bool)
+    good[:11, 0] = False  # good from t = 11 s, held 39 s >= 20 s
+    good[:40, 2] = False  # good from t = 40 s, held only 10 s: not yet known
+    good[-1, 3] = False  # bad at the end: not converged
+    got = convergence_time(t, good, period=20.0)
+    np.testing.assert_array_equal(got[:2], [11.0, 0.0])
+    assert np.isnan(got[2]) and np.isnan(got[3])

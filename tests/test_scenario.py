@@ -115,9 +115,12 @@ def test_unknown_name_and_bad_toml(tmp_path):
 
 
 def test_example_files_are_valid_and_feasible():
+    import tomllib
     from pathlib import Path
 
     files = sorted((Path(__file__).parent.parent / "examples").glob("*.toml"))
+    # sweep files (a top-level ``scenario`` key, see mobius_formation.sweep) are not scenarios
+    files = [f for f in files if "scenario" not in tomllib.loads(f.read_text())]
     assert len(files) >= 3
     for f in files:
         p = load_scenario(f)

@@ -227,7 +227,7 @@ def test_time_to_converge_matches_simulate(tmp_path):
         'fence_center = [0.0, 0.0]\nfence_radius = 1.0\n[graph]\nkind = "ring"\n'
         '[control]\npattern = "synchronization"\ns_d = 0.4\ndelta_S = 0.3\nkappa1 = 1.0\n'
         "kappa2 = 5.0\nK = -0.3\n[agents]\nrandom = { count = 3, seed = 1 }\n"
-        "[simulation]\nt_final = 60.0\nsamples = 121\n"
+        "[simulation]\nt_final = 120.0\nsamples = 241\n"
     )
     plan = sweep_from_dict(
         {"name": "f", "scenario": str(sc), "replicates": 2, "seed": 5, "rtol": 1e-10}
@@ -237,6 +237,6 @@ def test_time_to_converge_matches_simulate(tmp_path):
         prob, _, _ = _problem(plan, r)
         res = simulate(prob, rtol=1e-10, atol=1e-13, progress=False)
         ref = res.diagnostics.time_to_converge
-        assert ref is not None and 0 < ref < 60
+        assert ref is not None and 0 < ref < 120
         assert tab["time_to_converge"][r] == pytest.approx(ref, abs=1e-12)
         assert tab["final_q"][r] == pytest.approx(res.diagnostics.final_order_parameter, abs=1e-6)

@@ -150,6 +150,45 @@ def time_to_converge(
             period,
             0.0,
         )
+    return converged_from(t, good, period=period)
+
+
+def converged_from(
+    t: np.ndarray, good: np.ndarray, *, period: float, t_final: float | None = None
+) -> ConvergenceVerdict:
+    """The rule of :func:`time_to_converge` on precomputed per-sample verdicts.
+
+    Parameters
+    ----------
+    t : ndarray (T,)
+        Sample times [s], increasing.
+    good : ndarray of bool (T,)
+        Whether every convergence bound holds at each sample.
+    period : float
+        Orbit period [s] (:func:`orbit_period`).
+    t_final : float or None
+        The requested horizon; a run that stopped before it gets "not yet known".
+
+    Returns
+    -------
+    ConvergenceVerdict
+    """
+    t = np.asarray(t, dtype=float)
+    good = np.asarray(good, dtype=bool)
+    if t.size == 0:
+        return ConvergenceVerdict("not_yet_known", None, "no samples", period, 0.0)
+    if t_final is not None and t[-1] < t_final * (1 - 1e-12):
+        return ConvergenceVerdict(
+            "not_yet_known",
+            None,
+            f"the run stopped at t = {t[-1]:.4g} s, before t_final = {t_final:g} s",
+            period,
+            0.0,
+        )
+    if not good[-1]:
+        return ConvergenceVerdict(
+            "not_converged", None, f"not converged at the end (t = {t[-1]:.4g} s)", period, 0.0
+        )
     bad = np.flatnonzero(~good)
     i_c = int(bad[-1]) + 1 if bad.size else 0
     t_c = float(t[i_c])

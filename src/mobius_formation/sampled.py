@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .control import Controller
+from .convergence import converged_from, orbit_period
 from .lyapunov import shifted_order_parameter
 from .planes import to_transformed
 from .problem import Problem
@@ -112,8 +113,10 @@ def convergence_criteria(geom, x, y, v, theta, target: float, orbit_tol: float, 
     return good, q, err
 
 
-def convergence_time(t: np.ndarray, good: np.ndarray) -> np.ndarray:
-    """First time after which ``good`` holds to the end, per run.
+def convergence_time(t: np.ndarray, good: np.ndarray, period: float) -> np.ndarray:
+    """Time to converge per run, by the package's one rule
+    (:func:`mobius_formation.convergence.converged_from`: the bounds hold from ``t_c`` to
+    the end, for at least one orbit period).
 
     Parameters
     ----------
@@ -121,19 +124,20 @@ def convergence_time(t: np.ndarray, good: np.ndarray) -> np.ndarray:
         Sample times [s].
     good : ndarray of bool (T, B)
         Convergence criteria met at each sample.
+    period : float
+        Orbit period [s] (:func:`mobius_formation.convergence.orbit_period`).
 
     Returns
     -------
     ndarray (B,)
-        ``t[j]`` with ``j`` the first index after the last ``False``; NaN if the last sample
-        is not good.
+        ``t_c`` per run; NaN where not converged or not yet known.
     """
     good = np.asarray(good, dtype=bool)
-    T = good.shape[0]
-    bad_any = ~good
-    # index of the last bad sample (-1 if none)
-    last_bad = np.where(bad_any.any(axis=0), T - 1 - np.argmax(bad_any[::-1], axis=0), -1)
-    out = np.where(good[-1], t[np.minimum(last_bad + 1, T - 1)], np.nan)
+    out = np.full(good.shape[1], np.nan)
+    for b in range(good.shape[1]):  # B verdicts, not a hot path
+        v = converged_from(t, good[:, b], period=period)
+        if v.time is not None:
+            out[b] = v.time
     return out
 
 
@@ -301,7 +305,13 @@ def sampled_batch(
         if abort_below is not None and (not np.isnan(crossed).all() or minBody.min() < abort_below):
             aborted = t
             break
-    ttc = convergence_time(t_ticks[: i + 1], good[: i + 1]) if n_ticks else nan.copy()
+    ttc = (
+        convergence_time(
+            t_ticks[: i + 1], good[: i + 1], orbit_period(problem.geometry.sigma, problem.gains.s_d)
+        )
+        if n_ticks
+        else nan.copy()
+    )
     ttc = np.where(np.isnan(crossed), ttc, np.nan)
     if aborted is not None:
         ttc = np.full(B, np.nan)

@@ -380,6 +380,7 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
     sims = [scenario_from_dict(d).simulation for _, d, _ in built]
     if spec["engine"] == "batch":
         from .batch import simulate_batch
+        from .convergence import orbit_period
         from .sampled import convergence_criteria, convergence_time
 
         res = simulate_batch(
@@ -405,7 +406,8 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
             )
             ttc = math.nan
             if s["status"] == "success" and valid.all():
-                ttc = float(convergence_time(t, good[:, None])[0])
+                period = orbit_period(prob.geometry.sigma, prob.gains.s_d)
+                ttc = float(convergence_time(t, good[:, None], period)[0])
             pu, pw, pv, pwh = _peaks(prob, traj, profile)
             rows[j].update(
                 status=s["status"],
