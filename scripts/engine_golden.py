@@ -1,0 +1,188 @@
+"""Golden outputs of every engine on the built-in scenarios, to prove a refactor changed nothing.
+
+``--save`` runs every engine x built-in scenario x plane (horizons below; long enough on
+paper-balancing for the barrier chart to be entered) and writes one compact ``.npz`` per case
+to ``tests/data/golden/``: sampled states, the last accepted state, status, closest approach,
+``V``, and the integer counters (steps, nfev, njev, nlu, rejections, Newton failures, chart
+switches).  ``--compare`` reruns and prints, per case, the counter differences and the largest
+state difference; it exits non-zero when a counter differs or a state differs by more than
+``--tol`` (default 1e-12).  ``--engines``/``--scenarios`` select a subset; ``--time`` prints
+wall times (best of ``--repeat``).
+
+Run with the worktree's venv: ``.venv/bin/python scripts/engine_golden.py --compare``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mobius_formation import load_scenario
+from mobius_formation.engines import ENGINES
+from mobius_formation.planes import to_transformed
+
+GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "data" / "golden"
+SCENARIOS = ("paper-sync", "paper-balancing", "gentle-balancing", "paper-experiment")
+PLANES = ("original", "transformed")
+#: horizon [s] per (engine kind, scenario); the scipy-stepped references are slow
+HORIZON_COMPILED = {
+    "paper-sync": 300.0,
+    "paper-balancing": 100.0,
+    "gentle-balancing": 200.0,
+    "paper-experiment": 100.0,
+}
+HORIZON_REFERENCE = {
+    "paper-sync": 60.0,
+    "paper-balancing": 70.0,
+    "gentle-balancing": 40.0,
+    "paper-experiment": 40.0,
+}
+REFERENCE_ENGINES = ("radau", "chart")
+N_SAMPLES = 21
+RTOL, ATOL, FLOOR = 1e-9, 1e-12, 1e-12
+COUNTERS = (
+    "n_steps",
+    "nfev",
+    "njev",
+    "nlu",
+    "n_rejected_barrier",
+    "n_rejected_error",
+    "n_newton_failures",
+    "n_chart_switches",
+    "n_out",
+)
+FLOATS = ("t_last", "min_D_ratio", "V_initial", "V_final", "max_speed_error_ratio")
+
+
+def _engines() -> list[str]:
+    return sorted(ENGINES)
+
+
+def _y0(p, plane):
+    r0, v0, th0 = p.initial_normalised()
+    if plane == "transformed":
+        rho, s, g = to_transformed(p.geometry, r0, v0, th0)
+        return np.column_stack([rho.real, rho.imag, s, g]).ravel()
+    return np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
+
+
+def run_case(engine: str, scenario: str, plane: str) -> tuple[dict, float]:
+    """Run one case; returns ``(record, wall seconds)``."""
+    horizon = (HORIZON_REFERENCE if engine in REFERENCE_ENGINES else HORIZON_COMPILED)[scenario]
+    p = load_scenario(scenario)
+    ts = np.linspace(0.0, horizon, N_SAMPLES)
+    y0 = _y0(p, plane)
+    w0 = time.perf_counter()
+    run = ENGINES[engine](p.law, plane, y0, ts, rtol=RTOL, atol=ATOL, resolution_floor=FLOOR)
+    wall = time.perf_counter() - w0
+    info = run.info or {}
+    rec = {
+        "status": np.array(run.status),
+        "ys": np.asarray(run.ys, float),
+        "n_steps": run.n_steps,
+        "nfev": run.nfev,
+        "njev": run.njev,
+        "nlu": run.nlu,
+        "n_rejected_barrier": run.n_rejected_barrier,
+        "n_rejected_error": int(info.get("n_rejected_error", -1)),
+        "n_newton_failures": int(info.get("n_newton_failures", -1)),
+        "n_chart_switches": int(info.get("n_chart_switches", -1)),
+        "n_out": run.n_out,
+        "t_last": np.nan if run.t_last is None else float(run.t_last),
+        "min_D_ratio": run.min_D_ratio,
+        "V_initial": run.V_initial,
+        "V_final": run.V_final,
+        "max_speed_error_ratio": run.max_speed_error_ratio,
+    }
+    if run.y_last is not None:
+        rec["y_last"] = np.asarray(run.y_last, float)
+    if "final_mixed_state" in info:
+        rec["final_mixed_state"] = np.asarray(info["final_mixed_state"], float)
+    return rec, wall
+
+
+def _path(engine, scenario, plane) -> Path:
+    return GOLDEN / f"{engine}__{scenario}__{plane}.npz"
+
+
+def _state_diff(a, b) -> float:
+    if a.shape != b.shape:
+        return np.inf
+    if a.size == 0:
+        return 0.0
+    scale = np.maximum(1.0, np.abs(a))
+    return float(np.max(np.abs(a - b) / scale))
+
+
+def compare(rec: dict, gold) -> tuple[list[str], float]:
+    """Counter differences (text) and the largest relative state difference."""
+    diffs = []
+    if str(rec["status"]) != str(gold["status"]):
+        diffs.append(f"status {gold['status']} -> {rec['status']}")
+    for c in COUNTERS:
+        if int(rec[c]) != int(gold[c]):
+            diffs.append(f"{c} {int(gold[c])} -> {int(rec[c])}")
+    dmax = 0.0
+    for key in ("ys", "y_last", "final_mixed_state"):
+        if key in gold.files and key in rec:
+            dmax = max(dmax, _state_diff(gold[key], rec[key]))
+    for key in FLOATS:
+        a, b = float(gold[key]), float(rec[key])
+        if np.isfinite(a) or np.isfinite(b):
+            d = abs(a - b) / max(1.0, abs(a))
+            if key == "min_D_ratio":
+                d = abs(a - b) / max(abs(a), 1e-300)
+            dmax = max(dmax, d)
+    return diffs, dmax
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    g = ap.add_mutually_exclusive_group(required=True)
+    g.add_argument("--save", action="store_true")
+    g.add_argument("--compare", action="store_true")
+    ap.add_argument("--engines", nargs="*", default=None)
+    ap.add_argument("--scenarios", nargs="*", default=list(SCENARIOS))
+    ap.add_argument("--planes", nargs="*", default=list(PLANES))
+    ap.add_argument("--tol", type=float, default=1e-12)
+    ap.add_argument("--time", action="store_true", help="print wall times")
+    ap.add_argument("--repeat", type=int, default=1)
+    args = ap.parse_args(argv)
+    engines = args.engines or _engines()
+    GOLDEN.mkdir(parents=True, exist_ok=True)
+    bad = 0
+    for engine in engines:
+        # compile (or load the cache) outside the timing
+        run_case(engine, "paper-sync", "original") if args.time else None
+        for scenario in args.scenarios:
+            for plane in args.planes:
+                walls = []
+                for _ in range(max(1, args.repeat)):
+                    rec, wall = run_case(engine, scenario, plane)
+                    walls.append(wall)
+                tag = f"{engine:12s} {scenario:17s} {plane:11s}"
+                ttxt = f" {min(walls):8.3f} s" if args.time else ""
+                if args.save:
+                    np.savez_compressed(_path(engine, scenario, plane), **rec)
+                    print(f"saved {tag} {str(rec['status']):24s} steps {rec['n_steps']}{ttxt}")
+                    continue
+                path = _path(engine, scenario, plane)
+                if not path.exists():
+                    print(f"MISSING {tag}")
+                    bad += 1
+                    continue
+                with np.load(path) as gold:
+                    diffs, dmax = compare(rec, gold)
+                ok = not diffs and dmax <= args.tol
+                bad += not ok
+                flag = "ok  " if ok else "DIFF"
+                print(f"{flag} {tag} max rel state diff {dmax:.2e}{ttxt} {'; '.join(diffs)}")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
