@@ -119,7 +119,8 @@ def _state_diff(a, b) -> float:
 
 
 def compare(rec: dict, gold) -> tuple[list[str], float]:
-    """Counter differences (text) and the largest relative state difference."""
+    """Counter differences (text, with the largest difference per float field when it exceeds
+    1e-12) and the largest relative difference of the sampled and final states."""
     diffs = []
     if str(rec["status"]) != str(gold["status"]):
         diffs.append(f"status {gold['status']} -> {rec['status']}")
@@ -129,7 +130,10 @@ def compare(rec: dict, gold) -> tuple[list[str], float]:
     dmax = 0.0
     for key in ("ys", "y_last", "final_mixed_state"):
         if key in gold.files and key in rec:
-            dmax = max(dmax, _state_diff(gold[key], rec[key]))
+            d = _state_diff(gold[key], rec[key])
+            dmax = max(dmax, d)
+            if key != "ys" and d > 1e-12:
+                diffs.append(f"{key} {d:.1e}")
     for key in FLOATS:
         a, b = float(gold[key]), float(rec[key])
         if np.isfinite(a) or np.isfinite(b):
@@ -137,6 +141,8 @@ def compare(rec: dict, gold) -> tuple[list[str], float]:
             if key == "min_D_ratio":
                 d = abs(a - b) / max(abs(a), 1e-300)
             dmax = max(dmax, d)
+            if d > 1e-12:
+                diffs.append(f"{key} {d:.1e}")
     return diffs, dmax
 
 
@@ -177,10 +183,11 @@ def main(argv=None) -> int:
                     continue
                 with np.load(path) as gold:
                     diffs, dmax = compare(rec, gold)
+                    ys_d = _state_diff(gold["ys"], rec["ys"])
                 ok = not diffs and dmax <= args.tol
                 bad += not ok
                 flag = "ok  " if ok else "DIFF"
-                print(f"{flag} {tag} max rel state diff {dmax:.2e}{ttxt} {'; '.join(diffs)}")
+                print(f"{flag} {tag} samples {ys_d:.1e} max {dmax:.1e}{ttxt} {'; '.join(diffs)}")
     return 1 if bad else 0
 
 

@@ -10,8 +10,9 @@ import pytest
 from mobius_formation import simulate
 from mobius_formation.chart import ChartModes, MixedTerms, jac_mixed, rhs_mixed, to_chart
 from mobius_formation.engines import ENGINES
-from mobius_formation.engines import _chart_kernels as ck
+from mobius_formation.engines import _chart_kernels as chart_kernels
 from mobius_formation.engines.chart_numba import pack_chart_params, warm_up
+from mobius_formation.engines.compiled import model
 from mobius_formation.planes import to_transformed
 from mobius_formation.scenario import load_scenario
 
@@ -60,16 +61,18 @@ def test_compiled_mixed_rhs_and_jacobian_equal_chart_py(name):
         J_ref = jac_mixed(law, y, md, sparse=False)
         t = MixedTerms(law, y, md)
         f = np.empty(4 * n)
-        tm = np.empty((ck.NT, n))
+        tm = np.empty((model.NT, n))
         J = np.empty((4 * n, 4 * n))
         jb = np.empty((n, 16))
-        assert ck.mixed_eval(y, md.mode, md.branch, par, ip, ix, f, tm, True, True, J, jb)
+        assert chart_kernels.mixed_eval(
+            y, md.mode, md.branch, par, ip, ix, f, tm, True, True, J, jb
+        )
         np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-14 * np.abs(f_ref).max())
         np.testing.assert_allclose(J, J_ref, rtol=1e-12, atol=1e-14 * np.abs(J_ref).max())
         assert np.array_equal(J != 0, J_ref != 0) or np.all(np.abs(J[J_ref == 0]) < 1e-300)
-        np.testing.assert_allclose(tm[ck._B], t.B, rtol=1e-12)
-        np.testing.assert_allclose(tm[ck._LOGD], t.log_D_ratio, rtol=1e-13)
-        ck.mixed_eval(y, md.mode, md.branch, par, ip, ix, f, tm, True, False, J, jb)
+        np.testing.assert_allclose(tm[model.TM_B], t.B, rtol=1e-12)
+        np.testing.assert_allclose(tm[model.TM_LOG_D], t.log_D_ratio, rtol=1e-13)
+        chart_kernels.mixed_eval(y, md.mode, md.branch, par, ip, ix, f, tm, True, False, J, jb)
         for k in range(n):
             np.testing.assert_allclose(
                 jb[k].reshape(4, 4),
@@ -88,9 +91,9 @@ def test_chart_conversions_match_chart_py(balancing):
         rho = complex(E - 1j * geom.sigma * np.exp(1j * gam))
         s = 0.06
         ref = to_chart(geom.delta_T, geom.sigma, rho, s, gam)
-        got = ck.to_chart1(geom.delta_T, geom.sigma, rho.real, rho.imag, s, gam)
+        got = model.to_chart(geom.delta_T, geom.sigma, rho.real, rho.imag, s, gam)
         np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
-        back = ck.from_chart1(geom.delta_T, geom.sigma, *got)
+        back = model.from_chart(geom.delta_T, geom.sigma, *got)
         np.testing.assert_allclose(back[:2], [rho.real, rho.imag], atol=1e-12)
 
 

@@ -18,7 +18,7 @@ from numpy.polynomial import polynomial as npoly
 
 from mobius_formation import load_scenario, simulate
 from mobius_formation.engines import ENGINES
-from mobius_formation.engines import _multirate_kernels as mk
+from mobius_formation.engines import _multirate_kernels as multirate_kernels
 from mobius_formation.engines.chart_numba import integrate_chart_numba
 from mobius_formation.engines.chart_numba import warm_up as warm_up_chart
 from mobius_formation.engines.multirate import (
@@ -343,7 +343,7 @@ _coef = st.floats(-1.0, 1.0, allow_nan=False)
     st.lists(st.floats(0.0, 1.0, allow_subnormal=False), min_size=1, max_size=8),
 )
 def test_barycentric_reproduces_polynomials(m, data, xs):
-    xn, bw = mk.cheb_nodes(m)
+    xn, bw = multirate_kernels.cheb_nodes(m)
     assert xn.size == m + 1 and xn[0] == 0.0 and xn[-1] == 1.0
     assert np.all(np.diff(xn) > 0)
     deg = data.draw(st.integers(0, m))
@@ -351,23 +351,23 @@ def test_barycentric_reproduces_polynomials(m, data, xs):
     ci = np.array(data.draw(st.lists(_coef, min_size=deg + 1, max_size=deg + 1)))
     vr, vi = npoly.polyval(xn, c), npoly.polyval(xn, ci)
     for x in [*xs, *xn[:2]]:
-        gr, gi = mk.barycentric(x, xn, bw, vr, vi)
+        gr, gi = multirate_kernels.barycentric(x, xn, bw, vr, vi)
         # measured <= 3e-15 for |coefficients| <= 1 on [0, 1], m <= 16
         assert abs(gr - npoly.polyval(x, c)) < 1e-13
         assert abs(gi - npoly.polyval(x, ci)) < 1e-13
 
 
 def test_barycentric_next_to_a_node():
-    xn, bw = mk.cheb_nodes(6)
+    xn, bw = multirate_kernels.cheb_nodes(6)
     v = 1.0 + xn
-    gr, gi = mk.barycentric(5e-324, xn, bw, v, np.zeros_like(v))
+    gr, gi = multirate_kernels.barycentric(5e-324, xn, bw, v, np.zeros_like(v))
     assert gr == pytest.approx(1.0) and gi == 0.0
 
 
 @settings(max_examples=40)
 @given(st.integers(2, 8), st.data())
 def test_end_derivative_rows_are_taylor_coefficients_at_one(m, data):
-    xn, bw = mk.cheb_nodes(m)
+    xn, bw = multirate_kernels.cheb_nodes(m)
     order = data.draw(st.integers(0, min(m, 6)))
     c = np.array(data.draw(st.lists(_coef, min_size=m + 1, max_size=m + 1)))
     R = _end_derivative_rows(xn, bw, order)
@@ -380,7 +380,7 @@ def test_end_derivative_rows_are_taylor_coefficients_at_one(m, data):
 
 
 def test_end_derivative_rows_known_polynomial():
-    xn, bw = mk.cheb_nodes(6)
+    xn, bw = multirate_kernels.cheb_nodes(6)
     # p(x) = (x - 1)^3 + 2 (x - 1) + 5: Taylor coefficients at 1 are 5, 2, 0, 1, 0, 0, 0
     v = (xn - 1) ** 3 + 2 * (xn - 1) + 5
     np.testing.assert_allclose(
@@ -396,7 +396,7 @@ def test_end_derivative_rows_known_polynomial():
     st.floats(0.1, 2.0),
 )
 def test_extrapolate_cubic_is_exact(m, cr, ci, ratio):
-    xn, bw = mk.cheb_nodes(m)
+    xn, bw = multirate_kernels.cheb_nodes(m)
     c = np.array(cr) + 1j * np.array(ci)
     prev = np.stack([npoly.polyval(xn, c), npoly.polyval(xn, 2 * c)])  # (N=2, M)
     got = _extrapolate(prev, _end_derivative_rows(xn, bw, 3), xn * ratio)

@@ -1,30 +1,31 @@
-"""Compiled kernels (numba, cached on disk): controller, right-hand side, block Jacobian and a
-barrier-safe Rosenbrock-W integrator.
+"""The shared-step system in the original or transformed plane (numba, cached on disk):
+right-hand side with the block Jacobian, physical controls, per-step diagnostics, and the
+barrier-safe Rosenbrock integrator (RODAS4 / RODAS5P).
 
 Everything here works in the *normalised frame* with the agent-major layout of
 :mod:`mobius_formation.dynamics` (``[x, y, v, theta]`` or ``[Re rho, Im rho, s, gamma]`` per
-agent) and must agree with the numpy reference (:func:`~mobius_formation.dynamics.rhs_original`,
+agent); each formula is the one of :mod:`.compiled.model` and agrees with the numpy
+reference (:func:`~mobius_formation.dynamics.rhs_original`,
 :func:`~mobius_formation.dynamics.jac_original`, ...) to rounding.
 
-Parameters of a scenario travel as one float64 vector ``par`` (see :data:`PAR_FIELDS` and
-:func:`pack_params`); the graph as CSR neighbour lists ``indptr, indices`` (unit weights, so
-``(L c)_k = deg_k c_k - sum_{j in N(k)} c_j``).
+Parameters of a scenario travel as one float64 vector ``par`` (:mod:`.compiled.params`); the
+graph as CSR neighbour lists ``indptr, indices`` (unit weights, so
+``(L c)_k = deg_k c_k - sum_{j in N(k)} c_j``); the run's state in ``st``/``ist``
+(:mod:`.compiled.slots`).
 
 Integrator
 ----------
-ROS34PW2 (Rang & Angermann, BIT 45, 2005): a 4-stage Rosenbrock-W method of order 3 with an
-embedded order-2 solution, L-stable and stiffly accurate.  Being a *W*-method it keeps its
-order with any approximation ``A`` of the Jacobian; here ``A`` is the exact *block-diagonal*
-part of the Jacobian (one 4x4 block per agent: the stiff barrier terms, ``~ -1/D_k``, are all
-in it, including ``d omega_k / d theta_k`` of the coupling), while the smooth graph coupling
-``d omega_k / d(x_j, y_j, theta_j)`` is treated explicitly through the right-hand side.  One
-step therefore costs ``O(N + |E|)``: four right-hand sides over the CSR lists, ``N`` 4x4 LU
-factorisations and ``4 N`` 4x4 triangular solves.
+RODAS4 (Hairer & Wanner) or RODAS5P (Steinebach 2023), stiffly accurate Rosenbrock methods in
+the transformed form ``(I/(gamma h) - J) u_i = f(y + sum_j a_ij u_j) + sum_j (c_ij/h) u_j``.
+The Newton matrix uses the exact *block-diagonal* part of the Jacobian (one 4x4 LU per
+agent); the graph coupling ``d omega_k / d(x_j, y_j, theta_j)`` is added by block
+Gauss-Seidel sweeps over the CSR lists (:func:`_coupled_solve`), so one step costs
+``O(N + |E|)`` per stage.
 
 Barrier safety: a trial stage or step whose state has some ``D_k <= 0``, ``|s~_k| >= delta_S``,
 is at the pole, or is not finite, is rejected and the step is retried with a quarter of the
 step size; such a state is never accepted.  Dense output is the cubic Hermite interpolant of
-the accepted step (order 3, matching the method).
+the accepted step.
 """
 
 from __future__ import annotations
@@ -34,6 +35,62 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .compiled import model
+from .compiled.linalg import lu4, solve4
+from .compiled.params import (
+    NPAR,
+    P_ALPHA,
+    P_CENTER_X,
+    P_CENTER_Y,
+    P_CONCENTRIC,
+    P_DELTA_S,
+    P_DELTA_T,
+    P_K,
+    P_ORBIT_RADIUS,
+    P_PHI0,
+    P_PLANE,
+    P_SIGMA,
+    PAR_FIELDS,
+    pack_params,
+)
+from .compiled.slots import (
+    I_LYAP_OK,
+    I_MIN_CLR_AGENT,
+    I_MIN_D_AGENT,
+    I_N_OUT,
+    I_N_REJ_BARRIER,
+    I_N_REJ_ERROR,
+    I_N_STEPS,
+    I_NBUF,
+    I_NFEV,
+    I_NJEV,
+    I_NLU,
+    I_PEND_N,
+    I_PEND_VALID,
+    I_STATUS,
+    I_STOP_AGENT,
+    I_STRIDE,
+    N_FLOAT_SLOTS,
+    N_INT_SLOTS,
+    S_ERR_OLD,
+    S_H,
+    S_MAX_SPR,
+    S_MAX_V_INC,
+    S_MIN_CLR,
+    S_MIN_CLR_T,
+    S_MIN_D,
+    S_MIN_D_T,
+    S_PEND_D,
+    S_PEND_T,
+    S_STOP_T,
+    S_T,
+    S_V0,
+    S_V_FINAL,
+    S_V_PREV,
+    S_V_TOL,
+    STATUS_NAMES,
+)
+
 __all__ = [
     "PAR_FIELDS",
     "NPAR",
@@ -41,121 +98,16 @@ __all__ = [
     "eval_rhs",
     "controls_physical",
     "advance",
-    "new_state",
     "batch_run",
-    "ST",
-    "IST",
     "STATUS_NAMES",
+    "NAUX",
 ]
 
-#: Layout of the parameter vector ``par``.
-PAR_FIELDS = (
-    "plane",  # 0: 0 original, 1 transformed
-    "concentric",  # 1: 1.0 when the map is the identity
-    "alpha",  # 2
-    "sigma",  # 3
-    "delta_T",  # 4
-    "s_d",  # 5
-    "delta_S",  # 6
-    "kappa1",  # 7
-    "kappa2",  # 8
-    "K",  # 9
-    "r_d",  # 10 orbit radius [m]
-    "lam",  # 11
-    "mu",  # 12
-    "geofence",  # 13: 1.0 when C' encloses C (clearance sign)
-    "lambda_max",  # 14: largest Laplacian eigenvalue (for V_b)
-    "phi0",  # 15: frame rotation [rad]
-    "cdx",  # 16: orbit centre [m]
-    "cdy",  # 17
-)
-NPAR = len(PAR_FIELDS)
+_J = dict(cache=True, nogil=True, error_model="numpy")
 
-#: Names of the float state slots ``st``.
-ST = (
-    "t",
-    "h",
-    "err_old",
-    "min_D",
-    "min_D_t",
-    "max_spr",
-    "min_clr",
-    "min_clr_t",
-    "V_prev",
-    "V0",
-    "max_V_inc",
-    "V_tol",
-    "stop_t",
-    "pend_t",
-    "pend_d",
-    "V_final",
-)
-#: Names of the integer state slots ``ist``.
-IST = (
-    "status",
-    "n_out",
-    "n_steps",
-    "n_rej_barrier",
-    "nfev",
-    "njev",
-    "nlu",
-    "min_D_agent",
-    "min_clr_agent",
-    "lyap_ok",
-    "stop_agent",
-    "nbuf",
-    "stride",
-    "pend_n",
-    "n_rej_error",
-    "pend_valid",
-)
-#: Integer status codes of ``ist[0]``.
-STATUS_NAMES = {
-    0: "running",
-    1: "success",
-    2: "barrier_resolution_lost",
-    3: "step_failed",
-    4: "initial_state_outside_domain",
-}
-
-# float state slots
-(
-    _T,
-    _H,
-    _EOLD,
-    _MIND,
-    _MINDT,
-    _MAXSPR,
-    _MINCLR,
-    _MINCLRT,
-    _VPREV,
-    _V0,
-    _MAXVINC,
-    _VTOL,
-    _STOPT,
-    _PENDT,
-    _PENDD,
-    _VFIN,
-) = range(16)
-# int state slots
-(
-    _STATUS,
-    _NOUT,
-    _NSTEPS,
-    _NREJB,
-    _NFEV,
-    _NJEV,
-    _NLU,
-    _MINDA,
-    _MINCLRA,
-    _LYAPOK,
-    _STOPA,
-    _NBUF,
-    _STRIDE,
-    _PENDN,
-    _NREJE,
-    _PENDV,
-) = range(16)
+# rows of the per-agent scratch array ``aux`` (NAUX, N) filled by :func:`eval_rhs`
+(AUX_COS, AUX_SIN, AUX_D_RATIO, AUX_SPEED_RATIO, AUX_LC_RE, AUX_LC_IM, AUX_NU, AUX_OMEGA) = range(8)
+NAUX = 8
 
 # RODAS4 (Hairer & Wanner, Solving ODEs II, Sec. VI.4; coefficients of ``rodas.f``, METH=1)
 # in the transformed form  (I/(gamma h) - J) u_i = f(y + sum_j a_ij u_j) + sum_j (c_ij/h) u_j,
@@ -266,63 +218,32 @@ def scheme_arrays(name: str):
     return g, np.ascontiguousarray(A), np.ascontiguousarray(C), p
 
 
-_NAUX = 8  # rows of the per-agent scratch array ``aux``
-
-
-def pack_params(law, plane: str) -> np.ndarray:
-    """Pack a :class:`~mobius_formation.control.ControlLaw` into the vector ``par``.
-
-    Parameters
-    ----------
-    law : ControlLaw
-    plane : {"original", "transformed"}
-
-    Returns
-    -------
-    ndarray, shape (NPAR,)
-    """
-    geom, g = law.geometry, law.gains
-    par = np.zeros(NPAR)
-    par[0] = 1.0 if plane == "transformed" else 0.0
-    par[1] = 1.0 if geom.concentric else 0.0
-    par[2] = 0.0 if geom.concentric else float(geom.alpha)
-    par[3] = geom.sigma
-    par[4] = geom.delta_T
-    par[5], par[6], par[7], par[8], par[9] = g.s_d, g.delta_S, g.kappa1, g.kappa2, g.K
-    par[10] = geom.orbit_radius
-    par[11], par[12] = geom.lam, geom.mu
-    par[13] = 1.0 if geom.nesting == "geofence" else 0.0
-    par[14] = law.graph.lambda_max if g.K > 0 else 0.0
-    par[15] = geom.phi0
-    par[16], par[17] = geom.orbit_center.real, geom.orbit_center.imag
-    return par
-
-
-# ---------------------------------------------------------------------------- model
-@njit(cache=True, nogil=True, error_model="numpy")
-def eval_rhs(y, par, indptr, indices, f, jac, want_jac, aux):  # noqa: C901
+# ---------------------------------------------------------------------------- system
+@njit(**_J)
+def eval_rhs(y, par, indptr, indices, f, jac, want_jac, aux):
     """Right-hand side (and optionally the block-diagonal Jacobian) at ``y``.
 
     Parameters
     ----------
     y : ndarray (4N,)
-        State, normalised frame, plane ``par[0]``.
+        State, normalised frame, plane ``par[P_PLANE]``.
     par : ndarray (NPAR,)
     indptr, indices : int64 ndarrays
         CSR neighbour lists of the graph.
     f : ndarray (4N,)
         Output: time derivative [normalised units / s].
-    jac : ndarray (N, 25)
-        Output when ``want_jac``: columns 0-15 the 4x4 diagonal block of agent ``k``
-        (row-major) of the Jacobian, coupling term ``d omega_k / d theta_k`` included;
-        columns 16-19 ``cos gamma_k, sin gamma_k, Re g_k, Im g_k``, from which the neighbour
-        coupling ``d omega_k / d X_j = -(K/sigma^2) cos(gamma_j - gamma_k) d gamma_j / d X_j``
-        (``d gamma_j / d X_j = (-Im g_j, -Re g_j, 0, 1)``) is applied matrix-free; columns
-        20-23 the gradient of ``D_k`` w.r.t. the agent's own state and column 24 ``D_k``.
+    jac : ndarray (N, model.NJAC)
+        Output when ``want_jac`` (columns ``model.J_...``): the 4x4 diagonal block of agent
+        ``k`` (row-major), coupling term ``d omega_k / d theta_k`` included; ``cos gamma_k,
+        sin gamma_k, Re g_k, Im g_k``, from which the neighbour coupling
+        ``d omega_k / d X_j = (K/sigma^2) d tau_k/d gamma_j d gamma_j / d X_j``
+        (``d gamma_j / d X_j = (-Im g_j, -Re g_j, 0, 1)``) follows; the gradient of ``D_k``
+        w.r.t. the agent's own state and ``D_k``.
     want_jac : bool
-    aux : ndarray (8, N)
-        Scratch, on return: rows ``cos gamma``, ``sin gamma``, ``D/delta_T^2``,
-        ``|s~|/delta_S``, ``Re (L e^{i gamma})``, ``Im (L e^{i gamma})``, ``nu``, ``Omega``.
+    aux : ndarray (NAUX, N)
+        Scratch, on return (rows ``AUX_...``): ``cos gamma``, ``sin gamma``,
+        ``D/delta_T^2``, ``|s~|/delta_S``, ``Re (L e^{i gamma})``, ``Im (L e^{i gamma})``,
+        ``nu``, ``Omega``.
 
     Returns
     -------
@@ -331,48 +252,46 @@ def eval_rhs(y, par, indptr, indices, f, jac, want_jac, aux):  # noqa: C901
         ``|s~_k| < delta_S``, finite, away from the pole).  ``f`` is computed regardless.
     """
     n = indptr.shape[0] - 1
-    transformed = par[0] != 0.0
-    conc = par[1] != 0.0
-    al = par[2]
-    sig = par[3]
-    dT2 = par[4] * par[4]
-    s_d = par[5]
-    dS = par[6]
-    k1 = par[7]
-    k2 = par[8]
-    K = par[9]
+    transformed = par[P_PLANE] != 0.0
+    conc = par[P_CONCENTRIC] != 0.0
+    al = par[P_ALPHA]
+    sig = par[P_SIGMA]
+    dT2 = par[P_DELTA_T] * par[P_DELTA_T]
+    dS = par[P_DELTA_S]
     ok = True
-    # pass 1: transformed quantities per agent
+    # pass 1: transformed headings
     for k in range(n):
-        if transformed:
-            gam = y[4 * k + 3]
-        else:
-            if conc:
-                gam = y[4 * k + 3]
-            else:
-                den = complex(1.0 + al * y[4 * k], al * y[4 * k + 1])
-                fp = al * (1.0 - al * al) / (den * den)
-                gam = y[4 * k + 3] + math.atan2(fp.imag, fp.real)
-        aux[0, k] = math.cos(gam)
-        aux[1, k] = math.sin(gam)
-    # pass 2: L e^{i gamma} over the CSR lists
+        gam = y[4 * k + 3]
+        if not transformed and not conc:
+            gam = gam + model.heading_phase(y[4 * k], y[4 * k + 1], par)
+        aux[AUX_COS, k] = math.cos(gam)
+        aux[AUX_SIN, k] = math.sin(gam)
+    # pass 2: neighbour sums S_k over the CSR lists (kept in the (L c) rows until pass 3)
     for k in range(n):
         sr = 0.0
         si = 0.0
         for p in range(indptr[k], indptr[k + 1]):
             j = indices[p]
-            sr += aux[0, j]
-            si += aux[1, j]
-        deg = indptr[k + 1] - indptr[k]
-        aux[4, k] = deg * aux[0, k] - sr
-        aux[5, k] = deg * aux[1, k] - si
+            sr += aux[AUX_COS, j]
+            si += aux[AUX_SIN, j]
+        aux[AUX_LC_RE, k] = sr
+        aux[AUX_LC_IM, k] = si
     # pass 3: controls, derivatives, Jacobian blocks
     for k in range(n):
-        cr = aux[0, k]
-        ci = aux[1, k]
-        lcr = aux[4, k]
-        lci = aux[5, k]
+        cr = aux[AUX_COS, k]
+        ci = aux[AUX_SIN, k]
         deg = indptr[k + 1] - indptr[k]
+        lcr, lci, tau, dtau = model.graph_terms(cr, ci, deg, aux[AUX_LC_RE, k], aux[AUX_LC_IM, k])
+        aux[AUX_LC_RE, k] = lcr
+        aux[AUX_LC_IM, k] = lci
+        v = 0.0
+        th = 0.0
+        fpr = 1.0
+        fpi = 0.0
+        gr = 0.0
+        gi = 0.0
+        gpr = 0.0
+        gpi = 0.0
         if transformed:
             rr = y[4 * k]
             ri = y[4 * k + 1]
@@ -384,148 +303,67 @@ def eval_rhs(y, par, indptr, indices, f, jac, want_jac, aux):  # noqa: C901
             v = y[4 * k + 2]
             th = y[4 * k + 3]
             if conc:
-                fpr = 1.0
-                fpi = 0.0
                 rr = x0
                 ri = x1
-                gr = 0.0
-                gi = 0.0
-                gpr = 0.0
-                gpi = 0.0
             else:
-                den = complex(1.0 + al * x0, al * x1)
-                fpc = al * (1.0 - al * al) / (den * den)
-                rhoc = al * complex(x0 + al, x1) / den
-                gc = 2.0 * al / den
-                gpc = -2.0 * al * al / (den * den)
-                fpr = fpc.real
-                fpi = fpc.imag
-                rr = rhoc.real
-                ri = rhoc.imag
-                gr = gc.real
-                gi = gc.imag
-                gpr = gpc.real
-                gpi = gpc.imag
+                rr, ri, fpr, fpi, gr, gi, gpr, gpi = model.mobius_map(x0, x1, al)
             afp = math.hypot(fpr, fpi)
             s = afp * v
-        Er = rr - sig * ci
-        Ei = ri + sig * cr
-        D = dT2 - (Er * Er + Ei * Ei)
-        m = rr * cr + ri * ci
-        B = m / D
-        se = s - s_d
-        P = dS * dS - se * se
-        tau = cr * lci - ci * lcr
-        nu = -P * (k1 * B + k2 * se)
-        Om = (s_d + k1 * B + (K / sig) * tau) / sig
-        aux[2, k] = D / dT2
-        aux[3, k] = abs(se) / dS
-        aux[6, k] = nu
-        aux[7, k] = Om
-        if not (D > 0.0 and P > 0.0 and afp > 0.0 and math.isfinite(afp) and math.isfinite(B)):
+        Er, Ei, D, m, B = model.barrier_terms(rr, ri, cr, ci, sig, dT2)
+        se, Q, nu, Om = model.transformed_law(B, s, tau, par)
+        aux[AUX_D_RATIO, k] = D / dT2
+        aux[AUX_SPEED_RATIO, k] = abs(se) / dS
+        aux[AUX_NU, k] = nu
+        aux[AUX_OMEGA, k] = Om
+        if not (D > 0.0 and Q > 0.0 and afp > 0.0 and math.isfinite(afp) and math.isfinite(B)):
             ok = False
+        o = 4 * k
+        cth = 1.0
+        sth = 0.0
+        gctr = 0.0
+        gcti = 0.0
+        w = 1.0
         if transformed:
-            f[4 * k] = s * cr
-            f[4 * k + 1] = s * ci
-            f[4 * k + 2] = nu
-            f[4 * k + 3] = Om
+            f[o] = s * cr
+            f[o + 1] = s * ci
+            f[o + 2] = nu
+            f[o + 3] = Om
         else:
             cth = math.cos(th)
             sth = math.sin(th)
-            gctr = gr * cth - gi * sth
-            gcti = gr * sth + gi * cth
-            w = 1.0 / afp
-            f[4 * k] = v * cth
-            f[4 * k + 1] = v * sth
-            f[4 * k + 2] = nu * w + v * v * gctr
-            f[4 * k + 3] = Om + v * gcti
+            u, om, gctr, gcti, w = model.original_lift(nu, Om, v, cth, sth, afp, gr, gi)
+            f[o] = v * cth
+            f[o + 1] = v * sth
+            f[o + 2] = u
+            f[o + 3] = om
         if want_jac:
-            # partials w.r.t. (Re rho, Im rho, s, gamma)
-            dD0 = -2.0 * Er
-            dD1 = -2.0 * Ei
-            dD3 = 2.0 * sig * m
-            mD2 = m / (D * D)
-            dB0 = cr / D - mD2 * dD0
-            dB1 = ci / D - mD2 * dD1
-            dB3 = (-rr * ci + ri * cr) / D - mD2 * dD3
-            dtau = deg - (cr * lcr + ci * lci)
-            pk = -P * k1
-            dnu0 = pk * dB0
-            dnu1 = pk * dB1
-            dnu2 = 2.0 * se * (k1 * B + k2 * se) - P * k2
-            dnu3 = pk * dB3
-            ks = k1 / sig
-            dO0 = ks * dB0
-            dO1 = ks * dB1
-            dO3 = ks * dB3 + (K / (sig * sig)) * dtau
-            jac[k, 16] = cr
-            jac[k, 17] = ci
-            jac[k, 24] = D
+            pt = model.transformed_partials(rr, ri, cr, ci, Er, Ei, D, m, B, se, Q, dtau, par)
+            jr = jac[k]
+            jr[model.J_COS] = cr
+            jr[model.J_SIN] = ci
+            jr[model.J_D] = D
             if transformed:
-                jac[k, 18] = 0.0
-                jac[k, 19] = 0.0
-                jac[k, 20] = dD0
-                jac[k, 21] = dD1
-                jac[k, 22] = 0.0
-                jac[k, 23] = dD3
-                jac[k, 0] = 0.0
-                jac[k, 1] = 0.0
-                jac[k, 2] = cr
-                jac[k, 3] = -s * ci
-                jac[k, 4] = 0.0
-                jac[k, 5] = 0.0
-                jac[k, 6] = ci
-                jac[k, 7] = s * cr
-                jac[k, 8] = dnu0
-                jac[k, 9] = dnu1
-                jac[k, 10] = dnu2
-                jac[k, 11] = dnu3
-                jac[k, 12] = dO0
-                jac[k, 13] = dO1
-                jac[k, 14] = 0.0
-                jac[k, 15] = dO3
+                jr[model.J_G_RE] = 0.0
+                jr[model.J_G_IM] = 0.0
+                jr[model.J_GRAD_D] = pt[0]
+                jr[model.J_GRAD_D + 1] = pt[1]
+                jr[model.J_GRAD_D + 2] = 0.0
+                jr[model.J_GRAD_D + 3] = pt[2]
+                model.transformed_block(
+                    jr, s, cr, ci, pt[3], pt[4], pt[5], pt[6], pt[7], pt[8], pt[9]
+                )
             else:
-                # chain rule through J_Phi (rows rho_r, rho_i, s, gamma; cols x, y, v, theta)
-                # J_Phi = [[fpr, -fpi, 0, 0], [fpi, fpr, 0, 0], [-s gr, s gi, afp, 0],
-                #          [-gi, -gr, 0, 1]]
-                nX0 = dnu0 * fpr + dnu1 * fpi - dnu2 * s * gr - dnu3 * gi
-                nX1 = -dnu0 * fpi + dnu1 * fpr + dnu2 * s * gi - dnu3 * gr
-                nX2 = dnu2 * afp
-                nX3 = dnu3
-                oX0 = dO0 * fpr + dO1 * fpi - dO3 * gi
-                oX1 = -dO0 * fpi + dO1 * fpr - dO3 * gr
-                oX3 = dO3
-                jac[k, 18] = gr
-                jac[k, 19] = gi
-                jac[k, 20] = dD0 * fpr + dD1 * fpi - dD3 * gi
-                jac[k, 21] = -dD0 * fpi + dD1 * fpr - dD3 * gr
-                jac[k, 22] = 0.0
-                jac[k, 23] = dD3
-                gpctr = gpr * cth - gpi * sth
-                gpcti = gpr * sth + gpi * cth
-                jac[k, 0] = 0.0
-                jac[k, 1] = 0.0
-                jac[k, 2] = cth
-                jac[k, 3] = -v * sth
-                jac[k, 4] = 0.0
-                jac[k, 5] = 0.0
-                jac[k, 6] = sth
-                jac[k, 7] = v * cth
-                jac[k, 8] = w * nX0 + nu * w * gr + v * v * gpctr
-                jac[k, 9] = w * nX1 - nu * w * gi - v * v * gpcti
-                jac[k, 10] = w * nX2 + 2.0 * v * gctr
-                jac[k, 11] = w * nX3 - v * v * gcti
-                jac[k, 12] = oX0 + v * gpcti
-                jac[k, 13] = oX1 + v * gpctr
-                jac[k, 14] = gcti
-                jac[k, 15] = oX3 + v * gctr
+                jr[model.J_G_RE] = gr
+                jr[model.J_G_IM] = gi
+                mob = (fpr, fpi, gr, gi, gpr, gpi, afp)
+                model.original_block(jr, v, cth, sth, nu, w, gctr, gcti, mob, pt)
     for i in range(4 * n):
         if not math.isfinite(f[i]):
             ok = False
     return ok
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**_J)
 def controls_physical(
     x, y, v, theta, par, indptr, indices, out_u, out_omega, ybuf, fbuf, jbuf, aux
 ):
@@ -540,10 +378,10 @@ def controls_physical(
     theta : ndarray (N,)
         Headings [rad], physical frame.
     par, indptr, indices
-        As for :func:`eval_rhs` (``par[0]`` must be 0: original plane).
+        As for :func:`eval_rhs` (``par[P_PLANE]`` must be 0: original plane).
     out_u, out_omega : ndarray (N,)
         Outputs: acceleration [m/s^2] and turn rate [rad/s].
-    ybuf, fbuf : ndarray (4N,); jbuf : ndarray (1, 25); aux : ndarray (8, N)
+    ybuf, fbuf : ndarray (4N,); jbuf : ndarray (1, NJAC); aux : ndarray (NAUX, N)
         Preallocated scratch.
 
     Returns
@@ -552,16 +390,16 @@ def controls_physical(
         Whether the state is inside the barrier's domain (outputs are computed either way).
     """
     n = x.shape[0]
-    rd = par[10]
-    c0 = math.cos(par[15])
-    s0 = math.sin(par[15])
+    rd = par[P_ORBIT_RADIUS]
+    c0 = math.cos(par[P_PHI0])
+    s0 = math.sin(par[P_PHI0])
     for k in range(n):
-        px = (x[k] - par[16]) / rd
-        py = (y[k] - par[17]) / rd
+        px = (x[k] - par[P_CENTER_X]) / rd
+        py = (y[k] - par[P_CENTER_Y]) / rd
         ybuf[4 * k] = c0 * px + s0 * py
         ybuf[4 * k + 1] = -s0 * px + c0 * py
         ybuf[4 * k + 2] = v[k] / rd
-        ybuf[4 * k + 3] = theta[k] - par[15]
+        ybuf[4 * k + 3] = theta[k] - par[P_PHI0]
     ok = eval_rhs(ybuf, par, indptr, indices, fbuf, jbuf, False, aux)
     for k in range(n):
         out_u[k] = fbuf[4 * k + 2] * rd
@@ -569,20 +407,26 @@ def controls_physical(
     return ok
 
 
+@njit(**_J)
+def neighbour_coupling(jac, k, j, orig, par, out):
+    """``d omega_k / d X_j`` (4,) of neighbour ``j`` from the Jacobian data ``jac``."""
+    w = model.neighbour_weight(
+        jac[k, model.J_COS], jac[k, model.J_SIN], jac[j, model.J_COS], jac[j, model.J_SIN], par
+    )
+    out[0] = -w * jac[j, model.J_G_IM] if orig else 0.0
+    out[1] = -w * jac[j, model.J_G_RE] if orig else 0.0
+    out[2] = 0.0
+    out[3] = w
+
+
 # ---------------------------------------------------------------------------- diagnostics
-@njit(cache=True, nogil=True, error_model="numpy")
-def _observe(y, par, indptr, aux, st, ist):
+@njit(**_J)
+def observe(y, par, indptr, aux, st, ist):
     """Update the per-step diagnostics at an accepted state (``aux`` from :func:`eval_rhs`
     at that state).  Returns ``min_k D_k / delta_T^2``."""
     n = indptr.shape[0] - 1
-    t = st[_T]
-    transformed = par[0] != 0.0
-    al = par[2]
-    conc = par[1] != 0.0
-    lam = par[11]
-    mu = par[12]
-    rd = par[10]
-    geof = par[13] != 0.0
+    t = st[S_T]
+    transformed = par[P_PLANE] != 0.0
     dmin = 1e300
     kmin = 0
     S = 0.0
@@ -592,72 +436,102 @@ def _observe(y, par, indptr, aux, st, ist):
     cmin = 1e300
     cagent = 0
     for k in range(n):
-        d = aux[2, k]
+        d = aux[AUX_D_RATIO, k]
         if d < dmin:
             dmin = d
             kmin = k
-        q = aux[3, k]
+        q = aux[AUX_SPEED_RATIO, k]
         if q > spr:
             spr = q
-        S += -0.5 * math.log(d)
-        H += -0.5 * math.log(1.0 - q * q)
-        U += 0.5 * (aux[0, k] * aux[4, k] + aux[1, k] * aux[5, k])
-        zr = y[4 * k]
-        zi = y[4 * k + 1]
-        if transformed and not conc:
-            # z = (alpha^2 - w) / (alpha (w - 1))
-            wc = complex(zr, zi)
-            zc = (al * al - wc) / (al * (wc - 1.0))
-            zr = zc.real
-            zi = zc.imag
-        dist = math.hypot(zr - lam, zi)
-        clr = rd * (mu - dist) if geof else rd * (dist - mu)
+        dS_, dH, dU = model.lyapunov_agent_terms(
+            math.log(d), q, aux[AUX_COS, k], aux[AUX_SIN, k], aux[AUX_LC_RE, k], aux[AUX_LC_IM, k]
+        )
+        S += dS_
+        H += dH
+        U += dU
+        if transformed:
+            clr = model.image_clearance(y[4 * k], y[4 * k + 1], par)
+        else:
+            clr = model.fence_clearance(y[4 * k], y[4 * k + 1], par)
         if clr < cmin:
             cmin = clr
             cagent = k
-    K = par[9]
-    if K > 0.0:
-        V = par[7] * S + K * (0.5 * n * par[14] - U) + H
-    else:
-        V = par[7] * S - K * U + H
-    if dmin < st[_MIND]:
-        st[_MIND] = dmin
-        st[_MINDT] = t
-        ist[_MINDA] = kmin
-    if spr > st[_MAXSPR]:
-        st[_MAXSPR] = spr
-    if cmin < st[_MINCLR]:
-        st[_MINCLR] = cmin
-        st[_MINCLRT] = t
-        ist[_MINCLRA] = cagent
-    if not math.isnan(st[_VPREV]):
-        inc = V - st[_VPREV]
-        if inc > st[_MAXVINC]:
-            st[_MAXVINC] = inc
-        if inc > st[_VTOL]:
-            ist[_LYAPOK] = 0
-        ist[_NSTEPS] += 1
-    st[_VPREV] = V
-    st[_VFIN] = V
+    V = model.lyapunov_V(S, H, U, n, par)
+    if dmin < st[S_MIN_D]:
+        st[S_MIN_D] = dmin
+        st[S_MIN_D_T] = t
+        ist[I_MIN_D_AGENT] = kmin
+    if spr > st[S_MAX_SPR]:
+        st[S_MAX_SPR] = spr
+    if cmin < st[S_MIN_CLR]:
+        st[S_MIN_CLR] = cmin
+        st[S_MIN_CLR_T] = t
+        ist[I_MIN_CLR_AGENT] = cagent
+    if not math.isnan(st[S_V_PREV]):
+        inc = V - st[S_V_PREV]
+        if inc > st[S_MAX_V_INC]:
+            st[S_MAX_V_INC] = inc
+        if inc > st[S_V_TOL]:
+            ist[I_LYAP_OK] = 0
+        ist[I_N_STEPS] += 1
+    st[S_V_PREV] = V
+    st[S_V_FINAL] = V
     return dmin
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _record(t, d, st, ist, buf_t, buf_d):
+@njit(**_J)
+def start_observation(y, par, indptr, aux, rtol, st, ist, ys, buf_t, buf_d):
+    """Fresh diagnostics at ``t = 0`` (``aux`` evaluated at ``y``): first observation, ``V``
+    tolerance, first record and sample."""
+    st[S_T] = 0.0
+    st[S_MIN_D] = 1e300
+    st[S_MAX_SPR] = 0.0
+    st[S_MIN_CLR] = 1e300
+    st[S_V_PREV] = math.nan
+    st[S_MAX_V_INC] = 0.0
+    ist[I_LYAP_OK] = 1
+    ist[I_STRIDE] = 1
+    ist[I_STOP_AGENT] = -1
+    st[S_STOP_T] = math.nan
+    observe(y, par, indptr, aux, st, ist)
+    st[S_V0] = st[S_V_PREV]
+    st[S_V_TOL] = model.v_tolerance(st[S_V0], rtol)
+    record_step(0.0, st[S_MIN_D], st, ist, buf_t, buf_d)
+    for i in range(y.shape[0]):
+        ys[0, i] = y[i]
+    ist[I_N_OUT] = 1
+
+
+@njit(**_J)
+def stop_below_floor(t, aux, st, ist):
+    """Status ``barrier_resolution_lost`` at ``t``, naming the agent of smallest margin."""
+    ist[I_STATUS] = 2
+    st[S_STOP_T] = t
+    kk = 0
+    best = 1e300
+    for k in range(aux.shape[1]):
+        if aux[AUX_D_RATIO, k] < best:
+            best = aux[AUX_D_RATIO, k]
+            kk = k
+    ist[I_STOP_AGENT] = kk
+
+
+@njit(**_J)
+def record_step(t, d, st, ist, buf_t, buf_d):
     """Append ``(t, min D ratio)`` to the step record, decimating by pairs (keeping the
     closer approach of each pair) when the buffers are full."""
     cap = buf_t.shape[0]
     if cap == 0:
         return
     # aggregate ``stride`` consecutive steps into one record (the one with the smallest D)
-    if ist[_PENDV] == 0 or d < st[_PENDD]:
-        st[_PENDT] = t
-        st[_PENDD] = d
-        ist[_PENDV] = 1
-    ist[_PENDN] += 1
-    if ist[_PENDN] < ist[_STRIDE]:
+    if ist[I_PEND_VALID] == 0 or d < st[S_PEND_D]:
+        st[S_PEND_T] = t
+        st[S_PEND_D] = d
+        ist[I_PEND_VALID] = 1
+    ist[I_PEND_N] += 1
+    if ist[I_PEND_N] < ist[I_STRIDE]:
         return
-    nb = ist[_NBUF]
+    nb = ist[I_NBUF]
     if nb == cap:
         half = cap // 2
         for i in range(half):
@@ -668,116 +542,47 @@ def _record(t, d, st, ist, buf_t, buf_d):
             buf_t[i] = buf_t[a]
             buf_d[i] = buf_d[a]
         nb = half
-        ist[_STRIDE] *= 2
-    buf_t[nb] = st[_PENDT]
-    buf_d[nb] = st[_PENDD]
-    ist[_NBUF] = nb + 1
-    ist[_PENDN] = 0
-    ist[_PENDV] = 0
+        ist[I_STRIDE] *= 2
+    buf_t[nb] = st[S_PEND_T]
+    buf_d[nb] = st[S_PEND_D]
+    ist[I_NBUF] = nb + 1
+    ist[I_PEND_N] = 0
+    ist[I_PEND_VALID] = 0
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _flush_record(st, ist, buf_t, buf_d):
+@njit(**_J)
+def flush_record(st, ist, buf_t, buf_d):
     """Write a pending (partially aggregated) record, e.g. the last step of a run."""
-    if ist[_PENDV] == 0 or buf_t.shape[0] == 0:
+    if ist[I_PEND_VALID] == 0 or buf_t.shape[0] == 0:
         return
-    nb = ist[_NBUF]
+    nb = ist[I_NBUF]
     if nb == buf_t.shape[0]:
         nb -= 1
-        if buf_d[nb] < st[_PENDD]:
-            ist[_PENDV] = 0
+        if buf_d[nb] < st[S_PEND_D]:
+            ist[I_PEND_VALID] = 0
             return
-    buf_t[nb] = st[_PENDT]
-    buf_d[nb] = st[_PENDD]
-    ist[_NBUF] = nb + 1
-    ist[_PENDN] = 0
-    ist[_PENDV] = 0
-
-
-# ---------------------------------------------------------------------------- linear algebra
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _lu4(a, piv):
-    """In-place LU with partial pivoting of a 4x4 row-major matrix ``a`` (16,)."""
-    for c in range(4):
-        p = c
-        big = abs(a[4 * c + c])
-        for r in range(c + 1, 4):
-            val = abs(a[4 * r + c])
-            if val > big:
-                big = val
-                p = r
-        piv[c] = p
-        if p != c:
-            for j in range(4):
-                tmp = a[4 * c + j]
-                a[4 * c + j] = a[4 * p + j]
-                a[4 * p + j] = tmp
-        d = a[4 * c + c]
-        for r in range(c + 1, 4):
-            lf = a[4 * r + c] / d
-            a[4 * r + c] = lf
-            for j in range(c + 1, 4):
-                a[4 * r + j] -= lf * a[4 * c + j]
-
-
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _solve4(a, piv, b, o):
-    """Solve in place ``b[o:o+4]`` with the LU of :func:`_lu4`."""
-    for c in range(4):
-        p = piv[c]
-        if p != c:
-            tmp = b[o + c]
-            b[o + c] = b[o + p]
-            b[o + p] = tmp
-    for r in range(1, 4):
-        acc = b[o + r]
-        for j in range(r):
-            acc -= a[4 * r + j] * b[o + j]
-        b[o + r] = acc
-    for r in range(3, -1, -1):
-        acc = b[o + r]
-        for j in range(r + 1, 4):
-            acc -= a[4 * r + j] * b[o + j]
-        b[o + r] = acc / a[4 * r + r]
+    buf_t[nb] = st[S_PEND_T]
+    buf_d[nb] = st[S_PEND_D]
+    ist[I_NBUF] = nb + 1
+    ist[I_PEND_N] = 0
+    ist[I_PEND_VALID] = 0
 
 
 # ---------------------------------------------------------------------------- integrator
-@njit(cache=True, nogil=True, error_model="numpy")
-def new_state(n_float=16, n_int=16):
-    """Fresh integrator state vectors ``(st, ist)``."""
-    st = np.zeros(n_float)
-    ist = np.zeros(n_int, dtype=np.int64)
-    return st, ist
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**_J)
 def _start(y, f, jac, aux, par, indptr, indices, t_end, rtol, atol, st, ist, ys, buf_t, buf_d):
     """Initialise the integrator at ``t = 0``: evaluate ``f``, ``J``, the first observation
     and an initial step size.  Returns ``False`` if ``y`` is outside the domain."""
     ok = eval_rhs(y, par, indptr, indices, f, jac, True, aux)
-    ist[_NFEV] += 1
-    ist[_NJEV] += 1
-    st[_T] = 0.0
-    st[_MIND] = 1e300
-    st[_MAXSPR] = 0.0
-    st[_MINCLR] = 1e300
-    st[_VPREV] = math.nan
-    st[_MAXVINC] = 0.0
-    st[_EOLD] = 1.0
-    ist[_LYAPOK] = 1
-    ist[_STRIDE] = 1
-    ist[_STOPA] = -1
-    st[_STOPT] = math.nan
+    ist[I_NFEV] += 1
+    ist[I_NJEV] += 1
+    st[S_ERR_OLD] = 1.0
     if not ok:
-        ist[_STATUS] = 4
+        st[S_T] = 0.0
+        st[S_MIN_D] = 1e300
+        ist[I_STATUS] = 4
         return False
-    _observe(y, par, indptr, aux, st, ist)
-    st[_V0] = st[_VPREV]
-    st[_VTOL] = 10.0 * rtol * max(1.0, abs(st[_V0]))
-    _record(0.0, st[_MIND], st, ist, buf_t, buf_d)
-    for i in range(y.shape[0]):
-        ys[0, i] = y[i]
-    ist[_NOUT] = 1
+    start_observation(y, par, indptr, aux, rtol, st, ist, ys, buf_t, buf_d)
     # initial step (Hairer & Wanner's heuristic, order 3)
     d0 = 0.0
     d1 = 0.0
@@ -789,12 +594,12 @@ def _start(y, f, jac, aux, par, indptr, indices, t_end, rtol, atol, st, ist, ys,
     d0 = math.sqrt(d0 / m)
     d1 = math.sqrt(d1 / m)
     h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-    st[_H] = min(h0, t_end)
+    st[S_H] = min(h0, t_end)
     return True
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _wsolve(lu, piv, jac, indptr, indices, b, u, y, rtol, atol, kcoup, orig, tol, maxit):
+@njit(**_J)
+def _coupled_solve(lu, piv, jac, indptr, indices, b, u, y, rtol, atol, kcoup, orig, tol, maxit):
     """Solve ``(I/(gamma h) - J) u = b`` for the *full* Jacobian ``J``.
 
     ``lu`` holds the LU factors of the diagonal blocks ``I/(gamma h) - J_kk``; the neighbour
@@ -807,7 +612,7 @@ def _wsolve(lu, piv, jac, indptr, indices, b, u, y, rtol, atol, kcoup, orig, tol
     for i in range(4 * n):
         u[i] = b[i]
     for k in range(n):
-        _solve4(lu[k], piv[k], u, 4 * k)
+        solve4(lu[k], piv[k], u, 4 * k)
     if kcoup == 0.0 or indices.shape[0] == 0:
         return 0
     tmp = np.empty(4)
@@ -819,17 +624,18 @@ def _wsolve(lu, piv, jac, indptr, indices, b, u, y, rtol, atol, kcoup, orig, tol
             for p in range(indptr[k], indptr[k + 1]):
                 j = indices[p]
                 if orig:
-                    dg = -jac[j, 19] * u[4 * j] - jac[j, 18] * u[4 * j + 1] + u[4 * j + 3]
+                    gi = jac[j, model.J_G_IM]
+                    dg = -gi * u[4 * j] - jac[j, model.J_G_RE] * u[4 * j + 1] + u[4 * j + 3]
                 else:
                     dg = u[4 * j + 3]
-                sr += jac[j, 16] * dg
-                si += jac[j, 17] * dg
+                sr += jac[j, model.J_COS] * dg
+                si += jac[j, model.J_SIN] * dg
             o = 4 * k
             tmp[0] = b[o]
             tmp[1] = b[o + 1]
             tmp[2] = b[o + 2]
-            tmp[3] = b[o + 3] + kcoup * (jac[k, 16] * sr + jac[k, 17] * si)
-            _solve4(lu[k], piv[k], tmp, 0)
+            tmp[3] = b[o + 3] + kcoup * (jac[k, model.J_COS] * sr + jac[k, model.J_SIN] * si)
+            solve4(lu[k], piv[k], tmp, 0)
             for r in range(4):
                 d = (tmp[r] - u[o + r]) / (atol + rtol * abs(y[o + r]))
                 acc += d * d
@@ -839,7 +645,7 @@ def _wsolve(lu, piv, jac, indptr, indices, b, u, y, rtol, atol, kcoup, orig, tol
     return -1
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**_J)
 def advance(
     y,
     f,
@@ -908,36 +714,36 @@ def advance(
     m = 4 * n
     t_end = t_samples[-1]
     ns = t_samples.shape[0]
-    aux = np.empty((_NAUX, n))
-    if ist[_NOUT] == 0:
+    aux = np.empty((NAUX, n))
+    if ist[I_N_OUT] == 0:
         if not _start(
             y, f, jac, aux, par, indptr, indices, t_end, rtol, atol, st, ist, ys, buf_t, buf_d
         ):
-            return ist[_STATUS]
-        while ist[_NOUT] < ns and t_samples[ist[_NOUT]] <= 0.0:
-            ist[_NOUT] += 1
-        ist[_STATUS] = 0
-    if ist[_STATUS] != 0:
-        return ist[_STATUS]
-    orig = par[0] == 0.0
-    kcoup = -par[9] / (par[3] * par[3])
+            return ist[I_STATUS]
+        while ist[I_N_OUT] < ns and t_samples[ist[I_N_OUT]] <= 0.0:
+            ist[I_N_OUT] += 1
+        ist[I_STATUS] = 0
+    if ist[I_STATUS] != 0:
+        return ist[I_STATUS]
+    orig = par[P_PLANE] == 0.0
+    kcoup = -par[P_K] / (par[P_SIGMA] * par[P_SIGMA])
     lin_tol = 1e-3
-    dT2 = par[4] * par[4]
+    dT2 = par[P_DELTA_T] * par[P_DELTA_T]
     ns_stage = tab_a.shape[0]
     kst = np.empty((ns_stage, m))
     yt = np.empty(m)
     rhs = np.empty(m)
     yn = np.empty(m)
     fn = np.empty(m)
-    jn = np.empty((n, 25))
+    jn = np.empty((n, model.NJAC))
     lu = np.empty((n, 16))
     piv = np.empty((n, 4), dtype=np.int64)
     attempts = 0
-    t = st[_T]
-    h = st[_H]
+    t = st[S_T]
+    h = st[S_H]
     while True:
         if t >= t_end:
-            ist[_STATUS] = 1
+            ist[I_STATUS] = 1
             break
         if max_steps > 0 and attempts >= max_steps:
             break
@@ -947,7 +753,7 @@ def advance(
             h = t_end - t
         hmin = 10.0 * (np.nextafter(t, np.inf) - t)
         if h < hmin:
-            ist[_STATUS] = 3
+            ist[I_STATUS] = 3
             break
         fac = 1.0 / (tab_g * h)
         # diagonal blocks of W = I/(gamma h) - J
@@ -958,8 +764,8 @@ def advance(
             lu[k, 5] += fac
             lu[k, 10] += fac
             lu[k, 15] += fac
-            _lu4(lu[k], piv[k])
-        ist[_NLU] += 1
+            lu4(lu[k], piv[k])
+        ist[I_NLU] += 1
         ih = 1.0 / h
         okst = True
         for i in range(ns_stage):
@@ -973,7 +779,7 @@ def advance(
                         acc += tab_a[i, j] * kst[j, q]
                     yt[q] = acc
                 okst = eval_rhs(yt, par, indptr, indices, rhs, jn, False, aux)
-                ist[_NFEV] += 1
+                ist[I_NFEV] += 1
                 if not okst:
                     break
                 for q in range(m):
@@ -982,7 +788,7 @@ def advance(
                         acc += tab_c[i, j] * kst[j, q]
                     rhs[q] += ih * acc
             if (
-                _wsolve(
+                _coupled_solve(
                     lu,
                     piv,
                     jac,
@@ -1003,7 +809,7 @@ def advance(
                 okst = False
                 break
         if not okst:
-            ist[_NREJB] += 1
+            ist[I_N_REJ_BARRIER] += 1
             h *= 0.25
             continue
         u6 = kst[ns_stage - 1]
@@ -1023,35 +829,35 @@ def advance(
             for k in range(n):
                 o = 4 * k
                 eD = (
-                    jac[k, 20] * u6[o]
-                    + jac[k, 21] * u6[o + 1]
-                    + jac[k, 22] * u6[o + 2]
-                    + jac[k, 23] * u6[o + 3]
+                    jac[k, model.J_GRAD_D] * u6[o]
+                    + jac[k, model.J_GRAD_D + 1] * u6[o + 1]
+                    + jac[k, model.J_GRAD_D + 2] * u6[o + 2]
+                    + jac[k, model.J_GRAD_D + 3] * u6[o + 3]
                 )
-                err += (eD / (rtol * jac[k, 24] + atol * dT2)) ** 2
+                err += (eD / (rtol * jac[k, model.J_D] + atol * dT2)) ** 2
             err = math.sqrt(err / (m + n))
         else:
             err = math.sqrt(err / m)
         if not (finite and math.isfinite(err)):
-            ist[_NREJB] += 1
+            ist[I_N_REJ_BARRIER] += 1
             h *= 0.25
             continue
         if err > 1.0:
-            ist[_NREJE] += 1
+            ist[I_N_REJ_ERROR] += 1
             h *= max(0.2, 0.9 * err ** (-1.0 / tab_p))
             continue
         okn = eval_rhs(yn, par, indptr, indices, fn, jn, True, aux)
-        ist[_NFEV] += 1
-        ist[_NJEV] += 1
+        ist[I_NFEV] += 1
+        ist[I_NJEV] += 1
         if not okn:
-            ist[_NREJB] += 1
+            ist[I_N_REJ_BARRIER] += 1
             h *= 0.25
             continue
         # accepted: dense output on (t, t + h]
         t_new = t + h
         if t_end - t_new <= 1e-13 * max(1.0, t_end):
             t_new = t_end
-        j = ist[_NOUT]
+        j = ist[I_N_OUT]
         while j < ns and t_samples[j] <= t_new:
             ts = t_samples[j]
             if ts == t_new:
@@ -1066,7 +872,7 @@ def advance(
                 for i in range(m):
                     ys[j, i] = h00 * y[i] + h10 * h * f[i] + h01 * yn[i] + h11 * h * fn[i]
             j += 1
-        ist[_NOUT] = j
+        ist[I_N_OUT] = j
         for i in range(m):
             y[i] = yn[i]
             f[i] = fn[i]
@@ -1074,31 +880,23 @@ def advance(
             for i in range(20):
                 jac[k, i] = jn[k, i]
         t = t_new
-        st[_T] = t
-        dmin = _observe(y, par, indptr, aux, st, ist)
-        _record(t, dmin, st, ist, buf_t, buf_d)
+        st[S_T] = t
+        dmin = observe(y, par, indptr, aux, st, ist)
+        record_step(t, dmin, st, ist, buf_t, buf_d)
         # step-size controller (Gustafsson's predictive PI, local error ~ h^4)
         e = max(err, 1e-10)
-        fac = 0.9 * e ** (-0.7 / tab_p) * st[_EOLD] ** (0.4 / tab_p)
+        fac = 0.9 * e ** (-0.7 / tab_p) * st[S_ERR_OLD] ** (0.4 / tab_p)
         fac = min(6.0, max(0.2, fac))
-        st[_EOLD] = e
+        st[S_ERR_OLD] = e
         h *= fac
         if dmin < floor:
-            ist[_STATUS] = 2
-            st[_STOPT] = t
-            kk = 0
-            best = 1e300
-            for k in range(n):
-                if aux[2, k] < best:
-                    best = aux[2, k]
-                    kk = k
-            ist[_STOPA] = kk
+            stop_below_floor(t, aux, st, ist)
             break
-    st[_T] = t
-    st[_H] = h
-    if ist[_STATUS] != 0:
-        _flush_record(st, ist, buf_t, buf_d)
-    return ist[_STATUS]
+    st[S_T] = t
+    st[S_H] = h
+    if ist[I_STATUS] != 0:
+        flush_record(st, ist, buf_t, buf_d)
+    return ist[I_STATUS]
 
 
 # ---------------------------------------------------------------------------- batches
@@ -1124,6 +922,30 @@ BATCH_COLS = (
     "stop_time",
     "stop_agent",
 )
+
+
+@njit(**_J)
+def write_summary(row, code, st, ist):
+    """One row of the batch summary (:data:`BATCH_COLS`) from a run's ``(st, ist)``."""
+    row[0] = code
+    row[1] = st[S_T]
+    row[2] = st[S_MIN_D]
+    row[3] = st[S_MIN_D_T]
+    row[4] = ist[I_MIN_D_AGENT]
+    row[5] = st[S_MAX_SPR]
+    row[6] = st[S_MIN_CLR]
+    row[7] = st[S_MIN_CLR_T]
+    row[8] = ist[I_MIN_CLR_AGENT]
+    row[9] = st[S_V0]
+    row[10] = st[S_V_FINAL]
+    row[11] = st[S_MAX_V_INC]
+    row[12] = ist[I_LYAP_OK]
+    row[13] = ist[I_N_STEPS]
+    row[14] = ist[I_N_REJ_BARRIER]
+    row[15] = ist[I_N_REJ_ERROR]
+    row[16] = ist[I_NFEV]
+    row[17] = st[S_STOP_T]
+    row[18] = ist[I_STOP_AGENT]
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -1175,9 +997,9 @@ def batch_run(
     for b in prange(nb):
         y = y0s[b].copy()
         f = np.empty(m)
-        jac = np.empty((n, 25))
-        st = np.zeros(16)
-        ist = np.zeros(16, dtype=np.int64)
+        jac = np.empty((n, model.NJAC))
+        st = np.zeros(N_FLOAT_SLOTS)
+        ist = np.zeros(N_INT_SLOTS, dtype=np.int64)
         if keep_traj:
             ys = traj[b]
         else:
@@ -1208,25 +1030,6 @@ def batch_run(
             tab_c,
             tab_p,
         )
-        row = summary[b]
-        row[0] = code
-        row[1] = st[_T]
-        row[2] = st[_MIND]
-        row[3] = st[_MINDT]
-        row[4] = ist[_MINDA]
-        row[5] = st[_MAXSPR]
-        row[6] = st[_MINCLR]
-        row[7] = st[_MINCLRT]
-        row[8] = ist[_MINCLRA]
-        row[9] = st[_V0]
-        row[10] = st[_VFIN]
-        row[11] = st[_MAXVINC]
-        row[12] = ist[_LYAPOK]
-        row[13] = ist[_NSTEPS]
-        row[14] = ist[_NREJB]
-        row[15] = ist[_NREJE]
-        row[16] = ist[_NFEV]
-        row[17] = st[_STOPT]
-        row[18] = ist[_STOPA]
+        write_summary(summary[b], code, st, ist)
         for i in range(m):
             y_final[b, i] = y[i]

@@ -22,29 +22,43 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from . import _chart_kernels as ck
-from . import _kernels as kn
-from . import _radau_kernels as rk
-
-__all__ = ["window_sweep", "gamma_rates", "barycentric", "cheb_nodes", "DST", "IST", "SWM"]
-
-#: per-agent float diagnostics ``dst`` (N, 6)
-DST = ("min_log", "min_log_t", "max_spr", "min_clr", "min_clr_t", "stop_t")
-#: per-agent integer diagnostics ``ist`` (N, 10)
-IST = (
-    "status",
-    "n_steps",
-    "n_rej_barrier",
-    "n_rej_error",
-    "nfev",
-    "njev",
-    "nlu",
-    "n_newton_fail",
-    "n_switch",
-    "stop_kind",
+from . import _chart_kernels as chart
+from . import _radau_kernels as radau
+from .compiled import model
+from .compiled.linalg import lu4, solve4
+from .compiled.model import (
+    NT,
+    TM_C,
+    TM_COS,
+    TM_D_RATIO,
+    TM_EPS,
+    TM_LOG_D,
+    TM_P,
+    TM_SIN,
+    TM_SPEED_ERR,
 )
-(_MINLOG, _MINLOGT, _MAXSPR, _MINCLR, _MINCLRT, _STOPT) = range(6)
-(_STATUS, _NSTEPS, _NREJB, _NREJE, _NFEV, _NJEV, _NLU, _NNF, _NSW, _STOPK) = range(10)
+from .compiled.params import P_DELTA_S
+from .compiled.slots import (
+    A_MAX_SPR,
+    A_MIN_CLR,
+    A_MIN_CLR_T,
+    A_MIN_LOG,
+    A_MIN_LOG_T,
+    A_N_NEWTON_FAIL,
+    A_N_REJ_BARRIER,
+    A_N_REJ_ERROR,
+    A_N_STEPS,
+    A_N_SWITCH,
+    A_NFEV,
+    A_NJEV,
+    A_NLU,
+    A_STATUS,
+    A_STOP_KIND,
+    A_STOP_T,
+    AGENT_INT_SLOTS,
+)
+
+__all__ = ["window_sweep", "gamma_rates", "barycentric", "cheb_nodes", "SWM"]
 #: switches kept per agent and window (more are counted, not logged)
 SWM = 8
 
@@ -82,10 +96,10 @@ def barycentric(x, xn, bw, vr, vi):
 def _ev(t, y, mk, c, par, deg, t0, H, xn, bw, snr, sni, f, tm, want_jac, blk, dg, cf, wk):
     """Right-hand side of one agent at time ``t`` (neighbour input interpolated)."""
     sr, si = barycentric((t - t0) / H, xn, bw, snr, sni)
-    ok = ck.agent_heading(y, 0, 0, mk, c, tm)
-    ok2 = ck.agent_terms(y, 0, 0, mk, c, par, deg, sr, si, f, tm)
+    ok = model.mixed_heading(y, 0, 0, mk, c, tm)
+    ok2 = model.mixed_terms(y, 0, 0, mk, c, par, deg, sr, si, f, tm)
     if want_jac:
-        ck.agent_block(0, mk, c, par, tm, blk, dg, cf, wk)
+        model.mixed_block(0, mk, c, par, tm, blk, dg, cf, wk)
     return ok and ok2
 
 
@@ -95,7 +109,7 @@ def _gamma_rate(f, o, mk, tm, k):
     evaluated)."""
     if not mk:
         return f[o + 3]
-    return f[o + 1] + tm[ck._EPSR, k] * (tm[ck._PR, k] * f[o] + f[o + 2]) / tm[ck._CC, k]
+    return f[o + 1] + tm[TM_EPS, k] * (tm[TM_P, k] * f[o] + f[o + 2]) / tm[TM_C, k]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -163,16 +177,16 @@ def _initial_step(
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _factor4(h, jb, lur, pivr, luc, pivc):
-    mr = rk._MU_REAL / h
-    mc = rk._MU_COMPLEX / h
+    mr = radau._MU_REAL / h
+    mc = radau._MU_COMPLEX / h
     for i in range(16):
         lur[i] = -jb[i]
         luc[i] = -jb[i]
     for i in (0, 5, 10, 15):
         lur[i] += mr
         luc[i] += mc
-    kn._lu4(lur, pivr)
-    kn._lu4(luc, pivc)
+    lu4(lur, pivr)
+    lu4(luc, pivc)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -213,10 +227,10 @@ def _collocation4(
     k,
 ):
     """scipy's ``solve_collocation_system`` for one agent (stage times ``t + c_i h``)."""
-    mr = rk._MU_REAL / h
-    mc = rk._MU_COMPLEX / h
-    TI = rk._TI
-    T = rk._T
+    mr = radau._MU_REAL / h
+    mc = radau._MU_COMPLEX / h
+    TI = radau._TI
+    T = radau._T
     for i in range(3):
         for q in range(4):
             W[i, q] = TI[i, 0] * Z0[0, q] + TI[i, 1] * Z0[1, q] + TI[i, 2] * Z0[2, q]
@@ -225,13 +239,13 @@ def _collocation4(
     rate = math.nan
     converged = False
     it = 0
-    for it in range(rk._NEWTON_MAXITER):
+    for it in range(radau._NEWTON_MAXITER):
         finite = True
         for i in range(3):
             for q in range(4):
                 yt[q] = y[q] + Z[i, q]
             ok = _ev(
-                t + rk._C[i] * h,
+                t + radau._C[i] * h,
                 yt,
                 mk,
                 c,
@@ -251,7 +265,7 @@ def _collocation4(
                 cf,
                 wk,
             )
-            ist[k, _NFEV] += 1
+            ist[k, A_NFEV] += 1
             if not ok:
                 finite = False
                 break
@@ -262,8 +276,8 @@ def _collocation4(
             fre = TI[1, 0] * F[0, q] + TI[1, 1] * F[1, q] + TI[1, 2] * F[2, q]
             fim = TI[2, 0] * F[0, q] + TI[2, 1] * F[1, q] + TI[2, 2] * F[2, q]
             fc[q] = complex(fre, fim) - mc * complex(W[1, q], W[2, q])
-        kn._solve4(lur, pivr, fr, 0)
-        kn._solve4(luc, pivc, fc, 0)
+        solve4(lur, pivr, fr, 0)
+        solve4(luc, pivc, fc, 0)
         acc = 0.0
         for q in range(4):
             dW[0, q] = fr[q]
@@ -275,7 +289,7 @@ def _collocation4(
         if not math.isnan(dW_norm_old):
             rate = dW_norm / dW_norm_old
         if not math.isnan(rate) and (
-            rate >= 1.0 or rate ** (rk._NEWTON_MAXITER - it) / (1.0 - rate) * dW_norm > tol
+            rate >= 1.0 or rate ** (radau._NEWTON_MAXITER - it) / (1.0 - rate) * dW_norm > tol
         ):
             break
         if not math.isfinite(dW_norm):
@@ -366,8 +380,6 @@ def _agent_window(
         pivr,
         luc,
         pivc,
-        m1,
-        b1,
     ) = s4
     H = t1 - t0
     snr = SNR[k]
@@ -380,26 +392,26 @@ def _agent_window(
     h_abs = HIST[k, 0]
     h_abs_old = HIST[k, 1]
     err_old = HIST[k, 2]
-    dst[k, _MINLOG] = math.inf
-    dst[k, _MINLOGT] = t0
-    dst[k, _MAXSPR] = 0.0
-    dst[k, _MINCLR] = math.inf
-    dst[k, _MINCLRT] = t0
-    dst[k, _STOPT] = math.nan
-    for i in range(10):
+    dst[k, A_MIN_LOG] = math.inf
+    dst[k, A_MIN_LOG_T] = t0
+    dst[k, A_MAX_SPR] = 0.0
+    dst[k, A_MIN_CLR] = math.inf
+    dst[k, A_MIN_CLR_T] = t0
+    dst[k, A_STOP_T] = math.nan
+    for i in range(len(AGENT_INT_SLOTS)):
         ist[k, i] = 0
     ns = t_samples.shape[0]
     m_nodes = xn.shape[0]
     ok = _ev(t0, y, mk, c, par, dk, t0, H, xn, bw, snr, sni, f, tm, True, blk, dg, cf, wk)
-    ist[k, _NFEV] += 1
-    ist[k, _NJEV] += 1
+    ist[k, A_NFEV] += 1
+    ist[k, A_NJEV] += 1
     if not ok:
-        ist[k, _STATUS] = 4
+        ist[k, A_STATUS] = 4
         return
     for i in range(16):
         jb[i] = blk[i]
-    CR[k, 0] = tm[ck._CR, 0]
-    CI[k, 0] = tm[ck._CI, 0]
+    CR[k, 0] = tm[TM_COS, 0]
+    CI[k, 0] = tm[TM_SIN, 0]
     inode = 1
     js = j0
     t = t0
@@ -429,10 +441,10 @@ def _agent_window(
             cf,
             wk,
         )
-        ist[k, _NFEV] += 1
+        ist[k, A_NFEV] += 1
         h_abs_old = math.nan
         err_old = math.nan
-    newton_tol = max(10.0 * rk._EPS / rtol, min(0.03, rtol**0.5))
+    newton_tol = max(10.0 * radau._EPS / rtol, min(0.03, rtol**0.5))
     current_jac = True
     lu_ok = False
     sol_valid = False
@@ -463,14 +475,14 @@ def _agent_window(
                 t_new = t1
             h = t_new - t
             h_abs = abs(h)
-            rk.newton_start(t, h, t_old, y_old, y, Z, sol_valid, Z0, yd)
+            radau.newton_start(t, h, t_old, y_old, y, Z, sol_valid, Z0, yd)
             for q in range(4):
                 scale[q] = atol + abs(y[q]) * rtol
             converged = False
             while not converged:
                 if not lu_ok:
                     _factor4(h, jb, lur, pivr, luc, pivc)
-                    ist[k, _NLU] += 2
+                    ist[k, A_NLU] += 2
                     lu_ok = True
                 converged, n_iter, rate = _collocation4(
                     t,
@@ -534,11 +546,11 @@ def _agent_window(
                     )
                     for i in range(16):
                         jb[i] = blk[i]
-                    ist[k, _NJEV] += 1
+                    ist[k, A_NJEV] += 1
                     current_jac = True
                     lu_ok = False
             if not converged:
-                ist[k, _NNF] += 1
+                ist[k, A_N_NEWTON_FAIL] += 1
                 h_abs *= 0.5
                 lu_ok = False
                 continue
@@ -570,28 +582,28 @@ def _agent_window(
                     cf,
                     wk,
                 )
-                ist[k, _NFEV] += 1
+                ist[k, A_NFEV] += 1
             if not (fin and okn):
-                ist[k, _NREJB] += 1
+                ist[k, A_N_REJ_BARRIER] += 1
                 h_abs *= 0.5
                 lu_ok = False
                 rejected = True
                 continue
-            rk.error_rhs(Zt, h, f, ZE, err)
-            kn._solve4(lur, pivr, err, 0)
-            error_norm = rk.scaled_rms(err, y, yn, rtol, atol, scale)
-            safety = 0.9 * (2 * rk._NEWTON_MAXITER + 1) / (2 * rk._NEWTON_MAXITER + n_iter)
+            radau.error_rhs(Zt, h, f, ZE, err)
+            solve4(lur, pivr, err, 0)
+            error_norm = radau.scaled_rms(err, y, yn, rtol, atol, scale)
+            safety = 0.9 * (2 * radau._NEWTON_MAXITER + 1) / (2 * radau._NEWTON_MAXITER + n_iter)
             if rejected and error_norm > 1.0:
                 for q in range(4):
                     yt[q] = y[q] + err[q]
                 ok2 = _ev(
                     t, yt, mk, c, par, dk, t0, H, xn, bw, snr, sni, ft, tmt, False, blk, dg, cf, wk
                 )
-                ist[k, _NFEV] += 1
+                ist[k, A_NFEV] += 1
                 if ok2:
                     for q in range(4):
                         err[q] = ft[q] + ZE[q]
-                    kn._solve4(lur, pivr, err, 0)
+                    solve4(lur, pivr, err, 0)
                     acc = 0.0
                     for q in range(4):
                         acc += (err[q] / scale[q]) ** 2
@@ -604,18 +616,18 @@ def _agent_window(
                 rejected = True
                 continue
             if error_norm > 1.0:
-                ist[k, _NREJE] += 1
-                factor = rk._predict_factor(h_abs, h_abs_old, error_norm, err_old)
-                h_abs *= max(rk._MIN_FACTOR, safety * factor)
+                ist[k, A_N_REJ_ERROR] += 1
+                factor = radau._predict_factor(h_abs, h_abs_old, error_norm, err_old)
+                h_abs *= max(radau._MIN_FACTOR, safety * factor)
                 lu_ok = False
                 rejected = True
             else:
                 accepted = True
         if failed:
-            ist[k, _STATUS] = 3
-            dst[k, _STOPT] = t
+            ist[k, A_STATUS] = 3
+            dst[k, A_STOP_T] = t
             break
-        recompute_jac, factor, keep_lu = rk.accepted_factor(
+        recompute_jac, factor, keep_lu = radau.accepted_factor(
             n_iter, rate, h_abs, h_abs_old, error_norm, err_old, safety
         )
         lu_ok = lu_ok and keep_lu
@@ -623,7 +635,7 @@ def _agent_window(
             _ev(t_new, yn, mk, c, par, dk, t0, H, xn, bw, snr, sni, fn, tmn, True, blk, dg, cf, wk)
             for i in range(16):
                 jb[i] = blk[i]
-            ist[k, _NJEV] += 1
+            ist[k, A_NJEV] += 1
             current_jac = True
         else:
             current_jac = False
@@ -643,42 +655,35 @@ def _agent_window(
         for i in range(3):
             for q in range(4):
                 Z[i, q] = Zt[i, q]
-        for i in range(ck.NT):
+        for i in range(NT):
             tm[i, 0] = tmn[i, 0]
         sol_valid = True
         t_old = t
         t = t_new
-        ist[k, _NSTEPS] += 1
+        ist[k, A_N_STEPS] += 1
         # ------------------------------------------------------------ diagnostics
-        ld = tm[ck._LOGD, 0]
-        if ld < dst[k, _MINLOG]:
-            dst[k, _MINLOG] = ld
-            dst[k, _MINLOGT] = t
-        spr = abs(tm[ck._SE, 0]) / par[6]
-        if spr > dst[k, _MAXSPR]:
-            dst[k, _MAXSPR] = spr
-        m1[0] = mk
-        b1[0] = c
-        if mk:
-            rr, ri, _s, _g = ck.from_chart1(par[4], par[3], y[0], y[1], y[2], y[3], c)
-        else:
-            rr = y[0]
-            ri = y[1]
-        clr = ck._fence_clearance(par, tm, m1, b1, 0, rr, ri)
-        if clr < dst[k, _MINCLR]:
-            dst[k, _MINCLR] = clr
-            dst[k, _MINCLRT] = t
+        ld = tm[TM_LOG_D, 0]
+        if ld < dst[k, A_MIN_LOG]:
+            dst[k, A_MIN_LOG] = ld
+            dst[k, A_MIN_LOG_T] = t
+        spr = abs(tm[TM_SPEED_ERR, 0]) / par[P_DELTA_S]
+        if spr > dst[k, A_MAX_SPR]:
+            dst[k, A_MAX_SPR] = spr
+        clr = chart.agent_clearance(y, 0, 0, mk, c, par, tm)
+        if clr < dst[k, A_MIN_CLR]:
+            dst[k, A_MIN_CLR] = clr
+            dst[k, A_MIN_CLR_T] = t
         # ------------------------------------------------------------ nodes, samples
         hp = t - t_old
         while inode < m_nodes and t0 + xn[inode] * H <= t * (1.0 + 1e-15):
             if inode == m_nodes - 1 or t0 + xn[inode] * H >= t:
-                CR[k, inode] = tm[ck._CR, 0]
-                CI[k, inode] = tm[ck._CI, 0]
+                CR[k, inode] = tm[TM_COS, 0]
+                CI[k, inode] = tm[TM_SIN, 0]
             else:
-                rk.dense_output((t0 + xn[inode] * H - t_old) / hp, y_old, Z, yd, 0)
-                ck.agent_heading(yd, 0, 0, mk, c, tmd)
-                CR[k, inode] = tmd[ck._CR, 0]
-                CI[k, inode] = tmd[ck._CI, 0]
+                radau.dense_output((t0 + xn[inode] * H - t_old) / hp, y_old, Z, yd, 0)
+                model.mixed_heading(yd, 0, 0, mk, c, tmd)
+                CR[k, inode] = tmd[TM_COS, 0]
+                CI[k, inode] = tmd[TM_SIN, 0]
             inode += 1
         o = 4 * k
         while js < ns and t_samples[js] <= t:
@@ -686,56 +691,39 @@ def _agent_window(
                 for q in range(4):
                     ys[js, o + q] = y[q]
             else:
-                rk.dense_output((t_samples[js] - t_old) / hp, y_old, Z, ys[js], o)
+                radau.dense_output((t_samples[js] - t_old) / hp, y_old, Z, ys[js], o)
             smode[js, k] = mk
             sbranch[js, k] = c
             js += 1
         if ld < log_floor:
-            ist[k, _STATUS] = 2
-            ist[k, _STOPK] = 1
-            dst[k, _STOPT] = t
+            ist[k, A_STATUS] = 2
+            ist[k, A_STOP_KIND] = 1
+            dst[k, A_STOP_T] = t
             break
-        if not mk and tm[ck._DRAT, 0] < floor:
-            ist[k, _STATUS] = 2
-            ist[k, _STOPK] = 2
-            dst[k, _STOPT] = t
+        if not mk and tm[TM_D_RATIO, 0] < floor:
+            ist[k, A_STATUS] = 2
+            ist[k, A_STOP_KIND] = 2
+            dst[k, A_STOP_T] = t
             break
         # ------------------------------------------------------------ chart switch
-        D = tm[ck._DRAT, 0]
-        to = -1
-        if mk:
-            x = math.exp(y[0]) * y[2]
-            if D > leave or abs(x) > 0.5:
-                rr, ri, s, gam = ck.from_chart1(par[4], par[3], y[0], y[1], y[2], y[3], c)
-                y[0] = rr
-                y[1] = ri
-                y[2] = s
-                y[3] = gam
-                mk = False
-                to = 0
-        elif D < enter:
-            ell, beta, P, s, cn = ck.to_chart1(par[4], par[3], y[0], y[1], y[2], y[3])
-            y[0] = ell
-            y[1] = beta
-            y[2] = P
-            y[3] = s
-            c = cn
-            mk = True
-            to = 1
+        D = tm[TM_D_RATIO, 0]
+        to = model.chart_switch(mk, D, y[0], y[2], enter, leave)
         if to >= 0:
-            i = ist[k, _NSW]
+            c = model.apply_switch(y, 0, to, c, par)
+            mk = to == 1
+            i = ist[k, A_N_SWITCH]
             if i < SWM:
                 SW[k, i, 0] = t
                 SW[k, i, 1] = to
                 SW[k, i, 2] = D
-            ist[k, _NSW] = i + 1
+            ist[k, A_N_SWITCH] = i + 1
             # a fresh integrator in the new coordinates (as the reference restarts)
             ok = _ev(t, y, mk, c, par, dk, t0, H, xn, bw, snr, sni, f, tm, True, blk, dg, cf, wk)
-            ist[k, _NFEV] += 1
-            ist[k, _NJEV] += 1
+            ist[k, A_NFEV] += 1
+            ist[k, A_NJEV] += 1
             if not ok:
-                ist[k, _STATUS] = 3
-                dst[k, _STOPT] = t
+                ist[k, A_STATUS] = 3
+                dst[k, A_STOP_T] = t
                 break
             for i in range(16):
                 jb[i] = blk[i]
@@ -770,7 +758,7 @@ def _agent_window(
                     cf,
                     wk,
                 )
-                ist[k, _NFEV] += 1
+                ist[k, A_NFEV] += 1
             else:
                 h_abs = math.nan
     for q in range(4):
@@ -850,10 +838,10 @@ def window_sweep(
             np.empty(4),
             np.empty(4),
             np.empty(4),
-            np.empty((ck.NT, 1)),
-            np.empty((ck.NT, 1)),
-            np.empty((ck.NT, 1)),
-            np.empty((ck.NT, 1)),
+            np.empty((NT, 1)),
+            np.empty((NT, 1)),
+            np.empty((NT, 1)),
+            np.empty((NT, 1)),
             np.empty(16),
             np.empty(16),
             np.empty(4),
@@ -863,8 +851,6 @@ def window_sweep(
             np.empty(4, dtype=np.int64),
             np.empty(16, dtype=np.complex128),
             np.empty(4, dtype=np.int64),
-            np.zeros(1, dtype=np.bool_),
-            np.ones(1),
         )
         for k in range(lo, hi):
             if redo[k]:

@@ -19,16 +19,16 @@ barrier rules of :class:`mobius_formation.engines.radau.BarrierRadau`, transcrib
   non-finite error estimate is rejected (step halved, counted).
 
 Linear algebra.  ``dense = True``: the full Jacobian (``4N x 4N``, assembled from the
-per-agent 4x4 blocks of :func:`._kernels.eval_rhs` and the neighbour coupling) is factorised
+per-agent 4x4 blocks of :func:`._kernels.eval_rhs` and the neighbour coupling
+:func:`.compiled.model.neighbour_weight`) is factorised
 by LU with partial pivoting, real and complex -- exactly scipy's algorithm, ``O(N^3)`` per
 factorisation.  ``dense = False``: only the block-diagonal part of the Jacobian enters the
 Newton matrices (``N`` real and ``N`` complex 4x4 LUs); the coupling is then seen only by the
 residual (inexact simplified Newton) and a step costs ``O(N + |E|)``.
 
 Diagnostics (min margin, speed ratio, geofence clearance, Lyapunov monotonicity, step record)
-reuse :func:`._kernels._observe` and :func:`._kernels._record`, with the integer/float state
-slots of :mod:`._kernels` (``ST``, ``IST``).  The Radau state that persists between calls
-lives in ``rs`` (floats, :data:`RS`) and ``ris`` (ints, :data:`RIS`).
+reuse :func:`._kernels.observe` and :func:`._kernels.record_step`; the run's state, Radau's
+step history included, lives in the one slot table of :mod:`.compiled.slots`.
 """
 
 from __future__ import annotations
@@ -38,9 +38,33 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from . import _kernels as kn
+from . import _kernels as shared_step
+from .compiled import model
+from .compiled.linalg import lu4, lu_dense, solve4, solve_dense
+from .compiled.params import P_PLANE
+from .compiled.slots import (
+    I_CURRENT_JAC,
+    I_LU_VALID,
+    I_N_NEWTON_FAIL,
+    I_N_OUT,
+    I_N_REJ_BARRIER,
+    I_N_REJ_ERROR,
+    I_NFEV,
+    I_NJEV,
+    I_NLU,
+    I_SOL_VALID,
+    I_STATUS,
+    N_FLOAT_SLOTS,
+    N_INT_SLOTS,
+    S_H_ABS,
+    S_H_ABS_OLD,
+    S_NEWTON_TOL,
+    S_RADAU_ERR_OLD,
+    S_T,
+    S_T_OLD,
+)
 
-__all__ = ["RS", "RIS", "advance_radau", "assemble_dense_jacobian", "batch_run_radau"]
+__all__ = ["advance_radau", "assemble_dense_jacobian", "batch_run_radau"]
 
 _S6 = 6.0**0.5
 _C = np.array([(4.0 - _S6) / 10.0, (4.0 + _S6) / 10.0, 1.0])
@@ -77,25 +101,16 @@ _MIN_FACTOR = 0.2
 _MAX_FACTOR = 10.0
 _EPS = float(np.finfo(float).eps)
 
-#: Float Radau-state slots ``rs`` (NaN in ``h_abs_old``/``err_old`` means "none").
-RS = ("h_abs", "h_abs_old", "err_old", "t_old", "newton_tol")
-#: Integer Radau-state slots ``ris``.
-RIS = ("current_jac", "lu_valid", "sol_valid", "n_rejected_error", "n_newton_fail")
-_HABS, _HOLD, _EOLD, _TOLD, _NTOL = range(5)
-_CURJAC, _LUOK, _SOLOK, _NREJE, _NNF = range(5)
-
-_KST = 16  # length of kn's st/ist
-
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def assemble_dense_jacobian(jac, indptr, indices, par, J):
-    """Full Jacobian ``J`` (4N, 4N) from the per-agent data ``jac`` (N, 25) of
+    """Full Jacobian ``J`` (4N, 4N) from the per-agent data ``jac`` (N, NJAC) of
     :func:`._kernels.eval_rhs`: diagonal 4x4 blocks plus the neighbour coupling
-    ``d omega_k / d X_j = -(K/sigma^2) cos(gamma_j - gamma_k) d gamma_j / d X_j``."""
+    (:func:`._kernels.neighbour_coupling`)."""
     n = indptr.shape[0] - 1
     m = 4 * n
-    orig = par[0] == 0.0
-    kcoup = -par[9] / (par[3] * par[3])
+    orig = par[P_PLANE] == 0.0
+    cpl = np.empty(4)
     for i in range(m):
         for j in range(m):
             J[i, j] = 0.0
@@ -108,63 +123,12 @@ def assemble_dense_jacobian(jac, indptr, indices, par, J):
         row = 4 * k + 3
         for p in range(indptr[k], indptr[k + 1]):
             j = indices[p]
-            w = kcoup * (jac[k, 16] * jac[j, 16] + jac[k, 17] * jac[j, 17])
+            shared_step.neighbour_coupling(jac, k, j, orig, par, cpl)
             o = 4 * j
             if orig:
-                J[row, o] += -w * jac[j, 19]
-                J[row, o + 1] += -w * jac[j, 18]
-            J[row, o + 3] += w
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _lu_dense(a, piv):
-    """In-place LU with partial pivoting (``a`` (m, m), real or complex)."""
-    m = a.shape[0]
-    for c in range(m):
-        p = c
-        big = abs(a[c, c])
-        for r in range(c + 1, m):
-            val = abs(a[r, c])
-            if val > big:
-                big = val
-                p = r
-        piv[c] = p
-        if p != c:
-            for j in range(m):
-                tmp = a[c, j]
-                a[c, j] = a[p, j]
-                a[p, j] = tmp
-        d = a[c, c]
-        if d == 0.0:
-            continue
-        for r in range(c + 1, m):
-            lf = a[r, c] / d
-            a[r, c] = lf
-            if lf != 0.0:
-                for j in range(c + 1, m):
-                    a[r, j] -= lf * a[c, j]
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _solve_dense(a, piv, b):
-    """Solve in place ``b`` with the LU of :func:`_lu_dense`."""
-    m = a.shape[0]
-    for c in range(m):
-        p = piv[c]
-        if p != c:
-            tmp = b[c]
-            b[c] = b[p]
-            b[p] = tmp
-    for r in range(1, m):
-        acc = b[r]
-        for j in range(r):
-            acc -= a[r, j] * b[j]
-        b[r] = acc
-    for r in range(m - 1, -1, -1):
-        acc = b[r]
-        for j in range(r + 1, m):
-            acc -= a[r, j] * b[j]
-        b[r] = acc / a[r, r]
+                J[row, o] += cpl[0]
+                J[row, o + 1] += cpl[1]
+            J[row, o + 3] += cpl[3]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -180,8 +144,8 @@ def _factor(h, dense, J, jac, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb):
                 LUc[i, j] = -J[i, j]
             LUr[i, i] += mr
             LUc[i, i] += mc
-        _lu_dense(LUr, pivr)
-        _lu_dense(LUc, pivc)
+        lu_dense(LUr, pivr)
+        lu_dense(LUc, pivc)
     else:
         n = jac.shape[0]
         for k in range(n):
@@ -191,26 +155,26 @@ def _factor(h, dense, J, jac, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb):
             for i in (0, 5, 10, 15):
                 lub[k, i] += mr
                 luc[k, i] += mc
-            kn._lu4(lub[k], pivb[k])
-            kn._lu4(luc[k], pivcb[k])
+            lu4(lub[k], pivb[k])
+            lu4(luc[k], pivcb[k])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _solve_r(dense, LUr, pivr, lub, pivb, b):
     if dense:
-        _solve_dense(LUr, pivr, b)
+        solve_dense(LUr, pivr, b)
     else:
         for k in range(lub.shape[0]):
-            kn._solve4(lub[k], pivb[k], b, 4 * k)
+            solve4(lub[k], pivb[k], b, 4 * k)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _solve_c(dense, LUc, pivc, luc, pivcb, b):
     if dense:
-        _solve_dense(LUc, pivc, b)
+        solve_dense(LUc, pivc, b)
     else:
         for k in range(luc.shape[0]):
-            kn._solve4(luc[k], pivcb[k], b, 4 * k)
+            solve4(luc[k], pivcb[k], b, 4 * k)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -346,8 +310,8 @@ def _collocation(
         for i in range(3):
             for q in range(m):
                 yt[q] = y[q] + Z[i, q]
-            ok = kn.eval_rhs(yt, par, indptr, indices, F[i], jn, False, auxt)
-            ist[kn._NFEV] += 1
+            ok = shared_step.eval_rhs(yt, par, indptr, indices, F[i], jn, False, auxt)
+            ist[I_NFEV] += 1
             if not ok:
                 finite = False
                 break
@@ -408,8 +372,6 @@ def _start(
     ys,
     buf_t,
     buf_d,
-    rs,
-    ris,
     yt,
     ft,
     J,
@@ -417,32 +379,17 @@ def _start(
 ):
     """Initial ``f``, ``J``, first observation and scipy's ``select_initial_step`` (order 3).
     Returns ``False`` if ``y`` is outside the domain."""
-    ok = kn.eval_rhs(y, par, indptr, indices, f, jac, True, aux)
-    ist[kn._NFEV] += 1
-    ist[kn._NJEV] += 1
-    st[kn._T] = 0.0
-    st[kn._MIND] = 1e300
-    st[kn._MAXSPR] = 0.0
-    st[kn._MINCLR] = 1e300
-    st[kn._VPREV] = math.nan
-    st[kn._MAXVINC] = 0.0
-    ist[kn._LYAPOK] = 1
-    ist[kn._STRIDE] = 1
-    ist[kn._STOPA] = -1
-    st[kn._STOPT] = math.nan
+    ok = shared_step.eval_rhs(y, par, indptr, indices, f, jac, True, aux)
+    ist[I_NFEV] += 1
+    ist[I_NJEV] += 1
     if not ok:
-        ist[kn._STATUS] = 4
+        st[S_T] = 0.0
+        ist[I_STATUS] = 4
         return False
     if dense:
         assemble_dense_jacobian(jac, indptr, indices, par, J)
-    kn._observe(y, par, indptr, aux, st, ist)
-    st[kn._V0] = st[kn._VPREV]
-    st[kn._VTOL] = 10.0 * rtol * max(1.0, abs(st[kn._V0]))
-    kn._record(0.0, st[kn._MIND], st, ist, buf_t, buf_d)
+    shared_step.start_observation(y, par, indptr, aux, rtol, st, ist, ys, buf_t, buf_d)
     m = y.shape[0]
-    for i in range(m):
-        ys[0, i] = y[i]
-    ist[kn._NOUT] = 1
     d0 = 0.0
     d1 = 0.0
     for i in range(m):
@@ -455,8 +402,8 @@ def _start(
     h0 = min(h0, t_end)
     for i in range(m):
         yt[i] = y[i] + h0 * f[i]
-    ok1 = kn.eval_rhs(yt, par, indptr, indices, ft, jn, False, auxt)
-    ist[kn._NFEV] += 1
+    ok1 = shared_step.eval_rhs(yt, par, indptr, indices, ft, jn, False, auxt)
+    ist[I_NFEV] += 1
     d2 = 0.0
     for i in range(m):
         sc = atol + rtol * abs(y[i])
@@ -469,13 +416,13 @@ def _start(
     else:
         mx = d2 if d2 > d1 else d1
         h1 = (0.01 / mx) ** 0.25
-    rs[_HABS] = min(100.0 * h0, h1, t_end)
-    rs[_HOLD] = math.nan
-    rs[_EOLD] = math.nan
-    rs[_NTOL] = max(10.0 * _EPS / rtol, min(0.03, rtol**0.5))
-    ris[_CURJAC] = 1
-    ris[_LUOK] = 0
-    ris[_SOLOK] = 0
+    st[S_H_ABS] = min(100.0 * h0, h1, t_end)
+    st[S_H_ABS_OLD] = math.nan
+    st[S_RADAU_ERR_OLD] = math.nan
+    st[S_NEWTON_TOL] = max(10.0 * _EPS / rtol, min(0.03, rtol**0.5))
+    ist[I_CURRENT_JAC] = 1
+    ist[I_LU_VALID] = 0
+    ist[I_SOL_VALID] = 0
     return True
 
 
@@ -497,8 +444,6 @@ def advance_radau(
     buf_t,
     buf_d,
     max_steps,
-    rs,
-    ris,
     Z,
     y_old,
     J,
@@ -532,14 +477,12 @@ def advance_radau(
     floor : float
         Stop with ``barrier_resolution_lost`` when an accepted step has
         ``min_k D_k/delta_T^2 < floor``.
-    st, ist : ndarray (16,)
-        Diagnostics state (slots of :data:`._kernels.ST`, :data:`._kernels.IST`);
+    st, ist : ndarray
+        Run state (:mod:`.compiled.slots`);
         ``ist[n_out] == 0`` starts a run.
     buf_t, buf_d : ndarray (cap,)
         Step record (decimated by pairs when full).
     max_steps : int
-    rs, ris : ndarray
-        Radau state (:data:`RS`, :data:`RIS`).
     Z : ndarray (3, 4N)
         Stage increments of the last accepted step (dense output).
     y_old : ndarray (4N,)
@@ -556,15 +499,15 @@ def advance_radau(
     Returns
     -------
     int
-        Status code (:data:`._kernels.STATUS_NAMES`); 0 means "budget exhausted, call again".
+        Status code (:data:`.compiled.slots.STATUS_NAMES`); 0 means "budget exhausted, call again".
     """
     n = indptr.shape[0] - 1
     m = 4 * n
     t_end = t_samples[-1]
     ns = t_samples.shape[0]
-    aux = np.empty((8, n))
-    auxt = np.empty((8, n))
-    jn = np.empty((n, 25))
+    aux = np.empty((shared_step.NAUX, n))
+    auxt = np.empty((shared_step.NAUX, n))
+    jn = np.empty((n, model.NJAC))
     yt = np.empty(m)
     ft = np.empty(m)
     fn = np.empty(m)
@@ -579,7 +522,7 @@ def advance_radau(
     F = np.empty((3, m))
     dW = np.empty((3, m))
     ZE = np.empty(m)
-    if ist[kn._NOUT] == 0:
+    if ist[I_N_OUT] == 0:
         if not _start(
             y,
             f,
@@ -598,40 +541,38 @@ def advance_radau(
             ys,
             buf_t,
             buf_d,
-            rs,
-            ris,
             yt,
             ft,
             J,
             dense,
         ):
-            return ist[kn._STATUS]
-        while ist[kn._NOUT] < ns and t_samples[ist[kn._NOUT]] <= 0.0:
-            ist[kn._NOUT] += 1
-        ist[kn._STATUS] = 0
-    if ist[kn._STATUS] != 0:
-        return ist[kn._STATUS]
-    newton_tol = rs[_NTOL]
-    t = st[kn._T]
+            return ist[I_STATUS]
+        while ist[I_N_OUT] < ns and t_samples[ist[I_N_OUT]] <= 0.0:
+            ist[I_N_OUT] += 1
+        ist[I_STATUS] = 0
+    if ist[I_STATUS] != 0:
+        return ist[I_STATUS]
+    newton_tol = st[S_NEWTON_TOL]
+    t = st[S_T]
     steps = 0
     while True:
         if t >= t_end:
-            ist[kn._STATUS] = 1
+            ist[I_STATUS] = 1
             break
         if max_steps > 0 and steps >= max_steps:
             break
         steps += 1
         # ------------------------------------------------ scipy Radau._step_impl
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
-        h_abs = rs[_HABS]
-        h_abs_old = rs[_HOLD]
-        err_old = rs[_EOLD]
+        h_abs = st[S_H_ABS]
+        h_abs_old = st[S_H_ABS_OLD]
+        err_old = st[S_RADAU_ERR_OLD]
         if h_abs < min_step:
             h_abs = min_step
             h_abs_old = math.nan
             err_old = math.nan
-        current_jac = ris[_CURJAC] != 0
-        lu_ok = ris[_LUOK] != 0
+        current_jac = ist[I_CURRENT_JAC] != 0
+        lu_ok = ist[I_LU_VALID] != 0
         rejected = False
         accepted = False
         failed = False
@@ -652,14 +593,14 @@ def advance_radau(
             h = t_new - t
             h_abs = abs(h)
             # starting guess: the previous step's collocation polynomial
-            newton_start(t, h, rs[_TOLD], y_old, y, Z, ris[_SOLOK] != 0, Z0, yt)
+            newton_start(t, h, st[S_T_OLD], y_old, y, Z, ist[I_SOL_VALID] != 0, Z0, yt)
             for q in range(m):
                 scale[q] = atol + abs(y[q]) * rtol
             converged = False
             while not converged:
                 if not lu_ok:
                     _factor(h, dense, J, jac, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb)
-                    ist[kn._NLU] += 2
+                    ist[I_NLU] += 2
                     lu_ok = True
                 converged, n_iter, rate = _collocation(
                     y,
@@ -693,14 +634,14 @@ def advance_radau(
                 if not converged:
                     if current_jac:
                         break
-                    kn.eval_rhs(y, par, indptr, indices, ft, jac, True, auxt)
-                    ist[kn._NJEV] += 1
+                    shared_step.eval_rhs(y, par, indptr, indices, ft, jac, True, auxt)
+                    ist[I_NJEV] += 1
                     if dense:
                         assemble_dense_jacobian(jac, indptr, indices, par, J)
                     current_jac = True
                     lu_ok = False
             if not converged:
-                ris[_NNF] += 1
+                ist[I_N_NEWTON_FAIL] += 1
                 h_abs *= 0.5
                 lu_ok = False
                 continue
@@ -711,9 +652,9 @@ def advance_radau(
                     fin = False
             okn = False
             if fin:
-                okn = kn.eval_rhs(yn, par, indptr, indices, fn, jn, False, aux)
+                okn = shared_step.eval_rhs(yn, par, indptr, indices, fn, jn, False, aux)
             if not (fin and okn):  # barrier: trial end state outside the domain
-                ist[kn._NREJB] += 1
+                ist[I_N_REJ_BARRIER] += 1
                 h_abs *= 0.5
                 lu_ok = False
                 rejected = True
@@ -725,8 +666,8 @@ def advance_radau(
             if rejected and error_norm > 1.0:
                 for q in range(m):
                     yt[q] = y[q] + err[q]
-                ok2 = kn.eval_rhs(yt, par, indptr, indices, ft, jn, False, auxt)
-                ist[kn._NFEV] += 1
+                ok2 = shared_step.eval_rhs(yt, par, indptr, indices, ft, jn, False, auxt)
+                ist[I_NFEV] += 1
                 if ok2:
                     for q in range(m):
                         err[q] = ft[q] + ZE[q]
@@ -743,7 +684,7 @@ def advance_radau(
                 rejected = True
                 continue
             if error_norm > 1.0:
-                ris[_NREJE] += 1
+                ist[I_N_REJ_ERROR] += 1
                 factor = _predict_factor(h_abs, h_abs_old, error_norm, err_old)
                 h_abs *= max(_MIN_FACTOR, safety * factor)
                 lu_ok = False
@@ -751,28 +692,28 @@ def advance_radau(
             else:
                 accepted = True
         if failed:
-            ris[_CURJAC] = 1 if current_jac else 0
-            ris[_LUOK] = 0
-            ist[kn._STATUS] = 3
+            ist[I_CURRENT_JAC] = 1 if current_jac else 0
+            ist[I_LU_VALID] = 0
+            ist[I_STATUS] = 3
             break
         recompute_jac, factor, keep_lu = accepted_factor(
             n_iter, rate, h_abs, h_abs_old, error_norm, err_old, safety
         )
         lu_ok = lu_ok and keep_lu
-        ist[kn._NFEV] += 1  # f_new (evaluated above, with the domain check)
+        ist[I_NFEV] += 1  # f_new (evaluated above, with the domain check)
         if recompute_jac:
-            kn.eval_rhs(yn, par, indptr, indices, fn, jac, True, aux)
-            ist[kn._NJEV] += 1
+            shared_step.eval_rhs(yn, par, indptr, indices, fn, jac, True, aux)
+            ist[I_NJEV] += 1
             if dense:
                 assemble_dense_jacobian(jac, indptr, indices, par, J)
             current_jac = True
         else:
             current_jac = False
-        rs[_HOLD] = rs[_HABS]
-        rs[_EOLD] = error_norm
-        rs[_HABS] = h_abs * factor
-        ris[_CURJAC] = 1 if current_jac else 0
-        ris[_LUOK] = 1 if lu_ok else 0
+        st[S_H_ABS_OLD] = st[S_H_ABS]
+        st[S_RADAU_ERR_OLD] = error_norm
+        st[S_H_ABS] = h_abs * factor
+        ist[I_CURRENT_JAC] = 1 if current_jac else 0
+        ist[I_LU_VALID] = 1 if lu_ok else 0
         for q in range(m):
             y_old[q] = y[q]
             y[q] = yn[q]
@@ -780,14 +721,14 @@ def advance_radau(
         for i in range(3):
             for q in range(m):
                 Z[i, q] = Zt[i, q]
-        rs[_TOLD] = t
-        ris[_SOLOK] = 1
+        st[S_T_OLD] = t
+        ist[I_SOL_VALID] = 1
         t_old = t
         t = t_new
-        st[kn._T] = t
+        st[S_T] = t
         # ------------------------------------------------ dense output at the samples
         hp = t - t_old
-        j = ist[kn._NOUT]
+        j = ist[I_N_OUT]
         while j < ns and t_samples[j] <= t:
             ts = t_samples[j]
             if ts == t:
@@ -796,30 +737,22 @@ def advance_radau(
             else:
                 dense_output((ts - t_old) / hp, y_old, Z, ys[j], 0)
             j += 1
-        ist[kn._NOUT] = j
+        ist[I_N_OUT] = j
         # ------------------------------------------------ diagnostics, resolution floor
-        dmin = kn._observe(y, par, indptr, aux, st, ist)
-        kn._record(t, dmin, st, ist, buf_t, buf_d)
+        dmin = shared_step.observe(y, par, indptr, aux, st, ist)
+        shared_step.record_step(t, dmin, st, ist, buf_t, buf_d)
         if dmin < floor:
-            ist[kn._STATUS] = 2
-            st[kn._STOPT] = t
-            kk = 0
-            best = 1e300
-            for k in range(n):
-                if aux[2, k] < best:
-                    best = aux[2, k]
-                    kk = k
-            ist[kn._STOPA] = kk
+            shared_step.stop_below_floor(t, aux, st, ist)
             break
-    st[kn._T] = t
-    if ist[kn._STATUS] != 0:
-        kn._flush_record(st, ist, buf_t, buf_d)
-    return ist[kn._STATUS]
+    st[S_T] = t
+    if ist[I_STATUS] != 0:
+        shared_step.flush_record(st, ist, buf_t, buf_d)
+    return ist[I_STATUS]
 
 
 #: Columns of the summary matrix of :func:`batch_run_radau` (those of
 #: :data:`._kernels.BATCH_COLS`).
-BATCH_COLS = kn.BATCH_COLS
+BATCH_COLS = shared_step.BATCH_COLS
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -871,11 +804,9 @@ def batch_run_radau(
     for b in prange(nb):
         y = y0s[b].copy()
         f = np.empty(m)
-        jac = np.empty((n, 25))
-        st = np.zeros(_KST)
-        ist = np.zeros(_KST, dtype=np.int64)
-        rs = np.zeros(8)
-        ris = np.zeros(8, dtype=np.int64)
+        jac = np.empty((n, model.NJAC))
+        st = np.zeros(N_FLOAT_SLOTS)
+        ist = np.zeros(N_INT_SLOTS, dtype=np.int64)
         if keep_traj:
             ys = traj[b]
         else:
@@ -910,8 +841,6 @@ def batch_run_radau(
             bt,
             bd,
             0,
-            rs,
-            ris,
             Z,
             y_old,
             J,
@@ -925,28 +854,9 @@ def batch_run_radau(
             pivcb,
             dense,
         )
-        row = summary[b]
-        row[0] = code
-        row[1] = st[kn._T]
-        row[2] = st[kn._MIND]
-        row[3] = st[kn._MINDT]
-        row[4] = ist[kn._MINDA]
-        row[5] = st[kn._MAXSPR]
-        row[6] = st[kn._MINCLR]
-        row[7] = st[kn._MINCLRT]
-        row[8] = ist[kn._MINCLRA]
-        row[9] = st[kn._V0]
-        row[10] = st[kn._VFIN]
-        row[11] = st[kn._MAXVINC]
-        row[12] = ist[kn._LYAPOK]
-        row[13] = ist[kn._NSTEPS]
-        row[14] = ist[kn._NREJB]
-        row[15] = ris[_NREJE]
-        row[16] = ist[kn._NFEV]
-        row[17] = st[kn._STOPT]
-        row[18] = ist[kn._STOPA]
+        shared_step.write_summary(summary[b], code, st, ist)
         if not keep_traj:
-            last = ist[kn._NOUT] - 1
+            last = ist[I_N_OUT] - 1
             if last >= 0:
                 for i in range(m):
                     traj[b, 0, i] = ys[last, i]

@@ -26,10 +26,12 @@ import numpy as np
 from ..chart import ChartModes
 from ..control import ControlLaw
 from ..planes import to_original, to_transformed
-from . import _chart_kernels as ck
-from . import _kernels as kn
-from .base import EngineRun, read_kernel_stats
+from . import _chart_kernels as chart_kernels
+from .base import EngineRun
 from .chart_radau import ENTER, LEAVE, LOG_FLOOR
+from .compiled import slots as sl
+from .compiled.model import NT
+from .compiled.params import pack_params
 from .radau_numba import DENSE_MAX
 
 __all__ = [
@@ -43,13 +45,9 @@ __all__ = [
 
 
 def pack_chart_params(law: ControlLaw) -> np.ndarray:
-    """Parameter vector of :mod:`._chart_kernels`: :func:`._kernels.pack_params`
-    (transformed plane) plus the image fence radius and whether it exceeds ``|sigma|``."""
-    geom = law.geometry
-    Rf = float(geom.image_fence_radius)
-    return np.concatenate(
-        [kn.pack_params(law, "transformed"), [Rf, 1.0 if Rf > abs(geom.sigma) else 0.0]]
-    )
+    """Parameter vector of :mod:`._chart_kernels` (:func:`.compiled.params.pack_params`,
+    transformed plane)."""
+    return pack_params(law, "transformed")
 
 
 def mixed_initial_state(
@@ -83,7 +81,7 @@ def mixed_samples(law: ControlLaw, plane: str, par, indptr, indices, ysm, smd, s
     sB = np.empty((n_out, n))
     slogD = np.empty((n_out, n))
     if n_out:
-        ck.sample_terms(ysm, smd, sbr, par, indptr, indices, yo, gaps, sB, slogD)
+        chart_kernels.sample_terms(ysm, smd, sbr, par, indptr, indices, yo, gaps, sB, slogD)
     if plane == "original" and n_out:
         Yo = yo.reshape(n_out, n, 4)
         r, v, th = to_original(law.geometry, Yo[..., 0] + 1j * Yo[..., 1], Yo[..., 2], Yo[..., 3])
@@ -134,18 +132,15 @@ def integrate_chart_numba(
     ys = np.empty((ns, m))
     smode = np.zeros((ns, n), bool)
     sbranch = np.ones((ns, n))
-    st = np.zeros(16)
-    ist = np.zeros(20, dtype=np.int64)
+    st, ist = sl.new_state()
     cap = 1 << 14
     buf_t, buf_l = np.empty(cap), np.empty(cap)
     scap = 1024
     sw_t, sw_a = np.empty(scap), np.zeros(scap, dtype=np.int64)
     sw_to, sw_d = np.zeros(scap, dtype=np.int64), np.empty(scap)
-    rs = np.zeros(8)
-    ris = np.zeros(8, dtype=np.int64)
     Z = np.zeros((3, m))
     y_old = np.zeros(m)
-    tm = np.empty((ck.NT, n))
+    tm = np.empty((NT, n))
     md = m if dense else 1
     nbk = 1 if dense else n
     J = np.zeros((md, md))
@@ -166,7 +161,7 @@ def integrate_chart_numba(
     t_prev = float(ts[0])
     status = None
     while True:
-        code = ck.advance_chart(
+        code = chart_kernels.advance_chart(
             y,
             f,
             mode,
@@ -193,8 +188,6 @@ def integrate_chart_numba(
             sw_to,
             sw_d,
             chunk,
-            rs,
-            ris,
             Z,
             y_old,
             tm,
@@ -217,8 +210,8 @@ def integrate_chart_numba(
             buf_l = np.concatenate([buf_l, np.empty(cap - buf_l.size)])
             continue
         if progress is not None:
-            progress.update(st[ck._T] - t_prev)
-            t_prev = st[ck._T]
+            progress.update(st[sl.S_T] - t_prev)
+            t_prev = st[sl.S_T]
         if code != 0:
             break
         if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
@@ -230,26 +223,26 @@ def integrate_chart_numba(
             "|s~_k| >= delta_S or |eps P| >= 1)"
         )
     if status is None:
-        status = ck.CSTATUS_NAMES[int(code)]
-    n_out = int(ist[ck._NOUT])
-    nb = int(ist[ck._NBUF])
+        status = sl.STATUS_NAMES[int(code)]
+    n_out = int(ist[sl.I_N_OUT])
+    nb = int(ist[sl.I_NBUF])
     # ------------------------------------------------------------------ samples
     ysm, smd, sbr = ys[:n_out], smode[:n_out], sbranch[:n_out]
     out, gaps, sB, slogD = mixed_samples(law, plane, par, indptr, indices, ysm, smd, sbr)
     step_t = buf_t[:nb].copy()
     step_logD = buf_l[:nb].copy()
     run = EngineRun(status=status, ys=out, n_out=n_out, step_t=step_t, step_min_D=np.exp(step_logD))
-    min_log = float(st[ck._MINLOG])
+    min_log = float(st[sl.S_MIN_LOG_D])
     run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
-    run.min_D_time, run.min_D_agent = float(st[ck._MINLOGT]), int(ist[ck._MINA])
-    read_kernel_stats(run, st, ist, ck)
-    t_last = float(st[ck._T])
+    run.min_D_time, run.min_D_agent = float(st[sl.S_MIN_D_T]), int(ist[sl.I_MIN_D_AGENT])
+    sl.read_stats(run, st, ist)
+    t_last = float(st[sl.S_T])
     message = ""
     if status == "barrier_resolution_lost":
-        run.stop_time, run.stop_agent = float(st[ck._STOPT]), int(ist[ck._STOPA])
+        run.stop_time, run.stop_agent = float(st[sl.S_STOP_T]), int(ist[sl.I_STOP_AGENT])
         message = (
             "even the barrier chart cannot represent the margin (exp underflow)"
-            if ist[ck._STOPK] == 1
+            if ist[sl.I_STOP_KIND] == 1
             else "an agent fell below the resolution floor before entering the chart"
         )
     elif status == "wall_time_exceeded":
@@ -271,15 +264,15 @@ def integrate_chart_numba(
         step_logD,
         (gaps, sB, slogD),
         (ysm, smd, sbr),
-        (sw_t, sw_a, sw_to, sw_d, int(ist[ck._NSW])),
+        (sw_t, sw_a, sw_to, sw_d, int(ist[sl.I_N_SWITCH])),
     )
     run.info.update(
         {
             "jacobian": "analytic, full (dense LU)"
             if dense
             else "analytic, block-diagonal 4x4 per agent (inexact Newton)",
-            "n_rejected_error": int(ist[ck._NREJE]),
-            "n_newton_failures": int(ris[4]),
+            "n_rejected_error": int(ist[sl.I_N_REJ_ERROR]),
+            "n_newton_failures": int(ist[sl.I_N_NEWTON_FAIL]),
         }
     )
     return run

@@ -59,9 +59,9 @@ import scipy.sparse as sp
 
 from ..chart import ChartModes
 from ..control import ControlLaw
-from . import _chart_kernels as ck
-from . import _multirate_kernels as mk
-from .base import EngineRun, read_kernel_stats
+from . import _chart_kernels as chart_kernels
+from . import _multirate_kernels as multirate_kernels
+from .base import EngineRun
 from .chart_numba import (
     mixed_initial_state,
     mixed_run_info,
@@ -69,6 +69,8 @@ from .chart_numba import (
     pack_chart_params,
 )
 from .chart_radau import ENTER, LEAVE, LOG_FLOOR
+from .compiled import slots as sl
+from .compiled.model import NT, TM_COS, TM_SIN
 
 __all__ = ["integrate_multirate", "warm_up"]
 
@@ -157,7 +159,7 @@ def integrate_multirate(
     ts = np.ascontiguousarray(t_samples, dtype=float)
     ns = ts.size
     t_end = float(ts[-1])
-    xn, bw = mk.cheb_nodes(nodes)
+    xn, bw = multirate_kernels.cheb_nodes(nodes)
     M = xn.size
     if blocks is None:
         blocks = min(n, 16 * numba.get_num_threads())
@@ -166,31 +168,30 @@ def integrate_multirate(
     # ------------------------------------------------------------------ start (t0 = ts[0])
     y = np.ascontiguousarray(Yt.ravel())
     f = np.empty(m)
-    tm = np.empty((ck.NT, n))
+    tm = np.empty((NT, n))
     J = np.zeros((1, 1))
     jb = np.zeros((n, 16))
-    st = np.zeros(16)
-    ist = np.zeros(20, dtype=np.int64)
-    st[ck._MINLOG] = math.inf
-    st[ck._MINCLR] = math.inf
-    st[ck._VPREV] = math.nan
-    st[ck._STOPT] = math.nan
-    ist[ck._LYAPOK] = 1
-    ist[ck._STOPA] = -1
+    st, ist = sl.new_state()
+    st[sl.S_MIN_LOG_D] = math.inf
+    st[sl.S_MIN_CLR] = math.inf
+    st[sl.S_V_PREV] = math.nan
+    st[sl.S_STOP_T] = math.nan
+    ist[sl.I_LYAP_OK] = 1
+    ist[sl.I_STOP_AGENT] = -1
     cap = 1024
     buf_t, buf_l = np.empty(cap), np.empty(cap)
     scap = 1024
     sw_t, sw_a = np.empty(scap), np.zeros(scap, dtype=np.int64)
     sw_to, sw_d = np.zeros(scap, dtype=np.int64), np.empty(scap)
     t0 = float(ts[0])
-    ok = ck.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, False, J, jb)
+    ok = chart_kernels.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, False, J, jb)
     if not ok:
         raise ValueError(
             "initial state is outside the barrier's domain (some D_k <= 0, "
             "|s~_k| >= delta_S or |eps P| >= 1)"
         )
-    ck._observe(t0, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf_l)
-    ist[ck._NSTEPS] = 0
+    chart_kernels.observe_mixed(t0, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf_l)
+    ist[sl.I_N_STEPS] = 0
     ys = np.empty((ns, m))
     smode = np.zeros((ns, n), bool)
     sbranch = np.ones((ns, n))
@@ -199,21 +200,23 @@ def integrate_multirate(
     n0 = int(np.searchsorted(ts, t0, side="right"))
     ys[:n0], smode[:n0], sbranch[:n0] = y, mode, branch
     if initial_modes is None:
-        ck._switch(t0, y, mode, branch, par, tm, enter, leave, True, sw_t, sw_a, sw_to, sw_d, ist)
-        ck.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, False, J, jb)
+        chart_kernels.switch_modes(
+            t0, y, mode, branch, par, tm, enter, leave, True, sw_t, sw_a, sw_to, sw_d, ist
+        )
+        chart_kernels.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, False, J, jb)
     Y = y.reshape(n, 4).copy()
     MODE, BR = mode.copy(), branch.copy()
     HIST = np.full((n, 3), np.nan)
-    c_end = tm[ck._CR] + 1j * tm[ck._CI]
+    c_end = tm[TM_COS] + 1j * tm[TM_SIN]
     gd = np.empty(n)
-    mk.gamma_rates(f, MODE, tm, gd)
+    multirate_kernels.gamma_rates(f, MODE, tm, gd)
     # work arrays of a sweep
     Yn, MODEn, BRn, HISTn = np.empty((n, 4)), np.empty(n, bool), np.empty(n), np.empty((n, 3))
     GD = np.empty(n)
     CR, CI = np.empty((n, M)), np.empty((n, M))
-    dst = np.empty((n, len(mk.DST)))
-    ist_a = np.zeros((n, len(mk.IST)), dtype=np.int64)
-    SW = np.empty((n, mk.SWM, 3))
+    dst = np.empty((n, len(sl.AGENT_FLOAT_SLOTS)))
+    ist_a = np.zeros((n, len(sl.AGENT_INT_SLOTS)), dtype=np.int64)
+    SW = np.empty((n, multirate_kernels.SWM, 3))
 
     taylor = _end_derivative_rows(xn, bw, predictor_order)
     tail = _chebyshev_tail_rows(xn)
@@ -222,8 +225,8 @@ def integrate_multirate(
     H_prev = math.nan
     H = min(float(window), float(window_max), max(t_end - t0, 1e-300))
     H_min = 1e-9 * max(1.0, t_end)
-    totals = np.zeros(len(mk.IST), dtype=np.int64)  # over the accepted sweeps
-    work = np.zeros(len(mk.IST), dtype=np.int64)  # over every sweep
+    totals = np.zeros(len(sl.AGENT_INT_SLOTS), dtype=np.int64)  # over the accepted sweeps
+    work = np.zeros(len(sl.AGENT_INT_SLOTS), dtype=np.int64)  # over every sweep
     steps_per_agent = np.zeros(n, dtype=np.int64)
     n_windows = n_sweeps = n_retries = n_interp_rejects = 0
     windows: list[float] = []
@@ -253,7 +256,7 @@ def integrate_multirate(
         halt = None
         for _sweep in range(max_iter):
             S = adj @ C
-            mk.window_sweep(
+            multirate_kernels.window_sweep(
                 t0,
                 t1,
                 xn,
@@ -318,17 +321,17 @@ def integrate_multirate(
             code = int(halt[worst])
             if code == 2:
                 status = "barrier_resolution_lost"
-                stop_time, stop_agent = float(dst[worst, mk._STOPT]), worst
-                st[ck._STOPT], ist[ck._STOPA] = stop_time, worst
+                stop_time, stop_agent = float(dst[worst, sl.A_STOP_T]), worst
+                st[sl.S_STOP_T], ist[sl.I_STOP_AGENT] = stop_time, worst
                 message = (
                     "even the barrier chart cannot represent the margin (exp underflow)"
-                    if ist_a[worst, mk._STOPK] == 1
+                    if ist_a[worst, sl.A_STOP_KIND] == 1
                     else "an agent fell below the resolution floor before entering the chart"
                 )
-                ist[ck._STOPK] = ist_a[worst, mk._STOPK]
+                ist[sl.I_STOP_KIND] = ist_a[worst, sl.A_STOP_KIND]
             else:
                 status = _STATUS_NAMES.get(code, "step_failed")
-                stop_time, stop_agent = float(dst[worst, mk._STOPT]), worst
+                stop_time, stop_agent = float(dst[worst, sl.A_STOP_T]), worst
                 message = (
                     f"agent {worst}: step size underflow at t = {stop_time:.6g} s"
                     if code == 3
@@ -358,24 +361,24 @@ def integrate_multirate(
         c_end = C[:, -1].copy()
         C_prev, H_prev = C, Hw
         totals += ist_a.sum(axis=0)
-        steps_per_agent += ist_a[:, mk._NSTEPS]
+        steps_per_agent += ist_a[:, sl.A_N_STEPS]
         _fold_agent_diagnostics(st, ist, dst)
-        nsw = ist_a[:, mk._NSW]
+        nsw = ist_a[:, sl.A_N_SWITCH]
         for k in np.flatnonzero(nsw):
-            for i in range(min(int(nsw[k]), mk.SWM)):
-                ck._log_switch(
+            for i in range(min(int(nsw[k]), multirate_kernels.SWM)):
+                chart_kernels.log_switch(
                     SW[k, i, 0], int(k), int(SW[k, i, 1]), SW[k, i, 2], sw_t, sw_a, sw_to, sw_d, ist
                 )
-        if ist[ck._NBUF] >= buf_t.size:
+        if ist[sl.I_NBUF] >= buf_t.size:
             buf_t = np.concatenate([buf_t, np.empty(buf_t.size)])
             buf_l = np.concatenate([buf_l, np.empty(buf_l.size)])
         yv = np.ascontiguousarray(Y.ravel())
-        ck.mixed_eval(yv, MODE, BR, par, indptr, indices, f, tm, False, False, J, jb)
-        ck._observe(t1, yv, MODE, BR, par, indptr, tm, rtol, st, ist, buf_t, buf_l)
-        kw = int(np.argmin(dst[:, mk._MINLOG]))
-        nb = ist[ck._NBUF] - 1
-        if dst[kw, mk._MINLOG] < buf_l[nb]:  # the window's closest approach
-            buf_t[nb], buf_l[nb] = dst[kw, mk._MINLOGT], dst[kw, mk._MINLOG]
+        chart_kernels.mixed_eval(yv, MODE, BR, par, indptr, indices, f, tm, False, False, J, jb)
+        chart_kernels.observe_mixed(t1, yv, MODE, BR, par, indptr, tm, rtol, st, ist, buf_t, buf_l)
+        kw = int(np.argmin(dst[:, sl.A_MIN_LOG]))
+        nb = ist[sl.I_NBUF] - 1
+        if dst[kw, sl.A_MIN_LOG] < buf_l[nb]:  # the window's closest approach
+            buf_t[nb], buf_l[nb] = dst[kw, sl.A_MIN_LOG_T], dst[kw, sl.A_MIN_LOG]
         n_windows += 1
         windows.append(Hw)
         sweeps = _sweep + 1
@@ -391,18 +394,18 @@ def integrate_multirate(
     # ------------------------------------------------------------------ samples
     ysm, smd, sbr = ys[:n_out], smode[:n_out], sbranch[:n_out]
     out, gaps, sB, slogD = mixed_samples(law, plane, par, indptr, indices, ysm, smd, sbr)
-    nb = int(ist[ck._NBUF])
+    nb = int(ist[sl.I_NBUF])
     step_logD = buf_l[:nb].copy()
     run = EngineRun(
         status=status, ys=out, n_out=n_out, step_t=buf_t[:nb].copy(), step_min_D=np.exp(step_logD)
     )
-    min_log = float(st[ck._MINLOG])
+    min_log = float(st[sl.S_MIN_LOG_D])
     run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
-    run.min_D_time, run.min_D_agent = float(st[ck._MINLOGT]), int(ist[ck._MINA])
-    read_kernel_stats(run, st, ist, ck)  # then the per-agent counts replace the window's
-    run.n_steps = int(totals[mk._NSTEPS])
-    run.n_rejected_barrier = int(totals[mk._NREJB])
-    run.nfev, run.njev, run.nlu = (int(work[mk._NFEV]), int(work[mk._NJEV]), int(work[mk._NLU]))
+    run.min_D_time, run.min_D_agent = float(st[sl.S_MIN_D_T]), int(ist[sl.I_MIN_D_AGENT])
+    sl.read_stats(run, st, ist)  # then the per-agent counts replace the window's
+    run.n_steps = int(totals[sl.A_N_STEPS])
+    run.n_rejected_barrier = int(totals[sl.A_N_REJ_BARRIER])
+    run.nfev, run.njev, run.nlu = (int(work[sl.A_NFEV]), int(work[sl.A_NJEV]), int(work[sl.A_NLU]))
     run.stop_time, run.stop_agent = stop_time, stop_agent
     run.message = message
     run.t_last = t0
@@ -420,20 +423,20 @@ def integrate_multirate(
         step_logD,
         (gaps, sB, slogD),
         (ysm, smd, sbr),
-        (sw_t, sw_a, sw_to, sw_d, int(ist[ck._NSW])),
+        (sw_t, sw_a, sw_to, sw_d, int(ist[sl.I_N_SWITCH])),
     )
     run.info.update(
         {
             "jacobian": "analytic, own 4x4 block per agent",
-            "n_rejected_error": int(totals[mk._NREJE]),
-            "n_newton_failures": int(totals[mk._NNF]),
+            "n_rejected_error": int(totals[sl.A_N_REJ_ERROR]),
+            "n_newton_failures": int(totals[sl.A_N_NEWTON_FAIL]),
             "n_windows": n_windows,
             "n_sweeps": n_sweeps,
             "n_window_retries": n_retries,
             "n_interpolation_rejects": n_interp_rejects,
             "window_min": min(windows) if windows else math.nan,
             "window_max": max(windows) if windows else math.nan,
-            "agent_steps_all_sweeps": int(work[mk._NSTEPS]),
+            "agent_steps_all_sweeps": int(work[sl.A_N_STEPS]),
             "agent_steps_max": int(steps_per_agent.max()) if n else 0,
             "agent_steps_median": float(np.median(steps_per_agent)) if n else 0.0,
             "wr_tol": wr_tol,
@@ -481,20 +484,20 @@ def _extrapolate(C_prev: np.ndarray, taylor: np.ndarray, dx: np.ndarray) -> np.n
 
 
 def _fold_agent_diagnostics(st: np.ndarray, ist: np.ndarray, dst: np.ndarray) -> None:
-    """Fold the per-agent diagnostics of an accepted window into the run's (``ck`` slots)."""
-    k = int(np.argmin(dst[:, mk._MINLOG]))
-    if dst[k, mk._MINLOG] < st[ck._MINLOG]:
-        st[ck._MINLOG], st[ck._MINLOGT], ist[ck._MINA] = (
-            dst[k, mk._MINLOG],
-            dst[k, mk._MINLOGT],
+    """Fold the per-agent diagnostics of an accepted window into the run's (:mod:`.compiled.slots`)."""
+    k = int(np.argmin(dst[:, sl.A_MIN_LOG]))
+    if dst[k, sl.A_MIN_LOG] < st[sl.S_MIN_LOG_D]:
+        st[sl.S_MIN_LOG_D], st[sl.S_MIN_D_T], ist[sl.I_MIN_D_AGENT] = (
+            dst[k, sl.A_MIN_LOG],
+            dst[k, sl.A_MIN_LOG_T],
             k,
         )
-    st[ck._MAXSPR] = max(st[ck._MAXSPR], float(dst[:, mk._MAXSPR].max()))
-    k = int(np.argmin(dst[:, mk._MINCLR]))
-    if dst[k, mk._MINCLR] < st[ck._MINCLR]:
-        st[ck._MINCLR], st[ck._MINCLRT], ist[ck._MINCLRA] = (
-            dst[k, mk._MINCLR],
-            dst[k, mk._MINCLRT],
+    st[sl.S_MAX_SPR] = max(st[sl.S_MAX_SPR], float(dst[:, sl.A_MAX_SPR].max()))
+    k = int(np.argmin(dst[:, sl.A_MIN_CLR]))
+    if dst[k, sl.A_MIN_CLR] < st[sl.S_MIN_CLR]:
+        st[sl.S_MIN_CLR], st[sl.S_MIN_CLR_T], ist[sl.I_MIN_CLR_AGENT] = (
+            dst[k, sl.A_MIN_CLR],
+            dst[k, sl.A_MIN_CLR_T],
             k,
         )
 

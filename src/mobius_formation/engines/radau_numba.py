@@ -3,7 +3,8 @@
 The same algorithm as the reference :func:`mobius_formation.engines.radau.integrate_radau`
 (scipy's Radau IIA of order 5 with the barrier rules of
 :class:`~mobius_formation.engines.radau.BarrierRadau`), with the whole step loop compiled
-(:mod:`._radau_kernels`): right-hand side and analytic Jacobian from :mod:`._kernels`,
+(:mod:`._radau_kernels`): right-hand side and analytic Jacobian from :mod:`._kernels` (the
+formulas of :mod:`.compiled.model`),
 simplified Newton iterations with one real and one complex LU, scipy's Jacobian-reuse logic,
 error estimate, step-size controller and collocation dense output, and the per-step
 diagnostics of the engine contract (:mod:`mobius_formation.engines.base`).
@@ -26,9 +27,11 @@ import time as _time
 import numpy as np
 
 from ..control import ControlLaw
-from . import _kernels as kn
-from . import _radau_kernels as rk
-from .base import EngineRun, read_kernel_stats
+from . import _radau_kernels as radau_kernels
+from .base import EngineRun
+from .compiled import model
+from .compiled import slots as sl
+from .compiled.params import pack_params
 
 __all__ = ["integrate_radau_numba", "warm_up", "DENSE_MAX"]
 
@@ -106,17 +109,14 @@ def integrate_radau_numba(
         dense = linear == "dense"
     else:
         raise ValueError(f"linear: expected 'auto', 'dense' or 'block', got {linear!r}")
-    par = kn.pack_params(law, plane)
+    par = pack_params(law, plane)
     indptr = np.ascontiguousarray(law.graph.indptr, dtype=np.int64)
     indices = np.ascontiguousarray(law.graph.indices, dtype=np.int64)
     ts = np.ascontiguousarray(t_samples, dtype=float)
     ys = np.empty((ts.size, m))
     f = np.empty(m)
-    jac = np.empty((n, 25))
-    st = np.zeros(16)
-    ist = np.zeros(16, dtype=np.int64)
-    rs = np.zeros(8)
-    ris = np.zeros(8, dtype=np.int64)
+    jac = np.empty((n, model.NJAC))
+    st, ist = sl.new_state()
     buf_t = np.empty(record_capacity)
     buf_d = np.empty(record_capacity)
     Z = np.zeros((3, m))
@@ -139,7 +139,7 @@ def integrate_radau_numba(
     t_prev = 0.0
     status = None
     while True:
-        code = rk.advance_radau(
+        code = radau_kernels.advance_radau(
             y,
             f,
             jac,
@@ -156,8 +156,6 @@ def integrate_radau_numba(
             buf_t,
             buf_d,
             chunk,
-            rs,
-            ris,
             Z,
             y_old,
             J,
@@ -172,8 +170,8 @@ def integrate_radau_numba(
             dense,
         )
         if progress is not None:
-            progress.update(st[kn._T] - t_prev)
-            t_prev = st[kn._T]
+            progress.update(st[sl.S_T] - t_prev)
+            t_prev = st[sl.S_T]
         if code != 0:
             break
         if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
@@ -184,9 +182,9 @@ def integrate_radau_numba(
             "initial state is outside the barrier's domain (some D_k <= 0 or |s~_k| >= delta_S)"
         )
     if status is None:
-        status = kn.STATUS_NAMES[int(code)]
-    n_out = int(ist[kn._NOUT])
-    nb = int(ist[kn._NBUF])
+        status = sl.STATUS_NAMES[int(code)]
+    n_out = int(ist[sl.I_N_OUT])
+    nb = int(ist[sl.I_NBUF])
     run = EngineRun(
         status=status,
         ys=ys[:n_out],
@@ -194,17 +192,17 @@ def integrate_radau_numba(
         step_t=buf_t[:nb].copy(),
         step_min_D=buf_d[:nb].copy(),
     )
-    run.min_D_ratio = float(st[kn._MIND])
-    run.min_D_time = float(st[kn._MINDT])
-    run.min_D_agent = int(ist[kn._MINDA])
-    read_kernel_stats(run, st, ist, kn)
+    run.min_D_ratio = float(st[sl.S_MIN_D])
+    run.min_D_time = float(st[sl.S_MIN_D_T])
+    run.min_D_agent = int(ist[sl.I_MIN_D_AGENT])
+    sl.read_stats(run, st, ist)
     if status == "barrier_resolution_lost":
-        run.stop_time, run.stop_agent = float(st[kn._STOPT]), int(ist[kn._STOPA])
+        run.stop_time, run.stop_agent = float(st[sl.S_STOP_T]), int(ist[sl.I_STOP_AGENT])
     elif status == "wall_time_exceeded":
-        run.stop_time = float(st[kn._T])
+        run.stop_time = float(st[sl.S_T])
     if status == "step_failed":
-        run.message = f"step size underflow at t = {st[kn._T]:.6g} s"
-    run.t_last, run.y_last = float(st[kn._T]), y.copy()
+        run.message = f"step size underflow at t = {st[sl.S_T]:.6g} s"
+    run.t_last, run.y_last = float(st[sl.S_T]), y.copy()
     run.info = {
         "method": "radau-numba",
         "rtol": rtol,
@@ -215,9 +213,9 @@ def integrate_radau_numba(
         else "analytic, block-diagonal 4x4 per agent (inexact Newton)",
         "rhs": "numba",
         "linear": "dense" if dense else "block",
-        "n_rejected_error": int(ris[3]),
-        "n_newton_failures": int(ris[4]),
-        "record_stride": int(ist[kn._STRIDE]),
+        "n_rejected_error": int(ist[sl.I_N_REJ_ERROR]),
+        "n_newton_failures": int(ist[sl.I_N_NEWTON_FAIL]),
+        "record_stride": int(ist[sl.I_STRIDE]),
     }
     return run
 

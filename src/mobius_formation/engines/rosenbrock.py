@@ -20,7 +20,8 @@ import numpy as np
 
 from ..control import ControlLaw
 from . import _kernels as kn
-from .base import EngineRun, read_kernel_stats
+from .base import EngineRun
+from .compiled.slots import read_stats
 
 __all__ = ["integrate_rosenbrock", "warm_up"]
 
@@ -156,7 +157,7 @@ def integrate_rosenbrock(
         step_min_D=buf_d[:nb].copy(),
     )
     run.min_D_ratio, run.min_D_time, run.min_D_agent = float(st[3]), float(st[4]), int(ist[7])
-    read_kernel_stats(run, st, ist, kn)  # same slot layout as _kernels
+    read_stats(run, st, ist)
     if status == "barrier_resolution_lost":
         run.stop_time, run.stop_agent = float(st[12]), int(ist[10])
     elif status == "wall_time_exceeded":
