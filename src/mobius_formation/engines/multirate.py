@@ -484,7 +484,7 @@ def _extrapolate(C_prev: np.ndarray, taylor: np.ndarray, dx: np.ndarray) -> np.n
 
 
 def _fold_agent_diagnostics(st: np.ndarray, ist: np.ndarray, dst: np.ndarray) -> None:
-    """Fold the per-agent diagnostics of an accepted window into the run's state (``st``, ``ist``)."""
+    """Fold the per-agent diagnostics of an accepted window into the run's ``st``, ``ist``."""
     k = int(np.argmin(dst[:, sl.A_MIN_LOG]))
     if dst[k, sl.A_MIN_LOG] < st[sl.S_MIN_LOG_D]:
         st[sl.S_MIN_LOG_D], st[sl.S_MIN_D_T], ist[sl.I_MIN_D_AGENT] = (
