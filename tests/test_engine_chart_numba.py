@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -196,3 +197,67 @@ def test_batch_barrier_chart_matches_simulate(balancing):
             np.testing.assert_allclose(
                 s["min_fence_clearance_m"], single.diagnostics.min_fence_clearance_m, rtol=1e-6
             )
+
+
+def _ring24_balancing(seed=4):
+    from mobius_formation.control import ControlLaw, Gains
+    from mobius_formation.graphs import ring
+    from mobius_formation.planes import physical_to_normalised_state
+    from mobius_formation.problem import random_feasible_state
+
+    base = load_scenario("paper-balancing")
+    g = base.gains
+    gains = Gains(g.s_d, g.delta_S, g.kappa1, g.kappa2, 0.04)
+    law = ControlLaw(base.geometry, gains, ring(24))
+    s0 = random_feasible_state(base.geometry, gains, 24, seed=seed)
+    r, v, th = physical_to_normalised_state(base.geometry, s0.x, s0.y, s0.v, s0.theta)
+    return law, np.column_stack([r.real, r.imag, v, th]).ravel()
+
+
+def test_exact_banded_newton_succeeds_where_block_newton_fails_40_ring():
+    """40-agent ring, last agent deep in its chart (1e-14.7) at rtol 1e-11: the block-diagonal
+    Newton ignores the O(1/eps) neighbour coupling and underflows at t = 47.6 s; the exact
+    Jacobian, through its Schur complement (the default above 4N = 40) or in band storage,
+    succeeds and agrees with the dense LU of the same Jacobian (independent factorisations)."""
+    from conftest import near_barrier_swarm
+
+    from mobius_formation.engines.chart_numba import integrate_chart_numba
+
+    law, y0 = near_barrier_swarm()
+    ts = np.linspace(0.0, 60.0, 7)
+    kw = dict(rtol=1e-11, atol=1e-14)
+    schur = integrate_chart_numba(law, "transformed", y0, ts, **kw)
+    band = integrate_chart_numba(law, "transformed", y0, ts, linear="band", **kw)
+    dense = integrate_chart_numba(law, "transformed", y0, ts, linear="dense", **kw)
+    block = integrate_chart_numba(law, "transformed", y0, ts, linear="block", **kw)
+    assert schur.info["linear"] == "schur"
+    assert block.status == "step_failed" and block.t_last < 50.0
+    for exact in (schur, band):
+        assert exact.status == dense.status == "success"
+        assert np.abs(exact.ys - dense.ys).max() < 1e-10
+        assert exact.min_D_agent == dense.min_D_agent == 39
+        assert abs(math.log(exact.min_D_ratio / dense.min_D_ratio)) < 1e-4
+        assert exact.info["n_newton_failures"] <= dense.info["n_newton_failures"] + 5
+        assert abs(exact.n_steps - dense.n_steps) <= 0.02 * dense.n_steps
+
+
+def test_exact_banded_newton_on_24_ring_at_paper_gains():
+    """24-agent ring, paper gains (balancing), T = 120 s: one agent reaches D/delta_T^2 ~
+    3e-15; the block Newton underflows near t = 51 s, the exact Newton (Schur complement,
+    the default) succeeds and agrees with the dense one.  The agent order is restored on
+    output."""
+    from mobius_formation.engines.chart_numba import integrate_chart_numba
+
+    law, y0 = _ring24_balancing()
+    ts = np.linspace(0.0, 120.0, 13)
+    band = integrate_chart_numba(law, "original", y0, ts, rtol=1e-9, atol=1e-12)
+    dense = integrate_chart_numba(law, "original", y0, ts, rtol=1e-9, atol=1e-12, linear="dense")
+    block = integrate_chart_numba(law, "original", y0, ts, rtol=1e-9, atol=1e-12, linear="block")
+    assert band.status == dense.status == "success"
+    assert block.status == "step_failed"
+    assert np.abs(band.ys[0] - y0).max() < 1e-12  # in the caller's agent order
+    assert np.abs(band.ys - dense.ys).max() < 1e-6
+    assert band.min_D_agent == dense.min_D_agent
+    assert [s["agent"] for s in band.info["chart_switches"]] == [
+        s["agent"] for s in dense.info["chart_switches"]
+    ]

@@ -228,7 +228,7 @@ def test_large_swarm_handover_goes_to_multirate_where_chart_numbas_block_newton_
 
     p = near_barrier_problem()
     shared = simulate(p, method="chart-numba", rtol=1e-11, atol=1e-14, progress=False)
-    assert shared.status == "step_failed"  # the documented failure, still there
+    assert shared.status == "success"  # fixed: chart-numba's exact banded Newton above 4N = 40
     a = simulate(p, method="radau-numba", rtol=1e-11, atol=1e-14, progress=False)
     b = simulate(p, rtol=1e-11, atol=1e-14, progress=False)
     assert a.status == b.status == "success"

@@ -29,6 +29,7 @@ from numba import njit
 
 from . import _radau_kernels as radau
 from .compiled import model
+from .compiled.linalg import lu_band, solve4, solve_band, solve_dense
 from .compiled.model import (
     NT,
     TM_B,
@@ -84,14 +85,20 @@ from .compiled.slots import (
     S_V_TOL,
 )
 
+#: Newton-matrix storage of :func:`advance_chart`: 4x4 diagonal blocks only (inexact Newton),
+#: the full Jacobian dense, the full Jacobian banded (agents ordered for a small band), or the
+#: full Jacobian through its graph structure (:func:`_factor_mixed`, Schur complement).
+LINEAR_BLOCK, LINEAR_DENSE, LINEAR_BAND, LINEAR_SCHUR = 0, 1, 2, 3
+
 __all__ = ["NT", "mixed_eval", "advance_chart", "sample_terms", "observe_mixed", "switch_modes"]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, dense, J, jb):
+def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, linear, J, jb):
     """Right-hand side ``f`` of the mixed system at ``y`` (and, with ``want_jac``, its
-    analytic Jacobian: full ``J`` (4N, 4N) when ``dense``, else the 4x4 diagonal blocks
-    ``jb`` (N, 16), row-major).  ``tm`` (NT, N) receives the per-agent terms.
+    analytic Jacobian: the 4x4 diagonal blocks ``jb`` (N, 16), row-major, and unless
+    ``linear == LINEAR_BLOCK`` the whole matrix ``J``, dense (4N, 4N) or banded).  ``tm``
+    (NT, N) receives the per-agent terms.
 
     Returns ``True`` when every agent is strictly inside the domain (ordinary ``D > 0``,
     ``|s~| < delta_S``, chart ``|eps P| < 1``, all finite).  ``f`` is computed regardless."""
@@ -111,44 +118,162 @@ def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, dense, J,
         if not model.mixed_terms(y, 4 * k, k, mode[k], branch[k], par, deg, sr, si, f, tm):
             ok = False
     if want_jac:
-        _mixed_jac(mode, branch, par, indptr, indices, tm, dense, J, jb)
+        _mixed_jac(mode, branch, par, indptr, indices, tm, linear, J, jb)
     return ok
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _jadd(J, band, kl, i, j, v):
+    """``J[i, j] += v`` in dense or band storage (:mod:`.compiled.linalg`)."""
+    if band:
+        J[i, j - i + kl] += v
+    else:
+        J[i, j] += v
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def _mixed_jac(mode, branch, par, indptr, indices, tm, dense, J, jb):
+def _mixed_jac(mode, branch, par, indptr, indices, tm, linear, J, jb):
+    """The analytic Jacobian: diagonal blocks into ``jb`` and, unless ``linear`` is
+    ``LINEAR_BLOCK``, the whole matrix (blocks and neighbour coupling) into ``J``, dense or
+    banded (the agents' order must then keep every edge within the band)."""
     n = indptr.shape[0] - 1
     dgam = np.zeros((n, 4))
     coef = np.zeros((n, 4))
     blk = np.zeros(16)
     wk = np.zeros(20)
-    if dense:
-        m4 = 4 * n
-        for i in range(m4):
-            for j in range(m4):
+    full = linear == LINEAR_DENSE or linear == LINEAR_BAND
+    band = linear == LINEAR_BAND
+    schur = linear == LINEAR_SCHUR
+    kl = (J.shape[1] - 1) // 3 if band else 0
+    if full:
+        for i in range(J.shape[0]):
+            for j in range(J.shape[1]):
                 J[i, j] = 0.0
     for k in range(n):
         model.mixed_block(k, mode[k], branch[k], par, tm, blk, dgam[k], coef[k], wk)
         o = 4 * k
-        if dense:
+        for i in range(16):
+            jb[k, i] = blk[i]
+        if schur:
+            for i in range(4):
+                J[0, 4 * k + i] = dgam[k, i]
+                J[0, 4 * n + 4 * k + i] = coef[k, i]
+        if full:
             for r in range(4):
                 for q in range(4):
-                    J[o + r, o + q] = blk[4 * r + q]
-        else:
-            for i in range(16):
-                jb[k, i] = blk[i]
-    if dense:
+                    _jadd(J, band, kl, o + r, o + q, blk[4 * r + q])
+    if full or schur:
         for r in range(n):
             crr = tm[TM_COS, r]
             cir = tm[TM_SIN, r]
             for p in range(indptr[r], indptr[r + 1]):
                 q = indices[p]
                 dtdg = model.tau_neighbour_derivative(crr, cir, tm[TM_COS, q], tm[TM_SIN, q])
+                if schur:
+                    J[0, 8 * n + p] = dtdg
+                    continue
                 for eq in range(4):
                     cf = coef[r, eq] * dtdg
                     if cf != 0.0:
                         for comp in range(4):
-                            J[4 * r + eq, 4 * q + comp] += cf * dgam[q, comp]
+                            _jadd(J, band, kl, 4 * r + eq, 4 * q + comp, cf * dgam[q, comp])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _schur_factor(jb, J, lub, pivb, LU, piv, indptr, indices):
+    """Factor ``mu I - J`` (one of the two Radau shifts, in ``lub``) through the graph
+    structure of the coupling, ``J = blockdiag(B_k) + Cf A Dg^T`` (``Cf``: the coefficients
+    ``d f_k / d tau_k``, ``Dg``: ``d gamma_q / d X_q``, ``A``: ``d tau_r / d gamma_q`` on the
+    edges): with ``M = mu I - blockdiag(B_k)`` (4x4 LUs ``lub``), ``u_k = M_k^{-1} Cf_k`` and
+    ``S_k = Dg_k . u_k``, the system reduces to the N x N system ``(I - A S) w = A Dg^T M^{-1}
+    b``, which has the graph's pattern and is LU-factorised in band storage (``O(N b^2)``).
+    ``LU`` (N, 4 + band_width(b)): ``u_k`` then the band factors."""
+    n = jb.shape[0]
+    kl = (LU.shape[1] - 5) // 3
+    S = np.empty(n, dtype=LU.dtype)
+    u = np.empty(4, dtype=LU.dtype)
+    for k in range(n):
+        for i in range(4):
+            u[i] = J[0, 4 * n + 4 * k + i]
+        solve4(lub[k], pivb[k], u, 0)
+        acc = 0.0 * u[0]
+        for i in range(4):
+            LU[k, i] = u[i]
+            acc += J[0, 4 * k + i] * u[i]
+        S[k] = acc
+    for r in range(n):
+        for j in range(4, LU.shape[1]):
+            LU[r, j] = 0.0
+        LU[r, 4 + kl] = 1.0
+        for p in range(indptr[r], indptr[r + 1]):
+            q = indices[p]
+            LU[r, 4 + q - r + kl] -= J[0, 8 * n + p] * S[q]
+    lu_band(LU[:, 4:], piv, kl)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _schur_solve(LU, piv, lub, pivb, b, J, indptr, indices):
+    """Solve ``(mu I - J) x = b`` in place with the factors of :func:`_schur_factor`."""
+    n = lub.shape[0]
+    kl = (LU.shape[1] - 5) // 3
+    for k in range(n):
+        solve4(lub[k], pivb[k], b, 4 * k)
+    g = np.empty(n, dtype=b.dtype)
+    for k in range(n):
+        acc = 0.0 * b[0]
+        for i in range(4):
+            acc += J[0, 4 * k + i] * b[4 * k + i]
+        g[k] = acc
+    w = np.empty(n, dtype=b.dtype)
+    for r in range(n):
+        acc = 0.0 * b[0]
+        for p in range(indptr[r], indptr[r + 1]):
+            acc += J[0, 8 * n + p] * g[indices[p]]
+        w[r] = acc
+    solve_band(LU[:, 4:], piv, kl, w)
+    for k in range(n):
+        for i in range(4):
+            b[4 * k + i] += w[k] * LU[k, i]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _factor_mixed(h, linear, J, jb, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb, indptr, indices):
+    """LU factors of ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J``: banded
+    (``LINEAR_BAND``), through the graph structure (``LINEAR_SCHUR``), dense or per 4x4 block
+    (:func:`._radau_kernels._factor`)."""
+    if linear == LINEAR_SCHUR:
+        radau._factor(h, False, J, jb, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb)
+        _schur_factor(jb, J, lub, pivb, LUr, pivr, indptr, indices)
+        _schur_factor(jb, J, luc, pivcb, LUc, pivc, indptr, indices)
+        return
+    if linear != LINEAR_BAND:
+        radau._factor(h, linear == LINEAR_DENSE, J, jb, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb)
+        return
+    mr = radau._MU_REAL / h
+    mc = radau._MU_COMPLEX / h
+    kl = (J.shape[1] - 1) // 3
+    for i in range(J.shape[0]):
+        for j in range(J.shape[1]):
+            LUr[i, j] = -J[i, j]
+            LUc[i, j] = -J[i, j]
+        LUr[i, kl] += mr
+        LUc[i, kl] += mc
+    lu_band(LUr, pivr, kl)
+    lu_band(LUc, pivc, kl)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _solve_mixed(linear, LU, piv, lub, pivb, b, J, indptr, indices):
+    """Solve with the factors of :func:`_factor_mixed` (real or complex ones)."""
+    if linear == LINEAR_SCHUR:
+        _schur_solve(LU, piv, lub, pivb, b, J, indptr, indices)
+    elif linear == LINEAR_BAND:
+        solve_band(LU, piv, (LU.shape[1] - 1) // 3, b)
+    elif linear == LINEAR_DENSE:
+        solve_dense(LU, piv, b)
+    else:
+        for k in range(lub.shape[0]):
+            solve4(lub[k], pivb[k], b, 4 * k)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -240,7 +365,7 @@ def _restart(
     tm,
     rtol,
     atol,
-    dense,
+    linear,
     J,
     jb,
     st,
@@ -251,7 +376,7 @@ def _restart(
 ):
     """A fresh solver at ``(t, y)``: ``f``, Jacobian, scipy's initial step (order 3), no
     step history, no LU.  Returns ``False`` if ``y`` is outside the domain."""
-    ok = mixed_eval(y, mode, branch, par, indptr, indices, f, tm, True, dense, J, jb)
+    ok = mixed_eval(y, mode, branch, par, indptr, indices, f, tm, True, linear, J, jb)
     ist[I_NFEV] += 1
     ist[I_NJEV] += 1
     if not ok:
@@ -270,7 +395,7 @@ def _restart(
     h0 = min(h0, interval)
     for i in range(m):
         yt[i] = y[i] + h0 * f[i]
-    ok1 = mixed_eval(yt, mode, branch, par, indptr, indices, ft, tmt, False, dense, J, jb)
+    ok1 = mixed_eval(yt, mode, branch, par, indptr, indices, ft, tmt, False, linear, J, jb)
     ist[I_NFEV] += 1
     d2 = 0.0
     for i in range(m):
@@ -334,7 +459,7 @@ def _collocation(
     par,
     indptr,
     indices,
-    dense,
+    linear,
     LUr,
     pivr,
     LUc,
@@ -374,7 +499,7 @@ def _collocation(
         for i in range(3):
             for q in range(m):
                 yt[q] = y[q] + Z[i, q]
-            ok = mixed_eval(yt, mode, branch, par, indptr, indices, F[i], tmt, False, dense, J, jb)
+            ok = mixed_eval(yt, mode, branch, par, indptr, indices, F[i], tmt, False, linear, J, jb)
             ist[I_NFEV] += 1
             if not ok:
                 finite = False
@@ -386,8 +511,8 @@ def _collocation(
             fre = TI[1, 0] * F[0, q] + TI[1, 1] * F[1, q] + TI[1, 2] * F[2, q]
             fim = TI[2, 0] * F[0, q] + TI[2, 1] * F[1, q] + TI[2, 2] * F[2, q]
             fc[q] = complex(fre, fim) - mc * complex(W[1, q], W[2, q])
-        radau._solve_r(dense, LUr, pivr, lub, pivb, fr)
-        radau._solve_c(dense, LUc, pivc, luc, pivcb, fc)
+        _solve_mixed(linear, LUr, pivr, lub, pivb, fr, J, indptr, indices)
+        _solve_mixed(linear, LUc, pivc, luc, pivcb, fc, J, indptr, indices)
         acc = 0.0
         for q in range(m):
             dW[0, q] = fr[q]
@@ -448,7 +573,7 @@ def advance_chart(
     Z,
     y_old,
     tm,
-    dense,
+    linear,
     J,
     jb,
     LUr,
@@ -504,7 +629,7 @@ def advance_chart(
         ist[I_LYAP_OK] = 1
         ist[I_STOP_AGENT] = -1
         ist[I_STARTED] = 1
-        mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, dense, J, jb)
+        mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, linear, J, jb)
         if buf_t.shape[0] < 1:
             ist[I_STATUS] = 5
             return 5
@@ -531,7 +656,7 @@ def advance_chart(
             tm,
             rtol,
             atol,
-            dense,
+            linear,
             J,
             jb,
             st,
@@ -595,7 +720,22 @@ def advance_chart(
             converged = False
             while not converged:
                 if not lu_ok:
-                    radau._factor(h, dense, J, jb, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb)
+                    _factor_mixed(
+                        h,
+                        linear,
+                        J,
+                        jb,
+                        LUr,
+                        pivr,
+                        LUc,
+                        pivc,
+                        lub,
+                        pivb,
+                        luc,
+                        pivcb,
+                        indptr,
+                        indices,
+                    )
                     ist[I_NLU] += 2
                     lu_ok = True
                 converged, n_iter, rate = _collocation(
@@ -609,7 +749,7 @@ def advance_chart(
                     par,
                     indptr,
                     indices,
-                    dense,
+                    linear,
                     LUr,
                     pivr,
                     LUc,
@@ -633,7 +773,7 @@ def advance_chart(
                 if not converged:
                     if current_jac:
                         break
-                    mixed_eval(y, mode, branch, par, indptr, indices, ft, tmt, True, dense, J, jb)
+                    mixed_eval(y, mode, branch, par, indptr, indices, ft, tmt, True, linear, J, jb)
                     ist[I_NJEV] += 1
                     current_jac = True
                     lu_ok = False
@@ -650,7 +790,7 @@ def advance_chart(
             okn = False
             if fin:
                 okn = mixed_eval(
-                    yn, mode, branch, par, indptr, indices, fn, tmn, False, dense, J, jb
+                    yn, mode, branch, par, indptr, indices, fn, tmn, False, linear, J, jb
                 )
             if not (fin and okn):
                 ist[I_N_REJ_BARRIER] += 1
@@ -659,20 +799,20 @@ def advance_chart(
                 rejected = True
                 continue
             radau.error_rhs(Zt, h, f, ZE, err)
-            radau._solve_r(dense, LUr, pivr, lub, pivb, err)
+            _solve_mixed(linear, LUr, pivr, lub, pivb, err, J, indptr, indices)
             error_norm = radau.scaled_rms(err, y, yn, rtol, atol, scale)
             safety = 0.9 * (2 * radau._NEWTON_MAXITER + 1) / (2 * radau._NEWTON_MAXITER + n_iter)
             if rejected and error_norm > 1.0:
                 for q in range(m):
                     yt[q] = y[q] + err[q]
                 ok2 = mixed_eval(
-                    yt, mode, branch, par, indptr, indices, ft, tmt, False, dense, J, jb
+                    yt, mode, branch, par, indptr, indices, ft, tmt, False, linear, J, jb
                 )
                 ist[I_NFEV] += 1
                 if ok2:
                     for q in range(m):
                         err[q] = ft[q] + ZE[q]
-                    radau._solve_r(dense, LUr, pivr, lub, pivb, err)
+                    _solve_mixed(linear, LUr, pivr, lub, pivb, err, J, indptr, indices)
                     acc = 0.0
                     for q in range(m):
                         acc += (err[q] / scale[q]) ** 2
@@ -703,7 +843,7 @@ def advance_chart(
         lu_ok = lu_ok and keep_lu
         ist[I_NFEV] += 1
         if recompute_jac:
-            mixed_eval(yn, mode, branch, par, indptr, indices, fn, tmn, True, dense, J, jb)
+            mixed_eval(yn, mode, branch, par, indptr, indices, fn, tmn, True, linear, J, jb)
             ist[I_NJEV] += 1
             current_jac = True
         else:
@@ -779,7 +919,7 @@ def advance_chart(
                     tm,
                     rtol,
                     atol,
-                    dense,
+                    linear,
                     J,
                     jb,
                     st,
@@ -809,7 +949,9 @@ def sample_terms(ys, smode, sbranch, par, indptr, indices, yo, gap, sB, slogD):
     J = np.empty((1, 1))
     jb = np.empty((1, 16))
     for i in range(ns):
-        mixed_eval(ys[i], smode[i], sbranch[i], par, indptr, indices, f, tm, False, False, J, jb)
+        mixed_eval(
+            ys[i], smode[i], sbranch[i], par, indptr, indices, f, tm, False, LINEAR_BLOCK, J, jb
+        )
         for k in range(n):
             o = 4 * k
             if smode[i, k]:

@@ -11,9 +11,12 @@ per-step diagnostics (log margins, speed ratio, geofence clearance accurate for 
 Same contract as the reference (:mod:`mobius_formation.engines.base`; ``info`` carries
 ``min_log_D_ratio``, ``step_log_D_ratio``, ``sample_gap``, ``sample_B``,
 ``sample_log_D_ratio``, ``sample_mixed``/``sample_mode``/``sample_branch``, ``final_modes``,
-``final_mixed_state`` and the switch log ``chart_switches``).  For ``4N <= DENSE_MAX`` the
-Newton matrices use the full Jacobian (dense LU, scipy's method); above, the block-diagonal
-part (inexact simplified Newton, ``O(N + |E|)`` per step), as ``radau-numba``.
+``final_mixed_state`` and the switch log ``chart_switches``).  The Newton matrices use the
+exact analytic Jacobian: dense LU for ``4N <= DENSE_MAX`` (scipy's method), above it 4x4
+block LUs and the Schur complement of the graph coupling, an N x N matrix with the graph's
+pattern factorised in band storage in reverse Cuthill-McKee order (``O(N b^2)`` per
+factorisation for a band of ``b`` agents; ``b = 2`` on rings), see ``linear`` of
+:func:`integrate_chart_numba`.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from . import _chart_kernels as chart_kernels
 from .base import EngineRun
 from .chart_radau import ENTER, LEAVE, LOG_FLOOR
 from .compiled import slots as sl
+from .compiled.linalg import band_width
 from .compiled.model import NT
 from .compiled.params import pack_params
 from .radau_numba import DENSE_MAX
@@ -42,6 +46,43 @@ __all__ = [
     "mixed_run_info",
     "warm_up",
 ]
+
+
+_LINEAR = {
+    "dense": chart_kernels.LINEAR_DENSE,
+    "band": chart_kernels.LINEAR_BAND,
+    "block": chart_kernels.LINEAR_BLOCK,
+    "schur": chart_kernels.LINEAR_SCHUR,
+}
+_JACOBIAN_TEXT = {
+    "dense": "analytic, full (dense LU)",
+    "band": "analytic, full (banded LU, reverse Cuthill-McKee order)",
+    "block": "analytic, block-diagonal 4x4 per agent (inexact Newton)",
+    "schur": "analytic, full (4x4 blocks + N x N Schur complement of the graph coupling, "
+    "banded LU in reverse Cuthill-McKee order)",
+}
+
+
+def band_order(indptr: np.ndarray, indices: np.ndarray):
+    """Reverse Cuthill-McKee order of the graph: ``(perm, indptr, indices, b)`` with the
+    CSR lists relabelled (new agent ``i`` is old agent ``perm[i]``) and ``b`` the largest
+    ``|i - j|`` over the edges (the band half-width in agents)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+    n = indptr.size - 1
+    adj = csr_matrix((np.ones(indices.size), indices, indptr), shape=(n, n))
+    perm = np.asarray(reverse_cuthill_mckee(adj, symmetric_mode=True), dtype=np.int64)
+    a = adj[perm][:, perm].tocsr()
+    a.sort_indices()
+    rows = np.repeat(np.arange(n), np.diff(a.indptr))
+    b = int(np.abs(rows - a.indices).max()) if a.indices.size else 0
+    return (
+        perm,
+        np.ascontiguousarray(a.indptr, dtype=np.int64),
+        np.ascontiguousarray(a.indices, dtype=np.int64),
+        b,
+    )
 
 
 def pack_chart_params(law: ControlLaw) -> np.ndarray:
@@ -109,22 +150,34 @@ def integrate_chart_numba(
     """Integrate with per-agent barrier charts, compiled (see the module docstring).
 
     Parameters are those of :func:`~mobius_formation.engines.chart_radau.integrate_chart`
-    plus ``linear`` (``"auto"``, ``"dense"``, ``"block"``, as ``radau-numba``) and ``chunk``
-    (accepted steps between returns to Python when ``progress``/``max_wall_time`` is given).
+    plus ``linear`` and ``chunk`` (accepted steps between returns to Python when
+    ``progress``/``max_wall_time`` is given).  ``linear`` chooses the Newton matrices:
+    ``"dense"`` (full Jacobian, dense LU, ``O(N^3)``), ``"band"`` (the same exact Jacobian,
+    agents reordered by reverse Cuthill-McKee so that the graph coupling lies in a band of
+    ``b`` agents, banded LU with partial pivoting, ``O(N b^2)``: ``b = 2`` on a ring),
+    ``"schur"`` (the same exact Jacobian through its structure: 4x4 block LUs plus the
+    N x N Schur complement of the graph coupling, which has the graph's pattern, banded in
+    the same order, ``O(N b^2)`` with a 16x smaller band: measured 3x faster than ``"band"``
+    on a 1,000-agent ring), ``"block"`` (4x4 diagonal blocks only: inexact Newton that
+    ignores the neighbour coupling, which is ``O(1/eps)`` for chart agents and makes Newton
+    fail near the barrier) or ``"auto"`` (dense for ``4N <= DENSE_MAX``, else schur).
     """
     wall0 = _time.perf_counter()
     n = y0.size // 4
     m = 4 * n
     Yt, mode, branch = mixed_initial_state(law, plane, y0, initial_modes)
     if linear == "auto":
-        dense = m <= DENSE_MAX
-    elif linear in ("dense", "block"):
-        dense = linear == "dense"
-    else:
-        raise ValueError(f"linear: expected 'auto', 'dense' or 'block', got {linear!r}")
+        linear = "dense" if m <= DENSE_MAX else "schur"
+    if linear not in _LINEAR:
+        raise ValueError(f"linear: expected 'auto', 'dense', 'band' or 'block', got {linear!r}")
+    lin = _LINEAR[linear]
     par = pack_chart_params(law)
     indptr = np.ascontiguousarray(law.graph.indptr, dtype=np.int64)
     indices = np.ascontiguousarray(law.graph.indices, dtype=np.int64)
+    perm = None
+    if lin in (chart_kernels.LINEAR_BAND, chart_kernels.LINEAR_SCHUR):  # undone on output
+        perm, indptr, indices, band = band_order(indptr, indices)
+        Yt, mode, branch = Yt[perm], mode[perm], branch[perm]
     ts = np.ascontiguousarray(t_samples, dtype=float)
     ns = ts.size
     y = np.ascontiguousarray(Yt.ravel())
@@ -141,13 +194,18 @@ def integrate_chart_numba(
     Z = np.zeros((3, m))
     y_old = np.zeros(m)
     tm = np.empty((NT, n))
-    md = m if dense else 1
-    nbk = 1 if dense else n
-    J = np.zeros((md, md))
+    md, mw = (1, 1) if lin == chart_kernels.LINEAR_BLOCK else (m, m)
+    if lin == chart_kernels.LINEAR_BAND:
+        mw = band_width(min(4 * band + 3, m - 1))
+    nbk = n if lin in (chart_kernels.LINEAR_BLOCK, chart_kernels.LINEAR_SCHUR) else 1
+    J = np.zeros((md, mw))
+    if lin == chart_kernels.LINEAR_SCHUR:  # J: d gamma/dX, d f/d tau, edge weights
+        md, mw = n, 4 + band_width(min(band, n - 1))
+        J = np.zeros((1, 8 * n + indices.size))
     jb = np.zeros((n, 16))
-    LUr = np.zeros((md, md))
+    LUr = np.zeros((md, mw))
     pivr = np.zeros(md, dtype=np.int64)
-    LUc = np.zeros((md, md), dtype=np.complex128)
+    LUc = np.zeros((md, mw), dtype=np.complex128)
     pivc = np.zeros(md, dtype=np.int64)
     lub = np.zeros((nbk, 16))
     pivb = np.zeros((nbk, 4), dtype=np.int64)
@@ -191,7 +249,7 @@ def integrate_chart_numba(
             Z,
             y_old,
             tm,
-            dense,
+            lin,
             J,
             jb,
             LUr,
@@ -226,6 +284,18 @@ def integrate_chart_numba(
         status = sl.STATUS_NAMES[int(code)]
     n_out = int(ist[sl.I_N_OUT])
     nb = int(ist[sl.I_NBUF])
+    if perm is not None:  # back to the caller's agent order
+        pos = np.argsort(perm)
+        ys = ys.reshape(ns, n, 4)[:, pos].reshape(ns, m)
+        smode, sbranch = smode[:, pos], sbranch[:, pos]
+        y = y.reshape(n, 4)[pos].ravel()
+        mode, branch = mode[pos], branch[pos]
+        sw_a = perm[sw_a]
+        for slot in (sl.I_MIN_D_AGENT, sl.I_MIN_CLR_AGENT, sl.I_STOP_AGENT):
+            if ist[slot] >= 0:
+                ist[slot] = perm[ist[slot]]
+        indptr = np.ascontiguousarray(law.graph.indptr, dtype=np.int64)
+        indices = np.ascontiguousarray(law.graph.indices, dtype=np.int64)
     # ------------------------------------------------------------------ samples
     ysm, smd, sbr = ys[:n_out], smode[:n_out], sbranch[:n_out]
     out, gaps, sB, slogD = mixed_samples(law, plane, par, indptr, indices, ysm, smd, sbr)
@@ -268,9 +338,8 @@ def integrate_chart_numba(
     )
     run.info.update(
         {
-            "jacobian": "analytic, full (dense LU)"
-            if dense
-            else "analytic, block-diagonal 4x4 per agent (inexact Newton)",
+            "jacobian": _JACOBIAN_TEXT[linear],
+            "linear": linear,
             "n_rejected_error": int(ist[sl.I_N_REJ_ERROR]),
             "n_newton_failures": int(ist[sl.I_N_NEWTON_FAIL]),
         }
@@ -344,6 +413,6 @@ def warm_up() -> float:
     # |E_k| = delta_T / 2, E_k perpendicular to the heading: inside the chart's domain
     rho = 1j * (0.5 * geom.delta_T - geom.sigma) * np.exp(1j * gam)
     y0 = np.column_stack([rho.real, rho.imag, np.full(3, 0.06), gam]).ravel()
-    for lin in ("dense", "block"):
+    for lin in ("dense", "band", "schur", "block"):
         integrate_chart_numba(law, "transformed", y0, np.array([0.0, 0.1]), linear=lin, enter=2.0)
     return _time.perf_counter() - t0

@@ -184,7 +184,7 @@ def integrate_multirate(
     sw_t, sw_a = np.empty(scap), np.zeros(scap, dtype=np.int64)
     sw_to, sw_d = np.zeros(scap, dtype=np.int64), np.empty(scap)
     t0 = float(ts[0])
-    ok = chart_kernels.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, False, J, jb)
+    ok = chart_kernels.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, 0, J, jb)
     if not ok:
         raise ValueError(
             "initial state is outside the barrier's domain (some D_k <= 0, "
@@ -203,7 +203,7 @@ def integrate_multirate(
         chart_kernels.switch_modes(
             t0, y, mode, branch, par, tm, enter, leave, True, sw_t, sw_a, sw_to, sw_d, ist
         )
-        chart_kernels.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, False, J, jb)
+        chart_kernels.mixed_eval(y, mode, branch, par, indptr, indices, f, tm, False, 0, J, jb)
     Y = y.reshape(n, 4).copy()
     MODE, BR = mode.copy(), branch.copy()
     HIST = np.full((n, 3), np.nan)
@@ -373,7 +373,7 @@ def integrate_multirate(
             buf_t = np.concatenate([buf_t, np.empty(buf_t.size)])
             buf_l = np.concatenate([buf_l, np.empty(buf_l.size)])
         yv = np.ascontiguousarray(Y.ravel())
-        chart_kernels.mixed_eval(yv, MODE, BR, par, indptr, indices, f, tm, False, False, J, jb)
+        chart_kernels.mixed_eval(yv, MODE, BR, par, indptr, indices, f, tm, False, 0, J, jb)
         chart_kernels.observe_mixed(t1, yv, MODE, BR, par, indptr, tm, rtol, st, ist, buf_t, buf_l)
         kw = int(np.argmin(dst[:, sl.A_MIN_LOG]))
         nb = ist[sl.I_NBUF] - 1

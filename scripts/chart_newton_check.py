@@ -1,0 +1,71 @@
+"""chart-numba's shared-step Newton on the three cases where the block-diagonal Newton failed.
+
+Runs, for each ``linear`` in ``--linear`` (default: schur band block): the 40-agent
+near-barrier ring at rtol 1e-11 (tests/conftest.near_barrier_swarm), a 24-agent ring at the
+paper's gains (balancing, random feasible start, seed 4) to T = 120 s, and
+``examples/swarm-ring-1000.toml``; prints status, steps, Newton failures, LU count and wall
+time.  ``--skip-1000`` leaves the 1,000-agent ring out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from conftest import near_barrier_swarm  # noqa: E402
+
+from mobius_formation import load_scenario  # noqa: E402
+from mobius_formation.control import ControlLaw, Gains  # noqa: E402
+from mobius_formation.engines.chart_numba import integrate_chart_numba, warm_up  # noqa: E402
+from mobius_formation.graphs import ring  # noqa: E402
+from mobius_formation.planes import physical_to_normalised_state  # noqa: E402
+from mobius_formation.problem import random_feasible_state  # noqa: E402
+
+
+def _cases(skip_1000: bool):
+    law, y0 = near_barrier_swarm()
+    yield "40-ring rtol 1e-11", law, "transformed", y0, np.linspace(0, 60, 7), 1e-11, 1e-14
+    base = load_scenario("paper-balancing")
+    g = base.gains
+    gains = Gains(g.s_d, g.delta_S, g.kappa1, g.kappa2, 0.04)
+    s0 = random_feasible_state(base.geometry, gains, 24, seed=4)
+    r, v, th = physical_to_normalised_state(base.geometry, s0.x, s0.y, s0.v, s0.theta)
+    y24 = np.column_stack([r.real, r.imag, v, th]).ravel()
+    law24 = ControlLaw(base.geometry, gains, ring(24))
+    yield "24-ring paper gains", law24, "original", y24, np.linspace(0, 120, 13), 1e-9, 1e-12
+    if not skip_1000:
+        p = load_scenario(ROOT / "examples" / "swarm-ring-1000.toml")
+        r0, v0, th0 = p.initial_normalised()
+        y1 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
+        ts = np.linspace(0, p.t_final, p.samples)
+        yield "swarm-ring-1000", p.law, "original", y1, ts, 1e-8, 1e-11
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--linear", nargs="*", default=["schur", "band", "block"])
+    ap.add_argument("--skip-1000", action="store_true")
+    args = ap.parse_args(argv)
+    print(f"compile/load: {warm_up():.1f} s")
+    for name, law, plane, y0, ts, rtol, atol in _cases(args.skip_1000):
+        for lin in args.linear:
+            w0 = time.perf_counter()
+            r = integrate_chart_numba(law, plane, y0, ts, rtol=rtol, atol=atol, linear=lin)
+            wall = time.perf_counter() - w0
+            print(
+                f"{name:20s} {lin:6s} {r.status:16s} steps {r.n_steps:6d} "
+                f"newton_fail {r.info['n_newton_failures']:5d} nlu {r.nlu:6d} {wall:7.2f} s "
+                f"{r.message}"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
