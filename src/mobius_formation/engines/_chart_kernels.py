@@ -383,33 +383,12 @@ def _restart(
         return False
     m = y.shape[0]
     interval = t_end - t
-    d0 = 0.0
-    d1 = 0.0
-    for i in range(m):
-        sc = atol + rtol * abs(y[i])
-        d0 += (y[i] / sc) ** 2
-        d1 += (f[i] / sc) ** 2
-    d0 = math.sqrt(d0 / m)
-    d1 = math.sqrt(d1 / m)
-    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-    h0 = min(h0, interval)
+    h0, d1 = radau.initial_step_probe(y, f, rtol, atol, interval)
     for i in range(m):
         yt[i] = y[i] + h0 * f[i]
     ok1 = mixed_eval(yt, mode, branch, par, indptr, indices, ft, tmt, False, linear, J, jb)
     ist[I_NFEV] += 1
-    d2 = 0.0
-    for i in range(m):
-        sc = atol + rtol * abs(y[i])
-        d2 += ((ft[i] - f[i]) / sc) ** 2
-    d2 = math.sqrt(d2 / m) / h0
-    if not ok1:
-        d2 = math.nan
-    if d1 <= 1e-15 and d2 <= 1e-15:
-        h1 = max(1e-6, h0 * 1e-3)
-    else:
-        mx = d2 if d2 > d1 else d1
-        h1 = (0.01 / mx) ** 0.25
-    st[S_H_ABS] = min(100.0 * h0, h1, interval)
+    st[S_H_ABS] = radau.initial_step_finish(y, f, ft, ok1, h0, d1, rtol, atol, interval)
     st[S_H_ABS_OLD] = math.nan
     st[S_RADAU_ERR_OLD] = math.nan
     st[S_NEWTON_TOL] = max(10.0 * radau._EPS / rtol, min(0.03, rtol**0.5))
@@ -482,14 +461,7 @@ def _collocation(
 ):
     """scipy's ``solve_collocation_system`` on the mixed system (cf. ``_radau_kernels``)."""
     m = y.shape[0]
-    mr = radau._MU_REAL / h
-    mc = radau._MU_COMPLEX / h
-    TI = radau._TI
-    T = radau._T
-    for i in range(3):
-        for q in range(m):
-            W[i, q] = TI[i, 0] * Z0[0, q] + TI[i, 1] * Z0[1, q] + TI[i, 2] * Z0[2, q]
-            Z[i, q] = Z0[i, q]
+    radau.collocation_start(Z0, W, Z)
     dW_norm_old = math.nan
     rate = math.nan
     converged = False
@@ -506,37 +478,14 @@ def _collocation(
                 break
         if not finite:
             break
-        for q in range(m):
-            fr[q] = TI[0, 0] * F[0, q] + TI[0, 1] * F[1, q] + TI[0, 2] * F[2, q] - mr * W[0, q]
-            fre = TI[1, 0] * F[0, q] + TI[1, 1] * F[1, q] + TI[1, 2] * F[2, q]
-            fim = TI[2, 0] * F[0, q] + TI[2, 1] * F[1, q] + TI[2, 2] * F[2, q]
-            fc[q] = complex(fre, fim) - mc * complex(W[1, q], W[2, q])
+        radau.collocation_residual(F, W, h, fr, fc)
         _solve_mixed(linear, LUr, pivr, lub, pivb, fr, J, indptr, indices)
         _solve_mixed(linear, LUc, pivc, luc, pivcb, fc, J, indptr, indices)
-        acc = 0.0
-        for q in range(m):
-            dW[0, q] = fr[q]
-            dW[1, q] = fc[q].real
-            dW[2, q] = fc[q].imag
-            s = scale[q]
-            acc += (fr[q] / s) ** 2 + (fc[q].real / s) ** 2 + (fc[q].imag / s) ** 2
-        dW_norm = math.sqrt(acc / (3 * m))
-        if not math.isnan(dW_norm_old):
-            rate = dW_norm / dW_norm_old
-        if not math.isnan(rate) and (
-            rate >= 1.0 or rate ** (radau._NEWTON_MAXITER - k) / (1.0 - rate) * dW_norm > tol
-        ):
-            break
-        if not math.isfinite(dW_norm):
-            break
-        for i in range(3):
-            for q in range(m):
-                W[i, q] += dW[i, q]
-        for i in range(3):
-            for q in range(m):
-                Z[i, q] = T[i, 0] * W[0, q] + T[i, 1] * W[1, q] + T[i, 2] * W[2, q]
-        if dW_norm == 0.0 or (not math.isnan(rate) and rate / (1.0 - rate) * dW_norm < tol):
-            converged = True
+        code, dW_norm, rate = radau.collocation_update(
+            fr, fc, scale, dW, W, Z, dW_norm_old, rate, k, tol
+        )
+        if code != 0:
+            converged = code == 1
             break
         dW_norm_old = dW_norm
     return converged, k + 1, rate

@@ -146,33 +146,12 @@ def _initial_step(
     wk,
 ):
     """scipy's ``select_initial_step`` (order 3) for one agent."""
-    d0 = 0.0
-    d1 = 0.0
-    for i in range(4):
-        sc = atol + rtol * abs(y[i])
-        d0 += (y[i] / sc) ** 2
-        d1 += (f[i] / sc) ** 2
-    d0 = math.sqrt(d0 / 4)
-    d1 = math.sqrt(d1 / 4)
     interval = t_end - t
-    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-    h0 = min(h0, interval)
+    h0, d1 = radau.initial_step_probe(y, f, rtol, atol, interval)
     for i in range(4):
         yt[i] = y[i] + h0 * f[i]
     ok1 = _ev(t + h0, yt, mk, c, par, deg, t0, H, xn, bw, snr, sni, ft, tmt, False, blk, dg, cf, wk)
-    d2 = 0.0
-    for i in range(4):
-        sc = atol + rtol * abs(y[i])
-        d2 += ((ft[i] - f[i]) / sc) ** 2
-    d2 = math.sqrt(d2 / 4) / h0
-    if not ok1:
-        d2 = math.nan
-    if d1 <= 1e-15 and d2 <= 1e-15:
-        h1 = max(1e-6, h0 * 1e-3)
-    else:
-        mx = d2 if d2 > d1 else d1
-        h1 = (0.01 / mx) ** 0.25
-    return min(100.0 * h0, h1, interval)
+    return radau.initial_step_finish(y, f, ft, ok1, h0, d1, rtol, atol, interval)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -227,14 +206,7 @@ def _collocation4(
     k,
 ):
     """scipy's ``solve_collocation_system`` for one agent (stage times ``t + c_i h``)."""
-    mr = radau._MU_REAL / h
-    mc = radau._MU_COMPLEX / h
-    TI = radau._TI
-    T = radau._T
-    for i in range(3):
-        for q in range(4):
-            W[i, q] = TI[i, 0] * Z0[0, q] + TI[i, 1] * Z0[1, q] + TI[i, 2] * Z0[2, q]
-            Z[i, q] = Z0[i, q]
+    radau.collocation_start(Z0, W, Z)
     dW_norm_old = math.nan
     rate = math.nan
     converged = False
@@ -271,37 +243,14 @@ def _collocation4(
                 break
         if not finite:
             break
-        for q in range(4):
-            fr[q] = TI[0, 0] * F[0, q] + TI[0, 1] * F[1, q] + TI[0, 2] * F[2, q] - mr * W[0, q]
-            fre = TI[1, 0] * F[0, q] + TI[1, 1] * F[1, q] + TI[1, 2] * F[2, q]
-            fim = TI[2, 0] * F[0, q] + TI[2, 1] * F[1, q] + TI[2, 2] * F[2, q]
-            fc[q] = complex(fre, fim) - mc * complex(W[1, q], W[2, q])
+        radau.collocation_residual(F, W, h, fr, fc)
         solve4(lur, pivr, fr, 0)
         solve4(luc, pivc, fc, 0)
-        acc = 0.0
-        for q in range(4):
-            dW[0, q] = fr[q]
-            dW[1, q] = fc[q].real
-            dW[2, q] = fc[q].imag
-            s = scale[q]
-            acc += (fr[q] / s) ** 2 + (fc[q].real / s) ** 2 + (fc[q].imag / s) ** 2
-        dW_norm = math.sqrt(acc / 12.0)
-        if not math.isnan(dW_norm_old):
-            rate = dW_norm / dW_norm_old
-        if not math.isnan(rate) and (
-            rate >= 1.0 or rate ** (radau._NEWTON_MAXITER - it) / (1.0 - rate) * dW_norm > tol
-        ):
-            break
-        if not math.isfinite(dW_norm):
-            break
-        for i in range(3):
-            for q in range(4):
-                W[i, q] += dW[i, q]
-        for i in range(3):
-            for q in range(4):
-                Z[i, q] = T[i, 0] * W[0, q] + T[i, 1] * W[1, q] + T[i, 2] * W[2, q]
-        if dW_norm == 0.0 or (not math.isnan(rate) and rate / (1.0 - rate) * dW_norm < tol):
-            converged = True
+        code, dW_norm, rate = radau.collocation_update(
+            fr, fc, scale, dW, W, Z, dW_norm_old, rate, it, tol
+        )
+        if code != 0:
+            converged = code == 1
             break
         dW_norm_old = dW_norm
     return converged, it + 1, rate

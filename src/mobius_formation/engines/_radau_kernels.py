@@ -263,6 +263,98 @@ def accepted_factor(n_iter, rate, h_abs, h_abs_old, error_norm, err_old, safety)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def collocation_start(Z0, W, Z):
+    """Newton's start on the collocation system: ``Z = Z0``, ``W = T^{-1} Z0``."""
+    for i in range(3):
+        for q in range(Z0.shape[1]):
+            W[i, q] = _TI[i, 0] * Z0[0, q] + _TI[i, 1] * Z0[1, q] + _TI[i, 2] * Z0[2, q]
+            Z[i, q] = Z0[i, q]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def collocation_residual(F, W, h, fr, fc):
+    """Right-hand sides of the real and complex Newton systems from the stage derivatives
+    ``F`` (3, m) (scipy's ``solve_collocation_system``)."""
+    mr = _MU_REAL / h
+    mc = _MU_COMPLEX / h
+    for q in range(F.shape[1]):
+        fr[q] = _TI[0, 0] * F[0, q] + _TI[0, 1] * F[1, q] + _TI[0, 2] * F[2, q] - mr * W[0, q]
+        fre = _TI[1, 0] * F[0, q] + _TI[1, 1] * F[1, q] + _TI[1, 2] * F[2, q]
+        fim = _TI[2, 0] * F[0, q] + _TI[2, 1] * F[1, q] + _TI[2, 2] * F[2, q]
+        fc[q] = complex(fre, fim) - mc * complex(W[1, q], W[2, q])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def collocation_update(fr, fc, scale, dW, W, Z, dW_norm_old, rate, k, tol):
+    """One Newton update from the solved increments ``fr``, ``fc``: scipy's convergence-rate
+    test and iteration limit.  Returns ``(code, dW_norm, rate)``; ``code`` 1: converged,
+    -1: diverging or not finite (stop), 0: go on."""
+    m = fr.shape[0]
+    acc = 0.0
+    for q in range(m):
+        dW[0, q] = fr[q]
+        dW[1, q] = fc[q].real
+        dW[2, q] = fc[q].imag
+        s = scale[q]
+        acc += (fr[q] / s) ** 2 + (fc[q].real / s) ** 2 + (fc[q].imag / s) ** 2
+    dW_norm = math.sqrt(acc / (3 * m))
+    if not math.isnan(dW_norm_old):
+        rate = dW_norm / dW_norm_old
+    if not math.isnan(rate) and (
+        rate >= 1.0 or rate ** (_NEWTON_MAXITER - k) / (1.0 - rate) * dW_norm > tol
+    ):
+        return -1, dW_norm, rate
+    if not math.isfinite(dW_norm):
+        return -1, dW_norm, rate
+    for i in range(3):
+        for q in range(m):
+            W[i, q] += dW[i, q]
+    for i in range(3):
+        for q in range(m):
+            Z[i, q] = _T[i, 0] * W[0, q] + _T[i, 1] * W[1, q] + _T[i, 2] * W[2, q]
+    if dW_norm == 0.0 or (not math.isnan(rate) and rate / (1.0 - rate) * dW_norm < tol):
+        return 1, dW_norm, rate
+    return 0, dW_norm, rate
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def initial_step_probe(y, f, rtol, atol, interval):
+    """scipy's ``select_initial_step`` (order 3), first half: ``(h0, d1)``; the caller then
+    evaluates ``f`` at ``y + h0 f`` (domain-checked) and calls :func:`initial_step_finish`."""
+    m = y.shape[0]
+    d0 = 0.0
+    d1 = 0.0
+    for i in range(m):
+        sc = atol + rtol * abs(y[i])
+        d0 += (y[i] / sc) ** 2
+        d1 += (f[i] / sc) ** 2
+    d0 = math.sqrt(d0 / m)
+    d1 = math.sqrt(d1 / m)
+    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    return min(h0, interval), d1
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def initial_step_finish(y, f, ft, ok1, h0, d1, rtol, atol, interval):
+    """scipy's ``select_initial_step``, second half (``ft = f(y + h0 f)``, ``ok1``: that state
+    is inside the domain)."""
+    m = y.shape[0]
+    d2 = 0.0
+    for i in range(m):
+        sc = atol + rtol * abs(y[i])
+        d2 += ((ft[i] - f[i]) / sc) ** 2
+    d2 = math.sqrt(d2 / m) / h0
+    if not ok1:
+        d2 = math.nan
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        mx = d2 if d2 > d1 else d1
+        h1 = (0.01 / mx) ** 0.25
+    return min(100.0 * h0, h1, interval)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _collocation(
     y,
     h,
@@ -295,12 +387,7 @@ def _collocation(
     """scipy's ``solve_collocation_system``.  ``Z`` receives the solution.
     Returns ``(converged, n_iter, rate)`` (``rate`` NaN when undefined)."""
     m = y.shape[0]
-    mr = _MU_REAL / h
-    mc = _MU_COMPLEX / h
-    for i in range(3):
-        for q in range(m):
-            W[i, q] = _TI[i, 0] * Z0[0, q] + _TI[i, 1] * Z0[1, q] + _TI[i, 2] * Z0[2, q]
-            Z[i, q] = Z0[i, q]
+    collocation_start(Z0, W, Z)
     dW_norm_old = math.nan
     rate = math.nan
     converged = False
@@ -317,37 +404,12 @@ def _collocation(
                 break
         if not finite:
             break
-        for q in range(m):
-            fr[q] = _TI[0, 0] * F[0, q] + _TI[0, 1] * F[1, q] + _TI[0, 2] * F[2, q] - mr * W[0, q]
-            fre = _TI[1, 0] * F[0, q] + _TI[1, 1] * F[1, q] + _TI[1, 2] * F[2, q]
-            fim = _TI[2, 0] * F[0, q] + _TI[2, 1] * F[1, q] + _TI[2, 2] * F[2, q]
-            fc[q] = complex(fre, fim) - mc * complex(W[1, q], W[2, q])
+        collocation_residual(F, W, h, fr, fc)
         _solve_r(dense, LUr, pivr, lub, pivb, fr)
         _solve_c(dense, LUc, pivc, luc, pivcb, fc)
-        acc = 0.0
-        for q in range(m):
-            dW[0, q] = fr[q]
-            dW[1, q] = fc[q].real
-            dW[2, q] = fc[q].imag
-            s = scale[q]
-            acc += (fr[q] / s) ** 2 + (fc[q].real / s) ** 2 + (fc[q].imag / s) ** 2
-        dW_norm = math.sqrt(acc / (3 * m))
-        if not math.isnan(dW_norm_old):
-            rate = dW_norm / dW_norm_old
-        if not math.isnan(rate) and (
-            rate >= 1.0 or rate ** (_NEWTON_MAXITER - k) / (1.0 - rate) * dW_norm > tol
-        ):
-            break
-        if not math.isfinite(dW_norm):
-            break
-        for i in range(3):
-            for q in range(m):
-                W[i, q] += dW[i, q]
-        for i in range(3):
-            for q in range(m):
-                Z[i, q] = _T[i, 0] * W[0, q] + _T[i, 1] * W[1, q] + _T[i, 2] * W[2, q]
-        if dW_norm == 0.0 or (not math.isnan(rate) and rate / (1.0 - rate) * dW_norm < tol):
-            converged = True
+        code, dW_norm, rate = collocation_update(fr, fc, scale, dW, W, Z, dW_norm_old, rate, k, tol)
+        if code != 0:
+            converged = code == 1
             break
         dW_norm_old = dW_norm
     return converged, k + 1, rate
@@ -390,33 +452,12 @@ def _start(
         assemble_dense_jacobian(jac, indptr, indices, par, J)
     shared_step.start_observation(y, par, indptr, aux, rtol, st, ist, ys, buf_t, buf_d)
     m = y.shape[0]
-    d0 = 0.0
-    d1 = 0.0
-    for i in range(m):
-        sc = atol + rtol * abs(y[i])
-        d0 += (y[i] / sc) ** 2
-        d1 += (f[i] / sc) ** 2
-    d0 = math.sqrt(d0 / m)
-    d1 = math.sqrt(d1 / m)
-    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-    h0 = min(h0, t_end)
+    h0, d1 = initial_step_probe(y, f, rtol, atol, t_end)
     for i in range(m):
         yt[i] = y[i] + h0 * f[i]
     ok1 = shared_step.eval_rhs(yt, par, indptr, indices, ft, jn, False, auxt)
     ist[I_NFEV] += 1
-    d2 = 0.0
-    for i in range(m):
-        sc = atol + rtol * abs(y[i])
-        d2 += ((ft[i] - f[i]) / sc) ** 2
-    d2 = math.sqrt(d2 / m) / h0
-    if not ok1:
-        d2 = math.nan
-    if d1 <= 1e-15 and d2 <= 1e-15:
-        h1 = max(1e-6, h0 * 1e-3)
-    else:
-        mx = d2 if d2 > d1 else d1
-        h1 = (0.01 / mx) ** 0.25
-    st[S_H_ABS] = min(100.0 * h0, h1, t_end)
+    st[S_H_ABS] = initial_step_finish(y, f, ft, ok1, h0, d1, rtol, atol, t_end)
     st[S_H_ABS_OLD] = math.nan
     st[S_RADAU_ERR_OLD] = math.nan
     st[S_NEWTON_TOL] = max(10.0 * _EPS / rtol, min(0.03, rtol**0.5))
