@@ -17,6 +17,7 @@ import numpy as np
 
 from .control import ControlLaw, Gains
 from .engines import _kernels as kn
+from .engines.compiled.params import pack_params
 from .geometry import Geometry
 from .graphs import Graph
 
@@ -55,7 +56,7 @@ class RealtimeController:
         law = ControlLaw(geometry, gains, graph)
         self.law = law
         self.n = graph.n
-        self._par = kn.pack_params(law, "original")
+        self._par = pack_params(law, "original")
         self._indptr = np.ascontiguousarray(graph.indptr, dtype=np.int64)
         self._indices = np.ascontiguousarray(graph.indices, dtype=np.int64)
         n = self.n
