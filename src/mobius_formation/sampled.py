@@ -296,7 +296,9 @@ def sampled_batch(
             fleet_t += h
             if j < substeps - 1:
                 with np.errstate(all="ignore"):
-                    D, _ = measure(x, y, fv, yaw, alive)
+                    # as the pre-flight: the speed barrier on the controller's speed state, D_k
+                    # and the fence on the pose
+                    D, _ = measure(x, y, v_state, yaw, alive)
                 hit = alive & ~(D > 0.0)
                 crossed[hit] = t + (j + 1) * h
                 alive &= ~hit
