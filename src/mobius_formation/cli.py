@@ -226,11 +226,14 @@ def run(
     )
     try:
         res = simulate(problem, **sim_kw)
-        if tolerance_check:
-            tight = dict(sim_kw, rtol=sim_kw["rtol"] / 10, atol=sim_kw["atol"] / 10)
-            res.tolerance_check = compare_runs(res, simulate(problem, **tight))
     except ValueError as exc:
         _err(f"error: {exc}")
+    if tolerance_check:
+        tight = dict(sim_kw, rtol=sim_kw["rtol"] / 10, atol=sim_kw["atol"] / 10)
+        try:
+            res.tolerance_check = compare_runs(res, simulate(problem, **tight))
+        except ValueError as exc:  # the first run is kept whatever the rerun does
+            res.tolerance_check = {"error": str(exc), "rtol": [sim_kw["rtol"], tight["rtol"]]}
     try:
         paths = write_results(res, out, overwrite=overwrite)
     except OSError as exc:
@@ -262,8 +265,10 @@ def run(
     )
     typer.echo(f"  final |q|              {d.final_order_parameter:.6f}")
     typer.echo(f"  final orbit error      {d.final_max_orbit_error_m:.4g} m")
-    if res.tolerance_check is not None:
-        tc = res.tolerance_check
+    tc = res.tolerance_check
+    if tc is not None and "error" in tc:
+        typer.echo(f"  tolerance check        rerun failed: {tc['error']}")
+    elif tc is not None:
         typer.echo(
             f"  tolerance check        rtol {tc['rtol'][0]:g} vs {tc['rtol'][1]:g}: final "
             f"positions differ by {tc['final_position_difference_m']:.3g} m (max over the run "
