@@ -32,7 +32,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--robot", default="khepera4")
-    ap.add_argument("--limit", type=int, default=None, help="only the first this many sets")
+    ap.add_argument("--limit", type=int, default=None, help="stop before this start set")
+    ap.add_argument("--first", type=int, default=0, help="begin with this start set")
     a = ap.parse_args()
     prob = load_scenario(a.scenario)
     profile = get_profile(a.robot)
@@ -44,7 +45,7 @@ def main() -> int:
     target = 1.0 if g.K < 0 else 0.0
     go, body, ttc = [], [], []
     B = ss.count if a.limit is None else min(a.limit, ss.count)
-    for b in range(B):
+    for b in range(a.first, B):
         v = g.s_d * geom.orbit_radius / np.abs(geom.f_prime(geom.to_normalised(x[b] + 1j * y[b])))
         pb = prob.replace(initial=InitialState(x[b], y[b], v, th[b]))
         rep = preflight(pb, pf_profile, a.rate)
@@ -67,7 +68,7 @@ def main() -> int:
         )
     ttc_a = np.array(ttc)
     print(
-        f"{sum(go)} of {B} GO; worst body clearance {min(body):.4f} m; time to converge: "
+        f"{sum(go)} of {len(go)} GO; worst body clearance {min(body):.4f} m; time to converge: "
         f"worst {np.nanmax(ttc_a) if np.isfinite(ttc_a).any() else float('nan'):.2f} s, "
         f"median {np.nanmedian(ttc_a):.2f} s, not converged {int(np.isnan(ttc_a).sum())}"
     )
