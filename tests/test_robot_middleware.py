@@ -577,15 +577,18 @@ def test_second_controller_is_refused_and_a_rogue_writer_stops_all(ros2_env, tmp
 
     mw = ros2_env
     ra, rb = tmp_path / "ra", tmp_path / "rb"
+    # the robots' poses go dark after 0.5 s: A keeps running (robots stopped by its watchdog)
+    # however long the second controller takes to start on a loaded machine
+    dark = [a for n in NAMES for a in ("--blackout", f"{n}:0.5:1000")]
     fleet = _cli(mw, "fleet-sim", "paper-experiment", "--log", str(tmp_path / "fleet.json"),
-                 log=tmp_path / "fleet.out")  # fmt: skip
+                 *dark, log=tmp_path / "fleet.out")  # fmt: skip
     dp = None
     try:
         a = _cli(mw, "robots", "paper-experiment", "--force", "--record", str(ra), "--wait", "60",
                  log=tmp_path / "a.out")  # fmt: skip
         _wait_for(tmp_path / "a.out", "controller running", a)
-        b = _cli(mw, "robots", "paper-experiment", "--force", "--record", str(rb), "--wait", "60",
-                 log=tmp_path / "b.out")  # fmt: skip
+        b = _cli(mw, "robots", "paper-experiment", "--duration", "1", "--record", str(rb),
+                 "--wait", "60", log=tmp_path / "b.out")  # fmt: skip
         rcb = b.wait(120)
         outb = (tmp_path / "b.out").read_text()
         assert rcb == 6, outb[-2000:]
@@ -595,8 +598,12 @@ def test_second_controller_is_refused_and_a_rogue_writer_stops_all(ros2_env, tmp
         assert a.poll() is None, (tmp_path / "a.out").read_text()[-2000:]
         dp = _dds(mw, monkeypatch)
         rogue = DataWriter(dp, Topic(dp, ros2_topic("/k3/cmd_vel"), Twist_))
-        rogue.write(Twist_(linear=Vector3_(0.05, 0.0, 0.0), angular=Vector3_(0.0, 0.0, 0.0)))
-        rca = a.wait(60)
+        t_end = time.monotonic() + 60  # a rogue controller publishes at 20 Hz until A stops
+        while a.poll() is None and time.monotonic() < t_end:
+            rogue.write(Twist_(linear=Vector3_(0.05, 0.0, 0.0), angular=Vector3_(0.0, 0.0, 0.0)))
+            time.sleep(0.05)
+        del rogue
+        rca = a.wait(30)
         time.sleep(1.0)
     finally:
         if dp is not None:
@@ -609,6 +616,10 @@ def test_second_controller_is_refused_and_a_rogue_writer_stops_all(ros2_env, tmp
     assert "while running" in run["message"]
     assert [e for e in _events(ra) if e["kind"] == "conflict"]
     log = json.loads((tmp_path / "fleet.json").read_text())
-    for c in log["commands"]:
-        assert np.all(np.array(c)[-5:, 1:] == 0.0)
+    for k in (0, 1, 3):
+        assert np.all(np.array(log["commands"][k])[-5:, 1:] == 0.0)
+    # k3 also got the rogue's twists (which this controller cannot stop): A's are zeros
+    c3 = np.array(log["commands"][2])
+    late = c3[c3[:, 0] > 1.0, 1:]
+    assert np.all((late == 0.0).all(axis=1) | np.isclose(late, [0.05, 0.0]).all(axis=1))
     assert (ra / "bag").exists() and (ra / "results").exists()
