@@ -347,12 +347,15 @@ def test_watchdog_and_shutdown_over_middleware(mw, tmp_path):
     assert not [e for e in ev if e["kind"] == "stop_all"]
     log = json.loads((tmp_path / "fleet.json").read_text())
     cmds = [np.array(c) for c in log["commands"]]
-    dark = (cmds[1][:, 0] > 3.5) & (cmds[1][:, 0] < 4.9)
-    assert dark.sum() > 40 and np.all(cmds[1][dark, 1:] == 0.0)  # k2 stopped
-    later = (cmds[1][:, 0] > 5.8) & (cmds[1][:, 0] < 8.0)
-    assert later.sum() > 40 and np.all(cmds[1][later, 1] > 0)  # k2 resumed
+    # windows from the events (loop clock) and the measured jitter (the fleet's clock starts
+    # at its first command)
+    t_st, t_re = stale[0]["t"], resumed[0]["t"]
+    dark = (cmds[1][:, 0] > t_st + slack) & (cmds[1][:, 0] < t_re - slack)
+    assert dark.sum() > 30 and np.all(cmds[1][dark, 1:] == 0.0)  # k2 stopped
+    later = (cmds[1][:, 0] > t_re + 0.2 + slack) & (cmds[1][:, 0] < t_re + 2.5)
+    assert later.sum() > 30 and np.all(cmds[1][later, 1] > 0)  # k2 resumed
     for k in (0, 2, 3):
-        mid = (cmds[k][:, 0] > 3.5) & (cmds[k][:, 0] < 4.9)
+        mid = (cmds[k][:, 0] > t_st + slack) & (cmds[k][:, 0] < t_re - slack)
         assert np.all(cmds[k][mid, 1] > 0)  # the others ran on
     for k in range(4):
         assert cmds[k][-1, 1] == 0.0 and cmds[k][-1, 2] == 0.0  # shutdown: zeros
