@@ -66,11 +66,13 @@ def test_small_search_consistent(tmp_path):
     ss = StartSets.parse("random:2", base.n, 4)
     margin = 0.05
     res = tune(
-        base, KHEPERA4, ss, margin=margin, rate_hz=20.0, horizon=40.0, trials=5, substeps=2, seed=1
+        base, KHEPERA4, ss, margin=margin, rate_hz=20.0, horizon=60.0, trials=5, substeps=2, seed=1
     )
     df = res.trials
     assert len(df) == 5
-    assert res.best is not None  # the scenario's own gains (trial 0) converge by ~37 s
+    # the scenario's own gains (trial 0) converge by ~37 s; the verdict needs the bounds to hold
+    # for one orbit period (2 pi / 0.4 = 15.7 s) after that, hence the 60-s horizon
+    assert res.best is not None
     # feasibility recomputed from the reported worst cases
     ok = (
         (df["min_body_clearance_m"] >= margin)
@@ -100,7 +102,7 @@ def test_small_search_consistent(tmp_path):
         assert rep.summary["min_fence_clearance_m"] == pytest.approx(
             o.min_fence_clearance_m[b], rel=1e-6, abs=1e-9
         )
-    assert res.best_eval["worst_time_to_converge"] <= 40.0
+    assert res.best_eval["worst_time_to_converge"] <= 60.0 - 2 * np.pi / 0.4
     assert res.best_eval["min_body_clearance_m"] >= margin
     data = tuned_scenario(_SMALL, res.best, ss, res.info)
     back = load_scenario(write_scenario(data, tmp_path / "tuned.toml"))
