@@ -96,3 +96,56 @@ def test_speed_bound_is_continuous_in_the_offset():
         rates.append(orbit_speed_range(p)[1])
     assert all(a > b for a, b in zip(rates, rates[1:], strict=False))
     assert rates[-1] < ORBIT_RATE_MAX and math.isfinite(rates[0])
+
+
+BAND = 1e-6
+
+
+@pytest.mark.parametrize("offset", [1e-11, 1e-9, 1e-7])
+def test_a_concentric_band_treats_near_offsets_as_concentric_conservatively(tmp_path, offset):
+    """``geometry.concentric_tol``: offsets inside the band use the identity map with the
+    boundary shrunk by the offset (closed form ``delta_T = mu - lambda - 1``), the gains then
+    mean ``r_d s_d`` m/s, ``check`` says so in a warning, and a run stays inside the TRUE
+    fence (its clearance measured from the physical circle, not the shrunk one)."""
+    text = TEMPLATE.format(offset=offset, mu=MU).replace(
+        "fence_radius", f"concentric_tol = {BAND!r}\nfence_radius"
+    )
+    f = tmp_path / "band.toml"
+    f.write_text(text)
+    p = load_scenario(f)
+    g = p.geometry
+    assert g.concentric and g.concentric_offset == pytest.approx(offset, rel=1e-12)
+    assert g.delta_T == pytest.approx(MU - offset - 1.0, rel=1e-12)
+    assert orbit_speed_range(p) == pytest.approx((0.06, 0.06))
+    rep = check_feasibility(p)
+    assert rep.ok, rep.violations
+    assert any(w.startswith("geometry.concentric_tol:") and "shrunk" in w for w in rep.warnings)
+    from mobius_formation import simulate
+
+    res = simulate(p, progress=False)
+    assert res.success
+    true_clear = MU - abs(res.x + 1j * res.y - complex(offset, 0.0))  # true C' (r_d = 1)
+    assert true_clear.min() > 0
+
+
+def test_offsets_beyond_the_band_keep_the_moebius_map(tmp_path):
+    text = TEMPLATE.format(offset=1e-3, mu=MU).replace(
+        "fence_radius", f"concentric_tol = {BAND!r}\nfence_radius"
+    )
+    f = tmp_path / "beyond.toml"
+    f.write_text(text)
+    g = load_scenario(f).geometry
+    assert not g.concentric and g.alpha == pytest.approx(1e-3 / (MU * MU - 1.0), rel=1e-3)
+
+
+@pytest.mark.parametrize("bad", [-1e-9, 0.5])
+def test_concentric_tol_out_of_range_names_the_field(tmp_path, bad):
+    from mobius_formation.scenario import ScenarioError
+
+    text = TEMPLATE.format(offset=1e-9, mu=MU).replace(
+        "fence_radius", f"concentric_tol = {bad!r}\nfence_radius"
+    )
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ScenarioError, match="geometry.concentric_tol"):
+        load_scenario(f)

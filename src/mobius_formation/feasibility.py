@@ -456,6 +456,14 @@ def check_feasibility(problem: Problem) -> FeasibilityReport:
         )
     if gains_ok:  # outside GAIN_RANGE the linearisation overflows (its violation says so)
         warnings += gains_scaling(problem)["warnings"]
+    if geom.concentric and geom.concentric_offset > 0.0:
+        warnings.append(
+            "geometry.concentric_tol: the centres are "
+            f"{geom.concentric_offset * geom.orbit_radius:.3g} m apart "
+            f"(<= {geom.concentric_tol:g} r_d), treated as concentric: the identity map "
+            f"with the boundary radius {'shrunk' if geom.nesting == 'geofence' else 'grown'} by "
+            "that offset, so the barrier still holds for the true boundary"
+        )
     V0 = None
     bounds = None
     if gains_ok and all(a["feasible"] for a in agents):

@@ -147,8 +147,19 @@ class Geometry:
         Rotation of the normalised frame [rad].
     lam, mu : float
         ``lambda`` and ``mu`` of Lemma ``lem_mapping_of_circles``.
+    concentric_tol : float
+        Centre offsets up to ``concentric_tol * r_d`` are treated as concentric (the identity
+        map), conservatively: the boundary radius is shrunk (geofence) or grown (keep-out
+        disc) by the offset, so the concentric barrier still keeps every agent on the
+        permitted side of the true ``C'``.  Default :data:`CONCENTRIC_TOL`; at most 0.1.
+        Just above the band the small root ``alpha ~ lambda / (mu^2 - 1)`` makes the
+        transformed-plane gains mean physical speeds ``1/|alpha|`` times larger (see
+        ``feasibility.ORBIT_RATE_MAX``), so a band such as ``1e-6`` turns a trap into a
+        near-lossless identity.
     concentric : bool
-        ``True`` when ``lambda == 0``; the map is then the identity.
+        ``True`` when ``lambda <= concentric_tol``; the map is then the identity.
+    concentric_offset : float
+        The normalised centre offset ``lambda`` that was treated as concentric (0 if none).
     alpha_small, alpha_large : float or None
         Both roots (``None`` when concentric).
     alpha : float or None
@@ -173,7 +184,9 @@ class Geometry:
     fence_radius: float
     root: Root = "small"
     direction: Direction = "ccw"
+    concentric_tol: float = CONCENTRIC_TOL
     phi0: float = field(init=False)
+    concentric_offset: float = field(init=False)
     lam: float = field(init=False)
     mu: float = field(init=False)
     concentric: bool = field(init=False)
@@ -197,6 +210,7 @@ class Geometry:
         fence_radius: float,
         root: Root = "small",
         direction: Direction = "ccw",
+        concentric_tol: float = CONCENTRIC_TOL,
     ) -> Geometry:
         """Validate the circles and derive the normalised frame and the map.
 
@@ -214,6 +228,7 @@ class Geometry:
             float(fence_radius),
             root,
             direction,
+            concentric_tol,
         )
 
     def __post_init__(self) -> None:
@@ -246,9 +261,20 @@ class Geometry:
                 f"{RATIO_MAX:g} (geometry.RATIO_MAX)",
                 "geometry.fence_center",
             )
-        concentric = lam <= CONCENTRIC_TOL
+        tol = self.concentric_tol
+        if not (isinstance(tol, int | float) and math.isfinite(tol) and 0.0 <= tol <= 0.1):
+            raise GeometryError(
+                f"must be a number in [0, 0.1] (a centre offset in units of the orbit radius), "
+                f"got {tol!r}",
+                "geometry.concentric_tol",
+            )
+        concentric = lam <= max(float(tol), CONCENTRIC_TOL)
         phi0 = cmath.phase(offset) if not concentric else 0.0
+        concentric_offset = 0.0
         if concentric:
+            # conservative: the concentric circle of C' on the permitted side of the true C'
+            concentric_offset = lam
+            mu = mu - lam if mu > 1.0 else mu + lam
             lam = 0.0
         # Assumption 1: no common point.
         gap_geofence = mu - (1.0 + lam)  # > 0: C' encloses C
@@ -299,6 +325,7 @@ class Geometry:
         set_(self, "lam", float(lam))
         set_(self, "mu", float(mu))
         set_(self, "concentric", bool(concentric))
+        set_(self, "concentric_offset", float(concentric_offset))
         set_(self, "alpha_small", a_s)
         set_(self, "alpha_large", a_l)
         set_(self, "alpha", alpha)

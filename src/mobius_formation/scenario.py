@@ -39,7 +39,7 @@ from pydantic import (
 from . import graphs
 from .arena import ArenaError
 from .control import Gains, GainsError
-from .geometry import Geometry, GeometryError
+from .geometry import CONCENTRIC_TOL, Geometry, GeometryError
 from .graphs import GraphError
 from .problem import InitialState, Problem, ProblemError, random_feasible_state
 from .settings import DEFAULT_SOLVER
@@ -110,6 +110,9 @@ class GeometrySpec(_Strict):
     fence_radius: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
     root: Literal["small", "large"] = "small"
     direction: Literal["ccw", "cw"] = "ccw"
+    # centre offsets up to concentric_tol * orbit_radius are treated as concentric (see
+    # Geometry.concentric_tol); default geometry.CONCENTRIC_TOL
+    concentric_tol: Annotated[float, Field(ge=0, le=0.1, allow_inf_nan=False)] | None = None
     # polygonal arena (metres; see mobius_formation.arena): C' is derived from these
     fence_polygon: list[Point] | None = None
     keepout_polygons: list[list[Point]] | None = None
@@ -326,6 +329,7 @@ def to_problem(sc: Scenario, source: dict | None = None, origin: str | None = No
             fence_radius,
             g.root,
             g.direction,
+            CONCENTRIC_TOL if g.concentric_tol is None else g.concentric_tol,
         )
         c = sc.control
         gains = Gains(c.s_d, c.delta_S, c.kappa1, c.kappa2, c.K)
