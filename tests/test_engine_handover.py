@@ -7,6 +7,7 @@ from mobius_formation.engines import ENGINES
 from mobius_formation.engines.handover import (
     AUTO_EXACT_NEWTON_MAX_AGENTS,
     AUTO_MULTIRATE_MIN_AGENTS,
+    AUTO_RADAU_FIRST_MIN_AGENTS,
     CHARTS_CLOSED,
     chart_engine_after,
     plan_run,
@@ -20,6 +21,7 @@ AUTO = SolverSettings()
 def test_thresholds_are_consistent():
     assert uses_full_jacobian(AUTO_EXACT_NEWTON_MAX_AGENTS)
     assert not uses_full_jacobian(AUTO_EXACT_NEWTON_MAX_AGENTS + 1)
+    assert AUTO_RADAU_FIRST_MIN_AGENTS > AUTO_EXACT_NEWTON_MAX_AGENTS
     assert AUTO_MULTIRATE_MIN_AGENTS is None or (
         AUTO_MULTIRATE_MIN_AGENTS > AUTO_EXACT_NEWTON_MAX_AGENTS
     )
@@ -34,7 +36,7 @@ def test_thresholds_are_consistent():
         ("ring-24", 24, "chart-numba", True, "multirate"),
         ("circulant-40", 40, "chart-numba", True, "multirate"),
         ("ring-1000", 1000, "chart-numba", True, "multirate"),
-        ("ring-10000", 10000, "chart-numba", True, "multirate"),
+        ("ring-10000", 10000, "radau-numba", False, "multirate"),
     ],
 )
 def test_auto_rule(case, n, first, closed, then):

@@ -21,6 +21,9 @@ one with per-agent barrier charts, continues from the last accepted state
   charts): deep in its chart an agent's coupling is ``O(1/gap)``, which the block-diagonal
   Newton drops (it then fails with a step-size underflow), and the shared step would make
   every agent take the near-barrier agent's steps.
+* ``N >= AUTO_RADAU_FIRST_MIN_AGENTS``: the same two legs with ``radau-numba`` (original
+  plane, block Newton) as the first: on the 10,000-agent ring it progressed 1.2-1.6x faster
+  than ``chart-numba`` with closed charts in the panel (capped runs); at 1,000 agents a tie.
 * ``N >= AUTO_MULTIRATE_MIN_AGENTS`` (if set): ``multirate`` from the start.  Unset (``None``)
   since the panel: on rings of 1,000 and 10,000 agents the shared first leg followed by
   ``multirate`` was as fast or faster than ``multirate`` throughout (the first leg is cheap
@@ -48,11 +51,15 @@ __all__ = [
     "continue_in_chart",
     "AUTO_EXACT_NEWTON_MAX_AGENTS",
     "AUTO_MULTIRATE_MIN_AGENTS",
+    "AUTO_RADAU_FIRST_MIN_AGENTS",
 ]
 
 #: ``auto``: up to this many agents one shared step with the exact Newton (``chart-numba``,
 #: charts open) throughout; ``uses_full_jacobian`` holds exactly up to here.
 AUTO_EXACT_NEWTON_MAX_AGENTS = DENSE_MAX // 4
+
+#: ``auto``: from this many agents the first leg is ``radau-numba`` (see above).
+AUTO_RADAU_FIRST_MIN_AGENTS = 5000
 
 #: ``auto``: from this many agents ``multirate`` from the start; ``None``: never (see above).
 AUTO_MULTIRATE_MIN_AGENTS: int | None = None
@@ -132,6 +139,10 @@ def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
             return Plan("multirate", opts, None, floor, "auto: multirate")
         if not charts:
             return Plan("chart-numba", {"enter": CHARTS_CLOSED}, None, floor, "auto: chart-numba")
+        if n_agents >= AUTO_RADAU_FIRST_MIN_AGENTS:
+            return Plan(
+                "radau-numba", {}, "multirate", handoff_floor, "auto: radau-numba, then multirate"
+            )
         return Plan(
             "chart-numba",
             {"enter": CHARTS_CLOSED},
