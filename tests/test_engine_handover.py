@@ -5,9 +5,9 @@ import pytest
 
 from mobius_formation.engines import ENGINES
 from mobius_formation.engines.handover import (
-    AUTO_EXACT_NEWTON_MAX_AGENTS,
     AUTO_MULTIRATE_MIN_AGENTS,
     AUTO_RADAU_FIRST_MIN_AGENTS,
+    AUTO_SHARED_STEP_MAX_AGENTS,
     CHARTS_CLOSED,
     chart_engine_after,
     plan_run,
@@ -19,11 +19,10 @@ AUTO = SolverSettings()
 
 
 def test_thresholds_are_consistent():
-    assert uses_full_jacobian(AUTO_EXACT_NEWTON_MAX_AGENTS)
-    assert not uses_full_jacobian(AUTO_EXACT_NEWTON_MAX_AGENTS + 1)
-    assert AUTO_RADAU_FIRST_MIN_AGENTS > AUTO_EXACT_NEWTON_MAX_AGENTS
+    assert uses_full_jacobian(10) and not uses_full_jacobian(11)  # dense LU, then Schur
+    assert AUTO_RADAU_FIRST_MIN_AGENTS > AUTO_SHARED_STEP_MAX_AGENTS
     assert AUTO_MULTIRATE_MIN_AGENTS is None or (
-        AUTO_MULTIRATE_MIN_AGENTS > AUTO_EXACT_NEWTON_MAX_AGENTS
+        AUTO_MULTIRATE_MIN_AGENTS > AUTO_SHARED_STEP_MAX_AGENTS
     )
 
 
@@ -32,10 +31,11 @@ def test_thresholds_are_consistent():
     [
         ("paper-sync / paper-balancing", 5, "chart-numba", False, None),
         ("10 agents, exact Newton", 10, "chart-numba", False, None),
-        ("complete-12", 12, "chart-numba", True, "multirate"),
-        ("ring-24", 24, "chart-numba", True, "multirate"),
-        ("circulant-40", 40, "chart-numba", True, "multirate"),
-        ("ring-1000", 1000, "chart-numba", True, "multirate"),
+        ("complete-12", 12, "chart-numba", False, None),
+        ("ring-24", 24, "chart-numba", False, None),
+        ("circulant-40", 40, "chart-numba", False, None),
+        ("ring-1000", 1000, "chart-numba", False, None),
+        ("ring-3000", 3000, "chart-numba", True, "multirate"),
         ("ring-10000", 10000, "radau-numba", False, "multirate"),
     ],
 )
@@ -69,7 +69,8 @@ def test_auto_without_barrier_charts_never_opens_one():
         ("radau", 5, "chart"),
         ("radau", 40, "chart"),
         ("radau-numba", 5, "chart-numba"),
-        ("radau-numba", 40, "multirate"),
+        ("radau-numba", 40, "chart-numba"),
+        ("radau-numba", 3000, "multirate"),
         ("chart-numba", 40, None),
         ("multirate", 40, None),
         ("chart", 5, None),

@@ -11,16 +11,16 @@ one with per-agent barrier charts, continues from the last accepted state
 ``method="auto"`` (:func:`plan_run`, thresholds named below, retune them from
 ``python -m bench panel``):
 
-* ``N <= AUTO_EXACT_NEWTON_MAX_AGENTS``: ``chart-numba`` throughout -- one shared step with the
-  exact (full-Jacobian) Newton, barrier charts open; the fastest engine on the paper's
-  scenarios (no hand-over needed).
-* larger ``N``: ``chart-numba`` with its charts *closed* (shared step, block-diagonal Newton,
-  transformed plane) while the swarm stays away from its barrier -- the fastest engine on the
-  12-agent complete graph and the 40-agent circulant, which never come close -- and, the
-  moment an agent's margin falls below ``CHART_HANDOFF``, ``multirate`` (per-agent steps and
-  charts): deep in its chart an agent's coupling is ``O(1/gap)``, which the block-diagonal
-  Newton drops (it then fails with a step-size underflow), and the shared step would make
-  every agent take the near-barrier agent's steps.
+* ``N <= AUTO_SHARED_STEP_MAX_AGENTS``: ``chart-numba`` throughout -- one shared step with
+  the exact Newton (dense LU for ``4N <= DENSE_MAX``, above it 4x4 blocks plus the Schur
+  complement of the graph coupling, so an agent deep in its chart keeps its ``O(1/gap)``
+  coupling), barrier charts open, no hand-over.  Measured fastest (``python -m bench panel``,
+  after the Schur Newton) on paper-sync, paper-balancing, complete-12, circulant-40, ring-24
+  (4.4x faster than the former closed-charts-then-multirate rule) and ring-1000 (1.3x).
+* larger ``N``: ``chart-numba`` with its charts *closed* while the swarm stays away from its
+  barrier and, the moment an agent's margin falls below ``CHART_HANDOFF``, ``multirate``
+  (per-agent steps and charts): in a large swarm the shared step would make every agent take
+  the near-barrier agent's steps.
 * ``N >= AUTO_RADAU_FIRST_MIN_AGENTS``: the same two legs with ``radau-numba`` (original
   plane, block Newton) as the first: on the 10,000-agent ring it progressed 1.2-1.6x faster
   than ``chart-numba`` with closed charts in the panel (capped runs); at 1,000 agents a tie.
@@ -42,21 +42,22 @@ from ..lyapunov import V_rounding_usual_coordinates
 from ..planes import to_original
 from ..settings import CHART_HANDOFF, SolverSettings
 from .base import EngineRun
-from .radau_numba import DENSE_MAX, uses_full_jacobian
 
 __all__ = [
     "Plan",
     "plan_run",
     "chart_engine_after",
     "continue_in_chart",
-    "AUTO_EXACT_NEWTON_MAX_AGENTS",
+    "AUTO_SHARED_STEP_MAX_AGENTS",
     "AUTO_MULTIRATE_MIN_AGENTS",
     "AUTO_RADAU_FIRST_MIN_AGENTS",
 ]
 
 #: ``auto``: up to this many agents one shared step with the exact Newton (``chart-numba``,
-#: charts open) throughout; ``uses_full_jacobian`` holds exactly up to here.
-AUTO_EXACT_NEWTON_MAX_AGENTS = DENSE_MAX // 4
+#: charts open) throughout.  Measured: fastest at 1,000 agents (ring); 2,000 is a cautious
+#: step towards the 10,000-agent ring, where per-agent steps (``multirate``) won before the
+#: Schur Newton existed (not re-measured since).
+AUTO_SHARED_STEP_MAX_AGENTS = 2000
 
 #: ``auto``: from this many agents the first leg is ``radau-numba`` (see above).
 AUTO_RADAU_FIRST_MIN_AGENTS = 5000
@@ -99,15 +100,15 @@ def chart_engine_after(first: str, n_agents: int) -> str:
     """The engine with barrier charts that continues a run of ``first`` at ``CHART_HANDOFF``.
 
     The reference ``radau`` hands over to the reference ``chart``; a compiled engine to
-    ``chart-numba`` when it uses the exact Newton (``uses_full_jacobian``), else to
-    ``multirate`` (whose per-agent Newton is exact; chart-numba's block-diagonal one ignores
-    the ``O(1/gap)`` coupling of chart agents and can fail).
+    ``chart-numba`` (exact Newton at every size) up to ``AUTO_SHARED_STEP_MAX_AGENTS``
+    agents, else to ``multirate`` (per-agent steps: in a large swarm one near-barrier agent
+    would otherwise set every agent's step).
     """
     from . import ENGINES
 
     if first == "radau":
         return "chart"
-    name = "chart-numba" if uses_full_jacobian(n_agents) else "multirate"
+    name = "chart-numba" if n_agents <= AUTO_SHARED_STEP_MAX_AGENTS else "multirate"
     return name if name in ENGINES else "chart"
 
 
@@ -129,7 +130,7 @@ def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
     if key == "auto" and not {"chart-numba", "multirate"} <= ENGINES.keys():
         key = "radau-numba"  # a registry without the compiled chart engines
     if key == "auto":
-        if n_agents <= AUTO_EXACT_NEWTON_MAX_AGENTS:
+        if n_agents <= AUTO_SHARED_STEP_MAX_AGENTS:
             if charts:
                 return Plan("chart-numba", {}, None, floor, "auto: chart-numba")
             return Plan("chart-numba", {"enter": CHARTS_CLOSED}, None, floor, "auto: chart-numba")
