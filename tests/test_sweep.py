@@ -211,7 +211,7 @@ def test_other_sweep_in_folder_refused(tmp_path):
 
 
 def test_example_sweep_file_loads():
-    plan = load_sweep(EXAMPLES / "sweep-arena.toml")
+    plan = load_sweep(EXAMPLES / "sweeps" / "arena-gains.toml")
     assert plan["n_runs"] == 36
     prob, _, _ = _problem(plan, 0)
     assert prob.geometry.concentric
