@@ -53,20 +53,19 @@ def test_batch_and_simulate_share_the_default_settings():
     assert res.info["method"] == single.engine["requested_method"] == "auto"
 
 
-def test_large_swarm_chart_continuation_uses_multirate():
-    """Batch scenarios with 4N > DENSE_MAX continue in multirate, not in chart-numba, whose
-    block-diagonal Newton fails on this 40-agent swarm at rtol 1e-11 (see test_simulate)."""
+def test_large_swarm_near_its_barrier_matches_simulate_and_multirate():
+    """Batch scenarios run the same rule as simulate() (auto: chart-numba with its charts
+    open, exact Schur Newton above 4N = 40); cross-checked against the per-agent-step
+    multirate engine on this 40-agent swarm that nears its barrier (see test_simulate)."""
     from conftest import near_barrier_problem
 
     p = near_barrier_problem()
     out = simulate_batch([p, p], rtol=1e-11, atol=1e-14)
-    ref = simulate(p, method="radau-numba", rtol=1e-11, atol=1e-14, progress=False)
+    ref = simulate(p, method="multirate", rtol=1e-11, atol=1e-14, progress=False)
     assert out.status == ["success", "success"]
-    assert all(h is not None for h in out.column("handoff_time"))
-    # a different first leg (chart-numba with its charts closed, transformed plane) and the
-    # same continuation engine as radau-numba's: closest approach equal to 1e-5 in log10
+    # closest approach: a minimum over each engine's own accepted steps (measured 2e-5 apart)
     assert np.allclose(
-        out.column("min_log10_D_ratio"), ref.diagnostics.min_log10_D_ratio, rtol=0, atol=1e-5
+        out.column("min_log10_D_ratio"), ref.diagnostics.min_log10_D_ratio, rtol=0, atol=1e-4
     )
     assert all(out.column("lyapunov_nonincreasing"))
 

@@ -218,32 +218,32 @@ def test_handover_seam_allows_only_the_rounding_of_the_first_engines_V():
     assert r.diagnostics.lyapunov_nonincreasing
 
 
-def test_large_swarm_handover_goes_to_multirate_where_chart_numbas_block_newton_fails():
+def test_large_swarm_near_its_barrier_runs_in_charts_and_routes_agree():
     """A 40-agent ring whose last agent closes in on its barrier (10^-14.67 by 60 s).
-    chart-numba above 4N = 40 uses a block-diagonal Newton that ignores the neighbour
-    coupling, which is O(1/eps) for an agent in its chart: at rtol 1e-11 Newton keeps failing
-    and the step underflows (t ~ 47.6 s; the dense Newton, linear="dense", succeeds).  The
-    hand-over of radau-numba therefore goes to multirate, and method="auto" runs chart-numba
-    with its charts closed until the margin reaches CHART_HANDOFF, then multirate."""
+    chart-numba's former block-diagonal Newton above 4N = 40 ignored the neighbour coupling,
+    O(1/eps) for an agent in its chart, and failed at rtol 1e-11 (step underflow at ~47.6 s).
+    With the exact (Schur) Newton, method="auto" runs chart-numba with its charts open
+    throughout and radau-numba hands over to chart-numba.  Independent cross-check: the
+    per-agent-step multirate engine on the same problem."""
     from conftest import near_barrier_problem
 
     p = near_barrier_problem()
-    shared = simulate(p, method="chart-numba", rtol=1e-11, atol=1e-14, progress=False)
-    assert shared.status == "success"  # fixed: chart-numba's exact banded Newton above 4N = 40
     a = simulate(p, method="radau-numba", rtol=1e-11, atol=1e-14, progress=False)
     b = simulate(p, rtol=1e-11, atol=1e-14, progress=False)
-    assert a.status == b.status == "success"
-    assert a.engine["method"] == "radau-numba+chart" and b.engine["method"] == "chart-numba+chart"
+    c = simulate(p, method="multirate", rtol=1e-11, atol=1e-14, progress=False)
+    assert a.status == b.status == c.status == "success"
+    assert a.engine["method"] == "radau-numba+chart" and b.engine["method"] == "chart-numba"
     assert a.engine["first_engine"]["method"] == "radau-numba"
-    assert b.engine["first_engine"]["method"] == "chart-numba"
-    assert a.diagnostics.handoff["continued_with"] == "multirate"
-    assert b.diagnostics.handoff["continued_with"] == "multirate"
-    # both hand over where the margin first falls below CHART_HANDOFF = 1e-8
-    assert 1e-9 < b.diagnostics.handoff["min_D_ratio_at_handoff"] < 1e-8
-    assert abs(a.diagnostics.handoff["t"] - b.diagnostics.handoff["t"]) < 0.5
-    # the two routes agree: closest approach (agent 39) to 1e-5 in log10 (measured 1e-6)
-    # and positions to 1e-7 m (different integrators before 32 s, both at rtol 1e-11)
-    assert a.diagnostics.min_D_agent == b.diagnostics.min_D_agent == 39
-    assert abs(a.diagnostics.min_log10_D_ratio - b.diagnostics.min_log10_D_ratio) < 1e-5
-    assert np.abs(a.x - b.x).max() < 1e-7 and np.abs(a.y - b.y).max() < 1e-7
-    assert a.diagnostics.lyapunov_nonincreasing and b.diagnostics.lyapunov_nonincreasing
+    assert a.diagnostics.handoff["continued_with"] == "chart-numba"
+    assert b.diagnostics.handoff is None  # charts open from the start: no hand-over
+    # radau-numba hands over where the margin first falls below CHART_HANDOFF = 1e-8
+    assert 1e-9 < a.diagnostics.handoff["min_D_ratio_at_handoff"] < 1e-8
+    # the three routes agree: closest approach (agent 39) to 1e-4 in log10 -- a minimum over
+    # each engine's own accepted steps, so step placement moves it (measured 2e-5) -- and
+    # positions to 1e-7 m (different integrators, all at rtol 1e-11)
+    for r in (a, c):
+        assert r.diagnostics.min_D_agent == b.diagnostics.min_D_agent == 39
+        assert abs(r.diagnostics.min_log10_D_ratio - b.diagnostics.min_log10_D_ratio) < 1e-4
+        assert np.abs(r.x - b.x).max() < 1e-7 and np.abs(r.y - b.y).max() < 1e-7
+        assert r.diagnostics.lyapunov_nonincreasing
+    assert b.diagnostics.lyapunov_nonincreasing
