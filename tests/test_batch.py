@@ -131,3 +131,20 @@ def test_removed_rosenbrock_options_are_gone():
         simulate_batch(_small_problems()[:1], scheme="rodas5p")
     with pytest.raises(ValueError, match="unknown engine"):
         simulate_batch(_small_problems()[:1], method="rosenbrock")
+
+
+def test_tolerance_check_reruns_each_scenario_tighter():
+    """``tolerance_check=True``: each row carries the comparison with a run at 10x tighter
+    tolerances.  Oracles: the 10x tighter run done here by hand through simulate() gives the
+    same final positions, and the difference is the integration error (tiny, verdicts agree)."""
+    probs = _small_problems()[:2]
+    out = simulate_batch(probs, tolerance_check=True, rtol=1e-8, atol=1e-11)
+    for p, row in zip(probs, out.summaries, strict=True):
+        tc = row["tolerance_check"]
+        assert tc["verdicts_agree"] is True
+        assert 0 <= tc["final_position_difference_m"] < 1e-5
+        tight = simulate(p, rtol=1e-9, atol=1e-12, progress=False)
+        loose = simulate(p, rtol=1e-8, atol=1e-11, progress=False)
+        d = np.abs((loose.x[-1] + 1j * loose.y[-1]) - (tight.x[-1] + 1j * tight.y[-1])).max()
+        assert tc["final_position_difference_m"] == pytest.approx(d, rel=1e-6, abs=1e-15)
+    assert "tolerance_check" not in simulate_batch(probs[:1]).summaries[0]

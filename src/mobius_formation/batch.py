@@ -197,6 +197,7 @@ def iter_batch(
     max_wall_per_scenario: float | None = None,
     max_wall: float | None = None,
     stop: Callable[[], bool] | None = None,
+    tolerance_check: bool = False,
 ) -> Iterator[BatchItem]:
     """Simulate independent problems in parallel; yield each as it finishes.
 
@@ -221,6 +222,11 @@ def iter_batch(
     stop : callable or None
         When it returns true, running scenarios stop with ``interrupted`` and the others are
         yielded as ``"not_started"``.
+    tolerance_check : bool
+        Run every scenario again at 10x tighter ``rtol`` and ``atol`` and put
+        :func:`mobius_formation.results.compare_runs` of the two into its row
+        (``row["tolerance_check"]``: final-state differences and whether the verdicts agree),
+        as ``mobius-formation run --tolerance-check`` does.  Doubles the cost at least.
 
     Yields
     ------
@@ -283,7 +289,19 @@ def iter_batch(
         if trajectories:
             traj = np.full((p.samples, p.n, 4), np.nan)
             traj[: phys.shape[0]] = phys
-        return BatchItem(i, _row(p, res), phys[-1].copy(), ts, traj)
+        row = _row(p, res)
+        if tolerance_check and not halt():
+            from .results import compare_runs
+
+            tight = cfg.replace(rtol=cfg.rtol / 10, atol=cfg.atol / 10)
+            try:
+                res2 = simulate(
+                    p, settings=tight, check=False, progress=False, max_wall_time=limit, stop=halt
+                )
+                row["tolerance_check"] = compare_runs(res, res2)
+            except ValueError as exc:  # the first run is kept whatever the rerun does
+                row["tolerance_check"] = {"error": str(exc), "rtol": [cfg.rtol, tight.rtol]}
+        return BatchItem(i, row, phys[-1].copy(), ts, traj)
 
     with ThreadPoolExecutor(max_workers=max(1, min(workers, len(problems) or 1))) as ex:
         pending = {ex.submit(one, i) for i in range(len(problems))}
@@ -314,6 +332,7 @@ def simulate_batch(
     max_wall: float | None = None,
     stop: Callable[[], bool] | None = None,
     on_result: Callable[[int, dict], None] | None = None,
+    tolerance_check: bool = False,
 ) -> BatchResult:
     """Simulate independent problems in parallel (see :func:`iter_batch` for the
     parameters); ``on_result(index, summary_row)`` is called as each scenario finishes, so a
@@ -345,6 +364,7 @@ def simulate_batch(
         max_wall_per_scenario=max_wall_per_scenario,
         max_wall=max_wall,
         stop=stop,
+        tolerance_check=tolerance_check,
     ):
         i = item.index
         summaries[i], finals[i], times[i] = item.summary, item.final_state, item.t
