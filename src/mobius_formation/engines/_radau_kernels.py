@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from . import _kernels as shared_step
 from .compiled import model
@@ -54,8 +54,6 @@ from .compiled.slots import (
     I_NLU,
     I_SOL_VALID,
     I_STATUS,
-    N_FLOAT_SLOTS,
-    N_INT_SLOTS,
     S_H_ABS,
     S_H_ABS_OLD,
     S_NEWTON_TOL,
@@ -64,7 +62,7 @@ from .compiled.slots import (
     S_T_OLD,
 )
 
-__all__ = ["advance_radau", "assemble_dense_jacobian", "batch_run_radau"]
+__all__ = ["advance_radau", "assemble_dense_jacobian"]
 
 _S6 = 6.0**0.5
 _C = np.array([(4.0 - _S6) / 10.0, (4.0 + _S6) / 10.0, 1.0])
@@ -508,7 +506,7 @@ def advance_radau(
     jac : ndarray (N, 25)
         Per-agent Jacobian data (:func:`._kernels.eval_rhs`) of the current Jacobian.
     par, indptr, indices
-        Scenario (:func:`._kernels.pack_params`, CSR neighbour lists).
+        Scenario (:func:`.compiled.params.pack_params`, CSR neighbour lists).
     t_samples : ndarray (S,)
         Output times [s], increasing, ``t_samples[0] == 0``.
     ys : ndarray (S, 4N)
@@ -789,117 +787,3 @@ def advance_radau(
     if ist[I_STATUS] != 0:
         shared_step.flush_record(st, ist, buf_t, buf_d)
     return ist[I_STATUS]
-
-
-#: Columns of the summary matrix of :func:`batch_run_radau` (those of
-#: :data:`._kernels.BATCH_COLS`).
-BATCH_COLS = shared_step.BATCH_COLS
-
-
-@njit(cache=True, parallel=True, error_model="numpy")
-def batch_run_radau(
-    pars,
-    y0s,
-    indptr,
-    indices,
-    t_samples,
-    rtol,
-    atol,
-    floor,
-    dense,
-    keep_traj,
-    summary,
-    y_final,
-    traj,
-):
-    """Run independent scenarios with :func:`advance_radau`, in parallel over scenarios.
-
-    Parameters
-    ----------
-    pars : ndarray (B, NPAR)
-    y0s : ndarray (B, 4N)
-        Initial states (normalised frame, plane ``pars[:, 0]``).
-    indptr, indices : int64 ndarrays
-        The graph, shared by the batch.
-    t_samples : ndarray (S,)
-        Output times [s].
-    rtol, atol, floor : float
-    dense : bool
-        Full-Jacobian LU (small ``N``) or block-diagonal Newton matrices.
-    keep_traj : bool
-        Write the dense output into ``traj`` (B, S, 4N); otherwise ``traj`` may be
-        (B, 1, 4N).
-    summary : ndarray (B, len(BATCH_COLS))
-        Output (see :data:`._kernels.BATCH_COLS`).
-    y_final : ndarray (B, 4N)
-        Output: state at the last time reached.
-    traj : ndarray
-        Output, see ``keep_traj``.
-    """
-    nb = pars.shape[0]
-    m = y0s.shape[1]
-    n = m // 4
-    ns = t_samples.shape[0]
-    md = m if dense else 1
-    nbk = 1 if dense else n
-    for b in prange(nb):
-        y = y0s[b].copy()
-        f = np.empty(m)
-        jac = np.empty((n, model.NJAC))
-        st = np.zeros(N_FLOAT_SLOTS)
-        ist = np.zeros(N_INT_SLOTS, dtype=np.int64)
-        if keep_traj:
-            ys = traj[b]
-        else:
-            ys = np.empty((ns, m))
-        bt = np.empty(0)
-        bd = np.empty(0)
-        Z = np.zeros((3, m))
-        y_old = np.zeros(m)
-        J = np.zeros((md, md))
-        LUr = np.zeros((md, md))
-        pivr = np.zeros(md, dtype=np.int64)
-        LUc = np.zeros((md, md), dtype=np.complex128)
-        pivc = np.zeros(md, dtype=np.int64)
-        lub = np.zeros((nbk, 16))
-        pivb = np.zeros((nbk, 4), dtype=np.int64)
-        luc = np.zeros((nbk, 16), dtype=np.complex128)
-        pivcb = np.zeros((nbk, 4), dtype=np.int64)
-        code = advance_radau(
-            y,
-            f,
-            jac,
-            pars[b],
-            indptr,
-            indices,
-            t_samples,
-            ys,
-            rtol,
-            atol,
-            floor,
-            st,
-            ist,
-            bt,
-            bd,
-            0,
-            Z,
-            y_old,
-            J,
-            LUr,
-            pivr,
-            LUc,
-            pivc,
-            lub,
-            pivb,
-            luc,
-            pivcb,
-            dense,
-        )
-        shared_step.write_summary(summary[b], code, st, ist)
-        if not keep_traj:
-            last = ist[I_N_OUT] - 1
-            if last >= 0:
-                for i in range(m):
-                    traj[b, 0, i] = ys[last, i]
-        for i in range(m):
-            y_final[b, i] = y[i]

@@ -41,7 +41,6 @@ __all__ = [
     "EngineRun",
     "StepObserver",
     "warm_up_case",
-    "read_kernel_stats",
     "limit_reached",
     "LIMIT_STATUSES",
 ]
@@ -59,24 +58,6 @@ def limit_reached(wall0: float, max_wall_time: float | None, stop) -> str | None
     if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
         return "wall_time_exceeded"
     return None
-
-
-def read_kernel_stats(run: EngineRun, st: np.ndarray, ist: np.ndarray, slots) -> None:
-    """Copy the per-step diagnostics a compiled engine kept in its float/int state arrays
-    ``st``/``ist`` into ``run``; ``slots`` is the kernel module naming the slots
-    (``_MAXSPR``, ``_MINCLR``, ``_V0``, ``_NSTEPS``, ...).  The closest-approach fields, whose
-    slots differ between kernels, are left to the caller."""
-    k = slots
-    run.max_speed_error_ratio = float(st[k._MAXSPR])
-    run.min_fence_clearance_m = float(st[k._MINCLR])
-    run.min_fence_clearance_time = float(st[k._MINCLRT])
-    run.min_fence_clearance_agent = int(ist[k._MINCLRA])
-    run.V_initial, run.V_final = float(st[k._V0]), float(st[k._VFIN])
-    run.max_V_increase, run.V_tolerance = float(st[k._MAXVINC]), float(st[k._VTOL])
-    run.lyapunov_nonincreasing = bool(ist[k._LYAPOK])
-    run.n_steps = int(ist[k._NSTEPS])
-    run.n_rejected_barrier = int(ist[k._NREJB])
-    run.nfev, run.njev, run.nlu = int(ist[k._NFEV]), int(ist[k._NJEV]), int(ist[k._NLU])
 
 
 def warm_up_case():

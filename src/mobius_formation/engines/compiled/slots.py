@@ -23,8 +23,6 @@ __all__ = [
 
 FLOAT_SLOTS = (
     "t",  # time reached [s]
-    "h",  # Rosenbrock: next step size
-    "err_old",  # Rosenbrock: previous error norm
     "min_D",  # smallest D_k/delta_T^2 over accepted steps
     "min_D_t",  # its time (also the time of min_log_D)
     "max_spr",  # largest |s~_k|/delta_S
@@ -72,8 +70,6 @@ INT_SLOTS = (
 )
 (
     S_T,
-    S_H,
-    S_ERR_OLD,
     S_MIN_D,
     S_MIN_D_T,
     S_MAX_SPR,
