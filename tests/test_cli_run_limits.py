@@ -70,3 +70,38 @@ def test_one_time_compile_is_announced(tmp_path, monkeypatch):
     assert kernels_needing_compile(["multirate"]) == ["_chart_kernels", "_multirate_kernels"]
     assert "compiling" in compile_notice(["radau-numba"])
     assert compile_notice(["radau"]) is None  # the numpy reference compiles nothing
+
+
+def test_stale_kernel_caches_are_invalidated_when_a_compiled_dependency_changes(
+    tmp_path, monkeypatch
+):
+    """numba keys a kernel module's cache on that file only; an edit of compiled/model.py
+    must still drop the caches of every kernel module that compiles it in (and only those
+    older than the edit)."""
+    import os
+
+    from mobius_formation.engines import cache
+
+    (tmp_path / "compiled").mkdir()
+    pyc = tmp_path / "__pycache__"
+    pyc.mkdir()
+    for m in ("_kernels", "_radau_kernels", "_chart_kernels", "_multirate_kernels"):
+        (tmp_path / f"{m}.py").write_text("")
+        for ext in ("nbi", "nbc"):
+            (pyc / f"{m}.f-1.py311.{ext}").write_text("")
+    for m in ("model", "linalg", "params", "slots"):
+        (tmp_path / "compiled" / f"{m}.py").write_text("")
+    old = 1_000_000_000
+    for f in list(tmp_path.rglob("*")):
+        if f.is_file():
+            os.utime(f, (old, old))
+    monkeypatch.setattr(cache, "_HERE", tmp_path)
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    assert cache.invalidate_stale_caches() == []  # everything as old as its sources
+    os.utime(tmp_path / "compiled" / "slots.py", (old + 10, old + 10))  # not used by _kernels
+    gone = cache.invalidate_stale_caches()
+    assert gone == ["_radau_kernels", "_chart_kernels", "_multirate_kernels"]
+    assert sorted(p.name for p in pyc.iterdir()) == [
+        "_kernels.f-1.py311.nbc",
+        "_kernels.f-1.py311.nbi",
+    ]

@@ -29,12 +29,18 @@ from collections.abc import Callable
 # user chose a policy.  See docs/performance.md ("Under load").
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from .base import EngineRun, StepObserver
-from .chart_numba import integrate_chart_numba
-from .chart_radau import integrate_chart
-from .multirate import integrate_multirate
-from .radau import BarrierRadau, integrate_radau
-from .radau_numba import integrate_radau_numba
+from .cache import invalidate_stale_caches  # noqa: E402
+
+# before the kernel modules load their cached machine code: drop caches older than a source
+# compiled into them (numba checks only each kernel module's own file)
+invalidate_stale_caches()
+
+from .base import EngineRun, StepObserver  # noqa: E402
+from .chart_numba import integrate_chart_numba  # noqa: E402
+from .chart_radau import integrate_chart  # noqa: E402
+from .multirate import integrate_multirate  # noqa: E402
+from .radau import BarrierRadau, integrate_radau  # noqa: E402
+from .radau_numba import integrate_radau_numba  # noqa: E402
 
 #: Registered engines: name -> integrate function (the contract of ``engines.base``).
 ENGINES: dict[str, Callable[..., EngineRun]] = {

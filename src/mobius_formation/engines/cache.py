@@ -13,7 +13,13 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["KERNEL_MODULES", "kernels_needing_compile", "compile_notice"]
+__all__ = [
+    "KERNEL_MODULES",
+    "KERNEL_SOURCES",
+    "kernels_needing_compile",
+    "compile_notice",
+    "invalidate_stale_caches",
+]
 
 #: Kernel modules each engine runs (the modules whose cached machine code it loads).
 KERNEL_MODULES: dict[str, tuple[str, ...]] = {
@@ -25,6 +31,49 @@ KERNEL_MODULES: dict[str, tuple[str, ...]] = {
 }
 
 _HERE = Path(__file__).resolve().parent
+
+#: Sources each kernel module compiles into its machine code (numba inlines/calls them, but its
+#: cache is keyed on the kernel module's own file only).
+KERNEL_SOURCES: dict[str, tuple[str, ...]] = {
+    "_kernels": ("_kernels", "compiled/model", "compiled/linalg", "compiled/params"),
+    "_radau_kernels": (
+        "_radau_kernels",
+        "_kernels",
+        "compiled/model",
+        "compiled/linalg",
+        "compiled/params",
+        "compiled/slots",
+    ),
+    "_chart_kernels": (
+        "_chart_kernels",
+        "_radau_kernels",
+        "_kernels",
+        "compiled/model",
+        "compiled/linalg",
+        "compiled/params",
+        "compiled/slots",
+    ),
+    "_multirate_kernels": (
+        "_multirate_kernels",
+        "_chart_kernels",
+        "_radau_kernels",
+        "_kernels",
+        "compiled/model",
+        "compiled/linalg",
+        "compiled/params",
+        "compiled/slots",
+    ),
+}
+
+
+def _sources_stamp(module: str) -> float:
+    """Newest modification time of the sources compiled into ``module``'s kernels."""
+    stamps = [
+        (_HERE / f"{m}.py").stat().st_mtime
+        for m in KERNEL_SOURCES.get(module, (module,))
+        if (_HERE / f"{m}.py").exists()
+    ]
+    return max(stamps) if stamps else 0.0
 
 
 def _index_files(module_file: Path, pattern: str):
@@ -40,9 +89,34 @@ def _has_fresh_index(module: str) -> bool:
     src = _HERE / f"{module}.py"
     if not src.exists():
         return True
-    stamp = src.stat().st_mtime
+    stamp = _sources_stamp(module)
     tag = f"py{sys.version_info.major}{sys.version_info.minor}"
     return any(f.stat().st_mtime >= stamp for f in _index_files(src, f"{module}.*.{tag}.nbi"))
+
+
+def invalidate_stale_caches() -> list[str]:
+    """Delete numba's on-disk cache of every kernel module older than a source compiled into
+    it (numba itself only checks the module's own file, so an edit of ``compiled/model.py``
+    would otherwise leave stale machine code in use).  Returns the modules invalidated;
+    files that cannot be removed (read-only installs) are left alone."""
+    done: list[str] = []
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return done  # a shared cache folder: leave it to its owner
+    for module in KERNEL_SOURCES:
+        src = _HERE / f"{module}.py"
+        d = src.parent / "__pycache__"
+        if not d.is_dir():
+            continue
+        stamp = _sources_stamp(module)
+        files = [f for f in d.glob(f"{module}.*.nb[ic]") if f.stat().st_mtime < stamp]
+        for f in files:
+            try:
+                f.unlink()
+            except OSError:
+                continue
+        if files:
+            done.append(module)
+    return done
 
 
 def kernels_needing_compile(engines) -> list[str]:
