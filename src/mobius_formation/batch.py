@@ -248,6 +248,8 @@ def iter_batch(
     for name, val in (("max_wall_per_scenario", max_wall_per_scenario), ("max_wall", max_wall)):
         if val is not None and not (isinstance(val, int | float) and val > 0):
             raise ValueError(f"{name}: must be a positive number of seconds, got {val!r}")
+    if not isinstance(tolerance_check, bool):
+        raise ValueError(f"tolerance_check: must be True or False, got {tolerance_check!r}")
     plan_run(cfg, 1)  # an unknown engine is the caller's error, not a scenario's failure
     workers = int(threads) if threads is not None else numba.get_num_threads()
     if workers < 1:
