@@ -118,13 +118,22 @@ def gains_scaling(problem: Problem, v_max: float | None = None) -> dict:
     # slowest decay of the linear system in (x, y, sigma phi) for l = lambda_max (the closed
     # form above is its first-order value; the eigenvalues also cover weak coupling)
     M = np.array([[-a, w0, c], [-w0, 0.0, 0.0], [a, 0.0, -c]])
-    if np.isfinite(M).all():
-        rates = -np.linalg.eigvals(M).real
-        rates = rates[rates > 1e-12 * max(a, w0, c)]
-        slow = float(rates.min()) if rates.size else 0.0
-        tau_slow = 1.0 / slow if slow > 0 else math.inf
-    else:  # gains outside GAIN_RANGE (check_feasibility names them): nothing to linearise
-        tau_slow = math.nan
+    if not np.isfinite(M).all():  # gains outside GAIN_RANGE: nothing to linearise
+        return {
+            "orbit_period_s": math.nan,
+            "speed_on_orbit_m_s": speed,
+            "speed_band_m_s": band,
+            "metres_per_unit_E": per_unit,
+            "tau_speed_s": math.nan,
+            "tau_barrier_s": math.nan,
+            "phase_rate_per_s": math.nan,
+            "tau_orbit_slow_s": math.nan,
+            "warnings": [],
+        }
+    rates = -np.linalg.eigvals(M).real
+    rates = rates[rates > 1e-12 * max(a, w0, c)]
+    slow = float(rates.min()) if rates.size else 0.0
+    tau_slow = 1.0 / slow if slow > 0 else math.inf
     out = {
         "orbit_period_s": orbit_period(geom.sigma, g.s_d),
         "speed_on_orbit_m_s": speed,
