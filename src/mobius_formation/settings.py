@@ -20,11 +20,28 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-__all__ = ["SolverSettings", "DEFAULT_SOLVER", "CHART_HANDOFF", "lyapunov_tolerance"]
+__all__ = [
+    "SolverSettings",
+    "DEFAULT_SOLVER",
+    "CHART_HANDOFF",
+    "CHART_ENTER",
+    "CHART_LEAVE",
+    "CHART_LOG_FLOOR",
+    "lyapunov_tolerance",
+]
 
 #: Margin ``D/delta_T^2`` at which a run in the usual coordinates is handed over to an engine
 #: with barrier charts (the usual coordinates still carry ~8 digits of it there).
 CHART_HANDOFF = 1e-8
+
+#: An agent enters its barrier chart below this margin ``D/delta_T^2`` (the usual coordinates
+#: still have ~12 digits there) ...
+CHART_ENTER = 1e-4
+#: ... and leaves it above this one (hysteresis: no chattering between the two).
+CHART_LEAVE = 1e-2
+#: ``ln(D/delta_T^2)`` below which even the chart cannot represent the margin (``exp``
+#: underflows): a run stops with ``barrier_resolution_lost``.
+CHART_LOG_FLOOR = -700.0
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 The algorithm of :func:`mobius_formation.engines.chart_radau.integrate_chart` (barrier-safe
 Radau IIA on the mixed ordinary/chart system of :mod:`mobius_formation.chart`, per-agent
-switching with hysteresis ``ENTER``/``LEAVE``, a fresh integrator at each switch) with the
+switching with hysteresis ``CHART_ENTER``/``CHART_LEAVE`` of :mod:`mobius_formation.settings`, a fresh integrator at each switch) with the
 whole loop compiled (:mod:`._chart_kernels`): right-hand side and analytic Jacobian of the
 mixed system, scipy's Radau IIA step (as :mod:`._radau_kernels`), the mode switches and the
 per-step diagnostics (log margins, speed ratio, geofence clearance accurate for chart agents,
@@ -29,10 +29,9 @@ import numpy as np
 from ..chart import ChartModes
 from ..control import ControlLaw
 from ..planes import to_original, to_transformed
-from ..settings import DEFAULT_SOLVER
+from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
 from . import _chart_kernels as chart_kernels
 from .base import LIMIT_STATUSES, EngineRun, limit_reached
-from .chart_radau import ENTER, LEAVE, LOG_FLOOR
 from .compiled import slots as sl
 from .compiled.linalg import band_width
 from .compiled.model import NT
@@ -143,8 +142,8 @@ def integrate_chart_numba(
     progress=None,
     max_wall_time: float | None = None,
     stop=None,
-    enter: float = ENTER,
-    leave: float = LEAVE,
+    enter: float = CHART_ENTER,
+    leave: float = CHART_LEAVE,
     initial_modes: ChartModes | None = None,
     linear: str = "auto",
     chunk: int | None = None,
@@ -238,7 +237,7 @@ def integrate_chart_numba(
             resolution_floor,
             enter,
             leave,
-            LOG_FLOOR,
+            CHART_LOG_FLOOR,
             st,
             ist,
             buf_t,

@@ -33,18 +33,14 @@ from ..chart import (
 from ..control import ControlLaw
 from ..lyapunov import blf_H, potential_U
 from ..planes import to_original, to_transformed
-from ..settings import DEFAULT_SOLVER
+from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
 from .base import EngineRun, limit_reached
 from .radau import BarrierRadau
 
 __all__ = ["integrate_chart", "ENTER", "LEAVE", "LOG_FLOOR"]
 
-#: Enter the chart below this margin D/delta_T^2 (ordinary coordinates still have ~12 digits).
-ENTER = 1e-4
-#: Leave it above this margin.
-LEAVE = 1e-2
-#: ln(D/delta_T^2) below which even the chart cannot represent eps (exp underflow).
-LOG_FLOOR = -700.0
+#: Chart hysteresis and floor (defined once, in :mod:`mobius_formation.settings`).
+ENTER, LEAVE, LOG_FLOOR = CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR
 
 
 def _to_mixed(law: ControlLaw, Yt: np.ndarray, modes: ChartModes) -> np.ndarray:

@@ -59,7 +59,7 @@ import scipy.sparse as sp
 
 from ..chart import ChartModes
 from ..control import ControlLaw
-from ..settings import DEFAULT_SOLVER
+from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
 from . import _chart_kernels as chart_kernels
 from . import _multirate_kernels as multirate_kernels
 from .base import EngineRun, limit_reached
@@ -69,7 +69,6 @@ from .chart_numba import (
     mixed_samples,
     pack_chart_params,
 )
-from .chart_radau import ENTER, LEAVE, LOG_FLOOR
 from .compiled import slots as sl
 from .compiled.model import NT, TM_COS, TM_SIN
 
@@ -98,8 +97,8 @@ def integrate_multirate(
     progress=None,
     max_wall_time: float | None = None,
     stop=None,
-    enter: float = ENTER,
-    leave: float = LEAVE,
+    enter: float = CHART_ENTER,
+    leave: float = CHART_LEAVE,
     initial_modes: ChartModes | None = None,
     nodes: int = 6,
     wr_tol: float | None = None,
@@ -278,7 +277,7 @@ def integrate_multirate(
                 resolution_floor,
                 enter,
                 leave,
-                LOG_FLOOR,
+                CHART_LOG_FLOOR,
                 ts,
                 j0,
                 Yn,
