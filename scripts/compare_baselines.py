@@ -26,40 +26,18 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
-from mobius_formation import Gains, Geometry, Problem, graphs, load_scenario
+from mobius_formation import Problem, load_scenario
 from mobius_formation.baselines import METHODS, compare
-from mobius_formation.problem import random_feasible_state
+from mobius_formation.problem import random_ring_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def random_problem(seed: int, t_final: float, samples: int) -> Problem:
-    """A random feasible scenario: geofence geometry, ring graph, paper gains."""
-    rng = np.random.default_rng(seed)
-    r_d = float(rng.uniform(0.5, 3.0))
-    lam = float(rng.uniform(0.05, 0.8))
-    mu = 1.0 + lam + float(rng.uniform(0.15, 1.5))
-    phi = float(rng.uniform(-np.pi, np.pi))
-    c_d = complex(*rng.uniform(-2, 2, 2))
-    geom = Geometry.from_circles(c_d, r_d, c_d + lam * r_d * np.exp(1j * phi), mu * r_d)
-    n = int(rng.integers(3, 7))
-    sync = bool(rng.integers(0, 2))
-    K = -0.04 if sync else 0.04
-    gains = Gains(0.06, 0.06, 0.004, 10.0, K)
-    init = random_feasible_state(geom, gains, n, seed=seed)
-    return Problem(
-        geom,
-        graphs.ring(n),
-        gains,
-        init,
-        pattern="synchronization" if sync else "balancing",
-        t_final=t_final,
-        samples=samples,
-        name=f"random-{seed}",
-    )
+    """A random feasible scenario (:func:`mobius_formation.problem.random_ring_problem`)."""
+    return random_ring_problem(seed, t_final, samples)
 
 
 def summarise(df: pd.DataFrame) -> pd.DataFrame:

@@ -261,3 +261,30 @@ def test_exact_banded_newton_on_24_ring_at_paper_gains():
     assert [s["agent"] for s in band.info["chart_switches"]] == [
         s["agent"] for s in dense.info["chart_switches"]
     ]
+
+
+def test_schur_newton_keeps_an_agent_at_eps_1e27_moving():
+    """The random 4-agent scenario seed 1004 (docs/baselines.md) drives two agents to gaps of
+    1e-21 and 1.8e-27, where their Jacobian rows reach 1e27.  One partial-pivoting LU of the
+    whole matrix (``linear="dense"``) lost Newton's convergence there (steps of 1e-8 s from
+    t = 23.7 s on); the default Schur path (each agent's block eliminated first) must reach
+    t = 60 s with few Newton failures and agree with ``multirate`` (per-agent steps and 4x4
+    Newton blocks: an independent method) at every sample."""
+    from mobius_formation.engines.chart_numba import integrate_chart_numba
+    from mobius_formation.engines.multirate import integrate_multirate
+    from mobius_formation.problem import random_ring_problem
+    from mobius_formation.simulate import initial_state_vector
+
+    p = random_ring_problem(1004, 60.0, 61)
+    y0 = initial_state_vector(p)
+    ts = np.linspace(0.0, 60.0, 61)
+    kw = dict(rtol=1e-9, atol=1e-12)
+    run = integrate_chart_numba(p.law, p.plane, y0, ts, **kw)
+    ref = integrate_multirate(p.law, p.plane, y0, ts, **kw)
+    assert run.info["linear"] == "schur"
+    assert run.status == ref.status == "success"
+    assert run.info["min_log10_D_ratio"] < -27.0  # the regime of the failure
+    assert run.info["n_newton_failures"] < 0.1 * run.n_steps  # 201 in 3,114 (dense: 965,000)
+    assert np.abs(run.ys - ref.ys).max() < 1e-6
+    assert run.min_D_agent == ref.min_D_agent
+    assert abs(run.info["min_log10_D_ratio"] - ref.info["min_log10_D_ratio"]) < 1e-3

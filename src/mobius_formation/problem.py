@@ -17,7 +17,13 @@ from .geometry import Geometry
 from .graphs import Graph
 from .planes import normalised_to_physical_state, physical_to_normalised_state, to_original
 
-__all__ = ["InitialState", "Problem", "ProblemError", "random_feasible_state"]
+__all__ = [
+    "InitialState",
+    "Problem",
+    "ProblemError",
+    "random_feasible_state",
+    "random_ring_problem",
+]
 
 Pattern = Literal["balancing", "synchronization"]
 
@@ -195,3 +201,45 @@ def random_feasible_state(
     x, y, vp, thp = normalised_to_physical_state(geometry, r, v, theta)
     thp = np.angle(np.exp(1j * thp))
     return InitialState(x, y, vp, thp)
+
+
+def random_ring_problem(seed: int, t_final: float = 120.0, samples: int = 1201) -> Problem:
+    """A random feasible scenario (the random set of ``docs/baselines.md``).
+
+    Geofence geometry drawn from ``seed`` (desired radius ``r_d`` in [0.5, 3] m, geofence
+    centre offset ``lambda r_d`` with ``lambda`` in [0.05, 0.8], geofence radius
+    ``mu r_d`` with ``mu - 1 - lambda`` in [0.15, 1.5], so the desired orbit lies inside), 3-6
+    agents on a ring graph, synchronization or balancing (``K = -+0.04``), the paper's other
+    gains, initial states from :func:`random_feasible_state` (inside ``W_delta``).
+
+    Parameters
+    ----------
+    seed : int
+        Seed of every draw (``numpy.random.default_rng``).
+    t_final : float
+        Horizon [s].
+    samples : int
+        Number of output samples.
+    """
+    from . import graphs
+
+    rng = np.random.default_rng(seed)
+    r_d = float(rng.uniform(0.5, 3.0))
+    lam = float(rng.uniform(0.05, 0.8))
+    mu = 1.0 + lam + float(rng.uniform(0.15, 1.5))
+    phi = float(rng.uniform(-np.pi, np.pi))
+    c_d = complex(*rng.uniform(-2, 2, 2))
+    geom = Geometry.from_circles(c_d, r_d, c_d + lam * r_d * np.exp(1j * phi), mu * r_d)
+    n = int(rng.integers(3, 7))
+    sync = bool(rng.integers(0, 2))
+    gains = Gains(0.06, 0.06, 0.004, 10.0, -0.04 if sync else 0.04)
+    return Problem(
+        geom,
+        graphs.ring(n),
+        gains,
+        random_feasible_state(geom, gains, n, seed=seed),
+        pattern="synchronization" if sync else "balancing",
+        t_final=t_final,
+        samples=samples,
+        name=f"random-{seed}",
+    )

@@ -13,11 +13,20 @@ Same contract as the reference (:mod:`mobius_formation.engines.base`; ``info`` c
 ``min_log_D_ratio``, ``step_log_D_ratio``, ``sample_gap``, ``sample_B``,
 ``sample_log_D_ratio``, ``sample_mixed``/``sample_mode``/``sample_branch``, ``final_modes``,
 ``final_mixed_state`` and the switch log ``chart_switches``).  The Newton matrices use the
-exact analytic Jacobian: dense LU for ``4N <= DENSE_MAX`` (scipy's method), above it 4x4
-block LUs and the Schur complement of the graph coupling, an N x N matrix with the graph's
-pattern factorised in band storage in reverse Cuthill-McKee order (``O(N b^2)`` per
-factorisation for a band of ``b`` agents; ``b = 2`` on rings), see ``linear`` of
-:func:`integrate_chart_numba`.
+exact analytic Jacobian at every size through its structure: 4x4 block LUs and the Schur
+complement of the graph coupling, an N x N matrix with the graph's pattern factorised in band
+storage in reverse Cuthill-McKee order (``O(N b^2)`` per factorisation for a band of ``b``
+agents; ``b = 2`` on rings), see ``linear`` of :func:`integrate_chart_numba`.
+
+Why the Schur complement even for a few agents.  An agent deep in its chart has Jacobian entries
+of order ``1/eps`` (``dP/dt`` relaxes at a rate ``~ kappa1/eps``): 6e27 for ``eps = 1.8e-27``
+on the random 4-agent scenario of ``docs/baselines.md`` (seed 1004).  One LU with partial
+pivoting of the whole ``4N x 4N`` matrix mixes rows of scale 1 and 1e27 and loses Newton's
+convergence: with ``linear="dense"`` that run crawls at steps of 1e-8 s past t = 23.7 s
+(965,000 Newton failures in 40 s of wall time); eliminating each agent's own 4x4 block first
+(``"schur"``) keeps the scales apart and the same run reaches t = 60 s in 3,114 steps, agreeing
+with ``multirate`` (an independent method).  On the built-in scenarios and the panel's small
+cases ``"schur"`` is as fast as ``"dense"`` or faster (0.3-1.06x of its time).
 """
 
 from __future__ import annotations
@@ -37,7 +46,6 @@ from .compiled import slots as sl
 from .compiled.linalg import band_width
 from .compiled.model import NT
 from .compiled.params import pack_params
-from .radau_numba import DENSE_MAX
 
 __all__ = [
     "integrate_chart_numba",
@@ -162,16 +170,19 @@ def integrate_chart_numba(
     the same order, ``O(N b^2)`` with a 16x smaller band: measured 3x faster than ``"band"``
     on a 1,000-agent ring), ``"block"`` (4x4 diagonal blocks only: inexact Newton that
     ignores the neighbour coupling, which is ``O(1/eps)`` for chart agents and makes Newton
-    fail near the barrier) or ``"auto"`` (dense for ``4N <= DENSE_MAX``, else schur).
+    fail near the barrier) or ``"auto"`` (schur at every size; see the module docstring for
+    why not dense LU).
     """
     wall0 = _time.perf_counter()
     n = y0.size // 4
     m = 4 * n
     Yt, mode, branch = mixed_initial_state(law, plane, y0, initial_modes)
     if linear == "auto":
-        linear = "dense" if m <= DENSE_MAX else "schur"
+        linear = "schur"
     if linear not in _LINEAR:
-        raise ValueError(f"linear: expected 'auto', 'dense', 'band' or 'block', got {linear!r}")
+        raise ValueError(
+            f"linear: expected 'auto', 'dense', 'band', 'schur' or 'block', got {linear!r}"
+        )
     lin = _LINEAR[linear]
     par = pack_chart_params(law)
     indptr = np.ascontiguousarray(law.graph.indptr, dtype=np.int64)

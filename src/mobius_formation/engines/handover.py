@@ -12,11 +12,12 @@ one with per-agent barrier charts, continues from the last accepted state
 ``python -m bench panel``):
 
 * ``N <= AUTO_SHARED_STEP_MAX_AGENTS``: ``chart-numba`` throughout -- one shared step with
-  the exact Newton (dense LU for ``4N <= DENSE_MAX``, above it 4x4 blocks plus the Schur
-  complement of the graph coupling, so an agent deep in its chart keeps its ``O(1/gap)``
-  coupling), barrier charts open, no hand-over.  Measured fastest (``python -m bench panel``,
-  after the Schur Newton) on paper-sync, paper-balancing, complete-12, circulant-40, ring-24
-  (4.4x faster than the former closed-charts-then-multirate rule) and ring-1000 (1.3x).
+  the exact Newton (4x4 blocks plus the Schur complement of the graph coupling at every size,
+  so an agent deep in its chart keeps its ``O(1/gap)`` coupling and its own ``1/gap`` scale
+  is eliminated first), barrier charts open, no hand-over.  Measured fastest
+  (``python -m bench panel``, after the Schur Newton) on paper-sync, paper-balancing,
+  complete-12, circulant-40, ring-24 (4.4x faster than the former closed-charts-then-multirate
+  rule) and ring-1000 (1.3x).
 * larger ``N``: ``chart-numba`` with its charts *closed* while the swarm stays away from its
   barrier and, the moment an agent's margin falls below ``CHART_HANDOFF``, ``multirate``
   (per-agent steps and charts): in a large swarm the shared step would make every agent take
