@@ -261,3 +261,19 @@ def test_python_api_refuses_the_same_coercions():
     with pytest.raises(ProblemError, match="agents.random.count"):
         random_feasible_state(p.geometry, p.gains, 2.0)
     assert random_feasible_state(p.geometry, p.gains, 3, seed=np.int64(4)).n == 3
+
+
+def test_read_scenario_table_names_toml_syntax_errors(tmp_path):
+    """The public reader used by sweeps and the tuner: a TOML syntax error is a
+    ScenarioError on field ``toml`` (also through simulation_settings, which used to let
+    tomllib's own exception through)."""
+    from mobius_formation.scenario import read_scenario_table, simulation_settings
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[geometry\nr_d = 1\n")
+    for fn in (read_scenario_table, simulation_settings):
+        with pytest.raises(ScenarioError) as ei:
+            fn(bad)
+        assert [f for f, _ in ei.value.errors] == ["toml"]
+    table, source = read_scenario_table("paper-sync")
+    assert source == "paper-sync" and table["geometry"]["orbit_radius"] == 1.0

@@ -149,3 +149,19 @@ def test_evaluate_worst_case_is_min_over_starts():
 
 def _one(ss: StartSets, b: int) -> StartSets:
     return StartSets(seeds=(ss.seeds[b],))
+
+
+def test_write_scenario_round_trips_what_toml_can_carry(tmp_path):
+    """write_scenario writes TOML that reads back as the table given (checked by the writer
+    itself, no longer an ``assert`` that ``python -O`` drops): tuples as lists, NaN, quotes,
+    backslashes and control characters in strings (a multi-line description used to make
+    invalid TOML), ``None`` entries left out."""
+    desc = 'two "lines"\nwith a \\ backslash,\ta tab and \x7f'
+    ok = {"name": "x", "description": desc, "geometry": {"c": (0.0, 1.0), "w": math.nan, "n": None}}
+    back = tomllib.loads(write_scenario(ok, tmp_path / "ok.toml").read_text())
+    assert back["description"] == desc
+    assert back["geometry"]["c"] == [0.0, 1.0] and math.isnan(back["geometry"]["w"])
+    assert "n" not in back["geometry"]
+    with pytest.raises(TypeError, match="cannot write"):
+        write_scenario({"name": object()}, tmp_path / "bad.toml")
+    assert not (tmp_path / "bad.toml").exists()

@@ -38,16 +38,13 @@ def orbit(
     ] = None,
 ) -> None:
     """Best orbit for a polygonal arena (largest r_d, or a given r_d placed for most clearance)."""
-    import tomllib
-
     from .arena import ArenaError, arena_from_geometry_table
-    from .scenario import ScenarioError, _read
+    from .scenario import ScenarioError, read_scenario_table
     from .tune import write_scenario
 
     try:
-        text, src = _read(scenario)
-        data = tomllib.loads(text)
-    except (ScenarioError, tomllib.TOMLDecodeError) as exc:
+        data, src = read_scenario_table(scenario)
+    except ScenarioError as exc:
         _err(f"error: {exc}")
     g = data.get("geometry", {})
     try:

@@ -53,6 +53,8 @@ __all__ = [
     "builtin_path",
     "to_problem",
     "SimulationSettings",
+    "read_scenario_text",
+    "read_scenario_table",
 ]
 
 
@@ -392,22 +394,41 @@ def load_scenario(name_or_path: str | Path) -> Problem:
         Unknown name / missing file, TOML syntax errors, schema violations (every one, each
         naming its field) and invalid geometry, gains or graph.
     """
-    text, source = _read(name_or_path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError([("toml", str(exc))], source) from None
+    data, source = read_scenario_table(name_or_path)
     sc = scenario_from_dict(data, source)
     return to_problem(sc, source=data, origin=source)
 
 
 def simulation_settings(name_or_path: str | Path) -> SimulationSettings:
     """The ``[simulation]`` table (tolerances included) of a scenario."""
-    text, source = _read(name_or_path)
-    return scenario_from_dict(tomllib.loads(text), source).simulation
+    data, source = read_scenario_table(name_or_path)
+    return scenario_from_dict(data, source).simulation
 
 
-def _read(name_or_path: str | Path) -> tuple[str, str]:
+def read_scenario_table(name_or_path: str | Path) -> tuple[dict, str]:
+    """The parsed TOML of a built-in scenario or a file, unvalidated: ``(table, source)``.
+
+    For tools that edit a scenario before validating it (sweeps, the tuner).  Raises
+    :class:`ScenarioError` (field ``toml``) on a syntax error, and as
+    :func:`read_scenario_text` otherwise.
+    """
+    text, source = read_scenario_text(name_or_path)
+    try:
+        return tomllib.loads(text), source
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([("toml", str(exc))], source) from None
+
+
+def read_scenario_text(name_or_path: str | Path) -> tuple[str, str]:
+    """The TOML text of a built-in scenario (by name) or a file (by path): ``(text, source)``,
+    ``source`` being the path or the built-in's name.
+
+    Raises
+    ------
+    ScenarioError
+        Missing file (field ``path``), unreadable or non-UTF-8 file (``path``/``file``), a name
+        that is neither a file nor a built-in scenario (``name``).
+    """
     p = Path(name_or_path)
     if p.suffix == ".toml" or os.path.exists(p):
         if not p.is_file():

@@ -162,7 +162,7 @@ def sweep_from_dict(data: dict, source: str = "sweep", base_dir: Path | None = N
     SweepError
         Every problem found, each naming its field (``grid."control.kappa1"``, ...).
     """
-    from .scenario import Scenario, ScenarioError, _read
+    from .scenario import Scenario, ScenarioError, read_scenario_table
 
     try:
         spec = SweepSpec.model_validate(data)
@@ -187,12 +187,10 @@ def sweep_from_dict(data: dict, source: str = "sweep", base_dir: Path | None = N
         if cand.exists():
             sc_path = str(cand)
     try:
-        text, _ = _read(sc_path)
-        base = tomllib.loads(text)
+        base, _ = read_scenario_table(sc_path)
     except ScenarioError as exc:
-        raise SweepError([("scenario", m) for _, m in exc.errors], source) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError([("scenario", f"{sc_path}: {exc}")], source) from None
+        msgs = [m if f != "toml" else f"{sc_path}: {m}" for f, m in exc.errors]
+        raise SweepError([("scenario", m) for m in msgs], source) from None
     keys = list(spec.grid)
     values = []
     for key in keys:

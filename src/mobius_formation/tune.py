@@ -514,18 +514,36 @@ def tune(
 
 
 # ---------------------------------------------------------------------------------- output
+_TOML_ESCAPE = {"\\": "\\\\", '"': '\\"'} | {chr(i): f"\\u{i:04x}" for i in (*range(0x20), 0x7F)}
+
+
 def _toml_value(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):
         return repr(float(v)) if isinstance(v, float) else str(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, str):  # a TOML basic string: \\, \" and control characters escaped
+        return '"' + "".join(_TOML_ESCAPE.get(ch, ch) for ch in v) + '"'
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, dict):
         return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _same_toml(a, b) -> bool:
+    """``a`` (as given) and ``b`` (read back from TOML) are the same value: tuples read back
+    as lists, NaN as NaN."""
+    if isinstance(a, dict):
+        return (
+            isinstance(b, dict) and a.keys() == b.keys() and all(_same_toml(a[k], b[k]) for k in a)
+        )
+    if isinstance(a, list | tuple):
+        return isinstance(b, list) and len(a) == len(b) and all(map(_same_toml, a, b))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a):
+        return math.isnan(b)
+    same_type = type(a) is type(b) or (isinstance(a, float) and isinstance(b, float))
+    return same_type and a == b
 
 
 def write_scenario(data: dict, path: str | Path) -> Path:
@@ -542,7 +560,12 @@ def write_scenario(data: dict, path: str | Path) -> Path:
             lines.append(f"\n[{k}]")
             lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items() if vv is not None]
     text = "\n".join(lines) + "\n"
-    assert tomllib.loads(text) is not None
+    back = tomllib.loads(text)
+    for k, v in data.items():  # never write a file that reads back as something else
+        if isinstance(v, dict):
+            v = {kk: vv for kk, vv in v.items() if vv is not None}
+        if not _same_toml(v, back.get(k)):
+            raise ValueError(f"scenario key {k!r} does not survive the TOML round trip")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
@@ -621,17 +644,16 @@ def cli_tune(
 ) -> None:
     """Tune gains for a body margin in the sampled loop; write tuned.toml, trials.csv,
     pareto.csv, pareto.png, preflight.txt (and arena.png) to --out."""
-    import tomllib
 
     import typer
 
     from .arena import ArenaError, arena_of
     from .robot.profiles import ProfileError, get_profile
-    from .scenario import ScenarioError, _read, load_scenario
+    from .scenario import ScenarioError, load_scenario, read_scenario_table
 
     try:
         problem = load_scenario(scenario)
-        base = tomllib.loads(_read(scenario)[0])
+        base = read_scenario_table(scenario)[0]
         profile = get_profile(robot)
         if not (math.isfinite(rate) and rate > 0):
             raise TuneError(f"must be > 0 Hz, got {rate}", "--rate")
