@@ -318,3 +318,87 @@ def test_old_mat_files_with_t_still_load(res, folder, tmp_path):
     old["units"] = json.dumps({"x": "m"})
     savemat(tmp_path / "results.mat", old, oned_as="column")
     _same_result(res, load_results(tmp_path, "mat"))
+
+
+# ---------------------------------------------------------------- results.nc without xarray
+def _variants(res):
+    """The run as it is, without per-step records, and stopped (an int and a float in the
+    global attributes, a non-ASCII message, no scenario source)."""
+    import dataclasses
+
+    no_steps = dataclasses.replace(res, step_t=None, step_min_D_ratio=None)
+    no_steps.step_log_D_ratio = None
+    stopped = dataclasses.replace(
+        res,
+        status="step_failed",
+        stop_time=12.5,
+        stop_agent=3,
+        message="step size underflow: D/δ_T² = 1e-20 for agent 3 — stopped",
+        problem=res.problem.replace(source=None),
+    )
+    return {"as-run": res, "no-steps": no_steps, "stopped": stopped}
+
+
+def _raw_netcdf(path):
+    """Everything a NetCDF-3 file holds, read with scipy (no CF decoding by xarray)."""
+    from scipy.io import netcdf_file
+
+    def bits(a):  # NaN == NaN by its bits
+        a = np.asarray(a)
+        return a.dtype.str, a.shape, a.tobytes()
+
+    with netcdf_file(path, "r", mmap=False) as f:
+        gattrs = {k: bits(v) for k, v in f._attributes.items()}
+        variables = {
+            name: (
+                v.dimensions,
+                v.data.dtype.str,
+                v.data.tobytes(),
+                {k: bits(a) for k, a in v._attributes.items()},
+            )
+            for name, v in f.variables.items()
+        }
+        return f.version_byte, dict(f.dimensions), gattrs, variables
+
+
+@pytest.mark.parametrize("variant", ["as-run", "no-steps", "stopped"])
+def test_netcdf_writer_is_what_xarray_writes(res, tmp_path, variant):
+    """The direct scipy.io writer against xarray's own writer and reader (independent paths):
+    the same dimensions, variable dtypes, data bits and attributes (``_FillValue`` included),
+    and ``xarray.open_dataset`` gives back exactly ``to_xarray``."""
+    import xarray as xr
+
+    from mobius_formation.results import write_netcdf
+
+    r = _variants(res)[variant]
+    mine, theirs = tmp_path / "mine.nc", tmp_path / "xarray.nc"
+    write_netcdf(r, mine)
+    expected = to_xarray(r)
+    expected.to_netcdf(theirs, engine="scipy", format="NETCDF3_64BIT")
+    raw = _raw_netcdf(mine)
+    assert raw[0] == 2  # NetCDF-3 64-bit offset
+    assert raw == _raw_netcdf(theirs)
+    with xr.open_dataset(mine, engine="scipy") as ds:
+        ds.load()
+        assert ds.identical(expected)
+    assert ds.attrs["message"] == r.message
+    assert ("step" in ds.sizes) == (r.step_t is not None)
+    # today even the bytes agree (the variable order included)
+    assert mine.read_bytes() == theirs.read_bytes()
+
+
+def test_netcdf_written_by_the_run_folder_loads_back(res, folder):
+    import xarray as xr
+
+    with xr.open_dataset(folder / "results.nc") as ds:
+        assert ds.load().identical(to_xarray(res))
+    _same_result(res, load_results(folder, source="netcdf"))
+
+
+def test_netcdf_attribute_out_of_int32_range_is_refused(res, tmp_path):
+    import dataclasses
+
+    from mobius_formation.results import write_netcdf
+
+    with pytest.raises(ValueError, match="int32"):
+        write_netcdf(dataclasses.replace(res, stop_agent=2**40), tmp_path / "r.nc")

@@ -11,11 +11,12 @@ Result files: ``summary.json``, ``trajectory.csv``, ``steps.csv`` and the scenar
 Besides those, :func:`write_results` writes every sample in two self-describing formats:
 
 ``results.nc``
-    NetCDF-3 (xarray's ``scipy`` engine, no extra dependency): an ``xarray.Dataset`` with
-    dims ``time`` x ``agent`` (and ``step`` for the per-step barrier margin); each variable
-    carries ``units``, ``long_name`` and the paper's equation label; complex quantities are
-    stored as two real variables (``rho_x``/``rho_y``, ``q_re``/``q_im``); the scenario and the
-    summary are JSON strings in the global attributes ``scenario_json`` and ``summary_json``.
+    NetCDF-3 (as xarray's ``scipy`` engine writes it, written with ``scipy.io`` directly): an
+    ``xarray.Dataset`` with dims ``time`` x ``agent`` (and ``step`` for the per-step barrier
+    margin); each variable carries ``units``, ``long_name`` and the paper's equation label;
+    complex quantities are stored as two real variables (``rho_x``/``rho_y``,
+    ``q_re``/``q_im``); the scenario and the summary are JSON strings in the global attributes
+    ``scenario_json`` and ``summary_json``.
 ``results.mat``
     MATLAB v5 (``scipy.io.savemat``): the same variables as ``(T, N)`` / ``(T, 1)`` matrices,
     complex ``rho`` and ``q`` kept complex, plus ``units``, ``scenario_json``, ``summary_json``.
@@ -607,18 +608,20 @@ def _attr_safe(v: Any) -> Any:
     return json.dumps(json_safe(v))
 
 
-def to_xarray(res: SimulationResult) -> xr.Dataset:
-    """The samples as an :class:`xarray.Dataset`.
+#: One variable of the results dataset: (dims, values, attributes).
+_Part = tuple[tuple[str, ...], np.ndarray, dict[str, Any]]
 
-    Dims ``time`` (T) and ``agent`` (N, 0-based), plus ``step`` for the barrier margin at
-    every accepted integrator step (``step_t`` [s], ``step_min_D_ratio`` =
-    ``min_k D_k / delta_T^2``).  Variables and their units are listed in :data:`VARIABLES`
-    (complex ``rho`` and ``q`` as two real variables each).  Global attributes: scenario
-    name, status, message, stop time/agent, ``scenario_json`` (the scenario as given) and
-    ``summary_json`` (the content of ``summary.json``), and the main geometry numbers.
+
+def _dataset_parts(
+    res: SimulationResult,
+) -> tuple[dict[str, _Part], dict[str, _Part], dict[str, Any]]:
+    """The content of :func:`to_xarray` and ``results.nc`` as plain numpy and dicts.
+
+    Returns ``(data_vars, coords, attrs)``: variables and coordinates by name, each
+    ``(dims, values, attrs)``; the global attributes already made NetCDF-3 safe
+    (:func:`_attr_safe`).  One description for both consumers, so that the file written
+    without xarray (:func:`write_netcdf`) and the in-memory dataset cannot drift apart.
     """
-    import xarray as xr
-
     T, n = res.x.shape
     data = {
         "x": res.x,
@@ -639,43 +642,43 @@ def to_xarray(res: SimulationResult) -> xr.Dataset:
         "q_re": res.q.real,
         "q_im": res.q.imag,
     }
-    dvars = {}
+    dvars: dict[str, _Part] = {}
     for name, arr in data.items():
         dims, units, long_name, label = VARIABLES[name]
-        dvars[name] = xr.Variable(
-            dims,
+        dvars[name] = (
+            tuple(dims),
             np.asarray(arr, dtype=float),
-            attrs={"units": units, "long_name": long_name, "paper_equation": label},
+            {"units": units, "long_name": long_name, "paper_equation": label},
         )
     if res.step_t is not None:
-        dvars["step_t"] = xr.Variable(
+        dvars["step_t"] = (
             ("step",),
             np.asarray(res.step_t, dtype=float),
-            attrs={"units": "s", "long_name": "time of each accepted integrator step"},
+            {"units": "s", "long_name": "time of each accepted integrator step"},
         )
-        dvars["step_min_D_ratio"] = xr.Variable(
+        dvars["step_min_D_ratio"] = (
             ("step",),
             np.asarray(res.step_min_D_ratio, dtype=float),
-            attrs={
+            {
                 "units": "1",
                 "long_name": "barrier margin min_k D_k / delta_T^2 at each "
                 "accepted step (D_k = delta_T^2 - |E_k|^2)",
                 "paper_equation": "blf",
             },
         )
-        dvars["step_log_D_ratio"] = xr.Variable(
+        dvars["step_log_D_ratio"] = (
             ("step",),
             np.asarray(_step_log_D(res), dtype=float),
-            attrs={
+            {
                 "units": "1",
                 "long_name": "natural log of step_min_D_ratio (exact also below 1e-308)",
                 "paper_equation": "blf",
             },
         )
-    coords = {
-        "time": ("time", np.asarray(res.t, dtype=float), {"units": "s", "long_name": "time"}),
+    coords: dict[str, _Part] = {
+        "time": (("time",), np.asarray(res.t, dtype=float), {"units": "s", "long_name": "time"}),
         "agent": (
-            "agent",
+            ("agent",),
             np.arange(n, dtype=np.int32),
             {"long_name": "agent index (0-based; the paper's k = agent + 1)"},
         ),
@@ -699,7 +702,27 @@ def to_xarray(res: SimulationResult) -> xr.Dataset:
         "summary_json": _full_summary(res),
         "Conventions": "CF-1.8 (units strings per UDUNITS)",
     }
-    return xr.Dataset(dvars, coords=coords, attrs={k: _attr_safe(v) for k, v in attrs.items()})
+    return dvars, coords, {k: _attr_safe(v) for k, v in attrs.items()}
+
+
+def to_xarray(res: SimulationResult) -> xr.Dataset:
+    """The samples as an :class:`xarray.Dataset`.
+
+    Dims ``time`` (T) and ``agent`` (N, 0-based), plus ``step`` for the barrier margin at
+    every accepted integrator step (``step_t`` [s], ``step_min_D_ratio`` =
+    ``min_k D_k / delta_T^2``).  Variables and their units are listed in :data:`VARIABLES`
+    (complex ``rho`` and ``q`` as two real variables each).  Global attributes: scenario
+    name, status, message, stop time/agent, ``scenario_json`` (the scenario as given) and
+    ``summary_json`` (the content of ``summary.json``), and the main geometry numbers.
+    """
+    import xarray as xr
+
+    dvars, coords, attrs = _dataset_parts(res)
+    return xr.Dataset(
+        {k: xr.Variable(*v) for k, v in dvars.items()},
+        coords={k: xr.Variable(*v) for k, v in coords.items()},
+        attrs=attrs,
+    )
 
 
 def to_pandas(res: SimulationResult) -> pd.DataFrame:
@@ -721,10 +744,66 @@ def to_pandas(res: SimulationResult) -> pd.DataFrame:
     return df
 
 
+def _nc3_attr(value: Any) -> Any:
+    """An attribute value as NetCDF-3 stores it (what xarray's ``scipy`` engine writes).
+
+    Strings as UTF-8 bytes (type ``NC_CHAR``); numbers as 1-d arrays, Python and 64-bit
+    integers as ``int32`` (refused when out of range, as xarray does), floats as ``float64``.
+    """
+    if isinstance(value, bytes):
+        return value
+    if isinstance(value, str):
+        return value.encode("utf-8")
+    arr = np.atleast_1d(np.asarray(value))
+    if arr.dtype.kind in "iub":
+        cast = arr.astype(np.int32)
+        if not np.array_equal(cast, arr):
+            raise ValueError(f"attribute value {value!r} does not fit a NetCDF-3 int32")
+        arr = cast
+    elif arr.dtype.kind == "f":
+        arr = arr.astype(np.float64)
+    else:  # pragma: no cover - _attr_safe leaves only strings and numbers
+        raise TypeError(f"attribute value {value!r} is neither a string nor a number")
+    return arr
+
+
 def write_netcdf(res: SimulationResult, path: str | Path) -> Path:
-    """Write :func:`to_xarray` as NetCDF-3 (64-bit offset) with the ``scipy`` engine."""
+    """Write :func:`to_xarray` as NetCDF-3 (64-bit offset), without importing xarray.
+
+    The file is what ``to_xarray(res).to_netcdf(path, engine="scipy",
+    format="NETCDF3_64BIT")`` writes, written with :class:`scipy.io.netcdf_file` directly
+    (importing xarray, pandas and dask's scheduler lookup cost more than a second of every
+    ``mobius-formation run``): the same dimensions, variables (big-endian ``float64``; the
+    ``agent`` coordinate ``int32``), attributes and global attributes, and xarray's CF
+    default ``_FillValue = NaN`` on every floating-point variable.  ``xarray.open_dataset``
+    reads it back as :func:`to_xarray` (``tests/test_results.py`` checks both, against a
+    file written by xarray itself).
+    """
+    from scipy.io import netcdf_file
+
     path = Path(path)
-    to_xarray(res).to_netcdf(path, engine="scipy", format="NETCDF3_64BIT")
+    dvars, coords, attrs = _dataset_parts(res)
+    variables = {**dvars, **coords}  # xarray's order (scipy then sorts by shape)
+    sizes: dict[str, int] = {}
+    for dims, values, _ in variables.values():
+        for d, size in zip(dims, values.shape, strict=True):
+            if sizes.setdefault(d, size) != size:
+                raise ValueError(f"dimension {d!r} has sizes {sizes[d]} and {size}")
+    with netcdf_file(path, "w", version=2, mmap=False) as f:
+        for d in ("time", "agent", "step"):
+            if d in sizes:
+                f.createDimension(d, sizes.pop(d))
+        for d, size in sizes.items():  # pragma: no cover - no other dimension today
+            f.createDimension(d, size)
+        for k, v in attrs.items():
+            setattr(f, k, _nc3_attr(v))
+        for name, (dims, values, vattrs) in variables.items():
+            var = f.createVariable(name, values.dtype, dims)
+            for k, v in vattrs.items():
+                setattr(var, k, _nc3_attr(v))
+            if values.dtype.kind == "f":
+                var._FillValue = np.atleast_1d(np.float64(np.nan))
+            var[...] = values
     return path
 
 
