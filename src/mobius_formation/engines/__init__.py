@@ -12,6 +12,9 @@ resolve margins far below 1e-16; :func:`mobius_formation.simulate` hands a run o
 own barrier chart when near its barrier (:mod:`.multirate`); for large swarms, where one
 agent near its barrier would otherwise set every agent's step.
 
+Each engine's module is imported when the engine is first asked for (:data:`ENGINES` is a
+lazy mapping), so a run of a compiled engine does not import ``scipy.integrate``.
+
 ``auto`` is not an engine but a rule (:func:`.handover.plan_run`): which engine starts a run
 and which continues it near the barrier, from the number of agents.
 """
@@ -35,21 +38,88 @@ from .cache import invalidate_stale_caches  # noqa: E402
 # compiled into them (numba checks only each kernel module's own file)
 invalidate_stale_caches()
 
-from .base import EngineRun, StepObserver  # noqa: E402
-from .chart_numba import integrate_chart_numba  # noqa: E402
-from .chart_radau import integrate_chart  # noqa: E402
-from .multirate import integrate_multirate  # noqa: E402
-from .radau import BarrierRadau, integrate_radau  # noqa: E402
-from .radau_numba import integrate_radau_numba  # noqa: E402
+import importlib  # noqa: E402
+from collections.abc import Iterator, MutableMapping  # noqa: E402
 
-#: Registered engines: name -> integrate function (the contract of ``engines.base``).
-ENGINES: dict[str, Callable[..., EngineRun]] = {
-    "radau": integrate_radau,
-    "radau-numba": integrate_radau_numba,
-    "chart": integrate_chart,
-    "chart-numba": integrate_chart_numba,
-    "multirate": integrate_multirate,
+from .base import EngineRun, StepObserver  # noqa: E402
+
+#: Where each engine lives: name -> (module of this package, integrate function).
+_ENGINE_SOURCES: dict[str, tuple[str, str]] = {
+    "radau": ("radau", "integrate_radau"),
+    "radau-numba": ("radau_numba", "integrate_radau_numba"),
+    "chart": ("chart_radau", "integrate_chart"),
+    "chart-numba": ("chart_numba", "integrate_chart_numba"),
+    "multirate": ("multirate", "integrate_multirate"),
 }
+
+#: Public names of the engine modules, re-exported lazily (:func:`__getattr__`).
+_LAZY_NAMES: dict[str, str] = {
+    "integrate_radau": "radau",
+    "BarrierRadau": "radau",
+    "integrate_chart": "chart_radau",
+    "integrate_radau_numba": "radau_numba",
+    "integrate_chart_numba": "chart_numba",
+    "integrate_multirate": "multirate",
+}
+
+
+class _EngineRegistry(MutableMapping):
+    """``name -> integrate function``, importing an engine's module on first look-up.
+
+    A mapping like the dict it replaces (``in``, ``keys()``, iteration, ``len`` and
+    ``sorted`` see every registered name without importing anything; ``del`` and item
+    assignment work, e.g. for ``monkeypatch.delitem``), but ``ENGINES["radau"]`` is what
+    imports :mod:`.radau` and with it ``scipy.integrate``: a run of a compiled engine never
+    loads the numpy/scipy reference engines.
+    """
+
+    def __init__(self, sources: dict[str, tuple[str, str]]) -> None:
+        self._sources = dict(sources)
+        self._loaded: dict[str, Callable[..., EngineRun]] = {}
+
+    def __getitem__(self, name: str) -> Callable[..., EngineRun]:
+        fn = self._loaded.get(name)
+        if fn is None:
+            module, attr = self._sources[name]  # KeyError for an unknown name, as a dict
+            fn = getattr(importlib.import_module(f".{module}", __name__), attr)
+            self._loaded[name] = fn
+        return fn
+
+    def __setitem__(self, name: str, fn: Callable[..., EngineRun]) -> None:
+        self._sources.setdefault(name, ("", ""))
+        self._loaded[name] = fn
+
+    def __delitem__(self, name: str) -> None:
+        del self._sources[name]
+        self._loaded.pop(name, None)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._sources)
+
+    def __len__(self) -> int:
+        return len(self._sources)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._sources
+
+    def __repr__(self) -> str:
+        return f"ENGINES({sorted(self._sources)})"
+
+
+#: Registered engines: name -> integrate function (the contract of ``engines.base``); each
+#: engine's module is imported when the engine is first looked up.
+ENGINES: MutableMapping[str, Callable[..., EngineRun]] = _EngineRegistry(_ENGINE_SOURCES)
+
+
+def __getattr__(name: str):
+    """The engine modules' public names, imported on first use (``BarrierRadau`` etc.)."""
+    module = _LAZY_NAMES.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "ENGINES",
