@@ -814,8 +814,9 @@ def write_mat(res: SimulationResult, path: str | Path) -> Path:
     barrier_gap`` (T x N); ``rho`` (T x N, complex); ``V`` (T x 1); ``q`` (T x 1, complex);
     ``step_t``, ``step_min_D_ratio``, ``step_log_D_ratio`` (S x 1); the struct ``units``
     (``units.x`` is ``'m'``, one field per variable); strings ``scenario_json``,
-    ``summary_json``, ``status``, ``message``.  (Files before format 2 named the time ``t``
-    and stored ``units`` as a JSON string; :func:`load_results` reads both.)
+    ``summary_json``, ``status``, ``message``; written uncompressed.  (Files before format 2
+    named the time ``t`` and stored ``units`` as a JSON string; :func:`load_results` reads
+    both.)
     """
     from scipy.io import savemat
 
@@ -838,7 +839,9 @@ def write_mat(res: SimulationResult, path: str | Path) -> Path:
     d["summary_json"] = json.dumps(json_safe(_full_summary(res)))
     d["status"] = res.status
     d["message"] = res.message
-    savemat(path, d, oned_as="column", do_compression=True)
+    # uncompressed: zlib shrinks float64 samples by ~8% (paper-sync: 1.84 -> 1.70 MB) and took
+    # ~0.11 s, the largest single cost of writing the run folder; loadmat/MATLAB read both
+    savemat(path, d, oned_as="column", do_compression=False)
     return path
 
 
