@@ -402,3 +402,44 @@ def test_netcdf_attribute_out_of_int32_range_is_refused(res, tmp_path):
 
     with pytest.raises(ValueError, match="int32"):
         write_netcdf(dataclasses.replace(res, stop_agent=2**40), tmp_path / "r.nc")
+
+
+@pytest.mark.parametrize("variant", ["as-run", "no-steps", "stopped"])
+def test_netcdf_reader_matches_xarray(res, tmp_path, variant):
+    """The loader reads ``results.nc`` with scipy.io; xarray's reader of the same file (one
+    written by xarray itself, NaN samples included) gives the same arrays and attributes."""
+    import xarray as xr
+
+    from mobius_formation.results import _arrays_from_dataset, _arrays_from_netcdf
+
+    r = _variants(res)[variant]
+    ds = to_xarray(r)
+    ds["x"][3, 1] = np.nan  # a missing sample (the _FillValue) reads back as NaN
+    path = tmp_path / "xarray.nc"
+    ds.to_netcdf(path, engine="scipy", format="NETCDF3_64BIT")
+    arrays, attrs = _arrays_from_netcdf(path)
+    with xr.open_dataset(path, engine="scipy") as ref:
+        ref.load()
+        expect, expect_attrs = _arrays_from_dataset(ref), dict(ref.attrs)
+    assert arrays.keys() == expect.keys()
+    for k, v in expect.items():
+        assert arrays[k].dtype == v.dtype and arrays[k].dtype.isnative, k
+        np.testing.assert_array_equal(arrays[k], v, err_msg=k)
+    assert np.isnan(arrays["x"][3, 1])
+    assert attrs.keys() == expect_attrs.keys()
+    for k, v in expect_attrs.items():
+        assert type(attrs[k]) is type(v) and attrs[k] == v, k
+
+
+def test_loading_a_run_folder_does_not_import_xarray(folder):
+    code = (
+        "import sys\nfrom mobius_formation.results import load_results\n"
+        f"r = load_results({str(folder)!r}, source='netcdf')\n"
+        "assert r.x.shape[0] > 0\n"
+        "print('xarray' in sys.modules, 'pandas' in sys.modules)"
+    )
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]

@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -948,24 +949,50 @@ def _recompute_derived(
     }
 
 
-def _arrays_from_netcdf(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    import xarray as xr
+def _nc3_decode_attr(value: Any) -> Any:
+    """A NetCDF-3 attribute as xarray's ``scipy`` engine gives it: text as ``str``, a
+    one-element number array as its scalar."""
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    arr = np.asarray(value)
+    if arr.dtype.kind == "S":
+        return arr.tobytes().decode("utf-8", "replace")
+    return arr.ravel()[0] if arr.size == 1 else arr
 
-    with xr.open_dataset(path, engine="scipy") as ds:
-        ds = ds.load()
-    return _arrays_from_dataset(ds), dict(ds.attrs)
+
+def _arrays_from_netcdf(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read ``results.nc`` with :class:`scipy.io.netcdf_file` (no xarray import): every
+    variable as native ``float64`` (values equal to a variable's ``_FillValue`` as NaN, as
+    xarray's CF decoding gives them) and the global attributes decoded."""
+    from scipy.io import netcdf_file
+
+    values: dict[str, np.ndarray] = {}
+    with netcdf_file(path, "r", mmap=False) as f:
+        for name, var in f.variables.items():
+            a = np.array(var.data, dtype=float)
+            fill = var._attributes.get("_FillValue")
+            if fill is not None and not np.isnan(np.asarray(fill, dtype=float)).all():
+                a[a == np.asarray(fill, dtype=float).ravel()[0]] = np.nan
+            values[name] = a
+        attrs = {k: _nc3_decode_attr(v) for k, v in f._attributes.items()}
+    return _arrays_from_variables(values), attrs
+
+
+def _arrays_from_variables(var: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The :class:`SimulationResult` arrays from the dataset's variables (by name)."""
+    a: dict[str, np.ndarray] = {"t": np.asarray(var["time"]).astype(float)}
+    for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs", "V"):
+        a[name] = np.asarray(var[name]).astype(float)
+    a["rho"] = np.asarray(var["rho_x"]) + 1j * np.asarray(var["rho_y"])
+    a["q"] = np.asarray(var["q_re"]) + 1j * np.asarray(var["q_im"])
+    for name in ("barrier_gap", "step_t", "step_min_D_ratio", "step_log_D_ratio"):
+        if name in var:
+            a[name] = np.asarray(var[name]).astype(float)
+    return a
 
 
 def _arrays_from_dataset(ds: xr.Dataset) -> dict[str, np.ndarray]:
-    a: dict[str, np.ndarray] = {"t": ds["time"].values.astype(float)}
-    for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs", "V"):
-        a[name] = ds[name].values.astype(float)
-    a["rho"] = ds["rho_x"].values + 1j * ds["rho_y"].values
-    a["q"] = ds["q_re"].values + 1j * ds["q_im"].values
-    for name in ("barrier_gap", "step_t", "step_min_D_ratio", "step_log_D_ratio"):
-        if name in ds:
-            a[name] = ds[name].values.astype(float)
-    return a
+    return _arrays_from_variables({k: v.values for k, v in ds.variables.items()})
 
 
 def _arrays_from_mat(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
