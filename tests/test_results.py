@@ -322,8 +322,8 @@ def test_old_mat_files_with_t_still_load(res, folder, tmp_path):
 
 # ---------------------------------------------------------------- results.nc without xarray
 def _variants(res):
-    """The run as it is, without per-step records, and stopped (an int and a float in the
-    global attributes, a non-ASCII message, no scenario source)."""
+    """The run as it is, without per-step records, stopped (an int and a float in the global
+    attributes, a non-ASCII message, no scenario source), and with no accepted step."""
     import dataclasses
 
     no_steps = dataclasses.replace(res, step_t=None, step_min_D_ratio=None)
@@ -336,7 +336,9 @@ def _variants(res):
         message="step size underflow: D/δ_T² = 1e-20 for agent 3 — stopped",
         problem=res.problem.replace(source=None),
     )
-    return {"as-run": res, "no-steps": no_steps, "stopped": stopped}
+    no_accepted = dataclasses.replace(res, step_t=np.zeros(0), step_min_D_ratio=np.zeros(0))
+    no_accepted.step_log_D_ratio = np.zeros(0)  # "step" of length 0: a record dimension
+    return {"as-run": res, "no-steps": no_steps, "stopped": stopped, "no-accepted": no_accepted}
 
 
 def _raw_netcdf(path):
@@ -361,7 +363,7 @@ def _raw_netcdf(path):
         return f.version_byte, dict(f.dimensions), gattrs, variables
 
 
-@pytest.mark.parametrize("variant", ["as-run", "no-steps", "stopped"])
+@pytest.mark.parametrize("variant", ["as-run", "no-steps", "stopped", "no-accepted"])
 def test_netcdf_writer_is_what_xarray_writes(res, tmp_path, variant):
     """The direct scipy.io writer against xarray's own writer and reader (independent paths):
     the same dimensions, variable dtypes, data bits and attributes (``_FillValue`` included),
@@ -404,7 +406,7 @@ def test_netcdf_attribute_out_of_int32_range_is_refused(res, tmp_path):
         write_netcdf(dataclasses.replace(res, stop_agent=2**40), tmp_path / "r.nc")
 
 
-@pytest.mark.parametrize("variant", ["as-run", "no-steps", "stopped"])
+@pytest.mark.parametrize("variant", ["as-run", "no-steps", "stopped", "no-accepted"])
 def test_netcdf_reader_matches_xarray(res, tmp_path, variant):
     """The loader reads ``results.nc`` with scipy.io; xarray's reader of the same file (one
     written by xarray itself, NaN samples included) gives the same arrays and attributes."""

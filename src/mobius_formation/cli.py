@@ -250,7 +250,8 @@ def run(
         ),
     ] = None,
 ) -> None:
-    """Simulate a scenario; write summary.json, trajectory.csv and steps.csv to --out.
+    """Simulate a scenario; write its results folder --out (summary.json, scenario.json,
+    trajectory.csv, steps.csv, results.nc, results.mat, manifest.json).
 
     Ctrl-C (SIGINT) or SIGTERM finishes the current step and writes the partial result
     (status interrupted, the time reached) before exiting with code 130.

@@ -804,7 +804,10 @@ def write_netcdf(res: SimulationResult, path: str | Path) -> Path:
                 setattr(var, k, _nc3_attr(v))
             if values.dtype.kind == "f":
                 var._FillValue = np.atleast_1d(np.float64(np.nan))
-            var[...] = values
+            if var.isrec:  # a dimension of length 0 is NetCDF-3's record dimension
+                var[:] = values
+            else:
+                var[...] = values
     return path
 
 
