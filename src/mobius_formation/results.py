@@ -11,11 +11,12 @@ Result files: ``summary.json``, ``trajectory.csv``, ``steps.csv`` and the scenar
 Besides those, :func:`write_results` writes every sample in two self-describing formats:
 
 ``results.nc``
-    NetCDF-3 (xarray's ``scipy`` engine, no extra dependency): an ``xarray.Dataset`` with
-    dims ``time`` x ``agent`` (and ``step`` for the per-step barrier margin); each variable
-    carries ``units``, ``long_name`` and the paper's equation label; complex quantities are
-    stored as two real variables (``rho_x``/``rho_y``, ``q_re``/``q_im``); the scenario and the
-    summary are JSON strings in the global attributes ``scenario_json`` and ``summary_json``.
+    NetCDF-3 (as xarray's ``scipy`` engine writes it, written with ``scipy.io`` directly): an
+    ``xarray.Dataset`` with dims ``time`` x ``agent`` (and ``step`` for the per-step barrier
+    margin); each variable carries ``units``, ``long_name`` and the paper's equation label;
+    complex quantities are stored as two real variables (``rho_x``/``rho_y``,
+    ``q_re``/``q_im``); the scenario and the summary are JSON strings in the global attributes
+    ``scenario_json`` and ``summary_json``.
 ``results.mat``
     MATLAB v5 (``scipy.io.savemat``): the same variables as ``(T, N)`` / ``(T, 1)`` matrices,
     complex ``rho`` and ``q`` kept complex, plus ``units``, ``scenario_json``, ``summary_json``.
@@ -29,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -607,18 +609,20 @@ def _attr_safe(v: Any) -> Any:
     return json.dumps(json_safe(v))
 
 
-def to_xarray(res: SimulationResult) -> xr.Dataset:
-    """The samples as an :class:`xarray.Dataset`.
+#: One variable of the results dataset: (dims, values, attributes).
+_Part = tuple[tuple[str, ...], np.ndarray, dict[str, Any]]
 
-    Dims ``time`` (T) and ``agent`` (N, 0-based), plus ``step`` for the barrier margin at
-    every accepted integrator step (``step_t`` [s], ``step_min_D_ratio`` =
-    ``min_k D_k / delta_T^2``).  Variables and their units are listed in :data:`VARIABLES`
-    (complex ``rho`` and ``q`` as two real variables each).  Global attributes: scenario
-    name, status, message, stop time/agent, ``scenario_json`` (the scenario as given) and
-    ``summary_json`` (the content of ``summary.json``), and the main geometry numbers.
+
+def _dataset_parts(
+    res: SimulationResult,
+) -> tuple[dict[str, _Part], dict[str, _Part], dict[str, Any]]:
+    """The content of :func:`to_xarray` and ``results.nc`` as plain numpy and dicts.
+
+    Returns ``(data_vars, coords, attrs)``: variables and coordinates by name, each
+    ``(dims, values, attrs)``; the global attributes already made NetCDF-3 safe
+    (:func:`_attr_safe`).  One description for both consumers, so that the file written
+    without xarray (:func:`write_netcdf`) and the in-memory dataset cannot drift apart.
     """
-    import xarray as xr
-
     T, n = res.x.shape
     data = {
         "x": res.x,
@@ -639,43 +643,43 @@ def to_xarray(res: SimulationResult) -> xr.Dataset:
         "q_re": res.q.real,
         "q_im": res.q.imag,
     }
-    dvars = {}
+    dvars: dict[str, _Part] = {}
     for name, arr in data.items():
         dims, units, long_name, label = VARIABLES[name]
-        dvars[name] = xr.Variable(
-            dims,
+        dvars[name] = (
+            tuple(dims),
             np.asarray(arr, dtype=float),
-            attrs={"units": units, "long_name": long_name, "paper_equation": label},
+            {"units": units, "long_name": long_name, "paper_equation": label},
         )
     if res.step_t is not None:
-        dvars["step_t"] = xr.Variable(
+        dvars["step_t"] = (
             ("step",),
             np.asarray(res.step_t, dtype=float),
-            attrs={"units": "s", "long_name": "time of each accepted integrator step"},
+            {"units": "s", "long_name": "time of each accepted integrator step"},
         )
-        dvars["step_min_D_ratio"] = xr.Variable(
+        dvars["step_min_D_ratio"] = (
             ("step",),
             np.asarray(res.step_min_D_ratio, dtype=float),
-            attrs={
+            {
                 "units": "1",
                 "long_name": "barrier margin min_k D_k / delta_T^2 at each "
                 "accepted step (D_k = delta_T^2 - |E_k|^2)",
                 "paper_equation": "blf",
             },
         )
-        dvars["step_log_D_ratio"] = xr.Variable(
+        dvars["step_log_D_ratio"] = (
             ("step",),
             np.asarray(_step_log_D(res), dtype=float),
-            attrs={
+            {
                 "units": "1",
                 "long_name": "natural log of step_min_D_ratio (exact also below 1e-308)",
                 "paper_equation": "blf",
             },
         )
-    coords = {
-        "time": ("time", np.asarray(res.t, dtype=float), {"units": "s", "long_name": "time"}),
+    coords: dict[str, _Part] = {
+        "time": (("time",), np.asarray(res.t, dtype=float), {"units": "s", "long_name": "time"}),
         "agent": (
-            "agent",
+            ("agent",),
             np.arange(n, dtype=np.int32),
             {"long_name": "agent index (0-based; the paper's k = agent + 1)"},
         ),
@@ -699,7 +703,27 @@ def to_xarray(res: SimulationResult) -> xr.Dataset:
         "summary_json": _full_summary(res),
         "Conventions": "CF-1.8 (units strings per UDUNITS)",
     }
-    return xr.Dataset(dvars, coords=coords, attrs={k: _attr_safe(v) for k, v in attrs.items()})
+    return dvars, coords, {k: _attr_safe(v) for k, v in attrs.items()}
+
+
+def to_xarray(res: SimulationResult) -> xr.Dataset:
+    """The samples as an :class:`xarray.Dataset`.
+
+    Dims ``time`` (T) and ``agent`` (N, 0-based), plus ``step`` for the barrier margin at
+    every accepted integrator step (``step_t`` [s], ``step_min_D_ratio`` =
+    ``min_k D_k / delta_T^2``).  Variables and their units are listed in :data:`VARIABLES`
+    (complex ``rho`` and ``q`` as two real variables each).  Global attributes: scenario
+    name, status, message, stop time/agent, ``scenario_json`` (the scenario as given) and
+    ``summary_json`` (the content of ``summary.json``), and the main geometry numbers.
+    """
+    import xarray as xr
+
+    dvars, coords, attrs = _dataset_parts(res)
+    return xr.Dataset(
+        {k: xr.Variable(*v) for k, v in dvars.items()},
+        coords={k: xr.Variable(*v) for k, v in coords.items()},
+        attrs=attrs,
+    )
 
 
 def to_pandas(res: SimulationResult) -> pd.DataFrame:
@@ -721,10 +745,69 @@ def to_pandas(res: SimulationResult) -> pd.DataFrame:
     return df
 
 
+def _nc3_attr(value: Any) -> Any:
+    """An attribute value as NetCDF-3 stores it (what xarray's ``scipy`` engine writes).
+
+    Strings as UTF-8 bytes (type ``NC_CHAR``); numbers as 1-d arrays, Python and 64-bit
+    integers as ``int32`` (refused when out of range, as xarray does), floats as ``float64``.
+    """
+    if isinstance(value, bytes):
+        return value
+    if isinstance(value, str):
+        return value.encode("utf-8")
+    arr = np.atleast_1d(np.asarray(value))
+    if arr.dtype.kind in "iub":
+        cast = arr.astype(np.int32)
+        if not np.array_equal(cast, arr):
+            raise ValueError(f"attribute value {value!r} does not fit a NetCDF-3 int32")
+        arr = cast
+    elif arr.dtype.kind == "f":
+        arr = arr.astype(np.float64)
+    else:  # pragma: no cover - _attr_safe leaves only strings and numbers
+        raise TypeError(f"attribute value {value!r} is neither a string nor a number")
+    return arr
+
+
 def write_netcdf(res: SimulationResult, path: str | Path) -> Path:
-    """Write :func:`to_xarray` as NetCDF-3 (64-bit offset) with the ``scipy`` engine."""
+    """Write :func:`to_xarray` as NetCDF-3 (64-bit offset), without importing xarray.
+
+    The file is what ``to_xarray(res).to_netcdf(path, engine="scipy",
+    format="NETCDF3_64BIT")`` writes, written with :class:`scipy.io.netcdf_file` directly
+    (importing xarray, pandas and dask's scheduler lookup cost more than a second of every
+    ``mobius-formation run``): the same dimensions, variables (big-endian ``float64``; the
+    ``agent`` coordinate ``int32``), attributes and global attributes, and xarray's CF
+    default ``_FillValue = NaN`` on every floating-point variable.  ``xarray.open_dataset``
+    reads it back as :func:`to_xarray` (``tests/test_results.py`` checks both, against a
+    file written by xarray itself).
+    """
+    from scipy.io import netcdf_file
+
     path = Path(path)
-    to_xarray(res).to_netcdf(path, engine="scipy", format="NETCDF3_64BIT")
+    dvars, coords, attrs = _dataset_parts(res)
+    variables = {**dvars, **coords}  # xarray's order (scipy then sorts by shape)
+    sizes: dict[str, int] = {}
+    for dims, values, _ in variables.values():
+        for d, size in zip(dims, values.shape, strict=True):
+            if sizes.setdefault(d, size) != size:
+                raise ValueError(f"dimension {d!r} has sizes {sizes[d]} and {size}")
+    with netcdf_file(path, "w", version=2, mmap=False) as f:
+        for d in ("time", "agent", "step"):
+            if d in sizes:
+                f.createDimension(d, sizes.pop(d))
+        for d, size in sizes.items():  # pragma: no cover - no other dimension today
+            f.createDimension(d, size)
+        for k, v in attrs.items():
+            setattr(f, k, _nc3_attr(v))
+        for name, (dims, values, vattrs) in variables.items():
+            var = f.createVariable(name, values.dtype, dims)
+            for k, v in vattrs.items():
+                setattr(var, k, _nc3_attr(v))
+            if values.dtype.kind == "f":
+                var._FillValue = np.atleast_1d(np.float64(np.nan))
+            if var.isrec:  # a dimension of length 0 is NetCDF-3's record dimension
+                var[:] = values
+            else:
+                var[...] = values
     return path
 
 
@@ -735,8 +818,9 @@ def write_mat(res: SimulationResult, path: str | Path) -> Path:
     barrier_gap`` (T x N); ``rho`` (T x N, complex); ``V`` (T x 1); ``q`` (T x 1, complex);
     ``step_t``, ``step_min_D_ratio``, ``step_log_D_ratio`` (S x 1); the struct ``units``
     (``units.x`` is ``'m'``, one field per variable); strings ``scenario_json``,
-    ``summary_json``, ``status``, ``message``.  (Files before format 2 named the time ``t``
-    and stored ``units`` as a JSON string; :func:`load_results` reads both.)
+    ``summary_json``, ``status``, ``message``; written uncompressed.  (Files before format 2
+    named the time ``t`` and stored ``units`` as a JSON string; :func:`load_results` reads
+    both.)
     """
     from scipy.io import savemat
 
@@ -759,7 +843,9 @@ def write_mat(res: SimulationResult, path: str | Path) -> Path:
     d["summary_json"] = json.dumps(json_safe(_full_summary(res)))
     d["status"] = res.status
     d["message"] = res.message
-    savemat(path, d, oned_as="column", do_compression=True)
+    # uncompressed: zlib shrinks float64 samples by ~8% (paper-sync: 1.84 -> 1.70 MB) and took
+    # ~0.11 s, the largest single cost of writing the run folder; loadmat/MATLAB read both
+    savemat(path, d, oned_as="column", do_compression=False)
     return path
 
 
@@ -866,24 +952,50 @@ def _recompute_derived(
     }
 
 
-def _arrays_from_netcdf(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    import xarray as xr
+def _nc3_decode_attr(value: Any) -> Any:
+    """A NetCDF-3 attribute as xarray's ``scipy`` engine gives it: text as ``str``, a
+    one-element number array as its scalar."""
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    arr = np.asarray(value)
+    if arr.dtype.kind == "S":
+        return arr.tobytes().decode("utf-8", "replace")
+    return arr.ravel()[0] if arr.size == 1 else arr
 
-    with xr.open_dataset(path, engine="scipy") as ds:
-        ds = ds.load()
-    return _arrays_from_dataset(ds), dict(ds.attrs)
+
+def _arrays_from_netcdf(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read ``results.nc`` with :class:`scipy.io.netcdf_file` (no xarray import): every
+    variable as native ``float64`` (values equal to a variable's ``_FillValue`` as NaN, as
+    xarray's CF decoding gives them) and the global attributes decoded."""
+    from scipy.io import netcdf_file
+
+    values: dict[str, np.ndarray] = {}
+    with netcdf_file(path, "r", mmap=False) as f:
+        for name, var in f.variables.items():
+            a = np.array(var.data, dtype=float)
+            fill = var._attributes.get("_FillValue")
+            if fill is not None and not np.isnan(np.asarray(fill, dtype=float)).all():
+                a[a == np.asarray(fill, dtype=float).ravel()[0]] = np.nan
+            values[name] = a
+        attrs = {k: _nc3_decode_attr(v) for k, v in f._attributes.items()}
+    return _arrays_from_variables(values), attrs
+
+
+def _arrays_from_variables(var: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The :class:`SimulationResult` arrays from the dataset's variables (by name)."""
+    a: dict[str, np.ndarray] = {"t": np.asarray(var["time"]).astype(float)}
+    for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs", "V"):
+        a[name] = np.asarray(var[name]).astype(float)
+    a["rho"] = np.asarray(var["rho_x"]) + 1j * np.asarray(var["rho_y"])
+    a["q"] = np.asarray(var["q_re"]) + 1j * np.asarray(var["q_im"])
+    for name in ("barrier_gap", "step_t", "step_min_D_ratio", "step_log_D_ratio"):
+        if name in var:
+            a[name] = np.asarray(var[name]).astype(float)
+    return a
 
 
 def _arrays_from_dataset(ds: xr.Dataset) -> dict[str, np.ndarray]:
-    a: dict[str, np.ndarray] = {"t": ds["time"].values.astype(float)}
-    for name in ("x", "y", "v", "theta", "u", "omega", "s", "gamma", "nu", "Omega", "E_abs", "V"):
-        a[name] = ds[name].values.astype(float)
-    a["rho"] = ds["rho_x"].values + 1j * ds["rho_y"].values
-    a["q"] = ds["q_re"].values + 1j * ds["q_im"].values
-    for name in ("barrier_gap", "step_t", "step_min_D_ratio", "step_log_D_ratio"):
-        if name in ds:
-            a[name] = ds[name].values.astype(float)
-    return a
+    return _arrays_from_variables({k: v.values for k, v in ds.variables.items()})
 
 
 def _arrays_from_mat(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
