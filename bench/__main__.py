@@ -4,13 +4,15 @@
 
 Figures (baseline = scipy Radau + analytic Jacobian + numpy RHS, ``method="radau"``, measured
 in the same run), for the compiled engines ``radau-numba`` and ``chart-numba``: paper sync
-T=300 at equal final-state error vs a tight Radau reference; ring scaling (time per simulated
-second per agent, wall time capped per size; also the per-agent-step ``multirate`` engine);
+T=300 at equal final-state error vs a tight Radau reference; ring scaling (``auto`` and every
+compiled engine: time per simulated second per agent and per step per agent, wall time capped
+per size, and how the cost per step grows with N; the ring-of-10,000 target is for ``auto``);
 batch throughput; controller latency (N=100); CLI wall time.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import platform
 import subprocess
@@ -19,6 +21,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+
+def _load() -> str:
+    """The 1-, 5- and 15-minute load averages (other jobs on a shared machine)."""
+    return ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def _final(r):
@@ -43,6 +50,10 @@ def main(quick: bool = False) -> None:
     out(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"python {platform.python_version()}, {platform.platform()}"
+    )
+    out(
+        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; command: python -m "
+        f"bench{' --quick' if quick else ''}; load average at start: {_load()}"
     )
     p = load_scenario("paper-sync").replace(samples=301)
     # 1. paper sync at equal error
@@ -91,30 +102,37 @@ def main(quick: bool = False) -> None:
         f"{w1 / w2:.1f}x (target 20x)"
     )
     # 2. scaling
-    out("\n## ring scaling, T = 100 (rtol 1e-8), wall time per simulated second per agent")
+    out(
+        "\n## ring scaling, T = 100 (rtol 1e-8), wall time per simulated second per agent "
+        "and per step per agent"
+    )
     geom, gains = p.geometry, p.gains
-    sizes = [5, 50, 500] if quick else [5, 50, 500, 5000, 10000]
-    cap = 15.0 if quick else 25.0
-    cap_mr = 15.0 if quick else 240.0
-    # radau-numba hands over to multirate (above 10 agents) once a margin falls below 1e-8;
-    # chart-numba is the shared-step engine throughout (one step size for all agents)
-    scale_engines = ("radau", "radau-numba", "chart-numba", "multirate")
+    sizes = [5, 50, 500] if quick else [5, 50, 500, 1000, 3000, 10000]
+    # auto: what a user gets (engines.handover.plan_run); chart-numba: one shared step with
+    # its charts open throughout; radau-numba: shared steps, then the charted engine of
+    # chart_engine_after; multirate: per-agent steps throughout
+    scale_engines = ("radau", "auto", "radau-numba", "chart-numba", "multirate")
     labels = {
-        "radau-numba": "radau-numba (then multirate)",
+        "radau-numba": "radau-numba (then charts)",
         "chart-numba": "chart-numba (shared step)",
     }
+
+    def cap_for(n: int) -> float:
+        return (15.0 if quick else 25.0) if n <= 1000 else 150.0
+
     simulate(p.replace(t_final=1.0, samples=2), method="multirate", progress=False)
     out(
-        f"  (each run capped at {cap:.0f} s of wall time, multirate at {cap_mr:.0f} s; "
-        "baseline only up to N = 500; 'radau-numba (then multirate)' hands over to multirate "
-        "when a margin falls below 1e-8, 'chart-numba (shared step)' keeps one step size for "
-        "all agents throughout)"
+        "  (each run capped at 25 s of wall time up to N = 1000, 150 s above (--quick: 15 s); "
+        "baseline only up to N = 500; 'radau-numba (then charts)' hands over, when a margin "
+        "falls below 1e-8, to chart-numba up to AUTO_SHARED_STEP_MAX_AGENTS agents and to "
+        "multirate above; cost per step: shared-step engines per step per agent, multirate per "
+        "agent step of every sweep)"
     )
     big = None
+    per_step: dict[str, dict[int, float]] = {m: {} for m in scale_engines}
     for n in sizes:
         # small initial errors (5 % of the feasible set), so that the run measures the
-        # engines; with the barrier-chart hand-over (as simulate() does by default): the
-        # baseline hands over to the Python chart, radau-numba above 10 agents to multirate.
+        # engines; with the barrier-chart hand-over (as simulate() does by default)
         init = random_feasible_state(
             geom, gains, n, seed=n, error_fraction=0.05, speed_fraction=0.05
         )
@@ -130,8 +148,9 @@ def main(quick: bool = False) -> None:
                 rtol=1e-8,
                 atol=1e-11,
                 progress=False,
-                max_wall_time=cap_mr if meth == "multirate" else cap,
+                max_wall_time=cap_for(n),
                 barrier_chart=True,
+                check=False,
             )
             w = time.perf_counter() - t0
             tr = float(r.t[-1]) if r.t.size else 0.0
@@ -139,45 +158,61 @@ def main(quick: bool = False) -> None:
                 tr = float(r.stop_time)
             per = w / max(tr, 1e-9) / n
             per_m[meth] = per
-            # multirate's n_steps counts agent steps (each agent steps alone)
-            mr = r.engine.get("n_windows") is not None
-            per_step = (
-                "steps are per agent"
-                if mr and meth == "multirate"
-                else "shared steps, then per-agent steps"
-                if mr
-                else f"{w / max(r.diagnostics.n_steps, 1) / n * 1e9:.0f} ns per step per agent"
-            )
+            e = r.engine
+            mr = e.get("n_windows") is not None
+            if mr and r.diagnostics.handoff is None:
+                ns_step = w / max(e["agent_steps_all_sweeps"], 1) * 1e9
+                cost = f"{ns_step:.0f} ns per agent step (all sweeps)"
+            elif r.diagnostics.handoff is None:
+                ns_step = w / max(r.diagnostics.n_steps, 1) / n * 1e9
+                cost = f"{ns_step:.0f} ns per step per agent"
+            else:
+                ns_step = math.nan
+                h = r.diagnostics.handoff
+                w2 = h.get("second_leg_wall_s", math.nan)
+                cost = (
+                    f"shared steps to t = {h['t']:.1f} s ({w - w2:.2f} s), then "
+                    f"{h['continued_with']} ({w2:.2f} s)"
+                )
+            per_step[meth][n] = ns_step
             out(
                 f"  N = {n:6d} {labels.get(meth, meth):28s}: {w:7.2f} s for t = {tr:6.1f} s "
-                f"({r.status}), "
-                f"{r.diagnostics.n_steps} steps, {per * 1e6:.2f} us per sim-second per agent, "
-                f"min D ratio {r.diagnostics.min_D_ratio:.1e}, {per_step}"
+                f"({r.status}), {r.diagnostics.n_steps} steps, "
+                f"{r.diagnostics.rhs_evaluations} RHS, {per * 1e6:.2f} us per sim-second per "
+                f"agent, min D ratio {r.diagnostics.min_D_ratio:.1e}, {cost}"
             )
-            if meth == "multirate":
-                e = r.engine
+            if mr:
                 out(
-                    f"             multirate: {e['n_windows']} windows, {e['n_sweeps']} sweeps,"
-                    f" agent steps median {e['agent_steps_median']:.0f}, max "
-                    f"{e['agent_steps_max']}, {w / max(e['agent_steps_all_sweeps'], 1) * 1e9:.0f}"
-                    f" ns per agent step (all sweeps)"
+                    f"             {e['n_windows']} windows, {e['n_sweeps']} sweeps, agent "
+                    f"steps median {e['agent_steps_median']:.0f}, max {e['agent_steps_max']}, "
+                    f"all sweeps {e['agent_steps_all_sweeps']}"
                 )
-                if n == sizes[-1]:
-                    big = (n, w, tr, r.status)
+            if meth == "auto" and n == sizes[-1]:
+                big = (n, w, tr, r.status, e.get("method", ""))
         if "radau" in per_m:
             out(
                 "             ratio vs baseline: "
                 + ", ".join(f"{m} {per_m['radau'] / per_m[m]:.1f}x" for m in scale_engines[1:])
             )
+    out("  cost per step per agent relative to the smallest N measured (linear in N: 1.0):")
+    for meth, row in per_step.items():
+        row = {k: v for k, v in row.items() if k >= 50 and math.isfinite(v)}
+        if len(row) > 1:
+            n0 = min(row)
+            out(
+                f"    {meth:12s} "
+                + ", ".join(f"N = {k}: {v / row[n0]:.2f}" for k, v in row.items())
+                + f" (N = {n0}: {row[n0]:.0f} ns)"
+            )
     if big is not None:
-        n, w, tr, stt = big
+        n, w, tr, stt, label = big
         done = stt == "success" and tr >= 100.0
         verdict = (
-            f"met ({120.0 / w:.1f}x under)"
-            if done and w < 120.0
-            else f"MISSED (reached t = {tr:.1f} s, {stt}, in {w:.0f} s)"
+            f"met ({20.0 / w:.1f}x under)"
+            if done and w <= 20.0
+            else f"MISSED (reached t = {tr:.1f} s, {stt}, in {w:.1f} s)"
         )
-        out(f"  N = {n}, T = 100 with multirate: {w:.1f} s (target 120 s): {verdict}")
+        out(f"  N = {n}, T = 100 with auto ({label}): {w:.1f} s (target 20 s): {verdict}")
     # 3. batch
     out("\n## batch throughput, N = 5, T = 300, rtol 1e-8 (engine: auto)")
     B = 40 if quick else 100
@@ -237,8 +272,11 @@ def main(quick: bool = False) -> None:
         cp = subprocess.run(cmd, capture_output=True, check=False)
         cli[label] = time.perf_counter() - t0
         ratio = f" ({cli['radau'] / cli[label]:.1f}x baseline)" if label != "radau" else ""
-        out(f"  {label}: {cli[label]:.2f} s wall{ratio}, exit {cp.returncode} (target 3 s)")
-    out(f"\ntotal benchmark wall time: {time.perf_counter() - bench0:.0f} s")
+        out(f"  {label}: {cli[label]:.2f} s wall{ratio}, exit {cp.returncode} (target 1.5 s)")
+    out(
+        f"\ntotal benchmark wall time: {time.perf_counter() - bench0:.0f} s; load average at "
+        f"the end: {_load()}"
+    )
     path = Path(__file__).with_name("RESULTS.md")
     text = "# Benchmark results (`python -m bench`)\n\n```\n" + "\n".join(lines) + "\n```\n"
     old = path.read_text() if path.exists() else ""

@@ -54,6 +54,11 @@ def busy_neighbour():
         proc.wait()
 
 
+def _load() -> str:
+    """The 1-, 5- and 15-minute load averages."""
+    return ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def _warm_up(engines) -> None:
     from bench.cases import CASES
     from mobius_formation import simulate
@@ -86,7 +91,12 @@ def run_series(names, engines, cap_scale: float = 1.0) -> dict:
             w = time.perf_counter() - t0
             tr = r.stop_time if r.stop_time is not None else float(r.t[-1])
             row[e] = (w, r.status, tr, r.engine.get("method", ""))
-            print(f"    {name:16s} {e:12s} {w:8.2f} s  {r.status:22s} t = {tr:8.1f}", flush=True)
+            d = r.diagnostics
+            print(
+                f"    {name:16s} {e:12s} {w:8.2f} s  {r.status:22s} t = {tr:8.1f}  steps "
+                f"{d.n_steps}  RHS {d.rhs_evaluations}",
+                flush=True,
+            )
         out[name] = row
     return out
 
@@ -181,6 +191,7 @@ def main(argv: list[str]) -> None:
     cap_scale = float(opt("--cap-scale", ["1"])[0])
     loads = ["idle"] if "--no-loaded" in argv else ["idle", "loaded"]
     t_start = time.perf_counter()
+    load0 = _load()
     _warm_up([e for e in engines if e != "auto"])
     results = {}
     for load in loads:
@@ -200,6 +211,9 @@ def main(argv: list[str]) -> None:
         f"{CAPS['ring-1000']:.0f} s, ring-10000 {CAPS['ring-10000']:.0f} s, x{cap_scale:g}); "
         f"times relative to the fastest successful engine of the same case and load; "
         f"'loaded' = one busy neighbour process started by the bench",
+        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; command: python -m bench "
+        f"panel {' '.join(argv)}; load average at start {load0}, at the end {_load()} (other "
+        f"jobs on the machine)",
     ]
     verdicts = []
     for load in loads:

@@ -216,6 +216,8 @@ def test_handover_seam_allows_only_the_rounding_of_the_first_engines_V():
     assert 1e-10 < h["V_seam_rounding"] < 5e-10
     assert abs(h["V_jump"]) <= r.diagnostics.lyapunov_tolerance + h["V_seam_rounding"]
     assert r.diagnostics.lyapunov_nonincreasing
+    # the second leg's wall time (for the bench's split of the legs) is part of the run's
+    assert 0.0 < h["second_leg_wall_s"] < r.diagnostics.wall_time_s
 
 
 def test_large_swarm_near_its_barrier_runs_in_charts_and_routes_agree():

@@ -33,6 +33,7 @@ one with per-agent barrier charts, continues from the last accepted state
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -190,7 +191,8 @@ def continue_in_chart(
 
     ``limits`` (``progress``, ``max_wall_time``, ``stop``) go to the second leg.  The merged
     run's ``V`` check allows the seam the rounding of the first engine's ``V`` there
-    (``V_rounding_usual_coordinates``), recorded in ``info["handoff"]``.
+    (``V_rounding_usual_coordinates``), recorded in ``info["handoff"]`` (with
+    ``second_leg_wall_s``, the second leg's wall time [s], for the bench's split of the legs).
     """
     y_last = _y_last_in_plane(run, law, plane)
     common = dict(
@@ -201,7 +203,9 @@ def continue_in_chart(
     t0 = run.t_last
     rest = t_samples[t_samples > t0]
     ts = np.concatenate([[t0], rest])
+    wall0 = time.perf_counter()
     run2 = engine(law, plane, y_last, ts, **common, **limits)
+    wall2 = time.perf_counter() - wall0
     merged = run2
     merged.ys = np.concatenate([run.ys, run2.ys[1:]]) if run2.n_out > 1 else run.ys
     merged.n_out = merged.ys.shape[0]
@@ -261,6 +265,7 @@ def continue_in_chart(
         "min_D_ratio_at_handoff": float(run.step_min_D[-1]),
         "V_jump": float(jump),
         "V_seam_rounding": seam_rounding,
+        "second_leg_wall_s": wall2,
     }
     merged.info["first_engine"] = {
         k: v for k, v in run.info.items() if not isinstance(v, np.ndarray | dict)
