@@ -15,8 +15,10 @@ from __future__ import annotations
 import math
 import os
 import platform
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -204,7 +206,9 @@ def main(quick: bool = False) -> None:
                 + ", ".join(f"N = {k}: {v / row[n0]:.2f}" for k, v in row.items())
                 + f" (N = {n0}: {row[n0]:.0f} ns)"
             )
-    if big is not None:
+    if big is not None and big[0] < 10000:
+        out(f"  (the 20 s target is for N = 10000, T = 100; this run stopped at N = {big[0]})")
+    elif big is not None:
         n, w, tr, stt, label = big
         done = stt == "success" and tr >= 100.0
         verdict = (
@@ -264,15 +268,22 @@ def main(quick: bool = False) -> None:
     out("\n## `mobius-formation run paper-sync` from a cold shell (cache warm)")
     exe = Path(sys.executable).with_name("mobius-formation")
     cli = {}
-    for label in ("radau", "default engine (auto: chart-numba at N = 5)"):
-        cmd = [str(exe), "run", "paper-sync", "--out", "/tmp/_bench_cli", "--no-progress"]
+    tmp = Path(tempfile.mkdtemp(prefix="bench_cli_"))
+    for i, label in enumerate(("radau", "default engine (auto: chart-numba at N = 5)")):
+        # a fresh results folder each run (the CLI refuses to write into a non-empty one)
+        cmd = [str(exe), "run", "paper-sync", "--out", str(tmp / f"run{i}"), "--no-progress"]
         if label == "radau":
             cmd += ["--method", "radau"]
         t0 = time.perf_counter()
-        cp = subprocess.run(cmd, capture_output=True, check=False)
+        cp = subprocess.run(cmd, capture_output=True, check=False, text=True)
         cli[label] = time.perf_counter() - t0
         ratio = f" ({cli['radau'] / cli[label]:.1f}x baseline)" if label != "radau" else ""
-        out(f"  {label}: {cli[label]:.2f} s wall{ratio}, exit {cp.returncode} (target 1.5 s)")
+        failed = "" if cp.returncode == 0 else f" -- FAILED: {cp.stderr.strip()[-200:]}"
+        out(
+            f"  {label}: {cli[label]:.2f} s wall{ratio}, exit {cp.returncode} (target 1.5 s)"
+            f"{failed}"
+        )
+    shutil.rmtree(tmp, ignore_errors=True)
     out(
         f"\ntotal benchmark wall time: {time.perf_counter() - bench0:.0f} s; load average at "
         f"the end: {_load()}"

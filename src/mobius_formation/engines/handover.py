@@ -55,9 +55,12 @@ __all__ = [
 ]
 
 #: ``auto``: up to this many agents one shared step with the exact Newton (``chart-numba``,
-#: charts open) throughout.  Measured: fastest at 1,000 agents (ring); 2,000 is a cautious
-#: step towards the 10,000-agent ring, where per-agent steps (``multirate``) won before the
-#: Schur Newton existed (not re-measured since).
+#: charts open) throughout.  Measured (``scripts/bench_ring.py``, rings, T = 100, default
+#: tolerances, one series on the loaded 2-core machine): fastest at 1,000 agents (10.2 s vs
+#: 25.1 s ``multirate``); at 3,000 a tie with the two legs (73.8 s vs 70.2 s); at 10,000 it
+#: reached t = 43.5 s in the 150 s cap, the two legs finished -- its shared steps grow with
+#: ``N`` (4,212 at 1,000, 6,724 at 3,000: the worst agent of more agents runs closer to its
+#: barrier), so its cost grows faster than ``N``.
 AUTO_SHARED_STEP_MAX_AGENTS = 2000
 
 #: ``auto``: from this many agents the first leg is ``radau-numba`` (see above).
