@@ -122,7 +122,13 @@ def main(quick: bool = False) -> None:
     def cap_for(n: int) -> float:
         return (15.0 if quick else 25.0) if n <= 1000 else 150.0
 
+    # load every kernel the runs below use outside their timing: multirate, and the
+    # block (Schur) Newton that the shared-step engines take above 4N = DENSE_MAX
     simulate(p.replace(t_final=1.0, samples=2), method="multirate", progress=False)
+    init12 = random_feasible_state(geom, gains, 12, seed=12)
+    warm12 = Problem(geom, ring(12), gains, init12, t_final=1.0, samples=2)
+    for meth in ("radau-numba", "chart-numba"):
+        simulate(warm12, method=meth, progress=False)
     out(
         "  (each run capped at 25 s of wall time up to N = 1000, 150 s above (--quick: 15 s); "
         "baseline only up to N = 500; 'radau-numba (then charts)' hands over, when a margin "
