@@ -34,6 +34,7 @@ one with per-agent barrier charts, continues from the last accepted state
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,9 +56,12 @@ __all__ = [
 ]
 
 #: ``auto``: up to this many agents one shared step with the exact Newton (``chart-numba``,
-#: charts open) throughout.  Measured: fastest at 1,000 agents (ring); 2,000 is a cautious
-#: step towards the 10,000-agent ring, where per-agent steps (``multirate``) won before the
-#: Schur Newton existed (not re-measured since).
+#: charts open) throughout.  Measured (``scripts/bench_ring.py``, rings, T = 100, default
+#: tolerances, one series on the loaded 2-core machine): fastest at 1,000 agents (10.2 s vs
+#: 25.1 s ``multirate``); at 3,000 a tie with the two legs (73.8 s vs 70.2 s); at 10,000 it
+#: reached t = 43.5 s in the 150 s cap, the two legs finished -- its shared steps grow with
+#: ``N`` (4,212 at 1,000, 6,724 at 3,000: the worst agent of more agents runs closer to its
+#: barrier), so its cost grows faster than ``N``.
 AUTO_SHARED_STEP_MAX_AGENTS = 2000
 
 #: ``auto``: from this many agents the first leg is ``radau-numba`` (see above).
@@ -191,7 +195,8 @@ def continue_in_chart(
 
     ``limits`` (``progress``, ``max_wall_time``, ``stop``) go to the second leg.  The merged
     run's ``V`` check allows the seam the rounding of the first engine's ``V`` there
-    (``V_rounding_usual_coordinates``), recorded in ``info["handoff"]``.
+    (``V_rounding_usual_coordinates``), recorded in ``info["handoff"]`` (with
+    ``second_leg_wall_s``, the second leg's wall time [s], for the bench's split of the legs).
     """
     y_last = _y_last_in_plane(run, law, plane)
     common = dict(
@@ -202,7 +207,9 @@ def continue_in_chart(
     t0 = run.t_last
     rest = t_samples[t_samples > t0]
     ts = np.concatenate([[t0], rest])
+    wall0 = time.perf_counter()
     run2 = engine(law, plane, y_last, ts, **common, **limits)
+    wall2 = time.perf_counter() - wall0
     merged = run2
     merged.ys = np.concatenate([run.ys, run2.ys[1:]]) if run2.n_out > 1 else run.ys
     merged.n_out = merged.ys.shape[0]
@@ -262,6 +269,7 @@ def continue_in_chart(
         "min_D_ratio_at_handoff": float(run.step_min_D[-1]),
         "V_jump": float(jump),
         "V_seam_rounding": seam_rounding,
+        "second_leg_wall_s": wall2,
     }
     merged.info["first_engine"] = {
         k: v for k, v in run.info.items() if not isinstance(v, np.ndarray | dict)
