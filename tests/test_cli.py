@@ -288,3 +288,43 @@ def test_check_json_for_assumption_1(tmp_path):
     d = json.loads(r.output)
     assert d["ok"] is False and d["violations"][0].startswith("geometry.fence_radius:")
     assert "Assumption 1" in d["violations"][0]
+
+
+def test_check_robot_warns_on_speed_limit_and_body_radius(tmp_path):
+    """``check --robot``: the speed barrier's top speed on the orbit against the robot's
+    v_max, and each agent whose centre starts closer to the fence than the body radius.
+    Oracle for the radius: the start clearances recomputed here from the scenario's circles
+    (fence centre (0.5, 0), radius sqrt(5/2) m) and Table I's positions."""
+    import json
+    import math
+
+    import numpy as np
+
+    from mobius_formation import load_scenario
+
+    p = load_scenario("paper-sync")
+    x, y = np.asarray(p.initial.x), np.asarray(p.initial.y)
+    clearance = math.sqrt(2.5) - np.hypot(x - 0.5, y)
+    radius = float(np.median(clearance))
+    prof = tmp_path / "slow.toml"
+    prof.write_text(
+        'name = "slow"\nwheel_base_m = 0.1\nv_max = 0.01\nomega_max = 1.0\n'
+        f"wheel_speed_max = 0.02\nradius_m = {radius!r}\n"
+    )
+    r = runner.invoke(app, ["check", "paper-sync", "--robot", str(prof), "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.output)
+    assert out["robot"] == "slow"
+    warned = sorted(
+        int(w.split("]")[0].split("[")[1]) for w in out["warnings"] if w.startswith("agents[")
+    )
+    assert warned == sorted(int(k) for k in np.flatnonzero(clearance < radius))
+    band_top = out["scaling"]["speed_band_m_s"][1]
+    assert band_top > 0.01
+    assert any(w.startswith("control.s_d:") and "0.01 m/s" in w for w in out["warnings"])
+    # the built-in Khepera IV fits paper-sync: no robot warning
+    r = runner.invoke(app, ["check", "paper-sync", "--robot", "khepera4", "--json"])
+    ws = json.loads(r.output)["warnings"]
+    assert not [w for w in ws if w.startswith(("agents[", "control.s_d:"))]
+    r = runner.invoke(app, ["check", "paper-sync", "--robot", "nosuch"])
+    assert r.exit_code == 2 and "unknown robot profile 'nosuch'" in r.output

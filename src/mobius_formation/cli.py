@@ -168,10 +168,27 @@ def _fmt_check(problem, report) -> str:
 def check(
     scenario: ScenarioArg,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    robot: Annotated[
+        str | None,
+        typer.Option(
+            "--robot",
+            help="Robot profile ('khepera4' or a .toml): also warn where its speed limit "
+            "[m/s] or body radius [m] does not fit the design.",
+        ),
+    ] = None,
 ) -> None:
     """Geometry summary and the per-agent feasibility table (Tables I and II)."""
     problem = _load(scenario, as_json=as_json)
-    report = check_feasibility(problem)
+    profile = None
+    if robot is not None:
+        from .robot.profiles import ProfileError, get_profile
+
+        try:
+            profile = get_profile(robot)
+        except ProfileError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
+    report = check_feasibility(problem, robot=profile)
     if as_json:
         out = {
             "scenario": problem.name,
@@ -185,6 +202,7 @@ def check(
             "V0": report.V0,
             "bounds": report.bounds,
             "scaling": {k: v for k, v in gains_scaling(problem).items() if k != "warnings"},
+            "robot": None if profile is None else profile.name,
         }
         typer.echo(json.dumps(json_safe(out), indent=2))
     else:

@@ -118,33 +118,28 @@ def gains_scaling(problem: Problem, v_max: float | None = None) -> dict:
     # slowest decay of the linear system in (x, y, sigma phi) for l = lambda_max (the closed
     # form above is its first-order value; the eigenvalues also cover weak coupling)
     M = np.array([[-a, w0, c], [-w0, 0.0, 0.0], [a, 0.0, -c]])
-    if not np.isfinite(M).all():  # gains outside GAIN_RANGE: nothing to linearise
-        return {
-            "orbit_period_s": math.nan,
-            "speed_on_orbit_m_s": speed,
-            "speed_band_m_s": band,
-            "metres_per_unit_E": per_unit,
-            "tau_speed_s": math.nan,
-            "tau_barrier_s": math.nan,
-            "phase_rate_per_s": math.nan,
-            "tau_orbit_slow_s": math.nan,
-            "warnings": [],
-        }
-    rates = -np.linalg.eigvals(M).real
-    rates = rates[rates > 1e-12 * max(a, w0, c)]
-    slow = float(rates.min()) if rates.size else 0.0
-    tau_slow = 1.0 / slow if slow > 0 else math.inf
+    linear = bool(np.isfinite(M).all())  # gains outside GAIN_RANGE: nothing to linearise
+    period = tau_speed = tau_barrier = phase_rate = tau_slow = math.nan
+    if linear:
+        rates = -np.linalg.eigvals(M).real
+        rates = rates[rates > 1e-12 * max(a, w0, c)]
+        slow = float(rates.min()) if rates.size else 0.0
+        tau_slow = 1.0 / slow if slow > 0 else math.inf
+        period, tau_speed, tau_barrier = orbit_period(geom.sigma, g.s_d), 1.0 / g.kappa2, 2.0 / a
+        phase_rate = c
     out = {
-        "orbit_period_s": orbit_period(geom.sigma, g.s_d),
+        "orbit_period_s": period,
         "speed_on_orbit_m_s": speed,
         "speed_band_m_s": band,
         "metres_per_unit_E": per_unit,
-        "tau_speed_s": 1.0 / g.kappa2,
-        "tau_barrier_s": 2.0 / a,
-        "phase_rate_per_s": c,
+        "tau_speed_s": tau_speed,
+        "tau_barrier_s": tau_barrier,
+        "phase_rate_per_s": phase_rate,
         "tau_orbit_slow_s": tau_slow,
         "warnings": [],
     }
+    if not linear:
+        return out
     warn = out["warnings"]
     if tau_slow > problem.t_final:
         warn.append(
@@ -303,8 +298,18 @@ def start_domain_violations(problem: Problem) -> list[str]:
     ]
 
 
-def check_feasibility(problem: Problem) -> FeasibilityReport:
-    """Check every hypothesis of Theorems 1-6 on ``problem``; see the module docstring."""
+def check_feasibility(problem: Problem, robot=None) -> FeasibilityReport:
+    """Check every hypothesis of Theorems 1-6 on ``problem``; see the module docstring.
+
+    Parameters
+    ----------
+    problem : Problem
+    robot : mobius_formation.robot.profiles.RobotProfile or None
+        If given, also warn where the robot cannot follow the design: the speeds the speed
+        barrier allows on the orbit above its ``v_max`` (:func:`gains_scaling`), and an agent
+        whose centre starts closer to the fence than the body radius ``radius_m`` (the
+        theorems keep the *centre* inside; the body is then already over the line).
+    """
     geom, g, graph = problem.geometry, problem.gains, problem.graph
     violations: list[str] = gain_range_violations(problem)
     gains_ok = not violations
@@ -455,7 +460,16 @@ def check_feasibility(problem: Problem) -> FeasibilityReport:
             }
         )
     if gains_ok:  # outside GAIN_RANGE the linearisation overflows (its violation says so)
-        warnings += gains_scaling(problem)["warnings"]
+        v_max = None if robot is None else robot.v_max
+        warnings += gains_scaling(problem, v_max=v_max)["warnings"]
+    if robot is not None and robot.radius_m > 0:
+        for a in agents:
+            if a["fence_clearance_m"] < robot.radius_m:
+                warnings.append(
+                    f"agents[{a['agent']}]: its centre starts {a['fence_clearance_m']:.4g} m "
+                    f"from the geofence, less than the {robot.name} body radius "
+                    f"{robot.radius_m:g} m (the body starts over the line)"
+                )
     if geom.concentric and geom.concentric_offset > 0.0:
         warnings.append(
             "geometry.concentric_tol: the centres are "
