@@ -31,7 +31,7 @@ from mobius_formation.control import controls_original_plane, controls_transform
 from mobius_formation.dynamics import jac_original, jac_transformed, rhs_original, rhs_transformed
 from mobius_formation.engines import _chart_kernels as chart_kernels
 from mobius_formation.engines import _kernels as shared_step
-from mobius_formation.engines import _radau_kernels as radau_kernels
+from mobius_formation.engines import _radau_step as radau_step
 from mobius_formation.engines.compiled import model
 from mobius_formation.engines.compiled import slots as sl
 from mobius_formation.engines.compiled.params import NPAR, PAR_FIELDS, pack_params
@@ -148,7 +148,7 @@ def test_shared_step_system_matches_dynamics(name, K, plane, seed):
     scale_f = np.abs(f_ref).max()
     np.testing.assert_allclose(f, f_ref, rtol=1e-10, atol=1e-12 * scale_f)
     J = np.empty((4 * n, 4 * n))
-    radau_kernels.assemble_dense_jacobian(jac, ip, ix, par, J)
+    radau_step.assemble_dense_jacobian(jac, ip, ix, par, J)
     np.testing.assert_allclose(J, J_ref, rtol=1e-9, atol=1e-11 * np.abs(J_ref).max())
     # the transformed-plane law and its original-plane lift
     Y = y.reshape(n, 4)

@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from .compiled import model
+from .compiled.model import TM_COS, TM_SIN
 from .compiled.params import (
     P_ALPHA,
     P_CENTER_X,
@@ -77,6 +79,13 @@ __all__ = [
     "stop_below_floor",
     "flush_record",
     "NAUX",
+    "mixed_eval",
+    "agent_eval",
+    "barycentric",
+    "LINEAR_BLOCK",
+    "LINEAR_DENSE",
+    "LINEAR_BAND",
+    "LINEAR_SCHUR",
 ]
 
 _J = dict(cache=True, nogil=True, error_model="numpy")
@@ -434,3 +443,133 @@ def flush_record(st, ist, buf_t, buf_d):
     ist[I_NBUF] = nb + 1
     ist[I_PEND_N] = 0
     ist[I_PEND_VALID] = 0
+
+
+# ------------------------------------------------------------------ the barrier-chart system
+#: Newton-matrix storage of the chart system (and of the ordinary one: block or dense):
+#: 4x4 diagonal blocks only (inexact Newton), the full Jacobian dense, the full Jacobian
+#: banded (agents ordered for a small band), or the full Jacobian through its graph structure
+#: (:func:`._radau_step.factor`, Schur complement).
+LINEAR_BLOCK, LINEAR_DENSE, LINEAR_BAND, LINEAR_SCHUR = 0, 1, 2, 3
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, linear, J, jb):
+    """Right-hand side ``f`` of the mixed system at ``y`` (and, with ``want_jac``, its
+    analytic Jacobian: the 4x4 diagonal blocks ``jb`` (N, 16), row-major, and unless
+    ``linear == LINEAR_BLOCK`` the whole matrix ``J``, dense (4N, 4N) or banded).  ``tm``
+    (NT, N) receives the per-agent terms.
+
+    Returns ``True`` when every agent is strictly inside the domain (ordinary ``D > 0``,
+    ``|s~| < delta_S``, chart ``|eps P| < 1``, all finite).  ``f`` is computed regardless."""
+    n = indptr.shape[0] - 1
+    ok = True
+    for k in range(n):
+        if not model.mixed_heading(y, 4 * k, k, mode[k], branch[k], tm):
+            ok = False
+    for k in range(n):
+        sr = 0.0
+        si = 0.0
+        for p in range(indptr[k], indptr[k + 1]):
+            j = indices[p]
+            sr += tm[TM_COS, j]
+            si += tm[TM_SIN, j]
+        deg = indptr[k + 1] - indptr[k]
+        if not model.mixed_terms(y, 4 * k, k, mode[k], branch[k], par, deg, sr, si, f, tm):
+            ok = False
+    if want_jac:
+        _mixed_jac(mode, branch, par, indptr, indices, tm, linear, J, jb)
+    return ok
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _jadd(J, band, kl, i, j, v):
+    """``J[i, j] += v`` in dense or band storage (:mod:`.compiled.linalg`)."""
+    if band:
+        J[i, j - i + kl] += v
+    else:
+        J[i, j] += v
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _mixed_jac(mode, branch, par, indptr, indices, tm, linear, J, jb):
+    """The analytic Jacobian: diagonal blocks into ``jb`` and, unless ``linear`` is
+    ``LINEAR_BLOCK``, the whole matrix (blocks and neighbour coupling) into ``J``, dense or
+    banded (the agents' order must then keep every edge within the band)."""
+    n = indptr.shape[0] - 1
+    dgam = np.zeros((n, 4))
+    coef = np.zeros((n, 4))
+    blk = np.zeros(16)
+    wk = np.zeros(20)
+    full = linear == LINEAR_DENSE or linear == LINEAR_BAND
+    band = linear == LINEAR_BAND
+    schur = linear == LINEAR_SCHUR
+    kl = (J.shape[1] - 1) // 3 if band else 0
+    if full:
+        for i in range(J.shape[0]):
+            for j in range(J.shape[1]):
+                J[i, j] = 0.0
+    for k in range(n):
+        model.mixed_block(k, mode[k], branch[k], par, tm, blk, dgam[k], coef[k], wk)
+        o = 4 * k
+        for i in range(16):
+            jb[k, i] = blk[i]
+        if schur:
+            for i in range(4):
+                J[0, 4 * k + i] = dgam[k, i]
+                J[0, 4 * n + 4 * k + i] = coef[k, i]
+        if full:
+            for r in range(4):
+                for q in range(4):
+                    _jadd(J, band, kl, o + r, o + q, blk[4 * r + q])
+    if full or schur:
+        for r in range(n):
+            crr = tm[TM_COS, r]
+            cir = tm[TM_SIN, r]
+            for p in range(indptr[r], indptr[r + 1]):
+                q = indices[p]
+                dtdg = model.tau_neighbour_derivative(crr, cir, tm[TM_COS, q], tm[TM_SIN, q])
+                if schur:
+                    J[0, 8 * n + p] = dtdg
+                    continue
+                for eq in range(4):
+                    cf = coef[r, eq] * dtdg
+                    if cf != 0.0:
+                        for comp in range(4):
+                            _jadd(J, band, kl, 4 * r + eq, 4 * q + comp, cf * dgam[q, comp])
+
+
+# ---------------------------------------------- one agent with interpolated neighbour input
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def barycentric(x, xn, bw, vr, vi):
+    """Value at ``x`` of the polynomial interpolating ``vr + i vi`` at the nodes ``xn``
+    (barycentric formula of the second kind, weights ``bw``)."""
+    num_r = 0.0
+    num_i = 0.0
+    den = 0.0
+    for i in range(xn.shape[0]):
+        d = x - xn[i]
+        if abs(d) < 1e-14:  # at a node (to rounding): its value; bw/d would overflow
+            return vr[i], vi[i]
+        q = bw[i] / d
+        num_r += q * vr[i]
+        num_i += q * vi[i]
+        den += q
+    return num_r / den, num_i / den
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def agent_eval(t, y, mk, c, par, deg, t0, H, xn, bw, snr, sni, f, tm, want_jac, blk, dg, cf, wk):
+    """Right-hand side ``f`` (4,) of one agent (mixed state ``y``, mode ``mk``, branch ``c``)
+    at time ``t`` [s], its neighbour sum ``S_k(t)`` interpolated from its values ``snr + i
+    sni`` at the window's nodes ``t0 + xn H`` (:func:`barycentric`); with ``want_jac`` its
+    4x4 block into ``blk`` (``dg``, ``cf``, ``wk``: scratch).  Returns ``True`` inside the
+    domain (cf. :func:`mixed_eval`)."""
+    sr, si = barycentric((t - t0) / H, xn, bw, snr, sni)
+    ok = model.mixed_heading(y, 0, 0, mk, c, tm)
+    ok2 = model.mixed_terms(y, 0, 0, mk, c, par, deg, sr, si, f, tm)
+    if want_jac:
+        model.mixed_block(0, mk, c, par, tm, blk, dg, cf, wk)
+    return ok and ok2

@@ -23,9 +23,9 @@ __all__ = [
 
 #: Kernel modules each engine runs (the modules whose cached machine code it loads).
 KERNEL_MODULES: dict[str, tuple[str, ...]] = {
-    "radau-numba": ("_radau_kernels",),
-    "chart-numba": ("_chart_kernels",),
-    "multirate": ("_chart_kernels", "_multirate_kernels"),
+    "radau-numba": ("_radau_step", "_radau_kernels"),
+    "chart-numba": ("_radau_step", "_chart_kernels"),
+    "multirate": ("_radau_step", "_chart_kernels", "_multirate_kernels"),
     "radau": (),
     "chart": (),
 }
@@ -35,9 +35,24 @@ _HERE = Path(__file__).resolve().parent
 #: Sources each kernel module compiles into its machine code (numba inlines/calls them, but its
 #: cache is keyed on the kernel module's own file only).
 KERNEL_SOURCES: dict[str, tuple[str, ...]] = {
-    "_kernels": ("_kernels", "compiled/model", "compiled/linalg", "compiled/params"),
+    "_kernels": (
+        "_kernels",
+        "compiled/model",
+        "compiled/linalg",
+        "compiled/params",
+        "compiled/slots",
+    ),
+    "_radau_step": (
+        "_radau_step",
+        "_kernels",
+        "compiled/model",
+        "compiled/linalg",
+        "compiled/params",
+        "compiled/slots",
+    ),
     "_radau_kernels": (
         "_radau_kernels",
+        "_radau_step",
         "_kernels",
         "compiled/model",
         "compiled/linalg",
@@ -46,7 +61,7 @@ KERNEL_SOURCES: dict[str, tuple[str, ...]] = {
     ),
     "_chart_kernels": (
         "_chart_kernels",
-        "_radau_kernels",
+        "_radau_step",
         "_kernels",
         "compiled/model",
         "compiled/linalg",
@@ -56,7 +71,7 @@ KERNEL_SOURCES: dict[str, tuple[str, ...]] = {
     "_multirate_kernels": (
         "_multirate_kernels",
         "_chart_kernels",
-        "_radau_kernels",
+        "_radau_step",
         "_kernels",
         "compiled/model",
         "compiled/linalg",

@@ -21,7 +21,30 @@ __all__ = [
     "read_stats",
 ]
 
-FLOAT_SLOTS = (
+#: The Radau step's own state (:func:`.._radau_step.radau_step`): the leading float slots of
+#: both the run table and the per-agent table, so one step routine serves both.
+STEP_FLOAT_SLOTS = (
+    "h_abs",  # Radau: proposed step
+    "h_abs_old",  # Radau: previous step (NaN: none)
+    "radau_err_old",  # Radau: previous error norm (NaN: none)
+    "t_old",  # Radau: start of the last accepted step
+    "newton_tol",
+)
+#: The Radau step's counters and flags: the leading integer slots (after ``status``) of both
+#: tables.
+STEP_INT_SLOTS = (
+    "status",
+    "nfev",
+    "njev",
+    "nlu",
+    "n_newton_fail",
+    "n_rej_barrier",
+    "n_rej_error",
+    "current_jac",  # Radau: Jacobian evaluated at the current state
+    "lu_valid",
+    "sol_valid",  # Radau: last step's collocation polynomial usable
+)
+FLOAT_SLOTS = STEP_FLOAT_SLOTS + (
     "t",  # time reached [s]
     "min_D",  # smallest D_k/delta_T^2 over accepted steps
     "min_D_t",  # its time (also the time of min_log_D)
@@ -37,20 +60,10 @@ FLOAT_SLOTS = (
     "pend_d",
     "V_final",
     "min_log_D",  # barrier chart: smallest ln(D_k/delta_T^2)
-    "h_abs",  # Radau: proposed step
-    "h_abs_old",  # Radau: previous step (NaN: none)
-    "radau_err_old",  # Radau: previous error norm (NaN: none)
-    "t_old",  # Radau: start of the last accepted step
-    "newton_tol",
 )
-INT_SLOTS = (
-    "status",
+INT_SLOTS = STEP_INT_SLOTS + (
     "n_out",  # samples written
     "n_steps",
-    "n_rej_barrier",
-    "nfev",
-    "njev",
-    "nlu",
     "min_D_agent",
     "min_clr_agent",
     "lyap_ok",
@@ -58,63 +71,84 @@ INT_SLOTS = (
     "nbuf",  # step-record entries
     "stride",  # step-record decimation
     "pend_n",
-    "n_rej_error",
     "pend_valid",
     "n_switch",  # chart switches
     "started",
-    "n_newton_fail",
     "stop_kind",  # chart: 1 exp underflow, 2 below the floor outside the chart
-    "current_jac",  # Radau: Jacobian evaluated at the current state
-    "lu_valid",
-    "sol_valid",  # Radau: last step's collocation polynomial usable
 )
-(
-    S_T,
-    S_MIN_D,
-    S_MIN_D_T,
-    S_MAX_SPR,
-    S_MIN_CLR,
-    S_MIN_CLR_T,
-    S_V_PREV,
-    S_V0,
-    S_MAX_V_INC,
-    S_V_TOL,
-    S_STOP_T,
-    S_PEND_T,
-    S_PEND_D,
-    S_V_FINAL,
-    S_MIN_LOG_D,
-    S_H_ABS,
-    S_H_ABS_OLD,
-    S_RADAU_ERR_OLD,
-    S_T_OLD,
-    S_NEWTON_TOL,
-) = range(len(FLOAT_SLOTS))
-(
-    I_STATUS,
-    I_N_OUT,
-    I_N_STEPS,
-    I_N_REJ_BARRIER,
-    I_NFEV,
-    I_NJEV,
-    I_NLU,
-    I_MIN_D_AGENT,
-    I_MIN_CLR_AGENT,
-    I_LYAP_OK,
-    I_STOP_AGENT,
-    I_NBUF,
-    I_STRIDE,
-    I_PEND_N,
-    I_N_REJ_ERROR,
-    I_PEND_VALID,
-    I_N_SWITCH,
-    I_STARTED,
-    I_N_NEWTON_FAIL,
-    I_STOP_KIND,
-    I_CURRENT_JAC,
-    I_LU_VALID,
-    I_SOL_VALID,
-) = range(len(INT_SLOTS))
+#: Per-agent float diagnostics of the multirate windows (the step's slots first).
+AGENT_FLOAT_SLOTS = STEP_FLOAT_SLOTS + (
+    "min_log",
+    "min_log_t",
+    "max_spr",
+    "min_clr",
+    "min_clr_t",
+    "stop_t",
+)
+#: Per-agent integer diagnostics of the multirate windows (the step's slots first).
+AGENT_INT_SLOTS = STEP_INT_SLOTS + ("n_steps", "n_switch", "stop_kind")
+
+S_H_ABS = FLOAT_SLOTS.index("h_abs")
+S_H_ABS_OLD = FLOAT_SLOTS.index("h_abs_old")
+S_RADAU_ERR_OLD = FLOAT_SLOTS.index("radau_err_old")
+S_T_OLD = FLOAT_SLOTS.index("t_old")
+S_NEWTON_TOL = FLOAT_SLOTS.index("newton_tol")
+S_T = FLOAT_SLOTS.index("t")
+S_MIN_D = FLOAT_SLOTS.index("min_D")
+S_MIN_D_T = FLOAT_SLOTS.index("min_D_t")
+S_MAX_SPR = FLOAT_SLOTS.index("max_spr")
+S_MIN_CLR = FLOAT_SLOTS.index("min_clr")
+S_MIN_CLR_T = FLOAT_SLOTS.index("min_clr_t")
+S_V_PREV = FLOAT_SLOTS.index("V_prev")
+S_V0 = FLOAT_SLOTS.index("V0")
+S_MAX_V_INC = FLOAT_SLOTS.index("max_V_inc")
+S_V_TOL = FLOAT_SLOTS.index("V_tol")
+S_STOP_T = FLOAT_SLOTS.index("stop_t")
+S_PEND_T = FLOAT_SLOTS.index("pend_t")
+S_PEND_D = FLOAT_SLOTS.index("pend_d")
+S_V_FINAL = FLOAT_SLOTS.index("V_final")
+S_MIN_LOG_D = FLOAT_SLOTS.index("min_log_D")
+
+I_STATUS = INT_SLOTS.index("status")
+I_NFEV = INT_SLOTS.index("nfev")
+I_NJEV = INT_SLOTS.index("njev")
+I_NLU = INT_SLOTS.index("nlu")
+I_N_NEWTON_FAIL = INT_SLOTS.index("n_newton_fail")
+I_N_REJ_BARRIER = INT_SLOTS.index("n_rej_barrier")
+I_N_REJ_ERROR = INT_SLOTS.index("n_rej_error")
+I_CURRENT_JAC = INT_SLOTS.index("current_jac")
+I_LU_VALID = INT_SLOTS.index("lu_valid")
+I_SOL_VALID = INT_SLOTS.index("sol_valid")
+I_N_OUT = INT_SLOTS.index("n_out")
+I_N_STEPS = INT_SLOTS.index("n_steps")
+I_MIN_D_AGENT = INT_SLOTS.index("min_D_agent")
+I_MIN_CLR_AGENT = INT_SLOTS.index("min_clr_agent")
+I_LYAP_OK = INT_SLOTS.index("lyap_ok")
+I_STOP_AGENT = INT_SLOTS.index("stop_agent")
+I_NBUF = INT_SLOTS.index("nbuf")
+I_STRIDE = INT_SLOTS.index("stride")
+I_PEND_N = INT_SLOTS.index("pend_n")
+I_PEND_VALID = INT_SLOTS.index("pend_valid")
+I_N_SWITCH = INT_SLOTS.index("n_switch")
+I_STARTED = INT_SLOTS.index("started")
+I_STOP_KIND = INT_SLOTS.index("stop_kind")
+
+A_MIN_LOG = AGENT_FLOAT_SLOTS.index("min_log")
+A_MIN_LOG_T = AGENT_FLOAT_SLOTS.index("min_log_t")
+A_MAX_SPR = AGENT_FLOAT_SLOTS.index("max_spr")
+A_MIN_CLR = AGENT_FLOAT_SLOTS.index("min_clr")
+A_MIN_CLR_T = AGENT_FLOAT_SLOTS.index("min_clr_t")
+A_STOP_T = AGENT_FLOAT_SLOTS.index("stop_t")
+A_STATUS = AGENT_INT_SLOTS.index("status")
+A_NFEV = AGENT_INT_SLOTS.index("nfev")
+A_NJEV = AGENT_INT_SLOTS.index("njev")
+A_NLU = AGENT_INT_SLOTS.index("nlu")
+A_N_NEWTON_FAIL = AGENT_INT_SLOTS.index("n_newton_fail")
+A_N_REJ_BARRIER = AGENT_INT_SLOTS.index("n_rej_barrier")
+A_N_REJ_ERROR = AGENT_INT_SLOTS.index("n_rej_error")
+A_N_STEPS = AGENT_INT_SLOTS.index("n_steps")
+A_N_SWITCH = AGENT_INT_SLOTS.index("n_switch")
+A_STOP_KIND = AGENT_INT_SLOTS.index("stop_kind")
 N_FLOAT_SLOTS = len(FLOAT_SLOTS)
 N_INT_SLOTS = len(INT_SLOTS)
 
@@ -128,35 +162,6 @@ STATUS_NAMES = {
     4: "initial_state_outside_domain",
     5: "buffer_full",
 }
-
-#: Per-agent float diagnostics of the multirate windows.
-AGENT_FLOAT_SLOTS = ("min_log", "min_log_t", "max_spr", "min_clr", "min_clr_t", "stop_t")
-#: Per-agent integer diagnostics of the multirate windows.
-AGENT_INT_SLOTS = (
-    "status",
-    "n_steps",
-    "n_rej_barrier",
-    "n_rej_error",
-    "nfev",
-    "njev",
-    "nlu",
-    "n_newton_fail",
-    "n_switch",
-    "stop_kind",
-)
-(A_MIN_LOG, A_MIN_LOG_T, A_MAX_SPR, A_MIN_CLR, A_MIN_CLR_T, A_STOP_T) = range(6)
-(
-    A_STATUS,
-    A_N_STEPS,
-    A_N_REJ_BARRIER,
-    A_N_REJ_ERROR,
-    A_NFEV,
-    A_NJEV,
-    A_NLU,
-    A_N_NEWTON_FAIL,
-    A_N_SWITCH,
-    A_STOP_KIND,
-) = range(10)
 
 
 def new_state() -> tuple[np.ndarray, np.ndarray]:
