@@ -1,23 +1,21 @@
-"""Compiled (numba, cached on disk) barrier-chart kernels and Radau IIA loop.
+"""Compiled (numba, cached on disk) barrier-chart engine: its driver and diagnostics.
 
 The mixed ordinary/chart system of :mod:`mobius_formation.chart` compiled: agents in
 ordinary mode carry ``[Re rho, Im rho, s, gamma]`` (transformed plane), agents in the chart
-``[ell, beta, P, s]`` with branch ``c = +-1`` (``docs/barrier_chart.md``).  The right-hand
-side (:func:`mixed_eval`) and its analytic Jacobian (4x4 blocks per agent plus the neighbour
-coupling through ``gamma``, over the CSR lists; unit weights as in :mod:`._kernels`) assemble
-the per-agent formulas of :mod:`.compiled.model` (``mixed_heading``, ``mixed_terms``,
-``mixed_block``), the compiled twins of :class:`~mobius_formation.chart.MixedTerms`,
-:func:`~mobius_formation.chart.rhs_mixed` and :func:`~mobius_formation.chart.jac_mixed`.
+``[ell, beta, P, s]`` with branch ``c = +-1`` (``docs/barrier_chart.md``).  Its right-hand
+side and analytic Jacobian are :func:`._kernels.mixed_eval` (re-exported here with the
+``LINEAR_...`` storage codes); the Newton linear algebra (per block, dense, banded, Schur
+complement over the graph) is :func:`._radau_step.factor`.
 
-:func:`advance_chart` is the Radau IIA step loop of :mod:`._radau_kernels` (scipy's Radau with
-the barrier rules) on the mixed system, with the per-agent mode switching of
-:func:`mobius_formation.engines.chart_radau.integrate_chart` inside the compiled loop: after an
-accepted step, ordinary agents with ``D/delta_T^2 < enter`` enter the chart, chart agents with
+:func:`advance_chart` drives the one barrier-safe Radau IIA step of :mod:`._radau_step`
+(kind ``KIND_CHART``) with the per-agent mode switching of
+:func:`mobius_formation.engines.chart_radau.integrate_chart`: after an accepted step,
+ordinary agents with ``D/delta_T^2 < enter`` enter the chart, chart agents with
 ``D/delta_T^2 > leave`` or ``|eps P| > 0.5`` leave it; the state is converted and the
-integrator restarts (fresh ``f``, Jacobian, LU, initial step, no step history), as the
-reference restarts scipy's solver.  Diagnostics (log margins, speed ratio, geofence clearance
-accurate for chart agents, ``V`` with ``S`` from the log margins) follow the reference's
-``observe``.
+integrator restarts (:func:`._radau_step.radau_start`: fresh ``f``, Jacobian, LU, initial
+step, no step history), as the reference restarts scipy's solver.  Diagnostics
+(:func:`observe_mixed`: log margins, speed ratio, geofence clearance accurate for chart
+agents, ``V`` with ``S`` from the log margins) follow the reference's ``observe``.
 """
 
 from __future__ import annotations
@@ -28,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from . import _radau_step as step
-from ._kernels import LINEAR_BAND, LINEAR_BLOCK, LINEAR_DENSE, LINEAR_SCHUR, NAUX, mixed_eval
+from ._kernels import LINEAR_BAND, LINEAR_BLOCK, LINEAR_DENSE, LINEAR_SCHUR, mixed_eval
 from .compiled import model
 from .compiled.model import (
     NT,
@@ -248,23 +246,20 @@ def advance_chart(
     t_end = t_samples[-1]
     ns = t_samples.shape[0]
     d1 = np.empty(1)
-    daux = np.empty((NAUX, 1))
     sys = step.system(
         step.KIND_CHART,
         linear,
+        0,
         par,
         indptr,
         indices,
         mode,
         branch,
-        daux,
-        daux,
         tm,
         np.empty((NT, n)),
         np.empty((NT, n)),
-        np.empty((1, model.NJAC)),
-        J,
         jb,
+        J,
         LUr,
         pivr,
         LUc,
@@ -273,15 +268,9 @@ def advance_chart(
         pivb,
         luc,
         pivcb,
-        0,
         d1,
-        d1,
-        d1,
-        d1,
-        d1,
-        d1,
-        d1,
-        d1,
+        np.empty((4, 1)),
+        np.empty((3, 20)),
     )
     ws = step.workspace(m)
     if ist[I_STARTED] == 0:

@@ -1,5 +1,13 @@
-"""The shared-step system in the original or transformed plane (numba, cached on disk):
-right-hand side with the block Jacobian, physical controls and per-step diagnostics.
+"""The compiled systems the Radau step (:mod:`._radau_step`) integrates (numba, cached on
+disk), physical controls and the shared-step diagnostics.
+
+* :func:`eval_rhs`: the shared-step system in the original or transformed plane, right-hand
+  side with the per-agent Jacobian data (kind ``KIND_ORDINARY``);
+* :func:`mixed_eval`: the mixed ordinary/barrier-chart system of
+  :mod:`mobius_formation.chart` with its analytic Jacobian (blocks, dense, banded or the
+  Schur data; kind ``KIND_CHART``);
+* :func:`agent_eval`: one agent of that system with its neighbours' input interpolated
+  (:func:`barycentric`) on a multirate window (kind ``KIND_AGENT``).
 
 Everything here works in the *normalised frame* with the agent-major layout of
 :mod:`mobius_formation.dynamics` (``[x, y, v, theta]`` or ``[Re rho, Im rho, s, gamma]`` per
@@ -12,8 +20,8 @@ graph as CSR neighbour lists ``indptr, indices`` (unit weights, so
 ``(L c)_k = deg_k c_k - sum_{j in N(k)} c_j``); the run's state in ``st``/``ist``
 (:mod:`.compiled.slots`).
 
-Users: the compiled Radau IIA loop (:mod:`._radau_kernels`: :func:`eval_rhs`,
-:func:`neighbour_coupling`, the observation and step-record helpers) and the real-time
+Users: the Radau step (:mod:`._radau_step`: the three systems, :func:`neighbour_coupling`),
+the engines' drivers (the observation and step-record helpers) and the real-time
 controller (:mod:`mobius_formation.realtime`: :func:`controls_physical`).  The Rosenbrock
 integrator (RODAS4 / RODAS5P) and the ``prange`` batch kernel that used to live here were
 removed: batches run :func:`mobius_formation.simulate` per scenario on a thread pool
@@ -561,15 +569,16 @@ def barycentric(x, xn, bw, vr, vi):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def agent_eval(t, y, mk, c, par, deg, t0, H, xn, bw, snr, sni, f, tm, want_jac, blk, dg, cf, wk):
+def agent_eval(t, y, mk, c, par, deg, t0, H, wtab, f, tm, want_jac, blk, wk2):
     """Right-hand side ``f`` (4,) of one agent (mixed state ``y``, mode ``mk``, branch ``c``)
-    at time ``t`` [s], its neighbour sum ``S_k(t)`` interpolated from its values ``snr + i
-    sni`` at the window's nodes ``t0 + xn H`` (:func:`barycentric`); with ``want_jac`` its
-    4x4 block into ``blk`` (``dg``, ``cf``, ``wk``: scratch).  Returns ``True`` inside the
+    at time ``t`` [s], its neighbour sum ``S_k(t)`` interpolated from its values ``wtab[2] + i
+    wtab[3]`` at the window's nodes ``t0 + wtab[0] H`` (barycentric weights ``wtab[1]``,
+    :func:`barycentric`); with ``want_jac`` its 4x4 block into ``blk`` (``wk2`` (3, 20):
+    scratch).  Returns ``True`` inside the
     domain (cf. :func:`mixed_eval`)."""
-    sr, si = barycentric((t - t0) / H, xn, bw, snr, sni)
+    sr, si = barycentric((t - t0) / H, wtab[0], wtab[1], wtab[2], wtab[3])
     ok = model.mixed_heading(y, 0, 0, mk, c, tm)
     ok2 = model.mixed_terms(y, 0, 0, mk, c, par, deg, sr, si, f, tm)
     if want_jac:
-        model.mixed_block(0, mk, c, par, tm, blk, dg, cf, wk)
+        model.mixed_block(0, mk, c, par, tm, blk, wk2[0], wk2[1], wk2[2])
     return ok and ok2

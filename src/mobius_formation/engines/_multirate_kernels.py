@@ -2,12 +2,13 @@
 
 One *window sweep* (:func:`window_sweep`) integrates every agent that needs it over one
 window ``[t0, t1]`` of the waveform-relaxation scheme of :mod:`.multirate`, each agent on its
-own: its mixed ordinary/chart state (:mod:`._chart_kernels`), its own barrier-safe Radau IIA
-(scipy's step, as :mod:`._radau_kernels`, on a 4-dimensional system: one real and one complex
-4x4 LU), its own step size and its own chart switches.  The only thing an agent needs from
-the rest of the swarm is the sum ``S_k(t) = sum_{j in N(k)} e^{i gamma_j(t)}`` of its
-neighbours' transformed headings, given as values at the window's Chebyshev nodes and
-evaluated at any stage time by barycentric interpolation.
+own: its mixed ordinary/chart state (:mod:`._chart_kernels`), the one barrier-safe Radau IIA
+step of :mod:`._radau_step` (kind ``KIND_AGENT``: a 4-dimensional system, one real and one
+complex 4x4 LU, :func:`._kernels.agent_eval`), its own step size and its own chart switches.
+The only thing an agent needs from the rest of the swarm is the sum
+``S_k(t) = sum_{j in N(k)} e^{i gamma_j(t)}`` of its neighbours' transformed headings, given
+as values at the window's Chebyshev nodes and evaluated at any stage time by barycentric
+interpolation (:func:`._kernels.barycentric`).
 
 Each agent returns its own ``e^{i gamma_k}`` at the nodes (collocation dense output), its end
 state, its step-size history and its diagnostics over every accepted step (smallest log
@@ -24,7 +25,7 @@ from numba import njit, prange
 
 from . import _chart_kernels as chart
 from . import _radau_step as step
-from ._kernels import LINEAR_BLOCK, NAUX, barycentric
+from ._kernels import LINEAR_BLOCK, barycentric
 from .compiled import model
 from .compiled.model import (
     NT,
@@ -128,8 +129,8 @@ def _agent_window(
     """Integrate agent ``k`` over ``[t0, t1]`` (see the module docstring) with the Radau step
     of :mod:`._radau_step` (kind ``KIND_AGENT``; its step state and counters are the
     agent's rows ``dst[k]``, ``ist[k]``).  ``s4`` is the block's scratch (:func:`_scratch`)."""
-    (y, f, y_old, yd, Z, tm, tmn, tmt, tmd, jb, lub, pivb, luc, pivcb, mode, branch, win) = s4[:17]
-    dg, cf, wk, ws, d1, daux, djac, dJ, dint = s4[17:]
+    (y, f, y_old, yd, Z, tm, tmn, tmt, tmd, jb, lub, pivb, luc, pivcb, mode, branch) = s4[:16]
+    win, wtab, wk2, ws, dint, dJ, dJc = s4[16:]
     H = t1 - t0
     mk = MODE[k]
     c = BR[k]
@@ -137,39 +138,36 @@ def _agent_window(
     branch[0] = c
     win[0] = t0
     win[1] = H
+    for i in range(xn.shape[0]):
+        wtab[0, i] = xn[i]
+        wtab[1, i] = bw[i]
+        wtab[2, i] = SNR[k, i]
+        wtab[3, i] = SNI[k, i]
     sys = step.system(
         step.KIND_AGENT,
         LINEAR_BLOCK,
+        deg[k],
         par,
         dint,
         dint,
         mode,
         branch,
-        daux,
-        daux,
         tm,
         tmn,
         tmt,
-        djac,
-        dJ,
         jb,
         dJ,
+        dJ,
         dint,
-        np.empty((1, 1), dtype=np.complex128),
+        dJc,
         dint,
         lub,
         pivb,
         luc,
         pivcb,
-        deg[k],
         win,
-        xn,
-        bw,
-        SNR[k],
-        SNI[k],
-        dg,
-        cf,
-        wk,
+        wtab,
+        wk2,
     )
     st = dst[k]
     it = ist[k]
@@ -282,9 +280,9 @@ def _agent_window(
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _scratch():
+def _scratch(m_nodes):
     """One block's scratch for :func:`_agent_window` (4 unknowns, one agent's term tables,
-    its 4x4 LUs, and dummies for what the agent kind does not use)."""
+    its 4x4 LUs, its window data, and dummies for what the agent kind does not use)."""
     return (
         np.empty(4),
         np.empty(4),
@@ -303,15 +301,12 @@ def _scratch():
         np.zeros(1, dtype=np.bool_),
         np.empty(1),
         np.empty(2),
-        np.empty(4),
-        np.empty(4),
-        np.empty(20),
+        np.empty((4, m_nodes)),
+        np.empty((3, 20)),
         step.workspace(4),
-        np.empty(1),
-        np.empty((NAUX, 1)),
-        np.empty((1, model.NJAC)),
-        np.empty((1, 1)),
         np.zeros(2, dtype=np.int64),
+        np.empty((1, 1)),
+        np.empty((1, 1), dtype=np.complex128),
     )
 
 
@@ -362,7 +357,7 @@ def window_sweep(
     for b in prange(nblk):
         lo = (b * n) // nblk
         hi = ((b + 1) * n) // nblk
-        s4 = _scratch()
+        s4 = _scratch(xn.shape[0])
         for k in range(lo, hi):
             if redo[k]:
                 _agent_window(

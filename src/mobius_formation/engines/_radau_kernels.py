@@ -25,7 +25,6 @@ from numba import njit
 from . import _kernels as shared_step
 from . import _radau_step as step
 from ._kernels import LINEAR_BLOCK, LINEAR_DENSE
-from .compiled.model import NT
 from .compiled.slots import I_N_OUT, I_STATUS, S_T
 
 __all__ = ["advance_radau"]
@@ -112,24 +111,21 @@ def advance_radau(
     ns = t_samples.shape[0]
     aux = np.empty((shared_step.NAUX, n))
     d1 = np.empty(1)
-    dtm = np.empty((NT, 1))
     linear = LINEAR_DENSE if dense else LINEAR_BLOCK
     sys = step.system(
         step.KIND_ORDINARY,
         linear,
+        0,
         par,
         indptr,
         indices,
         np.zeros(1, dtype=np.bool_),
         d1,
         aux,
+        aux,
         np.empty((shared_step.NAUX, n)),
-        dtm,
-        dtm,
-        dtm,
         jac,
         J,
-        np.empty((1, 16)),
         LUr,
         pivr,
         LUc,
@@ -138,15 +134,9 @@ def advance_radau(
         pivb,
         luc,
         pivcb,
-        0,
         d1,
-        d1,
-        d1,
-        d1,
-        d1,
-        d1,
-        d1,
-        d1,
+        np.empty((4, 1)),
+        np.empty((3, 20)),
     )
     ws = step.workspace(m)
     if ist[I_N_OUT] == 0:

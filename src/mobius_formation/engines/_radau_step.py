@@ -7,7 +7,7 @@ once and used by the three compiled engines:
 
 * :func:`radau_start` (fresh ``f``, Jacobian and, if asked, scipy's ``select_initial_step``
   of order 3: :func:`initial_step`), :func:`radau_step` (one step, attempted until accepted
-  or failed) and the collocation driver :func:`collocation` (simplified Newton in the
+  or failed) and the collocation driver :func:`_collocation` (simplified Newton in the
   eigenbasis of the Radau matrix: one real and one complex linear system per iteration,
   scipy's convergence-rate test and ``NEWTON_MAXITER = 6``);
 * the Jacobian is re-evaluated only when Newton converged slowly (``n_iter > 2`` and
@@ -42,7 +42,9 @@ engine-specific parts sit behind one runtime dispatch on its ``kind``:
 ``nfev``, ``njev``, ``nlu``, ``n_newton_fail``, ``n_rej_barrier``, ``n_rej_error``) is the
 leading slots of both the run table and the per-agent table (:mod:`.compiled.slots`), so
 ``st``/``ist`` is a run's table or one agent's row.  Scratch lives in one tuple
-(:func:`workspace`).
+(:func:`workspace`).  Inside the step the tuples are unpacked once: numba copies and
+reference-counts every array a call passes, so the step hands each evaluation only the arrays
+it needs (:func:`_evaluate`), never the whole tuple.
 
 Two rules keep the multirate engine's behaviour (``KIND_AGENT`` only): a trial end state's
 evaluation is counted when made (the shared-step engines count it on acceptance, as
@@ -434,25 +436,19 @@ def _factor_full(h, J, LUr, pivr, LUc, pivc, band):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def factor(sys, h):
-    """Newton matrices ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J`` of the system ``sys``
-    (:func:`system`) factorised as its ``linear`` says: per 4x4 block (``LINEAR_BLOCK``; the
-    ordinary kind's blocks are the first 16 columns of ``jac``), dense, banded, or through the
-    graph structure (``LINEAR_SCHUR``, :func:`_schur_factor`)."""
-    kind, linear = sys[0], sys[1]
-    indptr, indices = sys[3], sys[4]
-    jac, J, jb = sys[12], sys[13], sys[14]
-    LUr, pivr, LUc, pivc = sys[15], sys[16], sys[17], sys[18]
-    lub, pivb, luc, pivcb = sys[19], sys[20], sys[21], sys[22]
+def factor(
+    kind, linear, indptr, indices, blocks, J, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb, h
+):
+    """Newton matrices ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J`` factorised as ``linear``
+    says: per 4x4 block (``LINEAR_BLOCK``; the first 16 columns of ``blocks``), dense,
+    banded, or through the graph structure (``LINEAR_SCHUR``, :func:`_schur_factor`)."""
     if linear == LINEAR_DENSE or linear == LINEAR_BAND:
         _factor_full(h, J, LUr, pivr, LUc, pivc, linear == LINEAR_BAND)
-    elif kind == KIND_ORDINARY:
-        _factor_blocks(h, jac, lub, pivb, luc, pivcb)
     else:
-        _factor_blocks(h, jb, lub, pivb, luc, pivcb)
-        if linear == LINEAR_SCHUR:
-            _schur_factor(jb, J, lub, pivb, LUr, pivr, indptr, indices)
-            _schur_factor(jb, J, luc, pivcb, LUc, pivc, indptr, indices)
+        _factor_blocks(h, blocks, lub, pivb, luc, pivcb)
+        if kind != KIND_ORDINARY and linear == LINEAR_SCHUR:
+            _schur_factor(blocks, J, lub, pivb, LUr, pivr, indptr, indices)
+            _schur_factor(blocks, J, luc, pivcb, LUc, pivc, indptr, indices)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -469,18 +465,6 @@ def _solve(linear, LU, piv, lub, pivb, b, J, indptr, indices):
             solve4(lub[k], pivb[k], b, 4 * k)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def solve_real(sys, b):
-    """``b <- (MU_REAL/h I - J)^{-1} b`` (factors of :func:`factor`)."""
-    _solve(sys[1], sys[15], sys[16], sys[19], sys[20], b, sys[13], sys[3], sys[4])
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def solve_complex(sys, b):
-    """``b <- (MU_COMPLEX/h I - J)^{-1} b`` (factors of :func:`factor`)."""
-    _solve(sys[1], sys[17], sys[18], sys[21], sys[22], b, sys[13], sys[3], sys[4])
-
-
 # ------------------------------------------------------------------ the system and its scratch
 
 
@@ -488,19 +472,17 @@ def solve_complex(sys, b):
 def system(
     kind,
     linear,
+    deg,
     par,
     indptr,
     indices,
     mode,
     branch,
-    aux,
-    aux_scratch,
-    tm,
-    tm_end,
-    tm_scratch,
-    jac,
+    terms,
+    terms_end,
+    terms_scratch,
+    blocks,
     J,
-    jb,
     LUr,
     pivr,
     LUc,
@@ -509,15 +491,9 @@ def system(
     pivb,
     luc,
     pivcb,
-    deg,
     window,
-    xn,
-    bw,
-    snr,
-    sni,
-    dg,
-    cf,
-    wk,
+    wtab,
+    wk2,
 ):
     """The one tuple type the step works on (arrays a kind does not use: dummies of size 1).
 
@@ -527,48 +503,45 @@ def system(
         ``KIND_ORDINARY``, ``KIND_CHART`` or ``KIND_AGENT``.
     linear : int
         Newton-matrix storage (``LINEAR_...`` of :mod:`._kernels`).
+    deg : int
+        Agent kind: its degree.
     par, indptr, indices
         Scenario (:func:`.compiled.params.pack_params`), CSR neighbour lists.
     mode, branch : ndarray (N,) bool, float
         Chart modes and branches (chart kind; the agent kind: its own, shape (1,)).
-    aux, aux_scratch : ndarray (NAUX, N)
-        Ordinary kind's term tables (``aux``: current and trial end, as scipy's loop keeps
-        them; ``aux_scratch``: stages).
-    tm, tm_end, tm_scratch : ndarray (NT, N)
-        Chart and agent kinds' term tables (current, trial end, scratch).
-    jac : ndarray (N, NJAC)
-        Ordinary kind's per-agent Jacobian data.
+    terms, terms_end, terms_scratch : ndarray
+        Per-agent term tables (current, trial end, scratch): the ordinary kind's ``aux``
+        (NAUX, N) (``terms_end`` is ``terms``: scipy's loop evaluates the trial end state
+        into the current table), the chart and agent kinds' ``tm`` (NT, N).
+    blocks : ndarray
+        Per-agent Jacobian data: the ordinary kind's ``jac`` (N, NJAC), the others' 4x4
+        blocks ``jb`` (N, 16); the first 16 columns are the diagonal block, row-major.
     J : ndarray
         Full Jacobian (dense, banded) or the Schur data (:func:`._kernels.mixed_eval`).
-    jb : ndarray (N, 16)
-        Chart and agent kinds' diagonal 4x4 blocks.
     LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb
         Factor storage (full/band/Schur; per block), real and complex.
-    deg : int
-        Agent kind: its degree.
     window : ndarray (2,)
         Agent kind: window start ``t0`` [s] and length ``H`` [s].
-    xn, bw, snr, sni : ndarray (M,)
-        Agent kind: window nodes (fractions of ``H``), barycentric weights, neighbour input.
-    dg, cf, wk : ndarray (4,), (4,), (20,)
+    wtab : ndarray (4, M)
+        Agent kind: window nodes (fractions of ``H``), barycentric weights, neighbour input
+        (real, imaginary part) at the nodes.
+    wk2 : ndarray (3, 20)
         Agent kind: scratch of :func:`.compiled.model.mixed_block`.
     """
     return (
         np.int64(kind),
         np.int64(linear),
+        np.int64(deg),
         par,
         indptr,
         indices,
         mode,
         branch,
-        aux,
-        aux_scratch,
-        tm,
-        tm_end,
-        tm_scratch,
-        jac,
+        terms,
+        terms_end,
+        terms_scratch,
+        blocks,
         J,
-        jb,
         LUr,
         pivr,
         LUc,
@@ -577,15 +550,9 @@ def system(
         pivb,
         luc,
         pivcb,
-        np.int64(deg),
         window,
-        xn,
-        bw,
-        snr,
-        sni,
-        dg,
-        cf,
-        wk,
+        wtab,
+        wk2,
     )
 
 
@@ -612,77 +579,90 @@ def workspace(m):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def evaluate(sys, t, y, f, want_jac, slot):
-    """Right-hand side ``f`` of ``sys`` at ``(t, y)`` (and, with ``want_jac``, its Jacobian
-    in the storage of ``sys``), the per-agent terms into table ``slot``.  Returns ``True``
-    when ``y`` is strictly inside the domain."""
-    kind, linear = sys[0], sys[1]
-    par, indptr, indices, mode, branch = sys[2], sys[3], sys[4], sys[5], sys[6]
-    J, jb = sys[13], sys[14]
+def _evaluate(
+    kind, linear, deg, par, indptr, indices, mode, branch, terms, blocks, J, window, wtab, wk2,
+    t, y, f, want_jac,
+):  # fmt: skip
+    """The dispatch on ``kind``, given the term table to fill.  Its callers unpack ``sys``
+    once and pass only these arrays: numba copies (and reference-counts) every array a call
+    passes, so handing over the whole tuple per evaluation would cost more than the
+    evaluation of a small system."""
     if kind == KIND_ORDINARY:
-        aux = sys[8] if slot == SLOT_SCRATCH else sys[7]
-        jac = sys[12]
-        ok = systems.eval_rhs(y, par, indptr, indices, f, jac, want_jac, aux)
+        ok = systems.eval_rhs(y, par, indptr, indices, f, blocks, want_jac, terms)
         if want_jac and linear == LINEAR_DENSE:
-            assemble_dense_jacobian(jac, indptr, indices, par, J)
+            assemble_dense_jacobian(blocks, indptr, indices, par, J)
         return ok
-    if slot == SLOT_CURRENT:
-        tm = sys[9]
-    elif slot == SLOT_END:
-        tm = sys[10]
-    else:
-        tm = sys[11]
     if kind == KIND_CHART:
         return systems.mixed_eval(
-            y, mode, branch, par, indptr, indices, f, tm, want_jac, linear, J, jb
+            y, mode, branch, par, indptr, indices, f, terms, want_jac, linear, J, blocks
         )
-    win = sys[24]
     return systems.agent_eval(
-        t,
-        y,
-        mode[0],
-        branch[0],
-        par,
-        sys[23],
-        win[0],
-        win[1],
-        sys[25],
-        sys[26],
-        sys[27],
-        sys[28],
-        f,
-        tm,
-        want_jac,
-        jb[0],
-        sys[29],
-        sys[30],
-        sys[31],
-    )
+        t, y, mode[0], branch[0], par, deg, window[0], window[1], wtab, f, terms, want_jac,
+        blocks[0], wk2,
+    )  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _accept_terms(sys):
+def evaluate(sys, t, y, f, want_jac, slot):
+    """Right-hand side ``f`` of ``sys`` (:func:`system`) at ``(t, y)`` (and, with
+    ``want_jac``, its Jacobian in the storage of ``sys``), the per-agent terms into table
+    ``slot``.  Returns ``True`` when ``y`` is strictly inside the domain."""
+    (
+        kind,
+        linear,
+        deg,
+        par,
+        indptr,
+        indices,
+        mode,
+        branch,
+        terms,
+        terms_end,
+        terms_scratch,
+        blocks,
+        J,
+        LUr,
+        pivr,
+        LUc,
+        pivc,
+        lub,
+        pivb,
+        luc,
+        pivcb,
+        window,
+        wtab,
+        wk2,
+    ) = sys
+    tm = terms if slot == SLOT_CURRENT else (terms_end if slot == SLOT_END else terms_scratch)
+    return _evaluate(
+        kind, linear, deg, par, indptr, indices, mode, branch, tm, blocks, J, window, wtab,
+        wk2, t, y, f, want_jac,
+    )  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _accept_terms(kind, terms, terms_end):
     """The trial end state's terms become the current ones (chart and agent kinds; the
     ordinary kind evaluates the trial end into its current table)."""
-    if sys[0] == KIND_ORDINARY:
+    if kind == KIND_ORDINARY:
         return
-    tm = sys[9]
-    tmn = sys[10]
-    for i in range(tm.shape[0]):
-        for k in range(tm.shape[1]):
-            tm[i, k] = tmn[i, k]
+    for i in range(terms.shape[0]):
+        for k in range(terms.shape[1]):
+            terms[i, k] = terms_end[i, k]
 
 
 # ------------------------------------------------------------------------------ the step
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def collocation(sys, ws, t, y, h, tol, ist):
-    """scipy's ``solve_collocation_system`` from the starting stages ``ws`` ``Z0``; the
-    stages into ``ws`` ``Zt``.  Returns ``(converged, n_iter, rate)`` (``rate`` NaN when
-    undefined); a stage outside the domain stops it unconverged."""
-    yt, fr, fc, Z0, Z, W, F, dW = ws[0], ws[6], ws[7], ws[8], ws[9], ws[10], ws[11], ws[12]
-    scale = ws[5]
+def _collocation(
+    kind, linear, deg, par, indptr, indices, mode, branch, terms, blocks, J, window, wtab, wk2,
+    LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb, yt, fr, fc, Z0, Z, W, F, dW, scale, t, y, h,
+    tol, ist,
+):  # fmt: skip
+    """scipy's ``solve_collocation_system`` from the starting stages ``Z0``; the stages into
+    ``Z``.  Returns ``(converged, n_iter, rate)`` (``rate`` NaN when undefined); a stage
+    outside the domain stops it unconverged."""
     m = y.shape[0]
     collocation_start(Z0, W, Z)
     dW_norm_old = math.nan
@@ -694,7 +674,19 @@ def collocation(sys, ws, t, y, h, tol, ist):
         for i in range(3):
             for q in range(m):
                 yt[q] = y[q] + Z[i, q]
-            ok = evaluate(sys, t + _C[i] * h, yt, F[i], False, SLOT_SCRATCH)
+            # the dispatch of :func:`_evaluate` written out: the stages are most of the
+            # evaluations, and a call through it would copy its 13 array arguments again
+            if kind == KIND_ORDINARY:
+                ok = systems.eval_rhs(yt, par, indptr, indices, F[i], blocks, False, terms)
+            elif kind == KIND_CHART:
+                ok = systems.mixed_eval(
+                    yt, mode, branch, par, indptr, indices, F[i], terms, False, linear, J, blocks
+                )
+            else:
+                ok = systems.agent_eval(
+                    t + _C[i] * h, yt, mode[0], branch[0], par, deg, window[0], window[1], wtab,
+                    F[i], terms, False, blocks[0], wk2,
+                )  # fmt: skip
             ist[I_NFEV] += 1
             if not ok:
                 finite = False
@@ -702,8 +694,8 @@ def collocation(sys, ws, t, y, h, tol, ist):
         if not finite:
             break
         collocation_residual(F, W, h, fr, fc)
-        solve_real(sys, fr)
-        solve_complex(sys, fc)
+        _solve(linear, LUr, pivr, lub, pivb, fr, J, indptr, indices)
+        _solve(linear, LUc, pivc, luc, pivcb, fc, J, indptr, indices)
         code, dW_norm, rate = collocation_update(fr, fc, scale, dW, W, Z, dW_norm_old, rate, k, tol)
         if code != 0:
             converged = code == 1
@@ -775,9 +767,34 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
     (bool, float)
         Accepted and the new time, or ``(False, t)`` when the step size underflowed.
     """
-    agent = sys[0] == KIND_AGENT
-    yt, ft, fn, yn, err, scale = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5]
-    Z0, Zt, ZE = ws[8], ws[9], ws[13]
+    (
+        kind,
+        linear,
+        deg,
+        par,
+        indptr,
+        indices,
+        mode,
+        branch,
+        terms,
+        terms_end,
+        terms_scratch,
+        blocks,
+        J,
+        LUr,
+        pivr,
+        LUc,
+        pivc,
+        lub,
+        pivb,
+        luc,
+        pivcb,
+        window,
+        wtab,
+        wk2,
+    ) = sys
+    (yt, ft, fn, yn, err, scale, fr, fc, Z0, Zt, W, F, dW, ZE) = ws
+    agent = kind == KIND_AGENT
     m = y.shape[0]
     newton_tol = st[S_NEWTON_TOL]
     min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
@@ -819,14 +836,86 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
         converged = False
         while not converged:
             if not lu_ok:
-                factor(sys, h)
+                factor(
+                    kind,
+                    linear,
+                    indptr,
+                    indices,
+                    blocks,
+                    J,
+                    LUr,
+                    pivr,
+                    LUc,
+                    pivc,
+                    lub,
+                    pivb,
+                    luc,
+                    pivcb,
+                    h,
+                )
                 ist[I_NLU] += 2
                 lu_ok = True
-            converged, n_iter, rate = collocation(sys, ws, t, y, h, newton_tol, ist)
+            converged, n_iter, rate = _collocation(
+                kind,
+                linear,
+                deg,
+                par,
+                indptr,
+                indices,
+                mode,
+                branch,
+                terms_scratch,
+                blocks,
+                J,
+                window,
+                wtab,
+                wk2,
+                LUr,
+                pivr,
+                LUc,
+                pivc,
+                lub,
+                pivb,
+                luc,
+                pivcb,
+                yt,
+                fr,
+                fc,
+                Z0,
+                Zt,
+                W,
+                F,
+                dW,
+                scale,
+                t,
+                y,
+                h,
+                newton_tol,
+                ist,
+            )
             if not converged:
                 if current_jac:
                     break
-                evaluate(sys, t, y, ft, True, SLOT_SCRATCH)
+                _evaluate(
+                    kind,
+                    linear,
+                    deg,
+                    par,
+                    indptr,
+                    indices,
+                    mode,
+                    branch,
+                    terms_scratch,
+                    blocks,
+                    J,
+                    window,
+                    wtab,
+                    wk2,
+                    t,
+                    y,
+                    ft,
+                    True,
+                )
                 ist[I_NJEV] += 1
                 current_jac = True
                 lu_ok = False
@@ -842,7 +931,26 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
                 fin = False
         okn = False
         if fin:
-            okn = evaluate(sys, t_new, yn, fn, False, SLOT_END)
+            okn = _evaluate(
+                kind,
+                linear,
+                deg,
+                par,
+                indptr,
+                indices,
+                mode,
+                branch,
+                terms_end,
+                blocks,
+                J,
+                window,
+                wtab,
+                wk2,
+                t_new,
+                yn,
+                fn,
+                False,
+            )
             if agent:
                 ist[I_NFEV] += 1
         if not (fin and okn):  # barrier: trial end state outside the domain
@@ -852,18 +960,37 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
             rejected = True
             continue
         error_rhs(Zt, h, f, ZE, err)
-        solve_real(sys, err)
+        _solve(linear, LUr, pivr, lub, pivb, err, J, indptr, indices)
         error_norm = scaled_rms(err, y, yn, rtol, atol, scale)
         safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
         if rejected and error_norm > 1.0:
             for q in range(m):
                 yt[q] = y[q] + err[q]
-            ok2 = evaluate(sys, t, yt, ft, False, SLOT_SCRATCH)
+            ok2 = _evaluate(
+                kind,
+                linear,
+                deg,
+                par,
+                indptr,
+                indices,
+                mode,
+                branch,
+                terms_scratch,
+                blocks,
+                J,
+                window,
+                wtab,
+                wk2,
+                t,
+                yt,
+                ft,
+                False,
+            )
             ist[I_NFEV] += 1
             if ok2:
                 for q in range(m):
                     err[q] = ft[q] + ZE[q]
-                solve_real(sys, err)
+                _solve(linear, LUr, pivr, lub, pivb, err, J, indptr, indices)
                 acc = 0.0
                 for q in range(m):
                     acc += (err[q] / scale[q]) ** 2
@@ -890,7 +1017,26 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
     if not agent:
         ist[I_NFEV] += 1  # f_new (evaluated above, with the domain check)
     if recompute_jac:
-        evaluate(sys, t_new, yn, fn, True, SLOT_END)
+        _evaluate(
+            kind,
+            linear,
+            deg,
+            par,
+            indptr,
+            indices,
+            mode,
+            branch,
+            terms_end,
+            blocks,
+            J,
+            window,
+            wtab,
+            wk2,
+            t_new,
+            yn,
+            fn,
+            True,
+        )
         ist[I_NJEV] += 1
         current_jac = True
     else:
@@ -918,7 +1064,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
     for i in range(3):
         for q in range(m):
             Z[i, q] = Zt[i, q]
-    _accept_terms(sys)
+    _accept_terms(kind, terms, terms_end)
     st[S_T_OLD] = t
     ist[I_SOL_VALID] = 1
     return True, t_new

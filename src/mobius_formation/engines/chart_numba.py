@@ -4,8 +4,8 @@ The algorithm of :func:`mobius_formation.engines.chart_radau.integrate_chart` (b
 Radau IIA on the mixed ordinary/chart system of :mod:`mobius_formation.chart`, per-agent
 switching with hysteresis ``CHART_ENTER``/``CHART_LEAVE`` of :mod:`mobius_formation.settings`,
 a fresh integrator at each switch) with the whole loop compiled (:mod:`._chart_kernels`):
-right-hand side and analytic Jacobian of the
-mixed system, scipy's Radau IIA step (as :mod:`._radau_kernels`), the mode switches and the
+right-hand side and analytic Jacobian of the mixed system (:func:`._kernels.mixed_eval`), the
+one Radau IIA step of the compiled engines (:mod:`._radau_step`), the mode switches and the
 per-step diagnostics (log margins, speed ratio, geofence clearance accurate for chart agents,
 ``V`` with ``S`` from the log margins).
 

@@ -3,11 +3,11 @@
 The same algorithm as the reference :func:`mobius_formation.engines.radau.integrate_radau`
 (scipy's Radau IIA of order 5 with the barrier rules of
 :class:`~mobius_formation.engines.radau.BarrierRadau`), with the whole step loop compiled
-(:mod:`._radau_kernels`): right-hand side and analytic Jacobian from :mod:`._kernels` (the
-formulas of :mod:`.compiled.model`),
-simplified Newton iterations with one real and one complex LU, scipy's Jacobian-reuse logic,
-error estimate, step-size controller and collocation dense output, and the per-step
-diagnostics of the engine contract (:mod:`mobius_formation.engines.base`).
+(:mod:`._radau_kernels`, driving the one step of the compiled engines, :mod:`._radau_step`):
+right-hand side and analytic Jacobian from :mod:`._kernels` (the formulas of
+:mod:`.compiled.model`), simplified Newton iterations with one real and one complex LU,
+scipy's Jacobian-reuse logic, error estimate, step-size controller and collocation dense
+output, and the per-step diagnostics of the engine contract (:mod:`mobius_formation.engines.base`).
 
 For ``4N <= DENSE_MAX`` (``N <= 10``) the Newton matrices use the full Jacobian (dense LU, exactly
 scipy's method; results agree with the reference to rounding-level differences amplified by

@@ -4,7 +4,10 @@ A compiled run keeps its state between calls from Python in two vectors: floats 
 (:data:`FLOAT_SLOTS`) and integers ``ist`` (:data:`INT_SLOTS`); kernels index them with the
 constants below (``st[S_T]``, ``ist[I_NFEV]``), Python reads them with :func:`read_stats`.
 The multirate engine's per-agent diagnostics are rows of ``(N, len(AGENT_FLOAT_SLOTS))`` and
-``(N, len(AGENT_INT_SLOTS))`` arrays (constants ``A_...``).
+``(N, len(AGENT_INT_SLOTS))`` arrays (constants ``A_...``).  Both tables begin with the Radau
+step's own slots (:data:`STEP_FLOAT_SLOTS`, :data:`STEP_INT_SLOTS`), so
+:func:`.._radau_step.radau_step` works on a run's ``st``/``ist`` or on one agent's rows with
+the same constants (``S_H_ABS == A_...``; ``A_NFEV == I_NFEV`` and so on).
 """
 
 from __future__ import annotations
@@ -16,6 +19,8 @@ __all__ = [
     "INT_SLOTS",
     "AGENT_FLOAT_SLOTS",
     "AGENT_INT_SLOTS",
+    "STEP_FLOAT_SLOTS",
+    "STEP_INT_SLOTS",
     "STATUS_NAMES",
     "new_state",
     "read_stats",
