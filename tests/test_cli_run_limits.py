@@ -67,7 +67,11 @@ def test_one_time_compile_is_announced(tmp_path, monkeypatch):
     assert kernels_needing_compile(["chart-numba", "multirate", "radau-numba"]) == []
     assert compile_notice(["chart-numba"]) is None
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
-    assert kernels_needing_compile(["multirate"]) == ["_chart_kernels", "_multirate_kernels"]
+    assert kernels_needing_compile(["multirate"]) == [
+        "_radau_step",
+        "_chart_kernels",
+        "_multirate_kernels",
+    ]
     assert "compiling" in compile_notice(["radau-numba"])
     assert compile_notice(["radau"]) is None  # the numpy reference compiles nothing
 
@@ -75,9 +79,10 @@ def test_one_time_compile_is_announced(tmp_path, monkeypatch):
 def test_stale_kernel_caches_are_invalidated_when_a_compiled_dependency_changes(
     tmp_path, monkeypatch
 ):
-    """numba keys a kernel module's cache on that file only; an edit of compiled/model.py
-    must still drop the caches of every kernel module that compiles it in (and only those
-    older than the edit)."""
+    """numba keys a kernel module's cache on that file only; an edit of the Radau step
+    (_radau_step.py) must still drop the caches of every kernel module that compiles it in
+    (and only those older than the edit), and an edit of compiled/slots.py those of every
+    kernel module."""
     import os
 
     from mobius_formation.engines import cache
@@ -85,7 +90,7 @@ def test_stale_kernel_caches_are_invalidated_when_a_compiled_dependency_changes(
     (tmp_path / "compiled").mkdir()
     pyc = tmp_path / "__pycache__"
     pyc.mkdir()
-    for m in ("_kernels", "_radau_kernels", "_chart_kernels", "_multirate_kernels"):
+    for m in ("_kernels", "_radau_step", "_radau_kernels", "_chart_kernels", "_multirate_kernels"):
         (tmp_path / f"{m}.py").write_text("")
         for ext in ("nbi", "nbc"):
             (pyc / f"{m}.f-1.py311.{ext}").write_text("")
@@ -98,10 +103,13 @@ def test_stale_kernel_caches_are_invalidated_when_a_compiled_dependency_changes(
     monkeypatch.setattr(cache, "_HERE", tmp_path)
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     assert cache.invalidate_stale_caches() == []  # everything as old as its sources
-    os.utime(tmp_path / "compiled" / "slots.py", (old + 10, old + 10))  # not used by _kernels
+    os.utime(tmp_path / "_radau_step.py", (old + 10, old + 10))  # not used by _kernels
     gone = cache.invalidate_stale_caches()
-    assert gone == ["_radau_kernels", "_chart_kernels", "_multirate_kernels"]
+    assert gone == ["_radau_step", "_radau_kernels", "_chart_kernels", "_multirate_kernels"]
     assert sorted(p.name for p in pyc.iterdir()) == [
         "_kernels.f-1.py311.nbc",
         "_kernels.f-1.py311.nbi",
     ]
+    os.utime(tmp_path / "compiled" / "slots.py", (old + 20, old + 20))  # used by all
+    assert cache.invalidate_stale_caches() == ["_kernels"]
+    assert list(pyc.iterdir()) == []
