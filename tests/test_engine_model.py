@@ -167,9 +167,15 @@ def test_shared_step_system_matches_dynamics(name, K, plane, seed):
     st_, ist_ = sl.new_state()
     st_[sl.S_MIN_D] = st_[sl.S_MIN_CLR] = 1e300
     st_[sl.S_V_PREV] = math.nan
-    shared_step.observe(y, par, ip, aux, st_, ist_)
+    shared_step.observe(y, par, ip, aux, 1e-9, st_, ist_)
     V = float(lyapunov_V(law, rho, s, gam))
     assert st_[sl.S_V_FINAL] == pytest.approx(V, rel=1e-10, abs=1e-12)
+    # the first observation fixes V0 and the tolerance; a second one at the same state counts
+    # a step with no increase
+    assert st_[sl.S_V0] == st_[sl.S_V_FINAL] and st_[sl.S_V_TOL] > 0
+    assert ist_[sl.I_N_STEPS] == 0
+    shared_step.observe(y, par, ip, aux, 1e-9, st_, ist_)
+    assert ist_[sl.I_N_STEPS] == 1 and st_[sl.S_MAX_V_INC] == 0.0
     geom = law.geometry
     z = rho if geom.concentric else geom.f_inv(rho)
     assert st_[sl.S_MIN_CLR] == pytest.approx(

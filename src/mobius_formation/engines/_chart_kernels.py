@@ -25,6 +25,7 @@ import math
 import numpy as np
 from numba import njit
 
+from . import _kernels as systems
 from . import _radau_step as step
 from ._kernels import LINEAR_BAND, LINEAR_BLOCK, LINEAR_DENSE, LINEAR_SCHUR, mixed_eval
 from .compiled import model
@@ -45,10 +46,7 @@ from .compiled.model import (
 from .compiled.params import P_DELTA_S, P_DELTA_T, P_SIGMA
 from .compiled.slots import (
     I_LYAP_OK,
-    I_MIN_CLR_AGENT,
-    I_MIN_D_AGENT,
     I_N_OUT,
-    I_N_STEPS,
     I_N_SWITCH,
     I_NBUF,
     I_STARTED,
@@ -58,15 +56,10 @@ from .compiled.slots import (
     S_MAX_SPR,
     S_MAX_V_INC,
     S_MIN_CLR,
-    S_MIN_CLR_T,
-    S_MIN_D_T,
     S_MIN_LOG_D,
     S_STOP_T,
     S_T,
-    S_V0,
-    S_V_FINAL,
     S_V_PREV,
-    S_V_TOL,
 )
 
 __all__ = [
@@ -128,29 +121,8 @@ def observe_mixed(t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf
         S += dS_
         H += dH
         U += dU
-    if lmin < st[S_MIN_LOG_D]:
-        st[S_MIN_LOG_D] = lmin
-        st[S_MIN_D_T] = t
-        ist[I_MIN_D_AGENT] = kmin
-    if spr > st[S_MAX_SPR]:
-        st[S_MAX_SPR] = spr
-    if cmin < st[S_MIN_CLR]:
-        st[S_MIN_CLR] = cmin
-        st[S_MIN_CLR_T] = t
-        ist[I_MIN_CLR_AGENT] = cag
     V = model.lyapunov_V(S, H, U, n, par)
-    if math.isnan(st[S_V_PREV]):
-        st[S_V0] = V
-        st[S_V_TOL] = model.v_tolerance(V, rtol)
-    else:
-        inc = V - st[S_V_PREV]
-        if inc > st[S_MAX_V_INC]:
-            st[S_MAX_V_INC] = inc
-        if inc > st[S_V_TOL]:
-            ist[I_LYAP_OK] = 0
-        ist[I_N_STEPS] += 1
-    st[S_V_PREV] = V
-    st[S_V_FINAL] = V
+    systems.record_observation(t, lmin, S_MIN_LOG_D, kmin, spr, cmin, cag, V, rtol, st, ist)
     nb = ist[I_NBUF]
     buf_t[nb] = t
     buf_l[nb] = lmin

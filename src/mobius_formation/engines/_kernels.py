@@ -306,9 +306,9 @@ def neighbour_coupling(jac, k, j, orig, par, out):
 
 # ---------------------------------------------------------------------------- diagnostics
 @njit(**_J)
-def observe(y, par, indptr, aux, st, ist):
+def observe(y, par, indptr, aux, rtol, st, ist):
     """Update the per-step diagnostics at an accepted state (``aux`` from :func:`eval_rhs`
-    at that state).  Returns ``min_k D_k / delta_T^2``."""
+    at that state; :func:`record_observation`).  Returns ``min_k D_k / delta_T^2``."""
     n = indptr.shape[0] - 1
     t = st[S_T]
     transformed = par[P_PLANE] != 0.0
@@ -342,8 +342,22 @@ def observe(y, par, indptr, aux, st, ist):
             cmin = clr
             cagent = k
     V = model.lyapunov_V(S, H, U, n, par)
-    if dmin < st[S_MIN_D]:
-        st[S_MIN_D] = dmin
+    record_observation(t, dmin, S_MIN_D, kmin, spr, cmin, cagent, V, rtol, st, ist)
+    return dmin
+
+
+@njit(**_J)
+def record_observation(t, margin, margin_slot, kmin, spr, cmin, cagent, V, rtol, st, ist):
+    """One accepted state's diagnostics into the run table (both shared-step engines).
+
+    ``margin`` (the smallest ``D_k/delta_T^2``, or its logarithm in the barrier charts) is
+    kept in ``st[margin_slot]`` (``S_MIN_D`` or ``S_MIN_LOG_D``) with its time and agent
+    ``kmin``; the largest speed ratio ``spr``; the smallest geofence clearance ``cmin`` [m] and
+    its agent; and ``V``'s monotonicity: the first observation sets ``V0`` and the tolerance
+    (:func:`.compiled.model.v_tolerance` of ``rtol``), every later one counts a step and
+    flags an increase above the tolerance."""
+    if margin < st[margin_slot]:
+        st[margin_slot] = margin
         st[S_MIN_D_T] = t
         ist[I_MIN_D_AGENT] = kmin
     if spr > st[S_MAX_SPR]:
@@ -352,7 +366,10 @@ def observe(y, par, indptr, aux, st, ist):
         st[S_MIN_CLR] = cmin
         st[S_MIN_CLR_T] = t
         ist[I_MIN_CLR_AGENT] = cagent
-    if not math.isnan(st[S_V_PREV]):
+    if math.isnan(st[S_V_PREV]):
+        st[S_V0] = V
+        st[S_V_TOL] = model.v_tolerance(V, rtol)
+    else:
         inc = V - st[S_V_PREV]
         if inc > st[S_MAX_V_INC]:
             st[S_MAX_V_INC] = inc
@@ -361,7 +378,6 @@ def observe(y, par, indptr, aux, st, ist):
         ist[I_N_STEPS] += 1
     st[S_V_PREV] = V
     st[S_V_FINAL] = V
-    return dmin
 
 
 @njit(**_J)
@@ -378,9 +394,7 @@ def start_observation(y, par, indptr, aux, rtol, st, ist, ys, buf_t, buf_d):
     ist[I_STRIDE] = 1
     ist[I_STOP_AGENT] = -1
     st[S_STOP_T] = math.nan
-    observe(y, par, indptr, aux, st, ist)
-    st[S_V0] = st[S_V_PREV]
-    st[S_V_TOL] = model.v_tolerance(st[S_V0], rtol)
+    observe(y, par, indptr, aux, rtol, st, ist)
     record_step(0.0, st[S_MIN_D], st, ist, buf_t, buf_d)
     for i in range(y.shape[0]):
         ys[0, i] = y[i]

@@ -178,7 +178,7 @@ def advance_radau(
             j += 1
         ist[I_N_OUT] = j
         # ------------------------------------------------ diagnostics, resolution floor
-        dmin = shared_step.observe(y, par, indptr, aux, st, ist)
+        dmin = shared_step.observe(y, par, indptr, aux, rtol, st, ist)
         shared_step.record_step(t, dmin, st, ist, buf_t, buf_d)
         if dmin < floor:
             shared_step.stop_below_floor(t, aux, st, ist)
