@@ -51,14 +51,7 @@ def advance_radau(
     Z,
     y_old,
     J,
-    LUr,
-    pivr,
-    LUc,
-    pivc,
-    lub,
-    pivb,
-    luc,
-    pivcb,
+    lu,
     dense,
 ):
     """Integrate from ``st[t]`` towards ``t_samples[-1]`` with barrier-safe Radau IIA, for
@@ -93,10 +86,9 @@ def advance_radau(
         State at the start of the last accepted step.
     J : ndarray (4N, 4N) or (1, 1)
         Full Jacobian (dense path only).
-    LUr, pivr, LUc, pivc
-        Dense LU storage (real, complex), shape (4N, 4N)/(4N,) or (1, 1)/(1,).
-    lub, pivb, luc, pivcb
-        Block LU storage (real, complex), shape (N, 16)/(N, 4) or dummies.
+    lu : tuple
+        Factor storage (:func:`._radau_step.lu_storage`: dense ``(4N, 4N)`` or per 4x4
+        block), kept between calls.
     dense : bool
         Full-Jacobian (``True``) or block-diagonal (``False``) Newton matrices.
 
@@ -126,14 +118,7 @@ def advance_radau(
         np.empty((shared_step.NAUX, n)),
         jac,
         J,
-        LUr,
-        pivr,
-        LUc,
-        pivc,
-        lub,
-        pivb,
-        luc,
-        pivcb,
+        lu,
         d1,
         np.empty((4, 1)),
         np.empty((3, 20)),

@@ -483,14 +483,7 @@ def system(
     terms_scratch,
     blocks,
     J,
-    LUr,
-    pivr,
-    LUc,
-    pivc,
-    lub,
-    pivb,
-    luc,
-    pivcb,
+    lu,
     window,
     wtab,
     wk2,
@@ -518,8 +511,9 @@ def system(
         blocks ``jb`` (N, 16); the first 16 columns are the diagonal block, row-major.
     J : ndarray
         Full Jacobian (dense, banded) or the Schur data (:func:`._kernels.mixed_eval`).
-    LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb
-        Factor storage (full/band/Schur; per block), real and complex.
+    lu : tuple
+        Factor storage (:func:`lu_storage`), kept between calls: LU factors are reused while
+        the step size is unchanged.
     window : ndarray (2,)
         Agent kind: window start ``t0`` [s] and length ``H`` [s].
     wtab : ndarray (4, M)
@@ -528,6 +522,7 @@ def system(
     wk2 : ndarray (3, 20)
         Agent kind: scratch of :func:`.compiled.model.mixed_block`.
     """
+    LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb = lu
     return (
         np.int64(kind),
         np.int64(linear),
@@ -553,6 +548,23 @@ def system(
         window,
         wtab,
         wk2,
+    )
+
+
+def lu_storage(rows: int, cols: int, blocks: int) -> tuple:
+    """Factor storage of the Newton matrices ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J``:
+    ``(LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb)``, the full (dense ``rows x rows``, banded
+    ``rows x cols`` or Schur) real and complex LUs with their pivots, then ``blocks`` real and
+    complex 4x4 block LUs (size-1 dummies where a storage is not used)."""
+    return (
+        np.zeros((rows, cols)),
+        np.zeros(rows, dtype=np.int64),
+        np.zeros((rows, cols), dtype=np.complex128),
+        np.zeros(rows, dtype=np.int64),
+        np.zeros((blocks, 16)),
+        np.zeros((blocks, 4), dtype=np.int64),
+        np.zeros((blocks, 16), dtype=np.complex128),
+        np.zeros((blocks, 4), dtype=np.int64),
     )
 
 

@@ -41,6 +41,7 @@ from ..control import ControlLaw
 from ..planes import to_original, to_transformed
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
 from . import _chart_kernels as chart_kernels
+from ._radau_step import lu_storage
 from .base import LIMIT_STATUSES, EngineRun, limit_reached
 from .compiled import slots as sl
 from .compiled.linalg import band_width
@@ -216,14 +217,7 @@ def integrate_chart_numba(
         md, mw = n, 4 + band_width(min(band, n - 1))
         J = np.zeros((1, 8 * n + indices.size))
     jb = np.zeros((n, 16))
-    LUr = np.zeros((md, mw))
-    pivr = np.zeros(md, dtype=np.int64)
-    LUc = np.zeros((md, mw), dtype=np.complex128)
-    pivc = np.zeros(md, dtype=np.int64)
-    lub = np.zeros((nbk, 16))
-    pivb = np.zeros((nbk, 4), dtype=np.int64)
-    luc = np.zeros((nbk, 16), dtype=np.complex128)
-    pivcb = np.zeros((nbk, 4), dtype=np.int64)
+    lu = lu_storage(md, mw, nbk)
     if chunk is None:
         chunk = max(100, int(2e5 / (n + indices.size)))
     if progress is None and max_wall_time is None and stop is None:
@@ -265,14 +259,7 @@ def integrate_chart_numba(
             lin,
             J,
             jb,
-            LUr,
-            pivr,
-            LUc,
-            pivc,
-            lub,
-            pivb,
-            luc,
-            pivcb,
+            lu,
             first,
         )
         if code == 5:  # step record full: grow it and go on

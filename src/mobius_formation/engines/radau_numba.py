@@ -29,6 +29,7 @@ import numpy as np
 from ..control import ControlLaw
 from ..settings import DEFAULT_SOLVER
 from . import _radau_kernels as radau_kernels
+from ._radau_step import lu_storage
 from .base import LIMIT_STATUSES, EngineRun, limit_reached
 from .compiled import model
 from .compiled import slots as sl
@@ -129,14 +130,7 @@ def integrate_radau_numba(
     md = m if dense else 1
     nbk = 1 if dense else n
     J = np.zeros((md, md))
-    LUr = np.zeros((md, md))
-    pivr = np.zeros(md, dtype=np.int64)
-    LUc = np.zeros((md, md), dtype=np.complex128)
-    pivc = np.zeros(md, dtype=np.int64)
-    lub = np.zeros((nbk, 16))
-    pivb = np.zeros((nbk, 4), dtype=np.int64)
-    luc = np.zeros((nbk, 16), dtype=np.complex128)
-    pivcb = np.zeros((nbk, 4), dtype=np.int64)
+    lu = lu_storage(md, md, nbk)
     if chunk is None:
         chunk = max(100, int(2e5 / (n + indices.size)))
     if progress is None and max_wall_time is None and stop is None:
@@ -164,14 +158,7 @@ def integrate_radau_numba(
             Z,
             y_old,
             J,
-            LUr,
-            pivr,
-            LUc,
-            pivc,
-            lub,
-            pivb,
-            luc,
-            pivcb,
+            lu,
             dense,
         )
         if progress is not None:
