@@ -28,16 +28,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from mobius_formation import Problem, load_scenario
+from mobius_formation import load_scenario
 from mobius_formation.baselines import METHODS, compare
 from mobius_formation.problem import random_ring_problem
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def random_problem(seed: int, t_final: float, samples: int) -> Problem:
-    """A random feasible scenario (:func:`mobius_formation.problem.random_ring_problem`)."""
-    return random_ring_problem(seed, t_final, samples)
 
 
 def summarise(df: pd.DataFrame) -> pd.DataFrame:
@@ -120,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             print(f"{name}: done at {time.time() - t0:.0f} s", file=sys.stderr)
     for i in range(args.random):
-        prob = random_problem(args.seed0 + i, args.t_final, args.samples)
+        prob = random_ring_problem(args.seed0 + i, args.t_final, args.samples)
         rows += compare(prob).rows()
         if (i + 1) % 10 == 0:
             print(f"random {i + 1}/{args.random} at {time.time() - t0:.0f} s", file=sys.stderr)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +22,9 @@ from .control import error_transformed_plane
 from .lyapunov import lyapunov_V, post_design_bounds
 from .planes import to_transformed
 from .problem import Problem
+
+if TYPE_CHECKING:
+    from .robot.profiles import RobotProfile
 
 __all__ = [
     "FeasibilityReport",
@@ -298,7 +302,7 @@ def start_domain_violations(problem: Problem) -> list[str]:
     ]
 
 
-def check_feasibility(problem: Problem, robot=None) -> FeasibilityReport:
+def check_feasibility(problem: Problem, robot: RobotProfile | None = None) -> FeasibilityReport:
     """Check every hypothesis of Theorems 1-6 on ``problem``; see the module docstring.
 
     Parameters
