@@ -3,8 +3,12 @@
 Runs, for each ``linear`` in ``--linear`` (default: schur band block): the 40-agent
 near-barrier ring at rtol 1e-11 (tests/conftest.near_barrier_swarm), a 24-agent ring at the
 paper's gains (balancing, random feasible start, seed 4) to T = 120 s, and
-``examples/swarm-ring-1000.toml``; prints status, steps, Newton failures, LU count and wall
-time.  ``--skip-1000`` leaves the 1,000-agent ring out.
+``examples/swarm-ring-1000.toml``, and the random 4-agent scenario seed 1004 of
+docs/baselines.md to T = 60 s (two agents at gaps 1e-21 and 1.8e-27, where one dense LU of the
+whole Newton matrix loses convergence: the case that made the Schur path the default at every
+size); prints status, t reached, steps, Newton failures, LU count and wall time.  Each run is
+capped at ``--cap`` seconds of wall time.  ``--skip-1000`` leaves the 1,000-agent ring out;
+``--linear schur dense`` compares those two.
 """
 
 from __future__ import annotations
@@ -26,7 +30,8 @@ from mobius_formation.control import ControlLaw, Gains  # noqa: E402
 from mobius_formation.engines.chart_numba import integrate_chart_numba, warm_up  # noqa: E402
 from mobius_formation.graphs import ring  # noqa: E402
 from mobius_formation.planes import physical_to_normalised_state  # noqa: E402
-from mobius_formation.problem import random_feasible_state  # noqa: E402
+from mobius_formation.problem import random_feasible_state, random_ring_problem  # noqa: E402
+from mobius_formation.simulate import initial_state_vector  # noqa: E402
 
 
 def _cases(skip_1000: bool):
@@ -46,21 +51,27 @@ def _cases(skip_1000: bool):
         y1 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
         ts = np.linspace(0, p.t_final, p.samples)
         yield "swarm-ring-1000", p.law, "original", y1, ts, 1e-8, 1e-11
+    p = random_ring_problem(1004, 60.0, 61)
+    ts = np.linspace(0.0, p.t_final, p.samples)
+    yield "random seed 1004", p.law, p.plane, initial_state_vector(p), ts, 1e-9, 1e-12
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--linear", nargs="*", default=["schur", "band", "block"])
     ap.add_argument("--skip-1000", action="store_true")
+    ap.add_argument("--cap", type=float, default=60.0, help="wall-time cap per run [s]")
     args = ap.parse_args(argv)
     print(f"compile/load: {warm_up():.1f} s")
     for name, law, plane, y0, ts, rtol, atol in _cases(args.skip_1000):
         for lin in args.linear:
             w0 = time.perf_counter()
-            r = integrate_chart_numba(law, plane, y0, ts, rtol=rtol, atol=atol, linear=lin)
+            r = integrate_chart_numba(
+                law, plane, y0, ts, rtol=rtol, atol=atol, linear=lin, max_wall_time=args.cap
+            )
             wall = time.perf_counter() - w0
             print(
-                f"{name:20s} {lin:6s} {r.status:16s} steps {r.n_steps:6d} "
+                f"{name:20s} {lin:6s} {r.status:18s} t = {r.t_last:6.2f} steps {r.n_steps:7d} "
                 f"newton_fail {r.info['n_newton_failures']:5d} nlu {r.nlu:6d} {wall:7.2f} s "
                 f"{r.message}"
             )

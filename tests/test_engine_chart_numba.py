@@ -284,7 +284,7 @@ def test_schur_newton_keeps_an_agent_at_eps_1e27_moving():
     assert run.info["linear"] == "schur"
     assert run.status == ref.status == "success"
     assert run.info["min_log10_D_ratio"] < -27.0  # the regime of the failure
-    assert run.info["n_newton_failures"] < 0.1 * run.n_steps  # 201 in 3,114 (dense: 965,000)
+    assert run.info["n_newton_failures"] < 0.1 * run.n_steps  # 201 in 3,114 (dense: millions)
     assert np.abs(run.ys - ref.ys).max() < 1e-6
     assert run.min_D_agent == ref.min_D_agent
     assert abs(run.info["min_log10_D_ratio"] - ref.info["min_log10_D_ratio"]) < 1e-3

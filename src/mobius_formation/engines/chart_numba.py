@@ -22,11 +22,12 @@ Why the Schur complement even for a few agents.  An agent deep in its chart has 
 of order ``1/eps`` (``dP/dt`` relaxes at a rate ``~ kappa1/eps``): 6e27 for ``eps = 1.8e-27``
 on the random 4-agent scenario of ``docs/baselines.md`` (seed 1004).  One LU with partial
 pivoting of the whole ``4N x 4N`` matrix mixes rows of scale 1 and 1e27 and loses Newton's
-convergence: with ``linear="dense"`` that run crawls at steps of 1e-8 s past t = 23.7 s
-(965,000 Newton failures in 40 s of wall time); eliminating each agent's own 4x4 block first
-(``"schur"``) keeps the scales apart and the same run reaches t = 60 s in 3,114 steps, agreeing
-with ``multirate`` (an independent method).  On the built-in scenarios and the panel's small
-cases ``"schur"`` is as fast as ``"dense"`` or faster (0.3-1.06x of its time).
+convergence: with ``linear="dense"`` that run crawls at steps of 1e-8 s from t = 23.7 s on
+(1-2.5 million Newton failures in a 40-s cap, depending on the machine); eliminating each
+agent's own 4x4 block first (``"schur"``) keeps the scales apart and the same run reaches
+t = 60 s in 3,114 steps, agreeing with ``multirate`` (an independent method).  On the other
+cases of ``scripts/chart_newton_check.py`` ``"schur"`` takes 0.2-0.3x the dense path's time
+(``python scripts/chart_newton_check.py --skip-1000 --linear schur dense``).
 """
 
 from __future__ import annotations
