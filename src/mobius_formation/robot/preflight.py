@@ -264,39 +264,24 @@ def preflight(
     # prediction (not the continuous-time theory) keeps the margins: a saturated request is
     # then information, the measured margins below are the verdict
     filtered = safety_filter is not None
-    items.append(
-        CheckItem(
-            "forward speed within the limit",
-            max_req["v"] <= P.v_max,
-            f"largest requested |v| = {max_req['v']:.4g} m/s vs limit {P.v_max:g} m/s "
-            f"(margin {P.v_max - max_req['v']:+.4g} m/s; saturated at {sat_ticks['speed']} of "
-            f"{len(rec.ticks)} ticks)",
-            P.v_max - max_req["v"],
-            advisory=filtered and max_req["v"] > P.v_max,
+    n_ticks = len(rec.ticks)
+    for name, key, sat_key, limit, unit in (
+        ("forward speed", "v", "speed", P.v_max, "m/s"),
+        ("turn rate", "omega", "turn", P.omega_max, "rad/s"),
+        ("wheel speeds", "wheel", "wheel", P.wheel_speed_max, "m/s"),
+    ):
+        req = max_req[key]
+        items.append(
+            CheckItem(
+                f"{name} within the limit",
+                req <= limit,
+                f"largest requested {name} = {req:.4g} {unit} vs limit {limit:.4g} {unit} "
+                f"(margin {limit - req:+.4g} {unit}; saturated at {sat_ticks[sat_key]} of "
+                f"{n_ticks} ticks)",
+                limit - req,
+                advisory=filtered and req > limit,
+            )
         )
-    )
-    items.append(
-        CheckItem(
-            "turn rate within the limit",
-            max_req["omega"] <= P.omega_max,
-            f"largest requested |omega| = {max_req['omega']:.4g} rad/s vs limit {P.omega_max:.4g} "
-            f"rad/s (margin {P.omega_max - max_req['omega']:+.4g}; saturated at "
-            f"{sat_ticks['turn']} ticks)",
-            P.omega_max - max_req["omega"],
-            advisory=filtered and max_req["omega"] > P.omega_max,
-        )
-    )
-    items.append(
-        CheckItem(
-            "wheel speeds within the limit",
-            max_req["wheel"] <= P.wheel_speed_max,
-            f"largest requested wheel speed = {max_req['wheel']:.4g} m/s vs limit "
-            f"{P.wheel_speed_max:g} m/s (margin {P.wheel_speed_max - max_req['wheel']:+.4g}; "
-            f"saturated at {sat_ticks['wheel']} ticks)",
-            P.wheel_speed_max - max_req["wheel"],
-            advisory=filtered and max_req["wheel"] > P.wheel_speed_max,
-        )
-    )
     if crossed_at is None:
         bdet = (
             f"min D/delta_T^2 = {minD:.3g} (robot {names[minD_k]}, t = {minD_t:.2f} s); "
