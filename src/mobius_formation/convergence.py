@@ -128,19 +128,10 @@ def time_to_converge(
     if err.ndim == 2:
         err = err.max(axis=1) if err.shape[1] else np.zeros(t.size)
     qa = np.abs(np.asarray(q))
-    if t.size == 0:
-        return ConvergenceVerdict("not_yet_known", None, "no samples", period, 0.0)
-    if t_final is not None and t[-1] < t_final * (1 - 1e-12):
-        return ConvergenceVerdict(
-            "not_yet_known",
-            None,
-            f"the run stopped at t = {t[-1]:.4g} s, before t_final = {t_final:g} s",
-            period,
-            0.0,
-        )
     with np.errstate(invalid="ignore"):
         good = (err <= orbit_tol) & (np.abs(qa - q_target) <= q_tol)
-    if not good[-1]:
+    reached = t.size > 0 and (t_final is None or t[-1] >= t_final * (1 - 1e-12))
+    if reached and not good[-1]:  # the bounds that fail, spelled out
         return ConvergenceVerdict(
             "not_converged",
             None,
@@ -150,7 +141,7 @@ def time_to_converge(
             period,
             0.0,
         )
-    return converged_from(t, good, period=period)
+    return converged_from(t, good, period=period, t_final=t_final)
 
 
 def converged_from(
