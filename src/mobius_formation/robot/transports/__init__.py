@@ -17,9 +17,12 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numpy as np
+
 __all__ = [
     "Topics",
     "PoseSample",
+    "PoseTable",
     "split_stamp",
     "default_topics",
     "POSE_TOPIC_STYLES",
@@ -57,6 +60,32 @@ class PoseSample(NamedTuple):
         if not (math.isfinite(self.px) and math.isfinite(self.py) and math.isfinite(yaw)):
             return math.nan, math.nan, math.nan
         return self.px, self.py, yaw
+
+
+class PoseTable:
+    """The controller side's table of the newest pose of each robot (mixin of the transports'
+    controller I/O): ``x``, ``y``, ``yaw`` [m, m, rad], receive time ``t_rx`` [s], header
+    ``stamp`` [s], counts ``n_rx`` and ``n_invalid`` (non-finite poses), one entry a robot."""
+
+    def _init_poses(self, n: int) -> None:
+        self.x = np.full(n, np.nan)
+        self.y = np.full(n, np.nan)
+        self.yaw = np.full(n, np.nan)
+        self.t_rx = np.full(n, np.nan)
+        self.stamp = np.full(n, np.nan)
+        self.n_rx = np.zeros(n, dtype=int)
+        self.n_invalid = np.zeros(n, dtype=int)
+
+    def _received(self, k: int, t: float, sample: PoseSample, on_pose) -> None:
+        """Robot ``k``'s pose ``sample`` arrived at ``t`` [s]: call ``on_pose(k, t, sample)``
+        (if given) and make it the newest."""
+        self.n_rx[k] += 1
+        if on_pose is not None:
+            on_pose(k, t, sample)
+        self.x[k], self.y[k], self.yaw[k] = sample.planar()
+        self.t_rx[k] = t
+        self.stamp[k] = sample.stamp
+        self.n_invalid[k] += not math.isfinite(self.x[k])
 
 
 def split_stamp(stamp: float) -> tuple[int, int]:

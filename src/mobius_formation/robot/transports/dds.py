@@ -15,7 +15,6 @@ import math
 import os
 import time
 
-import numpy as np
 from cyclonedds.core import Policy, Qos
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.pub import DataWriter
@@ -24,7 +23,7 @@ from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
 from ..fleet import yaw_to_quaternion
-from . import PoseSample, Topics, split_stamp
+from . import PoseSample, PoseTable, Topics, split_stamp
 from .ros2_types import (
     FRAME_TOPIC,
     Frame_,
@@ -69,7 +68,7 @@ class _Base:
             del dp
 
 
-class DdsControllerIO(_Base):
+class DdsControllerIO(_Base, PoseTable):
     """Controller side: pose readers and command writers, one each per robot."""
 
     def __init__(
@@ -109,13 +108,7 @@ class DdsControllerIO(_Base):
             Policy.Reliability.BestEffort, Policy.History.KeepLast(512), Policy.Durability.Volatile
         )
         self.monitors = [DataReader(self.dp, w.topic, qos=mq) for w in self.writers]
-        self.x = np.full(n, np.nan)
-        self.y = np.full(n, np.nan)
-        self.yaw = np.full(n, np.nan)
-        self.t_rx = np.full(n, np.nan)
-        self.stamp = np.full(n, np.nan)
-        self.n_rx = np.zeros(n, dtype=int)
-        self.n_invalid = np.zeros(n, dtype=int)
+        self._init_poses(n)
 
     def _remote(self, ent, handles, data) -> int:
         """How many of the matched endpoints ``handles`` are outside this participant."""
@@ -192,13 +185,7 @@ class DdsControllerIO(_Base):
                     int(st.sec), int(st.nanosec), s.header.frame_id,
                     p.x, p.y, p.z, q.x, q.y, q.z, q.w,
                 )  # fmt: skip
-                self.n_rx[k] += 1
-                if on_pose is not None:
-                    on_pose(k, t, sample)
-                self.x[k], self.y[k], self.yaw[k] = sample.planar()
-                self.t_rx[k] = t
-                self.stamp[k] = sample.stamp
-                self.n_invalid[k] += not math.isfinite(self.x[k])
+                self._received(k, t, sample, on_pose)
 
     def next_frame(self) -> tuple[float, list[int]] | None:
         """Lock-step: the newest frame announced by the simulated fleet, ``(t [s], robots)``,

@@ -15,12 +15,11 @@ import threading
 import time
 from collections import deque
 
-import numpy as np
 import rospy
 from geometry_msgs.msg import PoseStamped, Twist
 
 from ..fleet import yaw_to_quaternion
-from . import PoseSample, Topics, split_stamp
+from . import PoseSample, PoseTable, Topics, split_stamp
 
 __all__ = ["Ros1ControllerIO", "Ros1FleetIO", "init_node"]
 
@@ -34,7 +33,7 @@ def init_node(name: str, anonymous: bool = False) -> None:
             rospy.init_node(name, anonymous=anonymous, disable_signals=True)
 
 
-class Ros1ControllerIO:
+class Ros1ControllerIO(PoseTable):
     """Controller side: ``PoseStamped`` subscribers and ``Twist`` publishers per robot."""
 
     def __init__(
@@ -66,13 +65,7 @@ class Ros1ControllerIO:
         self.pubs = [
             rospy.Publisher(topics.cmd[nm], Twist, queue_size=10, tcp_nodelay=True) for nm in names
         ]
-        self.x = np.full(n, np.nan)
-        self.y = np.full(n, np.nan)
-        self.yaw = np.full(n, np.nan)
-        self.t_rx = np.full(n, np.nan)
-        self.stamp = np.full(n, np.nan)
-        self.n_rx = np.zeros(n, dtype=int)
-        self.n_invalid = np.zeros(n, dtype=int)
+        self._init_poses(n)
 
     def _cb(self, msg, k: int) -> None:
         self._q.append((k, self.clock(), msg))
@@ -110,13 +103,7 @@ class Ros1ControllerIO:
                 int(h.stamp.secs), int(h.stamp.nsecs), h.frame_id,
                 p.x, p.y, p.z, q.x, q.y, q.z, q.w,
             )  # fmt: skip
-            self.n_rx[k] += 1
-            if on_pose is not None:
-                on_pose(k, t, sample)
-            self.x[k], self.y[k], self.yaw[k] = sample.planar()
-            self.t_rx[k] = t
-            self.stamp[k] = sample.stamp
-            self.n_invalid[k] += not math.isfinite(self.x[k])
+            self._received(k, t, sample, on_pose)
 
     def publish(self, k: int, v: float, omega: float) -> None:
         """Send ``Twist(linear.x = v, angular.z = omega)`` to robot ``k`` (finite only)."""
