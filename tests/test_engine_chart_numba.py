@@ -108,7 +108,7 @@ def test_handover_to_compiled_chart_agrees_with_reference(balancing):
     ref = simulate(p, method="chart")  # Python reference, chart throughout
     assert res.success and ref.success
     assert res.diagnostics.handoff is not None
-    assert res.engine["method"] == "radau-numba+chart"
+    assert res.engine["method"] == "radau-numba+chart-numba"
     for a in ("x", "y", "v", "s"):
         np.testing.assert_allclose(getattr(res, a), getattr(ref, a), atol=1e-6, rtol=0)
     for a in ("theta", "gamma"):

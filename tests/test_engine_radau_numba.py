@@ -152,4 +152,4 @@ def test_handover_to_chart_engine():
     d = r.diagnostics
     assert d.handoff is not None and d.handoff["engine"] == "radau-numba"
     assert d.min_log10_D_ratio == pytest.approx(-16.1, abs=0.3)
-    assert r.engine["method"] == "radau-numba+chart"
+    assert r.engine["method"] == "radau-numba+" + d.handoff["continued_with"]

@@ -234,7 +234,7 @@ def test_large_swarm_near_its_barrier_runs_in_charts_and_routes_agree():
     b = simulate(p, rtol=1e-11, atol=1e-14, progress=False)
     c = simulate(p, method="multirate", rtol=1e-11, atol=1e-14, progress=False)
     assert a.status == b.status == c.status == "success"
-    assert a.engine["method"] == "radau-numba+chart" and b.engine["method"] == "chart-numba"
+    assert a.engine["method"] == "radau-numba+chart-numba" and b.engine["method"] == "chart-numba"
     assert a.engine["first_engine"]["method"] == "radau-numba"
     assert a.diagnostics.handoff["continued_with"] == "chart-numba"
     assert b.diagnostics.handoff is None  # charts open from the start: no hand-over

@@ -106,7 +106,8 @@ def simulate(
         same compiled; ``"chart-numba"`` the compiled barrier-chart engine; ``"multirate"``
         gives every agent its own step size.  ``"auto"`` chooses by cost
         (:func:`mobius_formation.engines.handover.plan_run`); ``result.engine["method"]``
-        records the choice.
+        names the engines that ran (``"radau-numba+multirate"``: the first handed over to
+        the second).
     rtol, atol : float or None
         Local error tolerances (normalised units).  The defaults make the samples a true
         solution to about 1e-7 on the paper's scenarios.
@@ -268,7 +269,7 @@ def _finish(problem, t_samples, run, cfg, plan, orbit_tol, q_tol, wall0) -> Simu
     diag.min_barrier_gap = dmin / (1.0 + math.sqrt(max(0.0, 1.0 - dmin)))
     diag.chart_switches = info.pop("chart_switches", [])
     diag.handoff = info.pop("handoff", None)
-    method = plan.first if diag.handoff is None else f"{plan.first}+chart"
+    method = plan.first if diag.handoff is None else f"{plan.first}+{plan.then}"
     if diag.handoff is not None:
         diag.handoff["continued_with"] = plan.then
     res.engine = dict(
