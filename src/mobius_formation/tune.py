@@ -37,7 +37,15 @@ from .geometry import Geometry
 from .problem import Problem, random_feasible_state
 from .robot.profiles import RobotProfile
 
-__all__ = ["TuneError", "StartSets", "TuneResult", "tune", "evaluate", "write_scenario"]
+__all__ = [
+    "TuneError",
+    "StartSets",
+    "TuneResult",
+    "tune",
+    "evaluate",
+    "search_box",
+    "write_scenario",
+]
 
 
 class TuneError(ValueError):
@@ -138,6 +146,30 @@ def _orbit_speed_factor(geom: Geometry) -> tuple[float, float]:
     z = np.exp(1j * np.linspace(0, 2 * np.pi, 721))
     k = geom.orbit_radius / np.abs(geom.f_prime(z))
     return float(k.min()), float(k.max())
+
+
+def search_box(
+    problem: Problem, profile: RobotProfile, orbit_radius: float | None = None
+) -> dict[str, tuple[float, float, bool]]:
+    """The gain search space of :func:`tune`: ``name -> (low, high, log_scale)``.
+
+    ``kappa1`` in ``[1e-3, 1]``, ``kappa2`` in ``[0.1, 50]``, ``|K|`` in ``[1e-3, 1]`` (log
+    scales), ``s_d`` such that the physical speed on the orbit stays within ``[0.05, 0.6]
+    v_max`` of ``profile`` (log scale; on ``problem``'s orbit, or on the orbit of radius
+    ``orbit_radius`` [m] concentric with ``C'`` when the orbit is tuned too) and the fraction
+    ``delta_S / s_d`` in ``[0.2, 0.95]`` (Corollary 1 needs ``delta_S <= s_d``).
+    """
+    if orbit_radius is None:
+        kmin, kmax = _orbit_speed_factor(problem.geometry)
+    else:  # concentric: r_d / |f'| = r_d on the whole orbit
+        kmin = kmax = orbit_radius
+    return {
+        "kappa1": (1e-3, 1.0, True),
+        "kappa2": (0.1, 50.0, True),
+        "K_abs": (1e-3, 1.0, True),
+        "s_d": (0.05 * profile.v_max / kmin, 0.6 * profile.v_max / kmax, True),
+        "delta_S_fraction": (0.2, 0.95, False),
+    }
 
 
 def _with(problem: Problem, params: dict, arena_circle) -> Problem:
@@ -316,6 +348,7 @@ def tune(
     progress: bool = False,
     abort_early: bool = True,
     log=None,
+    sampler: str = "tpe",
 ) -> TuneResult:
     """Search gains (and optionally the orbit radius); see the module docstring.
 
@@ -352,6 +385,11 @@ def tune(
         Stop a trial's simulation as soon as one start set crosses the barrier or comes
         closer than ``margin`` (it cannot be feasible); such trials are reported with their
         clearance so far and ``aborted_at``.
+    log : callable or None
+        Called with each trial's row (a dict) as it finishes.
+    sampler : str
+        ``"tpe"`` (Optuna's multivariate TPE, the default) or ``"random"`` (Optuna's random
+        sampler: the baseline of ``scripts/tune_compare.py``).
 
     Returns
     -------
@@ -365,34 +403,28 @@ def tune(
         ) from None
     import pandas as pd
 
+    if sampler not in ("tpe", "random"):
+        raise TuneError(f"must be 'tpe' or 'random', got {sampler!r}", "sampler")
     precheck(problem, profile, margin, arena, tune_orbit)
     t0 = time.perf_counter()
     horizon = problem.t_final if horizon is None else float(horizon)
     geom = problem.geometry
     circle = (geom.fence_center, geom.fence_radius)
-    kmin, kmax = _orbit_speed_factor(geom)
     sub = starts if search_starts is None else starts.subset(min(search_starts, starts.count))
     g0 = problem.gains
 
     def space(trial) -> dict:
-        p = {
-            "kappa1": trial.suggest_float("kappa1", 1e-3, 1.0, log=True),
-            "kappa2": trial.suggest_float("kappa2", 0.1, 50.0, log=True),
-            "K_abs": trial.suggest_float("K_abs", 1e-3, 1.0, log=True),
-        }
-        if tune_orbit:
-            p["orbit_radius"] = trial.suggest_float(
-                "orbit_radius", 0.3 * circle[1], 0.95 * circle[1]
-            )
-            kk = p["orbit_radius"]
-        else:
-            kk = None
-        # s_d bounds: orbit speeds within [0.05, 0.6] v_max
-        lo_f, hi_f = (kmin, kmax) if kk is None else (kk, kk)
-        p["s_d"] = trial.suggest_float(
-            "s_d", 0.05 * profile.v_max / lo_f, 0.6 * profile.v_max / hi_f, log=True
-        )
-        p["delta_S_fraction"] = trial.suggest_float("delta_S_fraction", 0.2, 0.95)
+        box = search_box(problem, profile)
+        p = {}
+        for name in ("kappa1", "kappa2", "K_abs", "orbit_radius", "s_d", "delta_S_fraction"):
+            if name == "orbit_radius":  # s_d's range then depends on the radius drawn
+                if not tune_orbit:
+                    continue
+                p[name] = trial.suggest_float(name, 0.3 * circle[1], 0.95 * circle[1])
+                box = search_box(problem, profile, p[name])
+                continue
+            lo, hi, log_scale = box[name]
+            p[name] = trial.suggest_float(name, lo, hi, log=log_scale)
         return p
 
     rows: list[dict] = []
@@ -428,10 +460,13 @@ def tune(
         return (ttc if math.isfinite(ttc) else 2 * horizon), -ev["min_body_clearance_m"]
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    sampler = optuna.samplers.TPESampler(
-        seed=seed, multivariate=True, n_startup_trials=min(10, trials)
-    )
-    study = optuna.create_study(directions=["minimize", "minimize"], sampler=sampler)
+    if sampler == "tpe":
+        smp = optuna.samplers.TPESampler(
+            seed=seed, multivariate=True, n_startup_trials=min(10, trials)
+        )
+    else:
+        smp = optuna.samplers.RandomSampler(seed=seed)
+    study = optuna.create_study(directions=["minimize", "minimize"], sampler=smp)
     # the scenario's own gains first (if inside the search box)
     first = {
         "kappa1": g0.kappa1,
