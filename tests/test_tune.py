@@ -165,3 +165,33 @@ def test_write_scenario_round_trips_what_toml_can_carry(tmp_path):
     with pytest.raises(TypeError, match="cannot write"):
         write_scenario({"name": object()}, tmp_path / "bad.toml")
     assert not (tmp_path / "bad.toml").exists()
+
+
+def test_search_box_keeps_the_orbit_speed_within_its_band():
+    # physical speed on the orbit at transformed speed s: v = s r_d / |f'(z)| (rho = f(z),
+    # z = the normalised position); |f'| here by central differences of f, not f_prime
+    from mobius_formation.tune import search_box
+
+    p = load_scenario("paper-experiment")
+    g = p.geometry
+    z = g.to_normalised(g.orbit_center + g.orbit_radius * np.exp(1j * np.linspace(0, 6.28, 2000)))
+    h = 1e-6
+    fp = np.abs(g.f(z + h) - g.f(z - h)) / (2 * h)
+    box = search_box(p, KHEPERA4)
+    lo, hi, log_scale = box["s_d"]
+    assert log_scale
+    v_lo = lo * g.orbit_radius / fp
+    v_hi = hi * g.orbit_radius / fp
+    assert v_lo.min() == pytest.approx(0.05 * KHEPERA4.v_max, rel=1e-4)
+    assert v_hi.max() == pytest.approx(0.6 * KHEPERA4.v_max, rel=1e-4)
+    # a concentric orbit of radius r: |f'| = 1 on it
+    lo_c, hi_c, _ = search_box(p, KHEPERA4, orbit_radius=0.8)["s_d"]
+    assert (lo_c * 0.8, hi_c * 0.8) == pytest.approx((0.05 * KHEPERA4.v_max, 0.6 * KHEPERA4.v_max))
+    assert box["delta_S_fraction"][1] < 1.0  # Corollary 1: delta_S <= s_d
+
+
+def test_unknown_sampler_is_refused():
+    p = load_scenario("paper-sync")
+    with pytest.raises(TuneError) as ei:
+        tune(p, KHEPERA4, StartSets.parse("random:1", p.n, 0), margin=0.0, sampler="cma")
+    assert ei.value.field == "sampler"
