@@ -32,53 +32,27 @@ KERNEL_MODULES: dict[str, tuple[str, ...]] = {
 
 _HERE = Path(__file__).resolve().parent
 
-#: Sources each kernel module compiles into its machine code (numba inlines/calls them, but its
-#: cache is keyed on the kernel module's own file only).
-KERNEL_SOURCES: dict[str, tuple[str, ...]] = {
-    "_kernels": (
-        "_kernels",
-        "compiled/model",
-        "compiled/linalg",
-        "compiled/params",
-        "compiled/slots",
-    ),
-    "_radau_step": (
-        "_radau_step",
-        "_kernels",
-        "compiled/model",
-        "compiled/linalg",
-        "compiled/params",
-        "compiled/slots",
-    ),
-    "_radau_kernels": (
-        "_radau_kernels",
-        "_radau_step",
-        "_kernels",
-        "compiled/model",
-        "compiled/linalg",
-        "compiled/params",
-        "compiled/slots",
-    ),
-    "_chart_kernels": (
-        "_chart_kernels",
-        "_radau_step",
-        "_kernels",
-        "compiled/model",
-        "compiled/linalg",
-        "compiled/params",
-        "compiled/slots",
-    ),
-    "_multirate_kernels": (
-        "_multirate_kernels",
-        "_chart_kernels",
-        "_radau_step",
-        "_kernels",
-        "compiled/model",
-        "compiled/linalg",
-        "compiled/params",
-        "compiled/slots",
-    ),
+#: What each kernel module's machine code compiles in directly (numba inlines/calls it, but
+#: its cache is keyed on the kernel module's own file only); :data:`KERNEL_SOURCES` closes it.
+_COMPILES_IN: dict[str, tuple[str, ...]] = {
+    "_kernels": ("compiled/model", "compiled/linalg", "compiled/params", "compiled/slots"),
+    "_radau_step": ("_kernels",),
+    "_radau_kernels": ("_radau_step",),
+    "_chart_kernels": ("_radau_step",),
+    "_multirate_kernels": ("_chart_kernels",),
 }
+
+
+def _closure(module: str) -> tuple[str, ...]:
+    """``module`` and every source compiled into it, directly or through another."""
+    out = [module]
+    for m in out:
+        out += [d for d in _COMPILES_IN.get(m, ()) if d not in out]
+    return tuple(out)
+
+
+#: Sources each kernel module compiles into its machine code (itself first).
+KERNEL_SOURCES: dict[str, tuple[str, ...]] = {m: _closure(m) for m in _COMPILES_IN}
 
 
 def _sources_stamp(module: str) -> float:
