@@ -21,6 +21,7 @@ agents, ``V`` with ``S`` from the log margins) follow the reference's ``observe`
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
@@ -70,6 +71,10 @@ __all__ = [
     "LINEAR_SCHUR",
     "mixed_eval",
     "advance_chart",
+    "ChartRule",
+    "ChartSamples",
+    "SwitchLog",
+    "ChartWork",
     "sample_terms",
     "observe_mixed",
     "switch_modes",
@@ -158,54 +163,44 @@ def log_switch(t, k, to, D, sw_t, sw_a, sw_to, sw_d, ist):
     ist[I_N_SWITCH] = i + 1
 
 
+#: The hysteresis margins of the chart switch (:func:`.compiled.model.chart_switch`) and
+#: the smallest ``ln(D/delta_T^2)`` the chart represents:
+ChartRule = namedtuple("ChartRule", ["enter", "leave", "log_floor"])
+#: Output of :func:`advance_chart`: sample times ``t`` (S,), *mixed* sample states ``ys``
+#: (S, 4N) with their modes and branches (S, N):
+ChartSamples = namedtuple("ChartSamples", ["t", "ys", "mode", "branch"])
+#: The switch log (capacity ``len(t)``; ``ist[n_switch]`` counts every switch):
+SwitchLog = namedtuple("SwitchLog", ["t", "agent", "to", "D_ratio"])
+#: Work arrays kept between calls: ``f`` (4N,) the derivative at ``y``; ``Z`` (3, 4N),
+#: ``y_old`` (4N,) the last accepted step (dense output); ``tm`` (NT, N) the per-agent terms;
+#: ``J``, ``jb``, ``lu`` the Jacobian and factor storage of ``linear``.
+ChartWork = namedtuple("ChartWork", ["f", "Z", "y_old", "tm", "J", "jb", "lu"])
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def advance_chart(
-    y,
-    f,
-    mode,
-    branch,
-    par,
-    indptr,
-    indices,
-    t_samples,
-    ys,
-    smode,
-    sbranch,  # noqa: C901
-    rtol,
-    atol,
-    floor,
-    enter,
-    leave,
-    log_floor,
-    st,
-    ist,
-    buf_t,
-    buf_l,
-    sw_t,
-    sw_a,
-    sw_to,
-    sw_d,
+def advance_chart(  # noqa: C901
+    y, mode, branch, st, ist, scenario, tol, rule, samples, record, switches, work, linear, first,
     max_steps,
-    Z,
-    y_old,
-    tm,
-    linear,
-    J,
-    jb,
-    lu,
-    first,
-):
-    """Integrate the mixed system from ``st[t]`` to ``t_samples[-1]`` with barrier-safe
+):  # fmt: skip
+    """Integrate the mixed system from ``st[t]`` to ``samples.t[-1]`` with barrier-safe
     Radau IIA and per-agent chart switching, for at most ``max_steps`` accepted steps
-    (``<= 0``: unlimited).  ``ist[started] == 0`` starts a run at ``t_samples[0]`` with the
+    (``<= 0``: unlimited).  ``ist[started] == 0`` starts a run at ``samples.t[0]`` with the
     modes ``mode``/``branch`` given; ``first``: apply the switch rule there (as the reference
     does unless it resumes from given modes).
 
-    ``ys``/``smode``/``sbranch`` receive the *mixed* sample states and their modes;
-    ``buf_t``/``buf_l`` the accepted-step times and smallest log margins (one per step; the
-    loop returns status 5 when they are full, to be grown and the call repeated);
-    ``sw_*`` the switch log.  Returns the status code (:data:`CSTATUS_NAMES`).
+    ``scenario``, ``tol``, ``record`` as for :func:`._radau_kernels.advance_radau` (the record
+    one entry per step, with the smallest log margin; the loop returns status 5 when it is
+    full, to be grown and the call repeated); ``rule``: :class:`ChartRule`; ``samples``:
+    :class:`ChartSamples`; ``switches``: :class:`SwitchLog`; ``work``: :class:`ChartWork`.
+    Returns the status code (:data:`.compiled.slots.STATUS_NAMES`).
     """
+    par, indptr, indices = scenario
+    rtol, atol, floor = tol
+    enter, leave, log_floor = rule
+    t_samples, ys, smode, sbranch = samples
+    buf_t, buf_l = record
+    sw_t, sw_a, sw_to, sw_d = switches
+    f, Z, y_old, tm, J, jb, lu = work
     n = indptr.shape[0] - 1
     m = 4 * n
     t_end = t_samples[-1]

@@ -19,6 +19,8 @@ run's state, Radau's step history included, lives in the one slot table of
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
@@ -27,76 +29,49 @@ from . import _radau_step as step
 from ._kernels import LINEAR_BLOCK, LINEAR_DENSE
 from .compiled.slots import I_N_OUT, I_STATUS, S_T
 
-__all__ = ["advance_radau"]
+__all__ = ["advance_radau", "RadauWork"]
+
+
+#: Work arrays of :func:`advance_radau`, kept between calls: ``f`` (4N,) the derivative at
+#: ``y``; ``jac`` (N, NJAC) the per-agent Jacobian data (:func:`._kernels.eval_rhs`); ``Z``
+#: (3, 4N) and ``y_old`` (4N,) the stage increments and start state of the last accepted
+#: step (dense output); ``J`` the full Jacobian (4N, 4N) on the dense path, else (1, 1);
+#: ``lu`` the factor storage (:func:`._radau_step.lu_storage`).
+RadauWork = namedtuple("RadauWork", ["f", "jac", "Z", "y_old", "J", "lu"])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def advance_radau(
-    y,
-    f,
-    jac,
-    par,
-    indptr,
-    indices,
-    t_samples,
-    ys,
-    rtol,
-    atol,
-    floor,
-    st,
-    ist,
-    buf_t,
-    buf_d,
-    max_steps,
-    Z,
-    y_old,
-    J,
-    lu,
-    dense,
-):
+def advance_radau(y, st, ist, scenario, tol, t_samples, ys, record, work, dense, max_steps):
     """Integrate from ``st[t]`` towards ``t_samples[-1]`` with barrier-safe Radau IIA, for
     at most ``max_steps`` accepted steps (``<= 0``: unlimited).
 
     Parameters
     ----------
-    y, f : ndarray (4N,)
-        State at ``st[t]`` and its derivative (updated in place).
-    jac : ndarray (N, 25)
-        Per-agent Jacobian data (:func:`._kernels.eval_rhs`) of the current Jacobian.
-    par, indptr, indices
-        Scenario (:func:`.compiled.params.pack_params`, CSR neighbour lists).
+    y : ndarray (4N,)
+        State at ``st[t]`` (updated in place).
+    st, ist : ndarray
+        Run state (:mod:`.compiled.slots`); ``ist[n_out] == 0`` starts a run.
+    scenario, tol, record : namedtuple
+        :class:`.compiled.slots.Scenario`, :class:`~.compiled.slots.Tolerances`,
+        :class:`~.compiled.slots.StepRecord` (decimated by pairs when full).
     t_samples : ndarray (S,)
         Output times [s], increasing, ``t_samples[0] == 0``.
     ys : ndarray (S, 4N)
         Output: dense-output states at the sample times reached (``ist[n_out]`` rows).
-    rtol, atol : float
-        Tolerances (scipy's RMS norm, scale ``atol + rtol max(|y|, |y_new|)``).
-    floor : float
-        Stop with ``barrier_resolution_lost`` when an accepted step has
-        ``min_k D_k/delta_T^2 < floor``.
-    st, ist : ndarray
-        Run state (:mod:`.compiled.slots`);
-        ``ist[n_out] == 0`` starts a run.
-    buf_t, buf_d : ndarray (cap,)
-        Step record (decimated by pairs when full).
-    max_steps : int
-    Z : ndarray (3, 4N)
-        Stage increments of the last accepted step (dense output).
-    y_old : ndarray (4N,)
-        State at the start of the last accepted step.
-    J : ndarray (4N, 4N) or (1, 1)
-        Full Jacobian (dense path only).
-    lu : tuple
-        Factor storage (:func:`._radau_step.lu_storage`: dense ``(4N, 4N)`` or per 4x4
-        block), kept between calls.
+    work : RadauWork
     dense : bool
         Full-Jacobian (``True``) or block-diagonal (``False``) Newton matrices.
+    max_steps : int
 
     Returns
     -------
     int
         Status code (:data:`.compiled.slots.STATUS_NAMES`); 0 means "budget exhausted, call again".
     """
+    par, indptr, indices = scenario
+    rtol, atol, floor = tol
+    buf_t, buf_d = record
+    f, jac, Z, y_old, J, lu = work
     n = indptr.shape[0] - 1
     m = 4 * n
     t_end = t_samples[-1]

@@ -36,6 +36,7 @@ from ..dynamics import margins_original, margins_transformed
 from ..lyapunov import lyapunov_V
 from ..planes import to_transformed
 from ..settings import lyapunov_tolerance
+from .compiled import slots
 
 __all__ = [
     "EngineRun",
@@ -43,6 +44,9 @@ __all__ = [
     "warm_up_case",
     "limit_reached",
     "LIMIT_STATUSES",
+    "chunk_size",
+    "drive",
+    "read_run",
 ]
 
 #: Statuses of a run stopped from outside (limits), with everything computed kept.
@@ -58,6 +62,56 @@ def limit_reached(wall0: float, max_wall_time: float | None, stop) -> str | None
     if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
         return "wall_time_exceeded"
     return None
+
+
+def chunk_size(chunk: int | None, n_agents: int, n_edges: int, progress, max_wall_time, stop):
+    """Accepted steps per call of a compiled driver: ``chunk`` (default about ``2e5 / (N +
+    |E|)``, at least 100), or 0 (to the end in one call) when Python needs no control back."""
+    if progress is None and max_wall_time is None and stop is None:
+        return 0
+    return max(100, int(2e5 / (n_agents + n_edges))) if chunk is None else chunk
+
+
+def drive(advance, st, t0: float, domain: str, wall0: float, progress, max_wall_time, stop):
+    """Call the compiled driver ``advance()`` (one chunk; returns a status code of
+    :data:`.compiled.slots.STATUS_NAMES`, 0: call again) until the run ends or a limit
+    (:func:`limit_reached`) stops it, updating ``progress`` by the time reached ``st[t]``
+    [s] (from ``t0``).  Returns the run's status name; raises ``ValueError`` (code 4) when
+    the initial state is outside the barrier's domain (``domain``: its rules, for the
+    message)."""
+    t_prev = t0
+    while True:
+        code = advance()
+        if progress is not None:
+            t = st[slots.S_T]
+            progress.update(t - t_prev)
+            t_prev = t
+        if code != 0:
+            break
+        limit = limit_reached(wall0, max_wall_time, stop)
+        if limit is not None:
+            return limit
+    if code == 4:
+        raise ValueError(f"initial state is outside the barrier's domain ({domain})")
+    return slots.STATUS_NAMES[int(code)]
+
+
+def read_run(run: EngineRun, st: np.ndarray, ist: np.ndarray) -> None:
+    """What a compiled shared-step run's slots say, into ``run`` (status set): the
+    diagnostics (:func:`.compiled.slots.read_stats`), the time and agent of the closest
+    approach, the last time reached, where a stopped run stopped and the message of a step
+    failure (the closest approach itself and a ``barrier_resolution_lost`` message are the
+    caller's: a chart run keeps the logarithm)."""
+    slots.read_stats(run, st, ist)
+    run.min_D_time, run.min_D_agent = float(st[slots.S_MIN_D_T]), int(ist[slots.I_MIN_D_AGENT])
+    run.t_last = float(st[slots.S_T])
+    if run.status == "barrier_resolution_lost":
+        run.stop_time = float(st[slots.S_STOP_T])
+        run.stop_agent = int(ist[slots.I_STOP_AGENT])
+    elif run.status in LIMIT_STATUSES:
+        run.stop_time = run.t_last
+    elif run.status == "step_failed":
+        run.message = f"step size underflow at t = {run.t_last:.6g} s"
 
 
 def warm_up_case():

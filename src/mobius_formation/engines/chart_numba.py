@@ -43,7 +43,7 @@ from ..planes import to_original, to_transformed
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
 from . import _chart_kernels as chart_kernels
 from ._radau_step import lu_storage
-from .base import LIMIT_STATUSES, EngineRun, limit_reached
+from .base import EngineRun, chunk_size, drive, read_run
 from .compiled import slots as sl
 from .compiled.linalg import band_width
 from .compiled.model import NT
@@ -58,6 +58,9 @@ __all__ = [
     "warm_up",
 ]
 
+
+#: The barrier's domain in mixed coordinates, for the message when the initial state is outside.
+_DOMAIN = "some D_k <= 0, |s~_k| >= delta_S or |eps P| >= 1"
 
 _LINEAR = {
     "dense": chart_kernels.LINEAR_DENSE,
@@ -196,19 +199,15 @@ def integrate_chart_numba(
     ts = np.ascontiguousarray(t_samples, dtype=float)
     ns = ts.size
     y = np.ascontiguousarray(Yt.ravel())
-    f = np.empty(m)
-    ys = np.empty((ns, m))
-    smode = np.zeros((ns, n), bool)
-    sbranch = np.ones((ns, n))
+    samples = chart_kernels.ChartSamples(
+        ts, np.empty((ns, m)), np.zeros((ns, n), bool), np.ones((ns, n))
+    )
     st, ist = sl.new_state()
-    cap = 1 << 14
-    buf_t, buf_l = np.empty(cap), np.empty(cap)
+    record = sl.StepRecord(np.empty(1 << 14), np.empty(1 << 14))
     scap = 1024
-    sw_t, sw_a = np.empty(scap), np.zeros(scap, dtype=np.int64)
-    sw_to, sw_d = np.zeros(scap, dtype=np.int64), np.empty(scap)
-    Z = np.zeros((3, m))
-    y_old = np.zeros(m)
-    tm = np.empty((NT, n))
+    sw = chart_kernels.SwitchLog(
+        np.empty(scap), np.zeros(scap, np.int64), np.zeros(scap, np.int64), np.empty(scap)
+    )
     md, mw = (1, 1) if lin == chart_kernels.LINEAR_BLOCK else (m, m)
     if lin == chart_kernels.LINEAR_BAND:
         mw = band_width(min(4 * band + 3, m - 1))
@@ -217,74 +216,31 @@ def integrate_chart_numba(
     if lin == chart_kernels.LINEAR_SCHUR:  # J: d gamma/dX, d f/d tau, edge weights
         md, mw = n, 4 + band_width(min(band, n - 1))
         J = np.zeros((1, 8 * n + indices.size))
-    jb = np.zeros((n, 16))
-    lu = lu_storage(md, mw, nbk)
-    if chunk is None:
-        chunk = max(100, int(2e5 / (n + indices.size)))
-    if progress is None and max_wall_time is None and stop is None:
-        chunk = 0
+    work = chart_kernels.ChartWork(
+        np.empty(m), np.zeros((3, m)), np.zeros(m), np.empty((NT, n)), J, np.zeros((n, 16)),
+        lu_storage(md, mw, nbk),
+    )  # fmt: skip
+    scenario = sl.Scenario(par, indptr, indices)
+    tol = sl.Tolerances(rtol, atol, resolution_floor)
+    rule = chart_kernels.ChartRule(enter, leave, CHART_LOG_FLOOR)
+    chunk = chunk_size(chunk, n, indices.size, progress, max_wall_time, stop)
     first = initial_modes is None
-    t_prev = float(ts[0])
-    status = None
-    while True:
-        code = chart_kernels.advance_chart(
-            y,
-            f,
-            mode,
-            branch,
-            par,
-            indptr,
-            indices,
-            ts,
-            ys,
-            smode,
-            sbranch,
-            rtol,
-            atol,
-            resolution_floor,
-            enter,
-            leave,
-            CHART_LOG_FLOOR,
-            st,
-            ist,
-            buf_t,
-            buf_l,
-            sw_t,
-            sw_a,
-            sw_to,
-            sw_d,
-            chunk,
-            Z,
-            y_old,
-            tm,
-            lin,
-            J,
-            jb,
-            lu,
-            first,
-        )
-        if code == 5:  # step record full: grow it and go on
-            cap *= 2
-            buf_t = np.concatenate([buf_t, np.empty(cap - buf_t.size)])
-            buf_l = np.concatenate([buf_l, np.empty(cap - buf_l.size)])
-            continue
-        if progress is not None:
-            progress.update(st[sl.S_T] - t_prev)
-            t_prev = st[sl.S_T]
-        if code != 0:
-            break
-        status = limit_reached(wall0, max_wall_time, stop)
-        if status is not None:
-            break
-    if code == 4:
-        raise ValueError(
-            "initial state is outside the barrier's domain (some D_k <= 0, "
-            "|s~_k| >= delta_S or |eps P| >= 1)"
-        )
-    if status is None:
-        status = sl.STATUS_NAMES[int(code)]
+
+    def advance():
+        nonlocal record
+        while True:
+            code = chart_kernels.advance_chart(
+                y, mode, branch, st, ist, scenario, tol, rule, samples, record, sw, work, lin,
+                first, chunk,
+            )  # fmt: skip
+            if code != 5:
+                return code
+            record = sl.StepRecord(*(np.concatenate([b, np.empty(b.size)]) for b in record))
+
+    status = drive(advance, st, float(ts[0]), _DOMAIN, wall0, progress, max_wall_time, stop)
     n_out = int(ist[sl.I_N_OUT])
     nb = int(ist[sl.I_NBUF])
+    ys, smode, sbranch, sw_a = samples.ys, samples.mode, samples.branch, sw.agent
     if perm is not None:  # back to the caller's agent order
         pos = np.argsort(perm)
         ys = ys.reshape(ns, n, 4)[:, pos].reshape(ns, m)
@@ -300,28 +256,17 @@ def integrate_chart_numba(
     # ------------------------------------------------------------------ samples
     ysm, smd, sbr = ys[:n_out], smode[:n_out], sbranch[:n_out]
     out, gaps, sB, slogD = mixed_samples(law, plane, par, indptr, indices, ysm, smd, sbr)
-    step_t = buf_t[:nb].copy()
-    step_logD = buf_l[:nb].copy()
-    run = EngineRun(status=status, ys=out, n_out=n_out, step_t=step_t, step_min_D=np.exp(step_logD))
+    step_logD = record.margin[:nb].copy()
+    run = EngineRun(status, out, n_out, record.t[:nb].copy(), np.exp(step_logD))
     min_log = float(st[sl.S_MIN_LOG_D])
     run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
-    run.min_D_time, run.min_D_agent = float(st[sl.S_MIN_D_T]), int(ist[sl.I_MIN_D_AGENT])
-    sl.read_stats(run, st, ist)
-    t_last = float(st[sl.S_T])
-    message = ""
+    read_run(run, st, ist)
     if status == "barrier_resolution_lost":
-        run.stop_time, run.stop_agent = float(st[sl.S_STOP_T]), int(ist[sl.I_STOP_AGENT])
-        message = (
+        run.message = (
             "even the barrier chart cannot represent the margin (exp underflow)"
             if ist[sl.I_STOP_KIND] == 1
             else "an agent fell below the resolution floor before entering the chart"
         )
-    elif status in LIMIT_STATUSES:
-        run.stop_time, run.stop_agent = t_last, None
-    elif status == "step_failed":
-        message = f"step size underflow at t = {t_last:.6g} s"
-    run.message = message
-    run.t_last = t_last
     run.info = mixed_run_info(
         "chart-numba",
         mode,
@@ -335,7 +280,7 @@ def integrate_chart_numba(
         step_logD,
         (gaps, sB, slogD),
         (ysm, smd, sbr),
-        (sw_t, sw_a, sw_to, sw_d, int(ist[sl.I_N_SWITCH])),
+        (sw.t, sw_a, sw.to, sw.D_ratio, int(ist[sl.I_N_SWITCH])),
     )
     run.info.update(
         {

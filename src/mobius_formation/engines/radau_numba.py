@@ -30,7 +30,7 @@ from ..control import ControlLaw
 from ..settings import DEFAULT_SOLVER
 from . import _radau_kernels as radau_kernels
 from ._radau_step import lu_storage
-from .base import LIMIT_STATUSES, EngineRun, limit_reached
+from .base import EngineRun, chunk_size, drive, read_run
 from .compiled import model
 from .compiled import slots as sl
 from .compiled.params import pack_params
@@ -49,6 +49,9 @@ def uses_full_jacobian(n_agents: int) -> bool:
     4x4 diagonal blocks."""
     return 4 * n_agents <= DENSE_MAX
 
+
+#: The barrier's domain, for the message when the initial state is outside it.
+_DOMAIN = "some D_k <= 0 or |s~_k| >= delta_S"
 
 #: Step-record capacity (``EngineRun.step_t``); longer runs are decimated by pairs, keeping
 #: the closest approach of each pair.
@@ -118,83 +121,38 @@ def integrate_radau_numba(
     par = pack_params(law, plane)
     indptr = np.ascontiguousarray(law.graph.indptr, dtype=np.int64)
     indices = np.ascontiguousarray(law.graph.indices, dtype=np.int64)
+    scenario = sl.Scenario(par, indptr, indices)
+    tol = sl.Tolerances(rtol, atol, resolution_floor)
     ts = np.ascontiguousarray(t_samples, dtype=float)
     ys = np.empty((ts.size, m))
-    f = np.empty(m)
-    jac = np.empty((n, model.NJAC))
     st, ist = sl.new_state()
     buf_t = np.empty(record_capacity)
     buf_d = np.empty(record_capacity)
-    Z = np.zeros((3, m))
-    y_old = np.zeros(m)
+    record = sl.StepRecord(buf_t, buf_d)
     md = m if dense else 1
     nbk = 1 if dense else n
-    J = np.zeros((md, md))
-    lu = lu_storage(md, md, nbk)
-    if chunk is None:
-        chunk = max(100, int(2e5 / (n + indices.size)))
-    if progress is None and max_wall_time is None and stop is None:
-        chunk = 0
-    t_prev = 0.0
-    status = None
-    while True:
-        code = radau_kernels.advance_radau(
-            y,
-            f,
-            jac,
-            par,
-            indptr,
-            indices,
-            ts,
-            ys,
-            rtol,
-            atol,
-            resolution_floor,
-            st,
-            ist,
-            buf_t,
-            buf_d,
-            chunk,
-            Z,
-            y_old,
-            J,
-            lu,
-            dense,
+    work = radau_kernels.RadauWork(
+        np.empty(m),
+        np.empty((n, model.NJAC)),
+        np.zeros((3, m)),
+        np.zeros(m),
+        np.zeros((md, md)),
+        lu_storage(md, md, nbk),
+    )
+    chunk = chunk_size(chunk, n, indices.size, progress, max_wall_time, stop)
+
+    def advance():
+        return radau_kernels.advance_radau(
+            y, st, ist, scenario, tol, ts, ys, record, work, dense, chunk
         )
-        if progress is not None:
-            progress.update(st[sl.S_T] - t_prev)
-            t_prev = st[sl.S_T]
-        if code != 0:
-            break
-        status = limit_reached(wall0, max_wall_time, stop)
-        if status is not None:
-            break
-    if code == 4:
-        raise ValueError(
-            "initial state is outside the barrier's domain (some D_k <= 0 or |s~_k| >= delta_S)"
-        )
-    if status is None:
-        status = sl.STATUS_NAMES[int(code)]
+
+    status = drive(advance, st, 0.0, _DOMAIN, wall0, progress, max_wall_time, stop)
     n_out = int(ist[sl.I_N_OUT])
     nb = int(ist[sl.I_NBUF])
-    run = EngineRun(
-        status=status,
-        ys=ys[:n_out],
-        n_out=n_out,
-        step_t=buf_t[:nb].copy(),
-        step_min_D=buf_d[:nb].copy(),
-    )
+    run = EngineRun(status, ys[:n_out], n_out, buf_t[:nb].copy(), buf_d[:nb].copy())
     run.min_D_ratio = float(st[sl.S_MIN_D])
-    run.min_D_time = float(st[sl.S_MIN_D_T])
-    run.min_D_agent = int(ist[sl.I_MIN_D_AGENT])
-    sl.read_stats(run, st, ist)
-    if status == "barrier_resolution_lost":
-        run.stop_time, run.stop_agent = float(st[sl.S_STOP_T]), int(ist[sl.I_STOP_AGENT])
-    elif status in LIMIT_STATUSES:
-        run.stop_time = float(st[sl.S_T])
-    if status == "step_failed":
-        run.message = f"step size underflow at t = {st[sl.S_T]:.6g} s"
-    run.t_last, run.y_last = float(st[sl.S_T]), y.copy()
+    read_run(run, st, ist)
+    run.y_last = y.copy()
     run.info = {
         "method": "radau-numba",
         "rtol": rtol,

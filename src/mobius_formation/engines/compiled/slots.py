@@ -12,6 +12,8 @@ the same constants (``S_H_ABS == A_...``; ``A_NFEV == I_NFEV`` and so on).
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 
 __all__ = [
@@ -22,6 +24,9 @@ __all__ = [
     "STEP_FLOAT_SLOTS",
     "STEP_INT_SLOTS",
     "STATUS_NAMES",
+    "Scenario",
+    "Tolerances",
+    "StepRecord",
     "new_state",
     "read_stats",
 ]
@@ -167,6 +172,18 @@ STATUS_NAMES = {
     4: "initial_state_outside_domain",
     5: "buffer_full",
 }
+
+
+#: Argument groups of the compiled drivers (``advance_radau``, ``advance_chart``): numba takes
+#: a namedtuple as one argument and caches the kernels that take them.  The scenario
+#: (:func:`.params.pack_params`, CSR neighbour lists of the graph):
+Scenario = namedtuple("Scenario", ["par", "indptr", "indices"])
+#: Local error tolerances (scipy's RMS norm, scale ``atol + rtol max(|y|, |y_new|)``) and the
+#: resolution floor (stop with ``barrier_resolution_lost`` below ``min_k D_k/delta_T^2``):
+Tolerances = namedtuple("Tolerances", ["rtol", "atol", "floor"])
+#: The step record: accepted-step times and their smallest margin (``D/delta_T^2``, or its
+#: logarithm in the barrier chart), arrays of the record's capacity:
+StepRecord = namedtuple("StepRecord", ["t", "margin"])
 
 
 def new_state() -> tuple[np.ndarray, np.ndarray]:
