@@ -81,35 +81,39 @@ def test_stale_kernel_caches_are_invalidated_when_a_compiled_dependency_changes(
 ):
     """numba keys a kernel module's cache on that file only; an edit of the Radau step
     (_radau_step.py) must still drop the caches of every kernel module that compiles it in
-    (and only those older than the edit), and an edit of compiled/slots.py those of every
-    kernel module."""
+    (and only those older than the edit), and an edit of the compiled model
+    (mobius_formation/compiled/model.py, outside engines/) those of every kernel module."""
     import os
 
     from mobius_formation.engines import cache
 
+    engines = tmp_path / "engines"  # and the compiled model beside it, tmp_path / "compiled"
+    (engines / "compiled").mkdir(parents=True)
     (tmp_path / "compiled").mkdir()
-    pyc = tmp_path / "__pycache__"
+    pyc = engines / "__pycache__"
     pyc.mkdir()
     for m in ("_kernels", "_radau_step", "_radau_kernels", "_chart_kernels", "_multirate_kernels"):
-        (tmp_path / f"{m}.py").write_text("")
+        (engines / f"{m}.py").write_text("")
         for ext in ("nbi", "nbc"):
             (pyc / f"{m}.f-1.py311.{ext}").write_text("")
-    for m in ("model", "linalg", "params", "slots"):
+    for m in ("linalg", "slots"):
+        (engines / "compiled" / f"{m}.py").write_text("")
+    for m in ("model", "params"):
         (tmp_path / "compiled" / f"{m}.py").write_text("")
     old = 1_000_000_000
     for f in list(tmp_path.rglob("*")):
         if f.is_file():
             os.utime(f, (old, old))
-    monkeypatch.setattr(cache, "_HERE", tmp_path)
+    monkeypatch.setattr(cache, "_HERE", engines)
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     assert cache.invalidate_stale_caches() == []  # everything as old as its sources
-    os.utime(tmp_path / "_radau_step.py", (old + 10, old + 10))  # not used by _kernels
+    os.utime(engines / "_radau_step.py", (old + 10, old + 10))  # not used by _kernels
     gone = cache.invalidate_stale_caches()
     assert gone == ["_radau_step", "_radau_kernels", "_chart_kernels", "_multirate_kernels"]
     assert sorted(p.name for p in pyc.iterdir()) == [
         "_kernels.f-1.py311.nbc",
         "_kernels.f-1.py311.nbi",
     ]
-    os.utime(tmp_path / "compiled" / "slots.py", (old + 20, old + 20))  # used by all
+    os.utime(tmp_path / "compiled" / "model.py", (old + 20, old + 20))  # used by all
     assert cache.invalidate_stale_caches() == ["_kernels"]
     assert list(pyc.iterdir()) == []

@@ -10,10 +10,10 @@ import pytest
 
 from mobius_formation import simulate
 from mobius_formation.chart import ChartModes, MixedTerms, jac_mixed, rhs_mixed, to_chart
+from mobius_formation.compiled import model
 from mobius_formation.engines import ENGINES
 from mobius_formation.engines import _chart_kernels as chart_kernels
 from mobius_formation.engines.chart_numba import pack_chart_params, warm_up
-from mobius_formation.engines.compiled import model
 from mobius_formation.planes import to_transformed
 from mobius_formation.scenario import load_scenario
 

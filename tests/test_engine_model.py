@@ -1,4 +1,4 @@
-"""The compiled model (:mod:`mobius_formation.engines.compiled.model` and the systems built on
+"""The compiled model (:mod:`mobius_formation.compiled.model` and the systems built on
 it) against the readable numpy reference, over random states on every geometry class (both
 nestings, both roots, both directions, concentric, shifted/rotated frames) and both planes.
 
@@ -27,14 +27,14 @@ from mobius_formation.chart import (
     rhs_mixed,
     to_chart,
 )
+from mobius_formation.compiled import model
+from mobius_formation.compiled.params import NPAR, PAR_FIELDS, pack_params
 from mobius_formation.control import controls_original_plane, controls_transformed_plane
 from mobius_formation.dynamics import jac_original, jac_transformed, rhs_original, rhs_transformed
 from mobius_formation.engines import _chart_kernels as chart_kernels
 from mobius_formation.engines import _kernels as shared_step
 from mobius_formation.engines import _radau_step as radau_step
-from mobius_formation.engines.compiled import model
 from mobius_formation.engines.compiled import slots as sl
-from mobius_formation.engines.compiled.params import NPAR, PAR_FIELDS, pack_params
 from mobius_formation.geometry import Geometry
 from mobius_formation.graphs import circulant, ring
 from mobius_formation.lyapunov import lyapunov_V

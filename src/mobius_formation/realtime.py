@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .compiled.params import pack_params
 from .control import ControlLaw, Gains
 from .engines import _kernels as kn
-from .engines.compiled.params import pack_params
 from .geometry import Geometry
 from .graphs import Graph
 

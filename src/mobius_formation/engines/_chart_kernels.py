@@ -26,11 +26,8 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from . import _kernels as systems
-from . import _radau_step as step
-from ._kernels import LINEAR_BAND, LINEAR_BLOCK, LINEAR_DENSE, LINEAR_SCHUR, mixed_eval
-from .compiled import model
-from .compiled.model import (
+from ..compiled import model
+from ..compiled.model import (
     NT,
     TM_B,
     TM_C,
@@ -44,7 +41,10 @@ from .compiled.model import (
     TM_SPEED_ERR,
     TM_X,
 )
-from .compiled.params import P_DELTA_S, P_DELTA_T, P_SIGMA
+from ..compiled.params import P_DELTA_S, P_DELTA_T, P_SIGMA
+from . import _kernels as systems
+from . import _radau_step as step
+from ._kernels import LINEAR_BAND, LINEAR_BLOCK, LINEAR_DENSE, LINEAR_SCHUR, mixed_eval
 from .compiled.slots import (
     I_LYAP_OK,
     I_N_OUT,
@@ -84,7 +84,7 @@ __all__ = [
 @njit(cache=True, nogil=True, error_model="numpy")
 def agent_clearance(y, o, k, mk, c, par, tm):
     """Fence clearance [m] of agent ``k`` of a mixed state (``tm[:, k]`` evaluated), accurate
-    for chart agents (:func:`.compiled.model.chart_fence_clearance`)."""
+    for chart agents (:func:`..compiled.model.chart_fence_clearance`)."""
     if not mk:
         return model.image_clearance(y[o], y[o + 1], par)
     rr, ri, _s, _g = model.from_chart(
@@ -137,7 +137,7 @@ def observe_mixed(t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def switch_modes(t, y, mode, branch, par, tm, enter, leave, first, sw_t, sw_a, sw_to, sw_d, ist):
-    """Apply the hysteresis rule (:func:`.compiled.model.chart_switch`) at an accepted state
+    """Apply the hysteresis rule (:func:`..compiled.model.chart_switch`) at an accepted state
     (``tm`` evaluated there).  Returns ``True`` when some agent switched (or ``first``)."""
     changed = first
     for k in range(mode.shape[0]):
@@ -163,7 +163,7 @@ def log_switch(t, k, to, D, sw_t, sw_a, sw_to, sw_d, ist):
     ist[I_N_SWITCH] = i + 1
 
 
-#: The hysteresis margins of the chart switch (:func:`.compiled.model.chart_switch`) and
+#: The hysteresis margins of the chart switch (:func:`..compiled.model.chart_switch`) and
 #: the smallest ``ln(D/delta_T^2)`` the chart represents:
 ChartRule = namedtuple("ChartRule", ["enter", "leave", "log_floor"])
 #: Output of :func:`advance_chart`: sample times ``t`` (S,), *mixed* sample states ``ys``

@@ -33,9 +33,10 @@ KERNEL_MODULES: dict[str, tuple[str, ...]] = {
 _HERE = Path(__file__).resolve().parent
 
 #: What each kernel module's machine code compiles in directly (numba inlines/calls it, but
-#: its cache is keyed on the kernel module's own file only); :data:`KERNEL_SOURCES` closes it.
+#: its cache is keyed on the kernel module's own file only), as paths from this folder (the
+#: compiled model is :mod:`mobius_formation.compiled`); :data:`KERNEL_SOURCES` closes it.
 _COMPILES_IN: dict[str, tuple[str, ...]] = {
-    "_kernels": ("compiled/model", "compiled/linalg", "compiled/params", "compiled/slots"),
+    "_kernels": ("../compiled/model", "../compiled/params", "compiled/linalg", "compiled/slots"),
     "_radau_step": ("_kernels",),
     "_radau_kernels": ("_radau_step",),
     "_chart_kernels": ("_radau_step",),
@@ -85,7 +86,7 @@ def _has_fresh_index(module: str) -> bool:
 
 def invalidate_stale_caches() -> list[str]:
     """Delete numba's on-disk cache of every kernel module older than a source compiled into
-    it (numba itself only checks the module's own file, so an edit of ``compiled/model.py``
+    it (numba itself only checks the module's own file, so an edit of the compiled model
     would otherwise leave stale machine code in use).  Returns the modules invalidated;
     files that cannot be removed (read-only installs) are left alone."""
     done: list[str] = []

@@ -38,6 +38,8 @@ import time as _time
 import numpy as np
 
 from ..chart import ChartModes
+from ..compiled.model import NT
+from ..compiled.params import pack_params
 from ..control import ControlLaw
 from ..planes import to_original, to_transformed
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
@@ -46,8 +48,6 @@ from ._radau_step import lu_storage
 from .base import EngineRun, chunk_size, drive, read_run
 from .compiled import slots as sl
 from .compiled.linalg import band_width
-from .compiled.model import NT
-from .compiled.params import pack_params
 
 __all__ = [
     "integrate_chart_numba",
@@ -100,7 +100,7 @@ def band_order(indptr: np.ndarray, indices: np.ndarray):
 
 
 def pack_chart_params(law: ControlLaw) -> np.ndarray:
-    """Parameter vector of :mod:`._chart_kernels` (:func:`.compiled.params.pack_params`,
+    """Parameter vector of :mod:`._chart_kernels` (:func:`..compiled.params.pack_params`,
     transformed plane)."""
     return pack_params(law, "transformed")
 

@@ -5,7 +5,7 @@ The same algorithm as the reference :func:`mobius_formation.engines.radau.integr
 :class:`~mobius_formation.engines.radau.BarrierRadau`), with the whole step loop compiled
 (:mod:`._radau_kernels`, driving the one step of the compiled engines, :mod:`._radau_step`):
 right-hand side and analytic Jacobian from :mod:`._kernels` (the formulas of
-:mod:`.compiled.model`), simplified Newton iterations with one real and one complex LU,
+:mod:`..compiled.model`), simplified Newton iterations with one real and one complex LU,
 scipy's Jacobian-reuse logic, error estimate, step-size controller and collocation dense
 output, and the per-step diagnostics of the engine contract (:mod:`mobius_formation.engines.base`).
 
@@ -26,14 +26,14 @@ import time as _time
 
 import numpy as np
 
+from ..compiled import model
+from ..compiled.params import pack_params
 from ..control import ControlLaw
 from ..settings import DEFAULT_SOLVER
 from . import _radau_kernels as radau_kernels
 from ._radau_step import lu_storage
 from .base import EngineRun, chunk_size, drive, read_run
-from .compiled import model
 from .compiled import slots as sl
-from .compiled.params import pack_params
 
 __all__ = ["integrate_radau_numba", "warm_up", "DENSE_MAX"]
 
