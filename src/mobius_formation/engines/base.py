@@ -40,6 +40,7 @@ from .compiled import slots
 
 __all__ = [
     "EngineRun",
+    "StepRecorder",
     "StepObserver",
     "warm_up_case",
     "limit_reached",
@@ -175,31 +176,68 @@ class EngineRun:
     y_last: np.ndarray | None = None
 
 
-class StepObserver:
-    """Per-accepted-step diagnostics in Python (for engines that step from Python).
+class StepRecorder:
+    """The per-accepted-step bookkeeping of the engines that step from Python, into
+    :attr:`run` (an :class:`EngineRun`): closest approach of a margin (``D_k/delta_T^2``, or
+    its logarithm in the barrier chart; from ``start``), largest speed ratio, smallest
+    geofence clearance, ``V``'s monotonicity (tolerance: ``settings.lyapunov_tolerance`` of
+    the first ``V``) and the step record (times, smallest margins)."""
 
-    Call :meth:`observe` with every accepted ``(t, y)``; it updates the barrier margin, speed
-    ratio, geofence clearance and Lyapunov monotonicity, and returns ``min_k D_k/delta_T^2``.
-    """
-
-    def __init__(self, law: ControlLaw, plane: str, y0: np.ndarray, rtol: float):
-        self.law = law
-        self.transformed = plane == "transformed"
-        self.margins = margins_transformed if self.transformed else margins_original
+    def __init__(self, n_state: int, rtol: float, start: float):
         self.run = EngineRun(
             status="success",
-            ys=np.empty((0, y0.size)),
+            ys=np.empty((0, n_state)),
             n_out=0,
             step_t=np.empty(0),
             step_min_D=np.empty(0),
         )
-        self._t: list[float] = []
-        self._d: list[float] = []
-        self._V_prev = math.nan
         self.rtol = rtol
+        self.min_margin = start
+        self.step_t: list[float] = []
+        self.step_margin: list[float] = []
+        self._V_prev = math.nan
+
+    def record(self, t: float, margin: np.ndarray, spr: np.ndarray, clr: np.ndarray, V: float):
+        """One accepted state's per-agent ``margin``, speed ratios ``spr``, clearances
+        ``clr`` [m] and ``V``; returns the smallest margin."""
+        run = self.run
+        k = int(np.argmin(margin))
+        if margin[k] < self.min_margin:
+            self.min_margin, run.min_D_time, run.min_D_agent = float(margin[k]), float(t), k
+        run.max_speed_error_ratio = max(run.max_speed_error_ratio, float(spr.max()))
+        j = int(np.argmin(clr))
+        if clr[j] < run.min_fence_clearance_m:
+            run.min_fence_clearance_m = float(clr[j])
+            run.min_fence_clearance_time, run.min_fence_clearance_agent = float(t), j
+        if math.isnan(self._V_prev):
+            run.V_initial = V
+            run.V_tolerance = lyapunov_tolerance(self.rtol, V)
+        else:
+            inc = V - self._V_prev
+            run.max_V_increase = max(run.max_V_increase, inc)
+            if inc > run.V_tolerance:
+                run.lyapunov_nonincreasing = False
+            run.n_steps += 1
+        self._V_prev = V
+        run.V_final = V
+        self.step_t.append(float(t))
+        self.step_margin.append(float(margin[k]))
+        return float(margin[k])
+
+
+class StepObserver(StepRecorder):
+    """:class:`StepRecorder` of a run in the original or transformed plane.
+
+    Call :meth:`observe` with every accepted ``(t, y)``; it evaluates the barrier margin,
+    speed ratio, geofence clearance and ``V`` there and returns ``min_k D_k/delta_T^2``.
+    """
+
+    def __init__(self, law: ControlLaw, plane: str, y0: np.ndarray, rtol: float):
+        super().__init__(y0.size, rtol, start=1.0)
+        self.law = law
+        self.transformed = plane == "transformed"
+        self.margins = margins_transformed if self.transformed else margins_original
         self.observe(0.0, y0)
-        self.run.V_initial = self._V_prev
-        self.run.V_tolerance = lyapunov_tolerance(rtol, self._V_prev)
 
     def _transformed_state(self, y: np.ndarray):
         Y = y.reshape(-1, 4)
@@ -216,32 +254,13 @@ class StepObserver:
         return geom.to_physical(z)
 
     def observe(self, t: float, y: np.ndarray) -> float:
-        run = self.run
         d, spr = self.margins(self.law, y)
-        k = int(np.argmin(d))
-        if d[k] < run.min_D_ratio:
-            run.min_D_ratio, run.min_D_time, run.min_D_agent = float(d[k]), float(t), k
-        run.max_speed_error_ratio = max(run.max_speed_error_ratio, float(spr.max()))
         clr = self.law.geometry.fence_clearance(self._physical_positions(y))
-        j = int(np.argmin(clr))
-        if clr[j] < run.min_fence_clearance_m:
-            run.min_fence_clearance_m = float(clr[j])
-            run.min_fence_clearance_time, run.min_fence_clearance_agent = float(t), j
         rho, s, gam = self._transformed_state(y)
-        V = float(lyapunov_V(self.law, rho, s, gam))
-        if not math.isnan(self._V_prev):
-            inc = V - self._V_prev
-            run.max_V_increase = max(run.max_V_increase, inc)
-            if inc > run.V_tolerance:
-                run.lyapunov_nonincreasing = False
-            run.n_steps += 1
-        self._V_prev = V
-        run.V_final = V
-        self._t.append(float(t))
-        self._d.append(float(d[k]))
-        return float(d[k])
+        return self.record(t, d, spr, clr, float(lyapunov_V(self.law, rho, s, gam)))
 
     def finish(self) -> EngineRun:
-        self.run.step_t = np.asarray(self._t)
-        self.run.step_min_D = np.asarray(self._d)
+        self.run.min_D_ratio = self.min_margin
+        self.run.step_t = np.asarray(self.step_t)
+        self.run.step_min_D = np.asarray(self.step_margin)
         return self.run

@@ -31,10 +31,10 @@ from ..chart import (
     to_chart,
 )
 from ..control import ControlLaw
-from ..lyapunov import blf_H, potential_U
+from ..lyapunov import lyapunov_V
 from ..planes import to_original, to_transformed
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
-from .base import EngineRun, limit_reached
+from .base import EngineRun, StepRecorder, limit_reached
 from .radau import BarrierRadau
 
 __all__ = ["integrate_chart", "ENTER", "LEAVE", "LOG_FLOOR"]
@@ -78,17 +78,16 @@ def _gap(law: ControlLaw, Y: np.ndarray, modes: ChartModes) -> np.ndarray:
     return gap
 
 
-def _lyapunov(law: ControlLaw, y: np.ndarray, modes: ChartModes, log_D: np.ndarray) -> float:
-    g = law.gains
-    Y = y.reshape(-1, 4)
-    gam = chart_gamma(Y, modes)
-    s = np.where(modes.mode, Y[:, 3], Y[:, 2])
-    S = float(np.sum(-0.5 * log_D))
-    U = float(potential_U(law, gam))
-    H = float(blf_H(law, s))
-    if g.K > 0:
-        return g.kappa1 * S + g.K * (0.5 * law.n * law.graph.lambda_max - U) + H
-    return g.kappa1 * S - g.K * U + H
+def _new_modes(Y: np.ndarray, modes: ChartModes, D: np.ndarray, enter: float, leave: float):
+    """The hysteresis rule at an accepted mixed state ``Y`` (N, 4) with margins ``D``:
+    ordinary agents with ``D < enter`` enter the chart, chart agents with ``D > leave`` or
+    ``|eps P| > 1/2`` leave it.  Returns the new chart modes (a boolean array)."""
+    xch = np.zeros(Y.shape[0])
+    xch[modes.mode] = np.exp(Y[modes.mode, 0]) * Y[modes.mode, 2]
+    new_mode = modes.mode.copy()
+    new_mode[~modes.mode & (D < enter)] = True
+    new_mode[modes.mode & ((D > leave) | (np.abs(xch) > 0.5))] = False
+    return new_mode
 
 
 def integrate_chart(
@@ -137,11 +136,9 @@ def integrate_chart(
     smode = np.zeros((ns, n), bool)
     sbranch = np.ones((ns, n))
     slogD = np.full((ns, n), np.nan)
-    run = EngineRun(status="success", ys=ys, n_out=0, step_t=np.empty(0), step_min_D=np.empty(0))
-    step_t, step_logD = [], []
+    rec = StepRecorder(4 * n, rtol, start=math.inf)  # margins: ln(D_k/delta_T^2)
+    run = rec.run
     switches: list[dict] = []
-    min_log = math.inf
-    V_prev = math.nan
     halt_at = None
 
     def record_sample(i: int, Ym: np.ndarray, md: ChartModes):
@@ -159,36 +156,16 @@ def integrate_chart(
             slogD[i, md.mode] = tm.log_D_ratio[md.mode]
 
     def observe(t: float, y: np.ndarray, md: ChartModes):
-        nonlocal min_log, V_prev
         D, logD, spr, _ = margins_mixed(law, y, md)
-        k = int(np.argmin(logD))
-        if logD[k] < min_log:
-            min_log = float(logD[k])
-            run.min_D_time, run.min_D_agent = t, k
-        run.max_speed_error_ratio = max(run.max_speed_error_ratio, float(spr.max()))
-        Yo = _to_ordinary(law, y.reshape(n, 4), md)
+        Y = y.reshape(n, 4)
+        Yo = _to_ordinary(law, Y, md)
         z = geom.f_inv(Yo[:, 0] + 1j * Yo[:, 1])
         clr = geom.fence_clearance(geom.to_physical(z))
         acc = chart_fence_gap(law, y, md)
         clr = np.where(np.isfinite(acc), acc, clr)
-        j = int(np.argmin(clr))
-        if clr[j] < run.min_fence_clearance_m:
-            run.min_fence_clearance_m = float(clr[j])
-            run.min_fence_clearance_time, run.min_fence_clearance_agent = t, j
-        V = _lyapunov(law, y, md, logD)
-        if math.isnan(V_prev):
-            run.V_initial = V
-            run.V_tolerance = 10.0 * rtol * max(1.0, abs(V))
-        else:
-            inc = V - V_prev
-            run.max_V_increase = max(run.max_V_increase, inc)
-            if inc > run.V_tolerance:
-                run.lyapunov_nonincreasing = False
-            run.n_steps += 1
-        V_prev = V
-        run.V_final = V
-        step_t.append(t)
-        step_logD.append(float(logD[k]))
+        s = np.where(md.mode, Y[:, 3], Y[:, 2])
+        V = lyapunov_V(law, Yo[:, 0] + 1j * Yo[:, 1], s, chart_gamma(Y, md), log_D_ratio=logD)
+        rec.record(t, logD, spr, clr, float(V))
         return D, logD
 
     y = Yt.ravel().copy()
@@ -202,11 +179,7 @@ def integrate_chart(
     while t < t_final and status == "success":
         # mode switches (hysteresis), then a fresh solver for the segment
         Ym = y.reshape(n, 4)
-        new_mode = modes.mode.copy()
-        new_mode[~modes.mode & (D < enter)] = True
-        xch = np.zeros(n)
-        xch[modes.mode] = np.exp(Ym[modes.mode, 0]) * Ym[modes.mode, 2]
-        new_mode[modes.mode & ((D > leave) | (np.abs(xch) > 0.5))] = False
+        new_mode = _new_modes(Ym, modes, D, enter, leave)
         if not np.array_equal(new_mode, modes.mode) or first:
             first = False
             Yo = _to_ordinary(law, Ym, modes)
@@ -279,12 +252,7 @@ def integrate_chart(
             if limit is not None:
                 status, halt_at = limit, (t, None)
                 break
-            xch = np.exp(solver.y.reshape(n, 4)[md.mode, 0]) * solver.y.reshape(n, 4)[md.mode, 2]
-            if (
-                np.any(~md.mode & (D < enter))
-                or np.any(md.mode & (D > leave))
-                or np.any(np.abs(xch) > 0.5)
-            ):
+            if not np.array_equal(_new_modes(y.reshape(n, 4), md, D, enter, leave), md.mode):
                 switched = True
                 break
         nfev += int(solver.nfev)
@@ -295,9 +263,11 @@ def integrate_chart(
             break
     run.status, run.message = status, message
     run.ys, run.n_out = ys[:n_out], n_out
+    min_log = rec.min_margin
     run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
-    run.step_t = np.asarray(step_t)
-    run.step_min_D = np.exp(np.asarray(step_logD))
+    step_logD = np.asarray(rec.step_margin)
+    run.step_t = np.asarray(rec.step_t)
+    run.step_min_D = np.exp(step_logD)
     if halt_at is not None:
         run.stop_time, run.stop_agent = halt_at
     run.n_rejected_barrier = nrej
@@ -316,7 +286,7 @@ def integrate_chart(
         "leave": leave,
         "min_log_D_ratio": min_log,
         "min_log10_D_ratio": min_log / math.log(10.0),
-        "step_log_D_ratio": np.asarray(step_logD),
+        "step_log_D_ratio": step_logD,
         "sample_gap": gaps[:n_out],
         "sample_B": sB[:n_out],
         "sample_log_D_ratio": slogD[:n_out],
