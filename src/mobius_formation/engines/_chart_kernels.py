@@ -4,18 +4,14 @@ The mixed ordinary/chart system of :mod:`mobius_formation.chart` compiled: agent
 ordinary mode carry ``[Re rho, Im rho, s, gamma]`` (transformed plane), agents in the chart
 ``[ell, beta, P, s]`` with branch ``c = +-1`` (``docs/barrier_chart.md``).  Its right-hand
 side and analytic Jacobian are :func:`._kernels.mixed_eval` (re-exported here with the
-``LINEAR_...`` storage codes); the Newton linear algebra (per block, dense, banded, Schur
-complement over the graph) is :func:`._radau_step.factor`.
+``LINEAR_...`` storage codes); the Newton linear algebra is :func:`._radau_step.factor`.
 
 :func:`advance_chart` drives the one barrier-safe Radau IIA step of :mod:`._radau_step`
-(kind ``KIND_CHART``) with the per-agent mode switching of
-:func:`mobius_formation.engines.chart_radau.integrate_chart`: after an accepted step,
-ordinary agents with ``D/delta_T^2 < enter`` enter the chart, chart agents with
-``D/delta_T^2 > leave`` or ``|eps P| > 0.5`` leave it; the state is converted and the
-integrator restarts (:func:`._radau_step.radau_start`: fresh ``f``, Jacobian, LU, initial
-step, no step history), as the reference restarts scipy's solver.  Diagnostics
-(:func:`observe_mixed`: log margins, speed ratio, geofence clearance accurate for chart
-agents, ``V`` with ``S`` from the log margins) follow the reference's ``observe``.
+(kind ``KIND_CHART``) with the per-agent mode switching of the reference
+(:func:`..compiled.model.chart_switch` after each accepted step); at a switch the state is
+converted and the integrator restarts (:func:`._radau_step.radau_start`: fresh ``f``,
+Jacobian, LU, initial step, no step history), as the reference restarts scipy's solver.
+Diagnostics (:func:`observe_mixed`) follow the reference's ``observe``.
 """
 
 from __future__ import annotations

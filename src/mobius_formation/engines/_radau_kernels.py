@@ -1,20 +1,11 @@
-"""Compiled (numba, cached on disk) driver of the shared-step Radau IIA engine.
+"""Compiled (numba, cached on disk) driver of the ``radau-numba`` engine (algorithm and
+linear algebra: :mod:`.radau_numba`).
 
-:func:`advance_radau` integrates the shared-step system of :func:`._kernels.eval_rhs`
-(original or transformed plane) with the one barrier-safe Radau IIA step of
-:mod:`._radau_step` (kind ``KIND_ORDINARY``).  Linear algebra: ``dense = True``: the full
-Jacobian (``4N x 4N``, assembled from the per-agent 4x4 blocks and the neighbour coupling,
-:func:`._radau_step.assemble_dense_jacobian`) is factorised by LU with partial pivoting,
-real and complex -- exactly scipy's algorithm, ``O(N^3)`` per factorisation.
-``dense = False``: only the block-diagonal part of the Jacobian enters the Newton matrices
-(``N`` real and ``N`` complex 4x4 LUs); the coupling is then seen only by the residual
-(inexact simplified Newton) and a step costs ``O(N + |E|)``.
-
-This driver adds what is the engine's own: dense output at the sample times, diagnostics
-(min margin, speed ratio, geofence clearance, Lyapunov monotonicity, step record:
-:func:`._kernels.observe`, :func:`._kernels.record_step`) and the resolution floor; the
-run's state, Radau's step history included, lives in the one slot table of
-:mod:`.compiled.slots`.
+:func:`advance_radau` integrates the shared-step system of :func:`._kernels.eval_rhs` with
+the one barrier-safe Radau IIA step of :mod:`._radau_step` (kind ``KIND_ORDINARY``) and adds
+what is the engine's own: dense output at the sample times, the diagnostics and the step
+record (:func:`._kernels.observe`, :func:`._kernels.record_step`) and the resolution floor;
+the run's state lives in the slot table of :mod:`.compiled.slots`.
 """
 
 from __future__ import annotations

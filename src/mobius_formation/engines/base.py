@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..chart import ChartModes
 from ..control import ControlLaw
 from ..dynamics import margins_original, margins_transformed
 from ..lyapunov import lyapunov_V
@@ -48,6 +49,7 @@ __all__ = [
     "chunk_size",
     "drive",
     "read_run",
+    "mixed_initial_state",
 ]
 
 #: Statuses of a run stopped from outside (limits), with everything computed kept.
@@ -113,6 +115,27 @@ def read_run(run: EngineRun, st: np.ndarray, ist: np.ndarray) -> None:
         run.stop_time = run.t_last
     elif run.status == "step_failed":
         run.message = f"step size underflow at t = {run.t_last:.6g} s"
+
+
+def mixed_initial_state(
+    law: ControlLaw, plane: str, y0: np.ndarray, initial_modes: ChartModes | None
+):
+    """Start of a mixed ordinary/chart run (the barrier-chart engines): ``(Y (N, 4), mode,
+    branch)``.  ``y0`` is in ``plane``, or already mixed with the modes ``initial_modes``."""
+    n = y0.size // 4
+    Y0 = np.asarray(y0, dtype=float).reshape(n, 4)
+    if initial_modes is not None:
+        return (
+            Y0.copy(),
+            np.array(initial_modes.mode, dtype=bool),
+            np.array(initial_modes.branch, dtype=float),
+        )
+    if plane == "original":
+        rho, s, gam = to_transformed(law.geometry, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
+        Yt = np.column_stack([rho.real, rho.imag, s, gam])
+    else:
+        Yt = Y0.copy()
+    return Yt, np.zeros(n, bool), np.ones(n)
 
 
 def warm_up_case():

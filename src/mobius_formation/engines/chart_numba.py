@@ -1,22 +1,10 @@
 """Compiled barrier-chart engine, ``method="chart-numba"``.
 
-The algorithm of :func:`mobius_formation.engines.chart_radau.integrate_chart` (barrier-safe
-Radau IIA on the mixed ordinary/chart system of :mod:`mobius_formation.chart`, per-agent
-switching with hysteresis ``CHART_ENTER``/``CHART_LEAVE`` of :mod:`mobius_formation.settings`,
-a fresh integrator at each switch) with the whole loop compiled (:mod:`._chart_kernels`):
-right-hand side and analytic Jacobian of the mixed system (:func:`._kernels.mixed_eval`), the
-one Radau IIA step of the compiled engines (:mod:`._radau_step`), the mode switches and the
-per-step diagnostics (log margins, speed ratio, geofence clearance accurate for chart agents,
-``V`` with ``S`` from the log margins).
-
-Same contract as the reference (:mod:`mobius_formation.engines.base`; ``info`` carries
-``min_log_D_ratio``, ``step_log_D_ratio``, ``sample_gap``, ``sample_B``,
-``sample_log_D_ratio``, ``sample_mixed``/``sample_mode``/``sample_branch``, ``final_modes``,
-``final_mixed_state`` and the switch log ``chart_switches``).  The Newton matrices use the
-exact analytic Jacobian at every size through its structure: 4x4 block LUs and the Schur
-complement of the graph coupling, an N x N matrix with the graph's pattern factorised in band
-storage in reverse Cuthill-McKee order (``O(N b^2)`` per factorisation for a band of ``b``
-agents; ``b = 2`` on rings), see ``linear`` of :func:`integrate_chart_numba`.
+The algorithm of :func:`mobius_formation.engines.chart_radau.integrate_chart` with the whole
+loop compiled (:mod:`._chart_kernels`: the mixed system, the one Radau IIA step, the mode
+switches, the per-step diagnostics); same contract as the reference (``info``:
+:func:`mixed_run_info`).  The Newton matrices use the exact analytic Jacobian at every size
+through its structure (``linear`` of :func:`integrate_chart_numba`).
 
 Why the Schur complement even for a few agents.  An agent deep in its chart has Jacobian entries
 of order ``1/eps`` (``dP/dt`` relaxes at a rate ``~ kappa1/eps``): 6e27 for ``eps = 1.8e-27``
@@ -41,11 +29,11 @@ from ..chart import ChartModes
 from ..compiled.model import NT
 from ..compiled.params import pack_params
 from ..control import ControlLaw
-from ..planes import to_original, to_transformed
+from ..planes import to_original
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
 from . import _chart_kernels as chart_kernels
 from ._radau_step import lu_storage
-from .base import EngineRun, chunk_size, drive, read_run
+from .base import EngineRun, chunk_size, drive, mixed_initial_state, read_run
 from .compiled import slots as sl
 from .compiled.linalg import band_width
 
@@ -103,27 +91,6 @@ def pack_chart_params(law: ControlLaw) -> np.ndarray:
     """Parameter vector of :mod:`._chart_kernels` (:func:`..compiled.params.pack_params`,
     transformed plane)."""
     return pack_params(law, "transformed")
-
-
-def mixed_initial_state(
-    law: ControlLaw, plane: str, y0: np.ndarray, initial_modes: ChartModes | None
-):
-    """Start of a mixed ordinary/chart run: ``(Y (N, 4), mode, branch)``.  ``y0`` is in
-    ``plane``, or already mixed with the modes ``initial_modes``."""
-    n = y0.size // 4
-    Y0 = np.asarray(y0, dtype=float).reshape(n, 4)
-    if initial_modes is not None:
-        return (
-            Y0.copy(),
-            np.array(initial_modes.mode, dtype=bool),
-            np.array(initial_modes.branch, dtype=float),
-        )
-    if plane == "original":
-        rho, s, gam = to_transformed(law.geometry, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
-        Yt = np.column_stack([rho.real, rho.imag, s, gam])
-    else:
-        Yt = Y0.copy()
-    return Yt, np.zeros(n, bool), np.ones(n)
 
 
 def mixed_samples(law: ControlLaw, plane: str, par, indptr, indices, ysm, smd, sbr):

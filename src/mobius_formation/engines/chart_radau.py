@@ -32,9 +32,9 @@ from ..chart import (
 )
 from ..control import ControlLaw
 from ..lyapunov import lyapunov_V
-from ..planes import to_original, to_transformed
+from ..planes import to_original
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
-from .base import EngineRun, StepRecorder, limit_reached
+from .base import EngineRun, StepRecorder, limit_reached, mixed_initial_state
 from .radau import BarrierRadau
 
 __all__ = ["integrate_chart", "ENTER", "LEAVE", "LOG_FLOOR"]
@@ -116,17 +116,8 @@ def integrate_chart(
     wall0 = _time.perf_counter()
     geom = law.geometry
     n = y0.size // 4
-    Y0 = y0.reshape(n, 4)
-    if initial_modes is not None:
-        modes = ChartModes(initial_modes.mode.copy(), initial_modes.branch.copy())
-        Yt = Y0.copy()  # mixed layout, kept as given
-    elif plane == "original":
-        rho, s, gam = to_transformed(geom, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
-        Yt = np.column_stack([rho.real, rho.imag, s, gam])
-        modes = ChartModes(np.zeros(n, bool), np.ones(n))
-    else:
-        Yt = Y0.copy()
-        modes = ChartModes(np.zeros(n, bool), np.ones(n))
+    Yt, mode, branch = mixed_initial_state(law, plane, y0, initial_modes)
+    modes = ChartModes(mode, branch)
     t_final = float(t_samples[-1])
     ns = t_samples.size
     ys = np.empty((ns, 4 * n))
