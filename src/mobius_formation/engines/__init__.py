@@ -53,14 +53,8 @@ _ENGINE_SOURCES: dict[str, tuple[str, str]] = {
 }
 
 #: Public names of the engine modules, re-exported lazily (:func:`__getattr__`).
-_LAZY_NAMES: dict[str, str] = {
-    "integrate_radau": "radau",
-    "BarrierRadau": "radau",
-    "integrate_chart": "chart_radau",
-    "integrate_radau_numba": "radau_numba",
-    "integrate_chart_numba": "chart_numba",
-    "integrate_multirate": "multirate",
-}
+_LAZY_NAMES: dict[str, str] = {fn: mod for mod, fn in _ENGINE_SOURCES.values()}
+_LAZY_NAMES["BarrierRadau"] = "radau"
 
 
 class _EngineRegistry(MutableMapping):

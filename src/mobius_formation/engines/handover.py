@@ -132,40 +132,28 @@ def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
     charts = settings.barrier_chart
     floor = settings.resolution_floor
     handoff_floor = max(floor, CHART_HANDOFF)
+    closed = {} if charts else {"enter": CHARTS_CLOSED}  # a chart engine's options
     if key == "auto" and not {"chart-numba", "multirate"} <= ENGINES.keys():
         key = "radau-numba"  # a registry without the compiled chart engines
     if key == "auto":
-        if n_agents <= AUTO_SHARED_STEP_MAX_AGENTS:
-            if charts:
-                return Plan("chart-numba", {}, None, floor, "auto: chart-numba")
-            return Plan("chart-numba", {"enter": CHARTS_CLOSED}, None, floor, "auto: chart-numba")
         big = AUTO_MULTIRATE_MIN_AGENTS
+        if n_agents <= AUTO_SHARED_STEP_MAX_AGENTS:
+            return Plan("chart-numba", closed, None, floor, "auto: chart-numba")
         if big is not None and n_agents >= big:
-            opts = {} if charts else {"enter": CHARTS_CLOSED}
-            return Plan("multirate", opts, None, floor, "auto: multirate")
+            return Plan("multirate", closed, None, floor, "auto: multirate")
         if not charts:
-            return Plan("chart-numba", {"enter": CHARTS_CLOSED}, None, floor, "auto: chart-numba")
+            return Plan("chart-numba", closed, None, floor, "auto: chart-numba")
         if n_agents >= AUTO_RADAU_FIRST_MIN_AGENTS:
-            return Plan(
-                "radau-numba", {}, "multirate", handoff_floor, "auto: radau-numba, then multirate"
-            )
-        return Plan(
-            "chart-numba",
-            {"enter": CHARTS_CLOSED},
-            "multirate",
-            handoff_floor,
-            "auto: chart-numba, then multirate",
-        )
+            first, opts = "radau-numba", {}
+        else:
+            first, opts = "chart-numba", {"enter": CHARTS_CLOSED}
+        return Plan(first, opts, "multirate", handoff_floor, f"auto: {first}, then multirate")
     if key not in ENGINES:
         raise ValueError(
             f"method: unknown engine {settings.method!r}; available: {sorted(ENGINES) + ['auto']}"
         )
-    if key in ("chart", "chart-numba"):
-        opts = {} if charts else {"enter": CHARTS_CLOSED}
-        return Plan(key, opts, None, floor, key)
-    if key == "multirate":
-        opts = {} if charts else {"enter": CHARTS_CLOSED}
-        return Plan(key, opts, None, floor, key)
+    if key in ("chart", "chart-numba", "multirate"):
+        return Plan(key, closed, None, floor, key)
     if not charts:
         return Plan(key, {}, None, floor, key)
     return Plan(key, {}, chart_engine_after(key, n_agents), handoff_floor, key)

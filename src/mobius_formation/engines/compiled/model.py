@@ -1,4 +1,8 @@
-"""Moved to :mod:`mobius_formation.compiled.model`; re-exported here for the kernel modules
-that still import it from ``engines.compiled`` (remove once they import it from there)."""
+"""Moved to :mod:`mobius_formation.compiled.model`: this name is that module itself (an alias in
+``sys.modules``) for the kernel modules that still import it from ``engines.compiled``."""
 
-from ...compiled.model import *  # noqa: F403
+import sys
+
+from ...compiled import model as _model
+
+sys.modules[__name__] = _model
