@@ -50,6 +50,7 @@ __all__ = [
     "drive",
     "read_run",
     "mixed_initial_state",
+    "switch_record",
 ]
 
 #: Statuses of a run stopped from outside (limits), with everything computed kept.
@@ -136,6 +137,12 @@ def mixed_initial_state(
     else:
         Yt = Y0.copy()
     return Yt, np.zeros(n, bool), np.ones(n)
+
+
+def switch_record(t: float, agent: int, to_chart: bool, D_ratio: float) -> dict:
+    """One entry of a barrier-chart run's ``info["chart_switches"]``."""
+    to = "chart" if to_chart else "ordinary"
+    return {"t": float(t), "agent": int(agent), "to": to, "D_ratio": float(D_ratio)}
 
 
 def warm_up_case():

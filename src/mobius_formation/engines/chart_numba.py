@@ -33,7 +33,7 @@ from ..planes import to_original
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
 from . import _chart_kernels as chart_kernels
 from ._radau_step import lu_storage
-from .base import EngineRun, chunk_size, drive, mixed_initial_state, read_run
+from .base import EngineRun, chunk_size, drive, mixed_initial_state, read_run, switch_record
 from .compiled import slots as sl
 from .compiled.linalg import band_width
 
@@ -234,6 +234,8 @@ def integrate_chart_numba(
             if ist[sl.I_STOP_KIND] == 1
             else "an agent fell below the resolution floor before entering the chart"
         )
+    terms, smp = (gaps, sB, slogD), (ysm, smd, sbr)
+    log = (sw.t, sw_a, sw.to, sw.D_ratio, int(ist[sl.I_N_SWITCH]))
     run.info = mixed_run_info(
         "chart-numba",
         mode,
@@ -245,9 +247,9 @@ def integrate_chart_numba(
         leave,
         min_log,
         step_logD,
-        (gaps, sB, slogD),
-        (ysm, smd, sbr),
-        (sw.t, sw_a, sw.to, sw.D_ratio, int(ist[sl.I_N_SWITCH])),
+        terms,
+        smp,
+        log,
     )
     run.info.update(
         {
@@ -261,35 +263,17 @@ def integrate_chart_numba(
 
 
 def mixed_run_info(
-    method: str,
-    mode,
-    branch,
-    y,
-    rtol,
-    atol,
-    enter,
-    leave,
-    min_log,
-    step_logD,
-    sample_terms,
-    samples,
-    switch_log,
+    method: str, mode, branch, y, rtol, atol, enter, leave, min_log, step_logD, terms, samples, log
 ) -> dict:
     """The ``info`` of a run in mixed ordinary/chart coordinates (chart-numba, multirate):
-    final modes and state, tolerances, closest approach, step and sample records
-    (``sample_terms = (gap, B, ln D)``, ``samples = (mixed states, modes, branches)``) and
-    the switch log ``(t, agent, to, D_ratio, count)`` (its first ``len(t)`` entries)."""
-    gaps, sB, slogD = sample_terms
+    final modes and state, tolerances, closest approach, step and sample records (``terms =
+    (gap, B, ln D)``, ``samples = (mixed states, modes, branches)``) and the switch log
+    ``log = (t, agent, to, D_ratio, count)`` (its first ``len(t)`` entries)."""
+    gaps, sB, slogD = terms
     ysm, smd, sbr = samples
-    sw_t, sw_a, sw_to, sw_d, nsw = switch_log
+    sw_t, sw_a, sw_to, sw_d, nsw = log
     switches = [
-        {
-            "t": float(sw_t[i]),
-            "agent": int(sw_a[i]),
-            "to": "chart" if sw_to[i] else "ordinary",
-            "D_ratio": float(sw_d[i]),
-        }
-        for i in range(min(nsw, sw_t.size))
+        switch_record(sw_t[i], sw_a[i], sw_to[i], sw_d[i]) for i in range(min(nsw, sw_t.size))
     ]
     return {
         "final_modes": ChartModes(np.array(mode, bool), np.array(branch, float)),

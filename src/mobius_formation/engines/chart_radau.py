@@ -34,7 +34,7 @@ from ..control import ControlLaw
 from ..lyapunov import lyapunov_V
 from ..planes import to_original
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
-from .base import EngineRun, StepRecorder, limit_reached, mixed_initial_state
+from .base import EngineRun, StepRecorder, limit_reached, mixed_initial_state, switch_record
 from .radau import BarrierRadau
 
 __all__ = ["integrate_chart", "ENTER", "LEAVE", "LOG_FLOOR"]
@@ -175,14 +175,7 @@ def integrate_chart(
             first = False
             Yo = _to_ordinary(law, Ym, modes)
             for k in np.flatnonzero(new_mode != modes.mode):
-                switches.append(
-                    {
-                        "t": t,
-                        "agent": int(k),
-                        "to": "chart" if new_mode[k] else "ordinary",
-                        "D_ratio": float(D[k]),
-                    }
-                )
+                switches.append(switch_record(t, k, new_mode[k], D[k]))
             newm = ChartModes(new_mode, modes.branch.copy())
             Ynew = Ym.copy()
             enter_k = new_mode & ~modes.mode
