@@ -202,18 +202,14 @@ def continue_in_chart(
     merged.ys = np.concatenate([run.ys, run2.ys[1:]]) if run2.n_out > 1 else run.ys
     merged.n_out = merged.ys.shape[0]
     first_log = run.info.get("min_log_D_ratio", math.log(max(run.min_D_ratio, 1e-320)))
-    if run.min_D_ratio < run2.min_D_ratio:
-        merged.min_D_ratio, merged.min_D_time, merged.min_D_agent = (
-            run.min_D_ratio,
-            run.min_D_time,
-            run.min_D_agent,
-        )
+    if run.min_D_ratio < run2.min_D_ratio:  # the closest approach in the first leg
+        for f in ("min_D_ratio", "min_D_time", "min_D_agent"):
+            setattr(merged, f, getattr(run, f))
         merged.info["min_log_D_ratio"] = first_log
         merged.info["min_log10_D_ratio"] = first_log / math.log(10.0)
     if run.min_fence_clearance_m < run2.min_fence_clearance_m:
-        merged.min_fence_clearance_m = run.min_fence_clearance_m
-        merged.min_fence_clearance_time = run.min_fence_clearance_time
-        merged.min_fence_clearance_agent = run.min_fence_clearance_agent
+        for f in ("min_fence_clearance_m", "min_fence_clearance_time", "min_fence_clearance_agent"):
+            setattr(merged, f, getattr(run, f))
     merged.max_speed_error_ratio = max(run.max_speed_error_ratio, run2.max_speed_error_ratio)
     # The two V evaluations at the hand-over state: the chart's is accurate, the first
     # engine's carries the rounding of D_k = delta_T^2 - |E_k|^2 (about 4 eps delta_T^2, so
@@ -229,13 +225,8 @@ def continue_in_chart(
         and jump <= run.V_tolerance + seam_rounding
     )
     merged.V_initial = run.V_initial
-    merged.n_steps = run.n_steps + run2.n_steps
-    merged.n_rejected_barrier = run.n_rejected_barrier + run2.n_rejected_barrier
-    merged.nfev, merged.njev, merged.nlu = (
-        run.nfev + run2.nfev,
-        run.njev + run2.njev,
-        run.nlu + run2.nlu,
-    )
+    for f in ("n_steps", "n_rejected_barrier", "nfev", "njev", "nlu"):  # the legs' counts
+        setattr(merged, f, getattr(run, f) + getattr(run2, f))
     merged.step_t = np.concatenate([run.step_t, run2.step_t[1:]])
     merged.step_min_D = np.concatenate([run.step_min_D, run2.step_min_D[1:]])
     first_steps = run.info.get("step_log_D_ratio")
