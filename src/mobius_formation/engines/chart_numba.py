@@ -184,8 +184,8 @@ def integrate_chart_numba(
         md, mw = n, 4 + band_width(min(band, n - 1))
         J = np.zeros((1, 8 * n + indices.size))
     work = chart_kernels.ChartWork(
-        np.empty(m), np.zeros((3, m)), np.zeros(m), np.empty((NT, n)), J, np.zeros((n, 16)),
-        lu_storage(md, mw, nbk),
+        f=np.empty(m), Z=np.zeros((3, m)), y_old=np.zeros(m), tm=np.empty((NT, n)),
+        J=J, jb=np.zeros((n, 16)), lu=lu_storage(md, mw, nbk),
     )  # fmt: skip
     scenario = sl.Scenario(par, indptr, indices)
     tol = sl.Tolerances(rtol, atol, resolution_floor)

@@ -132,13 +132,9 @@ def integrate_radau_numba(
     md = m if dense else 1
     nbk = 1 if dense else n
     work = radau_kernels.RadauWork(
-        np.empty(m),
-        np.empty((n, model.NJAC)),
-        np.zeros((3, m)),
-        np.zeros(m),
-        np.zeros((md, md)),
-        lu_storage(md, md, nbk),
-    )
+        f=np.empty(m), jac=np.empty((n, model.NJAC)), Z=np.zeros((3, m)), y_old=np.zeros(m),
+        J=np.zeros((md, md)), lu=lu_storage(md, md, nbk),
+    )  # fmt: skip
     chunk = chunk_size(chunk, n, indices.size, progress, max_wall_time, stop)
 
     def advance():
