@@ -4,32 +4,26 @@ The mixed ordinary/chart system of :mod:`mobius_formation.chart` compiled: agent
 ordinary mode carry ``[Re rho, Im rho, s, gamma]`` (transformed plane), agents in the chart
 ``[ell, beta, P, s]`` with branch ``c = +-1`` (``docs/barrier_chart.md``).  Its right-hand
 side and analytic Jacobian are :func:`._kernels.mixed_eval` (re-exported here with the
-``LINEAR_...`` storage codes); the Newton linear algebra (per block, dense, banded, Schur
-complement over the graph) is :func:`._radau_step.factor`.
+``LINEAR_...`` storage codes); the Newton linear algebra is :func:`._radau_step.factor`.
 
 :func:`advance_chart` drives the one barrier-safe Radau IIA step of :mod:`._radau_step`
-(kind ``KIND_CHART``) with the per-agent mode switching of
-:func:`mobius_formation.engines.chart_radau.integrate_chart`: after an accepted step,
-ordinary agents with ``D/delta_T^2 < enter`` enter the chart, chart agents with
-``D/delta_T^2 > leave`` or ``|eps P| > 0.5`` leave it; the state is converted and the
-integrator restarts (:func:`._radau_step.radau_start`: fresh ``f``, Jacobian, LU, initial
-step, no step history), as the reference restarts scipy's solver.  Diagnostics
-(:func:`observe_mixed`: log margins, speed ratio, geofence clearance accurate for chart
-agents, ``V`` with ``S`` from the log margins) follow the reference's ``observe``.
+(kind ``KIND_CHART``) with the per-agent mode switching of the reference
+(:func:`..compiled.model.chart_switch` after each accepted step); at a switch the state is
+converted and the integrator restarts (:func:`._radau_step.radau_start`: fresh ``f``,
+Jacobian, LU, initial step, no step history), as the reference restarts scipy's solver.
+Diagnostics (:func:`observe_mixed`) follow the reference's ``observe``.
 """
 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
 
-from . import _kernels as systems
-from . import _radau_step as step
-from ._kernels import LINEAR_BAND, LINEAR_BLOCK, LINEAR_DENSE, LINEAR_SCHUR, mixed_eval
-from .compiled import model
-from .compiled.model import (
+from ..compiled import model
+from ..compiled.model import (
     NT,
     TM_B,
     TM_C,
@@ -43,7 +37,10 @@ from .compiled.model import (
     TM_SPEED_ERR,
     TM_X,
 )
-from .compiled.params import P_DELTA_S, P_DELTA_T, P_SIGMA
+from ..compiled.params import P_DELTA_S, P_DELTA_T, P_SIGMA
+from . import _kernels as systems
+from . import _radau_step as step
+from ._kernels import LINEAR_BAND, LINEAR_BLOCK, LINEAR_DENSE, LINEAR_SCHUR, mixed_eval
 from .compiled.slots import (
     I_LYAP_OK,
     I_N_OUT,
@@ -70,6 +67,10 @@ __all__ = [
     "LINEAR_SCHUR",
     "mixed_eval",
     "advance_chart",
+    "ChartRule",
+    "ChartSamples",
+    "SwitchLog",
+    "ChartWork",
     "sample_terms",
     "observe_mixed",
     "switch_modes",
@@ -79,7 +80,7 @@ __all__ = [
 @njit(cache=True, nogil=True, error_model="numpy")
 def agent_clearance(y, o, k, mk, c, par, tm):
     """Fence clearance [m] of agent ``k`` of a mixed state (``tm[:, k]`` evaluated), accurate
-    for chart agents (:func:`.compiled.model.chart_fence_clearance`)."""
+    for chart agents (:func:`..compiled.model.chart_fence_clearance`)."""
     if not mk:
         return model.image_clearance(y[o], y[o + 1], par)
     rr, ri, _s, _g = model.from_chart(
@@ -132,7 +133,7 @@ def observe_mixed(t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def switch_modes(t, y, mode, branch, par, tm, enter, leave, first, sw_t, sw_a, sw_to, sw_d, ist):
-    """Apply the hysteresis rule (:func:`.compiled.model.chart_switch`) at an accepted state
+    """Apply the hysteresis rule (:func:`..compiled.model.chart_switch`) at an accepted state
     (``tm`` evaluated there).  Returns ``True`` when some agent switched (or ``first``)."""
     changed = first
     for k in range(mode.shape[0]):
@@ -158,78 +159,55 @@ def log_switch(t, k, to, D, sw_t, sw_a, sw_to, sw_d, ist):
     ist[I_N_SWITCH] = i + 1
 
 
+#: The hysteresis margins of the chart switch (:func:`..compiled.model.chart_switch`) and
+#: the smallest ``ln(D/delta_T^2)`` the chart represents:
+ChartRule = namedtuple("ChartRule", ["enter", "leave", "log_floor"])
+#: Output of :func:`advance_chart`: sample times ``t`` (S,), *mixed* sample states ``ys``
+#: (S, 4N) with their modes and branches (S, N):
+ChartSamples = namedtuple("ChartSamples", ["t", "ys", "mode", "branch"])
+#: The switch log (capacity ``len(t)``; ``ist[n_switch]`` counts every switch):
+SwitchLog = namedtuple("SwitchLog", ["t", "agent", "to", "D_ratio"])
+#: Work arrays kept between calls: ``f`` (4N,) the derivative at ``y``; ``Z`` (3, 4N),
+#: ``y_old`` (4N,) the last accepted step (dense output); ``tm`` (NT, N) the per-agent terms;
+#: ``J``, ``jb``, ``lu`` the Jacobian and factor storage of ``linear``.
+ChartWork = namedtuple("ChartWork", ["f", "Z", "y_old", "tm", "J", "jb", "lu"])
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def advance_chart(
-    y,
-    f,
-    mode,
-    branch,
-    par,
-    indptr,
-    indices,
-    t_samples,
-    ys,
-    smode,
-    sbranch,  # noqa: C901
-    rtol,
-    atol,
-    floor,
-    enter,
-    leave,
-    log_floor,
-    st,
-    ist,
-    buf_t,
-    buf_l,
-    sw_t,
-    sw_a,
-    sw_to,
-    sw_d,
+def advance_chart(  # noqa: C901
+    y, mode, branch, st, ist, scenario, tol, rule, samples, record, switches, work, linear, first,
     max_steps,
-    Z,
-    y_old,
-    tm,
-    linear,
-    J,
-    jb,
-    lu,
-    first,
-):
-    """Integrate the mixed system from ``st[t]`` to ``t_samples[-1]`` with barrier-safe
+):  # fmt: skip
+    """Integrate the mixed system from ``st[t]`` to ``samples.t[-1]`` with barrier-safe
     Radau IIA and per-agent chart switching, for at most ``max_steps`` accepted steps
-    (``<= 0``: unlimited).  ``ist[started] == 0`` starts a run at ``t_samples[0]`` with the
+    (``<= 0``: unlimited).  ``ist[started] == 0`` starts a run at ``samples.t[0]`` with the
     modes ``mode``/``branch`` given; ``first``: apply the switch rule there (as the reference
     does unless it resumes from given modes).
 
-    ``ys``/``smode``/``sbranch`` receive the *mixed* sample states and their modes;
-    ``buf_t``/``buf_l`` the accepted-step times and smallest log margins (one per step; the
-    loop returns status 5 when they are full, to be grown and the call repeated);
-    ``sw_*`` the switch log.  Returns the status code (:data:`CSTATUS_NAMES`).
+    ``scenario``, ``tol``, ``record`` as for :func:`._radau_kernels.advance_radau` (the record
+    one entry per step, with the smallest log margin; the loop returns status 5 when it is
+    full, to be grown and the call repeated); ``rule``: :class:`ChartRule`; ``samples``:
+    :class:`ChartSamples`; ``switches``: :class:`SwitchLog`; ``work``: :class:`ChartWork`.
+    Returns the status code (:data:`.compiled.slots.STATUS_NAMES`).
     """
+    par, indptr, indices = scenario
+    rtol, atol, floor = tol
+    enter, leave, log_floor = rule
+    t_samples, ys, smode, sbranch = samples
+    buf_t, buf_l = record
+    sw_t, sw_a, sw_to, sw_d = switches
+    f, Z, y_old, tm, J, jb, lu = work
     n = indptr.shape[0] - 1
     m = 4 * n
     t_end = t_samples[-1]
     ns = t_samples.shape[0]
     d1 = np.empty(1)
     sys = step.system(
-        step.KIND_CHART,
-        linear,
-        0,
-        par,
-        indptr,
-        indices,
-        mode,
-        branch,
-        tm,
-        np.empty((NT, n)),
-        np.empty((NT, n)),
-        jb,
-        J,
-        lu,
-        d1,
-        np.empty((4, 1)),
-        np.empty((3, 20)),
-    )
+        step.KIND_CHART, linear, 0, par, indptr, indices, mode, branch,
+        tm, np.empty((NT, n)), np.empty((NT, n)),  # terms: current, trial end, scratch
+        jb, J, lu,
+        d1, np.empty((4, 1)), np.empty((3, 20)),  # multirate window: unused
+    )  # fmt: skip
     ws = step.workspace(m)
     if ist[I_STARTED] == 0:
         t = t_samples[0]

@@ -31,18 +31,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..chart import ChartModes
 from ..control import ControlLaw
 from ..dynamics import margins_original, margins_transformed
 from ..lyapunov import lyapunov_V
 from ..planes import to_transformed
 from ..settings import lyapunov_tolerance
+from .compiled import slots
 
 __all__ = [
     "EngineRun",
+    "StepRecorder",
     "StepObserver",
     "warm_up_case",
     "limit_reached",
     "LIMIT_STATUSES",
+    "chunk_size",
+    "drive",
+    "read_run",
+    "mixed_initial_state",
+    "switch_record",
 ]
 
 #: Statuses of a run stopped from outside (limits), with everything computed kept.
@@ -58,6 +66,83 @@ def limit_reached(wall0: float, max_wall_time: float | None, stop) -> str | None
     if max_wall_time is not None and _time.perf_counter() - wall0 > max_wall_time:
         return "wall_time_exceeded"
     return None
+
+
+def chunk_size(chunk: int | None, n_agents: int, n_edges: int, progress, max_wall_time, stop):
+    """Accepted steps per call of a compiled driver: ``chunk`` (default about ``2e5 / (N +
+    |E|)``, at least 100), or 0 (to the end in one call) when Python needs no control back."""
+    if progress is None and max_wall_time is None and stop is None:
+        return 0
+    return max(100, int(2e5 / (n_agents + n_edges))) if chunk is None else chunk
+
+
+def drive(advance, st, t0: float, domain: str, wall0: float, progress, max_wall_time, stop):
+    """Call the compiled driver ``advance()`` (one chunk; returns a status code of
+    :data:`.compiled.slots.STATUS_NAMES`, 0: call again) until the run ends or a limit
+    (:func:`limit_reached`) stops it, updating ``progress`` by the time reached ``st[t]``
+    [s] (from ``t0``).  Returns the run's status name; raises ``ValueError`` (code 4) when
+    the initial state is outside the barrier's domain (``domain``: its rules, for the
+    message)."""
+    t_prev = t0
+    while True:
+        code = advance()
+        if progress is not None:
+            t = st[slots.S_T]
+            progress.update(t - t_prev)
+            t_prev = t
+        if code != 0:
+            break
+        limit = limit_reached(wall0, max_wall_time, stop)
+        if limit is not None:
+            return limit
+    if code == 4:
+        raise ValueError(f"initial state is outside the barrier's domain ({domain})")
+    return slots.STATUS_NAMES[int(code)]
+
+
+def read_run(run: EngineRun, st: np.ndarray, ist: np.ndarray) -> None:
+    """What a compiled shared-step run's slots say, into ``run`` (status set): the
+    diagnostics (:func:`.compiled.slots.read_stats`), the time and agent of the closest
+    approach, the last time reached, where a stopped run stopped and the message of a step
+    failure (the closest approach itself and a ``barrier_resolution_lost`` message are the
+    caller's: a chart run keeps the logarithm)."""
+    slots.read_stats(run, st, ist)
+    run.min_D_time, run.min_D_agent = float(st[slots.S_MIN_D_T]), int(ist[slots.I_MIN_D_AGENT])
+    run.t_last = float(st[slots.S_T])
+    if run.status == "barrier_resolution_lost":
+        run.stop_time = float(st[slots.S_STOP_T])
+        run.stop_agent = int(ist[slots.I_STOP_AGENT])
+    elif run.status in LIMIT_STATUSES:
+        run.stop_time = run.t_last
+    elif run.status == "step_failed":
+        run.message = f"step size underflow at t = {run.t_last:.6g} s"
+
+
+def mixed_initial_state(
+    law: ControlLaw, plane: str, y0: np.ndarray, initial_modes: ChartModes | None
+):
+    """Start of a mixed ordinary/chart run (the barrier-chart engines): ``(Y (N, 4), mode,
+    branch)``.  ``y0`` is in ``plane``, or already mixed with the modes ``initial_modes``."""
+    n = y0.size // 4
+    Y0 = np.asarray(y0, dtype=float).reshape(n, 4)
+    if initial_modes is not None:
+        return (
+            Y0.copy(),
+            np.array(initial_modes.mode, dtype=bool),
+            np.array(initial_modes.branch, dtype=float),
+        )
+    if plane == "original":
+        rho, s, gam = to_transformed(law.geometry, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
+        Yt = np.column_stack([rho.real, rho.imag, s, gam])
+    else:
+        Yt = Y0.copy()
+    return Yt, np.zeros(n, bool), np.ones(n)
+
+
+def switch_record(t: float, agent: int, to_chart: bool, D_ratio: float) -> dict:
+    """One entry of a barrier-chart run's ``info["chart_switches"]``."""
+    to = "chart" if to_chart else "ordinary"
+    return {"t": float(t), "agent": int(agent), "to": to, "D_ratio": float(D_ratio)}
 
 
 def warm_up_case():
@@ -121,31 +206,68 @@ class EngineRun:
     y_last: np.ndarray | None = None
 
 
-class StepObserver:
-    """Per-accepted-step diagnostics in Python (for engines that step from Python).
+class StepRecorder:
+    """The per-accepted-step bookkeeping of the engines that step from Python, into
+    :attr:`run` (an :class:`EngineRun`): closest approach of a margin (``D_k/delta_T^2``, or
+    its logarithm in the barrier chart; from ``start``), largest speed ratio, smallest
+    geofence clearance, ``V``'s monotonicity (tolerance: ``settings.lyapunov_tolerance`` of
+    the first ``V``) and the step record (times, smallest margins)."""
 
-    Call :meth:`observe` with every accepted ``(t, y)``; it updates the barrier margin, speed
-    ratio, geofence clearance and Lyapunov monotonicity, and returns ``min_k D_k/delta_T^2``.
-    """
-
-    def __init__(self, law: ControlLaw, plane: str, y0: np.ndarray, rtol: float):
-        self.law = law
-        self.transformed = plane == "transformed"
-        self.margins = margins_transformed if self.transformed else margins_original
+    def __init__(self, n_state: int, rtol: float, start: float):
         self.run = EngineRun(
             status="success",
-            ys=np.empty((0, y0.size)),
+            ys=np.empty((0, n_state)),
             n_out=0,
             step_t=np.empty(0),
             step_min_D=np.empty(0),
         )
-        self._t: list[float] = []
-        self._d: list[float] = []
-        self._V_prev = math.nan
         self.rtol = rtol
+        self.min_margin = start
+        self.step_t: list[float] = []
+        self.step_margin: list[float] = []
+        self._V_prev = math.nan
+
+    def record(self, t: float, margin: np.ndarray, spr: np.ndarray, clr: np.ndarray, V: float):
+        """One accepted state's per-agent ``margin``, speed ratios ``spr``, clearances
+        ``clr`` [m] and ``V``; returns the smallest margin."""
+        run = self.run
+        k = int(np.argmin(margin))
+        if margin[k] < self.min_margin:
+            self.min_margin, run.min_D_time, run.min_D_agent = float(margin[k]), float(t), k
+        run.max_speed_error_ratio = max(run.max_speed_error_ratio, float(spr.max()))
+        j = int(np.argmin(clr))
+        if clr[j] < run.min_fence_clearance_m:
+            run.min_fence_clearance_m = float(clr[j])
+            run.min_fence_clearance_time, run.min_fence_clearance_agent = float(t), j
+        if math.isnan(self._V_prev):
+            run.V_initial = V
+            run.V_tolerance = lyapunov_tolerance(self.rtol, V)
+        else:
+            inc = V - self._V_prev
+            run.max_V_increase = max(run.max_V_increase, inc)
+            if inc > run.V_tolerance:
+                run.lyapunov_nonincreasing = False
+            run.n_steps += 1
+        self._V_prev = V
+        run.V_final = V
+        self.step_t.append(float(t))
+        self.step_margin.append(float(margin[k]))
+        return float(margin[k])
+
+
+class StepObserver(StepRecorder):
+    """:class:`StepRecorder` of a run in the original or transformed plane.
+
+    Call :meth:`observe` with every accepted ``(t, y)``; it evaluates the barrier margin,
+    speed ratio, geofence clearance and ``V`` there and returns ``min_k D_k/delta_T^2``.
+    """
+
+    def __init__(self, law: ControlLaw, plane: str, y0: np.ndarray, rtol: float):
+        super().__init__(y0.size, rtol, start=1.0)
+        self.law = law
+        self.transformed = plane == "transformed"
+        self.margins = margins_transformed if self.transformed else margins_original
         self.observe(0.0, y0)
-        self.run.V_initial = self._V_prev
-        self.run.V_tolerance = lyapunov_tolerance(rtol, self._V_prev)
 
     def _transformed_state(self, y: np.ndarray):
         Y = y.reshape(-1, 4)
@@ -162,32 +284,13 @@ class StepObserver:
         return geom.to_physical(z)
 
     def observe(self, t: float, y: np.ndarray) -> float:
-        run = self.run
         d, spr = self.margins(self.law, y)
-        k = int(np.argmin(d))
-        if d[k] < run.min_D_ratio:
-            run.min_D_ratio, run.min_D_time, run.min_D_agent = float(d[k]), float(t), k
-        run.max_speed_error_ratio = max(run.max_speed_error_ratio, float(spr.max()))
         clr = self.law.geometry.fence_clearance(self._physical_positions(y))
-        j = int(np.argmin(clr))
-        if clr[j] < run.min_fence_clearance_m:
-            run.min_fence_clearance_m = float(clr[j])
-            run.min_fence_clearance_time, run.min_fence_clearance_agent = float(t), j
         rho, s, gam = self._transformed_state(y)
-        V = float(lyapunov_V(self.law, rho, s, gam))
-        if not math.isnan(self._V_prev):
-            inc = V - self._V_prev
-            run.max_V_increase = max(run.max_V_increase, inc)
-            if inc > run.V_tolerance:
-                run.lyapunov_nonincreasing = False
-            run.n_steps += 1
-        self._V_prev = V
-        run.V_final = V
-        self._t.append(float(t))
-        self._d.append(float(d[k]))
-        return float(d[k])
+        return self.record(t, d, spr, clr, float(lyapunov_V(self.law, rho, s, gam)))
 
     def finish(self) -> EngineRun:
-        self.run.step_t = np.asarray(self._t)
-        self.run.step_min_D = np.asarray(self._d)
+        self.run.min_D_ratio = self.min_margin
+        self.run.step_t = np.asarray(self.step_t)
+        self.run.step_min_D = np.asarray(self.step_margin)
         return self.run

@@ -1,22 +1,10 @@
 """Compiled barrier-chart engine, ``method="chart-numba"``.
 
-The algorithm of :func:`mobius_formation.engines.chart_radau.integrate_chart` (barrier-safe
-Radau IIA on the mixed ordinary/chart system of :mod:`mobius_formation.chart`, per-agent
-switching with hysteresis ``CHART_ENTER``/``CHART_LEAVE`` of :mod:`mobius_formation.settings`,
-a fresh integrator at each switch) with the whole loop compiled (:mod:`._chart_kernels`):
-right-hand side and analytic Jacobian of the mixed system (:func:`._kernels.mixed_eval`), the
-one Radau IIA step of the compiled engines (:mod:`._radau_step`), the mode switches and the
-per-step diagnostics (log margins, speed ratio, geofence clearance accurate for chart agents,
-``V`` with ``S`` from the log margins).
-
-Same contract as the reference (:mod:`mobius_formation.engines.base`; ``info`` carries
-``min_log_D_ratio``, ``step_log_D_ratio``, ``sample_gap``, ``sample_B``,
-``sample_log_D_ratio``, ``sample_mixed``/``sample_mode``/``sample_branch``, ``final_modes``,
-``final_mixed_state`` and the switch log ``chart_switches``).  The Newton matrices use the
-exact analytic Jacobian at every size through its structure: 4x4 block LUs and the Schur
-complement of the graph coupling, an N x N matrix with the graph's pattern factorised in band
-storage in reverse Cuthill-McKee order (``O(N b^2)`` per factorisation for a band of ``b``
-agents; ``b = 2`` on rings), see ``linear`` of :func:`integrate_chart_numba`.
+The algorithm of :func:`mobius_formation.engines.chart_radau.integrate_chart` with the whole
+loop compiled (:mod:`._chart_kernels`: the mixed system, the one Radau IIA step, the mode
+switches, the per-step diagnostics); same contract as the reference (``info``:
+:func:`mixed_run_info`).  The Newton matrices use the exact analytic Jacobian at every size
+through its structure (``linear`` of :func:`integrate_chart_numba`).
 
 Why the Schur complement even for a few agents.  An agent deep in its chart has Jacobian entries
 of order ``1/eps`` (``dP/dt`` relaxes at a rate ``~ kappa1/eps``): 6e27 for ``eps = 1.8e-27``
@@ -38,16 +26,16 @@ import time as _time
 import numpy as np
 
 from ..chart import ChartModes
+from ..compiled.model import NT
+from ..compiled.params import pack_params
 from ..control import ControlLaw
-from ..planes import to_original, to_transformed
+from ..planes import to_original
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
 from . import _chart_kernels as chart_kernels
 from ._radau_step import lu_storage
-from .base import LIMIT_STATUSES, EngineRun, limit_reached
+from .base import EngineRun, chunk_size, drive, mixed_initial_state, read_run, switch_record
 from .compiled import slots as sl
 from .compiled.linalg import band_width
-from .compiled.model import NT
-from .compiled.params import pack_params
 
 __all__ = [
     "integrate_chart_numba",
@@ -58,6 +46,9 @@ __all__ = [
     "warm_up",
 ]
 
+
+#: The barrier's domain in mixed coordinates, for the message when the initial state is outside.
+_DOMAIN = "some D_k <= 0, |s~_k| >= delta_S or |eps P| >= 1"
 
 _LINEAR = {
     "dense": chart_kernels.LINEAR_DENSE,
@@ -97,30 +88,9 @@ def band_order(indptr: np.ndarray, indices: np.ndarray):
 
 
 def pack_chart_params(law: ControlLaw) -> np.ndarray:
-    """Parameter vector of :mod:`._chart_kernels` (:func:`.compiled.params.pack_params`,
+    """Parameter vector of :mod:`._chart_kernels` (:func:`..compiled.params.pack_params`,
     transformed plane)."""
     return pack_params(law, "transformed")
-
-
-def mixed_initial_state(
-    law: ControlLaw, plane: str, y0: np.ndarray, initial_modes: ChartModes | None
-):
-    """Start of a mixed ordinary/chart run: ``(Y (N, 4), mode, branch)``.  ``y0`` is in
-    ``plane``, or already mixed with the modes ``initial_modes``."""
-    n = y0.size // 4
-    Y0 = np.asarray(y0, dtype=float).reshape(n, 4)
-    if initial_modes is not None:
-        return (
-            Y0.copy(),
-            np.array(initial_modes.mode, dtype=bool),
-            np.array(initial_modes.branch, dtype=float),
-        )
-    if plane == "original":
-        rho, s, gam = to_transformed(law.geometry, Y0[:, 0] + 1j * Y0[:, 1], Y0[:, 2], Y0[:, 3])
-        Yt = np.column_stack([rho.real, rho.imag, s, gam])
-    else:
-        Yt = Y0.copy()
-    return Yt, np.zeros(n, bool), np.ones(n)
 
 
 def mixed_samples(law: ControlLaw, plane: str, par, indptr, indices, ysm, smd, sbr):
@@ -196,19 +166,15 @@ def integrate_chart_numba(
     ts = np.ascontiguousarray(t_samples, dtype=float)
     ns = ts.size
     y = np.ascontiguousarray(Yt.ravel())
-    f = np.empty(m)
-    ys = np.empty((ns, m))
-    smode = np.zeros((ns, n), bool)
-    sbranch = np.ones((ns, n))
+    samples = chart_kernels.ChartSamples(
+        ts, np.empty((ns, m)), np.zeros((ns, n), bool), np.ones((ns, n))
+    )
     st, ist = sl.new_state()
-    cap = 1 << 14
-    buf_t, buf_l = np.empty(cap), np.empty(cap)
+    record = sl.StepRecord(np.empty(1 << 14), np.empty(1 << 14))
     scap = 1024
-    sw_t, sw_a = np.empty(scap), np.zeros(scap, dtype=np.int64)
-    sw_to, sw_d = np.zeros(scap, dtype=np.int64), np.empty(scap)
-    Z = np.zeros((3, m))
-    y_old = np.zeros(m)
-    tm = np.empty((NT, n))
+    sw = chart_kernels.SwitchLog(
+        np.empty(scap), np.zeros(scap, np.int64), np.zeros(scap, np.int64), np.empty(scap)
+    )
     md, mw = (1, 1) if lin == chart_kernels.LINEAR_BLOCK else (m, m)
     if lin == chart_kernels.LINEAR_BAND:
         mw = band_width(min(4 * band + 3, m - 1))
@@ -217,74 +183,31 @@ def integrate_chart_numba(
     if lin == chart_kernels.LINEAR_SCHUR:  # J: d gamma/dX, d f/d tau, edge weights
         md, mw = n, 4 + band_width(min(band, n - 1))
         J = np.zeros((1, 8 * n + indices.size))
-    jb = np.zeros((n, 16))
-    lu = lu_storage(md, mw, nbk)
-    if chunk is None:
-        chunk = max(100, int(2e5 / (n + indices.size)))
-    if progress is None and max_wall_time is None and stop is None:
-        chunk = 0
+    work = chart_kernels.ChartWork(
+        f=np.empty(m), Z=np.zeros((3, m)), y_old=np.zeros(m), tm=np.empty((NT, n)),
+        J=J, jb=np.zeros((n, 16)), lu=lu_storage(md, mw, nbk),
+    )  # fmt: skip
+    scenario = sl.Scenario(par, indptr, indices)
+    tol = sl.Tolerances(rtol, atol, resolution_floor)
+    rule = chart_kernels.ChartRule(enter, leave, CHART_LOG_FLOOR)
+    chunk = chunk_size(chunk, n, indices.size, progress, max_wall_time, stop)
     first = initial_modes is None
-    t_prev = float(ts[0])
-    status = None
-    while True:
-        code = chart_kernels.advance_chart(
-            y,
-            f,
-            mode,
-            branch,
-            par,
-            indptr,
-            indices,
-            ts,
-            ys,
-            smode,
-            sbranch,
-            rtol,
-            atol,
-            resolution_floor,
-            enter,
-            leave,
-            CHART_LOG_FLOOR,
-            st,
-            ist,
-            buf_t,
-            buf_l,
-            sw_t,
-            sw_a,
-            sw_to,
-            sw_d,
-            chunk,
-            Z,
-            y_old,
-            tm,
-            lin,
-            J,
-            jb,
-            lu,
-            first,
-        )
-        if code == 5:  # step record full: grow it and go on
-            cap *= 2
-            buf_t = np.concatenate([buf_t, np.empty(cap - buf_t.size)])
-            buf_l = np.concatenate([buf_l, np.empty(cap - buf_l.size)])
-            continue
-        if progress is not None:
-            progress.update(st[sl.S_T] - t_prev)
-            t_prev = st[sl.S_T]
-        if code != 0:
-            break
-        status = limit_reached(wall0, max_wall_time, stop)
-        if status is not None:
-            break
-    if code == 4:
-        raise ValueError(
-            "initial state is outside the barrier's domain (some D_k <= 0, "
-            "|s~_k| >= delta_S or |eps P| >= 1)"
-        )
-    if status is None:
-        status = sl.STATUS_NAMES[int(code)]
+
+    def advance():
+        nonlocal record
+        while True:
+            code = chart_kernels.advance_chart(
+                y, mode, branch, st, ist, scenario, tol, rule, samples, record, sw, work, lin,
+                first, chunk,
+            )  # fmt: skip
+            if code != 5:
+                return code
+            record = sl.StepRecord(*(np.concatenate([b, np.empty(b.size)]) for b in record))
+
+    status = drive(advance, st, float(ts[0]), _DOMAIN, wall0, progress, max_wall_time, stop)
     n_out = int(ist[sl.I_N_OUT])
     nb = int(ist[sl.I_NBUF])
+    ys, smode, sbranch, sw_a = samples.ys, samples.mode, samples.branch, sw.agent
     if perm is not None:  # back to the caller's agent order
         pos = np.argsort(perm)
         ys = ys.reshape(ns, n, 4)[:, pos].reshape(ns, m)
@@ -300,28 +223,19 @@ def integrate_chart_numba(
     # ------------------------------------------------------------------ samples
     ysm, smd, sbr = ys[:n_out], smode[:n_out], sbranch[:n_out]
     out, gaps, sB, slogD = mixed_samples(law, plane, par, indptr, indices, ysm, smd, sbr)
-    step_t = buf_t[:nb].copy()
-    step_logD = buf_l[:nb].copy()
-    run = EngineRun(status=status, ys=out, n_out=n_out, step_t=step_t, step_min_D=np.exp(step_logD))
+    step_logD = record.margin[:nb].copy()
+    run = EngineRun(status, out, n_out, record.t[:nb].copy(), np.exp(step_logD))
     min_log = float(st[sl.S_MIN_LOG_D])
     run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
-    run.min_D_time, run.min_D_agent = float(st[sl.S_MIN_D_T]), int(ist[sl.I_MIN_D_AGENT])
-    sl.read_stats(run, st, ist)
-    t_last = float(st[sl.S_T])
-    message = ""
+    read_run(run, st, ist)
     if status == "barrier_resolution_lost":
-        run.stop_time, run.stop_agent = float(st[sl.S_STOP_T]), int(ist[sl.I_STOP_AGENT])
-        message = (
+        run.message = (
             "even the barrier chart cannot represent the margin (exp underflow)"
             if ist[sl.I_STOP_KIND] == 1
             else "an agent fell below the resolution floor before entering the chart"
         )
-    elif status in LIMIT_STATUSES:
-        run.stop_time, run.stop_agent = t_last, None
-    elif status == "step_failed":
-        message = f"step size underflow at t = {t_last:.6g} s"
-    run.message = message
-    run.t_last = t_last
+    terms, smp = (gaps, sB, slogD), (ysm, smd, sbr)
+    log = (sw.t, sw_a, sw.to, sw.D_ratio, int(ist[sl.I_N_SWITCH]))
     run.info = mixed_run_info(
         "chart-numba",
         mode,
@@ -333,9 +247,9 @@ def integrate_chart_numba(
         leave,
         min_log,
         step_logD,
-        (gaps, sB, slogD),
-        (ysm, smd, sbr),
-        (sw_t, sw_a, sw_to, sw_d, int(ist[sl.I_N_SWITCH])),
+        terms,
+        smp,
+        log,
     )
     run.info.update(
         {
@@ -349,35 +263,17 @@ def integrate_chart_numba(
 
 
 def mixed_run_info(
-    method: str,
-    mode,
-    branch,
-    y,
-    rtol,
-    atol,
-    enter,
-    leave,
-    min_log,
-    step_logD,
-    sample_terms,
-    samples,
-    switch_log,
+    method: str, mode, branch, y, rtol, atol, enter, leave, min_log, step_logD, terms, samples, log
 ) -> dict:
     """The ``info`` of a run in mixed ordinary/chart coordinates (chart-numba, multirate):
-    final modes and state, tolerances, closest approach, step and sample records
-    (``sample_terms = (gap, B, ln D)``, ``samples = (mixed states, modes, branches)``) and
-    the switch log ``(t, agent, to, D_ratio, count)`` (its first ``len(t)`` entries)."""
-    gaps, sB, slogD = sample_terms
+    final modes and state, tolerances, closest approach, step and sample records (``terms =
+    (gap, B, ln D)``, ``samples = (mixed states, modes, branches)``) and the switch log
+    ``log = (t, agent, to, D_ratio, count)`` (its first ``len(t)`` entries)."""
+    gaps, sB, slogD = terms
     ysm, smd, sbr = samples
-    sw_t, sw_a, sw_to, sw_d, nsw = switch_log
+    sw_t, sw_a, sw_to, sw_d, nsw = log
     switches = [
-        {
-            "t": float(sw_t[i]),
-            "agent": int(sw_a[i]),
-            "to": "chart" if sw_to[i] else "ordinary",
-            "D_ratio": float(sw_d[i]),
-        }
-        for i in range(min(nsw, sw_t.size))
+        switch_record(sw_t[i], sw_a[i], sw_to[i], sw_d[i]) for i in range(min(nsw, sw_t.size))
     ]
     return {
         "final_modes": ChartModes(np.array(mode, bool), np.array(branch, float)),
