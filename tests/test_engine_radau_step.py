@@ -137,3 +137,27 @@ def test_agent_kind_and_chart_kind_step_the_same_lone_agent():
     assert rej_a == rej_b == 0  # no rejection: the kinds' history rules coincide
     assert np.abs(a - b).max() <= 1e-13 * (1.0 + np.abs(a).max())
     assert a[1] > 0.0
+
+
+def test_borrow_is_the_same_memory():
+    """``borrow`` hands out the caller's arrays (writes land in them, slices of the views see
+    them, nested tuples keep their shape and scalars), repeatedly."""
+    from numba import njit
+
+    @njit
+    def touch(x, pair):
+        xb, (a, k, b) = step.borrow((x, pair))
+        for i in range(xb.shape[0]):
+            xb[i] += 1.0
+        row = b[1]
+        row[0] -= 7.0
+        return a.sum() + k + row.shape[0] + b[1, 0]
+
+    x = np.arange(5.0)
+    a = np.ones(3)
+    b = np.zeros((2, 4))
+    assert touch(x, (a, 2, b)) == 3.0 + 2 + 4 - 7.0
+    for _ in range(9):
+        touch(x, (a, 2, b))
+    np.testing.assert_array_equal(x, np.arange(5.0) + 10.0)
+    assert b[1, 0] == -70.0 and b.sum() == -70.0

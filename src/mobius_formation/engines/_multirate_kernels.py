@@ -128,7 +128,16 @@ def _agent_window(
 ):
     """Integrate agent ``k`` over ``[t0, t1]`` (see the module docstring) with the Radau step
     of :mod:`._radau_step` (kind ``KIND_AGENT``; its step state and counters are the
-    agent's rows ``dst[k]``, ``ist[k]``).  ``s4`` is the block's scratch (:func:`_scratch`)."""
+    agent's rows ``dst[k]``, ``ist[k]``).  ``s4`` is the block's scratch (:func:`_scratch`).
+    Every array is used borrowed (:func:`._radau_step.borrow`; the caller owns them)."""
+    (Y, MODE, BR, HIST, SNR, SNI, par, deg, t_samples, Yn, MODEn, BRn, HISTn, GD, CR, CI) = (
+        step.borrow(
+            (Y, MODE, BR, HIST, SNR, SNI, par, deg, t_samples, Yn, MODEn, BRn, HISTn, GD, CR, CI)
+        )
+    )
+    (xn, bw, ys, smode, sbranch, dst, ist, SW, s4) = step.borrow(
+        (xn, bw, ys, smode, sbranch, dst, ist, SW, s4)
+    )
     (y, f, y_old, yd, Z, tm, tmn, tmt, tmd, jb, lub, pivb, luc, pivcb, mode, branch) = s4[:16]
     win, wtab, wk2, ws, dint, dJ, dJc = s4[16:]
     H = t1 - t0

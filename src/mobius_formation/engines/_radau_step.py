@@ -59,6 +59,8 @@ import math
 
 import numpy as np
 from numba import njit
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 from . import _kernels as systems
 from ._kernels import LINEAR_BAND, LINEAR_DENSE, LINEAR_SCHUR
@@ -134,6 +136,33 @@ _NEWTON_MAXITER = 6
 _MIN_FACTOR = 0.2
 _MAX_FACTOR = 10.0
 _EPS = float(np.finfo(float).eps)
+
+
+def _borrow_value(context, builder, ty, val):
+    if isinstance(ty, types.Array):
+        a = context.make_array(ty)(context, builder, value=val)
+        a.meminfo = cgutils.get_null_value(a.meminfo.type)
+        return a._getvalue()
+    if isinstance(ty, types.BaseTuple):
+        items = [
+            _borrow_value(context, builder, t, builder.extract_value(val, i))
+            for i, t in enumerate(ty)
+        ]
+        return context.make_tuple(builder, ty, items)
+    return val
+
+
+@intrinsic
+def borrow(typingctx, x):
+    """``x`` (an array or a tuple of arrays, nested) without its memory-manager handle: the
+    same data, shape and strides, not reference-counted (no atomic increments and decrements
+    when it is passed, unpacked or sliced).  The caller must keep the original alive while
+    the borrowed value is used (an argument of the calling function is)."""
+
+    def codegen(context, builder, sig, args):
+        return _borrow_value(context, builder, sig.args[0], args[0])
+
+    return x(x), codegen
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -779,6 +808,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
     (bool, float)
         Accepted and the new time, or ``(False, t)`` when the step size underflowed.
     """
+    sys, ws, y, f, y_old, Z, st, ist = borrow((sys, ws, y, f, y_old, Z, st, ist))
     (
         kind,
         linear,
