@@ -10,6 +10,14 @@ The only thing an agent needs from the rest of the swarm is the sum
 as values at the window's Chebyshev nodes and evaluated at any stage time by barycentric
 interpolation (:func:`._kernels.barycentric`).
 
+An agent's integrator is continued from window to window (``WARM``, kept for the accepted
+window like the step history ``HIST``): the next window starts from the last step's
+collocation polynomial (Newton's starting point for its first step) and Jacobian block, with
+``f`` evaluated afresh for the new neighbour input (:func:`._radau_step.radau_resume`); a
+fresh start (:func:`._radau_step.radau_start`) only at the first window or after a chart
+switch at a window's end.  Within a window every array is used borrowed
+(:func:`._radau_step.borrow`).
+
 Each agent returns its own ``e^{i gamma_k}`` at the nodes (collocation dense output), its end
 state, its step-size history and its diagnostics over every accepted step (smallest log
 margin, speed ratio, geofence clearance, chart switches), and writes the output samples that
@@ -51,14 +59,21 @@ from .compiled.slots import (
     A_STOP_KIND,
     A_STOP_T,
     AGENT_INT_SLOTS,
+    I_SOL_VALID,
     S_H_ABS,
     S_H_ABS_OLD,
     S_RADAU_ERR_OLD,
+    S_T_OLD,
 )
 
-__all__ = ["window_sweep", "gamma_rates", "barycentric", "cheb_nodes", "SWM"]
+__all__ = ["window_sweep", "gamma_rates", "barycentric", "cheb_nodes", "SWM", "NWARM"]
 #: switches kept per agent and window (more are counted, not logged)
 SWM = 8
+#: an agent's integrator carried from window to window (rows of ``WARM``): the last step's
+#: start state and stages (collocation polynomial), its start time (NaN: none, start
+#: afresh) and the Jacobian block
+W_Y_OLD, W_Z, W_T_OLD, W_JAC = 0, 4, 16, 17
+NWARM = 33
 
 
 def cheb_nodes(m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -99,6 +114,7 @@ def _agent_window(
     MODE,
     BR,
     HIST,
+    WARM,
     SNR,
     SNI,
     par,
@@ -115,6 +131,7 @@ def _agent_window(
     MODEn,
     BRn,
     HISTn,
+    WARMn,
     GD,
     CR,
     CI,
@@ -130,9 +147,45 @@ def _agent_window(
     of :mod:`._radau_step` (kind ``KIND_AGENT``; its step state and counters are the
     agent's rows ``dst[k]``, ``ist[k]``).  ``s4`` is the block's scratch (:func:`_scratch`).
     Every array is used borrowed (:func:`._radau_step.borrow`; the caller owns them)."""
-    (Y, MODE, BR, HIST, SNR, SNI, par, deg, t_samples, Yn, MODEn, BRn, HISTn, GD, CR, CI) = (
-        step.borrow(
-            (Y, MODE, BR, HIST, SNR, SNI, par, deg, t_samples, Yn, MODEn, BRn, HISTn, GD, CR, CI)
+    (
+        Y,
+        MODE,
+        BR,
+        HIST,
+        WARM,
+        SNR,
+        SNI,
+        par,
+        deg,
+        t_samples,
+        Yn,
+        MODEn,
+        BRn,
+        HISTn,
+        WARMn,
+        GD,
+        CR,
+        CI,
+    ) = step.borrow(
+        (
+            Y,
+            MODE,
+            BR,
+            HIST,
+            WARM,
+            SNR,
+            SNI,
+            par,
+            deg,
+            t_samples,
+            Yn,
+            MODEn,
+            BRn,
+            HISTn,
+            WARMn,
+            GD,
+            CR,
+            CI,
         )
     )
     (xn, bw, ys, smode, sbranch, dst, ist, SW, s4) = step.borrow(
@@ -188,7 +241,20 @@ def _agent_window(
         it[i] = 0
     ns = t_samples.shape[0]
     m_nodes = xn.shape[0]
-    if not step.radau_start(sys, ws, t0, t1, y, f, rtol, atol, st, it, math.isnan(HIST[k, 0])):
+    if math.isnan(HIST[k, 0]) or math.isnan(WARM[k, W_T_OLD]):
+        started = step.radau_start(
+            sys, ws, t0, t1, y, f, rtol, atol, st, it, math.isnan(HIST[k, 0])
+        )
+    else:  # continue the previous window's integrator (see the module docstring)
+        for q in range(4):
+            y_old[q] = WARM[k, W_Y_OLD + q]
+            for i in range(3):
+                Z[i, q] = WARM[k, W_Z + 4 * i + q]
+        for i in range(16):
+            jb[0, i] = WARM[k, W_JAC + i]
+        st[S_T_OLD] = WARM[k, W_T_OLD]
+        started = step.radau_resume(sys, t0, y, f, rtol, st, it)
+    if not started:
         it[A_STATUS] = 4
         return
     CR[k, 0] = tm[TM_COS, 0]
@@ -278,6 +344,15 @@ def _agent_window(
     HISTn[k, 0] = st[S_H_ABS]
     HISTn[k, 1] = st[S_H_ABS_OLD]
     HISTn[k, 2] = st[S_RADAU_ERR_OLD]
+    WARMn[k, W_T_OLD] = math.nan
+    if it[I_SOL_VALID] != 0 and not math.isnan(st[S_H_ABS]):
+        WARMn[k, W_T_OLD] = st[S_T_OLD]
+        for q in range(4):
+            WARMn[k, W_Y_OLD + q] = y_old[q]
+            for i in range(3):
+                WARMn[k, W_Z + 4 * i + q] = Z[i, q]
+        for i in range(16):
+            WARMn[k, W_JAC + i] = jb[0, i]
     GD[k] = _gamma_rate(f, 0, mk, tm, 0)
 
 
@@ -322,6 +397,7 @@ def window_sweep(
     MODE,
     BR,
     HIST,
+    WARM,
     SNR,
     SNI,
     redo,
@@ -339,6 +415,7 @@ def window_sweep(
     MODEn,
     BRn,
     HISTn,
+    WARMn,
     GD,
     CR,
     CI,
@@ -372,6 +449,7 @@ def window_sweep(
                     MODE,
                     BR,
                     HIST,
+                    WARM,
                     SNR,
                     SNI,
                     par,
@@ -388,6 +466,7 @@ def window_sweep(
                     MODEn,
                     BRn,
                     HISTn,
+                    WARMn,
                     GD,
                     CR,
                     CI,

@@ -6,7 +6,8 @@ barrier rules of :class:`mobius_formation.engines.radau.BarrierRadau`, transcrib
 once and used by the three compiled engines:
 
 * :func:`radau_start` (fresh ``f``, Jacobian and, if asked, scipy's ``select_initial_step``
-  of order 3: :func:`initial_step`), :func:`radau_step` (one step, attempted until accepted
+  of order 3: :func:`initial_step`), :func:`radau_resume` (fresh ``f`` only: the multirate
+  agent continued into a new window), :func:`radau_step` (one step, attempted until accepted
   or failed) and the collocation driver :func:`_collocation` (simplified Newton in the
   eigenbasis of the Radau matrix: one real and one complex linear system per iteration,
   scipy's convergence-rate test and ``NEWTON_MAXITER = 6``);
@@ -42,9 +43,10 @@ engine-specific parts sit behind one runtime dispatch on its ``kind``:
 ``nfev``, ``njev``, ``nlu``, ``n_newton_fail``, ``n_rej_barrier``, ``n_rej_error``) is the
 leading slots of both the run table and the per-agent table (:mod:`.compiled.slots`), so
 ``st``/``ist`` is a run's table or one agent's row.  Scratch lives in one tuple
-(:func:`workspace`).  Inside the step the tuples are unpacked once: numba copies and
-reference-counts every array a call passes, so the step hands each evaluation only the arrays
-it needs (:func:`_evaluate`), never the whole tuple.
+(:func:`workspace`).  Inside the step every array is *borrowed* (:func:`borrow`: the
+caller's data without its reference count): numba increments and decrements the count of
+every array a call passes, unpacks or slices, atomically, and on a 4-unknown agent those
+atomics were over half the step's time.
 
 Two rules keep the multirate engine's behaviour (``KIND_AGENT`` only): a trial end state's
 evaluation is counted when made (the shared-step engines count it on acceptance, as
@@ -94,6 +96,7 @@ __all__ = [
     "workspace",
     "evaluate",
     "radau_start",
+    "radau_resume",
     "radau_step",
     "dense_output",
     "assemble_dense_jacobian",
@@ -761,6 +764,12 @@ def initial_step(sys, ws, t, t_end, y, f, rtol, atol, ist):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _newton_tol(rtol):
+    """scipy's Newton tolerance ``max(10 eps / rtol, min(0.03, rtol^0.5))``."""
+    return max(10.0 * _EPS / rtol, min(0.03, rtol**0.5))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def radau_start(sys, ws, t, t_end, y, f, rtol, atol, st, ist, new_h):
     """A fresh solver at ``(t, y)``: ``f`` and the Jacobian (terms into the current table),
     no LU, no collocation polynomial; with ``new_h`` scipy's initial step and no step
@@ -774,10 +783,30 @@ def radau_start(sys, ws, t, t_end, y, f, rtol, atol, st, ist, new_h):
         st[S_H_ABS] = initial_step(sys, ws, t, t_end, y, f, rtol, atol, ist)
         st[S_H_ABS_OLD] = math.nan
         st[S_RADAU_ERR_OLD] = math.nan
-    st[S_NEWTON_TOL] = max(10.0 * _EPS / rtol, min(0.03, rtol**0.5))
+    st[S_NEWTON_TOL] = _newton_tol(rtol)
     ist[I_CURRENT_JAC] = 1
     ist[I_LU_VALID] = 0
     ist[I_SOL_VALID] = 0
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def radau_resume(sys, t, y, f, rtol, st, ist):
+    """Continue a solver at ``(t, y)`` whose right-hand side changed there (the multirate
+    agent at a new window: the same state, a new neighbour input): ``f`` afresh (terms into
+    the current table); the Jacobian in the storage of ``sys``, the step history in ``st``
+    and the last step's collocation polynomial (``y_old``, ``Z``, ``st[S_T_OLD]``: Newton's
+    starting point) are the caller's, kept from before.  The Jacobian counts as not current
+    (a Newton failure re-evaluates it); no LU.  Returns ``False`` if ``y`` is outside the
+    domain."""
+    ok = evaluate(sys, t, y, f, False, SLOT_CURRENT)
+    ist[I_NFEV] += 1
+    if not ok:
+        return False
+    st[S_NEWTON_TOL] = _newton_tol(rtol)
+    ist[I_CURRENT_JAC] = 0
+    ist[I_LU_VALID] = 0
+    ist[I_SOL_VALID] = 1
     return True
 
 

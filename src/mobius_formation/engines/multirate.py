@@ -208,11 +208,13 @@ def integrate_multirate(
     Y = y.reshape(n, 4).copy()
     MODE, BR = mode.copy(), branch.copy()
     HIST = np.full((n, 3), np.nan)
+    WARM = np.full((n, multirate_kernels.NWARM), np.nan)  # no integrator to continue yet
     c_end = tm[TM_COS] + 1j * tm[TM_SIN]
     gd = np.empty(n)
     multirate_kernels.gamma_rates(f, MODE, tm, gd)
     # work arrays of a sweep
     Yn, MODEn, BRn, HISTn = np.empty((n, 4)), np.empty(n, bool), np.empty(n), np.empty((n, 3))
+    WARMn = np.empty_like(WARM)
     GD = np.empty(n)
     CR, CI = np.empty((n, M)), np.empty((n, M))
     dst = np.empty((n, len(sl.AGENT_FLOAT_SLOTS)))
@@ -267,6 +269,7 @@ def integrate_multirate(
                 MODE,
                 BR,
                 HIST,
+                WARM,
                 np.ascontiguousarray(S.real),
                 np.ascontiguousarray(S.imag),
                 redo,
@@ -284,6 +287,7 @@ def integrate_multirate(
                 MODEn,
                 BRn,
                 HISTn,
+                WARMn,
                 GD,
                 CR,
                 CI,
@@ -359,6 +363,7 @@ def integrate_multirate(
         MODE, MODEn = MODEn, MODE
         BR, BRn = BRn, BR
         HIST, HISTn = HISTn, HIST
+        WARM, WARMn = WARMn, WARM
         gd = GD.copy()
         c_end = C[:, -1].copy()
         C_prev, H_prev = C, Hw
