@@ -115,8 +115,10 @@ def test_paper_sync_matches_radau_numba(sync_runs, plane):
     assert abs(da.min_log10_D_ratio - db.min_log10_D_ratio) < 5e-5
     assert da.min_D_agent == db.min_D_agent == 4
     assert abs(da.min_D_time - db.min_D_time) < 0.2  # measured 0.03 s
-    # fence clearance 2.9e-8 m: measured relative difference 9e-7
-    assert da.min_fence_clearance_m == pytest.approx(db.min_fence_clearance_m, rel=1e-5)
+    # fence clearance 2.9e-8 m, a minimum over accepted steps like the closest approach:
+    # measured relative difference 9e-7 with Jacobi sweeps, 6.0e-5 with Gauss-Seidel ones
+    # (1.8e-12 m, where the positions agree to 1e-8 m)
+    assert da.min_fence_clearance_m == pytest.approx(db.min_fence_clearance_m, rel=2e-4)
     assert da.max_speed_error_ratio == pytest.approx(db.max_speed_error_ratio, rel=1e-9)
     assert da.lyapunov_nonincreasing and db.lyapunov_nonincreasing
     assert abs(da.V_final - db.V_final) < 1e-8  # measured 1.4e-9
@@ -152,6 +154,45 @@ def test_ring_40_matches_chart_numba(seed):
     # the first-window state error above carried into the approach
     assert abs(a.diagnostics.min_log10_D_ratio - b.diagnostics.min_log10_D_ratio) < 1e-3
     assert a.engine["n_windows"] > 1 and a.engine["n_sweeps"] >= a.engine["n_windows"]
+
+
+@pytest.mark.parametrize(
+    ("graph", "colours"), [(ring(8), 2), (ring(40), 2), (ring(7), 3), (complete(5), 5)]
+)
+def test_greedy_colouring_separates_neighbours(graph, colours):
+    """No agent shares its colour with a neighbour (the graph's edges are the oracle); an
+    even ring takes 2 colours, an odd one 3, the complete graph one per agent."""
+    indptr = np.asarray(graph.indptr, dtype=np.int64)
+    indices = np.asarray(graph.indices, dtype=np.int64)
+    colour = multirate_kernels.greedy_colouring(indptr, indices)
+    rows = np.repeat(np.arange(graph.n), np.diff(indptr))
+    assert np.all(colour[rows] != colour[indices])
+    assert colour.min() == 0 and colour.max() + 1 == colours
+
+
+def test_gauss_seidel_and_jacobi_sweeps_agree():
+    """The two sweep orders converge to the same waveforms (both close to the tight
+    chart-numba reference); Gauss-Seidel needs fewer agent steps."""
+    base = load_scenario("paper-sync")
+    init = random_feasible_state(
+        base.geometry, base.gains, 40, seed=1, error_fraction=0.05, speed_fraction=0.05
+    )
+    p = Problem(
+        base.geometry, ring(40), base.gains, init, pattern=base.pattern, t_final=20.0,
+        samples=11, name="ring-40",
+    )  # fmt: skip
+    ts = np.linspace(0.0, 20.0, 11)
+    y0 = _y0(p)
+    gs = integrate_multirate(p.law, "original", y0, ts, rtol=1e-8, atol=1e-11)
+    jac = integrate_multirate(p.law, "original", y0, ts, rtol=1e-8, atol=1e-11, gauss_seidel=False)
+    ref = integrate_chart_numba(p.law, "original", y0, ts, **TIGHT)
+    assert gs.status == jac.status == ref.status == "success"
+    # measured: Gauss-Seidel 4.2e-9, Jacobi 6.2e-9 from the reference, 8.5e-9 apart;
+    # agent steps over all sweeps 15,954 vs 22,638
+    assert _state_diff(gs.ys, ref.ys, 40) < 5e-8
+    assert _state_diff(jac.ys, ref.ys, 40) < 5e-8
+    assert _state_diff(gs.ys, jac.ys, 40) < 5e-8
+    assert gs.info["agent_steps_all_sweeps"] < 0.9 * jac.info["agent_steps_all_sweeps"]
 
 
 def test_paper_balancing_chart_switches_match_chart_numba(balancing_runs):

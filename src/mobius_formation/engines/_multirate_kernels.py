@@ -66,7 +66,15 @@ from .compiled.slots import (
     S_T_OLD,
 )
 
-__all__ = ["window_sweep", "gamma_rates", "barycentric", "cheb_nodes", "SWM", "NWARM"]
+__all__ = [
+    "window_sweep",
+    "gamma_rates",
+    "greedy_colouring",
+    "barycentric",
+    "cheb_nodes",
+    "SWM",
+    "NWARM",
+]
 #: switches kept per agent and window (more are counted, not logged)
 SWM = 8
 #: an agent's integrator carried from window to window (rows of ``WARM``): the last step's
@@ -85,6 +93,25 @@ def cheb_nodes(m: int) -> tuple[np.ndarray, np.ndarray]:
     w[0] *= 0.5
     w[-1] *= 0.5
     return x, w
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def greedy_colouring(indptr, indices):
+    """Colour of every agent (0, 1, ...): the smallest not taken by its neighbours
+    (``indices[indptr[k]:indptr[k + 1]]``) of lower index -- 2 colours on an even ring."""
+    n = indptr.shape[0] - 1
+    colour = np.full(n, -1, dtype=np.int64)
+    taken = np.full(n + 1, -1, dtype=np.int64)
+    for k in range(n):
+        for p in range(indptr[k], indptr[k + 1]):
+            c = colour[indices[p]]
+            if c >= 0:
+                taken[c] = k
+        c = 0
+        while taken[c] == k:
+            c += 1
+        colour[k] = c
+    return colour
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -107,6 +107,7 @@ def integrate_multirate(
     max_iter: int = 8,
     predictor_order: int = 4,
     blocks: int | None = None,
+    gauss_seidel: bool = True,
 ) -> EngineRun:
     """Integrate with per-agent step sizes by waveform relaxation (see the module docstring).
 
@@ -133,6 +134,11 @@ def integrate_multirate(
     blocks : int or None
         Agents are integrated in this many blocks spread over the cores (``None``: up to
         ``16 x`` the numba thread count).
+
+    gauss_seidel : bool
+        Sweep the agents colour by colour (a greedy colouring of the graph), each colour
+        with the waveforms the earlier colours computed in the same sweep; ``False``: all
+        agents at once with the previous sweep's waveforms (Jacobi).
 
     Returns
     -------
@@ -221,6 +227,14 @@ def integrate_multirate(
     ist_a = np.zeros((n, len(sl.AGENT_INT_SLOTS)), dtype=np.int64)
     SW = np.empty((n, multirate_kernels.SWM, 3))
 
+    # the agents of a sweep, in order: one group (Jacobi) or one per colour of a greedy
+    # colouring of the graph (Gauss-Seidel: a colour's agents see the earlier colours' new
+    # waveforms in the same sweep)
+    if gauss_seidel:
+        colour = multirate_kernels.greedy_colouring(indptr, indices)
+        groups = [colour == c for c in range(int(colour.max()) + 1 if n else 0)]
+    else:
+        groups = [np.ones(n, bool)]
     taylor = _end_derivative_rows(xn, bw, predictor_order)
     tail = _chebyshev_tail_rows(xn)
     gain = abs(law.gains.K) / law.geometry.sigma**2 * max(int(deg.max()) if n else 1, 1)
@@ -254,64 +268,72 @@ def integrate_multirate(
             C = c_end[:, None] * np.exp(1j * gd[:, None] * (xn[None, :] * Hw))
         else:  # Taylor extrapolation of the last window's interpolant
             C = _extrapolate(C_prev, taylor, xn * (Hw / H_prev))
-        redo = np.ones(n, bool)
         j0 = int(np.searchsorted(ts, t0, side="right"))
+        dirty = np.ones(n, bool)  # integrated with an input that has moved since
         converged = False
         halt = None
         for _sweep in range(max_iter):
-            S = adj @ C
-            multirate_kernels.window_sweep(
-                t0,
-                t1,
-                xn,
-                bw,
-                Y,
-                MODE,
-                BR,
-                HIST,
-                WARM,
-                np.ascontiguousarray(S.real),
-                np.ascontiguousarray(S.imag),
-                redo,
-                par,
-                deg,
-                rtol,
-                atol,
-                resolution_floor,
-                enter,
-                leave,
-                CHART_LOG_FLOOR,
-                ts,
-                j0,
-                Yn,
-                MODEn,
-                BRn,
-                HISTn,
-                WARMn,
-                GD,
-                CR,
-                CI,
-                ys,
-                smode,
-                sbranch,
-                dst,
-                ist_a,
-                SW,
-                blocks,
-            )
+            for group in groups:
+                redo = dirty & group
+                if not redo.any():
+                    continue
+                S = adj @ C
+                multirate_kernels.window_sweep(
+                    t0,
+                    t1,
+                    xn,
+                    bw,
+                    Y,
+                    MODE,
+                    BR,
+                    HIST,
+                    WARM,
+                    np.ascontiguousarray(S.real),
+                    np.ascontiguousarray(S.imag),
+                    redo,
+                    par,
+                    deg,
+                    rtol,
+                    atol,
+                    resolution_floor,
+                    enter,
+                    leave,
+                    CHART_LOG_FLOOR,
+                    ts,
+                    j0,
+                    Yn,
+                    MODEn,
+                    BRn,
+                    HISTn,
+                    WARMn,
+                    GD,
+                    CR,
+                    CI,
+                    ys,
+                    smode,
+                    sbranch,
+                    dst,
+                    ist_a,
+                    SW,
+                    blocks,
+                )
+                work += ist_a[redo].sum(axis=0)
+                codes = ist_a[:, 0]
+                if np.any((codes != 0) & redo):
+                    halt = codes
+                    break
+                Cn = CR[redo] + 1j * CI[redo]
+                moved = np.zeros(n, bool)
+                moved[redo] = np.abs(Cn - C[redo]).max(axis=1) > tol_c
+                C[redo] = Cn
+                dirty &= ~redo
+                dirty |= (adj @ moved.astype(float)) > 0
             n_sweeps += 1
-            work += ist_a[redo].sum(axis=0)
-            codes = ist_a[:, 0]
-            if np.any((codes != 0) & redo):
-                halt = codes
+            if halt is not None:
                 break
-            Cn = CR + 1j * CI
-            change = np.abs(Cn - C).max(axis=1)
-            C = Cn
-            if change.max() <= tol_c:
+            if not dirty.any():
                 converged = True
                 break
-            redo = (adj @ (change > tol_c).astype(float)) > 0
         interp_err = math.nan
         if converged:
             # the relaxation is consistent at the nodes; is the input between them resolved?
