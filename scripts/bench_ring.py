@@ -1,12 +1,14 @@
 """Ring scaling of the compiled engines (issue 10 target: ring of 10,000, T = 100, <= 20 s).
 
 ``python scripts/bench_ring.py [--sizes 1000,3000,10000] [--engines auto,chart-numba,...]
-[--rtol R] [--cap S] [--profile]``: one line per (size, engine) with status, wall time, t
-reached, steps, RHS evaluations, windows/sweeps (multirate), the hand-over, the time per
-step per agent, and the machine's load average (``os.getloadavg``) when the run ended -- on a
-shared machine compare engines of the same run only.  ``--profile`` prints the cProfile
-top entries (cumulative) of each run: the Python side of the drivers, with every compiled
-kernel call counted as one entry (its share is the kernel's share).
+[--rtol R] [--cap S] [--profile]``: one line per (size, engine) with status, wall time, the
+process's CPU time (all threads; on a loaded machine a steadier measure of the work than
+the wall time), t reached, steps, RHS evaluations, windows/sweeps (multirate), the
+hand-over, the time per step per agent, and the machine's load average
+(``os.getloadavg``) when the run ended -- on a shared machine compare engines of the same
+run only.  ``--profile`` prints the cProfile top entries (cumulative) of each run: the
+Python side of the drivers, with every compiled kernel call counted as one entry (its share
+is the kernel's share).
 """
 
 from __future__ import annotations
@@ -26,12 +28,14 @@ def _opt(argv, flag, default):
     return argv[argv.index(flag) + 1] if flag in argv else default
 
 
-def describe(r, wall: float) -> str:
-    """One line: status, wall, t reached, steps, nfev, multirate windows/sweeps, hand-over."""
+def describe(r, wall: float, cpu: float = float("nan")) -> str:
+    """One line: status, wall, CPU time of the process (all threads), t reached, steps, nfev,
+    multirate windows/sweeps, hand-over."""
     d, e = r.diagnostics, r.engine
     tr = r.stop_time if r.stop_time is not None else float(r.t[-1])
     parts = [
         f"{wall:7.2f} s",
+        f"cpu {cpu:7.2f} s",
         f"{r.status:20s}",
         f"t = {tr:6.1f}",
         f"steps {d.n_steps}",
@@ -80,6 +84,7 @@ def main(argv: list[str]) -> None:
         p = CASES[f"ring-{n}"]() if f"ring-{n}" in CASES else _ring(n)()
         for e in engines:
             pr = cProfile.Profile() if prof else None
+            c0 = time.process_time()
             t0 = time.perf_counter()
             if pr:
                 pr.enable()
@@ -87,7 +92,8 @@ def main(argv: list[str]) -> None:
             if pr:
                 pr.disable()
             w = time.perf_counter() - t0
-            print(f"  N = {n:6d} {e:12s} {describe(r, w)}", flush=True)
+            c = time.process_time() - c0
+            print(f"  N = {n:6d} {e:12s} {describe(r, w, c)}", flush=True)
             if pr:
                 s = io.StringIO()
                 pstats.Stats(pr, stream=s).sort_stats("tottime").print_stats(18)
