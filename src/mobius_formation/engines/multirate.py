@@ -17,9 +17,12 @@ How.  The closed loop couples agent ``k`` to the others only through
    the mixed ordinary/chart state of :mod:`.chart_numba`, scipy's barrier-safe Radau IIA step
    on 4 unknowns, its own step size and chart switches), with ``S_k(t)`` interpolated from
    its neighbours' node values; each agent returns its own node values;
-3. repeat the sweep with the new node values (Jacobi waveform relaxation) until no node value
-   changes by more than ``tol_c``; agents none of whose neighbours changed by more than
-   ``tol_c`` are not integrated again.  ``tol_c = wr_tol / min(1, max(g H, 0.01))`` with
+3. repeat the sweep with the new node values until no node value changes by more than
+   ``tol_c``: Gauss-Seidel waveform relaxation, colour by colour of a greedy colouring of
+   the graph (each colour integrated with the node values the earlier colours computed in
+   the same sweep; ``gauss_seidel=False``: Jacobi, every agent with the previous sweep's);
+   an agent is integrated again only when a neighbour's node values moved by more than
+   ``tol_c`` since its last integration.  ``tol_c = wr_tol / min(1, max(g H, 0.01))`` with
    ``g = |K|/sigma^2 max_k deg k`` (an input error ``d`` moves an agent's state by about
    ``g H d`` over the window), so ``wr_tol`` is a state-level tolerance; then check that
    the input is resolved *between* the nodes too: the last two Chebyshev coefficients of
