@@ -6,7 +6,8 @@ barrier rules of :class:`mobius_formation.engines.radau.BarrierRadau`, transcrib
 once and used by the three compiled engines:
 
 * :func:`radau_start` (fresh ``f``, Jacobian and, if asked, scipy's ``select_initial_step``
-  of order 3: :func:`initial_step`), :func:`radau_step` (one step, attempted until accepted
+  of order 3: :func:`initial_step`), :func:`radau_resume` (fresh ``f`` only: the multirate
+  agent continued into a new window), :func:`radau_step` (one step, attempted until accepted
   or failed) and the collocation driver :func:`_collocation` (simplified Newton in the
   eigenbasis of the Radau matrix: one real and one complex linear system per iteration,
   scipy's convergence-rate test and ``NEWTON_MAXITER = 6``);
@@ -42,9 +43,10 @@ engine-specific parts sit behind one runtime dispatch on its ``kind``:
 ``nfev``, ``njev``, ``nlu``, ``n_newton_fail``, ``n_rej_barrier``, ``n_rej_error``) is the
 leading slots of both the run table and the per-agent table (:mod:`.compiled.slots`), so
 ``st``/``ist`` is a run's table or one agent's row.  Scratch lives in one tuple
-(:func:`workspace`).  Inside the step the tuples are unpacked once: numba copies and
-reference-counts every array a call passes, so the step hands each evaluation only the arrays
-it needs (:func:`_evaluate`), never the whole tuple.
+(:func:`workspace`).  Inside the step every array is *borrowed* (:func:`borrow`: the
+caller's data without its reference count): numba increments and decrements the count of
+every array a call passes, unpacks or slices, atomically, and on a 4-unknown agent those
+atomics were over half the step's time.
 
 Two rules keep the multirate engine's behaviour (``KIND_AGENT`` only): a trial end state's
 evaluation is counted when made (the shared-step engines count it on acceptance, as
@@ -59,6 +61,8 @@ import math
 
 import numpy as np
 from numba import njit
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 from . import _kernels as systems
 from ._kernels import LINEAR_BAND, LINEAR_DENSE, LINEAR_SCHUR
@@ -92,6 +96,7 @@ __all__ = [
     "workspace",
     "evaluate",
     "radau_start",
+    "radau_resume",
     "radau_step",
     "dense_output",
     "assemble_dense_jacobian",
@@ -134,6 +139,33 @@ _NEWTON_MAXITER = 6
 _MIN_FACTOR = 0.2
 _MAX_FACTOR = 10.0
 _EPS = float(np.finfo(float).eps)
+
+
+def _borrow_value(context, builder, ty, val):
+    if isinstance(ty, types.Array):
+        a = context.make_array(ty)(context, builder, value=val)
+        a.meminfo = cgutils.get_null_value(a.meminfo.type)
+        return a._getvalue()
+    if isinstance(ty, types.BaseTuple):
+        items = [
+            _borrow_value(context, builder, t, builder.extract_value(val, i))
+            for i, t in enumerate(ty)
+        ]
+        return context.make_tuple(builder, ty, items)
+    return val
+
+
+@intrinsic
+def borrow(typingctx, x):
+    """``x`` (an array or a tuple of arrays, nested) without its memory-manager handle: the
+    same data, shape and strides, not reference-counted (no atomic increments and decrements
+    when it is passed, unpacked or sliced).  The caller must keep the original alive while
+    the borrowed value is used (an argument of the calling function is)."""
+
+    def codegen(context, builder, sig, args):
+        return _borrow_value(context, builder, sig.args[0], args[0])
+
+    return x(x), codegen
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -732,6 +764,12 @@ def initial_step(sys, ws, t, t_end, y, f, rtol, atol, ist):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _newton_tol(rtol):
+    """scipy's Newton tolerance ``max(10 eps / rtol, min(0.03, rtol^0.5))``."""
+    return max(10.0 * _EPS / rtol, min(0.03, rtol**0.5))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def radau_start(sys, ws, t, t_end, y, f, rtol, atol, st, ist, new_h):
     """A fresh solver at ``(t, y)``: ``f`` and the Jacobian (terms into the current table),
     no LU, no collocation polynomial; with ``new_h`` scipy's initial step and no step
@@ -745,10 +783,30 @@ def radau_start(sys, ws, t, t_end, y, f, rtol, atol, st, ist, new_h):
         st[S_H_ABS] = initial_step(sys, ws, t, t_end, y, f, rtol, atol, ist)
         st[S_H_ABS_OLD] = math.nan
         st[S_RADAU_ERR_OLD] = math.nan
-    st[S_NEWTON_TOL] = max(10.0 * _EPS / rtol, min(0.03, rtol**0.5))
+    st[S_NEWTON_TOL] = _newton_tol(rtol)
     ist[I_CURRENT_JAC] = 1
     ist[I_LU_VALID] = 0
     ist[I_SOL_VALID] = 0
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def radau_resume(sys, t, y, f, rtol, st, ist):
+    """Continue a solver at ``(t, y)`` whose right-hand side changed there (the multirate
+    agent at a new window: the same state, a new neighbour input): ``f`` afresh (terms into
+    the current table); the Jacobian in the storage of ``sys``, the step history in ``st``
+    and the last step's collocation polynomial (``y_old``, ``Z``, ``st[S_T_OLD]``: Newton's
+    starting point) are the caller's, kept from before.  The Jacobian counts as not current
+    (a Newton failure re-evaluates it); no LU.  Returns ``False`` if ``y`` is outside the
+    domain."""
+    ok = evaluate(sys, t, y, f, False, SLOT_CURRENT)
+    ist[I_NFEV] += 1
+    if not ok:
+        return False
+    st[S_NEWTON_TOL] = _newton_tol(rtol)
+    ist[I_CURRENT_JAC] = 0
+    ist[I_LU_VALID] = 0
+    ist[I_SOL_VALID] = 1
     return True
 
 
@@ -779,6 +837,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
     (bool, float)
         Accepted and the new time, or ``(False, t)`` when the step size underflowed.
     """
+    sys, ws, y, f, y_old, Z, st, ist = borrow((sys, ws, y, f, y_old, Z, st, ist))
     (
         kind,
         linear,
