@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from mobius_formation import load_scenario
+from mobius_formation.compiled import model
+from mobius_formation.compiled.params import pack_params
 from mobius_formation.dynamics import jac_transformed, margins_transformed, rhs_transformed
 from mobius_formation.engines import _kernels as systems
 from mobius_formation.engines import _radau_step as step
-from mobius_formation.engines.compiled import model
 from mobius_formation.engines.compiled import slots as sl
-from mobius_formation.engines.compiled.params import pack_params
 from mobius_formation.engines.radau import BarrierRadau
 from mobius_formation.planes import to_transformed
 

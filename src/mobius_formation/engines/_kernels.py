@@ -11,11 +11,11 @@ disk), physical controls and the shared-step diagnostics.
 
 Everything here works in the *normalised frame* with the agent-major layout of
 :mod:`mobius_formation.dynamics` (``[x, y, v, theta]`` or ``[Re rho, Im rho, s, gamma]`` per
-agent); each formula is the one of :mod:`.compiled.model` and agrees with the numpy
+agent); each formula is the one of :mod:`..compiled.model` and agrees with the numpy
 reference (:func:`~mobius_formation.dynamics.rhs_original`,
 :func:`~mobius_formation.dynamics.jac_original`, ...) to rounding.
 
-Parameters of a scenario travel as one float64 vector ``par`` (:mod:`.compiled.params`); the
+Parameters of a scenario travel as one float64 vector ``par`` (:mod:`..compiled.params`); the
 graph as CSR neighbour lists ``indptr, indices`` (unit weights, so
 ``(L c)_k = deg_k c_k - sum_{j in N(k)} c_j``); the run's state in ``st``/``ist``
 (:mod:`.compiled.slots`).
@@ -35,9 +35,9 @@ import math
 import numpy as np
 from numba import njit
 
-from .compiled import model
-from .compiled.model import TM_COS, TM_SIN
-from .compiled.params import (
+from ..compiled import model
+from ..compiled.model import TM_COS, TM_SIN
+from ..compiled.params import (
     P_ALPHA,
     P_CENTER_X,
     P_CENTER_Y,
@@ -354,7 +354,7 @@ def record_observation(t, margin, margin_slot, kmin, spr, cmin, cagent, V, rtol,
     kept in ``st[margin_slot]`` (``S_MIN_D`` or ``S_MIN_LOG_D``) with its time and agent
     ``kmin``; the largest speed ratio ``spr``; the smallest geofence clearance ``cmin`` [m] and
     its agent; and ``V``'s monotonicity: the first observation sets ``V0`` and the tolerance
-    (:func:`.compiled.model.v_tolerance` of ``rtol``), every later one counts a step and
+    (:func:`..compiled.model.v_tolerance` of ``rtol``), every later one counts a step and
     flags an increase above the tolerance."""
     if margin < st[margin_slot]:
         st[margin_slot] = margin

@@ -31,11 +31,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from . import _chart_kernels as chart
-from . import _radau_step as step
-from ._kernels import LINEAR_BLOCK, barycentric
-from .compiled import model
-from .compiled.model import (
+from ..compiled import model
+from ..compiled.model import (
     NT,
     TM_C,
     TM_COS,
@@ -46,7 +43,10 @@ from .compiled.model import (
     TM_SIN,
     TM_SPEED_ERR,
 )
-from .compiled.params import P_DELTA_S
+from ..compiled.params import P_DELTA_S
+from . import _chart_kernels as chart
+from . import _radau_step as step
+from ._kernels import LINEAR_BLOCK, barycentric
 from .compiled.slots import (
     A_MAX_SPR,
     A_MIN_CLR,

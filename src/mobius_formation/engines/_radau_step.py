@@ -64,10 +64,10 @@ from numba import njit
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
+from ..compiled.params import P_PLANE
 from . import _kernels as systems
 from ._kernels import LINEAR_BAND, LINEAR_DENSE, LINEAR_SCHUR
 from .compiled.linalg import lu4, lu_band, lu_dense, solve4, solve_band, solve_dense
-from .compiled.params import P_PLANE
 from .compiled.slots import (
     I_CURRENT_JAC,
     I_LU_VALID,
@@ -531,7 +531,7 @@ def system(
     deg : int
         Agent kind: its degree.
     par, indptr, indices
-        Scenario (:func:`.compiled.params.pack_params`), CSR neighbour lists.
+        Scenario (:func:`..compiled.params.pack_params`), CSR neighbour lists.
     mode, branch : ndarray (N,) bool, float
         Chart modes and branches (chart kind; the agent kind: its own, shape (1,)).
     terms, terms_end, terms_scratch : ndarray
@@ -552,7 +552,7 @@ def system(
         Agent kind: window nodes (fractions of ``H``), barycentric weights, neighbour input
         (real, imaginary part) at the nodes.
     wk2 : ndarray (3, 20)
-        Agent kind: scratch of :func:`.compiled.model.mixed_block`.
+        Agent kind: scratch of :func:`..compiled.model.mixed_block`.
     """
     LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb = lu
     return (

@@ -61,6 +61,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..chart import ChartModes
+from ..compiled.model import NT, TM_COS, TM_SIN
 from ..control import ControlLaw
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
 from . import _chart_kernels as chart_kernels
@@ -73,7 +74,6 @@ from .chart_numba import (
     pack_chart_params,
 )
 from .compiled import slots as sl
-from .compiled.model import NT, TM_COS, TM_SIN
 
 __all__ = ["integrate_multirate", "warm_up"]
 
