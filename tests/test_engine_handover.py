@@ -34,9 +34,10 @@ def test_thresholds_are_consistent():
         ("complete-12", 12, "chart-numba", False, None),
         ("ring-24", 24, "chart-numba", False, None),
         ("circulant-40", 40, "chart-numba", False, None),
-        ("ring-1000", 1000, "chart-numba", False, None),
-        ("ring-3000", 3000, "chart-numba", True, "multirate"),
-        ("ring-10000", 10000, "radau-numba", False, "multirate"),
+        ("600 agents", 600, "chart-numba", False, None),
+        ("601 agents", 601, "multirate", False, None),
+        ("ring-1000", 1000, "multirate", False, None),
+        ("ring-10000", 10000, "multirate", False, None),
     ],
 )
 def test_auto_rule(case, n, first, closed, then):
@@ -55,6 +56,19 @@ def test_retuned_threshold_sends_large_swarms_to_multirate(monkeypatch):
     assert plan_run(AUTO, 4999).first == "chart-numba"
     plan = plan_run(AUTO, 5000)
     assert plan.first == "multirate" and plan.then is None and not plan.first_options
+
+
+@pytest.mark.parametrize(
+    "n, first, closed", [(3000, "chart-numba", True), (10000, "radau-numba", False)]
+)
+def test_two_leg_plan_without_a_multirate_threshold(monkeypatch, n, first, closed):
+    from mobius_formation.engines import handover
+
+    monkeypatch.setattr(handover, "AUTO_MULTIRATE_MIN_AGENTS", None)
+    plan = plan_run(AUTO, n)
+    assert plan.first == first and plan.then == "multirate"
+    assert (plan.first_options.get("enter") == CHARTS_CLOSED) == closed
+    assert plan.first_floor == CHART_HANDOFF
 
 
 def test_auto_without_barrier_charts_never_opens_one():

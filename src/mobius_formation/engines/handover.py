@@ -15,20 +15,22 @@ one with per-agent barrier charts, continues from the last accepted state
   the exact Newton (4x4 blocks plus the Schur complement of the graph coupling at every size,
   so an agent deep in its chart keeps its ``O(1/gap)`` coupling and its own ``1/gap`` scale
   is eliminated first), barrier charts open, no hand-over.  Measured fastest
-  (``python -m bench panel``, after the Schur Newton) on paper-sync, paper-balancing,
-  complete-12, circulant-40, ring-24 (4.4x faster than the former closed-charts-then-multirate
-  rule) and ring-1000 (1.3x).
-* larger ``N``: ``chart-numba`` with its charts *closed* while the swarm stays away from its
-  barrier and, the moment an agent's margin falls below ``CHART_HANDOFF``, ``multirate``
-  (per-agent steps and charts): in a large swarm the shared step would make every agent take
-  the near-barrier agent's steps.
-* ``N >= AUTO_RADAU_FIRST_MIN_AGENTS``: the same two legs with ``radau-numba`` (original
-  plane, block Newton) as the first: on the 10,000-agent ring it progressed 1.2-1.6x faster
-  than ``chart-numba`` with closed charts in the panel (capped runs); at 1,000 agents a tie.
-* ``N >= AUTO_MULTIRATE_MIN_AGENTS`` (if set): ``multirate`` from the start.  Unset (``None``)
-  since the panel: on rings of 1,000 and 10,000 agents the shared first leg followed by
-  ``multirate`` was as fast or faster than ``multirate`` throughout (the first leg is cheap
-  while no agent is near its barrier yet).
+  (``python -m bench panel``) on paper-sync, paper-balancing, complete-12, circulant-40 and
+  ring-24.
+* ``N >= AUTO_MULTIRATE_MIN_AGENTS``: ``multirate`` from the start (per-agent steps and
+  charts, Gauss-Seidel waveform relaxation): in a large swarm the shared step makes every
+  agent take the near-barrier agent's steps.  Since the multirate window kept its
+  integrators across windows and sweeps by graph colour (``scripts/bench_ring.py``, rings,
+  idle, ``bench/RESULTS.md``): at the default rtol a tie with ``chart-numba`` at 500 agents
+  (1.56 s vs 1.80 s), 1.7x faster at 700 and 1.6x at 1,000; at 10,000 a tie with the two legs
+  below (28.8 s vs 29.5 s at rtol 1e-8).  Measured on rings only: no denser large graph is
+  in the panel.
+* in between (no ``N`` with today's thresholds), and for any ``N`` above
+  ``AUTO_SHARED_STEP_MAX_AGENTS`` when ``AUTO_MULTIRATE_MIN_AGENTS`` is ``None``: a shared
+  first leg with barrier charts closed -- ``chart-numba``, or ``radau-numba`` (original
+  plane, block Newton) from ``AUTO_RADAU_FIRST_MIN_AGENTS`` agents -- while the swarm stays
+  away from its barrier, and ``multirate`` from the moment an agent's margin falls below
+  ``CHART_HANDOFF``.
 """
 
 from __future__ import annotations
@@ -56,19 +58,15 @@ __all__ = [
 ]
 
 #: ``auto``: up to this many agents one shared step with the exact Newton (``chart-numba``,
-#: charts open) throughout.  Measured (``scripts/bench_ring.py``, rings, T = 100, default
-#: tolerances, one series on the loaded 2-core machine): fastest at 1,000 agents (10.2 s vs
-#: 25.1 s ``multirate``); at 3,000 a tie with the two legs (73.8 s vs 70.2 s); at 10,000 it
-#: reached t = 43.5 s in the 150 s cap, the two legs finished -- its shared steps grow with
-#: ``N`` (4,212 at 1,000, 6,724 at 3,000: the worst agent of more agents runs closer to its
-#: barrier), so its cost grows faster than ``N``.
-AUTO_SHARED_STEP_MAX_AGENTS = 2000
+#: charts open) throughout (see the module docstring for the measurements).
+AUTO_SHARED_STEP_MAX_AGENTS = 600
 
-#: ``auto``: from this many agents the first leg is ``radau-numba`` (see above).
+#: ``auto``: in a two-leg plan, from this many agents the first leg is ``radau-numba``: on the
+#: 10,000-ring a tie with ``chart-numba`` with closed charts (9.1 s vs 8.8 s first legs).
 AUTO_RADAU_FIRST_MIN_AGENTS = 5000
 
-#: ``auto``: from this many agents ``multirate`` from the start; ``None``: never (see above).
-AUTO_MULTIRATE_MIN_AGENTS: int | None = None
+#: ``auto``: from this many agents ``multirate`` from the start; ``None``: never.
+AUTO_MULTIRATE_MIN_AGENTS: int | None = 601
 
 #: ``chart-numba``'s ``enter`` margin that keeps its charts closed (no margin is below it).
 CHARTS_CLOSED = -1.0
