@@ -47,9 +47,9 @@ def _ordinary_system(law, dense):
     aux = _d(systems.NAUX, n)
     linear = systems.LINEAR_DENSE if dense else systems.LINEAR_BLOCK
     return step.system(
-        step.KIND_ORDINARY, linear, 0, par, indptr, indices, _d(1, dtype=bool), _d(1), aux, aux,
-        _d(systems.NAUX, n), _d(n, model.NJAC), _d(md, md), step.lu_storage(md, md, nb),
-        _d(1), _d(4, 1), _d(3, 20),
+        step.KIND_ORDINARY, linear, 0, (par, indptr, indices), _d(1, dtype=bool), _d(1),
+        step.Terms(aux, aux, _d(systems.NAUX, n)), step.Jacobian(_d(n, model.NJAC), _d(md, md)),
+        step.lu_storage(md, md, nb), step.Window(_d(1), _d(4, 1), _d(3, 20)),
     )  # fmt: skip
 
 
@@ -112,10 +112,11 @@ def test_agent_kind_and_chart_kind_step_the_same_lone_agent():
 
     def make(kind, wtab):
         return step.system(
-            kind, systems.LINEAR_BLOCK, 0, par, no_edges, no_edges[:0].copy(),
-            _d(1, dtype=bool), np.ones(1), _d(model.NT, 1), _d(model.NT, 1), _d(model.NT, 1),
-            _d(1, 16), _d(1, 1), step.lu_storage(1, 1, 1), np.array([0.0, t_end]), wtab,
-            _d(3, 20),
+            kind, systems.LINEAR_BLOCK, 0, (par, no_edges, no_edges[:0].copy()),
+            _d(1, dtype=bool), np.ones(1),
+            step.Terms(_d(model.NT, 1), _d(model.NT, 1), _d(model.NT, 1)),
+            step.Jacobian(_d(1, 16), _d(1, 1)), step.lu_storage(1, 1, 1),
+            step.Window(np.array([0.0, t_end]), wtab, _d(3, 20)),
         )  # fmt: skip
 
     # nodes 0, 1/2, 1 with their barycentric weights; zero neighbour input at each

@@ -203,10 +203,10 @@ def advance_chart(  # noqa: C901
     ns = t_samples.shape[0]
     d1 = np.empty(1)
     sys = step.system(
-        step.KIND_CHART, linear, 0, par, indptr, indices, mode, branch,
-        tm, np.empty((NT, n)), np.empty((NT, n)),  # terms: current, trial end, scratch
-        jb, J, lu,
-        d1, np.empty((4, 1)), np.empty((3, 20)),  # multirate window: unused
+        step.KIND_CHART, linear, 0, scenario, mode, branch,
+        (tm, np.empty((NT, n)), np.empty((NT, n))),  # terms: current, trial end, scratch
+        (jb, J), lu,
+        (d1, np.empty((4, 1)), np.empty((3, 20))),  # multirate window: unused
     )  # fmt: skip
     ws = step.workspace(m)
     if ist[I_STARTED] == 0:

@@ -233,24 +233,11 @@ def _agent_window(
         wtab[2, i] = SNR[k, i]
         wtab[3, i] = SNI[k, i]
     sys = step.system(
-        step.KIND_AGENT,
-        LINEAR_BLOCK,
-        deg[k],
-        par,
-        dint,
-        dint,
-        mode,
-        branch,
-        tm,
-        tmn,
-        tmt,
-        jb,
-        dJ,
-        (dJ, dint, dJc, dint, lub, pivb, luc, pivcb),
-        win,
-        wtab,
-        wk2,
-    )
+        step.KIND_AGENT, LINEAR_BLOCK, deg[k], (par, dint, dint), mode, branch,
+        (tm, tmn, tmt),  # terms: current, trial end, scratch
+        (jb, dJ), (dJ, dint, dJc, dint, lub, pivb, luc, pivcb),  # Jacobian, LU: 4x4 blocks
+        (win, wtab, wk2),
+    )  # fmt: skip
     st = dst[k]
     it = ist[k]
     for q in range(4):

@@ -71,11 +71,11 @@ def advance_radau(y, st, ist, scenario, tol, t_samples, ys, record, work, dense,
     d1 = np.empty(1)
     linear = LINEAR_DENSE if dense else LINEAR_BLOCK
     sys = step.system(
-        step.KIND_ORDINARY, linear, 0, par, indptr, indices,
+        step.KIND_ORDINARY, linear, 0, scenario,
         np.zeros(1, dtype=np.bool_), d1,  # modes, branches: unused
-        aux, aux, np.empty((shared_step.NAUX, n)),  # terms: current = trial end, scratch
-        jac, J, lu,
-        d1, np.empty((4, 1)), np.empty((3, 20)),  # multirate window: unused
+        (aux, aux, np.empty((shared_step.NAUX, n))),  # terms: current = trial end, scratch
+        (jac, J), lu,
+        (d1, np.empty((4, 1)), np.empty((3, 20))),  # multirate window: unused
     )  # fmt: skip
     ws = step.workspace(m)
     if ist[I_N_OUT] == 0:

@@ -58,6 +58,7 @@ shared-step engines keep scipy's rule (``h_abs_old``: the step proposed).
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
@@ -468,26 +469,32 @@ def _factor_full(h, J, LUr, pivr, LUc, pivc, band):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def factor(
-    kind, linear, indptr, indices, blocks, J, LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb, h
-):
-    """Newton matrices ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J`` factorised as ``linear``
-    says: per 4x4 block (``LINEAR_BLOCK``; the first 16 columns of ``blocks``), dense,
-    banded, or through the graph structure (``LINEAR_SCHUR``, :func:`_schur_factor`)."""
-    if linear == LINEAR_DENSE or linear == LINEAR_BAND:
-        _factor_full(h, J, LUr, pivr, LUc, pivc, linear == LINEAR_BAND)
+def factor(sys, h):
+    """Newton matrices ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J`` of ``sys`` into its
+    ``lu`` storage, factorised as ``problem.linear`` says: per 4x4 block (``LINEAR_BLOCK``;
+    the first 16 columns of ``jac.blocks``), dense, banded, or through the graph structure
+    (``LINEAR_SCHUR``, :func:`_schur_factor`)."""
+    pb, jac, lu = sys.problem, sys.jac, sys.lu
+    if pb.linear == LINEAR_DENSE or pb.linear == LINEAR_BAND:
+        _factor_full(h, jac.J, lu.LUr, lu.pivr, lu.LUc, lu.pivc, pb.linear == LINEAR_BAND)
     else:
-        _factor_blocks(h, blocks, lub, pivb, luc, pivcb)
-        if kind != KIND_ORDINARY and linear == LINEAR_SCHUR:
-            _schur_factor(blocks, J, lub, pivb, LUr, pivr, indptr, indices)
-            _schur_factor(blocks, J, luc, pivcb, LUc, pivc, indptr, indices)
+        _factor_blocks(h, jac.blocks, lu.lub, lu.pivb, lu.luc, lu.pivcb)
+        if pb.kind != KIND_ORDINARY and pb.linear == LINEAR_SCHUR:
+            _schur_factor(
+                jac.blocks, jac.J, lu.lub, lu.pivb, lu.LUr, lu.pivr, pb.indptr, pb.indices
+            )
+            _schur_factor(
+                jac.blocks, jac.J, lu.luc, lu.pivcb, lu.LUc, lu.pivc, pb.indptr, pb.indices
+            )
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _solve(linear, LU, piv, lub, pivb, b, J, indptr, indices):
-    """Solve in place with the factors of :func:`factor` (the real or the complex ones)."""
+def _solve(sys, LU, piv, lub, pivb, b):
+    """Solve in place with the factors of :func:`factor` (the real ones ``lu.LUr, lu.pivr,
+    lu.lub, lu.pivb`` of ``sys`` or the complex ones)."""
+    linear = sys.problem.linear
     if linear == LINEAR_SCHUR:
-        _schur_solve(LU, piv, lub, pivb, b, J, indptr, indices)
+        _schur_solve(LU, piv, lub, pivb, b, sys.jac.J, sys.problem.indptr, sys.problem.indices)
     elif linear == LINEAR_BAND:
         solve_band(LU, piv, (LU.shape[1] - 1) // 3, b)
     elif linear == LINEAR_DENSE:
@@ -499,96 +506,83 @@ def _solve(linear, LU, piv, lub, pivb, b, J, indptr, indices):
 
 # ------------------------------------------------------------------ the system and its scratch
 
+#: What is integrated: ``kind`` (``KIND_...``), ``linear`` (Newton-matrix storage,
+#: ``LINEAR_...`` of :mod:`._kernels`), ``deg`` (agent kind: its degree), the scenario
+#: ``par, indptr, indices`` (:func:`..compiled.params.pack_params`, CSR neighbour lists) and
+#: the chart ``mode, branch`` (N,) bool, float (the agent kind: its own, shape (1,)).
+Problem = namedtuple(
+    "Problem", ["kind", "linear", "deg", "par", "indptr", "indices", "mode", "branch"]
+)
+#: Per-agent term tables ``current``, ``end`` (the trial end state, copied to ``current`` on
+#: acceptance), ``scratch``: the ordinary kind's ``aux`` (NAUX, N) (``end`` is ``current``:
+#: scipy's loop evaluates the trial end state into the current table), the chart and agent
+#: kinds' ``tm`` (NT, N).
+Terms = namedtuple("Terms", ["current", "end", "scratch"])
+#: Jacobian storage: ``blocks`` the per-agent data (the ordinary kind's ``jac`` (N, NJAC), the
+#: others' 4x4 blocks ``jb`` (N, 16); the first 16 columns are the diagonal block,
+#: row-major), ``J`` the full Jacobian (dense, banded) or the Schur data
+#: (:func:`._kernels.mixed_eval`).
+Jacobian = namedtuple("Jacobian", ["blocks", "J"])
+#: Factor storage of the Newton matrices (:func:`lu_storage`), kept between calls.
+Factors = namedtuple("Factors", ["LUr", "pivr", "LUc", "pivc", "lub", "pivb", "luc", "pivcb"])
+#: Agent kind's window: ``span`` (2,) start ``t0`` [s] and length ``H`` [s]; ``wtab`` (4, M)
+#: nodes (fractions of ``H``), barycentric weights, neighbour input (real, imaginary part) at
+#: the nodes; ``wk2`` (3, 20) scratch of :func:`..compiled.model.mixed_block`.
+Window = namedtuple("Window", ["span", "wtab", "wk2"])
+#: The system a step works on (:func:`system`).
+System = namedtuple("System", ["problem", "terms", "jac", "lu", "window"])
+#: Scratch of :func:`radau_step` (:func:`workspace`).
+Workspace = namedtuple(
+    "Workspace",
+    ["yt", "ft", "fn", "yn", "err", "scale", "fr", "fc", "Z0", "Zt", "W", "F", "dW", "ZE"],
+)
+
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def system(
-    kind,
-    linear,
-    deg,
-    par,
-    indptr,
-    indices,
-    mode,
-    branch,
-    terms,
-    terms_end,
-    terms_scratch,
-    blocks,
-    J,
-    lu,
-    window,
-    wtab,
-    wk2,
-):
-    """The one tuple type the step works on (arrays a kind does not use: dummies of size 1).
+def system(kind, linear, deg, scenario, mode, branch, terms, jac, lu, window):
+    """The one :class:`System` type the step works on (arrays a kind does not use: dummies of
+    size 1), from plain tuples or the named groups.
 
     Parameters
     ----------
-    kind : int
-        ``KIND_ORDINARY``, ``KIND_CHART`` or ``KIND_AGENT``.
-    linear : int
-        Newton-matrix storage (``LINEAR_...`` of :mod:`._kernels`).
-    deg : int
-        Agent kind: its degree.
-    par, indptr, indices
-        Scenario (:func:`..compiled.params.pack_params`), CSR neighbour lists.
-    mode, branch : ndarray (N,) bool, float
-        Chart modes and branches (chart kind; the agent kind: its own, shape (1,)).
-    terms, terms_end, terms_scratch : ndarray
-        Per-agent term tables (current, trial end, scratch): the ordinary kind's ``aux``
-        (NAUX, N) (``terms_end`` is ``terms``: scipy's loop evaluates the trial end state
-        into the current table), the chart and agent kinds' ``tm`` (NT, N).
-    blocks : ndarray
-        Per-agent Jacobian data: the ordinary kind's ``jac`` (N, NJAC), the others' 4x4
-        blocks ``jb`` (N, 16); the first 16 columns are the diagonal block, row-major.
-    J : ndarray
-        Full Jacobian (dense, banded) or the Schur data (:func:`._kernels.mixed_eval`).
+    kind, linear, deg : int
+        ``KIND_...``, ``LINEAR_...``, the agent kind's degree (:class:`Problem`).
+    scenario : tuple
+        ``(par, indptr, indices)`` (:class:`..compiled.slots.Scenario`).
+    mode, branch : ndarray
+        Chart modes and branches (:class:`Problem`).
+    terms : tuple
+        ``(current, end, scratch)`` term tables (:class:`Terms`).
+    jac : tuple
+        ``(blocks, J)`` Jacobian storage (:class:`Jacobian`).
     lu : tuple
         Factor storage (:func:`lu_storage`), kept between calls: LU factors are reused while
         the step size is unchanged.
-    window : ndarray (2,)
-        Agent kind: window start ``t0`` [s] and length ``H`` [s].
-    wtab : ndarray (4, M)
-        Agent kind: window nodes (fractions of ``H``), barycentric weights, neighbour input
-        (real, imaginary part) at the nodes.
-    wk2 : ndarray (3, 20)
-        Agent kind: scratch of :func:`..compiled.model.mixed_block`.
+    window : tuple
+        ``(span, wtab, wk2)``: the agent kind's window (:class:`Window`).
     """
+    par, indptr, indices = scenario
+    current, end, scratch = terms
+    blocks, J = jac
     LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb = lu
-    return (
-        np.int64(kind),
-        np.int64(linear),
-        np.int64(deg),
-        par,
-        indptr,
-        indices,
-        mode,
-        branch,
-        terms,
-        terms_end,
-        terms_scratch,
-        blocks,
-        J,
-        LUr,
-        pivr,
-        LUc,
-        pivc,
-        lub,
-        pivb,
-        luc,
-        pivcb,
-        window,
-        wtab,
-        wk2,
+    span, wtab, wk2 = window
+    return System(
+        Problem(
+            np.int64(kind), np.int64(linear), np.int64(deg), par, indptr, indices, mode, branch
+        ),
+        Terms(current, end, scratch),
+        Jacobian(blocks, J),
+        Factors(LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb),
+        Window(span, wtab, wk2),
     )
 
 
-def lu_storage(rows: int, cols: int, blocks: int) -> tuple:
+def lu_storage(rows: int, cols: int, blocks: int) -> Factors:
     """Factor storage of the Newton matrices ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J``:
     ``(LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb)``, the full (dense ``rows x rows``, banded
     ``rows x cols`` or Schur) real and complex LUs with their pivots, then ``blocks`` real and
     complex 4x4 block LUs (size-1 dummies where a storage is not used)."""
-    return (
+    return Factors(
         np.zeros((rows, cols)),
         np.zeros(rows, dtype=np.int64),
         np.zeros((rows, cols), dtype=np.complex128),
@@ -602,9 +596,8 @@ def lu_storage(rows: int, cols: int, blocks: int) -> tuple:
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def workspace(m):
-    """Scratch of :func:`radau_step` for ``m`` unknowns: ``(yt, ft, fn, yn, err, scale, fr, fc,
-    Z0, Zt, W, F, dW, ZE)``."""
-    return (
+    """Scratch of :func:`radau_step` for ``m`` unknowns (:class:`Workspace`)."""
+    return Workspace(
         np.empty(m),
         np.empty(m),
         np.empty(m),
@@ -623,26 +616,22 @@ def workspace(m):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _evaluate(
-    kind, linear, deg, par, indptr, indices, mode, branch, terms, blocks, J, window, wtab, wk2,
-    t, y, f, want_jac,
-):  # fmt: skip
-    """The dispatch on ``kind``, given the term table to fill.  Its callers unpack ``sys``
-    once and pass only these arrays: numba copies (and reference-counts) every array a call
-    passes, so handing over the whole tuple per evaluation would cost more than the
-    evaluation of a small system."""
-    if kind == KIND_ORDINARY:
-        ok = systems.eval_rhs(y, par, indptr, indices, f, blocks, want_jac, terms)
-        if want_jac and linear == LINEAR_DENSE:
-            assemble_dense_jacobian(blocks, indptr, indices, par, J)
+def _evaluate(pb, jac, win, terms, t, y, f, want_jac):
+    """The dispatch on ``pb.kind`` (:class:`Problem`), given the term table to fill.  Its
+    callers pass only the groups it reads: numba copies every array a call passes."""
+    if pb.kind == KIND_ORDINARY:
+        ok = systems.eval_rhs(y, pb.par, pb.indptr, pb.indices, f, jac.blocks, want_jac, terms)
+        if want_jac and pb.linear == LINEAR_DENSE:
+            assemble_dense_jacobian(jac.blocks, pb.indptr, pb.indices, pb.par, jac.J)
         return ok
-    if kind == KIND_CHART:
+    if pb.kind == KIND_CHART:
         return systems.mixed_eval(
-            y, mode, branch, par, indptr, indices, f, terms, want_jac, linear, J, blocks
-        )
+            y, pb.mode, pb.branch, pb.par, pb.indptr, pb.indices, f, terms, want_jac,
+            pb.linear, jac.J, jac.blocks,
+        )  # fmt: skip
     return systems.agent_eval(
-        t, y, mode[0], branch[0], par, deg, window[0], window[1], wtab, f, terms, want_jac,
-        blocks[0], wk2,
+        t, y, pb.mode[0], pb.branch[0], pb.par, pb.deg, win.span[0], win.span[1], win.wtab, f,
+        terms, want_jac, jac.blocks[0], win.wk2,
     )  # fmt: skip
 
 
@@ -651,37 +640,9 @@ def evaluate(sys, t, y, f, want_jac, slot):
     """Right-hand side ``f`` of ``sys`` (:func:`system`) at ``(t, y)`` (and, with
     ``want_jac``, its Jacobian in the storage of ``sys``), the per-agent terms into table
     ``slot``.  Returns ``True`` when ``y`` is strictly inside the domain."""
-    (
-        kind,
-        linear,
-        deg,
-        par,
-        indptr,
-        indices,
-        mode,
-        branch,
-        terms,
-        terms_end,
-        terms_scratch,
-        blocks,
-        J,
-        LUr,
-        pivr,
-        LUc,
-        pivc,
-        lub,
-        pivb,
-        luc,
-        pivcb,
-        window,
-        wtab,
-        wk2,
-    ) = sys
-    tm = terms if slot == SLOT_CURRENT else (terms_end if slot == SLOT_END else terms_scratch)
-    return _evaluate(
-        kind, linear, deg, par, indptr, indices, mode, branch, tm, blocks, J, window, wtab,
-        wk2, t, y, f, want_jac,
-    )  # fmt: skip
+    tms = sys.terms
+    tm = tms.current if slot == SLOT_CURRENT else (tms.end if slot == SLOT_END else tms.scratch)
+    return _evaluate(sys.problem, sys.jac, sys.window, tm, t, y, f, want_jac)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -699,14 +660,12 @@ def _accept_terms(kind, terms, terms_end):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _collocation(
-    kind, linear, deg, par, indptr, indices, mode, branch, terms, blocks, J, window, wtab, wk2,
-    LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb, yt, fr, fc, Z0, Z, W, F, dW, scale, t, y, h,
-    tol, ist,
-):  # fmt: skip
-    """scipy's ``solve_collocation_system`` from the starting stages ``Z0``; the stages into
-    ``Z``.  Returns ``(converged, n_iter, rate)`` (``rate`` NaN when undefined); a stage
-    outside the domain stops it unconverged."""
+def _collocation(sys, ws, t, y, h, tol, ist):
+    """scipy's ``solve_collocation_system`` from the starting stages ``ws.Z0``; the stages
+    into ``ws.Zt`` (terms into the scratch table).  Returns ``(converged, n_iter, rate)``
+    (``rate`` NaN when undefined); a stage outside the domain stops it unconverged."""
+    pb, jb, win, lu, terms = sys.problem, sys.jac.blocks, sys.window, sys.lu, sys.terms.scratch
+    yt, fr, fc, Z0, Z, W, F, dW = ws.yt, ws.fr, ws.fc, ws.Z0, ws.Zt, ws.W, ws.F, ws.dW
     m = y.shape[0]
     collocation_start(Z0, W, Z)
     dW_norm_old = math.nan
@@ -719,17 +678,18 @@ def _collocation(
             for q in range(m):
                 yt[q] = y[q] + Z[i, q]
             # the dispatch of :func:`_evaluate` written out: the stages are most of the
-            # evaluations, and a call through it would copy its 13 array arguments again
-            if kind == KIND_ORDINARY:
-                ok = systems.eval_rhs(yt, par, indptr, indices, F[i], blocks, False, terms)
-            elif kind == KIND_CHART:
+            # evaluations, and a call through it would copy its array arguments again
+            if pb.kind == KIND_ORDINARY:
+                ok = systems.eval_rhs(yt, pb.par, pb.indptr, pb.indices, F[i], jb, False, terms)
+            elif pb.kind == KIND_CHART:
                 ok = systems.mixed_eval(
-                    yt, mode, branch, par, indptr, indices, F[i], terms, False, linear, J, blocks
-                )
+                    yt, pb.mode, pb.branch, pb.par, pb.indptr, pb.indices, F[i], terms, False,
+                    pb.linear, sys.jac.J, jb,
+                )  # fmt: skip
             else:
                 ok = systems.agent_eval(
-                    t + _C[i] * h, yt, mode[0], branch[0], par, deg, window[0], window[1], wtab,
-                    F[i], terms, False, blocks[0], wk2,
+                    t + _C[i] * h, yt, pb.mode[0], pb.branch[0], pb.par, pb.deg, win.span[0],
+                    win.span[1], win.wtab, F[i], terms, False, jb[0], win.wk2,
                 )  # fmt: skip
             ist[I_NFEV] += 1
             if not ok:
@@ -738,9 +698,11 @@ def _collocation(
         if not finite:
             break
         collocation_residual(F, W, h, fr, fc)
-        _solve(linear, LUr, pivr, lub, pivb, fr, J, indptr, indices)
-        _solve(linear, LUc, pivc, luc, pivcb, fc, J, indptr, indices)
-        code, dW_norm, rate = collocation_update(fr, fc, scale, dW, W, Z, dW_norm_old, rate, k, tol)
+        _solve(sys, lu.LUr, lu.pivr, lu.lub, lu.pivb, fr)
+        _solve(sys, lu.LUc, lu.pivc, lu.luc, lu.pivcb, fc)
+        code, dW_norm, rate = collocation_update(
+            fr, fc, ws.scale, dW, W, Z, dW_norm_old, rate, k, tol
+        )
         if code != 0:
             converged = code == 1
             break
@@ -753,7 +715,7 @@ def initial_step(sys, ws, t, t_end, y, f, rtol, atol, ist):
     """scipy's ``select_initial_step`` (order 3) towards ``t_end``, its probe state
     domain-checked (outside: the second-derivative estimate is NaN, the step falls back to
     the first-derivative one)."""
-    yt, ft = ws[0], ws[1]
+    yt, ft = ws.yt, ws.ft
     interval = t_end - t
     h0, d1 = initial_step_probe(y, f, rtol, atol, interval)
     for i in range(y.shape[0]):
@@ -838,34 +800,9 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
         Accepted and the new time, or ``(False, t)`` when the step size underflowed.
     """
     sys, ws, y, f, y_old, Z, st, ist = borrow((sys, ws, y, f, y_old, Z, st, ist))
-    (
-        kind,
-        linear,
-        deg,
-        par,
-        indptr,
-        indices,
-        mode,
-        branch,
-        terms,
-        terms_end,
-        terms_scratch,
-        blocks,
-        J,
-        LUr,
-        pivr,
-        LUc,
-        pivc,
-        lub,
-        pivb,
-        luc,
-        pivcb,
-        window,
-        wtab,
-        wk2,
-    ) = sys
-    (yt, ft, fn, yn, err, scale, fr, fc, Z0, Zt, W, F, dW, ZE) = ws
-    agent = kind == KIND_AGENT
+    pb, jac, win, terms, lu = sys.problem, sys.jac, sys.window, sys.terms, sys.lu
+    yt, ft, fn, yn, err, scale, Zt, ZE = ws.yt, ws.ft, ws.fn, ws.yn, ws.err, ws.scale, ws.Zt, ws.ZE
+    agent = pb.kind == KIND_AGENT
     m = y.shape[0]
     newton_tol = st[S_NEWTON_TOL]
     min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
@@ -901,92 +838,20 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
         h = t_new - t
         h_abs = abs(h)
         # starting guess: the previous step's collocation polynomial
-        newton_start(t, h, st[S_T_OLD], y_old, y, Z, ist[I_SOL_VALID] != 0, Z0, yt)
+        newton_start(t, h, st[S_T_OLD], y_old, y, Z, ist[I_SOL_VALID] != 0, ws.Z0, yt)
         for q in range(m):
             scale[q] = atol + abs(y[q]) * rtol
         converged = False
         while not converged:
             if not lu_ok:
-                factor(
-                    kind,
-                    linear,
-                    indptr,
-                    indices,
-                    blocks,
-                    J,
-                    LUr,
-                    pivr,
-                    LUc,
-                    pivc,
-                    lub,
-                    pivb,
-                    luc,
-                    pivcb,
-                    h,
-                )
+                factor(sys, h)
                 ist[I_NLU] += 2
                 lu_ok = True
-            converged, n_iter, rate = _collocation(
-                kind,
-                linear,
-                deg,
-                par,
-                indptr,
-                indices,
-                mode,
-                branch,
-                terms_scratch,
-                blocks,
-                J,
-                window,
-                wtab,
-                wk2,
-                LUr,
-                pivr,
-                LUc,
-                pivc,
-                lub,
-                pivb,
-                luc,
-                pivcb,
-                yt,
-                fr,
-                fc,
-                Z0,
-                Zt,
-                W,
-                F,
-                dW,
-                scale,
-                t,
-                y,
-                h,
-                newton_tol,
-                ist,
-            )
+            converged, n_iter, rate = _collocation(sys, ws, t, y, h, newton_tol, ist)
             if not converged:
                 if current_jac:
                     break
-                _evaluate(
-                    kind,
-                    linear,
-                    deg,
-                    par,
-                    indptr,
-                    indices,
-                    mode,
-                    branch,
-                    terms_scratch,
-                    blocks,
-                    J,
-                    window,
-                    wtab,
-                    wk2,
-                    t,
-                    y,
-                    ft,
-                    True,
-                )
+                _evaluate(pb, jac, win, terms.scratch, t, y, ft, True)
                 ist[I_NJEV] += 1
                 current_jac = True
                 lu_ok = False
@@ -1002,26 +867,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
                 fin = False
         okn = False
         if fin:
-            okn = _evaluate(
-                kind,
-                linear,
-                deg,
-                par,
-                indptr,
-                indices,
-                mode,
-                branch,
-                terms_end,
-                blocks,
-                J,
-                window,
-                wtab,
-                wk2,
-                t_new,
-                yn,
-                fn,
-                False,
-            )
+            okn = _evaluate(pb, jac, win, terms.end, t_new, yn, fn, False)
             if agent:
                 ist[I_NFEV] += 1
         if not (fin and okn):  # barrier: trial end state outside the domain
@@ -1031,37 +877,18 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
             rejected = True
             continue
         error_rhs(Zt, h, f, ZE, err)
-        _solve(linear, LUr, pivr, lub, pivb, err, J, indptr, indices)
+        _solve(sys, lu.LUr, lu.pivr, lu.lub, lu.pivb, err)
         error_norm = scaled_rms(err, y, yn, rtol, atol, scale)
         safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
         if rejected and error_norm > 1.0:
             for q in range(m):
                 yt[q] = y[q] + err[q]
-            ok2 = _evaluate(
-                kind,
-                linear,
-                deg,
-                par,
-                indptr,
-                indices,
-                mode,
-                branch,
-                terms_scratch,
-                blocks,
-                J,
-                window,
-                wtab,
-                wk2,
-                t,
-                yt,
-                ft,
-                False,
-            )
+            ok2 = _evaluate(pb, jac, win, terms.scratch, t, yt, ft, False)
             ist[I_NFEV] += 1
             if ok2:
                 for q in range(m):
                     err[q] = ft[q] + ZE[q]
-                _solve(linear, LUr, pivr, lub, pivb, err, J, indptr, indices)
+                _solve(sys, lu.LUr, lu.pivr, lu.lub, lu.pivb, err)
                 acc = 0.0
                 for q in range(m):
                     acc += (err[q] / scale[q]) ** 2
@@ -1088,26 +915,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
     if not agent:
         ist[I_NFEV] += 1  # f_new (evaluated above, with the domain check)
     if recompute_jac:
-        _evaluate(
-            kind,
-            linear,
-            deg,
-            par,
-            indptr,
-            indices,
-            mode,
-            branch,
-            terms_end,
-            blocks,
-            J,
-            window,
-            wtab,
-            wk2,
-            t_new,
-            yn,
-            fn,
-            True,
-        )
+        _evaluate(pb, jac, win, terms.end, t_new, yn, fn, True)
         ist[I_NJEV] += 1
         current_jac = True
     else:
@@ -1135,7 +943,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
     for i in range(3):
         for q in range(m):
             Z[i, q] = Zt[i, q]
-    _accept_terms(kind, terms, terms_end)
+    _accept_terms(pb.kind, terms.current, terms.end)
     st[S_T_OLD] = t
     ist[I_SOL_VALID] = 1
     return True, t_new
