@@ -489,12 +489,13 @@ def factor(sys, h):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _solve(sys, LU, piv, lub, pivb, b):
-    """Solve in place with the factors of :func:`factor` (the real ones ``lu.LUr, lu.pivr,
-    lu.lub, lu.pivb`` of ``sys`` or the complex ones)."""
-    linear = sys.problem.linear
+def _solve(linear, J, indptr, indices, LU, piv, lub, pivb, b):
+    """Solve in place with the factors of :func:`factor` (the real ones ``LUr, pivr, lub,
+    pivb`` of :class:`Factors` or the complex ones).  Arrays, not the groups: it runs twice
+    per Newton iteration, and passing ``sys`` whole was measured 3-6% slower on the small
+    systems (numba passes every field of a tuple argument)."""
     if linear == LINEAR_SCHUR:
-        _schur_solve(LU, piv, lub, pivb, b, sys.jac.J, sys.problem.indptr, sys.problem.indices)
+        _schur_solve(LU, piv, lub, pivb, b, J, indptr, indices)
     elif linear == LINEAR_BAND:
         solve_band(LU, piv, (LU.shape[1] - 1) // 3, b)
     elif linear == LINEAR_DENSE:
@@ -664,7 +665,11 @@ def _collocation(sys, ws, t, y, h, tol, ist):
     """scipy's ``solve_collocation_system`` from the starting stages ``ws.Z0``; the stages
     into ``ws.Zt`` (terms into the scratch table).  Returns ``(converged, n_iter, rate)``
     (``rate`` NaN when undefined); a stage outside the domain stops it unconverged."""
-    pb, jb, win, lu, terms = sys.problem, sys.jac.blocks, sys.window, sys.lu, sys.terms.scratch
+    kind, linear, deg, par, indptr, indices, mode, branch = sys.problem
+    jb, J = sys.jac
+    span, wtab, wk2 = sys.window
+    LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb = sys.lu
+    terms = sys.terms.scratch
     yt, fr, fc, Z0, Z, W, F, dW = ws.yt, ws.fr, ws.fc, ws.Z0, ws.Zt, ws.W, ws.F, ws.dW
     m = y.shape[0]
     collocation_start(Z0, W, Z)
@@ -679,17 +684,16 @@ def _collocation(sys, ws, t, y, h, tol, ist):
                 yt[q] = y[q] + Z[i, q]
             # the dispatch of :func:`_evaluate` written out: the stages are most of the
             # evaluations, and a call through it would copy its array arguments again
-            if pb.kind == KIND_ORDINARY:
-                ok = systems.eval_rhs(yt, pb.par, pb.indptr, pb.indices, F[i], jb, False, terms)
-            elif pb.kind == KIND_CHART:
+            if kind == KIND_ORDINARY:
+                ok = systems.eval_rhs(yt, par, indptr, indices, F[i], jb, False, terms)
+            elif kind == KIND_CHART:
                 ok = systems.mixed_eval(
-                    yt, pb.mode, pb.branch, pb.par, pb.indptr, pb.indices, F[i], terms, False,
-                    pb.linear, sys.jac.J, jb,
-                )  # fmt: skip
+                    yt, mode, branch, par, indptr, indices, F[i], terms, False, linear, J, jb
+                )
             else:
                 ok = systems.agent_eval(
-                    t + _C[i] * h, yt, pb.mode[0], pb.branch[0], pb.par, pb.deg, win.span[0],
-                    win.span[1], win.wtab, F[i], terms, False, jb[0], win.wk2,
+                    t + _C[i] * h, yt, mode[0], branch[0], par, deg, span[0], span[1], wtab,
+                    F[i], terms, False, jb[0], wk2,
                 )  # fmt: skip
             ist[I_NFEV] += 1
             if not ok:
@@ -698,8 +702,8 @@ def _collocation(sys, ws, t, y, h, tol, ist):
         if not finite:
             break
         collocation_residual(F, W, h, fr, fc)
-        _solve(sys, lu.LUr, lu.pivr, lu.lub, lu.pivb, fr)
-        _solve(sys, lu.LUc, lu.pivc, lu.luc, lu.pivcb, fc)
+        _solve(linear, J, indptr, indices, LUr, pivr, lub, pivb, fr)
+        _solve(linear, J, indptr, indices, LUc, pivc, luc, pivcb, fc)
         code, dW_norm, rate = collocation_update(
             fr, fc, ws.scale, dW, W, Z, dW_norm_old, rate, k, tol
         )
@@ -802,6 +806,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
     sys, ws, y, f, y_old, Z, st, ist = borrow((sys, ws, y, f, y_old, Z, st, ist))
     pb, jac, win, terms, lu = sys.problem, sys.jac, sys.window, sys.terms, sys.lu
     yt, ft, fn, yn, err, scale, Zt, ZE = ws.yt, ws.ft, ws.fn, ws.yn, ws.err, ws.scale, ws.Zt, ws.ZE
+    LUr, pivr, lub, pivb = lu.LUr, lu.pivr, lu.lub, lu.pivb  # the error estimate's solves
     agent = pb.kind == KIND_AGENT
     m = y.shape[0]
     newton_tol = st[S_NEWTON_TOL]
@@ -877,7 +882,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
             rejected = True
             continue
         error_rhs(Zt, h, f, ZE, err)
-        _solve(sys, lu.LUr, lu.pivr, lu.lub, lu.pivb, err)
+        _solve(pb.linear, jac.J, pb.indptr, pb.indices, LUr, pivr, lub, pivb, err)
         error_norm = scaled_rms(err, y, yn, rtol, atol, scale)
         safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
         if rejected and error_norm > 1.0:
@@ -888,7 +893,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
             if ok2:
                 for q in range(m):
                     err[q] = ft[q] + ZE[q]
-                _solve(sys, lu.LUr, lu.pivr, lu.lub, lu.pivb, err)
+                _solve(pb.linear, jac.J, pb.indptr, pb.indices, LUr, pivr, lub, pivb, err)
                 acc = 0.0
                 for q in range(m):
                     acc += (err[q] / scale[q]) ** 2
