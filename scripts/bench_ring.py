@@ -65,6 +65,9 @@ def describe(r, wall: float, cpu: float = float("nan")) -> str:
 
 
 def main(argv: list[str]) -> None:
+    if "-h" in argv or "--help" in argv:
+        print(__doc__)
+        return
     from bench.cases import CASES
     from mobius_formation import simulate
 
