@@ -131,93 +131,28 @@ def gamma_rates(f, mode, tm, out):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _agent_window(
-    k,
-    t0,
-    t1,
-    xn,
-    bw,
-    Y,
-    MODE,
-    BR,
-    HIST,
-    WARM,
-    SNR,
-    SNI,
-    par,
-    deg,
-    rtol,
-    atol,  # noqa: C901
-    floor,
-    enter,
-    leave,
-    log_floor,
-    t_samples,
-    j0,
-    Yn,
-    MODEn,
-    BRn,
-    HISTn,
-    WARMn,
-    GD,
-    CR,
-    CI,
-    ys,
-    smode,
-    sbranch,
-    dst,
-    ist,
-    SW,
-    s4,
-):
+def _agent_window(k, t0, t1, nodes, now, inp, scen, tol, rule, samples, out, diag, s4):  # noqa: C901
     """Integrate agent ``k`` over ``[t0, t1]`` (see the module docstring) with the Radau step
     of :mod:`._radau_step` (kind ``KIND_AGENT``; its step state and counters are the
-    agent's rows ``dst[k]``, ``ist[k]``).  ``s4`` is the block's scratch (:func:`_scratch`).
-    Every array is used borrowed (:func:`._radau_step.borrow`; the caller owns them)."""
-    (
-        Y,
-        MODE,
-        BR,
-        HIST,
-        WARM,
-        SNR,
-        SNI,
-        par,
-        deg,
-        t_samples,
-        Yn,
-        MODEn,
-        BRn,
-        HISTn,
-        WARMn,
-        GD,
-        CR,
-        CI,
-    ) = step.borrow(
-        (
-            Y,
-            MODE,
-            BR,
-            HIST,
-            WARM,
-            SNR,
-            SNI,
-            par,
-            deg,
-            t_samples,
-            Yn,
-            MODEn,
-            BRn,
-            HISTn,
-            WARMn,
-            GD,
-            CR,
-            CI,
-        )
+    agent's rows ``dst[k]``, ``ist[k]``).  The arguments of :func:`window_sweep` in groups:
+    ``nodes = (xn, bw)``, ``now = (Y, MODE, BR, HIST, WARM)``, ``inp = (SNR, SNI)``,
+    ``scen = (par, deg)``, ``tol = (rtol, atol)``, ``rule = (floor, enter, leave,
+    log_floor)``, ``samples = (t_samples, j0, ys, smode, sbranch)``, ``out = (Yn, MODEn, BRn,
+    HISTn, WARMn, GD, CR, CI)``, ``diag = (dst, ist, SW)``; ``s4`` is the block's scratch
+    (:func:`_scratch`).  Every array is used borrowed (:func:`._radau_step.borrow`; the
+    caller owns them)."""
+    nodes, now, inp, scen, samples, out, diag, s4 = step.borrow(
+        (nodes, now, inp, scen, samples, out, diag, s4)
     )
-    (xn, bw, ys, smode, sbranch, dst, ist, SW, s4) = step.borrow(
-        (xn, bw, ys, smode, sbranch, dst, ist, SW, s4)
-    )
+    xn, bw = nodes
+    Y, MODE, BR, HIST, WARM = now
+    SNR, SNI = inp
+    par, deg = scen
+    rtol, atol = tol
+    floor, enter, leave, log_floor = rule
+    t_samples, j0, ys, smode, sbranch = samples
+    Yn, MODEn, BRn, HISTn, WARMn, GD, CR, CI = out
+    dst, ist, SW = diag
     (y, f, y_old, yd, Z, tm, tmn, tmt, tmd, jb, lub, pivb, luc, pivcb, mode, branch) = s4[:16]
     win, wtab, wk2, ws, dint, dJ, dJc = s4[16:]
     H = t1 - t0
@@ -447,48 +382,20 @@ def window_sweep(
     ``t_samples[j0:]`` inside the window, ``dst``/``ist``/``SW`` (diagnostics).  Agents
     without ``redo`` keep their previous results."""
     n = Y.shape[0]
+    nodes, now, inp, scen, tol = (
+        (xn, bw),
+        (Y, MODE, BR, HIST, WARM),
+        (SNR, SNI),
+        (par, deg),
+        (rtol, atol),
+    )
+    rule = (floor, enter, leave, log_floor)
+    samples = (t_samples, j0, ys, smode, sbranch)
+    out, diag = (Yn, MODEn, BRn, HISTn, WARMn, GD, CR, CI), (dst, ist, SW)
     for b in prange(nblk):
         lo = (b * n) // nblk
         hi = ((b + 1) * n) // nblk
         s4 = _scratch(xn.shape[0])
         for k in range(lo, hi):
             if redo[k]:
-                _agent_window(
-                    k,
-                    t0,
-                    t1,
-                    xn,
-                    bw,
-                    Y,
-                    MODE,
-                    BR,
-                    HIST,
-                    WARM,
-                    SNR,
-                    SNI,
-                    par,
-                    deg,
-                    rtol,
-                    atol,
-                    floor,
-                    enter,
-                    leave,
-                    log_floor,
-                    t_samples,
-                    j0,
-                    Yn,
-                    MODEn,
-                    BRn,
-                    HISTn,
-                    WARMn,
-                    GD,
-                    CR,
-                    CI,
-                    ys,
-                    smode,
-                    sbranch,
-                    dst,
-                    ist,
-                    SW,
-                    s4,
-                )
+                _agent_window(k, t0, t1, nodes, now, inp, scen, tol, rule, samples, out, diag, s4)
