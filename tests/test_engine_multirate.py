@@ -333,6 +333,28 @@ def test_progress_and_wall_time():
     assert r.n_out == 1 and r.ys.shape[0] == 1 and r.stop_time == 0.0
 
 
+def test_blas_runs_on_one_thread_during_the_run_and_is_restored():
+    # the driver's numpy products must not leave OpenBLAS workers spinning on the cores the
+    # sweep kernel's threads need (multirate._sequential_blas); observed from inside the run
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    before = [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+    if not before:
+        pytest.skip("no BLAS library that threadpoolctl controls is loaded")
+    seen = []
+
+    def stop():
+        info = threadpoolctl.threadpool_info()
+        seen.append([i["num_threads"] for i in info if i["user_api"] == "blas"])
+        return False
+
+    p = load_scenario("paper-sync")
+    r = integrate_multirate(p.law, "original", _y0(p), np.linspace(0.0, 5.0, 3), stop=stop)
+    assert r.status == "success"
+    assert seen and all(n == [1] * len(before) for n in seen)
+    after = [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+    assert after == before
+
+
 def test_initial_state_outside_domain_raises():
     p = load_scenario("paper-sync")
     y0 = _y0(p)

@@ -51,6 +51,7 @@ sizes.  Same contract and ``info`` keys as ``chart-numba`` otherwise
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import os
@@ -59,6 +60,7 @@ import time as _time
 import numba
 import numpy as np
 import scipy.sparse as sp
+from threadpoolctl import threadpool_limits
 
 from ..chart import ChartModes
 from ..compiled.model import NT, TM_COS, TM_SIN
@@ -88,6 +90,25 @@ def _check_option(name: str, value, lo: float, hi: float, integer: bool = False)
         raise ValueError(f"{name}: must be {kind} in [{lo}, {hi}], got {value!r}")
 
 
+def _sequential_blas(run):
+    """Run the engine with the BLAS library on the calling thread only.
+
+    The driver's per-window products (the predictor's Taylor rows, the Chebyshev tail check)
+    go through numpy's BLAS.  A multithreaded OpenBLAS keeps its worker threads spinning
+    after each call, on the very cores the sweep kernel's ``prange`` workers need: measured on
+    the 10,000-agent ring (2 cores) 27.8 s with, 17.4 s without (same arithmetic, identical
+    counters; ``bench/RESULTS.md``).  The limit is process-wide while the engine runs
+    (``threadpoolctl``) and restored afterwards."""
+
+    @functools.wraps(run)
+    def limited(*args, **kwargs):
+        with threadpool_limits(limits=1, user_api="blas"):
+            return run(*args, **kwargs)
+
+    return limited
+
+
+@_sequential_blas
 def integrate_multirate(
     law: ControlLaw,
     plane: str,
