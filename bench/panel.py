@@ -5,7 +5,8 @@
 Every engine and ``auto`` on every case of :mod:`bench.cases`, first on the machine as it is
 ("idle") and then with a busy neighbour process that this script starts itself (one Python
 process spinning on one core, like another user's job); each run's wall time is capped
-(``wall_time_exceeded`` counts as not successful).  For each case and load it prints each
+(``wall_time_exceeded`` counts as not successful); a successful run under ``SHORT_RUN`` is
+repeated and its median kept.  For each case and load it prints each
 engine's time relative to the fastest *successful* engine in the same series, and whether
 ``auto`` is within ``AUTO_TARGET`` of it.  The section is written into bench/RESULTS.md.
 Absolute times on a shared machine are noise; the ratios within one series are the figure.
@@ -21,6 +22,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 #: ``auto`` must be within this factor of the fastest successful engine (issue 10).
 AUTO_TARGET = 1.5
 
@@ -30,6 +33,11 @@ ENGINES = ("auto", "chart-numba", "radau-numba", "multirate", "radau", "chart")
 #: The numpy reference engines step from Python, ``O(N)`` numpy work per step: beyond this
 #: many agents they only burn the cap.
 REFERENCE_MAX_AGENTS = 50
+
+#: A successful run shorter than this [s] is repeated (``SHORT_REPEATS`` runs in all) and its
+#: median wall time kept: a 0.05-s run is otherwise one scheduler hiccup from a 1.8x "miss".
+SHORT_RUN = 1.0
+SHORT_REPEATS = 5
 
 #: Wall-time cap per run [s] by case (default ``DEFAULT_CAP``).
 CAPS = {"ring-1000": 90.0, "ring-10000": 150.0}
@@ -86,15 +94,21 @@ def run_series(names, engines, cap_scale: float = 1.0) -> dict:
             if e in ("radau", "chart") and p.n > REFERENCE_MAX_AGENTS:
                 row[e] = (None, "skipped", 0.0, "")
                 continue
-            t0 = time.perf_counter()
-            r = simulate(p, method=e, progress=False, max_wall_time=cap, check=False)
-            w = time.perf_counter() - t0
+            walls = []
+            while True:
+                t0 = time.perf_counter()
+                r = simulate(p, method=e, progress=False, max_wall_time=cap, check=False)
+                walls.append(time.perf_counter() - t0)
+                if r.status != "success" or walls[0] >= SHORT_RUN or len(walls) == SHORT_REPEATS:
+                    break
+            w = float(np.median(walls))
             tr = r.stop_time if r.stop_time is not None else float(r.t[-1])
             row[e] = (w, r.status, tr, r.engine.get("method", ""))
             d = r.diagnostics
             print(
                 f"    {name:16s} {e:12s} {w:8.2f} s  {r.status:22s} t = {tr:8.1f}  steps "
-                f"{d.n_steps}  RHS {d.rhs_evaluations}",
+                f"{d.n_steps}  RHS {d.rhs_evaluations}"
+                + (f"  (median of {len(walls)})" if len(walls) > 1 else ""),
                 flush=True,
             )
         out[name] = row
@@ -209,6 +223,7 @@ def main(argv: list[str]) -> None:
         f"machine: {platform.machine()}, {os.cpu_count()} cores, python "
         f"{platform.python_version()}; each run capped ({DEFAULT_CAP:.0f} s, ring-1000 "
         f"{CAPS['ring-1000']:.0f} s, ring-10000 {CAPS['ring-10000']:.0f} s, x{cap_scale:g}); "
+        f"successful runs under {SHORT_RUN:g} s: median of {SHORT_REPEATS}; "
         f"times relative to the fastest successful engine of the same case and load; "
         f"'loaded' = one busy neighbour process started by the bench",
         f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; command: python -m bench "

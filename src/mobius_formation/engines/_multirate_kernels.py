@@ -337,65 +337,20 @@ def _scratch(m_nodes):
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def window_sweep(
-    t0,
-    t1,
-    xn,
-    bw,
-    Y,
-    MODE,
-    BR,
-    HIST,
-    WARM,
-    SNR,
-    SNI,
-    redo,
-    par,
-    deg,
-    rtol,
-    atol,
-    floor,
-    enter,
-    leave,
-    log_floor,
-    t_samples,
-    j0,
-    Yn,
-    MODEn,
-    BRn,
-    HISTn,
-    WARMn,
-    GD,
-    CR,
-    CI,
-    ys,
-    smode,
-    sbranch,
-    dst,
-    ist,
-    SW,
-    nblk,
-):
+def window_sweep(t0, t1, nodes, now, inp, redo, scen, tol, rule, samples, out, diag, nblk):
     """Integrate every agent ``k`` with ``redo[k]`` over ``[t0, t1]`` given its neighbour
-    input at the nodes (``SNR + i SNI``, (N, M)); results into the ``...n`` arrays, ``GD``
-    (end ``d gamma/dt``), ``CR + i CI`` (own ``e^{i gamma}`` at the nodes), the samples
-    ``t_samples[j0:]`` inside the window, ``dst``/``ist``/``SW`` (diagnostics).  Agents
-    without ``redo`` keep their previous results."""
-    n = Y.shape[0]
-    nodes, now, inp, scen, tol = (
-        (xn, bw),
-        (Y, MODE, BR, HIST, WARM),
-        (SNR, SNI),
-        (par, deg),
-        (rtol, atol),
-    )
-    rule = (floor, enter, leave, log_floor)
-    samples = (t_samples, j0, ys, smode, sbranch)
-    out, diag = (Yn, MODEn, BRn, HISTn, WARMn, GD, CR, CI), (dst, ist, SW)
+    input at the nodes (``inp = (SNR, SNI)``: ``S_k`` at the nodes, real and imaginary part,
+    (N, M)); results into the ``out`` arrays (``Yn, MODEn, BRn, HISTn, WARMn``: the end
+    state, ``GD``: end ``d gamma/dt``, ``CR + i CI``: own ``e^{i gamma}`` at the nodes), the
+    samples ``t_samples[j0:]`` inside the window and ``diag = (dst, ist, SW)``.  The other
+    groups as :func:`_agent_window` takes them; ``nblk`` blocks of agents over the cores.
+    Agents without ``redo`` keep their previous results."""
+    n = now[0].shape[0]
+    m_nodes = nodes[0].shape[0]
     for b in prange(nblk):
         lo = (b * n) // nblk
         hi = ((b + 1) * n) // nblk
-        s4 = _scratch(xn.shape[0])
+        s4 = _scratch(m_nodes)
         for k in range(lo, hi):
             if redo[k]:
                 _agent_window(k, t0, t1, nodes, now, inp, scen, tol, rule, samples, out, diag, s4)

@@ -259,6 +259,9 @@ def integrate_multirate(
         groups = [colour == c for c in range(int(colour.max()) + 1 if n else 0)]
     else:
         groups = [np.ones(n, bool)]
+    # the sweep kernel's argument groups (:func:`._multirate_kernels.window_sweep`)
+    grid, scen, tol, diag = (xn, bw), (par, deg), (float(rtol), float(atol)), (dst, ist_a, SW)
+    rule = (float(resolution_floor), float(enter), float(leave), CHART_LOG_FLOOR)
     taylor = _end_derivative_rows(xn, bw, predictor_order)
     tail = _chebyshev_tail_rows(xn)
     gain = abs(law.gains.K) / law.geometry.sigma**2 * max(int(deg.max()) if n else 1, 1)
@@ -293,6 +296,8 @@ def integrate_multirate(
         else:  # Taylor extrapolation of the last window's interpolant
             C = _extrapolate(C_prev, taylor, xn * (Hw / H_prev))
         j0 = int(np.searchsorted(ts, t0, side="right"))
+        now, out = (Y, MODE, BR, HIST, WARM), (Yn, MODEn, BRn, HISTn, WARMn, GD, CR, CI)
+        samples = (ts, j0, ys, smode, sbranch)
         dirty = np.ones(n, bool)  # integrated with an input that has moved since
         converged = False
         halt = None
@@ -302,44 +307,9 @@ def integrate_multirate(
                 if not redo.any():
                     continue
                 S = adj @ C
+                inp = (np.ascontiguousarray(S.real), np.ascontiguousarray(S.imag))
                 multirate_kernels.window_sweep(
-                    t0,
-                    t1,
-                    xn,
-                    bw,
-                    Y,
-                    MODE,
-                    BR,
-                    HIST,
-                    WARM,
-                    np.ascontiguousarray(S.real),
-                    np.ascontiguousarray(S.imag),
-                    redo,
-                    par,
-                    deg,
-                    rtol,
-                    atol,
-                    resolution_floor,
-                    enter,
-                    leave,
-                    CHART_LOG_FLOOR,
-                    ts,
-                    j0,
-                    Yn,
-                    MODEn,
-                    BRn,
-                    HISTn,
-                    WARMn,
-                    GD,
-                    CR,
-                    CI,
-                    ys,
-                    smode,
-                    sbranch,
-                    dst,
-                    ist_a,
-                    SW,
-                    blocks,
+                    t0, t1, grid, now, inp, redo, scen, tol, rule, samples, out, diag, blocks
                 )
                 work += ist_a[redo].sum(axis=0)
                 codes = ist_a[:, 0]
