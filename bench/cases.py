@@ -68,6 +68,25 @@ def _ring(n: int) -> Callable[[], Problem]:
     return make
 
 
+def _circulant_300() -> Problem:
+    """300 agents, circulant {1, ..., 5} (degree 10), swarm-ring-1000's recipe (paper-sync,
+    5 % errors), T = 100 s: a denser graph, where the shared step's Schur complement widens."""
+    base = load_scenario("paper-sync")
+    init = random_feasible_state(
+        base.geometry, base.gains, 300, seed=300, error_fraction=0.05, speed_fraction=0.05
+    )
+    return Problem(
+        base.geometry,
+        circulant(300, [1, 2, 3, 4, 5]),
+        base.gains,
+        init,
+        "synchronization",
+        100.0,
+        11,
+        name="circulant-300",
+    )
+
+
 #: name -> builder of the panel's problems, in the order of the panel.
 CASES: dict[str, Callable[[], Problem]] = {
     "paper-sync": _paper_sync,
@@ -75,6 +94,7 @@ CASES: dict[str, Callable[[], Problem]] = {
     "complete-12": _complete_12,
     "circulant-40": _circulant_40,
     "ring-24": _ring_24,
+    "circulant-300": _circulant_300,
     "ring-1000": _ring(1000),
     "ring-10000": _ring(10000),
 }

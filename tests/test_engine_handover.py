@@ -5,6 +5,9 @@ import pytest
 
 from mobius_formation.engines import ENGINES
 from mobius_formation.engines.handover import (
+    AUTO_DENSE_MAX_DEGREE,
+    AUTO_DENSE_MIN_AGENTS,
+    AUTO_DENSE_MIN_DEGREE,
     AUTO_MULTIRATE_MIN_AGENTS,
     AUTO_RADAU_FIRST_MIN_AGENTS,
     AUTO_SHARED_STEP_MAX_AGENTS,
@@ -47,6 +50,75 @@ def test_auto_rule(case, n, first, closed, then):
     # a run that hands over stops its first leg at CHART_HANDOFF, not at the floor
     assert plan.first_floor == (CHART_HANDOFF if then else AUTO.resolution_floor)
     assert plan.label.startswith("auto: ")
+
+
+@pytest.mark.parametrize(
+    "case, n, edges, first",
+    [
+        ("complete-12 (degree 11, few agents)", 12, 66, "chart-numba"),
+        ("circulant {1..5} of 150 (below the size)", 150, 750, "chart-numba"),
+        ("ring of 300 (degree 2)", 300, 300, "chart-numba"),
+        ("circulant {1, 2} of 300 (degree 4)", 300, 600, "chart-numba"),
+        ("circulant {1, 2, 3} of 200 (degree 6)", 200, 600, "multirate"),
+        ("circulant-300, {1..5} (degree 10)", 300, 1500, "multirate"),
+        ("degree 16 at 600 agents", 600, 4800, "multirate"),
+        ("degree 18, not measured: the shared step", 600, 5400, "chart-numba"),
+        ("complete graph of 300", 300, 300 * 299 // 2, "chart-numba"),
+    ],
+)
+def test_auto_rule_by_density(case, n, edges, first):
+    assert AUTO_DENSE_MIN_AGENTS <= AUTO_SHARED_STEP_MAX_AGENTS
+    assert AUTO_DENSE_MIN_DEGREE <= AUTO_DENSE_MAX_DEGREE
+    plan = plan_run(AUTO, n, edges)
+    assert plan.first == first and plan.then is None, case
+    # the shared step is rescued by per-agent steps should it fail; multirate needs none
+    assert plan.rescue == ("multirate" if first == "chart-numba" else None), case
+
+
+def test_rescue_only_for_auto_with_charts():
+    assert plan_run(AUTO, 5).rescue == "multirate"
+    assert plan_run(AUTO.replace(barrier_chart=False), 5).rescue is None
+    for method in ("chart-numba", "radau-numba", "multirate", "radau", "chart"):
+        assert plan_run(AUTO.replace(method=method), 5).rescue is None
+
+
+def test_auto_rescues_a_failed_shared_step_with_multirate(monkeypatch):
+    # circulant {1..5} of 200, paper-sync gains: agents reach D/delta_T^2 ~ 1e-70 and
+    # chart-numba's shared step underflows at t ~ 45.9 s (measured); auto (the density rule
+    # switched off, so that it runs the shared step) continues with multirate from there
+    import numpy as np
+
+    from mobius_formation import Problem, load_scenario, simulate
+    from mobius_formation.engines import handover
+    from mobius_formation.graphs import circulant
+    from mobius_formation.problem import random_feasible_state
+
+    base = load_scenario("paper-sync")
+    init = random_feasible_state(
+        base.geometry, base.gains, 200, seed=200, error_fraction=0.05, speed_fraction=0.05
+    )
+    p = Problem(
+        base.geometry, circulant(200, [1, 2, 3, 4, 5]), base.gains, init, "synchronization",
+        50.0, 11,
+    )  # fmt: skip
+    shared = simulate(p, method="chart-numba", progress=False, check=False)
+    assert shared.status == "step_failed"
+    monkeypatch.setattr(handover, "AUTO_DENSE_MIN_AGENTS", 10**9)
+    res = simulate(p, progress=False, check=False)
+    assert res.status == "success" and res.t[-1] == 50.0
+    assert res.engine["method"] == "chart-numba+multirate"
+    h = res.diagnostics.handoff
+    assert h["reason"] == "step_failed" and h["continued_with"] == "multirate"
+    # the hand-over is at the shared step's last accepted state, samples before it its own
+    assert 40.0 < h["t"] < 50.0
+    assert f"step size underflow at t = {h['t']:.6g} s" in shared.message
+    k = int(np.searchsorted(res.t, h["t"]))
+    for f in ("x", "y", "v", "theta"):
+        np.testing.assert_array_equal(getattr(res, f)[:k], getattr(shared, f)[:k])
+    # barrier never crossed, and the run agrees with multirate alone at the end
+    assert res.diagnostics.min_D_ratio > 0.0 and res.diagnostics.min_fence_clearance_m > 0.0
+    alone = simulate(p, method="multirate", progress=False, check=False)
+    assert np.abs(res.x[-1] - alone.x[-1]).max() < 1e-6  # measured 3.0e-9 m
 
 
 def test_retuned_threshold_sends_large_swarms_to_multirate(monkeypatch):

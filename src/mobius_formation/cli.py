@@ -357,7 +357,12 @@ def run(
         f"  min geofence clearance {d.min_fence_clearance_m:.4g} m (agent "
         f"{d.min_fence_clearance_agent}, t = {d.min_fence_clearance_time:.4g} s)"
     )
-    if d.handoff is not None:
+    if d.handoff is not None and d.handoff.get("reason") == "step_failed":
+        typer.echo(
+            f"  per-agent steps        from t = {d.handoff['t']:.4g} s "
+            f"({d.handoff['continued_with']}: the shared step failed there)"
+        )
+    elif d.handoff is not None:
         typer.echo(
             f"  barrier chart          from t = {d.handoff['t']:.4g} s "
             f"({len(d.chart_switches)} chart switches)"

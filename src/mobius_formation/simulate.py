@@ -174,10 +174,13 @@ def simulate(
             stop=stop,
             **plan.first_options,
         )
-        if plan.then is not None and run.status == "barrier_resolution_lost":
+        nxt = plan.then if run.status == "barrier_resolution_lost" else None
+        if run.status == "step_failed" and plan.rescue is not None:
+            nxt = plan.rescue  # the shared step failed in the charts: per-agent steps go on
+        if nxt is not None:
             left = None if max_wall_time is None else max_wall_time - (_time.perf_counter() - wall0)
             run = continue_in_chart(
-                ENGINES[plan.then],
+                ENGINES[nxt],
                 law,
                 problem.plane,
                 y0,
@@ -269,9 +272,13 @@ def _finish(problem, t_samples, run, cfg, plan, orbit_tol, q_tol, wall0) -> Simu
     diag.min_barrier_gap = dmin / (1.0 + math.sqrt(max(0.0, 1.0 - dmin)))
     diag.chart_switches = info.pop("chart_switches", [])
     diag.handoff = info.pop("handoff", None)
-    method = plan.first if diag.handoff is None else f"{plan.first}+{plan.then}"
     if diag.handoff is not None:
-        diag.handoff["continued_with"] = plan.then
+        rescued = diag.handoff.get("reason") == "step_failed"
+        diag.handoff["continued_with"] = plan.rescue if rescued else plan.then
+    method = (
+        plan.first if diag.handoff is None else f"{plan.first}+{diag.handoff['continued_with']}"
+    )
+
     res.engine = dict(
         info,
         method=method,
@@ -368,7 +375,14 @@ def _message(res: SimulationResult, fail: str) -> str:
         f"t = {d.min_fence_clearance_time:.4g} s)"
     )
     chart = ""
-    if d.handoff is not None:
+    if d.handoff is not None and d.handoff.get("reason") == "step_failed":
+        chart = (
+            f" The shared step ({d.handoff['engine']}) failed at t = {d.handoff['t']:.4g} s "
+            f"(step size underflow, margin {d.handoff['min_D_ratio_at_handoff']:.2g}); the run "
+            f"continued from its last accepted state with per-agent steps "
+            f"({d.handoff['continued_with']})."
+        )
+    elif d.handoff is not None:
         chart = (
             f" The run continued in barrier charts from t = {d.handoff['t']:.4g} s "
             f"(margin {d.handoff['min_D_ratio_at_handoff']:.2g}), where the usual "

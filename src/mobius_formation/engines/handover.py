@@ -11,12 +11,20 @@ one with per-agent barrier charts, continues from the last accepted state
 ``method="auto"`` (:func:`plan_run`, thresholds named below, retune them from
 ``python -m bench panel``):
 
-* ``N <= AUTO_SHARED_STEP_MAX_AGENTS``: ``chart-numba`` throughout -- one shared step with
+* ``N <= AUTO_SHARED_STEP_MAX_AGENTS`` (and not a dense graph, below): ``chart-numba``
+  throughout -- one shared step with
   the exact Newton (4x4 blocks plus the Schur complement of the graph coupling at every size,
   so an agent deep in its chart keeps its ``O(1/gap)`` coupling and its own ``1/gap`` scale
   is eliminated first), barrier charts open, no hand-over.  Measured fastest
   (``python -m bench panel``) on paper-sync, paper-balancing, complete-12, circulant-40 and
-  ring-24.
+  ring-24.  Should its step fail all the same (step size underflow: agents deep in their
+  charts, as on denser graphs), ``multirate`` continues from its last accepted state in its
+  chart coordinates (``Plan.rescue``; ``result.diagnostics.handoff["reason"]`` says
+  ``"step_failed"``).
+* ``N >= AUTO_DENSE_MIN_AGENTS`` with mean degree ``2|E|/N`` from ``AUTO_DENSE_MIN_DEGREE`` to
+  ``AUTO_DENSE_MAX_DEGREE``:
+  ``multirate`` from the start (the shared step's Schur complement widens with the degree;
+  measurements at the constants).
 * ``N >= AUTO_MULTIRATE_MIN_AGENTS``: ``multirate`` from the start (per-agent steps and
   charts, Gauss-Seidel waveform relaxation): in a large swarm the shared step makes every
   agent take the near-barrier agent's steps.  Since the multirate window kept its
@@ -55,6 +63,9 @@ __all__ = [
     "AUTO_SHARED_STEP_MAX_AGENTS",
     "AUTO_MULTIRATE_MIN_AGENTS",
     "AUTO_RADAU_FIRST_MIN_AGENTS",
+    "AUTO_DENSE_MIN_AGENTS",
+    "AUTO_DENSE_MIN_DEGREE",
+    "AUTO_DENSE_MAX_DEGREE",
 ]
 
 #: ``auto``: up to this many agents one shared step with the exact Newton (``chart-numba``,
@@ -67,6 +78,19 @@ AUTO_RADAU_FIRST_MIN_AGENTS = 5000
 
 #: ``auto``: from this many agents ``multirate`` from the start; ``None``: never.
 AUTO_MULTIRATE_MIN_AGENTS: int | None = 601
+
+#: ``auto``: a graph with mean degree ``2|E|/N`` at least ``AUTO_DENSE_MIN_DEGREE`` runs
+#: ``multirate`` from ``AUTO_DENSE_MIN_AGENTS`` agents: the shared step's Schur complement
+#: widens with the degree (paper-sync gains, circulants, idle: {1..5} (degree 10) 4.1x slower
+#: than ``multirate`` at 600 agents, 1.75x at 300, a step failure at 200 and 1,000; {1, 2, 3}
+#: 1.7x at 300, ties at 150-200; below 150 agents the shared step wins, 1.7x at 100).
+#: Up to mean degree ``AUTO_DENSE_MAX_DEGREE`` only: denser graphs were not measured (on the
+#: complete graph of 150 agents ``chart-numba`` lost the barrier's resolution at t = 12.5 s
+#: after 36 s and a ``multirate`` run was stopped unfinished after minutes), so they keep the
+#: shared step and its rescue.
+AUTO_DENSE_MIN_AGENTS = 200
+AUTO_DENSE_MIN_DEGREE = 6.0
+AUTO_DENSE_MAX_DEGREE = 16.0
 
 #: ``chart-numba``'s ``enter`` margin that keeps its charts closed (no margin is below it).
 CHARTS_CLOSED = -1.0
@@ -90,6 +114,10 @@ class Plan:
         ``resolution_floor`` of the first engine.
     label : str
         What ``result.engine["method"]`` will say.
+    rescue : str or None
+        Engine that continues, in the first's own chart coordinates, from its last accepted
+        state when it stops with ``step_failed`` (``auto``'s shared step: ``multirate``);
+        ``None``: a step failure ends the run.
     """
 
     first: str
@@ -97,6 +125,7 @@ class Plan:
     then: str | None = None
     first_floor: float = CHART_HANDOFF
     label: str = ""
+    rescue: str | None = None
 
 
 def chart_engine_after(first: str, n_agents: int) -> str:
@@ -135,9 +164,15 @@ def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
         key = "radau-numba"  # a registry without the compiled chart engines
     if key == "auto":
         big = AUTO_MULTIRATE_MIN_AGENTS
-        if n_agents <= AUTO_SHARED_STEP_MAX_AGENTS:
-            return Plan("chart-numba", closed, None, floor, "auto: chart-numba")
-        if big is not None and n_agents >= big:
+        degree = 2.0 * n_edges / max(n_agents, 1)  # mean degree
+        dense = (
+            n_agents >= AUTO_DENSE_MIN_AGENTS
+            and AUTO_DENSE_MIN_DEGREE <= degree <= AUTO_DENSE_MAX_DEGREE
+        )
+        if n_agents <= AUTO_SHARED_STEP_MAX_AGENTS and not dense:
+            rescue = "multirate" if charts else None
+            return Plan("chart-numba", closed, None, floor, "auto: chart-numba", rescue)
+        if dense or (big is not None and n_agents >= big):
             return Plan("multirate", closed, None, floor, "auto: multirate")
         if not charts:
             return Plan("chart-numba", closed, None, floor, "auto: chart-numba")
@@ -188,13 +223,19 @@ def continue_in_chart(
     common = dict(
         rtol=settings.rtol, atol=settings.atol, resolution_floor=settings.resolution_floor
     )
-    if y_last is None or run.t_last is None:  # engine cannot hand over: start over
+    start, modes = y_last, run.info.get("final_modes")
+    mixed = y_last is None and modes is not None and "final_mixed_state" in run.info
+    if mixed:  # charts open: continue in the first engine's own chart coordinates
+        start = np.asarray(run.info["final_mixed_state"], float)
+        common["initial_modes"] = modes
+    if start is None or run.t_last is None:  # engine cannot hand over: start over
+        common.pop("initial_modes", None)
         return engine(law, plane, y0, t_samples, **common, **limits)
     t0 = run.t_last
     rest = t_samples[t_samples > t0]
     ts = np.concatenate([[t0], rest])
     wall0 = time.perf_counter()
-    run2 = engine(law, plane, y_last, ts, **common, **limits)
+    run2 = engine(law, plane, start, ts, **common, **limits)
     wall2 = time.perf_counter() - wall0
     merged = run2
     merged.ys = np.concatenate([run.ys, run2.ys[1:]]) if run2.n_out > 1 else run.ys
@@ -214,7 +255,8 @@ def continue_in_chart(
     # kappa1/2 * 4 eps / (D_k/delta_T^2) in V per agent), which the seam is allowed.
     jump = run2.V_initial - run.V_final
     margins = margins_transformed if plane == "transformed" else margins_original
-    seam_rounding = V_rounding_usual_coordinates(law, margins(law, y_last)[0])
+    # (in chart coordinates both legs evaluate V of the same state by the same formula)
+    seam_rounding = 0.0 if mixed else V_rounding_usual_coordinates(law, margins(law, y_last)[0])
     merged.max_V_increase = max(run.max_V_increase, run2.max_V_increase, jump)
     merged.V_tolerance = run.V_tolerance
     merged.lyapunov_nonincreasing = (
@@ -242,6 +284,7 @@ def continue_in_chart(
         merged.info.pop(key, None)
     merged.info["handoff"] = {
         "engine": run.info.get("method"),
+        "reason": run.status,
         "t": t0,
         "min_D_ratio_at_handoff": float(run.step_min_D[-1]),
         "V_jump": float(jump),
