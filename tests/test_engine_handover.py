@@ -170,6 +170,15 @@ def test_explicit_engines_hand_over_as_documented(method, n, then):
     assert plan_run(AUTO.replace(method=method, barrier_chart=False), n).then is None
 
 
+def test_explicit_engines_hand_a_dense_graph_over_to_multirate():
+    # circulant-300 ({1..5}, degree 10): radau-numba's chart-numba leg failed at t = 26.9 s
+    # (step size underflow, measured); the dense rule sends its hand-over to multirate
+    assert chart_engine_after("radau-numba", 300, 1500) == "multirate"
+    assert chart_engine_after("radau-numba", 300, 300) == "chart-numba"  # a ring
+    assert chart_engine_after("radau", 300, 1500) == "chart"  # the references stay numpy
+    assert plan_run(AUTO.replace(method="radau-numba"), 300, 1500).then == "multirate"
+
+
 def test_unknown_engine_and_removed_rosenbrock():
     assert "rosenbrock" not in ENGINES
     with pytest.raises(ValueError, match="method: unknown engine 'rosenbrock'"):

@@ -27,12 +27,10 @@ one with per-agent barrier charts, continues from the last accepted state
   measurements at the constants).
 * ``N >= AUTO_MULTIRATE_MIN_AGENTS``: ``multirate`` from the start (per-agent steps and
   charts, Gauss-Seidel waveform relaxation): in a large swarm the shared step makes every
-  agent take the near-barrier agent's steps.  Since the multirate window kept its
-  integrators across windows and sweeps by graph colour (``scripts/bench_ring.py``, rings,
-  idle, ``bench/RESULTS.md``): at the default rtol a tie with ``chart-numba`` at 500 agents
-  (1.56 s vs 1.80 s), 1.7x faster at 700 and 1.6x at 1,000; at 10,000 a tie with the two legs
-  below (28.8 s vs 29.5 s at rtol 1e-8).  Measured on rings only: no denser large graph is
-  in the panel.
+  agent take the near-barrier agent's steps.  Rings, idle, default rtol
+  (``scripts/bench_ring.py``, ``bench/RESULTS.md``): ``chart-numba`` 0.95 s vs 1.11 s at
+  300 agents, 1.82 s vs 1.57 s at 500, 2.63 s vs 2.00 s at 700; the engine panel's rings of
+  1,000 and 10,000 and its denser ``circulant-300``.
 * in between (no ``N`` with today's thresholds), and for any ``N`` above
   ``AUTO_SHARED_STEP_MAX_AGENTS`` when ``AUTO_MULTIRATE_MIN_AGENTS`` is ``None``: a shared
   first leg with barrier charts closed -- ``chart-numba``, or ``radau-numba`` (original
@@ -128,19 +126,28 @@ class Plan:
     rescue: str | None = None
 
 
-def chart_engine_after(first: str, n_agents: int) -> str:
+def _dense(n_agents: int, n_edges: int) -> bool:
+    """A graph that ``auto`` gives to ``multirate`` whatever its size (see the constants)."""
+    degree = 2.0 * n_edges / max(n_agents, 1)  # mean degree
+    return n_agents >= AUTO_DENSE_MIN_AGENTS and (
+        AUTO_DENSE_MIN_DEGREE <= degree <= AUTO_DENSE_MAX_DEGREE
+    )
+
+
+def chart_engine_after(first: str, n_agents: int, n_edges: int = 0) -> str:
     """The engine with barrier charts that continues a run of ``first`` at ``CHART_HANDOFF``.
 
     The reference ``radau`` hands over to the reference ``chart``; a compiled engine to
     ``chart-numba`` (exact Newton at every size) up to ``AUTO_SHARED_STEP_MAX_AGENTS``
-    agents, else to ``multirate`` (per-agent steps: in a large swarm one near-barrier agent
-    would otherwise set every agent's step).
+    agents unless the graph is dense (``AUTO_DENSE_...``), else to ``multirate`` (per-agent
+    steps: in a large swarm one near-barrier agent would otherwise set every agent's step).
     """
     from . import ENGINES
 
     if first == "radau":
         return "chart"
-    name = "chart-numba" if n_agents <= AUTO_SHARED_STEP_MAX_AGENTS else "multirate"
+    shared = n_agents <= AUTO_SHARED_STEP_MAX_AGENTS and not _dense(n_agents, n_edges)
+    name = "chart-numba" if shared else "multirate"
     return name if name in ENGINES else "chart"
 
 
@@ -164,11 +171,7 @@ def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
         key = "radau-numba"  # a registry without the compiled chart engines
     if key == "auto":
         big = AUTO_MULTIRATE_MIN_AGENTS
-        degree = 2.0 * n_edges / max(n_agents, 1)  # mean degree
-        dense = (
-            n_agents >= AUTO_DENSE_MIN_AGENTS
-            and AUTO_DENSE_MIN_DEGREE <= degree <= AUTO_DENSE_MAX_DEGREE
-        )
+        dense = _dense(n_agents, n_edges)
         if n_agents <= AUTO_SHARED_STEP_MAX_AGENTS and not dense:
             rescue = "multirate" if charts else None
             return Plan("chart-numba", closed, None, floor, "auto: chart-numba", rescue)
@@ -189,7 +192,7 @@ def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
         return Plan(key, closed, None, floor, key)
     if not charts:
         return Plan(key, {}, None, floor, key)
-    return Plan(key, {}, chart_engine_after(key, n_agents), handoff_floor, key)
+    return Plan(key, {}, chart_engine_after(key, n_agents, n_edges), handoff_floor, key)
 
 
 def _y_last_in_plane(run: EngineRun, law, plane: str) -> np.ndarray | None:
