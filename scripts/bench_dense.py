@@ -1,0 +1,63 @@
+"""Denser graphs: circulants (paper-sync gains, 5 % errors, T = 100 s), ``chart-numba`` against
+``multirate`` -- the measurements behind ``auto``'s density rule (``engines/handover.py``,
+``AUTO_DENSE_...``).
+
+``python scripts/bench_dense.py N:OFFSETS [N:OFFSETS ...] [--engines a,b] [--cap S]``, e.g.
+``python scripts/bench_dense.py 150:1,2,3,4,5 300:1,2,3,4,5 300:1,2,3``: one line per (graph,
+engine) with wall time, status, steps, and multirate's windows and sweeps.  On a shared
+machine compare engines of the same run only.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def main(argv: list[str]) -> None:
+    if not argv or "-h" in argv or "--help" in argv:
+        print(__doc__)
+        return
+    from mobius_formation import Problem, load_scenario, simulate
+    from mobius_formation.graphs import circulant
+    from mobius_formation.problem import random_feasible_state
+
+    engines = ["chart-numba", "multirate"]
+    cap = 120.0
+    specs = []
+    it = iter(argv)
+    for a in it:
+        if a == "--engines":
+            engines = next(it).split(",")
+        elif a == "--cap":
+            cap = float(next(it))
+        else:
+            n, offs = a.split(":")
+            specs.append((int(n), [int(x) for x in offs.split(",")]))
+    base = load_scenario("paper-sync")
+    for n, offs in specs:
+        init = random_feasible_state(
+            base.geometry, base.gains, n, seed=n, error_fraction=0.05, speed_fraction=0.05
+        )
+        p = Problem(
+            base.geometry, circulant(n, offs), base.gains, init, "synchronization", 100.0, 11
+        )
+        for e in engines:
+            t0 = time.perf_counter()
+            r = simulate(p, method=e, progress=False, check=False, max_wall_time=cap)
+            w = time.perf_counter() - t0
+            tr = r.stop_time if r.stop_time is not None else float(r.t[-1])
+            print(
+                f"N = {n:5d} offsets {offs} (degree {2 * len(offs)}) {e:12s} {w:7.2f} s "
+                f"{r.status:22s} t = {tr:6.1f} steps {r.diagnostics.n_steps} "
+                f"windows {r.engine.get('n_windows', '-')} sweeps {r.engine.get('n_sweeps', '-')}"
+                f" [{r.engine.get('method')}]",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
