@@ -333,6 +333,25 @@ def test_progress_and_wall_time():
     assert r.n_out == 1 and r.ys.shape[0] == 1 and r.stop_time == 0.0
 
 
+def test_stop_is_polled_between_sweeps_and_keeps_the_last_accepted_window():
+    # the second poll comes before the first window's second sweep (a first window needs
+    # more than one: the predicted input is not the computed one), so the run stops with no
+    # window accepted -- a window of a dense graph can take minutes, a limit must not wait
+    p = load_scenario("paper-sync")
+    calls = []
+
+    def stop():
+        calls.append(1)
+        return len(calls) >= 2
+
+    ts = np.linspace(0.0, 20.0, 5)
+    r = integrate_multirate(p.law, "original", _y0(p), ts, stop=stop)
+    assert r.status == "interrupted" and r.stop_time == 0.0 and r.t_last == 0.0
+    assert r.info["n_windows"] == 0 and r.info["n_sweeps"] == 1
+    assert r.n_out == 1
+    np.testing.assert_allclose(r.ys[0], _y0(p), rtol=0, atol=1e-14)  # via the plane map
+
+
 def test_blas_runs_on_one_thread_during_the_run_and_is_restored():
     # the driver's numpy products must not leave OpenBLAS workers spinning on the cores the
     # sweep kernel's threads need (multirate._sequential_blas); observed from inside the run

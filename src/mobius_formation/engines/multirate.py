@@ -302,6 +302,8 @@ def integrate_multirate(
         converged = False
         halt = None
         for _sweep in range(max_iter):
+            if _sweep and (limit := limit_reached(wall0, max_wall_time, stop)) is not None:
+                break  # between sweeps too: one window of a dense graph can take minutes
             for group in groups:
                 redo = dirty & group
                 if not redo.any():
@@ -328,6 +330,10 @@ def integrate_multirate(
             if not dirty.any():
                 converged = True
                 break
+        if limit is not None:  # keep the last accepted window
+            status = limit
+            stop_time = t0
+            break
         interp_err = math.nan
         if converged:
             # the relaxation is consistent at the nodes; is the input between them resolved?
