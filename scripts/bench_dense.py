@@ -35,8 +35,16 @@ def main(argv: list[str]) -> None:
         elif a == "--cap":
             cap = float(next(it))
         else:
-            n, offs = a.split(":")
-            specs.append((int(n), [int(x) for x in offs.split(",")]))
+            try:
+                n, offs = a.split(":")
+                specs.append((int(n), [int(x) for x in offs.split(",")]))
+            except ValueError:
+                sys.exit(f"graph {a!r}: must be N:OFFSETS, e.g. 300:1,2,3 (integers)")
+    from mobius_formation.engines import ENGINES
+
+    unknown = [e for e in engines if e != "auto" and e not in ENGINES]
+    if unknown:
+        sys.exit(f"--engines: unknown {unknown}; available: {sorted(ENGINES) + ['auto']}")
     base = load_scenario("paper-sync")
     for n, offs in specs:
         init = random_feasible_state(

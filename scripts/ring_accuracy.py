@@ -29,15 +29,20 @@ def main(argv: list[str]) -> None:
     from bench.cases import _ring
     from mobius_formation import simulate
 
-    p = _ring(int(argv[0]))()
+    try:
+        n = int(argv[0])
+        runs = [(e, float(r)) for e, r in (spec.split(":") for spec in argv[1:])]
+    except ValueError:
+        sys.exit(
+            f"arguments {argv!r}: must be N engine:rtol [engine:rtol ...], e.g. 1000 multirate:1e-8"
+        )
+    p = _ring(n)()
     ref = simulate(p, method="chart-numba", rtol=1e-11, atol=1e-14, progress=False, check=False)
     print(f"reference chart-numba rtol 1e-11: {ref.status}", flush=True)
-    for spec in argv[1:]:
-        engine, rtol = spec.split(":")
+    for engine, rtol in runs:
+        spec = f"{engine}:{rtol:g}"
         t0 = time.perf_counter()
-        r = simulate(
-            p, method=engine, rtol=float(rtol), atol=float(rtol) * 1e-3, progress=False, check=False
-        )
+        r = simulate(p, method=engine, rtol=rtol, atol=rtol * 1e-3, progress=False, check=False)
         w = time.perf_counter() - t0
         err = float(np.abs(_final(r) - _final(ref)).max())
         print(f"  {spec:22s} {w:7.2f} s  {r.status}  final-state error {err:.2e}", flush=True)

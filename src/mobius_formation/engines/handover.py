@@ -232,7 +232,6 @@ def continue_in_chart(
         start = np.asarray(run.info["final_mixed_state"], float)
         common["initial_modes"] = modes
     if start is None or run.t_last is None:  # engine cannot hand over: start over
-        common.pop("initial_modes", None)
         return engine(law, plane, y0, t_samples, **common, **limits)
     t0 = run.t_last
     rest = t_samples[t_samples > t0]

@@ -279,11 +279,6 @@ def integrate_multirate(
     stop_time = stop_agent = None
     t_prev = t0
     while t0 < t_end:
-        limit = limit_reached(wall0, max_wall_time, stop)
-        if limit is not None:
-            status = limit
-            stop_time = t0
-            break
         t1 = t0 + H
         if t1 > t_end or t_end - t1 < 1e-9 * H:
             t1 = t_end
@@ -300,10 +295,12 @@ def integrate_multirate(
         samples = (ts, j0, ys, smode, sbranch)
         dirty = np.ones(n, bool)  # integrated with an input that has moved since
         converged = False
-        halt = None
+        halt = limit = None
         for _sweep in range(max_iter):
-            if _sweep and (limit := limit_reached(wall0, max_wall_time, stop)) is not None:
-                break  # between sweeps too: one window of a dense graph can take minutes
+            # polled before every sweep, not only per window: one window of a dense graph
+            # can take minutes
+            if (limit := limit_reached(wall0, max_wall_time, stop)) is not None:
+                break
             for group in groups:
                 redo = dirty & group
                 if not redo.any():
