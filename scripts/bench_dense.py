@@ -2,7 +2,7 @@
 ``multirate`` -- the measurements behind ``auto``'s density rule (``engines/handover.py``,
 ``AUTO_DENSE_...``).
 
-``python scripts/bench_dense.py N:OFFSETS [N:OFFSETS ...] [--engines a,b] [--cap S]``, e.g.
+``python scripts/bench_dense.py N:OFFSETS|N:complete [...] [--engines a,b] [--cap S]``, e.g.
 ``python scripts/bench_dense.py 150:1,2,3,4,5 300:1,2,3,4,5 300:1,2,3``: one line per (graph,
 engine) with wall time, status, steps, and multirate's windows and sweeps.  On a shared
 machine compare engines of the same run only.
@@ -22,7 +22,7 @@ def main(argv: list[str]) -> None:
         print(__doc__)
         return
     from mobius_formation import Problem, load_scenario, simulate
-    from mobius_formation.graphs import circulant
+    from mobius_formation.graphs import circulant, complete
     from mobius_formation.problem import random_feasible_state
 
     engines = ["chart-numba", "multirate"]
@@ -37,9 +37,11 @@ def main(argv: list[str]) -> None:
         else:
             try:
                 n, offs = a.split(":")
-                specs.append((int(n), [int(x) for x in offs.split(",")]))
+                specs.append(
+                    (int(n), None if offs == "complete" else [int(x) for x in offs.split(",")])
+                )
             except ValueError:
-                sys.exit(f"graph {a!r}: must be N:OFFSETS, e.g. 300:1,2,3 (integers)")
+                sys.exit(f"graph {a!r}: must be N:OFFSETS (e.g. 300:1,2,3) or N:complete")
     from mobius_formation.engines import ENGINES
 
     unknown = [e for e in engines if e != "auto" and e not in ENGINES]
@@ -50,16 +52,17 @@ def main(argv: list[str]) -> None:
         init = random_feasible_state(
             base.geometry, base.gains, n, seed=n, error_fraction=0.05, speed_fraction=0.05
         )
-        p = Problem(
-            base.geometry, circulant(n, offs), base.gains, init, "synchronization", 100.0, 11
-        )
+        graph = complete(n) if offs is None else circulant(n, offs)
+        p = Problem(base.geometry, graph, base.gains, init, "synchronization", 100.0, 11)
+        name = "complete" if offs is None else f"offsets {offs}"
+        degree = n - 1 if offs is None else 2 * len(offs)
         for e in engines:
             t0 = time.perf_counter()
             r = simulate(p, method=e, progress=False, check=False, max_wall_time=cap)
             w = time.perf_counter() - t0
             tr = r.stop_time if r.stop_time is not None else float(r.t[-1])
             print(
-                f"N = {n:5d} offsets {offs} (degree {2 * len(offs)}) {e:12s} {w:7.2f} s "
+                f"N = {n:5d} {name} (degree {degree}) {e:12s} {w:7.2f} s "
                 f"{r.status:22s} t = {tr:6.1f} steps {r.diagnostics.n_steps} "
                 f"windows {r.engine.get('n_windows', '-')} sweeps {r.engine.get('n_sweeps', '-')}"
                 f" [{r.engine.get('method')}]",

@@ -84,7 +84,7 @@ AUTO_MULTIRATE_MIN_AGENTS: int | None = 601
 #: 1.7x at 300, ties at 150-200; below 150 agents the shared step wins, 1.7x at 100).
 #: Up to mean degree ``AUTO_DENSE_MAX_DEGREE`` only: denser graphs were not measured (on the
 #: complete graph of 150 agents ``chart-numba`` lost the barrier's resolution at t = 12.5 s
-#: after 36 s and a ``multirate`` run was stopped unfinished after minutes), so they keep the
+#: after 36 s and ``multirate`` reached t = 10.7 s of 100 in a 60-s cap), so they keep the
 #: shared step and its rescue.
 AUTO_DENSE_MIN_AGENTS = 200
 AUTO_DENSE_MIN_DEGREE = 6.0

@@ -96,9 +96,9 @@ def _sequential_blas(run):
     The driver's per-window products (the predictor's Taylor rows, the Chebyshev tail check)
     go through numpy's BLAS.  A multithreaded OpenBLAS keeps its worker threads spinning
     after each call, on the very cores the sweep kernel's ``prange`` workers need: measured on
-    the 10,000-agent ring (2 cores) 27.8 s with, 17.4 s without (same arithmetic, identical
-    counters; ``bench/RESULTS.md``).  The limit is process-wide while the engine runs
-    (``threadpoolctl``) and restored afterwards."""
+    the 10,000-agent ring (2 cores, rtol 1e-8) 24.9-25.5 s with, 15.8-16.0 s without (same
+    arithmetic, identical counters; ``bench/RESULTS.md``).  The limit is process-wide while
+    the engine runs (``threadpoolctl``) and restored afterwards."""
 
     @functools.wraps(run)
     def limited(*args, **kwargs):
