@@ -1,6 +1,6 @@
 """chart-numba's shared-step Newton on the three cases where the block-diagonal Newton failed.
 
-Runs, for each ``linear`` in ``--linear`` (default: schur band block): the 40-agent
+Runs, for each ``linear`` in ``--linear`` (default: schur block): the 40-agent
 near-barrier ring at rtol 1e-11 (tests/conftest.near_barrier_swarm), a 24-agent ring at the
 paper's gains (balancing, random feasible start, seed 4) to T = 120 s, and
 ``examples/swarm-ring-1000.toml``, and the random 4-agent scenario seed 1004 of
@@ -8,7 +8,9 @@ docs/baselines.md to T = 60 s (two agents at gaps 1e-21 and 1.8e-27, where one d
 whole Newton matrix loses convergence: the case that made the Schur path the default at every
 size); prints status, t reached, steps, Newton failures, LU count and wall time.  Each run is
 capped at ``--cap`` seconds of wall time.  ``--skip-1000`` leaves the 1,000-agent ring out;
-``--linear schur dense`` compares those two.
+``--linear schur dense`` compares those two.  (``band``, a banded LU of the whole Jacobian, was
+retired: slower than ``schur`` on every case here, 0.32 vs 0.18 s, 0.15 vs 0.13 s, 17.5 vs
+8.4 s, and failing on seed 1004 with a step-size underflow at t = 19.6 s.)
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ def _cases(skip_1000: bool):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--linear", nargs="*", default=["schur", "band", "block"])
+    ap.add_argument("--linear", nargs="*", default=["schur", "block"])
     ap.add_argument("--skip-1000", action="store_true")
     ap.add_argument("--cap", type=float, default=60.0, help="wall-time cap per run [s]")
     args = ap.parse_args(argv)

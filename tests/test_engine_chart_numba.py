@@ -217,8 +217,8 @@ def _ring24_balancing(seed=4):
 def test_exact_banded_newton_succeeds_where_block_newton_fails_40_ring():
     """40-agent ring, last agent deep in its chart (1e-14.7) at rtol 1e-11: the block-diagonal
     Newton ignores the O(1/eps) neighbour coupling and underflows at t = 47.6 s; the exact
-    Jacobian, through its Schur complement (the default above 4N = 40) or in band storage,
-    succeeds and agrees with the dense LU of the same Jacobian (independent factorisations)."""
+    Jacobian, through its Schur complement (the default), succeeds and agrees with the dense
+    LU of the same Jacobian (independent factorisations)."""
     from conftest import near_barrier_swarm
 
     from mobius_formation.engines.chart_numba import integrate_chart_numba
@@ -227,18 +227,16 @@ def test_exact_banded_newton_succeeds_where_block_newton_fails_40_ring():
     ts = np.linspace(0.0, 60.0, 7)
     kw = dict(rtol=1e-11, atol=1e-14)
     schur = integrate_chart_numba(law, "transformed", y0, ts, **kw)
-    band = integrate_chart_numba(law, "transformed", y0, ts, linear="band", **kw)
     dense = integrate_chart_numba(law, "transformed", y0, ts, linear="dense", **kw)
     block = integrate_chart_numba(law, "transformed", y0, ts, linear="block", **kw)
     assert schur.info["linear"] == "schur"
     assert block.status == "step_failed" and block.t_last < 50.0
-    for exact in (schur, band):
-        assert exact.status == dense.status == "success"
-        assert np.abs(exact.ys - dense.ys).max() < 1e-10
-        assert exact.min_D_agent == dense.min_D_agent == 39
-        assert abs(math.log(exact.min_D_ratio / dense.min_D_ratio)) < 1e-4
-        assert exact.info["n_newton_failures"] <= dense.info["n_newton_failures"] + 5
-        assert abs(exact.n_steps - dense.n_steps) <= 0.02 * dense.n_steps
+    assert schur.status == dense.status == "success"
+    assert np.abs(schur.ys - dense.ys).max() < 1e-10
+    assert schur.min_D_agent == dense.min_D_agent == 39
+    assert abs(math.log(schur.min_D_ratio / dense.min_D_ratio)) < 1e-4
+    assert schur.info["n_newton_failures"] <= dense.info["n_newton_failures"] + 5
+    assert abs(schur.n_steps - dense.n_steps) <= 0.02 * dense.n_steps
 
 
 def test_exact_banded_newton_on_24_ring_at_paper_gains():

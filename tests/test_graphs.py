@@ -100,6 +100,34 @@ def test_sparse_circulant_test_and_lambda_max_match_the_dense_definitions(g):
     assert g.lambda_max == pytest.approx(np.linalg.eigvalsh(lap)[-1], abs=1e-9)
 
 
+@given(_graphs())
+@settings(max_examples=100)
+def test_band_order_relabels_the_graph_and_measures_its_band(g):
+    """``band_order``: a permutation; the relabelled CSR lists are the adjacency matrix
+    permuted (dense ``P A P^T``); ``b`` is the largest label distance over the edges, computed
+    here from the edge list and the inverse permutation."""
+    perm, indptr, indices, b = g.band_order()
+    assert sorted(perm.tolist()) == list(range(g.n))
+    adj = np.zeros((g.n, g.n))
+    adj[g.edges[:, 0], g.edges[:, 1]] = adj[g.edges[:, 1], g.edges[:, 0]] = 1.0
+    relabelled = np.zeros((g.n, g.n))
+    for i in range(g.n):
+        relabelled[i, indices[indptr[i] : indptr[i + 1]]] = 1.0
+        assert np.all(np.diff(indices[indptr[i] : indptr[i + 1]]) > 0)  # sorted
+    np.testing.assert_array_equal(relabelled, adj[np.ix_(perm, perm)])
+    inv = np.argsort(perm)
+    dist = np.abs(inv[g.edges[:, 0]] - inv[g.edges[:, 1]])
+    assert b == (int(dist.max()) if g.num_edges else 0)
+
+
+def test_band_of_paths_rings_and_stars():
+    # a path's band is 1 and a ring's 2 (the smallest possible for a cycle); a star's hub
+    # neighbours everyone, so no order beats ceil((n - 1) / 2)
+    assert path(500).band_order()[3] == 1
+    assert ring(500).band_order()[3] == 2
+    assert star(101).band_order()[3] >= 50
+
+
 def test_large_graphs_are_never_dense(monkeypatch):
     import scipy.sparse as sparse
 

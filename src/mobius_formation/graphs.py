@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
+from scipy.sparse.csgraph import connected_components, reverse_cuthill_mckee
 
 __all__ = [
     "GraphError",
@@ -123,6 +123,35 @@ class Graph:
         rows = np.repeat(np.arange(self.n, dtype=np.int64), d)
         offs = np.sort(((self.indices - rows) % self.n).reshape(self.n, d), axis=1)
         return bool(np.array_equal(offs, np.broadcast_to(offs[0], offs.shape)))
+
+    def band_order(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """Reverse Cuthill-McKee order of the agents, for banded factorisations.
+
+        Returns
+        -------
+        perm : ndarray, shape (n,), int64
+            Relabelling: new agent ``i`` is agent ``perm[i]``.
+        indptr, indices : ndarray, int64
+            The CSR neighbour lists in the new labels (sorted).
+        b : int
+            Half-bandwidth in agents: the largest ``|i - j|`` over the edges in the new
+            labels.  The shared-step engines' Schur complement of the graph coupling is
+            factorised in this band, ``O(n b^2)`` per factorisation: ``b = 2`` on a ring,
+            ``2 max(offsets)`` on a circulant, about ``n / 2`` on a star.
+        """
+        n = self.n
+        adj = sp.csr_matrix((np.ones(self.indices.size), self.indices, self.indptr), shape=(n, n))
+        perm = np.asarray(reverse_cuthill_mckee(adj, symmetric_mode=True), dtype=np.int64)
+        a = adj[perm][:, perm].tocsr()
+        a.sort_indices()
+        rows = np.repeat(np.arange(n), np.diff(a.indptr))
+        b = int(np.abs(rows - a.indices).max()) if a.indices.size else 0
+        return (
+            perm,
+            np.ascontiguousarray(a.indptr, dtype=np.int64),
+            np.ascontiguousarray(a.indices, dtype=np.int64),
+            b,
+        )
 
     def laplacian_eigenvalues(self) -> np.ndarray:
         """Eigenvalues of ``L`` in ascending order (dense; for analysis, not hot paths)."""

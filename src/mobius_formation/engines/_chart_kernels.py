@@ -40,7 +40,7 @@ from ..compiled.model import (
 from ..compiled.params import P_DELTA_S, P_DELTA_T, P_SIGMA
 from . import _kernels as systems
 from . import _radau_step as step
-from ._kernels import LINEAR_BAND, LINEAR_BLOCK, LINEAR_DENSE, LINEAR_SCHUR, mixed_eval
+from ._kernels import LINEAR_BLOCK, LINEAR_DENSE, LINEAR_SCHUR, mixed_eval
 from .compiled.slots import (
     I_LYAP_OK,
     I_N_OUT,
@@ -63,7 +63,6 @@ __all__ = [
     "NT",
     "LINEAR_BLOCK",
     "LINEAR_DENSE",
-    "LINEAR_BAND",
     "LINEAR_SCHUR",
     "mixed_eval",
     "advance_chart",

@@ -4,7 +4,7 @@ disk), physical controls and the shared-step diagnostics.
 * :func:`eval_rhs`: the shared-step system in the original or transformed plane, right-hand
   side with the per-agent Jacobian data (kind ``KIND_ORDINARY``);
 * :func:`mixed_eval`: the mixed ordinary/barrier-chart system of
-  :mod:`mobius_formation.chart` with its analytic Jacobian (blocks, dense, banded or the
+  :mod:`mobius_formation.chart` with its analytic Jacobian (blocks, dense or the
   Schur data; kind ``KIND_CHART``);
 * :func:`agent_eval`: one agent of that system with its neighbours' input interpolated
   (:func:`barycentric`) on a multirate window (kind ``KIND_AGENT``).
@@ -92,7 +92,6 @@ __all__ = [
     "barycentric",
     "LINEAR_BLOCK",
     "LINEAR_DENSE",
-    "LINEAR_BAND",
     "LINEAR_SCHUR",
 ]
 
@@ -469,17 +468,18 @@ def flush_record(st, ist, buf_t, buf_d):
 
 # ------------------------------------------------------------------ the barrier-chart system
 #: Newton-matrix storage of the chart system (and of the ordinary one: block or dense):
-#: 4x4 diagonal blocks only (inexact Newton), the full Jacobian dense, the full Jacobian
-#: banded (agents ordered for a small band), or the full Jacobian through its graph structure
-#: (:func:`._radau_step.factor`, Schur complement).
-LINEAR_BLOCK, LINEAR_DENSE, LINEAR_BAND, LINEAR_SCHUR = 0, 1, 2, 3
+#: 4x4 diagonal blocks only (inexact Newton), the full Jacobian dense, or the full Jacobian
+#: through its graph structure (:func:`._radau_step.factor`, Schur complement; agents ordered
+#: for a small band).  (A banded LU of the whole 4N Jacobian, ``2``, was retired: slower than
+#: the Schur path on every case of ``scripts/chart_newton_check.py`` and failing on one.)
+LINEAR_BLOCK, LINEAR_DENSE, LINEAR_SCHUR = 0, 1, 3
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, linear, J, jb):
     """Right-hand side ``f`` of the mixed system at ``y`` (and, with ``want_jac``, its
     analytic Jacobian: the 4x4 diagonal blocks ``jb`` (N, 16), row-major, and unless
-    ``linear == LINEAR_BLOCK`` the whole matrix ``J``, dense (4N, 4N) or banded).  ``tm``
+    ``linear == LINEAR_BLOCK`` the whole matrix ``J``: dense (4N, 4N), or the Schur data).  ``tm``
     (NT, N) receives the per-agent terms.
 
     Returns ``True`` when every agent is strictly inside the domain (ordinary ``D > 0``,
@@ -504,29 +504,18 @@ def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, linear, J
     return ok
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _jadd(J, band, kl, i, j, v):
-    """``J[i, j] += v`` in dense or band storage (:mod:`.compiled.linalg`)."""
-    if band:
-        J[i, j - i + kl] += v
-    else:
-        J[i, j] += v
-
-
 @njit(cache=True, nogil=True, error_model="numpy")
 def _mixed_jac(mode, branch, par, indptr, indices, tm, linear, J, jb):
     """The analytic Jacobian: diagonal blocks into ``jb`` and, unless ``linear`` is
-    ``LINEAR_BLOCK``, the whole matrix (blocks and neighbour coupling) into ``J``, dense or
-    banded (the agents' order must then keep every edge within the band)."""
+    ``LINEAR_BLOCK``, the whole matrix (blocks and neighbour coupling) into ``J``: dense, or
+    for ``LINEAR_SCHUR`` its factors (row 0: ``d gamma/dX``, ``d f/d tau``, edge weights)."""
     n = indptr.shape[0] - 1
     dgam = np.zeros((n, 4))
     coef = np.zeros((n, 4))
     blk = np.zeros(16)
     wk = np.zeros(20)
-    full = linear == LINEAR_DENSE or linear == LINEAR_BAND
-    band = linear == LINEAR_BAND
+    full = linear == LINEAR_DENSE
     schur = linear == LINEAR_SCHUR
-    kl = (J.shape[1] - 1) // 3 if band else 0
     if full:
         for i in range(J.shape[0]):
             for j in range(J.shape[1]):
@@ -543,7 +532,7 @@ def _mixed_jac(mode, branch, par, indptr, indices, tm, linear, J, jb):
         if full:
             for r in range(4):
                 for q in range(4):
-                    _jadd(J, band, kl, o + r, o + q, blk[4 * r + q])
+                    J[o + r, o + q] += blk[4 * r + q]
     if full or schur:
         for r in range(n):
             crr = tm[TM_COS, r]
@@ -558,7 +547,7 @@ def _mixed_jac(mode, branch, par, indptr, indices, tm, linear, J, jb):
                     cf = coef[r, eq] * dtdg
                     if cf != 0.0:
                         for comp in range(4):
-                            _jadd(J, band, kl, 4 * r + eq, 4 * q + comp, cf * dgam[q, comp])
+                            J[4 * r + eq, 4 * q + comp] += cf * dgam[q, comp]
 
 
 # ---------------------------------------------- one agent with interpolated neighbour input

@@ -31,7 +31,7 @@ engine-specific parts sit behind one runtime dispatch on its ``kind``:
   transformed plane), Newton matrices dense (``LINEAR_DENSE``, the full Jacobian assembled by
   :func:`assemble_dense_jacobian`) or block-diagonal (``LINEAR_BLOCK``, inexact Newton);
 * ``KIND_CHART``: the mixed ordinary/chart system of :func:`._kernels.mixed_eval`, Newton
-  matrices per block, dense, banded or through the graph's Schur complement
+  matrices per block, dense or through the graph's Schur complement
   (:func:`factor`);
 * ``KIND_AGENT``: one agent (4 unknowns) of the multirate engine, its neighbours' input
   interpolated on a window (:func:`._kernels.agent_eval`), Newton matrices its 4x4 block.
@@ -67,7 +67,7 @@ from numba.extending import intrinsic
 
 from ..compiled.params import P_PLANE
 from . import _kernels as systems
-from ._kernels import LINEAR_BAND, LINEAR_DENSE, LINEAR_SCHUR
+from ._kernels import LINEAR_DENSE, LINEAR_SCHUR
 from .compiled.linalg import lu4, lu_band, lu_dense, solve4, solve_band, solve_dense
 from .compiled.slots import (
     I_CURRENT_JAC,
@@ -448,35 +448,29 @@ def _factor_blocks(h, B, lub, pivb, luc, pivcb):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _factor_full(h, J, LUr, pivr, LUc, pivc, band):
-    """LU of ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J``, ``J`` dense or banded."""
+def _factor_full(h, J, LUr, pivr, LUc, pivc):
+    """LU of ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J``, ``J`` dense."""
     mr = _MU_REAL / h
     mc = _MU_COMPLEX / h
-    kl = (J.shape[1] - 1) // 3 if band else 0
     for i in range(J.shape[0]):
         for j in range(J.shape[1]):
             LUr[i, j] = -J[i, j]
             LUc[i, j] = -J[i, j]
-        d = kl if band else i
-        LUr[i, d] += mr
-        LUc[i, d] += mc
-    if band:
-        lu_band(LUr, pivr, kl)
-        lu_band(LUc, pivc, kl)
-    else:
-        lu_dense(LUr, pivr)
-        lu_dense(LUc, pivc)
+        LUr[i, i] += mr
+        LUc[i, i] += mc
+    lu_dense(LUr, pivr)
+    lu_dense(LUc, pivc)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def factor(sys, h):
     """Newton matrices ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J`` of ``sys`` into its
     ``lu`` storage, factorised as ``problem.linear`` says: per 4x4 block (``LINEAR_BLOCK``;
-    the first 16 columns of ``jac.blocks``), dense, banded, or through the graph structure
+    the first 16 columns of ``jac.blocks``), dense, or through the graph structure
     (``LINEAR_SCHUR``, :func:`_schur_factor`)."""
     pb, jac, lu = sys.problem, sys.jac, sys.lu
-    if pb.linear == LINEAR_DENSE or pb.linear == LINEAR_BAND:
-        _factor_full(h, jac.J, lu.LUr, lu.pivr, lu.LUc, lu.pivc, pb.linear == LINEAR_BAND)
+    if pb.linear == LINEAR_DENSE:
+        _factor_full(h, jac.J, lu.LUr, lu.pivr, lu.LUc, lu.pivc)
     else:
         _factor_blocks(h, jac.blocks, lu.lub, lu.pivb, lu.luc, lu.pivcb)
         if pb.kind != KIND_ORDINARY and pb.linear == LINEAR_SCHUR:
@@ -496,8 +490,6 @@ def _solve(linear, J, indptr, indices, LU, piv, lub, pivb, b):
     systems (numba passes every field of a tuple argument)."""
     if linear == LINEAR_SCHUR:
         _schur_solve(LU, piv, lub, pivb, b, J, indptr, indices)
-    elif linear == LINEAR_BAND:
-        solve_band(LU, piv, (LU.shape[1] - 1) // 3, b)
     elif linear == LINEAR_DENSE:
         solve_dense(LU, piv, b)
     else:
@@ -521,7 +513,7 @@ Problem = namedtuple(
 Terms = namedtuple("Terms", ["current", "end", "scratch"])
 #: Jacobian storage: ``blocks`` the per-agent data (the ordinary kind's ``jac`` (N, NJAC), the
 #: others' 4x4 blocks ``jb`` (N, 16); the first 16 columns are the diagonal block,
-#: row-major), ``J`` the full Jacobian (dense, banded) or the Schur data
+#: row-major), ``J`` the full Jacobian (dense) or the Schur data
 #: (:func:`._kernels.mixed_eval`).
 Jacobian = namedtuple("Jacobian", ["blocks", "J"])
 #: Factor storage of the Newton matrices (:func:`lu_storage`), kept between calls.

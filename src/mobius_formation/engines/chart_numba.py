@@ -52,39 +52,15 @@ _DOMAIN = "some D_k <= 0, |s~_k| >= delta_S or |eps P| >= 1"
 
 _LINEAR = {
     "dense": chart_kernels.LINEAR_DENSE,
-    "band": chart_kernels.LINEAR_BAND,
     "block": chart_kernels.LINEAR_BLOCK,
     "schur": chart_kernels.LINEAR_SCHUR,
 }
 _JACOBIAN_TEXT = {
     "dense": "analytic, full (dense LU)",
-    "band": "analytic, full (banded LU, reverse Cuthill-McKee order)",
     "block": "analytic, block-diagonal 4x4 per agent (inexact Newton)",
     "schur": "analytic, full (4x4 blocks + N x N Schur complement of the graph coupling, "
     "banded LU in reverse Cuthill-McKee order)",
 }
-
-
-def band_order(indptr: np.ndarray, indices: np.ndarray):
-    """Reverse Cuthill-McKee order of the graph: ``(perm, indptr, indices, b)`` with the
-    CSR lists relabelled (new agent ``i`` is old agent ``perm[i]``) and ``b`` the largest
-    ``|i - j|`` over the edges (the band half-width in agents)."""
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import reverse_cuthill_mckee
-
-    n = indptr.size - 1
-    adj = csr_matrix((np.ones(indices.size), indices, indptr), shape=(n, n))
-    perm = np.asarray(reverse_cuthill_mckee(adj, symmetric_mode=True), dtype=np.int64)
-    a = adj[perm][:, perm].tocsr()
-    a.sort_indices()
-    rows = np.repeat(np.arange(n), np.diff(a.indptr))
-    b = int(np.abs(rows - a.indices).max()) if a.indices.size else 0
-    return (
-        perm,
-        np.ascontiguousarray(a.indptr, dtype=np.int64),
-        np.ascontiguousarray(a.indices, dtype=np.int64),
-        b,
-    )
 
 
 def pack_chart_params(law: ControlLaw) -> np.ndarray:
@@ -134,13 +110,11 @@ def integrate_chart_numba(
     Parameters are those of :func:`~mobius_formation.engines.chart_radau.integrate_chart`
     plus ``linear`` and ``chunk`` (accepted steps between returns to Python when
     ``progress``/``max_wall_time`` is given).  ``linear`` chooses the Newton matrices:
-    ``"dense"`` (full Jacobian, dense LU, ``O(N^3)``), ``"band"`` (the same exact Jacobian,
-    agents reordered by reverse Cuthill-McKee so that the graph coupling lies in a band of
-    ``b`` agents, banded LU with partial pivoting, ``O(N b^2)``: ``b = 2`` on a ring),
-    ``"schur"`` (the same exact Jacobian through its structure: 4x4 block LUs plus the
-    N x N Schur complement of the graph coupling, which has the graph's pattern, banded in
-    the same order, ``O(N b^2)`` with a 16x smaller band: measured 3x faster than ``"band"``
-    on a 1,000-agent ring), ``"block"`` (4x4 diagonal blocks only: inexact Newton that
+    ``"dense"`` (full Jacobian, dense LU, ``O(N^3)``), ``"schur"`` (the same exact Jacobian
+    through its structure: 4x4 block LUs plus the N x N Schur complement of the graph
+    coupling, which has the graph's pattern; agents reordered by reverse Cuthill-McKee so that
+    it lies in a band of ``b`` agents, banded LU with partial pivoting, ``O(N b^2)``: ``b = 2``
+    on a ring), ``"block"`` (4x4 diagonal blocks only: inexact Newton that
     ignores the neighbour coupling, which is ``O(1/eps)`` for chart agents and makes Newton
     fail near the barrier) or ``"auto"`` (schur at every size; see the module docstring for
     why not dense LU).
@@ -152,16 +126,14 @@ def integrate_chart_numba(
     if linear == "auto":
         linear = "schur"
     if linear not in _LINEAR:
-        raise ValueError(
-            f"linear: expected 'auto', 'dense', 'band', 'schur' or 'block', got {linear!r}"
-        )
+        raise ValueError(f"linear: expected 'auto', 'dense', 'schur' or 'block', got {linear!r}")
     lin = _LINEAR[linear]
     par = pack_chart_params(law)
     indptr = np.ascontiguousarray(law.graph.indptr, dtype=np.int64)
     indices = np.ascontiguousarray(law.graph.indices, dtype=np.int64)
     perm = None
-    if lin in (chart_kernels.LINEAR_BAND, chart_kernels.LINEAR_SCHUR):  # undone on output
-        perm, indptr, indices, band = band_order(indptr, indices)
+    if lin == chart_kernels.LINEAR_SCHUR:  # undone on output
+        perm, indptr, indices, band = law.graph.band_order()
         Yt, mode, branch = Yt[perm], mode[perm], branch[perm]
     ts = np.ascontiguousarray(t_samples, dtype=float)
     ns = ts.size
@@ -176,8 +148,6 @@ def integrate_chart_numba(
         np.empty(scap), np.zeros(scap, np.int64), np.zeros(scap, np.int64), np.empty(scap)
     )
     md, mw = (1, 1) if lin == chart_kernels.LINEAR_BLOCK else (m, m)
-    if lin == chart_kernels.LINEAR_BAND:
-        mw = band_width(min(4 * band + 3, m - 1))
     nbk = n if lin in (chart_kernels.LINEAR_BLOCK, chart_kernels.LINEAR_SCHUR) else 1
     J = np.zeros((md, mw))
     if lin == chart_kernels.LINEAR_SCHUR:  # J: d gamma/dX, d f/d tau, edge weights
@@ -310,6 +280,6 @@ def warm_up() -> float:
     # |E_k| = delta_T / 2, E_k perpendicular to the heading: inside the chart's domain
     rho = 1j * (0.5 * geom.delta_T - geom.sigma) * np.exp(1j * gam)
     y0 = np.column_stack([rho.real, rho.imag, np.full(3, 0.06), gam]).ravel()
-    for lin in ("dense", "band", "schur", "block"):
+    for lin in ("dense", "schur", "block"):
         integrate_chart_numba(law, "transformed", y0, np.array([0.0, 0.1]), linear=lin, enter=2.0)
     return _time.perf_counter() - t0

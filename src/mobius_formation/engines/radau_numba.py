@@ -43,13 +43,6 @@ __all__ = ["integrate_radau_numba", "warm_up", "DENSE_MAX"]
 DENSE_MAX = 40
 
 
-def uses_full_jacobian(n_agents: int) -> bool:
-    """Whether the shared-step engines (``radau-numba``, ``chart-numba``, batches) factorise
-    the full Jacobian for ``n_agents`` (exact Newton, ``4N <= DENSE_MAX``) rather than its
-    4x4 diagonal blocks."""
-    return 4 * n_agents <= DENSE_MAX
-
-
 #: The barrier's domain, for the message when the initial state is outside it.
 _DOMAIN = "some D_k <= 0 or |s~_k| >= delta_S"
 
