@@ -1,13 +1,15 @@
 """The engine panel's cases (issue 10 item 5): built once here, used by ``python -m bench
-panel`` and by the tests of ``auto``'s rule (which engine for which case)."""
+panel`` (and :func:`ring_with_chords` by ``scripts/bench_dense.py``)."""
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
 
+import numpy as np
+
 from mobius_formation import load_scenario
-from mobius_formation.graphs import circulant, complete, ring
+from mobius_formation.graphs import Graph, circulant, complete, from_edges, ring
 from mobius_formation.problem import Problem, random_feasible_state
 
 
@@ -87,6 +89,34 @@ def _circulant_300() -> Problem:
     )
 
 
+def ring_with_chords(n: int, degree: float, seed: int) -> Graph:
+    """A ring plus ``round(n (degree - 2) / 2)`` distinct random chords: connected, sparse
+    (mean degree about ``degree``), without the circulants' band structure (its reverse
+    Cuthill-McKee band is a third of ``n`` or more)."""
+    rng = np.random.default_rng(seed)
+    edges = {(min(k, (k + 1) % n), max(k, (k + 1) % n)) for k in range(n)}
+    target = len(edges) + int(round(n * (degree - 2.0) / 2.0))
+    while len(edges) < target:
+        a, b = sorted(int(x) for x in rng.integers(0, n, 2))
+        if a != b:
+            edges.add((a, b))
+    return from_edges(n, sorted(edges), kind="random")
+
+
+def _random_300() -> Problem:
+    """300 agents, a ring plus random chords (mean degree 4, seed 300), swarm-ring-1000's
+    recipe (paper-sync, 5 % errors), T = 100 s: sparse, but its band is wide (116 agents), so
+    the shared step's Schur complement is expensive."""
+    base = load_scenario("paper-sync")
+    init = random_feasible_state(
+        base.geometry, base.gains, 300, seed=300, error_fraction=0.05, speed_fraction=0.05
+    )
+    graph = ring_with_chords(300, 4.0, seed=300)
+    return Problem(
+        base.geometry, graph, base.gains, init, "synchronization", 100.0, 11, name="random-300"
+    )
+
+
 #: name -> builder of the panel's problems, in the order of the panel.
 CASES: dict[str, Callable[[], Problem]] = {
     "paper-sync": _paper_sync,
@@ -95,6 +125,7 @@ CASES: dict[str, Callable[[], Problem]] = {
     "circulant-40": _circulant_40,
     "ring-24": _ring_24,
     "circulant-300": _circulant_300,
+    "random-300": _random_300,
     "ring-1000": _ring(1000),
     "ring-10000": _ring(10000),
 }

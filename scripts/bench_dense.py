@@ -1,11 +1,13 @@
-"""Denser graphs: circulants (paper-sync gains, 5 % errors, T = 100 s), ``chart-numba`` against
-``multirate`` -- the measurements behind ``auto``'s density rule (``engines/handover.py``,
-``AUTO_DENSE_...``).
+"""Denser graphs: circulants, complete graphs and stars (paper-sync gains, 5 % errors,
+T = 100 s), ``chart-numba`` against ``multirate`` -- the measurements behind ``auto``'s
+density rule (``engines/handover.py``, ``AUTO_DENSE_...``).
 
-``python scripts/bench_dense.py N:OFFSETS|N:complete [...] [--engines a,b] [--cap S]``, e.g.
+``python scripts/bench_dense.py N:OFFSETS|N:complete|N:star|N:randomD [...] [--engines a,b]
+[--cap S]``, e.g.
 ``python scripts/bench_dense.py 150:1,2,3,4,5 300:1,2,3,4,5 300:1,2,3``: one line per (graph,
 engine) with wall time, status, steps, and multirate's windows and sweeps.  On a shared
-machine compare engines of the same run only.
+machine compare engines of the same run only.  ``N:randomD`` is a ring plus random chords
+(seed N) to mean degree about ``D``: connected, without the circulants' band structure.
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ def main(argv: list[str]) -> None:
     if not argv or "-h" in argv or "--help" in argv:
         print(__doc__)
         return
+    from bench.cases import ring_with_chords
     from mobius_formation import Problem, load_scenario, simulate
-    from mobius_formation.graphs import circulant, complete
+    from mobius_formation.graphs import circulant, complete, star
     from mobius_formation.problem import random_feasible_state
 
     engines = ["chart-numba", "multirate"]
@@ -37,11 +40,15 @@ def main(argv: list[str]) -> None:
         else:
             try:
                 n, offs = a.split(":")
-                specs.append(
-                    (int(n), None if offs == "complete" else [int(x) for x in offs.split(",")])
-                )
+                named = offs in ("complete", "star") or offs.startswith("random")
+                if offs.startswith("random"):
+                    float(offs[6:])
+                specs.append((int(n), offs if named else [int(x) for x in offs.split(",")]))
             except ValueError:
-                sys.exit(f"graph {a!r}: must be N:OFFSETS (e.g. 300:1,2,3) or N:complete")
+                sys.exit(
+                    f"graph {a!r}: must be N:OFFSETS (e.g. 300:1,2,3), N:complete, N:star "
+                    "or N:randomD (e.g. 300:random4)"
+                )
     from mobius_formation.engines import ENGINES
 
     unknown = [e for e in engines if e != "auto" and e not in ENGINES]
@@ -52,10 +59,15 @@ def main(argv: list[str]) -> None:
         init = random_feasible_state(
             base.geometry, base.gains, n, seed=n, error_fraction=0.05, speed_fraction=0.05
         )
-        graph = complete(n) if offs is None else circulant(n, offs)
+        if isinstance(offs, str) and offs.startswith("random"):
+            graph = ring_with_chords(n, float(offs[6:]), seed=n)
+        elif isinstance(offs, str):
+            graph = {"complete": complete, "star": star}[offs](n)
+        else:
+            graph = circulant(n, offs)
         p = Problem(base.geometry, graph, base.gains, init, "synchronization", 100.0, 11)
-        name = "complete" if offs is None else f"offsets {offs}"
-        degree = n - 1 if offs is None else 2 * len(offs)
+        name = offs if isinstance(offs, str) else f"offsets {offs}"
+        degree = f"mean {2 * graph.num_edges / n:.3g}, max {int(graph.degrees.max())}"
         for e in engines:
             t0 = time.perf_counter()
             r = simulate(p, method=e, progress=False, check=False, max_wall_time=cap)

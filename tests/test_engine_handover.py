@@ -5,9 +5,8 @@ import pytest
 
 from mobius_formation.engines import ENGINES
 from mobius_formation.engines.handover import (
-    AUTO_DENSE_MAX_DEGREE,
     AUTO_DENSE_MIN_AGENTS,
-    AUTO_DENSE_MIN_DEGREE,
+    AUTO_DENSE_MIN_BAND_AGENTS,
     AUTO_MULTIRATE_MIN_AGENTS,
     AUTO_RADAU_FIRST_MIN_AGENTS,
     AUTO_SHARED_STEP_MAX_AGENTS,
@@ -15,14 +14,18 @@ from mobius_formation.engines.handover import (
     chart_engine_after,
     plan_run,
 )
-from mobius_formation.engines.radau_numba import uses_full_jacobian
+from mobius_formation.graphs import circulant, complete, path, ring, star
 from mobius_formation.settings import CHART_HANDOFF, SolverSettings
 
 AUTO = SolverSettings()
 
 
+def chain(n):
+    """A graph of ``n`` agents with a ring's band (a path; a ring needs 3 agents)."""
+    return ring(n) if n >= 3 else path(n)
+
+
 def test_thresholds_are_consistent():
-    assert uses_full_jacobian(10) and not uses_full_jacobian(11)  # dense LU, then Schur
     assert AUTO_RADAU_FIRST_MIN_AGENTS > AUTO_SHARED_STEP_MAX_AGENTS
     assert AUTO_MULTIRATE_MIN_AGENTS is None or (
         AUTO_MULTIRATE_MIN_AGENTS > AUTO_SHARED_STEP_MAX_AGENTS
@@ -44,7 +47,7 @@ def test_thresholds_are_consistent():
     ],
 )
 def test_auto_rule(case, n, first, closed, then):
-    plan = plan_run(AUTO, n)
+    plan = plan_run(AUTO, chain(n))
     assert plan.first == first and plan.then == then, case
     assert (plan.first_options.get("enter") == CHARTS_CLOSED) == closed
     # a run that hands over stops its first leg at CHART_HANDOFF, not at the floor
@@ -53,33 +56,46 @@ def test_auto_rule(case, n, first, closed, then):
 
 
 @pytest.mark.parametrize(
-    "case, n, edges, first",
+    "case, graph, band, first",
     [
-        ("complete-12 (degree 11, few agents)", 12, 66, "chart-numba"),
-        ("circulant {1..5} of 150 (below the size)", 150, 750, "chart-numba"),
-        ("ring of 300 (degree 2)", 300, 300, "chart-numba"),
-        ("circulant {1, 2} of 300 (degree 4)", 300, 600, "chart-numba"),
-        ("circulant {1, 2, 3} of 200 (degree 6)", 200, 600, "multirate"),
-        ("circulant-300, {1..5} (degree 10)", 300, 1500, "multirate"),
-        ("degree 16 at 600 agents", 600, 4800, "multirate"),
-        ("degree 18, not measured: the shared step", 600, 5400, "chart-numba"),
-        ("complete graph of 300", 300, 300 * 299 // 2, "chart-numba"),
+        ("complete-12 (degree 11, few agents)", complete(12), 11, "chart-numba"),
+        ("star of 50 (below the size)", star(50), 48, "chart-numba"),
+        ("circulant {1..5} of 100 (N b = 1,400)", circulant(100, [1, 2, 3, 4, 5]), 14,
+         "chart-numba"),
+        ("circulant {1..5} of 150 (N b = 2,100)", circulant(150, [1, 2, 3, 4, 5]), 14,
+         "multirate"),
+        ("ring of 600 (b = 2)", ring(600), 2, "chart-numba"),
+        ("circulant {1, 2} of 300 (N b = 1,500)", circulant(300, [1, 2]), 5, "chart-numba"),
+        ("circulant {1, 3} of 200 (N b = 1,400)", circulant(200, [1, 3]), 7, "chart-numba"),
+        ("circulant {1, 3} of 300 (N b = 2,100)", circulant(300, [1, 3]), 7, "multirate"),
+        ("circulant-300, {1..5}", circulant(300, [1, 2, 3, 4, 5]), 14, "multirate"),
+        ("star of 100 (b = N - 2)", star(100), 98, "multirate"),
+        ("star of 300", star(300), 298, "multirate"),
+        ("degree 16 at 600 agents", circulant(600, range(1, 9)), 23, "multirate"),
+        ("degree 18, not measured: the shared step", circulant(600, range(1, 10)), None,
+         "chart-numba"),
+        ("complete graph of 300", complete(300), None, "chart-numba"),
     ],
-)
-def test_auto_rule_by_density(case, n, edges, first):
+)  # fmt: skip
+def test_auto_rule_by_band(case, graph, band, first):
+    """``auto`` by the graph's structure: ``N b`` (the shared step's Schur band times the
+    agents) from ``AUTO_DENSE_MIN_AGENTS`` agents, up to mean degree 16 (the cases of the
+    measurements in ``engines/handover.py``)."""
     assert AUTO_DENSE_MIN_AGENTS <= AUTO_SHARED_STEP_MAX_AGENTS
-    assert AUTO_DENSE_MIN_DEGREE <= AUTO_DENSE_MAX_DEGREE
-    plan = plan_run(AUTO, n, edges)
+    assert AUTO_DENSE_MIN_BAND_AGENTS > 600 * 2  # a ring keeps the shared step to 600
+    if band is not None:  # the band the rule sees (reverse Cuthill-McKee)
+        assert graph.band_order()[3] == band, case
+    plan = plan_run(AUTO, graph)
     assert plan.first == first and plan.then is None, case
     # the shared step is rescued by per-agent steps should it fail; multirate needs none
     assert plan.rescue == ("multirate" if first == "chart-numba" else None), case
 
 
 def test_rescue_only_for_auto_with_charts():
-    assert plan_run(AUTO, 5).rescue == "multirate"
-    assert plan_run(AUTO.replace(barrier_chart=False), 5).rescue is None
+    assert plan_run(AUTO, chain(5)).rescue == "multirate"
+    assert plan_run(AUTO.replace(barrier_chart=False), chain(5)).rescue is None
     for method in ("chart-numba", "radau-numba", "multirate", "radau", "chart"):
-        assert plan_run(AUTO.replace(method=method), 5).rescue is None
+        assert plan_run(AUTO.replace(method=method), chain(5)).rescue is None
 
 
 def test_auto_rescues_a_failed_shared_step_with_multirate(monkeypatch):
@@ -125,8 +141,8 @@ def test_retuned_threshold_sends_large_swarms_to_multirate(monkeypatch):
     from mobius_formation.engines import handover
 
     monkeypatch.setattr(handover, "AUTO_MULTIRATE_MIN_AGENTS", 5000)
-    assert plan_run(AUTO, 4999).first == "chart-numba"
-    plan = plan_run(AUTO, 5000)
+    assert plan_run(AUTO, chain(4999)).first == "chart-numba"
+    plan = plan_run(AUTO, chain(5000))
     assert plan.first == "multirate" and plan.then is None and not plan.first_options
 
 
@@ -137,7 +153,7 @@ def test_two_leg_plan_without_a_multirate_threshold(monkeypatch, n, first, close
     from mobius_formation.engines import handover
 
     monkeypatch.setattr(handover, "AUTO_MULTIRATE_MIN_AGENTS", None)
-    plan = plan_run(AUTO, n)
+    plan = plan_run(AUTO, chain(n))
     assert plan.first == first and plan.then == "multirate"
     assert (plan.first_options.get("enter") == CHARTS_CLOSED) == closed
     assert plan.first_floor == CHART_HANDOFF
@@ -145,7 +161,7 @@ def test_two_leg_plan_without_a_multirate_threshold(monkeypatch, n, first, close
 
 def test_auto_without_barrier_charts_never_opens_one():
     for n in (5, 40, 10000):
-        plan = plan_run(AUTO.replace(barrier_chart=False), n)
+        plan = plan_run(AUTO.replace(barrier_chart=False), chain(n))
         assert plan.then is None and plan.first_options.get("enter") == CHARTS_CLOSED
 
 
@@ -163,29 +179,30 @@ def test_auto_without_barrier_charts_never_opens_one():
     ],
 )
 def test_explicit_engines_hand_over_as_documented(method, n, then):
-    plan = plan_run(AUTO.replace(method=method), n)
+    plan = plan_run(AUTO.replace(method=method), chain(n))
     assert plan.first == method and plan.then == then
     if then is not None:
-        assert chart_engine_after(method, n) == then
-    assert plan_run(AUTO.replace(method=method, barrier_chart=False), n).then is None
+        assert chart_engine_after(method, chain(n)) == then
+    assert plan_run(AUTO.replace(method=method, barrier_chart=False), chain(n)).then is None
 
 
 def test_explicit_engines_hand_a_dense_graph_over_to_multirate():
     # circulant-300 ({1..5}, degree 10): radau-numba's chart-numba leg failed at t = 26.9 s
     # (step size underflow, measured); the dense rule sends its hand-over to multirate
-    assert chart_engine_after("radau-numba", 300, 1500) == "multirate"
-    assert chart_engine_after("radau-numba", 300, 300) == "chart-numba"  # a ring
-    assert chart_engine_after("radau", 300, 1500) == "chart"  # the references stay numpy
-    assert plan_run(AUTO.replace(method="radau-numba"), 300, 1500).then == "multirate"
+    c300 = circulant(300, [1, 2, 3, 4, 5])
+    assert chart_engine_after("radau-numba", c300) == "multirate"
+    assert chart_engine_after("radau-numba", ring(300)) == "chart-numba"
+    assert chart_engine_after("radau", c300) == "chart"  # the references stay numpy
+    assert plan_run(AUTO.replace(method="radau-numba"), c300).then == "multirate"
 
 
 def test_unknown_engine_and_removed_rosenbrock():
     assert "rosenbrock" not in ENGINES
     with pytest.raises(ValueError, match="method: unknown engine 'rosenbrock'"):
-        plan_run(AUTO.replace(method="rosenbrock"), 5)
+        plan_run(AUTO.replace(method="rosenbrock"), chain(5))
 
 
 def test_registry_without_compiled_chart_engines_falls_back(monkeypatch):
     monkeypatch.delitem(ENGINES, "chart-numba")
-    plan = plan_run(AUTO, 5)
+    plan = plan_run(AUTO, chain(5))
     assert plan.first == "radau-numba" and plan.then == "chart"

@@ -235,7 +235,7 @@ def iter_batch(
     """
     import numba
 
-    from .engines.handover import plan_run
+    from .engines.handover import check_method
     from .simulate import simulate
 
     cfg = (settings or DEFAULT_SOLVER).replace(
@@ -250,7 +250,7 @@ def iter_batch(
             raise ValueError(f"{name}: must be a positive number of seconds, got {val!r}")
     if not isinstance(tolerance_check, bool):
         raise ValueError(f"tolerance_check: must be True or False, got {tolerance_check!r}")
-    plan_run(cfg, 1)  # an unknown engine is the caller's error, not a scenario's failure
+    check_method(cfg)  # an unknown engine is the caller's error, not a scenario's failure
     workers = int(threads) if threads is not None else numba.get_num_threads()
     if workers < 1:
         raise ValueError(f"threads: must be a positive integer, got {threads!r}")

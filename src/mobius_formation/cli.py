@@ -308,7 +308,7 @@ def run(
     from .engines.handover import plan_run
 
     try:
-        plan = plan_run(solver, problem.n)
+        plan = plan_run(solver, problem.graph)
     except ValueError as exc:
         _err(f"error: {exc}")
     notice = compile_notice([plan.first] + ([plan.then] if plan.then else []))

@@ -150,7 +150,7 @@ def simulate(
         resolution_floor=resolution_floor,
         barrier_chart=barrier_chart,
     )
-    plan = plan_run(cfg, problem.graph.n, int(problem.graph.indices.size // 2))
+    plan = plan_run(cfg, problem.graph)
     if check:
         report = check_feasibility(problem)
         if not report.ok:

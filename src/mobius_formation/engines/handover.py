@@ -11,7 +11,7 @@ one with per-agent barrier charts, continues from the last accepted state
 ``method="auto"`` (:func:`plan_run`, thresholds named below, retune them from
 ``python -m bench panel``):
 
-* ``N <= AUTO_SHARED_STEP_MAX_AGENTS`` (and not a dense graph, below): ``chart-numba``
+* ``N <= AUTO_SHARED_STEP_MAX_AGENTS`` (and not a wide-band graph, below): ``chart-numba``
   throughout -- one shared step with
   the exact Newton (4x4 blocks plus the Schur complement of the graph coupling at every size,
   so an agent deep in its chart keeps its ``O(1/gap)`` coupling and its own ``1/gap`` scale
@@ -21,10 +21,11 @@ one with per-agent barrier charts, continues from the last accepted state
   charts, as on denser graphs), ``multirate`` continues from its last accepted state in its
   chart coordinates (``Plan.rescue``; ``result.diagnostics.handoff["reason"]`` says
   ``"step_failed"``).
-* ``N >= AUTO_DENSE_MIN_AGENTS`` with mean degree ``2|E|/N`` from ``AUTO_DENSE_MIN_DEGREE`` to
-  ``AUTO_DENSE_MAX_DEGREE``:
-  ``multirate`` from the start (the shared step's Schur complement widens with the degree;
-  measurements at the constants).
+* ``N >= AUTO_DENSE_MIN_AGENTS`` with ``N b`` at least ``AUTO_DENSE_MIN_BAND_AGENTS``
+  (``b``: the graph's band, :meth:`~..graphs.Graph.band_order`, the half-bandwidth in agents
+  in which the shared step factorises its Schur complement) and mean degree ``2|E|/N`` at
+  most ``AUTO_DENSE_MAX_DEGREE``: ``multirate`` from the start (stars, random sparse graphs,
+  circulants with wider offsets; measurements at the constants).
 * ``N >= AUTO_MULTIRATE_MIN_AGENTS``: ``multirate`` from the start (per-agent steps and
   charts, Gauss-Seidel waveform relaxation): in a large swarm the shared step makes every
   agent take the near-barrier agent's steps.  Rings, idle, default rtol
@@ -48,6 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..dynamics import margins_original, margins_transformed
+from ..graphs import Graph
 from ..lyapunov import V_rounding_usual_coordinates
 from ..planes import to_original
 from ..settings import CHART_HANDOFF, SolverSettings
@@ -62,7 +64,8 @@ __all__ = [
     "AUTO_MULTIRATE_MIN_AGENTS",
     "AUTO_RADAU_FIRST_MIN_AGENTS",
     "AUTO_DENSE_MIN_AGENTS",
-    "AUTO_DENSE_MIN_DEGREE",
+    "AUTO_DENSE_MIN_BAND_AGENTS",
+    "check_method",
     "AUTO_DENSE_MAX_DEGREE",
 ]
 
@@ -77,17 +80,23 @@ AUTO_RADAU_FIRST_MIN_AGENTS = 5000
 #: ``auto``: from this many agents ``multirate`` from the start; ``None``: never.
 AUTO_MULTIRATE_MIN_AGENTS: int | None = 601
 
-#: ``auto``: a graph with mean degree ``2|E|/N`` at least ``AUTO_DENSE_MIN_DEGREE`` runs
-#: ``multirate`` from ``AUTO_DENSE_MIN_AGENTS`` agents: the shared step's Schur complement
-#: widens with the degree (paper-sync gains, circulants, idle: {1..5} (degree 10) 4.1x slower
-#: than ``multirate`` at 600 agents, 1.75x at 300, a step failure at 200 and 1,000; {1, 2, 3}
-#: 1.7x at 300, ties at 150-200; below 150 agents the shared step wins, 1.7x at 100).
-#: Up to mean degree ``AUTO_DENSE_MAX_DEGREE`` only: denser graphs were not measured (on the
-#: complete graph of 150 agents ``chart-numba`` lost the barrier's resolution at t = 12.5 s
-#: after 36 s and ``multirate`` reached t = 10.7 s of 100 in a 60-s cap), so they keep the
-#: shared step and its rescue.
-AUTO_DENSE_MIN_AGENTS = 200
-AUTO_DENSE_MIN_DEGREE = 6.0
+#: ``auto``: a graph of ``N >= AUTO_DENSE_MIN_AGENTS`` agents whose band ``b``
+#: (:meth:`~..graphs.Graph.band_order`, reverse Cuthill-McKee; the shared step factorises its
+#: Schur complement in it) gives ``N b >= AUTO_DENSE_MIN_BAND_AGENTS`` runs ``multirate``.
+#: Measured (``scripts/bench_dense.py``; paper-sync gains, 5 % errors, T = 100 s, idle;
+#: ``chart-numba``'s time over ``multirate``'s, ``N b`` in brackets): random sparse graphs (a
+#: ring plus chords, mean degree 4) 0.91 at 50 agents (1,000), 1.22 at 100 (4,500), 1.97 at
+#: 150, 3.3 at 200, 9.9 at 300; stars 1.14 at 100 (9,800), 1.11 at 150, 1.35 at 200, 2.7 at
+#: 300, 7.1 at 600; circulants {1..5} (b = 14) 0.58 at 100 (1,400), 0.95 at 150 (2,100), a
+#: step failure at 200, 1.75 at 300, 4.1 at 600; {1, 2, 3} (b = 8) 0.95 at 150 (1,200), 1.05
+#: at 200 (1,600), 1.68 at 300 (2,400); {1, 3} (b = 7) 1.05 at 200 (1,400), 1.40 at 300
+#: (2,100).  A ring (b = 2) keeps the shared step up to
+#: ``AUTO_SHARED_STEP_MAX_AGENTS``.  Up to mean degree ``AUTO_DENSE_MAX_DEGREE`` only: denser
+#: graphs were not measured to a conclusion (on the complete graph of 150 agents
+#: ``chart-numba`` lost the barrier's resolution at t = 12.5 s after 36 s and ``multirate``
+#: reached t = 10.7 s of 100 in a 60-s cap), so they keep the shared step and its rescue.
+AUTO_DENSE_MIN_AGENTS = 100
+AUTO_DENSE_MIN_BAND_AGENTS = 2000
 AUTO_DENSE_MAX_DEGREE = 16.0
 
 #: ``chart-numba``'s ``enter`` margin that keeps its charts closed (no margin is below it).
@@ -126,34 +135,48 @@ class Plan:
     rescue: str | None = None
 
 
-def _dense(n_agents: int, n_edges: int) -> bool:
-    """A graph that ``auto`` gives to ``multirate`` whatever its size (see the constants)."""
-    degree = 2.0 * n_edges / max(n_agents, 1)  # mean degree
-    return n_agents >= AUTO_DENSE_MIN_AGENTS and (
-        AUTO_DENSE_MIN_DEGREE <= degree <= AUTO_DENSE_MAX_DEGREE
-    )
+def _shared_step(graph: Graph) -> bool:
+    """Whether ``auto`` gives ``graph`` one shared step (``chart-numba``) rather than
+    ``multirate`` (see the constants; the band is computed only where it decides)."""
+    n = graph.n
+    if n > AUTO_SHARED_STEP_MAX_AGENTS:
+        return False
+    if n < AUTO_DENSE_MIN_AGENTS or 2.0 * graph.num_edges / n > AUTO_DENSE_MAX_DEGREE:
+        return True
+    return n * graph.band_order()[3] < AUTO_DENSE_MIN_BAND_AGENTS
 
 
-def chart_engine_after(first: str, n_agents: int, n_edges: int = 0) -> str:
-    """The engine with barrier charts that continues a run of ``first`` at ``CHART_HANDOFF``.
+def chart_engine_after(first: str, graph: Graph) -> str:
+    """The engine with barrier charts that continues a run of ``first`` on ``graph`` at
+    ``CHART_HANDOFF``.
 
     The reference ``radau`` hands over to the reference ``chart``; a compiled engine to
     ``chart-numba`` (exact Newton at every size) up to ``AUTO_SHARED_STEP_MAX_AGENTS``
-    agents unless the graph is dense (``AUTO_DENSE_...``), else to ``multirate`` (per-agent
-    steps: in a large swarm one near-barrier agent would otherwise set every agent's step).
+    agents unless the graph's band is wide (``AUTO_DENSE_...``), else to ``multirate``
+    (per-agent steps: in a large swarm one near-barrier agent would otherwise set every
+    agent's step).
     """
     from . import ENGINES
 
     if first == "radau":
         return "chart"
-    shared = n_agents <= AUTO_SHARED_STEP_MAX_AGENTS and not _dense(n_agents, n_edges)
-    name = "chart-numba" if shared else "multirate"
+    name = "chart-numba" if _shared_step(graph) else "multirate"
     return name if name in ENGINES else "chart"
 
 
-def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
-    """The legs of a run of ``n_agents`` agents (``n_edges`` undirected edges) under
-    ``settings`` (``settings.method`` may be ``"auto"``; see the module docstring).
+def check_method(settings: SolverSettings) -> None:
+    """Raise ``ValueError`` when ``settings.method`` names no engine (nor ``"auto"``)."""
+    from . import ENGINES
+
+    if settings.method.lower() != "auto" and settings.method.lower() not in ENGINES:
+        raise ValueError(
+            f"method: unknown engine {settings.method!r}; available: {sorted(ENGINES) + ['auto']}"
+        )
+
+
+def plan_run(settings: SolverSettings, graph: Graph) -> Plan:
+    """The legs of a run on ``graph`` (its size and structure, :class:`~..graphs.Graph`)
+    under ``settings`` (``settings.method`` may be ``"auto"``; see the module docstring).
 
     Raises
     ------
@@ -162,6 +185,8 @@ def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
     """
     from . import ENGINES
 
+    check_method(settings)
+    n_agents = graph.n
     key = settings.method.lower()
     charts = settings.barrier_chart
     floor = settings.resolution_floor
@@ -171,11 +196,11 @@ def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
         key = "radau-numba"  # a registry without the compiled chart engines
     if key == "auto":
         big = AUTO_MULTIRATE_MIN_AGENTS
-        dense = _dense(n_agents, n_edges)
-        if n_agents <= AUTO_SHARED_STEP_MAX_AGENTS and not dense:
+        shared = _shared_step(graph)
+        if shared:
             rescue = "multirate" if charts else None
             return Plan("chart-numba", closed, None, floor, "auto: chart-numba", rescue)
-        if dense or (big is not None and n_agents >= big):
+        if n_agents <= AUTO_SHARED_STEP_MAX_AGENTS or (big is not None and n_agents >= big):
             return Plan("multirate", closed, None, floor, "auto: multirate")
         if not charts:
             return Plan("chart-numba", closed, None, floor, "auto: chart-numba")
@@ -184,15 +209,11 @@ def plan_run(settings: SolverSettings, n_agents: int, n_edges: int = 0) -> Plan:
         else:
             first, opts = "chart-numba", {"enter": CHARTS_CLOSED}
         return Plan(first, opts, "multirate", handoff_floor, f"auto: {first}, then multirate")
-    if key not in ENGINES:
-        raise ValueError(
-            f"method: unknown engine {settings.method!r}; available: {sorted(ENGINES) + ['auto']}"
-        )
     if key in ("chart", "chart-numba", "multirate"):
         return Plan(key, closed, None, floor, key)
     if not charts:
         return Plan(key, {}, None, floor, key)
-    return Plan(key, {}, chart_engine_after(key, n_agents, n_edges), handoff_floor, key)
+    return Plan(key, {}, chart_engine_after(key, graph), handoff_floor, key)
 
 
 def _y_last_in_plane(run: EngineRun, law, plane: str) -> np.ndarray | None:
