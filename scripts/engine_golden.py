@@ -7,7 +7,14 @@ to ``tests/data/golden/``: sampled states, the last accepted state, status, clos
 switches).  ``--compare`` reruns and prints, per case, the counter differences and the largest
 state difference; it exits non-zero when a counter differs or a state differs by more than
 ``--tol`` (default 1e-12).  ``--engines``/``--scenarios`` select a subset; ``--time`` prints
-wall times (best of ``--repeat``).
+wall times (best of ``--repeat``); ``--dir`` reads or writes another folder (e.g. goldens
+saved from another branch in the same environment).
+
+The outputs depend on the numpy, scipy and numba builds, not only on this code: in a new
+environment even the scipy ``radau`` reference differs in its last digits (and its counters
+by a few).  Each file records the versions it was saved with, and ``--compare`` says when
+they differ from the running ones; to prove that a change changed nothing, save the goldens
+from the code before it *in the same environment* and compare against those.
 
 Run with the worktree's venv: ``.venv/bin/python scripts/engine_golden.py --compare``.
 """
@@ -58,6 +65,13 @@ COUNTERS = (
 FLOATS = ("t_last", "min_D_ratio", "V_initial", "V_final", "max_speed_error_ratio")
 
 
+def _versions() -> str:
+    import numba
+    import scipy
+
+    return f"numpy {np.__version__}, scipy {scipy.__version__}, numba {numba.__version__}"
+
+
 def _engines() -> list[str]:
     return sorted(ENGINES)
 
@@ -97,6 +111,7 @@ def run_case(engine: str, scenario: str, plane: str) -> tuple[dict, float]:
         "V_initial": run.V_initial,
         "V_final": run.V_final,
         "max_speed_error_ratio": run.max_speed_error_ratio,
+        "versions": np.array(_versions()),
     }
     if run.y_last is not None:
         rec["y_last"] = np.asarray(run.y_last, float)
@@ -105,8 +120,8 @@ def run_case(engine: str, scenario: str, plane: str) -> tuple[dict, float]:
     return rec, wall
 
 
-def _path(engine, scenario, plane) -> Path:
-    return GOLDEN / f"{engine}__{scenario}__{plane}.npz"
+def _path(folder: Path, engine, scenario, plane) -> Path:
+    return folder / f"{engine}__{scenario}__{plane}.npz"
 
 
 def _state_diff(a, b) -> float:
@@ -157,9 +172,14 @@ def main(argv=None) -> int:
     ap.add_argument("--tol", type=float, default=1e-12)
     ap.add_argument("--time", action="store_true", help="print wall times")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--dir", type=Path, default=GOLDEN, help="folder of the golden files")
     args = ap.parse_args(argv)
     engines = args.engines or _engines()
-    GOLDEN.mkdir(parents=True, exist_ok=True)
+    folder = args.dir
+    folder.mkdir(parents=True, exist_ok=True)
+    running = _versions()
+    print(f"{'saving to' if args.save else 'comparing with'} {folder}; running {running}")
+    seen_versions: set[str] = set()
     bad = 0
     for engine in engines:
         # compile (or load the cache) outside the timing
@@ -173,15 +193,19 @@ def main(argv=None) -> int:
                 tag = f"{engine:12s} {scenario:17s} {plane:11s}"
                 ttxt = f" {min(walls):8.3f} s" if args.time else ""
                 if args.save:
-                    np.savez_compressed(_path(engine, scenario, plane), **rec)
+                    np.savez_compressed(_path(folder, engine, scenario, plane), **rec)
                     print(f"saved {tag} {str(rec['status']):24s} steps {rec['n_steps']}{ttxt}")
                     continue
-                path = _path(engine, scenario, plane)
+                path = _path(folder, engine, scenario, plane)
                 if not path.exists():
                     print(f"MISSING {tag}")
                     bad += 1
                     continue
                 with np.load(path) as gold:
+                    saved = str(gold["versions"]) if "versions" in gold.files else "not recorded"
+                    if saved != running and saved not in seen_versions:
+                        seen_versions.add(saved)
+                        print(f"note: {path.name} was saved with {saved} (running {running})")
                     diffs, dmax = compare(rec, gold)
                     ys_d = _state_diff(gold["ys"], rec["ys"])
                 ok = not diffs and dmax <= args.tol
