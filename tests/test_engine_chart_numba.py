@@ -241,9 +241,11 @@ def test_exact_banded_newton_succeeds_where_block_newton_fails_40_ring():
 
 def test_exact_banded_newton_on_24_ring_at_paper_gains():
     """24-agent ring, paper gains (balancing), T = 120 s: one agent reaches D/delta_T^2 ~
-    3e-15; the block Newton underflows near t = 51 s, the exact Newton (Schur complement,
-    the default) succeeds and agrees with the dense one.  The agent order is restored on
-    output."""
+    3e-15; the exact Newton (Schur complement, the default) succeeds and agrees with the dense
+    one; the block Newton, which ignores the O(1/eps) coupling, fails to converge thousands of
+    times (measured: a step-size underflow near t = 51 s with the libraries of 2026-12-15; a
+    crawl to the end with 3,693 Newton failures against the Schur path's 18, and 2.4x its
+    steps, with numpy 2.4.6 and numba 0.68.1).  The agent order is restored on output."""
     from mobius_formation.engines.chart_numba import integrate_chart_numba
 
     law, y0 = _ring24_balancing()
@@ -252,7 +254,9 @@ def test_exact_banded_newton_on_24_ring_at_paper_gains():
     dense = integrate_chart_numba(law, "original", y0, ts, rtol=1e-9, atol=1e-12, linear="dense")
     block = integrate_chart_numba(law, "original", y0, ts, rtol=1e-9, atol=1e-12, linear="block")
     assert band.status == dense.status == "success"
-    assert block.status == "step_failed"
+    fails = band.info["n_newton_failures"]
+    assert fails <= 50 and dense.info["n_newton_failures"] <= 50
+    assert block.status == "step_failed" or block.info["n_newton_failures"] > 100 * fails
     assert np.abs(band.ys[0] - y0).max() < 1e-12  # in the caller's agent order
     assert np.abs(band.ys - dense.ys).max() < 1e-6
     assert band.min_D_agent == dense.min_D_agent

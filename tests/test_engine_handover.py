@@ -99,29 +99,29 @@ def test_rescue_only_for_auto_with_charts():
 
 
 def test_auto_rescues_a_failed_shared_step_with_multirate(monkeypatch):
-    # circulant {1..5} of 200, paper-sync gains: agents reach D/delta_T^2 ~ 1e-70 and
-    # chart-numba's shared step underflows at t ~ 45.9 s (measured); auto (the density rule
-    # switched off, so that it runs the shared step) continues with multirate from there
+    """A real step failure of the shared step, reproducible across library versions: the
+    near-barrier 40-ring at rtol 1e-11 with ``chart-numba``'s block-diagonal Newton, which
+    underflows at t = 47.6 s (``tests/test_engine_chart_numba.py``; the same on 2026-12-15's
+    libraries and with numpy 2.4.6 / numba 0.68.1).  (The exact Newton's failure on
+    circulant {1..5} of 200 agents, t = 45.9 s on 2026-12-15, used here before, does not
+    reproduce with the newer libraries: it succeeds.)  ``auto``'s plan for 40 agents is that
+    shared step, and its rescue continues with ``multirate`` from the last accepted state."""
+    import functools
+
     import numpy as np
+    from conftest import near_barrier_problem
 
-    from mobius_formation import Problem, load_scenario, simulate
-    from mobius_formation.engines import handover
-    from mobius_formation.graphs import circulant
-    from mobius_formation.problem import random_feasible_state
+    from mobius_formation import simulate
+    from mobius_formation.engines.chart_numba import integrate_chart_numba
 
-    base = load_scenario("paper-sync")
-    init = random_feasible_state(
-        base.geometry, base.gains, 200, seed=200, error_fraction=0.05, speed_fraction=0.05
-    )
-    p = Problem(
-        base.geometry, circulant(200, [1, 2, 3, 4, 5]), base.gains, init, "synchronization",
-        50.0, 11,
-    )  # fmt: skip
-    shared = simulate(p, method="chart-numba", progress=False, check=False)
+    p = near_barrier_problem(t_final=60.0, samples=13)
+    kw = dict(rtol=1e-11, atol=1e-14, progress=False, check=False)
+    block = functools.partial(integrate_chart_numba, linear="block")
+    monkeypatch.setitem(ENGINES, "chart-numba", block)
+    shared = simulate(p, method="chart-numba", **kw)
     assert shared.status == "step_failed"
-    monkeypatch.setattr(handover, "AUTO_DENSE_MIN_AGENTS", 10**9)
-    res = simulate(p, progress=False, check=False)
-    assert res.status == "success" and res.t[-1] == 50.0
+    res = simulate(p, **kw)
+    assert res.status == "success" and res.t[-1] == 60.0
     assert res.engine["method"] == "chart-numba+multirate"
     h = res.diagnostics.handoff
     assert h["reason"] == "step_failed" and h["continued_with"] == "multirate"
@@ -133,8 +133,8 @@ def test_auto_rescues_a_failed_shared_step_with_multirate(monkeypatch):
         np.testing.assert_array_equal(getattr(res, f)[:k], getattr(shared, f)[:k])
     # barrier never crossed, and the run agrees with multirate alone at the end
     assert res.diagnostics.min_D_ratio > 0.0 and res.diagnostics.min_fence_clearance_m > 0.0
-    alone = simulate(p, method="multirate", progress=False, check=False)
-    assert np.abs(res.x[-1] - alone.x[-1]).max() < 1e-6  # measured 3.0e-9 m
+    alone = simulate(p, method="multirate", **kw)
+    assert np.abs(res.x[-1] - alone.x[-1]).max() < 1e-8  # measured 6.1e-11 m
 
 
 def test_retuned_threshold_sends_large_swarms_to_multirate(monkeypatch):

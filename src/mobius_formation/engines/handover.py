@@ -88,7 +88,8 @@ AUTO_MULTIRATE_MIN_AGENTS: int | None = 601
 #: ring plus chords, mean degree 4) 0.91 at 50 agents (1,000), 1.22 at 100 (4,500), 1.97 at
 #: 150, 3.3 at 200, 9.9 at 300; stars 1.14 at 100 (9,800), 1.11 at 150, 1.35 at 200, 2.7 at
 #: 300, 7.1 at 600; circulants {1..5} (b = 14) 0.58 at 100 (1,400), 0.95 at 150 (2,100), a
-#: step failure at 200, 1.75 at 300, 4.1 at 600; {1, 2, 3} (b = 8) 0.95 at 150 (1,200), 1.05
+#: step failure at 200 (t = 45.9 s, 2026-12-15's libraries; with numpy 2.4.6 and numba
+#: 0.68.1 it gets through), 1.75 at 300, 4.1 at 600; {1, 2, 3} (b = 8) 0.95 at 150 (1,200), 1.05
 #: at 200 (1,600), 1.68 at 300 (2,400); {1, 3} (b = 7) 1.05 at 200 (1,400), 1.40 at 300
 #: (2,100).  A ring (b = 2) keeps the shared step up to
 #: ``AUTO_SHARED_STEP_MAX_AGENTS``.  Up to mean degree ``AUTO_DENSE_MAX_DEGREE`` only: denser
