@@ -93,6 +93,8 @@ def ring_with_chords(n: int, degree: float, seed: int) -> Graph:
     """A ring plus ``round(n (degree - 2) / 2)`` distinct random chords: connected, sparse
     (mean degree about ``degree``), without the circulants' band structure (its reverse
     Cuthill-McKee band is a third of ``n`` or more)."""
+    if not (n >= 3 and 2.0 <= degree <= n - 1):  # also refuses NaN
+        raise ValueError(f"degree: must be from 2 to n - 1 = {n - 1} (n >= 3), got {degree!r}")
     rng = np.random.default_rng(seed)
     edges = {(min(k, (k + 1) % n), max(k, (k + 1) % n)) for k in range(n)}
     target = len(edges) + int(round(n * (degree - 2.0) / 2.0))

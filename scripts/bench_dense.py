@@ -1,6 +1,6 @@
-"""Denser graphs: circulants, complete graphs and stars (paper-sync gains, 5 % errors,
-T = 100 s), ``chart-numba`` against ``multirate`` -- the measurements behind ``auto``'s
-density rule (``engines/handover.py``, ``AUTO_DENSE_...``).
+"""Graph structures: circulants, complete graphs, stars and rings with random chords
+(paper-sync gains, 5 % errors, T = 100 s), ``chart-numba`` against ``multirate`` -- the
+measurements behind ``auto``'s band rule (``engines/handover.py``, ``AUTO_DENSE_...``).
 
 ``python scripts/bench_dense.py N:OFFSETS|N:complete|N:star|N:randomD [...] [--engines a,b]
 [--cap S]``, e.g.
@@ -19,13 +19,26 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
+def _graph(spec: str):
+    """``N:OFFSETS``, ``N:complete``, ``N:star`` or ``N:randomD`` -> ``(N, name, graph)``."""
+    from bench.cases import ring_with_chords
+    from mobius_formation.graphs import circulant, complete, star
+
+    n_text, kind = spec.split(":")
+    n = int(n_text)
+    if kind in ("complete", "star"):
+        return n, kind, {"complete": complete, "star": star}[kind](n)
+    if kind.startswith("random"):
+        return n, kind, ring_with_chords(n, float(kind[6:]), seed=n)
+    offsets = [int(x) for x in kind.split(",")]
+    return n, f"offsets {offsets}", circulant(n, offsets)
+
+
 def main(argv: list[str]) -> None:
     if not argv or "-h" in argv or "--help" in argv:
         print(__doc__)
         return
-    from bench.cases import ring_with_chords
     from mobius_formation import Problem, load_scenario, simulate
-    from mobius_formation.graphs import circulant, complete, star
     from mobius_formation.problem import random_feasible_state
 
     engines = ["chart-numba", "multirate"]
@@ -39,15 +52,11 @@ def main(argv: list[str]) -> None:
             cap = float(next(it))
         else:
             try:
-                n, offs = a.split(":")
-                named = offs in ("complete", "star") or offs.startswith("random")
-                if offs.startswith("random"):
-                    float(offs[6:])
-                specs.append((int(n), offs if named else [int(x) for x in offs.split(",")]))
-            except ValueError:
+                specs.append(_graph(a))
+            except ValueError as exc:  # GraphError is a ValueError too
                 sys.exit(
                     f"graph {a!r}: must be N:OFFSETS (e.g. 300:1,2,3), N:complete, N:star "
-                    "or N:randomD (e.g. 300:random4)"
+                    f"or N:randomD (e.g. 300:random4) ({exc})"
                 )
     from mobius_formation.engines import ENGINES
 
@@ -55,18 +64,11 @@ def main(argv: list[str]) -> None:
     if unknown:
         sys.exit(f"--engines: unknown {unknown}; available: {sorted(ENGINES) + ['auto']}")
     base = load_scenario("paper-sync")
-    for n, offs in specs:
+    for n, name, graph in specs:
         init = random_feasible_state(
             base.geometry, base.gains, n, seed=n, error_fraction=0.05, speed_fraction=0.05
         )
-        if isinstance(offs, str) and offs.startswith("random"):
-            graph = ring_with_chords(n, float(offs[6:]), seed=n)
-        elif isinstance(offs, str):
-            graph = {"complete": complete, "star": star}[offs](n)
-        else:
-            graph = circulant(n, offs)
         p = Problem(base.geometry, graph, base.gains, init, "synchronization", 100.0, 11)
-        name = offs if isinstance(offs, str) else f"offsets {offs}"
         degree = f"mean {2 * graph.num_edges / n:.3g}, max {int(graph.degrees.max())}"
         for e in engines:
             t0 = time.perf_counter()

@@ -176,7 +176,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     engines = args.engines or _engines()
     folder = args.dir
-    folder.mkdir(parents=True, exist_ok=True)
+    if args.save:
+        folder.mkdir(parents=True, exist_ok=True)
+    elif not folder.is_dir():
+        ap.error(f"--dir: no such folder {str(folder)!r}")
     running = _versions()
     print(f"{'saving to' if args.save else 'comparing with'} {folder}; running {running}")
     seen_versions: set[str] = set()

@@ -68,9 +68,11 @@ def main(argv: list[str]) -> None:
         sys.exit(f"the reference did not succeed ({ref.message}); try another --ref-rtol")
     for engine, rtol, *wr in runs:
         spec = f"{engine}:{rtol:g}" + (f":{wr[0]:g}" if wr else "")
-        if wr:  # multirate with its relaxation tolerance, under a name of its own
-            ENGINES["multirate-wr"] = functools.partial(integrate_multirate, wr_tol=wr[0])
-            engine = "multirate-wr"
+        # multirate with the relaxation tolerance asked for, registered as "multirate" for this
+        # run, so that simulate() plans it exactly as the engine itself
+        ENGINES["multirate"] = (
+            functools.partial(integrate_multirate, wr_tol=wr[0]) if wr else integrate_multirate
+        )
         t0 = time.perf_counter()
         r = simulate(p, method=engine, rtol=rtol, atol=rtol * 1e-3, progress=False, check=False)
         w = time.perf_counter() - t0

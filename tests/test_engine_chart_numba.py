@@ -250,17 +250,17 @@ def test_exact_banded_newton_on_24_ring_at_paper_gains():
 
     law, y0 = _ring24_balancing()
     ts = np.linspace(0.0, 120.0, 13)
-    band = integrate_chart_numba(law, "original", y0, ts, rtol=1e-9, atol=1e-12)
+    schur = integrate_chart_numba(law, "original", y0, ts, rtol=1e-9, atol=1e-12)
     dense = integrate_chart_numba(law, "original", y0, ts, rtol=1e-9, atol=1e-12, linear="dense")
     block = integrate_chart_numba(law, "original", y0, ts, rtol=1e-9, atol=1e-12, linear="block")
-    assert band.status == dense.status == "success"
-    fails = band.info["n_newton_failures"]
+    assert schur.status == dense.status == "success"
+    fails = schur.info["n_newton_failures"]
     assert fails <= 50 and dense.info["n_newton_failures"] <= 50
-    assert block.status == "step_failed" or block.info["n_newton_failures"] > 100 * fails
-    assert np.abs(band.ys[0] - y0).max() < 1e-12  # in the caller's agent order
-    assert np.abs(band.ys - dense.ys).max() < 1e-6
-    assert band.min_D_agent == dense.min_D_agent
-    assert [s["agent"] for s in band.info["chart_switches"]] == [
+    assert block.status == "step_failed" or block.info["n_newton_failures"] > 100 * max(fails, 1)
+    assert np.abs(schur.ys[0] - y0).max() < 1e-12  # in the caller's agent order
+    assert np.abs(schur.ys - dense.ys).max() < 1e-6
+    assert schur.min_D_agent == dense.min_D_agent
+    assert [s["agent"] for s in schur.info["chart_switches"]] == [
         s["agent"] for s in dense.info["chart_switches"]
     ]
 

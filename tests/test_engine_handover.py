@@ -33,21 +33,21 @@ def test_thresholds_are_consistent():
 
 
 @pytest.mark.parametrize(
-    "case, n, first, closed, then",
+    "case, graph, first, closed, then",
     [
-        ("paper-sync / paper-balancing", 5, "chart-numba", False, None),
-        ("10 agents, exact Newton", 10, "chart-numba", False, None),
-        ("complete-12", 12, "chart-numba", False, None),
-        ("ring-24", 24, "chart-numba", False, None),
-        ("circulant-40", 40, "chart-numba", False, None),
-        ("600 agents", 600, "chart-numba", False, None),
-        ("601 agents", 601, "multirate", False, None),
-        ("ring-1000", 1000, "multirate", False, None),
-        ("ring-10000", 10000, "multirate", False, None),
+        ("paper-sync / paper-balancing", ring(5), "chart-numba", False, None),
+        ("10 agents, exact Newton", ring(10), "chart-numba", False, None),
+        ("complete-12", complete(12), "chart-numba", False, None),
+        ("ring-24", ring(24), "chart-numba", False, None),
+        ("circulant-40", circulant(40, [1, 3]), "chart-numba", False, None),
+        ("ring of 600", ring(600), "chart-numba", False, None),
+        ("ring of 601", ring(601), "multirate", False, None),
+        ("ring-1000", ring(1000), "multirate", False, None),
+        ("ring-10000", ring(10000), "multirate", False, None),
     ],
 )
-def test_auto_rule(case, n, first, closed, then):
-    plan = plan_run(AUTO, chain(n))
+def test_auto_rule(case, graph, first, closed, then):
+    plan = plan_run(AUTO, graph)
     assert plan.first == first and plan.then == then, case
     assert (plan.first_options.get("enter") == CHARTS_CLOSED) == closed
     # a run that hands over stops its first leg at CHART_HANDOFF, not at the floor
@@ -188,7 +188,7 @@ def test_explicit_engines_hand_over_as_documented(method, n, then):
 
 def test_explicit_engines_hand_a_dense_graph_over_to_multirate():
     # circulant-300 ({1..5}, degree 10): radau-numba's chart-numba leg failed at t = 26.9 s
-    # (step size underflow, measured); the dense rule sends its hand-over to multirate
+    # (step size underflow, measured); the band rule sends its hand-over to multirate
     c300 = circulant(300, [1, 2, 3, 4, 5])
     assert chart_engine_after("radau-numba", c300) == "multirate"
     assert chart_engine_after("radau-numba", ring(300)) == "chart-numba"

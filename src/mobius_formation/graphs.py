@@ -137,7 +137,7 @@ class Graph:
             Half-bandwidth in agents: the largest ``|i - j|`` over the edges in the new
             labels.  The shared-step engines' Schur complement of the graph coupling is
             factorised in this band, ``O(n b^2)`` per factorisation: ``b = 2`` on a ring,
-            ``2 max(offsets)`` on a circulant, about ``n / 2`` on a star.
+            8 on circulant {1, 2, 3} and 14 on {1..5} (of 300 agents), ``n - 2`` on a star.
         """
         n = self.n
         adj = sp.csr_matrix((np.ones(self.indices.size), self.indices, self.indptr), shape=(n, n))

@@ -21,11 +21,13 @@ one with per-agent barrier charts, continues from the last accepted state
   charts, as on denser graphs), ``multirate`` continues from its last accepted state in its
   chart coordinates (``Plan.rescue``; ``result.diagnostics.handoff["reason"]`` says
   ``"step_failed"``).
-* ``N >= AUTO_DENSE_MIN_AGENTS`` with ``N b`` at least ``AUTO_DENSE_MIN_BAND_AGENTS``
+* ``AUTO_DENSE_MIN_AGENTS <= N <= AUTO_SHARED_STEP_MAX_AGENTS`` with ``N b`` at least
+  ``AUTO_DENSE_MIN_BAND_AGENTS``
   (``b``: the graph's band, :meth:`~..graphs.Graph.band_order`, the half-bandwidth in agents
   in which the shared step factorises its Schur complement) and mean degree ``2|E|/N`` at
   most ``AUTO_DENSE_MAX_DEGREE``: ``multirate`` from the start (stars, random sparse graphs,
-  circulants with wider offsets; measurements at the constants).
+  circulants with wider offsets; measurements at the constants).  Above
+  ``AUTO_SHARED_STEP_MAX_AGENTS`` the size decides alone (next item).
 * ``N >= AUTO_MULTIRATE_MIN_AGENTS``: ``multirate`` from the start (per-agent steps and
   charts, Gauss-Seidel waveform relaxation): in a large swarm the shared step makes every
   agent take the near-barrier agent's steps.  Rings, idle, default rtol
@@ -83,19 +85,22 @@ AUTO_MULTIRATE_MIN_AGENTS: int | None = 601
 #: ``auto``: a graph of ``N >= AUTO_DENSE_MIN_AGENTS`` agents whose band ``b``
 #: (:meth:`~..graphs.Graph.band_order`, reverse Cuthill-McKee; the shared step factorises its
 #: Schur complement in it) gives ``N b >= AUTO_DENSE_MIN_BAND_AGENTS`` runs ``multirate``.
-#: Measured (``scripts/bench_dense.py``; paper-sync gains, 5 % errors, T = 100 s, idle;
-#: ``chart-numba``'s time over ``multirate``'s, ``N b`` in brackets): random sparse graphs (a
-#: ring plus chords, mean degree 4) 0.91 at 50 agents (1,000), 1.22 at 100 (4,500), 1.97 at
-#: 150, 3.3 at 200, 9.9 at 300; stars 1.14 at 100 (9,800), 1.11 at 150, 1.35 at 200, 2.7 at
-#: 300, 7.1 at 600; circulants {1..5} (b = 14) 0.58 at 100 (1,400), 0.95 at 150 (2,100), a
-#: step failure at 200 (t = 45.9 s, 2026-12-15's libraries; with numpy 2.4.6 and numba
-#: 0.68.1 it gets through), 1.75 at 300, 4.1 at 600; {1, 2, 3} (b = 8) 0.95 at 150 (1,200), 1.05
-#: at 200 (1,600), 1.68 at 300 (2,400); {1, 3} (b = 7) 1.05 at 200 (1,400), 1.40 at 300
-#: (2,100).  A ring (b = 2) keeps the shared step up to
-#: ``AUTO_SHARED_STEP_MAX_AGENTS``.  Up to mean degree ``AUTO_DENSE_MAX_DEGREE`` only: denser
-#: graphs were not measured to a conclusion (on the complete graph of 150 agents
-#: ``chart-numba`` lost the barrier's resolution at t = 12.5 s after 36 s and ``multirate``
-#: reached t = 10.7 s of 100 in a 60-s cap), so they keep the shared step and its rescue.
+#: Measured (``scripts/bench_dense.py``, raw lines in ``bench/RESULTS.md``; paper-sync gains,
+#: 5 % errors, T = 100 s, idle), ``chart-numba``'s time over ``multirate``'s, ``N b`` in
+#: brackets.  On 2026-12-18: random sparse graphs (a ring plus chords, mean degree 4) 0.91 at
+#: 50 agents (1,000), 1.22 at 100 (4,500), 1.97 at 150, 3.3 at 200, 9.9 at 300; stars 1.14 at
+#: 100 (9,800), 1.11 at 150, 1.35 at 200, 2.7 at 300, 7.1 at 600; {1, 3} (b = 7) 1.05 at 200
+#: (1,400), 1.40 at 300 (2,100).  On 2026-12-15 (older library builds): {1..5} (b = 14) 0.58
+#: at 100 (1,400), 0.95 at 150 (2,100), a step failure at 200 (t = 45.9 s; with numpy 2.4.6
+#: and numba 0.68.1 it gets through), 1.75 at 300, 4.1 at 600; {1, 2, 3} (b = 8) 0.95 at 150
+#: (1,200), 1.05 at 200 (1,600), 1.68 at 300 (2,400).  Against the mean-degree rule this
+#: replaced, two circulant ranges changed sides, both near a tie: {1, 2, 3} at 200 agents now
+#: gets the shared step (1.05), {1..5} at 150-199 ``multirate`` (0.95 at 150).  A ring
+#: (b = 2) keeps the shared step up to ``AUTO_SHARED_STEP_MAX_AGENTS``.  Up to mean degree
+#: ``AUTO_DENSE_MAX_DEGREE`` only: denser graphs were not measured to a conclusion (on the
+#: complete graph of 150 agents ``chart-numba`` lost the barrier's resolution at t = 12.5 s
+#: after 36 s and ``multirate`` reached t = 10.7 s of 100 in a 60-s cap), so they keep the
+#: shared step and its rescue.
 AUTO_DENSE_MIN_AGENTS = 100
 AUTO_DENSE_MIN_BAND_AGENTS = 2000
 AUTO_DENSE_MAX_DEGREE = 16.0
