@@ -158,3 +158,9 @@ def test_too_many_edges_is_refused_before_building():
         complete(1_000_000)
     with pytest.raises(GraphError, match="MAX_EDGES"):
         circulant(MAX_EDGES, [1, 2])
+
+
+def test_band_order_is_computed_once_per_graph():
+    g = star(30)
+    assert g.band_order() is g.band_order()  # auto's plan and the engine share one order
+    assert "_band_order" not in repr(g)  # a cache, not a field

@@ -125,7 +125,9 @@ class Graph:
         return bool(np.array_equal(offs, np.broadcast_to(offs[0], offs.shape)))
 
     def band_order(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-        """Reverse Cuthill-McKee order of the agents, for banded factorisations.
+        """Reverse Cuthill-McKee order of the agents, for banded factorisations (computed
+        once per graph: ``auto``'s plan and the shared-step engine both ask; the arrays are
+        shared, do not modify them).
 
         Returns
         -------
@@ -139,6 +141,9 @@ class Graph:
             factorised in this band, ``O(n b^2)`` per factorisation: ``b = 2`` on a ring,
             8 on circulant {1, 2, 3} and 14 on {1..5} (of 300 agents), ``n - 2`` on a star.
         """
+        cached = self.__dict__.get("_band_order")
+        if cached is not None:
+            return cached
         n = self.n
         adj = sp.csr_matrix((np.ones(self.indices.size), self.indices, self.indptr), shape=(n, n))
         perm = np.asarray(reverse_cuthill_mckee(adj, symmetric_mode=True), dtype=np.int64)
@@ -146,12 +151,14 @@ class Graph:
         a.sort_indices()
         rows = np.repeat(np.arange(n), np.diff(a.indptr))
         b = int(np.abs(rows - a.indices).max()) if a.indices.size else 0
-        return (
+        order = (
             perm,
             np.ascontiguousarray(a.indptr, dtype=np.int64),
             np.ascontiguousarray(a.indices, dtype=np.int64),
             b,
         )
+        object.__setattr__(self, "_band_order", order)  # frozen dataclass: a cache, not state
+        return order
 
     def laplacian_eigenvalues(self) -> np.ndarray:
         """Eigenvalues of ``L`` in ascending order (dense; for analysis, not hot paths)."""

@@ -572,9 +572,10 @@ def system(kind, linear, deg, scenario, mode, branch, terms, jac, lu, window):
 
 def lu_storage(rows: int, cols: int, blocks: int) -> Factors:
     """Factor storage of the Newton matrices ``MU_REAL/h I - J`` and ``MU_COMPLEX/h I - J``:
-    ``(LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb)``, the full (dense ``rows x rows``, banded
-    ``rows x cols`` or Schur) real and complex LUs with their pivots, then ``blocks`` real and
-    complex 4x4 block LUs (size-1 dummies where a storage is not used)."""
+    ``(LUr, pivr, LUc, pivc, lub, pivb, luc, pivcb)``: the full real and complex LUs with
+    their pivots (dense ``rows x rows``, or for the Schur path its ``rows x cols`` band
+    factors), then ``blocks`` real and complex 4x4 block LUs (size-1 dummies where a storage
+    is not used)."""
     return Factors(
         np.zeros((rows, cols)),
         np.zeros(rows, dtype=np.int64),
