@@ -196,6 +196,11 @@ def test_explicit_engines_hand_a_dense_graph_over_to_multirate():
     assert plan_run(AUTO.replace(method="radau-numba"), c300).then == "multirate"
 
 
+def test_plan_needs_the_graph_itself():
+    with pytest.raises(TypeError, match="graph: expected a mobius_formation.graphs.Graph"):
+        plan_run(AUTO, 5)  # the former signature took the number of agents
+
+
 def test_unknown_engine_and_removed_rosenbrock():
     assert "rosenbrock" not in ENGINES
     with pytest.raises(ValueError, match="method: unknown engine 'rosenbrock'"):

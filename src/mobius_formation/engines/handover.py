@@ -192,6 +192,11 @@ def plan_run(settings: SolverSettings, graph: Graph) -> Plan:
     from . import ENGINES
 
     check_method(settings)
+    if not isinstance(graph, Graph):
+        raise TypeError(
+            f"graph: expected a mobius_formation.graphs.Graph (the interaction graph), got "
+            f"{type(graph).__name__} {graph!r}"
+        )
     n_agents = graph.n
     key = settings.method.lower()
     charts = settings.barrier_chart
