@@ -115,8 +115,8 @@ def run_case(engine: str, scenario: str, plane: str) -> tuple[dict, float]:
     }
     if run.y_last is not None:
         rec["y_last"] = np.asarray(run.y_last, float)
-    if "final_mixed_state" in info:
-        rec["final_mixed_state"] = np.asarray(info["final_mixed_state"], float)
+    if run.resume is not None:
+        rec["final_mixed_state"] = np.asarray(run.resume.mixed_state, float)
     return rec, wall
 
 

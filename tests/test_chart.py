@@ -146,7 +146,7 @@ def test_extended_precision_window():
     rho0, s0, g0 = to_transformed(geom, r0, v0, th0)
     y0 = np.column_stack([rho0.real, rho0.imag, s0, g0]).ravel()
     a = integrate_chart(law, "transformed", y0, np.array([0.0, 95.0]), rtol=1e-10, atol=1e-13)
-    modes, ym = a.info["final_modes"], a.info["final_mixed_state"]
+    modes, ym = a.resume.modes, a.resume.mixed_state
     Ym = ym.reshape(-1, 4)
     assert modes.mode.any()
     k_min = int(np.flatnonzero(modes.mode)[np.argmin(Ym[modes.mode, 0])])
@@ -160,8 +160,8 @@ def test_extended_precision_window():
     b = integrate_chart(
         law, "transformed", ym, np.array(stage_t), rtol=1e-12, atol=1e-15, initial_modes=modes
     )
-    Yb = b.info["final_mixed_state"].reshape(-1, 4)
-    assert np.array_equal(b.info["final_modes"].mode, modes.mode)
+    Yb = b.resume.mixed_state.reshape(-1, 4)
+    assert np.array_equal(b.resume.modes.mode, modes.mode)
     with mp.workdps(50):
         dT, sig = mp.mpf(geom.delta_T), mp.mpf(geom.sigma)
 

@@ -328,3 +328,22 @@ def test_check_robot_warns_on_speed_limit_and_body_radius(tmp_path):
     assert not [w for w in ws if w.startswith(("agents[", "control.s_d:"))]
     r = runner.invoke(app, ["check", "paper-sync", "--robot", "nosuch"])
     assert r.exit_code == 2 and "unknown robot profile 'nosuch'" in r.output
+
+
+def test_an_internal_error_has_its_own_exit_code(tmp_path, monkeypatch, capsys):
+    """Issue 27: a crash is not a refusal.  Exit 1 means "breaks a hypothesis"; a bug is exit
+    70 (``EXIT_INTERNAL_ERROR``) with its traceback and a message that says so."""
+    from mobius_formation import cli
+
+    def bug(*_a, **_k):
+        raise RuntimeError("simulated bug")
+
+    monkeypatch.setattr(cli, "simulate", bug)
+    code = cli.main(["run", "paper-sync", "--t-final", "1", "--out", str(tmp_path / "o")])
+    assert code == cli.EXIT_INTERNAL_ERROR == 70
+    err = capsys.readouterr().err
+    assert "internal error: RuntimeError: simulated bug" in err
+    assert "Traceback" in err and "not a problem with your scenario" in err
+    # refusals and invalid input keep their codes through the same entry point
+    assert cli.main(["run", "no-such-scenario", "--out", str(tmp_path / "p")]) == 2
+    assert cli.main(["scenarios"]) == 0

@@ -211,3 +211,98 @@ def test_registry_without_compiled_chart_engines_falls_back(monkeypatch):
     monkeypatch.delitem(ENGINES, "chart-numba")
     plan = plan_run(AUTO, chain(5))
     assert plan.first == "radau-numba" and plan.then == "chart"
+
+
+# ------------------------------------------------ every plan writes and loads its results
+#: Scenarios small and short enough for every engine (the scipy references included).
+_ROUNDTRIP_CASES = {"paper-sync": 12.0, "paper-experiment": 8.0, "gentle-balancing": 8.0}
+
+
+def _stopping_at(engine, t_stop: float, status: str):
+    """``engine`` made to stop at its last accepted step at ``t_stop`` with ``status``
+    (``step_failed`` or ``barrier_resolution_lost``): the state a real failure or a real
+    loss of resolution leaves behind (samples up to there, ``t_last`` and the engine's own
+    last state), so that the plan's continuation runs exactly as after a real one."""
+
+    def stopped(law, plane, y0, t_samples, **kw):
+        run = engine(law, plane, y0, t_samples[t_samples <= t_stop], **kw)
+        run.status = status
+        run.message = f"stopped at t = {run.t_last:.6g} s (injected by the test)"
+        if status == "barrier_resolution_lost":
+            run.stop_time, run.stop_agent = run.t_last, 0
+        return run
+
+    return stopped
+
+
+def _plans():
+    """(label, method, engine made to stop or None, how it stops) for every path ``auto``
+    and the explicit engines can take: auto's shared step alone and with its rescue, every
+    engine alone, and every first leg handing over at the chart threshold."""
+    plans = [("auto: shared step", "auto", None, None)]
+    plans.append(("auto: rescue", "auto", "chart-numba", "step_failed"))
+    for m in ("radau", "radau-numba", "chart", "chart-numba", "multirate"):
+        plans.append((f"{m} alone", m, None, None))
+    for m in ("radau", "radau-numba"):
+        plans.append((f"{m} then charts", m, m, "barrier_resolution_lost"))
+    return plans
+
+
+@pytest.mark.parametrize("plan", _plans(), ids=lambda p: p[0])
+def test_every_plan_writes_loads_and_follows_the_schema(plan, tmp_path, monkeypatch):
+    """Issue 27: 19 of 338 random runs crashed *after* finishing (``ChartModes`` is not JSON
+    serializable) whenever auto's shared step failed and ``multirate`` continued.  Every
+    plan, on a scenario and plane drawn at random, must write a results folder that follows
+    the ``summary.json`` schema and loads back to the same samples and hand-over record."""
+    import json
+
+    import numpy as np
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from mobius_formation import load_scenario, simulate
+    from mobius_formation.results import load_results, write_results
+    from mobius_formation.summary_schema import validate_summary
+
+    label, method, stop_engine, how = plan
+
+    @settings(
+        max_examples=2,
+        deadline=None,
+        derandomize=True,
+        suppress_health_check=[HealthCheck.function_scoped_fixture],
+    )
+    @given(
+        name=st.sampled_from(sorted(_ROUNDTRIP_CASES)),
+        plane=st.sampled_from(["original", "transformed"]),
+        frac=st.floats(0.2, 0.7),
+    )
+    def case(name, plane, frac):
+        p = load_scenario(name).replace(t_final=_ROUNDTRIP_CASES[name], samples=25, plane=plane)
+        with monkeypatch.context() as mp:
+            if stop_engine is not None:
+                t_stop = round(frac * p.t_final, 3)
+                mp.setitem(ENGINES, stop_engine, _stopping_at(ENGINES[stop_engine], t_stop, how))
+            res = simulate(p, method=method, progress=False)
+        assert res.status == "success", (label, res.message)
+        if stop_engine is not None:
+            h = res.diagnostics.handoff
+            assert h is not None and h["reason"] == how and h["engine"] == stop_engine
+            assert "+" in res.engine["method"]
+            assert res.engine["first_engine"]["status"] == how
+        else:
+            assert res.diagnostics.handoff is None
+        out = tmp_path / f"{name}-{plane}-{frac:.3f}".replace(".", "_")
+        write_results(res, out)
+        manifest = json.loads((out / "manifest.json").read_text())
+        assert "unwritable_fields" not in manifest and "write_failures" not in manifest
+        summary = json.loads((out / "summary.json").read_text())
+        validate_summary(summary)
+        back = load_results(out)
+        assert back.status == res.status
+        assert back.diagnostics.handoff == res.diagnostics.handoff
+        assert back.engine["method"] == res.engine["method"]
+        np.testing.assert_array_equal(back.t, res.t)
+        np.testing.assert_array_equal(back.x, res.x)
+
+    case()

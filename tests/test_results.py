@@ -445,3 +445,103 @@ def test_loading_a_run_folder_does_not_import_xarray(folder):
 
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
+
+
+# ------------------------------------------------ writing a finished result never loses it
+def test_an_object_that_is_not_plain_data_is_written_as_null_and_reported(res, tmp_path):
+    """Issue 27: an engine object in the engine table (``ChartModes`` crashed 19 of 338 random
+    runs after a hand-over) costs that field only: a dataclass is written as its fields, an
+    opaque object as null, named in the manifest; every file is written and the folder
+    loads."""
+    import copy
+    import threading
+
+    from mobius_formation.chart import ChartModes
+
+    r = copy.copy(res)
+    modes = ChartModes(np.array([True, False]), np.array([1.0, -1.0]))
+    r.engine = dict(res.engine, first_engine={"modes": modes, "lock": threading.Lock()})
+    paths = write_results(r, tmp_path / "out")
+    man = json.loads(paths["manifest"].read_text())
+    assert man["unwritable_fields"] == [
+        "$.engine.first_engine.lock: lock is not plain data; written as null"
+    ]
+    assert {"summary.json", "trajectory.csv", "results.nc", "results.mat"} <= set(man["files"])
+    sm = json.loads(paths["summary"].read_text())
+    assert sm["engine"]["first_engine"] == {
+        "modes": {"mode": [True, False], "branch": [1.0, -1.0]},
+        "lock": None,
+    }
+    back = load_results(tmp_path / "out")
+    np.testing.assert_array_equal(back.x, res.x)
+
+
+def test_a_file_whose_writer_fails_is_reported_and_the_rest_written(res, tmp_path, monkeypatch):
+    from mobius_formation import results as results_mod
+
+    def broken(*_a, **_k):
+        raise ValueError("simulated bug in the NetCDF writer")
+
+    monkeypatch.setattr(results_mod, "write_netcdf", broken)
+    paths = write_results(res, tmp_path / "out")
+    assert "netcdf" not in paths
+    man = json.loads(paths["manifest"].read_text())
+    assert man["write_failures"] == [
+        {"file": "results.nc", "error": "ValueError: simulated bug in the NetCDF writer"}
+    ]
+    assert "results.nc" not in man["files"] and not (tmp_path / "out" / "results.nc").exists()
+    back = load_results(tmp_path / "out")  # from results.mat
+    np.testing.assert_array_equal(back.x, res.x)
+
+
+def test_disk_errors_still_propagate(res, tmp_path, monkeypatch):
+    """An ``OSError`` means the disk, not a field: the folder is not put in place half
+    written (the caller reports it)."""
+    from mobius_formation import results as results_mod
+
+    def full(*_a, **_k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(results_mod, "write_mat", full)
+    with pytest.raises(OSError, match="No space left"):
+        write_results(res, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "value, expect",
+    [
+        (np.float64(1.5), 1.5),
+        (math.nan, None),
+        ([np.int64(3), -math.inf], [3, None]),
+        (1 + 2j, [1.0, 2.0]),
+        ({"a": np.arange(2)}, {"a": [0, 1]}),
+    ],
+)
+def test_json_safe_converts_plain_data(value, expect):
+    assert json_safe(value) == expect
+
+
+def test_json_safe_is_total_and_names_what_it_dropped():
+    from hypothesis import given
+    from hypothesis import strategies as st
+
+    @given(
+        st.recursive(
+            st.one_of(st.none(), st.booleans(), st.integers(), st.floats(), st.text(max_size=3)),
+            lambda kids: st.one_of(
+                st.lists(kids, max_size=3),
+                st.dictionaries(st.text(max_size=3), kids, max_size=3),
+                st.builds(object),
+            ),
+            max_leaves=12,
+        )
+    )
+    def law(obj):
+        problems: list[str] = []
+        out = json_safe(obj, problems)
+        json.dumps(out, allow_nan=False)  # plain JSON, no NaN
+        n_objects = repr(obj).count("<object object")
+        assert len(problems) == n_objects
+
+    law()

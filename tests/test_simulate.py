@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 from conftest import GEOMETRIES
@@ -249,3 +251,22 @@ def test_large_swarm_near_its_barrier_runs_in_charts_and_routes_agree():
         assert np.abs(r.x - b.x).max() < 1e-7 and np.abs(r.y - b.y).max() < 1e-7
         assert r.diagnostics.lyapunov_nonincreasing
     assert b.diagnostics.lyapunov_nonincreasing
+
+
+@pytest.mark.parametrize("method", ["auto", "radau-numba", "multirate"])
+def test_closest_approach_bounds_every_sample(method):
+    """Issue 27: the headline closest approach is a bound over the whole output, not only
+    over accepted steps: no sample (a point of the dense output) comes closer to the barrier,
+    to the fence or to the speed barrier than ``diagnostics`` says."""
+    p = load_scenario("paper-sync").replace(t_final=60.0, samples=3001)
+    r = simulate(p, method=method, progress=False)
+    d = r.diagnostics
+    g = r.barrier_gap
+    assert d.min_D_ratio <= float(np.min(g * (2.0 - g)))
+    assert d.max_E_ratio >= float(np.max(1.0 - g))
+    clr = p.geometry.fence_clearance(r.x + 1j * r.y)
+    assert d.min_fence_clearance_m <= float(clr.min())
+    spr = np.abs(r.s - p.gains.s_d).max() / p.gains.delta_S
+    assert d.max_speed_error_ratio >= spr
+    # (numpy's and math's log10 may differ in the last bit)
+    assert d.min_log10_D_ratio <= math.log10(float(np.min(g * (2.0 - g)))) + 4e-16 * 7

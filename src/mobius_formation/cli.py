@@ -4,8 +4,9 @@ Exit codes (README "Quickstart: command line"): 0 success; 1 the scenario breaks
 of the theorems (``check`` lists every one, ``run`` refuses), Assumption 1 included; 2 invalid
 input (scenario file, options, an unusable ``--out``); 3 the run stopped with
 ``barrier_resolution_lost``; 4 the integrator failed or hit the wall-time limit
-(``--max-wall``); 130 ``run`` was interrupted (SIGINT/SIGTERM) -- the partial result up to the
-time reached is written first.
+(``--max-wall``); 70 an internal error (a bug, reported with its traceback: never exit 1);
+130 ``run`` was interrupted (SIGINT/SIGTERM) -- the partial result up to the time reached is
+written first.
 """
 
 from __future__ import annotations
@@ -437,9 +438,41 @@ def _register_subcommands() -> None:
 _register_subcommands()
 
 
-def main() -> None:  # pragma: no cover
-    app()
+#: Exit code of an internal error (a bug of mobius-formation, not of the scenario or the
+#: options): BSD's ``EX_SOFTWARE``, apart from every refusal and run status.
+EXIT_INTERNAL_ERROR = 70
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The ``mobius-formation`` command: :data:`app`, with an internal error (any exception
+    the commands do not turn into their own exit code) reported as one, exit code
+    :data:`EXIT_INTERNAL_ERROR`, and never as exit 1 ("breaks a hypothesis")."""
+    import traceback
+
+    try:
+        app(args=argv, standalone_mode=True)
+    except SystemExit as exc:
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 2)
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        return 130
+    except Exception as exc:  # noqa: BLE001 -- the one place that reports a bug as a bug
+        typer.echo(traceback.format_exc(), err=True)
+        typer.echo(
+            f"internal error: {type(exc).__name__}: {exc}\n"
+            "This is a bug in mobius-formation, not a problem with your scenario or options "
+            "(the traceback is above; please report it). Results already written are kept. "
+            f"Exit code {EXIT_INTERNAL_ERROR}.",
+            err=True,
+        )
+        return EXIT_INTERNAL_ERROR
+    return 0
+
+
+def _entry() -> None:  # pragma: no cover -- the console script
+    sys.exit(main())
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
+    sys.exit(main())

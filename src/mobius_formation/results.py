@@ -27,7 +27,9 @@ any of the formats.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import enum
 import json
 import math
 from collections.abc import Mapping
@@ -341,21 +343,40 @@ def safety_headline(d: Diagnostics) -> dict[str, Any]:
     }
 
 
-def json_safe(obj: Any) -> Any:
-    """Recursively convert numpy scalars/arrays and non-finite floats (to ``None``)."""
+def json_safe(obj: Any, problems: list[str] | None = None, _path: str = "$") -> Any:
+    """Plain JSON data of ``obj``, total: never raises.
+
+    numpy scalars and arrays become numbers and lists, non-finite floats ``None``, complex
+    numbers ``[re, im]``, dataclasses their fields, paths and enums their text or value.  Any
+    other object becomes ``None``, and its dotted place (``$.engine.first_engine.modes``) and
+    type are appended to ``problems`` when given (:func:`write_results` reports them in
+    ``manifest.json`` as ``unwritable_fields``): a field that cannot be written never costs
+    the rest of a finished result.
+    """
+    if obj is None or isinstance(obj, str | bool | int):
+        return obj
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
+        return {str(k): json_safe(v, problems, f"{_path}.{k}") for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [json_safe(v) for v in obj]
+        return [json_safe(v, problems, f"{_path}[{i}]") for i, v in enumerate(obj)]
     if isinstance(obj, np.ndarray):
-        return json_safe(obj.tolist())
+        return json_safe(obj.tolist(), problems, _path)
     if isinstance(obj, np.generic):
-        return json_safe(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
+        return json_safe(obj.item(), problems, _path)
     if isinstance(obj, complex):
-        return [obj.real, obj.imag]
-    return obj
+        return [json_safe(obj.real), json_safe(obj.imag)]
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        fields = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+        return json_safe(fields, problems, _path)
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, enum.Enum):
+        return json_safe(obj.value, problems, _path)
+    if problems is not None:
+        problems.append(f"{_path}: {type(obj).__name__} is not plain data; written as null")
+    return None
 
 
 def trajectory_table(res: SimulationResult) -> np.ndarray:
@@ -502,6 +523,13 @@ def write_results(
     (:func:`mobius_formation.atomic.atomic_folder`): an error or a kill while writing leaves
     ``out_dir`` as it was.
 
+    Writing a finished result never fails for want of one field or one file: a value that is
+    not plain data is written as ``null`` and named in ``manifest.json``'s
+    ``unwritable_fields``; a file whose writer raises (anything but ``OSError``, which means
+    the disk and propagates) is left out and named with the error in ``write_failures``, and
+    every other file is written.  ``summary.json`` follows ``SUMMARY_SCHEMA``
+    (:mod:`mobius_formation.summary_schema`).
+
     Parameters
     ----------
     res : SimulationResult
@@ -526,27 +554,46 @@ def write_results(
     from .atomic import atomic_folder
 
     out = Path(out_dir)
-    names = {}
-    extra = {"status": res.status, "scenario": res.problem.name}
+    names: dict[str, str] = {}
+    unwritable: list[str] = []
+    failures: list[dict[str, str]] = []
+    extra: dict[str, Any] = {"status": res.status, "scenario": getattr(res.problem, "name", "")}
+
+    def attempt(key: str, name: str, write) -> None:
+        # a file that cannot be written (a bug, never the disk: OSError propagates) costs
+        # only itself; the rest of a finished result is written and the failure reported
+        try:
+            write()
+        except OSError:
+            raise
+        except Exception as exc:  # noqa: BLE001 -- reported in manifest.json, not lost
+            failures.append({"file": name, "error": f"{type(exc).__name__}: {exc}"})
+            with contextlib.suppress(OSError):
+                (tmp / name).unlink(missing_ok=True)
+        else:
+            names[key] = name
+
     with atomic_folder(out, overwrite, extra) as tmp:
-        summary = _full_summary(res)
-        (tmp / "summary.json").write_text(json.dumps(json_safe(summary), indent=2) + "\n")
-        names["summary"] = "summary.json"
-        scen = json.dumps(json_safe(res.problem.source or {}), indent=2) + "\n"
-        (tmp / "scenario.json").write_text(scen)
-        names["scenario"] = "scenario.json"
-        table = trajectory_table(res)
-        fmt = ["%.10g", "%d"] + ["%.17g"] * 10
-        np.savetxt(
-            tmp / "trajectory.csv",
-            table,
-            delimiter=",",
-            header=",".join(TRAJECTORY_COLUMNS),
-            comments="",
-            fmt=fmt,
-        )
-        names["trajectory"] = "trajectory.csv"
-        if res.step_t is not None:
+
+        def summary_file() -> None:
+            summary = json_safe(_full_summary(res), unwritable)
+            (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+
+        def scenario_file() -> None:
+            scen = json_safe(res.problem.source or {}, unwritable, "$scenario")
+            (tmp / "scenario.json").write_text(json.dumps(scen, indent=2) + "\n")
+
+        def trajectory_file() -> None:
+            np.savetxt(
+                tmp / "trajectory.csv",
+                trajectory_table(res),
+                delimiter=",",
+                header=",".join(TRAJECTORY_COLUMNS),
+                comments="",
+                fmt=["%.10g", "%d"] + ["%.17g"] * 10,
+            )
+
+        def steps_file() -> None:
             np.savetxt(
                 tmp / "steps.csv",
                 np.column_stack([res.step_t, res.step_min_D_ratio]),
@@ -555,11 +602,18 @@ def write_results(
                 comments="",
                 fmt="%.17g",
             )
-            names["steps"] = "steps.csv"
-        write_netcdf(res, tmp / "results.nc")
-        names["netcdf"] = "results.nc"
-        write_mat(res, tmp / "results.mat")
-        names["mat"] = "results.mat"
+
+        attempt("summary", "summary.json", summary_file)
+        attempt("scenario", "scenario.json", scenario_file)
+        attempt("trajectory", "trajectory.csv", trajectory_file)
+        if res.step_t is not None:
+            attempt("steps", "steps.csv", steps_file)
+        attempt("netcdf", "results.nc", lambda: write_netcdf(res, tmp / "results.nc"))
+        attempt("mat", "results.mat", lambda: write_mat(res, tmp / "results.mat"))
+        if unwritable:
+            extra["unwritable_fields"] = sorted(set(unwritable))
+        if failures:
+            extra["write_failures"] = failures
     names["manifest"] = "manifest.json"
     return {k: out / v for k, v in names.items()}
 

@@ -25,6 +25,7 @@ from .control import (
     transformed_terms,
 )
 from .convergence import orbit_period, time_to_converge
+from .engines.base import plain_info
 from .engines.handover import AUTO_MULTIRATE_MIN_AGENTS, continue_in_chart, plan_run
 from .feasibility import FeasibilityReport, check_feasibility
 from .lyapunov import lyapunov_V, shifted_order_parameter
@@ -190,6 +191,7 @@ def simulate(
                 progress=bar,
                 max_wall_time=left,
                 stop=stop,
+                name=nxt,
             )
     finally:
         if bar is not None:
@@ -245,15 +247,7 @@ def _finish(problem, t_samples, run, cfg, plan, orbit_tol, q_tol, wall0) -> Simu
     )
     info = dict(run.info)
     sample_gap = info.pop("sample_gap", None)
-    for key_ in (
-        "sample_B",
-        "final_modes",
-        "sample_mixed",
-        "sample_mode",
-        "sample_branch",
-        "final_mixed_state",
-        "sample_log_D_ratio",
-    ):
+    for key_ in ("sample_B", "sample_mixed", "sample_mode", "sample_branch", "sample_log_D_ratio"):
         info.pop(key_, None)
     step_logD = info.pop("step_log_D_ratio", None)
     if sample_gap is not None:
@@ -267,17 +261,17 @@ def _finish(problem, t_samples, run, cfg, plan, orbit_tol, q_tol, wall0) -> Simu
     diag.min_log10_D_ratio = float(
         info.get("min_log10_D_ratio", math.log10(max(run.min_D_ratio, 1e-320)))
     )
+    _fold_samples_into_closest(res, diag, run.info.get("sample_log_D_ratio"))
     # 1 - |E|/delta_T = 1 - sqrt(1 - D/delta_T^2), without cancellation
     dmin = 10.0**diag.min_log10_D_ratio
     diag.min_barrier_gap = dmin / (1.0 + math.sqrt(max(0.0, 1.0 - dmin)))
-    diag.chart_switches = info.pop("chart_switches", [])
-    diag.handoff = info.pop("handoff", None)
-    if diag.handoff is not None:
-        rescued = diag.handoff.get("reason") == "step_failed"
-        diag.handoff["continued_with"] = plan.rescue if rescued else plan.then
-    method = (
-        plan.first if diag.handoff is None else f"{plan.first}+{diag.handoff['continued_with']}"
-    )
+    diag.chart_switches = [dict(sw) for sw in info.pop("chart_switches", [])]
+    handoff = run.handoff
+    diag.handoff = None if handoff is None else handoff.as_dict()
+    method = plan.first if handoff is None else f"{plan.first}+{handoff.continued_with}"
+    info = plain_info(info)  # what reaches summary.json is plain data by construction
+    if handoff is not None:
+        info["first_engine"] = dict(handoff.first_leg)
 
     res.engine = dict(
         info,
@@ -298,6 +292,43 @@ def _finish(problem, t_samples, run, cfg, plan, orbit_tol, q_tol, wall0) -> Simu
     diag.wall_time_s = _time.perf_counter() - wall0
     res.message = _message(res, run.message)
     return res
+
+
+def _fold_samples_into_closest(res: SimulationResult, diag: Diagnostics, log_D=None) -> None:
+    """Make the closest approach a bound over the samples too: every output sample is a point
+    of the engine's dense output, and the headline figures (``min_D_ratio``, its log, the
+    fence clearance, the speed ratio) must be no better than any of them.
+
+    ``log_D`` (``ln D_k/delta_T^2`` per sample and agent, finite where an agent was in its
+    chart) keeps the margin's precision far below 1e-16; elsewhere the margin is
+    ``g (2 - g)`` of the sample's ``barrier_gap`` ``g = 1 - |E|/delta_T``.
+    """
+    if res.t.size == 0:
+        return
+    g = np.asarray(res.barrier_gap, float)
+    D = g * (2.0 - g)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log10_D = np.log10(np.maximum(D, 0.0))
+        if log_D is not None:
+            ld = np.asarray(log_D, float)[: g.shape[0]]
+            in_chart = np.isfinite(ld)
+            log10_D = np.where(in_chart, ld / math.log(10.0), log10_D)
+            D = np.where(in_chart, np.exp(ld), D)
+    i, k = np.unravel_index(int(np.nanargmin(log10_D)), log10_D.shape)
+    if log10_D[i, k] < diag.min_log10_D_ratio or D[i, k] < diag.min_D_ratio:
+        diag.min_log10_D_ratio = min(diag.min_log10_D_ratio, float(log10_D[i, k]))
+        diag.min_D_ratio = min(diag.min_D_ratio, float(D[i, k]))
+        diag.max_E_ratio = max(diag.max_E_ratio, float(1.0 - g[i, k]))
+        diag.min_D_time, diag.min_D_agent = float(res.t[i]), int(k)
+    geom = res.problem.geometry
+    clr = geom.fence_clearance(res.x + 1j * res.y)
+    i, k = np.unravel_index(int(np.argmin(clr)), clr.shape)
+    if clr[i, k] < diag.min_fence_clearance_m:
+        diag.min_fence_clearance_m = float(clr[i, k])
+        diag.min_fence_clearance_time, diag.min_fence_clearance_agent = float(res.t[i]), int(k)
+    gains = res.problem.gains
+    spr = float(np.max(np.abs(res.s - gains.s_d))) / gains.delta_S
+    diag.max_speed_error_ratio = max(diag.max_speed_error_ratio, spr)
 
 
 def _assemble_result(

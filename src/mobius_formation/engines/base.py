@@ -41,6 +41,8 @@ from .compiled import slots
 
 __all__ = [
     "EngineRun",
+    "ChartResume",
+    "HandOff",
     "StepRecorder",
     "StepObserver",
     "warm_up_case",
@@ -51,6 +53,7 @@ __all__ = [
     "read_run",
     "mixed_initial_state",
     "switch_record",
+    "plain_info",
 ]
 
 #: Statuses of a run stopped from outside (limits), with everything computed kept.
@@ -170,6 +173,95 @@ def warm_up_case():
     return law, y_orig, y_tr
 
 
+@dataclass(frozen=True)
+class ChartResume:
+    """Where a run with barrier charts stopped, in its own coordinates: what an engine with
+    charts needs to continue it (``initial_modes`` and the mixed start state).
+
+    Attributes
+    ----------
+    mixed_state : ndarray (4N,)
+        Per agent ``[Re rho, Im rho, s, gamma]`` (ordinary, transformed plane) or its chart
+        coordinates ``(ell, beta, P, s)`` where ``modes.mode`` is true.
+    modes : ChartModes
+        Which agents are in their chart, and their branches.
+    """
+
+    mixed_state: np.ndarray
+    modes: ChartModes
+
+    @property
+    def all_ordinary(self) -> bool:
+        """No agent in its chart: ``mixed_state`` is a plain transformed-plane state."""
+        return not bool(np.any(self.modes.mode))
+
+
+@dataclass(frozen=True)
+class HandOff:
+    """A run continued by a second engine (:func:`.handover.continue_in_chart`): the typed
+    record of the seam, which :meth:`as_dict` turns into ``Diagnostics.handoff``.
+
+    Attributes
+    ----------
+    engine : str
+        The first engine (``info["method"]`` of its run).
+    reason : str
+        The first leg's status: ``"barrier_resolution_lost"`` (at ``CHART_HANDOFF``) or
+        ``"step_failed"`` (auto's rescue).
+    continued_with : str
+        The engine that continued.
+    t : float
+        Time of the seam [s] (the first leg's last accepted step).
+    min_D_ratio_at_handoff : float
+        ``min_k D_k/delta_T^2`` of the first leg's last accepted step.
+    V_jump : float
+        ``V`` of the second leg's first evaluation minus the first leg's last.
+    V_seam_rounding : float
+        The rounding of the first engine's ``V`` that the seam is allowed.
+    second_leg_wall_s : float
+        Wall time of the second leg [s].
+    first_leg : dict
+        The first leg's ``info``, plain data only (str, int, float, bool, None) and its
+        ``status``/``message``: JSON-serialisable by construction.
+    """
+
+    engine: str
+    reason: str
+    continued_with: str
+    t: float
+    min_D_ratio_at_handoff: float
+    V_jump: float
+    V_seam_rounding: float
+    second_leg_wall_s: float
+    first_leg: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        """The record as plain data (``Diagnostics.handoff``, ``summary.json["handoff"]``)."""
+        return {
+            "engine": self.engine,
+            "reason": self.reason,
+            "continued_with": self.continued_with,
+            "t": float(self.t),
+            "min_D_ratio_at_handoff": float(self.min_D_ratio_at_handoff),
+            "V_jump": float(self.V_jump),
+            "V_seam_rounding": float(self.V_seam_rounding),
+            "second_leg_wall_s": float(self.second_leg_wall_s),
+        }
+
+
+def plain_info(info: dict) -> dict:
+    """The entries of an engine's ``info`` that are plain JSON data (str, int, float, bool,
+    None; numpy scalars converted): a whitelist by type, so no object of an engine's own
+    (``ChartModes``, arrays, records) can reach a results file."""
+    out = {}
+    for k, v in info.items():
+        if isinstance(v, np.generic) and np.ndim(v) == 0:
+            v = v.item()
+        if v is None or isinstance(v, str | bool | int | float):
+            out[str(k)] = v
+    return out
+
+
 @dataclass
 class EngineRun:
     """What an engine returns (see the module docstring)."""
@@ -204,6 +296,10 @@ class EngineRun:
     #: barrier-chart engine; ``None`` if the engine does not provide them
     t_last: float | None = None
     y_last: np.ndarray | None = None
+    #: engines with barrier charts: where they stopped, in their own coordinates
+    resume: ChartResume | None = None
+    #: a run continued by a second engine: the seam (:func:`.handover.continue_in_chart`)
+    handoff: HandOff | None = None
 
 
 class StepRecorder:

@@ -33,7 +33,15 @@ from ..planes import to_original
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
 from . import _chart_kernels as chart_kernels
 from ._radau_step import lu_storage
-from .base import EngineRun, chunk_size, drive, mixed_initial_state, read_run, switch_record
+from .base import (
+    ChartResume,
+    EngineRun,
+    chunk_size,
+    drive,
+    mixed_initial_state,
+    read_run,
+    switch_record,
+)
 from .compiled import slots as sl
 from .compiled.linalg import band_width
 
@@ -43,6 +51,7 @@ __all__ = [
     "mixed_initial_state",
     "mixed_samples",
     "mixed_run_info",
+    "chart_resume",
     "warm_up",
 ]
 
@@ -206,6 +215,7 @@ def integrate_chart_numba(
         )
     terms, smp = (gaps, sB, slogD), (ysm, smd, sbr)
     log = (sw.t, sw_a, sw.to, sw.D_ratio, int(ist[sl.I_N_SWITCH]))
+    run.resume = chart_resume(mode, branch, y)
     run.info = mixed_run_info(
         "chart-numba",
         mode,
@@ -232,11 +242,19 @@ def integrate_chart_numba(
     return run
 
 
+def chart_resume(mode, branch, y) -> ChartResume:
+    """Where a mixed ordinary/chart run stopped (its last accepted state ``y`` with the
+    agents' ``mode`` and ``branch``), as the typed record a chart engine continues from."""
+    return ChartResume(
+        np.array(y, float).ravel(), ChartModes(np.array(mode, bool), np.array(branch, float))
+    )
+
+
 def mixed_run_info(
     method: str, mode, branch, y, rtol, atol, enter, leave, min_log, step_logD, terms, samples, log
 ) -> dict:
     """The ``info`` of a run in mixed ordinary/chart coordinates (chart-numba, multirate):
-    final modes and state, tolerances, closest approach, step and sample records (``terms =
+    tolerances, closest approach, step and sample records (``terms =
     (gap, B, ln D)``, ``samples = (mixed states, modes, branches)``) and the switch log
     ``log = (t, agent, to, D_ratio, count)`` (its first ``len(t)`` entries)."""
     gaps, sB, slogD = terms
@@ -246,8 +264,6 @@ def mixed_run_info(
         switch_record(sw_t[i], sw_a[i], sw_to[i], sw_d[i]) for i in range(min(nsw, sw_t.size))
     ]
     return {
-        "final_modes": ChartModes(np.array(mode, bool), np.array(branch, float)),
-        "final_mixed_state": np.array(y, float).ravel(),
         "method": method,
         "rtol": rtol,
         "atol": atol,

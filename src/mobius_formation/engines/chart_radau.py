@@ -34,7 +34,14 @@ from ..control import ControlLaw
 from ..lyapunov import lyapunov_V
 from ..planes import to_original
 from ..settings import CHART_ENTER, CHART_LEAVE, CHART_LOG_FLOOR, DEFAULT_SOLVER
-from .base import EngineRun, StepRecorder, limit_reached, mixed_initial_state, switch_record
+from .base import (
+    ChartResume,
+    EngineRun,
+    StepRecorder,
+    limit_reached,
+    mixed_initial_state,
+    switch_record,
+)
 from .radau import BarrierRadau
 
 __all__ = ["integrate_chart", "ENTER", "LEAVE", "LOG_FLOOR"]
@@ -257,9 +264,8 @@ def integrate_chart(
     run.n_rejected_barrier = nrej
     run.nfev, run.njev, run.nlu = nfev, njev, nlu
     run.t_last = t
+    run.resume = ChartResume(y.copy(), modes)
     run.info = {
-        "final_modes": modes,
-        "final_mixed_state": y.copy(),
         "method": "chart",
         "rtol": rtol,
         "atol": atol,

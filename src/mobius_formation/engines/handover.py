@@ -55,7 +55,7 @@ from ..graphs import Graph
 from ..lyapunov import V_rounding_usual_coordinates
 from ..planes import to_original
 from ..settings import CHART_HANDOFF, SolverSettings
-from .base import EngineRun
+from .base import EngineRun, HandOff, plain_info
 
 __all__ = [
     "Plan",
@@ -229,14 +229,14 @@ def plan_run(settings: SolverSettings, graph: Graph) -> Plan:
 
 def _y_last_in_plane(run: EngineRun, law, plane: str) -> np.ndarray | None:
     """The first leg's last accepted state in ``plane`` (``y_last``, or for a mixed-state
-    engine with every chart closed its ``final_mixed_state``, which is transformed)."""
+    engine with every chart closed its :attr:`~.base.EngineRun.resume` state, which is
+    transformed)."""
     if run.y_last is not None:
         return run.y_last
-    ym = run.info.get("final_mixed_state")
-    modes = run.info.get("final_modes")
-    if ym is None or modes is None or np.any(modes.mode):
+    resume = run.resume
+    if resume is None or not resume.all_ordinary:
         return None
-    Y = np.asarray(ym, float).reshape(-1, 4)
+    Y = np.asarray(resume.mixed_state, float).reshape(-1, 4)
     if plane == "transformed":
         return Y.ravel().copy()
     r, v, th = to_original(law.geometry, Y[:, 0] + 1j * Y[:, 1], Y[:, 2], Y[:, 3])
@@ -244,25 +244,36 @@ def _y_last_in_plane(run: EngineRun, law, plane: str) -> np.ndarray | None:
 
 
 def continue_in_chart(
-    engine, law, plane, y0, t_samples, run: EngineRun, settings: SolverSettings, **limits
+    engine,
+    law,
+    plane,
+    y0,
+    t_samples,
+    run: EngineRun,
+    settings: SolverSettings,
+    *,
+    name: str = "",
+    **limits,
 ) -> EngineRun:
-    """Continue ``run`` (stopped at a small margin) with ``engine`` (one with barrier charts)
-    from its last accepted state, and merge the two legs into one :class:`EngineRun`.
+    """Continue ``run`` (stopped at a small margin, or with ``step_failed``) with ``engine``
+    (one with barrier charts, registered as ``name``) from its last accepted state, and merge
+    the two legs into one :class:`EngineRun`.
 
     ``limits`` (``progress``, ``max_wall_time``, ``stop``) go to the second leg.  The merged
     run's ``V`` check allows the seam the rounding of the first engine's ``V`` there
-    (``V_rounding_usual_coordinates``), recorded in ``info["handoff"]`` (with
-    ``second_leg_wall_s``, the second leg's wall time [s], for the bench's split of the legs).
+    (``V_rounding_usual_coordinates``).  The seam is the typed record ``merged.handoff``
+    (:class:`~.base.HandOff`, with the first leg's plain-data ``info``); the first leg's
+    engine objects (its :class:`~.base.ChartResume`, arrays) never reach ``merged.info``.
     """
     y_last = _y_last_in_plane(run, law, plane)
     common = dict(
         rtol=settings.rtol, atol=settings.atol, resolution_floor=settings.resolution_floor
     )
-    start, modes = y_last, run.info.get("final_modes")
-    mixed = y_last is None and modes is not None and "final_mixed_state" in run.info
+    start = y_last
+    mixed = y_last is None and run.resume is not None
     if mixed:  # charts open: continue in the first engine's own chart coordinates
-        start = np.asarray(run.info["final_mixed_state"], float)
-        common["initial_modes"] = modes
+        start = np.asarray(run.resume.mixed_state, float)
+        common["initial_modes"] = run.resume.modes
     if start is None or run.t_last is None:  # engine cannot hand over: start over
         return engine(law, plane, y0, t_samples, **common, **limits)
     t0 = run.t_last
@@ -316,16 +327,17 @@ def continue_in_chart(
         merged.info[key] = np.concatenate([first, run2.info[key][1:]])
     for key in ("sample_mixed", "sample_mode", "sample_branch"):
         merged.info.pop(key, None)
-    merged.info["handoff"] = {
-        "engine": run.info.get("method"),
-        "reason": run.status,
-        "t": t0,
-        "min_D_ratio_at_handoff": float(run.step_min_D[-1]),
-        "V_jump": float(jump),
-        "V_seam_rounding": seam_rounding,
-        "second_leg_wall_s": wall2,
-    }
-    merged.info["first_engine"] = {
-        k: v for k, v in run.info.items() if not isinstance(v, np.ndarray | dict)
-    }
+    first_leg = plain_info(run.info)
+    first_leg.update(status=run.status, message=run.message, n_steps=run.n_steps)
+    merged.handoff = HandOff(
+        engine=str(run.info.get("method", "")),
+        reason=run.status,
+        continued_with=name or str(run2.info.get("method", "")),
+        t=float(t0),
+        min_D_ratio_at_handoff=float(run.step_min_D[-1]),
+        V_jump=float(jump),
+        V_seam_rounding=float(seam_rounding),
+        second_leg_wall_s=wall2,
+        first_leg=first_leg,
+    )
     return merged

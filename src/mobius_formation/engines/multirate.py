@@ -70,6 +70,7 @@ from . import _chart_kernels as chart_kernels
 from . import _multirate_kernels as multirate_kernels
 from .base import EngineRun, limit_reached
 from .chart_numba import (
+    chart_resume,
     mixed_initial_state,
     mixed_run_info,
     mixed_samples,
@@ -436,6 +437,7 @@ def integrate_multirate(
     run.message = message
     run.t_last = t0
     run.y_last = None
+    run.resume = chart_resume(MODE, BR, Y)
     run.info = mixed_run_info(
         "multirate",
         MODE,
