@@ -1,4 +1,5 @@
 """Benchmark: ``python -m bench [--quick]`` prints each figure and writes bench/RESULTS.md;
+``python -m bench cold`` measures the cold start (:mod:`bench.cold`);
 ``python -m bench panel [--quick]`` runs the engine panel (:mod:`bench.panel`: every engine and
 ``auto`` on seven cases, idle and with a busy neighbour process) and writes its section.
 
@@ -305,7 +306,11 @@ def main(quick: bool = False) -> None:
 
 
 if __name__ == "__main__":
-    if sys.argv[1:2] == ["panel"]:
+    if sys.argv[1:2] == ["cold"]:
+        from bench.cold import main as cold_main
+
+        cold_main(sys.argv[2:])
+    elif sys.argv[1:2] == ["panel"]:
         from bench.panel import main as panel_main
 
         panel_main(sys.argv[2:])

@@ -5,6 +5,11 @@
 # The ROS 1 tests need Debian's rospy, a system install (root or sudo) that this script does
 # not do by itself: run `bash scripts/setup-ros.sh` once, or `SETUP_ROS=1 bash scripts/test.sh`.
 # Without it they are skipped, with the reason (in CI, CI=true, they fail instead).
+#
+# By default the tests marked `slow` (end-to-end runs of a minute or more) are left out and the
+# rest run on every core (pytest-xdist, one file per worker); CI=true or FULL=1 runs them all.
+# The numba kernels are compiled once first (`mobius-formation warmup`), not once per worker.
+# Extra arguments go to pytest (e.g. `bash scripts/test.sh tests/test_cli.py -n 0`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -23,4 +28,9 @@ fi
 .venv/bin/python -m pip install -q -e ".[test]"
 .venv/bin/ruff check $(ls -d src tests bench scripts 2>/dev/null)
 .venv/bin/ruff format --check $(ls -d src tests bench scripts 2>/dev/null)
-.venv/bin/python -m pytest "$@"
+.venv/bin/mobius-formation warmup
+SELECT=(-m "not slow")
+if [ "${CI:-}" = "true" ] || [ "${FULL:-0}" = "1" ]; then
+    SELECT=()
+fi
+.venv/bin/python -m pytest -n "${TEST_WORKERS:-auto}" --dist loadfile "${SELECT[@]}" "$@"

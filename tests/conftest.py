@@ -13,6 +13,9 @@ settings.register_profile(
 )
 settings.load_profile("project")
 sys.path.insert(0, os.path.dirname(__file__))
+# The suite asserts which engine auto runs: a cold numba cache must compile, not fall back to
+# the reference engines (tests/test_warmup.py tests that fallback explicitly).
+os.environ.setdefault("MOBIUS_FORMATION_COLD_START", "compile")
 
 from mobius_formation.control import ControlLaw, Gains  # noqa: E402
 from mobius_formation.geometry import Geometry  # noqa: E402

@@ -306,15 +306,18 @@ def run(
     except ValueError as exc:
         _err(f"error: {exc}")
     from .engines.cache import compile_notice
-    from .engines.handover import plan_run
+    from .engines.handover import choose_plan
 
-    try:
-        plan = plan_run(solver, problem.graph)
+    try:  # the plan simulate() will make (a cold auto run: reference engines, see choice)
+        plan = choose_plan(solver, problem.graph, problem.t_final)
     except ValueError as exc:
         _err(f"error: {exc}")
-    notice = compile_notice([plan.first] + ([plan.then] if plan.then else []))
-    if notice:
-        typer.echo(notice, err=True)
+    if "cold start" in plan.label:
+        typer.echo(f"note: {plan.label.removeprefix('auto: ')}", err=True)
+    else:
+        notice = compile_notice([plan.first] + ([plan.then] if plan.then else []))
+        if notice:
+            typer.echo(notice, err=True)
     with _stop_on_signals() as stop:
         typer.echo(
             f"simulating {problem.name} ({problem.n} agents, t_final = "
@@ -399,6 +402,22 @@ def run(
         cli_plots.after_run(res, out)
     code = {"success": 0, "barrier_resolution_lost": 3, "interrupted": 130}.get(res.status, 4)
     raise typer.Exit(code)
+
+
+@app.command()
+def warmup() -> None:
+    """Compile the numerical kernels of the compiled engines now (once after installing, e.g.
+    in an image or CI), so that no later run waits for it or falls back to the reference
+    engines on a cold cache."""
+    from .engines.cache import kernels_needing_compile
+    from .engines.warmup import COMPILED_ENGINES, main
+
+    cold = kernels_needing_compile(COMPILED_ENGINES)
+    typer.echo(
+        f"compiling {', '.join(cold)} (about a minute)" if cold else "kernels already compiled",
+        err=True,
+    )
+    raise typer.Exit(main([]))
 
 
 @contextlib.contextmanager

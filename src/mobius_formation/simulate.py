@@ -26,7 +26,7 @@ from .control import (
 )
 from .convergence import orbit_period, time_to_converge
 from .engines.base import plain_info
-from .engines.handover import AUTO_MULTIRATE_MIN_AGENTS, continue_in_chart, plan_run
+from .engines.handover import AUTO_MULTIRATE_MIN_AGENTS, choose_plan, continue_in_chart
 from .feasibility import FeasibilityReport, check_feasibility
 from .lyapunov import lyapunov_V, shifted_order_parameter
 from .planes import normalised_to_physical_state, to_original, to_transformed
@@ -106,7 +106,10 @@ def simulate(
         Radau IIA (order 5) with the analytic Jacobian, the reference; ``"radau-numba"`` the
         same compiled; ``"chart-numba"`` the compiled barrier-chart engine; ``"multirate"``
         gives every agent its own step size.  ``"auto"`` chooses by cost
-        (:func:`mobius_formation.engines.handover.plan_run`); ``result.engine["method"]``
+        (:func:`mobius_formation.engines.handover.plan_run`; on a cold numba cache a short
+        run takes the reference engines while the kernels compile in the background for the
+        next run, :func:`~mobius_formation.engines.handover.choose_plan`, and
+        ``result.engine["choice"]`` says so); ``result.engine["method"]``
         names the engines that ran (``"radau-numba+multirate"``: the first handed over to
         the second).
     rtol, atol : float or None
@@ -151,7 +154,7 @@ def simulate(
         resolution_floor=resolution_floor,
         barrier_chart=barrier_chart,
     )
-    plan = plan_run(cfg, problem.graph)
+    plan = choose_plan(cfg, problem.graph, problem.t_final, background=True)
     if check:
         report = check_feasibility(problem)
         if not report.ok:

@@ -69,6 +69,9 @@ __all__ = [
     "AUTO_DENSE_MIN_BAND_AGENTS",
     "check_method",
     "AUTO_DENSE_MAX_DEGREE",
+    "AUTO_COLD_REFERENCE_MAX_AGENT_SECONDS",
+    "COLD_START_ENV",
+    "choose_plan",
 ]
 
 #: ``auto``: up to this many agents one shared step with the exact Newton (``chart-numba``,
@@ -104,6 +107,18 @@ AUTO_MULTIRATE_MIN_AGENTS: int | None = 601
 AUTO_DENSE_MIN_AGENTS = 100
 AUTO_DENSE_MIN_BAND_AGENTS = 2000
 AUTO_DENSE_MAX_DEGREE = 16.0
+
+#: ``auto`` on a cold numba cache (the compiled kernels it would run are not compiled yet):
+#: a run of at most this many agent-seconds (``N * t_final``) runs the scipy reference
+#: engines (``radau``, then ``chart`` near the barrier), which need no compile, and the
+#: kernels compile in a background process for the next run (:func:`choose_plan`).  The
+#: measurements behind it (reference run times against the one-time compile) are in
+#: ``bench/RESULTS.md`` ("Cold start").
+AUTO_COLD_REFERENCE_MAX_AGENT_SECONDS = 10_000.0
+
+#: Environment variable: ``"reference"`` (default) lets a cold ``auto`` run use the reference
+#: engines as above; ``"compile"`` always compiles first (benchmarks, the test suite).
+COLD_START_ENV = "MOBIUS_FORMATION_COLD_START"
 
 #: ``chart-numba``'s ``enter`` margin that keeps its charts closed (no margin is below it).
 CHARTS_CLOSED = -1.0
@@ -225,6 +240,50 @@ def plan_run(settings: SolverSettings, graph: Graph) -> Plan:
     if not charts:
         return Plan(key, {}, None, floor, key)
     return Plan(key, {}, chart_engine_after(key, graph), handoff_floor, key)
+
+
+def choose_plan(
+    settings: SolverSettings, graph: Graph, t_final: float, *, background: bool = False
+) -> Plan:
+    """:func:`plan_run`, and for ``auto`` on a cold numba cache the reference engines.
+
+    When ``settings.method`` is ``"auto"``, the compiled kernels of the plan's engines are
+    not compiled yet (:func:`.cache.kernels_needing_compile`), the run is at most
+    :data:`AUTO_COLD_REFERENCE_MAX_AGENT_SECONDS` agent-seconds and :data:`COLD_START_ENV`
+    does not say ``"compile"``: the plan of ``method="radau"`` (barrier-safe scipy Radau,
+    then the ``chart`` engine near the barrier), labelled with the reason
+    (``result.engine["choice"]``).  With ``background``, the kernels then compile in a
+    separate process for the next run (:func:`.warmup.compile_in_background`).
+    """
+    import os
+
+    from .cache import kernels_needing_compile
+
+    plan = plan_run(settings, graph)
+    if settings.method.lower() != "auto" or os.environ.get(COLD_START_ENV) == "compile":
+        return plan
+    legs = [e for e in (plan.first, plan.then, plan.rescue) if e is not None]
+    cold = kernels_needing_compile(legs)
+    if not cold or graph.n * float(t_final) > AUTO_COLD_REFERENCE_MAX_AGENT_SECONDS:
+        return plan
+    ref = plan_run(settings.replace(method="radau"), graph)
+    started = False
+    if background:
+        from .warmup import compile_in_background, compile_running
+
+        started = compile_in_background() or compile_running()
+    then = f", then {ref.then}" if ref.then else ""
+    how = (
+        "they are compiling in the background for the next run"
+        if started
+        else "run `mobius-formation warmup` to compile them"
+    )
+    label = (
+        f"auto: radau{then} (cold start: the compiled kernels {', '.join(cold)} are not "
+        f"compiled yet and this run of {graph.n} agents x {float(t_final):g} s costs less "
+        f"with the reference engines than the one-time compile; {how})"
+    )
+    return Plan(ref.first, ref.first_options, ref.then, ref.first_floor, label, None)
 
 
 def _y_last_in_plane(run: EngineRun, law, plane: str) -> np.ndarray | None:
