@@ -265,7 +265,8 @@ def test_closest_approach_bounds_every_sample(method):
     assert d.min_D_ratio <= float(np.min(g * (2.0 - g)))
     assert d.max_E_ratio >= float(np.max(1.0 - g))
     clr = p.geometry.fence_clearance(r.x + 1j * r.y)
-    assert d.min_fence_clearance_m <= float(clr.min())
+    # (up to the rounding of R - |p - c| in metres, which the headline does not count)
+    assert d.min_fence_clearance_m <= float(clr.min()) + 8 * np.finfo(float).eps * 3.0
     spr = np.abs(r.s - p.gains.s_d).max() / p.gains.delta_S
     assert d.max_speed_error_ratio >= spr
     # (numpy's and math's log10 may differ in the last bit)

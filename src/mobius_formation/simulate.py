@@ -300,7 +300,8 @@ def _finish(problem, t_samples, run, cfg, plan, orbit_tol, q_tol, wall0) -> Simu
 def _fold_samples_into_closest(res: SimulationResult, diag: Diagnostics, log_D=None) -> None:
     """Make the closest approach a bound over the samples too: every output sample is a point
     of the engine's dense output, and the headline figures (``min_D_ratio``, its log, the
-    fence clearance, the speed ratio) must be no better than any of them.
+    fence clearance, the speed ratio) must be no better than any of them (the clearance to the
+    rounding of ``R - |p - c|`` in metres, a few ``eps (R + |p|)``).
 
     ``log_D`` (``ln D_k/delta_T^2`` per sample and agent, finite where an agent was in its
     chart) keeps the margin's precision far below 1e-16; elsewhere the margin is
@@ -324,9 +325,13 @@ def _fold_samples_into_closest(res: SimulationResult, diag: Diagnostics, log_D=N
         diag.max_E_ratio = max(diag.max_E_ratio, float(1.0 - g[i, k]))
         diag.min_D_time, diag.min_D_agent = float(res.t[i]), int(k)
     geom = res.problem.geometry
-    clr = geom.fence_clearance(res.x + 1j * res.y)
+    p = res.x + 1j * res.y
+    clr = geom.fence_clearance(p)
     i, k = np.unravel_index(int(np.argmin(clr)), clr.shape)
-    if clr[i, k] < diag.min_fence_clearance_m:
+    # R - |p - c| from metres carries a rounding of a few eps (R + |p|): within it a sample
+    # is no closer than the engine's own clearance (exact in the charts), only rounded
+    rounding = 8.0 * np.finfo(float).eps * (geom.fence_radius + float(np.abs(p[i, k])))
+    if clr[i, k] < diag.min_fence_clearance_m - rounding:
         diag.min_fence_clearance_m = float(clr[i, k])
         diag.min_fence_clearance_time, diag.min_fence_clearance_agent = float(res.t[i]), int(k)
     gains = res.problem.gains
