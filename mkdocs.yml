@@ -25,6 +25,8 @@ not_in_nav: |
   baselines-table.md
 hooks:
   - docs/hooks/cli_reference.py
+  - docs/hooks/scenario_reference.py
+  - docs/hooks/bench_results.py
 markdown_extensions:
   - admonition
   - attr_list
@@ -71,6 +73,8 @@ nav:
   - How-to:
       - Your own scenario: how-to/own-scenario.md
       - Your lab frame: how-to/lab-frame.md
+      - Arenas, sweeps and gain tuning: how-to/arenas-sweeps-tuning.md
+      - Figures and animations: how-to/figures.md
       - Robots over ROS 2 / ROS 1: how-to/robots.md
       - Reading results (Python, MATLAB): how-to/read-results.md
       - Choosing gains: how-to/choose-gains.md
@@ -79,6 +83,10 @@ nav:
   - Reference:
       - Python API: reference/api.md
       - Command line: reference/cli.md
+      - Scenario files: reference/scenario.md
+      - Results folder: reference/results.md
   - Errata: errata.md
+  - Limits: limits.md
   - Performance: performance.md
   - Verification: verification.md
+  - Development: development.md

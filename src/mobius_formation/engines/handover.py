@@ -30,10 +30,10 @@ one with per-agent barrier charts, continues from the last accepted state
   ``AUTO_SHARED_STEP_MAX_AGENTS`` the size decides alone (next item).
 * ``N >= AUTO_MULTIRATE_MIN_AGENTS``: ``multirate`` from the start (per-agent steps and
   charts, Gauss-Seidel waveform relaxation): in a large swarm the shared step makes every
-  agent take the near-barrier agent's steps.  Rings, idle, default rtol
-  (``scripts/bench_ring.py``, ``bench/RESULTS.md``): ``chart-numba`` 0.95 s vs 1.11 s at
-  300 agents, 1.82 s vs 1.57 s at 500, 2.63 s vs 2.00 s at 700; the engine panel's rings of
-  1,000 and 10,000 and its denser ``circulant-300``.
+  agent take the near-barrier agent's steps.  Measured on rings of 300 to 700 agents
+  (``scripts/bench_ring.py``; ``bench/RESULTS.md``, "Rings of 300, 500 and 700 agents") and
+  on the engine panel's rings of 1,000 and 10,000 and its denser ``circulant-300``
+  (``bench/RESULTS.md``, "Engine panel").
 * in between (no ``N`` with today's thresholds), and for any ``N`` above
   ``AUTO_SHARED_STEP_MAX_AGENTS`` when ``AUTO_MULTIRATE_MIN_AGENTS`` is ``None``: a shared
   first leg with barrier charts closed -- ``chart-numba``, or ``radau-numba`` (original
@@ -79,7 +79,8 @@ __all__ = [
 AUTO_SHARED_STEP_MAX_AGENTS = 600
 
 #: ``auto``: in a two-leg plan, from this many agents the first leg is ``radau-numba``: on the
-#: 10,000-ring a tie with ``chart-numba`` with closed charts (9.1 s vs 8.8 s first legs).
+#: 10,000-ring a tie with ``chart-numba`` with closed charts (the two first legs in
+#: ``bench/RESULTS.md``, "Ring of 10,000 at rtol 1e-8").
 AUTO_RADAU_FIRST_MIN_AGENTS = 5000
 
 #: ``auto``: from this many agents ``multirate`` from the start; ``None``: never.
@@ -88,22 +89,15 @@ AUTO_MULTIRATE_MIN_AGENTS: int | None = 601
 #: ``auto``: a graph of ``N >= AUTO_DENSE_MIN_AGENTS`` agents whose band ``b``
 #: (:meth:`~..graphs.Graph.band_order`, reverse Cuthill-McKee; the shared step factorises its
 #: Schur complement in it) gives ``N b >= AUTO_DENSE_MIN_BAND_AGENTS`` runs ``multirate``.
-#: Measured (``scripts/bench_dense.py``, raw lines in ``bench/RESULTS.md``; paper-sync gains,
-#: 5 % errors, T = 100 s, idle), ``chart-numba``'s time over ``multirate``'s, ``N b`` in
-#: brackets.  On 2026-12-18: random sparse graphs (a ring plus chords, mean degree 4) 0.91 at
-#: 50 agents (1,000), 1.22 at 100 (4,500), 1.97 at 150, 3.3 at 200, 9.9 at 300; stars 1.14 at
-#: 100 (9,800), 1.11 at 150, 1.35 at 200, 2.7 at 300, 7.1 at 600; {1, 3} (b = 7) 1.05 at 200
-#: (1,400), 1.40 at 300 (2,100).  On 2026-12-15 (older library builds): {1..5} (b = 14) 0.58
-#: at 100 (1,400), 0.95 at 150 (2,100), a step failure at 200 (t = 45.9 s; with numpy 2.4.6
-#: and numba 0.68.1 it gets through), 1.75 at 300, 4.1 at 600; {1, 2, 3} (b = 8) 0.95 at 150
-#: (1,200), 1.05 at 200 (1,600), 1.68 at 300 (2,400).  Against the mean-degree rule this
-#: replaced, two circulant ranges changed sides, both near a tie: {1, 2, 3} at 200 agents now
-#: gets the shared step (1.05), {1..5} at 150-199 ``multirate`` (0.95 at 150).  A ring
-#: (b = 2) keeps the shared step up to ``AUTO_SHARED_STEP_MAX_AGENTS``.  Up to mean degree
-#: ``AUTO_DENSE_MAX_DEGREE`` only: denser graphs were not measured to a conclusion (on the
-#: complete graph of 150 agents ``chart-numba`` lost the barrier's resolution at t = 12.5 s
-#: after 36 s and ``multirate`` reached t = 10.7 s of 100 in a 60-s cap), so they keep the
-#: shared step and its rescue.
+#: Measured with ``scripts/bench_dense.py`` on rings with random chords, stars and circulants
+#: (``bench/RESULTS.md``: the raw lines in "Graph structure and `auto`", ``chart-numba``'s
+#: time over ``multirate``'s per graph, with ``N b``, in "Graph structure and `auto`: the
+#: ratios").  Against the mean-degree rule this replaced, two circulant ranges changed sides,
+#: both near a tie: {1, 2, 3} at 200 agents now gets the shared step, {1..5} at 150-199
+#: ``multirate``.  A ring (b = 2) keeps the shared step up to ``AUTO_SHARED_STEP_MAX_AGENTS``.
+#: Up to mean degree ``AUTO_DENSE_MAX_DEGREE`` only: denser graphs were not measured to a
+#: conclusion (the complete graph of 150 agents, same section), so they keep the shared step
+#: and its rescue.
 AUTO_DENSE_MIN_AGENTS = 100
 AUTO_DENSE_MIN_BAND_AGENTS = 2000
 AUTO_DENSE_MAX_DEGREE = 16.0

@@ -38,8 +38,8 @@ from .compiled import slots as sl
 __all__ = ["integrate_radau_numba", "warm_up", "DENSE_MAX"]
 
 #: Largest system size ``4N`` for which the full Jacobian is LU-factorised (N <= 10).  Above
-#: it the block-diagonal Newton matrices are faster (measured on rings at rtol 1e-8: N = 10
-#: 105 vs 41 us per step, N = 20 298 vs 69, N = 50 769 vs 88) with the same step counts.
+#: it the block-diagonal Newton matrices are faster, with the same step counts (measured on
+#: rings: ``bench/RESULTS.md``, "radau-numba: dense against block Newton").
 DENSE_MAX = 40
 
 
