@@ -133,6 +133,7 @@ def test_paper_balancing_converges_and_reports_its_closest_approach(balancing_ru
         assert D[i].min() == pytest.approx(expected, rel=0.06)
 
 
+@pytest.mark.slow
 def test_extended_precision_window():
     """Where only the chart is valid (t = 95 s, D/delta_T^2 ~ 1e-16 for one agent): a 0.2-s
     window from the same state, integrated at 50 digits in the ordinary transformed

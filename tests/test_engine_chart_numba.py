@@ -102,6 +102,7 @@ def _wrap(a):
     return np.angle(np.exp(1j * a))
 
 
+@pytest.mark.slow
 def test_handover_to_compiled_chart_agrees_with_reference(balancing):
     p = balancing.replace(t_final=150.0, samples=151)
     res = simulate(p, method="radau-numba")  # hand-over to chart-numba
@@ -124,6 +125,7 @@ def test_handover_to_compiled_chart_agrees_with_reference(balancing):
     assert len(res.step_log_D_ratio) == len(res.step_t)
 
 
+@pytest.mark.slow
 def test_compiled_chart_engine_equals_reference_engine(balancing):
     """Same algorithm from t = 0 (``method="chart-numba"`` vs ``"chart"``): same steps."""
     p = balancing.replace(t_final=100.0, samples=101)

@@ -524,6 +524,7 @@ def test_every_geometry_matches_dense_radau(geometry, K):
     assert abs(math.log(a.min_D_ratio) - math.log(ref.min_D_ratio)) < 1e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["star-sync", "circulant-balancing", "complete-balancing"])
 def test_other_graphs_match_dense_chart_numba(kind):
     """High-degree and non-ring graphs (a hub of degree 59; circulant offsets {1, 7}; the

@@ -41,6 +41,7 @@ def test_registered():
     assert ENGINES["radau-numba"] is integrate_radau_numba
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plane", ["original", "transformed"])
 def test_paper_sync_matches_reference(plane):
     p = load_scenario("paper-sync").replace(t_final=300.0, samples=31)

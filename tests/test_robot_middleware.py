@@ -162,6 +162,7 @@ def mode2(request):
     return _mode(request)
 
 
+@pytest.mark.slow
 def test_paper_experiment_over_middleware(mode, tmp_path):
     """Paper experiment over the middleware: the loop follows the pre-flight's sampled-data
     trajectory, V decreases, robots stay inside the geofence, and (as the pre-flight predicts
@@ -299,6 +300,7 @@ def test_blackout_lockstepped_exact_timing(ros2_env, tmp_path):
     assert np.all(c[(c[:, 0] > res[0]["t"] + 1e-9) & (c[:, 0] < 6.9), 1] > 0)
 
 
+@pytest.mark.slow
 def test_watchdog_and_shutdown_over_middleware(mw, tmp_path):
     """Real time (smoke test): poses of k2 stop for 2 s: k2 alone is stopped, then resumes; on
     SIGINT (ROS 2) or SIGTERM (ROS 1) every robot's last command is a zero twist and the record
@@ -411,6 +413,7 @@ def test_refuses_a_no_go_start(ros2_env, tmp_path):
     assert run["status"] == "refused" and run["n_commands"] == 0
 
 
+@pytest.mark.slow
 def test_interrupt_while_waiting_and_timeouts_name_topics(mw, tmp_path):
     """No robots: the wait reports progress without -v; Ctrl-C during the wait is exit 0
     'interrupted' (run.json written); a time-out is exit 4 naming the missing topics."""
@@ -485,6 +488,7 @@ def test_missing_command_subscribers_is_its_own_status(ros2_env, tmp_path, monke
     assert "no pose publisher" not in out.splitlines()[-1]
 
 
+@pytest.mark.slow
 def test_nan_pose_stops_that_robot_over_middleware(mode2, tmp_path):
     """The fleet sends NaN poses (position and quaternion) for k2 from 2 to 3 s: k2 gets zero
     twists from the next tick (event pose_invalid, not the watchdog's pose_stale), the others
@@ -585,6 +589,7 @@ def test_full_pose_recorded_bit_identical_over_dds(ros2_env, tmp_path, monkeypat
             assert np.array(vals).tobytes() == np.array(s[3:]).tobytes()
 
 
+@pytest.mark.slow
 def test_second_controller_is_refused_and_a_rogue_writer_stops_all(ros2_env, tmp_path, monkeypatch):
     """Controller A runs; a second controller B refuses to start (exit 6, naming the command
     topics) and A runs on; then another writer appears on /k3/cmd_vel: A stops all robots with

@@ -197,6 +197,7 @@ def test_loop_logs_interventions_and_keeps_speed_state(problem):
     assert (out.v[k], out.omega[k]) != (ref.v[k], ref.omega[k])
 
 
+@pytest.mark.slow
 def test_paper_experiment_50hz_with_filter_never_crosses(problem):
     """The paper's experiment at 50 Hz: without the filter the sampled loop crosses the barrier
     (t ~ 19 s); with it, the whole 100 s run keeps D > 0 and the body inside the fence, measured
@@ -218,6 +219,7 @@ def test_paper_experiment_50hz_with_filter_never_crosses(problem):
     assert clr.min() > 0
 
 
+@pytest.mark.slow
 def test_filter_with_latency_on_the_simulated_plant(problem):
     """A plant with 30 ms command latency: the filter predicts with the same bound and the
     body stays inside over 30 s (measured at plant substeps)."""

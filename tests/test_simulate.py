@@ -135,6 +135,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_agrees_with_independent_implementation(name):
     """Other geometries and graphs, integrated by scipy Radau (finite-difference Jacobian) on

@@ -117,6 +117,7 @@ def test_peaks_against_simulate(tmp_path):
     assert tab["peak_v"][0] == pytest.approx(np.abs(res.v).max(), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_identical(tmp_path):
     pytest.importorskip("distributed")
     plan = _plan()
@@ -138,6 +139,7 @@ def test_resume_after_partial_run(tmp_path):
     pd.testing.assert_frame_equal(second["table"], full)
 
 
+@pytest.mark.slow
 def test_killed_sweep_resumes(tmp_path):
     """SIGKILL the CLI after the first chunk is on disk; the second invocation computes only
     what is missing and the table equals an uninterrupted run."""

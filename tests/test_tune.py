@@ -61,6 +61,7 @@ def test_start_sets_parse(tmp_path):
     assert a.seeds == b.seeds and len(set(a.seeds)) == 3
 
 
+@pytest.mark.slow
 def test_small_search_consistent(tmp_path):
     base = _small()
     ss = StartSets.parse("random:2", base.n, 4)
