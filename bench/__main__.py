@@ -37,11 +37,11 @@ def _final(r):
 
 def main(quick: bool = False) -> None:
     from mobius_formation import load_scenario, simulate
-    from mobius_formation.batch import simulate_batch
-    from mobius_formation.control import Controller
-    from mobius_formation.graphs import ring
-    from mobius_formation.problem import Problem, random_feasible_state
-    from mobius_formation.realtime import RealtimeController
+    from mobius_formation.model.control import Controller
+    from mobius_formation.model.graphs import ring
+    from mobius_formation.model.problem import Problem, random_feasible_state
+    from mobius_formation.sim.batch import simulate_batch
+    from mobius_formation.sim.realtime import RealtimeController
 
     lines: list[str] = []
     bench0 = time.perf_counter()

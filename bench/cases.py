@@ -9,8 +9,8 @@ from collections.abc import Callable
 import numpy as np
 
 from mobius_formation import load_scenario
-from mobius_formation.graphs import Graph, circulant, complete, from_edges, ring
-from mobius_formation.problem import Problem, random_feasible_state
+from mobius_formation.model.graphs import Graph, circulant, complete, from_edges, ring
+from mobius_formation.model.problem import Problem, random_feasible_state
 
 
 def _paper_sync() -> Problem:

@@ -31,7 +31,7 @@ SECTION = "## Cold start (`python -m bench cold`)"
 def _run(args: list[str], env: dict[str, str]) -> tuple[float, str]:
     t0 = time.perf_counter()
     out = subprocess.run(
-        [sys.executable, "-m", "mobius_formation.cli", *args],
+        [sys.executable, "-m", "mobius_formation.cli.core", *args],
         env=env,
         capture_output=True,
         text=True,
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> None:
     say(f"2. run paper-sync, empty cache (auto's cold-start plan)  {t_cold:7.2f} s")
     say(f"   {note[:150]}")
     os.environ["NUMBA_CACHE_DIR"] = str(cache_a)
-    from mobius_formation.engines.warmup import compile_running
+    from mobius_formation.sim.engines.warmup import compile_running
 
     t0 = time.perf_counter()
     time.sleep(1.0)

@@ -16,9 +16,9 @@ robots before that, still inside the geofence. We plot the first 18 s, before th
 import matplotlib.pyplot as plt
 
 from mobius_formation import load_scenario
+from mobius_formation.config.robots import KHEPERA4
 from mobius_formation.plotting import fig_original_plane
 from mobius_formation.robot.preflight import format_report, preflight
-from mobius_formation.robot.profiles import KHEPERA4
 from mobius_formation.robot.record import run_to_result
 
 problem = load_scenario("paper-experiment")

@@ -16,7 +16,7 @@ is farther than R − |c_b − c_d| = 1.081 m from the orbit centre,
 import matplotlib.pyplot as plt
 
 from mobius_formation import load_scenario
-from mobius_formation.baselines import compare
+from mobius_formation.design.baselines import compare
 
 comp = compare(load_scenario("paper-sync").replace(t_final=60.0, samples=601))
 print(comp.to_markdown())

@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 def _graph(spec: str):
     """``N:OFFSETS``, ``N:complete``, ``N:star`` or ``N:randomD`` -> ``(N, name, graph)``."""
     from bench.cases import ring_with_chords
-    from mobius_formation.graphs import circulant, complete, star
+    from mobius_formation.model.graphs import circulant, complete, star
 
     n_text, kind = spec.split(":")
     n = int(n_text)
@@ -39,7 +39,7 @@ def main(argv: list[str]) -> None:
         print(__doc__)
         return
     from mobius_formation import Problem, load_scenario, simulate
-    from mobius_formation.problem import random_feasible_state
+    from mobius_formation.model.problem import random_feasible_state
 
     engines = ["chart-numba", "multirate"]
     cap = 120.0
@@ -58,7 +58,7 @@ def main(argv: list[str]) -> None:
                     f"graph {a!r}: must be N:OFFSETS (e.g. 300:1,2,3), N:complete, N:star "
                     f"or N:randomD (e.g. 300:random4) ({exc})"
                 )
-    from mobius_formation.engines import ENGINES
+    from mobius_formation.sim.engines import ENGINES
 
     unknown = [e for e in engines if e != "auto" and e not in ENGINES]
     if unknown:

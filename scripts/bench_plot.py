@@ -14,9 +14,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from mobius_formation import load_scenario, plotting, simulate
-from mobius_formation.plotting import FIGURES, save_figure
-from mobius_formation.results import load_results, write_results
+from mobius_formation import load_scenario, simulate
+from mobius_formation.plotting import figures as plotting
+from mobius_formation.plotting.figures import FIGURES, save_figure
+from mobius_formation.results.data import load_results, write_results
 
 
 def main() -> None:
@@ -51,7 +52,7 @@ def main() -> None:
         cpu = min(c for _, c in totals)
         print(f"six figures, PNG + PDF: best {wall:.2f} s wall, {cpu:.2f} s CPU of {args.repeat}")
         if args.animate:
-            from mobius_formation.animation import animate_result
+            from mobius_formation.plotting.animation import animate_result
 
             w0, c0 = time.perf_counter(), time.process_time()
             animate_result(res, Path(tmp) / "a.gif", mp4=False)

@@ -19,7 +19,7 @@ import pandas as pd
 
 
 def main() -> int:
-    from mobius_formation.sweep import run_sweep, sweep_from_dict
+    from mobius_formation.design.sweep import run_sweep, sweep_from_dict
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", type=int, default=1000)

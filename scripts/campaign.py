@@ -1,13 +1,13 @@
 """Random-scenario campaign: seeded feasible scenarios run through the real CLI.
 
-Every seed becomes a scenario file (:func:`mobius_formation.random_scenarios.random_scenario`,
+Every seed becomes a scenario file (:func:`mobius_formation.design.random_scenarios.random_scenario`,
 written with ``to_toml``) that is run as a new user would::
 
     mobius-formation run OUT/scenarios/seed-000042.toml --out OUT/runs/seed-000042
 
 in a subprocess (``--method`` is passed on when given; ``auto`` is the CLI's default).  Per
 seed it records the exit code, the status in ``summary.json``, whether the results folder
-exists and loads (:func:`mobius_formation.results.load_results`), the wall time, the engine
+exists and loads (:func:`mobius_formation.results.data.load_results`), the wall time, the engine
 path (``engine.method`` and any hand-over), and whether the closest approach that
 ``summary.json`` reports is at least as close as every sample of ``trajectory.csv``
 (``min_D_ratio`` and ``min_fence_clearance_m`` not above the samples' minima,
@@ -56,7 +56,7 @@ from pathlib import Path
 import numpy as np
 
 import mobius_formation
-from mobius_formation.random_scenarios import random_scenario, scenario_features, to_toml
+from mobius_formation.design.random_scenarios import random_scenario, scenario_features, to_toml
 
 #: Exit code of ``mobius-formation run`` for each status (cli.py).
 EXIT_CODE = {"success": 0, "barrier_resolution_lost": 3, "interrupted": 130}
@@ -117,7 +117,7 @@ def cli_executable() -> list[str]:
     found = shutil.which("mobius-formation")
     if found:
         return [found]
-    return [sys.executable, "-m", "mobius_formation.cli"]
+    return [sys.executable, "-m", "mobius_formation.cli.core"]
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -291,7 +291,7 @@ def run_seed(
         Called as ``register(popen, True)`` when the run starts and ``register(popen, False)``
         when it has ended, so that a caller can stop the runs in progress.
     """
-    from mobius_formation.results import load_results
+    from mobius_formation.results.data import load_results
 
     tag = f"seed-{seed:06d}"
     for sub in ("scenarios", "runs", "logs"):
@@ -514,7 +514,7 @@ def main(argv: list[str] | None = None) -> int:
         "--cli",
         default=None,
         help="the mobius-formation command (default: the venv's console script), e.g. "
-        "'python -m mobius_formation.cli' for a source tree on PYTHONPATH",
+        "'python -m mobius_formation.cli.core' for a source tree on PYTHONPATH",
     )
     ap.add_argument("--report", type=Path, default=None, help="only print a campaign.json's counts")
     args = ap.parse_args(argv)

@@ -30,12 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mobius_formation.chart import MixedTerms
-from mobius_formation.engines import ENGINES
-from mobius_formation.random_scenarios import random_scenario
-from mobius_formation.scenario import load_scenario, scenario_from_dict, to_problem
-from mobius_formation.settings import DEFAULT_SOLVER
-from mobius_formation.simulate import initial_state_vector
+from mobius_formation.config.scenario import load_scenario, scenario_from_dict, to_problem
+from mobius_formation.config.settings import DEFAULT_SOLVER
+from mobius_formation.design.random_scenarios import random_scenario
+from mobius_formation.model.chart import MixedTerms
+from mobius_formation.sim.engines import ENGINES
+from mobius_formation.sim.simulate import initial_state_vector
 
 U = 2.0**-53
 

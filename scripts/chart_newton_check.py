@@ -28,12 +28,12 @@ sys.path.insert(0, str(ROOT / "tests"))
 from conftest import near_barrier_swarm  # noqa: E402
 
 from mobius_formation import load_scenario  # noqa: E402
-from mobius_formation.control import ControlLaw, Gains  # noqa: E402
-from mobius_formation.engines.chart_numba import integrate_chart_numba, warm_up  # noqa: E402
-from mobius_formation.graphs import ring  # noqa: E402
-from mobius_formation.planes import physical_to_normalised_state  # noqa: E402
-from mobius_formation.problem import random_feasible_state, random_ring_problem  # noqa: E402
-from mobius_formation.simulate import initial_state_vector  # noqa: E402
+from mobius_formation.model.control import ControlLaw, Gains  # noqa: E402
+from mobius_formation.model.graphs import ring  # noqa: E402
+from mobius_formation.model.planes import physical_to_normalised_state  # noqa: E402
+from mobius_formation.model.problem import random_feasible_state, random_ring_problem  # noqa: E402
+from mobius_formation.sim.engines.chart_numba import integrate_chart_numba, warm_up  # noqa: E402
+from mobius_formation.sim.simulate import initial_state_vector  # noqa: E402
 
 
 def _cases(skip_1000: bool):

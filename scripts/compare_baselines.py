@@ -1,6 +1,6 @@
 """The comparison table of docs/baselines.md: the paper's controller against the baselines.
 
-Runs :func:`mobius_formation.baselines.compare` on both paper scenarios (their own horizons:
+Runs :func:`mobius_formation.design.baselines.compare` on both paper scenarios (their own horizons:
 300 s and 1200 s) and on RANDOM random feasible scenarios (random geofence geometry,
 3-6 agents on a ring, random pattern, the paper's gains, initial states drawn inside the
 feasible set W_delta with ``random_feasible_state``; horizon ``--t-final``, default 120 s),
@@ -29,8 +29,8 @@ from pathlib import Path
 import pandas as pd
 
 from mobius_formation import load_scenario
-from mobius_formation.baselines import METHODS, compare
-from mobius_formation.problem import random_ring_problem
+from mobius_formation.design.baselines import METHODS, compare
+from mobius_formation.model.problem import random_ring_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from mobius_formation import load_scenario
-from mobius_formation.engines import ENGINES
-from mobius_formation.planes import to_transformed
+from mobius_formation.model.planes import to_transformed
+from mobius_formation.sim.engines import ENGINES
 
 GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "data" / "golden"
 SCENARIOS = ("paper-sync", "paper-balancing", "gentle-balancing", "paper-experiment")

@@ -3,7 +3,7 @@
 ``.venv/bin/python scripts/example_facts.py [NAME_OR_PATH ...]``: for each scenario, one run
 with the defaults of ``mobius-formation run`` (after a short warm-up run, so one-time
 compilation is not counted), then: wall time, status, the convergence verdict
-(:func:`mobius_formation.convergence.time_to_converge`: a time, or why not), final orbit
+(:func:`mobius_formation.analysis.convergence.time_to_converge`: a time, or why not), final orbit
 error [m] against r_d, final |q|, and the closest approach to the barrier.  Wall times depend
 on the machine and its load; the load average is printed with them.
 """
@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from mobius_formation import builtin_scenarios, load_scenario, simulate
-from mobius_formation.scenario import simulation_settings
+from mobius_formation.config.scenario import simulation_settings
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -25,7 +25,7 @@ CELLS = [
         "code",
         "%matplotlib inline\nimport math\n\nimport numpy as np\n\n"
         "from mobius_formation import Geometry, check_feasibility, load_scenario, simulate\n"
-        "from mobius_formation.plotting import (fig_mobius_mapping, fig_original_plane,\n"
+        "from mobius_formation.plotting.figures import (fig_mobius_mapping, fig_original_plane,\n"
         "                                       fig_speeds, fig_transformed_plane)",
     ),
     ("md", "## Example 1: the geometry"),
@@ -79,7 +79,7 @@ CELLS = [
     (
         "code",
         "from mobius_formation.robot.preflight import preflight\n"
-        "from mobius_formation.robot.profiles import KHEPERA4\n"
+        "from mobius_formation.config.robots import KHEPERA4\n"
         "exp = load_scenario('paper-experiment')\n"
         "rep = preflight(exp, KHEPERA4, 50.0, duration=30.0)\n"
         "print('sampled loop crosses the barrier at t =', rep.crossed_at)\n"
@@ -88,7 +88,7 @@ CELLS = [
     ("md", "## Baselines (60 s)"),
     (
         "code",
-        "from mobius_formation.baselines import compare\n"
+        "from mobius_formation.design.baselines import compare\n"
         "comp = compare(load_scenario('paper-sync').replace(t_final=60.0, samples=601))\n"
         "print(comp.to_markdown())\n"
         "assert comp['spl'].status == 'left_geofence'\n"

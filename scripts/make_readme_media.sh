@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
-MF=(env MPLBACKEND=Agg "$PY" -m mobius_formation.cli)
+MF=(env MPLBACKEND=Agg "$PY" -m mobius_formation.cli.core)
 OUT=$(mktemp -d)
 trap 'rm -rf "$OUT"' EXIT
 mkdir -p docs/img

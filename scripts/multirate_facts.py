@@ -28,11 +28,11 @@ sys.path.insert(0, str(ROOT / "tests"))
 from conftest import near_barrier_swarm  # noqa: E402
 
 from mobius_formation import Problem, load_scenario, simulate  # noqa: E402
-from mobius_formation.engines.chart_numba import integrate_chart_numba  # noqa: E402
-from mobius_formation.engines.multirate import integrate_multirate  # noqa: E402
-from mobius_formation.graphs import ring  # noqa: E402
-from mobius_formation.plotting import plot_result  # noqa: E402
-from mobius_formation.problem import random_feasible_state  # noqa: E402
+from mobius_formation.model.graphs import ring  # noqa: E402
+from mobius_formation.model.problem import random_feasible_state  # noqa: E402
+from mobius_formation.plotting.figures import plot_result  # noqa: E402
+from mobius_formation.sim.engines.chart_numba import integrate_chart_numba  # noqa: E402
+from mobius_formation.sim.engines.multirate import integrate_multirate  # noqa: E402
 
 
 def _timed(f, *a, **k):
@@ -100,7 +100,7 @@ def main() -> None:
         _, w = _timed(plot_result, res, tmp)
     print(f"5. all figures of 1000 agents: {w:.1f} s")
     # 6. complete graph, synchronisation
-    from mobius_formation.graphs import complete
+    from mobius_formation.model.graphs import complete
 
     base = load_scenario("paper-sync")
     init = random_feasible_state(

@@ -56,8 +56,8 @@ def main(argv: list[str]) -> None:
         )
     import functools
 
-    from mobius_formation.engines import ENGINES
-    from mobius_formation.engines.multirate import integrate_multirate
+    from mobius_formation.sim.engines import ENGINES
+    from mobius_formation.sim.engines.multirate import integrate_multirate
 
     p = _ring(n)()
     ref = simulate(

@@ -4,9 +4,9 @@
         [--search-starts 8] [--seeds 0,1] [--rate 50] [--margin 0.05] [--robot khepera4]
 
 Every method gets the same number of evaluations of the same objective as the tuner
-(:func:`mobius_formation.tune.tune`: the worst time to converge over the search start sets in
+(:func:`mobius_formation.design.tune.tune`: the worst time to converge over the search start sets in
 the sampled loop, subject to body clearance >= margin, no crossing, the robot's limits and
-convergence within the horizon; the gain box of :func:`mobius_formation.tune.search_box`):
+convergence within the horizon; the gain box of :func:`mobius_formation.design.tune.search_box`):
 
 * ``tpe``: :func:`tune` itself (Optuna's multivariate TPE, multi-objective with constraints;
   its first trial is the scenario's own gains);
@@ -38,10 +38,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 def main(argv: list[str] | None = None) -> int:
     from scipy import optimize
 
-    from mobius_formation.arena import arena_of
-    from mobius_formation.robot.profiles import get_profile
-    from mobius_formation.scenario import load_scenario
-    from mobius_formation.tune import StartSets, _violations, _with, evaluate, search_box, tune
+    from mobius_formation.config.arena import arena_of
+    from mobius_formation.config.robots import get_profile
+    from mobius_formation.config.scenario import load_scenario
+    from mobius_formation.design.tune import (
+        StartSets,
+        _violations,
+        _with,
+        evaluate,
+        search_box,
+        tune,
+    )
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("scenario", nargs="?", default="examples/arena-rectangle.toml")

@@ -18,13 +18,13 @@ import numpy as np
 
 
 def main() -> int:
-    from mobius_formation.arena import arena_of
-    from mobius_formation.problem import InitialState
+    from mobius_formation.config.arena import arena_of
+    from mobius_formation.config.robots import get_profile
+    from mobius_formation.config.scenario import load_scenario
+    from mobius_formation.design.tune import StartSets
+    from mobius_formation.model.problem import InitialState
     from mobius_formation.robot.preflight import preflight
-    from mobius_formation.robot.profiles import get_profile
-    from mobius_formation.sampled import convergence_criteria, convergence_time
-    from mobius_formation.scenario import load_scenario
-    from mobius_formation.tune import StartSets
+    from mobius_formation.sim.sampled import convergence_criteria, convergence_time
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("scenario")

@@ -17,9 +17,9 @@ sys.path.insert(0, os.path.dirname(__file__))
 # the reference engines (tests/test_warmup.py tests that fallback explicitly).
 os.environ.setdefault("MOBIUS_FORMATION_COLD_START", "compile")
 
-from mobius_formation.control import ControlLaw, Gains  # noqa: E402
-from mobius_formation.geometry import Geometry  # noqa: E402
-from mobius_formation.graphs import complete, ring  # noqa: E402
+from mobius_formation.model.control import ControlLaw, Gains  # noqa: E402
+from mobius_formation.model.geometry import Geometry  # noqa: E402
+from mobius_formation.model.graphs import complete, ring  # noqa: E402
 
 #: Geometries covering every case the package supports: (orbit centre, r_d, fence centre, R,
 #: root, direction).
@@ -83,10 +83,10 @@ def near_barrier_swarm(n=40, ef=0.99):
 
 
 def near_barrier_problem(t_final=60.0, samples=61):
-    """:func:`near_barrier_swarm` as a physical-frame :class:`~mobius_formation.problem.Problem`."""
+    """:func:`near_barrier_swarm` as a physical-frame :class:`~mobius_formation.model.problem.Problem`."""
     from mobius_formation import load_scenario
-    from mobius_formation.planes import normalised_to_physical_state, to_original
-    from mobius_formation.problem import InitialState
+    from mobius_formation.model.planes import normalised_to_physical_state, to_original
+    from mobius_formation.model.problem import InitialState
 
     law, y0 = near_barrier_swarm()
     Y = y0.reshape(-1, 4)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
-from mobius_formation.animation import animate_result, ffmpeg_available, frame_indices
-from mobius_formation.results import write_results
-from mobius_formation.scenario import load_scenario
-from mobius_formation.simulate import simulate
+from mobius_formation.config.scenario import load_scenario
+from mobius_formation.plotting.animation import animate_result, ffmpeg_available, frame_indices
+from mobius_formation.results.data import write_results
+from mobius_formation.sim.simulate import simulate
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +46,7 @@ def test_gif_has_n_frames(res, tmp_path, n):
 def test_folder_target_and_cli(res, tmp_path):
     from typer.testing import CliRunner
 
-    from mobius_formation.cli import app
+    from mobius_formation.cli.core import app
 
     write_results(res, tmp_path / "run")
     r = CliRunner().invoke(
@@ -89,10 +89,10 @@ def test_swarm_animation_draws_trails_as_collections(tmp_path):
     the agents (frame by frame), and the GIF is written."""
     from matplotlib.collections import LineCollection
 
-    from mobius_formation.animation import _Scene
-    from mobius_formation.graphs import ring
-    from mobius_formation.plotting import MANY_AGENTS
-    from mobius_formation.problem import Problem, random_feasible_state
+    from mobius_formation.model.graphs import ring
+    from mobius_formation.model.problem import Problem, random_feasible_state
+    from mobius_formation.plotting.animation import _Scene
+    from mobius_formation.plotting.figures import MANY_AGENTS
 
     base = load_scenario("paper-sync")
     n = 2 * MANY_AGENTS
@@ -114,8 +114,8 @@ def test_swarm_animation_draws_trails_as_collections(tmp_path):
 def test_blitted_frames_equal_full_redraws(res):
     """The fast path (static background drawn once, moving artists over it) gives the same
     pixels as redrawing the whole figure, frame by frame (the circles stay above the trails)."""
-    from mobius_formation.animation import _Scene
-    from mobius_formation.plotting import style
+    from mobius_formation.plotting.animation import _Scene
+    from mobius_formation.plotting.figures import style
 
     with style():
         fast = _Scene(res, 10.0, 420, 100, blit=True)

@@ -11,14 +11,14 @@ from hypothesis import strategies as st
 
 shapely = pytest.importorskip("shapely", minversion="2.1")
 
-from mobius_formation.arena import (  # noqa: E402
+from mobius_formation.config.arena import (  # noqa: E402
     Arena,
     ArenaError,
     arena_of,
     check_orbit_fits,
     segment_distance,
 )
-from mobius_formation.scenario import ScenarioError, scenario_from_dict, to_problem  # noqa: E402
+from mobius_formation.config.scenario import ScenarioError, scenario_from_dict, to_problem  # noqa: E402
 
 
 def _rect(a, b, x0=0.0, y0=0.0, angle=0.0):

@@ -20,16 +20,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import mobius_formation.atomic as atomic
-from mobius_formation.atomic import (
+import mobius_formation.results.atomic as atomic
+from mobius_formation.config.scenario import load_scenario
+from mobius_formation.results.atomic import (
     FORMAT_VERSION,
     ResultsFolderError,
     ResultsMismatchError,
     check_output_folder,
 )
-from mobius_formation.results import RESULT_FILES, load_results, write_results
-from mobius_formation.scenario import load_scenario
-from mobius_formation.simulate import simulate
+from mobius_formation.results.data import RESULT_FILES, load_results, write_results
+from mobius_formation.sim.simulate import simulate
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +122,7 @@ def test_empty_existing_folder_is_used(res, tmp_path):
 
 @pytest.mark.parametrize("stage", ["trajectory.csv", "results.nc", "results.mat", "manifest"])
 def test_failure_while_writing_keeps_the_old_folder(res, res_b, tmp_path, monkeypatch, stage):
-    import mobius_formation.results as results
+    import mobius_formation.results.data as results
 
     out = tmp_path / "run"
     write_results(res, out)
@@ -146,8 +146,8 @@ def test_failure_while_writing_keeps_the_old_folder(res, res_b, tmp_path, monkey
 
 _KILL_SCRIPT = """
 import dataclasses, os, signal, sys
-import mobius_formation.atomic as atomic
-import mobius_formation.results as results
+import mobius_formation.results.atomic as atomic
+import mobius_formation.results.data as results
 
 old, out, stage = sys.argv[1], sys.argv[2], sys.argv[3]
 res = dataclasses.replace(results.load_results(old), message="run B")

@@ -1,4 +1,4 @@
-"""Baselines (mobius_formation.baselines) against independent oracles.
+"""Baselines (mobius_formation.design.baselines) against independent oracles.
 
 Oracles: the SPL law's known equilibria (a circle of radius v0/|omega0| about the beacon,
 synchronised or balanced phases) in closed form and as the limit of an integration; the
@@ -18,8 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from mobius_formation import Gains, Geometry, InitialState, Problem, graphs, load_scenario
-from mobius_formation.baselines import (
+from mobius_formation import Gains, Geometry, InitialState, Problem, load_scenario
+from mobius_formation.design.baselines import (
     CBFParams,
     SPLGains,
     cbf_constraints,
@@ -36,6 +36,7 @@ from mobius_formation.baselines import (
     spl_controls,
     unicycle_zoh_step,
 )
+from mobius_formation.model import graphs
 
 PAPER = Geometry.from_circles(0.0, 1.0, 0.5, math.sqrt(2.5))
 
@@ -369,7 +370,7 @@ def test_compare_rows_and_markdown():
 
 
 def test_cli_compare(tmp_path):
-    from mobius_formation.cli import app
+    from mobius_formation.cli.core import app
 
     res = CliRunner().invoke(
         app,

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from mobius_formation import load_scenario, simulate
-from mobius_formation.batch import NOT_STARTED, iter_batch, simulate_batch
-from mobius_formation.graphs import ring
-from mobius_formation.problem import Problem, random_feasible_state
-from mobius_formation.settings import DEFAULT_SOLVER
+from mobius_formation.config.settings import DEFAULT_SOLVER
+from mobius_formation.model.graphs import ring
+from mobius_formation.model.problem import Problem, random_feasible_state
+from mobius_formation.sim.batch import NOT_STARTED, iter_batch, simulate_batch
 
 
 def _small_problems():

@@ -22,8 +22,9 @@ import pytest
 from typer.testing import CliRunner
 
 from mobius_formation import check_feasibility
-from mobius_formation.cli import app
-from mobius_formation.random_scenarios import (
+from mobius_formation.cli.core import app
+from mobius_formation.config.scenario import scenario_from_dict, to_problem
+from mobius_formation.design.random_scenarios import (
     AGENT_FORMS,
     DIRECTIONS,
     FRAMES,
@@ -36,7 +37,6 @@ from mobius_formation.random_scenarios import (
     scenario_features,
     to_toml,
 )
-from mobius_formation.scenario import scenario_from_dict, to_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("campaign", ROOT / "scripts" / "campaign.py")

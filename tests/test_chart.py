@@ -11,10 +11,10 @@ from hypothesis import strategies as st
 from mp_reference import radau5
 
 from mobius_formation import Geometry, load_scenario, simulate
-from mobius_formation.chart import ChartModes, from_chart, jac_mixed, rhs_mixed, to_chart
-from mobius_formation.dynamics import rhs_transformed
-from mobius_formation.engines.chart_radau import integrate_chart
-from mobius_formation.graphs import star
+from mobius_formation.model.chart import ChartModes, from_chart, jac_mixed, rhs_mixed, to_chart
+from mobius_formation.model.dynamics import rhs_transformed
+from mobius_formation.model.graphs import star
+from mobius_formation.sim.engines.chart_radau import integrate_chart
 
 
 def near_barrier_state(geom, rng, n=5, fracs=(0.5, 1 - 1e-3, 0.3, 1 - 1e-4, 0.7)):
@@ -142,7 +142,7 @@ def test_extended_precision_window():
     p = load_scenario("paper-balancing").replace(plane="transformed")
     law, geom, g = p.law, p.geometry, p.gains
     r0, v0, th0 = p.initial_normalised()
-    from mobius_formation.planes import to_transformed
+    from mobius_formation.model.planes import to_transformed
 
     rho0, s0, g0 = to_transformed(geom, r0, v0, th0)
     y0 = np.column_stack([rho0.real, rho0.imag, s0, g0]).ravel()

@@ -4,7 +4,7 @@ import json
 import pytest
 from typer.testing import CliRunner
 
-from mobius_formation.cli import app
+from mobius_formation.cli.core import app
 
 runner = CliRunner()
 
@@ -31,7 +31,7 @@ def test_check_json_gives_tables_I_and_II():
 
 
 def test_check_fails_listing_every_broken_condition(tmp_path):
-    from mobius_formation.scenario import builtin_path
+    from mobius_formation.config.scenario import builtin_path
 
     text = builtin_path("paper-balancing").read_text()
     text = text.replace('kind = "ring"', 'kind = "path"').replace("v = [0.4,", "v = [-0.4,")
@@ -46,7 +46,7 @@ def test_check_fails_listing_every_broken_condition(tmp_path):
 
 def test_invalid_scenario_exits_2_naming_the_field(tmp_path):
     f = tmp_path / "bad.toml"
-    from mobius_formation.scenario import builtin_path
+    from mobius_formation.config.scenario import builtin_path
 
     f.write_text(
         builtin_path("paper-sync").read_text().replace("kappa2 = 10.0", "kappa2 = 10.0\nkapa3 = 1")
@@ -127,7 +127,7 @@ def test_bad_options_are_clear_errors(tmp_path):
 
 
 def _no_simulation(monkeypatch):
-    import mobius_formation.cli as cli
+    import mobius_formation.cli.core as cli
 
     def fail(*a, **k):  # pragma: no cover - reached only if the check comes too late
         raise AssertionError("the simulation started before --out was checked")
@@ -139,7 +139,7 @@ def test_bad_out_is_refused_before_the_simulation(tmp_path, monkeypatch):
     import errno
     import os
 
-    import mobius_formation.atomic as atomic
+    import mobius_formation.results.atomic as atomic
 
     _no_simulation(monkeypatch)
     (tmp_path / "file").write_text("x")
@@ -198,7 +198,7 @@ def test_tolerance_check_reruns_at_tighter_rtol(tmp_path):
 
 # ---------------------------------------------------------------------------- exit codes
 def _variant(tmp_path, name, old, new, base="paper-sync"):
-    from mobius_formation.scenario import builtin_path
+    from mobius_formation.config.scenario import builtin_path
 
     text = builtin_path(base).read_text()
     assert old in text
@@ -269,8 +269,8 @@ def test_exit_3_when_the_barrier_resolution_is_lost(tmp_path):
 def test_exit_4_when_the_integrator_stops(tmp_path, monkeypatch, status):
     import dataclasses
 
-    import mobius_formation.cli as cli
-    from mobius_formation.simulate import simulate as real
+    import mobius_formation.cli.core as cli
+    from mobius_formation.sim.simulate import simulate as real
 
     def stopped(problem, **kw):
         return dataclasses.replace(real(problem, **kw), status=status, stop_time=1.0)
@@ -333,7 +333,7 @@ def test_check_robot_warns_on_speed_limit_and_body_radius(tmp_path):
 def test_an_internal_error_has_its_own_exit_code(tmp_path, monkeypatch, capsys):
     """Issue 27: a crash is not a refusal.  Exit 1 means "breaks a hypothesis"; a bug is exit
     70 (``EXIT_INTERNAL_ERROR``) with its traceback and a message that says so."""
-    from mobius_formation import cli
+    from mobius_formation.cli import core as cli
 
     def bug(*_a, **_k):
         raise RuntimeError("simulated bug")

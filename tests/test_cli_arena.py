@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 pytest.importorskip("shapely", minversion="2.1")
 
-from mobius_formation.cli import app  # noqa: E402
+from mobius_formation.cli.core import app  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 runner = CliRunner()

@@ -6,7 +6,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from mobius_formation.cli import app
+from mobius_formation.cli.core import app
 
 runner = CliRunner()
 COMMANDS = sorted(typer.main.get_command(app).commands)

@@ -7,7 +7,7 @@ import sys
 
 from typer.testing import CliRunner
 
-from mobius_formation.cli import app
+from mobius_formation.cli.core import app
 
 runner = CliRunner()
 
@@ -38,7 +38,7 @@ def test_sigint_mid_run_writes_an_interrupted_partial_result(tmp_path):
     """Send SIGINT once the run has announced itself (its handler is installed by then); the
     run finishes its current step, writes the partial result and exits 130."""
     out = tmp_path / "o"
-    cmd = [sys.executable, "-m", "mobius_formation.cli", "run", *LONG, "--out", str(out)]
+    cmd = [sys.executable, "-m", "mobius_formation.cli.core", "run", *LONG, "--out", str(out)]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         for line in proc.stderr:
@@ -59,8 +59,8 @@ def test_sigint_mid_run_writes_an_interrupted_partial_result(tmp_path):
 def test_one_time_compile_is_announced(tmp_path, monkeypatch):
     """With an empty numba cache folder the kernels will be compiled: the notice says so;
     with the package's own (warm) cache it stays silent."""
-    from mobius_formation.engines import chart_numba, multirate, radau_numba
-    from mobius_formation.engines.cache import compile_notice, kernels_needing_compile
+    from mobius_formation.sim.engines import chart_numba, multirate, radau_numba
+    from mobius_formation.sim.engines.cache import compile_notice, kernels_needing_compile
 
     for mod in (radau_numba, chart_numba, multirate):
         mod.warm_up()  # compiles (and caches) or loads the cache
@@ -82,10 +82,10 @@ def test_stale_kernel_caches_are_invalidated_when_a_compiled_dependency_changes(
     """numba keys a kernel module's cache on that file only; an edit of the Radau step
     (_radau_step.py) must still drop the caches of every kernel module that compiles it in
     (and only those older than the edit), and an edit of the compiled model
-    (mobius_formation/compiled/model.py, outside engines/) those of every kernel module."""
+    (mobius_formation/model/compiled/model.py, outside engines/) those of every kernel module."""
     import os
 
-    from mobius_formation.engines import cache
+    from mobius_formation.sim.engines import cache
 
     engines = tmp_path / "engines"  # and the compiled model beside it, tmp_path / "compiled"
     (engines / "compiled").mkdir(parents=True)

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from paper_reference import paper_controls, paper_rhs
 
-from mobius_formation.control import (
+from mobius_formation.model.control import (
     Controller,
     Gains,
     GainsError,
@@ -16,11 +16,16 @@ from mobius_formation.control import (
     controls_original_plane_theorem3,
     controls_transformed_plane,
 )
-from mobius_formation.dynamics import jac_original, jac_transformed, rhs_original, rhs_transformed
-from mobius_formation.geometry import Geometry
-from mobius_formation.graphs import complete, ring, star
-from mobius_formation.lyapunov import Vs_derivative_final, lyapunov_V
-from mobius_formation.planes import to_original, to_transformed
+from mobius_formation.model.dynamics import (
+    jac_original,
+    jac_transformed,
+    rhs_original,
+    rhs_transformed,
+)
+from mobius_formation.model.geometry import Geometry
+from mobius_formation.model.graphs import complete, ring, star
+from mobius_formation.model.lyapunov import Vs_derivative_final, lyapunov_V
+from mobius_formation.model.planes import to_original, to_transformed
 
 VECTORS = json.loads((Path(__file__).parent / "data" / "controls_paper_geometry.json").read_text())
 

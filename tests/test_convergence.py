@@ -9,12 +9,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from mobius_formation import load_scenario, simulate
-from mobius_formation.convergence import (
+from mobius_formation.analysis.convergence import (
     MIN_SAMPLES_PER_PERIOD,
     orbit_period,
     time_to_converge,
 )
-from mobius_formation.geometry import Geometry
+from mobius_formation.model.geometry import Geometry
 
 TOL, QTOL = 0.05, 0.01
 

@@ -39,7 +39,7 @@ def test_cli_reference_lists_every_command():
     text = mod.cli_markdown()
     import typer
 
-    from mobius_formation.cli import app
+    from mobius_formation.cli.core import app
 
     names = typer.main.get_command(app).commands
     for name in names:
@@ -101,7 +101,7 @@ def test_readme_commands_are_the_ones_ci_runs():
 
     project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
     assert project["scripts"]["mobius-formation"]
-    from mobius_formation.scenario import builtin_scenarios
+    from mobius_formation.config.scenario import builtin_scenarios
 
     assert "paper-sync" in builtin_scenarios()
     # the docs' getting-started page shows the same two commands
@@ -157,8 +157,8 @@ def test_pointers_into_bench_results_name_real_sections():
         ln.lstrip("#").strip().replace("`", "") for ln in results.splitlines() if ln.startswith("#")
     ]
     for rel in (
-        "src/mobius_formation/engines/handover.py",
-        "src/mobius_formation/engines/radau_numba.py",
+        "src/mobius_formation/sim/engines/handover.py",
+        "src/mobius_formation/sim/engines/radau_numba.py",
     ):
         text = (ROOT / rel).read_text(encoding="utf-8")
         for name in re.findall(r'``bench/RESULTS\.md``[^"]*?"([^"]+)"', text.replace("\n#: ", " ")):
@@ -192,7 +192,7 @@ def test_scenario_reference_documents_every_field():
 def test_cli_reference_has_every_exit_code():
     pytest.importorskip("mkdocs")
     text = _load_hook("cli_reference").cli_markdown()
-    from mobius_formation import cli
+    from mobius_formation.cli import core as cli
     from mobius_formation.robot.runner import EXIT_CODES
 
     documented = {int(c) for c in re.findall(r"^\| (\d+) \|", text, flags=re.M)}

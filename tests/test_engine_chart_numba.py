@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from mobius_formation import simulate
-from mobius_formation.chart import ChartModes, MixedTerms, jac_mixed, rhs_mixed, to_chart
-from mobius_formation.compiled import model
-from mobius_formation.engines import ENGINES
-from mobius_formation.engines import _chart_kernels as chart_kernels
-from mobius_formation.engines.chart_numba import pack_chart_params, warm_up
-from mobius_formation.planes import to_transformed
-from mobius_formation.scenario import load_scenario
+from mobius_formation.config.scenario import load_scenario
+from mobius_formation.model.chart import ChartModes, MixedTerms, jac_mixed, rhs_mixed, to_chart
+from mobius_formation.model.compiled import model
+from mobius_formation.model.planes import to_transformed
+from mobius_formation.sim.engines import ENGINES
+from mobius_formation.sim.engines import _chart_kernels as chart_kernels
+from mobius_formation.sim.engines.chart_numba import pack_chart_params, warm_up
 
 
 @pytest.fixture(scope="module")
@@ -162,7 +162,7 @@ def test_full_paper_balancing_fast_and_converged(balancing):
 
 
 def test_block_newton_matrices_give_the_same_solution(balancing):
-    from mobius_formation.engines.chart_numba import integrate_chart_numba
+    from mobius_formation.sim.engines.chart_numba import integrate_chart_numba
 
     p = balancing.replace(t_final=100.0, samples=11)
     r0, v0, th0 = p.initial_normalised()
@@ -176,8 +176,8 @@ def test_block_newton_matrices_give_the_same_solution(balancing):
 
 
 def test_batch_barrier_chart_matches_simulate(balancing):
-    from mobius_formation.batch import simulate_batch
-    from mobius_formation.problem import random_feasible_state
+    from mobius_formation.model.problem import random_feasible_state
+    from mobius_formation.sim.batch import simulate_batch
 
     p = balancing.replace(t_final=150.0, samples=16)
     probs = [p] + [
@@ -202,10 +202,10 @@ def test_batch_barrier_chart_matches_simulate(balancing):
 
 
 def _ring24_balancing(seed=4):
-    from mobius_formation.control import ControlLaw, Gains
-    from mobius_formation.graphs import ring
-    from mobius_formation.planes import physical_to_normalised_state
-    from mobius_formation.problem import random_feasible_state
+    from mobius_formation.model.control import ControlLaw, Gains
+    from mobius_formation.model.graphs import ring
+    from mobius_formation.model.planes import physical_to_normalised_state
+    from mobius_formation.model.problem import random_feasible_state
 
     base = load_scenario("paper-balancing")
     g = base.gains
@@ -223,7 +223,7 @@ def test_exact_banded_newton_succeeds_where_block_newton_fails_40_ring():
     LU of the same Jacobian (independent factorisations)."""
     from conftest import near_barrier_swarm
 
-    from mobius_formation.engines.chart_numba import integrate_chart_numba
+    from mobius_formation.sim.engines.chart_numba import integrate_chart_numba
 
     law, y0 = near_barrier_swarm()
     ts = np.linspace(0.0, 60.0, 7)
@@ -248,7 +248,7 @@ def test_exact_banded_newton_on_24_ring_at_paper_gains():
     times (measured: a step-size underflow near t = 51 s with the libraries of 2026-12-15; a
     crawl to the end with 3,693 Newton failures against the Schur path's 18, and 2.4x its
     steps, with numpy 2.4.6 and numba 0.68.1).  The agent order is restored on output."""
-    from mobius_formation.engines.chart_numba import integrate_chart_numba
+    from mobius_formation.sim.engines.chart_numba import integrate_chart_numba
 
     law, y0 = _ring24_balancing()
     ts = np.linspace(0.0, 120.0, 13)
@@ -274,10 +274,10 @@ def test_schur_newton_keeps_an_agent_at_eps_1e27_moving():
     t = 23.7 s on); the default Schur path (each agent's block eliminated first) must reach
     t = 60 s with few Newton failures and agree with ``multirate`` (per-agent steps and 4x4
     Newton blocks: an independent method) at every sample."""
-    from mobius_formation.engines.chart_numba import integrate_chart_numba
-    from mobius_formation.engines.multirate import integrate_multirate
-    from mobius_formation.problem import random_ring_problem
-    from mobius_formation.simulate import initial_state_vector
+    from mobius_formation.model.problem import random_ring_problem
+    from mobius_formation.sim.engines.chart_numba import integrate_chart_numba
+    from mobius_formation.sim.engines.multirate import integrate_multirate
+    from mobius_formation.sim.simulate import initial_state_vector
 
     p = random_ring_problem(1004, 60.0, 61)
     y0 = initial_state_vector(p)

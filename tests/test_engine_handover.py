@@ -3,8 +3,10 @@ itself, not timings; the timings that justify it are in bench/RESULTS.md)."""
 
 import pytest
 
-from mobius_formation.engines import ENGINES
-from mobius_formation.engines.handover import (
+from mobius_formation.config.settings import CHART_HANDOFF, SolverSettings
+from mobius_formation.model.graphs import circulant, complete, path, ring, star
+from mobius_formation.sim.engines import ENGINES
+from mobius_formation.sim.engines.handover import (
     AUTO_DENSE_MIN_AGENTS,
     AUTO_DENSE_MIN_BAND_AGENTS,
     AUTO_MULTIRATE_MIN_AGENTS,
@@ -14,8 +16,6 @@ from mobius_formation.engines.handover import (
     chart_engine_after,
     plan_run,
 )
-from mobius_formation.graphs import circulant, complete, path, ring, star
-from mobius_formation.settings import CHART_HANDOFF, SolverSettings
 
 AUTO = SolverSettings()
 
@@ -112,7 +112,7 @@ def test_auto_rescues_a_failed_shared_step_with_multirate(monkeypatch):
     from conftest import near_barrier_problem
 
     from mobius_formation import simulate
-    from mobius_formation.engines.chart_numba import integrate_chart_numba
+    from mobius_formation.sim.engines.chart_numba import integrate_chart_numba
 
     p = near_barrier_problem(t_final=60.0, samples=13)
     kw = dict(rtol=1e-11, atol=1e-14, progress=False, check=False)
@@ -138,7 +138,7 @@ def test_auto_rescues_a_failed_shared_step_with_multirate(monkeypatch):
 
 
 def test_retuned_threshold_sends_large_swarms_to_multirate(monkeypatch):
-    from mobius_formation.engines import handover
+    from mobius_formation.sim.engines import handover
 
     monkeypatch.setattr(handover, "AUTO_MULTIRATE_MIN_AGENTS", 5000)
     assert plan_run(AUTO, chain(4999)).first == "chart-numba"
@@ -150,7 +150,7 @@ def test_retuned_threshold_sends_large_swarms_to_multirate(monkeypatch):
     "n, first, closed", [(3000, "chart-numba", True), (10000, "radau-numba", False)]
 )
 def test_two_leg_plan_without_a_multirate_threshold(monkeypatch, n, first, closed):
-    from mobius_formation.engines import handover
+    from mobius_formation.sim.engines import handover
 
     monkeypatch.setattr(handover, "AUTO_MULTIRATE_MIN_AGENTS", None)
     plan = plan_run(AUTO, chain(n))
@@ -197,7 +197,7 @@ def test_explicit_engines_hand_a_dense_graph_over_to_multirate():
 
 
 def test_plan_needs_the_graph_itself():
-    with pytest.raises(TypeError, match="graph: expected a mobius_formation.graphs.Graph"):
+    with pytest.raises(TypeError, match="graph: expected a mobius_formation.model.graphs.Graph"):
         plan_run(AUTO, 5)  # the former signature took the number of agents
 
 
@@ -261,8 +261,8 @@ def test_every_plan_writes_loads_and_follows_the_schema(plan, tmp_path, monkeypa
     from hypothesis import strategies as st
 
     from mobius_formation import load_scenario, simulate
-    from mobius_formation.results import load_results, write_results
-    from mobius_formation.summary_schema import validate_summary
+    from mobius_formation.results.data import load_results, write_results
+    from mobius_formation.results.schema import validate_summary
 
     label, method, stop_engine, how = plan
 

@@ -1,4 +1,4 @@
-"""Banded, dense and 4x4-block LU of :mod:`mobius_formation.engines.compiled.linalg` against
+"""Banded, dense and 4x4-block LU of :mod:`mobius_formation.sim.engines.compiled.linalg` against
 ``numpy.linalg.solve`` on random matrices (real and complex, random band widths)."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mobius_formation.engines.compiled.linalg import (
+from mobius_formation.sim.engines.compiled.linalg import (
     band_width,
     lu4,
     lu_band,

@@ -1,4 +1,4 @@
-"""The compiled model (:mod:`mobius_formation.compiled.model` and the systems built on
+"""The compiled model (:mod:`mobius_formation.model.compiled.model` and the systems built on
 it) against the readable numpy reference, over random states on every geometry class (both
 nestings, both roots, both directions, concentric, shifted/rotated frames) and both planes.
 
@@ -18,7 +18,7 @@ from conftest import GEOMETRIES, make_law
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mobius_formation.chart import (
+from mobius_formation.model.chart import (
     ChartModes,
     MixedTerms,
     chart_fence_gap,
@@ -27,19 +27,24 @@ from mobius_formation.chart import (
     rhs_mixed,
     to_chart,
 )
-from mobius_formation.compiled import model
-from mobius_formation.compiled.params import NPAR, PAR_FIELDS, pack_params
-from mobius_formation.control import controls_original_plane, controls_transformed_plane
-from mobius_formation.dynamics import jac_original, jac_transformed, rhs_original, rhs_transformed
-from mobius_formation.engines import _chart_kernels as chart_kernels
-from mobius_formation.engines import _kernels as shared_step
-from mobius_formation.engines import _radau_step as radau_step
-from mobius_formation.engines.compiled import slots as sl
-from mobius_formation.geometry import Geometry
-from mobius_formation.graphs import circulant, ring
-from mobius_formation.lyapunov import lyapunov_V
-from mobius_formation.planes import physical_to_normalised_state, to_original, to_transformed
-from mobius_formation.problem import random_feasible_state
+from mobius_formation.model.compiled import model
+from mobius_formation.model.compiled.params import NPAR, PAR_FIELDS, pack_params
+from mobius_formation.model.control import controls_original_plane, controls_transformed_plane
+from mobius_formation.model.dynamics import (
+    jac_original,
+    jac_transformed,
+    rhs_original,
+    rhs_transformed,
+)
+from mobius_formation.model.geometry import Geometry
+from mobius_formation.model.graphs import circulant, ring
+from mobius_formation.model.lyapunov import lyapunov_V
+from mobius_formation.model.planes import physical_to_normalised_state, to_original, to_transformed
+from mobius_formation.model.problem import random_feasible_state
+from mobius_formation.sim.engines import _chart_kernels as chart_kernels
+from mobius_formation.sim.engines import _kernels as shared_step
+from mobius_formation.sim.engines import _radau_step as radau_step
+from mobius_formation.sim.engines.compiled import slots as sl
 
 SEEDS = st.integers(0, 2**31 - 1)
 NAMES = sorted(GEOMETRIES)
@@ -260,7 +265,7 @@ def test_mixed_system_matches_chart(name, K, seed):
     P=st.floats(-1e3, 1e3),
 )
 def test_chart_switch_rule_is_the_reference_hysteresis(mk, D, ell, P):
-    from mobius_formation.engines.chart_radau import ENTER, LEAVE
+    from mobius_formation.sim.engines.chart_radau import ENTER, LEAVE
 
     to = model.chart_switch(mk, D, ell, P, ENTER, LEAVE)
     if mk:

@@ -17,21 +17,21 @@ from hypothesis import strategies as st
 from numpy.polynomial import polynomial as npoly
 
 from mobius_formation import load_scenario, simulate
-from mobius_formation.engines import ENGINES
-from mobius_formation.engines import _multirate_kernels as multirate_kernels
-from mobius_formation.engines.chart_numba import integrate_chart_numba
-from mobius_formation.engines.chart_numba import warm_up as warm_up_chart
-from mobius_formation.engines.multirate import (
+from mobius_formation.model.graphs import complete, ring
+from mobius_formation.model.planes import to_transformed
+from mobius_formation.model.problem import Problem, random_feasible_state
+from mobius_formation.sim.engines import ENGINES
+from mobius_formation.sim.engines import _multirate_kernels as multirate_kernels
+from mobius_formation.sim.engines.chart_numba import integrate_chart_numba
+from mobius_formation.sim.engines.chart_numba import warm_up as warm_up_chart
+from mobius_formation.sim.engines.multirate import (
     _end_derivative_rows,
     _extrapolate,
     integrate_multirate,
     warm_up,
 )
-from mobius_formation.engines.radau_numba import integrate_radau_numba
-from mobius_formation.engines.radau_numba import warm_up as warm_up_radau
-from mobius_formation.graphs import complete, ring
-from mobius_formation.planes import to_transformed
-from mobius_formation.problem import Problem, random_feasible_state
+from mobius_formation.sim.engines.radau_numba import integrate_radau_numba
+from mobius_formation.sim.engines.radau_numba import warm_up as warm_up_radau
 
 TIGHT = {"rtol": 1e-11, "atol": 1e-14}  # the references' tolerances
 
@@ -406,7 +406,7 @@ def test_initial_state_outside_domain_raises():
     ],
 )
 def test_invalid_options_raise_naming_the_option(option, value):
-    from mobius_formation.engines.base import warm_up_case
+    from mobius_formation.sim.engines.base import warm_up_case
 
     law, y_orig, _ = warm_up_case()
     with pytest.raises(ValueError, match=f"^{option}:"):
@@ -530,8 +530,8 @@ def test_other_graphs_match_dense_chart_numba(kind):
     """High-degree and non-ring graphs (a hub of degree 59; circulant offsets {1, 7}; the
     complete graph): multirate (rtol 1e-9) against chart-numba with the full Jacobian (exact
     Newton, rtol 1e-11), 60 agents, T = 30 s, 30 % initial errors."""
-    from mobius_formation.control import Gains
-    from mobius_formation.graphs import circulant, star
+    from mobius_formation.model.control import Gains
+    from mobius_formation.model.graphs import circulant, star
 
     n = 60
     graph, K = {

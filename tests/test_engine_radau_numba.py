@@ -11,14 +11,14 @@ import pytest
 from conftest import GEOMETRIES
 
 from mobius_formation import load_scenario, simulate
-from mobius_formation.control import Gains
-from mobius_formation.engines import ENGINES
-from mobius_formation.engines.radau import integrate_radau
-from mobius_formation.engines.radau_numba import integrate_radau_numba
-from mobius_formation.geometry import Geometry
-from mobius_formation.graphs import circulant, complete, ring
-from mobius_formation.planes import to_transformed
-from mobius_formation.problem import Problem, random_feasible_state
+from mobius_formation.model.control import Gains
+from mobius_formation.model.geometry import Geometry
+from mobius_formation.model.graphs import circulant, complete, ring
+from mobius_formation.model.planes import to_transformed
+from mobius_formation.model.problem import Problem, random_feasible_state
+from mobius_formation.sim.engines import ENGINES
+from mobius_formation.sim.engines.radau import integrate_radau
+from mobius_formation.sim.engines.radau_numba import integrate_radau_numba
 
 
 def _y0(p, plane):

@@ -1,8 +1,8 @@
-"""The one compiled Radau IIA step (:mod:`mobius_formation.engines._radau_step`).
+"""The one compiled Radau IIA step (:mod:`mobius_formation.sim.engines._radau_step`).
 
 Oracles: scipy's own ``Radau`` step (through the numpy reference
-:class:`~mobius_formation.engines.radau.BarrierRadau` on the numpy right-hand side and
-Jacobian of :mod:`mobius_formation.dynamics`), step by step; and the same isolated agent
+:class:`~mobius_formation.sim.engines.radau.BarrierRadau` on the numpy right-hand side and
+Jacobian of :mod:`mobius_formation.model.dynamics`), step by step; and the same isolated agent
 stepped as a one-agent chart system and as a multirate agent with zero neighbour input (two
 kinds of the dispatch, two evaluation routines, one system).
 """
@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 
 from mobius_formation import load_scenario
-from mobius_formation.compiled import model
-from mobius_formation.compiled.params import pack_params
-from mobius_formation.dynamics import jac_transformed, margins_transformed, rhs_transformed
-from mobius_formation.engines import _kernels as systems
-from mobius_formation.engines import _radau_step as step
-from mobius_formation.engines.compiled import slots as sl
-from mobius_formation.engines.radau import BarrierRadau
-from mobius_formation.planes import to_transformed
+from mobius_formation.model.compiled import model
+from mobius_formation.model.compiled.params import pack_params
+from mobius_formation.model.dynamics import jac_transformed, margins_transformed, rhs_transformed
+from mobius_formation.model.planes import to_transformed
+from mobius_formation.sim.engines import _kernels as systems
+from mobius_formation.sim.engines import _radau_step as step
+from mobius_formation.sim.engines.compiled import slots as sl
+from mobius_formation.sim.engines.radau import BarrierRadau
 
 
 def test_step_slots_lead_both_tables():

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-import mobius_formation.engines as engines
+import mobius_formation.sim.engines as engines
 
 NAMES = {"radau", "radau-numba", "chart", "chart-numba", "multirate"}
 
@@ -45,11 +45,11 @@ def _top(mods: set[str], names) -> set[str]:
 
 
 def test_registry_is_a_mapping_of_every_engine():
-    from mobius_formation.engines.chart_numba import integrate_chart_numba
-    from mobius_formation.engines.chart_radau import integrate_chart
-    from mobius_formation.engines.multirate import integrate_multirate
-    from mobius_formation.engines.radau import integrate_radau
-    from mobius_formation.engines.radau_numba import integrate_radau_numba
+    from mobius_formation.sim.engines.chart_numba import integrate_chart_numba
+    from mobius_formation.sim.engines.chart_radau import integrate_chart
+    from mobius_formation.sim.engines.multirate import integrate_multirate
+    from mobius_formation.sim.engines.radau import integrate_radau
+    from mobius_formation.sim.engines.radau_numba import integrate_radau_numba
 
     assert set(engines.ENGINES) == NAMES == set(engines.ENGINES.keys())
     assert len(engines.ENGINES) == 5 and "auto" not in engines.ENGINES
@@ -66,8 +66,8 @@ def test_registry_is_a_mapping_of_every_engine():
     # the package's re-exports are the same objects
     assert engines.integrate_radau is integrate_radau
     assert engines.integrate_multirate is integrate_multirate
-    from mobius_formation.engines import BarrierRadau
-    from mobius_formation.engines.radau import BarrierRadau as direct
+    from mobius_formation.sim.engines import BarrierRadau
+    from mobius_formation.sim.engines.radau import BarrierRadau as direct
 
     assert BarrierRadau is direct
     with pytest.raises(KeyError):
@@ -90,21 +90,24 @@ def test_engine_modules_load_only_when_asked_for():
     """Looking at the registry's names imports no engine; asking for one imports that one
     (``chart-numba`` does not bring the scipy reference engines nor ``scipy.integrate``)."""
     mods = _modules_after(
-        "import mobius_formation.engines as e\nassert sorted(e.ENGINES) and 'radau' in e.ENGINES"
+        "import mobius_formation.sim.engines as e\nassert sorted(e.ENGINES) and 'radau' in e.ENGINES"
     )
     engine_modules = {
-        f"mobius_formation.engines.{m}"
+        f"mobius_formation.sim.engines.{m}"
         for m in ("radau", "radau_numba", "chart_radau", "chart_numba", "multirate")
     }
-    kernel_modules = {m for m in mods if m.startswith("mobius_formation.engines._")}
+    kernel_modules = {m for m in mods if m.startswith("mobius_formation.sim.engines._")}
     assert not engine_modules & mods and not kernel_modules
     assert "scipy.integrate" not in mods and "numba" not in mods
-    mods = _modules_after("import mobius_formation.engines as e\ne.ENGINES['chart-numba']")
-    assert "mobius_formation.engines.chart_numba" in mods
-    assert not {"mobius_formation.engines.radau", "mobius_formation.engines.chart_radau"} & mods
+    mods = _modules_after("import mobius_formation.sim.engines as e\ne.ENGINES['chart-numba']")
+    assert "mobius_formation.sim.engines.chart_numba" in mods
+    assert (
+        not {"mobius_formation.sim.engines.radau", "mobius_formation.sim.engines.chart_radau"}
+        & mods
+    )
     assert "scipy.integrate" not in mods
-    mods = _modules_after("import mobius_formation.engines as e\ne.ENGINES['radau']")
-    assert {"mobius_formation.engines.radau", "scipy.integrate"} <= mods
+    mods = _modules_after("import mobius_formation.sim.engines as e\ne.ENGINES['radau']")
+    assert {"mobius_formation.sim.engines.radau", "scipy.integrate"} <= mods
 
 
 def test_package_import_loads_no_heavy_optional_library():
@@ -117,7 +120,7 @@ def test_run_command_imports_only_what_it_needs(tmp_path):
     included, without xarray, pandas, matplotlib, dask or the scipy reference engines."""
     out = tmp_path / "run"
     mods = _modules_after(
-        "from mobius_formation.cli import app\n"
+        "from mobius_formation.cli.core import app\n"
         f"app(['run', 'paper-sync', '--t-final', '2', '--no-progress', '-o', {str(out)!r}],"
         " standalone_mode=False)"
     )

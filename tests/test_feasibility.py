@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 
 from mobius_formation import check_feasibility, load_scenario
-from mobius_formation.graphs import path, ring
-from mobius_formation.lyapunov import lyapunov_V, post_design_bounds
-from mobius_formation.planes import to_transformed
-from mobius_formation.problem import InitialState
+from mobius_formation.model.graphs import path, ring
+from mobius_formation.model.lyapunov import lyapunov_V, post_design_bounds
+from mobius_formation.model.planes import to_transformed
+from mobius_formation.model.problem import InitialState
 
 # Table II (table_parameter_comparision): |E_k(0)|, |s~_k(0)| (transformed plane) and
 # |n_k|, |h_k| (the same quantities by the original-plane formulas), as printed.
@@ -91,7 +91,7 @@ def test_noncirculant_balancing_opt_in_and_sync_sign():
     p = load_scenario("paper-balancing").replace(graph=path(5), allow_noncirculant_balancing=True)
     rep = check_feasibility(p)
     assert rep.ok and any("circulant" in w for w in rep.warnings)
-    from mobius_formation.control import Gains
+    from mobius_formation.model.control import Gains
 
     q = load_scenario("paper-sync").replace(
         gains=Gains(0.06, 0.07, 0.004, 10.0, 0.04), graph=ring(5)

@@ -21,9 +21,9 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from mobius_formation import ScenarioError, check_feasibility, load_scenario
-from mobius_formation.cli import app
+from mobius_formation.cli.core import app
 
-_DIR = resources.files("mobius_formation").joinpath("scenarios")
+_DIR = resources.files("mobius_formation.config").joinpath("scenarios")
 BUILTINS = {
     p.name: p.read_text()
     for p in sorted(_DIR.iterdir(), key=lambda p: p.name)

@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from mobius_formation import load_scenario, simulate
-from mobius_formation.cli import app
-from mobius_formation.feasibility import check_feasibility, gains_scaling
+from mobius_formation.analysis.feasibility import check_feasibility, gains_scaling
+from mobius_formation.cli.core import app
 
 OFFSET = """
 name = "offset-fence"
@@ -61,7 +61,7 @@ def test_paper_geometry_in_closed_form():
 def test_slow_mode_matches_the_first_order_closed_form(kappa1, K, s_d):
     """``tau_orbit_slow_s`` against the first-order root of ``s^3 + (a + c) s^2 + w0^2 s +
     w0^2 c`` near ``i w0``, ``a w0^2 / (2 (w0^2 + (a + c)^2))``, where that is accurate."""
-    from mobius_formation.control import Gains
+    from mobius_formation.model.control import Gains
 
     p = load_scenario("paper-sync")
     p = p.replace(gains=Gains(s_d, s_d, kappa1, 10.0, -K))

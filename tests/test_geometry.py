@@ -5,7 +5,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from mobius_formation.geometry import Geometry, GeometryError, delta_transformed, mobius_roots
+from mobius_formation.model.geometry import Geometry, GeometryError, delta_transformed, mobius_roots
 
 
 def paper() -> Geometry:

@@ -3,8 +3,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mobius_formation import graphs
-from mobius_formation.graphs import (
+from mobius_formation.model import graphs
+from mobius_formation.model.graphs import (
     GraphError,
     circulant,
     complete,
@@ -152,7 +152,7 @@ def test_lambda_max_of_a_large_star_by_lanczos():
 
 
 def test_too_many_edges_is_refused_before_building():
-    from mobius_formation.graphs import MAX_EDGES
+    from mobius_formation.model.graphs import MAX_EDGES
 
     with pytest.raises(GraphError, match=r"graph.kind: a complete graph on 1000000 agents"):
         complete(1_000_000)

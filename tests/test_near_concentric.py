@@ -15,9 +15,9 @@ import pytest
 from typer.testing import CliRunner
 
 from mobius_formation import check_feasibility, load_scenario
-from mobius_formation.cli import app
-from mobius_formation.feasibility import ORBIT_RATE_MAX, orbit_speed_range
-from mobius_formation.geometry import CONCENTRIC_TOL
+from mobius_formation.analysis.feasibility import ORBIT_RATE_MAX, orbit_speed_range
+from mobius_formation.cli.core import app
+from mobius_formation.model.geometry import CONCENTRIC_TOL
 
 runner = CliRunner()
 MU = 1.4
@@ -87,7 +87,7 @@ def test_speed_bound_is_continuous_in_the_offset():
     the offset grows (no jump except the documented one at CONCENTRIC_TOL)."""
     import tomllib
 
-    from mobius_formation.scenario import scenario_from_dict, to_problem
+    from mobius_formation.config.scenario import scenario_from_dict, to_problem
 
     rates = []
     for offset in (1e-3, 1e-2, 0.1, 0.3):
@@ -140,7 +140,7 @@ def test_offsets_beyond_the_band_keep_the_moebius_map(tmp_path):
 
 @pytest.mark.parametrize("bad", [-1e-9, 0.5])
 def test_concentric_tol_out_of_range_names_the_field(tmp_path, bad):
-    from mobius_formation.scenario import ScenarioError
+    from mobius_formation.config.scenario import ScenarioError
 
     text = TEMPLATE.format(offset=1e-9, mu=MU).replace(
         "fence_radius", f"concentric_tol = {bad!r}\nfence_radius"

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from mobius_formation.feasibility import chi_appendix_form
-from mobius_formation.planes import (
+from mobius_formation.analysis.feasibility import chi_appendix_form
+from mobius_formation.model.planes import (
     mobius_phase_shift,
     physical_to_normalised_state,
     to_original,
@@ -53,7 +53,7 @@ def test_table_I_to_printed_precision():
     says the paper's rounding limits it: the printed positions are themselves rounded (so
     psi is within 0.03 deg and s within 1e-3), and agent 2's printed s, gamma, psi, phi differ
     from a recomputation in the second or third significant digit."""
-    from mobius_formation.geometry import Geometry
+    from mobius_formation.model.geometry import Geometry
 
     g = Geometry.from_circles((0, 0), 1.0, (0.5, 0), math.sqrt(2.5))
     r, v, th = physical_to_normalised_state(g, X, Y, V, np.radians(TH))

@@ -12,7 +12,8 @@ from matplotlib.figure import Figure
 from matplotlib.image import AxesImage
 from matplotlib.patches import Circle
 
-from mobius_formation.plotting import (
+from mobius_formation.config.scenario import load_scenario
+from mobius_formation.plotting.figures import (
     FIGURES,
     PALETTE,
     agent_color,
@@ -20,9 +21,8 @@ from mobius_formation.plotting import (
     margin_from_D_ratio,
     plot_result,
 )
-from mobius_formation.results import write_results
-from mobius_formation.scenario import load_scenario
-from mobius_formation.simulate import simulate
+from mobius_formation.results.data import write_results
+from mobius_formation.sim.simulate import simulate
 
 
 @pytest.fixture(scope="module")
@@ -215,7 +215,7 @@ def test_saved_files_png_and_pdf(res, tmp_path):
 
 
 def test_result_plot_method(res, tmp_path):
-    figs = res.plot(tmp_path, figures=["fig_overview"], formats=("png",))
+    figs = plot_result(res, tmp_path, figures=["fig_overview"], formats=("png",))
     assert (tmp_path / "fig_overview.png").is_file()
     ax = _ax(figs["fig_overview"], "q_abs")
     np.testing.assert_array_equal(ax.get_lines()[0].get_ydata(), np.abs(res.q))
@@ -241,7 +241,7 @@ def test_balancing_target_and_many_agents():
 def test_cli_plot_replots_saved_result(res, tmp_path):
     from typer.testing import CliRunner
 
-    from mobius_formation.cli import app
+    from mobius_formation.cli.core import app
 
     write_results(res, tmp_path / "run")
     r = CliRunner().invoke(
@@ -270,9 +270,9 @@ def test_swarm_figures_draw_collections_and_a_colour_bar():
     agents are on a colour bar (1,000 legend entries collapsed the layout and took minutes)."""
     from matplotlib.collections import LineCollection
 
-    from mobius_formation.graphs import ring
-    from mobius_formation.plotting import MANY_AGENTS, fig_original_plane, fig_safety
-    from mobius_formation.problem import Problem, random_feasible_state
+    from mobius_formation.model.graphs import ring
+    from mobius_formation.model.problem import Problem, random_feasible_state
+    from mobius_formation.plotting.figures import MANY_AGENTS, fig_original_plane, fig_safety
 
     base = load_scenario("paper-sync")
     n = 3 * MANY_AGENTS
@@ -300,7 +300,7 @@ def test_swarm_figures_draw_collections_and_a_colour_bar():
 
 
 def test_decimate_keeps_every_pixel_columns_extremes_and_ends():
-    from mobius_formation.plotting import decimate
+    from mobius_formation.plotting.figures import decimate
 
     rng = np.random.default_rng(3)
     T, bins = 50_001, 500
@@ -327,7 +327,7 @@ def test_decimate_keeps_every_pixel_columns_extremes_and_ends():
 def test_plot_of_one_figure_says_one_file_and_shows_progress(res, tmp_path):
     from typer.testing import CliRunner
 
-    from mobius_formation.cli import app
+    from mobius_formation.cli.core import app
 
     write_results(res, tmp_path / "run")
     r = CliRunner().invoke(
@@ -340,7 +340,7 @@ def test_plot_of_one_figure_says_one_file_and_shows_progress(res, tmp_path):
 
 
 def test_robust_limits_clip_a_spike_and_mark_it():
-    from mobius_formation.plotting import robust_limits
+    from mobius_formation.plotting.figures import robust_limits
 
     t = np.linspace(0.0, 100.0, 1001)
     Y = np.column_stack([0.3 * np.sin(t), 0.2 * np.cos(t)])
@@ -354,7 +354,7 @@ def test_robust_limits_clip_a_spike_and_mark_it():
 
 
 def test_omega_panel_is_scaled_by_steady_values_with_spike_marked():
-    from mobius_formation.plotting import fig_original_plane
+    from mobius_formation.plotting.figures import fig_original_plane
 
     pr = load_scenario("paper-sync").replace(t_final=60.0, samples=601)
     r = simulate(pr, progress=False)
@@ -369,9 +369,9 @@ def test_omega_panel_is_scaled_by_steady_values_with_spike_marked():
 
 
 def test_twelve_agents_get_a_colour_bar_not_a_wrapped_legend():
-    from mobius_formation.graphs import ring
-    from mobius_formation.plotting import COLORBAR_AGENTS, agent_colors
-    from mobius_formation.problem import Problem, random_feasible_state
+    from mobius_formation.model.graphs import ring
+    from mobius_formation.model.problem import Problem, random_feasible_state
+    from mobius_formation.plotting.figures import COLORBAR_AGENTS, agent_colors
 
     base = load_scenario("paper-sync")
     n = 12
@@ -394,7 +394,7 @@ def test_twelve_agents_get_a_colour_bar_not_a_wrapped_legend():
 
 
 def test_keep_out_disc_is_called_so_and_its_band_is_in_view():
-    from mobius_formation.plotting import _physical_view, fig_original_plane
+    from mobius_formation.plotting.figures import _physical_view, fig_original_plane
 
     pr = load_scenario("examples/keep-out-disc.toml").replace(t_final=5.0, samples=51)
     r = simulate(pr, progress=False)

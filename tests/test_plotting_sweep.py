@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from mobius_formation.plotting_sweep import (
+from mobius_formation.plotting.sweep import (
     distributions,
     margin_heatmap,
     pareto_figure,

@@ -1,10 +1,10 @@
 import numpy as np
 
 from mobius_formation import load_scenario
-from mobius_formation.control import Controller
-from mobius_formation.graphs import ring
-from mobius_formation.problem import random_feasible_state
-from mobius_formation.realtime import RealtimeController
+from mobius_formation.model.control import Controller
+from mobius_formation.model.graphs import ring
+from mobius_formation.model.problem import random_feasible_state
+from mobius_formation.sim.realtime import RealtimeController
 
 
 def test_matches_reference_controller():

@@ -10,12 +10,12 @@ import math
 import numpy as np
 import pytest
 
+from mobius_formation.config.robots import KHEPERA4, ProfileError, get_profile, saturate
+from mobius_formation.config.scenario import load_scenario
 from mobius_formation.robot.fleet import FleetModel, arc_step, quaternion_to_yaw, yaw_to_quaternion
 from mobius_formation.robot.loop import ControlLoop, InfeasibleStartError, SafetyConfig
 from mobius_formation.robot.preflight import format_report, preflight
-from mobius_formation.robot.profiles import KHEPERA4, ProfileError, get_profile, saturate
 from mobius_formation.robot.record import RunRecorder, read_bag, run_to_result
-from mobius_formation.scenario import load_scenario
 
 NAMES = ["k1", "k2", "k3", "k4"]
 
@@ -216,7 +216,7 @@ def test_recording_bag_and_results_roundtrip(problem, tmp_path):
     res = run_to_result(problem, rec)
     assert res.x.shape[1] == 4 and np.all(np.isfinite(res.V))
     assert res.V[-1] < res.V[0]
-    from mobius_formation.results import write_results
+    from mobius_formation.results.data import write_results
 
     write_results(res, tmp_path / "results")
     s = json.loads((tmp_path / "results" / "summary.json").read_text())
@@ -226,16 +226,16 @@ def test_recording_bag_and_results_roundtrip(problem, tmp_path):
 
 def _reload_and_plot(results_dir, fig_dir):
     """Reload with results.load_results and draw the figures, where those exist."""
-    import mobius_formation.results as results
+    import mobius_formation.results.data as results
 
     if hasattr(results, "load_results"):
         res = results.load_results(results_dir)
         assert res.x.shape[1] >= 1
-        if importlib.util.find_spec("mobius_formation.plotting") is not None:
+        if importlib.util.find_spec("mobius_formation.plotting.figures") is not None:
             import matplotlib
 
             matplotlib.use("Agg")
-            from mobius_formation.plotting import plot_result
+            from mobius_formation.plotting.figures import plot_result
 
             plot_result(res, fig_dir)
             assert any(fig_dir.iterdir())

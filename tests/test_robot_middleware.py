@@ -107,7 +107,7 @@ def _cli(mw, *args, log: Path) -> subprocess.Popen:
     cmd = [
         mw["python"],
         "-m",
-        "mobius_formation.cli",
+        "mobius_formation.cli.core",
         *args,
         "--transport",
         mw["transport"],
@@ -174,10 +174,10 @@ def test_paper_experiment_over_middleware(mode, tmp_path):
     jitter measured in this very run (``run.json`` ``tick_lateness_s``, the ticks' lateness
     against their 20 ms grid): 2 cm (pose age: MoCap at 100 Hz, seen 2 cm on an idle machine)
     plus the largest speed (0.6 m/s) times the largest lateness; the stop within 1.5 s."""
+    from mobius_formation.config.robots import KHEPERA4
+    from mobius_formation.config.scenario import load_scenario
     from mobius_formation.robot.preflight import preflight
-    from mobius_formation.robot.profiles import KHEPERA4
     from mobius_formation.robot.record import read_bag
-    from mobius_formation.scenario import load_scenario
 
     lock = mode["lockstep"]
     problem = load_scenario("paper-experiment")
@@ -252,7 +252,7 @@ def test_paper_experiment_over_middleware(mode, tmp_path):
         assert len(msgs[f"/{name}/cmd_vel"]) >= n_ticks - 5
         assert len(msgs[f"/vrpn_client_node/{name}/pose"]) > 50 * stop[0]["t"]
     assert "/mobius_formation/events" in msgs
-    from mobius_formation.results import load_results
+    from mobius_formation.results.data import load_results
 
     res = load_results(rec / "results")
     assert res.V[np.isfinite(res.V)][-1] < res.V[0]  # V decreased
@@ -261,7 +261,7 @@ def test_paper_experiment_over_middleware(mode, tmp_path):
         import matplotlib
 
         matplotlib.use("Agg")
-        from mobius_formation.plotting import plot_result
+        from mobius_formation.plotting.figures import plot_result
     except ImportError:
         return
     plot_result(res, tmp_path / "fig")

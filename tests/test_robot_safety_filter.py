@@ -11,17 +11,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from mobius_formation.control import Controller
+from mobius_formation.config.robots import KHEPERA4
+from mobius_formation.config.scenario import load_scenario
+from mobius_formation.model.control import Controller
 from mobius_formation.robot.fleet import FleetModel, FleetOptions
 from mobius_formation.robot.loop import ControlLoop
-from mobius_formation.robot.profiles import KHEPERA4
 from mobius_formation.robot.safety_filter import (
     SafetyFilter,
     checkpoint_times,
     filter_commands,
     predict_pose,
 )
-from mobius_formation.scenario import load_scenario
 
 NAMES = ["k1", "k2", "k3", "k4"]
 

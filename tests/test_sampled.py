@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mobius_formation.problem import random_feasible_state
+from mobius_formation.config.robots import KHEPERA4
+from mobius_formation.config.scenario import load_scenario
+from mobius_formation.model.problem import random_feasible_state
 from mobius_formation.robot.fleet import FleetOptions
 from mobius_formation.robot.preflight import preflight
-from mobius_formation.robot.profiles import KHEPERA4
-from mobius_formation.sampled import convergence_time, sampled_batch
-from mobius_formation.scenario import load_scenario
+from mobius_formation.sim.sampled import convergence_time, sampled_batch
 
 
 def _pf(problem, **kw):

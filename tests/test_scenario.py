@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mobius_formation import ScenarioError, check_feasibility, load_scenario
-from mobius_formation.scenario import (
+from mobius_formation.config.scenario import (
     builtin_path,
     builtin_scenarios,
     scenario_from_dict,
@@ -119,7 +119,7 @@ def test_example_files_are_valid_and_feasible():
     from pathlib import Path
 
     files = sorted((Path(__file__).parent.parent / "examples").glob("*.toml"))
-    # sweep files (a top-level ``scenario`` key, see mobius_formation.sweep) are not scenarios
+    # sweep files (a top-level ``scenario`` key, see mobius_formation.design.sweep) are not scenarios
     files = [f for f in files if "scenario" not in tomllib.loads(f.read_text())]
     assert len(files) >= 3
     for f in files:
@@ -216,7 +216,7 @@ def test_gains_beyond_double_precision_fail_check_and_run_alike(key, value, tmp_
     same way (before: check exit 0, then run exit 2 naming nothing)."""
     from typer.testing import CliRunner
 
-    from mobius_formation.cli import app
+    from mobius_formation.cli.core import app
 
     text = builtin_path("paper-sync").read_text()
     old = {"K": "K = -0.04", "kappa1": "kappa1 = 0.004", "kappa2": "kappa2 = 10.0"}[key]
@@ -236,8 +236,8 @@ def test_start_outside_the_domain_in_floating_point_names_the_gain():
     (an independent oracle: the engine's own refusal)."""
     import dataclasses
 
-    from mobius_formation.feasibility import start_domain_violations
-    from mobius_formation.simulate import simulate
+    from mobius_formation.analysis.feasibility import start_domain_violations
+    from mobius_formation.sim.simulate import simulate
 
     p = load_scenario("paper-sync")
     big = p.replace(gains=dataclasses.replace(p.gains, K=-1e308), t_final=1.0, samples=2)
@@ -249,7 +249,7 @@ def test_start_outside_the_domain_in_floating_point_names_the_gain():
 
 
 def test_python_api_refuses_the_same_coercions():
-    from mobius_formation.problem import ProblemError, random_feasible_state
+    from mobius_formation.model.problem import ProblemError, random_feasible_state
 
     p = load_scenario("paper-sync")
     with pytest.raises(ProblemError, match="simulation.t_final"):
@@ -267,7 +267,7 @@ def test_read_scenario_table_names_toml_syntax_errors(tmp_path):
     """The public reader used by sweeps and the tuner: a TOML syntax error is a
     ScenarioError on field ``toml`` (also through simulation_settings, which used to let
     tomllib's own exception through)."""
-    from mobius_formation.scenario import read_scenario_table, simulation_settings
+    from mobius_formation.config.scenario import read_scenario_table, simulation_settings
 
     bad = tmp_path / "bad.toml"
     bad.write_text("[geometry\nr_d = 1\n")

@@ -3,8 +3,8 @@ import dataclasses
 import pytest
 
 from mobius_formation import load_scenario, simulate
-from mobius_formation.scenario import SimulationSettings
-from mobius_formation.settings import DEFAULT_SOLVER, SolverSettings, lyapunov_tolerance
+from mobius_formation.config.scenario import SimulationSettings
+from mobius_formation.config.settings import DEFAULT_SOLVER, SolverSettings, lyapunov_tolerance
 
 
 def test_one_set_of_defaults():

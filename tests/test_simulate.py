@@ -7,10 +7,10 @@ from paper_reference import paper_rhs
 from scipy.integrate import solve_ivp
 
 from mobius_formation import Geometry, InfeasibleProblemError, load_scenario, simulate
-from mobius_formation.control import Gains
-from mobius_formation.engines.radau import BarrierRadau
-from mobius_formation.graphs import circulant, complete, path, ring, star
-from mobius_formation.problem import InitialState, random_feasible_state
+from mobius_formation.model.control import Gains
+from mobius_formation.model.graphs import circulant, complete, path, ring, star
+from mobius_formation.model.problem import InitialState, random_feasible_state
+from mobius_formation.sim.engines.radau import BarrierRadau
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from mobius_formation.summary_schema import SUMMARY_SCHEMA, main, validate_summary
+from mobius_formation.results.schema import SUMMARY_SCHEMA, main, validate_summary
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "reference" / "summary.schema.json"
 
@@ -15,7 +15,7 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "reference" / "summary.sche
 @pytest.fixture(scope="module")
 def summary(tmp_path_factory):
     from mobius_formation import load_scenario, simulate
-    from mobius_formation.results import write_results
+    from mobius_formation.results.data import write_results
 
     res = simulate(load_scenario("paper-sync").replace(t_final=10.0, samples=11), progress=False)
     out = tmp_path_factory.mktemp("s") / "run"
@@ -44,8 +44,8 @@ def test_the_documented_schema_is_the_generated_one(tmp_path):
     out = tmp_path / "schema.json"
     assert main([str(out)]) == 0
     assert json.loads(out.read_text()) == SUMMARY_SCHEMA
-    assert DOC.is_file(), "run: python -m mobius_formation.summary_schema " + str(DOC)
+    assert DOC.is_file(), "run: python -m mobius_formation.results.schema " + str(DOC)
     assert json.loads(DOC.read_text()) == SUMMARY_SCHEMA, (
-        "docs/reference/summary.schema.json is stale: python -m mobius_formation.summary_schema "
+        "docs/reference/summary.schema.json is stale: python -m mobius_formation.results.schema "
         "docs/reference/summary.schema.json"
     )

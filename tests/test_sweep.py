@@ -16,9 +16,8 @@ import pytest
 
 pytest.importorskip("pyarrow")
 
-from mobius_formation.problem import random_feasible_state  # noqa: E402
-from mobius_formation.scenario import load_scenario  # noqa: E402
-from mobius_formation.sweep import (  # noqa: E402
+from mobius_formation.config.scenario import load_scenario  # noqa: E402
+from mobius_formation.design.sweep import (  # noqa: E402
     OUTCOME_COLUMNS,
     SweepError,
     _problem,
@@ -27,6 +26,7 @@ from mobius_formation.sweep import (  # noqa: E402
     run_sweep,
     sweep_from_dict,
 )
+from mobius_formation.model.problem import random_feasible_state  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -149,7 +149,15 @@ def test_killed_sweep_resumes(tmp_path):
         'engine = "sampled"\n[grid]\n"simulation.t_final" = [6.0]\n'
     )
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "mobius_formation.cli", "sweep", str(sweep), "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mobius_formation.cli.core",
+        "sweep",
+        str(sweep),
+        "--out",
+        str(out),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     parts = out / "parts"
     deadline = time.monotonic() + 300

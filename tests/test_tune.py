@@ -12,10 +12,9 @@ import pytest
 
 pytest.importorskip("optuna")
 
-from mobius_formation.robot.preflight import preflight  # noqa: E402
-from mobius_formation.robot.profiles import KHEPERA4  # noqa: E402
-from mobius_formation.scenario import load_scenario  # noqa: E402
-from mobius_formation.tune import (  # noqa: E402
+from mobius_formation.config.robots import KHEPERA4  # noqa: E402
+from mobius_formation.config.scenario import load_scenario  # noqa: E402
+from mobius_formation.design.tune import (  # noqa: E402
     StartSets,
     TuneError,
     evaluate,
@@ -24,6 +23,7 @@ from mobius_formation.tune import (  # noqa: E402
     tuned_scenario,
     write_scenario,
 )
+from mobius_formation.robot.preflight import preflight  # noqa: E402
 
 
 def test_paper_circles_cannot_give_5cm():
@@ -92,7 +92,7 @@ def test_small_search_consistent(tmp_path):
     # the winner, re-run through the real pre-flight on each start set
     o = res.best_eval["per_start"]
     x, y, th = ss.poses(res.best)
-    from mobius_formation.problem import InitialState
+    from mobius_formation.model.problem import InitialState
 
     g, geom = res.best.gains, res.best.geometry
     for b in range(ss.count):
@@ -134,7 +134,7 @@ _SMALL = {
 
 
 def _small():
-    from mobius_formation.scenario import scenario_from_dict, to_problem
+    from mobius_formation.config.scenario import scenario_from_dict, to_problem
 
     return to_problem(scenario_from_dict(_SMALL), source=_SMALL)
 
@@ -171,7 +171,7 @@ def test_write_scenario_round_trips_what_toml_can_carry(tmp_path):
 def test_search_box_keeps_the_orbit_speed_within_its_band():
     # physical speed on the orbit at transformed speed s: v = s r_d / |f'(z)| (rho = f(z),
     # z = the normalised position); |f'| here by central differences of f, not f_prime
-    from mobius_formation.tune import search_box
+    from mobius_formation.design.tune import search_box
 
     p = load_scenario("paper-experiment")
     g = p.geometry

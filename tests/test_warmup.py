@@ -10,15 +10,15 @@ import sys
 import pytest
 
 from mobius_formation import load_scenario, simulate
-from mobius_formation.engines import cache, warmup
-from mobius_formation.engines.handover import (
+from mobius_formation.config.settings import SolverSettings
+from mobius_formation.model.graphs import ring
+from mobius_formation.sim.engines import cache, warmup
+from mobius_formation.sim.engines.handover import (
     AUTO_COLD_REFERENCE_MAX_AGENT_SECONDS,
     COLD_START_ENV,
     choose_plan,
     plan_run,
 )
-from mobius_formation.graphs import ring
-from mobius_formation.settings import SolverSettings
 
 AUTO = SolverSettings()
 
@@ -107,7 +107,7 @@ def test_background_compile_is_detached_and_logged(tmp_path, monkeypatch):
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(warmup.subprocess, "Popen", FakePopen)
     assert warmup.compile_in_background() is True
-    assert calls["args"][1:] == ["-m", "mobius_formation.engines.warmup", "--quiet"]
+    assert calls["args"][1:] == ["-m", "mobius_formation.sim.engines.warmup", "--quiet"]
     assert calls["kw"]["start_new_session"] is True
     assert (tmp_path / warmup.LOG_NAME).exists()
 
@@ -119,14 +119,14 @@ def test_two_processes_compiling_at_once_leave_a_working_cache(tmp_path):
     kernels from the cache and integrates correctly."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     code = (
-        "from mobius_formation.engines.warmup import warm_up_all\n"
+        "from mobius_formation.sim.engines.warmup import warm_up_all\n"
         "print(warm_up_all(('chart-numba',)))\n"
     )
     procs = [subprocess.Popen([sys.executable, "-c", code], env=env) for _ in range(2)]
     assert [p.wait(timeout=900) for p in procs] == [0, 0]
     check = (
         "from mobius_formation import load_scenario, simulate\n"
-        "from mobius_formation.engines import cache\n"
+        "from mobius_formation.sim.engines import cache\n"
         "assert not cache.kernels_needing_compile(['chart-numba'])\n"
         "r = simulate(load_scenario('paper-sync').replace(t_final=20.0), method='chart-numba',"
         " progress=False)\n"

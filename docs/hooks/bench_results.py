@@ -9,7 +9,7 @@ prose and the marker :data:`MARKER`, which this hook replaces at build time by
 3. the whole of ``RESULTS.md``, its headings moved one level down.
 
 ``{{ NAME }}`` in the page is replaced by the value of the constant ``NAME`` of
-``mobius_formation.engines.handover`` or ``mobius_formation.settings`` (the thresholds the
+``mobius_formation.sim.engines.handover`` or ``mobius_formation.config.settings`` (the thresholds the
 prose names), so the page cannot drift from the code either.
 """
 
@@ -171,8 +171,8 @@ def _shown(v) -> str:
 
 
 def constants(markdown: str) -> str:
-    from mobius_formation import settings
-    from mobius_formation.engines import handover
+    from mobius_formation.config import settings
+    from mobius_formation.sim.engines import handover
 
     def value(m):
         name = m[1]

@@ -1,7 +1,7 @@
 """MkDocs hook: generate ``reference/cli.md`` from the typer app at build time.
 
 The page is the ``--help`` text of every command (and sub-command) of
-``mobius_formation.cli.app``, as click renders it, so it cannot drift from the code.
+``mobius_formation.cli.core.app``, as click renders it, so it cannot drift from the code.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ def _walk(cmd, path: list[str]):
 
 
 #: Exit codes of ``check``, ``run``, ``plot``, ``animate`` and the other simulation commands
-#: (``mobius_formation.cli``'s module docstring; 70 is read from ``EXIT_INTERNAL_ERROR``).
+#: (``mobius_formation.cli.core``'s module docstring; 70 is read from ``EXIT_INTERNAL_ERROR``).
 EXIT_CODES = [
     (0, "success: `check` found every hypothesis to hold; `run` reached `t_final`"),
     (
@@ -71,7 +71,7 @@ ROBOT_STATUS = {
 
 
 def exit_code_markdown() -> list[str]:
-    from mobius_formation.cli import EXIT_INTERNAL_ERROR
+    from mobius_formation.cli.core import EXIT_INTERNAL_ERROR
     from mobius_formation.robot.runner import EXIT_CODES as ROBOT_CODES
 
     lines = [
@@ -106,7 +106,7 @@ def cli_markdown() -> str:
     import typer
     import typer.core
 
-    from mobius_formation.cli import app
+    from mobius_formation.cli.core import app
 
     typer.core.HAS_RICH = False  # plain click help text, no terminal boxes
 
@@ -114,7 +114,7 @@ def cli_markdown() -> str:
     lines = [
         "# Command line reference",
         "",
-        "Generated from the typer app (`mobius_formation.cli.app`) on every docs build: the "
+        "Generated from the typer app (`mobius_formation.cli.core.app`) on every docs build: the "
         "exit codes, then the `--help` text of each command.",
         "",
         *exit_code_markdown(),

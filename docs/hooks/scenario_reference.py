@@ -21,7 +21,7 @@ from typing import Annotated, Any, Literal, get_args, get_origin
 from mkdocs.structure.files import File
 
 #: The module holding the scenario models (the one line to change if it moves).
-SCENARIO_MODULE = "mobius_formation.scenario"
+SCENARIO_MODULE = "mobius_formation.config.scenario"
 
 log = logging.getLogger("mkdocs.hooks.scenario_reference")
 
@@ -279,7 +279,9 @@ def _builtins() -> list[str]:
 
 
 def scenario_markdown() -> str:
-    from mobius_formation import feasibility, geometry, graphs
+    from mobius_formation.analysis import feasibility
+    from mobius_formation.model import geometry
+    from mobius_formation.model import graphs
 
     mod = _scenario_module()
     lo, hi = feasibility.GAIN_RANGE

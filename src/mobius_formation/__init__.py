@@ -10,15 +10,14 @@ The small public surface::
     print(result.status, result.message)
 """
 
-from .control import ControlLaw, Controller, Gains
-from .feasibility import FeasibilityReport, check_feasibility
-from .geometry import Geometry, GeometryError
-from .graphs import Graph
-from .problem import InitialState, Problem
-from .scenario import ScenarioError, builtin_scenarios, load_scenario
-from .simulate import InfeasibleProblemError, SimulationResult, simulate
-
-__version__ = "0.1.0"
+from mobius_formation._version import __version__
+from mobius_formation.analysis.feasibility import FeasibilityReport, check_feasibility
+from mobius_formation.config.scenario import ScenarioError, builtin_scenarios, load_scenario
+from mobius_formation.model.control import ControlLaw, Controller, Gains
+from mobius_formation.model.geometry import Geometry, GeometryError
+from mobius_formation.model.graphs import Graph
+from mobius_formation.model.problem import InitialState, Problem
+from mobius_formation.sim.simulate import InfeasibleProblemError, SimulationResult, simulate
 
 __all__ = [
     "Controller",

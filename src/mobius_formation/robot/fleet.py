@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .profiles import RobotProfile, saturate
+from mobius_formation.config.robots import RobotProfile, saturate
+from mobius_formation.model.unicycle import arc_step
 
 __all__ = ["FleetModel", "FleetOptions", "arc_step"]
 
@@ -48,19 +49,6 @@ class FleetOptions:
     drop_probability: float = 0.0
     cmd_timeout_s: float = 0.5
     seed: int | None = None
-
-
-def arc_step(x, y, yaw, v, w, h):
-    """Exact unicycle motion over ``h`` [s] at constant ``v`` [m/s], ``w`` [rad/s]."""
-    x, y, yaw, v, w = (np.asarray(a, dtype=float) for a in (x, y, yaw, v, w))
-    dth = w * h
-    small = np.abs(dth) < 1e-9
-    # sinc-like factors, stable for w -> 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = np.where(small, h * (1 - dth**2 / 6), np.sin(dth) / np.where(small, 1.0, w))
-        b = np.where(small, h * dth / 2, (1 - np.cos(dth)) / np.where(small, 1.0, w))
-    c, s = np.cos(yaw), np.sin(yaw)
-    return x + v * (a * c - b * s), y + v * (a * s + b * c), yaw + dth
 
 
 class FleetModel:

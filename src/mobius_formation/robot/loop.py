@@ -2,7 +2,7 @@
 
 Every tick (default 50 Hz) :meth:`ControlLoop.step` takes the latest pose ``(x, y, yaw)`` of
 each robot and its receive time, runs the paper's controller (``u_k_original_plane``,
-``omega_k_original_plane`` via :class:`mobius_formation.control.Controller`), integrates the
+``omega_k_original_plane`` via :class:`mobius_formation.model.control.Controller`), integrates the
 commanded acceleration into the model's speed state ``v_k <- v_k + u_k dt`` and returns the
 saturated ``(v_k, omega_k)`` to publish as ``geometry_msgs/Twist`` (``linear.x``,
 ``angular.z``).  Only the transport differs between simulation and robots.
@@ -37,11 +37,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control import Controller
-from ..feasibility import check_feasibility
-from ..problem import InitialState, Problem
-from .profiles import RobotProfile, saturate
-from .safety_filter import SafetyFilter, filter_commands, predict_pose
+from mobius_formation.analysis.feasibility import check_feasibility
+from mobius_formation.config.robots import RobotProfile, saturate
+from mobius_formation.model.control import Controller
+from mobius_formation.model.problem import InitialState, Problem
+from mobius_formation.robot.safety_filter import SafetyFilter, filter_commands, predict_pose
 
 __all__ = [
     "SafetyConfig",
@@ -236,7 +236,7 @@ class ControlLoop:
     def check_start(self, x, y, yaw) -> None:
         """Refuse to start on an infeasible measured initial state.
 
-        Runs :func:`mobius_formation.feasibility.check_feasibility` on the scenario with the
+        Runs :func:`mobius_formation.analysis.feasibility.check_feasibility` on the scenario with the
         measured poses and the initial speed state, and checks the loop's own thresholds.
 
         Raises

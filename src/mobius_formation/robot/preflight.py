@@ -17,13 +17,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..feasibility import check_feasibility
-from ..problem import Problem
-from .fleet import FleetModel, FleetOptions
-from .loop import ControlLoop, SafetyConfig
-from .profiles import RobotProfile, saturate
-from .record import RunRecorder
-from .safety_filter import SafetyFilter
+from mobius_formation.analysis.feasibility import check_feasibility
+from mobius_formation.config.robots import RobotProfile, saturate
+from mobius_formation.model.problem import Problem
+from mobius_formation.robot.fleet import FleetModel, FleetOptions
+from mobius_formation.robot.loop import ControlLoop, SafetyConfig
+from mobius_formation.robot.record import RunRecorder
+from mobius_formation.robot.safety_filter import SafetyFilter
 
 __all__ = ["CheckItem", "PreflightReport", "preflight", "format_report"]
 

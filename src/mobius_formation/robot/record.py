@@ -11,8 +11,8 @@ the project's own results format.
   Bag timestamps are the loop's receive / send times (wall clock, ns); the pose messages in it
   are field for field the ones received (``z``, the quaternion, the integer stamp, the frame).
 * :func:`run_to_result` turns a recording into a
-  :class:`~mobius_formation.simulate.SimulationResult` on a uniform time grid, so
-  :func:`~mobius_formation.results.write_results` and the figures treat a robot run like a
+  :class:`~mobius_formation.sim.simulate.SimulationResult` on a uniform time grid, so
+  :func:`~mobius_formation.results.data.write_results` and the figures treat a robot run like a
   simulation (the paper's Fig. 6 is this for the Khepera run).
 """
 
@@ -25,12 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control import error_transformed_plane, transformed_terms
-from ..lyapunov import lyapunov_V, shifted_order_parameter
-from ..planes import physical_to_normalised_state, to_transformed
-from ..problem import Problem
-from .loop import LoopEvent, TickOutput
-from .transports import PoseSample, split_stamp
+from mobius_formation.model.control import error_transformed_plane, transformed_terms
+from mobius_formation.model.lyapunov import lyapunov_V, shifted_order_parameter
+from mobius_formation.model.planes import physical_to_normalised_state, to_transformed
+from mobius_formation.model.problem import Problem
+from mobius_formation.robot.loop import LoopEvent, TickOutput
+from mobius_formation.robot.transports import PoseSample, split_stamp
 
 __all__ = ["RunRecorder", "run_to_result", "read_bag", "EVENTS_TOPIC"]
 
@@ -209,17 +209,17 @@ def read_bag(path: str | Path) -> dict[str, list[tuple[int, object]]]:
 
 
 def run_to_result(problem: Problem, rec: RunRecorder, dt: float | None = None, message: str = ""):
-    """A :class:`~mobius_formation.simulate.SimulationResult` from a recorded run.
+    """A :class:`~mobius_formation.sim.simulate.SimulationResult` from a recorded run.
 
     Poses and the model's speed state are sampled at the loop's ticks (the state the controller
     acted on), then interpolated onto a uniform grid of step ``dt`` [s] (default: the median
     tick interval); headings are unwrapped first.  ``u, omega`` are the controller's outputs
     (``u_k_original_plane``, ``omega_k_original_plane``) at the grid times; transformed-plane
-    quantities follow from :func:`~mobius_formation.planes.to_transformed` and
-    :func:`~mobius_formation.control.transformed_terms`.  ``status`` is ``"success"`` unless a
+    quantities follow from :func:`~mobius_formation.model.planes.to_transformed` and
+    :func:`~mobius_formation.model.control.transformed_terms`.  ``status`` is ``"success"`` unless a
     stop-all event happened (then ``"step_failed"``, with the event in ``message``).
     """
-    from ..simulate import Diagnostics, SimulationResult
+    from mobius_formation.sim.simulate import Diagnostics, SimulationResult
 
     a = rec.tick_arrays()
     tt = a["t"]
@@ -246,7 +246,7 @@ def run_to_result(problem: Problem, rec: RunRecorder, dt: float | None = None, m
     r, vn, thn = physical_to_normalised_state(geom, x, y, v, yaw)
     rho, s, gamma = to_transformed(geom, r, vn, thn)
     terms = transformed_terms(law, rho, s, gamma)
-    from ..control import Controller
+    from mobius_formation.model.control import Controller
 
     ctrl = Controller(geom, problem.gains, problem.graph)
     u = np.empty_like(x)

@@ -24,13 +24,19 @@ from pathlib import Path
 
 import numpy as np
 
-from ..problem import Problem
-from .fleet import FleetModel, FleetOptions
-from .loop import ControlLoop, InfeasibleStartError, LoopEvent, SafetyConfig
-from .profiles import RobotProfile
-from .record import RunRecorder, run_to_result
-from .safety_filter import SafetyFilter
-from .transports import PoseSample, Topics, open_controller_io, open_fleet_io, split_stamp
+from mobius_formation.config.robots import RobotProfile
+from mobius_formation.model.problem import Problem
+from mobius_formation.robot.fleet import FleetModel, FleetOptions
+from mobius_formation.robot.loop import ControlLoop, InfeasibleStartError, LoopEvent, SafetyConfig
+from mobius_formation.robot.record import RunRecorder, run_to_result
+from mobius_formation.robot.safety_filter import SafetyFilter
+from mobius_formation.robot.transports import (
+    PoseSample,
+    Topics,
+    open_controller_io,
+    open_fleet_io,
+    split_stamp,
+)
 
 __all__ = ["RunOutcome", "run_controller", "run_fleet", "StopFlag", "Blackout", "EXIT_CODES"]
 
@@ -499,7 +505,7 @@ def _preflight_gate(
     event, rec,
 ) -> RunOutcome | None:  # fmt: skip
     """Run the pre-flight check; a refusal outcome on NO-GO (unless ``force``), else None."""
-    from .preflight import preflight
+    from mobius_formation.robot.preflight import preflight
 
     horizon = problem.t_final if duration is None else min(float(duration), problem.t_final)
     lat = safety_filter.latency_s if safety_filter is not None else 0.0
@@ -567,7 +573,7 @@ def write_run(
     profile: RobotProfile,
 ) -> dict[str, str]:
     """Write the recording: ``bag/`` (MCAP), ``results/``, ``events.jsonl``."""
-    from ..results import write_results
+    from mobius_formation.results.data import write_results
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

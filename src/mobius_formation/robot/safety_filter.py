@@ -10,10 +10,10 @@ Before the commands are published, :func:`filter_commands`
 
 1. predicts each robot's pose at the moment the new command takes effect, ``t + L`` (``L`` the
    configured latency), from its last measured pose by the exact unicycle arcs
-   (:func:`~mobius_formation.robot.fleet.arc_step`) of the commands already sent and still in
+   (:func:`~mobius_formation.model.unicycle.arc_step`) of the commands already sent and still in
    force (:func:`predict_pose`);
 2. predicts, under the candidate command held for one tick, the barrier margin
-   ``D_k / delta_T^2`` (:meth:`~mobius_formation.control.Controller.margins`, via the Möbius
+   ``D_k / delta_T^2`` (:meth:`~mobius_formation.model.control.Controller.margins`, via the Möbius
    map) and the body clearance (geofence clearance of the centre minus the profile's radius)
    at ``checkpoints`` equally spaced times of ``(t + L, t + L + dt]``;
 3. keeps the command when every predicted value stays above its floor
@@ -55,9 +55,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from ..control import Controller
-from .fleet import arc_step
-from .profiles import RobotProfile
+from mobius_formation.config.robots import RobotProfile
+from mobius_formation.model.control import Controller
+from mobius_formation.model.unicycle import arc_step
 
 __all__ = [
     "SafetyFilter",
@@ -158,7 +158,7 @@ def predict_pose(x, y, yaw, t_pose, t_end, sent_t, sent_v, sent_w, latency_s: fl
 
     A command sent at ``sent_t[j]`` acts from ``sent_t[j] + latency_s`` until the next one
     does; before the first, the robot is at rest.  Each piece is an exact unicycle arc
-    (:func:`~mobius_formation.robot.fleet.arc_step`).
+    (:func:`~mobius_formation.model.unicycle.arc_step`).
 
     Parameters
     ----------

@@ -54,7 +54,7 @@ class PoseSample(NamedTuple):
     def planar(self) -> tuple[float, float, float]:
         """``(x, y, yaw)`` [m, m, rad]; NaN for all three if any field is not finite (a
         motion-capture system's lost body)."""
-        from ..fleet import quaternion_to_yaw
+        from mobius_formation.robot.fleet import quaternion_to_yaw
 
         yaw = quaternion_to_yaw(self.qx, self.qy, self.qz, self.qw)
         if not (math.isfinite(self.px) and math.isfinite(self.py) and math.isfinite(yaw)):
@@ -153,11 +153,11 @@ def default_topics(
 def open_controller_io(transport: str, names: list[str], topics: Topics, **kw):
     """The controller's endpoint for ``transport`` (``"ros2"`` or ``"ros1"``)."""
     if transport == "ros2":
-        from .dds import DdsControllerIO
+        from mobius_formation.robot.transports.dds import DdsControllerIO
 
         return DdsControllerIO(names, topics, **kw)
     if transport == "ros1":
-        from .ros1 import Ros1ControllerIO
+        from mobius_formation.robot.transports.ros1 import Ros1ControllerIO
 
         return Ros1ControllerIO(names, topics, **kw)
     raise ValueError(f"transport: unknown {transport!r}; use 'ros2' or 'ros1'")
@@ -166,11 +166,11 @@ def open_controller_io(transport: str, names: list[str], topics: Topics, **kw):
 def open_fleet_io(transport: str, names: list[str], topics: Topics, on_cmd, **kw):
     """The simulated fleet's endpoint for ``transport``."""
     if transport == "ros2":
-        from .dds import DdsFleetIO
+        from mobius_formation.robot.transports.dds import DdsFleetIO
 
         return DdsFleetIO(names, topics, on_cmd, **kw)
     if transport == "ros1":
-        from .ros1 import Ros1FleetIO
+        from mobius_formation.robot.transports.ros1 import Ros1FleetIO
 
         return Ros1FleetIO(names, topics, on_cmd, **kw)
     raise ValueError(f"transport: unknown {transport!r}; use 'ros2' or 'ros1'")

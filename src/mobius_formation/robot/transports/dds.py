@@ -22,9 +22,9 @@ from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
-from ..fleet import yaw_to_quaternion
-from . import PoseSample, PoseTable, Topics, split_stamp
-from .ros2_types import (
+from mobius_formation.robot.fleet import yaw_to_quaternion
+from mobius_formation.robot.transports import PoseSample, PoseTable, Topics, split_stamp
+from mobius_formation.robot.transports.ros2_types import (
     FRAME_TOPIC,
     Frame_,
     Header_,

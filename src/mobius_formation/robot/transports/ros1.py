@@ -18,8 +18,8 @@ from collections import deque
 import rospy
 from geometry_msgs.msg import PoseStamped, Twist
 
-from ..fleet import yaw_to_quaternion
-from . import PoseSample, PoseTable, Topics, split_stamp
+from mobius_formation.robot.fleet import yaw_to_quaternion
+from mobius_formation.robot.transports import PoseSample, PoseTable, Topics, split_stamp
 
 __all__ = ["Ros1ControllerIO", "Ros1FleetIO", "init_node"]
 

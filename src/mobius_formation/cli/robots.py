@@ -1,0 +1,422 @@
+"""CLI commands for robots (``preflight``, ``robots``, ``fleet-sim``).
+
+Exit codes: 0 success / GO / interrupted; 1 NO-GO pre-flight or refused start (NO-GO
+pre-flight without ``--force``, infeasible initial state); 2 invalid input; 3 safety stop;
+4 no poses (no pose publisher or no valid pose within ``--wait``); 5 no command subscriber;
+6 another writer on a command topic (one controller per fleet); 7 internal error.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+ScenarioArg = Annotated[
+    str,
+    typer.Argument(metavar="SCENARIO", help="Built-in scenario name or path to a TOML file."),
+]
+RobotOpt = Annotated[str, typer.Option("--robot", help="Robot profile: 'khepera4' or a .toml.")]
+RateOpt = Annotated[float, typer.Option("--rate", help="Control loop rate [Hz].")]
+TransportOpt = Annotated[str, typer.Option("--transport", help="ros2 (Cyclone DDS) or ros1.")]
+RobotsOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--robots", help="Comma-separated robot names in agent order (default k1,k2,...)."
+    ),
+]
+PoseStyleOpt = Annotated[
+    str,
+    typer.Option(
+        "--pose-style",
+        help="vrpn_client_ros (/vrpn_client_node/<name>/pose) or vrpn_mocap "
+        "(/vrpn_mocap/<name>/pose).",
+    ),
+]
+PosePatternOpt = Annotated[
+    str | None,
+    typer.Option("--pose-topic", help="Pose topic pattern with {name}; overrides --pose-style."),
+]
+CmdPatternOpt = Annotated[
+    str, typer.Option("--cmd-topic", help="Command topic pattern with {name}.")
+]
+TopicOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--topic", help="Per-robot override ROBOT.pose=TOPIC or ROBOT.cmd=TOPIC (repeatable)."
+    ),
+]
+
+
+FilterOpt = Annotated[
+    bool,
+    typer.Option(
+        "--safety-filter/--no-safety-filter",
+        help="Sampled-data safety filter: predict each robot over the next tick (exact unicycle "
+        "arc, plus --latency) and replace commands that would bring the barrier margin or the "
+        "body clearance below their floors by the nearest admissible one.",
+    ),
+]
+FilterMarginOpt = Annotated[
+    float,
+    typer.Option(
+        "--filter-margin",
+        help="Safety filter floor of the predicted barrier margin D/delta_T^2 [-].",
+    ),
+]
+FilterClearanceOpt = Annotated[
+    float,
+    typer.Option(
+        "--filter-clearance",
+        help="Safety filter floor of the predicted body clearance to the geofence [m] "
+        "(robot centre clearance minus the profile's radius).",
+    ),
+]
+LatencyOpt = Annotated[
+    float,
+    typer.Option(
+        "--latency",
+        help="Command latency [s]: simulated in preflight, and the bound the safety filter "
+        "predicts with.",
+    ),
+]
+
+
+def _filter(on: bool, margin: float, clearance: float, latency: float):
+    if not on:
+        return None
+    from mobius_formation.robot.safety_filter import SafetyFilter
+
+    try:
+        return SafetyFilter(
+            min_barrier_margin=margin, min_body_clearance_m=clearance, latency_s=latency
+        )
+    except ValueError as exc:
+        _err(f"error: {exc}")
+
+
+def _err(msg: str, code: int = 2):
+    typer.echo(msg, err=True)
+    raise typer.Exit(code)
+
+
+def _setup(scenario: str, robot: str, robots: str | None):
+    from mobius_formation.config.robots import ProfileError, get_profile
+    from mobius_formation.config.scenario import ScenarioError, load_scenario
+
+    try:
+        problem = load_scenario(scenario)
+    except ScenarioError as exc:
+        _err(f"error: {exc}")
+    try:
+        profile = get_profile(robot)
+    except ProfileError as exc:
+        _err(f"error: {exc}")
+    names = (
+        [n.strip() for n in robots.split(",") if n.strip()]
+        if robots
+        else [f"k{k + 1}" for k in range(problem.n)]
+    )
+    if len(names) != problem.n:
+        _err(
+            f"error: --robots gives {len(names)} names ({', '.join(names)}) but scenario "
+            f"{problem.name!r} has {problem.n} agents"
+        )
+    return problem, profile, names
+
+
+def _topics(names, pose_style, pose_topic, cmd_topic, topic):
+    from mobius_formation.robot.transports import default_topics
+
+    over = {}
+    for t in topic or []:
+        key, eq, val = t.partition("=")
+        if not eq:
+            _err(f"error: --topic {t!r}: expected ROBOT.pose=TOPIC or ROBOT.cmd=TOPIC")
+        over[key] = val
+    try:
+        return default_topics(names, pose_style, pose_topic, cmd_topic, over)
+    except ValueError as exc:
+        _err(f"error: {exc}")
+
+
+def _safety(pose_timeout, min_margin, min_clearance):
+    from mobius_formation.robot.loop import SafetyConfig
+
+    try:
+        return SafetyConfig(
+            pose_timeout_s=pose_timeout,
+            min_barrier_margin=min_margin,
+            min_fence_clearance_m=min_clearance,
+        )
+    except ValueError as exc:
+        _err(f"error: {exc}")
+
+
+def _logging(verbose: bool) -> None:
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(message)s",
+    )
+
+
+def register(app: typer.Typer) -> None:
+    """Add the robot commands to ``app``."""
+
+    @app.command()
+    def preflight(
+        scenario: ScenarioArg,
+        robot: RobotOpt = "khepera4",
+        rate: RateOpt = 50.0,
+        duration: Annotated[
+            float | None, typer.Option(help="Horizon [s] (default: the scenario's t_final).")
+        ] = None,
+        robots: RobotsOpt = None,
+        pose_timeout: Annotated[float, typer.Option(help="Pose watchdog [s].")] = 0.2,
+        min_margin: Annotated[
+            float, typer.Option(help="Stop-all barrier margin D/delta_T^2.")
+        ] = 1e-3,
+        min_clearance: Annotated[
+            float, typer.Option(help="Stop-all geofence clearance [m].")
+        ] = 0.0,
+        latency: LatencyOpt = 0.0,
+        safety_filter: FilterOpt = False,
+        filter_margin: FilterMarginOpt = 0.002,
+        filter_clearance: FilterClearanceOpt = 0.002,
+        json_out: Annotated[Path | None, typer.Option("--json", help="Write the numbers.")] = None,
+        out: Annotated[
+            Path | None,
+            typer.Option(help="Write the simulated sampled-data run in the results format here."),
+        ] = None,
+    ) -> None:
+        """Simulate the sampled-data loop under the robot's limits; a GO / NO-GO checklist."""
+        from mobius_formation.robot.fleet import FleetOptions
+        from mobius_formation.robot.preflight import format_report
+        from mobius_formation.robot.preflight import preflight as run_preflight
+
+        problem, profile, names = _setup(scenario, robot, robots)
+        safety = _safety(pose_timeout, min_margin, min_clearance)
+        filt = _filter(safety_filter, filter_margin, filter_clearance, latency)
+        if not latency >= 0:
+            _err(f"error: --latency must be >= 0 s, got {latency}")
+        rep = run_preflight(
+            problem,
+            profile,
+            rate,
+            duration,
+            safety,
+            names,
+            fleet_options=FleetOptions(cmd_latency_s=latency, cmd_timeout_s=1e9),
+            safety_filter=filt,
+        )
+        typer.echo(format_report(problem, rep))
+        if json_out is not None:
+            from mobius_formation.results.data import json_safe
+
+            json_out.write_text(
+                json.dumps(
+                    json_safe(
+                        {"ok": rep.ok, "items": [it.__dict__ for it in rep.items], **rep.summary}
+                    ),
+                    indent=2,
+                )
+                + "\n"
+            )
+        if out is not None and len(rep.recorder.ticks) > 1:
+            from mobius_formation.results.data import write_results
+            from mobius_formation.robot.record import run_to_result
+
+            write_results(run_to_result(problem, rep.recorder), out, overwrite=True)
+            typer.echo(f"sampled-data run written to {out}")
+        raise typer.Exit(0 if rep.ok else 1)
+
+    @app.command()
+    def robots(
+        scenario: ScenarioArg,
+        transport: TransportOpt = "ros2",
+        robots: RobotsOpt = None,
+        robot: RobotOpt = "khepera4",
+        rate: RateOpt = 50.0,
+        duration: Annotated[
+            float | None, typer.Option(help="Stop after this long [s] (default: run until Ctrl-C).")
+        ] = None,
+        record: Annotated[
+            Path | None,
+            typer.Option(help="Record to this directory: bag/ (MCAP), results/, events.jsonl."),
+        ] = None,
+        pose_style: PoseStyleOpt = "vrpn_client_ros",
+        pose_topic: PosePatternOpt = None,
+        cmd_topic: CmdPatternOpt = "/{name}/cmd_vel",
+        topic: TopicOpt = None,
+        pose_timeout: Annotated[float, typer.Option(help="Pose watchdog [s].")] = 0.2,
+        min_margin: Annotated[
+            float, typer.Option(help="Stop-all barrier margin D/delta_T^2.")
+        ] = 1e-3,
+        min_clearance: Annotated[
+            float, typer.Option(help="Stop-all geofence clearance [m].")
+        ] = 0.0,
+        wait: Annotated[
+            float, typer.Option(help="Wait this long for endpoints and first poses [s].")
+        ] = 30.0,
+        domain: Annotated[
+            int | None, typer.Option(help="ROS 2 domain (default ROS_DOMAIN_ID or 0).")
+        ] = None,
+        frame_id: Annotated[str, typer.Option(help="Frame of the poses.")] = "world",
+        safety_filter: FilterOpt = False,
+        filter_margin: FilterMarginOpt = 0.002,
+        filter_clearance: FilterClearanceOpt = 0.002,
+        latency: LatencyOpt = 0.0,
+        lockstep: Annotated[
+            bool,
+            typer.Option(
+                "--lockstep",
+                help="ROS 2 only, against `fleet-sim --lockstep`: run on the simulated fleet's "
+                "clock, one tick per frame (no wall-clock timing; for CI).",
+            ),
+        ] = False,
+        force: Annotated[
+            bool,
+            typer.Option(
+                "--force",
+                help="Start even if the pre-flight check (run before every start) says NO-GO; "
+                "warns loudly, the live safety stops stay on.",
+            ),
+        ] = False,
+        verbose: Annotated[
+            bool, typer.Option("--verbose", "-v", help="More log output (INFO level) on stderr.")
+        ] = False,
+    ) -> None:
+        """Run the controller on robots (or on `fleet-sim`) over ROS 2 or ROS 1."""
+        from mobius_formation.robot.runner import run_controller
+
+        _logging(verbose)
+        problem, profile, names = _setup(scenario, robot, robots)
+        topics = _topics(names, pose_style, pose_topic, cmd_topic, topic)
+        safety = _safety(pose_timeout, min_margin, min_clearance)
+        filt = _filter(safety_filter, filter_margin, filter_clearance, latency)
+        kw = {"domain": domain} if transport == "ros2" else {}
+        if transport not in ("ros2", "ros1"):
+            _err(f"error: --transport {transport!r}: use ros2 or ros1")
+        if lockstep and transport != "ros2":
+            _err("error: --lockstep works over --transport ros2 only")
+        outcome = run_controller(
+            problem,
+            transport,
+            names,
+            topics,
+            profile,
+            rate,
+            safety,
+            duration,
+            record,
+            wait,
+            frame_id=frame_id,
+            io_kwargs=kw,
+            on_start=lambda m: typer.echo(m, err=True),
+            safety_filter=filt,
+            force=force,
+            on_progress=lambda m: typer.echo(m, err=True),
+            lockstep=lockstep,
+        )
+        typer.echo(f"{outcome.status}: {outcome.message}")
+        for name, p in outcome.files.items():
+            typer.echo(f"  {name}: {p}")
+        raise typer.Exit(outcome.exit_code)
+
+    @app.command("fleet-sim")
+    def fleet_sim(
+        scenario: ScenarioArg,
+        transport: TransportOpt = "ros2",
+        robots: RobotsOpt = None,
+        robot: RobotOpt = "khepera4",
+        mocap_rate: Annotated[float, typer.Option(help="Pose publishing rate [Hz].")] = 100.0,
+        pose_style: PoseStyleOpt = "vrpn_client_ros",
+        pose_topic: PosePatternOpt = None,
+        cmd_topic: CmdPatternOpt = "/{name}/cmd_vel",
+        topic: TopicOpt = None,
+        noise: Annotated[float, typer.Option(help="Pose noise std [m].")] = 0.0,
+        yaw_noise: Annotated[float, typer.Option(help="Yaw noise std [rad].")] = 0.0,
+        latency: Annotated[float, typer.Option(help="Command latency [s].")] = 0.0,
+        drop: Annotated[float, typer.Option(help="Pose drop probability (0 to 1).")] = 0.0,
+        blackout: Annotated[
+            list[str] | None,
+            typer.Option(
+                help="ROBOT:T0:T1 - no poses for ROBOT from T0 to T1 s after the first command "
+                "(repeatable)."
+            ),
+        ] = None,
+        invalid_pose: Annotated[
+            list[str] | None,
+            typer.Option(
+                "--invalid-pose",
+                help="ROBOT:T0:T1 - publish NaN poses for ROBOT from T0 to T1 [s] after the "
+                "first command, as a motion-capture system does for a lost body (repeatable).",
+            ),
+        ] = None,
+        duration: Annotated[float | None, typer.Option(help="Stop after [s].")] = None,
+        log: Annotated[Path | None, typer.Option(help="Write a JSON log here on exit.")] = None,
+        seed: Annotated[int | None, typer.Option(help="Noise seed.")] = None,
+        domain: Annotated[int | None, typer.Option(help="ROS 2 domain.")] = None,
+        frame_id: Annotated[str, typer.Option(help="Frame of the poses.")] = "world",
+        lockstep: Annotated[
+            float | None,
+            typer.Option(
+                "--lockstep",
+                help="ROS 2 only: lock-step with `robots --lockstep` at this control rate [Hz] "
+                "instead of real time (one frame per tick; waits for the commands).",
+            ),
+        ] = None,
+        verbose: Annotated[
+            bool, typer.Option("--verbose", "-v", help="More log output (INFO level) on stderr.")
+        ] = False,
+    ) -> None:
+        """Simulated robots + MoCap: follow cmd_vel, publish PoseStamped (stand-in for a lab)."""
+        from mobius_formation.robot.fleet import FleetOptions
+        from mobius_formation.robot.runner import Blackout, run_fleet
+
+        _logging(verbose)
+        problem, profile, names = _setup(scenario, robot, robots)
+        topics = _topics(names, pose_style, pose_topic, cmd_topic, topic)
+        try:
+            bl = [Blackout.parse(b) for b in blackout or []]
+            nan_windows = [Blackout.parse(b) for b in invalid_pose or []]
+        except ValueError as exc:
+            _err(f"error: {exc}")
+        for b in bl + nan_windows:
+            if b.robot not in names:
+                _err(f"error: blackout robot {b.robot!r} is not one of {names}")
+        if transport not in ("ros2", "ros1"):
+            _err(f"error: --transport {transport!r}: use ros2 or ros1")
+        if lockstep is not None and (transport != "ros2" or not lockstep > 0):
+            _err("error: --lockstep needs --transport ros2 and a rate > 0 Hz")
+        opts = FleetOptions(
+            pose_noise_m=noise,
+            yaw_noise_rad=yaw_noise,
+            cmd_latency_s=latency,
+            drop_probability=drop,
+            seed=seed,
+        )
+        kw = {"domain": domain} if transport == "ros2" else {}
+        out = run_fleet(
+            problem,
+            transport,
+            names,
+            topics,
+            profile,
+            mocap_rate,
+            options=opts,
+            blackouts=bl,
+            duration=duration,
+            log_path=log,
+            invalid=nan_windows,
+            frame_id=frame_id,
+            io_kwargs=kw,
+            lockstep_rate_hz=lockstep,
+        )
+        typer.echo(
+            f"fleet-sim stopped; commands received per robot: "
+            f"{dict(zip(names, out['n_commands'], strict=True))}"
+        )

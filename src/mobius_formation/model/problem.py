@@ -1,0 +1,249 @@
+"""A formation problem: geometry, graph, gains, initial state and horizon.
+
+:class:`Problem` is what :func:`mobius_formation.simulate` consumes.  Build one in Python
+directly, or from a scenario file with :func:`mobius_formation.config.scenario.load_scenario`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from mobius_formation.model.control import ControlLaw, Gains
+from mobius_formation.model.geometry import Geometry
+from mobius_formation.model.graphs import Graph
+from mobius_formation.model.planes import (
+    normalised_to_physical_state,
+    physical_to_normalised_state,
+    to_original,
+)
+
+__all__ = [
+    "InitialState",
+    "Problem",
+    "ProblemError",
+    "random_feasible_state",
+    "random_ring_problem",
+]
+
+Pattern = Literal["balancing", "synchronization"]
+
+
+class ProblemError(ValueError):
+    """Invalid problem data; ``field`` names the offending scenario field."""
+
+    def __init__(self, message: str, field: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Initial state in the physical frame: ``x, y`` [m], ``v`` [m/s], ``theta`` [rad],
+    each shape ``(N,)``."""
+
+    x: np.ndarray
+    y: np.ndarray
+    v: np.ndarray
+    theta: np.ndarray
+
+    def __post_init__(self) -> None:
+        arrs = {}
+        for name in ("x", "y", "v", "theta"):
+            try:
+                a = np.asarray(getattr(self, name), dtype=float).ravel()
+            except (TypeError, ValueError) as exc:
+                raise ProblemError(f"must be a list of numbers ({exc})", f"agents.{name}") from exc
+            if not np.all(np.isfinite(a)):
+                bad = int(np.flatnonzero(~np.isfinite(a))[0])
+                raise ProblemError(f"entry {bad} is not finite ({a[bad]!r})", f"agents.{name}")
+            arrs[name] = a
+        n = {k: v.size for k, v in arrs.items()}
+        if len(set(n.values())) != 1:
+            raise ProblemError(f"x, y, v, theta must have the same length, got {n}", "agents")
+        if arrs["x"].size == 0:
+            raise ProblemError("at least one agent is needed", "agents")
+        for k, v in arrs.items():
+            object.__setattr__(self, k, v)
+
+    @property
+    def n(self) -> int:
+        return int(self.x.size)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Everything a simulation needs.
+
+    Attributes
+    ----------
+    geometry, graph, gains : Geometry, Graph, Gains
+    initial : InitialState
+        Physical frame.
+    pattern : {"balancing", "synchronization"}
+        Requested phase pattern; must match the sign of ``gains.K``.
+    t_final : float
+        Horizon [s].
+    samples : int
+        Number of evenly spaced output times (both ends included).
+    plane : {"original", "transformed"}
+        Which model is integrated: the original plane under ``u, omega`` (the paper's way) or
+        the transformed plane under ``nu, Omega``.
+    allow_noncirculant_balancing : bool
+        Balancing on a non-circulant graph is not covered by Theorem 1(b); it is refused
+        unless this is ``True``.
+    name : str
+    source : dict or None
+        The scenario as the user gave it (kept for provenance in results).
+    """
+
+    geometry: Geometry
+    graph: Graph
+    gains: Gains
+    initial: InitialState
+    pattern: Pattern = "synchronization"
+    t_final: float = 300.0
+    samples: int = 3001
+    plane: Literal["original", "transformed"] = "original"
+    allow_noncirculant_balancing: bool = False
+    name: str = "unnamed"
+    source: dict | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not (
+            isinstance(self.t_final, int | float)
+            and not isinstance(self.t_final, bool)
+            and math.isfinite(self.t_final)
+            and self.t_final > 0
+        ):
+            raise ProblemError(
+                f"must be a finite number of seconds > 0, got {self.t_final!r}",
+                "simulation.t_final",
+            )
+        if isinstance(self.samples, bool) or int(self.samples) != self.samples or self.samples < 2:
+            raise ProblemError(
+                f"must be an integer >= 2, got {self.samples!r}", "simulation.samples"
+            )
+        if self.plane not in ("original", "transformed"):
+            raise ProblemError(
+                f"must be 'original' or 'transformed', got {self.plane!r}", "simulation.plane"
+            )
+        if self.pattern not in ("balancing", "synchronization"):
+            raise ProblemError(
+                f"must be 'balancing' or 'synchronization', got {self.pattern!r}", "control.pattern"
+            )
+        if self.initial.n != self.graph.n:
+            raise ProblemError(
+                f"the graph has {self.graph.n} agents but {self.initial.n} initial states were "
+                "given",
+                "agents",
+            )
+
+    @property
+    def n(self) -> int:
+        return self.graph.n
+
+    @property
+    def law(self) -> ControlLaw:
+        return ControlLaw(self.geometry, self.gains, self.graph)
+
+    def initial_normalised(self):
+        """Initial ``(r, v, theta)`` in the normalised frame (``r`` complex)."""
+        s = self.initial
+        return physical_to_normalised_state(self.geometry, s.x, s.y, s.v, s.theta)
+
+    def replace(self, **changes) -> Problem:
+        """A copy with some fields changed (``dataclasses.replace``)."""
+        import dataclasses
+
+        return dataclasses.replace(self, **changes)
+
+
+def random_feasible_state(
+    geometry: Geometry,
+    gains: Gains,
+    count: int,
+    seed: int | None = None,
+    error_fraction: float = 0.6,
+    speed_fraction: float = 0.6,
+) -> InitialState:
+    """Draw ``count`` initial states inside the feasible set ``W_delta`` of Theorem 1.
+
+    Sampled in the transformed plane, where the set is explicit: ``E_k`` uniform in the disc
+    ``|E| <= error_fraction * delta_T``, ``s~_k`` uniform in
+    ``[-speed_fraction, speed_fraction] * min(delta_S, s_d)`` (so ``s_k > 0``) and ``gamma_k``
+    uniform; then ``rho_k = E_k - i sigma e^{i gamma_k}`` and the state is mapped back with
+    ``inverse_mobius_transformation`` and ``r_k_theta_k``.  Every draw is feasible; none is
+    rejected.  Returns physical-frame states.
+    """
+    if not (0.0 < error_fraction < 1.0):
+        raise ProblemError(
+            f"must be in (0, 1), got {error_fraction!r}", "agents.random.error_fraction"
+        )
+    if not (0.0 < speed_fraction < 1.0):
+        raise ProblemError(
+            f"must be in (0, 1), got {speed_fraction!r}", "agents.random.speed_fraction"
+        )
+    if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
+        raise ProblemError(f"must be an integer >= 1, got {count!r}", "agents.random.count")
+    if seed is not None and (
+        isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0
+    ):
+        raise ProblemError(
+            f"must be a non-negative integer (or omitted), got {seed!r}", "agents.random.seed"
+        )
+    rng = np.random.default_rng(seed)
+    rad = error_fraction * geometry.delta_T * np.sqrt(rng.uniform(size=count))
+    E = rad * np.exp(1j * rng.uniform(0, 2 * np.pi, size=count))
+    gamma = rng.uniform(-np.pi, np.pi, size=count)
+    s = gains.s_d + speed_fraction * min(gains.delta_S, gains.s_d) * rng.uniform(-1, 1, size=count)
+    rho = E - 1j * geometry.sigma * np.exp(1j * gamma)
+    r, v, theta = to_original(geometry, rho, s, gamma)
+    x, y, vp, thp = normalised_to_physical_state(geometry, r, v, theta)
+    thp = np.angle(np.exp(1j * thp))
+    return InitialState(x, y, vp, thp)
+
+
+def random_ring_problem(seed: int, t_final: float = 120.0, samples: int = 1201) -> Problem:
+    """A random feasible scenario (the random set of ``docs/baselines.md``).
+
+    Geofence geometry drawn from ``seed`` (desired radius ``r_d`` in [0.5, 3] m, geofence
+    centre offset ``lambda r_d`` with ``lambda`` in [0.05, 0.8], geofence radius
+    ``mu r_d`` with ``mu - 1 - lambda`` in [0.15, 1.5], so the desired orbit lies inside), 3-6
+    agents on a ring graph, synchronization or balancing (``K = -+0.04``), the paper's other
+    gains, initial states from :func:`random_feasible_state` (inside ``W_delta``).
+
+    Parameters
+    ----------
+    seed : int
+        Seed of every draw (``numpy.random.default_rng``).
+    t_final : float
+        Horizon [s].
+    samples : int
+        Number of output samples.
+    """
+    from mobius_formation.model import graphs
+
+    rng = np.random.default_rng(seed)
+    r_d = float(rng.uniform(0.5, 3.0))
+    lam = float(rng.uniform(0.05, 0.8))
+    mu = 1.0 + lam + float(rng.uniform(0.15, 1.5))
+    phi = float(rng.uniform(-np.pi, np.pi))
+    c_d = complex(*rng.uniform(-2, 2, 2))
+    geom = Geometry.from_circles(c_d, r_d, c_d + lam * r_d * np.exp(1j * phi), mu * r_d)
+    n = int(rng.integers(3, 7))
+    sync = bool(rng.integers(0, 2))
+    gains = Gains(0.06, 0.06, 0.004, 10.0, -0.04 if sync else 0.04)
+    return Problem(
+        geom,
+        graphs.ring(n),
+        gains,
+        random_feasible_state(geom, gains, n, seed=seed),
+        pattern="synchronization" if sync else "balancing",
+        t_final=t_final,
+        samples=samples,
+        name=f"random-{seed}",
+    )

@@ -1,0 +1,332 @@
+"""scipy's Radau IIA (order 5) made barrier-safe: the reference engine.
+
+:class:`BarrierRadau` is ``scipy.integrate.Radau`` with one change to the step: a trial step
+whose end state leaves the barrier's domain (``domain(y)`` is false: some ``D_k <= 0`` or
+``|s~_k| >= delta_S``), or whose error estimate is not finite, is *rejected* and retried with
+half the step, exactly as a failed Newton iteration is.  Stages outside the domain already
+fail because the right-hand sides return NaN there (scipy stops the Newton iteration on a
+non-finite residual).  scipy's own step accepts such states silently (its error estimate
+becomes NaN and ``NaN > 1`` is false), which is why this subclass exists.
+
+The step below follows ``scipy.integrate._ivp.radau.Radau._step_impl`` (BSD-3-Clause,
+Copyright (c) 2001-2002 Enthought, Inc. 2003-2024, SciPy Developers) with the added checks
+marked ``# barrier``.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections.abc import Callable
+
+import numpy as np
+from scipy.integrate import Radau
+
+from mobius_formation.config.settings import DEFAULT_SOLVER
+from mobius_formation.model.control import ControlLaw
+from mobius_formation.model.dynamics import (
+    jac_original,
+    jac_transformed,
+    margins_original,
+    margins_transformed,
+    rhs_original,
+    rhs_transformed,
+)
+from mobius_formation.sim.engines.base import EngineRun, StepObserver, limit_reached
+
+try:  # private helpers of scipy's Radau; present since scipy 1.0
+    from scipy.integrate._ivp.radau import (
+        MAX_FACTOR,
+        MIN_FACTOR,
+        MU_COMPLEX,
+        MU_REAL,
+        NEWTON_MAXITER,
+        C,
+        E,
+        norm,
+        predict_factor,
+        solve_collocation_system,
+    )
+except ImportError as exc:  # pragma: no cover - depends on scipy internals
+    raise ImportError(
+        "mobius_formation's reference engine needs scipy's Radau internals "
+        "(scipy.integrate._ivp.radau); install scipy >= 1.11"
+    ) from exc
+
+__all__ = ["BarrierRadau", "integrate_radau"]
+
+
+class BarrierRadau(Radau):
+    """Radau IIA with barrier-aware step rejection.
+
+    Parameters
+    ----------
+    domain : callable ``domain(y) -> bool``
+        ``True`` when ``y`` is strictly inside the barrier's domain.
+    Other parameters as :class:`scipy.integrate.Radau`.
+
+    Attributes
+    ----------
+    barrier_rejections : int
+        Trial steps rejected because their end state left the domain.
+    """
+
+    def __init__(self, fun, t0, y0, t_bound, *, domain: Callable[[np.ndarray], bool], **kw):
+        self.domain = domain
+        self.barrier_rejections = 0
+        super().__init__(fun, t0, y0, t_bound, **kw)
+
+    def _step_impl(self):  # noqa: C901 - mirrors scipy's structure
+        t = self.t
+        y = self.y
+        f = self.f
+
+        max_step = self.max_step
+        atol = self.atol
+        rtol = self.rtol
+
+        min_step = 10 * np.abs(np.nextafter(t, self.direction * np.inf) - t)
+        if self.h_abs > max_step:
+            h_abs = max_step
+            h_abs_old = None
+            error_norm_old = None
+        elif self.h_abs < min_step:
+            h_abs = min_step
+            h_abs_old = None
+            error_norm_old = None
+        else:
+            h_abs = self.h_abs
+            h_abs_old = self.h_abs_old
+            error_norm_old = self.error_norm_old
+
+        J = self.J
+        LU_real = self.LU_real
+        LU_complex = self.LU_complex
+
+        current_jac = self.current_jac
+        jac = self.jac
+
+        rejected = False
+        step_accepted = False
+        message = None
+        while not step_accepted:
+            if h_abs < min_step:
+                return False, self.TOO_SMALL_STEP
+
+            h = h_abs * self.direction
+            t_new = t + h
+
+            if self.direction * (t_new - self.t_bound) > 0:
+                t_new = self.t_bound
+
+            h = t_new - t
+            h_abs = np.abs(h)
+
+            if self.sol is None:
+                Z0 = np.zeros((3, y.shape[0]))
+            else:
+                Z0 = self.sol(t + h * C).T - y
+                if not np.all(np.isfinite(Z0)):  # barrier: extrapolation left the domain
+                    Z0 = np.zeros((3, y.shape[0]))
+
+            scale = atol + np.abs(y) * rtol
+
+            converged = False
+            while not converged:
+                if LU_real is None or LU_complex is None:
+                    LU_real = self.lu(MU_REAL / h * self.I - J)
+                    LU_complex = self.lu(MU_COMPLEX / h * self.I - J)
+
+                converged, n_iter, Z, rate = solve_collocation_system(
+                    self.fun,
+                    t,
+                    y,
+                    h,
+                    Z0,
+                    scale,
+                    self.newton_tol,
+                    LU_real,
+                    LU_complex,
+                    self.solve_lu,
+                )
+
+                if not converged:
+                    if current_jac:
+                        break
+
+                    J = self.jac(t, y, f)
+                    current_jac = True
+                    LU_real = None
+                    LU_complex = None
+
+            if not converged:
+                h_abs *= 0.5
+                LU_real = None
+                LU_complex = None
+                continue
+
+            y_new = y + Z[-1]
+            if not (np.all(np.isfinite(y_new)) and self.domain(y_new)):  # barrier
+                self.barrier_rejections += 1
+                h_abs *= 0.5
+                LU_real = None
+                LU_complex = None
+                rejected = True
+                continue
+
+            ZE = Z.T.dot(E) / h
+            error = self.solve_lu(LU_real, f + ZE)
+            scale = atol + np.maximum(np.abs(y), np.abs(y_new)) * rtol
+            error_norm = norm(error / scale)
+            safety = 0.9 * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + n_iter)
+
+            if rejected and error_norm > 1:
+                error = self.solve_lu(LU_real, self.fun(t, y + error) + ZE)
+                error_norm = norm(error / scale)
+
+            if not np.isfinite(error_norm):  # barrier: never accept on a NaN estimate
+                h_abs *= 0.5
+                LU_real = None
+                LU_complex = None
+                rejected = True
+                continue
+
+            if error_norm > 1:
+                factor = predict_factor(h_abs, h_abs_old, error_norm, error_norm_old)
+                h_abs *= max(MIN_FACTOR, safety * factor)
+
+                LU_real = None
+                LU_complex = None
+                rejected = True
+            else:
+                step_accepted = True
+
+        recompute_jac = jac is not None and n_iter > 2 and rate > 1e-3
+
+        factor = predict_factor(h_abs, h_abs_old, error_norm, error_norm_old)
+        factor = min(MAX_FACTOR, safety * factor)
+
+        if not recompute_jac and factor < 1.2:
+            factor = 1
+        else:
+            LU_real = None
+            LU_complex = None
+
+        f_new = self.fun(t_new, y_new)
+        if recompute_jac:
+            J = jac(t_new, y_new, f_new)
+            current_jac = True
+        elif jac is not None:
+            current_jac = False
+
+        self.h_abs_old = self.h_abs
+        self.error_norm_old = error_norm
+
+        self.h_abs = h_abs * factor
+
+        self.y_old = y
+
+        self.t = t_new
+        self.y = y_new
+        self.f = f_new
+
+        self.Z = Z
+
+        self.LU_real = LU_real
+        self.LU_complex = LU_complex
+        self.current_jac = current_jac
+        self.J = J
+
+        self.t_old = t
+        self.sol = self._compute_dense_output()
+
+        return step_accepted, message
+
+
+def integrate_radau(
+    law: ControlLaw,
+    plane: str,
+    y0: np.ndarray,
+    t_samples: np.ndarray,
+    *,
+    rtol: float = DEFAULT_SOLVER.rtol,
+    atol: float = DEFAULT_SOLVER.atol,
+    resolution_floor: float = DEFAULT_SOLVER.resolution_floor,
+    progress=None,
+    max_wall_time: float | None = None,
+    stop=None,
+) -> EngineRun:
+    """Reference engine: :class:`BarrierRadau` with the analytic Jacobian and numpy RHS.
+
+    See :mod:`mobius_formation.sim.engines.base` for the contract.  ``progress`` is an object
+    with ``update(dt)`` (e.g. a tqdm bar) or ``None``.
+    """
+    wall0 = _time.perf_counter()
+    if plane == "transformed":
+        fun, jacf, margins = rhs_transformed, jac_transformed, margins_transformed
+    else:
+        fun, jacf, margins = rhs_original, jac_original, margins_original
+
+    def domain(yy: np.ndarray) -> bool:
+        d, spr = margins(law, yy)
+        return bool(np.all(d > 0.0) and np.all(spr < 1.0))
+
+    t_final = float(t_samples[-1])
+    solver = BarrierRadau(
+        lambda t, yy: fun(law, yy),
+        0.0,
+        y0,
+        t_final,
+        domain=domain,
+        rtol=rtol,
+        atol=atol,
+        jac=lambda t, yy: jacf(law, yy),
+    )
+    obs = StepObserver(law, plane, y0, rtol)
+    ns = t_samples.size
+    ys = np.empty((ns, y0.size))
+    ys[0] = y0
+    n_out = 1
+    status, message = "success", ""
+    stop_time = stop_agent = None
+    t_prev = 0.0
+    while solver.status == "running":
+        msg = solver.step()
+        if solver.status == "failed":
+            status, message = "step_failed", str(msg)
+            break
+        t_new = float(solver.t)
+        dmin = obs.observe(t_new, solver.y)
+        hi = int(np.searchsorted(t_samples, t_new, side="right"))
+        if hi > n_out:
+            ts = t_samples[n_out:hi]
+            ys[n_out:hi] = solver.dense_output()(ts).T
+            if ts[-1] == t_new:
+                ys[hi - 1] = solver.y
+            n_out = hi
+        if progress is not None:
+            progress.update(t_new - t_prev)
+        t_prev = t_new
+        if dmin < resolution_floor:
+            status = "barrier_resolution_lost"
+            stop_time = t_new
+            stop_agent = int(np.argmin(margins(law, solver.y)[0]))
+            break
+        limit = limit_reached(wall0, max_wall_time, stop)
+        if limit is not None:
+            status, stop_time = limit, t_new
+            break
+    run = obs.finish()
+    run.status, run.message = status, message
+    run.ys, run.n_out = ys[:n_out], n_out
+    run.stop_time, run.stop_agent = stop_time, stop_agent
+    run.t_last, run.y_last = float(solver.t), np.array(solver.y)
+    run.n_rejected_barrier = solver.barrier_rejections
+    run.nfev, run.njev, run.nlu = int(solver.nfev), int(solver.njev), int(solver.nlu)
+    run.info = {
+        "method": "radau",
+        "rtol": rtol,
+        "atol": atol,
+        "jacobian": "analytic",
+        "rhs": "numpy",
+    }
+    return run
