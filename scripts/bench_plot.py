@@ -17,7 +17,7 @@ from pathlib import Path
 from mobius_formation import load_scenario, simulate
 from mobius_formation.plotting import figures as plotting
 from mobius_formation.plotting.figures import FIGURES, save_figure
-from mobius_formation.results.data import load_results, write_results
+from mobius_formation.results import load_results, write_results
 
 
 def main() -> None:

@@ -28,6 +28,7 @@ fi
 .venv/bin/python -m pip install -q -e ".[test]"
 .venv/bin/ruff check $(ls -d src tests bench scripts 2>/dev/null)
 .venv/bin/ruff format --check $(ls -d src tests bench scripts 2>/dev/null)
+.venv/bin/lint-imports
 .venv/bin/mobius-formation warmup
 SELECT=(-m "not slow")
 if [ "${CI:-}" = "true" ] || [ "${FULL:-0}" = "1" ]; then

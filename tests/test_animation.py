@@ -8,7 +8,7 @@ from PIL import Image, ImageSequence
 
 from mobius_formation.config.scenario import load_scenario
 from mobius_formation.plotting.animation import animate_result, ffmpeg_available, frame_indices
-from mobius_formation.results.data import write_results
+from mobius_formation.results import write_results
 from mobius_formation.sim.simulate import simulate
 
 

@@ -22,13 +22,13 @@ import pytest
 
 import mobius_formation.results.atomic as atomic
 from mobius_formation.config.scenario import load_scenario
+from mobius_formation.results import RESULT_FILES, load_results, write_results
 from mobius_formation.results.atomic import (
     FORMAT_VERSION,
     ResultsFolderError,
     ResultsMismatchError,
     check_output_folder,
 )
-from mobius_formation.results.data import RESULT_FILES, load_results, write_results
 from mobius_formation.sim.simulate import simulate
 
 
@@ -122,7 +122,7 @@ def test_empty_existing_folder_is_used(res, tmp_path):
 
 @pytest.mark.parametrize("stage", ["trajectory.csv", "results.nc", "results.mat", "manifest"])
 def test_failure_while_writing_keeps_the_old_folder(res, res_b, tmp_path, monkeypatch, stage):
-    import mobius_formation.results.data as results
+    import mobius_formation.results.write as results  # where write_results looks its writers up
 
     out = tmp_path / "run"
     write_results(res, out)
@@ -147,10 +147,11 @@ def test_failure_while_writing_keeps_the_old_folder(res, res_b, tmp_path, monkey
 _KILL_SCRIPT = """
 import dataclasses, os, signal, sys
 import mobius_formation.results.atomic as atomic
-import mobius_formation.results.data as results
+import mobius_formation.results.write as results
+from mobius_formation.results import load_results
 
 old, out, stage = sys.argv[1], sys.argv[2], sys.argv[3]
-res = dataclasses.replace(results.load_results(old), message="run B")
+res = dataclasses.replace(load_results(old), message="run B")
 
 def die(*a, **k):
     os.kill(os.getpid(), signal.SIGKILL)

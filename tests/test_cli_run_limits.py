@@ -87,9 +87,9 @@ def test_stale_kernel_caches_are_invalidated_when_a_compiled_dependency_changes(
 
     from mobius_formation.sim.engines import cache
 
-    engines = tmp_path / "engines"  # and the compiled model beside it, tmp_path / "compiled"
+    engines = tmp_path / "sim" / "engines"  # and the compiled model, tmp_path/model/compiled
     (engines / "compiled").mkdir(parents=True)
-    (tmp_path / "compiled").mkdir()
+    (tmp_path / "model" / "compiled").mkdir(parents=True)
     pyc = engines / "__pycache__"
     pyc.mkdir()
     for m in ("_kernels", "_radau_step", "_radau_kernels", "_chart_kernels", "_multirate_kernels"):
@@ -99,7 +99,7 @@ def test_stale_kernel_caches_are_invalidated_when_a_compiled_dependency_changes(
     for m in ("linalg", "slots"):
         (engines / "compiled" / f"{m}.py").write_text("")
     for m in ("model", "params"):
-        (tmp_path / "compiled" / f"{m}.py").write_text("")
+        (tmp_path / "model" / "compiled" / f"{m}.py").write_text("")
     old = 1_000_000_000
     for f in list(tmp_path.rglob("*")):
         if f.is_file():
@@ -114,6 +114,6 @@ def test_stale_kernel_caches_are_invalidated_when_a_compiled_dependency_changes(
         "_kernels.f-1.py311.nbc",
         "_kernels.f-1.py311.nbi",
     ]
-    os.utime(tmp_path / "compiled" / "model.py", (old + 20, old + 20))  # used by all
+    os.utime(tmp_path / "model" / "compiled" / "model.py", (old + 20, old + 20))  # used by all
     assert cache.invalidate_stale_caches() == ["_kernels"]
     assert list(pyc.iterdir()) == []

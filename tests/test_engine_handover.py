@@ -261,7 +261,7 @@ def test_every_plan_writes_loads_and_follows_the_schema(plan, tmp_path, monkeypa
     from hypothesis import strategies as st
 
     from mobius_formation import load_scenario, simulate
-    from mobius_formation.results.data import load_results, write_results
+    from mobius_formation.results import load_results, write_results
     from mobius_formation.results.schema import validate_summary
 
     label, method, stop_engine, how = plan

@@ -21,7 +21,7 @@ from mobius_formation.plotting.figures import (
     margin_from_D_ratio,
     plot_result,
 )
-from mobius_formation.results.data import write_results
+from mobius_formation.results import write_results
 from mobius_formation.sim.simulate import simulate
 
 

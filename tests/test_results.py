@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mobius_formation.config.scenario import load_scenario
-from mobius_formation.results.data import (
+from mobius_formation.results import (
     TRAJECTORY_COLUMNS,
     VARIABLES,
     error_actual_plane,
@@ -204,29 +204,19 @@ def test_missing_folder_is_an_error(tmp_path):
         load_results(tmp_path, "hdf5")  # type: ignore[arg-type]
 
 
-def test_result_classes_live_in_results_without_an_import_circle():
-    """``results`` defines the result classes and imports neither ``simulate`` nor
-    ``plotting`` at module level; the old import paths re-export the same objects."""
-    import ast
-    import importlib
-    import inspect
-
+def test_result_classes_live_in_results_and_are_the_same_everywhere():
+    """The result classes are defined once (``results.data``, the layer below ``sim``: the
+    layers themselves are held by ``lint-imports``, see tests/test_layers.py) and the
+    package, ``sim.simulate`` and the public API hand on the same objects."""
     import mobius_formation
-    import mobius_formation.results.data as results
-
-    simulate_mod = importlib.import_module("mobius_formation.simulate")  # the module, not the
-    # function ``mobius_formation.simulate`` re-exported by the package
+    import mobius_formation.results as results
+    import mobius_formation.sim.simulate as simulate_mod
 
     assert results.SimulationResult.__module__ == "mobius_formation.results.data"
     assert results.Diagnostics.__module__ == "mobius_formation.results.data"
     assert simulate_mod.SimulationResult is results.SimulationResult
     assert simulate_mod.Diagnostics is results.Diagnostics
     assert mobius_formation.SimulationResult is results.SimulationResult
-    tree = ast.parse(inspect.getsource(results))
-    top = [n for n in tree.body if isinstance(n, ast.Import | ast.ImportFrom)]
-    names = {(n.module or "") for n in top if isinstance(n, ast.ImportFrom)}
-    names |= {a.name for n in top if isinstance(n, ast.Import) for a in n.names}
-    assert not {m for m in names if m.endswith(("simulate", "plotting"))}, names
 
 
 # ---------------------------------------------------------------------------- safety figures
@@ -240,7 +230,7 @@ def test_result_classes_live_in_results_without_an_import_circle():
     ],
 )
 def test_log10_barrier_gap_is_exact(log10_d, expect):
-    from mobius_formation.results.data import log10_barrier_gap
+    from mobius_formation.results import log10_barrier_gap
 
     assert log10_barrier_gap(log10_d) == pytest.approx(expect, abs=1e-13)
 
@@ -263,7 +253,7 @@ def test_summary_headline_keeps_the_margin_where_max_E_ratio_rounds_to_one(res):
 def test_compare_runs_reports_differences_and_verdicts(res):
     import dataclasses
 
-    from mobius_formation.results.data import compare_runs
+    from mobius_formation.results import compare_runs
 
     same = compare_runs(res, res)
     assert same["final_position_difference_m"] == 0.0 and same["verdicts_agree"]
@@ -288,7 +278,7 @@ def test_compare_runs_reports_differences_and_verdicts(res):
 def test_tolerance_check_round_trips(res, tmp_path):
     import dataclasses
 
-    from mobius_formation.results.data import compare_runs
+    from mobius_formation.results import compare_runs
 
     r = dataclasses.replace(res, tolerance_check=json_safe(compare_runs(res, res)))
     write_results(r, tmp_path)
@@ -370,7 +360,7 @@ def test_netcdf_writer_is_what_xarray_writes(res, tmp_path, variant):
     and ``xarray.open_dataset`` gives back exactly ``to_xarray``."""
     import xarray as xr
 
-    from mobius_formation.results.data import write_netcdf
+    from mobius_formation.results import write_netcdf
 
     r = _variants(res)[variant]
     mine, theirs = tmp_path / "mine.nc", tmp_path / "xarray.nc"
@@ -400,7 +390,7 @@ def test_netcdf_written_by_the_run_folder_loads_back(res, folder):
 def test_netcdf_attribute_out_of_int32_range_is_refused(res, tmp_path):
     import dataclasses
 
-    from mobius_formation.results.data import write_netcdf
+    from mobius_formation.results import write_netcdf
 
     with pytest.raises(ValueError, match="int32"):
         write_netcdf(dataclasses.replace(res, stop_agent=2**40), tmp_path / "r.nc")
@@ -412,7 +402,7 @@ def test_netcdf_reader_matches_xarray(res, tmp_path, variant):
     written by xarray itself, NaN samples included) gives the same arrays and attributes."""
     import xarray as xr
 
-    from mobius_formation.results.data import _arrays_from_dataset, _arrays_from_netcdf
+    from mobius_formation.results.read import _arrays_from_dataset, _arrays_from_netcdf
 
     r = _variants(res)[variant]
     ds = to_xarray(r)
@@ -435,7 +425,7 @@ def test_netcdf_reader_matches_xarray(res, tmp_path, variant):
 
 def test_loading_a_run_folder_does_not_import_xarray(folder):
     code = (
-        "import sys\nfrom mobius_formation.results.data import load_results\n"
+        "import sys\nfrom mobius_formation.results import load_results\n"
         f"r = load_results({str(folder)!r}, source='netcdf')\n"
         "assert r.x.shape[0] > 0\n"
         "print('xarray' in sys.modules, 'pandas' in sys.modules)"
@@ -477,7 +467,7 @@ def test_an_object_that_is_not_plain_data_is_written_as_null_and_reported(res, t
 
 
 def test_a_file_whose_writer_fails_is_reported_and_the_rest_written(res, tmp_path, monkeypatch):
-    from mobius_formation.results import data as results_mod
+    from mobius_formation.results import write as results_mod
 
     def broken(*_a, **_k):
         raise ValueError("simulated bug in the NetCDF writer")
@@ -497,7 +487,7 @@ def test_a_file_whose_writer_fails_is_reported_and_the_rest_written(res, tmp_pat
 def test_disk_errors_still_propagate(res, tmp_path, monkeypatch):
     """An ``OSError`` means the disk, not a field: the folder is not put in place half
     written (the caller reports it)."""
-    from mobius_formation.results import data as results_mod
+    from mobius_formation.results import write as results_mod
 
     def full(*_a, **_k):
         raise OSError(28, "No space left on device")

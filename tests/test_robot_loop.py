@@ -216,7 +216,7 @@ def test_recording_bag_and_results_roundtrip(problem, tmp_path):
     res = run_to_result(problem, rec)
     assert res.x.shape[1] == 4 and np.all(np.isfinite(res.V))
     assert res.V[-1] < res.V[0]
-    from mobius_formation.results.data import write_results
+    from mobius_formation.results import write_results
 
     write_results(res, tmp_path / "results")
     s = json.loads((tmp_path / "results" / "summary.json").read_text())
@@ -226,7 +226,7 @@ def test_recording_bag_and_results_roundtrip(problem, tmp_path):
 
 def _reload_and_plot(results_dir, fig_dir):
     """Reload with results.load_results and draw the figures, where those exist."""
-    import mobius_formation.results.data as results
+    import mobius_formation.results as results
 
     if hasattr(results, "load_results"):
         res = results.load_results(results_dir)

@@ -252,7 +252,7 @@ def test_paper_experiment_over_middleware(mode, tmp_path):
         assert len(msgs[f"/{name}/cmd_vel"]) >= n_ticks - 5
         assert len(msgs[f"/vrpn_client_node/{name}/pose"]) > 50 * stop[0]["t"]
     assert "/mobius_formation/events" in msgs
-    from mobius_formation.results.data import load_results
+    from mobius_formation.results import load_results
 
     res = load_results(rec / "results")
     assert res.V[np.isfinite(res.V)][-1] < res.V[0]  # V decreased

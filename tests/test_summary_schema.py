@@ -15,7 +15,7 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "reference" / "summary.sche
 @pytest.fixture(scope="module")
 def summary(tmp_path_factory):
     from mobius_formation import load_scenario, simulate
-    from mobius_formation.results.data import write_results
+    from mobius_formation.results import write_results
 
     res = simulate(load_scenario("paper-sync").replace(t_final=10.0, samples=11), progress=False)
     out = tmp_path_factory.mktemp("s") / "run"

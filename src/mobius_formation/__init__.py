@@ -10,7 +10,7 @@ The small public surface::
     print(result.status, result.message)
 """
 
-from mobius_formation._version import __version__
+from mobius_formation._version import __version__ as __version__
 from mobius_formation.analysis.feasibility import FeasibilityReport, check_feasibility
 from mobius_formation.config.scenario import ScenarioError, builtin_scenarios, load_scenario
 from mobius_formation.model.control import ControlLaw, Controller, Gains

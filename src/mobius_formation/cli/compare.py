@@ -48,7 +48,7 @@ def register(app: typer.Typer) -> None:
         from mobius_formation.design.baselines import METHODS
         from mobius_formation.design.baselines import compare as run_compare
         from mobius_formation.model.problem import ProblemError
-        from mobius_formation.results.data import json_safe
+        from mobius_formation.results import json_safe
 
         try:
             problem = load_scenario(scenario)

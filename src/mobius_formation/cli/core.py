@@ -31,8 +31,8 @@ from mobius_formation.config.scenario import (
     simulation_settings,
 )
 from mobius_formation.config.settings import SolverSettings
+from mobius_formation.results import compare_runs, json_safe, write_results
 from mobius_formation.results.atomic import ResultsFolderError, check_output_folder
-from mobius_formation.results.data import compare_runs, json_safe, write_results
 from mobius_formation.sim.simulate import simulate
 
 app = typer.Typer(

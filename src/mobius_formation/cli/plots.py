@@ -36,7 +36,7 @@ _FIG_HELP = (
 
 def _load(results_dir: Path, source: str):
     from mobius_formation.config.scenario import ScenarioError
-    from mobius_formation.results.data import load_results
+    from mobius_formation.results import load_results
 
     try:
         return load_results(results_dir, source)  # type: ignore[arg-type]

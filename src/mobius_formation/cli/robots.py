@@ -214,7 +214,7 @@ def register(app: typer.Typer) -> None:
         )
         typer.echo(format_report(problem, rep))
         if json_out is not None:
-            from mobius_formation.results.data import json_safe
+            from mobius_formation.results import json_safe
 
             json_out.write_text(
                 json.dumps(
@@ -226,7 +226,7 @@ def register(app: typer.Typer) -> None:
                 + "\n"
             )
         if out is not None and len(rep.recorder.ticks) > 1:
-            from mobius_formation.results.data import write_results
+            from mobius_formation.results import write_results
             from mobius_formation.robot.record import run_to_result
 
             write_results(run_to_result(problem, rep.recorder), out, overwrite=True)

@@ -225,7 +225,7 @@ def fence_clearance(res: SimulationResult) -> np.ndarray:
 
 def error_actual_plane_abs(res: SimulationResult) -> np.ndarray:
     """``|e_k|(t)`` [m], shape (T, N) (``error_actual_plane`` in the physical frame)."""
-    from mobius_formation.results.data import error_actual_plane
+    from mobius_formation.results import error_actual_plane
 
     return np.abs(error_actual_plane(res))
 

@@ -12,7 +12,7 @@ the project's own results format.
   are field for field the ones received (``z``, the quaternion, the integer stamp, the frame).
 * :func:`run_to_result` turns a recording into a
   :class:`~mobius_formation.sim.simulate.SimulationResult` on a uniform time grid, so
-  :func:`~mobius_formation.results.data.write_results` and the figures treat a robot run like a
+  :func:`~mobius_formation.results.write_results` and the figures treat a robot run like a
   simulation (the paper's Fig. 6 is this for the Khepera run).
 """
 

@@ -573,7 +573,7 @@ def write_run(
     profile: RobotProfile,
 ) -> dict[str, str]:
     """Write the recording: ``bag/`` (MCAP), ``results/``, ``events.jsonl``."""
-    from mobius_formation.results.data import write_results
+    from mobius_formation.results import write_results
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

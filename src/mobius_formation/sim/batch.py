@@ -224,7 +224,7 @@ def iter_batch(
         yielded as ``"not_started"``.
     tolerance_check : bool
         Run every scenario again at 10x tighter ``rtol`` and ``atol`` and put
-        :func:`mobius_formation.results.data.compare_runs` of the two into its row
+        :func:`mobius_formation.results.compare_runs` of the two into its row
         (``row["tolerance_check"]``: final-state differences and whether the verdicts agree),
         as ``mobius-formation run --tolerance-check`` does.  Doubles the cost at least.
 
@@ -293,7 +293,7 @@ def iter_batch(
             traj[: phys.shape[0]] = phys
         row = _row(p, res)
         if tolerance_check and not halt():
-            from mobius_formation.results.data import compare_runs
+            from mobius_formation.results import compare_runs
 
             tight = cfg.replace(rtol=cfg.rtol / 10, atol=cfg.atol / 10)
             try:

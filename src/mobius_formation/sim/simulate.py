@@ -30,7 +30,7 @@ from mobius_formation.model.control import (
 from mobius_formation.model.lyapunov import lyapunov_V, shifted_order_parameter
 from mobius_formation.model.planes import normalised_to_physical_state, to_original, to_transformed
 from mobius_formation.model.problem import Problem
-from mobius_formation.results.data import Diagnostics, SimulationResult
+from mobius_formation.results import Diagnostics, SimulationResult
 from mobius_formation.sim.engines.base import plain_info
 from mobius_formation.sim.engines.handover import (
     AUTO_MULTIRATE_MIN_AGENTS,
