@@ -13,7 +13,7 @@ import pytest
 pytest.importorskip("optuna")
 
 from mobius_formation.config.robots import KHEPERA4  # noqa: E402
-from mobius_formation.config.scenario import load_scenario  # noqa: E402
+from mobius_formation.config.scenario import load_scenario, write_scenario  # noqa: E402
 from mobius_formation.design.tune import (  # noqa: E402
     StartSets,
     TuneError,
@@ -21,7 +21,6 @@ from mobius_formation.design.tune import (  # noqa: E402
     precheck,
     tune,
     tuned_scenario,
-    write_scenario,
 )
 from mobius_formation.robot.preflight import preflight  # noqa: E402
 

@@ -39,8 +39,7 @@ def orbit(
 ) -> None:
     """Best orbit for a polygonal arena (largest r_d, or a given r_d placed for most clearance)."""
     from mobius_formation.config.arena import ArenaError, arena_from_geometry_table
-    from mobius_formation.config.scenario import ScenarioError, read_scenario_table
-    from mobius_formation.design.tune import write_scenario
+    from mobius_formation.config.scenario import ScenarioError, read_scenario_table, write_scenario
 
     try:
         data, src = read_scenario_table(scenario)
@@ -125,6 +124,6 @@ def register(app: typer.Typer) -> None:
     """Add ``orbit``, ``sweep`` and ``tune`` to the main app."""
     app.command()(orbit)
     app.command()(sweep)
-    from mobius_formation.design.tune import cli_tune
+    from mobius_formation.cli.tune import cli_tune
 
     app.command("tune")(cli_tune)

@@ -18,6 +18,7 @@ A built-in name (``mobius-formation scenarios``) or a path is accepted wherever 
 
 from __future__ import annotations
 
+import math
 import os
 import tomllib
 from importlib import resources
@@ -53,6 +54,7 @@ __all__ = [
     "ScenarioError",
     "Scenario",
     "load_scenario",
+    "write_scenario",
     "scenario_from_dict",
     "builtin_scenarios",
     "builtin_path",
@@ -471,3 +473,64 @@ def read_scenario_text(name_or_path: str | Path) -> tuple[str, str]:
             str(name_or_path),
         )
     return bp.read_text(), str(name_or_path)
+
+
+# ---------------------------------------------------------------------------- writing
+_TOML_ESCAPE = {"\\": "\\\\", '"': '\\"'} | {chr(i): f"\\u{i:04x}" for i in (*range(0x20), 0x7F)}
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, str):  # a TOML basic string: \\, \" and control characters escaped
+        return '"' + "".join(_TOML_ESCAPE.get(ch, ch) for ch in v) + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _same_toml(a, b) -> bool:
+    """``a`` (as given) and ``b`` (read back from TOML) are the same value: tuples read back
+    as lists, NaN as NaN."""
+    if isinstance(a, dict):
+        return (
+            isinstance(b, dict) and a.keys() == b.keys() and all(_same_toml(a[k], b[k]) for k in a)
+        )
+    if isinstance(a, list | tuple):
+        return isinstance(b, list) and len(a) == len(b) and all(map(_same_toml, a, b))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a):
+        return math.isnan(b)
+    same_type = type(a) is type(b) or (isinstance(a, float) and isinstance(b, float))
+    return same_type and a == b
+
+
+def write_scenario(data: dict, path: str | Path) -> Path:
+    """Write a scenario mapping as TOML (atomically) and check it loads back."""
+    import os
+    import tomllib
+
+    lines = []
+    for k, v in data.items():
+        if not isinstance(v, dict):
+            lines.append(f"{k} = {_toml_value(v)}")
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines.append(f"\n[{k}]")
+            lines += [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items() if vv is not None]
+    text = "\n".join(lines) + "\n"
+    back = tomllib.loads(text)
+    for k, v in data.items():  # never write a file that reads back as something else
+        if isinstance(v, dict):
+            v = {kk: vv for kk, vv in v.items() if vv is not None}
+        if not _same_toml(v, back.get(k)):
+            raise ValueError(f"scenario key {k!r} does not survive the TOML round trip")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path

@@ -23,7 +23,6 @@ from mobius_formation.plotting.figures import (  # noqa: F401
     fig_transformed_plane,
     margin_from_D_ratio,
     plot_result,
-    progress_bar,
     robust_limits,
     save_figure,
     step_margin,
@@ -55,5 +54,4 @@ __all__ = [
     "save_figure",
     "decimate",
     "PIXEL_BINS",
-    "progress_bar",
 ]

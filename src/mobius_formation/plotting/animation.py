@@ -24,6 +24,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from mobius_formation._progress import progress_bar
 from mobius_formation.plotting.figures import (
     MANY_AGENTS,
     _circle_handles,
@@ -32,7 +33,6 @@ from mobius_formation.plotting.figures import (
     _transformed_circles,
     agent_color,
     agent_label,
-    progress_bar,
     style,
 )
 

@@ -51,6 +51,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch
 
+from mobius_formation._progress import progress_bar
+
 if TYPE_CHECKING:  # pragma: no cover
     from mobius_formation.model.geometry import Geometry
     from mobius_formation.sim.simulate import SimulationResult
@@ -80,7 +82,6 @@ __all__ = [
     "save_figure",
     "decimate",
     "PIXEL_BINS",
-    "progress_bar",
 ]
 
 #: Okabe & Ito's colour-blind-safe palette for the agents (yellow last: weak on white;
@@ -1376,20 +1377,6 @@ def _save_png(fig: Figure, path: Path, dpi: float | None) -> None:
     info = PngImagePlugin.PngInfo()
     info.add_text("Software", "mobius-formation")
     img.save(path, format="png", pnginfo=info, dpi=(d, d))
-
-
-def progress_bar(enabled: bool | None, total: int, desc: str, unit: str):
-    """A ``tqdm`` bar on stderr (``None`` when off; ``enabled=None``: when stderr is a
-    terminal), for figures and animation frames."""
-    import sys
-
-    if enabled is None:
-        enabled = sys.stderr.isatty()
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit=unit, leave=False, file=sys.stderr)
 
 
 def plot_result(

@@ -12,12 +12,12 @@ stops with status ``barrier_resolution_lost``, naming the time and the agent.
 from __future__ import annotations
 
 import math
-import sys
 import time as _time
 from collections.abc import Callable
 
 import numpy as np
 
+from mobius_formation._progress import progress_bar
 from mobius_formation.analysis.convergence import orbit_period, time_to_converge
 from mobius_formation.analysis.feasibility import FeasibilityReport, check_feasibility
 from mobius_formation.config.settings import CHART_HANDOFF, DEFAULT_SOLVER, SolverSettings
@@ -57,22 +57,6 @@ class InfeasibleProblemError(ValueError):
         self.report = report
         lines = "\n  ".join(report.violations)
         super().__init__(f"the scenario breaks a hypothesis of the theorems:\n  {lines}")
-
-
-def _progress_bar(enabled: bool | None, total: float):
-    if enabled is None:
-        enabled = sys.stderr.isatty()
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(
-        total=total,
-        unit="s(sim)",
-        desc="simulating",
-        leave=False,
-        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s [{elapsed}<{remaining}]",
-    )
 
 
 def simulate(
@@ -167,7 +151,13 @@ def simulate(
     law = problem.law
     y0 = initial_state_vector(problem)
     t_samples = np.linspace(0.0, problem.t_final, problem.samples)
-    bar = _progress_bar(progress, problem.t_final)
+    bar = progress_bar(
+        progress,
+        problem.t_final,
+        "simulating",
+        "s(sim)",
+        "{l_bar}{bar}| {n:.1f}/{total:.0f} s [{elapsed}<{remaining}]",
+    )
     try:
         run = ENGINES[plan.first](
             law,
