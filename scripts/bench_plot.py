@@ -16,7 +16,8 @@ from pathlib import Path
 
 from mobius_formation import load_scenario, simulate
 from mobius_formation.plotting import figures as plotting
-from mobius_formation.plotting.figures import FIGURES, save_figure
+from mobius_formation.plotting.figures import FIGURES
+from mobius_formation.plotting.save import save_figure
 from mobius_formation.results import load_results, write_results
 
 

@@ -92,7 +92,7 @@ def test_swarm_animation_draws_trails_as_collections(tmp_path):
     from mobius_formation.model.graphs import ring
     from mobius_formation.model.problem import Problem, random_feasible_state
     from mobius_formation.plotting.animation import _Scene
-    from mobius_formation.plotting.figures import MANY_AGENTS
+    from mobius_formation.plotting.style import MANY_AGENTS
 
     base = load_scenario("paper-sync")
     n = 2 * MANY_AGENTS
@@ -115,7 +115,7 @@ def test_blitted_frames_equal_full_redraws(res):
     """The fast path (static background drawn once, moving artists over it) gives the same
     pixels as redrawing the whole figure, frame by frame (the circles stay above the trails)."""
     from mobius_formation.plotting.animation import _Scene
-    from mobius_formation.plotting.figures import style
+    from mobius_formation.plotting.style import style
 
     with style():
         fast = _Scene(res, 10.0, 420, 100, blit=True)

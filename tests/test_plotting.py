@@ -13,14 +13,10 @@ from matplotlib.image import AxesImage
 from matplotlib.patches import Circle
 
 from mobius_formation.config.scenario import load_scenario
-from mobius_formation.plotting.figures import (
-    FIGURES,
-    PALETTE,
-    agent_color,
-    fig_mobius_mapping,
-    margin_from_D_ratio,
-    plot_result,
-)
+from mobius_formation.plotting.derived import margin_from_D_ratio
+from mobius_formation.plotting.figures import FIGURES, plot_result
+from mobius_formation.plotting.mobius import fig_mobius_mapping
+from mobius_formation.plotting.style import PALETTE, agent_color
 from mobius_formation.results import write_results
 from mobius_formation.sim.simulate import simulate
 
@@ -272,7 +268,8 @@ def test_swarm_figures_draw_collections_and_a_colour_bar():
 
     from mobius_formation.model.graphs import ring
     from mobius_formation.model.problem import Problem, random_feasible_state
-    from mobius_formation.plotting.figures import MANY_AGENTS, fig_original_plane, fig_safety
+    from mobius_formation.plotting.figures import fig_original_plane, fig_safety
+    from mobius_formation.plotting.style import MANY_AGENTS
 
     base = load_scenario("paper-sync")
     n = 3 * MANY_AGENTS
@@ -300,7 +297,7 @@ def test_swarm_figures_draw_collections_and_a_colour_bar():
 
 
 def test_decimate_keeps_every_pixel_columns_extremes_and_ends():
-    from mobius_formation.plotting.figures import decimate
+    from mobius_formation.plotting.derived import decimate
 
     rng = np.random.default_rng(3)
     T, bins = 50_001, 500
@@ -340,7 +337,7 @@ def test_plot_of_one_figure_says_one_file_and_shows_progress(res, tmp_path):
 
 
 def test_robust_limits_clip_a_spike_and_mark_it():
-    from mobius_formation.plotting.figures import robust_limits
+    from mobius_formation.plotting.derived import robust_limits
 
     t = np.linspace(0.0, 100.0, 1001)
     Y = np.column_stack([0.3 * np.sin(t), 0.2 * np.cos(t)])
@@ -371,7 +368,7 @@ def test_omega_panel_is_scaled_by_steady_values_with_spike_marked():
 def test_twelve_agents_get_a_colour_bar_not_a_wrapped_legend():
     from mobius_formation.model.graphs import ring
     from mobius_formation.model.problem import Problem, random_feasible_state
-    from mobius_formation.plotting.figures import COLORBAR_AGENTS, agent_colors
+    from mobius_formation.plotting.style import COLORBAR_AGENTS, agent_colors
 
     base = load_scenario("paper-sync")
     n = 12
@@ -394,7 +391,8 @@ def test_twelve_agents_get_a_colour_bar_not_a_wrapped_legend():
 
 
 def test_keep_out_disc_is_called_so_and_its_band_is_in_view():
-    from mobius_formation.plotting.figures import _physical_view, fig_original_plane
+    from mobius_formation.plotting.figures import fig_original_plane
+    from mobius_formation.plotting.layout import _physical_view
 
     pr = load_scenario("examples/keep-out-disc.toml").replace(t_final=5.0, samples=51)
     r = simulate(pr, progress=False)

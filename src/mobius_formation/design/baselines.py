@@ -1005,7 +1005,7 @@ def fig_compare(comp: Comparison):
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle
 
-    from mobius_formation.plotting.figures import agent_color, style
+    from mobius_formation.plotting.style import agent_color, style
 
     geom = comp.problem.geometry
     n_m = len(comp.runs)

@@ -2,56 +2,62 @@
 sweeps).  May import: ``model``, ``config``, ``analysis``, ``results``, ``sim``.
 """
 
-from mobius_formation.plotting.figures import (  # noqa: F401
-    COLORBAR_AGENTS,
-    FIGURES,
-    PALETTE,
+from mobius_formation.plotting.derived import (
     PIXEL_BINS,
-    STYLE,
-    agent_color,
-    agent_colors,
-    agent_label,
+    RASTER_POINTS,
     barrier_margin,
     decimate,
     error_actual_plane_abs,
     fence_clearance,
-    fig_mobius_mapping,
+    margin_from_D_ratio,
+    robust_limits,
+    step_margin,
+)
+from mobius_formation.plotting.figures import (
     fig_original_plane,
     fig_overview,
     fig_safety,
     fig_speeds,
     fig_transformed_plane,
-    margin_from_D_ratio,
     plot_result,
-    robust_limits,
+)
+from mobius_formation.plotting.mobius import (
+    fig_mobius_mapping,
+)
+from mobius_formation.plotting.save import (
     save_figure,
-    step_margin,
+)
+from mobius_formation.plotting.style import (
+    COLORBAR_AGENTS,
+    MANY_AGENTS,
+    agent_color,
+    agent_colors,
+    agent_label,
     style,
 )
 
 __all__ = [
-    "PALETTE",
-    "FIGURES",
-    "STYLE",
     "style",
     "agent_color",
+    "COLORBAR_AGENTS",
     "agent_colors",
     "agent_label",
-    "robust_limits",
-    "COLORBAR_AGENTS",
+    "MANY_AGENTS",
+    "margin_from_D_ratio",
     "barrier_margin",
     "step_margin",
-    "margin_from_D_ratio",
     "fence_clearance",
     "error_actual_plane_abs",
+    "PIXEL_BINS",
+    "RASTER_POINTS",
+    "decimate",
+    "robust_limits",
+    "fig_mobius_mapping",
+    "save_figure",
     "fig_original_plane",
     "fig_transformed_plane",
     "fig_speeds",
     "fig_safety",
-    "fig_mobius_mapping",
     "fig_overview",
     "plot_result",
-    "save_figure",
-    "decimate",
-    "PIXEL_BINS",
 ]

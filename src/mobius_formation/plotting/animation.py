@@ -25,16 +25,13 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from mobius_formation._progress import progress_bar
-from mobius_formation.plotting.figures import (
-    MANY_AGENTS,
+from mobius_formation.plotting.layout import (
     _circle_handles,
     _physical_circles,
     _physical_view,
     _transformed_circles,
-    agent_color,
-    agent_label,
-    style,
 )
+from mobius_formation.plotting.style import MANY_AGENTS, agent_color, agent_label, style
 
 if TYPE_CHECKING:  # pragma: no cover
     from mobius_formation.sim.simulate import SimulationResult

@@ -38,89 +38,71 @@ labelled ``"agent k"``, so tests (and users) can find the plotted data.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
-from contextlib import contextmanager
+from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import matplotlib as mpl
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle, Patch
 
 from mobius_formation._progress import progress_bar
+from mobius_formation.plotting.derived import (
+    RASTER_POINTS,
+    barrier_margin,
+    error_actual_plane_abs,
+    fence_clearance,
+    margin_from_D_ratio,
+    step_margin,
+)
+from mobius_formation.plotting.layout import (
+    _agent_legend,
+    _agent_lines,
+    _circle_handles,
+    _clip_to_robust,
+    _final_window,
+    _fit_view,
+    _marker_handles,
+    _new_figure,
+    _physical_circles,
+    _physical_view,
+    _scaled_axis,
+    _sci,
+    _series,
+    _time_axis,
+    _title,
+    _transformed_circles,
+)
+from mobius_formation.plotting.mobius import fig_mobius_mapping
+from mobius_formation.plotting.save import save_figure
+from mobius_formation.plotting.style import (
+    _BAND_ALPHA,
+    _BAND_COLOR,
+    _C_COLOR,
+    _C_LS,
+    _CP_COLOR,
+    MANY_AGENTS,
+    _agent_colors,
+    _agent_ls,
+    agent_colors,
+    agent_label,
+    style,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
-    from mobius_formation.model.geometry import Geometry
     from mobius_formation.sim.simulate import SimulationResult
 
 __all__ = [
-    "PALETTE",
-    "FIGURES",
-    "STYLE",
-    "style",
-    "agent_color",
-    "agent_colors",
-    "agent_label",
-    "robust_limits",
-    "COLORBAR_AGENTS",
-    "barrier_margin",
-    "step_margin",
-    "margin_from_D_ratio",
-    "fence_clearance",
-    "error_actual_plane_abs",
     "fig_original_plane",
     "fig_transformed_plane",
     "fig_speeds",
     "fig_safety",
-    "fig_mobius_mapping",
     "fig_overview",
     "plot_result",
-    "save_figure",
-    "decimate",
-    "PIXEL_BINS",
 ]
 
-#: Okabe & Ito's colour-blind-safe palette for the agents (yellow last: weak on white;
-#: black is kept for the geofence and the barriers).  Beyond 7 agents the line style changes.
-PALETTE: tuple[str, ...] = (
-    "#0072B2",
-    "#E69F00",
-    "#009E73",
-    "#CC79A7",
-    "#56B4E9",
-    "#D55E00",
-    "#F0E442",
-)
-_LINESTYLES = ("-", "--", "-.", ":")
-
-#: One consistent look for every figure (applied with :func:`style`).
-STYLE: dict[str, Any] = {
-    "font.size": 10,
-    "axes.titlesize": 10.5,
-    "axes.labelsize": 10,
-    "legend.fontsize": 9,
-    "xtick.labelsize": 9,
-    "ytick.labelsize": 9,
-    "axes.grid": True,
-    "grid.alpha": 0.3,
-    "grid.linewidth": 0.6,
-    "axes.spines.top": False,
-    "axes.spines.right": False,
-    "lines.linewidth": 1.4,
-    "mathtext.fontset": "dejavusans",
-    "figure.dpi": 100,
-    "savefig.dpi": 150,
-    # constrained layout already fits the figure; "tight" would draw every figure twice
-    "savefig.bbox": "standard",
-    "pdf.fonttype": 3,
-    "axes.formatter.limits": (-3, 4),
-    # plain tick labels: mathtext ones were parsed one by one (half of the save time)
-    "axes.formatter.use_mathtext": False,
-}
 
 #: Names of the figures :func:`plot_result` makes by default, in order.
 FIGURES: tuple[str, ...] = (
@@ -131,381 +113,6 @@ FIGURES: tuple[str, ...] = (
     "fig_mobius_mapping",
     "fig_overview",
 )
-
-_C_COLOR = "0.35"  # the orbit C and f(C): grey, dashed
-_CP_COLOR = "black"  # the geofence C', f(C') and the barriers: black
-_C_LS = (0, (5, 3))
-
-
-@contextmanager
-def style():
-    """Context manager applying :data:`STYLE` (matplotlib ``rc_context``)."""
-    with mpl.rc_context(STYLE):
-        yield
-
-
-def agent_color(k: int) -> str:
-    """Colour of agent ``k`` (0-based) for up to :data:`COLORBAR_AGENTS` agents; cycles
-    through :data:`PALETTE` (then the line style changes)."""
-    return PALETTE[k % len(PALETTE)]
-
-
-#: Above this many agents, agents are coloured along a colour map with a colour bar
-#: ("agent" index) instead of one legend entry each (a 12-entry legend wrapped among the
-#: circle entries).
-COLORBAR_AGENTS = 10
-_AGENT_CMAP = "viridis"
-
-
-def _agent_cmap():
-    return mpl.colors.LinearSegmentedColormap.from_list(
-        "agents", mpl.colormaps[_AGENT_CMAP](np.linspace(0.0, 0.88, 256))
-    )
-
-
-def agent_colors(n: int) -> list:
-    """Colours of agents ``0..n-1``: :func:`agent_color` up to :data:`COLORBAR_AGENTS`
-    agents, else evenly along a colour map (shown as a colour bar)."""
-    if n <= COLORBAR_AGENTS:
-        return [agent_color(k) for k in range(n)]
-    cmap = _agent_cmap()
-    return [cmap(x) for x in np.linspace(0.0, 1.0, n)]
-
-
-def _agent_ls(k: int, n: int = 0) -> str:
-    if n > COLORBAR_AGENTS:
-        return "-"
-    return _LINESTYLES[(k // len(PALETTE)) % len(_LINESTYLES)]
-
-
-def agent_label(k: int) -> str:
-    """Legend label of agent ``k``: 0-based, as in trajectory.csv, summary.json and messages."""
-    return f"agent {k}"
-
-
-# ---------------------------------------------------------------------------- derived data
-def margin_from_D_ratio(d: np.ndarray) -> np.ndarray:
-    """``1 - |E|/delta_T`` from ``D/delta_T^2 = 1 - |E|^2/delta_T^2``, without cancellation.
-
-    ``1 - sqrt(1 - d) = d / (1 + sqrt(1 - d))``.
-    """
-    d = np.asarray(d, dtype=float)
-    return d / (1.0 + np.sqrt(np.clip(1.0 - d, 0.0, None)))
-
-
-def barrier_margin(res: SimulationResult) -> np.ndarray:
-    """Barrier margin ``1 - |E_k|/delta_T`` at the samples, shape (T, N), dimensionless.
-
-    ``|E_k| < delta_T`` (Theorem 1(c)) is the safety claim; this is its distance to 0.
-    Uses ``res.barrier_gap`` when the result has it (the engine's value, which keeps its
-    relative precision far below 1e-16), else ``1 - E_abs / delta_T``.
-    """
-    gap = getattr(res, "barrier_gap", None)
-    if gap is not None:
-        return np.asarray(gap, dtype=float)
-    return 1.0 - np.asarray(res.E_abs) / res.problem.geometry.delta_T
-
-
-def step_margin(res: SimulationResult) -> np.ndarray | None:
-    """``min_k (1 - |E_k|/delta_T)`` at every accepted integrator step, shape (S,), or ``None``.
-
-    From ``res.step_log_D_ratio`` when present (exact below 1e-308), else
-    ``res.step_min_D_ratio``, through :func:`margin_from_D_ratio`.
-    """
-    if res.step_t is None:
-        return None
-    logd = getattr(res, "step_log_D_ratio", None)
-    d = np.exp(np.asarray(logd, dtype=float)) if logd is not None else res.step_min_D_ratio
-    return margin_from_D_ratio(d)
-
-
-def fence_clearance(res: SimulationResult) -> np.ndarray:
-    """Distance [m] from each agent to the geofence ``C'``, shape (T, N); positive = safe."""
-    return res.problem.geometry.fence_clearance(np.asarray(res.x) + 1j * np.asarray(res.y))
-
-
-def error_actual_plane_abs(res: SimulationResult) -> np.ndarray:
-    """``|e_k|(t)`` [m], shape (T, N) (``error_actual_plane`` in the physical frame)."""
-    from mobius_formation.results import error_actual_plane
-
-    return np.abs(error_actual_plane(res))
-
-
-# ---------------------------------------------------------------------------- helpers
-def _new_figure(w: float, h: float) -> Figure:
-    fig = Figure(figsize=(w, h), layout="constrained")
-    return fig
-
-
-def _title(res: SimulationResult, what: str) -> str:
-    pr = res.problem
-    g = pr.geometry
-    alpha = (
-        "identity map"
-        if g.concentric
-        else (rf"$\alpha_{{{'s' if g.root == 'small' else chr(0x2113)}}} = {g.alpha:.4g}$")
-    )
-    head = (
-        f"{pr.name}: {what} — {pr.pattern}, N = {pr.n}, {alpha}, "
-        rf"$\delta_T = {g.delta_T:.4g}$"
-    )
-    if res.status != "success":
-        head += f"\n{_status_note(res)}"
-    return head
-
-
-def _status_note(res: SimulationResult) -> str:
-    t_end = float(res.t[-1]) if np.size(res.t) else 0.0
-    if res.status == "barrier_resolution_lost":
-        return (
-            f"run stopped at t = {t_end:.4g} s of {res.problem.t_final:g} s: barrier margin "
-            f"below the resolution floor (agent {res.stop_agent or 0}); the barrier "
-            "was never crossed"
-        )
-    return f"run stopped at t = {t_end:.4g} s of {res.problem.t_final:g} s: {res.status}"
-
-
-def _circle(ax: Axes, center: complex, radius: float, **kw) -> Circle:
-    c = Circle((center.real, center.imag), radius, fill=False, **kw)
-    ax.add_patch(c)
-    return c
-
-
-#: Above this many agents the figures draw all agents as one collection per panel (colours
-#: cycle) and the legend names no agents: a swarm's 1,000 legend entries and 4,000 artists
-#: per panel took minutes and collapsed the layout.
-MANY_AGENTS = 20
-
-
-def _agent_colors(n: int) -> list:
-    return agent_colors(n)
-
-
-#: Time series are decimated to this many bins along the time axis (at least the pixel width
-#: of any time panel at 200 dpi): per bin and agent the first, last, smallest and largest
-#: sample are kept (the M4 rule), so the drawn line is the same at the pixel grid, spikes
-#: included, while 15,000-sample runs draw ~4 points per pixel column instead of ~15.
-PIXEL_BINS = 1500
-
-#: A collection or line with more points than this (after decimation) is rasterised in vector
-#: formats (PDF): the file stays small and fast to open; axes, text and circles stay vector.
-RASTER_POINTS = 50_000
-
-
-def decimate(t: np.ndarray, Y: np.ndarray, bins: int = PIXEL_BINS) -> list[np.ndarray]:
-    """Per-agent sample indices that keep a time series' shape at ``bins`` pixel columns.
-
-    Parameters
-    ----------
-    t : ndarray (T,)
-        Increasing sample times.
-    Y : ndarray (T,) or (T, N)
-    bins : int
-        Number of equal-width time bins.
-
-    Returns
-    -------
-    list of ndarray
-        For each column of ``Y``, increasing indices into ``t``: the first and last sample of
-        every bin, the samples equal to the bin's minimum and maximum (NaN ignored) and every
-        NaN sample (a gap stays a gap).  All indices when ``T <= 4 bins``.
-    """
-    t = np.asarray(t, dtype=float)
-    Y2 = np.asarray(Y, dtype=float).reshape(t.size, -1)
-    T, n = Y2.shape
-    if T <= 4 * bins or not (t[-1] > t[0]):
-        return [np.arange(T)] * n
-    b = np.minimum(((t - t[0]) / (t[-1] - t[0]) * bins).astype(np.int64), bins - 1)
-    starts = np.flatnonzero(np.r_[True, np.diff(b) != 0])
-    ends = np.r_[starts[1:] - 1, T - 1]
-    with np.errstate(invalid="ignore"):
-        lo = np.fmin.reduceat(Y2, starts, axis=0)[b[starts].searchsorted(b)]
-        hi = np.fmax.reduceat(Y2, starts, axis=0)[b[starts].searchsorted(b)]
-        keep = (Y2 == lo) | (Y2 == hi) | np.isnan(Y2)
-    keep[starts] = True
-    keep[ends] = True
-    return [np.flatnonzero(keep[:, k]) for k in range(n)]
-
-
-def _agent_lines(ax: Axes, t: np.ndarray, Y: np.ndarray, **kw) -> list[Any]:
-    t = np.asarray(t)
-    Y = np.asarray(Y)
-    keep = decimate(t, Y)
-    if Y.shape[1] > MANY_AGENTS:
-        segs = [np.column_stack([t[i], Y[i, k]]) for k, i in enumerate(keep)]
-        lc = LineCollection(
-            segs,
-            colors=_agent_colors(Y.shape[1]),
-            linewidths=kw.get("lw", 0.8),
-            alpha=0.6,
-            gid="agents",
-            rasterized=sum(i.size for i in keep) > RASTER_POINTS,
-        )
-        ax.add_collection(lc)
-        ax.autoscale_view()
-        return [lc]
-    lines = []
-    n = Y.shape[1]
-    cols = agent_colors(n)
-    for k in range(n):
-        i = keep[k]
-        (ln,) = ax.plot(
-            t[i], Y[i, k], color=cols[k], ls=_agent_ls(k, n), label=agent_label(k), **kw
-        )
-        lines.append(ln)
-    return lines
-
-
-def robust_limits(
-    t: np.ndarray, Y: np.ndarray, transient: float = 0.05, pct: tuple = (1.0, 99.0)
-) -> tuple[float, float] | None:
-    """y limits from the ``pct`` percentiles of ``Y`` after the first ``transient`` fraction
-    of the run (padded by 15 % of their span; widened to take in every sample less than one
-    span beyond), or ``None`` when every sample fits anyway.
-
-    The controls ``u``, ``omega`` (and ``nu``, ``Omega``) start with a spike at ``t = 0``
-    (e.g. +-13 rad/s in paper-sync) that would flatten the steady values to a line.
-    """
-    t, Y = np.asarray(t, dtype=float), np.asarray(Y, dtype=float)
-    if t.size < 3:
-        return None
-    after = t >= t[0] + transient * (t[-1] - t[0])
-    vals = Y[after]
-    vals = vals[np.isfinite(vals)]
-    if vals.size < 2:
-        return None
-    lo, hi = np.percentile(vals, pct)
-    span = hi - lo
-    if not span > 0:
-        span = max(abs(hi), 1e-12)
-    lo, hi = lo - 0.15 * span, hi + 0.15 * span
-    # values less than one span beyond the percentiles are shown, not clipped: only spikes
-    # that would more than double the range are
-    allv = Y[np.isfinite(Y)]
-    near = allv[(allv >= lo - span) & (allv <= hi + span)]
-    hi = max(hi, float(near.max()) + 0.05 * span)
-    lo = min(lo, float(near.min()) - 0.05 * span)
-    if allv.min() >= lo and allv.max() <= hi:
-        return None
-    return float(lo), float(hi)
-
-
-def _clip_to_robust(ax: Axes, t: np.ndarray, Y: np.ndarray) -> str:
-    """Apply :func:`robust_limits` to ``ax``; mark each off-scale extreme with a triangle on
-    the axes' edge (gid ``"off_scale"``); return a note for the title ("" if nothing clipped)."""
-    lim = robust_limits(t, Y)
-    if lim is None:
-        return ""
-    lo, hi = lim
-    ax.set_ylim(lo, hi)
-    Y = np.asarray(Y, dtype=float)
-    notes = []
-    for sign, edge, mk in ((1, hi, "^"), (-1, lo, "v")):
-        j = np.nanargmax(sign * Y)
-        i, k = np.unravel_index(j, Y.shape)
-        v = Y[i, k] if Y.ndim == 2 else Y[i]
-        if sign * v <= sign * edge:
-            continue
-        ax.plot(
-            [t[i]],
-            [edge],
-            ls="none",
-            marker=mk,
-            color="black",
-            ms=7,
-            clip_on=False,
-            zorder=7,
-            gid="off_scale",
-        )
-        notes.append(f"{mk.replace('^', '▲').replace('v', '▼')} {v:+.3g} (t = {t[i]:.3g} s)")
-    return "\noff scale: " + ", ".join(notes) if notes else ""
-
-
-def _series(ax: Axes, t: np.ndarray, y: np.ndarray, **kw) -> Any:
-    """One decimated line (:func:`decimate`), e.g. ``V(t)`` or ``|q(t)|``."""
-    t, y = np.asarray(t), np.asarray(y)
-    i = decimate(t, y)[0]
-    return ax.plot(t[i], y[i], **kw)[0]
-
-
-def _time_axis(ax: Axes, res: SimulationResult, gid: str, ylabel: str, title: str) -> None:
-    ax.set_gid(gid)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title, loc="left")
-    if np.size(res.t):
-        ax.set_xlim(float(res.t[0]), float(res.t[-1]))
-
-
-def _scaled_axis(ax: Axes, data: np.ndarray, label: str, unit: str) -> None:
-    """Tick labels in units of ``10^e`` (stated in the y label), data left unscaled."""
-    amax = float(np.nanmax(np.abs(data))) if np.size(data) else 0.0
-    e = math.floor(math.log10(amax)) if amax > 0 and math.isfinite(amax) else 0
-    if -2 <= e <= 3:
-        ax.set_ylabel(rf"{label} [{unit}]")
-        return
-    scale = 10.0**e
-    ax.yaxis.set_major_formatter(mpl.ticker.FuncFormatter(lambda v, _: f"{v / scale:g}"))
-    ax.set_ylabel(rf"{label} [$10^{{{e}}}$ {unit}]")
-
-
-def _agent_legend(fig: Figure, n: int, extra: Sequence[Any] = ()) -> None:
-    """Figure legend below the panels: one entry per agent, then the other artists; for more
-    than :data:`COLORBAR_AGENTS` agents a colour bar of the agents (right) and a legend of the
-    other artists."""
-    extra = list(extra)
-    if n > COLORBAR_AGENTS:
-        norm = mpl.colors.BoundaryNorm(np.arange(n + 1) - 0.5, 256)
-        sm = mpl.cm.ScalarMappable(norm=norm, cmap=_agent_cmap())
-        cb = fig.colorbar(sm, ax=fig.axes, location="right", shrink=0.85, aspect=30, pad=0.01)
-        cb.set_label(f"agent ({n} agents)")
-        cb.ax.set_gid("agent_colorbar")
-        cb.ax.yaxis.set_major_locator(mpl.ticker.MaxNLocator(integer=True, nbins=8))
-        cb.ax.minorticks_off()
-        if extra:
-            fig.legend(
-                handles=extra,
-                loc="outside lower center",
-                ncol=min(len(extra), 10),
-                frameon=False,
-            )
-        return
-    agents: list[Any] = [
-        Line2D([], [], color=agent_color(k), ls=_agent_ls(k, n), lw=2, label=agent_label(k))
-        for k in range(n)
-    ]
-    if n + len(extra) <= 8 or not extra:
-        fig.legend(
-            handles=agents + extra,
-            loc="outside lower center",
-            ncol=min(n + len(extra), 10),
-            frameon=False,
-        )
-        return
-    # Two rows (agents; the rest), filled column-major with invisible padding.
-    ncol = max(min(n, 10), len(extra))
-    blank = Line2D([], [], ls="none", label=" ")
-    rows = [agents[:ncol] + [blank] * (ncol - min(n, ncol)), extra + [blank] * (ncol - len(extra))]
-    for i in range(ncol, n, ncol):
-        rows.insert(-1, agents[i : i + ncol] + [blank] * (ncol - len(agents[i : i + ncol])))
-    handles = [rows[r][c] for c in range(ncol) for r in range(len(rows))]
-    fig.legend(handles=handles, loc="outside lower center", ncol=ncol, frameon=False)
-
-
-def _marker_handles() -> list[Line2D]:
-    return [
-        Line2D([], [], ls="none", marker="o", mfc="white", mec="0.3", ms=7, label="start"),
-        Line2D([], [], ls="none", marker="s", color="0.3", ms=6, label="end"),
-    ]
-
-
-def _final_window(res: SimulationResult) -> int:
-    """Index where the last steady period ``2 pi |sigma| / s_d`` of the run begins."""
-    g = res.problem
-    period = 2 * np.pi * abs(g.geometry.sigma) / g.gains.s_d
-    t = np.asarray(res.t)
-    if t.size < 2 or t[-1] - t[0] <= 1.5 * period:
-        return t.size  # too short: no highlighted segment
-    return int(np.searchsorted(t, t[-1] - period))
 
 
 def _trajectories(ax: Axes, X: np.ndarray, Y: np.ndarray, gid: str, i_final: int) -> None:
@@ -590,115 +197,6 @@ def _trajectories(ax: Axes, X: np.ndarray, Y: np.ndarray, gid: str, i_final: int
             gid=f"end {k}",
         )
     ax.set_aspect("equal", adjustable="box")
-
-
-_BAND_COLOR = "0.45"
-_BAND_ALPHA = 0.13
-
-
-def _band_handle() -> Patch:
-    return Patch(
-        color=_BAND_COLOR,
-        alpha=2 * _BAND_ALPHA,
-        lw=0,
-        label=r"band allowed by $|\mathcal{E}_k| < \delta_T$",
-    )
-
-
-def _circle_handles(transformed: bool | None, keep_out: bool = False) -> list[Any]:
-    """Legend entries of the two circles and the band; ``keep_out``: ``C'`` is a keep-out
-    disc (the permitted region lies outside it), not a geofence."""
-    what = "keep-out disc" if keep_out else "geofence"
-    if transformed is None:
-        c = r"$\mathcal{C}$, $f(\mathcal{C})$"
-        cp = what + r" $\mathcal{C}'$, $f(\mathcal{C}')$"
-    elif transformed:
-        c, cp = r"$f(\mathcal{C})$", r"$f(\mathcal{C}')$"
-    else:
-        c, cp = r"orbit $\mathcal{C}$", what + r" $\mathcal{C}'$"
-    return [
-        Line2D([], [], color=_C_COLOR, ls=_C_LS, label=c),
-        Line2D([], [], color=_CP_COLOR, lw=2, label=cp),
-        _band_handle(),
-    ]
-
-
-def _physical_circles(
-    ax: Axes, geom: Geometry, view: tuple[float, float, float, float], npix: int = 400
-) -> list[Any]:
-    """``C``, ``C'`` and the band ``rho_bounds`` pulled back to the physical plane
-    (shaded by pixel: ``lo < |f(z(p))| < hi``)."""
-    _circle(
-        ax, geom.fence_center, geom.fence_radius, color=_CP_COLOR, lw=2.0, zorder=3, gid="fence"
-    )
-    _circle(
-        ax,
-        geom.orbit_center,
-        geom.orbit_radius,
-        color=_C_COLOR,
-        lw=1.3,
-        ls=_C_LS,
-        zorder=3,
-        gid="orbit",
-    )
-    lo, hi = geom.rho_bounds()
-    gx = np.linspace(view[0], view[1], npix)
-    gy = np.linspace(view[2], view[3], npix)
-    P = gx[None, :] + 1j * gy[:, None]
-    with np.errstate(all="ignore"):
-        w = np.abs(geom.f(geom.to_normalised(P)))
-    band = (w > lo) & (w < hi) & (geom.fence_clearance(P) > 0)
-    rgba = np.zeros(band.shape + (4,))
-    rgba[band] = mpl.colors.to_rgba(_BAND_COLOR, _BAND_ALPHA)
-    ax.imshow(rgba, extent=view, origin="lower", interpolation="bilinear", zorder=0, aspect="auto")
-    return _circle_handles(False, geom.nesting != "geofence")
-
-
-def _transformed_circles(ax: Axes, geom: Geometry) -> list[Any]:
-    _circle(ax, 0j, geom.image_fence_radius, color=_CP_COLOR, lw=2.0, zorder=3, gid="f(fence)")
-    _circle(
-        ax, 0j, geom.image_orbit_radius, color=_C_COLOR, lw=1.3, ls=_C_LS, zorder=3, gid="f(orbit)"
-    )
-    lo, hi = geom.rho_bounds()
-    _annulus(ax, 0j, lo, hi, color=_BAND_COLOR, alpha=_BAND_ALPHA)
-    return _circle_handles(True)
-
-
-def _physical_view(res: SimulationResult, pad: float = 0.06) -> tuple[float, float, float, float]:
-    geom = res.problem.geometry
-    if geom.permitted_side_physical == "inside":
-        c, r = geom.fence_center, geom.fence_radius
-    else:
-        c, r = geom.orbit_center, 1.2 * geom.orbit_radius
-    X, Y = np.asarray(res.x), np.asarray(res.y)
-    pts = [X.ravel(), Y.ravel()]
-    if not geom.band_contains_infinity_image:
-        # the band |E| < delta_T pulled back (for a keep-out disc it reaches beyond the orbit)
-        w = np.exp(1j * np.linspace(0.0, 2 * np.pi, 181))
-        with np.errstate(all="ignore"):
-            band = geom.to_physical(
-                geom.f_inv(np.concatenate([r_ * w for r_ in geom.rho_bounds()]))
-            )
-        band = band[np.isfinite(band)]
-        pts = [np.concatenate([pts[0], band.real]), np.concatenate([pts[1], band.imag])]
-    lo_x = min(c.real - r, float(np.nanmin(pts[0])))
-    hi_x = max(c.real + r, float(np.nanmax(pts[0])))
-    lo_y = min(c.imag - r, float(np.nanmin(pts[1])))
-    hi_y = max(c.imag + r, float(np.nanmax(pts[1])))
-    px, py = pad * (hi_x - lo_x), pad * (hi_y - lo_y)
-    return lo_x - px, hi_x + px, lo_y - py, hi_y + py
-
-
-def _fit_view(
-    ax: Axes, center: complex, radius: float, X: np.ndarray, Y: np.ndarray, pad: float = 0.06
-) -> None:
-    lo_x = min(center.real - radius, float(np.nanmin(X)))
-    hi_x = max(center.real + radius, float(np.nanmax(X)))
-    lo_y = min(center.imag - radius, float(np.nanmin(Y)))
-    hi_y = max(center.imag + radius, float(np.nanmax(Y)))
-    px, py = pad * (hi_x - lo_x), pad * (hi_y - lo_y)
-    ax.set_xlim(lo_x - px, hi_x + px)
-    ax.set_ylim(lo_y - py, hi_y + py)
 
 
 # ---------------------------------------------------------------------------- figures
@@ -812,14 +310,6 @@ def fig_transformed_plane(res: SimulationResult) -> Figure:
         _agent_legend(fig, res.problem.n, circ + _marker_handles())
         fig.suptitle(_title(res, "transformed plane"))
     return fig
-
-
-def _annulus(ax: Axes, center: complex, r_in: float, r_out: float, **kw) -> None:
-    th = np.linspace(0, 2 * np.pi, 361)
-    outer = center + r_out * np.exp(1j * th)
-    inner = center + r_in * np.exp(-1j * th)
-    pts = np.concatenate([outer, inner])
-    ax.fill(pts.real, pts.imag, lw=0, zorder=0, **kw)
 
 
 def fig_speeds(res: SimulationResult) -> Figure:
@@ -1020,254 +510,6 @@ def fig_safety(res: SimulationResult) -> Figure:
     return fig
 
 
-def _sci(x: float) -> str:
-    if x == 0 or not math.isfinite(x):
-        return f"{x:g}"
-    e = math.floor(math.log10(abs(x)))
-    if -3 <= e <= 3:
-        return f"{x:.3g}"
-    return rf"${x / 10**e:.2f}\times 10^{{{e}}}$"
-
-
-# ---------------------------------------------------------------------------- Möbius map
-_GRID_COLOR = "0.25"
-_REGION_STYLE = {
-    "inner": "#56B4E9",  # disc enclosed by the inner circle
-    "band": "#009E73",  # between the circles
-    "outer": "#BBBBBB",  # outside the outer circle
-    "cprime": "#E69F00",  # inside C' when C' is beside C
-}
-
-
-def _regions(geom: Geometry) -> list[tuple[int, str, str]]:
-    """``(code, label, colour)``, code = 1*[inside C] + 2*[inside C']."""
-    C, Cp = r"$\mathcal{C}$", r"$\mathcal{C}'$"
-    if geom.nesting == "geofence":
-        return [
-            (3, f"inside {C}", _REGION_STYLE["inner"]),
-            (2, f"between {C} and {Cp} (permitted)", _REGION_STYLE["band"]),
-            (0, f"outside {Cp} (forbidden)", _REGION_STYLE["outer"]),
-        ]
-    if geom.nesting == "keep_out_inside":
-        return [
-            (3, f"inside {Cp} (forbidden)", _REGION_STYLE["inner"]),
-            (1, f"between {Cp} and {C} (permitted)", _REGION_STYLE["band"]),
-            (0, f"outside {C}", _REGION_STYLE["outer"]),
-        ]
-    return [
-        (1, f"inside {C}", _REGION_STYLE["inner"]),
-        (2, f"inside {Cp} (forbidden)", _REGION_STYLE["cprime"]),
-        (0, "outside both", _REGION_STYLE["outer"]),
-    ]
-
-
-def _classify(geom: Geometry, p: np.ndarray) -> np.ndarray:
-    in_c = np.abs(p - geom.orbit_center) < geom.orbit_radius
-    in_cp = np.abs(p - geom.fence_center) < geom.fence_radius
-    return in_c.astype(int) + 2 * in_cp.astype(int)
-
-
-def _region_image(
-    ax: Axes,
-    codes: np.ndarray,
-    extent: tuple[float, float, float, float],
-    regions: list[tuple[int, str, str]],
-) -> None:
-    rgba = np.ones(codes.shape + (4,))
-    for code, _, col in regions:
-        rgba[codes == code] = mpl.colors.to_rgba(col, 0.55)
-    ax.imshow(rgba, extent=extent, origin="lower", interpolation="nearest", zorder=0)
-
-
-def _grid_curves(geom: Geometry, R: float) -> list[np.ndarray]:
-    """A polar grid about the orbit centre (physical, complex): circles and rays."""
-    c, rd = geom.orbit_center, geom.orbit_radius
-    th = np.linspace(0, 2 * np.pi, 721)
-    curves = [c + rd * f * np.exp(1j * th) for f in (0.5, 1.5, 2.0, 2.5) if rd * f < R * 1.4]
-    rr = np.linspace(0, R * 1.5, 400)
-    curves += [c + rr * np.exp(1j * a) for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
-    return curves
-
-
-def _break_far(w: np.ndarray, lim: float) -> np.ndarray:
-    w = w.astype(complex).copy()
-    w[~np.isfinite(w) | (np.abs(w) > 4 * lim)] = np.nan
-    return w
-
-
-def fig_mobius_mapping(geometry: Geometry | SimulationResult, npix: int = 500) -> Figure:
-    """Paper Fig. ``fig_mobius_mapping``: the regions of the two circles under both roots.
-
-    Left: the physical plane with ``C``, ``C'`` and the three regions they bound (coloured),
-    a polar grid about the orbit centre, and the pole ``-1/alpha`` of each map (sent to
-    infinity).  Middle/right: the transformed plane (normalised frame) under ``alpha_s``
-    (preserves the interior-exterior relation) and ``alpha_l`` (reverses it): each pixel is
-    coloured by the region of its preimage ``f^{-1}(w)``, and the grid is drawn mapped;
-    ``f(C): |w| = |alpha|`` and ``f(C'): |w| = |(lambda + alpha)/mu|`` are concentric.
-
-    Parameters
-    ----------
-    geometry : Geometry or SimulationResult
-        The circles (a result's ``problem.geometry`` is used).
-    npix : int
-        Resolution of the region images (pixels per side).
-    """
-    from mobius_formation.model.geometry import Geometry as _G
-
-    geom = geometry if isinstance(geometry, _G) else geometry.problem.geometry
-    regions = _regions(geom)
-    if geom.concentric:
-        maps = [("identity", geom)]
-    else:
-        maps = [
-            (
-                r,
-                _G.from_circles(
-                    geom.orbit_center,
-                    geom.orbit_radius,
-                    geom.fence_center,
-                    geom.fence_radius,
-                    r,
-                    geom.direction,
-                ),
-            )
-            for r in ("small", "large")
-        ]
-    with style():
-        fig = _new_figure(4.4 * (1 + len(maps)), 5.6)
-        axs = fig.subplots(1, 1 + len(maps))
-        ax = axs[0]
-        ax.set_gid("z_plane")
-        # physical plane
-        pts = [
-            geom.orbit_center + geom.orbit_radius * np.exp(1j * np.linspace(0, 6.3, 64)),
-            geom.fence_center + geom.fence_radius * np.exp(1j * np.linspace(0, 6.3, 64)),
-        ]
-        pts += [np.atleast_1d(g.to_physical(g.pole)) for _, g in maps if g.pole is not None]
-        allp = np.concatenate(pts)
-        cen = 0.5 * (
-            complex(allp.real.min(), allp.imag.min()) + complex(allp.real.max(), allp.imag.max())
-        )
-        R = 1.12 * max(allp.real.max() - allp.real.min(), allp.imag.max() - allp.imag.min()) / 2
-        ext = (cen.real - R, cen.real + R, cen.imag - R, cen.imag + R)
-        gx = np.linspace(ext[0], ext[1], npix)
-        gy = np.linspace(ext[2], ext[3], npix)
-        P = gx[None, :] + 1j * gy[:, None]
-        _region_image(ax, _classify(geom, P), ext, regions)
-        curves = _grid_curves(geom, R)
-        for cv in curves:
-            ax.plot(cv.real, cv.imag, color=_GRID_COLOR, lw=0.5, alpha=0.6, zorder=1)
-        _circle(
-            ax, geom.orbit_center, geom.orbit_radius, color=_C_COLOR, lw=1.8, ls=_C_LS, zorder=3
-        )
-        _circle(ax, geom.fence_center, geom.fence_radius, color=_CP_COLOR, lw=2.0, zorder=3)
-        for (root, g), mk in zip(maps, ("X", "P"), strict=False):
-            if g.pole is None:
-                continue
-            pp = g.to_physical(g.pole)
-            sub = "s" if root == "small" else "\u2113"
-            ax.plot(
-                pp.real,
-                pp.imag,
-                ls="none",
-                marker=mk,
-                color="black",
-                ms=8,
-                zorder=5,
-                label=rf"pole $-1/\alpha_{sub}$ ↦ ∞",
-            )
-        ax.set_xlim(ext[0], ext[1])
-        ax.set_ylim(ext[2], ext[3])
-        ax.set_aspect("equal")
-        ax.set_xlabel(r"$x$ [m]")
-        ax.set_ylabel(r"$y$ [m]")
-        ax.set_title(r"original plane ($z$)", loc="left")
-        if not geom.concentric:
-            ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
-        for ax, (root, g) in zip(axs[1:], maps, strict=True):
-            ax.set_gid(f"w_plane_{root}")
-            W = max(g.image_fence_radius, g.image_orbit_radius, 1.0) * 1.3
-            wext = (-W, W, -W, W)
-            wx = np.linspace(-W, W, npix)
-            Wg = wx[None, :] + 1j * wx[:, None]
-            with np.errstate(all="ignore"):
-                pre = g.to_physical(g.f_inv(Wg))
-            _region_image(ax, _classify(geom, pre), wext, regions)
-            for cv in curves:
-                with np.errstate(all="ignore"):
-                    w = _break_far(g.f(g.to_normalised(cv)), W)
-                ax.plot(w.real, w.imag, color=_GRID_COLOR, lw=0.5, alpha=0.6, zorder=1)
-            _circle(ax, 0j, g.image_orbit_radius, color=_C_COLOR, lw=1.8, ls=_C_LS, zorder=3)
-            _circle(ax, 0j, g.image_fence_radius, color=_CP_COLOR, lw=2.0, zorder=3)
-            if not g.concentric:
-                ax.plot(
-                    1.0,
-                    0.0,
-                    ls="none",
-                    marker="*",
-                    color="black",
-                    ms=10,
-                    zorder=5,
-                    label=r"$f(\infty) = 1$",
-                )
-                ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
-            ax.set_xlim(-W, W)
-            ax.set_ylim(-W, W)
-            ax.set_aspect("equal")
-            ax.set_xlabel(r"$\mathrm{Re}\,w$")
-            ax.set_ylabel(r"$\mathrm{Im}\,w$")
-            if root == "identity":
-                ax.set_title("concentric circles: identity map", loc="left")
-            else:
-                sub = "s" if root == "small" else "\u2113"
-                kind = "preserved" if root == "small" else "reversed"
-                ax.set_title(
-                    rf"$w = f(z)$, $\alpha_{sub} = {g.alpha:.4g}$: "
-                    f"inside/outside {kind}",
-                    loc="left",
-                )
-                ax.text(
-                    0.98,
-                    0.02,
-                    rf"$|f(\mathcal{{C}})| = {g.image_orbit_radius:.4g}$"
-                    "\n"
-                    rf"$|f(\mathcal{{C}}')| = {g.image_fence_radius:.4g}$",
-                    transform=ax.transAxes,
-                    ha="right",
-                    va="bottom",
-                    fontsize=8.5,
-                    bbox={"boxstyle": "round", "fc": "white", "ec": "0.8", "alpha": 0.9},
-                )
-        handles = [Patch(color=col, alpha=0.55, label=lab) for _, lab, col in regions]
-        handles += [
-            Line2D(
-                [], [], color=_C_COLOR, lw=1.8, ls=_C_LS, label=r"$\mathcal{C}$, $f(\mathcal{C})$"
-            ),
-            Line2D(
-                [],
-                [],
-                color=_CP_COLOR,
-                lw=2,
-                label=r"$\mathcal{C}'$, "
-                r"$f(\mathcal{C}')$",
-            ),
-            Line2D(
-                [],
-                [],
-                color=_GRID_COLOR,
-                lw=0.8,
-                alpha=0.6,
-                label=r"polar grid about the centre of $\mathcal{C}$, and its images",
-            ),
-        ]
-        fig.legend(handles=handles, loc="outside lower center", ncol=3, frameon=False)
-        fig.suptitle(
-            rf"Möbius map of the circles: $\lambda = {geom.lam:.4g}$, "
-            rf"$\mu = {geom.mu:.4g}$ ({geom.nesting.replace('_', ' ')})"
-        )
-    return fig
-
-
 # ---------------------------------------------------------------------------- overview
 def fig_overview(res: SimulationResult) -> Figure:
     """Compact summary (README): both planes' trajectories, the barrier margin, ``|q|``.
@@ -1327,56 +569,6 @@ _MAKERS = {
     "fig_mobius_mapping": fig_mobius_mapping,
     "fig_overview": fig_overview,
 }
-
-
-def save_figure(
-    fig: Figure,
-    out_dir: str | Path,
-    name: str,
-    formats: Iterable[str] = ("png", "pdf"),
-    dpi: float | None = None,
-) -> list[Path]:
-    """Save ``fig`` as ``out_dir/name.<fmt>`` for each format (PNG raster, PDF vector)."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    formats = list(formats)
-    # PNG first: one Agg draw lays the figure out and renders it (savefig would add a
-    # layout-only draw first); the layout (figure fractions and points, the same at every
-    # dpi) is then kept for the other formats instead of being solved again for each
-    formats.sort(key=lambda f: f != "png")
-    for fmt in formats:
-        p = out / f"{name}.{fmt}"
-        with style():
-            if fmt == "png":
-                _save_png(fig, p, dpi)
-            else:
-                meta = {"Creator": "mobius-formation"}
-                if fmt == "pdf":
-                    meta["CreationDate"] = None
-                fig.savefig(p, format=fmt, dpi=dpi, metadata=meta)
-        fig.set_layout_engine(None)
-        paths.append(p)
-    return paths
-
-
-def _save_png(fig: Figure, path: Path, dpi: float | None) -> None:
-    """Render ``fig`` once with Agg at ``dpi`` (default ``savefig.dpi``) and write the PNG."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from PIL import Image, PngImagePlugin
-
-    d = float(dpi if dpi is not None else mpl.rcParams["savefig.dpi"])
-    old = fig.dpi
-    canvas = FigureCanvasAgg(fig)
-    try:
-        fig.set_dpi(d)
-        canvas.draw()
-        img = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba())
-    finally:
-        fig.set_dpi(old)
-    info = PngImagePlugin.PngInfo()
-    info.add_text("Software", "mobius-formation")
-    img.save(path, format="png", pnginfo=info, dpi=(d, d))
 
 
 def plot_result(
