@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from mobius_formation.model.control import ControlLaw
+from mobius_formation.model.control import ControlLaw, theorem1_law
 from mobius_formation.model.dynamics import barrier_term_gradient
 
 __all__ = [
@@ -140,10 +140,8 @@ class MixedTerms:
             np.log(np.maximum(D, 1e-300) / dT**2),
         )
         s_err = s - g.s_d
-        Q = g.delta_S**2 - s_err**2
+        Q, self.nu, self.Omega = theorem1_law(g, sig, self.B, s_err, tau)
         k_ = g.K / sig
-        self.nu = -Q * (g.kappa1 * self.B + g.kappa2 * s_err)
-        self.Omega = (g.s_d + g.kappa1 * self.B + k_ * tau) / sig
         w = s_err - g.kappa1 * self.B - k_ * tau
         self.__dict__.update(
             dict(

@@ -40,6 +40,7 @@ __all__ = [
     "TransformedTerms",
     "error_transformed_plane",
     "transformed_terms",
+    "theorem1_law",
     "velocity_control_transformed_plane",
     "curvature_control_transformed_plane",
     "controls_transformed_plane",
@@ -147,12 +148,32 @@ def transformed_terms(law: ControlLaw, rho, s, gamma, B=None) -> TransformedTerm
         B_usual = m / D
     B = B_usual if B is None else np.where(np.isfinite(B), B, B_usual)
     s_err = np.asarray(s) - g.s_d
-    P = g.delta_S**2 - s_err**2
     Lc = law.graph.laplacian_times(c)
     tau = c.real * Lc.imag - c.imag * Lc.real  # Im(conj(c) L c)
-    nu = -P * (g.kappa1 * B + g.kappa2 * s_err)
-    Omega = (g.s_d + g.kappa1 * B + (g.K / geom.sigma) * tau) / geom.sigma
+    P, nu, Omega = theorem1_law(g, geom.sigma, B, s_err, tau)
     return TransformedTerms(E, D, m, B, s_err, P, tau, c, Lc, nu, Omega)
+
+
+def theorem1_law(gains: Gains, sigma: float, B, s_err, tau):
+    """The laws of Theorem 1 from their three ingredients: the numpy reference, written once.
+
+    ``nu_k = -(delta_S^2 - s~_k^2)(kappa1 B_k + kappa2 s~_k)``
+    (``velocity_control_transformed_plane``) and
+    ``Omega_k = (s_d + kappa1 B_k + (K/sigma) tau_k) / sigma``
+    (``curvature_control_transformed_plane``), with ``B_k = m_k/D_k`` the barrier term (or its
+    value from the barrier chart), ``s~_k = s_k - s_d`` and ``tau_k = Im(conj(c_k) (L c)_k)``.
+    Every numpy caller (:func:`transformed_terms`, the barrier chart) goes through here; the
+    compiled twin is :func:`mobius_formation.model.compiled.model.transformed_law`.
+
+    Returns
+    -------
+    P, nu, Omega : ndarray
+        ``delta_S^2 - s~^2`` and the two laws, shapes of the inputs (normalised units).
+    """
+    P = gains.delta_S**2 - s_err**2
+    nu = -P * (gains.kappa1 * B + gains.kappa2 * s_err)
+    Omega = (gains.s_d + gains.kappa1 * B + (gains.K / sigma) * tau) / sigma
+    return P, nu, Omega
 
 
 def velocity_control_transformed_plane(law: ControlLaw, rho, s, gamma) -> np.ndarray:
