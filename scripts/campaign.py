@@ -7,7 +7,7 @@ written with ``to_toml``) that is run as a new user would::
 
 in a subprocess (``--method`` is passed on when given; ``auto`` is the CLI's default).  Per
 seed it records the exit code, the status in ``summary.json``, whether the results folder
-exists and loads (:func:`mobius_formation.results.data.load_results`), the wall time, the engine
+exists and loads (:func:`mobius_formation.results.load_results`), the wall time, the engine
 path (``engine.method`` and any hand-over), and whether the closest approach that
 ``summary.json`` reports is at least as close as every sample of ``trajectory.csv``
 (``min_D_ratio`` and ``min_fence_clearance_m`` not above the samples' minima,
@@ -291,7 +291,7 @@ def run_seed(
         Called as ``register(popen, True)`` when the run starts and ``register(popen, False)``
         when it has ended, so that a caller can stop the runs in progress.
     """
-    from mobius_formation.results.data import load_results
+    from mobius_formation.results import load_results
 
     tag = f"seed-{seed:06d}"
     for sub in ("scenarios", "runs", "logs"):
