@@ -1,6 +1,7 @@
 """Random-scenario campaign: seeded feasible scenarios run through the real CLI.
 
-Every seed becomes a scenario file (:func:`mobius_formation.design.random_scenarios.random_scenario`,
+Every seed becomes a scenario file
+(:func:`mobius_formation.design.random_scenarios.random_scenario`,
 written with ``to_toml``) that is run as a new user would::
 
     mobius-formation run OUT/scenarios/seed-000042.toml --out OUT/runs/seed-000042

@@ -25,8 +25,8 @@ CELLS = [
         "code",
         "%matplotlib inline\nimport math\n\nimport numpy as np\n\n"
         "from mobius_formation import Geometry, check_feasibility, load_scenario, simulate\n"
-        "from mobius_formation.plotting.mobius import fig_mobius_mapping
-        from mobius_formation.plotting.figures import fig_original_plane, \n"         "                                       fig_speeds, fig_transformed_plane",
+        "from mobius_formation.plotting import (fig_mobius_mapping, fig_original_plane,\n"
+        "                                       fig_speeds, fig_transformed_plane)",
     ),
     ("md", "## Example 1: the geometry"),
     (

@@ -30,7 +30,7 @@ from conftest import near_barrier_swarm  # noqa: E402
 from mobius_formation import Problem, load_scenario, simulate  # noqa: E402
 from mobius_formation.model.graphs import ring  # noqa: E402
 from mobius_formation.model.problem import random_feasible_state  # noqa: E402
-from mobius_formation.plotting.figures import plot_result
+from mobius_formation.plotting.figures import plot_result  # noqa: E402
 from mobius_formation.sim.engines.chart_numba import integrate_chart_numba  # noqa: E402
 from mobius_formation.sim.engines.multirate import integrate_multirate  # noqa: E402
 

@@ -83,7 +83,8 @@ def near_barrier_swarm(n=40, ef=0.99):
 
 
 def near_barrier_problem(t_final=60.0, samples=61):
-    """:func:`near_barrier_swarm` as a physical-frame :class:`~mobius_formation.model.problem.Problem`."""
+    """:func:`near_barrier_swarm` as a physical-frame
+    :class:`~mobius_formation.model.problem.Problem`."""
     from mobius_formation import load_scenario
     from mobius_formation.model.planes import normalised_to_physical_state, to_original
     from mobius_formation.model.problem import InitialState

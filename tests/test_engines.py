@@ -90,7 +90,8 @@ def test_engine_modules_load_only_when_asked_for():
     """Looking at the registry's names imports no engine; asking for one imports that one
     (``chart-numba`` does not bring the scipy reference engines nor ``scipy.integrate``)."""
     mods = _modules_after(
-        "import mobius_formation.sim.engines as e\nassert sorted(e.ENGINES) and 'radau' in e.ENGINES"
+        "import mobius_formation.sim.engines as e\n"
+        "assert sorted(e.ENGINES) and 'radau' in e.ENGINES"
     )
     engine_modules = {
         f"mobius_formation.sim.engines.{m}"

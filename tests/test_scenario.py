@@ -119,7 +119,8 @@ def test_example_files_are_valid_and_feasible():
     from pathlib import Path
 
     files = sorted((Path(__file__).parent.parent / "examples").glob("*.toml"))
-    # sweep files (a top-level ``scenario`` key, see mobius_formation.design.sweep) are not scenarios
+    # sweep files (a top-level ``scenario`` key, see mobius_formation.design.sweep) are not
+    # scenarios
     files = [f for f in files if "scenario" not in tomllib.loads(f.read_text())]
     assert len(files) >= 3
     for f in files:

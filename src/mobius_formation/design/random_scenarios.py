@@ -26,13 +26,15 @@ Frames (``frame`` in :func:`scenario_features`):
     Common centres (the identity map), a geofence or a keep-out disc.
 ``polygon``
     A polygonal arena (``fence_polygon``, sometimes a keep-out polygon, a robot radius and a
-    safety distance); ``C'`` is derived from it (:mod:`mobius_formation.config.arena`, needs shapely).
+    safety distance); ``C'`` is derived from it (:mod:`mobius_formation.config.arena`, needs
+    shapely).
 
 Gains are drawn in physical terms, then converted to the transformed plane of the frame:
 the orbit period ``2 pi |sigma| / s_d``, the speed band ``delta_S / s_d``, the barrier's time
 constant ``2 delta_T^2 / kappa1``, the speed gain ``kappa2`` and the phase rate
-``|K| lambda_max / sigma^2`` (see :func:`~mobius_formation.analysis.feasibility.gains_scaling`).  The
-horizon is a few orbit periods, clipped to ``t_final`` bounds.
+``|K| lambda_max / sigma^2`` (see
+:func:`~mobius_formation.analysis.feasibility.gains_scaling`).  The horizon is a few orbit
+periods, clipped to ``t_final`` bounds.
 """
 
 from __future__ import annotations

@@ -59,7 +59,8 @@ class StartSets:
     """Start poses: ``B`` sets of ``N`` robots.
 
     Either fixed physical poses (``x, y, theta`` arrays ``(B, N)``, e.g. measured), or random
-    feasible ones (``seeds``): drawn by :func:`~mobius_formation.model.problem.random_feasible_state`
+    feasible ones (``seeds``): drawn by
+    :func:`~mobius_formation.model.problem.random_feasible_state`
     for the geometry at hand (so they stay feasible when the orbit is tuned too).
     The loop's initial speed state is ``s_d`` (zero speed error) for every robot.
     """

@@ -236,7 +236,8 @@ class ControlLoop:
     def check_start(self, x, y, yaw) -> None:
         """Refuse to start on an infeasible measured initial state.
 
-        Runs :func:`mobius_formation.analysis.feasibility.check_feasibility` on the scenario with the
+        Runs :func:`mobius_formation.analysis.feasibility.check_feasibility` on the scenario with
+        the
         measured poses and the initial speed state, and checks the loop's own thresholds.
 
         Raises

@@ -7,7 +7,7 @@ on every geometry class:
 ===============================  ==========================================================
 here                             reference
 ===============================  ==========================================================
-:func:`mobius_derivative`,       :meth:`Geometry.f_prime <mobius_formation.model.geometry.Geometry>`,
+:func:`mobius_derivative`,       ``Geometry.f_prime``,
 :func:`mobius_map`,              ``Geometry.f``, ``Geometry.f_inv`` (``mobius_transformation``,
 :func:`mobius_inverse`           ``inverse_mobius_transformation``)
 :func:`barrier_terms`            ``control`` (``E_k``, ``D_k``, ``m_k``, ``B_k``)

@@ -7,7 +7,8 @@ The same algorithm as the reference :func:`mobius_formation.sim.engines.radau.in
 right-hand side and analytic Jacobian from :mod:`._kernels` (the formulas of
 :mod:`..compiled.model`), simplified Newton iterations with one real and one complex LU,
 scipy's Jacobian-reuse logic, error estimate, step-size controller and collocation dense
-output, and the per-step diagnostics of the engine contract (:mod:`mobius_formation.sim.engines.base`).
+output, and the per-step diagnostics of the engine contract
+(:mod:`mobius_formation.sim.engines.base`).
 
 For ``4N <= DENSE_MAX`` (``N <= 10``) the Newton matrices use the full Jacobian (dense LU, exactly
 scipy's method; results agree with the reference to rounding-level differences amplified by
