@@ -26,6 +26,9 @@ here                             reference
 :func:`chart_fence_clearance`
 :func:`lyapunov_V`               ``lyapunov.lyapunov_V``
 :func:`chart_switch`             ``engines.chart_radau`` (enter/leave hysteresis)
+:func:`speed_error`,             ``dynamics.margins_*``, ``chart.MixedTerms`` (``s~_k``,
+:func:`log_margin_ordinary`,     ``ln(D_k/delta_T^2)``: the closest-approach figures)
+:func:`log_margin_chart`
 ===============================  ==========================================================
 
 Parameters come as ``par`` (:mod:`.params`); per-agent terms of the mixed system live in the
@@ -233,6 +236,26 @@ def graph_terms(cr, ci, deg, sr, si):
 
 
 @njit(**_J)
+def speed_error(s, par):
+    """``s~_k = s_k - s_d``, the speed error of the speed barrier (``|s~_k| < delta_S``)."""
+    return s - par[P_S_D]
+
+
+@njit(**_J)
+def log_margin_ordinary(D, dT2):
+    """``ln(D_k / delta_T^2)`` of an ordinary agent from ``D_k`` (floored at ``1e-300``: an
+    ordinary agent's ``D_k`` carries the cancellation of ``delta_T^2 - |E_k|^2``)."""
+    return math.log(max(D, 1e-300) / dT2)
+
+
+@njit(**_J)
+def log_margin_chart(ell, eps, dT):
+    """``ln(D_k / delta_T^2)`` of a chart agent, ``D_k = eps (2 delta_T - eps)`` with
+    ``eps = e^ell = delta_T - |E_k|``: exact at any margin."""
+    return ell + math.log(2.0 * dT - eps) - 2.0 * math.log(dT)
+
+
+@njit(**_J)
 def transformed_law(B, s, tau, par):
     """Theorem 1 (``nu_k``, ``Omega_k``) from the barrier term ``B_k``, the speed ``s_k`` and
     ``tau_k``.  Returns ``(s~_k, delta_S^2 - s~_k^2, nu_k, Omega_k)``."""
@@ -240,7 +263,7 @@ def transformed_law(B, s, tau, par):
     s_d = par[P_S_D]
     dS = par[P_DELTA_S]
     k1 = par[P_KAPPA1]
-    se = s - s_d
+    se = speed_error(s, par)
     Q = dS * dS - se * se
     nu = -Q * (k1 * B + par[P_KAPPA2] * se)
     Om = (s_d + k1 * B + (par[P_K] / sig) * tau) / sig
@@ -509,7 +532,7 @@ def mixed_terms(y, o, k, mk, c, par, deg, sr, si, f, tm):
         tm[TM_BB, k] = b
         B = -c * a * P / b
         tm[TM_D_RATIO, k] = eps * b / dT2
-        tm[TM_LOG_D, k] = y[o] + math.log(b) - 2.0 * math.log(dT)
+        tm[TM_LOG_D, k] = log_margin_chart(y[o], eps, dT)
     else:
         rr = y[o]
         ri = y[o + 1]
@@ -521,7 +544,7 @@ def mixed_terms(y, o, k, mk, c, par, deg, sr, si, f, tm):
         tm[TM_D, k] = D
         tm[TM_M, k] = m
         tm[TM_D_RATIO, k] = D / dT2
-        tm[TM_LOG_D, k] = math.log(max(D, 1e-300) / dT2)
+        tm[TM_LOG_D, k] = log_margin_ordinary(D, dT2)
         if not (D > 0.0):
             ok = False
     tm[TM_B, k] = B
