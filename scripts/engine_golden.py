@@ -10,6 +10,14 @@ state difference; it exits non-zero when a counter differs or a state differs by
 wall times (best of ``--repeat``); ``--dir`` reads or writes another folder (e.g. goldens
 saved from another branch in the same environment).
 
+The closest-approach figures (``min_D_ratio``, ``max_speed_error_ratio``,
+``min_fence_clearance_m``: :data:`CLOSEST`) are compared like the other floats, unless
+``--closer-ok``: then a figure that moved in the *safe-reporting* direction only (margin or
+clearance lower, speed ratio higher: a change that finds more of the closest approach, e.g.
+between the steps) is listed apart as ``closer`` and does not fail the case; one that moved the
+other way still does, and the states and counters are checked exactly as without the option.
+Goldens saved before ``min_fence_clearance_m`` was recorded compare without it.
+
 The outputs depend on the numpy, scipy and numba builds, not only on this code: in a new
 environment even the scipy ``radau`` reference differs in its last digits (and its counters
 by a few).  Each file records the versions it was saved with, and ``--compare`` says when
@@ -62,7 +70,17 @@ COUNTERS = (
     "n_chart_switches",
     "n_out",
 )
-FLOATS = ("t_last", "min_D_ratio", "V_initial", "V_final", "max_speed_error_ratio")
+FLOATS = (
+    "t_last",
+    "min_D_ratio",
+    "V_initial",
+    "V_final",
+    "max_speed_error_ratio",
+    "min_fence_clearance_m",
+)
+#: The closest-approach figures and the sign of their safe-reporting direction (-1: lower is
+#: closer, +1: higher is closer); see the module docstring's ``--closer-ok``.
+CLOSEST = {"min_D_ratio": -1, "max_speed_error_ratio": +1, "min_fence_clearance_m": -1}
 
 
 def _versions() -> str:
@@ -111,6 +129,7 @@ def run_case(engine: str, scenario: str, plane: str) -> tuple[dict, float]:
         "V_initial": run.V_initial,
         "V_final": run.V_final,
         "max_speed_error_ratio": run.max_speed_error_ratio,
+        "min_fence_clearance_m": run.min_fence_clearance_m,
         "versions": np.array(_versions()),
     }
     if run.y_last is not None:
@@ -133,10 +152,13 @@ def _state_diff(a, b) -> float:
     return float(np.max(np.abs(a - b) / scale))
 
 
-def compare(rec: dict, gold) -> tuple[list[str], float]:
+def compare(rec: dict, gold, closer_ok: bool = False) -> tuple[list[str], float, list[str]]:
     """Counter differences (text, with the largest difference per float field when it exceeds
-    1e-12) and the largest relative difference of the sampled and final states."""
+    1e-12), the largest relative difference of the sampled and final states, and (with
+    ``closer_ok``) the closest-approach figures that moved in the safe-reporting direction
+    only (:data:`CLOSEST`; text, kept out of the first two)."""
     diffs = []
+    closer = []
     if str(rec["status"]) != str(gold["status"]):
         diffs.append(f"status {gold['status']} -> {rec['status']}")
     for c in COUNTERS:
@@ -150,15 +172,20 @@ def compare(rec: dict, gold) -> tuple[list[str], float]:
             if key != "ys" and d > 1e-12:
                 diffs.append(f"{key} {d:.1e}")
     for key in FLOATS:
+        if key not in gold.files:  # saved before the figure was recorded
+            continue
         a, b = float(gold[key]), float(rec[key])
         if np.isfinite(a) or np.isfinite(b):
             d = abs(a - b) / max(1.0, abs(a))
-            if key == "min_D_ratio":
+            if key in ("min_D_ratio", "min_fence_clearance_m"):
                 d = abs(a - b) / max(abs(a), 1e-300)
+            if closer_ok and key in CLOSEST and d > 1e-12 and CLOSEST[key] * (b - a) > 0:
+                closer.append(f"{key} {a:.9g} -> {b:.9g} ({d:.1e})")
+                continue
             dmax = max(dmax, d)
             if d > 1e-12:
                 diffs.append(f"{key} {d:.1e}")
-    return diffs, dmax
+    return diffs, dmax, closer
 
 
 def main(argv=None) -> int:
@@ -173,6 +200,12 @@ def main(argv=None) -> int:
     ap.add_argument("--time", action="store_true", help="print wall times")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--dir", type=Path, default=GOLDEN, help="folder of the golden files")
+    ap.add_argument(
+        "--closer-ok",
+        action="store_true",
+        help="closest-approach figures that moved in the safe direction only are reported "
+        "as 'closer', not failures (states and counters still checked exactly)",
+    )
     args = ap.parse_args(argv)
     engines = args.engines or _engines()
     folder = args.dir
@@ -184,6 +217,7 @@ def main(argv=None) -> int:
     print(f"{'saving to' if args.save else 'comparing with'} {folder}; running {running}")
     seen_versions: set[str] = set()
     bad = 0
+    n_closer = 0
     for engine in engines:
         # compile (or load the cache) outside the timing
         run_case(engine, "paper-sync", "original") if args.time else None
@@ -209,12 +243,17 @@ def main(argv=None) -> int:
                     if saved != running and saved not in seen_versions:
                         seen_versions.add(saved)
                         print(f"note: {path.name} was saved with {saved} (running {running})")
-                    diffs, dmax = compare(rec, gold)
+                    diffs, dmax, closer = compare(rec, gold, args.closer_ok)
                     ys_d = _state_diff(gold["ys"], rec["ys"])
                 ok = not diffs and dmax <= args.tol
                 bad += not ok
-                flag = "ok  " if ok else "DIFF"
+                n_closer += bool(closer) and ok
+                flag = "DIFF" if not ok else ("ok* " if closer else "ok  ")
                 print(f"{flag} {tag} samples {ys_d:.1e} max {dmax:.1e}{ttxt} {'; '.join(diffs)}")
+                if closer:
+                    print(f"     closer: {'; '.join(closer)}")
+    if args.compare and args.closer_ok:
+        print(f"{n_closer} case(s) ok with the closest approach moved closer only (ok*)")
     return 1 if bad else 0
 
 
