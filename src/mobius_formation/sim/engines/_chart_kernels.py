@@ -11,7 +11,9 @@ side and analytic Jacobian are :func:`._kernels.mixed_eval` (re-exported here wi
 (:func:`..compiled.model.chart_switch` after each accepted step); at a switch the state is
 converted and the integrator restarts (:func:`._radau_step.radau_start`: fresh ``f``,
 Jacobian, LU, initial step, no step history), as the reference restarts scipy's solver.
-Diagnostics (:func:`observe_mixed`) follow the reference's ``observe``.
+Diagnostics (:func:`observe_mixed`) follow the reference's ``observe``; the closest approach
+between the steps is :func:`._closest.refine_swarm`'s (before a step's mode switches: the
+step's polynomial is in its modes' coordinates).
 """
 
 from __future__ import annotations
@@ -26,20 +28,19 @@ from mobius_formation.model.compiled import model
 from mobius_formation.model.compiled.model import (
     NT,
     TM_B,
-    TM_C,
     TM_COS,
     TM_D_RATIO,
-    TM_EPS,
     TM_LC_IM,
     TM_LC_RE,
     TM_LOG_D,
     TM_SIN,
     TM_SPEED_ERR,
-    TM_X,
 )
 from mobius_formation.model.compiled.params import P_DELTA_S, P_DELTA_T, P_SIGMA
+from mobius_formation.sim.engines import _closest as closest
 from mobius_formation.sim.engines import _kernels as systems
 from mobius_formation.sim.engines import _radau_step as step
+from mobius_formation.sim.engines._closest import agent_clearance
 from mobius_formation.sim.engines._kernels import (
     LINEAR_BLOCK,
     LINEAR_DENSE,
@@ -77,27 +78,18 @@ __all__ = [
     "ChartWork",
     "sample_terms",
     "observe_mixed",
+    "agent_clearance",
     "switch_modes",
 ]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def agent_clearance(y, o, k, mk, c, par, tm):
-    """Fence clearance [m] of agent ``k`` of a mixed state (``tm[:, k]`` evaluated), accurate
-    for chart agents (:func:`..compiled.model.chart_fence_clearance`)."""
-    if not mk:
-        return model.image_clearance(y[o], y[o + 1], par)
-    rr, ri, _s, _g = model.from_chart(
-        par[P_DELTA_T], par[P_SIGMA], y[o], y[o + 1], y[o + 2], y[o + 3], c
-    )
-    return model.chart_fence_clearance(rr, ri, c, tm[TM_EPS, k], tm[TM_C, k], tm[TM_X, k], par)
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def observe_mixed(t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf_l):
+def observe_mixed(t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf_l, fig=None):
     """The reference engine's ``observe`` at an accepted state (``tm`` evaluated there):
     smallest log margin, speed ratio, clearance, ``V`` (``S`` from the log margins) and one
-    step record.  Returns the index of the agent with the smallest log margin."""
+    step record.  Returns the index of the agent with the smallest log margin.  With ``fig``
+    (3, N), every agent's log margin, speed ratio and clearance [m] go there (the step end's
+    figures, for :func:`._closest.refine_swarm`)."""
     n = indptr.shape[0] - 1
     dS = par[P_DELTA_S]
     lmin = math.inf
@@ -120,6 +112,10 @@ def observe_mixed(t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf
         if clr < cmin:
             cmin = clr
             cag = k
+        if fig is not None:
+            fig[0, k] = ld
+            fig[1, k] = q
+            fig[2, k] = clr
         dS_, dH, dU = model.lyapunov_agent_terms(
             ld, q, tm[TM_COS, k], tm[TM_SIN, k], tm[TM_LC_RE, k], tm[TM_LC_IM, k]
         )
@@ -213,6 +209,8 @@ def advance_chart(  # noqa: C901
         (d1, np.empty((4, 1)), np.empty((3, 20))),  # multirate window: unused
     )  # fmt: skip
     ws = step.workspace(m)
+    fig = np.empty((2, closest.NFIG, n))  # figures at the step's start and end
+    csc = closest.scratch()
     if ist[I_STARTED] == 0:
         t = t_samples[0]
         st[S_T] = t
@@ -249,6 +247,7 @@ def advance_chart(  # noqa: C901
     t = st[S_T]
     steps = 0
     cap = buf_t.shape[0]
+    closest.swarm_figures(closest.STATE_MIXED, y, mode, branch, par, fig[0], csc)
     while True:
         if t >= t_end:
             ist[I_STATUS] = 1
@@ -266,8 +265,14 @@ def advance_chart(  # noqa: C901
             break
         st[S_T] = t
         # ------------------------------------------------ diagnostics, dense output
-        kmin = observe_mixed(t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf_l)
+        kmin = observe_mixed(
+            t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf_l, fig[1]
+        )
         hp = t - t_old
+        closest.refine_swarm(
+            closest.STATE_MIXED, t_old, hp, y_old, Z, mode, branch, par, fig, S_MIN_LOG_D, st,
+            ist, csc,
+        )  # fmt: skip
         j = ist[I_N_OUT]
         while j < ns and t_samples[j] <= t:
             tsj = t_samples[j]

@@ -305,9 +305,11 @@ def neighbour_coupling(jac, k, j, orig, par, out):
 
 # ---------------------------------------------------------------------------- diagnostics
 @njit(**_J)
-def observe(y, par, indptr, aux, rtol, st, ist):
+def observe(y, par, indptr, aux, rtol, st, ist, fig=None):
     """Update the per-step diagnostics at an accepted state (``aux`` from :func:`eval_rhs`
-    at that state; :func:`record_observation`).  Returns ``min_k D_k / delta_T^2``."""
+    at that state; :func:`record_observation`).  Returns ``min_k D_k / delta_T^2``.  With
+    ``fig`` (3, N), every agent's ``D_k/delta_T^2``, speed ratio and clearance [m] go there
+    (rows of :mod:`.closest`: the step end's figures, for :func:`._closest.refine_swarm`)."""
     n = indptr.shape[0] - 1
     t = st[S_T]
     transformed = par[P_PLANE] != 0.0
@@ -340,6 +342,10 @@ def observe(y, par, indptr, aux, rtol, st, ist):
         if clr < cmin:
             cmin = clr
             cagent = k
+        if fig is not None:
+            fig[0, k] = d
+            fig[1, k] = q
+            fig[2, k] = clr
     V = model.lyapunov_V(S, H, U, n, par)
     record_observation(t, dmin, S_MIN_D, kmin, spr, cmin, cagent, V, rtol, st, ist)
     return dmin

@@ -19,8 +19,9 @@ switch at a window's end.  Within a window every array is used borrowed
 (:func:`._radau_step.borrow`).
 
 Each agent returns its own ``e^{i gamma_k}`` at the nodes (collocation dense output), its end
-state, its step-size history and its diagnostics over every accepted step (smallest log
-margin, speed ratio, geofence clearance, chart switches), and writes the output samples that
+state, its step-size history and its diagnostics over every accepted step and between its
+steps (smallest log margin, speed ratio, geofence clearance: :mod:`._closest`; chart
+switches), and writes the output samples that
 fall in the window.  Agents are spread over the cores in blocks (``prange``).
 """
 
@@ -45,6 +46,7 @@ from mobius_formation.model.compiled.model import (
 )
 from mobius_formation.model.compiled.params import P_DELTA_S
 from mobius_formation.sim.engines import _chart_kernels as chart
+from mobius_formation.sim.engines import _closest as closest
 from mobius_formation.sim.engines import _radau_step as step
 from mobius_formation.sim.engines._kernels import LINEAR_BLOCK, barycentric
 from mobius_formation.sim.engines.compiled.slots import (
@@ -131,10 +133,14 @@ def gamma_rates(f, mode, tm, out):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _agent_window(k, t0, t1, nodes, now, inp, scen, tol, rule, samples, out, diag, s4):  # noqa: C901
+def _agent_window(  # noqa: C901
+    k, t0, t1, nodes, now, inp, scen, tol, rule, samples, out, diag, best, s4
+):
     """Integrate agent ``k`` over ``[t0, t1]`` (see the module docstring) with the Radau step
     of :mod:`._radau_step` (kind ``KIND_AGENT``; its step state and counters are the
-    agent's rows ``dst[k]``, ``ist[k]``).  The arguments of :func:`window_sweep` in groups:
+    agent's rows ``dst[k]``, ``ist[k]``), its diagnostics over every accepted step and inside
+    it (:func:`._closest.step_extremes`, against the run's extremes ``best`` (3,) before the
+    window and the agent's own in it).  The arguments of :func:`window_sweep` in groups:
     ``nodes = (xn, bw)``, ``now = (Y, MODE, BR, HIST, WARM)``, ``inp = (SNR, SNI)``,
     ``scen = (par, deg)``, ``tol = (rtol, atol)``, ``rule = (floor, enter, leave,
     log_floor)``, ``samples = (t_samples, j0, ys, smode, sbranch)``, ``out = (Yn, MODEn, BRn,
@@ -154,7 +160,8 @@ def _agent_window(k, t0, t1, nodes, now, inp, scen, tol, rule, samples, out, dia
     Yn, MODEn, BRn, HISTn, WARMn, GD, CR, CI = out
     dst, ist, SW = diag
     (y, f, y_old, yd, Z, tm, tmn, tmt, tmd, jb, lub, pivb, luc, pivcb, mode, branch) = s4[:16]
-    win, wtab, wk2, ws, dint, dJ, dJc = s4[16:]
+    win, wtab, wk2, ws, dint, dJ, dJc, csc = s4[16:]
+    ends = csc.ends  # the agent's figures at its step's start and end
     H = t1 - t0
     mk = MODE[k]
     c = BR[k]
@@ -208,6 +215,9 @@ def _agent_window(k, t0, t1, nodes, now, inp, scen, tol, rule, samples, out, dia
         return
     CR[k, 0] = tm[TM_COS, 0]
     CI[k, 0] = tm[TM_SIN, 0]
+    ends[0, 0, 0] = tm[TM_LOG_D, 0]
+    ends[0, 1, 0] = abs(tm[TM_SPEED_ERR, 0]) / par[P_DELTA_S]
+    ends[0, 2, 0] = chart.agent_clearance(y, 0, 0, mk, c, par, tm)
     inode = 1
     js = j0
     t = t0
@@ -231,8 +241,29 @@ def _agent_window(k, t0, t1, nodes, now, inp, scen, tol, rule, samples, out, dia
         if clr < st[A_MIN_CLR]:
             st[A_MIN_CLR] = clr
             st[A_MIN_CLR_T] = t
-        # ------------------------------------------------------------ nodes, samples
         hp = t - t_old
+        # ------------------------------------------------------------ inside the step
+        ends[1, 0, 0] = ld
+        ends[1, 1, 0] = spr
+        ends[1, 2, 0] = clr
+        csc.best[0] = min(best[0], st[A_MIN_LOG])
+        csc.best[1] = max(best[1], st[A_MAX_SPR])
+        csc.best[2] = min(best[2], st[A_MIN_CLR])
+        if closest.step_extremes(
+            closest.STATE_MIXED, ends[0], ends[1], 0, y_old, Z, 0, mk, c, par, csc
+        ):
+            xo = csc.out
+            if xo[0] < st[A_MIN_LOG]:
+                st[A_MIN_LOG] = xo[0]
+                st[A_MIN_LOG_T] = t_old + xo[1] * hp
+            if xo[2] > st[A_MAX_SPR]:
+                st[A_MAX_SPR] = xo[2]
+            if xo[4] < st[A_MIN_CLR]:
+                st[A_MIN_CLR] = xo[4]
+                st[A_MIN_CLR_T] = t_old + xo[5] * hp
+        for i in range(3):
+            ends[0, i, 0] = ends[1, i, 0]
+        # ------------------------------------------------------------ nodes, samples
         while inode < m_nodes and t0 + xn[inode] * H <= t * (1.0 + 1e-15):
             if inode == m_nodes - 1 or t0 + xn[inode] * H >= t:
                 CR[k, inode] = tm[TM_COS, 0]
@@ -333,17 +364,20 @@ def _scratch(m_nodes):
         np.zeros(2, dtype=np.int64),
         np.empty((1, 1)),
         np.empty((1, 1), dtype=np.complex128),
+        closest.scratch(),
     )
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def window_sweep(t0, t1, nodes, now, inp, redo, scen, tol, rule, samples, out, diag, nblk):
+def window_sweep(t0, t1, nodes, now, inp, redo, scen, tol, rule, samples, out, diag, best, nblk):
     """Integrate every agent ``k`` with ``redo[k]`` over ``[t0, t1]`` given its neighbour
     input at the nodes (``inp = (SNR, SNI)``: ``S_k`` at the nodes, real and imaginary part,
     (N, M)); results into the ``out`` arrays (``Yn, MODEn, BRn, HISTn, WARMn``: the end
     state, ``GD``: end ``d gamma/dt``, ``CR + i CI``: own ``e^{i gamma}`` at the nodes), the
-    samples ``t_samples[j0:]`` inside the window and ``diag = (dst, ist, SW)``.  The other
-    groups as :func:`_agent_window` takes them; ``nblk`` blocks of agents over the cores.
+    samples ``t_samples[j0:]`` inside the window and ``diag = (dst, ist, SW)``; ``best``
+    (3,): the run's closest approach before the window (smallest log margin, largest speed
+    ratio, smallest clearance).  The other groups as :func:`_agent_window` takes them; ``nblk``
+    blocks of agents over the cores.
     Agents without ``redo`` keep their previous results."""
     n = now[0].shape[0]
     m_nodes = nodes[0].shape[0]
@@ -353,4 +387,6 @@ def window_sweep(t0, t1, nodes, now, inp, redo, scen, tol, rule, samples, out, d
         s4 = _scratch(m_nodes)
         for k in range(lo, hi):
             if redo[k]:
-                _agent_window(k, t0, t1, nodes, now, inp, scen, tol, rule, samples, out, diag, s4)
+                _agent_window(
+                    k, t0, t1, nodes, now, inp, scen, tol, rule, samples, out, diag, best, s4
+                )

@@ -4,7 +4,8 @@ linear algebra: :mod:`.radau_numba`).
 :func:`advance_radau` integrates the shared-step system of :func:`._kernels.eval_rhs` with
 the one barrier-safe Radau IIA step of :mod:`._radau_step` (kind ``KIND_ORDINARY``) and adds
 what is the engine's own: dense output at the sample times, the diagnostics and the step
-record (:func:`._kernels.observe`, :func:`._kernels.record_step`) and the resolution floor;
+record (:func:`._kernels.observe`, :func:`._kernels.record_step`; the closest approach
+between the steps too, :func:`._closest.refine_swarm`) and the resolution floor;
 the run's state lives in the slot table of :mod:`.compiled.slots`.
 """
 
@@ -15,10 +16,11 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from mobius_formation.sim.engines import _closest as closest
 from mobius_formation.sim.engines import _kernels as shared_step
 from mobius_formation.sim.engines import _radau_step as step
 from mobius_formation.sim.engines._kernels import LINEAR_BLOCK, LINEAR_DENSE
-from mobius_formation.sim.engines.compiled.slots import I_N_OUT, I_STATUS, S_T
+from mobius_formation.sim.engines.compiled.slots import I_N_OUT, I_STATUS, S_MIN_D, S_T
 
 __all__ = ["advance_radau", "RadauWork"]
 
@@ -78,6 +80,9 @@ def advance_radau(y, st, ist, scenario, tol, t_samples, ys, record, work, dense,
         (d1, np.empty((4, 1)), np.empty((3, 20))),  # multirate window: unused
     )  # fmt: skip
     ws = step.workspace(m)
+    nomode = np.zeros(n, dtype=np.bool_)
+    fig = np.empty((2, closest.NFIG, n))  # figures at the step's start and end
+    csc = closest.scratch()
     if ist[I_N_OUT] == 0:
         if not step.radau_start(sys, ws, 0.0, t_end, y, f, rtol, atol, st, ist, True):
             st[S_T] = 0.0
@@ -91,6 +96,7 @@ def advance_radau(y, st, ist, scenario, tol, t_samples, ys, record, work, dense,
         return ist[I_STATUS]
     t = st[S_T]
     steps = 0
+    closest.swarm_figures(closest.STATE_ORDINARY, y, nomode, d1, par, fig[0], csc)
     while True:
         if t >= t_end:
             ist[I_STATUS] = 1
@@ -117,7 +123,11 @@ def advance_radau(y, st, ist, scenario, tol, t_samples, ys, record, work, dense,
             j += 1
         ist[I_N_OUT] = j
         # ------------------------------------------------ diagnostics, resolution floor
-        dmin = shared_step.observe(y, par, indptr, aux, rtol, st, ist)
+        dmin = shared_step.observe(y, par, indptr, aux, rtol, st, ist, fig[1])
+        closest.refine_swarm(
+            closest.STATE_ORDINARY, t_old, hp, y_old, Z, nomode, d1, par, fig, S_MIN_D, st, ist,
+            csc,
+        )  # fmt: skip
         shared_step.record_step(t, dmin, st, ist, buf_t, buf_d)
         if dmin < floor:
             shared_step.stop_below_floor(t, aux, st, ist)

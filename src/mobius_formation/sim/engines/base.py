@@ -10,7 +10,9 @@ An engine is a function::
 ``t_samples`` are the requested output times (``t_samples[0] == 0``).  The engine must
 
 * reject every trial stage/step whose state has some ``D_k <= 0`` or ``|s~_k| >= delta_S``;
-* observe *every accepted step* (diagnostics below), not only the samples;
+* observe *every accepted step* (diagnostics below), not only the samples, and report the
+  closest approach (smallest margin, largest speed ratio, smallest clearance) over the whole
+  trajectory, between the steps too (their dense output: :mod:`.closest`);
 * stop with status ``barrier_resolution_lost`` as soon as an accepted step has
   ``min_k D_k/delta_T^2 < resolution_floor``;
 * fill ``ys[:n_out]`` with the states at ``t_samples[:n_out]`` (dense output), up to the
@@ -321,12 +323,15 @@ class StepRecorder:
         self.min_margin = start
         self.step_t: list[float] = []
         self.step_margin: list[float] = []
+        self.last_figures: tuple | None = None
         self._V_prev = math.nan
 
     def record(self, t: float, margin: np.ndarray, spr: np.ndarray, clr: np.ndarray, V: float):
         """One accepted state's per-agent ``margin``, speed ratios ``spr``, clearances
-        ``clr`` [m] and ``V``; returns the smallest margin."""
+        ``clr`` [m] and ``V``; returns the smallest margin.  The three per-agent arrays are
+        kept as :attr:`last_figures` (for :class:`.closest.ClosestApproach`)."""
         run = self.run
+        self.last_figures = (margin, spr, clr)
         k = int(np.argmin(margin))
         if margin[k] < self.min_margin:
             self.min_margin, run.min_D_time, run.min_D_agent = float(margin[k]), float(t), k
@@ -379,9 +384,13 @@ class StepObserver(StepRecorder):
             z = geom.f_inv(z)
         return geom.to_physical(z)
 
-    def observe(self, t: float, y: np.ndarray) -> float:
+    def figures(self, y: np.ndarray):
+        """Per agent at the state ``y``: ``(D_k/delta_T^2, |s~_k|/delta_S, clearance [m])``."""
         d, spr = self.margins(self.law, y)
-        clr = self.law.geometry.fence_clearance(self._physical_positions(y))
+        return d, spr, self.law.geometry.fence_clearance(self._physical_positions(y))
+
+    def observe(self, t: float, y: np.ndarray) -> float:
+        d, spr, clr = self.figures(y)
         rho, s, gam = self._transformed_state(y)
         return self.record(t, d, spr, clr, float(lyapunov_V(self.law, rho, s, gam)))
 

@@ -47,6 +47,7 @@ from mobius_formation.sim.engines.base import (
     mixed_initial_state,
     switch_record,
 )
+from mobius_formation.sim.engines.closest import ClosestApproach, candidates_mixed
 from mobius_formation.sim.engines.radau import BarrierRadau
 
 __all__ = ["integrate_chart", "ENTER", "LEAVE", "LOG_FLOOR"]
@@ -158,14 +159,19 @@ def integrate_chart(
             sB[i, md.mode] = tm.B[md.mode]
             slogD[i, md.mode] = tm.log_D_ratio[md.mode]
 
-    def observe(t: float, y: np.ndarray, md: ChartModes):
+    def figures(y: np.ndarray, md: ChartModes):
+        """Per agent: ``ln(D_k/delta_T^2)``, speed ratio, clearance [m] (accurate in the
+        chart), then ``D_k/delta_T^2`` and the ordinary transformed state."""
         D, logD, spr, _ = margins_mixed(law, y, md)
-        Y = y.reshape(n, 4)
-        Yo = _to_ordinary(law, Y, md)
+        Yo = _to_ordinary(law, y.reshape(n, 4), md)
         z = geom.f_inv(Yo[:, 0] + 1j * Yo[:, 1])
         clr = geom.fence_clearance(geom.to_physical(z))
         acc = chart_fence_gap(law, y, md)
-        clr = np.where(np.isfinite(acc), acc, clr)
+        return logD, spr, np.where(np.isfinite(acc), acc, clr), D, Yo
+
+    def observe(t: float, y: np.ndarray, md: ChartModes):
+        logD, spr, clr, D, Yo = figures(y, md)
+        Y = y.reshape(n, 4)
         s = np.where(md.mode, Y[:, 3], Y[:, 2])
         V = lyapunov_V(law, Yo[:, 0] + 1j * Yo[:, 1], s, chart_gamma(Y, md), log_D_ratio=logD)
         rec.record(t, logD, spr, clr, float(V))
@@ -176,6 +182,7 @@ def integrate_chart(
     n_out = 1
     t = float(t_samples[0])
     D, logD = observe(t, y, modes)
+    closest = ClosestApproach(rec)  # the closest approach between the steps too
     first = initial_modes is None
     nfev = njev = nlu = nrej = 0
     status, message = "success", ""
@@ -215,6 +222,10 @@ def integrate_chart(
             jac=lambda tt, yy, md=md: jac_mixed(law, yy, md),
         )
         switched = False
+
+        def candidates(fo, fn, best, y_old, Z, md=md):
+            return candidates_mixed(law, md, fo, fn, best, y_old, Z)
+
         while solver.status == "running":
             msg = solver.step()
             if solver.status == "failed":
@@ -222,6 +233,14 @@ def integrate_chart(
                 break
             t_new = float(solver.t)
             D, logD = observe(t_new, solver.y, md)
+            closest.after_step(
+                lambda yy, md=md: figures(yy, md)[:3],
+                candidates,
+                solver.t_old,
+                t_new,
+                solver.y_old,
+                solver.Z,
+            )
             hi = int(np.searchsorted(t_samples, t_new, side="right"))
             if hi > n_out:
                 sol = solver.dense_output()

@@ -39,8 +39,9 @@ and every trial stage and step of every agent is domain-checked as in every othe
 (stage outside: Newton fails, step halved; end state outside: step rejected).  What the
 relaxation approximates is the coupling, to ``wr_tol`` on ``e^{i gamma}`` at the nodes.
 
-Diagnostics: the closest approach, speed ratio and geofence clearance are over every accepted
-step of every agent; ``V`` (which needs the whole swarm) is checked at every window end, so
+Diagnostics: the closest approach, speed ratio and geofence clearance are over every agent's
+whole trajectory (every accepted step and, between them, its collocation polynomial:
+:mod:`._closest`); ``V`` (which needs the whole swarm) is checked at every window end, so
 ``lyapunov_nonincreasing`` here means "non-increasing from window to window".  ``n_steps``
 is the total number of accepted agent steps (of the accepted sweeps) and ``nfev``/``njev``/
 ``nlu`` count the work of every sweep; ``info`` adds ``n_windows``, ``n_sweeps``,
@@ -300,6 +301,8 @@ def integrate_multirate(
         now, out = (Y, MODE, BR, HIST, WARM), (Yn, MODEn, BRn, HISTn, WARMn, GD, CR, CI)
         samples = (ts, j0, ys, smode, sbranch)
         dirty = np.ones(n, bool)  # integrated with an input that has moved since
+        # the closest approach so far, against which the agents refine theirs inside steps
+        best = np.array([st[sl.S_MIN_LOG_D], st[sl.S_MAX_SPR], st[sl.S_MIN_CLR]])
         converged = False
         halt = limit = None
         for _sweep in range(max_iter):
@@ -314,8 +317,9 @@ def integrate_multirate(
                 S = adj @ C
                 inp = (np.ascontiguousarray(S.real), np.ascontiguousarray(S.imag))
                 multirate_kernels.window_sweep(
-                    t0, t1, grid, now, inp, redo, scen, tol, rule, samples, out, diag, blocks
-                )
+                    t0, t1, grid, now, inp, redo, scen, tol, rule, samples, out, diag, best,
+                    blocks,
+                )  # fmt: skip
                 work += ist_a[redo].sum(axis=0)
                 codes = ist_a[:, 0]
                 if np.any((codes != 0) & redo):

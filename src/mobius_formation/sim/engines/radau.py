@@ -32,6 +32,7 @@ from mobius_formation.model.dynamics import (
     rhs_transformed,
 )
 from mobius_formation.sim.engines.base import EngineRun, StepObserver, limit_reached
+from mobius_formation.sim.engines.closest import ClosestApproach, candidates_ordinary
 
 try:  # private helpers of scipy's Radau; present since scipy 1.0
     from scipy.integrate._ivp.radau import (
@@ -282,6 +283,11 @@ def integrate_radau(
         jac=lambda t, yy: jacf(law, yy),
     )
     obs = StepObserver(law, plane, y0, rtol)
+    closest = ClosestApproach(obs)  # the closest approach between the steps too
+
+    def candidates(fo, fn, best, y_old, Z):
+        return candidates_ordinary(law, plane, fo, fn, best, y_old, Z)
+
     ns = t_samples.size
     ys = np.empty((ns, y0.size))
     ys[0] = y0
@@ -296,6 +302,7 @@ def integrate_radau(
             break
         t_new = float(solver.t)
         dmin = obs.observe(t_new, solver.y)
+        closest.after_step(obs.figures, candidates, solver.t_old, t_new, solver.y_old, solver.Z)
         hi = int(np.searchsorted(t_samples, t_new, side="right"))
         if hi > n_out:
             ts = t_samples[n_out:hi]
