@@ -137,3 +137,17 @@ def test_two_processes_compiling_at_once_leave_a_working_cache(tmp_path):
         [sys.executable, "-c", check], env=env, capture_output=True, text=True, timeout=900
     )
     assert out.returncode == 0, out.stderr
+
+
+def test_the_cli_note_says_what_a_cold_run_does(cold, tmp_path):
+    from typer.testing import CliRunner
+
+    from mobius_formation.cli import app
+
+    out = CliRunner().invoke(
+        app, ["run", "paper-experiment", "--t-final", "3", "--out", str(tmp_path / "o")]
+    )
+    assert out.exit_code == 0, out.output
+    assert "note: radau, then chart (cold start:" in out.output
+    assert "they are compiling in the background for the next run" in out.output
+    assert cold  # asked for by the note's plan (a real second request finds the lock held)

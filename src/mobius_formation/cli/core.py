@@ -313,8 +313,9 @@ def run(
     from mobius_formation.sim.engines.cache import compile_notice
     from mobius_formation.sim.engines.handover import choose_plan
 
-    try:  # the plan simulate() will make (a cold auto run: reference engines, see choice)
-        plan = choose_plan(solver, problem.graph, problem.t_final)
+    try:  # the plan simulate() will make (a cold auto run: reference engines, see choice;
+        # the background compile starts here, so the note says what is happening)
+        plan = choose_plan(solver, problem.graph, problem.t_final, background=True)
     except ValueError as exc:
         _err(f"error: {exc}")
     if "cold start" in plan.label:
