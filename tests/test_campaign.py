@@ -258,3 +258,81 @@ def test_campaign_helpers():
     assert campaign.engine_path({"engine": {"method": "radau", "requested_method": "radau"}}) == (
         "radau"
     )
+
+
+# ------------------------------------------------------- runs that finish (issue 27.4)
+#: Seeds whose ``auto`` run stopped with ``step_failed`` in the 1,000-seed campaign of
+#: 5893e88 (bench/RESULTS.md): the shared chart step and then the multirate rescue could not
+#: meet a tolerance below the rounding floor of a chart agent's ``P``.
+FORMERLY_STEP_FAILED = (8, 205, 368, 407, 517, 690, 747, 922)
+
+
+@pytest.mark.parametrize("seed", FORMERLY_STEP_FAILED)
+def test_formerly_failing_seeds_finish(seed):
+    """With the chart's ``P`` floor and RADAU5's small-correction rule each runs to its
+    ``t_final``, V non-increasing over every accepted step."""
+    from mobius_formation import simulate
+
+    problem = _problem(random_scenario(seed))
+    res = simulate(problem, check=False)
+    assert res.status == "success", (seed, res.message)
+    assert res.t[-1] == pytest.approx(problem.t_final)
+    assert res.diagnostics.lyapunov_nonincreasing
+
+
+@pytest.mark.parametrize("seed", (101, 318))
+def test_chart_floor_stops_are_the_class_the_theorem_allows(seed):
+    """The seeds that stop with ``barrier_resolution_lost`` in the chart are those whose
+    post-design bound ``ln(D/delta_T^2) >= -2 V(0)/kappa1`` (Theorems 5, 6) lies below the
+    chart's floor: the theorem allows a margin that float64 cannot hold.  The run stops
+    there, honestly, and never below the bound."""
+    import numpy as np
+
+    from mobius_formation import simulate
+    from mobius_formation.config.settings import CHART_LOG_FLOOR
+    from mobius_formation.model.lyapunov import lyapunov_V, post_design_bounds
+    from mobius_formation.model.planes import to_transformed
+
+    problem = _problem(random_scenario(seed))
+    law = problem.law
+    rho, s, gamma = to_transformed(problem.geometry, *problem.initial_normalised())
+    bound = post_design_bounds(law, float(np.sum(lyapunov_V(law, rho, s, gamma))))
+    assert bound["log_min_D_ratio"] < CHART_LOG_FLOOR
+    res = simulate(problem, check=False)
+    assert res.status == "barrier_resolution_lost" and res.stop_kind == "chart_floor"
+    ln_min = res.diagnostics.min_log10_D_ratio * np.log(10.0)
+    assert bound["log_min_D_ratio"] <= ln_min < CHART_LOG_FLOOR + 1.0
+    assert res.diagnostics.lyapunov_nonincreasing
+
+
+#: seed 427: kappa1 = 6.6e5 and K = 4.6e6 drive an agent's speed error to delta_S within
+#: 0.67 s; before the speed floor a run made ten million steps in five minutes there.
+SPEED_SEED = 427
+
+
+@pytest.fixture(scope="module")
+def speed_problem():
+    return _problem(random_scenario(SPEED_SEED))
+
+
+@pytest.mark.parametrize("method", ENGINES)
+def test_speed_floor_stops_every_engine(method, speed_problem, tmp_path):
+    """Every engine stops with ``barrier_resolution_lost`` (``stop_kind`` ``speed_floor``)
+    when a speed margin ``1 - |s~|/delta_S`` falls below ``SPEED_MARGIN_FLOOR``, at about
+    the same time (independent integrators of the same trajectory), with the margin in the
+    summary; ``auto`` does not hand such a stop to a barrier chart; the stop survives a
+    round trip through the results folder."""
+    from mobius_formation import simulate
+    from mobius_formation.config.settings import SPEED_MARGIN_FLOOR
+    from mobius_formation.results import load_results, write_results
+
+    res = simulate(speed_problem, method=method, check=False)
+    assert res.status == "barrier_resolution_lost", res.message
+    assert res.stop_kind == "speed_floor" and res.stop_agent == 0
+    assert 0.6 < res.stop_time < 0.75
+    assert "speed margin" in res.message
+    assert 1.0 - res.diagnostics.max_speed_error_ratio < 10 * SPEED_MARGIN_FLOOR
+    assert res.diagnostics.handoff is None
+    write_results(res, tmp_path / "r")
+    back = load_results(tmp_path / "r")
+    assert back.stop_kind == "speed_floor" and back.status == res.status

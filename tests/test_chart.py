@@ -219,3 +219,55 @@ def test_extended_precision_window():
                 rc, sc, gc = complex(Yb[k, 0], Yb[k, 1]), Yb[k, 2], Yb[k, 3]
             assert abs(complex(rho) - rc) < 1e-9 and abs(float(s) - sc) < 1e-10
             assert abs(float(gam) - gc) < 1e-8
+
+
+@pytest.mark.parametrize("K", [-0.04, 0.04])
+@pytest.mark.parametrize("gname", ["paper", "paper-large", "keep-out", "paper-cw", "concentric"])
+def test_p_resolution_is_the_rounding_floor_of_the_slow_manifold(gname, K):
+    """``p_resolution`` (docs/barrier_chart.md, "The resolution of P") against two measured
+    quantities, deep in the chart (``eps`` 1e-20 ... 1e-200), where it matters:
+
+    * its slope ``dG/dP = -kappa1 (c a/sigma + C)/b`` equals the central difference of the
+      full ``G = Omega - c w C/a`` (every term, the coupling through ``tau`` included);
+    * float64's scatter of ``G`` over 101 neighbouring ``P`` (4 ulp apart, the linear part
+      removed) stays within four times the noise scale ``4 u (|Omega| + |w| C/a)`` behind
+      ``sigma_P``, and reaches a tenth of it: the floor is real, not vacuous.
+    """
+    from mobius_formation.model.chart import MixedTerms, p_resolution
+
+    geom = Geometry.from_circles(*GEOMETRIES[gname])
+    law = make_law(geom, K=K)
+    u = 2.0**-53
+    seen = 0.0
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        rho, s, gam = near_barrier_state(geom, rng)
+        Y, md = mixed(geom, rho, s, gam, np.ones(5, bool))
+        Y[:, 0] = np.log(geom.delta_T) - rng.uniform(46, 460, 5)  # eps 1e-20 ... 1e-200
+        y = Y.ravel()
+        t = MixedTerms(law, y, md)
+        sp = p_resolution(t)
+        g = law.gains
+        for k in range(5):
+            c = md.branch[k]
+            slope = -g.kappa1 * (c * t.a[k] / t.sig + t.C[k]) / t.b[k]
+            P0 = y[4 * k + 2]
+            h = 1e-6 * max(1.0, abs(P0))
+            yp, ym = y.copy(), y.copy()
+            yp[4 * k + 2] += h
+            ym[4 * k + 2] -= h
+            fd = (MixedTerms(law, yp, md).G[k] - MixedTerms(law, ym, md).G[k]) / (2 * h)
+            assert fd == pytest.approx(slope, rel=1e-5)
+            noise_scale = 4 * u * (abs(t.Omega[k]) + abs(t.w[k]) * t.C[k] / t.a[k])
+            assert sp[k] == pytest.approx(noise_scale / abs(slope), rel=1e-12)
+            dP = (np.arange(-50, 51) * 4) * np.spacing(abs(P0))
+            G = np.empty(dP.size)
+            for j, d in enumerate(dP):
+                yy = y.copy()
+                yy[4 * k + 2] = P0 + d
+                G[j] = MixedTerms(law, yy, md).G[k]
+            resid = G - G[50] - slope * dP
+            spread = np.abs(resid - np.median(resid)).max() / noise_scale
+            assert spread <= 4.0, (seed, k, spread)
+            seen = max(seen, spread)
+    assert seen >= 0.1

@@ -216,11 +216,13 @@ def _ring24_balancing(seed=4):
     return law, np.column_stack([r.real, r.imag, v, th]).ravel()
 
 
-def test_exact_banded_newton_succeeds_where_block_newton_fails_40_ring():
-    """40-agent ring, last agent deep in its chart (1e-14.7) at rtol 1e-11: the block-diagonal
-    Newton ignores the O(1/eps) neighbour coupling and underflows at t = 47.6 s; the exact
+def test_exact_banded_newton_and_block_newton_on_40_ring():
+    """40-agent ring, last agent deep in its chart (1e-14.7) at rtol 1e-11: the exact
     Jacobian, through its Schur complement (the default), succeeds and agrees with the dense
-    LU of the same Jacobian (independent factorisations)."""
+    LU of the same Jacobian (independent factorisations).  The block-diagonal Newton, which
+    ignores the O(1/eps) neighbour coupling, underflowed at t = 47.6 s while the Newton test
+    demanded P below its rounding floor; with the chart's P floor and RADAU5's small-correction
+    rule it converges too, and agrees with the dense Newton to the tolerance."""
     from conftest import near_barrier_swarm
 
     from mobius_formation.sim.engines.chart_numba import integrate_chart_numba
@@ -232,8 +234,8 @@ def test_exact_banded_newton_succeeds_where_block_newton_fails_40_ring():
     dense = integrate_chart_numba(law, "transformed", y0, ts, linear="dense", **kw)
     block = integrate_chart_numba(law, "transformed", y0, ts, linear="block", **kw)
     assert schur.info["linear"] == "schur"
-    assert block.status == "step_failed" and block.t_last < 50.0
-    assert schur.status == dense.status == "success"
+    assert schur.status == dense.status == block.status == "success"
+    assert np.abs(block.ys - dense.ys).max() < 1e-9  # measured 5.2e-11
     assert np.abs(schur.ys - dense.ys).max() < 1e-10
     assert schur.min_D_agent == dense.min_D_agent == 39
     assert abs(math.log(schur.min_D_ratio / dense.min_D_ratio)) < 1e-4

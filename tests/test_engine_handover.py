@@ -98,43 +98,41 @@ def test_rescue_only_for_auto_with_charts():
         assert plan_run(AUTO.replace(method=method), chain(5)).rescue is None
 
 
-def test_auto_rescues_a_failed_shared_step_with_multirate(monkeypatch):
-    """A real step failure of the shared step, reproducible across library versions: the
-    near-barrier 40-ring at rtol 1e-11 with ``chart-numba``'s block-diagonal Newton, which
-    underflows at t = 47.6 s (``tests/test_engine_chart_numba.py``; the same on 2026-12-15's
-    libraries and with numpy 2.4.6 / numba 0.68.1).  (The exact Newton's failure on
-    circulant {1..5} of 200 agents, t = 45.9 s on 2026-12-15, used here before, does not
-    reproduce with the newer libraries: it succeeds.)  ``auto``'s plan for 40 agents is that
-    shared step, and its rescue continues with ``multirate`` from the last accepted state."""
-    import functools
+def test_auto_rescues_a_failed_shared_step_with_multirate():
+    """A real step failure of the shared step: seed 747 of the project's random-scenario
+    generator (8 agents, t_final = 176.4 s), where ``chart-numba`` underflows its step at
+    t = 156 s with an agent at D/delta_T^2 ~ 1e-41 (measured with the chart's P floor and
+    RADAU5's small-correction rule; the near-barrier 40-ring with the block Newton used here
+    before no longer fails with them).  ``auto``'s plan for 8 agents is that shared step, and
+    its rescue continues with ``multirate`` from the last accepted state."""
+    import tomllib
 
     import numpy as np
-    from conftest import near_barrier_problem
 
     from mobius_formation import simulate
-    from mobius_formation.sim.engines.chart_numba import integrate_chart_numba
+    from mobius_formation.config.scenario import scenario_from_dict, to_problem
+    from mobius_formation.design.random_scenarios import random_scenario, to_toml
 
-    p = near_barrier_problem(t_final=60.0, samples=13)
-    kw = dict(rtol=1e-11, atol=1e-14, progress=False, check=False)
-    block = functools.partial(integrate_chart_numba, linear="block")
-    monkeypatch.setitem(ENGINES, "chart-numba", block)
+    p = to_problem(scenario_from_dict(tomllib.loads(to_toml(random_scenario(747)))))
+    kw = dict(progress=False, check=False)
     shared = simulate(p, method="chart-numba", **kw)
     assert shared.status == "step_failed"
     res = simulate(p, **kw)
-    assert res.status == "success" and res.t[-1] == 60.0
+    assert res.status == "success" and res.t[-1] == pytest.approx(p.t_final)
     assert res.engine["method"] == "chart-numba+multirate"
     h = res.diagnostics.handoff
     assert h["reason"] == "step_failed" and h["continued_with"] == "multirate"
     # the hand-over is at the shared step's last accepted state, samples before it its own
-    assert 40.0 < h["t"] < 50.0
+    assert 100.0 < h["t"] < p.t_final
     assert f"step size underflow at t = {h['t']:.6g} s" in shared.message
     k = int(np.searchsorted(res.t, h["t"]))
     for f in ("x", "y", "v", "theta"):
         np.testing.assert_array_equal(getattr(res, f)[:k], getattr(shared, f)[:k])
     # barrier never crossed, and the run agrees with multirate alone at the end
     assert res.diagnostics.min_D_ratio > 0.0 and res.diagnostics.min_fence_clearance_m > 0.0
+    assert res.diagnostics.lyapunov_nonincreasing
     alone = simulate(p, method="multirate", **kw)
-    assert np.abs(res.x[-1] - alone.x[-1]).max() < 1e-8  # measured 6.1e-11 m
+    assert np.abs(res.x[-1] - alone.x[-1]).max() < 1e-7  # measured 7.1e-10 (normalised)
 
 
 def test_retuned_threshold_sends_large_swarms_to_multirate(monkeypatch):

@@ -24,6 +24,7 @@ from mobius_formation.model.chart import (
     chart_fence_gap,
     from_chart,
     jac_mixed,
+    p_resolution,
     rhs_mixed,
     to_chart,
 )
@@ -246,6 +247,15 @@ def test_mixed_system_matches_chart(name, K, seed):
         rho[k] = from_chart(geom.delta_T, geom.sigma, *y[4 * k : 4 * k + 4], md.branch[k])[0]
     V = float(lyapunov_V(law, rho, t.s, t.gam, log_D_ratio=t.log_D_ratio))
     assert st_[sl.S_V_FINAL] == pytest.approx(V, rel=1e-10, abs=1e-12)
+    # the rounding floor of P (the Newton and error scales of the chart kinds)
+    sp_ref = p_resolution(t)
+    for k in range(n):
+        sp = model.chart_p_resolution(
+            md.branch[k], tm[model.TM_OMEGA, k], tm[model.TM_W, k], tm[model.TM_C, k],
+            tm[model.TM_A, k], tm[model.TM_BB, k], par,
+        )  # fmt: skip
+        if md.mode[k]:
+            assert sp == pytest.approx(sp_ref[k], rel=1e-9), k
     gap = chart_fence_gap(law, y, md)
     for k in range(n):
         got = chart_kernels.agent_clearance(y, 4 * k, k, md.mode[k], md.branch[k], par, tm)

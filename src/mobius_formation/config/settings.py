@@ -27,6 +27,8 @@ __all__ = [
     "CHART_ENTER",
     "CHART_LEAVE",
     "CHART_LOG_FLOOR",
+    "SMALL_CORRECTION",
+    "SPEED_MARGIN_FLOOR",
     "lyapunov_tolerance",
 ]
 
@@ -41,7 +43,15 @@ CHART_ENTER = 1e-4
 CHART_LEAVE = 1e-2
 #: ``ln(D/delta_T^2)`` below which even the chart cannot represent the margin (``exp``
 #: underflows): a run stops with ``barrier_resolution_lost``.
-CHART_LOG_FLOOR = -700.0
+CHART_LOG_FLOOR = -690.0
+#: In a barrier chart, a Newton correction below this fraction of the Newton tolerance has
+#: converged (RADAU5's rule), and an error at the rounding floor of ``P`` counts as this
+#: fraction of it (docs/barrier_chart.md, "The resolution of P").
+SMALL_CORRECTION = 0.1
+#: The speed barrier has no chart: a run stops with ``barrier_resolution_lost`` when some
+#: agent's speed margin ``1 - |s~_k|/delta_S`` falls below this (about four digits of
+#: ``delta_S^2 - s~_k^2`` left; below it ``1/(delta_S^2 - s~^2)`` is rounding noise).
+SPEED_MARGIN_FLOOR = 1e-12
 
 
 @dataclass(frozen=True)

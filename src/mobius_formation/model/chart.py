@@ -50,6 +50,7 @@ __all__ = [
     "rhs_mixed",
     "jac_mixed",
     "margins_mixed",
+    "p_resolution",
 ]
 
 
@@ -170,10 +171,30 @@ class MixedTerms:
                 c=c,
                 sig=sig,
                 dT=dT,
+                law_kappa1=g.kappa1,
             )
         )
         with np.errstate(divide="ignore", invalid="ignore"):
             self.G = self.Omega - c * w * C / a  # dpsi/dt (chart agents)
+
+
+def p_resolution(terms: MixedTerms) -> np.ndarray:
+    """Rounding floor ``sigma_P`` (N,) of each chart agent's ``P`` (0 for ordinary agents).
+
+    ``P`` is fixed by its slow manifold ``G = Omega - c w C/a = 0``; rounding makes ``G``
+    uncertain by ``4 u (|Omega| + |w| C/a)``, so ``P`` is known only to that over
+    ``|dG/dP| = kappa1 |c a/sigma + C| / b`` (floored at the rounding of its two terms).
+    Derivation: docs/barrier_chart.md, "The resolution of P"; compiled twin
+    ``model.compiled.model.chart_p_resolution``.
+    """
+    t = terms
+    u = 2.0**-53
+    k1 = t.law_kappa1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lead = k1 * (np.abs(t.a / t.sig) + t.C) / t.b
+        slope = np.maximum(np.abs(k1 * (t.c * t.a / t.sig + t.C) / t.b), 4.0 * u * lead)
+        sp = 4.0 * u * (np.abs(t.Omega) + np.abs(t.w) * t.C / t.a) / slope
+    return np.where(t.ch, sp, 0.0)
 
 
 def margins_mixed(law: ControlLaw, y: np.ndarray, modes: ChartModes):

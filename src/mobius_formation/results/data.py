@@ -154,6 +154,9 @@ class SimulationResult:
     diagnostics : Diagnostics
     stop_time, stop_agent : float or None, int or None
         Where a ``barrier_resolution_lost`` stop happened.
+    stop_kind : str or None
+        Why it happened (``"chart_floor"``, ``"resolution_floor"``, ``"speed_floor"``:
+        :data:`mobius_formation.sim.engines.base.STOP_KINDS`).
     engine : dict
         Method and tolerances used.
     """
@@ -180,6 +183,7 @@ class SimulationResult:
     engine: dict = field(default_factory=dict)
     stop_time: float | None = None
     stop_agent: int | None = None
+    stop_kind: str | None = None
     step_t: np.ndarray | None = None
     step_min_D_ratio: np.ndarray | None = None
     step_log_D_ratio: np.ndarray | None = None
@@ -224,6 +228,7 @@ class SimulationResult:
             "t_reached": float(self.t[-1]) if self.t.size else 0.0,
             "stop_time": self.stop_time,
             "stop_agent": self.stop_agent,
+            "stop_kind": self.stop_kind,
             "max_E_ratio": d.max_E_ratio,
             "min_D_ratio": d.min_D_ratio,
             "min_D_time": d.min_D_time,

@@ -256,6 +256,7 @@ def _dataset_parts(
         "plane": res.problem.plane,
         "stop_time": res.stop_time,
         "stop_agent": res.stop_agent,
+        "stop_kind": res.stop_kind,
         "delta_T": geom.delta_T,
         "sigma": geom.sigma,
         "alpha": geom.alpha,

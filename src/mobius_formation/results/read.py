@@ -384,6 +384,7 @@ def _assemble(
         engine=dict(sm.get("engine") or {}),
         stop_time=None if sm.get("stop_time") is None else float(sm["stop_time"]),
         stop_agent=None if sm.get("stop_agent") is None else int(sm["stop_agent"]),
+        stop_kind=sm.get("stop_kind"),
         step_t=arrays.get("step_t"),
         step_min_D_ratio=arrays.get("step_min_D_ratio"),
     )

@@ -87,6 +87,7 @@ class SummaryFile(_Strict):
     t_reached: Num
     stop_time: Num
     stop_agent: int | None
+    stop_kind: Literal["chart_floor", "resolution_floor", "speed_floor"] | None = None
     max_E_ratio: Num
     min_D_ratio: Num
     min_D_time: Num

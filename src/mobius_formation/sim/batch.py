@@ -79,8 +79,9 @@ class BatchResult:
         ``min_fence_clearance_time`` [s], ``min_fence_clearance_agent``, ``V_initial``,
         ``V_final``, ``max_V_increase``, ``lyapunov_nonincreasing``, ``n_steps``,
         ``n_rejected_barrier``, ``n_rejected_error``, ``rhs_evaluations``, ``stop_time``,
-        ``stop_agent``, ``handoff_time`` (``None`` if no hand-over), ``final_order_parameter``
-        (``|q|``), ``final_max_orbit_error_m`` [m], ``wall_time_s`` and ``message``.
+        ``stop_agent``, ``stop_kind``, ``handoff_time`` (``None`` if no hand-over),
+        ``final_order_parameter`` (``|q|``), ``final_max_orbit_error_m`` [m], ``wall_time_s``
+        and ``message``.
     final_states : list of ndarray (N, 4)
         Physical ``x, y`` [m], ``v`` [m/s], ``theta`` [rad] at ``t_last_sample``.
     trajectories : list of ndarray (S, N, 4) or None
@@ -139,6 +140,7 @@ def _row(problem: Problem, res) -> dict:
         "rhs_evaluations": d.rhs_evaluations,
         "stop_time": res.stop_time,
         "stop_agent": res.stop_agent,
+        "stop_kind": res.stop_kind,
         "handoff_time": None if d.handoff is None else d.handoff["t"],
         "final_order_parameter": d.final_order_parameter,
         "final_max_orbit_error_m": d.final_max_orbit_error_m,
@@ -175,6 +177,7 @@ def _empty_row(problem: Problem, status: str, message: str) -> dict:
         "rhs_evaluations": 0,
         "stop_time": None,
         "stop_agent": None,
+        "stop_kind": None,
         "handoff_time": None,
         "final_order_parameter": nan,
         "final_max_orbit_error_m": nan,

@@ -172,7 +172,8 @@ def simulate(
             stop=stop,
             **plan.first_options,
         )
-        nxt = plan.then if run.status == "barrier_resolution_lost" else None
+        lost = run.status == "barrier_resolution_lost" and run.stop_kind != "speed_floor"
+        nxt = plan.then if lost else None  # a chart cannot help the speed barrier
         if run.status == "step_failed" and plan.rescue is not None:
             nxt = plan.rescue  # the shared step failed in the charts: per-agent steps go on
         if nxt is not None:
@@ -285,6 +286,7 @@ def _finish(problem, t_samples, run, cfg, plan, orbit_tol, q_tol, wall0) -> Simu
     )
     res.status = run.status
     res.stop_time, res.stop_agent = run.stop_time, run.stop_agent
+    res.stop_kind = run.stop_kind if run.status == "barrier_resolution_lost" else None
     res.step_t, res.step_min_D_ratio = run.step_t, run.step_min_D
     diag.wall_time_s = _time.perf_counter() - wall0
     res.message = _message(res, run.message)
@@ -432,6 +434,12 @@ def _message(res: SimulationResult, fail: str) -> str:
             f"reached t_final = {p.t_final:g} s; {conv}; final |q| = "
             f"{d.final_order_parameter:.6f}; final orbit error "
             f"{d.final_max_orbit_error_m:.3g} m; {closest}.{chart}"
+        )
+    if res.status == "barrier_resolution_lost" and res.stop_kind == "speed_floor":
+        return (
+            f"stopped at t = {res.stop_time:.6g} s (agent {res.stop_agent}): {fail}. The "
+            "trajectory up to this time is a true solution; no barrier was crossed. "
+            f"{closest}.{chart}"
         )
     if res.status == "barrier_resolution_lost" and res.engine.get("barrier_charts"):
         return (

@@ -26,6 +26,7 @@ here                             reference
 :func:`chart_fence_clearance`
 :func:`lyapunov_V`               ``lyapunov.lyapunov_V``
 :func:`chart_switch`             ``engines.chart_radau`` (enter/leave hysteresis)
+:func:`chart_p_resolution`       ``chart.p_resolution`` (the rounding floor of ``P``)
 :func:`speed_error`,             ``dynamics.margins_*``, ``chart.MixedTerms`` (``s~_k``,
 :func:`log_margin_ordinary`,     ``ln(D_k/delta_T^2)``: the closest-approach figures)
 :func:`log_margin_chart`
@@ -443,6 +444,26 @@ def from_chart(dT, sig, ell, beta, P, s, c):
     rr = aE * math.cos(beta) + sig * math.sin(gam)
     ri = aE * math.sin(beta) - sig * math.cos(gam)
     return rr, ri, s, gam
+
+
+_UNIT_ROUNDOFF = 2.0**-53
+
+
+@njit(**_J)
+def chart_p_resolution(c, Om, w, C, a, b, par):
+    """Rounding floor ``sigma_P`` of a chart agent's ``P`` (docs/barrier_chart.md, "The
+    resolution of P").
+
+    ``P`` is fixed by its slow manifold ``G = Omega - c w C/a = 0``, a balance of terms of size
+    ``|Omega|`` and ``|w| C/a``; rounding makes ``G`` uncertain by ``4 u`` times their sum, so
+    ``P`` is determined only to ``sigma_P = 4 u (|Omega| + |w| C/a) / |dG/dP|`` with
+    ``dG/dP = -kappa1 (c a/sigma + C)/b`` (its leading terms).  ``|dG/dP|`` is floored at the
+    rounding of its own two terms, so a cancelling slope gives a finite floor."""
+    k1 = par[P_KAPPA1]
+    sig = par[P_SIGMA]
+    lead = k1 * (abs(a / sig) + C) / b
+    slope = max(abs(k1 * (c * a / sig + C) / b), 4.0 * _UNIT_ROUNDOFF * lead)
+    return 4.0 * _UNIT_ROUNDOFF * (abs(Om) + abs(w) * C / a) / slope
 
 
 @njit(**_J)

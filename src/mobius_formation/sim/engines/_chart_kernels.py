@@ -55,7 +55,6 @@ from mobius_formation.sim.engines.compiled.slots import (
     I_STARTED,
     I_STATUS,
     I_STOP_AGENT,
-    I_STOP_KIND,
     S_MAX_SPR,
     S_MAX_V_INC,
     S_MIN_CLR,
@@ -287,10 +286,7 @@ def advance_chart(  # noqa: C901
             j += 1
         ist[I_N_OUT] = j
         if tm[TM_LOG_D, kmin] < log_floor:
-            ist[I_STATUS] = 2
-            ist[I_STOP_KIND] = 1
-            st[S_STOP_T] = t
-            ist[I_STOP_AGENT] = kmin
+            systems.stop_at(t, kmin, 1, st, ist)
             break
         low = -1
         for k in range(n):
@@ -298,10 +294,11 @@ def advance_chart(  # noqa: C901
                 low = k
                 break
         if low >= 0:
-            ist[I_STATUS] = 2
-            ist[I_STOP_KIND] = 2
-            st[S_STOP_T] = t
-            ist[I_STOP_AGENT] = low
+            systems.stop_at(t, low, 2, st, ist)
+            break
+        ks = systems.speed_floor_agent(fig[1][1])
+        if ks >= 0:
+            systems.stop_at(t, ks, 3, st, ist)
             break
         # ------------------------------------------------ mode switches: restart
         if t < t_end:

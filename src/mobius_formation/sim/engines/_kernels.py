@@ -35,6 +35,7 @@ import math
 import numpy as np
 from numba import njit
 
+from mobius_formation.config.settings import SPEED_MARGIN_FLOOR
 from mobius_formation.model.compiled import model
 from mobius_formation.model.compiled.model import TM_COS, TM_SIN
 from mobius_formation.model.compiled.params import (
@@ -60,6 +61,7 @@ from mobius_formation.sim.engines.compiled.slots import (
     I_PEND_VALID,
     I_STATUS,
     I_STOP_AGENT,
+    I_STOP_KIND,
     I_STRIDE,
     S_MAX_SPR,
     S_MAX_V_INC,
@@ -407,9 +409,30 @@ def start_observation(y, par, indptr, aux, rtol, st, ist, ys, buf_t, buf_d):
 
 
 @njit(**_J)
-def stop_below_floor(t, aux, st, ist):
-    """Status ``barrier_resolution_lost`` at ``t``, naming the agent of smallest margin."""
+def speed_floor_agent(speed_ratio):
+    """The first agent whose speed margin ``1 - |s~_k|/delta_S`` (``speed_ratio`` (N,):
+    ``|s~_k|/delta_S``) is below ``SPEED_MARGIN_FLOOR``, or -1 (stop kind 3)."""
+    for k in range(speed_ratio.shape[0]):
+        if 1.0 - speed_ratio[k] < SPEED_MARGIN_FLOOR:
+            return k
+    return -1
+
+
+@njit(**_J)
+def stop_at(t, agent, kind, st, ist):
+    """Status ``barrier_resolution_lost`` at ``t`` for ``agent``, stop kind ``kind``."""
     ist[I_STATUS] = 2
+    ist[I_STOP_KIND] = kind
+    st[S_STOP_T] = t
+    ist[I_STOP_AGENT] = agent
+
+
+@njit(**_J)
+def stop_below_floor(t, aux, st, ist):
+    """Status ``barrier_resolution_lost`` at ``t`` (stop kind 2), naming the agent of smallest
+    margin."""
+    ist[I_STATUS] = 2
+    ist[I_STOP_KIND] = 2
     st[S_STOP_T] = t
     kk = 0
     best = 1e300

@@ -32,6 +32,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from mobius_formation.config.settings import SPEED_MARGIN_FLOOR
 from mobius_formation.model.compiled import model
 from mobius_formation.model.compiled.model import (
     NT,
@@ -292,6 +293,11 @@ def _agent_window(  # noqa: C901
         if not mk and tm[TM_D_RATIO, 0] < floor:
             it[A_STATUS] = 2
             it[A_STOP_KIND] = 2
+            st[A_STOP_T] = t
+            break
+        if 1.0 - spr < SPEED_MARGIN_FLOOR:
+            it[A_STATUS] = 2
+            it[A_STOP_KIND] = 3
             st[A_STOP_T] = t
             break
         # ------------------------------------------------------------ chart switch

@@ -132,6 +132,10 @@ def advance_radau(y, st, ist, scenario, tol, t_samples, ys, record, work, dense,
         if dmin < floor:
             shared_step.stop_below_floor(t, aux, st, ist)
             break
+        ks = shared_step.speed_floor_agent(fig[1][1])
+        if ks >= 0:
+            shared_step.stop_at(t, ks, 3, st, ist)
+            break
     st[S_T] = t
     if ist[I_STATUS] != 0:
         shared_step.flush_record(st, ist, buf_t, buf_d)

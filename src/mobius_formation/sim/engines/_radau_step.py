@@ -65,6 +65,15 @@ from numba import njit
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
+from mobius_formation.config.settings import SMALL_CORRECTION
+from mobius_formation.model.compiled.model import (
+    TM_A,
+    TM_BB,
+    TM_C,
+    TM_OMEGA,
+    TM_W,
+    chart_p_resolution,
+)
 from mobius_formation.model.compiled.params import P_PLANE
 from mobius_formation.sim.engines import _kernels as systems
 from mobius_formation.sim.engines._kernels import LINEAR_DENSE, LINEAR_SCHUR
@@ -279,10 +288,60 @@ def collocation_residual(F, W, h, fr, fc):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def collocation_update(fr, fc, scale, dW, W, Z, dW_norm_old, rate, k, tol):
+def resolution_scale(pb, tm, scale, newton_tol):
+    """Chart agents (chart and agent kinds): add ``sigma_P / (SMALL_CORRECTION newton_tol)``
+    to the scale of each chart agent's ``P`` (:func:`.model.compiled.model.chart_p_resolution`
+    of the terms ``tm``), so that an error at the rounding floor of ``P`` counts as a small
+    fraction of the tolerance instead of a tolerance no arithmetic can meet.  Returns whether
+    a floor was added."""
+    if pb.kind == KIND_ORDINARY:
+        return False
+    added = False
+    for k in range(pb.mode.shape[0]):
+        if pb.mode[k]:
+            sp = chart_p_resolution(
+                pb.branch[k],
+                tm[TM_OMEGA, k],
+                tm[TM_W, k],
+                tm[TM_C, k],
+                tm[TM_A, k],
+                tm[TM_BB, k],
+                pb.par,
+            )
+            if sp > 0.0 and math.isfinite(sp):
+                scale[4 * k + 2] += sp / (SMALL_CORRECTION * newton_tol)
+                added = True
+    return added
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def rms_norm(err, scale):
+    """RMS norm of ``err / scale``."""
+    acc = 0.0
+    for q in range(err.shape[0]):
+        acc += (err[q] / scale[q]) ** 2
+    return math.sqrt(acc / err.shape[0])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _apply_correction(dW, W, Z):
+    """``W += dW`` and ``Z = T W`` (scipy's update of the transformed stage increments)."""
+    m = W.shape[1]
+    for i in range(3):
+        for q in range(m):
+            W[i, q] += dW[i, q]
+    for i in range(3):
+        for q in range(m):
+            Z[i, q] = _T[i, 0] * W[0, q] + _T[i, 1] * W[1, q] + _T[i, 2] * W[2, q]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def collocation_update(fr, fc, scale, dW, W, Z, dW_norm_old, rate, k, tol, small):
     """One Newton update from the solved increments ``fr``, ``fc``: scipy's convergence-rate
-    test and iteration limit.  Returns ``(code, dW_norm, rate)``; ``code`` 1: converged,
-    -1: diverging or not finite (stop), 0: go on."""
+    test and iteration limit; with ``small``, a finite correction below
+    ``SMALL_CORRECTION tol`` is applied and has converged (RADAU5's rule, the chart kinds:
+    at the rounding floor the rate test sees noise).  Returns ``(code, dW_norm, rate)``;
+    ``code`` 1: converged, -1: diverging or not finite (stop), 0: go on."""
     m = fr.shape[0]
     acc = 0.0
     for q in range(m):
@@ -292,6 +351,9 @@ def collocation_update(fr, fc, scale, dW, W, Z, dW_norm_old, rate, k, tol):
         s = scale[q]
         acc += (fr[q] / s) ** 2 + (fc[q].real / s) ** 2 + (fc[q].imag / s) ** 2
     dW_norm = math.sqrt(acc / (3 * m))
+    if small and dW_norm <= SMALL_CORRECTION * tol:  # also false on NaN
+        _apply_correction(dW, W, Z)
+        return 1, dW_norm, rate
     if not math.isnan(dW_norm_old):
         rate = dW_norm / dW_norm_old
     if not math.isnan(rate) and (
@@ -300,12 +362,7 @@ def collocation_update(fr, fc, scale, dW, W, Z, dW_norm_old, rate, k, tol):
         return -1, dW_norm, rate
     if not math.isfinite(dW_norm):
         return -1, dW_norm, rate
-    for i in range(3):
-        for q in range(m):
-            W[i, q] += dW[i, q]
-    for i in range(3):
-        for q in range(m):
-            Z[i, q] = _T[i, 0] * W[0, q] + _T[i, 1] * W[1, q] + _T[i, 2] * W[2, q]
+    _apply_correction(dW, W, Z)
     if dW_norm == 0.0 or (not math.isnan(rate) and rate / (1.0 - rate) * dW_norm < tol):
         return 1, dW_norm, rate
     return 0, dW_norm, rate
@@ -705,7 +762,7 @@ def _collocation(sys, ws, t, y, h, tol, ist):
         _solve(linear, J, indptr, indices, LUr, pivr, lub, pivb, fr)
         _solve(linear, J, indptr, indices, LUc, pivc, luc, pivcb, fc)
         code, dW_norm, rate = collocation_update(
-            fr, fc, ws.scale, dW, W, Z, dW_norm_old, rate, k, tol
+            fr, fc, ws.scale, dW, W, Z, dW_norm_old, rate, k, tol, kind != KIND_ORDINARY
         )
         if code != 0:
             converged = code == 1
@@ -846,6 +903,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
         newton_start(t, h, st[S_T_OLD], y_old, y, Z, ist[I_SOL_VALID] != 0, ws.Z0, yt)
         for q in range(m):
             scale[q] = atol + abs(y[q]) * rtol
+        resolution_scale(pb, terms.current, scale, newton_tol)
         converged = False
         while not converged:
             if not lu_ok:
@@ -884,6 +942,8 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
         error_rhs(Zt, h, f, ZE, err)
         _solve(pb.linear, jac.J, pb.indptr, pb.indices, LUr, pivr, lub, pivb, err)
         error_norm = scaled_rms(err, y, yn, rtol, atol, scale)
+        if resolution_scale(pb, terms.end, scale, newton_tol):
+            error_norm = rms_norm(err, scale)
         safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
         if rejected and error_norm > 1.0:
             for q in range(m):
@@ -894,10 +954,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
                 for q in range(m):
                     err[q] = ft[q] + ZE[q]
                 _solve(pb.linear, jac.J, pb.indptr, pb.indices, LUr, pivr, lub, pivb, err)
-                acc = 0.0
-                for q in range(m):
-                    acc += (err[q] / scale[q]) ** 2
-                error_norm = math.sqrt(acc / m)
+                error_norm = rms_norm(err, scale)
             else:
                 error_norm = math.nan
         if not math.isfinite(error_norm):  # barrier: never accept on a NaN estimate

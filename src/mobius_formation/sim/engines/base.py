@@ -14,7 +14,9 @@ An engine is a function::
   closest approach (smallest margin, largest speed ratio, smallest clearance) over the whole
   trajectory, between the steps too (their dense output: :mod:`.closest`);
 * stop with status ``barrier_resolution_lost`` as soon as an accepted step has
-  ``min_k D_k/delta_T^2 < resolution_floor``;
+  ``min_k D_k/delta_T^2 < resolution_floor`` (outside a chart), ``ln(D_k/delta_T^2) <
+  CHART_LOG_FLOOR`` (in one) or a speed margin ``1 - |s~_k|/delta_S < SPEED_MARGIN_FLOOR``,
+  saying which in ``stop_kind`` (:data:`STOP_KINDS`);
 * fill ``ys[:n_out]`` with the states at ``t_samples[:n_out]`` (dense output), up to the
   last time reached;
 * set ``t_last``/``y_last`` to the last accepted step (used to continue a run in the barrier
@@ -33,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mobius_formation.config.settings import lyapunov_tolerance
+from mobius_formation.config.settings import SPEED_MARGIN_FLOOR, lyapunov_tolerance
 from mobius_formation.model.chart import ChartModes
 from mobius_formation.model.control import ControlLaw
 from mobius_formation.model.dynamics import margins_original, margins_transformed
@@ -58,8 +60,29 @@ __all__ = [
     "plain_info",
 ]
 
+#: Why a run stopped with ``barrier_resolution_lost``, by the compiled ``stop_kind`` code.
+STOP_KINDS = {1: "chart_floor", 2: "resolution_floor", 3: "speed_floor"}
+#: What each stop kind means (the engine's message; the ordinary engines' resolution-floor
+#: message is written by :func:`mobius_formation.sim.simulate.simulate`, with the figures).
+STOP_MESSAGES = {
+    "chart_floor": "even the barrier chart cannot represent the margin (exp underflow)",
+    "resolution_floor": "an agent fell below the resolution floor before entering the chart",
+    "speed_floor": (
+        f"the speed margin 1 - |s~|/delta_S fell below {SPEED_MARGIN_FLOOR:g}: the speed "
+        "barrier has no chart, and below that the speed law is rounding noise"
+    ),
+}
+
 #: Statuses of a run stopped from outside (limits), with everything computed kept.
 LIMIT_STATUSES = ("wall_time_exceeded", "interrupted")
+
+
+def speed_floor_agent(speed_ratio: np.ndarray) -> int | None:
+    """The first agent whose speed margin ``1 - |s~_k|/delta_S`` (``speed_ratio`` (N,):
+    ``|s~_k|/delta_S``) is below ``SPEED_MARGIN_FLOOR``, or ``None`` (compiled twin:
+    ``_kernels.speed_floor_agent``)."""
+    low = np.flatnonzero(1.0 - np.asarray(speed_ratio) < SPEED_MARGIN_FLOOR)
+    return int(low[0]) if low.size else None
 
 
 def limit_reached(wall0: float, max_wall_time: float | None, stop) -> str | None:
@@ -117,6 +140,9 @@ def read_run(run: EngineRun, st: np.ndarray, ist: np.ndarray) -> None:
     if run.status == "barrier_resolution_lost":
         run.stop_time = float(st[slots.S_STOP_T])
         run.stop_agent = int(ist[slots.I_STOP_AGENT])
+        run.stop_kind = STOP_KINDS.get(int(ist[slots.I_STOP_KIND]), "resolution_floor")
+        if run.stop_kind == "speed_floor":
+            run.message = STOP_MESSAGES["speed_floor"]
     elif run.status in LIMIT_STATUSES:
         run.stop_time = run.t_last
     elif run.status == "step_failed":
@@ -292,6 +318,7 @@ class EngineRun:
     nlu: int = 0
     stop_time: float | None = None
     stop_agent: int | None = None
+    stop_kind: str | None = None  #: :data:`STOP_KINDS` (a ``barrier_resolution_lost`` stop)
     message: str = ""
     info: dict = field(default_factory=dict)
     #: time and state (the engine's plane) of the last accepted step, for hand-over to the

@@ -39,6 +39,7 @@ from mobius_formation.model.planes import to_original
 from mobius_formation.sim.engines import _chart_kernels as chart_kernels
 from mobius_formation.sim.engines._radau_step import lu_storage
 from mobius_formation.sim.engines.base import (
+    STOP_MESSAGES,
     ChartResume,
     EngineRun,
     chunk_size,
@@ -213,11 +214,7 @@ def integrate_chart_numba(
     run.min_D_ratio = math.exp(min_log) if min_log > -745 else 0.0
     read_run(run, st, ist)
     if status == "barrier_resolution_lost":
-        run.message = (
-            "even the barrier chart cannot represent the margin (exp underflow)"
-            if ist[sl.I_STOP_KIND] == 1
-            else "an agent fell below the resolution floor before entering the chart"
-        )
+        run.message = STOP_MESSAGES[run.stop_kind]
     terms, smp = (gaps, sB, slogD), (ysm, smd, sbr)
     log = (sw.t, sw_a, sw.to, sw.D_ratio, int(ist[sl.I_N_SWITCH]))
     run.resume = chart_resume(mode, branch, y)

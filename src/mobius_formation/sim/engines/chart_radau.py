@@ -33,6 +33,7 @@ from mobius_formation.model.chart import (
     from_chart,
     jac_mixed,
     margins_mixed,
+    p_resolution,
     rhs_mixed,
     to_chart,
 )
@@ -40,11 +41,13 @@ from mobius_formation.model.control import ControlLaw
 from mobius_formation.model.lyapunov import lyapunov_V
 from mobius_formation.model.planes import to_original
 from mobius_formation.sim.engines.base import (
+    STOP_MESSAGES,
     ChartResume,
     EngineRun,
     StepRecorder,
     limit_reached,
     mixed_initial_state,
+    speed_floor_agent,
     switch_record,
 )
 from mobius_formation.sim.engines.closest import ClosestApproach, candidates_mixed
@@ -143,7 +146,7 @@ def integrate_chart(
     rec = StepRecorder(4 * n, rtol, start=math.inf)  # margins: ln(D_k/delta_T^2)
     run = rec.run
     switches: list[dict] = []
-    halt_at = None
+    halt_at = stop_kind = None
 
     def record_sample(i: int, Ym: np.ndarray, md: ChartModes):
         Yo = _to_ordinary(law, Ym, md)
@@ -175,13 +178,13 @@ def integrate_chart(
         s = np.where(md.mode, Y[:, 3], Y[:, 2])
         V = lyapunov_V(law, Yo[:, 0] + 1j * Yo[:, 1], s, chart_gamma(Y, md), log_D_ratio=logD)
         rec.record(t, logD, spr, clr, float(V))
-        return D, logD
+        return D, logD, spr
 
     y = Yt.ravel().copy()
     record_sample(0, Yt, modes)
     n_out = 1
     t = float(t_samples[0])
-    D, logD = observe(t, y, modes)
+    D, logD, _ = observe(t, y, modes)
     closest = ClosestApproach(rec)  # the closest approach between the steps too
     first = initial_modes is None
     nfev = njev = nlu = nrej = 0
@@ -211,12 +214,18 @@ def integrate_chart(
             Dm, _, spr, ok = margins_mixed(law, yy, md)
             return bool(ok and np.all(Dm > 0.0) and np.all(spr < 1.0))
 
+        def resolution(yy, md=md):
+            out = np.zeros_like(yy)
+            out[2::4] = p_resolution(MixedTerms(law, yy, md))
+            return out
+
         solver = BarrierRadau(
             lambda tt, yy, md=md: rhs_mixed(law, yy, md),
             t,
             y,
             t_final,
             domain=domain,
+            resolution=resolution,
             rtol=rtol,
             atol=atol,
             jac=lambda tt, yy, md=md: jac_mixed(law, yy, md),
@@ -232,7 +241,7 @@ def integrate_chart(
                 status, message = "step_failed", str(msg)
                 break
             t_new = float(solver.t)
-            D, logD = observe(t_new, solver.y, md)
+            D, logD, spr = observe(t_new, solver.y, md)
             closest.after_step(
                 lambda yy, md=md: figures(yy, md)[:3],
                 candidates,
@@ -252,16 +261,16 @@ def integrate_chart(
                 progress.update(t_new - t)
             t = t_new
             y = solver.y.copy()
-            if np.any(logD < LOG_FLOOR):
-                status = "barrier_resolution_lost"
-                halt_at = (t, int(np.argmin(logD)))
-                message = "even the barrier chart cannot represent the margin (exp underflow)"
-                break
             od_low = ~md.mode & (D < resolution_floor)
-            if np.any(od_low):
-                status = "barrier_resolution_lost"
-                halt_at = (t, int(np.flatnonzero(od_low)[0]))
-                message = "an agent fell below the resolution floor before entering the chart"
+            ks = speed_floor_agent(spr)
+            if np.any(logD < LOG_FLOOR):
+                stop_kind, halt_at = "chart_floor", (t, int(np.argmin(logD)))
+            elif np.any(od_low):
+                stop_kind, halt_at = "resolution_floor", (t, int(np.flatnonzero(od_low)[0]))
+            elif ks is not None:
+                stop_kind, halt_at = "speed_floor", (t, ks)
+            if stop_kind is not None:
+                status, message = "barrier_resolution_lost", STOP_MESSAGES[stop_kind]
                 break
             limit = limit_reached(wall0, max_wall_time, stop)
             if limit is not None:
@@ -285,6 +294,7 @@ def integrate_chart(
     run.step_min_D = np.exp(step_logD)
     if halt_at is not None:
         run.stop_time, run.stop_agent = halt_at
+    run.stop_kind = stop_kind
     run.n_rejected_barrier = nrej
     run.nfev, run.njev, run.nlu = nfev, njev, nlu
     run.t_last = t

@@ -74,7 +74,12 @@ from mobius_formation.model.compiled.model import NT, TM_COS, TM_SIN
 from mobius_formation.model.control import ControlLaw
 from mobius_formation.sim.engines import _chart_kernels as chart_kernels
 from mobius_formation.sim.engines import _multirate_kernels as multirate_kernels
-from mobius_formation.sim.engines.base import EngineRun, limit_reached
+from mobius_formation.sim.engines.base import (
+    STOP_KINDS,
+    STOP_MESSAGES,
+    EngineRun,
+    limit_reached,
+)
 from mobius_formation.sim.engines.chart_numba import (
     chart_resume,
     mixed_initial_state,
@@ -358,12 +363,10 @@ def integrate_multirate(
                 status = "barrier_resolution_lost"
                 stop_time, stop_agent = float(dst[worst, sl.A_STOP_T]), worst
                 st[sl.S_STOP_T], ist[sl.I_STOP_AGENT] = stop_time, worst
-                message = (
-                    "even the barrier chart cannot represent the margin (exp underflow)"
-                    if ist_a[worst, sl.A_STOP_KIND] == 1
-                    else "an agent fell below the resolution floor before entering the chart"
-                )
                 ist[sl.I_STOP_KIND] = ist_a[worst, sl.A_STOP_KIND]
+                message = STOP_MESSAGES[STOP_KINDS[int(ist[sl.I_STOP_KIND])]]
+                # the figure that stopped it (its own steps, inside the unaccepted window)
+                _fold_agent_diagnostics(st, ist, dst, [worst])
             else:
                 status = _STATUS_NAMES.get(code, "step_failed")
                 stop_time, stop_agent = float(dst[worst, sl.A_STOP_T]), worst
@@ -443,6 +446,8 @@ def integrate_multirate(
     run.n_rejected_barrier = int(totals[sl.A_N_REJ_BARRIER])
     run.nfev, run.njev, run.nlu = (int(work[sl.A_NFEV]), int(work[sl.A_NJEV]), int(work[sl.A_NLU]))
     run.stop_time, run.stop_agent = stop_time, stop_agent
+    if status == "barrier_resolution_lost":
+        run.stop_kind = STOP_KINDS[int(ist[sl.I_STOP_KIND])]
     run.message = message
     run.t_last = t0
     run.y_last = None
@@ -520,17 +525,19 @@ def _extrapolate(C_prev: np.ndarray, taylor: np.ndarray, dx: np.ndarray) -> np.n
     return coef @ powers
 
 
-def _fold_agent_diagnostics(st: np.ndarray, ist: np.ndarray, dst: np.ndarray) -> None:
-    """Fold the per-agent diagnostics of an accepted window into the run's ``st``, ``ist``."""
-    k = int(np.argmin(dst[:, sl.A_MIN_LOG]))
+def _fold_agent_diagnostics(st: np.ndarray, ist: np.ndarray, dst: np.ndarray, agents=None) -> None:
+    """Fold the per-agent diagnostics of an accepted window (or of ``agents`` only: the one
+    whose stop ended the run in a window not accepted) into the run's ``st``, ``ist``."""
+    rows = np.arange(dst.shape[0]) if agents is None else np.asarray(agents, dtype=np.int64)
+    k = int(rows[np.argmin(dst[rows, sl.A_MIN_LOG])])
     if dst[k, sl.A_MIN_LOG] < st[sl.S_MIN_LOG_D]:
         st[sl.S_MIN_LOG_D], st[sl.S_MIN_D_T], ist[sl.I_MIN_D_AGENT] = (
             dst[k, sl.A_MIN_LOG],
             dst[k, sl.A_MIN_LOG_T],
             k,
         )
-    st[sl.S_MAX_SPR] = max(st[sl.S_MAX_SPR], float(dst[:, sl.A_MAX_SPR].max()))
-    k = int(np.argmin(dst[:, sl.A_MIN_CLR]))
+    st[sl.S_MAX_SPR] = max(st[sl.S_MAX_SPR], float(dst[rows, sl.A_MAX_SPR].max()))
+    k = int(rows[np.argmin(dst[rows, sl.A_MIN_CLR])])
     if dst[k, sl.A_MIN_CLR] < st[sl.S_MIN_CLR]:
         st[sl.S_MIN_CLR], st[sl.S_MIN_CLR_T], ist[sl.I_MIN_CLR_AGENT] = (
             dst[k, sl.A_MIN_CLR],

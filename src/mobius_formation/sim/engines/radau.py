@@ -21,7 +21,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.integrate import Radau
 
-from mobius_formation.config.settings import DEFAULT_SOLVER
+from mobius_formation.config.settings import DEFAULT_SOLVER, SMALL_CORRECTION
 from mobius_formation.model.control import ControlLaw
 from mobius_formation.model.dynamics import (
     jac_original,
@@ -31,7 +31,13 @@ from mobius_formation.model.dynamics import (
     rhs_original,
     rhs_transformed,
 )
-from mobius_formation.sim.engines.base import EngineRun, StepObserver, limit_reached
+from mobius_formation.sim.engines.base import (
+    STOP_MESSAGES,
+    EngineRun,
+    StepObserver,
+    limit_reached,
+    speed_floor_agent,
+)
 from mobius_formation.sim.engines.closest import ClosestApproach, candidates_ordinary
 
 try:  # private helpers of scipy's Radau; present since scipy 1.0
@@ -41,8 +47,12 @@ try:  # private helpers of scipy's Radau; present since scipy 1.0
         MU_COMPLEX,
         MU_REAL,
         NEWTON_MAXITER,
+        TI,
+        TI_COMPLEX,
+        TI_REAL,
         C,
         E,
+        T,
         norm,
         predict_factor,
         solve_collocation_system,
@@ -63,6 +73,12 @@ class BarrierRadau(Radau):
     ----------
     domain : callable ``domain(y) -> bool``
         ``True`` when ``y`` is strictly inside the barrier's domain.
+    resolution : callable ``resolution(y) -> ndarray (n,)``, optional
+        The rounding floor of each component at ``y`` (0 where none; the barrier chart's
+        ``P``, :func:`mobius_formation.model.chart.p_resolution`).  When given, the Newton and
+        error scales add ``resolution / (SMALL_CORRECTION newton_tol)`` and a Newton correction
+        below ``SMALL_CORRECTION newton_tol`` has converged (RADAU5's rule): the compiled
+        step's chart kinds (``_radau_step.resolution_scale``).
     Other parameters as :class:`scipy.integrate.Radau`.
 
     Attributes
@@ -71,10 +87,27 @@ class BarrierRadau(Radau):
         Trial steps rejected because their end state left the domain.
     """
 
-    def __init__(self, fun, t0, y0, t_bound, *, domain: Callable[[np.ndarray], bool], **kw):
+    def __init__(
+        self,
+        fun,
+        t0,
+        y0,
+        t_bound,
+        *,
+        domain: Callable[[np.ndarray], bool],
+        resolution: Callable[[np.ndarray], np.ndarray] | None = None,
+        **kw,
+    ):
         self.domain = domain
+        self.resolution = resolution
         self.barrier_rejections = 0
         super().__init__(fun, t0, y0, t_bound, **kw)
+
+    def _scale(self, scale: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``scale`` plus the rounding floor at ``y`` over ``SMALL_CORRECTION newton_tol``."""
+        if self.resolution is None:
+            return scale
+        return scale + self.resolution(y) / (SMALL_CORRECTION * self.newton_tol)
 
     def _step_impl(self):  # noqa: C901 - mirrors scipy's structure
         t = self.t
@@ -129,7 +162,7 @@ class BarrierRadau(Radau):
                 if not np.all(np.isfinite(Z0)):  # barrier: extrapolation left the domain
                     Z0 = np.zeros((3, y.shape[0]))
 
-            scale = atol + np.abs(y) * rtol
+            scale = self._scale(atol + np.abs(y) * rtol, y)
 
             converged = False
             while not converged:
@@ -137,7 +170,8 @@ class BarrierRadau(Radau):
                     LU_real = self.lu(MU_REAL / h * self.I - J)
                     LU_complex = self.lu(MU_COMPLEX / h * self.I - J)
 
-                converged, n_iter, Z, rate = solve_collocation_system(
+                solve = solve_collocation_system if self.resolution is None else _collocation
+                converged, n_iter, Z, rate = solve(
                     self.fun,
                     t,
                     y,
@@ -176,7 +210,7 @@ class BarrierRadau(Radau):
 
             ZE = Z.T.dot(E) / h
             error = self.solve_lu(LU_real, f + ZE)
-            scale = atol + np.maximum(np.abs(y), np.abs(y_new)) * rtol
+            scale = self._scale(atol + np.maximum(np.abs(y), np.abs(y_new)) * rtol, y_new)
             error_norm = norm(error / scale)
             safety = 0.9 * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + n_iter)
 
@@ -243,6 +277,54 @@ class BarrierRadau(Radau):
         return step_accepted, message
 
 
+def _collocation(fun, t, y, h, Z0, scale, tol, LU_real, LU_complex, solve_lu):
+    """scipy's ``solve_collocation_system`` (same source and licence as the step above) with
+    RADAU5's rule added, marked ``# small``: a correction below ``SMALL_CORRECTION tol`` has
+    converged (at a component's rounding floor the rate test sees only noise)."""
+    n = y.shape[0]
+    M_real = MU_REAL / h
+    M_complex = MU_COMPLEX / h
+    W = TI.dot(Z0)
+    Z = Z0
+    F = np.empty((3, n))
+    ch = h * C
+    dW_norm_old = None
+    dW = np.empty_like(W)
+    converged = False
+    rate = None
+    for k in range(NEWTON_MAXITER):
+        for i in range(3):
+            F[i] = fun(t + ch[i], y + Z[i])
+        if not np.all(np.isfinite(F)):
+            break
+        f_real = F.T.dot(TI_REAL) - M_real * W[0]
+        f_complex = F.T.dot(TI_COMPLEX) - M_complex * (W[1] + 1j * W[2])
+        dW_real = solve_lu(LU_real, f_real)
+        dW_complex = solve_lu(LU_complex, f_complex)
+        dW[0] = dW_real
+        dW[1] = dW_complex.real
+        dW[2] = dW_complex.imag
+        dW_norm = norm(dW / scale)
+        if dW_norm <= SMALL_CORRECTION * tol:  # small (false on NaN)
+            W += dW
+            Z = T.dot(W)
+            converged = True
+            break
+        if dW_norm_old is not None:
+            rate = dW_norm / dW_norm_old
+        if rate is not None and (
+            rate >= 1 or rate ** (NEWTON_MAXITER - k) / (1 - rate) * dW_norm > tol
+        ):
+            break
+        W += dW
+        Z = T.dot(W)
+        if dW_norm == 0 or rate is not None and rate / (1 - rate) * dW_norm < tol:
+            converged = True
+            break
+        dW_norm_old = dW_norm
+    return converged, k + 1, Z, rate
+
+
 def integrate_radau(
     law: ControlLaw,
     plane: str,
@@ -293,7 +375,7 @@ def integrate_radau(
     ys[0] = y0
     n_out = 1
     status, message = "success", ""
-    stop_time = stop_agent = None
+    stop_time = stop_agent = stop_kind = None
     t_prev = 0.0
     while solver.status == "running":
         msg = solver.step()
@@ -314,9 +396,14 @@ def integrate_radau(
             progress.update(t_new - t_prev)
         t_prev = t_new
         if dmin < resolution_floor:
-            status = "barrier_resolution_lost"
+            status, stop_kind = "barrier_resolution_lost", "resolution_floor"
             stop_time = t_new
             stop_agent = int(np.argmin(margins(law, solver.y)[0]))
+            break
+        ks = speed_floor_agent(margins(law, solver.y)[1])
+        if ks is not None:
+            status, stop_kind = "barrier_resolution_lost", "speed_floor"
+            stop_time, stop_agent, message = t_new, ks, STOP_MESSAGES["speed_floor"]
             break
         limit = limit_reached(wall0, max_wall_time, stop)
         if limit is not None:
@@ -325,7 +412,7 @@ def integrate_radau(
     run = obs.finish()
     run.status, run.message = status, message
     run.ys, run.n_out = ys[:n_out], n_out
-    run.stop_time, run.stop_agent = stop_time, stop_agent
+    run.stop_time, run.stop_agent, run.stop_kind = stop_time, stop_agent, stop_kind
     run.t_last, run.y_last = float(solver.t), np.array(solver.y)
     run.n_rejected_barrier = solver.barrier_rejections
     run.nfev, run.njev, run.nlu = int(solver.nfev), int(solver.njev), int(solver.nlu)

@@ -84,7 +84,7 @@ INT_SLOTS = STEP_INT_SLOTS + (
     "pend_valid",
     "n_switch",  # chart switches
     "started",
-    "stop_kind",  # chart: 1 exp underflow, 2 below the floor outside the chart
+    "stop_kind",  # STOP_KINDS: 1 exp underflow in the chart, 2 below the floor, 3 speed
 )
 #: Per-agent float diagnostics of the multirate windows (the step's slots first).
 AGENT_FLOAT_SLOTS = STEP_FLOAT_SLOTS + (
