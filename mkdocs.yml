@@ -70,6 +70,7 @@ nav:
       - The Möbius map and the two planes: concepts/mobius-map.md
       - The barrier: concepts/barrier.md
       - The barrier chart: barrier_chart.md
+      - Spaced targets (robots apart): spaced-targets.md
   - How-to:
       - Your own scenario: how-to/own-scenario.md
       - Your lab frame: how-to/lab-frame.md

@@ -30,7 +30,11 @@ from mobius_formation.model.chart import (
 )
 from mobius_formation.model.compiled import model
 from mobius_formation.model.compiled.params import NPAR, PAR_FIELDS, pack_params
-from mobius_formation.model.control import controls_original_plane, controls_transformed_plane
+from mobius_formation.model.control import (
+    ControlLaw,
+    controls_original_plane,
+    controls_transformed_plane,
+)
 from mobius_formation.model.dynamics import (
     jac_original,
     jac_transformed,
@@ -56,9 +60,17 @@ def _geom(name: str) -> Geometry:
     return Geometry.from_circles(*GEOMETRIES[name])
 
 
-def _law(name: str, K: float, n: int = 6):
+def _law(name: str, K: float, n: int = 6, offsets: bool = False):
     graph = ring(n) if K < 0 else circulant(n, [1, 2])
-    return make_law(_geom(name), K=K, graph=graph)
+    law = make_law(_geom(name), K=K, graph=graph)
+    if offsets:  # offset synchronization: per-agent phase offsets packed after NPAR
+        phi = np.random.default_rng(n).uniform(-np.pi, np.pi, n)
+        law = ControlLaw(law.geometry, law.gains, law.graph, phi)
+    return law
+
+
+#: (K, phase offsets): synchronization, balancing, offset synchronization
+LAWS = [(-0.04, False), (0.04, False), (-0.04, True)]
 
 
 def _state(law, seed: int, plane: str, error_fraction=0.9):
@@ -129,14 +141,14 @@ def test_fence_clearance_matches_geometry(name, seed):
 
 
 @pytest.mark.parametrize("plane", PLANES)
-@pytest.mark.parametrize("K", [-0.04, 0.04])
+@pytest.mark.parametrize("K,offsets", LAWS)
 @pytest.mark.parametrize("name", NAMES)
 @settings(max_examples=8)
 @given(seed=SEEDS)
-def test_shared_step_system_matches_dynamics(name, K, plane, seed):
+def test_shared_step_system_matches_dynamics(name, K, offsets, plane, seed):
     """Right-hand side, block Jacobian, assembled dense Jacobian and controls of the compiled
     shared-step system against ``dynamics`` and ``control``."""
-    law = _law(name, K)
+    law = _law(name, K, offsets=offsets)
     n = law.n
     y = _state(law, seed, plane)
     par = pack_params(law, plane)
@@ -207,14 +219,14 @@ def _mixed_state(law, seed):
     return Y.ravel(), ChartModes(mode, br)
 
 
-@pytest.mark.parametrize("K", [-0.04, 0.04])
+@pytest.mark.parametrize("K,offsets", LAWS)
 @pytest.mark.parametrize("name", NAMES)
 @settings(max_examples=8)
 @given(seed=SEEDS)
-def test_mixed_system_matches_chart(name, K, seed):
+def test_mixed_system_matches_chart(name, K, offsets, seed):
     """Mixed ordinary/chart right-hand side, dense and block Jacobian, V and the chart fence
     clearance against ``chart``, ``lyapunov`` and ``geometry``."""
-    law = _law(name, K)
+    law = _law(name, K, offsets=offsets)
     n = law.n
     y, md = _mixed_state(law, seed)
     par = pack_params(law, "transformed")

@@ -75,6 +75,12 @@ DESCRIPTIONS = {
     "control.kappa2": "Speed regulation; 1/κ2 is the speed-error time constant.",
     "control.K": "Phase coupling; its sign must match `pattern` (a hypothesis `check` "
     "reports with exit 1, not a schema rule).",
+    "control.phase_offsets_deg": "Offset synchronization: one phase offset φ_k per agent "
+    "[degrees]. The phases γ_k − φ_k synchronise instead of γ_k, so the robots keep the gaps "
+    "φ_k − φ_j on the orbit instead of meeting at one point ([spaced targets](../spaced-targets.md)"
+    "). Only with `pattern = \"synchronization\"`; not with `spacing`.",
+    "control.spacing": '`"even"`: offsets φ_k = 360° k/N (a rigid, evenly spaced platoon). '
+    "Only with `pattern = \"synchronization\"`; not with `phase_offsets_deg`.",
     "control.allow_noncirculant_balancing": "Run balancing on a graph that is not circulant "
     "anyway (Theorem 1(b) then guarantees nothing about the pattern; `check` warns instead "
     "of refusing).",

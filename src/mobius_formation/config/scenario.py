@@ -8,7 +8,9 @@ Schema (physical frame, SI units; see README "Scenario files")::
                  -- or, for a polygonal arena (C' derived, see mobius_formation.config.arena) --
                  fence_polygon, keepout_polygons, robot_radius, safety_distance
     [graph]      kind = ring|complete|path|star|circulant|edges; offsets (circulant); edges
-    [control]    pattern, s_d, delta_S, kappa1, kappa2, K; allow_noncirculant_balancing
+    [control]    pattern, s_d, delta_S, kappa1, kappa2, K; allow_noncirculant_balancing;
+                 phase_offsets_deg (list, one per agent) or spacing = "even" (offset
+                 synchronization: the robots keep these phase gaps on the orbit)
     [agents]     x, y, v, theta_deg  (lists)  -- or --  random = {count, seed, ...}
     [simulation] t_final, samples, plane; optional rtol, atol, resolution_floor,
                  converge_orbit_tol (fraction of r_d), converge_q_tol
@@ -177,6 +179,26 @@ class ControlSpec(_Strict):
     kappa2: Annotated[float, Field(gt=0, allow_inf_nan=False)]
     K: Finite
     allow_noncirculant_balancing: StrictBool = False
+    #: offset synchronization (docs/spaced-targets.md): the transformed-plane phases
+    #: ``gamma_k - phi_k`` synchronise, so the robots keep the gaps ``phi_k - phi_j`` on the orbit
+    phase_offsets_deg: list[Finite] | None = None
+    #: ``"even"``: offsets ``360 k / N`` degrees (a rigid splay platoon)
+    spacing: Literal["even"] | None = None
+
+    @model_validator(mode="after")
+    def _one_offset_form(self):
+        if self.phase_offsets_deg is not None and self.spacing is not None:
+            raise _FieldValueError(
+                "spacing", "give either 'phase_offsets_deg' or 'spacing', not both"
+            )
+        if (self.phase_offsets_deg is not None or self.spacing is not None) and (
+            self.pattern != "synchronization"
+        ):
+            name = "spacing" if self.spacing is not None else "phase_offsets_deg"
+            raise _FieldValueError(
+                name, f"phase offsets act with pattern 'synchronization', not {self.pattern!r}"
+            )
+        return self
 
     # The sign of K against the pattern (Theorem 1) is a hypothesis, checked with the others
     # by check_feasibility (control.K), not a schema rule.
@@ -372,6 +394,11 @@ def to_problem(sc: Scenario, source: dict | None = None, origin: str | None = No
                 np.array(a.x), np.array(a.y), np.array(a.v), np.radians(np.array(a.theta_deg))
             )
         s = sc.simulation
+        offsets = None
+        if c.phase_offsets_deg is not None:
+            offsets = np.radians(np.array(c.phase_offsets_deg, dtype=float))
+        elif c.spacing == "even":
+            offsets = 2.0 * np.pi * np.arange(n) / n
         return Problem(
             geom,
             graph,
@@ -382,6 +409,7 @@ def to_problem(sc: Scenario, source: dict | None = None, origin: str | None = No
             samples=s.samples,
             plane=s.plane,
             allow_noncirculant_balancing=c.allow_noncirculant_balancing,
+            phase_offsets=offsets,
             name=sc.name,
             source=source if source is not None else sc.model_dump(),
         )

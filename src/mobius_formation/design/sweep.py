@@ -342,7 +342,7 @@ def _peaks(problem, traj: np.ndarray, profile) -> tuple[float, float, float, flo
     """Peak |u| [m/s^2], |omega| [rad/s], |v| [m/s] and wheel speed [m/s] over the samples."""
     from mobius_formation.model.control import Controller
 
-    ctrl = Controller(problem.geometry, problem.gains, problem.graph)
+    ctrl = Controller(problem.geometry, problem.gains, problem.graph, problem.phase_offsets)
     x, y, v, th = (traj[..., k] for k in range(4))
     with np.errstate(all="ignore"):
         u, w = ctrl(x, y, v, th)
@@ -401,6 +401,7 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
                 target,
                 sims[j].converge_orbit_tol,
                 sims[j].converge_q_tol,
+                prob.phase_offsets,
             )
             ttc = math.nan
             if s["status"] == "success" and valid.all():

@@ -11,6 +11,12 @@ with ``E_k = rho_k + i sigma e^{i gamma_k}`` (``error_transformed_plane``),
 ``D_k = delta_T^2 - |E_k|^2``, ``m_k = <rho_k, e^{i gamma_k}>``, ``s~_k = s_k - s_d``
 (``speed_error``) and ``tau_k = <i e^{i gamma_k}, L_k e^{i gamma}>`` (``gradient``).
 
+Offset synchronization (beyond the paper; docs/spaced-targets.md): with constant phase offsets
+``phi_k`` the potential acts on ``z_k = e^{i (gamma_k - phi_k)}``:
+``tau_k = <i z_k, L_k z>``, computed in the heading frame as ``Im(conj(c_k) (L_phi c)_k)`` with
+``L_phi c = e^{i phi} L (e^{-i phi} c)`` (:func:`phase_coupling`); the rest of the law is
+unchanged, and so is the paper's proof of ``V' <= 0``.
+
 Original plane, two equal expressions of the same controller:
 
 * Theorem ``thm_actual_controllers_transformed_plane`` (``u_k_transformed_plane``,
@@ -25,7 +31,7 @@ Everything here is in the *normalised frame* of :mod:`mobius_formation.model.geo
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -39,6 +45,7 @@ __all__ = [
     "ControlLaw",
     "TransformedTerms",
     "error_transformed_plane",
+    "phase_coupling",
     "transformed_terms",
     "theorem1_law",
     "velocity_control_transformed_plane",
@@ -101,15 +108,52 @@ class Gains:
 @dataclass(frozen=True)
 class ControlLaw:
     """Everything the control law needs: geometry (for ``sigma``, ``delta_T`` and the map),
-    gains and the interaction graph."""
+    gains, the interaction graph and, for offset synchronization, the phase offsets.
+
+    Attributes
+    ----------
+    phase_offsets : ndarray (N,) or None
+        Constant offsets ``phi_k`` [rad] of the transformed-plane phases the potential acts on
+        (``z_k = e^{i (gamma_k - phi_k)}``); ``None``: the paper's law.
+    """
 
     geometry: Geometry
     gains: Gains
     graph: Graph
+    phase_offsets: np.ndarray | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.phase_offsets is None:
+            return
+        phi = np.asarray(self.phase_offsets, dtype=float).ravel()
+        if phi.size != self.graph.n:
+            raise GainsError(
+                f"needs one offset per agent ({self.graph.n}), got {phi.size}",
+                "control.phase_offsets_deg",
+            )
+        if not np.all(np.isfinite(phi)):
+            raise GainsError("must be finite numbers", "control.phase_offsets_deg")
+        object.__setattr__(self, "phase_offsets", phi)
 
     @property
     def n(self) -> int:
         return self.graph.n
+
+    def phases(self, gamma: np.ndarray) -> np.ndarray:
+        """The phases the potential acts on: ``gamma - phi`` (or ``gamma``), shape ``(..., N)``."""
+        gamma = np.asarray(gamma, dtype=float)
+        return gamma if self.phase_offsets is None else gamma - self.phase_offsets
+
+
+def phase_coupling(law: ControlLaw, c: np.ndarray) -> np.ndarray:
+    """``L c`` (the paper), or with phase offsets ``L_phi c = e^{i phi} L (e^{-i phi} c)``: the
+    Laplacian of the offset phasors ``z = e^{-i phi} c`` seen from each agent's own heading, so
+    that ``Im(conj(c_k) (L_phi c)_k) = <i z_k, L_k z>`` (eq. ``gradient`` on ``z``) and
+    ``Re(conj(c_k) (L_phi c)_k) = Re(conj(z_k) (L z)_k)``.  ``c``: shape ``(N,)`` or ``(T, N)``."""
+    if law.phase_offsets is None:
+        return law.graph.laplacian_times(c)
+    r = np.exp(1j * law.phase_offsets)
+    return r * law.graph.laplacian_times(c * np.conj(r))
 
 
 class TransformedTerms(NamedTuple):
@@ -148,7 +192,7 @@ def transformed_terms(law: ControlLaw, rho, s, gamma, B=None) -> TransformedTerm
         B_usual = m / D
     B = B_usual if B is None else np.where(np.isfinite(B), B, B_usual)
     s_err = np.asarray(s) - g.s_d
-    Lc = law.graph.laplacian_times(c)
+    Lc = phase_coupling(law, c)
     tau = c.real * Lc.imag - c.imag * Lc.real  # Im(conj(c) L c)
     P, nu, Omega = theorem1_law(g, geom.sigma, B, s_err, tau)
     return TransformedTerms(E, D, m, B, s_err, P, tau, c, Lc, nu, Omega)
@@ -291,6 +335,8 @@ class Controller:
     gains : Gains
         In the transformed plane of the normalised frame, as in the paper.
     graph : Graph
+    phase_offsets : ndarray (N,) or None
+        Offset synchronization's ``phi_k`` [rad] (:class:`ControlLaw`).
 
     Notes
     -----
@@ -299,8 +345,8 @@ class Controller:
     ``r_d``) and ``omega`` [rad/s] (``omega_k_original_plane``).  No state is kept.
     """
 
-    def __init__(self, geometry: Geometry, gains: Gains, graph: Graph):
-        self.law = ControlLaw(geometry, gains, graph)
+    def __init__(self, geometry: Geometry, gains: Gains, graph: Graph, phase_offsets=None):
+        self.law = ControlLaw(geometry, gains, graph, phase_offsets)
 
     def __call__(self, x, y, v, theta) -> tuple[np.ndarray, np.ndarray]:
         geom = self.law.geometry

@@ -146,13 +146,15 @@ def _dtransformed(law: ControlLaw, rho, s, gamma, t):
 
 
 def _coupling(law: ControlLaw, gamma: np.ndarray):
-    """Rows, columns (agents) and values ``(K/sigma^2) L_kj cos(gamma_j - gamma_k)``."""
+    """Rows, columns (agents) and values ``(K/sigma^2) L_kj cos(psi_j - psi_k)``, ``psi`` the
+    phases the potential acts on (:meth:`ControlLaw.phases`: ``gamma`` or ``gamma - phi``)."""
     lap = law.graph.laplacian
     coo = lap.tocoo()
     off = coo.row != coo.col
     rows, cols, lv = coo.row[off], coo.col[off], coo.data[off]
     sig = law.geometry.sigma
-    vals = (law.gains.K / sig**2) * lv * np.cos(gamma[cols] - gamma[rows])
+    ph = law.phases(gamma)
+    vals = (law.gains.K / sig**2) * lv * np.cos(ph[cols] - ph[rows])
     return rows, cols, vals
 
 

@@ -24,21 +24,26 @@ __all__ = [
 ]
 
 
-def shifted_order_parameter(gamma: np.ndarray) -> np.ndarray:
+def shifted_order_parameter(gamma: np.ndarray, phase_offsets=None) -> np.ndarray:
     """Phase-shifted order parameter ``q = (1/N) sum_k e^{i Theta_k}``.
 
     Eq. ``shifted_order_parameter``.
 
     ``Theta_k = theta_k + chi_k = gamma_k`` (eq. ``gamma_k``), so ``q`` is the mean of
     ``e^{i gamma_k}``.  Complex; shape ``()`` or ``(T,)``.  ``|q| = 1``: synchronised;
-    ``q = 0``: balanced.
+    ``q = 0``: balanced.  With offset synchronization's ``phase_offsets`` ``phi`` (N,) [rad],
+    the mean of ``e^{i (gamma_k - phi_k)}`` (``|q| = 1``: the offset platoon has formed).
     """
-    return np.exp(1j * np.asarray(gamma)).mean(axis=-1)
+    g = np.asarray(gamma, dtype=float)
+    if phase_offsets is not None:
+        g = g - np.asarray(phase_offsets, dtype=float)
+    return np.exp(1j * g).mean(axis=-1)
 
 
 def potential_U(law: ControlLaw, gamma: np.ndarray) -> np.ndarray:
-    """``U(gamma) = (1/2) <e^{i gamma}, L e^{i gamma}>`` (``potential_synchro_balanc``)."""
-    c = np.exp(1j * np.asarray(gamma))
+    """``U(gamma) = (1/2) <e^{i gamma}, L e^{i gamma}>`` (``potential_synchro_balanc``); with
+    phase offsets, of ``z = e^{i (gamma - phi)}``."""
+    c = np.exp(1j * law.phases(gamma))
     return 0.5 * np.real(np.conj(c) * law.graph.laplacian_times(c)).sum(axis=-1)
 
 

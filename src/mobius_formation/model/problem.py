@@ -95,6 +95,9 @@ class Problem:
     allow_noncirculant_balancing : bool
         Balancing on a non-circulant graph is not covered by Theorem 1(b); it is refused
         unless this is ``True``.
+    phase_offsets : ndarray (N,) or None
+        Offset synchronization: constant offsets ``phi_k`` [rad] of the transformed-plane
+        phases (:class:`~mobius_formation.model.control.ControlLaw`); ``None``: the paper.
     name : str
     source : dict or None
         The scenario as the user gave it (kept for provenance in results).
@@ -109,6 +112,7 @@ class Problem:
     samples: int = 3001
     plane: Literal["original", "transformed"] = "original"
     allow_noncirculant_balancing: bool = False
+    phase_offsets: np.ndarray | None = field(default=None, compare=False)
     name: str = "unnamed"
     source: dict | None = field(default=None, repr=False, compare=False)
 
@@ -135,6 +139,14 @@ class Problem:
             raise ProblemError(
                 f"must be 'balancing' or 'synchronization', got {self.pattern!r}", "control.pattern"
             )
+        if self.phase_offsets is not None:
+            if self.pattern != "synchronization":
+                raise ProblemError(
+                    "phase offsets act with synchronization (offset synchronization); "
+                    f"the pattern is {self.pattern!r}",
+                    "control.phase_offsets_deg",
+                )
+            self.law  # validates the offsets (length, finite)  # noqa: B018
         if self.initial.n != self.graph.n:
             raise ProblemError(
                 f"the graph has {self.graph.n} agents but {self.initial.n} initial states were "
@@ -148,7 +160,7 @@ class Problem:
 
     @property
     def law(self) -> ControlLaw:
-        return ControlLaw(self.geometry, self.gains, self.graph)
+        return ControlLaw(self.geometry, self.gains, self.graph, self.phase_offsets)
 
     def initial_normalised(self):
         """Initial ``(r, v, theta)`` in the normalised frame (``r`` complex)."""

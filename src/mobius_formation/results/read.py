@@ -128,7 +128,7 @@ def _recompute_derived(
         "Omega": terms.Omega,
         "E_abs": np.abs(terms.E),
         "V": lyapunov_V(law, rho, s, gamma),
-        "q": shifted_order_parameter(gamma),
+        "q": shifted_order_parameter(gamma, law.phase_offsets),
     }
 
 

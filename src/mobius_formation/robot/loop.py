@@ -207,7 +207,9 @@ class ControlLoop:
         self.rate_hz = float(rate_hz)
         self.dt = 1.0 / self.rate_hz
         self.safety = safety or SafetyConfig()
-        self.ctrl = Controller(problem.geometry, problem.gains, problem.graph)
+        self.ctrl = Controller(
+            problem.geometry, problem.gains, problem.graph, problem.phase_offsets
+        )
         n = problem.n
         v0 = problem.initial.v if v0 is None else np.broadcast_to(np.asarray(v0, float), (n,))
         self.v_state = np.array(v0, dtype=float)

@@ -248,14 +248,14 @@ def run_to_result(problem: Problem, rec: RunRecorder, dt: float | None = None, m
     terms = transformed_terms(law, rho, s, gamma)
     from mobius_formation.model.control import Controller
 
-    ctrl = Controller(geom, problem.gains, problem.graph)
+    ctrl = Controller(geom, problem.gains, problem.graph, problem.phase_offsets)
     u = np.empty_like(x)
     om = np.empty_like(x)
     for i in range(grid.size):
         u[i], om[i] = ctrl(x[i], y[i], v[i], yaw[i])
     E = error_transformed_plane(rho, gamma, geom.sigma)
     V = lyapunov_V(law, rho, s, gamma)
-    q = shifted_order_parameter(gamma)
+    q = shifted_order_parameter(gamma, law.phase_offsets)
     diag = Diagnostics()
     Dr = 1.0 - (np.abs(E) / geom.delta_T) ** 2
     Dt = a["D_ratio"][ok]

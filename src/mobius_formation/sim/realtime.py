@@ -34,6 +34,8 @@ class RealtimeController:
         In the transformed plane of the normalised frame, as in the paper.
     graph : Graph
         Interaction graph; its CSR neighbour lists are copied once.
+    phase_offsets : ndarray (N,) or None
+        Offset synchronization's ``phi_k`` [rad] (:class:`..model.control.ControlLaw`).
 
     Attributes
     ----------
@@ -52,8 +54,8 @@ class RealtimeController:
     cache); construct the controller before entering the loop.
     """
 
-    def __init__(self, geometry: Geometry, gains: Gains, graph: Graph):
-        law = ControlLaw(geometry, gains, graph)
+    def __init__(self, geometry: Geometry, gains: Gains, graph: Graph, phase_offsets=None):
+        law = ControlLaw(geometry, gains, graph, phase_offsets)
         self.law = law
         self.n = graph.n
         self._par = pack_params(law, "original")

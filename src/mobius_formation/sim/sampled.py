@@ -89,11 +89,14 @@ class SampledOutcome:
         return {k: v for k, v in self.__dict__.items() if k not in ("t_end", "aborted_at")}
 
 
-def convergence_criteria(geom, x, y, v, theta, target: float, orbit_tol: float, q_tol: float):
+def convergence_criteria(
+    geom, x, y, v, theta, target: float, orbit_tol: float, q_tol: float, phase_offsets=None
+):
     """Convergence at physical states ``(..., N)`` (``x, y`` [m], ``v`` [m/s], ``theta``
     [rad]): every orbit error ``||p_k - c_d| - r_d| <= orbit_tol r_d`` and
     ``||q| - target| <= q_tol`` with ``q`` the order parameter of the transformed-plane
-    headings (eq. ``shifted_order_parameter``), as ``simulate`` judges it.
+    headings (eq. ``shifted_order_parameter``; of ``gamma - phase_offsets`` for offset
+    synchronization), as ``simulate`` judges it.
 
     Returns
     -------
@@ -107,7 +110,7 @@ def convergence_criteria(geom, x, y, v, theta, target: float, orbit_tol: float, 
         np.asarray(v) / geom.orbit_radius,
         geom.heading_to_normalised(np.asarray(theta)),
     )
-    q = np.abs(shifted_order_parameter(gamma))
+    q = np.abs(shifted_order_parameter(gamma, phase_offsets))
     err = np.abs(np.abs(p - geom.orbit_center) - geom.orbit_radius).max(axis=-1)
     good = (err <= orbit_tol * geom.orbit_radius) & (np.abs(q - target) <= q_tol)
     return good, q, err
@@ -193,7 +196,7 @@ def sampled_batch(
     SampledOutcome
     """
     geom = problem.geometry
-    ctrl = Controller(geom, problem.gains, problem.graph)
+    ctrl = Controller(geom, problem.gains, problem.graph, problem.phase_offsets)
     x = np.array(x0, dtype=float, ndmin=2)
     y = np.array(y0, dtype=float, ndmin=2)
     yaw = np.array(theta0, dtype=float, ndmin=2)
@@ -266,7 +269,7 @@ def sampled_batch(
         # convergence criteria at this tick (final values frozen once a start set stopped, so
         # that a row does not depend on the other rows of the batch)
         good[i], q_i, err_i = convergence_criteria(
-            geom, x, y, v_state, yaw, target, orbit_tol, q_tol
+            geom, x, y, v_state, yaw, target, orbit_tol, q_tol, problem.phase_offsets
         )
         final_q = np.where(was_alive, q_i, final_q)
         final_err = np.where(was_alive, err_i, final_err)

@@ -355,7 +355,7 @@ def _assemble_result(
     x, yy, vp, thp = normalised_to_physical_state(geom, r, v, th)
     E = error_transformed_plane(rho, gamma, geom.sigma)
     V = lyapunov_V(law, rho, s, gamma, log_D)
-    q = shifted_order_parameter(gamma)
+    q = shifted_order_parameter(gamma, law.phase_offsets)
     p = x + 1j * yy
     dirs = 1.0 if geom.direction == "ccw" else -1.0
     e_phys = (p - geom.orbit_center) + dirs * 1j * geom.orbit_radius * np.exp(1j * thp)

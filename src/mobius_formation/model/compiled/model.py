@@ -27,6 +27,8 @@ here                             reference
 :func:`lyapunov_V`               ``lyapunov.lyapunov_V``
 :func:`chart_switch`             ``engines.chart_radau`` (enter/leave hysteresis)
 :func:`chart_p_resolution`       ``chart.p_resolution`` (the rounding floor of ``P``)
+:func:`phase_phasor`,            ``control.phase_coupling`` (offset synchronization:
+:func:`heading_frame`            ``L_phi c = e^{i phi} L (e^{-i phi} c)``)
 :func:`speed_error`,             ``dynamics.margins_*``, ``chart.MixedTerms`` (``s~_k``,
 :func:`log_margin_ordinary`,     ``ln(D_k/delta_T^2)``: the closest-approach figures)
 :func:`log_margin_chart`
@@ -43,6 +45,7 @@ import math
 from numba import njit
 
 from mobius_formation.model.compiled.params import (
+    NPAR,
     P_ALPHA,
     P_CONCENTRIC,
     P_DELTA_S,
@@ -57,6 +60,7 @@ from mobius_formation.model.compiled.params import (
     P_LAMBDA_MAX,
     P_MU,
     P_ORBIT_RADIUS,
+    P_PHASE_OFFSETS,
     P_S_D,
     P_SIGMA,
 )
@@ -380,6 +384,34 @@ def omega_gamma_coefficient(par):
     """``d Omega_k / d tau_k = K / sigma^2`` (the neighbour coupling of an ordinary agent)."""
     sig = par[P_SIGMA]
     return par[P_K] / (sig * sig)
+
+
+@njit(**_J)
+def has_phase_offsets(par):
+    """Offset synchronization: ``par`` carries ``cos phi_k, sin phi_k`` after ``NPAR``."""
+    return par[P_PHASE_OFFSETS] != 0.0
+
+
+@njit(**_J)
+def phase_phasor(cr, ci, k, par):
+    """``z_k = e^{-i phi_k} c_k`` of agent ``k`` (``c_k = cr + i ci``), the phasor the
+    potential acts on (``control.phase_coupling``); ``c_k`` without offsets."""
+    if par[P_PHASE_OFFSETS] == 0.0:
+        return cr, ci
+    cp = par[NPAR + 2 * k]
+    sp = par[NPAR + 2 * k + 1]
+    return cr * cp + ci * sp, ci * cp - cr * sp
+
+
+@njit(**_J)
+def heading_frame(sr, si, k, par):
+    """A sum of neighbours' ``z_j`` seen from agent ``k``'s heading: ``e^{i phi_k} S``
+    (``control.phase_coupling``); ``S`` without offsets."""
+    if par[P_PHASE_OFFSETS] == 0.0:
+        return sr, si
+    cp = par[NPAR + 2 * k]
+    sp = par[NPAR + 2 * k + 1]
+    return sr * cp - si * sp, sr * sp + si * cp
 
 
 @njit(**_J)

@@ -32,6 +32,7 @@ PAR_FIELDS = (
     "center_y",
     "fence_image_radius",  # radius of f(C') (barrier chart's fence gap)
     "fence_outside_image",  # 1.0 when f(C') has the larger radius than f(C)
+    "phase_offsets",  # 1.0: offset synchronization, cos/sin phi_k at par[NPAR + 2k (+1)]
 )
 NPAR = len(PAR_FIELDS)
 (
@@ -55,6 +56,7 @@ NPAR = len(PAR_FIELDS)
     P_CENTER_Y,
     P_FENCE_IMAGE_RADIUS,
     P_FENCE_OUTSIDE_IMAGE,
+    P_PHASE_OFFSETS,
 ) = range(NPAR)
 
 
@@ -69,10 +71,16 @@ def pack_params(law, plane: str) -> np.ndarray:
 
     Returns
     -------
-    ndarray, shape (NPAR,)
+    ndarray, shape (NPAR,), or (NPAR + 2N,) with phase offsets (``cos phi_k, sin phi_k`` of
+    agent ``k`` at ``NPAR + 2k``, ``NPAR + 2k + 1``; ``par[P_PHASE_OFFSETS] = 1``)
     """
     geom, g = law.geometry, law.gains
-    par = np.zeros(NPAR)
+    phi = getattr(law, "phase_offsets", None)
+    par = np.zeros(NPAR if phi is None else NPAR + 2 * law.n)
+    if phi is not None:
+        par[P_PHASE_OFFSETS] = 1.0
+        par[NPAR::2] = np.cos(phi)
+        par[NPAR + 1 :: 2] = np.sin(phi)
     par[P_PLANE] = 1.0 if plane == "transformed" else 0.0
     par[P_CONCENTRIC] = 1.0 if geom.concentric else 0.0
     par[P_ALPHA] = 0.0 if geom.concentric else float(geom.alpha)

@@ -37,7 +37,7 @@ from numba import njit
 
 from mobius_formation.config.settings import SPEED_MARGIN_FLOOR
 from mobius_formation.model.compiled import model
-from mobius_formation.model.compiled.model import TM_COS, TM_SIN
+from mobius_formation.model.compiled.model import TM_COS, TM_LC_IM, TM_LC_RE, TM_SIN
 from mobius_formation.model.compiled.params import (
     P_ALPHA,
     P_CENTER_X,
@@ -153,15 +153,7 @@ def eval_rhs(y, par, indptr, indices, f, jac, want_jac, aux):
         aux[AUX_COS, k] = math.cos(gam)
         aux[AUX_SIN, k] = math.sin(gam)
     # pass 2: neighbour sums S_k over the CSR lists (kept in the (L c) rows until pass 3)
-    for k in range(n):
-        sr = 0.0
-        si = 0.0
-        for p in range(indptr[k], indptr[k + 1]):
-            j = indices[p]
-            sr += aux[AUX_COS, j]
-            si += aux[AUX_SIN, j]
-        aux[AUX_LC_RE, k] = sr
-        aux[AUX_LC_IM, k] = si
+    neighbour_sums(aux[AUX_COS], aux[AUX_SIN], par, indptr, indices, aux[AUX_LC_RE], aux[AUX_LC_IM])
     # pass 3: controls, derivatives, Jacobian blocks
     for k in range(n):
         cr = aux[AUX_COS, k]
@@ -225,8 +217,7 @@ def eval_rhs(y, par, indptr, indices, f, jac, want_jac, aux):
         if want_jac:
             pt = model.transformed_partials(rr, ri, cr, ci, Er, Ei, D, m, B, se, Q, dtau, par)
             jr = jac[k]
-            jr[model.J_COS] = cr
-            jr[model.J_SIN] = ci
+            jr[model.J_COS], jr[model.J_SIN] = model.phase_phasor(cr, ci, k, par)
             jr[model.J_D] = D
             if transformed:
                 jr[model.J_G_RE] = 0.0
@@ -504,6 +495,34 @@ def flush_record(st, ist, buf_t, buf_d):
 LINEAR_BLOCK, LINEAR_DENSE, LINEAR_SCHUR = 0, 1, 3
 
 
+@njit(**_J)
+def neighbour_sums(cos_g, sin_g, par, indptr, indices, out_re, out_im):
+    """``S_k = sum_j c_j`` over agent ``k``'s neighbours (CSR), from ``cos_g, sin_g`` (N,) of
+    the headings, into ``out_re, out_im``; with phase offsets the sum of the neighbours' ``z_j``
+    seen from ``k``'s heading (``model.phase_phasor``, ``model.heading_frame``)."""
+    n = indptr.shape[0] - 1
+    if not model.has_phase_offsets(par):
+        for k in range(n):
+            sr = 0.0
+            si = 0.0
+            for p in range(indptr[k], indptr[k + 1]):
+                j = indices[p]
+                sr += cos_g[j]
+                si += sin_g[j]
+            out_re[k] = sr
+            out_im[k] = si
+        return
+    for k in range(n):
+        sr = 0.0
+        si = 0.0
+        for p in range(indptr[k], indptr[k + 1]):
+            j = indices[p]
+            zr, zi = model.phase_phasor(cos_g[j], sin_g[j], j, par)
+            sr += zr
+            si += zi
+        out_re[k], out_im[k] = model.heading_frame(sr, si, k, par)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, linear, J, jb):
     """Right-hand side ``f`` of the mixed system at ``y`` (and, with ``want_jac``, its
@@ -518,14 +537,11 @@ def mixed_eval(y, mode, branch, par, indptr, indices, f, tm, want_jac, linear, J
     for k in range(n):
         if not model.mixed_heading(y, 4 * k, k, mode[k], branch[k], tm):
             ok = False
+    neighbour_sums(tm[TM_COS], tm[TM_SIN], par, indptr, indices, tm[TM_LC_RE], tm[TM_LC_IM])
     for k in range(n):
-        sr = 0.0
-        si = 0.0
-        for p in range(indptr[k], indptr[k + 1]):
-            j = indices[p]
-            sr += tm[TM_COS, j]
-            si += tm[TM_SIN, j]
         deg = indptr[k + 1] - indptr[k]
+        sr = tm[TM_LC_RE, k]
+        si = tm[TM_LC_IM, k]
         if not model.mixed_terms(y, 4 * k, k, mode[k], branch[k], par, deg, sr, si, f, tm):
             ok = False
     if want_jac:
@@ -564,11 +580,11 @@ def _mixed_jac(mode, branch, par, indptr, indices, tm, linear, J, jb):
                     J[o + r, o + q] += blk[4 * r + q]
     if full or schur:
         for r in range(n):
-            crr = tm[TM_COS, r]
-            cir = tm[TM_SIN, r]
+            crr, cir = model.phase_phasor(tm[TM_COS, r], tm[TM_SIN, r], r, par)
             for p in range(indptr[r], indptr[r + 1]):
                 q = indices[p]
-                dtdg = model.tau_neighbour_derivative(crr, cir, tm[TM_COS, q], tm[TM_SIN, q])
+                cq, sq = model.phase_phasor(tm[TM_COS, q], tm[TM_SIN, q], q, par)
+                dtdg = model.tau_neighbour_derivative(crr, cir, cq, sq)
                 if schur:
                     J[0, 8 * n + p] = dtdg
                     continue

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time as _time
+from dataclasses import replace
 
 import numpy as np
 
@@ -150,6 +151,8 @@ def integrate_chart_numba(
     if lin == chart_kernels.LINEAR_SCHUR:  # undone on output
         perm, indptr, indices, band = law.graph.band_order()
         Yt, mode, branch = Yt[perm], mode[perm], branch[perm]
+        if law.phase_offsets is not None:  # the offsets travel with their agents
+            par = pack_params(replace(law, phase_offsets=law.phase_offsets[perm]), "transformed")
     ts = np.ascontiguousarray(t_samples, dtype=float)
     ns = ts.size
     y = np.ascontiguousarray(Yt.ravel())
@@ -205,6 +208,7 @@ def integrate_chart_numba(
                 ist[slot] = perm[ist[slot]]
         indptr = np.ascontiguousarray(law.graph.indptr, dtype=np.int64)
         indices = np.ascontiguousarray(law.graph.indices, dtype=np.int64)
+        par = pack_chart_params(law)
     # ------------------------------------------------------------------ samples
     ysm, smd, sbr = ys[:n_out], smode[:n_out], sbranch[:n_out]
     out, gaps, sB, slogD = mixed_samples(law, plane, par, indptr, indices, ysm, smd, sbr)

@@ -199,6 +199,12 @@ def integrate_multirate(
     indices = np.ascontiguousarray(law.graph.indices, dtype=np.int64)
     deg = np.diff(indptr).astype(np.int64)
     adj = sp.csr_matrix((np.ones(indices.size), indices, indptr), shape=(n, n))
+    # the neighbour input S_k: sum of c_j, or with phase offsets e^{i phi_k} sum_j e^{-i phi_j} c_j
+    # (control.phase_coupling): a Hermitian weighting of the same pattern
+    adj_in = adj
+    if law.phase_offsets is not None:
+        rot = np.exp(1j * law.phase_offsets)
+        adj_in = sp.diags(rot) @ adj @ sp.diags(np.conj(rot))
     ts = np.ascontiguousarray(t_samples, dtype=float)
     ns = ts.size
     t_end = float(ts[-1])
@@ -319,7 +325,7 @@ def integrate_multirate(
                 redo = dirty & group
                 if not redo.any():
                     continue
-                S = adj @ C
+                S = adj_in @ C
                 inp = (np.ascontiguousarray(S.real), np.ascontiguousarray(S.imag))
                 multirate_kernels.window_sweep(
                     t0, t1, grid, now, inp, redo, scen, tol, rule, samples, out, diag, best,

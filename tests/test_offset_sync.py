@@ -1,0 +1,206 @@
+"""Offset synchronization (docs/spaced-targets.md): the potential acts on
+``z_k = e^{i (gamma_k - phi_k)}``.
+
+Oracles: the gradient written as the paper's sine sum on the offset phases (eq. ``gradient``),
+an independent double loop; ``dV/dt`` along the flow by central differences against the
+closed form ``Vs_derivative_final`` (the paper's proof, carried over) and its sign; the
+analytic Jacobians against finite differences; the five engines against each other; the
+steady state (phases ``gamma_k - phi_k`` equal, robots at the offsets' gaps on the orbit).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import make_law
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mobius_formation import load_scenario, simulate
+from mobius_formation.config.scenario import ScenarioError, scenario_from_dict, to_problem
+from mobius_formation.model.chart import ChartModes, jac_mixed, rhs_mixed
+from mobius_formation.model.control import ControlLaw, GainsError, transformed_terms
+from mobius_formation.model.dynamics import (
+    jac_original,
+    jac_transformed,
+    rhs_original,
+    rhs_transformed,
+)
+from mobius_formation.model.graphs import circulant, ring
+from mobius_formation.model.lyapunov import (
+    Vs_derivative_final,
+    lyapunov_V,
+    shifted_order_parameter,
+)
+from mobius_formation.model.planes import to_original, to_transformed
+
+
+def _random_feasible(geom, n, seed, frac=0.8):
+    rng = np.random.default_rng(seed)
+    E = frac * geom.delta_T * np.sqrt(rng.uniform(size=n)) * np.exp(1j * rng.uniform(0, 7, n))
+    gam = rng.uniform(-np.pi, np.pi, n)
+    s = 0.06 + 0.05 * frac * rng.uniform(-1, 1, n)
+    return E - 1j * geom.sigma * np.exp(1j * gam), s, gam
+
+
+def _offset_law(geometry, seed, n=5, graph=None, K=-0.04):
+    base = make_law(geometry, K=K, n=n, graph=graph or ring(n), kappa1=0.05)
+    phi = np.random.default_rng(seed + 1).uniform(-np.pi, np.pi, n)
+    return ControlLaw(base.geometry, base.gains, base.graph, phi)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 2), K=st.sampled_from([-0.04, -0.4]))
+def test_gradient_is_the_sine_sum_on_the_offset_phases(geometry, seed, K):
+    """``tau_k = -sum_{j in N_k} sin(psi_j - psi_k)``, ``psi = gamma - phi`` (eq.
+    ``gradient`` on ``z``), written as a double loop over the edges."""
+    law = _offset_law(geometry, seed, n=6, graph=circulant(6, [1, 2]), K=K)
+    rho, s, gam = _random_feasible(geometry, 6, seed)
+    t = transformed_terms(law, rho, s, gam)
+    psi = gam - law.phase_offsets
+    ref = np.zeros(6)
+    for j, k in law.graph.edges:
+        ref[k] -= np.sin(psi[j] - psi[k])
+        ref[j] -= np.sin(psi[k] - psi[j])
+    np.testing.assert_allclose(t.tau, ref, rtol=1e-12, atol=1e-14)
+    # zero offsets are the paper's law, bit for bit
+    zero = ControlLaw(law.geometry, law.gains, law.graph, np.zeros(6))
+    paper = ControlLaw(law.geometry, law.gains, law.graph)
+    a, b = transformed_terms(zero, rho, s, gam), transformed_terms(paper, rho, s, gam)
+    np.testing.assert_allclose(a.Omega, b.Omega, rtol=1e-15, atol=1e-17)
+    # a common shift of every offset changes nothing (only the gaps phi_k - phi_j matter)
+    shifted = ControlLaw(law.geometry, law.gains, law.graph, law.phase_offsets + 1.234)
+    np.testing.assert_allclose(
+        transformed_terms(shifted, rho, s, gam).Omega, t.Omega, rtol=1e-12, atol=1e-15
+    )
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 2), K=st.sampled_from([-0.04, -0.4]))
+def test_lyapunov_derivative_with_offsets(geometry, seed, K):
+    """dV/dt along the flow (central differences, both planes) equals the paper's closed form
+    ``Vs_derivative_final`` with ``tau`` on the offset phases, and is <= 0: the proof of
+    Theorem 1(a) carries over."""
+    law = _offset_law(geometry, seed, K=K)
+    rho, s, gam = _random_feasible(geometry, 5, seed)
+    Y = np.column_stack([rho.real, rho.imag, s, gam]).ravel()
+    F = rhs_transformed(law, Y)
+    h = 1e-6
+
+    def V_of(Yv):
+        Z = Yv.reshape(-1, 4)
+        return float(lyapunov_V(law, Z[:, 0] + 1j * Z[:, 1], Z[:, 2], Z[:, 3]))
+
+    fd = (V_of(Y + h * F) - V_of(Y - h * F)) / (2 * h)
+    exact = float(Vs_derivative_final(law, rho, s, gam))
+    assert exact <= 0
+    assert fd == pytest.approx(exact, rel=1e-5, abs=1e-9)
+    r, v, th = to_original(geometry, rho, s, gam)
+    X = np.column_stack([r.real, r.imag, v, th]).ravel()
+    G = rhs_original(law, X)
+
+    def V_orig(Xv):
+        Z = Xv.reshape(-1, 4)
+        a, b, c = to_transformed(geometry, Z[:, 0] + 1j * Z[:, 1], Z[:, 2], Z[:, 3])
+        return float(lyapunov_V(law, a, b, c))
+
+    fd2 = (V_orig(X + h * G) - V_orig(X - h * G)) / (2 * h)
+    assert fd2 == pytest.approx(exact, rel=1e-5, abs=1e-9)
+
+
+def _fd_jacobian(fun, y, h=1e-7):
+    J = np.zeros((y.size, y.size))
+    for i in range(y.size):
+        e = np.zeros_like(y)
+        e[i] = h * max(1.0, abs(y[i]))
+        J[:, i] = (fun(y + e) - fun(y - e)) / (2 * e[i])
+    return J
+
+
+def test_analytic_jacobians_with_offsets_match_finite_differences(geometry):
+    law = _offset_law(geometry, 3)
+    rho, s, gam = _random_feasible(geometry, 5, 7, frac=0.9)
+    Y = np.column_stack([rho.real, rho.imag, s, gam]).ravel()
+    Jt = jac_transformed(law, Y)
+    Jn = _fd_jacobian(lambda y: rhs_transformed(law, y), Y)
+    assert np.allclose(Jt, Jn, rtol=1e-5, atol=1e-6 * np.abs(Jt).max())
+    r, v, th = to_original(geometry, rho, s, gam)
+    X = np.column_stack([r.real, r.imag, v, th]).ravel()
+    Jo = jac_original(law, X)
+    Jn = _fd_jacobian(lambda y: rhs_original(law, y), X)
+    assert np.allclose(Jo, Jn, rtol=1e-5, atol=1e-6 * np.abs(Jo).max())
+    # the mixed (chart) system, every agent ordinary: same right-hand side and Jacobian
+    md = ChartModes(np.zeros(5, bool), np.ones(5))
+    np.testing.assert_allclose(rhs_mixed(law, Y, md), rhs_transformed(law, Y), rtol=1e-12)
+    Jm = jac_mixed(law, Y, md, sparse=False)
+    assert np.allclose(Jm, Jt, rtol=1e-10, atol=1e-12 * np.abs(Jt).max())
+
+
+def test_offsets_bad_input_names_the_field():
+    base = load_scenario("paper-sync")
+    with pytest.raises(GainsError, match="control.phase_offsets_deg: needs one offset per agent"):
+        ControlLaw(base.geometry, base.gains, base.graph, np.zeros(3))
+    with pytest.raises(GainsError, match="control.phase_offsets_deg: must be finite"):
+        ControlLaw(base.geometry, base.gains, base.graph, np.array([0, 1, np.nan, 0, 0]))
+    data = load_scenario("offset-sync").source
+    wrong = dict(data, control=dict(data["control"], phase_offsets_deg=[0.0, 72.0]))
+    with pytest.raises(ScenarioError, match="phase_offsets_deg"):
+        to_problem(scenario_from_dict(wrong))
+    both = dict(data, control=dict(data["control"], phase_offsets_deg=[0.0] * 5))
+    with pytest.raises(ScenarioError, match="spacing"):
+        to_problem(scenario_from_dict(both))
+    bal = load_scenario("paper-balancing").source
+    bad = dict(bal, control=dict(bal["control"], spacing="even"))
+    with pytest.raises(ScenarioError, match="pattern 'synchronization'"):
+        to_problem(scenario_from_dict(bad))
+
+
+@pytest.fixture(scope="module")
+def offset_runs():
+    p = load_scenario("offset-sync").replace(t_final=60.0, samples=121)
+    kw = dict(check=False, progress=False)
+    return p, {
+        m: simulate(p, method=m, **kw)
+        for m in ("radau", "chart", "radau-numba", "chart-numba", "multirate")
+    }
+
+
+def test_every_engine_integrates_the_same_offset_law(offset_runs):
+    """The numpy references and the compiled engines (neighbour sums of ``z_j`` rotated to
+    each agent's heading, the coupling Jacobian on ``z``; multirate's Hermitian input
+    weighting; chart-numba's band order carrying the offsets) agree, V non-increasing."""
+    p, runs = offset_runs
+    ref = runs["radau"]
+    for m, r in runs.items():
+        assert r.status == "success", (m, r.message)
+        assert r.diagnostics.lyapunov_nonincreasing, m
+        tol = 1e-5 if m == "multirate" else 1e-6
+        assert np.abs(r.x - ref.x).max() < tol, m
+        assert np.abs(r.y - ref.y).max() < tol, m
+
+
+def test_offset_sync_keeps_the_gaps_where_plain_sync_meets():
+    """paper-sync's robots meet at one point; with even offsets they keep their gaps: at the
+    end of a long run the offset phases are synchronised (|q| of ``gamma - phi`` near 1), the
+    transformed-plane headings keep gaps of 72 degrees, and no two robots are closer than
+    a quarter metre, while plain synchronization brings them within centimetres."""
+    p = load_scenario("offset-sync").replace(t_final=900.0, samples=901)
+    res = simulate(p, check=False, progress=False)
+    assert res.status == "success" and res.diagnostics.lyapunov_nonincreasing
+    assert res.diagnostics.final_order_parameter > 0.999
+    law = p.law
+    r = p.geometry.to_normalised(res.x[-1] + 1j * res.y[-1])
+    v = res.v[-1] / p.geometry.orbit_radius
+    th = p.geometry.heading_to_normalised(res.theta[-1])
+    _, _, gam = to_transformed(p.geometry, r, v, th)
+    gaps = np.angle(np.exp(1j * (gam - gam[0])))
+    want = np.angle(np.exp(1j * law.phase_offsets))
+    np.testing.assert_allclose(np.exp(1j * gaps), np.exp(1j * want), atol=2e-2)
+    q = shifted_order_parameter(gam, law.phase_offsets)
+    assert abs(q) > 0.999
+    pos = res.x[-100:] + 1j * res.y[-100:]
+    i, j = np.triu_indices(p.n, 1)
+    assert np.abs(pos[:, i] - pos[:, j]).min() > 0.25
+    plain = simulate(load_scenario("paper-sync").replace(t_final=900.0, samples=901), check=False)
+    pos0 = plain.x[-100:] + 1j * plain.y[-100:]
+    assert np.abs(pos0[:, i] - pos0[:, j]).min() < 0.05
