@@ -26,7 +26,6 @@ from mobius_formation.robot.fleet import yaw_to_quaternion
 from mobius_formation.robot.transports import PoseSample, PoseTable, Topics, split_stamp
 from mobius_formation.robot.transports.ros2_types import (
     FRAME_TOPIC,
-    Frame_,
     Header_,
     Point_,
     Pose_,
@@ -35,6 +34,8 @@ from mobius_formation.robot.transports.ros2_types import (
     Time_,
     Twist_,
     Vector3_,
+    frame_header,
+    frame_robots,
     ros2_topic,
 )
 
@@ -89,7 +90,7 @@ class DdsControllerIO(_Base, PoseTable):
                 Policy.Durability.Volatile,
             )
             self.frames = DataReader(
-                self.dp, Topic(self.dp, ros2_topic(FRAME_TOPIC), Frame_), qos=rq
+                self.dp, Topic(self.dp, ros2_topic(FRAME_TOPIC), Header_), qos=rq
             )
         self.readers = [
             DataReader(self.dp, Topic(self.dp, ros2_topic(topics.pose[nm]), PoseStamped_), qos=rq)
@@ -192,8 +193,8 @@ class DdsControllerIO(_Base, PoseTable):
         or ``None`` if none arrived since the last call."""
         last = None
         for s in self.frames.take(N=64):
-            if isinstance(s, Frame_):
-                last = (s.stamp.sec + 1e-9 * s.stamp.nanosec, list(s.robots))
+            if isinstance(s, Header_):
+                last = (s.stamp.sec + 1e-9 * s.stamp.nanosec, frame_robots(s))
         return last
 
     def publish(self, k: int, v: float, omega: float) -> None:
@@ -234,7 +235,7 @@ class DdsFleetIO(_Base):
         self.frame_writer = (
             DataWriter(
                 self.dp,
-                Topic(self.dp, ros2_topic(FRAME_TOPIC), Frame_),
+                Topic(self.dp, ros2_topic(FRAME_TOPIC), Header_),
                 qos=_reliable_writer_qos(),
             )
             if lockstep
@@ -284,7 +285,7 @@ class DdsFleetIO(_Base):
         """Lock-step: announce frame ``t`` [s, simulated] with the robots whose poses were
         published for it (stamped ``t``; the controller waits for exactly those)."""
         sec, ns = split_stamp(t)
-        self.frame_writer.write(Frame_(stamp=Time_(sec, ns), robots=[int(k) for k in robots]))
+        self.frame_writer.write(frame_header(sec, ns, robots))
 
     def publish_sample(self, k: int, s: PoseSample) -> None:
         """Publish robot ``k``'s pose exactly as given (any values, NaN included)."""

@@ -11,7 +11,7 @@ ROS installed here.  Importing this module needs the ``cyclonedds`` package.  (N
 from dataclasses import dataclass, field
 
 from cyclonedds.idl import IdlStruct
-from cyclonedds.idl.types import float64, int32, sequence, uint32
+from cyclonedds.idl.types import float64, int32, uint32
 
 __all__ = [
     "Time_",
@@ -22,8 +22,9 @@ __all__ = [
     "PoseStamped_",
     "Vector3_",
     "Twist_",
-    "Frame_",
     "FRAME_TOPIC",
+    "frame_header",
+    "frame_robots",
     "ros2_topic",
 ]
 
@@ -96,18 +97,24 @@ class Twist_(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
     angular: Vector3_ = field(default_factory=Vector3_)
 
 
-@dataclass
-class Frame_(IdlStruct, typename="mobius_formation::msg::dds_::Frame_"):
-    """Lock-stepped simulated fleet (this package's own, not a ROS message): the poses of frame
-    ``stamp`` (simulated time) have been delivered for the robots ``robots`` (agent indices);
-    the fleet waits for one command per robot before the next frame."""
-
-    stamp: Time_ = field(default_factory=Time_)
-    robots: sequence[int32] = field(default_factory=list)
-
-
-#: ROS 2 name of the lock-step frame topic.
+#: ROS 2 name of the lock-step frame topic (a simulated fleet's, not a robot's): its messages are
+#: plain ``std_msgs/Header``, ``stamp`` = the frame's simulated time, ``frame_id`` = the agent
+#: indices (comma-separated) whose poses were published for it; the fleet then waits for one
+#: command per robot before the next frame.  A standard type, so that any ROS 2 node (rclpy, a
+#: simulator's bridge) can drive a lock-stepped run.
 FRAME_TOPIC = "/mobius_formation/fleet_frame"
+
+
+def frame_header(sec: int, nanosec: int, robots) -> Header_:
+    """The lock-step frame message: ``stamp`` and the agent indices ``robots``."""
+    return Header_(
+        stamp=Time_(int(sec), int(nanosec)), frame_id=",".join(str(int(k)) for k in robots)
+    )
+
+
+def frame_robots(msg: Header_) -> list[int]:
+    """The agent indices of a lock-step frame message."""
+    return [int(k) for k in msg.frame_id.split(",") if k.strip()]
 
 
 def ros2_topic(name: str) -> str:
