@@ -312,8 +312,11 @@ def test_check_robot_warns_on_speed_limit_and_body_radius(tmp_path):
         f"wheel_speed_max = 0.02\nradius_m = {radius!r}\n"
     )
     r = runner.invoke(app, ["check", "paper-sync", "--robot", str(prof), "--json"])
-    assert r.exit_code == 0, r.output
+    # synchronization with bodies is refused (exit 1: the robots converge to one point,
+    # tests/test_separation.py); the warnings are reported all the same
+    assert r.exit_code == 1, r.output
     out = json.loads(r.output)
+    assert out["separation"]["verdict"] == "collide"
     assert out["robot"] == "slow"
     warned = sorted(
         int(w.split("]")[0].split("[")[1]) for w in out["warnings"] if w.startswith("agents[")
@@ -322,7 +325,7 @@ def test_check_robot_warns_on_speed_limit_and_body_radius(tmp_path):
     band_top = out["scaling"]["speed_band_m_s"][1]
     assert band_top > 0.01
     assert any(w.startswith("control.s_d:") and "0.01 m/s" in w for w in out["warnings"])
-    # the built-in Khepera IV fits paper-sync: no robot warning
+    # the built-in Khepera IV fits paper-sync's speeds and starts: no robot warning
     r = runner.invoke(app, ["check", "paper-sync", "--robot", "khepera4", "--json"])
     ws = json.loads(r.output)["warnings"]
     assert not [w for w in ws if w.startswith(("agents[", "control.s_d:"))]

@@ -43,6 +43,13 @@ def test_matches_preflight_number_for_number(latency):
             (out.max_wheel, "max_requested_wheel_speed"),
         ):
             assert mine[b] == pytest.approx(ref[theirs], rel=1e-9, abs=1e-12), theirs
+        # robot-robot separation: the same ticks and substeps, the same pair
+        assert out.min_pair_distance_m[b] == pytest.approx(
+            ref["min_pair_distance_m"], rel=1e-9, abs=1e-12
+        )
+        assert out.min_pair_distance_time[b] == pytest.approx(ref["min_pair_distance_time"])
+        names = [f"r{k}" for k in out.min_pair_distance_pair[b]]
+        assert names == ref["min_pair_distance_robots"]
         assert out.min_body_clearance_m[b] == pytest.approx(
             ref["min_fence_clearance_m"] - KHEPERA4.radius_m, abs=1e-12
         )

@@ -195,10 +195,12 @@ def check(
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
     report = check_feasibility(problem, robot=profile)
+    separation = _separation(problem, profile)
+    collide = separation["verdict"] == "collide"
     if as_json:
         out = {
             "scenario": problem.name,
-            "ok": report.ok,
+            "ok": report.ok and not collide,
             "violations": report.violations,
             "warnings": report.warnings,
             "geometry": problem.geometry.summary(),
@@ -209,12 +211,56 @@ def check(
             "bounds": report.bounds,
             "scaling": {k: v for k, v in gains_scaling(problem).items() if k != "warnings"},
             "robot": None if profile is None else profile.name,
+            "separation": separation,
         }
         typer.echo(json.dumps(json_safe(out), indent=2))
     else:
         typer.echo(_fmt_check(problem, report))
-    if not report.ok:
+        typer.echo(_fmt_separation(separation))
+    if not report.ok or collide:
         raise typer.Exit(1)
+
+
+def _separation(problem, profile) -> dict:
+    """The steady-state spacing of the target pattern (:mod:`~..analysis.separation`), and
+    with a robot profile its verdict against the body radius; a profile without a radius
+    is invalid input here (exit 2)."""
+    from mobius_formation.analysis.separation import (
+        SEPARATION_MARGIN_M,
+        separation_verdict,
+        steady_state_spacing,
+    )
+
+    sp = steady_state_spacing(problem.geometry, problem.n, problem.pattern)
+    out = {**sp.summary(), "verdict": "info", "message": sp.explanation}
+    if profile is None:
+        return out
+    if not profile.radius_m > 0:
+        _err(
+            f"error: robot profile {profile.name!r}: radius_m (body radius [m]) is not set; the "
+            "robot separation check needs it"
+        )
+    verdict, message = separation_verdict(sp, profile.radius_m, SEPARATION_MARGIN_M)
+    out.update(
+        verdict=verdict,
+        message=message,
+        radius_m=profile.radius_m,
+        margin_m=SEPARATION_MARGIN_M,
+        contact_m=2.0 * profile.radius_m,
+    )
+    return out
+
+
+def _fmt_separation(sep: dict) -> str:
+    head = "robot separation (the theorems keep the geofence, not the robots apart): "
+    if sep["verdict"] == "info":
+        g = sep["guaranteed_m"]
+        return (
+            f"{head}steady-state spacing {g:.4g} m (lower bound the pattern guarantees); "
+            f"{sep['message']}"
+        )
+    tag = {"collide": "REFUSED: ", "warn": "warning: ", "ok": ""}[sep["verdict"]]
+    return f"{head}{tag}{sep['message']}"
 
 
 @app.command()
@@ -367,6 +413,14 @@ def run(
         f"  min geofence clearance {d.min_fence_clearance_m:.4g} m (agent "
         f"{d.min_fence_clearance_agent}, t = {d.min_fence_clearance_time:.4g} s)"
     )
+    if d.min_pair_distance_pair is None:
+        typer.echo("  closest two agents     none (one agent)")
+    else:
+        typer.echo(
+            f"  closest two agents     {d.min_pair_distance_m:.4g} m apart (centres; agents "
+            f"{d.min_pair_distance_pair[0]} and {d.min_pair_distance_pair[1]}, t = "
+            f"{d.min_pair_distance_time:.4g} s; not kept apart by the theorems)"
+        )
     if d.handoff is not None and d.handoff.get("reason") == "step_failed":
         typer.echo(
             f"  per-agent steps        from t = {d.handoff['t']:.4g} s "

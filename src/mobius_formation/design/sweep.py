@@ -70,6 +70,10 @@ OUTCOME_COLUMNS = (
     "min_D_ratio",
     "min_fence_clearance_m",
     "min_body_clearance_m",
+    "min_pair_distance_m",
+    "min_pair_distance_time",
+    "min_pair_distance_pair",
+    "min_pair_gap_m",
     "max_speed_error_ratio",
     "peak_u",
     "peak_omega",
@@ -413,6 +417,12 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
                 min_D_ratio=float(s["min_D_ratio"]),
                 min_fence_clearance_m=float(s["min_fence_clearance_m"]),
                 min_body_clearance_m=float(body),
+                **_pair_columns(
+                    s["min_pair_distance_m"],
+                    s["min_pair_distance_time"],
+                    s["min_pair_distance_pair"],
+                    profile.radius_m,
+                ),
                 max_speed_error_ratio=float(s["max_speed_error_ratio"]),
                 peak_u=pu,
                 peak_omega=pw,
@@ -454,6 +464,12 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
                     min_D_ratio=float(o.min_D_ratio[b]),
                     min_fence_clearance_m=float(o.min_fence_clearance_m[b]),
                     min_body_clearance_m=float(o.min_body_clearance_m[b]),
+                    **_pair_columns(
+                        o.min_pair_distance_m[b],
+                        o.min_pair_distance_time[b],
+                        o.min_pair_distance_pair[b],
+                        profile.radius_m,
+                    ),
                     max_speed_error_ratio=float(o.max_speed_error_ratio[b]),
                     peak_u=float(o.max_u[b]),
                     peak_omega=float(o.max_omega[b]),
@@ -464,6 +480,20 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
                     final_orbit_error_m=float(o.final_orbit_error_m[b]),
                 )
     return rows
+
+
+def _pair_columns(dist, t, pair, radius_m: float) -> dict[str, Any]:
+    """The robot-robot separation columns of a row: closest centre distance [m], when [s],
+    which pair (``[i, j]`` or ``None``) and the body gap ``distance - 2 radius`` [m]
+    (``inf`` / ``None`` with one robot)."""
+    dist = math.inf if dist is None or not np.isfinite(dist) else float(dist)
+    ok = math.isfinite(dist) and pair is not None and min(int(k) for k in pair) >= 0
+    return {
+        "min_pair_distance_m": dist,
+        "min_pair_distance_time": float(t) if ok and t is not None else None,
+        "min_pair_distance_pair": [int(k) for k in pair] if ok else None,
+        "min_pair_gap_m": dist - 2.0 * radius_m,
+    }
 
 
 # ---------------------------------------------------------------------------------- output

@@ -58,6 +58,15 @@ class Diagnostics:
     min_fence_clearance_m : float
         Smallest distance to ``C'`` [m] (positive: inside the permitted region).
     min_fence_clearance_time, min_fence_clearance_agent : float, int
+    min_pair_distance_m : float
+        Smallest centre distance between two agents over the samples [m] (physical frame;
+        ``+inf`` with one agent).  Nothing in the theorems keeps agents apart: bodies of
+        radius ``a`` touch below ``2 a``
+        (:func:`mobius_formation.analysis.separation.closest_pair`).
+    min_pair_distance_time : float or None
+        When it occurred [s] (``None`` with one agent).
+    min_pair_distance_pair : list of int or None
+        The two agents ``[i, j]``, ``i < j``, 0-based (``None`` with one agent).
     max_speed_error_ratio : float
         ``max_k |s~_k| / delta_S`` (``< 1`` always).
     lyapunov_nonincreasing : bool
@@ -94,6 +103,9 @@ class Diagnostics:
     min_fence_clearance_m: float = math.inf
     min_fence_clearance_time: float = 0.0
     min_fence_clearance_agent: int = 0
+    min_pair_distance_m: float = math.inf
+    min_pair_distance_time: float | None = None
+    min_pair_distance_pair: list[int] | None = None
     max_speed_error_ratio: float = 0.0
     lyapunov_nonincreasing: bool = True
     max_lyapunov_increase: float = 0.0
@@ -241,6 +253,9 @@ class SimulationResult:
             "min_fence_clearance_m": d.min_fence_clearance_m,
             "min_fence_clearance_time": d.min_fence_clearance_time,
             "min_fence_clearance_agent": d.min_fence_clearance_agent,
+            "min_pair_distance_m": d.min_pair_distance_m,
+            "min_pair_distance_time": d.min_pair_distance_time,
+            "min_pair_distance_pair": d.min_pair_distance_pair,
             "lyapunov_nonincreasing": d.lyapunov_nonincreasing,
             "max_lyapunov_increase": d.max_lyapunov_increase,
             "lyapunov_tolerance": d.lyapunov_tolerance,

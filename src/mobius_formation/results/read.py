@@ -37,9 +37,14 @@ def _num(v: Any, default: float = math.nan) -> float:
     return default if v is None else float(v)
 
 
+#: Diagnostics whose JSON ``null`` means ``+inf`` (no fence approach; no pair of agents).
+_INF_WHEN_NULL = ("min_fence_clearance_m", "min_pair_distance_m")
+
+
 def _diagnostics_from_summary(sm: dict[str, Any]) -> Diagnostics:
     """Rebuild :class:`Diagnostics` field by field (``summary["diagnostics"]`` when present,
-    else the flat summary keys); JSON ``null`` becomes ``nan`` (``inf`` for the clearance)."""
+    else the flat summary keys); JSON ``null`` becomes ``nan`` (``inf`` for the clearance and
+    the pair distance)."""
     src = dict(sm)
     src.update(sm.get("convergence_criteria") or {})
     src.update(sm.get("diagnostics") or {})
@@ -54,13 +59,11 @@ def _diagnostics_from_summary(sm: dict[str, Any]) -> Diagnostics:
         elif isinstance(default, int) and not isinstance(default, bool):
             v = int(v) if v is not None else default
         elif isinstance(default, float) and f.name != "time_to_converge":
-            v = (
-                (math.inf if f.name == "min_fence_clearance_m" else math.nan)
-                if v is None
-                else float(v)
-            )
-        elif f.name == "time_to_converge":
+            v = (math.inf if f.name in _INF_WHEN_NULL else math.nan) if v is None else float(v)
+        elif f.name in ("time_to_converge", "min_pair_distance_time"):
             v = None if v is None else float(v)
+        elif f.name == "min_pair_distance_pair":
+            v = None if v is None else [int(k) for k in v]
         kw[f.name] = v
     return Diagnostics(**kw)
 

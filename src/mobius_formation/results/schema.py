@@ -100,6 +100,10 @@ class SummaryFile(_Strict):
     min_fence_clearance_m: Num
     min_fence_clearance_time: Num
     min_fence_clearance_agent: int
+    # null with one agent (no pair); absent in summaries written before the field existed
+    min_pair_distance_m: Num = None
+    min_pair_distance_time: Num = None
+    min_pair_distance_pair: list[int] | None = None
     lyapunov_nonincreasing: bool
     max_lyapunov_increase: Num
     lyapunov_tolerance: Num

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mobius_formation.analysis.feasibility import check_feasibility
+from mobius_formation.analysis.separation import contact_distance, min_pair_distance
 from mobius_formation.config.robots import RobotProfile, saturate
 from mobius_formation.model.problem import Problem
 from mobius_formation.robot.fleet import FleetModel, FleetOptions
@@ -193,6 +194,8 @@ def preflight(
     minD, minD_t, minD_k = np.inf, 0.0, 0
     minC, minC_t, minC_k = np.inf, 0.0, 0
     maxS = 0.0
+    contact = contact_distance(profile.radius_m)
+    sep = _Separation(contact)  # at each tick and substep, as the fence clearance
     crossed_at = None
     stop_at, stop_reason = None, ""
     t = 0.0
@@ -204,6 +207,7 @@ def preflight(
             break
         t = i * dt
         x, y, yaw, _ = fleet.measured()
+        sep.update(fleet.x, fleet.y, t)
         v_prev = loop.v_state.copy()
         out = loop.step(t, x, y, yaw, np.full(n, t))
         rec.tick(out, x, y, yaw)
@@ -229,6 +233,8 @@ def preflight(
             fleet.command(k, float(out.v[k]), float(out.omega[k]), t)
         for j in range(substeps):
             fleet.advance(h)
+            if j < substeps - 1:
+                sep.update(fleet.x, fleet.y, t + (j + 1) * h)
             # the speed barrier is on the controller's speed state (what the controller acts on;
             # a stopped or filtered robot does not change it); D_k and the fence on the pose
             mm = ctrl.margins(fleet.x, fleet.y, loop.v_state, fleet.yaw) if j < substeps - 1 else m
@@ -320,6 +326,7 @@ def preflight(
             minC - P.radius_m,
         )
     )
+    items.append(sep.item(names, P))
     if stop_at is None:
         sdet = (
             f"safety thresholds (barrier margin >= {safety.min_barrier_margin:g}, geofence "
@@ -374,6 +381,7 @@ def preflight(
         "min_fence_clearance_m": minC,
         "min_fence_clearance_time": minC_t,
         "min_fence_clearance_robot": names[minC_k],
+        **sep.summary(names),
         "crossed_at": crossed_at,
         "safety_stop_at": stop_at,
         "safety_stop_reason": stop_reason,
@@ -386,6 +394,70 @@ def preflight(
     }
     ok = all(it.ok for it in items if not it.advisory) and not cancelled
     return PreflightReport(ok, items, t_end, crossed_at, stop_at, stop_reason, rec, summary)
+
+
+class _Separation:
+    """Closest approach of two robot centres over the simulated loop, and the first contact
+    (centres closer than ``contact`` = twice the body radius) [m, s]."""
+
+    def __init__(self, contact: float):
+        self.contact = contact
+        self.d, self.t, self.pair = math.inf, None, None
+        self.first_t, self.first_pair = None, None
+
+    def update(self, x: np.ndarray, y: np.ndarray, t: float) -> None:
+        pr = min_pair_distance(np.asarray(x, float), np.asarray(y, float))
+        d = float(pr.distance_m)
+        if d < self.d:
+            self.d, self.t, self.pair = d, t, (int(pr.i), int(pr.j))
+        if self.first_t is None and d < self.contact:
+            self.first_t, self.first_pair = t, (int(pr.i), int(pr.j))
+
+    def item(self, names: list[str], profile: RobotProfile) -> CheckItem:
+        title = f"robot separation (bodies, radius {profile.radius_m:g} m)"
+        if self.pair is None:
+            return CheckItem(title, True, "one robot: no pair")
+        a, b = names[self.pair[0]], names[self.pair[1]]
+        closest = (
+            f"robots {a} and {b}: centres {self.d:.4g} m apart at t = {self.t:.2f} s "
+            f"(body gap {self.d - self.contact:+.4g} m)"
+        )
+        if profile.radius_m <= 0:
+            return CheckItem(
+                "robot separation",
+                True,
+                f"robot profile {profile.name!r} has no radius_m (body radius [m]): contact "
+                f"not judged; closest {closest}",
+                advisory=True,
+            )
+        if self.first_t is None:
+            return CheckItem(
+                title,
+                True,
+                f"no contact (centres >= 2*radius = {self.contact:.4g} m); closest {closest}",
+                self.d - self.contact,
+            )
+        fa, fb = names[self.first_pair[0]], names[self.first_pair[1]]
+        return CheckItem(
+            title,
+            False,
+            f"the robots COLLIDE: {fa} and {fb} first touch at t = {self.first_t:.2f} s "
+            f"(centres closer than 2*radius = {self.contact:.4g} m); closest "
+            f"{closest}; the paper's theorems keep only the geofence, not the robots apart",
+            self.d - self.contact,
+        )
+
+    def summary(self, names: list[str]) -> dict:
+        def nm(pair):
+            return None if pair is None else [names[pair[0]], names[pair[1]]]
+
+        return {
+            "min_pair_distance_m": self.d,
+            "min_pair_distance_time": self.t,
+            "min_pair_distance_robots": nm(self.pair),
+            "first_contact_time": self.first_t,
+            "first_contact_robots": nm(self.first_pair),
+        }
 
 
 def _safety_reason(m: dict, s: SafetyConfig, names: list[str]) -> str:

@@ -76,7 +76,10 @@ class BatchResult:
         sample reached; ``final_states`` are there), ``min_D_ratio`` (``min_k D_k/delta_T^2`` over
         every accepted step), ``min_log10_D_ratio``, ``max_E_ratio``, ``min_D_time`` [s],
         ``min_D_agent``, ``max_speed_error_ratio``, ``min_fence_clearance_m`` [m],
-        ``min_fence_clearance_time`` [s], ``min_fence_clearance_agent``, ``V_initial``,
+        ``min_fence_clearance_time`` [s], ``min_fence_clearance_agent``,
+        ``min_pair_distance_m`` [m] (closest two agent centres over the samples; ``inf`` with
+        one agent), ``min_pair_distance_time`` [s], ``min_pair_distance_pair`` (``[i, j]``
+        or ``None``), ``V_initial``,
         ``V_final``, ``max_V_increase``, ``lyapunov_nonincreasing``, ``n_steps``,
         ``n_rejected_barrier``, ``n_rejected_error``, ``rhs_evaluations``, ``stop_time``,
         ``stop_agent``, ``stop_kind``, ``handoff_time`` (``None`` if no hand-over),
@@ -130,6 +133,9 @@ def _row(problem: Problem, res) -> dict:
         "min_fence_clearance_m": d.min_fence_clearance_m,
         "min_fence_clearance_time": d.min_fence_clearance_time,
         "min_fence_clearance_agent": d.min_fence_clearance_agent,
+        "min_pair_distance_m": d.min_pair_distance_m,
+        "min_pair_distance_time": d.min_pair_distance_time,
+        "min_pair_distance_pair": d.min_pair_distance_pair,
         "V_initial": d.V_initial,
         "V_final": d.V_final,
         "max_V_increase": d.max_lyapunov_increase,
@@ -167,6 +173,9 @@ def _empty_row(problem: Problem, status: str, message: str) -> dict:
         "min_fence_clearance_m": nan,
         "min_fence_clearance_time": nan,
         "min_fence_clearance_agent": -1,
+        "min_pair_distance_m": nan,
+        "min_pair_distance_time": None,
+        "min_pair_distance_pair": None,
         "V_initial": nan,
         "V_final": nan,
         "max_V_increase": nan,

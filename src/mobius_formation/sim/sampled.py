@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mobius_formation.analysis.convergence import converged_from, orbit_period
+from mobius_formation.analysis.separation import min_pair_distance
 from mobius_formation.config.robots import RobotProfile, saturate
 from mobius_formation.model.control import Controller
 from mobius_formation.model.lyapunov import shifted_order_parameter
@@ -66,6 +67,13 @@ class SampledOutcome:
         Horizon reached [s].
     aborted_at : float or None
         When ``abort_below`` stopped the run [s] (then ``time_to_converge`` is NaN).
+    min_pair_distance_m : ndarray
+        Closest approach of two robot *centres* [m] over ticks and substeps (``inf`` with
+        one robot); bodies of radius ``a`` touch below ``2 a``.
+    min_pair_distance_time : ndarray
+        When [s] (NaN with one robot).
+    min_pair_distance_pair : ndarray of int, shape ``(B, 2)``
+        Which two robots (``-1`` with one robot).
     """
 
     crossed_at: np.ndarray
@@ -83,10 +91,22 @@ class SampledOutcome:
     final_orbit_error_m: np.ndarray
     t_end: float
     aborted_at: float | None = None
+    min_pair_distance_m: np.ndarray | None = None
+    min_pair_distance_time: np.ndarray | None = None
+    min_pair_distance_pair: np.ndarray | None = None
 
     def as_columns(self) -> dict[str, np.ndarray]:
-        """The arrays as a mapping (table columns)."""
-        return {k: v for k, v in self.__dict__.items() if k not in ("t_end", "aborted_at")}
+        """The arrays as a mapping (table columns; the pair as ``min_pair_i``,
+        ``min_pair_j``)."""
+        out = {
+            k: v
+            for k, v in self.__dict__.items()
+            if k not in ("t_end", "aborted_at", "min_pair_distance_pair")
+        }
+        if self.min_pair_distance_pair is not None:
+            out["min_pair_i"] = self.min_pair_distance_pair[:, 0]
+            out["min_pair_j"] = self.min_pair_distance_pair[:, 1]
+        return out
 
 
 def convergence_criteria(geom, x, y, v, theta, target: float, orbit_tol: float, q_tol: float):
@@ -222,6 +242,8 @@ def sampled_batch(
     maxS = np.zeros(B)
     minC = np.full(B, np.inf)
     minBody = np.full(B, np.inf)
+    minP, minP_t = np.full(B, np.inf), np.full(B, np.nan)
+    minP_pair = np.full((B, 2), -1, dtype=np.int64)
     mx_v, mx_w, mx_wh, mx_u = np.zeros(B), np.zeros(B), np.zeros(B), np.zeros(B)
     sat_ticks = np.zeros(B, dtype=np.int64)
     good = np.zeros((max(n_ticks, 1), B), dtype=bool)
@@ -234,7 +256,11 @@ def sampled_batch(
             return (clearance - radius).min(axis=1)
         return arena.body_clearance(xx, yy).min(axis=1)
 
-    def measure(xx, yy, vv, th, live):
+    def measure(xx, yy, vv, th, live, tm):
+        pr = min_pair_distance(xx, yy)
+        closer = live & (pr.distance_m < minP)
+        minP[closer], minP_t[closer] = pr.distance_m[closer], tm
+        minP_pair[closer, 0], minP_pair[closer, 1] = pr.i[closer], pr.j[closer]
         m = ctrl.margins(xx, yy, vv, th)
         D = m["D_ratio"].min(axis=1)
         S = m["speed_error_ratio"].max(axis=1)
@@ -252,7 +278,7 @@ def sampled_batch(
         t = i * dt
         with np.errstate(all="ignore"):
             u, w_raw = ctrl(x, y, v_state, yaw)
-            D_tick, S_tick = measure(x, y, v_state, yaw, alive)
+            D_tick, S_tick = measure(x, y, v_state, yaw, alive, t)
         # the pre-flight's stop rule (ControlLoop with measure-only thresholds)
         bad = (
             ~(np.isfinite(u).all(axis=1) & np.isfinite(w_raw).all(axis=1))
@@ -298,7 +324,7 @@ def sampled_batch(
                 with np.errstate(all="ignore"):
                     # as the pre-flight: the speed barrier on the controller's speed state, D_k
                     # and the fence on the pose
-                    D, _ = measure(x, y, v_state, yaw, alive)
+                    D, _ = measure(x, y, v_state, yaw, alive, t + (j + 1) * h)
                 hit = alive & ~(D > 0.0)
                 crossed[hit] = t + (j + 1) * h
                 alive &= ~hit
@@ -334,4 +360,7 @@ def sampled_batch(
         final_err,
         t,
         aborted,
+        minP,
+        minP_t,
+        minP_pair,
     )

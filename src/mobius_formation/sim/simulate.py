@@ -20,6 +20,7 @@ import numpy as np
 from mobius_formation._progress import progress_bar
 from mobius_formation.analysis.convergence import orbit_period, time_to_converge
 from mobius_formation.analysis.feasibility import FeasibilityReport, check_feasibility
+from mobius_formation.analysis.separation import closest_pair
 from mobius_formation.config.settings import CHART_HANDOFF, DEFAULT_SOLVER, SolverSettings
 from mobius_formation.model.control import (
     controls_original_plane,
@@ -260,6 +261,9 @@ def _finish(problem, t_samples, run, cfg, plan, orbit_tol, q_tol, wall0) -> Simu
         info.get("min_log10_D_ratio", math.log10(max(run.min_D_ratio, 1e-320)))
     )
     _fold_samples_into_closest(res, diag, run.info.get("sample_log_D_ratio"))
+    pair = closest_pair(res.t, res.x, res.y)  # robot-robot: over the physical samples
+    diag.min_pair_distance_m, diag.min_pair_distance_time = pair.distance_m, pair.time
+    diag.min_pair_distance_pair = None if pair.pair is None else list(pair.pair)
     # 1 - |E|/delta_T = 1 - sqrt(1 - D/delta_T^2), without cancellation
     dmin = 10.0**diag.min_log10_D_ratio
     diag.min_barrier_gap = dmin / (1.0 + math.sqrt(max(0.0, 1.0 - dmin)))
