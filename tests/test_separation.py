@@ -233,3 +233,23 @@ def test_preflight_paper_sync_is_no_go_for_collision():
     assert s["min_pair_distance_m"] < 2 * KHEPERA4.radius_m
     # the other items are what they were: separation is the only failure
     assert [it.name for it in rep.items if not it.ok and not it.advisory] == [sep[0].name]
+
+
+def test_pair_distance_panel(sync_run):
+    """The safety figure's separation panel: the per-sample minimum (the data of
+    ``plotting.derived.pair_distance``), the closest approach marked, the contact line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from mobius_formation.plotting import fig_safety, pair_distance, plot_pair_distance
+
+    res = sync_run
+    d = pair_distance(res)
+    np.testing.assert_allclose(d, min_pair_distance(res.x, res.y).distance_m)
+    fig = fig_safety(res, radius=KHEPERA4.radius_m)
+    (ax,) = [a for a in fig.axes if a.get_gid() == "pair_distance"]
+    (contact,) = [c for c in ax.get_children() if c.get_gid() == "contact"]
+    assert contact.get_ydata()[0] == pytest.approx(0.14)
+    (mk,) = [c for c in ax.get_children() if c.get_gid() == "min_pair"]
+    assert mk.get_ydata()[0] == pytest.approx(res.diagnostics.min_pair_distance_m)
+    assert plot_pair_distance(res).get_gid() == "pair_distance"

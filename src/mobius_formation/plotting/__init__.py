@@ -10,6 +10,7 @@ from mobius_formation.plotting.derived import (
     error_actual_plane_abs,
     fence_clearance,
     margin_from_D_ratio,
+    pair_distance,
     robust_limits,
     step_margin,
 )
@@ -19,6 +20,7 @@ from mobius_formation.plotting.figures import (
     fig_safety,
     fig_speeds,
     fig_transformed_plane,
+    plot_pair_distance,
     plot_result,
 )
 from mobius_formation.plotting.mobius import (
@@ -47,6 +49,8 @@ __all__ = [
     "barrier_margin",
     "step_margin",
     "fence_clearance",
+    "pair_distance",
+    "plot_pair_distance",
     "error_actual_plane_abs",
     "PIXEL_BINS",
     "RASTER_POINTS",

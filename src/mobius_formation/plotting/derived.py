@@ -66,6 +66,14 @@ def fence_clearance(res: SimulationResult) -> np.ndarray:
     return res.problem.geometry.fence_clearance(np.asarray(res.x) + 1j * np.asarray(res.y))
 
 
+def pair_distance(res: SimulationResult) -> np.ndarray:
+    """Smallest centre distance [m] between two agents at each sample, shape (T,)
+    (``+inf`` with one agent; :func:`mobius_formation.analysis.separation.min_pair_distance`)."""
+    from mobius_formation.analysis.separation import min_pair_distance
+
+    return min_pair_distance(np.asarray(res.x), np.asarray(res.y)).distance_m
+
+
 def error_actual_plane_abs(res: SimulationResult) -> np.ndarray:
     """``|e_k|(t)`` [m], shape (T, N) (``error_actual_plane`` in the physical frame)."""
     from mobius_formation.results import error_actual_plane

@@ -21,7 +21,8 @@ Figures (the name is also the file stem written by :func:`plot_result`):
     What makes the safety claim visible: barrier margin ``1 - |E_k|/delta_T`` on a log axis
     (per agent at the samples, and the minimum over agents at every accepted integrator
     step), geofence clearance [m] on a log axis, the Lyapunov function ``V(t)`` (``V_s`` /
-    ``V_b``) on a log axis, and ``|q(t)|`` (``shifted_order_parameter``).
+    ``V_b``) on a log axis, ``|q(t)|`` (``shifted_order_parameter``), and the smallest
+    robot-robot centre distance [m] (:func:`plot_pair_distance`).
 ``fig_mobius_mapping``
     Paper Fig. 4 of Section II (``fig_mobius_mapping``): how the regions inside, between and
     outside the two circles map under ``alpha_s`` and ``alpha_l``.
@@ -55,6 +56,7 @@ from mobius_formation.plotting.derived import (
     error_actual_plane_abs,
     fence_clearance,
     margin_from_D_ratio,
+    pair_distance,
     step_margin,
 )
 from mobius_formation.plotting.layout import (
@@ -99,6 +101,7 @@ __all__ = [
     "fig_transformed_plane",
     "fig_speeds",
     "fig_safety",
+    "plot_pair_distance",
     "fig_overview",
     "plot_result",
 ]
@@ -358,7 +361,77 @@ def fig_speeds(res: SimulationResult) -> Figure:
     return fig
 
 
-def fig_safety(res: SimulationResult) -> Figure:
+def plot_pair_distance(
+    res: SimulationResult, radius: float | None = None, ax: Axes | None = None
+) -> Axes:
+    """Smallest pairwise centre distance between agents vs time [m] (gid ``"pair_distance"``).
+
+    The theorems keep each agent inside the geofence, not the agents apart; with ``radius``
+    (body radius [m]) the contact line ``2 radius`` is drawn (gid ``"contact"``), below which
+    two bodies overlap.  The closest approach is marked (gid ``"min_pair"``).
+
+    Parameters
+    ----------
+    res : SimulationResult
+    radius : float or None
+        Body radius [m].
+    ax : Axes or None
+        Draw into this axes (default: a new figure).
+
+    Returns
+    -------
+    Axes
+    """
+    if ax is None:
+        with style():
+            ax = _new_figure(6.5, 3.2).subplots()
+    d = pair_distance(res)
+    diag = res.diagnostics
+    if np.isfinite(d).any():
+        _series(ax, res.t, np.where(np.isfinite(d), d, np.nan), color="black", lw=1.4)
+    sub = "one agent: no pair"
+    pair = diag.min_pair_distance_pair
+    if pair is not None and diag.min_pair_distance_time is not None:
+        ax.plot(
+            [diag.min_pair_distance_time],
+            [diag.min_pair_distance_m],
+            ls="none",
+            marker="v",
+            color="black",
+            ms=7,
+            zorder=6,
+            gid="min_pair",
+            clip_on=False,
+        )
+        sub = (
+            f"closest (▼): {diag.min_pair_distance_m:.3g} m, agents {pair[0] + 1} and "
+            f"{pair[1] + 1}, t = {diag.min_pair_distance_time:.4g} s"
+        )
+    if radius is not None and radius > 0:
+        ax.axhline(2.0 * radius, color=_CP_COLOR, ls="--", lw=1.2, gid="contact")
+        ax.annotate(
+            f"contact: 2 x radius = {2.0 * radius:g} m",
+            (0.01, 2.0 * radius),
+            xycoords=("axes fraction", "data"),
+            ha="left",
+            va="bottom",
+            fontsize=8.5,
+            color=_CP_COLOR,
+        )
+    ax.set_ylim(bottom=0.0)
+    _time_axis(
+        ax,
+        res,
+        "pair_distance",
+        "closest centres [m]",
+        "(e) robot-robot separation: smallest pairwise centre distance "
+        f"(not kept by the theorems)\n{sub}",
+    )
+    ax.set_xlabel(r"time $t$ [s]")
+    return ax
+
+
+def fig_safety(res: SimulationResult, radius: float | None = None) -> Figure:
     """The safety and convergence claims made visible.
 
     Panels: (a) barrier margin ``1 - |E_k|/delta_T`` (log axis, gid ``"margin"``): per agent
@@ -367,13 +440,20 @@ def fig_safety(res: SimulationResult) -> Figure:
     ``"min over agents, every step"``), with the engine's resolution floor; (b) distance to
     the geofence ``C'`` [m] (log axis, gid ``"clearance"``); (c) Lyapunov function ``V(t)``
     (``V_s`` / ``V_b``; log axis, gid ``"V"``); (d) ``|q(t)|`` (``shifted_order_parameter``,
-    gid ``"q_abs"``) with the pattern's target (1: synchronisation, 0: balancing).
+    gid ``"q_abs"``) with the pattern's target (1: synchronisation, 0: balancing); (e) the
+    smallest robot-robot centre distance [m] (gid ``"pair_distance"``,
+    :func:`plot_pair_distance`; with ``radius`` [m] the contact line ``2 radius``).
     """
     d = res.diagnostics
     with style():
-        fig = _new_figure(11.5, 6.8)
-        axs = fig.subplots(2, 2, sharex=True)
-        (a, b), (c, e) = axs
+        fig = _new_figure(11.5, 9.0)
+        gs = fig.add_gridspec(3, 2, height_ratios=[1.0, 1.0, 0.8])
+        a = fig.add_subplot(gs[0, 0])
+        b = fig.add_subplot(gs[0, 1], sharex=a)
+        c = fig.add_subplot(gs[1, 0], sharex=a)
+        e = fig.add_subplot(gs[1, 1], sharex=a)
+        if res.problem.n > 1:
+            plot_pair_distance(res, radius, fig.add_subplot(gs[2, :], sharex=a))
         # (a) barrier margin
         m = barrier_margin(res)
         tiny = np.finfo(float).tiny
