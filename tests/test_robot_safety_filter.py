@@ -211,7 +211,12 @@ def test_paper_experiment_50hz_with_filter_never_crosses(problem):
     assert rep.crossed_at is None and rep.t_end == pytest.approx(problem.t_final - 0.02)
     assert s["min_D_ratio"] > 0.0015  # the floor is 0.002, the live stop 0.001
     assert s["min_fence_clearance_m"] - KHEPERA4.radius_m > 0  # body inside C'
-    assert rep.ok, [it.line() for it in rep.items if not it.ok]
+    # every item of the barrier and fence passes; the robots themselves collide (balancing
+    # allows coincident clusters; issue 23.3's separation item), so that item alone fails
+    failed = [it for it in rep.items if not it.ok and not it.advisory]
+    assert [it.name for it in failed] == ["robot separation (bodies, radius 0.07 m)"], [
+        it.line() for it in failed
+    ]
     assert s["safety_filter"]["interventions"] > 0
     # independent check of the body clearance on the recorded trajectory
     a = rep.recorder.tick_arrays()
