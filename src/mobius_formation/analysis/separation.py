@@ -36,6 +36,8 @@ __all__ = [
     "splay_positions",
     "splay_spacing",
     "steady_state_spacing",
+    "formation_positions",
+    "offset_spacing",
     "separation_verdict",
     "contact_distance",
 ]
@@ -184,6 +186,32 @@ def closest_pair(t: np.ndarray, positions: np.ndarray, y: np.ndarray | None = No
 
 
 # ------------------------------------------------------------------- steady state
+def formation_positions(
+    geom: Geometry, phases: np.ndarray, rotation: np.ndarray | float = 0.0
+) -> np.ndarray:
+    """Physical steady-state positions of agents at transformed-plane phases ``phases`` (N,)
+    [rad] on the orbit, the formation turned by ``rotation``: ``rho_k = -i sigma
+    e^{i (rotation + phases_k)}`` (``E_k = 0``) mapped back through ``f^{-1}`` to metres.
+    Shapes as :func:`splay_positions` (which is this with ``phases = 2 pi k / n``)."""
+    phi = np.asarray(rotation, dtype=float)
+    gamma = phi[..., None] + np.asarray(phases, dtype=float)
+    rho = -1j * geom.sigma * np.exp(1j * gamma)
+    return geom.to_physical(geom.f_inv(rho))
+
+
+def offset_spacing(geom: Geometry, phases: np.ndarray, samples: int = 720) -> float:
+    """Smallest pairwise distance [m] of offset synchronization's steady state (agents at the
+    transformed-plane phase offsets ``phases`` (N,) [rad]) over a full turn of the formation
+    (``samples`` angles in ``[0, 2 pi)``: the Möbius map makes the gaps vary as it turns)."""
+    phases = np.asarray(phases, dtype=float)
+    if phases.size < 2:
+        return math.inf
+    if samples < 1:
+        raise ValueError(f"samples: must be >= 1, got {samples}")
+    rot = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    return float(np.min(min_pair_distance(formation_positions(geom, phases, rot)).distance_m))
+
+
 def splay_positions(geom: Geometry, n: int, rotation: np.ndarray | float = 0.0) -> np.ndarray:
     """Physical steady-state positions of ``n`` evenly spaced phases on the orbit.
 
@@ -204,10 +232,7 @@ def splay_positions(geom: Geometry, n: int, rotation: np.ndarray | float = 0.0) 
     ndarray, complex, shape ``(M, n)`` (``(n,)`` for a scalar ``rotation``)
         Positions ``x + i y`` [m], physical frame.
     """
-    phi = np.asarray(rotation, dtype=float)
-    gamma = phi[..., None] + 2.0 * np.pi * np.arange(n) / n
-    rho = -1j * geom.sigma * np.exp(1j * gamma)
-    return geom.to_physical(geom.f_inv(rho))
+    return formation_positions(geom, 2.0 * np.pi * np.arange(n) / n, rotation)
 
 
 def splay_spacing(geom: Geometry, n: int, samples: int = 720) -> float:
@@ -284,7 +309,7 @@ class SteadyStateSpacing:
 
 
 def steady_state_spacing(
-    geom: Geometry, n: int, pattern: str, samples: int = 720
+    geom: Geometry, n: int, pattern: str, samples: int = 720, phase_offsets=None
 ) -> SteadyStateSpacing:
     """The steady-state spacing the target ``pattern`` implies on ``geom``'s orbit.
 
@@ -296,6 +321,9 @@ def steady_state_spacing(
     pattern : {"synchronization", "balancing"}
     samples : int
         Rotation angles for :func:`splay_spacing`.
+    phase_offsets : ndarray (N,) or None
+        Offset synchronization's ``phi_k`` [rad]: the steady state keeps these gaps
+        (:func:`offset_spacing`, docs/spaced-targets.md).
 
     Returns
     -------
@@ -305,6 +333,17 @@ def steady_state_spacing(
         raise ValueError(f"pattern: must be 'synchronization' or 'balancing', got {pattern!r}")
     if n < 2:
         return SteadyStateSpacing(pattern, n, math.inf, None, False, "one agent: no pair")
+    if pattern == "synchronization" and phase_offsets is not None:
+        d = offset_spacing(geom, phase_offsets, samples)
+        return SteadyStateSpacing(
+            pattern,
+            n,
+            d,
+            None,
+            d == 0.0,
+            "offset synchronization: the robots keep the offsets' gaps on the orbit; the "
+            f"smallest steady-state distance over a full turn of the formation is {d:.4g} m",
+        )
     if pattern == "synchronization":
         return SteadyStateSpacing(
             pattern,

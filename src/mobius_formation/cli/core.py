@@ -231,7 +231,9 @@ def _separation(problem, profile) -> dict:
         steady_state_spacing,
     )
 
-    sp = steady_state_spacing(problem.geometry, problem.n, problem.pattern)
+    sp = steady_state_spacing(
+        problem.geometry, problem.n, problem.pattern, phase_offsets=problem.phase_offsets
+    )
     out = {**sp.summary(), "verdict": "info", "message": sp.explanation}
     if profile is None:
         return out
