@@ -107,8 +107,16 @@ def test_settings_are_validated():
         SafetyFilter(latency_s=-0.1)
     with pytest.raises(ValueError, match="safety_filter.min_barrier_margin"):
         SafetyFilter(min_barrier_margin=1.5)
-    with pytest.raises(ValueError, match="safety_filter.speed_fractions"):
-        SafetyFilter(speed_fractions=(0.5,))
+    with pytest.raises(ValueError, match="safety_filter.min_separation_m"):
+        SafetyFilter(min_separation_m=-0.1)
+    with pytest.raises(ValueError, match="safety_filter.weight_omega"):
+        SafetyFilter(weight_omega=0.0)
+    with pytest.raises(ValueError, match="safety_filter.sqp_iterations"):
+        SafetyFilter(sqp_iterations=0)
+    with pytest.raises(ValueError, match="safety_filter.slack_weight"):
+        SafetyFilter(slack_weight=math.nan)
+    assert SafetyFilter().separation(KHEPERA4) == pytest.approx(0.16)
+    assert SafetyFilter(min_separation_m=0.3).separation(KHEPERA4) == 0.3
 
 
 def _true_margins(ctrl, x, y, th, v, w, h, n=200):
@@ -252,3 +260,142 @@ def test_fleet_model_matches_prediction_under_latency(problem):
     x, y, th = predict_pose([0.0], [0.0], [0.2], [0.0], f.t, sent_t, np.array(sv), np.array(sw),
                             0.03)  # fmt: skip
     assert np.allclose([x[0], y[0], th[0]], [f.x[0], f.y[0], f.yaw[0]], atol=1e-9)
+
+
+# ---------------------------------------------------------------- the QP: pairs, box, slack
+
+
+def _circle_arc(x, y, yaw, v, w, t):
+    """Unicycle position after ``t`` under constant ``(v, w)`` by the circle's closed form
+    (independent of ``arc_step``): centre ``p0 + i (v/w) e^{i yaw}``, or a straight line."""
+    p0 = x + 1j * y
+    if abs(w) < 1e-12:
+        return p0 + v * t * np.exp(1j * yaw)
+    R = v / w
+    c = p0 + 1j * R * np.exp(1j * yaw)
+    return c - 1j * R * np.exp(1j * (yaw + w * t))
+
+
+def _in_box(r, profile=KHEPERA4, tol=1e-9):
+    half = 0.5 * profile.wheel_base_m
+    stop = (r.v == 0) & (r.omega == 0)
+    assert np.all(((r.v >= profile.v_min - tol) | stop) & (r.v <= profile.v_max + tol))
+    assert np.all(np.abs(r.omega) <= profile.omega_max + tol)
+    assert np.all(np.abs(r.v) + np.abs(r.omega) * half <= profile.wheel_speed_max + tol)
+
+
+def test_nominal_returned_bit_for_bit_when_no_row_is_active(problem):
+    """Robots far from the fence and from each other: the nominal arrays come back unchanged
+    (same values bit for bit, no QP solved)."""
+    ctrl = Controller(problem.geometry, problem.gains, problem.graph)
+    x = np.array([0.0, 0.6, -0.6, 0.0])
+    y = np.array([-1.0, -0.2, -0.2, 0.5])
+    th = np.array([0.1, 1.4, -1.6, 3.0])
+    v = np.array([0.3, 0.123456789, 0.2, 0.05])
+    w = np.array([0.3, -0.7, 1.0 / 3.0, 0.0])
+    r = filter_commands(SafetyFilter(), ctrl, KHEPERA4, x, y, th, v, w, 0.02)
+    assert r.iterations == 0 and not r.changed.any() and not r.infeasible.any()
+    assert r.v.tobytes() == v.tobytes() and r.omega.tobytes() == w.tobytes()
+    assert np.all(r.P_nominal > 0.5) and np.array_equal(r.P_nominal, r.P_filtered)
+    # inactive robots keep their command whatever their rows say
+    r = filter_commands(SafetyFilter(), ctrl, KHEPERA4, x[:2], y[:2], th[:2], [0.8, 0.8],
+                        [0.0, 0.0], 0.02, active=[False, False])  # fmt: skip
+    assert r.v.tolist() == [0.8, 0.8] and not r.changed.any()
+
+
+def test_head_on_pair_is_kept_apart_at_every_checkpoint(problem):
+    """Two robots driven head-on at 0.5 m/s for 2 s, tick after tick: the filtered commands
+    keep them >= min_separation at every checkpoint and at 20 points of every tick, measured
+    on the circle's closed form (not the filter's arcs); without the filter they collide."""
+    ctrl = Controller(problem.geometry, problem.gains, problem.graph)
+    f = SafetyFilter()
+    sep = f.separation(KHEPERA4)
+    x, y, th = np.array([-0.3, 0.3]), np.array([-1.0, -1.02]), np.array([0.0, math.pi])
+    dt = 0.02
+    tt = np.linspace(0.0, dt, 21)[1:]
+    worst = np.inf
+    for _ in range(100):
+        r = filter_commands(f, ctrl, KHEPERA4, x, y, th, [0.5, 0.5], [0.0, 0.05], dt)
+        assert not r.infeasible.any()
+        _in_box(r)
+        pa = _circle_arc(x[0], y[0], th[0], r.v[0], r.omega[0], tt)
+        pb = _circle_arc(x[1], y[1], th[1], r.v[1], r.omega[1], tt)
+        d = np.abs(pa - pb)
+        worst = min(worst, d.min())
+        assert d[4::5].min() >= sep - 1e-8  # the 4 checkpoints
+        assert d.min() >= sep - 1e-3  # between checkpoints: within the 2 cm margin
+        x, y = np.array([pa[-1].real, pb[-1].real]), np.array([pa[-1].imag, pb[-1].imag])
+        th = th + r.omega * dt
+    assert worst < sep + 0.01  # they did get close: the rows were active
+    assert r.v.max() < 0.05  # and slowed down to (nearly) a stop
+    # unfiltered, 0.5 m/s each closes the 0.6 m gap within 0.6 s
+    assert 0.6 - 2 * 0.5 * 0.6 < sep
+
+
+def test_infeasible_case_returns_a_slack_solution_not_the_nominal(problem):
+    """A robot at the separation floor with an obstacle (an inactive robot) driving into it at
+    0.6 m/s: no command in the box keeps the distance, so the QP takes slacks; the result is
+    flagged, within the box, and not the nominal command."""
+    ctrl = Controller(problem.geometry, problem.gains, problem.graph)
+    f = SafetyFilter()
+    sep = f.separation(KHEPERA4)
+    x = np.array([0.0, sep + 0.001])
+    y = np.array([-1.0, -1.0])
+    th = np.array([0.0, math.pi])
+    r = filter_commands(f, ctrl, KHEPERA4, x, y, th, [0.4, 0.6], [0.0, 0.0], 0.02,
+                        active=[True, False])  # fmt: skip
+    assert r.infeasible[0] and not r.infeasible[1]
+    assert r.changed[0] and (r.v[0], r.omega[0]) != (0.4, 0.0)
+    assert r.v[1] == 0.6  # the obstacle keeps its command
+    _in_box(r)
+    assert r.P_filtered[0] > r.P_nominal[0]  # best effort: better than the nominal
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(2, 6), st.integers(0, 2**31 - 1))
+def test_commands_always_within_the_actuator_box(n, seed):
+    """Random crowded states near the fence with nominal commands anywhere in the box: every
+    returned command is in the box, and every unflagged one passes the exact check."""
+    rng = np.random.default_rng(seed)
+    p = load_scenario("paper-experiment")
+    g = p.geometry
+    ctrl = Controller(g, p.gains, p.graph)
+    rad = rng.uniform(0.0, g.fence_radius - KHEPERA4.radius_m - 0.003, n)
+    ang = rng.uniform(0, 0.6, n)  # a crowded sector
+    z = g.fence_center + rad * np.exp(1j * ang)
+    th = rng.uniform(-math.pi, math.pi, n)
+    v = rng.uniform(0.0, KHEPERA4.v_max, n)
+    w = rng.uniform(-1, 1, n) * (KHEPERA4.wheel_speed_max - v) / (0.5 * KHEPERA4.wheel_base_m)
+    r = filter_commands(SafetyFilter(), ctrl, KHEPERA4, z.real, z.imag, th, v, w, 0.02)
+    _in_box(r)
+    ok = ~r.infeasible & ~r.fallback
+    assert np.all(r.C_filtered[ok] >= np.minimum(r.C_floor[ok], 0.002) - 1e-8)
+    d0 = np.abs(z[:, None] - z[None, :]) + np.diag(np.full(n, np.inf))
+    floor = np.minimum(SafetyFilter().separation(KHEPERA4), d0.min(axis=1))
+    if not (r.infeasible.any() or r.fallback.any()):
+        assert np.all(r.P_filtered >= floor - 1e-8)
+
+
+def test_loop_pair_distance_paper_sync_khepera4():
+    """The sampled loop (pre-flight: ControlLoop + simulated plant, 10 substeps per tick) on
+    paper-sync, which synchronises the robots to one point: without the filter two Kheperas
+    overlap within 30 s; with it every pair stays >= 2 * 0.07 + 0.02 m at every tick, with no
+    infeasible QP."""
+    from mobius_formation.robot.preflight import preflight
+
+    p = load_scenario("paper-sync")
+
+    def min_pair(rep):
+        a = rep.recorder.tick_arrays()
+        z = a["x"] + 1j * a["y"]
+        d = np.abs(z[:, :, None] - z[:, None, :])
+        d[:, np.arange(p.n), np.arange(p.n)] = np.inf
+        return d.min()
+
+    bare = preflight(p, KHEPERA4, 50.0, duration=30)
+    assert min_pair(bare) < 2 * KHEPERA4.radius_m
+    rep = preflight(p, KHEPERA4, 50.0, duration=30, safety_filter=SafetyFilter())
+    assert min_pair(rep) >= 2 * 0.07 + 0.02 - 1e-5
+    s = rep.summary["safety_filter"]
+    assert s["interventions"] > 0 and s["infeasible"] == 0
+    assert rep.crossed_at is None

@@ -15,9 +15,11 @@ Safety (every rule logs an event naming the robot and the rule):
   lost body) is a lost measurement: it gets a zero twist at that very tick (event
   ``pose_invalid``), the others keep running on its last valid pose, and it resumes at the
   first valid pose (event ``pose_resumed``);
-* with a :class:`~.safety_filter.SafetyFilter`, every command is checked against the predicted
-  barrier margin and body clearance over the next tick and replaced, if needed, by the nearest
-  admissible one (event ``safety_filter``);
+* with a :class:`~.safety_filter.SafetyFilter`, all robots' commands are checked together
+  against the predicted barrier margin, body clearance and robot-robot distances over the next
+  tick and replaced, if needed, by the nearest admissible ones (one QP over all robots; event
+  ``safety_filter``, ``safety_filter_infeasible`` when a slack was needed); stopped robots are
+  obstacles for the others;
 * a barrier margin ``D_k / delta_T^2`` below ``min_barrier_margin``, a speed-barrier ratio
   ``|s~_k| / delta_S`` at or above ``max_speed_error_ratio``, or a geofence clearance below
   ``min_fence_clearance_m`` stops *all* robots, latched until the loop is restarted (the
@@ -454,7 +456,11 @@ class ControlLoop:
         )
 
     def _filter(self, t, x, y, yaw, t_rx, v_cmd, w_cmd, run, events):
-        """Apply the safety filter to the running robots (see :mod:`.safety_filter`)."""
+        """Apply the safety filter to the running robots (see :mod:`.safety_filter`).
+
+        Every robot's pose is predicted to ``t + latency`` (the pair rows need all of them at
+        once); robots not running (stale, lost, stopped: command zero) are static obstacles.
+        """
         f = self.safety_filter
         t_pose = np.where(np.isfinite(t_rx), np.minimum(t_rx, t), t)
         # the commands in force from the oldest pose used on (and the one before)
@@ -481,8 +487,10 @@ class ControlLoop:
                 f"({r.v[k]:.4g} m/s, {r.omega[k]:.4g} rad/s): predicted min D/delta_T^2 "
                 f"{r.D_nominal[k]:.4g} -> {r.D_filtered[k]:.4g} (floor {r.D_floor[k]:.4g}), "
                 f"body clearance {r.C_nominal[k]:.4g} -> {r.C_filtered[k]:.4g} m "
-                f"(floor {r.C_floor[k]:.4g} m)"
-                + ("; no admissible command: best effort" if r.infeasible[k] else ""),
+                f"(floor {r.C_floor[k]:.4g} m), nearest robot {r.P_nominal[k]:.4g} -> "
+                f"{r.P_filtered[k]:.4g} m (floor {r.P_floor[k]:.4g} m)"
+                + ("; no admissible command: best effort (slack)" if r.infeasible[k] else "")
+                + ("; stopped (fallback)" if r.fallback[k] else ""),
                 events,
                 quiet=not r.infeasible[k],  # every one is an event; the log would flood
             )
