@@ -1,5 +1,7 @@
 """Benchmark: ``python -m bench [--quick]`` prints each figure and writes bench/RESULTS.md;
 ``python -m bench cold`` measures the cold start (:mod:`bench.cold`);
+``python -m bench filter [--quick]`` times the QP safety filter against the grid search it
+replaced and its cost in convergence (:mod:`bench.filter`), and writes its section;
 ``python -m bench panel [--quick]`` runs the engine panel (:mod:`bench.panel`: every engine and
 ``auto`` on seven cases, idle and with a busy neighbour process) and writes its section.
 
@@ -310,6 +312,10 @@ if __name__ == "__main__":
         from bench.cold import main as cold_main
 
         cold_main(sys.argv[2:])
+    elif sys.argv[1:2] == ["filter"]:
+        from bench.filter import main as filter_main
+
+        filter_main(sys.argv[2:])
     elif sys.argv[1:2] == ["panel"]:
         from bench.panel import main as panel_main
 

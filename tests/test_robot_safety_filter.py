@@ -399,3 +399,20 @@ def test_loop_pair_distance_paper_sync_khepera4():
     s = rep.summary["safety_filter"]
     assert s["interventions"] > 0 and s["infeasible"] == 0
     assert rep.crossed_at is None
+
+
+def test_inactive_robot_is_a_static_obstacle(problem):
+    """A stopped robot (active=False, command zero) in the path of a running one: the running
+    robot slows down and never comes closer than min_separation; the stopped one is untouched."""
+    ctrl = Controller(problem.geometry, problem.gains, problem.graph)
+    f = SafetyFilter()
+    sep = f.separation(KHEPERA4)
+    x, y, th = np.array([0.0, 0.3]), np.array([-1.0, -1.0]), np.array([0.0, 0.0])
+    for _ in range(60):
+        r = filter_commands(f, ctrl, KHEPERA4, x, y, th, [0.4, 0.0], [0.0, 0.0], 0.02,
+                            active=[True, False])  # fmt: skip
+        assert r.v[1] == 0.0 and r.omega[1] == 0.0 and not r.infeasible.any()
+        p = _circle_arc(x[0], y[0], th[0], r.v[0], r.omega[0], np.array([0.005, 0.01, 0.02]))
+        assert np.abs(p - (x[1] + 1j * y[1])).min() >= sep - 1e-8
+        x[0], y[0], th[0] = p[-1].real, p[-1].imag, th[0] + r.omega[0] * 0.02
+    assert abs(x[1] - x[0]) < sep + 0.01

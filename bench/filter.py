@@ -1,0 +1,192 @@
+"""``python -m bench filter [--quick]``: the QP safety filter against the grid search it replaced.
+
+1. Filter time per tick for ``N`` = 4, 10, 20, 50 Kheperas: the sampled loop
+   (:func:`~mobius_formation.robot.preflight.preflight`: ``ControlLoop`` + simulated plant) runs
+   a ring of ``N`` robots from random feasible states (paper-experiment geometry and gains) with
+   the QP filter; every call of ``filter_commands`` is timed, and the grid-search filter of the
+   previous release (:mod:`bench._grid_filter_baseline`, a copy kept for this baseline only) is
+   timed on the very same inputs in the same run.  Median and p99 over all ticks and over the
+   ticks where the QP was solved.  The grid search keeps no robot-robot distance, so it does
+   less work: it is the cost baseline, not an equivalent.
+2. Convergence with and without the filter, side by side (pre-flight loop, 50 Hz, Khepera IV):
+   paper-experiment (100 s) and gentle-balancing (a balancing scenario that converges by
+   ~470 s in continuous time).  Convergence time as the sampled engine defines it
+   (:func:`~mobius_formation.sim.sampled.convergence_time`: orbit error <= 5 % of ``r_d`` and
+   ``||q| - target| <= 0.01`` from then on), NaN if not converged (or crossed) by the end.
+
+The section is written into bench/RESULTS.md (numbers live there only).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+SECTION = "## Safety filter: one QP vs the grid search (`python -m bench filter`)"
+
+
+def _commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        )
+        dirty = subprocess.run(["git", "status", "--porcelain", "src", "bench"],
+                               capture_output=True, text=True).stdout.strip()  # fmt: skip
+        return out.stdout.strip() + (" (+ uncommitted changes)" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _q(a, p):
+    return float(np.percentile(a, p)) * 1e3 if len(a) else float("nan")
+
+
+def timing(sizes, ticks: int, out) -> None:
+    """Time the QP filter and the grid baseline on the same per-tick inputs."""
+    import mobius_formation.robot.loop as loop_mod
+    from bench._grid_filter_baseline import GridSafetyFilter, grid_filter_commands
+    from mobius_formation.config.robots import KHEPERA4
+    from mobius_formation.config.scenario import load_scenario
+    from mobius_formation.model.graphs import ring
+    from mobius_formation.model.problem import random_feasible_state
+    from mobius_formation.robot.preflight import preflight
+    from mobius_formation.robot.safety_filter import SafetyFilter, filter_commands
+
+    base = load_scenario("paper-experiment")
+    grid = GridSafetyFilter()
+    # warm-up outside timing: the first QP imports qpsolvers / daqp (~1 s)
+    from mobius_formation.model.control import Controller
+
+    ctrl0 = Controller(base.geometry, base.gains, base.graph)
+    for _ in range(3):
+        filter_commands(SafetyFilter(), ctrl0, KHEPERA4, [-0.1, 0.1], [-1.0, -1.0],
+                        [0.0, np.pi], [0.5, 0.5], [0.0, 0.0], 0.02)  # fmt: skip
+        grid_filter_commands(grid, ctrl0, KHEPERA4, np.array([1.9]), np.array([0.0]),
+                             np.array([0.0]), np.array([0.5]), np.array([0.0]), 0.02)  # fmt: skip
+    out(
+        f"\nfilter time per tick [ms], {ticks} ticks at 50 Hz from random feasible states "
+        "(ring, paper-experiment gains, seed = N), QP = DAQP via qpsolvers:"
+    )
+    out(
+        f"{'N':>3} {'QP med':>8} {'QP p99':>8} {'QP-tick med':>11} {'QP-tick p99':>11} "
+        f"{'QP ticks':>8} {'solves/QP-tick':>14} {'grid med':>9} {'grid p99':>9} "
+        f"{'min pair m':>10} {'infeasible':>10}"
+    )
+    for n in sizes:
+        init = random_feasible_state(base.geometry, base.gains, n, seed=n)
+        prob = base.replace(graph=ring(n), initial=init, name=f"ring-{n}")
+        rec = {"qp": [], "it": [], "grid": [], "inf": 0}
+
+        def timed(filt, ctrl, profile, *args, rec=rec):
+            t0 = time.perf_counter()
+            r = filter_commands(filt, ctrl, profile, *args)
+            t1 = time.perf_counter()
+            grid_filter_commands(grid, ctrl, profile, *args)
+            t2 = time.perf_counter()
+            rec["qp"].append(t1 - t0)
+            rec["grid"].append(t2 - t1)
+            rec["it"].append(r.iterations)
+            rec["inf"] += int(r.infeasible.any())
+            return r
+
+        loop_mod.filter_commands = timed
+        try:
+            rep = preflight(prob, KHEPERA4, 50.0, duration=ticks / 50.0,
+                            safety_filter=SafetyFilter())  # fmt: skip
+        finally:
+            loop_mod.filter_commands = filter_commands
+        a = rep.recorder.tick_arrays()
+        z = a["x"] + 1j * a["y"]
+        d = np.abs(z[:, :, None] - z[:, None, :])
+        d[:, np.arange(n), np.arange(n)] = np.inf
+        qp, it, gr = np.array(rec["qp"]), np.array(rec["it"]), np.array(rec["grid"])
+        act = it > 0
+        out(
+            f"{n:>3} {_q(qp, 50):>8.3f} {_q(qp, 99):>8.3f} {_q(qp[act], 50):>11.3f} "
+            f"{_q(qp[act], 99):>11.3f} {act.mean():>8.0%} "
+            f"{(it[act].mean() if act.any() else 0):>14.2f} {_q(gr, 50):>9.3f} "
+            f"{_q(gr, 99):>9.3f} {d.min():>10.4f} {rec['inf']:>10}"
+        )
+
+
+def convergence(cases, out) -> None:
+    """Convergence time with and without the filter (pre-flight loop, 50 Hz, Khepera IV)."""
+    from mobius_formation.analysis.convergence import orbit_period
+    from mobius_formation.config.robots import KHEPERA4
+    from mobius_formation.config.scenario import load_scenario
+    from mobius_formation.robot.preflight import preflight
+    from mobius_formation.robot.safety_filter import SafetyFilter
+    from mobius_formation.sim.sampled import convergence_criteria, convergence_time
+
+    out(
+        "\nconvergence, pre-flight loop at 50 Hz, Khepera IV (ttc: orbit error <= 5 % r_d and "
+        "||q| - target| <= 0.01 from then on; NaN: not by the end or crossed):"
+    )
+    out(
+        f"{'scenario':<18} {'T s':>5} {'filter':>6} {'crossed s':>9} {'ttc s':>7} "
+        f"{'final |q|':>9} {'orbit err m':>11} {'min pair m':>10} {'min D':>8} "
+        f"{'min body m':>10} {'interv.':>8} {'infeas.':>7} {'wall s':>7}"
+    )
+    for name, T in cases:
+        p = load_scenario(name)
+        target = 1.0 if p.gains.K < 0 else 0.0
+        for filt in (None, SafetyFilter()):
+            t0 = time.perf_counter()
+            rep = preflight(p, KHEPERA4, 50.0, duration=T, safety_filter=filt)
+            wall = time.perf_counter() - t0
+            a = rep.recorder.tick_arrays()
+            good, q, err = convergence_criteria(
+                p.geometry, a["x"], a["y"], a["v_state"], a["yaw"], target, 0.05, 0.01
+            )
+            ttc = convergence_time(
+                a["t"], good[:, None], orbit_period(p.geometry.sigma, p.gains.s_d)
+            )[0]
+            if rep.crossed_at is not None:
+                ttc = float("nan")
+            z = a["x"] + 1j * a["y"]
+            d = np.abs(z[:, :, None] - z[:, None, :])
+            d[:, np.arange(p.n), np.arange(p.n)] = np.inf
+            s = rep.summary
+            fs = s.get("safety_filter") or {}
+            crossed = "-" if rep.crossed_at is None else f"{rep.crossed_at:.1f}"
+            out(
+                f"{name:<18} {T:>5.0f} {'on' if filt else 'off':>6} {crossed:>9} {ttc:>7.1f} "
+                f"{q[-1]:>9.3f} {err[-1]:>11.3f} {d.min():>10.4f} {s['min_D_ratio']:>8.4f} "
+                f"{s['min_fence_clearance_m'] - KHEPERA4.radius_m:>10.4f} "
+                f"{fs.get('interventions', 0):>8} {fs.get('infeasible', 0):>7} {wall:>7.1f}"
+            )
+
+
+def main(argv: list[str]) -> None:
+    quick = "--quick" in argv
+    lines: list[str] = []
+
+    def out(s: str) -> None:
+        print(s, flush=True)
+        lines.append(s)
+
+    out(
+        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; commit {_commit()}; "
+        f"command: python -m bench filter{' --quick' if quick else ''}; machine: "
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, python "
+        f"{platform.python_version()}; load average at start: "
+        + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+        + " (a shared machine: other jobs inflate the times)"
+    )
+    timing((4, 10, 20, 50), 100 if quick else 500, out)
+    cases = [("paper-experiment", 30.0 if quick else 100.0)]
+    cases.append(("gentle-balancing", 60.0 if quick else 600.0))
+    convergence(cases, out)
+    out("load average at end: " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+    from bench.panel import _write_section
+
+    _write_section(SECTION + "\n\n```\n" + "\n".join(lines) + "\n```\n", SECTION)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
