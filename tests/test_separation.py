@@ -253,3 +253,34 @@ def test_pair_distance_panel(sync_run):
     (mk,) = [c for c in ax.get_children() if c.get_gid() == "min_pair"]
     assert mk.get_ydata()[0] == pytest.approx(res.diagnostics.min_pair_distance_m)
     assert plot_pair_distance(res).get_gid() == "pair_distance"
+
+
+def test_offset_spacing_of_even_offsets_is_the_splay_spacing():
+    """Offset synchronization with even offsets is the splay formation: the full-turn minimum
+    equals the one-period minimum of ``splay_spacing`` (a rotation by 2 pi/N relabels), and in
+    the concentric case both are 2 r_d sin(pi/N)."""
+    import numpy as np
+
+    from mobius_formation import load_scenario
+    from mobius_formation.analysis.separation import offset_spacing, splay_spacing
+    from mobius_formation.model.geometry import Geometry
+
+    geom = load_scenario("offset-sync").geometry
+    even = 2 * np.pi * np.arange(5) / 5
+    assert offset_spacing(geom, even, samples=3600) == pytest.approx(
+        splay_spacing(geom, 5, samples=720), rel=1e-3
+    )
+    conc = Geometry.from_circles((0.0, 0.0), 1.0, (0.0, 0.0), 1.5, "small", "ccw")
+    assert offset_spacing(conc, even) == pytest.approx(2 * np.sin(np.pi / 5), rel=1e-9)
+    # two equal offsets put two robots at one point
+    assert offset_spacing(geom, np.array([0.0, 0.0, 1.0, 2.0, 3.0])) == pytest.approx(0, abs=1e-12)
+
+
+def test_check_accepts_offset_sync_for_khepera(tmp_path):
+    from typer.testing import CliRunner
+
+    from mobius_formation.cli.core import app
+
+    out = CliRunner().invoke(app, ["check", "offset-sync", "--robot", "khepera4"])
+    assert out.exit_code == 0, out.output
+    assert "offset synchronization" in out.output and "REFUSED" not in out.output

@@ -397,6 +397,8 @@ def separation_verdict(
         with ``n <= 3``) brings centres closer than ``2 radius_m + margin_m``, or when even
         evenly spaced phases would (balancing, ``n >= 4``); ``"warn"`` for balancing with
         ``n >= 4`` otherwise (clusters are possible, the start decides); else ``"ok"``.
+        Offset synchronization: ``"collide"`` when its offsets' steady state brings two
+        centres closer than that, else ``"ok"``.
     message : str
         One line for ``check``.
     """
@@ -405,6 +407,16 @@ def separation_verdict(
     if s.n < 2:
         return "ok", "one robot: no separation to keep"
     limit = f"2*radius + margin = {need:.4g} m"
+    if s.pattern == "synchronization" and not s.collapses:  # offset synchronization
+        if s.guaranteed_m < need:
+            return "collide", (
+                f"offset synchronization: the offsets put two robots {s.guaranteed_m:.4g} m "
+                f"apart at the closest (< {limit}): the robots will collide"
+            )
+        return "ok", (
+            f"offset synchronization: steady-state spacing {s.guaranteed_m:.4g} m >= {limit} "
+            "(the transient is not covered: see the separation in `run` and `preflight`)"
+        )
     if s.collapses:
         return "collide", (
             f"synchronization: all robots converge to one point (steady-state spacing 0 m < "
