@@ -26,7 +26,8 @@ def summary(tmp_path_factory):
 def test_a_written_summary_follows_the_schema(summary):
     validate_summary(summary)
     # the schema names every field (``tolerance_check`` only after --tolerance-check)
-    assert set(summary) | {"tolerance_check"} == set(SUMMARY_SCHEMA["properties"])
+    optional = {"tolerance_check", "events", "segments"}  # events, segments: dynamic topologies
+    assert set(summary) | optional == set(SUMMARY_SCHEMA["properties"])
 
 
 def test_a_broken_summary_is_refused_naming_the_fields(summary):

@@ -34,6 +34,7 @@ __all__ = [
     "GAIN_RANGE",
     "ORBIT_RATE_MAX",
     "gains_scaling",
+    "schedule_violations",
 ]
 
 #: Documented range of every gain (``s_d``, ``delta_S``, ``kappa1``, ``kappa2`` and ``|K|``,
@@ -482,6 +483,8 @@ def check_feasibility(problem: Problem, robot: RobotProfile | None = None) -> Fe
             f"with the boundary radius {'shrunk' if geom.nesting == 'geofence' else 'grown'} by "
             "that offset, so the barrier still holds for the true boundary"
         )
+    if problem.dynamic and gains_ok:
+        violations += schedule_violations(problem)
     V0 = None
     bounds = None
     if gains_ok and all(a["feasible"] for a in agents):
@@ -497,3 +500,34 @@ def check_feasibility(problem: Problem, robot: RobotProfile | None = None) -> Fe
             )
             V0 = None
     return FeasibilityReport(not violations, violations, warnings, agents, V0, bounds)
+
+
+def schedule_violations(problem: Problem) -> list[str]:
+    """Start states of robots joining by an ``add_agents`` event that are outside the
+    feasible set ``W_delta`` (or the permitted region, or with ``v <= 0``), each named
+    ``events[i].add_agents[k]``: the same per-agent rules as the initial state.
+
+    A joining robot starts a new segment; Theorem 1 covers that segment only if every robot,
+    the newcomers included, starts it inside ``W_delta``.
+    """
+    from mobius_formation.model.graphs import from_edges
+    from mobius_formation.model.problem import InitialState
+
+    out: list[str] = []
+    if problem.schedule is None:
+        return out
+    for i, ev in enumerate(problem.schedule.events):
+        if ev.kind != "add_agents":
+            continue
+        init = InitialState(ev.x, ev.y, ev.v, ev.theta)
+        sub = problem.replace(
+            graph=from_edges(init.n, []),
+            initial=init,
+            schedule=None,
+            allow_noncirculant_balancing=True,
+            phase_offsets=None,
+        )
+        rep = check_feasibility(sub)
+        for a in rep.agents:
+            out += [f"events[{i}].add_agents[{a['agent']}]: {r}" for r in a["reasons"]]
+    return out

@@ -14,6 +14,10 @@ Schema (physical frame, SI units; see README "Scenario files")::
     [agents]     x, y, v, theta_deg  (lists)  -- or --  random = {count, seed, ...}
     [simulation] t_final, samples, plane; optional rtol, atol, resolution_floor,
                  converge_orbit_tol (fraction of r_d), converge_q_tol
+    [topology]   on_disconnect = refuse|components; relabel = min_jump|orbit|index (optional)
+    [[events]]   t and exactly one of remove_agents (indices), add_agents = {x, y, v,
+                 theta_deg, indices?}, drop_edges, add_edges (pairs), graph (a [graph] table)
+                 -- dynamic topologies, docs/dynamic-topologies.md
 
 A built-in name (``mobius-formation scenarios``) or a path is accepted wherever a scenario is.
 """
@@ -51,6 +55,7 @@ from mobius_formation.model.problem import (
     ProblemError,
     random_feasible_state,
 )
+from mobius_formation.model.topology import ScheduleError, TopologyEvent, TopologySchedule
 
 __all__ = [
     "ScenarioError",
@@ -258,6 +263,59 @@ class SimulationSettings(_Strict):
     converge_q_tol: Annotated[float, Field(gt=0, lt=1)] = 0.01
 
 
+class AddAgentsSpec(_Strict):
+    x: list[Finite]
+    y: list[Finite]
+    v: list[Finite]
+    theta_deg: list[Finite]
+    indices: list[Annotated[int, Field(ge=0)]] | None = None
+
+    @model_validator(mode="after")
+    def _lengths(self):
+        lens = {k: len(getattr(self, k)) for k in ("x", "y", "v", "theta_deg")}
+        if len(set(lens.values())) != 1:
+            raise ValueError(f"x, y, v, theta_deg must have equal lengths, got {lens}")
+        if lens["x"] == 0:
+            raise ValueError("at least one agent is needed")
+        if self.indices is not None and len(self.indices) != lens["x"]:
+            raise _FieldValueError(
+                "indices", f"gives {len(self.indices)} indices for {lens['x']} start states"
+            )
+        return self
+
+
+_EVENT_FIELDS = ("remove_agents", "add_agents", "drop_edges", "add_edges", "graph")
+
+
+class EventSpec(_Strict):
+    """One ``[[events]]`` table: ``t`` [s] and exactly one change."""
+
+    t: Annotated[float, Field(allow_inf_nan=False)]
+    remove_agents: list[Annotated[int, Field(ge=0)]] | None = None
+    add_agents: AddAgentsSpec | None = None
+    drop_edges: list[IndexPair] | None = None
+    add_edges: list[IndexPair] | None = None
+    graph: GraphSpec | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self):
+        given = [k for k in _EVENT_FIELDS if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                f"give exactly one of {', '.join(_EVENT_FIELDS)} (found {given or 'none'})"
+            )
+        return self
+
+    @property
+    def kind(self) -> str:
+        return next(k for k in _EVENT_FIELDS if getattr(self, k) is not None)
+
+
+class TopologySpec(_Strict):
+    on_disconnect: Literal["refuse", "components"] = "refuse"
+    relabel: Literal["min_jump", "orbit", "index"] = "min_jump"
+
+
 class Scenario(_Strict):
     name: str = "unnamed"
     description: str = ""
@@ -266,6 +324,8 @@ class Scenario(_Strict):
     control: ControlSpec
     agents: AgentsSpec
     simulation: SimulationSettings = SimulationSettings()
+    topology: TopologySpec | None = None
+    events: list[EventSpec] | None = None
 
     @field_validator("name")
     @classmethod
@@ -399,11 +459,13 @@ def to_problem(sc: Scenario, source: dict | None = None, origin: str | None = No
             offsets = np.radians(np.array(c.phase_offsets_deg, dtype=float))
         elif c.spacing == "even":
             offsets = 2.0 * np.pi * np.arange(n) / n
+        schedule = _schedule(sc) if (sc.events or sc.topology is not None) else None
         return Problem(
             geom,
             graph,
             gains,
             init,
+            schedule=schedule,
             pattern=c.pattern,
             t_final=s.t_final,
             samples=s.samples,
@@ -413,12 +475,42 @@ def to_problem(sc: Scenario, source: dict | None = None, origin: str | None = No
             name=sc.name,
             source=source if source is not None else sc.model_dump(),
         )
-    except (GeometryError, GainsError, GraphError, ProblemError, ArenaError) as exc:
+    except (GeometryError, GainsError, GraphError, ProblemError, ArenaError, ScheduleError) as exc:
         raise ScenarioError(
             [(exc.field, str(exc).split(": ", 1)[-1])],
             origin or sc.name,
             getattr(exc, "hypothesis", None),
         ) from None
+
+
+def _schedule(sc: Scenario) -> TopologySchedule:
+    """The :class:`TopologySchedule` of a scenario's ``[topology]`` and ``[[events]]``."""
+    events = []
+    for e in sc.events or []:
+        kind = e.kind
+        kw: dict[str, Any] = {}
+        if kind == "remove_agents":
+            kw["agents"] = tuple(e.remove_agents)
+        elif kind == "add_agents":
+            a = e.add_agents
+            kw.update(
+                agents=tuple(a.indices or ()),
+                x=np.array(a.x, float),
+                y=np.array(a.y, float),
+                v=np.array(a.v, float),
+                theta=np.radians(np.array(a.theta_deg, float)),
+            )
+        elif kind in ("drop_edges", "add_edges"):
+            kw["edges"] = tuple(tuple(p) for p in getattr(e, kind))
+        else:
+            kw.update(
+                graph_kind=e.graph.kind,
+                graph_offsets=tuple(e.graph.offsets or ()),
+                graph_edges=tuple(tuple(p) for p in (e.graph.edges or ())),
+            )
+        events.append(TopologyEvent(float(e.t), kind, **kw))
+    top = sc.topology or TopologySpec()
+    return TopologySchedule(tuple(events), top.on_disconnect, top.relabel)
 
 
 def load_scenario(name_or_path: str | Path) -> Problem:

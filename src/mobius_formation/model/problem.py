@@ -20,6 +20,7 @@ from mobius_formation.model.planes import (
     physical_to_normalised_state,
     to_original,
 )
+from mobius_formation.model.topology import ScheduleError, TopologySchedule
 
 __all__ = [
     "InitialState",
@@ -101,6 +102,10 @@ class Problem:
     name : str
     source : dict or None
         The scenario as the user gave it (kept for provenance in results).
+    schedule : TopologySchedule or None
+        Dynamic topology (:mod:`mobius_formation.model.topology`): robots leave and join,
+        links drop, at the schedule's switch times; ``None`` or no events: the paper's fixed
+        graph.  Validated against the graph and horizon on construction.
     """
 
     geometry: Geometry
@@ -115,6 +120,7 @@ class Problem:
     phase_offsets: np.ndarray | None = field(default=None, compare=False)
     name: str = "unnamed"
     source: dict | None = field(default=None, repr=False, compare=False)
+    schedule: TopologySchedule | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         if not (
@@ -154,9 +160,31 @@ class Problem:
                 "agents",
             )
 
+        if self.schedule is not None and self.schedule.events:
+            if self.phase_offsets is not None:
+                raise ProblemError(
+                    "phase offsets are not supported with a topology schedule (events)",
+                    "control.phase_offsets_deg",
+                )
+            try:
+                self.schedule.validate(
+                    self.graph,
+                    float(self.t_final),
+                    int(self.samples),
+                    self.pattern,
+                    self.allow_noncirculant_balancing,
+                )
+            except ScheduleError as exc:
+                raise ProblemError(str(exc).split(": ", 1)[-1], exc.field) from None
+
     @property
     def n(self) -> int:
         return self.graph.n
+
+    @property
+    def dynamic(self) -> bool:
+        """Whether the problem carries a schedule with at least one event."""
+        return self.schedule is not None and bool(self.schedule.events)
 
     @property
     def law(self) -> ControlLaw:

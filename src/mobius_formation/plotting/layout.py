@@ -153,6 +153,11 @@ def _time_axis(ax: Axes, res: SimulationResult, gid: str, ylabel: str, title: st
     ax.set_title(title, loc="left")
     if np.size(res.t):
         ax.set_xlim(float(res.t[0]), float(res.t[-1]))
+    for ev in getattr(res.diagnostics, "events", None) or []:  # topology switches
+        if ev.get("t") is not None:
+            ax.axvline(
+                float(ev["t"]), color="0.55", ls="--", lw=0.9, zorder=0.5, gid="topology_switch"
+            )
 
 
 def _scaled_axis(ax: Axes, data: np.ndarray, label: str, unit: str) -> None:

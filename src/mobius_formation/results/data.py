@@ -85,6 +85,14 @@ class Diagnostics:
         Accepted steps; trial steps rejected because they left the barrier's domain.
     rhs_evaluations, jacobian_evaluations, lu_decompositions : int
     wall_time_s : float
+    events : list of dict
+        Topology switches of a dynamic run (:mod:`mobius_formation.sim.topology`): time,
+        kind, robots that left / joined, the labelling chosen, ``V`` just before and after
+        and the jump (with its barrier and phase parts), the components; empty for a fixed
+        graph.
+    segments : list of dict
+        Per segment of a dynamic run: time span, robots, graph, components, ``V`` at its
+        ends, whether ``V`` was non-increasing in it, its convergence; empty for a fixed graph.
     """
 
     max_E_ratio: float = 0.0
@@ -117,6 +125,8 @@ class Diagnostics:
     jacobian_evaluations: int = 0
     lu_decompositions: int = 0
     wall_time_s: float = 0.0
+    events: list = field(default_factory=list)
+    segments: list = field(default_factory=list)
 
 
 @dataclass
@@ -216,7 +226,7 @@ class SimulationResult:
             "message": self.message,
             "safety": safety_headline(d),
             "scenario": self.problem.name,
-            "n_agents": self.problem.n,
+            "n_agents": int(self.x.shape[1]) if np.ndim(self.x) == 2 else self.problem.n,
             "pattern": self.problem.pattern,
             "plane": self.problem.plane,
             "alpha": geom.alpha,
@@ -262,6 +272,9 @@ class SimulationResult:
         }
         if self.tolerance_check is not None:
             out["tolerance_check"] = self.tolerance_check
+        if d.events or d.segments:
+            out["events"] = d.events
+            out["segments"] = d.segments
         return out
 
 

@@ -119,6 +119,8 @@ class SummaryFile(_Strict):
     wall_time_s: Num
     engine: dict[str, Any]
     tolerance_check: dict[str, Any] | None = None
+    events: list[dict[str, Any]] | None = None  # dynamic topologies only
+    segments: list[dict[str, Any]] | None = None
     diagnostics: dict[str, Any]
     samples: int
     allow_noncirculant_balancing: bool

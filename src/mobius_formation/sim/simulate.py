@@ -132,8 +132,30 @@ def simulate(
     Returns
     -------
     SimulationResult
+        For a problem with a topology schedule (``problem.schedule``), integrated segment by
+        segment (:func:`mobius_formation.sim.topology.simulate_schedule`): arrays over every
+        agent ever present (NaN where absent), ``diagnostics.events`` and ``segments``.
     """
     from mobius_formation.sim.engines import ENGINES
+
+    if problem.dynamic:
+        from mobius_formation.sim.topology import simulate_schedule
+
+        return simulate_schedule(
+            problem,
+            check=check,
+            orbit_tol=orbit_tol,
+            q_tol=q_tol,
+            max_wall_time=max_wall_time,
+            settings=settings,
+            method=method,
+            rtol=rtol,
+            atol=atol,
+            resolution_floor=resolution_floor,
+            barrier_chart=barrier_chart,
+            progress=progress,
+            stop=stop,
+        )
 
     cfg = (settings or DEFAULT_SOLVER).replace(
         method=method,
