@@ -71,6 +71,7 @@ nav:
       - The barrier: concepts/barrier.md
       - The barrier chart: barrier_chart.md
       - Spaced targets (robots apart): spaced-targets.md
+      - Dynamic topologies (leave, join, link loss): dynamic-topologies.md
   - How-to:
       - Your own scenario: how-to/own-scenario.md
       - Your lab frame: how-to/lab-frame.md

@@ -332,3 +332,35 @@ def test_components_form_on_their_own():
     # each component synchronises on its own: its own order parameter tends to 1
     for comp in ev["components"]:
         assert _order_parameter(r.gamma[-1, comp]) > 0.99
+    # the jump at the switch: no robot changed, so the barrier part is 0; V_s = -K U with
+    # U = sum over edges (1 - cos(gamma_j - gamma_k)), so dropping edges changes V by
+    # K sum_dropped (1 - cos) (K < 0)
+    j = int(np.flatnonzero(r.t == 50.0)[0])
+    g = r.gamma[j]
+    expected = p.gains.K * ((1 - np.cos(g[0] - g[1])) + (1 - np.cos(g[3] - g[4])))
+    assert ev["V_jump_barrier"] == pytest.approx(0.0, abs=1e-12)
+    assert ev["V_jump_phase"] == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    assert ev["V_jump"] <= 0.0
+
+
+def test_add_edges_restore_the_ring():
+    """Link loss and recovery on a synchronizing ring (explicit graph after the edit)."""
+    d = _table()
+    d["name"] = "link-loss"
+    d["control"] = dict(d["control"], pattern="synchronization", K=-0.3)
+    d["events"] = [
+        {"t": 20.0, "drop_edges": [[2, 3]]},
+        {"t": 40.0, "add_edges": [[2, 3]]},
+        {"t": 60.0, "graph": {"kind": "complete"}},
+    ]
+    d["simulation"] = dict(d["simulation"], t_final=80.0, samples=161)
+    r = simulate(to_problem(scenario_from_dict(d)))
+    assert r.success and r.diagnostics.lyapunov_nonincreasing
+    kinds = [s["graph"]["kind"] for s in r.diagnostics.segments]
+    assert kinds == ["ring", "edges", "edges", "complete"]
+    assert r.diagnostics.segments[1]["graph"]["edges"] == [[0, 1], [0, 5], [1, 2], [3, 4], [4, 5]]
+    # adding an edge back raises V_s by |K| (1 - cos) of that edge
+    ev = r.diagnostics.events[1]
+    j = int(np.flatnonzero(r.t == 40.0)[0])
+    dg = r.gamma[j, 2] - r.gamma[j, 3]
+    assert ev["V_jump_phase"] == pytest.approx(0.3 * (1 - np.cos(dg)), rel=1e-9, abs=1e-12)

@@ -126,7 +126,7 @@ TABLE_RULES = {
 }
 
 #: The tables of a scenario file, in the order of the page, with their model attribute path.
-TABLES = ["geometry", "graph", "control", "agents", "agents.random", "simulation"]
+TABLES = ["geometry", "graph", "control", "agents", "agents.random", "simulation", "topology"]
 
 
 def _scenario_module():

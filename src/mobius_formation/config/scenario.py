@@ -312,8 +312,17 @@ class EventSpec(_Strict):
 
 
 class TopologySpec(_Strict):
-    on_disconnect: Literal["refuse", "components"] = "refuse"
-    relabel: Literal["min_jump", "orbit", "index"] = "min_jump"
+    on_disconnect: Literal["refuse", "components"] = Field(
+        "refuse",
+        description="A switch that disconnects the graph: `refuse` (an error naming the event "
+        "and the components) or `components` (each component forms its pattern on its own).",
+    )
+    relabel: Literal["min_jump", "orbit", "index"] = Field(
+        "min_jump",
+        description="Labelling of a ring/circulant graph re-formed when robots leave or join: "
+        "`orbit` (sorted by angle on the orbit), `min_jump` (of the orbit order and the "
+        "previous order, the one with the smallest V after the switch), `index`.",
+    )
 
 
 class Scenario(_Strict):
@@ -324,8 +333,16 @@ class Scenario(_Strict):
     control: ControlSpec
     agents: AgentsSpec
     simulation: SimulationSettings = SimulationSettings()
-    topology: TopologySpec | None = None
-    events: list[EventSpec] | None = None
+    topology: TopologySpec | None = Field(
+        None, description="Options of a dynamic topology (docs/dynamic-topologies.md)."
+    )
+    events: list[EventSpec] | None = Field(
+        None,
+        description="`[[events]]` tables: `t` [s] (a sample time, increasing, before t_final) "
+        "and exactly one of `remove_agents` (indices), `add_agents` (`x`, `y`, `v`, "
+        "`theta_deg` lists, optional `indices`), `drop_edges`, `add_edges` (pairs of global "
+        "indices), `graph` (a `[graph]` table); docs/dynamic-topologies.md.",
+    )
 
     @field_validator("name")
     @classmethod
