@@ -311,7 +311,7 @@ def test_figures_mark_the_switch_times(rejoin):
         if ln.get_gid() == "topology_switch"
     ]
     assert sorted(set(marks)) == [100.0, 300.0]
-    assert len(marks) == 8  # both switches on each of the four time axes
+    assert len(marks) == 2 * len(fig.axes)  # both switches on every (time) axis
 
 
 # ------------------------------------------------------------------ connectivity
