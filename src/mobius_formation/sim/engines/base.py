@@ -5,6 +5,11 @@ An engine is a function::
     integrate(law, plane, y0, t_samples, *, rtol, atol, resolution_floor,
               progress=None, max_wall_time=None, stop=None) -> EngineRun
 
+The keyword list is written once: each engine's body takes the options packed
+(:class:`EngineOptions`, and :class:`ChartOptions` for the engines with barrier charts) and
+:func:`engine` gives it the public signature above (scipy's ``integrate._ivp`` likewise has
+one ``OdeSolver`` contract for its methods).
+
 ``plane`` is ``"original"`` (state ``[x, y, v, theta]`` per agent, normalised frame) or
 ``"transformed"`` (``[Re rho, Im rho, s, gamma]``).  ``y0`` has shape ``(4N,)``;
 ``t_samples`` are the requested output times (``t_samples[0] == 0``).  The engine must
@@ -29,13 +34,23 @@ An engine is a function::
 
 from __future__ import annotations
 
+import functools
+import inspect
 import math
 import time as _time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
-from mobius_formation.config.settings import SPEED_MARGIN_FLOOR, lyapunov_tolerance
+from mobius_formation.config.settings import (
+    CHART_ENTER,
+    CHART_LEAVE,
+    DEFAULT_SOLVER,
+    SPEED_MARGIN_FLOOR,
+    lyapunov_tolerance,
+)
 from mobius_formation.model.chart import ChartModes
 from mobius_formation.model.control import ControlLaw
 from mobius_formation.model.dynamics import margins_original, margins_transformed
@@ -45,6 +60,9 @@ from mobius_formation.sim.engines.compiled import slots
 
 __all__ = [
     "EngineRun",
+    "EngineOptions",
+    "ChartOptions",
+    "engine",
     "ChartResume",
     "HandOff",
     "StepRecorder",
@@ -75,6 +93,113 @@ STOP_MESSAGES = {
 
 #: Statuses of a run stopped from outside (limits), with everything computed kept.
 LIMIT_STATUSES = ("wall_time_exceeded", "interrupted")
+
+
+class EngineOptions(NamedTuple):
+    """The options every engine takes (the contract's keyword arguments, packed once).
+
+    Attributes
+    ----------
+    rtol, atol : float
+        Local error tolerances.
+    resolution_floor : float
+        Stop with ``barrier_resolution_lost`` when ``min_k D_k/delta_T^2`` falls below it at
+        an accepted step (outside a chart).
+    progress : object with ``update(dt)`` or None
+        Advanced by the time reached [s].
+    max_wall_time : float or None
+        Stop with ``wall_time_exceeded`` after this many seconds of wall time.
+    stop : callable or None
+        Stop with ``interrupted`` as soon as ``stop()`` is true.
+    """
+
+    rtol: float = DEFAULT_SOLVER.rtol
+    atol: float = DEFAULT_SOLVER.atol
+    resolution_floor: float = DEFAULT_SOLVER.resolution_floor
+    progress: object = None
+    max_wall_time: float | None = None
+    stop: Callable[[], bool] | None = None
+
+
+class ChartOptions(NamedTuple):
+    """The options of the engines with barrier charts (chart, chart-numba, multirate).
+
+    Attributes
+    ----------
+    enter, leave : float
+        Hysteresis of the per-agent chart switch: an ordinary agent with ``D_k/delta_T^2 <
+        enter`` enters its chart, a chart agent with ``D_k/delta_T^2 > leave`` leaves it.
+    initial_modes : ChartModes or None
+        Start from a *mixed* state ``y0`` with these modes (e.g. to resume a chart run).
+    """
+
+    enter: float = CHART_ENTER
+    leave: float = CHART_LEAVE
+    initial_modes: ChartModes | None = None
+
+
+#: The annotations of the packed options' fields in the public engine signatures.
+_OPTION_ANNOTATIONS = {
+    "rtol": "float",
+    "atol": "float",
+    "resolution_floor": "float",
+    "max_wall_time": "float | None",
+    "enter": "float",
+    "leave": "float",
+    "initial_modes": "ChartModes | None",
+}
+
+
+def engine(impl: Callable[..., EngineRun] | None = None, *, charts: bool = False):
+    """An engine of the contract from its body ``impl(law, plane, y0, t_samples, opts, *,
+    **extra)`` (with ``charts``: ``impl(law, plane, y0, t_samples, opts, chart, *,
+    **extra)``): the returned function has the contract's signature (``law, plane, y0,
+    t_samples, *,`` the :class:`EngineOptions` fields with their defaults, with ``charts``
+    the :class:`ChartOptions` fields, then ``impl``'s own keyword-only options), packs those
+    options into ``opts`` (and ``chart``) and calls ``impl``.  Use as ``@engine`` or
+    ``@engine(charts=True)``.
+
+    Parameters
+    ----------
+    impl : callable
+        The engine's body; its first four parameters are the contract's positional ones, the
+        next receive the packed options, the rest are keyword-only.
+    charts : bool
+        The engine takes the barrier-chart options (:class:`ChartOptions`).
+
+    Returns
+    -------
+    callable
+        The public engine (``impl``'s name and docstring; ``inspect.signature`` shows the
+        whole keyword list).
+    """
+    if impl is None:
+        return functools.partial(engine, charts=charts)
+    groups = (EngineOptions, ChartOptions) if charts else (EngineOptions,)
+    params = list(inspect.signature(impl).parameters.values())
+    head, extra = params[:4], params[4 + len(groups) :]
+    options = [
+        inspect.Parameter(
+            name,
+            inspect.Parameter.KEYWORD_ONLY,
+            default=group._field_defaults[name],
+            annotation=_OPTION_ANNOTATIONS.get(name, inspect.Parameter.empty),
+        )
+        for group in groups
+        for name in group._fields
+    ]
+    public = inspect.Signature(head + options + extra, return_annotation="EngineRun")
+    names = [p.name for p in head]
+
+    @functools.wraps(impl)
+    def integrate(*args, **kwargs):
+        given = public.bind(*args, **kwargs).arguments
+        head_values = [given.pop(k) for k in names]
+        packed = [g(**{k: given.pop(k) for k in g._fields if k in given}) for g in groups]
+        return impl(*head_values, *packed, **given)
+
+    integrate.__signature__ = public
+    return integrate
 
 
 def speed_floor_agent(speed_ratio: np.ndarray) -> int | None:

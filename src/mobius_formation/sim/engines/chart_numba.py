@@ -26,10 +26,7 @@ import time as _time
 import numpy as np
 
 from mobius_formation.config.settings import (
-    CHART_ENTER,
-    CHART_LEAVE,
     CHART_LOG_FLOOR,
-    DEFAULT_SOLVER,
 )
 from mobius_formation.model.chart import ChartModes
 from mobius_formation.model.compiled.model import NT
@@ -40,10 +37,13 @@ from mobius_formation.sim.engines import _chart_kernels as chart_kernels
 from mobius_formation.sim.engines._radau_step import lu_storage
 from mobius_formation.sim.engines.base import (
     STOP_MESSAGES,
+    ChartOptions,
     ChartResume,
+    EngineOptions,
     EngineRun,
     chunk_size,
     drive,
+    engine,
     mixed_initial_state,
     read_run,
     switch_record,
@@ -102,21 +102,15 @@ def mixed_samples(law: ControlLaw, plane: str, par, indptr, indices, ysm, smd, s
     return yo, gaps, sB, slogD
 
 
+@engine(charts=True)
 def integrate_chart_numba(
     law: ControlLaw,
     plane: str,
     y0: np.ndarray,
     t_samples: np.ndarray,
+    opts: EngineOptions,
+    chart: ChartOptions,
     *,
-    rtol: float = DEFAULT_SOLVER.rtol,
-    atol: float = DEFAULT_SOLVER.atol,
-    resolution_floor: float = DEFAULT_SOLVER.resolution_floor,
-    progress=None,
-    max_wall_time: float | None = None,
-    stop=None,
-    enter: float = CHART_ENTER,
-    leave: float = CHART_LEAVE,
-    initial_modes: ChartModes | None = None,
     linear: str = "auto",
     chunk: int | None = None,
 ) -> EngineRun:
@@ -134,6 +128,8 @@ def integrate_chart_numba(
     fail near the barrier) or ``"auto"`` (schur at every size; see the module docstring for
     why not dense LU).
     """
+    rtol, atol, resolution_floor, progress, max_wall_time, stop = opts
+    enter, leave, initial_modes = chart
     wall0 = _time.perf_counter()
     n = y0.size // 4
     m = 4 * n

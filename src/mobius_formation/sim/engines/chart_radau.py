@@ -23,7 +23,6 @@ from mobius_formation.config.settings import (
     CHART_ENTER,
     CHART_LEAVE,
     CHART_LOG_FLOOR,
-    DEFAULT_SOLVER,
 )
 from mobius_formation.model.chart import (
     ChartModes,
@@ -42,9 +41,12 @@ from mobius_formation.model.lyapunov import lyapunov_V
 from mobius_formation.model.planes import to_original
 from mobius_formation.sim.engines.base import (
     STOP_MESSAGES,
+    ChartOptions,
     ChartResume,
+    EngineOptions,
     EngineRun,
     StepRecorder,
+    engine,
     limit_reached,
     mixed_initial_state,
     speed_floor_agent,
@@ -106,21 +108,14 @@ def _new_modes(Y: np.ndarray, modes: ChartModes, D: np.ndarray, enter: float, le
     return new_mode
 
 
+@engine(charts=True)
 def integrate_chart(
     law: ControlLaw,
     plane: str,
     y0: np.ndarray,
     t_samples: np.ndarray,
-    *,
-    rtol: float = DEFAULT_SOLVER.rtol,
-    atol: float = DEFAULT_SOLVER.atol,
-    resolution_floor: float = DEFAULT_SOLVER.resolution_floor,
-    progress=None,
-    max_wall_time: float | None = None,
-    stop=None,
-    enter: float = ENTER,
-    leave: float = LEAVE,
-    initial_modes: ChartModes | None = None,
+    opts: EngineOptions,
+    chart: ChartOptions,
 ) -> EngineRun:
     """Integrate with per-agent barrier charts (see the module docstring).
 
@@ -129,6 +124,8 @@ def integrate_chart(
     ``initial_modes``: start from a *mixed* state ``y0`` (transformed plane, chart layout for
     the agents with ``initial_modes.mode``), e.g. to resume exactly from a chart state.
     """
+    rtol, atol, resolution_floor, progress, max_wall_time, stop = opts
+    enter, leave, initial_modes = chart
     wall0 = _time.perf_counter()
     geom = law.geometry
     n = y0.size // 4

@@ -64,12 +64,8 @@ import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
 from mobius_formation.config.settings import (
-    CHART_ENTER,
-    CHART_LEAVE,
     CHART_LOG_FLOOR,
-    DEFAULT_SOLVER,
 )
-from mobius_formation.model.chart import ChartModes
 from mobius_formation.model.compiled.model import NT, TM_COS, TM_SIN
 from mobius_formation.model.control import ControlLaw
 from mobius_formation.sim.engines import _chart_kernels as chart_kernels
@@ -77,7 +73,10 @@ from mobius_formation.sim.engines import _multirate_kernels as multirate_kernels
 from mobius_formation.sim.engines.base import (
     STOP_KINDS,
     STOP_MESSAGES,
+    ChartOptions,
+    EngineOptions,
     EngineRun,
+    engine,
     limit_reached,
 )
 from mobius_formation.sim.engines.chart_numba import (
@@ -121,21 +120,15 @@ def _sequential_blas(run):
 
 
 @_sequential_blas
+@engine(charts=True)
 def integrate_multirate(
     law: ControlLaw,
     plane: str,
     y0: np.ndarray,
     t_samples: np.ndarray,
+    opts: EngineOptions,
+    chart: ChartOptions,
     *,
-    rtol: float = DEFAULT_SOLVER.rtol,
-    atol: float = DEFAULT_SOLVER.atol,
-    resolution_floor: float = DEFAULT_SOLVER.resolution_floor,
-    progress=None,
-    max_wall_time: float | None = None,
-    stop=None,
-    enter: float = CHART_ENTER,
-    leave: float = CHART_LEAVE,
-    initial_modes: ChartModes | None = None,
     nodes: int = 6,
     wr_tol: float | None = None,
     window: float = 1.0,
@@ -180,6 +173,8 @@ def integrate_multirate(
     -------
     EngineRun
     """
+    rtol, atol, resolution_floor, progress, max_wall_time, stop = opts
+    enter, leave, initial_modes = chart
     wall0 = _time.perf_counter()
     _check_option("nodes", nodes, 2, 16, integer=True)
     _check_option("max_iter", max_iter, 2, 100, integer=True)

@@ -21,7 +21,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.integrate import Radau
 
-from mobius_formation.config.settings import DEFAULT_SOLVER, SMALL_CORRECTION
+from mobius_formation.config.settings import SMALL_CORRECTION
 from mobius_formation.model.control import ControlLaw
 from mobius_formation.model.dynamics import (
     jac_original,
@@ -33,8 +33,10 @@ from mobius_formation.model.dynamics import (
 )
 from mobius_formation.sim.engines.base import (
     STOP_MESSAGES,
+    EngineOptions,
     EngineRun,
     StepObserver,
+    engine,
     limit_reached,
     speed_floor_agent,
 )
@@ -325,24 +327,20 @@ def _collocation(fun, t, y, h, Z0, scale, tol, LU_real, LU_complex, solve_lu):
     return converged, k + 1, Z, rate
 
 
+@engine
 def integrate_radau(
     law: ControlLaw,
     plane: str,
     y0: np.ndarray,
     t_samples: np.ndarray,
-    *,
-    rtol: float = DEFAULT_SOLVER.rtol,
-    atol: float = DEFAULT_SOLVER.atol,
-    resolution_floor: float = DEFAULT_SOLVER.resolution_floor,
-    progress=None,
-    max_wall_time: float | None = None,
-    stop=None,
+    opts: EngineOptions,
 ) -> EngineRun:
     """Reference engine: :class:`BarrierRadau` with the analytic Jacobian and numpy RHS.
 
     See :mod:`mobius_formation.sim.engines.base` for the contract.  ``progress`` is an object
     with ``update(dt)`` (e.g. a tqdm bar) or ``None``.
     """
+    rtol, atol, resolution_floor, progress, max_wall_time, stop = opts
     wall0 = _time.perf_counter()
     if plane == "transformed":
         fun, jacf, margins = rhs_transformed, jac_transformed, margins_transformed

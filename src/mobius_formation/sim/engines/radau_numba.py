@@ -27,13 +27,19 @@ import time as _time
 
 import numpy as np
 
-from mobius_formation.config.settings import DEFAULT_SOLVER
 from mobius_formation.model.compiled import model
 from mobius_formation.model.compiled.params import pack_params
 from mobius_formation.model.control import ControlLaw
 from mobius_formation.sim.engines import _radau_kernels as radau_kernels
 from mobius_formation.sim.engines._radau_step import lu_storage
-from mobius_formation.sim.engines.base import EngineRun, chunk_size, drive, read_run
+from mobius_formation.sim.engines.base import (
+    EngineOptions,
+    EngineRun,
+    chunk_size,
+    drive,
+    engine,
+    read_run,
+)
 from mobius_formation.sim.engines.compiled import slots as sl
 
 __all__ = ["integrate_radau_numba", "warm_up", "DENSE_MAX"]
@@ -52,18 +58,14 @@ _DOMAIN = "some D_k <= 0 or |s~_k| >= delta_S"
 RECORD_CAPACITY = 1 << 16
 
 
+@engine
 def integrate_radau_numba(
     law: ControlLaw,
     plane: str,
     y0: np.ndarray,
     t_samples: np.ndarray,
+    opts: EngineOptions,
     *,
-    rtol: float = DEFAULT_SOLVER.rtol,
-    atol: float = DEFAULT_SOLVER.atol,
-    resolution_floor: float = DEFAULT_SOLVER.resolution_floor,
-    progress=None,
-    max_wall_time: float | None = None,
-    stop=None,
     linear: str = "auto",
     chunk: int | None = None,
     record_capacity: int = RECORD_CAPACITY,
@@ -102,6 +104,7 @@ def integrate_radau_numba(
     -------
     EngineRun
     """
+    rtol, atol, resolution_floor, progress, max_wall_time, stop = opts
     wall0 = _time.perf_counter()
     y = np.array(y0, dtype=float)
     m = y.size
