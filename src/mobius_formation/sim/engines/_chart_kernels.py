@@ -91,30 +91,15 @@ def observe_mixed(t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf
     figures, for :func:`._closest.refine_swarm`)."""
     n = indptr.shape[0] - 1
     dS = par[P_DELTA_S]
-    lmin = math.inf
-    kmin = 0
-    spr = 0.0
-    cmin = math.inf
-    cag = 0
-    S = 0.0
-    H = 0.0
-    U = 0.0
+    lmin, kmin, spr, cmin, cag = math.inf, 0, 0.0, math.inf, 0
+    S = H = U = 0.0
     for k in range(n):
         ld = tm[TM_LOG_D, k]
-        if ld < lmin:
-            lmin = ld
-            kmin = k
         q = abs(tm[TM_SPEED_ERR, k]) / dS
-        if q > spr:
-            spr = q
         clr = agent_clearance(y, 4 * k, k, mode[k], branch[k], par, tm)
-        if clr < cmin:
-            cmin = clr
-            cag = k
-        if fig is not None:
-            fig[0, k] = ld
-            fig[1, k] = q
-            fig[2, k] = clr
+        lmin, kmin, spr, cmin, cag = systems.fold_agent(
+            k, ld, q, clr, lmin, kmin, spr, cmin, cag, fig
+        )
         dS_, dH, dU = model.lyapunov_agent_terms(
             ld, q, tm[TM_COS, k], tm[TM_SIN, k], tm[TM_LC_RE, k], tm[TM_LC_IM, k]
         )
@@ -248,21 +233,14 @@ def advance_chart(  # noqa: C901
     cap = buf_t.shape[0]
     closest.swarm_figures(closest.STATE_MIXED, y, mode, branch, par, fig[0], csc)
     while True:
-        if t >= t_end:
-            ist[I_STATUS] = 1
-            break
-        if max_steps > 0 and steps >= max_steps:
-            break
-        if ist[I_NBUF] >= cap:
-            ist[I_STATUS] = 5
+        t_old = t
+        full = ist[I_NBUF] >= cap
+        go, t = step.next_step(
+            sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist, steps, max_steps, full
+        )
+        if not go:
             break
         steps += 1
-        t_old = t
-        accepted, t = step.radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist)
-        if not accepted:
-            ist[I_STATUS] = 3
-            break
-        st[S_T] = t
         # ------------------------------------------------ diagnostics, dense output
         kmin = observe_mixed(
             t, y, mode, branch, par, indptr, tm, rtol, st, ist, buf_t, buf_l, fig[1]
@@ -272,18 +250,12 @@ def advance_chart(  # noqa: C901
             closest.STATE_MIXED, t_old, hp, y_old, Z, mode, branch, par, fig, S_MIN_LOG_D, st,
             ist, csc,
         )  # fmt: skip
-        j = ist[I_N_OUT]
-        while j < ns and t_samples[j] <= t:
-            tsj = t_samples[j]
-            if tsj == t:
-                for q in range(m):
-                    ys[j, q] = y[q]
-            else:
-                step.dense_output((tsj - t_old) / hp, y_old, Z, ys[j], 0)
+        j0 = ist[I_N_OUT]
+        j = step.write_samples(t_samples, j0, t_old, t, hp, y, y_old, Z, ys, 0)
+        for i in range(j0, j):
             for k in range(n):
-                smode[j, k] = mode[k]
-                sbranch[j, k] = branch[k]
-            j += 1
+                smode[i, k] = mode[k]
+                sbranch[i, k] = branch[k]
         ist[I_N_OUT] = j
         if tm[TM_LOG_D, kmin] < log_floor:
             systems.stop_at(t, kmin, 1, st, ist)

@@ -315,22 +315,11 @@ def observe(y, par, indptr, aux, rtol, st, ist, fig=None):
     n = indptr.shape[0] - 1
     t = st[S_T]
     transformed = par[P_PLANE] != 0.0
-    dmin = 1e300
-    kmin = 0
-    S = 0.0
-    H = 0.0
-    U = 0.0
-    spr = 0.0
-    cmin = 1e300
-    cagent = 0
+    dmin, kmin, spr, cmin, cagent = 1e300, 0, 0.0, 1e300, 0
+    S = H = U = 0.0
     for k in range(n):
         d = aux[AUX_D_RATIO, k]
-        if d < dmin:
-            dmin = d
-            kmin = k
         q = aux[AUX_SPEED_RATIO, k]
-        if q > spr:
-            spr = q
         dS_, dH, dU = model.lyapunov_agent_terms(
             math.log(d), q, aux[AUX_COS, k], aux[AUX_SIN, k], aux[AUX_LC_RE, k], aux[AUX_LC_IM, k]
         )
@@ -341,16 +330,48 @@ def observe(y, par, indptr, aux, rtol, st, ist, fig=None):
             clr = model.image_clearance(y[4 * k], y[4 * k + 1], par)
         else:
             clr = model.fence_clearance(y[4 * k], y[4 * k + 1], par)
-        if clr < cmin:
-            cmin = clr
-            cagent = k
-        if fig is not None:
-            fig[0, k] = d
-            fig[1, k] = q
-            fig[2, k] = clr
+        dmin, kmin, spr, cmin, cagent = fold_agent(k, d, q, clr, dmin, kmin, spr, cmin, cagent, fig)
     V = model.lyapunov_V(S, H, U, n, par)
     record_observation(t, dmin, S_MIN_D, kmin, spr, cmin, cagent, V, rtol, st, ist)
     return dmin
+
+
+@njit(**_J)
+def fold_agent(k, margin, q, clr, mmin, kmin, spr, cmin, cagent, fig):
+    """One agent's figures into an observation's running extremes (both shared-step
+    engines' observers).
+
+    Parameters
+    ----------
+    k : int
+        The agent.
+    margin, q, clr : float
+        Its margin (``D_k/delta_T^2``, or its logarithm in the barrier charts), speed ratio
+        and geofence clearance [m].
+    mmin, kmin, spr, cmin, cagent
+        The running extremes: smallest margin and its agent, largest speed ratio, smallest
+        clearance and its agent.
+    fig : ndarray (3, N) or None
+        Where every agent's three figures go (rows of :mod:`.closest`), if given.
+
+    Returns
+    -------
+    tuple
+        The updated ``(mmin, kmin, spr, cmin, cagent)``.
+    """
+    if margin < mmin:
+        mmin = margin
+        kmin = k
+    if q > spr:
+        spr = q
+    if clr < cmin:
+        cmin = clr
+        cagent = k
+    if fig is not None:
+        fig[0, k] = margin
+        fig[1, k] = q
+        fig[2, k] = clr
+    return mmin, kmin, spr, cmin, cagent
 
 
 @njit(**_J)

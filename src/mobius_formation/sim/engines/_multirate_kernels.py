@@ -196,7 +196,6 @@ def _agent_window(  # noqa: C901
     st[A_STOP_T] = math.nan
     for i in range(len(AGENT_INT_SLOTS)):
         it[i] = 0
-    ns = t_samples.shape[0]
     m_nodes = xn.shape[0]
     if math.isnan(HIST[k, 0]) or math.isnan(WARM[k, W_T_OLD]):
         started = step.radau_start(
@@ -276,15 +275,11 @@ def _agent_window(  # noqa: C901
                 CI[k, inode] = tmd[TM_SIN, 0]
             inode += 1
         o = 4 * k
-        while js < ns and t_samples[js] <= t:
-            if t_samples[js] == t:
-                for q in range(4):
-                    ys[js, o + q] = y[q]
-            else:
-                step.dense_output((t_samples[js] - t_old) / hp, y_old, Z, ys[js], o)
-            smode[js, k] = mk
-            sbranch[js, k] = c
-            js += 1
+        j1 = step.write_samples(t_samples, js, t_old, t, hp, y, y_old, Z, ys, o)
+        for i in range(js, j1):
+            smode[i, k] = mk
+            sbranch[i, k] = c
+        js = j1
         if ld < log_floor:
             it[A_STATUS] = 2
             it[A_STOP_KIND] = 1

@@ -98,30 +98,16 @@ def advance_radau(y, st, ist, scenario, tol, t_samples, ys, record, work, dense,
     steps = 0
     closest.swarm_figures(closest.STATE_ORDINARY, y, nomode, d1, par, fig[0], csc)
     while True:
-        if t >= t_end:
-            ist[I_STATUS] = 1
-            break
-        if max_steps > 0 and steps >= max_steps:
+        t_old = t
+        go, t = step.next_step(
+            sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist, steps, max_steps, False
+        )
+        if not go:
             break
         steps += 1
-        t_old = t
-        accepted, t = step.radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist)
-        if not accepted:
-            ist[I_STATUS] = 3
-            break
-        st[S_T] = t
         # ------------------------------------------------ dense output at the samples
         hp = t - t_old
-        j = ist[I_N_OUT]
-        while j < ns and t_samples[j] <= t:
-            ts = t_samples[j]
-            if ts == t:
-                for q in range(m):
-                    ys[j, q] = y[q]
-            else:
-                step.dense_output((ts - t_old) / hp, y_old, Z, ys[j], 0)
-            j += 1
-        ist[I_N_OUT] = j
+        ist[I_N_OUT] = step.write_samples(t_samples, ist[I_N_OUT], t_old, t, hp, y, y_old, Z, ys, 0)
         # ------------------------------------------------ diagnostics, resolution floor
         dmin = shared_step.observe(y, par, indptr, aux, rtol, st, ist, fig[1])
         closest.refine_swarm(

@@ -95,10 +95,12 @@ from mobius_formation.sim.engines.compiled.slots import (
     I_NJEV,
     I_NLU,
     I_SOL_VALID,
+    I_STATUS,
     S_H_ABS,
     S_H_ABS_OLD,
     S_NEWTON_TOL,
     S_RADAU_ERR_OLD,
+    S_T,
     S_T_OLD,
 )
 
@@ -1009,3 +1011,83 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
     st[S_T_OLD] = t
     ist[I_SOL_VALID] = 1
     return True, t_new
+
+
+# ------------------------------------------------------- the compiled drivers' shared pieces
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def next_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist, steps, max_steps, full):
+    """The head of a shared-step driver's loop (radau-numba, chart-numba): one accepted
+    :func:`radau_step` from ``t``, or why the loop ends.
+
+    Parameters
+    ----------
+    sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist
+        As :func:`radau_step`.
+    steps, max_steps : int
+        Steps taken in this call of the driver, and its budget (0: none).
+    full : bool
+        The step record is full (status 5: the caller grows it and calls again).
+
+    Returns
+    -------
+    go : bool
+        A step was accepted (``st[S_T]`` set to its end); ``False``: the loop ends, with
+        ``ist[I_STATUS]`` 1 (``t >= t_end``), 5 (``full``), 3 (the step failed) or unchanged
+        (budget spent).
+    t : float
+        The time reached (the failed step's as :func:`radau_step` returns it).
+    """
+    if t >= t_end:
+        ist[I_STATUS] = 1
+        return False, t
+    if max_steps > 0 and steps >= max_steps:
+        return False, t
+    if full:
+        ist[I_STATUS] = 5
+        return False, t
+    accepted, t_new = radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist)
+    if not accepted:
+        ist[I_STATUS] = 3
+        return False, t_new
+    st[S_T] = t_new
+    return True, t_new
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def write_samples(t_samples, j, t_old, t, hp, y, y_old, Z, ys, o):
+    """Dense output of the accepted step ``(t_old, t]`` (length ``hp = t - t_old``) at the
+    samples ``t_samples[j:]`` it reaches, into ``ys[j, o:o + len(y)]`` (the step end's ``y``
+    itself at a sample equal to ``t``).
+
+    Parameters
+    ----------
+    t_samples : ndarray (S,)
+        Output times, increasing.
+    j : int
+        The first sample not yet written.
+    t_old, t, hp : float
+        The step's start, end and length.
+    y, y_old, Z : ndarray
+        The step's end state, start state and collocation corrections (:func:`dense_output`).
+    ys : ndarray (S, M)
+        Sampled states.
+    o : int
+        First column of ``y`` in ``ys`` (0, or an agent's ``4 k``).
+
+    Returns
+    -------
+    int
+        The first sample not yet written after this step.
+    """
+    ns = t_samples.shape[0]
+    while j < ns and t_samples[j] <= t:
+        ts = t_samples[j]
+        if ts == t:
+            for q in range(y.shape[0]):
+                ys[j, o + q] = y[q]
+        else:
+            dense_output((ts - t_old) / hp, y_old, Z, ys[j], o)
+        j += 1
+    return j
