@@ -209,7 +209,7 @@ def test_loop_logs_interventions_and_keeps_speed_state(problem):
 def test_paper_experiment_50hz_with_filter_never_crosses(problem):
     """The paper's experiment at 50 Hz: without the filter the sampled loop crosses the barrier
     (t ~ 19 s); with it, the whole 100 s run keeps D > 0 and the body inside the fence, measured
-    at 10 plant substeps per tick (finer than the filter's 4 checkpoints)."""
+    at 10 plant substeps per tick (finer than the filter's 4 checkpoints), and the robots apart."""
     from mobius_formation.robot.preflight import preflight
 
     bare = preflight(problem, KHEPERA4, 50.0, names=NAMES)
@@ -219,17 +219,19 @@ def test_paper_experiment_50hz_with_filter_never_crosses(problem):
     assert rep.crossed_at is None and rep.t_end == pytest.approx(problem.t_final - 0.02)
     assert s["min_D_ratio"] > 0.0015  # the floor is 0.002, the live stop 0.001
     assert s["min_fence_clearance_m"] - KHEPERA4.radius_m > 0  # body inside C'
-    # every item of the barrier and fence passes; the robots themselves collide (balancing
-    # allows coincident clusters; issue 23.3's separation item), so that item alone fails
+    # every item passes, robot separation included: the QP filter also keeps the robots
+    # apart (the grid-search filter before it kept the fence only, and r1, r2 touched at
+    # t = 16 s); checked independently on the recorded ticks below
     failed = [it for it in rep.items if not it.ok and not it.advisory]
-    assert [it.name for it in failed] == ["robot separation (bodies, radius 0.07 m)"], [
-        it.line() for it in failed
-    ]
+    assert failed == [], [it.line() for it in failed]
     assert s["safety_filter"]["interventions"] > 0
     # independent check of the body clearance on the recorded trajectory
     a = rep.recorder.tick_arrays()
     clr = problem.geometry.fence_clearance(a["x"] + 1j * a["y"]) - KHEPERA4.radius_m
     assert clr.min() > 0
+    p = a["x"] + 1j * a["y"]
+    i, j = np.triu_indices(p.shape[1], 1)
+    assert np.abs(p[:, i] - p[:, j]).min() > 2 * KHEPERA4.radius_m  # no contact at any tick
 
 
 @pytest.mark.slow
