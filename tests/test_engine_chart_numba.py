@@ -246,10 +246,11 @@ def test_exact_banded_newton_and_block_newton_on_40_ring():
 def test_exact_banded_newton_on_24_ring_at_paper_gains():
     """24-agent ring, paper gains (balancing), T = 120 s: one agent reaches D/delta_T^2 ~
     3e-15; the exact Newton (Schur complement, the default) succeeds and agrees with the dense
-    one; the block Newton, which ignores the O(1/eps) coupling, fails to converge thousands of
-    times (measured: a step-size underflow near t = 51 s with the libraries of 2026-12-15; a
-    crawl to the end with 3,693 Newton failures against the Schur path's 18, and 2.4x its
-    steps, with numpy 2.4.6 and numba 0.68.1).  The agent order is restored on output."""
+    one.  The block Newton, which ignores the O(1/eps) coupling, failed to converge thousands
+    of times while the Newton test demanded P below its rounding floor (a step-size underflow
+    near t = 51 s, or a crawl with 3,693 Newton failures); with the chart's P floor and
+    RADAU5's small-correction rule it succeeds and agrees too.  The agent order is restored on
+    output."""
     from mobius_formation.sim.engines.chart_numba import integrate_chart_numba
 
     law, y0 = _ring24_balancing()
@@ -260,7 +261,8 @@ def test_exact_banded_newton_on_24_ring_at_paper_gains():
     assert schur.status == dense.status == "success"
     fails = schur.info["n_newton_failures"]
     assert fails <= 50 and dense.info["n_newton_failures"] <= 50
-    assert block.status == "step_failed" or block.info["n_newton_failures"] > 100 * max(fails, 1)
+    assert block.status == "success"
+    assert np.abs(block.ys - dense.ys).max() < 1e-6
     assert np.abs(schur.ys[0] - y0).max() < 1e-12  # in the caller's agent order
     assert np.abs(schur.ys - dense.ys).max() < 1e-6
     assert schur.min_D_agent == dense.min_D_agent

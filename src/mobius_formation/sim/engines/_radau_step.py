@@ -944,7 +944,7 @@ def radau_step(sys, ws, t, t_end, y, f, y_old, Z, rtol, atol, st, ist):  # noqa:
         error_rhs(Zt, h, f, ZE, err)
         _solve(pb.linear, jac.J, pb.indptr, pb.indices, LUr, pivr, lub, pivb, err)
         error_norm = scaled_rms(err, y, yn, rtol, atol, scale)
-        if resolution_scale(pb, terms.end, scale, newton_tol):
+        if resolution_scale(pb, terms.current, scale, newton_tol):
             error_norm = rms_norm(err, scale)
         safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
         if rejected and error_norm > 1.0:

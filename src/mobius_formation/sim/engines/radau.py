@@ -80,7 +80,8 @@ class BarrierRadau(Radau):
         ``P``, :func:`mobius_formation.model.chart.p_resolution`).  When given, the Newton and
         error scales add ``resolution / (SMALL_CORRECTION newton_tol)`` and a Newton correction
         below ``SMALL_CORRECTION newton_tol`` has converged (RADAU5's rule): the compiled
-        step's chart kinds (``_radau_step.resolution_scale``).
+        step's chart kinds (``_radau_step.resolution_scale``).  Both floors are taken at the
+        step's start state (a trial end state's floor can be far off when the step fails).
     Other parameters as :class:`scipy.integrate.Radau`.
 
     Attributes
@@ -212,7 +213,7 @@ class BarrierRadau(Radau):
 
             ZE = Z.T.dot(E) / h
             error = self.solve_lu(LU_real, f + ZE)
-            scale = self._scale(atol + np.maximum(np.abs(y), np.abs(y_new)) * rtol, y_new)
+            scale = self._scale(atol + np.maximum(np.abs(y), np.abs(y_new)) * rtol, y)
             error_norm = norm(error / scale)
             safety = 0.9 * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + n_iter)
 
