@@ -98,12 +98,17 @@ def main(argv: list[str] | None = None) -> int:
     def now() -> float:
         return t_sim[0] if a.lockstep else time.monotonic() - t0
 
+    ten = [False]
+
     def on_cmd(k: int, m: Twist) -> None:
         t = now()
         if first[0] is None:
             first[0] = t
             print("first command", flush=True)
         cmds[k].append([t - first[0], m.linear.x, m.angular.z])
+        if all(len(c) >= 10 for c in cmds) and not ten[0]:
+            ten[0] = True
+            print("ten commands each", flush=True)
         cmd[k] = (m.linear.x, m.angular.z)
 
     pq = QoSProfile(depth=10)

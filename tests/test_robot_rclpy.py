@@ -228,9 +228,8 @@ def test_realtime_sigint_sends_zeros_to_the_ros2_node(env, tmp_path):
         _wait_for(tmp_path / "ctl.out", "controller running", ctl)
         _wait_for(tmp_path / "fleet.out", "first command", fleet)
         rec = tmp_path / "rec"
-        # the node has received a command ("first command"): what follows needs no more; the
-        # pause only lets a few more ticks through
-        time.sleep(0.5)
+        # every robot has received ten commands (a count, not a pause: load-independent)
+        _wait_for(tmp_path / "fleet.out", "ten commands each", fleet)
         rc = _stop(ctl, signal.SIGINT)
     finally:
         _stop(fleet)
