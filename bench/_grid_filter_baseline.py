@@ -17,6 +17,7 @@ import numpy as np
 from mobius_formation.config.robots import RobotProfile
 from mobius_formation.model.control import Controller
 from mobius_formation.model.unicycle import arc_step
+from mobius_formation.robot.safety_filter import _omega_limit, checkpoint_times
 
 
 @dataclass(frozen=True)
@@ -100,15 +101,6 @@ class GridSafetyFilter:
             )
 
 
-def checkpoint_times(filt: GridSafetyFilter, dt: float) -> np.ndarray:
-    """Times [s after the command takes effect] at which candidates are checked: ``checkpoints``
-    over the tick, then ``horizon_points`` up to ``horizon_s``."""
-    t = dt * np.arange(1, filt.checkpoints + 1) / filt.checkpoints
-    if filt.horizon_s > dt:
-        t = np.concatenate([t, np.linspace(dt, filt.horizon_s, filt.horizon_points + 1)[1:]])
-    return t
-
-
 @dataclass
 class GridFilterResult:
     """Outcome of :func:`filter_commands`, arrays of shape ``(N,)``.
@@ -129,12 +121,6 @@ class GridFilterResult:
     C_filtered: np.ndarray
     D_floor: np.ndarray
     C_floor: np.ndarray
-
-
-def _omega_limit(profile: RobotProfile, v):
-    """Largest ``|omega|`` admissible at forward speed ``v`` (turn-rate and wheel limits)."""
-    wheel = (profile.wheel_speed_max - np.abs(v)) / (0.5 * profile.wheel_base_m)
-    return np.clip(np.minimum(profile.omega_max, wheel), 0.0, None)
 
 
 def grid_filter_commands(
