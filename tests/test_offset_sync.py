@@ -15,6 +15,7 @@ import pytest
 from conftest import make_law
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_control import fd_jacobian
 
 from mobius_formation import load_scenario, simulate
 from mobius_formation.config.scenario import ScenarioError, scenario_from_dict, to_problem
@@ -108,26 +109,17 @@ def test_lyapunov_derivative_with_offsets(geometry, seed, K):
     assert fd2 == pytest.approx(exact, rel=1e-5, abs=1e-9)
 
 
-def _fd_jacobian(fun, y, h=1e-7):
-    J = np.zeros((y.size, y.size))
-    for i in range(y.size):
-        e = np.zeros_like(y)
-        e[i] = h * max(1.0, abs(y[i]))
-        J[:, i] = (fun(y + e) - fun(y - e)) / (2 * e[i])
-    return J
-
-
 def test_analytic_jacobians_with_offsets_match_finite_differences(geometry):
     law = _offset_law(geometry, 3)
     rho, s, gam = _random_feasible(geometry, 5, 7, frac=0.9)
     Y = np.column_stack([rho.real, rho.imag, s, gam]).ravel()
     Jt = jac_transformed(law, Y)
-    Jn = _fd_jacobian(lambda y: rhs_transformed(law, y), Y)
+    Jn = fd_jacobian(lambda y: rhs_transformed(law, y), Y)
     assert np.allclose(Jt, Jn, rtol=1e-5, atol=1e-6 * np.abs(Jt).max())
     r, v, th = to_original(geometry, rho, s, gam)
     X = np.column_stack([r.real, r.imag, v, th]).ravel()
     Jo = jac_original(law, X)
-    Jn = _fd_jacobian(lambda y: rhs_original(law, y), X)
+    Jn = fd_jacobian(lambda y: rhs_original(law, y), X)
     assert np.allclose(Jo, Jn, rtol=1e-5, atol=1e-6 * np.abs(Jo).max())
     # the mixed (chart) system, every agent ordinary: same right-hand side and Jacobian
     md = ChartModes(np.zeros(5, bool), np.ones(5))
