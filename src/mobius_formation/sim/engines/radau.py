@@ -399,7 +399,7 @@ def integrate_radau(
             stop_time = t_new
             stop_agent = int(np.argmin(margins(law, solver.y)[0]))
             break
-        ks = speed_floor_agent(margins(law, solver.y)[1])
+        ks = speed_floor_agent(obs.last_figures[1])  # the speed ratios observe() computed
         if ks is not None:
             status, stop_kind = "barrier_resolution_lost", "speed_floor"
             stop_time, stop_agent, message = t_new, ks, STOP_MESSAGES["speed_floor"]
