@@ -1,7 +1,7 @@
 """BENCHMARK BASELINE ONLY -- not used by the library.
 
 A verbatim copy (renamed) of the grid-search safety filter that
-``mobius_formation.robot.safety_filter`` had before the QP filter replaced it (commit 8e93d74):
+``mobius_formation.sim.safety_filter`` had before the QP filter replaced it (commit 8e93d74):
 the fence barrier margin and the body clearance only, by a 1-D search over turn rates at
 decreasing speeds.  ``python -m bench filter`` times it on the same inputs as the QP filter.
 Do not import it from ``src/``.
@@ -17,7 +17,7 @@ import numpy as np
 from mobius_formation.config.robots import RobotProfile
 from mobius_formation.model.control import Controller
 from mobius_formation.model.unicycle import arc_step
-from mobius_formation.robot.safety_filter import _omega_limit, checkpoint_times
+from mobius_formation.sim.safety_filter import _omega_limit, checkpoint_times
 
 
 @dataclass(frozen=True)

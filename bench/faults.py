@@ -284,7 +284,7 @@ def filter_cost(scenario: str, seed: int, duration: float, lines) -> None:
     from mobius_formation.config.scenario import load_scenario
     from mobius_formation.robot.fleet import FleetOptions
     from mobius_formation.robot.preflight import preflight
-    from mobius_formation.robot.safety_filter import SafetyFilter
+    from mobius_formation.sim.safety_filter import SafetyFilter
     from mobius_formation.sim.sampled import convergence_criteria, convergence_time
 
     def out(s: str) -> None:

@@ -72,7 +72,7 @@ def timing(sizes, ticks: int, out, starts=("spaced", "crowded")) -> None:
     from mobius_formation.model.graphs import ring
     from mobius_formation.model.problem import random_feasible_state
     from mobius_formation.robot.preflight import preflight
-    from mobius_formation.robot.safety_filter import SafetyFilter, filter_commands
+    from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands
 
     base = load_scenario("paper-experiment")
     grid = GridSafetyFilter()
@@ -150,7 +150,7 @@ def convergence(cases, out) -> None:
     from mobius_formation.config.robots import KHEPERA4
     from mobius_formation.config.scenario import load_scenario
     from mobius_formation.robot.preflight import preflight
-    from mobius_formation.robot.safety_filter import SafetyFilter
+    from mobius_formation.sim.safety_filter import SafetyFilter
     from mobius_formation.sim.sampled import convergence_criteria, convergence_time
 
     out(

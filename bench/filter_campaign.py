@@ -6,7 +6,7 @@ synchronization gets even offsets ``2 pi k / N``), every ``N`` and every command
 the sampled loop (:func:`~mobius_formation.robot.preflight.preflight`: ``ControlLoop`` + the
 simulated plant, 10 substeps per tick, the plant's command latency = the filter's
 ``latency_s``) runs at 50 Hz with Khepera IV limits and the QP filter
-(:func:`~mobius_formation.robot.safety_filter.filter_commands`, the shipped function, called by
+(:func:`~mobius_formation.sim.safety_filter.filter_commands`, the shipped function, called by
 the loop), and the unfiltered continuous-time ``simulate`` runs on the same start.  Per run:
 
 * the smallest pair distance and body-to-fence clearance over all ticks and substeps the
@@ -52,7 +52,7 @@ def one_run(base, n: int, seed: int, latency: float, cap: float, **filter_kw) ->
     from mobius_formation.model.graphs import ring
     from mobius_formation.robot.fleet import FleetOptions
     from mobius_formation.robot.preflight import preflight
-    from mobius_formation.robot.safety_filter import SafetyFilter, filter_commands
+    from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands
     from mobius_formation.sim.sampled import convergence_criteria, convergence_time
 
     filt = SafetyFilter(latency_s=latency, **filter_kw)

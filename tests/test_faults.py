@@ -31,7 +31,7 @@ from mobius_formation.robot.preflight import (
     monte_carlo_preflight,
     preflight,
 )
-from mobius_formation.robot.safety_filter import SafetyFilter
+from mobius_formation.sim.safety_filter import SafetyFilter
 from mobius_formation.sim.sampled import sampled_batch
 
 #: every fault on at once

@@ -418,7 +418,7 @@ def test_a_removed_robot_is_a_static_obstacle_for_the_safety_filter(monkeypatch)
     """After k2 leaves, the filter is given k2 as not running (an obstacle), at its last pose
     (predicted with zero commands: it does not move), and the others as running."""
     import mobius_formation.robot.loop as loop_mod
-    from mobius_formation.robot.safety_filter import SafetyFilter
+    from mobius_formation.sim.safety_filter import SafetyFilter
 
     seen = []
     real = loop_mod.filter_commands

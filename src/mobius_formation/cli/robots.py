@@ -166,7 +166,7 @@ def _min_separation(value: float | None, profile) -> float:
 def _filter(on: bool, margin: float, clearance: float, latency: float):
     if not on:
         return None
-    from mobius_formation.robot.safety_filter import SafetyFilter
+    from mobius_formation.sim.safety_filter import SafetyFilter
 
     try:
         return SafetyFilter(

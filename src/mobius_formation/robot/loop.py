@@ -60,7 +60,7 @@ from mobius_formation.model.topology import (
     TopologyEvent,
     TopologySchedule,
 )
-from mobius_formation.robot.safety_filter import SafetyFilter, filter_commands, predict_pose
+from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands, predict_pose
 
 __all__ = [
     "SafetyConfig",

@@ -26,7 +26,7 @@ from mobius_formation.model.problem import Problem
 from mobius_formation.robot.fleet import FleetModel, FleetOptions, KillSchedule
 from mobius_formation.robot.loop import MEMBERSHIP_EVENTS, ControlLoop, MembershipRule, SafetyConfig
 from mobius_formation.robot.record import RunRecorder
-from mobius_formation.robot.safety_filter import SafetyFilter
+from mobius_formation.sim.safety_filter import SafetyFilter
 
 __all__ = ["CheckItem", "PreflightReport", "preflight", "format_report"]
 

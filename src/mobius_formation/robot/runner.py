@@ -36,7 +36,7 @@ from mobius_formation.robot.loop import (
     SafetyConfig,
 )
 from mobius_formation.robot.record import RunRecorder, run_to_result
-from mobius_formation.robot.safety_filter import SafetyFilter
+from mobius_formation.sim.safety_filter import SafetyFilter
 from mobius_formation.robot.transports import (
     LOCKSTEP_TRANSPORTS,
     PoseSample,

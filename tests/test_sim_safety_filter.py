@@ -17,7 +17,7 @@ from mobius_formation.model.control import Controller
 from mobius_formation.model.unicycle import arc_step
 from mobius_formation.robot.fleet import FleetModel, FleetOptions
 from mobius_formation.robot.loop import ControlLoop
-from mobius_formation.robot.safety_filter import (
+from mobius_formation.sim.safety_filter import (
     SafetyFilter,
     arc_jacobian,
     checkpoint_times,
