@@ -36,7 +36,6 @@ from mobius_formation.robot.loop import (
     SafetyConfig,
 )
 from mobius_formation.robot.record import RunRecorder, run_to_result
-from mobius_formation.sim.safety_filter import SafetyFilter
 from mobius_formation.robot.transports import (
     LOCKSTEP_TRANSPORTS,
     PoseSample,
@@ -45,6 +44,7 @@ from mobius_formation.robot.transports import (
     open_fleet_io,
     split_stamp,
 )
+from mobius_formation.sim.safety_filter import SafetyFilter
 
 __all__ = [
     "RunOptions",
