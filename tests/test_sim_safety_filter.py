@@ -576,3 +576,34 @@ def test_speed_band_keeps_the_transformed_speed_within_the_band(problem):
         SafetyFilter(speed_band_fraction=0.0)
     with pytest.raises(ValueError, match="safety_filter.pair_lookahead_s"):
         SafetyFilter(pair_lookahead_s=-1.0)
+
+
+def test_robot_driven_at_the_fence_turns_along_it_with_the_steering_rows(problem):
+    """A robot 3 cm from body contact, driven straight at 0.2 m/s and 30 degrees outward of the
+    fence's tangent, for 4 s: with the fence steering row (default) it keeps the body clearance
+    floor at every checkpoint (closed-form circle arcs, clearance from the fence circle) and
+    turns along the fence, still driving; with pair_lookahead_s = 0 (clearance rows only:
+    braking is first order in v, turning second order) it stops at the fence instead."""
+    g = problem.geometry
+    ctrl = Controller(g, problem.gains, problem.graph)
+    dt = 0.02
+    tt = np.array([0.005, 0.01, 0.015, 0.02])
+    c, R = complex(g.fence_center), g.fence_radius
+    speeds = {}
+    for la in (0.5, 0.0):
+        f = SafetyFilter(pair_lookahead_s=la)
+        p = c + (R - KHEPERA4.radius_m - 0.03)  # east of the centre: the fence's tangent is north
+        x, y, th = np.array([p.real]), np.array([p.imag]), np.array([math.radians(60.0)])
+        v_hist = []
+        for _ in range(200):
+            r = filter_commands(f, ctrl, KHEPERA4, x, y, th, [0.2], [0.0], dt)
+            assert not r.infeasible.any() and not r.fallback.any()
+            _in_box(r)
+            pa = _circle_arc(x[0], y[0], th[0], r.v[0], r.omega[0], tt)
+            clear = R - np.abs(pa - c) - KHEPERA4.radius_m
+            assert clear.min() >= f.min_body_clearance_m - 1e-8
+            x, y, th = np.array([pa[-1].real]), np.array([pa[-1].imag]), th + r.omega * dt
+            v_hist.append(r.v[0])
+        speeds[la] = np.array(v_hist)
+    assert speeds[0.5][-100:].mean() > 0.1  # turned along the fence and kept driving
+    assert speeds[0.0][-50:].max() < 0.02  # clearance rows only: braked to a stop

@@ -52,7 +52,12 @@ the headings ``yaw + omega tau_L``, so the turn rate acts at first order.  ``psi
 the closing speed at ``(d - floor) / k`` (in continuous time it makes ``d - floor`` decay at
 most like ``exp(-t / k)``, never reaching 0).  These rows are soft (penalty
 ``pair_steer_weight``, DAQP soft constraints) and not part of the exact check: they steer, the
-distance rows guarantee.  If the QP is infeasible, it is solved again with every exact row soft
+distance rows guarantee.  The body clearance ``C`` has the same second-order turn rate, so a
+robot driven at the fence would brake to a stop at its floor and stay there (measured: the
+stops kept offset synchronization from converging); every robot whose clearance is within
+reach of its floor gets the same soft row ``psi_C = C - C_floor + k C_dot >= 0`` at ``tau_L``
+(the fence centre as a static partner of :func:`closing_speed_jacobian`), and turns along the
+fence instead.  If the QP is infeasible, it is solved again with every exact row soft
 (DAQP soft constraints, penalty ``slack_weight``; the steering rows dropped) and the robots
 whose rows needed a slack are flagged ``infeasible`` (event ``safety_filter_infeasible``); the
 nominal command is never sent then.  If the last solution still violates an exact row, the
@@ -108,9 +113,12 @@ _EPS_V = 1e-4  # central-difference steps of the linearisation [m/s], [rad/s]
 _EPS_W = 1e-4
 _TIGHTEN = 2e-6  # QP rows tightened by this [normalised row], above DAQP's primal tolerance
 # and by this [row units: m, or D / delta_T^2], against the linearisation's second-order error
-# (below the "no worse" tolerances of 1e-6, so that a stop stays feasible)
+# (capped by half the room a stop leaves, so that a stop stays feasible)
 _TIGHTEN_ABS = 3e-7
 _TOL = 1e-9  # exact verification tolerance of an accepted solution
+# below its floor a value may get worse by this per tick ("no worse" up to rounding; it adds up
+# over ticks spent at the floor, so it is kept far below the floors themselves)
+_NO_WORSE = 1e-8
 _STEER_ACTIVE = 0.05  # steering rows enter the QP where psi < this [m]
 
 
@@ -154,10 +162,11 @@ class SafetyFilter:
         Weight of the slacks of the safety rows when the QP is infeasible (quadratic and
         linear penalty, rows normalised to m/s; default 1e6).
     pair_lookahead_s : float
-        Look-ahead ``tau_L`` [s] of the relative-degree-2 pair rows (steering rows): under the
-        held commands, ``psi = d - floor + k d_dot >= 0`` at ``tau_L``, where the turn rate
-        acts at first order (``d_dot`` through the heading ``yaw + omega tau_L``); 0 turns
-        them off.  Default 0.5 s.
+        Look-ahead ``tau_L`` [s] of the relative-degree-2 rows (steering rows) of the pairs
+        and of the body clearance: under the held commands, ``psi = d - floor + k d_dot >= 0``
+        at ``tau_L`` (``d`` a pair distance or the body clearance), where the turn rate acts
+        at first order (``d_dot`` through the heading ``yaw + omega tau_L``); 0 turns them
+        off.  Default 0.5 s.
     pair_speed_gain_s : float
         The gain ``k`` [s] of the closing speed in ``psi`` (default 0.5 s): ``psi >= 0`` caps
         the closing speed at ``(d - floor) / k``.
@@ -510,7 +519,8 @@ class _Tick:
         self.times = times = checkpoint_times(filt, dt)
         self.T = times.size
         steer = filt.pair_lookahead_s > 0 and n > 1
-        self.t_all = np.append(times, filt.pair_lookahead_s) if steer else times
+        look = filt.pair_lookahead_s > 0  # the look-ahead point of the steering rows
+        self.t_all = np.append(times, filt.pair_lookahead_s) if look else times
         decay = (1.0 - filt.decay_per_tick) ** (times / dt)  # (T,)
         mm0 = ctrl.margins(x0, y0, v_nom, yaw0)
         D0 = np.where(np.isfinite(mm0["D_ratio"]), mm0["D_ratio"], -np.inf)
@@ -522,10 +532,10 @@ class _Tick:
         # (below a floor, "no worse" up to a rounding-level tolerance); inf: no row
         act = active[:, None]
         bD = self.D_floor[:, None] + np.maximum(D0 - self.D_floor, 0.0)[:, None] * decay
-        bD -= (1e-6 * (D0 < filt.min_barrier_margin))[:, None]
+        bD -= (_NO_WORSE * (D0 < filt.min_barrier_margin))[:, None]
         self.bD = np.where(act & np.isfinite(bD), bD, np.inf)
         bC = self.C_floor[:, None] + np.maximum(C0 - self.C_floor, 0.0)[:, None] * decay
-        bC -= (1e-6 * (C0 < filt.min_body_clearance_m))[:, None]
+        bC -= (_NO_WORSE * (C0 < filt.min_body_clearance_m))[:, None]
         self.bC = np.where(act & np.isfinite(bC), bC, np.inf)
         self.rowD, self.rowC = np.isfinite(self.bD), np.isfinite(self.bC)
         # pairs that can violate their condition within the tick: the rest cannot (their
@@ -543,7 +553,9 @@ class _Tick:
         self.d0_pairs = d0[need]
         self.p_floor_pairs = floor[need]
         self.bP = (
-            floor[need, None] + (d0 - floor)[need, None] * decay - (1e-6 * (d0 < sep))[need, None]
+            floor[need, None]
+            + (d0 - floor)[need, None] * decay
+            - (_NO_WORSE * (d0 < sep))[need, None]
         )
         pf = np.full((n, n), np.inf)
         pf[self.pi, self.pj] = pf[self.pj, self.pi] = self.p_floor_pairs
@@ -559,6 +571,16 @@ class _Tick:
         else:
             self.si = self.sj = np.zeros(0, int)
             self.s_floor = np.zeros(0)
+        # robots given a fence steering row psi_C = C - floor + k C_dot >= 0 at the look-ahead
+        # (soft, the same relative-degree-2 form): those whose clearance is within reach of
+        # the floor at their nominal speed
+        self.steer_fence = filt.pair_lookahead_s > 0
+        if self.steer_fence:
+            k, tl = filt.pair_speed_gain_s, filt.pair_lookahead_s
+            reach_c = (np.abs(v_nom) + 0.05) * (tl + k) + 0.02
+            self.fi = np.flatnonzero(active & (C0 - self.C_floor <= reach_c))
+        else:
+            self.fi = np.zeros(0, int)
         # the box: speed band (a stop allowed if nominal), turn rate, wheel speed
         self.idx = idx = np.flatnonzero(active)  # robots with variables
         self.col = np.full(n, -1)
@@ -612,7 +634,28 @@ class _Tick:
             ev["psi"] = d - self.s_floor + self.filt.pair_speed_gain_s * d_dot
         else:
             ev["psi"] = np.zeros(0)
+        ev["psiC"] = self._fence_psi(p, th, v)[0] if self.fi.size else np.zeros(0)
         return ev
+
+    def _fence_psi(self, p, th, v, dp=None, dyaw=None):
+        """Fence steering values ``psi_C = C - C_floor + k C_dot`` at the look-ahead of the
+        robots ``fi`` (and, given the arc derivatives ``dp`` (2, F), ``dyaw`` (2, F), their
+        gradients (2, F) in ``(v, omega)``).  ``C = +-(R - |p - c|) - radius`` (geofence /
+        keep-out), so ``C_dot = -+ d/dt |p - c|``: :func:`closing_speed_jacobian` with the
+        fence centre as a static partner."""
+        i, T, geom = self.fi, self.T, self.geom
+        F = i.size
+        zero = np.zeros(F)
+        dz = np.zeros((2, F))
+        d, d_dot, dd, dd_dot = closing_speed_jacobian(
+            p[i, T], np.full(F, complex(geom.fence_center)), th[i, T], zero, v[i], zero,
+            dz if dp is None else dp, dz, dz if dyaw is None else dyaw, dz,
+        )  # fmt: skip
+        sign = -1.0 if geom.permitted_side_physical == "inside" else 1.0
+        C = sign * (d - geom.fence_radius) - self.profile.radius_m
+        k = self.filt.pair_speed_gain_s
+        psi = C - self.C_floor[i] + sign * k * d_dot
+        return psi, sign * (dd[:2] + k * dd_dot[:2])
 
     def pair_min(self, p):
         """Worst distance [m] to any other robot over the checkpoints, per robot (N,)."""
@@ -625,9 +668,11 @@ class _Tick:
         return d.min(axis=1)
 
     # ---------------------------------------------------------------- the QP
-    def _rows_single(self, val, b, dv, dw, z0, stop, rows):
-        """Rows of one robot's values (D or C) (M, T), pruned, appended to ``rows``."""
-        lb, ub = self.lb, self.ub
+    def _rows_single(self, val, b, dv, dw, z0, stop, rows, cols=None):
+        """Rows of one robot's values (D or C) (M, T), pruned, appended to ``rows`` (``cols``:
+        the robots' columns if the rows are of a subset of the ``M`` active robots)."""
+        cols = np.arange(self.idx.size) if cols is None else cols
+        lb, ub = self.lb[cols], self.ub[cols]
         ok = np.isfinite(val) & np.isfinite(b) & np.isfinite(dv) & np.isfinite(dw)
         nrm = np.hypot(dv, dw)
         ok &= nrm > 1e-12
@@ -641,13 +686,13 @@ class _Tick:
             s = nrm[k, t]
             G = np.zeros((k.size, 2 * self.idx.size))
             r = np.arange(k.size)
-            G[r, 2 * k] = -dv[k, t] / s
-            G[r, 2 * k + 1] = -dw[k, t] / s
+            G[r, 2 * cols[k]] = -dv[k, t] / s
+            G[r, 2 * cols[k] + 1] = -dw[k, t] / s
             # tightened, but by at most half the room a stop leaves (value ``stop``)
             tight = np.minimum(_TIGHTEN_ABS, 0.5 * np.maximum(stop[k, t] - b[k, t], 0.0))
             rhs = val[k, t] - b[k, t] - tight - dv[k, t] * z0[k, 0] - dw[k, t] * z0[k, 1]
             rhs = rhs / s
-            rows.append((G, rhs, self.idx[k], np.full(k.size, -1)))
+            rows.append((G, rhs, self.idx[cols[k]], np.full(k.size, -1)))
 
     def _rows_pair(self, val, b, g, i, j, z, stop, rows):
         """Rows ``val + g . dz >= b`` of pairs ``(i, j)`` (shape (Q,)); ``g`` (4, Q) with respect
@@ -724,6 +769,17 @@ class _Tick:
             near = ev["psi"] < _STEER_ACTIVE
             self._rows_pair(np.where(near, ev["psi"], np.inf), np.zeros(S), dd + k * dd_dot, i, j,
                             zall, np.zeros(S), rows)  # fmt: skip
+        if self.fi.size:
+            fi = self.fi
+            F = fi.size
+            dyaw_f = np.broadcast_to(dyaw[:, :, -1], (2, F))
+            psi, g = self._fence_psi(p, th, v, np.stack([dp_dv[fi, T], dp_dw[fi, T]]), dyaw_f)
+            near = psi < _STEER_ACTIVE
+            cols = self.col[fi]
+            self._rows_single(
+                np.where(near, psi, np.inf)[:, None], np.zeros((F, 1)), g[0][:, None],
+                g[1][:, None], np.stack([v[fi], w[fi]], 1), np.zeros((F, 1)), rows, cols,
+            )  # fmt: skip
         return _stack(rows[:n_hard], 2 * idx.size), _stack(rows[n_hard:], 2 * idx.size)
 
     def solve(self, ev):
@@ -833,7 +889,7 @@ def filter_commands(
     ev = tk.evaluate(v_nom, w_nom)
     Dn_min, Cn_min, Pn = ev["D"].min(axis=1), ev["C"].min(axis=1), tk.pair_min(ev["p"])
     false = np.zeros(n, bool)
-    steer_ok = ev["psi"].min(initial=np.inf) >= 0
+    steer_ok = min(ev["psi"].min(initial=np.inf), ev["psiC"].min(initial=np.inf)) >= 0
     if (ev["worst"] >= 0 and steer_ok) or not active.any():
         return FilterResult(
             v_nom.copy(), w_nom.copy(), false, false.copy(), Dn_min, Dn_min.copy(), Cn_min,
