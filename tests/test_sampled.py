@@ -95,3 +95,50 @@ def test_zero_faults_is_the_ideal_loop():
     b = sampled_batch(p, x, y, th, KHEPERA4, 50.0, faults=FaultModel(), seeds=[1, 2])
     for k, va in a.as_columns().items():
         np.testing.assert_array_equal(va, b.as_columns()[k], err_msg=k)
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.02])
+def test_matches_preflight_with_the_safety_filter(latency):
+    """With the safety filter, the batch filters every start set's commands as the robot loop
+    does: the paper's experiment at 50 Hz (the unfiltered loop crosses at t ~ 19 s) keeps the
+    same margins, pair distances and intervention counts as the pre-flight's loop, start set by
+    start set, and the filter's floors hold."""
+    from mobius_formation.sim.safety_filter import SafetyFilter
+
+    base = load_scenario("paper-experiment").replace(t_final=24.0)
+    filt = SafetyFilter(latency_s=latency)
+    starts = [base.initial, random_feasible_state(base.geometry, base.gains, 4, 3)]
+    x = np.stack([s.x for s in starts])
+    y = np.stack([s.y for s in starts])
+    th = np.stack([s.theta for s in starts])
+    v = np.stack([s.v for s in starts])
+    out = sampled_batch(
+        base, x, y, th, KHEPERA4, 50.0, v0=v, latency_s=latency, safety_filter=filt
+    )
+    assert out.filter_ticks[0] > 0  # it acted where the unfiltered loop crosses
+    for b, s in enumerate(starts):
+        ref = _pf(
+            base.replace(initial=s),
+            fleet_options=FleetOptions(cmd_timeout_s=1e9, cmd_latency_s=latency),
+            safety_filter=filt,
+        )
+        assert ref["crossed_at"] is None and np.isnan(out.crossed_at[b])
+        for mine, theirs in (
+            (out.min_D_ratio, "min_D_ratio"),
+            (out.min_fence_clearance_m, "min_fence_clearance_m"),
+            (out.max_speed_error_ratio, "max_speed_error_ratio"),
+            (out.min_pair_distance_m, "min_pair_distance_m"),
+        ):
+            # the two layouts differ by rounding (as without the filter); at a floor the QP
+            # turns that into ~1e-9: agreement to 1e-7
+            assert mine[b] == pytest.approx(ref[theirs], rel=1e-7, abs=1e-9), theirs
+        sf = ref["safety_filter"]
+        assert out.filter_ticks[b] == sf["ticks_with_intervention"]
+        assert out.filter_infeasible_ticks[b] == 0 and sf["infeasible"] == 0
+        if out.filter_ticks[b]:
+            assert out.filter_last_t[b] == pytest.approx(sf["last_intervention_t"])
+        # the floors: D/delta_T^2 >= 0.002 up to the motion between checkpoints; the body
+        # "no worse" than at the start if it started closer than the floor (random starts do)
+        body0 = base.geometry.fence_clearance(s.x + 1j * s.y).min() - KHEPERA4.radius_m
+        assert out.min_D_ratio[b] > 0.0015
+        assert out.min_body_clearance_m[b] >= min(body0, filt.min_body_clearance_m) - 1e-4

@@ -13,8 +13,12 @@ exact unicycle arcs (:func:`~mobius_formation.model.unicycle.arc_step`) and marg
 barrier's domain, ``D_k <= 0``, or the controller is not finite).  With a lab's
 :class:`~mobius_formation.config.faults.FaultModel` each start set draws its faults from its
 own seed exactly as :class:`~mobius_formation.robot.fleet.FleetModel` does (one
-:class:`~mobius_formation.config.faults.FaultStream` per episode).  ``tests/test_sampled.py``
-ties it to :func:`preflight` number for number, with and without faults.
+:class:`~mobius_formation.config.faults.FaultStream` per episode).  With a
+:class:`~mobius_formation.sim.safety_filter.SafetyFilter` every start set's commands pass
+through :func:`~mobius_formation.sim.safety_filter.filter_commands` as the robot loop passes
+them (poses predicted to ``t + latency`` from the commands sent, one QP per start set and
+tick).  ``tests/test_sampled.py`` ties it to :func:`preflight` number for number, with and
+without faults and with the filter.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from mobius_formation.model.lyapunov import worst_order_parameter
 from mobius_formation.model.planes import to_transformed
 from mobius_formation.model.problem import Problem
 from mobius_formation.model.unicycle import arc_step
+from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands, predict_pose
 
 __all__ = ["SampledOutcome", "sampled_batch", "convergence_time", "convergence_criteria"]
 
@@ -93,6 +98,12 @@ class SampledOutcome:
         ndarray
         The same margins at the ticks on the *measured* poses (what the run's safety layer
         sees; equal to the true ones at the ticks without faults).
+    filter_ticks, filter_infeasible_ticks, filter_infeasible_run, filter_fallback_ticks :
+        ndarray of int, or None
+        With a safety filter: ticks at which it changed a command, at which its QP needed a
+        slack, the longest run of consecutive such ticks, and ticks with a stop fallback.
+    filter_last_t : ndarray or None
+        Time [s] of the filter's last intervention (NaN if none).
     """
 
     crossed_at: np.ndarray
@@ -118,6 +129,11 @@ class SampledOutcome:
     min_D_ratio_measured: np.ndarray | None = None
     max_speed_error_ratio_measured: np.ndarray | None = None
     min_fence_clearance_measured_m: np.ndarray | None = None
+    filter_ticks: np.ndarray | None = None
+    filter_infeasible_ticks: np.ndarray | None = None
+    filter_infeasible_run: np.ndarray | None = None
+    filter_fallback_ticks: np.ndarray | None = None
+    filter_last_t: np.ndarray | None = None
 
     def as_columns(self) -> dict[str, np.ndarray]:
         """The arrays as a mapping (table columns; the pair as ``min_pair_i``,
@@ -125,7 +141,7 @@ class SampledOutcome:
         out = {
             k: v
             for k, v in self.__dict__.items()
-            if k not in ("t_end", "aborted_at", "min_pair_distance_pair")
+            if k not in ("t_end", "aborted_at", "min_pair_distance_pair") and v is not None
         }
         if self.min_pair_distance_pair is not None:
             out["min_pair_i"] = self.min_pair_distance_pair[:, 0]
@@ -217,6 +233,7 @@ def sampled_batch(
     abort_below: float | None = None,
     faults: FaultModel | None = None,
     seeds=None,
+    safety_filter: SafetyFilter | None = None,
 ) -> SampledOutcome:
     """Run ``B`` start sets through the pre-flight's sampled-data loop at once.
 
@@ -254,6 +271,15 @@ def sampled_batch(
         draws them.
     seeds : array_like of int (B,) or None
         The start sets' fault seeds (required with ``faults``).
+    safety_filter : SafetyFilter or None
+        Filter every start set's commands as the robot loop does
+        (:meth:`~mobius_formation.robot.loop.ControlLoop.step` with a filter): the pose each
+        robot will have when the command takes effect (``t + safety_filter.latency_s``) is
+        predicted from its measured pose and the commands sent
+        (:func:`~mobius_formation.sim.safety_filter.predict_pose`), then
+        :func:`~mobius_formation.sim.safety_filter.filter_commands` replaces unsafe commands;
+        the controller's speed state is not changed by it.  With ``faults``, pass a filter
+        whose floors cover them (the pre-flight's ``fault_tightened_filter``).
 
     Returns
     -------
@@ -305,6 +331,17 @@ def sampled_batch(
     ring_v, ring_w = np.zeros((K, B, n)), np.zeros((K, B, n))
     applied = np.full((B, n), -1, dtype=np.int64)
     t_last = np.full(B, np.nan)
+    filt = safety_filter
+    if filt is not None:
+        # the commands sent, as the loop keeps them for the filter's prediction
+        Hf = int(math.ceil((filt.latency_s + 1.0) * rate_hz)) + 3
+        sent_t, sent_n = np.zeros((Hf, B)), np.zeros(B, dtype=np.int64)
+        sent_v, sent_w = np.zeros((Hf, B, n)), np.zeros((Hf, B, n))
+        t_rx = np.full((B, n), np.nan)  # when each held pose was received
+        f_ticks, f_inf, f_run, f_fall = (np.zeros(B, dtype=np.int64) for _ in range(4))
+        f_cur = np.zeros(B, dtype=np.int64)
+        f_last = np.full(B, np.nan)
+        all_on = np.ones(n, dtype=bool)
 
     fv = np.zeros((B, n))  # the fleet's applied command
     fw = np.zeros((B, n))
@@ -388,6 +425,8 @@ def sampled_batch(
                 # the loop's tick for the start sets whose tick falls on this point
                 if streams is None:
                     mx, my, myaw = x[due], y[due], yaw[due]
+                    if filt is not None:
+                        t_rx[due] = tp
                 else:
                     s_src = i * S + j - d_sub  # the pose pose_delay_s ago (the start before)
                     src = hist[s_src % (d_sub + 1)] if s_src >= 0 else meas0
@@ -397,6 +436,8 @@ def sampled_batch(
                     my = np.where(ok, src[1][due] + e[:, 1], meas[1][due])
                     myaw = np.where(ok, src[2][due] + e[:, 2], meas[2][due])
                     meas[0][due], meas[1][due], meas[2][due] = mx, my, myaw
+                    if filt is not None:
+                        t_rx[due] = np.where(ok, tp, t_rx[due])
                 # the loop integrates over the measured tick interval, as ControlLoop.step does
                 tl = t_last[due]
                 dt_i = np.where(np.isnan(tl), dt, np.minimum(np.maximum(tp - tl, 0.0), 2 * dt))
@@ -440,6 +481,35 @@ def sampled_batch(
                 v_cmd = np.where(live, sat.v, 0.0)
                 w_cmd = np.where(live, sat.omega, 0.0)
                 v_state[due] = np.where(live, sat.v, vs)
+                if filt is not None:  # the loop's filter; it leaves the speed state alone
+                    for a in np.flatnonzero(run):
+                        b = due[a]
+                        m_ = int(min(sent_n[b], Hf))
+                        order = (sent_n[b] - m_ + np.arange(m_)) % Hf  # oldest first
+                        tpose = np.where(np.isfinite(t_rx[b]), np.minimum(t_rx[b], tp), tp)
+                        xp, yp, thp = predict_pose(
+                            mx[a], my[a], myaw[a], tpose, tp + filt.latency_s,
+                            sent_t[order, b], sent_v[order, b], sent_w[order, b], filt.latency_s,
+                        )  # fmt: skip
+                        fr = filter_commands(
+                            filt, ctrl, profile, xp, yp, thp, v_cmd[a], w_cmd[a], dt, all_on
+                        )
+                        v_cmd[a], w_cmd[a] = fr.v, fr.omega
+                        hit_f = bool(fr.changed.any() or fr.infeasible.any())
+                        f_ticks[b] += hit_f
+                        if hit_f:
+                            f_last[b] = tp
+                        f_fall[b] += bool(fr.fallback.any())
+                        if fr.infeasible.any():
+                            f_inf[b] += 1
+                            f_cur[b] += 1
+                            f_run[b] = max(f_run[b], f_cur[b])
+                        else:
+                            f_cur[b] = 0
+                    slot_f = sent_n[due] % Hf
+                    sent_t[slot_f, due] = tp
+                    sent_v[slot_f, due], sent_w[slot_f, due] = v_cmd, w_cmd
+                    sent_n[due] += 1
                 if streams is None:
                     arrival = np.full((due.size, n), tp + latency_s)
                 else:
@@ -514,4 +584,5 @@ def sampled_batch(
         minDm,
         maxSm,
         minCm,
+        *((f_ticks, f_inf, f_run, f_fall, f_last) if filt is not None else (None,) * 5),
     )
