@@ -112,9 +112,7 @@ def test_matches_preflight_with_the_safety_filter(latency):
     y = np.stack([s.y for s in starts])
     th = np.stack([s.theta for s in starts])
     v = np.stack([s.v for s in starts])
-    out = sampled_batch(
-        base, x, y, th, KHEPERA4, 50.0, v0=v, latency_s=latency, safety_filter=filt
-    )
+    out = sampled_batch(base, x, y, th, KHEPERA4, 50.0, v0=v, latency_s=latency, safety_filter=filt)
     assert out.filter_ticks[0] > 0  # it acted where the unfiltered loop crosses
     for b, s in enumerate(starts):
         ref = _pf(

@@ -250,3 +250,44 @@ def test_time_to_converge_matches_simulate(tmp_path):
         assert ref is not None and 0 < ref < 120
         assert tab["time_to_converge"][r] == pytest.approx(ref, abs=1e-12)
         assert tab["final_q"][r] == pytest.approx(res.diagnostics.final_order_parameter, abs=1e-6)
+
+
+def test_sampled_sweep_with_the_safety_filter(tmp_path):
+    """``loop.safety_filter = true``: the paper's experiment at 50 Hz, which the unfiltered
+    sampled loop takes across the barrier (t ~ 19 s), stays inside with the filter, and the
+    sweep's filter columns equal the pre-flight loop's own count of ticks with an
+    intervention.  A filter without engine "sampled", or with a bad setting, is refused by
+    name."""
+    from mobius_formation.config.robots import KHEPERA4
+    from mobius_formation.robot.fleet import FleetOptions
+    from mobius_formation.robot.preflight import preflight
+    from mobius_formation.sim.safety_filter import SafetyFilter
+
+    d = {
+        "name": "f",
+        "scenario": "paper-experiment",
+        "replicates": 1,
+        "engine": "sampled",
+        "starts": {"kind": "measured"},
+        "grid": {"simulation.t_final": [22.0]},
+        "loop": {"substeps": 10},
+    }
+    bare = run_sweep(sweep_from_dict(d), tmp_path / "bare")["table"]
+    assert bare["status"][0] == "barrier_crossed" and np.isnan(bare["filter_ticks"][0])
+    d["loop"] = {"substeps": 10, "safety_filter": True}
+    tab = run_sweep(sweep_from_dict(d), tmp_path / "filt")["table"]
+    assert tab["status"][0] == "success" and tab["filter_infeasible_ticks"][0] == 0
+    prob = load_scenario("paper-experiment").replace(t_final=22.0)
+    ref = preflight(
+        prob, KHEPERA4, 50.0, safety_filter=SafetyFilter(),
+        fleet_options=FleetOptions(cmd_timeout_s=1e9),
+    ).summary  # fmt: skip
+    assert tab["filter_ticks"][0] == ref["safety_filter"]["ticks_with_intervention"] > 0
+    assert tab["min_D_ratio"][0] == pytest.approx(ref["min_D_ratio"], rel=1e-7)
+    d["engine"] = "batch"
+    with pytest.raises(SweepError, match="loop.safety_filter: the safety filter needs engine"):
+        sweep_from_dict(d)
+    d["engine"] = "sampled"
+    d["loop"] = {"safety_filter": {"decay_per_tick": 2.0}}
+    with pytest.raises(SweepError, match="loop.safety_filter.decay_per_tick: must be in"):
+        sweep_from_dict(d)

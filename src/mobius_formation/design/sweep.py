@@ -19,6 +19,11 @@ A sweep file (TOML) names a base scenario and what to vary::
     "graph.kind" = ["ring", "complete"]
     "loop.rate_hz" = [50, 100]          # engine "sampled" only (also loop.latency_s)
 
+    [loop]                              # engine "sampled": the loop's settings
+    latency_s = 0.02
+    safety_filter = true                # the QP safety filter (or a table of its settings,
+                                        # e.g. { min_separation_m = 0.18 }); filter_* columns
+
     [starts]                            # initial states of every run
     kind = "random"                     # random feasible states inside W_delta ...
     error_fraction = 0.6                # ... |E| <= error_fraction delta_T
@@ -82,6 +87,10 @@ OUTCOME_COLUMNS = (
     "time_to_converge",
     "final_q",
     "final_orbit_error_m",
+    "filter_ticks",
+    "filter_infeasible_ticks",
+    "filter_infeasible_run",
+    "filter_last_t",
 )
 
 _SCENARIO_TABLES = ("geometry", "graph", "control", "simulation")
@@ -127,6 +136,22 @@ class Loop(_Strict):
     rate_hz: Annotated[float, Field(gt=0, le=10_000)] = 50.0
     latency_s: Annotated[float, Field(ge=0, le=10)] = 0.0
     substeps: Annotated[int, Field(ge=1, le=100)] = 4
+    # the QP safety filter in the loop: true (default settings, latency = latency_s) or a
+    # table of SafetyFilter fields
+    safety_filter: bool | dict[str, Any] = False
+
+
+def loop_filter(loop: dict):
+    """The :class:`~mobius_formation.sim.safety_filter.SafetyFilter` of a sweep's ``[loop]``
+    settings (``None`` without one); its latency defaults to ``loop.latency_s``."""
+    from mobius_formation.sim.safety_filter import SafetyFilter
+
+    sf = loop.get("safety_filter", False)
+    if sf is False:
+        return None
+    kw = {} if sf is True else dict(sf)
+    kw.setdefault("latency_s", float(loop["latency_s"]))
+    return SafetyFilter(**kw)
 
 
 class SweepSpec(_Strict):
@@ -227,6 +252,17 @@ def sweep_from_dict(data: dict, source: str = "sweep", base_dir: Path | None = N
             errs.append((field, str(exc)))
             vals = [None]
         values.append(vals)
+    if spec.loop.safety_filter is not False:
+        if spec.engine != "sampled":
+            errs.append(("loop.safety_filter", 'the safety filter needs engine = "sampled"'))
+        else:
+            try:
+                loop_filter(spec.loop.model_dump())
+            except TypeError as exc:
+                errs.append(("loop.safety_filter", f"unknown setting ({exc})"))
+            except ValueError as exc:
+                msg = str(exc)
+                errs.append(("loop." + msg.split(":")[0], msg.partition(": ")[2] or msg))
     if spec.starts.kind == "measured" and "agents.count" in keys:
         errs.append(('grid."agents.count"', 'starts.kind = "measured" keeps the scenario\'s N'))
     if spec.starts.kind == "measured" and "x" not in base.get("agents", {}):
@@ -457,6 +493,7 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
                 arena=arena_of(prob),
                 orbit_tol=sims[js[0]].converge_orbit_tol,
                 q_tol=sims[js[0]].converge_q_tol,
+                safety_filter=loop_filter(loop),
             )
             for b, j in enumerate(js):
                 crossed = not np.isnan(o.crossed_at[b])
@@ -481,6 +518,13 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
                     final_q=float(o.final_q[b]),
                     final_orbit_error_m=float(o.final_orbit_error_m[b]),
                 )
+                if o.filter_ticks is not None:
+                    rows[j].update(
+                        filter_ticks=int(o.filter_ticks[b]),
+                        filter_infeasible_ticks=int(o.filter_infeasible_ticks[b]),
+                        filter_infeasible_run=int(o.filter_infeasible_run[b]),
+                        filter_last_t=float(o.filter_last_t[b]),
+                    )
     return rows
 
 
