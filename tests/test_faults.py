@@ -28,6 +28,7 @@ from mobius_formation.robot.preflight import (
     MC_ITEMS,
     clopper_pearson_upper,
     fault_tightened_filter,
+    format_monte_carlo,
     monte_carlo_preflight,
     preflight,
 )
@@ -355,6 +356,32 @@ def test_monte_carlo_counts_match_scalar_reruns():
     assert rep.worst["seed"] in set(rep.episodes["seed"].tolist())
 
 
+def test_monte_carlo_with_the_filter_matches_scalar_reruns():
+    """``monte_carlo_preflight(safety_filter=...)``: every episode through the filter with the
+    fault-widened floors, as the scalar pre-flight with the filter runs it (the paper's
+    experiment to 22 s: the filter acts from ~12 s): the same margins, pair distance and
+    intervention count per episode."""
+    p = load_scenario("paper-experiment").replace(t_final=22.0)
+    rep = monte_carlo_preflight(
+        p, KHEPERA4, 50.0, KHEPERA_MOCAP_LAB, 2, seed=5, safety_filter=SafetyFilter()
+    )
+    sf = rep.summary["safety_filter"]
+    tight = fault_tightened_filter(SafetyFilter(), KHEPERA_MOCAP_LAB, KHEPERA4)
+    assert sf["min_separation_m"] == pytest.approx(tight.min_separation_m)
+    assert sf["episodes_with_intervention"] == 2
+    total = 0
+    for e, s in enumerate(rep.episodes["seed"]):
+        opts = FleetOptions(faults=KHEPERA_MOCAP_LAB, seed=int(s), cmd_timeout_s=1e9)
+        one = preflight(p, KHEPERA4, 50.0, fleet_options=opts, safety_filter=SafetyFilter())
+        ref = one.summary
+        for key in ("min_D_ratio", "min_fence_clearance_m", "min_pair_distance_m"):
+            assert rep.episodes[key][e] == pytest.approx(ref[key], rel=1e-7, abs=1e-9), key
+        assert rep.episodes["filter_ticks"][e] == ref["safety_filter"]["ticks_with_intervention"]
+        total += ref["safety_filter"]["ticks_with_intervention"]
+    assert sf["ticks_with_intervention"] == total > 0
+    assert "safety filter (floors widened by the faults" in format_monte_carlo(p, rep)
+
+
 def test_filter_floors_take_the_fault_bounds():
     f = fault_tightened_filter(SafetyFilter(), KHEPERA_MOCAP_LAB, KHEPERA4)
     assert f.min_body_clearance_m == pytest.approx(0.002 + 0.003)
@@ -380,7 +407,6 @@ def test_filter_floors_take_the_fault_bounds():
         (["--faults", "nope"], "unknown fault profile 'nope'"),
         (["--trials", "5"], "--trials needs faults"),
         (["--faults", "khepera-mocap-lab", "--trials", "5", "--max-risk", "1.5"], "--max-risk"),
-        (["--faults", "khepera-mocap-lab", "--trials", "5", "--safety-filter"], "no filter"),
     ],
 )
 def test_cli_refuses_bad_faults_before_running(args, message):

@@ -437,7 +437,7 @@ def _logging(verbose: bool) -> None:
 
 
 def _monte_carlo(problem, profile, names, rate, duration, safety, fm, trials, seed, max_risk,
-                 json_out, out) -> None:  # fmt: skip
+                 json_out, out, filt=None) -> None:  # fmt: skip
     """``preflight --trials``: the Monte-Carlo report, the worst episode re-run and written."""
     from mobius_formation.results import json_safe
     from mobius_formation.results.atomic import ResultsFolderError, atomic_folder
@@ -455,6 +455,7 @@ def _monte_carlo(problem, profile, names, rate, duration, safety, fm, trials, se
     rep = monte_carlo_preflight(
         problem, profile, rate, fm, trials, seed, duration=duration, max_risk=max_risk,
         safety=safety, names=names, on_progress=lambda m: typer.echo(m, err=True),
+        safety_filter=filt,
     )  # fmt: skip
     typer.echo(format_monte_carlo(problem, rep))
     data = {
@@ -481,8 +482,9 @@ def _monte_carlo(problem, profile, names, rate, duration, safety, fm, trials, se
             if rep.worst:
                 opts = FleetOptions(faults=fm, seed=rep.worst["seed"], cmd_timeout_s=1e9)
                 one = run_preflight(
-                    problem, profile, rate, duration, safety, names, fleet_options=opts
-                )
+                    problem, profile, rate, duration, safety, names, fleet_options=opts,
+                    safety_filter=filt,
+                )  # fmt: skip
                 if len(one.recorder.ticks) > 1:
                     write_results(run_to_result(problem, one.recorder), tmp / "worst")
         typer.echo(f"report, episodes and the worst episode's run written to {out}")
@@ -612,14 +614,11 @@ def register(app: typer.Typer) -> None:
             if not faulty:
                 _err("error: --trials needs faults (--faults or a fault flag): without them "
                      "every episode is the same")  # fmt: skip
-            if filt is not None:
-                _err("error: --trials with --safety-filter: the vectorised loop has no filter; "
-                     "run single episodes (--seed) with the filter")  # fmt: skip
             if membership is not None or kills.windows:
                 _err("error: --trials with --kill/--revive/--leave-after: the vectorised loop "
                      "has no membership schedule; run single episodes with it")  # fmt: skip
             _monte_carlo(problem, profile, names, rate, duration, safety, fm, trials, seed,
-                         max_risk, json_out, out)  # fmt: skip
+                         max_risk, json_out, out, filt)  # fmt: skip
         opts = (
             FleetOptions(faults=fm, seed=seed, cmd_timeout_s=1e9)
             if faulty

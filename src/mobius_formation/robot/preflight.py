@@ -679,6 +679,7 @@ def monte_carlo_preflight(
     names: list[str] | None = None,
     batch: int = 250,
     on_progress=None,
+    safety_filter: SafetyFilter | None = None,
 ) -> MonteCarloReport:
     """``trials`` Monte-Carlo episodes of the pre-flight under a lab's faults, vectorised.
 
@@ -713,6 +714,10 @@ def monte_carlo_preflight(
         Episodes per vectorised batch (memory).
     on_progress : callable or None
         Called with a message after each batch.
+    safety_filter : SafetyFilter or None
+        Run every episode through the QP safety filter, its floors widened by the faults'
+        bounds (:func:`fault_tightened_filter`, as :func:`preflight` does); the report's
+        ``summary["safety_filter"]`` then counts its interventions over the episodes.
 
     Returns
     -------
@@ -736,6 +741,9 @@ def monte_carlo_preflight(
         "all robots feasible" if rep0.ok else "; ".join(rep0.violations),
     )
     seeds = seed + np.arange(trials, dtype=np.int64)
+    filt = None
+    if safety_filter is not None:
+        filt = fault_tightened_filter(safety_filter, faults, profile)
     cols: dict[str, list] = {}
     fails: dict[str, list] = {k: [] for k in MC_ITEMS}
     if rep0.ok:
@@ -754,6 +762,7 @@ def monte_carlo_preflight(
                 substeps=substeps,
                 faults=faults,
                 seeds=sb,
+                safety_filter=filt,
             )
             for k, v in out.as_columns().items():
                 cols.setdefault(k, []).append(np.asarray(v))
@@ -806,8 +815,26 @@ def monte_carlo_preflight(
         episodes,
         feasible,
         faults.summary(),
-        {"rate_hz": rate_hz, "duration_s": problem.t_final if duration is None else duration},
+        {
+            "rate_hz": rate_hz,
+            "duration_s": problem.t_final if duration is None else duration,
+            **({} if filt is None else {"safety_filter": _mc_filter_summary(filt, episodes)}),
+        },
     )
+
+
+def _mc_filter_summary(filt: SafetyFilter, ep: dict) -> dict:
+    """The filter's settings (fault-widened) and its counts over the episodes."""
+    if "filter_ticks" not in ep:  # infeasible start: nothing ran
+        return filt.summary()
+    return {
+        **filt.summary(),
+        "episodes_with_intervention": int((ep["filter_ticks"] > 0).sum()),
+        "ticks_with_intervention": int(ep["filter_ticks"].sum()),
+        "infeasible_ticks": int(ep["filter_infeasible_ticks"].sum()),
+        "longest_infeasible_run": int(ep["filter_infeasible_run"].max(initial=0)),
+        "fallback_ticks": int(ep["filter_fallback_ticks"].sum()),
+    }
 
 
 def format_monte_carlo(problem: Problem, rep: MonteCarloReport) -> str:
@@ -821,6 +848,19 @@ def format_monte_carlo(problem: Problem, rep: MonteCarloReport) -> str:
         + ", ".join(f"{k} = {v:g}" for k, v in f.items() if k != "name" and v),
         rep.feasible.line(),
     ]
+    sf = rep.summary.get("safety_filter")
+    if sf is not None:
+        lines.append(
+            f"safety filter (floors widened by the faults: body {sf['min_body_clearance_m']:.4g}"
+            f" m, separation {sf['min_separation_m']:.4g} m, latency {sf['latency_s']:.4g} s): "
+            + (
+                f"intervened in {sf['episodes_with_intervention']} of {rep.trials} episodes, "
+                f"{sf['ticks_with_intervention']} ticks, {sf['infeasible_ticks']} infeasible "
+                f"(longest run {sf['longest_infeasible_run']}), {sf['fallback_ticks']} stops"
+                if "ticks_with_intervention" in sf
+                else "not run"
+            )
+        )
     for it in rep.items:
         tag = "PASS" if it["ok"] else "FAIL"
         first = (
