@@ -101,7 +101,7 @@ def test_small_search_consistent(tmp_path):
         assert np.all(np.diff(P["min_body_clearance_m"]) > 0)
     # the winner, re-run through the real pre-flight on each start set
     o = res.best_eval["per_start"]
-    x, y, th = ss.poses(res.best)
+    x, y, th = res.starts.poses(res.best)  # drawn apart by the separation
     from mobius_formation.model.problem import InitialState
 
     g, geom = res.best.gains, res.best.geometry
@@ -444,3 +444,47 @@ def test_splay_keeps_its_harmonics_through_the_physical_box():
     back = physical_from_gains(q)
     for name, value in phys.items():
         assert back[name] == pytest.approx(value, rel=1e-9), name
+
+
+def test_tuner_runs_its_trials_through_the_safety_filter():
+    """``tune(safety_filter=...)``: the winner's check on every start set is the pre-flight's
+    filtered loop (``preflight(..., safety_filter=...)`` on that start set gives the same
+    closest pair and intervention count), and the filter's pair floor holds there (the
+    random start sets are drawn apart by the separation)."""
+    from mobius_formation.sim.safety_filter import SafetyFilter
+
+    data = {**_SMALL, "control": {**_SMALL["control"], "spacing": "even"}}
+    from mobius_formation.config.scenario import scenario_from_dict, to_problem
+
+    p = to_problem(scenario_from_dict(data), source=data)
+    ss = StartSets.parse("random:2", p.n, 4)
+    f = SafetyFilter()
+    res = tune(p, KHEPERA4, ss, margin=0.0, rate_hz=20.0, horizon=40.0, trials=2,
+               search_starts=2, safety_filter=f)  # fmt: skip
+    assert res.safety_filter is f and res.info["safety_filter"] == f.summary()
+    assert res.trials["filter_ticks"].notna().all()
+    if res.best is None:
+        pytest.skip(f"no gains in 2 trials: {res.reason}")
+    o = res.best_eval["per_start"]
+    x, y, th = res.starts.poses(res.best)  # drawn apart by the separation
+    from mobius_formation.model.problem import InitialState
+
+    for b in range(ss.count):
+        g, geo = res.best.gains, res.best.geometry
+        v = g.s_d * geo.orbit_radius / np.abs(geo.f_prime(geo.to_normalised(x[b] + 1j * y[b])))
+        pb = res.best.replace(initial=InitialState(x[b], y[b], v, th[b]))
+        ref = preflight(pb, KHEPERA4, 20.0, 40.0, safety_filter=f).summary
+        assert o.min_pair_distance_m[b] == pytest.approx(ref["min_pair_distance_m"], rel=1e-7)
+        assert o.filter_ticks[b] == ref["safety_filter"]["ticks_with_intervention"]
+        assert o.min_pair_distance_m[b] >= f.separation(KHEPERA4) - 1e-4
+
+
+def test_tuner_with_faults_refuses_a_latency():
+    from mobius_formation.config.faults import KHEPERA_MOCAP_LAB
+
+    p = _small()
+    ss = StartSets.parse("random:1", p.n, 0)
+    with pytest.raises(TuneError, match="must be 0 with faults") as ei:
+        tune(p, KHEPERA4, ss, margin=0.0, separation=0.0, latency_s=0.02,
+             faults=KHEPERA_MOCAP_LAB)  # fmt: skip
+    assert ei.value.field == "--latency"

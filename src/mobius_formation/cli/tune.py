@@ -62,6 +62,20 @@ def cli_tune(
     storage: Annotated[
         Path | None, _opt("Optuna journal file; running again with it resumes the study.")
     ] = None,
+    safety_filter: Annotated[
+        bool,
+        _opt(
+            "Tune for the loop with the QP safety filter (robots --safety-filter): every trial's "
+            "start sets run through it."
+        ),
+    ] = False,
+    faults: Annotated[
+        str | None,
+        _opt(
+            "Tune under a lab's faults: 'khepera-mocap-lab' or a .toml (the pre-flight's fault "
+            "model; start set b draws seed + b). --latency must then be 0."
+        ),
+    ] = None,
 ) -> None:
     """Tune gains for a body margin in the sampled loop; write tuned.toml, trials.csv,
     pareto.csv, pareto.png, preflight.txt (and arena.png) to --out."""
@@ -87,6 +101,18 @@ def cli_tune(
                 connect_dask(dask).close()
         ss = StartSets.parse(starts, problem.n, seed)
         arena = arena_of(problem)
+        filt = fm = None
+        if safety_filter:
+            from mobius_formation.sim.safety_filter import SafetyFilter
+
+            filt = SafetyFilter(latency_s=latency)
+        if faults is not None:
+            from mobius_formation.config.faults import FaultError, get_faults
+
+            try:
+                fm = get_faults(faults)
+            except (FaultError, ValueError, OSError) as exc:
+                raise TuneError(str(exc), "--faults") from None
         res = tune(
             problem,
             profile,
@@ -107,6 +133,8 @@ def cli_tune(
             dask=dask,
             storage=storage,
             log=lambda r: typer.echo(_trial_line(r), err=True),
+            safety_filter=filt,
+            faults=fm,
         )
     except (ScenarioError, ProfileError, TuneError, ArenaError) as exc:
         typer.echo(f"error: {exc}", err=True)
@@ -246,15 +274,31 @@ def preflight_verdicts(res: TuneResult, profile: RobotProfile, k: int, arena=Non
                 picks.append(b)
         if len(picks) >= k:
             break
+    from mobius_formation.robot.fleet import FleetOptions
+
     x, y, th = starts.poses(best)
     g = best.gains
     pf_profile = dataclasses.replace(profile, radius_m=0.0) if arena is not None else profile
+    filt = res.safety_filter  # the loop the trials ran (widened for faults by preflight)
+    if filt is not None:
+        filt = dataclasses.replace(filt, latency_s=max(filt.latency_s, info["latency_s"]))
+        if arena is not None:
+            filt = dataclasses.replace(filt, min_separation_m=filt.separation(profile))
     out = []
     for b in picks:
         r = best.geometry.to_normalised(x[b] + 1j * y[b])
         v = g.s_d * best.geometry.orbit_radius / np.abs(best.geometry.f_prime(r))
         pb = best.replace(initial=InitialState(x[b], y[b], v, th[b]), name=f"start set {b}")
-        rep = preflight(pb, pf_profile, info["rate_hz"], info["horizon"])
+        opts = None
+        if res.faults is not None:  # start set b's faults, as the trials drew them
+            seed = int(info.get("fault_seed", 0)) + b
+            opts = FleetOptions(faults=res.faults, seed=seed, cmd_timeout_s=1e9)
+        elif info["latency_s"]:
+            opts = FleetOptions(cmd_latency_s=info["latency_s"], cmd_timeout_s=1e9)
+        rep = preflight(
+            pb, pf_profile, info["rate_hz"], info["horizon"], safety_filter=filt,
+            fleet_options=opts,
+        )  # fmt: skip
         d = float(rep.summary.get("min_pair_distance_m", math.inf))
         no_contact = profile.radius_m <= 0 or d >= 2 * profile.radius_m
         out.append(

@@ -472,8 +472,18 @@ def evaluate(
     substeps: int = 4,
     arena=None,
     abort_below: float | None = None,
+    safety_filter=None,
+    faults=None,
+    fault_seed: int = 0,
 ) -> dict:
     """Worst case over the start sets of the sampled loop with ``problem``'s gains.
+
+    With ``safety_filter`` (a :class:`~mobius_formation.sim.safety_filter.SafetyFilter`)
+    every start set runs through the QP filter; with ``faults`` (a
+    :class:`~mobius_formation.config.faults.FaultModel`) start set ``b`` draws its faults
+    from seed ``fault_seed + b`` (``latency_s`` must then be 0: the faults have their own).
+    On an arena the filter's clearance rows act on the robot *centres* (``C'`` already keeps
+    the body inside the polygon), its separation floor stays the robot's.
 
     Returns
     -------
@@ -488,18 +498,25 @@ def evaluate(
     from mobius_formation.sim.sampled import sampled_batch
 
     x, y, th = starts.poses(problem)
+    run_profile = profile
+    if safety_filter is not None and arena is not None:
+        safety_filter = replace(safety_filter, min_separation_m=safety_filter.separation(profile))
+        run_profile = replace(profile, radius_m=0.0)
     o = sampled_batch(
         problem,
         x,
         y,
         th,
-        profile,
+        run_profile,
         rate_hz,
         horizon,
         latency_s=latency_s,
         substeps=substeps,
         arena=arena,
         abort_below=abort_below,
+        faults=faults,
+        seeds=None if faults is None else fault_seed + np.arange(x.shape[0]),
+        safety_filter=safety_filter,
     )
     ttc = o.time_to_converge
     conv = np.isfinite(ttc)
@@ -527,6 +544,10 @@ def evaluate(
         "max_wheel": float(o.max_wheel.max()),
         "not_converged": 0 if o.aborted_at is not None else int((~conv).sum()),
         "aborted_at": o.aborted_at,
+        "filter_ticks": None if o.filter_ticks is None else int(o.filter_ticks.sum()),
+        "filter_infeasible_ticks": (
+            None if o.filter_ticks is None else int(o.filter_infeasible_ticks.sum())
+        ),
         "worst_start": worst,
         "per_start": o,
     }
@@ -593,6 +614,9 @@ def _trial_row(
         substeps=settings["substeps"],
         arena=settings.get("arena"),
         abort_below=settings["margin"] if settings["abort_early"] else None,
+        safety_filter=settings.get("safety_filter"),
+        faults=settings.get("faults"),
+        fault_seed=settings.get("fault_seed", 0),
     )
     cons = _violations(ev, profile, settings["margin"], settings["separation"])
     for k, v in ev.items():
@@ -628,6 +652,10 @@ class TuneResult:
         Per constraint: ``{"trials": count, "start": label of the worst start set}``.
     starts : StartSets or None
         The start sets used (with the separation they were drawn for).
+    safety_filter : SafetyFilter or None
+        The filter the trials ran with, as given (before any fault widening).
+    faults : FaultModel or None
+        The faults the trials ran under.
     """
 
     best: Problem | None
@@ -639,6 +667,8 @@ class TuneResult:
     info: dict = field(default_factory=dict)
     failures: dict = field(default_factory=dict)
     starts: StartSets | None = None
+    safety_filter: object = None
+    faults: object = None
 
 
 def precheck(
@@ -790,6 +820,7 @@ def _settings_key(problem, profile, sub: StartSets, settings: dict) -> dict:
     else:
         starts = [float(np.round(np.sum(a), 9)) for a in (sub.x, sub.y, sub.theta)]
     keep = ("margin", "rate_hz", "horizon", "latency_s", "substeps", "separation", "tune_orbit")
+    filt, fm = settings.get("safety_filter"), settings.get("faults")
     return {
         "scenario": problem.name,
         "n": problem.n,
@@ -797,6 +828,8 @@ def _settings_key(problem, profile, sub: StartSets, settings: dict) -> dict:
         "starts": starts,
         "error_fraction": sub.error_fraction,
         **{k: settings[k] for k in keep},
+        "safety_filter": None if filt is None else filt.summary(),
+        "faults": None if fm is None else fm.summary(),
     }
 
 
@@ -893,6 +926,8 @@ def tune(
     dask: str | None = None,
     storage: str | Path | None = None,
     confirm_substeps: int = 10,
+    safety_filter=None,
+    faults=None,
 ) -> TuneResult:
     """Search gains in physical terms (and optionally the orbit radius); see the module
     docstring.
@@ -944,6 +979,16 @@ def tune(
     storage : path or None
         Optuna journal file: the study is stored there and a second call with the same
         settings resumes it.
+    confirm_substeps : int
+        Substeps of the winner's check on every start set.
+    safety_filter : SafetyFilter or None
+        Tune for the loop with the QP safety filter (the loop ``robots --safety-filter``
+        runs): every trial's start sets run through it (its latency is ``latency_s`` unless
+        it has a larger one; with ``faults``, its floors are widened by their bounds,
+        :func:`~mobius_formation.robot.preflight.fault_tightened_filter`).
+    faults : FaultModel or None
+        Tune under a lab's faults: start set ``b`` draws its faults from seed ``seed + b``
+        (``latency_s`` must be 0; the faults carry the command latency).
 
     Returns
     -------
@@ -975,6 +1020,20 @@ def tune(
         parse_dask(dask)
     sep = _default_separation(profile) if separation is None else float(separation)
     precheck(problem, profile, margin, arena, tune_orbit, sep)
+    if faults is not None and latency_s:
+        raise TuneError(
+            f"must be 0 with faults (their cmd_latency_s is the latency), got {latency_s}",
+            "--latency",
+        )
+    if faults is not None:
+        faults.check_rate(rate_hz)
+    filt = safety_filter
+    if filt is not None:
+        from mobius_formation.robot.preflight import fault_tightened_filter
+
+        if latency_s > filt.latency_s:
+            filt = replace(filt, latency_s=latency_s)
+        filt = fault_tightened_filter(filt, faults, profile)
     search_box(problem, profile, rate_hz=rate_hz, horizon=horizon)  # --horizon too short?
     import dataclasses
 
@@ -1002,6 +1061,9 @@ def tune(
         "tune_orbit": tune_orbit,
         "abort_early": abort_early,
         "arena": arena,
+        "safety_filter": filt,
+        "faults": faults,
+        "fault_seed": seed,
     }
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = _open_study(optuna, storage, sampler, seed, trials)
@@ -1080,6 +1142,9 @@ def tune(
         "search_starts": sub.count,
         "starts": starts.count,
         "profile": profile.name,
+        "safety_filter": None if filt is None else filt.summary(),
+        "faults": None if faults is None else faults.summary(),
+        "fault_seed": seed,
         "search_time_s": search_time,
         "first_trials": [{**p, "predicted_time_to_converge": t} for p, t in firsts],
         "first_feasible_trial": (
@@ -1087,7 +1152,10 @@ def tune(
         ),
     }
     if not len(df):
-        return TuneResult(None, None, df, df, "no trial finished", search_time, info, {}, starts)
+        return TuneResult(
+            None, None, df, df, "no trial finished", search_time, info, {}, starts,
+            safety_filter, faults,
+        )  # fmt: skip
     fails = _failures(df, sub)
     # the Pareto front among trials meeting every constraint but the margin
     V = np.array(df["violations"].tolist(), dtype=float)
@@ -1124,6 +1192,9 @@ def tune(
             latency_s=latency_s,
             substeps=confirm_substeps,
             arena=arena,
+            safety_filter=settings["safety_filter"],
+            faults=faults,
+            fault_seed=seed,
         )
         cons = _violations(ev, profile, margin, sep)
         if all(c <= 0 for c in cons):
@@ -1145,8 +1216,9 @@ def tune(
                 f"(--search-starts), or {relax}"
             )
     return TuneResult(
-        best, best_eval, df, pareto, reason, time.perf_counter() - t0, info, fails, starts
-    )
+        best, best_eval, df, pareto, reason, time.perf_counter() - t0, info, fails, starts,
+        safety_filter, faults,
+    )  # fmt: skip
 
 
 def _ask_tell(study, todo, slots, executor, problem, profile, sub, settings, timeout_s, t0, log):
@@ -1209,6 +1281,12 @@ def tuned_scenario(base: dict, best: Problem, starts: StartSets, info: dict) -> 
     data["description"] = (
         f"tuned for {info['profile']} at {info['rate_hz']:g} Hz, body margin "
         f">= {info['margin']:g} m over {info['starts']} start sets"
+        + (
+            " in the loop with the safety filter (run robots/preflight with --safety-filter)"
+            if info.get("safety_filter")
+            else ""
+        )
+        + (f" under faults {info['faults']['name']!r}" if info.get("faults") else "")
     )
     data.setdefault("control", {}).update(
         s_d=g.s_d, delta_S=g.delta_S, kappa1=g.kappa1, kappa2=g.kappa2, K=g.K
