@@ -498,6 +498,14 @@ def closing_speed_jacobian(p_i, p_j, yaw_i, yaw_j, v_i, v_j, dp_i, dp_j, dyaw_i,
 _INF = 1e30  # DAQP's infinite bound
 
 
+def _daqp_full(H, f, A, bupper, blower, sense, rho_soft):
+    """:func:`_daqp` with the full (diagonal) Hessian ``H``."""
+    import daqp
+
+    z, _, flag, _ = daqp.solve(H, f, A, bupper, blower, sense, rho_soft=rho_soft)
+    return np.asarray(z) if flag > 0 else None
+
+
 def _daqp(H_diag, f, A, bupper, blower, sense, rho_soft):
     """``min 0.5 z' diag(H) z + f' z  s.t. blower <= [z; A z] <= bupper`` by DAQP (the first
     ``z.size`` bounds are simple bounds; rows with ``sense`` 8 are soft, penalised by
@@ -656,6 +664,11 @@ class _Tick:
         k = self.filt.pair_speed_gain_s
         psi = C - self.C_floor[i] + sign * k * d_dot
         return psi, sign * (dd[:2] + k * dd_dot[:2])
+
+    def worst_values(self, ev):
+        """Worst ``D / delta_T^2``, body clearance and distance to another robot over the
+        checkpoints, per robot (N,) each."""
+        return ev["D"].min(axis=1), ev["C"].min(axis=1), self.pair_min(ev["p"])
 
     def pair_min(self, p):
         """Worst distance [m] to any other robot over the checkpoints, per robot (N,)."""
@@ -845,6 +858,118 @@ def _stack(rows, ncol):
     return G, h, own
 
 
+_PAR: dict[int, tuple] = {}
+
+
+def _packed(law):
+    """``pack_params(law)`` and the frame constants of the compiled tick, cached per law."""
+    got = _PAR.get(id(law))
+    if got is None or got[0] is not law:
+        from mobius_formation.model.compiled.params import pack_params
+
+        geom = law.geometry
+        sign = -1.0 if geom.permitted_side_physical == "inside" else 1.0
+        consts = (
+            pack_params(law, "original"),
+            complex(np.conj(geom.frame_rotation) / geom.orbit_radius),
+            complex(geom.orbit_center),
+            complex(geom.fence_center),
+            sign,
+            float(geom.fence_radius),
+        )
+        if len(_PAR) > 64:
+            _PAR.clear()
+        got = _PAR[id(law)] = (law, consts)
+    return got[1]
+
+
+class _CompiledTick(_Tick):
+    """The tick of :class:`_Tick` with its hot path compiled (:mod:`._filter_kernels`): the
+    exact prediction, the rows and the QP's matrix built by numba kernels, the bounds and the
+    screening inherited.  Same rows in the same order, same values to rounding."""
+
+    def __init__(self, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, active):
+        x0, y0, yaw0, v_nom, w_nom = (np.ascontiguousarray(a) for a in (x0, y0, yaw0, v_nom,
+                                                                      w_nom))  # fmt: skip
+        super().__init__(filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, active)
+        self.active = np.ascontiguousarray(active, np.bool_)
+        self.par, self.crot, self.oc, self.fcen, self.fsign, self.fR = _packed(ctrl.law)
+        M = self.idx.size
+        wts = np.tile([filt.weight_v, filt.weight_omega], M)
+        znom = np.stack([v_nom[self.idx], np.clip(w_nom[self.idx], self.lb[:, 1],
+                                                  self.ub[:, 1])], 1).reshape(-1)  # fmt: skip
+        self.H = np.diag(2.0 * wts)
+        self.qv = -2.0 * wts * znom
+        self.znom = znom
+        self.bP = np.ascontiguousarray(self.bP.reshape(-1, self.T))
+
+    def evaluate(self, v, w):
+        """Exact prediction under ``v, w`` (N,) (:func:`._filter_kernels.evaluate_tick`)."""
+        from mobius_formation.sim import _filter_kernels as K
+
+        v = np.ascontiguousarray(v, float)
+        w = np.ascontiguousarray(w, float)
+        X, Y, TH, D, C, sD, sC, sP, psi, psiC, worst = K.evaluate_tick(
+            self.x0, self.y0, self.yaw0, v, w, self.t_all, self.T, self.par, self.crot,
+            self.oc, self.fcen, self.fsign, self.fR, float(self.profile.radius_m), self.bD,
+            self.bC, self.pi, self.pj, self.bP, self.si, self.sj, self.s_floor,
+            float(self.filt.pair_speed_gain_s), self.fi, self.C_floor,
+        )  # fmt: skip
+        return {"v": v, "w": w, "X": X, "Y": Y, "th": TH, "D": D, "C": C, "sD": sD, "sC": sC,
+                "sP": sP, "worst": float(worst), "psi": psi, "psiC": psiC}  # fmt: skip
+
+    def worst_values(self, ev):
+        from mobius_formation.sim import _filter_kernels as K
+
+        return K.worst_values(ev["D"], ev["C"], ev["X"], ev["Y"], self.T)
+
+    def rows(self, ev):
+        """The QP's rows at ``ev`` (:func:`._filter_kernels.build_rows`)."""
+        from mobius_formation.sim import _filter_kernels as K
+
+        prof = self.profile
+        return K.build_rows(
+            ev["X"], ev["Y"], ev["th"], ev["D"], ev["C"], ev["psi"], ev["v"], ev["w"],
+            self.yaw0, self.t_all, self.T, self.par, self.crot, self.oc, self.fcen, self.fsign,
+            self.fR, float(prof.radius_m), self.idx, self.colx, self.lb, self.ub, self.lo_all,
+            self.hi_all, self.active, self.bD, self.bC, self.D0, self.C0, self.pi, self.pj,
+            self.bP, self.d0_pairs, self.si, self.sj, float(self.filt.pair_speed_gain_s),
+            self.fi, self.C_floor, 0.5 * float(prof.wheel_base_m), float(prof.wheel_speed_max),
+        )  # fmt: skip
+
+    def build(self, ev):
+        """The rows as :meth:`_Tick.build` returns them (for the tie test)."""
+        A, bu, _, _, owner, R, S = self.rows(ev)
+        M2 = 2 * self.idx.size
+        return (A[:R], bu[M2 : M2 + R], owner), (A[R : R + S], bu[M2 + R : M2 + R + S], None)
+
+    def solve(self, ev):
+        """:meth:`_Tick.solve` on the compiled rows."""
+        from mobius_formation.sim import _filter_kernels as K
+
+        f, prof = self.filt, self.profile
+        A, bu, bl, soft, owner, R, S = self.rows(ev)
+        M2 = 2 * self.idx.size
+        slack = np.zeros(ev["v"].size, bool)
+        sol = _daqp_full(self.H, self.qv, A, bu, bl, soft, 1.0 / f.pair_steer_weight)
+        if sol is None:  # infeasible: the exact rows soft too, penalised by slack_weight
+            soft[M2 : M2 + R] = 8
+            soft[M2 + R : M2 + R + S] = 0
+            bu[M2 + R : M2 + R + S] = _INF
+            sol = _daqp_full(self.H, self.qv, A, bu, bl, soft, 1.0 / f.slack_weight)
+            if sol is None:  # pragma: no cover - a box-feasible soft QP always has a solution
+                sol = np.clip(self.znom, bl[:M2], bu[:M2])
+            viol = (A[:R] @ sol[:M2] - bu[M2 : M2 + R]) > _TIGHTEN
+            used = owner[viol].ravel()
+            slack[used[used >= 0]] = True
+        vn, wn = K.finish_solution(
+            np.ascontiguousarray(sol[:M2]), ev["v"], ev["w"], self.v_nom, self.w_nom,
+            self.idx, self.lb, self.ub, float(prof.omega_max), float(prof.wheel_speed_max),
+            0.5 * float(prof.wheel_base_m),
+        )  # fmt: skip
+        return vn, wn, slack
+
+
 def filter_commands(
     filt: SafetyFilter,
     ctrl: Controller,
@@ -880,14 +1005,26 @@ def filter_commands(
     -------
     FilterResult
     """
+    return _filter(_CompiledTick if COMPILED else _Tick, filt, ctrl, profile, x0, y0, yaw0,
+                   v_nom, w_nom, dt, active)  # fmt: skip
+
+
+#: :func:`filter_commands` runs the compiled tick (:mod:`._filter_kernels`); ``False``: the
+#: readable numpy reference ``_Tick`` (same rows, same commands to rounding)
+COMPILED = True
+
+
+def _filter(tick_cls, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, active=None):
+    """:func:`filter_commands` with the tick class ``tick_cls`` (``_Tick``, the numpy
+    reference, or ``_CompiledTick``)."""
     x0, y0, yaw0, v_nom, w_nom = (
         np.atleast_1d(np.asarray(a, float)) for a in (x0, y0, yaw0, v_nom, w_nom)
     )
     n = x0.size
     active = np.ones(n, bool) if active is None else np.asarray(active, bool)
-    tk = _Tick(filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, active)
+    tk = tick_cls(filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, active)
     ev = tk.evaluate(v_nom, w_nom)
-    Dn_min, Cn_min, Pn = ev["D"].min(axis=1), ev["C"].min(axis=1), tk.pair_min(ev["p"])
+    Dn_min, Cn_min, Pn = tk.worst_values(ev)
     false = np.zeros(n, bool)
     steer_ok = min(ev["psi"].min(initial=np.inf), ev["psiC"].min(initial=np.inf)) >= 0
     if (ev["worst"] >= 0 and steer_ok) or not active.any():
@@ -929,8 +1066,8 @@ def filter_commands(
         ev = cur
     v, w = ev["v"], ev["w"]
     changed = (v != v_nom) | (w != w_nom)
+    Df, Cf, Pf = tk.worst_values(ev)
     return FilterResult(
-        v, w, changed, infeasible & active, Dn_min, ev["D"].min(axis=1), Cn_min,
-        ev["C"].min(axis=1), tk.D_floor, tk.C_floor, Pn, tk.pair_min(ev["p"]), tk.P_floor,
-        fallback, it,
+        v, w, changed, infeasible & active, Dn_min, Df, Cn_min, Cf, tk.D_floor, tk.C_floor, Pn,
+        Pf, tk.P_floor, fallback, it,
     )  # fmt: skip
