@@ -61,8 +61,10 @@ fence instead.  If the QP is infeasible, it is solved again with every exact row
 (DAQP soft constraints, penalty ``slack_weight``; the steering rows dropped) and the robots
 whose rows needed a slack are flagged ``infeasible`` (event ``safety_filter_infeasible``); the
 nominal command is never sent then.  If the last solution still violates an exact row, the
-robots of the violated rows are stopped (``v = omega = 0``, flag ``fallback``), robots sharing
-a violated pair row with a stopped robot too, as long as this lowers the worst exact violation.
+robots of the violated rows are stopped (``v = omega = 0``, flag ``fallback``), both robots of a
+violated pair row, then the robots whose rows these stops violate in turn, and so on; the best
+of these states is sent if it lowers the worst exact violation (a stop of every robot involved
+keeps every row: the margins and the distances of stopped pairs stay where they are).
 Robots that are not ``active`` (stopped, frozen) keep their command; they are obstacles for the
 pair rows on the arcs of that command (static if it is zero).
 
@@ -1042,10 +1044,15 @@ def _filter(tick_cls, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, activ
         ev = tk.evaluate(v, w)
         if ev["worst"] >= -_TOL:
             break
-    # fallback: stop the robots of violated rows (and their violated partners) while it helps
+    # fallback: stop the robots of violated rows (and both robots of a violated pair row), then
+    # those whose rows the stops violate in turn (partners that had planned around a stopped
+    # robot's arc), and so on; keep the best of these states if it beats the QP's solution.
+    # (Judging each step alone kept the violating QP solution, unflagged, whenever the first
+    # stops made a neighbour's pair row worse: seen at N = 50.)
     fallback = np.zeros(n, bool)
     if ev["worst"] < -_TOL:
-        cur = ev
+        cur = best = ev
+        stopped = np.zeros(n, bool)
         for _ in range(n):
             bad = (cur["sD"] < -_TOL).any(axis=1) | (cur["sC"] < -_TOL).any(axis=1)
             bp = (cur["sP"] < -_TOL).any(axis=1)
@@ -1056,14 +1063,14 @@ def _filter(tick_cls, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, activ
             if not bad.any():
                 break
             vf[bad], wf[bad] = 0.0, 0.0
-            ev2 = tk.evaluate(vf, wf)
-            if ev2["worst"] <= cur["worst"]:
-                break
-            fallback |= bad
-            cur = ev2
+            stopped |= bad
+            cur = tk.evaluate(vf, wf)
+            if cur["worst"] > best["worst"]:
+                best = cur
+                fallback = stopped.copy()
             if cur["worst"] >= -_TOL:
                 break
-        ev = cur
+        ev = best
     v, w = ev["v"], ev["w"]
     changed = (v != v_nom) | (w != w_nom)
     Df, Cf, Pf = tk.worst_values(ev)
