@@ -76,7 +76,8 @@ def timing(sizes, ticks: int, out, starts=("spaced", "crowded")) -> None:
 
     base = load_scenario("paper-experiment")
     grid = GridSafetyFilter()
-    # warm-up outside timing: the first QP imports daqp
+    # warm-up outside timing: the first QP imports daqp, the first call of the compiled tick
+    # loads (or compiles) its numba kernels
     from mobius_formation.model.control import Controller
 
     ctrl0 = Controller(base.geometry, base.gains, base.graph)
@@ -90,13 +91,14 @@ def timing(sizes, ticks: int, out, starts=("spaced", "crowded")) -> None:
         "(ring, paper-experiment gains, seed = N; 'spaced': robots >= 2 radius + 0.03 m apart "
         "and inside the fence (bench.filter.spaced_start), 'crowded': as drawn, robots may "
         "overlap), QP = DAQP; wall (perf_counter) and this thread's CPU time (thread_time, "
-        "less sensitive to the other jobs on the machine):"
+        "less sensitive to the other jobs on the machine); the QP filter is the compiled tick "
+        "(safety_filter.COMPILED), the grid is timed on the same inputs right after it:"
     )
     out(
         f"{'start':>8} {'N':>3} {'QP med':>8} {'QP p99':>8} {'cpu med':>8} {'cpu p99':>8} "
         f"{'QP-tick med':>11} {'QP-tick p99':>11} "
         f"{'QP ticks':>8} {'solves/QP-tick':>14} {'grid med':>9} {'grid p99':>9} "
-        f"{'min pair m':>10} {'infeasible':>10}"
+        f"{'grid cpu med':>12} {'grid cpu p99':>12} {'min pair m':>10} {'infeasible':>10}"
     )
     for n, start in [(n, st) for st in starts for n in sizes]:
         if start == "spaced":
@@ -105,7 +107,7 @@ def timing(sizes, ticks: int, out, starts=("spaced", "crowded")) -> None:
         else:
             init = random_feasible_state(base.geometry, base.gains, n, seed=n)
         prob = base.replace(graph=ring(n), initial=init, name=f"ring-{n}")
-        rec = {"qp": [], "it": [], "grid": [], "inf": 0, "cpu": []}
+        rec = {"qp": [], "it": [], "grid": [], "inf": 0, "cpu": [], "gcpu": []}
 
         def timed(filt, ctrl, profile, *args, rec=rec):
             c0 = time.thread_time()
@@ -113,11 +115,15 @@ def timing(sizes, ticks: int, out, starts=("spaced", "crowded")) -> None:
             r = filter_commands(filt, ctrl, profile, *args)
             t1 = time.perf_counter()
             c1 = time.thread_time()
+            c1b = time.thread_time()
+            t1b = time.perf_counter()
             grid_filter_commands(grid, ctrl, profile, *args)
             t2 = time.perf_counter()
+            c2 = time.thread_time()
+            rec["gcpu"].append(c2 - c1b)
             rec["qp"].append(t1 - t0)
             rec["cpu"].append(c1 - c0)
-            rec["grid"].append(t2 - t1)
+            rec["grid"].append(t2 - t1b)
             rec["it"].append(r.iterations)
             rec["inf"] += int(r.infeasible.any())
             return r
@@ -133,15 +139,24 @@ def timing(sizes, ticks: int, out, starts=("spaced", "crowded")) -> None:
         d = np.abs(z[:, :, None] - z[:, None, :])
         d[:, np.arange(n), np.arange(n)] = np.inf
         qp, it, gr = np.array(rec["qp"]), np.array(rec["it"]), np.array(rec["grid"])
-        cpu = np.array(rec["cpu"])
+        cpu, gcpu = np.array(rec["cpu"]), np.array(rec["gcpu"])
         act = it > 0
         out(
             f"{start:>8} {n:>3} {_q(qp, 50):>8.3f} {_q(qp, 99):>8.3f} {_q(cpu, 50):>8.3f} "
             f"{_q(cpu, 99):>8.3f} {_q(qp[act], 50):>11.3f} "
             f"{_q(qp[act], 99):>11.3f} {act.mean():>8.0%} "
             f"{(it[act].mean() if act.any() else 0):>14.2f} {_q(gr, 50):>9.3f} "
-            f"{_q(gr, 99):>9.3f} {d.min():>10.4f} {rec['inf']:>10}"
+            f"{_q(gr, 99):>9.3f} {_q(gcpu, 50):>12.3f} {_q(gcpu, 99):>12.3f} "
+            f"{d.min():>10.4f} {rec['inf']:>10}"
         )
+        if n in (10, 50):
+            lim = 1.0 if n == 10 else 5.0
+            out(
+                f"  target N = {n}: p99 <= {lim:g} ms: wall {_q(qp, 99):.3f} ms "
+                f"({'met' if _q(qp, 99) <= lim else 'NOT met'}), thread CPU {_q(cpu, 99):.3f} ms "
+                f"({'met' if _q(cpu, 99) <= lim else 'NOT met'}); p99 ratio to the grid "
+                f"baseline (CPU) {_q(cpu, 99) / _q(gcpu, 99):.2f}"
+            )
 
 
 def convergence(cases, out) -> None:
