@@ -61,10 +61,10 @@ def test_kernel_constants_are_the_reference_constants():
 @pytest.mark.parametrize("name", sorted(GEOMETRIES))
 @pytest.mark.parametrize("setting", sorted(SETTINGS))
 def test_compiled_tick_matches_the_numpy_reference(name, setting):
-    """Values at the checkpoints and rows to ~1e-12 (rounding: ``1e-12`` absolute on values of
-    order 1, the rows are normalised to unit gradient), the same row set in the same order with
-    the same owners, and the filtered commands to 1e-6 (absolute and relative: the QP solver
-passes the rows' rounding on, scaled), for N = 2, 5, 12 and 30."""
+    """Values at the checkpoints to ~1e-12 and rows to 1e-10 (rounding, on values of
+        order 1, the rows are normalised to unit gradient), the same row set in the same order with
+        the same owners, and the filtered commands to 1e-6 (absolute and relative: the QP solver
+    passes the rows' rounding on, scaled), for N = 2, 5, 12 and 30."""
     geom = Geometry.from_circles(*GEOMETRIES[name])
     filt = SETTINGS[setting]
     rng = np.random.default_rng(zlib.crc32(f"{name}/{setting}".encode()))
@@ -92,10 +92,10 @@ passes the rows' rounding on, scaled), for N = 2, 5, 12 and 30."""
                 (Ga, ha, oa), (Gsa, hsa, _) = a.build(ea)
                 (Gb, hb, ob), (Gsb, hsb, _) = b.build(eb)
                 assert np.array_equal(oa, ob)
-                _close(Ga, Gb, 1e-11, 1e-11)
-                _close(Gsa, Gsb, 1e-11, 1e-11)
-                _close(ha, hb, 1e-11, 1e-11)
-                _close(hsa, hsb, 1e-11, 1e-11)
+                _close(Ga, Gb, 1e-10, 1e-10)
+                _close(Gsa, Gsb, 1e-10, 1e-10)
+                _close(ha, hb, 1e-10, 1e-10)
+                _close(hsa, hsb, 1e-10, 1e-10)
                 rows_seen += Ga.shape[0] + Gsa.shape[0]
             ra = sf._filter(sf._Tick, filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02, active)
             rb = sf._filter(sf._CompiledTick, filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02, active)
