@@ -8,6 +8,10 @@ Parts (each writes its own section of bench/RESULTS.md; numbers live there only)
   one at a time through the scalar :func:`~mobius_formation.robot.preflight.preflight`
   (``ControlLoop`` + ``FleetModel``), every item's verdict and the margins compared; the time
   per episode of both (ratio measured in the same run).
+* ``filter-mc SCENARIO`` -- what the safety filter costs in convergence under the faults:
+  ``--trials`` episodes (the same fault seeds) through the vectorised loop without and with
+  the filter (floors widened by the fault bounds, as ``preflight --trials --safety-filter``):
+  converged share, median and worst time to converge, contacts, crossings, interventions.
 * ``sweep SCENARIO --vary noise|slip`` -- the same at noise levels ``sigma`` (position, with
   the yaw noise scaled as in the lab profile: 0.5 deg per mm; the slip set by ``--slip``) or at
   slip levels, ``--sweep-trials`` episodes (default 300, the fewest for which no failure
@@ -327,9 +331,64 @@ def filter_cost(scenario: str, seed: int, duration: float, lines) -> None:
         )
 
 
+def filter_mc(scenario: str, trials: int, seed: int, duration, lines) -> None:
+    """``trials`` faulted episodes without and with the filter, side by side."""
+    from mobius_formation.analysis.separation import contact_distance
+    from mobius_formation.config.faults import KHEPERA_MOCAP_LAB
+    from mobius_formation.config.robots import KHEPERA4
+    from mobius_formation.config.scenario import load_scenario
+    from mobius_formation.robot.preflight import fault_tightened_filter
+    from mobius_formation.sim.safety_filter import SafetyFilter
+    from mobius_formation.sim.sampled import sampled_batch
+
+    def out(s: str) -> None:
+        print(s, flush=True)
+        lines.append(s)
+
+    p = load_scenario(scenario)
+    T = p.t_final if duration is None else duration
+    _head(out, f"command: python -m bench faults filter-mc {scenario} --trials {trials} "
+               f"--seed {seed} --horizon {T:g}")  # fmt: skip
+    fm = KHEPERA_MOCAP_LAB
+    filt = fault_tightened_filter(SafetyFilter(), fm, KHEPERA4)
+    out(f"faults {fm.name!r}, 50 Hz, Khepera IV, 10 substeps, horizon {T:g} s, seeds "
+        f"{seed}..{seed + trials - 1}; filter floors body {filt.min_body_clearance_m:.4g} m, "
+        f"separation {filt.min_separation_m:.4g} m, latency {filt.latency_s:.3g} s")  # fmt: skip
+    i = p.initial
+    B = trials
+    seeds = seed + np.arange(B)
+    tile = lambda a: np.tile(a, (B, 1))  # noqa: E731
+    contact = contact_distance(KHEPERA4.radius_m)
+    for label, f in (("no filter", None), ("safety filter", filt)):
+        t0, c0 = time.perf_counter(), time.process_time()
+        o = sampled_batch(
+            p, tile(i.x), tile(i.y), tile(i.theta), KHEPERA4, 50.0, T, v0=tile(i.v),
+            substeps=10, faults=fm, seeds=seeds, safety_filter=f,
+        )  # fmt: skip
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        ttc = o.time_to_converge
+        conv = np.isfinite(ttc)
+        inter = "" if f is None else (
+            f"; interventions in {int((o.filter_ticks > 0).sum())} episodes "
+            f"({int(o.filter_ticks.sum())} ticks), infeasible ticks "
+            f"{int(o.filter_infeasible_ticks.sum())} (longest run "
+            f"{int(o.filter_infeasible_run.max())})"
+        )  # fmt: skip
+        out(
+            f"{label:<14}: converged {int(conv.sum())}/{B}, time to converge median "
+            f"{np.median(ttc[conv]) if conv.any() else np.nan:.1f} s, worst "
+            f"{ttc[conv].max() if conv.any() else np.nan:.1f} s; contact (< {contact:.2f} m) in "
+            f"{int((o.min_pair_distance_m < contact).sum())}, closest centres "
+            f"{o.min_pair_distance_m.min():.4f} m; crossed/stopped "
+            f"{int(np.isfinite(o.crossed_at).sum())}; min body clearance "
+            f"{(o.min_fence_clearance_m - KHEPERA4.radius_m).min():.4f} m{inter} "
+            f"(wall {wall:.0f} s, cpu {cpu:.0f} s)"
+        )
+
+
 def main(argv: list[str]) -> None:
     ap = argparse.ArgumentParser(prog="python -m bench faults")
-    ap.add_argument("part", choices=["mc", "sweep", "dds", "filter"])
+    ap.add_argument("part", choices=["mc", "sweep", "dds", "filter", "filter-mc"])
     ap.add_argument("scenario")
     ap.add_argument("--trials", type=int, default=500)
     ap.add_argument("--sweep-trials", type=int, default=300)
@@ -348,12 +407,14 @@ def main(argv: list[str]) -> None:
         dds(a.scenario, a.seed, a.horizon or 30.0, lines)
     elif a.part == "filter":
         filter_cost(a.scenario, a.seed, a.horizon or 120.0, lines)
+    elif a.part == "filter-mc":
+        filter_mc(a.scenario, a.trials, a.seed, a.horizon, lines)
     else:
         vals = [float(s) for s in a.values.split(",")]
         sweep(a.scenario, a.sweep_trials, a.seed, a.horizon or 30.0, a.vary, vals, a.slip, lines)
     if not a.no_write:
         from bench.panel import _write_section
 
-        what = a.part if a.part == "mc" else f"sweep {a.vary}"
+        what = f"sweep {a.vary}" if a.part == "sweep" else a.part
         title = f"## Fault-model pre-flight: {what} {os.path.basename(a.scenario)}"
         _write_section(title + "\n\n```\n" + "\n".join(lines) + "\n```\n", title)

@@ -1,38 +1,44 @@
 """``python -m bench filter-campaign``: the safety filter's "done when" measurement (issue 23).
 
-For every spaced target (a scenario name: its geometry, gains and pattern; offset
-synchronization gets even offsets ``2 pi k / N``), every ``N`` and every command latency, from
-``--starts`` random feasible starts with the robots apart (:func:`bench.filter.spaced_start`),
-the sampled loop (:func:`~mobius_formation.robot.preflight.preflight`: ``ControlLoop`` + the
-simulated plant, 10 substeps per tick, the plant's command latency = the filter's
-``latency_s``) runs at 50 Hz with Khepera IV limits and the QP filter
-(:func:`~mobius_formation.sim.safety_filter.filter_commands`, the shipped function, called by
-the loop), and the unfiltered continuous-time ``simulate`` runs on the same start.  Per run:
+For every spaced target (a built-in scenario: its geometry, gains and pattern --
+``offset-sync`` on a ring of ``N``, ``splay-balancing`` on the complete graph of ``N``, the
+graph its analysis needs), every ``N`` and every command latency, from ``--starts`` random
+feasible starts with the robots apart (:func:`bench.filter.spaced_start`, seeds ``0 ..
+K - 1``):
 
-* the smallest pair distance and body-to-fence clearance over all ticks and substeps the
-  pre-flight records, the smallest ``D / delta_T^2`` and the largest ``|s~| / delta_S``;
-* ticks where the QP needed a slack (infeasible), and the longest run of consecutive ones;
-* the sampled convergence time (orbit error <= 5 % ``r_d``, ``||q| - target| <= 0.01`` from
-  then on, :func:`~mobius_formation.sim.sampled.convergence_time`) against the continuous-time
-  unfiltered one (``simulate``'s ``time_to_converge``): converged within 1.25x?
-* whether the filter intervened during the last orbit period of the run.
+1. the unfiltered continuous-time closed loop of each start
+   (:func:`~mobius_formation.sim.batch.simulate_batch`, ``simulate``'s engines) gives its
+   time to converge ``ttc_c``;
+2. the filtered sampled loop of all starts at once
+   (:func:`~mobius_formation.sim.sampled.sampled_batch` with ``safety_filter``, tied to the
+   pre-flight's ``ControlLoop`` by ``tests/test_sampled.py``) runs at 50 Hz with Khepera IV
+   limits, the plant's command latency equal to the filter's ``latency_s``, margins measured
+   at 20 substeps per tick (1 ms: every filter checkpoint is one of them), for ``T = min(cap,
+   max over the starts of 1.25 ttc_c + 2 orbit periods)``.
 
-Each run lasts ``1.25 x`` the continuous-time convergence time plus two orbit periods (capped by
-``--cap``).  The section is written into bench/RESULTS.md.
+Per cell it reports the smallest pair distance (against ``2 radius + 0.02``) and body-to-fence
+clearance over every measured point, the smallest ``D / delta_T^2`` and largest ``|s~| /
+delta_S``, the fleets stopped (barrier left, speed barrier reached, non-finite control), the
+infeasible ticks (share, longest run), the share of starts converged (sampled rule: orbit
+error <= 5 % ``r_d`` and ``||q| - target| <= 0.01`` from then on) within ``1.25 ttc_c``, the
+median ``ttc / ttc_c``, and how many starts had no filter intervention in the run's last orbit
+period.  Every start that misses a criterion gets a line.  The section is written into
+bench/RESULTS.md.
 
-Usage: ``python -m bench filter-campaign [--starts K] [--n 4,5,8] [--targets offset-sync,
-paper-balancing] [--latency 0,0.02] [--cap SECONDS] [--barrier-floor F]``.
+Usage: ``python -m bench filter-campaign [--starts K] [--n 4,5,8] [--targets
+offset-sync,splay-balancing] [--latency 0,0.02] [--cap SECONDS] [--jobs J]``.
 """
 
 from __future__ import annotations
 
-import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 SECTION = "## Safety filter campaign: issue 23's done-when (`python -m bench filter-campaign`)"
+SUBSTEPS = 20
 
 
 def _arg(argv, name, default):
@@ -41,98 +47,140 @@ def _arg(argv, name, default):
     return default
 
 
-def one_run(base, n: int, seed: int, latency: float, cap: float, **filter_kw) -> dict:
-    """One start: continuous-time unfiltered reference, then the filtered sampled loop
-    (``SafetyFilter(latency_s=latency, **filter_kw)``)."""
-    import mobius_formation.robot.loop as loop_mod
-    from bench.filter import spaced_start
-    from mobius_formation import simulate
-    from mobius_formation.analysis.convergence import orbit_period
-    from mobius_formation.config.robots import KHEPERA4
-    from mobius_formation.model.graphs import ring
-    from mobius_formation.robot.fleet import FleetOptions
-    from mobius_formation.robot.preflight import preflight
-    from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands
-    from mobius_formation.sim.sampled import convergence_criteria, convergence_time
+def _problem(name: str, n: int, initial):
+    from mobius_formation.config.scenario import load_scenario
+    from mobius_formation.model.graphs import complete, ring
 
-    filt = SafetyFilter(latency_s=latency, **filter_kw)
-    init = spaced_start(base.geometry, base.gains, n, seed, filt.separation(KHEPERA4), KHEPERA4)
+    base = load_scenario(name)
     offsets = None
     if base.phase_offsets is not None:
         offsets = 2 * np.pi * np.arange(n) / n
-    prob = base.replace(graph=ring(n), initial=init, phase_offsets=offsets, name=f"{base.name}-{n}")
-    period = orbit_period(prob.geometry.sigma, prob.gains.s_d)
-    cont = simulate(prob.replace(t_final=cap, samples=int(cap) + 1), progress=False)
-    ttc_c = cont.diagnostics.time_to_converge
-    T = cap if ttc_c is None else min(cap, 1.25 * ttc_c + 2 * period)
-    rec = {"inf": [], "chg": []}
+    graph = complete(n) if base.pattern == "splay" else ring(n)
+    from mobius_formation.model.problem import segment_gains
 
-    def wrapped(*args, rec=rec):
-        r = filter_commands(*args)
-        rec["inf"].append(bool(r.infeasible.any()))
-        rec["chg"].append(bool(r.changed.any() or r.infeasible.any()))
-        return r
+    gains = segment_gains(base.gains, base.pattern, n)  # splay: floor(N/2) harmonics
+    return base.replace(
+        graph=graph, phase_offsets=offsets, gains=gains, initial=initial, name=f"{name}-{n}"
+    )
 
-    loop_mod.filter_commands = wrapped
-    try:
-        rep = preflight(
-            prob, KHEPERA4, 50.0, duration=T, safety_filter=filt,
-            fleet_options=FleetOptions(cmd_latency_s=latency),
-        )  # fmt: skip
-    finally:
-        loop_mod.filter_commands = filter_commands
-    a = rep.recorder.tick_arrays()
-    target = 1.0 if prob.gains.K < 0 else 0.0
-    good, q, err = convergence_criteria(
-        prob.geometry, a["x"], a["y"], a["v_state"], a["yaw"], target, 0.05, 0.01,
-        phase_offsets=offsets,
-    )  # fmt: skip
-    ttc = float(convergence_time(a["t"], good[:, None], period)[0])
-    if rep.crossed_at is not None:
-        ttc = float("nan")
-    z = a["x"] + 1j * a["y"]
-    d = np.abs(z[:, :, None] - z[:, None, :])
-    d[:, np.arange(n), np.arange(n)] = np.inf
-    inf = np.array(rec["inf"], bool)
-    chg = np.array(rec["chg"], bool)
-    run = 0
-    longest = 0
-    for b in inf:
-        run = run + 1 if b else 0
-        longest = max(longest, run)
-    last = int(round(period * 50.0))
-    s = rep.summary
-    return {
+
+def cell(name: str, n: int, starts: int, latencies: list[float], cap: float) -> dict:
+    """One (target, N): the continuous references, then the filtered loop per latency."""
+    from bench.filter import spaced_start
+    from mobius_formation.analysis.convergence import orbit_period
+    from mobius_formation.analysis.separation import SEPARATION_MARGIN_M, contact_distance
+    from mobius_formation.config.robots import KHEPERA4
+    from mobius_formation.sim.batch import simulate_batch
+    from mobius_formation.sim.safety_filter import SafetyFilter
+    from mobius_formation.sim.sampled import sampled_batch
+
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    from mobius_formation.config.scenario import load_scenario
+
+    base = load_scenario(name)
+    floor = contact_distance(KHEPERA4.radius_m) + SEPARATION_MARGIN_M
+    inits = [spaced_start(base.geometry, base.gains, n, s, floor, KHEPERA4) for s in range(starts)]
+    prob0 = _problem(name, n, inits[0])
+    period = orbit_period(prob0.geometry.sigma, prob0.gains.s_d)
+    probs = [prob0.replace(initial=i, t_final=cap, samples=int(cap) + 1) for i in inits]
+    ref = simulate_batch(probs)
+    ttc_c = np.array(
+        [
+            np.nan if r.get("time_to_converge") is None else r["time_to_converge"]
+            for r in ref.summaries
+        ],
+        dtype=float,
+    )
+    T = (
+        float(min(cap, np.nanmax(np.append(1.25 * ttc_c + 2 * period, -np.inf))))
+        if np.isfinite(ttc_c).any()
+        else cap
+    )
+    X = np.stack([i.x for i in inits])
+    Y = np.stack([i.y for i in inits])
+    TH = np.stack([i.theta for i in inits])
+    V = np.stack([i.v for i in inits])
+    out = {
+        "name": name,
+        "n": n,
+        "period": period,
         "T": T,
-        "ttc_cont": float("nan") if ttc_c is None else float(ttc_c),
-        "ttc": ttc,
-        "min_pair_tick": float(d.min()),
-        "min_pair": float(s.get("min_pair_distance_m", d.min())),
-        "min_body": float(s["min_fence_clearance_m"] - KHEPERA4.radius_m),
-        "min_D": float(s["min_D_ratio"]),
-        "max_S": float(s["max_speed_error_ratio"]),
-        "ticks": int(inf.size),
-        "inf_ticks": int(inf.sum()),
-        "inf_run": longest,
-        "interv_last_period": int(chg[-last:].sum()) if chg.size else 0,
-        "crossed": rep.crossed_at is not None,
+        "ttc_c": ttc_c,
+        "floor": floor,
+        "lat": {},
     }
+    for lat in latencies:
+        filt = SafetyFilter(latency_s=lat)
+        o = sampled_batch(
+            prob0.replace(t_final=T), X, Y, TH, KHEPERA4, 50.0, T, v0=V, latency_s=lat,
+            substeps=SUBSTEPS, safety_filter=filt,
+        )  # fmt: skip
+        out["lat"][lat] = {
+            k: np.asarray(v) for k, v in o.as_columns().items() if not isinstance(v, float)
+        }
+        out["lat"][lat]["t_end"] = o.t_end
+    out["wall_s"] = time.perf_counter() - t0
+    out["cpu_s"] = time.process_time() - c0
+    return out
+
+
+def _lines(res: dict) -> list[str]:
+    from mobius_formation.config.robots import KHEPERA4
+
+    lines = []
+    ttc_c = res["ttc_c"]
+    for lat, o in res["lat"].items():
+        ticks = int(round(o["t_end"] * 50.0)) + 1
+        stopped = np.isfinite(o["crossed_at"])
+        ratio = o["time_to_converge"] / ttc_c
+        conv = np.nan_to_num(ratio, nan=np.inf) <= 1.25
+        ref_ok = np.isfinite(ttc_c)
+        quiet = ~(o["filter_last_t"] > o["t_end"] - res["period"])
+        inf = o["filter_infeasible_ticks"]
+        body = o["min_fence_clearance_m"] - KHEPERA4.radius_m
+        lines.append(
+            f"{res['name']:<16} {res['n']:>2} {lat:>5.2f} {len(ttc_c):>4} {res['T']:>6.0f} "
+            f"{np.min(o['min_pair_distance_m']):>10.4f} {np.min(body):>10.4f} "
+            f"{np.min(o['min_D_ratio']):>7.4f} {np.max(o['max_speed_error_ratio']):>7.3f} "
+            f"{int(stopped.sum()):>4} {int(inf.sum()):>5} ({inf.sum() / (ticks * len(inf)):.3%}) "
+            f"{int(np.max(o['filter_infeasible_run'])):>3} "
+            f"{int(conv[ref_ok].sum()):>3}/{int(ref_ok.sum()):<3} "
+            f"{np.nanmedian(ratio) if np.isfinite(ratio).any() else np.nan:>6.2f} "
+            f"{int(quiet.sum()):>3}/{len(quiet):<3} {res['wall_s']:>6.0f} {res['cpu_s']:>6.0f}"
+        )
+        for s in range(len(ttc_c)):
+            bad = []
+            if o["min_pair_distance_m"][s] < res["floor"] - 1e-9:
+                bad.append(f"min pair {o['min_pair_distance_m'][s]:.5f} m")
+            if body[s] < 0:
+                bad.append(f"body {body[s]:.4f} m")
+            if stopped[s]:
+                bad.append(f"stopped at {o['crossed_at'][s]:.2f} s (D {o['min_D_ratio'][s]:.3g}, "
+                           f"|s~|/dS {o['max_speed_error_ratio'][s]:.3f})")  # fmt: skip
+            if o["filter_infeasible_run"][s] >= 2:
+                bad.append(f"{o['filter_infeasible_run'][s]} infeasible ticks in a row")
+            if ref_ok[s] and not conv[s]:
+                bad.append(f"ttc {o['time_to_converge'][s]:.1f} s vs 1.25 x {ttc_c[s]:.1f} s")
+            if not ref_ok[s]:
+                bad.append(f"continuous reference did not converge by the cap (sampled ttc "
+                           f"{o['time_to_converge'][s]:.1f} s)")  # fmt: skip
+            if not quiet[s]:
+                bad.append(f"last intervention at {o['filter_last_t'][s]:.1f} s")
+            if bad:
+                lines.append(f"    seed {s}: " + "; ".join(bad))
+    return lines
 
 
 def main(argv: list[str]) -> None:
-    from bench.filter import _commit
-    from mobius_formation.config.robots import KHEPERA4
-    from mobius_formation.config.scenario import load_scenario
+    from bench._common import commit, load_average
 
     starts = int(_arg(argv, "--starts", "100"))
     sizes = [int(x) for x in _arg(argv, "--n", "4,5,8").split(",")]
-    targets = _arg(argv, "--targets", "offset-sync,paper-balancing").split(",")
+    targets = _arg(argv, "--targets", "offset-sync,splay-balancing").split(",")
     lats = [float(x) for x in _arg(argv, "--latency", "0,0.02").split(",")]
     cap = float(_arg(argv, "--cap", "900"))
-    kw = {}
-    if "--barrier-floor" in argv:  # SafetyFilter.min_barrier_margin
-        kw["min_barrier_margin"] = float(_arg(argv, "--barrier-floor", "0.002"))
-    sep = 2 * KHEPERA4.radius_m + 0.02
+    jobs = int(_arg(argv, "--jobs", "1"))
     lines: list[str] = []
 
     def out(s: str) -> None:
@@ -140,51 +188,31 @@ def main(argv: list[str]) -> None:
         lines.append(s)
 
     out(
-        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; commit {_commit()}; "
+        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; commit {commit()}; "
         f"command: python -m bench filter-campaign {' '.join(argv)}; load average at start: "
-        + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+        f"{load_average()}"
     )
     out(
-        f"starts per cell {starts} (seeds 0..{starts - 1}), 50 Hz, Khepera IV, pair floor "
-        f"{sep:.2f} m, run length min(cap {cap:.0f} s, 1.25 x continuous ttc + 2 orbit periods)"
+        f"starts per cell {starts} (seeds 0..{starts - 1}), 50 Hz, Khepera IV, {SUBSTEPS} "
+        f"substeps per tick, run length T = min(cap {cap:.0f} s, max 1.25 x continuous ttc + 2 "
+        "orbit periods); pair floor 2 radius + 0.02 m"
     )
     out(
-        f"{'target':<16} {'N':>2} {'lat s':>5} {'runs':>4} {'min pair m':>10} {'min body m':>10} "
-        f"{'min D':>7} {'max |s~|/dS':>11} {'inf ticks':>9} {'inf max run':>11} "
-        f"{'conv <=1.25x':>12} {'ttc/ttc_c med':>13} {'quiet last T':>12} {'wall s':>7}"
+        f"{'target':<16} {'N':>2} {'lat s':>5} {'runs':>4} {'T s':>6} {'min pair m':>10} "
+        f"{'min body m':>10} {'min D':>7} {'max |s~|':>7} {'stop':>4} {'infeasible ticks':>16} "
+        f"{'run':>3} {'conv<=1.25x':>11} {'med ratio':>6} {'quiet':>7} {'wall s':>6} {'cpu s':>6}"
     )
-    for name in targets:
-        base = load_scenario(name)
-        for n in sizes:
-            for lat in lats:
-                t0 = time.perf_counter()
-                rs = [one_run(base, n, seed, lat, cap, **kw) for seed in range(starts)]
-                wall = time.perf_counter() - t0
-                ratio = np.array([r["ttc"] / r["ttc_cont"] for r in rs])
-                conv = np.nan_to_num(ratio, nan=np.inf) <= 1.25
-                med = float(np.nanmedian(ratio)) if np.isfinite(ratio).any() else np.nan
-                ticks = sum(r["ticks"] for r in rs)
-                inf = sum(r["inf_ticks"] for r in rs)
-                quiet = sum(r["interv_last_period"] == 0 for r in rs)
-                out(
-                    f"{name:<16} {n:>2} {lat:>5.2f} {len(rs):>4} "
-                    f"{min(r['min_pair'] for r in rs):>10.4f} "
-                    f"{min(r['min_body'] for r in rs):>10.4f} {min(r['min_D'] for r in rs):>7.4f} "
-                    f"{max(r['max_S'] for r in rs):>11.3f} "
-                    f"{inf:>4} ({inf / max(ticks, 1):.2%}) {max(r['inf_run'] for r in rs):>11} "
-                    f"{conv.mean():>12.0%} {med:>13.2f} "
-                    f"{quiet:>5}/{len(rs):<6} {wall:>7.0f}"
-                )
-                for seed, r in enumerate(rs):
-                    if not (conv[seed] and r["interv_last_period"] == 0 and r["inf_run"] < 2):
-                        out(
-                            f"    seed {seed}: ttc {r['ttc']:.1f} s vs continuous "
-                            f"{r['ttc_cont']:.1f} s, run {r['T']:.0f} s, min pair "
-                            f"{r['min_pair']:.4f} m, infeasible ticks {r['inf_ticks']} (max run "
-                            f"{r['inf_run']}), interventions in the last period "
-                            f"{r['interv_last_period']}, crossed {r['crossed']}"
-                        )
-    out("load average at end: " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+    todo = [(name, n) for name in targets for n in sizes]
+    if jobs > 1:
+        with ProcessPoolExecutor(jobs) as ex:
+            futs = [ex.submit(cell, name, n, starts, lats, cap) for name, n in todo]
+            results = [f.result() for f in futs]
+    else:
+        results = [cell(name, n, starts, lats, cap) for name, n in todo]
+    for res in results:
+        for s in _lines(res):
+            out(s)
+    out(f"load average at end: {load_average()}")
     from bench.panel import _write_section
 
     _write_section(SECTION + "\n\n```\n" + "\n".join(lines) + "\n```\n", SECTION)

@@ -83,8 +83,9 @@ class BatchResult:
         ``V_final``, ``max_V_increase``, ``lyapunov_nonincreasing``, ``n_steps``,
         ``n_rejected_barrier``, ``n_rejected_error``, ``rhs_evaluations``, ``stop_time``,
         ``stop_agent``, ``stop_kind``, ``handoff_time`` (``None`` if no hand-over),
-        ``final_order_parameter`` (``|q|``), ``final_max_orbit_error_m`` [m], ``wall_time_s``
-        and ``message``.
+        ``final_order_parameter`` (``|q|``), ``final_max_orbit_error_m`` [m],
+        ``time_to_converge`` [s] (``None`` if not converged or not yet known, as
+        ``simulate``'s diagnostics), ``wall_time_s`` and ``message``.
     final_states : list of ndarray (N, 4)
         Physical ``x, y`` [m], ``v`` [m/s], ``theta`` [rad] at ``t_last_sample``.
     trajectories : list of ndarray (S, N, 4) or None
@@ -150,6 +151,7 @@ def _row(problem: Problem, res) -> dict:
         "handoff_time": None if d.handoff is None else d.handoff["t"],
         "final_order_parameter": d.final_order_parameter,
         "final_max_orbit_error_m": d.final_max_orbit_error_m,
+        "time_to_converge": d.time_to_converge,
         "wall_time_s": d.wall_time_s,
         "message": res.message,
     }
@@ -190,6 +192,7 @@ def _empty_row(problem: Problem, status: str, message: str) -> dict:
         "handoff_time": None,
         "final_order_parameter": nan,
         "final_max_orbit_error_m": nan,
+        "time_to_converge": None,
         "wall_time_s": 0.0,
         "message": message,
     }
