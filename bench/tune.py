@@ -27,6 +27,10 @@ from pathlib import Path
 from bench._common import load_average as _load
 
 SECTION = "## Gain tuner on random arenas (`python -m bench tune`)"
+SECTION_FILTER = (
+    "## Gain tuner on random arenas, the loop with the safety filter "
+    "(`python -m bench tune --safety-filter`)"
+)
 
 
 def _problem(seed: int):
@@ -54,7 +58,16 @@ def main(argv: list[str]) -> None:
     ap.add_argument("--compare-trials", type=int, default=40)
     ap.add_argument("--compare-starts", type=int, default=16)
     ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument(
+        "--safety-filter", action="store_true", help="tune for the loop with the QP filter"
+    )
+    ap.add_argument("--no-compare", action="store_true", help="skip the local vs Dask part")
     a = ap.parse_args(argv)
+    filt_kw = {}
+    if a.safety_filter:
+        from mobius_formation.sim.safety_filter import SafetyFilter
+
+        filt_kw["safety_filter"] = SafetyFilter()
 
     lines: list[str] = []
 
@@ -73,6 +86,7 @@ def main(argv: list[str]) -> None:
         f"tuner: trials {a.trials}, search start sets {a.search_starts} of {a.starts}, "
         f"separation {'default (2 * radius)' if a.separation is None else a.separation} m, "
         "margin 0.05 m, 50 Hz, horizon 240 s, Khepera IV"
+        + (", with the QP safety filter in the loop" if a.safety_filter else "")
     )
     ok_all = True
     for seed in range(a.first_seed, a.first_seed + a.arenas):
@@ -92,6 +106,7 @@ def main(argv: list[str]) -> None:
                 horizon=240.0,
                 arena=arena,
                 separation=a.separation,
+                **filt_kw,
             )
         except TuneError as exc:
             out(f"  refused: {exc}")
@@ -142,6 +157,10 @@ def main(argv: list[str]) -> None:
         ok_all &= converged and all(c["go"] for c in checks) and first_ok
     out(f"\nevery arena: gains found, converged, GO, feasible within 10 trials: {ok_all}")
 
+    if a.no_compare:
+        out(f"\nbench wall time {time.perf_counter() - t_bench:.0f} s; load at the end {_load()}")
+        _write(lines, SECTION_FILTER if a.safety_filter else SECTION)
+        return
     # 2. local vs LocalCluster(2), same trials
     data, p = _problem(a.first_seed)
     arena = arena_of(p)
@@ -160,6 +179,7 @@ def main(argv: list[str]) -> None:
             separation=a.separation,
             sampler="random",
             **kw,
+            **filt_kw,
         )
         times[label] = time.perf_counter() - t0
         out(
@@ -170,12 +190,15 @@ def main(argv: list[str]) -> None:
     lo, da = times.values()
     out(f"speed-up of the 2-worker LocalCluster over one process: {lo / da:.2f}x")
     out(f"\nbench wall time {time.perf_counter() - t_bench:.0f} s; load at the end {_load()}")
+    _write(lines, SECTION_FILTER if a.safety_filter else SECTION)
 
+
+def _write(lines: list[str], title: str = SECTION) -> None:
     path = Path(__file__).with_name("RESULTS.md")
     old = path.read_text() if path.exists() else ""
-    body = SECTION + "\n\n```\n" + "\n".join(lines) + "\n```\n"
-    if SECTION in old:
-        head, rest = old.split(SECTION, 1)
+    body = title + "\n\n```\n" + "\n".join(lines) + "\n```\n"
+    if title + "\n" in old:
+        head, rest = old.split(title + "\n", 1)
         nxt = rest.find("\n## ")
         old = head + (rest[nxt + 1 :] if nxt >= 0 else "")
     path.write_text(old.rstrip() + "\n\n" + body)
