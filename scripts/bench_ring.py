@@ -9,6 +9,16 @@ hand-over, the time per step per agent, and the machine's load average
 run only.  ``--profile`` prints the cProfile top entries (cumulative) of each run: the
 Python side of the drivers, with every compiled kernel call counted as one entry (its share
 is the kernel's share).
+
+``python scripts/bench_ring.py --multirate-cost [--sizes 1000] [--t-final 20] [--rtol 1e-8]
+[--cap S] [--repeat R]``: ``multirate``'s cost per accepted agent step against its yardstick
+in the same process (issue 22): one agent's isolated Radau step of the same size, i.e. the
+same per-agent kernel integrating every agent once over the *same* windows (the multirate
+run's ``info["window_sizes"]``) with its neighbour input fixed at the prediction
+(``integrate_multirate(..., one_sweep_windows=...)``: one Jacobi sweep per window, no
+re-integration).  Prints, per size, both runs' process CPU time, accepted agent steps, RHS
+evaluations and LU decompositions per step, and the ratio of the CPU times per step, with the
+sweeps per window and the integrations per accepted agent step of the multirate run.
 """
 
 from __future__ import annotations
@@ -64,9 +74,77 @@ def describe(r, wall: float, cpu: float = float("nan")) -> str:
     return ", ".join(parts)
 
 
+def _cost_line(name: str, r, cpu: float, wall: float) -> str:
+    e = r.info
+    steps = max(r.n_steps, 1)
+    return (
+        f"    {name:10s} {r.status:18s} t = {r.t_last:6.2f}, wall {wall:7.2f} s, cpu {cpu:7.2f} s,"
+        f" accepted agent steps {r.n_steps}, all sweeps {e['agent_steps_all_sweeps']},"
+        f" windows {e['n_windows']}, sweeps {e['n_sweeps']}, nfev/step {r.nfev / steps:.2f},"
+        f" nlu/step {r.nlu / steps:.2f}, cpu/step {cpu / steps * 1e6:.3f} us"
+    )
+
+
+def multirate_cost(argv: list[str]) -> None:
+    """The ``--multirate-cost`` mode (see the module docstring)."""
+    import numpy as np
+
+    from bench.cases import CASES, _ring
+    from mobius_formation.model.planes import to_transformed
+    from mobius_formation.sim.engines.multirate import integrate_multirate, warm_up
+
+    sizes = [int(s) for s in _opt(argv, "--sizes", "1000").split(",")]
+    t_final = float(_opt(argv, "--t-final", "20"))
+    rtol = float(_opt(argv, "--rtol", "1e-8"))
+    cap = float(_opt(argv, "--cap", "600"))
+    repeat = int(_opt(argv, "--repeat", "1"))
+    warm_up()
+    print(
+        f"multirate cost: rtol {rtol:g}, atol {rtol * 1e-3:g}, t_final {t_final:g} s, "
+        f"cap {cap:.0f} s, cpus {os.cpu_count()}, load {os.getloadavg()[0]:.2f}",
+        flush=True,
+    )
+    for n in sizes:
+        p = CASES[f"ring-{n}"]() if f"ring-{n}" in CASES else _ring(n)()
+        r0, v0, th0 = p.initial_normalised()
+        if p.plane == "transformed":
+            rho, s, g = to_transformed(p.geometry, r0, v0, th0)
+            y0 = np.column_stack([rho.real, rho.imag, s, g]).ravel()
+        else:
+            y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
+        ts = np.linspace(0.0, t_final, 11)
+        kw = {"rtol": rtol, "atol": rtol * 1e-3, "max_wall_time": cap}
+        for _ in range(repeat):
+            c0, w0 = time.process_time(), time.perf_counter()
+            mr = integrate_multirate(p.law, p.plane, y0, ts, **kw)
+            c_mr, w_mr = time.process_time() - c0, time.perf_counter() - w0
+            c0, w0 = time.process_time(), time.perf_counter()
+            iso = integrate_multirate(
+                p.law, p.plane, y0, ts, one_sweep_windows=mr.info["window_sizes"], **kw
+            )
+            c_iso, w_iso = time.process_time() - c0, time.perf_counter() - w0
+            e = mr.info
+            per_mr = c_mr / max(mr.n_steps, 1)
+            per_iso = c_iso / max(iso.n_steps, 1)
+            print(f"  N = {n} ({p.plane} plane), load {os.getloadavg()[0]:.2f}", flush=True)
+            print(_cost_line("multirate", mr, c_mr, w_mr), flush=True)
+            print(_cost_line("isolated", iso, c_iso, w_iso), flush=True)
+            print(
+                f"    ratio (cpu per accepted agent step) {per_mr / per_iso:.3f}; "
+                f"sweeps per window {e['n_sweeps'] / max(e['n_windows'], 1):.2f}, "
+                f"integrations per accepted step "
+                f"{e['agent_steps_all_sweeps'] / max(mr.n_steps, 1):.3f}, "
+                f"load {os.getloadavg()[0]:.2f}",
+                flush=True,
+            )
+
+
 def main(argv: list[str]) -> None:
     if "-h" in argv or "--help" in argv:
         print(__doc__)
+        return
+    if "--multirate-cost" in argv:
+        multirate_cost(argv)
         return
     from bench.cases import CASES
     from mobius_formation import simulate

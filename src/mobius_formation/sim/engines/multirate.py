@@ -137,6 +137,7 @@ def integrate_multirate(
     predictor_order: int = 4,
     blocks: int | None = None,
     gauss_seidel: bool = True,
+    one_sweep_windows: np.ndarray | None = None,
 ) -> EngineRun:
     """Integrate with per-agent step sizes by waveform relaxation (see the module docstring).
 
@@ -168,6 +169,12 @@ def integrate_multirate(
         Sweep the agents colour by colour (a greedy colouring of the graph), each colour
         with the waveforms the earlier colours computed in the same sweep; ``False``: all
         agents at once with the previous sweep's waveforms (Jacobi).
+    one_sweep_windows : ndarray or None
+        A cost yardstick, not a solver: take windows of these lengths [s] (e.g. an earlier
+        run's ``info["window_sizes"]``) and accept each after one Jacobi sweep, every agent
+        integrated once with its neighbour input fixed at the prediction (no relaxation, no
+        interpolation test: the coupling is approximated by the predictor only).  The run
+        ends when the lengths run out (status ``"interrupted"`` if before the last sample).
 
     Returns
     -------
@@ -191,6 +198,12 @@ def integrate_multirate(
     _check_option("wr_tol", wr_tol, 1e-15, 0.1)
     if blocks is not None:
         _check_option("blocks", blocks, 1, 1 << 30, integer=True)
+    fixed = None
+    if one_sweep_windows is not None:
+        fixed = np.asarray(one_sweep_windows, dtype=float).ravel()
+        if fixed.size == 0 or not np.all(np.isfinite(fixed) & (fixed > 0)):
+            raise ValueError("one_sweep_windows: must be positive finite window lengths")
+        gauss_seidel = False
     n = y0.size // 4
     m = 4 * n
     Yt, mode, branch = mixed_initial_state(law, plane, y0, initial_modes)
@@ -297,6 +310,12 @@ def integrate_multirate(
     stop_time = stop_agent = None
     t_prev = t0
     while t0 < t_end:
+        if fixed is not None:
+            if n_windows >= fixed.size:
+                status = "interrupted"
+                stop_time = t0
+                break
+            H = float(fixed[n_windows])
         t1 = t0 + H
         if t1 > t_end or t_end - t1 < 1e-9 * H:
             t1 = t_end
@@ -345,7 +364,7 @@ def integrate_multirate(
             n_sweeps += 1
             if halt is not None:
                 break
-            if not dirty.any():
+            if fixed is not None or not dirty.any():
                 converged = True
                 break
         if limit is not None:  # keep the last accepted window
@@ -353,7 +372,7 @@ def integrate_multirate(
             stop_time = t0
             break
         interp_err = math.nan
-        if converged:
+        if converged and fixed is None:
             # the relaxation is consistent at the nodes; is the input between them resolved?
             # (the last two Chebyshev coefficients of every agent's e^{i gamma} estimate the
             # interpolation error of the neighbour sums it feeds)
@@ -484,6 +503,7 @@ def integrate_multirate(
             "n_interpolation_rejects": n_interp_rejects,
             "window_min": min(windows) if windows else math.nan,
             "window_max": max(windows) if windows else math.nan,
+            "window_sizes": np.array(windows),
             "agent_steps_all_sweeps": int(work[sl.A_N_STEPS]),
             "agent_steps_max": int(steps_per_agent.max()) if n else 0,
             "agent_steps_median": float(np.median(steps_per_agent)) if n else 0.0,
