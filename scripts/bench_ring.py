@@ -80,7 +80,8 @@ def _cost_line(name: str, r, cpu: float, wall: float) -> str:
     return (
         f"    {name:10s} {r.status:18s} t = {r.t_last:6.2f}, wall {wall:7.2f} s, cpu {cpu:7.2f} s,"
         f" accepted agent steps {r.n_steps}, all sweeps {e['agent_steps_all_sweeps']},"
-        f" windows {e['n_windows']}, sweeps {e['n_sweeps']}, nfev/step {r.nfev / steps:.2f},"
+        f" windows {e['n_windows']}, sweeps {e['n_sweeps']}, retries {e['n_window_retries']}"
+        f" (interp. {e['n_interpolation_rejects']}), nfev/step {r.nfev / steps:.2f},"
         f" nlu/step {r.nlu / steps:.2f}, cpu/step {cpu / steps * 1e6:.3f} us"
     )
 
@@ -114,7 +115,8 @@ def multirate_cost(argv: list[str]) -> None:
             y0 = np.column_stack([r0.real, r0.imag, v0, th0]).ravel()
         ts = np.linspace(0.0, t_final, 11)
         kw = {"rtol": rtol, "atol": rtol * 1e-3, "max_wall_time": cap}
-        for _ in range(repeat):
+        cpu_mr, cpu_iso, ratios = [], [], []
+        for rep in range(repeat):
             c0, w0 = time.process_time(), time.perf_counter()
             mr = integrate_multirate(p.law, p.plane, y0, ts, **kw)
             c_mr, w_mr = time.process_time() - c0, time.perf_counter() - w0
@@ -123,20 +125,25 @@ def multirate_cost(argv: list[str]) -> None:
                 p.law, p.plane, y0, ts, one_sweep_windows=mr.info["window_sizes"], **kw
             )
             c_iso, w_iso = time.process_time() - c0, time.perf_counter() - w0
-            e = mr.info
-            per_mr = c_mr / max(mr.n_steps, 1)
-            per_iso = c_iso / max(iso.n_steps, 1)
-            print(f"  N = {n} ({p.plane} plane), load {os.getloadavg()[0]:.2f}", flush=True)
-            print(_cost_line("multirate", mr, c_mr, w_mr), flush=True)
+            cpu_mr.append(c_mr)
+            cpu_iso.append(c_iso)
+            ratios.append((c_mr / max(mr.n_steps, 1)) / (c_iso / max(iso.n_steps, 1)))
+            print(f"  N = {n} ({p.plane} plane), rep {rep + 1}, load {os.getloadavg()[0]:.2f}")
+            print(_cost_line("multirate", mr, c_mr, w_mr))
             print(_cost_line("isolated", iso, c_iso, w_iso), flush=True)
-            print(
-                f"    ratio (cpu per accepted agent step) {per_mr / per_iso:.3f}; "
-                f"sweeps per window {e['n_sweeps'] / max(e['n_windows'], 1):.2f}, "
-                f"integrations per accepted step "
-                f"{e['agent_steps_all_sweeps'] / max(mr.n_steps, 1):.3f}, "
-                f"load {os.getloadavg()[0]:.2f}",
-                flush=True,
-            )
+        e = mr.info
+        per_mr = min(cpu_mr) / max(mr.n_steps, 1)
+        per_iso = min(cpu_iso) / max(iso.n_steps, 1)
+        bs = np.asarray(e["agent_steps_by_sweep"], dtype=float) / max(mr.n_steps, 1)
+        print(
+            f"  N = {n}: cpu per accepted agent step (least of {repeat}): multirate "
+            f"{per_mr * 1e6:.3f} us, isolated {per_iso * 1e6:.3f} us, ratio {per_mr / per_iso:.3f}"
+            f" (per repetition: {', '.join(f'{x:.3f}' for x in ratios)}); sweeps per window "
+            f"{e['n_sweeps'] / max(e['n_windows'], 1):.2f}, integrations per accepted step "
+            f"{e['agent_steps_all_sweeps'] / max(mr.n_steps, 1):.3f} (by sweep "
+            f"{np.round(bs[bs > 0], 3).tolist()}), load {os.getloadavg()[0]:.2f}",
+            flush=True,
+        )
 
 
 def main(argv: list[str]) -> None:

@@ -21,14 +21,21 @@ How.  The closed loop couples agent ``k`` to the others only through
    ``tol_c``: Gauss-Seidel waveform relaxation, colour by colour of a greedy colouring of
    the graph (each colour integrated with the node values the earlier colours computed in
    the same sweep; ``gauss_seidel=False``: Jacobi, every agent with the previous sweep's);
-   an agent is integrated again only when a neighbour's node values moved by more than
+   an agent is integrated again only when its input ``S_k`` at the nodes moved by more than
    ``tol_c`` since its last integration.  ``tol_c = wr_tol / min(1, max(g H, 0.01))`` with
    ``g = |K|/sigma^2 max_k deg k`` (an input error ``d`` moves an agent's state by about
-   ``g H d`` over the window), so ``wr_tol`` is a state-level tolerance; then check that
-   the input is resolved *between* the nodes too: the last two Chebyshev coefficients of
-   every ``e^{i gamma_j}`` must be below ``tol_c``, else the window is shortened and redone;
+   ``g H d`` over the window), so ``wr_tol`` is a state-level tolerance; check that the
+   input is resolved *between* the nodes too: the last two Chebyshev coefficients of every
+   ``e^{i gamma_j}`` must be below ``tol_c`` (tested after the first sweep already and again
+   at convergence), else the window is shortened and redone;
 4. if ``max_iter`` sweeps do not converge, halve ``H`` and redo the window; otherwise accept
-   it and grow or shrink ``H`` by the number of sweeps it took.
+   it and grow or shrink ``H`` by the number of sweeps it took, by the Chebyshev tail, and
+   by the predictor's error: the next window is aimed at first-sweep moves (an agent's
+   largest change of ``e^{i gamma}`` at the nodes from its prediction) of at most
+   ``tol_c`` for 90 % of the agents, assuming they grow like ``H^(predictor_order + 2)``
+   relative to ``tol_c``.  A poor prediction costs every neighbour of the agent a second
+   integration; a window shorter than an agent's own step costs it one clipped step: the
+   target balances the two (the measurements are in ``bench/RESULTS.md``).
 
 Cost: a sweep is ``O(sum_k steps_k + N M)`` (plus ``O(|E| M)`` for the neighbour sums), so an
 agent near its barrier takes its many small steps alone.  Agents are spread over the cores
@@ -45,8 +52,9 @@ whole trajectory (every accepted step and, between them, its collocation polynom
 ``lyapunov_nonincreasing`` here means "non-increasing from window to window".  ``n_steps``
 is the total number of accepted agent steps (of the accepted sweeps) and ``nfev``/``njev``/
 ``nlu`` count the work of every sweep; ``info`` adds ``n_windows``, ``n_sweeps``,
-``agent_steps_all_sweeps``, ``agent_steps_max``/``agent_steps_median`` and the window
-sizes.  Same contract and ``info`` keys as ``chart-numba`` otherwise
+``agent_steps_all_sweeps`` (and ``agent_steps_by_sweep``: by sweep number, every window),
+``agent_steps_max``/``agent_steps_median`` and the window sizes (``window_sizes``: every
+accepted window's length).  Same contract and ``info`` keys as ``chart-numba`` otherwise
 (:mod:`mobius_formation.sim.engines.base`).
 """
 
@@ -90,6 +98,11 @@ from mobius_formation.sim.engines.compiled import slots as sl
 
 __all__ = ["integrate_multirate", "warm_up"]
 
+#: the window length is aimed at this quantile of the agents' first-sweep moves (the largest
+#: change of an agent's e^{i gamma} at the nodes from its prediction) being _PREDICTION_TARGET
+#: times tol_c
+_PREDICTION_QUANTILE = 0.9
+_PREDICTION_TARGET = 1.0
 _STATUS_NAMES = {3: "step_failed", 4: "initial_state_outside_domain"}
 
 
@@ -153,7 +166,9 @@ def integrate_multirate(
         nodes), 2..16.
     wr_tol : float or None
         Waveform-relaxation tolerance on ``e^{i gamma_j}`` at the nodes (``None``:
-        ``rtol``).
+        ``rtol / 3``: an agent is integrated again only when its own input moved by more
+        than ``tol_c``, so the accepted waveforms are consistent to about ``tol_c``, not
+        below it; a third keeps the relaxation's error under the integration's).
     window, window_max : float
         Initial and largest window length [s].
     max_iter : int
@@ -194,7 +209,7 @@ def integrate_multirate(
     _check_option("window", window, 1e-9, 1e9)
     _check_option("window_max", window_max, 1e-9, 1e9)
     if wr_tol is None:
-        wr_tol = min(max(rtol, 1e-14), 0.1)
+        wr_tol = min(max(rtol / 3.0, 1e-14), 0.1)
     _check_option("wr_tol", wr_tol, 1e-15, 0.1)
     if blocks is not None:
         _check_option("blocks", blocks, 1, 1 << 30, integer=True)
@@ -303,6 +318,7 @@ def integrate_multirate(
     totals = np.zeros(len(sl.AGENT_INT_SLOTS), dtype=np.int64)  # over the accepted sweeps
     work = np.zeros(len(sl.AGENT_INT_SLOTS), dtype=np.int64)  # over every sweep
     steps_per_agent = np.zeros(n, dtype=np.int64)
+    by_sweep = np.zeros(max_iter, dtype=np.int64)  # agent steps by sweep number, every window
     n_windows = n_sweeps = n_retries = n_interp_rejects = 0
     windows: list[float] = []
     status = "success"
@@ -327,51 +343,68 @@ def integrate_multirate(
             C = c_end[:, None] * np.exp(1j * gd[:, None] * (xn[None, :] * Hw))
         else:  # Taylor extrapolation of the last window's interpolant
             C = _extrapolate(C_prev, taylor, xn * (Hw / H_prev))
+        C_pred = C.copy()
+        pred_ratio = math.nan  # how far the first sweep's waveforms are from the prediction
         j0 = int(np.searchsorted(ts, t0, side="right"))
         now, out = (Y, MODE, BR, HIST, WARM), (Yn, MODEn, BRn, HISTn, WARMn, GD, CR, CI)
         samples = (ts, j0, ys, smode, sbranch)
-        dirty = np.ones(n, bool)  # integrated with an input that has moved since
+        # the input S_k each agent was last integrated with in this window (NaN: not yet)
+        SU = np.full((n, M), np.nan + 0j)
         # the closest approach so far, against which the agents refine theirs inside steps
         best = np.array([st[sl.S_MIN_LOG_D], st[sl.S_MAX_SPR], st[sl.S_MIN_CLR]])
         converged = False
         halt = limit = None
+        interp_err = math.nan
         for _sweep in range(max_iter):
             # polled before every sweep, not only per window: one window of a dense graph
             # can take minutes
             if (limit := limit_reached(wall0, max_wall_time, stop)) is not None:
                 break
             for group in groups:
-                redo = dirty & group
+                S = adj_in @ C
+                if _sweep == 0:
+                    redo = group.copy()
+                else:
+                    redo = group & (np.abs(S - SU).max(axis=1) > tol_c)
                 if not redo.any():
                     continue
-                S = adj_in @ C
                 inp = (np.ascontiguousarray(S.real), np.ascontiguousarray(S.imag))
                 multirate_kernels.window_sweep(
                     t0, t1, grid, now, inp, redo, scen, tol, rule, samples, out, diag, best,
                     blocks,
                 )  # fmt: skip
                 work += ist_a[redo].sum(axis=0)
+                by_sweep[_sweep] += int(ist_a[redo, sl.A_N_STEPS].sum())
                 codes = ist_a[:, 0]
                 if np.any((codes != 0) & redo):
                     halt = codes
                     break
                 Cn = CR[redo] + 1j * CI[redo]
-                moved = np.zeros(n, bool)
-                moved[redo] = np.abs(Cn - C[redo]).max(axis=1) > tol_c
                 C[redo] = Cn
-                dirty &= ~redo
-                dirty |= (adj @ moved.astype(float)) > 0
+                SU[redo] = S[redo]
             n_sweeps += 1
             if halt is not None:
                 break
-            if fixed is not None or not dirty.any():
+            if fixed is not None:
+                converged = True
+                break
+            if _sweep == 0:
+                moved = np.abs(C - C_pred).max(axis=1)
+                pred_ratio = float(np.quantile(moved, _PREDICTION_QUANTILE)) / tol_c
+                # is the input resolved between the nodes?  (the last two Chebyshev
+                # coefficients of every agent's e^{i gamma}, from the first sweep already:
+                # a window too long for its nodes is cut before it is relaxed)
+                interp_err = float(np.abs(C @ tail.T).sum(axis=1).max())
+                if interp_err > tol_c:
+                    n_interp_rejects += 1
+                    break
+            if not (np.abs(adj_in @ C - SU).max(axis=1) > tol_c).any():
                 converged = True
                 break
         if limit is not None:  # keep the last accepted window
             status = limit
             stop_time = t0
             break
-        interp_err = math.nan
         if converged and fixed is None:
             # the relaxation is consistent at the nodes; is the input between them resolved?
             # (the last two Chebyshev coefficients of every agent's e^{i gamma} estimate the
@@ -449,6 +482,12 @@ def integrate_multirate(
         H = Hw * (1.5 if sweeps <= 2 else 1.15 if sweeps == 3 else 0.9 if sweeps == 4 else 0.7)
         if interp_err > 0.0:
             H = min(H, Hw * max(0.7, 0.9 * (tol_c / interp_err) ** (1.0 / nodes)))
+        if pred_ratio > 0.0:
+            # the predictor's error grows like Hw^(order + 1) and tol_c ~ 1/Hw: aim the next
+            # window at first-sweep moves of at most tol_c for most agents, so that most
+            # agents are integrated once
+            ratio = _PREDICTION_TARGET / pred_ratio
+            H = min(H, Hw * max(0.5, ratio ** (1.0 / (predictor_order + 2))))
         H = min(H, float(window_max))
         t0 = t1
         if progress is not None:
@@ -505,6 +544,7 @@ def integrate_multirate(
             "window_max": max(windows) if windows else math.nan,
             "window_sizes": np.array(windows),
             "agent_steps_all_sweeps": int(work[sl.A_N_STEPS]),
+            "agent_steps_by_sweep": by_sweep,
             "agent_steps_max": int(steps_per_agent.max()) if n else 0,
             "agent_steps_median": float(np.median(steps_per_agent)) if n else 0.0,
             "wr_tol": wr_tol,
