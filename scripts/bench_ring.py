@@ -134,7 +134,7 @@ def multirate_cost(argv: list[str]) -> None:
         e = mr.info
         per_mr = min(cpu_mr) / max(mr.n_steps, 1)
         per_iso = min(cpu_iso) / max(iso.n_steps, 1)
-        bs = np.asarray(e["agent_steps_by_sweep"], dtype=float) / max(mr.n_steps, 1)
+        bs = np.asarray(e.get("agent_steps_by_sweep", [0]), dtype=float) / max(mr.n_steps, 1)
         print(
             f"  N = {n}: cpu per accepted agent step (least of {repeat}): multirate "
             f"{per_mr * 1e6:.3f} us, isolated {per_iso * 1e6:.3f} us, ratio {per_mr / per_iso:.3f}"

@@ -302,9 +302,9 @@ def integrate_multirate(
     # waveforms in the same sweep)
     if gauss_seidel:
         colour = multirate_kernels.greedy_colouring(indptr, indices)
-        groups = [colour == c for c in range(int(colour.max()) + 1 if n else 0)]
+        group_rows = [np.flatnonzero(colour == c) for c in range(int(colour.max()) + 1 if n else 0)]
     else:
-        groups = [np.ones(n, bool)]
+        group_rows = [np.arange(n)]
     # the sweep kernel's argument groups (:func:`._multirate_kernels.window_sweep`)
     grid, scen, tol, diag = (xn, bw), (par, deg), (float(rtol), float(atol)), (dst, ist_a, SW)
     rule = (float(resolution_floor), float(enter), float(leave), CHART_LOG_FLOOR)
@@ -355,33 +355,37 @@ def integrate_multirate(
         converged = False
         halt = limit = None
         interp_err = math.nan
+        S = None
         for _sweep in range(max_iter):
             # polled before every sweep, not only per window: one window of a dense graph
             # can take minutes
             if (limit := limit_reached(wall0, max_wall_time, stop)) is not None:
                 break
-            for group in groups:
-                S = adj_in @ C
+            for gi in group_rows:
+                if S is None:  # the neighbour sums of the current waveforms
+                    S = adj_in @ C
                 if _sweep == 0:
-                    redo = group.copy()
+                    rows = gi
                 else:
-                    redo = group & (np.abs(S - SU).max(axis=1) > tol_c)
-                if not redo.any():
+                    rows = gi[np.abs(S[gi] - SU[gi]).max(axis=1) > tol_c]
+                if rows.size == 0:
                     continue
+                redo = np.zeros(n, bool)
+                redo[rows] = True
                 inp = (np.ascontiguousarray(S.real), np.ascontiguousarray(S.imag))
                 multirate_kernels.window_sweep(
                     t0, t1, grid, now, inp, redo, scen, tol, rule, samples, out, diag, best,
                     blocks,
                 )  # fmt: skip
-                work += ist_a[redo].sum(axis=0)
-                by_sweep[_sweep] += int(ist_a[redo, sl.A_N_STEPS].sum())
-                codes = ist_a[:, 0]
-                if np.any((codes != 0) & redo):
-                    halt = codes
+                done = ist_a[rows]
+                work += done.sum(axis=0)
+                by_sweep[_sweep] += int(done[:, sl.A_N_STEPS].sum())
+                if np.any(done[:, 0] != 0):
+                    halt = ist_a[:, 0]
                     break
-                Cn = CR[redo] + 1j * CI[redo]
-                C[redo] = Cn
-                SU[redo] = S[redo]
+                C[rows] = CR[rows] + 1j * CI[rows]
+                SU[rows] = S[rows]
+                S = None
             n_sweeps += 1
             if halt is not None:
                 break
@@ -390,7 +394,8 @@ def integrate_multirate(
                 break
             if _sweep == 0:
                 moved = np.abs(C - C_pred).max(axis=1)
-                pred_ratio = float(np.quantile(moved, _PREDICTION_QUANTILE)) / tol_c
+                q = min(int(_PREDICTION_QUANTILE * n), n - 1)
+                pred_ratio = float(np.partition(moved, q)[q]) / tol_c
                 # is the input resolved between the nodes?  (the last two Chebyshev
                 # coefficients of every agent's e^{i gamma}, from the first sweep already:
                 # a window too long for its nodes is cut before it is relaxed)
@@ -398,7 +403,9 @@ def integrate_multirate(
                 if interp_err > tol_c:
                     n_interp_rejects += 1
                     break
-            if not (np.abs(adj_in @ C - SU).max(axis=1) > tol_c).any():
+            if S is None:
+                S = adj_in @ C  # also the next sweep's first input
+            if not (np.abs(S - SU).max(axis=1) > tol_c).any():
                 converged = True
                 break
         if limit is not None:  # keep the last accepted window
