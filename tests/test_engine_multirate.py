@@ -559,3 +559,29 @@ def test_other_graphs_match_dense_chart_numba(kind):
     assert np.abs(d).max() < 2e-8  # measured 9.9e-10, 1.7e-9, 9.5e-10
     # closest approach (10^-4.75, 10^-26.9, 10^-0.82): same to 3 significant digits measured
     assert abs(a.info["min_log10_D_ratio"] - ref.info["min_log10_D_ratio"]) < 1e-2
+
+
+def test_one_sweep_windows_is_the_cost_yardstick():
+    """``one_sweep_windows`` replays the given windows with one integration of every agent
+    each (the yardstick of ``scripts/bench_ring.py --multirate-cost``); bad lengths are
+    refused by name."""
+    law, y0 = _near_barrier_swarm()
+    ts = np.linspace(0.0, 2.0, 3)
+    full = integrate_multirate(law, "transformed", y0, ts, rtol=1e-8, atol=1e-11)
+    sizes = full.info["window_sizes"]
+    assert sizes.size == full.info["n_windows"]
+    assert math.isclose(float(sizes.sum()), 2.0, rel_tol=1e-12)
+    one = integrate_multirate(
+        law, "transformed", y0, ts, rtol=1e-8, atol=1e-11, one_sweep_windows=sizes
+    )
+    assert one.status == "success"
+    assert one.info["n_windows"] == one.info["n_sweeps"] == sizes.size
+    np.testing.assert_array_equal(one.info["window_sizes"], sizes)
+    assert one.info["agent_steps_all_sweeps"] == one.n_steps
+    short = integrate_multirate(
+        law, "transformed", y0, ts, rtol=1e-8, atol=1e-11, one_sweep_windows=sizes[:1]
+    )
+    assert short.status == "interrupted" and short.t_last == pytest.approx(sizes[0])
+    for bad in ([], [0.5, -1.0], [np.nan]):
+        with pytest.raises(ValueError, match="one_sweep_windows"):
+            integrate_multirate(law, "transformed", y0, ts, one_sweep_windows=bad)
