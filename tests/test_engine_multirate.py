@@ -187,12 +187,13 @@ def test_gauss_seidel_and_jacobi_sweeps_agree():
     jac = integrate_multirate(p.law, "original", y0, ts, rtol=1e-8, atol=1e-11, gauss_seidel=False)
     ref = integrate_chart_numba(p.law, "original", y0, ts, **TIGHT)
     assert gs.status == jac.status == ref.status == "success"
-    # measured: Gauss-Seidel 4.2e-9, Jacobi 6.2e-9 from the reference, 8.5e-9 apart;
-    # agent steps over all sweeps 15,954 vs 22,638
+    # measured: Gauss-Seidel 2.3e-9, Jacobi 3.4e-9 from the reference, 4.3e-9 apart;
+    # agent steps over all sweeps 10,944 vs 12,124 (windows aimed at the predictor's accuracy
+    # leave few re-integrations to either order)
     assert _state_diff(gs.ys, ref.ys, 40) < 5e-8
     assert _state_diff(jac.ys, ref.ys, 40) < 5e-8
     assert _state_diff(gs.ys, jac.ys, 40) < 5e-8
-    assert gs.info["agent_steps_all_sweeps"] < 0.9 * jac.info["agent_steps_all_sweeps"]
+    assert gs.info["agent_steps_all_sweeps"] < 0.95 * jac.info["agent_steps_all_sweeps"]
 
 
 def test_paper_balancing_chart_switches_match_chart_numba(balancing_runs):
@@ -248,11 +249,12 @@ def test_agent_near_its_barrier_takes_its_own_steps():
     assert abs(r.info["min_log10_D_ratio"] - ref.info["min_log10_D_ratio"]) < 1e-3
     assert r.info["min_log10_D_ratio"] < -12
     assert [(s["agent"], s["to"]) for s in r.info["chart_switches"]] == [(39, "chart")]
-    # measured: agent_steps_max 399, median 170.5 (ratio 2.3); chart-numba's shared step
-    # sequence at the same rtol: 288 steps for every agent
+    # measured: agent_steps_max 392, median 211 (ratio 1.9; windows aimed at the predictor's
+    # accuracy clip the typical agent's steps more often than the near agent's); chart-numba's
+    # shared step sequence at the same rtol: 284 steps for every agent (median 0.74 of it)
     e = r.info
-    assert e["agent_steps_max"] >= 2 * e["agent_steps_median"]
-    assert e["agent_steps_median"] <= 0.75 * shared.n_steps
+    assert e["agent_steps_max"] >= 1.5 * e["agent_steps_median"]
+    assert e["agent_steps_median"] <= 0.85 * shared.n_steps
     assert e["agent_steps_max"] <= e["agent_steps_all_sweeps"]
     assert r.n_steps <= e["agent_steps_all_sweeps"]
 
@@ -557,3 +559,29 @@ def test_other_graphs_match_dense_chart_numba(kind):
     assert np.abs(d).max() < 2e-8  # measured 9.9e-10, 1.7e-9, 9.5e-10
     # closest approach (10^-4.75, 10^-26.9, 10^-0.82): same to 3 significant digits measured
     assert abs(a.info["min_log10_D_ratio"] - ref.info["min_log10_D_ratio"]) < 1e-2
+
+
+def test_one_sweep_windows_is_the_cost_yardstick():
+    """``one_sweep_windows`` replays the given windows with one integration of every agent
+    each (the yardstick of ``scripts/bench_ring.py --multirate-cost``); bad lengths are
+    refused by name."""
+    law, y0 = _near_barrier_swarm()
+    ts = np.linspace(0.0, 2.0, 3)
+    full = integrate_multirate(law, "transformed", y0, ts, rtol=1e-8, atol=1e-11)
+    sizes = full.info["window_sizes"]
+    assert sizes.size == full.info["n_windows"]
+    assert math.isclose(float(sizes.sum()), 2.0, rel_tol=1e-12)
+    one = integrate_multirate(
+        law, "transformed", y0, ts, rtol=1e-8, atol=1e-11, one_sweep_windows=sizes
+    )
+    assert one.status == "success"
+    assert one.info["n_windows"] == one.info["n_sweeps"] == sizes.size
+    np.testing.assert_array_equal(one.info["window_sizes"], sizes)
+    assert one.info["agent_steps_all_sweeps"] == one.n_steps
+    short = integrate_multirate(
+        law, "transformed", y0, ts, rtol=1e-8, atol=1e-11, one_sweep_windows=sizes[:1]
+    )
+    assert short.status == "interrupted" and short.t_last == pytest.approx(sizes[0])
+    for bad in ([], [0.5, -1.0], [np.nan]):
+        with pytest.raises(ValueError, match="one_sweep_windows"):
+            integrate_multirate(law, "transformed", y0, ts, one_sweep_windows=bad)
