@@ -19,6 +19,7 @@ closer than ``2 a``; the *body gap* is ``distance - 2 a``.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -103,6 +104,15 @@ def _complex_positions(positions, y=None) -> np.ndarray:
     return x + 1j * yy
 
 
+@functools.lru_cache(maxsize=64)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(n, 1)``, cached (the sampled loop asks at every substep)."""
+    ii, jj = np.triu_indices(n, 1)
+    ii.flags.writeable = False
+    jj.flags.writeable = False
+    return ii, jj
+
+
 def contact_distance(radius_m: float) -> float:
     """Centre distance [m] at which two bodies of radius ``radius_m`` [m] touch: ``2 radius``."""
     return 2.0 * float(radius_m)
@@ -134,7 +144,7 @@ def min_pair_distance(positions: np.ndarray, y: np.ndarray | None = None) -> Pai
         return PairDistances(
             np.full(lead, np.inf), np.full(lead, -1, dtype=np.int64), np.full(lead, -1, np.int64)
         )
-    ii, jj = np.triu_indices(n, 1)
+    ii, jj = _pairs(n)
     flat = p.reshape(-1, n)
     rows = flat.shape[0]
     dist = np.empty(rows)

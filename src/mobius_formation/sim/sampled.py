@@ -487,6 +487,9 @@ def sampled_batch(
                         m_ = int(min(sent_n[b], Hf))
                         order = (sent_n[b] - m_ + np.arange(m_)) % Hf  # oldest first
                         tpose = np.where(np.isfinite(t_rx[b]), np.minimum(t_rx[b], tp), tp)
+                        # from the command in force at the oldest pose on, as the loop does
+                        j0 = int(np.count_nonzero(sent_t[order, b] + filt.latency_s <= tpose.min()))
+                        order = order[max(0, j0 - 1) :]
                         xp, yp, thp = predict_pose(
                             mx[a], my[a], myaw[a], tpose, tp + filt.latency_s,
                             sent_t[order, b], sent_v[order, b], sent_w[order, b], filt.latency_s,
