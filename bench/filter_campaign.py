@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
@@ -203,16 +203,25 @@ def main(argv: list[str]) -> None:
         f"{'run':>3} {'conv<=1.25x':>11} {'med ratio':>6} {'quiet':>7} {'wall s':>6} {'cpu s':>6}"
     )
     todo = [(name, n) for name in targets for n in sizes]
+    # each cell printed (and the section written) as it finishes: an interrupted campaign
+    # keeps the cells it computed
     if jobs > 1:
         with ProcessPoolExecutor(jobs) as ex:
             futs = [ex.submit(cell, name, n, starts, lats, cap) for name, n in todo]
-            results = [f.result() for f in futs]
+            for f in as_completed(futs):
+                for s in _lines(f.result()):
+                    out(s)
+                _save(lines)
     else:
-        results = [cell(name, n, starts, lats, cap) for name, n in todo]
-    for res in results:
-        for s in _lines(res):
-            out(s)
+        for name, n in todo:
+            for s in _lines(cell(name, n, starts, lats, cap)):
+                out(s)
+            _save(lines)
     out(f"load average at end: {load_average()}")
+    _save(lines)
+
+
+def _save(lines: list[str]) -> None:
     from bench.panel import _write_section
 
     _write_section(SECTION + "\n\n```\n" + "\n".join(lines) + "\n```\n", SECTION)
