@@ -448,3 +448,51 @@ def finish_solution(z, v, w, v_nom, w_nom, idx, lb, ub, omega_max, wheel_max, ha
         else:
             vn[k], wn[k] = vz, wz
     return vn, wn
+
+
+@njit(**_J)
+def qp_groups(A):
+    """The independent groups of the QP's rows ``A`` (rows, 2M) (columns ``2m, 2m + 1`` are
+    robot ``m``'s): connected components of "robots sharing a row", by union-find.
+
+    Returns ``(K, lab (M,), rlab (rows,))``: the number of groups, numbered in the order of
+    their first robot, and each robot's and each row's group (-1: a row of zeros)."""
+    nrow, ncol = A.shape
+    M = ncol // 2
+    parent = np.arange(M)
+    first = np.full(nrow, -1, np.int64)
+    for r in range(nrow):
+        for c in range(ncol):
+            if A[r, c] != 0.0:
+                m = c // 2
+                if first[r] < 0:
+                    first[r] = m
+                    continue
+                a, b = first[r], m
+                while parent[a] != a:
+                    parent[a] = parent[parent[a]]
+                    a = parent[a]
+                while parent[b] != b:
+                    parent[b] = parent[parent[b]]
+                    b = parent[b]
+                if a != b:
+                    if a < b:
+                        parent[b] = a
+                    else:
+                        parent[a] = b
+    lab = np.empty(M, np.int64)
+    K = 0
+    for m in range(M):  # roots are the smallest robot of their group: seen first
+        a = m
+        while parent[a] != a:
+            a = parent[a]
+        if a == m:
+            lab[m] = K
+            K += 1
+        else:
+            lab[m] = lab[a]
+    rlab = np.full(nrow, -1, np.int64)
+    for r in range(nrow):
+        if first[r] >= 0:
+            rlab[r] = lab[first[r]]
+    return K, lab, rlab

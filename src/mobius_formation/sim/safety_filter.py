@@ -500,14 +500,6 @@ def closing_speed_jacobian(p_i, p_j, yaw_i, yaw_j, v_i, v_j, dp_i, dp_j, dyaw_i,
 _INF = 1e30  # DAQP's infinite bound
 
 
-def _daqp_full(H, f, A, bupper, blower, sense, rho_soft):
-    """:func:`_daqp` with the full (diagonal) Hessian ``H``."""
-    import daqp
-
-    z, _, flag, _ = daqp.solve(H, f, A, bupper, blower, sense, rho_soft=rho_soft)
-    return np.asarray(z) if flag > 0 else None
-
-
 def _daqp(H_diag, f, A, bupper, blower, sense, rho_soft):
     """``min 0.5 z' diag(H) z + f' z  s.t. blower <= [z; A z] <= bupper`` by DAQP (the first
     ``z.size`` bounds are simple bounds; rows with ``sense`` 8 are soft, penalised by
@@ -797,9 +789,12 @@ class _Tick:
             )  # fmt: skip
         return _stack(rows[:n_hard], 2 * idx.size), _stack(rows[n_hard:], 2 * idx.size)
 
-    def solve(self, ev):
-        """One QP linearised at the evaluated commands: new ``(v, w)`` (N,) and the robots
-        whose exact rows needed a slack (bool (N,))."""
+    def solve(self, ev, redo=None):
+        """One QP linearised at the evaluated commands, solved per independent group
+        (:func:`_solve_groups`): new ``(v, w)`` (N,), the robots whose exact rows needed a
+        slack (bool (N,)) and the robots whose group was solved (bool (N,)); ``redo`` (bool
+        (M,) over the active robots, or ``None``: all) selects the groups to solve, the others
+        keep the commands of ``ev``."""
         f, prof = self.filt, self.profile
         (G, h, owner), (Gs, hs, _) = self.build(ev)
         v, w = ev["v"], ev["w"]
@@ -816,38 +811,111 @@ class _Tick:
         Gw[e, e + 1], Gw[e + 1, e + 1] = half, -half
         hw = np.full(2 * M, float(prof.wheel_speed_max))
         lbz, ubz = lb.reshape(-1), ub.reshape(-1)
-        slack = np.zeros(v.size, bool)
         R, S = G.shape[0], Gs.shape[0]
-        Hd = 2.0 * wts
-        q = -2.0 * wts * znom
         A = np.vstack([G, Gs, Gw])
         bu = np.concatenate([ubz, h, hs, hw])
         bl = np.concatenate([lbz, np.full(R + S + 2 * M, -_INF)])
         soft = np.zeros(bu.size, dtype=np.intc)
         soft[2 * M + R : 2 * M + R + S] = 8  # DAQP soft rows: penalty |slack|^2 / rho_soft
-        rho = 1.0 / f.pair_steer_weight
-        sol = _daqp(Hd, q, A, bu, bl, soft, rho)
-        if sol is None:  # infeasible: the exact rows soft too, penalised by slack_weight
-            # (the steering rows are dropped: the penalty is the same for every soft row)
-            soft[2 * M : 2 * M + R] = 8
-            soft[2 * M + R : 2 * M + R + S] = 0
-            bu[2 * M + R : 2 * M + R + S] = _INF
-            sol = _daqp(Hd, q, A, bu, bl, soft, 1.0 / f.slack_weight)
-            if sol is None:  # pragma: no cover - a box-feasible soft QP always has a solution
-                sol = np.clip(znom, lbz, ubz)
-            viol = (G @ sol[: 2 * M] - h) > _TIGHTEN  # beyond the tightening: a slack
-            used = owner[viol].ravel()
-            slack[used[used >= 0]] = True
-        z = sol[: 2 * M].reshape(M, 2)
+        zcur = np.stack([v[idx], w[idx]], 1).reshape(-1)
+        sol, slack, solved = _solve_groups(
+            f, 2.0 * wts, -2.0 * wts * znom, znom, A, bu, bl, soft, owner, R, S, v.size, zcur,
+            redo,
+        )  # fmt: skip
+        z = sol.reshape(M, 2)
         vn, wn = v.copy(), w.copy()
         vz = np.clip(z[:, 0], lb[:, 0], ub[:, 0])
         wl = _omega_limit(prof, vz)
         wz = np.clip(z[:, 1], -wl, wl)
         # robots the QP left at their nominal command keep it bit for bit
         keep = (np.abs(vz - self.v_nom[idx]) <= 1e-10) & (np.abs(wz - self.w_nom[idx]) <= 1e-10)
-        vn[idx] = np.where(keep, self.v_nom[idx], vz)
-        wn[idx] = np.where(keep, self.w_nom[idx], wz)
-        return vn, wn, slack
+        vn[idx] = np.where(keep & solved, self.v_nom[idx], np.where(solved, vz, v[idx]))
+        wn[idx] = np.where(keep & solved, self.w_nom[idx], np.where(solved, wz, w[idx]))
+        done = np.zeros(v.size, bool)
+        done[idx] = solved
+        return vn, wn, slack, done
+
+
+#: the QP is solved per independent group of robots (:func:`_qp_groups`; the same optimum as
+#: the whole QP, to the solver's tolerance); ``False``: one QP over every active robot
+SPLIT = True
+#: SQP rounds after the first re-solve only the groups with a violated exact row (the others
+#: keep their verified solution); ``False``: every round re-solves every group
+KEEP_VERIFIED = False
+
+
+def _qp_groups(A, M):
+    """The independent groups of a QP over ``M`` robots (columns ``2m, 2m + 1`` of ``A``): the
+    connected components of the graph "robots sharing a row".  The cost is diagonal and every
+    row couples one robot or one pair, so the QP separates over them.
+
+    Returns ``(K, lab (M,), rlab (rows,))``: the number of groups, each robot's and each row's
+    group (-1: a row without a nonzero)."""
+    from mobius_formation.sim import _filter_kernels as K
+
+    return K.qp_groups(np.ascontiguousarray(A))
+
+
+def _solve_groups(filt, Hd, q, znom, A, bu, bl, soft, owner, R, S, n, zcur, redo=None):
+    """``min 0.5 z' diag(Hd) z + q' z`` over the rows ``A`` (DAQP's layout: ``bu``, ``bl`` and
+    ``soft`` with the ``2M`` simple bounds first; ``R`` exact rows, then ``S`` steering rows
+    (soft), then the wheel rows), solved per independent group (:func:`_qp_groups`; one group
+    if not :data:`SPLIT`).  A group whose QP is infeasible is solved again with its exact rows
+    soft (penalty ``slack_weight``, its steering rows dropped); the robots of its rows that
+    needed a slack (beyond the tightening) are flagged.  A group without a safety row whose
+    nominal is admissible keeps it (the QP's optimum).
+
+    ``redo`` (bool (M,) or ``None``: all): the groups holding one of these robots are solved;
+    the others keep ``zcur``.  Returns ``(z (2M,), slack (n,) bool, solved (M,) bool)``."""
+    M2 = Hd.size
+    M = M2 // 2
+    nrow = A.shape[0]
+    if SPLIT and M > 1:
+        K, lab, rlab = _qp_groups(A, M)
+    else:
+        K, lab, rlab = 1, np.zeros(M, int), np.zeros(nrow, int)
+    todo = np.ones(K, bool)
+    if redo is not None:
+        todo[:] = False
+        todo[lab[redo]] = True
+    sol = zcur.copy()
+    slack = np.zeros(n, bool)
+    solved = todo[lab]
+    order = np.argsort(rlab, kind="stable")
+    cut = np.searchsorted(rlab[order], np.arange(K + 1))
+    lab2 = np.repeat(lab, 2)
+    corder = np.argsort(lab2, kind="stable")
+    ccut = np.searchsorted(lab2[corder], np.arange(K + 1))
+    for g in np.flatnonzero(todo):
+        c = corder[ccut[g] : ccut[g + 1]]
+        r = order[cut[g] : cut[g + 1]]
+        Ag = A[r][:, c]
+        bug = np.concatenate([bu[c], bu[M2 + r]])
+        blg = np.concatenate([bl[c], bl[M2 + r]])
+        zn = znom[c]
+        if not (r < R + S).any():  # box and wheel rows only: the nominal if admissible
+            if np.all((zn >= blg[: c.size]) & (zn <= bug[: c.size])) and np.all(
+                Ag @ zn <= bug[c.size :]
+            ):
+                sol[c] = zn
+                continue
+        sg = np.concatenate([soft[c], soft[M2 + r]])
+        z = _daqp(Hd[c], q[c], Ag, bug, blg, sg, 1.0 / filt.pair_steer_weight)
+        if z is None:  # infeasible: the exact rows soft too, penalised by slack_weight
+            # (the steering rows are dropped: the penalty is the same for every soft row)
+            ex, st = r < R, (r >= R) & (r < R + S)
+            nb = c.size
+            sg[nb:][ex] = 8
+            sg[nb:][st] = 0
+            bug[nb:][st] = _INF
+            z = _daqp(Hd[c], q[c], Ag, bug, blg, sg, 1.0 / filt.slack_weight)
+            if z is None:  # pragma: no cover - a box-feasible soft QP always has a solution
+                z = np.clip(zn, blg[:nb], bug[:nb])
+            viol = (Ag[ex] @ z - bug[nb:][ex]) > _TIGHTEN  # beyond the tightening: a slack
+            used = owner[r[ex][viol]].ravel()
+            slack[used[used >= 0]] = True
+        sol[c] = z
+    return sol, slack, solved
 
 
 def _stack(rows, ncol):
@@ -900,7 +968,7 @@ class _CompiledTick(_Tick):
         wts = np.tile([filt.weight_v, filt.weight_omega], M)
         znom = np.stack([v_nom[self.idx], np.clip(w_nom[self.idx], self.lb[:, 1],
                                                   self.ub[:, 1])], 1).reshape(-1)  # fmt: skip
-        self.H = np.diag(2.0 * wts)
+        self.Hd = 2.0 * wts
         self.qv = -2.0 * wts * znom
         self.znom = znom
         self.bP = np.ascontiguousarray(self.bP.reshape(-1, self.T))
@@ -945,31 +1013,26 @@ class _CompiledTick(_Tick):
         M2 = 2 * self.idx.size
         return (A[:R], bu[M2 : M2 + R], owner), (A[R : R + S], bu[M2 + R : M2 + R + S], None)
 
-    def solve(self, ev):
+    def solve(self, ev, redo=None):
         """:meth:`_Tick.solve` on the compiled rows."""
         from mobius_formation.sim import _filter_kernels as K
 
         f, prof = self.filt, self.profile
         A, bu, bl, soft, owner, R, S = self.rows(ev)
-        M2 = 2 * self.idx.size
-        slack = np.zeros(ev["v"].size, bool)
-        sol = _daqp_full(self.H, self.qv, A, bu, bl, soft, 1.0 / f.pair_steer_weight)
-        if sol is None:  # infeasible: the exact rows soft too, penalised by slack_weight
-            soft[M2 : M2 + R] = 8
-            soft[M2 + R : M2 + R + S] = 0
-            bu[M2 + R : M2 + R + S] = _INF
-            sol = _daqp_full(self.H, self.qv, A, bu, bl, soft, 1.0 / f.slack_weight)
-            if sol is None:  # pragma: no cover - a box-feasible soft QP always has a solution
-                sol = np.clip(self.znom, bl[:M2], bu[:M2])
-            viol = (A[:R] @ sol[:M2] - bu[M2 : M2 + R]) > _TIGHTEN
-            used = owner[viol].ravel()
-            slack[used[used >= 0]] = True
+        v, w = ev["v"], ev["w"]
+        idx = self.idx
+        zcur = np.stack([v[idx], w[idx]], 1).reshape(-1)
+        sol, slack, solved = _solve_groups(f, self.Hd, self.qv, self.znom, A, bu, bl, soft,
+                                           owner, R, S, v.size, zcur, redo)  # fmt: skip
         vn, wn = K.finish_solution(
-            np.ascontiguousarray(sol[:M2]), ev["v"], ev["w"], self.v_nom, self.w_nom,
-            self.idx, self.lb, self.ub, float(prof.omega_max), float(prof.wheel_speed_max),
-            0.5 * float(prof.wheel_base_m),
+            np.ascontiguousarray(sol), v, w, self.v_nom, self.w_nom, idx, self.lb, self.ub,
+            float(prof.omega_max), float(prof.wheel_speed_max), 0.5 * float(prof.wheel_base_m),
         )  # fmt: skip
-        return vn, wn, slack
+        keep = idx[~solved]  # groups not solved keep their commands as they are
+        vn[keep], wn[keep] = v[keep], w[keep]
+        done = np.zeros(v.size, bool)
+        done[idx] = solved
+        return vn, wn, slack, done
 
 
 def filter_commands(
@@ -1036,14 +1099,20 @@ def _filter(tick_cls, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, activ
         )  # fmt: skip
     # sequential QP: linearise at the nominal, then at each solution, until the exact check
     # passes (the steering rows are soft: they are not part of the check)
+    # (with KEEP_VERIFIED, rounds after the first re-solve only the groups of the QP holding a
+    # robot of a violated exact row; the check after each round is over every row)
     it = 0
     infeasible = false.copy()
+    redo = None
     while it < filt.sqp_iterations:
         it += 1
-        v, w, infeasible = tk.solve(ev)
+        v, w, slack, solved = tk.solve(ev, redo)
+        infeasible[solved] = slack[solved]
         ev = tk.evaluate(v, w)
         if ev["worst"] >= -_TOL:
             break
+        if KEEP_VERIFIED:
+            redo = _violated(tk, ev)[tk.idx]
     # fallback: stop the robots of violated rows (and both robots of a violated pair row), then
     # those whose rows the stops violate in turn (partners that had planned around a stopped
     # robot's arc), and so on; keep the best of these states if it beats the QP's solution.
@@ -1054,10 +1123,7 @@ def _filter(tick_cls, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, activ
         cur = best = ev
         stopped = np.zeros(n, bool)
         for _ in range(n):
-            bad = (cur["sD"] < -_TOL).any(axis=1) | (cur["sC"] < -_TOL).any(axis=1)
-            bp = (cur["sP"] < -_TOL).any(axis=1)
-            bad[tk.pi[bp]] = True
-            bad[tk.pj[bp]] = True
+            bad = _violated(tk, cur)
             vf, wf = cur["v"].copy(), cur["w"].copy()
             bad &= active & ~((vf == 0) & (wf == 0))
             if not bad.any():
@@ -1078,3 +1144,12 @@ def _filter(tick_cls, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, activ
         v, w, changed, infeasible & active, Dn_min, Df, Cn_min, Cf, tk.D_floor, tk.C_floor, Pn,
         Pf, tk.P_floor, fallback, it,
     )  # fmt: skip
+
+
+def _violated(tk, ev):
+    """Robots (bool (N,)) of the exact rows that ``ev`` violates (both robots of a pair)."""
+    bad = (ev["sD"] < -_TOL).any(axis=1) | (ev["sC"] < -_TOL).any(axis=1)
+    bp = (ev["sP"] < -_TOL).any(axis=1)
+    bad[tk.pi[bp]] = True
+    bad[tk.pj[bp]] = True
+    return bad
