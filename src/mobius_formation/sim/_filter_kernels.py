@@ -496,3 +496,77 @@ def qp_groups(A):
         if first[r] >= 0:
             rlab[r] = lab[first[r]]
     return K, lab, rlab
+
+
+@njit(**_J)
+def group_blocks(A, bu, bl, soft, K, lab, rlab, znom):
+    """Each group's QP (:func:`qp_groups`) cut out of the whole one (DAQP's layout: ``bu``,
+    ``bl``, ``soft`` with the ``2M`` simple bounds first), in flat buffers: group ``g``'s
+    columns are ``cols[ccut[g]:ccut[g + 1]]`` (robot order), its rows
+    ``rows[rcut[g]:rcut[g + 1]]`` (row order), its matrix ``Ab[aoff[g]:aoff[g + 1]]`` (row
+    major) and its bounds and flags ``bub``, ``blb``, ``sb`` at ``boff[g]:boff[g + 1]`` (its
+    simple bounds, then its rows).  ``nominal_ok[g]``: ``znom`` meets every bound and row of
+    the group (then it is the group's optimum: the cost's minimum).
+
+    Returns ``(cols, ccut, rows, rcut, Ab, aoff, bub, blb, sb, boff, nominal_ok)``."""
+    nrow, ncol = A.shape
+    M = ncol // 2
+    nr = np.zeros(K, np.int64)
+    nc = np.zeros(K, np.int64)
+    for r in range(nrow):
+        if rlab[r] >= 0:
+            nr[rlab[r]] += 1
+    for m in range(M):
+        nc[lab[m]] += 2
+    ccut = np.zeros(K + 1, np.int64)
+    rcut = np.zeros(K + 1, np.int64)
+    aoff = np.zeros(K + 1, np.int64)
+    boff = np.zeros(K + 1, np.int64)
+    for g in range(K):
+        ccut[g + 1] = ccut[g] + nc[g]
+        rcut[g + 1] = rcut[g] + nr[g]
+        aoff[g + 1] = aoff[g] + nr[g] * nc[g]
+        boff[g + 1] = boff[g] + nr[g] + nc[g]
+    cols = np.empty(ncol, np.int64)
+    rows = np.empty(rcut[K], np.int64)
+    fill = ccut[:K].copy()
+    for m in range(M):
+        g = lab[m]
+        cols[fill[g]] = 2 * m
+        cols[fill[g] + 1] = 2 * m + 1
+        fill[g] += 2
+    fill = rcut[:K].copy()
+    for r in range(nrow):
+        g = rlab[r]
+        if g >= 0:
+            rows[fill[g]] = r
+            fill[g] += 1
+    Ab = np.empty(aoff[K])
+    bub = np.empty(boff[K])
+    blb = np.empty(boff[K])
+    sb = np.empty(boff[K], np.intc)
+    ok = np.ones(K, np.bool_)
+    for g in range(K):
+        c0, c1 = ccut[g], ccut[g + 1]
+        w = c1 - c0
+        b = boff[g]
+        for j in range(w):
+            c = cols[c0 + j]
+            bub[b + j], blb[b + j], sb[b + j] = bu[c], bl[c], soft[c]
+            if not (bl[c] <= znom[c] <= bu[c]):
+                ok[g] = False
+        b += w
+        a = aoff[g]
+        for i in range(rcut[g], rcut[g + 1]):
+            r = rows[i]
+            lhs = 0.0
+            for j in range(w):
+                c = cols[c0 + j]
+                Ab[a + j] = A[r, c]
+                lhs += A[r, c] * znom[c]
+            a += w
+            bub[b], blb[b], sb[b] = bu[ncol + r], bl[ncol + r], soft[ncol + r]
+            if not (bl[ncol + r] <= lhs <= bu[ncol + r]):
+                ok[g] = False
+            b += 1
+    return cols, ccut, rows, rcut, Ab, aoff, bub, blb, sb, boff, ok

@@ -836,81 +836,69 @@ class _Tick:
         return vn, wn, slack, done
 
 
-#: the QP is solved per independent group of robots (:func:`_qp_groups`; the same optimum as
-#: the whole QP, to the solver's tolerance); ``False``: one QP over every active robot
+#: the QP is solved per independent group of robots (:func:`._filter_kernels.qp_groups`; the
+#: same optimum as the whole QP, to the solver's tolerance); ``False``: one QP over every
+#: active robot
 SPLIT = True
 #: SQP rounds after the first re-solve only the groups with a violated exact row (the others
 #: keep their verified solution); ``False``: every round re-solves every group
 KEEP_VERIFIED = False
 
 
-def _qp_groups(A, M):
-    """The independent groups of a QP over ``M`` robots (columns ``2m, 2m + 1`` of ``A``): the
-    connected components of the graph "robots sharing a row".  The cost is diagonal and every
-    row couples one robot or one pair, so the QP separates over them.
-
-    Returns ``(K, lab (M,), rlab (rows,))``: the number of groups, each robot's and each row's
-    group (-1: a row without a nonzero)."""
-    from mobius_formation.sim import _filter_kernels as K
-
-    return K.qp_groups(np.ascontiguousarray(A))
-
-
 def _solve_groups(filt, Hd, q, znom, A, bu, bl, soft, owner, R, S, n, zcur, redo=None):
     """``min 0.5 z' diag(Hd) z + q' z`` over the rows ``A`` (DAQP's layout: ``bu``, ``bl`` and
     ``soft`` with the ``2M`` simple bounds first; ``R`` exact rows, then ``S`` steering rows
-    (soft), then the wheel rows), solved per independent group (:func:`_qp_groups`; one group
-    if not :data:`SPLIT`).  A group whose QP is infeasible is solved again with its exact rows
-    soft (penalty ``slack_weight``, its steering rows dropped); the robots of its rows that
-    needed a slack (beyond the tightening) are flagged.  A group without a safety row whose
-    nominal is admissible keeps it (the QP's optimum).
+    (soft), then the wheel rows), solved per independent group
+    (:func:`._filter_kernels.qp_groups`: the connected components of "robots sharing a row";
+    the cost is diagonal, so the QP separates over them; one group if not :data:`SPLIT`).
+
+    A group whose QP is infeasible is solved again with its exact rows soft (penalty
+    ``slack_weight``, its steering rows dropped); the robots of its rows that needed a slack
+    (beyond the tightening) are flagged.  A group whose nominal ``znom`` meets all its rows
+    keeps it (the cost's minimum, so the QP's optimum) without a solve.
 
     ``redo`` (bool (M,) or ``None``: all): the groups holding one of these robots are solved;
     the others keep ``zcur``.  Returns ``(z (2M,), slack (n,) bool, solved (M,) bool)``."""
+    from mobius_formation.sim import _filter_kernels as K
+
     M2 = Hd.size
     M = M2 // 2
     nrow = A.shape[0]
+    A = np.ascontiguousarray(A)
     if SPLIT and M > 1:
-        K, lab, rlab = _qp_groups(A, M)
+        K_, lab, rlab = K.qp_groups(A)
     else:
-        K, lab, rlab = 1, np.zeros(M, int), np.zeros(nrow, int)
-    todo = np.ones(K, bool)
+        K_, lab, rlab = 1, np.zeros(M, np.int64), np.zeros(nrow, np.int64)
+    todo = np.ones(K_, bool)
     if redo is not None:
         todo[:] = False
         todo[lab[redo]] = True
     sol = zcur.copy()
     slack = np.zeros(n, bool)
     solved = todo[lab]
-    order = np.argsort(rlab, kind="stable")
-    cut = np.searchsorted(rlab[order], np.arange(K + 1))
-    lab2 = np.repeat(lab, 2)
-    corder = np.argsort(lab2, kind="stable")
-    ccut = np.searchsorted(lab2[corder], np.arange(K + 1))
+    cols, ccut, rows, rcut, Ab, aoff, bub, blb, sb, boff, nominal_ok = K.group_blocks(
+        A, bu, bl, soft, K_, lab, rlab, znom
+    )
     for g in np.flatnonzero(todo):
-        c = corder[ccut[g] : ccut[g + 1]]
-        r = order[cut[g] : cut[g + 1]]
-        Ag = A[r][:, c]
-        bug = np.concatenate([bu[c], bu[M2 + r]])
-        blg = np.concatenate([bl[c], bl[M2 + r]])
-        zn = znom[c]
-        if not (r < R + S).any():  # box and wheel rows only: the nominal if admissible
-            if np.all((zn >= blg[: c.size]) & (zn <= bug[: c.size])) and np.all(
-                Ag @ zn <= bug[c.size :]
-            ):
-                sol[c] = zn
-                continue
-        sg = np.concatenate([soft[c], soft[M2 + r]])
+        c = cols[ccut[g] : ccut[g + 1]]
+        if nominal_ok[g]:  # the nominal meets every row: it is the optimum
+            sol[c] = znom[c]
+            continue
+        r = rows[rcut[g] : rcut[g + 1]]
+        Ag = Ab[aoff[g] : aoff[g + 1]].reshape(r.size, c.size)
+        bug, blg, sg = (x[boff[g] : boff[g + 1]] for x in (bub, blb, sb))
         z = _daqp(Hd[c], q[c], Ag, bug, blg, sg, 1.0 / filt.pair_steer_weight)
         if z is None:  # infeasible: the exact rows soft too, penalised by slack_weight
             # (the steering rows are dropped: the penalty is the same for every soft row)
             ex, st = r < R, (r >= R) & (r < R + S)
             nb = c.size
+            bug, sg = bug.copy(), sg.copy()
             sg[nb:][ex] = 8
             sg[nb:][st] = 0
             bug[nb:][st] = _INF
             z = _daqp(Hd[c], q[c], Ag, bug, blg, sg, 1.0 / filt.slack_weight)
             if z is None:  # pragma: no cover - a box-feasible soft QP always has a solution
-                z = np.clip(zn, blg[:nb], bug[:nb])
+                z = np.clip(znom[c], blg[:nb], bug[:nb])
             viol = (Ag[ex] @ z - bug[nb:][ex]) > _TIGHTEN  # beyond the tightening: a slack
             used = owner[r[ex][viol]].ravel()
             slack[used[used >= 0]] = True
