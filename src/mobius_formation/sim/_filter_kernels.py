@@ -570,3 +570,83 @@ def group_blocks(A, bu, bl, soft, K, lab, rlab, znom):
                 ok[g] = False
             b += 1
     return cols, ccut, rows, rcut, Ab, aoff, bub, blb, sb, boff, ok
+
+
+@njit(**_J)
+def tick_setup(x0, y0, yaw0, v_nom, active, times, decay, par, crot, oc, radius, min_D, min_C,
+               no_worse, sep, v_max, steer, steer_fence, reach_gain):  # fmt: skip
+    """The floors, the per-checkpoint bounds and the screened pairs of a tick
+    (``_Tick._floors_and_pairs``; ``decay`` (T,) the barrier condition's factor at the
+    checkpoints ``times``, ``reach_gain = pair_lookahead_s + pair_speed_gain_s``).
+
+    Returns ``(D0, C0, D_floor, C_floor, bD, bC, pi, pj, d0p, floorp, bP, P_floor, si, sj,
+    s_floor, fi)``."""
+    n = x0.size
+    T = times.size
+    D0 = np.empty(n)
+    C0 = np.empty(n)
+    Df = np.empty(n)
+    Cf = np.empty(n)
+    bD = np.empty((n, T))
+    bC = np.empty((n, T))
+    for k in range(n):
+        Dr, clr = margin_point(x0[k], y0[k], yaw0[k], par, crot, oc)
+        D0[k] = Dr
+        C0[k] = clr - radius
+        Df[k] = min(min_D, D0[k])
+        Cf[k] = min(min_C, C0[k])
+        for t in range(T):
+            b = Df[k] + max(D0[k] - Df[k], 0.0) * decay[t]
+            b -= no_worse if D0[k] < min_D else 0.0
+            bD[k, t] = b if (active[k] and math.isfinite(b)) else math.inf
+            b = Cf[k] + max(C0[k] - Cf[k], 0.0) * decay[t]
+            b -= no_worse if C0[k] < min_C else 0.0
+            bC[k, t] = b if (active[k] and math.isfinite(b)) else math.inf
+    P = n * (n - 1) // 2
+    pi = np.empty(P, np.int64)
+    pj = np.empty(P, np.int64)
+    d0p = np.empty(P)
+    floorp = np.empty(P)
+    bP = np.empty((P, T))
+    si = np.empty(P, np.int64)
+    sj = np.empty(P, np.int64)
+    s_floor = np.empty(P)
+    P_floor = np.full(n, math.inf)
+    cnt = 0
+    scnt = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            if not (active[i] or active[j]):
+                continue
+            d0 = abs(complex(x0[i] - x0[j], y0[i] - y0[j]))
+            fl = min(sep, d0)
+            spi = v_max if active[i] else abs(v_nom[i])
+            spj = v_max if active[j] else abs(v_nom[j])
+            need = False
+            for t in range(T):
+                if (d0 - fl) * (1.0 - decay[t]) <= (spi + spj) * times[t] + 1e-12:
+                    need = True
+                    break
+            if need:
+                pi[cnt], pj[cnt], d0p[cnt], floorp[cnt] = i, j, d0, fl
+                for t in range(T):
+                    b = fl + (d0 - fl) * decay[t]
+                    bP[cnt, t] = b - (no_worse if d0 < sep else 0.0)
+                P_floor[i] = min(P_floor[i], fl)
+                P_floor[j] = min(P_floor[j], fl)
+                cnt += 1
+            if steer:
+                reach = ((abs(v_nom[i]) + 0.05) + (abs(v_nom[j]) + 0.05)) * reach_gain + 0.02
+                if d0 - fl <= reach:
+                    si[scnt], sj[scnt], s_floor[scnt] = i, j, fl
+                    scnt += 1
+    fi = np.empty(n, np.int64)
+    fcnt = 0
+    if steer_fence:
+        for k in range(n):
+            if active[k] and C0[k] - Cf[k] <= (abs(v_nom[k]) + 0.05) * reach_gain + 0.02:
+                fi[fcnt] = k
+                fcnt += 1
+    return (D0, C0, Df, Cf, bD, bC, pi[:cnt].copy(), pj[:cnt].copy(), d0p[:cnt].copy(),
+            floorp[:cnt].copy(), bP[:cnt].copy(), P_floor, si[:scnt].copy(), sj[:scnt].copy(),
+            s_floor[:scnt].copy(), fi[:fcnt].copy())  # fmt: skip

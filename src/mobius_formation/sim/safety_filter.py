@@ -524,6 +524,39 @@ class _Tick:
         look = filt.pair_lookahead_s > 0  # the look-ahead point of the steering rows
         self.t_all = np.append(times, filt.pair_lookahead_s) if look else times
         decay = (1.0 - filt.decay_per_tick) ** (times / dt)  # (T,)
+        self._floors_and_pairs(decay, times, steer)
+        p0 = x0 + 1j * y0
+        # the box: speed band (a stop allowed if nominal), turn rate, wheel speed
+        self.idx = idx = np.flatnonzero(active)  # robots with variables
+        self.col = np.full(n, -1)
+        self.col[idx] = np.arange(idx.size)
+        M = idx.size
+        # the paper's speed barrier |s~| < delta_S as a speed band: s = |f'(r)| v / r_d within
+        # s_d -+ speed_band_fraction delta_S (the nominal command is always allowed)
+        v_lo, v_hi = np.full(n, float(profile.v_min)), np.full(n, float(profile.v_max))
+        if filt.speed_band_fraction is not None:
+            g = ctrl.law.gains
+            geom = self.geom
+            scale = geom.orbit_radius / np.abs(geom.f_prime(geom.to_normalised(p0)))
+            band = filt.speed_band_fraction * g.delta_S
+            v_lo = np.maximum(v_lo, (g.s_d - band) * scale)
+            v_hi = np.minimum(v_hi, (g.s_d + band) * scale)
+        lb_v = np.minimum(v_lo, np.maximum(v_nom, 0.0))
+        ub_v = np.maximum(v_hi, v_nom)
+        self.lb = np.stack([lb_v[idx], np.full(M, -profile.omega_max)], 1)  # (M, 2)
+        self.ub = np.stack([ub_v[idx], np.full(M, profile.omega_max)], 1)
+        self.colx = np.where(self.col >= 0, self.col, M)
+        znom = np.stack([v_nom, w_nom], 1)  # inactive robots: their command, a zero range
+        self.lo_all, self.hi_all = znom.copy(), znom.copy()
+        self.lo_all[idx], self.hi_all[idx] = self.lb, self.ub
+
+    def _floors_and_pairs(self, decay, times, steer):
+        """The floors and per-checkpoint bounds of every robot, the pairs given a row and the
+        robots and pairs given a steering row (``decay`` (T,): the barrier condition's factor
+        at the checkpoints ``times``)."""
+        filt, ctrl, profile, active = self.filt, self.ctrl, self.profile, self.active
+        x0, y0, yaw0, v_nom = self.x0, self.y0, self.yaw0, self.v_nom
+        n = x0.size
         mm0 = ctrl.margins(x0, y0, v_nom, yaw0)
         D0 = np.where(np.isfinite(mm0["D_ratio"]), mm0["D_ratio"], -np.inf)
         C0 = mm0["fence_clearance_m"] - profile.radius_m
@@ -583,29 +616,6 @@ class _Tick:
             self.fi = np.flatnonzero(active & (C0 - self.C_floor <= reach_c))
         else:
             self.fi = np.zeros(0, int)
-        # the box: speed band (a stop allowed if nominal), turn rate, wheel speed
-        self.idx = idx = np.flatnonzero(active)  # robots with variables
-        self.col = np.full(n, -1)
-        self.col[idx] = np.arange(idx.size)
-        M = idx.size
-        # the paper's speed barrier |s~| < delta_S as a speed band: s = |f'(r)| v / r_d within
-        # s_d -+ speed_band_fraction delta_S (the nominal command is always allowed)
-        v_lo, v_hi = np.full(n, float(profile.v_min)), np.full(n, float(profile.v_max))
-        if filt.speed_band_fraction is not None:
-            g = ctrl.law.gains
-            geom = self.geom
-            scale = geom.orbit_radius / np.abs(geom.f_prime(geom.to_normalised(p0)))
-            band = filt.speed_band_fraction * g.delta_S
-            v_lo = np.maximum(v_lo, (g.s_d - band) * scale)
-            v_hi = np.minimum(v_hi, (g.s_d + band) * scale)
-        lb_v = np.minimum(v_lo, np.maximum(v_nom, 0.0))
-        ub_v = np.maximum(v_hi, v_nom)
-        self.lb = np.stack([lb_v[idx], np.full(M, -profile.omega_max)], 1)  # (M, 2)
-        self.ub = np.stack([ub_v[idx], np.full(M, profile.omega_max)], 1)
-        self.colx = np.where(self.col >= 0, self.col, M)
-        znom = np.stack([v_nom, w_nom], 1)  # inactive robots: their command, a zero range
-        self.lo_all, self.hi_all = znom.copy(), znom.copy()
-        self.lo_all[idx], self.hi_all[idx] = self.lb, self.ub
 
     # ---------------------------------------------------------------- exact prediction
     def evaluate(self, v, w):
@@ -949,9 +959,9 @@ class _CompiledTick(_Tick):
     def __init__(self, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, active):
         x0, y0, yaw0, v_nom, w_nom = (np.ascontiguousarray(a) for a in (x0, y0, yaw0, v_nom,
                                                                       w_nom))  # fmt: skip
-        super().__init__(filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, active)
-        self.active = np.ascontiguousarray(active, np.bool_)
+        active = np.ascontiguousarray(active, np.bool_)
         self.par, self.crot, self.oc, self.fcen, self.fsign, self.fR = _packed(ctrl.law)
+        super().__init__(filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, active)
         M = self.idx.size
         wts = np.tile([filt.weight_v, filt.weight_omega], M)
         znom = np.stack([v_nom[self.idx], np.clip(w_nom[self.idx], self.lb[:, 1],
@@ -960,6 +970,24 @@ class _CompiledTick(_Tick):
         self.qv = -2.0 * wts * znom
         self.znom = znom
         self.bP = np.ascontiguousarray(self.bP.reshape(-1, self.T))
+
+    def _floors_and_pairs(self, decay, times, steer):
+        """:meth:`_Tick._floors_and_pairs` by :func:`._filter_kernels.tick_setup`."""
+        from mobius_formation.sim import _filter_kernels as K
+
+        f, prof = self.filt, self.profile
+        self.sep = sep = f.separation(prof)
+        (self.D0, self.C0, self.D_floor, self.C_floor, self.bD, self.bC, self.pi, self.pj,
+         self.d0_pairs, self.p_floor_pairs, self.bP, self.P_floor, self.si, self.sj,
+         self.s_floor, self.fi) = K.tick_setup(
+            self.x0, self.y0, self.yaw0, self.v_nom, self.active, np.ascontiguousarray(times),
+            np.ascontiguousarray(decay), self.par, self.crot, self.oc, float(prof.radius_m),
+            float(f.min_barrier_margin), float(f.min_body_clearance_m), _NO_WORSE, float(sep),
+            max(float(prof.v_max), 0.0), bool(steer), f.pair_lookahead_s > 0,
+            float(f.pair_lookahead_s + f.pair_speed_gain_s),
+        )  # fmt: skip
+        self.rowD, self.rowC = np.isfinite(self.bD), np.isfinite(self.bC)
+        self.steer_fence = f.pair_lookahead_s > 0
 
     def evaluate(self, v, w):
         """Exact prediction under ``v, w`` (N,) (:func:`._filter_kernels.evaluate_tick`)."""
