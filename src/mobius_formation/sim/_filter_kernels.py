@@ -573,26 +573,23 @@ def group_blocks(A, bu, bl, soft, K, lab, rlab, znom):
 
 
 @njit(**_J)
-def tick_setup(x0, y0, yaw0, v_nom, active, times, decay, par, crot, oc, radius, min_D, min_C,
-               no_worse, sep, v_max, steer, steer_fence, reach_gain):  # fmt: skip
+def tick_setup(x0, y0, D0, C0, v_nom, active, times, decay, min_D, min_C, no_worse, sep, v_max,
+               steer, steer_fence, reach_gain):  # fmt: skip
     """The floors, the per-checkpoint bounds and the screened pairs of a tick
-    (``_Tick._floors_and_pairs``; ``decay`` (T,) the barrier condition's factor at the
-    checkpoints ``times``, ``reach_gain = pair_lookahead_s + pair_speed_gain_s``).
+    (``_Tick._floors_and_pairs``) from the margins ``D0`` (``D / delta_T^2``, ``-inf`` if not
+    finite) and body clearances ``C0`` at the start (``decay`` (T,): the barrier condition's
+    factor at the checkpoints ``times``; ``reach_gain = pair_lookahead_s +
+    pair_speed_gain_s``).
 
-    Returns ``(D0, C0, D_floor, C_floor, bD, bC, pi, pj, d0p, floorp, bP, P_floor, si, sj,
-    s_floor, fi)``."""
+    Returns ``(D_floor, C_floor, bD, bC, pi, pj, d0p, floorp, bP, P_floor, si, sj, s_floor,
+    fi)``."""
     n = x0.size
     T = times.size
-    D0 = np.empty(n)
-    C0 = np.empty(n)
     Df = np.empty(n)
     Cf = np.empty(n)
     bD = np.empty((n, T))
     bC = np.empty((n, T))
     for k in range(n):
-        Dr, clr = margin_point(x0[k], y0[k], yaw0[k], par, crot, oc)
-        D0[k] = Dr
-        C0[k] = clr - radius
         Df[k] = min(min_D, D0[k])
         Cf[k] = min(min_C, C0[k])
         for t in range(T):
@@ -647,6 +644,6 @@ def tick_setup(x0, y0, yaw0, v_nom, active, times, decay, par, crot, oc, radius,
             if active[k] and C0[k] - Cf[k] <= (abs(v_nom[k]) + 0.05) * reach_gain + 0.02:
                 fi[fcnt] = k
                 fcnt += 1
-    return (D0, C0, Df, Cf, bD, bC, pi[:cnt].copy(), pj[:cnt].copy(), d0p[:cnt].copy(),
+    return (Df, Cf, bD, bC, pi[:cnt].copy(), pj[:cnt].copy(), d0p[:cnt].copy(),
             floorp[:cnt].copy(), bP[:cnt].copy(), P_floor, si[:scnt].copy(), sj[:scnt].copy(),
             s_floor[:scnt].copy(), fi[:fcnt].copy())  # fmt: skip

@@ -977,11 +977,15 @@ class _CompiledTick(_Tick):
 
         f, prof = self.filt, self.profile
         self.sep = sep = f.separation(prof)
-        (self.D0, self.C0, self.D_floor, self.C_floor, self.bD, self.bC, self.pi, self.pj,
+        # the start's margins by the reference's formula (the bounds to the last bit)
+        mm0 = self.ctrl.margins(self.x0, self.y0, self.v_nom, self.yaw0)
+        self.D0 = np.where(np.isfinite(mm0["D_ratio"]), mm0["D_ratio"], -np.inf)
+        self.C0 = mm0["fence_clearance_m"] - prof.radius_m
+        (self.D_floor, self.C_floor, self.bD, self.bC, self.pi, self.pj,
          self.d0_pairs, self.p_floor_pairs, self.bP, self.P_floor, self.si, self.sj,
          self.s_floor, self.fi) = K.tick_setup(
-            self.x0, self.y0, self.yaw0, self.v_nom, self.active, np.ascontiguousarray(times),
-            np.ascontiguousarray(decay), self.par, self.crot, self.oc, float(prof.radius_m),
+            self.x0, self.y0, self.D0, self.C0, self.v_nom, self.active,
+            np.ascontiguousarray(times), np.ascontiguousarray(decay),
             float(f.min_barrier_margin), float(f.min_body_clearance_m), _NO_WORSE, float(sep),
             max(float(prof.v_max), 0.0), bool(steer), f.pair_lookahead_s > 0,
             float(f.pair_lookahead_s + f.pair_speed_gain_s),
