@@ -799,12 +799,10 @@ class _Tick:
             )  # fmt: skip
         return _stack(rows[:n_hard], 2 * idx.size), _stack(rows[n_hard:], 2 * idx.size)
 
-    def solve(self, ev, redo=None):
+    def solve(self, ev):
         """One QP linearised at the evaluated commands, solved per independent group
-        (:func:`_solve_groups`): new ``(v, w)`` (N,), the robots whose exact rows needed a
-        slack (bool (N,)) and the robots whose group was solved (bool (N,)); ``redo`` (bool
-        (M,) over the active robots, or ``None``: all) selects the groups to solve, the others
-        keep the commands of ``ev``."""
+        (:func:`_solve_groups`): new ``(v, w)`` (N,) and the robots whose exact rows needed a
+        slack (bool (N,))."""
         f, prof = self.filt, self.profile
         (G, h, owner), (Gs, hs, _) = self.build(ev)
         v, w = ev["v"], ev["w"]
@@ -827,11 +825,9 @@ class _Tick:
         bl = np.concatenate([lbz, np.full(R + S + 2 * M, -_INF)])
         soft = np.zeros(bu.size, dtype=np.intc)
         soft[2 * M + R : 2 * M + R + S] = 8  # DAQP soft rows: penalty |slack|^2 / rho_soft
-        zcur = np.stack([v[idx], w[idx]], 1).reshape(-1)
-        sol, slack, solved = _solve_groups(
-            f, 2.0 * wts, -2.0 * wts * znom, znom, A, bu, bl, soft, owner, R, S, v.size, zcur,
-            redo,
-        )  # fmt: skip
+        sol, slack = _solve_groups(
+            f, 2.0 * wts, -2.0 * wts * znom, znom, A, bu, bl, soft, owner, R, S, v.size
+        )
         z = sol.reshape(M, 2)
         vn, wn = v.copy(), w.copy()
         vz = np.clip(z[:, 0], lb[:, 0], ub[:, 0])
@@ -839,57 +835,50 @@ class _Tick:
         wz = np.clip(z[:, 1], -wl, wl)
         # robots the QP left at their nominal command keep it bit for bit
         keep = (np.abs(vz - self.v_nom[idx]) <= 1e-10) & (np.abs(wz - self.w_nom[idx]) <= 1e-10)
-        vn[idx] = np.where(keep & solved, self.v_nom[idx], np.where(solved, vz, v[idx]))
-        wn[idx] = np.where(keep & solved, self.w_nom[idx], np.where(solved, wz, w[idx]))
-        done = np.zeros(v.size, bool)
-        done[idx] = solved
-        return vn, wn, slack, done
+        vn[idx] = np.where(keep, self.v_nom[idx], vz)
+        wn[idx] = np.where(keep, self.w_nom[idx], wz)
+        return vn, wn, slack
 
 
 #: the QP is solved per independent group of robots (:func:`._filter_kernels.qp_groups`; the
-#: same optimum as the whole QP, to the solver's tolerance); ``False``: one QP over every
-#: active robot
+#: same optimum as the whole QP, to the solver's tolerance) when it has at least
+#: ``SPLIT_MIN_ROBOTS`` active robots (below, the groups' bookkeeping costs more than it saves);
+#: ``SPLIT = False``: always one QP over every active robot
 SPLIT = True
-#: SQP rounds after the first re-solve only the groups with a violated exact row (the others
-#: keep their verified solution); ``False``: every round re-solves every group
-KEEP_VERIFIED = False
+SPLIT_MIN_ROBOTS = 16
 
 
-def _solve_groups(filt, Hd, q, znom, A, bu, bl, soft, owner, R, S, n, zcur, redo=None):
+def _solve_groups(filt, Hd, q, znom, A, bu, bl, soft, owner, R, S, n):
     """``min 0.5 z' diag(Hd) z + q' z`` over the rows ``A`` (DAQP's layout: ``bu``, ``bl`` and
     ``soft`` with the ``2M`` simple bounds first; ``R`` exact rows, then ``S`` steering rows
     (soft), then the wheel rows), solved per independent group
     (:func:`._filter_kernels.qp_groups`: the connected components of "robots sharing a row";
-    the cost is diagonal, so the QP separates over them; one group if not :data:`SPLIT`).
+    the cost is diagonal, so the QP separates over them; one group if not :data:`SPLIT` or
+    below ``SPLIT_MIN_ROBOTS``).
 
     A group whose QP is infeasible is solved again with its exact rows soft (penalty
     ``slack_weight``, its steering rows dropped); the robots of its rows that needed a slack
     (beyond the tightening) are flagged.  A group whose nominal ``znom`` meets all its rows
     keeps it (the cost's minimum, so the QP's optimum) without a solve.
 
-    ``redo`` (bool (M,) or ``None``: all): the groups holding one of these robots are solved;
-    the others keep ``zcur``.  Returns ``(z (2M,), slack (n,) bool, solved (M,) bool)``."""
+    Returns ``(z (2M,), slack (n,) bool)``: the solution and the robots that needed a
+    slack."""
     from mobius_formation.sim import _filter_kernels as K
 
     M2 = Hd.size
     M = M2 // 2
     nrow = A.shape[0]
     A = np.ascontiguousarray(A)
-    if SPLIT and M > 1:
+    if SPLIT and M >= max(SPLIT_MIN_ROBOTS, 2):
         K_, lab, rlab = K.qp_groups(A)
     else:
         K_, lab, rlab = 1, np.zeros(M, np.int64), np.zeros(nrow, np.int64)
-    todo = np.ones(K_, bool)
-    if redo is not None:
-        todo[:] = False
-        todo[lab[redo]] = True
-    sol = zcur.copy()
+    sol = np.empty(M2)
     slack = np.zeros(n, bool)
-    solved = todo[lab]
     cols, ccut, rows, rcut, Ab, aoff, bub, blb, sb, boff, nominal_ok = K.group_blocks(
         A, bu, bl, soft, K_, lab, rlab, znom
     )
-    for g in np.flatnonzero(todo):
+    for g in range(K_):
         c = cols[ccut[g] : ccut[g + 1]]
         if nominal_ok[g]:  # the nominal meets every row: it is the optimum
             sol[c] = znom[c]
@@ -913,7 +902,7 @@ def _solve_groups(filt, Hd, q, znom, A, bu, bl, soft, owner, R, S, n, zcur, redo
             used = owner[r[ex][viol]].ravel()
             slack[used[used >= 0]] = True
         sol[c] = z
-    return sol, slack, solved
+    return sol, slack
 
 
 def _stack(rows, ncol):
@@ -1033,26 +1022,20 @@ class _CompiledTick(_Tick):
         M2 = 2 * self.idx.size
         return (A[:R], bu[M2 : M2 + R], owner), (A[R : R + S], bu[M2 + R : M2 + R + S], None)
 
-    def solve(self, ev, redo=None):
+    def solve(self, ev):
         """:meth:`_Tick.solve` on the compiled rows."""
         from mobius_formation.sim import _filter_kernels as K
 
         f, prof = self.filt, self.profile
         A, bu, bl, soft, owner, R, S = self.rows(ev)
         v, w = ev["v"], ev["w"]
-        idx = self.idx
-        zcur = np.stack([v[idx], w[idx]], 1).reshape(-1)
-        sol, slack, solved = _solve_groups(f, self.Hd, self.qv, self.znom, A, bu, bl, soft,
-                                           owner, R, S, v.size, zcur, redo)  # fmt: skip
+        sol, slack = _solve_groups(f, self.Hd, self.qv, self.znom, A, bu, bl, soft, owner, R, S,
+                                   v.size)  # fmt: skip
         vn, wn = K.finish_solution(
-            np.ascontiguousarray(sol), v, w, self.v_nom, self.w_nom, idx, self.lb, self.ub,
+            sol, v, w, self.v_nom, self.w_nom, self.idx, self.lb, self.ub,
             float(prof.omega_max), float(prof.wheel_speed_max), 0.5 * float(prof.wheel_base_m),
         )  # fmt: skip
-        keep = idx[~solved]  # groups not solved keep their commands as they are
-        vn[keep], wn[keep] = v[keep], w[keep]
-        done = np.zeros(v.size, bool)
-        done[idx] = solved
-        return vn, wn, slack, done
+        return vn, wn, slack
 
 
 def filter_commands(
@@ -1119,20 +1102,14 @@ def _filter(tick_cls, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, activ
         )  # fmt: skip
     # sequential QP: linearise at the nominal, then at each solution, until the exact check
     # passes (the steering rows are soft: they are not part of the check)
-    # (with KEEP_VERIFIED, rounds after the first re-solve only the groups of the QP holding a
-    # robot of a violated exact row; the check after each round is over every row)
     it = 0
     infeasible = false.copy()
-    redo = None
     while it < filt.sqp_iterations:
         it += 1
-        v, w, slack, solved = tk.solve(ev, redo)
-        infeasible[solved] = slack[solved]
+        v, w, infeasible = tk.solve(ev)
         ev = tk.evaluate(v, w)
         if ev["worst"] >= -_TOL:
             break
-        if KEEP_VERIFIED:
-            redo = _violated(tk, ev)[tk.idx]
     # fallback: stop the robots of violated rows (and both robots of a violated pair row), then
     # those whose rows the stops violate in turn (partners that had planned around a stopped
     # robot's arc), and so on; keep the best of these states if it beats the QP's solution.
