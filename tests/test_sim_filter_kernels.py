@@ -164,3 +164,161 @@ def test_unflagged_commands_pass_the_exact_check_when_the_sqp_gives_up():
             stop = (r.v == 0) & (r.omega == 0) & ((v != 0) | (w != 0))
             assert np.all(r.fallback[stop] | r.changed[stop])
     assert fell_back > 0  # the fallback did run
+
+
+def _clusters(geom, gains, sizes, rng, apart=0.8):
+    """Crowded clusters (:func:`_crowded`) of the given sizes, every two at least ``apart`` [m]
+    apart (redrawn until they are)."""
+    for _ in range(200):
+        parts = [_crowded(geom, gains, m, rng) for m in sizes]
+        p = [a[0] + 1j * a[1] for a in parts]
+        if all(
+            np.abs(p[i][:, None] - p[j][None, :]).min() > apart
+            for i in range(len(p))
+            for j in range(i + 1, len(p))
+        ):
+            return parts
+    raise AssertionError("no far-apart clusters drawn")
+
+
+@pytest.mark.parametrize("setting", ["default", "latency-horizon"])
+def test_split_qp_equals_the_whole_qp(monkeypatch, setting):
+    """One QP of a tick solved per independent group (``safety_filter.SPLIT``) and as one QP
+    over every active robot, at the nominal commands and at the first solution, over random
+    states of crowded clusters (N = 6 to 40, some robots inactive), rows from the compiled
+    tick and from the numpy reference: where the solver finds both feasible, the same
+    solution (to 1e-6: the optimum is the same, the solver's path is not) and no slack.  A
+    group found infeasible makes the whole QP infeasible too.  Where only the whole QP is
+    found infeasible (the solver's verdict on the larger, more degenerate problem: seen on
+    these states), the split solution meets every exact row to the tightening, so the whole
+    QP was feasible."""
+    monkeypatch.setattr(sf, "SPLIT_MIN_ROBOTS", 2)
+    geom = Geometry.from_circles(*GEOMETRIES["paper"])
+    filt = SETTINGS[setting]
+    rng = np.random.default_rng(zlib.crc32(f"split/{setting}".encode()))
+    failed = []
+    orig = sf._daqp
+
+    def spy(*args):
+        z = orig(*args)
+        failed.append(z is None)
+        return z
+
+    monkeypatch.setattr(sf, "_daqp", spy)
+    same = whole_only = multi = 0
+    for sizes in ((3, 3), (5, 4, 3), (8, 8), (12, 6, 6), (10, 10, 10, 10)):
+        n = sum(sizes)
+        law = make_law(geom, n=n)
+        ctrl = Controller(geom, law.gains, ring(n))
+        for rep in range(3):
+            parts = _clusters(geom, law.gains, sizes, rng, apart=0.25 if rep else 0.4)
+            x, y, th, v, w = (np.concatenate(a) for a in zip(*parts, strict=True))
+            active = np.ones(n, bool) if rep < 2 else rng.uniform(size=n) < 0.8
+            for cls in (sf._CompiledTick, sf._Tick):
+                tk = cls(filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02, active)
+                M = tk.idx.size
+                wts = np.tile([filt.weight_v, filt.weight_omega], M)
+                ev = tk.evaluate(v, w)
+                for _ in range(2):
+                    (G, h, owner), (Gs, hs, _) = tk.build(ev)
+                    A, bu, bl, soft, _, R, S = (
+                        sf._CompiledTick.rows(
+                            sf._CompiledTick(filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02, active), ev
+                        )
+                        if cls is sf._CompiledTick
+                        else _reference_matrix(tk, G, h, Gs, hs)
+                    )
+                    znom = tk.znom if cls is sf._CompiledTick else _znom(tk)
+                    out = {}
+                    for split in (True, False):
+                        monkeypatch.setattr(sf, "SPLIT", split)
+                        failed.clear()
+                        z, slack = sf._solve_groups(filt, 2.0 * wts, -2.0 * wts * znom, znom,
+                                                    A.copy(), bu.copy(), bl, soft.copy(), owner,
+                                                    R, S, n)  # fmt: skip
+                        out[split] = (z, slack, any(failed))
+                    (zs, ss, fs), (zw, sw, fw) = out[True], out[False]
+                    groups = np.unique(K.qp_groups(np.ascontiguousarray(A))[2][:R])
+                    multi += int(groups.size >= 2)
+                    if not fs and not fw:
+                        np.testing.assert_allclose(zs, zw, rtol=1e-6, atol=1e-6)
+                        assert not ss.any() and not sw.any()
+                        same += 1
+                    elif fs:
+                        assert fw  # a group infeasible: so is the whole
+                    else:
+                        assert (A[:R] @ zs - bu[2 * M : 2 * M + R]).max() <= 1e-9
+                        whole_only += 1
+                    vv, ww = tk.solve(ev)[:2]
+                    ev = tk.evaluate(vv, ww)
+    assert multi >= 10, f"only {multi} QPs split into several groups with rows"
+    assert same >= 4 * whole_only and same >= 10, (same, whole_only)
+
+
+def _reference_matrix(tk, G, h, Gs, hs):
+    """The QP of the numpy reference's ``solve`` in DAQP's layout."""
+    prof = tk.profile
+    M = tk.idx.size
+    half = 0.5 * prof.wheel_base_m
+    Gw = np.zeros((2 * M, 2 * M))
+    e = 2 * np.arange(M)
+    Gw[e, e] = Gw[e + 1, e] = 1.0
+    Gw[e, e + 1], Gw[e + 1, e + 1] = half, -half
+    R, S = G.shape[0], Gs.shape[0]
+    A = np.vstack([G, Gs, Gw])
+    bu = np.concatenate([tk.ub.reshape(-1), h, hs, np.full(2 * M, prof.wheel_speed_max)])
+    bl = np.concatenate([tk.lb.reshape(-1), np.full(R + S + 2 * M, -sf._INF)])
+    soft = np.zeros(bu.size, dtype=np.intc)
+    soft[2 * M + R : 2 * M + R + S] = 8
+    return A, bu, bl, soft, None, R, S
+
+
+def _znom(tk):
+    idx = tk.idx
+    return np.stack([tk.v_nom[idx], np.clip(tk.w_nom[idx], tk.lb[:, 1], tk.ub[:, 1])], 1).ravel()
+
+
+def test_far_apart_groups_are_solved_as_separate_qps(monkeypatch):
+    """Two crowded clusters of 8 robots, over 0.8 m apart (no pair or steering row between
+    them): every solver call holds the variables of one cluster only, each cluster's QP is
+    solved (at least one call each), and each cluster's commands are those of the same
+    QP solved for that cluster alone (the same rows: the solution to the last bit)."""
+    monkeypatch.setattr(sf, "SPLIT_MIN_ROBOTS", 2)
+    geom = Geometry.from_circles(*GEOMETRIES["paper"])
+    filt = sf.SafetyFilter()
+    rng = np.random.default_rng(11)
+    law = make_law(geom, n=16)
+    ctrl = Controller(geom, law.gains, ring(16))
+    calls = []
+    orig = sf._daqp
+
+    def spy(H, f, A, *args):
+        calls.append(f.size)  # the number of variables
+        return orig(H, f, A, *args)
+
+    monkeypatch.setattr(sf, "_daqp", spy)
+    checked = 0
+    for _ in range(6):
+        (a, b) = _clusters(geom, law.gains, (8, 8), rng)
+        x, y, th, v, w = (np.concatenate(p) for p in zip(a, b, strict=True))
+        tk = sf._CompiledTick(filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02, np.ones(16, bool))
+        ev = tk.evaluate(v, w)
+        calls.clear()
+        vv, ww, _ = tk.solve(ev)
+        assert calls and max(calls) <= 16  # never both clusters' 2 x 8 variables at once
+        alone = []
+        for part in (a, b):
+            t1 = sf._CompiledTick(filt, ctrl, KHEPERA4, *part, 0.02, np.ones(8, bool))
+            e1 = t1.evaluate(part[3], part[4])
+            ok = e1["worst"] >= 0 and min(e1["psi"].min(initial=np.inf),
+                                          e1["psiC"].min(initial=np.inf)) >= 0  # fmt: skip
+            alone.append((t1.solve(e1)[:2], ok))
+        if alone[0][1] or alone[1][1]:
+            continue  # a cluster needs no QP: not this test's case
+        assert len(calls) >= 2 and set(calls) == {16}  # each cluster solved, on its own
+        np.testing.assert_array_equal(vv[:8], alone[0][0][0])
+        np.testing.assert_array_equal(ww[:8], alone[0][0][1])
+        np.testing.assert_array_equal(vv[8:], alone[1][0][0])
+        np.testing.assert_array_equal(ww[8:], alone[1][0][1])
+        checked += 1
+    assert checked >= 2
