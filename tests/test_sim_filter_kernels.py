@@ -222,9 +222,7 @@ def test_split_qp_equals_the_whole_qp(monkeypatch, setting):
                 for _ in range(2):
                     (G, h, owner), (Gs, hs, _) = tk.build(ev)
                     A, bu, bl, soft, _, R, S = (
-                        sf._CompiledTick.rows(
-                            sf._CompiledTick(filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02, active), ev
-                        )
+                        tk.rows(ev)
                         if cls is sf._CompiledTick
                         else _reference_matrix(tk, G, h, Gs, hs)
                     )
