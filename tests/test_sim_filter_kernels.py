@@ -236,7 +236,14 @@ def test_split_qp_equals_the_whole_qp(monkeypatch, setting):
                                                     R, S, n)  # fmt: skip
                         out[split] = (z, slack, any(failed))
                     (zs, ss, fs), (zw, sw, fw) = out[True], out[False]
-                    groups = np.unique(K.qp_groups(np.ascontiguousarray(A))[2][:R])
+                    dense = K.qp_groups(np.ascontiguousarray(A))
+                    groups = np.unique(dense[2][:R])
+                    if cls is sf._CompiledTick:  # the groups from the sparse rows: the same
+                        cols, vals = tk._rows(ev)[7:]
+                        sp = K.qp_groups_sparse(cols, vals, R + S, M)
+                        assert sp[0] == dense[0]
+                        np.testing.assert_array_equal(sp[1], dense[1])
+                        np.testing.assert_array_equal(sp[2], dense[2])
                     multi += int(groups.size >= 2)
                     if not fs and not fw:
                         np.testing.assert_allclose(zs, zw, rtol=1e-6, atol=1e-6)

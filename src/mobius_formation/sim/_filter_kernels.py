@@ -314,10 +314,10 @@ def build_rows(X, Y, TH, D, C, psi, v, w, yaw0, t_all, T, par, crot, oc, fcen, f
     exact rows (margins and clearances per active robot, then pairs), steering rows (pairs,
     then fence), wheel-speed rows.
 
-    Returns ``(A, bu, bl, sense, owner, R, S)``: ``A`` (R + S + 2M, 2M), the bounds with the
-    ``2M`` simple bounds first (DAQP's layout), ``sense`` flagging the steering rows soft,
-    ``owner`` (R, 2) the robots of each exact row (-1: none), ``R`` exact and ``S`` steering
-    rows."""
+    Returns ``(A, bu, bl, sense, owner, R, S, cols, vals)``: ``A`` (R + S + 2M, 2M), the
+    bounds with the ``2M`` simple bounds first (DAQP's layout), ``sense`` flagging the steering
+    rows soft, ``owner`` (R, 2) the robots of each exact row (-1: none), ``R`` exact and ``S``
+    steering rows, and the safety rows' columns and values (R + S, 4) (-1: no column)."""
     n = v.size
     M = idx.size
     nt = t_all.size
@@ -428,7 +428,7 @@ def build_rows(X, Y, TH, D, C, psi, v, w, yaw0, t_all, T, par, crot, oc, fcen, f
         A[e, 2 * m + 1], A[e + 1, 2 * m + 1] = half, -half
         bu[2 * M + e], bu[2 * M + e + 1] = wheel_max, wheel_max
         bl[2 * M + e], bl[2 * M + e + 1] = -INF_BOUND, -INF_BOUND
-    return A, bu, bl, sense, own[:R].copy(), R, S
+    return A, bu, bl, sense, own[:R].copy(), R, S, cols[: R + S].copy(), vals[: R + S].copy()
 
 
 @njit(**_J)
@@ -499,14 +499,16 @@ def qp_groups(A):
 
 
 @njit(**_J)
-def group_blocks(A, bu, bl, soft, K, lab, rlab, znom):
+def group_blocks(A, bu, bl, soft, K, lab, rlab, znom, cols_s, vals_s):
     """Each group's QP (:func:`qp_groups`) cut out of the whole one (DAQP's layout: ``bu``,
     ``bl``, ``soft`` with the ``2M`` simple bounds first), in flat buffers: group ``g``'s
     columns are ``cols[ccut[g]:ccut[g + 1]]`` (robot order), its rows
     ``rows[rcut[g]:rcut[g + 1]]`` (row order), its matrix ``Ab[aoff[g]:aoff[g + 1]]`` (row
     major) and its bounds and flags ``bub``, ``blb``, ``sb`` at ``boff[g]:boff[g + 1]`` (its
     simple bounds, then its rows).  ``nominal_ok[g]``: ``znom`` meets every bound and row of
-    the group (then it is the group's optimum: the cost's minimum).
+    the group (then it is the group's optimum: the cost's minimum).  The first
+    ``cols_s.shape[0]`` rows are read from their sparse form ``cols_s``, ``vals_s``
+    (:func:`build_rows`; none: pass empty (0, 4) arrays), the others from ``A``.
 
     Returns ``(cols, ccut, rows, rcut, Ab, aoff, bub, blb, sb, boff, nominal_ok)``."""
     nrow, ncol = A.shape
@@ -546,6 +548,8 @@ def group_blocks(A, bu, bl, soft, K, lab, rlab, znom):
     blb = np.empty(boff[K])
     sb = np.empty(boff[K], np.intc)
     ok = np.ones(K, np.bool_)
+    nsp = cols_s.shape[0]
+    pos = np.empty(ncol, np.int64)
     for g in range(K):
         c0, c1 = ccut[g], ccut[g + 1]
         w = c1 - c0
@@ -556,14 +560,25 @@ def group_blocks(A, bu, bl, soft, K, lab, rlab, znom):
             if not (bl[c] <= znom[c] <= bu[c]):
                 ok[g] = False
         b += w
+        for j in range(w):
+            pos[cols[c0 + j]] = j
         a = aoff[g]
         for i in range(rcut[g], rcut[g + 1]):
             r = rows[i]
             lhs = 0.0
-            for j in range(w):
-                c = cols[c0 + j]
-                Ab[a + j] = A[r, c]
-                lhs += A[r, c] * znom[c]
+            if r < nsp:
+                for j in range(w):
+                    Ab[a + j] = 0.0
+                for k in range(4):
+                    c = cols_s[r, k]
+                    if c >= 0 and vals_s[r, k] != 0.0:
+                        Ab[a + pos[c]] = vals_s[r, k]
+                        lhs += vals_s[r, k] * znom[c]
+            else:
+                for j in range(w):
+                    c = cols[c0 + j]
+                    Ab[a + j] = A[r, c]
+                    lhs += A[r, c] * znom[c]
             a += w
             bub[b], blb[b], sb[b] = bu[ncol + r], bl[ncol + r], soft[ncol + r]
             if not (bl[ncol + r] <= lhs <= bu[ncol + r]):
@@ -647,3 +662,52 @@ def tick_setup(x0, y0, D0, C0, v_nom, active, times, decay, min_D, min_C, no_wor
     return (Df, Cf, bD, bC, pi[:cnt].copy(), pj[:cnt].copy(), d0p[:cnt].copy(),
             floorp[:cnt].copy(), bP[:cnt].copy(), P_floor, si[:scnt].copy(), sj[:scnt].copy(),
             s_floor[:scnt].copy(), fi[:fcnt].copy())  # fmt: skip
+
+
+@njit(**_J)
+def qp_groups_sparse(cols, vals, nsafe, M):
+    """:func:`qp_groups` from the safety rows' columns and values (``cols``, ``vals``
+    (nsafe, 4), -1: no column; :func:`build_rows`) followed by the ``2M`` wheel rows (two per
+    robot, in robot order): the same groups without scanning the dense matrix."""
+    parent = np.arange(M)
+    first = np.full(nsafe + 2 * M, -1, np.int64)
+    for r in range(nsafe):
+        for k in range(4):
+            c = cols[r, k]
+            if c < 0 or vals[r, k] == 0.0:
+                continue
+            m = c // 2
+            if first[r] < 0:
+                first[r] = m
+                continue
+            a, b = first[r], m
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = parent[a]
+            while parent[b] != b:
+                parent[b] = parent[parent[b]]
+                b = parent[b]
+            if a != b:
+                if a < b:
+                    parent[b] = a
+                else:
+                    parent[a] = b
+    for m in range(M):
+        first[nsafe + 2 * m] = m
+        first[nsafe + 2 * m + 1] = m
+    lab = np.empty(M, np.int64)
+    K = 0
+    for m in range(M):
+        a = m
+        while parent[a] != a:
+            a = parent[a]
+        if a == m:
+            lab[m] = K
+            K += 1
+        else:
+            lab[m] = lab[a]
+    rlab = np.full(nsafe + 2 * M, -1, np.int64)
+    for r in range(nsafe + 2 * M):
+        if first[r] >= 0:
+            rlab[r] = lab[first[r]]
+    return K, lab, rlab

@@ -848,7 +848,7 @@ SPLIT = True
 SPLIT_MIN_ROBOTS = 16
 
 
-def _solve_groups(filt, Hd, q, znom, A, bu, bl, soft, owner, R, S, n):
+def _solve_groups(filt, Hd, q, znom, A, bu, bl, soft, owner, R, S, n, sparse=None):
     """``min 0.5 z' diag(Hd) z + q' z`` over the rows ``A`` (DAQP's layout: ``bu``, ``bl`` and
     ``soft`` with the ``2M`` simple bounds first; ``R`` exact rows, then ``S`` steering rows
     (soft), then the wheel rows), solved per independent group
@@ -861,22 +861,28 @@ def _solve_groups(filt, Hd, q, znom, A, bu, bl, soft, owner, R, S, n):
     (beyond the tightening) are flagged.  A group whose nominal ``znom`` meets all its rows
     keeps it (the cost's minimum, so the QP's optimum) without a solve.
 
-    Returns ``(z (2M,), slack (n,) bool)``: the solution and the robots that needed a
-    slack."""
+    ``sparse``: the safety rows' ``(cols, vals)`` of :func:`._filter_kernels.build_rows` (the
+    same groups and blocks, without scanning the dense rows).  Returns ``(z (2M,), slack (n,)
+    bool)``: the solution and the robots that needed a slack."""
     from mobius_formation.sim import _filter_kernels as K
 
     M2 = Hd.size
     M = M2 // 2
     nrow = A.shape[0]
     A = np.ascontiguousarray(A)
-    if SPLIT and M >= max(SPLIT_MIN_ROBOTS, 2):
+    split = SPLIT and M >= max(SPLIT_MIN_ROBOTS, 2)
+    if sparse is None or not split:
+        sparse = (np.zeros((0, 4), np.int64), np.zeros((0, 4)))
+    if split and sparse[0].shape[0]:
+        K_, lab, rlab = K.qp_groups_sparse(sparse[0], sparse[1], sparse[0].shape[0], M)
+    elif split:
         K_, lab, rlab = K.qp_groups(A)
     else:
         K_, lab, rlab = 1, np.zeros(M, np.int64), np.zeros(nrow, np.int64)
     sol = np.empty(M2)
     slack = np.zeros(n, bool)
     cols, ccut, rows, rcut, Ab, aoff, bub, blb, sb, boff, nominal_ok = K.group_blocks(
-        A, bu, bl, soft, K_, lab, rlab, znom
+        A, bu, bl, soft, K_, lab, rlab, znom, *sparse
     )
     for g in range(K_):
         c = cols[ccut[g] : ccut[g + 1]]
@@ -1003,7 +1009,12 @@ class _CompiledTick(_Tick):
         return K.worst_values(ev["D"], ev["C"], ev["X"], ev["Y"], self.T)
 
     def rows(self, ev):
-        """The QP's rows at ``ev`` (:func:`._filter_kernels.build_rows`)."""
+        """The QP's rows at ``ev`` (:func:`._filter_kernels.build_rows`): ``(A, bu, bl, sense,
+        owner, R, S)``."""
+        return self._rows(ev)[:7]
+
+    def _rows(self, ev):
+        """:func:`._filter_kernels.build_rows` at ``ev`` (with the sparse safety rows)."""
         from mobius_formation.sim import _filter_kernels as K
 
         prof = self.profile
@@ -1027,10 +1038,10 @@ class _CompiledTick(_Tick):
         from mobius_formation.sim import _filter_kernels as K
 
         f, prof = self.filt, self.profile
-        A, bu, bl, soft, owner, R, S = self.rows(ev)
+        A, bu, bl, soft, owner, R, S, cols, vals = self._rows(ev)
         v, w = ev["v"], ev["w"]
         sol, slack = _solve_groups(f, self.Hd, self.qv, self.znom, A, bu, bl, soft, owner, R, S,
-                                   v.size)  # fmt: skip
+                                   v.size, (cols, vals))  # fmt: skip
         vn, wn = K.finish_solution(
             sol, v, w, self.v_nom, self.w_nom, self.idx, self.lb, self.ub,
             float(prof.omega_max), float(prof.wheel_speed_max), 0.5 * float(prof.wheel_base_m),
