@@ -240,7 +240,7 @@ def test_split_qp_equals_the_whole_qp(monkeypatch, setting):
                     groups = np.unique(dense[2][:R])
                     if cls is sf._CompiledTick:  # the groups from the sparse rows: the same
                         cols, vals = tk._rows(ev)[7:]
-                        sp = K.qp_groups_sparse(cols, vals, R + S, M)
+                        sp = K.qp_groups_sparse(cols, vals, M)
                         assert sp[0] == dense[0]
                         np.testing.assert_array_equal(sp[1], dense[1])
                         np.testing.assert_array_equal(sp[2], dense[2])

@@ -308,16 +308,17 @@ def _pair_row(val, b, g0, g1, g2, g3, i, j, active, colx, lo, hi, v, w, stop,
 @njit(**_J)
 def build_rows(X, Y, TH, D, C, psi, v, w, yaw0, t_all, T, par, crot, oc, fcen, fsign, fR,
                radius, idx, colx, lb, ub, lo_all, hi_all, active, bD, bC, D0, C0, pi, pj, bP,
-               d0p, si, sj, kgain, fi, C_floor, half, wheel_max):  # fmt: skip
+               d0p, si, sj, kgain, fi, C_floor, half, wheel_max, dense=True):  # fmt: skip
     """The QP's constraint rows linearised at ``(v, w)`` (``_Tick.build`` and the matrix of
     ``_Tick.solve``), normalised to unit gradient and tightened, in the reference's order:
     exact rows (margins and clearances per active robot, then pairs), steering rows (pairs,
     then fence), wheel-speed rows.
 
-    Returns ``(A, bu, bl, sense, owner, R, S, cols, vals)``: ``A`` (R + S + 2M, 2M), the
-    bounds with the ``2M`` simple bounds first (DAQP's layout), ``sense`` flagging the steering
-    rows soft, ``owner`` (R, 2) the robots of each exact row (-1: none), ``R`` exact and ``S``
-    steering rows, and the safety rows' columns and values (R + S, 4) (-1: no column)."""
+    Returns ``(A, bu, bl, sense, owner, R, S, cols, vals)``: ``A`` (R + S + 2M, 2M) (no rows
+    unless ``dense``), the bounds with the ``2M`` simple bounds first (DAQP's layout),
+    ``sense`` flagging the steering rows soft, ``owner`` (R, 2) the robots of each exact row
+    (-1: none), ``R`` exact and ``S`` steering rows, and every row's columns and values
+    (R + S + 2M, 4) (-1: no column), the matrix in sparse form."""
     n = v.size
     M = idx.size
     nt = t_all.size
@@ -332,7 +333,7 @@ def build_rows(X, Y, TH, D, C, psi, v, w, yaw0, t_all, T, par, crot, oc, fcen, f
         e0 = cmath.exp(1j * yaw0[k])
         for t in range(nt):
             dpv[k, t], dpw[k, t] = arc_derivatives(e0, v[k], w[k], t_all[t])
-    cap = M * 2 * T + P * T + S_all + F
+    cap = M * 2 * T + P * T + S_all + F + 2 * M
     cols = np.empty((cap, 4), np.int64)
     vals = np.zeros((cap, 4))
     rhs = np.empty(cap)
@@ -407,7 +408,7 @@ def build_rows(X, Y, TH, D, C, psi, v, w, yaw0, t_all, T, par, crot, oc, fcen, f
     S = cnt - R
     # the dense problem in DAQP's layout
     nrow = R + S + 2 * M
-    A = np.zeros((nrow, 2 * M))
+    A = np.zeros((nrow if dense else 0, 2 * M))
     bu = np.empty(2 * M + nrow)
     bl = np.empty(2 * M + nrow)
     sense = np.zeros(2 * M + nrow, np.intc)
@@ -415,20 +416,24 @@ def build_rows(X, Y, TH, D, C, psi, v, w, yaw0, t_all, T, par, crot, oc, fcen, f
         bu[2 * m], bu[2 * m + 1] = ub[m, 0], ub[m, 1]
         bl[2 * m], bl[2 * m + 1] = lb[m, 0], lb[m, 1]
     for r in range(R + S):
-        for c in range(4):
-            if cols[r, c] >= 0:
-                A[r, cols[r, c]] = vals[r, c]
+        if dense:
+            for c in range(4):
+                if cols[r, c] >= 0:
+                    A[r, cols[r, c]] = vals[r, c]
         bu[2 * M + r] = rhs[r] - TIGHTEN
         bl[2 * M + r] = -INF_BOUND
         if r >= R:
             sense[2 * M + r] = SOFT
     for m in range(M):
         e = R + S + 2 * m
-        A[e, 2 * m], A[e + 1, 2 * m] = 1.0, 1.0
-        A[e, 2 * m + 1], A[e + 1, 2 * m + 1] = half, -half
+        for r, sg in ((e, 1.0), (e + 1, -1.0)):
+            cols[r, 0], cols[r, 1], cols[r, 2], cols[r, 3] = 2 * m, 2 * m + 1, -1, -1
+            vals[r, 0], vals[r, 1], vals[r, 2], vals[r, 3] = 1.0, sg * half, 0.0, 0.0
+            if dense:
+                A[r, 2 * m], A[r, 2 * m + 1] = 1.0, sg * half
         bu[2 * M + e], bu[2 * M + e + 1] = wheel_max, wheel_max
         bl[2 * M + e], bl[2 * M + e + 1] = -INF_BOUND, -INF_BOUND
-    return A, bu, bl, sense, own[:R].copy(), R, S, cols[: R + S].copy(), vals[: R + S].copy()
+    return A, bu, bl, sense, own[:R].copy(), R, S, cols[:nrow].copy(), vals[:nrow].copy()
 
 
 @njit(**_J)
@@ -508,10 +513,11 @@ def group_blocks(A, bu, bl, soft, K, lab, rlab, znom, cols_s, vals_s):
     simple bounds, then its rows).  ``nominal_ok[g]``: ``znom`` meets every bound and row of
     the group (then it is the group's optimum: the cost's minimum).  The first
     ``cols_s.shape[0]`` rows are read from their sparse form ``cols_s``, ``vals_s``
-    (:func:`build_rows`; none: pass empty (0, 4) arrays), the others from ``A``.
+    (:func:`build_rows`: all rows, and ``A`` may have none; or empty (0, 4) arrays: all from
+    ``A``), the others from ``A``.
 
     Returns ``(cols, ccut, rows, rcut, Ab, aoff, bub, blb, sb, boff, nominal_ok)``."""
-    nrow, ncol = A.shape
+    nrow, ncol = rlab.size, A.shape[1]
     M = ncol // 2
     nr = np.zeros(K, np.int64)
     nc = np.zeros(K, np.int64)
@@ -665,13 +671,13 @@ def tick_setup(x0, y0, D0, C0, v_nom, active, times, decay, min_D, min_C, no_wor
 
 
 @njit(**_J)
-def qp_groups_sparse(cols, vals, nsafe, M):
-    """:func:`qp_groups` from the safety rows' columns and values (``cols``, ``vals``
-    (nsafe, 4), -1: no column; :func:`build_rows`) followed by the ``2M`` wheel rows (two per
-    robot, in robot order): the same groups without scanning the dense matrix."""
+def qp_groups_sparse(cols, vals, M):
+    """:func:`qp_groups` from the rows in sparse form (``cols``, ``vals`` (rows, 4), -1: no
+    column; :func:`build_rows`): the same groups without scanning a dense matrix."""
+    nrow = cols.shape[0]
     parent = np.arange(M)
-    first = np.full(nsafe + 2 * M, -1, np.int64)
-    for r in range(nsafe):
+    first = np.full(nrow, -1, np.int64)
+    for r in range(nrow):
         for k in range(4):
             c = cols[r, k]
             if c < 0 or vals[r, k] == 0.0:
@@ -692,9 +698,6 @@ def qp_groups_sparse(cols, vals, nsafe, M):
                     parent[b] = a
                 else:
                     parent[a] = b
-    for m in range(M):
-        first[nsafe + 2 * m] = m
-        first[nsafe + 2 * m + 1] = m
     lab = np.empty(M, np.int64)
     K = 0
     for m in range(M):
@@ -706,8 +709,8 @@ def qp_groups_sparse(cols, vals, nsafe, M):
             K += 1
         else:
             lab[m] = lab[a]
-    rlab = np.full(nsafe + 2 * M, -1, np.int64)
-    for r in range(nsafe + 2 * M):
+    rlab = np.full(nrow, -1, np.int64)
+    for r in range(nrow):
         if first[r] >= 0:
             rlab[r] = lab[first[r]]
     return K, lab, rlab

@@ -861,9 +861,11 @@ def _solve_groups(filt, Hd, q, znom, A, bu, bl, soft, owner, R, S, n, sparse=Non
     (beyond the tightening) are flagged.  A group whose nominal ``znom`` meets all its rows
     keeps it (the cost's minimum, so the QP's optimum) without a solve.
 
-    ``sparse``: the safety rows' ``(cols, vals)`` of :func:`._filter_kernels.build_rows` (the
-    same groups and blocks, without scanning the dense rows).  Returns ``(z (2M,), slack (n,)
-    bool)``: the solution and the robots that needed a slack."""
+    ``sparse``: the rows' ``(cols, vals)`` of :func:`._filter_kernels.build_rows` (the same
+    groups and blocks, without a dense matrix: ``A`` may then have no rows).
+
+    Returns ``(z (2M,), slack (n,) bool)``: the solution and the robots that needed a
+    slack."""
     from mobius_formation.sim import _filter_kernels as K
 
     M2 = Hd.size
@@ -871,10 +873,12 @@ def _solve_groups(filt, Hd, q, znom, A, bu, bl, soft, owner, R, S, n, sparse=Non
     nrow = A.shape[0]
     A = np.ascontiguousarray(A)
     split = SPLIT and M >= max(SPLIT_MIN_ROBOTS, 2)
-    if sparse is None or not split:
+    if sparse is None:
         sparse = (np.zeros((0, 4), np.int64), np.zeros((0, 4)))
+    else:
+        nrow = sparse[0].shape[0]
     if split and sparse[0].shape[0]:
-        K_, lab, rlab = K.qp_groups_sparse(sparse[0], sparse[1], sparse[0].shape[0], M)
+        K_, lab, rlab = K.qp_groups_sparse(sparse[0], sparse[1], M)
     elif split:
         K_, lab, rlab = K.qp_groups(A)
     else:
@@ -1013,8 +1017,9 @@ class _CompiledTick(_Tick):
         owner, R, S)``."""
         return self._rows(ev)[:7]
 
-    def _rows(self, ev):
-        """:func:`._filter_kernels.build_rows` at ``ev`` (with the sparse safety rows)."""
+    def _rows(self, ev, dense=True):
+        """:func:`._filter_kernels.build_rows` at ``ev`` (and the rows in sparse form; the
+        dense matrix without rows unless ``dense``)."""
         from mobius_formation.sim import _filter_kernels as K
 
         prof = self.profile
@@ -1025,6 +1030,7 @@ class _CompiledTick(_Tick):
             self.hi_all, self.active, self.bD, self.bC, self.D0, self.C0, self.pi, self.pj,
             self.bP, self.d0_pairs, self.si, self.sj, float(self.filt.pair_speed_gain_s),
             self.fi, self.C_floor, 0.5 * float(prof.wheel_base_m), float(prof.wheel_speed_max),
+            dense,
         )  # fmt: skip
 
     def build(self, ev):
@@ -1038,7 +1044,7 @@ class _CompiledTick(_Tick):
         from mobius_formation.sim import _filter_kernels as K
 
         f, prof = self.filt, self.profile
-        A, bu, bl, soft, owner, R, S, cols, vals = self._rows(ev)
+        A, bu, bl, soft, owner, R, S, cols, vals = self._rows(ev, dense=False)
         v, w = ev["v"], ev["w"]
         sol, slack = _solve_groups(f, self.Hd, self.qv, self.znom, A, bu, bl, soft, owner, R, S,
                                    v.size, (cols, vals))  # fmt: skip
