@@ -92,7 +92,9 @@ def timing(sizes, ticks: int, out, starts=("spaced", "crowded")) -> None:
         "and inside the fence (bench.filter.spaced_start), 'crowded': as drawn, robots may "
         "overlap), QP = DAQP; wall (perf_counter) and this thread's CPU time (thread_time, "
         "less sensitive to the other jobs on the machine); the QP filter is the compiled tick "
-        "(safety_filter.COMPILED), the grid is timed on the same inputs right after it:"
+        "(safety_filter.COMPILED), its QP solved per independent group of robots from 16 "
+        "active robots (safety_filter.SPLIT); the grid is timed on the same inputs right after "
+        "it:"
     )
     out(
         f"{'start':>8} {'N':>3} {'QP med':>8} {'QP p99':>8} {'cpu med':>8} {'cpu p99':>8} "

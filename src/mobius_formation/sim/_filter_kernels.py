@@ -17,6 +17,10 @@ here                             reference (``mobius_formation.sim.safety_filter
                                  values)
 :func:`build_rows`               ``_Tick.build`` + the constraint matrix of ``_Tick.solve``
                                  (``_rows_single``, ``_rows_pair``, ``_stack``, wheel rows)
+:func:`tick_setup`               ``_Tick._floors_and_pairs`` (floors, bounds, pair screening)
+:func:`qp_groups`,               the groups of ``safety_filter._solve_groups`` (connected
+:func:`qp_groups_sparse`         components of "robots sharing a row"), dense or sparse rows
+:func:`group_blocks`             each group's QP cut out of the whole one
 :func:`finish_solution`          the end of ``_Tick.solve`` (clip to the box, keep nominal)
 :func:`worst_values`             ``D.min``, ``C.min`` and ``_Tick.pair_min`` per robot
 ===============================  ==========================================================

@@ -29,7 +29,10 @@ Before the commands are published, :func:`filter_commands`
                    v_min <= v_i <= v_max,  |omega_i| <= omega_max,
                    v_i + |omega_i| wheel_base / 2 <= wheel_speed_max
 
-   with DAQP (called directly).  The safety rows are, per checkpoint ``tau``, the
+   with DAQP (called directly), per independent group: the cost is diagonal and every row
+   couples one robot or one pair, so the QP separates over the groups of robots linked by
+   rows (the connected components of "robots sharing a row"), and each group is solved as its
+   own QP (the same optimum; ``SPLIT``).  The safety rows are, per checkpoint ``tau``, the
    margin ``h = D / delta_T^2`` (floor ``min_barrier_margin``), the body clearance (floor
    ``min_body_clearance_m``) and the pair distance (floor ``min_separation_m``, default
    ``2 radius_m + 0.02``), each with the discrete-time barrier condition
@@ -57,14 +60,15 @@ robot driven at the fence would brake to a stop at its floor and stay there (mea
 stops kept offset synchronization from converging); every robot whose clearance is within
 reach of its floor gets the same soft row ``psi_C = C - C_floor + k C_dot >= 0`` at ``tau_L``
 (the fence centre as a static partner of :func:`closing_speed_jacobian`), and turns along the
-fence instead.  If the QP is infeasible, it is solved again with every exact row soft
-(DAQP soft constraints, penalty ``slack_weight``; the steering rows dropped) and the robots
-whose rows needed a slack are flagged ``infeasible`` (event ``safety_filter_infeasible``); the
-nominal command is never sent then.  If the last solution still violates an exact row, the
-robots of the violated rows are stopped (``v = omega = 0``, flag ``fallback``), both robots of a
-violated pair row, then the robots whose rows these stops violate in turn, and so on; the best
-of these states is sent if it lowers the worst exact violation (a stop of every robot involved
-keeps every row: the margins and the distances of stopped pairs stay where they are).
+fence instead.  If the QP is infeasible, it is solved again with every exact row soft (DAQP soft
+constraints, penalty ``slack_weight``; the steering rows dropped; per group: only the infeasible
+groups) and the robots whose rows needed a slack are flagged ``infeasible`` (event
+``safety_filter_infeasible``); the nominal command is never sent then.  If the last solution
+still violates an exact row, the robots of the violated rows are stopped (``v = omega = 0``,
+flag ``fallback``), both robots of a violated pair row, then the robots whose rows these stops
+violate in turn, and so on; the best of these states is sent if it lowers the worst exact
+violation (a stop of every robot involved keeps every row: the margins and the distances of
+stopped pairs stay where they are).
 Robots that are not ``active`` (stopped, frozen) keep their command; they are obstacles for the
 pair rows on the arcs of that command (static if it is zero).
 
