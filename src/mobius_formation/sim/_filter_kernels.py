@@ -17,6 +17,10 @@ here                             reference (``mobius_formation.sim.safety_filter
                                  values)
 :func:`build_rows`               ``_Tick.build`` + the constraint matrix of ``_Tick.solve``
                                  (``_rows_single``, ``_rows_pair``, ``_stack``, wheel rows)
+:func:`tick_setup`               ``_Tick._floors_and_pairs`` (floors, bounds, pair screening)
+:func:`qp_groups`,               the groups of ``safety_filter._solve_groups`` (connected
+:func:`qp_groups_sparse`         components of "robots sharing a row"), dense or sparse rows
+:func:`group_blocks`             each group's QP cut out of the whole one
 :func:`finish_solution`          the end of ``_Tick.solve`` (clip to the box, keep nominal)
 :func:`worst_values`             ``D.min``, ``C.min`` and ``_Tick.pair_min`` per robot
 ===============================  ==========================================================
@@ -308,16 +312,17 @@ def _pair_row(val, b, g0, g1, g2, g3, i, j, active, colx, lo, hi, v, w, stop,
 @njit(**_J)
 def build_rows(X, Y, TH, D, C, psi, v, w, yaw0, t_all, T, par, crot, oc, fcen, fsign, fR,
                radius, idx, colx, lb, ub, lo_all, hi_all, active, bD, bC, D0, C0, pi, pj, bP,
-               d0p, si, sj, kgain, fi, C_floor, half, wheel_max):  # fmt: skip
+               d0p, si, sj, kgain, fi, C_floor, half, wheel_max, dense=True):  # fmt: skip
     """The QP's constraint rows linearised at ``(v, w)`` (``_Tick.build`` and the matrix of
     ``_Tick.solve``), normalised to unit gradient and tightened, in the reference's order:
     exact rows (margins and clearances per active robot, then pairs), steering rows (pairs,
     then fence), wheel-speed rows.
 
-    Returns ``(A, bu, bl, sense, owner, R, S)``: ``A`` (R + S + 2M, 2M), the bounds with the
-    ``2M`` simple bounds first (DAQP's layout), ``sense`` flagging the steering rows soft,
-    ``owner`` (R, 2) the robots of each exact row (-1: none), ``R`` exact and ``S`` steering
-    rows."""
+    Returns ``(A, bu, bl, sense, owner, R, S, cols, vals)``: ``A`` (R + S + 2M, 2M) (no rows
+    unless ``dense``), the bounds with the ``2M`` simple bounds first (DAQP's layout),
+    ``sense`` flagging the steering rows soft, ``owner`` (R, 2) the robots of each exact row
+    (-1: none), ``R`` exact and ``S`` steering rows, and every row's columns and values
+    (R + S + 2M, 4) (-1: no column), the matrix in sparse form."""
     n = v.size
     M = idx.size
     nt = t_all.size
@@ -332,7 +337,7 @@ def build_rows(X, Y, TH, D, C, psi, v, w, yaw0, t_all, T, par, crot, oc, fcen, f
         e0 = cmath.exp(1j * yaw0[k])
         for t in range(nt):
             dpv[k, t], dpw[k, t] = arc_derivatives(e0, v[k], w[k], t_all[t])
-    cap = M * 2 * T + P * T + S_all + F
+    cap = M * 2 * T + P * T + S_all + F + 2 * M
     cols = np.empty((cap, 4), np.int64)
     vals = np.zeros((cap, 4))
     rhs = np.empty(cap)
@@ -407,7 +412,7 @@ def build_rows(X, Y, TH, D, C, psi, v, w, yaw0, t_all, T, par, crot, oc, fcen, f
     S = cnt - R
     # the dense problem in DAQP's layout
     nrow = R + S + 2 * M
-    A = np.zeros((nrow, 2 * M))
+    A = np.zeros((nrow if dense else 0, 2 * M))
     bu = np.empty(2 * M + nrow)
     bl = np.empty(2 * M + nrow)
     sense = np.zeros(2 * M + nrow, np.intc)
@@ -415,20 +420,24 @@ def build_rows(X, Y, TH, D, C, psi, v, w, yaw0, t_all, T, par, crot, oc, fcen, f
         bu[2 * m], bu[2 * m + 1] = ub[m, 0], ub[m, 1]
         bl[2 * m], bl[2 * m + 1] = lb[m, 0], lb[m, 1]
     for r in range(R + S):
-        for c in range(4):
-            if cols[r, c] >= 0:
-                A[r, cols[r, c]] = vals[r, c]
+        if dense:
+            for c in range(4):
+                if cols[r, c] >= 0:
+                    A[r, cols[r, c]] = vals[r, c]
         bu[2 * M + r] = rhs[r] - TIGHTEN
         bl[2 * M + r] = -INF_BOUND
         if r >= R:
             sense[2 * M + r] = SOFT
     for m in range(M):
         e = R + S + 2 * m
-        A[e, 2 * m], A[e + 1, 2 * m] = 1.0, 1.0
-        A[e, 2 * m + 1], A[e + 1, 2 * m + 1] = half, -half
+        for r, sg in ((e, 1.0), (e + 1, -1.0)):
+            cols[r, 0], cols[r, 1], cols[r, 2], cols[r, 3] = 2 * m, 2 * m + 1, -1, -1
+            vals[r, 0], vals[r, 1], vals[r, 2], vals[r, 3] = 1.0, sg * half, 0.0, 0.0
+            if dense:
+                A[r, 2 * m], A[r, 2 * m + 1] = 1.0, sg * half
         bu[2 * M + e], bu[2 * M + e + 1] = wheel_max, wheel_max
         bl[2 * M + e], bl[2 * M + e + 1] = -INF_BOUND, -INF_BOUND
-    return A, bu, bl, sense, own[:R].copy(), R, S
+    return A, bu, bl, sense, own[:R].copy(), R, S, cols[:nrow].copy(), vals[:nrow].copy()
 
 
 @njit(**_J)
@@ -448,3 +457,264 @@ def finish_solution(z, v, w, v_nom, w_nom, idx, lb, ub, omega_max, wheel_max, ha
         else:
             vn[k], wn[k] = vz, wz
     return vn, wn
+
+
+@njit(**_J)
+def qp_groups(A):
+    """The independent groups of the QP's rows ``A`` (rows, 2M) (columns ``2m, 2m + 1`` are
+    robot ``m``'s): connected components of "robots sharing a row", by union-find.
+
+    Returns ``(K, lab (M,), rlab (rows,))``: the number of groups, numbered in the order of
+    their first robot, and each robot's and each row's group (-1: a row of zeros)."""
+    nrow, ncol = A.shape
+    M = ncol // 2
+    parent = np.arange(M)
+    first = np.full(nrow, -1, np.int64)
+    for r in range(nrow):
+        for c in range(ncol):
+            if A[r, c] != 0.0:
+                m = c // 2
+                if first[r] < 0:
+                    first[r] = m
+                    continue
+                a, b = first[r], m
+                while parent[a] != a:
+                    parent[a] = parent[parent[a]]
+                    a = parent[a]
+                while parent[b] != b:
+                    parent[b] = parent[parent[b]]
+                    b = parent[b]
+                if a != b:
+                    if a < b:
+                        parent[b] = a
+                    else:
+                        parent[a] = b
+    lab = np.empty(M, np.int64)
+    K = 0
+    for m in range(M):  # roots are the smallest robot of their group: seen first
+        a = m
+        while parent[a] != a:
+            a = parent[a]
+        if a == m:
+            lab[m] = K
+            K += 1
+        else:
+            lab[m] = lab[a]
+    rlab = np.full(nrow, -1, np.int64)
+    for r in range(nrow):
+        if first[r] >= 0:
+            rlab[r] = lab[first[r]]
+    return K, lab, rlab
+
+
+@njit(**_J)
+def group_blocks(A, bu, bl, soft, K, lab, rlab, znom, cols_s, vals_s):
+    """Each group's QP (:func:`qp_groups`) cut out of the whole one (DAQP's layout: ``bu``,
+    ``bl``, ``soft`` with the ``2M`` simple bounds first), in flat buffers: group ``g``'s
+    columns are ``cols[ccut[g]:ccut[g + 1]]`` (robot order), its rows
+    ``rows[rcut[g]:rcut[g + 1]]`` (row order), its matrix ``Ab[aoff[g]:aoff[g + 1]]`` (row
+    major) and its bounds and flags ``bub``, ``blb``, ``sb`` at ``boff[g]:boff[g + 1]`` (its
+    simple bounds, then its rows).  ``nominal_ok[g]``: ``znom`` meets every bound and row of
+    the group (then it is the group's optimum: the cost's minimum).  The first
+    ``cols_s.shape[0]`` rows are read from their sparse form ``cols_s``, ``vals_s``
+    (:func:`build_rows`: all rows, and ``A`` may have none; or empty (0, 4) arrays: all from
+    ``A``), the others from ``A``.
+
+    Returns ``(cols, ccut, rows, rcut, Ab, aoff, bub, blb, sb, boff, nominal_ok)``."""
+    nrow, ncol = rlab.size, A.shape[1]
+    M = ncol // 2
+    nr = np.zeros(K, np.int64)
+    nc = np.zeros(K, np.int64)
+    for r in range(nrow):
+        if rlab[r] >= 0:
+            nr[rlab[r]] += 1
+    for m in range(M):
+        nc[lab[m]] += 2
+    ccut = np.zeros(K + 1, np.int64)
+    rcut = np.zeros(K + 1, np.int64)
+    aoff = np.zeros(K + 1, np.int64)
+    boff = np.zeros(K + 1, np.int64)
+    for g in range(K):
+        ccut[g + 1] = ccut[g] + nc[g]
+        rcut[g + 1] = rcut[g] + nr[g]
+        aoff[g + 1] = aoff[g] + nr[g] * nc[g]
+        boff[g + 1] = boff[g] + nr[g] + nc[g]
+    cols = np.empty(ncol, np.int64)
+    rows = np.empty(rcut[K], np.int64)
+    fill = ccut[:K].copy()
+    for m in range(M):
+        g = lab[m]
+        cols[fill[g]] = 2 * m
+        cols[fill[g] + 1] = 2 * m + 1
+        fill[g] += 2
+    fill = rcut[:K].copy()
+    for r in range(nrow):
+        g = rlab[r]
+        if g >= 0:
+            rows[fill[g]] = r
+            fill[g] += 1
+    Ab = np.empty(aoff[K])
+    bub = np.empty(boff[K])
+    blb = np.empty(boff[K])
+    sb = np.empty(boff[K], np.intc)
+    ok = np.ones(K, np.bool_)
+    nsp = cols_s.shape[0]
+    pos = np.empty(ncol, np.int64)
+    for g in range(K):
+        c0, c1 = ccut[g], ccut[g + 1]
+        w = c1 - c0
+        b = boff[g]
+        for j in range(w):
+            c = cols[c0 + j]
+            bub[b + j], blb[b + j], sb[b + j] = bu[c], bl[c], soft[c]
+            if not (bl[c] <= znom[c] <= bu[c]):
+                ok[g] = False
+        b += w
+        for j in range(w):
+            pos[cols[c0 + j]] = j
+        a = aoff[g]
+        for i in range(rcut[g], rcut[g + 1]):
+            r = rows[i]
+            lhs = 0.0
+            if r < nsp:
+                for j in range(w):
+                    Ab[a + j] = 0.0
+                for k in range(4):
+                    c = cols_s[r, k]
+                    if c >= 0 and vals_s[r, k] != 0.0:
+                        Ab[a + pos[c]] = vals_s[r, k]
+                        lhs += vals_s[r, k] * znom[c]
+            else:
+                for j in range(w):
+                    c = cols[c0 + j]
+                    Ab[a + j] = A[r, c]
+                    lhs += A[r, c] * znom[c]
+            a += w
+            bub[b], blb[b], sb[b] = bu[ncol + r], bl[ncol + r], soft[ncol + r]
+            if not (bl[ncol + r] <= lhs <= bu[ncol + r]):
+                ok[g] = False
+            b += 1
+    return cols, ccut, rows, rcut, Ab, aoff, bub, blb, sb, boff, ok
+
+
+@njit(**_J)
+def tick_setup(x0, y0, D0, C0, v_nom, active, times, decay, min_D, min_C, no_worse, sep, v_max,
+               steer, steer_fence, reach_gain):  # fmt: skip
+    """The floors, the per-checkpoint bounds and the screened pairs of a tick
+    (``_Tick._floors_and_pairs``) from the margins ``D0`` (``D / delta_T^2``, ``-inf`` if not
+    finite) and body clearances ``C0`` at the start (``decay`` (T,): the barrier condition's
+    factor at the checkpoints ``times``; ``reach_gain = pair_lookahead_s +
+    pair_speed_gain_s``).
+
+    Returns ``(D_floor, C_floor, bD, bC, pi, pj, d0p, floorp, bP, P_floor, si, sj, s_floor,
+    fi)``."""
+    n = x0.size
+    T = times.size
+    Df = np.empty(n)
+    Cf = np.empty(n)
+    bD = np.empty((n, T))
+    bC = np.empty((n, T))
+    for k in range(n):
+        Df[k] = min(min_D, D0[k])
+        Cf[k] = min(min_C, C0[k])
+        for t in range(T):
+            b = Df[k] + max(D0[k] - Df[k], 0.0) * decay[t]
+            b -= no_worse if D0[k] < min_D else 0.0
+            bD[k, t] = b if (active[k] and math.isfinite(b)) else math.inf
+            b = Cf[k] + max(C0[k] - Cf[k], 0.0) * decay[t]
+            b -= no_worse if C0[k] < min_C else 0.0
+            bC[k, t] = b if (active[k] and math.isfinite(b)) else math.inf
+    P = n * (n - 1) // 2
+    pi = np.empty(P, np.int64)
+    pj = np.empty(P, np.int64)
+    d0p = np.empty(P)
+    floorp = np.empty(P)
+    bP = np.empty((P, T))
+    si = np.empty(P, np.int64)
+    sj = np.empty(P, np.int64)
+    s_floor = np.empty(P)
+    P_floor = np.full(n, math.inf)
+    cnt = 0
+    scnt = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            if not (active[i] or active[j]):
+                continue
+            d0 = abs(complex(x0[i] - x0[j], y0[i] - y0[j]))
+            fl = min(sep, d0)
+            spi = v_max if active[i] else abs(v_nom[i])
+            spj = v_max if active[j] else abs(v_nom[j])
+            need = False
+            for t in range(T):
+                if (d0 - fl) * (1.0 - decay[t]) <= (spi + spj) * times[t] + 1e-12:
+                    need = True
+                    break
+            if need:
+                pi[cnt], pj[cnt], d0p[cnt], floorp[cnt] = i, j, d0, fl
+                for t in range(T):
+                    b = fl + (d0 - fl) * decay[t]
+                    bP[cnt, t] = b - (no_worse if d0 < sep else 0.0)
+                P_floor[i] = min(P_floor[i], fl)
+                P_floor[j] = min(P_floor[j], fl)
+                cnt += 1
+            if steer:
+                reach = ((abs(v_nom[i]) + 0.05) + (abs(v_nom[j]) + 0.05)) * reach_gain + 0.02
+                if d0 - fl <= reach:
+                    si[scnt], sj[scnt], s_floor[scnt] = i, j, fl
+                    scnt += 1
+    fi = np.empty(n, np.int64)
+    fcnt = 0
+    if steer_fence:
+        for k in range(n):
+            if active[k] and C0[k] - Cf[k] <= (abs(v_nom[k]) + 0.05) * reach_gain + 0.02:
+                fi[fcnt] = k
+                fcnt += 1
+    return (Df, Cf, bD, bC, pi[:cnt].copy(), pj[:cnt].copy(), d0p[:cnt].copy(),
+            floorp[:cnt].copy(), bP[:cnt].copy(), P_floor, si[:scnt].copy(), sj[:scnt].copy(),
+            s_floor[:scnt].copy(), fi[:fcnt].copy())  # fmt: skip
+
+
+@njit(**_J)
+def qp_groups_sparse(cols, vals, M):
+    """:func:`qp_groups` from the rows in sparse form (``cols``, ``vals`` (rows, 4), -1: no
+    column; :func:`build_rows`): the same groups without scanning a dense matrix."""
+    nrow = cols.shape[0]
+    parent = np.arange(M)
+    first = np.full(nrow, -1, np.int64)
+    for r in range(nrow):
+        for k in range(4):
+            c = cols[r, k]
+            if c < 0 or vals[r, k] == 0.0:
+                continue
+            m = c // 2
+            if first[r] < 0:
+                first[r] = m
+                continue
+            a, b = first[r], m
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = parent[a]
+            while parent[b] != b:
+                parent[b] = parent[parent[b]]
+                b = parent[b]
+            if a != b:
+                if a < b:
+                    parent[b] = a
+                else:
+                    parent[a] = b
+    lab = np.empty(M, np.int64)
+    K = 0
+    for m in range(M):
+        a = m
+        while parent[a] != a:
+            a = parent[a]
+        if a == m:
+            lab[m] = K
+            K += 1
+        else:
+            lab[m] = lab[a]
+    rlab = np.full(nrow, -1, np.int64)
+    for r in range(nrow):
+        if first[r] >= 0:
+            rlab[r] = lab[first[r]]
+    return K, lab, rlab

@@ -29,7 +29,10 @@ Before the commands are published, :func:`filter_commands`
                    v_min <= v_i <= v_max,  |omega_i| <= omega_max,
                    v_i + |omega_i| wheel_base / 2 <= wheel_speed_max
 
-   with DAQP (called directly).  The safety rows are, per checkpoint ``tau``, the
+   with DAQP (called directly), per independent group: the cost is diagonal and every row
+   couples one robot or one pair, so the QP separates over the groups of robots linked by
+   rows (the connected components of "robots sharing a row"), and each group is solved as its
+   own QP (the same optimum; ``SPLIT``).  The safety rows are, per checkpoint ``tau``, the
    margin ``h = D / delta_T^2`` (floor ``min_barrier_margin``), the body clearance (floor
    ``min_body_clearance_m``) and the pair distance (floor ``min_separation_m``, default
    ``2 radius_m + 0.02``), each with the discrete-time barrier condition
@@ -57,14 +60,15 @@ robot driven at the fence would brake to a stop at its floor and stay there (mea
 stops kept offset synchronization from converging); every robot whose clearance is within
 reach of its floor gets the same soft row ``psi_C = C - C_floor + k C_dot >= 0`` at ``tau_L``
 (the fence centre as a static partner of :func:`closing_speed_jacobian`), and turns along the
-fence instead.  If the QP is infeasible, it is solved again with every exact row soft
-(DAQP soft constraints, penalty ``slack_weight``; the steering rows dropped) and the robots
-whose rows needed a slack are flagged ``infeasible`` (event ``safety_filter_infeasible``); the
-nominal command is never sent then.  If the last solution still violates an exact row, the
-robots of the violated rows are stopped (``v = omega = 0``, flag ``fallback``), both robots of a
-violated pair row, then the robots whose rows these stops violate in turn, and so on; the best
-of these states is sent if it lowers the worst exact violation (a stop of every robot involved
-keeps every row: the margins and the distances of stopped pairs stay where they are).
+fence instead.  If the QP is infeasible, it is solved again with every exact row soft (DAQP soft
+constraints, penalty ``slack_weight``; the steering rows dropped; per group: only the infeasible
+groups) and the robots whose rows needed a slack are flagged ``infeasible`` (event
+``safety_filter_infeasible``); the nominal command is never sent then.  If the last solution
+still violates an exact row, the robots of the violated rows are stopped (``v = omega = 0``,
+flag ``fallback``), both robots of a violated pair row, then the robots whose rows these stops
+violate in turn, and so on; the best of these states is sent if it lowers the worst exact
+violation (a stop of every robot involved keeps every row: the margins and the distances of
+stopped pairs stay where they are).
 Robots that are not ``active`` (stopped, frozen) keep their command; they are obstacles for the
 pair rows on the arcs of that command (static if it is zero).
 
@@ -500,14 +504,6 @@ def closing_speed_jacobian(p_i, p_j, yaw_i, yaw_j, v_i, v_j, dp_i, dp_j, dyaw_i,
 _INF = 1e30  # DAQP's infinite bound
 
 
-def _daqp_full(H, f, A, bupper, blower, sense, rho_soft):
-    """:func:`_daqp` with the full (diagonal) Hessian ``H``."""
-    import daqp
-
-    z, _, flag, _ = daqp.solve(H, f, A, bupper, blower, sense, rho_soft=rho_soft)
-    return np.asarray(z) if flag > 0 else None
-
-
 def _daqp(H_diag, f, A, bupper, blower, sense, rho_soft):
     """``min 0.5 z' diag(H) z + f' z  s.t. blower <= [z; A z] <= bupper`` by DAQP (the first
     ``z.size`` bounds are simple bounds; rows with ``sense`` 8 are soft, penalised by
@@ -532,6 +528,39 @@ class _Tick:
         look = filt.pair_lookahead_s > 0  # the look-ahead point of the steering rows
         self.t_all = np.append(times, filt.pair_lookahead_s) if look else times
         decay = (1.0 - filt.decay_per_tick) ** (times / dt)  # (T,)
+        self._floors_and_pairs(decay, times, steer)
+        p0 = x0 + 1j * y0
+        # the box: speed band (a stop allowed if nominal), turn rate, wheel speed
+        self.idx = idx = np.flatnonzero(active)  # robots with variables
+        self.col = np.full(n, -1)
+        self.col[idx] = np.arange(idx.size)
+        M = idx.size
+        # the paper's speed barrier |s~| < delta_S as a speed band: s = |f'(r)| v / r_d within
+        # s_d -+ speed_band_fraction delta_S (the nominal command is always allowed)
+        v_lo, v_hi = np.full(n, float(profile.v_min)), np.full(n, float(profile.v_max))
+        if filt.speed_band_fraction is not None:
+            g = ctrl.law.gains
+            geom = self.geom
+            scale = geom.orbit_radius / np.abs(geom.f_prime(geom.to_normalised(p0)))
+            band = filt.speed_band_fraction * g.delta_S
+            v_lo = np.maximum(v_lo, (g.s_d - band) * scale)
+            v_hi = np.minimum(v_hi, (g.s_d + band) * scale)
+        lb_v = np.minimum(v_lo, np.maximum(v_nom, 0.0))
+        ub_v = np.maximum(v_hi, v_nom)
+        self.lb = np.stack([lb_v[idx], np.full(M, -profile.omega_max)], 1)  # (M, 2)
+        self.ub = np.stack([ub_v[idx], np.full(M, profile.omega_max)], 1)
+        self.colx = np.where(self.col >= 0, self.col, M)
+        znom = np.stack([v_nom, w_nom], 1)  # inactive robots: their command, a zero range
+        self.lo_all, self.hi_all = znom.copy(), znom.copy()
+        self.lo_all[idx], self.hi_all[idx] = self.lb, self.ub
+
+    def _floors_and_pairs(self, decay, times, steer):
+        """The floors and per-checkpoint bounds of every robot, the pairs given a row and the
+        robots and pairs given a steering row (``decay`` (T,): the barrier condition's factor
+        at the checkpoints ``times``)."""
+        filt, ctrl, profile, active = self.filt, self.ctrl, self.profile, self.active
+        x0, y0, yaw0, v_nom = self.x0, self.y0, self.yaw0, self.v_nom
+        n = x0.size
         mm0 = ctrl.margins(x0, y0, v_nom, yaw0)
         D0 = np.where(np.isfinite(mm0["D_ratio"]), mm0["D_ratio"], -np.inf)
         C0 = mm0["fence_clearance_m"] - profile.radius_m
@@ -591,29 +620,6 @@ class _Tick:
             self.fi = np.flatnonzero(active & (C0 - self.C_floor <= reach_c))
         else:
             self.fi = np.zeros(0, int)
-        # the box: speed band (a stop allowed if nominal), turn rate, wheel speed
-        self.idx = idx = np.flatnonzero(active)  # robots with variables
-        self.col = np.full(n, -1)
-        self.col[idx] = np.arange(idx.size)
-        M = idx.size
-        # the paper's speed barrier |s~| < delta_S as a speed band: s = |f'(r)| v / r_d within
-        # s_d -+ speed_band_fraction delta_S (the nominal command is always allowed)
-        v_lo, v_hi = np.full(n, float(profile.v_min)), np.full(n, float(profile.v_max))
-        if filt.speed_band_fraction is not None:
-            g = ctrl.law.gains
-            geom = self.geom
-            scale = geom.orbit_radius / np.abs(geom.f_prime(geom.to_normalised(p0)))
-            band = filt.speed_band_fraction * g.delta_S
-            v_lo = np.maximum(v_lo, (g.s_d - band) * scale)
-            v_hi = np.minimum(v_hi, (g.s_d + band) * scale)
-        lb_v = np.minimum(v_lo, np.maximum(v_nom, 0.0))
-        ub_v = np.maximum(v_hi, v_nom)
-        self.lb = np.stack([lb_v[idx], np.full(M, -profile.omega_max)], 1)  # (M, 2)
-        self.ub = np.stack([ub_v[idx], np.full(M, profile.omega_max)], 1)
-        self.colx = np.where(self.col >= 0, self.col, M)
-        znom = np.stack([v_nom, w_nom], 1)  # inactive robots: their command, a zero range
-        self.lo_all, self.hi_all = znom.copy(), znom.copy()
-        self.lo_all[idx], self.hi_all[idx] = self.lb, self.ub
 
     # ---------------------------------------------------------------- exact prediction
     def evaluate(self, v, w):
@@ -798,8 +804,9 @@ class _Tick:
         return _stack(rows[:n_hard], 2 * idx.size), _stack(rows[n_hard:], 2 * idx.size)
 
     def solve(self, ev):
-        """One QP linearised at the evaluated commands: new ``(v, w)`` (N,) and the robots
-        whose exact rows needed a slack (bool (N,))."""
+        """One QP linearised at the evaluated commands, solved per independent group
+        (:func:`_solve_groups`): new ``(v, w)`` (N,) and the robots whose exact rows needed a
+        slack (bool (N,))."""
         f, prof = self.filt, self.profile
         (G, h, owner), (Gs, hs, _) = self.build(ev)
         v, w = ev["v"], ev["w"]
@@ -816,29 +823,16 @@ class _Tick:
         Gw[e, e + 1], Gw[e + 1, e + 1] = half, -half
         hw = np.full(2 * M, float(prof.wheel_speed_max))
         lbz, ubz = lb.reshape(-1), ub.reshape(-1)
-        slack = np.zeros(v.size, bool)
         R, S = G.shape[0], Gs.shape[0]
-        Hd = 2.0 * wts
-        q = -2.0 * wts * znom
         A = np.vstack([G, Gs, Gw])
         bu = np.concatenate([ubz, h, hs, hw])
         bl = np.concatenate([lbz, np.full(R + S + 2 * M, -_INF)])
         soft = np.zeros(bu.size, dtype=np.intc)
         soft[2 * M + R : 2 * M + R + S] = 8  # DAQP soft rows: penalty |slack|^2 / rho_soft
-        rho = 1.0 / f.pair_steer_weight
-        sol = _daqp(Hd, q, A, bu, bl, soft, rho)
-        if sol is None:  # infeasible: the exact rows soft too, penalised by slack_weight
-            # (the steering rows are dropped: the penalty is the same for every soft row)
-            soft[2 * M : 2 * M + R] = 8
-            soft[2 * M + R : 2 * M + R + S] = 0
-            bu[2 * M + R : 2 * M + R + S] = _INF
-            sol = _daqp(Hd, q, A, bu, bl, soft, 1.0 / f.slack_weight)
-            if sol is None:  # pragma: no cover - a box-feasible soft QP always has a solution
-                sol = np.clip(znom, lbz, ubz)
-            viol = (G @ sol[: 2 * M] - h) > _TIGHTEN  # beyond the tightening: a slack
-            used = owner[viol].ravel()
-            slack[used[used >= 0]] = True
-        z = sol[: 2 * M].reshape(M, 2)
+        sol, slack = _solve_groups(
+            f, 2.0 * wts, -2.0 * wts * znom, znom, A, bu, bl, soft, owner, R, S, v.size
+        )
+        z = sol.reshape(M, 2)
         vn, wn = v.copy(), w.copy()
         vz = np.clip(z[:, 0], lb[:, 0], ub[:, 0])
         wl = _omega_limit(prof, vz)
@@ -848,6 +842,81 @@ class _Tick:
         vn[idx] = np.where(keep, self.v_nom[idx], vz)
         wn[idx] = np.where(keep, self.w_nom[idx], wz)
         return vn, wn, slack
+
+
+#: the QP is solved per independent group of robots (:func:`._filter_kernels.qp_groups`; the
+#: same optimum as the whole QP, to the solver's tolerance) when it has at least
+#: ``SPLIT_MIN_ROBOTS`` active robots (below, the groups' bookkeeping costs more than it saves);
+#: ``SPLIT = False``: always one QP over every active robot
+SPLIT = True
+SPLIT_MIN_ROBOTS = 16
+
+
+def _solve_groups(filt, Hd, q, znom, A, bu, bl, soft, owner, R, S, n, sparse=None):
+    """``min 0.5 z' diag(Hd) z + q' z`` over the rows ``A`` (DAQP's layout: ``bu``, ``bl`` and
+    ``soft`` with the ``2M`` simple bounds first; ``R`` exact rows, then ``S`` steering rows
+    (soft), then the wheel rows), solved per independent group
+    (:func:`._filter_kernels.qp_groups`: the connected components of "robots sharing a row";
+    the cost is diagonal, so the QP separates over them; one group if not :data:`SPLIT` or
+    below ``SPLIT_MIN_ROBOTS``).
+
+    A group whose QP is infeasible is solved again with its exact rows soft (penalty
+    ``slack_weight``, its steering rows dropped); the robots of its rows that needed a slack
+    (beyond the tightening) are flagged.  A group whose nominal ``znom`` meets all its rows
+    keeps it (the cost's minimum, so the QP's optimum) without a solve.
+
+    ``sparse``: the rows' ``(cols, vals)`` of :func:`._filter_kernels.build_rows` (the same
+    groups and blocks, without a dense matrix: ``A`` may then have no rows).
+
+    Returns ``(z (2M,), slack (n,) bool)``: the solution and the robots that needed a
+    slack."""
+    from mobius_formation.sim import _filter_kernels as K
+
+    M2 = Hd.size
+    M = M2 // 2
+    nrow = A.shape[0]
+    A = np.ascontiguousarray(A)
+    split = SPLIT and M >= max(SPLIT_MIN_ROBOTS, 2)
+    if sparse is None:
+        sparse = (np.zeros((0, 4), np.int64), np.zeros((0, 4)))
+    else:
+        nrow = sparse[0].shape[0]
+    if split and sparse[0].shape[0]:
+        K_, lab, rlab = K.qp_groups_sparse(sparse[0], sparse[1], M)
+    elif split:
+        K_, lab, rlab = K.qp_groups(A)
+    else:
+        K_, lab, rlab = 1, np.zeros(M, np.int64), np.zeros(nrow, np.int64)
+    sol = np.empty(M2)
+    slack = np.zeros(n, bool)
+    cols, ccut, rows, rcut, Ab, aoff, bub, blb, sb, boff, nominal_ok = K.group_blocks(
+        A, bu, bl, soft, K_, lab, rlab, znom, *sparse
+    )
+    for g in range(K_):
+        c = cols[ccut[g] : ccut[g + 1]]
+        if nominal_ok[g]:  # the nominal meets every row: it is the optimum
+            sol[c] = znom[c]
+            continue
+        r = rows[rcut[g] : rcut[g + 1]]
+        Ag = Ab[aoff[g] : aoff[g + 1]].reshape(r.size, c.size)
+        bug, blg, sg = (x[boff[g] : boff[g + 1]] for x in (bub, blb, sb))
+        z = _daqp(Hd[c], q[c], Ag, bug, blg, sg, 1.0 / filt.pair_steer_weight)
+        if z is None:  # infeasible: the exact rows soft too, penalised by slack_weight
+            # (the steering rows are dropped: the penalty is the same for every soft row)
+            ex, st = r < R, (r >= R) & (r < R + S)
+            nb = c.size
+            bug, sg = bug.copy(), sg.copy()
+            sg[nb:][ex] = 8
+            sg[nb:][st] = 0
+            bug[nb:][st] = _INF
+            z = _daqp(Hd[c], q[c], Ag, bug, blg, sg, 1.0 / filt.slack_weight)
+            if z is None:  # pragma: no cover - a box-feasible soft QP always has a solution
+                z = np.clip(znom[c], blg[:nb], bug[:nb])
+            viol = (Ag[ex] @ z - bug[nb:][ex]) > _TIGHTEN  # beyond the tightening: a slack
+            used = owner[r[ex][viol]].ravel()
+            slack[used[used >= 0]] = True
+        sol[c] = z
+    return sol, slack
 
 
 def _stack(rows, ncol):
@@ -893,17 +962,39 @@ class _CompiledTick(_Tick):
     def __init__(self, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, active):
         x0, y0, yaw0, v_nom, w_nom = (np.ascontiguousarray(a) for a in (x0, y0, yaw0, v_nom,
                                                                       w_nom))  # fmt: skip
-        super().__init__(filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, active)
-        self.active = np.ascontiguousarray(active, np.bool_)
+        active = np.ascontiguousarray(active, np.bool_)
         self.par, self.crot, self.oc, self.fcen, self.fsign, self.fR = _packed(ctrl.law)
+        super().__init__(filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, active)
         M = self.idx.size
         wts = np.tile([filt.weight_v, filt.weight_omega], M)
         znom = np.stack([v_nom[self.idx], np.clip(w_nom[self.idx], self.lb[:, 1],
                                                   self.ub[:, 1])], 1).reshape(-1)  # fmt: skip
-        self.H = np.diag(2.0 * wts)
+        self.Hd = 2.0 * wts
         self.qv = -2.0 * wts * znom
         self.znom = znom
         self.bP = np.ascontiguousarray(self.bP.reshape(-1, self.T))
+
+    def _floors_and_pairs(self, decay, times, steer):
+        """:meth:`_Tick._floors_and_pairs` by :func:`._filter_kernels.tick_setup`."""
+        from mobius_formation.sim import _filter_kernels as K
+
+        f, prof = self.filt, self.profile
+        self.sep = sep = f.separation(prof)
+        # the start's margins by the reference's formula (the bounds to the last bit)
+        mm0 = self.ctrl.margins(self.x0, self.y0, self.v_nom, self.yaw0)
+        self.D0 = np.where(np.isfinite(mm0["D_ratio"]), mm0["D_ratio"], -np.inf)
+        self.C0 = mm0["fence_clearance_m"] - prof.radius_m
+        (self.D_floor, self.C_floor, self.bD, self.bC, self.pi, self.pj,
+         self.d0_pairs, self.p_floor_pairs, self.bP, self.P_floor, self.si, self.sj,
+         self.s_floor, self.fi) = K.tick_setup(
+            self.x0, self.y0, self.D0, self.C0, self.v_nom, self.active,
+            np.ascontiguousarray(times), np.ascontiguousarray(decay),
+            float(f.min_barrier_margin), float(f.min_body_clearance_m), _NO_WORSE, float(sep),
+            max(float(prof.v_max), 0.0), bool(steer), f.pair_lookahead_s > 0,
+            float(f.pair_lookahead_s + f.pair_speed_gain_s),
+        )  # fmt: skip
+        self.rowD, self.rowC = np.isfinite(self.bD), np.isfinite(self.bC)
+        self.steer_fence = f.pair_lookahead_s > 0
 
     def evaluate(self, v, w):
         """Exact prediction under ``v, w`` (N,) (:func:`._filter_kernels.evaluate_tick`)."""
@@ -926,7 +1017,13 @@ class _CompiledTick(_Tick):
         return K.worst_values(ev["D"], ev["C"], ev["X"], ev["Y"], self.T)
 
     def rows(self, ev):
-        """The QP's rows at ``ev`` (:func:`._filter_kernels.build_rows`)."""
+        """The QP's rows at ``ev`` (:func:`._filter_kernels.build_rows`): ``(A, bu, bl, sense,
+        owner, R, S)``."""
+        return self._rows(ev)[:7]
+
+    def _rows(self, ev, dense=True):
+        """:func:`._filter_kernels.build_rows` at ``ev`` (and the rows in sparse form; the
+        dense matrix without rows unless ``dense``)."""
         from mobius_formation.sim import _filter_kernels as K
 
         prof = self.profile
@@ -937,6 +1034,7 @@ class _CompiledTick(_Tick):
             self.hi_all, self.active, self.bD, self.bC, self.D0, self.C0, self.pi, self.pj,
             self.bP, self.d0_pairs, self.si, self.sj, float(self.filt.pair_speed_gain_s),
             self.fi, self.C_floor, 0.5 * float(prof.wheel_base_m), float(prof.wheel_speed_max),
+            dense,
         )  # fmt: skip
 
     def build(self, ev):
@@ -950,24 +1048,13 @@ class _CompiledTick(_Tick):
         from mobius_formation.sim import _filter_kernels as K
 
         f, prof = self.filt, self.profile
-        A, bu, bl, soft, owner, R, S = self.rows(ev)
-        M2 = 2 * self.idx.size
-        slack = np.zeros(ev["v"].size, bool)
-        sol = _daqp_full(self.H, self.qv, A, bu, bl, soft, 1.0 / f.pair_steer_weight)
-        if sol is None:  # infeasible: the exact rows soft too, penalised by slack_weight
-            soft[M2 : M2 + R] = 8
-            soft[M2 + R : M2 + R + S] = 0
-            bu[M2 + R : M2 + R + S] = _INF
-            sol = _daqp_full(self.H, self.qv, A, bu, bl, soft, 1.0 / f.slack_weight)
-            if sol is None:  # pragma: no cover - a box-feasible soft QP always has a solution
-                sol = np.clip(self.znom, bl[:M2], bu[:M2])
-            viol = (A[:R] @ sol[:M2] - bu[M2 : M2 + R]) > _TIGHTEN
-            used = owner[viol].ravel()
-            slack[used[used >= 0]] = True
+        A, bu, bl, soft, owner, R, S, cols, vals = self._rows(ev, dense=False)
+        v, w = ev["v"], ev["w"]
+        sol, slack = _solve_groups(f, self.Hd, self.qv, self.znom, A, bu, bl, soft, owner, R, S,
+                                   v.size, (cols, vals))  # fmt: skip
         vn, wn = K.finish_solution(
-            np.ascontiguousarray(sol[:M2]), ev["v"], ev["w"], self.v_nom, self.w_nom,
-            self.idx, self.lb, self.ub, float(prof.omega_max), float(prof.wheel_speed_max),
-            0.5 * float(prof.wheel_base_m),
+            sol, v, w, self.v_nom, self.w_nom, self.idx, self.lb, self.ub,
+            float(prof.omega_max), float(prof.wheel_speed_max), 0.5 * float(prof.wheel_base_m),
         )  # fmt: skip
         return vn, wn, slack
 
@@ -1054,10 +1141,7 @@ def _filter(tick_cls, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, activ
         cur = best = ev
         stopped = np.zeros(n, bool)
         for _ in range(n):
-            bad = (cur["sD"] < -_TOL).any(axis=1) | (cur["sC"] < -_TOL).any(axis=1)
-            bp = (cur["sP"] < -_TOL).any(axis=1)
-            bad[tk.pi[bp]] = True
-            bad[tk.pj[bp]] = True
+            bad = _violated(tk, cur)
             vf, wf = cur["v"].copy(), cur["w"].copy()
             bad &= active & ~((vf == 0) & (wf == 0))
             if not bad.any():
@@ -1078,3 +1162,12 @@ def _filter(tick_cls, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, activ
         v, w, changed, infeasible & active, Dn_min, Df, Cn_min, Cf, tk.D_floor, tk.C_floor, Pn,
         Pf, tk.P_floor, fallback, it,
     )  # fmt: skip
+
+
+def _violated(tk, ev):
+    """Robots (bool (N,)) of the exact rows that ``ev`` violates (both robots of a pair)."""
+    bad = (ev["sD"] < -_TOL).any(axis=1) | (ev["sC"] < -_TOL).any(axis=1)
+    bp = (ev["sP"] < -_TOL).any(axis=1)
+    bad[tk.pi[bp]] = True
+    bad[tk.pj[bp]] = True
+    return bad
