@@ -488,3 +488,14 @@ def test_tuner_with_faults_refuses_a_latency():
         tune(p, KHEPERA4, ss, margin=0.0, separation=0.0, latency_s=0.02,
              faults=KHEPERA_MOCAP_LAB)  # fmt: skip
     assert ei.value.field == "--latency"
+
+
+def test_cli_tune_refuses_an_unknown_fault_profile():
+    from typer.testing import CliRunner
+
+    from mobius_formation.cli.core import app
+
+    r = CliRunner().invoke(app, ["tune", "paper-balancing", "--faults", "nope", "--trials", "1"])
+    assert r.exit_code == 2, r.output
+    assert "--faults: unknown fault profile 'nope'" in r.output
+    assert "Traceback" not in r.output
