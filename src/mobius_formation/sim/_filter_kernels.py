@@ -460,6 +460,45 @@ def finish_solution(z, v, w, v_nom, w_nom, idx, lb, ub, omega_max, wheel_max, ha
 
 
 @njit(**_J)
+def _union(parent, a, b):
+    """Union-find: join the groups of robots ``a`` and ``b`` (path halving; the smaller robot
+    becomes the root, so a root is the smallest robot of its group)."""
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    while parent[b] != b:
+        parent[b] = parent[parent[b]]
+        b = parent[b]
+    if a != b:
+        if a < b:
+            parent[b] = a
+        else:
+            parent[a] = b
+
+
+@njit(**_J)
+def _labels(parent, first, M, nrow):
+    """``(K, lab (M,), rlab (rows,))`` of a finished union-find: groups numbered in the order
+    of their first robot, each robot's and each row's group (-1: a row with no robot)."""
+    lab = np.empty(M, np.int64)
+    K = 0
+    for m in range(M):  # roots are the smallest robot of their group: seen first
+        a = m
+        while parent[a] != a:
+            a = parent[a]
+        if a == m:
+            lab[m] = K
+            K += 1
+        else:
+            lab[m] = lab[a]
+    rlab = np.full(nrow, -1, np.int64)
+    for r in range(nrow):
+        if first[r] >= 0:
+            rlab[r] = lab[first[r]]
+    return K, lab, rlab
+
+
+@njit(**_J)
 def qp_groups(A):
     """The independent groups of the QP's rows ``A`` (rows, 2M) (columns ``2m, 2m + 1`` are
     robot ``m``'s): connected components of "robots sharing a row", by union-find.
@@ -477,34 +516,8 @@ def qp_groups(A):
                 if first[r] < 0:
                     first[r] = m
                     continue
-                a, b = first[r], m
-                while parent[a] != a:
-                    parent[a] = parent[parent[a]]
-                    a = parent[a]
-                while parent[b] != b:
-                    parent[b] = parent[parent[b]]
-                    b = parent[b]
-                if a != b:
-                    if a < b:
-                        parent[b] = a
-                    else:
-                        parent[a] = b
-    lab = np.empty(M, np.int64)
-    K = 0
-    for m in range(M):  # roots are the smallest robot of their group: seen first
-        a = m
-        while parent[a] != a:
-            a = parent[a]
-        if a == m:
-            lab[m] = K
-            K += 1
-        else:
-            lab[m] = lab[a]
-    rlab = np.full(nrow, -1, np.int64)
-    for r in range(nrow):
-        if first[r] >= 0:
-            rlab[r] = lab[first[r]]
-    return K, lab, rlab
+                _union(parent, first[r], m)
+    return _labels(parent, first, M, nrow)
 
 
 @njit(**_J)
@@ -690,31 +703,5 @@ def qp_groups_sparse(cols, vals, M):
             if first[r] < 0:
                 first[r] = m
                 continue
-            a, b = first[r], m
-            while parent[a] != a:
-                parent[a] = parent[parent[a]]
-                a = parent[a]
-            while parent[b] != b:
-                parent[b] = parent[parent[b]]
-                b = parent[b]
-            if a != b:
-                if a < b:
-                    parent[b] = a
-                else:
-                    parent[a] = b
-    lab = np.empty(M, np.int64)
-    K = 0
-    for m in range(M):
-        a = m
-        while parent[a] != a:
-            a = parent[a]
-        if a == m:
-            lab[m] = K
-            K += 1
-        else:
-            lab[m] = lab[a]
-    rlab = np.full(nrow, -1, np.int64)
-    for r in range(nrow):
-        if first[r] >= 0:
-            rlab[r] = lab[first[r]]
-    return K, lab, rlab
+            _union(parent, first[r], m)
+    return _labels(parent, first, M, nrow)
