@@ -291,3 +291,9 @@ def test_sampled_sweep_with_the_safety_filter(tmp_path):
     d["loop"] = {"safety_filter": {"decay_per_tick": 2.0}}
     with pytest.raises(SweepError, match="loop.safety_filter.decay_per_tick: must be in"):
         sweep_from_dict(d)
+    d["loop"] = {"safety_filter": {"bogus": 1}}
+    with pytest.raises(SweepError, match=r"loop.safety_filter: unknown setting\(s\) \['bogus'\]"):
+        sweep_from_dict(d)
+    d["loop"] = {"safety_filter": "yes"}
+    with pytest.raises(SweepError, match="loop.safety_filter"):
+        sweep_from_dict(d)

@@ -55,7 +55,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError
 
 __all__ = [
     "SweepError",
@@ -138,7 +138,7 @@ class Loop(_Strict):
     substeps: Annotated[int, Field(ge=1, le=100)] = 4
     # the QP safety filter in the loop: true (default settings, latency = latency_s) or a
     # table of SafetyFilter fields
-    safety_filter: bool | dict[str, Any] = False
+    safety_filter: StrictBool | dict[str, Any] = False
 
 
 def loop_filter(loop: dict):
@@ -256,10 +256,21 @@ def sweep_from_dict(data: dict, source: str = "sweep", base_dir: Path | None = N
         if spec.engine != "sampled":
             errs.append(("loop.safety_filter", 'the safety filter needs engine = "sampled"'))
         else:
+            from dataclasses import fields
+
+            from mobius_formation.sim.safety_filter import SafetyFilter
+
+            known = {f.name for f in fields(SafetyFilter)}
+            sf = spec.loop.safety_filter
+            bad = sorted(set(sf) - known) if isinstance(sf, dict) else []
             try:
+                if bad:
+                    raise TypeError
                 loop_filter(spec.loop.model_dump())
-            except TypeError as exc:
-                errs.append(("loop.safety_filter", f"unknown setting ({exc})"))
+            except TypeError:
+                errs.append(
+                    ("loop.safety_filter", f"unknown setting(s) {bad} (known: {sorted(known)})")
+                )
             except ValueError as exc:
                 msg = str(exc)
                 errs.append(("loop." + msg.split(":")[0], msg.partition(": ")[2] or msg))
