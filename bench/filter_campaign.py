@@ -12,21 +12,23 @@ K - 1``):
 2. the filtered sampled loop of all starts at once
    (:func:`~mobius_formation.sim.sampled.sampled_batch` with ``safety_filter``, tied to the
    pre-flight's ``ControlLoop`` by ``tests/test_sampled.py``) runs at 50 Hz with Khepera IV
-   limits, the plant's command latency equal to the filter's ``latency_s``, margins measured
-   at 20 substeps per tick (1 ms: every filter checkpoint is one of them), for ``T = min(cap,
-   max over the starts of 1.25 ttc_c + 2 orbit periods)``.
+   limits, the filter's default settings (standstill breaker included), the plant's command
+   latency equal to the filter's ``latency_s``, margins measured at ``--substeps`` points per
+   tick (default 4: the filter's checkpoints), for ``T = min(cap, max over the starts of 1.25
+   ttc_c + 2 orbit periods)``.
 
 Per cell it reports the smallest pair distance (against ``2 radius + 0.02``) and body-to-fence
 clearance over every measured point, the smallest ``D / delta_T^2`` and largest ``|s~| /
 delta_S``, the fleets stopped (barrier left, speed barrier reached, non-finite control), the
-infeasible ticks (share, longest run), the share of starts converged (sampled rule: orbit
-error <= 5 % ``r_d`` and ``||q| - target| <= 0.01`` from then on) within ``1.25 ttc_c``, the
-median ``ttc / ttc_c``, and how many starts had no filter intervention in the run's last orbit
-period.  Every start that misses a criterion gets a line.  The section is written into
-bench/RESULTS.md.
+infeasible ticks (share, longest run), the standstill escapes, the share of starts converged
+(sampled rule: orbit error <= 5 % ``r_d`` and ``||q| - target| <= 0.01`` from then on)
+within ``1.25 ttc_c``, the median ``ttc / ttc_c``, and how many starts had no filter
+intervention in the run's last orbit period.  Every start that misses a criterion gets a
+line.  The section is written into bench/RESULTS.md.
 
-Usage: ``python -m bench filter-campaign [--starts K] [--n 4,5,8] [--targets
-offset-sync,splay-balancing] [--latency 0,0.02] [--cap SECONDS] [--jobs J]``.
+Usage: ``python -m bench filter-campaign [--starts K] [--first S] [--n 4,5,8] [--targets
+offset-sync,splay-balancing] [--latency 0,0.02] [--cap SECONDS] [--substeps S] [--jobs J]``
+(seeds ``S .. S + K - 1``: a campaign can be run in shards).
 """
 
 from __future__ import annotations
@@ -38,7 +40,9 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 import numpy as np
 
 SECTION = "## Safety filter campaign: issue 23's done-when (`python -m bench filter-campaign`)"
-SUBSTEPS = 20
+# plant points per tick at which everything is measured: 4 = the filter's checkpoints (at
+# latency 0 and 20 ms = one tick, the checkpoints t + L + k dt / 4 are these points)
+SUBSTEPS = 4
 
 
 def _arg(argv, name, default):
@@ -64,7 +68,15 @@ def _problem(name: str, n: int, initial):
     )
 
 
-def cell(name: str, n: int, starts: int, latencies: list[float], cap: float) -> dict:
+def cell(
+    name: str,
+    n: int,
+    starts: int,
+    latencies: list[float],
+    cap: float,
+    first: int = 0,
+    substeps: int = SUBSTEPS,
+) -> dict:
     """One (target, N): the continuous references, then the filtered loop per latency."""
     from bench.filter import spaced_start
     from mobius_formation.analysis.convergence import orbit_period
@@ -80,7 +92,8 @@ def cell(name: str, n: int, starts: int, latencies: list[float], cap: float) -> 
 
     base = load_scenario(name)
     floor = contact_distance(KHEPERA4.radius_m) + SEPARATION_MARGIN_M
-    inits = [spaced_start(base.geometry, base.gains, n, s, floor, KHEPERA4) for s in range(starts)]
+    seeds = range(first, first + starts)
+    inits = [spaced_start(base.geometry, base.gains, n, s, floor, KHEPERA4) for s in seeds]
     prob0 = _problem(name, n, inits[0])
     period = orbit_period(prob0.geometry.sigma, prob0.gains.s_d)
     probs = [prob0.replace(initial=i, t_final=cap, samples=int(cap) + 1) for i in inits]
@@ -108,13 +121,14 @@ def cell(name: str, n: int, starts: int, latencies: list[float], cap: float) -> 
         "T": T,
         "ttc_c": ttc_c,
         "floor": floor,
+        "first": first,
         "lat": {},
     }
     for lat in latencies:
         filt = SafetyFilter(latency_s=lat)
         o = sampled_batch(
             prob0.replace(t_final=T), X, Y, TH, KHEPERA4, 50.0, T, v0=V, latency_s=lat,
-            substeps=SUBSTEPS, safety_filter=filt,
+            substeps=substeps, safety_filter=filt,
         )  # fmt: skip
         out["lat"][lat] = {
             k: np.asarray(v) for k, v in o.as_columns().items() if not isinstance(v, float)
@@ -144,7 +158,7 @@ def _lines(res: dict) -> list[str]:
             f"{np.min(o['min_pair_distance_m']):>10.4f} {np.min(body):>10.4f} "
             f"{np.min(o['min_D_ratio']):>7.4f} {np.max(o['max_speed_error_ratio']):>7.3f} "
             f"{int(stopped.sum()):>4} {int(inf.sum()):>5} ({inf.sum() / (ticks * len(inf)):.3%}) "
-            f"{int(np.max(o['filter_infeasible_run'])):>3} "
+            f"{int(np.max(o['filter_infeasible_run'])):>3} {int(o['filter_escapes'].sum()):>4} "
             f"{int(conv[ref_ok].sum()):>3}/{int(ref_ok.sum()):<3} "
             f"{np.nanmedian(ratio) if np.isfinite(ratio).any() else np.nan:>6.2f} "
             f"{int(quiet.sum()):>3}/{len(quiet):<3} {res['wall_s']:>6.0f} {res['cpu_s']:>6.0f}"
@@ -167,8 +181,10 @@ def _lines(res: dict) -> list[str]:
                            f"{o['time_to_converge'][s]:.1f} s)")  # fmt: skip
             if not quiet[s]:
                 bad.append(f"last intervention at {o['filter_last_t'][s]:.1f} s")
+            if o["filter_escapes"][s]:
+                bad.append(f"{o['filter_escapes'][s]} standstill escapes")
             if bad:
-                lines.append(f"    seed {s}: " + "; ".join(bad))
+                lines.append(f"    seed {s + res['first']}: " + "; ".join(bad))
     return lines
 
 
@@ -179,7 +195,9 @@ def main(argv: list[str]) -> None:
     sizes = [int(x) for x in _arg(argv, "--n", "4,5,8").split(",")]
     targets = _arg(argv, "--targets", "offset-sync,splay-balancing").split(",")
     lats = [float(x) for x in _arg(argv, "--latency", "0,0.02").split(",")]
-    cap = float(_arg(argv, "--cap", "900"))
+    cap = float(_arg(argv, "--cap", "1500"))
+    first = int(_arg(argv, "--first", "0"))
+    subs = int(_arg(argv, "--substeps", str(SUBSTEPS)))
     jobs = int(_arg(argv, "--jobs", "1"))
     lines: list[str] = []
 
@@ -193,28 +211,29 @@ def main(argv: list[str]) -> None:
         f"{load_average()}"
     )
     out(
-        f"starts per cell {starts} (seeds 0..{starts - 1}), 50 Hz, Khepera IV, {SUBSTEPS} "
-        f"substeps per tick, run length T = min(cap {cap:.0f} s, max 1.25 x continuous ttc + 2 "
-        "orbit periods); pair floor 2 radius + 0.02 m"
+        f"starts per cell {starts} (seeds {first}..{first + starts - 1}), 50 Hz, Khepera IV, "
+        f"{subs} substeps per tick, run length T = min(cap {cap:.0f} s, max 1.25 x continuous "
+        "ttc + 2 orbit periods); pair floor 2 radius + 0.02 m; filter defaults"
     )
     out(
         f"{'target':<16} {'N':>2} {'lat s':>5} {'runs':>4} {'T s':>6} {'min pair m':>10} "
         f"{'min body m':>10} {'min D':>7} {'max |s~|':>7} {'stop':>4} {'infeasible ticks':>16} "
-        f"{'run':>3} {'conv<=1.25x':>11} {'med ratio':>6} {'quiet':>7} {'wall s':>6} {'cpu s':>6}"
+        f"{'run':>3} {'esc':>4} {'conv<=1.25x':>11} {'med ratio':>6} {'quiet':>7} {'wall s':>6} "
+        f"{'cpu s':>6}"
     )
     todo = [(name, n) for name in targets for n in sizes]
     # each cell printed (and the section written) as it finishes: an interrupted campaign
     # keeps the cells it computed
     if jobs > 1:
         with ProcessPoolExecutor(jobs) as ex:
-            futs = [ex.submit(cell, name, n, starts, lats, cap) for name, n in todo]
+            futs = [ex.submit(cell, name, n, starts, lats, cap, first, subs) for name, n in todo]
             for f in as_completed(futs):
                 for s in _lines(f.result()):
                     out(s)
                 _save(lines)
     else:
         for name, n in todo:
-            for s in _lines(cell(name, n, starts, lats, cap)):
+            for s in _lines(cell(name, n, starts, lats, cap, first, subs)):
                 out(s)
             _save(lines)
     out(f"load average at end: {load_average()}")

@@ -226,3 +226,41 @@ def test_gains_errors_name_the_field(field, val):
     kw[field] = val
     with pytest.raises(GainsError, match=f"control.{field}"):
         Gains(**kw)
+
+
+# ---------------------------------------------------------------- the sampled speed state
+@settings(max_examples=300, deadline=None)
+@given(
+    ratio=st.floats(-0.999999, 0.999999),
+    nu=st.floats(-1e6, 1e6),
+    dt=st.floats(1e-6, 10.0),
+)
+def test_speed_barrier_step_never_leaves_the_speed_barrier(ratio, nu, dt):
+    """For every start inside ``|s~| < delta_S``, every finite ``nu`` and step, the step stays
+    strictly inside (the Euler step ``s~ + nu dt`` does not)."""
+    from mobius_formation.model.control import speed_barrier_step
+
+    d = 0.06
+    se = ratio * d
+    out = speed_barrier_step(se, nu, d * d - se * se, d, dt)
+    assert abs(out) < d
+
+
+def test_speed_barrier_step_is_first_order_euler_and_exact_for_a_frozen_barrier_term():
+    """(1) ``(step(dt) - s~) / dt -> nu`` as ``dt -> 0``; (2) with ``kappa2 = 0`` and ``B``
+    frozen, ``s~' = -(delta_S^2 - s~^2) kappa1 B`` is solved exactly by one step of any size
+    (against a tight RK45 integration)."""
+    from scipy.integrate import solve_ivp
+
+    from mobius_formation.model.control import speed_barrier_step
+
+    d, se = 0.06, 0.03
+    P = d * d - se * se
+    for nu in (-0.02, 0.001, 0.05):
+        for dt in (1e-4, 1e-6):
+            assert (speed_barrier_step(se, nu, P, d, dt) - se) / dt == pytest.approx(
+                nu, rel=2e-3 if dt == 1e-4 else 1e-5
+            )
+    c = 37.0  # kappa1 B, frozen
+    sol = solve_ivp(lambda t, s: [-(d * d - s[0] ** 2) * c], (0, 2.0), [se], rtol=1e-12, atol=1e-15)
+    assert speed_barrier_step(se, -P * c, P, d, 2.0) == pytest.approx(sol.y[0, -1], rel=1e-8)

@@ -61,6 +61,7 @@ from mobius_formation.model.topology import (
     TopologySchedule,
 )
 from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands, predict_pose
+from mobius_formation.sim.standstill import Standstill
 
 __all__ = [
     "SafetyConfig",
@@ -202,6 +203,9 @@ class TickOutput:
         Raised during this tick.
     filtered : ndarray of bool or None
         The safety filter replaced the command (``None`` without a filter).
+    v_request : ndarray or None
+        The speed the controller asked for, before the actuator limits [m/s]
+        (:meth:`Controller.sampled_step`'s ``v_next``; NaN for robots without a pose).
     """
 
     t: float
@@ -216,6 +220,7 @@ class TickOutput:
     saturated: np.ndarray
     events: list[LoopEvent] = field(default_factory=list)
     filtered: np.ndarray | None = None
+    v_request: np.ndarray | None = None
 
 
 def wrap_angle(a):
@@ -280,6 +285,9 @@ class ControlLoop:
         n = problem.n
         v0 = problem.initial.v if v0 is None else np.broadcast_to(np.asarray(v0, float), (n,))
         self.v_state = np.array(v0, dtype=float)
+        # the controller's speed state in the transformed plane (Controller.sampled_step), set
+        # from ``v_state`` at each robot's first pose
+        self.s_state = np.full(n, np.nan)
         self.stale = np.zeros(n, dtype=bool)
         self.ever_seen = np.zeros(n, dtype=bool)
         self.stop_all: LoopEvent | None = None
@@ -292,6 +300,8 @@ class ControlLoop:
         # commands sent, for the filter's prediction: (t, v (N,), omega (N,)), oldest first
         self._sent: list[tuple[float, np.ndarray, np.ndarray]] = []
         lat = safety_filter.latency_s if safety_filter is not None else 0.0
+        rule = None if safety_filter is None else safety_filter.standstill_rule()
+        self._standstill = None if rule is None else Standstill(rule, n, self.dt)
         horizon = lat + min(self.safety.pose_timeout_s, 1.0)
         self._n_hist = int(math.ceil(horizon * self.rate_hz)) + 3
         self.n_filtered = 0
@@ -315,6 +325,12 @@ class ControlLoop:
     @property
     def n(self) -> int:
         return len(self.names)
+
+    def speed_error_ratio(self) -> np.ndarray:
+        """``|s~_k| / delta_S`` of the controller's speed state, shape ``(N,)`` (NaN before a
+        robot's first pose): the paper's speed barrier on what the controller acts on."""
+        g = self.problem.gains
+        return np.abs(self.s_state - g.s_d) / g.delta_S
 
     # ------------------------------------------------------------------ start
     def check_start(self, x, y, yaw) -> None:
@@ -506,15 +522,28 @@ class ControlLoop:
         margins = {
             k: nan.copy() for k in ("D_ratio", "E_ratio", "speed_error_ratio", "fence_clearance_m")
         }
+        v_req = nan.copy()
+        s_next = self.s_state.copy()
         if known:
             with np.errstate(all="ignore"):
+                # the speed state lives in the transformed plane (Controller.sampled_step): the
+                # physical speed state is its value at the pose now
+                first = ~np.isfinite(self.s_state)
+                self.s_state[first] = self.ctrl.transformed_speed(
+                    xu[first], yu[first], self.v_state[first]
+                )
+                self.v_state = self.ctrl.physical_speed(xu, yu, self.s_state)
                 if self._seg_ctrl is None:
-                    u, w_raw = self.ctrl(xu, yu, self.v_state, yawu)
+                    st = self.ctrl.sampled_step(xu, yu, self.s_state, yawu, dt)
+                    u, w_raw, v_req, s_next = st.u, st.omega, st.v_next, st.s_next
                 else:  # the segment's graph on the robots present (local labels)
                     idx = np.asarray(self.topo.agents)
-                    u[idx], w_raw[idx] = self._seg_ctrl(
-                        xu[idx], yu[idx], self.v_state[idx], yawu[idx]
+                    st = self._seg_ctrl.sampled_step(
+                        xu[idx], yu[idx], self.s_state[idx], yawu[idx], dt
                     )
+                    u[idx], w_raw[idx], v_req[idx], s_next[idx] = (
+                        st.u, st.omega, st.v_next, st.s_next,
+                    )  # fmt: skip
                 margins = self.ctrl.margins(xu, yu, self.v_state, yawu)
         if self.stop_all is None and known:
             self._check_stop_all(t, fresh, u, w_raw, margins, events)
@@ -525,11 +554,15 @@ class ControlLoop:
             sat = np.zeros(n, dtype=bool)
         else:
             with np.errstate(invalid="ignore"):
-                sat_ = saturate(self.profile, self.v_state + u * dt, w_raw)
+                sat_ = saturate(self.profile, v_req, w_raw)
             run = fresh & self.present
             v_cmd = np.where(run, sat_.v, 0.0)
             w_cmd = np.where(run, sat_.omega, 0.0)
             self.v_state = np.where(run, v_cmd, self.v_state)
+            # a speed limit is written back to the speed state; otherwise it is the step's
+            with np.errstate(all="ignore"):
+                s_sat = s_next - self.ctrl.transformed_speed(xu, yu, v_req - sat_.v)
+            self.s_state = np.where(run, s_sat, self.s_state)
             # the filter changes what is sent, not the controller's speed state (a lowered speed
             # written back would ratchet down, tick after tick)
             if self.safety_filter is not None and run.any():
@@ -558,6 +591,7 @@ class ControlLoop:
             sat,
             events,
             filtered,
+            v_req,
         )
 
     # ------------------------------------------------------------------ membership
@@ -749,7 +783,20 @@ class ControlLoop:
         else:
             st, sv, sw = np.zeros(0), np.zeros((0, self.n)), np.zeros((0, self.n))
         xp, yp, thp = predict_pose(x, y, yaw, t_pose, t + f.latency_s, st, sv, sw, f.latency_s)
+        brk = self._standstill
+        if brk is not None:  # the escapes in force replace the nominal turn rates
+            v_cmd, w_cmd = brk.nominal(
+                t, f, self.ctrl, self.profile, xp, yp, thp, v_cmd, w_cmd, run
+            )
         r = filter_commands(f, self.ctrl, self.profile, xp, yp, thp, v_cmd, w_cmd, self.dt, run)
+        if brk is not None:
+            for k in np.flatnonzero(brk.record(t, v_cmd, r.v, run)):
+                self._event(
+                    t, "standstill_escape", self.names[k],
+                    f"held at a stop by the safety filter for {brk.rule.after_s:g} s while its "
+                    f"nominal command drives: turns towards a free heading for "
+                    f"{brk.rule.escape_s:g} s", events,
+                )  # fmt: skip
         for k in np.flatnonzero(r.changed | r.infeasible):
             self.n_filtered += 1
             kind = "safety_filter_infeasible" if r.infeasible[k] else "safety_filter"

@@ -243,7 +243,8 @@ def preflight(
             k = int(np.argmin(mm["fence_clearance_m"]))
             if mm["fence_clearance_m"][k] < minC:
                 minC, minC_t, minC_k = float(mm["fence_clearance_m"][k]), tj, k
-            maxS = max(maxS, float(np.max(mm["speed_error_ratio"])))
+            sr = loop.speed_error_ratio()
+            maxS = max(maxS, float(np.max(np.where(np.isnan(sr), mm["speed_error_ratio"], sr))))
             if not mm["D_ratio"].min() > 0:
                 crossed_at = tj
                 break
@@ -252,8 +253,6 @@ def preflight(
                 got = got & ~fleet.frozen
                 held = np.where(got, np.stack([mx, my, myaw]), held)
                 t_rx = np.where(got, tj, t_rx)
-                v_prev = loop.v_state.copy()
-                t_prev = loop._t_last
                 out = loop.step(tj, held[0], held[1], held[2], t_rx)
                 rec.tick(out, fleet.x, fleet.y, fleet.yaw)
                 if loop.stop_all is not None:
@@ -263,8 +262,7 @@ def preflight(
                         crossed_at = tj
                     break
                 # what the controller asked for, before the limits
-                dt_tick = dt if t_prev is None else min(max(tj - t_prev, 0.0), 2 * dt)
-                vreq = v_prev + np.where(np.isfinite(out.u), out.u, 0.0) * dt_tick
+                vreq = np.where(np.isfinite(out.v_request), out.v_request, 0.0)
                 sat = saturate(profile, vreq, out.omega_raw)
                 max_req["v"] = max(max_req["v"], float(np.max(np.abs(vreq))))
                 max_req["omega"] = max(max_req["omega"], float(np.max(np.abs(out.omega_raw))))

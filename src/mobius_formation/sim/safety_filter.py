@@ -86,12 +86,17 @@ Hz with 4) the values move by at most their rate times that interval; the floors
 the hard limits to cover it (2 mm of body clearance, 2 cm of separation beyond body contact;
 the pre-flight measures at finer substeps). With the steering rows, robots meeting 8 cm off a
 head-on line swerve and pass; on a head-on line the rows' turn-rate gradient vanishes (a
-saddle), and 2 cm off it they still stop (both tested). The paper's speed barrier ``|s~| <
-delta_S`` is not a row: braking can cross it (an optional speed band, ``speed_band_fraction``,
-keeps it but forbids stops).  Pose noise, wheel slip, a latency above ``latency_s`` or a late
-tick are not covered: add margin to the floors for them.  The live safety layer
-(:class:`~mobius_formation.robot.loop.SafetyConfig`) still stops all robots on its own
-thresholds."""
+saddle), and 2 cm off it they still stop (both tested) -- until the standstill breaker
+(:mod:`~mobius_formation.sim.standstill`, on by default in the loops) turns a robot held at a
+stop for ``standstill_after_s`` towards a free heading (tested on the head-on line).  The
+paper's speed barrier ``|s~| < delta_S`` is not a row: it is on the controller's speed state,
+which the loops step in the barrier's own coordinate
+(:meth:`~mobius_formation.model.control.Controller.sampled_step`), so it holds whatever the
+filter sends (an optional speed band, ``speed_band_fraction``, also keeps the *sent* speed's
+``s~`` in the band, but forbids stops).  Pose noise, wheel slip, a latency above
+``latency_s`` or a late tick are not covered: add margin to the floors for them.  The live
+safety layer (:class:`~mobius_formation.robot.loop.SafetyConfig`) still stops all robots on
+its own thresholds."""
 
 from __future__ import annotations
 
@@ -103,6 +108,7 @@ import numpy as np
 from mobius_formation.config.robots import RobotProfile
 from mobius_formation.model.control import Controller, error_transformed_plane
 from mobius_formation.model.unicycle import arc_step
+from mobius_formation.sim.standstill import StandstillRule
 
 __all__ = [
     "SafetyFilter",
@@ -185,6 +191,12 @@ class SafetyFilter:
         ``s_d -+ speed_band_fraction delta_S`` (``r`` at the start of the tick; a nominal
         command outside the band is still allowed).  Default ``None``: off, because a hard band
         forbids the stop that the pair and fence rows may need (measured: infeasible ticks).
+    standstill_after_s : float or None
+        Break standstills (:mod:`mobius_formation.sim.standstill`): a robot that the filter
+        holds at a stop this long [s] in a row, while its nominal command drives, turns
+        towards a free heading for ``standstill_escape_s`` (default 1 s); ``None``: off.
+    standstill_escape_s : float
+        Length of such an escape [s] (default 3 s).
     """
 
     min_barrier_margin: float = 0.002
@@ -203,6 +215,8 @@ class SafetyFilter:
     pair_speed_gain_s: float = 0.5
     pair_steer_weight: float = 1e3
     speed_band_fraction: float | None = None
+    standstill_after_s: float | None = 1.0
+    standstill_escape_s: float = 3.0
 
     def __post_init__(self) -> None:
         finite = ["min_barrier_margin", "min_body_clearance_m", "latency_s", "horizon_s"]
@@ -244,10 +258,23 @@ class SafetyFilter:
         for f in ("weight_v", "weight_omega", "slack_weight", "pair_steer_weight"):
             if getattr(self, f) <= 0:
                 raise ValueError(f"safety_filter.{f}: must be > 0, got {getattr(self, f)}")
+        self.standstill_rule()  # its settings are checked there
         for f in ("checkpoints", "horizon_points", "sqp_iterations"):
             val = getattr(self, f)
             if isinstance(val, bool) or not (isinstance(val, int) and val >= 1):
                 raise ValueError(f"safety_filter.{f}: must be an integer >= 1, got {val!r}")
+
+    def standstill_rule(self) -> StandstillRule | None:
+        """The standstill breaker's settings (``None``: off)."""
+        if self.standstill_after_s is None:
+            return None
+        try:
+            return StandstillRule(
+                after_s=self.standstill_after_s, escape_s=self.standstill_escape_s
+            )
+        except ValueError as exc:
+            msg = str(exc).replace("standstill.", "standstill_", 1)
+            raise ValueError(f"safety_filter.{msg}") from None
 
     def separation(self, profile: RobotProfile) -> float:
         """The pair-distance floor [m] for ``profile``."""

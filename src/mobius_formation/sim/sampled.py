@@ -45,6 +45,7 @@ from mobius_formation.model.planes import to_transformed
 from mobius_formation.model.problem import Problem
 from mobius_formation.model.unicycle import arc_step
 from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands, predict_pose
+from mobius_formation.sim.standstill import Standstill
 
 __all__ = ["SampledOutcome", "sampled_batch", "convergence_time", "convergence_criteria"]
 
@@ -104,6 +105,9 @@ class SampledOutcome:
         slack, the longest run of consecutive such ticks, and ticks with a stop fallback.
     filter_last_t : ndarray or None
         Time [s] of the filter's last intervention (NaN if none).
+    filter_escapes : ndarray of int or None
+        Standstill escapes started (:mod:`~mobius_formation.sim.standstill`; with a filter
+        whose ``standstill_after_s`` is set, else 0).
     """
 
     crossed_at: np.ndarray
@@ -134,6 +138,7 @@ class SampledOutcome:
     filter_infeasible_run: np.ndarray | None = None
     filter_fallback_ticks: np.ndarray | None = None
     filter_last_t: np.ndarray | None = None
+    filter_escapes: np.ndarray | None = None
 
     def as_columns(self) -> dict[str, np.ndarray]:
         """The arrays as a mapping (table columns; the pair as ``min_pair_i``,
@@ -297,6 +302,10 @@ def sampled_batch(
         r = geom.to_normalised(x + 1j * y)
         v0 = problem.gains.s_d * geom.orbit_radius / np.abs(geom.f_prime(r))
     v_state = np.array(np.broadcast_to(v0, (B, n)), dtype=float)
+    # the controller's speed state in the transformed plane (Controller.sampled_step, as
+    # ControlLoop keeps it), set from v_state at each start set's first tick
+    s_state = np.full((B, n), np.nan)
+    g_s = problem.gains
     duration = problem.t_final if duration is None else float(duration)
     dt = 1.0 / rate_hz
     S = int(substeps)
@@ -342,6 +351,8 @@ def sampled_batch(
         f_cur = np.zeros(B, dtype=np.int64)
         f_last = np.full(B, np.nan)
         all_on = np.ones(n, dtype=bool)
+        rule = filt.standstill_rule()
+        brks = None if rule is None else [Standstill(rule, n, dt) for _ in range(B)]
 
     fv = np.zeros((B, n))  # the fleet's applied command
     fw = np.zeros((B, n))
@@ -376,7 +387,9 @@ def sampled_batch(
         minP_pair[closer, 0], minP_pair[closer, 1] = pr.i[closer], pr.j[closer]
         m = ctrl.margins(xx, yy, vv, th)
         D = m["D_ratio"].min(axis=1)
-        S_ = m["speed_error_ratio"].max(axis=1)
+        # the speed barrier on the controller's speed state (not on v at the moved pose)
+        sr = np.abs(s_state - g_s.s_d) / g_s.delta_S
+        S_ = np.where(np.isnan(sr), m["speed_error_ratio"], sr).max(axis=1)
         lower = live & (D < minD)
         minD[lower], minD_t[lower] = D[lower], tm
         minD_k[lower] = np.argmin(m["D_ratio"][lower], axis=1)
@@ -442,9 +455,13 @@ def sampled_batch(
                 tl = t_last[due]
                 dt_i = np.where(np.isnan(tl), dt, np.minimum(np.maximum(tp - tl, 0.0), 2 * dt))
                 t_last[due] = tp
-                vs = v_state[due]
+                ss = s_state[due]
                 with np.errstate(all="ignore"):
-                    u, w_raw = ctrl(mx, my, vs, myaw)
+                    first = np.isnan(ss)
+                    ss[first] = ctrl.transformed_speed(mx[first], my[first], v_state[due][first])
+                    vs = ctrl.physical_speed(mx, my, ss)
+                    st = ctrl.sampled_step(mx, my, ss, myaw, dt_i[:, None])
+                    u, w_raw = st.u, st.omega
                     if streams is None:
                         Dm, Sm, Cm = D[due], S_pt[due], C_pt[due]
                     else:
@@ -469,7 +486,7 @@ def sampled_batch(
                 minCm[g] = np.minimum(minCm[g], Cm[run])
                 u = np.where(run[:, None], u, 0.0)
                 w_raw = np.where(run[:, None], w_raw, 0.0)
-                vreq = vs + u * dt_i[:, None]
+                vreq = np.where(run[:, None], st.v_next, vs)
                 sat = saturate(profile, vreq, w_raw)
                 ok_rows = due[run]
                 mx_v[ok_rows] = np.maximum(mx_v[ok_rows], np.abs(vreq[run]).max(axis=1))
@@ -481,6 +498,9 @@ def sampled_batch(
                 v_cmd = np.where(live, sat.v, 0.0)
                 w_cmd = np.where(live, sat.omega, 0.0)
                 v_state[due] = np.where(live, sat.v, vs)
+                with np.errstate(all="ignore"):
+                    s_sat = st.s_next - ctrl.transformed_speed(mx, my, st.v_next - sat.v)
+                s_state[due] = np.where(live, s_sat, ss)
                 if filt is not None:  # the loop's filter; it leaves the speed state alone
                     for a in np.flatnonzero(run):
                         b = due[a]
@@ -494,9 +514,16 @@ def sampled_batch(
                             mx[a], my[a], myaw[a], tpose, tp + filt.latency_s,
                             sent_t[order, b], sent_v[order, b], sent_w[order, b], filt.latency_s,
                         )  # fmt: skip
+                        v_nom, w_nom = v_cmd[a], w_cmd[a]
+                        if brks is not None:  # the escapes in force (as ControlLoop._filter)
+                            v_nom, w_nom = brks[b].nominal(
+                                tp, filt, ctrl, profile, xp, yp, thp, v_nom, w_nom, all_on
+                            )
                         fr = filter_commands(
-                            filt, ctrl, profile, xp, yp, thp, v_cmd[a], w_cmd[a], dt, all_on
+                            filt, ctrl, profile, xp, yp, thp, v_nom, w_nom, dt, all_on
                         )
+                        if brks is not None:
+                            brks[b].record(tp, v_nom, fr.v, all_on)
                         v_cmd[a], w_cmd[a] = fr.v, fr.omega
                         hit_f = bool(fr.changed.any() or fr.infeasible.any())
                         f_ticks[b] += hit_f
@@ -588,4 +615,11 @@ def sampled_batch(
         maxSm,
         minCm,
         *((f_ticks, f_inf, f_run, f_fall, f_last) if filt is not None else (None,) * 5),
+        None if filt is None else _escapes(brks, B),
     )
+
+
+def _escapes(brks, B: int) -> np.ndarray:
+    if brks is None:
+        return np.zeros(B, dtype=np.int64)
+    return np.array([k.escapes for k in brks], dtype=np.int64)
