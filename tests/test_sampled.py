@@ -133,6 +133,7 @@ def test_matches_preflight_with_the_safety_filter(latency):
             assert mine[b] == pytest.approx(ref[theirs], rel=1e-7, abs=2e-8), theirs
         sf = ref["safety_filter"]
         assert out.filter_ticks[b] == sf["ticks_with_intervention"]
+        assert out.filter_escapes[b] == sf["standstill_escapes"]
         assert out.filter_infeasible_ticks[b] == 0 and sf["infeasible"] == 0
         if out.filter_ticks[b]:
             assert out.filter_last_t[b] == pytest.approx(sf["last_intervention_t"])

@@ -130,3 +130,22 @@ def test_head_on_standstill_is_broken_and_the_floor_holds():
     assert brk.escapes >= 2  # both robots escaped
     assert float(np.hypot(x[0] - x[1], y[0] - y[1])) > sep + 0.3
     assert v.min() > 0.25  # driving again
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "inf"])
+def test_cli_refuses_a_bad_standstill_time_before_running(value):
+    from typer.testing import CliRunner
+
+    from mobius_formation.cli.core import app
+
+    r = CliRunner().invoke(
+        app, ["preflight", "paper-experiment", "--safety-filter", "--standstill-after", value]
+    )
+    assert r.exit_code == 2, r.output
+    assert "--standstill-after must be a time >= 0 s (0: off)" in r.output
+    assert "Traceback" not in r.output
+
+
+def test_zero_turns_the_breaker_off():
+    assert SafetyFilter(standstill_after_s=0).standstill_rule() is None
+    assert SafetyFilter(standstill_after_s=None).standstill_rule() is None

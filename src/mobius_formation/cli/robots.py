@@ -82,6 +82,14 @@ FilterClearanceOpt = Annotated[
         "(robot centre clearance minus the profile's radius).",
     ),
 ]
+FilterStandstillOpt = Annotated[
+    float,
+    typer.Option(
+        "--standstill-after",
+        help="Safety filter: a robot held at a stop this long [s] while its nominal command "
+        "drives turns towards a free heading for 3 s (breaks deadlocks; 0: off).",
+    ),
+]
 LatencyOpt = Annotated[
     float,
     typer.Option(
@@ -163,15 +171,18 @@ def _min_separation(value: float | None, profile) -> float:
     return value
 
 
-def _filter(on: bool, margin: float, clearance: float, latency: float):
+def _filter(on: bool, margin: float, clearance: float, latency: float, standstill: float = 1.0):
     if not on:
         return None
     from mobius_formation.sim.safety_filter import SafetyFilter
 
+    if not (standstill >= 0 and standstill < float("inf")):
+        _err(f"error: --standstill-after must be a time >= 0 s (0: off), got {standstill}")
     try:
         return SafetyFilter(
-            min_barrier_margin=margin, min_body_clearance_m=clearance, latency_s=latency
-        )
+            min_barrier_margin=margin, min_body_clearance_m=clearance, latency_s=latency,
+            standstill_after_s=standstill or None,
+        )  # fmt: skip
     except ValueError as exc:
         _err(f"error: {exc}")
 
@@ -514,6 +525,7 @@ def register(app: typer.Typer) -> None:
         safety_filter: FilterOpt = False,
         filter_margin: FilterMarginOpt = 0.002,
         filter_clearance: FilterClearanceOpt = 0.002,
+        standstill_after: FilterStandstillOpt = 1.0,
         json_out: Annotated[Path | None, typer.Option("--json", help="Write the numbers.")] = None,
         out: Annotated[
             Path | None,
@@ -609,7 +621,7 @@ def register(app: typer.Typer) -> None:
             _err(f"error: --trials must be >= 0, got {trials}")
         faulty = fm is not None and fm.any
         lat = fm.cmd_latency_s if faulty else latency
-        filt = _filter(safety_filter, filter_margin, filter_clearance, lat)
+        filt = _filter(safety_filter, filter_margin, filter_clearance, lat, standstill_after)
         if trials > 0:
             if not faulty:
                 _err("error: --trials needs faults (--faults or a fault flag): without them "
@@ -698,6 +710,7 @@ def register(app: typer.Typer) -> None:
         safety_filter: FilterOpt = False,
         filter_margin: FilterMarginOpt = 0.002,
         filter_clearance: FilterClearanceOpt = 0.002,
+        standstill_after: FilterStandstillOpt = 1.0,
         latency: LatencyOpt = 0.0,
         lockstep: Annotated[
             bool,
@@ -741,7 +754,7 @@ def register(app: typer.Typer) -> None:
         safety = _safety(
             pose_timeout, min_margin, min_clearance, _min_separation(min_separation, profile)
         )
-        filt = _filter(safety_filter, filter_margin, filter_clearance, latency)
+        filt = _filter(safety_filter, filter_margin, filter_clearance, latency, standstill_after)
         membership = _membership(leave_after, rejoin, problem)
         kw = {"domain": domain} if transport != "ros1" else {}
         if transport == "rclpy":

@@ -91,6 +91,7 @@ OUTCOME_COLUMNS = (
     "filter_infeasible_ticks",
     "filter_infeasible_run",
     "filter_last_t",
+    "filter_escapes",
 )
 
 _SCENARIO_TABLES = ("geometry", "graph", "control", "simulation")
@@ -535,6 +536,7 @@ def run_chunk(plan: dict, runs: list[int], threads: int | None = None) -> list[d
                         filter_infeasible_ticks=int(o.filter_infeasible_ticks[b]),
                         filter_infeasible_run=int(o.filter_infeasible_run[b]),
                         filter_last_t=float(o.filter_last_t[b]),
+                        filter_escapes=int(o.filter_escapes[b]),
                     )
     return rows
 

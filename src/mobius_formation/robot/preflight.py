@@ -371,6 +371,7 @@ def preflight(
         ev = [e for e in loop.events if e.kind.startswith("safety_filter")]
         n_inf = sum(e.kind == "safety_filter_infeasible" for e in ev)
         f_ticks = sorted({round(e.t / dt) for e in ev})
+        n_esc = sum(e.kind == "standstill_escape" for e in loop.events)
         filt_summary = {
             **safety_filter.summary(),
             "interventions": len(ev),
@@ -378,6 +379,7 @@ def preflight(
             "ticks_with_intervention": len(f_ticks),
             "first_intervention_t": ev[0].t if ev else None,
             "last_intervention_t": ev[-1].t if ev else None,
+            "standstill_escapes": n_esc,
         }
         items.append(
             CheckItem(
@@ -385,7 +387,8 @@ def preflight(
                 n_inf == 0,
                 f"{len(ev)} interventions at {len(f_ticks)} of {len(rec.ticks)} ticks"
                 + (f" (t = {ev[0].t:.2f} .. {ev[-1].t:.2f} s)" if ev else "")
-                + f", {n_inf} without an admissible command; predicted floors "
+                + f", {n_inf} without an admissible command, {n_esc} standstill escapes; "
+                "predicted floors "
                 f"D/delta_T^2 >= {safety_filter.min_barrier_margin:g}, body clearance >= "
                 f"{safety_filter.min_body_clearance_m:g} m, latency {safety_filter.latency_s:g} s "
                 "(the measured margins above are the verdict)",
@@ -832,6 +835,7 @@ def _mc_filter_summary(filt: SafetyFilter, ep: dict) -> dict:
         "infeasible_ticks": int(ep["filter_infeasible_ticks"].sum()),
         "longest_infeasible_run": int(ep["filter_infeasible_run"].max(initial=0)),
         "fallback_ticks": int(ep["filter_fallback_ticks"].sum()),
+        "standstill_escapes": int(ep["filter_escapes"].sum()),
     }
 
 
@@ -854,7 +858,8 @@ def format_monte_carlo(problem: Problem, rep: MonteCarloReport) -> str:
             + (
                 f"intervened in {sf['episodes_with_intervention']} of {rep.trials} episodes, "
                 f"{sf['ticks_with_intervention']} ticks, {sf['infeasible_ticks']} infeasible "
-                f"(longest run {sf['longest_infeasible_run']}), {sf['fallback_ticks']} stops"
+                f"(longest run {sf['longest_infeasible_run']}), {sf['fallback_ticks']} stops, "
+                f"{sf['standstill_escapes']} standstill escapes"
                 if "ticks_with_intervention" in sf
                 else "not run"
             )

@@ -194,7 +194,7 @@ class SafetyFilter:
     standstill_after_s : float or None
         Break standstills (:mod:`mobius_formation.sim.standstill`): a robot that the filter
         holds at a stop this long [s] in a row, while its nominal command drives, turns
-        towards a free heading for ``standstill_escape_s`` (default 1 s); ``None``: off.
+        towards a free heading for ``standstill_escape_s`` (default 1 s); ``None`` or 0: off.
     standstill_escape_s : float
         Length of such an escape [s] (default 3 s).
     """
@@ -266,7 +266,7 @@ class SafetyFilter:
 
     def standstill_rule(self) -> StandstillRule | None:
         """The standstill breaker's settings (``None``: off)."""
-        if self.standstill_after_s is None:
+        if self.standstill_after_s is None or self.standstill_after_s == 0:
             return None
         try:
             return StandstillRule(
