@@ -73,6 +73,7 @@ __all__ = [
     "InfeasibleStartError",
     "LoopEvent",
     "wrap_angle",
+    "stop_reasons",
 ]
 
 log = logging.getLogger("mobius_formation.robot")
@@ -221,6 +222,62 @@ class TickOutput:
     events: list[LoopEvent] = field(default_factory=list)
     filtered: np.ndarray | None = None
     v_request: np.ndarray | None = None
+
+
+def stop_reasons(m: dict, s: SafetyConfig, names, x=None, y=None, robots=None) -> list:
+    """The live safety layer's stop-all rules, written once (the loop's stop and the
+    pre-flight's "would the run's safety layer stop?" both call this).
+
+    Parameters
+    ----------
+    m : dict of ndarray (N,)
+        :meth:`~mobius_formation.model.control.Controller.margins` at the tick.
+    s : SafetyConfig
+    names : list of str
+    x, y : ndarray (N,) or None
+        Measured centres [m], for ``min_separation_m`` (skipped without them).
+    robots : array_like of int or None
+        The robots judged (default all; robots out of the graph are obstacles only).
+
+    Returns
+    -------
+    list of (robot, why, data)
+        One entry per rule broken: a barrier margin ``D_k / delta_T^2`` below
+        ``min_barrier_margin``, the speed barrier ``|s~_k| / delta_S`` at or above
+        ``max_speed_error_ratio``, a geofence clearance below ``min_fence_clearance_m`` (per
+        robot, in that order), then two centres closer than ``min_separation_m`` (``why``
+        starts with "robots"; ``data`` names the pair and the distance, else ``None``).
+    """
+    out: list = []
+    idx = range(len(names)) if robots is None else robots
+    for k in idx:
+        name = names[k]
+        D = m["D_ratio"][k]
+        if not D >= s.min_barrier_margin:
+            crossed = " (barrier crossed)" if not D > 0 else ""
+            why = f"barrier margin D/delta_T^2 = {D:.3g} below {s.min_barrier_margin:g}{crossed}"
+            out.append((name, why, None))
+        se = m["speed_error_ratio"][k]
+        if not se < s.max_speed_error_ratio:
+            why = f"speed barrier |s~|/delta_S = {se:.4g} >= {s.max_speed_error_ratio:g}"
+            out.append((name, why, None))
+        c = m["fence_clearance_m"][k]
+        if not c >= s.min_fence_clearance_m:
+            why = f"geofence clearance {c:.4g} m below {s.min_fence_clearance_m:g} m"
+            out.append((name, why, None))
+    if s.min_separation_m > 0 and x is not None:
+        pr = min_pair_distance(np.asarray(x, float), np.asarray(y, float))
+        d = float(pr.distance_m)
+        if d < s.min_separation_m:
+            a, b = names[int(pr.i)], names[int(pr.j)]
+            why = (
+                f"robots {a} and {b}: centres {d:.4g} m apart, closer than the minimum "
+                f"separation {s.min_separation_m:g} m"
+            )
+            out.append(
+                (a, why, {"pair": [a, b], "distance_m": d, "min_separation_m": s.min_separation_m})
+            )
+    return out
 
 
 def wrap_angle(a):
@@ -823,44 +880,16 @@ class ControlLoop:
         reasons = []
         data = None
         for k in range(self.n):
-            name = self.names[k]
-            if not self.present[k]:  # out of the graph: stopped, an obstacle only
-                continue
-            if not (np.isfinite(u[k]) and np.isfinite(w_raw[k])):
-                reasons.append((name, f"non-finite control (u = {u[k]}, omega = {w_raw[k]})"))
-            D = m["D_ratio"][k]
-            if not D >= s.min_barrier_margin:
+            if self.present[k] and not (np.isfinite(u[k]) and np.isfinite(w_raw[k])):
                 reasons.append(
-                    (
-                        name,
-                        f"barrier margin D/delta_T^2 = {D:.3g} below "
-                        f"{s.min_barrier_margin:g}" + (" (barrier crossed)" if not D > 0 else ""),
-                    )
+                    (self.names[k], f"non-finite control (u = {u[k]}, omega = {w_raw[k]})")
                 )
-            se = m["speed_error_ratio"][k]
-            if not se < s.max_speed_error_ratio:
-                reasons.append(
-                    (name, f"speed barrier |s~|/delta_S = {se:.4g} >= {s.max_speed_error_ratio:g}")
-                )
-            c = m["fence_clearance_m"][k]
-            if not c >= s.min_fence_clearance_m:
-                reasons.append(
-                    (name, f"geofence clearance {c:.4g} m below {s.min_fence_clearance_m:g} m")
-                )
-        if s.min_separation_m > 0:
-            xu, yu, _ = self._last_pose
-            pr = min_pair_distance(xu, yu)
-            d = float(pr.distance_m)
-            if d < s.min_separation_m:
-                a, b = self.names[int(pr.i)], self.names[int(pr.j)]
-                reasons.append(
-                    (
-                        a,
-                        f"robots {a} and {b}: centres {d:.4g} m apart, closer than the minimum "
-                        f"separation {s.min_separation_m:g} m",
-                    )
-                )
-                data = {"pair": [a, b], "distance_m": d, "min_separation_m": s.min_separation_m}
+        xu, yu, _ = self._last_pose
+        for name, why, extra in stop_reasons(
+            m, s, self.names, xu, yu, np.flatnonzero(self.present)
+        ):
+            reasons.append((name, why))
+            data = data or extra
         if reasons:
             msg = "; ".join(
                 why if why.startswith("robots ") else f"robot {r}: {why}" for r, why in reasons

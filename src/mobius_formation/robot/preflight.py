@@ -24,7 +24,13 @@ from mobius_formation.config.faults import late_substeps
 from mobius_formation.config.robots import RobotProfile, saturate
 from mobius_formation.model.problem import Problem
 from mobius_formation.robot.fleet import FleetModel, FleetOptions, KillSchedule
-from mobius_formation.robot.loop import MEMBERSHIP_EVENTS, ControlLoop, MembershipRule, SafetyConfig
+from mobius_formation.robot.loop import (
+    MEMBERSHIP_EVENTS,
+    ControlLoop,
+    MembershipRule,
+    SafetyConfig,
+    stop_reasons,
+)
 from mobius_formation.robot.record import RunRecorder
 from mobius_formation.sim.safety_filter import SafetyFilter
 
@@ -506,31 +512,14 @@ class _Separation:
 
 
 def _safety_reason(m: dict, s: SafetyConfig, names: list[str], x=None, y=None) -> str:
-    """Why the live safety layer would stop all robots at this tick ("" if it would not):
-    the rules of :meth:`~mobius_formation.robot.loop.ControlLoop` on the tick's margins and,
-    with ``min_separation_m``, on the measured centres ``x, y`` [m]."""
-    if s.min_separation_m > 0 and x is not None:
-        pr = min_pair_distance(np.asarray(x, float), np.asarray(y, float))
-        if float(pr.distance_m) < s.min_separation_m:
-            return (
-                f"robots {names[int(pr.i)]} and {names[int(pr.j)]}: centres "
-                f"{float(pr.distance_m):.4g} m apart, closer than the minimum separation "
-                f"{s.min_separation_m:g} m"
-            )
-    for k, name in enumerate(names):
-        if not m["D_ratio"][k] >= s.min_barrier_margin:
-            return (
-                f"robot {name}: barrier margin D/delta_T^2 = {m['D_ratio'][k]:.3g} < "
-                f"{s.min_barrier_margin:g}"
-            )
-        if not m["fence_clearance_m"][k] >= s.min_fence_clearance_m:
-            return (
-                f"robot {name}: geofence clearance {m['fence_clearance_m'][k]:.4g} m < "
-                f"{s.min_fence_clearance_m:g} m"
-            )
-        if not m["speed_error_ratio"][k] < s.max_speed_error_ratio:
-            return f"robot {name}: speed barrier ratio {m['speed_error_ratio'][k]:.4g}"
-    return ""
+    """Why the live safety layer would stop all robots at this tick ("" if it would not): the
+    first of :func:`~mobius_formation.robot.loop.stop_reasons` (the loop's own rules) on the
+    tick's margins and, with ``min_separation_m``, the measured centres ``x, y`` [m]."""
+    reasons = stop_reasons(m, s, names, x, y)
+    if not reasons:
+        return ""
+    name, why, _ = reasons[0]
+    return why if why.startswith("robots ") else f"robot {name}: {why}"
 
 
 def format_report(problem: Problem, rep: PreflightReport) -> str:
