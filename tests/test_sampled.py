@@ -114,6 +114,7 @@ def test_matches_preflight_with_the_safety_filter(latency):
     v = np.stack([s.v for s in starts])
     out = sampled_batch(base, x, y, th, KHEPERA4, 50.0, v0=v, latency_s=latency, safety_filter=filt)
     assert out.filter_ticks[0] > 0  # it acted where the unfiltered loop crosses
+    assert out.filter_escapes.sum() > 0  # and the standstill breaker acted: tied below too
     for b, s in enumerate(starts):
         ref = _pf(
             base.replace(initial=s),
