@@ -49,13 +49,8 @@ class _Feed:
             for k in range(len(self.x)):
                 if k not in hide:
                     self.t_rx[k] = t
+            self.v_before[self.i] = self.loop.v_state.copy()
             xs = self.x if x is None else x
-            # the loop's speed state lives in the transformed plane: the physical speed the
-            # controller sees is its value at the pose fed
-            vb = self.loop.v_state.copy()
-            known = np.isfinite(self.loop.s_state)
-            vb[known] = self.loop.ctrl.physical_speed(xs, self.y, self.loop.s_state)[known]
-            self.v_before[self.i] = vb
             outs.append(self.loop.step(t, xs, self.y, self.yaw, self.t_rx.copy()))
             self.i += 1
         return outs

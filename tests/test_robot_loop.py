@@ -12,7 +12,6 @@ import pytest
 
 from mobius_formation.config.robots import KHEPERA4, ProfileError, get_profile, saturate
 from mobius_formation.config.scenario import load_scenario
-from mobius_formation.model.control import velocity_control_transformed_plane
 from mobius_formation.robot.fleet import FleetModel, arc_step, quaternion_to_yaw, yaw_to_quaternion
 from mobius_formation.robot.loop import ControlLoop, InfeasibleStartError, SafetyConfig
 from mobius_formation.robot.preflight import format_report, preflight
@@ -73,9 +72,7 @@ def test_loop_integrates_u_into_speed_state(problem):
     x, y, th = _state(problem)
     u, w = loop.ctrl(x, y, problem.initial.v, th)
     out = loop.step(0.0, x, y, th, np.zeros(4))
-    # the speed state is advanced in the transformed plane (Controller.sampled_step): equal
-    # to the physical Euler step v + u dt to first order in dt
-    assert np.allclose(out.v, problem.initial.v + u * 0.02, rtol=0, atol=1e-6)
+    assert np.allclose(out.v, problem.initial.v + u * 0.02)
     assert np.allclose(out.omega, w)
     assert np.allclose(loop.v_state, out.v)
     assert not out.stopped.any() and not out.events
@@ -96,18 +93,10 @@ def test_watchdog_stops_stale_robot_and_resumes(problem):
     out = loop.step(0.3, x, y, th, np.full(4, 0.3))
     assert not out.stopped.any() and out.v[1] > 0
     assert [e.robot for e in out.events if e.kind == "pose_resumed"] == ["k2"]
-    # held: the transformed speed after one tick, s + nu dt to first order
-    # (velocity_control_transformed_plane at the start)
-    x0, y0, th0 = _state(problem)
-    s0 = loop.ctrl.transformed_speed(x0, y0, problem.initial.v)
-    r = problem.geometry.to_normalised(x0 + 1j * y0)
-    fp = problem.geometry.f_prime(r)
-    nu = velocity_control_transformed_plane(
-        loop.ctrl.law, problem.geometry.f(r), s0,
-        problem.geometry.heading_to_normalised(th0) + np.angle(fp),
-    )  # fmt: skip
-    s_held = loop.ctrl.transformed_speed(x0[1], y0[1], v_held)
-    assert s_held == pytest.approx(s0[1] + 0.02 * nu[1], rel=0, abs=1e-7)
+    assert v_held == pytest.approx(
+        problem.initial.v[1]
+        + 0.02 * loop.ctrl(*_state(problem)[:2], problem.initial.v, _state(problem)[2])[0][1]
+    )
 
 
 def test_stop_all_on_barrier_margin_is_latched(problem):
@@ -389,41 +378,3 @@ def test_recorder_keeps_full_pose_and_integer_stamps_bit_identical(problem, tmp_
         assert [bits(a) for a in (p.x, p.y, p.z, o.x, o.y, o.z, o.w)] == [
             bits(a) for a in (s.px, s.py, s.pz, s.qx, s.qy, s.qz, s.qw)
         ]
-
-
-def test_held_robot_speed_state_follows_the_speed_law_alone():
-    """A robot fed the same pose tick after tick (held in place, as the safety filter holds a
-    robot at a stop) while the controller asks for speed: the loop's speed state follows the
-    transformed-plane speed law ``s~' = -(delta_S^2 - s~^2)(kappa1 B + kappa2 s~)`` with ``B``
-    frozen at that pose (an RK45 integration of the scalar law), not the physical Euler step,
-    whose Moebius term ``v^2 Re(g e^{i theta})`` would move ``s~`` though nothing moves."""
-    from scipy.integrate import solve_ivp
-
-    from mobius_formation.model.control import transformed_terms
-
-    p = load_scenario("paper-experiment")
-    g = p.gains
-    loop = ControlLoop(p, ["k1", "k2", "k3", "k4"], KHEPERA4, 50.0)
-    i = p.initial
-    geom = p.geometry
-    r = geom.to_normalised(i.x + 1j * i.y)
-    fp = geom.f_prime(r)
-    s0 = np.abs(fp) * i.v / geom.orbit_radius
-    terms = transformed_terms(
-        loop.ctrl.law, geom.f(r), s0, geom.heading_to_normalised(i.theta) + np.angle(fp)
-    )
-    ticks = 200
-    for k in range(ticks):
-        loop.step(k * 0.02, i.x, i.y, i.theta, np.full(4, k * 0.02))
-    for a in range(4):
-        sol = solve_ivp(
-            lambda t, s, B=terms.B[a]: [
-                -(g.delta_S**2 - s[0] ** 2) * (g.kappa1 * B + g.kappa2 * s[0])
-            ],
-            (0, ticks * 0.02),
-            [s0[a] - g.s_d],
-            rtol=1e-11,
-            atol=1e-14,
-        )
-        # one explicit Euler step per tick in the barrier coordinate: O(dt) off the solution
-        assert loop.s_state[a] - g.s_d == pytest.approx(sol.y[0, -1], abs=2e-3 * g.delta_S)

@@ -129,9 +129,8 @@ def test_matches_preflight_with_the_safety_filter(latency):
             (out.min_pair_distance_m, "min_pair_distance_m"),
         ):
             # the two layouts differ by rounding (as without the filter); at a floor the QP
-            # turns that into up to the filter's "no worse" allowance per tick (1e-8):
-            # agreement to 1e-7 relative or 2e-8 absolute
-            assert mine[b] == pytest.approx(ref[theirs], rel=1e-7, abs=2e-8), theirs
+            # turns that into ~1e-9: agreement to 1e-7
+            assert mine[b] == pytest.approx(ref[theirs], rel=1e-7, abs=1e-9), theirs
         sf = ref["safety_filter"]
         assert out.filter_ticks[b] == sf["ticks_with_intervention"]
         assert out.filter_escapes[b] == sf["standstill_escapes"]

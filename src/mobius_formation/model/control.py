@@ -64,8 +64,6 @@ __all__ = [
     "controls_original_plane",
     "controls_original_plane_theorem3",
     "Controller",
-    "SampledStep",
-    "speed_barrier_step",
 ]
 
 
@@ -353,13 +351,6 @@ def controls_original_plane(law: ControlLaw, r, v, theta, B=None) -> tuple[np.nd
     ``Omega_original_plane``: Theorem 1's laws with ``h_k``, ``m_k``, ``n_k``, ``tau_k``.
     ``B`` optionally overrides the barrier term ``m_k/D_k`` (see :func:`transformed_terms`).
     """
-    u, omega, _, _ = _original_plane(law, r, v, theta, B)
-    return u, omega
-
-
-def _original_plane(law: ControlLaw, r, v, theta, B=None):
-    """:func:`controls_original_plane`, the :class:`TransformedTerms` it went through and
-    ``Re(g e^{i theta})``."""
     geom = law.geometry
     r = np.asarray(r, dtype=complex)
     v = np.asarray(v, dtype=float)
@@ -373,7 +364,7 @@ def _original_plane(law: ControlLaw, r, v, theta, B=None):
     gc = geom.g(r) * np.exp(1j * theta)
     u = t.nu / afp + v * v * gc.real
     omega = t.Omega + v * gc.imag
-    return u, omega, t, gc.real
+    return u, omega
 
 
 def controls_original_plane_theorem3(law: ControlLaw, r, v, theta, B=None):
@@ -420,53 +411,6 @@ def controls_original_plane_theorem3(law: ControlLaw, r, v, theta, B=None):
     return u, omega
 
 
-class SampledStep(NamedTuple):
-    """One tick of :meth:`Controller.sampled_step` (arrays of shape ``(N,)``)."""
-
-    v: np.ndarray
-    u: np.ndarray
-    omega: np.ndarray
-    s_next: np.ndarray
-    v_next: np.ndarray
-
-
-_Z_MAX = 15.0
-
-
-def speed_barrier_step(s_err, nu, P, delta_S: float, dt):
-    """Advance the speed error ``s~_k`` over one tick without leaving ``|s~_k| < delta_S``.
-
-    In the barrier coordinate ``z = atanh(s~ / delta_S)`` the speed law
-    (``velocity_control_transformed_plane``, ``s~' = nu = -P (kappa1 B + kappa2 s~)``,
-    ``P = delta_S^2 - s~^2``) reads ``z' = delta_S nu / P = -delta_S (kappa1 B + kappa2 s~)``,
-    which has no barrier in it; one explicit Euler step there,
-
-    ``s~+ = delta_S tanh(atanh(s~ / delta_S) + dt delta_S nu / P)``,
-
-    agrees with the Euler step ``s~ + nu dt`` to first order in ``dt`` (``d s~+ / d dt =
-    nu`` at ``dt = 0``) and keeps ``|s~+| < delta_S`` for every finite step: the sampled loop
-    cannot step over the speed barrier, however large ``B_k`` gets near the boundary barrier.
-    (``z`` is clipped to ``|z| <= 15`` so that ``tanh`` stays below 1 in floating point.)
-
-    Parameters
-    ----------
-    s_err, nu, P : ndarray
-        ``s~_k``, ``nu_k`` and ``delta_S^2 - s~_k^2`` (normalised units; :func:`theorem1_law`).
-    delta_S : float
-    dt : float or ndarray
-        Step [s].
-
-    Returns
-    -------
-    ndarray
-        ``s~_k`` after the step (NaN where ``|s~_k| >= delta_S`` or an input is not finite).
-    """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.arctanh(np.asarray(s_err, float) / delta_S) + dt * delta_S * nu / P
-        # |z| <= 15 keeps tanh below 1 - 1e-13 in floating point (tanh(19) rounds to 1)
-        return delta_S * np.tanh(np.clip(z, -_Z_MAX, _Z_MAX))
-
-
 class Controller:
     """Stand-alone controller in *physical* units, for a real-time loop.
 
@@ -502,60 +446,6 @@ class Controller:
             geom.heading_to_normalised(np.asarray(theta, float)),
         )
         return u * geom.orbit_radius, omega
-
-    def transformed_speed(self, x, y, v) -> np.ndarray:
-        """``s = |f'(r)| v / r_d``: the transformed-plane speed (normalised) of a robot at
-        ``(x, y)`` [m] driving at ``v`` [m/s] (eq. ``s_k``)."""
-        geom = self.law.geometry
-        r = geom.to_normalised(np.asarray(x, float) + 1j * np.asarray(y, float))
-        return np.abs(geom.f_prime(r)) * np.asarray(v, float) / geom.orbit_radius
-
-    def physical_speed(self, x, y, s) -> np.ndarray:
-        """The inverse of :meth:`transformed_speed`: ``v = s r_d / |f'(r)|`` [m/s]."""
-        geom = self.law.geometry
-        r = geom.to_normalised(np.asarray(x, float) + 1j * np.asarray(y, float))
-        return np.asarray(s, float) * geom.orbit_radius / np.abs(geom.f_prime(r))
-
-    def sampled_step(self, x, y, s, theta, dt) -> SampledStep:
-        """One tick of a sampled-data loop whose speed state lives in the transformed plane.
-
-        The loop keeps the controller's transformed speed ``s_k`` (not the physical speed):
-        the robot's physical speed follows from it at the measured pose, ``v = s r_d /
-        |f'(r)|``, so a robot that drove slower than commanded (a safety filter held it back,
-        slip) does not shift ``s~_k``; only ``nu_k`` moves it.  It is advanced by
-        :func:`speed_barrier_step`, which never leaves the speed barrier's domain.
-
-        Parameters
-        ----------
-        x, y, theta : ndarray (N,)
-            Measured poses [m], [m], [rad].
-        s : ndarray (N,)
-            Transformed speed state (normalised, as ``s_d``).
-        dt : float or ndarray broadcastable to (N,)
-            Tick [s].
-
-        Returns
-        -------
-        SampledStep
-            ``v`` [m/s] the physical speed of ``s`` at the pose, ``u`` [m/s^2] and ``omega``
-            [rad/s] the controller's outputs there (as :meth:`__call__` at ``v``),
-            ``s_next`` the advanced state and ``v_next`` [m/s] its physical speed at the pose
-            at the end of the tick, ``s_next r_d / |f'(r)| + v^2 Re(g e^{i theta}) dt`` (the
-            speed command before the actuator limits; it equals the Euler step ``v + u dt`` to
-            first order in ``dt``).
-        """
-        geom, g = self.law.geometry, self.law.gains
-        r = geom.to_normalised(np.asarray(x, float) + 1j * np.asarray(y, float))
-        afp = np.abs(geom.f_prime(r))
-        vn = np.asarray(s, float) / afp
-        theta_n = geom.heading_to_normalised(np.asarray(theta, float))
-        u, omega, t, gr = _original_plane(self.law, r, vn, theta_n)
-        s_next = g.s_d + speed_barrier_step(t.s_err, t.nu, t.P, g.delta_S, dt)
-        # the speed held over the tick reaches s_next at the tick's end: |f'| changes along
-        # the way at the rate -|f'| v Re(g e^{i theta}) (the v^2 term of u_k_original_plane)
-        v_next = s_next / afp + vn * vn * gr * dt
-        R = geom.orbit_radius
-        return SampledStep(vn * R, u * R, omega, s_next, v_next * R)
 
     def margins(self, x, y, v, theta) -> dict[str, np.ndarray]:
         """Barrier margins at a physical state: ``D_k / delta_T^2``, ``|s~_k| / delta_S`` and

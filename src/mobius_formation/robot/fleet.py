@@ -24,6 +24,7 @@ from mobius_formation.config.faults import FaultModel, FaultStream, lag_step, wh
 from mobius_formation.config.robots import RobotProfile, saturate
 from mobius_formation.model.unicycle import arc_step
 from mobius_formation.robot.loop import TIME_EPS_S
+from mobius_formation.sim.sampled import ARRIVAL_EPS_S
 
 __all__ = ["FleetModel", "FleetOptions", "KillSchedule", "arc_step"]
 
@@ -92,6 +93,7 @@ class FleetModel:
         self.v = np.zeros(n)
         self.w = np.zeros(n)
         self.t = 0.0
+        self._t_comp = 0.0  # Kahan compensation of self.t (advance sums many small steps)
         self.t_cmd = np.full(n, -np.inf)
         self._pending: deque[tuple[float, int, float, float]] = deque()
         self.n_cmd = np.zeros(n, dtype=int)
@@ -124,11 +126,11 @@ class FleetModel:
 
     def _apply_due(self) -> None:
         if self.faults is not None:  # in order per robot, not across robots
-            due = [e for e in self._pending if e[0] <= self.t + 1e-12]
-            self._pending = deque(e for e in self._pending if e[0] > self.t + 1e-12)
+            due = [e for e in self._pending if e[0] <= self.t + ARRIVAL_EPS_S]
+            self._pending = deque(e for e in self._pending if e[0] > self.t + ARRIVAL_EPS_S)
         else:
             due = []
-            while self._pending and self._pending[0][0] <= self.t + 1e-12:
+            while self._pending and self._pending[0][0] <= self.t + ARRIVAL_EPS_S:
                 due.append(self._pending.popleft())
         for _, k, v, w in due:
             sat = saturate(self.profile, [v], [w])
@@ -145,7 +147,10 @@ class FleetModel:
         if self.faults is not None:
             v, w = self._actuate(v, w, h)
         self.x, self.y, self.yaw = arc_step(self.x, self.y, self.yaw, v, w, h)
-        self.t += h
+        y = h - self._t_comp  # compensated sum: self.t stays within rounding of the exact time
+        t_new = self.t + y
+        self._t_comp = (t_new - self.t) - y
+        self.t = t_new
         if self.faults is not None:
             self._hist.append((self.t, self.x, self.y, self.yaw))
             d = self.faults.fm.pose_delay_s

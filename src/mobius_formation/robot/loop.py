@@ -205,8 +205,8 @@ class TickOutput:
     filtered : ndarray of bool or None
         The safety filter replaced the command (``None`` without a filter).
     v_request : ndarray or None
-        The speed the controller asked for, before the actuator limits [m/s]
-        (:meth:`Controller.sampled_step`'s ``v_next``; NaN for robots without a pose).
+        The speed the controller asked for, before the actuator limits [m/s] (``v_state +
+        u dt``; NaN for robots without a pose).
     """
 
     t: float
@@ -342,9 +342,6 @@ class ControlLoop:
         n = problem.n
         v0 = problem.initial.v if v0 is None else np.broadcast_to(np.asarray(v0, float), (n,))
         self.v_state = np.array(v0, dtype=float)
-        # the controller's speed state in the transformed plane (Controller.sampled_step), set
-        # from ``v_state`` at each robot's first pose
-        self.s_state = np.full(n, np.nan)
         self.stale = np.zeros(n, dtype=bool)
         self.ever_seen = np.zeros(n, dtype=bool)
         self.stop_all: LoopEvent | None = None
@@ -382,12 +379,6 @@ class ControlLoop:
     @property
     def n(self) -> int:
         return len(self.names)
-
-    def speed_error_ratio(self) -> np.ndarray:
-        """``|s~_k| / delta_S`` of the controller's speed state, shape ``(N,)`` (NaN before a
-        robot's first pose): the paper's speed barrier on what the controller acts on."""
-        g = self.problem.gains
-        return np.abs(self.s_state - g.s_d) / g.delta_S
 
     # ------------------------------------------------------------------ start
     def check_start(self, x, y, yaw) -> None:
@@ -579,29 +570,18 @@ class ControlLoop:
         margins = {
             k: nan.copy() for k in ("D_ratio", "E_ratio", "speed_error_ratio", "fence_clearance_m")
         }
-        v_req = nan.copy()
-        s_next = self.s_state.copy()
         if known:
             with np.errstate(all="ignore"):
-                # the speed state lives in the transformed plane (Controller.sampled_step): the
-                # physical speed state is its value at the pose now
-                first = ~np.isfinite(self.s_state)
-                self.s_state[first] = self.ctrl.transformed_speed(
-                    xu[first], yu[first], self.v_state[first]
-                )
-                self.v_state = self.ctrl.physical_speed(xu, yu, self.s_state)
                 if self._seg_ctrl is None:
-                    st = self.ctrl.sampled_step(xu, yu, self.s_state, yawu, dt)
-                    u, w_raw, v_req, s_next = st.u, st.omega, st.v_next, st.s_next
+                    u, w_raw = self.ctrl(xu, yu, self.v_state, yawu)
                 else:  # the segment's graph on the robots present (local labels)
                     idx = np.asarray(self.topo.agents)
-                    st = self._seg_ctrl.sampled_step(
-                        xu[idx], yu[idx], self.s_state[idx], yawu[idx], dt
+                    u[idx], w_raw[idx] = self._seg_ctrl(
+                        xu[idx], yu[idx], self.v_state[idx], yawu[idx]
                     )
-                    u[idx], w_raw[idx], v_req[idx], s_next[idx] = (
-                        st.u, st.omega, st.v_next, st.s_next,
-                    )  # fmt: skip
                 margins = self.ctrl.margins(xu, yu, self.v_state, yawu)
+        with np.errstate(invalid="ignore"):
+            v_req = self.v_state + u * dt
         if self.stop_all is None and known:
             self._check_stop_all(t, fresh, u, w_raw, margins, events)
         filtered = None if self.safety_filter is None else np.zeros(n, dtype=bool)
@@ -616,10 +596,6 @@ class ControlLoop:
             v_cmd = np.where(run, sat_.v, 0.0)
             w_cmd = np.where(run, sat_.omega, 0.0)
             self.v_state = np.where(run, v_cmd, self.v_state)
-            # a speed limit is written back to the speed state; otherwise it is the step's
-            with np.errstate(all="ignore"):
-                s_sat = s_next - self.ctrl.transformed_speed(xu, yu, v_req - sat_.v)
-            self.s_state = np.where(run, s_sat, self.s_state)
             # the filter changes what is sent, not the controller's speed state (a lowered speed
             # written back would ratchet down, tick after tick)
             if self.safety_filter is not None and run.any():

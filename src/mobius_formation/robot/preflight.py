@@ -249,8 +249,7 @@ def preflight(
             k = int(np.argmin(mm["fence_clearance_m"]))
             if mm["fence_clearance_m"][k] < minC:
                 minC, minC_t, minC_k = float(mm["fence_clearance_m"][k]), tj, k
-            sr = loop.speed_error_ratio()
-            maxS = max(maxS, float(np.max(np.where(np.isnan(sr), mm["speed_error_ratio"], sr))))
+            maxS = max(maxS, float(np.max(mm["speed_error_ratio"])))
             if not mm["D_ratio"].min() > 0:
                 crossed_at = tj
                 break

@@ -89,11 +89,8 @@ head-on line swerve and pass; on a head-on line the rows' turn-rate gradient van
 saddle), and 2 cm off it they still stop (both tested) -- until the standstill breaker
 (:mod:`~mobius_formation.sim.standstill`, on by default in the loops) turns a robot held at a
 stop for ``standstill_after_s`` towards a free heading (tested on the head-on line).  The
-paper's speed barrier ``|s~| < delta_S`` is not a row: it is on the controller's speed state,
-which the loops step in the barrier's own coordinate
-(:meth:`~mobius_formation.model.control.Controller.sampled_step`), so it holds whatever the
-filter sends (an optional speed band, ``speed_band_fraction``, also keeps the *sent* speed's
-``s~`` in the band, but forbids stops).  Pose noise, wheel slip, a latency above
+paper's speed barrier ``|s~| < delta_S`` is not a row: braking can cross it (an optional speed
+band, ``speed_band_fraction``, keeps it but forbids stops).  Pose noise, wheel slip, a latency above
 ``latency_s`` or a late tick are not covered: add margin to the floors for them.  The live
 safety layer (:class:`~mobius_formation.robot.loop.SafetyConfig`) still stops all robots on
 its own thresholds."""

@@ -47,7 +47,17 @@ from mobius_formation.model.unicycle import arc_step
 from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands, predict_pose
 from mobius_formation.sim.standstill import Standstill
 
-__all__ = ["SampledOutcome", "sampled_batch", "convergence_time", "convergence_criteria"]
+#: A command counts as arrived at a plant point whose time is within this of its arrival time
+#: [s]: far below any substep, far above the rounding of times computed as ``i dt + j h``.
+ARRIVAL_EPS_S = 1e-9
+
+__all__ = [
+    "SampledOutcome",
+    "sampled_batch",
+    "convergence_time",
+    "convergence_criteria",
+    "ARRIVAL_EPS_S",
+]
 
 
 @dataclass
@@ -302,10 +312,6 @@ def sampled_batch(
         r = geom.to_normalised(x + 1j * y)
         v0 = problem.gains.s_d * geom.orbit_radius / np.abs(geom.f_prime(r))
     v_state = np.array(np.broadcast_to(v0, (B, n)), dtype=float)
-    # the controller's speed state in the transformed plane (Controller.sampled_step, as
-    # ControlLoop keeps it), set from v_state at each start set's first tick
-    s_state = np.full((B, n), np.nan)
-    g_s = problem.gains
     duration = problem.t_final if duration is None else float(duration)
     dt = 1.0 / rate_hz
     S = int(substeps)
@@ -356,7 +362,6 @@ def sampled_batch(
 
     fv = np.zeros((B, n))  # the fleet's applied command
     fw = np.zeros((B, n))
-    fleet_t = 0.0
     alive = np.ones(B, dtype=bool)
     nan = np.full(B, np.nan)
     crossed = nan.copy()
@@ -387,9 +392,7 @@ def sampled_batch(
         minP_pair[closer, 0], minP_pair[closer, 1] = pr.i[closer], pr.j[closer]
         m = ctrl.margins(xx, yy, vv, th)
         D = m["D_ratio"].min(axis=1)
-        # the speed barrier on the controller's speed state (not on v at the moved pose)
-        sr = np.abs(s_state - g_s.s_d) / g_s.delta_S
-        S_ = np.where(np.isnan(sr), m["speed_error_ratio"], sr).max(axis=1)
+        S_ = m["speed_error_ratio"].max(axis=1)
         lower = live & (D < minD)
         minD[lower], minD_t[lower] = D[lower], tm
         minD_k[lower] = np.argmin(m["D_ratio"][lower], axis=1)
@@ -455,13 +458,9 @@ def sampled_batch(
                 tl = t_last[due]
                 dt_i = np.where(np.isnan(tl), dt, np.minimum(np.maximum(tp - tl, 0.0), 2 * dt))
                 t_last[due] = tp
-                ss = s_state[due]
+                vs = v_state[due]
                 with np.errstate(all="ignore"):
-                    first = np.isnan(ss)
-                    ss[first] = ctrl.transformed_speed(mx[first], my[first], v_state[due][first])
-                    vs = ctrl.physical_speed(mx, my, ss)
-                    st = ctrl.sampled_step(mx, my, ss, myaw, dt_i[:, None])
-                    u, w_raw = st.u, st.omega
+                    u, w_raw = ctrl(mx, my, vs, myaw)
                     if streams is None:
                         Dm, Sm, Cm = D[due], S_pt[due], C_pt[due]
                     else:
@@ -486,7 +485,7 @@ def sampled_batch(
                 minCm[g] = np.minimum(minCm[g], Cm[run])
                 u = np.where(run[:, None], u, 0.0)
                 w_raw = np.where(run[:, None], w_raw, 0.0)
-                vreq = np.where(run[:, None], st.v_next, vs)
+                vreq = vs + u * dt_i[:, None]
                 sat = saturate(profile, vreq, w_raw)
                 ok_rows = due[run]
                 mx_v[ok_rows] = np.maximum(mx_v[ok_rows], np.abs(vreq[run]).max(axis=1))
@@ -498,9 +497,6 @@ def sampled_batch(
                 v_cmd = np.where(live, sat.v, 0.0)
                 w_cmd = np.where(live, sat.omega, 0.0)
                 v_state[due] = np.where(live, sat.v, vs)
-                with np.errstate(all="ignore"):
-                    s_sat = st.s_next - ctrl.transformed_speed(mx, my, st.v_next - sat.v)
-                s_state[due] = np.where(live, s_sat, ss)
                 if filt is not None:  # the loop's filter; it leaves the speed state alone
                     for a in np.flatnonzero(run):
                         b = due[a]
@@ -551,7 +547,9 @@ def sampled_batch(
             if not alive.any():
                 break
             # the fleet: apply the commands due (the latest arrived wins), then move
-            arrived = (ring_arr <= fleet_t + 1e-12) & (ring_tick > applied[None])
+            # due at this point's time (tp, computed as the command's time is: an accumulated
+            # clock drifted by ~1e-12 s and applied some commands one substep late)
+            arrived = (ring_arr <= tp + ARRIVAL_EPS_S) & (ring_tick > applied[None])
             if arrived.any():
                 newest = np.where(arrived, ring_tick, -1).max(axis=0)
                 new = newest > applied
@@ -573,7 +571,6 @@ def sampled_batch(
                 v_mean, v_act = lag_step(v_act, vt, h, tau)
                 w_mean, w_act = lag_step(w_act, wt, h, tau)
                 x, y, yaw = arc_step(x, y, yaw, v_mean, w_mean, h)
-            fleet_t += h
         if not alive.any():
             break
         if abort_below is not None and (not np.isnan(crossed).all() or minBody.min() < abort_below):

@@ -14,7 +14,7 @@ every command is still the filter's, so safety is what the filter guarantees.
 - A robot is **blocked** at a tick when the filter sent it ``v <= blocked_fraction v_nom``
   while its nominal speed ``v_nom`` was above ``v_min``.
 - Blocked for ``after_s`` in a row, it **escapes** for ``escape_s``: its nominal turn rate
-  becomes ``omega = turn_gain wrap(theta_free - theta)`` (clipped to the profile), towards the
+  becomes ``omega = turn_gain wrap(theta_free - theta)`` (clipped to ``max_turn``), towards the
   free heading ``theta_free`` nearest to its heading; its nominal speed stays the controller's.
 - The **free heading**: the rows within ``band`` of their floor (pair distances, body
   clearance, barrier margin) each give an outward normal ``n_j`` at the robot's position (the
@@ -66,6 +66,10 @@ class StandstillRule:
         (default 0.02).
     turn_gain : float
         Gain of the escape's turn rate [1/s] (default 3).
+    max_turn : float
+        Largest escape turn rate [rad/s] (default 1.5; and the profile's limit): a fast turn
+        moves the barrier margin ``D_k``, which depends on the heading, by more than the
+        filter's linearisation follows (measured: 9 rad/s escapes, 100 stop fallbacks in 30 s).
     headings : int
         Candidate headings on the circle (default 72: 5 degrees apart).
     """
@@ -77,10 +81,11 @@ class StandstillRule:
     band_m: float = 0.02
     band_margin: float = 0.02
     turn_gain: float = 3.0
+    max_turn: float = 1.5
     headings: int = 72
 
     def __post_init__(self) -> None:
-        for f in ("after_s", "escape_s", "v_min", "band_m", "band_margin", "turn_gain"):
+        for f in ("after_s", "escape_s", "v_min", "band_m", "band_margin", "turn_gain", "max_turn"):
             val = getattr(self, f)
             if isinstance(val, bool) or not (isinstance(val, int | float) and math.isfinite(val)):
                 raise ValueError(f"standstill.{f}: must be a finite number, got {val!r}")
@@ -173,7 +178,8 @@ class Standstill:
         for k in np.flatnonzero(esc):
             target = free_heading(yaw[k], normals[k], self.rule.headings)
             err = math.remainder(target - yaw[k], 2.0 * math.pi)
-            w[k] = float(np.clip(self.rule.turn_gain * err, -profile.omega_max, profile.omega_max))
+            cap = min(self.rule.max_turn, profile.omega_max)
+            w[k] = float(np.clip(self.rule.turn_gain * err, -cap, cap))
         return np.array(v_nom, dtype=float), w
 
     def record(self, t: float, v_nom, v_sent, active) -> np.ndarray:
