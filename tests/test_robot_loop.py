@@ -378,3 +378,19 @@ def test_recorder_keeps_full_pose_and_integer_stamps_bit_identical(problem, tmp_
         assert [bits(a) for a in (p.x, p.y, p.z, o.x, o.y, o.z, o.w)] == [
             bits(a) for a in (s.px, s.py, s.pz, s.qx, s.qy, s.qz, s.qw)
         ]
+
+
+def test_fleet_applies_a_command_at_its_time_after_many_substeps():
+    """A command sent at ``t = i dt + j h`` (as the pre-flight computes it) acts from the very
+    substep that starts at ``t``, also after thousands of substeps: a running sum of ``h = 5
+    ms`` drifts above 1e-12 s after ~5,300 of them (measured), and a clock compared to that
+    tolerance applied such commands one substep late.  The moved distance in the step that
+    follows is ``v h`` exactly (straight line)."""
+    fleet = FleetModel([0.0], [0.0], [0.0], KHEPERA4)
+    h, dt = 0.005, 0.02
+    for _ in range(6000):
+        fleet.advance(h)
+    t = (6000 // 4) * dt + (6000 % 4) * h
+    fleet.command(0, 0.1, 0.0, t=t)
+    fleet.advance(h)
+    assert fleet.x[0] == pytest.approx(0.1 * h, rel=1e-12)
