@@ -27,8 +27,9 @@ intervention in the run's last orbit period.  Every start that misses a criterio
 line.  The section is written into bench/RESULTS.md.
 
 Usage: ``python -m bench filter-campaign [--starts K] [--first S] [--n 4,5,8] [--targets
-offset-sync,splay-balancing] [--latency 0,0.02] [--cap SECONDS] [--substeps S] [--jobs J]``
-(seeds ``S .. S + K - 1``: a campaign can be run in shards).
+offset-sync,splay-balancing] [--latency 0,0.02] [--cap SECONDS] [--substeps S] [--jobs J]
+[--tag TEXT]`` (seeds ``S .. S + K - 1``: a campaign can be run in shards; ``--tag`` writes its
+own RESULTS section, the title followed by the tag).
 """
 
 from __future__ import annotations
@@ -198,6 +199,7 @@ def main(argv: list[str]) -> None:
     cap = float(_arg(argv, "--cap", "1500"))
     first = int(_arg(argv, "--first", "0"))
     subs = int(_arg(argv, "--substeps", str(SUBSTEPS)))
+    tag = _arg(argv, "--tag", "")
     jobs = int(_arg(argv, "--jobs", "1"))
     lines: list[str] = []
 
@@ -230,20 +232,21 @@ def main(argv: list[str]) -> None:
             for f in as_completed(futs):
                 for s in _lines(f.result()):
                     out(s)
-                _save(lines)
+                _save(lines, tag)
     else:
         for name, n in todo:
             for s in _lines(cell(name, n, starts, lats, cap, first, subs)):
                 out(s)
-            _save(lines)
+            _save(lines, tag)
     out(f"load average at end: {load_average()}")
-    _save(lines)
+    _save(lines, tag)
 
 
-def _save(lines: list[str]) -> None:
+def _save(lines: list[str], tag: str = "") -> None:
     from bench.panel import _write_section
 
-    _write_section(SECTION + "\n\n```\n" + "\n".join(lines) + "\n```\n", SECTION)
+    title = SECTION + (f", {tag}" if tag else "")
+    _write_section(title + "\n\n```\n" + "\n".join(lines) + "\n```\n", title)
 
 
 if __name__ == "__main__":
