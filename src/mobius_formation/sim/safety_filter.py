@@ -271,6 +271,8 @@ class SafetyFilter:
             )
         except ValueError as exc:
             msg = str(exc).replace("standstill.", "standstill_", 1)
+            if msg.startswith("standstill_after_s"):
+                msg += " (0 or None: off)"
             raise ValueError(f"safety_filter.{msg}") from None
 
     def separation(self, profile: RobotProfile) -> float:
