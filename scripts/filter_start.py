@@ -1,0 +1,62 @@
+"""Filtered sampled-loop runs of a few spaced starts of a filter-campaign cell, one line each.
+
+Usage: ``python scripts/filter_start.py TARGET N SEEDS SECONDS AFTER [LATENCY [SUBSTEPS]]``,
+e.g. ``python scripts/filter_start.py splay-balancing 4 0,1 550 1.0 0 4``: the target, graph and
+starts as ``python -m bench filter-campaign`` builds them (``bench.filter.spaced_start``),
+Khepera IV, 50 Hz, the filter's defaults with ``standstill_after_s = AFTER`` (``off``: no
+breaker), the plant's latency ``LATENCY`` [s] (default 0), ``SUBSTEPS`` plant points per tick
+(default 4).  Prints per start: time to converge, crossing time, closest pair, lowest body
+clearance, largest ``|s~|/delta_S``, filter ticks, infeasible ticks (and longest run), escapes,
+stop-fallback ticks, lowest ``D/delta_T^2`` and when, final ``|q|`` and orbit error.  The
+single-start numbers of bench/RESULTS.md's "Safety filter: the speed state, a late command, and
+breaking standstills" come from it.  Run from the repository root with ``PYTHONPATH=.``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from bench.filter import spaced_start
+from bench.filter_campaign import _problem
+from mobius_formation.analysis.separation import SEPARATION_MARGIN_M, contact_distance
+from mobius_formation.config.robots import KHEPERA4
+from mobius_formation.config.scenario import load_scenario
+from mobius_formation.sim.safety_filter import SafetyFilter
+from mobius_formation.sim.sampled import sampled_batch
+
+
+def main(argv: list[str]) -> None:
+    name, n, T = argv[0], int(argv[1]), float(argv[3])
+    seeds = [int(s) for s in argv[2].split(",")]
+    after = None if argv[4] == "off" else float(argv[4])
+    lat = float(argv[5]) if len(argv) > 5 else 0.0
+    subs = int(argv[6]) if len(argv) > 6 else 4
+    base = load_scenario(name)
+    floor = contact_distance(KHEPERA4.radius_m) + SEPARATION_MARGIN_M
+    inits = [spaced_start(base.geometry, base.gains, n, s, floor, KHEPERA4) for s in seeds]
+    prob = _problem(name, n, inits[0])
+    X, Y, TH, V = (np.stack([getattr(i, k) for i in inits]) for k in ("x", "y", "theta", "v"))
+    filt = SafetyFilter(latency_s=lat, standstill_after_s=after)
+    t0 = time.perf_counter()
+    o = sampled_batch(
+        prob.replace(t_final=T), X, Y, TH, KHEPERA4, 50.0, T, v0=V, latency_s=lat,
+        substeps=subs, safety_filter=filt,
+    )  # fmt: skip
+    for b, s in enumerate(seeds):
+        print(
+            f"seed {s}: ttc {o.time_to_converge[b]:.1f} crossed {o.crossed_at[b]} "
+            f"minP {o.min_pair_distance_m[b]:.5f} minBody {o.min_body_clearance_m[b]:.4f} "
+            f"maxS {o.max_speed_error_ratio[b]:.3f} fticks {o.filter_ticks[b]} "
+            f"inf {o.filter_infeasible_ticks[b]} run {o.filter_infeasible_run[b]} "
+            f"last {o.filter_last_t[b]:.1f} esc {o.filter_escapes[b]} "
+            f"fall {o.filter_fallback_ticks[b]} minD {o.min_D_ratio[b]:.5f} "
+            f"minDt {o.min_D_time[b]} |q| {o.final_q[b]:.3f} err {o.final_orbit_error_m[b]:.3f}"
+        )
+    print(f"wall {time.perf_counter() - t0:.1f} s")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
