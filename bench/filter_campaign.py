@@ -52,6 +52,23 @@ def _arg(argv, name, default):
     return default
 
 
+def centre_fence(base, profile):
+    """The scenario with its fence shrunk by the body radius, and the profile with radius 0:
+    the paper's barrier then keeps the whole body inside the physical fence (the arena's
+    convention, :mod:`mobius_formation.config.arena`), and the body clearance the runs
+    measure (radius 0 against the shrunk fence) is the body's against the physical one."""
+    import dataclasses
+
+    from mobius_formation.model.geometry import Geometry
+
+    g = base.geometry
+    g2 = Geometry.from_circles(
+        g.orbit_center, g.orbit_radius, g.fence_center, g.fence_radius - profile.radius_m,
+        g.root, g.direction,
+    )  # fmt: skip
+    return base.replace(geometry=g2), dataclasses.replace(profile, radius_m=0.0)
+
+
 def _problem(name: str, n: int, initial):
     from mobius_formation.config.scenario import load_scenario
     from mobius_formation.model.graphs import complete, ring

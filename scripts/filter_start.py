@@ -14,18 +14,30 @@ breaking standstills" come from it.  Run from the repository root with ``PYTHONP
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
 import numpy as np
 
 from bench.filter import spaced_start
-from bench.filter_campaign import _problem
+from bench.filter_campaign import _problem, centre_fence
 from mobius_formation.analysis.separation import SEPARATION_MARGIN_M, contact_distance
 from mobius_formation.config.robots import KHEPERA4
 from mobius_formation.config.scenario import load_scenario
+from mobius_formation.model.problem import offsets_in_start_order
 from mobius_formation.sim.safety_filter import SafetyFilter
 from mobius_formation.sim.sampled import sampled_batch
+
+
+class _Cat:
+    """The outcomes of one-start runs, indexed like one batch."""
+
+    def __init__(self, outs):
+        self._o = outs
+
+    def __getattr__(self, k):
+        return np.concatenate([np.atleast_1d(getattr(o, k)) for o in self._o])
 
 
 def main(argv: list[str]) -> None:
@@ -36,15 +48,37 @@ def main(argv: list[str]) -> None:
     subs = int(argv[6]) if len(argv) > 6 else 4
     base = load_scenario(name)
     floor = contact_distance(KHEPERA4.radius_m) + SEPARATION_MARGIN_M
-    inits = [spaced_start(base.geometry, base.gains, n, s, floor, KHEPERA4) for s in seeds]
-    prob = _problem(name, n, inits[0])
+    profile = KHEPERA4
+    if os.environ.get("SHRINK") == "1":  # the centres' fence: C' shrunk by the body radius
+        base, profile = centre_fence(base, KHEPERA4)
+    inits = [spaced_start(base.geometry, base.gains, n, s, floor, profile) for s in seeds]
+    prob = _problem(name, n, inits[0]).replace(geometry=base.geometry)
     X, Y, TH, V = (np.stack([getattr(i, k) for i in inits]) for k in ("x", "y", "theta", "v"))
-    filt = SafetyFilter(latency_s=lat, standstill_after_s=after)
+    clamp = None if len(argv) <= 7 or argv[7] == "off" else float(argv[7])
+    filt = SafetyFilter(
+        latency_s=lat,
+        standstill_after_s=after,
+        speed_state_fraction=clamp,
+        min_separation_m=floor,
+    )
     t0 = time.perf_counter()
-    o = sampled_batch(
-        prob.replace(t_final=T), X, Y, TH, KHEPERA4, 50.0, T, v0=V, latency_s=lat,
-        substeps=subs, safety_filter=filt,
-    )  # fmt: skip
+    if os.environ.get("ORDER") == "start":  # offsets in the start order: one problem per start
+        outs = []
+        for b in range(len(seeds)):
+            off = offsets_in_start_order(prob.geometry, X[b], Y[b], prob.phase_offsets)
+            outs.append(
+                sampled_batch(
+                    prob.replace(t_final=T, phase_offsets=off), X[b : b + 1], Y[b : b + 1],
+                    TH[b : b + 1], profile, 50.0, T, v0=V[b : b + 1], latency_s=lat,
+                    substeps=subs, safety_filter=filt,
+                )
+            )  # fmt: skip
+        o = _Cat(outs)
+    else:
+        o = sampled_batch(
+            prob.replace(t_final=T), X, Y, TH, profile, 50.0, T, v0=V, latency_s=lat,
+            substeps=subs, safety_filter=filt,
+        )  # fmt: skip
     for b, s in enumerate(seeds):
         print(
             f"seed {s}: ttc {o.time_to_converge[b]:.1f} crossed {o.crossed_at[b]} "
@@ -52,7 +86,8 @@ def main(argv: list[str]) -> None:
             f"maxS {o.max_speed_error_ratio[b]:.3f} fticks {o.filter_ticks[b]} "
             f"inf {o.filter_infeasible_ticks[b]} run {o.filter_infeasible_run[b]} "
             f"last {o.filter_last_t[b]:.1f} esc {o.filter_escapes[b]} "
-            f"fall {o.filter_fallback_ticks[b]} minD {o.min_D_ratio[b]:.5f} "
+            f"fall {o.filter_fallback_ticks[b]} clamps {o.filter_clamps[b]} "
+            f"minD {o.min_D_ratio[b]:.5f} "
             f"minDt {o.min_D_time[b]} |q| {o.final_q[b]:.3f} err {o.final_orbit_error_m[b]:.3f}"
         )
     print(f"wall {time.perf_counter() - t0:.1f} s")

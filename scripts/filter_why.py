@@ -10,13 +10,14 @@ behind bench/RESULTS.md's "Safety filter campaign: why splay balancing did not c
 
 from __future__ import annotations
 
+import os
 import sys
 
 import numpy as np
 
 import mobius_formation.robot.loop as loop_mod
 from bench.filter import spaced_start
-from bench.filter_campaign import _problem
+from bench.filter_campaign import _problem, centre_fence
 from mobius_formation.analysis.separation import SEPARATION_MARGIN_M, contact_distance
 from mobius_formation.config.robots import KHEPERA4
 from mobius_formation.config.scenario import load_scenario
@@ -28,8 +29,15 @@ def main(argv: list[str]) -> None:
     name, n, seed, T = argv[0], int(argv[1]), int(argv[2]), float(argv[3])
     base = load_scenario(name)
     floor = contact_distance(KHEPERA4.radius_m) + SEPARATION_MARGIN_M
-    prob = _problem(name, n, spaced_start(base.geometry, base.gains, n, seed, floor, KHEPERA4))
-    filt = sfm.SafetyFilter()
+    profile = KHEPERA4
+    if os.environ.get("SHRINK") == "1":  # the centres' fence: C' shrunk by the body radius
+        base, profile = centre_fence(base, KHEPERA4)
+    prob = _problem(name, n, spaced_start(base.geometry, base.gains, n, seed, floor, profile))
+    prob = prob.replace(geometry=base.geometry)
+    clamp = os.environ.get("CLAMP")
+    filt = sfm.SafetyFilter(
+        min_separation_m=floor, speed_state_fraction=None if clamp is None else float(clamp)
+    )
     rec: list = []
     orig = sfm.filter_commands
 
@@ -51,7 +59,7 @@ def main(argv: list[str]) -> None:
 
     loop_mod.filter_commands = wrapped
     try:
-        rep = preflight(prob, KHEPERA4, 50.0, duration=T, safety_filter=filt)
+        rep = preflight(prob, profile, 50.0, duration=T, safety_filter=filt)
     finally:
         loop_mod.filter_commands = orig
     win = 2500  # ticks per 50-s window at 50 Hz
@@ -69,7 +77,7 @@ def main(argv: list[str]) -> None:
     i, j = np.unravel_index(np.argmin(d), d.shape)
     print("last tick: positions", np.round(z, 3))
     print(f"  closest pair ({i}, {j}) {d[i, j]:.6f} m; body clearance",
-          np.round(a["fence_clearance_m"][-1] - KHEPERA4.radius_m, 4))  # fmt: skip
+          np.round(a["fence_clearance_m"][-1] - profile.radius_m, 4))  # fmt: skip
     print("  nominal v", np.round(rec[-1][1], 4), "sent v", np.round(rec[-1][2], 4))
 
 

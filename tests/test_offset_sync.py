@@ -196,3 +196,59 @@ def test_offset_sync_keeps_the_gaps_where_plain_sync_meets():
     plain = simulate(load_scenario("paper-sync").replace(t_final=900.0, samples=901), check=False)
     pos0 = plain.x[-100:] + 1j * plain.y[-100:]
     assert np.abs(pos0[:, i] - pos0[:, j]).min() < 0.05
+
+
+# ---------------------------------------------------------------- slots in the start order
+def _on_orbit(geom, angles, radius_fraction=1.0):
+    """Physical positions whose transformed-plane position is ``sigma e^{i angle}``."""
+    rho = radius_fraction * geom.sigma * np.exp(1j * np.asarray(angles))
+    p = geom.to_physical(geom.f_inv(rho))
+    return p.real, p.imag
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(3, 9),
+    seed=st.integers(0, 10_000),
+    c=st.floats(-np.pi, np.pi),
+)
+def test_offsets_in_start_order_recover_a_placed_pattern(n, seed, c):
+    """Robots placed at the pattern's own orbit angles ``c + phi_{pi(k)}`` (any permutation
+    ``pi``) get exactly ``phi_{pi(k)}`` back: the start is already the steady state."""
+    from mobius_formation.model.problem import offsets_in_start_order
+
+    geom = load_scenario("offset-sync").geometry
+    rng = np.random.default_rng(seed)
+    gaps = rng.uniform(0.3, 1.0, n)  # distinct, uneven gaps: one rotation fits
+    phi = np.cumsum(gaps / gaps.sum() * 2 * np.pi) - gaps[0]
+    perm = rng.permutation(n)
+    x, y = _on_orbit(geom, c + phi[perm])
+    got = offsets_in_start_order(geom, x, y, phi)
+    np.testing.assert_allclose(got, phi[perm], atol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(2, 9), seed=st.integers(0, 10_000))
+def test_offsets_in_start_order_follow_the_robots_order(n, seed):
+    """Any start: the offsets are a permutation of the given ones, and along the robots'
+    start order on the orbit (``arg rho_k``) the slots advance by one even gap each."""
+    from mobius_formation.model.problem import offsets_in_start_order
+
+    geom = load_scenario("offset-sync").geometry
+    rng = np.random.default_rng(seed)
+    phi = 2 * np.pi * np.arange(n) / n
+    x, y = _on_orbit(geom, rng.uniform(-np.pi, np.pi, n), rng.uniform(0.7, 1.3, n))
+    got = offsets_in_start_order(geom, x, y, phi)
+    np.testing.assert_allclose(np.sort(got), phi)
+    psi = np.angle(geom.f(geom.to_normalised(x + 1j * y)))
+    order = np.argsort(np.mod(psi, 2 * np.pi))
+    step = np.mod(np.diff(got[order]), 2 * np.pi)
+    np.testing.assert_allclose(step, 2 * np.pi / n, atol=1e-12)
+
+
+def test_offsets_in_start_order_bad_length_names_the_field():
+    from mobius_formation.model.problem import offsets_in_start_order
+
+    geom = load_scenario("offset-sync").geometry
+    with pytest.raises(ValueError, match="phase_offsets: one per robot"):
+        offsets_in_start_order(geom, [0.0, 0.1], [0.0, 0.1], [0.0, 1.0, 2.0])

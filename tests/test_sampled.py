@@ -97,16 +97,20 @@ def test_zero_faults_is_the_ideal_loop():
         np.testing.assert_array_equal(va, b.as_columns()[k], err_msg=k)
 
 
-@pytest.mark.parametrize("latency", [0.0, 0.02])
-def test_matches_preflight_with_the_safety_filter(latency):
+@pytest.mark.parametrize(
+    "latency, clamp, T", [(0.0, None, 24.0), (0.02, None, 24.0), (0.0, 0.05, 12.0)]
+)
+def test_matches_preflight_with_the_safety_filter(latency, clamp, T):
     """With the safety filter, the batch filters every start set's commands as the robot loop
     does: the paper's experiment at 50 Hz (the unfiltered loop crosses at t ~ 19 s) keeps the
     same margins, pair distances and intervention counts as the pre-flight's loop, start set by
     start set, and the filter's floors hold."""
     from mobius_formation.sim.safety_filter import SafetyFilter
 
-    base = load_scenario("paper-experiment").replace(t_final=24.0)
-    filt = SafetyFilter(latency_s=latency)
+    base = load_scenario("paper-experiment").replace(t_final=T)
+    # clamp: the speed-state anti-windup, tight enough to act at hundreds of ticks (tied below;
+    # 12 s: later, at the floors, the two layouts' rounding grows past the tolerance)
+    filt = SafetyFilter(latency_s=latency, speed_state_fraction=clamp)
     starts = [base.initial, random_feasible_state(base.geometry, base.gains, 4, 3)]
     x = np.stack([s.x for s in starts])
     y = np.stack([s.y for s in starts])
@@ -114,7 +118,9 @@ def test_matches_preflight_with_the_safety_filter(latency):
     v = np.stack([s.v for s in starts])
     out = sampled_batch(base, x, y, th, KHEPERA4, 50.0, v0=v, latency_s=latency, safety_filter=filt)
     assert out.filter_ticks[0] > 0  # it acted where the unfiltered loop crosses
-    assert out.filter_escapes.sum() > 0  # and the standstill breaker acted: tied below too
+    if clamp is None:
+        assert out.filter_escapes.sum() > 0  # and the standstill breaker acted: tied below too
+    assert (out.filter_clamps.sum() > 100) == (clamp is not None)
     for b, s in enumerate(starts):
         ref = _pf(
             base.replace(initial=s),
@@ -134,6 +140,7 @@ def test_matches_preflight_with_the_safety_filter(latency):
         sf = ref["safety_filter"]
         assert out.filter_ticks[b] == sf["ticks_with_intervention"]
         assert out.filter_escapes[b] == sf["standstill_escapes"]
+        assert out.filter_clamps[b] == sf["speed_state_clamps"]
         assert out.filter_infeasible_ticks[b] == 0 and sf["infeasible"] == 0
         if out.filter_ticks[b]:
             assert out.filter_last_t[b] == pytest.approx(sf["last_intervention_t"])

@@ -21,10 +21,12 @@ from mobius_formation.sim.safety_filter import (
     SafetyFilter,
     arc_jacobian,
     checkpoint_times,
+    clamp_speed_state,
     closing_speed_jacobian,
     filter_commands,
     margin_jacobian,
     predict_pose,
+    speed_band,
 )
 
 NAMES = ["k1", "k2", "k3", "k4"]
@@ -607,3 +609,35 @@ def test_robot_driven_at_the_fence_turns_along_it_with_the_steering_rows(problem
         speeds[la] = np.array(v_hist)
     assert speeds[0.5][-100:].mean() > 0.1  # turned along the fence and kept driving
     assert speeds[0.0][-50:].max() < 0.02  # clearance rows only: braked to a stop
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), frac=st.floats(0.05, 1.0))
+def test_speed_band_edges_are_the_speed_barrier_fraction(seed, frac):
+    """At the band's edges the controller's own margin ``|s~|/delta_S``
+    (:meth:`Controller.margins`, a second formulation) equals ``frac``; the clamp leaves a speed
+    state inside alone, puts one outside on the nearer edge, keeps NaN, and is off with
+    ``None``."""
+    from mobius_formation.model.problem import random_feasible_state
+
+    p = load_scenario("paper-experiment")
+    ctrl = Controller(p.geometry, p.gains, p.graph)
+    s0 = random_feasible_state(p.geometry, p.gains, 4, seed)
+    lo, hi = speed_band(ctrl, s0.x, s0.y, frac)
+    for edge in (lo, hi):
+        m = ctrl.margins(s0.x, s0.y, edge, s0.theta)["speed_error_ratio"]
+        np.testing.assert_allclose(m, frac, rtol=1e-12)
+    filt = SafetyFilter(speed_state_fraction=frac)
+    inside = 0.5 * (lo + hi)
+    v = np.array([inside[0], hi[1] + 0.05, lo[2] - 0.05, np.nan])
+    got = clamp_speed_state(filt, ctrl, s0.x, s0.y, v)
+    assert got[0] == inside[0]
+    assert got[1] == hi[1] and got[2] == lo[2] and np.isnan(got[3])
+    off = clamp_speed_state(SafetyFilter(), ctrl, s0.x, s0.y, v)
+    np.testing.assert_array_equal(off, v)
+
+
+def test_speed_state_fraction_is_validated():
+    for bad in (0.0, 1.5, -0.1, float("nan")):
+        with pytest.raises(ValueError, match="safety_filter.speed_state_fraction"):
+            SafetyFilter(speed_state_fraction=bad)

@@ -28,6 +28,7 @@ __all__ = [
     "ProblemError",
     "random_feasible_state",
     "random_ring_problem",
+    "offsets_in_start_order",
     "splay_harmonics",
     "segment_gains",
 ]
@@ -50,6 +51,57 @@ def segment_gains(gains: Gains, pattern: str, n: int) -> Gains:
     from dataclasses import replace
 
     return replace(gains, harmonics=splay_harmonics(n))
+
+
+def offsets_in_start_order(geometry: Geometry, x, y, phase_offsets) -> np.ndarray:
+    """The phase offsets given to the robots in the cyclic order of their start positions.
+
+    At offset synchronization's steady state ``E_k = 0`` (eq.
+    ``error_transformed_plane``), so ``rho_k = sigma e^{i (gamma_k - pi/2)}``: robot ``k``
+    sits at the transformed-plane orbit angle ``gamma_k - pi/2 = c + phi_k``, and the offsets
+    set the order of the robots along the orbit.  Given by robot index, that order is
+    unrelated to where the robots start, so most starts need robots to overtake one another
+    on the way (the encounters a safety filter has to resolve).  This keeps the set of
+    offsets and hands them out so that the robots' order along the orbit at the start,
+    ``psi_k = arg rho_k(0)``, is the order of their slots; of the ``N`` cyclic rotations of
+    that assignment it picks the one with the least circular spread of ``psi_k - phi_k``
+    (the least phase travel to the pattern).  No robot has to pass another if each keeps its
+    place; the phase dynamics do not promise that, so this is a heuristic (measured in
+    bench/RESULTS.md, not proved).
+
+    Parameters
+    ----------
+    geometry : Geometry
+    x, y : array_like, shape (N,)
+        Start positions [m].
+    phase_offsets : array_like, shape (N,)
+        The offsets ``phi_k`` [rad] (any order).
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        ``phi`` permuted: entry ``k`` is robot ``k``'s offset.
+    """
+    phi = np.asarray(phase_offsets, dtype=float)
+    p = np.asarray(x, dtype=float) + 1j * np.asarray(y, dtype=float)
+    if phi.shape != p.shape or phi.ndim != 1:
+        raise ValueError(f"phase_offsets: one per robot ({p.size}), got shape {phi.shape}")
+    n = phi.size
+    psi = np.angle(geometry.f(geometry.to_normalised(p)))
+    robots = np.argsort(np.mod(psi, 2 * np.pi), kind="stable")
+    slots = np.sort(np.mod(phi, 2 * np.pi), kind="stable")
+    slot_idx = np.argsort(np.mod(phi, 2 * np.pi), kind="stable")  # which offset each slot is
+    best, best_spread = None, np.inf
+    for rot in range(n):
+        take = np.roll(np.arange(n), -rot)
+        d = psi[robots] - slots[take]
+        z = np.exp(1j * d)
+        spread = float(np.sum(np.abs(z - np.mean(z)) ** 2))  # circular spread of psi - phi
+        if spread < best_spread - 1e-12:
+            best, best_spread = take, spread
+    out = np.empty(n)
+    out[robots] = phi[slot_idx[best]]
+    return out
 
 
 class ProblemError(ValueError):

@@ -60,7 +60,12 @@ from mobius_formation.model.topology import (
     TopologyEvent,
     TopologySchedule,
 )
-from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands, predict_pose
+from mobius_formation.sim.safety_filter import (
+    SafetyFilter,
+    clamp_speed_state,
+    filter_commands,
+    predict_pose,
+)
 from mobius_formation.sim.standstill import Standstill
 
 __all__ = [
@@ -206,7 +211,8 @@ class TickOutput:
         The safety filter replaced the command (``None`` without a filter).
     v_request : ndarray or None
         The speed the controller asked for, before the actuator limits [m/s] (``v_state +
-        u dt``; NaN for robots without a pose).
+        u dt``, with a filter clamped by its ``speed_state_fraction``; NaN for robots without a
+        pose).
     """
 
     t: float
@@ -359,6 +365,7 @@ class ControlLoop:
         horizon = lat + min(self.safety.pose_timeout_s, 1.0)
         self._n_hist = int(math.ceil(horizon * self.rate_hz)) + 3
         self.n_filtered = 0
+        self.n_speed_clamps = 0  # ticks at which the filter's anti-windup clamped a speed state
         self._filtering = np.zeros(n, dtype=bool)
         # robots in the graph (membership): the segment's topology in robot indices, its
         # controller (``None``: the initial graph, ``self.ctrl``)
@@ -590,9 +597,13 @@ class ControlLoop:
             stopped = np.ones(n, dtype=bool)
             sat = np.zeros(n, dtype=bool)
         else:
+            run = fresh & self.present
+            if self.safety_filter is not None:  # the filtered loop's anti-windup
+                v_c = clamp_speed_state(self.safety_filter, self.ctrl, xu, yu, v_req)
+                self.n_speed_clamps += bool(np.any(run & (v_c != v_req)))
+                v_req = np.where(run, v_c, v_req)
             with np.errstate(invalid="ignore"):
                 sat_ = saturate(self.profile, v_req, w_raw)
-            run = fresh & self.present
             v_cmd = np.where(run, sat_.v, 0.0)
             w_cmd = np.where(run, sat_.omega, 0.0)
             self.v_state = np.where(run, v_cmd, self.v_state)

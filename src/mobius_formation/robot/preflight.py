@@ -385,6 +385,7 @@ def preflight(
             "first_intervention_t": ev[0].t if ev else None,
             "last_intervention_t": ev[-1].t if ev else None,
             "standstill_escapes": n_esc,
+            "speed_state_clamps": loop.n_speed_clamps,
         }
         items.append(
             CheckItem(
@@ -392,7 +393,13 @@ def preflight(
                 n_inf == 0,
                 f"{len(ev)} interventions at {len(f_ticks)} of {len(rec.ticks)} ticks"
                 + (f" (t = {ev[0].t:.2f} .. {ev[-1].t:.2f} s)" if ev else "")
-                + f", {n_inf} without an admissible command, {n_esc} standstill escapes; "
+                + f", {n_inf} without an admissible command, {n_esc} standstill escapes"
+                + (
+                    f", speed state clamped at {loop.n_speed_clamps} ticks"
+                    if safety_filter.speed_state_fraction is not None
+                    else ""
+                )
+                + "; "
                 "predicted floors "
                 f"D/delta_T^2 >= {safety_filter.min_barrier_margin:g}, body clearance >= "
                 f"{safety_filter.min_body_clearance_m:g} m, latency {safety_filter.latency_s:g} s "
@@ -824,6 +831,7 @@ def _mc_filter_summary(filt: SafetyFilter, ep: dict) -> dict:
         "longest_infeasible_run": int(ep["filter_infeasible_run"].max(initial=0)),
         "fallback_ticks": int(ep["filter_fallback_ticks"].sum()),
         "standstill_escapes": int(ep["filter_escapes"].sum()),
+        "speed_state_clamps": int(ep["filter_clamps"].sum()),
     }
 
 

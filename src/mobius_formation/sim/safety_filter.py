@@ -113,6 +113,8 @@ __all__ = [
     "predict_pose",
     "filter_commands",
     "checkpoint_times",
+    "speed_band",
+    "clamp_speed_state",
     "arc_jacobian",
     "margin_jacobian",
     "closing_speed_jacobian",
@@ -188,6 +190,11 @@ class SafetyFilter:
         ``s_d -+ speed_band_fraction delta_S`` (``r`` at the start of the tick; a nominal
         command outside the band is still allowed).  Default ``None``: off, because a hard band
         forbids the stop that the pair and fence rows may need (measured: infeasible ticks).
+    speed_state_fraction : float or None
+        An anti-windup of the loops with the filter (:func:`clamp_speed_state`): the
+        controller's speed state is kept where ``|s~| <= speed_state_fraction delta_S`` at the
+        measured pose, so that a robot the filter holds back does not drive it to the speed
+        barrier (which stops every robot).  ``None``: off.
     standstill_after_s : float or None
         Break standstills (:mod:`mobius_formation.sim.standstill`): a robot that the filter
         holds at a stop this long [s] in a row, while its nominal command drives, turns
@@ -212,6 +219,7 @@ class SafetyFilter:
     pair_speed_gain_s: float = 0.5
     pair_steer_weight: float = 1e3
     speed_band_fraction: float | None = None
+    speed_state_fraction: float | None = None
     standstill_after_s: float | None = 1.0
     standstill_escape_s: float = 3.0
 
@@ -219,8 +227,9 @@ class SafetyFilter:
         finite = ["min_barrier_margin", "min_body_clearance_m", "latency_s", "horizon_s"]
         finite += ["decay_per_tick", "weight_v", "weight_omega", "slack_weight"]
         finite += ["pair_lookahead_s", "pair_speed_gain_s", "pair_steer_weight"]
-        if self.speed_band_fraction is not None:
-            finite += ["speed_band_fraction"]
+        for f in ("speed_band_fraction", "speed_state_fraction"):
+            if getattr(self, f) is not None:
+                finite.append(f)
         if self.min_separation_m is not None:
             finite.append("min_separation_m")
         for f in finite:
@@ -244,11 +253,10 @@ class SafetyFilter:
             raise ValueError(
                 f"safety_filter.min_separation_m: must be >= 0 m, got {self.min_separation_m}"
             )
-        if self.speed_band_fraction is not None and not 0 < self.speed_band_fraction <= 1:
-            raise ValueError(
-                "safety_filter.speed_band_fraction: must be in (0, 1], got "
-                f"{self.speed_band_fraction}"
-            )
+        for f in ("speed_band_fraction", "speed_state_fraction"):
+            val = getattr(self, f)
+            if val is not None and not 0 < val <= 1:
+                raise ValueError(f"safety_filter.{f}: must be in (0, 1] (or None: off), got {val}")
         for f in ("pair_lookahead_s", "pair_speed_gain_s"):
             if getattr(self, f) < 0:
                 raise ValueError(f"safety_filter.{f}: must be >= 0 s, got {getattr(self, f)}")
@@ -332,6 +340,64 @@ def predict_pose(x, y, yaw, t_pose, t_end, sent_t, sent_v, sent_w, latency_s: fl
         w_now = np.where(later, sent_w[j], w_now)
     x, y, yaw = arc_step(x, y, yaw, v_now, w_now, t_end - t_cur)
     return x, y, yaw
+
+
+def speed_band(ctrl: Controller, x, y, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """The physical speeds [m/s] whose transformed-plane speed error is within ``fraction``
+    of the paper's speed barrier.
+
+    The speed barrier ``|s~_k| < delta_S`` (``s~_k = s_k - s_d``, eq. ``s_tilde``) with the
+    transformed-plane speed ``s_k = |f'(r_k)| v_k / r_d`` (eq. ``s_k``) holds for
+    ``v_k`` in ``((s_d - delta_S) r_d / |f'(r_k)|, (s_d + delta_S) r_d / |f'(r_k)|)``.
+
+    Parameters
+    ----------
+    ctrl : Controller
+        The controller (its geometry and gains).
+    x, y : array_like, shape (n,)
+        Positions [m].
+    fraction : float
+        The part of ``delta_S`` allowed, in (0, 1].
+
+    Returns
+    -------
+    v_lo, v_hi : ndarray, shape (n,)
+        Bounds [m/s]: ``|s~| <= fraction delta_S`` exactly for ``v_lo <= v <= v_hi``.
+    """
+    g, geom = ctrl.law.gains, ctrl.law.geometry
+    p = np.asarray(x, float) + 1j * np.asarray(y, float)
+    scale = geom.orbit_radius / np.abs(geom.f_prime(geom.to_normalised(p)))
+    band = fraction * g.delta_S
+    return (g.s_d - band) * scale, (g.s_d + band) * scale
+
+
+def clamp_speed_state(filt: SafetyFilter, ctrl: Controller, x, y, v) -> np.ndarray:
+    """The controller's speed state kept inside ``speed_state_fraction`` of the speed barrier
+    (an anti-windup of the filtered loop; eq. ``s_tilde``).
+
+    While the filter holds a robot back, the speed state still integrates the nominal
+    ``u_k`` (eq. ``u_k_original_plane``), whose Möbius term compensates a motion at that speed
+    which did not happen: it can drift to ``|s~| = delta_S`` and stop the fleet.  This
+    projects it back onto the band of :func:`speed_band` (``v`` unchanged when inside, or
+    when ``speed_state_fraction`` is ``None``).
+
+    Parameters
+    ----------
+    filt : SafetyFilter
+    ctrl : Controller
+    x, y, v : array_like, same shape
+        Positions [m] and speed states [m/s].
+
+    Returns
+    -------
+    ndarray
+        The clamped speed states [m/s] (NaN stays NaN).
+    """
+    v = np.asarray(v, float)
+    if filt.speed_state_fraction is None:
+        return v
+    lo, hi = speed_band(ctrl, x, y, filt.speed_state_fraction)
+    return np.where(np.isfinite(v), np.minimum(np.maximum(v, lo), hi), v)
 
 
 def checkpoint_times(filt: SafetyFilter, dt: float) -> np.ndarray:
@@ -555,7 +621,6 @@ class _Tick:
         self.t_all = np.append(times, filt.pair_lookahead_s) if look else times
         decay = (1.0 - filt.decay_per_tick) ** (times / dt)  # (T,)
         self._floors_and_pairs(decay, times, steer)
-        p0 = x0 + 1j * y0
         # the box: speed band (a stop allowed if nominal), turn rate, wheel speed
         self.idx = idx = np.flatnonzero(active)  # robots with variables
         self.col = np.full(n, -1)
@@ -565,12 +630,8 @@ class _Tick:
         # s_d -+ speed_band_fraction delta_S (the nominal command is always allowed)
         v_lo, v_hi = np.full(n, float(profile.v_min)), np.full(n, float(profile.v_max))
         if filt.speed_band_fraction is not None:
-            g = ctrl.law.gains
-            geom = self.geom
-            scale = geom.orbit_radius / np.abs(geom.f_prime(geom.to_normalised(p0)))
-            band = filt.speed_band_fraction * g.delta_S
-            v_lo = np.maximum(v_lo, (g.s_d - band) * scale)
-            v_hi = np.minimum(v_hi, (g.s_d + band) * scale)
+            b_lo, b_hi = speed_band(ctrl, x0, y0, filt.speed_band_fraction)
+            v_lo, v_hi = np.maximum(v_lo, b_lo), np.minimum(v_hi, b_hi)
         lb_v = np.minimum(v_lo, np.maximum(v_nom, 0.0))
         ub_v = np.maximum(v_hi, v_nom)
         self.lb = np.stack([lb_v[idx], np.full(M, -profile.omega_max)], 1)  # (M, 2)

@@ -44,7 +44,12 @@ from mobius_formation.model.lyapunov import worst_order_parameter
 from mobius_formation.model.planes import to_transformed
 from mobius_formation.model.problem import Problem
 from mobius_formation.model.unicycle import arc_step
-from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands, predict_pose
+from mobius_formation.sim.safety_filter import (
+    SafetyFilter,
+    clamp_speed_state,
+    filter_commands,
+    predict_pose,
+)
 from mobius_formation.sim.standstill import Standstill
 
 #: A command counts as arrived at a plant point whose time is within this of its arrival time
@@ -118,6 +123,10 @@ class SampledOutcome:
     filter_escapes : ndarray of int or None
         Standstill escapes started (:mod:`~mobius_formation.sim.standstill`; with a filter
         whose ``standstill_after_s`` is set, else 0).
+    filter_clamps : ndarray of int or None
+        Ticks at which the speed state of some robot was clamped to the filter's
+        ``speed_state_fraction`` band
+        (:func:`~mobius_formation.sim.safety_filter.clamp_speed_state`).
     """
 
     crossed_at: np.ndarray
@@ -149,6 +158,7 @@ class SampledOutcome:
     filter_fallback_ticks: np.ndarray | None = None
     filter_last_t: np.ndarray | None = None
     filter_escapes: np.ndarray | None = None
+    filter_clamps: np.ndarray | None = None
 
     def as_columns(self) -> dict[str, np.ndarray]:
         """The arrays as a mapping (table columns; the pair as ``min_pair_i``,
@@ -354,7 +364,7 @@ def sampled_batch(
         sent_v, sent_w = np.zeros((Hf, B, n)), np.zeros((Hf, B, n))
         t_rx = np.full((B, n), np.nan)  # when each held pose was received
         f_ticks, f_inf, f_run, f_fall = (np.zeros(B, dtype=np.int64) for _ in range(4))
-        f_cur = np.zeros(B, dtype=np.int64)
+        f_cur, f_clamp = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
         f_last = np.full(B, np.nan)
         all_on = np.ones(n, dtype=bool)
         rule = filt.standstill_rule()
@@ -486,6 +496,10 @@ def sampled_batch(
                 u = np.where(run[:, None], u, 0.0)
                 w_raw = np.where(run[:, None], w_raw, 0.0)
                 vreq = vs + u * dt_i[:, None]
+                if filt is not None:  # the filtered loop's anti-windup (as ControlLoop.step)
+                    vc_ = clamp_speed_state(filt, ctrl, mx, my, vreq)
+                    f_clamp[due] += (vc_ != vreq).any(axis=1) & run
+                    vreq = vc_
                 sat = saturate(profile, vreq, w_raw)
                 ok_rows = due[run]
                 mx_v[ok_rows] = np.maximum(mx_v[ok_rows], np.abs(vreq[run]).max(axis=1))
@@ -613,6 +627,7 @@ def sampled_batch(
         minCm,
         *((f_ticks, f_inf, f_run, f_fall, f_last) if filt is not None else (None,) * 5),
         None if filt is None else _escapes(brks, B),
+        None if filt is None else f_clamp,
     )
 
 
