@@ -9,7 +9,9 @@ filter (:mod:`bench.filter_campaign`) and writes its section;
 ``python -m bench panel [--quick]`` runs the engine panel (:mod:`bench.panel`: every engine and
 ``auto`` on seven cases, idle and with a busy neighbour process) and writes its section;
 ``python -m bench link-loss [--quick]`` measures convergence under random link loss
-(:mod:`bench.link_loss`: 8 robots, a ring plus chords, balancing) and writes its section.
+(:mod:`bench.link_loss`: 8 robots, a ring plus chords, balancing) and writes its section;
+``python -m bench qp-solvers [--quick]`` replays the filter's own QPs through DAQP, OSQP and
+Clarabel (:mod:`bench.qp_solvers`) and writes its section (not with ``--quick``).
 
 Figures (baseline = scipy Radau + analytic Jacobian + numpy RHS, ``method="radau"``, measured
 in the same run), for the compiled engines ``radau-numba`` and ``chart-numba``: paper sync
@@ -335,6 +337,10 @@ if __name__ == "__main__":
         from bench.link_loss import main as link_loss_main
 
         link_loss_main(sys.argv[2:])
+    elif sys.argv[1:2] == ["qp-solvers"]:
+        from bench.qp_solvers import main as qp_solvers_main
+
+        qp_solvers_main(sys.argv[2:])
     elif sys.argv[1:2] == ["faults"]:
         from bench.faults import main as faults_main
 
