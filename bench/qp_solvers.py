@@ -517,6 +517,10 @@ def report(n: int, rec: dict, res: dict, out) -> dict:
             f"{r['fail']:>4} {r['extra']:>5} {_q(est, 99):>12.3f} ms"
         )
     out(
+        f"  the recording run's filter CPU per tick without its DAQP time (a solver that costs "
+        f"nothing): median {_q(rest, 50):.3f} ms, p99 {_q(rest, 99):.3f} ms"
+    )
+    out(
         f"  formulation check: the slack penalty s^2 / (2 rho_soft) without DAQP's row scaling "
         f"(slack_qp(daqp_scaled=False), by DAQP through qpsolvers): max |z - z_daqp| = "
         f"{naive_deviation(qps):.1e}"
@@ -544,7 +548,7 @@ def main(argv: list[str]) -> None:
     ctol = _arg(argv, "--clarabel-tol", CLARABEL_TOL)
     max_iter = int(_arg(argv, "--osqp-max-iter", OSQP_MAX_ITER))
     ticks = 60 if quick else 500
-    cap = 30.0 if quick else 360.0
+    cap = 30.0 if quick else 500.0
     lines: list[str] = []
 
     def out(s: str) -> None:
