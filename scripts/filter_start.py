@@ -1,15 +1,21 @@
 """Filtered sampled-loop runs of a few spaced starts of a filter-campaign cell, one line each.
 
-Usage: ``python scripts/filter_start.py TARGET N SEEDS SECONDS AFTER [LATENCY [SUBSTEPS]]``,
-e.g. ``python scripts/filter_start.py splay-balancing 4 0,1 550 1.0 0 4``: the target, graph and
-starts as ``python -m bench filter-campaign`` builds them (``bench.filter.spaced_start``),
-Khepera IV, 50 Hz, the filter's defaults with ``standstill_after_s = AFTER`` (``off``: no
-breaker), the plant's latency ``LATENCY`` [s] (default 0), ``SUBSTEPS`` plant points per tick
-(default 4).  Prints per start: time to converge, crossing time, closest pair, lowest body
-clearance, largest ``|s~|/delta_S``, filter ticks, infeasible ticks (and longest run), escapes,
-stop-fallback ticks, lowest ``D/delta_T^2`` and when, final ``|q|`` and orbit error.  The
+Usage: ``python scripts/filter_start.py TARGET N SEEDS SECONDS AFTER [LATENCY [SUBSTEPS
+[CLAMP]]]``, e.g. ``python scripts/filter_start.py splay-balancing 4 0,1 550 1.0 0 4``: the
+target, graph and starts as ``python -m bench filter-campaign`` builds them
+(``bench.filter.spaced_start``), Khepera IV, 50 Hz, the filter's defaults with
+``standstill_after_s = AFTER`` (``off``: no breaker), the plant's latency ``LATENCY`` [s]
+(default 0), ``SUBSTEPS`` plant points per tick (default 4), ``speed_state_fraction = CLAMP``
+(default ``off``).  Environment switches (session 13's experiments): ``ORDER=start`` hands the
+offsets out in the start order (``offsets_in_start_order``, one problem per start);
+``SHRINK=1`` runs the controller on the fence shrunk by the body radius
+(``bench.filter_campaign.centre_fence``); ``STEER=W`` sets ``pair_steer_weight``.  Prints per
+start: time to converge, crossing time, closest pair, lowest body clearance, largest
+``|s~|/delta_S``, filter ticks, infeasible ticks (and longest run), escapes, stop-fallback
+ticks, clamped ticks, lowest ``D/delta_T^2`` and when, final ``|q|`` and orbit error.  The
 single-start numbers of bench/RESULTS.md's "Safety filter: the speed state, a late command, and
-breaking standstills" come from it.  Run from the repository root with ``PYTHONPATH=.``.
+breaking standstills" and "... offset synchronization's failures looked at (session 13)" come
+from it.  Run from the repository root with ``PYTHONPATH=.``.
 """
 
 from __future__ import annotations
@@ -60,6 +66,7 @@ def main(argv: list[str]) -> None:
         standstill_after_s=after,
         speed_state_fraction=clamp,
         min_separation_m=floor,
+        pair_steer_weight=float(os.environ.get("STEER", "1e3")),
     )
     t0 = time.perf_counter()
     if os.environ.get("ORDER") == "start":  # offsets in the start order: one problem per start

@@ -252,3 +252,44 @@ def test_offsets_in_start_order_bad_length_names_the_field():
     geom = load_scenario("offset-sync").geometry
     with pytest.raises(ValueError, match="phase_offsets: one per robot"):
         offsets_in_start_order(geom, [0.0, 0.1], [0.0, 0.1], [0.0, 1.0, 2.0])
+
+
+def _cyclic_order(geom, x, y):
+    psi = np.mod(np.angle(geom.f(geom.to_normalised(x + 1j * y))), 2 * np.pi)
+    o = np.argsort(psi)
+    return list(np.roll(o, -int(np.argmin(o))))
+
+
+def test_offset_order_start_keeps_the_robots_order_on_the_builtin_scenario():
+    """``control.offset_order = "start"`` on ``offset-sync`` (Table I's start): the robots end
+    in the order they started in along the orbit, as their slots say; with the offsets by
+    index they end in index order, which needs overtaking (the test can tell the two apart)."""
+    import tomllib
+    from importlib.resources import files
+
+    src = files("mobius_formation.config") / "scenarios" / "offset-sync.toml"
+    d = tomllib.loads(src.read_text())
+    ends = {}
+    for order in ("index", "start"):
+        d["control"]["offset_order"] = order
+        p = to_problem(scenario_from_dict(d)).replace(t_final=600.0, samples=601)
+        r = simulate(p)
+        g = p.geometry
+        start = _cyclic_order(g, r.x[0], r.y[0])
+        ends[order] = (start, _cyclic_order(g, r.x[-1], r.y[-1]), r.summary())
+    start, end, s = ends["start"]
+    assert end == start != list(range(5))
+    assert s["time_to_converge"] is not None
+    assert ends["index"][1] == list(range(5))
+
+
+def test_offset_order_needs_offsets():
+    import tomllib
+    from importlib.resources import files
+
+    src = files("mobius_formation.config") / "scenarios" / "offset-sync.toml"
+    d = tomllib.loads(src.read_text())
+    d["control"].pop("spacing")
+    d["control"]["offset_order"] = "start"
+    with pytest.raises(ScenarioError, match="control.offset_order"):
+        scenario_from_dict(d)

@@ -83,6 +83,9 @@ DESCRIPTIONS = {
     "). Only with `pattern = \"synchronization\"`; not with `spacing`.",
     "control.spacing": '`"even"`: offsets φ_k = 360° k/N (a rigid, evenly spaced platoon). '
     "Only with `pattern = \"synchronization\"`; not with `phase_offsets_deg`.",
+    "control.offset_order": '`"index"` (default): offset k goes to agent k; `"start"`: the same '
+    "offsets handed out in the agents' order along the orbit at the start, so that no agent "
+    "has to overtake another to reach its slot ([spaced targets](../spaced-targets.md)).",
     "control.allow_noncirculant_balancing": "Run balancing on a graph that is not circulant "
     "anyway (Theorem 1(b) then guarantees nothing about the pattern; `check` warns instead "
     "of refusing).",

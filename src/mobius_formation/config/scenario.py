@@ -11,7 +11,8 @@ Schema (physical frame, SI units; see README "Scenario files")::
     [control]    pattern (synchronization|balancing|splay), s_d, delta_S, kappa1, kappa2, K;
                  allow_noncirculant_balancing;
                  phase_offsets_deg (list, one per agent) or spacing = "even" (offset
-                 synchronization: the robots keep these phase gaps on the orbit)
+                 synchronization: the robots keep these phase gaps on the orbit);
+                 offset_order = "index" (default) | "start" (slots in the start order)
     [agents]     x, y, v, theta_deg  (lists)  -- or --  random = {count, seed, ...}
     [simulation] t_final, samples, plane; optional rtol, atol, resolution_floor,
                  converge_orbit_tol (fraction of r_d), converge_q_tol
@@ -54,6 +55,7 @@ from mobius_formation.model.problem import (
     InitialState,
     Problem,
     ProblemError,
+    offsets_in_start_order,
     random_feasible_state,
     splay_harmonics,
 )
@@ -193,12 +195,22 @@ class ControlSpec(_Strict):
     phase_offsets_deg: list[Finite] | None = None
     #: ``"even"``: offsets ``360 k / N`` degrees (a rigid splay platoon)
     spacing: Literal["even"] | None = None
+    #: which robot gets which offset: ``"index"`` (default: offset ``k`` to robot ``k``) or
+    #: ``"start"`` (the same offsets handed out in the robots' order along the orbit at the
+    #: scenario's start, so that no robot has to overtake another to reach its slot;
+    #: :func:`~mobius_formation.model.problem.offsets_in_start_order`)
+    offset_order: Literal["index", "start"] = "index"
 
     @model_validator(mode="after")
     def _one_offset_form(self):
         if self.phase_offsets_deg is not None and self.spacing is not None:
             raise _FieldValueError(
                 "spacing", "give either 'phase_offsets_deg' or 'spacing', not both"
+            )
+        if self.offset_order != "index" and self.phase_offsets_deg is None and self.spacing is None:
+            raise _FieldValueError(
+                "offset_order",
+                "orders phase offsets: give 'phase_offsets_deg' or 'spacing' with it",
             )
         if (self.phase_offsets_deg is not None or self.spacing is not None) and (
             self.pattern != "synchronization"
@@ -481,6 +493,8 @@ def to_problem(sc: Scenario, source: dict | None = None, origin: str | None = No
             offsets = np.radians(np.array(c.phase_offsets_deg, dtype=float))
         elif c.spacing == "even":
             offsets = 2.0 * np.pi * np.arange(n) / n
+        if offsets is not None and c.offset_order == "start" and offsets.size == init.x.size:
+            offsets = offsets_in_start_order(geom, init.x, init.y, offsets)
         schedule = _schedule(sc) if (sc.events or sc.topology is not None) else None
         return Problem(
             geom,

@@ -182,8 +182,11 @@ class SafetyFilter:
         The gain ``k`` [s] of the closing speed in ``psi`` (default 0.5 s): ``psi >= 0`` caps
         the closing speed at ``(d - floor) / k``.
     pair_steer_weight : float
-        Weight of the squared slack of a steering row (soft rows: they yield when no command
-        in the box meets them; they are not part of the exact check; default 1e3).
+        Weight of a steering row's violation (soft rows: they yield when no command in the
+        box meets them; they are not part of the exact check; default 1e3).  DAQP measures
+        the violation in the cost's metric (see ``_daqp``): for the same violation, a row
+        acting through the turn rate alone is charged ``weight_omega / weight_v`` (0.01 at
+        the defaults) times what a row with the same coefficient on the speed is.
     speed_band_fraction : float
         The paper's speed barrier ``|s~| < delta_S`` as a speed band in the QP's box: the
         transformed-plane speed ``s = |f'(r)| v / r_d`` of a filtered command stays within
@@ -598,8 +601,13 @@ _INF = 1e30  # DAQP's infinite bound
 
 def _daqp(H_diag, f, A, bupper, blower, sense, rho_soft):
     """``min 0.5 z' diag(H) z + f' z  s.t. blower <= [z; A z] <= bupper`` by DAQP (the first
-    ``z.size`` bounds are simple bounds; rows with ``sense`` 8 are soft, penalised by
-    ``|violation|^2 / rho_soft``); ``None`` if not solved."""
+    ``z.size`` bounds are simple bounds; rows with ``sense`` 8 are soft).  DAQP charges a soft
+    row ``a_k' z <= b_k`` violated by ``s_k`` the penalty ``s_k^2 / (2 rho_soft a_k' H^-1 a_k)``
+    (the squared distance to the row's half-space in the cost's metric, over ``rho_soft``), not
+    ``s_k^2 / rho_soft``: rows are weighed by their geometry, and a row acting through the turn
+    rate (``H^-1`` large there at the default weights) costs less per unit violation than one
+    acting through the speed (derived and checked against DAQP in
+    ``tests/test_bench_qp_solvers.py``).  ``None`` if not solved."""
     import daqp
 
     z, _, flag, _ = daqp.solve(np.diag(H_diag), f, A, bupper, blower, sense, rho_soft=rho_soft)
@@ -915,7 +923,7 @@ class _Tick:
         bu = np.concatenate([ubz, h, hs, hw])
         bl = np.concatenate([lbz, np.full(R + S + 2 * M, -_INF)])
         soft = np.zeros(bu.size, dtype=np.intc)
-        soft[2 * M + R : 2 * M + R + S] = 8  # DAQP soft rows: penalty |slack|^2 / rho_soft
+        soft[2 * M + R : 2 * M + R + S] = 8  # DAQP soft rows (their penalty: see _daqp)
         sol, slack = _solve_groups(
             f, 2.0 * wts, -2.0 * wts * znom, znom, A, bu, bl, soft, owner, R, S, v.size
         )
