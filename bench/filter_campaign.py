@@ -28,8 +28,10 @@ line.  The section is written into bench/RESULTS.md.
 
 Usage: ``python -m bench filter-campaign [--starts K] [--first S] [--n 4,5,8] [--targets
 offset-sync,splay-balancing] [--latency 0,0.02] [--cap SECONDS] [--substeps S] [--jobs J]
-[--tag TEXT]`` (seeds ``S .. S + K - 1``: a campaign can be run in shards; ``--tag`` writes its
-own RESULTS section, the title followed by the tag).
+[--tag TEXT] [--offset-order index|start]`` (seeds ``S .. S + K - 1``: a campaign can be run in
+shards; ``--tag`` writes its own RESULTS section, the title followed by the tag;
+``--offset-order start`` gives offset synchronization's offsets in each start's order, as
+``control.offset_order = "start"`` does, references included).
 """
 
 from __future__ import annotations
@@ -94,8 +96,11 @@ def cell(
     cap: float,
     first: int = 0,
     substeps: int = SUBSTEPS,
+    offset_order: str = "index",
 ) -> dict:
-    """One (target, N): the continuous references, then the filtered loop per latency."""
+    """One (target, N): the continuous references, then the filtered loop per latency
+    (``offset_order = "start"``: offset synchronization's offsets in each start's order,
+    :func:`~mobius_formation.model.problem.offsets_in_start_order`, one problem per start)."""
     from bench.filter import spaced_start
     from mobius_formation.analysis.convergence import orbit_period
     from mobius_formation.analysis.separation import SEPARATION_MARGIN_M, contact_distance
@@ -114,7 +119,17 @@ def cell(
     inits = [spaced_start(base.geometry, base.gains, n, s, floor, KHEPERA4) for s in seeds]
     prob0 = _problem(name, n, inits[0])
     period = orbit_period(prob0.geometry.sigma, prob0.gains.s_d)
-    probs = [prob0.replace(initial=i, t_final=cap, samples=int(cap) + 1) for i in inits]
+    offs = [prob0.phase_offsets] * len(inits)
+    if offset_order == "start" and prob0.phase_offsets is not None:
+        from mobius_formation.model.problem import offsets_in_start_order
+
+        offs = [
+            offsets_in_start_order(prob0.geometry, i.x, i.y, prob0.phase_offsets) for i in inits
+        ]
+    probs = [
+        prob0.replace(initial=i, t_final=cap, samples=int(cap) + 1, phase_offsets=o)
+        for i, o in zip(inits, offs, strict=True)
+    ]
     ref = simulate_batch(probs)
     ttc_c = np.array(
         [
@@ -144,14 +159,23 @@ def cell(
     }
     for lat in latencies:
         filt = SafetyFilter(latency_s=lat)
-        o = sampled_batch(
-            prob0.replace(t_final=T), X, Y, TH, KHEPERA4, 50.0, T, v0=V, latency_s=lat,
-            substeps=substeps, safety_filter=filt,
-        )  # fmt: skip
-        out["lat"][lat] = {
-            k: np.asarray(v) for k, v in o.as_columns().items() if not isinstance(v, float)
-        }
-        out["lat"][lat]["t_end"] = o.t_end
+        # one batch, or one per start when the offsets differ between starts
+        groups = [np.arange(len(inits))] if offset_order == "index" else [
+            np.array([b]) for b in range(len(inits))
+        ]  # fmt: skip
+        cols, t_end = [], 0.0
+        for g in groups:
+            o = sampled_batch(
+                prob0.replace(t_final=T, phase_offsets=offs[g[0]]), X[g], Y[g], TH[g],
+                KHEPERA4, 50.0, T, v0=V[g], latency_s=lat, substeps=substeps,
+                safety_filter=filt,
+            )  # fmt: skip
+            cols.append(
+                {k: np.atleast_1d(v) for k, v in o.as_columns().items() if not isinstance(v, float)}
+            )
+            t_end = max(t_end, o.t_end)
+        out["lat"][lat] = {k: np.concatenate([c[k] for c in cols]) for k in cols[0]}
+        out["lat"][lat]["t_end"] = t_end
     out["wall_s"] = time.perf_counter() - t0
     out["cpu_s"] = time.process_time() - c0
     return out
@@ -209,6 +233,10 @@ def _lines(res: dict) -> list[str]:
 def main(argv: list[str]) -> None:
     from bench._common import commit, load_average
 
+    if "--help" in argv or "-h" in argv:
+        print(__doc__)
+        return
+
     starts = int(_arg(argv, "--starts", "100"))
     sizes = [int(x) for x in _arg(argv, "--n", "4,5,8").split(",")]
     targets = _arg(argv, "--targets", "offset-sync,splay-balancing").split(",")
@@ -218,6 +246,9 @@ def main(argv: list[str]) -> None:
     subs = int(_arg(argv, "--substeps", str(SUBSTEPS)))
     tag = _arg(argv, "--tag", "")
     jobs = int(_arg(argv, "--jobs", "1"))
+    order = _arg(argv, "--offset-order", "index")
+    if order not in ("index", "start"):
+        raise SystemExit(f"--offset-order: 'index' or 'start', got {order!r}")
     lines: list[str] = []
 
     def out(s: str) -> None:
@@ -232,7 +263,8 @@ def main(argv: list[str]) -> None:
     out(
         f"starts per cell {starts} (seeds {first}..{first + starts - 1}), 50 Hz, Khepera IV, "
         f"{subs} substeps per tick, run length T = min(cap {cap:.0f} s, max 1.25 x continuous "
-        "ttc + 2 orbit periods); pair floor 2 radius + 0.02 m; filter defaults"
+        "ttc + 2 orbit periods); pair floor 2 radius + 0.02 m; filter defaults; offsets "
+        f"(offset-sync) by {order}"
     )
     out(
         f"{'target':<16} {'N':>2} {'lat s':>5} {'runs':>4} {'T s':>6} {'min pair m':>10} "
@@ -245,14 +277,16 @@ def main(argv: list[str]) -> None:
     # keeps the cells it computed
     if jobs > 1:
         with ProcessPoolExecutor(jobs) as ex:
-            futs = [ex.submit(cell, name, n, starts, lats, cap, first, subs) for name, n in todo]
+            futs = [
+                ex.submit(cell, name, n, starts, lats, cap, first, subs, order) for name, n in todo
+            ]
             for f in as_completed(futs):
                 for s in _lines(f.result()):
                     out(s)
                 _save(lines, tag)
     else:
         for name, n in todo:
-            for s in _lines(cell(name, n, starts, lats, cap, first, subs)):
+            for s in _lines(cell(name, n, starts, lats, cap, first, subs, order)):
                 out(s)
             _save(lines, tag)
     out(f"load average at end: {load_average()}")
