@@ -555,8 +555,10 @@ def test_head_on_pair_swerves_and_passes_with_the_steering_rows(problem):
 def test_speed_band_keeps_the_transformed_speed_within_the_band(problem):
     """With speed_band_fraction, a robot braked 1 cm from fence contact keeps
     s = |f'(r)| v / r_d within s_d -+ fraction * delta_S (here s_d = delta_S: v > 0) and is not
-    flagged; 4 mm from contact the band forbids the stop it would need: flagged infeasible and
-    stopped by the fallback.  Bad settings are refused, naming the field."""
+    flagged; 4 mm from contact the band forbids the stop it would need: the QP has no solution in
+    its box, and the stop fallback sends the stop, which the exact check certifies (so not
+    flagged infeasible: the band is a box, not a safety row).  Bad settings are refused, naming
+    the field."""
     g, gains = problem.geometry, problem.gains
     ctrl = Controller(g, problem.gains, problem.graph)
     fx, fr = g.fence_center, g.fence_radius
@@ -573,7 +575,8 @@ def test_speed_band_keeps_the_transformed_speed_within_the_band(problem):
             assert not r.infeasible[0] and not r.fallback[0]
             assert 0 < lo - 1e-12 <= r.v[0] <= hi + 1e-12
         else:
-            assert r.infeasible[0] and r.fallback[0] and r.v[0] == 0.0
+            assert r.fallback[0] and r.v[0] == 0.0 and not r.infeasible[0]
+            assert r.C_filtered[0] >= r.C_floor[0] - 1e-9  # the stop is certified
     with pytest.raises(ValueError, match="safety_filter.speed_band_fraction"):
         SafetyFilter(speed_band_fraction=0.0)
     with pytest.raises(ValueError, match="safety_filter.pair_lookahead_s"):

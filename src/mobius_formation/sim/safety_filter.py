@@ -62,8 +62,9 @@ reach of its floor gets the same soft row ``psi_C = C - C_floor + k C_dot >= 0``
 (the fence centre as a static partner of :func:`closing_speed_jacobian`), and turns along the
 fence instead.  If the QP is infeasible, it is solved again with every exact row soft (DAQP soft
 constraints, penalty ``slack_weight``; the steering rows dropped; per group: only the infeasible
-groups) and the robots whose rows needed a slack are flagged ``infeasible`` (event
-``safety_filter_infeasible``); the nominal command is never sent then.  If the last solution
+groups); the nominal command is never sent then.  Robots whose sent command still fails the
+exact check (after the stop fallback below) are flagged ``infeasible`` (event
+``safety_filter_infeasible``).  If the last solution
 still violates an exact row, the robots of the violated rows are stopped (``v = omega = 0``,
 flag ``fallback``), both robots of a violated pair row, then the robots whose rows these stops
 violate in turn, and so on; the best of these states is sent if it lowers the worst exact
@@ -423,7 +424,10 @@ class FilterResult:
     changed : ndarray of bool
         The filter replaced the command.
     infeasible : ndarray of bool
-        The QP needed a slack on a row of this robot (best effort sent, never the nominal).
+        The command sent fails the exact check on a row of this robot: no certified command
+        was found (the best effort of the slack QP and the stops is sent, never the nominal).
+        A QP that needed a slack but whose solution, or stop fallback, passes the check is
+        not counted here (``fallback`` says when the stops were used).
     D_nominal, D_filtered : ndarray
         Worst predicted ``D_k / delta_T^2`` over the checkpoints under the nominal and the
         sent command.
@@ -1253,8 +1257,17 @@ def _filter(tick_cls, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, activ
     v, w = ev["v"], ev["w"]
     changed = (v != v_nom) | (w != w_nom)
     Df, Cf, Pf = tk.worst_values(ev)
+    # infeasible: the command sent fails the exact check (no certified command was found). A QP
+    # that needed a slack whose solution or stop fallback passes the check is not: what is sent
+    # is certified (seen: a robot pinned at the fence and a pair floor, where the QP linearised
+    # at the nominal is infeasible and the exact stop is admissible)
+    if ev["worst"] < -_TOL:
+        bad = _violated(tk, ev) & active
+        infeasible = bad if bad.any() else infeasible & active
+    else:
+        infeasible = false.copy()
     return FilterResult(
-        v, w, changed, infeasible & active, Dn_min, Df, Cn_min, Cf, tk.D_floor, tk.C_floor, Pn,
+        v, w, changed, infeasible, Dn_min, Df, Cn_min, Cf, tk.D_floor, tk.C_floor, Pn,
         Pf, tk.P_floor, fallback, it,
     )  # fmt: skip
 
