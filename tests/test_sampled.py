@@ -149,3 +149,27 @@ def test_matches_preflight_with_the_safety_filter(latency, clamp, T):
         body0 = base.geometry.fence_clearance(s.x + 1j * s.y).min() - KHEPERA4.radius_m
         assert out.min_D_ratio[b] > 0.0015
         assert out.min_body_clearance_m[b] >= min(body0, filt.min_body_clearance_m) - 1e-4
+
+
+def test_a_stop_at_the_speed_barrier_keeps_the_measured_min_D():
+    """A start set whose speed state is outside the speed barrier (``|s~| >= delta_S``) is
+    stopped at once by the run's rule, with ``D > 0``: ``crossed_at`` is 0 and its ``min D``
+    is the measured one (the start's own margin, :meth:`Controller.margins`), not forced to
+    0 as for a barrier crossing."""
+    from mobius_formation.model.control import Controller
+
+    p = load_scenario("paper-experiment").replace(t_final=1.0)
+    i = p.initial
+    ctrl = Controller(p.geometry, p.gains, p.graph)
+    g = p.geometry
+    # speeds at 1.5 delta_S above s_d: |s~| / delta_S = 1.5
+    v_bad = (
+        (p.gains.s_d + 1.5 * p.gains.delta_S)
+        * g.orbit_radius
+        / np.abs(g.f_prime(g.to_normalised(i.x + 1j * i.y)))
+    )
+    out = sampled_batch(p, i.x[None], i.y[None], i.theta[None], KHEPERA4, 50.0, v0=v_bad[None])
+    D0 = ctrl.margins(i.x, i.y, v_bad, i.theta)["D_ratio"].min()
+    assert out.crossed_at[0] == 0.0
+    assert out.max_speed_error_ratio[0] == pytest.approx(1.5)
+    assert out.min_D_ratio[0] == pytest.approx(D0, rel=1e-12) and D0 > 0

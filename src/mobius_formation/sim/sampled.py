@@ -72,10 +72,12 @@ class SampledOutcome:
     Attributes
     ----------
     crossed_at : ndarray
-        First time [s] the fleet left the barrier's domain (``D_k <= 0``) or the control was
-        not finite; NaN if never.
+        First time [s] the run's stop rule fired: the fleet left the barrier's domain (``D_k
+        <= 0``), reached the speed barrier (``|s~_k| >= delta_S``, the controller's speed
+        state) or the control was not finite; NaN if never.
     min_D_ratio : ndarray
-        ``min D_k / delta_T^2`` over ticks and substeps (``<= 0`` once crossed).
+        ``min D_k / delta_T^2`` over ticks and substeps (``<= 0`` once crossed, unless the
+        stop was at the speed barrier alone: then the measured minimum).
     max_speed_error_ratio : ndarray
         ``max |s~_k| / delta_S``.
     min_fence_clearance_m : ndarray
@@ -375,6 +377,7 @@ def sampled_batch(
     alive = np.ones(B, dtype=bool)
     nan = np.full(B, np.nan)
     crossed = nan.copy()
+    speed_only = np.zeros(B, dtype=bool)  # stopped at the speed barrier alone
     minD, minD_t = np.full(B, np.inf), nan.copy()
     minD_k = np.zeros(B, dtype=np.int64)
     maxS = np.zeros(B)
@@ -485,6 +488,11 @@ def sampled_batch(
                     | ~(Sm < 1.0)
                 )
                 crossed[due[bad]] = tp
+                # a stop at the speed barrier alone (D measured >= 0, control finite): its min D
+                # stays the measured one (not forced <= 0 below)
+                speed_only[due[bad]] = (
+                    np.isfinite(u).all(axis=1) & np.isfinite(w_raw).all(axis=1) & (Dm >= 0.0)
+                )[bad]
                 alive[due[bad]] = False
                 run = ~bad
                 # what the run's safety layer sees (the pre-flight judges it at ticks the loop
@@ -600,7 +608,7 @@ def sampled_batch(
     ttc = np.where(np.isnan(crossed), ttc, np.nan)
     if aborted is not None:
         ttc = np.full(B, np.nan)
-    minD = np.where(np.isnan(crossed), minD, np.minimum(minD, 0.0))
+    minD = np.where(np.isnan(crossed) | speed_only, minD, np.minimum(minD, 0.0))
     return SampledOutcome(
         crossed,
         minD,
