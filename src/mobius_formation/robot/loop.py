@@ -854,7 +854,7 @@ class ControlLoop:
                 f"body clearance {r.C_nominal[k]:.4g} -> {r.C_filtered[k]:.4g} m "
                 f"(floor {r.C_floor[k]:.4g} m), nearest robot {r.P_nominal[k]:.4g} -> "
                 f"{r.P_filtered[k]:.4g} m (floor {r.P_floor[k]:.4g} m)"
-                + ("; no admissible command: best effort (slack)" if r.infeasible[k] else "")
+                + ("; no certified command found: best effort sent" if r.infeasible[k] else "")
                 + ("; stopped (fallback)" if r.fallback[k] else ""),
                 events,
                 quiet=not r.infeasible[k],  # every one is an event; the log would flood
