@@ -89,8 +89,8 @@ def offsets_in_start_order(geometry: Geometry, x, y, phase_offsets) -> np.ndarra
     n = phi.size
     psi = np.angle(geometry.f(geometry.to_normalised(p)))
     robots = np.argsort(np.mod(psi, 2 * np.pi), kind="stable")
-    slots = np.sort(np.mod(phi, 2 * np.pi), kind="stable")
     slot_idx = np.argsort(np.mod(phi, 2 * np.pi), kind="stable")  # which offset each slot is
+    slots = np.mod(phi, 2 * np.pi)[slot_idx]
     best, best_spread = None, np.inf
     for rot in range(n):
         take = np.roll(np.arange(n), -rot)

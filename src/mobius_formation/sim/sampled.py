@@ -482,17 +482,12 @@ def sampled_batch(
                         Sm = mm["speed_error_ratio"].max(axis=1)
                         Cm = mm["fence_clearance_m"].min(axis=1)
                 # the pre-flight's stop rule (ControlLoop with measure-only thresholds)
-                bad = (
-                    ~(np.isfinite(u).all(axis=1) & np.isfinite(w_raw).all(axis=1))
-                    | ~(Dm >= 0.0)
-                    | ~(Sm < 1.0)
-                )
+                finite = np.isfinite(u).all(axis=1) & np.isfinite(w_raw).all(axis=1)
+                bad = ~finite | ~(Dm >= 0.0) | ~(Sm < 1.0)
                 crossed[due[bad]] = tp
                 # a stop at the speed barrier alone (D measured >= 0, control finite): its min D
                 # stays the measured one (not forced <= 0 below)
-                speed_only[due[bad]] = (
-                    np.isfinite(u).all(axis=1) & np.isfinite(w_raw).all(axis=1) & (Dm >= 0.0)
-                )[bad]
+                speed_only[due[bad]] = (finite & (Dm >= 0.0))[bad]
                 alive[due[bad]] = False
                 run = ~bad
                 # what the run's safety layer sees (the pre-flight judges it at ticks the loop
