@@ -72,10 +72,16 @@ def test_loop_integrates_u_into_speed_state(problem):
     x, y, th = _state(problem)
     u, w = loop.ctrl(x, y, problem.initial.v, th)
     out = loop.step(0.0, x, y, th, np.zeros(4))
-    assert np.allclose(out.v, problem.initial.v + u * 0.02)
+    # sent: the speed state at the tick with the turn rate computed for it (the zero-order
+    # hold of the continuous loop's v(t_i), omega(t_i)); the state advances by u dt
+    assert np.array_equal(out.v, problem.initial.v)
     assert np.allclose(out.omega, w)
-    assert np.allclose(loop.v_state, out.v)
+    assert np.allclose(loop.v_state, problem.initial.v + u * 0.02)
+    assert np.allclose(out.v_request, loop.v_state)
     assert not out.stopped.any() and not out.events
+    # the next tick sends the advanced state
+    out2 = loop.step(0.02, x, y, th, np.full(4, 0.02))
+    assert np.array_equal(out2.v, problem.initial.v + u * 0.02)
 
 
 def test_watchdog_stops_stale_robot_and_resumes(problem):

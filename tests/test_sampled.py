@@ -173,3 +173,25 @@ def test_a_stop_at_the_speed_barrier_keeps_the_measured_min_D():
     assert out.crossed_at[0] == 0.0
     assert out.max_speed_error_ratio[0] == pytest.approx(1.5)
     assert out.min_D_ratio[0] == pytest.approx(D0, rel=1e-12) and D0 > 0
+
+
+def test_speed_not_led_by_one_tick():
+    """The held speed is the speed state at the tick, the one the turn rate was computed for
+    (ControlLoop.step does the same; tied above).  On an off-centre orbit, where the speed
+    varies around the lap, sending the state advanced by one tick made the 50 Hz loop's orbit
+    error grow with time (bench/RESULTS.md, "Sampled loop: the one-tick speed lead"); an
+    error of order ``dt`` vanishes as the rate grows, so the independent reference is the same
+    loop at 4x the rate: the 50 Hz loop must end within a tenth of the convergence tolerance
+    of it (the old loop: 0.0114 m against 0.0031 m at 150 s, a gap of 0.3 tolerances)."""
+    from mobius_formation.config.scenario import scenario_from_dict, to_problem
+    from mobius_formation.design.tune import _with, first_trials, random_lab_arena
+
+    data = random_lab_arena(0)
+    p = to_problem(scenario_from_dict(data), source=data)
+    q = _with(p, first_trials(p, KHEPERA4, horizon=240.0)[0][0])
+    i = q.initial
+    args = (q, i.x[None], i.y[None], i.theta[None], KHEPERA4)
+    e50 = sampled_batch(*args, 50.0, 120.0, substeps=1).final_orbit_error_m[0]
+    e200 = sampled_batch(*args, 200.0, 120.0, substeps=1).final_orbit_error_m[0]
+    tol = 0.05 * q.geometry.orbit_radius
+    assert np.isfinite(e50) and abs(e50 - e200) < 0.1 * tol

@@ -604,9 +604,16 @@ class ControlLoop:
                 v_req = np.where(run, v_c, v_req)
             with np.errstate(invalid="ignore"):
                 sat_ = saturate(self.profile, v_req, w_raw)
-            v_cmd = np.where(run, sat_.v, 0.0)
-            w_cmd = np.where(run, sat_.omega, 0.0)
-            self.v_state = np.where(run, v_cmd, self.v_state)
+                # what is sent: the speed state *at the tick* with the turn rate computed for it
+                # (the zero-order hold of the continuous loop's v(t_i), omega(t_i)); the state
+                # then advances to the limited request.  Sending the advanced state instead led
+                # the speed by one tick against the turn rate: on an off-centre orbit, where the
+                # speed varies around the lap, that drove a slow orbit-error drift of order dt
+                # (bench/RESULTS.md, "Sampled loop: the one-tick speed lead")
+                hold = saturate(self.profile, self.v_state, w_raw)
+            v_cmd = np.where(run, hold.v, 0.0)
+            w_cmd = np.where(run, hold.omega, 0.0)
+            self.v_state = np.where(run, sat_.v, self.v_state)
             # the filter changes what is sent, not the controller's speed state (a lowered speed
             # written back would ratchet down, tick after tick)
             if self.safety_filter is not None and run.any():
@@ -614,7 +621,7 @@ class ControlLoop:
                     t, xu, yu, yawu, t_rx, v_cmd, w_cmd, run, events
                 )
             stopped = ~run
-            sat = run & (sat_.speed | sat_.turn | sat_.wheel)
+            sat = run & (sat_.speed | sat_.turn | sat_.wheel | hold.speed | hold.turn | hold.wheel)
         # belt and braces: never return NaN or inf
         bad = ~(np.isfinite(v_cmd) & np.isfinite(w_cmd))
         if bad.any():  # pragma: no cover - unreachable by construction

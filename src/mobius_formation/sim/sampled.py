@@ -511,8 +511,11 @@ def sampled_batch(
                 mx_wh[ok_rows] = np.maximum(mx_wh[ok_rows], sat.wheel_speed[run].max(axis=1))
                 sat_ticks[ok_rows] += (sat.speed | sat.turn | sat.wheel)[run].any(axis=1)
                 live = run[:, None]
-                v_cmd = np.where(live, sat.v, 0.0)
-                w_cmd = np.where(live, sat.omega, 0.0)
+                # sent: the speed state at the tick and its turn rate (as ControlLoop.step:
+                # the zero-order hold of v(t_i), omega(t_i)); the state advances to the request
+                hold = saturate(profile, vs, w_raw)
+                v_cmd = np.where(live, hold.v, 0.0)
+                w_cmd = np.where(live, hold.omega, 0.0)
                 v_state[due] = np.where(live, sat.v, vs)
                 if filt is not None:  # the loop's filter; it leaves the speed state alone
                     for a in np.flatnonzero(run):
