@@ -59,15 +59,23 @@ def main(argv: list[str]) -> None:
     ap.add_argument("--compare-starts", type=int, default=16)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument(
-        "--safety-filter", action="store_true", help="tune for the loop with the QP filter"
+        "--safety-filter",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="tune for the loop with the QP filter (default: as `tune` decides, "
+        "design.tune.filter_by_default: on when robots keep a separation)",
     )
+    ap.add_argument("--tag", default="", help="write the section under its title + ', TAG'")
     ap.add_argument("--no-compare", action="store_true", help="skip the local vs Dask part")
     a = ap.parse_args(argv)
-    filt_kw = {}
-    if a.safety_filter:
-        from mobius_formation.sim.safety_filter import SafetyFilter
+    from mobius_formation.design.tune import filter_by_default
+    from mobius_formation.sim.safety_filter import SafetyFilter
 
-        filt_kw["safety_filter"] = SafetyFilter()
+    def filt_kw(p) -> dict:
+        on = a.safety_filter
+        if on is None:  # the tuner command's default
+            on = filter_by_default(p, KHEPERA4, a.separation)
+        return {"safety_filter": SafetyFilter()} if on else {}
 
     lines: list[str] = []
 
@@ -85,15 +93,18 @@ def main(argv: list[str]) -> None:
     out(
         f"tuner: trials {a.trials}, search start sets {a.search_starts} of {a.starts}, "
         f"separation {'default (2 * radius)' if a.separation is None else a.separation} m, "
-        "margin 0.05 m, 50 Hz, horizon 240 s, Khepera IV"
-        + (", with the QP safety filter in the loop" if a.safety_filter else "")
+        "margin 0.05 m, 50 Hz, horizon 240 s, Khepera IV; the QP safety filter in the loop: "
+        + {True: "yes", False: "no", None: "as `tune` decides (filter_by_default)"}[a.safety_filter]
     )
     ok_all = True
     for seed in range(a.first_seed, a.first_seed + a.arenas):
         data, p = _problem(seed)
         arena = arena_of(p)
         out(f"\narena {seed}: {data['description']}")
-        out(f"  sigma {p.geometry.sigma:.4g}, delta_T {p.geometry.delta_T:.4g}, N {p.n}")
+        out(
+            f"  sigma {p.geometry.sigma:.4g}, delta_T {p.geometry.delta_T:.4g}, N {p.n}, "
+            f"safety filter {'on' if filt_kw(p) else 'off'}"
+        )
         ss = StartSets.parse(f"random:{a.starts}", p.n, 0)
         t0 = time.perf_counter()
         try:
@@ -106,7 +117,7 @@ def main(argv: list[str]) -> None:
                 horizon=240.0,
                 arena=arena,
                 separation=a.separation,
-                **filt_kw,
+                **filt_kw(p),
             )
         except TuneError as exc:
             out(f"  refused: {exc}")
@@ -159,7 +170,7 @@ def main(argv: list[str]) -> None:
 
     if a.no_compare:
         out(f"\nbench wall time {time.perf_counter() - t_bench:.0f} s; load at the end {_load()}")
-        _write(lines, SECTION_FILTER if a.safety_filter else SECTION)
+        _write(lines, _title(a))
         return
     # 2. local vs LocalCluster(2), same trials
     data, p = _problem(a.first_seed)
@@ -179,7 +190,7 @@ def main(argv: list[str]) -> None:
             separation=a.separation,
             sampler="random",
             **kw,
-            **filt_kw,
+            **filt_kw(p),
         )
         times[label] = time.perf_counter() - t0
         out(
@@ -190,7 +201,12 @@ def main(argv: list[str]) -> None:
     lo, da = times.values()
     out(f"speed-up of the 2-worker LocalCluster over one process: {lo / da:.2f}x")
     out(f"\nbench wall time {time.perf_counter() - t_bench:.0f} s; load at the end {_load()}")
-    _write(lines, SECTION_FILTER if a.safety_filter else SECTION)
+    _write(lines, _title(a))
+
+
+def _title(a) -> str:
+    base = SECTION_FILTER if a.safety_filter else SECTION
+    return base + (f", {a.tag}" if a.tag else "")
 
 
 def _write(lines: list[str], title: str = SECTION) -> None:

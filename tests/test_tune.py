@@ -499,3 +499,21 @@ def test_cli_tune_refuses_an_unknown_fault_profile():
     assert r.exit_code == 2, r.output
     assert "--faults: unknown fault profile 'nope'" in r.output
     assert "Traceback" not in r.output
+
+
+def test_filter_by_default_follows_the_separation():
+    """`tune` runs its trials through the safety filter when not told, exactly when two or more
+    robots must keep a separation (the default separation is body contact, 2 radius)."""
+    import dataclasses
+
+    from mobius_formation.config.robots import KHEPERA4
+    from mobius_formation.config.scenario import load_scenario
+    from mobius_formation.design.tune import filter_by_default
+
+    p = load_scenario("paper-experiment")  # 4 robots
+    assert filter_by_default(p, KHEPERA4, None)  # default: 2 x 0.07 m
+    assert filter_by_default(p, KHEPERA4, 0.2)
+    assert not filter_by_default(p, KHEPERA4, 0.0)  # --separation 0: off
+    point = dataclasses.replace(KHEPERA4, radius_m=0.0)
+    assert not filter_by_default(p, point, None)  # a point robot: no default separation
+    assert filter_by_default(p, point, 0.1)

@@ -12,13 +12,26 @@ import numpy as np
 
 from mobius_formation.config.robots import RobotProfile
 from mobius_formation.config.scenario import write_scenario
-from mobius_formation.design.tune import StartSets, TuneError, TuneResult, tune, tuned_scenario
+from mobius_formation.design.tune import (
+    StartSets,
+    TuneError,
+    TuneResult,
+    filter_by_default,
+    tune,
+    tuned_scenario,
+)
 
 
 def _opt(help: str):
     import typer
 
     return typer.Option(help=help)
+
+
+def _flag(decls: str, help: str):
+    import typer
+
+    return typer.Option(decls, help=help)
 
 
 def _arg(help: str):
@@ -63,12 +76,14 @@ def cli_tune(
         Path | None, _opt("Optuna journal file; running again with it resumes the study.")
     ] = None,
     safety_filter: Annotated[
-        bool,
-        _opt(
+        bool | None,
+        _flag(
+            "--safety-filter/--no-safety-filter",
             "Tune for the loop with the QP safety filter (robots --safety-filter): every trial's "
-            "start sets run through it."
+            "start sets run through it. Default: on when two or more robots keep a "
+            "--separation (the default, body contact), off otherwise.",
         ),
-    ] = False,
+    ] = None,
     faults: Annotated[
         str | None,
         _opt(
@@ -102,6 +117,8 @@ def cli_tune(
         ss = StartSets.parse(starts, problem.n, seed)
         arena = arena_of(problem)
         filt = fm = None
+        if safety_filter is None:
+            safety_filter = filter_by_default(problem, profile, separation)
         if safety_filter:
             from mobius_formation.sim.safety_filter import SafetyFilter
 

@@ -77,6 +77,7 @@ __all__ = [
     "linearised_time_to_converge",
     "first_trials",
     "random_lab_arena",
+    "filter_by_default",
 ]
 
 #: The search parameters (see the module docstring), in this order.
@@ -796,6 +797,19 @@ def _default_separation(profile: RobotProfile) -> float:
     from mobius_formation.analysis.separation import contact_distance
 
     return contact_distance(profile.radius_m) if profile.radius_m > 0 else 0.0
+
+
+def filter_by_default(problem: Problem, profile: RobotProfile, separation: float | None) -> bool:
+    """Whether the tuner's command runs its trials through the QP safety filter when neither
+    ``--safety-filter`` nor ``--no-safety-filter`` is given: when two or more robots must keep
+    a separation (``separation`` [m], ``None``: the default, body contact ``2 radius``).
+
+    Gains alone do not keep robots apart in the transient from random starts (measured on
+    every random arena, bench/RESULTS.md, "Gain tuner on random arenas"), so a tuner asked for
+    a separation tunes the loop that keeps it: ``robots --safety-filter``.
+    """
+    sep = _default_separation(profile) if separation is None else float(separation)
+    return problem.n >= 2 and sep > 0
 
 
 def _space(trial, problem, profile, settings) -> dict:
