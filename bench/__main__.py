@@ -11,7 +11,10 @@ filter (:mod:`bench.filter_campaign`) and writes its section;
 ``python -m bench link-loss [--quick]`` measures convergence under random link loss
 (:mod:`bench.link_loss`: 8 robots, a ring plus chords, balancing) and writes its section;
 ``python -m bench qp-solvers [--quick]`` replays the filter's own QPs through DAQP, OSQP and
-Clarabel (:mod:`bench.qp_solvers`) and writes its section (not with ``--quick``).
+Clarabel (:mod:`bench.qp_solvers`) and writes its section (not with ``--quick``);
+``python -m bench sampled-filter [--quick]`` times the filtered sampled batch with its batched
+pass-check against the per-start filter path (:mod:`bench.sampled_filter`) and writes its
+section.
 
 Figures (baseline = scipy Radau + analytic Jacobian + numpy RHS, ``method="radau"``, measured
 in the same run), for the compiled engines ``radau-numba`` and ``chart-numba``: paper sync
@@ -341,6 +344,10 @@ if __name__ == "__main__":
         from bench.qp_solvers import main as qp_solvers_main
 
         qp_solvers_main(sys.argv[2:])
+    elif sys.argv[1:2] == ["sampled-filter"]:
+        from bench.sampled_filter import main as sampled_filter_main
+
+        sampled_filter_main(sys.argv[2:])
     elif sys.argv[1:2] == ["faults"]:
         from bench.faults import main as faults_main
 

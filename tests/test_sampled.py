@@ -173,3 +173,147 @@ def test_a_stop_at_the_speed_barrier_keeps_the_measured_min_D():
     assert out.crossed_at[0] == 0.0
     assert out.max_speed_error_ratio[0] == pytest.approx(1.5)
     assert out.min_D_ratio[0] == pytest.approx(D0, rel=1e-12) and D0 > 0
+
+
+def _apart_starts(problem, n, seeds, separation=0.18, margin=0.01):
+    """Random feasible starts (the paper's feasible set) with the robots apart: candidates
+    kept greedily when every pair is ``separation + margin`` apart and the body ``margin``
+    inside the fence (as the filter campaign's starts)."""
+    g = problem.geometry
+    out = []
+    for seed in seeds:
+        c = random_feasible_state(g, problem.gains, 60 * n, seed=seed)
+        p = c.x + 1j * c.y
+        clear = g.fence_clearance(p) - KHEPERA4.radius_m
+        keep: list[int] = []
+        for k in range(p.size):
+            if clear[k] >= margin and (not keep or np.abs(p[keep] - p[k]).min() >= separation):
+                keep.append(k)
+            if len(keep) == n:
+                break
+        assert len(keep) == n
+        out.append([a[keep] for a in (c.x, c.y, c.theta, c.v)])
+    return [np.stack(z) for z in zip(*out, strict=True)]
+
+
+def _target(name, n):
+    from mobius_formation.model.graphs import complete, ring
+    from mobius_formation.model.problem import segment_gains
+
+    base = load_scenario(name)
+    offsets = None if base.phase_offsets is None else 2 * np.pi * np.arange(n) / n
+    graph = complete(n) if base.pattern == "splay" else ring(n)
+    return base.replace(
+        graph=graph, phase_offsets=offsets, gains=segment_gains(base.gains, base.pattern, n)
+    )
+
+
+@pytest.mark.parametrize(
+    "name, n, latency, clamp, T, faults",
+    [
+        ("splay-balancing", 4, 0.0, None, 14.0, False),  # the breaker escapes (asserted)
+        ("splay-balancing", 4, 0.02, 0.05, 10.0, False),
+        ("offset-sync", 5, 0.02, None, 10.0, False),
+        ("offset-sync", 5, 0.0, 0.05, 10.0, False),
+        ("splay-balancing", 4, 0.0, None, 6.0, True),  # faults: per-start predictions
+    ],
+)
+def test_batched_pass_check_is_the_per_start_filter_bit_for_bit(name, n, latency, clamp, T, faults):
+    """The batched pass-check (``nominal_passes`` for all due start sets, the per-start filter
+    only where the nominal does not pass or an escape is in force) gives the outcome of the
+    per-start path exactly: every field, every start set."""
+    from mobius_formation.config.faults import FaultModel
+    from mobius_formation.sim.safety_filter import SafetyFilter
+
+    p = _target(name, n)
+    x, y, th, v = _apart_starts(p, n, range(3))
+    filt = SafetyFilter(latency_s=latency, speed_state_fraction=clamp)
+    kw = {"latency_s": latency}
+    if faults:
+        fm = FaultModel(pose_sigma_m=0.002, pose_drop_probability=0.1, late_tick_probability=0.2,
+                        late_tick_max_s=0.01, cmd_latency_s=0.01, cmd_jitter_s=0.005)  # fmt: skip
+        kw = {"faults": fm, "seeds": [1, 2, 3]}
+    outs = [
+        sampled_batch(
+            p,
+            x,
+            y,
+            th,
+            KHEPERA4,
+            50.0,
+            T,
+            v0=v,
+            substeps=4,
+            safety_filter=filt,
+            _batched_check=bc,
+            **kw,
+        )  # fmt: skip
+        for bc in (False, True)
+    ]
+    ref, new = (o.as_columns() for o in outs)
+    assert ref.keys() == new.keys()
+    for k in ref:
+        np.testing.assert_array_equal(new[k], ref[k], err_msg=k)  # NaN == NaN here
+    assert outs[0].t_end == outs[1].t_end and outs[0].aborted_at == outs[1].aborted_at
+    # both paths were taken: ticks with and without an intervention
+    ticks = int(round(T * 50))
+    assert 0 < outs[1].filter_ticks.sum() < 3 * ticks * 0.9
+    if name == "splay-balancing" and latency == 0.0 and not faults:
+        assert outs[1].filter_escapes.sum() > 0
+
+
+def test_nominal_passes_is_the_filters_own_pass_test():
+    """``nominal_passes`` is True exactly where ``filter_commands`` returns the nominal
+    without a QP (``iterations == 0``), on spread and crowded fleets."""
+    from mobius_formation.model.control import Controller
+    from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands, nominal_passes
+
+    p = _target("splay-balancing", 4)
+    ctrl = Controller(p.geometry, p.gains, p.graph, p.phase_offsets)
+    filt = SafetyFilter()
+    x, y, th, v = _apart_starts(p, 4, range(6))
+    crowd = [random_feasible_state(p.geometry, p.gains, 4, s) for s in range(6)]
+    x = np.vstack([x, [c.x for c in crowd]])
+    y = np.vstack([y, [c.y for c in crowd]])
+    th = np.vstack([th, [c.theta for c in crowd]])
+    v = np.vstack([v, [np.minimum(c.v, KHEPERA4.v_max) for c in crowd]])
+    w = np.random.default_rng(0).uniform(-1.0, 1.0, x.shape)
+    got = nominal_passes(filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02)
+    want = [
+        filter_commands(filt, ctrl, KHEPERA4, x[b], y[b], th[b], v[b], w[b], 0.02).iterations == 0
+        for b in range(x.shape[0])
+    ]
+    np.testing.assert_array_equal(got, want)
+    assert got.any() and not got.all()
+
+
+def test_predict_pose_at_its_own_time_is_the_pose():
+    """What the batched check relies on at latency 0: a pose measured at the prediction time
+    comes back bit for bit (every arc has ``h = 0``: ``x + v (0 c -+ 0 s) = x`` for finite,
+    nonzero ``x``)."""
+    from mobius_formation.sim.safety_filter import predict_pose
+
+    rng = np.random.default_rng(3)
+    x, y, yaw = rng.normal(size=(3, 7))
+    t = 1.26
+    sent_t = np.array([1.2, 1.22, 1.24])
+    sv, sw = rng.uniform(-0.5, 0.5, (3, 7)), rng.uniform(-3.0, 3.0, (3, 7))
+    got = predict_pose(x, y, yaw, np.full(7, t), t, sent_t, sv, sw, 0.0)
+    for a, b in zip(got, (x, y, yaw), strict=True):
+        assert np.array_equal(a, b) and not np.shares_memory(a, b)
+
+
+def test_standstill_record_of_an_unchanged_command_resets_the_timers():
+    """What the batched check relies on for the start sets whose nominal passed: ``record``
+    with the command sent equal to the nominal blocks no robot (``v <= 0.1 v`` fails for
+    ``v > v_min > 0``), so every timer returns to 0 and no escape starts."""
+    from mobius_formation.sim.standstill import Standstill, StandstillRule
+
+    rule = StandstillRule()
+    st = Standstill(rule, 5, 0.02)
+    st.blocked_for[:] = [0.0, 0.5, 0.98, 0.3, 0.1]
+    v = np.array([0.0, 1e-4, 0.05, 0.1, -0.02])
+    start = st.record(3.0, v, v.copy(), np.ones(5, bool))
+    assert not start.any() and st.escapes == 0
+    np.testing.assert_array_equal(st.blocked_for, 0.0)
+    np.testing.assert_array_equal(st.escape_until, -np.inf)

@@ -23,6 +23,8 @@ here                             reference (``mobius_formation.sim.safety_filter
 :func:`group_blocks`             each group's QP cut out of the whole one
 :func:`finish_solution`          the end of ``_Tick.solve`` (clip to the box, keep nominal)
 :func:`worst_values`             ``D.min``, ``C.min`` and ``_Tick.pair_min`` per robot
+:func:`nominal_check`            ``_filter``'s "the nominal passes" test for many fleets
+                                 (:func:`tick_setup` and :func:`evaluate_tick` per fleet)
 ===============================  ==========================================================
 
 The Möbius map, the barrier terms and the fence clearance are those of
@@ -705,3 +707,46 @@ def qp_groups_sparse(cols, vals, M):
                 continue
             _union(parent, first[r], m)
     return _labels(parent, first, M, nrow)
+
+
+@njit(**_J)
+def nominal_check(X0, Y0, YAW0, V, W, D0, C0, times, decay, min_D, min_C, no_worse, sep, v_max,
+                  steer, steer_fence, reach_gain, t_all, par, crot, oc, fcen, fsign, fR, radius,
+                  kgain):  # fmt: skip
+    """The nominal's exact check of ``B`` independent fleets (rows of the (B, N) arrays; every
+    robot active): per fleet, :func:`tick_setup` then :func:`evaluate_tick` under the nominal
+    ``(V, W)``, as ``safety_filter._CompiledTick`` runs them (the arguments of
+    :func:`tick_setup` after ``decay``, then those of :func:`evaluate_tick` that are not
+    per-tick arrays).
+
+    Returns ``(worst (B,), steer_min (B,))``: :func:`evaluate_tick`'s ``worst`` and the
+    smallest steering value (``psi`` and ``psi_C``; ``inf`` if none, NaN if one is NaN)."""
+    B, n = X0.shape
+    T = times.size
+    active = np.ones(n, np.bool_)
+    worst = np.empty(B)
+    steer_min = np.empty(B)
+    for b in range(B):
+        (_, Cf, bD, bC, pi, pj, _, _, bP, _, si, sj, s_floor, fi) = tick_setup(
+            X0[b], Y0[b], D0[b], C0[b], V[b], active, times, decay, min_D, min_C, no_worse,
+            sep, v_max, steer, steer_fence, reach_gain,
+        )  # fmt: skip
+        res = evaluate_tick(X0[b], Y0[b], YAW0[b], V[b], W[b], t_all, T, par, crot, oc, fcen,
+                            fsign, fR, radius, bD, bC, pi, pj, bP, si, sj, s_floor, kgain, fi,
+                            Cf)  # fmt: skip
+        psi, psiC = res[8], res[9]
+        m = math.inf
+        for q in range(psi.size):
+            if psi[q] != psi[q]:
+                m = math.nan
+                break
+            m = min(m, psi[q])
+        if m == m:
+            for q in range(psiC.size):
+                if psiC[q] != psiC[q]:
+                    m = math.nan
+                    break
+                m = min(m, psiC[q])
+        worst[b] = res[10]
+        steer_min[b] = m
+    return worst, steer_min

@@ -119,6 +119,7 @@ __all__ = [
     "arc_jacobian",
     "margin_jacobian",
     "closing_speed_jacobian",
+    "nominal_passes",
 ]
 
 _EPS_V = 1e-4  # central-difference steps of the linearisation [m/s], [rad/s]
@@ -618,6 +619,102 @@ def _daqp(H_diag, f, A, bupper, blower, sense, rho_soft):
     return np.asarray(z) if flag > 0 else None
 
 
+_TIMES: dict[tuple, tuple] = {}
+
+
+def _tick_times(filt: SafetyFilter, dt: float, n: int):
+    """The time grid of a tick of ``n`` robots (shared by :class:`_Tick` and
+    :func:`nominal_passes`): ``(times, T, steer, t_all, decay)`` -- the checkpoints
+    (:func:`checkpoint_times`), their number, whether pairs get steering rows, the checkpoints
+    with the steering look-ahead appended (if any) and the barrier condition's factor
+    ``(1 - decay_per_tick) ** (tau / dt)`` at the checkpoints.  Cached per settings, tick and
+    size (every tick asks; the arrays are shared: read only by their users)."""
+    key = (id(filt), float(dt), int(n))
+    got = _TIMES.get(key)
+    if got is None or got[0] is not filt:
+        if len(_TIMES) > 64:
+            _TIMES.clear()
+        got = _TIMES[key] = (filt, _tick_times_uncached(filt, dt, n))
+    return got[1]
+
+
+def _tick_times_uncached(filt: SafetyFilter, dt: float, n: int):
+    times = checkpoint_times(filt, dt)
+    steer = filt.pair_lookahead_s > 0 and n > 1
+    look = filt.pair_lookahead_s > 0  # the look-ahead point of the steering rows
+    t_all = np.append(times, filt.pair_lookahead_s) if look else times
+    decay = (1.0 - filt.decay_per_tick) ** (times / dt)  # (T,)
+    return times, times.size, steer, t_all, decay
+
+
+def _start_margins(ctrl: Controller, profile: RobotProfile, x0, y0, v_nom, yaw0):
+    """``(D0, C0)``: the margins ``D / delta_T^2`` (``-inf`` where not finite) and the body
+    clearances [m] at the start of a tick (:meth:`Controller.margins`; any shape)."""
+    mm0 = ctrl.margins(x0, y0, v_nom, yaw0)
+    D0 = np.where(np.isfinite(mm0["D_ratio"]), mm0["D_ratio"], -np.inf)
+    return D0, mm0["fence_clearance_m"] - profile.radius_m
+
+
+def _setup_constants(filt: SafetyFilter, profile: RobotProfile, steer: bool) -> tuple:
+    """The scalar arguments of :func:`._filter_kernels.tick_setup` after ``decay``."""
+    return (
+        float(filt.min_barrier_margin), float(filt.min_body_clearance_m), _NO_WORSE,
+        float(filt.separation(profile)), max(float(profile.v_max), 0.0), bool(steer),
+        filt.pair_lookahead_s > 0, float(filt.pair_lookahead_s + filt.pair_speed_gain_s),
+    )  # fmt: skip
+
+
+def nominal_passes(
+    filt: SafetyFilter, ctrl: Controller, profile: RobotProfile, X, Y, YAW, V, W, dt: float
+) -> np.ndarray:
+    """Whether :func:`filter_commands` returns the nominal commands unchanged, for ``B``
+    independent fleets at once (every robot active).
+
+    This is exactly the test of ``_filter`` (compiled tick, :data:`COMPILED`) that returns the
+    nominal without a QP: the nominal's exact prediction keeps every row, ``worst >= 0``, and
+    every steering value is ``>= 0`` (``psi``, ``psi_C``; NaN fails).  It runs the same kernels
+    on the same inputs -- the start margins of :func:`_start_margins`, the time grid of
+    :func:`_tick_times`, :func:`._filter_kernels.tick_setup` and
+    :func:`._filter_kernels.evaluate_tick`, looped over the fleets by
+    :func:`._filter_kernels.nominal_check` -- so a ``True`` here is a pass there, bit for bit.
+    Where it is ``False``, :func:`filter_commands` is needed (it may still return the
+    nominal, after a QP).
+
+    Parameters
+    ----------
+    filt : SafetyFilter
+    ctrl : Controller
+    profile : RobotProfile
+    X, Y, YAW : ndarray, shape (B, N)
+        Predicted poses (:func:`predict_pose`) [m], [m], [rad].
+    V, W : ndarray, shape (B, N)
+        Nominal commands [m/s], [rad/s].
+    dt : float
+        Tick [s].
+
+    Returns
+    -------
+    ndarray of bool, shape (B,)
+    """
+    from mobius_formation.sim import _filter_kernels as K
+
+    X, Y, YAW, V, W = (np.ascontiguousarray(np.atleast_2d(np.asarray(a, float)))
+                       for a in (X, Y, YAW, V, W))  # fmt: skip
+    n = X.shape[1]
+    if n == 0:  # no active robot: ``_filter`` returns the nominal
+        return np.ones(X.shape[0], bool)
+    times, T, steer, t_all, decay = _tick_times(filt, dt, n)
+    D0, C0 = _start_margins(ctrl, profile, X, Y, V, YAW)
+    par, crot, oc, fcen, fsign, fR = _packed(ctrl.law)
+    worst, steer_min = K.nominal_check(
+        X, Y, YAW, V, W, np.ascontiguousarray(D0), np.ascontiguousarray(C0),
+        np.ascontiguousarray(times), np.ascontiguousarray(decay),
+        *_setup_constants(filt, profile, steer), t_all, par, crot, oc, fcen, fsign, fR,
+        float(profile.radius_m), float(filt.pair_speed_gain_s),
+    )  # fmt: skip
+    return (worst >= 0) & (steer_min >= 0)
+
+
 class _Tick:
     """The rows of one tick: bounds, exact evaluation, closed-form linearisation, the QP."""
 
@@ -626,12 +723,8 @@ class _Tick:
         self.x0, self.y0, self.yaw0 = x0, y0, yaw0
         self.v_nom, self.w_nom, self.active = v_nom, w_nom, active
         n = x0.size
-        self.times = times = checkpoint_times(filt, dt)
-        self.T = times.size
-        steer = filt.pair_lookahead_s > 0 and n > 1
-        look = filt.pair_lookahead_s > 0  # the look-ahead point of the steering rows
-        self.t_all = np.append(times, filt.pair_lookahead_s) if look else times
-        decay = (1.0 - filt.decay_per_tick) ** (times / dt)  # (T,)
+        times, self.T, steer, self.t_all, decay = _tick_times(filt, dt, n)
+        self.times = times
         self._floors_and_pairs(decay, times, steer)
         # the box: speed band (a stop allowed if nominal), turn rate, wheel speed
         self.idx = idx = np.flatnonzero(active)  # robots with variables
@@ -660,10 +753,7 @@ class _Tick:
         filt, ctrl, profile, active = self.filt, self.ctrl, self.profile, self.active
         x0, y0, yaw0, v_nom = self.x0, self.y0, self.yaw0, self.v_nom
         n = x0.size
-        mm0 = ctrl.margins(x0, y0, v_nom, yaw0)
-        D0 = np.where(np.isfinite(mm0["D_ratio"]), mm0["D_ratio"], -np.inf)
-        C0 = mm0["fence_clearance_m"] - profile.radius_m
-        self.D0, self.C0 = D0, C0
+        self.D0, self.C0 = D0, C0 = _start_margins(ctrl, profile, x0, y0, v_nom, yaw0)
         self.D_floor = np.minimum(filt.min_barrier_margin, D0)
         self.C_floor = np.minimum(filt.min_body_clearance_m, C0)
         # per-checkpoint bounds (N, T): geometric approach to the floor, or "no worse" below it
@@ -1078,19 +1168,16 @@ class _CompiledTick(_Tick):
         from mobius_formation.sim import _filter_kernels as K
 
         f, prof = self.filt, self.profile
-        self.sep = sep = f.separation(prof)
+        self.sep = f.separation(prof)
         # the start's margins by the reference's formula (the bounds to the last bit)
-        mm0 = self.ctrl.margins(self.x0, self.y0, self.v_nom, self.yaw0)
-        self.D0 = np.where(np.isfinite(mm0["D_ratio"]), mm0["D_ratio"], -np.inf)
-        self.C0 = mm0["fence_clearance_m"] - prof.radius_m
+        self.D0, self.C0 = _start_margins(self.ctrl, prof, self.x0, self.y0, self.v_nom,
+                                          self.yaw0)  # fmt: skip
         (self.D_floor, self.C_floor, self.bD, self.bC, self.pi, self.pj,
          self.d0_pairs, self.p_floor_pairs, self.bP, self.P_floor, self.si, self.sj,
          self.s_floor, self.fi) = K.tick_setup(
             self.x0, self.y0, self.D0, self.C0, self.v_nom, self.active,
             np.ascontiguousarray(times), np.ascontiguousarray(decay),
-            float(f.min_barrier_margin), float(f.min_body_clearance_m), _NO_WORSE, float(sep),
-            max(float(prof.v_max), 0.0), bool(steer), f.pair_lookahead_s > 0,
-            float(f.pair_lookahead_s + f.pair_speed_gain_s),
+            *_setup_constants(f, prof, steer),
         )  # fmt: skip
         self.rowD, self.rowC = np.isfinite(self.bD), np.isfinite(self.bC)
         self.steer_fence = f.pair_lookahead_s > 0

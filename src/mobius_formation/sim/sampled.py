@@ -17,8 +17,11 @@ own seed exactly as :class:`~mobius_formation.robot.fleet.FleetModel` does (one
 :class:`~mobius_formation.sim.safety_filter.SafetyFilter` every start set's commands pass
 through :func:`~mobius_formation.sim.safety_filter.filter_commands` as the robot loop passes
 them (poses predicted to ``t + latency`` from the commands sent, one QP per start set and
-tick).  ``tests/test_sampled.py`` ties it to :func:`preflight` number for number, with and
-without faults and with the filter.
+tick); the start sets whose nominal commands pass the filter's exact check
+(:func:`~mobius_formation.sim.safety_filter.nominal_passes`, the filter's own test on the same
+kernels) are settled at once, only the others go through the filter one at a time (the same
+outcome bit for bit as filtering each start set on its own, tested).  ``tests/test_sampled.py``
+ties it to :func:`preflight` number for number, with and without faults and with the filter.
 """
 
 from __future__ import annotations
@@ -44,10 +47,12 @@ from mobius_formation.model.lyapunov import worst_order_parameter
 from mobius_formation.model.planes import to_transformed
 from mobius_formation.model.problem import Problem
 from mobius_formation.model.unicycle import arc_step
+from mobius_formation.sim import safety_filter as sf
 from mobius_formation.sim.safety_filter import (
     SafetyFilter,
     clamp_speed_state,
     filter_commands,
+    nominal_passes,
     predict_pose,
 )
 from mobius_formation.sim.standstill import Standstill
@@ -261,6 +266,8 @@ def sampled_batch(
     faults: FaultModel | None = None,
     seeds=None,
     safety_filter: SafetyFilter | None = None,
+    _batched_check: bool = True,  # private: False runs the filter per start set (tie test,
+    # bench)
 ) -> SampledOutcome:
     """Run ``B`` start sets through the pre-flight's sampled-data loop at once.
 
@@ -365,12 +372,151 @@ def sampled_batch(
         sent_t, sent_n = np.zeros((Hf, B)), np.zeros(B, dtype=np.int64)
         sent_v, sent_w = np.zeros((Hf, B, n)), np.zeros((Hf, B, n))
         t_rx = np.full((B, n), np.nan)  # when each held pose was received
+        sent_ok = np.ones(B, dtype=bool)  # every command sent so far is finite
         f_ticks, f_inf, f_run, f_fall = (np.zeros(B, dtype=np.int64) for _ in range(4))
         f_cur, f_clamp = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
         f_last = np.full(B, np.nan)
         all_on = np.ones(n, dtype=bool)
         rule = filt.standstill_rule()
         brks = None if rule is None else [Standstill(rule, n, dt) for _ in range(B)]
+        # the breakers' state the batched pass-check reads: the end of the latest escape and
+        # whether some blocked timer runs, per start set (kept by ``filter_one``)
+        esc_end = np.full(B, -np.inf)
+        blk_on = np.zeros(B, dtype=bool)
+        # the batched pass-check runs the compiled tick's kernels (nominal_passes): the
+        # per-start path must be the compiled one too for the two to agree bit for bit
+        batched = bool(_batched_check) and sf.COMPILED
+
+        def predict_one(b, tp, mxa, mya, myawa):
+            """Start set ``b``'s poses at ``tp + latency`` (as ControlLoop._filter predicts)."""
+            m_ = int(min(sent_n[b], Hf))
+            order = (sent_n[b] - m_ + np.arange(m_)) % Hf  # oldest first
+            tpose = np.where(np.isfinite(t_rx[b]), np.minimum(t_rx[b], tp), tp)
+            # from the command in force at the oldest pose on, as the loop does
+            j0 = int(np.count_nonzero(sent_t[order, b] + filt.latency_s <= tpose.min()))
+            order = order[max(0, j0 - 1) :]
+            return predict_pose(
+                mxa, mya, myawa, tpose, tp + filt.latency_s, sent_t[order, b], sent_v[order, b],
+                sent_w[order, b], filt.latency_s,
+            )  # fmt: skip
+
+        def filter_one(a, b, tp, xp, yp, thp, v_cmd, w_cmd):
+            """The loop's filter for start set ``b`` (row ``a`` of the due ones)."""
+            v_nom, w_nom = v_cmd[a], w_cmd[a]
+            if brks is not None:  # the escapes in force (as ControlLoop._filter)
+                v_nom, w_nom = brks[b].nominal(
+                    tp, filt, ctrl, profile, xp, yp, thp, v_nom, w_nom, all_on
+                )
+            fr = filter_commands(filt, ctrl, profile, xp, yp, thp, v_nom, w_nom, dt, all_on)
+            if brks is not None:
+                brks[b].record(tp, v_nom, fr.v, all_on)
+                esc_end[b] = brks[b].escape_until.max()
+                blk_on[b] = brks[b].blocked_for.any()
+            v_cmd[a], w_cmd[a] = fr.v, fr.omega
+            hit_f = bool(fr.changed.any() or fr.infeasible.any())
+            f_ticks[b] += hit_f
+            if hit_f:
+                f_last[b] = tp
+            f_fall[b] += bool(fr.fallback.any())
+            if fr.infeasible.any():
+                f_inf[b] += 1
+                f_cur[b] += 1
+                f_run[b] = max(f_run[b], f_cur[b])
+            else:
+                f_cur[b] = 0
+
+        def predict_common(bb, tp, mxs, mys, myaws):
+            """:func:`predict_one` for the start sets ``bb`` at once, flattened over their
+            robots (predict_pose is elementwise over robots), when they share the history of
+            sent times and the first command in force (no faults: every live start set ticks
+            at the same times); else ``None``."""
+            n0 = sent_n[bb[0]]
+            if not (sent_n[bb] == n0).all():
+                return None
+            m_ = int(min(n0, Hf))
+            order = (n0 - m_ + np.arange(m_)) % Hf
+            st = sent_t[order][:, bb]  # (m_, b)
+            if not (st == st[:, :1]).all():
+                return None
+            tpose = np.where(np.isfinite(t_rx[bb]), np.minimum(t_rx[bb], tp), tp)  # (b, n)
+            j0 = np.count_nonzero(st + filt.latency_s <= tpose.min(axis=1)[None], axis=0)
+            if not (j0 == j0[0]).all():
+                return None
+            order = order[max(0, int(j0[0]) - 1) :]
+            t_end = tp + filt.latency_s
+            sv, sw = sent_v[order][:, bb], sent_w[order][:, bb]
+            k = bb.size * n
+            xp, yp, thp = predict_pose(
+                mxs.reshape(k), mys.reshape(k), myaws.reshape(k), tpose.reshape(k),
+                t_end, sent_t[order, bb[0]], sv.reshape(-1, k), sw.reshape(-1, k),
+                filt.latency_s,
+            )  # fmt: skip
+            return xp.reshape(-1, n), yp.reshape(-1, n), thp.reshape(-1, n)
+
+        def filter_batched(due, rows, tp, mx, my, myaw, v_cmd, w_cmd):
+            """:func:`filter_one` for the due rows ``rows``: the start sets whose nominal the
+            filter returns unchanged (:func:`nominal_passes`, ``_filter``'s own test) are
+            settled here at once, the others (and those with an escape in force, whose
+            nominal the breaker changes) go through :func:`filter_one`."""
+            if not rows.size:
+                return
+            bb = due[rows]
+            xp, yp, thp = mx[rows], my[rows], myaw[rows]  # (copies)
+            # where every pose was measured at the prediction time (latency 0: no faults, or
+            # a fresh pose) every arc of predict_pose has h = 0: it returns x + v (a c - b s)
+            # with a = 0, b = +-0, and yaw + w 0, i.e. the pose itself bit for bit wherever
+            # the pose is finite and nonzero (x + -0 = x) and the commands sent are finite
+            # (v 0 = +-0)
+            tpose = np.where(np.isfinite(t_rx[bb]), np.minimum(t_rx[bb], tp), tp)
+            same = (tpose == tp + filt.latency_s).all(axis=1) & sent_ok[bb]
+            for c in (xp, yp, thp):
+                same &= (np.isfinite(c) & (c != 0)).all(axis=1)
+            rest = np.flatnonzero(~same)
+            if rest.size:
+                got = predict_common(bb[rest], tp, xp[rest], yp[rest], thp[rest])
+                if got is None:  # faults: each start set's own history of sent commands
+                    preds = [predict_one(bb[k], tp, xp[k], yp[k], thp[k]) for k in rest]
+                    got = tuple(np.stack([pr[c] for pr in preds]) for c in range(3))
+                xp[rest], yp[rest], thp[rest] = got
+            # Standstill.escaping(tp).any() (fl(e - 1e-9) is monotone in e)
+            quiet = ~(tp < esc_end[bb] - 1e-9)
+            ok = np.zeros(rows.size, dtype=bool)
+            q = np.flatnonzero(quiet)
+            if q.size:
+                ok[q] = nominal_passes(
+                    filt, ctrl, profile, xp[q], yp[q], thp[q], v_cmd[rows[q]], w_cmd[rows[q]], dt
+                )
+            p_ = np.flatnonzero(ok)
+            if p_.size:
+                # the nominal passes: the command is sent unchanged, nothing counted, the
+                # infeasible run ends
+                f_cur[bb[p_]] = 0
+                if brks is not None:
+                    record_passed(bb[p_], tp, v_cmd[rows[p_]])
+            for s_ in np.flatnonzero(~ok):
+                filter_one(rows[s_], bb[s_], tp, xp[s_], yp[s_], thp[s_], v_cmd, w_cmd)
+
+        def record_passed(bs, tp, v):
+            """``brks[b].record(tp, v[k], v[k], all_on)`` for the start sets ``bs`` whose
+            nominal ``v`` (b, n) was sent unchanged (no escape in force).  With ``v_sent ==
+            v_nom`` a robot is blocked only if ``v > v_min`` and ``v <= blocked_fraction v``,
+            i.e. never for finite ``v`` (``blocked_fraction < 1``); then ``blocked_for``
+            becomes 0 and no escape starts (``0 >= after_s - 1e-9`` is false), so the call
+            reduces to zeroing the timers.  Where that does not hold, ``record`` is called."""
+            blocked = ((v > rule.v_min) & (v <= rule.blocked_fraction * v)).any(axis=1)
+            if not 0.0 >= rule.after_s - 1e-9:
+                blocked_or_start = blocked
+            else:  # pragma: no cover - after_s <= 1e-9: every record starts an escape
+                blocked_or_start = np.ones(bs.size, dtype=bool)
+            for k in np.flatnonzero(blocked_or_start | blk_on[bs]):
+                b = bs[k]
+                if blocked_or_start[k]:
+                    brks[b].record(tp, v[k], v[k], all_on)
+                    esc_end[b] = brks[b].escape_until.max()
+                    blk_on[b] = brks[b].blocked_for.any()
+                else:
+                    brks[b].blocked_for = np.zeros(n)
+                    blk_on[b] = False
 
     fv = np.zeros((B, n))  # the fleet's applied command
     fw = np.zeros((B, n))
@@ -515,43 +661,17 @@ def sampled_batch(
                 w_cmd = np.where(live, sat.omega, 0.0)
                 v_state[due] = np.where(live, sat.v, vs)
                 if filt is not None:  # the loop's filter; it leaves the speed state alone
-                    for a in np.flatnonzero(run):
-                        b = due[a]
-                        m_ = int(min(sent_n[b], Hf))
-                        order = (sent_n[b] - m_ + np.arange(m_)) % Hf  # oldest first
-                        tpose = np.where(np.isfinite(t_rx[b]), np.minimum(t_rx[b], tp), tp)
-                        # from the command in force at the oldest pose on, as the loop does
-                        j0 = int(np.count_nonzero(sent_t[order, b] + filt.latency_s <= tpose.min()))
-                        order = order[max(0, j0 - 1) :]
-                        xp, yp, thp = predict_pose(
-                            mx[a], my[a], myaw[a], tpose, tp + filt.latency_s,
-                            sent_t[order, b], sent_v[order, b], sent_w[order, b], filt.latency_s,
-                        )  # fmt: skip
-                        v_nom, w_nom = v_cmd[a], w_cmd[a]
-                        if brks is not None:  # the escapes in force (as ControlLoop._filter)
-                            v_nom, w_nom = brks[b].nominal(
-                                tp, filt, ctrl, profile, xp, yp, thp, v_nom, w_nom, all_on
-                            )
-                        fr = filter_commands(
-                            filt, ctrl, profile, xp, yp, thp, v_nom, w_nom, dt, all_on
-                        )
-                        if brks is not None:
-                            brks[b].record(tp, v_nom, fr.v, all_on)
-                        v_cmd[a], w_cmd[a] = fr.v, fr.omega
-                        hit_f = bool(fr.changed.any() or fr.infeasible.any())
-                        f_ticks[b] += hit_f
-                        if hit_f:
-                            f_last[b] = tp
-                        f_fall[b] += bool(fr.fallback.any())
-                        if fr.infeasible.any():
-                            f_inf[b] += 1
-                            f_cur[b] += 1
-                            f_run[b] = max(f_run[b], f_cur[b])
-                        else:
-                            f_cur[b] = 0
+                    rows_f = np.flatnonzero(run)
+                    if batched:
+                        filter_batched(due, rows_f, tp, mx, my, myaw, v_cmd, w_cmd)
+                    else:  # one start set at a time (the reference of the tie test)
+                        for a in rows_f:
+                            xp, yp, thp = predict_one(due[a], tp, mx[a], my[a], myaw[a])
+                            filter_one(a, due[a], tp, xp, yp, thp, v_cmd, w_cmd)
                     slot_f = sent_n[due] % Hf
                     sent_t[slot_f, due] = tp
                     sent_v[slot_f, due], sent_w[slot_f, due] = v_cmd, w_cmd
+                    sent_ok[due] &= np.isfinite(v_cmd).all(axis=1) & np.isfinite(w_cmd).all(axis=1)
                     sent_n[due] += 1
                 if streams is None:
                     arrival = np.full((due.size, n), tp + latency_s)
