@@ -710,6 +710,17 @@ def qp_groups_sparse(cols, vals, M):
 
 
 @njit(**_J)
+def _nan_min(a):
+    """``a.min(initial=inf)`` as numpy takes it: NaN if some value is NaN."""
+    m = math.inf
+    for q in range(a.size):
+        if a[q] != a[q]:
+            return math.nan
+        m = min(m, a[q])
+    return m
+
+
+@njit(**_J)
 def nominal_check(X0, Y0, YAW0, V, W, D0, C0, times, decay, min_D, min_C, no_worse, sep, v_max,
                   steer, steer_fence, reach_gain, t_all, par, crot, oc, fcen, fsign, fR, radius,
                   kgain):  # fmt: skip
@@ -720,7 +731,7 @@ def nominal_check(X0, Y0, YAW0, V, W, D0, C0, times, decay, min_D, min_C, no_wor
     per-tick arrays).
 
     Returns ``(worst (B,), steer_min (B,))``: :func:`evaluate_tick`'s ``worst`` and the
-    smallest steering value (``psi`` and ``psi_C``; ``inf`` if none, NaN if one is NaN)."""
+    smallest steering value as ``_filter`` computes it (``inf`` if none)."""
     B, n = X0.shape
     T = times.size
     active = np.ones(n, np.bool_)
@@ -734,19 +745,11 @@ def nominal_check(X0, Y0, YAW0, V, W, D0, C0, times, decay, min_D, min_C, no_wor
         res = evaluate_tick(X0[b], Y0[b], YAW0[b], V[b], W[b], t_all, T, par, crot, oc, fcen,
                             fsign, fR, radius, bD, bC, pi, pj, bP, si, sj, s_floor, kgain, fi,
                             Cf)  # fmt: skip
-        psi, psiC = res[8], res[9]
-        m = math.inf
-        for q in range(psi.size):
-            if psi[q] != psi[q]:
-                m = math.nan
-                break
-            m = min(m, psi[q])
-        if m == m:
-            for q in range(psiC.size):
-                if psiC[q] != psiC[q]:
-                    m = math.nan
-                    break
-                m = min(m, psiC[q])
+        # ``min(psi.min(initial=inf), psiC.min(initial=inf))`` as ``_filter`` takes it: each
+        # minimum NaN if a value is NaN, the two combined by Python's ``min`` (the first
+        # unless the second is smaller)
+        a = _nan_min(res[8])
+        c = _nan_min(res[9])
         worst[b] = res[10]
-        steer_min[b] = m
+        steer_min[b] = c if c < a else a
     return worst, steer_min

@@ -672,7 +672,8 @@ def nominal_passes(
 
     This is exactly the test of ``_filter`` (compiled tick, :data:`COMPILED`) that returns the
     nominal without a QP: the nominal's exact prediction keeps every row, ``worst >= 0``, and
-    every steering value is ``>= 0`` (``psi``, ``psi_C``; NaN fails).  It runs the same kernels
+    the smallest steering value (``psi``, ``psi_C``), taken as ``_filter`` takes it, is
+    ``>= 0``.  It runs the same kernels
     on the same inputs -- the start margins of :func:`_start_margins`, the time grid of
     :func:`_tick_times`, :func:`._filter_kernels.tick_setup` and
     :func:`._filter_kernels.evaluate_tick`, looped over the fleets by

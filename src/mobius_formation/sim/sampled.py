@@ -400,10 +400,13 @@ def sampled_batch(
                 sent_w[order, b], filt.latency_s,
             )  # fmt: skip
 
-        def filter_one(a, b, tp, xp, yp, thp, v_cmd, w_cmd):
-            """The loop's filter for start set ``b`` (row ``a`` of the due ones)."""
+        def filter_one(a, b, tp, xp, yp, thp, v_cmd, w_cmd, nominal=None):
+            """The loop's filter for start set ``b`` (row ``a`` of the due ones); ``nominal``:
+            its nominal commands with the escapes in force, if already known."""
             v_nom, w_nom = v_cmd[a], w_cmd[a]
-            if brks is not None:  # the escapes in force (as ControlLoop._filter)
+            if nominal is not None:
+                v_nom, w_nom = nominal
+            elif brks is not None:  # the escapes in force (as ControlLoop._filter)
                 v_nom, w_nom = brks[b].nominal(
                     tp, filt, ctrl, profile, xp, yp, thp, v_nom, w_nom, all_on
                 )
@@ -454,10 +457,10 @@ def sampled_batch(
             return xp.reshape(-1, n), yp.reshape(-1, n), thp.reshape(-1, n)
 
         def filter_batched(due, rows, tp, mx, my, myaw, v_cmd, w_cmd):
-            """:func:`filter_one` for the due rows ``rows``: the start sets whose nominal the
-            filter returns unchanged (:func:`nominal_passes`, ``_filter``'s own test) are
-            settled here at once, the others (and those with an escape in force, whose
-            nominal the breaker changes) go through :func:`filter_one`."""
+            """:func:`filter_one` for the due rows ``rows``: the start sets whose nominal (with
+            the escapes in force) the filter returns unchanged (:func:`nominal_passes`,
+            ``_filter``'s own test) are settled here at once, the others go through
+            :func:`filter_one`."""
             if not rows.size:
                 return
             bb = due[rows]
@@ -478,28 +481,32 @@ def sampled_batch(
                     preds = [predict_one(bb[k], tp, xp[k], yp[k], thp[k]) for k in rest]
                     got = tuple(np.stack([pr[c] for pr in preds]) for c in range(3))
                 xp[rest], yp[rest], thp[rest] = got
-            # Standstill.escaping(tp).any() (fl(e - 1e-9) is monotone in e)
-            quiet = ~(tp < esc_end[bb] - 1e-9)
-            ok = np.zeros(rows.size, dtype=bool)
-            q = np.flatnonzero(quiet)
-            if q.size:
-                ok[q] = nominal_passes(
-                    filt, ctrl, profile, xp[q], yp[q], thp[q], v_cmd[rows[q]], w_cmd[rows[q]], dt
-                )
+            v_nom, w_nom = v_cmd[rows], w_cmd[rows]  # (copies)
+            if brks is not None:
+                # the escapes in force change the nominal turn rates (Standstill.nominal; its
+                # escaping(tp).any() is tp < max(escape_until) - 1e-9: fl(e - 1e-9) is
+                # monotone in e); the others' nominal is the command itself
+                for k in np.flatnonzero(tp < esc_end[bb] - 1e-9):
+                    v_nom[k], w_nom[k] = brks[bb[k]].nominal(
+                        tp, filt, ctrl, profile, xp[k], yp[k], thp[k], v_nom[k], w_nom[k], all_on
+                    )
+            ok = nominal_passes(filt, ctrl, profile, xp, yp, thp, v_nom, w_nom, dt)
             p_ = np.flatnonzero(ok)
             if p_.size:
-                # the nominal passes: the command is sent unchanged, nothing counted, the
-                # infeasible run ends
+                # the nominal passes: it is sent unchanged, nothing counted, the infeasible run
+                # ends
+                v_cmd[rows[p_]], w_cmd[rows[p_]] = v_nom[p_], w_nom[p_]
                 f_cur[bb[p_]] = 0
                 if brks is not None:
-                    record_passed(bb[p_], tp, v_cmd[rows[p_]])
+                    record_passed(bb[p_], tp, v_nom[p_])
             for s_ in np.flatnonzero(~ok):
-                filter_one(rows[s_], bb[s_], tp, xp[s_], yp[s_], thp[s_], v_cmd, w_cmd)
+                filter_one(rows[s_], bb[s_], tp, xp[s_], yp[s_], thp[s_], v_cmd, w_cmd,
+                           (v_nom[s_], w_nom[s_]))  # fmt: skip
 
         def record_passed(bs, tp, v):
             """``brks[b].record(tp, v[k], v[k], all_on)`` for the start sets ``bs`` whose
-            nominal ``v`` (b, n) was sent unchanged (no escape in force).  With ``v_sent ==
-            v_nom`` a robot is blocked only if ``v > v_min`` and ``v <= blocked_fraction v``,
+            nominal ``v`` (b, n) was sent unchanged.  With ``v_sent == v_nom`` a robot is
+            blocked only if ``v > v_min`` and ``v <= blocked_fraction v``,
             i.e. never for finite ``v`` (``blocked_fraction < 1``); then ``blocked_for``
             becomes 0 and no escape starts (``0 >= after_s - 1e-9`` is false), so the call
             reduces to zeroing the timers.  Where that does not hold, ``record`` is called."""
