@@ -93,6 +93,15 @@ def _line(r: dict) -> str:
     )
 
 
+def _parsed(argv: list[str], option: str, default: str, parse, expected: str):
+    """``parse`` of the option's value; a clear error naming the option if it does not parse."""
+    value = _arg(argv, option, default)
+    try:
+        return parse(value)
+    except (ValueError, IndexError):
+        raise SystemExit(f"{option}: expected {expected}, got {value!r}") from None
+
+
 def main(argv: list[str]) -> None:
     from bench._common import commit, load_average
 
@@ -100,12 +109,14 @@ def main(argv: list[str]) -> None:
         print(__doc__)
         return
     quick = "--quick" in argv
-    sizes = [int(x) for x in _arg(argv, "--starts", "1,8" if quick else "1,8,32").split(",")]
-    T = float(_arg(argv, "--duration", "40" if quick else "200"))
-    targets = [
-        (t.split(":")[0], int(t.split(":")[1]))
-        for t in _arg(argv, "--targets", "splay-balancing:4,offset-sync:5").split(",")
-    ]
+    sizes = _parsed(argv, "--starts", "1,8" if quick else "1,8,32",
+                    lambda v: [int(x) for x in v.split(",")],
+                    "comma-separated start-set counts, e.g. 1,8")  # fmt: skip
+    T = _parsed(argv, "--duration", "40" if quick else "200", float,
+                "a simulated time in seconds, e.g. 200")  # fmt: skip
+    targets = _parsed(argv, "--targets", "splay-balancing:4,offset-sync:5",
+                      lambda v: [(t.split(":")[0], int(t.split(":")[1])) for t in v.split(",")],
+                      "NAME:N pairs, e.g. offset-sync:5")  # fmt: skip
     lines: list[str] = []
 
     def out(s: str) -> None:
