@@ -100,3 +100,28 @@ def test_noncirculant_balancing_opt_in_and_sync_sign():
     text = "\n".join(rep.violations)
     assert "control.K: synchronization needs K < 0" in text
     assert "Corollary 1 needs s_d >= delta_S" in text
+
+
+def test_orbit_fence_clearance_closed_form_and_body_messages():
+    """Geofence nesting: the orbit's closest point to C' is at R - (|c_f - c_d| + r_d) on the
+    side away from the fence centre (closed form; the paper's circles: sqrt(5/2) - 1.5)."""
+    import dataclasses
+
+    from mobius_formation.analysis.feasibility import orbit_body_messages, orbit_fence_clearance
+    from mobius_formation.config.robots import KHEPERA4
+
+    p = load_scenario("paper-sync")
+    gap, ang = orbit_fence_clearance(p.geometry)
+    assert gap == pytest.approx(np.sqrt(5 / 2) - 1.5, abs=1e-6)
+    assert ang == pytest.approx(np.pi, abs=np.pi / 2048)
+    # Khepera IV (0.07 m): the body clears C' by 0.0111 m < 0.02 m -> a warning, GO otherwise
+    v, w = orbit_body_messages(p.geometry, KHEPERA4)
+    assert v == [] and len(w) == 1 and "0.01114 m" in w[0]
+    rep = check_feasibility(p, robot=KHEPERA4)
+    assert rep.ok and any("clears it by only" in x for x in rep.warnings)
+    assert not any("clears it by only" in x for x in check_feasibility(p).warnings)
+    big = dataclasses.replace(KHEPERA4, name="big", radius_m=0.09)
+    rep = check_feasibility(p, robot=big)
+    assert not rep.ok and any("body over the line" in x for x in rep.violations)
+    small = dataclasses.replace(KHEPERA4, name="small", radius_m=0.05)
+    assert orbit_body_messages(p.geometry, small) == ([], [])

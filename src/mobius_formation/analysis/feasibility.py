@@ -390,6 +390,54 @@ def splay_graph_violations(graph) -> list[str]:
     return []
 
 
+def orbit_fence_clearance(geom, samples: int = 4096) -> tuple[float, float]:
+    """The desired orbit's closest approach to the boundary ``C'``: ``(clearance_m, angle)``.
+
+    ``clearance_m`` [m] is the smallest signed distance to ``C'`` (positive on the permitted
+    side, :meth:`~mobius_formation.model.geometry.Geometry.fence_clearance`) over ``samples``
+    points ``c_d + r_d e^{i angle}`` of the orbit ``C``, ``angle`` [rad] the physical angle of
+    that point about ``c_d``.  A robot centred on the orbit there clears the fence by
+    ``clearance_m - radius``: the theorems place the centre, not the body.  Sampling error
+    ``<= r_d (1 - cos(pi / samples))`` (4e-7 m for ``r_d = 1`` m at the default).
+    """
+    ang = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    clear = geom.fence_clearance(geom.orbit_center + geom.orbit_radius * np.exp(1j * ang))
+    k = int(np.argmin(clear))
+    return float(clear[k]), float(ang[k])
+
+
+def orbit_body_messages(geom, robot: RobotProfile) -> tuple[list[str], list[str]]:
+    """``(violations, warnings)`` for a robot body on the desired orbit (``check --robot``).
+
+    Violation when the orbit passes closer to ``C'`` than the body radius (a robot on its
+    target has its body over the line); warning when the body would clear ``C'`` by less than
+    :data:`~mobius_formation.analysis.separation.SEPARATION_MARGIN_M` (an outward orbit error
+    of that size there meets the fence, where the safety filter's body floor can hold the robot
+    off its target: bench/RESULTS.md, "offset synchronization's failures looked at").
+    """
+    from mobius_formation.analysis.separation import SEPARATION_MARGIN_M
+
+    gap, ang = orbit_fence_clearance(geom)
+    body = gap - robot.radius_m
+    where = (
+        f"the desired orbit passes {gap:.4g} m from the boundary at its closest point "
+        f"({np.degrees(ang):.0f} deg about the orbit centre)"
+    )
+    if not body > 0:
+        return [
+            f"geometry: {where}, less than the {robot.name} body radius {robot.radius_m:g} m: a "
+            "robot on its target orbit has its body over the line"
+        ], []
+    if body < SEPARATION_MARGIN_M:
+        return [], [
+            f"geometry: {where}: a {robot.name} body (radius {robot.radius_m:g} m) on the orbit "
+            f"clears it by only {body:.4g} m (< {SEPARATION_MARGIN_M:g} m); an outward orbit "
+            "error of that size there meets the fence, where a safety filter's body floor can "
+            "hold the robot off its target"
+        ]
+    return [], []
+
+
 def check_feasibility(problem: Problem, robot: RobotProfile | None = None) -> FeasibilityReport:
     """Check every hypothesis of Theorems 1-6 on ``problem``; see the module docstring.
 
@@ -569,6 +617,9 @@ def check_feasibility(problem: Problem, robot: RobotProfile | None = None) -> Fe
         v_max = None if robot is None else robot.v_max
         warnings += gains_scaling(problem, v_max=v_max)["warnings"]
     if robot is not None and robot.radius_m > 0:
+        v_body, w_body = orbit_body_messages(geom, robot)
+        violations += v_body
+        warnings += w_body
         for a in agents:
             if a["fence_clearance_m"] < robot.radius_m:
                 warnings.append(
