@@ -59,11 +59,35 @@ def spaced_start(geometry, gains, n: int, seed: int, separation: float, profile,
     return InitialState(c.x[k], c.y[k], c.v[k], c.theta[k])
 
 
+def roomy(base, n: int, floor: float, spacing_factor: float = 2.0):
+    """``base`` scaled about its orbit centre so that ``n`` robots fit on the orbit at
+    ``spacing_factor * floor`` [m] of arc apart: lengths times ``lam = max(1, n *
+    spacing_factor * floor / (2 pi r_d))``, ``s_d`` and ``delta_S`` divided by ``lam`` (the
+    normalised frame is lengths / ``r_d``, so the physical speeds stay the scenario's).  At
+    ``lam = 1`` it is ``base``.  Returns ``(problem, lam)``."""
+    import dataclasses
+
+    from mobius_formation.model.geometry import Geometry
+
+    g = base.geometry
+    lam = max(1.0, n * spacing_factor * floor / (2 * np.pi * g.orbit_radius))
+    if lam == 1.0:
+        return base, lam
+    c = g.orbit_center
+    g2 = Geometry.from_circles(
+        c, lam * g.orbit_radius, c + lam * (g.fence_center - c), lam * g.fence_radius,
+        g.root, g.direction,
+    )  # fmt: skip
+    k = base.gains
+    gains = dataclasses.replace(k, s_d=k.s_d / lam, delta_S=k.delta_S / lam)
+    return base.replace(geometry=g2, gains=gains), lam
+
+
 def _q(a, p):
     return float(np.percentile(a, p)) * 1e3 if len(a) else float("nan")
 
 
-def timing(sizes, ticks: int, out, starts=("spaced", "crowded")) -> None:
+def timing(sizes, ticks: int, out, starts=("spaced", "roomy", "crowded")) -> None:
     """Time the QP filter and the grid baseline on the same per-tick inputs."""
     import mobius_formation.robot.loop as loop_mod
     from bench._grid_filter_baseline import GridSafetyFilter, grid_filter_commands
@@ -89,8 +113,10 @@ def timing(sizes, ticks: int, out, starts=("spaced", "crowded")) -> None:
     out(
         f"\nfilter time per tick [ms], {ticks} ticks at 50 Hz from random feasible states "
         "(ring, paper-experiment gains, seed = N; 'spaced': robots >= 2 radius + 0.03 m apart "
-        "and inside the fence (bench.filter.spaced_start), 'crowded': as drawn, robots may "
-        "overlap), QP = DAQP; wall (perf_counter) and this thread's CPU time (thread_time, "
+        "and inside the fence (bench.filter.spaced_start); 'roomy': the same on the arena "
+        "scaled so that N robots fit on the orbit 2 x that floor apart (bench.filter.roomy: "
+        "only where the paper's 1 m orbit is too short, which at the 0.16 m floor holds at most "
+        "39 robots; speeds kept); 'crowded': as drawn, robots may overlap), QP = DAQP; wall (perf_counter) and this thread's CPU time (thread_time, "
         "less sensitive to the other jobs on the machine); the QP filter is the compiled tick "
         "(safety_filter.COMPILED), its QP solved per independent group of robots from 16 "
         "active robots (safety_filter.SPLIT); the grid is timed on the same inputs right after "
@@ -103,12 +129,15 @@ def timing(sizes, ticks: int, out, starts=("spaced", "crowded")) -> None:
         f"{'grid cpu med':>12} {'grid cpu p99':>12} {'min pair m':>10} {'infeasible':>10}"
     )
     for n, start in [(n, st) for st in starts for n in sizes]:
-        if start == "spaced":
-            sep = SafetyFilter().separation(KHEPERA4)
-            init = spaced_start(base.geometry, base.gains, n, n, sep, KHEPERA4)
-        else:
+        sep = SafetyFilter().separation(KHEPERA4)
+        prob0, lam = roomy(base, n, sep) if start == "roomy" else (base, 1.0)
+        if start == "roomy" and lam == 1.0:
+            continue  # the same rows as "spaced"
+        if start == "crowded":
             init = random_feasible_state(base.geometry, base.gains, n, seed=n)
-        prob = base.replace(graph=ring(n), initial=init, name=f"ring-{n}")
+        else:
+            init = spaced_start(prob0.geometry, prob0.gains, n, n, sep, KHEPERA4)
+        prob = prob0.replace(graph=ring(n), initial=init, name=f"ring-{n}")
         rec = {"qp": [], "it": [], "grid": [], "inf": 0, "cpu": [], "gcpu": []}
 
         def timed(filt, ctrl, profile, *args, rec=rec):
