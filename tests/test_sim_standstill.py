@@ -15,7 +15,12 @@ from mobius_formation.config.scenario import load_scenario
 from mobius_formation.model.control import Controller
 from mobius_formation.model.unicycle import arc_step
 from mobius_formation.sim.safety_filter import SafetyFilter, filter_commands
-from mobius_formation.sim.standstill import Standstill, StandstillRule, free_heading
+from mobius_formation.sim.standstill import (
+    Standstill,
+    StandstillRule,
+    free_heading,
+    passes_quietly,
+)
 
 
 def _unit(a):
@@ -86,6 +91,58 @@ def test_timers_start_an_escape_after_the_blocked_time_and_end_it():
         StandstillRule(after_s=0.0)
     with pytest.raises(ValueError, match="safety_filter.standstill_escape_s"):
         SafetyFilter(standstill_after_s=1.0, standstill_escape_s=-1.0)
+
+
+def _state(s):
+    return (s.blocked_for.tobytes(), s.escape_until.tobytes(), s.escapes)
+
+
+@pytest.mark.parametrize(
+    ("after_s", "v", "active", "escaping"),
+    [
+        # finite nominal speeds: nobody is blocked, the timers return to 0
+        (1.0, [0.0, 1e-4, 0.05, 0.1, -0.02], [1, 1, 1, 1, 1], [0, 0, 0, 0, 0]),
+        # an infinite one is blocked (inf <= 0.1 inf): its timer runs on and starts an escape
+        (1.0, [0.2, np.inf, np.inf, 0.05, np.nan], [1, 1, 1, 1, 1], [0, 0, 0, 0, 0]),
+        # ... unless the robot is escaping or not active
+        (1.0, [np.inf, np.inf, np.inf, 0.1, 0.1], [1, 0, 1, 1, 1], [0, 0, 1, 0, 0]),
+        # after_s below the 1e-9 slack: a zero timer starts an escape on every tick
+        (1e-10, [0.0, 1e-4, 0.05, 0.1, -0.02], [1, 1, 1, 1, 1], [0, 0, 0, 0, 0]),
+    ],
+)
+def test_record_passed_is_record_with_the_nominal_sent(after_s, v, active, escaping):
+    """``record_passed(t, v)`` (the filter sent the nominal unchanged) leaves the breaker
+    exactly as ``record(t, v, v)`` does, bit for bit, and returns the same escapes."""
+    rule = StandstillRule(after_s=after_s)
+    v, active = np.array(v), np.array(active, bool)
+    a, b = Standstill(rule, 5, 0.02), Standstill(rule, 5, 0.02)
+    for s in (a, b):
+        s.blocked_for[:] = [0.0, 0.5, 0.99, 0.3, 0.1]
+        s.escape_until[np.array(escaping, bool)] = 4.0
+        s.escapes = 2
+    with np.errstate(invalid="ignore"):
+        want = a.record(3.0, v, v.copy(), active)
+        got = b.record_passed(3.0, v, active)
+    np.testing.assert_array_equal(got, want)
+    assert got.dtype == want.dtype == bool
+    assert _state(b) == _state(a)
+    quiet = passes_quietly(rule, v, active)
+    assert bool(quiet) == (not want.any() and not a.blocked_for.any())
+
+
+def test_passes_quietly_row_by_row():
+    """Over a batch of rows: a row is quiet iff ``record(t, v, v)`` from running timers starts
+    no escape and leaves every timer at 0."""
+    rule = StandstillRule()
+    v = np.array([[0.1, 0.2, 0.0], [0.1, np.inf, 0.0], [np.nan, 0.3, -1.0]])
+    got = passes_quietly(rule, v, np.ones(3, bool))
+    want = []
+    for row in v:
+        s = Standstill(rule, 3, 0.02)
+        s.blocked_for[:] = 0.5
+        start = s.record(1.0, row, row, np.ones(3, bool))
+        want.append(not start.any() and not s.blocked_for.any())
+    assert got.tolist() == want == [True, False, True]
 
 
 def _drive(filt, ticks):

@@ -55,7 +55,7 @@ from mobius_formation.sim.safety_filter import (
     nominal_passes,
     predict_pose,
 )
-from mobius_formation.sim.standstill import Standstill
+from mobius_formation.sim.standstill import Standstill, passes_quietly
 
 #: A command counts as arrived at a plant point whose time is within this of its arrival time
 #: [s]: far below any substep, far above the rounding of times computed as ``i dt + j h``.
@@ -504,26 +504,16 @@ def sampled_batch(
                            (v_nom[s_], w_nom[s_]))  # fmt: skip
 
         def record_passed(bs, tp, v):
-            """``brks[b].record(tp, v[k], v[k], all_on)`` for the start sets ``bs`` whose
-            nominal ``v`` (b, n) was sent unchanged.  With ``v_sent == v_nom`` a robot is
-            blocked only if ``v > v_min`` and ``v <= blocked_fraction v``,
-            i.e. never for finite ``v`` (``blocked_fraction < 1``); then ``blocked_for``
-            becomes 0 and no escape starts (``0 >= after_s - 1e-9`` is false), so the call
-            reduces to zeroing the timers.  Where that does not hold, ``record`` is called."""
-            blocked = ((v > rule.v_min) & (v <= rule.blocked_fraction * v)).any(axis=1)
-            if not 0.0 >= rule.after_s - 1e-9:
-                blocked_or_start = blocked
-            else:  # pragma: no cover - after_s <= 1e-9: every record starts an escape
-                blocked_or_start = np.ones(bs.size, dtype=bool)
-            for k in np.flatnonzero(blocked_or_start | blk_on[bs]):
+            """``brks[b].record_passed(tp, v[k], all_on)`` for the start sets ``bs`` whose
+            nominal ``v`` (b, n) was sent unchanged, skipping those it leaves as they are: a
+            quiet pass (:func:`~mobius_formation.sim.standstill.passes_quietly`) only sets
+            the timers to 0, and no timer runs where ``blk_on`` is false."""
+            quiet = passes_quietly(rule, v, all_on)
+            for k in np.flatnonzero(~quiet | blk_on[bs]):
                 b = bs[k]
-                if blocked_or_start[k]:
-                    brks[b].record(tp, v[k], v[k], all_on)
-                    esc_end[b] = brks[b].escape_until.max()
-                    blk_on[b] = brks[b].blocked_for.any()
-                else:
-                    brks[b].blocked_for = np.zeros(n)
-                    blk_on[b] = False
+                brks[b].record_passed(tp, v[k], all_on)
+                esc_end[b] = brks[b].escape_until.max()
+                blk_on[b] = brks[b].blocked_for.any()
 
     fv = np.zeros((B, n))  # the fleet's applied command
     fw = np.zeros((B, n))

@@ -39,7 +39,7 @@ import numpy as np
 from mobius_formation.config.robots import RobotProfile
 from mobius_formation.model.control import Controller
 
-__all__ = ["StandstillRule", "Standstill", "free_heading"]
+__all__ = ["StandstillRule", "Standstill", "free_heading", "passes_quietly"]
 
 _FD_M = 1e-6  # central-difference step of the barrier margin's gradient [m]
 
@@ -100,6 +100,16 @@ class StandstillRule:
         ):
             raise ValueError(f"standstill.headings: must be an integer >= 4, got {self.headings!r}")
 
+    def blocked(self, v_nom, v_sent, active=True) -> np.ndarray:
+        """The robots blocked at a tick (the module's rule): active, nominal speed above
+        ``v_min``, and the filter sent at most ``blocked_fraction`` of it; elementwise over
+        arrays of any (broadcast) shape."""
+        return (
+            np.asarray(active, bool)
+            & (v_nom > self.v_min)
+            & (v_sent <= self.blocked_fraction * v_nom)
+        )
+
 
 def free_heading(yaw: float, normals: np.ndarray, headings: int = 72) -> float:
     """The free heading nearest to ``yaw`` [rad] given the blocking rows' outward normals.
@@ -137,7 +147,7 @@ class Standstill:
     """The breaker's state for one run of ``N`` robots (see the module's description).
 
     Call :meth:`nominal` with the nominal commands before the filter, then :meth:`record` with
-    what the filter sent.
+    what the filter sent (:meth:`record_passed` where it sent the nominal unchanged).
     """
 
     def __init__(self, rule: StandstillRule, n: int, dt: float):
@@ -187,9 +197,7 @@ class Standstill:
         now, shape ``(N,)``."""
         r = self.rule
         v_nom, v_sent = np.asarray(v_nom, float), np.asarray(v_sent, float)
-        blocked = (
-            np.asarray(active, bool) & (v_nom > r.v_min) & (v_sent <= r.blocked_fraction * v_nom)
-        )
+        blocked = r.blocked(v_nom, v_sent, active)
         blocked &= ~self.escaping(t)
         self.blocked_for = np.where(blocked, self.blocked_for + self.dt, 0.0)
         start = self.blocked_for >= r.after_s - 1e-9
@@ -198,6 +206,33 @@ class Standstill:
             self.blocked_for[start] = 0.0
             self.escapes += int(start.sum())
         return start
+
+    def record_passed(self, t: float, v_nom, active) -> np.ndarray:
+        """:meth:`record` for a tick whose nominal command the filter sent unchanged
+        (``v_sent = v_nom``): the same state and the same return.
+
+        On a quiet pass (:func:`passes_quietly`) no robot is blocked and no escape starts, so
+        :meth:`record` only sets every timer to 0; that is done here directly.  Otherwise
+        :meth:`record` runs.
+        """
+        v_nom = np.asarray(v_nom, float)
+        if not passes_quietly(self.rule, v_nom, active):
+            return self.record(t, v_nom, v_nom, active)
+        self.blocked_for = np.zeros_like(self.blocked_for)
+        return np.zeros(self.blocked_for.shape, dtype=bool)
+
+
+def passes_quietly(rule: StandstillRule, v_nom, active=True) -> np.ndarray:
+    """Per row of ``v_nom`` (shape ``(..., N)``): whether a tick whose nominal speeds ``v_nom``
+    the filter sent unchanged is quiet, i.e. blocks no robot and starts no escape.
+
+    With ``v_sent = v_nom`` a robot is blocked only if ``v > v_min`` and
+    ``v <= blocked_fraction v``, i.e. never for finite ``v`` (``v_min > 0``,
+    ``blocked_fraction < 1``; an infinite one can be); with nobody blocked every timer becomes 0,
+    and a zero timer starts an escape only if ``after_s <= 1e-9``.
+    """
+    quiet = ~rule.blocked(v_nom, v_nom, active).any(axis=-1)
+    return quiet & (not 0.0 >= rule.after_s - 1e-9)
 
 
 def blocking_normals(rule, filt, ctrl, profile, x, y, yaw) -> list[np.ndarray]:
