@@ -59,6 +59,30 @@ def _unicycle_ivp(x, y, yaw, t0, t1, cmd_at):
     return state
 
 
+def test_predict_pose_at_its_own_time_follows_the_arc_formula_at_h_zero():
+    """A pose measured at the prediction time: every arc has ``h = 0``, so the pose is
+    ``x + v (a c - b s)``, ``y + v (a s + b c)``, ``yaw + w 0`` with ``a = b = +0`` (``w > 0``).
+    In IEEE arithmetic that is the pose itself, except ``-0.0 + +0.0 = +0.0``, and a NaN
+    heading or an infinite command (``inf 0 = NaN``) gives NaN."""
+    t, sent_t = 0.5, np.array([0.46, 0.48])
+    v, w = np.full((2, 3), 0.2), np.full((2, 3), 1.0)
+    x, y, yaw = np.array([-0.0, 0.0, 1.5]), np.array([-0.0, 0.0, -2.0]), np.full(3, 0.3)
+    px, py, pth = predict_pose(x, y, yaw, np.full(3, t), t, sent_t, v, w)
+    assert np.array_equal(px, [0.0, 0.0, 1.5]) and not np.signbit(px[:2]).any()
+    assert np.array_equal(py, [0.0, 0.0, -2.0]) and not np.signbit(py[:2]).any()
+    assert np.array_equal(pth, yaw)
+    yaw[1] = np.nan
+    with np.errstate(invalid="ignore"):
+        px, py, pth = predict_pose(x, y, yaw, np.full(3, t), t, sent_t, v, w)
+    assert np.isnan(px[1]) and np.isnan(py[1]) and np.isnan(pth[1])
+    assert np.array_equal(px[[0, 2]], [0.0, 1.5])
+    yaw[1], v[1, 2] = 0.3, np.inf
+    with np.errstate(invalid="ignore"):
+        px, py, pth = predict_pose(x, y, yaw, np.full(3, t), t, sent_t, v, w)
+    assert np.isnan(px[2]) and np.isnan(py[2]) and pth[2] == 0.3
+    assert np.array_equal(px[:2], [0.0, 0.0]) and np.array_equal(py[:2], [0.0, 0.0])
+
+
 def test_single_arc_matches_circle_closed_form():
     """Constant (v, w): the robot runs on the circle of radius v/w centred at
     p0 + i (v/w) e^{i yaw0}; after h it is at c - i (v/w) e^{i (yaw0 + w h)}."""

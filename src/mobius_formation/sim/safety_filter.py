@@ -323,10 +323,14 @@ def predict_pose(x, y, yaw, t_pose, t_end, sent_t, sent_v, sent_w, latency_s: fl
     Returns
     -------
     x, y, yaw : ndarray, shape (N,)
+        New arrays; the pose itself where every pose was measured at ``t_end`` (no latency, a
+        fresh pose) and the arcs return it bit for bit (:func:`_pose_is_current`).
     """
     x, y, yaw = (np.asarray(a, float).copy() for a in (x, y, yaw))
     t_pose = np.asarray(t_pose, float)
     act = np.asarray(sent_t, float) + latency_s
+    if _pose_is_current(x, y, yaw, t_pose, t_end, act, sent_v, sent_w):
+        return x, y, yaw
     H = act.size
     v_now = np.zeros_like(x)
     w_now = np.zeros_like(x)
@@ -345,6 +349,30 @@ def predict_pose(x, y, yaw, t_pose, t_end, sent_t, sent_v, sent_w, latency_s: fl
         w_now = np.where(later, sent_w[j], w_now)
     x, y, yaw = arc_step(x, y, yaw, v_now, w_now, t_end - t_cur)
     return x, y, yaw
+
+
+def _pose_is_current(x, y, yaw, t_pose, t_end, act, sent_v, sent_w) -> bool:
+    """Whether :func:`predict_pose` returns the pose itself, bit for bit: every pose measured
+    at ``t_end`` (so every arc has ``h = 0``), every time and command finite, and no
+    coordinate ``-0.0``.
+
+    :func:`~mobius_formation.model.unicycle.arc_step` at ``h = 0`` gives
+    ``x + v (a c - b s)`` with ``a = +0``, ``b = +-0``, and ``yaw + w 0``: ``x + (+-0) = x``
+    for finite ``x`` other than ``-0.0`` (``-0 + +0 = +0``), while a non-finite yaw, ``v`` or
+    ``w`` (or a non-finite time: ``h`` NaN) gives NaN.
+    """
+    if not (x.shape == y.shape == yaw.shape == t_pose.shape and np.ndim(t_end) == 0):
+        return False
+    if not math.isfinite(t_end):
+        return False
+    if not (t_pose == t_end).all() or not np.isfinite(act).all():
+        return False
+    sent_v, sent_w = np.asarray(sent_v, float), np.asarray(sent_w, float)
+    if not (sent_v.shape == sent_w.shape == act.shape + x.shape):
+        return False
+    if not (np.isfinite(sent_v).all() and np.isfinite(sent_w).all()):
+        return False
+    return all(np.isfinite(c).all() and not (np.signbit(c) & (c == 0)).any() for c in (x, y, yaw))
 
 
 def speed_band(ctrl: Controller, x, y, fraction: float) -> tuple[np.ndarray, np.ndarray]:

@@ -372,7 +372,6 @@ def sampled_batch(
         sent_t, sent_n = np.zeros((Hf, B)), np.zeros(B, dtype=np.int64)
         sent_v, sent_w = np.zeros((Hf, B, n)), np.zeros((Hf, B, n))
         t_rx = np.full((B, n), np.nan)  # when each held pose was received
-        sent_ok = np.ones(B, dtype=bool)  # every command sent so far is finite
         f_ticks, f_inf, f_run, f_fall = (np.zeros(B, dtype=np.int64) for _ in range(4))
         f_cur, f_clamp = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
         f_last = np.full(B, np.nan)
@@ -465,22 +464,11 @@ def sampled_batch(
                 return
             bb = due[rows]
             xp, yp, thp = mx[rows], my[rows], myaw[rows]  # (copies)
-            # where every pose was measured at the prediction time (latency 0: no faults, or
-            # a fresh pose) every arc of predict_pose has h = 0: it returns x + v (a c - b s)
-            # with a = 0, b = +-0, and yaw + w 0, i.e. the pose itself bit for bit wherever
-            # the pose is finite and nonzero (x + -0 = x) and the commands sent are finite
-            # (v 0 = +-0)
-            tpose = np.where(np.isfinite(t_rx[bb]), np.minimum(t_rx[bb], tp), tp)
-            same = (tpose == tp + filt.latency_s).all(axis=1) & sent_ok[bb]
-            for c in (xp, yp, thp):
-                same &= (np.isfinite(c) & (c != 0)).all(axis=1)
-            rest = np.flatnonzero(~same)
-            if rest.size:
-                got = predict_common(bb[rest], tp, xp[rest], yp[rest], thp[rest])
-                if got is None:  # faults: each start set's own history of sent commands
-                    preds = [predict_one(bb[k], tp, xp[k], yp[k], thp[k]) for k in rest]
-                    got = tuple(np.stack([pr[c] for pr in preds]) for c in range(3))
-                xp[rest], yp[rest], thp[rest] = got
+            got = predict_common(bb, tp, xp, yp, thp)
+            if got is None:  # faults: each start set's own history of sent commands
+                preds = [predict_one(b, tp, xp[k], yp[k], thp[k]) for k, b in enumerate(bb)]
+                got = tuple(np.stack([pr[c] for pr in preds]) for c in range(3))
+            xp, yp, thp = got
             v_nom, w_nom = v_cmd[rows], w_cmd[rows]  # (copies)
             if brks is not None:
                 # the escapes in force change the nominal turn rates (Standstill.nominal; its
@@ -671,7 +659,6 @@ def sampled_batch(
                     slot_f = sent_n[due] % Hf
                     sent_t[slot_f, due] = tp
                     sent_v[slot_f, due], sent_w[slot_f, due] = v_cmd, w_cmd
-                    sent_ok[due] &= np.isfinite(v_cmd).all(axis=1) & np.isfinite(w_cmd).all(axis=1)
                     sent_n[due] += 1
                 if streams is None:
                     arrival = np.full((due.size, n), tp + latency_s)
