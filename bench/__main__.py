@@ -27,7 +27,6 @@ batch throughput; controller latency (N=100); CLI wall time.
 from __future__ import annotations
 
 import math
-import os
 import platform
 import shutil
 import subprocess
@@ -38,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench._common import Report, machine, utc_date
 from bench._common import load_average as _load
 
 
@@ -53,20 +53,13 @@ def main(quick: bool = False) -> None:
     from mobius_formation.sim.batch import simulate_batch
     from mobius_formation.sim.realtime import RealtimeController
 
-    lines: list[str] = []
+    rep = Report()
+    out = rep.out
     bench0 = time.perf_counter()
-
-    def out(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
-
+    out(f"machine: {machine()}, {platform.platform()}")
     out(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"python {platform.python_version()}, {platform.platform()}"
-    )
-    out(
-        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; command: python -m "
-        f"bench{' --quick' if quick else ''}; load average at start: {_load()}"
+        f"date: {utc_date()}; command: python -m bench{' --quick' if quick else ''}; load "
+        f"average at start: {_load()}"
     )
     p = load_scenario("paper-sync").replace(samples=301)
     # 1. paper sync at equal error
@@ -306,7 +299,7 @@ def main(quick: bool = False) -> None:
         f"the end: {_load()}"
     )
     path = Path(__file__).with_name("RESULTS.md")
-    text = "# Benchmark results (`python -m bench`)\n\n```\n" + "\n".join(lines) + "\n```\n"
+    text = rep.section("# Benchmark results (`python -m bench`)")
     old = path.read_text() if path.exists() else ""
     from bench.panel import SECTION
 

@@ -43,13 +43,10 @@ def _run(args: list[str], env: dict[str, str]) -> tuple[float, str]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from bench.panel import _write_section
+    from bench._common import Report, load_average, utc_date
 
-    lines: list[str] = []
-
-    def say(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
+    rep = Report()
+    say = rep.out
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-cold-"))
     base = {k: v for k, v in os.environ.items() if k not in ("MOBIUS_FORMATION_COLD_START",)}
@@ -57,8 +54,8 @@ def main(argv: list[str] | None = None) -> None:
     env = dict(base, NUMBA_CACHE_DIR=str(cache_a))
     say(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, python "
-        f"{platform.python_version()}; date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"
-        f"; load average at start: {', '.join(f'{x:.2f}' for x in os.getloadavg())}"
+        f"{platform.python_version()}; date: {utc_date()}; load average at start: "
+        f"{load_average()}"
     )
     t_ref, _ = _run(["run", "paper-sync", "--method", "radau", "--out", str(tmp / "ref")], env)
     say(f"1. run paper-sync --method radau (no compile)            {t_ref:7.2f} s")
@@ -86,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
     say(f"cold run / radau run:  {r1:.2f}x (target <= 2: {'met' if r1 <= 2 else 'NOT met'})")
     say(f"next run / warm run:   {r2:.2f}x (target <= 1.2: {'met' if r2 <= 1.2 else 'NOT met'})")
     say(f"compile-first cold run / cold-start plan: {t_compile / t_cold:.1f}x")
-    _write_section(SECTION + "\n\n```\n" + "\n".join(lines) + "\n```\n", SECTION)
+    rep.write(SECTION)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -28,12 +28,12 @@ import time
 
 import numpy as np
 
-from bench._common import commit
+from bench._common import Report, commit, utc_date
 from bench._common import load_average as _load
 
 
 def _head(out, what: str) -> None:
-    out(f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; commit {commit()}; {what}")
+    out(f"date: {utc_date()}; commit {commit()}; {what}")
     out(f"load average at start: {_load()} ({os.cpu_count()} cores)")
 
 
@@ -72,9 +72,7 @@ def mc(scenario: str, trials: int, seed: int, reruns: int, duration, lines) -> N
     from mobius_formation.config.scenario import load_scenario
     from mobius_formation.robot.preflight import format_monte_carlo, monte_carlo_preflight
 
-    def out(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
+    out = Report(lines).out
 
     p = load_scenario(scenario)
     _head(
@@ -146,9 +144,7 @@ def sweep(scenario: str, trials: int, seed: int, duration, vary: str, values, sl
     from mobius_formation.config.scenario import load_scenario
     from mobius_formation.robot.preflight import monte_carlo_preflight
 
-    def out(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
+    out = Report(lines).out
 
     p = load_scenario(scenario)
     _head(
@@ -218,9 +214,7 @@ def dds(scenario: str, seed: int, duration: float, lines) -> None:
     from mobius_formation.config.robots import KHEPERA4
     from mobius_formation.config.scenario import load_scenario
 
-    def out(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
+    out = Report(lines).out
 
     _head(
         out,
@@ -291,9 +285,7 @@ def filter_cost(scenario: str, seed: int, duration: float, lines) -> None:
     from mobius_formation.sim.safety_filter import SafetyFilter
     from mobius_formation.sim.sampled import convergence_criteria, convergence_time
 
-    def out(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
+    out = Report(lines).out
 
     _head(out, f"command: python -m bench faults filter {scenario} --seed {seed} "
                f"--horizon {duration:g}")  # fmt: skip
@@ -341,9 +333,7 @@ def filter_mc(scenario: str, trials: int, seed: int, duration, lines) -> None:
     from mobius_formation.sim.safety_filter import SafetyFilter
     from mobius_formation.sim.sampled import sampled_batch
 
-    def out(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
+    out = Report(lines).out
 
     p = load_scenario(scenario)
     T = p.t_final if duration is None else duration
@@ -413,8 +403,5 @@ def main(argv: list[str]) -> None:
         vals = [float(s) for s in a.values.split(",")]
         sweep(a.scenario, a.sweep_trials, a.seed, a.horizon or 30.0, a.vary, vals, a.slip, lines)
     if not a.no_write:
-        from bench.panel import _write_section
-
         what = f"sweep {a.vary}" if a.part == "sweep" else a.part
-        title = f"## Fault-model pre-flight: {what} {os.path.basename(a.scenario)}"
-        _write_section(title + "\n\n```\n" + "\n".join(lines) + "\n```\n", title)
+        Report(lines).write(f"## Fault-model pre-flight: {what} {os.path.basename(a.scenario)}")

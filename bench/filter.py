@@ -19,14 +19,12 @@ The section is written into bench/RESULTS.md (numbers live there only).
 
 from __future__ import annotations
 
-import os
-import platform
 import sys
 import time
 
 import numpy as np
 
-from bench._common import commit as _commit
+from bench._common import Report, header, load_average, machine
 
 SECTION = (
     "## Safety filter: one QP (closed-form Jacobians, steering rows) vs the grid search "
@@ -211,28 +209,18 @@ def convergence(cases, out) -> None:
 
 def main(argv: list[str]) -> None:
     quick = "--quick" in argv
-    lines: list[str] = []
-
-    def out(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
-
+    rep = Report()
+    out = rep.out
     out(
-        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; commit {_commit()}; "
-        f"command: python -m bench filter{' --quick' if quick else ''}; machine: "
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, python "
-        f"{platform.python_version()}; load average at start: "
-        + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+        header(f"filter{' --quick' if quick else ''}", f"machine: {machine()}")
         + " (a shared machine: other jobs inflate the times)"
     )
     timing((4, 10, 20, 50), 100 if quick else 500, out)
     cases = [("paper-experiment", 30.0 if quick else 100.0)]
     cases.append(("gentle-balancing", 60.0 if quick else 600.0))
     convergence(cases, out)
-    out("load average at end: " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
-    from bench.panel import _write_section
-
-    _write_section(SECTION + "\n\n```\n" + "\n".join(lines) + "\n```\n", SECTION)
+    out(f"load average at end: {load_average()}")
+    rep.write(SECTION)
 
 
 if __name__ == "__main__":

@@ -231,7 +231,7 @@ def _lines(res: dict) -> list[str]:
 
 
 def main(argv: list[str]) -> None:
-    from bench._common import commit, load_average
+    from bench._common import Report, header, load_average
 
     if "--help" in argv or "-h" in argv:
         print(__doc__)
@@ -249,17 +249,9 @@ def main(argv: list[str]) -> None:
     order = _arg(argv, "--offset-order", "index")
     if order not in ("index", "start"):
         raise SystemExit(f"--offset-order: 'index' or 'start', got {order!r}")
-    lines: list[str] = []
-
-    def out(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
-
-    out(
-        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; commit {commit()}; "
-        f"command: python -m bench filter-campaign {' '.join(argv)}; load average at start: "
-        f"{load_average()}"
-    )
+    rep = Report()
+    out = rep.out
+    out(header(f"filter-campaign {' '.join(argv)}"))
     out(
         f"starts per cell {starts} (seeds {first}..{first + starts - 1}), 50 Hz, Khepera IV, "
         f"{subs} substeps per tick, run length T = min(cap {cap:.0f} s, max 1.25 x continuous "
@@ -273,6 +265,7 @@ def main(argv: list[str]) -> None:
         f"{'cpu s':>6}"
     )
     todo = [(name, n) for name in targets for n in sizes]
+    title = SECTION + (f", {tag}" if tag else "")
     # each cell printed (and the section written) as it finishes: an interrupted campaign
     # keeps the cells it computed
     if jobs > 1:
@@ -283,21 +276,14 @@ def main(argv: list[str]) -> None:
             for f in as_completed(futs):
                 for s in _lines(f.result()):
                     out(s)
-                _save(lines, tag)
+                rep.write(title)
     else:
         for name, n in todo:
             for s in _lines(cell(name, n, starts, lats, cap, first, subs, order)):
                 out(s)
-            _save(lines, tag)
+            rep.write(title)
     out(f"load average at end: {load_average()}")
-    _save(lines, tag)
-
-
-def _save(lines: list[str], tag: str = "") -> None:
-    from bench.panel import _write_section
-
-    title = SECTION + (f", {tag}" if tag else "")
-    _write_section(title + "\n\n```\n" + "\n".join(lines) + "\n```\n", title)
+    rep.write(title)
 
 
 if __name__ == "__main__":

@@ -228,7 +228,7 @@ def figure(datasets: list[dict], path: str) -> None:
 
 
 def main(argv: list[str]) -> None:
-    from bench._common import commit
+    from bench._common import commit, utc_date
     from bench._common import load_average as _load
     from bench.panel import _write_section
 
@@ -286,7 +286,7 @@ def main(argv: list[str]) -> None:
         f"(leave-rejoin-balancing's gains), horizon {horizon:g} s, slots of {SLOT:g} s, each "
         f"edge down with probability p per slot; t_conv: |q| <= 0.01 and orbit error <= 0.05 m "
         f"to the end, t_q: |q| <= 0.01 alone (each held >= one orbit period before the end)",
-        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; command: python -m bench "
+        f"date: {utc_date()}; command: python -m bench "
         f"link-loss {' '.join(argv)}; commit {commit()}; load average at start {load0}",
     ]
     skipped = ""

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from bench._common import load_average as _load
+from bench._common import utc_date
 
 #: ``auto`` must be within this factor of the fastest successful engine (issue 10).
 AUTO_TARGET = 1.5
@@ -223,7 +224,7 @@ def main(argv: list[str]) -> None:
         f"successful runs under {SHORT_RUN:g} s: median of {SHORT_REPEATS}; "
         f"times relative to the fastest successful engine of the same case and load; "
         f"'loaded' = one busy neighbour process started by the bench",
-        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; command: python -m bench "
+        f"date: {utc_date()}; command: python -m bench "
         f"panel {' '.join(argv)}; load average at start {load0}, at the end {_load()} (other "
         f"jobs on the machine)",
     ]

@@ -42,15 +42,13 @@ The section is written into bench/RESULTS.md (numbers live there only), not with
 
 from __future__ import annotations
 
-import os
-import platform
 import sys
 import time
 import warnings
 
 import numpy as np
 
-from bench._common import commit as _commit
+from bench._common import Report, header, machine
 from bench._common import load_average as _load
 
 SECTION = (
@@ -549,11 +547,8 @@ def main(argv: list[str]) -> None:
     max_iter = int(_arg(argv, "--osqp-max-iter", OSQP_MAX_ITER))
     ticks = 60 if quick else 500
     cap = 30.0 if quick else 500.0
-    lines: list[str] = []
-
-    def out(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
+    rep = Report()
+    out = rep.out
 
     import clarabel
     import daqp  # noqa: F401
@@ -565,12 +560,12 @@ def main(argv: list[str]) -> None:
     opts = (("--eps", eps), ("--clarabel-tol", ctol), ("--osqp-max-iter", max_iter))
     extra = "".join(f" {f} {a:g}" for f, a in opts if f in argv)
     out(
-        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; commit {_commit()}; "
-        f"command: python -m bench qp-solvers{' --quick' if quick else ''}{extra}; machine: "
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, python "
-        f"{platform.python_version()}; qpsolvers {qpsolvers.__version__}, osqp "
-        f"{osqp.__version__}, clarabel {clarabel.__version__}, daqp (the filter's); load "
-        f"average at start: {_load()}"
+        header(
+            f"qp-solvers{' --quick' if quick else ''}{extra}",
+            f"machine: {machine()}",
+            f"qpsolvers {qpsolvers.__version__}, osqp {osqp.__version__}, clarabel "
+            f"{clarabel.__version__}, daqp (the filter's)",
+        )
     )
     out(
         f"QPs recorded from bench.filter.timing's 'spaced' pre-flight ({ticks} ticks at 50 Hz, "
@@ -599,9 +594,7 @@ def main(argv: list[str]) -> None:
     )
     if quick:
         return
-    from bench.panel import _write_section
-
-    _write_section(SECTION + "\n\n```\n" + "\n".join(lines) + "\n```\n", SECTION)
+    rep.write(SECTION)
 
 
 if __name__ == "__main__":

@@ -103,7 +103,7 @@ def _parsed(argv: list[str], option: str, default: str, parse, expected: str):
 
 
 def main(argv: list[str]) -> None:
-    from bench._common import commit, load_average
+    from bench._common import Report, header, load_average
 
     if "--help" in argv or "-h" in argv:
         print(__doc__)
@@ -117,17 +117,9 @@ def main(argv: list[str]) -> None:
     targets = _parsed(argv, "--targets", "splay-balancing:4,offset-sync:5",
                       lambda v: [(t.split(":")[0], int(t.split(":")[1])) for t in v.split(",")],
                       "NAME:N pairs, e.g. offset-sync:5")  # fmt: skip
-    lines: list[str] = []
-
-    def out(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
-
-    out(
-        f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; commit {commit()}; "
-        f"command: python -m bench sampled-filter {' '.join(argv)}; load average at start: "
-        f"{load_average()}"
-    )
+    rep = Report()
+    out = rep.out
+    out(header(f"sampled-filter {' '.join(argv)}"))
     out(
         "sampled_batch with SafetyFilter() (defaults, standstill breaker on), 50 Hz, Khepera IV, "
         "latency 0, 4 substeps per tick; spaced starts, seeds 0..B-1; CPU = process_time; "
@@ -144,15 +136,9 @@ def main(argv: list[str]) -> None:
     for name, n in targets:
         for B in sizes:
             out(_line(run(name, n, B, T)))
-            _save(lines)
+            rep.write(SECTION)
     out(f"load average at end: {load_average()}")
-    _save(lines)
-
-
-def _save(lines: list[str]) -> None:
-    from bench.panel import _write_section
-
-    _write_section(SECTION + "\n\n```\n" + "\n".join(lines) + "\n```\n", SECTION)
+    rep.write(SECTION)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import platform
 import time
 from pathlib import Path
 
+from bench._common import Report, commit, utc_date
 from bench._common import load_average as _load
 
 SECTION = "## Gain tuner on random arenas (`python -m bench tune`)"
@@ -42,7 +43,6 @@ def _problem(seed: int):
 
 
 def main(argv: list[str]) -> None:
-    from bench.filter import _commit
     from mobius_formation.cli.tune import preflight_verdicts
     from mobius_formation.config.arena import arena_of
     from mobius_formation.config.robots import KHEPERA4
@@ -77,15 +77,11 @@ def main(argv: list[str]) -> None:
             on = filter_by_default(p, KHEPERA4, a.separation)
         return {"safety_filter": SafetyFilter()} if on else {}
 
-    lines: list[str] = []
-
-    def out(s: str) -> None:
-        print(s, flush=True)
-        lines.append(s)
-
+    rep = Report()
+    out, lines = rep.out, rep.lines
     t_bench = time.perf_counter()
     out(
-        f"date {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; commit {_commit()}; "
+        f"date {utc_date()}; commit {commit()}; "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores; load at start "
         f"{_load()}"
     )
