@@ -1,8 +1,10 @@
 """``python -m bench filter-campaign``: the safety filter's "done when" measurement (issue 23).
 
-For every spaced target (a built-in scenario: its geometry, gains and pattern --
-``offset-sync`` on a ring of ``N``, ``splay-balancing`` on the complete graph of ``N``, the
-graph its analysis needs), every ``N`` and every command latency, from ``--starts`` random
+For every spaced target (a built-in scenario: its geometry, gains and pattern; by default
+``offset-sync-robots`` and ``splay-robots``, both on the complete graph of ``N``: the spaced
+targets with the gains for robots under the filter; ``offset-sync`` and ``splay-balancing``
+with ``--targets``, ``offset-sync`` on a ring of ``N`` as its scenario says), every ``N`` and
+every command latency, from ``--starts`` random
 feasible starts with the robots apart (:func:`bench.filter.spaced_start`, seeds ``0 ..
 K - 1``):
 
@@ -27,7 +29,7 @@ intervention in the run's last orbit period.  Every start that misses a criterio
 line.  The section is written into bench/RESULTS.md.
 
 Usage: ``python -m bench filter-campaign [--starts K] [--first S] [--n 4,5,8] [--targets
-offset-sync,splay-balancing] [--latency 0,0.02] [--cap SECONDS] [--substeps S] [--jobs J]
+offset-sync-robots,splay-robots] [--latency 0,0.02] [--cap SECONDS] [--substeps S] [--jobs J]
 [--tag TEXT] [--offset-order index|start]`` (seeds ``S .. S + K - 1``: a campaign can be run in
 shards; ``--tag`` writes its own RESULTS section, the title followed by the tag;
 ``--offset-order start`` gives offset synchronization's offsets in each start's order, as
@@ -79,7 +81,9 @@ def _problem(name: str, n: int, initial):
     offsets = None
     if base.phase_offsets is not None:
         offsets = 2 * np.pi * np.arange(n) / n
-    graph = complete(n) if base.pattern == "splay" else ring(n)
+    # splay: the complete graph its analysis needs; a scenario on the complete graph keeps it
+    # (offset-sync-robots: no stable twisted states, which rings of N >= 5 have); else a ring
+    graph = complete(n) if base.pattern == "splay" or base.graph.kind == "complete" else ring(n)
     from mobius_formation.model.problem import segment_gains
 
     gains = segment_gains(base.gains, base.pattern, n)  # splay: floor(N/2) harmonics
@@ -196,7 +200,7 @@ def _lines(res: dict) -> list[str]:
         inf = o["filter_infeasible_ticks"]
         body = o["min_fence_clearance_m"] - KHEPERA4.radius_m
         lines.append(
-            f"{res['name']:<16} {res['n']:>2} {lat:>5.2f} {len(ttc_c):>4} {res['T']:>6.0f} "
+            f"{res['name']:<18} {res['n']:>2} {lat:>5.2f} {len(ttc_c):>4} {res['T']:>6.0f} "
             f"{np.min(o['min_pair_distance_m']):>10.4f} {np.min(body):>10.4f} "
             f"{np.min(o['min_D_ratio']):>7.4f} {np.max(o['max_speed_error_ratio']):>7.3f} "
             f"{int(stopped.sum()):>4} {int(inf.sum()):>5} ({inf.sum() / (ticks * len(inf)):.3%}) "
@@ -239,7 +243,7 @@ def main(argv: list[str]) -> None:
 
     starts = int(_arg(argv, "--starts", "100"))
     sizes = [int(x) for x in _arg(argv, "--n", "4,5,8").split(",")]
-    targets = _arg(argv, "--targets", "offset-sync,splay-balancing").split(",")
+    targets = _arg(argv, "--targets", "offset-sync-robots,splay-robots").split(",")
     lats = [float(x) for x in _arg(argv, "--latency", "0,0.02").split(",")]
     cap = float(_arg(argv, "--cap", "1500"))
     first = int(_arg(argv, "--first", "0"))
@@ -259,7 +263,7 @@ def main(argv: list[str]) -> None:
         f"(offset-sync) by {order}"
     )
     out(
-        f"{'target':<16} {'N':>2} {'lat s':>5} {'runs':>4} {'T s':>6} {'min pair m':>10} "
+        f"{'target':<18} {'N':>2} {'lat s':>5} {'runs':>4} {'T s':>6} {'min pair m':>10} "
         f"{'min body m':>10} {'min D':>7} {'max |s~|':>7} {'stop':>4} {'infeasible ticks':>16} "
         f"{'run':>3} {'esc':>4} {'conv<=1.25x':>11} {'med ratio':>6} {'quiet':>7} {'wall s':>6} "
         f"{'cpu s':>6}"

@@ -17,6 +17,7 @@ import numpy as np
 
 from bench.filter import spaced_start
 from bench.filter_campaign import _problem
+from mobius_formation.analysis.feasibility import orbit_fence_clearance
 from mobius_formation.config.robots import KHEPERA4
 from mobius_formation.config.scenario import load_scenario
 from mobius_formation.model.control import Controller
@@ -28,8 +29,7 @@ def main(argv: list[str]) -> None:
     name, n, seed, T = argv[0], int(argv[1]), int(argv[2]), float(argv[3])
     base = load_scenario(name)
     g = base.geometry
-    orbit = g.to_physical(g.f_inv(g.sigma * np.exp(1j * np.linspace(0, 2 * np.pi, 2000))))
-    c = g.fence_clearance(orbit).min()
+    c, _ = orbit_fence_clearance(g)
     print(
         f"orbit's closest approach to the fence {c:.4f} m; "
         f"a body on it {c - KHEPERA4.radius_m:.4f} m"

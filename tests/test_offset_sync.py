@@ -293,3 +293,46 @@ def test_offset_order_needs_offsets():
     d["control"]["offset_order"] = "start"
     with pytest.raises(ScenarioError, match="control.offset_order"):
         scenario_from_dict(d)
+
+
+def _kick_decay_time_constant(name: str) -> tuple[float, float]:
+    """(fitted, linearised) time constant [s] of the orbit error after a 2 cm outward radial
+    kick of robot 0 in the converged formation of ``name``: the fit is of the log of the
+    per-orbit-period maximum orbit error (from the second period on, while above 1e-6 m) of
+    the continuous-time closed loop; the linearised one is check's ``tau_orbit_slow_s``."""
+    from mobius_formation.analysis.convergence import orbit_period
+    from mobius_formation.analysis.feasibility import gains_scaling
+    from mobius_formation.model.problem import InitialState
+
+    p = load_scenario(name).replace(t_final=1500.0, samples=1501)
+    r = simulate(p, check=False, progress=False)
+    c, rd = p.geometry.orbit_center, p.geometry.orbit_radius
+    z = r.x[-1] + 1j * r.y[-1] - c
+    z[0] *= 1 + 0.02 / rd
+    p2 = p.replace(
+        initial=InitialState((z + c).real, (z + c).imag, r.v[-1], r.theta[-1]),
+        t_final=900.0,
+        samples=1801,
+    )
+    r2 = simulate(p2, check=False, progress=False)
+    err = np.abs(np.abs(r2.x + 1j * r2.y - c) - rd).max(axis=1)
+    per = orbit_period(p.geometry.sigma, p.gains.s_d)
+    t0 = np.arange(0.0, 900.0 - per, per)
+    env = np.array([err[(r2.t >= a) & (r2.t < a + per)].max() for a in t0])
+    keep = np.arange(env.size) >= 1
+    keep &= env > 1e-6
+    slope = np.polyfit(t0[keep], np.log(env[keep]), 1)[0]
+    return -1.0 / slope, gains_scaling(p)["tau_orbit_slow_s"]
+
+
+def test_robots_gains_shorten_the_slow_orbit_error_mode_check_predicts():
+    """The slow orbit-error mode of ``check`` (``gains_scaling``'s linearisation) is what an
+    orbit error left behind by a swerve decays with: after a 2 cm kick in the converged
+    formation the nonlinear closed loop's error envelope decays with a time constant within
+    a factor 2 of the linearised one, for the paper's coupling (``offset-sync``, ~400 s) and
+    the weakened one of ``offset-sync-robots`` (~60 s), which is several times faster."""
+    fit_r, lin_r = _kick_decay_time_constant("offset-sync-robots")
+    fit_p, lin_p = _kick_decay_time_constant("offset-sync")
+    assert 0.5 * lin_r < fit_r < 2.0 * lin_r
+    assert 0.5 * lin_p < fit_p < 2.0 * lin_p
+    assert fit_p > 3.0 * fit_r and lin_r < 100.0
