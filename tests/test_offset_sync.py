@@ -336,3 +336,45 @@ def test_robots_gains_shorten_the_slow_orbit_error_mode_check_predicts():
     assert 0.5 * lin_r < fit_r < 2.0 * lin_r
     assert 0.5 * lin_p < fit_p < 2.0 * lin_p
     assert fit_p > 3.0 * fit_r and lin_r < 100.0
+
+
+def _twisted_start(p, m: int, jitter: float, seed: int):
+    """Robots on the orbit (``E_k = 0``), at the desired speed, with transformed-plane phases
+    ``gamma_k - phi_k = 2 pi m k / N`` plus a uniform jitter of ``+-jitter`` [rad]."""
+    from mobius_formation.model.planes import normalised_to_physical_state, to_original
+    from mobius_formation.model.problem import InitialState
+
+    n = p.n
+    rng = np.random.default_rng(seed)
+    phi = np.zeros(n) if p.phase_offsets is None else np.asarray(p.phase_offsets)
+    gamma = phi + 2 * np.pi * m * np.arange(n) / n + rng.uniform(-jitter, jitter, n)
+    rho = -1j * p.geometry.sigma * np.exp(1j * gamma)
+    r, v, th = to_original(p.geometry, rho, np.full(n, p.gains.s_d), gamma)
+    x, y, vp, thp = normalised_to_physical_state(p.geometry, r, v, th)
+    return InitialState(x, y, vp, np.angle(np.exp(1j * thp)))
+
+
+def test_ring_twisted_state_is_stable_where_check_warns_and_the_complete_graph_escapes():
+    """check warns that on a ring of N >= 5 the twisted state m = 1 is stable (its Hessian is
+    cos(2 pi m / N) L, cos 72 deg > 0): started next to it, the 5-ring under the robots'
+    gains stays twisted (|q| of gamma - phi small) to the end, while the complete graph with
+    the same start synchronises the offset phases; N = 4 (cos 90 deg = 0) draws no warning."""
+    from mobius_formation import check_feasibility
+    from mobius_formation.model.graphs import complete
+    from mobius_formation.model.problem import InitialState
+
+    base = load_scenario("offset-sync-robots")
+    ring5 = base.replace(graph=ring(5), t_final=1200.0, samples=1201)
+    assert any("twisted states" in w for w in check_feasibility(ring5).warnings)
+    assert not any("twisted states" in w for w in check_feasibility(base).warnings)
+    ps = load_scenario("paper-sync")
+    i = ps.initial
+    four = ps.replace(graph=ring(4), initial=InitialState(i.x[:4], i.y[:4], i.v[:4], i.theta[:4]))
+    assert not any("twisted states" in w for w in check_feasibility(four).warnings)
+    assert any("twisted states" in w for w in check_feasibility(ps).warnings)
+    start = _twisted_start(ring5, 1, 0.1, 3)
+    twisted = simulate(ring5.replace(initial=start), check=False, progress=False)
+    assert twisted.status == "success"
+    assert twisted.diagnostics.final_order_parameter < 0.05
+    full = simulate(ring5.replace(graph=complete(5), initial=start), check=False, progress=False)
+    assert full.diagnostics.final_order_parameter > 0.99

@@ -390,6 +390,30 @@ def splay_graph_violations(graph) -> list[str]:
     return []
 
 
+def ring_twist_warnings(problem: Problem) -> list[str]:
+    """Synchronization (plain or with offsets) on a ring of ``N >= 5``: the twisted states
+    ``gamma_k - phi_k = 2 pi m k / N`` with ``0 < |m| < N / 4`` are stable equilibria.
+
+    On the ring the phase potential is ``sum_edges cos(psi_j - psi_k)`` up to sign and
+    constants (``psi = gamma - phi``); at a twisted state every edge difference is ``2 pi m /
+    N``, so the gradient vanishes and the Hessian is ``cos(2 pi m / N)`` times the ring's
+    Laplacian: a minimum of the synchronising potential when ``cos(2 pi m / N) > 0``.  LaSalle
+    (Theorem 1) then gives convergence to the equilibria, not to synchrony from every start.
+    """
+    g = problem.graph
+    n = g.n
+    if problem.pattern != "synchronization" or g.kind != "ring" or n < 5:
+        return []
+    m = (n - 1) // 4  # largest m with m < N / 4
+    return [
+        f"graph: on a ring of N = {n} the twisted states (phases gamma_k - phi_k "
+        f"{360.0 / n:.4g} m k deg apart, 0 < |m| <= {m}) are stable equilibria of the phase "
+        "potential (its Hessian there is cos(2 pi m / N) times the ring's Laplacian), so "
+        "synchronization is reached only from the starts in its own basin; the complete "
+        "graph has no such state (docs/spaced-targets.md)"
+    ]
+
+
 def orbit_fence_clearance(geom, samples: int = 4096) -> tuple[float, float]:
     """The desired orbit's closest approach to the boundary ``C'``: ``(clearance_m, angle)``.
 
@@ -488,6 +512,7 @@ def check_feasibility(problem: Problem, robot: RobotProfile | None = None) -> Fe
                 "but only the complete graph makes it V's global minimum; other stable states "
                 "are not excluded (docs/spaced-targets.md)"
             )
+    warnings += ring_twist_warnings(problem)
     if problem.pattern == "balancing" and not graph.is_circulant():
         msg = (
             "graph: balancing is guaranteed only on circulant graphs (Theorem 1(b)); on "
