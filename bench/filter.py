@@ -216,7 +216,16 @@ def convergence(cases, out) -> None:
             wall = time.perf_counter() - t0
             a = rep.recorder.tick_arrays()
             good, q, err = convergence_criteria(
-                p.geometry, a["x"], a["y"], a["v_state"], a["yaw"], target, 0.05, 0.01
+                p.geometry,
+                a["x"],
+                a["y"],
+                a["v_state"],
+                a["yaw"],
+                target,
+                0.05,
+                0.01,
+                p.phase_offsets,
+                p.gains.harmonics,
             )
             ttc = convergence_time(
                 a["t"], good[:, None], orbit_period(p.geometry.sigma, p.gains.s_d)
@@ -248,6 +257,8 @@ def main(argv: list[str]) -> None:
     timing((4, 10, 20, 50), 100 if quick else 500, out)
     cases = [("paper-experiment", 30.0 if quick else 100.0)]
     cases.append(("gentle-balancing", 60.0 if quick else 600.0))
+    # the spaced targets with the robots' gains (their Table I starts; converge in minutes)
+    cases += [(name, 60.0 if quick else 400.0) for name in ("offset-sync-robots", "splay-robots")]
     convergence(cases, out)
     out(f"load average at end: {load_average()}")
     rep.write(SECTION)
