@@ -26,8 +26,8 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e ".[test]"
-.venv/bin/ruff check $(ls -d src tests bench scripts 2>/dev/null)
-.venv/bin/ruff format --check $(ls -d src tests bench scripts 2>/dev/null)
+.venv/bin/ruff check $(ls -d src tests bench scripts docs/hooks 2>/dev/null)
+.venv/bin/ruff format --check $(ls -d src tests bench scripts docs/hooks 2>/dev/null)
 .venv/bin/lint-imports
 .venv/bin/mobius-formation warmup
 SELECT=(-m "not slow")

@@ -9,8 +9,8 @@ prose and the marker :data:`MARKER`, which this hook replaces at build time by
 3. the whole of ``RESULTS.md``, its headings moved one level down.
 
 ``{{ NAME }}`` in the page is replaced by the value of the constant ``NAME`` of
-``mobius_formation.sim.engines.handover`` or ``mobius_formation.config.settings`` (the thresholds the
-prose names), so the page cannot drift from the code either.
+``mobius_formation.sim.engines.handover`` or ``mobius_formation.config.settings`` (the
+thresholds the prose names), so the page cannot drift from the code either.
 """
 
 from __future__ import annotations

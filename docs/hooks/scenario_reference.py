@@ -80,9 +80,9 @@ DESCRIPTIONS = {
     "control.phase_offsets_deg": "Offset synchronization: one phase offset φ_k per agent "
     "[degrees]. The phases γ_k − φ_k synchronise instead of γ_k, so the robots keep the gaps "
     "φ_k − φ_j on the orbit instead of meeting at one point ([spaced targets](../spaced-targets.md)"
-    "). Only with `pattern = \"synchronization\"`; not with `spacing`.",
+    '). Only with `pattern = "synchronization"`; not with `spacing`.',
     "control.spacing": '`"even"`: offsets φ_k = 360° k/N (a rigid, evenly spaced platoon). '
-    "Only with `pattern = \"synchronization\"`; not with `phase_offsets_deg`.",
+    'Only with `pattern = "synchronization"`; not with `phase_offsets_deg`.',
     "control.offset_order": '`"index"` (default): offset k goes to agent k; `"start"`: the same '
     "offsets handed out in the agents' order along the orbit at the start, so that no agent "
     "has to overtake another to reach its slot ([spaced targets](../spaced-targets.md)).",
@@ -291,8 +291,7 @@ def _builtins() -> list[str]:
 
 def scenario_markdown() -> str:
     from mobius_formation.analysis import feasibility
-    from mobius_formation.model import geometry
-    from mobius_formation.model import graphs
+    from mobius_formation.model import geometry, graphs
 
     mod = _scenario_module()
     lo, hi = feasibility.GAIN_RANGE
