@@ -25,8 +25,12 @@ CELLS = [
         "code",
         "%matplotlib inline\nimport math\n\nimport numpy as np\n\n"
         "from mobius_formation import Geometry, check_feasibility, load_scenario, simulate\n"
-        "from mobius_formation.plotting import (fig_mobius_mapping, fig_original_plane,\n"
-        "                                       fig_speeds, fig_transformed_plane)",
+        "from mobius_formation.plotting import (\n"
+        "    fig_mobius_mapping,\n"
+        "    fig_original_plane,\n"
+        "    fig_speeds,\n"
+        "    fig_transformed_plane,\n"
+        ")",
     ),
     ("md", "## Example 1: the geometry"),
     (
@@ -43,7 +47,7 @@ CELLS = [
         "code",
         "rep = check_feasibility(load_scenario('paper-balancing'))\n"
         "printed_E = [0.0385, 0.0639, 0.0688, 0.0645, 0.0426]\n"
-        "for a, E in zip(rep.agents, printed_E):\n"
+        "for a, E in zip(rep.agents, printed_E, strict=True):\n"
         "    print(a['agent'] + 1, round(a['abs_E0'], 4), E, round(a['abs_s_err0'], 4))\n"
         "    assert abs(a['abs_E0'] - E) < 2e-3  # agent 2's printed state is rounded (NOTES)\n"
         "assert rep.ok",
@@ -78,8 +82,9 @@ CELLS = [
     ("md", "## Section VII-B: the experiment on the simulated fleet (50 Hz, 30 s)"),
     (
         "code",
-        "from mobius_formation.robot.preflight import preflight\n"
         "from mobius_formation.config.robots import KHEPERA4\n"
+        "from mobius_formation.robot.preflight import preflight\n"
+        "\n"
         "exp = load_scenario('paper-experiment')\n"
         "rep = preflight(exp, KHEPERA4, 50.0, duration=30.0)\n"
         "print('sampled loop crosses the barrier at t =', rep.crossed_at)\n"
@@ -89,6 +94,7 @@ CELLS = [
     (
         "code",
         "from mobius_formation.design.baselines import compare\n"
+        "\n"
         "comp = compare(load_scenario('paper-sync').replace(t_final=60.0, samples=601))\n"
         "print(comp.to_markdown())\n"
         "assert comp['spl'].status == 'left_geofence'\n"
