@@ -52,8 +52,41 @@ SUBSTEPS = 4
 
 def _arg(argv, name, default):
     if name in argv:
-        return argv[argv.index(name) + 1]
+        i = argv.index(name)
+        if i + 1 >= len(argv):
+            raise SystemExit(f"{name}: needs a value")
+        return argv[i + 1]
     return default
+
+
+def _numbers(argv, name, default, kind, low, rule, one=False):
+    """The comma-separated numbers of option ``name``, each ``>= low`` (exactly one with
+    ``one``; ``SystemExit`` naming the option and the rule otherwise)."""
+    text = _arg(argv, name, default)
+    try:
+        vals = [kind(x) for x in text.split(",")]
+    except ValueError:
+        raise SystemExit(f"{name}: {rule}, got {text!r}") from None
+    if (one and len(vals) != 1) or any(not (v >= low) for v in vals):  # also NaN
+        raise SystemExit(f"{name}: {rule}, got {text!r}")
+    return vals
+
+
+def _check_targets(targets: list[str]) -> None:
+    """Each target a built-in scenario (or a scenario file) with a spaced pattern: offset
+    synchronization or splay balancing (``SystemExit`` naming ``--targets`` otherwise)."""
+    from mobius_formation.config.scenario import ScenarioError, load_scenario
+
+    for name in targets:
+        try:
+            base = load_scenario(name)
+        except (ScenarioError, OSError) as exc:
+            raise SystemExit(f"--targets: {name!r}: {exc}") from None
+        if base.phase_offsets is None and base.pattern != "splay":
+            raise SystemExit(
+                f"--targets: {name!r} is not a spaced target (pattern {base.pattern!r} without "
+                "phase offsets): the campaign runs offset synchronization or splay balancing"
+            )
 
 
 def centre_fence(base, profile):
@@ -241,15 +274,16 @@ def main(argv: list[str]) -> None:
         print(__doc__)
         return
 
-    starts = int(_arg(argv, "--starts", "100"))
-    sizes = [int(x) for x in _arg(argv, "--n", "4,5,8").split(",")]
+    (starts,) = _numbers(argv, "--starts", "100", int, 1, "one integer >= 1", one=True)
+    sizes = _numbers(argv, "--n", "4,5,8", int, 2, "comma-separated integers >= 2")
     targets = _arg(argv, "--targets", "offset-sync-robots,splay-robots").split(",")
-    lats = [float(x) for x in _arg(argv, "--latency", "0,0.02").split(",")]
-    cap = float(_arg(argv, "--cap", "1500"))
-    first = int(_arg(argv, "--first", "0"))
-    subs = int(_arg(argv, "--substeps", str(SUBSTEPS)))
+    _check_targets(targets)
+    lats = _numbers(argv, "--latency", "0,0.02", float, 0.0, "comma-separated seconds >= 0")
+    (cap,) = _numbers(argv, "--cap", "1500", float, 1e-9, "one number of seconds > 0", one=True)
+    (first,) = _numbers(argv, "--first", "0", int, 0, "one integer >= 0", one=True)
+    (subs,) = _numbers(argv, "--substeps", str(SUBSTEPS), int, 1, "one integer >= 1", one=True)
     tag = _arg(argv, "--tag", "")
-    jobs = int(_arg(argv, "--jobs", "1"))
+    (jobs,) = _numbers(argv, "--jobs", "1", int, 1, "one integer >= 1", one=True)
     order = _arg(argv, "--offset-order", "index")
     if order not in ("index", "start"):
         raise SystemExit(f"--offset-order: 'index' or 'start', got {order!r}")
