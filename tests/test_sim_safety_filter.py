@@ -660,7 +660,7 @@ def test_speed_band_edges_are_the_speed_barrier_fraction(seed, frac):
     got = clamp_speed_state(filt, ctrl, s0.x, s0.y, v)
     assert got[0] == inside[0]
     assert got[1] == hi[1] and got[2] == lo[2] and np.isnan(got[3])
-    off = clamp_speed_state(SafetyFilter(), ctrl, s0.x, s0.y, v)
+    off = clamp_speed_state(SafetyFilter(speed_state_fraction=None), ctrl, s0.x, s0.y, v)
     np.testing.assert_array_equal(off, v)
 
 

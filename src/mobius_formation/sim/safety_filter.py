@@ -199,7 +199,8 @@ class SafetyFilter:
         An anti-windup of the loops with the filter (:func:`clamp_speed_state`): the
         controller's speed state is kept where ``|s~| <= speed_state_fraction delta_S`` at the
         measured pose, so that a robot the filter holds back does not drive it to the speed
-        barrier (which stops every robot).  ``None``: off.
+        barrier (which stops every robot).  Default 0.95; ``None``: off (measured: without it
+        11 of 400 filtered N = 8 runs stopped at ``|s~| >= delta_S``, bench/RESULTS.md).
     standstill_after_s : float or None
         Break standstills (:mod:`mobius_formation.sim.standstill`): a robot that the filter
         holds at a stop this long [s] in a row, while its nominal command drives, turns
@@ -224,7 +225,7 @@ class SafetyFilter:
     pair_speed_gain_s: float = 0.5
     pair_steer_weight: float = 1e3
     speed_band_fraction: float | None = None
-    speed_state_fraction: float | None = None
+    speed_state_fraction: float | None = 0.95
     standstill_after_s: float | None = 1.0
     standstill_escape_s: float = 3.0
 
