@@ -9,7 +9,7 @@ target, graph and starts as ``python -m bench filter-campaign`` builds them
 (default ``off``).  Environment switches (session 13's experiments): ``ORDER=start`` hands the
 offsets out in the start order (``offsets_in_start_order``, one problem per start);
 ``SHRINK=1`` runs the controller on the fence shrunk by the body radius
-(``bench.filter_campaign.centre_fence``); ``STEER=W`` sets ``pair_steer_weight``.  Prints per
+(``bench.filter_campaign.centre_fence``); ``STEER=W`` sets ``pair_steer_weight``; ``ESC=S`` sets ``standstill_escape_s``.  Prints per
 start: time to converge, crossing time, closest pair, lowest body clearance, largest
 ``|s~|/delta_S``, filter ticks, infeasible ticks (and longest run), escapes, stop-fallback
 ticks, clamped ticks, lowest ``D/delta_T^2`` and when, final ``|q|`` and orbit error.  The
@@ -67,6 +67,7 @@ def main(argv: list[str]) -> None:
         speed_state_fraction=clamp,
         min_separation_m=floor,
         pair_steer_weight=float(os.environ.get("STEER", "1e3")),
+        standstill_escape_s=float(os.environ.get("ESC", "3.0")),
     )
     t0 = time.perf_counter()
     if os.environ.get("ORDER") == "start":  # offsets in the start order: one problem per start
