@@ -6,16 +6,16 @@ target, graph and starts as ``python -m bench filter-campaign`` builds them
 (``bench.filter.spaced_start``), Khepera IV, 50 Hz, the filter's defaults with
 ``standstill_after_s = AFTER`` (``off``: no breaker), the plant's latency ``LATENCY`` [s]
 (default 0), ``SUBSTEPS`` plant points per tick (default 4), ``speed_state_fraction = CLAMP``
-(default ``off``).  Environment switches (session 13's experiments): ``ORDER=start`` hands the
-offsets out in the start order (``offsets_in_start_order``, one problem per start);
-``SHRINK=1`` runs the controller on the fence shrunk by the body radius
-(``bench.filter_campaign.centre_fence``); ``STEER=W`` sets ``pair_steer_weight``; ``ESC=S`` sets ``standstill_escape_s``.  Prints per
-start: time to converge, crossing time, closest pair, lowest body clearance, largest
-``|s~|/delta_S``, filter ticks, infeasible ticks (and longest run), escapes, stop-fallback
-ticks, clamped ticks, lowest ``D/delta_T^2`` and when, final ``|q|`` and orbit error.  The
-single-start numbers of bench/RESULTS.md's "Safety filter: the speed state, a late command, and
-breaking standstills" and "... offset synchronization's failures looked at (session 13)" come
-from it.  Run from the repository root with ``PYTHONPATH=.``.
+(default ``off``). Environment switches (session 13's experiments): ``ORDER=start`` hands the
+offsets out in the start order (``offsets_in_start_order``, one problem per start); ``SHRINK=1``
+runs the controller on the fence shrunk by the body radius
+(``bench.filter_campaign.centre_fence``); ``STEER=W`` sets ``pair_steer_weight``; ``ESC=S`` sets
+``standstill_escape_s``. Prints per start: time to converge, crossing time, closest pair, lowest
+body clearance, largest ``|s~|/delta_S``, filter ticks, infeasible ticks (and longest run),
+escapes, stop-fallback ticks, clamped ticks, lowest ``D/delta_T^2`` and when, final ``|q|`` and
+orbit error. The single-start numbers of bench/RESULTS.md's "Safety filter: the speed state, a
+late command, and breaking standstills" and "... offset synchronization's failures looked at
+(session 13)" come from it. Run from the repository root with ``PYTHONPATH=.``.
 """
 
 from __future__ import annotations

@@ -199,12 +199,12 @@ class SafetyFilter:
         An anti-windup of the loops with the filter (:func:`clamp_speed_state`): the
         controller's speed state is kept where ``|s~| <= speed_state_fraction delta_S`` at the
         measured pose, so that a robot the filter holds back does not drive it to the speed
-        barrier (which stops every robot).  Default 0.95; ``None``: off (measured: without it
-        11 of 400 filtered N = 8 runs stopped at ``|s~| >= delta_S``, bench/RESULTS.md).
+        barrier (which stops every robot).  Default 0.95; ``None``: off (measured with and
+        without: bench/RESULTS.md, "Safety filter campaign ..., anti-windup on by default").
     standstill_after_s : float or None
         Break standstills (:mod:`mobius_formation.sim.standstill`): a robot that the filter
-        holds at a stop this long [s] in a row, while its nominal command drives, turns
-        towards a free heading for ``standstill_escape_s`` (default 1 s); ``None`` or 0: off.
+        holds at a stop this long [s] in a row (default 1 s), while its nominal command
+        drives, turns towards a free heading for ``standstill_escape_s``; ``None`` or 0: off.
     standstill_escape_s : float
         Length of such an escape [s] (default 3 s).
     """
