@@ -61,13 +61,19 @@ def main(argv: list[str]) -> None:
     prob = _problem(name, n, inits[0]).replace(geometry=base.geometry)
     X, Y, TH, V = (np.stack([getattr(i, k) for i in inits]) for k in ("x", "y", "theta", "v"))
     clamp = None if len(argv) <= 7 or argv[7] == "off" else float(argv[7])
+    extra = {}
+    if "ESC" in os.environ:  # else the filter's own default
+        try:
+            extra["standstill_escape_s"] = float(os.environ["ESC"])
+        except ValueError:
+            raise SystemExit(f"ESC: a number of seconds, got {os.environ['ESC']!r}") from None
     filt = SafetyFilter(
         latency_s=lat,
         standstill_after_s=after,
         speed_state_fraction=clamp,
         min_separation_m=floor,
         pair_steer_weight=float(os.environ.get("STEER", "1e3")),
-        standstill_escape_s=float(os.environ.get("ESC", "3.0")),
+        **extra,
     )
     t0 = time.perf_counter()
     if os.environ.get("ORDER") == "start":  # offsets in the start order: one problem per start

@@ -110,8 +110,8 @@ def test_compiled_tick_matches_the_numpy_reference(name, setting):
             if not np.array_equal(ra.fallback, rb.fallback):
                 # the stop fallback (no SQP round passed the check): which robots it stops is a
                 # chain of threshold decisions (rows at -_TOL, "beats the best so far") on values
-                # that differ by rounding; on an AMD EPYC the two paths stopped 17 and 21 of 30
-                # robots here.  Allowed rarely, and only when both results are certified alike
+                # that differ by rounding (seen on an AMD EPYC at N = 30).  Allowed rarely, and
+                # only when both results are certified alike
                 assert ra.fallback.any() or rb.fallback.any()
                 assert not ra.infeasible.any() and not rb.infeasible.any()
                 for r in (ra, rb):
