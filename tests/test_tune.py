@@ -517,3 +517,70 @@ def test_filter_by_default_follows_the_separation():
     point = dataclasses.replace(KHEPERA4, radius_m=0.0)
     assert not filter_by_default(p, point, None)  # a point robot: no default separation
     assert filter_by_default(p, point, 0.1)
+
+
+def test_confirmation_screens_later_candidates_on_the_start_sets_that_failed_faster_ones(
+    monkeypatch,
+):
+    """The winner's confirmation logic, on a stand-in loop: start sets 4 and 5 (outside the
+    4 search sets) do not converge for gains with ``s_d`` above a threshold, every other start
+    set converges in ``10 / s_d`` s.  The fastest feasible trial then fails on all 6 start sets;
+    the later fast ones are screened out on start sets 4 and 5 alone (never run on all 6); the
+    fastest slow one passes the screen and the full run and wins.  (The threshold splits the
+    feasible trials; the stand-in's numbers are not a model of anything.)"""
+    import types
+
+    import mobius_formation.sim.sampled as sampled_mod
+
+    base = _small()
+    ss = StartSets.parse("random:6", base.n, 4)
+    full = {}  # pose fingerprint -> start-set index, filled on the first call with all 6
+    calls = []
+    hard_seeds = set(ss.seeds[4:])
+    threshold = {}
+
+    def fake(problem, x, y, th, profile, rate_hz, horizon, **kw):
+        key = [round(float(a), 9) for a in x[:, 0]]
+        if not full:
+            x6, _, _ = ss.poses(problem)
+            full.update({round(float(a), 9): b for b, a in enumerate(x6[:, 0])})
+        idx = [full[k] for k in key]
+        calls.append((problem.gains.s_d, tuple(idx)))
+        s_d = problem.gains.s_d
+        B = len(idx)
+        fast = s_d > threshold["s_d"]
+        ttc = np.array([np.nan if fast and ss.seeds[i] in hard_seeds else 10.0 / s_d for i in idx])
+        one = np.ones(B)
+        return types.SimpleNamespace(
+            time_to_converge=ttc, crossed_at=np.full(B, np.nan), min_pair_distance_m=one,
+            min_body_clearance_m=one, min_fence_clearance_m=one, min_D_ratio=one,
+            max_v=0.01 * one, max_omega=0.01 * one, max_wheel=0.01 * one, aborted_at=None,
+            filter_ticks=None, filter_infeasible_ticks=None,
+        )  # fmt: skip
+
+    monkeypatch.setattr(sampled_mod, "sampled_batch", fake)
+    # the threshold: the median s_d of the trials this seed draws (a first search finds it)
+    threshold["s_d"] = np.inf
+    kw = dict(margin=0.05, rate_hz=20.0, horizon=60.0, trials=8, search_starts=4, seed=1)
+    probe = tune(base, KHEPERA4, ss, separation=0.0, **kw)
+    from mobius_formation.design.tune import PHYSICAL, gains_from_physical
+
+    sd = sorted(
+        gains_from_physical(base, {k: float(r[k]) for k in PHYSICAL}).s_d
+        for _, r in probe.trials.iterrows()
+    )
+    threshold["s_d"] = 0.5 * (sd[3] + sd[4])
+    calls.clear()
+    res = tune(base, KHEPERA4, ss, separation=0.0, **kw)
+    conf = res.info["confirmed"]
+    assert conf[0] == {"trial": conf[0]["trial"], "run": "full", "passed": False}
+    assert conf[-1]["run"] == "full" and conf[-1]["passed"]
+    assert all(c["run"] == "screen" and not c["passed"] for c in conf[1:-1])
+    # the screens ran on start sets 4 and 5 only; two runs on all six
+    confirm_calls = calls[8:]
+    assert [c[1] for c in confirm_calls] == [tuple(range(6))] + [(4, 5)] * (len(conf) - 1) + [
+        tuple(range(6))
+    ]
+    assert res.best is not None and res.best.gains.s_d < threshold["s_d"]
+    # the winner is the fastest (highest s_d: ttc = 10 / s_d) of the slow trials
+    assert res.best.gains.s_d == pytest.approx(sd[3])

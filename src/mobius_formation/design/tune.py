@@ -177,6 +177,15 @@ class StartSets:
             return dataclasses.replace(self, seeds=self.seeds[:k])
         return dataclasses.replace(self, x=self.x[:k], y=self.y[:k], theta=self.theta[:k])
 
+    def pick(self, indices) -> StartSets:
+        """The start sets ``indices`` (in that order), e.g. the ones a candidate failed."""
+        import dataclasses
+
+        idx = [int(i) for i in indices]
+        if self.seeds:
+            return dataclasses.replace(self, seeds=tuple(self.seeds[i] for i in idx))
+        return dataclasses.replace(self, x=self.x[idx], y=self.y[idx], theta=self.theta[idx])
+
     @classmethod
     def parse(cls, spec: str, n: int, seed: int = 0) -> StartSets:
         """``random:B`` or a CSV file with columns ``start, agent, x, y, theta_deg``.
@@ -585,6 +594,26 @@ def _violations(
         float(ev["not_converged"]),
         separation - ev["min_pair_distance_m"] if separation > 0 else 0.0,
     ]
+
+
+def _failing_starts(
+    ev: dict, profile: RobotProfile, margin: float, separation: float = 0.0
+) -> np.ndarray:
+    """Indices of the start sets of :func:`evaluate`'s ``ev`` that break some constraint of
+    :func:`_violations` on their own (sorted)."""
+    o = ev["per_start"]
+    bad = (
+        (o.min_body_clearance_m < margin)
+        | np.isfinite(o.crossed_at)
+        | (o.max_v > profile.v_max)
+        | (o.max_omega > profile.omega_max)
+        | (o.max_wheel > profile.wheel_speed_max)
+    )
+    if o.aborted_at is None:
+        bad |= ~np.isfinite(o.time_to_converge)
+    if separation > 0:
+        bad |= o.min_pair_distance_m < separation
+    return np.flatnonzero(bad)
 
 
 def _trial_row(
@@ -1189,18 +1218,21 @@ def tune(
             front.append(r)
             best_c = r["min_body_clearance_m"]
     pareto = pd.DataFrame(front).reset_index(drop=True) if front else df.iloc[:0]
-    # winner: fastest feasible on the search set, confirmed on every start set
+    # winner: fastest feasible on the search set, confirmed on every start set.  Every
+    # feasible trial is a candidate, fastest first; the start sets that failed a faster one
+    # ("hard") screen each later one before its full run (a few start sets instead of all)
     best, best_eval, reason = None, None, ""
     feas = df[df["feasible"]].sort_values("worst_time_to_converge")
     pnames = list(PHYSICAL) + (["orbit_radius"] if tune_orbit else [])
     confirm_fails: dict = {}
-    for _, r in feas.head(5).iterrows():
-        params = {k: float(r[k]) for k in pnames}
-        prob = _with(base, params)
-        ev = evaluate(
+    hard: list[int] = []
+    confirmed: list[dict] = []
+
+    def run(prob, which):
+        return evaluate(
             prob,
             profile,
-            starts,
+            which,
             rate_hz=rate_hz,
             horizon=horizon,
             latency_s=latency_s,
@@ -1210,24 +1242,46 @@ def tune(
             faults=faults,
             fault_seed=seed,
         )
+
+    for _, r in feas.iterrows():
+        params = {k: float(r[k]) for k in pnames}
+        prob = _with(base, params)
+        if hard:
+            ev_h = run(prob, starts.pick(hard))
+            cons = _violations(ev_h, profile, margin, sep)
+            if any(c > 0 for c in cons):
+                confirmed.append({"trial": int(r["trial"]), "run": "screen", "passed": False})
+                for i, name in enumerate(CONSTRAINTS):
+                    if cons[i] > 0:
+                        confirm_fails.setdefault(
+                            name, starts.label(hard[ev_h["worst_start"][name]])
+                        )
+                continue
+        ev = run(prob, starts)
         cons = _violations(ev, profile, margin, sep)
-        if all(c <= 0 for c in cons):
+        ok = all(c <= 0 for c in cons)
+        confirmed.append({"trial": int(r["trial"]), "run": "full", "passed": ok})
+        if ok:
             best, best_eval = prob, ev
             info["winner_trial"] = int(r["trial"])
             break
         for i, name in enumerate(CONSTRAINTS):
             if cons[i] > 0:
                 confirm_fails.setdefault(name, starts.label(ev["worst_start"][name]))
+        hard = sorted(set(hard) | {int(b) for b in _failing_starts(ev, profile, margin, sep)})
+    info["confirmed"] = confirmed
     if best is None:
         if feas.empty:
             reason = _reason(df, fails, horizon)
         else:
             what = "; ".join(f"{k} (worst: {v})" for k, v in confirm_fails.items())
             relax = RELAX[next(iter(confirm_fails))] if confirm_fails else "a smaller margin"
+            n_full = sum(c["run"] == "full" for c in confirmed)
             reason = (
-                f"the {min(len(feas), 5)} fastest feasible trials failed on the full "
-                f"{starts.count} start sets: {what}. Relax: search on more start sets "
-                f"(--search-starts), or {relax}"
+                f"all {len(feas)} feasible trials failed on the full {starts.count} start sets "
+                f"({n_full} run on all of them, {len(feas) - n_full} screened out on the "
+                f"{len(hard)} start sets that failed the faster ones): {what}. Relax: search "
+                f"on more start sets (--search-starts), or {relax}"
             )
     return TuneResult(
         best, best_eval, df, pareto, reason, time.perf_counter() - t0, info, fails, starts,
