@@ -339,3 +339,38 @@ def test_far_apart_groups_are_solved_as_separate_qps(monkeypatch):
         np.testing.assert_array_equal(ww[8:], alone[1][0][1])
         checked += 1
     assert checked >= 2
+
+
+def test_stop_fallback_keeps_a_turn_in_place_that_passes_the_check():
+    """The stop fallback stops a robot's forward speed first and gives it its nominal turn rate;
+    only a robot whose rows that turn in place still violates is stopped outright.  Over the
+    crowded rings of the test above (one SQP round), wherever a robot is sent ``v = 0`` with a
+    turn rate kept, its position over the tick is that of a full stop, so its pair distances and
+    fence clearance equal those of the same command with ``omega = 0`` (a second formulation,
+    the exact rows of the numpy reference), and the whole command passes the exact check."""
+    geom = Geometry.from_circles(*GEOMETRIES["paper"])
+    filt = sf.SafetyFilter(sqp_iterations=1)
+    rng = np.random.default_rng(11)
+    turning = 0
+    for n in (12, 30):
+        law = make_law(geom, n=n)
+        ctrl = Controller(geom, law.gains, ring(n))
+        for _ in range(20):
+            x, y, th, v, w = _crowded(geom, law.gains, n, rng)
+            r = sf.filter_commands(filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02)
+            if r.infeasible.any() or not r.fallback.any():
+                continue
+            tk = sf._Tick(filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02, np.ones(n, bool))
+            sent = tk.evaluate(r.v, r.omega)
+            assert sent["worst"] >= -sf._TOL
+            keep = r.fallback & (r.v == 0) & (r.omega != 0)
+            if not keep.any():
+                continue
+            turning += int(keep.sum())
+            assert np.array_equal(r.omega[keep], w[keep])  # the nominal turn rate
+            w0 = np.where(keep, 0.0, r.omega)
+            still = tk.evaluate(r.v, w0)
+            np.testing.assert_allclose(sent["sC"][keep], still["sC"][keep], atol=1e-12)
+            both = keep[tk.pi] & keep[tk.pj]
+            np.testing.assert_allclose(sent["sP"][both], still["sP"][both], atol=1e-12)
+    assert turning > 0  # some fallback kept a turn in place

@@ -65,11 +65,15 @@ constraints, penalty ``slack_weight``; the steering rows dropped; per group: onl
 groups); the nominal command is never sent then.  Robots whose sent command still fails the
 exact check (after the stop fallback below) are flagged ``infeasible`` (event
 ``safety_filter_infeasible``).  If the last solution
-still violates an exact row, the robots of the violated rows are stopped (``v = omega = 0``,
-flag ``fallback``), both robots of a violated pair row, then the robots whose rows these stops
-violate in turn, and so on; the best of these states is sent if it lowers the worst exact
-violation (a stop of every robot involved keeps every row: the margins and the distances of
-stopped pairs stay where they are).
+still violates an exact row, the robots of the violated rows (both robots of a violated pair
+row) lose their forward speed and turn in place at their nominal turn rate (``v = 0``: the
+position, hence every pair distance and fence clearance, stays where it is; only the
+heading-dependent margin ``D`` moves), those whose rows are still violated then stop
+(``v = omega = 0``), then the robots whose rows these changes violate in turn, and so on (flag
+``fallback``); the best of these states is sent if it lowers the worst exact violation (a
+stop of every robot involved keeps every row: the margins and the distances of stopped pairs
+stay where they are).  The turn in place lets a robot held at its floors turn towards a free
+heading (the standstill breaker's escape) instead of freezing.
 Robots that are not ``active`` (stopped, frozen) keep their command; they are obstacles for the
 pair rows on the arcs of that command (static if it is zero).
 
@@ -1355,19 +1359,22 @@ def _filter(tick_cls, filt, ctrl, profile, x0, y0, yaw0, v_nom, w_nom, dt, activ
     fallback = np.zeros(n, bool)
     if ev["worst"] < -_TOL:
         cur = best = ev
-        stopped = np.zeros(n, bool)
-        for _ in range(n):
-            bad = _violated(tk, cur)
-            vf, wf = cur["v"].copy(), cur["w"].copy()
-            bad &= active & ~((vf == 0) & (wf == 0))
+        v_qp, w_qp = ev["v"].copy(), ev["w"].copy()
+        # stage 1: v = 0 with the nominal turn rate (a turn in place keeps the pair distances
+        # and the clearance; it only moves the heading-dependent margin D); stage 2: the stop
+        stage = np.zeros(n, np.int64)
+        for _ in range(2 * n):
+            bad = _violated(tk, cur) & active & (stage < 2)
             if not bad.any():
                 break
-            vf[bad], wf[bad] = 0.0, 0.0
-            stopped |= bad
+            stage[bad] += 1
+            stage[bad & (w_nom == 0)] = 2
+            vf = np.where(stage > 0, 0.0, v_qp)
+            wf = np.where(stage == 1, w_nom, np.where(stage == 2, 0.0, w_qp))
             cur = tk.evaluate(vf, wf)
             if cur["worst"] > best["worst"]:
                 best = cur
-                fallback = stopped.copy()
+                fallback = stage > 0
             if cur["worst"] >= -_TOL:
                 break
         ev = best

@@ -6,7 +6,9 @@ robots in a cluster, each at a floor (pair distance, body clearance, barrier mar
 another or the fence, each nominal command driving into the cluster, each filtered command a
 stop (measured: splay balancing of 4 robots against the fence; offset synchronization of 8 on
 the pair floor).  At a stop the filter's steering rows have no turn-rate gradient (the closing
-speed is zero whatever the heading), so nothing turns a robot out of it.
+speed is zero whatever the heading), so the filter alone does not turn a robot out of it (its
+stop fallback lets a robot turn in place, but at the nominal turn rate, which points into the
+cluster).
 
 The rule here changes the *nominal* command of a robot that stays blocked, never the filter:
 every command is still the filter's, so safety is what the filter guarantees.
