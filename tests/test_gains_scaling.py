@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -50,7 +50,8 @@ def test_paper_geometry_in_closed_form():
     assert sc["speed_band_m_s"] == pytest.approx([0.0, 0.12 * 6], abs=1e-12)
     assert sc["metres_per_unit_E"] == pytest.approx([2 / 3, 6.0], rel=1e-9)
     assert sc["orbit_period_s"] == pytest.approx(2 * math.pi * 0.5 / 0.06)
-    assert sc["tau_speed_s"] == pytest.approx(0.1)
+    # nu = -(delta_S^2 - s~^2)(kappa1 B + kappa2 s~): d nu / d s~ = -kappa2 delta_S^2 at s~ = 0
+    assert sc["tau_speed_s"] == pytest.approx(1 / (10 * 0.06**2))
     assert sc["tau_barrier_s"] == pytest.approx(2 * 0.132455532**2 / 0.004, rel=1e-6)
     lmax = 2 * (1 - math.cos(4 * math.pi / 5))  # ring of 5
     assert sc["phase_rate_per_s"] == pytest.approx(0.04 * lmax / 0.25, rel=1e-9)
@@ -107,9 +108,39 @@ def test_check_prints_units_and_meanings(offset):
     r = CliRunner().invoke(app, ["check", "paper-sync"])
     out = r.output
     assert "s_d = 0.06 1/s means physical speeds 0.04 .. 0.36 m/s" in out
-    assert "kappa2 = 10 1/s: speed errors decay with time constant 1/kappa2 = 0.1 s" in out
+    assert "kappa2 = 10: speed errors decay with time constant 1/(kappa2 delta_S^2) = 27.8 s" in out
     assert "kappa1 = 0.004" in out and "K = -0.04: phase coupling" in out
     assert "(m)     (m)  (nrm)  (m/s)   (deg)" in out and "r0 (m)" not in out
     r = CliRunner().invoke(app, ["check", str(offset)])
     assert r.exit_code == 0 and "warning: control:" in r.output
     assert "slow orbit-error mode" in r.output
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    kappa2=st.floats(0.1, 1e5),
+    frac=st.floats(0.1, 1.0),
+    s_d=st.floats(0.02, 0.2),
+    gamma0=st.floats(-math.pi, math.pi),
+)
+def test_speed_time_constant_is_the_jacobians_speed_rate(kappa2, frac, s_d, gamma0):
+    """``tau_speed_s`` against a second formulation: ``-1 / (d nu_k / d s_k)`` of the model's
+    own Jacobian (``jac_transformed``, the code's ``nu_k``) at the circular motion (``s = s_d``,
+    ``E_k = 0``), for any gains."""
+    import dataclasses
+
+    import numpy as np
+
+    from mobius_formation.model.dynamics import jac_transformed
+
+    p = load_scenario("paper-sync")
+    p = p.replace(gains=dataclasses.replace(p.gains, s_d=s_d, delta_S=frac * s_d, kappa2=kappa2))
+    law = p.law() if callable(p.law) else p.law
+    n, sig = p.n, p.geometry.sigma
+    gam = gamma0 + np.zeros(n)
+    rho = -1j * sig * np.exp(1j * gam)
+    y = np.stack([rho.real, rho.imag, np.full(n, s_d), gam], axis=1).ravel()
+    J = np.asarray(jac_transformed(law, y, sparse=False))
+    rate = -np.array([J[4 * k + 2, 4 * k + 2] for k in range(n)])
+    assert gains_scaling(p)["tau_speed_s"] == pytest.approx(1.0 / rate[0], rel=1e-9)
+    assert np.allclose(rate, rate[0], rtol=1e-12)

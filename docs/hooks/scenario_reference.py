@@ -74,7 +74,7 @@ DESCRIPTIONS = {
     "δ_S ≤ s_d keeps every speed positive.",
     "control.kappa1": "Weight of the position barrier: the pull onto the orbit, and the margin "
     "kept from the barrier ([choosing gains](../how-to/choose-gains.md)).",
-    "control.kappa2": "Speed regulation; 1/κ2 is the speed-error time constant.",
+    "control.kappa2": "Speed regulation; 1/(κ2 δ_S²) is the speed-error time constant.",
     "control.K": "Phase coupling; its sign must match `pattern` (a hypothesis `check` "
     "reports with exit 1, not a schema rule).",
     "control.phase_offsets_deg": "Offset synchronization: one phase offset φ_k per agent "

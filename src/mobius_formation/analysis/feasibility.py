@@ -103,7 +103,8 @@ def gains_scaling(problem: Problem, v_max: float | None = None) -> dict:
         ``orbit_period_s`` (``2 pi |sigma| / s_d``), ``speed_on_orbit_m_s`` (``[min, max]`` of
         ``r_d s_d / |f'|`` around the orbit), ``speed_band_m_s`` (what the speed barrier
         ``|s - s_d| < delta_S`` allows on the orbit), ``metres_per_unit_E`` (``r_d / |f'|``
-        range: one unit of ``|E_k|`` in metres), ``tau_speed_s`` (``1 / kappa2``),
+        range: one unit of ``|E_k|`` in metres), ``tau_speed_s`` (``1 / (kappa2 delta_S^2)``:
+        ``nu_k`` linearised about ``s~_k = 0`` is ``-kappa2 delta_S^2 s~_k``),
         ``tau_barrier_s`` (``2 delta_T^2 / kappa1``), ``phase_rate_per_s`` (``|K| lambda_max
         / sigma^2``), ``tau_orbit_slow_s`` (the slow mode above) and ``warnings``.
     """
@@ -130,7 +131,10 @@ def gains_scaling(problem: Problem, v_max: float | None = None) -> dict:
         rates = rates[rates > 1e-12 * max(a, w0, c)]
         slow = float(rates.min()) if rates.size else 0.0
         tau_slow = 1.0 / slow if slow > 0 else math.inf
-        period, tau_speed, tau_barrier = orbit_period(geom.sigma, g.s_d), 1.0 / g.kappa2, 2.0 / a
+        period, tau_barrier = orbit_period(geom.sigma, g.s_d), 2.0 / a
+        # velocity_control_transformed_plane: nu = -(delta_S^2 - s~^2)(kappa1 B + kappa2 s~),
+        # so d nu / d s~ = -kappa2 delta_S^2 at s~ = 0 (not -kappa2)
+        tau_speed = 1.0 / (g.kappa2 * g.delta_S**2)
         phase_rate = c
     out = {
         "orbit_period_s": period,

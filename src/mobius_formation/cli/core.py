@@ -118,8 +118,8 @@ def _fmt_check(problem, report) -> str:
         f"{sc['orbit_period_s']:.4g} s"
     )
     lines.append(
-        f"  kappa2 = {gn.kappa2:g} 1/s: speed errors decay with time constant 1/kappa2 = "
-        f"{sc['tau_speed_s']:.3g} s"
+        f"  kappa2 = {gn.kappa2:g}: speed errors decay with time constant "
+        f"1/(kappa2 delta_S^2) = {sc['tau_speed_s']:.3g} s"
     )
     lines.append(
         f"  kappa1 = {gn.kappa1:g}: near the orbit the barrier pulls |E| back at "

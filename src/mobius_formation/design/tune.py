@@ -9,7 +9,7 @@ prints, :func:`~mobius_formation.analysis.feasibility.gains_scaling`):
     ``a = kappa1 / delta_T^2`` [1/s]: the rate of the barrier term of the turn-rate law
     (eq. ``curvature_control_transformed_plane``; ``delta_T`` of eq. ``delta_transformed``);
 ``speed_tau_s``
-    ``1 / kappa2`` [s]: the time constant of the speed loop (eq.
+    ``1 / (kappa2 delta_S^2)`` [s]: the time constant of the speed loop (eq.
     ``velocity_control_transformed_plane``);
 ``phase_rate_per_s``
     ``c = |K| lambda_max / sigma^2`` [1/s]: the phase-coupling rate (``sigma`` of eq.
@@ -272,7 +272,7 @@ def gains_from_physical(problem: Problem, phys: dict) -> Gains:
     """The raw gains of physical parameters :data:`PHYSICAL` on ``problem``'s geometry and graph.
 
     ``s_d = v / max(r_d / |f'|)``, ``delta_S = f s_d``, ``kappa1 = a delta_T^2``,
-    ``kappa2 = 1 / tau``, ``K = -+ c sigma^2 / lambda_max`` (``-`` for synchronization);
+    ``kappa2 = 1 / (tau delta_S^2)``, ``K = -+ c sigma^2 / lambda_max`` (``-`` for synchronization);
     the inverse of :func:`physical_from_gains`.
     """
     geom = problem.geometry
@@ -282,7 +282,7 @@ def gains_from_physical(problem: Problem, phys: dict) -> Gains:
         s_d,
         phys["delta_S_fraction"] * s_d,
         phys["barrier_rate_per_s"] * geom.delta_T**2,
-        1.0 / phys["speed_tau_s"],
+        1.0 / (phys["speed_tau_s"] * (phys["delta_S_fraction"] * s_d) ** 2),
         K,
         problem.gains.harmonics,  # splay balancing: the pattern's harmonics, not a gain
     )
