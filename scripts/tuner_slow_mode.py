@@ -6,7 +6,11 @@ then from the state at ``T0`` s (default 120) the same loop without the filter a
 continuous-time closed loop (``simulate``), 600 s each, per robot the largest distance to the
 orbit over 30-s windows. Unfiltered from the start, for comparison, last.
 
-Usage: ``PYTHONPATH=. python scripts/tuner_slow_mode.py ARENA_SEED B [T0]`` (e.g. ``2 92``).
+Usage: ``PYTHONPATH=. python scripts/tuner_slow_mode.py ARENA_SEED B [T0]`` (e.g. ``2 92``);
+``... ARENA_SEED jac``: only the decay rates of the closed loop linearised at the target's
+circular motion (the model's own ``jac_transformed`` in the frame turning with the orbit), for
+the first trial's gains with ``kappa2 = 1 / tau`` (the mapping before 47ca681) and with
+``kappa2 = 1 / (tau delta_S^2)`` (since), against ``kappa2 delta_S^2``.
 The numbers behind bench/RESULTS.md's "Gain tuner: a slow mode of the closed loop on arena 2
 (session 19)".
 """
@@ -31,7 +35,40 @@ def _err(g, x, y):
     return np.abs(np.abs(x + 1j * y - g.orbit_center) - g.orbit_radius)
 
 
+def _rates(prob) -> np.ndarray:
+    """Decay rates [1/s] (sorted, the neutral rotation's 0 first) of the closed loop linearised
+    at the target's circular motion: ``rho_k = -i sigma e^{i gamma_k}``, ``gamma_k = phi_k``,
+    ``s = s_d``, in the frame turning at ``Omega_0`` (where that motion is an equilibrium)."""
+    from mobius_formation.model.dynamics import jac_transformed, rhs_transformed
+
+    law = prob.law() if callable(prob.law) else prob.law
+    n, sig = prob.n, prob.geometry.sigma
+    phi = law.phase_offsets if law.phase_offsets is not None else np.zeros(n)
+    rho = -1j * sig * np.exp(1j * phi)
+    y = np.stack([rho.real, rho.imag, np.full(n, prob.gains.s_d), phi], axis=1).ravel()
+    w0 = rhs_transformed(law, y).reshape(n, 4)[0, 3]
+    G = np.zeros((4 * n, 4 * n))
+    for k in range(n):
+        G[4 * k, 4 * k + 1], G[4 * k + 1, 4 * k] = -1.0, 1.0
+    J = np.asarray(jac_transformed(law, y, sparse=False)) - w0 * G
+    return np.sort(-np.linalg.eigvals(J).real)
+
+
 def main(argv: list[str]) -> None:
+    if len(argv) > 1 and argv[1] == "jac":
+        _, p = _problem(int(argv[0]))
+        base = p.replace(t_final=240.0)
+        (params, _), *_ = T.first_trials(base, KHEPERA4, rate_hz=50.0, horizon=240.0)
+        prob = T._with(base, params)
+        g = prob.gains
+        tau = params["speed_tau_s"]
+        for label, k2 in (("1/tau", 1.0 / tau), ("1/(tau delta_S^2)", 1.0 / (tau * g.delta_S**2))):
+            pr = prob.replace(gains=dataclasses.replace(g, kappa2=k2))
+            r = _rates(pr)
+            print(f"kappa2 = {label} = {k2:.6g}: kappa2 delta_S^2 = {k2 * g.delta_S**2:.4g}/s; "
+                  f"slowest decay rates {np.round(r[:4], 6)} /s (slowest nonzero: time "
+                  f"constant {1 / r[r > 1e-9][0]:.4g} s)")  # fmt: skip
+        return
     seed, b = int(argv[0]), int(argv[1])
     t0 = float(argv[2]) if len(argv) > 2 else 120.0
     _, p = _problem(seed)
@@ -60,7 +97,8 @@ def main(argv: list[str]) -> None:
         z = a["x"][i] + 1j * a["y"][i]
         d = np.abs(z[:, None] - z[None])
         np.fill_diagonal(d, np.inf)
-        print(f"filtered t {a['t'][i]:5.0f} s: orbit error {np.round(e[i], 4)}, closest {d.min():.3f}")
+        print(f"filtered t {a['t'][i]:5.0f} s: orbit error {np.round(e[i], 4)}, "
+              f"closest {d.min():.3f}")  # fmt: skip
     i0 = int(round(t0 * 50))
     st = InitialState(x=a["x"][i0], y=a["y"][i0], v=a["v_state"][i0], theta=a["yaw"][i0])
     rest = prob.replace(initial=st, t_final=600.0)
