@@ -153,15 +153,13 @@ def test_filter_commands_runs_the_compiled_tick_by_default(monkeypatch):
     assert seen and set(seen) == {sf._Tick}
 
 
-def test_unflagged_commands_pass_the_exact_check_when_the_sqp_gives_up():
-    """One SQP round only (so that the stop fallback runs often), crowded rings of 12 and 30:
-    whenever no QP needed a slack, the sent commands pass the exact check of the numpy
-    reference at every checkpoint (a stop chain through every robot involved keeps every row),
-    and robots are stopped only with the ``fallback`` flag."""
+def _one_round_crowds(seed):
+    """Crowded rings of 12 and 30 robots (20 states each) filtered with one SQP round only (so
+    that the stop fallback runs often): yields ``(n, tick, (x, y, th, v, w), result)`` for the
+    states whose sent command needed no slack, ``tick`` the numpy reference's rows."""
     geom = Geometry.from_circles(*GEOMETRIES["paper"])
     filt = sf.SafetyFilter(sqp_iterations=1)
-    rng = np.random.default_rng(7)
-    fell_back = 0
+    rng = np.random.default_rng(seed)
     for n in (12, 30):
         law = make_law(geom, n=n)
         ctrl = Controller(geom, law.gains, ring(n))
@@ -171,10 +169,20 @@ def test_unflagged_commands_pass_the_exact_check_when_the_sqp_gives_up():
             if r.infeasible.any():
                 continue
             tk = sf._Tick(filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02, np.ones(n, bool))
-            assert tk.evaluate(r.v, r.omega)["worst"] >= -sf._TOL
-            fell_back += int(r.fallback.any())
-            stop = (r.v == 0) & (r.omega == 0) & ((v != 0) | (w != 0))
-            assert np.all(r.fallback[stop] | r.changed[stop])
+            yield n, tk, (x, y, th, v, w), r
+
+
+def test_unflagged_commands_pass_the_exact_check_when_the_sqp_gives_up():
+    """One SQP round only (so that the stop fallback runs often), crowded rings of 12 and 30:
+    whenever no QP needed a slack, the sent commands pass the exact check of the numpy
+    reference at every checkpoint (a stop chain through every robot involved keeps every row),
+    and robots are stopped only with the ``fallback`` flag."""
+    fell_back = 0
+    for _, tk, (_, _, _, v, w), r in _one_round_crowds(7):
+        assert tk.evaluate(r.v, r.omega)["worst"] >= -sf._TOL
+        fell_back += int(r.fallback.any())
+        stop = (r.v == 0) & (r.omega == 0) & ((v != 0) | (w != 0))
+        assert np.all(r.fallback[stop] | r.changed[stop])
     assert fell_back > 0  # the fallback did run
 
 
@@ -348,29 +356,17 @@ def test_stop_fallback_keeps_a_turn_in_place_that_passes_the_check():
     turn rate kept, its position over the tick is that of a full stop, so its pair distances and
     fence clearance equal those of the same command with ``omega = 0`` (a second formulation,
     the exact rows of the numpy reference), and the whole command passes the exact check."""
-    geom = Geometry.from_circles(*GEOMETRIES["paper"])
-    filt = sf.SafetyFilter(sqp_iterations=1)
-    rng = np.random.default_rng(11)
     turning = 0
-    for n in (12, 30):
-        law = make_law(geom, n=n)
-        ctrl = Controller(geom, law.gains, ring(n))
-        for _ in range(20):
-            x, y, th, v, w = _crowded(geom, law.gains, n, rng)
-            r = sf.filter_commands(filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02)
-            if r.infeasible.any() or not r.fallback.any():
-                continue
-            tk = sf._Tick(filt, ctrl, KHEPERA4, x, y, th, v, w, 0.02, np.ones(n, bool))
-            sent = tk.evaluate(r.v, r.omega)
-            assert sent["worst"] >= -sf._TOL
-            keep = r.fallback & (r.v == 0) & (r.omega != 0)
-            if not keep.any():
-                continue
-            turning += int(keep.sum())
-            assert np.array_equal(r.omega[keep], w[keep])  # the nominal turn rate
-            w0 = np.where(keep, 0.0, r.omega)
-            still = tk.evaluate(r.v, w0)
-            np.testing.assert_allclose(sent["sC"][keep], still["sC"][keep], atol=1e-12)
-            both = keep[tk.pi] & keep[tk.pj]
-            np.testing.assert_allclose(sent["sP"][both], still["sP"][both], atol=1e-12)
+    for _, tk, (_, _, _, _, w), r in _one_round_crowds(11):
+        sent = tk.evaluate(r.v, r.omega)
+        assert sent["worst"] >= -sf._TOL
+        keep = r.fallback & (r.v == 0) & (r.omega != 0)
+        if not keep.any():
+            continue
+        turning += int(keep.sum())
+        assert np.array_equal(r.omega[keep], w[keep])  # the nominal turn rate
+        still = tk.evaluate(r.v, np.where(keep, 0.0, r.omega))
+        np.testing.assert_allclose(sent["sC"][keep], still["sC"][keep], atol=1e-12)
+        both = keep[tk.pi] & keep[tk.pj]
+        np.testing.assert_allclose(sent["sP"][both], still["sP"][both], atol=1e-12)
     assert turning > 0  # some fallback kept a turn in place
