@@ -1,7 +1,7 @@
 """Benchmark: ``python -m bench [--quick]`` prints each figure and writes bench/RESULTS.md;
 ``python -m bench cold`` measures the cold start (:mod:`bench.cold`);
-``python -m bench filter [--quick]`` times the QP safety filter against the grid search it
-replaced and its cost in convergence (:mod:`bench.filter`), and writes its section;
+``python -m bench filter [--quick] [--timing-only]`` times the QP safety filter against the grid
+search it replaced and its cost in convergence (:mod:`bench.filter`), and writes its section;
 ``python -m bench faults mc|sweep SCENARIO`` runs the Monte-Carlo pre-flight under a lab's
 faults (:mod:`bench.faults`);
 ``python -m bench filter-campaign [--starts K ...]`` runs issue 23's done-when measurement of the

@@ -1,4 +1,5 @@
-"""``python -m bench filter [--quick]``: the QP safety filter against the grid search it replaced.
+"""``python -m bench filter [--quick] [--timing-only]``: the QP safety filter against the grid
+search it replaced (``--timing-only``: part 1 alone).
 
 1. Filter time per tick for ``N`` = 4, 10, 20, 50 Kheperas: the sampled loop
    (:func:`~mobius_formation.robot.preflight.preflight`: ``ControlLoop`` + simulated plant) runs
@@ -248,13 +249,21 @@ def convergence(cases, out) -> None:
 
 def main(argv: list[str]) -> None:
     quick = "--quick" in argv
+    only = "--timing-only" in argv
     rep = Report()
     out = rep.out
     out(
-        header(f"filter{' --quick' if quick else ''}", f"machine: {machine()}")
+        header(
+            f"filter{' --quick' if quick else ''}{' --timing-only' if only else ''}",
+            f"machine: {machine()}",
+        )
         + " (a shared machine: other jobs inflate the times)"
     )
     timing((4, 10, 20, 50), 100 if quick else 500, out)
+    if only:  # the per-tick table alone (no convergence runs)
+        out(f"load average at end: {load_average()}")
+        rep.write(SECTION + ", per-tick timing only")
+        return
     cases = [("paper-experiment", 30.0 if quick else 100.0)]
     cases.append(("gentle-balancing", 60.0 if quick else 600.0))
     # the spaced targets with the robots' gains (their Table I starts; converge in minutes)
