@@ -131,6 +131,15 @@ def main(argv: list[str]) -> None:
             f"  {len(res.trials)} trials in {wall:.0f} s: {feas} feasible, first feasible trial "
             f"{res.info['first_feasible_trial']}"
         )
+        conf = res.info.get("confirmed", [])
+        if conf:
+            out(
+                "  confirmation (fastest feasible first): "
+                + ", ".join(
+                    f"trial {c['trial']} {c['run']} {'pass' if c['passed'] else 'fail'}"
+                    for c in conf
+                )
+            )
         if res.best is None:
             out(f"  NO GAINS: {res.reason}")
             ok_all = False
