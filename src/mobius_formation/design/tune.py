@@ -171,11 +171,8 @@ class StartSets:
         return np.stack(xs), np.stack(ys), np.stack(ts)
 
     def subset(self, k: int) -> StartSets:
-        import dataclasses
-
-        if self.seeds:
-            return dataclasses.replace(self, seeds=self.seeds[:k])
-        return dataclasses.replace(self, x=self.x[:k], y=self.y[:k], theta=self.theta[:k])
+        """The first ``k`` start sets."""
+        return self.pick(range(min(k, self.count)))
 
     def pick(self, indices) -> StartSets:
         """The start sets ``indices`` (in that order), e.g. the ones a candidate failed."""
@@ -277,12 +274,13 @@ def gains_from_physical(problem: Problem, phys: dict) -> Gains:
     """
     geom = problem.geometry
     s_d = phys["orbit_speed_m_s"] / _speed_per_unit_s(problem)
+    delta_S = phys["delta_S_fraction"] * s_d
     K = _K_sign(problem) * phys["phase_rate_per_s"] * geom.sigma**2 / problem.graph.lambda_max
     return Gains(
         s_d,
-        phys["delta_S_fraction"] * s_d,
+        delta_S,
         phys["barrier_rate_per_s"] * geom.delta_T**2,
-        1.0 / (phys["speed_tau_s"] * (phys["delta_S_fraction"] * s_d) ** 2),
+        1.0 / (phys["speed_tau_s"] * delta_S**2),
         K,
         problem.gains.harmonics,  # splay balancing: the pattern's harmonics, not a gain
     )
