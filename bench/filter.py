@@ -248,6 +248,12 @@ def convergence(cases, out) -> None:
 
 
 def main(argv: list[str]) -> None:
+    unknown = [a for a in argv if a not in ("--quick", "--timing-only")]
+    if unknown:
+        raise SystemExit(
+            f"python -m bench filter: unknown option {unknown[0]!r} (options: --quick, "
+            "--timing-only)"
+        )
     quick = "--quick" in argv
     only = "--timing-only" in argv
     rep = Report()
